@@ -1,0 +1,5 @@
+"""``python -m hydrocli`` is the same CLI as ``hydroservo``."""
+
+from hydrocli.cli import main
+
+main()

@@ -1,0 +1,32 @@
+"""Backends: what the engine's loop talks to (config ``backend.type``).
+
+The protocol is small, and the loop (hydrocli.engine) never asks which backend
+it has:
+
+    signals: tuple[(name, unit, description), ...]   what ``record`` writes per tick
+    sample(k)  -> y = [x1 m, PL Pa, xv m, v_true m/s]  sensors at t_k (v_true NaN on a rig)
+    record(row)                                          fill this tick's backend signals
+    apply(u)                                             the command held over [t_k, t_k+1)
+    advance()  -> None | str                             reach t_k+1; a string is a fault
+    stop()                                               safe stop (always called)
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+
+class Backend(Protocol):
+    signals: tuple[tuple[str, str, str], ...]
+
+    def sample(self, k: int) -> np.ndarray: ...
+
+    def record(self, row: np.ndarray) -> None: ...
+
+    def apply(self, u: float) -> None: ...
+
+    def advance(self) -> str | None: ...
+
+    def stop(self) -> None: ...

@@ -1,0 +1,395 @@
+"""The experiment config language: YAML, validated in full before anything runs.
+
+``load_config(path, overrides)`` reads the file, applies dotted overrides
+(``plant.params.k=20000``, ``duration=5``; ``+a.b=v`` is accepted as well),
+validates everything with pydantic (unknown keys are errors), and returns an
+``ExperimentConfig``.  Any problem raises ``ConfigError`` whose message is one
+line: ``file:LINE: key.path: what is wrong (allowed: ...)``.
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+from pathlib import Path
+from typing import Annotated, Any, Literal, Union
+
+import yaml
+from pydantic import Field, TypeAdapter, ValidationError, field_validator, model_validator
+
+from hydrocli.controllers import REGISTRY
+from hydrocli.params import PARAM_SETS, PlantParams
+from hydrocli.references import KINDS, QUANTITY_UNITS, load_table
+from hydrocli.schema import Strict
+
+
+class ConfigError(ValueError):
+    """A bad config, override, file or id: one line, shown to the user as is (exit code 2)."""
+
+
+# ---------------------------------------------------------------- sections
+
+
+class InitialState(Strict):
+    position: float = Field(0.0, description="x1 [m]")
+    velocity: float = Field(0.0, description="x2 [m/s]")
+    load_pressure: float = Field(0.0, description="PL [Pa]")
+    valve_position: float = Field(0.0, description="xv [m]")
+
+
+class PlantConfig(Strict):
+    model: Literal["reduced", "detailed"] = "detailed"
+    param_set: Literal[tuple(PARAM_SETS)] = "thesis_rig"  # type: ignore[valid-type]
+    params: dict[str, float] = Field(default_factory=dict, description="overrides of the parameter set, SI")
+    valve: Literal["second_order", "first_order"] = "second_order"
+    spring: Literal["linear", "contact"] = "linear"
+    initial: Union[Literal["equilibrium"], InitialState] = "equilibrium"
+
+    @field_validator("params")
+    @classmethod
+    def _known_params(cls, v: dict[str, float]) -> dict[str, float]:
+        names = PlantParams.names()
+        for key in v:
+            if key not in names:
+                raise ValueError(_unknown(key, names, "parameter"))
+        return v
+
+    def parameters(self) -> PlantParams:
+        return PARAM_SETS[self.param_set].replace(**self.params)
+
+
+class ChannelConfig(Strict):
+    gain: float = Field(description="SI per volt")
+    offset: float = Field(0.0, description="SI value at 0 V")
+    noise: float = Field(0.0, ge=0, description="Gaussian noise standard deviation [V]")
+    bits: int = Field(12, ge=2, le=24)
+    v_range: float = Field(10.0, gt=0, description="bipolar input range [V]")
+
+    @field_validator("gain")
+    @classmethod
+    def _nonzero(cls, v: float) -> float:
+        if v == 0:
+            raise ValueError("must be non-zero [SI/V]")
+        return v
+
+
+def _ch(gain: float):
+    return Field(default_factory=lambda: ChannelConfig(gain=gain))
+
+
+class SensorsConfig(Strict):
+    enabled: bool = Field(False, description="sim: measure through calibration, quantisation and noise")
+    position: ChannelConfig = _ch(0.0075)
+    load_pressure: ChannelConfig = _ch(-1.5232e6)
+    valve_position: ChannelConfig = _ch(1.27e-5)
+
+
+class ReferenceConfig(Strict):
+    kind: Literal[KINDS] = "sine"  # type: ignore[valid-type]
+    quantity: Literal[tuple(QUANTITY_UNITS)] = "voltage"  # type: ignore[valid-type]
+    offset: float = 0.0
+    amplitude: float = 1.0
+    frequency: float = Field(1.0, gt=0, description="Hz (chirp: start frequency)")
+    frequency_end: float = Field(10.0, gt=0, description="chirp end frequency [Hz]")
+    phase: float = Field(0.0, description="rad")
+    file: str | None = Field(None, description="table: CSV of time [s], value [SI]")
+
+    @model_validator(mode="after")
+    def _table_file(self):
+        if self.kind == "table" and not self.file:
+            raise ValueError("file: required for kind: table (a CSV of time,value)")
+        return self
+
+
+class MetricsConfig(Strict):
+    settle_time: float = Field(0.0, ge=0, description="metrics use t >= settle_time [s]")
+
+
+class SimBackendConfig(Strict):
+    type: Literal["sim"] = "sim"
+
+
+BackendConfig = SimBackendConfig
+
+ControllerConfig = Annotated[
+    Union[tuple(cls.Config for cls in REGISTRY.values())],  # type: ignore[misc]
+    Field(discriminator="type"),
+]
+
+
+class ExperimentConfig(Strict):
+    name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", max_length=80)
+    description: str = ""
+    duration: float = Field(10.0, gt=0, description="s")
+    rate: float = Field(1000.0, gt=0, description="Hz")
+    substeps: int = Field(10, ge=1, le=10000)
+    seed: int = Field(0, ge=0)
+    command_limit: float = Field(9.95, gt=0, description="controller output clip [V] (C code)")
+    backend: BackendConfig = Field(default_factory=SimBackendConfig)
+    plant: PlantConfig = Field(default_factory=PlantConfig)
+    sensors: SensorsConfig = Field(default_factory=SensorsConfig)
+    reference: ReferenceConfig = Field(default_factory=ReferenceConfig)
+    controller: ControllerConfig = Field(default_factory=lambda: REGISTRY["open_loop"].Config(type="open_loop"))
+    metrics: MetricsConfig = Field(default_factory=MetricsConfig)
+
+    @field_validator("backend", mode="before")
+    @classmethod
+    def _backend_shorthand(cls, v: Any) -> Any:
+        return {"type": v} if isinstance(v, str) else v
+
+    @property
+    def T(self) -> float:
+        return 1.0 / self.rate
+
+    @property
+    def n_ticks(self) -> int:
+        return int(round(self.duration * self.rate))
+
+    @model_validator(mode="after")
+    def _cross_checks(self):
+        ctl = REGISTRY[self.controller.type]
+        if self.reference.quantity not in ctl.quantities:
+            raise _KeyedError(("reference", "quantity"),
+                              f"controller {ctl.name} tracks {' or '.join(ctl.quantities)}, "
+                              f"got {self.reference.quantity!r} (allowed: {', '.join(ctl.quantities)})")
+        if self.metrics.settle_time >= self.duration:
+            raise _KeyedError(("metrics", "settle_time"),
+                              f"must be below duration ({self.duration:g} s), got {self.metrics.settle_time:g}")
+        if self.n_ticks < 2:
+            raise _KeyedError(("duration",), f"gives {self.n_ticks} ticks at rate {self.rate:g} Hz; need >= 2")
+        try:
+            self.plant.parameters()
+        except ValueError as exc:
+            name = str(exc).split(":", 1)[0]
+            raise _KeyedError(("plant", "params", name), str(exc).split(":", 1)[1].strip())
+        return self
+
+    def resolved_yaml(self) -> str:
+        return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)
+
+    def sha256(self) -> str:
+        return hashlib.sha256(self.resolved_yaml().encode()).hexdigest()
+
+
+class _KeyedError(ValueError):
+    """A cross-field check failure that knows its key path."""
+
+    def __init__(self, loc: tuple, msg: str):
+        super().__init__(msg)
+        self.loc = loc
+        self.msg = msg
+
+
+# ---------------------------------------------------------------- loading
+
+
+def _unknown(key: str, allowed, what: str = "key") -> str:
+    allowed = sorted(allowed)
+    close = difflib.get_close_matches(key, allowed, n=1)
+    hint = f"did you mean {close[0]}? " if close else ""
+    return f"unknown {what} {key!r}; {hint}(allowed: {', '.join(allowed)})"
+
+
+def _line_map(text: str) -> dict[tuple, int]:
+    """Map each key path of the YAML document to its 1-based line."""
+    out: dict[tuple, int] = {}
+    try:
+        root = yaml.compose(text)
+    except yaml.YAMLError:
+        return out
+
+    def walk(node, path):
+        if isinstance(node, yaml.MappingNode):
+            for k, v in node.value:
+                p = path + (str(k.value),)
+                out[p] = k.start_mark.line + 1
+                walk(v, p)
+
+    if root is not None:
+        walk(root, ())
+    return out
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``a.b.c=value`` (or ``+a.b.c=value``) -> (["a","b","c"], parsed YAML value)."""
+    if "=" not in text:
+        raise ConfigError(f"override {text!r}: expected KEY=VALUE, e.g. plant.params.k=20000 or duration=5")
+    key, _, raw = text.partition("=")
+    key = key.strip().lstrip("+")
+    if not key or any(not part for part in key.split(".")):
+        raise ConfigError(f"override {text!r}: empty key; expected a dotted path like plant.params.k")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError:
+        value = raw
+    return key.split("."), value
+
+
+def apply_overrides(raw: dict, overrides: list[str]) -> dict:
+    for text in overrides:
+        path, value = parse_override(text)
+        node = raw
+        for part in path[:-1]:
+            if not isinstance(node.get(part), dict):
+                node[part] = {}
+            node = node[part]
+        node[path[-1]] = value
+    return raw
+
+
+def _model_at(model, loc: tuple):
+    """Walk pydantic models along loc; returns the model class at the end or None."""
+    from pydantic import BaseModel
+
+    cur = model
+    for part in loc:
+        if not (isinstance(cur, type) and issubclass(cur, BaseModel)):
+            return None
+        f = cur.model_fields.get(part) if isinstance(part, str) else None
+        if f is None:
+            # discriminated-union tag in the loc
+            cand = [c.Config for c in REGISTRY.values() if c.name == part]
+            if cand:
+                cur = cand[0]
+                continue
+            return None
+        ann = f.annotation
+        cur = _first_model(ann)
+    return cur
+
+
+def _first_model(ann):
+    from typing import get_args
+
+    from pydantic import BaseModel
+
+    if isinstance(ann, type) and issubclass(ann, BaseModel):
+        return ann
+    for a in get_args(ann):
+        m = _first_model(a)
+        if m is not None:
+            return m
+    return None
+
+
+def _format_error(err: dict, raw: dict) -> tuple[tuple, str]:
+    loc = tuple(err.get("loc", ()))
+    typ = err.get("type", "")
+    # pydantic puts the discriminator tag ('open_loop') and union branch names in loc
+    clean: list = []
+    for i, part in enumerate(loc):
+        if i > 0 and loc[i - 1] == "controller" and part in REGISTRY:
+            continue
+        if isinstance(part, str) and (part.startswith("literal[") or part in ("InitialState",)):
+            continue
+        clean.append(part)
+    loc_c = tuple(clean)
+    ctx = err.get("ctx") or {}
+    inp = err.get("input")
+    if typ == "extra_forbidden":
+        parent = _model_at(ExperimentConfig, loc[:-1])
+        allowed = list(parent.model_fields) if parent is not None else []
+        return loc_c, _unknown(str(loc[-1]), allowed)
+    if typ == "union_tag_invalid":
+        allowed = ", ".join(sorted(REGISTRY))
+        return loc_c + ("type",), f"unknown controller {ctx.get('tag')!r} (allowed: {allowed})"
+    if typ == "union_tag_not_found":
+        return loc_c + ("type",), f"missing (allowed: {', '.join(sorted(REGISTRY))})"
+    if typ == "literal_error":
+        exp = ctx.get("expected", "")
+        return loc_c, f"got {inp!r} (allowed: {exp.replace(chr(39), '')})"
+    if typ in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
+        op = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}[typ]
+        bound = next(iter(ctx.values()), "")
+        return loc_c, f"must be {op} {bound}, got {inp!r}"
+    if typ == "missing":
+        return loc_c, "required key is missing"
+    if typ in ("float_parsing", "float_type", "int_parsing", "int_type", "int_from_float", "bool_parsing",
+               "bool_type", "string_type", "dict_type", "model_type", "finite_number"):
+        want = {"float": "a number", "int": "an integer", "bool": "true or false", "string": "a string",
+                "dict": "a mapping", "model": "a mapping", "finite": "a finite number"}[typ.split("_")[0]]
+        return loc_c, f"expected {want}, got {inp!r}"
+    if typ == "string_pattern_mismatch":
+        return loc_c, f"got {inp!r}; use letters, digits, '_', '-', '.' (it names the run)"
+    if typ == "value_error":
+        msg = str(ctx.get("error", err.get("msg", "")))
+        return loc_c, msg
+    return loc_c, err.get("msg", "invalid")
+
+
+def validate_dict(raw: Any, source: str = "<config>", lines: dict | None = None,
+                  base_dir: Path | None = None) -> ExperimentConfig:
+    """Validate a config mapping; ConfigError with one line on any problem."""
+    lines = lines or {}
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{source}: the config must be a YAML mapping of keys (name, duration, plant, ...)")
+    if raw.get("reference", {}) and isinstance(raw.get("reference"), dict):
+        ref = raw["reference"]
+        if ref.get("kind") == "table" and isinstance(ref.get("file"), str) and base_dir is not None:
+            fp = Path(ref["file"])
+            if not fp.is_absolute():
+                ref["file"] = str((base_dir / fp).resolve())
+    try:
+        cfg = ExperimentConfig.model_validate(raw)
+    except ValidationError as exc:
+        errs = exc.errors(include_url=False)
+        # prefer the most specific error (controller type errors come with noise)
+        err = errs[0]
+        for e in errs:
+            if e.get("type") in ("union_tag_invalid", "extra_forbidden"):
+                err = e
+                break
+        loc, msg = _format_error(err, raw)
+        if err.get("type") == "value_error" and isinstance(err.get("ctx", {}).get("error"), _KeyedError):
+            ke = err["ctx"]["error"]
+            loc, msg = tuple(ke.loc), ke.msg
+        raise ConfigError(_where(source, lines, loc) + ".".join(map(str, loc)) + ": " + msg) from None
+    if cfg.reference.kind == "table":
+        try:
+            load_table(Path(cfg.reference.file))
+        except (OSError, ValueError) as exc:
+            loc = ("reference", "file")
+            msg = str(exc) if isinstance(exc, ValueError) else f"cannot read {cfg.reference.file!r}: {exc.strerror}"
+            raise ConfigError(_where(source, lines, loc) + "reference.file: " + msg) from None
+    return cfg
+
+
+def _where(source: str, lines: dict, loc: tuple) -> str:
+    for n in range(len(loc), 0, -1):
+        if tuple(map(str, loc[:n])) in lines:
+            return f"{source}:{lines[tuple(map(str, loc[:n]))]}: "
+    return f"{source}: "
+
+
+def load_config(path: str | Path, overrides: list[str] | None = None) -> ExperimentConfig:
+    """Read, override and validate a YAML experiment file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such config file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a directory, expected a YAML config file") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"{path}:{mark.line + 1}" if mark else str(path)
+        problem = getattr(exc, "problem", None) or "malformed YAML"
+        raise ConfigError(f"{where}: malformed YAML: {problem}") from None
+    if raw is None:
+        raise ConfigError(f"{path}: the file is empty; a config needs at least 'name'")
+    if isinstance(raw, dict):
+        raw = apply_overrides(raw, list(overrides or []))
+    return validate_dict(raw, str(path), _line_map(text), base_dir=path.parent)
+
+
+def from_yaml_text(text: str) -> ExperimentConfig:
+    """Re-validate a stored resolved config (hydroservo show / plot)."""
+    return validate_dict(yaml.safe_load(text), "<stored config>")
+
+
+__all__ = ["ConfigError", "ExperimentConfig", "load_config", "from_yaml_text", "validate_dict",
+           "apply_overrides", "parse_override", "TypeAdapter"]

@@ -1,0 +1,75 @@
+"""What every controller is: a registered name, a config section, and a step.
+
+A controller owns the estimator chain it reads through (``Observer``: velocity
+by LPD + median or the true velocity, pressure optionally low-passed), so the
+engine hands it only the raw measurement ``y = [x1 m, PL Pa, xv m, v_true m/s]``
+and the reference (r, r') at tick k.  ``step`` returns the command u [V] and
+leaves its internals in ``self.out`` for the log, named by ``self.signals``.
+
+Subclasses set ``name``, ``Config`` (a pydantic model with ``type: Literal[name]``),
+``quantities`` (reference quantities they track) and implement ``_law``.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+
+from hydrocli.estimators import Observer, ObserverConfig
+from hydrocli.params import PlantParams
+
+REGISTRY: dict[str, type["Controller"]] = {}
+
+
+def register(cls: type["Controller"]) -> type["Controller"]:
+    REGISTRY[cls.name] = cls
+    return cls
+
+
+class Controller:
+    name: ClassVar[str]
+    Config: ClassVar[type]
+    quantities: ClassVar[tuple[str, ...]]
+    #: (name, unit, description) of the controller's own logged internals
+    law_signals: ClassVar[tuple[tuple[str, str, str], ...]] = ()
+    #: backends a controller cannot run on, e.g. true velocity needs the sim
+    sim_only: ClassVar[bool] = False
+
+    def __init__(self, cfg, plant: PlantParams, T: float, sensor_offsets: dict | None = None):
+        self.cfg = cfg
+        self.plant = plant
+        self.T = T
+        vel = getattr(cfg, "velocity", None)
+        pf = getattr(cfg, "pressure_filter", None)
+        ocfg = ObserverConfig(
+            velocity=vel.estimator if vel else "lpd",
+            cutoff=vel.cutoff if vel else 70.0,
+            median=vel.median if vel else True,
+            pressure_filter=pf.enabled if pf else False,
+            pressure_cutoff=pf.cutoff if pf else 10.0,
+        )
+        self.observer = Observer(ocfg, T)
+        self.signals = Observer.signals + type(self).law_signals
+        self.out = np.zeros(len(self.signals))
+        self._n_obs = len(Observer.signals)
+
+    @classmethod
+    def uses_true_velocity(cls, cfg) -> bool:
+        vel = getattr(cfg, "velocity", None)
+        return bool(vel and vel.estimator == "true")
+
+    def init(self, y: np.ndarray) -> None:
+        """Bumpless start from the first measurement."""
+        self.observer.init(y)
+
+    def step(self, k: int, y: np.ndarray, r: float, r_dot: float) -> float:
+        z = self.observer.step(y)
+        out = self.out
+        out[0] = z[1]
+        out[1] = z[2]
+        out[2] = z[4]
+        return self._law(k, z, r, r_dot, out)
+
+    def _law(self, k: int, z: np.ndarray, r: float, r_dot: float, out: np.ndarray) -> float:
+        raise NotImplementedError  # every registered subclass implements it (contract test)

@@ -1,0 +1,26 @@
+"""``open_loop``: u = r, the reference voltage (MODEL.md §5; thesis Figs. 2.6-2.10, 2.16-2.19)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from hydrocli.controllers.base import Controller, register
+from hydrocli.schema import PressureFilterConfig, Strict, VelocityConfig
+
+
+class OpenLoopConfig(Strict):
+    type: Literal["open_loop"]
+    velocity: VelocityConfig = Field(default_factory=VelocityConfig)
+    pressure_filter: PressureFilterConfig = Field(default_factory=PressureFilterConfig)
+
+
+@register
+class OpenLoop(Controller):
+    name = "open_loop"
+    Config = OpenLoopConfig
+    quantities = ("voltage",)
+
+    def _law(self, k, z, r, r_dot, out):
+        return r

@@ -1,0 +1,99 @@
+"""The fixed-rate loop (MODEL.md §3): the one place where time advances.
+
+Tick k at t_k = k*T:
+  1. sample the sensors at t_k                          backend.sample(k)
+  2.-4. estimators, reference r(t_k), command u_k       controller.step(k, y, r_k, r'_k)
+        u_k is clipped to +/- command_limit [V]
+  5. log row k                                          t, backend signals, r, r', u, internals
+  6. hold u_k while the plant goes to t_{k+1}           backend.apply(u_k); backend.advance()
+
+The controller never reads a clock: model time comes from k.  The loop does not
+know which backend it drives.  A fault (non-finite command, a backend fault)
+ends the run as ``failed`` with a one-line reason; Ctrl-C ends it as
+``interrupted``; both keep the rows logged so far.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+COMPLETE, FAILED, INTERRUPTED = "complete", "failed", "interrupted"
+
+
+@dataclass
+class LoopResult:
+    names: list[str]
+    units: list[str]
+    descriptions: list[str]
+    data: np.ndarray            # (ticks_done, n_signals)
+    status: str
+    reason: str = ""
+    ticks_done: int = 0
+    extra: dict = field(default_factory=dict)
+
+    def signal(self, name: str) -> np.ndarray:
+        return self.data[:, self.names.index(name)]
+
+    def as_dict(self) -> dict[str, np.ndarray]:
+        return {n: self.data[:, i] for i, n in enumerate(self.names)}
+
+
+def run_loop(backend, controller, r: np.ndarray, r_dot: np.ndarray, T: float,
+             command_limit: float, ref_unit: str,
+             progress: Callable[[int], None] | None = None, progress_every: int = 500) -> LoopResult:
+    """Run len(r) ticks of period T [s]; returns every logged signal."""
+    n = int(r.shape[0])
+    b_sig = tuple(backend.signals)
+    c_sig = tuple(controller.signals)
+    specs = ((("t", "s", "model time t_k = k*T"),) + b_sig
+             + (("reference", ref_unit, "r(t_k)"), ("reference_rate", ref_unit + "/s", "r'(t_k)"),
+                ("command", "V", "u_k: controller output, clipped, held over the period"))
+             + c_sig)
+    L = np.full((n, len(specs)), np.nan)
+    b0, b1 = 1, 1 + len(b_sig)
+    ir, ird, iu = b1, b1 + 1, b1 + 2
+    c0 = iu + 1
+    status, reason, k = COMPLETE, "", 0
+    try:
+        y = backend.sample(0)
+        controller.init(y)
+        for k in range(n):
+            y = backend.sample(k)
+            u = controller.step(k, y, r[k], r_dot[k])
+            row = L[k]
+            row[0] = k * T
+            backend.record(row[b0:b1])
+            row[ir] = r[k]
+            row[ird] = r_dot[k]
+            row[c0:] = controller.out
+            if not math.isfinite(u):
+                row[iu] = u
+                status, reason = FAILED, f"controller returned a non-finite command at t = {k * T:.4f} s"
+                k += 1
+                break
+            u = min(max(u, -command_limit), command_limit)
+            row[iu] = u
+            backend.apply(u)
+            fault = backend.advance()
+            if fault is not None:
+                status, reason = FAILED, f"{fault} at t = {(k + 1) * T:.4f} s"
+                k += 1
+                break
+            if progress is not None and k % progress_every == 0:
+                progress(k)
+        else:
+            k = n
+    except KeyboardInterrupt:
+        status, reason = INTERRUPTED, f"interrupted by the user at t = {k * T:.4f} s"
+    finally:
+        backend.stop()
+    if progress is not None:
+        progress(k)
+    return LoopResult(
+        names=[s[0] for s in specs], units=[s[1] for s in specs],
+        descriptions=[s[2] for s in specs], data=L[:k], status=status, reason=reason, ticks_done=k,
+    )

@@ -1,0 +1,258 @@
+"""Streaming estimators of the thesis C code (Appendix A), MODEL.md §4.
+
+Every filter keeps its state in an explicit array: ``*_init(state, first_sample)``
+sets a bumpless start, ``*_step(state, x, ...)`` returns the output and updates
+the state in place.  The arrays can be copied, stored or reset by the owner.
+
+* Low-pass differentiator (LPD) ``a s/(s + a)``, ZOH-discretised:
+  ``y_k = exp(-a T) y_{k-1} + a (x_k - x_{k-1})``.  With a = 70 rad/s and
+  T = 1 ms the pole is 0.93239381990595, as in the C code.
+* 3-tap median of ``(s_k, s_{k-4}, s_{k-8})`` over the LPD output.
+* Butterworth low-pass of order 3, 10 Hz at 1 kHz (``scipy.signal.butter(3, 0.02)``),
+  direct form I as in the C code.
+
+``Observer`` chains them into the estimate vector the controllers read:
+``z = [x1 m, x2_hat m/s, x3_hat Pa, x4 m, a_hat m/s^2]``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+# ---------------------------------------------------------------- LPD
+
+
+def lpd_coefficients(cutoff: float, T: float) -> tuple[float, float]:
+    """(pole, gain) of the ZOH-discretised LPD ``cutoff*s/(s + cutoff)`` at period T [s]."""
+    return math.exp(-cutoff * T), float(cutoff)
+
+
+@njit(cache=True)
+def lpd_init(state, x0):
+    """Bumpless start at rest: previous input x0, previous output 0.  state = [x_prev, y_prev]."""
+    state[0] = x0
+    state[1] = 0.0
+
+
+@njit(cache=True)
+def lpd_step(state, x, pole, gain):
+    """y_k = pole*y_{k-1} + gain*(x_k - x_{k-1})."""
+    y = pole * state[1] + gain * (x - state[0])
+    state[0] = x
+    state[1] = y
+    return y
+
+
+# ---------------------------------------------------------------- median
+
+MEDIAN_LEN = 9  # ring of s_k ... s_{k-8}
+
+
+@njit(cache=True)
+def median3(a, b, c):
+    """Median of three values."""
+    if a > b:
+        a, b = b, a
+    if b > c:
+        b = c
+    return a if a > b else b
+
+
+@njit(cache=True)
+def median_init(state, s0):
+    """state = [index, ring of 9]; filled with s0 so the first outputs equal s0 (bumpless)."""
+    state[0] = 0.0
+    for i in range(MEDIAN_LEN):
+        state[1 + i] = s0
+
+
+@njit(cache=True)
+def median_step(state, s):
+    """Median of (s_k, s_{k-4}, s_{k-8}) with the ring buffer in ``state``."""
+    idx = int(state[0])
+    state[1 + idx] = s
+    s4 = state[1 + (idx - 4) % MEDIAN_LEN]
+    s8 = state[1 + (idx - 8) % MEDIAN_LEN]
+    state[0] = float((idx + 1) % MEDIAN_LEN)
+    return median3(s, s4, s8)
+
+
+# ---------------------------------------------------------------- Butterworth
+
+
+def butter_coefficients(order: int, cutoff_hz: float, rate: float) -> tuple[np.ndarray, np.ndarray]:
+    """(b, a) of a digital Butterworth low-pass; 3rd order 10 Hz at 1 kHz is the C code's."""
+    from scipy.signal import butter
+
+    b, a = butter(order, 2.0 * cutoff_hz / rate)
+    return np.ascontiguousarray(b, dtype=np.float64), np.ascontiguousarray(a, dtype=np.float64)
+
+
+@njit(cache=True)
+def iir_init(state, x0, b, a):
+    """Steady state for a constant input x0 (bumpless): past inputs x0, past outputs x0*H(1)."""
+    n = b.shape[0] - 1
+    dc = 0.0
+    den = 0.0
+    for i in range(n + 1):
+        dc += b[i]
+        den += a[i]
+    y0 = x0 * dc / den
+    for i in range(n):
+        state[i] = x0
+        state[n + i] = y0
+
+
+@njit(cache=True)
+def iir_step(state, x, b, a):
+    """Direct form I: y_k = sum b_i x_{k-i} - sum_{i>=1} a_i y_{k-i} (a_0 = 1).
+
+    state = [x_{k-1} .. x_{k-n}, y_{k-1} .. y_{k-n}].
+    """
+    n = b.shape[0] - 1
+    y = b[0] * x
+    for i in range(n):
+        y += b[i + 1] * state[i] - a[i + 1] * state[n + i]
+    for i in range(n - 1, 0, -1):
+        state[i] = state[i - 1]
+        state[n + i] = state[n + i - 1]
+    state[0] = x
+    state[n] = y
+    return y
+
+
+# ---------------------------------------------------------------- observer
+
+# observer parameter vector
+_POLE, _GAIN, _MEDIAN, _TRUEV, _PFILT = range(5)
+_B0 = 5  # b[0..3] at 5..8, a[0..3] at 9..12
+N_OBS_PARAMS = 13
+# observer state layout
+_S_LPD = 0          # 2
+_S_ACC = 2          # 2
+_S_MED = 4          # 1 + 9
+_S_IIR = 14         # 6
+N_OBS_STATE = 20
+N_Z = 5
+
+
+@njit(cache=True)
+def observe_init(op, st, y):
+    """Bumpless start of every filter from the first measurement y = [x1, PL, xv, v_true]."""
+    lpd_init(st[_S_LPD:_S_LPD + 2], y[0])
+    lpd_init(st[_S_ACC:_S_ACC + 2], 0.0)
+    median_init(st[_S_MED:_S_MED + 1 + MEDIAN_LEN], 0.0)
+    iir_init(st[_S_IIR:_S_IIR + 6], y[1], op[_B0:_B0 + 4], op[_B0 + 4:_B0 + 8])
+
+
+@njit(cache=True)
+def observe_step(op, st, y, z):
+    """z = [x1, x2_hat, x3_hat, x4, a_hat] from y = [x1, PL, xv, v_true].
+
+    x2_hat is the LPD of x1 (then the optional median), or the true velocity;
+    x3_hat is PL through the optional Butterworth; a_hat is the LPD of x2_hat.
+    """
+    x1 = y[0]
+    v = lpd_step(st[_S_LPD:_S_LPD + 2], x1, op[_POLE], op[_GAIN])
+    if op[_MEDIAN] > 0.5:
+        v = median_step(st[_S_MED:_S_MED + 1 + MEDIAN_LEN], v)
+    if op[_TRUEV] > 0.5:
+        v = y[3]
+    p = iir_step(st[_S_IIR:_S_IIR + 6], y[1], op[_B0:_B0 + 4], op[_B0 + 4:_B0 + 8])
+    if op[_PFILT] < 0.5:
+        p = y[1]
+    z[0] = x1
+    z[1] = v
+    z[2] = p
+    z[3] = y[2]
+    z[4] = lpd_step(st[_S_ACC:_S_ACC + 2], v, op[_POLE], op[_GAIN])
+
+
+@dataclass(frozen=True)
+class ObserverConfig:
+    """How the controller sees the plant (config ``controller.velocity`` / ``controller.pressure_filter``)."""
+
+    velocity: str = "lpd"          # "lpd" or "true"
+    cutoff: float = 70.0           # rad/s, LPD corner
+    median: bool = True
+    pressure_filter: bool = False  # 3rd-order Butterworth on PL
+    pressure_cutoff: float = 10.0  # Hz
+
+    def pack(self, T: float) -> np.ndarray:
+        op = np.zeros(N_OBS_PARAMS)
+        op[_POLE], op[_GAIN] = lpd_coefficients(self.cutoff, T)
+        op[_MEDIAN] = float(self.median)
+        op[_TRUEV] = float(self.velocity == "true")
+        op[_PFILT] = float(self.pressure_filter)
+        b, a = butter_coefficients(3, self.pressure_cutoff, 1.0 / T)
+        op[_B0:_B0 + 4] = b
+        op[_B0 + 4:_B0 + 8] = a
+        return op
+
+
+class Observer:
+    """The estimator chain with its state arrays (a thin holder around the kernels)."""
+
+    signals = (
+        ("velocity_estimate", "m/s", "x2_hat: velocity seen by the controller (LPD+median or true)"),
+        ("pressure_estimate", "Pa", "x3_hat: load pressure seen by the controller"),
+        ("acceleration_estimate", "m/s^2", "a_hat: LPD of x2_hat"),
+    )
+
+    def __init__(self, cfg: ObserverConfig, T: float):
+        self.cfg = cfg
+        self.params = cfg.pack(T)
+        self.state = np.zeros(N_OBS_STATE)
+        self.z = np.zeros(N_Z)
+
+    def init(self, y: np.ndarray) -> None:
+        observe_init(self.params, self.state, y)
+
+    def step(self, y: np.ndarray) -> np.ndarray:
+        observe_step(self.params, self.state, y, self.z)
+        return self.z
+
+
+# ---------------------------------------------------------------- array helpers
+
+
+def lpd_filter(x: np.ndarray, cutoff: float, T: float, state: np.ndarray | None = None):
+    """Run the LPD over an array; returns (y, state) so chunks chain exactly."""
+    pole, gain = lpd_coefficients(cutoff, T)
+    x = np.asarray(x, dtype=np.float64)
+    if state is None:
+        state = np.zeros(2)
+        lpd_init(state, x[0])
+    y = np.empty_like(x)
+    for i in range(x.size):
+        y[i] = lpd_step(state, x[i], pole, gain)
+    return y, state
+
+
+def median_filter(s: np.ndarray, state: np.ndarray | None = None):
+    """Run the 3-tap (k, k-4, k-8) median over an array; returns (y, state)."""
+    s = np.asarray(s, dtype=np.float64)
+    if state is None:
+        state = np.zeros(1 + MEDIAN_LEN)
+        median_init(state, s[0])
+    y = np.empty_like(s)
+    for i in range(s.size):
+        y[i] = median_step(state, s[i])
+    return y, state
+
+
+def iir_filter(x: np.ndarray, b: np.ndarray, a: np.ndarray, state: np.ndarray | None = None):
+    """Run the direct-form-I IIR over an array; returns (y, state)."""
+    x = np.asarray(x, dtype=np.float64)
+    n = b.shape[0] - 1
+    if state is None:
+        state = np.zeros(2 * n)
+        iir_init(state, x[0], b, a)
+    y = np.empty_like(x)
+    for i in range(x.size):
+        y[i] = iir_step(state, x[i], b, a)
+    return y, state

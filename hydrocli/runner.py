@@ -1,0 +1,146 @@
+"""From a validated config to a stored run: build the parts, run the loop, write the file.
+
+``build(cfg)`` makes the backend, the controller and the reference table;
+``execute(cfg, root)`` runs them through ``engine.run_loop`` and stores the
+result with ``store.write_run``.  Nothing touches the disk before the config
+is valid and the parts are built.
+"""
+
+from __future__ import annotations
+
+import signal as _signal
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from hydrocli import metrics as _metrics
+from hydrocli import sensors as _sensors
+from hydrocli import store
+from hydrocli.backends.sim import SimBackend
+from hydrocli.config import ConfigError, ExperimentConfig
+from hydrocli.controllers import REGISTRY
+from hydrocli.engine import COMPLETE, LoopResult, run_loop
+from hydrocli.params import PlantParams
+from hydrocli.plants import MODELS, pack
+from hydrocli.plants.integrator import N_STATE
+from hydrocli.references import Reference, load_table
+
+
+def initial_state(cfg: ExperimentConfig, P: PlantParams) -> np.ndarray:
+    """Plant state at t = 0.  ``equilibrium``: at rest with PL = 0 and xv = 0, the spring
+    balancing the force offset (linear spring), or clear of a contact spring."""
+    x0 = np.zeros(N_STATE)
+    init = cfg.plant.initial
+    if init == "equilibrium":
+        if cfg.plant.model == "detailed":
+            if cfg.plant.spring == "linear" and P.k > 0:
+                x0[0] = P.x_s + P.F_offset / P.k
+            else:
+                x0[0] = min(0.0, P.x_s)
+        return x0
+    x0[0], x0[1], x0[2], x0[3] = init.position, init.velocity, init.load_pressure, init.valve_position
+    return x0
+
+
+def reference(cfg: ExperimentConfig) -> Reference:
+    rc = cfg.reference
+    table = load_table(Path(rc.file)) if rc.kind == "table" else ()
+    return Reference(kind=rc.kind, quantity=rc.quantity, offset=rc.offset, amplitude=rc.amplitude,
+                     frequency=rc.frequency, frequency_end=rc.frequency_end, phase=rc.phase,
+                     duration=cfg.duration, table=table)
+
+
+def channels(cfg: ExperimentConfig) -> dict[str, _sensors.Channel]:
+    s = cfg.sensors
+    return {name: _sensors.Channel(gain=c.gain, offset=c.offset, noise=c.noise, bits=c.bits, v_range=c.v_range)
+            for name, c in (("position", s.position), ("load_pressure", s.load_pressure),
+                            ("valve_position", s.valve_position))}
+
+
+@dataclass
+class Experiment:
+    cfg: ExperimentConfig
+    params: PlantParams
+    backend: object
+    controller: object
+    r: np.ndarray
+    r_dot: np.ndarray
+    ref_unit: str
+
+
+def build(cfg: ExperimentConfig) -> Experiment:
+    P = cfg.plant.parameters()
+    n, T = cfg.n_ticks, cfg.T
+    chans = channels(cfg)
+    enabled = cfg.sensors.enabled
+    backend = SimBackend(
+        MODELS[cfg.plant.model], pack(cfg.plant.model, P, cfg.plant.valve, cfg.plant.spring),
+        initial_state(cfg, P), T, cfg.substeps, _sensors.pack(chans, enabled),
+        _sensors.noise_table(chans, enabled, n, cfg.seed), P.u_sat)
+    ctl_cls = REGISTRY[cfg.controller.type]
+    try:
+        controller = ctl_cls(cfg.controller, P, T)
+    except ValueError as exc:
+        raise ConfigError(f"controller: {exc}") from None
+    ref = reference(cfg)
+    r, r_dot = ref.evaluate(np.arange(n) * T)
+    return Experiment(cfg, P, backend, controller, r, r_dot, ref.unit)
+
+
+@dataclass
+class Outcome:
+    run_id: str
+    path: Path
+    status: str
+    reason: str
+    metrics: dict[str, tuple[float, str]]
+    result: LoopResult
+
+
+def simulate(cfg: ExperimentConfig, progress: Callable[[int], None] | None = None) -> LoopResult:
+    """Run the loop in memory (no store): for tests, benchmarks and sweeps."""
+    ex = build(cfg)
+    return run_loop(ex.backend, ex.controller, ex.r, ex.r_dot, cfg.T, cfg.command_limit, ex.ref_unit,
+                    progress=progress)
+
+
+def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] | None = None) -> Outcome:
+    """Build, run and store one experiment.  The run directory appears only after the
+    parts are built; the file is written whatever the status."""
+    ex = build(cfg)
+    run_id, run_dir = store.allocate(root, cfg.name)
+    created = store.utc_now_iso()
+    # SIGTERM (e.g. a cluster scheduler) is handled like Ctrl-C: stored as interrupted
+    prev = None
+    try:
+        prev = _signal.signal(_signal.SIGTERM, _raise_interrupt)
+    except ValueError:  # not in the main thread
+        prev = None
+    try:
+        res = run_loop(ex.backend, ex.controller, ex.r, ex.r_dot, cfg.T, cfg.command_limit, ex.ref_unit,
+                       progress=progress)
+    finally:
+        if prev is not None:
+            _signal.signal(_signal.SIGTERM, prev)
+    sig = res.as_dict()
+    mets = _metrics.compute(sig, cfg, res.status)
+    attrs = {
+        "run_id": run_id, "name": cfg.name, "created": created, "config": cfg.resolved_yaml(),
+        "config_sha256": cfg.sha256(), "seed": cfg.seed, "backend": cfg.backend.type,
+        "status": res.status, "reason": res.reason, "duration_s": cfg.duration, "rate_Hz": cfg.rate,
+        "ticks": res.ticks_done, "ticks_planned": cfg.n_ticks, "plant_model": cfg.plant.model,
+        "controller": cfg.controller.type, "reference_quantity": cfg.reference.quantity,
+    }
+    signals = [(name, res.data[:, i], res.units[i], res.descriptions[i]) for i, name in enumerate(res.names)]
+    pp = {name: (getattr(ex.params, name), PlantParams.describe(name)) for name in PlantParams.names()}
+    path = store.write_run(run_dir, attrs, signals, mets, pp)
+    return Outcome(run_id, path, res.status, res.reason, mets, res)
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+__all__ = ["build", "execute", "simulate", "Experiment", "Outcome", "COMPLETE"]

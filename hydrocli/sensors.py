@@ -1,0 +1,99 @@
+"""Sensor model (MODEL.md §2.5): calibration, 12-bit quantisation, seeded noise per channel.
+
+A channel maps volts to SI with ``value = gain*V + offset``.  Measuring a true
+value x:
+
+    V   = (x - offset)/gain + n_k,        n_k ~ N(0, noise^2) [V], seeded
+    V_q = lsb*clip(round(V/lsb), -2^(bits-1), 2^(bits-1) - 1),   lsb = 2*v_range/2^bits
+    y   = gain*V_q + offset
+
+The thesis rig used an RTI-815 (12 bits on +/-10 V: 4.88 mV, i.e. 37 um of
+position and 7.4 kPa of pressure per count).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+#: Measured channels, in the order of the measurement vector y.  ``velocity`` is
+#: not a sensor: the sim backend fills it with the plant's true velocity (for
+#: ``controller.velocity.estimator: true``); a rig backend fills NaN.
+CHANNELS = ("position", "load_pressure", "valve_position", "velocity")
+UNITS = {"position": "m", "load_pressure": "Pa", "valve_position": "m", "velocity": "m/s"}
+N_MEASURED = 3
+
+
+@dataclass(frozen=True)
+class Channel:
+    """One analog input: SI = gain [SI/V] * volts + offset [SI]."""
+
+    gain: float
+    offset: float = 0.0
+    noise: float = 0.0  # V, standard deviation
+    bits: int = 12
+    v_range: float = 10.0  # V, bipolar
+
+    @property
+    def lsb(self) -> float:
+        return 2.0 * self.v_range / 2 ** self.bits
+
+    def to_volts(self, value):
+        return (np.asarray(value) - self.offset) / self.gain
+
+    def to_si(self, volts):
+        return self.gain * np.asarray(volts) + self.offset
+
+
+#: Thesis calibrations (MODEL.md §2.5, C code c1, c3; valve: K = stroke/10 V).
+DEFAULT_CHANNELS = {
+    "position": Channel(gain=0.0075),
+    "load_pressure": Channel(gain=-1.5232e6),
+    "valve_position": Channel(gain=1.27e-5),
+}
+
+
+def pack(channels: dict[str, Channel], enabled: bool) -> np.ndarray:
+    """(3, 5) array of [gain, offset, lsb, code_min, code_max] per channel; gain 0 = ideal."""
+    out = np.zeros((N_MEASURED, 5))
+    for i, name in enumerate(CHANNELS[:N_MEASURED]):
+        ch = channels[name]
+        half = 2 ** (ch.bits - 1)
+        out[i] = (ch.gain if enabled else 0.0, ch.offset, ch.lsb, -half, half - 1)
+    return out
+
+
+def noise_table(channels: dict[str, Channel], enabled: bool, n_ticks: int, seed: int) -> np.ndarray:
+    """Pre-drawn Gaussian noise [V], shape (n_ticks, 3): one independent stream per channel.
+
+    Drawn before the loop from ``numpy.random.default_rng([seed, channel index])``,
+    so the same seed gives the same noise, bit for bit, and channels do not
+    share a stream.
+    """
+    out = np.zeros((n_ticks, N_MEASURED))
+    if not enabled:
+        return out
+    for i, name in enumerate(CHANNELS[:N_MEASURED]):
+        sd = channels[name].noise
+        if sd > 0:
+            out[:, i] = np.random.default_rng([seed, i]).normal(0.0, sd, n_ticks)
+    return out
+
+
+@njit(cache=True)
+def measure(x_true, cal, noise, i):
+    """Measured SI value of channel i for true value x_true (see module docstring)."""
+    gain = cal[i, 0]
+    if gain == 0.0:
+        return x_true
+    offset = cal[i, 1]
+    lsb = cal[i, 2]
+    v = (x_true - offset) / gain + noise[i]
+    code = np.floor(v / lsb + 0.5)
+    if code < cal[i, 3]:
+        code = cal[i, 3]
+    elif code > cal[i, 4]:
+        code = cal[i, 4]
+    return gain * (code * lsb) + offset
