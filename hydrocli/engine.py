@@ -1,10 +1,10 @@
 """The fixed-rate loop (MODEL.md §3): the one place where time advances.
 
 Tick k at t_k = k*T:
-  1. sample the sensors at t_k                          backend.sample(k)
+  1. sample the sensors at t_k, log the backend's row k  backend.sample(k)
   2.-4. estimators, reference r(t_k), command u_k       controller.step(k, y, r_k, r'_k)
         u_k is clipped to +/- command_limit [V]
-  5. log row k                                          t, backend signals, r, r', u, internals
+  5. log row k                                          u_k (internals: in step)
   6. hold u_k while the plant goes to t_{k+1}           backend.apply(u_k); backend.advance()
 
 The controller never reads a clock: model time comes from k.  The loop does not
@@ -53,10 +53,10 @@ def run_loop(backend, controller, r: np.ndarray, r_dot: np.ndarray, T: float,
              + (("reference", ref_unit, "r(t_k)"), ("reference_rate", ref_unit + "/s", "r'(t_k)"),
                 ("command", "V", "u_k: controller output, clipped, held over the period"))
              + c_sig)
-    L = np.full((n, len(specs)), np.nan)
-    b0, b1 = 1, 1 + len(b_sig)
-    ir, ird, iu = b1, b1 + 1, b1 + 2
-    c0 = iu + 1
+    # each part logs into its own preallocated block, row k per tick (no allocation in the loop)
+    b_log = backend.begin(n)
+    c_log = controller.begin(n)
+    u_log = np.full(n, np.nan)
     status, reason, k = COMPLETE, "", 0
     try:
         y = backend.sample(0)
@@ -64,19 +64,13 @@ def run_loop(backend, controller, r: np.ndarray, r_dot: np.ndarray, T: float,
         for k in range(n):
             y = backend.sample(k)
             u = controller.step(k, y, r[k], r_dot[k])
-            row = L[k]
-            row[0] = k * T
-            backend.record(row[b0:b1])
-            row[ir] = r[k]
-            row[ird] = r_dot[k]
-            row[c0:] = controller.out
             if not math.isfinite(u):
-                row[iu] = u
+                u_log[k] = u
                 status, reason = FAILED, f"controller returned a non-finite command at t = {k * T:.4f} s"
                 k += 1
                 break
             u = min(max(u, -command_limit), command_limit)
-            row[iu] = u
+            u_log[k] = u
             backend.apply(u)
             fault = backend.advance()
             if fault is not None:
@@ -93,7 +87,10 @@ def run_loop(backend, controller, r: np.ndarray, r_dot: np.ndarray, T: float,
         backend.stop()
     if progress is not None:
         progress(k)
+    t = np.arange(k) * T
+    L = np.column_stack([t, b_log[:k], r[:k], r_dot[:k], u_log[:k], c_log[:k]]) if k else \
+        np.zeros((0, len(specs)))
     return LoopResult(
         names=[s[0] for s in specs], units=[s[1] for s in specs],
-        descriptions=[s[2] for s in specs], data=L[:k], status=status, reason=reason, ticks_done=k,
+        descriptions=[s[2] for s in specs], data=L, status=status, reason=reason, ticks_done=k,
     )

@@ -150,11 +150,12 @@ def observe_init(op, st, y):
 
 
 @njit(cache=True)
-def observe_step(op, st, y, z):
+def observe_step(op, st, y, z, log, k):
     """z = [x1, x2_hat, x3_hat, x4, a_hat] from y = [x1, PL, xv, v_true].
 
     x2_hat is the LPD of x1 (then the optional median), or the true velocity;
     x3_hat is PL through the optional Butterworth; a_hat is the LPD of x2_hat.
+    Writes (x2_hat, x3_hat, a_hat) to log[k, 0:3] when k is a row of the log.
     """
     x1 = y[0]
     v = lpd_step(st[_S_LPD:_S_LPD + 2], x1, op[_POLE], op[_GAIN])
@@ -170,6 +171,10 @@ def observe_step(op, st, y, z):
     z[2] = p
     z[3] = y[2]
     z[4] = lpd_step(st[_S_ACC:_S_ACC + 2], v, op[_POLE], op[_GAIN])
+    if 0 <= k < log.shape[0]:
+        log[k, 0] = v
+        log[k, 1] = p
+        log[k, 2] = z[4]
 
 
 @dataclass(frozen=True)
@@ -212,8 +217,9 @@ class Observer:
     def init(self, y: np.ndarray) -> None:
         observe_init(self.params, self.state, y)
 
-    def step(self, y: np.ndarray) -> np.ndarray:
-        observe_step(self.params, self.state, y, self.z)
+    def step(self, y: np.ndarray, log: np.ndarray, k: int) -> np.ndarray:
+        """z from y; the three estimates go to log[k, 0:3]."""
+        observe_step(self.params, self.state, y, self.z, log, k)
         return self.z
 
 

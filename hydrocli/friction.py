@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def friction_force(x2, F_ext, Fs_pos, Fs_neg, Fk_pos, Fk_neg, f_str, v_str, f_v, v_stick):
     """Friction force Ff [N] on the piston at velocity x2 [m/s] under applied force F_ext [N]."""
     if abs(x2) < v_stick:
@@ -31,7 +31,7 @@ def friction_force(x2, F_ext, Fs_pos, Fs_neg, Fk_pos, Fk_neg, f_str, v_str, f_v,
     return Fc + f_v * x2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def holds_stick(x2, F_ext, Fs_pos, Fs_neg, v_stick):
     """True when the piston is in the stick band and the applied force is within breakaway."""
     return abs(x2) < v_stick and -Fs_neg <= F_ext <= Fs_pos

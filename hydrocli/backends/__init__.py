@@ -3,9 +3,10 @@
 The protocol is small, and the loop (hydrocli.engine) never asks which backend
 it has:
 
-    signals: tuple[(name, unit, description), ...]   what ``record`` writes per tick
-    sample(k)  -> y = [x1 m, PL Pa, xv m, v_true m/s]  sensors at t_k (v_true NaN on a rig)
-    record(row)                                          fill this tick's backend signals
+    signals: tuple[(name, unit, description), ...]   what the backend logs per tick
+    begin(n)   -> log array (n, len(signals))           allocate the log, once
+    sample(k)  -> y = [x1 m, PL Pa, xv m, v_true m/s]  sensors at t_k (v_true NaN on a rig);
+                                                         also fills row k of the log
     apply(u)                                             the command held over [t_k, t_k+1)
     advance()  -> None | str                             reach t_k+1; a string is a fault
     stop()                                               safe stop (always called)
@@ -23,7 +24,7 @@ class Backend(Protocol):
 
     def sample(self, k: int) -> np.ndarray: ...
 
-    def record(self, row: np.ndarray) -> None: ...
+    def begin(self, n_ticks: int) -> np.ndarray: ...
 
     def apply(self, u: float) -> None: ...
 

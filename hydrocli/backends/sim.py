@@ -1,7 +1,7 @@
 """``sim`` backend: the plant integrated in model time (MODEL.md §3), sensors per §2.5.
 
 ``sample`` measures the state at t_k through the sensor model (or ideally when
-sensors are off), ``advance`` integrates to t_k+1 with RK4 in N substeps under
+sensors are off) and records row k of the backend's log, ``advance`` integrates to t_k+1 with RK4 in N substeps under
 the held command.  The true states, the friction and force, and the measured
 channels are recorded every tick.
 """
@@ -30,16 +30,21 @@ SIGNALS = (
 
 
 @njit(cache=True)
-def _sample(model, x, p, cal, noise, y):
-    y[0] = measure(x[0], cal, noise, 0)
-    y[1] = measure(x[2], cal, noise, 1)
-    y[2] = measure(integrator.spool(model, x, p), cal, noise, 2)
+def _sample(model, x, p, cal, noise, k, u_sat, aux, y, log):
+    """Measure the state at t_k into y and record row k of the log; False if k is outside."""
+    if k < 0 or k >= log.shape[0] or k >= noise.shape[0]:
+        return False
+    nk = noise[k]
+    y[0] = measure(x[0], cal, nk, 0)
+    y[1] = measure(x[2], cal, nk, 1)
+    y[2] = measure(integrator.spool(model, x, p), cal, nk, 2)
     y[3] = x[1]
-
-
-@njit(cache=True)
-def _record(model, x, p, y, u_applied, aux, row):
+    row = log[k]
     integrator.outputs(model, x, p, aux)
+    if model == 1:  # detailed: the rate limiter's state, saturated, is what the valve sees at t_k
+        u_applied = min(max(x[5], -u_sat), u_sat)
+    else:  # reduced: the command held over the previous period
+        u_applied = x[5]
     row[0] = x[0]
     row[1] = x[1]
     row[2] = x[2]
@@ -51,14 +56,7 @@ def _record(model, x, p, y, u_applied, aux, row):
     row[8] = y[0]
     row[9] = y[1]
     row[10] = y[2]
-
-
-@njit(cache=True)
-def _applied(model, x, u, usat):
-    """The command the valve sees at t_k: the rate limiter's state, saturated (detailed)."""
-    if model == 1:
-        return min(max(x[5], -usat), usat)
-    return u
+    return True
 
 
 class SimBackend:
@@ -79,14 +77,17 @@ class SimBackend:
         self.y = np.zeros(4)
         self.aux = np.zeros(4)
         self.work = np.zeros((5, integrator.N_STATE))
+        self.log = np.full((1, len(SIGNALS)), np.nan)
+
+    def begin(self, n_ticks: int) -> np.ndarray:
+        self.log = np.full((n_ticks, len(SIGNALS)), np.nan)
+        return self.log
 
     def sample(self, k: int) -> np.ndarray:
-        _sample(self.model, self.x, self.p, self.cal, self.noise[k], self.y)
+        if not _sample(self.model, self.x, self.p, self.cal, self.noise, k, self.u_sat, self.aux, self.y,
+                       self.log):
+            raise IndexError(f"tick {k} outside the log of {self.log.shape[0]} rows (call begin first)")
         return self.y
-
-    def record(self, row: np.ndarray) -> None:
-        ua = _applied(self.model, self.x, self.u, self.u_sat)
-        _record(self.model, self.x, self.p, self.y, ua, self.aux, row)
 
     def apply(self, u: float) -> None:
         self.u = u

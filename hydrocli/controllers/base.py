@@ -4,7 +4,7 @@ A controller owns the estimator chain it reads through (``Observer``: velocity
 by LPD + median or the true velocity, pressure optionally low-passed), so the
 engine hands it only the raw measurement ``y = [x1 m, PL Pa, xv m, v_true m/s]``
 and the reference (r, r') at tick k.  ``step`` returns the command u [V] and
-leaves its internals in ``self.out`` for the log, named by ``self.signals``.
+writes its internals into row k of its log (``begin``), named by ``self.signals``.
 
 Subclasses set ``name``, ``Config`` (a pydantic model with ``type: Literal[name]``),
 ``quantities`` (reference quantities they track) and implement ``_law``.
@@ -51,7 +51,8 @@ class Controller:
         )
         self.observer = Observer(ocfg, T)
         self.signals = Observer.signals + type(self).law_signals
-        self.out = np.zeros(len(self.signals))
+        self.log = np.full((1, len(self.signals)), np.nan)
+        self._last = 0
         self._n_obs = len(Observer.signals)
 
     @classmethod
@@ -59,17 +60,29 @@ class Controller:
         vel = getattr(cfg, "velocity", None)
         return bool(vel and vel.estimator == "true")
 
+    def begin(self, n_ticks: int) -> np.ndarray:
+        """Allocate the log of internals, one row per tick (the engine calls this once)."""
+        self.log = np.full((n_ticks, len(self.signals)), np.nan)
+        return self.log
+
+    @property
+    def out(self) -> np.ndarray:
+        """The internals logged by the last step."""
+        return self.log[self._last]
+
     def init(self, y: np.ndarray) -> None:
         """Bumpless start from the first measurement."""
         self.observer.init(y)
 
     def step(self, k: int, y: np.ndarray, r: float, r_dot: float) -> float:
-        z = self.observer.step(y)
-        out = self.out
-        out[0] = z[1]
-        out[1] = z[2]
-        out[2] = z[4]
-        return self._law(k, z, r, r_dot, out)
+        """u_k [V] from the measurement y at t_k and the reference (r, r'); logs row k
+        (row 0 when ``begin`` was not called, for standalone use)."""
+        if k >= self.log.shape[0]:
+            k = 0
+        self._last = k
+        z = self.observer.step(y, self.log, k)
+        return self._law(k, z, r, r_dot, self.log)
 
-    def _law(self, k: int, z: np.ndarray, r: float, r_dot: float, out: np.ndarray) -> float:
+    def _law(self, k: int, z: np.ndarray, r: float, r_dot: float, log: np.ndarray) -> float:
+        """u_k from the estimates z; write the law's internals to log[k, n_obs:]."""
         raise NotImplementedError  # every registered subclass implements it (contract test)

@@ -33,7 +33,7 @@ class PositionP(Controller):
     quantities = ("position",)
     law_signals = (("position_error", "m", "e = r - x1"),)
 
-    def _law(self, k, z, r, r_dot, out):
+    def _law(self, k, z, r, r_dot, log):
         e = r - z[0]
-        out[self._n_obs] = e
+        log[k, self._n_obs] = e
         return self.cfg.gains.Kp * e

@@ -22,7 +22,7 @@ DETAILED = 1
 N_STATE = 6
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _rhs(model, x, u, p, dx):
     if model == DETAILED:
         detailed.derivatives(x, u, p, dx)
@@ -30,7 +30,7 @@ def _rhs(model, x, u, p, dx):
         reduced.derivatives(x, u, p, dx)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def advance(model, x, u, p, T, N, work):
     """Integrate state ``x`` in place from t_k to t_k + T under held command u [V].
 
@@ -48,6 +48,7 @@ def advance(model, x, u, p, T, N, work):
             ua = detailed.input_stage(x, u, p, h)
         else:
             ua = u
+            x[5] = u  # reduced: no rate limiter; the state slot holds the applied command
         _rhs(model, x, ua, p, k1)
         for i in range(n):
             xs[i] = x[i] + 0.5 * h * k1[i]
@@ -68,7 +69,7 @@ def advance(model, x, u, p, T, N, work):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def outputs(model, x, p, out):
     """Derived signals: out = [friction N, force N, flow m^3/s, spring force N]."""
     if model == DETAILED:
@@ -77,7 +78,7 @@ def outputs(model, x, p, out):
         reduced.outputs(x, p, out)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def spool(model, x, p):
     """Spool position seen downstream [m]: clipped in ``detailed``, the state in ``reduced``."""
     if model == DETAILED:

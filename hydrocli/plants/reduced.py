@@ -28,7 +28,7 @@ def pack(params: PlantParams) -> np.ndarray:
     return np.array([getattr(params, n) for n in P_NAMES], dtype=np.float64)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def derivatives(x, u, p, dx):
     """Right-hand side of eq. 2.3 for state ``x`` under command ``u`` [V]; writes ``dx``."""
     m = p[_M]
@@ -51,7 +51,7 @@ def derivatives(x, u, p, dx):
     dx[5] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def outputs(x, p, out):
     """Derived signals at state x: out = [friction N, force N, flow m^3/s, spring force N]."""
     Ch = p[_CH]
