@@ -318,7 +318,7 @@ def _format_error(err: dict, raw: dict) -> tuple[tuple, str]:
 
 
 def validate_dict(raw: Any, source: str = "<config>", lines: dict | None = None,
-                  base_dir: Path | None = None) -> ExperimentConfig:
+                  base_dir: Path | None = None, check_files: bool = True) -> ExperimentConfig:
     """Validate a config mapping; ConfigError with one line on any problem."""
     lines = lines or {}
     if not isinstance(raw, dict):
@@ -344,7 +344,7 @@ def validate_dict(raw: Any, source: str = "<config>", lines: dict | None = None,
             ke = err["ctx"]["error"]
             loc, msg = tuple(ke.loc), ke.msg
         raise ConfigError(_where(source, lines, loc) + ".".join(map(str, loc)) + ": " + msg) from None
-    if cfg.reference.kind == "table":
+    if cfg.reference.kind == "table" and check_files:
         try:
             load_table(Path(cfg.reference.file))
         except (OSError, ValueError) as exc:
@@ -386,9 +386,16 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> Experim
     return validate_dict(raw, str(path), _line_map(text), base_dir=path.parent)
 
 
-def from_yaml_text(text: str) -> ExperimentConfig:
-    """Re-validate a stored resolved config (hydroservo show / plot)."""
-    return validate_dict(yaml.safe_load(text), "<stored config>")
+def from_yaml_text(text: str, source: str = "<stored config>") -> ExperimentConfig:
+    """Re-validate a stored resolved config (hydroservo show / plot).
+
+    A table reference's CSV is not re-read: the stored run holds the reference it used.
+    """
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError:
+        raise ConfigError(f"{source}: the stored config is not valid YAML") from None
+    return validate_dict(raw, source, check_files=False)
 
 
 __all__ = ["ConfigError", "ExperimentConfig", "load_config", "from_yaml_text", "validate_dict",

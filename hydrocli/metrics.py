@@ -1,7 +1,7 @@
 """Run metrics: scalars with units, computed on t >= metrics.settle_time.
 
 * tracking error e = r - y of the tracked quantity (position m, pressure Pa as
-  ``load_pressure``, force N), ``rms_error``, ``max_error`` and both in % of the
+  ``load_pressure`` against the desired pressure x3d when logged, force N), ``rms_error``, ``max_error`` and both in % of the
   reference amplitude; not for voltage references (open loop tracks nothing);
 * min, max and peak-to-peak of each state and of the command;
 * ``command_rms`` and ``saturated_fraction`` (ticks at the command limit).
@@ -24,6 +24,10 @@ STATES = (("position", "m"), ("velocity", "m/s"), ("load_pressure", "Pa"), ("val
 EXTRA: list[Callable] = []
 
 
+def _extras_registered() -> None:
+    from hydrocli import tracking_metrics  # noqa: F401  (registers into EXTRA)
+
+
 def compute(signals: dict[str, np.ndarray], cfg, status: str) -> dict[str, tuple[float, str]]:
     t = signals["t"]
     out: dict[str, tuple[float, str]] = {}
@@ -35,7 +39,9 @@ def compute(signals: dict[str, np.ndarray], cfg, status: str) -> dict[str, tuple
     q = cfg.reference.quantity
     if q in TRACKED and TRACKED[q] in signals:
         unit = {"position": "m", "pressure": "Pa", "force": "N"}[q]
-        e = signals["reference"][mask] - signals[TRACKED[q]][mask]
+        # pressure: against the desired pressure x3d (reference + friction feed-forward)
+        desired = signals.get("pressure_desired", signals["reference"]) if q == "pressure" else signals["reference"]
+        e = desired[mask] - signals[TRACKED[q]][mask]
         rms, mx = float(np.sqrt(np.mean(e * e))), float(np.max(np.abs(e)))
         out["rms_error"] = (rms, unit)
         out["max_error"] = (mx, unit)
@@ -55,10 +61,11 @@ def compute(signals: dict[str, np.ndarray], cfg, status: str) -> dict[str, tuple
     if u.size:
         out["command_rms"] = (float(np.sqrt(np.mean(u * u))), "V")
         out["saturated_fraction"] = (float(np.mean(np.abs(u) >= cfg.command_limit * (1 - 1e-12))), "1")
+    _extras_registered()
     for f in EXTRA:
         out.update(f(signals, mask, cfg))
     return out
 
 
 #: metrics shown by ``hydroservo list`` when present
-KEY_METRICS = ("rms_error_pct", "position_p2p", "load_pressure_p2p", "velocity_max")
+KEY_METRICS = ("rms_error_pct", "phase_lag", "gamma_hat_ratio", "stable", "position_p2p", "velocity_max")

@@ -20,13 +20,14 @@ signals it needs, so a new figure is one ``FigureSpec`` line.
     valve_tracking       x4d vs xv                                 Figs. 4.4, 6.4, 6.9, 6.17
     lyapunov             rho3 e3^2 and rho4 e4^2 terms (or V1)     Fig. 4.5
     u_terms              the four terms of u (eq. 3.60), one axes  Fig. 4.6
-    gamma_hat            gamma_hat (upper / lower when directional) Figs. 6.5-6.7, 6.18
+    gamma_hat            gamma_hat, or gamma_hat_u and _l          Figs. 6.5-6.7, 6.18 (adaptive only)
     phase                supervisor phase, as steps                C code supervisor
     friction_velocity    estimated Ff against the model Ff(v)      Figs. 2.2, 2.5, 4.12, 6.15
 
 Time figures show t >= ``metrics.settle_time`` of each run (the thesis plots
 t in [7, 10] s of a 10 s run); with settle_time 0, or a run that ended before
-it, the whole record.  The friction-velocity figure is drawn for ``detailed``
+it, the whole record.  The histories gamma_hat and phase always show the whole
+record (thesis Fig. 6.6 starts at t = 0, before the supervisor switches).  The friction-velocity figure is drawn for ``detailed``
 plants only, from the same window.
 
 matplotlib is imported here only (``hydroservo run`` does not pay for it), on the
@@ -36,6 +37,7 @@ global figure state is kept.
 
 from __future__ import annotations
 
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -75,9 +77,11 @@ class FigureSpec:
     every run must hold for the figure to be drawn (None: all of ``signals``; an
     empty tuple: at least one of them); the others are drawn when present in every
     run.  ``reference`` names the reference quantity whose r(t) is drawn too when a
-    run tracks it; ``only_for`` restricts the figure to runs tracking that quantity;
-    ``plant`` to runs of that plant model.  Specs sharing a ``name`` are
-    alternatives: the first one that fits is drawn.
+    run tracks it; ``only_for`` restricts the figure to runs tracking that quantity,
+    ``plant`` to runs of that plant model, ``controllers`` to runs of those
+    controllers.  ``whole_record`` draws from t = 0 instead of the settled window
+    (histories such as gamma_hat, thesis Figs. 6.5, 6.6).  Specs sharing a ``name``
+    are alternatives: the first one that fits is drawn.
     """
 
     name: str
@@ -89,6 +93,8 @@ class FigureSpec:
     reference: str | None = None
     only_for: str | None = None
     plant: str | None = None
+    controllers: tuple[str, ...] | None = None
+    whole_record: bool = False
     step: bool = False
     kind: str = "time"          # "time" or "friction"
 
@@ -118,12 +124,15 @@ FIGURES: tuple[FigureSpec, ...] = (
     FigureSpec("lyapunov", "Lyapunov function V1", "V1", (("lyapunov", "V1"),), "Fig. 4.5"),
     FigureSpec("u_terms", "Terms of the control input u (eq. 3.60)", "terms of u",
                (("u_term_x4_tau", "(tau/K)*x4/tau"), ("u_term_x4d_dot", "(tau/K)*x4d'"),
-                ("u_term_k4e4", "(tau/K)*k4*e4"), ("u_term_cross", "(tau/K)*(rho3/rho4)*gamma*g3'*e3")),
+                ("u_term_k4e4", "-(tau/K)*k4*e4"), ("u_term_cross", "-(tau/K)*(rho3/rho4)*gamma*g3'*e3")),
                "Fig. 4.6", required=()),
-    FigureSpec("gamma_hat", "Adaptive estimate gamma_hat", "gamma_hat",
-               (("gamma_hat", "gamma_hat"), ("gamma_hat_upper", "gamma_hat_u (x4 >= 0)"),
-                ("gamma_hat_lower", "gamma_hat_l (x4 < 0)")), "Figs. 6.5-6.7", required=()),
-    FigureSpec("phase", "Supervisor phase", "phase", (("phase", "phase"),), "C code supervisor", step=True),
+    FigureSpec("gamma_hat", "Adaptive estimates gamma_hat_u and gamma_hat_l", "gamma_hat",
+               (("gamma_hat_upper", "gamma_hat_u (x4 >= 0)"), ("gamma_hat_lower", "gamma_hat_l (x4 < 0)")),
+               "Figs. 6.6, 6.7, 6.18", required=(), controllers=("adaptive_backstepping",), whole_record=True),
+    FigureSpec("gamma_hat", "Adaptive estimate gamma_hat", "gamma_hat", (("gamma_hat", "gamma_hat"),),
+               "Fig. 6.5", controllers=("adaptive_backstepping",), whole_record=True),
+    FigureSpec("phase", "Supervisor phase (0: position regulation, 1: tracking)", "phase",
+               (("phase", "phase"),), "C code supervisor", step=True, whole_record=True),
     FigureSpec("friction_velocity", "Friction-velocity relation", "friction Ff",
                (("velocity", ""), ("load_pressure", ""), ("position", "")), "Figs. 2.2, 2.5, 4.12, 6.15",
                plant="detailed", kind="friction"),
@@ -135,19 +144,25 @@ FIGURES: tuple[FigureSpec, ...] = (
 
 @dataclass
 class Run:
-    """A stored run as the figures need it: signals in the plotting window, and its settings."""
+    """A stored run as the figures need it: its signals, plotting window and settings."""
 
     path: Path
     run_id: str
     name: str
     status: str
     plant_model: str
+    controller: str
     reference_quantity: str
     params: PlantParams
     spring: str
     settle_time: float
-    signals: dict[str, np.ndarray]   # windowed to t >= settle_time
+    signals: dict[str, np.ndarray]   # the whole record
     units: dict[str, str]
+    window: np.ndarray               # bool: t >= settle_time (all True if settle_time is 0)
+
+    def data(self, name: str, whole_record: bool = False) -> np.ndarray:
+        """Signal ``name`` in the plotting window (or all of it)."""
+        return self.signals[name] if whole_record else self.signals[name][self.window]
 
     @property
     def short_id(self) -> str:
@@ -165,20 +180,21 @@ def _settings(attrs: dict) -> tuple[PlantParams, str, float]:
 
     The config is re-validated; if that fails (e.g. a table reference whose CSV has
     moved since the run) the three settings are read from the YAML text directly.
+    PlotError if neither works.
     """
     text = str(attrs.get("config", ""))
     try:
         cfg = from_yaml_text(text)
         return cfg.plant.parameters(), cfg.plant.spring, float(cfg.metrics.settle_time)
-    except ConfigError:
+    except (ConfigError, yaml.YAMLError):
         pass
     try:
         raw = yaml.safe_load(text) or {}
         plant = raw.get("plant") or {}
         P = PARAM_SETS[plant.get("param_set", "thesis_rig")].replace(**(plant.get("params") or {}))
         return P, str(plant.get("spring", "linear")), float((raw.get("metrics") or {}).get("settle_time", 0.0))
-    except (yaml.YAMLError, AttributeError, KeyError, TypeError, ValueError):
-        return PARAM_SETS["thesis_rig"], "linear", 0.0
+    except (yaml.YAMLError, AttributeError, KeyError, TypeError, ValueError) as exc:
+        raise PlotError(f"the stored config cannot be read ({type(exc).__name__}: {exc})".splitlines()[0]) from None
 
 
 def load_run(path: Path) -> Run:
@@ -194,16 +210,18 @@ def load_run(path: Path) -> Run:
         reason = attrs.get("reason", "")
         raise PlotError(f"{path}: the run holds no signals to plot (status {status}"
                         + (f": {reason})" if reason else ")"))
-    params, spring, settle = _settings(attrs)
+    try:
+        params, spring, settle = _settings(attrs)
+    except PlotError as exc:
+        raise PlotError(f"{path}: {exc}") from None
     mask = t >= settle
     if settle <= 0 or not mask.any():
         mask = np.ones(t.shape, dtype=bool)
     return Run(path=path, run_id=str(attrs.get("run_id", path.parent.name)),
                name=str(attrs.get("name", path.parent.name)), status=str(attrs.get("status", "?")),
-               plant_model=str(attrs.get("plant_model", "")),
+               plant_model=str(attrs.get("plant_model", "")), controller=str(attrs.get("controller", "")),
                reference_quantity=str(attrs.get("reference_quantity", "")),
-               params=params, spring=spring, settle_time=settle,
-               signals={k: v[mask] for k, v in signals.items()}, units=units)
+               params=params, spring=spring, settle_time=settle, signals=signals, units=units, window=mask)
 
 
 # ---------------------------------------------------------------- friction estimate
@@ -237,6 +255,10 @@ def _fits(spec: FigureSpec, run: Run) -> bool:
         return False
     if spec.only_for is not None and run.reference_quantity != spec.only_for:
         return False
+    if spec.controllers is not None and run.controller not in spec.controllers:
+        return False
+    if spec.kind == "friction" and int(run.window.sum()) < 3:
+        return False  # no acceleration from fewer samples
     needed = spec.needed()
     if needed:
         return all(s in run.signals for s in needed)
@@ -255,10 +277,8 @@ def select(runs: list[Run]) -> list[FigureSpec]:
 def _new_axes(title: str, runs: list[Run]):
     fig = Figure(figsize=FIG_SIZE, layout="constrained")
     ax = fig.add_subplot()
-    if len(runs) == 1:
-        ax.set_title(f"{title}: {runs[0].label}", fontsize=10)
-    else:
-        ax.set_title(f"{title}: " + " vs ".join(r.name for r in runs), fontsize=10)
+    which = runs[0].label if len(runs) == 1 else " vs ".join(r.name for r in runs)
+    ax.set_title(f"{title}\n" + textwrap.shorten(which, 90, placeholder=" ..."), fontsize=10, pad=12)
     ax.grid(True, linewidth=0.5, alpha=0.6)
     fmt = ScalarFormatter(useMathText=True)
     fmt.set_powerlimits((-3, 4))
@@ -278,26 +298,27 @@ def _time_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
     fig, ax = _new_axes(spec.title, runs)
     multi_run = len(runs) > 1
     # the traces each run draws: its reference (when it tracks this quantity), then the signals
-    traces: list[tuple[str, str]] = []
+    traces: list[tuple[str, str]] = [(s, lab) for s, lab in spec.signals if all(s in r.signals for r in runs)]
     if spec.reference is not None and any(r.reference_quantity == spec.reference for r in runs):
-        traces.append(("reference", "reference r"))
-    traces += [(s, lab) for s, lab in spec.signals if all(s in r.signals for r in runs)]
+        # desired trajectory solid, actual dashed (thesis Figs. 2.15, 4.3, 6.3)
+        traces = [("reference", "desired r")] + [(s, lab if " " in lab else f"actual {lab}") for s, lab in traces]
     multi_sig = len(traces) > 1
     drawn_refs: list[tuple[np.ndarray, np.ndarray]] = []
     t_lo, t_hi = np.inf, -np.inf
+    whole = spec.whole_record
     for i, run in enumerate(runs):
-        t = run.signals["t"]
+        t = run.data("t", whole)
         t_lo, t_hi = min(t_lo, float(t[0])), max(t_hi, float(t[-1]))
         for j, (sig, lab) in enumerate(traces):
             if sig == "reference":
                 if run.reference_quantity != spec.reference:
                     continue
-                y = run.signals["reference"]
+                y = run.data("reference", whole)
                 if any(np.array_equal(t, t0) and np.array_equal(y, y0) for t0, y0 in drawn_refs):
                     continue  # the same desired trajectory is drawn once
                 drawn_refs.append((t, y))
             else:
-                y = run.signals[sig]
+                y = run.data(sig, whole)
             style = LINE_STYLES[(i if multi_run else j) % len(LINE_STYLES)]
             color = f"C{(j if multi_sig else i) % 10}"
             if multi_run and multi_sig:
@@ -306,14 +327,31 @@ def _time_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
                 label = run.label
             else:
                 label = lab
+            # the first trace (the desired one) stays on top of a noisy actual one
             ax.plot(t, y, linestyle=style, color=color, linewidth=1.2, label=label,
-                    drawstyle="steps-post" if spec.step else "default")
-    ax.set_xlim(t_lo, t_hi)
+                    drawstyle="steps-post" if spec.step else "default", zorder=2.5 - 0.1 * j)
+    if t_hi > t_lo:
+        ax.set_xlim(t_lo, t_hi)
     ax.set_xlabel("time t [s]")
     ax.set_ylabel(f"{spec.ylabel} [{_unit(runs, traces[-1][0])}]")
     if len(ax.get_lines()) > 1:
-        ax.legend(fontsize=8, loc="best")
+        # below the axes, where the thesis puts its "measured: ---, modeled: - - -" caption
+        fig.legend(fontsize=8, loc="outside lower center", ncols=2 if len(ax.get_lines()) <= 4 else 3,
+                   frameon=False)
     return fig
+
+
+def _model_curve(params: PlantParams, v_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """The model Ff(v) of thesis Fig. 2.2 for |v| <= v_max: the slip branches from
+    ``friction_curve`` joined through the stick band by the breakaway range
+    [-Fs_neg, +Fs_pos] at v = 0 (where friction balances whatever force is applied)."""
+    vs = params.v_stick
+    v_neg = np.linspace(-v_max, -vs, 500)
+    v_pos = np.linspace(vs, v_max, 500)
+    stick = np.array([friction_curve(np.zeros(1), params, F_ext=-np.inf)[0],
+                      friction_curve(np.zeros(1), params, F_ext=np.inf)[0]])
+    v = np.concatenate([v_neg, [0.0, 0.0], v_pos])
+    return v, np.concatenate([friction_curve(v_neg, params), stick, friction_curve(v_pos, params)])
 
 
 def _friction_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
@@ -322,14 +360,13 @@ def _friction_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
     multi_run = len(runs) > 1
     v_max = 0.0
     for i, run in enumerate(runs):
-        s = run.signals
-        Ff = estimate_friction(s["t"], s["position"], s["velocity"], s["load_pressure"], run.params, run.spring)
-        v_max = max(v_max, float(np.nanmax(np.abs(s["velocity"]))))
-        ax.plot(s["velocity"], Ff, linestyle=LINE_STYLES[i % len(LINE_STYLES)], linewidth=0.6,
-                color=f"C{i % 10}", alpha=0.55,
-                label="estimated A*PL - F_spring + F_offset - m*a" + (f", {run.label}" if multi_run else ""))
+        t, x1, x2, PL = (run.data(n) for n in ("t", "position", "velocity", "load_pressure"))
+        Ff = estimate_friction(t, x1, x2, PL, run.params, run.spring)
+        v_max = max(v_max, float(np.nanmax(np.abs(x2))))
+        ax.plot(x2, Ff, linestyle=LINE_STYLES[i % len(LINE_STYLES)], linewidth=3.0,
+                color=f"C{i % 10}", alpha=0.35, solid_capstyle="round",
+                label="estimated" + (f", {run.label}" if multi_run else ""))
     v_max = max(1.1 * v_max, 4.0 * max(r.params.v_stick for r in runs))
-    v_grid = np.linspace(-v_max, v_max, 2001)
     drawn: list[tuple] = []
     for i, run in enumerate(runs):
         p = run.params
@@ -337,13 +374,15 @@ def _friction_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
         if key in drawn:
             continue
         drawn.append(key)
-        ax.plot(v_grid, friction_curve(v_grid, p), color="black", linewidth=1.6,
-                linestyle=LINE_STYLES[i % len(LINE_STYLES)],
-                label="model Ff(v), MODEL.md §2.3" + (f", {run.label}" if multi_run and len(drawn) > 1 else ""))
+        v, Ff_model = _model_curve(p, v_max)
+        ax.plot(v, Ff_model, color="black", linewidth=1.0, linestyle=LINE_STYLES[i % len(LINE_STYLES)],
+                label="model" + (f", {run.label}" if multi_run and len(drawn) > 1 else ""))
     ax.set_xlim(-v_max, v_max)
+    ax.axhline(0.0, color="0.3", linewidth=0.6)
+    ax.axvline(0.0, color="0.3", linewidth=0.6)
     ax.set_xlabel("piston velocity x2 [m/s]")
     ax.set_ylabel(f"{spec.ylabel} [N]")
-    ax.legend(fontsize=8, loc="best")
+    ax.legend(fontsize=8, loc="upper left")
     return fig
 
 

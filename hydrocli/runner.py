@@ -28,6 +28,10 @@ from hydrocli.plants.integrator import N_STATE
 from hydrocli.references import Reference, load_table
 
 
+#: a sim run is declared diverged when |x1| or |PL| exceeds this multiple of x_max or Ps
+DIVERGENCE_FACTOR = 10.0
+
+
 def initial_state(cfg: ExperimentConfig, P: PlantParams) -> np.ndarray:
     """Plant state at t = 0.  ``equilibrium``: at rest with PL = 0 and xv = 0, the spring
     balancing the force offset (linear spring), or clear of a contact spring."""
@@ -78,10 +82,11 @@ def build(cfg: ExperimentConfig) -> Experiment:
     backend = SimBackend(
         MODELS[cfg.plant.model], pack(cfg.plant.model, P, cfg.plant.valve, cfg.plant.spring),
         initial_state(cfg, P), T, cfg.substeps, _sensors.pack(chans, enabled),
-        _sensors.noise_table(chans, enabled, n, cfg.seed), P.u_sat)
+        _sensors.noise_table(chans, enabled, n, cfg.seed), P.u_sat,
+        bounds=(DIVERGENCE_FACTOR * P.x_max, DIVERGENCE_FACTOR * P.Ps))
     ctl_cls = REGISTRY[cfg.controller.type]
     try:
-        controller = ctl_cls(cfg.controller, P, T)
+        controller = ctl_cls(cfg.controller, P, T, cfg.reference.quantity)
     except ValueError as exc:
         raise ConfigError(f"controller: {exc}") from None
     ref = reference(cfg)

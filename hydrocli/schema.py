@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 
 class Strict(BaseModel):
@@ -25,6 +25,12 @@ class VelocityConfig(Strict):
         "true: the plant's velocity (sim only)")
     cutoff: float = Field(70.0, gt=0, description="LPD corner a in a*s/(s+a) [rad/s]")
     median: bool = Field(True, description="3-tap median of (s_k, s_k-4, s_k-8) after the LPD")
+
+    @field_validator("estimator", mode="before")
+    @classmethod
+    def _yaml_true(cls, v):
+        # YAML reads a bare `true` as a boolean; the spelling is `estimator: true`
+        return "true" if v is True else v
 
 
 class PressureFilterConfig(Strict):

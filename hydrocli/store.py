@@ -67,10 +67,11 @@ def write_run(run_dir: Path, attrs: dict, signals: list[tuple[str, np.ndarray, s
         f.attrs["hydroservo_version"] = __version__
         g = f.create_group("signals")
         n = len(signals[0][1]) if signals else 0
-        chunk = (min(max(n, 1), 16384),)
+        # chunks of up to 16384 samples, gzip 4 + shuffle (MATLAB reads it); an empty
+        # signal (run stopped before its first tick) is stored contiguous
+        packing = dict(chunks=(min(n, 16384),), compression="gzip", compression_opts=4, shuffle=True) if n else {}
         for name, data, units, desc in signals:
-            ds = g.create_dataset(name, data=np.asarray(data, dtype=np.float64), chunks=chunk,
-                                  compression="gzip", compression_opts=4, shuffle=True)
+            ds = g.create_dataset(name, data=np.asarray(data, dtype=np.float64), **packing)
             ds.attrs["units"] = units
             ds.attrs["description"] = desc
         gm = f.create_group("metrics")

@@ -59,12 +59,24 @@ def _sample(model, x, p, cal, noise, k, u_sat, aux, y, log):
     return True
 
 
+@njit(cache=True)
+def _advance(model, x, u, p, T, N, work, bounds):
+    """Integrate one period; 0 ok, 1 non-finite state, 2 beyond the divergence bounds."""
+    if not integrator.advance(model, x, u, p, T, N, work):
+        return 1
+    if abs(x[0]) > bounds[0] or abs(x[2]) > bounds[1]:
+        return 2
+    return 0
+
+
 class SimBackend:
     signals = SIGNALS
     kind = "sim"
 
     def __init__(self, model: int, p: np.ndarray, x0: np.ndarray, T: float, substeps: int,
-                 cal: np.ndarray, noise: np.ndarray, u_sat: float):
+                 cal: np.ndarray, noise: np.ndarray, u_sat: float, bounds: tuple[float, float]):
+        """``bounds`` = (|x1| m, |PL| Pa) beyond which the run is declared diverged (the
+        reduced model has no stroke or pressure clamp of its own)."""
         self.model = model
         self.p = p
         self.x = np.array(x0, dtype=np.float64)
@@ -78,6 +90,7 @@ class SimBackend:
         self.aux = np.zeros(4)
         self.work = np.zeros((5, integrator.N_STATE))
         self.log = np.full((1, len(SIGNALS)), np.nan)
+        self.bounds = np.array(bounds, dtype=np.float64)
 
     def begin(self, n_ticks: int) -> np.ndarray:
         self.log = np.full((n_ticks, len(SIGNALS)), np.nan)
@@ -93,9 +106,13 @@ class SimBackend:
         self.u = u
 
     def advance(self) -> str | None:
-        if integrator.advance(self.model, self.x, self.u, self.p, self.T, self.N, self.work):
+        code = _advance(self.model, self.x, self.u, self.p, self.T, self.N, self.work, self.bounds)
+        if code == 0:
             return None
-        return "plant state became non-finite (diverged)"
+        if code == 1:
+            return "diverged: the plant state became non-finite"
+        return (f"diverged: |x1| = {abs(self.x[0]):.3g} m or |PL| = {abs(self.x[2]):.3g} Pa beyond "
+                f"{self.bounds[0]:.3g} m / {self.bounds[1]:.3g} Pa")
 
     def stop(self) -> None:
         self.u = 0.0

@@ -36,10 +36,12 @@ class Controller:
     #: backends a controller cannot run on, e.g. true velocity needs the sim
     sim_only: ClassVar[bool] = False
 
-    def __init__(self, cfg, plant: PlantParams, T: float, sensor_offsets: dict | None = None):
+    def __init__(self, cfg, plant: PlantParams, T: float, quantity: str | None = None):
         self.cfg = cfg
         self.plant = plant
         self.T = T
+        #: the reference quantity tracked (config reference.quantity)
+        self.quantity = quantity or type(self).quantities[0]
         vel = getattr(cfg, "velocity", None)
         pf = getattr(cfg, "pressure_filter", None)
         ocfg = ObserverConfig(
@@ -50,10 +52,14 @@ class Controller:
             pressure_cutoff=pf.cutoff if pf else 10.0,
         )
         self.observer = Observer(ocfg, T)
-        self.signals = Observer.signals + type(self).law_signals
+        self.signals = Observer.signals + tuple(self.law_signal_specs())
         self.log = np.full((1, len(self.signals)), np.nan)
         self._last = 0
         self._n_obs = len(Observer.signals)
+
+    def law_signal_specs(self) -> tuple[tuple[str, str, str], ...]:
+        """The law's logged internals; a subclass may make them depend on its config."""
+        return type(self).law_signals
 
     @classmethod
     def uses_true_velocity(cls, cfg) -> bool:

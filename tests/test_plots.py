@@ -1,0 +1,319 @@
+"""hydrocli.plots: thesis-style figures of stored runs (thesis Figs. 2.5-2.10, 4.3-4.6, 6.5).
+
+Two short real runs (2 s, settle_time 0.5 s) are made once per module; tracking
+runs are written from the open-loop run's signals plus the signals a tracking
+controller logs, so the data-driven figure table is tested before those
+controllers exist.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from hydrocli import plots, runner, store
+from hydrocli.cli import app
+from hydrocli.config import load_config
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+SHORT = ["duration=2", "metrics.settle_time=0.5"]
+BASIC = ["command", "valve_position", "load_pressure", "velocity", "position"]
+MAGIC = {"png": b"\x89PNG\r\n\x1a\n", "pdf": b"%PDF-"}
+
+
+@pytest.fixture(scope="module")
+def plot_root(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("runs")
+
+
+@pytest.fixture(scope="module")
+def sine_run(plot_root):
+    cfg = load_config(CONFIGS / "ch2_open_loop_sine.yaml", SHORT)
+    out = runner.execute(cfg, plot_root)
+    assert out.status == "complete"
+    return out
+
+
+@pytest.fixture(scope="module")
+def reduced_run(plot_root):
+    cfg = load_config(CONFIGS / "reduced_open_loop.yaml", SHORT)
+    out = runner.execute(cfg, plot_root)
+    assert out.status == "complete"
+    return out
+
+
+def _derived_run(root: Path, base: Path, name: str, extra: dict[str, tuple[np.ndarray, str]],
+                 drop: tuple[str, ...] = (), ticks: int | None = None, **attrs) -> Path:
+    """A run file made of ``base``'s signals (minus ``drop``, first ``ticks`` rows) plus ``extra``
+    {name: (data, unit)}."""
+    sig, units, a = store.load_signals(base)
+    a = dict(a, run_id=f"20990101T000000000Z_{name}", name=name, **attrs)
+    rows = [(k, v[:ticks], units[k], "") for k, v in sig.items() if k not in drop]
+    rows += [(k, v, u, "") for k, (v, u) in extra.items()]
+    rows.sort(key=lambda r: r[0] != "t")
+    d = root / a["run_id"]
+    d.mkdir(parents=True)
+    return store.write_run(d, a, rows, {}, {})
+
+
+def _by_name(figures):
+    return {name: fig for name, fig in figures}
+
+
+def _ax(fig):
+    (ax,) = fig.axes
+    return ax
+
+
+# ---------------------------------------------------------------- files
+
+
+def test_render_writes_the_thesis_figures_as_png(sine_run, tmp_path):
+    written = plots.render([sine_run.path], tmp_path / "plots", "png")
+    assert [p.name for p in written] == [f"{n}.png" for n in BASIC + ["friction_velocity"]]
+    for p in written:
+        assert p.parent == tmp_path / "plots"
+        assert p.read_bytes()[:8] == MAGIC["png"]
+        assert p.stat().st_size > 10_000   # a real figure, not an empty canvas
+
+
+@pytest.mark.parametrize("fmt", ["pdf", "svg"])
+def test_render_formats(sine_run, tmp_path, fmt):
+    written = plots.render([sine_run.path], tmp_path, fmt)
+    assert {p.suffix for p in written} == {f".{fmt}"}
+    head = written[0].read_bytes()[:200]
+    if fmt == "pdf":
+        assert head.startswith(MAGIC["pdf"])
+    else:
+        assert b"<svg" in head or b"<?xml" in head
+        assert b"<svg" in written[0].read_bytes()
+
+
+# ---------------------------------------------------------------- content
+
+
+def test_time_figures_show_the_settled_window_with_si_labels(sine_run):
+    figs = _by_name(plots.build_figures([plots.load_run(sine_run.path)]))
+    ax = _ax(figs["load_pressure"])
+    assert ax.get_xlabel() == "time t [s]"
+    assert ax.get_ylabel() == "load pressure PL [Pa]"
+    assert sine_run.run_id.split("_")[0] in ax.get_title()
+    (line,) = ax.get_lines()
+    t = line.get_xdata()
+    assert t[0] == pytest.approx(0.5) and t[-1] == pytest.approx(1.999)
+    assert ax.get_xlim() == pytest.approx((0.5, 1.999))
+    assert _ax(figs["velocity"]).get_ylabel() == "piston velocity x2 [m/s]"
+    assert _ax(figs["command"]).get_ylabel() == "control input u [V]"
+    for fig in figs.values():
+        assert _ax(fig).xaxis.get_gridlines()[0].get_visible()
+
+
+def test_settle_time_zero_shows_the_whole_record(tmp_path):
+    cfg = load_config(CONFIGS / "ch2_open_loop_sine.yaml", ["duration=0.3", "metrics.settle_time=0"])
+    out = runner.execute(cfg, tmp_path)
+    (line,) = _ax(_by_name(plots.build_figures([plots.load_run(out.path)]))["position"]).get_lines()
+    assert line.get_xdata()[0] == 0.0 and len(line.get_xdata()) == 300
+
+
+def test_friction_estimate_recovers_the_model_friction_while_sliding(sine_run):
+    sig, _, attrs = store.load_signals(sine_run.path)
+    run = plots.load_run(sine_run.path)
+    Ff = plots.estimate_friction(sig["t"], sig["position"], sig["velocity"], sig["load_pressure"],
+                                 run.params, run.spring)
+    sliding = np.abs(sig["velocity"]) > 0.01
+    assert sliding.sum() > 500
+    assert np.median(np.abs(Ff[sliding] - sig["friction"][sliding])) < 10.0
+    # and the figure draws that estimate against the model curve of MODEL.md §2.3
+    ax = _ax(_by_name(plots.build_figures([run]))["friction_velocity"])
+    est, model = ax.get_lines()[:2]
+    assert ax.get_xlabel() == "piston velocity x2 [m/s]" and ax.get_ylabel() == "friction Ff [N]"
+    np.testing.assert_allclose(est.get_xdata(), run.data("velocity"))
+    assert run.data("t")[0] == pytest.approx(0.5)
+    v, f = model.get_xdata(), model.get_ydata()
+    slip = np.abs(v) > 0.02
+    assert np.all(f[slip & (v > 0)] > 0) and np.all(f[slip & (v < 0)] < 0)
+    # the stick band is the breakaway range at v = 0, as in thesis Fig. 2.2
+    assert sorted(f[v == 0.0]) == [-run.params.Fs_neg, run.params.Fs_pos]
+
+
+def test_friction_estimate_contact_spring_is_one_sided():
+    from hydrocli.params import PlantParams
+
+    P = PlantParams(x_s=0.01)
+    t = np.linspace(0, 1, 11)
+    x = np.full_like(t, 0.005)            # clear of the contact spring
+    zeros = np.zeros_like(t)
+    PL = np.full_like(t, 1e5)
+    Ff_contact = plots.estimate_friction(t, x, zeros, PL, P, "contact")
+    Ff_linear = plots.estimate_friction(t, x, zeros, PL, P, "linear")
+    np.testing.assert_allclose(Ff_contact, P.A * 1e5 + P.F_offset)
+    np.testing.assert_allclose(Ff_linear, P.A * 1e5 - P.k * (0.005 - 0.01) + P.F_offset)
+
+
+def test_overlay_draws_one_line_per_run_with_a_legend(sine_run, reduced_run, tmp_path):
+    a, b = plots.load_run(sine_run.path), plots.load_run(reduced_run.path)
+    figs = _by_name(plots.build_figures([a, b]))
+    # friction-velocity is for detailed plants only, so the overlay leaves it out
+    assert list(figs) == BASIC
+    for name, fig in figs.items():
+        ax = _ax(fig)
+        lines = ax.get_lines()
+        assert len(lines) == 2, name
+        assert lines[0].get_linestyle() == "-" and lines[1].get_linestyle() == "--"
+        labels = [t.get_text() for t in fig.legends[0].get_texts()]
+        assert labels == [a.label, b.label]
+        assert "ch2_open_loop_sine" in labels[0] and a.short_id in labels[0]
+        assert "reduced_open_loop" in ax.get_title()
+    written = plots.render([sine_run.path, reduced_run.path], tmp_path, "png")
+    assert [p.stem for p in written] == BASIC
+
+
+def test_position_tracking_draws_the_reference(tmp_path):
+    cfg = load_config(CONFIGS / "ch2_closed_loop_square.yaml", ["duration=1", "metrics.settle_time=0.2"])
+    out = runner.execute(cfg, tmp_path)
+    figs = _by_name(plots.build_figures([plots.load_run(out.path)]))
+    desired, actual = _ax(figs["position"]).get_lines()
+    assert desired.get_label() == "desired r" and actual.get_label() == "actual x1"
+    assert len(_ax(figs["load_pressure"]).get_lines()) == 1   # no pressure reference here
+
+
+def test_tracking_figures_appear_with_their_signals(sine_run, tmp_path):
+    n = len(store.load_signals(sine_run.path)[0]["t"])
+    ramp = np.linspace(0.0, 1.0, n)
+    extra = {
+        "pressure_desired": (3e6 + 8e5 * ramp, "Pa"),
+        "valve_desired": (1e-5 * ramp, "m"),
+        "lyapunov_e3_term": (ramp, "1"), "lyapunov_e4_term": (2 * ramp, "1"),
+        "u_term_x4_tau": (ramp, "V"), "u_term_x4d_dot": (ramp, "V"),
+        "u_term_k4e4": (ramp, "V"), "u_term_cross": (ramp, "V"),
+        "gamma_hat_upper": (1e10 * (1 + ramp), "Pa^0.5/(m s)"),
+        "gamma_hat_lower": (1e10 * (1 - ramp / 2), "Pa^0.5/(m s)"),
+        "phase": (np.where(ramp < 0.5, 0.0, 1.0), "1"),
+    }
+    path = _derived_run(tmp_path, sine_run.path, "pressure_tracking", extra, reference_quantity="pressure",
+                        controller="adaptive_backstepping")
+    figs = _by_name(plots.build_figures([plots.load_run(path)]))
+    for name in ("pressure_tracking", "valve_tracking", "lyapunov", "u_terms", "gamma_hat", "phase"):
+        assert name in figs, name
+    assert "force" not in figs                      # only for force tracking
+    u = _ax(figs["u_terms"])
+    assert len(u.get_lines()) == 4 and u.get_ylabel() == "terms of u [V]"
+    assert len(figs["u_terms"].legends[0].get_texts()) == 4
+    assert [ln.get_label() for ln in _ax(figs["lyapunov"]).get_lines()] == ["rho3*e3^2 term", "rho4*e4^2 term"]
+    assert len(_ax(figs["gamma_hat"]).get_lines()) == 2
+    (phase,) = _ax(figs["phase"]).get_lines()
+    assert phase.get_drawstyle() == "steps-post"
+    assert phase.get_xdata()[0] == 0.0   # histories show the whole record, not the settled window
+    assert [ln.get_label() for ln in _ax(figs["pressure_tracking"]).get_lines()] == ["desired x3d", "actual PL"]
+    # pressure tracking: the load pressure figure shows the reference too
+    assert [ln.get_label() for ln in _ax(figs["load_pressure"]).get_lines()] == ["desired r", "actual PL"]
+
+
+def test_lyapunov_falls_back_to_v1_and_force_tracking_draws_force(sine_run, tmp_path):
+    n = len(store.load_signals(sine_run.path)[0]["t"])
+    extra = {"lyapunov": (np.ones(n), "1"), "force_estimate": (np.zeros(n), "N"),
+             "gamma_hat": (np.full(n, 1e10), "Pa^0.5/(m s)")}
+    path = _derived_run(tmp_path, sine_run.path, "force_tracking", extra, reference_quantity="force",
+                        controller="adaptive_backstepping")
+    figs = _by_name(plots.build_figures([plots.load_run(path)]))
+    assert [ln.get_label() for ln in _ax(figs["lyapunov"]).get_lines()] == ["V1"]
+    force = _ax(figs["force"])
+    assert [ln.get_label() for ln in force.get_lines()] == ["desired r", "actual F = PL*A - Ff",
+                                                             "estimate k*x1 + m*a"]
+    assert force.get_ylabel() == "force F [N]"
+    assert len(_ax(figs["gamma_hat"]).get_lines()) == 1
+    # a non-adaptive controller logs a constant gamma: no gamma_hat history for it
+    plain = _derived_run(tmp_path, sine_run.path, "plain_backstepping", extra, reference_quantity="pressure",
+                         controller="backstepping")
+    assert "gamma_hat" not in _by_name(plots.build_figures([plots.load_run(plain)]))
+
+
+def test_failed_run_still_plots_with_its_status_in_the_title(sine_run, tmp_path):
+    path = _derived_run(tmp_path, sine_run.path, "broken", {}, status="failed",
+                        reason="plant state became non-finite (diverged) at t = 1.0000 s")
+    written = plots.render([path], tmp_path / "out", "png")
+    assert len(written) == 6
+    fig = _by_name(plots.build_figures([plots.load_run(path)]))["velocity"]
+    assert "[failed]" in _ax(fig).get_title()
+    # one logged row (failed at the first tick): the time figures, but no friction estimate
+    short = _derived_run(tmp_path, sine_run.path, "one_tick", {}, ticks=1, status="failed")
+    assert [p.stem for p in plots.render([short], tmp_path / "one", "png")] == BASIC
+
+
+def test_unreadable_stored_config_is_a_plot_error(sine_run, tmp_path):
+    path = _derived_run(tmp_path, sine_run.path, "bad_config", {}, config="plant: [unclosed")
+    with pytest.raises(plots.PlotError, match="stored config cannot be read"):
+        plots.load_run(path)
+
+
+# ---------------------------------------------------------------- errors
+
+
+def test_unknown_format_is_a_plot_error(sine_run, tmp_path):
+    with pytest.raises(plots.PlotError, match="format 'jpg'.*png, pdf, svg"):
+        plots.render([sine_run.path], tmp_path, "jpg")
+    assert not any(tmp_path.iterdir())
+
+
+def test_run_without_signals_is_a_plot_error(tmp_path):
+    d = tmp_path / "20990101T000000000Z_empty"
+    d.mkdir()
+    path = store.write_run(d, {"run_id": d.name, "name": "empty", "status": "interrupted",
+                               "reason": "interrupted by the user at t = 0.0000 s"}, [], {}, {})
+    with pytest.raises(plots.PlotError, match="no signals") as exc:
+        plots.render([path], tmp_path / "out", "png")
+    assert "\n" not in str(exc.value)
+
+
+def test_unreadable_file_is_a_plot_error(tmp_path):
+    bogus = tmp_path / "run.h5"
+    bogus.write_text("not hdf5")
+    with pytest.raises(plots.PlotError, match="not a readable hydroservo run"):
+        plots.render([bogus], tmp_path / "out", "png")
+    other = tmp_path / "other.h5"
+    with h5py.File(other, "w") as f:
+        f.create_dataset("x", data=[1.0])
+    with pytest.raises(plots.PlotError, match="not a readable hydroservo run"):
+        plots.render([other], tmp_path / "out", "png")
+
+
+def test_overlay_without_a_common_figure_is_a_plot_error(sine_run, tmp_path):
+    sig, _, _ = store.load_signals(sine_run.path)
+    keep = ("t",)
+    path = _derived_run(tmp_path, sine_run.path, "bare", {"something": (np.zeros(len(sig["t"])), "1")},
+                        drop=tuple(k for k in sig if k not in keep))
+    with pytest.raises(plots.PlotError, match="no figure in common"):
+        plots.render([sine_run.path, path], tmp_path / "out", "png")
+    with pytest.raises(plots.PlotError):
+        plots.render([], tmp_path / "out", "png")
+
+
+# ---------------------------------------------------------------- CLI
+
+
+def test_cli_plot_svg(sine_run, plot_root, tmp_path):
+    out_dir = tmp_path / "figs"
+    res = CliRunner().invoke(app, ["plot", sine_run.run_id, "--runs-dir", str(plot_root), "--format", "svg",
+                                   "--out", str(out_dir)])
+    assert res.exit_code == 0, res.output
+    printed = [Path(line) for line in res.output.splitlines()]
+    assert printed == [out_dir / f"{n}.svg" for n in BASIC + ["friction_velocity"]]
+    assert all(p.is_file() and b"<svg" in p.read_bytes() for p in printed)
+
+
+def test_cli_plot_bad_run_is_one_line(plot_root, tmp_path):
+    res = CliRunner().invoke(app, ["plot", "no_such_run", "--runs-dir", str(plot_root), "--out", str(tmp_path)])
+    assert res.exit_code == 2
+    assert "no such run" in res.output and len(res.output.strip().splitlines()) == 1
+
+
+def test_running_does_not_import_matplotlib():
+    code = ("import sys, hydrocli.cli, hydrocli.runner, hydrocli.store; "
+            "sys.exit(1 if 'matplotlib' in sys.modules else 0)")
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
