@@ -40,7 +40,7 @@ controller:
     enabled: true
   supervisor:
     enabled: true
-    target: 0.005     # m, onto the spring
+    target: 0.06      # m, onto the spring, near the 1013 N operating point (x = 61 mm)
     timeout: 2.0      # s
     gain: 64.0        # V/m
     limit: 4.95       # V

@@ -114,12 +114,17 @@ def run(
     if json_out:
         typer.echo(json.dumps({
             "run_id": out.run_id, "path": str(out.path), "status": out.status, "reason": out.reason,
+            "stability": out.stability, "metrics_window": out.window_note or "t >= metrics.settle_time",
             "metrics": {k: {"value": v, "units": u} for k, (v, u) in out.metrics.items()},
         }))
     else:
         typer.echo(f"run {out.run_id}  status {out.status}" + (f"  ({out.reason})" if out.reason else ""))
         typer.echo(f"stored {out.path}")
         typer.echo(_metrics_table(out.metrics))
+        if out.window_note:
+            typer.echo(f"note: {out.window_note}", err=True)
+        if out.stability.startswith("unstable"):
+            typer.echo(f"warning: {out.stability}", err=True)
     if code == EXIT_FAILED and not json_out:
         typer.echo(f"error: run failed: {out.reason}", err=True)
     raise typer.Exit(code)
@@ -134,7 +139,7 @@ def validate(
 ):
     """Check a config in full without running it (exit 0 if valid, 2 with one line if not).
 
-    Example:  hydroservo validate configs/ch2_open_loop_sine.yaml controller.gains.Kp=100
+    Example:  hydroservo validate configs/ch2_closed_loop_sine.yaml controller.gains.Kp=100
     """
     from hydrocli.config import ConfigError, load_config
 
@@ -207,7 +212,7 @@ def show(run_id: Annotated[str, typer.Argument(help="Run id (or a unique prefix)
         return
     typer.echo(f"run        {info.run_id}")
     typer.echo(f"file       {info.path}")
-    for key in ("status", "reason", "created", "hydroservo_version", "backend", "seed", "config_sha256"):
+    for key in ("status", "reason", "stability", "created", "hydroservo_version", "backend", "seed", "config_sha256"):
         if key in a and a[key] != "":
             typer.echo(f"{key:<10} {a[key]}")
     typer.echo(f"ticks      {a.get('ticks')} of {a.get('ticks_planned')}")
@@ -228,6 +233,8 @@ def params_(set_name: Annotated[str, typer.Argument(help="Parameter set.")] = "t
 
     Override any of them in a config (plant.params.NAME: value) or on the command line
     (hydroservo run CONFIG plant.params.k=20000).
+
+    Example:  hydroservo params --json
     """
     from hydrocli.params import DERIVED, PARAM_SETS, PlantParams
 

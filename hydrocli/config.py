@@ -20,7 +20,11 @@ from pydantic import Field, TypeAdapter, ValidationError, field_validator, model
 from hydrocli.controllers import REGISTRY
 from hydrocli.params import PARAM_SETS, PlantParams
 from hydrocli.references import KINDS, QUANTITY_UNITS, load_table
-from hydrocli.schema import Strict
+from hydrocli.schema import BoolNumberError, Strict
+
+
+#: the longest run, in ticks (a day at 1 kHz is 8.64e7)
+MAX_TICKS = 1e8
 
 
 class ConfigError(ValueError):
@@ -45,13 +49,18 @@ class PlantConfig(Strict):
     spring: Literal["linear", "contact"] = "linear"
     initial: Union[Literal["equilibrium"], InitialState] = "equilibrium"
 
-    @field_validator("params")
+    @field_validator("params", mode="before")
     @classmethod
-    def _known_params(cls, v: dict[str, float]) -> dict[str, float]:
+    def _known_params(cls, v):
+        if not isinstance(v, dict):
+            return v
         names = PlantParams.names()
-        for key in v:
+        for key, value in v.items():
             if key not in names:
-                raise ValueError(_unknown(key, names, "parameter"))
+                raise _KeyedError(("plant", "params", str(key)), _unknown(str(key), names, "parameter"))
+            if isinstance(value, bool):
+                raise _KeyedError(("plant", "params", str(key)),
+                                  f"expected a number [{PlantParams.unit(key)}], got {value!r}")
         return v
 
     def parameters(self) -> PlantParams:
@@ -77,11 +86,25 @@ def _ch(gain: float):
     return Field(default_factory=lambda: ChannelConfig(gain=gain))
 
 
+_CHANNEL_GAINS = {"position": 0.0075, "load_pressure": -1.5232e6, "valve_position": 1.27e-5}
+
+
 class SensorsConfig(Strict):
+    @model_validator(mode="before")
+    @classmethod
+    def _default_gains(cls, v):
+        # overriding one field of a channel (sensors.load_pressure.noise=0.01) keeps its calibration
+        if isinstance(v, dict):
+            v = dict(v)
+            for name, gain in _CHANNEL_GAINS.items():
+                if isinstance(v.get(name), dict) and "gain" not in v[name]:
+                    v[name] = {"gain": gain, **v[name]}
+        return v
+
     enabled: bool = Field(False, description="sim: measure through calibration, quantisation and noise")
-    position: ChannelConfig = _ch(0.0075)
-    load_pressure: ChannelConfig = _ch(-1.5232e6)
-    valve_position: ChannelConfig = _ch(1.27e-5)
+    position: ChannelConfig = _ch(_CHANNEL_GAINS["position"])
+    load_pressure: ChannelConfig = _ch(_CHANNEL_GAINS["load_pressure"])
+    valve_position: ChannelConfig = _ch(_CHANNEL_GAINS["valve_position"])
 
 
 class ReferenceConfig(Strict):
@@ -152,9 +175,9 @@ class ExperimentConfig(Strict):
             raise _KeyedError(("reference", "quantity"),
                               f"controller {ctl.name} tracks {' or '.join(ctl.quantities)}, "
                               f"got {self.reference.quantity!r} (allowed: {', '.join(ctl.quantities)})")
-        if self.metrics.settle_time >= self.duration:
-            raise _KeyedError(("metrics", "settle_time"),
-                              f"must be below duration ({self.duration:g} s), got {self.metrics.settle_time:g}")
+        if self.duration * self.rate > MAX_TICKS:
+            raise _KeyedError(("duration",), f"{self.duration:g} s at {self.rate:g} Hz is more than "
+                              f"{MAX_TICKS:.0e} ticks; split the experiment or lower the rate")
         if self.n_ticks < 2:
             raise _KeyedError(("duration",), f"gives {self.n_ticks} ticks at rate {self.rate:g} Hz; need >= 2")
         try:
@@ -186,8 +209,8 @@ class _KeyedError(ValueError):
 def _unknown(key: str, allowed, what: str = "key") -> str:
     allowed = sorted(allowed)
     close = difflib.get_close_matches(key, allowed, n=1)
-    hint = f"did you mean {close[0]}? " if close else ""
-    return f"unknown {what} {key!r}; {hint}(allowed: {', '.join(allowed)})"
+    hint = f"; did you mean {close[0]}?" if close else ""
+    return f"unknown {what} {key!r}{hint} (allowed: {', '.join(allowed)})"
 
 
 def _line_map(text: str) -> dict[tuple, int]:
@@ -305,7 +328,7 @@ def _format_error(err: dict, raw: dict) -> tuple[tuple, str]:
     if typ == "missing":
         return loc_c, "required key is missing"
     if typ in ("float_parsing", "float_type", "int_parsing", "int_type", "int_from_float", "bool_parsing",
-               "bool_type", "string_type", "dict_type", "model_type", "finite_number"):
+               "bool_type", "string_type", "dict_type", "model_type", "finite_number", "model_attributes_type"):
         want = {"float": "a number", "int": "an integer", "bool": "true or false", "string": "a string",
                 "dict": "a mapping", "model": "a mapping", "finite": "a finite number"}[typ.split("_")[0]]
         return loc_c, f"expected {want}, got {inp!r}"
@@ -343,6 +366,9 @@ def validate_dict(raw: Any, source: str = "<config>", lines: dict | None = None,
         if err.get("type") == "value_error" and isinstance(err.get("ctx", {}).get("error"), _KeyedError):
             ke = err["ctx"]["error"]
             loc, msg = tuple(ke.loc), ke.msg
+        elif err.get("type") == "value_error" and isinstance(err.get("ctx", {}).get("error"), BoolNumberError):
+            be = err["ctx"]["error"]
+            loc, msg = loc + (be.field,), be.msg
         raise ConfigError(_where(source, lines, loc) + ".".join(map(str, loc)) + ": " + msg) from None
     if cfg.reference.kind == "table" and check_files:
         try:

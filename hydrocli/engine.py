@@ -86,7 +86,10 @@ def run_loop(backend, controller, r: np.ndarray, r_dot: np.ndarray, T: float,
     finally:
         backend.stop()
     if progress is not None:
-        progress(k)
+        try:
+            progress(k)
+        except KeyboardInterrupt:
+            status, reason = INTERRUPTED, reason or f"interrupted by the user at t = {k * T:.4f} s"
     t = np.arange(k) * T
     L = np.column_stack([t, b_log[:k], r[:k], r_dot[:k], u_log[:k], c_log[:k]]) if k else \
         np.zeros((0, len(specs)))

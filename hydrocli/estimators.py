@@ -144,7 +144,8 @@ N_Z = 5
 def observe_init(op, st, y):
     """Bumpless start of every filter from the first measurement y = [x1, PL, xv, v_true]."""
     lpd_init(st[_S_LPD:_S_LPD + 2], y[0])
-    lpd_init(st[_S_ACC:_S_ACC + 2], 0.0)
+    # a_hat differentiates x2_hat, which starts at 0 (LPD) or at the true velocity
+    lpd_init(st[_S_ACC:_S_ACC + 2], y[3] if op[_TRUEV] > 0.5 else 0.0)
     median_init(st[_S_MED:_S_MED + 1 + MEDIAN_LEN], 0.0)
     iir_init(st[_S_IIR:_S_IIR + 6], y[1], op[_B0:_B0 + 4], op[_B0 + 4:_B0 + 8])
 

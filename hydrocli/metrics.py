@@ -6,6 +6,8 @@
 * min, max and peak-to-peak of each state and of the command;
 * ``command_rms`` and ``saturated_fraction`` (ticks at the command limit).
 
+When the settle time is past the end of the run, the whole run is used (``window``).
+
 Metric functions take the signal dict and return {name: (value, unit)}; more
 can be registered in ``EXTRA`` (the nonlinear controllers add theirs).
 """
@@ -24,6 +26,21 @@ STATES = (("position", "m"), ("velocity", "m/s"), ("load_pressure", "Pa"), ("val
 EXTRA: list[Callable] = []
 
 
+def window(t: np.ndarray, cfg) -> np.ndarray:
+    """Ticks the metrics use: t >= settle_time, or the whole run when nothing is left
+    (a run shortened below its preset's settle time, or stopped early)."""
+    mask = t >= cfg.metrics.settle_time
+    return mask if mask.any() else np.ones_like(t, dtype=bool)
+
+
+def window_note(cfg, t_end: float) -> str:
+    """'' or a one-line note that the metrics fell back to the whole run."""
+    if cfg.metrics.settle_time > t_end:
+        return (f"metrics.settle_time ({cfg.metrics.settle_time:g} s) is past the end of the run "
+                f"({t_end:g} s): metrics use the whole run")
+    return ""
+
+
 def _extras_registered() -> None:
     from hydrocli import tracking_metrics  # noqa: F401  (registers into EXTRA)
 
@@ -33,9 +50,7 @@ def compute(signals: dict[str, np.ndarray], cfg, status: str) -> dict[str, tuple
     out: dict[str, tuple[float, str]] = {}
     if t.size == 0:
         return out
-    mask = t >= cfg.metrics.settle_time
-    if not mask.any():
-        mask = np.ones_like(t, dtype=bool)
+    mask = window(t, cfg)
     q = cfg.reference.quantity
     if q in TRACKED and TRACKED[q] in signals:
         unit = {"position": "m", "pressure": "Pa", "force": "N"}[q]
@@ -65,6 +80,18 @@ def compute(signals: dict[str, np.ndarray], cfg, status: str) -> dict[str, tuple
     for f in EXTRA:
         out.update(f(signals, mask, cfg))
     return out
+
+
+def stability(signals: dict[str, np.ndarray], cfg) -> str:
+    """'stable', or 'unstable: <reasons>' after the settle time (see tracking_metrics)."""
+    from hydrocli.tracking_metrics import stability_reasons
+
+    t = signals["t"]
+    if t.size == 0:
+        return "unknown: no ticks"
+    mask = window(t, cfg)
+    reasons = stability_reasons(signals, mask, cfg)
+    return "unstable: " + "; ".join(reasons) if reasons else "stable"
 
 
 #: metrics shown by ``hydroservo list`` when present

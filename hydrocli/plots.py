@@ -80,7 +80,8 @@ class FigureSpec:
     run tracks it; ``only_for`` restricts the figure to runs tracking that quantity,
     ``plant`` to runs of that plant model, ``controllers`` to runs of those
     controllers.  ``whole_record`` draws from t = 0 instead of the settled window
-    (histories such as gamma_hat, thesis Figs. 6.5, 6.6).  Specs sharing a ``name``
+    (histories such as gamma_hat, thesis Figs. 6.5, 6.6).  ``varying`` skips a figure whose
+    signals are constant (the supervisor phase of a run without a pre-phase).  Specs sharing a ``name``
     are alternatives: the first one that fits is drawn.
     """
 
@@ -97,6 +98,7 @@ class FigureSpec:
     whole_record: bool = False
     step: bool = False
     kind: str = "time"          # "time" or "friction"
+    varying: bool = False       # draw only when a needed signal takes more than one value
 
     def needed(self) -> tuple[str, ...]:
         return tuple(s for s, _ in self.signals) if self.required is None else self.required
@@ -132,7 +134,7 @@ FIGURES: tuple[FigureSpec, ...] = (
     FigureSpec("gamma_hat", "Adaptive estimate gamma_hat", "gamma_hat", (("gamma_hat", "gamma_hat"),),
                "Fig. 6.5", controllers=("adaptive_backstepping",), whole_record=True),
     FigureSpec("phase", "Supervisor phase (0: position regulation, 1: tracking)", "phase",
-               (("phase", "phase"),), "C code supervisor", step=True, whole_record=True),
+               (("phase", "phase"),), "C code supervisor", step=True, whole_record=True, varying=True),
     FigureSpec("friction_velocity", "Friction-velocity relation", "friction Ff",
                (("velocity", ""), ("load_pressure", ""), ("position", "")), "Figs. 2.2, 2.5, 4.12, 6.15",
                plant="detailed", kind="friction"),
@@ -260,6 +262,11 @@ def _fits(spec: FigureSpec, run: Run) -> bool:
     if spec.kind == "friction" and int(run.window.sum()) < 3:
         return False  # no acceleration from fewer samples
     needed = spec.needed()
+    if spec.varying:
+        for s in needed:
+            v = run.signals.get(s)
+            if v is None or np.unique(v[np.isfinite(v)]).size < 2:
+                return False
     if needed:
         return all(s in run.signals for s in needed)
     return any(s in run.signals for s, _ in spec.signals)

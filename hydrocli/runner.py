@@ -8,6 +8,7 @@ is valid and the parts are built.
 
 from __future__ import annotations
 
+import shutil
 import signal as _signal
 from dataclasses import dataclass
 from pathlib import Path
@@ -102,6 +103,8 @@ class Outcome:
     reason: str
     metrics: dict[str, tuple[float, str]]
     result: LoopResult
+    stability: str = "stable"
+    window_note: str = ""
 
 
 def simulate(cfg: ExperimentConfig, progress: Callable[[int], None] | None = None) -> LoopResult:
@@ -126,22 +129,28 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
     try:
         res = run_loop(ex.backend, ex.controller, ex.r, ex.r_dot, cfg.T, cfg.command_limit, ex.ref_unit,
                        progress=progress)
+    except BaseException:
+        shutil.rmtree(run_dir, ignore_errors=True)  # nothing was stored: leave no empty run behind
+        raise
     finally:
         if prev is not None:
             _signal.signal(_signal.SIGTERM, prev)
     sig = res.as_dict()
     mets = _metrics.compute(sig, cfg, res.status)
+    stability = _metrics.stability(sig, cfg)
+    note = _metrics.window_note(cfg, res.ticks_done * cfg.T)
     attrs = {
         "run_id": run_id, "name": cfg.name, "created": created, "config": cfg.resolved_yaml(),
         "config_sha256": cfg.sha256(), "seed": cfg.seed, "backend": cfg.backend.type,
         "status": res.status, "reason": res.reason, "duration_s": cfg.duration, "rate_Hz": cfg.rate,
         "ticks": res.ticks_done, "ticks_planned": cfg.n_ticks, "plant_model": cfg.plant.model,
         "controller": cfg.controller.type, "reference_quantity": cfg.reference.quantity,
+        "stability": stability, "metrics_window": note or "t >= metrics.settle_time",
     }
     signals = [(name, res.data[:, i], res.units[i], res.descriptions[i]) for i, name in enumerate(res.names)]
     pp = {name: (getattr(ex.params, name), PlantParams.describe(name)) for name in PlantParams.names()}
     path = store.write_run(run_dir, attrs, signals, mets, pp)
-    return Outcome(run_id, path, res.status, res.reason, mets, res)
+    return Outcome(run_id, path, res.status, res.reason, mets, res, stability, note)
 
 
 def _raise_interrupt(signum, frame):

@@ -8,13 +8,34 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 
 class Strict(BaseModel):
-    """Base of every config section: unknown keys are errors, values are frozen."""
+    """Base of every config section: unknown keys are errors, values are frozen, numbers
+    are finite and a YAML boolean is never read as a number."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_bool_numbers(cls, data):
+        if isinstance(data, dict):
+            for name, v in data.items():
+                field = cls.model_fields.get(name)
+                if isinstance(v, bool) and field is not None and field.annotation in (float, int):
+                    want = "a number" if field.annotation is float else "an integer"
+                    raise BoolNumberError(name, f"expected {want}, got {v!r}")
+        return data
+
+
+class BoolNumberError(ValueError):
+    """A YAML boolean where a number belongs; carries the field name for the key path."""
+
+    def __init__(self, field: str, msg: str):
+        super().__init__(msg)
+        self.field = field
+        self.msg = msg
 
 
 class VelocityConfig(Strict):

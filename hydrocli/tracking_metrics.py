@@ -9,8 +9,9 @@ On t >= settle_time:
 * ``gamma_hat_final``, ``gamma_hat_ratio`` (to the plant's true gamma = Cv/Ch, sim) and
   ``gamma_hat_p2p_pct``: its peak-to-peak over the last two reference periods in % of
   its mean (the thesis: within 0.8 %); per direction too when directional;
-* ``stable``: 1 when every logged signal is finite and neither the stroke limit nor the
-  pressure limit was reached after settling, else 0.
+* ``stable``: 1 when, after settling, every logged signal is finite, neither the stroke
+  limit nor the supply-pressure limit is reached and (adaptive) no gamma estimate sits on
+  its projection bound; else 0, with the reasons from ``stability_reasons``.
 """
 
 from __future__ import annotations
@@ -73,12 +74,39 @@ def tracking(signals: dict, mask: np.ndarray, cfg) -> dict[str, tuple[float, str
                     out[f"gamma_hat{suffix}_final"] = (float(g_end[-1]), "Pa^0.5/(m s)")
                     out[f"gamma_hat{suffix}_ratio"] = (float(g_end[-1] / P.gamma), "1")
                     out[f"gamma_hat{suffix}_p2p_pct"] = (float(100.0 * np.ptp(g_end) / np.mean(g_end)), "%")
-    finite = all(np.all(np.isfinite(v)) for k, v in signals.items() if k != "phase")
-    x = signals["position"][mask]
-    pl = signals["load_pressure"][mask]
-    hit = bool(np.any(np.abs(x) >= P.x_max * (1 - 1e-9)) or np.any(np.abs(pl) >= P.Ps * (1 - 1e-9)))
-    out["stable"] = (1.0 if finite and not hit else 0.0, "1")
+    out["stable"] = (0.0 if stability_reasons(signals, mask, cfg) else 1.0, "1")
     return out
+
+
+def stability_reasons(signals: dict, mask: np.ndarray, cfg) -> list[str]:
+    """Why a run counts as unstable after settling (empty list: stable)."""
+    P = cfg.plant.parameters()
+    reasons = []
+    bad = [k for k, v in signals.items() if k != "phase" and not np.all(np.isfinite(v[mask]))]
+    if bad:
+        reasons.append(f"non-finite {', '.join(sorted(bad)[:3])}")
+    x = np.abs(signals["position"][mask])
+    if np.any(x >= P.x_max * (1 - 1e-9)):
+        reasons.append(f"stroke limit |x1| = {P.x_max:g} m reached")
+    pl = np.abs(signals["load_pressure"][mask])
+    if np.any(pl >= P.Ps * (1 - 1e-9)):
+        reasons.append(f"supply pressure |PL| = {P.Ps:g} Pa reached")
+    ad = getattr(cfg.controller, "adaptation", None)
+    if ad is not None:
+        gamma = _controller_gamma(cfg)
+        lo, hi = ad.gamma_min * gamma, ad.gamma_max * gamma
+        for name in ("gamma_hat", "gamma_hat_upper", "gamma_hat_lower"):
+            if name in signals:
+                g = signals[name][mask]
+                at = np.mean((g <= lo * (1 + 1e-9)) | (g >= hi * (1 - 1e-9))) if g.size else 0.0
+                if at > 0:
+                    reasons.append(f"{name} on its projection bound for {100 * at:.1f} % of the ticks")
+    return reasons
+
+
+def _controller_gamma(cfg) -> float:
+    model = cfg.controller.model
+    return cfg.plant.parameters().gamma if model == "exact" else model.gamma
 
 
 metrics.EXTRA.append(tracking)

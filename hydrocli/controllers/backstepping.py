@@ -237,7 +237,10 @@ def tracking_step(cp, cs, z, r, r_dot, log, k, c0):
     t_k4 = -tk * cp[_K4] * e4
     t_cross = -tk * cp[_R34] * g * g3p * e3
     u = t_x4 + t_dx4d + t_k4 + t_cross
-    # adaptation (eq. 5.35), Euler per tick, projected; only the active direction adapts
+    # adaptation (eq. 5.35), Euler per tick, projected; only the active direction adapts.
+    # The log shows the estimates used at t_k, i.e. before this update.
+    g_up = cs[_S_GUP]
+    g_low = cs[_S_GLOW]
     if cp[_ADAPT] > 0.5 and not (cp[_FREEZE] > 0.5 and abs(x4d) > cp[_X4MAX]):
         rate = (e3 / cp[_RG]) * (num / g + g3p * e4)
         gn = g + cp[_T] * rate
@@ -272,8 +275,8 @@ def tracking_step(cp, cs, z, r, r_dot, log, k, c0):
         row[c0 + 16] = cp[_KS] * x1 + cp[_M] * a
         row[c0 + 17] = g
         if cp[_DIR] > 0.5 and log.shape[1] >= c0 + 20:
-            row[c0 + 18] = cs[_S_GUP]
-            row[c0 + 19] = cs[_S_GLOW]
+            row[c0 + 18] = g_up
+            row[c0 + 19] = g_low
     return u
 
 

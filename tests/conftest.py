@@ -1,0 +1,73 @@
+"""Shared fixtures and helpers of the test suite.
+
+Every test that writes runs gets its own folder: ``HYDROSERVO_RUNS`` is pointed
+at a temporary directory for every test, so nothing lands in the repo's runs/.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "configs"
+SHIPPED_CONFIGS = sorted(CONFIGS.glob("*.yaml"))
+OPEN_LOOP_SINE = CONFIGS / "ch2_open_loop_sine.yaml"
+CLOSED_LOOP_SINE = CONFIGS / "ch2_closed_loop_sine.yaml"
+REDUCED_OPEN_LOOP = CONFIGS / "reduced_open_loop.yaml"
+
+#: MODEL.md §1: the signal names and units every run must log
+MODEL_SIGNALS = {
+    "position": "m",
+    "velocity": "m/s",
+    "load_pressure": "Pa",
+    "valve_position": "m",
+    "command": "V",
+    "force": "N",
+    "friction": "N",
+}
+
+
+@pytest.fixture(autouse=True)
+def _isolated_runs_dir(tmp_path_factory, monkeypatch):
+    """No test writes to the repository's runs/ folder by accident."""
+    monkeypatch.setenv("HYDROSERVO_RUNS", str(tmp_path_factory.mktemp("env_runs")))
+
+
+@pytest.fixture
+def runs_dir(tmp_path) -> Path:
+    """A runs folder that does not exist yet (so tests can check nothing was created)."""
+    return tmp_path / "runs"
+
+
+@pytest.fixture(scope="session")
+def params():
+    from hydrocli.params import PlantParams
+
+    return PlantParams()
+
+
+def load(path: Path | str = OPEN_LOOP_SINE, *overrides: str):
+    """load_config with overrides given as positional strings."""
+    from hydrocli.config import load_config
+
+    return load_config(path, list(overrides))
+
+
+def short(path: Path | str = OPEN_LOOP_SINE, duration: float = 1.0, *overrides: str):
+    """A preset shortened to ``duration`` seconds, metrics over the whole run."""
+    return load(path, f"duration={duration}", "metrics.settle_time=0", *overrides)
+
+
+def simulate(cfg):
+    from hydrocli import runner
+
+    return runner.simulate(cfg)
+
+
+def window(res, t0: float, t1: float = np.inf) -> np.ndarray:
+    """Boolean mask of the rows with t0 <= t <= t1."""
+    t = res.signal("t")
+    return (t >= t0) & (t <= t1)

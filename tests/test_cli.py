@@ -1,0 +1,352 @@
+"""The command line through typer's CliRunner, plus one real subprocess run."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+import sys
+
+import pytest
+from typer.testing import CliRunner
+
+from conftest import CLOSED_LOOP_SINE, OPEN_LOOP_SINE, ROOT, SHIPPED_CONFIGS
+from hydrocli.cli import app
+from hydrocli.params import PlantParams
+
+COMMANDS = ("run", "validate", "list", "show", "params", "plot")
+
+
+@pytest.fixture
+def cli():
+    runner = CliRunner()
+
+    def invoke(*args):
+        return runner.invoke(app, [str(a) for a in args], catch_exceptions=True)
+
+    return invoke
+
+
+def _one_error_line(result) -> str:
+    """The output holds exactly one line starting with 'error:' and no traceback; return it."""
+    assert "Traceback" not in result.output, result.output
+    assert result.exception is None or isinstance(result.exception, SystemExit), repr(result.exception)
+    lines = [ln for ln in result.output.splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1, result.output
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def stored_run(tmp_path_factory):
+    """One short run through the CLI with --json, for list/show."""
+    root = tmp_path_factory.mktemp("cli_runs")
+    res = CliRunner().invoke(app, ["run", str(OPEN_LOOP_SINE), "duration=2", "metrics.settle_time=0",
+                                   "--runs-dir", str(root), "--json"])
+    assert res.exit_code == 0, res.output
+    return root, json.loads(res.stdout)
+
+
+# ---------------------------------------------------------------- bad input: exit 2, one line, nothing written
+
+
+BAD_OVERRIDES = [
+    (OPEN_LOOP_SINE, ["durration=3"], "durration", "did you mean duration"),
+    (CLOSED_LOOP_SINE, ["controller.gains.Kpx=3"], "controller.gains.Kpx", "did you mean Kp"),
+    (OPEN_LOOP_SINE, ["plant.modell=reduced"], "plant.modell", "did you mean model"),
+    (OPEN_LOOP_SINE, ["duration=abc"], "duration", "expected a number"),
+    (OPEN_LOOP_SINE, ["plant.params.m=0"], "plant.params.m", "must be > 0"),
+    (OPEN_LOOP_SINE, ["rate=0"], "rate", "must be > 0"),
+    (OPEN_LOOP_SINE, ["rate=-1000"], "rate", "must be > 0"),
+    (OPEN_LOOP_SINE, ["duration=0"], "duration", "must be > 0"),
+    (OPEN_LOOP_SINE, ["duration=-2"], "duration", "must be > 0"),
+    (OPEN_LOOP_SINE, ["substeps=0"], "substeps", "must be >= 1"),
+    (OPEN_LOOP_SINE, ["controller.type=foo"], "controller.type", "allowed: "),
+    (OPEN_LOOP_SINE, ["duration"], "duration", "expected KEY=VALUE"),
+]
+
+
+@pytest.mark.parametrize("command", ["run", "validate"])
+@pytest.mark.parametrize("path, overrides, key, text", BAD_OVERRIDES,
+                         ids=[" ".join(o) for _, o, _, _ in BAD_OVERRIDES])
+def test_bad_config_exits_2_with_one_line(cli, runs_dir, command, path, overrides, key, text):
+    extra = ["--runs-dir", runs_dir] if command == "run" else []
+    result = cli(command, path, *overrides, *extra)
+    assert result.exit_code == 2, result.output
+    line = _one_error_line(result)
+    assert key in line and text in line, line
+    assert not runs_dir.exists()
+
+
+def test_unknown_controller_lists_the_allowed_ones(cli, runs_dir):
+    from hydrocli.controllers import REGISTRY
+
+    line = _one_error_line(cli("run", OPEN_LOOP_SINE, "controller.type=foo", "--runs-dir", runs_dir))
+    assert "unknown controller 'foo'" in line
+    for name in REGISTRY:
+        assert name in line
+
+
+def test_unknown_plant_param_exits_2_naming_the_key_path(cli, runs_dir):
+    result = cli("run", OPEN_LOOP_SINE, "plant.params.kk=1", "--runs-dir", runs_dir)
+    assert result.exit_code == 2
+    line = _one_error_line(result)
+    assert "did you mean k?" in line
+    assert "plant.params.kk" in line, line  # today: "plant.params: unknown parameter 'kk'"
+    assert not runs_dir.exists()
+
+
+@pytest.mark.parametrize("override", ["duration=.inf", "duration=1e9", "plant.params.m=true"])
+def test_absurd_values_exit_2_without_a_traceback(cli, runs_dir, override):
+    """Today: .inf raises OverflowError, 1e9 s (1e12 ticks) a numpy MemoryError, and `true`
+    is taken as 1 kg; each should be one 'error:' line and exit code 2."""
+    result = cli("run", OPEN_LOOP_SINE, override, "metrics.settle_time=0", "--runs-dir", runs_dir)
+    assert result.exit_code == 2, (result.exit_code, repr(result.exception))
+    line = _one_error_line(result)
+    assert override.split("=")[0] in line
+    assert not runs_dir.exists()
+
+
+def test_malformed_yaml(cli, tmp_path, runs_dir):
+    p = tmp_path / "broken.yaml"
+    p.write_text("name: broken\nduration: 2\nplant:\n  model: [detailed\nseed: 1\n")
+    result = cli("run", p, "--runs-dir", runs_dir)
+    assert result.exit_code == 2
+    line = _one_error_line(result)
+    assert "malformed YAML" in line and re.search(re.escape(str(p)) + r":\d+:", line)
+    assert not runs_dir.exists()
+
+
+def test_file_error_has_the_line_number(cli, tmp_path, runs_dir):
+    p = tmp_path / "bad.yaml"
+    p.write_text("name: bad\n"
+                 "duration: 2\n"
+                 "rate: 1000\n"
+                 "plant:\n"
+                 "  params: {k: -5}\n")
+    result = cli("run", p, "--runs-dir", runs_dir)
+    assert result.exit_code == 2
+    line = _one_error_line(result)
+    assert "bad.yaml:5:" in line and "plant.params.k" in line and "must be >= 0" in line
+    assert not runs_dir.exists()
+
+
+def test_missing_file(cli, tmp_path, runs_dir):
+    result = cli("run", tmp_path / "nope.yaml", "--runs-dir", runs_dir)
+    assert result.exit_code == 2
+    assert "no such config file" in _one_error_line(result)
+    assert not runs_dir.exists()
+    assert cli("validate", tmp_path / "nope.yaml").exit_code == 2
+
+
+@pytest.mark.parametrize("command", ["show", "plot"])
+def test_unknown_run_id(cli, runs_dir, command):
+    result = cli(command, "19990101T000000000Z_nothing", "--runs-dir", runs_dir)
+    assert result.exit_code == 2
+    assert "no such run" in _one_error_line(result)
+    assert not runs_dir.exists()
+
+
+@pytest.mark.parametrize("path", SHIPPED_CONFIGS, ids=lambda p: p.name)
+def test_validate_every_shipped_config(cli, path):
+    result = cli("validate", path)
+    assert result.exit_code == 0, result.output
+    assert f"{path}: ok" in result.stdout
+
+
+def test_validate_resolved_prints_yaml(cli):
+    import yaml
+
+    result = cli("validate", OPEN_LOOP_SINE, "--resolved")
+    assert result.exit_code == 0
+    doc = yaml.safe_load(result.stdout)
+    assert doc["name"] == "ch2_open_loop_sine" and doc["plant"]["param_set"] == "thesis_rig"
+
+
+# ---------------------------------------------------------------- run, list, show, params
+
+
+def test_run_json_with_a_short_duration_override(cli, runs_dir):
+    """The issue's example: a preset shortened on the command line.  Today the preset's
+    metrics.settle_time (7 s) makes `duration=2` a config error (exit 2)."""
+    result = cli("run", OPEN_LOOP_SINE, "duration=2", "--runs-dir", runs_dir, "--json")
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.stdout)
+    assert out["status"] == "complete"
+
+
+def test_run_json(stored_run):
+    root, out = stored_run
+    assert set(out) >= {"run_id", "status", "metrics", "path"}
+    assert out["status"] == "complete" and out["reason"] == ""
+    assert (root / out["run_id"] / "run.h5").is_file()
+    m = out["metrics"]
+    assert m["position_p2p"]["units"] == "m" and m["position_p2p"]["value"] > 0.005
+    assert m["load_pressure_max"]["units"] == "Pa"
+    assert all(set(v) == {"value", "units"} for v in m.values())
+
+
+def test_run_plain_output(cli, runs_dir):
+    result = cli("run", OPEN_LOOP_SINE, "duration=0.2", "metrics.settle_time=0", "--runs-dir", runs_dir)
+    assert result.exit_code == 0, result.output
+    assert re.search(r"^run \S+_ch2_open_loop_sine  status complete$", result.stdout, re.M)
+    assert "position_p2p" in result.stdout and " m" in result.stdout
+
+
+def test_list_shows_the_run(cli, stored_run):
+    root, out = stored_run
+    result = cli("list", "--runs-dir", root)
+    assert result.exit_code == 0
+    line = next(ln for ln in result.stdout.splitlines() if ln.startswith(out["run_id"]))
+    assert "complete" in line and "2s" in line and "position_p2p=" in line
+
+
+def test_list_empty(cli, runs_dir):
+    result = cli("list", "--runs-dir", runs_dir)
+    assert result.exit_code == 0 and "no runs" in result.stdout
+
+
+def test_show_prints_config_and_metrics(cli, stored_run):
+    root, out = stored_run
+    result = cli("show", out["run_id"], "--runs-dir", root)
+    assert result.exit_code == 0, result.output
+    s = result.stdout
+    assert out["run_id"] in s and "status     complete" in s
+    assert "config:" in s and "  name: ch2_open_loop_sine" in s and "duration: 2.0" in s
+    assert "metrics:" in s and "position_p2p" in s
+    assert "ticks      2000 of 2000" in s
+
+
+def test_show_params_lists_units(cli, stored_run):
+    root, out = stored_run
+    result = cli("show", out["run_id"][:12], "--runs-dir", root, "--params")
+    assert result.exit_code == 0, result.output
+    ps = next(ln.split() for ln in result.stdout.splitlines() if ln.split()[:1] == ["Ps"])
+    assert float(ps[1]) == 1.0342e7 and ps[2] == "Pa"
+
+
+def test_show_json(cli, stored_run):
+    root, out = stored_run
+    result = cli("show", out["run_id"], "--runs-dir", root, "--json", "--params")
+    assert result.exit_code == 0
+    doc = json.loads(result.stdout)
+    assert doc["attrs"]["status"] == "complete" and doc["plant_params"]["Ps"][1] == "Pa"
+
+
+def test_params_lists_every_field_with_its_unit(cli):
+    result = cli("params")
+    assert result.exit_code == 0
+    rows = {ln.split()[0]: ln for ln in result.stdout.splitlines() if ln.strip()}
+    for name in PlantParams.names():
+        assert name in rows, name
+        assert f" {PlantParams.unit(name)} " in rows[name], rows[name]
+    doc = json.loads(cli("params", "--json").stdout)
+    assert doc["Ps"] == {"value": 1.0342e7, "unit": "Pa", "source": "thesis (1500 psi)",
+                         "description": "supply pressure"}
+    assert set(PlantParams.names()) <= set(doc)
+
+
+def test_unknown_param_set(cli):
+    result = cli("params", "nope")
+    assert result.exit_code == 2 and "thesis_rig" in _one_error_line(result)
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_help_has_an_example(cli, command):
+    result = cli(command, "--help")
+    assert result.exit_code == 0
+    assert "Example" in result.stdout, f"'hydroservo {command} --help' shows no example"
+
+
+def test_top_level_help_and_version(cli):
+    result = cli("--help")
+    assert result.exit_code == 0
+    for c in COMMANDS:
+        assert c in result.stdout
+    from hydrocli import __version__
+
+    assert cli("--version").stdout.strip() == f"hydroservo {__version__}"
+
+
+def _documented_examples():
+    """The `hydroservo run|validate configs/...` lines in the commands' docstrings."""
+    out = []
+    for cmd in app.registered_commands:
+        for m in re.finditer(r"hydroservo ((?:run|validate) configs/\S+\.yaml[^\n]*)", cmd.callback.__doc__ or ""):
+            out.append(m.group(1).split())
+    return out
+
+
+def test_there_are_documented_examples():
+    assert len(_documented_examples()) >= 3
+
+
+@pytest.mark.parametrize("argv", _documented_examples(), ids=lambda a: " ".join(a))
+def test_documented_examples_work(cli, runs_dir, monkeypatch, argv):
+    """What --help tells the user to type must run.  Today `run ... duration=5` trips the
+    preset's settle_time (7 s), and `validate ch2_open_loop_sine.yaml controller.gains.Kp=100`
+    gives gains to open_loop, which has none."""
+    monkeypatch.chdir(ROOT)
+    extra = ["--runs-dir", runs_dir] if argv[0] == "run" else []
+    result = cli(*argv, *extra)
+    assert result.exit_code == 0, result.output
+
+
+def test_failed_run_exits_1(cli, runs_dir):
+    from conftest import REDUCED_OPEN_LOOP
+
+    result = cli("run", REDUCED_OPEN_LOOP, "duration=0.5", "metrics.settle_time=0", "plant.params.m=1e-6",
+                 "--runs-dir", runs_dir)
+    assert result.exit_code == 1
+    assert "status failed" in result.stdout
+    assert _one_error_line(result).startswith("error: run failed: diverg")
+    assert len(list(runs_dir.glob("*/run.h5"))) == 1  # the failed run is stored
+
+
+def test_interrupted_run_exits_130(cli, runs_dir, monkeypatch):
+    from hydrocli.controllers import REGISTRY
+
+    cls = REGISTRY["open_loop"]
+    step = cls.step
+
+    def interrupted(self, k, y, r, r_dot):
+        if k == 100:
+            raise KeyboardInterrupt
+        return step(self, k, y, r, r_dot)
+
+    monkeypatch.setattr(cls, "step", interrupted)
+    result = cli("run", OPEN_LOOP_SINE, "duration=1", "metrics.settle_time=0", "--runs-dir", runs_dir, "--json")
+    assert result.exit_code == 130
+    out = json.loads(result.stdout)
+    assert out["status"] == "interrupted"
+
+
+# ---------------------------------------------------------------- the real entry points
+
+
+def test_python_m_hydrocli_runs(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "hydrocli", "run", "configs/ch2_open_loop_sine.yaml", "duration=1",
+         "metrics.settle_time=0", "--runs-dir", str(tmp_path), "--json"],
+        cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["status"] == "complete"
+    assert (tmp_path / out["run_id"] / "run.h5").is_file()
+
+
+def test_python_m_hydrocli_bad_input(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "hydrocli", "validate", "configs/ch2_open_loop_sine.yaml",
+                           "substeps=0"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stdout == ""
+    assert proc.stderr.startswith("error: configs/ch2_open_loop_sine.yaml:6: substeps: must be >= 1")
+    assert "Traceback" not in proc.stderr
+
+
+def test_console_script_is_installed():
+    exe = shutil.which("hydroservo")
+    if exe is None:
+        pytest.skip("the hydroservo console script is not on PATH (package not installed)")
+    proc = subprocess.run([exe, "--version"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and proc.stdout.startswith("hydroservo ")

@@ -1,0 +1,153 @@
+"""Backstepping and adaptive backstepping (thesis ch. 3-6): MODEL.md §5 laws, §7 numbers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hydrocli import metrics
+from hydrocli.config import load_config
+from hydrocli.controllers.backstepping import friction_feedforward
+from hydrocli.runner import execute, simulate
+from hydrocli.store import load_signals
+
+
+def _run(config: str, *overrides: str):
+    cfg = load_config(config, list(overrides))
+    res = simulate(cfg)
+    return cfg, res, res.as_dict(), metrics.compute(res.as_dict(), cfg, res.status)
+
+
+def test_reduced_backstepping_pressure_error_below_one_percent():
+    # MODEL.md §7: about 0.7 % of the 8 bar amplitude after 2 s
+    cfg, res, d, m = _run("configs/reduced_backstepping.yaml")
+    assert res.status == "complete"
+    assert 0.3 < m["rms_error_pct"][0] < 1.0
+    assert m["stable"][0] == 1.0
+    assert abs(m["phase_lag"][0]) < 1.0  # deg: near-perfect tracking on the design model
+
+
+@pytest.mark.parametrize("rho", [1e-7, 2.5e-7, 6.4e-7])
+def test_reduced_adaptive_gamma_hat_converges_within_one_percent(rho):
+    # MODEL.md §7: from gamma_hat(0) = 0.5 gamma, within 1 % after 1 s and staying there
+    cfg, res, d, m = _run("configs/reduced_adaptive.yaml", f"controller.adaptation.rho_gamma_over_rho3={rho}")
+    gamma = cfg.plant.parameters().gamma
+    g = d["gamma_hat"] / gamma
+    assert g[0] == pytest.approx(0.5)
+    after = d["t"] >= 1.0
+    assert np.max(np.abs(g[after] - 1.0)) < 0.01
+    assert m["gamma_hat_ratio"][0] == pytest.approx(1.0, abs=0.01)
+    assert m["gamma_hat_p2p_pct"][0] < 0.8  # thesis: bouncing within 0.8 %
+    assert m["rms_error_pct"][0] < 1.0
+    assert m["stable"][0] == 1.0
+
+
+def test_reduced_adaptive_too_fast_adaptation_is_reported_unstable(tmp_path):
+    # MODEL.md §7: rho_gamma/rho3 = 1e-8 goes unstable; reported, not a crash
+    cfg = load_config("configs/reduced_adaptive.yaml", ["controller.adaptation.rho_gamma_over_rho3=1e-8"])
+    out = execute(cfg, tmp_path)
+    assert out.metrics["stable"][0] == 0.0
+    assert out.stability.startswith("unstable: gamma_hat on its projection bound")
+    sig, units, attrs = load_signals(out.path)
+    assert attrs["stability"] == out.stability
+    assert attrs["status"] in ("complete", "failed")
+
+
+def test_adaptive_without_adaptation_equals_backstepping_bit_for_bit():
+    ov = ["duration=2", "controller.adaptation.gamma0=1.0", "controller.adaptation.rho_gamma_over_rho3=1e300"]
+    _, _, a, _ = _run("configs/reduced_adaptive.yaml", *ov)
+    _, _, b, _ = _run("configs/reduced_backstepping.yaml", "duration=2")
+    for name in ("command", "load_pressure", "valve_desired", "e3", "e4", "lyapunov"):
+        assert np.array_equal(a[name], b[name]), name
+
+
+def test_terms_of_u_sum_to_the_command():
+    _, _, d, _ = _run("configs/ch4_pressure_tracking.yaml", "duration=2")
+    u = d["u_term_x4_tau"] + d["u_term_x4d_dot"] + d["u_term_k4e4"] + d["u_term_cross"]
+    free = np.abs(u) < 9.95  # not clipped by the command limit
+    assert free.mean() > 0.9
+    np.testing.assert_allclose(d["command"][free], u[free], rtol=1e-12, atol=1e-12)
+
+
+def test_lyapunov_decreases_on_the_design_model():
+    # constant 30 bar from rest: V1 falls by orders of magnitude (rate -2 rho3 k3 e3^2 - 2 rho4 k4 e4^2)
+    _, _, d, _ = _run("configs/reduced_backstepping.yaml", "duration=0.5", "metrics.settle_time=0",
+                      "reference.kind=constant")
+    V = d["lyapunov"]
+    assert V[0] > 0
+    assert V[-1] < 1e-4 * V[0]  # measured 3.2e-5: a 0.1 um valve-error floor of the sampled loop
+    k = np.searchsorted(d["t"], 0.1)
+    assert V[k] < 5e-2 * V[0]  # measured 1.45e-2 at 0.1 s
+
+
+def test_friction_feedforward_is_the_c_code_nlalgorithm():
+    assert friction_feedforward(0.05, 199.0, -1144.0, 131.0, 0.1)[0] == pytest.approx(199 - 1144 * 0.05)
+    assert friction_feedforward(-0.05, 199.0, -1144.0, 131.0, 0.1)[0] == pytest.approx(-199 + 1144 * 0.05)
+    assert friction_feedforward(0.2, 199.0, -1144.0, 131.0, 0.1) == (131.0, 0.0)
+    assert friction_feedforward(-0.2, 199.0, -1144.0, 131.0, 0.1)[0] == -131.0
+    assert friction_feedforward(0.0, 199.0, -1144.0, 131.0, 0.1)[0] == 0.0
+
+
+def test_desired_pressure_pressure_and_force_tracking():
+    cfg, _, d, _ = _run("configs/ch4_pressure_tracking.yaml", "duration=1")
+    A = cfg.controller.model.A
+    np.testing.assert_allclose(d["pressure_desired"], d["reference"] + d["friction_estimate"] / A, rtol=1e-12)
+    cfg, _, d, _ = _run("configs/ch6_force_tracking_1hz.yaml", "duration=1", "metrics.settle_time=0")
+    m = cfg.controller.model
+    np.testing.assert_allclose(d["pressure_desired"], (d["reference"] + d["friction_estimate"]) / m.A, rtol=1e-12)
+    np.testing.assert_allclose(d["force_estimate"],
+                               m.k * d["position_measured"] + m.m * d["acceleration_estimate"], rtol=1e-12)
+
+
+def test_directional_estimates_adapt_only_in_their_direction():
+    cfg, _, d, _ = _run("configs/reduced_adaptive.yaml", "duration=3", "controller.adaptation.directional=true",
+                        "reference.offset=0", "reference.amplitude=10e5")
+    up, lo, x4 = d["gamma_hat_upper"], d["gamma_hat_lower"], d["valve_position_measured"]
+    moved_up = np.diff(up) != 0
+    moved_lo = np.diff(lo) != 0
+    assert moved_up.any() and moved_lo.any()
+    # the estimate adapted at tick k is chosen by the sign of x4 measured at tick k
+    assert np.all(x4[:-1][moved_up] >= 0)
+    assert np.all(x4[:-1][moved_lo] < 0)
+    active = np.where(x4 >= 0, up, lo)
+    np.testing.assert_array_equal(d["gamma_hat"], active)
+
+
+def test_projection_keeps_gamma_hat_in_bounds():
+    cfg, _, d, _ = _run("configs/reduced_adaptive.yaml", "duration=2", "controller.adaptation.rho_gamma_over_rho3=1e-8",
+                        "controller.adaptation.gamma_min=0.25", "controller.adaptation.gamma_max=4")
+    g = d["gamma_hat"] / cfg.plant.parameters().gamma
+    assert g.min() >= 0.25 - 1e-12 and g.max() <= 4 + 1e-12
+    assert np.isclose(g.min(), 0.25) or np.isclose(g.max(), 4.0)  # the bound is reached and held
+
+
+def test_supervisor_switch_is_bumpless():
+    cfg, _, d, _ = _run("configs/ch6_force_tracking_prephase.yaml", "duration=3", "metrics.settle_time=2.5")
+    ph = d["phase"]
+    assert ph[0] == 0.0
+    k = int(np.argmax(ph == 1.0))
+    assert 0 < k <= round(cfg.controller.supervisor.timeout * cfg.rate)
+    assert np.all(ph[k:] == 1.0)
+    # pre-phase law: u = gain*(target - x1) clipped, on the measured position
+    sv = cfg.controller.supervisor
+    pre = np.clip(sv.gain * (sv.target - d["position_measured"][:k]), -sv.limit, sv.limit)
+    np.testing.assert_allclose(d["command"][:k], pre, rtol=1e-12)
+    # x4d' starts from zero at the switch (no derivative kick), and the command does not jump
+    assert d["valve_desired_rate"][k] == 0.0
+    assert abs(d["command"][k] - d["command"][k - 1]) < 0.5
+
+
+def test_true_velocity_is_the_plant_velocity():
+    _, _, d, _ = _run("configs/reduced_backstepping.yaml", "duration=0.5")
+    np.testing.assert_array_equal(d["velocity_estimate"], d["velocity"])
+
+
+@pytest.mark.parametrize("preset", ["ch4_pressure_tracking", "ch4_k4_2000", "ch4_k3_2000", "ch6_force_tracking_1hz",
+                                    "ch6_force_tracking_2hz", "ch6_force_tracking_prephase"])
+def test_detailed_presets_complete_with_finite_data(preset):
+    cfg, res, d, m = _run(f"configs/{preset}.yaml")
+    assert res.status == "complete"
+    assert res.ticks_done == cfg.n_ticks
+    for name in ("position", "velocity", "load_pressure", "valve_position", "command", "pressure_desired"):
+        assert np.all(np.isfinite(d[name][d["phase"] == 1])), name
+    assert np.isfinite(m["rms_error"][0]) and np.isfinite(m["phase_lag"][0])
