@@ -5,3 +5,28 @@ R. Liu, *Nonlinear Control of Electro-Hydraulic Servosystems*, UIUC 1998).
 """
 
 __version__ = "0.1.0"
+
+
+def _numba_cache_dir() -> None:
+    """Point numba's cache at a folder keyed by the package's own source.
+
+    numba invalidates a cached kernel only when the kernel's own file changes, not when a
+    kernel it calls (in another file) does; keying the folder by a hash of every source
+    file makes a stale kernel impossible.  A user's NUMBA_CACHE_DIR wins.
+    """
+    import hashlib
+    import os
+    from pathlib import Path
+
+    if "NUMBA_CACHE_DIR" in os.environ:
+        return
+    here = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for f in sorted(here.rglob("*.py")):
+        h.update(f.relative_to(here).as_posix().encode())
+        h.update(f.read_bytes())
+    base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "hydroservo"
+    os.environ["NUMBA_CACHE_DIR"] = str(base / f"numba-{__version__}-{h.hexdigest()[:16]}")
+
+
+_numba_cache_dir()

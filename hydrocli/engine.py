@@ -57,22 +57,26 @@ def run_loop(backend, controller, r: np.ndarray, r_dot: np.ndarray, T: float,
     b_log = backend.begin(n)
     c_log = controller.begin(n)
     u_log = np.full(n, np.nan)
+    # the hot loop touches only locals and Python floats (numpy scalar indexing and
+    # attribute lookups would cost more than the plant itself)
+    sample, step, apply, advance = backend.sample, controller.step, backend.apply, backend.advance
+    r_list, rd_list = r.tolist(), r_dot.tolist()
+    lim = float(command_limit)
     status, reason, k = COMPLETE, "", 0
     try:
-        y = backend.sample(0)
-        controller.init(y)
+        controller.init(sample(0))
         for k in range(n):
-            y = backend.sample(k)
-            u = controller.step(k, y, r[k], r_dot[k])
+            y = sample(k)
+            u = step(k, y, r_list[k], rd_list[k])
             if not math.isfinite(u):
                 u_log[k] = u
                 status, reason = FAILED, f"controller returned a non-finite command at t = {k * T:.4f} s"
                 k += 1
                 break
-            u = min(max(u, -command_limit), command_limit)
+            u = lim if u > lim else (-lim if u < -lim else u)
             u_log[k] = u
-            backend.apply(u)
-            fault = backend.advance()
+            apply(u)
+            fault = advance()
             if fault is not None:
                 status, reason = FAILED, f"{fault} at t = {(k + 1) * T:.4f} s"
                 k += 1

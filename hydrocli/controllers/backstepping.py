@@ -40,7 +40,7 @@ from numba import njit
 from pydantic import Field, model_validator
 
 from hydrocli.controllers.base import Controller, register
-from hydrocli.estimators import lpd_coefficients
+from hydrocli.estimators import lpd_coefficients, observe_step
 from hydrocli.schema import PressureFilterConfig, Strict, VelocityConfig
 
 # ---------------------------------------------------------------- config
@@ -280,6 +280,13 @@ def tracking_step(cp, cs, z, r, r_dot, log, k, c0):
     return u
 
 
+@njit(cache=True)
+def tracking_tick(op, ost, y, z, cp, cs, r, r_dot, log, k, c0):
+    """Observer then law in one compiled call (the engine's hot path for tracking)."""
+    observe_step(op, ost, y, z, log, k)
+    return tracking_step(cp, cs, z, r, r_dot, log, k, c0)
+
+
 # ---------------------------------------------------------------- controllers
 
 
@@ -336,6 +343,16 @@ class _Tracking(Controller):
         if self._sup is not None:
             self._phase = 0
             self._start_side = math.copysign(1.0, self._sup.target - y[0])
+
+    def step(self, k, y, r, r_dot):
+        if self._phase == 1:  # tracking: one compiled call
+            if k >= self.log.shape[0]:
+                k = 0
+            self._last = k
+            ob = self.observer
+            return tracking_tick(ob.params, ob.state, y, ob.z, self.params, self.state, r, r_dot, self.log, k,
+                                 self._n_obs)
+        return super().step(k, y, r, r_dot)
 
     def _law(self, k, z, r, r_dot, log):
         c0 = self._n_obs
