@@ -341,9 +341,15 @@ def _format_error(err: dict, raw: dict) -> tuple[tuple, str]:
 
 
 def validate_dict(raw: Any, source: str = "<config>", lines: dict | None = None,
-                  base_dir: Path | None = None, check_files: bool = True) -> ExperimentConfig:
-    """Validate a config mapping; ConfigError with one line on any problem."""
+                  base_dir: Path | None = None, check_files: bool = True,
+                  overridden: dict[tuple, str] | None = None) -> ExperimentConfig:
+    """Validate a config mapping; ConfigError with one line on any problem.
+
+    ``lines`` maps key paths to file lines, ``overridden`` key paths to the command-line
+    override that set them, so a message points at where the bad value came from.
+    """
     lines = lines or {}
+    overridden = overridden or {}
     if not isinstance(raw, dict):
         raise ConfigError(f"{source}: the config must be a YAML mapping of keys (name, duration, plant, ...)")
     if raw.get("reference", {}) and isinstance(raw.get("reference"), dict):
@@ -369,18 +375,23 @@ def validate_dict(raw: Any, source: str = "<config>", lines: dict | None = None,
         elif err.get("type") == "value_error" and isinstance(err.get("ctx", {}).get("error"), BoolNumberError):
             be = err["ctx"]["error"]
             loc, msg = loc + (be.field,), be.msg
-        raise ConfigError(_where(source, lines, loc) + ".".join(map(str, loc)) + ": " + msg) from None
+        raise ConfigError(_where(source, lines, loc, overridden) + ".".join(map(str, loc)) + ": " + msg) from None
     if cfg.reference.kind == "table" and check_files:
         try:
             load_table(Path(cfg.reference.file))
         except (OSError, ValueError) as exc:
             loc = ("reference", "file")
             msg = str(exc) if isinstance(exc, ValueError) else f"cannot read {cfg.reference.file!r}: {exc.strerror}"
-            raise ConfigError(_where(source, lines, loc) + "reference.file: " + msg) from None
+            raise ConfigError(_where(source, lines, loc, overridden) + "reference.file: " + msg) from None
     return cfg
 
 
-def _where(source: str, lines: dict, loc: tuple) -> str:
+def _where(source: str, lines: dict, loc: tuple, overridden: dict | None = None) -> str:
+    key = tuple(map(str, loc))
+    for path, text in (overridden or {}).items():
+        n = min(len(path), len(key))
+        if path[:n] == key[:n]:
+            return f"override {text!r}: "
     for n in range(len(loc), 0, -1):
         if tuple(map(str, loc[:n])) in lines:
             return f"{source}:{lines[tuple(map(str, loc[:n]))]}: "
@@ -407,9 +418,11 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> Experim
         raise ConfigError(f"{where}: malformed YAML: {problem}") from None
     if raw is None:
         raise ConfigError(f"{path}: the file is empty; a config needs at least 'name'")
+    overridden: dict[tuple, str] = {}
     if isinstance(raw, dict):
         raw = apply_overrides(raw, list(overrides or []))
-    return validate_dict(raw, str(path), _line_map(text), base_dir=path.parent)
+        overridden = {tuple(parse_override(o)[0]): o for o in overrides or []}
+    return validate_dict(raw, str(path), _line_map(text), base_dir=path.parent, overridden=overridden)
 
 
 def from_yaml_text(text: str, source: str = "<stored config>") -> ExperimentConfig:

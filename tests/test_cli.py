@@ -340,7 +340,8 @@ def test_python_m_hydrocli_bad_input(tmp_path):
                            "substeps=0"], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert proc.stdout == ""
-    assert proc.stderr.startswith("error: configs/ch2_open_loop_sine.yaml:6: substeps: must be >= 1")
+    # a bad value from the command line names the override, not the file line
+    assert proc.stderr == "error: override 'substeps=0': substeps: must be >= 1, got 0\n"
     assert "Traceback" not in proc.stderr
 
 
