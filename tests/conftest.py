@@ -42,6 +42,26 @@ def runs_dir(tmp_path) -> Path:
     return tmp_path / "runs"
 
 
+@pytest.fixture
+def interrupt_at(monkeypatch):
+    """interrupt_at(k): the open-loop controller raises KeyboardInterrupt at tick k (a Ctrl-C)."""
+
+    def arm(tick: int = 100) -> None:
+        from hydrocli.controllers import REGISTRY
+
+        cls = REGISTRY["open_loop"]
+        step = cls.step
+
+        def interrupted(self, k, y, r, r_dot):
+            if k == tick:
+                raise KeyboardInterrupt
+            return step(self, k, y, r, r_dot)
+
+        monkeypatch.setattr(cls, "step", interrupted)
+
+    return arm
+
+
 @pytest.fixture(scope="session")
 def params():
     from hydrocli.params import PlantParams

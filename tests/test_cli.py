@@ -303,18 +303,8 @@ def test_failed_run_exits_1(cli, runs_dir):
     assert len(list(runs_dir.glob("*/run.h5"))) == 1  # the failed run is stored
 
 
-def test_interrupted_run_exits_130(cli, runs_dir, monkeypatch):
-    from hydrocli.controllers import REGISTRY
-
-    cls = REGISTRY["open_loop"]
-    step = cls.step
-
-    def interrupted(self, k, y, r, r_dot):
-        if k == 100:
-            raise KeyboardInterrupt
-        return step(self, k, y, r, r_dot)
-
-    monkeypatch.setattr(cls, "step", interrupted)
+def test_interrupted_run_exits_130(cli, runs_dir, interrupt_at):
+    interrupt_at(100)
     result = cli("run", OPEN_LOOP_SINE, "duration=1", "metrics.settle_time=0", "--runs-dir", runs_dir, "--json")
     assert result.exit_code == 130
     out = json.loads(result.stdout)

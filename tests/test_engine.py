@@ -215,16 +215,8 @@ def test_diverging_plant_fails_the_run():
     assert np.isfinite(res.data[:, res.names.index("position")]).all()
 
 
-def test_interrupt_keeps_the_rows_so_far(monkeypatch):
-    cls = REGISTRY["open_loop"]
-    step = cls.step
-
-    def interrupted(self, k, y, r, r_dot):
-        if k == 100:
-            raise KeyboardInterrupt
-        return step(self, k, y, r, r_dot)
-
-    monkeypatch.setattr(cls, "step", interrupted)
+def test_interrupt_keeps_the_rows_so_far(interrupt_at):
+    interrupt_at(100)
     res = runner.simulate(short(OPEN_LOOP_SINE, 1.0))
     assert res.status == "interrupted" and "0.1000 s" in res.reason
     assert res.ticks_done == 100 and res.data.shape == (100, len(res.names))

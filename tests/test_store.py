@@ -164,16 +164,8 @@ def _status(path):
         return dict(f.attrs), {k: ds[()] for k, ds in f["signals"].items()}
 
 
-def test_interrupted_run_is_stored(tmp_path, monkeypatch):
-    cls = REGISTRY["open_loop"]
-    step = cls.step
-
-    def interrupted(self, k, y, r, r_dot):
-        if k == 100:
-            raise KeyboardInterrupt
-        return step(self, k, y, r, r_dot)
-
-    monkeypatch.setattr(cls, "step", interrupted)
+def test_interrupted_run_is_stored(tmp_path, interrupt_at):
+    interrupt_at(100)
     cfg = short(OPEN_LOOP_SINE, 1.0)
     out = runner.execute(cfg, tmp_path)
     assert out.status == "interrupted"
