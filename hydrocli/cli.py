@@ -172,11 +172,13 @@ def list_(runs_dir: RunsDir = Path("runs"),
         typer.echo(f"no runs in {runs_dir}/ (make one: hydroservo run configs/ch2_open_loop_sine.yaml)")
         return
     w = max(len(r.run_id) for r in runs)
-    typer.echo(f"{'run_id':<{w}}  {'status':<11} {'duration':>8}  key metrics")
+    typer.echo(f"{'run_id':<{w}}  {'status':<11} {'duration':>13}  key metrics")
     for r in runs:
         keys = [f"{k}={_fmt(*r.metrics[k])}" for k in KEY_METRICS if k in r.metrics]
-        typer.echo(f"{r.run_id:<{w}}  {r.attrs.get('status', '?'):<11} {float(r.attrs.get('duration_s', 0)):>7g}s  "
-                   + "  ".join(keys))
+        planned = float(r.attrs.get("duration_s", 0))
+        done = int(r.attrs.get("ticks", 0)) / float(r.attrs.get("rate_Hz", 1) or 1)
+        dur = f"{planned:g}s" if r.attrs.get("status") == "complete" else f"{done:g}/{planned:g}s"
+        typer.echo(f"{r.run_id:<{w}}  {r.attrs.get('status', '?'):<11} {dur:>13}  " + "  ".join(keys))
 
 
 @app.command()
