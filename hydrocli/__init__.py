@@ -16,6 +16,7 @@ def _numba_cache_dir() -> None:
     """
     import hashlib
     import os
+    import sys
     from pathlib import Path
 
     if "NUMBA_CACHE_DIR" in os.environ:
@@ -26,7 +27,11 @@ def _numba_cache_dir() -> None:
         h.update(f.relative_to(here).as_posix().encode())
         h.update(f.read_bytes())
     base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "hydroservo"
-    os.environ["NUMBA_CACHE_DIR"] = str(base / f"numba-{__version__}-{h.hexdigest()[:16]}")
+    cache = str(base / f"numba-{__version__}-{h.hexdigest()[:16]}")
+    os.environ["NUMBA_CACHE_DIR"] = cache
+    numba = sys.modules.get("numba")
+    if numba is not None:  # numba read the environment when it was imported
+        numba.config.CACHE_DIR = cache
 
 
 _numba_cache_dir()

@@ -159,7 +159,7 @@ def validate(
 
 @app.command("list")
 def list_(runs_dir: RunsDir = Path("runs"),
-          limit: Annotated[int, typer.Option("--limit", "-n", help="Show at most this many runs.")] = 50):
+          limit: Annotated[int, typer.Option("--limit", "-n", min=1, help="Show at most this many runs.")] = 50):
     """List stored runs, newest first: id, name, status, duration and key metrics.
 
     Example:  hydroservo list -n 10

@@ -11,20 +11,23 @@ from __future__ import annotations
 
 import difflib
 import hashlib
+import math
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
 import yaml
-from pydantic import Field, TypeAdapter, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from hydrocli.controllers import REGISTRY
 from hydrocli.params import PARAM_SETS, PlantParams
 from hydrocli.references import KINDS, QUANTITY_UNITS, load_table
 from hydrocli.schema import BoolNumberError, Strict
+from hydrocli.sensors import DEFAULT_CHANNELS
 
 
-#: the longest run, in ticks (a day at 1 kHz is 8.64e7)
-MAX_TICKS = 1e8
+#: the longest run, in ticks: every signal is held in memory (about 0.7 kB per tick with a
+#: tracking controller, so 1e7 ticks, 2.8 h at 1 kHz, need about 7 GB)
+MAX_TICKS = 1e7
 
 
 class ConfigError(ValueError):
@@ -45,9 +48,30 @@ class PlantConfig(Strict):
     model: Literal["reduced", "detailed"] = "detailed"
     param_set: Literal[tuple(PARAM_SETS)] = "thesis_rig"  # type: ignore[valid-type]
     params: dict[str, float] = Field(default_factory=dict, description="overrides of the parameter set, SI")
-    valve: Literal["second_order", "first_order"] = "second_order"
-    spring: Literal["linear", "contact"] = "linear"
+    valve: Literal["second_order", "first_order"] = Field(
+        "second_order", description="detailed only; the reduced model's valve is first order")
+    spring: Literal["linear", "contact"] = Field("linear", description="detailed only; reduced is linear")
     initial: Union[Literal["equilibrium"], InitialState] = "equilibrium"
+
+    @model_validator(mode="before")
+    @classmethod
+    def _model_options(cls, v):
+        # the reduced model (eq. 2.3) has a first-order valve and a linear spring and nothing else:
+        # fill those in, and refuse options it would silently ignore
+        if isinstance(v, dict) and v.get("model") == "reduced":
+            v = dict(v)
+            v.setdefault("valve", "first_order")
+            if v["valve"] != "first_order":
+                raise _KeyedError(("plant", "valve"), f"the reduced model (eq. 2.3) has a first-order valve; "
+                                  f"got {v['valve']!r} (allowed: first_order)")
+            if v.get("spring", "linear") != "linear":
+                raise _KeyedError(("plant", "spring"), f"the reduced model (eq. 2.3) has a linear spring; "
+                                  f"got {v['spring']!r} (allowed: linear)")
+            unused = sorted(set(v.get("params") or {}) & DETAILED_ONLY)
+            if unused:
+                raise _KeyedError(("plant", "params", unused[0]), "has no effect on the reduced model (eq. 2.3) "
+                                  "(use plant.model: detailed)")
+        return v
 
     @field_validator("params", mode="before")
     @classmethod
@@ -86,7 +110,12 @@ def _ch(gain: float):
     return Field(default_factory=lambda: ChannelConfig(gain=gain))
 
 
-_CHANNEL_GAINS = {"position": 0.0075, "load_pressure": -1.5232e6, "valve_position": 1.27e-5}
+_CHANNEL_GAINS = {name: ch.gain for name, ch in DEFAULT_CHANNELS.items()}
+
+
+#: parameters the reduced model does not use
+DETAILED_ONLY = frozenset({"x_s", "F_offset", "x_max", "Q_max", "wn2", "c", "xv_max", "rate_limit", "u_sat",
+                           "Fs_pos", "Fs_neg", "Fk_pos", "Fk_neg", "f_str", "v_str", "f_v", "v_stick"})
 
 
 class SensorsConfig(Strict):
@@ -146,7 +175,7 @@ class ExperimentConfig(Strict):
     duration: float = Field(10.0, gt=0, description="s")
     rate: float = Field(1000.0, gt=0, description="Hz")
     substeps: int = Field(10, ge=1, le=10000)
-    seed: int = Field(0, ge=0)
+    seed: int = Field(0, ge=0, lt=2**63)
     command_limit: float = Field(9.95, gt=0, description="controller output clip [V] (C code)")
     backend: BackendConfig = Field(default_factory=SimBackendConfig)
     plant: PlantConfig = Field(default_factory=PlantConfig)
@@ -166,7 +195,8 @@ class ExperimentConfig(Strict):
 
     @property
     def n_ticks(self) -> int:
-        return int(round(self.duration * self.rate))
+        """Ticks t_k = k*T for k = 0 .. n-1, covering [0, duration)."""
+        return int(math.floor(self.duration * self.rate + 1e-9))
 
     @model_validator(mode="after")
     def _cross_checks(self):
@@ -178,6 +208,14 @@ class ExperimentConfig(Strict):
         if self.duration * self.rate > MAX_TICKS:
             raise _KeyedError(("duration",), f"{self.duration:g} s at {self.rate:g} Hz is more than "
                               f"{MAX_TICKS:.0e} ticks; split the experiment or lower the rate")
+        pf = getattr(self.controller, "pressure_filter", None)
+        if pf is not None and pf.enabled and not pf.cutoff < self.rate / 2:
+            raise _KeyedError(("controller", "pressure_filter", "cutoff"),
+                              f"must be below half the loop rate ({self.rate / 2:g} Hz), got {pf.cutoff:g}")
+        vel = getattr(self.controller, "velocity", None)
+        if vel is not None and vel.cutoff * self.T > 50:
+            raise _KeyedError(("controller", "velocity", "cutoff"),
+                              f"{vel.cutoff:g} rad/s is far above the loop rate; allowed: cutoff*T <= 50")
         if self.n_ticks < 2:
             raise _KeyedError(("duration",), f"gives {self.n_ticks} ticks at rate {self.rate:g} Hz; need >= 2")
         try:
@@ -211,6 +249,24 @@ def _unknown(key: str, allowed, what: str = "key") -> str:
     close = difflib.get_close_matches(key, allowed, n=1)
     hint = f"; did you mean {close[0]}?" if close else ""
     return f"unknown {what} {key!r}{hint} (allowed: {', '.join(allowed)})"
+
+
+class _DuplicateKey(Exception):
+    def __init__(self, key: str, line: int):
+        self.key, self.line = key, line
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """SafeLoader that refuses a key given twice in one mapping (YAML keeps the last)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen: set = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise _DuplicateKey(str(key), key_node.start_mark.line + 1)
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
 
 
 def _line_map(text: str) -> dict[tuple, int]:
@@ -407,10 +463,14 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> Experim
         raise ConfigError(f"{path}: no such config file") from None
     except IsADirectoryError:
         raise ConfigError(f"{path}: is a directory, expected a YAML config file") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not UTF-8 text; expected a YAML config file") from None
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
     try:
-        raw = yaml.safe_load(text)
+        raw = yaml.load(text, Loader=_UniqueKeyLoader)
+    except _DuplicateKey as exc:
+        raise ConfigError(f"{path}:{exc.line}: {exc.key}: given twice (each key once)") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"{path}:{mark.line + 1}" if mark else str(path)
@@ -438,4 +498,4 @@ def from_yaml_text(text: str, source: str = "<stored config>") -> ExperimentConf
 
 
 __all__ = ["ConfigError", "ExperimentConfig", "load_config", "from_yaml_text", "validate_dict",
-           "apply_overrides", "parse_override", "TypeAdapter"]
+           "apply_overrides", "parse_override"]

@@ -16,7 +16,7 @@ ends the run as ``failed`` with a one-line reason; Ctrl-C ends it as
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -33,7 +33,6 @@ class LoopResult:
     status: str
     reason: str = ""
     ticks_done: int = 0
-    extra: dict = field(default_factory=dict)
 
     def signal(self, name: str) -> np.ndarray:
         return self.data[:, self.names.index(name)]

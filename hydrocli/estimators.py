@@ -194,7 +194,10 @@ class ObserverConfig:
         op[_MEDIAN] = float(self.median)
         op[_TRUEV] = float(self.velocity == "true")
         op[_PFILT] = float(self.pressure_filter)
-        b, a = butter_coefficients(3, self.pressure_cutoff, 1.0 / T)
+        if self.pressure_filter:
+            b, a = butter_coefficients(3, self.pressure_cutoff, 1.0 / T)
+        else:  # unused (the filter runs but its output is not read): a pass-through
+            b, a = np.array([1.0, 0.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0, 0.0])
         op[_B0:_B0 + 4] = b
         op[_B0 + 4:_B0 + 8] = a
         return op

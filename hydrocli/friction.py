@@ -6,7 +6,7 @@
 
 ``F_ext`` is every other force on the piston (pressure, spring, offset), so in
 the stick band friction balances it up to breakaway.  The stick *hold* (setting
-x2 = 0 after a substep) lives in the integrator (hydrocli.plants.integrator).
+x2 = 0 after a substep) is applied by ``hydrocli.plants.detailed.constrain``.
 All forces in N, velocities in m/s.
 """
 

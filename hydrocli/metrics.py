@@ -1,15 +1,18 @@
-"""Run metrics: scalars with units, computed on t >= metrics.settle_time.
+"""Run metrics: scalars with units, computed on the metrics window (``window``).
 
-* tracking error e = r - y of the tracked quantity (position m, pressure Pa as
-  ``load_pressure`` against the desired pressure x3d when logged, force N), ``rms_error``, ``max_error`` and both in % of the
-  reference amplitude; not for voltage references (open loop tracks nothing);
+* tracking error e = desired - actual of the tracked quantity (position m; pressure Pa,
+  ``load_pressure`` against the desired pressure x3d when logged; force N),
+  ``rms_error``, ``max_error`` and both in % of the reference amplitude; not for voltage
+  references (open loop tracks nothing);
 * min, max and peak-to-peak of each state and of the command;
-* ``command_rms`` and ``saturated_fraction`` (ticks at the command limit).
+* ``command_rms`` and ``saturated_fraction`` (ticks at the command limit);
+* the tracking metrics of hydrocli.tracking_metrics, listed in ``EXTRA`` (a new family
+  of metrics joins with one line);
+* ``stable`` and the verdict behind it (``evaluate``).
 
-When the settle time is past the end of the run, the whole run is used (``window``).
-
-Metric functions take the signal dict and return {name: (value, unit)}; more
-can be registered in ``EXTRA`` (the nonlinear controllers add theirs).
+The window is t >= settle_time, restricted to the tracking phase when a supervisor ran
+first; when that leaves nothing (a run shortened below its preset's settle time, or
+stopped early) the whole run is used and ``window_note`` says so.
 """
 
 from __future__ import annotations
@@ -18,19 +21,29 @@ from typing import Callable
 
 import numpy as np
 
+from hydrocli import tracking_metrics
+
 TRACKED = {"position": "position", "pressure": "load_pressure", "force": "force"}
+UNITS = {"position": "m", "pressure": "Pa", "force": "N"}
 STATES = (("position", "m"), ("velocity", "m/s"), ("load_pressure", "Pa"), ("valve_position", "m"),
           ("command", "V"), ("force", "N"))
 
 #: extra metric functions: f(signals, mask, cfg) -> {name: (value, unit)}
-EXTRA: list[Callable] = []
+EXTRA: list[Callable] = [tracking_metrics.tracking]
+
+#: metrics shown by ``hydroservo list`` when present
+KEY_METRICS = ("rms_error_pct", "phase_lag", "gamma_hat_ratio", "stable", "position_p2p", "velocity_max")
 
 
-def window(t: np.ndarray, cfg) -> np.ndarray:
-    """Ticks the metrics use: t >= settle_time, or the whole run when nothing is left
-    (a run shortened below its preset's settle time, or stopped early)."""
-    mask = t >= cfg.metrics.settle_time
-    return mask if mask.any() else np.ones_like(t, dtype=bool)
+def window(signals: dict[str, np.ndarray], cfg) -> np.ndarray:
+    """Boolean mask of the ticks the metrics use (see the module docstring)."""
+    t = signals["t"]
+    phase = signals.get("phase")
+    base = phase == 1.0 if phase is not None else np.ones_like(t, dtype=bool)
+    if not base.any():
+        base = np.ones_like(t, dtype=bool)
+    mask = base & (t >= cfg.metrics.settle_time)
+    return mask if mask.any() else base
 
 
 def window_note(cfg, t_end: float) -> str:
@@ -41,25 +54,20 @@ def window_note(cfg, t_end: float) -> str:
     return ""
 
 
-def _extras_registered() -> None:
-    from hydrocli import tracking_metrics  # noqa: F401  (registers into EXTRA)
-
-
-def compute(signals: dict[str, np.ndarray], cfg, status: str) -> dict[str, tuple[float, str]]:
+def compute(signals: dict[str, np.ndarray], cfg) -> dict[str, tuple[float, str]]:
+    """Every metric but the stability verdict (see ``evaluate``)."""
     t = signals["t"]
     out: dict[str, tuple[float, str]] = {}
     if t.size == 0:
         return out
-    mask = window(t, cfg)
+    mask = window(signals, cfg)
     q = cfg.reference.quantity
     if q in TRACKED and TRACKED[q] in signals:
-        unit = {"position": "m", "pressure": "Pa", "force": "N"}[q]
-        # pressure: against the desired pressure x3d (reference + friction feed-forward)
         desired = signals.get("pressure_desired", signals["reference"]) if q == "pressure" else signals["reference"]
         e = desired[mask] - signals[TRACKED[q]][mask]
         rms, mx = float(np.sqrt(np.mean(e * e))), float(np.max(np.abs(e)))
-        out["rms_error"] = (rms, unit)
-        out["max_error"] = (mx, unit)
+        out["rms_error"] = (rms, UNITS[q])
+        out["max_error"] = (mx, UNITS[q])
         amp = abs(cfg.reference.amplitude)
         if amp > 0:
             out["rms_error_pct"] = (100.0 * rms / amp, "%")
@@ -76,23 +84,16 @@ def compute(signals: dict[str, np.ndarray], cfg, status: str) -> dict[str, tuple
     if u.size:
         out["command_rms"] = (float(np.sqrt(np.mean(u * u))), "V")
         out["saturated_fraction"] = (float(np.mean(np.abs(u) >= cfg.command_limit * (1 - 1e-12))), "1")
-    _extras_registered()
     for f in EXTRA:
         out.update(f(signals, mask, cfg))
     return out
 
 
-def stability(signals: dict[str, np.ndarray], cfg) -> str:
-    """'stable', or 'unstable: <reasons>' after the settle time (see tracking_metrics)."""
-    from hydrocli.tracking_metrics import stability_reasons
-
-    t = signals["t"]
-    if t.size == 0:
-        return "unknown: no ticks"
-    mask = window(t, cfg)
-    reasons = stability_reasons(signals, mask, cfg)
-    return "unstable: " + "; ".join(reasons) if reasons else "stable"
-
-
-#: metrics shown by ``hydroservo list`` when present
-KEY_METRICS = ("rms_error_pct", "phase_lag", "gamma_hat_ratio", "stable", "position_p2p", "velocity_max")
+def evaluate(signals: dict[str, np.ndarray], cfg) -> tuple[dict[str, tuple[float, str]], str]:
+    """(metrics with ``stable``, verdict 'stable' or 'unstable: <reasons>') of a run."""
+    out = compute(signals, cfg)
+    if signals["t"].size == 0:
+        return out, "unknown: no ticks"
+    reasons = tracking_metrics.stability_reasons(signals, window(signals, cfg), cfg)
+    out["stable"] = (0.0 if reasons else 1.0, "1")
+    return out, ("unstable: " + "; ".join(reasons)) if reasons else "stable"

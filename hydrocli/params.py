@@ -5,7 +5,7 @@ design model (MODEL.md §2.1, Merritt):
 
     alpha = A / Ch      [N/m^3]
     beta  = Ctp / Ch    [1/s]
-    gamma = Cv / Ch     [m^0.5 kg^-0.5 ... i.e. Pa/s per (m sqrt(Pa))]
+    gamma = Cv / Ch     [Pa^0.5/(m s)]   (x3' gains gamma*sqrt(Pa)*x4 [Pa/s] with x4 in m)
 
 Every field carries ``unit``, ``source`` and ``description`` metadata, so that
 ``hydroservo params`` can show them and the run store can write them as HDF5

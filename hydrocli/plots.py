@@ -122,7 +122,7 @@ FIGURES: tuple[FigureSpec, ...] = (
     FigureSpec("valve_tracking", "Valve position: desired and actual", "valve position xv",
                (("valve_desired", "desired x4d"), ("valve_position", "actual xv")), "Figs. 4.4, 6.4, 6.9"),
     FigureSpec("lyapunov", "Weighted error terms of V1", "V1 terms",
-               (("lyapunov_e3_term", "rho3*e3^2 term"), ("lyapunov_e4_term", "rho4*e4^2 term")), "Fig. 4.5"),
+               (("lyapunov_e3_term", "(rho3/rho4)*e3^2/2"), ("lyapunov_e4_term", "e4^2/2")), "Fig. 4.5"),
     FigureSpec("lyapunov", "Lyapunov function V1", "V1", (("lyapunov", "V1"),), "Fig. 4.5"),
     FigureSpec("u_terms", "Terms of the control input u (eq. 3.60)", "terms of u",
                (("u_term_x4_tau", "(tau/K)*x4/tau"), ("u_term_x4d_dot", "(tau/K)*x4d'"),
@@ -426,7 +426,7 @@ def render(paths: list[Path], out_dir: Path, fmt: str) -> list[Path]:
     for name, fig in figures:
         target = out_dir / f"{name}.{fmt}"
         try:
-            fig.savefig(target, format=fmt, dpi=PNG_DPI)
+            fig.savefig(target, format=fmt, dpi=PNG_DPI, bbox_inches="tight")
         except OSError as exc:
             raise PlotError(f"{target}: cannot write ({exc.strerror})") from None
         written.append(target)

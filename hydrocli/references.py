@@ -20,6 +20,7 @@ controller tracks.
 from __future__ import annotations
 
 import csv
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -90,6 +91,8 @@ def load_table(path: Path) -> tuple[tuple[float, float], ...]:
                 if lineno == 1 and not rows:
                     continue  # header
                 raise ValueError(f"{path}:{lineno}: expected two numbers 'time,value', got {rec!r}")
+            if not (math.isfinite(t) and math.isfinite(v)):
+                raise ValueError(f"{path}:{lineno}: time and value must be finite numbers, got {rec!r}")
             rows.append((t, v))
     if len(rows) < 2:
         raise ValueError(f"{path}: a table needs at least two rows 'time,value'")

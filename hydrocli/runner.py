@@ -8,6 +8,7 @@ is valid and the parts are built.
 
 from __future__ import annotations
 
+import hashlib
 import shutil
 import signal as _signal
 from dataclasses import dataclass
@@ -115,13 +116,20 @@ def simulate(cfg: ExperimentConfig, progress: Callable[[int], None] | None = Non
 
 
 def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] | None = None) -> Outcome:
-    """Build, run and store one experiment.  The run directory appears only after the
-    parts are built; the file is written whatever the status."""
-    ex = build(cfg)
+    """Build, run and store one experiment.
+
+    The run directory appears only after the parts are built, and the file is written
+    whatever the run's status.  If anything fails before the file is in place (a bug, a
+    second Ctrl-C while writing), the directory is removed: no orphan is left behind.
+    """
+    try:
+        ex = build(cfg)
+    except MemoryError:
+        raise ConfigError(f"duration: {cfg.duration:g} s at {cfg.rate:g} Hz needs more memory than this "
+                          "machine has for its logs; shorten the run") from None
     run_id, run_dir = store.allocate(root, cfg.name)
     created = store.utc_now_iso()
-    # SIGTERM (e.g. a cluster scheduler) is handled like Ctrl-C: stored as interrupted
-    prev = None
+    # SIGTERM (e.g. a cluster scheduler) is handled like Ctrl-C until the file is in place
     try:
         prev = _signal.signal(_signal.SIGTERM, _raise_interrupt)
     except ValueError:  # not in the main thread
@@ -129,28 +137,36 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
     try:
         res = run_loop(ex.backend, ex.controller, ex.r, ex.r_dot, cfg.T, cfg.command_limit, ex.ref_unit,
                        progress=progress)
+        sig = res.as_dict()
+        mets, stability = _metrics.evaluate(sig, cfg)
+        note = _metrics.window_note(cfg, res.ticks_done * cfg.T)
+        attrs = {
+            "run_id": run_id, "name": cfg.name, "created": created, "config": cfg.resolved_yaml(),
+            "config_sha256": cfg.sha256(), "seed": cfg.seed, "backend": cfg.backend.type,
+            "status": res.status, "reason": res.reason, "duration_s": cfg.duration, "rate_Hz": cfg.rate,
+            "ticks": res.ticks_done, "ticks_planned": cfg.n_ticks, "plant_model": cfg.plant.model,
+            "controller": cfg.controller.type, "reference_quantity": cfg.reference.quantity,
+            "stability": stability, "metrics_window": note or "t >= metrics.settle_time",
+            "numpy_version": np.__version__, "numba_version": _numba_version(),
+        }
+        if cfg.reference.kind == "table":
+            attrs["reference_table_sha256"] = hashlib.sha256(Path(cfg.reference.file).read_bytes()).hexdigest()
+        signals = [(name, res.data[:, i], res.units[i], res.descriptions[i]) for i, name in enumerate(res.names)]
+        pp = {name: (getattr(ex.params, name), PlantParams.describe(name)) for name in PlantParams.names()}
+        path = store.write_run(run_dir, attrs, signals, mets, pp)
     except BaseException:
-        shutil.rmtree(run_dir, ignore_errors=True)  # nothing was stored: leave no empty run behind
+        shutil.rmtree(run_dir, ignore_errors=True)
         raise
     finally:
         if prev is not None:
             _signal.signal(_signal.SIGTERM, prev)
-    sig = res.as_dict()
-    mets = _metrics.compute(sig, cfg, res.status)
-    stability = _metrics.stability(sig, cfg)
-    note = _metrics.window_note(cfg, res.ticks_done * cfg.T)
-    attrs = {
-        "run_id": run_id, "name": cfg.name, "created": created, "config": cfg.resolved_yaml(),
-        "config_sha256": cfg.sha256(), "seed": cfg.seed, "backend": cfg.backend.type,
-        "status": res.status, "reason": res.reason, "duration_s": cfg.duration, "rate_Hz": cfg.rate,
-        "ticks": res.ticks_done, "ticks_planned": cfg.n_ticks, "plant_model": cfg.plant.model,
-        "controller": cfg.controller.type, "reference_quantity": cfg.reference.quantity,
-        "stability": stability, "metrics_window": note or "t >= metrics.settle_time",
-    }
-    signals = [(name, res.data[:, i], res.units[i], res.descriptions[i]) for i, name in enumerate(res.names)]
-    pp = {name: (getattr(ex.params, name), PlantParams.describe(name)) for name in PlantParams.names()}
-    path = store.write_run(run_dir, attrs, signals, mets, pp)
     return Outcome(run_id, path, res.status, res.reason, mets, res, stability, note)
+
+
+def _numba_version() -> str:
+    import numba
+
+    return numba.__version__
 
 
 def _raise_interrupt(signum, frame):

@@ -40,11 +40,12 @@ class Channel:
     def lsb(self) -> float:
         return 2.0 * self.v_range / 2 ** self.bits
 
-    def to_volts(self, value):
-        return (np.asarray(value) - self.offset) / self.gain
-
-    def to_si(self, volts):
-        return self.gain * np.asarray(volts) + self.offset
+    @property
+    def span(self) -> tuple[float, float]:
+        """(lowest, highest) SI value the channel can read before its converter clips."""
+        a = self.gain * (-2 ** (self.bits - 1)) * self.lsb + self.offset
+        b = self.gain * (2 ** (self.bits - 1) - 1) * self.lsb + self.offset
+        return (min(a, b), max(a, b))
 
 
 #: Thesis calibrations (MODEL.md §2.5, C code c1, c3; valve: K = stroke/10 V).

@@ -34,10 +34,6 @@ class StoreError(LookupError):
     """Unknown run id or unreadable run: one line for the user (exit code 2)."""
 
 
-def default_root() -> Path:
-    return Path(os.environ.get("HYDROSERVO_RUNS", "runs"))
-
-
 def new_run_id(name: str, now: _dt.datetime | None = None) -> str:
     now = now or _dt.datetime.now(_dt.timezone.utc)
     return now.strftime("%Y%m%dT%H%M%S") + f"{now.microsecond // 1000:03d}Z_{name}"
@@ -45,7 +41,14 @@ def new_run_id(name: str, now: _dt.datetime | None = None) -> str:
 
 def allocate(root: Path, name: str) -> tuple[str, Path]:
     """Create a fresh run directory (never reuses one)."""
-    root.mkdir(parents=True, exist_ok=True)
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise StoreError(f"--runs-dir {root}: not a directory") from None
+    except OSError as exc:
+        raise StoreError(f"--runs-dir {root}: cannot create it ({exc.strerror})") from None
+    if not root.is_dir():
+        raise StoreError(f"--runs-dir {root}: not a directory")
     while True:
         run_id = new_run_id(name)
         d = root / run_id
@@ -63,7 +66,8 @@ def write_run(run_dir: Path, attrs: dict, signals: list[tuple[str, np.ndarray, s
     part = run_dir / (FILENAME + ".partial")
     with h5py.File(part, "w") as f:
         for k, v in attrs.items():
-            f.attrs[k] = v
+            if k != "status":
+                f.attrs[k] = v
         f.attrs["hydroservo_version"] = __version__
         g = f.create_group("signals")
         n = len(signals[0][1]) if signals else 0
@@ -112,10 +116,13 @@ def find(root: Path, run_id: str) -> Path:
         return p
     if p.is_dir() and (p / FILENAME).is_file():
         return p / FILENAME
+    if not run_id or "/" in run_id or "\\" in run_id or run_id in (".", ".."):
+        raise StoreError(f"run id {run_id!r}: not a run id (see 'hydroservo list')")
     exact = root / run_id / FILENAME
     if exact.is_file():
         return exact
-    matches = sorted(d for d in root.glob(run_id + "*") if (d / FILENAME).is_file()) if root.is_dir() else []
+    matches = sorted(d for d in root.iterdir() if d.name.startswith(run_id) and (d / FILENAME).is_file()) \
+        if root.is_dir() else []
     if len(matches) == 1:
         return matches[0] / FILENAME
     if len(matches) > 1:

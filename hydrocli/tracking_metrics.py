@@ -1,4 +1,4 @@
-"""Metrics of the tracking controllers (issue: chapters 3-6), registered into hydrocli.metrics.
+"""Metrics of the tracking controllers (thesis chapters 3-6), listed in hydrocli.metrics.EXTRA.
 
 On t >= settle_time:
 
@@ -9,16 +9,17 @@ On t >= settle_time:
 * ``gamma_hat_final``, ``gamma_hat_ratio`` (to the plant's true gamma = Cv/Ch, sim) and
   ``gamma_hat_p2p_pct``: its peak-to-peak over the last two reference periods in % of
   its mean (the thesis: within 0.8 %); per direction too when directional;
-* ``stable``: 1 when, after settling, every logged signal is finite, neither the stroke
-  limit nor the supply-pressure limit is reached and (adaptive) no gamma estimate sits on
-  its projection bound; else 0, with the reasons from ``stability_reasons``.
+``stability_reasons`` gives the verdict behind the ``stable`` metric (hydrocli.metrics.evaluate):
+after settling every logged signal is finite, neither the stroke limit nor the supply
+pressure is reached, no adaptive estimate sits on its projection bound, and (sensors on)
+no channel reads at its converter's rail.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from hydrocli import metrics
+from hydrocli.controllers.backstepping import controller_model
 
 
 def fit_sinusoid(t: np.ndarray, y: np.ndarray, f: float) -> tuple[float, float, float]:
@@ -74,7 +75,6 @@ def tracking(signals: dict, mask: np.ndarray, cfg) -> dict[str, tuple[float, str
                     out[f"gamma_hat{suffix}_final"] = (float(g_end[-1]), "Pa^0.5/(m s)")
                     out[f"gamma_hat{suffix}_ratio"] = (float(g_end[-1] / P.gamma), "1")
                     out[f"gamma_hat{suffix}_p2p_pct"] = (float(100.0 * np.ptp(g_end) / np.mean(g_end)), "%")
-    out["stable"] = (0.0 if stability_reasons(signals, mask, cfg) else 1.0, "1")
     return out
 
 
@@ -91,9 +91,20 @@ def stability_reasons(signals: dict, mask: np.ndarray, cfg) -> list[str]:
     pl = np.abs(signals["load_pressure"][mask])
     if np.any(pl >= P.Ps * (1 - 1e-9)):
         reasons.append(f"supply pressure |PL| = {P.Ps:g} Pa reached")
+    if cfg.sensors.enabled:
+        from hydrocli.runner import channels
+
+        for name, ch in channels(cfg).items():
+            lo, hi = ch.span
+            v = signals.get(f"{name}_measured")
+            if v is not None and v[mask].size:
+                at = np.mean((v[mask] <= lo) | (v[mask] >= hi))
+                if at > 0:
+                    reasons.append(f"{name} channel at its converter's rail for {100 * at:.1f} % of the ticks "
+                                   f"(span {lo:.4g}..{hi:.4g}; set sensors.{name}.offset to centre it)")
     ad = getattr(cfg.controller, "adaptation", None)
     if ad is not None:
-        gamma = _controller_gamma(cfg)
+        gamma = controller_model(cfg.controller, P).gamma
         lo, hi = ad.gamma_min * gamma, ad.gamma_max * gamma
         for name in ("gamma_hat", "gamma_hat_upper", "gamma_hat_lower"):
             if name in signals:
@@ -102,11 +113,3 @@ def stability_reasons(signals: dict, mask: np.ndarray, cfg) -> list[str]:
                 if at > 0:
                     reasons.append(f"{name} on its projection bound for {100 * at:.1f} % of the ticks")
     return reasons
-
-
-def _controller_gamma(cfg) -> float:
-    model = cfg.controller.model
-    return cfg.plant.parameters().gamma if model == "exact" else model.gamma
-
-
-metrics.EXTRA.append(tracking)

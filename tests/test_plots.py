@@ -205,7 +205,7 @@ def test_tracking_figures_appear_with_their_signals(sine_run, tmp_path):
     u = _ax(figs["u_terms"])
     assert len(u.get_lines()) == 4 and u.get_ylabel() == "terms of u [V]"
     assert len(figs["u_terms"].legends[0].get_texts()) == 4
-    assert [ln.get_label() for ln in _ax(figs["lyapunov"]).get_lines()] == ["rho3*e3^2 term", "rho4*e4^2 term"]
+    assert [ln.get_label() for ln in _ax(figs["lyapunov"]).get_lines()] == ["(rho3/rho4)*e3^2/2", "e4^2/2"]
     assert len(_ax(figs["gamma_hat"]).get_lines()) == 2
     (phase,) = _ax(figs["phase"]).get_lines()
     assert phase.get_drawstyle() == "steps-post"

@@ -15,7 +15,7 @@ from hydrocli.store import load_signals
 def _run(config: str, *overrides: str):
     cfg = load_config(config, list(overrides))
     res = simulate(cfg)
-    return cfg, res, res.as_dict(), metrics.compute(res.as_dict(), cfg, res.status)
+    return cfg, res, res.as_dict(), metrics.evaluate(res.as_dict(), cfg)[0]
 
 
 def test_reduced_backstepping_pressure_error_below_one_percent():
@@ -70,7 +70,9 @@ def test_terms_of_u_sum_to_the_command():
 
 
 def test_lyapunov_decreases_on_the_design_model():
-    # constant 30 bar from rest: V1 falls by orders of magnitude (rate -2 rho3 k3 e3^2 - 2 rho4 k4 e4^2)
+    # constant 30 bar from rest: V1 falls by orders of magnitude.  (Not monotonically: the
+    # start-up step saturates u, and x4d' is an LPD estimate, so the continuous-time rate
+    # -(rho3 k3 e3^2 + rho4 k4 e4^2) does not hold tick by tick in the sampled loop.)
     _, _, d, _ = _run("configs/reduced_backstepping.yaml", "duration=0.5", "metrics.settle_time=0",
                       "reference.kind=constant")
     V = d["lyapunov"]
@@ -78,6 +80,14 @@ def test_lyapunov_decreases_on_the_design_model():
     assert V[-1] < 1e-4 * V[0]  # measured 3.2e-5: a 0.1 um valve-error floor of the sampled loop
     k = np.searchsorted(d["t"], 0.1)
     assert V[k] < 5e-2 * V[0]  # measured 1.45e-2 at 0.1 s
+
+
+def test_lyapunov_terms_sum_to_v1_over_rho4():
+    cfg, _, d, _ = _run("configs/reduced_backstepping.yaml", "duration=0.5")
+    r34 = cfg.controller.gains.rho3_over_rho4
+    np.testing.assert_allclose(d["lyapunov_e3_term"], 0.5 * r34 * d["e3"] ** 2, rtol=1e-12)
+    np.testing.assert_allclose(d["lyapunov_e4_term"], 0.5 * d["e4"] ** 2, rtol=1e-12)
+    np.testing.assert_allclose(d["lyapunov"], d["lyapunov_e3_term"] + d["lyapunov_e4_term"], rtol=1e-12)
 
 
 def test_friction_feedforward_is_the_c_code_nlalgorithm():

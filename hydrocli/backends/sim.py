@@ -19,7 +19,8 @@ SIGNALS = (
     ("velocity", "m/s", "x2: piston velocity"),
     ("load_pressure", "Pa", "x3: load pressure PL = P1 - P2"),
     ("valve_position", "m", "x4: spool displacement xv (clipped to the spool stroke)"),
-    ("command_applied", "V", "u_a: command after rate limiter and amplifier saturation"),
+    ("command_applied", "V", "u_a at t_k: detailed, after rate limiter and saturation; "
+                             "reduced, the command held over the previous period"),
     ("friction", "N", "Ff: friction force on the piston"),
     ("force", "N", "F = PL*A - Ff: actuator output force"),
     ("flow", "m^3/s", "Q: load flow through the valve"),
@@ -41,7 +42,7 @@ def _sample(model, x, p, cal, noise, k, u_sat, aux, y, log):
     y[3] = x[1]
     row = log[k]
     integrator.outputs(model, x, p, aux)
-    if model == 1:  # detailed: the rate limiter's state, saturated, is what the valve sees at t_k
+    if model == integrator.DETAILED:  # the rate limiter's state, saturated, is what the valve sees at t_k
         u_applied = min(max(x[5], -u_sat), u_sat)
     else:  # reduced: the command held over the previous period
         u_applied = x[5]

@@ -6,8 +6,11 @@ e3 = x3 - x3d, e4 = x4 - x4d::
     x4d = (alpha*x2 + beta*x3 + x3d' - k3*e3) / (gamma*g3')
     u   = (tau/K) * (x4/tau + x4d' - k4*e4 - (rho3/rho4)*gamma*g3'*e3)
 
-so that V1 = rho3*e3^2 + rho4*e4^2 decreases at -2*(rho3*k3*e3^2 + rho4*k4*e4^2) on the
-reduced model.  x4d' is the LPD of x4d (the C code's ``dx4des``) with a magnitude limit.
+so that V1 = rho3/2*e3^2 + rho4/2*e4^2 (the thesis's normalisation, Fig. 4.5) decreases at
+-(rho3*k3*e3^2 + rho4*k4*e4^2) on the reduced model in continuous time (MODEL.md §5 writes
+V1 without the halves but keeps this rate; in the 1 kHz sampled loop, with x4d' estimated and
+u clipped, it holds only approximately).  x4d' is the LPD of x4d (the C code's ``dx4des``, its own corner
+``x4d_cutoff``) with a magnitude limit.
 
 ``adaptive_backstepping`` (eq. 5.29, 5.33, 5.35): gamma -> gamma_hat in both laws and,
 with f3 = -alpha*x2 - beta*x3,
@@ -22,7 +25,8 @@ while its direction is active (thesis §6.2).
 Desired pressure: pressure tracking x3d = P_ref + Ff_hat/A; force tracking
 x3d = (F_ref + Ff_hat)/A, with the C code's friction feed-forward (``nlalgorithm``)
 Ff_hat = 199*sgn(v) - 1144*v for |v| <= 0.1 m/s, else 131*sgn(v) N, and the force
-estimated as k*x1 + m*a_hat, as on the rig.
+estimated as k*x1 + m*a_hat, as on the rig.  x3d' is r' plus the feed-forward's own
+derivative (dFf_hat/dv)*a_hat/A, as the C code's ``dx3des`` (MODEL.md §5 leaves it out).
 
 An optional supervisor (C code ``main``) first regulates the position to a target,
 u = gain*(target - x1) clipped, until the target is reached or a time limit passes,
@@ -119,11 +123,20 @@ class BacksteppingConfig(Strict):
     supervisor: Supervisor = Field(default_factory=Supervisor)
     g3_floor: float = Field(1e5, gt=0, description="floor g_min on Ps - sgn(x4)*x3 inside g3' [Pa]")
     x4d_rate_limit: float = Field(0.05, gt=0, description="|x4d'| limit [m/s]")
+    x4d_cutoff: float = Field(70.0, gt=0, description="corner of the LPD that gives x4d' [rad/s] (C code: 70)")
 
 
 class AdaptiveBacksteppingConfig(BacksteppingConfig):
     type: Literal["adaptive_backstepping"]  # type: ignore[assignment]
     adaptation: Adaptation = Field(default_factory=Adaptation)
+
+
+def controller_model(cfg, plant) -> ControllerModel:
+    """The model the controller believes: its own section, or the plant's values for ``exact``."""
+    if cfg.model == "exact":
+        return ControllerModel(alpha=plant.alpha, beta=plant.beta, gamma=plant.gamma, tau=plant.tau,
+                               K=plant.K, Ps=plant.Ps, A=plant.A, k=plant.k, m=plant.m, x4_max=plant.xv_max)
+    return cfg.model
 
 
 # ---------------------------------------------------------------- kernel
@@ -133,8 +146,8 @@ class AdaptiveBacksteppingConfig(BacksteppingConfig):
  _FF, _FFO, _FFS, _FFH, _FFV, _FORCE, _ADAPT, _RG, _GLO, _GHI, _DIR, _T, _G0, _FREEZE, _X4MAX) = range(31)
 N_PARAMS = 31
 # state vector
-_S_INIT, _S_XPREV, _S_YPREV, _S_GUP, _S_GLOW = range(5)
-N_STATE = 5
+_S_INIT, _S_XPREV, _S_YPREV, _S_GUP, _S_GLOW, _S_PHASE, _S_SIDE = range(7)
+N_STATE = 7  # the last two are the supervisor's: phase (0 pre-phase, 1 tracking), start side
 # logged columns (after the observer's)
 LAW_SIGNALS = (
     ("phase", "1", "0: supervisor position regulation, 1: tracking"),
@@ -144,9 +157,9 @@ LAW_SIGNALS = (
     ("valve_desired_rate", "m/s", "x4d': LPD of x4d, magnitude-limited"),
     ("e3", "Pa", "x3 - x3d"),
     ("e4", "m", "x4 - x4d"),
-    ("lyapunov", "m^2", "V1/rho4 = (rho3/rho4)*e3^2 + e4^2"),
-    ("lyapunov_e3_term", "m^2", "(rho3/rho4)*e3^2/2 (thesis Fig. 4.5)"),
-    ("lyapunov_e4_term", "m^2", "e4^2/2 (thesis Fig. 4.5)"),
+    ("lyapunov", "m^2", "V1/rho4 = (rho3/rho4)*e3^2/2 + e4^2/2"),
+    ("lyapunov_e3_term", "m^2", "(rho3/rho4)*e3^2/2 (thesis Fig. 4.5: rho3/2*e3^2, over rho4)"),
+    ("lyapunov_e4_term", "m^2", "e4^2/2 (thesis Fig. 4.5: rho4/2*e4^2, over rho4)"),
     ("u_term_x4_tau", "V", "(tau/K)*x4/tau (thesis Fig. 4.6)"),
     ("u_term_x4d_dot", "V", "(tau/K)*x4d'"),
     ("u_term_k4e4", "V", "-(tau/K)*k4*e4"),
@@ -261,11 +274,11 @@ def tracking_step(cp, cs, z, r, r_dot, log, k, c0):
         row[c0 + 4] = dx4d
         row[c0 + 5] = e3
         row[c0 + 6] = e4
-        v3 = cp[_R34] * e3 * e3
-        v4 = e4 * e4
+        v3 = 0.5 * cp[_R34] * e3 * e3
+        v4 = 0.5 * e4 * e4
         row[c0 + 7] = v3 + v4
-        row[c0 + 8] = 0.5 * v3
-        row[c0 + 9] = 0.5 * v4
+        row[c0 + 8] = v3
+        row[c0 + 9] = v4
         row[c0 + 10] = t_x4
         row[c0 + 11] = t_dx4d
         row[c0 + 12] = t_k4
@@ -292,7 +305,6 @@ def tracking_tick(op, ost, y, z, cp, cs, r, r_dot, log, k, c0):
 
 class _Tracking(Controller):
     quantities = ("pressure", "force")
-    adaptive = False
 
     def __init__(self, cfg, plant, T, quantity=None):
         self.model = self._model(cfg, plant)
@@ -304,8 +316,7 @@ class _Tracking(Controller):
         g = cfg.gains
         cp[_K3], cp[_K4], cp[_R34] = g.k3, g.k4, g.rho3_over_rho4
         cp[_GMIN] = cfg.g3_floor
-        vel = cfg.velocity
-        cp[_DPOLE], cp[_DGAIN] = lpd_coefficients(vel.cutoff, T)
+        cp[_DPOLE], cp[_DGAIN] = lpd_coefficients(cfg.x4d_cutoff, T)
         cp[_DMAX] = cfg.x4d_rate_limit
         ff = cfg.friction_feedforward
         cp[_FF], cp[_FFO], cp[_FFS], cp[_FFH], cp[_FFV] = float(ff.enabled), ff.offset, ff.slope, ff.high, ff.v_max
@@ -323,15 +334,11 @@ class _Tracking(Controller):
         self.state = np.zeros(N_STATE)
         sv = cfg.supervisor
         self._sup = sv if sv.enabled else None
-        self._phase = 0 if sv.enabled else 1
-        self._start_side = 0.0
+        self.state[_S_PHASE] = 0.0 if sv.enabled else 1.0
 
     @staticmethod
     def _model(cfg, plant) -> ControllerModel:
-        if cfg.model == "exact":
-            return ControllerModel(alpha=plant.alpha, beta=plant.beta, gamma=plant.gamma, tau=plant.tau,
-                                   K=plant.K, Ps=plant.Ps, A=plant.A, k=plant.k, m=plant.m, x4_max=plant.xv_max)
-        return cfg.model
+        return controller_model(cfg, plant)
 
     def law_signal_specs(self):
         ad = getattr(self.cfg, "adaptation", None)
@@ -340,12 +347,13 @@ class _Tracking(Controller):
     def init(self, y):
         super().init(y)
         self.state[:] = 0.0
+        self.state[_S_PHASE] = 1.0
         if self._sup is not None:
-            self._phase = 0
-            self._start_side = math.copysign(1.0, self._sup.target - y[0])
+            self.state[_S_PHASE] = 0.0
+            self.state[_S_SIDE] = math.copysign(1.0, self._sup.target - y[0])
 
     def step(self, k, y, r, r_dot):
-        if self._phase == 1:  # tracking: one compiled call
+        if self.state[_S_PHASE] == 1.0:  # tracking: one compiled call
             if k >= self.log.shape[0]:
                 k = 0
             self._last = k
@@ -356,11 +364,11 @@ class _Tracking(Controller):
 
     def _law(self, k, z, r, r_dot, log):
         c0 = self._n_obs
-        if self._phase == 0:
+        if self.state[_S_PHASE] == 0.0:
             sv = self._sup
             err = sv.target - z[0]
-            if k * self.T >= sv.timeout or err * self._start_side <= 0.0:
-                self._phase = 1  # switch: tracking starts from this sample (bumpless, see kernel)
+            if k * self.T >= sv.timeout or err * self.state[_S_SIDE] <= 0.0:
+                self.state[_S_PHASE] = 1.0  # switch: tracking starts from this sample (bumpless, see kernel)
             else:
                 u = min(max(sv.gain * err, -sv.limit), sv.limit)
                 log[k, c0] = 0.0
@@ -382,4 +390,3 @@ class AdaptiveBackstepping(_Tracking):
 
     name = "adaptive_backstepping"
     Config = AdaptiveBacksteppingConfig
-    adaptive = True

@@ -33,8 +33,6 @@ class Controller:
     quantities: ClassVar[tuple[str, ...]]
     #: (name, unit, description) of the controller's own logged internals
     law_signals: ClassVar[tuple[tuple[str, str, str], ...]] = ()
-    #: backends a controller cannot run on, e.g. true velocity needs the sim
-    sim_only: ClassVar[bool] = False
 
     def __init__(self, cfg, plant: PlantParams, T: float, quantity: str | None = None):
         self.cfg = cfg
@@ -60,11 +58,6 @@ class Controller:
     def law_signal_specs(self) -> tuple[tuple[str, str, str], ...]:
         """The law's logged internals; a subclass may make them depend on its config."""
         return type(self).law_signals
-
-    @classmethod
-    def uses_true_velocity(cls, cfg) -> bool:
-        vel = getattr(cfg, "velocity", None)
-        return bool(vel and vel.estimator == "true")
 
     def begin(self, n_ticks: int) -> np.ndarray:
         """Allocate the log of internals, one row per tick (the engine calls this once)."""

@@ -1,8 +1,10 @@
 """Plant models (config ``plant.model``): ``reduced`` (eq. 2.3) and ``detailed`` (Fig. 2.4)."""
 
 from hydrocli.plants import detailed, reduced
+from hydrocli.plants.integrator import DETAILED, REDUCED
 
-MODELS = {"reduced": 0, "detailed": 1}
+#: config plant.model -> the integrator's model code
+MODELS = {"reduced": REDUCED, "detailed": DETAILED}
 
 
 def pack(model: str, params, valve: str = "second_order", spring: str = "linear"):

@@ -54,11 +54,9 @@ def derivatives(x, u, p, dx):
 @njit(cache=True, error_model="numpy")
 def outputs(x, p, out):
     """Derived signals at state x: out = [friction N, force N, flow m^3/s, spring force N]."""
-    Ch = p[_CH]
     x4 = x[3]
     s4 = 1.0 if x4 > 0.0 else (-1.0 if x4 < 0.0 else 0.0)
     out[0] = p[_B] * x[1]
     out[1] = p[_A] * x[2] - out[0]
     out[2] = p[_CV] * x4 * math.sqrt(max(p[_PS] - s4 * x[2], 0.0))
     out[3] = p[_K] * x[0]
-    _ = Ch
