@@ -92,7 +92,7 @@ def run(
         cfg = load_config(config, overrides or [])
     except ConfigError as exc:
         raise _fail(str(exc))
-    from hydrocli import runner
+    from hydrocli import runner, store
 
     show_bar = progress and not json_out and sys.stderr.isatty() and sys.stdout.isatty()
     try:
@@ -108,7 +108,7 @@ def run(
                                      progress=lambda k: bar.update(task, completed=k, t=k * cfg.T))
         else:
             out = runner.execute(cfg, runs_dir)
-    except ConfigError as exc:
+    except (ConfigError, store.StoreError) as exc:
         raise _fail(str(exc))
     code = {"complete": 0, "failed": EXIT_FAILED, "interrupted": EXIT_INTERRUPTED}[out.status]
     if json_out:

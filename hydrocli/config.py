@@ -326,8 +326,9 @@ def _model_at(model, loc: tuple):
             return None
         f = cur.model_fields.get(part) if isinstance(part, str) else None
         if f is None:
-            # discriminated-union tag in the loc
-            cand = [c.Config for c in REGISTRY.values() if c.name == part]
+            # a union branch in the loc: a controller tag ('open_loop') or a class name ('InitialState')
+            cand = [c.Config for c in REGISTRY.values() if c.name == part] + \
+                [m for m in _BRANCH_MODELS if m.__name__ == part]
             if cand:
                 cur = cand[0]
                 continue
@@ -335,6 +336,11 @@ def _model_at(model, loc: tuple):
         ann = f.annotation
         cur = _first_model(ann)
     return cur
+
+
+#: models that appear as one branch of a Union field (pydantic names the branch in the loc)
+_BRANCH_MODELS = (InitialState,)
+_BRANCH_NAMES = {m.__name__ for m in _BRANCH_MODELS}
 
 
 def _first_model(ann):
@@ -418,8 +424,17 @@ def validate_dict(raw: Any, source: str = "<config>", lines: dict | None = None,
         cfg = ExperimentConfig.model_validate(raw)
     except ValidationError as exc:
         errs = exc.errors(include_url=False)
-        # prefer the most specific error (controller type errors come with noise)
+        # prefer the most specific error: a bad controller tag or unknown key first, then an
+        # error inside a mapping branch of a union (plant.initial: {...}) over the literal branch
         err = errs[0]
+        branch = [e for e in errs if any(str(p) in _BRANCH_NAMES for p in e.get("loc", ()))]
+        if branch and not any(str(p) in _BRANCH_NAMES for p in err.get("loc", ())) and \
+                err.get("type") == "literal_error" and isinstance(err.get("input"), dict):
+            err = branch[0]
+        elif branch and err.get("type") == "literal_error":
+            # a scalar where "a literal or a mapping" is allowed: say both
+            keys = ", ".join(_BRANCH_MODELS[0].model_fields)
+            err = dict(err, ctx={"expected": f"{err['ctx']['expected']}, or a mapping of {keys}"})
         for e in errs:
             if e.get("type") in ("union_tag_invalid", "extra_forbidden"):
                 err = e

@@ -63,6 +63,18 @@ BAD_OVERRIDES = [
     (OPEN_LOOP_SINE, ["substeps=0"], "substeps", "must be >= 1"),
     (OPEN_LOOP_SINE, ["controller.type=foo"], "controller.type", "allowed: "),
     (OPEN_LOOP_SINE, ["duration"], "duration", "expected KEY=VALUE"),
+    (OPEN_LOOP_SINE, ["seed=99999999999999999999999"], "seed", "must be <"),
+    (OPEN_LOOP_SINE, ["plant.initial=rest"], "plant.initial", "or a mapping of position"),
+    (OPEN_LOOP_SINE, ["plant.initial.posn=0.1"], "plant.initial.posn", "did you mean position?"),
+    (OPEN_LOOP_SINE, ["plant.initial.velocity=abc"], "plant.initial.velocity", "expected a number"),
+    (ROOT / "configs" / "reduced_backstepping.yaml", ["plant.spring=contact"], "plant.spring", "allowed: linear"),
+    (ROOT / "configs" / "reduced_backstepping.yaml", ["plant.valve=second_order"], "plant.valve",
+     "allowed: first_order"),
+    (ROOT / "configs" / "reduced_backstepping.yaml", ["plant.params.Fs_pos=100"], "plant.params.Fs_pos",
+     "no effect on the reduced model"),
+    (ROOT / "configs" / "ch4_pressure_tracking.yaml", ["controller.pressure_filter.cutoff=600"],
+     "controller.pressure_filter.cutoff", "below half the loop rate"),
+    (OPEN_LOOP_SINE, ["duration=20000"], "duration", "ticks"),
 ]
 
 
@@ -341,3 +353,51 @@ def test_console_script_is_installed():
         pytest.skip("the hydroservo console script is not on PATH (package not installed)")
     proc = subprocess.run([exe, "--version"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and proc.stdout.startswith("hydroservo ")
+
+
+# ---------------------------------------------------------------- file and store errors (review)
+
+
+def test_duplicate_yaml_key_is_an_error(cli, runs_dir, tmp_path):
+    f = tmp_path / "dup.yaml"
+    f.write_text("name: a\nduration: 1\nname: b\n")
+    line = _one_error_line(cli("run", f, "--runs-dir", runs_dir))
+    assert line == f"error: {f}:3: name: given twice (each key once)"
+    assert not runs_dir.exists()
+
+
+def test_non_utf8_config_is_an_error(cli, runs_dir, tmp_path):
+    f = tmp_path / "bin.yaml"
+    f.write_bytes(b"\xff\xfename: x\n")
+    result = cli("validate", f)
+    assert result.exit_code == 2 and "not UTF-8" in _one_error_line(result)
+
+
+def test_table_with_nan_is_an_error(cli, runs_dir, tmp_path):
+    (tmp_path / "ref.csv").write_text("time,value\n0,0\n0.5,nan\n1,1\n")
+    f = tmp_path / "t.yaml"
+    f.write_text("name: t\nduration: 1\nreference: {kind: table, quantity: voltage, file: ref.csv}\n")
+    result = cli("run", f, "--runs-dir", runs_dir)
+    assert result.exit_code == 2
+    assert "ref.csv:3: time and value must be finite" in _one_error_line(result)
+    assert not runs_dir.exists()
+
+
+def test_runs_dir_that_is_a_file_is_an_error(cli, tmp_path):
+    f = tmp_path / "afile"
+    f.write_text("")
+    result = cli("run", OPEN_LOOP_SINE, "duration=0.1", "--runs-dir", f)
+    assert result.exit_code == 2 and "not a directory" in _one_error_line(result)
+
+
+@pytest.mark.parametrize("run_id", ["*", "**", "../x", "a/b"])
+def test_run_ids_are_not_patterns_or_paths(cli, stored_run, run_id):
+    runs, _ = stored_run
+    result = cli("show", run_id, "--runs-dir", runs)
+    assert result.exit_code == 2
+    assert "run id" in _one_error_line(result)
+
+
+def test_list_limit_must_be_positive(cli, tmp_path):
+    result = cli("list", "-n", "0", "--runs-dir", tmp_path)
+    assert result.exit_code == 2
