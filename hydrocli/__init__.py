@@ -27,7 +27,14 @@ def _numba_cache_dir() -> None:
         h.update(f.relative_to(here).as_posix().encode())
         h.update(f.read_bytes())
     base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "hydroservo"
-    cache = str(base / f"numba-{__version__}-{h.hexdigest()[:16]}")
+    cache = base / f"numba-{__version__}-{h.hexdigest()[:16]}"
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+    except OSError:  # a read-only home: cache in the temp folder instead
+        import tempfile
+
+        cache = Path(tempfile.gettempdir()) / "hydroservo" / cache.name
+    cache = str(cache)
     os.environ["NUMBA_CACHE_DIR"] = cache
     numba = sys.modules.get("numba")
     if numba is not None:  # numba read the environment when it was imported

@@ -5,7 +5,8 @@ Layout (MATLAB's ``h5read`` and h5py read it in three lines):
     /                 attrs: run_id, created (ISO 8601 UTC), hydroservo_version, config (resolved
                       YAML), config_sha256, seed, backend, status (complete|failed|interrupted),
                       reason, name, duration_s, rate_Hz, ticks
-    /signals/<name>   1-D float64, ``t`` first; attrs units, description
+    /signals/<name>   1-D float64, ``t`` first (the dimension scale of the others); attrs
+                      units, description; group attrs sampling_interval [s]
     /metrics/<name>   scalar float64; attr units
     /plant_params/<n> scalar float64; attrs units, source, description
 
@@ -78,6 +79,16 @@ def write_run(run_dir: Path, attrs: dict, signals: list[tuple[str, np.ndarray, s
             ds = g.create_dataset(name, data=np.asarray(data, dtype=np.float64), **packing)
             ds.attrs["units"] = units
             ds.attrs["description"] = desc
+        # the time base, as NIX and CF readers expect it: t is the dimension scale of
+        # every signal (xarray names the axis 't'), and the sampling interval is an attribute
+        if "t" in g:
+            g["t"].make_scale("t")
+            for name in g:
+                if name != "t":
+                    g[name].dims[0].attach_scale(g["t"])
+        if "rate_Hz" in attrs:
+            g.attrs["sampling_interval"] = 1.0 / float(attrs["rate_Hz"])
+            g.attrs["sampling_interval_units"] = "s"
         gm = f.create_group("metrics")
         for name, (value, units) in metrics.items():
             ds = gm.create_dataset(name, data=float(value))

@@ -257,3 +257,16 @@ def test_failed_run_backend_fault(tmp_path, monkeypatch):
     assert int(a["ticks"]) == 50 and np.array_equal(sig["t"], np.arange(50) * cfg.T)
     with h5py.File(out.path, "r") as f:
         assert len(f["metrics"]) > 0  # metrics of what ran
+
+
+def test_time_is_the_dimension_scale_of_every_signal(tmp_path):
+    import h5py
+
+    out = runner.execute(short(OPEN_LOOP_SINE, 0.2), tmp_path)
+    with h5py.File(out.path) as f:
+        g = f["signals"]
+        assert g.attrs["sampling_interval"] == pytest.approx(1e-3)
+        assert g.attrs["sampling_interval_units"] == "s"
+        for name, ds in g.items():
+            if name != "t":
+                assert list(ds.dims[0].keys()) == ["t"], name
