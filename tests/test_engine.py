@@ -197,8 +197,8 @@ def test_non_finite_command_fails_the_run(monkeypatch):
     cls = REGISTRY["open_loop"]
     law = cls._law
 
-    def bad_law(self, k, z, r, r_dot, log):
-        return float("nan") if k == 10 else law(self, k, z, r, r_dot, log)
+    def bad_law(self, k, z, r, r_dot, log, row):
+        return float("nan") if k == 10 else law(self, k, z, r, r_dot, log, row)
 
     monkeypatch.setattr(cls, "_law", bad_law)
     res = simulate(short(OPEN_LOOP_SINE, 0.1))

@@ -161,3 +161,22 @@ def test_detailed_presets_complete_with_finite_data(preset):
     for name in ("position", "velocity", "load_pressure", "valve_position", "command", "pressure_desired"):
         assert np.all(np.isfinite(d[name][d["phase"] == 1])), name
     assert np.isfinite(m["rms_error"][0]) and np.isfinite(m["phase_lag"][0])
+
+
+def test_standalone_controller_keeps_time_without_a_log():
+    # without begin() the internals go to row 0, but k still counts model time:
+    # the supervisor's timeout fires at k*T = timeout
+    from hydrocli.runner import build
+
+    cfg = load_config("configs/ch6_force_tracking_prephase.yaml", ["duration=3", "metrics.settle_time=2.5",
+                                                                    "controller.supervisor.target=1.0"])
+    ex = build(cfg)
+    ctl = ex.controller
+    y = np.array([0.0, 0.0, 0.0, 0.0])
+    ctl.init(y)
+    timeout_tick = round(cfg.controller.supervisor.timeout * cfg.rate)
+    for k in range(timeout_tick):
+        ctl.step(k, y, 1013.0, 0.0)
+        assert ctl.out[ctl.signals.index(("phase", "1", "0: supervisor position regulation, 1: tracking"))] == 0.0
+    ctl.step(timeout_tick, y, 1013.0, 0.0)
+    assert ctl.out[[s[0] for s in ctl.signals].index("phase")] == 1.0

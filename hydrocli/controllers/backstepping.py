@@ -354,15 +354,14 @@ class _Tracking(Controller):
 
     def step(self, k, y, r, r_dot):
         if self.state[_S_PHASE] == 1.0:  # tracking: one compiled call
-            if k >= self.log.shape[0]:
-                k = 0
-            self._last = k
+            row = k if k < self.log.shape[0] else 0
+            self._last = row
             ob = self.observer
-            return tracking_tick(ob.params, ob.state, y, ob.z, self.params, self.state, r, r_dot, self.log, k,
+            return tracking_tick(ob.params, ob.state, y, ob.z, self.params, self.state, r, r_dot, self.log, row,
                                  self._n_obs)
         return super().step(k, y, r, r_dot)
 
-    def _law(self, k, z, r, r_dot, log):
+    def _law(self, k, z, r, r_dot, log, row):
         c0 = self._n_obs
         if self.state[_S_PHASE] == 0.0:
             sv = self._sup
@@ -371,9 +370,9 @@ class _Tracking(Controller):
                 self.state[_S_PHASE] = 1.0  # switch: tracking starts from this sample (bumpless, see kernel)
             else:
                 u = min(max(sv.gain * err, -sv.limit), sv.limit)
-                log[k, c0] = 0.0
+                log[row, c0] = 0.0
                 return u
-        return tracking_step(self.params, self.state, z, r, r_dot, log, k, c0)
+        return tracking_step(self.params, self.state, z, r, r_dot, log, row, c0)
 
 
 @register

@@ -75,13 +75,12 @@ class Controller:
 
     def step(self, k: int, y: np.ndarray, r: float, r_dot: float) -> float:
         """u_k [V] from the measurement y at t_k and the reference (r, r'); logs row k
-        (row 0 when ``begin`` was not called, for standalone use)."""
-        if k >= self.log.shape[0]:
-            k = 0
-        self._last = k
-        z = self.observer.step(y, self.log, k)
-        return self._law(k, z, r, r_dot, self.log)
+        (row 0 when ``begin`` was not called, for standalone use; k still counts time)."""
+        row = k if k < self.log.shape[0] else 0
+        self._last = row
+        z = self.observer.step(y, self.log, row)
+        return self._law(k, z, r, r_dot, self.log, row)
 
-    def _law(self, k: int, z: np.ndarray, r: float, r_dot: float, log: np.ndarray) -> float:
-        """u_k from the estimates z; write the law's internals to log[k, n_obs:]."""
+    def _law(self, k: int, z: np.ndarray, r: float, r_dot: float, log: np.ndarray, row: int) -> float:
+        """u_k from the estimates z at tick k; write the law's internals to log[row, n_obs:]."""
         raise NotImplementedError  # every registered subclass implements it (contract test)

@@ -22,5 +22,5 @@ class OpenLoop(Controller):
     Config = OpenLoopConfig
     quantities = ("voltage",)
 
-    def _law(self, k, z, r, r_dot, log):
+    def _law(self, k, z, r, r_dot, log, row):
         return r

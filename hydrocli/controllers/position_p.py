@@ -33,7 +33,7 @@ class PositionP(Controller):
     quantities = ("position",)
     law_signals = (("position_error", "m", "e = r - x1"),)
 
-    def _law(self, k, z, r, r_dot, log):
+    def _law(self, k, z, r, r_dot, log, row):
         e = r - z[0]
-        log[k, self._n_obs] = e
+        log[row, self._n_obs] = e
         return self.cfg.gains.Kp * e
