@@ -192,8 +192,6 @@ def show(run_id: Annotated[str, typer.Argument(help="Run id (or a unique prefix)
 
     Example:  hydroservo show 20261212T0815  --params
     """
-    import h5py
-
     from hydrocli import store
 
     try:
@@ -203,9 +201,7 @@ def show(run_id: Annotated[str, typer.Argument(help="Run id (or a unique prefix)
     a = info.attrs
     pp = {}
     if params:
-        with h5py.File(info.path, "r") as f:
-            pp = {k: (float(ds[()]), str(ds.attrs["units"]), str(ds.attrs["source"])) for k, ds in
-                  f["plant_params"].items()}
+        pp = store.load_plant_params(info.path)
     if json_out:
         typer.echo(json.dumps({"run_id": info.run_id, "path": str(info.path),
                                "attrs": {k: (v.item() if hasattr(v, "item") else v) for k, v in a.items()},

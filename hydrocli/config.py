@@ -22,7 +22,7 @@ from hydrocli.controllers import REGISTRY
 from hydrocli.params import PARAM_SETS, PlantParams
 from hydrocli.references import KINDS, QUANTITY_UNITS, load_table
 from hydrocli.schema import BoolNumberError, Strict
-from hydrocli.sensors import DEFAULT_CHANNELS
+from hydrocli.sensors import DEFAULT_CHANNELS, Channel
 
 
 #: the longest run, in ticks: every signal is held in memory (about 0.7 kB per tick with a
@@ -134,6 +134,12 @@ class SensorsConfig(Strict):
     position: ChannelConfig = _ch(_CHANNEL_GAINS["position"])
     load_pressure: ChannelConfig = _ch(_CHANNEL_GAINS["load_pressure"])
     valve_position: ChannelConfig = _ch(_CHANNEL_GAINS["valve_position"])
+
+    def channels(self) -> dict[str, Channel]:
+        """The three measured channels as sensor-model records (hydrocli.sensors)."""
+        return {name: Channel(gain=c.gain, offset=c.offset, noise=c.noise, bits=c.bits, v_range=c.v_range)
+                for name, c in (("position", self.position), ("load_pressure", self.load_pressure),
+                                ("valve_position", self.valve_position))}
 
 
 class ReferenceConfig(Strict):

@@ -58,13 +58,6 @@ def reference(cfg: ExperimentConfig) -> Reference:
                      duration=cfg.duration, table=table)
 
 
-def channels(cfg: ExperimentConfig) -> dict[str, _sensors.Channel]:
-    s = cfg.sensors
-    return {name: _sensors.Channel(gain=c.gain, offset=c.offset, noise=c.noise, bits=c.bits, v_range=c.v_range)
-            for name, c in (("position", s.position), ("load_pressure", s.load_pressure),
-                            ("valve_position", s.valve_position))}
-
-
 @dataclass
 class Experiment:
     cfg: ExperimentConfig
@@ -79,7 +72,7 @@ class Experiment:
 def build(cfg: ExperimentConfig) -> Experiment:
     P = cfg.plant.parameters()
     n, T = cfg.n_ticks, cfg.T
-    chans = channels(cfg)
+    chans = cfg.sensors.channels()
     enabled = cfg.sensors.enabled
     backend = SimBackend(
         MODELS[cfg.plant.model], pack(cfg.plant.model, P, cfg.plant.valve, cfg.plant.spring),

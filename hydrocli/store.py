@@ -174,5 +174,12 @@ def load_signals(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str], dic
     return sig, units, attrs
 
 
+def load_plant_params(path: Path) -> dict[str, tuple[float, str, str]]:
+    """{name: (value, units, source)} of the plant parameters a stored run used."""
+    with h5py.File(path, "r") as f:
+        return {k: (float(ds[()]), str(ds.attrs["units"]), str(ds.attrs["source"]))
+                for k, ds in f["plant_params"].items()}
+
+
 def utc_now_iso() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds").replace("+00:00", "Z")

@@ -92,9 +92,7 @@ def stability_reasons(signals: dict, mask: np.ndarray, cfg) -> list[str]:
     if np.any(pl >= P.Ps * (1 - 1e-9)):
         reasons.append(f"supply pressure |PL| = {P.Ps:g} Pa reached")
     if cfg.sensors.enabled:
-        from hydrocli.runner import channels
-
-        for name, ch in channels(cfg).items():
+        for name, ch in cfg.sensors.channels().items():
             lo, hi = ch.span
             v = signals.get(f"{name}_measured")
             if v is not None and v[mask].size:

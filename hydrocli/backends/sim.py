@@ -1,8 +1,8 @@
 """``sim`` backend: the plant integrated in model time (MODEL.md §3), sensors per §2.5.
 
 ``sample`` measures the state at t_k through the sensor model (or ideally when
-sensors are off) and records row k of the backend's log, ``advance`` integrates to t_k+1 with RK4 in N substeps under
-the held command.  The true states, the friction and force, and the measured
+sensors are off) and records row k of the backend's log; ``advance`` integrates to
+t_k+1 with RK4 in N substeps under the held command.  The true states, the friction and force, and the measured
 channels are recorded every tick.
 """
 
