@@ -25,14 +25,16 @@ from hydrocli import tracking_metrics
 
 TRACKED = {"position": "position", "pressure": "load_pressure", "force": "force"}
 UNITS = {"position": "m", "pressure": "Pa", "force": "N"}
-STATES = (("position", "m"), ("velocity", "m/s"), ("load_pressure", "Pa"), ("valve_position", "m"),
-          ("command", "V"), ("force", "N"))
+#: signals summarised by min/max/p2p, where the run has them (hydrocli.signals): the measured
+#: channels on every backend, the true velocity and force in sim, the estimate everywhere
+STATES = (("position", "m"), ("velocity_true", "m/s"), ("velocity_estimate", "m/s"), ("load_pressure", "Pa"),
+          ("valve_position", "m"), ("command", "V"), ("force", "N"))
 
 #: extra metric functions: f(signals, mask, cfg) -> {name: (value, unit)}
 EXTRA: list[Callable] = [tracking_metrics.tracking]
 
 #: metrics shown by ``hydroservo list`` when present
-KEY_METRICS = ("rms_error_pct", "phase_lag", "gamma_hat_ratio", "stable", "position_p2p", "velocity_max")
+KEY_METRICS = ("rms_error_pct", "phase_lag", "gamma_hat_ratio", "stable", "position_p2p", "velocity_true_max")
 
 
 def window(signals: dict[str, np.ndarray], cfg) -> np.ndarray:

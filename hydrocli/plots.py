@@ -110,8 +110,9 @@ FIGURES: tuple[FigureSpec, ...] = (
                "Figs. 2.7, 2.12, 2.16, 4.15, 6.11"),
     FigureSpec("load_pressure", "Load pressure", "load pressure PL", (("load_pressure", "PL"),),
                "Figs. 2.8, 2.13, 2.17, 4.11, 4.14", reference="pressure"),
-    FigureSpec("velocity", "Piston velocity", "piston velocity x2", (("velocity", "x2"),),
-               "Figs. 2.9, 2.14, 2.18, 4.16, 6.13"),
+    FigureSpec("velocity", "Piston velocity", "piston velocity x2",
+               (("velocity_true", "x2 (true, sim)"), ("velocity_estimate", "x2_hat (controller)")),
+               "Figs. 2.9, 2.14, 2.18, 4.16, 6.13", required=()),
     FigureSpec("position", "Piston position", "piston position x1", (("position", "x1"),),
                "Figs. 2.10, 2.15, 2.19, 4.17, 6.14", reference="position"),
     FigureSpec("force", "Force: desired and actual", "force F",
@@ -136,7 +137,7 @@ FIGURES: tuple[FigureSpec, ...] = (
     FigureSpec("phase", "Supervisor phase (0: position regulation, 1: tracking)", "phase",
                (("phase", "phase"),), "C code supervisor", step=True, whole_record=True, varying=True),
     FigureSpec("friction_velocity", "Friction-velocity relation", "friction Ff",
-               (("velocity", ""), ("load_pressure", ""), ("position", "")), "Figs. 2.2, 2.5, 4.12, 6.15",
+               (("velocity_true", ""), ("load_pressure", ""), ("position", "")), "Figs. 2.2, 2.5, 4.12, 6.15",
                plant="detailed", kind="friction"),
 )
 
@@ -367,7 +368,7 @@ def _friction_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
     multi_run = len(runs) > 1
     v_max = 0.0
     for i, run in enumerate(runs):
-        t, x1, x2, PL = (run.data(n) for n in ("t", "position", "velocity", "load_pressure"))
+        t, x1, x2, PL = (run.data(n) for n in ("t", "position", "velocity_true", "load_pressure"))
         Ff = estimate_friction(t, x1, x2, PL, run.params, run.spring)
         v_max = max(v_max, float(np.nanmax(np.abs(x2))))
         ax.plot(x2, Ff, linestyle=LINE_STYLES[i % len(LINE_STYLES)], linewidth=3.0,

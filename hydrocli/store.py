@@ -6,7 +6,8 @@ Layout (MATLAB's ``h5read`` and h5py read it in three lines):
                       YAML), config_sha256, seed, backend, status (complete|failed|interrupted),
                       reason, name, duration_s, rate_Hz, ticks
     /signals/<name>   1-D float64, ``t`` first (the dimension scale of the others); attrs
-                      units, description; group attrs sampling_interval [s]
+                      units, description, origin (measured | sim | engine | controller: the
+                      signal contract of hydrocli.signals); group attrs sampling_interval [s]
     /metrics/<name>   scalar float64; attr units
     /plant_params/<n> scalar float64; attrs units, source, description
 
@@ -27,6 +28,7 @@ import h5py
 import numpy as np
 
 from hydrocli import __version__
+from hydrocli import signals as _signals
 
 FILENAME = "run.h5"
 
@@ -79,6 +81,7 @@ def write_run(run_dir: Path, attrs: dict, signals: list[tuple[str, np.ndarray, s
             ds = g.create_dataset(name, data=np.asarray(data, dtype=np.float64), **packing)
             ds.attrs["units"] = units
             ds.attrs["description"] = desc
+            ds.attrs["origin"] = _signals.origin(name)
         # the time base, as NIX and CF readers expect it: t is the dimension scale of
         # every signal (xarray names the axis 't'), and the sampling interval is an attribute
         if "t" in g:

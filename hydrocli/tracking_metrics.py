@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from hydrocli.controllers.backstepping import controller_model
+from hydrocli.signals import truth_or_measured
 
 
 def fit_sinusoid(t: np.ndarray, y: np.ndarray, f: float) -> tuple[float, float, float]:
@@ -85,16 +86,16 @@ def stability_reasons(signals: dict, mask: np.ndarray, cfg) -> list[str]:
     bad = [k for k, v in signals.items() if k != "phase" and not np.all(np.isfinite(v[mask]))]
     if bad:
         reasons.append(f"non-finite {', '.join(sorted(bad)[:3])}")
-    x = np.abs(signals["position"][mask])
+    x = np.abs(truth_or_measured(signals, "position")[mask])
     if np.any(x >= P.x_max * (1 - 1e-9)):
         reasons.append(f"stroke limit |x1| = {P.x_max:g} m reached")
-    pl = np.abs(signals["load_pressure"][mask])
+    pl = np.abs(truth_or_measured(signals, "load_pressure")[mask])
     if np.any(pl >= P.Ps * (1 - 1e-9)):
         reasons.append(f"supply pressure |PL| = {P.Ps:g} Pa reached")
     if cfg.sensors.enabled:
         for name, ch in cfg.sensors.channels().items():
             lo, hi = ch.span
-            v = signals.get(f"{name}_measured")
+            v = signals.get(name)  # the measured channel (hydrocli.signals.MEASURED)
             if v is not None and v[mask].size:
                 at = np.mean((v[mask] <= lo) | (v[mask] >= hi))
                 if at > 0:

@@ -21,7 +21,7 @@ REDUCED_OPEN_LOOP = CONFIGS / "reduced_open_loop.yaml"
 #: MODEL.md §1: the signal names and units every run must log
 MODEL_SIGNALS = {
     "position": "m",
-    "velocity": "m/s",
+    "velocity_true": "m/s",
     "load_pressure": "Pa",
     "valve_position": "m",
     "command": "V",

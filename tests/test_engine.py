@@ -30,11 +30,11 @@ def test_row_k_is_the_state_before_the_advance():
     res = simulate(_step_reference())
     s = res.as_dict()
     assert s["command"][0] == 1.0
-    assert s["position"][0] == 0.0 and s["velocity"][0] == 0.0 and s["valve_position"][0] == 0.0
-    assert s["load_pressure"][0] == 0.0
+    assert s["position_true"][0] == 0.0 and s["velocity_true"][0] == 0.0 and s["valve_position_true"][0] == 0.0
+    assert s["load_pressure_true"][0] == 0.0
     # over [t_0, t_1) the valve opened under u_0 = 1 V: x4(T) = K*(1 - exp(-T/tau)) to RK4 accuracy
-    assert s["valve_position"][1] == pytest.approx(P.K * (1.0 - np.exp(-1e-3 / P.tau)), rel=1e-6)
-    assert s["velocity"][1] > 0.0 and s["load_pressure"][1] > 0.0
+    assert s["valve_position_true"][1] == pytest.approx(P.K * (1.0 - np.exp(-1e-3 / P.tau)), rel=1e-6)
+    assert s["velocity_true"][1] > 0.0 and s["load_pressure_true"][1] > 0.0
 
 
 def test_every_row_is_the_previous_row_advanced_under_its_command():
@@ -47,11 +47,11 @@ def test_every_row_is_the_previous_row_advanced_under_its_command():
     p = reduced.pack(cfg.plant.parameters())
     work = np.zeros((5, integrator.N_STATE))
     for k in range(len(s["t"]) - 1):
-        x = np.array([s["position"][k], s["velocity"][k], s["load_pressure"][k], s["valve_position"][k],
+        x = np.array([s["position_true"][k], s["velocity_true"][k], s["load_pressure_true"][k], s["valve_position_true"][k],
                       0.0, s["command_applied"][k]])
         assert integrator.advance(integrator.REDUCED, x, s["command"][k], p, cfg.T, cfg.substeps, work)
-        got = np.array([s["position"][k + 1], s["velocity"][k + 1], s["load_pressure"][k + 1],
-                        s["valve_position"][k + 1]])
+        got = np.array([s["position_true"][k + 1], s["velocity_true"][k + 1], s["load_pressure_true"][k + 1],
+                        s["valve_position_true"][k + 1]])
         assert np.array_equal(x[:4], got), k
 
 
@@ -63,15 +63,15 @@ def test_command_changes_act_one_tick_later():
     j = int(np.argmax(s["command"] > 0))
     assert s["command"][j - 1] == -1.0 and s["command"][j] == 1.0
     # before the edge the valve closes in (x4 falling towards -K); it turns only after u_j is applied
-    dx4 = np.diff(s["valve_position"])
+    dx4 = np.diff(s["valve_position_true"])
     assert dx4[j - 2] < 0 and dx4[j - 1] < 0 and dx4[j] > 0
 
 
 def test_detailed_row_zero_is_the_equilibrium():
     cfg = _step_reference(OPEN_LOOP_SINE, 0.02, 1.0)
     s = simulate(cfg).as_dict()
-    assert s["position"][0] == P.F_offset / P.k
-    assert s["velocity"][0] == 0.0 and s["load_pressure"][0] == 0.0 and s["valve_position"][0] == 0.0
+    assert s["position_true"][0] == P.F_offset / P.k
+    assert s["velocity_true"][0] == 0.0 and s["load_pressure_true"][0] == 0.0 and s["valve_position_true"][0] == 0.0
     assert s["command"][0] == 1.0
     assert s["command_applied"][0] == 0.0                     # the rate limiter starts at 0
     assert s["command_applied"][1] == pytest.approx(0.8)      # 800 V/s over one 1 ms tick
@@ -106,7 +106,7 @@ def test_logged_names_are_unique_with_units():
     res = simulate(short(CLOSED_LOOP_SINE, 0.01))
     assert len(set(res.names)) == len(res.names)
     assert len(res.units) == len(res.names) == len(res.descriptions) == res.data.shape[1]
-    for name, unit in {"t": "s", "position": "m", "velocity": "m/s", "load_pressure": "Pa",
+    for name, unit in {"t": "s", "position": "m", "velocity_true": "m/s", "load_pressure": "Pa",
                        "valve_position": "m", "command": "V", "force": "N", "friction": "N",
                        "reference": "m", "velocity_estimate": "m/s"}.items():
         assert res.units[res.names.index(name)] == unit, name
@@ -114,7 +114,7 @@ def test_logged_names_are_unique_with_units():
 
 def test_logged_force_is_pressure_force_minus_friction():
     s = simulate(short(OPEN_LOOP_SINE, 1.0)).as_dict()
-    np.testing.assert_allclose(s["force"], s["load_pressure"] * P.A - s["friction"], rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(s["force"], s["load_pressure_true"] * P.A - s["friction"], rtol=1e-12, atol=1e-9)
 
 
 # ---------------------------------------------------------------- determinism
@@ -142,13 +142,13 @@ def test_noise_is_on_and_seeded():
     b = simulate(short(OPEN_LOOP_SINE, 1.0, "seed=8", *NOISY)).as_dict()
     clean = simulate(short(OPEN_LOOP_SINE, 1.0, "seed=7", "sensors.enabled=true")).as_dict()
     lsb_p = 1.5232e6 * 20 / 4096
-    assert np.abs(a["load_pressure_measured"] - clean["load_pressure_measured"]).max() >= lsb_p
-    assert not np.array_equal(a["load_pressure_measured"], b["load_pressure_measured"])
+    assert np.abs(a["load_pressure"] - clean["load_pressure"]).max() >= lsb_p
+    assert not np.array_equal(a["load_pressure"], b["load_pressure"])
     # 0.01 V of noise on a 1.5232e6 Pa/V channel: about 15 kPa standard deviation
-    resid = a["load_pressure_measured"] - a["load_pressure"]
+    resid = a["load_pressure"] - a["load_pressure_true"]
     assert 0.5 * 0.01 * 1.5232e6 < resid.std() < 2.0 * 0.01 * 1.5232e6
     # open loop: the noise reaches only the measurement, never the plant
-    assert np.array_equal(a["position"], b["position"])
+    assert np.array_equal(a["position_true"], b["position_true"])
 
 
 def test_a_different_seed_changes_a_noisy_closed_loop():
@@ -156,18 +156,18 @@ def test_a_different_seed_changes_a_noisy_closed_loop():
     a = simulate(short(CLOSED_LOOP_SINE, 0.5, "seed=1", *extra)).as_dict()
     b = simulate(short(CLOSED_LOOP_SINE, 0.5, "seed=2", *extra)).as_dict()
     assert not np.array_equal(a["command"], b["command"])
-    assert not np.array_equal(a["position"], b["position"])
+    assert not np.array_equal(a["position_true"], b["position_true"])
 
 
 def test_sensor_quantisation():
     s = simulate(short(OPEN_LOOP_SINE, 1.0, "sensors.enabled=true")).as_dict()
     q = 0.0075 * 20 / 4096  # 37 um per count of the 12-bit +/-10 V converter
-    counts = s["position_measured"] / q
+    counts = s["position"] / q
     assert np.abs(counts - np.round(counts)).max() < 1e-9
     assert len(np.unique(np.round(counts))) > 100  # really moving through many counts
-    assert np.abs(s["position_measured"] - s["position"]).max() <= q / 2 * (1 + 1e-9)
+    assert np.abs(s["position"] - s["position_true"]).max() <= q / 2 * (1 + 1e-9)
     qp = 1.5232e6 * 20 / 4096
-    cp = s["load_pressure_measured"] / qp
+    cp = s["load_pressure"] / qp
     assert np.abs(cp - np.round(cp)).max() < 1e-9
     # the controller reads the measured channel (velocity estimate is the LPD of the counts)
     assert np.abs(s["velocity_estimate"]).max() > 0
@@ -175,8 +175,8 @@ def test_sensor_quantisation():
 
 def test_sensors_off_measure_the_true_state():
     s = simulate(short(OPEN_LOOP_SINE, 0.5)).as_dict()
-    assert np.array_equal(s["position_measured"], s["position"])
-    assert np.array_equal(s["load_pressure_measured"], s["load_pressure"])
+    assert np.array_equal(s["position"], s["position_true"])
+    assert np.array_equal(s["load_pressure"], s["load_pressure_true"])
 
 
 def test_sensor_saturates_at_the_converter_range():
@@ -185,9 +185,9 @@ def test_sensor_saturates_at_the_converter_range():
                        "sensors.position.offset=0.0")).as_dict()
     lo = 0.0001 * (-2048) * (20 / 4096)
     hi = 0.0001 * 2047 * (20 / 4096)
-    assert s["position_measured"].min() >= lo - 1e-15 and s["position_measured"].max() <= hi + 1e-15
-    assert np.isclose(s["position_measured"], lo, rtol=1e-12, atol=0).mean() > 0.1
-    assert np.isclose(s["position_measured"], hi, rtol=1e-12, atol=0).mean() > 0.1
+    assert s["position"].min() >= lo - 1e-15 and s["position"].max() <= hi + 1e-15
+    assert np.isclose(s["position"], lo, rtol=1e-12, atol=0).mean() > 0.1
+    assert np.isclose(s["position"], hi, rtol=1e-12, atol=0).mean() > 0.1
 
 
 # ---------------------------------------------------------------- faults

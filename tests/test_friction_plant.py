@@ -254,16 +254,16 @@ def open_loop_sine():
     assert res.status == "complete"
     t = res.signal("t")
     m = (t >= 7.0) & (t <= 10.0)
-    return {name: res.signal(name)[m] for name in ("position", "velocity", "load_pressure", "friction")}
+    return {name: res.signal(name)[m] for name in ("position_true", "velocity_true", "load_pressure_true", "friction")}
 
 
 def test_open_loop_position_peak_to_peak(open_loop_sine):
-    p2p = np.ptp(open_loop_sine["position"])
+    p2p = np.ptp(open_loop_sine["position_true"])
     assert p2p == pytest.approx(0.018, rel=0.10)  # MODEL.md §7: about 18 mm (measured 16.3 mm)
 
 
 def test_open_loop_velocity_peak(open_loop_sine):
-    vmax = np.abs(open_loop_sine["velocity"]).max()
+    vmax = np.abs(open_loop_sine["velocity_true"]).max()
     assert vmax == pytest.approx(0.054, rel=0.10)  # about 0.054 m/s (measured 0.0531)
 
 
@@ -272,7 +272,7 @@ def test_open_loop_velocity_peak(open_loop_sine):
     "and a stick at each reversal until |F_ext| = 225 N force a range >= (k*dx + Fs_pos + Fs_neg)/A "
     "= (16010*0.018 + 450)/3.2673e-4 = 22.6 bar, while -7.2..+9.7 bar is 16.9 bar"))
 def test_open_loop_pressure_range_as_in_model_md(open_loop_sine):
-    pl = open_loop_sine["load_pressure"]
+    pl = open_loop_sine["load_pressure_true"]
     assert pl.min() == pytest.approx(-7.2e5, rel=0.10)
     assert pl.max() == pytest.approx(9.7e5, rel=0.10)
 
@@ -281,7 +281,7 @@ def test_open_loop_pressure_range_obeys_the_quasi_static_bound(open_loop_sine):
     """The friction-dominated pressure wave: over a cycle the piston goes from one end, where
     A*PL balances k*d + Ff - F_offset with friction at +breakaway, to the other end with friction
     at -breakaway, so range(PL) >= (k*p2p(x1) + Fs_pos + Fs_neg)/A."""
-    x, pl = open_loop_sine["position"], open_loop_sine["load_pressure"]
+    x, pl = open_loop_sine["position_true"], open_loop_sine["load_pressure_true"]
     bound = (P.k * np.ptp(x) + P.Fs_pos + P.Fs_neg) / P.A
     rng = np.ptp(pl)
     assert rng >= 0.97 * bound, (rng, bound)
@@ -292,7 +292,7 @@ def test_open_loop_pressure_range_obeys_the_quasi_static_bound(open_loop_sine):
 
 def test_open_loop_friction_is_bounded_by_the_model(open_loop_sine):
     ff = open_loop_sine["friction"]
-    v = open_loop_sine["velocity"]
+    v = open_loop_sine["velocity_true"]
     assert np.abs(ff).max() <= max(P.Fs_pos, P.Fk_pos, P.Fk_neg) + P.f_v * 0.1 + 1e-9
     slip = np.abs(v) >= P.v_stick
     assert (np.sign(ff[slip]) == np.sign(v[slip])).all()  # friction opposes the motion in slip

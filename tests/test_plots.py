@@ -124,16 +124,16 @@ def test_settle_time_zero_shows_the_whole_record(tmp_path):
 def test_friction_estimate_recovers_the_model_friction_while_sliding(sine_run):
     sig, _, attrs = store.load_signals(sine_run.path)
     run = plots.load_run(sine_run.path)
-    Ff = plots.estimate_friction(sig["t"], sig["position"], sig["velocity"], sig["load_pressure"],
+    Ff = plots.estimate_friction(sig["t"], sig["position"], sig["velocity_true"], sig["load_pressure"],
                                  run.params, run.spring)
-    sliding = np.abs(sig["velocity"]) > 0.01
+    sliding = np.abs(sig["velocity_true"]) > 0.01
     assert sliding.sum() > 500
     assert np.median(np.abs(Ff[sliding] - sig["friction"][sliding])) < 10.0
     # and the figure draws that estimate against the model curve of MODEL.md §2.3
     ax = _ax(_by_name(plots.build_figures([run]))["friction_velocity"])
     est, model = ax.get_lines()[:2]
     assert ax.get_xlabel() == "piston velocity x2 [m/s]" and ax.get_ylabel() == "friction Ff [N]"
-    np.testing.assert_allclose(est.get_xdata(), run.data("velocity"))
+    np.testing.assert_allclose(est.get_xdata(), run.data("velocity_true"))
     assert run.data("t")[0] == pytest.approx(0.5)
     v, f = model.get_xdata(), model.get_ydata()
     slip = np.abs(v) > 0.02
@@ -164,10 +164,14 @@ def test_overlay_draws_one_line_per_run_with_a_legend(sine_run, reduced_run, tmp
     for name, fig in figs.items():
         ax = _ax(fig)
         lines = ax.get_lines()
-        assert len(lines) == 2, name
-        assert lines[0].get_linestyle() == "-" and lines[1].get_linestyle() == "--"
+        per_run = 2 if name == "velocity" else 1   # velocity: the true x2 (sim) and the controller's x2_hat
+        assert len(lines) == 2 * per_run, name
+        assert {ln.get_linestyle() for ln in lines} == {"-", "--"}
         labels = [t.get_text() for t in fig.legends[0].get_texts()]
-        assert labels == [a.label, b.label]
+        if per_run == 1:
+            assert labels == [a.label, b.label]
+        else:
+            assert len(labels) == 4 and all(any(r.label in lab for lab in labels) for r in (a, b))
         assert "ch2_open_loop_sine" in labels[0] and a.short_id in labels[0]
         assert "reduced_open_loop" in ax.get_title()
     written = plots.render([sine_run.path, reduced_run.path], tmp_path, "png")

@@ -191,7 +191,7 @@ def test_interrupt_from_the_progress_callback(tmp_path):
     a, sig = _status(out.path)
     assert a["status"] == "interrupted"
     assert 500 <= int(a["ticks"]) <= 501 and sig["t"].size == int(a["ticks"])
-    assert np.isfinite(sig["velocity"]).all()
+    assert np.isfinite(sig["velocity_true"]).all()
 
 
 def test_interrupt_that_persists_through_the_last_progress_call_still_stores_the_run(tmp_path):

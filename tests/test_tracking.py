@@ -106,13 +106,13 @@ def test_desired_pressure_pressure_and_force_tracking():
     m = cfg.controller.model
     np.testing.assert_allclose(d["pressure_desired"], (d["reference"] + d["friction_estimate"]) / m.A, rtol=1e-12)
     np.testing.assert_allclose(d["force_estimate"],
-                               m.k * d["position_measured"] + m.m * d["acceleration_estimate"], rtol=1e-12)
+                               m.k * d["position"] + m.m * d["acceleration_estimate"], rtol=1e-12)
 
 
 def test_directional_estimates_adapt_only_in_their_direction():
     cfg, _, d, _ = _run("configs/reduced_adaptive.yaml", "duration=3", "controller.adaptation.directional=true",
                         "reference.offset=0", "reference.amplitude=10e5")
-    up, lo, x4 = d["gamma_hat_upper"], d["gamma_hat_lower"], d["valve_position_measured"]
+    up, lo, x4 = d["gamma_hat_upper"], d["gamma_hat_lower"], d["valve_position"]
     moved_up = np.diff(up) != 0
     moved_lo = np.diff(lo) != 0
     assert moved_up.any() and moved_lo.any()
@@ -140,7 +140,7 @@ def test_supervisor_switch_is_bumpless():
     assert np.all(ph[k:] == 1.0)
     # pre-phase law: u = gain*(target - x1) clipped, on the measured position
     sv = cfg.controller.supervisor
-    pre = np.clip(sv.gain * (sv.target - d["position_measured"][:k]), -sv.limit, sv.limit)
+    pre = np.clip(sv.gain * (sv.target - d["position"][:k]), -sv.limit, sv.limit)
     np.testing.assert_allclose(d["command"][:k], pre, rtol=1e-12)
     # x4d' starts from zero at the switch (no derivative kick), and the command does not jump
     assert d["valve_desired_rate"][k] == 0.0
@@ -149,7 +149,7 @@ def test_supervisor_switch_is_bumpless():
 
 def test_true_velocity_is_the_plant_velocity():
     _, _, d, _ = _run("configs/reduced_backstepping.yaml", "duration=0.5")
-    np.testing.assert_array_equal(d["velocity_estimate"], d["velocity"])
+    np.testing.assert_array_equal(d["velocity_estimate"], d["velocity_true"])
 
 
 @pytest.mark.parametrize("preset", ["ch4_pressure_tracking", "ch4_k4_2000", "ch4_k3_2000", "ch6_force_tracking_1hz",
@@ -158,7 +158,7 @@ def test_detailed_presets_complete_with_finite_data(preset):
     cfg, res, d, m = _run(f"configs/{preset}.yaml")
     assert res.status == "complete"
     assert res.ticks_done == cfg.n_ticks
-    for name in ("position", "velocity", "load_pressure", "valve_position", "command", "pressure_desired"):
+    for name in ("position", "velocity_true", "load_pressure", "valve_position", "command", "pressure_desired"):
         assert np.all(np.isfinite(d[name][d["phase"] == 1])), name
     assert np.isfinite(m["rms_error"][0]) and np.isfinite(m["phase_lag"][0])
 

@@ -2,8 +2,9 @@
 
 ``sample`` measures the state at t_k through the sensor model (or ideally when
 sensors are off) and records row k of the backend's log; ``advance`` integrates to
-t_k+1 with RK4 in N substeps under the held command.  The true states, the friction and force, and the measured
-channels are recorded every tick.
+t_k+1 with RK4 in N substeps under the held command.  The log follows the signal
+contract (hydrocli.signals): the measured channels under their MODEL.md names, then
+the sim-only truths (``*_true``, friction, force, flow, command_applied).
 """
 
 from __future__ import annotations
@@ -11,23 +12,28 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from hydrocli.layout import layout
 from hydrocli.plants import integrator
 from hydrocli.sensors import measure
 
 SIGNALS = (
-    ("position", "m", "x1: piston position"),
-    ("velocity", "m/s", "x2: piston velocity"),
-    ("load_pressure", "Pa", "x3: load pressure PL = P1 - P2"),
-    ("valve_position", "m", "x4: spool displacement xv (clipped to the spool stroke)"),
+    # the measured channels (hydrocli.signals.MEASURED): what a rig would read, in SI
+    ("position", "m", "x1 as measured by the LVDT channel (ideal when sensors are off)"),
+    ("load_pressure", "Pa", "PL = P1 - P2 as measured by the pressure channel (ideal when sensors are off)"),
+    ("valve_position", "m", "xv as measured by the valve channel (ideal when sensors are off)"),
+    # sim-only extras (hydrocli.signals.TRUTH): the plant's true states and internals
+    ("position_true", "m", "x1: true piston position (sim only)"),
+    ("velocity_true", "m/s", "x2: true piston velocity (sim only)"),
+    ("load_pressure_true", "Pa", "x3: true load pressure PL = P1 - P2 (sim only)"),
+    ("valve_position_true", "m", "x4: true spool displacement xv, clipped to the spool stroke (sim only)"),
     ("command_applied", "V", "u_a at t_k: detailed, after rate limiter and saturation; "
-                             "reduced, the command held over the previous period"),
-    ("friction", "N", "Ff: friction force on the piston"),
-    ("force", "N", "F = PL*A - Ff: actuator output force"),
-    ("flow", "m^3/s", "Q: load flow through the valve"),
-    ("position_measured", "m", "x1 as measured by the LVDT channel"),
-    ("load_pressure_measured", "Pa", "PL as measured by the pressure channel"),
-    ("valve_position_measured", "m", "xv as measured by the valve channel"),
+                             "reduced, the command held over the previous period (sim only)"),
+    ("friction", "N", "Ff: friction force on the piston (sim only)"),
+    ("force", "N", "F = PL*A - Ff: actuator output force (sim only)"),
+    ("flow", "m^3/s", "Q: load flow through the valve (sim only)"),
 )
+#: column of each signal in the backend's log row (names, not positions)
+ROW = layout("SimRow", (s[0] for s in SIGNALS))
 
 
 @njit(cache=True)
@@ -46,17 +52,17 @@ def _sample(model, x, p, cal, noise, k, u_sat, aux, y, log):
         u_applied = min(max(x[5], -u_sat), u_sat)
     else:  # reduced: the command held over the previous period
         u_applied = x[5]
-    row[0] = x[0]
-    row[1] = x[1]
-    row[2] = x[2]
-    row[3] = integrator.spool(model, x, p)
-    row[4] = u_applied
-    row[5] = aux[0]
-    row[6] = aux[1]
-    row[7] = aux[2]
-    row[8] = y[0]
-    row[9] = y[1]
-    row[10] = y[2]
+    row[ROW.position] = y[0]
+    row[ROW.load_pressure] = y[1]
+    row[ROW.valve_position] = y[2]
+    row[ROW.position_true] = x[0]
+    row[ROW.velocity_true] = x[1]
+    row[ROW.load_pressure_true] = x[2]
+    row[ROW.valve_position_true] = integrator.spool(model, x, p)
+    row[ROW.command_applied] = u_applied
+    row[ROW.friction] = aux[0]
+    row[ROW.force] = aux[1]
+    row[ROW.flow] = aux[2]
     return True
 
 
