@@ -4,7 +4,9 @@ The protocol is small, and the loop (hydrocli.engine) never asks which backend
 it has:
 
     signals: tuple[(name, unit, description), ...]   what the backend logs per tick
-    begin(n)   -> log array (n, len(signals))           allocate the log, once
+    begin(n)   -> log array (n, len(signals))           allocate the log block, once; tick k is
+                                                         logged in row k mod n (the engine drains
+                                                         a block before it wraps)
     sample(k)  -> y = [x1 m, PL Pa, xv m, v_true m/s]  sensors at t_k (v_true NaN on a rig);
                                                          also fills row k of the log
     apply(u)                                             the command held over [t_k, t_k+1)

@@ -38,15 +38,16 @@ ROW = layout("SimRow", (s[0] for s in SIGNALS))
 
 @njit(cache=True)
 def _sample(model, x, p, cal, noise, k, u_sat, aux, y, log):
-    """Measure the state at t_k into y and record row k of the log; False if k is outside."""
-    if k < 0 or k >= log.shape[0] or k >= noise.shape[0]:
+    """Measure the state at t_k into y and record row k mod len(log) of the log; False if k is
+    outside the noise table."""
+    if k < 0 or k >= noise.shape[0]:
         return False
     nk = noise[k]
     y[0] = measure(x[0], cal, nk, 0)
     y[1] = measure(x[2], cal, nk, 1)
     y[2] = measure(integrator.spool(model, x, p), cal, nk, 2)
     y[3] = x[1]
-    row = log[k]
+    row = log[k % log.shape[0]]
     integrator.outputs(model, x, p, aux)
     if model == integrator.DETAILED:  # the rate limiter's state, saturated, is what the valve sees at t_k
         u_applied = min(max(x[5], -u_sat), u_sat)
@@ -106,7 +107,7 @@ class SimBackend:
     def sample(self, k: int) -> np.ndarray:
         if not _sample(self.model, self.x, self.p, self.cal, self.noise, k, self.u_sat, self.aux, self.y,
                        self.log):
-            raise IndexError(f"tick {k} outside the log of {self.log.shape[0]} rows (call begin first)")
+            raise IndexError(f"tick {k} outside the run's {self.noise.shape[0]} ticks")
         return self.y
 
     def apply(self, u: float) -> None:

@@ -354,7 +354,7 @@ class _Tracking(Controller):
 
     def step(self, k, y, r, r_dot):
         if self.state[_S_PHASE] == 1.0:  # tracking: one compiled call
-            row = k if k < self.log.shape[0] else 0
+            row = k % self.log.shape[0]
             self._last = row
             ob = self.observer
             return tracking_tick(ob.params, ob.state, y, ob.z, self.params, self.state, r, r_dot, self.log, row,

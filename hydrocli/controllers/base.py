@@ -74,9 +74,10 @@ class Controller:
         self.observer.init(y)
 
     def step(self, k: int, y: np.ndarray, r: float, r_dot: float) -> float:
-        """u_k [V] from the measurement y at t_k and the reference (r, r'); logs row k
+        """u_k [V] from the measurement y at t_k and the reference (r, r'); logs row
+        k mod len(log): the engine hands out a block of rows and drains it before it wraps
         (row 0 when ``begin`` was not called, for standalone use; k still counts time)."""
-        row = k if k < self.log.shape[0] else 0
+        row = k % self.log.shape[0]
         self._last = row
         z = self.observer.step(y, self.log, row)
         return self._law(k, z, r, r_dot, self.log, row)
