@@ -11,7 +11,10 @@ it has:
                                                          also fills row k of the log
     apply(u)                                             the command held over [t_k, t_k+1)
     advance()  -> None | str                             reach t_k+1; a string is a fault
-    stop()                                               safe stop (always called)
+    stop()                                               safe stop (always called, first, on
+                                                         every way out of the loop)
+
+Any method may raise ``BackendFault`` with a one-line reason.
 """
 
 from __future__ import annotations
@@ -19,6 +22,12 @@ from __future__ import annotations
 from typing import Protocol
 
 import numpy as np
+
+
+class BackendFault(RuntimeError):
+    """Raised by a backend (any method) when the experiment cannot go on: a safety limit
+    crossed, the device gone, an overrun under the ``stop`` policy.  The engine ends the
+    run as ``failed`` with this one-line message, keeping every row logged so far."""
 
 
 class Backend(Protocol):
