@@ -51,7 +51,9 @@ class PlantConfig(Strict):
     valve: Literal["second_order", "first_order"] = Field(
         "second_order", description="detailed only; the reduced model's valve is first order")
     spring: Literal["linear", "contact"] = Field("linear", description="detailed only; reduced is linear")
-    initial: Union[Literal["equilibrium"], InitialState] = "equilibrium"
+    initial: Union[Literal["equilibrium", "operating_point"], InitialState] = Field(
+        "equilibrium", description="equilibrium: at rest, PL = 0; operating_point: at rest at the reference "
+        "offset's operating point (hydrocli.plants.operating_point); or a mapping of the states")
 
     @model_validator(mode="before")
     @classmethod
@@ -229,6 +231,7 @@ class ExperimentConfig(Strict):
         except ValueError as exc:
             name = str(exc).split(":", 1)[0]
             raise _KeyedError(("plant", "params", name), str(exc).split(":", 1)[1].strip())
+        _timing_and_start_checks(self)
         return self
 
     def resolved_yaml(self) -> str:
@@ -236,6 +239,21 @@ class ExperimentConfig(Strict):
 
     def sha256(self) -> str:
         return hashlib.sha256(self.resolved_yaml().encode()).hexdigest()
+
+
+def _timing_and_start_checks(cfg: "ExperimentConfig") -> None:
+    """Continuous controller timing has no sensors (MODEL.md §5); the operating point needs a
+    pressure, force or position reference (hydrocli.plants.operating_point)."""
+    from hydrocli.plants.operating_point import operating_point
+
+    if getattr(cfg.controller, "timing", "sampled") == "continuous" and cfg.sensors.enabled:
+        raise _KeyedError(("sensors", "enabled"), "sensors do not apply with controller.timing: continuous "
+                          "(the law sees the plant's states); set sensors.enabled: false or timing: sampled")
+    if cfg.plant.initial == "operating_point":
+        try:
+            operating_point(cfg.plant.parameters(), cfg.plant.model, cfg.reference.quantity, cfg.reference.offset)
+        except ValueError as exc:
+            raise _KeyedError(("plant", "initial"), str(exc))
 
 
 class _KeyedError(ValueError):
@@ -475,9 +493,8 @@ def _where(source: str, lines: dict, loc: tuple, overridden: dict | None = None)
     return f"{source}: "
 
 
-def load_config(path: str | Path, overrides: list[str] | None = None) -> ExperimentConfig:
-    """Read, override and validate a YAML experiment file."""
-    path = Path(path)
+def _read_yaml(path: Path):
+    """One YAML file as Python data (ConfigError with file:line on any problem)."""
     try:
         text = path.read_text()
     except FileNotFoundError:
@@ -489,7 +506,7 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> Experim
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
     try:
-        raw = yaml.load(text, Loader=_UniqueKeyLoader)
+        return yaml.load(text, Loader=_UniqueKeyLoader), text
     except _DuplicateKey as exc:
         raise ConfigError(f"{path}:{exc.line}: {exc.key}: given twice (each key once)") from None
     except yaml.YAMLError as exc:
@@ -497,8 +514,40 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> Experim
         where = f"{path}:{mark.line + 1}" if mark else str(path)
         problem = getattr(exc, "problem", None) or "malformed YAML"
         raise ConfigError(f"{where}: malformed YAML: {problem}") from None
+
+
+def _deep_merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def merge_base(raw: Any, path: Path, _seen: tuple = ()) -> Any:
+    """``base: other.yaml`` (relative to the file): the other file's keys, then this file's on
+    top (mappings merged key by key, anything else replaced).  A base may have its own base."""
+    if not isinstance(raw, dict) or "base" not in raw:
+        return raw
+    ref = raw.pop("base")
+    if not isinstance(ref, str) or not ref:
+        raise ConfigError(f"{path}: base: expected the path of another config file, got {ref!r}")
+    bpath = (path.parent / ref).resolve()
+    if bpath in _seen or bpath == path.resolve():
+        raise ConfigError(f"{path}: base: {ref!r} is a cycle of base files")
+    braw, _ = _read_yaml(bpath)
+    if not isinstance(braw, dict):
+        raise ConfigError(f"{bpath}: the base config must be a YAML mapping of keys")
+    braw = merge_base(braw, bpath, _seen + (path.resolve(),))
+    return _deep_merge(braw, raw)
+
+
+def load_config(path: str | Path, overrides: list[str] | None = None) -> ExperimentConfig:
+    """Read, override and validate a YAML experiment file (``base:`` see ``merge_base``)."""
+    path = Path(path)
+    raw, text = _read_yaml(path)
     if raw is None:
         raise ConfigError(f"{path}: the file is empty; a config needs at least 'name'")
+    raw = merge_base(raw, path)
     overridden: dict[tuple, str] = {}
     if isinstance(raw, dict):
         raw = apply_overrides(raw, list(overrides or []))

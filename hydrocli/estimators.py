@@ -11,6 +11,10 @@ the state in place.  The arrays can be copied, stored or reset by the owner.
 * Butterworth low-pass of order 3, 10 Hz at 1 kHz (``scipy.signal.butter(3, 0.02)``),
   direct form I as in the C code.
 
+* Model-based velocity observer (``velocity.estimator: observer``): a steady-state Kalman
+  filter on the position with the measured load pressure as the force input, designed at
+  config time from the controller's model (``kalman_design``).
+
 ``Observer`` chains them into the estimate vector the controllers read:
 ``z = [x1 m, x2_hat m/s, x3_hat Pa, x4 m, a_hat m/s^2]``.
 """
@@ -22,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
+
+from hydrocli.layout import layout
 
 # ---------------------------------------------------------------- LPD
 
@@ -127,16 +133,94 @@ def iir_step(state, x, b, a):
 
 # ---------------------------------------------------------------- observer
 
-# observer parameter vector
-_POLE, _GAIN, _MEDIAN, _TRUEV, _PFILT = range(5)
-_B0 = 5  # b[0..3] at 5..8, a[0..3] at 9..12
-N_OBS_PARAMS = 13
+# ---------------------------------------------------------------- Kalman observer
+
+
+@dataclass(frozen=True)
+class KalmanDesign:
+    """Steady-state Kalman filter for s = [x1 m, x2 m/s, d N] (d: the unmodelled force,
+    friction and offset, as a random walk), discretised with a ZOH at T::
+
+        x1' = x2,   x2' = (A*PL - k*(x1 - x_s) + d)/m,   d' = w,   y = x1 + v
+
+    with E[w^2] = force_walk^2 [N^2/s] and E[v^2] = position_noise^2 [m^2].  Current-form
+    update at tick k: s_k = s_k^- + L*(y_k - s_k^-[0]), then s_{k+1}^- = Ad s_k + Bd PL_k.
+    """
+
+    Ad: np.ndarray   # (3, 3)
+    Bd: np.ndarray   # (3,)  per Pa of load pressure
+    L: np.ndarray    # (3,)  [1, 1/s, N/m]
+    poles: np.ndarray  # closed-loop estimator poles (z-plane), |.| < 1
+
+    UNITS = ("1", "1/s", "N/m")
+
+
+def kalman_design(m: float, k: float, A: float, T: float, position_noise: float,
+                  force_walk: float) -> KalmanDesign:
+    """Design the steady-state gain with scipy (``solve_discrete_are``); see ``KalmanDesign``."""
+    from scipy.linalg import expm, solve_discrete_are
+
+    Ac = np.array([[0.0, 1.0, 0.0], [-k / m, 0.0, 1.0 / m], [0.0, 0.0, 0.0]])
+    Bc = np.array([[0.0], [A / m], [0.0]])
+    Gc = np.array([[0.0], [0.0], [1.0]])
+    n = 3
+    # ZOH of the input, Van Loan for the process noise
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n], M[:n, n:] = Ac * T, Bc * T
+    E = expm(M)
+    Ad, Bd = E[:n, :n], E[:n, n]
+    V = np.zeros((2 * n, 2 * n))
+    V[:n, :n], V[:n, n:], V[n:, n:] = -Ac.T * T, Gc @ Gc.T * (force_walk ** 2) * T, Ac * T
+    EV = expm(V)
+    Qd = EV[n:, n:].T @ EV[:n, n:]
+    Qd = 0.5 * (Qd + Qd.T)
+    C = np.array([[1.0, 0.0, 0.0]])
+    R = np.array([[position_noise ** 2]])
+    P = solve_discrete_are(Ad.T, C.T, Qd, R)
+    L = (P @ C.T / (C @ P @ C.T + R)[0, 0])[:, 0]
+    poles = np.linalg.eigvals(Ad - Ad @ np.outer(L, C[0]))
+    return KalmanDesign(Ad=Ad, Bd=Bd, L=L, poles=poles)
+
+
+@njit(cache=True)
+def kalman_init(ks, x1, PL, A, k, x_s):
+    """Bumpless start at rest: s^- = [x1, 0, d] with d balancing the measured forces."""
+    ks[0] = x1
+    ks[1] = 0.0
+    ks[2] = k * (x1 - x_s) - A * PL
+
+
+@njit(cache=True)
+def kalman_step(ks, x1, PL, Ad, Bd, L):
+    """Correct with the position y = x1, predict the next tick; returns the velocity estimate.
+
+    Ad is row-major flat (9,), Bd and L are (3,)."""
+    innov = x1 - ks[0]
+    s0 = ks[0] + L[0] * innov
+    s1 = ks[1] + L[1] * innov
+    s2 = ks[2] + L[2] * innov
+    for i in range(3):
+        ks[i] = Ad[3 * i] * s0 + Ad[3 * i + 1] * s1 + Ad[3 * i + 2] * s2 + Bd[i] * PL
+    return s1
+
+
+# ---------------------------------------------------------------- observer
+
+#: observer parameter vector: LPD, median, velocity source, pressure filter (b, a), Kalman (Ad, Bd, L, A, k, x_s)
+OP = layout("ObserverParams", ("pole", "gain", "median", "velocity_true", "pressure_filter",
+                                "b0", "b1", "b2", "b3", "a0", "a1", "a2", "a3", "kalman",
+                                "Ad00", "Ad01", "Ad02", "Ad10", "Ad11", "Ad12", "Ad20", "Ad21", "Ad22",
+                                "Bd0", "Bd1", "Bd2", "L0", "L1", "L2", "area", "spring", "x_s"))
+_POLE, _GAIN, _MEDIAN, _TRUEV, _PFILT, _B0, _KAL = OP.pole, OP.gain, OP.median, OP.velocity_true, \
+    OP.pressure_filter, OP.b0, OP.kalman
+N_OBS_PARAMS = len(OP)
 # observer state layout
 _S_LPD = 0          # 2
 _S_ACC = 2          # 2
 _S_MED = 4          # 1 + 9
 _S_IIR = 14         # 6
-N_OBS_STATE = 20
+_S_KAL = 20         # 3: the Kalman prediction s^-
+N_OBS_STATE = 23
 N_Z = 5
 
 
@@ -148,13 +232,15 @@ def observe_init(op, st, y):
     lpd_init(st[_S_ACC:_S_ACC + 2], y[3] if op[_TRUEV] > 0.5 else 0.0)
     median_init(st[_S_MED:_S_MED + 1 + MEDIAN_LEN], 0.0)
     iir_init(st[_S_IIR:_S_IIR + 6], y[1], op[_B0:_B0 + 4], op[_B0 + 4:_B0 + 8])
+    kalman_init(st[_S_KAL:_S_KAL + 3], y[0], y[1], op[OP.area], op[OP.spring], op[OP.x_s])
 
 
 @njit(cache=True)
 def observe_step(op, st, y, z, log, k):
     """z = [x1, x2_hat, x3_hat, x4, a_hat] from y = [x1, PL, xv, v_true].
 
-    x2_hat is the LPD of x1 (then the optional median), or the true velocity;
+    x2_hat is the LPD of x1 (then the optional median), the Kalman observer's estimate, or
+    the true velocity;
     x3_hat is PL through the optional Butterworth; a_hat is the LPD of x2_hat.
     Writes (x2_hat, x3_hat, a_hat) to log[k, 0:3] when k is a row of the log.
     """
@@ -162,6 +248,9 @@ def observe_step(op, st, y, z, log, k):
     v = lpd_step(st[_S_LPD:_S_LPD + 2], x1, op[_POLE], op[_GAIN])
     if op[_MEDIAN] > 0.5:
         v = median_step(st[_S_MED:_S_MED + 1 + MEDIAN_LEN], v)
+    if op[_KAL] > 0.5:
+        v = kalman_step(st[_S_KAL:_S_KAL + 3], x1, y[1], op[OP.Ad00:OP.Ad22 + 1], op[OP.Bd0:OP.Bd2 + 1],
+                        op[OP.L0:OP.L2 + 1])
     if op[_TRUEV] > 0.5:
         v = y[3]
     p = iir_step(st[_S_IIR:_S_IIR + 6], y[1], op[_B0:_B0 + 4], op[_B0 + 4:_B0 + 8])
@@ -182,16 +271,24 @@ def observe_step(op, st, y, z, log, k):
 class ObserverConfig:
     """How the controller sees the plant (config ``controller.velocity`` / ``controller.pressure_filter``)."""
 
-    velocity: str = "lpd"          # "lpd" or "true"
+    velocity: str = "lpd"          # "lpd", "observer" or "true"
     cutoff: float = 70.0           # rad/s, LPD corner
     median: bool = True
     pressure_filter: bool = False  # 3rd-order Butterworth on PL
     pressure_cutoff: float = 10.0  # Hz
+    #: the model the Kalman observer is designed from: m kg, k N/m, A m^2, x_s m
+    model: tuple[float, float, float, float] = (24.0, 16010.0, 3.2673e-4, 0.0)
+    position_noise: float = 2.0e-5  # m
+    force_walk: float = 1.0e3       # N/s^0.5
+
+    def kalman(self, T: float) -> KalmanDesign:
+        m, k, A, _ = self.model
+        return kalman_design(m, k, A, T, self.position_noise, self.force_walk)
 
     def pack(self, T: float) -> np.ndarray:
         op = np.zeros(N_OBS_PARAMS)
         op[_POLE], op[_GAIN] = lpd_coefficients(self.cutoff, T)
-        op[_MEDIAN] = float(self.median)
+        op[_MEDIAN] = float(self.median and self.velocity == "lpd")
         op[_TRUEV] = float(self.velocity == "true")
         op[_PFILT] = float(self.pressure_filter)
         if self.pressure_filter:
@@ -200,6 +297,14 @@ class ObserverConfig:
             b, a = np.array([1.0, 0.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0, 0.0])
         op[_B0:_B0 + 4] = b
         op[_B0 + 4:_B0 + 8] = a
+        m, k, A, x_s = self.model
+        op[OP.area], op[OP.spring], op[OP.x_s] = A, k, x_s
+        if self.velocity == "observer":
+            kd = self.kalman(T)
+            op[_KAL] = 1.0
+            op[OP.Ad00:OP.Ad22 + 1] = kd.Ad.ravel()
+            op[OP.Bd0:OP.Bd2 + 1] = kd.Bd
+            op[OP.L0:OP.L2 + 1] = kd.L
         return op
 
 
@@ -207,7 +312,7 @@ class Observer:
     """The estimator chain with its state arrays (a thin holder around the kernels)."""
 
     signals = (
-        ("velocity_estimate", "m/s", "x2_hat: velocity seen by the controller (LPD+median or true)"),
+        ("velocity_estimate", "m/s", "x2_hat: velocity seen by the controller (LPD+median, observer or true)"),
         ("pressure_estimate", "Pa", "x3_hat: load pressure seen by the controller"),
         ("acceleration_estimate", "m/s^2", "a_hat: LPD of x2_hat"),
     )

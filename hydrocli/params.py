@@ -117,8 +117,20 @@ POSITIVE = ("m", "A", "Ps", "Ch", "Cv", "Q_max", "K", "wn2", "c", "tau", "xv_max
             "rate_limit", "u_sat", "x_max", "v_str", "v_stick")
 NON_NEGATIVE = ("k", "b", "Ctp", "Fs_pos", "Fs_neg", "Fk_pos", "Fk_neg", "f_v")
 
-#: Named parameter sets.  ``thesis_rig`` is MODEL.md §2.4.
-PARAM_SETS: dict[str, PlantParams] = {"thesis_rig": PlantParams()}
+#: Named parameter sets (config ``plant.param_set``; ``plant.params.*`` overrides on top).
+#: ``thesis_rig`` is MODEL.md §2.4; the thesis changed its SIMULINK friction between chapters
+#: (MODEL.md §5 "Friction per chapter"): breakaway stays 225 N in every set.
+PARAM_SETS: dict[str, PlantParams] = {
+    "thesis_rig": PlantParams(),
+    "thesis_ch4_sim": PlantParams(Fk_pos=200.0, Fk_neg=200.0, f_str=-1144.0, v_str=0.14, v_stick=0.01),
+    "thesis_ch6_sim": PlantParams(Fk_pos=240.0, Fk_neg=220.0, f_str=-1200.0, v_str=0.12, v_stick=0.01),
+}
+#: one line per set, for ``hydroservo params``
+PARAM_SET_NOTES: dict[str, str] = {
+    "thesis_rig": "MODEL.md §2.4: the rig and the ch. 2 simulations",
+    "thesis_ch4_sim": "ch. 4 SIMULINK friction: Fk 200/200 N, Stribeck -1144 N s/m over 0.14 m/s, v_stick 0.01 m/s",
+    "thesis_ch6_sim": "ch. 6 SIMULINK friction: Fk 240/220 N, Stribeck -1200 N s/m over 0.12 m/s, v_stick 0.01 m/s",
+}
 
 DERIVED = {
     "alpha": ("N/m^3", "A/Ch", "pressure-velocity coupling of eq. 2.3"),

@@ -27,6 +27,7 @@ from hydrocli.engine import COMPLETE, LoopResult, run_loop
 from hydrocli.params import PlantParams
 from hydrocli.plants import MODELS, pack
 from hydrocli.plants.integrator import N_STATE
+from hydrocli.plants.operating_point import operating_point
 from hydrocli.references import Reference, load_table
 
 
@@ -39,6 +40,8 @@ def initial_state(cfg: ExperimentConfig, P: PlantParams) -> np.ndarray:
     balancing the force offset (linear spring), or clear of a contact spring."""
     x0 = np.zeros(N_STATE)
     init = cfg.plant.initial
+    if init == "operating_point":
+        return operating_point(P, cfg.plant.model, cfg.reference.quantity, cfg.reference.offset)
     if init == "equilibrium":
         if cfg.plant.model == "detailed":
             if cfg.plant.spring == "linear" and P.k > 0:
@@ -86,6 +89,9 @@ def build(cfg: ExperimentConfig) -> Experiment:
         raise ConfigError(f"controller: {exc}") from None
     ref = reference(cfg)
     r, r_dot = ref.evaluate(np.arange(n) * T)
+    loop = controller.closed_loop(ref, n, cfg.substeps, cfg.command_limit)
+    if loop is not None:  # controller.timing: continuous
+        backend.close_loop(loop)
     return Experiment(cfg, P, backend, controller, r, r_dot, ref.unit)
 
 

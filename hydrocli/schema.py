@@ -38,14 +38,33 @@ class BoolNumberError(ValueError):
         self.msg = msg
 
 
+class ObserverTuning(Strict):
+    """``controller.velocity.observer``: noise model of the steady-state Kalman observer
+    (hydrocli.estimators.kalman_design)."""
+
+    position_noise: float = Field(2.0e-5, gt=0, description="position measurement noise std [m] "
+                                  "(12-bit LVDT: 37 um/sqrt(12) = 10.7 um of quantisation, plus noise)")
+    force_walk: float = Field(1.0e3, gt=0, description="intensity of the unmodelled force's random walk "
+                              "(friction, offset) [N/s^0.5]: larger is faster and noisier")
+
+
 class VelocityConfig(Strict):
     """``controller.velocity``: how the controller gets the piston velocity x2."""
 
-    estimator: Literal["lpd", "true"] = Field(
+    estimator: Literal["lpd", "observer", "true"] = Field(
         "lpd", description="lpd: low-pass differentiator of the position (C code); "
+        "observer: steady-state Kalman filter on the position with the measured pressure as force input; "
         "true: the plant's velocity (sim only)")
-    cutoff: float = Field(70.0, gt=0, description="LPD corner a in a*s/(s+a) [rad/s]")
-    median: bool = Field(True, description="3-tap median of (s_k, s_k-4, s_k-8) after the LPD")
+    cutoff: float = Field(70.0, gt=0, description="LPD corner a in a*s/(s+a) [rad/s] (also a_hat's)")
+    median: bool = Field(True, description="3-tap median of (s_k, s_k-4, s_k-8) after the LPD (lpd only)")
+    observer: ObserverTuning = Field(default_factory=ObserverTuning)
+
+    @model_validator(mode="after")
+    def _median_only_for_lpd(self):
+        if self.estimator != "lpd" and "median" in self.model_fields_set and self.median:
+            raise ValueError(f"median: applies to the lpd estimator only (estimator is {self.estimator!r}); "
+                             "remove it or set median: false")
+        return self
 
     @field_validator("estimator", mode="before")
     @classmethod

@@ -99,6 +99,15 @@ class SimBackend:
         self.work = np.zeros((5, integrator.N_STATE))
         self.log = np.full((1, len(SIGNALS)), np.nan)
         self.bounds = np.array(bounds, dtype=np.float64)
+        self._loop = None
+        self._k = 0
+
+    def close_loop(self, loop) -> None:
+        """Continuous controller timing (MODEL.md §5): from now on ``advance`` integrates the plant
+        together with the controller's continuous dynamics (``loop.advance``, e.g.
+        hydrocli.controllers.continuous.ClosedLoop), which evaluate the law at every RK4 stage;
+        the command given to ``apply`` is then the one logged at t_k, not a held input."""
+        self._loop = loop
 
     def begin(self, n_ticks: int) -> np.ndarray:
         self.log = np.full((n_ticks, len(SIGNALS)), np.nan)
@@ -108,13 +117,17 @@ class SimBackend:
         if not _sample(self.model, self.x, self.p, self.cal, self.noise, k, self.u_sat, self.aux, self.y,
                        self.log):
             raise IndexError(f"tick {k} outside the run's {self.noise.shape[0]} ticks")
+        self._k = k
         return self.y
 
     def apply(self, u: float) -> None:
         self.u = u
 
     def advance(self) -> str | None:
-        code = _advance(self.model, self.x, self.u, self.p, self.T, self.N, self.work, self.bounds)
+        if self._loop is None:
+            code = _advance(self.model, self.x, self.u, self.p, self.T, self.N, self.work, self.bounds)
+        else:
+            code = self._loop.advance(self.model, self.x, self.p, self._k, self.T, self.N, self.bounds)
         if code == 0:
             return None
         if code == 1:

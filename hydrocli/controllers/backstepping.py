@@ -45,6 +45,7 @@ from pydantic import Field, model_validator
 
 from hydrocli.controllers.base import Controller, register
 from hydrocli.estimators import lpd_coefficients, observe_step
+from hydrocli.layout import layout, pack
 from hydrocli.schema import PressureFilterConfig, Strict, VelocityConfig
 
 # ---------------------------------------------------------------- config
@@ -71,6 +72,7 @@ class ControllerModel(Strict):
     Ps: float = Field(1.0342e7, gt=0, description="supply pressure [Pa]")
     A: float = Field(3.2673e-4, gt=0, description="piston area [m^2]")
     k: float = Field(16010.0, ge=0, description="spring rate for the force estimate [N/m]")
+    x_s: float = Field(0.0, description="spring free position for the force estimate [m]")
     m: float = Field(24.0, gt=0, description="mass for the force estimate [kg]")
     x4_max: float = Field(1.27e-4, gt=0, description="spool stroke [m] (for adaptation.freeze_beyond_stroke)")
 
@@ -124,6 +126,13 @@ class BacksteppingConfig(Strict):
     g3_floor: float = Field(1e5, gt=0, description="floor g_min on Ps - sgn(x4)*x3 inside g3' [Pa]")
     x4d_rate_limit: float = Field(0.05, gt=0, description="|x4d'| limit [m/s]")
     x4d_cutoff: float = Field(70.0, gt=0, description="corner of the LPD that gives x4d' [rad/s] (C code: 70)")
+    timing: Literal["sampled", "continuous"] = Field(
+        "sampled", description="sampled: the law once per tick, u held (the rig, MODEL.md §3); continuous: the "
+        "law at every RK4 stage with its filters and gamma_hat integrated with the plant (the thesis's "
+        "SIMULINK figures, MODEL.md §5 'Controller timing'; sim backend only, sensors off)")
+    force_feedback: Literal["estimate", "pressure"] = Field(
+        "estimate", description="force tracking only: estimate tracks F_est/A with F_est = k*(x1 - x_s) + m*a_hat "
+        "(thesis ch. 6, Fig. 6.1), no friction feed-forward; pressure tracks PL towards (F_ref + Ff_hat)/A")
 
 
 class AdaptiveBacksteppingConfig(BacksteppingConfig):
@@ -135,27 +144,30 @@ def controller_model(cfg, plant) -> ControllerModel:
     """The model the controller believes: its own section, or the plant's values for ``exact``."""
     if cfg.model == "exact":
         return ControllerModel(alpha=plant.alpha, beta=plant.beta, gamma=plant.gamma, tau=plant.tau,
-                               K=plant.K, Ps=plant.Ps, A=plant.A, k=plant.k, m=plant.m, x4_max=plant.xv_max)
+                               K=plant.K, Ps=plant.Ps, A=plant.A, k=plant.k, x_s=plant.x_s, m=plant.m,
+                               x4_max=plant.xv_max)
     return cfg.model
 
 
 # ---------------------------------------------------------------- kernel
 
-# parameter vector
-(_ALPHA, _BETA, _GAMMA, _TAU, _KV, _PS, _A, _KS, _M, _K3, _K4, _R34, _GMIN, _DPOLE, _DGAIN, _DMAX,
- _FF, _FFO, _FFS, _FFH, _FFV, _FORCE, _ADAPT, _RG, _GLO, _GHI, _DIR, _T, _G0, _FREEZE, _X4MAX) = range(31)
-N_PARAMS = 31
-# state vector
-_S_INIT, _S_XPREV, _S_YPREV, _S_GUP, _S_GLOW, _S_PHASE, _S_SIDE = range(7)
-N_STATE = 7  # the last two are the supervisor's: phase (0 pre-phase, 1 tracking), start side
+#: parameter vector of the law (names, not positions)
+BS = layout("BacksteppingParams", (
+    "alpha", "beta", "gamma", "tau", "K", "Ps", "A", "k", "m", "x_s", "k3", "k4", "r34", "g_min",
+    "d_pole", "d_gain", "d_max", "d_cut", "ff", "ff_offset", "ff_slope", "ff_high", "ff_vmax",
+    "force", "estimate", "adapt", "rho_g", "g_lo", "g_hi", "directional", "T", "g0", "freeze", "x4_max"))
+N_PARAMS = len(BS)
+#: sampled-timing state; phase (0 pre-phase, 1 tracking) and side are the supervisor's
+CS = layout("BacksteppingState", ("init", "x4d_prev", "x4d_rate", "g_up", "g_low", "phase", "side"))
+N_STATE = len(CS)
 # logged columns (after the observer's)
 LAW_SIGNALS = (
     ("phase", "1", "0: supervisor position regulation, 1: tracking"),
-    ("pressure_desired", "Pa", "x3d: desired load pressure"),
+    ("pressure_desired", "Pa", "x3d: desired load pressure (force_feedback estimate: F_ref/A)"),
     ("pressure_desired_rate", "Pa/s", "x3d'"),
     ("valve_desired", "m", "x4d: desired spool position (eq. 3.56)"),
     ("valve_desired_rate", "m/s", "x4d': LPD of x4d, magnitude-limited"),
-    ("e3", "Pa", "x3 - x3d"),
+    ("e3", "Pa", "x3c - x3d (x3c = x3, or F_est/A with force_feedback estimate)"),
     ("e4", "m", "x4 - x4d"),
     ("lyapunov", "m^2", "V1/rho4 = (rho3/rho4)*e3^2/2 + e4^2/2"),
     ("lyapunov_e3_term", "m^2", "(rho3/rho4)*e3^2/2 (thesis Fig. 4.5: rho3/2*e3^2, over rho4)"),
@@ -165,8 +177,8 @@ LAW_SIGNALS = (
     ("u_term_k4e4", "V", "-(tau/K)*k4*e4"),
     ("u_term_cross", "V", "-(tau/K)*(rho3/rho4)*gamma*g3'*e3"),
     ("g3_prime", "Pa^0.5", "sqrt(max(Ps - sgn(x4)*x3, g_min))"),
-    ("friction_estimate", "N", "Ff_hat: friction feed-forward"),
-    ("force_estimate", "N", "k*x1 + m*a_hat"),
+    ("friction_estimate", "N", "Ff_hat: friction feed-forward (0 with force_feedback estimate)"),
+    ("force_estimate", "N", "F_est = k*(x1 - x_s) + m*a_hat"),
     ("gamma_hat", "Pa^0.5/(m s)", "flow gain used by the laws (the active estimate)"),
 )
 DIRECTIONAL_SIGNALS = (
@@ -189,107 +201,141 @@ def friction_feedforward(v, offset, slope, high, v_max):
     return high * _sgn(v), 0.0
 
 
+# The law in three pure parts, shared by both timings (MODEL.md §5): the sampled loop feeds
+# x4d' from a discrete LPD of x4d, the continuous loop from a continuous LPD state.
+
+@njit(cache=True)
+def desired_pressure(cp, x1, x2, x3, a, r, r_dot):
+    """(x3c, x3d, x3d', Ff_hat): the tracked variable, its desired value and rate, the feed-forward.
+
+    Pressure tracking: x3c = x3, x3d = P_ref + Ff_hat/A.  Force tracking with
+    ``force_feedback: estimate``: x3c = F_est/A, F_est = k*(x1 - x_s) + m*a_hat, x3d = F_ref/A,
+    no feed-forward; with ``pressure``: x3c = x3, x3d = (F_ref + Ff_hat)/A.  x3d' adds the
+    feed-forward's own derivative (dFf_hat/dv)*a_hat (C code ``dx3des``).
+    """
+    A = cp[BS.A]
+    if cp[BS.force] > 0.5 and cp[BS.estimate] > 0.5:
+        x3c = (cp[BS.k] * (x1 - cp[BS.x_s]) + cp[BS.m] * a) / A
+        return x3c, r / A, r_dot / A, 0.0
+    ff = 0.0
+    dff = 0.0
+    if cp[BS.ff] > 0.5:
+        ff, slope = friction_feedforward(x2, cp[BS.ff_offset], cp[BS.ff_slope], cp[BS.ff_high], cp[BS.ff_vmax])
+        dff = slope * a
+    if cp[BS.force] > 0.5:
+        return x3, (r + ff) / A, (r_dot + dff) / A, ff
+    return x3, r + ff / A, r_dot + dff / A, ff
+
+
+@njit(cache=True)
+def valve_desired(cp, x2, x3, x4, e3, dx3d, g):
+    """(x4d, num, g3'): eq. 3.56 (5.29) x4d = num/(g*g3'), num = alpha*x2 + beta*x3 + x3d' - k3*e3."""
+    g3p = math.sqrt(max(cp[BS.Ps] - _sgn(x4) * x3, cp[BS.g_min]))
+    num = cp[BS.alpha] * x2 + cp[BS.beta] * x3 + dx3d - cp[BS.k3] * e3
+    return num / (g * g3p), num, g3p
+
+
+@njit(cache=True)
+def valve_command(cp, x4, x4d, dx4d, e3, g, g3p):
+    """(u, e4, four terms of u): eq. 3.58 (5.33) u = (tau/K)*(x4/tau + x4d' - k4*e4 - (rho3/rho4)*g*g3'*e3)."""
+    e4 = x4 - x4d
+    tk = cp[BS.tau] / cp[BS.K]
+    t_x4 = tk * x4 / cp[BS.tau]
+    t_dx4d = tk * dx4d
+    t_k4 = -tk * cp[BS.k4] * e4
+    t_cross = -tk * cp[BS.r34] * g * g3p * e3
+    return t_x4 + t_dx4d + t_k4 + t_cross, e4, t_x4, t_dx4d, t_k4, t_cross
+
+
+@njit(cache=True)
+def gamma_rate(cp, e3, e4, num, g, g3p, x4d):
+    """gamma_hat' of eq. 5.35 = (rho3/rho_gamma)*e3*(num/g + g3'*e4) (0 while frozen)."""
+    if cp[BS.freeze] > 0.5 and abs(x4d) > cp[BS.x4_max]:
+        return 0.0
+    return (e3 / cp[BS.rho_g]) * (num / g + g3p * e4)
+
+
+@njit(cache=True)
+def _clip(v, lim):
+    return lim if v > lim else (-lim if v < -lim else v)
+
+
+@njit(cache=True)
+def log_law(row, c0, cp, x1, a, x3d, dx3d, x4d, dx4d, e3, e4, t_x4, t_dx4d, t_k4, t_cross, g3p, ff, g,
+            g_up, g_low, with_dir):
+    """The law's internals into row[c0:] (LAW_SIGNALS, then DIRECTIONAL_SIGNALS when with_dir)."""
+    row[c0 + 0] = 1.0
+    row[c0 + 1] = x3d
+    row[c0 + 2] = dx3d
+    row[c0 + 3] = x4d
+    row[c0 + 4] = dx4d
+    row[c0 + 5] = e3
+    row[c0 + 6] = e4
+    v3 = 0.5 * cp[BS.r34] * e3 * e3
+    v4 = 0.5 * e4 * e4
+    row[c0 + 7] = v3 + v4
+    row[c0 + 8] = v3
+    row[c0 + 9] = v4
+    row[c0 + 10] = t_x4
+    row[c0 + 11] = t_dx4d
+    row[c0 + 12] = t_k4
+    row[c0 + 13] = t_cross
+    row[c0 + 14] = g3p
+    row[c0 + 15] = ff
+    row[c0 + 16] = cp[BS.k] * (x1 - cp[BS.x_s]) + cp[BS.m] * a
+    row[c0 + 17] = g
+    if with_dir:
+        row[c0 + 18] = g_up
+        row[c0 + 19] = g_low
+
+
 @njit(cache=True)
 def tracking_step(cp, cs, z, r, r_dot, log, k, c0):
-    """One tick of (adaptive) backstepping; returns u [V], writes log[k, c0:c0+N_LAW(+2)].
+    """One sampled tick of (adaptive) backstepping; returns u [V], writes log[k, c0:c0+N_LAW(+2)].
 
     z = [x1, x2_hat, x3_hat, x4, a_hat]; r, r_dot: pressure [Pa] or force [N] reference.
+    x4d' is the LPD of x4d (bumpless start at the first tracking tick); gamma_hat is
+    Euler-integrated once per tick and projected.
     """
     x1 = z[0]
     x2 = z[1]
     x3 = z[2]
     x4 = z[3]
     a = z[4]
-    A = cp[_A]
-    # desired pressure, with friction feed-forward
-    ff = 0.0
-    dff = 0.0
-    if cp[_FF] > 0.5:
-        ff, slope = friction_feedforward(x2, cp[_FFO], cp[_FFS], cp[_FFH], cp[_FFV])
-        dff = slope * a
-    if cp[_FORCE] > 0.5:
-        x3d = (r + ff) / A
-        dx3d = (r_dot + dff) / A
-    else:
-        x3d = r + ff / A
-        dx3d = r_dot + dff / A
-    # flow gain: fixed, or the active adaptive estimate
     up = x4 >= 0.0
-    if cp[_ADAPT] > 0.5:
-        if cs[_S_INIT] < 0.5:
-            cs[_S_GUP] = cp[_G0]
-            cs[_S_GLOW] = cp[_G0]
-        if cp[_DIR] > 0.5 and not up:
-            g = cs[_S_GLOW]
-        else:
-            g = cs[_S_GUP]
+    directional = cp[BS.directional] > 0.5
+    if cp[BS.adapt] > 0.5:
+        if cs[CS.init] < 0.5:
+            cs[CS.g_up] = cp[BS.g0]
+            cs[CS.g_low] = cp[BS.g0]
+        g = cs[CS.g_low] if directional and not up else cs[CS.g_up]
     else:
-        g = cp[_GAMMA]
-    s4 = _sgn(x4)
-    g3p = math.sqrt(max(cp[_PS] - s4 * x3, cp[_GMIN]))
-    e3 = x3 - x3d
-    num = cp[_ALPHA] * x2 + cp[_BETA] * x3 + dx3d - cp[_K3] * e3  # = -f3 + x3d' - k3*e3
-    x4d = num / (g * g3p)
-    # x4d': LPD with bumpless start at the first tracking tick
-    if cs[_S_INIT] < 0.5:
-        cs[_S_XPREV] = x4d
-        cs[_S_YPREV] = 0.0
-        cs[_S_INIT] = 1.0
-    dx4d = cp[_DPOLE] * cs[_S_YPREV] + cp[_DGAIN] * (x4d - cs[_S_XPREV])
-    cs[_S_XPREV] = x4d
-    cs[_S_YPREV] = dx4d
-    lim = cp[_DMAX]
-    if dx4d > lim:
-        dx4d = lim
-    elif dx4d < -lim:
-        dx4d = -lim
-    e4 = x4 - x4d
-    tk = cp[_TAU] / cp[_KV]
-    t_x4 = tk * x4 / cp[_TAU]
-    t_dx4d = tk * dx4d
-    t_k4 = -tk * cp[_K4] * e4
-    t_cross = -tk * cp[_R34] * g * g3p * e3
-    u = t_x4 + t_dx4d + t_k4 + t_cross
-    # adaptation (eq. 5.35), Euler per tick, projected; only the active direction adapts.
-    # The log shows the estimates used at t_k, i.e. before this update.
-    g_up = cs[_S_GUP]
-    g_low = cs[_S_GLOW]
-    if cp[_ADAPT] > 0.5 and not (cp[_FREEZE] > 0.5 and abs(x4d) > cp[_X4MAX]):
-        rate = (e3 / cp[_RG]) * (num / g + g3p * e4)
-        gn = g + cp[_T] * rate
-        if gn < cp[_GLO]:
-            gn = cp[_GLO]
-        elif gn > cp[_GHI]:
-            gn = cp[_GHI]
-        if cp[_DIR] > 0.5 and not up:
-            cs[_S_GLOW] = gn
+        g = cp[BS.gamma]
+    x3c, x3d, dx3d, ff = desired_pressure(cp, x1, x2, x3, a, r, r_dot)
+    e3 = x3c - x3d
+    x4d, num, g3p = valve_desired(cp, x2, x3, x4, e3, dx3d, g)
+    if cs[CS.init] < 0.5:
+        cs[CS.x4d_prev] = x4d
+        cs[CS.x4d_rate] = 0.0
+        cs[CS.init] = 1.0
+    dx4d = cp[BS.d_pole] * cs[CS.x4d_rate] + cp[BS.d_gain] * (x4d - cs[CS.x4d_prev])
+    cs[CS.x4d_prev] = x4d
+    cs[CS.x4d_rate] = dx4d
+    dx4d = _clip(dx4d, cp[BS.d_max])
+    u, e4, t_x4, t_dx4d, t_k4, t_cross = valve_command(cp, x4, x4d, dx4d, e3, g, g3p)
+    # the log shows the estimates used at t_k, i.e. before this tick's update
+    g_up = cs[CS.g_up]
+    g_low = cs[CS.g_low]
+    if cp[BS.adapt] > 0.5:
+        gn = g + cp[BS.T] * gamma_rate(cp, e3, e4, num, g, g3p, x4d)
+        gn = min(max(gn, cp[BS.g_lo]), cp[BS.g_hi])
+        if directional and not up:
+            cs[CS.g_low] = gn
         else:
-            cs[_S_GUP] = gn
+            cs[CS.g_up] = gn
     if 0 <= k < log.shape[0]:
-        row = log[k]
-        row[c0 + 0] = 1.0
-        row[c0 + 1] = x3d
-        row[c0 + 2] = dx3d
-        row[c0 + 3] = x4d
-        row[c0 + 4] = dx4d
-        row[c0 + 5] = e3
-        row[c0 + 6] = e4
-        v3 = 0.5 * cp[_R34] * e3 * e3
-        v4 = 0.5 * e4 * e4
-        row[c0 + 7] = v3 + v4
-        row[c0 + 8] = v3
-        row[c0 + 9] = v4
-        row[c0 + 10] = t_x4
-        row[c0 + 11] = t_dx4d
-        row[c0 + 12] = t_k4
-        row[c0 + 13] = t_cross
-        row[c0 + 14] = g3p
-        row[c0 + 15] = ff
-        row[c0 + 16] = cp[_KS] * x1 + cp[_M] * a
-        row[c0 + 17] = g
-        if cp[_DIR] > 0.5 and log.shape[1] >= c0 + 20:
-            row[c0 + 18] = g_up
-            row[c0 + 19] = g_low
+        log_law(log[k], c0, cp, x1, a, x3d, dx3d, x4d, dx4d, e3, e4, t_x4, t_dx4d, t_k4, t_cross, g3p, ff, g,
+                g_up, g_low, directional and log.shape[1] >= c0 + N_LAW + 2)
     return u
 
 
@@ -310,35 +356,57 @@ class _Tracking(Controller):
         self.model = self._model(cfg, plant)
         super().__init__(cfg, plant, T, quantity)
         m = self.model
-        cp = np.zeros(N_PARAMS)
-        cp[_ALPHA], cp[_BETA], cp[_GAMMA] = m.alpha, m.beta, m.gamma
-        cp[_TAU], cp[_KV], cp[_PS], cp[_A], cp[_KS], cp[_M] = m.tau, m.K, m.Ps, m.A, m.k, m.m
-        g = cfg.gains
-        cp[_K3], cp[_K4], cp[_R34] = g.k3, g.k4, g.rho3_over_rho4
-        cp[_GMIN] = cfg.g3_floor
-        cp[_DPOLE], cp[_DGAIN] = lpd_coefficients(cfg.x4d_cutoff, T)
-        cp[_DMAX] = cfg.x4d_rate_limit
+        force = self.quantity == "force"
+        estimate = force and cfg.force_feedback == "estimate"
+        self._check(cfg, estimate)
         ff = cfg.friction_feedforward
-        cp[_FF], cp[_FFO], cp[_FFS], cp[_FFH], cp[_FFV] = float(ff.enabled), ff.offset, ff.slope, ff.high, ff.v_max
-        cp[_T] = T
         ad = getattr(cfg, "adaptation", None)
-        if ad is not None:
-            cp[_ADAPT] = 1.0
-            cp[_RG] = ad.rho_gamma_over_rho3
-            cp[_G0], cp[_GLO], cp[_GHI] = ad.gamma0 * m.gamma, ad.gamma_min * m.gamma, ad.gamma_max * m.gamma
-            cp[_DIR] = float(ad.directional)
-            cp[_FREEZE] = float(ad.freeze_beyond_stroke)
-        cp[_X4MAX] = m.x4_max
-        cp[_FORCE] = 1.0 if self.quantity == "force" else 0.0
-        self.params = cp
+        g = cfg.gains
+        d_pole, d_gain = lpd_coefficients(cfg.x4d_cutoff, T)
+        vals = dict(alpha=m.alpha, beta=m.beta, gamma=m.gamma, tau=m.tau, K=m.K, Ps=m.Ps, A=m.A, k=m.k, m=m.m,
+                    x_s=m.x_s, k3=g.k3, k4=g.k4, r34=g.rho3_over_rho4, g_min=cfg.g3_floor, d_pole=d_pole,
+                    d_gain=d_gain, d_max=cfg.x4d_rate_limit, d_cut=cfg.x4d_cutoff,
+                    ff=float(ff.enabled and not estimate), ff_offset=ff.offset, ff_slope=ff.slope,
+                    ff_high=ff.high, ff_vmax=ff.v_max, force=float(force), estimate=float(estimate),
+                    adapt=float(ad is not None), T=T, x4_max=m.x4_max,
+                    rho_g=ad.rho_gamma_over_rho3 if ad else 1.0, g0=ad.gamma0 * m.gamma if ad else m.gamma,
+                    g_lo=ad.gamma_min * m.gamma if ad else m.gamma, g_hi=ad.gamma_max * m.gamma if ad else m.gamma,
+                    directional=float(bool(ad and ad.directional)), freeze=float(bool(ad and ad.freeze_beyond_stroke)))
+        self.params = pack(BS, vals)
         self.state = np.zeros(N_STATE)
         sv = cfg.supervisor
         self._sup = sv if sv.enabled else None
-        self.state[_S_PHASE] = 0.0 if sv.enabled else 1.0
+        self.state[CS.phase] = 0.0 if sv.enabled else 1.0
+        self._continuous = None
+        if cfg.timing == "continuous":
+            from hydrocli.controllers.continuous import ContinuousLaw
+
+            self._continuous = ContinuousLaw(self, cfg, T)
+
+    @staticmethod
+    def _check(cfg, estimate: bool) -> None:
+        """Options that would silently do nothing are refused (one line, ConfigError upstream)."""
+        if estimate and "friction_feedforward" in cfg.model_fields_set and cfg.friction_feedforward.enabled:
+            raise ValueError("friction_feedforward: not used with force_feedback: estimate (F_est is the force "
+                             "after friction); set friction_feedforward.enabled: false or force_feedback: pressure")
+        if cfg.timing == "continuous":
+            if cfg.supervisor.enabled:
+                raise ValueError("supervisor: the pre-phase is a sampled-loop (rig) feature; "
+                                 "use timing: sampled or supervisor.enabled: false")
+            if cfg.velocity.estimator == "observer":
+                raise ValueError("velocity.estimator: observer is a sampled-loop estimator "
+                                 "(allowed with timing: continuous: lpd, true)")
+            if cfg.velocity.estimator == "lpd" and cfg.velocity.median:
+                raise ValueError("velocity.median: the 3-tap median is a sampled filter; "
+                                 "set velocity.median: false with timing: continuous")
 
     @staticmethod
     def _model(cfg, plant) -> ControllerModel:
         return controller_model(cfg, plant)
+
+    def _observer_model(self):
+        m = self.model
+        return (m.m, m.k, m.A, m.x_s)
 
     def law_signal_specs(self):
         ad = getattr(self.cfg, "adaptation", None)
@@ -347,15 +415,25 @@ class _Tracking(Controller):
     def init(self, y):
         super().init(y)
         self.state[:] = 0.0
-        self.state[_S_PHASE] = 1.0
+        self.state[CS.phase] = 1.0
         if self._sup is not None:
-            self.state[_S_PHASE] = 0.0
-            self.state[_S_SIDE] = math.copysign(1.0, self._sup.target - y[0])
+            self.state[CS.phase] = 0.0
+            self.state[CS.side] = math.copysign(1.0, self._sup.target - y[0])
+        if self._continuous is not None:
+            self._continuous.init(y)
+
+    def closed_loop(self, reference, n_ticks: int, substeps: int, command_limit: float):
+        """The continuous-time closed loop the sim backend integrates (timing: continuous), else None."""
+        if self._continuous is None:
+            return None
+        return self._continuous.closed_loop(reference, n_ticks, substeps, command_limit)
 
     def step(self, k, y, r, r_dot):
-        if self.state[_S_PHASE] == 1.0:  # tracking: one compiled call
-            row = k % self.log.shape[0]
-            self._last = row
+        row = k % self.log.shape[0]
+        self._last = row
+        if self._continuous is not None:
+            return self._continuous.step(y, r, r_dot, self.log, row, self._n_obs)
+        if self.state[CS.phase] == 1.0:  # tracking: one compiled call
             ob = self.observer
             return tracking_tick(ob.params, ob.state, y, ob.z, self.params, self.state, r, r_dot, self.log, row,
                                  self._n_obs)
@@ -363,11 +441,11 @@ class _Tracking(Controller):
 
     def _law(self, k, z, r, r_dot, log, row):
         c0 = self._n_obs
-        if self.state[_S_PHASE] == 0.0:
+        if self.state[CS.phase] == 0.0:
             sv = self._sup
             err = sv.target - z[0]
-            if k * self.T >= sv.timeout or err * self.state[_S_SIDE] <= 0.0:
-                self.state[_S_PHASE] = 1.0  # switch: tracking starts from this sample (bumpless, see kernel)
+            if k * self.T >= sv.timeout or err * self.state[CS.side] <= 0.0:
+                self.state[CS.phase] = 1.0  # switch: tracking starts from this sample (bumpless, see kernel)
             else:
                 u = min(max(sv.gain * err, -sv.limit), sv.limit)
                 log[row, c0] = 0.0

@@ -48,6 +48,9 @@ class Controller:
             median=vel.median if vel else True,
             pressure_filter=pf.enabled if pf else False,
             pressure_cutoff=pf.cutoff if pf else 10.0,
+            model=self._observer_model(),
+            position_noise=vel.observer.position_noise if vel else 2.0e-5,
+            force_walk=vel.observer.force_walk if vel else 1.0e3,
         )
         self.observer = Observer(ocfg, T)
         self.signals = Observer.signals + tuple(self.law_signal_specs())
@@ -55,9 +58,20 @@ class Controller:
         self._last = 0
         self._n_obs = len(Observer.signals)
 
+    def _observer_model(self) -> tuple[float, float, float, float]:
+        """(m kg, k N/m, A m^2, x_s m) the Kalman observer is designed from: the plant's values,
+        unless the controller has its own model (backstepping)."""
+        P = self.plant
+        return (P.m, P.k, P.A, P.x_s)
+
     def law_signal_specs(self) -> tuple[tuple[str, str, str], ...]:
         """The law's logged internals; a subclass may make them depend on its config."""
         return type(self).law_signals
+
+    def closed_loop(self, reference, n_ticks: int, substeps: int, command_limit: float):
+        """The controller's continuous-time dynamics for the sim backend to integrate with the
+        plant (``controller.timing: continuous``), or None: the law runs once per tick (sampled)."""
+        return None
 
     def begin(self, n_ticks: int) -> np.ndarray:
         """Allocate the log of internals, one row per tick (the engine calls this once)."""

@@ -68,11 +68,19 @@ def _flow(xv, PL, p):
 
 
 @njit(cache=True, error_model="numpy")
+def limited_input(u_rl, u, p, h):
+    """Blocks 1-2 without side effects: (rate limiter output after a substep h [s] from its
+    state u_rl towards u, amplifier output u_a) [V]."""
+    step = p[_RATE] * h
+    v = u_rl + min(max(u - u_rl, -step), step)
+    return v, min(max(v, -p[_USAT]), p[_USAT])
+
+
+@njit(cache=True, error_model="numpy")
 def input_stage(x, u, p, h):
     """Blocks 1-2 for one substep of length h [s]: advance the rate limiter state x[5], return u_a [V]."""
-    step = p[_RATE] * h
-    x[5] += min(max(u - x[5], -step), step)
-    return min(max(x[5], -p[_USAT]), p[_USAT])
+    x[5], ua = limited_input(x[5], u, p, h)
+    return ua
 
 
 @njit(cache=True, error_model="numpy")

@@ -70,6 +70,28 @@ def advance(model, x, u, p, T, N, work):
 
 
 @njit(cache=True, error_model="numpy")
+def rhs(model, x, ua, p, dx):
+    """The plant's right-hand side under the input stage's output ua [V] (for closed-loop kernels)."""
+    _rhs(model, x, ua, p, dx)
+
+
+@njit(cache=True, error_model="numpy")
+def stage_input(model, u_rl, u, p, h):
+    """(input-stage state after a substep h, applied input) for command u from state u_rl:
+    the rate limiter and amplifier of ``detailed``; the command itself for ``reduced``."""
+    if model == DETAILED:
+        return detailed.limited_input(u_rl, u, p, h)
+    return u, u
+
+
+@njit(cache=True, error_model="numpy")
+def constrain(model, x, p):
+    """The plant's after-substep constraints (``detailed``: clamps, stroke limit, stick hold)."""
+    if model == DETAILED:
+        detailed.constrain(x, p)
+
+
+@njit(cache=True, error_model="numpy")
 def outputs(model, x, p, out):
     """Derived signals: out = [friction N, force N, flow m^3/s, spring force N]."""
     if model == DETAILED:

@@ -1,0 +1,9 @@
+# Thesis Fig. 4.7 (ch. 4 SIMULINK, gain variation): sim_ch4_pressure_tracking with k3 = 2000.
+# Thesis claims: unstable.
+# hydroservo verdict: limit_cycle (MODEL.md §7: about 500 % RMS error).
+base: sim_ch4_pressure_tracking.yaml
+name: sim_ch4_k3_2000
+description: ch. 4 SIMULINK pressure tracking with k3 = 2000 (thesis Fig. 4.7, reported unstable)
+controller:
+  gains:
+    k3: 2000.0
