@@ -27,6 +27,7 @@ app = typer.Typer(
 )
 
 EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 1, 2, 130
+EXIT_NOT_STABLE = 3  # run --strict: completed, but the verdict is not stable
 
 RunsDir = Annotated[Path, typer.Option("--runs-dir", envvar="HYDROSERVO_RUNS",
                                        help="Where runs are stored.", show_default=True)]
@@ -73,6 +74,8 @@ def run(
     json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object (run id, status, metrics).")] = False,
     runs_dir: RunsDir = Path("runs"),
     progress: Annotated[bool, typer.Option(help="Progress bar on stderr (only on a terminal).")] = True,
+    strict: Annotated[bool, typer.Option("--strict", help="Exit 3 unless the verdict is stable (limit_cycle, "
+                                         "saturated, hit_limit, diverged), for scripts and sweeps.")] = False,
 ):
     """Run one experiment and store it under runs/<run_id>/run.h5.
 
@@ -85,6 +88,8 @@ def run(
       hydroservo run configs/ch2_open_loop_sine.yaml plant.params.k=20000 duration=5
 
       hydroservo run configs/ch2_closed_loop_square.yaml --json
+
+      hydroservo run configs/sim_ch4_k3_2000.yaml --strict   # exit 3: limit_cycle
     """
     from hydrocli.config import ConfigError, load_config
 
@@ -111,10 +116,13 @@ def run(
     except (ConfigError, store.StoreError) as exc:
         raise _fail(str(exc))
     code = {"complete": 0, "failed": EXIT_FAILED, "interrupted": EXIT_INTERRUPTED}[out.status]
+    if strict and code == 0 and out.verdict != "stable":
+        code = EXIT_NOT_STABLE
     if json_out:
         typer.echo(json.dumps({
             "run_id": out.run_id, "path": str(out.path), "status": out.status, "reason": out.reason,
-            "stability": out.stability, "metrics_window": out.window_note or "t >= metrics.settle_time",
+            "stability": out.stability, "verdict": out.verdict, "verdict_reason": out.verdict_reason,
+            "metrics_window": out.window_note or "t >= metrics.settle_time",
             "metrics": {k: {"value": v, "units": u} for k, (v, u) in out.metrics.items()},
         }))
     else:
@@ -123,8 +131,9 @@ def run(
         typer.echo(_metrics_table(out.metrics))
         if out.window_note:
             typer.echo(f"note: {out.window_note}", err=True)
-        if out.stability.startswith("unstable"):
-            typer.echo(f"warning: {out.stability}", err=True)
+        typer.echo(f"verdict {out.verdict}: {out.verdict_reason}")
+        if out.verdict != "stable":
+            typer.echo(f"warning: not stable: {out.stability}", err=True)
     if code == EXIT_FAILED and not json_out:
         typer.echo(f"error: run failed: {out.reason}", err=True)
     raise typer.Exit(code)
@@ -225,7 +234,8 @@ def show(run_id: Annotated[str, typer.Argument(help="Run id (or a unique prefix)
 
 
 @app.command("params")
-def params_(set_name: Annotated[str, typer.Argument(help="Parameter set.")] = "thesis_rig",
+def params_(set_name: Annotated[str, typer.Argument(help="Parameter set: thesis_rig, thesis_ch4_sim or "
+                                                        "thesis_ch6_sim.")] = "thesis_rig",
             json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False):
     """List a plant parameter set: every value with its unit, source and meaning (MODEL.md §2.4).
 
@@ -234,7 +244,7 @@ def params_(set_name: Annotated[str, typer.Argument(help="Parameter set.")] = "t
 
     Example:  hydroservo params --json
     """
-    from hydrocli.params import DERIVED, PARAM_SETS, PlantParams
+    from hydrocli.params import DERIVED, PARAM_SET_NOTES, PARAM_SETS, PlantParams
 
     if set_name not in PARAM_SETS:
         raise _fail(f"parameter set {set_name!r}: unknown (allowed: {', '.join(PARAM_SETS)})")
@@ -251,6 +261,7 @@ def params_(set_name: Annotated[str, typer.Argument(help="Parameter set.")] = "t
     typer.echo("derived (design model, eq. 2.3):")
     for n, v, u, s, d in derived:
         typer.echo(f"{n:<11}{v:<13.6g}{u:<16}{s:<30}{d}")
+    typer.echo("sets (plant.param_set): " + "; ".join(f"{k}: {v}" for k, v in PARAM_SET_NOTES.items()))
 
 
 @app.command()

@@ -1,14 +1,17 @@
 """Run metrics: scalars with units, computed on the metrics window (``window``).
 
 * tracking error e = desired - actual of the tracked quantity (position m; pressure Pa,
-  ``load_pressure`` against the desired pressure x3d when logged; force N),
+  ``load_pressure`` against the desired pressure x3d when logged; force N, against the
+  force estimate F_est that the thesis plots; hydrocli.tracking_metrics adds the errors
+  against F = A*PL - Ff where the run has it),
   ``rms_error``, ``max_error`` and both in % of the reference amplitude; not for voltage
   references (open loop tracks nothing);
 * min, max and peak-to-peak of each state and of the command;
 * ``command_rms`` and ``saturated_fraction`` (ticks at the command limit);
 * the tracking metrics of hydrocli.tracking_metrics, listed in ``EXTRA`` (a new family
   of metrics joins with one line);
-* ``stable`` and the verdict behind it (``evaluate``).
+* the verdict (hydrocli.verdict: stable, limit_cycle, saturated, hit_limit, diverged), its
+  evidence and ``stable`` (1/0) (``evaluate``).
 
 The window is t >= settle_time, restricted to the tracking phase when a supervisor ran
 first; when that leaves nothing (a run shortened below its preset's settle time, or
@@ -21,9 +24,9 @@ from typing import Callable
 
 import numpy as np
 
-from hydrocli import tracking_metrics
+from hydrocli import tracking_metrics, verdict
 
-TRACKED = {"position": "position", "pressure": "load_pressure", "force": "force"}
+TRACKED = {"position": "position", "pressure": "load_pressure", "force": "force_estimate"}
 UNITS = {"position": "m", "pressure": "Pa", "force": "N"}
 #: signals summarised by min/max/p2p, where the run has them (hydrocli.signals): the measured
 #: channels on every backend, the true velocity and force in sim, the estimate everywhere
@@ -31,10 +34,11 @@ STATES = (("position", "m"), ("velocity_true", "m/s"), ("velocity_estimate", "m/
           ("valve_position", "m"), ("command", "V"), ("force", "N"))
 
 #: extra metric functions: f(signals, mask, cfg) -> {name: (value, unit)}
-EXTRA: list[Callable] = [tracking_metrics.tracking]
+EXTRA: list[Callable] = [tracking_metrics.tracking, tracking_metrics.observer_gains]
 
 #: metrics shown by ``hydroservo list`` when present
-KEY_METRICS = ("rms_error_pct", "phase_lag", "gamma_hat_ratio", "stable", "position_p2p", "velocity_true_max")
+KEY_METRICS = ("rms_error_pct", "force_rms_error_pct", "phase_lag", "gamma_hat_ratio", "stable", "position_p2p",
+               "velocity_true_max")
 
 
 def window(signals: dict[str, np.ndarray], cfg) -> np.ndarray:
@@ -91,11 +95,23 @@ def compute(signals: dict[str, np.ndarray], cfg) -> dict[str, tuple[float, str]]
     return out
 
 
-def evaluate(signals: dict[str, np.ndarray], cfg) -> tuple[dict[str, tuple[float, str]], str]:
-    """(metrics with ``stable``, verdict 'stable' or 'unstable: <reasons>') of a run."""
+def judge(signals: dict[str, np.ndarray], cfg, status: str = "complete", reason: str = "") -> tuple[
+        dict[str, tuple[float, str]], verdict.Verdict]:
+    """(every metric with the verdict's evidence and ``stable``, the verdict) of a run; ``status``
+    and ``reason`` are the run's (a failed run is never stable)."""
     out = compute(signals, cfg)
     if signals["t"].size == 0:
-        return out, "unknown: no ticks"
-    reasons = tracking_metrics.stability_reasons(signals, window(signals, cfg), cfg)
-    out["stable"] = (0.0 if reasons else 1.0, "1")
-    return out, ("unstable: " + "; ".join(reasons)) if reasons else "stable"
+        # nothing to judge, so nothing is shown to be stable
+        v = verdict.Verdict("diverged", f"no ticks were run{': ' + reason if reason else ''}")
+    else:
+        v = verdict.judge(signals, window(signals, cfg), cfg, status, reason)
+    out.update(v.evidence)
+    out["stable"] = (1.0 if v.stable else 0.0, "1")
+    return out, v
+
+
+def evaluate(signals: dict[str, np.ndarray], cfg, status: str = "complete", reason: str = "") -> tuple[
+        dict[str, tuple[float, str]], str]:
+    """(metrics with ``stable``, 'stable' or '<verdict>: <reason>') of a run (see ``judge``)."""
+    out, v = judge(signals, cfg, status, reason)
+    return out, v.summary()

@@ -105,6 +105,8 @@ class Outcome:
     result: LoopResult
     stability: str = "stable"
     window_note: str = ""
+    verdict: str = "stable"          # hydrocli.verdict.VERDICTS
+    verdict_reason: str = ""
 
 
 def simulate(cfg: ExperimentConfig, progress: Callable[[int], None] | None = None) -> LoopResult:
@@ -137,7 +139,8 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
         res = run_loop(ex.backend, ex.controller, ex.r, ex.r_dot, cfg.T, cfg.command_limit, ex.ref_unit,
                        progress=progress)
         sig = res.as_dict()
-        mets, stability = _metrics.evaluate(sig, cfg)
+        mets, verdict = _metrics.judge(sig, cfg, res.status, res.reason)
+        stability = verdict.summary()
         note = _metrics.window_note(cfg, res.ticks_done * cfg.T)
         attrs = {
             "run_id": run_id, "name": cfg.name, "created": created, "config": cfg.resolved_yaml(),
@@ -145,7 +148,8 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
             "status": res.status, "reason": res.reason, "duration_s": cfg.duration, "rate_Hz": cfg.rate,
             "ticks": res.ticks_done, "ticks_planned": cfg.n_ticks, "plant_model": cfg.plant.model,
             "controller": cfg.controller.type, "reference_quantity": cfg.reference.quantity,
-            "stability": stability, "metrics_window": note or "t >= metrics.settle_time",
+            "stability": stability, "verdict": verdict.verdict, "verdict_reason": verdict.reason,
+            "metrics_window": note or "t >= metrics.settle_time",
             "numpy_version": np.__version__, "numba_version": _numba_version(),
         }
         if cfg.reference.kind == "table":
@@ -159,7 +163,8 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
     finally:
         if prev is not None:
             _signal.signal(_signal.SIGTERM, prev)
-    return Outcome(run_id, path, res.status, res.reason, mets, res, stability, note)
+    return Outcome(run_id, path, res.status, res.reason, mets, res, stability, note, verdict.verdict,
+                   verdict.reason)
 
 
 def _numba_version() -> str:

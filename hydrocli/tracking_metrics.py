@@ -9,18 +9,21 @@ On t >= settle_time:
 * ``gamma_hat_final``, ``gamma_hat_ratio`` (to the plant's true gamma = Cv/Ch, sim) and
   ``gamma_hat_p2p_pct``: its peak-to-peak over the last two reference periods in % of
   its mean (the thesis: within 0.8 %); per direction too when directional;
-``stability_reasons`` gives the verdict behind the ``stable`` metric (hydrocli.metrics.evaluate):
-after settling every logged signal is finite, neither the stroke limit nor the supply
-pressure is reached, no adaptive estimate sits on its projection bound, and (sensors on)
-no channel reads at its converter's rail.
+* force tracking: ``force_rms_error``, ``force_max_error`` and both in % of the amplitude
+  against F = A*PL - Ff (sim only; the primary ``rms_error`` is against F_est), and
+  ``overshoot_pct``: how far the tracked signal's peak passes the reference's, in % of the
+  amplitude (the thesis's 33 % at 2 Hz on the rig);
+* ``valve_rms_error_pct``: RMS of x4d - x4 in % of the RMS of x4d about its mean;
+* ``observer_gain_*`` (``observer_gains``): the steady-state Kalman gains of the velocity
+  observer, when the controller uses it.
+The verdict lives in hydrocli.verdict.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from hydrocli.controllers.backstepping import controller_model
-from hydrocli.signals import truth_or_measured
+from hydrocli.signals import prefer
 
 
 def fit_sinusoid(t: np.ndarray, y: np.ndarray, f: float) -> tuple[float, float, float]:
@@ -32,12 +35,13 @@ def fit_sinusoid(t: np.ndarray, y: np.ndarray, f: float) -> tuple[float, float, 
 
 
 def tracked_pair(signals: dict, quantity: str) -> tuple[np.ndarray, np.ndarray] | None:
-    """(desired, actual) of the tracked quantity: x3d vs PL for pressure, F_ref vs F for force."""
+    """(desired, actual) of the tracked quantity: x3d vs PL for pressure, F_ref vs F_est (else F) for force."""
     if quantity == "pressure":
         desired = signals.get("pressure_desired", signals.get("reference"))
         return desired, signals["load_pressure"]
-    if quantity == "force" and "force" in signals:
-        return signals["reference"], signals["force"]
+    if quantity == "force":
+        f = prefer(signals, "force_estimate", "force")
+        return (signals["reference"], f) if f is not None else None
     if quantity == "position":
         return signals["reference"], signals["position"]
     return None
@@ -57,11 +61,30 @@ def tracking(signals: dict, mask: np.ndarray, cfg) -> dict[str, tuple[float, str
             lag = np.degrees(p_d - p_a)
             out["phase_lag"] = (float((lag + 180.0) % 360.0 - 180.0), "deg")
             out["gain_ratio"] = (a_a / a_d if a_d > 0 else float("nan"), "1")
+    if pair is not None and t.size:
+        des, act = pair[0][mask], pair[1][mask]
+        amp = abs(cfg.reference.amplitude)
+        if amp > 0 and np.all(np.isfinite(act)):
+            out["overshoot_pct"] = (float(100.0 * (act.max() - des.max()) / amp), "%")
+    if q == "force" and "force" in signals and t.size:
+        e = (signals["reference"] - signals["force"])[mask]
+        rms, mx = float(np.sqrt(np.mean(e * e))), float(np.max(np.abs(e)))
+        out["force_rms_error"] = (rms, "N")
+        out["force_max_error"] = (mx, "N")
+        amp = abs(cfg.reference.amplitude)
+        if amp > 0:
+            out["force_rms_error_pct"] = (100.0 * rms / amp, "%")
+            out["force_max_error_pct"] = (100.0 * mx / amp, "%")
     if "valve_desired" in signals:
-        e = (signals["valve_desired"] - signals["valve_position"])[mask]
-        e = e[np.isfinite(e)]
-        if e.size:
-            out["valve_rms_error"] = (float(np.sqrt(np.mean(e * e))), "m")
+        xd = signals["valve_desired"][mask]
+        e = (xd - signals["valve_position"][mask])
+        ok = np.isfinite(e)
+        if ok.any():
+            rms = float(np.sqrt(np.mean(e[ok] ** 2)))
+            out["valve_rms_error"] = (rms, "m")
+            spread = float(np.std(xd[ok]))
+            if spread > 0:
+                out["valve_rms_error_pct"] = (100.0 * rms / spread, "%")
     P = cfg.plant.parameters()
     if "gamma_hat" in signals and cfg.controller.type == "adaptive_backstepping":
         period = 1.0 / cfg.reference.frequency if cfg.reference.kind in ("sine", "square") else 1.0
@@ -79,36 +102,17 @@ def tracking(signals: dict, mask: np.ndarray, cfg) -> dict[str, tuple[float, str
     return out
 
 
-def stability_reasons(signals: dict, mask: np.ndarray, cfg) -> list[str]:
-    """Why a run counts as unstable after settling (empty list: stable)."""
-    P = cfg.plant.parameters()
-    reasons = []
-    bad = [k for k, v in signals.items() if k != "phase" and not np.all(np.isfinite(v[mask]))]
-    if bad:
-        reasons.append(f"non-finite {', '.join(sorted(bad)[:3])}")
-    x = np.abs(truth_or_measured(signals, "position")[mask])
-    if np.any(x >= P.x_max * (1 - 1e-9)):
-        reasons.append(f"stroke limit |x1| = {P.x_max:g} m reached")
-    pl = np.abs(truth_or_measured(signals, "load_pressure")[mask])
-    if np.any(pl >= P.Ps * (1 - 1e-9)):
-        reasons.append(f"supply pressure |PL| = {P.Ps:g} Pa reached")
-    if cfg.sensors.enabled:
-        for name, ch in cfg.sensors.channels().items():
-            lo, hi = ch.span
-            v = signals.get(name)  # the measured channel (hydrocli.signals.MEASURED)
-            if v is not None and v[mask].size:
-                at = np.mean((v[mask] <= lo) | (v[mask] >= hi))
-                if at > 0:
-                    reasons.append(f"{name} channel at its converter's rail for {100 * at:.1f} % of the ticks "
-                                   f"(span {lo:.4g}..{hi:.4g}; set sensors.{name}.offset to centre it)")
-    ad = getattr(cfg.controller, "adaptation", None)
-    if ad is not None:
-        gamma = controller_model(cfg.controller, P).gamma
-        lo, hi = ad.gamma_min * gamma, ad.gamma_max * gamma
-        for name in ("gamma_hat", "gamma_hat_upper", "gamma_hat_lower"):
-            if name in signals:
-                g = signals[name][mask]
-                at = np.mean((g <= lo * (1 + 1e-9)) | (g >= hi * (1 - 1e-9))) if g.size else 0.0
-                if at > 0:
-                    reasons.append(f"{name} on its projection bound for {100 * at:.1f} % of the ticks")
-    return reasons
+def observer_gains(signals: dict, mask: np.ndarray, cfg) -> dict[str, tuple[float, str]]:
+    """The velocity observer's steady-state Kalman gains L = [position, velocity, force] and the
+    largest estimator pole magnitude, designed exactly as the controller designed them."""
+    vel = getattr(cfg.controller, "velocity", None)
+    if vel is None or vel.estimator != "observer":
+        return {}
+    from hydrocli.controllers import REGISTRY
+
+    ctl = REGISTRY[cfg.controller.type](cfg.controller, cfg.plant.parameters(), cfg.T, cfg.reference.quantity)
+    kd = ctl.observer.cfg.kalman(cfg.T)
+    out = {f"observer_gain_{n}": (float(g), u) for n, g, u in zip(("position", "velocity", "force"), kd.L,
+                                                                 kd.UNITS)}
+    out["observer_pole_max"] = (float(np.max(np.abs(kd.poles))), "1")
+    return out
