@@ -1,5 +1,6 @@
 # Thesis Figs. 2.11-2.15: "unit negative feedback" on the LVDT voltage,
 # u = (r - x1)/c1 with c1 = 0.0075 m/V, so 1 V of reference is 7.5 mm.
+# hydroservo verdict: stable.
 name: ch2_closed_loop_sine
 description: Closed loop position, unit feedback on the LVDT, 1 V (7.5 mm) 1 Hz sine (thesis Figs. 2.11-2.15)
 duration: 10.0

@@ -1,4 +1,5 @@
 # Thesis Figs. 2.6-2.10: the detailed model in open loop under a 1 V, 1 Hz sine.
+# hydroservo verdict: stable.
 name: ch2_open_loop_sine
 description: Open loop, 1 V 1 Hz sine into the valve amplifier (thesis Figs. 2.6-2.10)
 duration: 10.0        # s

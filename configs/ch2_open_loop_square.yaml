@@ -1,4 +1,5 @@
 # Thesis Figs. 2.16-2.19: the detailed model in open loop under a 1 V, 1 Hz square wave.
+# hydroservo verdict: stable.
 name: ch2_open_loop_square
 description: Open loop, 1 V 1 Hz square wave into the valve amplifier (thesis Figs. 2.16-2.19)
 duration: 10.0        # s

@@ -1,6 +1,7 @@
 # MODEL.md §7: adaptive backstepping on the design model from gamma_hat(0) = 0.5 gamma;
 # with rho_gamma/rho3 in [1e-7, 6.4e-7] gamma_hat is within 1 % of gamma after 1 s.
 # Try controller.adaptation.rho_gamma_over_rho3=1e-8 to see it go unstable.
+# hydroservo verdict: stable.
 name: reduced_adaptive
 description: Reduced plant, adaptive backstepping from gamma_hat(0) = 0.5 gamma, true velocity
 duration: 10.0

@@ -1,6 +1,7 @@
 # MODEL.md §7: the design model (eq. 2.3, b = 361 N s/m) under backstepping with exact
 # model parameters and the true velocity; pressure RMS error after 2 s about 0.7 % of
 # the 8 bar amplitude.
+# hydroservo verdict: stable.
 name: reduced_backstepping
 description: Reduced plant, backstepping with exact parameters and true velocity, 30 + 8 sin(2 pi t) bar
 duration: 10.0

@@ -4,8 +4,8 @@
 # Butterworth on the pressure, friction feed-forward, k3 = 500, k4 = 1000, the thesis's
 # controller model, the rig's friction (thesis_rig).
 # Thesis claims: tracking with errors of a few bar on the rig.
-# hydroservo verdict: see the README table (MODEL.md §7: about 68 % noise-free; a 1 kHz loop
-# with 12-bit sensors cannot reach the sim's error on this plant).
+# hydroservo verdict: stable; about 68 % RMS error (MODEL.md §7: about 68 % noise-free; a 1 kHz
+# loop with 12-bit sensors cannot reach the sim's error on this plant).
 name: rig_ch4_pressure_tracking
 description: ch. 4 rig pressure tracking, sampled 1 kHz, sensors, LPD + median, 10 Hz Butterworth
 duration: 10.0

@@ -6,7 +6,7 @@
 # gamma_hat(0) = 1.38 gamma), the rig's friction, from the operating point (the pre-phase
 # variant is rig_ch6_force_tracking_prephase).
 # Thesis claims: the rig tracked "very well" at 1 Hz.
-# hydroservo verdict: stable, no stroke limit (numbers in the README table).
+# hydroservo verdict: stable, no stroke limit; force error against F_est about 15 %.
 name: rig_ch6_force_tracking_1hz
 description: ch. 6 rig adaptive force tracking 1 Hz, sampled 1 kHz, sensors, F_est feedback, LPD + median
 duration: 25.0

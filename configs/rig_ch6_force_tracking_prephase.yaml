@@ -3,7 +3,7 @@
 # it onto the spring until the target is reached or 2 s pass; then force tracking takes over
 # bumplessly.
 # Thesis claims: as rig_ch6_force_tracking_1hz once tracking ("very well" at 1 Hz).
-# hydroservo verdict: see the README table.
+# hydroservo verdict: stable; as rig_ch6_force_tracking_1hz once tracking (about 15 %).
 base: rig_ch6_force_tracking_1hz.yaml
 name: rig_ch6_force_tracking_prephase
 description: Supervisor pre-phase onto a contact spring, then rig adaptive force tracking 1 Hz
@@ -16,7 +16,7 @@ plant:
 controller:
   supervisor:
     enabled: true
-    target: 0.06      # m, onto the spring, near the 1013 N operating point (x = 63 mm)
+    target: 0.0633    # m, onto the spring, at the 1013 N operating point (1013 N / k)
     timeout: 2.0      # s
     gain: 64.0        # V/m
     limit: 4.95       # V

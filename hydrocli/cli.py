@@ -89,7 +89,7 @@ def run(
 
       hydroservo run configs/ch2_closed_loop_square.yaml --json
 
-      hydroservo run configs/sim_ch4_k3_2000.yaml --strict   # exit 3: limit_cycle
+      hydroservo run --strict configs/sim_ch4_k3_2000.yaml   # exits 3: limit_cycle
     """
     from hydrocli.config import ConfigError, load_config
 

@@ -59,12 +59,18 @@ class VelocityConfig(Strict):
     median: bool = Field(True, description="3-tap median of (s_k, s_k-4, s_k-8) after the LPD (lpd only)")
     observer: ObserverTuning = Field(default_factory=ObserverTuning)
 
-    @model_validator(mode="after")
-    def _median_only_for_lpd(self):
-        if self.estimator != "lpd" and "median" in self.model_fields_set and self.median:
-            raise ValueError(f"median: applies to the lpd estimator only (estimator is {self.estimator!r}); "
-                             "remove it or set median: false")
-        return self
+    @model_validator(mode="before")
+    @classmethod
+    def _median_only_for_lpd(cls, v):
+        # the median filters the LPD's output: off for the other estimators, an error if asked for
+        if isinstance(v, dict):
+            est = "true" if v.get("estimator") is True else v.get("estimator", "lpd")
+            if est != "lpd":
+                if v.get("median", False) is True:
+                    raise ValueError(f"median: applies to the lpd estimator only (estimator is {est!r}); "
+                                     "remove it or set median: false")
+                v = {**v, "median": v.get("median", False)}
+        return v
 
     @field_validator("estimator", mode="before")
     @classmethod

@@ -72,7 +72,7 @@ BAD_OVERRIDES = [
      "allowed: first_order"),
     (ROOT / "configs" / "reduced_backstepping.yaml", ["plant.params.Fs_pos=100"], "plant.params.Fs_pos",
      "no effect on the reduced model"),
-    (ROOT / "configs" / "ch4_pressure_tracking.yaml", ["controller.pressure_filter.cutoff=600"],
+    (ROOT / "configs" / "rig_ch4_pressure_tracking.yaml", ["controller.pressure_filter.cutoff=600"],
      "controller.pressure_filter.cutoff", "below half the loop rate"),
     (OPEN_LOOP_SINE, ["duration=20000"], "duration", "ticks"),
 ]

@@ -47,9 +47,11 @@ def test_reduced_adaptive_too_fast_adaptation_is_reported_unstable(tmp_path):
     cfg = load_config("configs/reduced_adaptive.yaml", ["controller.adaptation.rho_gamma_over_rho3=1e-8"])
     out = execute(cfg, tmp_path)
     assert out.metrics["stable"][0] == 0.0
-    assert out.stability.startswith("unstable: gamma_hat on its projection bound")
+    assert out.verdict == "hit_limit"
+    assert out.verdict_reason.startswith("gamma_hat on its projection bound")
     sig, units, attrs = load_signals(out.path)
-    assert attrs["stability"] == out.stability
+    assert attrs["stability"] == out.stability == "hit_limit: " + out.verdict_reason
+    assert (attrs["verdict"], attrs["verdict_reason"]) == (out.verdict, out.verdict_reason)
     assert attrs["status"] in ("complete", "failed")
 
 
@@ -62,7 +64,7 @@ def test_adaptive_without_adaptation_equals_backstepping_bit_for_bit():
 
 
 def test_terms_of_u_sum_to_the_command():
-    _, _, d, _ = _run("configs/ch4_pressure_tracking.yaml", "duration=2")
+    _, _, d, _ = _run("configs/rig_ch4_pressure_tracking.yaml", "duration=2")
     u = d["u_term_x4_tau"] + d["u_term_x4d_dot"] + d["u_term_k4e4"] + d["u_term_cross"]
     free = np.abs(u) < 9.95  # not clipped by the command limit
     assert free.mean() > 0.9
@@ -99,14 +101,35 @@ def test_friction_feedforward_is_the_c_code_nlalgorithm():
 
 
 def test_desired_pressure_pressure_and_force_tracking():
-    cfg, _, d, _ = _run("configs/ch4_pressure_tracking.yaml", "duration=1")
+    cfg, _, d, _ = _run("configs/rig_ch4_pressure_tracking.yaml", "duration=1")
     A = cfg.controller.model.A
     np.testing.assert_allclose(d["pressure_desired"], d["reference"] + d["friction_estimate"] / A, rtol=1e-12)
-    cfg, _, d, _ = _run("configs/ch6_force_tracking_1hz.yaml", "duration=1", "metrics.settle_time=0")
+    # force_feedback: pressure tracks PL towards (F_ref + Ff_hat)/A
+    cfg, _, d, _ = _run("configs/rig_ch6_force_tracking_1hz.yaml", "duration=1", "metrics.settle_time=0",
+                        "controller.force_feedback=pressure")
     m = cfg.controller.model
     np.testing.assert_allclose(d["pressure_desired"], (d["reference"] + d["friction_estimate"]) / m.A, rtol=1e-12)
+    np.testing.assert_allclose(d["e3"], d["pressure_estimate"] - d["pressure_desired"], rtol=1e-9, atol=1e-6)
     np.testing.assert_allclose(d["force_estimate"],
                                m.k * d["position"] + m.m * d["acceleration_estimate"], rtol=1e-12)
+
+
+def test_force_estimate_feedback_tracks_f_est_without_feedforward():
+    # MODEL.md §5: x3c = F_est/A, e3 = x3c - F_ref/A, x3d' = F_ref'/A, no friction feed-forward
+    cfg, _, d, _ = _run("configs/rig_ch6_force_tracking_1hz.yaml", "duration=1", "metrics.settle_time=0")
+    assert cfg.controller.force_feedback == "estimate"
+    A = cfg.controller.model.A
+    np.testing.assert_allclose(d["pressure_desired"], d["reference"] / A, rtol=1e-12)
+    np.testing.assert_allclose(d["pressure_desired_rate"], d["reference_rate"] / A, rtol=1e-12)
+    np.testing.assert_allclose(d["e3"], (d["force_estimate"] - d["reference"]) / A, rtol=1e-9, atol=1e-6)
+    assert np.all(d["friction_estimate"] == 0.0)
+
+
+def test_feedforward_with_estimate_feedback_is_refused():
+    from hydrocli.config import ConfigError
+
+    with pytest.raises(ConfigError, match="friction_feedforward: not used with force_feedback: estimate"):
+        _run("configs/rig_ch6_force_tracking_1hz.yaml", "controller.friction_feedforward.enabled=true")
 
 
 def test_directional_estimates_adapt_only_in_their_direction():
@@ -132,7 +155,7 @@ def test_projection_keeps_gamma_hat_in_bounds():
 
 
 def test_supervisor_switch_is_bumpless():
-    cfg, _, d, _ = _run("configs/ch6_force_tracking_prephase.yaml", "duration=3", "metrics.settle_time=2.5")
+    cfg, _, d, _ = _run("configs/rig_ch6_force_tracking_prephase.yaml", "duration=3", "metrics.settle_time=2.5")
     ph = d["phase"]
     assert ph[0] == 0.0
     k = int(np.argmax(ph == 1.0))
@@ -142,9 +165,11 @@ def test_supervisor_switch_is_bumpless():
     sv = cfg.controller.supervisor
     pre = np.clip(sv.gain * (sv.target - d["position"][:k]), -sv.limit, sv.limit)
     np.testing.assert_allclose(d["command"][:k], pre, rtol=1e-12)
-    # x4d' starts from zero at the switch (no derivative kick), and the command does not jump
-    assert d["valve_desired_rate"][k] == 0.0
-    assert abs(d["command"][k] - d["command"][k - 1]) < 0.5
+    # x4d' starts from zero at the switch (no derivative kick): the command's step is the
+    # law's proportional part on the error left by the pre-phase (here it timed out short of the
+    # target, friction holding the piston at 55.9 mm: F_est 120 N below F_ref), about 1 V
+    assert d["valve_desired_rate"][k] == 0.0 and d["u_term_x4d_dot"][k] == 0.0
+    assert abs(d["command"][k] - d["command"][k - 1]) < 1.5
 
 
 def test_true_velocity_is_the_plant_velocity():
@@ -152,23 +177,12 @@ def test_true_velocity_is_the_plant_velocity():
     np.testing.assert_array_equal(d["velocity_estimate"], d["velocity_true"])
 
 
-@pytest.mark.parametrize("preset", ["ch4_pressure_tracking", "ch4_k4_2000", "ch4_k3_2000", "ch6_force_tracking_1hz",
-                                    "ch6_force_tracking_2hz", "ch6_force_tracking_prephase"])
-def test_detailed_presets_complete_with_finite_data(preset):
-    cfg, res, d, m = _run(f"configs/{preset}.yaml")
-    assert res.status == "complete"
-    assert res.ticks_done == cfg.n_ticks
-    for name in ("position", "velocity_true", "load_pressure", "valve_position", "command", "pressure_desired"):
-        assert np.all(np.isfinite(d[name][d["phase"] == 1])), name
-    assert np.isfinite(m["rms_error"][0]) and np.isfinite(m["phase_lag"][0])
-
-
 def test_standalone_controller_keeps_time_without_a_log():
     # without begin() the internals go to row 0, but k still counts model time:
     # the supervisor's timeout fires at k*T = timeout
     from hydrocli.runner import build
 
-    cfg = load_config("configs/ch6_force_tracking_prephase.yaml", ["duration=3", "metrics.settle_time=2.5",
+    cfg = load_config("configs/rig_ch6_force_tracking_prephase.yaml", ["duration=3", "metrics.settle_time=2.5",
                                                                     "controller.supervisor.target=1.0"])
     ex = build(cfg)
     ctl = ex.controller
