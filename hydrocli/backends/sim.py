@@ -107,6 +107,7 @@ class SimBackend:
         together with the controller's continuous dynamics (``loop.advance``, e.g.
         hydrocli.controllers.continuous.ClosedLoop), which evaluate the law at every RK4 stage;
         the command given to ``apply`` is then the one logged at t_k, not a held input."""
+        loop.bind(self.model, self.x, self.p, self.T, self.N, self.bounds)
         self._loop = loop
 
     def begin(self, n_ticks: int) -> np.ndarray:
@@ -127,7 +128,7 @@ class SimBackend:
         if self._loop is None:
             code = _advance(self.model, self.x, self.u, self.p, self.T, self.N, self.work, self.bounds)
         else:
-            code = self._loop.advance(self.model, self.x, self.p, self._k, self.T, self.N, self.bounds)
+            code = self._loop.advance(self._k)
         if code == 0:
             return None
         if code == 1:

@@ -188,12 +188,12 @@ DIRECTIONAL_SIGNALS = (
 N_LAW = len(LAW_SIGNALS)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _sgn(v):
     return 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def friction_feedforward(v, offset, slope, high, v_max):
     """Ff_hat(v) [N] and dFf_hat/dv [N s/m] (C code nlalgorithm)."""
     if abs(v) <= v_max:
@@ -204,7 +204,7 @@ def friction_feedforward(v, offset, slope, high, v_max):
 # The law in three pure parts, shared by both timings (MODEL.md §5): the sampled loop feeds
 # x4d' from a discrete LPD of x4d, the continuous loop from a continuous LPD state.
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def desired_pressure(cp, x1, x2, x3, a, r, r_dot):
     """(x3c, x3d, x3d', Ff_hat): the tracked variable, its desired value and rate, the feed-forward.
 
@@ -227,7 +227,7 @@ def desired_pressure(cp, x1, x2, x3, a, r, r_dot):
     return x3, r + ff / A, r_dot + dff / A, ff
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def valve_desired(cp, x2, x3, x4, e3, dx3d, g):
     """(x4d, num, g3'): eq. 3.56 (5.29) x4d = num/(g*g3'), num = alpha*x2 + beta*x3 + x3d' - k3*e3."""
     g3p = math.sqrt(max(cp[BS.Ps] - _sgn(x4) * x3, cp[BS.g_min]))
@@ -235,7 +235,7 @@ def valve_desired(cp, x2, x3, x4, e3, dx3d, g):
     return num / (g * g3p), num, g3p
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def valve_command(cp, x4, x4d, dx4d, e3, g, g3p):
     """(u, e4, four terms of u): eq. 3.58 (5.33) u = (tau/K)*(x4/tau + x4d' - k4*e4 - (rho3/rho4)*g*g3'*e3)."""
     e4 = x4 - x4d
@@ -247,7 +247,7 @@ def valve_command(cp, x4, x4d, dx4d, e3, g, g3p):
     return t_x4 + t_dx4d + t_k4 + t_cross, e4, t_x4, t_dx4d, t_k4, t_cross
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def gamma_rate(cp, e3, e4, num, g, g3p, x4d):
     """gamma_hat' of eq. 5.35 = (rho3/rho_gamma)*e3*(num/g + g3'*e4) (0 while frozen)."""
     if cp[BS.freeze] > 0.5 and abs(x4d) > cp[BS.x4_max]:
@@ -255,7 +255,7 @@ def gamma_rate(cp, e3, e4, num, g, g3p, x4d):
     return (e3 / cp[BS.rho_g]) * (num / g + g3p * e4)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _clip(v, lim):
     return lim if v > lim else (-lim if v < -lim else v)
 
@@ -431,7 +431,7 @@ class _Tracking(Controller):
     def step(self, k, y, r, r_dot):
         row = k % self.log.shape[0]
         self._last = row
-        if self._continuous is not None:
+        if self._continuous is not None:  # timing: continuous
             return self._continuous.step(y, r, r_dot, self.log, row, self._n_obs)
         if self.state[CS.phase] == 1.0:  # tracking: one compiled call
             ob = self.observer

@@ -50,7 +50,7 @@ def butter_state_space(cutoff_hz: float) -> tuple[np.ndarray, np.ndarray, np.nda
     return Af, Bf[:, 0], Cf[0], float(Df[0, 0])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def law_continuous(cp, cc, xc, x1, x2_true, PL, x4, r, r_dot, dxc, log, row, c0):
     """u [V] at one instant from the plant's (x1, x2, PL, x4) and the controller states xc.
 
@@ -108,7 +108,7 @@ def law_continuous(cp, cc, xc, x1, x2_true, PL, x4, r, r_dot, dxc, log, row, c0)
     return u
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _stage(model, xs, xcs, p, cp, cc, r, r_dot, u_rl0, h, lim, dx, dxc, nolog):
     """Derivatives of the augmented state at one RK4 stage; returns the stage's command [V]."""
     u = law_continuous(cp, cc, xcs, xs[0], xs[1], xs[2], integrator.spool(model, xs, p), r, r_dot, dxc,
@@ -119,14 +119,24 @@ def _stage(model, xs, xcs, p, cp, cc, r, r_dot, u_rl0, h, lim, dx, dxc, nolog):
     return u
 
 
+#: the closed loop's fixed settings, packed so the per-tick call stays short
+LP = layout("LoopParams", ("model", "T", "N", "lim", "x1_bound", "PL_bound"))
+
+
 @njit(cache=True, error_model="numpy")
-def advance_closed(model, x, p, cp, cc, xc, rtab, rdtab, k, T, N, lim, work, bounds, nolog):
+def advance_closed(x, p, cp, cc, xc, rtab, rdtab, k, lp, work, nolog):
     """Integrate plant x and controller xc in place from t_k to t_k+1 (N RK4 substeps).
 
-    rtab/rdtab hold r, r' at t = i*h/2.  ``work``: (10, 14) scratch.  Returns 0 ok,
-    1 non-finite state, 2 beyond the divergence bounds (as the sampled backend does).
+    rtab/rdtab hold r, r' at t = i*h/2; lp = LP (model, T, N, command limit, divergence
+    bounds).  ``work``: (10, >= 8) scratch.  Returns 0 ok, 1 non-finite state, 2 beyond the
+    divergence bounds (as the sampled backend does), 3 tick outside the reference table.
     """
-    h = T / N
+    model = int(lp[LP.model])
+    N = int(lp[LP.N])
+    h = lp[LP.T] / N
+    lim = lp[LP.lim]
+    if 2 * (k + 1) * N >= rtab.shape[0]:
+        return 3
     n = x.shape[0]
     m = xc.shape[0]
     K1, K2, K3, K4 = work[0], work[1], work[2], work[3]
@@ -159,17 +169,23 @@ def advance_closed(model, x, p, cp, cc, xc, rtab, rdtab, k, T, N, lim, work, bou
         # the input stage's state after the substep: towards the command at its end
         x[5], _ = integrator.stage_input(model, u_rl0, u4, p, h)
         integrator.constrain(model, x, p)
-        for gi in (CT.g_up, CT.g_low):
-            xc[gi] = min(max(xc[gi], cp[BS.g_lo]), cp[BS.g_hi])
+        xc[CT.g_up] = min(max(xc[CT.g_up], cp[BS.g_lo]), cp[BS.g_hi])
+        xc[CT.g_low] = min(max(xc[CT.g_low], cp[BS.g_lo]), cp[BS.g_hi])
     for i in range(n):
         if not math.isfinite(x[i]):
             return 1
     for i in range(m):
         if not math.isfinite(xc[i]):
             return 1
-    if abs(x[0]) > bounds[0] or abs(x[2]) > bounds[1]:
+    if abs(x[0]) > lp[LP.x1_bound] or abs(x[2]) > lp[LP.PL_bound]:
         return 2
     return 0
+
+
+@njit(cache=True, error_model="numpy")
+def continuous_step(cp, cc, xc, y, r, r_dot, dxc, log, row, c0):
+    """The command at t_k from y = [x1, PL, xv, v_true] and the controller states (logged)."""
+    return law_continuous(cp, cc, xc, y[0], y[3], y[1], y[2], r, r_dot, dxc, log, row, c0)
 
 
 class ClosedLoop:
@@ -181,13 +197,20 @@ class ClosedLoop:
         self.lim = float(command_limit)
         self.work = np.zeros((10, max(integrator.N_STATE, N_CT)))
         self._nolog = np.zeros((0, 1))
+        self._args = None
 
-    def advance(self, model: int, x: np.ndarray, p: np.ndarray, k: int, T: float, N: int,
-                bounds: np.ndarray) -> int:
-        if 2 * (k + 1) * N >= self.rtab.shape[0]:
+    def bind(self, model: int, x: np.ndarray, p: np.ndarray, T: float, N: int, bounds) -> None:
+        """The backend's plant (its state array is integrated in place)."""
+        lp = pack(LP, dict(model=model, T=T, N=N, lim=self.lim, x1_bound=bounds[0], PL_bound=bounds[1]))
+        self._args = (x, p, self.cp, self.cc, self.xc, self.rtab, self.rdtab)
+        self._tail = (lp, self.work, self._nolog)
+
+    def advance(self, k: int) -> int:
+        """t_k -> t_k+1; 0 ok, 1 non-finite, 2 beyond the divergence bounds."""
+        code = advance_closed(*self._args, k, *self._tail)
+        if code == 3:
             raise IndexError(f"tick {k} outside the closed loop's reference table")
-        return advance_closed(model, x, p, self.cp, self.cc, self.xc, self.rtab, self.rdtab, k, T, N, self.lim,
-                              self.work, bounds, self._nolog)
+        return code
 
 
 class ContinuousLaw:
@@ -231,10 +254,10 @@ class ContinuousLaw:
         integration evaluates the same law at every stage."""
         cp, xc = self.ctl.params, self.xc
         if not self._started:
-            law_continuous(cp, self.cc, xc, y[0], y[3], y[1], y[2], r, r_dot, self._dxc, log, row, c0)
+            continuous_step(cp, self.cc, xc, y, r, r_dot, self._dxc, log, row, c0)
             xc[CT.eta] = log[row, c0 + 3]  # x4d' starts at 0
             self._started = True
-        return law_continuous(cp, self.cc, xc, y[0], y[3], y[1], y[2], r, r_dot, self._dxc, log, row, c0)
+        return continuous_step(cp, self.cc, xc, y, r, r_dot, self._dxc, log, row, c0)
 
     def closed_loop(self, reference, n_ticks: int, substeps: int, command_limit: float) -> ClosedLoop:
         """Reference at every RK4 stage time t = i*h/2 (h = T/N) and the compiled closed loop."""

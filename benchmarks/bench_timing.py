@@ -1,0 +1,58 @@
+"""Cost of continuous controller timing against the sampled loop; prints its figures.
+
+    python benchmarks/bench_timing.py [--repeats 5]
+
+Both runs use the same config (default ``configs/sim_ch6_force_tracking_1hz.yaml``: detailed
+plant, 1 kHz, 10 RK4 substeps, adaptive backstepping), once with ``controller.timing:
+continuous`` (the law at each of the 40 RK4 stages per tick, filters and gamma_hat
+integrated with the plant) and once with ``sampled`` (the law once per tick, u held).  Wall
+time per simulated second, warm (kernels compiled and cached), median over the repeats,
+through the real engine loop.  The target: continuous <= 2x sampled.  No assertion: this
+machine is shared and noisy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--config", default=str(ROOT / "configs" / "sim_ch6_force_tracking_1hz.yaml"))
+    ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--substeps", type=int, default=10, help="RK4 substeps per tick, the same for both")
+    args = ap.parse_args()
+    sys.path.insert(0, str(ROOT))
+    from hydrocli.config import load_config
+    from hydrocli.engine import run_loop
+    from hydrocli.runner import build
+
+    per = {}
+    for timing in ("sampled", "continuous"):
+        cfg = load_config(args.config, [f"controller.timing={timing}", f"duration={args.duration}",
+                                        f"substeps={args.substeps}"])
+        ex = build(cfg)  # warm-up: compile or load every kernel
+        run_loop(ex.backend, ex.controller, ex.r[:50], ex.r_dot[:50], cfg.T, cfg.command_limit, ex.ref_unit)
+        times = []
+        for _ in range(args.repeats):
+            ex = build(cfg)
+            t0 = time.perf_counter()
+            run_loop(ex.backend, ex.controller, ex.r, ex.r_dot, cfg.T, cfg.command_limit, ex.ref_unit)
+            times.append((time.perf_counter() - t0) / cfg.duration)
+        per[timing] = times
+    s, c = statistics.median(per["sampled"]), statistics.median(per["continuous"])
+    print(f"config: {args.config}  ({args.duration:g} s simulated, {args.repeats} repeats)")
+    print(f"sampled timing:     {1e3 * s:7.2f} ms per simulated second (min {1e3 * min(per['sampled']):.2f})")
+    print(f"continuous timing:  {1e3 * c:7.2f} ms per simulated second (min {1e3 * min(per['continuous']):.2f})")
+    print(f"ratio continuous/sampled: {c / s:.2f} (target <= 2)")
+
+
+if __name__ == "__main__":
+    main()
