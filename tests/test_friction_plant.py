@@ -259,22 +259,19 @@ def open_loop_sine():
 
 def test_open_loop_position_peak_to_peak(open_loop_sine):
     p2p = np.ptp(open_loop_sine["position_true"])
-    assert p2p == pytest.approx(0.018, rel=0.10)  # MODEL.md §7: about 18 mm (measured 16.3 mm)
+    assert p2p == pytest.approx(0.0163, rel=0.05)  # MODEL.md §7 (corrected): about 16.3 mm
 
 
 def test_open_loop_velocity_peak(open_loop_sine):
     vmax = np.abs(open_loop_sine["velocity_true"]).max()
-    assert vmax == pytest.approx(0.054, rel=0.10)  # about 0.054 m/s (measured 0.0531)
+    assert vmax == pytest.approx(0.053, rel=0.05)  # MODEL.md §7: up to about 0.053 m/s
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "MODEL.md §7 pressure range contradicts §2.2-2.4: quasi-static PL*A = k*(x1 - x_s) + Ff - F_offset "
-    "and a stick at each reversal until |F_ext| = 225 N force a range >= (k*dx + Fs_pos + Fs_neg)/A "
-    "= (16010*0.018 + 450)/3.2673e-4 = 22.6 bar, while -7.2..+9.7 bar is 16.9 bar"))
 def test_open_loop_pressure_range_as_in_model_md(open_loop_sine):
+    # MODEL.md §7 (corrected): load pressure between about -12.1 and +12.0 bar
     pl = open_loop_sine["load_pressure_true"]
-    assert pl.min() == pytest.approx(-7.2e5, rel=0.10)
-    assert pl.max() == pytest.approx(9.7e5, rel=0.10)
+    assert pl.min() == pytest.approx(-12.1e5, rel=0.05)
+    assert pl.max() == pytest.approx(12.0e5, rel=0.05)
 
 
 def test_open_loop_pressure_range_obeys_the_quasi_static_bound(open_loop_sine):
