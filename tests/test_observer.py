@@ -1,0 +1,70 @@
+"""The model-based velocity observer (``controller.velocity.estimator: observer``): a
+steady-state Kalman filter on the position with the measured pressure as force input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import CONFIGS
+
+from hydrocli.config import ConfigError, load_config
+from hydrocli.estimators import Observer, ObserverConfig, kalman_design
+from hydrocli.runner import simulate
+
+T = 1e-3
+
+
+def test_kalman_design_is_a_stable_steady_state_filter():
+    kd = kalman_design(24.0, 16010.0, 3.2673e-4, T, 2e-5, 1e3)
+    assert np.all(np.abs(kd.poles) < 1.0)
+    assert 0 < kd.L[0] < 1 and kd.L[1] > 0 and kd.L[2] > 0
+    # ZOH of x2' = (A*PL - k*x1 + d)/m: a constant PL over one tick moves x2 by about A*PL*T/m
+    assert kd.Bd[1] == pytest.approx(3.2673e-4 * T / 24.0, rel=1e-3)
+    # more trust in the measurement (less position noise) gives a faster filter
+    fast = kalman_design(24.0, 16010.0, 3.2673e-4, T, 2e-6, 1e3)
+    assert np.max(np.abs(fast.poles)) < np.max(np.abs(kd.poles))
+
+
+def _rig_run():
+    cfg = load_config(CONFIGS / "rig_ch6_force_tracking_1hz.yaml", ["duration=6", "metrics.settle_time=1"])
+    return cfg, simulate(cfg).as_dict()
+
+
+def _estimate(velocity: str, y: np.ndarray, **kw) -> np.ndarray:
+    ob = Observer(ObserverConfig(velocity=velocity, median=velocity == "lpd", **kw), T)
+    log = np.zeros((1, 3))
+    ob.init(y[0])
+    return np.array([ob.step(row, log, 0)[1] for row in y])
+
+
+def test_observer_estimates_velocity_better_than_the_lpd_from_the_same_sensors():
+    """Offline on one rig run's measurements (12-bit, noise): the observer's velocity error
+    against the plant's true velocity is below the LPD + median's (measured: about 0.6 against
+    1.0 cm/s)."""
+    cfg, d = _rig_run()
+    m = cfg.controller.model
+    nan = np.full(d["t"].size, np.nan)  # a rig has no true velocity: the observer must not need it
+    y = np.column_stack([d["position"], d["load_pressure"], d["valve_position"], nan])
+    v_lpd = _estimate("lpd", y)
+    v_obs = _estimate("observer", y, model=(m.m, m.k, m.A, m.x_s))
+    assert np.all(np.isfinite(v_obs))
+    w = d["t"] >= 1.0
+    err = {n: np.sqrt(np.mean((v[w] - d["velocity_true"][w]) ** 2)) for n, v in (("lpd", v_lpd), ("obs", v_obs))}
+    assert err["obs"] < 0.8 * err["lpd"], err
+
+
+def test_observer_runs_in_the_loop_from_sensors_only():
+    cfg = load_config(CONFIGS / "rig_ch6_force_tracking_observer.yaml", ["duration=3", "metrics.settle_time=1"])
+    assert cfg.sensors.enabled and cfg.controller.velocity.estimator == "observer"
+    d = simulate(cfg).as_dict()
+    assert np.all(np.isfinite(d["velocity_estimate"]))
+    assert not np.array_equal(d["velocity_estimate"], d["velocity_true"])
+
+
+def test_observer_options_are_checked():
+    with pytest.raises(ConfigError, match="median: applies to the lpd estimator only"):
+        load_config(CONFIGS / "rig_ch6_force_tracking_1hz.yaml", ["controller.velocity.estimator=observer"])
+    with pytest.raises(ConfigError, match="observer is a sampled-loop estimator"):
+        simulate(load_config(CONFIGS / "sim_ch6_force_tracking_1hz.yaml", ["controller.velocity.estimator=observer"]))
+    with pytest.raises(ConfigError, match="position_noise: must be > 0"):
+        load_config(CONFIGS / "rig_ch6_force_tracking_observer.yaml", ["controller.velocity.observer.position_noise=0"])

@@ -1,0 +1,78 @@
+"""The verdict in the run file and on the command line: ``run --strict``, ``verdict`` and
+``verdict_reason`` attributes, the evidence metrics, ``params`` listing the sets."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from conftest import CONFIGS
+from typer.testing import CliRunner
+
+from hydrocli.cli import app
+from hydrocli.store import load_signals
+
+
+@pytest.fixture
+def cli():
+    runner = CliRunner()
+
+    def invoke(*args):
+        return runner.invoke(app, [str(a) for a in args], catch_exceptions=True)
+
+    return invoke
+
+
+def test_strict_exits_3_for_a_limit_cycle_and_stores_the_verdict(cli, runs_dir):
+    r = cli("run", "--strict", CONFIGS / "sim_ch4_k3_2000.yaml", "duration=4", "--runs-dir", runs_dir, "--json")
+    assert r.exit_code == 3, r.output
+    out = json.loads(r.stdout)
+    assert out["status"] == "complete" and out["verdict"] == "limit_cycle"
+    assert "Hz" in out["verdict_reason"]
+    assert out["metrics"]["stable"]["value"] == 0.0
+    assert out["metrics"]["oscillation_frequency"]["units"] == "Hz"
+    _, _, attrs = load_signals(out["path"])
+    assert (attrs["verdict"], attrs["verdict_reason"]) == ("limit_cycle", out["verdict_reason"])
+    # without --strict the same run exits 0, with the verdict on stdout and a warning
+    r = cli("run", CONFIGS / "sim_ch4_k3_2000.yaml", "duration=4", "--runs-dir", runs_dir)
+    assert r.exit_code == 0
+    assert "verdict limit_cycle:" in r.stdout
+
+
+def test_strict_exits_0_for_a_stable_run(cli, runs_dir):
+    r = cli("run", "--strict", CONFIGS / "reduced_backstepping.yaml", "duration=3", "--runs-dir", runs_dir, "--json")
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    assert out["verdict"] == "stable" and out["metrics"]["stable"]["value"] == 1.0
+    _, _, attrs = load_signals(out["path"])
+    assert attrs["verdict"] == "stable" and attrs["verdict_reason"].startswith("no limit reached")
+
+
+def test_a_failed_run_is_diverged_and_exits_1_even_under_strict(cli, runs_dir):
+    r = cli("run", "--strict", CONFIGS / "reduced_open_loop.yaml", "duration=0.5", "metrics.settle_time=0",
+            "plant.params.m=1e-6", "--runs-dir", runs_dir, "--json")
+    assert r.exit_code == 1
+    out = json.loads(r.stdout)
+    assert out["status"] == "failed" and out["verdict"] == "diverged"
+    _, _, attrs = load_signals(out["path"])
+    assert attrs["verdict"] == "diverged" and attrs["verdict_reason"].startswith("the run failed:")
+
+
+def test_force_runs_store_both_force_errors_and_observer_gains(cli, runs_dir):
+    r = cli("run", CONFIGS / "rig_ch6_force_tracking_observer.yaml", "duration=3", "metrics.settle_time=1",
+            "--runs-dir", runs_dir, "--json")
+    assert r.exit_code == 0, r.output
+    m = json.loads(r.stdout)["metrics"]
+    assert m["rms_error_pct"]["units"] == "%" and m["force_rms_error_pct"]["units"] == "%"
+    assert m["observer_gain_position"]["units"] == "1" and 0 < m["observer_gain_position"]["value"] < 1
+    assert m["observer_gain_velocity"]["units"] == "1/s" and m["observer_gain_velocity"]["value"] > 0
+    assert m["observer_gain_force"]["units"] == "N/m"
+    assert m["observer_pole_max"]["value"] < 1.0
+    sig, units, _ = load_signals(json.loads(r.stdout)["path"])
+    assert units["force_estimate"] == "N" and units["force"] == "N"
+
+
+def test_params_command_lists_the_sets(cli):
+    out = cli("params", "thesis_ch4_sim").stdout
+    assert "Fk_pos     200" in out and "thesis_ch6_sim" in out
+    assert cli("params", "nope").exit_code == 2
