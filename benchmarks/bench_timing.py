@@ -6,8 +6,8 @@ Both runs use the same config (default ``configs/sim_ch6_force_tracking_1hz.yaml
 plant, 1 kHz, 10 RK4 substeps, adaptive backstepping), once with ``controller.timing:
 continuous`` (the law at each of the 40 RK4 stages per tick, filters and gamma_hat
 integrated with the plant) and once with ``sampled`` (the law once per tick, u held).  Wall
-time per simulated second, warm (kernels compiled and cached), median over the repeats,
-through the real engine loop.  The target: continuous <= 2x sampled.  No assertion: this
+time and process CPU time per simulated second, warm (kernels compiled and cached), median
+over interleaved repeats, through the real engine loop.  The target: continuous <= 2x sampled.  No assertion: this
 machine is shared and noisy.
 """
 
@@ -34,24 +34,28 @@ def main() -> None:
     from hydrocli.engine import run_loop
     from hydrocli.runner import build
 
-    per = {}
-    for timing in ("sampled", "continuous"):
+    cfgs, per, cpu = {}, {"sampled": [], "continuous": []}, {"sampled": [], "continuous": []}
+    for timing in per:
         cfg = load_config(args.config, [f"controller.timing={timing}", f"duration={args.duration}",
                                         f"substeps={args.substeps}"])
         ex = build(cfg)  # warm-up: compile or load every kernel
         run_loop(ex.backend, ex.controller, ex.r[:50], ex.r_dot[:50], cfg.T, cfg.command_limit, ex.ref_unit)
-        times = []
-        for _ in range(args.repeats):
+        cfgs[timing] = cfg
+    for _ in range(args.repeats):  # interleaved, so both timings see the same machine load
+        for timing, cfg in cfgs.items():
             ex = build(cfg)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             run_loop(ex.backend, ex.controller, ex.r, ex.r_dot, cfg.T, cfg.command_limit, ex.ref_unit)
-            times.append((time.perf_counter() - t0) / cfg.duration)
-        per[timing] = times
-    s, c = statistics.median(per["sampled"]), statistics.median(per["continuous"])
-    print(f"config: {args.config}  ({args.duration:g} s simulated, {args.repeats} repeats)")
-    print(f"sampled timing:     {1e3 * s:7.2f} ms per simulated second (min {1e3 * min(per['sampled']):.2f})")
-    print(f"continuous timing:  {1e3 * c:7.2f} ms per simulated second (min {1e3 * min(per['continuous']):.2f})")
-    print(f"ratio continuous/sampled: {c / s:.2f} (target <= 2)")
+            per[timing].append((time.perf_counter() - t0) / cfg.duration)
+            cpu[timing].append((time.process_time() - c0) / cfg.duration)
+    print(f"config: {args.config}  ({args.duration:g} s simulated, {args.substeps} substeps, {args.repeats} repeats)")
+    for timing in per:
+        print(f"{timing + ' timing:':<20}{1e3 * statistics.median(per[timing]):7.2f} ms wall, "
+              f"{1e3 * statistics.median(cpu[timing]):7.2f} ms CPU per simulated second "
+              f"(min wall {1e3 * min(per[timing]):.2f})")
+    rw = statistics.median(per["continuous"]) / statistics.median(per["sampled"])
+    rc = statistics.median(cpu["continuous"]) / statistics.median(cpu["sampled"])
+    print(f"ratio continuous/sampled: {rw:.2f} wall, {rc:.2f} CPU (target <= 2)")
 
 
 if __name__ == "__main__":

@@ -155,7 +155,9 @@ def controller_model(cfg, plant) -> ControllerModel:
 BS = layout("BacksteppingParams", (
     "alpha", "beta", "gamma", "tau", "K", "Ps", "A", "k", "m", "x_s", "k3", "k4", "r34", "g_min",
     "d_pole", "d_gain", "d_max", "d_cut", "ff", "ff_offset", "ff_slope", "ff_high", "ff_vmax",
-    "force", "estimate", "adapt", "rho_g", "g_lo", "g_hi", "directional", "T", "g0", "freeze", "x4_max"))
+    "force", "estimate", "adapt", "rho_g", "g_lo", "g_hi", "directional", "T", "g0", "freeze", "x4_max",
+    # reciprocals, so the law (evaluated 40 times a tick under continuous timing) divides less
+    "inv_A", "inv_K", "tau_over_K", "inv_rho_g"))
 N_PARAMS = len(BS)
 #: sampled-timing state; phase (0 pre-phase, 1 tracking) and side are the supervisor's
 CS = layout("BacksteppingState", ("init", "x4d_prev", "x4d_rate", "g_up", "g_low", "phase", "side"))
@@ -213,18 +215,18 @@ def desired_pressure(cp, x1, x2, x3, a, r, r_dot):
     no feed-forward; with ``pressure``: x3c = x3, x3d = (F_ref + Ff_hat)/A.  x3d' adds the
     feed-forward's own derivative (dFf_hat/dv)*a_hat (C code ``dx3des``).
     """
-    A = cp[BS.A]
+    iA = cp[BS.inv_A]
     if cp[BS.force] > 0.5 and cp[BS.estimate] > 0.5:
-        x3c = (cp[BS.k] * (x1 - cp[BS.x_s]) + cp[BS.m] * a) / A
-        return x3c, r / A, r_dot / A, 0.0
+        x3c = (cp[BS.k] * (x1 - cp[BS.x_s]) + cp[BS.m] * a) * iA
+        return x3c, r * iA, r_dot * iA, 0.0
     ff = 0.0
     dff = 0.0
     if cp[BS.ff] > 0.5:
         ff, slope = friction_feedforward(x2, cp[BS.ff_offset], cp[BS.ff_slope], cp[BS.ff_high], cp[BS.ff_vmax])
         dff = slope * a
     if cp[BS.force] > 0.5:
-        return x3, (r + ff) / A, (r_dot + dff) / A, ff
-    return x3, r + ff / A, r_dot + dff / A, ff
+        return x3, (r + ff) * iA, (r_dot + dff) * iA, ff
+    return x3, r + ff * iA, r_dot + dff * iA, ff
 
 
 @njit(cache=True, error_model="numpy")
@@ -239,8 +241,8 @@ def valve_desired(cp, x2, x3, x4, e3, dx3d, g):
 def valve_command(cp, x4, x4d, dx4d, e3, g, g3p):
     """(u, e4, four terms of u): eq. 3.58 (5.33) u = (tau/K)*(x4/tau + x4d' - k4*e4 - (rho3/rho4)*g*g3'*e3)."""
     e4 = x4 - x4d
-    tk = cp[BS.tau] / cp[BS.K]
-    t_x4 = tk * x4 / cp[BS.tau]
+    tk = cp[BS.tau_over_K]
+    t_x4 = x4 * cp[BS.inv_K]  # (tau/K)*x4/tau
     t_dx4d = tk * dx4d
     t_k4 = -tk * cp[BS.k4] * e4
     t_cross = -tk * cp[BS.r34] * g * g3p * e3
@@ -252,7 +254,7 @@ def gamma_rate(cp, e3, e4, num, g, g3p, x4d):
     """gamma_hat' of eq. 5.35 = (rho3/rho_gamma)*e3*(num/g + g3'*e4) (0 while frozen)."""
     if cp[BS.freeze] > 0.5 and abs(x4d) > cp[BS.x4_max]:
         return 0.0
-    return (e3 / cp[BS.rho_g]) * (num / g + g3p * e4)
+    return (e3 * cp[BS.inv_rho_g]) * (num / g + g3p * e4)
 
 
 @njit(cache=True, error_model="numpy")
@@ -372,6 +374,7 @@ class _Tracking(Controller):
                     rho_g=ad.rho_gamma_over_rho3 if ad else 1.0, g0=ad.gamma0 * m.gamma if ad else m.gamma,
                     g_lo=ad.gamma_min * m.gamma if ad else m.gamma, g_hi=ad.gamma_max * m.gamma if ad else m.gamma,
                     directional=float(bool(ad and ad.directional)), freeze=float(bool(ad and ad.freeze_beyond_stroke)))
+        vals.update(inv_A=1.0 / m.A, inv_K=1.0 / m.K, tau_over_K=m.tau / m.K, inv_rho_g=1.0 / vals["rho_g"])
         self.params = pack(BS, vals)
         self.state = np.zeros(N_STATE)
         sv = cfg.supervisor

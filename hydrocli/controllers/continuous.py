@@ -64,17 +64,16 @@ def law_continuous(cp, cc, xc, x1, x2_true, PL, x4, r, r_dot, dxc, log, row, c0)
     acc = a_c * (v - xc[CT.xi_a])
     dxc[CT.xi_a] = acc
     if cc[CC.pfilt] > 0.5:
-        p = cc[CC.Df] * PL
-        for i in range(3):
-            p += cc[CC.Cf0 + i] * xc[CT.xf0 + i]
-            d = cc[CC.Bf0 + i] * PL
-            for j in range(3):
-                d += cc[CC.Af00 + 3 * i + j] * xc[CT.xf0 + j]
-            dxc[CT.xf0 + i] = d
+        f0, f1, f2 = xc[CT.xf0], xc[CT.xf1], xc[CT.xf2]
+        p = cc[CC.Df] * PL + cc[CC.Cf0] * f0 + cc[CC.Cf1] * f1 + cc[CC.Cf2] * f2
+        dxc[CT.xf0] = cc[CC.Af00] * f0 + cc[CC.Af01] * f1 + cc[CC.Af02] * f2 + cc[CC.Bf0] * PL
+        dxc[CT.xf1] = cc[CC.Af10] * f0 + cc[CC.Af11] * f1 + cc[CC.Af12] * f2 + cc[CC.Bf1] * PL
+        dxc[CT.xf2] = cc[CC.Af20] * f0 + cc[CC.Af21] * f1 + cc[CC.Af22] * f2 + cc[CC.Bf2] * PL
     else:
         p = PL
-        for i in range(3):
-            dxc[CT.xf0 + i] = 0.0
+        dxc[CT.xf0] = 0.0
+        dxc[CT.xf1] = 0.0
+        dxc[CT.xf2] = 0.0
     up = x4 >= 0.0
     directional = cp[BS.directional] > 0.5
     if cp[BS.adapt] > 0.5:
