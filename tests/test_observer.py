@@ -39,8 +39,8 @@ def _estimate(velocity: str, y: np.ndarray, **kw) -> np.ndarray:
 
 def test_observer_estimates_velocity_better_than_the_lpd_from_the_same_sensors():
     """Offline on one rig run's measurements (12-bit, noise): the observer's velocity error
-    against the plant's true velocity is below the LPD + median's (measured: about 0.6 against
-    1.0 cm/s)."""
+    against the plant's true velocity is below the LPD + median's (measured: 5.6 against
+    7.5 mm/s)."""
     cfg, d = _rig_run()
     m = cfg.controller.model
     nan = np.full(d["t"].size, np.nan)  # a rig has no true velocity: the observer must not need it
