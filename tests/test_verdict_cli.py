@@ -5,22 +5,10 @@ from __future__ import annotations
 
 import json
 
-import pytest
 from conftest import CONFIGS
-from typer.testing import CliRunner
+from test_cli import cli  # noqa: F401  (the CliRunner fixture)
 
-from hydrocli.cli import app
 from hydrocli.store import load_signals
-
-
-@pytest.fixture
-def cli():
-    runner = CliRunner()
-
-    def invoke(*args):
-        return runner.invoke(app, [str(a) for a in args], catch_exceptions=True)
-
-    return invoke
 
 
 def test_strict_exits_3_for_a_limit_cycle_and_stores_the_verdict(cli, runs_dir):

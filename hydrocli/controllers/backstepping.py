@@ -258,6 +258,16 @@ def gamma_rate(cp, e3, e4, num, g, g3p, x4d):
 
 
 @njit(cache=True, error_model="numpy")
+def law_front(cp, x1, x2, x3, x4, a, r, r_dot, g):
+    """The law up to x4d, from the estimates the controller sees (both timings):
+    (x3d, x3d', Ff_hat, e3, x4d, num, g3')."""
+    x3c, x3d, dx3d, ff = desired_pressure(cp, x1, x2, x3, a, r, r_dot)
+    e3 = x3c - x3d
+    x4d, num, g3p = valve_desired(cp, x2, x3, x4, e3, dx3d, g)
+    return x3d, dx3d, ff, e3, x4d, num, g3p
+
+
+@njit(cache=True, error_model="numpy")
 def _clip(v, lim):
     return lim if v > lim else (-lim if v < -lim else v)
 
@@ -313,9 +323,7 @@ def tracking_step(cp, cs, z, r, r_dot, log, k, c0):
         g = cs[CS.g_low] if directional and not up else cs[CS.g_up]
     else:
         g = cp[BS.gamma]
-    x3c, x3d, dx3d, ff = desired_pressure(cp, x1, x2, x3, a, r, r_dot)
-    e3 = x3c - x3d
-    x4d, num, g3p = valve_desired(cp, x2, x3, x4, e3, dx3d, g)
+    x3d, dx3d, ff, e3, x4d, num, g3p = law_front(cp, x1, x2, x3, x4, a, r, r_dot, g)
     if cs[CS.init] < 0.5:
         cs[CS.x4d_prev] = x4d
         cs[CS.x4d_rate] = 0.0

@@ -1,8 +1,7 @@
 """Continuous controller timing (MODEL.md §5 "Controller timing"): the thesis's SIMULINK set-up.
 
-The backstepping law (hydrocli.controllers.backstepping: ``desired_pressure``,
-``valve_desired``, ``valve_command``, ``gamma_rate``, the same functions the sampled loop
-calls) is evaluated at every RK4 stage from that stage's state, and the controller's
+The backstepping law (hydrocli.controllers.backstepping: ``law_front`` (x3d, e3, x4d),
+``valve_command`` (u) and ``gamma_rate``, the same functions the sampled loop calls) is evaluated at every RK4 stage from that stage's state, and the controller's
 filters are continuous states integrated together with the plant:
 
     LPD of x1 (velocity)        xi_v' = a*(x1 - xi_v),        x2_hat = a*(x1 - xi_v)
@@ -28,8 +27,7 @@ import math
 import numpy as np
 from numba import njit
 
-from hydrocli.controllers.backstepping import (BS, N_LAW, _clip, desired_pressure, gamma_rate, log_law,
-                                               valve_command, valve_desired)
+from hydrocli.controllers.backstepping import BS, N_LAW, _clip, gamma_rate, law_front, log_law, valve_command
 from hydrocli.layout import layout, pack
 from hydrocli.plants import integrator
 
@@ -80,9 +78,7 @@ def law_continuous(cp, cc, xc, x1, x2_true, PL, x4, r, r_dot, dxc, log, row, c0)
         g = xc[CT.g_low] if directional and not up else xc[CT.g_up]
     else:
         g = cp[BS.gamma]
-    x3c, x3d, dx3d, ff = desired_pressure(cp, x1, v, p, acc, r, r_dot)
-    e3 = x3c - x3d
-    x4d, num, g3p = valve_desired(cp, v, p, x4, e3, dx3d, g)
+    x3d, dx3d, ff, e3, x4d, num, g3p = law_front(cp, x1, v, p, x4, acc, r, r_dot, g)
     rate = cp[BS.d_cut] * (x4d - xc[CT.eta])
     dxc[CT.eta] = rate
     dx4d = _clip(rate, cp[BS.d_max])
