@@ -49,11 +49,11 @@ def butter_state_space(cutoff_hz: float) -> tuple[np.ndarray, np.ndarray, np.nda
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def law_continuous(cp, cc, xc, x1, x2_true, PL, x4, r, r_dot, dxc, log, row, c0):
-    """u [V] at one instant from the plant's (x1, x2, PL, x4) and the controller states xc.
+def law_continuous(cp, cc, xc, x1, x2_true, PL, x4, r, r_dot, dxc):
+    """The law at one instant from the plant's (x1, x2, PL, x4) and the controller states xc.
 
-    Writes the states' derivatives into dxc; when 0 <= row, logs the estimates into
-    log[row, 0:3] and the law's internals into log[row, c0:].
+    Writes the states' derivatives into dxc; returns u [V] first, then the internals
+    (x2_hat, x3_hat, a_hat, x3d, x3d', x4d, x4d', e3, e4, four terms of u, g3', Ff_hat, gamma_hat).
     """
     a_c = cc[CC.a]
     lpd_v = a_c * (x1 - xc[CT.xi_v])
@@ -93,22 +93,14 @@ def law_continuous(cp, cc, xc, x1, x2_true, PL, x4, r, r_dot, dxc, log, row, c0)
             dxc[CT.g_low] = gr
         else:
             dxc[CT.g_up] = gr
-    if 0 <= row < log.shape[0]:
-        lr = log[row]
-        lr[0] = v
-        lr[1] = p
-        lr[2] = acc
-        log_law(lr, c0, cp, x1, acc, x3d, dx3d, x4d, dx4d, e3, e4, t_x4, t_dx4d, t_k4, t_cross, g3p, ff, g,
-                xc[CT.g_up], xc[CT.g_low], directional and log.shape[1] >= c0 + N_LAW + 2)
-    return u
+    return u, v, p, acc, x3d, dx3d, x4d, dx4d, e3, e4, t_x4, t_dx4d, t_k4, t_cross, g3p, ff, g
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _stage(model, xs, xcs, p, cp, cc, r, r_dot, u_rl0, h, lim, dx, dxc, nolog):
+def _stage(model, xs, xcs, p, cp, cc, r, r_dot, u_rl0, h, lim, dx, dxc):
     """Derivatives of the augmented state at one RK4 stage; returns the stage's command [V]."""
-    u = law_continuous(cp, cc, xcs, xs[0], xs[1], xs[2], integrator.spool(model, xs, p), r, r_dot, dxc,
-                       nolog, -1, 0)
-    u = _clip(u, lim)
+    u = _clip(law_continuous(cp, cc, xcs, xs[0], xs[1], xs[2], integrator.spool(model, xs, p), r, r_dot,
+                             dxc)[0], lim)
     _, ua = integrator.stage_input(model, u_rl0, u, p, h)
     integrator.rhs(model, xs, ua, p, dx)
     return u
@@ -119,7 +111,7 @@ LP = layout("LoopParams", ("model", "T", "N", "lim", "x1_bound", "PL_bound"))
 
 
 @njit(cache=True, error_model="numpy")
-def advance_closed(x, p, cp, cc, xc, rtab, rdtab, k, lp, work, nolog):
+def advance_closed(x, p, cp, cc, xc, rtab, rdtab, k, lp, work):
     """Integrate plant x and controller xc in place from t_k to t_k+1 (N RK4 substeps).
 
     rtab/rdtab hold r, r' at t = i*h/2; lp = LP (model, T, N, command limit, divergence
@@ -141,22 +133,22 @@ def advance_closed(x, p, cp, cc, xc, rtab, rdtab, k, lp, work, nolog):
     for j in range(N):
         i0 = 2 * (k * N + j)
         u_rl0 = x[5]
-        _stage(model, x, xc, p, cp, cc, rtab[i0], rdtab[i0], u_rl0, h, lim, K1, C1, nolog)
+        _stage(model, x, xc, p, cp, cc, rtab[i0], rdtab[i0], u_rl0, h, lim, K1, C1)
         for i in range(n):
             xs[i] = x[i] + 0.5 * h * K1[i]
         for i in range(m):
             xcs[i] = xc[i] + 0.5 * h * C1[i]
-        _stage(model, xs, xcs, p, cp, cc, rtab[i0 + 1], rdtab[i0 + 1], u_rl0, h, lim, K2, C2, nolog)
+        _stage(model, xs, xcs, p, cp, cc, rtab[i0 + 1], rdtab[i0 + 1], u_rl0, h, lim, K2, C2)
         for i in range(n):
             xs[i] = x[i] + 0.5 * h * K2[i]
         for i in range(m):
             xcs[i] = xc[i] + 0.5 * h * C2[i]
-        _stage(model, xs, xcs, p, cp, cc, rtab[i0 + 1], rdtab[i0 + 1], u_rl0, h, lim, K3, C3, nolog)
+        _stage(model, xs, xcs, p, cp, cc, rtab[i0 + 1], rdtab[i0 + 1], u_rl0, h, lim, K3, C3)
         for i in range(n):
             xs[i] = x[i] + h * K3[i]
         for i in range(m):
             xcs[i] = xc[i] + h * C3[i]
-        u4 = _stage(model, xs, xcs, p, cp, cc, rtab[i0 + 2], rdtab[i0 + 2], u_rl0, h, lim, K4, C4, nolog)
+        u4 = _stage(model, xs, xcs, p, cp, cc, rtab[i0 + 2], rdtab[i0 + 2], u_rl0, h, lim, K4, C4)
         for i in range(n):
             x[i] += (h / 6.0) * (K1[i] + 2.0 * K2[i] + 2.0 * K3[i] + K4[i])
         for i in range(m):
@@ -179,8 +171,18 @@ def advance_closed(x, p, cp, cc, xc, rtab, rdtab, k, lp, work, nolog):
 
 @njit(cache=True, error_model="numpy")
 def continuous_step(cp, cc, xc, y, r, r_dot, dxc, log, row, c0):
-    """The command at t_k from y = [x1, PL, xv, v_true] and the controller states (logged)."""
-    return law_continuous(cp, cc, xc, y[0], y[3], y[1], y[2], r, r_dot, dxc, log, row, c0)
+    """The command at t_k from y = [x1, PL, xv, v_true] and the controller states; logs the
+    estimates into log[row, 0:3] and the law's internals into log[row, c0:]."""
+    (u, v, p, acc, x3d, dx3d, x4d, dx4d, e3, e4, t_x4, t_dx4d, t_k4, t_cross, g3p, ff,
+     g) = law_continuous(cp, cc, xc, y[0], y[3], y[1], y[2], r, r_dot, dxc)
+    if 0 <= row < log.shape[0]:
+        lr = log[row]
+        lr[0] = v
+        lr[1] = p
+        lr[2] = acc
+        log_law(lr, c0, cp, y[0], acc, x3d, dx3d, x4d, dx4d, e3, e4, t_x4, t_dx4d, t_k4, t_cross, g3p, ff, g,
+                xc[CT.g_up], xc[CT.g_low], cp[BS.directional] > 0.5 and log.shape[1] >= c0 + N_LAW + 2)
+    return u
 
 
 class ClosedLoop:
@@ -191,14 +193,13 @@ class ClosedLoop:
         self.rtab, self.rdtab = rtab, rdtab
         self.lim = float(command_limit)
         self.work = np.zeros((10, max(integrator.N_STATE, N_CT)))
-        self._nolog = np.zeros((0, 1))
         self._args = None
 
     def bind(self, model: int, x: np.ndarray, p: np.ndarray, T: float, N: int, bounds) -> None:
         """The backend's plant (its state array is integrated in place)."""
         lp = pack(LP, dict(model=model, T=T, N=N, lim=self.lim, x1_bound=bounds[0], PL_bound=bounds[1]))
         self._args = (x, p, self.cp, self.cc, self.xc, self.rtab, self.rdtab)
-        self._tail = (lp, self.work, self._nolog)
+        self._tail = (lp, self.work)
 
     def advance(self, k: int) -> int:
         """t_k -> t_k+1; 0 ok, 1 non-finite, 2 beyond the divergence bounds."""
