@@ -128,3 +128,16 @@ def test_base_errors(tmp_path):
     (tmp_path / "e.yaml").write_text(f"base: {CONFIGS / 'ch2_open_loop_sine.yaml'}\nname: e\nduration: 2\n")
     cfg = load_config(tmp_path / "e.yaml", ["duration=3"])
     assert (cfg.name, cfg.duration, cfg.reference.amplitude) == ("e", 3.0, 1.0)  # override > file > base
+
+
+@pytest.mark.parametrize("path", sorted(CONFIGS.glob("*.yaml")), ids=lambda p: p.stem)
+def test_the_resolved_config_of_every_preset_builds(path):
+    """What `validate --resolved` prints must run again (defaults such as the friction
+    feed-forward's 'on unless force_feedback: estimate' survive the round trip)."""
+    import yaml
+
+    from hydrocli.config import validate_dict
+    from hydrocli.runner import build
+
+    cfg = load_config(path, ["duration=0.01", "metrics.settle_time=0"])
+    build(validate_dict(yaml.safe_load(cfg.resolved_yaml())))

@@ -80,7 +80,8 @@ class ControllerModel(Strict):
 class FrictionFeedforward(Strict):
     """C code ``nlalgorithm``: Ff_hat = offset*sgn(v) + slope*v for |v| <= v_max, else high*sgn(v)."""
 
-    enabled: bool = True
+    enabled: Union[bool, None] = Field(
+        None, description="default (null): on, except with force_feedback: estimate, where it is not used")
     offset: float = Field(199.0, description="N (C code fric_offset 0.61e6 Pa * A)")
     slope: float = Field(-1144.0, description="N s/m (C code -fric_slope 3.5e6 Pa s/m * A)")
     high: float = Field(131.0, description="N beyond v_max (C code 0.4e6 Pa * A)")
@@ -376,7 +377,7 @@ class _Tracking(Controller):
         vals = dict(alpha=m.alpha, beta=m.beta, gamma=m.gamma, tau=m.tau, K=m.K, Ps=m.Ps, A=m.A, k=m.k, m=m.m,
                     x_s=m.x_s, k3=g.k3, k4=g.k4, r34=g.rho3_over_rho4, g_min=cfg.g3_floor, d_pole=d_pole,
                     d_gain=d_gain, d_max=cfg.x4d_rate_limit, d_cut=cfg.x4d_cutoff,
-                    ff=float(ff.enabled and not estimate), ff_offset=ff.offset, ff_slope=ff.slope,
+                    ff=float(not estimate if ff.enabled is None else ff.enabled), ff_offset=ff.offset, ff_slope=ff.slope,
                     ff_high=ff.high, ff_vmax=ff.v_max, force=float(force), estimate=float(estimate),
                     adapt=float(ad is not None), T=T, x4_max=m.x4_max,
                     rho_g=ad.rho_gamma_over_rho3 if ad else 1.0, g0=ad.gamma0 * m.gamma if ad else m.gamma,
@@ -397,7 +398,7 @@ class _Tracking(Controller):
     @staticmethod
     def _check(cfg, estimate: bool) -> None:
         """Options that would silently do nothing are refused (one line, ConfigError upstream)."""
-        if estimate and "friction_feedforward" in cfg.model_fields_set and cfg.friction_feedforward.enabled:
+        if estimate and cfg.friction_feedforward.enabled:
             raise ValueError("friction_feedforward: not used with force_feedback: estimate (F_est is the force "
                              "after friction); set friction_feedforward.enabled: false or force_feedback: pressure")
         if cfg.timing == "continuous":
