@@ -42,7 +42,7 @@ def pack(params: PlantParams, valve: str = "second_order", spring: str = "linear
     return np.array(vec, dtype=np.float64)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _external_force(x1, PL, p):
     """F_ext = A*PL - F_spring(x1) + F_offset [N]."""
     d = x1 - p[_XS]
@@ -51,13 +51,13 @@ def _external_force(x1, PL, p):
     return p[_A] * PL - p[_K] * d + p[_FOFF]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _friction(x2, F_ext, p):
     return friction_force(x2, F_ext, p[_FSP], p[_FSN], p[_FKP], p[_FKN],
                           p[_FSTR], p[_VSTR], p[_FV], p[_VSTICK])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _flow(xv, PL, p):
     """Orifice flow, eq. 2.2, with the spool limit, the sqrt guard and the flow limit [m^3/s]."""
     xmax = p[_XVMAX]
@@ -67,7 +67,7 @@ def _flow(xv, PL, p):
     return min(max(Q, -p[_QMAX]), p[_QMAX])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def limited_input(u_rl, u, p, h):
     """Blocks 1-2 without side effects: (rate limiter output after a substep h [s] from its
     state u_rl towards u, amplifier output u_a) [V]."""
@@ -83,7 +83,7 @@ def input_stage(x, u, p, h):
     return ua
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def derivatives(x, u_a, p, dx):
     """Blocks 3-6: state derivative under the amplifier output u_a [V] held over the substep."""
     x1 = x[0]
@@ -105,7 +105,7 @@ def derivatives(x, u_a, p, dx):
     dx[5] = 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def constrain(x, p):
     """After each substep: pressure clamp, stroke limit (block 7) and stick hold (§2.3)."""
     Ps = p[_PS]
@@ -140,7 +140,7 @@ def outputs(x, p, out):
     out[3] = p[_A] * x[2] + p[_FOFF] - F_ext
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def spool(x, p):
     """Effective spool position xv_c [m] (the clipped valve state)."""
     return min(max(x[3], -p[_XVMAX]), p[_XVMAX])

@@ -22,7 +22,7 @@ DETAILED = 1
 N_STATE = 6
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _rhs(model, x, u, p, dx):
     if model == DETAILED:
         detailed.derivatives(x, u, p, dx)
@@ -69,13 +69,13 @@ def advance(model, x, u, p, T, N, work):
     return True
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def rhs(model, x, ua, p, dx):
     """The plant's right-hand side under the input stage's output ua [V] (for closed-loop kernels)."""
     _rhs(model, x, ua, p, dx)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def stage_input(model, u_rl, u, p, h):
     """(input-stage state after a substep h, applied input) for command u from state u_rl:
     the rate limiter and amplifier of ``detailed``; the command itself for ``reduced``."""
@@ -84,7 +84,7 @@ def stage_input(model, u_rl, u, p, h):
     return u, u
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def constrain(model, x, p):
     """The plant's after-substep constraints (``detailed``: clamps, stroke limit, stick hold)."""
     if model == DETAILED:
@@ -100,7 +100,7 @@ def outputs(model, x, p, out):
         reduced.outputs(x, p, out)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def spool(model, x, p):
     """Spool position seen downstream [m]: clipped in ``detailed``, the state in ``reduced``."""
     if model == DETAILED:

@@ -28,7 +28,7 @@ def pack(params: PlantParams) -> np.ndarray:
     return np.array([getattr(params, n) for n in P_NAMES], dtype=np.float64)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def derivatives(x, u, p, dx):
     """Right-hand side of eq. 2.3 for state ``x`` under command ``u`` [V]; writes ``dx``."""
     m = p[_M]
