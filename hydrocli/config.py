@@ -18,6 +18,7 @@ from typing import Annotated, Any, Literal, Union
 import yaml
 from pydantic import Field, ValidationError, field_validator, model_validator
 
+from hydrocli.backends.daq_config import DaqBackendConfig, _Keyed
 from hydrocli.controllers import REGISTRY
 from hydrocli.params import PARAM_SETS, PlantParams
 from hydrocli.references import KINDS, QUANTITY_UNITS, load_table
@@ -167,7 +168,10 @@ class SimBackendConfig(Strict):
     type: Literal["sim"] = "sim"
 
 
-BackendConfig = SimBackendConfig
+#: backend.type: sim (the plant integrated in model time) | daq (a rig: hydrocli.backends.daq_config)
+BackendConfig = Annotated[Union[SimBackendConfig, DaqBackendConfig], Field(discriminator="type")]
+#: backend.type -> its section
+BACKENDS = {"sim": SimBackendConfig, "daq": DaqBackendConfig}
 
 ControllerConfig = Annotated[
     Union[tuple(cls.Config for cls in REGISTRY.values())],  # type: ignore[misc]
@@ -222,6 +226,15 @@ class ExperimentConfig(Strict):
         if vel is not None and vel.cutoff * self.T > 50:
             raise _KeyedError(("controller", "velocity", "cutoff"),
                               f"{vel.cutoff:g} rad/s is far above the loop rate; allowed: cutoff*T <= 50")
+        if self.backend.type == "daq":
+            # a rig has no true states and runs in wall-clock time at the sampled rate
+            if vel is not None and vel.estimator == "true":
+                raise _KeyedError(("controller", "velocity", "estimator"),
+                                  "true needs the plant's true velocity, which a rig does not have "
+                                  "(backend.type: daq) (allowed: lpd)")
+            if getattr(self.controller, "timing", "sampled") == "continuous":
+                raise _KeyedError(("controller", "timing"), "continuous is a simulation-only idealisation; "
+                                  "a rig runs sampled at the loop rate (allowed: sampled)")
         if self.n_ticks < 2:
             raise _KeyedError(("duration",), f"gives {self.n_ticks} ticks at rate {self.rate:g} Hz; need >= 2")
         try:
@@ -334,7 +347,8 @@ def _model_at(model, loc: tuple):
         if f is None:
             # a union branch in the loc: a controller tag ('open_loop') or a class name ('InitialState')
             cand = [c.Config for c in REGISTRY.values() if c.name == part] + \
-                [m for m in _BRANCH_MODELS if m.__name__ == part]
+                [m for m in _BRANCH_MODELS if m.__name__ == part] + \
+                ([BACKENDS[part]] if loc[:1] == ("backend",) and part in BACKENDS else [])
             if cand:
                 cur = cand[0]
                 continue
@@ -371,6 +385,8 @@ def _format_error(err: dict, raw: dict) -> tuple[tuple, str]:
     for i, part in enumerate(loc):
         if i > 0 and loc[i - 1] == "controller" and part in REGISTRY:
             continue
+        if i == 1 and loc[0] == "backend" and part in BACKENDS:
+            continue
         if isinstance(part, str) and (part.startswith("literal[") or part in ("InitialState",)):
             continue
         clean.append(part)
@@ -381,6 +397,9 @@ def _format_error(err: dict, raw: dict) -> tuple[tuple, str]:
         parent = _model_at(ExperimentConfig, loc[:-1])
         allowed = list(parent.model_fields) if parent is not None else []
         return loc_c, _unknown(str(loc[-1]), allowed)
+    if typ in ("union_tag_invalid", "union_tag_not_found") and loc[:1] == ("backend",):
+        return ("backend", "type"), f"got {ctx.get('tag')!r} (allowed: {', '.join(BACKENDS)})" \
+            if typ == "union_tag_invalid" else f"missing (allowed: {', '.join(BACKENDS)})"
     if typ == "union_tag_invalid":
         allowed = ", ".join(sorted(REGISTRY))
         return loc_c + ("type",), f"unknown controller {ctx.get('tag')!r} (allowed: {allowed})"
@@ -446,7 +465,7 @@ def validate_dict(raw: Any, source: str = "<config>", lines: dict | None = None,
                 err = e
                 break
         loc, msg = _format_error(err, raw)
-        if err.get("type") == "value_error" and isinstance(err.get("ctx", {}).get("error"), _KeyedError):
+        if err.get("type") == "value_error" and isinstance(err.get("ctx", {}).get("error"), (_KeyedError, _Keyed)):
             ke = err["ctx"]["error"]
             loc, msg = tuple(ke.loc), ke.msg
         elif err.get("type") == "value_error" and isinstance(err.get("ctx", {}).get("error"), BoolNumberError):

@@ -21,6 +21,8 @@ from typing import Callable
 
 import numpy as np
 
+from hydrocli.backends import BackendFault
+
 COMPLETE, FAILED, INTERRUPTED = "complete", "failed", "interrupted"
 
 
@@ -86,6 +88,10 @@ def run_loop(backend, controller, r: np.ndarray, r_dot: np.ndarray, T: float,
             k = n
     except KeyboardInterrupt:
         status, reason = INTERRUPTED, f"interrupted by the user at t = {k * T:.4f} s"
+    except BackendFault as exc:
+        # issue 6 (rig half), minimal: a fault raised inside tick k (a safety limit, the device lost,
+        # an overrun stop) ends the run as failed, keeping rows 0..k-1 (the engine helper owns the rest)
+        status, reason = FAILED, str(exc)
     finally:
         backend.stop()
     if progress is not None:

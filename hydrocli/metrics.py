@@ -22,6 +22,7 @@ from typing import Callable
 import numpy as np
 
 from hydrocli import tracking_metrics
+from hydrocli.backends import timing_metrics
 
 TRACKED = {"position": "position", "pressure": "load_pressure", "force": "force"}
 UNITS = {"position": "m", "pressure": "Pa", "force": "N"}
@@ -31,10 +32,11 @@ STATES = (("position", "m"), ("velocity_true", "m/s"), ("velocity_estimate", "m/
           ("valve_position", "m"), ("command", "V"), ("force", "N"))
 
 #: extra metric functions: f(signals, mask, cfg) -> {name: (value, unit)}
-EXTRA: list[Callable] = [tracking_metrics.tracking]
+EXTRA: list[Callable] = [tracking_metrics.tracking, timing_metrics.timing]
 
 #: metrics shown by ``hydroservo list`` when present
-KEY_METRICS = ("rms_error_pct", "phase_lag", "gamma_hat_ratio", "stable", "position_p2p", "velocity_true_max")
+KEY_METRICS = ("rms_error_pct", "phase_lag", "gamma_hat_ratio", "stable", "position_p2p", "velocity_true_max",
+               "tick_lateness_p99", "tick_overruns")
 
 
 def window(signals: dict[str, np.ndarray], cfg) -> np.ndarray:

@@ -18,20 +18,14 @@ from typing import Callable
 import numpy as np
 
 from hydrocli import metrics as _metrics
-from hydrocli import sensors as _sensors
 from hydrocli import store
-from hydrocli.backends.sim import SimBackend
+from hydrocli.backends.factory import DIVERGENCE_FACTOR, make as make_backend  # noqa: F401 (re-export)
 from hydrocli.config import ConfigError, ExperimentConfig
 from hydrocli.controllers import REGISTRY
 from hydrocli.engine import COMPLETE, LoopResult, run_loop
 from hydrocli.params import PlantParams
-from hydrocli.plants import MODELS, pack
 from hydrocli.plants.integrator import N_STATE
 from hydrocli.references import Reference, load_table
-
-
-#: a sim run is declared diverged when |x1| or |PL| exceeds this multiple of x_max or Ps
-DIVERGENCE_FACTOR = 10.0
 
 
 def initial_state(cfg: ExperimentConfig, P: PlantParams) -> np.ndarray:
@@ -72,13 +66,7 @@ class Experiment:
 def build(cfg: ExperimentConfig) -> Experiment:
     P = cfg.plant.parameters()
     n, T = cfg.n_ticks, cfg.T
-    chans = cfg.sensors.channels()
-    enabled = cfg.sensors.enabled
-    backend = SimBackend(
-        MODELS[cfg.plant.model], pack(cfg.plant.model, P, cfg.plant.valve, cfg.plant.spring),
-        initial_state(cfg, P), T, cfg.substeps, _sensors.pack(chans, enabled),
-        _sensors.noise_table(chans, enabled, n, cfg.seed), P.u_sat,
-        bounds=(DIVERGENCE_FACTOR * P.x_max, DIVERGENCE_FACTOR * P.Ps))
+    backend = make_backend(cfg, P, initial_state(cfg, P))
     ctl_cls = REGISTRY[cfg.controller.type]
     try:
         controller = ctl_cls(cfg.controller, P, T, cfg.reference.quantity)
@@ -142,6 +130,8 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
             "stability": stability, "metrics_window": note or "t >= metrics.settle_time",
             "numpy_version": np.__version__, "numba_version": _numba_version(),
         }
+        # issue 6 (rig): a backend's own root attributes (daq: timing mode, real-time set-up, safe output)
+        attrs.update(getattr(ex.backend, "run_attrs", dict)())
         if cfg.reference.kind == "table":
             attrs["reference_table_sha256"] = hashlib.sha256(Path(cfg.reference.file).read_bytes()).hexdigest()
         signals = [(name, res.data[:, i], res.units[i], res.descriptions[i]) for i, name in enumerate(res.names)]

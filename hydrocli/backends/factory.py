@@ -1,0 +1,33 @@
+"""The backend of an experiment config: ``make(cfg, P, x0)`` (used by hydrocli.runner.build).
+
+Building opens nothing: a ``daq`` backend opens its device in ``begin`` (so
+``hydroservo validate`` never touches a rig).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hydrocli import sensors as _sensors
+
+#: a sim run is declared diverged when |x1| or |PL| exceeds this multiple of x_max or Ps
+DIVERGENCE_FACTOR = 10.0
+
+
+def make(cfg, P, x0: np.ndarray):
+    """The backend named by ``cfg.backend.type``; ``P`` the plant parameters, ``x0`` the sim's state at t = 0."""
+    if cfg.backend.type == "daq":
+        from hydrocli.backends.daq import DaqBackend
+        from hydrocli.backends.drivers import make_driver
+
+        return DaqBackend(cfg.backend, cfg.T, make_driver(cfg))
+    from hydrocli.backends.sim import SimBackend
+    from hydrocli.plants import MODELS, pack
+
+    chans = cfg.sensors.channels()
+    enabled = cfg.sensors.enabled
+    return SimBackend(
+        MODELS[cfg.plant.model], pack(cfg.plant.model, P, cfg.plant.valve, cfg.plant.spring),
+        x0, cfg.T, cfg.substeps, _sensors.pack(chans, enabled),
+        _sensors.noise_table(chans, enabled, cfg.n_ticks, cfg.seed), P.u_sat,
+        bounds=(DIVERGENCE_FACTOR * P.x_max, DIVERGENCE_FACTOR * P.Ps))
