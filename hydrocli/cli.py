@@ -293,6 +293,12 @@ def plot(
         typer.echo(str(p))
 
 
+# ---- rig: `hydroservo rig serve` and `hydroservo rig check` (issue 6); bodies in hydrocli.rig_cli
+from hydrocli.rig_cli import rig_app  # noqa: E402
+
+app.add_typer(rig_app, name="rig")
+
+
 def main() -> None:
     try:
         app()
