@@ -144,7 +144,8 @@ def check(
         si = ch.gain * volts[:, i] + ch.offset
         lo, hi = ch.span
         lim = getattr(b.safety, name, None)
-        rail = bool(np.any((volts[:, i] <= ch.range[0] + 1e-9) | (volts[:, i] >= ch.range[1] - 1e-9)))
+        edge = 1e-3 * (ch.range[1] - ch.range[0])  # within 0.1 % of the range's ends: the converter's rail
+        rail = bool(np.any((volts[:, i] <= ch.range[0] + edge) | (volts[:, i] >= ch.range[1] - edge)))
         outside = lim is not None and not lim[0] <= float(si.mean()) <= lim[1]
         verdict = "at its rail" if rail else ("outside backend.safety" if outside else "ok")
         if verdict != "ok":

@@ -11,7 +11,7 @@ volts.  It listens on a local Unix socket only, one client at a time.
 Wire format (little endian, fixed size): request ``<B7xd`` = (op, value), answer
 ``<B7x4d`` = (status, a, b, c, d):
 
-    HELLO  -> (h s, watchdog s or 0, safe output V, 0)        starts the session clock
+    HELLO  -> (h s, watchdog s or 0, safe output V, 0)        a new session
     READ   -> (V position, V load_pressure, V valve_position, rig time s)
     WRITE v-> (V applied, 0, 0, 0)                            the valve command
     STATUS -> (V output, watchdog tripped 0/1, s since the last command or -1, rig time)
@@ -19,7 +19,7 @@ Wire format (little endian, fixed size): request ``<B7xd`` = (op, value), answer
 The rig has its own watchdog: no WRITE for ``backend.watchdog`` seconds, or the client
 gone, and it writes ``backend.safe_output`` by itself; both are logged (each log line:
 UTC time, rig time, what happened).  Fault injection for tests (``backend.virtual.faults``,
-times from the session's HELLO): ``latency`` added to every answer, one ``stall`` of
+times from the session's first command): ``latency`` added to every answer, one ``stall`` of
 the runner's I/O, a sensor ``stuck`` at its rail, ``disappear_at`` (the process exits
 at once, as a device unplugged).
 """
@@ -152,15 +152,15 @@ class Rig:
     # -- one request
     def handle(self, op: int, value: float, now: float) -> bytes:
         if op == OP_HELLO:
-            self.session = now
+            self.session = None
             self.stall_done = False
             return REP.pack(OK, self.h, self.watchdog or 0.0, self.safe_v, 0.0)
         if op == OP_STATUS:
             since = now - self.last_cmd if self.last_cmd is not None else -1.0
             return REP.pack(OK, self.u, float(self.tripped), since, self.t_plant)
-        if self.session is None:
-            self.session = now
-        ts = now - self.session
+        if op == OP_WRITE and self.session is None:
+            self.session = now  # fault times count from the first command
+        ts = now - self.session if self.session is not None else -1.0
         f = self.faults
         if f.disappear_at is not None and ts >= f.disappear_at:
             self.log(f"fault: the device disappears at {ts:.3f} s")

@@ -1,0 +1,282 @@
+"""The daq backend on the virtual rig, for real: separate processes, a Unix socket, wall-clock time.
+
+Short runs (about a second each); assertions on states, counts and generous bounds, never on
+tight timings (the machine is a loaded 2-core VM)."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from conftest import CONFIGS, OPEN_LOOP_SINE, ROOT
+from hydrocli.backends.drivers.virtual import OP_STATUS, REP, REQ
+from hydrocli.cli import app
+
+ENV = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+DAQ = ["backend.type=daq", "metrics.settle_time=0"]
+
+
+@contextmanager
+def rig_server(tmp_path: Path, *overrides: str, config: Path = OPEN_LOOP_SINE):
+    """`hydroservo rig serve` as its own process; yields (address, log file, process)."""
+    sock, log = tmp_path / "rig.sock", tmp_path / "rig.log"
+    proc = subprocess.Popen([sys.executable, "-m", "hydrocli", "rig", "serve", str(config), *DAQ, *overrides,
+                             "--socket", str(sock), "--log", str(log)],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=ENV, cwd=ROOT)
+    try:
+        line = proc.stdout.readline().decode().strip()
+        assert line == f"unix:{sock}", line
+        yield line, log, proc
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            proc.wait(10)
+        proc.stdout.close()
+
+
+def status(address: str, timeout: float = 5.0) -> dict:
+    """Ask the rig what it outputs (a new connection: the runner must have gone)."""
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.settimeout(timeout)
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            s.connect(address[len("unix:"):])
+            break
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.05)
+    s.sendall(REQ.pack(OP_STATUS, 0.0))
+    buf = b""
+    while len(buf) < REP.size:
+        buf += s.recv(REP.size - len(buf))
+    s.close()
+    _, u, tripped, since, t = REP.unpack(buf)
+    return {"output": u, "tripped": bool(tripped), "since": since, "t": t}
+
+
+def wait_for(pred, timeout: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.02)
+    return pred()
+
+
+def run_cli(tmp_path, *args):
+    res = CliRunner().invoke(app, ["run", str(OPEN_LOOP_SINE), *DAQ, *args, "--runs-dir", str(tmp_path / "runs"),
+                                   "--json"])
+    out = json.loads(res.stdout.strip().splitlines()[-1]) if res.stdout.strip() else {}
+    return res, out
+
+
+def test_private_rig_run_completes_with_timing_in_the_file(tmp_path):
+    res, out = run_cli(tmp_path, "duration=1")
+    assert res.exit_code == 0, res.output
+    assert out["status"] == "complete"
+    m = out["metrics"]
+    for k in ("tick_lateness_p50", "tick_lateness_p99", "tick_lateness_max", "tick_compute_p50",
+              "tick_compute_p99", "tick_overruns"):
+        assert k in m and m[k]["value"] >= 0
+    assert m["tick_lateness_p50"]["value"] <= m["tick_lateness_p99"]["value"] <= m["tick_lateness_max"]["value"]
+    with h5py.File(out["path"]) as f:
+        a = f.attrs
+        assert a["backend"] == "daq" and a["daq_driver"] == "virtual" and a["ticks"] == 1000
+        assert a["timing_mode"] == "software-timed on demand"
+        assert a["rt_gc_off"].startswith("yes") and a["rt_sched_fifo"] == "not requested"
+        assert a["safe_output"] == "written (-0.05 V) at stop"
+        assert "client connected" in a["rig_log"] and "output -> safe -0.05 V" in a["rig_log"]
+        sig = f["signals"]
+        assert sig["tick_lateness"].attrs["units"] == "s" and sig["position"].attrs["origin"] == "measured"
+        assert "position_true" not in sig and "force" not in sig
+        # the virtual rig measures through the 12-bit converter: position moves in whole counts
+        x = sig["position"][:]
+        counts = x / (0.0075 * 20.0 / 4096)
+        assert np.allclose(counts, np.round(counts), atol=1e-6)
+        assert np.ptp(x) > 0.005  # the open-loop sine moves the piston by millimetres
+
+
+def test_closed_loop_on_the_rig_tracks_like_the_sim(tmp_path):
+    # the plant in wall-clock time behind the rig agrees with the sim plant (same config): the tracking
+    # error of a closed loop is within what jitter and 12-bit quantisation explain (open loop would
+    # integrate every late tick into a position drift, so the comparison is closed loop)
+    from hydrocli.config import load_config
+    from hydrocli.metrics import compute
+    from hydrocli.runner import simulate
+
+    cfg = CONFIGS / "ch2_closed_loop_sine.yaml"
+    res = CliRunner().invoke(app, ["run", str(cfg), *DAQ, "duration=2", "--runs-dir", str(tmp_path / "runs"),
+                                   "--json"])
+    assert res.exit_code == 0, res.output
+    rig = json.loads(res.stdout)["metrics"]["rms_error"]["value"]
+    sim_cfg = load_config(cfg, ["duration=2", "metrics.settle_time=0"])
+    sim = compute(simulate(sim_cfg).as_dict(), sim_cfg)["rms_error"][0]
+    assert sim > 0.003  # the P loop lags the 1 Hz sine by millimetres in sim ...
+    assert abs(rig - sim) < 0.25 * sim  # ... and on the rig alike
+
+
+def test_rig_killed_mid_run_is_device_loss_failed_exit_1(tmp_path):
+    with rig_server(tmp_path) as (address, log, proc):
+        runner = CliRunner()
+        import threading
+
+        def kill_when_connected():
+            wait_for(lambda: "client connected" in log.read_text() if log.exists() else False)
+            time.sleep(0.5)
+            proc.send_signal(signal.SIGKILL)
+
+        th = threading.Thread(target=kill_when_connected)
+        th.start()
+        res = runner.invoke(app, ["run", str(OPEN_LOOP_SINE), *DAQ, "duration=20", f"backend.address={address}",
+                                  "--runs-dir", str(tmp_path / "runs")])
+        th.join()
+    assert res.exit_code == 1, res.output
+    err = [ln for ln in res.output.splitlines() if ln.startswith("error:")]
+    assert len(err) == 1 and err[0].startswith("error: run failed: device lost: ")
+    path = next((tmp_path / "runs").glob("*/run.h5"))
+    with h5py.File(path) as f:
+        assert f.attrs["status"] == "failed"
+        ticks = int(f.attrs["ticks"])
+        assert 100 < ticks < 20000  # the rows up to the loss are kept
+        assert f["signals/t"].shape == (ticks,)
+        assert "device lost" in f.attrs["safe_output"] or f.attrs["safe_output"].startswith("not written")
+
+
+def test_runner_killed_rig_goes_safe_and_logs_it(tmp_path):
+    with rig_server(tmp_path, "backend.watchdog=0.1") as (address, log, proc):
+        runner = subprocess.Popen([sys.executable, "-m", "hydrocli", "run", str(OPEN_LOOP_SINE), *DAQ,
+                                   "duration=60", f"backend.address={address}", "--runs-dir",
+                                   str(tmp_path / "runs")], env=ENV, cwd=ROOT,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        assert wait_for(lambda: "client connected" in log.read_text(), 60)
+        time.sleep(0.7)
+        runner.send_signal(signal.SIGKILL)
+        runner.wait(10)
+        assert wait_for(lambda: "client disconnected: output -> safe -0.05 V" in log.read_text(), 5)
+        st = status(address)
+        assert st["output"] == -0.05
+        # the rig log has the moment: the last line before "client disconnected" is the connection
+        lines = log.read_text().splitlines()
+        assert any("client disconnected: output -> safe -0.05 V" in ln for ln in lines)
+
+
+def test_rig_watchdog_goes_safe_when_commands_stop(tmp_path):
+    with rig_server(tmp_path, "backend.watchdog=0.1") as (address, log, proc):
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        s.connect(address[len("unix:"):])
+        from hydrocli.backends.drivers.virtual import OP_HELLO, OP_WRITE
+
+        for op, v in ((OP_HELLO, 0.0), (OP_WRITE, 2.0), (OP_STATUS, 0.0)):
+            s.sendall(REQ.pack(op, v))
+            reply = REP.unpack(s.recv(REP.size))
+        assert reply[1] == 2.0 and reply[2] == 0.0  # holding 2 V, watchdog not tripped
+        # a hung runner: connected, silent
+        assert wait_for(lambda: "watchdog: no command for" in log.read_text(), 5)
+        s.sendall(REQ.pack(OP_STATUS, 0.0))
+        _, u, tripped, since, _ = REP.unpack(s.recv(REP.size))
+        assert u == -0.05 and tripped == 1.0 and since > 0.1
+        line = next(ln for ln in log.read_text().splitlines() if "watchdog: no command for" in ln)
+        idle = float(re.search(r"no command for ([0-9.]+) s \(limit 0.1 s\)", line).group(1))
+        assert 0.1 <= idle < 1.0  # tripped at its watchdog time (generous bound for a loaded machine)
+        assert line.endswith("output -> safe -0.05 V")
+        s.close()
+
+
+def test_position_limit_inside_the_working_range_trips(tmp_path):
+    # open loop 1 V sine: the piston rises past 8 mm within the first half second
+    res, out = run_cli(tmp_path, "duration=1", "backend.safety.position=[-0.02, 0.008]")
+    assert res.exit_code == 1
+    assert out["status"] == "failed"
+    assert re.fullmatch(r"safety: position 0\.008\d* m above its limit 0\.008 m \(backend\.safety\.position\) "
+                        r"at t = \d\.\d{4} s", out["reason"]), out["reason"]
+    with h5py.File(out["path"]) as f:
+        x = f["signals/position"][:]
+        t = f["signals/t"][:]
+        ticks = int(f.attrs["ticks"])
+        assert f.attrs["safe_output"] == "written (-0.05 V) at stop"
+    t_trip = float(out["reason"].rsplit("t = ", 1)[1].split()[0])
+    assert t_trip == pytest.approx(ticks * 1e-3)  # the tick that crossed is the first one not kept
+    assert np.all(x <= 0.008)  # every kept tick was inside the limit ...
+    assert x[-1] > 0.008 - 0.0005  # ... and the last one next to it: it tripped at the crossing
+    assert 0.1 < t[-1] < 0.9
+
+
+def test_ctrl_c_is_interrupted_with_the_safe_output_written(tmp_path, interrupt_at):
+    interrupt_at(300)
+    with rig_server(tmp_path) as (address, log, proc):
+        res, out = run_cli(tmp_path, "duration=2", f"backend.address={address}")
+        assert res.exit_code == 130
+        assert out["status"] == "interrupted"
+        st = status(address)
+        assert st["output"] == -0.05
+        with h5py.File(out["path"]) as f:
+            assert f.attrs["safe_output"] == "written (-0.05 V) at stop" and int(f.attrs["ticks"]) == 300
+
+
+def test_injected_stall_is_an_overrun_and_stop_acts(tmp_path):
+    faults = ["backend.virtual.faults.stall.at=0.4", "backend.virtual.faults.stall.duration=0.05",
+              "backend.timing.overrun.threshold=0.03"]
+    res, out = run_cli(tmp_path, "duration=1", *faults, "backend.timing.overrun.policy=stop")
+    assert res.exit_code == 1 and out["status"] == "failed"
+    assert out["reason"].startswith("overrun: tick ") and "policy: stop" in out["reason"]
+    res, out = run_cli(tmp_path, "duration=1", *faults)
+    assert res.exit_code == 0 and out["status"] == "complete"
+    m = out["metrics"]
+    assert m["tick_overruns"]["value"] >= 1 and m["tick_lateness_max"]["value"] >= 0.04
+    with h5py.File(out["path"]) as f:
+        assert int(f.attrs["overruns"]) >= 1
+        assert "fault: stalling the runner's I/O for 0.05 s" in f.attrs["rig_log"]
+
+
+def test_device_disappears_and_sensor_stuck_at_rail(tmp_path):
+    res, out = run_cli(tmp_path, "duration=2", "backend.virtual.faults.disappear_at=0.3")
+    assert res.exit_code == 1 and out["status"] == "failed"
+    assert out["reason"].startswith("device lost: the virtual rig closed the connection at t = ")
+    assert 0.1 < float(out["reason"].rsplit("t = ", 1)[1].split()[0]) < 1.5
+    res, out = run_cli(tmp_path, "duration=0.5", "backend.virtual.faults.stuck.channel=load_pressure",
+                       "backend.virtual.faults.stuck.at=0.2")
+    assert out["status"] == "complete"
+    with h5py.File(out["path"]) as f:
+        pl, t = f["signals/load_pressure"][:], f["signals/t"][:]
+    lsb_pa = 1.5232e6 * 20.0 / 4096
+    # stuck at its high rail (code 2047): -1.5232e6 Pa/V * 2047 counts -> the most negative reading
+    rail = np.isclose(pl, -1.5232e6 * 2047 * 20.0 / 4096, atol=lsb_pa / 10)
+    first = int(np.argmax(rail))
+    assert rail[-1] and np.all(rail[first:])  # stuck from some tick on, to the end
+    assert np.all(pl[t < 0.05] > -1.5e6) and t[first] > 0.05  # and not before the fault's time
+
+
+def test_rig_check_reports_channels_and_a_stuck_sensor(tmp_path):
+    cli = CliRunner()
+    res = cli.invoke(app, ["rig", "check", str(OPEN_LOOP_SINE), "backend.type=daq", "--seconds", "0.3"])
+    assert res.exit_code == 0, res.output
+    lines = res.output.splitlines()
+    assert lines[0].startswith("private virtual rig: 300 samples per channel at 1000 Hz, output held at the safe")
+    row = next(ln for ln in lines if ln.strip().startswith("position"))
+    assert "Dev1/ai0" in row and "-0.075..0.075 m" in row and row.endswith("ok")
+    assert lines[-1] == "safe output -0.05 V written; device closed"
+    res = cli.invoke(app, ["rig", "check", str(OPEN_LOOP_SINE), "backend.type=daq", "--seconds", "0.2", "--json",
+                           "backend.virtual.faults.stuck.channel=position", "backend.virtual.faults.stuck.at=0"])
+    assert res.exit_code == 1
+    d = json.loads(res.stdout)
+    assert not d["ok"]
+    pos = d["channels"][0]
+    assert pos["channel"] == "position" and pos["verdict"] == "at its rail"
+    assert pos["mean"] == pytest.approx(0.0075 * 2047 * 20.0 / 4096)
+    res = cli.invoke(app, ["rig", "check", str(OPEN_LOOP_SINE)])
+    assert res.exit_code == 2 and "rig check needs a daq backend" in res.output
