@@ -179,8 +179,10 @@ class Rig:
             return REP.pack(OK, a, b, c, self.t_plant)
         if op == OP_WRITE:
             lo, hi = self.out_range
-            self.u = min(max(value, lo), hi)
+            prev, self.u = self.u, min(max(value, lo), hi)
             self.last_cmd = clock()
+            if self.u == self.safe_v and prev != self.safe_v:
+                self.log(f"command: output -> safe {self.safe_v:g} V (from the runner)")
             if self.tripped:
                 self.tripped = False
                 self.log("watchdog: commands again")

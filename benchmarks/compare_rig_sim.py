@@ -1,0 +1,84 @@
+"""The same experiment on the virtual rig and in sim: force error, verdict, lateness; prints a table.
+
+    python benchmarks/compare_rig_sim.py [--config configs/rig_ch6_force_tracking_1hz.yaml]
+                                         [--rig-runs 3] [--duration 10]
+
+For a daq config, runs it ``--rig-runs`` times on a private virtual rig (wall clock), then the
+same config with ``backend: sim`` twice: sensors ideal, and with the rig's measurement (its
+channel offsets and 12-bit quantisation, no noise).  A rig has no true force, so the force
+error compared is reference - force_estimate (the controller's own F = PL*A - Ff_hat, logged
+by both backends) over t >= metrics.settle_time; the sim also shows the true-force error.
+The spread between the rig runs is what wall-clock jitter does; the sim rows are
+deterministic.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default=str(ROOT / "configs" / "rig_ch6_force_tracking_1hz.yaml"))
+    ap.add_argument("--rig-runs", type=int, default=3)
+    ap.add_argument("--duration", type=float, default=None)
+    args = ap.parse_args()
+    sys.path.insert(0, str(ROOT))
+    from hydrocli import metrics
+    from hydrocli.config import load_config
+    from hydrocli.engine import run_loop
+    from hydrocli.runner import build
+
+    ov = [f"duration={args.duration}"] if args.duration else []
+    rig_cfg = load_config(args.config, ov)
+    ch = rig_cfg.backend.channels
+    # the same experiment in sim: everything but the backend section
+    sim_ov = ov + ["backend=sim"]
+    quant_ov = sim_ov + ["sensors.enabled=true"] + [
+        f"sensors.{n}.{k}={v}" for n, c in (("position", ch.position), ("load_pressure", ch.load_pressure),
+                                            ("valve_position", ch.valve_position))
+        for k, v in (("gain", c.gain), ("offset", c.offset), ("noise", 0.0))]
+
+    def one(cfg):
+        ex = build(cfg)
+        res = run_loop(ex.backend, ex.controller, ex.r, ex.r_dot, cfg.T, cfg.command_limit, ex.ref_unit)
+        sig = res.as_dict()
+        mets, verdict = metrics.evaluate(sig, cfg)
+        mask = metrics.window(sig, cfg)
+        row = {"status": res.status, "verdict": verdict.split(":")[0]}
+        e_est = (sig["reference"] - sig["force_estimate"])[mask] if "force_estimate" in sig else None
+        row["force_err_est"] = float(np.sqrt(np.mean(e_est ** 2))) if e_est is not None else float("nan")
+        row["force_err_true"] = mets.get("rms_error", (float("nan"), ""))[0] if "force" in sig else float("nan")
+        row["lat_p99"] = mets.get("tick_lateness_p99", (float("nan"), ""))[0]
+        row["lat_max"] = mets.get("tick_lateness_max", (float("nan"), ""))[0]
+        row["overruns"] = mets.get("tick_overruns", (float("nan"), ""))[0]
+        row["why"] = verdict
+        return row
+
+    rows = []
+    for i in range(args.rig_runs):
+        rows.append((f"rig run {i + 1}", one(rig_cfg)))
+    rows.append(("sim, sensors ideal", one(load_config(args.config, sim_ov))))
+    rows.append(("sim, rig's 12-bit channels", one(load_config(args.config, quant_ov))))
+    print(f"{rig_cfg.name}: {rig_cfg.duration:g} s at {rig_cfg.rate:g} Hz; force error = RMS(reference - "
+          f"force_estimate) over t >= {rig_cfg.metrics.settle_time:g} s")
+    print(f"{'':<28}{'status':<10}{'verdict':<10}{'F err (est) N':>15}{'F err (true) N':>16}"
+          f"{'lat p99 ms':>12}{'lat max ms':>12}{'overruns':>10}")
+    for name, r in rows:
+        print(f"{name:<28}{r['status']:<10}{r['verdict']:<10}{r['force_err_est']:>15.1f}{r['force_err_true']:>16.1f}"
+              f"{r['lat_p99'] * 1e3:>12.2f}{r['lat_max'] * 1e3:>12.2f}{r['overruns']:>10.0f}")
+    rig = np.array([r["force_err_est"] for n, r in rows if n.startswith("rig")])
+    print(f"rig force error (est): mean {rig.mean():.1f} N, spread (max - min) {np.ptp(rig):.1f} N "
+          f"= {100 * np.ptp(rig) / rig.mean():.1f} % of the mean")
+    for name, r in rows:
+        print(f"  {name}: {r['why']}")
+
+
+if __name__ == "__main__":
+    main()
