@@ -28,6 +28,8 @@ def main() -> None:
     ap.add_argument("--config", default=str(ROOT / "configs" / "rig_ch6_force_tracking_1hz.yaml"))
     ap.add_argument("--rig-runs", type=int, default=3)
     ap.add_argument("--duration", type=float, default=None)
+    ap.add_argument("overrides", nargs="*", help="KEY=VALUE overrides of the config, e.g. backend.type=daq "
+                    "to run a sim preset on the rig")
     args = ap.parse_args()
     sys.path.insert(0, str(ROOT))
     from hydrocli import metrics
@@ -35,7 +37,7 @@ def main() -> None:
     from hydrocli.engine import run_loop
     from hydrocli.runner import build
 
-    ov = [f"duration={args.duration}"] if args.duration else []
+    ov = list(args.overrides) + ([f"duration={args.duration}"] if args.duration else [])
     rig_cfg = load_config(args.config, ov)
     ch = rig_cfg.backend.channels
     # the same experiment in sim: everything but the backend section
@@ -53,7 +55,8 @@ def main() -> None:
         mask = metrics.window(sig, cfg)
         row = {"status": res.status, "verdict": verdict.split(":")[0]}
         e_est = (sig["reference"] - sig["force_estimate"])[mask] if "force_estimate" in sig else None
-        row["force_err_est"] = float(np.sqrt(np.mean(e_est ** 2))) if e_est is not None else float("nan")
+        row["force_err_est"] = float(np.sqrt(np.mean(e_est ** 2))) if e_est is not None and \
+            cfg.reference.quantity == "force" else mets.get("rms_error", (float("nan"), ""))[0]
         row["force_err_true"] = mets.get("rms_error", (float("nan"), ""))[0] if "force" in sig else float("nan")
         row["lat_p99"] = mets.get("tick_lateness_p99", (float("nan"), ""))[0]
         row["lat_max"] = mets.get("tick_lateness_max", (float("nan"), ""))[0]
@@ -66,15 +69,17 @@ def main() -> None:
         rows.append((f"rig run {i + 1}", one(rig_cfg)))
     rows.append(("sim, sensors ideal", one(load_config(args.config, sim_ov))))
     rows.append(("sim, rig's 12-bit channels", one(load_config(args.config, quant_ov))))
-    print(f"{rig_cfg.name}: {rig_cfg.duration:g} s at {rig_cfg.rate:g} Hz; force error = RMS(reference - "
-          f"force_estimate) over t >= {rig_cfg.metrics.settle_time:g} s")
-    print(f"{'':<28}{'status':<10}{'verdict':<10}{'F err (est) N':>15}{'F err (true) N':>16}"
+    what = "force error = RMS(reference - force_estimate)" if rig_cfg.reference.quantity == "force" else \
+        "error = the rms_error metric (measured)"
+    print(f"{rig_cfg.name}: {rig_cfg.duration:g} s at {rig_cfg.rate:g} Hz; {what} over t >= "
+          f"{rig_cfg.metrics.settle_time:g} s")
+    print(f"{'':<28}{'status':<10}{'verdict':<10}{'err (meas.)':>15}{'F err (true) N':>16}"
           f"{'lat p99 ms':>12}{'lat max ms':>12}{'overruns':>10}")
     for name, r in rows:
-        print(f"{name:<28}{r['status']:<10}{r['verdict']:<10}{r['force_err_est']:>15.1f}{r['force_err_true']:>16.1f}"
+        print(f"{name:<28}{r['status']:<10}{r['verdict']:<10}{r['force_err_est']:>15.5g}{r['force_err_true']:>16.1f}"
               f"{r['lat_p99'] * 1e3:>12.2f}{r['lat_max'] * 1e3:>12.2f}{r['overruns']:>10.0f}")
     rig = np.array([r["force_err_est"] for n, r in rows if n.startswith("rig")])
-    print(f"rig force error (est): mean {rig.mean():.1f} N, spread (max - min) {np.ptp(rig):.1f} N "
+    print(f"rig error: mean {rig.mean():.4g}, spread (max - min) {np.ptp(rig):.3g} "
           f"= {100 * np.ptp(rig) / rig.mean():.1f} % of the mean")
     for name, r in rows:
         print(f"  {name}: {r['why']}")

@@ -10,8 +10,6 @@ import numpy as np
 import pytest
 
 from conftest import CONFIGS, OPEN_LOOP_SINE, load
-from hydrocli.backends import BackendFault
-from hydrocli.backends.daq import DaqBackend
 from hydrocli.backends.drivers import SOFTWARE, DriverError
 from hydrocli.config import ConfigError
 from hydrocli.engine import FAILED, INTERRUPTED, run_loop

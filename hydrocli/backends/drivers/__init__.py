@@ -49,6 +49,16 @@ class Driver(Protocol):
     def info(self) -> dict: ...
 
 
+class DriverBase:
+    """What every driver shares: ``safe`` is a best-effort ``write``."""
+
+    def safe(self, volts: float) -> None:
+        try:
+            self.write(volts)
+        except DriverError:
+            pass
+
+
 def make_driver(cfg):
     """The driver named by ``cfg.backend.driver`` for an experiment config (not opened yet)."""
     b = cfg.backend

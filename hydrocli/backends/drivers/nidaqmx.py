@@ -31,7 +31,7 @@ import ctypes
 
 import numpy as np
 
-from hydrocli.backends.drivers import HARDWARE, SOFTWARE, DriverError
+from hydrocli.backends.drivers import HARDWARE, SOFTWARE, DriverBase, DriverError
 
 
 def _device(physical: str) -> str:
@@ -39,7 +39,7 @@ def _device(physical: str) -> str:
     return physical.strip("/").split("/")[0]
 
 
-class NidaqmxDriver:
+class NidaqmxDriver(DriverBase):
     name = "nidaqmx"
 
     def __init__(self, bcfg):
@@ -173,12 +173,6 @@ class NidaqmxDriver:
 
     def wait_for_next_sample_clock(self) -> bool:
         return self._wait()
-
-    def safe(self, volts: float) -> None:
-        try:
-            self.write(volts)
-        except DriverError:
-            pass
 
     def close(self) -> None:
         """Safe output on the timed task, one clock edge for it to reach the pin, tasks closed, safe

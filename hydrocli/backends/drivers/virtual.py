@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hydrocli.backends.drivers import SOFTWARE, DriverError
+from hydrocli.backends.drivers import SOFTWARE, DriverBase, DriverError
 
 REQ = struct.Struct("<B7xd")
 REP = struct.Struct("<B7x4d")
@@ -288,7 +288,7 @@ def serve(cfg, socket_path: str, log_path: str | None = None, parent: int | None
             pass
 
 
-class VirtualDriver:
+class VirtualDriver(DriverBase):
     """Client of a rig process: ``backend.address``, or a private rig started on ``open``."""
 
     name = "virtual"
@@ -388,12 +388,6 @@ class VirtualDriver:
 
     def wait_for_next_sample_clock(self) -> bool:
         raise DriverError("the virtual rig has no sample clock")
-
-    def safe(self, volts: float) -> None:
-        try:
-            self.write(volts)
-        except DriverError:
-            pass
 
     def close(self) -> None:
         if self.sock is not None:
