@@ -47,6 +47,13 @@ def rig_server(tmp_path: Path, *overrides: str, config: Path = OPEN_LOOP_SINE):
         proc.stdout.close()
 
 
+@pytest.fixture(scope="module")
+def shared_rig(tmp_path_factory):
+    """One standalone rig for the tests that need no faults (each session starts the plant afresh)."""
+    with rig_server(tmp_path_factory.mktemp("shared_rig"), "backend.watchdog=0.1") as server:
+        yield server
+
+
 def status(address: str, timeout: float = 5.0) -> dict:
     """Ask the rig what it outputs (a new connection: the runner must have gone)."""
     s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -111,7 +118,7 @@ def test_private_rig_run_completes_with_timing_in_the_file(tmp_path):
         assert np.ptp(x) > 0.005  # the open-loop sine moves the piston by millimetres
 
 
-def test_closed_loop_on_the_rig_tracks_like_the_sim(tmp_path):
+def test_closed_loop_on_the_rig_tracks_like_the_sim(tmp_path, shared_rig):
     # the plant in wall-clock time behind the rig agrees with the sim plant (same config): the tracking
     # error of a closed loop is within what jitter and 12-bit quantisation explain (open loop would
     # integrate every late tick into a position drift, so the comparison is closed loop)
@@ -120,8 +127,8 @@ def test_closed_loop_on_the_rig_tracks_like_the_sim(tmp_path):
     from hydrocli.runner import simulate
 
     cfg = CONFIGS / "ch2_closed_loop_sine.yaml"
-    res = CliRunner().invoke(app, ["run", str(cfg), *DAQ, "duration=2", "--runs-dir", str(tmp_path / "runs"),
-                                   "--json"])
+    res = CliRunner().invoke(app, ["run", str(cfg), *DAQ, "duration=2", f"backend.address={shared_rig[0]}",
+                                   "--runs-dir", str(tmp_path / "runs"), "--json"])
     assert res.exit_code == 0, res.output
     rig = json.loads(res.stdout)["metrics"]["rms_error"]["value"]
     sim_cfg = load_config(cfg, ["duration=2", "metrics.settle_time=0"])
@@ -136,7 +143,7 @@ def test_rig_killed_mid_run_is_device_loss_failed_exit_1(tmp_path):
         import threading
 
         def kill_when_connected():
-            wait_for(lambda: "client connected" in log.read_text() if log.exists() else False)
+            wait_for(lambda: "first command" in log.read_text() if log.exists() else False, 60)
             time.sleep(0.5)
             proc.send_signal(signal.SIGKILL)
 
@@ -157,26 +164,10 @@ def test_rig_killed_mid_run_is_device_loss_failed_exit_1(tmp_path):
         assert "device lost" in f.attrs["safe_output"] or f.attrs["safe_output"].startswith("not written")
 
 
-def test_runner_killed_rig_goes_safe_and_logs_it(tmp_path):
-    with rig_server(tmp_path, "backend.watchdog=0.1") as (address, log, proc):
-        runner = subprocess.Popen([sys.executable, "-m", "hydrocli", "run", str(OPEN_LOOP_SINE), *DAQ,
-                                   "duration=60", f"backend.address={address}", "--runs-dir",
-                                   str(tmp_path / "runs")], env=ENV, cwd=ROOT,
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        assert wait_for(lambda: "client connected" in log.read_text(), 60)
-        time.sleep(0.7)
-        runner.send_signal(signal.SIGKILL)
-        runner.wait(10)
-        assert wait_for(lambda: "client disconnected: output -> safe -0.05 V" in log.read_text(), 5)
-        st = status(address)
-        assert st["output"] == -0.05
-        # the rig log has the moment: the last line before "client disconnected" is the connection
-        lines = log.read_text().splitlines()
-        assert any("client disconnected: output -> safe -0.05 V" in ln for ln in lines)
-
-
-def test_rig_watchdog_goes_safe_when_commands_stop(tmp_path):
-    with rig_server(tmp_path, "backend.watchdog=0.1") as (address, log, proc):
+def test_rig_watchdog_goes_safe_when_commands_stop(shared_rig):
+    address, log, proc = shared_rig
+    start = len(log.read_text())
+    if True:  # a hung runner: connected, one command, then silent
         s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         s.connect(address[len("unix:"):])
         from hydrocli.backends.drivers.virtual import OP_HELLO, OP_WRITE
@@ -186,20 +177,21 @@ def test_rig_watchdog_goes_safe_when_commands_stop(tmp_path):
             reply = REP.unpack(s.recv(REP.size))
         assert reply[1] == 2.0 and reply[2] == 0.0  # holding 2 V, watchdog not tripped
         # a hung runner: connected, silent
-        assert wait_for(lambda: "watchdog: no command for" in log.read_text(), 5)
+        assert wait_for(lambda: "watchdog: no command for" in log.read_text()[start:], 5)
         s.sendall(REQ.pack(OP_STATUS, 0.0))
         _, u, tripped, since, _ = REP.unpack(s.recv(REP.size))
         assert u == -0.05 and tripped == 1.0 and since > 0.1
-        line = next(ln for ln in log.read_text().splitlines() if "watchdog: no command for" in ln)
+        line = next(ln for ln in log.read_text()[start:].splitlines() if "watchdog: no command for" in ln)
         idle = float(re.search(r"no command for ([0-9.]+) s \(limit 0.1 s\)", line).group(1))
         assert 0.1 <= idle < 1.0  # tripped at its watchdog time (generous bound for a loaded machine)
         assert line.endswith("output -> safe -0.05 V")
         s.close()
 
 
-def test_position_limit_inside_the_working_range_trips(tmp_path):
+def test_position_limit_inside_the_working_range_trips(tmp_path, shared_rig):
     # open loop 1 V sine: the piston rises past 8 mm within the first half second
-    res, out = run_cli(tmp_path, "duration=1", "backend.safety.position=[-0.02, 0.008]")
+    res, out = run_cli(tmp_path, "duration=1", "backend.safety.position=[-0.02, 0.008]",
+                       f"backend.address={shared_rig[0]}")
     assert res.exit_code == 1
     assert out["status"] == "failed"
     assert re.fullmatch(r"safety: position 0\.008\d* m above its limit 0\.008 m \(backend\.safety\.position\) "
@@ -216,9 +208,10 @@ def test_position_limit_inside_the_working_range_trips(tmp_path):
     assert 0.1 < t[-1] < 0.9
 
 
-def test_ctrl_c_is_interrupted_with_the_safe_output_written(tmp_path, interrupt_at):
+def test_ctrl_c_is_interrupted_with_the_safe_output_written(tmp_path, interrupt_at, shared_rig):
     interrupt_at(300)
-    with rig_server(tmp_path) as (address, log, proc):
+    address = shared_rig[0]
+    if True:
         res, out = run_cli(tmp_path, "duration=2", f"backend.address={address}")
         assert res.exit_code == 130
         assert out["status"] == "interrupted"
@@ -231,16 +224,18 @@ def test_ctrl_c_is_interrupted_with_the_safe_output_written(tmp_path, interrupt_
 def test_injected_stall_is_an_overrun_and_stop_acts(tmp_path):
     faults = ["backend.virtual.faults.stall.at=0.4", "backend.virtual.faults.stall.duration=0.05",
               "backend.timing.overrun.threshold=0.03"]
-    res, out = run_cli(tmp_path, "duration=1", *faults, "backend.timing.overrun.policy=stop")
-    assert res.exit_code == 1 and out["status"] == "failed"
-    assert out["reason"].startswith("overrun: tick ") and "policy: stop" in out["reason"]
-    res, out = run_cli(tmp_path, "duration=1", *faults)
-    assert res.exit_code == 0 and out["status"] == "complete"
-    m = out["metrics"]
-    assert m["tick_overruns"]["value"] >= 1 and m["tick_lateness_max"]["value"] >= 0.04
-    with h5py.File(out["path"]) as f:
-        assert int(f.attrs["overruns"]) >= 1
-        assert "fault: stalling the runner's I/O for 0.05 s" in f.attrs["rig_log"]
+    with rig_server(tmp_path, *faults) as (address, log, proc):  # the stall comes once per session
+        res, out = run_cli(tmp_path, "duration=1", *faults, "backend.timing.overrun.policy=stop",
+                           f"backend.address={address}")
+        assert res.exit_code == 1 and out["status"] == "failed"
+        assert out["reason"].startswith("overrun: tick ") and "policy: stop" in out["reason"]
+        res, out = run_cli(tmp_path, "duration=1", *faults, f"backend.address={address}")
+        assert res.exit_code == 0 and out["status"] == "complete"
+        m = out["metrics"]
+        assert m["tick_overruns"]["value"] >= 1 and m["tick_lateness_max"]["value"] >= 0.04
+        with h5py.File(out["path"]) as f:
+            assert int(f.attrs["overruns"]) >= 1
+        assert log.read_text().count("fault: stalling the runner's I/O for 0.05 s") == 2
 
 
 def test_device_disappears_and_sensor_stuck_at_rail(tmp_path):
@@ -261,12 +256,13 @@ def test_device_disappears_and_sensor_stuck_at_rail(tmp_path):
     assert np.all(pl[t < 0.05] > -1.5e6) and t[first] > 0.05  # and not before the fault's time
 
 
-def test_rig_check_reports_channels_and_a_stuck_sensor(tmp_path):
+def test_rig_check_reports_channels_and_a_stuck_sensor(tmp_path, shared_rig):
     cli = CliRunner()
-    res = cli.invoke(app, ["rig", "check", str(OPEN_LOOP_SINE), "backend.type=daq", "--seconds", "0.3"])
+    res = cli.invoke(app, ["rig", "check", str(OPEN_LOOP_SINE), "backend.type=daq", "--seconds", "0.3",
+                           f"backend.address={shared_rig[0]}"])
     assert res.exit_code == 0, res.output
     lines = res.output.splitlines()
-    assert lines[0].startswith("private virtual rig: 300 samples per channel at 1000 Hz, output held at the safe")
+    assert lines[0].startswith(f"virtual rig at {shared_rig[0]}: 300 samples per channel at 1000 Hz, output held at the safe")
     row = next(ln for ln in lines if ln.strip().startswith("position"))
     assert "Dev1/ai0" in row and "-0.075..0.075 m" in row and row.endswith("ok")
     assert lines[-1] == "safe output -0.05 V written; device closed"
@@ -280,3 +276,72 @@ def test_rig_check_reports_channels_and_a_stuck_sensor(tmp_path):
     assert pos["mean"] == pytest.approx(0.0075 * 2047 * 20.0 / 4096)
     res = cli.invoke(app, ["rig", "check", str(OPEN_LOOP_SINE)])
     assert res.exit_code == 2 and "rig check needs a daq backend" in res.output
+
+
+def _private_rig_of(pid: int, timeout: float = 60.0) -> tuple[int, Path]:
+    """(pid, log file) of the private rig a runner process started."""
+    found: list = []
+
+    def look():
+        try:
+            kids = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+        except OSError:
+            return False
+        for kid in kids:
+            try:
+                argv = Path(f"/proc/{kid}/cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"hydrocli.backends.drivers.virtual" in argv:
+                found.append((int(kid), Path(argv[argv.index(b"--log") + 1].decode())))
+                return True
+        return False
+
+    assert wait_for(look, timeout)
+    return found[0]
+
+
+def _gone(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/status").read_text().split("State:")[1].split()[0] in ("Z", "X")
+    except (OSError, IndexError):
+        return True
+
+
+def test_sigterm_and_sigkill_of_the_runner_with_a_private_rig(tmp_path):
+    def start():
+        return subprocess.Popen([sys.executable, "-m", "hydrocli", "run", str(OPEN_LOOP_SINE), *DAQ, "duration=60",
+                                 "--runs-dir", str(tmp_path / "runs")], env=ENV, cwd=ROOT,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+    # SIGTERM: interrupted, the safe output written first, the private rig stopped with the run
+    runner = start()
+    rig_pid, log = _private_rig_of(runner.pid)
+    assert wait_for(lambda: log.exists() and "first command" in log.read_text(), 60)
+    time.sleep(0.5)
+    runner.send_signal(signal.SIGTERM)
+    assert runner.wait(30) == 130
+    runner.stderr.close()
+    path = next((tmp_path / "runs").glob("*/run.h5"))
+    with h5py.File(path) as f:
+        assert f.attrs["status"] == "interrupted" and f.attrs["safe_output"] == "written (-0.05 V) at stop"
+        assert "command: output -> safe -0.05 V (from the runner)" in f.attrs["rig_log"]
+    assert wait_for(lambda: _gone(rig_pid), 10)
+    # SIGKILL: the runner cannot clean up; its rig goes safe by itself, logs it, and exits
+    runner = start()
+    rig_pid, log = _private_rig_of(runner.pid)
+    assert wait_for(lambda: log.exists() and "first command" in log.read_text(), 60)
+    time.sleep(0.5)
+    runner.send_signal(signal.SIGKILL)
+    runner.wait(10)
+    runner.stderr.close()
+    assert wait_for(lambda: _gone(rig_pid), 10)
+    text = log.read_text()
+    # it saw the connection drop or its parent vanish first, whichever came first; either way it went safe
+    after = text[text.index("first command"):]
+    assert "client disconnected: output -> safe -0.05 V" in after or \
+        "the runner that started this rig is gone: output -> safe -0.05 V" in after
+    assert text.rstrip().endswith("rig stopped")
+    import shutil
+
+    shutil.rmtree(log.parent, ignore_errors=True)

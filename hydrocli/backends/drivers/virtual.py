@@ -11,7 +11,8 @@ volts.  It listens on a local Unix socket only, one client at a time.
 Wire format (little endian, fixed size): request ``<B7xd`` = (op, value), answer
 ``<B7x4d`` = (status, a, b, c, d):
 
-    HELLO  -> (h s, watchdog s or 0, safe output V, 0)        a new session
+    HELLO  -> (h s, watchdog s or 0, safe output V, 0)        a new session: the plant is reset to
+                                                              plant.initial, the output to safe
     READ   -> (V position, V load_pressure, V valve_position, rig time s)
     WRITE v-> (V applied, 0, 0, 0)                            the valve command
     STATUS -> (V output, watchdog tripped 0/1, s since the last command or -1, rig time)
@@ -70,7 +71,8 @@ class Rig:
         P = cfg.plant.parameters()
         self.model = MODELS[cfg.plant.model]
         self.p = pack(cfg.plant.model, P, cfg.plant.valve, cfg.plant.spring)
-        self.x = initial_state(cfg, P)
+        self.x0 = initial_state(cfg, P)
+        self.x = self.x0.copy()
         self.work = np.zeros((5, integrator.N_STATE))
         self.h = cfg.T / cfg.substeps
         b = rig_backend_config(cfg)
@@ -151,15 +153,18 @@ class Rig:
 
     # -- one request
     def handle(self, op: int, value: float, now: float) -> bytes:
-        if op == OP_HELLO:
+        if op == OP_HELLO:  # a new session starts from the plant's initial state (a re-homed rig)
             self.session = None
             self.stall_done = False
+            self.x[:] = self.x0
+            self.u = self.safe_v
             return REP.pack(OK, self.h, self.watchdog or 0.0, self.safe_v, 0.0)
         if op == OP_STATUS:
             since = now - self.last_cmd if self.last_cmd is not None else -1.0
             return REP.pack(OK, self.u, float(self.tripped), since, self.t_plant)
         if op == OP_WRITE and self.session is None:
             self.session = now  # fault times count from the first command
+            self.log(f"first command {value:g} V: the session's clock starts")
         ts = now - self.session if self.session is not None else -1.0
         f = self.faults
         if f.disappear_at is not None and ts >= f.disappear_at:
