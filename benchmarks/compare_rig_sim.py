@@ -28,6 +28,7 @@ def main() -> None:
     ap.add_argument("--config", default=str(ROOT / "configs" / "rig_ch6_force_tracking_1hz.yaml"))
     ap.add_argument("--rig-runs", type=int, default=3)
     ap.add_argument("--duration", type=float, default=None)
+    ap.add_argument("--figure", type=Path, help="also draw the first rig run against the sim (PNG)")
     ap.add_argument("overrides", nargs="*", help="KEY=VALUE overrides of the config, e.g. backend.type=daq "
                     "to run a sim preset on the rig")
     args = ap.parse_args()
@@ -62,6 +63,7 @@ def main() -> None:
         row["lat_max"] = mets.get("tick_lateness_max", (float("nan"), ""))[0]
         row["overruns"] = mets.get("tick_overruns", (float("nan"), ""))[0]
         row["why"] = verdict
+        row["signals"] = sig
         return row
 
     rows = []
@@ -83,6 +85,38 @@ def main() -> None:
           f"= {100 * np.ptp(rig) / rig.mean():.1f} % of the mean")
     for name, r in rows:
         print(f"  {name}: {r['why']}")
+    if args.figure:
+        draw(args.figure, rig_cfg, rows[0][1]["signals"], rows[-2][1]["signals"])
+        print(f"figure: {args.figure}")
+
+
+def draw(path: Path, cfg, rig: dict, sim: dict) -> None:
+    """Tracked quantity (rig and sim) and the rig's tick lateness and compute time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    q = cfg.reference.quantity
+    name, unit, scale = {"force": ("force_estimate", "N", 1.0), "pressure": ("load_pressure", "bar", 1e-5),
+                         "position": ("position", "mm", 1e3)}.get(q, ("position", "mm", 1e3))
+    fig, ax = plt.subplots(3, 1, figsize=(9, 8), constrained_layout=True)
+    ax[0].plot(sim["t"], sim["reference"] * scale, "k--", lw=1, label="reference")
+    ax[0].plot(sim["t"], sim[name] * scale, lw=1, label=f"sim: {name}")
+    ax[0].plot(rig["t"], rig[name] * scale, lw=1, alpha=0.8, label=f"virtual rig: {name}")
+    ax[0].set_ylabel(f"{q} [{unit}]")
+    ax[0].legend(loc="upper right", fontsize=8)
+    ax[0].set_title(f"{cfg.name}: the same config in sim and on the virtual rig ({cfg.rate:g} Hz wall clock)")
+    ax[1].plot(rig["t"], rig["tick_lateness"] * 1e3, lw=0.7)
+    ax[1].set_ylabel("tick lateness [ms]")
+    ax[1].set_yscale("symlog", linthresh=0.01)
+    c = rig["tick_compute"][1:] * 1e3
+    ax[2].hist(c[np.isfinite(c)], bins=np.logspace(-2, 2, 80))
+    ax[2].set_xscale("log")
+    ax[2].set_xlabel("tick compute time: I/O + controller [ms]")
+    ax[2].set_ylabel("ticks")
+    ax[1].set_xlabel("t [s]")
+    fig.savefig(path, dpi=110)
 
 
 if __name__ == "__main__":
