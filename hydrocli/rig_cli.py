@@ -151,7 +151,7 @@ def check(
         if verdict != "ok":
             bad.append(f"{name} {verdict}")
         rows.append({"channel": name, "physical": ch.physical, "units": AI_UNITS[name],
-                     "mean": float(si.mean()), "noise": float(si.std()), "volts_mean": float(volts[:, i].mean()),
+                     "mean": float(si.mean()), "noise": float(abs(ch.gain) * volts[:, i].std()), "volts_mean": float(volts[:, i].mean()),
                      "span": [lo, hi], "safety": list(lim) if lim is not None else None, "verdict": verdict})
     info = drv.info()
     if json_out:

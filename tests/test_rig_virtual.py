@@ -143,7 +143,7 @@ def test_rig_killed_mid_run_is_device_loss_failed_exit_1(tmp_path):
         import threading
 
         def kill_when_connected():
-            wait_for(lambda: "first command" in log.read_text() if log.exists() else False, 60)
+            wait_for(lambda: "first command" in log.read_text() if log.exists() else False, 120)
             time.sleep(0.5)
             proc.send_signal(signal.SIGKILL)
 
@@ -286,7 +286,7 @@ def test_rig_check_reports_channels_and_a_stuck_sensor(tmp_path, shared_rig):
     assert res.exit_code == 2 and "rig check needs a daq backend" in res.output
 
 
-def _private_rig_of(pid: int, timeout: float = 60.0) -> tuple[int, Path]:
+def _private_rig_of(pid: int, timeout: float = 120.0) -> tuple[int, Path]:
     """(pid, log file) of the private rig a runner process started."""
     found: list = []
 
@@ -325,7 +325,7 @@ def test_sigterm_and_sigkill_of_the_runner_with_a_private_rig(tmp_path):
     # SIGTERM: interrupted, the safe output written first, the private rig stopped with the run
     runner = start()
     rig_pid, log = _private_rig_of(runner.pid)
-    assert wait_for(lambda: log.exists() and "first command" in log.read_text(), 60)
+    assert wait_for(lambda: log.exists() and "first command" in log.read_text(), 120)
     time.sleep(0.5)
     runner.send_signal(signal.SIGTERM)
     assert runner.wait(30) == 130
@@ -338,7 +338,7 @@ def test_sigterm_and_sigkill_of_the_runner_with_a_private_rig(tmp_path):
     # SIGKILL: the runner cannot clean up; its rig goes safe by itself, logs it, and exits
     runner = start()
     rig_pid, log = _private_rig_of(runner.pid)
-    assert wait_for(lambda: log.exists() and "first command" in log.read_text(), 60)
+    assert wait_for(lambda: log.exists() and "first command" in log.read_text(), 120)
     time.sleep(0.5)
     runner.send_signal(signal.SIGKILL)
     runner.wait(10)

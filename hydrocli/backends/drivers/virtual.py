@@ -342,7 +342,8 @@ class VirtualDriver(DriverBase):
              "--parent", str(os.getpid()), "--quiet"]
             + (["--fifo", str(rt.priority)] if (rt := self.b.timing.realtime).sched_fifo else []),
             stdout=subprocess.PIPE, stderr=open(Path(self.tmp) / "rig.err", "wb"), stdin=subprocess.DEVNULL,
-            env=env)
+            env=env, start_new_session=True)  # a Ctrl-C at the terminal is the runner's to handle: it
+        # writes the safe output and then stops this rig (which also exits if the runner vanishes)
         deadline = time.monotonic() + 120.0
         line = b""
         while time.monotonic() < deadline:
