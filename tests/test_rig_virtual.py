@@ -159,7 +159,7 @@ def test_rig_killed_mid_run_is_device_loss_failed_exit_1(tmp_path):
     with h5py.File(path) as f:
         assert f.attrs["status"] == "failed"
         ticks = int(f.attrs["ticks"])
-        assert 100 < ticks < 20000  # the rows up to the loss are kept
+        assert 200 < ticks < 5000  # killed ~0.5 s into the run: the rows up to the loss are kept
         assert f["signals/t"].shape == (ticks,)
         assert "device lost" in f.attrs["safe_output"] or f.attrs["safe_output"].startswith("not written")
 
