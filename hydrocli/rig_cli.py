@@ -33,6 +33,8 @@ def _load(config: Optional[Path], overrides: list[str]):
     """The experiment config (or a default daq config when none is given), validated in full."""
     from hydrocli.config import ConfigError, apply_overrides, load_config, validate_dict
 
+    if config is not None and "=" in config.name and not config.exists():
+        config, overrides = None, [str(config), *overrides]  # `rig serve KEY=VALUE ...`: no config
     try:
         if config is None:
             raw = apply_overrides({"name": "virtual_rig", "backend": {"type": "daq"}}, overrides)
@@ -59,10 +61,9 @@ def serve(
 ):
     """Start a virtual rig: the plant integrated in wall-clock time behind a board-like socket.
 
-    It prints its address (unix:PATH) on stdout, then serves one runner at a time until
-    Ctrl-C or SIGTERM.  Put the address in backend.address of a daq config to run on it.
-    Its watchdog writes the safe output when no command arrives for backend.watchdog
-    seconds or the runner disconnects; the log (stderr, and --log) says when.
+    It prints its address (unix:PATH) on stdout, then serves one runner at a time until Ctrl-C or SIGTERM. Put the address in backend.address of a daq config to run on it.
+
+    Its watchdog writes the safe output when no command arrives for backend.watchdog seconds or the runner disconnects; the log (stderr, and --log) says when. Each connection starts the plant afresh from plant.initial.
 
     Examples:
 
@@ -104,10 +105,7 @@ def check(
 ):
     """Open the device, read every channel, print mean and noise in SI next to the expected ranges.
 
-    Writes the safe output (backend.safe_output) first and last, reads the three analog
-    inputs at the loop rate for --seconds, then closes.  A channel at its converter's
-    rail or with its mean outside backend.safety fails the check (exit 1).  The first
-    thing to run on a rig.
+    Writes the safe output (backend.safe_output) first and last, reads the three analog inputs at the loop rate for --seconds, then closes. A channel at its converter's rail or with its mean outside backend.safety fails the check (exit 1). The first thing to run on a rig.
 
     Example:  hydroservo rig check configs/rig_ch6_force_tracking_1hz.yaml
     """

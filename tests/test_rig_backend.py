@@ -220,3 +220,20 @@ def test_partial_channel_keeps_its_defaults_and_the_preset_validates():
     # everything but the backend is the sim preset's
     sim = load(CONFIGS / "ch6_force_tracking_1hz.yaml")
     assert rig.controller == sim.controller and rig.reference == sim.reference and rig.plant == sim.plant
+
+
+def test_rig_cli_bad_input_is_one_line_exit_2(tmp_path):
+    from typer.testing import CliRunner
+
+    from hydrocli.cli import app
+
+    cli = CliRunner()
+    for args, says in ((["rig", "serve", "backend.watchdg=1"], "backend.watchdg: unknown key 'watchdg'; did you "
+                        "mean watchdog?"),
+                       (["rig", "serve", "--socket", str(tmp_path / "no" / "rig.sock")], "no such folder"),
+                       (["rig", "check", str(OPEN_LOOP_SINE), "backend.type=daq", "backend.timing.mode=hardware"],
+                        "backend.timing.mode: the virtual rig has no sample clock")):
+        res = cli.invoke(app, args)
+        assert res.exit_code == 2, res.output
+        err = [ln for ln in res.output.splitlines() if ln.startswith("error:")]
+        assert len(err) == 1 and says in err[0] and "Traceback" not in res.output
