@@ -340,11 +340,18 @@ def test_sigterm_and_sigkill_of_the_runner_with_a_private_rig(tmp_path):
     rig_pid, log = _private_rig_of(runner.pid)
     assert wait_for(lambda: log.exists() and "first command" in log.read_text(), 120)
     time.sleep(0.5)
+    import datetime as dt
+
+    killed = dt.datetime.now(dt.timezone.utc)
     runner.send_signal(signal.SIGKILL)
     runner.wait(10)
     runner.stderr.close()
     assert wait_for(lambda: _gone(rig_pid), 10)
     text = log.read_text()
+    safe_line = next(ln for ln in text[text.index("first command"):].splitlines() if "output -> safe" in ln)
+    went_safe = dt.datetime.fromisoformat(safe_line.split()[0].replace("Z", "+00:00"))
+    # safe within about its watchdog time of the kill (0.1 s; generous bound for a loaded machine)
+    assert (went_safe - killed).total_seconds() < 1.0, safe_line
     # it saw the connection drop or its parent vanish first, whichever came first; either way it went safe
     after = text[text.index("first command"):]
     assert "client disconnected: output -> safe -0.05 V" in after or \
