@@ -56,7 +56,9 @@ def test_thesis_presets_replace_the_old_ones():
             assert cfg.controller.timing == "continuous" and cfg.plant.initial == "operating_point"
             assert cfg.backend.type == "sim" and not cfg.sensors.enabled
         if n.startswith("rig_"):
-            assert cfg.controller.timing == "sampled" and cfg.sensors.enabled and cfg.backend.type == "sim"
+            assert cfg.controller.timing == "sampled" and cfg.sensors.enabled
+            # the rig family runs on the sim backend; its *_daq twin runs the same config on a rig
+            assert cfg.backend.type == ("daq" if n.endswith("_daq") else "sim")
 
 
 # ---------------------------------------------------------------- ch. 4 in simulation
