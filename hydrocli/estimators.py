@@ -8,8 +8,8 @@ the state in place.  The arrays can be copied, stored or reset by the owner.
   ``y_k = exp(-a T) y_{k-1} + a (x_k - x_{k-1})``.  With a = 70 rad/s and
   T = 1 ms the pole is 0.93239381990595, as in the C code.
 * 3-tap median of ``(s_k, s_{k-4}, s_{k-8})`` over the LPD output.
-* Butterworth low-pass of order 3, 10 Hz at 1 kHz (``scipy.signal.butter(3, 0.02)``),
-  direct form I as in the C code.
+* Butterworth low-pass of order 3, 10 Hz at 1 kHz (the coefficients of
+  ``scipy.signal.butter(3, 0.02)``, designed without scipy), direct form I as in the C code.
 
 ``Observer`` chains them into the estimate vector the controllers read:
 ``z = [x1 m, x2_hat m/s, x3_hat Pa, x4 m, a_hat m/s^2]``.
@@ -85,11 +85,31 @@ def median_step(state, s):
 
 
 def butter_coefficients(order: int, cutoff_hz: float, rate: float) -> tuple[np.ndarray, np.ndarray]:
-    """(b, a) of a digital Butterworth low-pass; 3rd order 10 Hz at 1 kHz is the C code's."""
-    from scipy.signal import butter
+    """(b, a) of a digital Butterworth low-pass; 3rd order 10 Hz at 1 kHz is the C code's.
 
-    b, a = butter(order, 2.0 * cutoff_hz / rate)
-    return np.ascontiguousarray(b, dtype=np.float64), np.ascontiguousarray(a, dtype=np.float64)
+    The bilinear transform of the analog prototype, in closed form and in numpy (importing
+    ``scipy.signal`` costs about a second at start-up): the prototype's poles
+    p_m = -exp(j*pi*m/(2n)), m = -n+1, -n+3, ..., n-1, scaled to the prewarped corner
+    w = 4*tan(pi*Wn/2) (Wn = 2*cutoff/rate, sample rate normalised to 2), mapped by
+    z = (4 + p)/(4 - p); the n zeros at s = inf go to z = -1, and the gain is
+    w^n / prod(4 - p).  Each step is the one ``scipy.signal.butter(n, Wn)`` takes, in the
+    same order, so the coefficients are the same to the last bit (tests/test_estimators.py).
+    """
+    Wn = 2.0 * cutoff_hz / rate
+    if not 0.0 < Wn < 1.0:
+        raise ValueError(f"cutoff {cutoff_hz:g} Hz: must be between 0 and half the rate ({rate / 2:g} Hz)")
+    m = np.arange(-order + 1, order, 2, dtype=np.float64)
+    warped = 2 * 2.0 * np.tan(np.pi * Wn / 2.0)
+    p = warped * -np.exp(1j * np.pi * m / (2 * order))
+    k = 1.0 * warped ** order * np.real(1.0 / np.prod(4.0 - p))
+    pz = (4.0 + p) / (4.0 - p)
+    a = np.ones(1, dtype=np.complex128)
+    for r in pz:
+        a = np.convolve(a, np.array([1.0 + 0j, -r]))
+    b = np.ones(1)
+    for _ in range(order):
+        b = np.convolve(b, np.array([1.0, 1.0]))
+    return np.ascontiguousarray(k * b, dtype=np.float64), np.ascontiguousarray(np.real(a), dtype=np.float64)
 
 
 @njit(cache=True)

@@ -253,3 +253,25 @@ def test_observer_velocity_estimate_of_a_ramp():
         obs.step(np.array([slope * k * T, 0.0, 0.0, np.nan]), log, k)
     assert log[-1, 0] == pytest.approx(slope * 70 * T / (1 - C_POLE), rel=1e-9)
     assert np.isfinite(log).all()  # a NaN v_true is ignored when the LPD is selected
+
+
+@pytest.mark.parametrize("order", [1, 2, 3, 4, 5])
+def test_butterworth_design_is_scipys_to_the_last_bit(order):
+    """butter_coefficients designs without scipy.signal (a second of start-up); the result is
+    scipy.signal.butter's, bit for bit, so filtered runs are unchanged."""
+    from scipy.signal import butter
+
+    rng = np.random.default_rng(order)
+    for cutoff, rate in [(10.0, 1000.0), (1.0, 1000.0), (49.0, 100.0), (200.0, 1000.0)] + \
+            [(float(f), 1000.0) for f in rng.uniform(0.5, 499.5, 50)]:
+        b, a = est.butter_coefficients(order, cutoff, rate)
+        bs, as_ = butter(order, 2.0 * cutoff / rate)
+        np.testing.assert_allclose(b, bs, rtol=1e-12, atol=0)
+        np.testing.assert_allclose(a, as_, rtol=1e-12, atol=1e-15)
+        assert np.array_equal(b, bs) and np.array_equal(a, as_), (order, cutoff, rate)
+        assert b.dtype == a.dtype == np.float64 and b.flags.c_contiguous and a.flags.c_contiguous
+
+
+def test_butterworth_refuses_a_cutoff_at_or_above_nyquist():
+    with pytest.raises(ValueError, match="half the rate"):
+        est.butter_coefficients(3, 500.0, 1000.0)
