@@ -13,7 +13,7 @@ import difflib
 import hashlib
 import math
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Literal, Optional, Union
 
 import yaml
 from pydantic import Field, ValidationError, field_validator, model_validator
@@ -163,6 +163,21 @@ class MetricsConfig(Strict):
     settle_time: float = Field(0.0, ge=0, description="metrics use t >= settle_time [s]")
 
 
+class AutoSubstepsConfig(Strict):
+    """``substeps_auto``: settings of ``substeps: auto`` (hydrocli.plants.adaptive)."""
+
+    base: int = Field(3, ge=1, le=1000, description="equal RK4 substeps per period where the plant is smooth")
+    max: int = Field(96, ge=1, le=100000, description="finest grid T/max where a substep is refined")
+    tol: float = Field(1e-6, gt=0, description="error per refined substep, relative to x_max, Q_max/A, Ps, "
+                       "xv_max")
+
+    @model_validator(mode="after")
+    def _max_above_base(self):
+        if self.max < self.base:
+            raise _KeyedError(("substeps_auto", "max"), f"must be >= base ({self.base}), got {self.max}")
+        return self
+
+
 class SimBackendConfig(Strict):
     type: Literal["sim"] = "sim"
 
@@ -180,7 +195,9 @@ class ExperimentConfig(Strict):
     description: str = ""
     duration: float = Field(10.0, gt=0, description="s")
     rate: float = Field(1000.0, gt=0, description="Hz")
-    substeps: int = Field(10, ge=1, le=10000)
+    substeps: Union[int, Literal["auto"]] = Field(
+        10, description="RK4 substeps N per period, or auto: refined where the plant is discontinuous")
+    substeps_auto: Optional[AutoSubstepsConfig] = Field(None, description="settings of substeps: auto")
     seed: int = Field(0, ge=0, lt=2**63)
     command_limit: float = Field(9.95, gt=0, description="controller output clip [V] (C code)")
     backend: BackendConfig = Field(default_factory=SimBackendConfig)
@@ -189,6 +206,33 @@ class ExperimentConfig(Strict):
     reference: ReferenceConfig = Field(default_factory=ReferenceConfig)
     controller: ControllerConfig = Field(default_factory=lambda: REGISTRY["open_loop"].Config(type="open_loop"))
     metrics: MetricsConfig = Field(default_factory=MetricsConfig)
+
+    @field_validator("substeps", mode="before")
+    @classmethod
+    def _substeps(cls, v: Any) -> Any:
+        if isinstance(v, float) and v.is_integer():
+            v = int(v)
+        if v == "auto":
+            return v
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ValueError(f"expected an integer or auto, got {v!r} (allowed: 1..10000, auto)")
+        if v < 1:
+            raise ValueError(f"must be >= 1, got {v}")
+        if v > 10000:
+            raise ValueError(f"must be <= 10000, got {v}")
+        return v
+
+    @model_validator(mode="before")
+    @classmethod
+    def _auto_settings(cls, v: Any) -> Any:
+        # substeps_auto is filled in for substeps: auto and refused (it would do nothing) otherwise
+        if isinstance(v, dict):
+            if v.get("substeps") == "auto":
+                v = {**v, "substeps_auto": v.get("substeps_auto") or {}}
+            elif v.get("substeps_auto") is not None:
+                raise _KeyedError(("substeps_auto",), "has no effect with a fixed number of substeps "
+                                  f"({v.get('substeps', 10)!r}; use substeps: auto)")
+        return v
 
     @field_validator("backend", mode="before")
     @classmethod
@@ -232,7 +276,10 @@ class ExperimentConfig(Strict):
         return self
 
     def resolved_yaml(self) -> str:
-        return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)
+        # substeps_auto only where it applies, so a fixed-N config resolves as before auto existed
+        return yaml.safe_dump(self.model_dump(mode="json",
+                                              exclude={"substeps_auto"} if self.substeps_auto is None else None),
+                              sort_keys=False)
 
     def sha256(self) -> str:
         return hashlib.sha256(self.resolved_yaml().encode()).hexdigest()

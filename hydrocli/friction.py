@@ -50,3 +50,21 @@ def friction_curve(v, params, F_ext=0.0):
         out.flat[i] = friction_force(float(vi), float(F_ext), p.Fs_pos, p.Fs_neg, p.Fk_pos,
                                      p.Fk_neg, p.f_str, p.v_str, p.f_v, p.v_stick)
     return out
+
+
+@njit(cache=True, error_model="numpy")
+def friction_regime(x2, F_ext, Fs_pos, Fs_neg, v_str, v_stick):
+    """Which branch of ``friction_force`` applies, as a small integer (0 stuck within breakaway,
+    1/2 stick band pushed beyond breakaway +/-, 3/4 Stribeck slip +/-, 5/6 viscous slip +/-).
+
+    Ff is discontinuous (or its slope is) where the branch changes: an integrator step that
+    crosses a branch is where RK4 loses its order (hydrocli.plants.adaptive refines it)."""
+    if abs(x2) < v_stick:
+        if F_ext > Fs_pos:
+            return 1
+        if F_ext < -Fs_neg:
+            return 2
+        return 0
+    if abs(x2) < v_str:
+        return 3 if x2 > 0.0 else 4
+    return 5 if x2 > 0.0 else 6

@@ -30,8 +30,15 @@ UNITS = {"position": "m", "pressure": "Pa", "force": "N"}
 STATES = (("position", "m"), ("velocity_true", "m/s"), ("velocity_estimate", "m/s"), ("load_pressure", "Pa"),
           ("valve_position", "m"), ("command", "V"), ("force", "N"))
 
+def substeps(signals: dict[str, np.ndarray], mask: np.ndarray, cfg) -> dict[str, tuple[float, str]]:
+    """``substeps_mean``: RK4 substeps per period over the whole run (substeps: auto; compare
+    with a fixed N, whose cost is N per period)."""
+    s = signals.get("substeps_used")
+    return {"substeps_mean": (float(np.nanmean(s)), "1")} if s is not None and s.size else {}
+
+
 #: extra metric functions: f(signals, mask, cfg) -> {name: (value, unit)}
-EXTRA: list[Callable] = [tracking_metrics.tracking]
+EXTRA: list[Callable] = [tracking_metrics.tracking, substeps]
 
 #: metrics shown by ``hydroservo list`` when present
 KEY_METRICS = ("rms_error_pct", "phase_lag", "gamma_hat_ratio", "stable", "position_p2p", "velocity_true_max")

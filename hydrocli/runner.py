@@ -25,7 +25,7 @@ from hydrocli.config import ConfigError, ExperimentConfig
 from hydrocli.controllers import REGISTRY
 from hydrocli.engine import COMPLETE, LoopResult, run_loop
 from hydrocli.params import PlantParams
-from hydrocli.plants import MODELS, pack
+from hydrocli.plants import MODELS, adaptive, pack
 from hydrocli.plants.integrator import N_STATE
 from hydrocli.references import Reference, load_table
 
@@ -74,11 +74,13 @@ def build(cfg: ExperimentConfig) -> Experiment:
     n, T = cfg.n_ticks, cfg.T
     chans = cfg.sensors.channels()
     enabled = cfg.sensors.enabled
+    sa = cfg.substeps_auto
     backend = SimBackend(
         MODELS[cfg.plant.model], pack(cfg.plant.model, P, cfg.plant.valve, cfg.plant.spring),
-        initial_state(cfg, P), T, cfg.substeps, _sensors.pack(chans, enabled),
+        initial_state(cfg, P), T, sa.base if sa else cfg.substeps, _sensors.pack(chans, enabled),
         _sensors.noise_table(chans, enabled, n, cfg.seed), P.u_sat,
-        bounds=(DIVERGENCE_FACTOR * P.x_max, DIVERGENCE_FACTOR * P.Ps))
+        bounds=(DIVERGENCE_FACTOR * P.x_max, DIVERGENCE_FACTOR * P.Ps),
+        auto=adaptive.settings(sa.base, sa.max, sa.tol, P) if sa else None)
     ctl_cls = REGISTRY[cfg.controller.type]
     try:
         controller = ctl_cls(cfg.controller, P, T, cfg.reference.quantity)

@@ -25,7 +25,8 @@ MEASURED = ("position", "load_pressure", "valve_position")
 
 #: sim-only extras: the plant's true states and internals
 TRUTH = ("position_true", "velocity_true", "load_pressure_true", "valve_position_true",
-         "command_applied", "friction", "force", "flow")
+         "command_applied", "friction", "force", "flow",
+         "substeps_used")  # the integrator's work per tick, with substeps: auto only
 
 #: origin attribute of each kind of signal in the run file
 ORIGIN_MEASURED, ORIGIN_SIM, ORIGIN_CONTROLLER, ORIGIN_ENGINE = "measured", "sim", "controller", "engine"

@@ -2,8 +2,9 @@
 
 ``sample`` measures the state at t_k through the sensor model (or ideally when
 sensors are off) and records row k of the backend's log; ``advance`` integrates to
-t_k+1 with RK4 in N substeps under the held command.  The log follows the signal
-contract (hydrocli.signals): the measured channels under their MODEL.md names, then
+t_k+1 with RK4 in N substeps under the held command (or, with ``substeps: auto``, in
+substeps refined where the plant's right-hand side is discontinuous, hydrocli.plants.adaptive,
+which adds the signal ``substeps_used``).  The log follows the signal contract (hydrocli.signals): the measured channels under their MODEL.md names, then
 the sim-only truths (``*_true``, friction, force, flow, command_applied).
 """
 
@@ -13,7 +14,7 @@ import numpy as np
 from numba import njit
 
 from hydrocli.layout import layout
-from hydrocli.plants import integrator
+from hydrocli.plants import adaptive, integrator
 from hydrocli.sensors import measure
 
 SIGNALS = (
@@ -32,8 +33,10 @@ SIGNALS = (
     ("force", "N", "F = PL*A - Ff: actuator output force (sim only)"),
     ("flow", "m^3/s", "Q: load flow through the valve (sim only)"),
 )
-#: column of each signal in the backend's log row (names, not positions)
+#: column of each signal in the backend's log row (names, not positions); with substeps: auto the
+#: row has one more column, substeps_used (hydrocli.plants.adaptive.SIGNAL), after these
 ROW = layout("SimRow", (s[0] for s in SIGNALS))
+_USED = len(SIGNALS)
 
 
 @njit(cache=True)
@@ -77,14 +80,28 @@ def _advance(model, x, u, p, T, N, work, bounds):
     return 0
 
 
+@njit(cache=True)
+def _advance_auto(model, x, u, p, T, ap, work, scratch, bounds, log, k):
+    """``_advance`` with substeps: auto (hydrocli.plants.adaptive); logs the substeps used in row k."""
+    used = adaptive.advance(model, x, u, p, T, ap, work, scratch[0], scratch[1])
+    log[k % log.shape[0], _USED] = abs(used)
+    if used < 0:
+        return 1
+    if abs(x[0]) > bounds[0] or abs(x[2]) > bounds[1]:
+        return 2
+    return 0
+
+
 class SimBackend:
     signals = SIGNALS
     kind = "sim"
 
     def __init__(self, model: int, p: np.ndarray, x0: np.ndarray, T: float, substeps: int,
-                 cal: np.ndarray, noise: np.ndarray, u_sat: float, bounds: tuple[float, float]):
+                 cal: np.ndarray, noise: np.ndarray, u_sat: float, bounds: tuple[float, float],
+                 auto: np.ndarray | None = None):
         """``bounds`` = (|x1| m, |PL| Pa) beyond which the run is declared diverged (the
-        reduced model has no stroke or pressure clamp of its own)."""
+        reduced model has no stroke or pressure clamp of its own).  ``auto``: the settings
+        vector of substeps: auto (hydrocli.plants.adaptive.settings), or None for fixed N."""
         self.model = model
         self.p = p
         self.x = np.array(x0, dtype=np.float64)
@@ -97,24 +114,33 @@ class SimBackend:
         self.y = np.zeros(4)
         self.aux = np.zeros(4)
         self.work = np.zeros((5, integrator.N_STATE))
-        self.log = np.full((1, len(SIGNALS)), np.nan)
         self.bounds = np.array(bounds, dtype=np.float64)
+        self.auto, self.k = auto, 0
+        if auto is not None:
+            self.signals = SIGNALS + (adaptive.SIGNAL,)
+            self.scratch = np.zeros((2, integrator.N_STATE))
+        self.log = np.full((1, len(self.signals)), np.nan)
 
     def begin(self, n_ticks: int) -> np.ndarray:
-        self.log = np.full((n_ticks, len(SIGNALS)), np.nan)
+        self.log = np.full((n_ticks, len(self.signals)), np.nan)
         return self.log
 
     def sample(self, k: int) -> np.ndarray:
         if not _sample(self.model, self.x, self.p, self.cal, self.noise, k, self.u_sat, self.aux, self.y,
                        self.log):
             raise IndexError(f"tick {k} outside the run's {self.noise.shape[0]} ticks")
+        self.k = k
         return self.y
 
     def apply(self, u: float) -> None:
         self.u = u
 
     def advance(self) -> str | None:
-        code = _advance(self.model, self.x, self.u, self.p, self.T, self.N, self.work, self.bounds)
+        if self.auto is None:
+            code = _advance(self.model, self.x, self.u, self.p, self.T, self.N, self.work, self.bounds)
+        else:
+            code = _advance_auto(self.model, self.x, self.u, self.p, self.T, self.auto, self.work, self.scratch,
+                                 self.bounds, self.log, self.k)
         if code == 0:
             return None
         if code == 1:

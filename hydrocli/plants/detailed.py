@@ -22,7 +22,7 @@ import math
 import numpy as np
 from numba import njit
 
-from hydrocli.friction import friction_force, holds_stick
+from hydrocli.friction import friction_force, friction_regime, holds_stick
 from hydrocli.params import PlantParams
 
 P_NAMES = ("m", "k", "A", "x_s", "F_offset", "x_max", "Ps", "Ch", "Ctp", "Cv", "Q_max",
@@ -136,3 +136,58 @@ def outputs(x, p, out):
 def spool(x, p):
     """Effective spool position xv_c [m] (the clipped valve state)."""
     return min(max(x[3], -p[_XVMAX]), p[_XVMAX])
+
+
+@njit(cache=True, error_model="numpy")
+def regime(x, p):
+    """The branch of every discontinuous block at state x, packed in one integer.
+
+    Bit 0 is set when a constraint holds the state (the stroke limit or the pressure clamp of
+    ``constrain``): there the projection after each substep makes RK4 first order in h.  The
+    other bits name the branch of friction (hydrocli.friction.friction_regime), the spool
+    clamp, the sign of xv_c (the orifice's sgn), the sqrt guard, the flow limit and the contact
+    spring.  Two states with the same code lie on the same smooth branch of the right-hand side.
+    """
+    code = 0
+    if x[2] >= p[_PS] or x[2] <= -p[_PS] or x[0] >= p[_XMAX] or x[0] <= -p[_XMAX]:
+        code = 1
+        if x[2] >= p[_PS]:
+            code |= 1 << 1
+        elif x[2] <= -p[_PS]:
+            code |= 1 << 2
+        if x[0] >= p[_XMAX]:
+            code |= 1 << 3
+        elif x[0] <= -p[_XMAX]:
+            code |= 1 << 4
+    F_ext = _external_force(x[0], x[2], p)
+    code |= friction_regime(x[1], F_ext, p[_FSP], p[_FSN], p[_VSTR], p[_VSTICK]) << 5
+    xmax = p[_XVMAX]
+    xv = x[3]
+    if xv >= xmax:
+        code |= 1 << 8
+    elif xv <= -xmax:
+        code |= 1 << 9
+    xv_c = min(max(xv, -xmax), xmax)
+    s = 1.0 if xv_c > 0.0 else (-1.0 if xv_c < 0.0 else 0.0)
+    if xv_c > 0.0:
+        code |= 1 << 10
+    elif xv_c < 0.0:
+        code |= 1 << 11
+    if p[_PS] - s * x[2] <= 0.0:
+        code |= 1 << 12
+    Q = p[_CV] * xv_c * math.sqrt(max(p[_PS] - s * x[2], 0.0))
+    if Q >= p[_QMAX]:
+        code |= 1 << 13
+    elif Q <= -p[_QMAX]:
+        code |= 1 << 14
+    if p[_CONTACT] > 0.5 and x[0] < p[_XS]:
+        code |= 1 << 15
+    return code
+
+
+@njit(cache=True, error_model="numpy")
+def ramp_time(x, u, p):
+    """Time [s] the rate limiter (block 1) needs to bring its state x[5] to the held command u:
+    |u - u_rl| / R.  Over it the amplifier input is a ramp, which substeps hold piecewise constant
+    (first order in h); after it, the input is constant."""
+    return abs(u - x[5]) / p[_RATE]

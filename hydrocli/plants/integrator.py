@@ -91,3 +91,22 @@ def derivatives(model: int, x: np.ndarray, u: float, p: np.ndarray) -> np.ndarra
     dx = np.zeros(N_STATE)
     _rhs(model, np.asarray(x, dtype=np.float64), float(u), p, dx)
     return dx
+
+
+@njit(cache=True, error_model="numpy")
+def regime(model, x, p):
+    """The plant's branch code at state x (``detailed.regime`` / ``reduced.regime``): a step whose
+    two ends have different codes crossed a discontinuity of the right-hand side; bit 0 set
+    means a constraint holds the state (projected after every substep, so first order)."""
+    if model == DETAILED:
+        return detailed.regime(x, p)
+    return reduced.regime(x, p)
+
+
+@njit(cache=True, error_model="numpy")
+def ramp_time(model, x, u, p):
+    """Time [s] over which the input stage ramps toward the held command u (``detailed``: the
+    rate limiter, ``detailed.ramp_time``; ``reduced`` has no input stage: 0)."""
+    if model == DETAILED:
+        return detailed.ramp_time(x, u, p)
+    return 0.0

@@ -60,3 +60,16 @@ def outputs(x, p, out):
     out[1] = p[_A] * x[2] - out[0]
     out[2] = p[_CV] * x4 * math.sqrt(max(p[_PS] - s4 * x[2], 0.0))
     out[3] = p[_K] * x[0]
+
+
+@njit(cache=True, error_model="numpy")
+def regime(x, p):
+    """The branch of eq. 2.3's one discontinuity at state x: sgn(x4) in the orifice term and its
+    sqrt guard, packed in one integer (layout of hydrocli.plants.detailed.regime; bit 0, a
+    constraint holding the state, is never set: the reduced model has none)."""
+    x4 = x[3]
+    s4 = 1.0 if x4 > 0.0 else (-1.0 if x4 < 0.0 else 0.0)
+    code = (1 << 10) if x4 > 0.0 else ((1 << 11) if x4 < 0.0 else 0)
+    if p[_PS] - s4 * x[2] <= 0.0:
+        code |= 1 << 12
+    return code
