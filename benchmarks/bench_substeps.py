@@ -15,7 +15,9 @@ For each scenario (ch2 open loop, ch6 adaptive force tracking) and each integrat
 * cost: mean RK4 substeps per period (fixed N: N; auto: the run's ``substeps_mean``), and the
   wall time of the plant integration alone (``backend.advance`` replayed under the run's own
   commands, so every setting integrates the same input) and of the whole engine loop, per
-  simulated second, median over --repeats; speed-up = fixed-10 time / this time.
+  simulated second, median over --repeats; speed-up = fixed-10 time / this time.  "compiled
+  us/tick" is the same replay inside one compiled loop (no Python call per tick): the
+  integrator's own cost, which is what a compiled sim tick would pay.
 
 No assertion: this machine is noisy.  Kernels are compiled (or loaded) before timing.
 """
@@ -29,13 +31,14 @@ import time
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from hydrocli.config import load_config  # noqa: E402
 from hydrocli.engine import run_loop  # noqa: E402
-from hydrocli.plants import integrator  # noqa: E402
+from hydrocli.plants import adaptive, integrator  # noqa: E402
 from hydrocli.runner import build  # noqa: E402
 
 SCENARIOS = ("ch2_open_loop_sine", "ch6_force_tracking_1hz")
@@ -65,6 +68,32 @@ def advance_time(cfg, commands: np.ndarray) -> float:
         b.apply(commands[k])
         b.advance()
     return time.perf_counter() - t0
+
+
+@njit
+def _replay_fixed(model, x, commands, p, T, N, work):
+    for k in range(commands.size):
+        integrator.advance(model, x, commands[k], p, T, N, work)
+
+
+@njit
+def _replay_auto(model, x, commands, p, T, ap, work, start, coarse):
+    for k in range(commands.size):
+        adaptive.advance(model, x, commands[k], p, T, ap, work, start, coarse)
+
+
+def compiled_time(cfg, commands: np.ndarray, repeats: int) -> float:
+    """Wall time per tick of the plant integration in one compiled loop [s], best of repeats."""
+    best = np.inf
+    for _ in range(repeats + 1):
+        b = build(cfg).backend
+        t0 = time.perf_counter()
+        if b.auto is None:
+            _replay_fixed(b.model, b.x, commands, b.p, cfg.T, b.N, b.work)
+        else:
+            _replay_auto(b.model, b.x, commands, b.p, cfg.T, b.auto, b.work, b.scratch[0], b.scratch[1])
+        best = min(best, time.perf_counter() - t0)
+    return best / commands.size
 
 
 def reference_states(cfg, commands: np.ndarray, N: int) -> np.ndarray:
@@ -109,7 +138,7 @@ def main() -> None:
                              ref.signal("command"), args.reference)
         del ref_cfg
         rows = []
-        base_time = None
+        base_time = base_comp = None
         for label, ov in SETTINGS:
             loops, advs = [], []
             for _ in range(args.repeats):
@@ -126,14 +155,19 @@ def main() -> None:
             if label.startswith("fixed 10"):
                 base_time = adv
             loc = local_error(cfg, X, ref.signal("command"))
-            rows.append((label, errs, pos_max, loc, mean_n, adv, statistics.median(loops), res.status))
+            comp = compiled_time(cfg, ref.signal("command"), args.repeats)
+            if label.startswith("fixed 10"):
+                base_comp = comp
+            rows.append((label, errs, pos_max, loc, mean_n, adv, statistics.median(loops), comp, res.status))
         print(f"\n{preset}: {args.duration:g} s, reference fixed N = {args.reference}, "
               f"median of {args.repeats}")
         print(f"{'integrator':<25}{'err x1 %':>9}{'err PL %':>9}{'err F %':>9}{'max|dx1| um':>12}"
-              f"{'local err':>10}{'substeps':>9}{'advance ms/s':>13}{'speed-up':>9}{'loop ms/s':>10}  status")
-        for label, errs, pos_max, loc, mean_n, adv, loop, status in rows:
+              f"{'local err':>10}{'substeps':>9}{'advance ms/s':>13}{'speed-up':>9}{'loop ms/s':>10}"
+              f"{'compiled us/tick':>17}{'speed-up':>9}  status")
+        for label, errs, pos_max, loc, mean_n, adv, loop, comp, status in rows:
             print(f"{label:<25}{errs[0]:>9.3g}{errs[1]:>9.3g}{errs[2]:>9.3g}{pos_max:>12.3g}{loc:>10.2e}"
-                  f"{mean_n:>9.2f}{1e3 * adv:>13.2f}{base_time / adv:>8.2f}x{1e3 * loop:>10.2f}  {status}")
+                  f"{mean_n:>9.2f}{1e3 * adv:>13.2f}{base_time / adv:>8.2f}x{1e3 * loop:>10.2f}"
+                  f"{1e6 * comp:>17.3f}{base_comp / comp:>8.2f}x  {status}")
 
 
 if __name__ == "__main__":

@@ -50,22 +50,21 @@ def settings(base: int, max_substeps: int, tol: float, params) -> np.ndarray:
 
 
 @njit(cache=True, error_model="numpy")
-def _piece(model, x, u, p, h, check, ap, finest, work, start, coarse):
+def _piece(model, x, u, p, h, check, r0, ap, finest, work, start, coarse):
     """Integrate x over one piece of length h [s]: one RK4 step, redone in 2, 4, ... equal parts
     (at most ``finest``) while two successive results differ by more than tol, when ``check``
-    or when the step crossed a branch or ended on a constraint.  Returns the RK4 steps computed,
-    negated if the state became non-finite."""
+    or when the step crossed a branch (r0: the branch code at its start) or ended on a
+    constraint.  Returns (RK4 steps computed, negated if the state became non-finite; the
+    branch code at the end)."""
     n = x.shape[0]
     for i in range(n):
         start[i] = x[i]
-    r0 = integrator.regime(model, x, p)
     if not integrator.advance(model, x, u, p, h, 1, work):
-        return -1
+        return -1, r0
     used = 1
-    if not check:
-        r1 = integrator.regime(model, x, p)
-        if r1 == r0 and not r1 & 1:
-            return used
+    r1 = integrator.regime(model, x, p)
+    if not check and r1 == r0 and not r1 & 1:
+        return used, r1
     tol = ap[AP.tol]
     m = 2
     while m <= finest:
@@ -75,13 +74,13 @@ def _piece(model, x, u, p, h, check, ap, finest, work, start, coarse):
         ok = integrator.advance(model, x, u, p, h, m, work)
         used += m
         if not ok:
-            return -used
+            return -used, r0
         err = max(abs(x[0] - coarse[0]) / ap[AP.scale_x1], abs(x[1] - coarse[1]) / ap[AP.scale_x2],
                   abs(x[2] - coarse[2]) / ap[AP.scale_PL], abs(x[3] - coarse[3]) / ap[AP.scale_xv])
         if err <= tol:
             break
         m *= 2
-    return used
+    return used, integrator.regime(model, x, p)
 
 
 @njit(cache=True, error_model="numpy")
@@ -93,19 +92,20 @@ def advance(model, x, u, p, T, ap, work, start, coarse):
     base = int(ap[AP.base])
     finest = max(int(ap[AP.max]) // base, 1)
     used = 0
+    r = integrator.regime(model, x, p)
     # the input stage's ramp toward u (rate limiter) first, as one always-checked piece
     tau = min(integrator.ramp_time(model, x, u, p), T)
     if tau * ap[AP.max] < T:  # shorter than the finest piece: nothing to resolve
         tau = 0.0
     if tau > 0.0:
-        n = _piece(model, x, u, p, tau, True, ap, int(ap[AP.max]), work, start, coarse)
+        n, r = _piece(model, x, u, p, tau, True, r, ap, int(ap[AP.max]), work, start, coarse)
         if n < 0:
             return n
         used += n
     if tau < T:
         h0 = (T - tau) / base if tau > 0.0 else T / base
         for _ in range(base):
-            n = _piece(model, x, u, p, h0, False, ap, finest, work, start, coarse)
+            n, r = _piece(model, x, u, p, h0, False, r, ap, finest, work, start, coarse)
             if n < 0:
                 return n - used
             used += n
