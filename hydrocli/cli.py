@@ -95,6 +95,10 @@ def run(
     from hydrocli import runner, store
 
     show_bar = progress and not json_out and sys.stderr.isatty() and sys.stdout.isatty()
+    if not json_out and sys.stderr.isatty():  # a first run compiles the kernels for seconds: say so
+        from hydrocli.kernels import compile_notice
+
+        compile_notice(lambda msg: typer.echo(msg, err=True))
     try:
         if show_bar:
             from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
@@ -147,6 +151,10 @@ def validate(
         cfg = load_config(config, overrides or [])
         from hydrocli import runner
 
+        if sys.stderr.isatty():  # building compiles the kernels on a first run
+            from hydrocli.kernels import compile_notice
+
+            compile_notice(lambda msg: typer.echo(msg, err=True))
         runner.build(cfg)  # also checks what only building can (e.g. controller parameters)
     except ConfigError as exc:
         raise _fail(str(exc))
@@ -299,6 +307,12 @@ def main() -> None:
     except KeyboardInterrupt:
         typer.echo("interrupted", err=True)
         sys.exit(EXIT_INTERRUPTED)
+    finally:
+        # the interpreter's last garbage collection walks every object a run allocated (0.3-0.6 s
+        # after a run, benchmarks/bench_startup.py); nothing here needs it: freeze them instead
+        import gc
+
+        gc.freeze()
 
 
 if __name__ == "__main__":

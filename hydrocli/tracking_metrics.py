@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from hydrocli.controllers.backstepping import controller_model
 from hydrocli.signals import truth_or_measured
 
 
@@ -103,6 +102,9 @@ def stability_reasons(signals: dict, mask: np.ndarray, cfg) -> list[str]:
                                    f"(span {lo:.4g}..{hi:.4g}; set sensors.{name}.offset to centre it)")
     ad = getattr(cfg.controller, "adaptation", None)
     if ad is not None:
+        # imported here: `hydroservo list` reads KEY_METRICS through this module without numba
+        from hydrocli.controllers.backstepping import controller_model
+
         gamma = controller_model(cfg.controller, P).gamma
         lo, hi = ad.gamma_min * gamma, ad.gamma_max * gamma
         for name in ("gamma_hat", "gamma_hat_upper", "gamma_hat_lower"):

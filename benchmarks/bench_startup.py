@@ -1,0 +1,107 @@
+"""Start-up cost of whole ``hydroservo`` processes, side by side with the floor of any numba
+program; prints a table.
+
+    python benchmarks/bench_startup.py [--repeats 5] [--tree DIR]
+
+Every figure is a fresh process (``python -m hydrocli ...``, warm numba cache), wall time and
+CPU time (user + sys of the child), median over --repeats:
+
+* floors: ``python -c pass``; a process that imports numba and calls one cached kernel (the
+  least any numba program pays);
+* ``hydroservo --help``, ``list -n 5`` (three stored runs), ``show RUN``;
+* ``hydroservo run`` of a 10 s preset: ch2_open_loop_sine (no filter) and
+  ch4_pressure_tracking (Butterworth-filtered pressure), ``--json``;
+* the same ch2 run without the ``gc.freeze()`` at exit (the app called directly instead of
+  ``hydrocli.cli.main``), to show what the interpreter's final collection costs.
+
+``--tree DIR`` measures another checkout of the package (e.g. ``git archive`` of main into a
+temp folder) for before/after figures.  No assertion: this machine is shared and noisy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+FLOOR_KERNEL = '''
+from numba import njit
+
+
+@njit(cache=True)
+def one(x):
+    return x + 1.0
+'''
+
+
+def timed(cmd: list[str], env: dict, cwd: Path) -> tuple[float, float]:
+    """(wall s, child CPU s) of one process; it must exit 0."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, env=env, cwd=cwd, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} exited {proc.returncode}: {proc.stderr.strip()[-400:]}")
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--tree", type=Path, default=ROOT, help="checkout whose hydrocli to measure")
+    args = ap.parse_args()
+    tree = args.tree.resolve()
+    py = sys.executable
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    env.pop("NUMBA_CACHE_DIR", None)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        (tmp / "floor_kernel.py").write_text(FLOOR_KERNEL)
+        runs = tmp / "runs"
+        cfg = str(ROOT / "configs")
+        run_ch2 = [py, "-m", "hydrocli", "run", f"{cfg}/ch2_open_loop_sine.yaml", "--json", "--runs-dir", str(runs)]
+        run_ch4 = [py, "-m", "hydrocli", "run", f"{cfg}/ch4_pressure_tracking.yaml", "--json", "--runs-dir",
+                   str(runs)]
+        no_freeze = [py, "-c", "import sys; from hydrocli.cli import app; sys.argv = ['hydroservo'] + sys.argv[1:]; "
+                     "app()", "run", f"{cfg}/ch2_open_loop_sine.yaml", "--json", "--runs-dir", str(runs)]
+        # warm every cache (numba kernels, .pyc) and make the runs list/show read
+        for cmd in (run_ch2, run_ch4, run_ch2):
+            timed(cmd, env, tree)
+        run_id = sorted(p.name for p in runs.iterdir())[-1]
+        floor_numba = [py, "-c", f"import sys; sys.path.insert(0, {str(tmp)!r}); import floor_kernel; "
+                       "floor_kernel.one(1.0)"]
+        timed(floor_numba, env, tree)
+        cases = [
+            ("python -c pass", [py, "-c", "pass"]),
+            ("numba floor: import + 1 cached kernel", floor_numba),
+            ("hydroservo --help", [py, "-m", "hydrocli", "--help"]),
+            ("hydroservo list -n 5", [py, "-m", "hydrocli", "list", "-n", "5", "--runs-dir", str(runs)]),
+            ("hydroservo show RUN", [py, "-m", "hydrocli", "show", run_id, "--runs-dir", str(runs)]),
+            ("run ch2_open_loop_sine (10 s)", run_ch2),
+            ("run ch4_pressure_tracking (10 s, filtered)", run_ch4),
+            ("run ch2_open_loop_sine, no gc.freeze", no_freeze),
+        ]
+        results = {}
+        for _ in range(args.repeats):  # interleaved, so a burst of load hits every case alike
+            for label, cmd in cases:
+                results.setdefault(label, []).append(timed(cmd, env, tree))
+    print(f"tree: {tree}   python {sys.version.split()[0]}   median of {args.repeats}, warm caches")
+    print(f"{'process':<44}{'wall s':>8}{'CPU s':>8}{'vs numba floor':>16}")
+    floor = statistics.median(w for w, _ in results["numba floor: import + 1 cached kernel"])
+    for label, _ in cases:
+        wall = statistics.median(w for w, _ in results[label])
+        cpu = statistics.median(c for _, c in results[label])
+        print(f"{label:<44}{wall:>8.3f}{cpu:>8.3f}{wall / floor:>15.2f}x")
+
+
+if __name__ == "__main__":
+    main()
