@@ -4,7 +4,8 @@ program; prints a table.
     python benchmarks/bench_startup.py [--repeats 5] [--tree DIR]
 
 Every figure is a fresh process (``python -m hydrocli ...``, warm numba cache), wall time and
-CPU time (user + sys of the child), median over --repeats:
+CPU time (user + sys of the child; the steadier figure on a shared machine), median over
+--repeats, and both as a multiple of the numba floor:
 
 * floors: ``python -c pass``; a process that imports numba and calls one cached kernel (the
   least any numba program pays);
@@ -95,12 +96,14 @@ def main() -> None:
             for label, cmd in cases:
                 results.setdefault(label, []).append(timed(cmd, env, tree))
     print(f"tree: {tree}   python {sys.version.split()[0]}   median of {args.repeats}, warm caches")
-    print(f"{'process':<44}{'wall s':>8}{'CPU s':>8}{'vs numba floor':>16}")
-    floor = statistics.median(w for w, _ in results["numba floor: import + 1 cached kernel"])
+    print(f"{'process':<44}{'wall s':>8}{'CPU s':>8}{'wall/floor':>12}{'CPU/floor':>11}")
+    floor = results["numba floor: import + 1 cached kernel"]
+    floor_wall = statistics.median(w for w, _ in floor)
+    floor_cpu = statistics.median(c for _, c in floor)
     for label, _ in cases:
         wall = statistics.median(w for w, _ in results[label])
         cpu = statistics.median(c for _, c in results[label])
-        print(f"{label:<44}{wall:>8.3f}{cpu:>8.3f}{wall / floor:>15.2f}x")
+        print(f"{label:<44}{wall:>8.3f}{cpu:>8.3f}{wall / floor_wall:>11.2f}x{cpu / floor_cpu:>10.2f}x")
 
 
 if __name__ == "__main__":

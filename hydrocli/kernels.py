@@ -1,18 +1,249 @@
-"""The compiled kernels' side of start-up: a one-line notice while numba compiles.
+"""The compiled kernels' start-up: their on-disk cache, keyed per module, and a compile notice.
 
-numba compiles a kernel only when its on-disk cache misses (first run after install, or after
-an edit that invalidates it); a cache hit loads machine code in milliseconds.  A compile of
-every kernel takes 6-13 s on a 2-core machine, so a terminal user is told why the first run
-is slow.  numba announces each compile through its event API (``numba:compile``, fired only
-on a cache miss), so the notice appears exactly when something compiles, and only once.
+**Cache key per kernel module.**  numba caches each ``@njit(cache=True)`` kernel with a
+"source stamp" of the kernel's own file (numba 0.68: a hash of its bytes) and recompiles when
+the stamp changes.  A kernel that calls a kernel of another module, or reads a constant
+defined elsewhere, embeds that code or value; editing the other module does not change the
+caller's stamp, so numba would load stale machine code (numba #6845, ECOSYSTEM.md).  Here the
+stamp of every kernel in ``hydrocli/<m>.py`` is instead a hash of ``<m>.py`` *and of every
+hydrocli module it imports, transitively* (import statements at module and function level,
+plus the packages' ``__init__.py`` files that importing it runs).  An edit
+therefore recompiles exactly the kernels of the edited module and of the modules that import
+it, directly or not; every other kernel loads from the cache (tests/test_kernel_cache.py).
+
+It is installed as numba's first cache locator (``CacheImpl._locator_classes``) right after
+``numba.core.caching`` is imported, so nothing about numba is imported before a command needs
+it.  Where that is not possible (the user set ``NUMBA_CACHE_LOCATOR_CLASSES``, or a numba
+without that hook), the cache falls back to one folder keyed by a hash of the whole package:
+always correct, but any edit recompiles everything.  ``NUMBA_CACHE_DIR`` sets the folder.
+
+**Compile notice.**  A compile of every kernel takes 6-13 s on 2 cores; ``compile_notice``
+prints one line when numba starts compiling (its ``numba:compile`` event fires only on a cache
+miss), so a terminal user knows why a first run is slow.
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
+import os
+import re
+import sys
+from pathlib import Path
 from typing import Callable
 
+PACKAGE = Path(__file__).resolve().parent
 NOTICE = ("compiling the numerical kernels (first run after install or after a source edit; "
           "about 10 s, cached afterwards) ...")
+
+
+# ---------------------------------------------------------------- dependency keys
+
+
+def _module_file(dotted: str) -> Path | None:
+    """hydrocli.a.b -> PACKAGE/a/b.py or PACKAGE/a/b/__init__.py, if it exists."""
+    parts = dotted.split(".")
+    if parts[0] != PACKAGE.name:
+        return None
+    base = PACKAGE.joinpath(*parts[1:])
+    for f in (base.with_suffix(".py"), base / "__init__.py"):
+        if f.is_file():
+            return f
+    return None
+
+
+def _package_inits(f: Path) -> list[Path]:
+    """The __init__.py files Python runs to import the module in file f."""
+    out, d = [], f.parent
+    while d == PACKAGE or PACKAGE in d.parents:
+        if (d / "__init__.py").is_file():
+            out.append(d / "__init__.py")
+        d = d.parent
+    return out
+
+
+#: an import statement naming hydrocli (or a relative one), at any indentation; the names after
+#: ``import`` matter for ``from package import submodule``.  A regex, not ``ast``: 50x faster at
+#: start-up, and where it over-matches (an import quoted in a docstring) it only adds a dependency.
+_IMPORT = re.compile(r"^[ \t]*(?:from[ \t]+(\.+[\w.]*|hydrocli[\w.]*)[ \t]+import[ \t]+(\([^)]*\)|[^\n#]*)"
+                     r"|import[ \t]+(hydrocli[\w.]*))", re.M)
+
+
+@functools.lru_cache(maxsize=None)
+def _imports(f: Path) -> frozenset[Path]:
+    """hydrocli files imported anywhere in f (absolute or relative imports)."""
+    pkg = list(f.relative_to(PACKAGE.parent).parts[:-1])  # the package f belongs to
+    names: list[str] = []
+    for m in _IMPORT.finditer(f.read_text(encoding="utf-8")):
+        if m.group(3):
+            names.append(m.group(3))
+            continue
+        mod = m.group(1)
+        if mod.startswith("."):
+            level = len(mod) - len(mod.lstrip("."))
+            rest = mod[level:]
+            mod = ".".join(pkg[:len(pkg) - level + 1] + ([rest] if rest else []))
+        names.append(mod)
+        for alias in m.group(2).strip("() \t").replace("\n", ",").split(","):
+            alias = alias.split(" as ")[0].strip()
+            if alias.isidentifier():
+                names.append(f"{mod}.{alias}")
+    out: set[Path] = set()
+    for n in names:
+        # a dotted import runs every package on the way: hydrocli.plants.detailed -> hydrocli.plants
+        parts = n.split(".")
+        for i in range(1, len(parts) + 1):
+            g = _module_file(".".join(parts[:i]))
+            if g is not None:
+                out.add(g)
+    return frozenset(out)
+
+
+@functools.lru_cache(maxsize=None)
+def module_key(f: Path) -> str:
+    """sha256 over the source of f and of every hydrocli file it imports, transitively."""
+    f = f.resolve()
+    seen, todo = set(), [f, *_package_inits(f)]
+    while todo:
+        g = todo.pop()
+        if g in seen:
+            continue
+        seen.add(g)
+        todo.extend(_imports(g) - seen)
+    h = hashlib.sha256()
+    for g in sorted(seen):
+        h.update(g.relative_to(PACKAGE).as_posix().encode() + b"\0")
+        h.update(g.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def package_key() -> str:
+    """sha256 over every source file of the package (the fallback cache key)."""
+    h = hashlib.sha256()
+    for f in sorted(PACKAGE.rglob("*.py")):
+        h.update(f.relative_to(PACKAGE).as_posix().encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+# ---------------------------------------------------------------- numba hook
+
+
+def _install(caching, base: str) -> bool:
+    """Put a locator stamping hydrocli kernels with ``module_key`` first in numba's list."""
+    Base = getattr(caching, "_CacheLocator", None)
+    impl = getattr(caching, "CacheImpl", None)
+    if Base is None or not isinstance(getattr(impl, "_locator_classes", None), list):
+        return False
+
+    # one tree per checkout of the package (as numba keys its own folders by the source folder),
+    # so two checkouts never invalidate each other's kernels
+    tree = hashlib.sha1(str(PACKAGE).encode()).hexdigest()[:16]
+
+    class KernelLocator(Base):
+        """Cache of a hydrocli kernel: <base>/<checkout>/<module path>/, stamped with its module's key."""
+
+        def __init__(self, py_func, py_file):
+            self._py_file = py_file
+            self._lineno = py_func.__code__.co_firstlineno
+            rel = Path(py_file).resolve().relative_to(PACKAGE).with_suffix("")
+            self._cache_path = os.path.join(base, tree, *rel.parts)
+
+        def get_cache_path(self):
+            return self._cache_path
+
+        def get_source_stamp(self):
+            return module_key(Path(self._py_file))
+
+        def get_disambiguator(self):
+            return str(self._lineno)
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            try:
+                Path(py_file).resolve().relative_to(PACKAGE)
+            except (ValueError, OSError):
+                return None  # not a hydrocli kernel: numba's own locators
+            self = cls(py_func, py_file)
+            try:
+                self.ensure_cache_path()
+            except OSError:
+                return None
+            return self
+
+    if not any(getattr(c, "__name__", "") == "KernelLocator" for c in impl._locator_classes):
+        impl._locator_classes.insert(0, KernelLocator)
+    return True
+
+
+class _AfterNumbaCaching:
+    """A one-shot import hook: runs ``then(module)`` right after numba.core.caching executes."""
+
+    def __init__(self, then: Callable):
+        self.then = then
+
+    def find_spec(self, fullname, path, target=None):
+        if fullname != "numba.core.caching":
+            return None
+        sys.meta_path.remove(self)
+        import importlib.util
+
+        spec = importlib.util.find_spec(fullname)
+        if spec is None or spec.loader is None:
+            return spec
+        real, then = spec.loader, self.then
+
+        class _Loader:
+            def create_module(self, spec):
+                return real.create_module(spec)
+
+            def exec_module(self, module):
+                real.exec_module(module)
+                then(module)
+
+        spec.loader = _Loader()
+        return spec
+
+
+def setup_cache(version: str) -> None:
+    """Called by hydrocli/__init__: per-module keys if possible, else one package-keyed folder."""
+    import tempfile
+
+    env = os.environ
+    root = Path(env["NUMBA_CACHE_DIR"]) if "NUMBA_CACHE_DIR" in env else \
+        Path(env.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "hydroservo"
+    base = root / f"kernels-{version}"
+    try:
+        base.mkdir(parents=True, exist_ok=True)
+    except OSError:  # a read-only home: cache in the temp folder instead
+        root = Path(tempfile.gettempdir()) / "hydroservo"
+        base = root / f"kernels-{version}"
+
+    def fallback() -> None:
+        if "NUMBA_CACHE_DIR" in env:  # the user's folder, as numba uses it
+            return
+        cache = str(root / f"numba-{version}-{package_key()[:16]}")
+        env["NUMBA_CACHE_DIR"] = cache
+        numba = sys.modules.get("numba")
+        if numba is not None:  # numba read the environment when it was imported
+            numba.config.CACHE_DIR = cache
+
+    if env.get("NUMBA_CACHE_LOCATOR_CLASSES"):
+        fallback()
+        return
+
+    def then(caching) -> None:
+        if not _install(caching, str(base)):
+            fallback()
+
+    caching = sys.modules.get("numba.core.caching")
+    if caching is not None:
+        then(caching)
+    elif not any(isinstance(h, _AfterNumbaCaching) for h in sys.meta_path):
+        sys.meta_path.insert(0, _AfterNumbaCaching(then))
+
+
+# ---------------------------------------------------------------- notice
 
 
 def compile_notice(say: Callable[[str], None]) -> Callable[[], None]:

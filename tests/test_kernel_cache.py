@@ -1,0 +1,132 @@
+"""The kernel cache is keyed per module (hydrocli.kernels): an edit to one kernel module
+recompiles its kernels and those of the modules importing it, and loads every other one."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import ROOT
+
+#: compiles (or loads) three kernels of three modules; detailed.derivatives calls
+#: friction.friction_force; prints {kernel: [cache hits, cache misses]}
+CHILD = r"""
+import json
+import numpy as np
+from hydrocli import friction, sensors
+from hydrocli.plants import detailed
+from hydrocli.params import PlantParams
+
+friction.friction_force(0.01, 100.0, 225.0, 225.0, 240.0, 220.0, -1700.0, 0.1, 20.0, 0.005)
+sensors.measure(0.1, np.zeros((3, 5)), np.zeros(3), 0)
+detailed.derivatives(np.zeros(6), 0.5, detailed.pack(PlantParams()), np.zeros(6))
+out = {}
+for name, f in (("friction", friction.friction_force), ("sensors", sensors.measure),
+                ("detailed", detailed.derivatives)):
+    out[name] = [sum(f.stats.cache_hits.values()), sum(f.stats.cache_misses.values())]
+print(json.dumps(out))
+"""
+
+
+@pytest.fixture(scope="module")
+def package_copy(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("kernel_cache")
+    shutil.copytree(ROOT / "hydrocli", tmp / "pkg" / "hydrocli",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    env = dict(os.environ, PYTHONPATH=str(tmp / "pkg"), NUMBA_CACHE_DIR=str(tmp / "cache"))
+    env.pop("NUMBA_CACHE_LOCATOR_CLASSES", None)
+
+    def run() -> dict:
+        proc = subprocess.run([sys.executable, "-c", CHILD], env=env, cwd=tmp, capture_output=True, text=True,
+                              timeout=600)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        return json.loads(proc.stdout.strip().splitlines()[-1])
+
+    def edit(rel: str) -> None:
+        f = tmp / "pkg" / "hydrocli" / rel
+        f.write_text(f.read_text() + "\n# an edit\n")
+
+    return run, edit, tmp
+
+
+def test_an_edit_recompiles_the_edited_module_and_its_importers_only(package_copy):
+    run, edit, tmp = package_copy
+    first = run()
+    assert all(miss >= 1 and hit == 0 for hit, miss in first.values()), first  # a cold cache
+    again = run()
+    assert all(hit >= 1 and miss == 0 for hit, miss in again.values()), again  # all loaded
+    # the kernels live in one folder per module (per checkout), under NUMBA_CACHE_DIR
+    assert len(list((tmp / "cache").glob("kernels-*/*/friction/friction.friction_force-*.nbi"))) == 1
+    assert len(list((tmp / "cache").glob("kernels-*/*/plants/detailed/detailed.derivatives-*.nbi"))) == 1
+
+    edit("sensors.py")  # nothing imports sensors among these
+    after = run()
+    assert after["sensors"][1] >= 1, after
+    assert after["friction"] == [after["friction"][0], 0] and after["friction"][0] >= 1, after
+    assert after["detailed"][1] == 0, after
+
+    edit("friction.py")  # detailed imports friction and embeds friction_force
+    after = run()
+    assert after["friction"][1] >= 1 and after["detailed"][1] >= 1, after
+    assert after["sensors"][1] == 0, after
+
+
+def test_module_key_follows_imports_transitively():
+    from hydrocli import kernels
+
+    pkg = kernels.PACKAGE
+
+    def closure(rel):
+        seen, todo = set(), [pkg / rel, *kernels._package_inits(pkg / rel)]
+        while todo:
+            g = todo.pop()
+            if g not in seen:
+                seen.add(g)
+                todo.extend(kernels._imports(g) - seen)
+        return {g.relative_to(pkg).as_posix() for g in seen}
+
+    assert closure("friction.py") == {"__init__.py", "kernels.py", "friction.py"}
+    sim = closure("backends/sim.py")
+    # from hydrocli.plants import adaptive, integrator: the package and both submodules, and
+    # what they import in turn (detailed -> friction)
+    assert {"plants/__init__.py", "plants/adaptive.py", "plants/integrator.py", "plants/detailed.py",
+            "friction.py", "sensors.py", "layout.py"} <= sim
+    assert "store.py" not in sim and "cli.py" not in sim
+    assert kernels.module_key(pkg / "friction.py") != kernels.module_key(pkg / "sensors.py")
+
+
+def test_the_compile_notice_is_said_once_when_numba_compiles():
+    from numba import njit
+
+    from hydrocli.kernels import NOTICE, compile_notice
+
+    said = []
+    stop = compile_notice(said.append)
+    try:
+        @njit
+        def fresh(x):
+            return x * 2.0
+
+        @njit
+        def fresh2(x):
+            return x * 3.0
+
+        fresh(1.0)
+        fresh2(1.0)
+        assert said == [NOTICE]
+    finally:
+        stop()
+    said.clear()
+
+    @njit
+    def later(x):
+        return x - 1.0
+
+    later(1.0)
+    assert said == []
