@@ -15,6 +15,10 @@ CPU time (user + sys of the child; the steadier figure on a shared machine), med
 * the same ch2 run without the ``gc.freeze()`` at exit (the app called directly instead of
   ``hydrocli.cli.main``), to show what the interpreter's final collection costs.
 
+``--recompile`` adds the cost of a first run: a copy of the package with an empty kernel
+cache (every kernel compiles), then the same run after an edit to one module (hydrocli.kernels
+recompiles only that module's kernels and its importers').
+
 ``--tree DIR`` measures another checkout of the package (e.g. ``git archive`` of main into a
 temp folder) for before/after figures.  No assertion: this machine is shared and noisy.
 """
@@ -59,7 +63,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--tree", type=Path, default=ROOT, help="checkout whose hydrocli to measure")
+    ap.add_argument("--recompile", action="store_true", help="also time a cold cache and one-module edits")
     args = ap.parse_args()
+    if args.recompile:
+        recompile(args.tree.resolve())
+        return
     tree = args.tree.resolve()
     py = sys.executable
     env = dict(os.environ, PYTHONPATH=str(tree))
@@ -104,6 +112,31 @@ def main() -> None:
         wall = statistics.median(w for w, _ in results[label])
         cpu = statistics.median(c for _, c in results[label])
         print(f"{label:<44}{wall:>8.3f}{cpu:>8.3f}{wall / floor_wall:>11.2f}x{cpu / floor_cpu:>10.2f}x")
+
+
+def recompile(tree: Path) -> None:
+    """A cold kernel cache, then an edit to one module at a time, in a temp copy of the package."""
+    import shutil
+
+    py = sys.executable
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        shutil.copytree(tree / "hydrocli", tmp / "pkg" / "hydrocli", ignore=shutil.ignore_patterns("__pycache__"))
+        env = dict(os.environ, PYTHONPATH=str(tmp / "pkg"), NUMBA_CACHE_DIR=str(tmp / "cache"))
+        cmd = [py, "-m", "hydrocli", "run", str(ROOT / "configs" / "ch4_pressure_tracking.yaml"), "--json",
+               "--runs-dir", str(tmp / "runs")]
+        print(f"tree: {tree}   run ch4_pressure_tracking (10 s) in a temp copy of the package")
+        print(f"{'kernel cache':<52}{'wall s':>8}{'CPU s':>8}")
+        rows = [("cold (every kernel compiles)", None), ("warm", None),
+                ("after an edit to sensors.py", "sensors.py"), ("after an edit to estimators.py", "estimators.py"),
+                ("after an edit to controllers/backstepping.py", "controllers/backstepping.py"),
+                ("after an edit to friction.py (the plant imports it)", "friction.py")]
+        for label, edit in rows:
+            if edit is not None:
+                f = tmp / "pkg" / "hydrocli" / edit
+                f.write_text(f.read_text() + "\n# an edit\n")
+            wall, cpu = timed(cmd, env, tmp)
+            print(f"{label:<52}{wall:>8.2f}{cpu:>8.2f}")
 
 
 if __name__ == "__main__":
