@@ -70,11 +70,16 @@ _IMPORT = re.compile(r"^[ \t]*(?:from[ \t]+(\.+[\w.]*|hydrocli[\w.]*)[ \t]+impor
 
 
 @functools.lru_cache(maxsize=None)
+def _source(f: Path) -> bytes:
+    return f.read_bytes()
+
+
+@functools.lru_cache(maxsize=None)
 def _imports(f: Path) -> frozenset[Path]:
     """hydrocli files imported anywhere in f (absolute or relative imports)."""
     pkg = list(f.relative_to(PACKAGE.parent).parts[:-1])  # the package f belongs to
     names: list[str] = []
-    for m in _IMPORT.finditer(f.read_text(encoding="utf-8")):
+    for m in _IMPORT.finditer(_source(f).decode("utf-8")):
         if m.group(3):
             names.append(m.group(3))
             continue
@@ -113,7 +118,7 @@ def module_key(f: Path) -> str:
     h = hashlib.sha256()
     for g in sorted(seen):
         h.update(g.relative_to(PACKAGE).as_posix().encode() + b"\0")
-        h.update(g.read_bytes() + b"\0")
+        h.update(_source(g) + b"\0")
     return h.hexdigest()
 
 
