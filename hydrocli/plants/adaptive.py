@@ -1,23 +1,30 @@
-"""``substeps: auto``: RK4 substeps refined only where the right-hand side is discontinuous.
+"""``substeps: auto``: RK4 substeps refined where the fixed-N scheme loses its order.
 
 The plant is not stiff (largest eigenvalue about 507 1/s, |lambda|*h = 0.17 at h = T/3), so a few
-equal RK4 substeps per period are accurate wherever the right-hand side is smooth.  Its error
-comes from the steps that cross a discontinuity: a friction branch (stick, breakaway, Stribeck
-edge, velocity reversal), the spool clamp, the orifice's sgn(xv), the flow limit, the pressure
-clamp, the stroke limit.  There RK4 drops to about first order.  So, per period T (MODEL.md §3,
-the command u held):
+equal RK4 substeps per period are accurate wherever the right-hand side is smooth.  The error
+of fixed N (MODEL.md §3) comes from three places, where it is first order in h:
 
-1. take ``base`` equal substeps of h0 = T/base, each one RK4 step of the fixed-N integrator
-   (``integrator.advance(model, x, u, p, h0, 1, work)``: the same input stage, RK4 and
-   constraints as fixed N);
-2. after each, compare the plant's branch code (``integrator.regime``) at its two ends; if it
-   changed, redo that substep from its start in m = 2, 4, 8, ... equal pieces, until two
-   successive results differ by at most ``tol`` in every state (scaled by ``scale``: the
-   difference estimates the error of the finer one, RK4 being first order across a jump) or
-   the pieces reach T/``max``.
+* steps that cross a discontinuity: a friction branch (stick, breakaway, Stribeck edge,
+  velocity reversal), the spool clamp, the orifice's sgn(xv), the sqrt guard, the flow limit;
+* steps that end on a constraint projected after every substep (the stroke limit, the
+  pressure clamp): a piston held on its stop;
+* the rate limiter's ramp toward a new command, which substeps hold piecewise constant.
 
-With base = 1 and no branch change this is fixed N = 1; the substep grid is never coarser than
-T/base.  ``substeps_used`` (logged per tick) counts every RK4 step computed over the period,
+So, per period T with the command u held:
+
+1. the ramp, tau = |u - u_rl| / R (``integrator.ramp_time``; none if shorter than T/max), is
+   one piece, always error-checked (step 3);
+2. the rest of the period is ``base`` equal pieces, each one RK4 step of the fixed-N
+   integrator (``integrator.advance(model, x, u, p, h, 1, work)``: the same input stage, RK4
+   and constraints as fixed N, no copy);
+3. a piece whose two ends have different branch codes (``integrator.regime``), or that ends on
+   a constraint (bit 0 of the code), is redone from its start in m = 2, 4, 8, ... equal parts
+   until two successive results differ by at most ``tol`` in every state (scaled by the
+   plant's ranges; the difference estimates the error of the finer one, the scheme being
+   first order there) or the parts reach T/``max``.
+
+With no ramp and no refinement this is fixed N = base, bit for bit (tests/test_substeps.py).
+``substeps_used`` (logged per tick) counts every RK4 step computed over the period,
 rejected attempts included, so its mean compares directly with a fixed N.
 """
 
@@ -35,9 +42,6 @@ SIGNAL = ("substeps_used", "1", "RK4 substeps computed over t_k..t_k+1 by subste
 
 #: settings vector of ``advance``
 AP = layout("AutoParams", ("base", "max", "tol", "scale_x1", "scale_x2", "scale_PL", "scale_xv"))
-
-#: defaults of config substeps_auto
-BASE, MAX, TOL = 3, 96, 1e-6
 
 
 def settings(base: int, max_substeps: int, tol: float, params) -> np.ndarray:
