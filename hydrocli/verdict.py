@@ -31,7 +31,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hydrocli.controllers.backstepping import controller_model
 from hydrocli.signals import prefer, truth_or_measured
 
 VERDICTS = ("stable", "limit_cycle", "saturated", "hit_limit", "diverged")
@@ -128,6 +127,9 @@ def _limits(signals: dict, mask: np.ndarray, cfg) -> list[str]:
                                f"(span {lo:.4g}..{hi:.4g}; set sensors.{name}.offset to centre it)")
     ad = getattr(cfg.controller, "adaptation", None)
     if ad is not None:
+        # imported here: `hydroservo list` reads metric names through this module without numba
+        from hydrocli.controllers.backstepping import controller_model
+
         gamma = controller_model(cfg.controller, P).gamma
         lo, hi = ad.gamma_min * gamma, ad.gamma_max * gamma
         for name in ("gamma_hat", "gamma_hat_upper", "gamma_hat_lower"):

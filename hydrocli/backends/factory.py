@@ -22,12 +22,14 @@ def make(cfg, P, x0: np.ndarray):
 
         return DaqBackend(cfg.backend, cfg.T, make_driver(cfg))
     from hydrocli.backends.sim import SimBackend
-    from hydrocli.plants import MODELS, pack
+    from hydrocli.plants import MODELS, adaptive, pack
 
     chans = cfg.sensors.channels()
     enabled = cfg.sensors.enabled
+    sa = cfg.substeps_auto  # substeps: auto (None for a fixed N)
     return SimBackend(
         MODELS[cfg.plant.model], pack(cfg.plant.model, P, cfg.plant.valve, cfg.plant.spring),
-        x0, cfg.T, cfg.substeps, _sensors.pack(chans, enabled),
+        x0, cfg.T, sa.base if sa else cfg.substeps, _sensors.pack(chans, enabled),
         _sensors.noise_table(chans, enabled, cfg.n_ticks, cfg.seed), P.u_sat,
-        bounds=(DIVERGENCE_FACTOR * P.x_max, DIVERGENCE_FACTOR * P.Ps))
+        bounds=(DIVERGENCE_FACTOR * P.x_max, DIVERGENCE_FACTOR * P.Ps),
+        auto=adaptive.settings(sa.base, sa.max, sa.tol, P) if sa else None)
