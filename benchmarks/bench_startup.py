@@ -11,7 +11,7 @@ CPU time (user + sys of the child; the steadier figure on a shared machine), med
   least any numba program pays);
 * ``hydroservo --help``, ``list -n 5`` (three stored runs), ``show RUN``;
 * ``hydroservo run`` of a 10 s preset: ch2_open_loop_sine (no filter) and
-  ch4_pressure_tracking (Butterworth-filtered pressure), ``--json``;
+  rig_ch4_pressure_tracking (Butterworth-filtered pressure), ``--json``;
 * the same ch2 run without the ``gc.freeze()`` at exit (the app called directly instead of
   ``hydrocli.cli.main``), to show what the interpreter's final collection costs.
 
@@ -78,7 +78,7 @@ def main() -> None:
         runs = tmp / "runs"
         cfg = str(ROOT / "configs")
         run_ch2 = [py, "-m", "hydrocli", "run", f"{cfg}/ch2_open_loop_sine.yaml", "--json", "--runs-dir", str(runs)]
-        run_ch4 = [py, "-m", "hydrocli", "run", f"{cfg}/ch4_pressure_tracking.yaml", "--json", "--runs-dir",
+        run_ch4 = [py, "-m", "hydrocli", "run", f"{cfg}/rig_ch4_pressure_tracking.yaml", "--json", "--runs-dir",
                    str(runs)]
         no_freeze = [py, "-c", "import sys; from hydrocli.cli import app; sys.argv = ['hydroservo'] + sys.argv[1:]; "
                      "app()", "run", f"{cfg}/ch2_open_loop_sine.yaml", "--json", "--runs-dir", str(runs)]
@@ -96,7 +96,7 @@ def main() -> None:
             ("hydroservo list -n 5", [py, "-m", "hydrocli", "list", "-n", "5", "--runs-dir", str(runs)]),
             ("hydroservo show RUN", [py, "-m", "hydrocli", "show", run_id, "--runs-dir", str(runs)]),
             ("run ch2_open_loop_sine (10 s)", run_ch2),
-            ("run ch4_pressure_tracking (10 s, filtered)", run_ch4),
+            ("run rig_ch4_pressure_tracking (10 s, filtered)", run_ch4),
             ("run ch2_open_loop_sine, no gc.freeze", no_freeze),
         ]
         results = {}
@@ -123,9 +123,9 @@ def recompile(tree: Path) -> None:
         tmp = Path(tmp)
         shutil.copytree(tree / "hydrocli", tmp / "pkg" / "hydrocli", ignore=shutil.ignore_patterns("__pycache__"))
         env = dict(os.environ, PYTHONPATH=str(tmp / "pkg"), NUMBA_CACHE_DIR=str(tmp / "cache"))
-        cmd = [py, "-m", "hydrocli", "run", str(ROOT / "configs" / "ch4_pressure_tracking.yaml"), "--json",
+        cmd = [py, "-m", "hydrocli", "run", str(ROOT / "configs" / "rig_ch4_pressure_tracking.yaml"), "--json",
                "--runs-dir", str(tmp / "runs")]
-        print(f"tree: {tree}   run ch4_pressure_tracking (10 s) in a temp copy of the package")
+        print(f"tree: {tree}   run rig_ch4_pressure_tracking (10 s) in a temp copy of the package")
         print(f"{'kernel cache':<52}{'wall s':>8}{'CPU s':>8}")
         rows = [("cold (every kernel compiles)", None), ("warm", None),
                 ("after an edit to sensors.py", "sensors.py"), ("after an edit to estimators.py", "estimators.py"),

@@ -41,7 +41,7 @@ from hydrocli.engine import run_loop  # noqa: E402
 from hydrocli.plants import adaptive, integrator  # noqa: E402
 from hydrocli.runner import build  # noqa: E402
 
-SCENARIOS = ("ch2_open_loop_sine", "ch6_force_tracking_1hz")
+SCENARIOS = ("ch2_open_loop_sine", "rig_ch6_force_tracking_1hz")
 SETTINGS = (("fixed 3", ["substeps=3"]), ("fixed 10 (default)", ["substeps=10"]), ("fixed 20", ["substeps=20"]),
             ("fixed 40", ["substeps=40"]),
             ("auto tol=1e-4", ["substeps=auto", "substeps_auto.tol=1e-4"]),

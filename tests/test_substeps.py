@@ -12,21 +12,26 @@ from hydrocli.config import ConfigError, load_config
 from hydrocli.runner import simulate
 
 #: sha256 (first 32 hex digits) over every signal's name and float64 bytes of simulate() on each
-#: shipped preset at duration=1, computed on main before substeps: auto existed (commit 0804e47)
+#: shipped sim-backend preset at duration=1, computed on main just before substeps: auto was merged
+#: (commit 7e7d184: issue 10's presets and laws, the daq backend); the daq preset runs on a rig
 PINNED = {
     "ch2_closed_loop_sine": "b0bd603ad9b8864cb456f1ff9b244a46",
     "ch2_closed_loop_square": "ab8e315559b88fc7e226bd9e1cd90ccd",
     "ch2_open_loop_sine": "b9890b20884be7abf4e53babb381b226",
     "ch2_open_loop_square": "b755d8d534bcd45ab7456f49dc7b1b40",
-    "ch4_k3_2000": "6fee45fba399e39d98181629aa2f664b",
-    "ch4_k4_2000": "afc58bffe9a87c60d938531b1f1e236a",
-    "ch4_pressure_tracking": "cf2dc3605991bd22d09dadb8d4ed31fe",
-    "ch6_force_tracking_1hz": "bf304404baa5c61b57d7471869026ff8",
-    "ch6_force_tracking_2hz": "d081749abeaf7839b9d5a89d652dd13d",
-    "ch6_force_tracking_prephase": "35da05ad4c50703285c36f13123a3b5e",
-    "reduced_adaptive": "409cadf2461514da417be86a8ba70fda",
-    "reduced_backstepping": "7ea834cef8a1c515e372da14d5e7f8aa",
+    "reduced_adaptive": "8b66e513fc7bd06ac47e44cd4f58ed87",
+    "reduced_backstepping": "fdec689d8c62eb53da169b81b3455bf8",
     "reduced_open_loop": "2c4fa5fed84963639a3815c22ae3594b",
+    "rig_ch4_pressure_tracking": "420c3aea348afd823af50eec5da7e3ef",
+    "rig_ch6_force_tracking_1hz": "6e699b8099603669457921622aaebf01",
+    "rig_ch6_force_tracking_2hz": "440347d2c4eb7653297040cbed66c085",
+    "rig_ch6_force_tracking_observer": "ef75c545f8987aea640bf880ec22ad09",
+    "rig_ch6_force_tracking_prephase": "fb2e8aad1f03dc62b2dcd1e2dad5c265",
+    "sim_ch4_k3_2000": "77312b019b55899285565bb6795afe9a",
+    "sim_ch4_k4_2000": "761dc8efb42247ae8aafdecb152fd58e",
+    "sim_ch4_pressure_tracking": "56534010258f16a495fc0a946cb4d16c",
+    "sim_ch6_force_tracking_1hz": "5433fe1ce5eb8f375817ef3bfd609788",
+    "sim_ch6_force_tracking_2hz": "f72a7a7f3f714216a8be44924ac34344",
 }
 
 
@@ -40,7 +45,7 @@ def _digest(res, names=None) -> str:
 
 
 def test_every_shipped_preset_is_pinned():
-    assert sorted(PINNED) == sorted(p.stem for p in SHIPPED_CONFIGS)
+    assert sorted(PINNED) == sorted(p.stem for p in SHIPPED_CONFIGS if not p.stem.endswith("_daq"))
 
 
 @pytest.mark.parametrize("preset", sorted(PINNED))
@@ -139,7 +144,7 @@ def test_auto_without_room_to_refine_is_fixed_base_bit_for_bit():
 
 
 def test_auto_is_deterministic_and_tighter_tol_is_more_accurate():
-    path = CONFIGS / "ch6_force_tracking_1hz.yaml"
+    path = CONFIGS / "rig_ch6_force_tracking_1hz.yaml"
     a = _sim(path, "duration=0.5", "substeps=auto")
     b = _sim(path, "duration=0.5", "substeps=auto")
     assert np.array_equal(a.data, b.data, equal_nan=True)
