@@ -108,11 +108,13 @@ def simulate(cfg: ExperimentConfig, progress: Callable[[int], None] | None = Non
                     progress=progress)
 
 
-def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] | None = None) -> Outcome:
+def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] | None = None,
+            extra_attrs: dict | None = None) -> Outcome:
     """Build, run and store one experiment.
 
     The run directory appears only after the parts are built, and the file is written
-    whatever the run's status.  If anything fails before the file is in place (a bug, a
+    whatever the run's status.  ``extra_attrs`` are merged into the root attributes
+    (a sweep stores ``sweep``, ``sweep_point`` and ``overrides`` there).  If anything fails before the file is in place (a bug, a
     second Ctrl-C while writing), the directory is removed: no orphan is left behind.
     """
     try:
@@ -142,6 +144,7 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
             "stability": stability, "metrics_window": note or "t >= metrics.settle_time",
             "numpy_version": np.__version__, "numba_version": _numba_version(),
         }
+        attrs.update(extra_attrs or {})
         if cfg.reference.kind == "table":
             attrs["reference_table_sha256"] = hashlib.sha256(Path(cfg.reference.file).read_bytes()).hexdigest()
         signals = [(name, res.data[:, i], res.units[i], res.descriptions[i]) for i, name in enumerate(res.names)]

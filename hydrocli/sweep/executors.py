@@ -1,0 +1,330 @@
+"""Where the points run: a local pool of long-lived workers (default) or Dask.
+
+Both call ``run_point`` for each point, which runs ``runner.execute`` (so a point's run is
+an ordinary run) and reads the committed file back into a journal row; both report to the
+parent through ``on_result(key, row)``, and only the parent writes the journal and tables.
+
+``LocalPool``: one worker process per core (spawned, so it works the same on Linux,
+macOS and Windows), each importing numba and loading the kernels once and then running
+many points.  Points go out in bundles of about ``bundle_s`` seconds of work (estimated
+from the points finished so far), so a pipe round trip is paid per bundle, not per short
+point.  The parent watches every worker: a point that raises is recorded as ``error``;
+a worker that dies (``os._exit``, SIGKILL, a segfault) has its running point recorded as
+``worker_died`` and is replaced; a point past ``timeout`` seconds has its worker killed,
+is recorded as ``timeout``, and the worker is replaced.  Workers ignore SIGINT: on Ctrl-C
+the parent sends them SIGTERM, which ``runner.execute`` turns into an interrupted run
+(stored, status ``interrupted``), and collects those rows before it re-raises.
+
+``DaskExecutor``: ``client.map(run_point, ...)`` on a scheduler (``address``) or on a
+LocalCluster of ``workers`` single-threaded processes; one task per point (Dask's 0.2-1 ms
+per task is small against a 10-s point's ~0.1 s).  The run folder must be visible to the
+workers (a shared file system on a cluster).  A task whose worker died is retried by
+Dask and then reported as ``worker_died``.  ``timeout`` is not offered with Dask: it
+cannot stop a running task.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import signal
+import time
+import traceback
+from collections import deque
+from dataclasses import dataclass
+from multiprocessing.connection import wait
+from pathlib import Path
+from typing import Callable
+
+from hydrocli.sweep.manifest import FAILED, INTERRUPTED
+
+
+@dataclass
+class Task:
+    key: str
+    cfg: object          # ExperimentConfig
+    attrs: dict          # sweep, sweep_point, overrides
+
+
+def _one_line(exc: BaseException) -> str:
+    text = f"{type(exc).__name__}: {exc}".strip().replace("\n", " ")
+    return text[:300]
+
+
+def run_point(task: Task, root: str) -> dict:
+    """Run one point and return its journal row (never raises for a point's own failure)."""
+    from hydrocli import runner, store
+    from hydrocli.sweep.manifest import result_row
+
+    t0 = time.perf_counter()
+    try:
+        out = runner.execute(task.cfg, Path(root), extra_attrs=task.attrs)
+        row = result_row(store.info(Path(root), out.run_id))
+    except Exception as exc:  # a point that raises: recorded, the sweep goes on
+        tb = traceback.extract_tb(exc.__traceback__)
+        where = f" (at {Path(tb[-1].filename).name}:{tb[-1].lineno})" if tb else ""
+        row = {"key": task.key, "state": FAILED, "class": "error", "reason": _one_line(exc) + where}
+    row["wall_s"] = time.perf_counter() - t0
+    row["key"] = task.key
+    return row
+
+
+def failure(key: str, cls: str, reason: str) -> dict:
+    return {"key": key, "state": INTERRUPTED if cls == "interrupted" else FAILED, "class": cls, "reason": reason}
+
+
+# ---------------------------------------------------------------- local pool
+
+
+def _set_parent_death_signal() -> None:
+    """Linux: the kernel SIGKILLs this worker when the sweep's parent dies (no orphans)."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def _worker_main(conn, root: str, initializer: Callable | None) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _set_parent_death_signal()
+    if initializer is not None:
+        initializer()
+    import numba  # noqa: F401  (loaded once per worker)
+
+    from hydrocli import runner  # noqa: F401
+
+    conn.send(("ready", os.getpid()))
+    try:
+        _serve(conn, root)
+    except (KeyboardInterrupt, BrokenPipeError, EOFError):  # SIGTERM between points, or the parent left
+        return
+
+
+def _serve(conn, root: str) -> None:
+    while True:
+        try:
+            bundle = conn.recv()
+        except EOFError:
+            return
+        if bundle is None:
+            return
+        for task in bundle:
+            conn.send(("start", task.key))
+            conn.send(("done", task.key, run_point(task, root)))
+        conn.send(("idle",))
+
+
+class _Worker:
+    def __init__(self, ctx, root: str, initializer):
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_worker_main, args=(child, root, initializer), daemon=True)
+        self.proc.start()
+        child.close()
+        self.ready = False
+        self.bundle: deque[Task] = deque()   # sent, not yet reported done
+        self.current: str | None = None
+        self.started = 0.0
+
+    @property
+    def busy(self) -> bool:
+        return bool(self.bundle)
+
+
+class LocalPool:
+    """A pool of long-lived worker processes (see the module docstring)."""
+
+    name = "local"
+
+    def __init__(self, workers: int | None = None, timeout: float | None = None, bundle_s: float = 0.5,
+                 initializer: Callable | None = None):
+        self.n = max(1, workers or os.cpu_count() or 1)
+        self.timeout = timeout
+        self.bundle_s = bundle_s
+        self.initializer = initializer
+        self.startup_s = 0.0
+
+    def run(self, tasks: list[Task], root: Path, on_result: Callable[[str, dict], None],
+            on_start: Callable[[str], None] | None = None) -> None:
+        if not tasks:
+            return
+        ctx = mp.get_context("spawn")
+        pending = deque(tasks)
+        n = min(self.n, len(tasks))
+        t0 = time.perf_counter()
+        workers = [_Worker(ctx, str(root), self.initializer) for _ in range(n)]
+        per_point: list[float] = []
+
+        def send(w: _Worker) -> None:
+            est = sorted(per_point)[len(per_point) // 2] if per_point else None
+            size = 1 if est is None else max(1, int(self.bundle_s / max(est, 1e-3)))
+            size = min(size, max(1, len(pending) // (2 * len(workers))) if len(pending) > len(workers) else 1)
+            bundle = [pending.popleft() for _ in range(min(size, len(pending)))]
+            w.bundle.extend(bundle)
+            w.conn.send(bundle)
+
+        failed_starts = [0]
+
+        def replace(w: _Worker, cls: str, reason: str) -> None:
+            if not w.ready:
+                failed_starts[0] += 1
+                if failed_starts[0] >= 3:
+                    from hydrocli.sweep.manifest import SweepError
+
+                    raise SweepError(f"the local pool's workers exit before they are ready ({reason}); "
+                                     "a script that starts a sweep needs an  if __name__ == '__main__':  guard")
+            if w.current is not None:
+                on_result(w.current, failure(w.current, cls, reason))
+                w.bundle.popleft()
+            pending.extendleft(reversed(w.bundle))  # the rest of its bundle goes back
+            w.bundle.clear()
+            w.conn.close()
+            workers[workers.index(w)] = _Worker(ctx, str(root), self.initializer) if pending else None
+
+        def handle(w: _Worker, msg) -> None:
+            kind = msg[0]
+            if kind == "ready":
+                w.ready = True
+                if not self.startup_s and all(x is None or x.ready for x in workers):
+                    self.startup_s = time.perf_counter() - t0
+            elif kind == "start":
+                w.current, w.started = msg[1], time.monotonic()
+                if on_start:
+                    on_start(msg[1])
+            elif kind == "done":
+                row = msg[2]
+                if row.get("wall_s"):
+                    per_point.append(row["wall_s"])
+                w.current = None
+                w.bundle.popleft()
+                on_result(msg[1], row)
+
+        try:
+            while pending or any(w is not None and w.busy for w in workers):
+                for w in workers:
+                    if w is not None and w.ready and not w.busy and pending:
+                        send(w)
+                live = [w for w in workers if w is not None]
+                if not live:
+                    break
+                ready = wait([w.conn for w in live] + [w.proc.sentinel for w in live], timeout=0.2)
+                for w in live:
+                    try:
+                        while w.conn.poll():
+                            handle(w, w.conn.recv())
+                    except (EOFError, OSError):
+                        pass
+                    if w.proc.sentinel in ready or not w.proc.is_alive():
+                        w.proc.join(1)
+                        code = w.proc.exitcode
+                        why = f"killed by signal {signal.Signals(-code).name}" if code is not None and code < 0 \
+                            else f"exited with code {code}"
+                        replace(w, "worker_died", f"the worker process {why}" +
+                                (" while running this point" if w.current else ""))
+                    elif self.timeout and w.current is not None and time.monotonic() - w.started > self.timeout:
+                        w.proc.kill()
+                        w.proc.join(5)
+                        replace(w, "timeout", f"no result within --timeout {self.timeout:g} s (worker killed)")
+                if workers and all(w is None for w in workers) and pending:
+                    workers[0] = _Worker(ctx, str(root), self.initializer)
+        except KeyboardInterrupt:
+            self._interrupt([w for w in workers if w is not None], handle, on_result)
+            raise
+        finally:
+            for w in workers:
+                if w is None:
+                    continue
+                if w.proc.is_alive():
+                    try:
+                        w.conn.send(None)
+                    except (OSError, BrokenPipeError):
+                        pass
+                w.proc.join(2)
+                if w.proc.is_alive():
+                    w.proc.kill()
+                    w.proc.join(2)
+
+    def _interrupt(self, workers: list[_Worker], handle, on_result) -> None:
+        """Ctrl-C: SIGTERM the busy workers, keep their interrupted runs, mark the rest."""
+        for w in workers:
+            if w.busy and w.proc.is_alive():
+                os.kill(w.proc.pid, signal.SIGTERM)
+        deadline = time.monotonic() + 5.0
+        try:
+            while time.monotonic() < deadline and any(w.current is not None and w.proc.is_alive() for w in workers):
+                wait([w.conn for w in workers], timeout=0.2)
+                for w in workers:
+                    try:
+                        while w.conn.poll():
+                            handle(w, w.conn.recv())  # an interrupted run, or one that just finished
+                    except (EOFError, OSError):
+                        pass
+        except KeyboardInterrupt:
+            pass
+        for w in workers:
+            if w.current is not None:
+                on_result(w.current, failure(w.current, "interrupted", "interrupted by the user (Ctrl-C)"))
+                w.current = None
+            w.bundle.clear()
+            if w.proc.is_alive():
+                w.proc.kill()
+
+
+# ---------------------------------------------------------------- dask
+
+
+class DaskExecutor:
+    """Points as Dask tasks (see the module docstring)."""
+
+    name = "dask"
+
+    def __init__(self, address: str | None = None, workers: int | None = None):
+        self.address = address
+        self.n = max(1, workers or os.cpu_count() or 1)
+        self.startup_s = 0.0
+
+    def run(self, tasks: list[Task], root: Path, on_result: Callable[[str, dict], None],
+            on_start: Callable[[str], None] | None = None) -> None:
+        if not tasks:
+            return
+        try:
+            from distributed import Client, LocalCluster, as_completed
+        except ImportError:
+            from hydrocli.sweep.manifest import SweepError
+
+            raise SweepError("--executor dask: Dask is not installed (pip install 'hydroservo[sweep]')") from None
+        t0 = time.perf_counter()
+        cluster = None
+        if self.address:
+            client = Client(self.address, timeout="20s")
+        else:
+            cluster = LocalCluster(n_workers=min(self.n, len(tasks)), threads_per_worker=1, processes=True, silence_logs=50,
+                                   dashboard_address=None)
+            client = Client(cluster)
+        self.startup_s = time.perf_counter() - t0
+        try:
+            futs = client.map(run_point, tasks, root=str(root), pure=False,
+                              key=[f"hydroservo-point-{t.key[:16]}-{i}" for i, t in enumerate(tasks)])
+            by_key = {f.key: t.key for f, t in zip(futs, tasks)}
+            try:
+                for fut in as_completed(futs):
+                    key = by_key[fut.key]
+                    try:
+                        row = fut.result()
+                    except Exception as exc:  # KilledWorker, a lost worker, a pickling error
+                        cls = "worker_died" if type(exc).__name__ == "KilledWorker" else "error"
+                        row = failure(key, cls, _one_line(exc))
+                    on_result(key, row)
+            except KeyboardInterrupt:
+                for f in futs:
+                    if not f.done():
+                        on_result(by_key[f.key], failure(by_key[f.key], "interrupted",
+                                                         "interrupted by the user (Ctrl-C)"))
+                client.cancel(futs)
+                raise
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()

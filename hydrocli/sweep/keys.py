@@ -1,0 +1,77 @@
+"""Point keys: what makes two sweep points the same experiment (signac/Nextflow style).
+
+A point's key is the SHA-256 of
+
+* its fully resolved config (``ExperimentConfig.model_dump(mode="json")``) in canonical
+  form: mapping keys sorted, every number that is an integer up to 2**53 written as an
+  integer (so ``k3: 1`` and ``k3: 1.0`` agree), other floats by their shortest repr,
+  ``-0.0`` as ``0``; ``description`` left out (prose that changes no signal);
+* the content of a table reference's CSV, when the config uses one;
+* the model version: ``hydrocli.__version__`` plus a hash of every source file that can
+  change a stored signal or metric (the package without its presentation layers:
+  ``cli.py``, ``plots.py``, ``api.py``, ``__main__.py`` and ``sweep/``).
+
+Same key means the same stored signals, bit for bit (a sim run is deterministic in its
+config and seed), which is what makes resume exact.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import math
+from pathlib import Path
+
+#: files and folders of hydrocli that cannot change a result (presentation and orchestration)
+PRESENTATION = ("cli.py", "plots.py", "api.py", "__main__.py", "sweep")
+
+
+def canonical(value):
+    """A JSON-ready copy of ``value`` with numbers in one spelling (see the module docstring)."""
+    if isinstance(value, dict):
+        return {str(k): canonical(value[k]) for k in sorted(value, key=str)}
+    if isinstance(value, (list, tuple)):
+        return [canonical(v) for v in value]
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        return value
+    if isinstance(value, (int, float)):
+        f = float(value)
+        if isinstance(value, int) and abs(value) >= 2**53:
+            return int(value)
+        if math.isfinite(f) and f.is_integer() and abs(f) < 2**53:
+            return int(f)
+        return repr(f) if not math.isfinite(f) else f
+    return str(value)
+
+
+@functools.lru_cache(maxsize=1)
+def model_version() -> str:
+    """``<version>+<12 hex>``: the package version and a hash of its computing sources."""
+    import hydrocli
+
+    here = Path(hydrocli.__file__).resolve().parent
+    h = hashlib.sha256()
+    for f in sorted(here.rglob("*.py")):
+        rel = f.relative_to(here)
+        if rel.parts[0] in PRESENTATION:
+            continue
+        h.update(rel.as_posix().encode())
+        h.update(f.read_bytes())
+    return f"{hydrocli.__version__}+{h.hexdigest()[:12]}"
+
+
+def config_key(cfg) -> str:
+    """The point key (64 hex) of a validated ``ExperimentConfig``."""
+    dump = cfg.model_dump(mode="json")
+    dump.pop("description", None)
+    doc = {"config": canonical(dump), "model": model_version()}
+    if cfg.reference.kind == "table":
+        doc["reference_table_sha256"] = hashlib.sha256(Path(cfg.reference.file).read_bytes()).hexdigest()
+    text = json.dumps(doc, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def definition_key(keys) -> str:
+    """Hash of a sweep's ordered point keys: a changed definition changes it."""
+    return hashlib.sha256("\n".join(keys).encode()).hexdigest()

@@ -1,0 +1,232 @@
+"""Run a sweep: resume what is missing, never a point twice, one writer for the results.
+
+``run_sweep(spec, root, executor)``:
+
+1. builds and validates every point (SweepSpec.build) before anything runs;
+2. locks ``<runs>/sweeps/<name>/`` and compares the definition with the stored one: a
+   changed definition is refused (one line) unless ``extend``, which keeps every point
+   of both (the stored ones first);
+3. adopts run files of this sweep whose journal row was lost (a kill between the commit
+   of the run file and the row), then runs the points with no result: never run, or
+   interrupted, and with ``retry_failed`` also those that raised, timed out or killed
+   their worker;
+4. appends each result to the journal as it arrives and rewrites the tables at most
+   every ``table_every`` seconds and at the end (also after Ctrl-C).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from hydrocli.store import utc_now_iso
+from hydrocli.sweep import table as _table
+from hydrocli.sweep.executors import Task
+from hydrocli.sweep.keys import definition_key, model_version
+from hydrocli.sweep.manifest import DONE, INTERRUPTED, NO_RESULT, SweepDir, SweepError, result_row
+from hydrocli.sweep.spec import SweepSpec
+
+EXIT_OK, EXIT_PARTLY_FAILED, EXIT_INTERRUPTED = 0, 3, 130
+
+
+@dataclass
+class SweepResult:
+    name: str
+    path: Path
+    table: _table.Table
+    ran: int = 0                 # points run by this invocation
+    skipped: int = 0             # points that already had a result
+    adopted: int = 0             # run files whose journal row was lost, taken back
+    wall_s: float = 0.0
+    startup_s: float = 0.0
+    interrupted: bool = False
+    counts: dict = field(default_factory=dict)
+
+    @property
+    def failed(self) -> int:
+        """Points without a result (error, timeout, worker_died) or whose run failed."""
+        return sum(1 for r in self.table.rows if r["verdict"] in NO_RESULT or r["run_status"] == "failed")
+
+    @property
+    def exit_code(self) -> int:
+        if self.interrupted:
+            return EXIT_INTERRUPTED
+        return EXIT_PARTLY_FAILED if self.failed else EXIT_OK
+
+
+def definition_doc(spec: SweepSpec) -> dict:
+    pts = spec.build()
+    return {
+        "name": spec.name, "source": spec.source, "config": str(spec.config), "fixed": list(spec.fixed),
+        "axes": [{"keys": list(a.keys), "values": [list(v) for v in a.values]} for a in spec.axes],
+        "swept": spec.swept_keys, "units": {k: _table.param_unit(k) for k in spec.swept_keys},
+        "metrics": list(spec.metrics) if spec.metrics else None, "plot": spec.plot,
+        "model_version": model_version(), "definition": spec.definition,
+        "points": [{"key": p.key, "overrides": list(p.overrides), "params": p.params} for p in pts],
+    }
+
+
+def _merge(old: dict, new: dict) -> dict:
+    keys = {p["key"] for p in old["points"]}
+    merged = dict(new)
+    merged["points"] = old["points"] + [p for p in new["points"] if p["key"] not in keys]
+    merged["swept"] = old.get("swept", []) + [k for k in new["swept"] if k not in old.get("swept", [])]
+    merged["units"] = {**old.get("units", {}), **new["units"]}
+    merged["axes"] = new["axes"] if len(new["axes"]) >= len(old.get("axes", [])) else old["axes"]
+    merged["definition"] = definition_key(p["key"] for p in merged["points"])
+    return merged
+
+
+def _changed(old: dict, new: dict) -> str:
+    a, b = {p["key"] for p in old["points"]}, {p["key"] for p in new["points"]}
+    why = [f"{len(b - a)} new point{'s' * (len(b - a) != 1)}"] if b - a else []
+    if a - b:
+        why.append(f"{len(a - b)} stored point{'s' * (len(a - b) != 1)} not in it")
+    if old.get("model_version") != new["model_version"]:
+        why.append(f"the model changed ({old.get('model_version')} -> {new['model_version']})")
+    return ", ".join(why) or "the point order changed"
+
+
+def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, retry_failed: bool = False,
+              on_progress: Callable[[int, int, dict], None] | None = None, table_every: float = 1.0) -> SweepResult:
+    root = Path(root).resolve()
+    doc = definition_doc(spec)
+    sd = SweepDir(root, spec.name)
+    lock = sd.lock()
+    try:
+        old = sd.read_spec()
+        if old is not None and old.get("definition") != doc["definition"]:
+            if {p["key"] for p in doc["points"]} <= {p["key"] for p in old["points"]} and not extend:
+                doc = old  # a subset of a stored sweep (e.g. its own command again after --extend)
+            elif not extend:
+                raise SweepError(f"sweep {spec.name}: the definition changed since it was started "
+                                 f"({_changed(old, doc)}); rerun with --extend to add the new points, or "
+                                 f"--name NEW for a separate sweep")
+            else:
+                doc = _merge(old, doc)
+        doc["created"] = (old or {}).get("created", utc_now_iso())
+        doc["updated"] = utc_now_iso()
+        sd.write_spec(doc)
+        rows = sd.rows()
+        want = {p["key"] for p in doc["points"]}
+        adopted = 0
+        if any(rows.get(k, {}).get("state") != DONE for k in want):
+            for key, info in sd.stored_runs().items():
+                if key in want and rows.get(key, {}).get("state") != DONE and info.attrs.get("status") != "interrupted":
+                    row = result_row(info)
+                    sd.append(row)
+                    rows[key] = row
+                    adopted += 1
+
+        def needs_run(key: str) -> bool:
+            r = rows.get(key)
+            if r is None or r.get("state") == INTERRUPTED:
+                return True
+            return r.get("class") in NO_RESULT and retry_failed
+
+        by_key = {p.key: p for p in spec.build()}
+        todo = []
+        for p in doc["points"]:
+            if needs_run(p["key"]):
+                pt = by_key.get(p["key"])
+                if pt is None:  # a stored point of an extended sweep that this command does not define
+                    from hydrocli.config import load_config
+
+                    cfg = load_config(doc["config"], p["overrides"])
+                else:
+                    cfg = pt.cfg
+                todo.append(Task(p["key"], cfg, {"sweep": spec.name, "sweep_point": p["key"],
+                                                 "overrides": _json(p["overrides"])}))
+        res = SweepResult(spec.name, sd.path, _table.build(sd, doc, rows), skipped=len(want) - len(todo),
+                          adopted=adopted)
+        done_now = [0]
+        last = [0.0]
+        t0 = time.perf_counter()
+
+        def refresh(force: bool = False) -> None:
+            if force or time.perf_counter() - last[0] >= table_every:
+                res.table = _table.build(sd, doc, rows)
+                _table.write(sd, res.table)
+                last[0] = time.perf_counter()
+
+        def on_result(key: str, row: dict) -> None:
+            row = {**row, "finished": utc_now_iso()}
+            sd.append(row)
+            rows[key] = row
+            done_now[0] += 1
+            refresh()
+            if on_progress:
+                on_progress(done_now[0], len(todo), row)
+
+        refresh(force=True)
+        if on_progress:
+            on_progress(0, len(todo), {})
+        try:
+            executor.run(todo, root, on_result)
+        except KeyboardInterrupt:
+            res.interrupted = True
+        finally:
+            refresh(force=True)
+        res.ran = done_now[0]
+        res.wall_s = time.perf_counter() - t0
+        res.startup_s = getattr(executor, "startup_s", 0.0)
+        res.counts = res.table.counts()
+        return res
+    finally:
+        lock.close()
+
+
+def _json(v) -> str:
+    import json
+
+    return json.dumps(v)
+
+
+def rebuild(root: Path, name: str) -> _table.Table:
+    """Rebuild the journal's results and the tables from the run files (sweep show --rebuild)."""
+    root = Path(root).resolve()
+    sd = SweepDir(root, name)
+    doc = sd.read_spec()
+    if doc is None:
+        raise SweepError(f"sweep {name!r}: no such sweep in {root}/sweeps/")
+    lock = sd.lock()
+    try:
+        rows = {k: r for k, r in sd.rows().items() if r.get("state") != DONE}  # failures have no file
+        for key, info in sd.stored_runs().items():
+            row = result_row(info)
+            if row["state"] == DONE or key not in rows:
+                rows[key] = row
+        sd.journal.unlink(missing_ok=True)
+        for p in doc["points"]:
+            if p["key"] in rows:
+                sd.append(rows[p["key"]])
+        t = _table.build(sd, doc, rows)
+        _table.write(sd, t)
+        return t
+    finally:
+        lock.close()
+
+
+def find(root: Path, target: str) -> SweepDir:
+    """A sweep by name, or by the sweep file that defines it."""
+    root = Path(root).resolve()
+    name = target
+    p = Path(target)
+    if p.suffix in (".yaml", ".yml") and p.is_file():
+        import yaml
+
+        try:
+            head = yaml.safe_load(p.read_text())
+        except yaml.YAMLError:
+            head = None
+        name = (head or {}).get("name") or p.stem if isinstance(head, dict) else p.stem
+    sd = SweepDir(root, name)
+    if not sd.exists():
+        from hydrocli.sweep.manifest import list_sweeps
+
+        have = list_sweeps(root)
+        raise SweepError(f"sweep {name!r}: no such sweep in {root}/sweeps/ "
+                         f"({'have: ' + ', '.join(have) if have else 'none yet; start one with hydroservo sweep'})")
+    return sd

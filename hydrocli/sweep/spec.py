@@ -1,0 +1,291 @@
+"""A sweep's definition: a base config, its axes, and the points they give.
+
+From the command line (``hydroservo sweep CONFIG k3=250,500 k4='range(500,3000,500)'``) the
+axes are the overrides with several values (hydrocli.sweep.grammar) and their grid is
+the product.  A sweep file (``sweeps/*.yaml``) says more::
+
+    name: ch4_k3_k4_map                       # the sweep's id (default: the file's stem)
+    config: ../configs/ch4_pressure_tracking.yaml   # relative to the sweep file
+    set: [duration=10]                        # fixed overrides of every point
+    grid:                                     # axes, crossed; a value list or a grammar string
+      controller.gains.k3: [250, 500, 1000]
+      controller.gains.k4: range(500,4500,500)
+    zip:                                      # groups whose values go together (one axis each)
+      - {rate: [500, 1000], substeps: [20, 10]}
+    points:                                   # explicit points, after the grid
+      - {controller.gains.k3: 3000, controller.gains.k4: 500}
+    random:                                   # seeded draws, after the points
+      n: 10
+      seed: 1
+      axes: {controller.gains.k3: {log_uniform: [100, 5000]}, seed: {integers: [0, 1000]}}
+    metrics: [rms_error_pct, phase_lag]       # columns of the table (default: all)
+    plot: {metric: rms_error_pct, x: controller.gains.k4, y: controller.gains.k3}
+
+The grid is the product of the grid axes and the zip groups, in the order written (the
+last axis varies fastest).  Every point is validated in full before anything runs.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Union
+
+import numpy as np
+import yaml
+from pydantic import Field, ValidationError
+
+from hydrocli.config import ConfigError, ExperimentConfig, load_config
+from hydrocli.schema import Strict
+from hydrocli.sweep import grammar
+from hydrocli.sweep.keys import config_key, definition_key
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One axis: ``keys`` varied together (one key, or a zip group), ``values`` per step."""
+
+    keys: tuple[str, ...]
+    values: tuple[tuple, ...]
+
+    @property
+    def label(self) -> str:
+        return self.keys[0]
+
+
+@dataclass
+class Point:
+    key: str
+    overrides: tuple[str, ...]     # the whole override list that makes this point's config
+    params: dict[str, Any]         # the swept values, by full key path
+    cfg: ExperimentConfig
+
+
+@dataclass
+class SweepSpec:
+    name: str
+    config: Path
+    fixed: tuple[str, ...] = ()
+    axes: tuple[Axis, ...] = ()
+    points: tuple[dict, ...] = ()
+    metrics: tuple[str, ...] | None = None
+    plot: dict = field(default_factory=dict)
+    source: str = ""
+    _built: list[Point] | None = None
+
+    def build(self) -> list[Point]:
+        """Every point, validated, duplicates (same key) merged; ConfigError with one line."""
+        if self._built is not None:
+            return self._built
+        out, seen = [], set()
+        combos = self._combinations()
+        for params in combos:
+            ov = tuple(self.fixed) + tuple(f"{k}={grammar.yaml_value(v)}" for k, v in params.items())
+            cfg = load_config(self.config, list(ov))
+            key = config_key(cfg)
+            if key in seen:
+                continue
+            seen.add(key)
+            out.append(Point(key, ov, dict(params), cfg))
+        if not out:
+            raise ConfigError(f"{self.source}: the sweep has no points")
+        self._built = out
+        return out
+
+    def _combinations(self) -> list[dict]:
+        combos: list[dict] = []
+        if self.axes:
+            for steps in itertools.product(*(a.values for a in self.axes)):
+                p: dict = {}
+                for a, vals in zip(self.axes, steps):
+                    p.update(zip(a.keys, vals))
+                combos.append(p)
+        combos.extend(dict(p) for p in self.points)
+        return combos
+
+    @property
+    def definition(self) -> str:
+        return definition_key(p.key for p in self.build())
+
+    @property
+    def swept_keys(self) -> list[str]:
+        keys: list[str] = []
+        for a in self.axes:
+            keys.extend(k for k in a.keys if k not in keys)
+        for p in self.points:
+            keys.extend(k for k in p if k not in keys)
+        return keys
+
+
+def _base_resolved(config: Path, fixed: list[str]) -> dict:
+    return load_config(config, fixed).model_dump(mode="json")
+
+
+def from_cli(config: Path, overrides: list[str], name: str | None = None) -> SweepSpec:
+    """A sweep from a config and command-line overrides (at least one with several values)."""
+    parsed = [grammar.parse(o) for o in overrides]
+    fixed_raw = [o.text for o in parsed if not o.is_axis]
+    resolved = _base_resolved(config, fixed_raw)
+    axes, seen = [], set()
+    for o in parsed:
+        if not o.is_axis:
+            continue
+        k = grammar.resolve_key(o.key, resolved, f"override {o.text!r}")
+        if k in seen:
+            raise ConfigError(f"override {o.text!r}: {k} is swept twice")
+        seen.add(k)
+        axes.append(Axis((k,), tuple((v,) for v in o.values)))
+    if not axes:
+        raise ConfigError("no axis to sweep: give at least one override with several values, "
+                          "e.g. controller.gains.k3=250,500,1000 or 'controller.gains.k4=range(500,3000,500)'")
+    fixed = tuple(f"{grammar.resolve_key(o.key, resolved, f'override {o.text!r}')}={o.text.partition('=')[2]}"
+                  for o in parsed if not o.is_axis)
+    return SweepSpec(name=name or load_config(config, list(fixed)).name, config=config, fixed=fixed,
+                     axes=tuple(axes), source=str(config))
+
+
+# ---------------------------------------------------------------- sweep files
+
+
+Values = Union[list[Any], str]
+
+
+class RandomAxis(Strict):
+    uniform: tuple[float, float] | None = None
+    log_uniform: tuple[float, float] | None = None
+    integers: tuple[int, int] | None = Field(None, description="[low, high), like numpy's integers")
+    choice: list[Any] | None = None
+
+
+class RandomSection(Strict):
+    n: int = Field(gt=0, le=100000)
+    seed: int = Field(0, ge=0)
+    axes: dict[str, RandomAxis]
+
+
+class PlotSection(Strict):
+    metric: str = "rms_error_pct"
+    x: str | None = None
+    y: str | None = None
+    kind: Literal["map", "curves"] | None = None
+    log_x: bool = False
+    log_y: bool = False
+
+
+class SweepFile(Strict):
+    name: str | None = Field(None, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", max_length=80)
+    description: str = ""
+    config: str
+    set: list[str] = Field(default_factory=list)
+    grid: dict[str, Values] = Field(default_factory=dict)
+    zip: list[dict[str, Values]] = Field(default_factory=list)
+    points: list[dict[str, Any]] = Field(default_factory=list)
+    random: RandomSection | None = None
+    metrics: list[str] | None = None
+    plot: PlotSection = Field(default_factory=PlotSection)
+
+
+def _values(where: str, key: str, v) -> tuple:
+    if isinstance(v, list):
+        if not v:
+            raise ConfigError(f"{where}: {key}: an empty list of values")
+        return tuple(v)
+    o = grammar.parse(f"{key}={v}")
+    if not o.is_axis:
+        return (o.value,)
+    return o.values
+
+
+def _draw(r: RandomAxis, rng: np.random.Generator, where: str):
+    given = [k for k, v in r.model_dump().items() if v is not None]
+    if len(given) != 1:
+        raise ConfigError(f"{where}: give exactly one of uniform, log_uniform, integers, choice")
+    if r.uniform is not None:
+        return float(rng.uniform(*r.uniform))
+    if r.log_uniform is not None:
+        lo, hi = r.log_uniform
+        if lo <= 0 or hi <= 0:
+            raise ConfigError(f"{where}: log_uniform needs positive bounds")
+        return float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
+    if r.integers is not None:
+        return int(rng.integers(*r.integers))
+    return r.choice[int(rng.integers(len(r.choice)))]
+
+
+def from_file(path: Path, extra: list[str] | None = None) -> SweepSpec:
+    """A sweep from a sweep file; ``extra`` command-line overrides join its fixed ``set``."""
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such sweep file") from None
+    except (OSError, UnicodeDecodeError):
+        raise ConfigError(f"{path}: cannot read it as a YAML sweep file") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        raise ConfigError(f"{path}{':' + str(mark.line + 1) if mark else ''}: malformed YAML") from None
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path}: a sweep file is a mapping (config, grid, ...)")
+    try:
+        sf = SweepFile.model_validate(raw)
+    except ValidationError as exc:
+        e = exc.errors(include_url=False)[0]
+        loc = ".".join(str(p) for p in e["loc"])
+        msg = "unknown key (allowed: " + ", ".join(SweepFile.model_fields) + ")" \
+            if e["type"] == "extra_forbidden" and len(e["loc"]) == 1 else e["msg"]
+        raise ConfigError(f"{path}: {loc}: {msg}") from None
+    config = (path.parent / sf.config).resolve() if not Path(sf.config).is_absolute() else Path(sf.config)
+    fixed_in = list(sf.set) + list(extra or [])
+    for o in fixed_in:
+        if grammar.parse(o).is_axis:
+            raise ConfigError(f"{path}: set: {o!r} has several values; put an axis under grid:")
+    resolved = _base_resolved(config, fixed_in)
+
+    def full(k: str, where: str) -> str:
+        return grammar.resolve_key(k, resolved, where)
+
+    fixed = tuple(f"{full(grammar.parse(o).key, f'{path}: set')}={o.partition('=')[2]}" for o in fixed_in)
+    axes = [Axis((full(k, f"{path}: grid"),), tuple((v,) for v in _values(f"{path}: grid", k, v)))
+            for k, v in sf.grid.items()]
+    for i, group in enumerate(sf.zip):
+        where = f"{path}: zip[{i}]"
+        keys = tuple(full(k, where) for k in group)
+        cols = [_values(where, k, v) for k, v in group.items()]
+        if len({len(c) for c in cols}) != 1:
+            raise ConfigError(f"{where}: the lists must have one length (got {', '.join(str(len(c)) for c in cols)})")
+        axes.append(Axis(keys, tuple(zip(*cols))))
+    seen: list[str] = []
+    for a in axes:
+        for k in a.keys:
+            if k in seen:
+                raise ConfigError(f"{path}: {k} is swept twice")
+            seen.append(k)
+    points = [{full(k, f"{path}: points[{i}]"): v for k, v in p.items()} for i, p in enumerate(sf.points)]
+    if sf.random is not None:
+        rng = np.random.default_rng(sf.random.seed)
+        keys = {k: full(k, f"{path}: random.axes") for k in sf.random.axes}
+        for _ in range(sf.random.n):
+            points.append({keys[k]: _draw(r, rng, f"{path}: random.axes.{k}") for k, r in sf.random.axes.items()})
+    if not axes and not points:
+        raise ConfigError(f"{path}: nothing to sweep: give grid, zip, points or random")
+    plot = sf.plot.model_dump()
+    for ax in ("x", "y"):
+        if plot.get(ax):
+            plot[ax] = full(plot[ax], f"{path}: plot.{ax}")
+    return SweepSpec(name=sf.name or path.stem, config=config, fixed=fixed, axes=tuple(axes),
+                     points=tuple(points), metrics=tuple(sf.metrics) if sf.metrics else None, plot=plot,
+                     source=str(path))
+
+
+def load(target: Path, overrides: list[str], name: str | None = None) -> SweepSpec:
+    """A sweep file (it has a top-level ``config:``) or an experiment config plus overrides."""
+    try:
+        head = yaml.safe_load(target.read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        head = None
+    if isinstance(head, dict) and "config" in head:  # an experiment config has no config: key
+        spec = from_file(target, overrides)
+        if name:
+            spec.name = name
+        return spec
+    return from_cli(target, overrides, name)

@@ -1,0 +1,182 @@
+"""The results table of a sweep: one row per point, in the sweep's order.
+
+Columns: ``point`` (the key's first 12 hex digits), the swept settings (full key paths,
+with units), ``verdict`` (the class, hydrocli.sweep.manifest.verdict_class, or ``error``,
+``timeout``, ``worker_died``, ``interrupted``, ``missing`` for a point without a
+result), the metrics (the sweep's list, or every metric the runs have, with units),
+then ``run_status``, ``reason``, ``run_id``, ``path``.
+
+Written as ``table.csv`` (units in the header: ``rms_error_pct [%]``) and as JSON lines,
+``table.jsonl``, with ``table.schema.json`` giving each column's type and unit; a
+DataFrame loads it in one line: ``pandas.read_json("table.jsonl", lines=True)``.
+(JSON lines rather than parquet: no new dependency, and any language reads it.)
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import re
+from dataclasses import dataclass, field
+from typing import Any
+
+from hydrocli.sweep.manifest import SweepDir, atomic_write
+
+TAIL = ("run_status", "reason", "run_id", "path")
+
+
+@dataclass
+class Table:
+    """Columns (names), their units and types, and the rows (dicts) of one sweep."""
+
+    name: str
+    columns: list[str]
+    units: dict[str, str]
+    types: dict[str, str]
+    rows: list[dict[str, Any]] = field(default_factory=list)
+
+    def column(self, name: str) -> list:
+        return [r.get(name) for r in self.rows]
+
+    def to_pandas(self):
+        """A pandas DataFrame (pandas is not a dependency: install it to use this)."""
+        import pandas as pd
+
+        return pd.DataFrame(self.rows, columns=self.columns)
+
+    def counts(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for r in self.rows:
+            out[r["verdict"]] = out.get(r["verdict"], 0) + 1
+        return out
+
+
+def param_unit(path: str) -> str:
+    """Unit of a config setting, from its declared description (``[1/s]`` or a bare unit)."""
+    from pydantic import BaseModel
+
+    from hydrocli.config import ExperimentConfig, _first_model
+    from hydrocli.controllers import REGISTRY
+    from hydrocli.params import PlantParams
+
+    parts = path.split(".")
+    if parts[:2] == ["plant", "params"] and len(parts) == 3:
+        try:
+            return PlantParams.unit(parts[2])
+        except Exception:
+            return ""
+    models = [ExperimentConfig]
+    for i, part in enumerate(parts):
+        found = None
+        for m in models:
+            f = m.model_fields.get(part)
+            if f is not None:
+                found = f
+                break
+        if found is None:
+            return ""
+        if i == len(parts) - 1:
+            desc = found.description or ""
+            m = re.search(r"\[([^\]]+)\]", desc)
+            if m:
+                return m.group(1)
+            return desc if desc and " " not in desc and len(desc) <= 8 else ""
+        if part == "controller":
+            models = [c.Config for c in REGISTRY.values()]
+        else:
+            sub = _first_model(found.annotation)
+            models = [sub] if isinstance(sub, type) and issubclass(sub, BaseModel) else []
+    return ""
+
+
+def _type(values) -> str:
+    kinds = {type(v) for v in values if v is not None and v != ""}
+    if kinds and kinds <= {bool}:
+        return "boolean"
+    if kinds and kinds <= {int}:
+        return "integer"
+    if kinds and kinds <= {int, float}:
+        return "float"
+    return "string"
+
+
+def build(sd: SweepDir, doc: dict, rows: dict[str, dict]) -> Table:
+    """The table of a sweep definition ``doc`` (sweep.json) and its journal ``rows``."""
+    swept: list[str] = doc.get("swept", [])
+    wanted = doc.get("metrics")
+    metric_units: dict[str, str] = {}
+    for p in doc["points"]:
+        r = rows.get(p["key"])
+        for m, (_, u) in (r or {}).get("metrics", {}).items():
+            metric_units.setdefault(m, u)
+    metrics = list(wanted) if wanted else list(metric_units)
+    out = []
+    for p in doc["points"]:
+        r = rows.get(p["key"]) or {}
+        row: dict[str, Any] = {"point": p["key"][:12]}
+        for k in swept:
+            row[k] = p["params"].get(k)
+        row["verdict"] = r.get("class", "missing")
+        mets = r.get("metrics", {})
+        for m in metrics:
+            v = mets.get(m, [None])[0]
+            row[m] = None if v is None or (isinstance(v, float) and math.isnan(v)) else v
+        for k in TAIL:
+            row[k] = r.get(k, "")
+        out.append(row)
+    columns = ["point", *swept, "verdict", *metrics, *TAIL]
+    units = {k: doc.get("units", {}).get(k, "") for k in swept}
+    units.update({m: metric_units.get(m, "") for m in metrics})
+    types = {c: _type([row[c] for row in out]) for c in columns}
+    for m in metrics:
+        types[m] = "float"
+    return Table(sd.name, columns, units, types, out)
+
+
+def _header(t: Table, c: str) -> str:
+    u = t.units.get(c, "")
+    return f"{c} [{u}]" if u else c
+
+
+def write(sd: SweepDir, t: Table) -> None:
+    """table.csv, table.jsonl and table.schema.json, each replaced atomically."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow([_header(t, c) for c in t.columns])
+    for r in t.rows:
+        w.writerow(["" if r[c] is None else (repr(r[c]) if isinstance(r[c], float) else r[c]) for c in t.columns])
+    atomic_write(sd.path / "table.csv", buf.getvalue())
+    atomic_write(sd.path / "table.jsonl", "".join(json.dumps(r, allow_nan=False) + "\n" for r in t.rows))
+    schema = {"sweep": t.name, "load": "pandas.read_json('table.jsonl', lines=True)",
+              "columns": [{"name": c, "type": t.types[c], "unit": t.units.get(c, "")} for c in t.columns]}
+    atomic_write(sd.path / "table.schema.json", json.dumps(schema, indent=1))
+
+
+def read(sd: SweepDir) -> Table:
+    """The stored table (table.jsonl with its schema)."""
+    schema = json.loads((sd.path / "table.schema.json").read_text())
+    cols = [c["name"] for c in schema["columns"]]
+    rows = [json.loads(line) for line in (sd.path / "table.jsonl").read_text().splitlines() if line.strip()]
+    return Table(sd.name, cols, {c["name"]: c["unit"] for c in schema["columns"]},
+                 {c["name"]: c["type"] for c in schema["columns"]}, rows)
+
+
+def format_text(t: Table, columns: list[str] | None = None) -> str:
+    """The table as aligned text (for ``hydroservo sweep show``)."""
+    cols = columns or [c for c in t.columns if c not in ("path", "reason")]
+
+    def cell(v) -> str:
+        if v is None or v == "":
+            return "-"
+        if isinstance(v, float):
+            return f"{v:.4g}"
+        return str(v)
+
+    body = [[cell(r.get(c)) for c in cols] for r in t.rows]
+    head = [_header(t, c) for c in cols]
+    widths = [max([len(h)] + [len(b[i]) for b in body]) for i, h in enumerate(head)]
+    lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths))]
+    lines += ["  ".join(v.ljust(w) for v, w in zip(b, widths)) for b in body]
+    return "\n".join(lines)
