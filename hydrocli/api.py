@@ -1,0 +1,149 @@
+"""The Python API: the machinery of the CLI for scripts and notebooks.
+
+    from hydrocli import api
+
+    run = api.run("configs/ch4_pressure_tracking.yaml", ["controller.gains.k4=1500"])
+    run.status, run.metrics["rms_error_pct"], run.signal("load_pressure")
+
+    table = api.sweep("sweeps/ch4_k3_k4_map.yaml")            # runs or resumes it
+    table = api.sweep("configs/ch4_pressure_tracking.yaml", ["k3=250,500", "k4=1000,2000"])
+    table.rows[0], table.column("rms_error_pct"), table.to_pandas()
+
+    api.load_run("20261213T0815"), api.load_runs(sweep="ch4_k3_k4_map"), api.load_table("ch4_k3_k4_map")
+
+Errors are the CLI's: ``ConfigError`` (a bad config or override), ``SweepError``,
+``StoreError``.  A script that starts a sweep on the local pool needs the usual
+``if __name__ == "__main__":`` guard (its workers are spawned processes).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hydrocli.config import ConfigError
+from hydrocli.store import StoreError
+from hydrocli.sweep.manifest import SweepError
+from hydrocli.sweep.table import Table
+
+
+def _root(runs_dir) -> Path:
+    return Path(runs_dir if runs_dir is not None else os.environ.get("HYDROSERVO_RUNS", "runs"))
+
+
+@dataclass
+class Run:
+    """A stored run: id, file, root attributes, metrics {name: (value, unit)}; signals on demand."""
+
+    run_id: str
+    path: Path
+    attrs: dict
+    metrics: dict[str, tuple[float, str]]
+    _signals: dict | None = field(default=None, repr=False)
+    _units: dict | None = field(default=None, repr=False)
+
+    @property
+    def status(self) -> str:
+        return str(self.attrs.get("status", ""))
+
+    @property
+    def overrides(self) -> list[str]:
+        import json
+
+        return json.loads(self.attrs.get("overrides", "[]"))
+
+    def _load(self) -> None:
+        if self._signals is None:
+            from hydrocli import store
+
+            self._signals, self._units, _ = store.load_signals(self.path)
+
+    @property
+    def signals(self) -> dict[str, np.ndarray]:
+        self._load()
+        return self._signals
+
+    def signal(self, name: str) -> np.ndarray:
+        self._load()
+        if name not in self._signals:
+            raise KeyError(f"{name!r}: no such signal in run {self.run_id} (have: {', '.join(self._signals)})")
+        return self._signals[name]
+
+    def unit(self, name: str) -> str:
+        self._load()
+        return self._units[name]
+
+
+def _from_info(info) -> Run:
+    return Run(info.run_id, info.path, info.attrs, info.metrics)
+
+
+def run(config, overrides: list[str] | tuple = (), runs_dir=None) -> Run:
+    """Validate, run and store one experiment (as ``hydroservo run``); the stored run."""
+    from hydrocli import runner, store
+    from hydrocli.config import load_config
+
+    cfg = load_config(Path(config), list(overrides))
+    out = runner.execute(cfg, _root(runs_dir))
+    return _from_info(store.info(_root(runs_dir), out.run_id))
+
+
+def sweep(target, overrides: list[str] | tuple = (), runs_dir=None, *, name: str | None = None,
+          executor: str = "local", workers: int | None = None, scheduler: str | None = None,
+          timeout: float | None = None, extend: bool = False, retry_failed: bool = False,
+          initializer=None) -> Table:
+    """Run or resume a sweep (as ``hydroservo sweep``) and return its table.
+
+    ``target`` is a sweep file or an experiment config with axes in ``overrides``.  The
+    table's ``exit_code`` attribute is the CLI's (0, 3 some failed, 130 interrupted).
+    """
+    from hydrocli.sweep import spec as _spec
+    from hydrocli.sweep.executors import DaskExecutor, LocalPool
+    from hydrocli.sweep.run import run_sweep
+
+    if executor == "local":
+        ex = LocalPool(workers, timeout, initializer=initializer)
+    elif executor == "dask":
+        if timeout is not None:
+            raise SweepError("timeout: the Dask executor cannot stop a running point")
+        ex = DaskExecutor(scheduler, workers)
+    else:
+        raise SweepError(f"executor: got {executor!r} (allowed: local, dask)")
+    spec = _spec.load(Path(target), list(overrides), name)
+    res = run_sweep(spec, _root(runs_dir), ex, extend=extend, retry_failed=retry_failed)
+    res.table.exit_code = res.exit_code
+    res.table.result = res
+    return res.table
+
+
+def load_run(run_id: str, runs_dir=None) -> Run:
+    """A stored run by id (or unique prefix, or path)."""
+    from hydrocli import store
+
+    return _from_info(store.info(_root(runs_dir), run_id))
+
+
+def load_runs(runs_dir=None, sweep: str | None = None) -> list[Run]:
+    """Every stored run, newest first; only those of one sweep when ``sweep`` is given."""
+    from hydrocli import store
+
+    runs = store.list_runs(_root(runs_dir))
+    if sweep is not None:
+        runs = [r for r in runs if r.attrs.get("sweep") == sweep]
+    return [_from_info(r) for r in runs]
+
+
+def load_table(sweep: str, runs_dir=None) -> Table:
+    """A sweep's table as it stands (built from its journal)."""
+    from hydrocli.sweep import table as _table
+    from hydrocli.sweep.run import find
+
+    sd = find(_root(runs_dir), sweep)
+    return _table.build(sd, sd.read_spec(), sd.rows())
+
+
+__all__ = ["run", "sweep", "load_run", "load_runs", "load_table", "Run", "Table", "ConfigError", "SweepError",
+           "StoreError"]

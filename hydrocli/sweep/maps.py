@@ -1,0 +1,221 @@
+"""Figures of a sweep's table: a stability map (two axes) or curves (one axis).
+
+Map: one cell per (x, y) point, coloured by the metric where the run completed; a run
+that was not stable carries its class on top, so the boundary reads at a glance:
+
+    stable          the metric's colour, nothing else
+    unstable        colour + hatched "xx" (a stability verdict without a finer class)
+    limit_cycle     colour + "///"
+    saturated       colour + "\\\\"
+    hit_limit       colour + "++"
+    diverged        dark red, no metric (the run stopped)
+    failed          black: error, timeout, worker_died, failed run
+    missing         white with "?" (no result yet)
+
+Curves: the metric against x, one line per value of y (or a single line), markers by
+class (o stable, x diverged or failed, triangles for the others).  Axes carry the
+parameter's unit (hydrocli.sweep.table.param_unit) and the metric's unit.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import numpy as np  # noqa: E402
+from matplotlib.colors import LogNorm, Normalize  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.patches import Patch, Rectangle  # noqa: E402
+
+HATCH = {"unstable": "xx", "limit_cycle": "///", "saturated": "\\\\\\", "hit_limit": "++"}
+SOLID = {"diverged": "#8b0000", "failed": "black", "error": "black", "timeout": "black", "worker_died": "black",
+         "interrupted": "0.6", "missing": "white"}
+LABEL = {"failed": "failed (error, timeout, worker died)"}
+
+
+class MapError(ValueError):
+    """The table cannot be drawn as asked: one line for the user."""
+
+
+def _label(key: str, unit: str) -> str:
+    return f"{key.split('.')[-1]} [{unit}]" if unit else key.split(".")[-1]
+
+
+def _order(values: list) -> list:
+    uniq = list(dict.fromkeys(values))
+    try:
+        return sorted(uniq)
+    except TypeError:
+        return uniq
+
+
+def _varying(doc: dict, rows: list[dict]) -> list[str]:
+    """The first key of every axis that takes more than one value."""
+    out = []
+    for a in doc.get("axes", []):
+        k = a["keys"][0]
+        if len({repr(r.get(k)) for r in rows}) > 1:
+            out.append(k)
+    for k in doc.get("swept", []):
+        if k not in out and not any(k in a["keys"] for a in doc.get("axes", [])) and \
+                len({repr(r.get(k)) for r in rows}) > 1:
+            out.append(k)
+    return out
+
+
+def _fmt(v) -> str:
+    return f"{v:g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else str(v)
+
+
+def _cls(verdict: str) -> str:
+    return "failed" if verdict in ("error", "timeout", "worker_died") else verdict
+
+
+def render(t, doc: dict, *, metric: str | None = None, x: str | None = None, y: str | None = None,
+           curves: bool = False, fmt: str = "png", out: Path | None = None) -> Path:
+    fig = figure(t, doc, metric=metric, x=x, y=y, curves=curves)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, format=fmt, dpi=120)
+    return out
+
+
+def figure(t, doc: dict, *, metric: str | None = None, x: str | None = None, y: str | None = None,
+           curves: bool = False) -> Figure:
+    plot = doc.get("plot") or {}
+    metric = metric or plot.get("metric") or "rms_error_pct"
+    if metric not in t.columns:
+        have = [c for c in t.columns if c in t.units and c not in doc.get("swept", [])]
+        raise MapError(f"--metric: {metric!r}: not a column of sweep {t.name} (allowed: {', '.join(have) or 'none yet'})")
+    varying = _varying(doc, t.rows)
+    x = x or plot.get("x") or (varying[0] if varying else None)
+    rest = [k for k in varying if k != x]
+    y = y or plot.get("y") or (rest[0] if rest else None)
+    for name, k in (("--x", x), ("--y", y)):
+        if k is not None and k not in t.columns:
+            raise MapError(f"{name}: {k!r}: not a swept setting of sweep {t.name} "
+                           f"(allowed: {', '.join(doc.get('swept', []))})")
+    if x is None:
+        raise MapError(f"sweep {t.name}: nothing varies; no map to draw")
+    others = [k for k in varying if k not in (x, y) and not _follows(doc, k, (x, y))]
+    if others:
+        raise MapError(f"sweep {t.name}: {', '.join(others)} also varies, so (x, y) do not pick one point; "
+                       "plot a sweep with at most two axes")
+    kind = "curves" if curves or y is None or plot.get("kind") == "curves" else "map"
+    if kind == "map":
+        return _map(t, metric, x, y, doc, plot)
+    return _curves(t, metric, x, y, doc, plot)
+
+
+def _follows(doc: dict, k: str, axes) -> bool:
+    """k is a zip partner of an axis already drawn (rate with substeps)."""
+    return any(k in a["keys"] and any(ax in a["keys"] for ax in axes if ax) for a in doc.get("axes", []))
+
+
+def _map(t, metric, x, y, doc, plot) -> Figure:
+    xs, ys = _order(t.column(x)), _order(t.column(y))
+    cell: dict = {}
+    for r in t.rows:
+        cell[(xs.index(r[x]), ys.index(r[y]))] = r
+    vals = np.array([r[metric] for r in t.rows if r[metric] is not None and _cls(r["verdict"]) not in SOLID],
+                    dtype=float)
+    vals = vals[np.isfinite(vals)]
+    if vals.size and vals.min() > 0 and vals.max() / vals.min() > 50:
+        norm = LogNorm(vals.min(), vals.max())
+    else:
+        norm = Normalize(vals.min() if vals.size else 0.0, vals.max() if vals.size else 1.0)
+    cmap = matplotlib.colormaps["viridis"]
+    fig = Figure(figsize=(2.6 + 0.85 * len(xs), 2.0 + 0.6 * len(ys)))
+    ax = fig.add_subplot(1, 1, 1)
+    seen: set = set()
+    for i in range(len(xs)):
+        for j in range(len(ys)):
+            r = cell.get((i, j))
+            c = "missing" if r is None else _cls(r["verdict"])
+            v = None if r is None else r[metric]
+            seen.add(c)
+            if c in SOLID:
+                ax.add_patch(Rectangle((i - 0.5, j - 0.5), 1, 1, facecolor=SOLID[c], edgecolor="0.7", lw=0.5))
+                if c == "missing":
+                    ax.text(i, j, "?", ha="center", va="center", color="0.5", fontsize=9)
+                continue
+            face = cmap(norm(v)) if v is not None and math.isfinite(v) else "0.85"
+            ax.add_patch(Rectangle((i - 0.5, j - 0.5), 1, 1, facecolor=face, edgecolor="0.7", lw=0.5,
+                                   hatch=HATCH.get(c)))
+            if v is not None and math.isfinite(v):
+                rgb = matplotlib.colors.to_rgb(face)
+                ax.text(i, j, f"{v:.3g}", ha="center", va="center", fontsize=7,
+                        color="black" if sum(rgb) > 1.6 else "white")
+    ax.set_xlim(-0.5, len(xs) - 0.5)
+    ax.set_ylim(-0.5, len(ys) - 0.5)
+    ax.set_xticks(range(len(xs)), [_fmt(v) for v in xs])
+    ax.set_yticks(range(len(ys)), [_fmt(v) for v in ys])
+    units = doc.get("units", {})
+    ax.set_xlabel(_label(x, units.get(x, "")))
+    ax.set_ylabel(_label(y, units.get(y, "")))
+    unit = t.units.get(metric, "")
+    ax.set_title(f"{t.name}: {metric}" + (f" [{unit}]" if unit else ""), fontsize=10)
+    sm = matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
+    fig.colorbar(sm, ax=ax, label=f"{metric} [{unit}]" if unit else metric, pad=0.02)
+    handles = [Patch(facecolor="white", edgecolor="0.3", hatch=HATCH[c], label=c.replace("_", " "))
+               for c in HATCH if c in seen]
+    handles += [Patch(facecolor=SOLID[c], edgecolor="0.3", label=LABEL.get(c, c).replace("_", " "))
+                for c in ("diverged", "failed", "interrupted", "missing") if c in seen]
+    if handles:
+        ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.1), fontsize=8, frameon=False,
+                  ncol=min(4, len(handles)), title="not stable:", title_fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+MARK = {"stable": "o", "diverged": "X", "failed": "X", "limit_cycle": "^", "saturated": "v", "hit_limit": "s",
+        "unstable": "D", "interrupted": "+", "missing": "."}
+
+
+def _curves(t, metric, x, y, doc, plot) -> Figure:
+    xs = _order(t.column(x))
+    numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in xs)
+    groups = _order(t.column(y)) if y else [None]
+    fig = Figure(figsize=(7.0, 4.2))
+    ax = fig.add_subplot(1, 1, 1)
+    seen: set = set()
+    for g in groups:
+        rows = sorted((r for r in t.rows if y is None or r[y] == g), key=lambda r: xs.index(r[x]))
+        px = [r[x] if numeric else xs.index(r[x]) for r in rows]
+        py = [np.nan if r[metric] is None or _cls(r["verdict"]) in SOLID else r[metric] for r in rows]
+        label = None if y is None else f"{y.split('.')[-1]} = {_fmt(g)}"
+        line, = ax.plot(px, py, "-", lw=1.2, label=label)
+        for xv, r in zip(px, rows):
+            c = _cls(r["verdict"])
+            seen.add(c)
+            yv = r[metric] if r[metric] is not None and c not in SOLID else None
+            if yv is None:
+                ax.plot([xv], [0], MARK.get(c, "*"), color=line.get_color(), ms=8, mfc="none", clip_on=False,
+                        transform=ax.get_xaxis_transform())
+            else:
+                ax.plot([xv], [yv], MARK.get(c, "*"), color=line.get_color(), ms=6)
+    units = doc.get("units", {})
+    ax.set_xlabel(_label(x, units.get(x, "")))
+    unit = t.units.get(metric, "")
+    ax.set_ylabel(f"{metric} [{unit}]" if unit else metric)
+    if numeric and plot.get("log_x") or numeric and min(xs) > 0 and max(xs) / min(xs) > 30:
+        ax.set_xscale("log")
+    if not numeric:
+        ax.set_xticks(range(len(xs)), [_fmt(v) for v in xs])
+    if plot.get("log_y"):
+        ax.set_yscale("log")
+    ax.set_title(f"{t.name}: {metric} against {x.split('.')[-1]}", fontsize=10)
+    ax.grid(True, alpha=0.3)
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], ls="none", marker=MARK.get(c, "*"), color="0.3", label=c.replace("_", " ") +
+                      (" (at the axis, no value)" if c in SOLID else "")) for c in MARK if c in seen]
+    if y is not None:
+        handles = ax.get_legend_handles_labels()[0] + handles
+    ax.legend(handles=handles, fontsize=8, loc="best")
+    fig.tight_layout()
+    return fig
