@@ -103,7 +103,23 @@ def _worker_main(conn, root: str, initializer: Callable | None) -> None:
         return
 
 
+def warm_up(cfg, seen: set) -> None:
+    """Load the kernels a config uses with a three-tick run, once per kind of experiment, so a
+    point's time (and its --timeout) does not include loading them."""
+    from hydrocli import runner
+
+    kind = (cfg.plant.model, cfg.plant.valve, cfg.plant.spring, cfg.controller.type, cfg.sensors.enabled)
+    if kind in seen:
+        return
+    seen.add(kind)
+    try:
+        runner.simulate(cfg.model_copy(update={"duration": 3.0 / cfg.rate}))
+    except Exception:  # the point itself will report what is wrong
+        pass
+
+
 def _serve(conn, root: str) -> None:
+    seen: set = set()
     while True:
         try:
             bundle = conn.recv()
@@ -112,6 +128,7 @@ def _serve(conn, root: str) -> None:
         if bundle is None:
             return
         for task in bundle:
+            warm_up(task.cfg, seen)
             conn.send(("start", task.key))
             conn.send(("done", task.key, run_point(task, root)))
         conn.send(("idle",))

@@ -61,7 +61,7 @@ def definition_doc(spec: SweepSpec) -> dict:
     return {
         "name": spec.name, "source": spec.source, "config": str(spec.config), "fixed": list(spec.fixed),
         "axes": [{"keys": list(a.keys), "values": [list(v) for v in a.values]} for a in spec.axes],
-        "swept": spec.swept_keys, "units": {k: _table.param_unit(k) for k in spec.swept_keys},
+        "swept": spec.swept_keys, "units": {k: _table.param_unit(k, pts[0].cfg) for k in spec.swept_keys},
         "metrics": list(spec.metrics) if spec.metrics else None, "plot": spec.plot,
         "model_version": model_version(), "definition": spec.definition,
         "points": [{"key": p.key, "overrides": list(p.overrides), "params": p.params} for p in pts],

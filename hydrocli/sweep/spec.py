@@ -125,8 +125,10 @@ def _base_resolved(config: Path, fixed: list[str]) -> dict:
 def from_cli(config: Path, overrides: list[str], name: str | None = None) -> SweepSpec:
     """A sweep from a config and command-line overrides (at least one with several values)."""
     parsed = [grammar.parse(o) for o in overrides]
-    fixed_raw = [o.text for o in parsed if not o.is_axis]
-    resolved = _base_resolved(config, fixed_raw)
+    plain = _base_resolved(config, [])
+    fixed = tuple(f"{grammar.resolve_key(o.key, plain, f'override {o.text!r}')}={o.text.partition('=')[2]}"
+                  for o in parsed if not o.is_axis)
+    resolved = _base_resolved(config, list(fixed))
     axes, seen = [], set()
     for o in parsed:
         if not o.is_axis:
@@ -139,8 +141,6 @@ def from_cli(config: Path, overrides: list[str], name: str | None = None) -> Swe
     if not axes:
         raise ConfigError("no axis to sweep: give at least one override with several values, "
                           "e.g. controller.gains.k3=250,500,1000 or 'controller.gains.k4=range(500,3000,500)'")
-    fixed = tuple(f"{grammar.resolve_key(o.key, resolved, f'override {o.text!r}')}={o.text.partition('=')[2]}"
-                  for o in parsed if not o.is_axis)
     return SweepSpec(name=name or load_config(config, list(fixed)).name, config=config, fixed=fixed,
                      axes=tuple(axes), source=str(config))
 
@@ -239,12 +239,14 @@ def from_file(path: Path, extra: list[str] | None = None) -> SweepSpec:
     for o in fixed_in:
         if grammar.parse(o).is_axis:
             raise ConfigError(f"{path}: set: {o!r} has several values; put an axis under grid:")
-    resolved = _base_resolved(config, fixed_in)
+    plain = _base_resolved(config, [])
+    fixed = tuple(f"{grammar.resolve_key(grammar.parse(o).key, plain, f'{path}: set')}={o.partition('=')[2]}"
+                  for o in fixed_in)
+    resolved = _base_resolved(config, list(fixed))
 
     def full(k: str, where: str) -> str:
         return grammar.resolve_key(k, resolved, where)
 
-    fixed = tuple(f"{full(grammar.parse(o).key, f'{path}: set')}={o.partition('=')[2]}" for o in fixed_in)
     axes = [Axis((full(k, f"{path}: grid"),), tuple((v,) for v in _values(f"{path}: grid", k, v)))
             for k, v in sf.grid.items()]
     for i, group in enumerate(sf.zip):

@@ -53,9 +53,15 @@ class Table:
         return out
 
 
-def param_unit(path: str) -> str:
-    """Unit of a config setting, from its declared description (``[1/s]`` or a bare unit)."""
+def param_unit(path: str, cfg=None) -> str:
+    """Unit of a config setting, from its declared description (``[1/s]`` or a bare unit);
+    the reference's offset and amplitude take the unit of ``cfg``'s reference quantity."""
     from pydantic import BaseModel
+
+    if path in ("reference.offset", "reference.amplitude") and cfg is not None:
+        from hydrocli.references import QUANTITY_UNITS
+
+        return QUANTITY_UNITS[cfg.reference.quantity]
 
     from hydrocli.config import ExperimentConfig, _first_model
     from hydrocli.controllers import REGISTRY
@@ -82,7 +88,8 @@ def param_unit(path: str) -> str:
             m = re.search(r"\[([^\]]+)\]", desc)
             if m:
                 return m.group(1)
-            return desc if desc and " " not in desc and len(desc) <= 8 else ""
+            m = re.match(r"^([A-Za-z/^0-9.*]{1,8})(?:$| \()", desc)  # "Hz", "s", "Hz (chirp: ...)"
+            return m.group(1) if m else ""
         if part == "controller":
             models = [c.Config for c in REGISTRY.values()]
         else:
@@ -177,6 +184,6 @@ def format_text(t: Table, columns: list[str] | None = None) -> str:
     body = [[cell(r.get(c)) for c in cols] for r in t.rows]
     head = [_header(t, c) for c in cols]
     widths = [max([len(h)] + [len(b[i]) for b in body]) for i, h in enumerate(head)]
-    lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths))]
-    lines += ["  ".join(v.ljust(w) for v, w in zip(b, widths)) for b in body]
+    lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths)).rstrip()]
+    lines += ["  ".join(v.ljust(w) for v, w in zip(b, widths)).rstrip() for b in body]
     return "\n".join(lines)

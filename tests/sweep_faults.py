@@ -1,0 +1,32 @@
+"""Fault injection for the sweep tests, installed in each worker by LocalPool(initializer=...).
+
+A point's seed says how it misbehaves (the seed is part of its key, so each is a point of
+its own): 101 raises, 102 calls os._exit, 103 SIGKILLs its own worker, 104 hangs.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+RAISE, EXIT, KILL, HANG = 101, 102, 103, 104
+
+
+def install() -> None:
+    from hydrocli import runner
+
+    execute = runner.execute
+
+    def faulty(cfg, root, progress=None, extra_attrs=None):
+        if cfg.seed == RAISE:
+            raise RuntimeError("injected fault")
+        if cfg.seed == EXIT:
+            os._exit(7)
+        if cfg.seed == KILL:
+            os.kill(os.getpid(), signal.SIGKILL)
+        if cfg.seed == HANG:
+            time.sleep(600)
+        return execute(cfg, root, progress, extra_attrs=extra_attrs)
+
+    runner.execute = faulty

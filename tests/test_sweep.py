@@ -1,0 +1,270 @@
+"""Sweeps: grammar, keys, sweep files, resume and refusal, tables, CLI, maps (hydrocli.sweep)."""
+
+from __future__ import annotations
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from conftest import CONFIGS, OPEN_LOOP_SINE, REDUCED_OPEN_LOOP, ROOT
+
+from hydrocli.config import ConfigError
+from hydrocli.sweep import grammar, spec as sspec
+from hydrocli.sweep.keys import canonical, config_key
+
+CH4 = CONFIGS / "ch4_pressure_tracking.yaml"
+
+
+@pytest.fixture
+def cli():
+    from typer.testing import CliRunner
+
+    from hydrocli.cli import app
+
+    runner = CliRunner()
+    return lambda *args: runner.invoke(app, [str(a) for a in args], catch_exceptions=False)
+SWEEPS = sorted((ROOT / "sweeps").glob("*.yaml"))
+
+
+# ---------------------------------------------------------------- grammar
+
+
+def test_grammar_forms():
+    assert grammar.parse("k3=100,200,500").values == (100, 200, 500)
+    assert grammar.parse("a.b=range(250,2500,250)").values == tuple(range(250, 2500, 250))
+    assert grammar.parse("a=range(3)").values == (0, 1, 2)
+    assert grammar.parse("a=range(0,1,0.25)").values == (0.0, 0.25, 0.5, 0.75)
+    assert grammar.parse("a=range(0,0.3,0.1)").values == (0.0, 0.1, 0.2)  # no 0.30000000000000004
+    assert grammar.parse("x=choice(lpd,true)").values == ("lpd", True)
+    assert grammar.parse("z=1e3,2.5e-7").values == (1000.0, 2.5e-7)  # YAML 1.1 would read 1e3 as text
+    o = grammar.parse("+duration=5")
+    assert o.key == "duration" and not o.is_axis and o.value == 5
+    assert grammar.parse("s='a,b'").value == "a,b"
+
+
+@pytest.mark.parametrize("text, words", [
+    ("k3", "expected KEY=VALUE"), ("a=glob(*)", "config groups"), ("a=interval(0,1)", "optimisers"),
+    ("a=range(5,1)", "empty"), ("a=range(0,1,0)", "non-zero"), ("a=foo(1)", "unknown sweep function"),
+    ("a=1,,2", "empty value"), ("a=range(x,2)", "needs numbers")])
+def test_grammar_errors(text, words):
+    with pytest.raises(ConfigError, match=words):
+        grammar.parse(text)
+
+
+def test_shorthand_keys():
+    s = sspec.from_cli(CH4, ["k3=250,500", "k4=1000", "duration=1"])
+    assert s.axes[0].keys == ("controller.gains.k3",)
+    assert "controller.gains.k4=1000" in s.fixed
+    with pytest.raises(ConfigError, match="ambiguous; it names"):
+        sspec.from_cli(CH4, ["cutoff=10,20"])  # velocity.cutoff and pressure_filter.cutoff
+    with pytest.raises(ConfigError, match="no such setting"):
+        sspec.from_cli(CH4, ["k9=1,2"])
+    with pytest.raises(ConfigError, match="no axis to sweep"):
+        sspec.from_cli(CH4, ["k3=250"])
+
+
+def test_yaml_value_round_trips():
+    for v in (1e-7, 6.4e-7, 1e20, 0.1, 3.0, 5, "lpd", "true", True, -2.5e-12):
+        assert grammar.scalar(grammar.yaml_value(v)) == v and type(grammar.scalar(grammar.yaml_value(v))) is type(v)
+
+
+# ---------------------------------------------------------------- keys
+
+
+def test_key_canonical_numbers_and_model_version(monkeypatch):
+    from conftest import load
+
+    a = load(CH4, "controller.gains.k3=500")
+    b = load(CH4, "controller.gains.k3=500.0")
+    c = load(CH4, "controller.gains.k3=500.000001")
+    d = load(CH4, "description=other words")
+    assert config_key(a) == config_key(b) == config_key(d)
+    assert config_key(a) != config_key(c)
+    assert canonical({"b": 1.0, "a": [2, -0.0, 0.5]}) == {"a": [2, 0, 0.5], "b": 1}
+    from hydrocli.sweep import keys
+
+    before = config_key(a)
+    monkeypatch.setattr(keys, "model_version", lambda: "0.1.0+000000000000")
+    assert config_key(a) != before  # the model version is in the key
+
+
+def test_duplicate_points_are_merged():
+    s = sspec.from_cli(OPEN_LOOP_SINE, ["duration=0.1", "seed=1,1.0,2"])
+    assert len(s.build()) == 2
+
+
+# ---------------------------------------------------------------- sweep files
+
+
+def _sweep_file(tmp_path, body: str):
+    p = tmp_path / "s.yaml"
+    p.write_text(f"config: {REDUCED_OPEN_LOOP}\n" + body)
+    return p
+
+
+def test_sweep_file_grid_zip_points_random(tmp_path):
+    p = _sweep_file(tmp_path, """
+name: demo
+set: [duration=0.2]
+grid:
+  reference.amplitude: [0.5, 1.0]
+zip:
+  - {rate: [500, 1000], substeps: [20, 10]}
+points:
+  - {reference.amplitude: 2.0, rate: 1000, substeps: 10}
+random:
+  n: 3
+  seed: 7
+  axes: {reference.frequency: {log_uniform: [0.5, 5]}, seed: {integers: [0, 100]}}
+""")
+    s = sspec.from_file(p)
+    pts = s.build()
+    assert s.name == "demo" and len(pts) == 2 * 2 + 1 + 3
+    assert [(p.params["reference.amplitude"], p.params["rate"]) for p in pts[:4]] == \
+        [(0.5, 500), (0.5, 1000), (1.0, 500), (1.0, 1000)]
+    assert pts[1].cfg.substeps == 10 and pts[0].cfg.substeps == 20
+    draws = [p.params["reference.frequency"] for p in pts[5:]]
+    assert all(0.5 <= f <= 5 for f in draws)
+    assert draws == [p.params["reference.frequency"] for p in sspec.from_file(p).build()[5:]]  # seeded
+
+
+@pytest.mark.parametrize("body, words", [
+    ("grid: {rate: [500]}\nzip:\n  - {rate: [1, 2], substeps: [1]}\n", "one length"),
+    ("grid: {k9: [1, 2]}\n", "no such setting"),
+    ("gird: {rate: [1]}\n", "unknown key"),
+    ("grid: {rate: [-5, 10]}\n", "rate: must be > 0"),
+    ("name: x\n", "nothing to sweep"),
+])
+def test_sweep_file_errors(tmp_path, body, words):
+    with pytest.raises(ConfigError, match=words):
+        sspec.from_file(_sweep_file(tmp_path, body)).build()
+
+
+@pytest.mark.parametrize("path", SWEEPS, ids=lambda p: p.stem)
+def test_shipped_sweeps_validate(path):
+    s = sspec.from_file(path)
+    pts = s.build()
+    assert len(pts) >= 10 and s.plot.get("metric")
+    if path.stem == "ch4_k3_k4_map":
+        assert [len(a.values) for a in s.axes] == [8, 8]
+
+
+# ---------------------------------------------------------------- running (local pool)
+
+
+def test_sweep_cli_runs_resumes_refuses_extends(cli, runs_dir):
+    args = ("sweep", REDUCED_OPEN_LOOP, "duration=0.3", "metrics.settle_time=0",
+            "reference.amplitude=0.5,1.0", "--runs-dir", runs_dir, "-j", "2")
+    r = cli(*args)
+    assert r.exit_code == 0, r.output
+    assert "2 points (2 stable); ran 2, already had 0" in r.stdout
+    sd = runs_dir / "sweeps" / "reduced_open_loop"
+    rows = [json.loads(line) for line in (sd / "table.jsonl").read_text().splitlines()]
+    assert [row["reference.amplitude"] for row in rows] == [0.5, 1.0]
+    # each point is an ordinary run that records its sweep, key and overrides
+    with h5py.File(rows[1]["path"]) as f:
+        assert f.attrs["sweep"] == "reduced_open_loop" and f.attrs["sweep_point"].startswith(rows[1]["point"])
+        assert json.loads(f.attrs["overrides"]) == ["duration=0.3", "metrics.settle_time=0", "reference.amplitude=1.0"]
+        p2p = f["metrics/position_p2p"][()]
+    assert rows[1]["position_p2p"] == p2p and rows[1]["position_p2p"] > 1.5 * rows[0]["position_p2p"]
+    header = (sd / "table.csv").read_text().splitlines()[0]
+    assert "reference.amplitude [V]" in header and "position_p2p [m]" in header
+    schema = json.loads((sd / "table.schema.json").read_text())
+    assert {"name": "position_p2p", "type": "float", "unit": "m"} in schema["columns"]
+    assert "2 run" not in cli("list", "--runs-dir", runs_dir).stdout and \
+        len(cli("list", "--runs-dir", runs_dir).stdout.splitlines()) == 3
+    # the same command again: nothing to run
+    r = cli(*args)
+    assert r.exit_code == 0 and "ran 0, already had 2" in r.stdout
+    # a changed definition is refused in one line, unless --extend
+    changed = args[:4] + ("reference.amplitude=0.5,1.0,1.5",) + args[5:]
+    r = cli(*changed)
+    assert r.exit_code == 2 and r.stderr.count("\n") == 1
+    assert "definition changed since it was started (1 new point)" in r.stderr and "--extend" in r.stderr
+    r = cli(*changed, "--extend")
+    assert r.exit_code == 0 and "3 points" in r.stdout and "ran 1, already had 2" in r.stdout
+    assert cli(*args).exit_code == 0  # the original command is a subset of the extended sweep: fine
+    assert len(list(runs_dir.glob("*/run.h5"))) == 3
+    # status and show
+    r = cli("sweep", "status", "reduced_open_loop", "--runs-dir", runs_dir)
+    assert r.exit_code == 0 and "3/3 points (3 stable)" in r.stdout
+    r = cli("sweep", "show", "reduced_open_loop", "--runs-dir", runs_dir, "-c", "reference.amplitude,verdict")
+    assert r.stdout.splitlines() == ["reference.amplitude [V]  verdict", "0.5                      stable",
+                                     "1                        stable", "1.5                      stable"]
+    r = cli("sweep", "show", "nope", "--runs-dir", runs_dir)
+    assert r.exit_code == 2 and "no such sweep" in r.stderr and "reduced_open_loop" in r.stderr
+
+
+def test_rebuild_and_adoption(cli, runs_dir):
+    from hydrocli import api
+
+    t = api.sweep(REDUCED_OPEN_LOOP, ["duration=0.2", "reference.amplitude=0.5,1.0,2.0"], runs_dir, workers=1)
+    sd = runs_dir / "sweeps" / "reduced_open_loop"
+    before = (sd / "table.jsonl").read_text()
+    # lose the journal's last row (a kill between the run file's commit and its row)
+    lines = (sd / "journal.jsonl").read_text().splitlines()
+    (sd / "journal.jsonl").write_text("\n".join(lines[:-1]) + "\n" + lines[-1][:17])  # and tear it
+    t2 = api.sweep(REDUCED_OPEN_LOOP, ["duration=0.2", "reference.amplitude=0.5,1.0,2.0"], runs_dir, workers=1)
+    assert t2.result.adopted == 1 and t2.result.ran == 0 and t2.exit_code == 0
+    assert (sd / "table.jsonl").read_text() == before
+    (sd / "journal.jsonl").unlink()
+    (sd / "table.jsonl").unlink()
+    r = cli("sweep", "show", "reduced_open_loop", "--rebuild", "--runs-dir", runs_dir)
+    assert r.exit_code == 0
+    assert (sd / "table.jsonl").read_text() == before
+    assert len(list(runs_dir.glob("*/run.h5"))) == 3 == len(t.rows)
+
+
+def test_api_run_and_load(runs_dir):
+    from hydrocli import api
+
+    run = api.run(REDUCED_OPEN_LOOP, ["duration=0.2"], runs_dir)
+    assert run.status == "complete" and run.signal("position").shape == (200,)
+    assert run.unit("load_pressure") == "Pa"
+    again = api.load_run(run.run_id[:20], runs_dir)
+    assert again.path == run.path and again.metrics == run.metrics
+    assert [r.run_id for r in api.load_runs(runs_dir)] == [run.run_id]
+    assert api.load_runs(runs_dir, sweep="x") == []
+
+
+# ---------------------------------------------------------------- maps
+
+
+def test_map_and_curves(cli, runs_dir, tmp_path):
+    from hydrocli.sweep import maps
+    from hydrocli.sweep import table as stable
+    from hydrocli.sweep.manifest import SweepDir
+
+    r = cli("sweep", REDUCED_OPEN_LOOP, "duration=0.2", "metrics.settle_time=0", "reference.amplitude=0.5,1.0",
+            "plant.params.m=24,1e-6,48", "--runs-dir", runs_dir, "--name", "m2", "-j", "1")
+    assert r.exit_code == 3, r.output  # m = 1e-6 diverges: those runs failed
+    assert "6 points (2 diverged, 4 stable)" in r.stdout and "2 point(s) failed" in r.stderr
+    out = tmp_path / "map.png"
+    r = cli("sweep", "plot", "m2", "--metric", "position_p2p", "--runs-dir", runs_dir, "-o", out)
+    assert r.exit_code == 0 and out.stat().st_size > 10000
+    sd = SweepDir(runs_dir.resolve(), "m2")
+    doc = sd.read_spec()
+    rows = sd.rows()
+    rows.pop(doc["points"][0]["key"])  # one point without a result: drawn as missing
+    t = stable.build(sd, doc, rows)
+    fig = maps.figure(t, doc, metric="position_p2p")
+    ax = fig.axes[0]
+    assert ax.get_xlabel() == "amplitude [V]" and ax.get_ylabel() == "m [kg]"
+    assert [x.get_text() for x in ax.get_xticklabels()] == ["0.5", "1"]
+    assert [x.get_text() for x in ax.get_yticklabels()] == ["1e-06", "24", "48"]
+    assert [x.get_text() for x in ax.get_legend().get_texts()] == ["diverged", "missing"]
+    assert "?" in [x.get_text() for x in ax.texts]
+    fig = maps.figure(t, doc, metric="position_p2p", curves=True)
+    labels = [x.get_text() for x in fig.axes[0].get_legend().get_texts()]
+    assert fig.axes[0].get_ylabel() == "position_p2p [m]" and labels[:3] == ["m = 1e-06", "m = 24", "m = 48"]
+    # a third varying axis: (x, y) no longer pick one point
+    doc3 = dict(doc, axes=doc["axes"] + [{"keys": ["seed"], "values": [[0], [1]]}], swept=doc["swept"] + ["seed"])
+    for i, row in enumerate(t.rows):
+        row["seed"] = i % 2
+    t.columns.append("seed")
+    with pytest.raises(maps.MapError, match="seed also varies"):
+        maps.figure(t, doc3, metric="position_p2p")
+    r = cli("sweep", "plot", "m2", "--metric", "nope", "--runs-dir", runs_dir)
+    assert r.exit_code == 2 and "not a column" in r.stderr

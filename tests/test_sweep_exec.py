@@ -1,0 +1,143 @@
+"""Sweeps under stress: faults are isolated, SIGKILL/Ctrl-C resume is exact, Dask == local pool."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+import sweep_faults
+from conftest import REDUCED_OPEN_LOOP, ROOT
+
+from hydrocli import api
+
+
+def _faulty_sweep(tmp_path: Path) -> Path:
+    p = tmp_path / "faults.yaml"
+    p.write_text(f"""name: faults
+config: {REDUCED_OPEN_LOOP}
+set: [duration=0.3, metrics.settle_time=0]
+points:
+  - {{seed: 0}}
+  - {{seed: {sweep_faults.RAISE}}}
+  - {{seed: {sweep_faults.EXIT}}}
+  - {{seed: {sweep_faults.KILL}}}
+  - {{seed: {sweep_faults.HANG}}}
+  - {{plant.params.m: 1.0e-6}}
+  - {{seed: 1}}
+  - {{seed: 2}}
+""")
+    return p
+
+
+def test_failures_are_isolated_and_retried(tmp_path, runs_dir):
+    sweep = _faulty_sweep(tmp_path)
+    t = api.sweep(sweep, runs_dir=runs_dir, workers=2, timeout=3.0, initializer=sweep_faults.install)
+    by = {(r["seed"], r["plant.params.m"]): r for r in t.rows}
+    assert t.exit_code == 3
+    raised = by[(sweep_faults.RAISE, None)]
+    assert raised["verdict"] == "error" and "RuntimeError: injected fault" in raised["reason"]
+    exited = by[(sweep_faults.EXIT, None)]
+    assert exited["verdict"] == "worker_died" and "exited with code 7 while running this point" in exited["reason"]
+    killed = by[(sweep_faults.KILL, None)]
+    assert killed["verdict"] == "worker_died" and "killed by signal SIGKILL" in killed["reason"]
+    hung = by[(sweep_faults.HANG, None)]
+    assert hung["verdict"] == "timeout" and "--timeout 3 s" in hung["reason"]
+    diverged = by[(None, 1e-6)]
+    assert diverged["verdict"] == "diverged" and diverged["run_status"] == "failed" and "diverged" in diverged["reason"]
+    for seed in (0, 1, 2):  # the rest finish
+        assert by[(seed, None)]["verdict"] == "stable" and by[(seed, None)]["run_status"] == "complete"
+    assert len(list(runs_dir.glob("*/run.h5"))) == 4  # three good points and the diverged run
+    # again: nothing to run (failures are recorded results); --retry-failed reruns the four
+    # without a result (here without the injected faults, so they now complete)
+    assert api.sweep(sweep, runs_dir=runs_dir, workers=2).result.ran == 0
+    t = api.sweep(sweep, runs_dir=runs_dir, workers=2, retry_failed=True)
+    assert t.result.ran == 4 and t.counts() == {"stable": 7, "diverged": 1} and t.exit_code == 3
+
+
+def _start(sweep: Path, runs: Path) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.Popen([sys.executable, "-m", "hydrocli", "sweep", str(sweep), "--runs-dir", str(runs),
+                             "-j", "2", "--json"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            cwd=ROOT)
+
+
+def _rows(journal: Path) -> int:
+    try:
+        return sum(1 for line in journal.read_text().splitlines() if line.endswith("}"))
+    except FileNotFoundError:
+        return 0
+
+
+def _stable_table(runs: Path, name: str) -> list[dict]:
+    rows = [json.loads(line) for line in (runs / "sweeps" / name / "table.jsonl").read_text().splitlines()]
+    return [{k: v for k, v in r.items() if k not in ("run_id", "path")} for r in rows]
+
+
+def _signals(path: str) -> dict[str, bytes]:
+    with h5py.File(path) as f:
+        return {k: ds[()].tobytes() for k, ds in f["signals"].items()}
+
+
+def test_resume_after_sigkill_and_ctrl_c_is_exact(tmp_path):
+    sweep = tmp_path / "resume.yaml"
+    sweep.write_text(f"""name: resume
+config: {REDUCED_OPEN_LOOP}
+set: [duration=2, metrics.settle_time=0, sensors.enabled=true, sensors.position.noise=0.01]
+grid:
+  reference.amplitude: [0.5, 1.0, 1.5]
+  seed: [1, 2, 3, 4]
+""")
+    ref, cut = tmp_path / "ref", tmp_path / "cut"
+    p = _start(sweep, ref)
+    assert p.wait(120) == 0, p.stderr.read()
+    journal = cut / "sweeps" / "resume" / "journal.jsonl"
+    rng = np.random.default_rng(7)
+    kills = 0
+    for sig in (signal.SIGKILL, signal.SIGKILL, signal.SIGINT):
+        target = _rows(journal) + int(rng.integers(1, 4))
+        p = _start(sweep, cut)
+        while p.poll() is None and _rows(journal) < target:
+            time.sleep(0.01)
+        if p.poll() is None:
+            p.send_signal(sig)
+            kills += 1
+            code = p.wait(60)
+            assert code == (-9 if sig == signal.SIGKILL else 130), p.stderr.read()
+    assert kills >= 2 and _rows(journal) < 12  # the sweep really was cut short
+    p = _start(sweep, cut)
+    assert p.wait(120) == 0, p.stderr.read()
+    summary = json.loads(p.stdout.read())
+    assert summary["points"] == 12 and summary["failed"] == 0
+    a, b = _stable_table(ref, "resume"), _stable_table(cut, "resume")
+    assert a == b and len({r["point"] for r in b}) == 12
+    # every point exactly once among the run files, bit for bit the uninterrupted sweep's signals
+    files = {}
+    for f in cut.glob("*/run.h5"):
+        with h5py.File(f) as h:
+            if h.attrs["status"] == "complete":
+                files.setdefault(h.attrs["sweep_point"], []).append(str(f))
+    assert len(files) == 12 and all(len(v) == 1 for v in files.values())
+    ref_rows = {json.loads(line)["point"]: json.loads(line)["path"]
+                for line in (ref / "sweeps" / "resume" / "table.jsonl").read_text().splitlines()}
+    for key, (path,) in files.items():
+        assert _signals(path) == _signals(ref_rows[key[:12]])
+
+
+def test_dask_gives_the_local_table(tmp_path):
+    pytest.importorskip("distributed")
+    args = (REDUCED_OPEN_LOOP, ["duration=0.5", "metrics.settle_time=0", "reference.amplitude=0.5,1.0",
+                                "reference.frequency=1,3"])
+    local = api.sweep(*args, runs_dir=tmp_path / "local", workers=2)
+    dask = api.sweep(*args, runs_dir=tmp_path / "dask", executor="dask", workers=2)
+    strip = lambda t: [{k: v for k, v in r.items() if k not in ("run_id", "path")} for r in t.rows]  # noqa: E731
+    assert local.columns == dask.columns and strip(local) == strip(dask)
+    assert dask.exit_code == 0 and dask.counts() == {"stable": 4}
