@@ -97,12 +97,11 @@ grid:
   seed: [1, 2, 3, 4]
 """)
     ref, cut = tmp_path / "ref", tmp_path / "cut"
-    p = _start(sweep, ref)
-    assert p.wait(120) == 0, p.stderr.read()
+    assert api.sweep(sweep, runs_dir=ref, workers=2).exit_code == 0  # uninterrupted
     journal = cut / "sweeps" / "resume" / "journal.jsonl"
     rng = np.random.default_rng(7)
     kills = 0
-    for sig in (signal.SIGKILL, signal.SIGKILL, signal.SIGINT):
+    for sig in (signal.SIGKILL, signal.SIGINT):  # a kill at a random point, then a Ctrl-C
         target = _rows(journal) + int(rng.integers(1, 4))
         p = _start(sweep, cut)
         while p.poll() is None and _rows(journal) < target:
@@ -112,7 +111,7 @@ grid:
             kills += 1
             code = p.wait(60)
             assert code == (-9 if sig == signal.SIGKILL else 130), p.stderr.read()
-    assert kills >= 2 and _rows(journal) < 12  # the sweep really was cut short
+    assert kills == 2 and _rows(journal) < 12  # the sweep really was cut short
     p = _start(sweep, cut)
     assert p.wait(120) == 0, p.stderr.read()
     summary = json.loads(p.stdout.read())
@@ -136,8 +135,12 @@ def test_dask_gives_the_local_table(tmp_path):
     pytest.importorskip("distributed")
     args = (REDUCED_OPEN_LOOP, ["duration=0.5", "metrics.settle_time=0", "reference.amplitude=0.5,1.0",
                                 "reference.frequency=1,3"])
+    from distributed import LocalCluster
+
     local = api.sweep(*args, runs_dir=tmp_path / "local", workers=2)
-    dask = api.sweep(*args, runs_dir=tmp_path / "dask", executor="dask", workers=2)
+    # a small in-process cluster, reached by its address as a remote one would be
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+        dask = api.sweep(*args, runs_dir=tmp_path / "dask", executor="dask", scheduler=cluster.scheduler_address)
     strip = lambda t: [{k: v for k, v in r.items() if k not in ("run_id", "path")} for r in t.rows]  # noqa: E731
     assert local.columns == dask.columns and strip(local) == strip(dask)
     assert dask.exit_code == 0 and dask.counts() == {"stable": 4}

@@ -4,9 +4,9 @@ Both call ``run_point`` for each point, which runs ``runner.execute`` (so a poin
 an ordinary run) and reads the committed file back into a journal row; both report to the
 parent through ``on_result(key, row)``, and only the parent writes the journal and tables.
 
-``LocalPool``: one worker process per core (spawned, so it works the same on Linux,
-macOS and Windows), each importing numba and loading the kernels once and then running
-many points.  Points go out in bundles of about ``bundle_s`` seconds of work (estimated
+``LocalPool``: one worker process per core (forked on Linux from the parent, which has
+numba and the package imported; spawned elsewhere), each loading the kernels once (a
+three-tick warm-up per kind of experiment) and then running many points.  Points go out in bundles of about ``bundle_s`` seconds of work (estimated
 from the points finished so far), so a pipe round trip is paid per bundle, not per short
 point.  The parent watches every worker: a point that raises is recorded as ``error``;
 a worker that dies (``os._exit``, SIGKILL, a segfault) has its running point recorded as
@@ -28,6 +28,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import signal
+import sys
 import time
 import traceback
 from collections import deque
@@ -37,6 +38,11 @@ from pathlib import Path
 from typing import Callable
 
 from hydrocli.sweep.manifest import FAILED, INTERRUPTED
+
+
+#: Linux forks the workers from the parent, which has imported numba and the package already
+#: (start-up in milliseconds); elsewhere they are spawned (each imports them once)
+START_METHOD = "fork" if sys.platform.startswith("linux") else "spawn"
 
 
 @dataclass
@@ -167,7 +173,7 @@ class LocalPool:
             on_start: Callable[[str], None] | None = None) -> None:
         if not tasks:
             return
-        ctx = mp.get_context("spawn")
+        ctx = mp.get_context(START_METHOD)
         pending = deque(tasks)
         n = min(self.n, len(tasks))
         t0 = time.perf_counter()

@@ -6,7 +6,7 @@
                        failed | interrupted), class, reason, run id and path, metrics
     table.csv          the results table (see hydrocli.sweep.table), rewritten atomically
     table.jsonl        the same rows, typed; table.schema.json gives columns, types, units
-    lock               held (flock) while a sweep process runs
+    lock               held (a POSIX lock) while a sweep process runs
 
 The runs themselves are ordinary runs, ``<runs>/<run_id>/run.h5``, each holding the
 attributes ``sweep`` (the name), ``sweep_point`` (the key) and ``overrides`` (JSON list).
@@ -103,7 +103,8 @@ class SweepDir:
         try:
             import fcntl
 
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            # a POSIX record lock: held by this process only, not by the workers it forks
+            fcntl.lockf(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except ImportError:  # Windows: no flock; one sweep per folder is the user's care
             return f
         except OSError:
@@ -119,8 +120,8 @@ class SweepDir:
             return False
         try:
             with open(self.path / "lock", "a+") as f:
-                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                fcntl.flock(f, fcntl.LOCK_UN)
+                fcntl.lockf(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                fcntl.lockf(f, fcntl.LOCK_UN)
             return False
         except OSError:
             return True
