@@ -10,4 +10,4 @@ zip:
 grid:
   controller.velocity.estimator: [lpd, "true"]
 metrics: [rms_error_pct, max_error_pct, phase_lag, gain_ratio, saturated_fraction, stable]
-plot: {metric: rms_error_pct, x: rate, y: controller.velocity.estimator, kind: curves}
+plot: {metric: rms_error_pct, x: rate, y: controller.velocity.estimator, kind: curves, log_x: true}

@@ -62,7 +62,7 @@ def run_point(task: Task, root: str) -> dict:
     from hydrocli import runner, store
     from hydrocli.sweep.manifest import result_row
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         out = runner.execute(task.cfg, Path(root), extra_attrs=task.attrs)
         row = result_row(store.info(Path(root), out.run_id))
@@ -71,6 +71,7 @@ def run_point(task: Task, root: str) -> dict:
         where = f" (at {Path(tb[-1].filename).name}:{tb[-1].lineno})" if tb else ""
         row = {"key": task.key, "state": FAILED, "class": "error", "reason": _one_line(exc) + where}
     row["wall_s"] = time.perf_counter() - t0
+    row["cpu_s"] = time.process_time() - c0
     row["key"] = task.key
     return row
 
@@ -226,8 +227,8 @@ class LocalPool:
 
         try:
             while pending or any(w is not None and w.busy for w in workers):
-                for w in workers:
-                    if w is not None and w.ready and not w.busy and pending:
+                for w in workers:  # one bundle queued ahead of the running point hides the round trip
+                    if w is not None and w.ready and len(w.bundle) <= (1 if w.current else 0) and pending:
                         send(w)
                 live = [w for w in workers if w is not None]
                 if not live:

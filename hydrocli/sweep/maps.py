@@ -204,6 +204,9 @@ def _curves(t, metric, x, y, doc, plot) -> Figure:
     ax.set_ylabel(f"{metric} [{unit}]" if unit else metric)
     if numeric and plot.get("log_x") or numeric and min(xs) > 0 and max(xs) / min(xs) > 30:
         ax.set_xscale("log")
+        if len(xs) <= 12:  # label the swept values themselves, not powers of ten
+            ax.set_xticks(xs, [_fmt(v) for v in xs])
+            ax.minorticks_off()
     if not numeric:
         ax.set_xticks(range(len(xs)), [_fmt(v) for v in xs])
     if plot.get("log_y"):
