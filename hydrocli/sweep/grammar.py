@@ -24,7 +24,7 @@ from typing import Any
 
 import yaml
 
-from hydrocli.config import ConfigError
+from hydrocli.config import ConfigError, parse_override
 
 _FUNC = re.compile(r"^\s*([A-Za-z_]+)\((.*)\)\s*$", re.S)
 
@@ -105,12 +105,8 @@ def frange(text: str, args: list[str]) -> tuple:
 
 def parse(text: str) -> Override:
     """One command-line override -> ``Override`` (ConfigError with one line if malformed)."""
-    if "=" not in text:
-        raise ConfigError(f"override {text!r}: expected KEY=VALUE or KEY=a,b,c, e.g. controller.gains.k3=250,500")
-    key, _, raw = text.partition("=")
-    key = key.strip().lstrip("+")
-    if not key or any(not p for p in key.split(".")):
-        raise ConfigError(f"override {text!r}: empty key; expected a dotted path like controller.gains.k3")
+    key = ".".join(parse_override(text)[0])  # the key checks of `hydroservo run`
+    raw = text.partition("=")[2]
     m = _FUNC.match(raw)
     if m:
         fn, inner = m.group(1), m.group(2)
