@@ -11,7 +11,9 @@
    the steady-state rate between the first and the last result.
 3. Efficiency = steady-state rate / ideal rate, the ideal being cores / pure loop time
    per point (the issue's definition), and also against cores / whole-execute time per
-   point (what the pool itself loses: dispatch, journal, tables).
+   point (what the pool itself loses: dispatch, journal, tables).  Both again in CPU
+   time: on a shared machine wall times mostly measure the other jobs; CPU time per
+   point and the workers' busy fraction do not.
 No assertion: this machine is shared; the load average is printed alongside.
 """
 
@@ -28,12 +30,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _median(f, n=5) -> float:
+def _median(f, n=5, clock=time.perf_counter) -> float:
     ts = []
     for _ in range(n):
-        t0 = time.perf_counter()
+        t0 = clock()
         f()
-        ts.append(time.perf_counter() - t0)
+        ts.append(clock() - t0)
     return statistics.median(ts)
 
 
@@ -58,12 +60,13 @@ def main() -> None:
     t_valid = _median(lambda: load_config(args.config, ["seed=3"]))
     t_build = _median(lambda: runner.build(cfg))
     exs = [runner.build(cfg) for _ in range(5)]
-    loops = []
+    loops, loops_cpu = [], []
     for ex in exs:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = run_loop(ex.backend, ex.controller, ex.r, ex.r_dot, cfg.T, cfg.command_limit, ex.ref_unit)
         loops.append(time.perf_counter() - t0)
-    t_loop = statistics.median(loops)
+        loops_cpu.append(time.process_time() - c0)
+    t_loop, c_loop = statistics.median(loops), statistics.median(loops_cpu)
     sig = res.as_dict()
     t_metrics = _median(lambda: metrics.evaluate(sig, cfg))
     mets, _ = metrics.evaluate(sig, cfg)
@@ -79,12 +82,14 @@ def main() -> None:
 
     t_store = _median(write)
     t_exec = _median(lambda: runner.execute(cfg, tmp / "exec"))
+    c_exec = _median(lambda: runner.execute(cfg, tmp / "exec"), clock=time.process_time)
     print(f"config {Path(args.config).name}: {cfg.duration:g} s at {cfg.rate:g} Hz, {cfg.plant.model} plant, "
           f"{cfg.controller.type}")
     print("per point, warm, in one process (median of 5):")
     for name, t in (("validation (load_config)", t_valid), ("build", t_build), ("pure loop (run_loop)", t_loop),
                     ("metrics", t_metrics), ("storing (write_run)", t_store), ("whole runner.execute", t_exec)):
-        print(f"  {name:<26} {1e3 * t:8.1f} ms")
+        print(f"  {name:<26} {1e3 * t:8.1f} ms wall")
+    print(f"  {'pure loop, CPU time':<26} {1e3 * c_loop:8.1f} ms; whole execute {1e3 * c_exec:.1f} ms CPU")
 
     n = args.workers
     spec = sspec.from_cli(Path(args.config), [f"seed=range(1000,{1000 + args.points})"], name="bench")
@@ -109,10 +114,18 @@ def main() -> None:
     rows = [json.loads(line) for line in (tmp / "sweep" / "sweeps" / "bench" / "journal.jsonl").read_text().splitlines()]
     wall = sum(r["wall_s"] for r in rows)
     cpu = sum(r["cpu_s"] for r in rows)
-    span = stamps[-1] - stamps[0] + statistics.median(r["wall_s"] for r in rows)
+    # from the first point's start (the first result minus its own time) to the last result
+    span = stamps[-1] - (stamps[0] - rows[0]["wall_s"])
     print(f"  workers busy               {100 * wall / (n * span):8.1f} % of the sweep's span (dispatch loss)")
     print(f"  per point in a worker      {1e3 * wall / len(rows):8.1f} ms wall, {1e3 * cpu / len(rows):.1f} ms CPU "
           f"(alone: {1e3 * t_exec:.1f} ms wall; wall > CPU means the cores were shared)")
+    busy = wall / (n * span)
+    print("the same, in CPU time (robust when other jobs share the cores):")
+    print(f"  rate with free cores       {n * busy / (cpu / len(rows)):8.2f} points/s = cores x busy / CPU per point")
+    print(f"  ideal, cores / loop CPU    {n / c_loop:8.2f} points/s  -> efficiency "
+          f"{100 * busy * c_loop / (cpu / len(rows)):5.1f} %")
+    print(f"  ideal, cores / execute CPU {n / c_exec:8.2f} points/s  -> efficiency "
+          f"{100 * busy * c_exec / (cpu / len(rows)):5.1f} %")
     print(f"  verdicts                   {res.counts}")
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
 
