@@ -20,6 +20,7 @@ No assertion: this machine is shared; the load average is printed alongside.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
 import sys
@@ -104,14 +105,14 @@ def main() -> None:
     ideal_loop = n / t_loop
     ideal_exec = n / t_exec
     print(f"sweep of {args.points} points on {n} workers (local pool):")
-    print(f"  pool start-up              {pool.startup_s:8.2f} s (until every worker is ready; kernels load with its first point)")
+    print(f"  pool start-up              {pool.startup_s:8.2f} s (until every worker is ready; "
+          "kernels load with its first point)")
     print(f"  first result after         {stamps[0] - t0:8.2f} s; all {len(stamps)} after {total:.2f} s")
     print(f"  steady-state rate          {steady:8.2f} points/s")
     print(f"  ideal, cores / pure loop   {ideal_loop:8.2f} points/s  -> efficiency {100 * steady / ideal_loop:5.1f} %")
     print(f"  ideal, cores / execute     {ideal_exec:8.2f} points/s  -> efficiency {100 * steady / ideal_exec:5.1f} %")
-    import json
-
-    rows = [json.loads(line) for line in (tmp / "sweep" / "sweeps" / "bench" / "journal.jsonl").read_text().splitlines()]
+    journal = tmp / "sweep" / "sweeps" / "bench" / "journal.jsonl"
+    rows = [json.loads(line) for line in journal.read_text().splitlines()]
     wall = sum(r["wall_s"] for r in rows)
     cpu = sum(r["cpu_s"] for r in rows)
     # from the first point's start (the first result minus its own time) to the last result

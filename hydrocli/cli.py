@@ -308,6 +308,4 @@ if __name__ == "__main__":
 # ---- sweeps (issue 7)
 from hydrocli.sweep.cli import app as _sweep_app  # noqa: E402
 
-app.add_typer(_sweep_app, name="sweep", help="Batch sweeps: grids of overrides or sweep files, resumable, on "
-              "local cores or Dask; results tables, status, maps.  Example:  hydroservo sweep "
-              "sweeps/ch4_k3_k4_map.yaml")
+app.add_typer(_sweep_app, name="sweep")

@@ -6,14 +6,16 @@ parent through ``on_result(key, row)``, and only the parent writes the journal a
 
 ``LocalPool``: one worker process per core (forked on Linux from the parent, which has
 numba and the package imported; spawned elsewhere), each loading the kernels once (a
-three-tick warm-up per kind of experiment) and then running many points.  Points go out in bundles of about ``bundle_s`` seconds of work (estimated
-from the points finished so far), so a pipe round trip is paid per bundle, not per short
-point.  The parent watches every worker: a point that raises is recorded as ``error``;
-a worker that dies (``os._exit``, SIGKILL, a segfault) has its running point recorded as
-``worker_died`` and is replaced; a point past ``timeout`` seconds has its worker killed,
-is recorded as ``timeout``, and the worker is replaced.  Workers ignore SIGINT: on Ctrl-C
-the parent sends them SIGTERM, which ``runner.execute`` turns into an interrupted run
-(stored, status ``interrupted``), and collects those rows before it re-raises.
+three-tick warm-up per kind of experiment) and then running many points.  Points go out
+in bundles of about ``bundle_s`` seconds of work (estimated from the points finished so
+far), one bundle queued ahead of the running point, so a pipe round trip is paid per
+bundle, not per short point, and a worker never waits for the parent.  The parent
+watches every worker: a point that raises is recorded as ``error``; a worker that dies
+(``os._exit``, SIGKILL, a segfault) has its running point recorded as ``worker_died``
+and is replaced; a point past ``timeout`` seconds has its worker killed, is recorded as
+``timeout``, and the worker is replaced.  Workers ignore SIGINT: on Ctrl-C the parent
+sends them SIGTERM, which ``runner.execute`` turns into an interrupted run (stored,
+status ``interrupted``), and collects those rows before it re-raises.
 
 ``DaskExecutor``: ``client.map(run_point, ...)`` on a scheduler (``address``) or on a
 LocalCluster of ``workers`` single-threaded processes; one task per point (Dask's 0.2-1 ms
@@ -324,8 +326,8 @@ class DaskExecutor:
         if self.address:
             client = Client(self.address, timeout="20s")
         else:
-            cluster = LocalCluster(n_workers=min(self.n, len(tasks)), threads_per_worker=1, processes=True, silence_logs=50,
-                                   dashboard_address=None)
+            cluster = LocalCluster(n_workers=min(self.n, len(tasks)), threads_per_worker=1, processes=True,
+                                   silence_logs=50, dashboard_address=None)
             client = Client(cluster)
         self.startup_s = time.perf_counter() - t0
         try:

@@ -57,9 +57,10 @@ def verdict_class(attrs: dict) -> str:
 def result_row(info: store.RunInfo) -> dict:
     """The journal row of a stored run (the same whether made by a worker or a rebuild)."""
     a = info.attrs
+    stability = str(a.get("stability", ""))
+    reason = str(a.get("verdict_reason", "") or a.get("reason", "") or ("" if stability == "stable" else stability))
     return {"key": str(a.get("sweep_point", "")), "state": INTERRUPTED if a.get("status") == "interrupted" else DONE,
-            "class": verdict_class(a), "reason": str(a.get("verdict_reason", "") or a.get("reason", "")
-                                                     or ("" if a.get("stability") == "stable" else a.get("stability", ""))),
+            "class": verdict_class(a), "reason": reason,
             "run_id": info.run_id, "path": str(info.path), "run_status": str(a.get("status", "")),
             "metrics": {k: [v, u] for k, (v, u) in info.metrics.items()}}
 
@@ -160,9 +161,12 @@ class SweepDir:
         out: dict[str, store.RunInfo] = {}
         for info in reversed(store.list_runs(self.root)):  # oldest first: newer ones overwrite
             if info.attrs.get("sweep") == self.name and info.attrs.get("sweep_point"):
-                prev = out.get(info.attrs["sweep_point"])
-                if prev is None or info.attrs.get("status") != "interrupted" or prev.attrs.get("status") == "interrupted":
-                    out[str(info.attrs["sweep_point"])] = info
+                key = str(info.attrs["sweep_point"])
+                prev = out.get(key)
+                # a finished run beats an interrupted one of the same point
+                finished = info.attrs.get("status") != "interrupted"
+                if prev is None or finished or prev.attrs.get("status") == "interrupted":
+                    out[key] = info
         return out
 
 

@@ -90,7 +90,8 @@ def figure(t, doc: dict, *, metric: str | None = None, x: str | None = None, y: 
     metric = metric or plot.get("metric") or "rms_error_pct"
     if metric not in t.columns:
         have = [c for c in t.columns if c in t.units and c not in doc.get("swept", [])]
-        raise MapError(f"--metric: {metric!r}: not a column of sweep {t.name} (allowed: {', '.join(have) or 'none yet'})")
+        raise MapError(f"--metric: {metric!r}: not a column of sweep {t.name} "
+                       f"(allowed: {', '.join(have) or 'none yet'})")
     varying = _varying(doc, t.rows)
     x = x or plot.get("x") or (varying[0] if varying else None)
     rest = [k for k in varying if k != x]
