@@ -186,6 +186,12 @@ def test_sweep_cli_runs_resumes_refuses_extends(cli, runs_dir):
     r = cli(*changed, "--extend")
     assert r.exit_code == 0 and "3 points" in r.stdout and "ran 1, already had 2" in r.stdout
     assert cli(*args).exit_code == 0  # the original command is a subset of the extended sweep: fine
+    from hydrocli.sweep import keys
+
+    with pytest.MonkeyPatch.context() as mp:  # a changed model: its results are never mixed in
+        mp.setattr(keys, "model_version", lambda: "9.9.9+000000000000")
+        r = cli(*changed, "--extend")
+        assert r.exit_code == 2 and "from another model version" in r.stderr and "--name NEW" in r.stderr
     assert len(list(runs_dir.glob("*/run.h5"))) == 3
     # status and show
     r = cli("sweep", "status", "reduced_open_loop", "--runs-dir", runs_dir)

@@ -101,7 +101,7 @@ grid:
     journal = cut / "sweeps" / "resume" / "journal.jsonl"
     rng = np.random.default_rng(7)
     kills = 0
-    for sig in (signal.SIGKILL, signal.SIGINT):  # a kill at a random point, then a Ctrl-C
+    for sig in (signal.SIGKILL, signal.SIGKILL, signal.SIGINT):  # kills at random points, a Ctrl-C
         target = _rows(journal) + int(rng.integers(1, 4))
         p = _start(sweep, cut)
         while p.poll() is None and _rows(journal) < target:
@@ -111,7 +111,7 @@ grid:
             kills += 1
             code = p.wait(60)
             assert code == (-9 if sig == signal.SIGKILL else 130), p.stderr.read()
-    assert kills == 2 and _rows(journal) < 12  # the sweep really was cut short
+    assert kills == 3 and _rows(journal) < 12  # the sweep really was cut short
     p = _start(sweep, cut)
     assert p.wait(120) == 0, p.stderr.read()
     summary = json.loads(p.stdout.read())

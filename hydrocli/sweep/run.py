@@ -5,7 +5,7 @@
 1. builds and validates every point (SweepSpec.build) before anything runs;
 2. locks ``<runs>/sweeps/<name>/`` and compares the definition with the stored one: a
    changed definition is refused (one line) unless ``extend``, which keeps every point
-   of both (the stored ones first);
+   of both (the stored ones first); results of another model version are never mixed in;
 3. adopts run files of this sweep whose journal row was lost (a kill between the commit
    of the run file and the row), then runs the points with no result: never run, or
    interrupted, and with ``retry_failed`` also those that raised, timed out or killed
@@ -24,7 +24,8 @@ from typing import Callable
 from hydrocli.store import utc_now_iso
 from hydrocli.sweep import table as _table
 from hydrocli.sweep.executors import Task
-from hydrocli.sweep.keys import definition_key, model_version
+from hydrocli.sweep import keys as _keys
+from hydrocli.sweep.keys import definition_key
 from hydrocli.sweep.manifest import DONE, INTERRUPTED, NO_RESULT, SweepDir, SweepError, result_row
 from hydrocli.sweep.spec import SweepSpec
 
@@ -63,7 +64,7 @@ def definition_doc(spec: SweepSpec) -> dict:
         "axes": [{"keys": list(a.keys), "values": [list(v) for v in a.values]} for a in spec.axes],
         "swept": spec.swept_keys, "units": {k: _table.param_unit(k, pts[0].cfg) for k in spec.swept_keys},
         "metrics": list(spec.metrics) if spec.metrics else None, "plot": spec.plot,
-        "model_version": model_version(), "definition": spec.definition,
+        "model_version": _keys.model_version(), "definition": spec.definition,
         "points": [{"key": p.key, "overrides": list(p.overrides), "params": p.params} for p in pts],
     }
 
@@ -98,6 +99,10 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
     try:
         old = sd.read_spec()
         if old is not None and old.get("definition") != doc["definition"]:
+            if old.get("model_version") != doc["model_version"]:
+                raise SweepError(f"sweep {spec.name}: its results are from another model version "
+                                 f"({old.get('model_version')}, now {doc['model_version']}); start a new sweep "
+                                 f"with --name NEW (or remove {sd.path} to redo this one)")
             if {p["key"] for p in doc["points"]} <= {p["key"] for p in old["points"]} and not extend:
                 doc = old  # a subset of a stored sweep (e.g. its own command again after --extend)
             elif not extend:
