@@ -223,6 +223,17 @@ def test_rebuild_and_adoption(cli, runs_dir):
     assert len(list(runs_dir.glob("*/run.h5"))) == 3 == len(t.rows)
 
 
+def test_table_loads_in_one_line_with_pandas(runs_dir):
+    pd = pytest.importorskip("pandas")
+    from hydrocli import api
+
+    t = api.sweep(REDUCED_OPEN_LOOP, ["duration=0.2", "reference.amplitude=0.5,1.0"], runs_dir, workers=1)
+    df = pd.read_json(runs_dir / "sweeps" / "reduced_open_loop" / "table.jsonl", lines=True, precise_float=True)
+    assert list(df.columns) == t.columns and len(df) == 2
+    assert df["reference.amplitude"].tolist() == [0.5, 1.0] and df["position_p2p"].dtype == "float64"
+    assert t.to_pandas()["position_p2p"].tolist() == df["position_p2p"].tolist()
+
+
 def test_api_run_and_load(runs_dir):
     from hydrocli import api
 

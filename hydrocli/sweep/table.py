@@ -8,7 +8,9 @@ then ``run_status``, ``reason``, ``run_id``, ``path``.
 
 Written as ``table.csv`` (units in the header: ``rms_error_pct [%]``) and as JSON lines,
 ``table.jsonl``, with ``table.schema.json`` giving each column's type and unit; a
-DataFrame loads it in one line: ``pandas.read_json("table.jsonl", lines=True)``.
+DataFrame loads it in one line:
+``pandas.read_json("table.jsonl", lines=True, precise_float=True)`` (without
+``precise_float`` pandas rounds the floats' last digits).
 (JSON lines rather than parquet: no new dependency, and any language reads it.)
 """
 
@@ -156,7 +158,7 @@ def write(sd: SweepDir, t: Table) -> None:
         w.writerow(["" if r[c] is None else (repr(r[c]) if isinstance(r[c], float) else r[c]) for c in t.columns])
     atomic_write(sd.path / "table.csv", buf.getvalue())
     atomic_write(sd.path / "table.jsonl", "".join(json.dumps(r, allow_nan=False) + "\n" for r in t.rows))
-    schema = {"sweep": t.name, "load": "pandas.read_json('table.jsonl', lines=True)",
+    schema = {"sweep": t.name, "load": "pandas.read_json('table.jsonl', lines=True, precise_float=True)",
               "columns": [{"name": c, "type": t.types[c], "unit": t.units.get(c, "")} for c in t.columns]}
     atomic_write(sd.path / "table.schema.json", json.dumps(schema, indent=1))
 
