@@ -1,7 +1,8 @@
 """Fault injection for the sweep tests, installed in each worker by LocalPool(initializer=...).
 
 A point's seed says how it misbehaves (the seed is part of its key, so each is a point of
-its own): 101 raises, 102 calls os._exit, 103 SIGKILLs its own worker, 104 hangs.
+its own): 101 raises, 102 calls os._exit, 103 SIGKILLs its own worker, 104 hangs, 105
+kills its worker while the kernels load (the warm-up's simulate).
 """
 
 from __future__ import annotations
@@ -10,13 +11,13 @@ import os
 import signal
 import time
 
-RAISE, EXIT, KILL, HANG = 101, 102, 103, 104
+RAISE, EXIT, KILL, HANG, WARMUP = 101, 102, 103, 104, 105
 
 
 def install() -> None:
     from hydrocli import runner
 
-    execute = runner.execute
+    execute, simulate = runner.execute, runner.simulate
 
     def faulty(cfg, root, progress=None, extra_attrs=None):
         if cfg.seed == RAISE:
@@ -29,4 +30,10 @@ def install() -> None:
             time.sleep(600)
         return execute(cfg, root, progress, extra_attrs=extra_attrs)
 
+    def faulty_simulate(cfg, progress=None):
+        if cfg.seed == WARMUP:
+            os._exit(9)
+        return simulate(cfg, progress)
+
     runner.execute = faulty
+    runner.simulate = faulty_simulate

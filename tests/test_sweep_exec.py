@@ -31,6 +31,7 @@ points:
   - {{seed: {sweep_faults.EXIT}}}
   - {{seed: {sweep_faults.KILL}}}
   - {{seed: {sweep_faults.HANG}}}
+  - {{seed: {sweep_faults.WARMUP}, sensors.enabled: true}}
   - {{plant.params.m: 1.0e-6}}
   - {{seed: 1}}
   - {{seed: 2}}
@@ -49,6 +50,8 @@ def test_failures_are_isolated_and_retried(tmp_path, runs_dir):
     assert exited["verdict"] == "worker_died" and "exited with code 7 while running this point" in exited["reason"]
     killed = by[(sweep_faults.KILL, None)]
     assert killed["verdict"] == "worker_died" and "killed by signal SIGKILL" in killed["reason"]
+    warm = by[(sweep_faults.WARMUP, None)]  # its own kind of experiment: a warm-up of its own
+    assert warm["verdict"] == "worker_died" and "code 9 while preparing its next point" in warm["reason"]
     hung = by[(sweep_faults.HANG, None)]
     assert hung["verdict"] == "timeout" and "--timeout 3 s" in hung["reason"]
     diverged = by[(None, 1e-6)]
@@ -56,11 +59,11 @@ def test_failures_are_isolated_and_retried(tmp_path, runs_dir):
     for seed in (0, 1, 2):  # the rest finish
         assert by[(seed, None)]["verdict"] == "stable" and by[(seed, None)]["run_status"] == "complete"
     assert len(list(runs_dir.glob("*/run.h5"))) == 4  # three good points and the diverged run
-    # again: nothing to run (failures are recorded results); --retry-failed reruns the four
+    # again: nothing to run (failures are recorded results); --retry-failed reruns the five
     # without a result (here without the injected faults, so they now complete)
     assert api.sweep(sweep, runs_dir=runs_dir, workers=2).result.ran == 0
     t = api.sweep(sweep, runs_dir=runs_dir, workers=2, retry_failed=True)
-    assert t.result.ran == 4 and t.counts() == {"stable": 7, "diverged": 1} and t.exit_code == 3
+    assert t.result.ran == 5 and t.counts() == {"stable": 8, "diverged": 1} and t.exit_code == 3
 
 
 def _start(sweep: Path, runs: Path) -> subprocess.Popen:

@@ -88,9 +88,10 @@ def run_cmd(
     the model version; the same command again runs only what is missing (after Ctrl-C or
     a kill), and refuses a changed definition unless --extend.  Results:
     runs/sweeps/NAME/table.csv and table.jsonl (pandas.read_json(path, lines=True,
-    precise_float=True)); each point is an ordinary run (hydroservo list/show/plot).  Exit 0 all points complete, 3 some failed
-    (raised, timed out, killed their worker, or the run failed, e.g. diverged), 130
-    interrupted.
+    precise_float=True)); each point is an ordinary run (hydroservo list/show/plot).
+
+    Exit 0 all points complete, 3 some failed (raised, timed out, killed their worker,
+    or the run failed, e.g. diverged), 130 interrupted.
 
     Examples:
 

@@ -201,8 +201,12 @@ class LocalPool:
 
                     raise SweepError(f"the local pool's workers exit before they are ready ({reason}); "
                                      "a script that starts a sweep needs an  if __name__ == '__main__':  guard")
-            if w.current is not None:
-                on_result(w.current, failure(w.current, cls, reason))
+            # a worker that dies before its next point's "start" died loading that point's
+            # kernels (the warm-up): blame that point, or a deterministic crash would loop
+            culprit = w.current if w.current is not None or cls != "worker_died" else \
+                (w.bundle[0].key if w.bundle else None)
+            if culprit is not None:
+                on_result(culprit, failure(culprit, cls, reason))
                 w.bundle.popleft()
             pending.extendleft(reversed(w.bundle))  # the rest of its bundle goes back
             w.bundle.clear()
@@ -248,7 +252,7 @@ class LocalPool:
                         why = f"killed by signal {signal.Signals(-code).name}" if code is not None and code < 0 \
                             else f"exited with code {code}"
                         replace(w, "worker_died", f"the worker process {why}" +
-                                (" while running this point" if w.current else ""))
+                                (" while running this point" if w.current else " while preparing its next point"))
                     elif self.timeout and w.current is not None and time.monotonic() - w.started > self.timeout:
                         w.proc.kill()
                         w.proc.join(5)
