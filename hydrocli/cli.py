@@ -334,3 +334,9 @@ def main() -> None:
 
 if __name__ == "__main__":
     main()
+
+
+# ---- sweeps (issue 7)
+from hydrocli.sweep.cli import app as _sweep_app  # noqa: E402
+
+app.add_typer(_sweep_app, name="sweep")
