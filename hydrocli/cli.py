@@ -259,8 +259,11 @@ def plot(
                                                       "style).", show_default=False)],
     fmt: Annotated[str, typer.Option("--format", "-f", help="png, pdf or svg.")] = "png",
     out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output folder [default: "
-                                                "runs/<first id>/plots/].", show_default=False)] = None,
+                                                "runs/<id>/plots/; an overlay: runs/overlays/<id>_vs_<id>/].",
+                                                show_default=False)] = None,
     runs_dir: RunsDir = Path("runs"),
+    window: Annotated[Optional[str], typer.Option("--window", "-w", help="Time window T0:T1 in s, e.g. 7:10 "
+                                                  "[default: t >= metrics.settle_time].", show_default=False)] = None,
 ):
     """Render the thesis-style figures of a run (or overlay several runs).
 
@@ -273,6 +276,8 @@ def plot(
       hydroservo plot 20261212T081530123Z_ch2_open_loop_sine
 
       hydroservo plot RUN_A RUN_B --format pdf --out figures/
+
+      hydroservo plot RUN --window 7:10
     """
     if fmt not in ("png", "pdf", "svg"):
         raise _fail(f"--format: got {fmt!r} (allowed: png, pdf, svg)")
@@ -284,9 +289,12 @@ def plot(
         raise _fail(str(exc))
     from hydrocli import plots
 
-    target = out if out is not None else paths[0].parent / "plots"
+    from hydrocli.analysis.runs import parse_window
+
+    target = out if out is not None else (paths[0].parent / "plots" if len(paths) == 1 else
+                                          plots.overlay_dir(runs_dir, [p.parent.name for p in paths]))
     try:
-        written = plots.render(paths, target, fmt)
+        written = plots.render(paths, target, fmt, parse_window(window))
     except plots.PlotError as exc:
         raise _fail(str(exc))
     for p in written:
@@ -303,3 +311,191 @@ def main() -> None:
 
 if __name__ == "__main__":
     main()
+
+
+# ---- analysis: import, compare, identify, bode, analyze, export (issue 9)
+
+def _analysis(fn, *args, json_out: bool = False):
+    """Run an analysis command body; print its lines (or JSON); one-line errors, exit 2."""
+    from hydrocli.analysis.commands import CommandError, dumps
+
+    try:
+        res = fn(*args)
+    except CommandError as exc:
+        raise _fail(str(exc), exc.code)
+    code = 0
+    if isinstance(res, tuple):
+        res, code = res
+    typer.echo(dumps(res) if json_out else "\n".join(res))
+    if code:
+        raise typer.Exit(code)
+
+
+Window = Annotated[Optional[str], typer.Option("--window", "-w", help="Time window T0:T1 in s [default: "
+                                              "t >= metrics.settle_time].", show_default=False)]
+Fmt = Annotated[str, typer.Option("--format", "-f", help="Figure format: png, pdf or svg.")]
+Out = Annotated[Optional[Path], typer.Option("--out", "-o", help="Output folder.", show_default=False)]
+Json = Annotated[bool, typer.Option("--json", help="Print one JSON object.")]
+
+
+@app.command("import")
+def import_(
+    data: Annotated[Path, typer.Argument(help="CSV (header row of column names) or MATLAB .mat file.",
+                                         show_default=False)],
+    maps: Annotated[list[str], typer.Option("--map", "-m", help="SIGNAL=COLUMN[*SCALE][+OFFSET] to SI; signals: "
+                                            "position, load_pressure, valve_position, command, reference.",
+                                            show_default=False)],
+    time: Annotated[Optional[str], typer.Option("--time", help="Time column, COLUMN[*SCALE] (to s).",
+                                                show_default=False)] = None,
+    rate: Annotated[Optional[float], typer.Option("--rate", help="Sample rate [Hz] instead of a time column.",
+                                                  show_default=False)] = None,
+    name: Annotated[Optional[str], typer.Option("--name", help="Run name [default: the file's stem].",
+                                                show_default=False)] = None,
+    config: Annotated[Optional[Path], typer.Option("--config", help="A config describing the rig (plant "
+                                                   "parameters).", show_default=False)] = None,
+    runs_dir: RunsDir = Path("runs"),
+):
+    """Import rig data recorded elsewhere as a run of kind 'measured' (list, show, plot, compare,
+    identify, bode and export read it like any run).
+
+    Example:
+
+      hydroservo import docs/example_rig_data.csv --time t_s --map position=x_mm*1e-3
+      --map load_pressure=PL_bar*1e5 --map valve_position=xv_um*1e-6 --map command=u_V
+    """
+    from hydrocli.analysis.commands import do_import
+
+    _analysis(do_import, data, maps, runs_dir, time, rate, name, config)
+
+
+@app.command()
+def compare(
+    run_ids: Annotated[list[str], typer.Argument(help="Runs; the first is the reference (e.g. the measured one).",
+                                                 show_default=False)],
+    window: Window = None,
+    signals: Annotated[Optional[list[str]], typer.Option("--signal", "-s", help="Signal to compare (repeat) "
+                                                         "[default: the measured channels, command, force].",
+                                                         show_default=False)] = None,
+    rerun: Annotated[Optional[Path], typer.Option("--rerun", help="Config to re-run on the first run's command "
+                                                  "trace (open loop, table reference) and compare with.",
+                                                  show_default=False)] = None,
+    overrides: Annotated[Optional[list[str]], typer.Option("--set", help="Override for --rerun, KEY=VALUE.",
+                                                           show_default=False)] = None,
+    out: Out = None, fmt: Fmt = "png", json_out: Json = False, runs_dir: RunsDir = Path("runs"),
+):
+    """Compare runs: stored metrics side by side, fit metrics of each run against the first per
+    shared signal (NRMSE, max error, lag by cross-correlation) over a window, and overlays with
+    one colour per run and a difference panel (into runs/overlays/, never a run's own folder).
+
+    Examples:
+
+      hydroservo compare MEASURED SIM --window 2:10
+
+      hydroservo compare MEASURED --rerun configs/ch2_open_loop_sine.yaml
+    """
+    from hydrocli.analysis.commands import do_compare
+
+    _analysis(do_compare, run_ids, runs_dir, window, signals, rerun, overrides or [], out, fmt, json_out,
+              json_out=json_out)
+
+
+@app.command()
+def identify(
+    run_id: Annotated[str, typer.Argument(help="Run id (or prefix).", show_default=False)],
+    window: Window = None,
+    what: Annotated[str, typer.Option("--what", help="all, mechanics (m, k, F_offset, friction) or hydraulics "
+                                      "(alpha, beta, gamma).")] = "all",
+    velocity: Annotated[str, typer.Option("--velocity", help="auto (the sim's true velocity if logged) or "
+                                          "measured (differentiate the measured position).")] = "auto",
+    out: Out = None, fmt: Fmt = "png", json_out: Json = False, runs_dir: RunsDir = Path("runs"),
+):
+    """Least-squares estimates with 95 % confidence intervals of m, k, F_offset, the friction curve
+    and alpha, beta, gamma (eq. 2.3); residual plots and a parameter file (runs/<id>/identify/
+    params.yaml) that a config reads as plant.params: {file: ...} or controller.model: {file: ...}.
+
+    Example:  hydroservo identify RUN --window 1:10
+    """
+    from hydrocli.analysis.commands import do_identify
+
+    _analysis(do_identify, run_id, runs_dir, window, what, velocity, out, fmt, json_out, json_out=json_out)
+
+
+@app.command()
+def bode(
+    run_id: Annotated[str, typer.Argument(help="Run id (or prefix) of a chirp or broadband run.",
+                                          show_default=False)],
+    input: Annotated[str, typer.Option("--input", "-i", help="Input signal.")] = "command",
+    output: Annotated[str, typer.Option("--output", "-y", help="Output signal.")] = "valve_position",
+    fmax: Annotated[Optional[float], typer.Option("--fmax", help="Highest frequency [Hz].",
+                                                 show_default=False)] = None,
+    nperseg: Annotated[Optional[int], typer.Option("--nperseg", min=16, help="Welch segment length [samples].",
+                                                   show_default=False)] = None,
+    window: Window = None, out: Out = None, fmt: Fmt = "png", json_out: Json = False,
+    runs_dir: RunsDir = Path("runs"),
+):
+    """Frequency response between two logged signals (Welch H1 = Pxy/Pxx, with coherence), drawn
+    against the model's own linearised response.
+
+    Examples:
+
+      hydroservo run configs/valve_frf_chirp.yaml   then   hydroservo bode RUN --fmax 250
+
+      hydroservo bode RUN --input reference --output load_pressure
+    """
+    from hydrocli.analysis.commands import do_bode
+
+    _analysis(do_bode, run_id, runs_dir, window, input, output, fmax, nperseg, out, fmt, json_out,
+              json_out=json_out)
+
+
+@app.command()
+def analyze(
+    config: Annotated[Path, typer.Argument(help="Experiment YAML.", show_default=False)],
+    overrides: Annotated[Optional[list[str]], typer.Argument(help="Dotted overrides KEY=VALUE.",
+                                                             show_default=False)] = None,
+    sweep: Annotated[Optional[list[str]], typer.Option("--sweep", help="Grid axis KEY=V1,V2,... or "
+                                                       "KEY=START:STOP:COUNT (one or two).",
+                                                       show_default=False)] = None,
+    measured: Annotated[Optional[Path], typer.Option("--measured", help="Measured sweep map (CSV: the axes "
+                                                     "and a verdict column) to overlay.",
+                                                     show_default=False)] = None,
+    strict: Annotated[bool, typer.Option("--strict", help="Exit 3 when the sampled loop is not stable.")] = False,
+    out: Out = None, fmt: Fmt = "png", json_out: Json = False,
+):
+    """Linearise the closed loop (plant + estimators + controller, one engine tick through the real
+    kernels) about its operating point: continuous-time modes and the sampled loop's spectral radius;
+    with --sweep, the predicted stability map.
+
+    Examples:
+
+      hydroservo analyze configs/ch4_pressure_tracking.yaml controller.velocity.estimator=true
+      controller.pressure_filter.enabled=false
+
+      hydroservo analyze configs/ch4_pressure_tracking.yaml controller.velocity.estimator=true
+      --sweep controller.gains.k3=100:2000:6 --sweep rate=1000:10000:5
+    """
+    from hydrocli.analysis.commands import do_analyze
+
+    _analysis(do_analyze, config, overrides or [], sweep or [], out, fmt, json_out, strict, measured,
+              json_out=json_out)
+
+
+@app.command()
+def export(
+    run_id: Annotated[str, typer.Argument(help="Run id (or prefix).", show_default=False)],
+    fmt: Annotated[str, typer.Option("--format", "-f", help="csv, mat or netcdf.")] = "csv",
+    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="File (or folder) [default: "
+                                                "runs/<id>/<id>.csv|.mat|.nc].", show_default=False)] = None,
+    signals: Annotated[Optional[list[str]], typer.Option("--signal", "-s", help="Signal to export (repeat) "
+                                                         "[default: all].", show_default=False)] = None,
+    window: Annotated[Optional[str], typer.Option("--window", "-w", help="Time window T0:T1 in s "
+                                                  "[default: the whole record].", show_default=False)] = None,
+    runs_dir: RunsDir = Path("runs"),
+):
+    """Export a run as CSV, MATLAB .mat (scipy.io.savemat) or NetCDF-3 (scipy.io.netcdf_file).
+
+    Example:  hydroservo export RUN --format mat --signal position --signal load_pressure
+    """
+    from hydrocli.analysis.commands import do_export
+
+    _analysis(do_export, run_id, runs_dir, fmt, out, window or "-inf:inf", signals)

@@ -420,6 +420,7 @@ def validate_dict(raw: Any, source: str = "<config>", lines: dict | None = None,
     overridden = overridden or {}
     if not isinstance(raw, dict):
         raise ConfigError(f"{source}: the config must be a YAML mapping of keys (name, duration, plant, ...)")
+    expand_parameter_files(raw, base_dir, source)
     if raw.get("reference", {}) and isinstance(raw.get("reference"), dict):
         ref = raw["reference"]
         if ref.get("kind") == "table" and isinstance(ref.get("file"), str) and base_dir is not None:
@@ -461,6 +462,45 @@ def validate_dict(raw: Any, source: str = "<config>", lines: dict | None = None,
             msg = str(exc) if isinstance(exc, ValueError) else f"cannot read {cfg.reference.file!r}: {exc.strerror}"
             raise ConfigError(_where(source, lines, loc, overridden) + "reference.file: " + msg) from None
     return cfg
+
+
+#: where a parameter file's values go: (config key path, key path inside the file)
+PARAMETER_FILE_SLOTS = ((("plant", "params"), ("plant", "params")),
+                        (("controller", "model"), ("controller", "model")))
+
+
+def expand_parameter_files(raw: dict, base_dir: Path | None, source: str) -> None:
+    """``plant.params: {file: fit.yaml, k: 2e4}`` and ``controller.model: {file: fit.yaml}``:
+    take the mapping at the same path of the parameter file (as ``hydroservo identify`` writes
+    it), keys given beside ``file`` win.  The path is relative to the config; the stored
+    resolved config holds the values, not the file name."""
+    for cfg_path, file_path in PARAMETER_FILE_SLOTS:
+        node = raw
+        for key in cfg_path[:-1]:
+            node = node.get(key) if isinstance(node, dict) else None
+        slot = node.get(cfg_path[-1]) if isinstance(node, dict) else None
+        if not (isinstance(slot, dict) and "file" in slot):
+            continue
+        where = ".".join(cfg_path) + ".file"
+        name = slot["file"]
+        if not isinstance(name, str) or not name:
+            raise ConfigError(f"{source}: {where}: expected a path to a parameter file (hydroservo identify writes one)")
+        fp = Path(name)
+        if not fp.is_absolute() and base_dir is not None:
+            fp = base_dir / fp
+        try:
+            data = yaml.safe_load(fp.read_text())
+        except OSError as exc:
+            raise ConfigError(f"{source}: {where}: cannot read {name!r} ({exc.strerror})") from None
+        except yaml.YAMLError:
+            raise ConfigError(f"{source}: {where}: {name!r} is not valid YAML") from None
+        values = data
+        for key in file_path:
+            values = values.get(key) if isinstance(values, dict) else None
+        if not isinstance(values, dict):
+            raise ConfigError(f"{source}: {where}: {name!r} has no mapping {'.'.join(file_path)} "
+                              "(a parameter file from hydroservo identify has one)")
+        node[cfg_path[-1]] = {**values, **{k: v for k, v in slot.items() if k != "file"}}
 
 
 def _where(source: str, lines: dict, loc: tuple, overridden: dict | None = None) -> str:

@@ -1,38 +1,38 @@
 """Thesis-style figures of stored runs: one quantity per axes, time in s, SI units.
 
-``render(paths, out_dir, fmt)`` writes one file per figure into ``out_dir`` and
-returns their paths; ``build_figures(runs)`` makes the same figures in memory
-(tests, notebooks).  One run gives the thesis's single-run figures; several runs
-are overlaid in the same axes, one line style per run (solid, dashed, dash-dot,
-dotted), like the thesis's "measured: ---, modeled: - - -".
+Plots only draw: runs are read by ``hydrocli.analysis.runs`` (lazily, one signal and one
+window at a time), the friction estimate comes from ``hydrocli.analysis.identify``.
+``render(paths, out_dir, fmt, window)`` writes one file per figure and returns their paths;
+``build_figures(runs)`` makes the same figures in memory.  One run gives the single-run
+figures; several runs are overlaid, one colour per run (and one line style per run), like
+the thesis's "measured: ---, modeled: - - -".
 
-The figures are a table, ``FIGURES``: a figure is drawn when every run holds the
-signals it needs, so a new figure is one ``FigureSpec`` line.
+The figures are a table, ``FIGURES``: a figure is drawn when every run holds the signals
+it needs, so a new figure is one ``FigureSpec`` line.
 
     file                 signals                                   thesis
     command              u                                         Figs. 2.6, 2.11, 6.10
-    valve_position       xv                                        Figs. 2.7, 2.12, 2.16, 2.20, 4.15, 6.11
-    load_pressure        PL (and r for pressure tracking)          Figs. 2.8, 2.13, 2.17, 2.21, 4.11, 4.14
-    velocity             x2                                        Figs. 2.9, 2.14, 2.18, 2.22, 4.16, 6.13
-    position             x1 (and r for position tracking)          Figs. 2.10, 2.15, 2.19, 2.23, 4.17, 6.14
-    force                r, F, F_hat (force tracking only)         Figs. 6.3, 6.8, 6.12, 6.16
-    pressure_tracking    x3d vs PL                                 Fig. 4.3
-    valve_tracking       x4d vs xv                                 Figs. 4.4, 6.4, 6.9, 6.17
-    lyapunov             rho3 e3^2 and rho4 e4^2 terms (or V1)     Fig. 4.5
-    u_terms              the four terms of u (eq. 3.60), one axes  Fig. 4.6
-    gamma_hat            gamma_hat, or gamma_hat_u and _l          Figs. 6.5-6.7, 6.18 (adaptive only)
+    valve_position       xv (measured, and true when they differ)  Figs. 2.7, 2.12, 2.16, 4.15, 6.11
+    load_pressure        PL (+ r and an error panel for pressure)  Figs. 2.8, 2.13, 2.17, 4.11, 4.14
+    velocity             x2 (true), x2_hat                         Figs. 2.9, 2.14, 2.18, 4.16, 6.13
+    position             x1 (+ r and an error panel for position)  Figs. 2.10, 2.15, 2.19, 4.17, 6.14
+    force                r, F, F_hat + error panel (force only)    Figs. 6.3, 6.8, 6.12, 6.16
+    pressure_tracking    x3d vs PL, the raw r, error panel         Fig. 4.3
+    valve_tracking       x4d vs xv, error panel                    Figs. 4.4, 6.4, 6.9
+    lyapunov             rho3 e3^2/2 and rho4 e4^2/2 (or V1)       Fig. 4.5
+    u_terms              the four terms of u, their sum, and u     Fig. 4.6
+    gamma_hat            gamma_hat (u, l), plant gamma, bounds     Figs. 6.5-6.7, 6.18 (adaptive only)
     phase                supervisor phase, as steps                C code supervisor
     friction_velocity    estimated Ff against the model Ff(v)      Figs. 2.2, 2.5, 4.12, 6.15
 
-Time figures show t >= ``metrics.settle_time`` of each run (the thesis plots
-t in [7, 10] s of a 10 s run); with settle_time 0, or a run that ended before
-it, the whole record.  The histories gamma_hat and phase always show the whole
-record (thesis Fig. 6.6 starts at t = 0, before the supervisor switches).  The friction-velocity figure is drawn for ``detailed``
-plants only, from the same window.
+Under every desired-vs-actual figure an error panel shows desired - actual.  Where a sim
+run with sensors on logs a measured channel that differs from its truth (``*_true``),
+both are drawn.  Time figures show t >= ``metrics.settle_time`` (or ``--window``); the
+histories gamma_hat and phase the whole record.  Lines are min/max decimated
+(``analysis.runs.decimate``), so a run of any length draws in bounded time and memory.
 
-matplotlib is imported here only (``hydroservo run`` does not pay for it), on the
-Agg backend; figures are ``matplotlib.figure.Figure`` objects, not pyplot's, so no
-global figure state is kept.
+matplotlib is imported here only (``hydroservo run`` does not pay for it), on the Agg
+backend; figures are ``matplotlib.figure.Figure`` objects, not pyplot's.
 """
 
 from __future__ import annotations
@@ -46,24 +46,23 @@ import matplotlib
 matplotlib.use("Agg")
 
 import numpy as np  # noqa: E402
-import yaml  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.ticker import ScalarFormatter  # noqa: E402
 
-from hydrocli import store  # noqa: E402
-from hydrocli.config import ConfigError, from_yaml_text  # noqa: E402
-from hydrocli.friction import friction_curve  # noqa: E402
-from hydrocli.params import PARAM_SETS, PlantParams  # noqa: E402
+from hydrocli.analysis.identify import estimate_friction, friction_kinematics, model_friction_curve  # noqa: E402
+from hydrocli.analysis.runs import Run, RunError, decimate, load_run  # noqa: E402
 
 FORMATS = ("png", "pdf", "svg")
 #: one line style per overlaid run, in order (thesis: measured ---, modeled - - -)
 LINE_STYLES = ("-", "--", "-.", ":")
 FIG_SIZE = (6.4, 4.0)   # in
 PNG_DPI = 150
+#: min/max buckets per line (a PNG is about 900 px wide)
+BUCKETS = 1500
+#: at most this many points in a scatter-like (friction) line
+MAX_POINTS = 200_000
 
-
-class PlotError(Exception):
-    """A run that cannot be plotted, or a bad request: one line for the user (exit code 2)."""
+PlotError = RunError
 
 
 # ---------------------------------------------------------------- the figure table
@@ -73,16 +72,15 @@ class PlotError(Exception):
 class FigureSpec:
     """One figure: a file name, the quantity on the y axis, and the signals drawn in it.
 
-    ``signals`` are (signal name, legend label) pairs.  ``required`` are the signals
-    every run must hold for the figure to be drawn (None: all of ``signals``; an
-    empty tuple: at least one of them); the others are drawn when present in every
-    run.  ``reference`` names the reference quantity whose r(t) is drawn too when a
-    run tracks it; ``only_for`` restricts the figure to runs tracking that quantity,
-    ``plant`` to runs of that plant model, ``controllers`` to runs of those
-    controllers.  ``whole_record`` draws from t = 0 instead of the settled window
-    (histories such as gamma_hat, thesis Figs. 6.5, 6.6).  ``varying`` skips a figure whose
-    signals are constant (the supervisor phase of a run without a pre-phase).  Specs sharing a ``name``
-    are alternatives: the first one that fits is drawn.
+    ``signals`` are (signal name, legend label) pairs.  ``required`` are the signals every
+    run must hold (None: all of ``signals``; an empty tuple: at least one of them).
+    ``reference`` names the reference quantity whose r(t) is drawn too when a run tracks it
+    (with an error panel r - actual); ``error`` = (desired, actual) adds an error panel;
+    ``raw_reference`` draws the raw r as well (the desired x3d includes the friction
+    feed-forward).  ``only_for``, ``plant``, ``controllers`` restrict the figure;
+    ``whole_record`` draws from t = 0; ``varying`` skips constant signals; ``kind`` picks
+    a special drawing ("friction", "u_terms", "gamma").  Specs sharing a ``name`` are
+    alternatives: the first one that fits is drawn.
     """
 
     name: str
@@ -97,180 +95,88 @@ class FigureSpec:
     controllers: tuple[str, ...] | None = None
     whole_record: bool = False
     step: bool = False
-    kind: str = "time"          # "time" or "friction"
-    varying: bool = False       # draw only when a needed signal takes more than one value
+    kind: str = "time"
+    varying: bool = False
+    error: tuple[str, str] | None = None
+    raw_reference: str | None = None
 
     def needed(self) -> tuple[str, ...]:
         return tuple(s for s, _ in self.signals) if self.required is None else self.required
 
 
 FIGURES: tuple[FigureSpec, ...] = (
-    FigureSpec("command", "Control input", "control input u", (("command", "u"),), "Figs. 2.6, 2.11, 6.10"),
-    FigureSpec("valve_position", "Valve position", "valve position xv", (("valve_position", "xv"),),
+    FigureSpec("command", "Control input", "control input $u$", (("command", "$u$"),), "Figs. 2.6, 2.11, 6.10"),
+    FigureSpec("valve_position", "Valve position", "valve position $x_v$", (("valve_position", "$x_v$"),),
                "Figs. 2.7, 2.12, 2.16, 4.15, 6.11"),
-    FigureSpec("load_pressure", "Load pressure", "load pressure PL", (("load_pressure", "PL"),),
+    FigureSpec("load_pressure", "Load pressure", "load pressure $P_L$", (("load_pressure", "$P_L$"),),
                "Figs. 2.8, 2.13, 2.17, 4.11, 4.14", reference="pressure"),
-    FigureSpec("velocity", "Piston velocity", "piston velocity x2",
-               (("velocity_true", "x2 (true, sim)"), ("velocity_estimate", "x2_hat (controller)")),
+    FigureSpec("velocity", "Piston velocity", "piston velocity $x_2$",
+               (("velocity_true", r"$x_2$ (true, sim)"), ("velocity_estimate", r"$\hat{x}_2$ (controller)")),
                "Figs. 2.9, 2.14, 2.18, 4.16, 6.13", required=()),
-    FigureSpec("position", "Piston position", "piston position x1", (("position", "x1"),),
+    FigureSpec("position", "Piston position", "piston position $x_1$", (("position", "$x_1$"),),
                "Figs. 2.10, 2.15, 2.19, 4.17, 6.14", reference="position"),
-    FigureSpec("force", "Force: desired and actual", "force F",
-               (("force", "actual F = PL*A - Ff"), ("force_estimate", "estimate k*x1 + m*a")),
+    FigureSpec("force", "Force: desired and actual", "force $F$",
+               (("force", r"actual $F = P_L A - F_f$"), ("force_estimate", r"estimate $k x_1 + m\hat{a}$")),
                "Figs. 6.3, 6.8, 6.12, 6.16", required=("force",), reference="force", only_for="force"),
-    FigureSpec("pressure_tracking", "Load pressure: desired and actual", "load pressure PL",
-               (("pressure_desired", "desired x3d"), ("load_pressure", "actual PL")), "Fig. 4.3"),
-    FigureSpec("valve_tracking", "Valve position: desired and actual", "valve position xv",
-               (("valve_desired", "desired x4d"), ("valve_position", "actual xv")), "Figs. 4.4, 6.4, 6.9"),
-    FigureSpec("lyapunov", "Weighted error terms of V1", "V1 terms",
-               (("lyapunov_e3_term", "(rho3/rho4)*e3^2/2"), ("lyapunov_e4_term", "e4^2/2")), "Fig. 4.5"),
-    FigureSpec("lyapunov", "Lyapunov function V1", "V1", (("lyapunov", "V1"),), "Fig. 4.5"),
-    FigureSpec("u_terms", "Terms of the control input u (eq. 3.60)", "terms of u",
-               (("u_term_x4_tau", "(tau/K)*x4/tau"), ("u_term_x4d_dot", "(tau/K)*x4d'"),
-                ("u_term_k4e4", "-(tau/K)*k4*e4"), ("u_term_cross", "-(tau/K)*(rho3/rho4)*gamma*g3'*e3")),
-               "Fig. 4.6", required=()),
-    FigureSpec("gamma_hat", "Adaptive estimates gamma_hat_u and gamma_hat_l", "gamma_hat",
-               (("gamma_hat_upper", "gamma_hat_u (x4 >= 0)"), ("gamma_hat_lower", "gamma_hat_l (x4 < 0)")),
-               "Figs. 6.6, 6.7, 6.18", required=(), controllers=("adaptive_backstepping",), whole_record=True),
-    FigureSpec("gamma_hat", "Adaptive estimate gamma_hat", "gamma_hat", (("gamma_hat", "gamma_hat"),),
-               "Fig. 6.5", controllers=("adaptive_backstepping",), whole_record=True),
+    FigureSpec("pressure_tracking", "Load pressure: desired and actual", "load pressure $P_L$",
+               (("pressure_desired", r"desired $x_{3d}$"), ("load_pressure", "actual $P_L$")), "Fig. 4.3",
+               error=("pressure_desired", "load_pressure"), raw_reference="pressure"),
+    FigureSpec("valve_tracking", "Valve position: desired and actual", "valve position $x_v$",
+               (("valve_desired", r"desired $x_{4d}$"), ("valve_position", "actual $x_v$")), "Figs. 4.4, 6.4, 6.9",
+               error=("valve_desired", "valve_position")),
+    FigureSpec("lyapunov", "Weighted error terms of $V_1$ (divided by $\\rho_4$)", "$V_1$ terms",
+               (("lyapunov_e3_term", r"$\frac{\rho_3}{\rho_4}\,e_3^2/2$"), ("lyapunov_e4_term", r"$e_4^2/2$")),
+               "Fig. 4.5"),
+    FigureSpec("lyapunov", "Lyapunov function $V_1$", "$V_1$", (("lyapunov", "$V_1$"),), "Fig. 4.5"),
+    FigureSpec("u_terms", "Terms of the control input $u$ (eq. 3.60)", "terms of $u$",
+               (("u_term_x4_tau", r"$\frac{\tau}{K}\,\frac{x_4}{\tau}$"),
+                ("u_term_x4d_dot", r"$\frac{\tau}{K}\,\dot{x}_{4d}$"),
+                ("u_term_k4e4", r"$-\frac{\tau}{K}\,k_4 e_4$"),
+                ("u_term_cross", r"$-\frac{\tau}{K}\,\frac{\rho_3}{\rho_4}\gamma g_3' e_3$")),
+               "Fig. 4.6", required=(), kind="u_terms"),
+    FigureSpec("gamma_hat", r"Adaptive estimates $\hat{\gamma}_u$ and $\hat{\gamma}_l$", r"$\hat{\gamma}$",
+               (("gamma_hat_upper", r"$\hat{\gamma}_u$ ($x_4 \geq 0$)"), ("gamma_hat_lower", r"$\hat{\gamma}_l$ ($x_4 < 0$)")),
+               "Figs. 6.6, 6.7, 6.18", required=(), controllers=("adaptive_backstepping",), whole_record=True,
+               kind="gamma"),
+    FigureSpec("gamma_hat", r"Adaptive estimate $\hat{\gamma}$", r"$\hat{\gamma}$", (("gamma_hat", r"$\hat{\gamma}$"),),
+               "Fig. 6.5", controllers=("adaptive_backstepping",), whole_record=True, kind="gamma"),
     FigureSpec("phase", "Supervisor phase (0: position regulation, 1: tracking)", "phase",
                (("phase", "phase"),), "C code supervisor", step=True, whole_record=True, varying=True),
-    FigureSpec("friction_velocity", "Friction-velocity relation", "friction Ff",
-               (("velocity_true", ""), ("load_pressure", ""), ("position", "")), "Figs. 2.2, 2.5, 4.12, 6.15",
+    FigureSpec("friction_velocity", "Friction-velocity relation", "friction $F_f$",
+               (("load_pressure", ""), ("position", "")), "Figs. 2.2, 2.5, 4.12, 6.15",
                plant="detailed", kind="friction"),
 )
 
-
-# ---------------------------------------------------------------- runs
-
-
-@dataclass
-class Run:
-    """A stored run as the figures need it: its signals, plotting window and settings."""
-
-    path: Path
-    run_id: str
-    name: str
-    status: str
-    plant_model: str
-    controller: str
-    reference_quantity: str
-    params: PlantParams
-    spring: str
-    settle_time: float
-    signals: dict[str, np.ndarray]   # the whole record
-    units: dict[str, str]
-    window: np.ndarray               # bool: t >= settle_time (all True if settle_time is 0)
-
-    def data(self, name: str, whole_record: bool = False) -> np.ndarray:
-        """Signal ``name`` in the plotting window (or all of it)."""
-        return self.signals[name] if whole_record else self.signals[name][self.window]
-
-    @property
-    def short_id(self) -> str:
-        """The run id's timestamp, e.g. 20261212T081530123Z."""
-        return self.run_id.split("_", 1)[0] if "_" in self.run_id else self.run_id
-
-    @property
-    def label(self) -> str:
-        tag = "" if self.status == "complete" else f" [{self.status}]"
-        return f"{self.name} ({self.short_id}){tag}"
+#: symbols of the signals that appear in error panels
+SYMBOLS = {"pressure_desired": r"x_{3d}", "load_pressure": r"P_L", "valve_desired": r"x_{4d}",
+           "valve_position": r"x_v", "reference": "r", "force": "F", "position": "x_1"}
 
 
-def _settings(attrs: dict) -> tuple[PlantParams, str, float]:
-    """(plant params, spring mode, settle_time) from the stored resolved config.
-
-    The config is re-validated; if that fails (e.g. a table reference whose CSV has
-    moved since the run) the three settings are read from the YAML text directly.
-    PlotError if neither works.
-    """
-    text = str(attrs.get("config", ""))
-    try:
-        cfg = from_yaml_text(text)
-        return cfg.plant.parameters(), cfg.plant.spring, float(cfg.metrics.settle_time)
-    except (ConfigError, yaml.YAMLError):
-        pass
-    try:
-        raw = yaml.safe_load(text) or {}
-        plant = raw.get("plant") or {}
-        P = PARAM_SETS[plant.get("param_set", "thesis_rig")].replace(**(plant.get("params") or {}))
-        return P, str(plant.get("spring", "linear")), float((raw.get("metrics") or {}).get("settle_time", 0.0))
-    except (yaml.YAMLError, AttributeError, KeyError, TypeError, ValueError) as exc:
-        raise PlotError(f"the stored config cannot be read ({type(exc).__name__}: {exc})".splitlines()[0]) from None
-
-
-def load_run(path: Path) -> Run:
-    """Read a run file for plotting; PlotError if it is unreadable or holds no signals."""
-    path = Path(path)
-    try:
-        signals, units, attrs = store.load_signals(path)
-    except (OSError, KeyError) as exc:
-        raise PlotError(f"{path}: not a readable hydroservo run ({exc})") from None
-    t = signals.get("t")
-    if t is None or t.size == 0:
-        status = attrs.get("status", "?")
-        reason = attrs.get("reason", "")
-        raise PlotError(f"{path}: the run holds no signals to plot (status {status}"
-                        + (f": {reason})" if reason else ")"))
-    try:
-        params, spring, settle = _settings(attrs)
-    except PlotError as exc:
-        raise PlotError(f"{path}: {exc}") from None
-    mask = t >= settle
-    if settle <= 0 or not mask.any():
-        mask = np.ones(t.shape, dtype=bool)
-    return Run(path=path, run_id=str(attrs.get("run_id", path.parent.name)),
-               name=str(attrs.get("name", path.parent.name)), status=str(attrs.get("status", "?")),
-               plant_model=str(attrs.get("plant_model", "")), controller=str(attrs.get("controller", "")),
-               reference_quantity=str(attrs.get("reference_quantity", "")),
-               params=params, spring=spring, settle_time=settle, signals=signals, units=units, window=mask)
-
-
-# ---------------------------------------------------------------- friction estimate
-
-
-def estimate_friction(t: np.ndarray, position: np.ndarray, velocity: np.ndarray,
-                      load_pressure: np.ndarray, params: PlantParams, spring: str = "linear") -> np.ndarray:
-    """Friction Ff [N] estimated from the data, as the thesis does for Figs. 2.5 and 6.15.
-
-    The thesis uses Ff = PL*A - m*a (§2.2) and, in ch. 6, subtracts the spring force
-    k*x too.  hydroservo's mechanics (MODEL.md §2.2 step 6) are
-
-        m*x2' = A*PL - F_spring(x1) + F_offset - Ff,   F_spring = k*(x1 - x_s)
-                                                        (k*max(x1 - x_s, 0) with spring: contact)
-
-    so Ff_est = A*PL - F_spring(x1) + F_offset - m*a, with a = dx2/dt by central
-    differences (np.gradient) on the logged samples.
-    """
-    d = np.asarray(position, dtype=float) - params.x_s
-    if spring == "contact":
-        d = np.maximum(d, 0.0)
-    a = np.gradient(np.asarray(velocity, dtype=float), np.asarray(t, dtype=float))
-    return params.A * np.asarray(load_pressure, dtype=float) - params.k * d + params.F_offset - params.m * a
-
-
-# ---------------------------------------------------------------- building figures
+# ---------------------------------------------------------------- choosing figures
 
 
 def _fits(spec: FigureSpec, run: Run) -> bool:
-    if spec.plant is not None and run.plant_model != spec.plant:
+    if spec.plant is not None and run.plant_model != spec.plant and run.kind != "measured":
         return False
+    if spec.kind == "friction" and run.kind == "measured" and not run.plant_model:
+        pass  # a measured run: friction from the rig's data with the default (or imported) params
     if spec.only_for is not None and run.reference_quantity != spec.only_for:
         return False
     if spec.controllers is not None and run.controller not in spec.controllers:
         return False
-    if spec.kind == "friction" and int(run.window.sum()) < 3:
-        return False  # no acceleration from fewer samples
+    if spec.kind == "friction" and run.hi - run.lo < 64:
+        return False  # no acceleration from a handful of samples
     needed = spec.needed()
     if spec.varying:
         for s in needed:
-            v = run.signals.get(s)
-            if v is None or np.unique(v[np.isfinite(v)]).size < 2:
+            if s not in run:
+                return False
+            v = run.read(s, spec.whole_record)
+            if np.unique(v[np.isfinite(v)]).size < 2:
                 return False
     if needed:
-        return all(s in run.signals for s in needed)
-    return any(s in run.signals for s, _ in spec.signals)
+        return run.has(*needed)
+    return any(s in run for s, _ in spec.signals)
 
 
 def select(runs: list[Run]) -> list[FigureSpec]:
@@ -282,16 +188,37 @@ def select(runs: list[Run]) -> list[FigureSpec]:
     return list(chosen.values())
 
 
-def _new_axes(title: str, runs: list[Run]):
-    fig = Figure(figsize=FIG_SIZE, layout="constrained")
-    ax = fig.add_subplot()
+# ---------------------------------------------------------------- drawing helpers
+
+
+def _title(title: str, runs: list[Run]) -> str:
     which = runs[0].label if len(runs) == 1 else " vs ".join(r.name for r in runs)
-    ax.set_title(f"{title}\n" + textwrap.shorten(which, 90, placeholder=" ..."), fontsize=10, pad=12)
+    line = f"{title}\n" + textwrap.shorten(which, 90, placeholder=" ...")
+    if len(runs) == 1 and runs[0].verdict:
+        line += "\n" + textwrap.shorten("verdict: " + runs[0].verdict, 90, placeholder=" ...")
+    return line
+
+
+def _style(ax) -> None:
     ax.grid(True, linewidth=0.5, alpha=0.6)
     fmt = ScalarFormatter(useMathText=True)
     fmt.set_powerlimits((-3, 4))
     ax.yaxis.set_major_formatter(fmt)
-    return fig, ax
+
+
+def new_figure(title: str, runs: list[Run], panels: int = 1, size=FIG_SIZE):
+    """A figure with ``panels`` stacked axes sharing x (the first 3 times taller)."""
+    fig = Figure(figsize=(size[0], size[1] + (1.4 if panels > 1 else 0.0)), layout="constrained")
+    if panels == 1:
+        axes = [fig.add_subplot()]
+    else:
+        gs = fig.add_gridspec(panels, 1, height_ratios=[3] + [1] * (panels - 1))
+        axes = [fig.add_subplot(gs[0])]
+        axes += [fig.add_subplot(gs[i], sharex=axes[0]) for i in range(1, panels)]
+    axes[0].set_title(_title(title, runs), fontsize=10, pad=12)
+    for ax in axes:
+        _style(ax)
+    return fig, axes
 
 
 def _unit(runs: list[Run], signal: str) -> str:
@@ -302,78 +229,162 @@ def _unit(runs: list[Run], signal: str) -> str:
     return "-"
 
 
-def _time_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
-    fig, ax = _new_axes(spec.title, runs)
-    multi_run = len(runs) > 1
-    # the traces each run draws: its reference (when it tracks this quantity), then the signals
-    traces: list[tuple[str, str]] = [(s, lab) for s, lab in spec.signals if all(s in r.signals for r in runs)]
+def _line(ax, t, y, **kw):
+    td, yd = decimate(t, y, BUCKETS)
+    return ax.plot(td, yd, **kw)[0]
+
+
+def _legend(fig, ax) -> None:
+    n = len([ln for ln in ax.get_lines() if not ln.get_label().startswith("_")])
+    if n > 1:
+        fig.legend(handles=[ln for ln in ax.get_lines() if not ln.get_label().startswith("_")],
+                   fontsize=8, loc="outside lower center", ncols=2 if n <= 4 else 3, frameon=False)
+
+
+def _with_truth(run: Run, sig: str) -> bool:
+    """Draw ``sig``'s truth next to it: a sim run whose measured channel differs from the truth."""
+    true = f"{sig}_true"
+    if run.origins.get(sig) != "measured" or true not in run:
+        return False
+    a, b = run.read(sig), run.read(true)
+    return not np.array_equal(a, b)
+
+
+# ---------------------------------------------------------------- time figures
+
+
+def _traces(spec: FigureSpec, runs: list[Run]) -> list[tuple[str, str]]:
+    traces = [(s, lab) for s, lab in spec.signals if all(s in r for r in runs)]
     if spec.reference is not None and any(r.reference_quantity == spec.reference for r in runs):
-        # desired trajectory solid, actual dashed (thesis Figs. 2.15, 4.3, 6.3)
-        traces = [("reference", "desired r")] + [(s, lab if " " in lab else f"actual {lab}") for s, lab in traces]
+        traces = [("reference", "desired $r$")] + [(s, lab if " " in lab else f"actual {lab}") for s, lab in traces]
+    if spec.raw_reference is not None and any(r.reference_quantity == spec.raw_reference for r in runs):
+        traces = traces + [("reference", "reference $r$ (raw)")]
+    return traces
+
+
+def _error_pair(spec: FigureSpec, runs: list[Run]) -> tuple[str, str] | None:
+    if spec.error is not None:
+        return spec.error
+    if spec.reference is not None and all(r.reference_quantity == spec.reference for r in runs):
+        actual = next((s for s, _ in spec.signals if all(s in r for r in runs)), None)
+        return ("reference", actual) if actual else None
+    return None
+
+
+def _time_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
+    err = _error_pair(spec, runs)
+    fig, axes = new_figure(spec.title, runs, panels=2 if err else 1)
+    ax = axes[0]
+    multi_run = len(runs) > 1
+    traces = _traces(spec, runs)
     multi_sig = len(traces) > 1
-    drawn_refs: list[tuple[np.ndarray, np.ndarray]] = []
-    t_lo, t_hi = np.inf, -np.inf
     whole = spec.whole_record
+    t_lo, t_hi = np.inf, -np.inf
     for i, run in enumerate(runs):
-        t = run.data("t", whole)
+        t = run.read("t", whole)
         t_lo, t_hi = min(t_lo, float(t[0])), max(t_hi, float(t[-1]))
         for j, (sig, lab) in enumerate(traces):
-            if sig == "reference":
-                if run.reference_quantity != spec.reference:
-                    continue
-                y = run.data("reference", whole)
-                if any(np.array_equal(t, t0) and np.array_equal(y, y0) for t0, y0 in drawn_refs):
-                    continue  # the same desired trajectory is drawn once
-                drawn_refs.append((t, y))
-            else:
-                y = run.data(sig, whole)
-            style = LINE_STYLES[(i if multi_run else j) % len(LINE_STYLES)]
-            color = f"C{(j if multi_sig else i) % 10}"
-            if multi_run and multi_sig:
-                label = f"{lab}, {run.label}"
-            elif multi_run:
-                label = run.label
-            else:
-                label = lab
-            # the first trace (the desired one) stays on top of a noisy actual one
-            ax.plot(t, y, linestyle=style, color=color, linewidth=1.2, label=label,
-                    drawstyle="steps-post" if spec.step else "default", zorder=2.5 - 0.1 * j)
+            if sig == "reference" and run.reference_quantity not in (spec.reference, spec.raw_reference):
+                continue
+            y = run.read(sig, whole)
+            raw = sig == "reference" and "raw" in lab
+            style = ":" if raw else LINE_STYLES[(i if multi_run else j) % len(LINE_STYLES)]
+            color = f"C{i % 10}" if multi_run else f"C{j % 10}"
+            label = f"{lab}, {run.label}" if multi_run and multi_sig else (run.label if multi_run else lab)
+            _line(ax, t, y, linestyle=style, color=color, linewidth=1.0 if raw else 1.2, label=label,
+                  drawstyle="steps-post" if spec.step else "default", zorder=2.5 - 0.1 * j)
+            if sig != "reference" and _with_truth(run, sig):
+                _line(ax, t, run.read(f"{sig}_true", whole), linestyle=(0, (1, 1)), color="0.15", linewidth=0.9,
+                      label=f"{lab.replace('actual ', '')} true (sim)" + (f", {run.label}" if multi_run else ""),
+                      zorder=2.6)
     if t_hi > t_lo:
         ax.set_xlim(t_lo, t_hi)
-    ax.set_xlabel("time t [s]")
-    ax.set_ylabel(f"{spec.ylabel} [{_unit(runs, traces[-1][0])}]")
-    if len(ax.get_lines()) > 1:
-        # below the axes, where the thesis puts its "measured: ---, modeled: - - -" caption
-        fig.legend(fontsize=8, loc="outside lower center", ncols=2 if len(ax.get_lines()) <= 4 else 3,
-                   frameon=False)
+    ax.set_ylabel(f"{spec.ylabel} [{_unit(runs, traces[-1][0] if traces[-1][0] != 'reference' else traces[0][0])}]")
+    if err:
+        d, a = err
+        eax = axes[1]
+        for i, run in enumerate(runs):
+            if not run.has(d, a):
+                continue
+            t = run.read("t", whole)
+            _line(eax, t, run.read(d, whole) - run.read(a, whole), color=f"C{i % 10}" if multi_run else "C3",
+                  linewidth=1.0, linestyle=LINE_STYLES[i % len(LINE_STYLES)], label="_error")
+        eax.axhline(0.0, color="0.3", linewidth=0.6)
+        eax.set_ylabel(f"${SYMBOLS.get(d, d)} - {SYMBOLS.get(a, a)}$ [{_unit(runs, a)}]", fontsize=9)
+        eax.set_xlabel("time $t$ [s]")
+        ax.tick_params(labelbottom=False)
+    else:
+        ax.set_xlabel("time $t$ [s]")
+    _legend(fig, ax)
     return fig
 
 
-def _model_curve(params: PlantParams, v_max: float) -> tuple[np.ndarray, np.ndarray]:
-    """The model Ff(v) of thesis Fig. 2.2 for |v| <= v_max: the slip branches from
-    ``friction_curve`` joined through the stick band by the breakaway range
-    [-Fs_neg, +Fs_pos] at v = 0 (where friction balances whatever force is applied)."""
-    vs = params.v_stick
-    v_neg = np.linspace(-v_max, -vs, 500)
-    v_pos = np.linspace(vs, v_max, 500)
-    stick = np.array([friction_curve(np.zeros(1), params, F_ext=-np.inf)[0],
-                      friction_curve(np.zeros(1), params, F_ext=np.inf)[0]])
-    v = np.concatenate([v_neg, [0.0, 0.0], v_pos])
-    return v, np.concatenate([friction_curve(v_neg, params), stick, friction_curve(v_pos, params)])
+def _u_terms_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
+    """The terms of u (eq. 3.60), their sum (the unclipped law) and the command u as applied
+    (clipped to the command limit), one axes (thesis Fig. 4.6)."""
+    fig, (ax,) = new_figure(spec.title, runs)
+    for i, run in enumerate(runs):
+        t = run.read("t")
+        ls = LINE_STYLES[i % len(LINE_STYLES)]
+        suffix = f", {run.label}" if len(runs) > 1 else ""
+        total = None
+        for j, (sig, lab) in enumerate(spec.signals):
+            if sig in run:
+                y = run.read(sig)
+                total = y.copy() if total is None else total + y
+                _line(ax, t, y, color=f"C{j}", linestyle=ls, linewidth=1.0, label=lab + suffix)
+        if total is not None and run.has(*(s for s, _ in spec.signals)):
+            _line(ax, t, total, color="0.35", linestyle=ls, linewidth=1.6, label=r"sum: the law's $u$" + suffix)
+        if "command" in run:
+            _line(ax, t, run.read("command"), color="black", linestyle=ls, linewidth=0.9,
+                  label=r"$u$ applied (clipped)" + suffix)
+        ax.set_xlim(float(t[0]), float(t[-1]))
+    ax.set_xlabel("time $t$ [s]")
+    ax.set_ylabel(f"{spec.ylabel} [V]")
+    _legend(fig, ax)
+    return fig
+
+
+def _gamma_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
+    """gamma_hat histories with the plant's own gamma = Cv/Ch and the projection bounds."""
+    from hydrocli.analysis.identify import adaptation_bounds
+
+    fig, (ax,) = new_figure(spec.title, runs)
+    for i, run in enumerate(runs):
+        t = run.read("t", True)
+        ls = LINE_STYLES[i % len(LINE_STYLES)]
+        suffix = f", {run.label}" if len(runs) > 1 else ""
+        for j, (sig, lab) in enumerate(spec.signals):
+            if sig in run:
+                _line(ax, t, run.read(sig, True), color=f"C{(i if len(runs) > 1 else j) % 10}", linestyle=ls,
+                      linewidth=1.2, label=lab + suffix)
+        g = run.params.gamma
+        ax.axhline(g, color="black", linewidth=0.9, linestyle=ls, label=r"plant $\gamma = C_v/C_h$" + suffix)
+        bounds = adaptation_bounds(run)
+        if bounds is not None:
+            for b in bounds:
+                ax.axhline(b, color="0.5", linewidth=0.8, linestyle=(0, (4, 2)),
+                           label="projection bounds" + suffix if b == bounds[0] else "_bound")
+        ax.set_xlim(float(t[0]), float(t[-1]))
+    ax.set_xlabel("time $t$ [s]")
+    ax.set_ylabel(f"{spec.ylabel} [{_unit(runs, spec.signals[0][0])}]")
+    _legend(fig, ax)
+    return fig
 
 
 def _friction_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
     """Estimated friction against velocity, lighter, and the model curve, darker (thesis Fig. 2.5)."""
-    fig, ax = _new_axes(spec.title, runs)
+    fig, (ax,) = new_figure(spec.title, runs)
     multi_run = len(runs) > 1
     v_max = 0.0
     for i, run in enumerate(runs):
-        t, x1, x2, PL = (run.data(n) for n in ("t", "position", "velocity_true", "load_pressure"))
-        Ff = estimate_friction(t, x1, x2, PL, run.params, run.spring)
-        v_max = max(v_max, float(np.nanmax(np.abs(x2))))
-        ax.plot(x2, Ff, linestyle=LINE_STYLES[i % len(LINE_STYLES)], linewidth=3.0,
+        t, x1, v, a, source = friction_kinematics(run)
+        Ff = estimate_friction(x1, a, run.read("load_pressure"), run.params, run.spring)
+        step = max(1, v.size // MAX_POINTS)
+        v_max = max(v_max, float(np.nanmax(np.abs(v))))
+        ax.plot(v[::step], Ff[::step], linestyle=LINE_STYLES[i % len(LINE_STYLES)], linewidth=3.0,
                 color=f"C{i % 10}", alpha=0.35, solid_capstyle="round",
-                label="estimated" + (f", {run.label}" if multi_run else ""))
+                label=f"estimated ({source})" + (f", {run.label}" if multi_run else ""))
     v_max = max(1.1 * v_max, 4.0 * max(r.params.v_stick for r in runs))
     drawn: list[tuple] = []
     for i, run in enumerate(runs):
@@ -382,16 +393,19 @@ def _friction_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
         if key in drawn:
             continue
         drawn.append(key)
-        v, Ff_model = _model_curve(p, v_max)
-        ax.plot(v, Ff_model, color="black", linewidth=1.0, linestyle=LINE_STYLES[i % len(LINE_STYLES)],
+        vv, Ff_model = model_friction_curve(p, v_max)
+        ax.plot(vv, Ff_model, color="black", linewidth=1.0, linestyle=LINE_STYLES[i % len(LINE_STYLES)],
                 label="model" + (f", {run.label}" if multi_run and len(drawn) > 1 else ""))
     ax.set_xlim(-v_max, v_max)
     ax.axhline(0.0, color="0.3", linewidth=0.6)
     ax.axvline(0.0, color="0.3", linewidth=0.6)
-    ax.set_xlabel("piston velocity x2 [m/s]")
+    ax.set_xlabel("piston velocity $x_2$ [m/s]")
     ax.set_ylabel(f"{spec.ylabel} [N]")
     ax.legend(fontsize=8, loc="upper left")
     return fig
+
+
+_DRAW = {"time": _time_figure, "friction": _friction_figure, "u_terms": _u_terms_figure, "gamma": _gamma_figure}
 
 
 def build_figures(runs: list[Run]) -> list[tuple[str, Figure]]:
@@ -402,22 +416,13 @@ def build_figures(runs: list[Run]) -> list[tuple[str, Figure]]:
     if not specs:
         names = ", ".join(r.label for r in runs)
         raise PlotError(f"runs {names} have no figure in common (different signals or plant models)")
-    out = []
-    for spec in specs:
-        fig = _friction_figure(spec, runs) if spec.kind == "friction" else _time_figure(spec, runs)
-        out.append((spec.name, fig))
-    return out
+    return [(spec.name, _DRAW[spec.kind](spec, runs)) for spec in specs]
 
 
-def render(paths: list[Path], out_dir: Path, fmt: str) -> list[Path]:
-    """Write the thesis-style figures of one run (or an overlay of several) to ``out_dir``.
-
-    Returns the written files, ``<out_dir>/<figure>.<fmt>``, fmt one of png, pdf, svg.
-    """
+def save(figures: list[tuple[str, Figure]], out_dir: Path, fmt: str) -> list[Path]:
+    """Write (stem, figure) pairs as ``<out_dir>/<stem>.<fmt>``; returns the files."""
     if fmt not in FORMATS:
         raise PlotError(f"format {fmt!r}: unsupported (allowed: {', '.join(FORMATS)})")
-    runs = [load_run(Path(p)) for p in paths]
-    figures = build_figures(runs)
     out_dir = Path(out_dir)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -434,5 +439,185 @@ def render(paths: list[Path], out_dir: Path, fmt: str) -> list[Path]:
     return written
 
 
-__all__ = ["PlotError", "FigureSpec", "FIGURES", "FORMATS", "Run", "load_run", "estimate_friction",
-           "select", "build_figures", "render"]
+def render(paths: list[Path], out_dir: Path, fmt: str, window: tuple[float, float] | None = None) -> list[Path]:
+    """Write the figures of one run (or an overlay of several) to ``out_dir``."""
+    if fmt not in FORMATS:
+        raise PlotError(f"format {fmt!r}: unsupported (allowed: {', '.join(FORMATS)})")
+    runs = [load_run(Path(p), window) for p in paths]
+    written = []
+    # one figure at a time: build, save, close (bounded memory for long runs)
+    specs = select(runs) if runs else []
+    if not runs:
+        raise PlotError("no runs to plot")
+    if not specs:
+        names = ", ".join(r.label for r in runs)
+        raise PlotError(f"runs {names} have no figure in common (different signals or plant models)")
+    for spec in specs:
+        written += save([(spec.name, _DRAW[spec.kind](spec, runs))], out_dir, fmt)
+    return written
+
+
+# ---------------------------------------------------------------- analysis figures
+
+
+def compare_figures(runs: list[Run], signals: list[str]) -> list[tuple[str, Figure]]:
+    """Per signal: every run in its own colour over the first run's window, and below it the
+    difference of each run from the first (on the first run's time base)."""
+    from hydrocli.analysis.compare import on_base
+
+    out = []
+    ref = runs[0]
+    t = ref.read("t")
+    for s in signals:
+        fig, (ax, dax) = new_figure(f"{s}: runs compared", runs, panels=2)
+        for i, run in enumerate(runs):
+            y = ref.read(s) if i == 0 else on_base(ref, run, s)
+            _line(ax, t, y, color=f"C{i % 10}", linestyle=LINE_STYLES[i % len(LINE_STYLES)], linewidth=1.1,
+                  label=run.label)
+            if i > 0:
+                _line(dax, t, y - ref.read(s), color=f"C{i % 10}", linestyle=LINE_STYLES[i % len(LINE_STYLES)],
+                      linewidth=1.0, label="_diff")
+        dax.axhline(0.0, color="0.3", linewidth=0.6)
+        ax.set_xlim(float(t[0]), float(t[-1]))
+        unit = _unit(runs, s)
+        ax.set_ylabel(f"{s} [{unit}]")
+        dax.set_ylabel(f"minus first [{unit}]", fontsize=9)
+        dax.set_xlabel("time $t$ [s]")
+        ax.tick_params(labelbottom=False)
+        _legend(fig, ax)
+        out.append((f"compare_{s}", fig))
+    return out
+
+
+def bode_figure(frf, run: Run, coherence_min: float = 0.9) -> Figure:
+    """Magnitude, phase and coherence of a measured FRF, the linearised model's dashed."""
+    fig, (am, ap, ac) = new_figure(f"Frequency response {frf.output} / {frf.input}", [run], panels=3,
+                                   size=(6.4, 5.6))
+    good = frf.coherence >= coherence_min
+    mag = np.abs(frf.H)
+    ph = np.degrees(np.unwrap(np.angle(frf.H)))
+    am.semilogx(frf.f, 20 * np.log10(mag), color="C0", linewidth=0.6, alpha=0.4, label="_all")
+    am.semilogx(np.where(good, frf.f, np.nan), 20 * np.log10(mag), color="C0", linewidth=1.3,
+                label=f"from the run (coherence >= {coherence_min:g})")
+    ap.semilogx(np.where(good, frf.f, np.nan), ph, color="C0", linewidth=1.3)
+    if frf.model is not None:
+        am.semilogx(frf.f, 20 * np.log10(np.abs(frf.model)), color="black", linestyle="--", linewidth=1.1,
+                    label="linearised model (sampled)")
+        mph = np.degrees(np.unwrap(np.angle(frf.model)))
+        # put the model's phase on the same branch as the data
+        if good.any():
+            i = int(np.flatnonzero(good)[0])
+            mph += 360.0 * np.round((ph[i] - mph[i]) / 360.0)
+        ap.semilogx(frf.f, mph, color="black", linestyle="--", linewidth=1.1)
+    ac.semilogx(frf.f, frf.coherence, color="C2", linewidth=1.0)
+    ac.axhline(coherence_min, color="0.4", linewidth=0.6, linestyle=":")
+    ac.set_ylim(0, 1.05)
+    u_in, u_out = frf.units
+    am.set_ylabel(f"$|H|$ [dB re {u_out or '-'}/{u_in or '-'}]", fontsize=9)
+    ap.set_ylabel(r"$\angle H$ [deg]", fontsize=9)
+    ac.set_ylabel(r"coherence $\gamma^2$", fontsize=9)
+    ac.set_xlabel("frequency $f$ [Hz]")
+    for a in (am, ap):
+        a.tick_params(labelbottom=False)
+    am.legend(fontsize=8, loc="lower left")
+    return fig
+
+
+def stability_map_figure(cells, keys: list[str], title: str, measured: dict | None = None) -> Figure:
+    """The predicted spectral radius over a 1-D or 2-D grid, the boundary rho = 1, and the
+    verdict per cell (o stable, x unstable); a measured verdict per cell is ringed when given."""
+    fig = Figure(figsize=(6.4, 4.6), layout="constrained")
+    ax = fig.add_subplot()
+    _style(ax)
+    ax.set_title(title, fontsize=10, pad=10)
+    xs = sorted({c.values[keys[0]] for c in cells})
+    if len(keys) == 1:
+        rho = [next(c.spectral_radius for c in cells if c.values[keys[0]] == x) for x in xs]
+        ax.plot(xs, rho, "o-", color="C0", label="predicted spectral radius")
+        ax.axhline(1.0, color="C3", linewidth=1.0, linestyle="--", label=r"$\rho = 1$ (stability boundary)")
+        ax.set_xlabel(keys[0])
+        ax.set_ylabel(r"spectral radius $\rho$ of the sampled loop")
+        ax.legend(fontsize=8)
+        return fig
+    ys = sorted({c.values[keys[1]] for c in cells})
+    Z = np.full((len(ys), len(xs)), np.nan)
+    for c in cells:
+        Z[ys.index(c.values[keys[1]]), xs.index(c.values[keys[0]])] = c.spectral_radius
+    from matplotlib.colors import TwoSlopeNorm
+
+    finite = Z[np.isfinite(Z)]
+    lo = min(float(finite.min()), 0.99) if finite.size else 0.9
+    hi = max(float(finite.max()), 1.01) if finite.size else 1.1
+    X, Y = np.meshgrid(xs, ys)
+    pc = ax.pcolormesh(X, Y, Z, shading="nearest", cmap="RdYlGn_r", norm=TwoSlopeNorm(1.0, lo, hi))
+    fig.colorbar(pc, ax=ax, label=r"spectral radius $\rho$")
+    if finite.size and np.nanmin(Z) < 1.0 < np.nanmax(Z) and min(Z.shape) > 1:
+        ax.contour(X, Y, Z, levels=[1.0], colors="black", linewidths=1.2)
+    for c in cells:
+        x, y = c.values[keys[0]], c.values[keys[1]]
+        mk = {"stable": "o", "unstable": "x"}.get(c.verdict, "?")
+        if mk == "?":
+            ax.text(x, y, "?", ha="center", va="center", fontsize=9)
+        else:
+            ax.plot(x, y, mk, color="black", markersize=6, markerfacecolor="none")
+        if measured and (x, y) in measured:
+            agree = measured[(x, y)] == c.verdict
+            ax.plot(x, y, "s", markersize=13, markerfacecolor="none", color="C2" if agree else "C3")
+    if len(xs) > 2 and xs[-1] / max(xs[0], 1e-300) > 10:
+        ax.set_xscale("log")
+    if len(ys) > 2 and ys[-1] / max(ys[0], 1e-300) > 10:
+        ax.set_yscale("log")
+    ax.set_xlabel(keys[0])
+    ax.set_ylabel(keys[1])
+    return fig
+
+
+def identify_figures(run: Run, ident) -> list[tuple[str, Figure]]:
+    """Residuals of each least-squares fit against time, and the friction curve: the estimate
+    from the data, the run's model curve and the identified curve."""
+    from hydrocli.params import PlantParams
+
+    out = []
+    for part, (t, r) in ident.residuals.items():
+        fig, (ax,) = new_figure(f"Identification residuals: {part}", [run])
+        ax.plot(t, r, ".", markersize=1.5, color="C0", label="_r")
+        ax.axhline(0.0, color="0.3", linewidth=0.6)
+        ax.set_xlabel("time $t$ [s]")
+        ax.set_ylabel("residual [N]" if part == "mechanics" else "residual [Pa/s]")
+        out.append((f"identify_residuals_{part}", fig))
+    if "position" in run and "load_pressure" in run:
+        by = {e.name: e.value for e in ident.estimates}
+        fitted = {k: by[k] for k in ("m", "k", "F_offset", "Fk_pos", "Fk_neg", "f_str", "v_str", "f_v") if k in by}
+        if "v_str" not in fitted and "f_str" in fitted:
+            fitted["v_str"] = 10.0   # one slope over the whole speed range seen
+        try:
+            P_fit = run.params.replace(**fitted)
+        except (ValueError, TypeError):
+            P_fit = None
+        fig, (ax,) = new_figure("Friction-velocity: data, model and identified", [run])
+        t, x1, v, a, src = friction_kinematics(run)
+        Ff = estimate_friction(x1, a, run.read("load_pressure"), run.params, run.spring)
+        step = max(1, v.size // MAX_POINTS)
+        ax.plot(v[::step], Ff[::step], color="C0", linewidth=3.0, alpha=0.35, label=f"estimated from the data ({src})")
+        v_max = max(1.1 * float(np.nanmax(np.abs(v))), 4 * run.params.v_stick)
+        vv, Fm = model_friction_curve(run.params, v_max)
+        ax.plot(vv, Fm, color="black", linewidth=1.0, label="the run's model")
+        if P_fit is not None and isinstance(P_fit, PlantParams):
+            vv, Fi = model_friction_curve(P_fit, v_max)
+            ax.plot(vv, Fi, color="C3", linewidth=1.0, linestyle="--", label="identified")
+        ax.set_xlim(-v_max, v_max)
+        ax.set_xlabel("piston velocity $x_2$ [m/s]")
+        ax.set_ylabel("friction $F_f$ [N]")
+        ax.legend(fontsize=8, loc="upper left")
+        out.append(("identify_friction", fig))
+    return out
+
+
+def overlay_dir(runs_root: Path, run_ids: list[str]) -> Path:
+    """Default folder of an overlay: ``<runs>/overlays/<short id>_vs_<short id>...``, never a run's own."""
+    stems = [r.split("_", 1)[0] if "_" in r else r for r in run_ids]
+    return Path(runs_root) / "overlays" / "_vs_".join(stems)
+
+
+__all__ = ["PlotError", "FigureSpec", "FIGURES", "FORMATS", "Run", "load_run", "estimate_friction", "select",
+           "build_figures", "render", "save", "new_figure", "overlay_dir"]

@@ -134,7 +134,7 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
         mets, stability = _metrics.evaluate(sig, cfg)
         note = _metrics.window_note(cfg, res.ticks_done * cfg.T)
         attrs = {
-            "run_id": run_id, "name": cfg.name, "created": created, "config": cfg.resolved_yaml(),
+            "run_id": run_id, "name": cfg.name, "kind": "sim", "created": created, "config": cfg.resolved_yaml(),
             "config_sha256": cfg.sha256(), "seed": cfg.seed, "backend": cfg.backend.type,
             "status": res.status, "reason": res.reason, "duration_s": cfg.duration, "rate_Hz": cfg.rate,
             "ticks": res.ticks_done, "ticks_planned": cfg.n_ticks, "plant_model": cfg.plant.model,

@@ -1,0 +1,429 @@
+"""Linearise the closed loop (plant + estimators + controller) around its operating point.
+
+No second copy of any law: the map is one engine tick (MODEL.md §3) run through the real
+compiled kernels,
+
+    s_{k+1} = F(s_k, r_k, r'_k),      o_k = G(s_k, r_k, r'_k)
+
+where s is the full state (plant state, observer state, controller state) and o the
+logged row (backend signals, command u_k, controller internals).  Its Jacobians are
+taken by central finite differences about the fixed point s* = F(s*, r0, 0) under the
+constant reference r0 (the offset of the config's reference):
+
+    A = dF/ds, B_r = dF/dr, B_rd = dF/dr',  C = dG/ds, D_r = dG/dr, D_rd = dG/dr'
+
+* The sampled loop is stable iff the spectral radius max|eig(A)| < 1.
+* Continuous-time eigenvalues are lambda = log(mu)/T of the same map at a very small
+  period T_c (1e-5 s, one RK4 substep, the controller's filters re-discretised at T_c),
+  Richardson-extrapolated from T_c and 2*T_c to T -> 0.  Dead-beat modes (mu = 0, e.g. the
+  rate limiter, which follows u within one substep) have no continuous counterpart and are
+  left out.
+* The frequency response from r to any logged signal is G(z) = C (zI - A)^-1 B(w) + D(w)
+  with z = exp(jwT) and B(w) = B_r + jw B_rd (r' = jw r for a sinusoid).
+
+Non-smooth elements have no derivative at the operating point, so the linearisation
+replaces them (``LINEARISATION_OVERRIDES``; ``analyze`` prints the list): the plant's
+Karnopp/Stribeck friction by its viscous part f_v (a piston at rest sticks, and the stick
+band has no slope), the friction feed-forward's sgn(v) off, the 3-tap median off (a
+median of equal values passes no small perturbation), sensors ideal (no quantisation).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hydrocli.config import ExperimentConfig, validate_dict
+
+#: period at which the "continuous-time" eigenvalues are taken [s]
+T_CONTINUOUS = 1e-5
+#: |mu| below this is a dead-beat mode of the sampled map (no continuous-time counterpart)
+DEADBEAT = 1e-6
+
+
+class AnalysisError(ValueError):
+    """An experiment that cannot be linearised: one line for the user (exit code 2)."""
+
+
+# state tables: (name, unit, finite-difference scale), one per slot; None = a flag, not perturbed
+_PLANT_STATES = {
+    "detailed": (("x1", "m", 1e-3), ("x2", "m/s", 1e-3), ("PL", "Pa", 1e4), ("xv", "m", 1e-6),
+                 ("xv_dot", "m/s", 1e-3), ("u_rl", "V", 1e-3)),
+    "reduced": (("x1", "m", 1e-3), ("x2", "m/s", 1e-3), ("x3", "Pa", 1e4), ("x4", "m", 1e-6),
+                ("unused", "-", 1.0), ("u_held", "V", 1e-3)),
+}
+
+
+def _observer_states():
+    from hydrocli.estimators import MEDIAN_LEN, N_OBS_STATE, _S_ACC, _S_IIR, _S_LPD, _S_MED
+
+    s: list = [None] * N_OBS_STATE
+    s[_S_LPD], s[_S_LPD + 1] = ("lpd_x_prev", "m", 1e-3), ("lpd_y_prev", "m/s", 1e-3)
+    s[_S_ACC], s[_S_ACC + 1] = ("acc_x_prev", "m/s", 1e-3), ("acc_y_prev", "m/s^2", 1e-2)
+    s[_S_MED] = None  # ring index: a flag
+    for i in range(MEDIAN_LEN):
+        s[_S_MED + 1 + i] = (f"median_{i}", "m/s", 1e-3)
+    for i in range(3):
+        s[_S_IIR + i] = (f"pfilt_x{i + 1}", "Pa", 1e4)
+        s[_S_IIR + 3 + i] = (f"pfilt_y{i + 1}", "Pa", 1e4)
+    return tuple(s)
+
+
+def _controller_states(controller):
+    from hydrocli.controllers import backstepping as bs
+
+    if not isinstance(controller, bs._Tracking):
+        return ()
+    s: list = [None] * bs.N_STATE
+    s[bs._S_XPREV] = ("x4d_prev", "m", 1e-6)
+    s[bs._S_YPREV] = ("x4d_rate_prev", "m/s", 1e-4)
+    g = float(controller.params[bs._GAMMA])
+    s[bs._S_GUP] = ("gamma_hat_u", "Pa^0.5/(m s)", 1e-3 * g)
+    s[bs._S_GLOW] = ("gamma_hat_l", "Pa^0.5/(m s)", 1e-3 * g)
+    return tuple(s)
+
+
+#: what the linearisation changes in the config, and why (printed by analyze)
+LINEARISATION_OVERRIDES = (
+    ("sensors.enabled", False, "ideal sensors (quantisation has no derivative)"),
+    ("controller.velocity.median", False, "a median of equal values passes no small perturbation"),
+    ("controller.friction_feedforward.enabled", False, "sgn(v) has no derivative at v = 0"),
+    ("controller.supervisor.enabled", False, "linearised in the tracking phase"),
+    ("plant.params.Fs_pos", 0.0, "friction -> its viscous part f_v (stick has no slope)"),
+    ("plant.params.Fs_neg", 0.0, ""),
+    ("plant.params.Fk_pos", 0.0, ""),
+    ("plant.params.Fk_neg", 0.0, ""),
+)
+
+
+def linearisable(cfg: ExperimentConfig, rate: float | None = None, substeps: int | None = None,
+                 duration: float | None = None) -> tuple[ExperimentConfig, list[str]]:
+    """The config with ``LINEARISATION_OVERRIDES`` applied (only where they change something)
+    and optionally another loop rate; returns (config, notes on what changed)."""
+    raw = cfg.model_dump(mode="json")
+    notes = []
+    for path, value, why in LINEARISATION_OVERRIDES:
+        node = raw
+        keys = path.split(".")
+        for key in keys[:-1]:
+            node = node.get(key) if isinstance(node, dict) else None
+            if node is None:
+                break
+        if node is None or (keys[-1] not in node and keys[0] != "plant"):
+            continue
+        if raw["plant"]["model"] == "reduced" and keys[0] == "plant":
+            continue  # the reduced model has no Karnopp friction
+        old = node.get(keys[-1])
+        if old != value:
+            node[keys[-1]] = value
+            if why:
+                notes.append(f"{path}: {old!r} -> {value!r} ({why})")
+    if raw["plant"]["model"] == "detailed":
+        P = cfg.plant.parameters()
+        if P.f_str != P.f_v:
+            raw["plant"]["params"]["f_str"] = P.f_v  # the Stribeck slope -> viscous as well
+            notes.append(f"plant.params.f_str: {P.f_str:g} -> {P.f_v:g} (friction -> viscous f_v)")
+    ref = raw["reference"]
+    if ref["kind"] == "table":
+        raise AnalysisError("reference.kind: table: linearise about a constant reference instead "
+                            "(allowed: constant, sine, square, chirp; the offset is the operating point)")
+    ref.update(kind="constant", amplitude=0.0)
+    if rate is not None:
+        raw["rate"] = float(rate)
+    if substeps is not None:
+        raw["substeps"] = int(substeps)
+    raw["duration"] = float(duration) if duration is not None else max(2.0 / raw["rate"], 2e-3)
+    raw["metrics"] = {"settle_time": 0.0}
+    try:
+        return validate_dict(raw, "<linearised config>", check_files=False), notes
+    except ValueError as exc:
+        raise AnalysisError(str(exc)) from None
+
+
+# ---------------------------------------------------------------- the tick map
+
+
+class TickMap:
+    """One engine tick (engine.run_loop: sample, step, clip, apply, advance) as a function of
+    the full state vector, through the real backend and controller objects."""
+
+    def __init__(self, cfg: ExperimentConfig):
+        from hydrocli import runner
+
+        self.cfg = cfg
+        ex = runner.build(cfg)
+        self.backend, self.controller = ex.backend, ex.controller
+        self.T = cfg.T
+        self.limit = cfg.command_limit
+        self.backend.begin(1)
+        self.controller.begin(1)
+        c = self.controller
+        self._parts = [(self.backend.x, _PLANT_STATES[cfg.plant.model]),
+                       (c.observer.state, _observer_states())]
+        if getattr(c, "state", None) is not None:
+            self._parts.append((c.state, _controller_states(c)))
+        self.names: list[str] = []
+        self.units: list[str] = []
+        self.scales: list[float] = []
+        self._slots: list[tuple[int, int]] = []
+        for pi, (arr, table) in enumerate(self._parts):
+            for i, spec in enumerate(table):
+                if spec is not None:
+                    self.names.append(spec[0])
+                    self.units.append(spec[1])
+                    self.scales.append(spec[2])
+                    self._slots.append((pi, i))
+        self.scales = np.array(self.scales)
+        sigs = list(self.backend.signals) + [("command", "V", "")] + list(c.signals)
+        self.output_names = [s[0] for s in sigs]
+        self.output_units = [s[1] for s in sigs]
+        # bumpless start from the initial plant state, as the engine does
+        c.init(self.backend.sample(0))
+
+    def get(self) -> np.ndarray:
+        return np.array([self._parts[p][0][i] for p, i in self._slots])
+
+    def set(self, s: np.ndarray) -> None:
+        for (p, i), v in zip(self._slots, s):
+            self._parts[p][0][i] = v
+
+    def snapshot(self):
+        return [arr.copy() for arr, _ in self._parts]
+
+    def restore(self, snap) -> None:
+        for (arr, _), saved in zip(self._parts, snap):
+            arr[:] = saved
+
+    def __call__(self, s: np.ndarray, r: float, r_dot: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """(s_{k+1}, o_k) from s_k under the reference (r, r'); flags keep their current values."""
+        self.set(s)
+        b, c = self.backend, self.controller
+        y = b.sample(0)
+        u = c.step(0, y, r, r_dot)
+        u = min(max(u, -self.limit), self.limit)
+        b.apply(u)
+        fault = b.advance()
+        out = np.concatenate([b.log[0], [u], c.log[0]])
+        if fault is not None:
+            out[:] = np.nan
+        return self.get(), out
+
+
+@dataclass
+class Linearisation:
+    """The sampled linear model of the loop about its operating point."""
+
+    T: float
+    names: list[str]
+    units: list[str]
+    s0: np.ndarray
+    o0: np.ndarray
+    A: np.ndarray
+    B: np.ndarray        # (n, 2): d/dr, d/dr'
+    C: np.ndarray
+    D: np.ndarray        # (m, 2)
+    output_names: list[str]
+    output_units: list[str]
+    r0: float
+    residual: float      # max |F(s0) - s0| / scale at the operating point
+    notes: list[str] = field(default_factory=list)
+    keep: np.ndarray | None = None   # states that take part (inert flags removed)
+
+    @property
+    def eigenvalues(self) -> np.ndarray:
+        A = self.A[np.ix_(self.keep, self.keep)] if self.keep is not None else self.A
+        return np.linalg.eigvals(A)
+
+    @property
+    def spectral_radius(self) -> float:
+        return float(np.max(np.abs(self.eigenvalues)))
+
+    def output(self, name: str) -> int:
+        try:
+            return self.output_names.index(name)
+        except ValueError:
+            raise AnalysisError(f"signal {name!r}: not logged by this experiment "
+                                f"(allowed: {', '.join(self.output_names)})") from None
+
+    def frequency_response(self, f: np.ndarray, output: str) -> np.ndarray:
+        """Complex response of a logged signal to the reference r at frequencies f [Hz]
+        (sampled: z = exp(j w T); r' = j w r)."""
+        j = self.output(output)
+        w = 2 * np.pi * np.asarray(f, dtype=float)
+        n = self.A.shape[0]
+        out = np.empty(w.shape, dtype=complex)
+        for i, wi in enumerate(w):
+            z = np.exp(1j * wi * self.T)
+            Bw = self.B[:, 0] + 1j * wi * self.B[:, 1]
+            x = np.linalg.solve(z * np.eye(n) - self.A, Bw)
+            out[i] = self.C[j] @ x + self.D[j, 0] + 1j * wi * self.D[j, 1]
+        return out
+
+
+def _jacobians(tm: TickMap, s0: np.ndarray, r0: float, eps: float = 1e-4):
+    """Central differences of F and G in s (steps eps*scale) and in r, r'."""
+    n = s0.size
+    snap = tm.snapshot()
+    f0, o0 = tm(s0, r0)
+    tm.restore(snap)
+    m = o0.size
+    A = np.empty((n, n))
+    C = np.empty((m, n))
+    for i in range(n):
+        h = eps * tm.scales[i]
+        sp = s0.copy()
+        sp[i] += h
+        fp, op = tm(sp, r0)
+        tm.restore(snap)
+        sm = s0.copy()
+        sm[i] -= h
+        fm, om = tm(sm, r0)
+        tm.restore(snap)
+        A[:, i] = (fp - fm) / (2 * h)
+        C[:, i] = (op - om) / (2 * h)
+    B = np.empty((n, 2))
+    D = np.empty((m, 2))
+    r_scale = max(abs(r0), 1.0) * 1e-6 if r0 != 0 else 1e-6
+    for col, (dr, drd) in enumerate(((r_scale, 0.0), (0.0, r_scale))):
+        fp, op = tm(s0, r0 + dr, drd)
+        tm.restore(snap)
+        fm, om = tm(s0, r0 - dr, -drd)
+        tm.restore(snap)
+        B[:, col] = (fp - fm) / (2 * r_scale)
+        D[:, col] = (op - om) / (2 * r_scale)
+    return f0, o0, A, B, C, D
+
+
+def _operating_point(tm: TickMap, r0: float, s_guess: np.ndarray) -> tuple[np.ndarray, float]:
+    """Fixed point s* = F(s*, r0, 0) by damped Newton steps with a least-squares solve
+    (F - I is singular along a marginal mode such as gamma_hat at zero error)."""
+    snap = tm.snapshot()
+    s = s_guess.copy()
+    sc = tm.scales
+    best = (np.inf, s.copy())
+    for _ in range(60):
+        f, _o = tm(s, r0)
+        tm.restore(snap)
+        res = (f - s) / sc
+        err = float(np.max(np.abs(res))) if np.all(np.isfinite(res)) else np.inf
+        if err < best[0]:
+            best = (err, s.copy())
+        if err < 1e-9:
+            break
+        _, _, A, _, _, _ = _jacobians(tm, s, r0)
+        M = (A - np.eye(s.size)) * sc[None, :] / sc[:, None]
+        step, *_ = np.linalg.lstsq(M, -res, rcond=1e-10)
+        lam = 1.0
+        for _ls in range(20):
+            trial = s + lam * step * sc
+            ft, _ = tm(trial, r0)
+            tm.restore(snap)
+            rt = (ft - trial) / sc
+            if np.all(np.isfinite(rt)) and np.max(np.abs(rt)) < err:
+                break
+            lam *= 0.5
+        s = trial
+    return best[1], best[0]
+
+
+def _relax(tm: TickMap, r0: float, ticks: int) -> np.ndarray:
+    """Run the tick map from its initial state, the reference ramped from 0 to r0 over the
+    first half of ``ticks`` and then held (a gentle start, no saturation), as a start for
+    Newton; stops at the first non-finite state."""
+    s = tm.get()
+    ramp = max(ticks // 2, 1)
+    slope = r0 / (ramp * tm.T)
+    for k in range(ticks):
+        r, rd = (r0 * k / ramp, slope) if k < ramp else (r0, 0.0)
+        nxt, _ = tm(s, r, rd)
+        if not np.all(np.isfinite(nxt)):
+            break
+        s = nxt
+    return s
+
+
+#: period at which the operating point is searched (the fixed point is the same physical
+#: state at any period; 10 kHz is close to continuous time and cheap to relax)
+RATE_SEARCH = 1e4
+
+
+def operating_point(cfg: ExperimentConfig) -> np.ndarray:
+    """The fixed point under the constant reference: relax the loop at ``RATE_SEARCH`` for
+    0.5 s from the config's initial state, then Newton (from the initial state if the
+    relaxed loop diverged)."""
+    lcfg, _ = linearisable(cfg, rate=RATE_SEARCH, substeps=1)
+    r0 = float(cfg.reference.offset)
+    tm = TickMap(lcfg)
+    start = tm.get()
+    guess = _relax(tm, r0, int(0.5 * RATE_SEARCH))
+    tm = TickMap(lcfg)
+    s0, res = _operating_point(tm, r0, guess)
+    if res > 1e-6:
+        s1, res1 = _operating_point(TickMap(lcfg), r0, start)
+        if res1 < res:
+            s0 = s1
+    return s0
+
+
+def linearise(cfg: ExperimentConfig, rate: float | None = None, substeps: int | None = None,
+              s_guess: np.ndarray | None = None) -> Linearisation:
+    """The sampled linear model of ``cfg``'s loop (at ``rate`` if given) about its operating point."""
+    lcfg, notes = linearisable(cfg, rate=rate, substeps=substeps)
+    r0 = float(cfg.reference.offset)
+    if s_guess is None:
+        s_guess = operating_point(cfg)
+    tm = TickMap(lcfg)
+    s0, residual = _operating_point(tm, r0, s_guess)
+    f0, o0, A, B, C, D = _jacobians(tm, s0, r0)
+    n = s0.size
+    # inert slots (identity row and column: a state nothing reads and nothing drives)
+    eye = np.eye(n)
+    keep = np.array([not (np.allclose(A[i], eye[i], atol=1e-12) and np.allclose(A[:, i], eye[:, i], atol=1e-12))
+                     for i in range(n)])
+    return Linearisation(T=lcfg.T, names=tm.names, units=tm.units, s0=s0, o0=o0, A=A, B=B, C=C, D=D,
+                         output_names=tm.output_names, output_units=tm.output_units, r0=r0,
+                         residual=residual, notes=notes, keep=keep)
+
+
+def continuous_eigenvalues(cfg: ExperimentConfig, T_c: float = T_CONTINUOUS,
+                           s_guess: np.ndarray | None = None) -> np.ndarray:
+    """lambda = log(mu)/T of the tick map at T_c and 2*T_c, Richardson-extrapolated to T -> 0
+    (first order in T: the ZOH's half-period delay), dead-beat modes removed, sorted by
+    frequency."""
+    # the operating point is the same physical state at any period: find it where relaxing
+    # and Newton are cheap and well conditioned (10 kHz), then polish it at T_c and 2*T_c
+    guess = operating_point(cfg) if s_guess is None else s_guess
+    lin1 = linearise(cfg, rate=1.0 / T_c, substeps=1, s_guess=guess)
+    lin2 = linearise(cfg, rate=0.5 / T_c, substeps=1, s_guess=guess)
+    l1 = _log_eigs(lin1)
+    l2 = _log_eigs(lin2)
+    out = []
+    for lam in l1:
+        # the matching eigenvalue at 2*T_c
+        j = int(np.argmin(np.abs(l2 - lam))) if l2.size else -1
+        out.append(2 * lam - l2[j] if j >= 0 and abs(l2[j] - lam) < 0.2 * abs(lam) + 1.0 else lam)
+    out = np.array(out)
+    return out[np.lexsort((out.real, np.abs(out.imag)))]
+
+
+def _log_eigs(lin: Linearisation) -> np.ndarray:
+    mu = lin.eigenvalues
+    mu = mu[np.abs(mu) > DEADBEAT]
+    return np.log(mu.astype(complex)) / lin.T
+
+
+def modes(lams: np.ndarray) -> list[tuple[float, float, complex]]:
+    """(natural frequency wn rad/s, damping zeta, lambda) of each eigenvalue, one per conjugate pair."""
+    out = []
+    for lam in lams:
+        if lam.imag < -1e-9:
+            continue
+        wn = abs(lam)
+        out.append((float(wn), float(-lam.real / wn) if wn > 0 else 1.0, complex(lam)))
+    return out
+
+
+__all__ = ["AnalysisError", "TickMap", "Linearisation", "linearise", "continuous_eigenvalues", "modes",
+           "linearisable", "LINEARISATION_OVERRIDES", "T_CONTINUOUS"]

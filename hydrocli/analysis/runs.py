@@ -1,0 +1,220 @@
+"""Stored runs as analysis reads them: lazily, one signal and one time window at a time.
+
+``load_run(path, window=None)`` opens a run file and reads its attributes, its settings
+(plant parameters, spring, settle time, from the stored resolved config) and the time base;
+``run.read(name)`` reads one signal over the window (``t >= metrics.settle_time`` by
+default, or an explicit ``(t0, t1)``), so a one-hour run never has to be in memory whole.
+Read arrays are kept (``run.read`` twice costs one read) until ``run.forget()``.
+
+A run's ``kind`` is ``sim`` (hydroservo run) or ``measured`` (hydroservo import, a rig);
+files written before the attribute existed count as ``sim``.  ``decimate`` is the min/max
+decimation the figures draw with.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+import yaml
+
+from hydrocli.config import ConfigError, from_yaml_text
+from hydrocli.params import PARAM_SETS, PlantParams
+
+
+class RunError(Exception):
+    """A run that cannot be read or a bad request about it: one line for the user (exit code 2)."""
+
+
+@dataclass
+class Run:
+    """A stored run: attributes, settings, and lazy access to its signals."""
+
+    path: Path
+    attrs: dict
+    names: list[str]
+    units: dict[str, str]
+    origins: dict[str, str]
+    params: PlantParams
+    spring: str
+    settle_time: float
+    t_all: np.ndarray
+    lo: int                  # window: samples lo .. hi-1
+    hi: int
+    window_note: str = ""
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    # identity
+    @property
+    def run_id(self) -> str:
+        return str(self.attrs.get("run_id", self.path.parent.name))
+
+    @property
+    def name(self) -> str:
+        return str(self.attrs.get("name", self.path.parent.name))
+
+    @property
+    def status(self) -> str:
+        return str(self.attrs.get("status", "?"))
+
+    @property
+    def kind(self) -> str:
+        return str(self.attrs.get("kind", "sim"))
+
+    @property
+    def plant_model(self) -> str:
+        return str(self.attrs.get("plant_model", ""))
+
+    @property
+    def controller(self) -> str:
+        return str(self.attrs.get("controller", ""))
+
+    @property
+    def reference_quantity(self) -> str:
+        return str(self.attrs.get("reference_quantity", ""))
+
+    @property
+    def verdict(self) -> str:
+        v = str(self.attrs.get("verdict", ""))
+        why = str(self.attrs.get("verdict_reason", ""))
+        return f"{v}: {why}" if v and why else v
+
+    @property
+    def short_id(self) -> str:
+        return self.run_id.split("_", 1)[0] if "_" in self.run_id else self.run_id
+
+    @property
+    def label(self) -> str:
+        tag = "" if self.status == "complete" else f" [{self.status}]"
+        kind = " [measured]" if self.kind == "measured" else ""
+        return f"{self.name} ({self.short_id}){kind}{tag}"
+
+    @property
+    def rate(self) -> float:
+        t = self.t_all
+        return 1.0 / float(np.median(np.diff(t[: min(t.size, 1000)]))) if t.size > 1 else float("nan")
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.names
+
+    def has(self, *names: str) -> bool:
+        return all(n in self.names for n in names)
+
+    def read(self, name: str, whole_record: bool = False) -> np.ndarray:
+        """Signal ``name`` over the window (or the whole record), float64."""
+        key = (name, whole_record)
+        if key in self._cache:
+            return self._cache[key]
+        if name not in self.names:
+            raise RunError(f"signal {name!r}: not in run {self.run_id} (allowed: {', '.join(self.names)})")
+        lo, hi = (0, self.t_all.size) if whole_record else (self.lo, self.hi)
+        if name == "t":
+            data = self.t_all[lo:hi]
+        else:
+            with h5py.File(self.path, "r") as f:
+                data = np.asarray(f["signals"][name][lo:hi], dtype=np.float64)
+        self._cache[key] = data
+        return data
+
+    def forget(self) -> None:
+        self._cache.clear()
+
+
+def _settings(attrs: dict) -> tuple[PlantParams, str, float]:
+    """(plant params, spring, settle_time) from the stored resolved config; the YAML text
+    directly if it no longer validates (e.g. a table reference whose CSV has moved)."""
+    text = str(attrs.get("config", ""))
+    try:
+        cfg = from_yaml_text(text)
+        return cfg.plant.parameters(), cfg.plant.spring, float(cfg.metrics.settle_time)
+    except (ConfigError, yaml.YAMLError):
+        pass
+    try:
+        raw = yaml.safe_load(text) or {}
+        plant = raw.get("plant") or {}
+        P = PARAM_SETS[plant.get("param_set", "thesis_rig")].replace(**(plant.get("params") or {}))
+        return P, str(plant.get("spring", "linear")), float((raw.get("metrics") or {}).get("settle_time", 0.0))
+    except (yaml.YAMLError, AttributeError, KeyError, TypeError, ValueError) as exc:
+        raise RunError(f"the stored config cannot be read ({type(exc).__name__}: {exc})".splitlines()[0]) from None
+
+
+def parse_window(text: str | None) -> tuple[float, float] | None:
+    """``"7:10"``, ``"7:"`` or ``":3"`` (seconds) -> (t0, t1); None for None/empty."""
+    if text is None or text == "":
+        return None
+    if ":" not in text:
+        raise RunError(f"--window {text!r}: expected T0:T1 in seconds, e.g. 7:10 (either end may be empty)")
+    a, _, b = text.partition(":")
+    try:
+        t0 = float(a) if a.strip() else -np.inf
+        t1 = float(b) if b.strip() else np.inf
+    except ValueError:
+        raise RunError(f"--window {text!r}: expected T0:T1 in seconds, e.g. 7:10") from None
+    if not t1 > t0:
+        raise RunError(f"--window {text!r}: the end must be after the start")
+    return t0, t1
+
+
+def load_run(path: Path, window: tuple[float, float] | None = None) -> Run:
+    """Open a run file; RunError if it is unreadable or holds no signals."""
+    path = Path(path)
+    try:
+        with h5py.File(path, "r") as f:
+            attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
+            g = f["signals"]
+            names = list(g)
+            units = {k: str(g[k].attrs.get("units", "")) for k in names}
+            origins = {k: str(g[k].attrs.get("origin", "")) for k in names}
+            t = np.asarray(g["t"][()], dtype=np.float64) if "t" in g else np.zeros(0)
+    except (OSError, KeyError) as exc:
+        raise RunError(f"{path}: not a readable hydroservo run ({exc})") from None
+    if t.size == 0:
+        status, reason = attrs.get("status", "?"), attrs.get("reason", "")
+        raise RunError(f"{path}: the run holds no signals (status {status}" + (f": {reason})" if reason else ")"))
+    try:
+        params, spring, settle = _settings(attrs)
+    except RunError as exc:
+        raise RunError(f"{path}: {exc}") from None
+    note = ""
+    if window is not None:
+        lo, hi = int(np.searchsorted(t, window[0], "left")), int(np.searchsorted(t, window[1], "right"))
+        if hi - lo < 2:
+            raise RunError(f"--window {window[0]:g}:{window[1]:g}: holds {max(hi - lo, 0)} samples of run "
+                           f"{attrs.get('run_id', path.parent.name)} (its record is {t[0]:g} ... {t[-1]:g} s)")
+    else:
+        lo, hi = int(np.searchsorted(t, settle, "left")), t.size
+        if settle <= 0 or hi - lo < 1:
+            lo = 0
+            note = "" if settle <= 0 else "settle time past the run's end: the whole record"
+    return Run(path=path, attrs=attrs, names=names, units=units, origins=origins, params=params, spring=spring,
+               settle_time=settle, t_all=t, lo=lo, hi=hi, window_note=note)
+
+
+def decimate(t: np.ndarray, y: np.ndarray, buckets: int = 2000) -> tuple[np.ndarray, np.ndarray]:
+    """Min/max decimation: per bucket of samples keep its minimum and its maximum, in time order,
+    so every peak survives and a line of any length costs about 2*buckets points."""
+    n = y.size
+    if n <= 4 * buckets:
+        return t, y
+    size = n // buckets
+    m = size * buckets
+    Y = y[:m].reshape(buckets, size)
+    lo_v = np.where(np.isnan(Y), np.inf, Y)
+    hi_v = np.where(np.isnan(Y), -np.inf, Y)
+    imin = np.argmin(lo_v, axis=1)
+    imax = np.argmax(hi_v, axis=1)
+    base = np.arange(buckets) * size
+    idx = np.empty(2 * buckets, dtype=np.int64)
+    idx[0::2] = base + np.minimum(imin, imax)
+    idx[1::2] = base + np.maximum(imin, imax)
+    if m < n:
+        tail = np.arange(m, n)
+        idx = np.concatenate([idx, tail[[int(np.nanargmin(y[m:])) if np.isfinite(y[m:]).any() else 0,
+                                         int(np.nanargmax(y[m:])) if np.isfinite(y[m:]).any() else 0]]])
+        idx.sort(kind="stable")
+    return t[idx], y[idx]
+
+
+__all__ = ["Run", "RunError", "load_run", "parse_window", "decimate"]
