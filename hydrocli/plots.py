@@ -504,11 +504,10 @@ def bode_figure(frf, run: Run, coherence_min: float = 0.9) -> Figure:
         am.semilogx(frf.f, 20 * np.log10(np.abs(frf.model)), color="black", linestyle="--", linewidth=1.1,
                     label="linearised model (sampled)")
         mph = np.degrees(np.unwrap(np.angle(frf.model)))
-        # put the model's phase on the same branch as the data
-        if good.any():
-            i = int(np.flatnonzero(good)[0])
-            mph += 360.0 * np.round((ph[i] - mph[i]) / 360.0)
         ap.semilogx(frf.f, mph, color="black", linestyle="--", linewidth=1.1)
+        # the data's phase on the model's branch, point by point
+        ph = mph + np.degrees(np.angle(frf.H / frf.model))
+        ap.lines[0].set_ydata(ph)
     ac.semilogx(frf.f, frf.coherence, color="C2", linewidth=1.0)
     ac.axhline(coherence_min, color="0.4", linewidth=0.6, linestyle=":")
     ac.set_ylim(0, 1.05)

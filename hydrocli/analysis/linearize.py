@@ -179,8 +179,11 @@ class TickMap:
         sigs = list(self.backend.signals) + [("command", "V", "")] + list(c.signals)
         self.output_names = [s[0] for s in sigs]
         self.output_units = [s[1] for s in sigs]
-        # bumpless start from the initial plant state, as the engine does
+        # bumpless start from the initial plant state, as the engine does, then one tick so the
+        # controller's first-tick flags (x4d' and gamma_hat initialised) are set: the map is
+        # that of every later tick (the state is then the one at t = T)
         c.init(self.backend.sample(0))
+        self(self.get(), 0.0)
 
     def get(self) -> np.ndarray:
         return np.array([self._parts[p][0][i] for p, i in self._slots])
