@@ -6,14 +6,15 @@
 # pressure loop limit-cycle (see 'hydroservo analyze' and MODEL.md §7).
 name: closed_loop_frf
 description: Backstepping pressure loop FRF on the reduced model, 30 bar + 0.1 bar chirp 2-100 Hz, k3 = 200, k4 = 1000
-duration: 20.0
+duration: 40.0
 rate: 1000.0
 substeps: 10
 seed: 0
 backend: sim
 plant:
   model: reduced
-  initial: equilibrium
+  # the operating point under 30 bar ('hydroservo analyze' prints it), so no start-up transient
+  initial: {position: 0.0612236, velocity: 0.0, load_pressure: 30.0e5, valve_position: 4.8638e-6}
 reference:
   kind: chirp
   quantity: pressure
@@ -29,4 +30,4 @@ controller:
   pressure_filter: {enabled: false}
   friction_feedforward: {enabled: false}
 metrics:
-  settle_time: 2.0     # the step from PL = 0 to 30 bar settles first
+  settle_time: 0.5

@@ -67,8 +67,8 @@ def _by_name(figures):
 
 
 def _ax(fig):
-    (ax,) = fig.axes
-    return ax
+    """The main axes (an error panel, when there is one, is the second)."""
+    return fig.axes[0]
 
 
 # ---------------------------------------------------------------- files
@@ -101,15 +101,15 @@ def test_render_formats(sine_run, tmp_path, fmt):
 def test_time_figures_show_the_settled_window_with_si_labels(sine_run):
     figs = _by_name(plots.build_figures([plots.load_run(sine_run.path)]))
     ax = _ax(figs["load_pressure"])
-    assert ax.get_xlabel() == "time t [s]"
-    assert ax.get_ylabel() == "load pressure PL [Pa]"
+    assert ax.get_xlabel() == "time $t$ [s]"
+    assert ax.get_ylabel() == "load pressure $P_L$ [Pa]"
     assert sine_run.run_id.split("_")[0] in ax.get_title()
     (line,) = ax.get_lines()
     t = line.get_xdata()
     assert t[0] == pytest.approx(0.5) and t[-1] == pytest.approx(1.999)
     assert ax.get_xlim() == pytest.approx((0.5, 1.999))
-    assert _ax(figs["velocity"]).get_ylabel() == "piston velocity x2 [m/s]"
-    assert _ax(figs["command"]).get_ylabel() == "control input u [V]"
+    assert _ax(figs["velocity"]).get_ylabel() == "piston velocity $x_2$ [m/s]"
+    assert _ax(figs["command"]).get_ylabel() == "control input $u$ [V]"
     for fig in figs.values():
         assert _ax(fig).xaxis.get_gridlines()[0].get_visible()
 
@@ -124,7 +124,7 @@ def test_settle_time_zero_shows_the_whole_record(tmp_path):
 def test_friction_estimate_recovers_the_model_friction_while_sliding(sine_run):
     sig, _, attrs = store.load_signals(sine_run.path)
     run = plots.load_run(sine_run.path)
-    Ff = plots.estimate_friction(sig["t"], sig["position"], sig["velocity_true"], sig["load_pressure"],
+    Ff = plots.estimate_friction(sig["position"], np.gradient(sig["velocity_true"], sig["t"]), sig["load_pressure"],
                                  run.params, run.spring)
     sliding = np.abs(sig["velocity_true"]) > 0.01
     assert sliding.sum() > 500
@@ -132,9 +132,9 @@ def test_friction_estimate_recovers_the_model_friction_while_sliding(sine_run):
     # and the figure draws that estimate against the model curve of MODEL.md §2.3
     ax = _ax(_by_name(plots.build_figures([run]))["friction_velocity"])
     est, model = ax.get_lines()[:2]
-    assert ax.get_xlabel() == "piston velocity x2 [m/s]" and ax.get_ylabel() == "friction Ff [N]"
-    np.testing.assert_allclose(est.get_xdata(), run.data("velocity_true"))
-    assert run.data("t")[0] == pytest.approx(0.5)
+    assert ax.get_xlabel() == "piston velocity $x_2$ [m/s]" and ax.get_ylabel() == "friction $F_f$ [N]"
+    np.testing.assert_allclose(est.get_xdata(), run.read("velocity_true"))
+    assert run.read("t")[0] == pytest.approx(0.5)
     v, f = model.get_xdata(), model.get_ydata()
     slip = np.abs(v) > 0.02
     assert np.all(f[slip & (v > 0)] > 0) and np.all(f[slip & (v < 0)] < 0)
@@ -150,8 +150,8 @@ def test_friction_estimate_contact_spring_is_one_sided():
     x = np.full_like(t, 0.005)            # clear of the contact spring
     zeros = np.zeros_like(t)
     PL = np.full_like(t, 1e5)
-    Ff_contact = plots.estimate_friction(t, x, zeros, PL, P, "contact")
-    Ff_linear = plots.estimate_friction(t, x, zeros, PL, P, "linear")
+    Ff_contact = plots.estimate_friction(x, zeros, PL, P, "contact")
+    Ff_linear = plots.estimate_friction(x, zeros, PL, P, "linear")
     np.testing.assert_allclose(Ff_contact, P.A * 1e5 + P.F_offset)
     np.testing.assert_allclose(Ff_linear, P.A * 1e5 - P.k * (0.005 - 0.01) + P.F_offset)
 
@@ -183,7 +183,11 @@ def test_position_tracking_draws_the_reference(tmp_path):
     out = runner.execute(cfg, tmp_path)
     figs = _by_name(plots.build_figures([plots.load_run(out.path)]))
     desired, actual = _ax(figs["position"]).get_lines()
-    assert desired.get_label() == "desired r" and actual.get_label() == "actual x1"
+    assert desired.get_label() == "desired $r$" and actual.get_label() == "actual $x_1$"
+    # and an error panel r - x1 under it
+    err_ax = figs["position"].axes[1]
+    np.testing.assert_allclose(err_ax.get_lines()[0].get_ydata(), desired.get_ydata() - actual.get_ydata())
+    assert err_ax.get_ylabel() == "$r - x_1$ [m]"
     assert len(_ax(figs["load_pressure"]).get_lines()) == 1   # no pressure reference here
 
 
@@ -207,16 +211,27 @@ def test_tracking_figures_appear_with_their_signals(sine_run, tmp_path):
         assert name in figs, name
     assert "force" not in figs                      # only for force tracking
     u = _ax(figs["u_terms"])
-    assert len(u.get_lines()) == 4 and u.get_ylabel() == "terms of u [V]"
-    assert len(figs["u_terms"].legends[0].get_texts()) == 4
-    assert [ln.get_label() for ln in _ax(figs["lyapunov"]).get_lines()] == ["(rho3/rho4)*e3^2/2", "e4^2/2"]
-    assert len(_ax(figs["gamma_hat"]).get_lines()) == 2
+    # the four terms, their sum (the law's u) and the command as applied (clipped)
+    assert len(u.get_lines()) == 6 and u.get_ylabel() == "terms of $u$ [V]"
+    np.testing.assert_allclose(u.get_lines()[4].get_ydata(), 4 * u.get_lines()[0].get_ydata())
+    assert u.get_lines()[5].get_label() == r"$u$ applied (clipped)"
+    assert len(figs["u_terms"].legends[0].get_texts()) == 6
+    assert [ln.get_label() for ln in _ax(figs["lyapunov"]).get_lines()] == [r"$\frac{\rho_3}{\rho_4}\,e_3^2/2$",
+                                                                             r"$e_4^2/2$"]
+    # two estimates, the plant's gamma, and the projection bounds when the config has them
+    g_lines = _ax(figs["gamma_hat"]).get_lines()
+    assert len(g_lines) >= 3
+    assert g_lines[2].get_ydata()[0] == pytest.approx(plots.load_run(path).params.gamma)
     (phase,) = _ax(figs["phase"]).get_lines()
     assert phase.get_drawstyle() == "steps-post"
     assert phase.get_xdata()[0] == 0.0   # histories show the whole record, not the settled window
-    assert [ln.get_label() for ln in _ax(figs["pressure_tracking"]).get_lines()] == ["desired x3d", "actual PL"]
+    # desired x3d, actual PL and the raw reference r (x3d includes the friction feed-forward)
+    assert [ln.get_label() for ln in _ax(figs["pressure_tracking"]).get_lines()] == [
+        r"desired $x_{3d}$", "actual $P_L$", "reference $r$ (raw)"]
+    assert len(figs["pressure_tracking"].axes) == 2          # the error panel x3d - PL
+    assert figs["pressure_tracking"].axes[1].get_ylabel() == "$x_{3d} - P_L$ [Pa]"
     # pressure tracking: the load pressure figure shows the reference too
-    assert [ln.get_label() for ln in _ax(figs["load_pressure"]).get_lines()] == ["desired r", "actual PL"]
+    assert [ln.get_label() for ln in _ax(figs["load_pressure"]).get_lines()] == ["desired $r$", "actual $P_L$"]
 
 
 def test_lyapunov_falls_back_to_v1_and_force_tracking_draws_force(sine_run, tmp_path):
@@ -226,12 +241,12 @@ def test_lyapunov_falls_back_to_v1_and_force_tracking_draws_force(sine_run, tmp_
     path = _derived_run(tmp_path, sine_run.path, "force_tracking", extra, reference_quantity="force",
                         controller="adaptive_backstepping")
     figs = _by_name(plots.build_figures([plots.load_run(path)]))
-    assert [ln.get_label() for ln in _ax(figs["lyapunov"]).get_lines()] == ["V1"]
+    assert [ln.get_label() for ln in _ax(figs["lyapunov"]).get_lines()] == ["$V_1$"]
     force = _ax(figs["force"])
-    assert [ln.get_label() for ln in force.get_lines()] == ["desired r", "actual F = PL*A - Ff",
-                                                             "estimate k*x1 + m*a"]
-    assert force.get_ylabel() == "force F [N]"
-    assert len(_ax(figs["gamma_hat"]).get_lines()) == 1
+    assert [ln.get_label() for ln in force.get_lines()] == ["desired $r$", r"actual $F = P_L A - F_f$",
+                                                             r"estimate $k x_1 + m\hat{a}$"]
+    assert force.get_ylabel() == "force $F$ [N]"
+    assert _ax(figs["gamma_hat"]).get_lines()[0].get_label() == r"$\hat{\gamma}$"
     # a non-adaptive controller logs a constant gamma: no gamma_hat history for it
     plain = _derived_run(tmp_path, sine_run.path, "plain_backstepping", extra, reference_quantity="pressure",
                          controller="backstepping")

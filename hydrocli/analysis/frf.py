@@ -44,8 +44,8 @@ def estimate(x: np.ndarray, y: np.ndarray, rate: float, nperseg: int | None = No
 
     x = np.asarray(x, dtype=float) - np.mean(x)
     y = np.asarray(y, dtype=float) - np.mean(y)
-    if nperseg is None:
-        nperseg = int(min(max(256, 2 ** round(np.log2(rate))), x.size // 4 or x.size))
+    if nperseg is None:  # eight segments (Welch, 50 % overlap): about 15 averages
+        nperseg = int(2 ** np.floor(np.log2(max(x.size // 8, 16))))
     f, Pxy = csd(x, y, fs=rate, nperseg=nperseg)
     _, Pxx = welch(x, fs=rate, nperseg=nperseg)
     _, Pyy = welch(y, fs=rate, nperseg=nperseg)
