@@ -143,13 +143,14 @@ def do_identify(run_id: str, runs_dir: Path, window: str | None, what: str, sour
     if json_out:
         return {"run": run.run_id, "parameter_file": str(pfile), "figures": [str(p) for p in written],
                 "notes": ident.notes, "estimates": {e.name: {"value": e.value, "ci95": e.ci, "unit": e.unit,
-                                                             "run_value": e.true} for e in ident.estimates}}
+                                                             "run_value": e.true, "reliable": e.reliable} for e in ident.estimates}}
     lines = [f"identified from {run.label}, window {run.read('t')[0]:g} ... {run.read('t')[-1]:g} s "
              f"({', '.join(f'{k}: {n} samples' for k, n in ident.samples.items())})",
              f"  {'parameter':<10}{'estimate':>14}  {'95 % CI':>12}  {'unit':<14}{'run value':>12}"]
     for e in ident.estimates:
         tv = f"{e.true:12.5g}" if e.true is not None else f"{'-':>12}"
-        lines.append(f"  {e.name:<10}{e.value:>14.6g}  ±{e.ci:>11.3g}  {e.unit:<14}{tv}")
+        lines.append(f"  {e.name:<10}{e.value:>14.6g}  ±{e.ci:>11.3g}  {e.unit:<14}{tv}"
+                     + ("" if e.reliable else "  (not reliable: left out of the file)"))
     lines += [f"note: {n}" for n in ident.notes]
     lines.append(f"parameter file {pfile}")
     lines += [str(p) for p in written]

@@ -115,6 +115,7 @@ class Estimate:
     ci: float        # 95 % half-width
     unit: str
     true: float | None = None   # the run's own value, when it is a simulation
+    reliable: bool = True       # False: the data do not pin it (kept out of the parameter file)
 
     def contains_truth(self) -> bool:
         return self.true is not None and abs(self.value - self.true) <= self.ci
@@ -150,7 +151,7 @@ class Identification:
 
     def parameter_file(self) -> dict:
         """The YAML mapping a config reads (plant.params: {file: ...}, controller.model: {file: ...})."""
-        by = {e.name: e.value for e in self.estimates}
+        by = {e.name: float(e.value) for e in self.estimates if e.reliable}
         plant = {k: by[k] for k in ("m", "k", "F_offset", "Fk_pos", "Fk_neg", "f_str", "v_str", "f_v") if k in by}
         out = {"plant": {"params": plant}}
         model = {k: by[k] for k in ("alpha", "beta", "gamma") if k in by}
@@ -265,13 +266,19 @@ def identify_mechanics(run, source: str = "auto", v_min: float | None = None,
         est += [Estimate("f_str", th[4], ci[4], "N s/m", P.f_str)]
         notes.append(f"one friction slope over |x2| <= {vmax:.3g} m/s: no Stribeck edge in the data, "
                      "so v_str and f_v are not identified (run faster than v_str to see them)")
+    for e in est:
+        e.value, e.ci = float(e.value), float(e.ci)
+        if e.name in ("m", "k") and (e.value <= 0 or e.ci > 0.2 * abs(e.value)):
+            e.reliable = False
+            notes.append(f"{e.name}: not pinned by the data (95 % interval {e.ci:.3g} {e.unit}); excite more "
+                         "acceleration (a faster or larger reference)")
     if run.kind == "measured":
         for e in est:
             e.true = None
     return Identification(est, {"mechanics": (t[slide], res)}, notes, {"mechanics": int(slide.sum())})
 
 
-def identify_hydraulics(run, source: str = "auto", window_s: float = 0.003) -> Identification:
+def identify_hydraulics(run, source: str = "auto", window_s: float = 0.02) -> Identification:
     """alpha, beta, gamma of eq. 2.3 from PL, xv and the velocity.
 
     PL' is the small difference of two large flows (alpha*x2 and gamma*g*xv nearly cancel),
@@ -305,10 +312,18 @@ def identify_hydraulics(run, source: str = "auto", window_s: float = 0.003) -> I
     X = np.column_stack([-v[ok], -PL[ok], gxv[ok]])
     th, ci, res = ols_hac(X, dPL[ok], int(4 * w))
     names = (("alpha", "N/m^3", P.alpha), ("beta", "1/s", P.beta), ("gamma", "Pa^0.5/(m s)", P.gamma))
-    est = [Estimate(n, th[i], ci[i], u, None if run.kind == "measured" else tv) for i, (n, u, tv) in enumerate(names)]
+    est = [Estimate(n, float(th[i]), float(ci[i]), u, None if run.kind == "measured" else tv)
+           for i, (n, u, tv) in enumerate(names)]
+    notes = []
+    if any(e.value <= 0 or e.ci > 0.2 * abs(e.value) for e in est):
+        for e in est:
+            e.reliable = False
+        notes.append("hydraulics: not identified reliably (an estimate <= 0 or a 95 % interval wider than 20 %); "
+                     "alpha*x2 and gamma*g*xv nearly cancel, so this needs a clean velocity (a sim's true "
+                     "velocity or a velocity sensor), not a differentiated 12-bit position")
     return Identification(est, {"hydraulics": (t[ok], res)},
                           [f"hydraulics: {src}; PL', x2, PL and g*xv through one Gaussian filter "
-                           f"(sigma {w:g} samples)"], {"hydraulics": int(ok.sum())})
+                           f"(sigma {w:g} samples)"] + notes, {"hydraulics": int(ok.sum())})
 
 
 def identify(run, what: tuple[str, ...] = ("mechanics", "hydraulics"), source: str = "auto") -> Identification:

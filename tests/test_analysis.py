@@ -1,0 +1,288 @@
+"""hydrocli.analysis: linearised stability (analyze), frequency response (bode), identification,
+import of measured data, compare, export, and parameter files a config reads.
+
+The numbers asserted are MODEL.md's (§2.2 valve, §7 the ch. 4 loop) and the sim's own
+parameters; every run here is a real simulation.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from hydrocli import runner
+from hydrocli.analysis import identify as ident
+from hydrocli.analysis import linearize, stability
+from hydrocli.analysis.frf import run_frf, second_order_zoh
+from hydrocli.analysis.runs import decimate, load_run
+from hydrocli.cli import app
+from hydrocli.config import ConfigError, load_config
+
+from conftest import CONFIGS, ROOT
+
+CH4_TRUE_V = ["controller.velocity.estimator=true", "controller.pressure_filter.enabled=false"]
+NOISE = ["sensors.enabled=true", "sensors.load_pressure.noise=0.002", "sensors.position.noise=0.0005",
+         "metrics.settle_time=1"]
+EXAMPLE_IMPORT = ["--time", "t_s", "--map", "command=u_V", "--map", "position=x_mm*1e-3",
+                  "--map", "load_pressure=PL_bar*1e5", "--map", "valve_position=xv_um*1e-6"]
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("analysis_runs")
+
+
+def cli(*args):
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+# ---------------------------------------------------------------- analyze
+
+
+def test_analyze_predicts_the_ch4_pair_and_the_sampled_instability():
+    """MODEL.md §7: the valve and hydraulic modes merge into a pair near 842 rad/s with damping
+    about 0.02 (continuous time), and the 1 kHz loop is unstable with spectral radius 1.06."""
+    cfg = load_config(CONFIGS / "ch4_pressure_tracking.yaml", CH4_TRUE_V)
+    p = stability.analyze(cfg)
+    wn, zeta, _ = max(p.modes, key=lambda m: m[0] if m[1] < 0.5 else 0.0)
+    assert 830 < wn < 855 and 0.01 < zeta < 0.04
+    assert all(z > 0 for _, z, _ in p.modes)              # stable in continuous time
+    assert 1.03 < p.spectral_radius < 1.08 and not p.stable
+    assert p.operating_point["PL"] == pytest.approx(2.61e6, rel=0.01)   # beta = 1 in the controller
+
+
+def test_stability_map_matches_model_md_boundary():
+    """§7: k3 <= 200 or T <= 0.2 ms makes the sampled ch. 4 loop with true velocity stable."""
+    cfg = load_config(CONFIGS / "ch4_pressure_tracking.yaml", CH4_TRUE_V)
+    cells = stability.stability_map(cfg, {"controller.gains.k3": [200.0, 500.0], "rate": [1000.0, 5000.0]})
+    verdict = {tuple(c.values.values()): c.verdict for c in cells}
+    assert verdict == {(200.0, 1000.0): "stable", (200.0, 5000.0): "stable",
+                       (500.0, 1000.0): "unstable", (500.0, 5000.0): "stable"}
+    # a measured map is compared cell by cell
+    assert stability.agreement(cells, {(200.0, 1000.0): "stable", (500.0, 1000.0): "stable"}) == (1, 2)
+
+
+def test_linear_model_reproduces_the_nonlinear_loop_in_small_signal():
+    """The linearised tick map, driven by a small sine, gives the sim's own response."""
+    cfg = load_config(CONFIGS / "closed_loop_frf.yaml", ["reference.kind=sine", "reference.frequency=10",
+                                                         "reference.amplitude=1000", "duration=4"])
+    d = runner.simulate(cfg).as_dict()
+    m = d["t"] >= 2
+    e = np.exp(-2j * np.pi * 10 * d["t"][m])
+    H = (d["load_pressure"][m] - d["load_pressure"][m].mean()) @ e / ((d["reference"][m] - 3e6) @ e)
+    G = linearize.linearise(cfg).frequency_response(np.array([10.0]), "load_pressure")[0]
+    assert abs(H) == pytest.approx(abs(G), rel=1e-3)
+    assert np.angle(H / G) == pytest.approx(0.0, abs=1e-3)
+
+
+def test_cli_analyze_sweep_writes_the_map_and_strict_exits_3(tmp_path):
+    res = cli("analyze", CONFIGS / "ch4_pressure_tracking.yaml", *CH4_TRUE_V, "--json", "--strict")
+    assert res.exit_code == 3, res.output
+    doc = json.loads(res.stdout)
+    assert doc["spectral_radius"] > 1 and any(830 < m["wn_rad_s"] < 855 for m in doc["continuous_modes"])
+    res = cli("analyze", CONFIGS / "ch4_pressure_tracking.yaml", *CH4_TRUE_V, "--sweep",
+              "controller.gains.k3=100,500", "--out", tmp_path)
+    assert res.exit_code == 0, res.output
+    assert "unstable" in res.stdout and (tmp_path / "stability_map.png").stat().st_size > 10_000
+    res = cli("analyze", CONFIGS / "ch4_pressure_tracking.yaml", "--sweep", "controller.gains.k9=1,2")
+    assert res.exit_code == 2 and res.output.count("\n") == 1 and "k9" in res.output
+
+
+# ---------------------------------------------------------------- bode
+
+
+@pytest.fixture(scope="module")
+def valve_run(root):
+    out = runner.execute(load_config(CONFIGS / "valve_frf_chirp.yaml"), root)
+    assert out.status == "complete"
+    return out
+
+
+def test_bode_of_the_valve_chirp_matches_the_second_order_valve(valve_run):
+    """thesis p. 21: wn = 506.7 rad/s, zeta = 0.617 (behind the loop's ZOH), up to 200 Hz."""
+    frf = run_frf(load_run(valve_run.path), "command", "valve_position", fmax=200)
+    band = (frf.f >= 5) & (frf.f <= 200)
+    ref = second_order_zoh(frf.f[band], 506.7, 0.617, 1e-3, gain=1.27e-5)
+    ratio = np.abs(frf.H[band]) / np.abs(ref)
+    dphase = np.degrees(np.angle(frf.H[band] / ref))
+    assert np.all(np.abs(ratio - 1) < 0.03) and np.all(np.abs(dphase) < 2.0)
+    assert np.all(frf.coherence[band] > 0.99)
+    # the model curve is the loop's own linearisation: the same valve
+    assert np.all(np.abs(np.abs(frf.model[band]) / np.abs(ref) - 1) < 1e-3)
+
+
+def test_cli_bode_prints_the_agreement_and_draws(valve_run, root, tmp_path):
+    res = cli("bode", valve_run.run_id, "--runs-dir", root, "--fmax", 200, "--out", tmp_path)
+    assert res.exit_code == 0, res.output
+    assert "magnitude ratio" in res.stdout
+    assert (tmp_path / "bode_valve_position_over_command.png").stat().st_size > 10_000
+    res = cli("bode", valve_run.run_id, "--runs-dir", root, "--output", "nope")
+    assert res.exit_code == 2 and "nope" in res.output and res.output.count("\n") == 1
+
+
+# ---------------------------------------------------------------- identify
+
+
+@pytest.fixture(scope="module")
+def noisy_ch2(root):
+    out = runner.execute(load_config(CONFIGS / "ch2_open_loop_sine.yaml", NOISE), root)
+    assert out.status == "complete"
+    return out
+
+
+def test_identify_recovers_the_mechanics_within_its_intervals(noisy_ch2):
+    r = ident.identify_mechanics(load_run(noisy_ch2.path))
+    for name in ("m", "k", "F_offset", "Fk_pos", "Fk_neg", "f_str"):
+        e = r.get(name)
+        assert e.contains_truth(), (name, e)
+        assert e.ci < 0.05 * abs(e.true) + 5.0, (name, e)   # and the interval says something
+
+
+def test_identify_recovers_alpha_beta_gamma_within_their_intervals(noisy_ch2):
+    r = ident.identify_hydraulics(load_run(noisy_ch2.path))
+    for name in ("alpha", "beta", "gamma"):
+        e = r.get(name)
+        assert e.contains_truth() and e.reliable and e.ci < 0.05 * e.true, (name, e)
+
+
+def test_friction_estimate_of_the_ch2_run_lies_on_the_model_curve(noisy_ch2):
+    run = load_run(noisy_ch2.path)
+    t, x1, v, a, _ = ident.friction_kinematics(run)
+    Ff = ident.estimate_friction(x1, a, run.read("load_pressure"), run.params, run.spring)
+    vv, Fm = ident.model_friction_curve(run.params, 0.06)
+    for side in (v > 0.01, v < -0.01):
+        sel = vv > 0 if side is None else (vv > 0.005 if np.all(v[side] > 0) else vv < -0.005)
+        model = np.interp(v[side], vv[sel], Fm[sel]) if np.all(np.diff(vv[sel]) > 0) else None
+        assert model is not None
+        assert np.median(np.abs(Ff[side] - model)) < 15.0   # N, against 220-240 N of friction
+
+
+def test_identify_writes_a_parameter_file_a_config_reads(noisy_ch2, root, tmp_path):
+    res = cli("identify", noisy_ch2.run_id, "--runs-dir", root, "--out", tmp_path)
+    assert res.exit_code == 0, res.output
+    pfile = tmp_path / "params.yaml"
+    doc = yaml.safe_load(pfile.read_text())
+    assert {"m", "k", "F_offset", "Fk_pos"} <= set(doc["plant"]["params"])
+    assert {"alpha", "beta", "gamma"} <= set(doc["controller"]["model"])
+    for f in ("identify_residuals_mechanics.png", "identify_residuals_hydraulics.png", "identify_friction.png"):
+        assert (tmp_path / f).stat().st_size > 10_000
+    cfg_file = tmp_path / "fitted.yaml"
+    cfg_file.write_text(
+        "name: fitted\nduration: 0.5\nplant:\n  params: {file: params.yaml, Fs_pos: 230}\n"
+        "reference: {kind: sine, quantity: pressure, offset: 3.0e6, amplitude: 1.0e5}\n"
+        "controller:\n  type: backstepping\n  model: {file: params.yaml, tau: 0.002}\n")
+    cfg = load_config(cfg_file)
+    P = cfg.plant.parameters()
+    assert P.k == pytest.approx(doc["plant"]["params"]["k"]) and P.Fs_pos == 230
+    assert cfg.controller.model.alpha == pytest.approx(doc["controller"]["model"]["alpha"])
+    assert cfg.controller.model.tau == 0.002
+    out = runner.execute(cfg, tmp_path / "runs")            # and it runs
+    assert out.status == "complete"
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: bad\nplant:\n  params: {file: missing.yaml}\n")
+    with pytest.raises(ConfigError, match=r"plant\.params\.file: cannot read 'missing.yaml'"):
+        load_config(bad)
+
+
+# ---------------------------------------------------------------- import, compare, export
+
+
+def test_import_the_example_data_and_compare_with_its_sim_twin(tmp_path):
+    runs = tmp_path / "runs"
+    res = cli("import", ROOT / "docs" / "example_rig_data.csv", *EXAMPLE_IMPORT, "--runs-dir", runs)
+    assert res.exit_code == 0, res.output
+    (run_dir,) = [d for d in runs.iterdir()]
+    with h5py.File(run_dir / "run.h5") as f:
+        assert f.attrs["kind"] == "measured"
+        assert set(f["signals"]) == {"t", "command", "position", "load_pressure", "valve_position"}
+        assert f["signals/position"].attrs["origin"] == "measured" and f["signals/position"].attrs["units"] == "m"
+        assert f["signals"]["t"].shape == (10000,)
+    assert cli("list", "--runs-dir", runs).exit_code == 0
+    assert cli("show", run_dir.name, "--runs-dir", runs).exit_code == 0
+    res = cli("plot", run_dir.name, "--runs-dir", runs, "--window", "7:10")
+    assert res.exit_code == 0, res.output
+    stems = {Path(p).stem for p in res.stdout.split()}
+    assert {"position", "load_pressure", "friction_velocity"} <= stems and "velocity" not in stems  # no truth
+    res = cli("compare", run_dir.name, "--runs-dir", runs, "--rerun", CONFIGS / "ch2_open_loop_sine.yaml",
+              "--window", "7:10", "--json")
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout.splitlines()[-1]) if res.stdout.lstrip()[0] != "{" else json.loads(res.stdout)
+    (fit,) = doc["fit"].values()
+    # the example was made from this config with sensor noise: the twin fits to the noise
+    assert fit["position"]["nrmse"] < 0.005 and fit["load_pressure"]["nrmse"] < 0.01
+    assert abs(fit["position"]["lag_s"]) < 1e-3
+    figs = [Path(p) for p in doc["figures"]]
+    assert figs and all(p.parent.parent.name == "overlays" and p.is_file() for p in figs)
+
+
+def test_import_errors_are_one_line(tmp_path):
+    data = ROOT / "docs" / "example_rig_data.csv"
+    for args, text in ((["--map", "position=nope", "--time", "t_s"], "no column 'nope'"),
+                       (["--map", "velocity_true=x_mm", "--time", "t_s"], "sim-only truths cannot be imported"),
+                       (["--map", "position=x_mm", "--rate", "1000", "--time", "t_s"], "exactly one of")):
+        res = cli("import", data, *args, "--runs-dir", tmp_path / "r")
+        assert res.exit_code == 2 and text in res.output and res.output.count("\n") == 1, res.output
+    assert not (tmp_path / "r").exists() or not any((tmp_path / "r").iterdir())
+
+
+@pytest.mark.parametrize("fmt", ["csv", "mat", "netcdf"])
+def test_export_round_trips(noisy_ch2, root, tmp_path, fmt):
+    res = cli("export", noisy_ch2.run_id, "--runs-dir", root, "--format", fmt, "--out", tmp_path,
+              "--signal", "position", "--signal", "load_pressure")
+    assert res.exit_code == 0, res.output
+    path = Path(res.stdout.strip())
+    x = load_run(noisy_ch2.path, (-np.inf, np.inf)).read("position")
+    if fmt == "csv":
+        data = np.loadtxt(path, delimiter=",", skiprows=2)
+        assert path.read_text().splitlines()[1] == "t [s],position [m],load_pressure [Pa]"
+        np.testing.assert_allclose(data[:, 1], x, rtol=1e-9)
+    elif fmt == "mat":
+        from scipy.io import loadmat
+
+        d = loadmat(path, squeeze_me=True)
+        np.testing.assert_array_equal(d["position"], x)
+        assert d["units"]["position"].item() == "m"
+    else:
+        from scipy.io import netcdf_file
+
+        with netcdf_file(str(path), "r", mmap=False) as nc:
+            np.testing.assert_array_equal(nc.variables["position"][:], x)
+            assert nc.variables["position"].units == b"m"
+
+
+# ---------------------------------------------------------------- plot options
+
+
+def test_plot_window_and_overlays_into_their_own_folder(noisy_ch2, valve_run, root):
+    res = cli("plot", noisy_ch2.run_id, "--runs-dir", root, "--window", "2:3")
+    assert res.exit_code == 0, res.output
+    res = cli("plot", noisy_ch2.run_id, valve_run.run_id, "--runs-dir", root)
+    assert res.exit_code == 0, res.output
+    written = [Path(p) for p in res.stdout.split()]
+    assert all(p.parent.parent.name == "overlays" for p in written)
+    assert not (noisy_ch2.path.parent / "plots" / "friction_velocity.png").exists() or \
+        (noisy_ch2.path.parent / "plots").stat().st_mtime <= written[0].stat().st_mtime
+    res = cli("plot", noisy_ch2.run_id, "--runs-dir", root, "--window", "20:30")
+    assert res.exit_code == 2 and "holds 0 samples" in res.output
+
+
+def test_measured_channels_are_drawn_next_to_the_truth(noisy_ch2):
+    from hydrocli import plots
+
+    figs = dict(plots.build_figures([load_run(noisy_ch2.path)]))
+    labels = [ln.get_label() for ln in figs["load_pressure"].axes[0].get_lines()]
+    assert labels == ["$P_L$", "$P_L$ true (sim)"]
+
+
+def test_min_max_decimation_keeps_every_extreme():
+    t = np.arange(1_000_000) * 1e-3
+    y = np.sin(t) + (np.arange(t.size) == 123_457) * 5.0
+    td, yd = decimate(t, y, 1000)
+    assert td.size <= 2002 and yd.max() == y.max() and yd.min() == y.min()
+    assert np.all(np.diff(td) >= 0)
