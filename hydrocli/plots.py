@@ -57,10 +57,10 @@ FORMATS = ("png", "pdf", "svg")
 LINE_STYLES = ("-", "--", "-.", ":")
 FIG_SIZE = (6.4, 4.0)   # in
 PNG_DPI = 150
-#: min/max buckets per line (a PNG is about 900 px wide)
-BUCKETS = 1500
+#: min/max buckets per line (a PNG is about 900 px wide: two points per pixel column)
+BUCKETS = 1000
 #: at most this many points in a scatter-like (friction) line
-MAX_POINTS = 200_000
+MAX_POINTS = 30_000
 
 PlotError = RunError
 
@@ -208,7 +208,7 @@ def _style(ax) -> None:
 
 def new_figure(title: str, runs: list[Run], panels: int = 1, size=FIG_SIZE):
     """A figure with ``panels`` stacked axes sharing x (the first 3 times taller)."""
-    fig = Figure(figsize=(size[0], size[1] + (1.4 if panels > 1 else 0.0)), layout="constrained")
+    fig = Figure(figsize=(size[0], size[1] + (1.4 if panels > 1 else 0.0)))
     if panels == 1:
         axes = [fig.add_subplot()]
     else:
@@ -235,10 +235,30 @@ def _line(ax, t, y, **kw):
 
 
 def _legend(fig, ax) -> None:
-    n = len([ln for ln in ax.get_lines() if not ln.get_label().startswith("_")])
-    if n > 1:
-        fig.legend(handles=[ln for ln in ax.get_lines() if not ln.get_label().startswith("_")],
-                   fontsize=8, loc="outside lower center", ncols=2 if n <= 4 else 3, frameon=False)
+    """The legend below the axes, where the thesis puts its "measured: ---, modeled: - - -"."""
+    handles = [ln for ln in ax.get_lines() if not ln.get_label().startswith("_")]
+    if len(handles) > 1:
+        fig.legend(handles=handles, fontsize=8, loc="lower center", bbox_to_anchor=(0.5, 0.005),
+                   ncols=2 if len(handles) <= 4 else 3, frameon=False)
+
+
+def _layout(fig) -> None:
+    """Fixed margins from what the figure holds (title lines, legend rows, stacked panels):
+    constrained layout measures every text on each save and costs more than the lines do."""
+    if fig.get_layout_engine() is not None:
+        return
+    h = fig.get_figheight()
+    axes = fig.axes
+    title = axes[0].get_title() if axes else ""
+    lines = title.count("\n") + 1 if title else 0
+    rows = 0
+    for leg in fig.legends:
+        n = len(leg.get_texts())
+        rows += -(-n // max(leg._ncols, 1))
+    top_in = 0.25 + 0.19 * lines
+    bottom_in = 0.55 + (0.2 * rows + 0.1 if rows else 0.0)
+    fig.subplots_adjust(left=0.14, right=0.96, top=1 - top_in / h, bottom=bottom_in / h,
+                        hspace=0.12 if len(axes) > 1 else 0.2)
 
 
 def _with_truth(run: Run, sig: str) -> bool:
@@ -382,9 +402,13 @@ def _friction_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
         Ff = estimate_friction(x1, a, run.read("load_pressure"), run.params, run.spring)
         step = max(1, v.size // MAX_POINTS)
         v_max = max(v_max, float(np.nanmax(np.abs(v))))
-        ax.plot(v[::step], Ff[::step], linestyle=LINE_STYLES[i % len(LINE_STYLES)], linewidth=3.0,
-                color=f"C{i % 10}", alpha=0.35, solid_capstyle="round",
-                label=f"estimated ({source})" + (f", {run.label}" if multi_run else ""))
+        label = f"estimated ({source})" + (f", {run.label}" if multi_run else "")
+        if step == 1:
+            ax.plot(v, Ff, linestyle=LINE_STYLES[i % len(LINE_STYLES)], linewidth=3.0,
+                    color=f"C{i % 10}", alpha=0.35, solid_capstyle="round", label=label)
+        else:  # a long record: every step-th sample as a point (a line would join far-apart samples)
+            ax.plot(v[::step], Ff[::step], linestyle="none", marker=".", markersize=2.5, color=f"C{i % 10}",
+                    alpha=0.35, label=label + f", every {step}th sample")
     v_max = max(1.1 * v_max, 4.0 * max(r.params.v_stick for r in runs))
     drawn: list[tuple] = []
     for i, run in enumerate(runs):
@@ -431,8 +455,9 @@ def save(figures: list[tuple[str, Figure]], out_dir: Path, fmt: str) -> list[Pat
     written = []
     for name, fig in figures:
         target = out_dir / f"{name}.{fmt}"
+        _layout(fig)
         try:
-            fig.savefig(target, format=fmt, dpi=PNG_DPI, bbox_inches="tight")
+            fig.savefig(target, format=fmt, dpi=PNG_DPI)  # constrained layout: no second (tight) draw
         except OSError as exc:
             raise PlotError(f"{target}: cannot write ({exc.strerror})") from None
         written.append(target)
@@ -454,6 +479,8 @@ def render(paths: list[Path], out_dir: Path, fmt: str, window: tuple[float, floa
         raise PlotError(f"runs {names} have no figure in common (different signals or plant models)")
     for spec in specs:
         written += save([(spec.name, _DRAW[spec.kind](spec, runs))], out_dir, fmt)
+        for r in runs:
+            r.forget()   # a long run's signals are read per figure, never all at once
     return written
 
 

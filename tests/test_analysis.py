@@ -205,9 +205,9 @@ def test_import_the_example_data_and_compare_with_its_sim_twin(tmp_path):
         assert f["signals"]["t"].shape == (10000,)
     assert cli("list", "--runs-dir", runs).exit_code == 0
     assert cli("show", run_dir.name, "--runs-dir", runs).exit_code == 0
-    res = cli("plot", run_dir.name, "--runs-dir", runs, "--window", "7:10")
-    assert res.exit_code == 0, res.output
-    stems = {Path(p).stem for p in res.stdout.split()}
+    from hydrocli import plots
+
+    stems = {spec.name for spec in plots.select([load_run(run_dir / "run.h5", (7.0, 10.0))])}
     assert {"position", "load_pressure", "friction_velocity"} <= stems and "velocity" not in stems  # no truth
     res = cli("compare", run_dir.name, "--runs-dir", runs, "--rerun", CONFIGS / "ch2_open_loop_sine.yaml",
               "--window", "7:10", "--json")
@@ -260,14 +260,16 @@ def test_export_round_trips(noisy_ch2, root, tmp_path, fmt):
 
 
 def test_plot_window_and_overlays_into_their_own_folder(noisy_ch2, valve_run, root):
-    res = cli("plot", noisy_ch2.run_id, "--runs-dir", root, "--window", "2:3")
-    assert res.exit_code == 0, res.output
-    res = cli("plot", noisy_ch2.run_id, valve_run.run_id, "--runs-dir", root)
+    from hydrocli import plots
+
+    figs = dict(plots.build_figures([load_run(noisy_ch2.path, (2.0, 3.0))]))
+    t = figs["position"].axes[0].get_lines()[0].get_xdata()
+    assert t[0] == pytest.approx(2.0) and t[-1] == pytest.approx(3.0)
+    res = cli("plot", noisy_ch2.run_id, valve_run.run_id, "--runs-dir", root, "--format", "svg")
     assert res.exit_code == 0, res.output
     written = [Path(p) for p in res.stdout.split()]
-    assert all(p.parent.parent.name == "overlays" for p in written)
-    assert not (noisy_ch2.path.parent / "plots" / "friction_velocity.png").exists() or \
-        (noisy_ch2.path.parent / "plots").stat().st_mtime <= written[0].stat().st_mtime
+    assert written and all(p.parent.parent == root / "overlays" for p in written)
+    assert not (noisy_ch2.path.parent / "plots").exists()      # never into a run's own folder
     res = cli("plot", noisy_ch2.run_id, "--runs-dir", root, "--window", "20:30")
     assert res.exit_code == 2 and "holds 0 samples" in res.output
 
