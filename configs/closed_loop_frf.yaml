@@ -1,11 +1,11 @@
 # Closed-loop pressure frequency response: backstepping on the design model (eq. 2.3,
 # MODEL.md §7: exact parameters, true velocity, k3 = 200, k4 = 1000, 1 kHz), a 0.1 bar
-# chirp 2 -> 100 Hz about 30 bar.  Then:
+# chirp 0.2 -> 100 Hz about 30 bar.  Then:
 #   hydroservo bode RUN --input reference --output load_pressure --fmax 100
 # The detailed plant is left out on purpose: its stick-slip friction makes a small-signal
 # pressure loop limit-cycle (see 'hydroservo analyze' and MODEL.md §7).
 name: closed_loop_frf
-description: Backstepping pressure loop FRF on the reduced model, 30 bar + 0.1 bar chirp 2-100 Hz, k3 = 200, k4 = 1000
+description: Backstepping pressure loop FRF on the reduced model, 30 bar + 0.1 bar chirp 0.2-100 Hz, k3 = 200, k4 = 1000
 duration: 40.0
 rate: 1000.0
 substeps: 10
@@ -20,7 +20,7 @@ reference:
   quantity: pressure
   offset: 30.0e5        # Pa: the operating point
   amplitude: 0.1e5      # Pa: small, so the spool stays on one side of 0 (g3' is not smooth there)
-  frequency: 2.0        # Hz
+  frequency: 0.2        # Hz
   frequency_end: 100.0  # Hz
 controller:
   type: backstepping

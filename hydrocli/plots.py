@@ -352,12 +352,13 @@ def _u_terms_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
             if sig in run:
                 y = run.read(sig)
                 total = y.copy() if total is None else total + y
-                _line(ax, t, y, color=f"C{j}", linestyle=ls, linewidth=1.0, label=lab + suffix)
+                _line(ax, t, y, color=f"C{j}", linestyle=ls, linewidth=1.0, label=lab + suffix, zorder=3)
         if total is not None and run.has(*(s for s, _ in spec.signals)):
-            _line(ax, t, total, color="0.35", linestyle=ls, linewidth=1.6, label=r"sum: the law's $u$" + suffix)
+            _line(ax, t, total, color="0.55", linestyle=ls, linewidth=2.6, alpha=0.7,
+                  label=r"sum: the law's $u$" + suffix, zorder=2)
         if "command" in run:
-            _line(ax, t, run.read("command"), color="black", linestyle=ls, linewidth=0.9,
-                  label=r"$u$ applied (clipped)" + suffix)
+            _line(ax, t, run.read("command"), color="black", linestyle=(0, (3, 2)), linewidth=0.9,
+                  label=r"$u$ applied (clipped)" + suffix, zorder=2.5)
         ax.set_xlim(float(t[0]), float(t[-1]))
     ax.set_xlabel("time $t$ [s]")
     ax.set_ylabel(f"{spec.ylabel} [V]")
@@ -380,12 +381,24 @@ def _gamma_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
                       linewidth=1.2, label=lab + suffix)
         g = run.params.gamma
         ax.axhline(g, color="black", linewidth=0.9, linestyle=ls, label=r"plant $\gamma = C_v/C_h$" + suffix)
-        bounds = adaptation_bounds(run)
-        if bounds is not None:
-            for b in bounds:
-                ax.axhline(b, color="0.5", linewidth=0.8, linestyle=(0, (4, 2)),
-                           label="projection bounds" + suffix if b == bounds[0] else "_bound")
         ax.set_xlim(float(t[0]), float(t[-1]))
+    # the scale of the estimates and gamma; a projection bound far off it is named, not drawn
+    lo, hi = ax.dataLim.y0, ax.dataLim.y1
+    pad = 0.1 * (hi - lo) if hi > lo else 0.05 * abs(hi) + 1.0
+    ax.set_ylim(lo - pad, hi + pad)
+    for i, run in enumerate(runs):
+        bounds = adaptation_bounds(run)
+        if bounds is None:
+            continue
+        shown = [b for b in bounds if lo - pad <= b <= hi + pad]
+        for b in shown:
+            ax.axhline(b, color="0.5", linewidth=0.8, linestyle=(0, (4, 2)),
+                       label="projection bound" if b == shown[0] else "_bound")
+        off = [b for b in bounds if b not in shown]
+        if off:
+            ax.plot([], [], color="0.5", linewidth=0.8, linestyle=(0, (4, 2)),
+                    label="projection bounds " + " and ".join(f"{b / g:.3g}" + r"$\gamma$" for b in off)
+                    + " (off scale)")
     ax.set_xlabel("time $t$ [s]")
     ax.set_ylabel(f"{spec.ylabel} [{_unit(runs, spec.signals[0][0])}]")
     _legend(fig, ax)
@@ -549,6 +562,11 @@ def bode_figure(frf, run: Run, coherence_min: float = 0.9) -> Figure:
     return fig
 
 
+#: axis labels of common sweep keys
+SWEEP_LABELS = {"rate": "loop rate [Hz]", "controller.gains.k3": "$k_3$ [1/s]", "controller.gains.k4": "$k_4$ [1/s]",
+                "substeps": "RK4 substeps N"}
+
+
 def stability_map_figure(cells, keys: list[str], title: str, measured: dict | None = None) -> Figure:
     """The predicted spectral radius over a 1-D or 2-D grid, the boundary rho = 1, and the
     verdict per cell (o stable, x unstable); a measured verdict per cell is ringed when given."""
@@ -561,7 +579,7 @@ def stability_map_figure(cells, keys: list[str], title: str, measured: dict | No
         rho = [next(c.spectral_radius for c in cells if c.values[keys[0]] == x) for x in xs]
         ax.plot(xs, rho, "o-", color="C0", label="predicted spectral radius")
         ax.axhline(1.0, color="C3", linewidth=1.0, linestyle="--", label=r"$\rho = 1$ (stability boundary)")
-        ax.set_xlabel(keys[0])
+        ax.set_xlabel(SWEEP_LABELS.get(keys[0], keys[0]))
         ax.set_ylabel(r"spectral radius $\rho$ of the sampled loop")
         ax.legend(fontsize=8)
         return fig
@@ -593,8 +611,14 @@ def stability_map_figure(cells, keys: list[str], title: str, measured: dict | No
         ax.set_xscale("log")
     if len(ys) > 2 and ys[-1] / max(ys[0], 1e-300) > 10:
         ax.set_yscale("log")
-    ax.set_xlabel(keys[0])
-    ax.set_ylabel(keys[1])
+    ax.set_xlabel(SWEEP_LABELS.get(keys[0], keys[0]))
+    ax.set_ylabel(SWEEP_LABELS.get(keys[1], keys[1]))
+    ax.plot([], [], "o", color="black", markerfacecolor="none", label=r"predicted stable ($\rho < 1$)")
+    ax.plot([], [], "x", color="black", label="predicted unstable")
+    if measured:
+        ax.plot([], [], "s", color="C2", markerfacecolor="none", label="measured agrees")
+        ax.plot([], [], "s", color="C3", markerfacecolor="none", label="measured disagrees")
+    ax.legend(fontsize=8, loc="upper right", framealpha=0.9)
     return fig
 
 
@@ -634,7 +658,7 @@ def identify_figures(run: Run, ident) -> list[tuple[str, Figure]]:
         ax.set_xlim(-v_max, v_max)
         ax.set_xlabel("piston velocity $x_2$ [m/s]")
         ax.set_ylabel("friction $F_f$ [N]")
-        ax.legend(fontsize=8, loc="upper left")
+        ax.legend(fontsize=8, loc="lower right")
         out.append(("identify_friction", fig))
     return out
 
