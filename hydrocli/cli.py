@@ -355,8 +355,9 @@ def import_(
                                                    "parameters).", show_default=False)] = None,
     runs_dir: RunsDir = Path("runs"),
 ):
-    """Import rig data recorded elsewhere as a run of kind 'measured' (list, show, plot, compare,
-    identify, bode and export read it like any run).
+    """Import rig data (CSV or .mat) as a run of kind 'measured'.
+
+    list, show, plot, compare, identify, bode and export read it like any run.
 
     Example:
 
@@ -383,9 +384,11 @@ def compare(
                                                            show_default=False)] = None,
     out: Out = None, fmt: Fmt = "png", json_out: Json = False, runs_dir: RunsDir = Path("runs"),
 ):
-    """Compare runs: stored metrics side by side, fit metrics of each run against the first per
-    shared signal (NRMSE, max error, lag by cross-correlation) over a window, and overlays with
-    one colour per run and a difference panel (into runs/overlays/, never a run's own folder).
+    """Compare runs: metrics side by side, fit metrics, overlays with a difference panel.
+
+    Fit metrics of each run against the first per shared signal (NRMSE, max error, lag by
+    cross-correlation) over a window; overlays with one colour per run and a difference panel
+    go into runs/overlays/, never into a run's own folder.
 
     Examples:
 
@@ -409,9 +412,10 @@ def identify(
                                           "measured (differentiate the measured position).")] = "auto",
     out: Out = None, fmt: Fmt = "png", json_out: Json = False, runs_dir: RunsDir = Path("runs"),
 ):
-    """Least-squares estimates with 95 % confidence intervals of m, k, F_offset, the friction curve
-    and alpha, beta, gamma (eq. 2.3); residual plots and a parameter file (runs/<id>/identify/
-    params.yaml) that a config reads as plant.params: {file: ...} or controller.model: {file: ...}.
+    """Identify m, k, F_offset, friction and alpha, beta, gamma (eq. 2.3) with 95 % intervals.
+
+    Least squares; residual plots and a parameter file (runs/<id>/identify/params.yaml) that
+    a config reads as plant.params: {file: ...} or controller.model: {file: ...}.
 
     Example:  hydroservo identify RUN --window 1:10
     """
@@ -433,12 +437,14 @@ def bode(
     window: Window = None, out: Out = None, fmt: Fmt = "png", json_out: Json = False,
     runs_dir: RunsDir = Path("runs"),
 ):
-    """Frequency response between two logged signals (Welch H1 = Pxy/Pxx, with coherence), drawn
-    against the model's own linearised response.
+    """Frequency response between two logged signals, with coherence, against the linearised model.
 
-    Examples:
+    The estimate is Welch's H1 = Pxy/Pxx over the run's window; the model curve is the same
+    loop linearised about its operating point (sampled, ZOH included).
 
-      hydroservo run configs/valve_frf_chirp.yaml   then   hydroservo bode RUN --fmax 250
+    Examples, on a run of configs/valve_frf_chirp.yaml:
+
+      hydroservo bode RUN --fmax 250
 
       hydroservo bode RUN --input reference --output load_pressure
     """
@@ -462,9 +468,10 @@ def analyze(
     strict: Annotated[bool, typer.Option("--strict", help="Exit 3 when the sampled loop is not stable.")] = False,
     out: Out = None, fmt: Fmt = "png", json_out: Json = False,
 ):
-    """Linearise the closed loop (plant + estimators + controller, one engine tick through the real
-    kernels) about its operating point: continuous-time modes and the sampled loop's spectral radius;
-    with --sweep, the predicted stability map.
+    """Predict stability: linearise the closed loop about its operating point.
+
+    One engine tick (plant + estimators + controller) through the real kernels: continuous-
+    time modes and the sampled loop's spectral radius; with --sweep, the predicted map.
 
     Examples:
 
@@ -492,7 +499,10 @@ def export(
                                                   "[default: the whole record].", show_default=False)] = None,
     runs_dir: RunsDir = Path("runs"),
 ):
-    """Export a run as CSV, MATLAB .mat (scipy.io.savemat) or NetCDF-3 (scipy.io.netcdf_file).
+    """Export a run as CSV, MATLAB .mat or NetCDF.
+
+    .mat by scipy.io.savemat, NetCDF-3 by scipy.io.netcdf_file; only the signals and the
+    window asked for are read.
 
     Example:  hydroservo export RUN --format mat --signal position --signal load_pressure
     """
