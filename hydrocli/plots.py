@@ -569,7 +569,8 @@ SWEEP_LABELS = {"rate": "loop rate [Hz]", "controller.gains.k3": "$k_3$ [1/s]", 
 
 def stability_map_figure(cells, keys: list[str], title: str, measured: dict | None = None) -> Figure:
     """The predicted spectral radius over a 1-D or 2-D grid, the boundary rho = 1, and the
-    verdict per cell (o stable, x unstable); a measured verdict per cell is ringed when given."""
+    verdict per cell (o stable, x unstable); a measured verdict per cell is boxed when given
+    (blue: agrees, magenta: differs)."""
     fig = Figure(figsize=(6.4, 4.6), layout="constrained")
     ax = fig.add_subplot()
     _style(ax)
@@ -606,7 +607,8 @@ def stability_map_figure(cells, keys: list[str], title: str, measured: dict | No
             ax.plot(x, y, mk, color="black", markersize=6, markerfacecolor="none")
         if measured and (x, y) in measured:
             agree = measured[(x, y)] == c.verdict
-            ax.plot(x, y, "s", markersize=13, markerfacecolor="none", color="C2" if agree else "C3")
+            ax.plot(x, y, "s", markersize=13, markerfacecolor="none", markeredgewidth=1.5,
+                    color="C0" if agree else "C6")
     if len(xs) > 2 and xs[-1] / max(xs[0], 1e-300) > 10:
         ax.set_xscale("log")
     if len(ys) > 2 and ys[-1] / max(ys[0], 1e-300) > 10:
@@ -616,8 +618,8 @@ def stability_map_figure(cells, keys: list[str], title: str, measured: dict | No
     ax.plot([], [], "o", color="black", markerfacecolor="none", label=r"predicted stable ($\rho < 1$)")
     ax.plot([], [], "x", color="black", label="predicted unstable")
     if measured:
-        ax.plot([], [], "s", color="C2", markerfacecolor="none", label="measured agrees")
-        ax.plot([], [], "s", color="C3", markerfacecolor="none", label="measured disagrees")
+        ax.plot([], [], "s", color="C0", markerfacecolor="none", markeredgewidth=1.5, label="measured agrees")
+        ax.plot([], [], "s", color="C6", markerfacecolor="none", markeredgewidth=1.5, label="measured disagrees")
     ax.legend(fontsize=8, loc="upper right", framealpha=0.9)
     return fig
 
