@@ -266,8 +266,8 @@ def _with_truth(run: Run, sig: str) -> bool:
     true = f"{sig}_true"
     if run.origins.get(sig) != "measured" or true not in run:
         return False
-    a, b = run.read(sig), run.read(true)
-    return not np.array_equal(a, b)
+    # ideal sensors log the truth itself, sample for sample; quantisation shows at once
+    return not np.array_equal(run.head(sig), run.head(true))
 
 
 # ---------------------------------------------------------------- time figures
@@ -397,8 +397,8 @@ def _gamma_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
         off = [b for b in bounds if b not in shown]
         if off:
             ax.plot([], [], color="0.5", linewidth=0.8, linestyle=(0, (4, 2)),
-                    label="projection bounds " + " and ".join(f"{b / g:.3g}" + r"$\gamma$" for b in off)
-                    + " (off scale)")
+                    label="projection bound" + ("s " if len(off) > 1 else " ")
+                    + " and ".join(f"{b:.3g}" for b in off) + " (off scale)")
     ax.set_xlabel("time $t$ [s]")
     ax.set_ylabel(f"{spec.ylabel} [{_unit(runs, spec.signals[0][0])}]")
     _legend(fig, ax)
@@ -492,8 +492,7 @@ def render(paths: list[Path], out_dir: Path, fmt: str, window: tuple[float, floa
         raise PlotError(f"runs {names} have no figure in common (different signals or plant models)")
     for spec in specs:
         written += save([(spec.name, _DRAW[spec.kind](spec, runs))], out_dir, fmt)
-        for r in runs:
-            r.forget()   # a long run's signals are read per figure, never all at once
+        # a long run's signals are read per figure and kept only up to analysis.runs.CACHE_BYTES
     return written
 
 

@@ -4,7 +4,8 @@
 (plant parameters, spring, settle time, from the stored resolved config) and the time base;
 ``run.read(name)`` reads one signal over the window (``t >= metrics.settle_time`` by
 default, or an explicit ``(t0, t1)``), so a one-hour run never has to be in memory whole.
-Read arrays are kept (``run.read`` twice costs one read) until ``run.forget()``.
+Read arrays are kept, least recently used dropped first beyond ``CACHE_BYTES`` (300 MB),
+so a signal several figures draw is read once.
 
 A run's ``kind`` is ``sim`` (hydroservo run) or ``measured`` (hydroservo import, a rig);
 files written before the attribute existed count as ``sim``.  ``decimate`` is the min/max
@@ -22,6 +23,10 @@ import yaml
 
 from hydrocli.config import ConfigError, from_yaml_text
 from hydrocli.params import PARAM_SETS, PlantParams
+
+
+#: read signals are kept up to this many bytes per run (least recently used dropped first)
+CACHE_BYTES = 300e6
 
 
 class RunError(Exception):
@@ -106,6 +111,7 @@ class Run:
         """Signal ``name`` over the window (or the whole record), float64."""
         key = (name, whole_record)
         if key in self._cache:
+            self._cache[key] = self._cache.pop(key)   # most recently used last
             return self._cache[key]
         if name not in self.names:
             raise RunError(f"signal {name!r}: not in run {self.run_id} (allowed: {', '.join(self.names)})")
@@ -116,10 +122,23 @@ class Run:
             with h5py.File(self.path, "r") as f:
                 data = np.asarray(f["signals"][name][lo:hi], dtype=np.float64)
         self._cache[key] = data
+        self.forget(CACHE_BYTES)
         return data
 
-    def forget(self) -> None:
-        self._cache.clear()
+    def head(self, name: str, n: int = 4096) -> np.ndarray:
+        """The first ``n`` samples of the window (a cheap look, not cached)."""
+        if name not in self.names:
+            raise RunError(f"signal {name!r}: not in run {self.run_id} (allowed: {', '.join(self.names)})")
+        with h5py.File(self.path, "r") as f:
+            return np.asarray(f["signals"][name][self.lo:min(self.hi, self.lo + n)], dtype=np.float64)
+
+    def forget(self, keep_bytes: float = 0.0) -> None:
+        """Drop read signals, least recently used first, until at most ``keep_bytes`` are kept."""
+        total = sum(a.nbytes for a in self._cache.values())
+        for k in list(self._cache):
+            if total <= keep_bytes:
+                break
+            total -= self._cache.pop(k).nbytes
 
 
 def _settings(attrs: dict) -> tuple[PlantParams, str, float]:
