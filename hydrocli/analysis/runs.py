@@ -220,10 +220,12 @@ def decimate(t: np.ndarray, y: np.ndarray, buckets: int = 2000) -> tuple[np.ndar
     size = n // buckets
     m = size * buckets
     Y = y[:m].reshape(buckets, size)
-    lo_v = np.where(np.isnan(Y), np.inf, Y)
-    hi_v = np.where(np.isnan(Y), -np.inf, Y)
-    imin = np.argmin(lo_v, axis=1)
-    imax = np.argmax(hi_v, axis=1)
+    if np.isnan(Y.max()):   # NaN somewhere: keep the finite extremes (one pass to find out)
+        imin = np.argmin(np.where(np.isnan(Y), np.inf, Y), axis=1)
+        imax = np.argmax(np.where(np.isnan(Y), -np.inf, Y), axis=1)
+    else:
+        imin = np.argmin(Y, axis=1)
+        imax = np.argmax(Y, axis=1)
     base = np.arange(buckets) * size
     idx = np.empty(2 * buckets, dtype=np.int64)
     idx[0::2] = base + np.minimum(imin, imax)
