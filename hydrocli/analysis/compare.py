@@ -115,18 +115,20 @@ def command_table(run: Run, target: Path) -> Path:
 
 
 def twin_config(config: Path, run: Run, table: Path, overrides: list[str] | None = None):
-    """``config`` re-targeted on the measured run's command: open loop, a voltage table
-    reference, the run's duration and rate, its settle time window."""
-    from hydrocli.config import ConfigError, load_config
+    """``config`` re-targeted on the measured run's command: its plant, sensors and integration,
+    driven open loop by a voltage table reference of the command, over the run's duration and
+    rate, with the run's settle time.  The config's own controller and reference are replaced."""
+    from hydrocli.config import ConfigError, load_config, validate_dict
 
-    t = run.read("t", whole_record=True)
     rate = run.rate
-    dur = float(t.size / rate)
-    base = [f"reference.kind=table", f"reference.quantity=voltage", f"reference.file={table.resolve()}",
-            "reference.offset=0", "controller.type=open_loop", f"duration={dur!r}", f"rate={rate!r}",
-            f"metrics.settle_time={run.settle_time!r}"]
+    dur = float(run.read("t", whole_record=True).size / rate)
     try:
-        return load_config(config, base + list(overrides or []))
+        cfg = load_config(config, list(overrides or []))
+        raw = cfg.model_dump(mode="json")
+        raw["controller"] = {"type": "open_loop"}
+        raw["reference"] = {"kind": "table", "quantity": "voltage", "file": str(table.resolve())}
+        raw.update(duration=dur, rate=rate, metrics={"settle_time": run.settle_time})
+        return validate_dict(raw, f"{config} (re-run on the command of {run.run_id})")
     except ConfigError as exc:
         raise RunError(str(exc)) from None
 
