@@ -152,15 +152,15 @@ def test_identify_recovers_alpha_beta_gamma_within_their_intervals(noisy_ch2):
 
 
 def test_friction_estimate_of_the_ch2_run_lies_on_the_model_curve(noisy_ch2):
+    """thesis Fig. 2.5: the estimate from the data against the model Ff(v), both directions."""
     run = load_run(noisy_ch2.path)
     t, x1, v, a, _ = ident.friction_kinematics(run)
     Ff = ident.estimate_friction(x1, a, run.read("load_pressure"), run.params, run.spring)
     vv, Fm = ident.model_friction_curve(run.params, 0.06)
-    for side in (v > 0.01, v < -0.01):
-        sel = vv > 0 if side is None else (vv > 0.005 if np.all(v[side] > 0) else vv < -0.005)
-        model = np.interp(v[side], vv[sel], Fm[sel]) if np.all(np.diff(vv[sel]) > 0) else None
-        assert model is not None
-        assert np.median(np.abs(Ff[side] - model)) < 15.0   # N, against 220-240 N of friction
+    for sliding, branch in ((v > 0.01, vv > run.params.v_stick / 2), (v < -0.01, vv < -run.params.v_stick / 2)):
+        assert sliding.sum() > 300
+        model = np.interp(v[sliding], vv[branch], Fm[branch])
+        assert np.median(np.abs(Ff[sliding] - model)) < 15.0   # N, against 220-240 N of friction
 
 
 def test_identify_writes_a_parameter_file_a_config_reads(noisy_ch2, root, tmp_path):
