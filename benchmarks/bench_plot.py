@@ -5,8 +5,9 @@
 1. a 10 s run of the config is made, then tiled (in chunks, time kept continuous) into a
    run file of the asked length with every signal of the original: 3.6 million samples per
    signal for one hour at 1 kHz (about 37 signals for a tracking controller);
-2. ``hydroservo plot RUN`` runs in a fresh process; its wall time and peak resident memory
-   (getrusage of the child) are printed, with the number of figures written.
+2. ``hydroservo plot RUN`` runs in a fresh process (it draws a long run with two worker
+   processes); its wall time, CPU time and peak resident memory summed over the whole
+   process tree (PSS, so pages shared by fork count once; sampled from /proc every 0.1 s) are printed, with the figures written.
 Target (issue 9): under 10 s and under 1 GB.  No assertion: this machine is shared.
 """
 
@@ -60,6 +61,27 @@ def make_long_run(config: Path, hours: float, root: Path) -> Path:
     return d / store.FILENAME
 
 
+def _tree_rss(pid: int) -> int:
+    """Proportional set size [kB] of a process and all its descendants (Linux /proc): pages
+    shared by fork are counted once in the sum, not once per process."""
+    total = 0
+    stack = [pid]
+    while stack:
+        p = stack.pop()
+        try:
+            with open(f"/proc/{p}/smaps_rollup") as fh:
+                for line in fh:
+                    if line.startswith("Pss:"):
+                        total += int(line.split()[1])
+                        break
+            for task in Path(f"/proc/{p}/task").iterdir():
+                kids = (task / "children").read_text().split()
+                stack += [int(k) for k in kids]
+        except (OSError, ValueError):
+            continue
+    return total
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--hours", type=float, default=1.0)
@@ -76,9 +98,15 @@ def main() -> None:
         ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         before = ru0.ru_maxrss
         t0 = time.perf_counter()
-        out = subprocess.run([sys.executable, "-m", "hydrocli", "plot", str(path), "--out", str(root / "plots")],
-                             cwd=ROOT, capture_output=True, text=True, env={"PYTHONPATH": str(ROOT),
-                                                                             "PATH": "/usr/bin:/bin"})
+        proc = subprocess.Popen([sys.executable, "-m", "hydrocli", "plot", str(path), "--out", str(root / "plots")],
+                                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
+        tree_peak = 0
+        while proc.poll() is None:   # the sum over the process tree (workers included), every 0.1 s
+            tree_peak = max(tree_peak, _tree_rss(proc.pid))
+            time.sleep(0.1)
+        stdout, stderr = proc.communicate()
+        out = subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
         wall = time.perf_counter() - t0
         ru = resource.getrusage(resource.RUSAGE_CHILDREN)
         peak = ru.ru_maxrss
@@ -88,8 +116,9 @@ def main() -> None:
             raise SystemExit(1)
         figs = len(out.stdout.split())
         load = open("/proc/loadavg").read().split()[0] if Path("/proc/loadavg").exists() else "?"
-        print(f"hydroservo plot, fresh process: {wall:.1f} s wall, {cpu:.1f} s CPU, peak RSS "
-              f"{max(peak, before) / 1024:.0f} MB, {figs} figures (target < 10 s, < 1024 MB; load average {load})")
+        print(f"hydroservo plot, fresh process: {wall:.1f} s wall, {cpu:.1f} s CPU (all processes), peak memory "
+              f"{tree_peak / 1024:.0f} MB (PSS summed over the process tree) (largest single process "
+              f"{max(peak, before) / 1024:.0f} MB), {figs} figures (target < 10 s, < 1024 MB; load average {load})")
 
 
 if __name__ == "__main__":

@@ -477,22 +477,65 @@ def save(figures: list[tuple[str, Figure]], out_dir: Path, fmt: str) -> list[Pat
     return written
 
 
-def render(paths: list[Path], out_dir: Path, fmt: str, window: tuple[float, float] | None = None) -> list[Path]:
-    """Write the figures of one run (or an overlay of several) to ``out_dir``."""
+#: a run this long (samples in the window) is drawn by two processes, one figure each at a time
+PARALLEL_SAMPLES = 1_000_000
+
+
+def _render_group(job) -> list[Path]:
+    """Worker: draw and save some of the figures (a long run, split over processes)."""
+    from hydrocli.analysis import runs as _runs
+
+    paths, window, names, out_dir, fmt, cache = job
+    _runs.CACHE_BYTES = cache
+    runs = [load_run(Path(p), window) for p in paths]
+    chosen = {spec.name: spec for spec in select(runs)}
+    written = []
+    for name in names:
+        spec = chosen[name]
+        written += save([(spec.name, _DRAW[spec.kind](spec, runs))], out_dir, fmt)
+    return written
+
+
+def render(paths: list[Path], out_dir: Path, fmt: str, window: tuple[float, float] | None = None,
+           workers: int | None = None) -> list[Path]:
+    """Write the figures of one run (or an overlay of several) to ``out_dir``.
+
+    A long run (more than ``PARALLEL_SAMPLES`` in its window) is drawn by two worker
+    processes (``workers``; fork), each holding at most half the signal cache, so the wall
+    time halves on two cores and the memory stays bounded."""
+    import os
+
     if fmt not in FORMATS:
         raise PlotError(f"format {fmt!r}: unsupported (allowed: {', '.join(FORMATS)})")
     runs = [load_run(Path(p), window) for p in paths]
-    written = []
-    # one figure at a time: build, save, close (bounded memory for long runs)
-    specs = select(runs) if runs else []
     if not runs:
         raise PlotError("no runs to plot")
+    specs = select(runs)
     if not specs:
         names = ", ".join(r.label for r in runs)
         raise PlotError(f"runs {names} have no figure in common (different signals or plant models)")
+    n = workers if workers is not None else (min(2, os.cpu_count() or 1)
+                                              if max(r.hi - r.lo for r in runs) > PARALLEL_SAMPLES else 1)
+    n = max(1, min(n, len(specs)))
+    if n > 1:
+        import multiprocessing
+
+        from hydrocli.analysis import runs as _runs
+
+        for r in runs:
+            r.forget()
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        groups = [[s.name for s in specs[i::n]] for i in range(n)]
+        jobs = [([str(p) for p in paths], window, g, Path(out_dir), fmt, _runs.CACHE_BYTES / n) for g in groups]
+        with multiprocessing.get_context("fork").Pool(n) as pool:
+            parts = pool.map(_render_group, jobs)
+        by_name = {p.stem: p for part in parts for p in part}
+        return [by_name[s.name] for s in specs]
+    written = []
     for spec in specs:
+        # one figure at a time: a long run's signals are read per figure and kept only up to
+        # analysis.runs.CACHE_BYTES
         written += save([(spec.name, _DRAW[spec.kind](spec, runs))], out_dir, fmt)
-        # a long run's signals are read per figure and kept only up to analysis.runs.CACHE_BYTES
     return written
 
 

@@ -288,3 +288,11 @@ def test_min_max_decimation_keeps_every_extreme():
     td, yd = decimate(t, y, 1000)
     assert td.size <= 2002 and yd.max() == y.max() and yd.min() == y.min()
     assert np.all(np.diff(td) >= 0)
+
+
+def test_a_long_run_is_drawn_by_two_processes_with_the_same_files(noisy_ch2, tmp_path):
+    from hydrocli import plots
+
+    one = plots.render([noisy_ch2.path], tmp_path / "one", "svg", workers=1)
+    two = plots.render([noisy_ch2.path], tmp_path / "two", "svg", workers=2)
+    assert [p.name for p in one] == [p.name for p in two] and all(p.stat().st_size > 10_000 for p in two)
