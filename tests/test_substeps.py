@@ -15,6 +15,8 @@ from hydrocli.runner import simulate
 #: shipped sim-backend preset at duration=1, computed on main just before substeps: auto was merged
 #: (commit 7e7d184: issue 10's presets and laws, the daq backend); the daq preset runs on a rig
 PINNED = {
+    "closed_loop_frf": "8ad4ccbc4eb3a35a92a718b625892dd9",      # issue 9's FRF presets, pinned at merge
+    "valve_frf_chirp": "02e29240e48a01e07df439bea117d729",
     "ch2_closed_loop_sine": "b0bd603ad9b8864cb456f1ff9b244a46",
     "ch2_closed_loop_square": "ab8e315559b88fc7e226bd9e1cd90ccd",
     "ch2_open_loop_sine": "b9890b20884be7abf4e53babb381b226",
