@@ -246,7 +246,8 @@ def plot_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
              curves: Annotated[bool, typer.Option("--curves", help="Curves of the metric against x, one per y "
                                                   "value, instead of a map.")] = False,
              fmt: Annotated[str, typer.Option("--format", "-f", help="png, pdf or svg.")] = "png",
-             out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output file [default: "
+             out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output file, or an existing "
+                                                         "folder to put it in [default: "
                                                          "runs/sweeps/NAME/<metric>.<format>].",
                                                          show_default=False)] = None,
              runs_dir: RunsDir = Path("runs")):
@@ -274,7 +275,8 @@ def plot_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
         doc = sd.read_spec()
         t = _table.build(sd, doc, sd.rows())
         metric = metric or (doc.get("plot") or {}).get("metric") or "rms_error_pct"
-        target = out or sd.path / f"{metric}{'_curves' if curves else ''}.{fmt}"
+        fname = f"{metric}{'_curves' if curves else ''}.{fmt}"
+        target = out / f"{sd.path.name}_{fname}" if out is not None and out.is_dir() else (out or sd.path / fname)
         path = maps.render(t, doc, metric=metric, x=x, y=y, curves=curves, fmt=fmt, out=target)
     except (SweepError, maps.MapError) as exc:
         raise _fail(str(exc))
