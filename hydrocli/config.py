@@ -1,10 +1,15 @@
 """The experiment config language: YAML, validated in full before anything runs.
 
-``load_config(path, overrides)`` reads the file, applies dotted overrides
-(``plant.params.k=20000``, ``duration=5``; ``+a.b=v`` is accepted as well),
-validates everything with pydantic (unknown keys are errors), and returns an
-``ExperimentConfig``.  Any problem raises ``ConfigError`` whose message is one
-line: ``file:LINE: key.path: what is wrong (allowed: ...)``.
+``load_config(path, overrides)`` reads the file (a regular file of at most 1 MiB, through
+the bounded YAML loader of hydrocli.inputs), applies command-line overrides in Hydra's
+grammar (hydrocli.overrides: ``key=v``, ``+key=v``, ``++key=v``, ``~key``), validates
+everything with pydantic (unknown keys are errors), and returns an ``ExperimentConfig``.
+Any problem raises ``ConfigError`` whose message is one line:
+``file:LINE: key.path: what is wrong (allowed: ...)`` or ``override 'k=v': key.path: ...``.
+
+A ``table`` reference is read once, here: the rows and the file's hash travel with the
+config (``ExperimentConfig.table``), so the run uses exactly what was validated and stores
+it (``hydroservo rerun`` validates a stored config against the stored table).
 """
 
 from __future__ import annotations
@@ -16,11 +21,13 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
 import yaml
-from pydantic import Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, Field, PrivateAttr, ValidationError, field_validator, model_validator
 
+from hydrocli import overrides as _ov
 from hydrocli.controllers import REGISTRY
+from hydrocli.inputs import MAX_CONFIG_BYTES, InputError, decode, load_yaml, read_file, short
 from hydrocli.params import PARAM_SETS, PlantParams
-from hydrocli.references import KINDS, QUANTITY_UNITS, load_table
+from hydrocli.references import KINDS, QUANTITY_UNITS, read_table
 from hydrocli.schema import BoolNumberError, Strict
 from hydrocli.sensors import DEFAULT_CHANNELS, Channel
 
@@ -71,6 +78,11 @@ class PlantConfig(Strict):
             if unused:
                 raise _KeyedError(("plant", "params", unused[0]), "has no effect on the reduced model (eq. 2.3) "
                                   "(use plant.model: detailed)")
+        elif isinstance(v, dict) and isinstance(v.get("params"), dict):
+            unused = sorted(set(v["params"]) & REDUCED_ONLY)
+            if unused:
+                raise _KeyedError(("plant", "params", unused[0]), "has no effect on the detailed model "
+                                  "(its damping is the friction model's f_v) (use plant.model: reduced)")
         return v
 
     @field_validator("params", mode="before")
@@ -113,6 +125,9 @@ def _ch(gain: float):
 _CHANNEL_GAINS = {name: ch.gain for name, ch in DEFAULT_CHANNELS.items()}
 
 
+#: parameters the detailed model does not use
+REDUCED_ONLY = frozenset({"b"})
+
 #: parameters the reduced model does not use
 DETAILED_ONLY = frozenset({"x_s", "F_offset", "x_max", "Q_max", "wn2", "c", "xv_max", "rate_limit", "u_sat",
                            "Fs_pos", "Fs_neg", "Fk_pos", "Fk_neg", "f_str", "v_str", "f_v", "v_stick"})
@@ -151,12 +166,39 @@ class ReferenceConfig(Strict):
     frequency_end: float = Field(10.0, gt=0, description="chirp end frequency [Hz]")
     phase: float = Field(0.0, description="rad")
     file: str | None = Field(None, description="table: CSV of time [s], value [SI]")
+    hold: bool = Field(False, description="table: hold the end values where the table does not cover the run "
+                       "(otherwise that is an error)")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _used_keys(cls, v):
+        # a key the chosen kind ignores is refused, not silently dropped
+        if isinstance(v, dict):
+            kind = v.get("kind", "sine")
+            used = REFERENCE_KEYS.get(kind)
+            if used is not None:
+                for key in v:
+                    if key not in used and key in cls.model_fields:
+                        raise _KeyedError(("reference", key), f"a {kind} reference does not use it "
+                                          f"(allowed for {kind}: {', '.join(sorted(used))})")
+        return v
 
     @model_validator(mode="after")
     def _table_file(self):
         if self.kind == "table" and not self.file:
             raise ValueError("file: required for kind: table (a CSV of time,value)")
         return self
+
+
+#: the keys each reference kind uses (hydrocli.references)
+_COMMON_REF = {"kind", "quantity", "offset"}
+REFERENCE_KEYS = {
+    "constant": _COMMON_REF,
+    "sine": _COMMON_REF | {"amplitude", "frequency", "phase"},
+    "square": _COMMON_REF | {"amplitude", "frequency", "phase"},
+    "chirp": _COMMON_REF | {"amplitude", "frequency", "frequency_end", "phase"},
+    "table": _COMMON_REF | {"file", "hold"},
+}
 
 
 class MetricsConfig(Strict):
@@ -225,14 +267,60 @@ class ExperimentConfig(Strict):
         if self.n_ticks < 2:
             raise _KeyedError(("duration",), f"gives {self.n_ticks} ticks at rate {self.rate:g} Hz; need >= 2")
         try:
-            self.plant.parameters()
+            P = self.plant.parameters()
         except ValueError as exc:
             name = str(exc).split(":", 1)[0]
             raise _KeyedError(("plant", "params", name), str(exc).split(":", 1)[1].strip())
+        self._plausible(P)
         return self
 
+    def _plausible(self, P: PlantParams) -> None:
+        """Values that validate but make no sense on this plant and loop: refused with the limit."""
+        ref = self.reference
+        nyquist = self.rate / 2
+        used = REFERENCE_KEYS[ref.kind]
+        for key in ("frequency", "frequency_end"):
+            if key in used and not getattr(ref, key) < nyquist:
+                raise _KeyedError(("reference", key), f"must be below half the loop rate ({nyquist:g} Hz), "
+                                  f"got {getattr(ref, key):g}")
+        init = self.plant.initial
+        if not isinstance(init, str):
+            for key, limit, name in (("position", P.x_max, "x_max"), ("valve_position", P.xv_max, "xv_max"),
+                                     ("load_pressure", P.Ps, "Ps")):
+                value = getattr(init, key)
+                if abs(value) > limit:
+                    raise _KeyedError(("plant", "initial", key), f"{value:g} is beyond the plant's limit "
+                                      f"(allowed: |{key}| <= {name} = {limit:g} {PlantParams.unit(name)})")
+        limits = {"position": (P.x_max, "x_max"), "pressure": (P.Ps, "Ps"), "force": (P.Ps * P.A, "Ps*A")}
+        if ref.quantity in limits and ref.kind != "table":
+            limit, name = limits[ref.quantity]
+            peak = abs(ref.offset) + (abs(ref.amplitude) if "amplitude" in used else 0.0)
+            if peak > limit:
+                raise _KeyedError(("reference", "amplitude" if "amplitude" in used else "offset"),
+                                  f"the reference reaches {peak:g} {QUANTITY_UNITS[ref.quantity]}, beyond the "
+                                  f"plant's limit (allowed: |offset| + |amplitude| <= {name} = {limit:g})")
+
+    # ------------------------------------------------------------ the table a table reference reads
+    _table: tuple = PrivateAttr(default=())
+    _table_sha256: str = PrivateAttr(default="")
+
+    @property
+    def table(self) -> tuple[tuple[float, float], ...]:
+        """The (time, value) rows of a ``table`` reference, as validated (empty otherwise)."""
+        return self._table
+
+    @property
+    def table_sha256(self) -> str:
+        """sha256 of the table file's bytes as read at validation ('' if not a table)."""
+        return self._table_sha256
+
     def resolved_yaml(self) -> str:
-        return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)
+        """Every key with its value, defaults filled in; reference keys the kind does not use
+        are left out (so the text validates again as it is)."""
+        doc = self.model_dump(mode="json")
+        used = REFERENCE_KEYS[self.reference.kind]
+        doc["reference"] = {k: v for k, v in doc["reference"].items() if k in used}
+        return yaml.safe_dump(doc, sort_keys=False)
 
     def sha256(self) -> str:
         return hashlib.sha256(self.resolved_yaml().encode()).hexdigest()
@@ -247,112 +335,140 @@ class _KeyedError(ValueError):
         self.msg = msg
 
 
-# ---------------------------------------------------------------- loading
+# ---------------------------------------------------------------- overrides (hydrocli.overrides)
+
+
+def _switch_controller(section: dict, new) -> list[tuple]:
+    """Keys of the file's controller section that the new controller type does not have."""
+    cls = REGISTRY[new].Config if new in REGISTRY else None
+    return _ov.prune_to_model({k: v for k, v in section.items() if k != "type"}, cls) if cls else []
+
+
+def _switch_plant(section: dict, new) -> list[tuple]:
+    """Options of the file's plant section that the new plant model does not have."""
+    params = section.get("params") if isinstance(section.get("params"), dict) else {}
+    if new == "reduced":
+        out = [(k,) for k in ("valve", "spring") if k in section]
+        return out + [("params", k) for k in params if k in DETAILED_ONLY]
+    return [("params", k) for k in params if k in REDUCED_ONLY]
+
+
+def _switch_reference(section: dict, new) -> list[tuple]:
+    used = REFERENCE_KEYS.get(new)
+    return [(k,) for k in section if used is not None and k not in used]
+
+
+SCHEMA = _ov.Schema(
+    root=None,  # set below (ExperimentConfig)
+    free_keys={("plant", "params"): PlantParams.names},
+    switches={("controller", "type"): _switch_controller, ("plant", "model"): _switch_plant,
+              ("reference", "kind"): _switch_reference},
+)
+SCHEMA.root = ExperimentConfig
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``a.b.c=value`` (or ``+``/``++``/``~`` forms) -> (["a","b","c"], parsed YAML value)."""
+    try:
+        o = _ov.parse(text)
+    except _ov.OverrideError as exc:
+        raise ConfigError(str(exc)) from None
+    return list(o.path), (None if o.op == "delete" and o.value is _ov._MISSING else o.value)
+
+
+def apply_overrides(raw: dict, overrides: list[str], cwd: Path | None = None) -> dict[tuple, str]:
+    """Apply override strings to ``raw`` in place; {key path: override text} of what they set.
+
+    A ``reference.file`` given as an override is a path from the working directory (``cwd``),
+    not from the config's folder.
+    """
+    try:
+        parsed = [_ov.parse(t) for t in overrides]
+    except _ov.OverrideError as exc:
+        raise ConfigError(str(exc)) from None
+    fixed = []
+    for o in parsed:
+        if o.path == ("reference", "file") and isinstance(o.value, str) and o.value:
+            o = _ov.Override(o.op, o.path, str((Path(cwd or Path.cwd()) / o.value).absolute()), o.text)
+        fixed.append(o)
+    try:
+        return _ov.apply(SCHEMA, raw, fixed)
+    except _ov.OverrideError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+# ---------------------------------------------------------------- error messages
 
 
 def _unknown(key: str, allowed, what: str = "key") -> str:
     allowed = sorted(allowed)
     close = difflib.get_close_matches(key, allowed, n=1)
     hint = f"; did you mean {close[0]}?" if close else ""
-    return f"unknown {what} {key!r}{hint} (allowed: {', '.join(allowed)})"
+    return f"unknown {what} {short(key)}{hint} (allowed: {', '.join(allowed)})"
 
 
-class _DuplicateKey(Exception):
-    def __init__(self, key: str, line: int):
-        self.key, self.line = key, line
+def _models(root: type[BaseModel]) -> dict[str, type[BaseModel]]:
+    """Every config section model reachable from ``root``, by class name (pydantic names a
+    union branch by its class in an error's location)."""
+    from typing import get_args
 
-
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """SafeLoader that refuses a key given twice in one mapping (YAML keeps the last)."""
-
-    def construct_mapping(self, node, deep=False):
-        seen: set = set()
-        for key_node, _ in node.value:
-            key = self.construct_object(key_node, deep=deep)
-            if key in seen:
-                raise _DuplicateKey(str(key), key_node.start_mark.line + 1)
-            seen.add(key)
-        return super().construct_mapping(node, deep=deep)
-
-
-def _line_map(text: str) -> dict[tuple, int]:
-    """Map each key path of the YAML document to its 1-based line."""
-    out: dict[tuple, int] = {}
-    try:
-        root = yaml.compose(text)
-    except yaml.YAMLError:
-        return out
-
-    def walk(node, path):
-        if isinstance(node, yaml.MappingNode):
-            for k, v in node.value:
-                p = path + (str(k.value),)
-                out[p] = k.start_mark.line + 1
-                walk(v, p)
-
-    if root is not None:
-        walk(root, ())
+    out: dict[str, type[BaseModel]] = {}
+    todo = [root]
+    while todo:
+        m = todo.pop()
+        if m.__name__ in out:
+            continue
+        out[m.__name__] = m
+        for f in m.model_fields.values():
+            stack = [f.annotation]
+            while stack:
+                a = stack.pop()
+                if isinstance(a, type) and issubclass(a, BaseModel):
+                    todo.append(a)
+                else:
+                    stack.extend(get_args(a))
     return out
 
 
-def parse_override(text: str) -> tuple[list[str], Any]:
-    """``a.b.c=value`` (or ``+a.b.c=value``) -> (["a","b","c"], parsed YAML value)."""
-    if "=" not in text:
-        raise ConfigError(f"override {text!r}: expected KEY=VALUE, e.g. plant.params.k=20000 or duration=5")
-    key, _, raw = text.partition("=")
-    key = key.strip().lstrip("+")
-    if not key or any(not part for part in key.split(".")):
-        raise ConfigError(f"override {text!r}: empty key; expected a dotted path like plant.params.k")
-    try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
-    except yaml.YAMLError:
-        value = raw
-    return key.split("."), value
+_MODELS = _models(ExperimentConfig)
 
 
-def apply_overrides(raw: dict, overrides: list[str]) -> dict:
-    for text in overrides:
-        path, value = parse_override(text)
-        node = raw
-        for part in path[:-1]:
-            if not isinstance(node.get(part), dict):
-                node[part] = {}
-            node = node[part]
-        node[path[-1]] = value
-    return raw
+def _is_tag(loc: tuple, i: int) -> bool:
+    """Is loc[i] a part pydantic adds (a union branch), not a key?"""
+    part = loc[i]
+    if not isinstance(part, str):
+        return False
+    if part.startswith("literal[") or part in _MODELS:
+        return True
+    return i > 0 and loc[i - 1] == "controller" and part in REGISTRY
 
 
-def _model_at(model, loc: tuple):
-    """Walk pydantic models along loc; returns the model class at the end or None."""
-    from pydantic import BaseModel
+def _clean(loc: tuple) -> tuple:
+    return tuple(p for i, p in enumerate(loc) if not _is_tag(loc, i))
 
-    cur = model
-    for part in loc:
+
+def _model_at(loc: tuple):
+    """The model class at the end of an error location (branch tags followed), or None."""
+    cur: Any = ExperimentConfig
+    for i, part in enumerate(loc):
+        if isinstance(part, str) and part in _MODELS and _is_tag(loc, i):
+            cur = _MODELS[part]
+            continue
+        if i > 0 and loc[i - 1] == "controller" and part in REGISTRY:
+            cur = REGISTRY[part].Config
+            continue
         if not (isinstance(cur, type) and issubclass(cur, BaseModel)):
             return None
         f = cur.model_fields.get(part) if isinstance(part, str) else None
         if f is None:
-            # a union branch in the loc: a controller tag ('open_loop') or a class name ('InitialState')
-            cand = [c.Config for c in REGISTRY.values() if c.name == part] + \
-                [m for m in _BRANCH_MODELS if m.__name__ == part]
-            if cand:
-                cur = cand[0]
-                continue
             return None
-        ann = f.annotation
-        cur = _first_model(ann)
+        b = _ov.branch(f, _ov._MISSING)
+        cur = b if isinstance(b, type) else _first_model(f.annotation)
     return cur
-
-
-#: models that appear as one branch of a Union field (pydantic names the branch in the loc)
-_BRANCH_MODELS = (InitialState,)
-_BRANCH_NAMES = {m.__name__ for m in _BRANCH_MODELS}
 
 
 def _first_model(ann):
     from typing import get_args
-
-    from pydantic import BaseModel
 
     if isinstance(ann, type) and issubclass(ann, BaseModel):
         return ann
@@ -363,104 +479,91 @@ def _first_model(ann):
     return None
 
 
-def _format_error(err: dict, raw: dict) -> tuple[tuple, str]:
+def _union_prefix(loc: tuple) -> tuple | None:
+    """The location of the union field a branch error belongs to (loc up to its branch tag)."""
+    for i in range(len(loc)):
+        if isinstance(loc[i], str) and (loc[i].startswith("literal[") or loc[i] in _MODELS) and _is_tag(loc, i):
+            return loc[:i]
+    return None
+
+
+def _pick(errs: list[dict]) -> dict:
+    """The one error to show: a bad controller tag, else an unknown key, else the error inside
+    the branch the user meant (a mapping where 'a literal or a mapping' is allowed)."""
+    for e in errs:
+        if e.get("type") in ("union_tag_invalid", "union_tag_not_found"):
+            return e
+    keep = []
+    for e in errs:
+        loc = tuple(e.get("loc", ()))
+        pre = _union_prefix(loc)
+        if e.get("type") == "literal_error" and pre is not None and isinstance(e.get("input"), dict):
+            siblings = [x for x in errs if x is not e and _union_prefix(tuple(x.get("loc", ()))) == pre]
+            if siblings:
+                continue  # the user gave a mapping: the literal branch is not what they meant
+        if e.get("type") in ("model_type", "dict_type") and pre is not None and any(
+                x.get("type") == "literal_error" and _union_prefix(tuple(x.get("loc", ()))) == pre for x in errs):
+            continue  # a scalar where a literal or a mapping goes: the literal error says both
+        keep.append(e)
+    keep = keep or errs
+    for e in keep:
+        if e.get("type") == "extra_forbidden":
+            return e
+    return keep[0]
+
+
+def _format_error(err: dict, errs: list[dict]) -> tuple[tuple, str]:
     loc = tuple(err.get("loc", ()))
     typ = err.get("type", "")
-    # pydantic puts the discriminator tag ('open_loop') and union branch names in loc
-    clean: list = []
-    for i, part in enumerate(loc):
-        if i > 0 and loc[i - 1] == "controller" and part in REGISTRY:
-            continue
-        if isinstance(part, str) and (part.startswith("literal[") or part in ("InitialState",)):
-            continue
-        clean.append(part)
-    loc_c = tuple(clean)
+    loc_c = _clean(loc)
     ctx = err.get("ctx") or {}
     inp = err.get("input")
+    got = short(inp)
     if typ == "extra_forbidden":
-        parent = _model_at(ExperimentConfig, loc[:-1])
+        parent = _model_at(loc[:-1])
         allowed = list(parent.model_fields) if parent is not None else []
         return loc_c, _unknown(str(loc[-1]), allowed)
     if typ == "union_tag_invalid":
         allowed = ", ".join(sorted(REGISTRY))
-        return loc_c + ("type",), f"unknown controller {ctx.get('tag')!r} (allowed: {allowed})"
+        return loc_c + ("type",), f"unknown controller {short(ctx.get('tag'))} (allowed: {allowed})"
     if typ == "union_tag_not_found":
         return loc_c + ("type",), f"missing (allowed: {', '.join(sorted(REGISTRY))})"
     if typ == "literal_error":
-        exp = ctx.get("expected", "")
-        return loc_c, f"got {inp!r} (allowed: {exp.replace(chr(39), '')})"
+        exp = str(ctx.get("expected", "")).replace(chr(39), "")
+        pre = _union_prefix(loc)
+        branch = next((_MODELS[str(x["loc"][len(pre)])] for x in errs if pre is not None and x is not err
+                       and _union_prefix(tuple(x.get("loc", ()))) == pre and str(x["loc"][len(pre)]) in _MODELS),
+                      None)
+        if branch is not None:
+            exp += f", or a mapping of {', '.join(branch.model_fields)}"
+        return loc_c, f"got {got} (allowed: {exp})"
     if typ in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
         op = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}[typ]
         bound = next(iter(ctx.values()), "")
-        return loc_c, f"must be {op} {bound}, got {inp!r}"
+        return loc_c, f"must be {op} {bound}, got {got}"
     if typ == "missing":
         return loc_c, "required key is missing"
     if typ in ("float_parsing", "float_type", "int_parsing", "int_type", "int_from_float", "bool_parsing",
-               "bool_type", "string_type", "dict_type", "model_type", "finite_number", "model_attributes_type"):
+               "bool_type", "string_type", "dict_type", "model_type", "finite_number", "model_attributes_type",
+               "int_parsing_size"):
         want = {"float": "a number", "int": "an integer", "bool": "true or false", "string": "a string",
                 "dict": "a mapping", "model": "a mapping", "finite": "a finite number"}[typ.split("_")[0]]
-        return loc_c, f"expected {want}, got {inp!r}"
+        if typ in ("model_type", "dict_type", "model_attributes_type"):
+            m = _model_at(loc)
+            if m is not None:
+                want = f"a mapping of {', '.join(m.model_fields)}"
+        return loc_c, f"expected {want}, got {got}"
     if typ == "string_pattern_mismatch":
-        return loc_c, f"got {inp!r}; use letters, digits, '_', '-', '.' (it names the run)"
+        return loc_c, f"got {got}; use letters, digits, '_', '-', '.' (it names the run)"
+    if typ == "string_too_long":
+        return loc_c, f"got {len(str(inp))} characters (allowed: at most {ctx.get('max_length')})"
     if typ == "value_error":
-        msg = str(ctx.get("error", err.get("msg", "")))
-        return loc_c, msg
-    return loc_c, err.get("msg", "invalid")
+        return loc_c, short(str(ctx.get("error", err.get("msg", ""))), 300).strip("'\"")
+    return loc_c, short(err.get("msg", "invalid"), 200).strip("'\"")
 
 
-def validate_dict(raw: Any, source: str = "<config>", lines: dict | None = None,
-                  base_dir: Path | None = None, check_files: bool = True,
-                  overridden: dict[tuple, str] | None = None) -> ExperimentConfig:
-    """Validate a config mapping; ConfigError with one line on any problem.
-
-    ``lines`` maps key paths to file lines, ``overridden`` key paths to the command-line
-    override that set them, so a message points at where the bad value came from.
-    """
-    lines = lines or {}
-    overridden = overridden or {}
-    if not isinstance(raw, dict):
-        raise ConfigError(f"{source}: the config must be a YAML mapping of keys (name, duration, plant, ...)")
-    if raw.get("reference", {}) and isinstance(raw.get("reference"), dict):
-        ref = raw["reference"]
-        if ref.get("kind") == "table" and isinstance(ref.get("file"), str) and base_dir is not None:
-            fp = Path(ref["file"])
-            if not fp.is_absolute():
-                ref["file"] = str((base_dir / fp).resolve())
-    try:
-        cfg = ExperimentConfig.model_validate(raw)
-    except ValidationError as exc:
-        errs = exc.errors(include_url=False)
-        # prefer the most specific error: a bad controller tag or unknown key first, then an
-        # error inside a mapping branch of a union (plant.initial: {...}) over the literal branch
-        err = errs[0]
-        branch = [e for e in errs if any(str(p) in _BRANCH_NAMES for p in e.get("loc", ()))]
-        if branch and not any(str(p) in _BRANCH_NAMES for p in err.get("loc", ())) and \
-                err.get("type") == "literal_error" and isinstance(err.get("input"), dict):
-            err = branch[0]
-        elif branch and err.get("type") == "literal_error":
-            # a scalar where "a literal or a mapping" is allowed: say both
-            keys = ", ".join(_BRANCH_MODELS[0].model_fields)
-            err = dict(err, ctx={"expected": f"{err['ctx']['expected']}, or a mapping of {keys}"})
-        for e in errs:
-            if e.get("type") in ("union_tag_invalid", "extra_forbidden"):
-                err = e
-                break
-        loc, msg = _format_error(err, raw)
-        if err.get("type") == "value_error" and isinstance(err.get("ctx", {}).get("error"), _KeyedError):
-            ke = err["ctx"]["error"]
-            loc, msg = tuple(ke.loc), ke.msg
-        elif err.get("type") == "value_error" and isinstance(err.get("ctx", {}).get("error"), BoolNumberError):
-            be = err["ctx"]["error"]
-            loc, msg = loc + (be.field,), be.msg
-        raise ConfigError(_where(source, lines, loc, overridden) + ".".join(map(str, loc)) + ": " + msg) from None
-    if cfg.reference.kind == "table" and check_files:
-        try:
-            load_table(Path(cfg.reference.file))
-        except (OSError, ValueError) as exc:
-            loc = ("reference", "file")
-            msg = str(exc) if isinstance(exc, ValueError) else f"cannot read {cfg.reference.file!r}: {exc.strerror}"
-            raise ConfigError(_where(source, lines, loc, overridden) + "reference.file: " + msg) from None
-    return cfg
+#: the longest message a config error may have [characters]
+MAX_MESSAGE = 500
 
 
 def _where(source: str, lines: dict, loc: tuple, overridden: dict | None = None) -> str:
@@ -468,55 +571,119 @@ def _where(source: str, lines: dict, loc: tuple, overridden: dict | None = None)
     for path, text in (overridden or {}).items():
         n = min(len(path), len(key))
         if path[:n] == key[:n]:
-            return f"override {text!r}: "
+            return f"override {short(text)}: "
     for n in range(len(loc), 0, -1):
         if tuple(map(str, loc[:n])) in lines:
             return f"{source}:{lines[tuple(map(str, loc[:n]))]}: "
     return f"{source}: "
 
 
+def _error(source: str, lines: dict, loc: tuple, msg: str, overridden: dict | None = None) -> ConfigError:
+    text = _where(source, lines, loc, overridden) + ".".join(map(str, loc)) + ": " + msg
+    text = " ".join(text.split())  # one line, whatever a value held
+    return ConfigError(text if len(text) <= MAX_MESSAGE else text[:MAX_MESSAGE - 4] + " ...")
+
+
+# ---------------------------------------------------------------- validation and loading
+
+
+def validate_dict(raw: Any, source: str = "<config>", lines: dict | None = None,
+                  base_dir: Path | None = None, check_files: bool = True,
+                  overridden: dict[tuple, str] | None = None,
+                  table: tuple | None = None) -> ExperimentConfig:
+    """Validate a config mapping; ConfigError with one line on any problem.
+
+    ``lines`` maps key paths to file lines, ``overridden`` key paths to the command-line
+    override that set them, so a message points at where the bad value came from.  A table
+    reference's CSV is read (``check_files``) and must cover the run unless
+    ``reference.hold``; ``table`` gives its rows instead (a stored run's own table).
+    """
+    lines = lines or {}
+    overridden = overridden or {}
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{source}: the config must be a YAML mapping of keys (name, duration, plant, ...)")
+    ref = raw.get("reference")
+    if isinstance(ref, dict) and ref.get("kind") == "table" and isinstance(ref.get("file"), str) \
+            and base_dir is not None:
+        fp = Path(ref["file"])
+        if not fp.is_absolute():
+            ref["file"] = str((base_dir / fp).absolute())
+    try:
+        cfg = ExperimentConfig.model_validate(raw)
+    except ValidationError as exc:
+        errs = exc.errors(include_url=False)
+        err = _pick(errs)
+        loc, msg = _format_error(err, errs)
+        e = err.get("ctx", {}).get("error") if err.get("type") == "value_error" else None
+        if isinstance(e, _KeyedError):
+            loc, msg = tuple(e.loc), e.msg
+        elif isinstance(e, BoolNumberError):
+            loc, msg = loc + (e.field,), e.msg
+        raise _error(source, lines, loc, msg, overridden) from None
+    except RecursionError:
+        raise ConfigError(f"{source}: nested too deeply to validate") from None
+    if cfg.reference.kind == "table":
+        if table is not None:
+            rows, sha = tuple(tuple(map(float, r)) for r in table), ""
+        elif check_files:
+            try:
+                rows, sha = read_table(Path(cfg.reference.file))
+            except ValueError as exc:
+                raise _error(source, lines, ("reference", "file"), str(exc), overridden) from None
+        else:
+            rows, sha = (), ""
+        if rows and not cfg.reference.hold:
+            t_last = (cfg.n_ticks - 1) * cfg.T
+            if rows[0][0] > 0 or rows[-1][0] < t_last:
+                raise _error(source, lines, ("reference", "file"),
+                             f"the table covers {rows[0][0]:g} .. {rows[-1][0]:g} s but the run needs 0 .. "
+                             f"{t_last:g} s (extend the table, shorten duration, or set reference.hold: true "
+                             "to hold its end values)", overridden)
+        if rows:
+            limits = cfg.plant.parameters()
+            lim = {"position": limits.x_max, "pressure": limits.Ps, "force": limits.Ps * limits.A}
+            peak = max(abs(v + cfg.reference.offset) for _, v in rows)
+            if cfg.reference.quantity in lim and peak > lim[cfg.reference.quantity]:
+                raise _error(source, lines, ("reference", "file"),
+                             f"the table reaches {peak:g} {QUANTITY_UNITS[cfg.reference.quantity]}, beyond the "
+                             f"plant's limit {lim[cfg.reference.quantity]:g}", overridden)
+        cfg._table, cfg._table_sha256 = rows, sha
+    return cfg
+
+
+def read_yaml(path: Path) -> tuple[Any, dict[tuple, int]]:
+    """(document, {key path: line}) of a config file: a regular file of at most 1 MiB,
+    UTF-8, through the bounded loader of hydrocli.inputs.  ConfigError on any problem."""
+    try:
+        text = decode(read_file(path, "config file", MAX_CONFIG_BYTES), path, "YAML config file")
+        return load_yaml(text, str(path))
+    except InputError as exc:
+        raise ConfigError(str(exc)) from None
+
+
 def load_config(path: str | Path, overrides: list[str] | None = None) -> ExperimentConfig:
     """Read, override and validate a YAML experiment file."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such config file") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{path}: is a directory, expected a YAML config file") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"{path}: not UTF-8 text; expected a YAML config file") from None
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
-    try:
-        raw = yaml.load(text, Loader=_UniqueKeyLoader)
-    except _DuplicateKey as exc:
-        raise ConfigError(f"{path}:{exc.line}: {exc.key}: given twice (each key once)") from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"{path}:{mark.line + 1}" if mark else str(path)
-        problem = getattr(exc, "problem", None) or "malformed YAML"
-        raise ConfigError(f"{where}: malformed YAML: {problem}") from None
+    raw, lines = read_yaml(path)
     if raw is None:
         raise ConfigError(f"{path}: the file is empty; a config needs at least 'name'")
     overridden: dict[tuple, str] = {}
     if isinstance(raw, dict):
-        raw = apply_overrides(raw, list(overrides or []))
-        overridden = {tuple(parse_override(o)[0]): o for o in overrides or []}
-    return validate_dict(raw, str(path), _line_map(text), base_dir=path.parent, overridden=overridden)
+        overridden = apply_overrides(raw, list(overrides or []))
+    return validate_dict(raw, str(path), lines, base_dir=path.parent, overridden=overridden)
 
 
-def from_yaml_text(text: str, source: str = "<stored config>") -> ExperimentConfig:
-    """Re-validate a stored resolved config (hydroservo show / plot).
+def from_yaml_text(text: str, source: str = "<stored config>", table: tuple | None = None) -> ExperimentConfig:
+    """Re-validate a stored resolved config (hydroservo show / plot / rerun).
 
-    A table reference's CSV is not re-read: the stored run holds the reference it used.
+    A table reference's CSV is not re-read: pass the run's stored ``table`` to get it back.
     """
     try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError:
+        raw, _ = load_yaml(text, source)
+    except InputError:
         raise ConfigError(f"{source}: the stored config is not valid YAML") from None
-    return validate_dict(raw, source, check_files=False)
+    return validate_dict(raw, source, check_files=False, table=table)
 
 
 __all__ = ["ConfigError", "ExperimentConfig", "load_config", "from_yaml_text", "validate_dict",
-           "apply_overrides", "parse_override"]
+           "apply_overrides", "parse_override", "read_yaml", "SCHEMA"]

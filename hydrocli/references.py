@@ -8,8 +8,9 @@ Kinds (config ``reference.kind``):
                  (r' = 0 between the edges; the edges have no derivative)
 * ``chirp``:     linear sweep f(t) = f0 + (f1 - f0) t/duration,
                  r = offset + amplitude*sin(2 pi (f0 t + (f1 - f0) t^2/(2 duration)) + phase)
-* ``table``:     piecewise-linear through (t, value) rows of a CSV file, held at the ends
-                 (r' is the slope of the segment)
+* ``table``:     piecewise-linear through (t, value) rows of a CSV file (r' is the slope of the
+                 segment); the table must cover the run, or ``reference.hold: true`` holds its
+                 end values (checked in hydrocli.config)
 
 The reference is a pure function of model time t_k = k*T, so the engine
 evaluates it for every tick before the loop (vectorised) and reads row k.
@@ -20,11 +21,15 @@ controller tracks.
 from __future__ import annotations
 
 import csv
+import hashlib
+import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from hydrocli.inputs import MAX_TABLE_BYTES, decode, read_file, short
 
 QUANTITY_UNITS = {"voltage": "V", "position": "m", "pressure": "Pa", "force": "N"}
 KINDS = ("constant", "sine", "square", "chirp", "table")
@@ -75,28 +80,74 @@ class Reference:
         raise ValueError(f"reference.kind: unknown {self.kind!r} (allowed: {', '.join(KINDS)})")
 
 
-def load_table(path: Path) -> tuple[tuple[float, float], ...]:
-    """Read a two-column CSV (time s, value SI); a header row is allowed.
+def read_table(path: Path) -> tuple[tuple[tuple[float, float], ...], str]:
+    """(rows, sha256 of the file's bytes) of a reference table CSV; see ``parse_table``.
 
-    Raises ValueError with a one-line reason for a malformed table.
+    Only a regular file of at most ``inputs.MAX_TABLE_BYTES`` is read (a FIFO or a device is
+    refused before it is opened).  Raises ValueError with a one-line reason.
     """
+    data = read_file(Path(path), "reference table (CSV)", MAX_TABLE_BYTES)
+    return parse_table(data, Path(path)), hashlib.sha256(data).hexdigest()
+
+
+def load_table(path: Path) -> tuple[tuple[float, float], ...]:
+    """The rows of a reference table CSV (``read_table`` without the hash)."""
+    return read_table(path)[0]
+
+
+def parse_table(data: bytes, path: Path) -> tuple[tuple[float, float], ...]:
+    """Rows (time s, value SI) of a two-column CSV.
+
+    * UTF-8, a leading byte-order mark is ignored (so a first row after it is data, not a header);
+    * one header row is allowed, as the first non-empty row, when it is not two numbers;
+    * blank rows and rows starting with ``#`` are skipped;
+    * exactly two columns on every row (a third column is an error, not ignored);
+    * times and values finite, times strictly increasing, every step long enough that the
+      segment's slope r' is a finite number (``MIN_STEP``).
+    """
+    text = decode(data, path, "CSV table of time,value")
     rows: list[tuple[float, float]] = []
-    with open(path, newline="") as fh:
-        for lineno, rec in enumerate(csv.reader(fh), start=1):
+    seen_content = False
+    try:
+        reader = csv.reader(io.StringIO(text, newline=""))
+        for lineno, rec in enumerate(reader, start=1):
             if not rec or all(not c.strip() for c in rec) or rec[0].lstrip().startswith("#"):
                 continue
-            try:
-                t, v = float(rec[0]), float(rec[1])
-            except (ValueError, IndexError):
-                if lineno == 1 and not rows:
-                    continue  # header
-                raise ValueError(f"{path}:{lineno}: expected two numbers 'time,value', got {rec!r}")
+            first = not seen_content
+            seen_content = True
+            if len(rec) != 2:
+                if first and not _numbers(rec):
+                    raise ValueError(f"{path}:{lineno}: the header has {len(rec)} columns; "
+                                     "expected two: time,value")
+                raise ValueError(f"{path}:{lineno}: {len(rec)} columns; expected two: time,value")
+            vals = _numbers(rec)
+            if vals is None:
+                if first:
+                    continue  # the header row
+                raise ValueError(f"{path}:{lineno}: expected two numbers 'time,value', got {short(rec)}")
+            t, v = vals
             if not (math.isfinite(t) and math.isfinite(v)):
-                raise ValueError(f"{path}:{lineno}: time and value must be finite numbers, got {rec!r}")
+                raise ValueError(f"{path}:{lineno}: time and value must be finite numbers, got {short(rec)}")
             rows.append((t, v))
+    except csv.Error as exc:
+        raise ValueError(f"{path}: not a readable CSV table ({short(str(exc))[1:-1]})") from None
     if len(rows) < 2:
         raise ValueError(f"{path}: a table needs at least two rows 'time,value'")
-    times = [r[0] for r in rows]
-    if any(b <= a for a, b in zip(times, times[1:])):
-        raise ValueError(f"{path}: times must increase strictly")
+    for (t0, v0), (t1, v1) in zip(rows, rows[1:]):
+        if not t1 > t0:
+            raise ValueError(f"{path}: times must increase strictly (got {t0!r} then {t1!r})")
+        if t1 - t0 < MIN_STEP or not math.isfinite((v1 - v0) / (t1 - t0)):
+            raise ValueError(f"{path}: the step from t = {t0!r} to {t1!r} s is degenerate "
+                             f"(allowed: steps >= {MIN_STEP:g} s with a finite slope)")
     return tuple(rows)
+
+
+#: the shortest time step of a table [s]
+MIN_STEP = 1e-9
+
+
+def _numbers(rec: list[str]) -> tuple[float, float] | None:
+    try:
+        return float(rec[0]), float(rec[1])
+    except (ValueError, IndexError):
+        return None

@@ -27,7 +27,7 @@ from hydrocli.engine import COMPLETE, LoopResult, run_loop
 from hydrocli.params import PlantParams
 from hydrocli.plants import MODELS, pack
 from hydrocli.plants.integrator import N_STATE
-from hydrocli.references import Reference, load_table
+from hydrocli.references import Reference
 
 
 #: a sim run is declared diverged when |x1| or |PL| exceeds this multiple of x_max or Ps
@@ -52,7 +52,7 @@ def initial_state(cfg: ExperimentConfig, P: PlantParams) -> np.ndarray:
 
 def reference(cfg: ExperimentConfig) -> Reference:
     rc = cfg.reference
-    table = load_table(Path(rc.file)) if rc.kind == "table" else ()
+    table = cfg.table if rc.kind == "table" else ()  # read once, at validation
     return Reference(kind=rc.kind, quantity=rc.quantity, offset=rc.offset, amplitude=rc.amplitude,
                      frequency=rc.frequency, frequency_end=rc.frequency_end, phase=rc.phase,
                      duration=cfg.duration, table=table)

@@ -53,7 +53,7 @@ def test_closed_loop_gain_is_one_over_the_lvdt_calibration():
 
 def test_overrides_are_typed_and_nested():
     cfg = load(OPEN_LOOP_SINE, "duration=2", "metrics.settle_time=0", "plant.params.k=20000",
-               "+seed=3", "sensors.enabled=true", "plant.valve=first_order")
+               "++seed=3", "sensors.enabled=true", "plant.valve=first_order")
     assert cfg.duration == 2.0 and cfg.seed == 3 and cfg.sensors.enabled is True
     assert cfg.plant.parameters().k == 20000.0 and cfg.plant.valve == "first_order"
     assert cfg.n_ticks == 2000
@@ -68,6 +68,8 @@ def test_override_with_yaml_1_1_exponent_is_still_a_number():
 def test_parse_override():
     assert parse_override("plant.params.k=2e4") == (["plant", "params", "k"], "2e4")
     assert parse_override("+duration=5") == (["duration"], 5)
+    assert parse_override("++duration=5") == (["duration"], 5)
+    assert parse_override("~duration") == (["duration"], None)
     assert parse_override("name=a=b") == (["name"], "a=b")
     with pytest.raises(ConfigError, match="KEY=VALUE"):
         parse_override("duration")
@@ -115,7 +117,10 @@ def test_non_positive_plant_parameter(name):
 
 @pytest.mark.parametrize("name", NON_NEGATIVE)
 def test_negative_plant_parameter(name):
-    msg = _error(OPEN_LOOP_SINE, f"plant.params.{name}=-1")
+    from conftest import REDUCED_OPEN_LOOP
+    from hydrocli.config import REDUCED_ONLY
+
+    msg = _error(REDUCED_OPEN_LOOP if name in REDUCED_ONLY else OPEN_LOOP_SINE, f"plant.params.{name}=-1")
     assert f"plant.params.{name}: must be >= 0" in msg
 
 

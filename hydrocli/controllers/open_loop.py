@@ -7,13 +7,15 @@ from typing import Literal
 from pydantic import Field
 
 from hydrocli.controllers.base import Controller, register
-from hydrocli.schema import PressureFilterConfig, Strict, VelocityConfig
+from hydrocli.schema import Strict, VelocityConfig
 
 
 class OpenLoopConfig(Strict):
+    """u = r uses no estimate; the velocity estimate is still logged (``velocity_estimate``).
+    A pressure filter would change nothing, so it is not an option here."""
+
     type: Literal["open_loop"]
     velocity: VelocityConfig = Field(default_factory=VelocityConfig)
-    pressure_filter: PressureFilterConfig = Field(default_factory=PressureFilterConfig)
 
 
 @register
