@@ -152,6 +152,7 @@ class _Found:
     exists: bool
     problem: str = ""          # why a plain set cannot apply
     current: Any = _MISSING    # the value (raw or default) when it exists
+    depth: int = 0             # how many parts of the path the problem concerns
 
 
 def lookup(schema: Schema, raw: dict, path: tuple) -> _Found:
@@ -166,15 +167,16 @@ def lookup(schema: Schema, raw: dict, path: tuple) -> _Found:
             names = set(schema.free_keys.get(tuple(path[:i]), lambda: [])()) | (
                 set(node) if isinstance(node, dict) else set())
             if part not in names:
-                return _Found(False, _unknown(part, names) if names else f"{here} has no keys yet")
+                return _Found(False, _unknown(part, names) if names else f"{here} has no keys yet", depth=i + 1)
             if last:
                 return _Found(True, current=sub)
-            return _Found(False, f"{'.'.join(path[:i + 1])} is a single value, not a mapping")
+            return _Found(False, f"{'.'.join(path[:i + 1])} is a single value, not a mapping", depth=i + 1)
         if cls is None:
-            return _Found(False, f"{here} is {short(node)}, not a mapping; make it one with ++{'.'.join(path)}=...")
+            return _Found(False, f"{here} is {short(node)}, not a mapping; make it one with ++{'.'.join(path)}=...",
+                          depth=len(path))
         finfo = cls.model_fields.get(part)
         if finfo is None:
-            return _Found(False, _unknown(part, cls.model_fields))
+            return _Found(False, _unknown(part, cls.model_fields), depth=i + 1)
         if last:
             if sub is _MISSING:
                 dflt = _default(finfo)
@@ -229,7 +231,8 @@ def apply(schema: Schema, raw: dict, overrides: list[Override]) -> dict[tuple, s
         if o.op == "set":
             if not found.exists:
                 hint = (f"; add it with +{o.key}=..." if found.problem.endswith("has no keys yet") else "")
-                raise OverrideError(f"override {quoted}: {o.key}: {found.problem}{hint}")
+                at = ".".join(o.path[:found.depth or len(o.path)])
+                raise OverrideError(f"override {quoted}: {at}: {found.problem}{hint}")
             _set(raw, o.path, o.value)
         elif o.op == "add":
             if found.exists:

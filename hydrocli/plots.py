@@ -205,8 +205,8 @@ def load_run(path: Path) -> Run:
     path = Path(path)
     try:
         signals, units, attrs = store.load_signals(path)
-    except (OSError, KeyError) as exc:
-        raise PlotError(f"{path}: not a readable hydroservo run ({exc})") from None
+    except store.StoreError as exc:
+        raise PlotError(str(exc)) from None
     t = signals.get("t")
     if t is None or t.size == 0:
         status = attrs.get("status", "?")

@@ -20,12 +20,16 @@ name: ``20261212T081530123Z_ch2_open_loop_sine``.
 from __future__ import annotations
 
 import datetime as _dt
+import hashlib
+import json
 import os
-from dataclasses import dataclass
+import tempfile
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import h5py
 import numpy as np
+import yaml
 
 from hydrocli import __version__
 from hydrocli import signals as _signals
@@ -63,8 +67,12 @@ def allocate(root: Path, name: str) -> tuple[str, Path]:
 
 
 def write_run(run_dir: Path, attrs: dict, signals: list[tuple[str, np.ndarray, str, str]],
-              metrics: dict[str, tuple[float, str]], plant_params: dict[str, tuple[float, dict]]) -> Path:
-    """Write the whole run to ``run.h5.partial``, then rename it to ``run.h5``."""
+              metrics: dict[str, tuple[float, str]], plant_params: dict[str, tuple[float, dict]],
+              tables: dict[str, tuple[np.ndarray, dict]] | None = None) -> Path:
+    """Write the whole run to ``run.h5.partial``, then rename it to ``run.h5``.
+
+    ``tables`` are extra datasets under /tables (the reference table a run read, so
+    ``hydroservo rerun`` needs nothing outside the file)."""
     final = run_dir / FILENAME
     part = run_dir / (FILENAME + ".partial")
     with h5py.File(part, "w") as f:
@@ -102,10 +110,119 @@ def write_run(run_dir: Path, attrs: dict, signals: list[tuple[str, np.ndarray, s
             ds.attrs["units"] = meta["unit"]
             ds.attrs["source"] = meta["source"]
             ds.attrs["description"] = meta["description"]
+        for name, (data, meta) in (tables or {}).items():
+            ds = f.require_group("tables").create_dataset(name, data=np.asarray(data, dtype=np.float64))
+            for k, v in meta.items():
+                ds.attrs[k] = v
+        f.attrs["signals_sha256"] = signals_checksum(g)
         # status is written last: a file that says complete has everything above
         f.attrs["status"] = attrs["status"]
     os.replace(part, final)
     return final
+
+
+# ================================================================ checksum
+
+
+def signals_checksum(signals) -> str:
+    """sha256 over every signal: name, dtype, shape and little-endian bytes, in name order.
+
+    ``signals`` is the /signals group of an open file or a mapping name -> array (anything
+    whose items give arrays with ``[()]``).  The writer stores it as the root attribute
+    ``signals_sha256`` when it closes the file; readers recompute it, so a flipped bit in the
+    data reads as a damaged run, not a complete one.
+    """
+    h = hashlib.sha256()
+    for name in sorted(signals.keys()):
+        a = np.asarray(signals[name][()])
+        a = np.ascontiguousarray(a, dtype=a.dtype.newbyteorder("<"))
+        h.update(f"{name}\0{a.dtype.str}\0{a.shape}\0".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+# ================================================================ reading: where runs are, which run
+
+
+#: the sidecar of a run folder: tags and notes, changed without touching run.h5
+META = "meta.json"
+#: the index of a runs folder (hydroservo list), rebuilt entry by entry when stale
+INDEX = ".hydroservo-index.json"
+INDEX_FORMAT = 1
+#: the longest run id (a folder name) [characters]
+MAX_ID = 200
+
+
+def resolve_root(given: Path | str | None = None, cwd: Path | None = None) -> Path:
+    """The runs folder: ``given`` (--runs-dir), else $HYDROSERVO_RUNS, else the nearest
+    ``runs/`` folder in the working directory or above it (as git finds its repository),
+    else ``./runs`` (created by the first run)."""
+    if given is not None and str(given) != "":
+        return Path(given)
+    env = os.environ.get("HYDROSERVO_RUNS")
+    if env:
+        return Path(env)
+    here = Path(cwd or Path.cwd()).absolute()
+    for d in (here, *here.parents):
+        if (d / "runs").is_dir():
+            return d / "runs"
+    return here / "runs"
+
+
+def _run_dirs(root: Path) -> list[Path]:
+    """Run folders of root, newest first (ids sort by creation time)."""
+    try:
+        return sorted((d for d in root.iterdir() if not d.name.startswith(".") and d.is_dir()), reverse=True)
+    except OSError:
+        return []
+
+
+def find_dir(root: Path, run_id: str) -> Path:
+    """The folder of a run: its id, a unique prefix of it, or a path to the folder or its file."""
+    if not run_id or len(run_id) > 4 * MAX_ID or "\0" in run_id:
+        raise StoreError(f"run id {_short(run_id)}: not a run id (see 'hydroservo list')")
+    try:
+        p = Path(run_id)
+        if p.suffix in (".h5", ".partial") and p.is_file():
+            return p.parent
+        if p.is_dir() and ((p / FILENAME).is_file() or (p / (FILENAME + ".partial")).exists()):
+            return p
+    except OSError:
+        pass
+    if "/" in run_id or "\\" in run_id or run_id in (".", "..") or run_id.startswith("."):
+        raise StoreError(f"run id {_short(run_id)}: not a run id (see 'hydroservo list')")
+    if len(run_id) > MAX_ID:
+        raise StoreError(f"run id {_short(run_id)}: longer than any run id ({len(run_id)} characters; "
+                         f"allowed: <= {MAX_ID})")
+    try:
+        if (root / run_id).is_dir():
+            return root / run_id
+    except OSError as exc:
+        raise StoreError(f"run id {_short(run_id)}: {exc.strerror}") from None
+    matches = [d for d in _run_dirs(root) if d.name.startswith(run_id)]
+    if len(matches) == 1:
+        return matches[0]
+    if len(matches) > 1:
+        names = ", ".join(m.name for m in sorted(matches)[:3])
+        raise StoreError(f"run id {run_id!r} is ambiguous in {root}/ ({names}{', ...' if len(matches) > 3 else ''})")
+    raise StoreError(f"run id {run_id!r}: no such run in {root}/ (see 'hydroservo list')")
+
+
+def find(root: Path, run_id: str) -> Path:
+    """Path of a run's file (see ``find_dir``); StoreError if the run has none."""
+    d = find_dir(root, run_id)
+    f = d / FILENAME
+    if not f.is_file():
+        raise StoreError(f"run {d.name}: no {FILENAME} (the run is still going, or stopped before it was stored)")
+    return f
+
+
+def _short(text: str, limit: int = 60) -> str:
+    r = repr(text)
+    return r if len(r) <= limit else r[: limit - 4] + " ..."
+
+
+# ================================================================ reading: one run
 
 
 @dataclass
@@ -116,72 +233,295 @@ class RunInfo:
     metrics: dict[str, tuple[float, str]]
 
 
-def _read_info(path: Path) -> RunInfo:
-    with h5py.File(path, "r") as f:
-        attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
-        metrics = {k: (float(ds[()]), str(ds.attrs.get("units", ""))) for k, ds in f["metrics"].items()}
-    return RunInfo(attrs.get("run_id", path.parent.name), path, attrs, metrics)
+def _scalar(v):
+    if isinstance(v, bytes):
+        return v.decode("utf-8", "replace")
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    return v
 
 
-def find(root: Path, run_id: str) -> Path:
-    """Path of a run's file; accepts a unique prefix of the id, or a path to the run or its file."""
-    p = Path(run_id)
-    if p.suffix == ".h5" and p.is_file():
-        return p
-    if p.is_dir() and (p / FILENAME).is_file():
-        return p / FILENAME
-    if not run_id or "/" in run_id or "\\" in run_id or run_id in (".", ".."):
-        raise StoreError(f"run id {run_id!r}: not a run id (see 'hydroservo list')")
-    exact = root / run_id / FILENAME
-    if exact.is_file():
-        return exact
-    matches = sorted(d for d in root.iterdir() if d.name.startswith(run_id) and (d / FILENAME).is_file()) \
-        if root.is_dir() else []
-    if len(matches) == 1:
-        return matches[0] / FILENAME
-    if len(matches) > 1:
-        names = ", ".join(m.name for m in matches[:3])
-        raise StoreError(f"run id {run_id!r} is ambiguous in {root}/ ({names}{', ...' if len(matches) > 3 else ''})")
-    raise StoreError(f"run id {run_id!r}: no such run in {root}/ (see 'hydroservo list')")
+def _read(path: Path, verify: bool = True) -> tuple[dict, dict, dict, str]:
+    """(attrs, metrics, plant params, problem) of a run file; problem '' if it is sound.
+    Raises StoreError if it is not a hydroservo run at all."""
+    try:
+        with h5py.File(path, "r") as f:
+            attrs = {k: _scalar(v) for k, v in f.attrs.items()}
+            if not isinstance(attrs.get("status"), str) or "signals" not in f or not isinstance(
+                    f["signals"], h5py.Group):
+                raise StoreError(f"{path}: not a hydroservo run (no status or no /signals)")
+            metrics = {}
+            if isinstance(f.get("metrics"), h5py.Group):
+                for k, ds in f["metrics"].items():
+                    if isinstance(ds, h5py.Dataset) and ds.shape == ():
+                        metrics[k] = (float(ds[()]), str(_scalar(ds.attrs.get("units", ""))))
+            params = {}
+            if isinstance(f.get("plant_params"), h5py.Group):
+                for k, ds in f["plant_params"].items():
+                    if isinstance(ds, h5py.Dataset) and ds.shape == ():
+                        params[k] = float(ds[()])
+            problem = ""
+            if verify:
+                problem = _verify(f)
+    except StoreError:
+        raise
+    except Exception as exc:  # noqa: BLE001 (h5py raises OSError, KeyError, TypeError, ValueError ...)
+        raise StoreError(f"{path}: not a readable hydroservo run ({_reason(exc)})") from None
+    return attrs, metrics, params, problem
+
+
+def _verify(f) -> str:
+    """'' if the signals are whole and match their checksum, else what is wrong."""
+    g = f["signals"]
+    lengths = set()
+    for name, ds in g.items():
+        if not isinstance(ds, h5py.Dataset) or ds.ndim != 1 or ds.dtype.kind != "f":
+            return f"signal {name!r} is not a 1-D float series"
+        lengths.add(ds.shape[0])
+    if len(lengths) > 1:
+        return "signals have different lengths"
+    want = f.attrs.get("signals_sha256")
+    if want is None:
+        return ""
+    if signals_checksum(g) != _scalar(want):
+        return "the signal data do not match their checksum (the file is damaged)"
+    return ""
+
+
+def _reason(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) <= 120 else text[:116] + " ..."
 
 
 def info(root: Path, run_id: str) -> RunInfo:
+    """Root attributes and metrics of a sound run; StoreError (one line) otherwise."""
     path = find(root, run_id)
-    try:
-        return _read_info(path)
-    except (OSError, KeyError) as exc:
-        raise StoreError(f"{path}: not a readable hydroservo run ({exc})") from None
-
-
-def list_runs(root: Path) -> list[RunInfo]:
-    """Every readable run under root, newest first."""
-    if not root.is_dir():
-        return []
-    out = []
-    for d in sorted(root.iterdir(), reverse=True):
-        f = d / FILENAME
-        if f.is_file():
-            try:
-                out.append(_read_info(f))
-            except (OSError, KeyError):
-                continue
-    return out
+    attrs, metrics, _, problem = _read(path)
+    if problem:
+        raise StoreError(f"{path}: {problem}")
+    return RunInfo(path.parent.name, path, attrs, metrics)
 
 
 def load_signals(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str], dict]:
-    """(signals, units, root attrs) of a stored run."""
-    with h5py.File(path, "r") as f:
-        sig = {k: ds[()] for k, ds in f["signals"].items()}
-        units = {k: str(ds.attrs.get("units", "")) for k, ds in f["signals"].items()}
-        attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
+    """(signals, units, root attrs) of a stored run; StoreError if it is unreadable or damaged."""
+    try:
+        with h5py.File(path, "r") as f:
+            problem = _verify(f) if isinstance(f.get("signals"), h5py.Group) else \
+                "not a readable hydroservo run (no /signals)"
+            if problem:
+                raise StoreError(f"{path}: {problem}")
+            sig = {k: ds[()] for k, ds in f["signals"].items()}
+            units = {k: str(_scalar(ds.attrs.get("units", ""))) for k, ds in f["signals"].items()}
+            attrs = {k: _scalar(v) for k, v in f.attrs.items()}
+    except StoreError:
+        raise
+    except Exception as exc:  # noqa: BLE001
+        raise StoreError(f"{path}: not a readable hydroservo run ({_reason(exc)})") from None
     return sig, units, attrs
 
 
 def load_plant_params(path: Path) -> dict[str, tuple[float, str, str]]:
     """{name: (value, units, source)} of the plant parameters a stored run used."""
-    with h5py.File(path, "r") as f:
-        return {k: (float(ds[()]), str(ds.attrs["units"]), str(ds.attrs["source"]))
-                for k, ds in f["plant_params"].items()}
+    try:
+        with h5py.File(path, "r") as f:
+            return {k: (float(ds[()]), str(_scalar(ds.attrs["units"])), str(_scalar(ds.attrs["source"])))
+                    for k, ds in f["plant_params"].items()}
+    except Exception as exc:  # noqa: BLE001
+        raise StoreError(f"{path}: no readable plant parameters ({_reason(exc)})") from None
+
+
+def load_table(path: Path, name: str = "reference") -> np.ndarray | None:
+    """A table stored with the run (/tables/<name>, rows of time, value) or None."""
+    try:
+        with h5py.File(path, "r") as f:
+            ds = f.get(f"tables/{name}")
+            return None if ds is None else np.asarray(ds[()], dtype=np.float64)
+    except Exception as exc:  # noqa: BLE001
+        raise StoreError(f"{path}: the stored table cannot be read ({_reason(exc)})") from None
+
+
+# ================================================================ the sidecar: tags and notes
+
+
+def read_meta(run_dir: Path) -> dict:
+    """{"tags": {key: value}, "notes": [{"at": ISO time, "text": ...}]} of a run folder."""
+    try:
+        doc = json.loads((run_dir / META).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {"tags": {}, "notes": []}
+    if not isinstance(doc, dict):
+        return {"tags": {}, "notes": []}
+    tags = doc.get("tags") if isinstance(doc.get("tags"), dict) else {}
+    notes = [n for n in doc.get("notes", []) if isinstance(n, dict)] if isinstance(doc.get("notes"), list) else []
+    return {"tags": {str(k): str(v) for k, v in tags.items()}, "notes": notes}
+
+
+def update_meta(run_dir: Path, tags: dict[str, str | None] | None = None, note: str | None = None) -> dict:
+    """Set (value) or remove (None) tags and append a note; written atomically next to run.h5,
+    so a reader of run.h5 is never disturbed.  StoreError if the folder cannot be written."""
+    meta = read_meta(run_dir)
+    for k, v in (tags or {}).items():
+        if v is None:
+            meta["tags"].pop(k, None)
+        else:
+            meta["tags"][k] = v
+    if note:
+        meta["notes"].append({"at": utc_now_iso(), "text": note})
+    _atomic_write(run_dir / META, json.dumps(meta, indent=1, ensure_ascii=False))
+    return meta
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except OSError as exc:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise StoreError(f"{path}: cannot write ({exc.strerror})") from None
+
+
+# ================================================================ the index: what `list` reads
+
+
+@dataclass
+class RunEntry:
+    """One row of ``hydroservo list``: what the index keeps of a run folder."""
+
+    run_id: str
+    status: str                      # complete | failed | interrupted | unreadable | damaged | incomplete
+    attrs: dict = field(default_factory=dict)      # scalar root attributes (no config text)
+    metrics: dict = field(default_factory=dict)    # name -> (value, units)
+    params: dict = field(default_factory=dict)     # plant parameter -> value
+    config: dict = field(default_factory=dict)     # resolved config, flattened to dotted keys
+    tags: dict = field(default_factory=dict)
+    notes: list = field(default_factory=list)
+    problem: str = ""
+
+    @property
+    def name(self) -> str:
+        return str(self.attrs.get("name", self.run_id.partition("_")[2]))
+
+    def as_json(self) -> dict:
+        return {"run_id": self.run_id, "status": self.status, "attrs": self.attrs,
+                "metrics": {k: list(v) for k, v in self.metrics.items()}, "params": self.params,
+                "config": self.config, "tags": self.tags, "notes": self.notes, "problem": self.problem}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "RunEntry":
+        return cls(run_id=d["run_id"], status=d["status"], attrs=d.get("attrs", {}),
+                   metrics={k: tuple(v) for k, v in d.get("metrics", {}).items()}, params=d.get("params", {}),
+                   config=d.get("config", {}), tags=d.get("tags", {}), notes=d.get("notes", []),
+                   problem=d.get("problem", ""))
+
+
+def _flatten(node, prefix: str = "") -> dict:
+    out: dict = {}
+    if isinstance(node, dict):
+        for k, v in node.items():
+            out.update(_flatten(v, f"{prefix}{k}."))
+    elif isinstance(node, (str, int, float, bool)) or node is None:
+        out[prefix[:-1]] = node
+    return out
+
+
+def _entry(run_dir: Path) -> RunEntry:
+    """Read one run folder into an index entry; never raises."""
+    meta = read_meta(run_dir)
+    f = run_dir / FILENAME
+    if not f.is_file():
+        what = "run.h5.partial only" if (run_dir / (FILENAME + ".partial")).exists() else "no run.h5"
+        return RunEntry(run_dir.name, "incomplete", tags=meta["tags"], notes=meta["notes"],
+                        problem=f"{what}: the run is still going, or stopped before it was stored")
+    try:
+        attrs, metrics, params, problem = _read(f)
+    except StoreError as exc:
+        return RunEntry(run_dir.name, "unreadable", tags=meta["tags"], notes=meta["notes"],
+                        problem=str(exc).split(": ", 1)[-1])
+    config = {}
+    text = attrs.pop("config", "")
+    try:
+        config = _flatten(yaml.safe_load(text)) if isinstance(text, str) and len(text) < 1 << 20 else {}
+    except yaml.YAMLError:
+        config = {}
+    small = {k: v for k, v in attrs.items() if isinstance(v, (str, int, float, bool)) and len(str(v)) < 4096}
+    return RunEntry(run_dir.name, "damaged" if problem else str(attrs.get("status")), attrs=small, metrics=metrics,
+                    params=params, config=config, tags=meta["tags"], notes=meta["notes"], problem=problem)
+
+
+def _stamp(run_dir: Path) -> list | None:
+    """What makes an index entry stale: the file's and the sidecar's size and mtime."""
+    out = []
+    for name in (FILENAME, META):
+        try:
+            st = os.stat(run_dir / name)
+            out += [st.st_mtime_ns, st.st_size]
+        except OSError:
+            if name == FILENAME:
+                return None  # no file yet: never cached (it may appear any moment)
+            out += [0, 0]
+    return out
+
+
+def _load_index(root: Path) -> dict:
+    try:
+        doc = json.loads((root / INDEX).read_text(encoding="utf-8"))
+        if isinstance(doc, dict) and doc.get("format") == INDEX_FORMAT and isinstance(doc.get("runs"), dict):
+            return doc["runs"]
+    except (OSError, ValueError):
+        pass
+    return {}
+
+
+def list_runs(root: Path, limit: int | None = None) -> list[RunEntry]:
+    """Every run folder under root, newest first, unreadable ones included (as such).
+
+    Reads the index file of the runs folder (``INDEX``) and only the run files whose entry
+    is missing or stale (size or mtime changed); with ``limit`` only the newest ``limit``
+    folders are looked at.  The index is rewritten atomically when it changed (a
+    concurrent writer can lose an update, never corrupt it; a read-only folder is fine).
+    """
+    dirs = _run_dirs(root)
+    full = limit is None
+    if limit is not None:
+        dirs = dirs[:limit]
+    index = _load_index(root)
+    changed = False
+    out = []
+    for d in dirs:
+        stamp = _stamp(d)
+        cached = index.get(d.name)
+        if stamp is not None and isinstance(cached, dict) and cached.get("stamp") == stamp:
+            try:
+                out.append(RunEntry.from_json(cached["entry"]))
+                continue
+            except (KeyError, TypeError, AttributeError):
+                pass
+        e = _entry(d)
+        out.append(e)
+        if stamp is not None:
+            index[d.name] = {"stamp": stamp, "entry": e.as_json()}
+            changed = True
+        elif d.name in index:
+            del index[d.name]
+            changed = True
+    if full:
+        names = {d.name for d in dirs}
+        for gone in [k for k in index if k not in names]:
+            del index[gone]
+            changed = True
+    if changed:
+        try:
+            _atomic_write(root / INDEX, json.dumps({"format": INDEX_FORMAT, "runs": index}))
+        except StoreError:
+            pass  # a read-only runs folder: list still works, just without the cache
+    return out
 
 
 def utc_now_iso() -> str:
