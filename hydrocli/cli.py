@@ -6,7 +6,6 @@ Exit codes: 0 ok, 1 run failed, 2 usage or config error, 3 sweep partly failed,
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 from typing import Annotated, Optional
@@ -22,19 +21,28 @@ app = typer.Typer(
     "thesis-style figures.\n\nStart with:  hydroservo run configs/ch2_open_loop_sine.yaml",
     pretty_exceptions_enable=False,
     no_args_is_help=True,
-    add_completion=False,
+    add_completion=True,
     context_settings={"help_option_names": ["-h", "--help"]},
 )
 
 EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 1, 2, 130
 
-RunsDir = Annotated[Path, typer.Option("--runs-dir", envvar="HYDROSERVO_RUNS",
-                                       help="Where runs are stored.", show_default=True)]
+RunsDir = Annotated[Optional[Path], typer.Option(
+    "--runs-dir", envvar="HYDROSERVO_RUNS", metavar="DIR", show_default=False,
+    help="Where runs are stored (default: $HYDROSERVO_RUNS, else the nearest runs/ folder here or above, "
+         "else ./runs).")]
 
 
-def _fail(msg: str, code: int = EXIT_USAGE) -> typer.Exit:
-    typer.echo(f"error: {msg}", err=True)
-    return typer.Exit(code)
+def _fail(msg: str, code: int = EXIT_USAGE, json_out: bool = False) -> typer.Exit:
+    from hydrocli.output import fail
+
+    return fail(msg, code, json_out)
+
+
+def _root_dir(runs_dir: Optional[Path]) -> Path:
+    from hydrocli import store
+
+    return store.resolve_root(runs_dir)
 
 
 def _fmt(value: float, unit: str) -> str:
@@ -67,11 +75,12 @@ def _root(version: Annotated[Optional[bool], typer.Option("--version", callback=
 @app.command()
 def run(
     config: Annotated[Path, typer.Argument(help="Experiment YAML, e.g. configs/ch2_open_loop_sine.yaml.",
-                                           show_default=False)],
+                                           show_default=False, metavar="CONFIG")],
     overrides: Annotated[Optional[list[str]], typer.Argument(
-        help="Dotted overrides KEY=VALUE, e.g. plant.params.k=20000 duration=5.", show_default=False)] = None,
+        help="Overrides KEY=VALUE (+KEY=VALUE adds, ++KEY=VALUE sets or adds, ~KEY deletes), "
+             "e.g. plant.params.k=20000 duration=5.", show_default=False, metavar="KEY=VALUE")] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object (run id, status, metrics).")] = False,
-    runs_dir: RunsDir = Path("runs"),
+    runs_dir: RunsDir = None,
     progress: Annotated[bool, typer.Option(help="Progress bar on stderr (only on a terminal).")] = True,
 ):
     """Run one experiment and store it under runs/<run_id>/run.h5.
@@ -82,7 +91,7 @@ def run(
 
       hydroservo run configs/ch2_open_loop_sine.yaml
 
-      hydroservo run configs/ch2_open_loop_sine.yaml plant.params.k=20000 duration=5
+      hydroservo run configs/ch2_open_loop_sine.yaml plant.params.k=20000 seed=2
 
       hydroservo run configs/ch2_closed_loop_square.yaml --json
     """
@@ -91,9 +100,13 @@ def run(
     try:
         cfg = load_config(config, overrides or [])
     except ConfigError as exc:
-        raise _fail(str(exc))
-    from hydrocli import runner, store
+        raise _fail(str(exc), json_out=json_out)
+    from hydrocli import jitnotice, output, provenance, runner, store
 
+    runs_dir = _root_dir(runs_dir)
+    source = provenance.from_file(config, overrides or [])
+    if not json_out:
+        jitnotice.notice()
     show_bar = progress and not json_out and sys.stderr.isatty() and sys.stdout.isatty()
     try:
         if show_bar:
@@ -105,14 +118,14 @@ def run(
                           console=__import__("rich.console").console.Console(stderr=True)) as bar:
                 task = bar.add_task(cfg.name, total=cfg.n_ticks, t=0.0, T=cfg.duration)
                 out = runner.execute(cfg, runs_dir,
-                                     progress=lambda k: bar.update(task, completed=k, t=k * cfg.T))
+                                     progress=lambda k: bar.update(task, completed=k, t=k * cfg.T), source=source)
         else:
-            out = runner.execute(cfg, runs_dir)
+            out = runner.execute(cfg, runs_dir, source=source)
     except (ConfigError, store.StoreError) as exc:
-        raise _fail(str(exc))
+        raise _fail(str(exc), json_out=json_out)
     code = {"complete": 0, "failed": EXIT_FAILED, "interrupted": EXIT_INTERRUPTED}[out.status]
     if json_out:
-        typer.echo(json.dumps({
+        typer.echo(output.dumps({
             "run_id": out.run_id, "path": str(out.path), "status": out.status, "reason": out.reason,
             "stability": out.stability, "metrics_window": out.window_note or "t >= metrics.settle_time",
             "metrics": {k: {"value": v, "units": u} for k, (v, u) in out.metrics.items()},
@@ -132,9 +145,9 @@ def run(
 
 @app.command()
 def validate(
-    config: Annotated[Path, typer.Argument(help="Experiment YAML to check.", show_default=False)],
-    overrides: Annotated[Optional[list[str]], typer.Argument(help="Dotted overrides KEY=VALUE.",
-                                                             show_default=False)] = None,
+    config: Annotated[Path, typer.Argument(help="Experiment YAML to check.", show_default=False, metavar="CONFIG")],
+    overrides: Annotated[Optional[list[str]], typer.Argument(help="Overrides KEY=VALUE (as for run).",
+                                                             show_default=False, metavar="KEY=VALUE")] = None,
     resolved: Annotated[bool, typer.Option("--resolved", help="Print the resolved config (all defaults).")] = False,
 ):
     """Check a config in full without running it (exit 0 if valid, 2 with one line if not).
@@ -157,75 +170,8 @@ def validate(
                    f"{cfg.reference.kind} {cfg.reference.quantity}, {cfg.duration:g} s at {cfg.rate:g} Hz)")
 
 
-@app.command("list")
-def list_(runs_dir: RunsDir = Path("runs"),
-          limit: Annotated[int, typer.Option("--limit", "-n", min=1, help="Show at most this many runs.")] = 50):
-    """List stored runs, newest first: id, name, status, duration and key metrics.
-
-    Example:  hydroservo list -n 10
-    """
-    from hydrocli import store
-    from hydrocli.metrics import KEY_METRICS
-
-    runs = store.list_runs(runs_dir)[:limit]
-    if not runs:
-        typer.echo(f"no runs in {runs_dir}/ (make one: hydroservo run configs/ch2_open_loop_sine.yaml)")
-        return
-    w = max(len(r.run_id) for r in runs)
-    typer.echo(f"{'run_id':<{w}}  {'status':<11} {'duration':>13}  key metrics")
-    for r in runs:
-        keys = [f"{k}={_fmt(*r.metrics[k])}" for k in KEY_METRICS if k in r.metrics]
-        planned = float(r.attrs.get("duration_s", 0))
-        done = int(r.attrs.get("ticks", 0)) / float(r.attrs.get("rate_Hz", 1) or 1)
-        dur = f"{planned:g}s" if r.attrs.get("status") == "complete" else f"{done:g}/{planned:g}s"
-        typer.echo(f"{r.run_id:<{w}}  {r.attrs.get('status', '?'):<11} {dur:>13}  " + "  ".join(keys))
-
-
-@app.command()
-def show(run_id: Annotated[str, typer.Argument(help="Run id (or a unique prefix), from 'hydroservo list'.",
-                                               show_default=False)],
-         runs_dir: RunsDir = Path("runs"),
-         params: Annotated[bool, typer.Option("--params", help="Also list the plant parameters with units and "
-                                                                "sources.")] = False,
-         json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False):
-    """Show a run: provenance, status, resolved config and metrics.
-
-    Example:  hydroservo show 20261212T0815  --params
-    """
-    from hydrocli import store
-
-    try:
-        info = store.info(runs_dir, run_id)
-    except store.StoreError as exc:
-        raise _fail(str(exc))
-    a = info.attrs
-    pp = {}
-    if params:
-        pp = store.load_plant_params(info.path)
-    if json_out:
-        typer.echo(json.dumps({"run_id": info.run_id, "path": str(info.path),
-                               "attrs": {k: (v.item() if hasattr(v, "item") else v) for k, v in a.items()},
-                               "metrics": {k: {"value": v, "units": u} for k, (v, u) in info.metrics.items()},
-                               **({"plant_params": pp} if params else {})}))
-        return
-    typer.echo(f"run        {info.run_id}")
-    typer.echo(f"file       {info.path}")
-    for key in ("status", "reason", "stability", "created", "hydroservo_version", "backend", "seed", "config_sha256"):
-        if key in a and a[key] != "":
-            typer.echo(f"{key:<10} {a[key]}")
-    typer.echo(f"ticks      {a.get('ticks')} of {a.get('ticks_planned')}")
-    typer.echo("config:")
-    typer.echo("\n".join("  " + line for line in str(a.get("config", "")).splitlines()))
-    typer.echo("metrics:")
-    typer.echo(_metrics_table(info.metrics))
-    if params:
-        typer.echo("plant parameters:")
-        for k, (v, u, s) in pp.items():
-            typer.echo(f"  {k:<10} {v:<12.6g} {u:<16} {s}")
-
-
 @app.command("params")
-def params_(set_name: Annotated[str, typer.Argument(help="Parameter set.")] = "thesis_rig",
+def params_(set_name: Annotated[str, typer.Argument(help="Parameter set.", metavar="SET")] = "thesis_rig",
             json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False):
     """List a plant parameter set: every value with its unit, source and meaning (MODEL.md §2.4).
 
@@ -242,8 +188,10 @@ def params_(set_name: Annotated[str, typer.Argument(help="Parameter set.")] = "t
     rows = [(n, getattr(P, n), *PlantParams.describe(n).values()) for n in PlantParams.names()]
     derived = [(n, getattr(P, n), u, s, d) for n, (u, s, d) in DERIVED.items()]
     if json_out:
-        typer.echo(json.dumps({n: {"value": v, "unit": u, "source": s, "description": d}
-                               for n, v, u, s, d in rows + derived}))
+        from hydrocli.output import dumps
+
+        typer.echo(dumps({n: {"value": v, "units": u, "source": s, "description": d}
+                          for n, v, u, s, d in rows + derived}))
         return
     typer.echo(f"{'name':<11}{'value':<13}{'unit':<16}{'source':<30}description")
     for n, v, u, s, d in rows:
@@ -256,11 +204,11 @@ def params_(set_name: Annotated[str, typer.Argument(help="Parameter set.")] = "t
 @app.command()
 def plot(
     run_ids: Annotated[list[str], typer.Argument(help="One run id, or several to overlay (measured vs modeled "
-                                                      "style).", show_default=False)],
-    fmt: Annotated[str, typer.Option("--format", "-f", help="png, pdf or svg.")] = "png",
+                                                      "style).", show_default=False, metavar="RUN...")],
+    fmt: Annotated[str, typer.Option("--format", "-f", help="png, pdf or svg.", metavar="FORMAT")] = "png",
     out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output folder [default: "
-                                                "runs/<first id>/plots/].", show_default=False)] = None,
-    runs_dir: RunsDir = Path("runs"),
+                                                "runs/<first id>/plots/].", show_default=False, metavar="DIR")] = None,
+    runs_dir: RunsDir = None,
 ):
     """Render the thesis-style figures of a run (or overlay several runs).
 
@@ -278,6 +226,7 @@ def plot(
         raise _fail(f"--format: got {fmt!r} (allowed: png, pdf, svg)")
     from hydrocli import store
 
+    runs_dir = _root_dir(runs_dir)
     try:
         paths = [store.find(runs_dir, rid) for rid in run_ids]
     except store.StoreError as exc:
@@ -293,12 +242,183 @@ def plot(
         typer.echo(str(p))
 
 
+# ---- runs as data: list, show, rerun, rm, tag, note; help formatting (issue 11)
+
+
+def _plain_help_types() -> None:
+    """typer 0.29 prints a type beside every parameter (``<bool>`` beside a flag, ``{config}``
+    and ``<list[str]>`` for arguments).  hydroservo names each value by its metavar (CONFIG,
+    RUN, KEY=VALUE, DIR) and shows nothing beside a flag.  Guarded: if typer changes these
+    internals, its own help is kept."""
+    from typer import core
+
+    opt, arg = getattr(core, "TyperOption", None), getattr(core, "TyperArgument", None)
+    if opt is None or arg is None or not hasattr(opt, "display_type_rich") or not hasattr(arg, "display_type_rich"):
+        return
+    opt_type = opt.display_type_rich
+
+    def option_type(self, ctx):
+        if getattr(self, "is_flag", False) or getattr(self, "count", False):
+            return None
+        return opt_type(self, ctx)
+
+    def argument_type(self, ctx):
+        return None
+
+    def usage_name(self):
+        name = self.metavar or self.name.upper()
+        if not self.required:
+            name = f"[{name}]"
+        return name + ("..." if self.nargs != 1 and not name.endswith("...") else "")
+
+    opt.display_type_rich = option_type
+    arg.display_type_rich = argument_type
+    if hasattr(arg, "_usage_display_name"):
+        arg._usage_display_name = usage_name
+    if hasattr(arg, "_rich_display_name"):
+        arg._rich_display_name = lambda self: self.metavar or self.name.upper()
+
+
+_plain_help_types()
+
+RunArg = Annotated[str, typer.Argument(help="Run id (or a unique prefix) from 'hydroservo list', or a path to "
+                                            "a run folder or its run.h5.", show_default=False, metavar="RUN")]
+JsonOut = Annotated[bool, typer.Option("--json", help="Print one JSON object (errors too: {\"error\": ...}).")]
+
+
+@app.command("list")
+def list_(
+    runs_dir: RunsDir = None,
+    limit: Annotated[int, typer.Option("--limit", "-n", min=1, metavar="N",
+                                       help="Show at most N runs (reads only those without --where/--sort).")] = 50,
+    where: Annotated[Optional[list[str]], typer.Option(
+        "--where", "-w", metavar="FIELD OP VALUE",
+        help="Keep runs where this holds; repeat to combine. OP: = != < <= > >= ~ (contains). FIELD: a metric, "
+             "plant.NAME, a config key, status, verdict, name, sweep, tag.KEY.", show_default=False)] = None,
+    sort: Annotated[Optional[str], typer.Option("--sort", "-s", metavar="[-]FIELD",
+                                                help="Sort by FIELD (-FIELD: descending; default: newest first).",
+                                                show_default=False)] = None,
+    json_out: JsonOut = False,
+):
+    """List stored runs, newest first: id, name, status, duration, key metrics.
+
+    A run that cannot be read is listed as unreadable, damaged or incomplete.
+
+    Examples:
+
+      hydroservo list -n 10
+
+      hydroservo list --where plant.k=20000 --where status=complete
+
+      hydroservo list --where "rms_error_pct<10" --sort rms_error_pct --json
+    """
+    from hydrocli import runs_cli
+
+    runs_cli.list_runs(_root_dir(runs_dir), limit, where or [], sort, json_out)
+
+
+@app.command()
+def show(run_id: RunArg,
+         runs_dir: RunsDir = None,
+         params: Annotated[bool, typer.Option("--params", help="Also list the plant parameters with units and "
+                                                                "sources (override: changed by the config).")] = False,
+         config: Annotated[bool, typer.Option("--config", help="Print only the resolved config (YAML), "
+                                                                "ready for 'hydroservo run'.")] = False,
+         json_out: JsonOut = False):
+    """Show a run: provenance, status, resolved config and metrics.
+
+    Provenance: the overrides as given, the source file and its sha256, the command, git commit, host, versions.
+
+    Examples:
+
+      hydroservo show 20261212T0815 --params
+
+      hydroservo show 20261212T0815 --config > again.yaml
+    """
+    from hydrocli import runs_cli
+
+    runs_cli.show(_root_dir(runs_dir), run_id, params, config, json_out)
+
+
+@app.command()
+def rerun(run_id: RunArg, runs_dir: RunsDir = None, json_out: JsonOut = False):
+    """Run a stored run again, from what it stored, and compare the signals.
+
+    It uses the stored resolved config, reference table and seed; exit 1 if the signals are not bit-identical.
+
+    Example:  hydroservo rerun 20261212T0815
+    """
+    from hydrocli import runs_cli
+
+    raise typer.Exit(runs_cli.rerun(_root_dir(runs_dir), run_id, json_out))
+
+
+@app.command()
+def rm(run_ids: Annotated[list[str], typer.Argument(help="Runs to delete (ids or unique prefixes).",
+                                                    show_default=False, metavar="RUN...")],
+       runs_dir: RunsDir = None,
+       yes: Annotated[bool, typer.Option("--yes", "-y", help="Delete without asking.")] = False):
+    """Delete runs (their whole folders), after asking.
+
+    Example:  hydroservo rm 20261212T0815 20261212T0816 --yes
+    """
+    from hydrocli import runs_cli
+
+    runs_cli.rm(_root_dir(runs_dir), run_ids, yes)
+
+
+@app.command()
+def tag(run_id: RunArg,
+        pairs: Annotated[Optional[list[str]], typer.Argument(help="Tags KEY=VALUE to set (KEY= removes one); "
+                                                                  "none: print the run's tags.",
+                                                             show_default=False, metavar="KEY=VALUE")] = None,
+        note: Annotated[Optional[str], typer.Option("--note", metavar="TEXT", help="Also add a note.",
+                                                    show_default=False)] = None,
+        runs_dir: RunsDir = None):
+    """Tag a run (stored in meta.json beside run.h5; the run file is never rewritten).
+
+    Example:  hydroservo tag 20261212T0815 rig=bench2 good=yes --note "after the seal change"
+    """
+    from hydrocli import runs_cli
+
+    runs_cli.tag(_root_dir(runs_dir), run_id, pairs or [], note)
+
+
+@app.command()
+def note(run_id: RunArg,
+         text: Annotated[Optional[str], typer.Argument(help="The note; none: print the run's notes.",
+                                                       show_default=False, metavar="TEXT")] = None,
+         runs_dir: RunsDir = None):
+    """Add a note to a run, or print its notes (stored in meta.json beside run.h5).
+
+    Example:  hydroservo note 20261212T0815 "friction looks higher than in Fig. 2.5"
+    """
+    from hydrocli import runs_cli
+
+    runs_cli.note(_root_dir(runs_dir), run_id, text)
+
+
 def main() -> None:
+    from hydrocli.output import stdout_failed
+
     try:
         app()
     except KeyboardInterrupt:
         typer.echo("interrupted", err=True)
         sys.exit(EXIT_INTERRUPTED)
+    except SystemExit as exc:
+        code = exc.code
+        try:
+            sys.stdout.flush()  # > /dev/full fails here, not at the interpreter's exit
+        except OSError as err:
+            code = stdout_failed(err)
+        sys.exit(code)
+    except OSError as err:  # stdout could not be written mid-command (a full device, a closed pipe)
+        import errno
+
+        if err.errno not in (errno.ENOSPC, errno.EPIPE, errno.EIO, errno.EFBIG):
+            raise
+        sys.exit(stdout_failed(err))
 
 
 if __name__ == "__main__":

@@ -2,8 +2,10 @@
 
 * tracking error e = desired - actual of the tracked quantity (position m; pressure Pa,
   ``load_pressure`` against the desired pressure x3d when logged; force N),
-  ``rms_error``, ``max_error`` and both in % of the reference amplitude; not for voltage
-  references (open loop tracks nothing);
+  ``rms_error``, ``max_error`` and both in % of the amplitude the reference has
+  (``reference_amplitude``: |amplitude| of a sine, square or chirp, half the peak-to-peak
+  of a table over the window, none for a constant); not for voltage references (open loop
+  tracks nothing);
 * min, max and peak-to-peak of each state and of the command;
 * ``command_rms`` and ``saturated_fraction`` (ticks at the command limit);
 * the tracking metrics of hydrocli.tracking_metrics, listed in ``EXTRA`` (a new family
@@ -56,6 +58,18 @@ def window_note(cfg, t_end: float) -> str:
     return ""
 
 
+def reference_amplitude(r: np.ndarray, cfg) -> float:
+    """The amplitude the reference actually has, the base of the % errors: ``|amplitude|``
+    for sine, square and chirp; half the peak-to-peak of r over the window for a table;
+    0 (no % errors) for a constant, which has none."""
+    kind = cfg.reference.kind
+    if kind in ("sine", "square", "chirp"):
+        return abs(cfg.reference.amplitude)
+    if kind == "table" and r.size:
+        return float(np.max(r) - np.min(r)) / 2.0
+    return 0.0
+
+
 def compute(signals: dict[str, np.ndarray], cfg) -> dict[str, tuple[float, str]]:
     """Every metric but the stability verdict (see ``evaluate``)."""
     t = signals["t"]
@@ -70,7 +84,7 @@ def compute(signals: dict[str, np.ndarray], cfg) -> dict[str, tuple[float, str]]
         rms, mx = float(np.sqrt(np.mean(e * e))), float(np.max(np.abs(e)))
         out["rms_error"] = (rms, UNITS[q])
         out["max_error"] = (mx, UNITS[q])
-        amp = abs(cfg.reference.amplitude)
+        amp = reference_amplitude(signals["reference"][mask], cfg)
         if amp > 0:
             out["rms_error_pct"] = (100.0 * rms / amp, "%")
             out["max_error_pct"] = (100.0 * mx / amp, "%")

@@ -8,7 +8,6 @@ is valid and the parts are built.
 
 from __future__ import annotations
 
-import hashlib
 import shutil
 import signal as _signal
 from dataclasses import dataclass
@@ -18,6 +17,7 @@ from typing import Callable
 import numpy as np
 
 from hydrocli import metrics as _metrics
+from hydrocli import provenance
 from hydrocli import sensors as _sensors
 from hydrocli import store
 from hydrocli.backends.sim import SimBackend
@@ -108,7 +108,8 @@ def simulate(cfg: ExperimentConfig, progress: Callable[[int], None] | None = Non
                     progress=progress)
 
 
-def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] | None = None) -> Outcome:
+def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] | None = None,
+            source: provenance.Source | None = None) -> Outcome:
     """Build, run and store one experiment.
 
     The run directory appears only after the parts are built, and the file is written
@@ -142,11 +143,10 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
             "stability": stability, "metrics_window": note or "t >= metrics.settle_time",
             "numpy_version": np.__version__, "numba_version": _numba_version(),
         }
-        if cfg.reference.kind == "table":
-            attrs["reference_table_sha256"] = hashlib.sha256(Path(cfg.reference.file).read_bytes()).hexdigest()
+        attrs.update(provenance.attrs(cfg, source))  # overrides, source file, argv, git, host, packages
         signals = [(name, res.data[:, i], res.units[i], res.descriptions[i]) for i, name in enumerate(res.names)]
-        pp = {name: (getattr(ex.params, name), PlantParams.describe(name)) for name in PlantParams.names()}
-        path = store.write_run(run_dir, attrs, signals, mets, pp)
+        pp = provenance.plant_params(ex.params, cfg)
+        path = store.write_run(run_dir, attrs, signals, mets, pp, tables=provenance.tables(cfg))
     except BaseException:
         shutil.rmtree(run_dir, ignore_errors=True)
         raise

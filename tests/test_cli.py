@@ -223,10 +223,10 @@ def test_show_prints_config_and_metrics(cli, stored_run):
     result = cli("show", out["run_id"], "--runs-dir", root)
     assert result.exit_code == 0, result.output
     s = result.stdout
-    assert out["run_id"] in s and "status     complete" in s
+    assert out["run_id"] in s and re.search(r"^status +complete$", s, re.M)
     assert "config:" in s and "  name: ch2_open_loop_sine" in s and "duration: 2.0" in s
     assert "metrics:" in s and "position_p2p" in s
-    assert "ticks      2000 of 2000" in s
+    assert re.search(r"^ticks +2000 of 2000$", s, re.M)
 
 
 def test_show_params_lists_units(cli, stored_run):
@@ -242,7 +242,7 @@ def test_show_json(cli, stored_run):
     result = cli("show", out["run_id"], "--runs-dir", root, "--json", "--params")
     assert result.exit_code == 0
     doc = json.loads(result.stdout)
-    assert doc["attrs"]["status"] == "complete" and doc["plant_params"]["Ps"][1] == "Pa"
+    assert doc["attrs"]["status"] == "complete" and doc["plant_params"]["Ps"]["units"] == "Pa"
 
 
 def test_params_lists_every_field_with_its_unit(cli):
@@ -253,7 +253,7 @@ def test_params_lists_every_field_with_its_unit(cli):
         assert name in rows, name
         assert f" {PlantParams.unit(name)} " in rows[name], rows[name]
     doc = json.loads(cli("params", "--json").stdout)
-    assert doc["Ps"] == {"value": 1.0342e7, "unit": "Pa", "source": "thesis (1500 psi)",
+    assert doc["Ps"] == {"value": 1.0342e7, "units": "Pa", "source": "thesis (1500 psi)",
                          "description": "supply pressure"}
     assert set(PlantParams.names()) <= set(doc)
 

@@ -1,0 +1,72 @@
+"""What the CLI prints: strict JSON (no NaN: null), errors as one line (and a JSON object
+under ``--json``), and a clean exit when stdout cannot be written (``> /dev/full``)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+
+import numpy as np
+
+
+def clean(obj):
+    """obj with numpy scalars made Python and every non-finite float made None."""
+    if isinstance(obj, dict):
+        return {str(k): clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [clean(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return clean(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, bytes):
+        return obj.decode("utf-8", "replace")
+    return obj
+
+
+def dumps(obj) -> str:
+    """One JSON document, standard JSON only (NaN and infinities become null)."""
+    return json.dumps(clean(obj), allow_nan=False, ensure_ascii=False)
+
+
+def error_json(message: str, code: int) -> str:
+    """The JSON error object printed on stdout under --json (the same line goes to stderr)."""
+    return dumps({"error": {"message": message, "exit_code": code}})
+
+
+def stdout_failed(exc: OSError) -> int:
+    """Report that stdout could not be written, once, on stderr; returns the exit code (1).
+
+    stdout is pointed at /dev/null afterwards so the interpreter's final flush is silent."""
+    try:
+        sys.stderr.write(f"error: cannot write the output: {exc.strerror or exc}\n")
+        sys.stderr.flush()
+    except OSError:
+        pass
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):
+        pass
+    return 1
+
+
+
+
+def fail(msg: str, code: int = 2, json_out: bool = False):
+    """Print ``error: msg`` (one line) on stderr, and the JSON error object on stdout under
+    --json; returns the typer.Exit to raise."""
+    import typer
+
+    msg = " ".join(str(msg).split())
+    typer.echo(f"error: {msg}", err=True)
+    if json_out:
+        typer.echo(error_json(msg, code))
+    return typer.Exit(code)
+
+
+__all__ = ["clean", "dumps", "error_json", "stdout_failed", "fail"]
