@@ -291,8 +291,8 @@ class ExperimentConfig(Strict):
                 if abs(value) > limit:
                     raise _KeyedError(("plant", "initial", key), f"{value:g} is beyond the plant's limit "
                                       f"(allowed: |{key}| <= {name} = {limit:g} {PlantParams.unit(name)})")
-        limits = {"position": (P.x_max, "x_max"), "pressure": (P.Ps, "Ps"), "force": (P.Ps * P.A, "Ps*A"),
-                  "voltage": (P.u_sat, "u_sat")}
+        # (a voltage reference beyond the command limit is legal: the engine clips it, on purpose)
+        limits = {"position": (P.x_max, "x_max"), "pressure": (P.Ps, "Ps"), "force": (P.Ps * P.A, "Ps*A")}
         if ref.quantity in limits and ref.kind != "table":
             limit, name = limits[ref.quantity]
             peak = abs(ref.offset) + (abs(ref.amplitude) if "amplitude" in used else 0.0)
@@ -642,8 +642,7 @@ def validate_dict(raw: Any, source: str = "<config>", lines: dict | None = None,
                              "to hold its end values)", overridden)
         if rows:
             limits = cfg.plant.parameters()
-            lim = {"position": limits.x_max, "pressure": limits.Ps, "force": limits.Ps * limits.A,
-                   "voltage": limits.u_sat}
+            lim = {"position": limits.x_max, "pressure": limits.Ps, "force": limits.Ps * limits.A}
             peak = max(abs(v + cfg.reference.offset) for _, v in rows)
             if cfg.reference.quantity in lim and peak > lim[cfg.reference.quantity]:
                 raise _error(source, lines, ("reference", "file"),

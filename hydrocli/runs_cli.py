@@ -31,6 +31,8 @@ def _fmt(value: float, unit: str) -> str:
 
 def _duration(e: store.RunEntry) -> str:
     a = e.attrs
+    if not a:
+        return "-"
     try:
         planned = float(a.get("duration_s", 0))
         done = int(a.get("ticks", 0)) / (float(a.get("rate_Hz", 1)) or 1.0)
@@ -210,6 +212,7 @@ def rm(root: Path, run_ids: list[str], yes: bool) -> None:
             ok = typer.confirm(f"delete {len(dirs)} run{'s' if len(dirs) != 1 else ''} ({names})?", default=False,
                                err=True)
         except typer.Abort:
+            typer.echo("", err=True)
             raise fail("rm: no answer (input closed); nothing deleted; pass --yes to delete without asking")
         if not ok:
             typer.echo("nothing deleted", err=True)
