@@ -54,8 +54,12 @@ class Source:
     rerun_of: str = ""
 
 
-def from_file(path: Path, overrides: list[str] | tuple[str, ...]) -> Source:
-    """The Source of ``hydroservo run PATH OVERRIDES...`` (the file's bytes hashed as read now)."""
+def from_file(path: Path, overrides: list[str] | tuple[str, ...], command: str = "run") -> Source:
+    """The Source of ``hydroservo COMMAND PATH OVERRIDES...`` (the file's bytes hashed as read now).
+
+    The command line is the process's own argv when it ran that command (the console script
+    or ``python -m hydrocli``), else (a library caller, a test runner) it is rebuilt from the
+    parsed arguments."""
     import hashlib
 
     path = Path(path)
@@ -63,7 +67,8 @@ def from_file(path: Path, overrides: list[str] | tuple[str, ...]) -> Source:
         digest = hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else ""
     except OSError:
         digest = ""
-    return Source(str(path.absolute()), digest, tuple(overrides))
+    argv = tuple(sys.argv) if command in sys.argv[1:2] else ("hydroservo", command, str(path), *overrides)
+    return Source(str(path.absolute()), digest, tuple(overrides), argv)
 
 
 def attrs(cfg, source: Source | None) -> dict:
