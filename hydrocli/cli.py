@@ -229,6 +229,10 @@ def plot(
     runs_dir = _root_dir(runs_dir)
     try:
         paths = [store.find(runs_dir, rid) for rid in run_ids]
+        for p in paths:  # a damaged file can hang HDF5: vouch for it first (issue 11)
+            e = store.check_readable(p.parent)
+            if e.status in ("unreadable", "damaged"):
+                raise store.StoreError(f"{p}: {e.problem}")
     except store.StoreError as exc:
         raise _fail(str(exc))
     from hydrocli import plots

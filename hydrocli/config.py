@@ -175,7 +175,7 @@ class ReferenceConfig(Strict):
         # a key the chosen kind ignores is refused, not silently dropped
         if isinstance(v, dict):
             kind = v.get("kind", "sine")
-            used = REFERENCE_KEYS.get(kind)
+            used = REFERENCE_KEYS.get(kind) if isinstance(kind, str) else None
             if used is not None:
                 for key in v:
                     if key not in used and key in cls.model_fields:
@@ -341,7 +341,7 @@ class _KeyedError(ValueError):
 
 def _switch_controller(section: dict, new) -> list[tuple]:
     """Keys of the file's controller section that the new controller type does not have."""
-    cls = REGISTRY[new].Config if new in REGISTRY else None
+    cls = REGISTRY[new].Config if isinstance(new, str) and new in REGISTRY else None
     return _ov.prune_to_model({k: v for k, v in section.items() if k != "type"}, cls) if cls else []
 
 
@@ -355,7 +355,7 @@ def _switch_plant(section: dict, new) -> list[tuple]:
 
 
 def _switch_reference(section: dict, new) -> list[tuple]:
-    used = REFERENCE_KEYS.get(new)
+    used = REFERENCE_KEYS.get(new) if isinstance(new, str) else None
     return [(k,) for k in section if used is not None and k not in used]
 
 

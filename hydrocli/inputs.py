@@ -161,7 +161,11 @@ def _line_map(root) -> dict[tuple, int]:
 
 def load_yaml(text: str, source: str) -> tuple[object, dict[tuple, int]]:
     """(document, {key path: line}) of a YAML text; InputError with one line on any problem."""
-    loader = _Loader(text)
+    try:
+        loader = _Loader(text)
+    except yaml.reader.ReaderError as exc:  # a control character (NUL, ...) in the text
+        raise InputError(f"{source}: malformed YAML: {short(exc.reason)[1:-1]} (character "
+                         f"{exc.character!r} at position {exc.position})") from None
     try:
         try:
             node = loader.get_single_node()

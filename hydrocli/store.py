@@ -144,6 +144,8 @@ def signals_checksum(signals) -> str:
 # ================================================================ reading: where runs are, which run
 
 
+#: the statuses a run file may have (written last, by write_run)
+STATUSES = ("complete", "failed", "interrupted")
 #: the sidecar of a run folder: tags and notes, changed without touching run.h5
 META = "meta.json"
 #: the index of a runs folder (hydroservo list), rebuilt entry by entry when stale
@@ -236,6 +238,8 @@ class RunInfo:
 def _scalar(v):
     if isinstance(v, bytes):
         return v.decode("utf-8", "replace")
+    if isinstance(v, str):  # h5py hands undecodable bytes back as surrogates: make them printable
+        return v.encode("utf-8", "surrogateescape").decode("utf-8", "replace")
     if isinstance(v, np.generic):
         return v.item()
     if isinstance(v, np.ndarray):
@@ -249,9 +253,9 @@ def _read(path: Path, verify: bool = True) -> tuple[dict, dict, dict, str]:
     try:
         with h5py.File(path, "r") as f:
             attrs = {k: _scalar(v) for k, v in f.attrs.items()}
-            if not isinstance(attrs.get("status"), str) or "signals" not in f or not isinstance(
-                    f["signals"], h5py.Group):
-                raise StoreError(f"{path}: not a hydroservo run (no status or no /signals)")
+            if attrs.get("status") not in STATUSES or "signals" not in f or not isinstance(f["signals"], h5py.Group):
+                raise StoreError(f"{path}: not a hydroservo run (no status of {', '.join(STATUSES)}, "
+                                 "or no /signals)")
             metrics = {}
             if isinstance(f.get("metrics"), h5py.Group):
                 for k, ds in f["metrics"].items():
@@ -298,6 +302,9 @@ def _reason(exc: BaseException) -> str:
 def info(root: Path, run_id: str) -> RunInfo:
     """Root attributes and metrics of a sound run; StoreError (one line) otherwise."""
     path = find(root, run_id)
+    vouched = check_readable(path.parent)
+    if vouched.status in ("unreadable", "damaged"):
+        raise StoreError(f"{path}: {vouched.problem}")
     attrs, metrics, _, problem = _read(path)
     if problem:
         raise StoreError(f"{path}: {problem}")
@@ -479,6 +486,81 @@ def _load_index(root: Path) -> dict:
     return {}
 
 
+# ---------------------------------------------------------------- reading a file that may hang HDF5
+#
+# Some damage to HDF5 metadata (a zeroed heap, for one) makes the HDF5 library loop forever
+# inside an attribute read: no exception, no way to interrupt it from Python.  So a run file
+# that the index has not vouched for is first read in a forked child with a deadline; a file
+# whose reading does not finish is reported as unreadable instead of hanging `list`/`show`.
+
+
+def _deadline(path: Path) -> float:
+    """Seconds a sound file needs at most: 10 s plus 1 s per 20 MB (the checksum reads it all)."""
+    try:
+        return 10.0 + os.stat(path).st_size / 20e6
+    except OSError:
+        return 10.0
+
+
+def _entries_child(dirs: list[str], conn) -> None:
+    try:
+        for d in dirs:
+            conn.send((Path(d).name, _entry(Path(d)).as_json()))
+    finally:
+        conn.close()
+
+
+def _read_entries(dirs: list[Path]) -> dict[str, RunEntry]:
+    """``_entry`` of each folder, read in forked children with a deadline per file."""
+    import multiprocessing
+
+    try:
+        ctx = multiprocessing.get_context("fork")
+    except ValueError:  # no fork (not Linux/macOS): read in-process
+        return {d.name: _entry(d) for d in dirs}
+    out: dict[str, RunEntry] = {}
+    todo = [d for d in dirs]
+    while todo:
+        recv, send = ctx.Pipe(duplex=False)
+        child = ctx.Process(target=_entries_child, args=([str(d) for d in todo], send), daemon=True)
+        child.start()
+        send.close()
+        done = 0
+        try:
+            for d in todo:
+                if not recv.poll(_deadline(d / FILENAME)):
+                    break
+                name, doc = recv.recv()
+                out[name] = RunEntry.from_json(doc)
+                done += 1
+        except (EOFError, OSError):
+            pass
+        child.kill()
+        child.join()
+        recv.close()
+        if done < len(todo):  # the next file hung (or killed the reader): report it, go on
+            bad = todo[done]
+            meta = read_meta(bad)
+            out[bad.name] = RunEntry(bad.name, "unreadable", tags=meta["tags"], notes=meta["notes"],
+                                     problem="reading the file does not finish (damaged HDF5 metadata)")
+            done += 1
+        todo = todo[done:]
+    return out
+
+
+def check_readable(run_dir: Path) -> RunEntry:
+    """The entry of one run folder, from the index if it is fresh, else read with a deadline."""
+    root = run_dir.parent
+    stamp = _stamp(run_dir)
+    cached = _load_index(root).get(run_dir.name)
+    if stamp is not None and isinstance(cached, dict) and cached.get("stamp") == stamp:
+        try:
+            return RunEntry.from_json(cached["entry"])
+        except (KeyError, TypeError, AttributeError):
+            pass
+    return _read_entries([run_dir])[run_dir.name]
+
+
 def list_runs(root: Path, limit: int | None = None) -> list[RunEntry]:
     """Every run folder under root, newest first, unreadable ones included (as such).
 
@@ -494,16 +576,23 @@ def list_runs(root: Path, limit: int | None = None) -> list[RunEntry]:
     index = _load_index(root)
     changed = False
     out = []
+    stamps = {d.name: _stamp(d) for d in dirs}
+    fresh: dict[str, RunEntry] = {}
     for d in dirs:
-        stamp = _stamp(d)
         cached = index.get(d.name)
-        if stamp is not None and isinstance(cached, dict) and cached.get("stamp") == stamp:
+        if stamps[d.name] is not None and isinstance(cached, dict) and cached.get("stamp") == stamps[d.name]:
             try:
-                out.append(RunEntry.from_json(cached["entry"]))
-                continue
+                fresh[d.name] = RunEntry.from_json(cached["entry"])
             except (KeyError, TypeError, AttributeError):
                 pass
-        e = _entry(d)
+    stale = [d for d in dirs if d.name not in fresh]
+    read = _read_entries([d for d in stale if stamps[d.name] is not None])
+    for d in dirs:
+        if d.name in fresh:
+            out.append(fresh[d.name])
+            continue
+        stamp = stamps[d.name]
+        e = read.get(d.name) or _entry(d)  # no run.h5: nothing that could hang
         out.append(e)
         if stamp is not None:
             index[d.name] = {"stamp": stamp, "entry": e.as_json()}

@@ -227,3 +227,230 @@ def test_sha_tracks_the_config():
     assert a.sha256() == load(OPEN_LOOP_SINE).sha256()
     assert a.sha256() != load(OPEN_LOOP_SINE, "plant.params.k=20000").sha256()
     assert len(a.sha256()) == 64
+
+
+# ---------------------------------------------------------------- Hydra's override grammar
+
+
+REDUCED = OPEN_LOOP_SINE.parent / "reduced_backstepping.yaml"
+CH4 = OPEN_LOOP_SINE.parent / "ch4_pressure_tracking.yaml"
+
+
+def test_plain_set_needs_an_existing_key():
+    assert load(OPEN_LOOP_SINE, "seed=3").seed == 3  # exists as a default
+    assert load(OPEN_LOOP_SINE, "plant.params.k=2e4").plant.parameters().k == 2e4  # a parameter of the set
+    msg = _error(OPEN_LOOP_SINE, "plant.initial.position=0.01")
+    assert "plant.initial is 'equilibrium', not a mapping" in msg and "++plant.initial.position" in msg
+
+
+def test_plus_adds_only_a_missing_key():
+    cfg = load(OPEN_LOOP_SINE, "+plant.initial.position=0.01")
+    assert cfg.plant.initial.position == 0.01 and cfg.plant.initial.velocity == 0.0
+    msg = _error(OPEN_LOOP_SINE, "+seed=3")
+    assert "seed: already in the config (value 0); use seed=3 or ++seed=3" in msg
+
+
+def test_plus_plus_sets_either_way():
+    assert load(OPEN_LOOP_SINE, "++seed=3").seed == 3
+    assert load(OPEN_LOOP_SINE, "++plant.initial.position=0.01").plant.initial.position == 0.01
+
+
+def test_tilde_deletes_back_to_the_default():
+    assert load(CLOSED_LOOP_SINE, "~controller.gains.Kp").controller.gains.Kp == pytest.approx(1 / 0.0075)
+    assert load(OPEN_LOOP_SINE, "~plant.valve").plant.valve == "second_order"
+    assert load(OPEN_LOOP_SINE, "~seed=0").seed == 0
+    assert "is 0, not 5; nothing deleted" in _error(OPEN_LOOP_SINE, "~seed=5")
+    assert "nothing to delete" in _error(OPEN_LOOP_SINE, "~sede")
+    assert "required key is missing" in _error(OPEN_LOOP_SINE, "~name")
+
+
+@pytest.mark.parametrize("text, problem", [
+    ("duration", "expected KEY=VALUE"),
+    ("=5", "empty key"),
+    ("a..b=1", "empty key"),
+    ("+~a=1", "is not a key name"),
+    ("plant.params.k k=1", "is not a key name"),
+])
+def test_malformed_overrides(text, problem):
+    assert problem in _error(OPEN_LOOP_SINE, text)
+
+
+def test_switching_the_controller_takes_the_new_types_defaults():
+    """ch4 is backstepping with a pressure filter and gains k3/k4; switching to
+    adaptive keeps them and adds adaptation defaults; to open_loop drops what it lacks."""
+    cfg = load(CH4, "controller.type=adaptive_backstepping")
+    assert cfg.controller.type == "adaptive_backstepping" and cfg.controller.adaptation.gamma0 == 0.5
+    assert cfg.controller.pressure_filter.enabled is True
+    cfg = load(CH4, "reference.quantity=voltage", "controller.type=open_loop", "reference.offset=0",
+               "reference.amplitude=1")
+    assert cfg.controller.type == "open_loop" and not hasattr(cfg.controller, "pressure_filter")
+    # switches apply first, whatever the order, so keys of the new type can be set
+    cfg = load(CLOSED_LOOP_SINE, "controller.gains.k3=300", "controller.type=backstepping",
+               "reference.quantity=pressure", "reference.offset=3e6", "reference.amplitude=5e5")
+    assert cfg.controller.gains.k3 == 300
+    # a key the user sets explicitly that the new type lacks: one line naming it
+    msg = _error(CLOSED_LOOP_SINE, "controller.gains.Kp=3", "controller.type=backstepping",
+                 "reference.quantity=pressure", "reference.offset=3e6")
+    assert "controller.gains.Kp: unknown key 'Kp'" in msg and "allowed: k3, k4, rho3_over_rho4" in msg
+
+
+def test_switching_the_plant_model_drops_what_it_lacks():
+    cfg = load(OPEN_LOOP_SINE, "plant.model=reduced")  # the file sets valve and spring for the detailed plant
+    assert cfg.plant.model == "reduced" and cfg.plant.valve == "first_order"
+    assert load(REDUCED, "plant.model=detailed").plant.model == "detailed"
+    msg = _error(OPEN_LOOP_SINE, "plant.model=reduced", "plant.valve=second_order")
+    assert "override 'plant.valve=second_order': plant.valve" in msg and "allowed: first_order" in msg
+
+
+@pytest.mark.parametrize("path, override, key, text", [
+    (OPEN_LOOP_SINE, "++controller.pressure_filter.enabled=true", "controller.pressure_filter",
+     "unknown key 'pressure_filter' (allowed: type, velocity)"),
+    (OPEN_LOOP_SINE, "plant.params.b=100", "plant.params.b", "no effect on the detailed model"),
+    (REDUCED, "plant.params.Fs_pos=100", "plant.params.Fs_pos", "no effect on the reduced model"),
+    (OPEN_LOOP_SINE, "++reference.frequency_end=3", "reference.frequency_end", "a sine reference does not use it"),
+])
+def test_options_a_part_ignores_are_refused(path, override, key, text):
+    msg = _error(path, override)
+    assert f"{key}: " in msg and text in msg, msg
+
+
+def test_switching_the_reference_kind_drops_the_old_kinds_keys():
+    cfg = load(OPEN_LOOP_SINE, "reference.kind=constant", "reference.offset=0.5")
+    assert cfg.reference.kind == "constant" and "amplitude:" not in cfg.resolved_yaml().split("reference:")[1]
+
+
+@pytest.mark.parametrize("override, key, text", [
+    ("reference.frequency=1e308", "reference.frequency", "below half the loop rate (500 Hz)"),
+    ("reference.frequency=600", "reference.frequency", "below half the loop rate"),
+    ("++plant.initial.position=0.5", "plant.initial.position", "|position| <= x_max = 0.1 m"),
+    ("++plant.initial.load_pressure=-2e7", "plant.initial.load_pressure", "<= Ps"),
+    ("++plant.initial.valve_position=1", "plant.initial.valve_position", "xv_max"),
+])
+def test_values_that_validate_but_are_nonsense(override, key, text):
+    msg = _error(OPEN_LOOP_SINE, override)
+    assert f"{key}: " in msg and text in msg, msg
+
+
+def test_position_reference_beyond_the_stroke():
+    assert "beyond the plant's limit" in _error(CLOSED_LOOP_SINE, "reference.amplitude=0.5")
+
+
+# ---------------------------------------------------------------- reference tables
+
+
+def _table_cfg(tmp_path, csv_bytes: bytes, *extra):
+    f = tmp_path / "ref.csv"
+    f.write_bytes(csv_bytes)
+    return load(OPEN_LOOP_SINE, "duration=1", "metrics.settle_time=0", "reference.kind=table",
+                f"reference.file={f}", *extra)
+
+
+def test_table_read_once_with_its_hash(tmp_path):
+    import hashlib
+
+    data = b"time,value\n0,0\n1,1\n"
+    cfg = _table_cfg(tmp_path, data)
+    assert cfg.table == ((0.0, 0.0), (1.0, 1.0)) and cfg.table_sha256 == hashlib.sha256(data).hexdigest()
+
+
+def test_bom_without_a_header_keeps_the_first_row(tmp_path):
+    cfg = _table_cfg(tmp_path, b"\xef\xbb\xbf0,0.5\n1,1\n")
+    assert cfg.table[0] == (0.0, 0.5)
+
+
+@pytest.mark.parametrize("data, text", [
+    (b"0,0,9\n1,1,9\n", "3 columns; expected two"),
+    (b"t,v,w\n0,0\n1,1\n", "the header has 3 columns"),
+    (b"0,0\n1e-12,1\n1,1\n", "degenerate"),
+    (b"0,0\n0,1\n1,1\n", "increase strictly"),
+    (b"0,0\n1," + b"9" * 200000 + b"\n", "not a readable CSV table"),
+    (b"0,0\n0.5,x\n1,1\n", "expected two numbers"),
+    (b"\xff\xfe0,0\n", "not UTF-8"),
+    (b"0,0\n", "at least two rows"),
+])
+def test_table_edge_cases(tmp_path, data, text):
+    with pytest.raises(ConfigError) as ei:
+        _table_cfg(tmp_path, data)
+    msg = str(ei.value)
+    assert "reference.file" in msg and text in msg and "\n" not in msg and len(msg) < 500, msg
+
+
+def test_table_shorter_than_the_run(tmp_path):
+    with pytest.raises(ConfigError, match=r"covers 0 .. 0.5 s but the run needs 0 .. 0.999 s.*reference.hold"):
+        _table_cfg(tmp_path, b"0,0\n0.5,1\n")
+    assert _table_cfg(tmp_path, b"0,0\n0.5,1\n", "++reference.hold=true").reference.hold is True
+
+
+def test_table_file_override_is_relative_to_the_working_directory(tmp_path, monkeypatch):
+    (tmp_path / "here.csv").write_text("0,0\n2,1\n")
+    monkeypatch.chdir(tmp_path)
+    cfg = load(OPEN_LOOP_SINE, "duration=1", "reference.kind=table", "reference.file=here.csv")
+    assert cfg.reference.file == str(tmp_path / "here.csv")
+
+
+def test_table_file_in_a_config_is_relative_to_the_config(tmp_path):
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "r.csv").write_text("0,0\n2,1\n")
+    (tmp_path / "sub" / "c.yaml").write_text("name: c\nduration: 1\nreference: {kind: table, file: r.csv}\n")
+    assert load_config(tmp_path / "sub" / "c.yaml").reference.file == str(tmp_path / "sub" / "r.csv")
+
+
+# ---------------------------------------------------------------- hostile files and YAML
+
+
+@pytest.mark.parametrize("text, problem", [
+    ("? [a, b]\n: 1\nname: x\n", "a list as a key"),
+    ("a: &a [*a]\nname: x\n", "recursive alias"),
+    ("name: x\nd: " + "[" * 100 + "]" * 100 + "\n", "nested deeper than"),
+    ("name: x\nd: " + "[" * 3000 + "]" * 3000 + "\n", "nested deeper than"),
+    ("name: x\nseed: " + "9" * 5000 + "\n", "integer with 5000 digits"),
+    ("a: &a [1,1,1,1,1,1,1,1,1,1]\nb: &b [*a,*a,*a,*a,*a,*a,*a,*a,*a,*a]\nc: &c [*b,*b,*b,*b,*b,*b,*b,*b,*b,*b]\n"
+     "d: &d [*c,*c,*c,*c,*c,*c,*c,*c,*c,*c]\ne: [*d,*d,*d,*d,*d,*d,*d,*d,*d,*d]\nname: x\n", "alias bomb"),
+    ("1: x\nname: x\n", "key '1': keys must be names"),
+    ("name: x\nname: y\n", "name: given twice"),
+    ("name: x\nduration: !!python/object:os.system x\n", "malformed YAML"),
+    ("name: " + "x" * 100000 + "\n", "at most 80"),
+])
+def test_hostile_yaml_gives_one_short_line(tmp_path, text, problem):
+    p = tmp_path / "h.yaml"
+    p.write_text(text)
+    with pytest.raises(ConfigError) as ei:
+        load_config(p)
+    msg = str(ei.value)
+    assert problem in msg and "\n" not in msg and len(msg) <= 500, msg
+
+
+def test_merge_keys_work(tmp_path):
+    p = tmp_path / "m.yaml"
+    p.write_text("name: m\nplant:\n  params:\n    <<: {k: 20000, m: 30}\n    m: 25\n")
+    cfg = load_config(p)
+    assert cfg.plant.parameters().k == 20000 and cfg.plant.parameters().m == 25
+
+
+@pytest.mark.parametrize("special", ["fifo", "/dev/zero", "dir", "big"])
+def test_special_files_are_refused_before_reading(tmp_path, special):
+    import os
+
+    if special == "fifo":
+        path = tmp_path / "f.yaml"
+        os.mkfifo(path)
+    elif special == "dir":
+        path = tmp_path
+    elif special == "big":
+        path = tmp_path / "big.yaml"
+        path.write_bytes(b"#" * (2 << 20))
+    else:
+        path = special
+    with pytest.raises(ConfigError) as ei:
+        load_config(path)  # must return at once (a FIFO would block a plain open())
+    assert {"fifo": "is a FIFO", "/dev/zero": "is a device", "dir": "is a directory",
+            "big": "larger than a config file may be"}[special] in str(ei.value)
+
+
+def test_controller_model_errors_name_key_and_rule():
+    assert _error(CH4, "controller.model.alpha=0").endswith("controller.model.alpha: must be > 0.0, got 0")
+    msg = _error(CH4, "controller.model.alphax=1")
+    assert "controller.model.alphax: unknown key 'alphax'; did you mean alpha?" in msg
+    assert "ControllerModel" not in msg
+    msg = _error(CH4, "controller.model=exakt")
+    assert "controller.model: got 'exakt' (allowed: exact, or a mapping of alpha, beta" in msg

@@ -202,8 +202,8 @@ def test_list_reads_only_what_it_shows(tmp_path, monkeypatch):
     for _ in range(3):
         assert invoke("run", OPEN_LOOP_SINE, "duration=0.1", "metrics.settle_time=0", "--runs-dir", root).exit_code == 0
     opened = []
-    real = store._entry
-    monkeypatch.setattr(store, "_entry", lambda d: opened.append(d.name) or real(d))
+    real = store._read_entries
+    monkeypatch.setattr(store, "_read_entries", lambda dirs: opened.extend(d.name for d in dirs) or real(dirs))
     assert len(store.list_runs(root, limit=2)) == 2 and len(opened) == 2  # no index yet: the 2 newest
     opened.clear()
     assert len(store.list_runs(root)) == 3 and len(opened) == 1           # the third one only
@@ -212,6 +212,7 @@ def test_list_reads_only_what_it_shows(tmp_path, monkeypatch):
     newest = store._run_dirs(root)[0]
     store.update_meta(newest, {"k": "v"})
     assert store.list_runs(root)[0].tags == {"k": "v"} and opened == [newest.name]
+    opened.clear()
     assert json.loads((root / store.INDEX).read_text())["format"] == store.INDEX_FORMAT
     (root / store.INDEX).write_text("{ not json")                          # a damaged index is rebuilt
     assert len(store.list_runs(root)) == 3
