@@ -266,6 +266,11 @@ def _read(path: Path, verify: bool = True) -> tuple[dict, dict, dict, str]:
                 for k, ds in f["plant_params"].items():
                     if isinstance(ds, h5py.Dataset) and ds.shape == ():
                         params[k] = float(ds[()])
+                        dict(ds.attrs)  # touched here, so a read that hangs on them hangs in the guarded child
+            if isinstance(f.get("tables"), h5py.Group):  # read here, so rerun's read cannot hang later
+                for ds in f["tables"].values():
+                    if isinstance(ds, h5py.Dataset):
+                        ds[()]
             problem = ""
             if verify:
                 problem = _verify(f)
@@ -284,6 +289,7 @@ def _verify(f) -> str:
         if not isinstance(ds, h5py.Dataset) or ds.ndim != 1 or ds.dtype.kind != "f":
             return f"signal {name!r} is not a 1-D float series"
         lengths.add(ds.shape[0])
+        dict(ds.attrs)  # everything load_signals reads is read here (see _read_entries)
     if len(lengths) > 1:
         return "signals have different lengths"
     want = f.attrs.get("signals_sha256")

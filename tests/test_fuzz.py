@@ -191,9 +191,7 @@ def test_fuzz_corrupted_run_files(tmp_path_factory, good_run, how, where, n):
     check(res, allowed=(0,))
     check(invoke("show", d.name, "--runs-dir", root))
     check(invoke("show", d.name, "--runs-dir", root, "--json", "--params"))
-    try:
-        store.load_signals(f)
-    except store.StoreError:
-        # damaged signals: plot refuses them with one line (plotting a sound run is slow, and
-        # tested in test_plots)
+    if store.check_readable(d).status in ("unreadable", "damaged"):
+        # plot refuses a damaged run with one line (plotting a sound run is slow, and tested in
+        # test_plots)
         check(invoke("plot", d.name, "--runs-dir", root, "--out", root / "plots"), allowed=(2,))
