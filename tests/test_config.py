@@ -410,7 +410,8 @@ def test_table_file_in_a_config_is_relative_to_the_config(tmp_path):
     ("name: x\nname: y\n", "name: given twice"),
     ("name: x\nduration: !!python/object:os.system x\n", "malformed YAML"),
     ("name: " + "x" * 100000 + "\n", "at most 80"),
-])
+], ids=["complex-key", "recursive-alias", "deep-100", "deep-3000", "huge-int", "alias-bomb", "int-key",
+        "duplicate", "python-tag", "long-name"])
 def test_hostile_yaml_gives_one_short_line(tmp_path, text, problem):
     p = tmp_path / "h.yaml"
     p.write_text(text)
