@@ -8,7 +8,6 @@ is valid and the parts are built.
 
 from __future__ import annotations
 
-import hashlib
 import shutil
 import signal as _signal
 from dataclasses import dataclass
@@ -18,6 +17,7 @@ from typing import Callable
 import numpy as np
 
 from hydrocli import metrics as _metrics
+from hydrocli import provenance
 from hydrocli import store
 from hydrocli.backends.factory import DIVERGENCE_FACTOR, make as make_backend  # noqa: F401 (re-export)
 from hydrocli.config import ConfigError, ExperimentConfig
@@ -26,7 +26,7 @@ from hydrocli.engine import COMPLETE, LoopResult, run_loop
 from hydrocli.params import PlantParams
 from hydrocli.plants.integrator import N_STATE
 from hydrocli.plants.operating_point import operating_point
-from hydrocli.references import Reference, load_table
+from hydrocli.references import Reference
 
 
 def initial_state(cfg: ExperimentConfig, P: PlantParams) -> np.ndarray:
@@ -49,7 +49,7 @@ def initial_state(cfg: ExperimentConfig, P: PlantParams) -> np.ndarray:
 
 def reference(cfg: ExperimentConfig) -> Reference:
     rc = cfg.reference
-    table = load_table(Path(rc.file)) if rc.kind == "table" else ()
+    table = cfg.table if rc.kind == "table" else ()  # read once, at validation
     return Reference(kind=rc.kind, quantity=rc.quantity, offset=rc.offset, amplitude=rc.amplitude,
                      frequency=rc.frequency, frequency_end=rc.frequency_end, phase=rc.phase,
                      duration=cfg.duration, table=table)
@@ -105,7 +105,7 @@ def simulate(cfg: ExperimentConfig, progress: Callable[[int], None] | None = Non
 
 
 def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] | None = None,
-            extra_attrs: dict | None = None) -> Outcome:
+            source: provenance.Source | None = None, extra_attrs: dict | None = None) -> Outcome:
     """Build, run and store one experiment.
 
     The run directory appears only after the parts are built, and the file is written
@@ -144,12 +144,11 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
         }
         # issue 6 (rig): a backend's own root attributes (daq: timing mode, real-time set-up, safe output)
         attrs.update(getattr(ex.backend, "run_attrs", dict)())
-        attrs.update(extra_attrs or {})
-        if cfg.reference.kind == "table":
-            attrs["reference_table_sha256"] = hashlib.sha256(Path(cfg.reference.file).read_bytes()).hexdigest()
+        attrs.update(provenance.attrs(cfg, source))  # overrides, source file, argv, git, host, packages
+        attrs.update(extra_attrs or {})              # a sweep's: sweep, sweep_point, overrides
         signals = [(name, res.data[:, i], res.units[i], res.descriptions[i]) for i, name in enumerate(res.names)]
-        pp = {name: (getattr(ex.params, name), PlantParams.describe(name)) for name in PlantParams.names()}
-        path = store.write_run(run_dir, attrs, signals, mets, pp)
+        pp = provenance.plant_params(ex.params, cfg)
+        path = store.write_run(run_dir, attrs, signals, mets, pp, tables=provenance.tables(cfg))
     except BaseException:
         shutil.rmtree(run_dir, ignore_errors=True)
         raise

@@ -91,8 +91,8 @@ def metrics_table(runs: list[Run]) -> tuple[list[str], dict[str, list[str]]]:
     per = []
     for r in runs:
         try:
-            per.append(store._read_info(r.path).metrics)
-        except (OSError, KeyError):
+            per.append(store.read_info(r.path).metrics)
+        except store.StoreError:
             per.append({})
     names = []
     for m in per:
@@ -124,7 +124,7 @@ def twin_config(config: Path, run: Run, table: Path, overrides: list[str] | None
     dur = float(run.read("t", whole_record=True).size / rate)
     try:
         cfg = load_config(config, list(overrides or []))
-        raw = cfg.model_dump(mode="json")
+        raw = cfg.resolved()
         raw["controller"] = {"type": "open_loop"}
         raw["reference"] = {"kind": "table", "quantity": "voltage", "file": str(table.resolve())}
         raw.update(duration=dur, rate=rate, metrics={"settle_time": run.settle_time})

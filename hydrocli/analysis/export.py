@@ -83,9 +83,9 @@ def _mat(run: Run, names: list[str], path: Path) -> None:
     d["units"] = {_matlab_name(n): run.units.get(n, "") for n in names}
     d["attrs"] = {_matlab_name(k): v for k, v in _scalar_attrs(run).items()}
     try:
-        info = store._read_info(run.path)
+        info = store.read_info(run.path)
         d["metrics"] = {_matlab_name(k): v for k, (v, _u) in info.metrics.items()}
-    except (OSError, KeyError):
+    except store.StoreError:
         pass
     with open(path, "wb") as fh:
         savemat(fh, d, long_field_names=True, do_compression=True)

@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hydrocli.config import ExperimentConfig, validate_dict
+from hydrocli.config import REFERENCE_KEYS, ExperimentConfig, validate_dict
 
 #: period at which the "continuous-time" eigenvalues are taken [s]
 T_CONTINUOUS = 1e-5
@@ -105,7 +105,7 @@ def linearisable(cfg: ExperimentConfig, rate: float | None = None, substeps: int
                  duration: float | None = None) -> tuple[ExperimentConfig, list[str]]:
     """The config with ``LINEARISATION_OVERRIDES`` applied (only where they change something)
     and optionally another loop rate; returns (config, notes on what changed)."""
-    raw = cfg.model_dump(mode="json")
+    raw = cfg.resolved()
     notes = []
     for path, value, why in LINEARISATION_OVERRIDES:
         node = raw
@@ -132,7 +132,8 @@ def linearisable(cfg: ExperimentConfig, rate: float | None = None, substeps: int
     if ref["kind"] == "table":
         raise AnalysisError("reference.kind: table: linearise about a constant reference instead "
                             "(allowed: constant, sine, square, chirp; the offset is the operating point)")
-    ref.update(kind="constant", amplitude=0.0)
+    # a constant reference at the offset: the operating point (it takes only its own keys)
+    raw["reference"] = {k: v for k, v in ref.items() if k in REFERENCE_KEYS["constant"]} | {"kind": "constant"}
     if rate is not None:
         raw["rate"] = float(rate)
     if substeps is not None:

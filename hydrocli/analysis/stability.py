@@ -21,7 +21,7 @@ from hydrocli.config import ConfigError, ExperimentConfig, validate_dict
 
 def with_overrides(cfg: ExperimentConfig, values: dict[str, object]) -> ExperimentConfig:
     """``cfg`` with dotted-path values set (``controller.gains.k3``, ``rate``), re-validated."""
-    raw = cfg.model_dump(mode="json")
+    raw = cfg.resolved()
     for path, value in values.items():
         node = raw
         keys = path.split(".")

@@ -2,7 +2,7 @@
 
 A point's key is the SHA-256 of
 
-* its fully resolved config (``ExperimentConfig.model_dump(mode="json")``) in canonical
+* its fully resolved config (``ExperimentConfig.resolved()``) in canonical
   form: mapping keys sorted, every number that is an integer up to 2**53 written as an
   integer (so ``k3: 1`` and ``k3: 1.0`` agree), other floats by their shortest repr,
   ``-0.0`` as ``0``; ``description`` left out (prose that changes no signal);
@@ -63,7 +63,7 @@ def model_version() -> str:
 
 def config_key(cfg) -> str:
     """The point key (64 hex) of a validated ``ExperimentConfig``."""
-    dump = cfg.model_dump(mode="json")
+    dump = cfg.resolved()
     dump.pop("description", None)
     doc = {"config": canonical(dump), "model": model_version()}
     if cfg.reference.kind == "table":

@@ -119,7 +119,7 @@ class SweepSpec:
 
 
 def _base_resolved(config: Path, fixed: list[str]) -> dict:
-    return load_config(config, fixed).model_dump(mode="json")
+    return load_config(config, fixed).resolved()
 
 
 def from_cli(config: Path, overrides: list[str], name: str | None = None) -> SweepSpec:
