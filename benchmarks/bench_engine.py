@@ -22,6 +22,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -39,19 +41,20 @@ def main() -> None:
     sim_s = cfg.duration
     build(cfg)  # warm-up: compile or load every kernel
     ex = build(cfg)
-    run_loop(ex.backend, ex.controller, ex.r[:10], ex.r_dot[:10], cfg.T, cfg.command_limit, ex.ref_unit)
+    run_loop(ex.backend, ex.controller, ex.reference_at, 10, cfg.T, cfg.command_limit, ex.ref_unit)
 
     loop, adv = [], []
     for _ in range(args.repeats):
         ex = build(cfg)
         t0 = time.perf_counter()
-        run_loop(ex.backend, ex.controller, ex.r, ex.r_dot, cfg.T, cfg.command_limit, ex.ref_unit)
+        run_loop(ex.backend, ex.controller, ex.reference_at, cfg.n_ticks, cfg.T, cfg.command_limit, ex.ref_unit)
         loop.append((time.perf_counter() - t0) / sim_s)
         ex = build(cfg)
         b = ex.backend
+        r = ex.reference_at(np.arange(cfg.n_ticks) * cfg.T)[0].tolist()
         t0 = time.perf_counter()
         for k in range(cfg.n_ticks):
-            b.apply(ex.r[k])
+            b.apply(r[k])
             b.advance()
         adv.append((time.perf_counter() - t0) / sim_s)
 

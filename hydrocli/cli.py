@@ -111,6 +111,10 @@ def run(
     except (ConfigError, store.StoreError) as exc:
         raise _fail(str(exc))
     code = {"complete": 0, "failed": EXIT_FAILED, "interrupted": EXIT_INTERRUPTED}[out.status]
+    if (out.stored_instead or out.storage_failed) and code == 0:
+        code = EXIT_FAILED  # the run is kept, but not where it was asked to go
+    if out.late_signal:
+        code = EXIT_INTERRUPTED
     if json_out:
         typer.echo(json.dumps({
             "run_id": out.run_id, "path": str(out.path), "status": out.status, "reason": out.reason,
@@ -125,7 +129,13 @@ def run(
             typer.echo(f"note: {out.window_note}", err=True)
         if out.stability.startswith("unstable"):
             typer.echo(f"warning: {out.stability}", err=True)
-    if code == EXIT_FAILED and not json_out:
+    if out.stored_instead:
+        typer.echo(f"error: {out.stored_instead}; the run was stored in {out.path} instead", err=True)
+    elif out.storage_failed:
+        typer.echo(f"error: {out.storage_failed}", err=True)
+    elif out.late_signal:
+        typer.echo(f"interrupted ({out.late_signal}) after the run was stored ({out.status})", err=True)
+    elif code == EXIT_FAILED and not json_out:
         typer.echo(f"error: run failed: {out.reason}", err=True)
     raise typer.Exit(code)
 
@@ -294,12 +304,53 @@ def plot(
 
 
 def main() -> None:
+    from hydrocli.interrupt import install_early
+
+    install_early()  # SIGTERM from here on: one line and exit 130, like Ctrl-C
     try:
         app()
-    except KeyboardInterrupt:
-        typer.echo("interrupted", err=True)
+    except KeyboardInterrupt as exc:
+        way = getattr(exc, "way_out", "sigint")
+        typer.echo(f"interrupted ({'SIGTERM' if way == 'sigterm' else 'Ctrl-C'}) before the run started: nothing "
+                   "stored", err=True)
         sys.exit(EXIT_INTERRUPTED)
 
 
 if __name__ == "__main__":
     main()
+
+
+# ---- run files while they run: live summary (issue 6)
+@app.command()
+def watch(run_id: Annotated[str, typer.Argument(help="Run id (or a unique prefix, or a path to its run.h5), "
+                                                     "from 'hydroservo list'.", show_default=False)],
+          runs_dir: RunsDir = Path("runs"),
+          interval: Annotated[float, typer.Option("--interval", min=0.05, help="Seconds between updates.")] = 0.5,
+          timeout: Annotated[Optional[float], typer.Option("--timeout", min=0.0, help="Give up after this many "
+                                                           "seconds (default: until the run ends).",
+                                                           show_default=False)] = None):
+    """Follow a run while it is written: model time, progress, loop lateness (when the backend
+    logs it) and the last value of the key signals, until the run ends.
+
+    Works on a finished run too (one line).  Exit code: the run's (0 complete, 1 failed or
+    crashed, 130 interrupted).
+
+    Example (in a second terminal):  hydroservo watch 20261212T0815 --interval 1
+    """
+    from hydrocli import store
+    from hydrocli import watch as _watch
+
+    try:
+        path = store.find(runs_dir, run_id)
+    except store.StoreError as exc:
+        raise _fail(str(exc))
+    tty = sys.stdout.isatty()
+
+    def redraw(text: str) -> None:
+        typer.echo("\r\033[K" + text, nl=False)
+
+    try:
+        snap = _watch.watch(path, typer.echo, redraw if tty else None, interval=interval, timeout=timeout)
+    except store.StoreError as exc:
+        raise _fail(str(exc))
+    raise typer.Exit(_watch.EXIT.get(snap.status, 0))

@@ -1,20 +1,21 @@
 """From a validated config to a stored run: build the parts, run the loop, write the file.
 
-``build(cfg)`` makes the backend, the controller and the reference table;
-``execute(cfg, root)`` runs them through ``engine.run_loop`` and stores the
-result with ``store.write_run``.  Nothing touches the disk before the config
-is valid and the parts are built.
+``build(cfg)`` makes the backend, the controller and the reference;
+``execute(cfg, root)`` runs them through ``engine.run_loop``, streaming the rows to
+the run file (``store.RunWriter`` fed by the writer thread of ``hydrocli.stream``),
+and finishes the file with the metrics; ``simulate(cfg)`` runs them in memory.
+Nothing touches the disk before the config is valid and the parts are built.
 """
 
 from __future__ import annotations
 
 import hashlib
 import shutil
-import signal as _signal
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+import h5py
 import numpy as np
 
 from hydrocli import metrics as _metrics
@@ -23,11 +24,14 @@ from hydrocli import store
 from hydrocli.backends.sim import SimBackend
 from hydrocli.config import ConfigError, ExperimentConfig
 from hydrocli.controllers import REGISTRY
-from hydrocli.engine import COMPLETE, LoopResult, run_loop
+from hydrocli.engine import BLOCK, COMPLETE, FAILED, INTERRUPTED, LoopResult, interrupt_text, one_line, run_loop, \
+    signal_specs
+from hydrocli.interrupt import Guard, Interrupted
 from hydrocli.params import PlantParams
 from hydrocli.plants import MODELS, pack
 from hydrocli.plants.integrator import N_STATE
 from hydrocli.references import Reference, load_table
+from hydrocli.stream import FileSink
 
 
 #: a sim run is declared diverged when |x1| or |PL| exceeds this multiple of x_max or Ps
@@ -64,20 +68,23 @@ class Experiment:
     params: PlantParams
     backend: object
     controller: object
-    r: np.ndarray
-    r_dot: np.ndarray
+    ref: Reference
     ref_unit: str
+
+    def reference_at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(r, r') at the times t [s] (the engine asks one block at a time)."""
+        return self.ref.evaluate(t)
 
 
 def build(cfg: ExperimentConfig) -> Experiment:
     P = cfg.plant.parameters()
-    n, T = cfg.n_ticks, cfg.T
+    T = cfg.T
     chans = cfg.sensors.channels()
     enabled = cfg.sensors.enabled
     backend = SimBackend(
         MODELS[cfg.plant.model], pack(cfg.plant.model, P, cfg.plant.valve, cfg.plant.spring),
         initial_state(cfg, P), T, cfg.substeps, _sensors.pack(chans, enabled),
-        _sensors.noise_table(chans, enabled, n, cfg.seed), P.u_sat,
+        _sensors.NoiseStream(chans, enabled, cfg.seed), P.u_sat,
         bounds=(DIVERGENCE_FACTOR * P.x_max, DIVERGENCE_FACTOR * P.Ps))
     ctl_cls = REGISTRY[cfg.controller.type]
     try:
@@ -85,8 +92,7 @@ def build(cfg: ExperimentConfig) -> Experiment:
     except ValueError as exc:
         raise ConfigError(f"controller: {exc}") from None
     ref = reference(cfg)
-    r, r_dot = ref.evaluate(np.arange(n) * T)
-    return Experiment(cfg, P, backend, controller, r, r_dot, ref.unit)
+    return Experiment(cfg, P, backend, controller, ref, ref.unit)
 
 
 @dataclass
@@ -99,71 +105,206 @@ class Outcome:
     result: LoopResult
     stability: str = "stable"
     window_note: str = ""
+    #: '' or one line: the runs folder could not take the run, and ``path`` is where it went
+    stored_instead: str = ""
+    #: '' or one line: storing failed everywhere; ``path`` holds what was stored (reads crashed)
+    storage_failed: str = ""
+    #: a signal that arrived after the run was stored complete ('' if none): exit 130 anyway
+    late_signal: str = ""
 
 
-def simulate(cfg: ExperimentConfig, progress: Callable[[int], None] | None = None) -> LoopResult:
-    """Run the loop in memory (no store): for tests, benchmarks and sweeps."""
+#: metrics read back at most this many of the last ticks of a run (bounded memory for any
+#: duration: 2^18 ticks = 262 s at 1 kHz); a longer run's metrics window is its tail
+METRICS_MAX_TICKS = 2 ** 18
+
+
+def simulate(cfg: ExperimentConfig, progress: Callable[[int], None] | None = None,
+             block: int = BLOCK) -> LoopResult:
+    """Run the loop in memory (no store): for tests, benchmarks and sweeps.  ``block`` is the
+    log block length; the rows are the same, bit for bit, whatever it is."""
     ex = build(cfg)
-    return run_loop(ex.backend, ex.controller, ex.r, ex.r_dot, cfg.T, cfg.command_limit, ex.ref_unit,
-                    progress=progress)
+    return run_loop(ex.backend, ex.controller, ex.reference_at, cfg.n_ticks, cfg.T, cfg.command_limit,
+                    ex.ref_unit, block=block, progress=progress)
 
 
-def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] | None = None) -> Outcome:
-    """Build, run and store one experiment.
+def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] | None = None,
+            block: int = BLOCK) -> Outcome:
+    """Build, run and store one experiment, streaming its rows to ``root/<run_id>/run.h5``.
 
-    The run directory appears only after the parts are built, and the file is written
-    whatever the run's status.  If anything fails before the file is in place (a bug, a
-    second Ctrl-C while writing), the directory is removed: no orphan is left behind.
+    Nothing touches the disk before the config is valid and the parts are built.  The run
+    folder appears (renamed from a hidden staging folder) holding a file whose status is
+    ``running``; the rows follow block by block; at the end the metrics are computed from
+    the file and the final file replaces it.  Ctrl-C or SIGTERM at any moment stores the run
+    as ``interrupted`` with its rows, or, before the first tick, leaves nothing and raises
+    ``Interrupted``.  When the runs folder cannot take the run (read-only, full disk, a
+    file-size limit) it goes to ``store.fallback_root()`` and ``Outcome.stored_instead``
+    says so.
     """
     try:
         ex = build(cfg)
     except MemoryError:
-        raise ConfigError(f"duration: {cfg.duration:g} s at {cfg.rate:g} Hz needs more memory than this "
-                          "machine has for its logs; shorten the run") from None
-    run_id, run_dir = store.allocate(root, cfg.name)
-    created = store.utc_now_iso()
-    # SIGTERM (e.g. a cluster scheduler) is handled like Ctrl-C until the file is in place
+        raise ConfigError("out of memory while building the experiment") from None
+    specs = signal_specs(ex.backend, ex.controller, ex.ref_unit)
+    pp = {name: (getattr(ex.params, name), PlantParams.describe(name)) for name in PlantParams.names()}
+    with Guard() as guard:
+        with guard.hold():
+            writer, stored_instead = _open_run(root, cfg, specs, pp)
+            interrupted_early = guard.take()
+        if interrupted_early:  # nothing ran: leave nothing
+            with guard.hold():
+                writer.discard()
+            raise Interrupted(interrupted_early)
+        return _run_and_store(cfg, ex, writer, specs, guard, progress, block, stored_instead)
+
+
+def _start_attrs(cfg: ExperimentConfig, run_id: str) -> dict:
+    attrs = {
+        "run_id": run_id, "name": cfg.name, "created": store.utc_now_iso(), "config": cfg.resolved_yaml(),
+        "config_sha256": cfg.sha256(), "seed": cfg.seed, "backend": cfg.backend.type,
+        "duration_s": cfg.duration, "rate_Hz": cfg.rate, "ticks_planned": cfg.n_ticks,
+        "plant_model": cfg.plant.model, "controller": cfg.controller.type,
+        "reference_quantity": cfg.reference.quantity,
+        "numpy_version": np.__version__, "numba_version": _numba_version(),
+    }
+    if cfg.reference.kind == "table":
+        attrs["reference_table_sha256"] = hashlib.sha256(Path(cfg.reference.file).read_bytes()).hexdigest()
+    return attrs
+
+
+def _open_run(root: Path, cfg: ExperimentConfig, specs, pp) -> tuple[store.RunWriter, str]:
+    """The run's writer, in ``root`` or, if root cannot take it, in the fallback folder."""
     try:
-        prev = _signal.signal(_signal.SIGTERM, _raise_interrupt)
-    except ValueError:  # not in the main thread
-        prev = None
+        return _new_writer(root, cfg, specs, pp), ""
+    except store.StoreUnwritable as exc:
+        why = str(exc)
+    except OSError as exc:
+        why = f"--runs-dir {root}: cannot write a run file in it ({store.os_reason(exc)})"
     try:
-        res = run_loop(ex.backend, ex.controller, ex.r, ex.r_dot, cfg.T, cfg.command_limit, ex.ref_unit,
-                       progress=progress)
-        sig = res.as_dict()
-        mets, stability = _metrics.evaluate(sig, cfg)
-        note = _metrics.window_note(cfg, res.ticks_done * cfg.T)
-        attrs = {
-            "run_id": run_id, "name": cfg.name, "created": created, "config": cfg.resolved_yaml(),
-            "config_sha256": cfg.sha256(), "seed": cfg.seed, "backend": cfg.backend.type,
-            "status": res.status, "reason": res.reason, "duration_s": cfg.duration, "rate_Hz": cfg.rate,
-            "ticks": res.ticks_done, "ticks_planned": cfg.n_ticks, "plant_model": cfg.plant.model,
-            "controller": cfg.controller.type, "reference_quantity": cfg.reference.quantity,
-            "stability": stability, "metrics_window": note or "t >= metrics.settle_time",
-            "numpy_version": np.__version__, "numba_version": _numba_version(),
-        }
-        if cfg.reference.kind == "table":
-            attrs["reference_table_sha256"] = hashlib.sha256(Path(cfg.reference.file).read_bytes()).hexdigest()
-        signals = [(name, res.data[:, i], res.units[i], res.descriptions[i]) for i, name in enumerate(res.names)]
-        pp = {name: (getattr(ex.params, name), PlantParams.describe(name)) for name in PlantParams.names()}
-        path = store.write_run(run_dir, attrs, signals, mets, pp)
+        return _new_writer(store.fallback_root(), cfg, specs, pp), why
+    except (OSError, store.StoreError) as exc:
+        raise store.StoreUnwritable(f"{why}; the fallback folder {store.fallback_root()} failed too ({exc})") from None
+
+
+def _new_writer(root: Path, cfg: ExperimentConfig, specs, pp) -> store.RunWriter:
+    run_id, staging = store.stage(root, cfg.name)
+    try:
+        writer = store.RunWriter(staging, _start_attrs(cfg, run_id), specs, pp)
     except BaseException:
-        shutil.rmtree(run_dir, ignore_errors=True)
+        shutil.rmtree(staging, ignore_errors=True)
         raise
-    finally:
-        if prev is not None:
-            _signal.signal(_signal.SIGTERM, prev)
-    return Outcome(run_id, path, res.status, res.reason, mets, res, stability, note)
+    try:
+        writer.moved(store.publish(staging, run_id))
+    except BaseException:
+        writer.discard()
+        raise
+    return writer
+
+
+def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: Guard, progress, block: int,
+                   stored_instead: str) -> Outcome:
+    n, T = cfg.n_ticks, cfg.T
+    B = max(1, min(int(block), n))
+    sink = FileSink(writer, len(specs), B)
+    try:
+        res = run_loop(ex.backend, ex.controller, ex.reference_at, n, T, cfg.command_limit, ex.ref_unit,
+                       sink=sink, block=B, progress=progress, guard=guard)
+    except BaseException as exc:  # run_loop ends every way itself; this is the last line of defence
+        with guard.hold():
+            _safe_stop(ex.backend)
+            way = getattr(exc, "way_out", "sigint") if isinstance(exc, KeyboardInterrupt) else "exception"
+            res = LoopResult([s[0] for s in specs], [s[1] for s in specs], [s[2] for s in specs], None,
+                             INTERRUPTED if isinstance(exc, KeyboardInterrupt) else FAILED,
+                             f"{type(exc).__name__}: {one_line(exc)}", 0, way)
+    with guard.hold():
+        sink.close()
+        writer = sink.writer  # the fallback's, if the runs folder failed during the run
+        if sink.moved_from is not None and not stored_instead:
+            stored_instead = f"storing in {sink.moved_from} failed ({sink.storage_error})"
+        status, reason, way = res.status, res.reason, res.way_out
+        late = guard.take()
+        if late and status == COMPLETE:  # a signal between the last tick and here
+            status, way = INTERRUPTED, late
+            reason = f"{interrupt_text(late)} after the last tick (all {writer.rows} ticks ran)"
+        writer.close_stream()
+    mets, stability, note = {}, "unknown: metrics not computed", ""
+    try:
+        mets, stability, note = _metrics_from_file(writer.path, writer.rows, cfg)
+    except KeyboardInterrupt as exc:
+        if status == COMPLETE:
+            status, way = INTERRUPTED, getattr(exc, "way_out", "sigint")
+            reason = f"{interrupt_text(way)} while the metrics were computed (all {writer.rows} ticks ran)"
+    except Exception as exc:  # noqa: BLE001 - a metric bug must not cost the run
+        stability = f"unknown: metrics failed ({type(exc).__name__}: {one_line(exc)})"
+    attrs = {**writer.attrs, "reason": reason, "way_out": way, "ticks": writer.rows, "stability": stability,
+             "metrics_window": note or "t >= metrics.settle_time", "status": status}
+    final = {"status": status, "reason": reason}
+
+    def last_word():
+        late = guard.take()
+        if late and final["status"] == COMPLETE:
+            final["status"] = INTERRUPTED
+            final["reason"] = f"{interrupt_text(late)} while the run was stored (all {writer.rows} ticks ran)"
+        return final["status"], final["reason"]
+
+    storage_failed, late_signal = "", ""
+    with guard.hold():
+        try:
+            path = writer.finish(attrs, mets, last_word)
+        except OSError as exc:
+            first = f"{writer.dir}: {store.os_reason(exc)}"
+            path, why = _finish_elsewhere(writer, attrs, mets, last_word)
+            if why is None:
+                stored_instead = stored_instead or f"storing in {writer.dir} failed ({first})"
+                shutil.rmtree(writer.dir, ignore_errors=True)
+            else:
+                storage_failed = (f"storing the run failed ({first}; in {store.fallback_root()}: {why}); "
+                                  f"the rows stored so far are in {path}")
+                writer.release()
+        late_signal = guard.take() or ""
+    status, reason = final["status"], final["reason"]
+    return Outcome(path.parent.name, path, status, reason, mets, res, stability, note,
+                   stored_instead=stored_instead, storage_failed=storage_failed, late_signal=late_signal)
+
+
+def _finish_elsewhere(writer: store.RunWriter, attrs, mets, last_word) -> tuple[Path, str | None]:
+    """The final file in a fresh folder under the fallback root: (its path, None), or (the
+    run's own streamed file, why the fallback failed too)."""
+    try:
+        rid, staging = store.stage(store.fallback_root(), "", run_id=writer.dir.name)
+    except (OSError, store.StoreError) as exc:
+        return writer.path, str(exc)
+    try:
+        writer.finish(attrs, mets, last_word, dest_dir=staging)
+        return store.publish(staging, rid) / store.FILENAME, None
+    except (OSError, store.StoreError) as exc:
+        shutil.rmtree(staging, ignore_errors=True)
+        return writer.path, store.os_reason(exc) if isinstance(exc, OSError) else str(exc)
+
+
+def _metrics_from_file(path: Path, rows: int, cfg: ExperimentConfig):
+    """(metrics, stability, window note) from the stored rows: the last METRICS_MAX_TICKS at most."""
+    a = max(0, rows - METRICS_MAX_TICKS)
+    with h5py.File(path, "r") as f:
+        sig = {name: ds[a:rows] for name, ds in f["signals"].items()}
+    mets, stability = _metrics.evaluate(sig, cfg)
+    note = _metrics.window_note(cfg, rows * cfg.T)
+    if a:
+        tail = f"the last {rows - a} ticks (t >= {a * cfg.T:g} s; metrics read a bounded tail of a long run)"
+        note = f"{note}; {tail}" if note else f"t >= metrics.settle_time within {tail}"
+    return mets, stability, note
+
+
+def _safe_stop(backend) -> None:
+    try:
+        backend.stop()
+    except BaseException:  # noqa: BLE001 - the run ends anyway
+        pass
 
 
 def _numba_version() -> str:
     import numba
 
     return numba.__version__
-
-
-def _raise_interrupt(signum, frame):
-    raise KeyboardInterrupt
 
 
 __all__ = ["build", "execute", "simulate", "Experiment", "Outcome", "COMPLETE"]

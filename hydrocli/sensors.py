@@ -66,20 +66,40 @@ def pack(channels: dict[str, Channel], enabled: bool) -> np.ndarray:
     return out
 
 
-def noise_table(channels: dict[str, Channel], enabled: bool, n_ticks: int, seed: int) -> np.ndarray:
-    """Pre-drawn Gaussian noise [V], shape (n_ticks, 3): one independent stream per channel.
+class NoiseStream:
+    """The sensor noise [V] of a run, drawn block by block: one independent stream per channel
+    from ``numpy.random.default_rng([seed, channel index])``, so consecutive blocks of any size
+    concatenate, bit for bit, to the table ``noise_table`` draws at once (the memory a run needs
+    does not grow with its duration)."""
 
-    Drawn before the loop from ``numpy.random.default_rng([seed, channel index])``,
-    so the same seed gives the same noise, bit for bit, and channels do not
-    share a stream.
+    def __init__(self, channels: dict[str, Channel], enabled: bool, seed: int):
+        self.sd = [channels[name].noise if enabled else 0.0 for name in CHANNELS[:N_MEASURED]]
+        self.rngs = [np.random.default_rng([seed, i]) if sd > 0 else None for i, sd in enumerate(self.sd)]
+        self.next = 0  # first tick of the next block drawn
+
+    def fill(self, out: np.ndarray, k0: int) -> None:
+        """Write the noise of ticks k0 .. k0+len(out)-1 into out (shape (m, 3)); blocks go forward
+        only (ticks skipped are drawn and dropped)."""
+        if k0 < self.next:
+            raise IndexError(f"noise for tick {k0} was drawn already (the stream is at tick {self.next})")
+        m = out.shape[0]
+        for i, (sd, rng) in enumerate(zip(self.sd, self.rngs)):
+            if rng is None:
+                out[:, i] = 0.0
+                continue
+            if k0 > self.next:
+                rng.normal(0.0, sd, k0 - self.next)
+            out[:, i] = rng.normal(0.0, sd, m)
+        self.next = k0 + m
+
+
+def noise_table(channels: dict[str, Channel], enabled: bool, n_ticks: int, seed: int) -> np.ndarray:
+    """Pre-drawn Gaussian noise [V], shape (n_ticks, 3): the first n_ticks of ``NoiseStream``.
+
+    The same seed gives the same noise, bit for bit, and channels do not share a stream.
     """
     out = np.zeros((n_ticks, N_MEASURED))
-    if not enabled:
-        return out
-    for i, name in enumerate(CHANNELS[:N_MEASURED]):
-        sd = channels[name].noise
-        if sd > 0:
-            out[:, i] = np.random.default_rng([seed, i]).normal(0.0, sd, n_ticks)
+    NoiseStream(channels, enabled, seed).fill(out, 0)
     return out
 
 

@@ -3,24 +3,40 @@
 Layout (MATLAB's ``h5read`` and h5py read it in three lines):
 
     /                 attrs: run_id, created (ISO 8601 UTC), hydroservo_version, config (resolved
-                      YAML), config_sha256, seed, backend, status (complete|failed|interrupted),
-                      reason, name, duration_s, rate_Hz, ticks
+                      YAML), config_sha256, seed, backend, status, reason, way_out, name,
+                      duration_s, rate_Hz, ticks, writer_pid, writer_host
     /signals/<name>   1-D float64, ``t`` first (the dimension scale of the others); attrs
                       units, description, origin (measured | sim | engine | controller: the
                       signal contract of hydrocli.signals); group attrs sampling_interval [s]
     /metrics/<name>   scalar float64; attr units
     /plant_params/<n> scalar float64; attrs units, source, description
 
-A file is written as ``run.h5.partial`` and renamed into place only when it is
-whole, so ``run.h5`` never appears half-written; ``status`` tells whether the
-run it holds completed.  Run ids sort by creation time and carry the config
-name: ``20261212T081530123Z_ch2_open_loop_sine``.
+Written while the run runs (``RunWriter``): ``run.h5`` is created before the first tick
+with every dataset empty, chunked (4096 samples), gzip + shuffle and resizable, and
+``status = running``; then it is switched to SWMR mode, and each block of rows the
+engine hands over is appended and flushed, so a reader (``hydroservo watch``, ``show``,
+``plot``) can open it live with ``swmr=True``.  At the end the file is rebuilt as
+``run.h5.partial`` (the datasets copied chunk for chunk, no recompression; metrics;
+``status`` written last) and renamed over ``run.h5``: a file that says ``complete`` is
+whole.
+
+Running or crashed: while it writes, the writer holds an exclusive ``flock`` on
+``run.lock`` beside the file (the kernel drops it when the process dies, however it
+dies; a power loss takes it too).  A file whose status says ``running`` is
+``crashed`` when nobody holds that lock (``liveness``).  A crashed file keeps every
+block flushed before the crash (at most about one second of rows is lost).
+
+Statuses: complete | failed | interrupted | running (only while its writer lives) |
+crashed (read side only: ``running`` in a file whose writer is gone).  Run ids sort by
+creation time and carry the config name: ``20261212T081530123Z_ch2_open_loop_sine``.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
+import errno
 import os
+import socket
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,6 +47,12 @@ from hydrocli import __version__
 from hydrocli import signals as _signals
 
 FILENAME = "run.h5"
+LOCKNAME = "run.lock"
+RUNNING, CRASHED = "running", "crashed"
+#: chunk length of every signal [samples] (32 KiB of float64, ECOSYSTEM.md: 4096-16384)
+CHUNK = 4096
+#: gzip level of the signals (1-4 with shuffle, ECOSYSTEM.md; 1 keeps the writer cheap)
+GZIP_LEVEL = 1
 
 
 class StoreError(LookupError):
@@ -42,16 +64,28 @@ def new_run_id(name: str, now: _dt.datetime | None = None) -> str:
     return now.strftime("%Y%m%dT%H%M%S") + f"{now.microsecond // 1000:03d}Z_{name}"
 
 
-def allocate(root: Path, name: str) -> tuple[str, Path]:
-    """Create a fresh run directory (never reuses one)."""
+class StoreUnwritable(StoreError):
+    """The runs folder exists (or could) but cannot take a run: read-only, full, a limit."""
+
+
+def os_reason(exc: OSError) -> str:
+    return exc.strerror or (errno.errorcode.get(exc.errno, "") if exc.errno else "") or str(exc) or type(exc).__name__
+
+
+def _ensure_root(root: Path) -> None:
     try:
         root.mkdir(parents=True, exist_ok=True)
     except (FileExistsError, NotADirectoryError):
         raise StoreError(f"--runs-dir {root}: not a directory") from None
     except OSError as exc:
-        raise StoreError(f"--runs-dir {root}: cannot create it ({exc.strerror})") from None
+        raise StoreUnwritable(f"--runs-dir {root}: cannot create it ({os_reason(exc)})") from None
     if not root.is_dir():
         raise StoreError(f"--runs-dir {root}: not a directory")
+
+
+def allocate(root: Path, name: str) -> tuple[str, Path]:
+    """Create a fresh, empty run directory (never reuses one)."""
+    _ensure_root(root)
     while True:
         run_id = new_run_id(name)
         d = root / run_id
@@ -59,6 +93,60 @@ def allocate(root: Path, name: str) -> tuple[str, Path]:
             d.mkdir()
             return run_id, d
         except FileExistsError:
+            continue
+        except OSError as exc:
+            raise StoreUnwritable(f"--runs-dir {root}: cannot make a run folder in it ({os_reason(exc)})") from None
+
+
+#: a staging folder (``.<run_id>.<pid>.new``) older than this whose writer is gone is removed
+STALE_STAGING_S = 60.0
+
+
+def stage(root: Path, name: str, run_id: str | None = None) -> tuple[str, Path]:
+    """A hidden staging folder for a new run, ``root/.<run_id>.<pid>.new``; ``publish`` renames
+    it to ``root/<run_id>`` once its file exists, so a run folder never appears empty (a
+    process killed in between leaves only the hidden folder, removed by a later ``stage``)."""
+    _ensure_root(root)
+    _sweep_staging(root)
+    while True:
+        rid = run_id or new_run_id(name)
+        if (root / rid).exists():
+            if run_id:
+                raise StoreUnwritable(f"--runs-dir {root}: a run {rid} is there already")
+            continue
+        d = root / f".{rid}.{os.getpid()}.new"
+        try:
+            d.mkdir()
+            return rid, d
+        except FileExistsError:
+            continue
+        except OSError as exc:
+            raise StoreUnwritable(f"--runs-dir {root}: cannot make a run folder in it ({os_reason(exc)})") from None
+
+
+def publish(staging: Path, run_id: str) -> Path:
+    """Rename a staging folder to its run id (atomic; never onto a run that is there)."""
+    final = staging.parent / run_id
+    try:
+        os.rename(staging, final)  # onto an existing non-empty folder this fails
+    except OSError as exc:
+        raise StoreUnwritable(f"{final}: cannot publish the run ({os_reason(exc)})") from None
+    return final
+
+
+def _sweep_staging(root: Path) -> None:
+    import shutil
+    import time
+
+    try:
+        entries = [d for d in root.iterdir() if d.name.startswith(".") and d.name.endswith(".new")]
+    except OSError:
+        return
+    for d in entries:
+        try:
+            if time.time() - d.stat().st_mtime > STALE_STAGING_S and not writer_alive(d):
+                shutil.rmtree(d, ignore_errors=True)
+        except OSError:
             continue
 
 
@@ -108,6 +196,250 @@ def write_run(run_dir: Path, attrs: dict, signals: list[tuple[str, np.ndarray, s
     return final
 
 
+def fallback_root() -> Path:
+    """Where a run goes when its runs folder cannot take it (read-only, full, a file-size limit)."""
+    import tempfile
+
+    return Path(tempfile.gettempdir()) / "hydroservo-fallback"
+
+
+def _take_lock(run_dir: Path) -> int:
+    """Create ``run.lock`` and hold an exclusive flock on it for as long as the writer lives."""
+    fd = os.open(run_dir / LOCKNAME, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        import fcntl
+
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except ImportError:  # no flock (Windows): the lock file's existence is all a reader has
+        pass
+    except OSError:
+        os.close(fd)
+        raise
+    os.write(fd, f"{os.getpid()} {socket.gethostname()}\n".encode())
+    return fd
+
+
+def _release_lock(run_dir: Path, fd: int | None, remove: bool) -> None:
+    if fd is None:
+        return
+    if remove:
+        try:
+            os.unlink(run_dir / LOCKNAME)
+        except OSError:
+            pass
+    try:
+        os.close(fd)
+    except OSError:
+        pass
+
+
+def writer_alive(run_dir: Path) -> bool:
+    """True while a live process holds the run's ``run.lock`` (see the module docstring)."""
+    lock = run_dir / LOCKNAME
+    try:
+        fd = os.open(lock, os.O_RDONLY)
+    except OSError:
+        return False
+    try:
+        import fcntl
+
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+        except OSError:
+            return False
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return False
+    except ImportError:
+        return True
+    finally:
+        os.close(fd)
+
+
+def liveness(path: Path, stored_status: str) -> str:
+    """The status a reader reports: ``running`` in a file whose writer is gone reads ``crashed``."""
+    if stored_status == RUNNING and not writer_alive(Path(path).parent):
+        return CRASHED
+    return stored_status
+
+
+def _set_attrs(f, attrs: dict) -> None:
+    for k, v in attrs.items():
+        if k != "status":
+            f.attrs[k] = v
+    f.attrs["hydroservo_version"] = __version__
+
+
+def _describe_signals(g, specs) -> None:
+    for name, units, desc in specs:
+        ds = g[name]
+        ds.attrs["units"] = units
+        ds.attrs["description"] = desc
+        ds.attrs["origin"] = _signals.origin(name)
+    # the time base, as NIX and CF readers expect it: t is the dimension scale of
+    # every signal (xarray names the axis 't'), and the sampling interval is an attribute
+    if "t" in g:
+        g["t"].make_scale("t")
+        for name, _, _ in specs:
+            if name != "t":
+                g[name].dims[0].attach_scale(g["t"])
+
+
+def _write_tail(f, attrs: dict, metrics: dict, plant_params: dict | None) -> None:
+    g = f["signals"]
+    if "rate_Hz" in attrs:
+        g.attrs["sampling_interval"] = 1.0 / float(attrs["rate_Hz"])
+        g.attrs["sampling_interval_units"] = "s"
+    gm = f.require_group("metrics")
+    for name, (value, units) in metrics.items():
+        ds = gm.create_dataset(name, data=float(value))
+        ds.attrs["units"] = units
+    if plant_params is not None:
+        gp = f.create_group("plant_params")
+        for name, (value, meta) in plant_params.items():
+            ds = gp.create_dataset(name, data=float(value))
+            ds.attrs["units"] = meta["unit"]
+            ds.attrs["source"] = meta["source"]
+            ds.attrs["description"] = meta["description"]
+
+
+def _fsync(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+class RunWriter:
+    """``run.h5`` of a run in progress: created whole but empty, appended block by block in
+    SWMR mode, rebuilt and renamed at ``finish`` (see the module docstring).  Not thread-safe:
+    one thread (hydrocli.stream's writer) calls ``append``."""
+
+    def __init__(self, run_dir: Path, attrs: dict, specs, plant_params: dict):
+        self.dir = Path(run_dir)
+        self.path = self.dir / FILENAME
+        self.specs = tuple(specs)
+        self.attrs = dict(attrs)
+        self.plant_params = plant_params
+        self.rows = 0
+        self.f = None
+        self._lock = _take_lock(self.dir)
+        try:
+            self._create()
+        except BaseException:
+            self._drop_file()
+            _release_lock(self.dir, self._lock, remove=True)
+            self._lock = None
+            raise
+
+    def _create(self) -> None:
+        f = h5py.File(self.path, "w", libver="latest")
+        self.f = f
+        _set_attrs(f, {**self.attrs, "writer_pid": os.getpid(), "writer_host": socket.gethostname()})
+        f.attrs["status"] = RUNNING
+        f.attrs["reason"] = ""
+        g = f.create_group("signals")
+        for name, _, _ in self.specs:
+            g.create_dataset(name, shape=(0,), dtype=np.float64, maxshape=(None,), chunks=(CHUNK,),
+                             compression="gzip", compression_opts=GZIP_LEVEL, shuffle=True)
+        _describe_signals(g, self.specs)
+        _write_tail(f, self.attrs, {}, self.plant_params)
+        # SWMR: every dataset and attribute exists before this line; from here on only resize + write
+        f.swmr_mode = True
+        f.flush()
+        self.ds = [g[name] for name, _, _ in self.specs]
+
+    def _drop_file(self) -> None:
+        if self.f is not None:
+            try:
+                self.f.close()
+            except Exception:  # noqa: BLE001 - closing a file whose disk failed
+                pass
+            self.f = None
+        for p in (self.path, self.dir / (FILENAME + ".partial")):
+            try:
+                p.unlink()
+            except OSError:
+                pass
+
+    def append(self, rows: np.ndarray) -> None:
+        """Append rows (m, n_signals) and flush: a reader sees them from now on."""
+        m = rows.shape[0]
+        n1 = self.rows + m
+        for i, ds in enumerate(self.ds):
+            ds.resize((n1,))
+            ds[self.rows:n1] = rows[:, i]
+        self.f.flush()
+        self.rows = n1
+
+    def read_rows(self, a: int, b: int) -> np.ndarray:
+        """Rows a .. b-1 as stored (to move the run elsewhere)."""
+        return np.column_stack([ds[a:b] for ds in self.ds])
+
+    def close_stream(self) -> None:
+        """End the SWMR phase (the rows stay; ``finish`` builds the final file)."""
+        if self.f is not None:
+            f, self.f = self.f, None
+            f.close()
+
+    def moved(self, new_dir: Path) -> None:
+        """The run folder was renamed (``publish``); the open file and lock go with it."""
+        self.dir = Path(new_dir)
+        self.path = self.dir / FILENAME
+
+    def finish(self, attrs: dict, metrics: dict[str, tuple[float, str]], last_word=None,
+               dest_dir: Path | None = None) -> Path:
+        """Write the final file: rows, attrs, metrics, status last; rename it into place (into
+        ``dest_dir`` instead, a fresh run folder elsewhere, when this one cannot take it).
+        ``last_word()`` -> (status, reason), asked just before the status is written."""
+        self.close_stream()
+        out_dir = Path(dest_dir) if dest_dir is not None else self.dir
+        part = out_dir / (FILENAME + ".partial")
+        with h5py.File(self.path, "r") as src, h5py.File(part, "w") as dst:
+            _set_attrs(dst, {**attrs, "ticks": attrs.get("ticks", self.rows)})
+            g = dst.create_group("signals")
+            for name, _, _ in self.specs:  # chunk for chunk: no recompression
+                src.copy(src["signals"][name], g, name, without_attrs=True)
+                if g[name].shape[0] != self.rows:  # a block torn by a storage error
+                    g[name].resize((self.rows,))
+            _describe_signals(g, self.specs)
+            _write_tail(dst, attrs, metrics, None)
+            src.copy(src["plant_params"], dst, "plant_params")
+            status, reason = last_word() if last_word is not None else (attrs["status"], attrs.get("reason", ""))
+            dst.attrs["reason"] = reason
+            # status is written last: a file that says complete has everything above
+            dst.attrs["status"] = status
+        _fsync(part)
+        final = out_dir / FILENAME
+        os.replace(part, final)
+        _fsync(out_dir)
+        self.release()
+        return final
+
+    def release(self) -> None:
+        """Let go of the lock (what is left reads as whatever its status says, or crashed)."""
+        _release_lock(self.dir, self._lock, remove=True)
+        self._lock = None
+
+    def discard(self) -> None:
+        """Remove the file and its folder (a run stopped before its first tick)."""
+        self._drop_file()
+        self.release()
+        try:
+            for p in self.dir.iterdir():
+                p.unlink()
+            self.dir.rmdir()
+        except OSError:
+            pass
+
+
 @dataclass
 class RunInfo:
     run_id: str
@@ -116,9 +448,27 @@ class RunInfo:
     metrics: dict[str, tuple[float, str]]
 
 
+def open_read(path: Path) -> h5py.File:
+    """Open a run file for reading, also while it is written (SWMR) or after its writer
+    crashed (a crashed SWMR file opens only with ``swmr=True``)."""
+    try:
+        return h5py.File(path, "r")
+    except OSError:
+        return h5py.File(path, "r", swmr=True)
+
+
+def _attrs(f, path: Path) -> dict:
+    attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
+    if "status" in attrs:
+        attrs["status"] = liveness(path, str(attrs["status"]))
+        if attrs["status"] in (RUNNING, CRASHED):
+            attrs["ticks"] = min((ds.shape[0] for ds in f["signals"].values()), default=0)
+    return attrs
+
+
 def _read_info(path: Path) -> RunInfo:
-    with h5py.File(path, "r") as f:
-        attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
+    with open_read(path) as f:
+        attrs = _attrs(f, path)
         metrics = {k: (float(ds[()]), str(ds.attrs.get("units", ""))) for k, ds in f["metrics"].items()}
     return RunInfo(attrs.get("run_id", path.parent.name), path, attrs, metrics)
 
@@ -170,16 +520,18 @@ def list_runs(root: Path) -> list[RunInfo]:
 
 def load_signals(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str], dict]:
     """(signals, units, root attrs) of a stored run."""
-    with h5py.File(path, "r") as f:
-        sig = {k: ds[()] for k, ds in f["signals"].items()}
+    with open_read(path) as f:
+        # a run being written (or crashed) may have one block appended to some signals only
+        n = min((ds.shape[0] for ds in f["signals"].values()), default=0)
+        sig = {k: ds[:n] for k, ds in f["signals"].items()}
         units = {k: str(ds.attrs.get("units", "")) for k, ds in f["signals"].items()}
-        attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
+        attrs = _attrs(f, path)
     return sig, units, attrs
 
 
 def load_plant_params(path: Path) -> dict[str, tuple[float, str, str]]:
     """{name: (value, units, source)} of the plant parameters a stored run used."""
-    with h5py.File(path, "r") as f:
+    with open_read(path) as f:
         return {k: (float(ds[()]), str(ds.attrs["units"]), str(ds.attrs["source"]))
                 for k, ds in f["plant_params"].items()}
 

@@ -158,11 +158,12 @@ def _measurements(n: int) -> np.ndarray:
 
 def _drive(ctl, ex, n=200):
     ys = _measurements(n)
+    r, r_dot = ex.reference_at(np.arange(n) * ex.cfg.T)
     ctl.init(ys[0].copy())
     us, outs = [], []
     for k in range(n):
         y = ys[k].copy()
-        u = ctl.step(k, y, float(ex.r[k]), float(ex.r_dot[k]))
+        u = ctl.step(k, y, float(r[k]), float(r_dot[k]))
         assert np.array_equal(y, ys[k]), "step must not modify its measurement"
         us.append(u)
         outs.append(np.array(ctl.out, copy=True))
@@ -225,9 +226,10 @@ def test_controller_has_explicit_state(controller_name):
     a.init(ys[0].copy())
     b.init(ys[0][::-1].copy() * 0.5)
     ua = []
+    r, r_dot = ex3.reference_at(np.arange(200) * cfg.T)
     for k in range(200):
-        ua.append(a.step(k, ys[k].copy(), float(ex3.r[k]), float(ex3.r_dot[k])))
-        b.step(k, ys[k].copy() * 0.5, -float(ex3.r[k]), 0.0)
+        ua.append(a.step(k, ys[k].copy(), float(r[k]), float(r_dot[k])))
+        b.step(k, ys[k].copy() * 0.5, -float(r[k]), 0.0)
     assert np.array_equal(np.array(ua), u1)
 
 

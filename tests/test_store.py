@@ -86,8 +86,10 @@ def test_signals_layout(stored):
         assert np.array_equal(t, np.arange(cfg.n_ticks) * cfg.T)
         for name in names:
             assert np.isfinite(g[name][()]).all(), name
-        # the stored signals are the loop's signals
-        np.testing.assert_array_equal(g["position"][()], out.result.signal("position"))
+        # the stored signals are the loop's signals, bit for bit (streamed vs in memory)
+        mem = runner.simulate(cfg)
+        for name in names:
+            np.testing.assert_array_equal(g[name][()], mem.signal(name), err_msg=name)
 
 
 def test_metrics_layout(stored):

@@ -14,7 +14,10 @@ from numba import njit
 
 from hydrocli.layout import layout
 from hydrocli.plants import integrator
-from hydrocli.sensors import measure
+from hydrocli.sensors import NoiseStream, measure
+
+#: ticks of sensor noise drawn at a time when ``begin`` was not called (standalone use)
+NOISE_BLOCK = 4096
 
 SIGNALS = (
     # the measured channels (hydrocli.signals.MEASURED): what a rig would read, in SI
@@ -37,12 +40,12 @@ ROW = layout("SimRow", (s[0] for s in SIGNALS))
 
 
 @njit(cache=True)
-def _sample(model, x, p, cal, noise, k, u_sat, aux, y, log):
-    """Measure the state at t_k into y and record row k mod len(log) of the log; False if k is
-    outside the noise table."""
-    if k < 0 or k >= noise.shape[0]:
+def _sample(model, x, p, cal, noise, j, k, u_sat, aux, y, log):
+    """Measure the state at t_k into y (with row j of the noise block) and record row k mod
+    len(log) of the log; False if j is outside the noise block."""
+    if j < 0 or j >= noise.shape[0]:
         return False
-    nk = noise[k]
+    nk = noise[j]
     y[0] = measure(x[0], cal, nk, 0)
     y[1] = measure(x[2], cal, nk, 1)
     y[2] = measure(integrator.spool(model, x, p), cal, nk, 2)
@@ -82,8 +85,10 @@ class SimBackend:
     kind = "sim"
 
     def __init__(self, model: int, p: np.ndarray, x0: np.ndarray, T: float, substeps: int,
-                 cal: np.ndarray, noise: np.ndarray, u_sat: float, bounds: tuple[float, float]):
-        """``bounds`` = (|x1| m, |PL| Pa) beyond which the run is declared diverged (the
+                 cal: np.ndarray, noise: NoiseStream | np.ndarray, u_sat: float, bounds: tuple[float, float]):
+        """``noise``: the sensor noise, a ``NoiseStream`` drawn one block of ticks at a time
+        (the block is as long as the log block of ``begin``), or a pre-drawn (n, 3) table.
+        ``bounds`` = (|x1| m, |PL| Pa) beyond which the run is declared diverged (the
         reduced model has no stroke or pressure clamp of its own)."""
         self.model = model
         self.p = p
@@ -92,6 +97,8 @@ class SimBackend:
         self.N = int(substeps)
         self.cal = cal
         self.noise = noise
+        self._nblock = np.zeros((NOISE_BLOCK, 3))
+        self._nk0, self._nend = 0, -1  # the noise block holds ticks _nk0 .. _nend - 1 (none yet)
         self.u_sat = float(u_sat)
         self.u = 0.0
         self.y = np.zeros(4)
@@ -102,12 +109,29 @@ class SimBackend:
 
     def begin(self, n_ticks: int) -> np.ndarray:
         self.log = np.full((n_ticks, len(SIGNALS)), np.nan)
+        if isinstance(self.noise, NoiseStream):
+            self._nblock = np.zeros((n_ticks, 3))
+            self._nk0, self._nend = 0, -1
         return self.log
 
+    def _noise_for(self, k: int) -> None:
+        """Make the noise block hold tick k (blocks go forward, as the ticks do)."""
+        if isinstance(self.noise, np.ndarray):  # a pre-drawn table: its block is the whole table
+            if not 0 <= k < self.noise.shape[0]:
+                raise IndexError(f"tick {k} outside the run's {self.noise.shape[0]} ticks")
+            self._nblock, self._nk0, self._nend = self.noise, 0, self.noise.shape[0]
+            return
+        if k < self._nk0:
+            raise IndexError(f"tick {k}: the noise of ticks before {self._nk0} was drawn already")
+        k0 = k - k % self._nblock.shape[0]
+        self.noise.fill(self._nblock, k0)
+        self._nk0, self._nend = k0, k0 + self._nblock.shape[0]
+
     def sample(self, k: int) -> np.ndarray:
-        if not _sample(self.model, self.x, self.p, self.cal, self.noise, k, self.u_sat, self.aux, self.y,
-                       self.log):
-            raise IndexError(f"tick {k} outside the run's {self.noise.shape[0]} ticks")
+        if not self._nk0 <= k < self._nend:
+            self._noise_for(k)
+        _sample(self.model, self.x, self.p, self.cal, self._nblock, k - self._nk0, k, self.u_sat, self.aux,
+                self.y, self.log)
         return self.y
 
     def apply(self, u: float) -> None:

@@ -1,0 +1,93 @@
+"""Ctrl-C and SIGTERM while a run is made: one exception, raised only where it is safe.
+
+``Guard`` installs one handler for SIGINT and SIGTERM.  Outside a critical section the
+handler raises ``Interrupted`` (a ``KeyboardInterrupt`` carrying ``way_out`` = ``sigint``
+or ``sigterm``), which the engine turns into an ``interrupted`` run with its rows.  Inside
+``critical()`` (handing a block to the writer, creating or finishing the run file) the
+signal is only recorded, and raised when the outermost section ends, so a file is never
+left half-made by a signal; ``hold()`` records without ever raising (the final write:
+the caller reads ``pending``).
+
+A SIGTERM sent while Python starts, before the handler is installed, still ends the
+process with 143: ``install_early`` is called first thing by the CLI to keep that window
+to the interpreter's own start-up.
+"""
+
+from __future__ import annotations
+
+import signal as _signal
+import threading
+from contextlib import contextmanager
+
+WAY_OUT = {_signal.SIGINT: "sigint", _signal.SIGTERM: "sigterm"}
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM; ``way_out`` says which."""
+
+    def __init__(self, way_out: str = "sigint"):
+        super().__init__(way_out)
+        self.way_out = way_out
+
+
+def _early(signum, frame):
+    raise Interrupted(WAY_OUT.get(signum, "sigint"))
+
+
+def install_early() -> None:
+    """SIGTERM raises Interrupted like Ctrl-C does (exit 130 with one line, never 143)."""
+    if threading.current_thread() is threading.main_thread():
+        _signal.signal(_signal.SIGTERM, _early)
+
+
+class Guard:
+    """Signal handling for one run (a context manager; puts the previous handlers back)."""
+
+    def __init__(self):
+        self.depth = 0
+        self.holding = 0
+        self.pending: str | None = None
+        self._prev: dict = {}
+
+    def _handler(self, signum, frame):
+        way = WAY_OUT.get(signum, "sigint")
+        if self.depth or self.holding:
+            self.pending = self.pending or way
+            return
+        raise Interrupted(way)
+
+    def __enter__(self) -> "Guard":
+        if threading.current_thread() is threading.main_thread():
+            for s in (_signal.SIGINT, _signal.SIGTERM):
+                self._prev[s] = _signal.signal(s, self._handler)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for s, h in self._prev.items():
+            _signal.signal(s, h)
+        self._prev.clear()
+
+    @contextmanager
+    def critical(self):
+        """Hold signals back; raise the first one held when the outermost section ends."""
+        self.depth += 1
+        try:
+            yield
+        finally:
+            self.depth -= 1
+        if self.depth == 0 and not self.holding and self.pending:
+            way, self.pending = self.pending, None
+            raise Interrupted(way)
+
+    @contextmanager
+    def hold(self):
+        """Hold signals back and never raise them: the caller reads (and clears) ``pending``."""
+        self.holding += 1
+        try:
+            yield
+        finally:
+            self.holding -= 1
+
+    def take(self) -> str | None:
+        way, self.pending = self.pending, None
+        return way

@@ -1,0 +1,111 @@
+"""The writer thread between the loop and the run file (ECOSYSTEM.md: keep h5py out of the
+loop thread).
+
+The engine fills a preallocated buffer (``acquire``) with the rows of a block and hands
+it over (``submit``); this thread appends it to the ``store.RunWriter`` and flushes, then
+gives the buffer back.  A pool of ``POOL`` buffers bounds the memory whatever the run's
+duration; if the disk is slower than the loop for longer than the pool lasts, ``acquire``
+waits.
+
+A storage error (full disk, a file-size limit, a folder gone read-only) does not lose the
+run: the file so far is copied to a fresh run in ``store.fallback_root()`` and the rows
+go on there (``moved_to`` and ``storage_error`` say so).  Only when that fails too does
+``submit`` raise ``StorageError``, which ends the run as failed with the rows stored.
+"""
+
+from __future__ import annotations
+
+import queue
+import shutil
+import signal as _signal
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from hydrocli import store
+
+POOL = 4
+#: rows copied at a time when a run is moved to the fallback folder
+_MOVE_ROWS = 65536
+
+
+class StorageError(OSError):
+    """The run file and its fallback both failed: the run cannot be stored any further."""
+
+
+class FileSink:
+    def __init__(self, writer: store.RunWriter, n_cols: int, block: int, pool: int = POOL):
+        self.writer = writer
+        self.block = block
+        self._free: queue.Queue = queue.Queue()
+        for _ in range(pool):
+            self._free.put(np.empty((block, n_cols)))
+        self._todo: queue.Queue = queue.Queue()
+        self.error: BaseException | None = None  # the fallback failed too: nothing more is stored
+        self.storage_error: str = ""             # the first storage error (the run moved)
+        self.moved_from: Path | None = None
+        self._thread = threading.Thread(target=self._run, name="hydroservo-writer", daemon=True)
+        self._thread.start()
+
+    # ---- the loop thread's side
+    def acquire(self) -> np.ndarray:
+        return self._free.get()
+
+    def submit(self, buf: np.ndarray, m: int) -> None:
+        if self.error is not None:
+            self._free.put(buf)
+            raise StorageError(f"storing the run failed ({self.error})")
+        self._todo.put((buf, m))
+
+    def close(self) -> None:
+        """Wait until every row handed over is written."""
+        self._todo.put(None)
+        self._thread.join()
+
+    # ---- the writer thread
+    def _run(self) -> None:
+        if hasattr(_signal, "pthread_sigmask"):  # signals are the main thread's business
+            _signal.pthread_sigmask(_signal.SIG_BLOCK, {_signal.SIGINT, _signal.SIGTERM})
+        while True:
+            item = self._todo.get()
+            if item is None:
+                return
+            buf, m = item
+            try:
+                if self.error is None:
+                    self._append(buf[:m])
+            except BaseException as exc:  # noqa: BLE001 - reported through submit
+                self.error = exc
+            finally:
+                self._free.put(buf)
+
+    def _append(self, rows: np.ndarray) -> None:
+        try:
+            self.writer.append(rows)
+        except OSError as exc:
+            if self.moved_from is not None:
+                raise
+            self.storage_error = f"{self.writer.path}: {store.os_reason(exc)}"
+            self._move()
+            self.writer.append(rows)
+
+    def _move(self) -> None:
+        """Copy the run so far into a fresh run folder under the fallback root; go on there."""
+        old = self.writer
+        run_id, staging = store.stage(store.fallback_root(), "", run_id=old.dir.name)
+        new = store.RunWriter(staging, old.attrs, old.specs, old.plant_params)
+        try:
+            for a in range(0, old.rows, _MOVE_ROWS):
+                new.append(old.read_rows(a, min(old.rows, a + _MOVE_ROWS)))
+            new.moved(store.publish(staging, run_id))
+        except BaseException:
+            new.discard()
+            raise
+        self.writer, self.moved_from = new, old.dir
+        try:
+            old.close_stream()
+        except Exception:  # noqa: BLE001 - the old disk is the one that failed
+            pass
+        old.release()
+        shutil.rmtree(old.dir, ignore_errors=True)  # every row is in the new place
