@@ -129,7 +129,9 @@ def run(
             typer.echo(f"note: {out.window_note}", err=True)
         if out.stability.startswith("unstable"):
             typer.echo(f"warning: {out.stability}", err=True)
-    if out.stored_instead:
+    if out.stored_instead and code == EXIT_FAILED and out.status == "failed":
+        typer.echo(f"error: run failed: {out.reason} (stored in {out.path} instead: {out.stored_instead})", err=True)
+    elif out.stored_instead:
         typer.echo(f"error: {out.stored_instead}; the run was stored in {out.path} instead", err=True)
     elif out.storage_failed:
         typer.echo(f"error: {out.storage_failed}", err=True)

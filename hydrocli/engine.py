@@ -189,8 +189,9 @@ def run_loop(backend, controller, reference: Callable[[np.ndarray], tuple[np.nda
                     hand(k0, k + 1)
                     last = clock()
             k = k0 + m
-            hand(k0, k)
-            last = clock()
+            if k < n:  # the last block is handed over after the safe stop
+                hand(k0, k)
+                last = clock()
         done = k = n
     except BaseException as exc:  # every way out: the safe output first
         with hold():
@@ -209,8 +210,14 @@ def run_loop(backend, controller, reference: Callable[[np.ndarray], tuple[np.nda
     else:
         with hold():
             stop_error = _stop(backend)
-        if stop_error:
-            status, way, reason = FAILED, "exception", f"the safe stop failed ({stop_error})"
+            if stop_error:
+                status, way, reason = FAILED, "exception", f"the safe stop failed ({stop_error})"
+            try:
+                hand(k0, n)
+            except Exception as store_exc:  # noqa: BLE001 - the sink could not take the last rows
+                status, way = FAILED, "exception"
+                reason = f"the last rows were not stored ({type(store_exc).__name__}: {one_line(store_exc)})"
+                done = handed[0]
     if progress is not None:
         try:
             with critical():

@@ -221,6 +221,10 @@ def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: G
         if sink.moved_from is not None and not stored_instead:
             stored_instead = f"storing in {sink.moved_from} failed ({sink.storage_error})"
         status, reason, way = res.status, res.reason, res.way_out
+        if sink.error is not None and "StorageError" not in reason:  # the writer failed after the last hand-over
+            lost = f"StorageError: storing the run failed ({one_line(sink.error)}); {writer.rows} of " \
+                   f"{res.ticks_done} ticks stored"
+            status, way, reason = FAILED, "exception", (f"{reason}; {lost}" if reason else lost)
         late = guard.take()
         if late and status == COMPLETE:  # a signal between the last tick and here
             status, way = INTERRUPTED, late

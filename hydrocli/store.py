@@ -317,6 +317,31 @@ def _fsync(path: Path) -> None:
         os.close(fd)
 
 
+#: room kept free beyond the data of a write, for HDF5's own metadata [bytes]
+_SLACK = 256 * 1024
+
+
+def check_room(directory: Path, size_now: int, extra: int) -> None:
+    """Raise OSError (EFBIG or ENOSPC) *before* HDF5 writes what would not fit: a file-size
+    limit or a full disk met inside HDF5 leaves its objects unable to close (h5py then
+    crashes the interpreter when it collects them), so the writer refuses the write first
+    and the run moves to the fallback folder with a clean file behind it."""
+    try:
+        import resource
+
+        soft, _ = resource.getrlimit(resource.RLIMIT_FSIZE)
+        if soft != resource.RLIM_INFINITY and size_now + extra + _SLACK > soft:
+            raise OSError(errno.EFBIG, f"File too large (the process's file-size limit is {soft} bytes)")
+    except ImportError:  # Windows: no rlimits
+        pass
+    try:
+        st = os.statvfs(directory)
+    except (OSError, AttributeError):
+        return
+    if st.f_bavail * st.f_frsize < extra + _SLACK:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+
 class RunWriter:
     """``run.h5`` of a run in progress: created whole but empty, appended block by block in
     SWMR mode, rebuilt and renamed at ``finish`` (see the module docstring).  Not thread-safe:
@@ -340,6 +365,7 @@ class RunWriter:
             raise
 
     def _create(self) -> None:
+        check_room(self.dir, 0, 4096 * (len(self.specs) + 8))
         f = h5py.File(self.path, "w", libver="latest")
         self.f = f
         _set_attrs(f, {**self.attrs, "writer_pid": os.getpid(), "writer_host": socket.gethostname()})
@@ -373,11 +399,18 @@ class RunWriter:
         """Append rows (m, n_signals) and flush: a reader sees them from now on."""
         m = rows.shape[0]
         n1 = self.rows + m
+        check_room(self.dir, self._size(), rows.nbytes + 4096 * len(self.ds))
         for i, ds in enumerate(self.ds):
             ds.resize((n1,))
             ds[self.rows:n1] = rows[:, i]
         self.f.flush()
         self.rows = n1
+
+    def _size(self) -> int:
+        try:
+            return os.stat(self.path).st_size
+        except OSError:
+            return 0
 
     def read_rows(self, a: int, b: int) -> np.ndarray:
         """Rows a .. b-1 as stored (to move the run elsewhere)."""
@@ -402,6 +435,8 @@ class RunWriter:
         self.close_stream()
         out_dir = Path(dest_dir) if dest_dir is not None else self.dir
         part = out_dir / (FILENAME + ".partial")
+        size = self._size()
+        check_room(out_dir, 0, size + 4096 * (len(self.specs) + len(metrics) + 8))
         with h5py.File(self.path, "r") as src, h5py.File(part, "w") as dst:
             _set_attrs(dst, {**attrs, "ticks": attrs.get("ticks", self.rows)})
             g = dst.create_group("signals")

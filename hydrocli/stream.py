@@ -83,10 +83,10 @@ class FileSink:
     def _append(self, rows: np.ndarray) -> None:
         try:
             self.writer.append(rows)
-        except OSError as exc:
+        except (OSError, RuntimeError) as exc:  # h5py reports some write failures as RuntimeError
             if self.moved_from is not None:
                 raise
-            self.storage_error = f"{self.writer.path}: {store.os_reason(exc)}"
+            self.storage_error = f"{self.writer.path}: {store.os_reason(exc) if isinstance(exc, OSError) else exc}"
             self._move()
             self.writer.append(rows)
 

@@ -1,0 +1,406 @@
+"""The run file while the run runs (issue 6): rows streamed block by block, bit-identical to the
+in-memory loop; every way out stops the backend first and keeps the rows; a live file reads
+``running``, a dead writer's file ``crashed``; ``watch``; storage failures move the run to the
+fallback folder instead of losing it."""
+
+from __future__ import annotations
+
+import errno
+import os
+import threading
+import time
+import tracemalloc
+
+import h5py
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from conftest import CLOSED_LOOP_SINE, CONFIGS, OPEN_LOOP_SINE, REDUCED_OPEN_LOOP, short
+from hydrocli import runner, store
+from hydrocli.backends import BackendFault
+from hydrocli.backends.sim import SimBackend
+from hydrocli.cli import app
+from hydrocli.engine import signal_specs
+
+NOISY = ("sensors.enabled=true", "sensors.load_pressure.noise=0.01", "sensors.position.noise=0.002", "seed=11")
+
+
+def _stored(path):
+    with h5py.File(path, "r") as f:
+        return dict(f.attrs), {k: ds[()] for k, ds in f["signals"].items()}
+
+
+# ---------------------------------------------------------------- bit for bit
+
+
+@pytest.mark.parametrize("preset,extra", [
+    ("ch2_open_loop_sine", NOISY),
+    ("ch2_closed_loop_square", NOISY),
+    ("ch6_force_tracking_prephase", NOISY),
+    ("reduced_adaptive", ()),
+])
+def test_streamed_rows_are_the_one_block_rows_bit_for_bit(tmp_path, preset, extra):
+    """One block covering the whole run (the engine before streaming: reference evaluated for
+    every tick at once, the whole noise table drawn at once) vs 500-row blocks through the
+    writer thread into the file: every stored signal identical, bit for bit."""
+    cfg = short(CONFIGS / f"{preset}.yaml", 1.1, *extra)
+    whole = runner.simulate(cfg, block=cfg.n_ticks)
+    out = runner.execute(cfg, tmp_path, block=500)
+    assert out.status == "complete", out.reason
+    a, sig = _stored(out.path)
+    assert set(sig) == set(whole.names)
+    for i, name in enumerate(whole.names):
+        assert np.array_equal(sig[name], whole.data[:, i], equal_nan=True), name
+    assert int(a["ticks"]) == cfg.n_ticks == sig["t"].size == 1100
+    # and in memory with ragged blocks (the noise stream and the reference per block)
+    ragged = runner.simulate(cfg, block=333)
+    assert np.array_equal(ragged.data, whole.data, equal_nan=True)
+
+
+def test_final_file_keeps_the_contract(tmp_path):
+    out = runner.execute(short(CLOSED_LOOP_SINE, 0.5), tmp_path, block=128)
+    with h5py.File(out.path, "r") as f:
+        assert f.attrs["status"] == "complete" and f.attrs["way_out"] == "completion"
+        g = f["signals"]
+        assert g.attrs["sampling_interval"] == pytest.approx(1e-3)
+        for name, ds in g.items():
+            assert ds.dtype == np.float64 and ds.ndim == 1 and ds.shape == (500,), name
+            assert {"units", "description", "origin"} <= set(ds.attrs), name
+            if name != "t":
+                assert list(ds.dims[0].keys()) == ["t"], name
+            assert ds.compression == "gzip" and ds.shuffle and ds.chunks == (store.CHUNK,)
+        assert len(f["metrics"]) > 5 and f["metrics/position_p2p"].attrs["units"] == "m"
+        assert f["plant_params/Ps"].attrs["units"] == "Pa"
+    assert sorted(os.listdir(out.path.parent)) == ["run.h5"]  # lock and partial gone
+    assert not [d for d in os.listdir(tmp_path) if d.startswith(".")]  # no staging folder left
+
+
+def test_memory_does_not_grow_with_the_duration(tmp_path, monkeypatch):
+    """Python-side allocations (numpy included) of a 20 s run in 500-row blocks stay well under
+    one n-sized copy of its rows (20 s at 1 kHz x 18 signals = 2.9 MB): no n-sized array for the
+    logs, the reference or the noise; the metrics read a bounded tail (2000 rows here)."""
+    monkeypatch.setattr(runner, "METRICS_MAX_TICKS", 2000)
+    cfg = short(OPEN_LOOP_SINE, 20.0, *NOISY)
+    runner.execute(short(OPEN_LOOP_SINE, 0.1), tmp_path)  # warm: kernels loaded
+    tracemalloc.start()
+    try:
+        out = runner.execute(cfg, tmp_path, block=500)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert out.status == "complete" and int(_stored(out.path)[0]["ticks"]) == 20000
+    assert "last 2000 ticks" in out.window_note
+    assert peak < 1.5e6, f"peak {peak / 1e6:.2f} MB"
+
+
+# ---------------------------------------------------------------- ways out
+
+
+class _Recorder:
+    """Records, in order, the backend's stop() and every block the loop hands to the writer."""
+
+    def __init__(self, monkeypatch):
+        from hydrocli.stream import FileSink
+
+        self.events = []
+        stop, submit = SimBackend.stop, FileSink.submit
+        rec = self.events
+
+        def stop_(self):
+            rec.append("stop")
+            return stop(self)
+
+        def submit_(self, buf, m):
+            rec.append(("append", m))
+            return submit(self, buf, m)
+
+        monkeypatch.setattr(SimBackend, "stop", stop_)
+        monkeypatch.setattr(FileSink, "submit", submit_)
+
+    def after_stop(self):
+        return self.events[self.events.index("stop") + 1:]
+
+
+def test_completion_stops_first_then_writes_the_last_block(tmp_path, monkeypatch):
+    rec = _Recorder(monkeypatch)
+    out = runner.execute(short(OPEN_LOOP_SINE, 1.0), tmp_path, block=300)
+    assert out.status == "complete"
+    assert rec.events == [("append", 300)] * 3 + ["stop", ("append", 100)]
+
+
+def test_an_exception_in_a_part_fails_the_run_with_its_rows(tmp_path, monkeypatch):
+    rec = _Recorder(monkeypatch)
+    from hydrocli.controllers import REGISTRY
+
+    cls = REGISTRY["open_loop"]
+    step = cls.step
+
+    def broken(self, k, y, r, r_dot):
+        if k == 450:
+            raise ZeroDivisionError("float division by zero")
+        return step(self, k, y, r, r_dot)
+
+    monkeypatch.setattr(cls, "step", broken)
+    out = runner.execute(short(OPEN_LOOP_SINE, 1.0), tmp_path, block=200)
+    assert out.status == "failed"
+    a, sig = _stored(out.path)
+    assert a["status"] == "failed" and a["way_out"] == "exception"
+    assert a["reason"] == "ZeroDivisionError: float division by zero at t = 0.4500 s"
+    assert int(a["ticks"]) == 450 and np.array_equal(sig["t"], np.arange(450) * 1e-3)
+    assert np.isfinite(sig["position"]).all()
+    assert rec.after_stop() == [("append", 50)] and rec.events.count("stop") == 1
+
+
+def test_a_backend_fault_gives_its_message(tmp_path, monkeypatch):
+    rec = _Recorder(monkeypatch)
+    advance = SimBackend.advance
+    calls = {"n": 0}
+
+    def faulty(self):
+        calls["n"] += 1
+        if calls["n"] == 4100:
+            raise BackendFault("position limit 0.05 m crossed (x1 = 0.0503 m)")
+        return advance(self)
+
+    monkeypatch.setattr(SimBackend, "advance", faulty)
+    out = runner.execute(short(OPEN_LOOP_SINE, 6.0), tmp_path)
+    a, sig = _stored(out.path)
+    assert a["status"] == "failed" and a["way_out"] == "fault"
+    assert a["reason"] == "position limit 0.05 m crossed (x1 = 0.0503 m) at t = 4.0990 s"
+    assert sig["t"].size == 4099 == int(a["ticks"])
+    assert rec.after_stop() == [("append", 4099 - 4096)]
+
+
+@pytest.mark.parametrize("signame,way,text", [("SIGINT", "sigint", "Ctrl-C"), ("SIGTERM", "sigterm", "SIGTERM")])
+def test_a_signal_in_the_loop_is_stored_as_interrupted_and_says_which(tmp_path, monkeypatch, signame, way, text):
+    import signal
+
+    rec = _Recorder(monkeypatch)
+
+    def progress(k):
+        if k == 1500:
+            os.kill(os.getpid(), getattr(signal, signame))
+
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    out = runner.execute(short(OPEN_LOOP_SINE, 3.0), tmp_path, progress=progress, block=1000)
+    a, sig = _stored(out.path)
+    assert a["status"] == "interrupted" and a["way_out"] == way and text in a["reason"]
+    assert 1500 <= int(a["ticks"]) <= 1501 == sig["t"].size or sig["t"].size == int(a["ticks"])
+    assert rec.events[0] == ("append", 1000) and rec.events[1] == "stop"
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+
+
+def test_a_signal_while_the_file_is_made_leaves_nothing(tmp_path, monkeypatch):
+    """Ctrl-C while the run folder and file are created (before the first tick): nothing is
+    left, and the interrupt is raised (the CLI says so in one line, exit 130)."""
+    import signal
+
+    from hydrocli.interrupt import Interrupted
+
+    create = store.RunWriter._create
+
+    def slow_create(self):
+        os.kill(os.getpid(), signal.SIGINT)  # arrives in the middle of making the file
+        return create(self)
+
+    monkeypatch.setattr(store.RunWriter, "_create", slow_create)
+    with pytest.raises(Interrupted):
+        runner.execute(short(OPEN_LOOP_SINE, 0.5), tmp_path)
+    assert os.listdir(tmp_path) == []
+
+
+def test_a_signal_while_the_final_file_is_written_keeps_the_run(tmp_path, monkeypatch):
+    import signal
+
+    describe = store._describe_signals
+    sent = []
+
+    def interrupted_describe(g, specs):
+        if not sent and g.file.filename.endswith(".partial"):
+            sent.append(1)
+            os.kill(os.getpid(), signal.SIGTERM)
+        return describe(g, specs)
+
+    monkeypatch.setattr(store, "_describe_signals", interrupted_describe)
+    cfg = short(OPEN_LOOP_SINE, 0.5)
+    out = runner.execute(cfg, tmp_path)
+    assert sent and out.status == "interrupted"
+    a, sig = _stored(out.path)
+    assert a["status"] == "interrupted" and "while the run was stored (all 500 ticks ran)" in a["reason"]
+    assert sig["t"].size == 500 and len(h5py.File(out.path)["metrics"]) > 0
+
+
+# ---------------------------------------------------------------- running, crashed, watch
+
+
+def _live_writer(run_dir, cfg):
+    ex = runner.build(cfg)
+    specs = signal_specs(ex.backend, ex.controller, ex.ref_unit)
+    run_dir.mkdir(parents=True)
+    return store.RunWriter(run_dir, runner._start_attrs(cfg, run_dir.name), specs, {}), len(specs)
+
+
+def test_a_file_being_written_reads_running_and_a_dead_writer_crashed(tmp_path):
+    cfg = short(OPEN_LOOP_SINE, 10.0)
+    root = tmp_path / "runs"
+    w, ncol = _live_writer(root / "r1", cfg)
+    rows = np.arange(2 * 300 * ncol, dtype=float).reshape(600, ncol)
+    w.append(rows[:300])
+    w.append(rows[300:])
+    info = store.info(root, "r1")  # opened while the writer holds it in SWMR mode
+    assert info.attrs["status"] == "running" and int(info.attrs["ticks"]) == 600
+    sig, _, attrs = store.load_signals(root / "r1" / "run.h5")
+    assert np.array_equal(sig["t"], rows[:, 0]) and attrs["status"] == "running"
+    result = CliRunner().invoke(app, ["list", "--runs-dir", str(root)])
+    assert result.exit_code == 0 and "running" in result.stdout
+    # the writer dies without finishing (as after SIGKILL: the kernel drops its lock)
+    w.close_stream()
+    w.release()
+    assert store.info(root, "r1").attrs["status"] == "crashed"
+    result = CliRunner().invoke(app, ["show", "r1", "--runs-dir", str(root)])
+    assert result.exit_code == 0 and "status     crashed" in result.stdout and "ticks      600 of 10000" in result.stdout
+    result = CliRunner().invoke(app, ["watch", "r1", "--runs-dir", str(root)])
+    assert result.exit_code == 1 and result.stdout.startswith("crashed")
+
+
+def test_watch_follows_a_live_run_until_it_ends(tmp_path):
+    cfg = short(OPEN_LOOP_SINE, 2.0)
+    root = tmp_path / "runs"
+    w, ncol = _live_writer(root / "live", cfg)
+    block = np.zeros((400, ncol))
+
+    def writer():
+        for i in range(5):
+            block[:, 0] = (np.arange(400) + 400 * i) * 1e-3
+            block[:, 1] = 0.01 * i  # position, m
+            w.append(block)
+            time.sleep(0.15)
+        w.finish({**w.attrs, "status": "complete", "reason": "", "ticks": w.rows}, {})
+
+    th = threading.Thread(target=writer)
+    th.start()
+    try:
+        result = CliRunner().invoke(app, ["watch", "live", "--runs-dir", str(root), "--interval", "0.05"])
+    finally:
+        th.join()
+    lines = result.stdout.strip().splitlines()
+    assert result.exit_code == 0, result.stdout
+    assert lines[-1].startswith("complete") and "t     1.999 s" in lines[-1] and "100.0 %" in lines[-1]
+    assert "x1 40 mm" in lines[-1]
+    running = [ln for ln in lines if ln.startswith("running")]
+    assert running and len({ln.split()[2] for ln in running}) >= 2  # model time moved while watched
+
+
+# ---------------------------------------------------------------- storage failures
+
+
+@pytest.fixture
+def fallback(tmp_path, monkeypatch):
+    root = tmp_path / "fallback"
+    monkeypatch.setattr(store, "fallback_root", lambda: root)
+    return root
+
+
+def _fail_appends_under(monkeypatch, root, after: int, err=errno.ENOSPC):
+    append = store.RunWriter.append
+    calls = {"n": 0}
+
+    def failing(self, rows):
+        if str(self.dir).startswith(str(root)):
+            calls["n"] += 1
+            if calls["n"] > after:
+                raise OSError(err, os.strerror(err))
+        return append(self, rows)
+
+    monkeypatch.setattr(store.RunWriter, "append", failing)
+
+
+def test_a_full_disk_mid_run_moves_the_run_to_the_fallback_folder(tmp_path, fallback, monkeypatch):
+    runs = tmp_path / "runs"
+    _fail_appends_under(monkeypatch, runs, after=2)
+    cfg = short(OPEN_LOOP_SINE, 2.0, *NOISY)
+    out = runner.execute(cfg, runs, block=300)
+    assert out.status == "complete"
+    assert out.path.parent.parent == fallback and "No space left on device" in out.stored_instead
+    a, sig = _stored(out.path)
+    assert a["status"] == "complete" and int(a["ticks"]) == 2000
+    whole = runner.simulate(cfg, block=cfg.n_ticks)
+    for i, name in enumerate(whole.names):
+        assert np.array_equal(sig[name], whole.data[:, i]), name
+    assert os.listdir(runs) == []  # nothing half-stored left behind
+
+
+def test_cli_says_where_the_run_went_and_exits_non_zero(tmp_path, fallback, monkeypatch):
+    runs = tmp_path / "runs"
+    _fail_appends_under(monkeypatch, runs, after=0, err=errno.EFBIG)
+    result = CliRunner().invoke(app, ["run", str(OPEN_LOOP_SINE), "duration=0.5", "--runs-dir", str(runs)])
+    assert result.exit_code == 1
+    err = [ln for ln in result.stderr.splitlines() if ln.startswith("error:")]
+    assert len(err) == 1 and "File too large" in err[0] and f"stored in {fallback}" in err[0]
+    assert "Traceback" not in result.stderr
+    (run,) = list(fallback.iterdir())
+    assert store.info(fallback, run.name).attrs["status"] == "complete"
+
+
+def test_an_unwritable_runs_folder_runs_into_the_fallback(tmp_path, fallback, monkeypatch):
+    runs = tmp_path / "runs"
+    stage = store.stage
+
+    def read_only(root, name, run_id=None):
+        if root == runs:
+            raise store.StoreUnwritable(f"--runs-dir {root}: cannot make a run folder in it (Read-only file system)")
+        return stage(root, name, run_id)
+
+    monkeypatch.setattr(store, "stage", read_only)
+    out = runner.execute(short(OPEN_LOOP_SINE, 0.3), runs)
+    assert out.status == "complete" and "Read-only file system" in out.stored_instead
+    assert out.path.parent.parent == fallback
+
+
+def test_a_failing_final_write_moves_the_finished_run(tmp_path, fallback, monkeypatch):
+    runs = tmp_path / "runs"
+    finish = store.RunWriter.finish
+
+    def full(self, attrs, metrics, last_word=None, dest_dir=None):
+        if dest_dir is None:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return finish(self, attrs, metrics, last_word, dest_dir)
+
+    monkeypatch.setattr(store.RunWriter, "finish", full)
+    out = runner.execute(short(OPEN_LOOP_SINE, 0.3), runs)
+    assert out.status == "complete" and out.path.parent.parent == fallback
+    assert _stored(out.path)[0]["status"] == "complete" and os.listdir(runs) == []
+
+
+def test_when_the_fallback_fails_too_the_rows_so_far_are_kept_and_the_run_fails(tmp_path, fallback, monkeypatch):
+    runs = tmp_path / "runs"
+    _fail_appends_under(monkeypatch, tmp_path, after=1)  # runs/ and the fallback both fail
+    result = CliRunner().invoke(app, ["run", str(OPEN_LOOP_SINE), "duration=10", "--runs-dir", str(runs)])
+    assert result.exit_code == 1 and "Traceback" not in result.stderr
+    assert len([ln for ln in result.stderr.splitlines() if ln.startswith("error:")]) == 1
+    (run,) = list(runs.iterdir())
+    info = store.info(runs, run.name)
+    assert info.attrs["status"] == "failed" and "StorageError" in info.attrs["reason"]
+    assert int(info.attrs["ticks"]) == 4096  # the block stored before the failure
+    assert not list(fallback.iterdir())
+
+
+def test_real_file_size_limit_in_a_subprocess(tmp_path):
+    """RLIMIT_FSIZE for real (HDF5 must never meet it: h5py cannot close such a file and the
+    interpreter then crashes): the run moves or fails cleanly, one error line, no traceback."""
+    import resource
+    import subprocess
+    import sys
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (2_000_000, 2_000_000))
+
+    env = {**os.environ, "PYTHONPATH": str(CONFIGS.parent), "TMPDIR": str(tmp_path)}
+    p = subprocess.run([sys.executable, "-m", "hydrocli", "run", str(OPEN_LOOP_SINE), "duration=60",
+                        "--runs-dir", str(tmp_path / "runs")], preexec_fn=limit, capture_output=True,
+                       text=True, env=env, timeout=120)
+    assert p.returncode == 1, p.stderr
+    assert "Traceback" not in p.stderr
+    assert len([ln for ln in p.stderr.splitlines() if ln.startswith("error:")]) == 1
+    assert "File too large" in p.stderr
