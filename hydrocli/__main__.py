@@ -1,5 +1,16 @@
 """``python -m hydrocli`` is the same CLI as ``hydroservo``."""
 
-from hydrocli.cli import main
+import sys
+
+from hydrocli.interrupt import install_early
+
+install_early()  # before the imports below: SIGTERM during start-up is one line and exit 130
+try:
+    from hydrocli.cli import main
+except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM while Python loads the CLI
+    way = getattr(exc, "way_out", "sigint")
+    print(f"interrupted ({'SIGTERM' if way == 'sigterm' else 'Ctrl-C'}) before the run started: nothing stored",
+          file=sys.stderr)
+    sys.exit(130)
 
 main()

@@ -88,11 +88,16 @@ def run(
     """
     from hydrocli.config import ConfigError, load_config
 
+    from hydrocli.interrupt import before_run_line, hold_from_now
+
     try:
         cfg = load_config(config, overrides or [])
+        from hydrocli import runner, store
     except ConfigError as exc:
         raise _fail(str(exc))
-    from hydrocli import runner, store
+    except KeyboardInterrupt as exc:  # typer would exit 130 without a word
+        typer.echo(before_run_line(exc), err=True)
+        raise typer.Exit(EXIT_INTERRUPTED)
 
     show_bar = progress and not json_out and sys.stderr.isatty() and sys.stdout.isatty()
     try:
@@ -110,6 +115,10 @@ def run(
             out = runner.execute(cfg, runs_dir)
     except (ConfigError, store.StoreError) as exc:
         raise _fail(str(exc))
+    except KeyboardInterrupt as exc:  # runner.execute raises it only before the first tick
+        typer.echo(before_run_line(exc), err=True)
+        raise typer.Exit(EXIT_INTERRUPTED)
+    late = hold_from_now()  # the run is stored: a signal now only changes the exit code
     code = {"complete": 0, "failed": EXIT_FAILED, "interrupted": EXIT_INTERRUPTED}[out.status]
     if (out.stored_instead or out.storage_failed) and code == 0:
         code = EXIT_FAILED  # the run is kept, but not where it was asked to go
@@ -137,8 +146,13 @@ def run(
         typer.echo(f"error: {out.storage_failed}", err=True)
     elif out.late_signal:
         typer.echo(f"interrupted ({out.late_signal}) after the run was stored ({out.status})", err=True)
+    elif code == EXIT_INTERRUPTED:
+        typer.echo(f"interrupted: {out.reason}; the rows so far are stored in {out.path}", err=True)
     elif code == EXIT_FAILED and not json_out:
         typer.echo(f"error: run failed: {out.reason}", err=True)
+    if late.pending and code != EXIT_INTERRUPTED:
+        typer.echo(f"interrupted ({late.pending}) after the run was stored ({out.status})", err=True)
+        code = EXIT_INTERRUPTED
     raise typer.Exit(code)
 
 
@@ -312,9 +326,9 @@ def main() -> None:
     try:
         app()
     except KeyboardInterrupt as exc:
-        way = getattr(exc, "way_out", "sigint")
-        typer.echo(f"interrupted ({'SIGTERM' if way == 'sigterm' else 'Ctrl-C'}) before the run started: nothing "
-                   "stored", err=True)
+        from hydrocli.interrupt import before_run_line
+
+        typer.echo(before_run_line(exc), err=True)
         sys.exit(EXIT_INTERRUPTED)
 
 

@@ -25,9 +25,10 @@ from hydrocli.schema import BoolNumberError, Strict
 from hydrocli.sensors import DEFAULT_CHANNELS, Channel
 
 
-#: the longest run, in ticks: the tick count k must stay exact in float64 (t_k = k*T).  Memory
-#: does not limit it: the engine streams its rows to the run file in blocks (issue 6)
-MAX_TICKS = 2.0 ** 53
+#: the longest run, in ticks (11.6 days at 1 kHz).  Memory no longer limits it (the engine
+#: streams its rows to the run file in blocks, issue 6); the disk does: a tick is about 30-60
+#: bytes compressed with a tracking controller, so 1e9 ticks is a 30-60 GB file
+MAX_TICKS = 1e9
 
 
 class ConfigError(ValueError):
@@ -213,7 +214,7 @@ class ExperimentConfig(Strict):
                               f"got {self.reference.quantity!r} (allowed: {', '.join(ctl.quantities)})")
         if self.duration * self.rate > MAX_TICKS:
             raise _KeyedError(("duration",), f"{self.duration:g} s at {self.rate:g} Hz is more than "
-                              f"2^53 ticks (the tick count must stay exact); lower the duration or the rate")
+                              f"{MAX_TICKS:.0e} ticks (a 30-60 GB run file); split the experiment or lower the rate")
         pf = getattr(self.controller, "pressure_filter", None)
         if pf is not None and pf.enabled and not pf.cutoff < self.rate / 2:
             raise _KeyedError(("controller", "pressure_filter", "cutoff"),

@@ -31,13 +31,26 @@ class Interrupted(KeyboardInterrupt):
 
 
 def _early(signum, frame):
-    raise Interrupted(WAY_OUT.get(signum, "sigint"))
+    """Before a run has started there is nothing to keep: say so and leave at once (typer would
+    swallow a KeyboardInterrupt raised during its start-up and exit 130 without a word)."""
+    import os
+    import sys
+
+    way = WAY_OUT.get(signum, "sigint")
+    text = before_run_line(Interrupted(way)) if sys.argv[1:2] == ["run"] else \
+        f"interrupted ({'SIGTERM' if way == 'sigterm' else 'Ctrl-C'})"
+    try:
+        os.write(2, (text + "\n").encode())
+    finally:
+        os._exit(130)
 
 
 def install_early() -> None:
-    """SIGTERM raises Interrupted like Ctrl-C does (exit 130 with one line, never 143)."""
+    """Ctrl-C and SIGTERM before a run starts: one line and exit 130 (never 143, never a
+    traceback).  ``Guard`` takes over while a run is made, and gives these back after."""
     if threading.current_thread() is threading.main_thread():
         _signal.signal(_signal.SIGTERM, _early)
+        _signal.signal(_signal.SIGINT, _early)
 
 
 class Guard:
@@ -91,3 +104,17 @@ class Guard:
     def take(self) -> str | None:
         way, self.pending = self.pending, None
         return way
+
+
+def hold_from_now() -> Guard:
+    """A Guard that holds every signal from now on (the run is stored; what is left is to
+    report it): read ``pending`` at the end.  It stays installed until the process exits."""
+    g = Guard()
+    g.holding = 1
+    g.__enter__()
+    return g
+
+
+def before_run_line(exc: BaseException) -> str:
+    way = getattr(exc, "way_out", "sigint")
+    return f"interrupted ({'SIGTERM' if way == 'sigterm' else 'Ctrl-C'}) before the run started: nothing stored"

@@ -218,6 +218,9 @@ def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: G
     with guard.hold():
         sink.close()
         writer = sink.writer  # the fallback's, if the runs folder failed during the run
+        if res.status == INTERRUPTED and writer.rows == 0:  # interrupted before the first tick: leave nothing
+            writer.discard()
+            raise Interrupted(res.way_out)
         if sink.moved_from is not None and not stored_instead:
             stored_instead = f"storing in {sink.moved_from} failed ({sink.storage_error})"
         status, reason, way = res.status, res.reason, res.way_out

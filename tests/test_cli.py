@@ -74,7 +74,7 @@ BAD_OVERRIDES = [
      "no effect on the reduced model"),
     (ROOT / "configs" / "ch4_pressure_tracking.yaml", ["controller.pressure_filter.cutoff=600"],
      "controller.pressure_filter.cutoff", "below half the loop rate"),
-    (OPEN_LOOP_SINE, ["duration=20000"], "duration", "ticks"),
+    (OPEN_LOOP_SINE, ["duration=2e6"], "duration", "ticks"),
 ]
 
 

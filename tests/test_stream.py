@@ -262,6 +262,9 @@ def test_a_file_being_written_reads_running_and_a_dead_writer_crashed(tmp_path):
     assert result.exit_code == 0 and "status     crashed" in result.stdout and "ticks      600 of 10000" in result.stdout
     result = CliRunner().invoke(app, ["watch", "r1", "--runs-dir", str(root)])
     assert result.exit_code == 1 and result.stdout.startswith("crashed")
+    result = CliRunner().invoke(app, ["plot", "r1", "--runs-dir", str(root), "--out", str(tmp_path / "plots")])
+    assert result.exit_code == 0, result.output
+    assert any(f.suffix == ".png" for f in (tmp_path / "plots").iterdir())
 
 
 def test_watch_follows_a_live_run_until_it_ends(tmp_path):

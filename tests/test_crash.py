@@ -1,0 +1,142 @@
+"""Real processes, real signals (issues 6 and 11): SIGKILL at a random moment leaves a file that
+reads ``crashed`` with every block flushed before the kill; ten runs at once into one folder,
+some killed at random, never leave anything that reads ``complete`` when it is not; Ctrl-C or
+SIGTERM at a random moment gives one line, exit 130, and an ``interrupted`` run or nothing."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from conftest import OPEN_LOOP_SINE, ROOT
+from hydrocli import store
+from hydrocli.cli import app
+
+pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+
+
+def _spawn(runs, *overrides):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.Popen([sys.executable, "-m", "hydrocli", "run", str(OPEN_LOOP_SINE), *overrides,
+                             "--runs-dir", str(runs)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=env, cwd=ROOT)
+
+
+def _visible_runs(runs):
+    return sorted(d for d in runs.iterdir() if not d.name.startswith(".")) if runs.is_dir() else []
+
+
+def test_sigkill_mid_run_leaves_a_crashed_file_with_the_flushed_blocks(tmp_path):
+    runs = tmp_path / "runs"
+    p = _spawn(runs, "duration=600")
+    seen = 0
+    deadline = time.monotonic() + 60
+    try:
+        while time.monotonic() < deadline:  # wait until a reader sees rows, then kill at once
+            found = _visible_runs(runs)
+            if found:
+                try:
+                    seen = int(store.info(runs, found[0].name).attrs["ticks"])
+                except (store.StoreError, OSError, KeyError):
+                    seen = 0
+                if seen >= 2 * 4096:
+                    break
+            time.sleep(0.02)
+        p.send_signal(signal.SIGKILL)
+    finally:
+        p.wait()
+    assert seen >= 2 * 4096, "the run never showed its rows"
+    (run,) = _visible_runs(runs)
+    info = store.info(runs, run.name)
+    assert info.attrs["status"] == "crashed"
+    sig, _, attrs = store.load_signals(run / "run.h5")
+    n = sig["t"].size
+    assert n >= seen and n % 4096 == 0 and n < 600_000  # every block flushed before the kill
+    assert np.array_equal(sig["t"], np.arange(n) * 1e-3) and np.isfinite(sig["position"]).all()
+    listed = CliRunner().invoke(app, ["list", "--runs-dir", str(runs)])
+    assert "crashed" in listed.stdout and "complete" not in listed.stdout
+
+
+def test_ten_runs_at_once_some_killed_at_random_never_read_complete_when_they_are_not(tmp_path):
+    runs = tmp_path / "runs"
+    rng = np.random.default_rng(2026)
+    procs = [_spawn(runs, "duration=20", f"seed={i}") for i in range(10)]
+    kill_at = {i: float(t) for i, t in zip(rng.choice(10, 6, replace=False), rng.uniform(0.3, 4.0, 6))}
+    t0 = time.monotonic()
+    killed = set()
+    while any(p.poll() is None for p in procs) and time.monotonic() - t0 < 120:
+        for i, t in kill_at.items():
+            if i not in killed and time.monotonic() - t0 >= t:
+                if procs[i].poll() is None:
+                    procs[i].send_signal(signal.SIGKILL)
+                    killed.add(i)
+        time.sleep(0.01)
+    for p in procs:
+        p.wait()
+    finished = [i for i, p in enumerate(procs) if p.returncode == 0]
+    assert all(p.returncode in (0, -signal.SIGKILL) for p in procs), [p.returncode for p in procs]
+    assert len(finished) >= 4
+    infos = store.list_runs(runs)
+    by_status = {}
+    for info in infos:
+        by_status.setdefault(info.attrs["status"], []).append(info)
+        if info.attrs["status"] == "complete":  # complete means whole
+            sig, _, _ = store.load_signals(info.path)
+            assert sig["t"].size == 20_000 == int(info.attrs["ticks"])
+            assert info.metrics and "position_p2p" in info.metrics
+            assert not (info.path.parent / store.LOCKNAME).exists()
+        else:
+            assert info.attrs["status"] == "crashed", info.attrs["status"]
+    assert len(by_status.get("complete", [])) == len(finished)
+    assert len({i.run_id for i in infos}) == len(infos)
+
+
+def _catches_sigterm(pid: int) -> bool:
+    """True once the process has a handler for SIGTERM (Linux /proc; else assume so)."""
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            for line in fh:
+                if line.startswith("SigCgt:"):
+                    return bool(int(line.split()[1], 16) & (1 << (signal.SIGTERM - 1)))
+    except OSError:
+        return True
+    return False
+
+
+@pytest.mark.parametrize("trial", range(4))
+def test_ctrl_c_or_sigterm_at_a_random_moment(tmp_path, trial):
+    """From start-up (imports, config, building) through the loop to the final write.  The
+    clock starts when hydroservo's handler is in place (before that, the interpreter's own
+    start-up, Python exits on the signal's default action)."""
+    rng = np.random.default_rng(trial)
+    runs = tmp_path / "runs"
+    sig = (signal.SIGINT, signal.SIGTERM)[trial % 2]
+    p = _spawn(runs, "duration=40")
+    t0 = time.monotonic()
+    while not _catches_sigterm(p.pid) and p.poll() is None and time.monotonic() - t0 < 30:
+        time.sleep(0.002)
+    time.sleep(float(rng.uniform(0.0, 3.0)))
+    if p.poll() is None:
+        p.send_signal(sig)
+    out, err = p.communicate(timeout=60)
+    assert "Traceback" not in err
+    found = _visible_runs(runs)
+    if p.returncode == 0:  # it had finished before the signal
+        assert len(found) == 1 and store.info(runs, found[0].name).attrs["status"] == "complete"
+        return
+    assert p.returncode == 130, (p.returncode, err)
+    lines = [ln for ln in err.splitlines() if ln.strip() and not ln.startswith("note:")]
+    assert len(lines) == 1 and "interrupted" in lines[0], err
+    if not found:  # before anything ran: nothing left, said so
+        assert "nothing stored" in lines[0]
+        return
+    (run,) = found
+    status = store.info(runs, run.name).attrs["status"]
+    assert status == "interrupted" or (status == "complete" and "after the run was stored" in lines[0])
