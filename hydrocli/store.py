@@ -152,44 +152,21 @@ def _sweep_staging(root: Path) -> None:
 
 def write_run(run_dir: Path, attrs: dict, signals: list[tuple[str, np.ndarray, str, str]],
               metrics: dict[str, tuple[float, str]], plant_params: dict[str, tuple[float, dict]]) -> Path:
-    """Write the whole run to ``run.h5.partial``, then rename it to ``run.h5``."""
+    """Write a whole run held in memory (tests, imports) to ``run.h5.partial``, then rename it
+    to ``run.h5``; the layout is the streamed one's (``RunWriter``)."""
     final = run_dir / FILENAME
     part = run_dir / (FILENAME + ".partial")
     with h5py.File(part, "w") as f:
-        for k, v in attrs.items():
-            if k != "status":
-                f.attrs[k] = v
-        f.attrs["hydroservo_version"] = __version__
+        _set_attrs(f, attrs)
         g = f.create_group("signals")
         n = len(signals[0][1]) if signals else 0
-        # chunks of up to 16384 samples, gzip 4 + shuffle (MATLAB reads it); an empty
-        # signal (run stopped before its first tick) is stored contiguous
-        packing = dict(chunks=(min(n, 16384),), compression="gzip", compression_opts=4, shuffle=True) if n else {}
-        for name, data, units, desc in signals:
-            ds = g.create_dataset(name, data=np.asarray(data, dtype=np.float64), **packing)
-            ds.attrs["units"] = units
-            ds.attrs["description"] = desc
-            ds.attrs["origin"] = _signals.origin(name)
-        # the time base, as NIX and CF readers expect it: t is the dimension scale of
-        # every signal (xarray names the axis 't'), and the sampling interval is an attribute
-        if "t" in g:
-            g["t"].make_scale("t")
-            for name in g:
-                if name != "t":
-                    g[name].dims[0].attach_scale(g["t"])
-        if "rate_Hz" in attrs:
-            g.attrs["sampling_interval"] = 1.0 / float(attrs["rate_Hz"])
-            g.attrs["sampling_interval_units"] = "s"
-        gm = f.create_group("metrics")
-        for name, (value, units) in metrics.items():
-            ds = gm.create_dataset(name, data=float(value))
-            ds.attrs["units"] = units
-        gp = f.create_group("plant_params")
-        for name, (value, meta) in plant_params.items():
-            ds = gp.create_dataset(name, data=float(value))
-            ds.attrs["units"] = meta["unit"]
-            ds.attrs["source"] = meta["source"]
-            ds.attrs["description"] = meta["description"]
+        # an empty signal (run stopped before its first tick) is stored contiguous
+        packing = dict(chunks=(min(n, CHUNK),), compression="gzip", compression_opts=GZIP_LEVEL, shuffle=True) \
+            if n else {}
+        for name, data, _, _ in signals:
+            g.create_dataset(name, data=np.asarray(data, dtype=np.float64), **packing)
+        _describe_signals(g, [(name, units, desc) for name, _, units, desc in signals])
+        _write_tail(f, attrs, metrics, plant_params)
         # status is written last: a file that says complete has everything above
         f.attrs["status"] = attrs["status"]
     os.replace(part, final)
@@ -366,7 +343,9 @@ class RunWriter:
 
     def _create(self) -> None:
         check_room(self.dir, 0, 4096 * (len(self.specs) + 8))
-        f = h5py.File(self.path, "w", libver="latest")
+        # a chunk cache of two chunks per dataset: the writer appends whole chunks and never
+        # reads back, and HDF5's default (8 MiB per dataset) would hold 8 MiB x n_signals
+        f = h5py.File(self.path, "w", libver="latest", rdcc_nbytes=2 * CHUNK * 8)
         self.f = f
         _set_attrs(f, {**self.attrs, "writer_pid": os.getpid(), "writer_host": socket.gethostname()})
         f.attrs["status"] = RUNNING
