@@ -26,8 +26,9 @@ from hydrocli.sensors import DEFAULT_CHANNELS, Channel
 
 
 #: the longest run, in ticks (11.6 days at 1 kHz).  Memory no longer limits it (the engine
-#: streams its rows to the run file in blocks, issue 6); the disk does: a tick is about 30-60
-#: bytes compressed with a tracking controller, so 1e9 ticks is a 30-60 GB file
+#: streams its rows to the run file in blocks, issue 6); the disk does: a tick takes 52 bytes
+#: (open loop, 18 signals) to 107 bytes (adaptive backstepping, 38) compressed, measured, so
+#: 1e9 ticks is a 50-110 GB file
 MAX_TICKS = 1e9
 
 
@@ -214,7 +215,7 @@ class ExperimentConfig(Strict):
                               f"got {self.reference.quantity!r} (allowed: {', '.join(ctl.quantities)})")
         if self.duration * self.rate > MAX_TICKS:
             raise _KeyedError(("duration",), f"{self.duration:g} s at {self.rate:g} Hz is more than "
-                              f"{MAX_TICKS:.0e} ticks (a 30-60 GB run file); split the experiment or lower the rate")
+                              f"{MAX_TICKS:.0e} ticks (a 50-110 GB run file); split the experiment or lower the rate")
         pf = getattr(self.controller, "pressure_filter", None)
         if pf is not None and pf.enabled and not pf.cutoff < self.rate / 2:
             raise _KeyedError(("controller", "pressure_filter", "cutoff"),

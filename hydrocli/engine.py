@@ -51,7 +51,7 @@ BLOCK = 4096
 #: hand the rows over at least this often [s of wall time], whatever B is
 FLUSH_EVERY_S = 1.0
 #: ticks between two looks at the wall clock (a power of two minus one, for a mask)
-_CLOCK_MASK = 255
+_CLOCK_MASK = 63
 
 
 @dataclass

@@ -259,7 +259,8 @@ def test_a_file_being_written_reads_running_and_a_dead_writer_crashed(tmp_path):
     w.release()
     assert store.info(root, "r1").attrs["status"] == "crashed"
     result = CliRunner().invoke(app, ["show", "r1", "--runs-dir", str(root)])
-    assert result.exit_code == 0 and "status     crashed" in result.stdout and "ticks      600 of 10000" in result.stdout
+    assert result.exit_code == 0 and "status     crashed" in result.stdout
+    assert "ticks      600 of 10000" in result.stdout
     result = CliRunner().invoke(app, ["watch", "r1", "--runs-dir", str(root)])
     assert result.exit_code == 1 and result.stdout.startswith("crashed")
     result = CliRunner().invoke(app, ["plot", "r1", "--runs-dir", str(root), "--out", str(tmp_path / "plots")])
@@ -407,3 +408,19 @@ def test_real_file_size_limit_in_a_subprocess(tmp_path):
     assert "Traceback" not in p.stderr
     assert len([ln for ln in p.stderr.splitlines() if ln.startswith("error:")]) == 1
     assert "File too large" in p.stderr
+
+
+def test_rows_are_handed_over_at_least_once_a_second_of_wall_time(tmp_path, monkeypatch):
+    """On a slow (paced) backend a block of B ticks lasts longer than a second: the rows filled
+    so far are handed over anyway (here the clock is made to say a second passed every time)."""
+    from hydrocli import engine
+
+    rec = _Recorder(monkeypatch)
+    monkeypatch.setattr(engine, "FLUSH_EVERY_S", 0.0)
+    out = runner.execute(short(OPEN_LOOP_SINE, 0.3), tmp_path, block=4096)
+    assert out.status == "complete"
+    mask = engine._CLOCK_MASK + 1
+    assert rec.events[:3] == [("append", mask)] * 3  # every mask+1 ticks, inside one block
+    assert sum(m for e in rec.events if e != "stop" for m in [e[1]]) == 300
+    a, sig = _stored(out.path)
+    assert np.array_equal(sig["t"], np.arange(300) * 1e-3)
