@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import statistics
 import subprocess
 import sys
@@ -48,15 +47,17 @@ def _peak_rss(duration: float, runs: str) -> tuple[float, float, int]:
     """(peak RSS MB, wall s, file bytes) of one ``hydroservo run`` in a fresh process."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     t0 = time.perf_counter()
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    out = subprocess.run([sys.executable, "-m", "hydrocli", "run", str(CONFIG), f"duration={duration:g}",
-                          "--runs-dir", runs, "--json"], capture_output=True, text=True, env=env, check=True)
-    wall = time.perf_counter() - t0
-    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss  # kB, max over children so far
-    if peak <= before:
-        print("  (note: RUSAGE_CHILDREN keeps the largest child; run the big one first)")
-    path = json.loads(out.stdout)["path"]
-    return peak / 1024.0, wall, os.path.getsize(path)
+    with tempfile.TemporaryFile("w+") as out:
+        p = subprocess.Popen([sys.executable, "-m", "hydrocli", "run", str(CONFIG), f"duration={duration:g}",
+                              "--runs-dir", runs, "--json"], stdout=out, stderr=subprocess.DEVNULL, env=env)
+        _, status, usage = os.wait4(p.pid, 0)  # this child's own rusage
+        p.returncode = os.waitstatus_to_exitcode(status)
+        wall = time.perf_counter() - t0
+        if p.returncode != 0:
+            raise SystemExit(f"hydroservo run duration={duration:g} exited {p.returncode}")
+        out.seek(0)
+        path = json.loads(out.read())["path"]
+    return usage.ru_maxrss / 1024.0, wall, os.path.getsize(path)
 
 
 def _times(pythonpath: Path, repeats: int) -> dict:
@@ -69,12 +70,11 @@ def _times(pythonpath: Path, repeats: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--hours", type=float, default=1.0)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--baseline", type=Path, default=None, help="a checkout to time for 'before'")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as runs:
         _peak_rss(1.0, runs)  # warm the kernel cache, so compiling is not measured
-        # RUSAGE_CHILDREN's ru_maxrss is the largest child so far: measure the small run first
         small = _peak_rss(10.0, runs)
         big = _peak_rss(3600.0 * args.hours, runs)
     print(f"config: {CONFIG.name}, 1 kHz")
@@ -82,14 +82,21 @@ def main() -> None:
     print(f"peak RSS, {args.hours:g} h run ({3.6e6 * args.hours:.2g} ticks): {big[0]:7.1f} MB  "
           f"({big[1]:.1f} s wall, file {big[2] / 1e6:.0f} MB; in memory the rows alone would be "
           f"{3.6e6 * args.hours * 18 * 8 / 1e9:.2f} GB)")
-    now = _times(ROOT, args.repeats)
-    print(f"10 s run, warm, median of {args.repeats}: execute (streamed, metrics, final file) "
-          f"{now['execute'] * 1e3:.0f} ms; in-memory loop (simulate) {now['simulate'] * 1e3:.0f} ms")
-    if args.baseline is not None:
-        before = _times(args.baseline, args.repeats)
-        print(f"  baseline {args.baseline}: execute {before['execute'] * 1e3:.0f} ms; "
-              f"simulate {before['simulate'] * 1e3:.0f} ms")
+    # before/after interleaved, so both see the same load on this shared machine
+    now, before = [], []
+    for _ in range(args.repeats):
+        now.append(_times(ROOT, 1))
+        if args.baseline is not None:
+            before.append(_times(args.baseline, 1))
 
+    def med(rows, key):
+        return 1e3 * statistics.median(r[key] for r in rows)
+
+    print(f"10 s run, warm, median of {args.repeats} fresh processes: execute (loop, streaming, metrics, final "
+          f"file) {med(now, 'execute'):.0f} ms; the loop alone in memory (simulate) {med(now, 'simulate'):.0f} ms")
+    if before:
+        print(f"  before (baseline {args.baseline}): execute {med(before, 'execute'):.0f} ms; "
+              f"simulate {med(before, 'simulate'):.0f} ms")
 
 if __name__ == "__main__":
     main()
