@@ -129,6 +129,8 @@ def run(
             "run_id": out.run_id, "path": str(out.path), "status": out.status, "reason": out.reason,
             "stability": out.stability, "metrics_window": out.window_note or "t >= metrics.settle_time",
             "metrics": {k: {"value": v, "units": u} for k, (v, u) in out.metrics.items()},
+            **({"stored_instead": out.stored_instead} if out.stored_instead else {}),
+            **({"storage_failed": out.storage_failed} if out.storage_failed else {}),
         }))
     else:
         typer.echo(f"run {out.run_id}  status {out.status}" + (f"  ({out.reason})" if out.reason else ""))

@@ -523,6 +523,8 @@ def list_runs(root: Path) -> list[RunInfo]:
         return []
     out = []
     for d in sorted(root.iterdir(), reverse=True):
+        if d.name.startswith("."):  # a run being set up (``stage``) is not a run yet
+            continue
         f = d / FILENAME
         if f.is_file():
             try:

@@ -186,7 +186,7 @@ def test_a_signal_in_the_loop_is_stored_as_interrupted_and_says_which(tmp_path, 
     out = runner.execute(short(OPEN_LOOP_SINE, 3.0), tmp_path, progress=progress, block=1000)
     a, sig = _stored(out.path)
     assert a["status"] == "interrupted" and a["way_out"] == way and text in a["reason"]
-    assert 1500 <= int(a["ticks"]) <= 1501 == sig["t"].size or sig["t"].size == int(a["ticks"])
+    assert 1500 <= int(a["ticks"]) <= 1501 and sig["t"].size == int(a["ticks"])
     assert rec.events[0] == ("append", 1000) and rec.events[1] == "stop"
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
 
