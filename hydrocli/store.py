@@ -37,6 +37,7 @@ import datetime as _dt
 import errno
 import os
 import socket
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -53,6 +54,8 @@ RUNNING, CRASHED = "running", "crashed"
 CHUNK = 4096
 #: gzip level of the signals (1-4 with shuffle, ECOSYSTEM.md; 1 keeps the writer cheap)
 GZIP_LEVEL = 1
+#: the streamed file is fsynced at most this often [s of wall time] (flushed after every block)
+FSYNC_EVERY_S = 1.0
 
 
 class StoreError(LookupError):
@@ -360,6 +363,7 @@ class RunWriter:
         f.swmr_mode = True
         f.flush()
         self.ds = [g[name] for name, _, _ in self.specs]
+        self._synced = 0.0
 
     def _drop_file(self) -> None:
         if self.f is not None:
@@ -384,6 +388,10 @@ class RunWriter:
             ds[self.rows:n1] = rows[:, i]
         self.f.flush()
         self.rows = n1
+        now = time.monotonic()
+        if now - self._synced >= FSYNC_EVERY_S:  # to the disk, not only to the OS: a power cut
+            _fsync(self.path)
+            self._synced = now
 
     def _size(self) -> int:
         try:
@@ -405,6 +413,7 @@ class RunWriter:
         """The run folder was renamed (``publish``); the open file and lock go with it."""
         self.dir = Path(new_dir)
         self.path = self.dir / FILENAME
+        _fsync(self.dir.parent)  # the new name, durably
 
     def finish(self, attrs: dict, metrics: dict[str, tuple[float, str]], last_word=None,
                dest_dir: Path | None = None) -> Path:
