@@ -14,11 +14,11 @@ Layout (MATLAB's ``h5read`` and h5py read it in three lines):
 Written while the run runs (``RunWriter``): ``run.h5`` is created before the first tick
 with every dataset empty, chunked (4096 samples), gzip + shuffle and resizable, and
 ``status = running``; then it is switched to SWMR mode, and each block of rows the
-engine hands over is appended and flushed, so a reader (``hydroservo watch``, ``show``,
-``plot``) can open it live with ``swmr=True``.  At the end the file is rebuilt as
-``run.h5.partial`` (the datasets copied chunk for chunk, no recompression; metrics;
-``status`` written last) and renamed over ``run.h5``: a file that says ``complete`` is
-whole.
+engine hands over is appended and flushed (fsynced at most once a second), so a reader
+(``hydroservo watch``, ``show``, ``plot``) can open it live with ``swmr=True``.  At the end
+the file is rebuilt as ``run.h5.partial`` in the default (HDF5 1.8-readable) format: the
+datasets copied compressed chunk for chunk, no recompression; metrics; ``status`` written
+last; fsynced, then renamed over ``run.h5``: a file that says ``complete`` is whole.
 
 Running or crashed: while it writes, the writer holds an exclusive ``flock`` on
 ``run.lock`` beside the file (the kernel drops it when the process dies, however it
@@ -322,6 +322,23 @@ def check_room(directory: Path, size_now: int, extra: int) -> None:
         raise OSError(errno.ENOSPC, "No space left on device")
 
 
+def _copy_chunks(src, g, name: str, rows: int) -> None:
+    """Copy the first ``rows`` of a streamed dataset into a fixed-size one in ``g``, compressed
+    chunk for chunk (no recompression).  The copy is in the file's default (earliest) format,
+    with a version-1 B-tree chunk index that HDF5 1.8 readers (older MATLAB) open; the SWMR
+    dataset's extensible-array index needs HDF5 >= 1.10."""
+    if rows == 0:
+        g.create_dataset(name, shape=(0,), dtype=np.float64)
+        return
+    # (resizable, so a run shorter than one chunk keeps the chunk shape; in this format that
+    # is still a version-1 B-tree)
+    d = g.create_dataset(name, shape=(rows,), maxshape=(None,), dtype=np.float64, chunks=(CHUNK,),
+                         compression="gzip", compression_opts=GZIP_LEVEL, shuffle=True)
+    for k0 in range(0, rows, CHUNK):
+        mask, chunk = src.id.read_direct_chunk((k0,))
+        d.id.write_direct_chunk((k0,), chunk, mask)
+
+
 class RunWriter:
     """``run.h5`` of a run in progress: created whole but empty, appended block by block in
     SWMR mode, rebuilt and renamed at ``finish`` (see the module docstring).  Not thread-safe:
@@ -428,10 +445,8 @@ class RunWriter:
         with h5py.File(self.path, "r") as src, h5py.File(part, "w") as dst:
             _set_attrs(dst, {**attrs, "ticks": attrs.get("ticks", self.rows)})
             g = dst.create_group("signals")
-            for name, _, _ in self.specs:  # chunk for chunk: no recompression
-                src.copy(src["signals"][name], g, name, without_attrs=True)
-                if g[name].shape[0] != self.rows:  # a block torn by a storage error
-                    g[name].resize((self.rows,))
+            for name, _, _ in self.specs:
+                _copy_chunks(src["signals"][name], g, name, self.rows)
             _describe_signals(g, self.specs)
             _write_tail(dst, attrs, metrics, None)
             src.copy(src["plant_params"], dst, "plant_params")
