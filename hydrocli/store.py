@@ -86,19 +86,24 @@ def _ensure_root(root: Path) -> None:
         raise StoreError(f"--runs-dir {root}: not a directory")
 
 
+def _new_folder(root: Path, d: Path) -> bool:
+    """mkdir d: True if made, False if it is there already."""
+    try:
+        d.mkdir()
+        return True
+    except FileExistsError:
+        return False
+    except OSError as exc:
+        raise StoreUnwritable(f"--runs-dir {root}: cannot make a run folder in it ({os_reason(exc)})") from None
+
+
 def allocate(root: Path, name: str) -> tuple[str, Path]:
     """Create a fresh, empty run directory (never reuses one)."""
     _ensure_root(root)
     while True:
         run_id = new_run_id(name)
-        d = root / run_id
-        try:
-            d.mkdir()
-            return run_id, d
-        except FileExistsError:
-            continue
-        except OSError as exc:
-            raise StoreUnwritable(f"--runs-dir {root}: cannot make a run folder in it ({os_reason(exc)})") from None
+        if _new_folder(root, root / run_id):
+            return run_id, root / run_id
 
 
 #: a staging folder (``.<run_id>.<pid>.new``) older than this whose writer is gone is removed
@@ -108,23 +113,17 @@ STALE_STAGING_S = 60.0
 def stage(root: Path, name: str, run_id: str | None = None) -> tuple[str, Path]:
     """A hidden staging folder for a new run, ``root/.<run_id>.<pid>.new``; ``publish`` renames
     it to ``root/<run_id>`` once its file exists, so a run folder never appears empty (a
-    process killed in between leaves only the hidden folder, removed by a later ``stage``)."""
+    process killed in between leaves only the hidden folder, removed by a later ``stage``).
+    With ``run_id`` given (a run moved to the fallback folder) that id or nothing."""
     _ensure_root(root)
     _sweep_staging(root)
     while True:
         rid = run_id or new_run_id(name)
-        if (root / rid).exists():
-            if run_id:
-                raise StoreUnwritable(f"--runs-dir {root}: a run {rid} is there already")
-            continue
         d = root / f".{rid}.{os.getpid()}.new"
-        try:
-            d.mkdir()
+        if not (root / rid).exists() and _new_folder(root, d):
             return rid, d
-        except FileExistsError:
-            continue
-        except OSError as exc:
-            raise StoreUnwritable(f"--runs-dir {root}: cannot make a run folder in it ({os_reason(exc)})") from None
+        if run_id:
+            raise StoreUnwritable(f"--runs-dir {root}: a run {rid} is there already")
 
 
 def publish(staging: Path, run_id: str) -> Path:
