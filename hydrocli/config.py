@@ -13,11 +13,12 @@ import difflib
 import hashlib
 import math
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Literal, Optional, Union
 
 import yaml
 from pydantic import Field, ValidationError, field_validator, model_validator
 
+from hydrocli.backends.daq_config import DaqBackendConfig, _Keyed
 from hydrocli.controllers import REGISTRY
 from hydrocli.params import PARAM_SETS, PlantParams
 from hydrocli.references import KINDS, QUANTITY_UNITS, load_table
@@ -53,7 +54,9 @@ class PlantConfig(Strict):
     valve: Literal["second_order", "first_order"] = Field(
         "second_order", description="detailed only; the reduced model's valve is first order")
     spring: Literal["linear", "contact"] = Field("linear", description="detailed only; reduced is linear")
-    initial: Union[Literal["equilibrium"], InitialState] = "equilibrium"
+    initial: Union[Literal["equilibrium", "operating_point"], InitialState] = Field(
+        "equilibrium", description="equilibrium: at rest, PL = 0; operating_point: at rest at the reference "
+        "offset's operating point (hydrocli.plants.operating_point); or a mapping of the states")
 
     @model_validator(mode="before")
     @classmethod
@@ -165,11 +168,29 @@ class MetricsConfig(Strict):
     settle_time: float = Field(0.0, ge=0, description="metrics use t >= settle_time [s]")
 
 
+class AutoSubstepsConfig(Strict):
+    """``substeps_auto``: settings of ``substeps: auto`` (hydrocli.plants.adaptive)."""
+
+    base: int = Field(3, ge=1, le=1000, description="equal RK4 substeps per period where the plant is smooth")
+    max: int = Field(96, ge=1, le=100000, description="finest grid T/max where a substep is refined")
+    tol: float = Field(1e-6, gt=0, description="error per refined substep, relative to x_max, Q_max/A, Ps, "
+                       "xv_max")
+
+    @model_validator(mode="after")
+    def _max_above_base(self):
+        if self.max < self.base:
+            raise _KeyedError(("substeps_auto", "max"), f"must be >= base ({self.base}), got {self.max}")
+        return self
+
+
 class SimBackendConfig(Strict):
     type: Literal["sim"] = "sim"
 
 
-BackendConfig = SimBackendConfig
+#: backend.type: sim (the plant integrated in model time) | daq (a rig: hydrocli.backends.daq_config)
+BackendConfig = Annotated[Union[SimBackendConfig, DaqBackendConfig], Field(discriminator="type")]
+#: backend.type -> its section
+BACKENDS = {"sim": SimBackendConfig, "daq": DaqBackendConfig}
 
 ControllerConfig = Annotated[
     Union[tuple(cls.Config for cls in REGISTRY.values())],  # type: ignore[misc]
@@ -182,7 +203,9 @@ class ExperimentConfig(Strict):
     description: str = ""
     duration: float = Field(10.0, gt=0, description="s")
     rate: float = Field(1000.0, gt=0, description="Hz")
-    substeps: int = Field(10, ge=1, le=10000)
+    substeps: Union[int, Literal["auto"]] = Field(
+        10, description="RK4 substeps N per period, or auto: refined where the plant is discontinuous")
+    substeps_auto: Optional[AutoSubstepsConfig] = Field(None, description="settings of substeps: auto")
     seed: int = Field(0, ge=0, lt=2**63)
     command_limit: float = Field(9.95, gt=0, description="controller output clip [V] (C code)")
     backend: BackendConfig = Field(default_factory=SimBackendConfig)
@@ -191,6 +214,33 @@ class ExperimentConfig(Strict):
     reference: ReferenceConfig = Field(default_factory=ReferenceConfig)
     controller: ControllerConfig = Field(default_factory=lambda: REGISTRY["open_loop"].Config(type="open_loop"))
     metrics: MetricsConfig = Field(default_factory=MetricsConfig)
+
+    @field_validator("substeps", mode="before")
+    @classmethod
+    def _substeps(cls, v: Any) -> Any:
+        if isinstance(v, float) and v.is_integer():
+            v = int(v)
+        if v == "auto":
+            return v
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ValueError(f"expected an integer or auto, got {v!r} (allowed: 1..10000, auto)")
+        if v < 1:
+            raise ValueError(f"must be >= 1, got {v}")
+        if v > 10000:
+            raise ValueError(f"must be <= 10000, got {v}")
+        return v
+
+    @model_validator(mode="before")
+    @classmethod
+    def _auto_settings(cls, v: Any) -> Any:
+        # substeps_auto is filled in for substeps: auto and refused (it would do nothing) otherwise
+        if isinstance(v, dict):
+            if v.get("substeps") == "auto":
+                v = {**v, "substeps_auto": v.get("substeps_auto") or {}}
+            elif v.get("substeps_auto") is not None:
+                raise _KeyedError(("substeps_auto",), "has no effect with a fixed number of substeps "
+                                  f"({v.get('substeps', 10)!r}; use substeps: auto)")
+        return v
 
     @field_validator("backend", mode="before")
     @classmethod
@@ -224,6 +274,15 @@ class ExperimentConfig(Strict):
         if vel is not None and vel.cutoff * self.T > 50:
             raise _KeyedError(("controller", "velocity", "cutoff"),
                               f"{vel.cutoff:g} rad/s is far above the loop rate; allowed: cutoff*T <= 50")
+        if self.backend.type == "daq":
+            # a rig has no true states and runs in wall-clock time at the sampled rate
+            if vel is not None and vel.estimator == "true":
+                raise _KeyedError(("controller", "velocity", "estimator"),
+                                  "true needs the plant's true velocity, which a rig does not have "
+                                  "(backend.type: daq) (allowed: lpd, observer)")
+            if getattr(self.controller, "timing", "sampled") == "continuous":
+                raise _KeyedError(("controller", "timing"), "continuous is a simulation-only idealisation; "
+                                  "a rig runs sampled at the loop rate (allowed: sampled)")
         if self.n_ticks < 2:
             raise _KeyedError(("duration",), f"gives {self.n_ticks} ticks at rate {self.rate:g} Hz; need >= 2")
         try:
@@ -231,13 +290,35 @@ class ExperimentConfig(Strict):
         except ValueError as exc:
             name = str(exc).split(":", 1)[0]
             raise _KeyedError(("plant", "params", name), str(exc).split(":", 1)[1].strip())
+        _timing_and_start_checks(self)
         return self
 
     def resolved_yaml(self) -> str:
-        return yaml.safe_dump(self.model_dump(mode="json"), sort_keys=False)
+        # substeps_auto only where it applies, so a fixed-N config resolves as before auto existed
+        return yaml.safe_dump(self.model_dump(mode="json",
+                                              exclude={"substeps_auto"} if self.substeps_auto is None else None),
+                              sort_keys=False)
 
     def sha256(self) -> str:
         return hashlib.sha256(self.resolved_yaml().encode()).hexdigest()
+
+
+def _timing_and_start_checks(cfg: "ExperimentConfig") -> None:
+    """Continuous controller timing has no sensors (MODEL.md §5); the operating point needs a
+    pressure, force or position reference (hydrocli.plants.operating_point)."""
+    from hydrocli.plants.operating_point import operating_point
+
+    if getattr(cfg.controller, "timing", "sampled") == "continuous" and cfg.sensors.enabled:
+        raise _KeyedError(("sensors", "enabled"), "sensors do not apply with controller.timing: continuous "
+                          "(the law sees the plant's states); set sensors.enabled: false or timing: sampled")
+    if getattr(cfg.controller, "timing", "sampled") == "continuous" and cfg.substeps == "auto":
+        raise _KeyedError(("substeps",), "auto refines the sampled loop's plant integration; continuous "
+                          "timing integrates the closed loop with a fixed N (allowed: an integer >= 1)")
+    if cfg.plant.initial == "operating_point":
+        try:
+            operating_point(cfg.plant.parameters(), cfg.plant.model, cfg.reference.quantity, cfg.reference.offset)
+        except ValueError as exc:
+            raise _KeyedError(("plant", "initial"), str(exc))
 
 
 class _KeyedError(ValueError):
@@ -336,7 +417,8 @@ def _model_at(model, loc: tuple):
         if f is None:
             # a union branch in the loc: a controller tag ('open_loop') or a class name ('InitialState')
             cand = [c.Config for c in REGISTRY.values() if c.name == part] + \
-                [m for m in _BRANCH_MODELS if m.__name__ == part]
+                [m for m in _BRANCH_MODELS if m.__name__ == part] + \
+                ([BACKENDS[part]] if loc[:1] == ("backend",) and part in BACKENDS else [])
             if cand:
                 cur = cand[0]
                 continue
@@ -373,6 +455,8 @@ def _format_error(err: dict, raw: dict) -> tuple[tuple, str]:
     for i, part in enumerate(loc):
         if i > 0 and loc[i - 1] == "controller" and part in REGISTRY:
             continue
+        if i == 1 and loc[0] == "backend" and part in BACKENDS:
+            continue
         if isinstance(part, str) and (part.startswith("literal[") or part in ("InitialState",)):
             continue
         clean.append(part)
@@ -383,6 +467,9 @@ def _format_error(err: dict, raw: dict) -> tuple[tuple, str]:
         parent = _model_at(ExperimentConfig, loc[:-1])
         allowed = list(parent.model_fields) if parent is not None else []
         return loc_c, _unknown(str(loc[-1]), allowed)
+    if typ in ("union_tag_invalid", "union_tag_not_found") and loc[:1] == ("backend",):
+        return ("backend", "type"), f"got {ctx.get('tag')!r} (allowed: {', '.join(BACKENDS)})" \
+            if typ == "union_tag_invalid" else f"missing (allowed: {', '.join(BACKENDS)})"
     if typ == "union_tag_invalid":
         allowed = ", ".join(sorted(REGISTRY))
         return loc_c + ("type",), f"unknown controller {ctx.get('tag')!r} (allowed: {allowed})"
@@ -448,7 +535,7 @@ def validate_dict(raw: Any, source: str = "<config>", lines: dict | None = None,
                 err = e
                 break
         loc, msg = _format_error(err, raw)
-        if err.get("type") == "value_error" and isinstance(err.get("ctx", {}).get("error"), _KeyedError):
+        if err.get("type") == "value_error" and isinstance(err.get("ctx", {}).get("error"), (_KeyedError, _Keyed)):
             ke = err["ctx"]["error"]
             loc, msg = tuple(ke.loc), ke.msg
         elif err.get("type") == "value_error" and isinstance(err.get("ctx", {}).get("error"), BoolNumberError):
@@ -477,9 +564,8 @@ def _where(source: str, lines: dict, loc: tuple, overridden: dict | None = None)
     return f"{source}: "
 
 
-def load_config(path: str | Path, overrides: list[str] | None = None) -> ExperimentConfig:
-    """Read, override and validate a YAML experiment file."""
-    path = Path(path)
+def _read_yaml(path: Path):
+    """One YAML file as Python data (ConfigError with file:line on any problem)."""
     try:
         text = path.read_text()
     except FileNotFoundError:
@@ -491,7 +577,7 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> Experim
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
     try:
-        raw = yaml.load(text, Loader=_UniqueKeyLoader)
+        return yaml.load(text, Loader=_UniqueKeyLoader), text
     except _DuplicateKey as exc:
         raise ConfigError(f"{path}:{exc.line}: {exc.key}: given twice (each key once)") from None
     except yaml.YAMLError as exc:
@@ -499,8 +585,40 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> Experim
         where = f"{path}:{mark.line + 1}" if mark else str(path)
         problem = getattr(exc, "problem", None) or "malformed YAML"
         raise ConfigError(f"{where}: malformed YAML: {problem}") from None
+
+
+def _deep_merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def merge_base(raw: Any, path: Path, _seen: tuple = ()) -> Any:
+    """``base: other.yaml`` (relative to the file): the other file's keys, then this file's on
+    top (mappings merged key by key, anything else replaced).  A base may have its own base."""
+    if not isinstance(raw, dict) or "base" not in raw:
+        return raw
+    ref = raw.pop("base")
+    if not isinstance(ref, str) or not ref:
+        raise ConfigError(f"{path}: base: expected the path of another config file, got {ref!r}")
+    bpath = (path.parent / ref).resolve()
+    if bpath in _seen or bpath == path.resolve():
+        raise ConfigError(f"{path}: base: {ref!r} is a cycle of base files")
+    braw, _ = _read_yaml(bpath)
+    if not isinstance(braw, dict):
+        raise ConfigError(f"{bpath}: the base config must be a YAML mapping of keys")
+    braw = merge_base(braw, bpath, _seen + (path.resolve(),))
+    return _deep_merge(braw, raw)
+
+
+def load_config(path: str | Path, overrides: list[str] | None = None) -> ExperimentConfig:
+    """Read, override and validate a YAML experiment file (``base:`` see ``merge_base``)."""
+    path = Path(path)
+    raw, text = _read_yaml(path)
     if raw is None:
         raise ConfigError(f"{path}: the file is empty; a config needs at least 'name'")
+    raw = merge_base(raw, path)
     overridden: dict[tuple, str] = {}
     if isinstance(raw, dict):
         raw = apply_overrides(raw, list(overrides or []))

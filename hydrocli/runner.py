@@ -19,23 +19,18 @@ import h5py
 import numpy as np
 
 from hydrocli import metrics as _metrics
-from hydrocli import sensors as _sensors
 from hydrocli import store
-from hydrocli.backends.sim import SimBackend
+from hydrocli.backends.factory import DIVERGENCE_FACTOR, make as make_backend  # noqa: F401 (re-export)
 from hydrocli.config import ConfigError, ExperimentConfig
 from hydrocli.controllers import REGISTRY
 from hydrocli.engine import BLOCK, COMPLETE, FAILED, INTERRUPTED, LoopResult, interrupt_text, one_line, run_loop, \
     signal_specs
 from hydrocli.interrupt import Guard, Interrupted
 from hydrocli.params import PlantParams
-from hydrocli.plants import MODELS, pack
 from hydrocli.plants.integrator import N_STATE
+from hydrocli.plants.operating_point import operating_point
 from hydrocli.references import Reference, load_table
 from hydrocli.stream import FileSink
-
-
-#: a sim run is declared diverged when |x1| or |PL| exceeds this multiple of x_max or Ps
-DIVERGENCE_FACTOR = 10.0
 
 
 def initial_state(cfg: ExperimentConfig, P: PlantParams) -> np.ndarray:
@@ -43,6 +38,8 @@ def initial_state(cfg: ExperimentConfig, P: PlantParams) -> np.ndarray:
     balancing the force offset (linear spring), or clear of a contact spring."""
     x0 = np.zeros(N_STATE)
     init = cfg.plant.initial
+    if init == "operating_point":
+        return operating_point(P, cfg.plant.model, cfg.reference.quantity, cfg.reference.offset)
     if init == "equilibrium":
         if cfg.plant.model == "detailed":
             if cfg.plant.spring == "linear" and P.k > 0:
@@ -79,19 +76,16 @@ class Experiment:
 def build(cfg: ExperimentConfig) -> Experiment:
     P = cfg.plant.parameters()
     T = cfg.T
-    chans = cfg.sensors.channels()
-    enabled = cfg.sensors.enabled
-    backend = SimBackend(
-        MODELS[cfg.plant.model], pack(cfg.plant.model, P, cfg.plant.valve, cfg.plant.spring),
-        initial_state(cfg, P), T, cfg.substeps, _sensors.pack(chans, enabled),
-        _sensors.NoiseStream(chans, enabled, cfg.seed), P.u_sat,
-        bounds=(DIVERGENCE_FACTOR * P.x_max, DIVERGENCE_FACTOR * P.Ps))
+    backend = make_backend(cfg, P, initial_state(cfg, P))
     ctl_cls = REGISTRY[cfg.controller.type]
     try:
         controller = ctl_cls(cfg.controller, P, T, cfg.reference.quantity)
     except ValueError as exc:
         raise ConfigError(f"controller: {exc}") from None
     ref = reference(cfg)
+    loop = controller.closed_loop(ref, cfg.n_ticks, cfg.substeps, cfg.command_limit)
+    if loop is not None:  # controller.timing: continuous
+        backend.close_loop(loop)
     return Experiment(cfg, P, backend, controller, ref, ref.unit)
 
 
@@ -105,6 +99,8 @@ class Outcome:
     result: LoopResult
     stability: str = "stable"
     window_note: str = ""
+    verdict: str = "stable"          # hydrocli.verdict.VERDICTS
+    verdict_reason: str = ""
     #: '' or one line: the runs folder could not take the run, and ``path`` is where it went
     stored_instead: str = ""
     #: '' or one line: storing failed everywhere; ``path`` holds what was stored (reads crashed)
@@ -233,9 +229,10 @@ def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: G
             status, way = INTERRUPTED, late
             reason = f"{interrupt_text(late)} after the last tick (all {writer.rows} ticks ran)"
         writer.close_stream()
-    mets, stability, note = {}, "unknown: metrics not computed", ""
+    mets, stability, note, verdict = {}, "unknown: metrics not computed", "", None
     try:
-        mets, stability, note = _metrics_from_file(writer.path, writer.rows, cfg)
+        mets, verdict, note = _metrics_from_file(writer.path, writer.rows, cfg, status, reason)
+        stability = verdict.summary()
     except KeyboardInterrupt as exc:
         if status == COMPLETE:
             status, way = INTERRUPTED, getattr(exc, "way_out", "sigint")
@@ -244,6 +241,12 @@ def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: G
         stability = f"unknown: metrics failed ({type(exc).__name__}: {one_line(exc)})"
     attrs = {**writer.attrs, "reason": reason, "way_out": way, "ticks": writer.rows, "stability": stability,
              "metrics_window": note or "t >= metrics.settle_time", "status": status}
+    if verdict is not None:
+        attrs.update(verdict=verdict.verdict, verdict_reason=verdict.reason)
+    try:  # issue 6 (rig): a backend's own root attributes (daq: timing mode, real-time set-up, safe output)
+        attrs.update(getattr(ex.backend, "run_attrs", dict)())
+    except Exception as exc:  # noqa: BLE001 - an attribute must not cost the run
+        attrs["backend_attrs_error"] = f"{type(exc).__name__}: {one_line(exc)}"
     final = {"status": status, "reason": reason}
 
     def last_word():
@@ -270,6 +273,8 @@ def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: G
         late_signal = guard.take() or ""
     status, reason = final["status"], final["reason"]
     return Outcome(path.parent.name, path, status, reason, mets, res, stability, note,
+                   verdict.verdict if verdict is not None else "unknown",
+                   verdict.reason if verdict is not None else stability,
                    stored_instead=stored_instead, storage_failed=storage_failed, late_signal=late_signal)
 
 
@@ -288,17 +293,17 @@ def _finish_elsewhere(writer: store.RunWriter, attrs, mets, last_word) -> tuple[
         return writer.path, store.os_reason(exc) if isinstance(exc, OSError) else str(exc)
 
 
-def _metrics_from_file(path: Path, rows: int, cfg: ExperimentConfig):
-    """(metrics, stability, window note) from the stored rows: the last METRICS_MAX_TICKS at most."""
+def _metrics_from_file(path: Path, rows: int, cfg: ExperimentConfig, status: str, reason: str):
+    """(metrics, verdict, window note) from the stored rows: the last METRICS_MAX_TICKS at most."""
     a = max(0, rows - METRICS_MAX_TICKS)
     with h5py.File(path, "r") as f:
         sig = {name: ds[a:rows] for name, ds in f["signals"].items()}
-    mets, stability = _metrics.evaluate(sig, cfg)
+    mets, verdict = _metrics.judge(sig, cfg, status, reason)
     note = _metrics.window_note(cfg, rows * cfg.T)
     if a:
         tail = f"the last {rows - a} ticks (t >= {a * cfg.T:g} s; metrics read a bounded tail of a long run)"
         note = f"{note}; {tail}" if note else f"t >= metrics.settle_time within {tail}"
-    return mets, stability, note
+    return mets, verdict, note
 
 
 def _safe_stop(backend) -> None:

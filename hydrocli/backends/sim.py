@@ -2,8 +2,9 @@
 
 ``sample`` measures the state at t_k through the sensor model (or ideally when
 sensors are off) and records row k of the backend's log; ``advance`` integrates to
-t_k+1 with RK4 in N substeps under the held command.  The log follows the signal
-contract (hydrocli.signals): the measured channels under their MODEL.md names, then
+t_k+1 with RK4 in N substeps under the held command (or, with ``substeps: auto``, in
+substeps refined where the plant's right-hand side is discontinuous, hydrocli.plants.adaptive,
+which adds the signal ``substeps_used``).  The log follows the signal contract (hydrocli.signals): the measured channels under their MODEL.md names, then
 the sim-only truths (``*_true``, friction, force, flow, command_applied).
 """
 
@@ -13,7 +14,7 @@ import numpy as np
 from numba import njit
 
 from hydrocli.layout import layout
-from hydrocli.plants import integrator
+from hydrocli.plants import adaptive, integrator
 from hydrocli.sensors import NoiseStream, measure
 
 #: ticks of sensor noise drawn at a time when ``begin`` was not called (standalone use)
@@ -35,8 +36,10 @@ SIGNALS = (
     ("force", "N", "F = PL*A - Ff: actuator output force (sim only)"),
     ("flow", "m^3/s", "Q: load flow through the valve (sim only)"),
 )
-#: column of each signal in the backend's log row (names, not positions)
+#: column of each signal in the backend's log row (names, not positions); with substeps: auto the
+#: row has one more column, substeps_used (hydrocli.plants.adaptive.SIGNAL), after these
 ROW = layout("SimRow", (s[0] for s in SIGNALS))
+_USED = len(SIGNALS)
 
 
 @njit(cache=True)
@@ -80,16 +83,30 @@ def _advance(model, x, u, p, T, N, work, bounds):
     return 0
 
 
+@njit(cache=True)
+def _advance_auto(model, x, u, p, T, ap, work, scratch, bounds, log, k):
+    """``_advance`` with substeps: auto (hydrocli.plants.adaptive); logs the substeps used in row k."""
+    used = adaptive.advance(model, x, u, p, T, ap, work, scratch[0], scratch[1])
+    log[k % log.shape[0], _USED] = abs(used)
+    if used < 0:
+        return 1
+    if abs(x[0]) > bounds[0] or abs(x[2]) > bounds[1]:
+        return 2
+    return 0
+
+
 class SimBackend:
     signals = SIGNALS
     kind = "sim"
 
     def __init__(self, model: int, p: np.ndarray, x0: np.ndarray, T: float, substeps: int,
-                 cal: np.ndarray, noise: NoiseStream | np.ndarray, u_sat: float, bounds: tuple[float, float]):
+                 cal: np.ndarray, noise: NoiseStream | np.ndarray, u_sat: float, bounds: tuple[float, float],
+                 auto: np.ndarray | None = None):
         """``noise``: the sensor noise, a ``NoiseStream`` drawn one block of ticks at a time
         (the block is as long as the log block of ``begin``), or a pre-drawn (n, 3) table.
         ``bounds`` = (|x1| m, |PL| Pa) beyond which the run is declared diverged (the
-        reduced model has no stroke or pressure clamp of its own)."""
+        reduced model has no stroke or pressure clamp of its own).  ``auto``: the settings
+        vector of substeps: auto (hydrocli.plants.adaptive.settings), or None for fixed N."""
         self.model = model
         self.p = p
         self.x = np.array(x0, dtype=np.float64)
@@ -104,11 +121,27 @@ class SimBackend:
         self.y = np.zeros(4)
         self.aux = np.zeros(4)
         self.work = np.zeros((5, integrator.N_STATE))
-        self.log = np.full((1, len(SIGNALS)), np.nan)
         self.bounds = np.array(bounds, dtype=np.float64)
+        self._loop = None
+        self.auto, self._k = auto, 0
+        if auto is not None:
+            self.signals = SIGNALS + (adaptive.SIGNAL,)
+            self.scratch = np.zeros((2, integrator.N_STATE))
+        self.log = np.full((1, len(self.signals)), np.nan)
+
+    def close_loop(self, loop) -> None:
+        """Continuous controller timing (MODEL.md §5): from now on ``advance`` integrates the plant
+        together with the controller's continuous dynamics (``loop.advance``, e.g.
+        hydrocli.controllers.continuous.ClosedLoop), which evaluate the law at every RK4 stage;
+        the command given to ``apply`` is then the one logged at t_k, not a held input."""
+        if self.auto is not None:
+            raise ValueError("substeps: auto is for sampled timing; continuous timing integrates the "
+                             "closed loop with a fixed N")
+        loop.bind(self.model, self.x, self.p, self.T, self.N, self.bounds)
+        self._loop = loop
 
     def begin(self, n_ticks: int) -> np.ndarray:
-        self.log = np.full((n_ticks, len(SIGNALS)), np.nan)
+        self.log = np.full((n_ticks, len(self.signals)), np.nan)
         if isinstance(self.noise, NoiseStream):
             self._nblock = np.zeros((n_ticks, 3))
             self._nk0, self._nend = 0, -1
@@ -132,13 +165,20 @@ class SimBackend:
             self._noise_for(k)
         _sample(self.model, self.x, self.p, self.cal, self._nblock, k - self._nk0, k, self.u_sat, self.aux,
                 self.y, self.log)
+        self._k = k
         return self.y
 
     def apply(self, u: float) -> None:
         self.u = u
 
     def advance(self) -> str | None:
-        code = _advance(self.model, self.x, self.u, self.p, self.T, self.N, self.work, self.bounds)
+        if self._loop is not None:
+            code = self._loop.advance(self._k)
+        elif self.auto is None:
+            code = _advance(self.model, self.x, self.u, self.p, self.T, self.N, self.work, self.bounds)
+        else:
+            code = _advance_auto(self.model, self.x, self.u, self.p, self.T, self.auto, self.work, self.scratch,
+                                 self.bounds, self.log, self._k)
         if code == 0:
             return None
         if code == 1:

@@ -22,7 +22,7 @@ DETAILED = 1
 N_STATE = 6
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _rhs(model, x, u, p, dx):
     if model == DETAILED:
         detailed.derivatives(x, u, p, dx)
@@ -69,6 +69,28 @@ def advance(model, x, u, p, T, N, work):
     return True
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def rhs(model, x, ua, p, dx):
+    """The plant's right-hand side under the input stage's output ua [V] (for closed-loop kernels)."""
+    _rhs(model, x, ua, p, dx)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def stage_input(model, u_rl, u, p, h):
+    """(input-stage state after a substep h, applied input) for command u from state u_rl:
+    the rate limiter and amplifier of ``detailed``; the command itself for ``reduced``."""
+    if model == DETAILED:
+        return detailed.limited_input(u_rl, u, p, h)
+    return u, u
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def constrain(model, x, p):
+    """The plant's after-substep constraints (``detailed``: clamps, stroke limit, stick hold)."""
+    if model == DETAILED:
+        detailed.constrain(x, p)
+
+
 @njit(cache=True, error_model="numpy")
 def outputs(model, x, p, out):
     """Derived signals: out = [friction N, force N, flow m^3/s, spring force N]."""
@@ -78,7 +100,7 @@ def outputs(model, x, p, out):
         reduced.outputs(x, p, out)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def spool(model, x, p):
     """Spool position seen downstream [m]: clipped in ``detailed``, the state in ``reduced``."""
     if model == DETAILED:
@@ -91,3 +113,22 @@ def derivatives(model: int, x: np.ndarray, u: float, p: np.ndarray) -> np.ndarra
     dx = np.zeros(N_STATE)
     _rhs(model, np.asarray(x, dtype=np.float64), float(u), p, dx)
     return dx
+
+
+@njit(cache=True, error_model="numpy")
+def regime(model, x, p):
+    """The plant's branch code at state x (``detailed.regime`` / ``reduced.regime``): a step whose
+    two ends have different codes crossed a discontinuity of the right-hand side; bit 0 set
+    means a constraint holds the state (projected after every substep, so first order)."""
+    if model == DETAILED:
+        return detailed.regime(x, p)
+    return reduced.regime(x, p)
+
+
+@njit(cache=True, error_model="numpy")
+def ramp_time(model, x, u, p):
+    """Time [s] over which the input stage ramps toward the held command u (``detailed``: the
+    rate limiter, ``detailed.ramp_time``; ``reduced`` has no input stage: 0)."""
+    if model == DETAILED:
+        return detailed.ramp_time(x, u, p)
+    return 0.0
