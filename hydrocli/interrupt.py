@@ -53,6 +53,13 @@ def install_early() -> None:
         _signal.signal(_signal.SIGINT, _early)
 
 
+def _in_c_callback(frame) -> bool:
+    """True inside a ctypes callback of llvmlite (numba compiling or caching a kernel), where an
+    exception would be printed and dropped: the signal is held for the next safe point instead
+    (the end of the block being logged, or the end of the loop)."""
+    return frame is not None and "llvmlite" in frame.f_code.co_filename
+
+
 class Guard:
     """Signal handling for one run (a context manager; puts the previous handlers back)."""
 
@@ -64,7 +71,7 @@ class Guard:
 
     def _handler(self, signum, frame):
         way = WAY_OUT.get(signum, "sigint")
-        if self.depth or self.holding:
+        if self.depth or self.holding or _in_c_callback(frame):
             self.pending = self.pending or way
             return
         raise Interrupted(way)
