@@ -403,3 +403,8 @@ def watch(run_id: Annotated[str, typer.Argument(help="Run id (or a unique prefix
     except store.StoreError as exc:
         raise _fail(str(exc))
     raise typer.Exit(_watch.EXIT.get(snap.status, 0))
+
+# ---- sweeps (issue 7)
+from hydrocli.sweep.cli import app as _sweep_app  # noqa: E402
+
+app.add_typer(_sweep_app, name="sweep")

@@ -124,7 +124,7 @@ def simulate(cfg: ExperimentConfig, progress: Callable[[int], None] | None = Non
 
 
 def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] | None = None,
-            block: int = BLOCK) -> Outcome:
+            block: int = BLOCK, extra_attrs: dict | None = None) -> Outcome:
     """Build, run and store one experiment, streaming its rows to ``root/<run_id>/run.h5``.
 
     Nothing touches the disk before the config is valid and the parts are built.  The run
@@ -134,7 +134,8 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
     as ``interrupted`` with its rows, or, before the first tick, leaves nothing and raises
     ``Interrupted``.  When the runs folder cannot take the run (read-only, full disk, a
     file-size limit) it goes to ``store.fallback_root()`` and ``Outcome.stored_instead``
-    says so.
+    says so.  ``extra_attrs`` are merged into the root attributes (a sweep stores ``sweep``,
+    ``sweep_point`` and ``overrides`` there).
     """
     try:
         ex = build(cfg)
@@ -144,7 +145,7 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
     pp = {name: (getattr(ex.params, name), PlantParams.describe(name)) for name in PlantParams.names()}
     with Guard() as guard:
         with guard.hold():
-            writer, stored_instead = _open_run(root, cfg, specs, pp)
+            writer, stored_instead = _open_run(root, cfg, specs, pp, extra_attrs or {})
             interrupted_early = guard.take()
         if interrupted_early:  # nothing ran: leave nothing
             with guard.hold():
@@ -167,24 +168,24 @@ def _start_attrs(cfg: ExperimentConfig, run_id: str) -> dict:
     return attrs
 
 
-def _open_run(root: Path, cfg: ExperimentConfig, specs, pp) -> tuple[store.RunWriter, str]:
+def _open_run(root: Path, cfg: ExperimentConfig, specs, pp, extra: dict) -> tuple[store.RunWriter, str]:
     """The run's writer, in ``root`` or, if root cannot take it, in the fallback folder."""
     try:
-        return _new_writer(root, cfg, specs, pp), ""
+        return _new_writer(root, cfg, specs, pp, extra), ""
     except store.StoreUnwritable as exc:
         why = str(exc)
     except OSError as exc:
         why = f"--runs-dir {root}: cannot write a run file in it ({store.os_reason(exc)})"
     try:
-        return _new_writer(store.fallback_root(), cfg, specs, pp), why
+        return _new_writer(store.fallback_root(), cfg, specs, pp, extra), why
     except (OSError, store.StoreError) as exc:
         raise store.StoreUnwritable(f"{why}; the fallback folder {store.fallback_root()} failed too ({exc})") from None
 
 
-def _new_writer(root: Path, cfg: ExperimentConfig, specs, pp) -> store.RunWriter:
+def _new_writer(root: Path, cfg: ExperimentConfig, specs, pp, extra: dict) -> store.RunWriter:
     run_id, staging = store.stage(root, cfg.name)
     try:
-        writer = store.RunWriter(staging, _start_attrs(cfg, run_id), specs, pp)
+        writer = store.RunWriter(staging, {**_start_attrs(cfg, run_id), **extra}, specs, pp)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise

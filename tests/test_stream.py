@@ -37,7 +37,7 @@ def _stored(path):
 @pytest.mark.parametrize("preset,extra", [
     ("ch2_open_loop_sine", NOISY),
     ("ch2_closed_loop_square", NOISY),
-    ("ch6_force_tracking_prephase", NOISY),
+    ("sim_ch6_force_tracking_1hz", NOISY),
     ("reduced_adaptive", ()),
 ])
 def test_streamed_rows_are_the_one_block_rows_bit_for_bit(tmp_path, preset, extra):
