@@ -238,8 +238,9 @@ def _classify(exc: BaseException, k: int, done: int, T: float) -> tuple[str, str
     """(status, way out, reason, ticks done) of an exception that ended the loop at tick k."""
     if isinstance(exc, _Stop):
         return FAILED, "fault", str(exc), done
-    if isinstance(exc, BackendFault):
-        return FAILED, "fault", f"{one_line(exc)} at t = {k * T:.4f} s", k
+    if isinstance(exc, BackendFault):  # its own message (it says when, or is given the tick's time)
+        text = one_line(exc)
+        return FAILED, "fault", text if "t = " in text else f"{text} at t = {k * T:.4f} s", k
     if isinstance(exc, KeyboardInterrupt):
         way = getattr(exc, "way_out", "sigint")
         return INTERRUPTED, way, f"{interrupt_text(way)} at t = {k * T:.4f} s", k

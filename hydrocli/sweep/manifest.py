@@ -160,6 +160,8 @@ class SweepDir:
         """Run files of this sweep under the runs folder, by point key (newest finished wins)."""
         out: dict[str, store.RunInfo] = {}
         for info in reversed(store.list_runs(self.root)):  # oldest first: newer ones overwrite
+            if info.attrs.get("status") in (store.RUNNING, store.CRASHED):
+                continue  # a point killed while it ran (issue 6: streamed files) is not a result
             if info.attrs.get("sweep") == self.name and info.attrs.get("sweep_point"):
                 key = str(info.attrs["sweep_point"])
                 prev = out.get(key)
