@@ -17,7 +17,7 @@ import pytest
 import sweep_faults
 from conftest import REDUCED_OPEN_LOOP, ROOT
 
-from hydrocli import api
+from hydrocli import store, api
 
 
 def _faulty_sweep(tmp_path: Path) -> Path:
@@ -124,7 +124,9 @@ grid:
     # every point exactly once among the run files, bit for bit the uninterrupted sweep's signals
     files = {}
     for f in cut.glob("*/run.h5"):
-        with h5py.File(f) as h:
+        if f.parent.name.startswith("."):  # a point killed while its run folder was staged
+            continue
+        with store.open_read(f) as h:  # a point killed mid-run left a crashed (SWMR) file
             if h.attrs["status"] == "complete":
                 files.setdefault(h.attrs["sweep_point"], []).append(str(f))
     assert len(files) == 12 and all(len(v) == 1 for v in files.values())
