@@ -57,7 +57,7 @@ def main() -> None:
           f"sched_fifo {cfg.backend.timing.realtime.sched_fifo}")
     for rep in range(args.repeats):
         ex = build(cfg)
-        res = run_loop(ex.backend, ex.controller, ex.r, ex.r_dot, cfg.T, cfg.command_limit, ex.ref_unit)
+        res = run_loop(ex.backend, ex.controller, ex.reference_at, cfg.n_ticks, cfg.T, cfg.command_limit, ex.ref_unit)
         a = ex.backend.run_attrs()
         comp, late = res.signal("tick_compute")[1:], res.signal("tick_lateness")[1:]  # tick 0: start-up
         print(f"run {rep + 1}: {res.status}, {res.ticks_done} ticks, {a['overruns']} overruns "

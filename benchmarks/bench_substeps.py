@@ -54,7 +54,7 @@ def run(preset: str, overrides: list[str], duration: float):
     cfg = load_config(ROOT / "configs" / f"{preset}.yaml", overrides + [f"duration={duration:g}"])
     ex = build(cfg)
     t0 = time.perf_counter()
-    res = run_loop(ex.backend, ex.controller, ex.r, ex.r_dot, cfg.T, cfg.command_limit, ex.ref_unit)
+    res = run_loop(ex.backend, ex.controller, ex.reference_at, cfg.n_ticks, cfg.T, cfg.command_limit, ex.ref_unit)
     return cfg, res, time.perf_counter() - t0
 
 

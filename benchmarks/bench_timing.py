@@ -39,13 +39,13 @@ def main() -> None:
         cfg = load_config(args.config, [f"controller.timing={timing}", f"duration={args.duration}",
                                         f"substeps={args.substeps}"])
         ex = build(cfg)  # warm-up: compile or load every kernel
-        run_loop(ex.backend, ex.controller, ex.r[:50], ex.r_dot[:50], cfg.T, cfg.command_limit, ex.ref_unit)
+        run_loop(ex.backend, ex.controller, ex.reference_at, 50, cfg.T, cfg.command_limit, ex.ref_unit)
         cfgs[timing] = cfg
     for _ in range(args.repeats):  # interleaved, so both timings see the same machine load
         for timing, cfg in cfgs.items():
             ex = build(cfg)
             t0, c0 = time.perf_counter(), time.process_time()
-            run_loop(ex.backend, ex.controller, ex.r, ex.r_dot, cfg.T, cfg.command_limit, ex.ref_unit)
+            run_loop(ex.backend, ex.controller, ex.reference_at, cfg.n_ticks, cfg.T, cfg.command_limit, ex.ref_unit)
             per[timing].append((time.perf_counter() - t0) / cfg.duration)
             cpu[timing].append((time.process_time() - c0) / cfg.duration)
     print(f"config: {args.config}  ({args.duration:g} s simulated, {args.substeps} substeps, {args.repeats} repeats)")

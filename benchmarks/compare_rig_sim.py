@@ -50,7 +50,7 @@ def main() -> None:
 
     def one(cfg):
         ex = build(cfg)
-        res = run_loop(ex.backend, ex.controller, ex.r, ex.r_dot, cfg.T, cfg.command_limit, ex.ref_unit)
+        res = run_loop(ex.backend, ex.controller, ex.reference_at, cfg.n_ticks, cfg.T, cfg.command_limit, ex.ref_unit)
         sig = res.as_dict()
         mets, verdict = metrics.evaluate(sig, cfg)
         mask = metrics.window(sig, cfg)

@@ -102,16 +102,18 @@ def run(
     """
     from hydrocli.config import ConfigError, load_config
 
+    from hydrocli.interrupt import before_run_line, hold_from_now
+
     try:
         cfg = load_config(config, overrides or [])
+        from hydrocli import output, provenance, runner, store
     except ConfigError as exc:
         raise _fail(str(exc), json_out=json_out)
-    from hydrocli import jitnotice, output, provenance, runner, store
-
+    except KeyboardInterrupt as exc:  # typer would exit 130 without a word
+        typer.echo(before_run_line(exc), err=True)
+        raise typer.Exit(EXIT_INTERRUPTED)
     runs_dir = _root_dir(runs_dir)
     source = provenance.from_file(config, overrides or [])
-    if not json_out:
-        jitnotice.notice()
     show_bar = progress and not json_out and sys.stderr.isatty() and sys.stdout.isatty()
     if not json_out and sys.stderr.isatty():  # a first run compiles the kernels for seconds: say so
         from hydrocli.kernels import compile_notice
@@ -132,15 +134,25 @@ def run(
             out = runner.execute(cfg, runs_dir, source=source)
     except (ConfigError, store.StoreError) as exc:
         raise _fail(str(exc), json_out=json_out)
+    except KeyboardInterrupt as exc:  # runner.execute raises it only before the first tick
+        typer.echo(before_run_line(exc), err=True)
+        raise typer.Exit(EXIT_INTERRUPTED)
+    late = hold_from_now()  # the run is stored: a signal now only changes the exit code
     code = {"complete": 0, "failed": EXIT_FAILED, "interrupted": EXIT_INTERRUPTED}[out.status]
     if strict and code == 0 and out.verdict != "stable":
         code = EXIT_NOT_STABLE
+    if (out.stored_instead or out.storage_failed) and code in (0, EXIT_NOT_STABLE):
+        code = EXIT_FAILED  # the run is kept, but not where it was asked to go
+    if out.late_signal:
+        code = EXIT_INTERRUPTED
     if json_out:
         typer.echo(output.dumps({
             "run_id": out.run_id, "path": str(out.path), "status": out.status, "reason": out.reason,
             "stability": out.stability, "verdict": out.verdict, "verdict_reason": out.verdict_reason,
             "metrics_window": out.window_note or "t >= metrics.settle_time",
             "metrics": {k: {"value": v, "units": u} for k, (v, u) in out.metrics.items()},
+            **({"stored_instead": out.stored_instead} if out.stored_instead else {}),
+            **({"storage_failed": out.storage_failed} if out.storage_failed else {}),
         }))
     else:
         typer.echo(f"run {out.run_id}  status {out.status}" + (f"  ({out.reason})" if out.reason else ""))
@@ -151,8 +163,21 @@ def run(
         typer.echo(f"verdict {out.verdict}: {out.verdict_reason}")
         if out.verdict != "stable":
             typer.echo(f"warning: not stable: {out.stability}", err=True)
-    if code == EXIT_FAILED and not json_out:
+    if out.stored_instead and code == EXIT_FAILED and out.status == "failed":
+        typer.echo(f"error: run failed: {out.reason} (stored in {out.path} instead: {out.stored_instead})", err=True)
+    elif out.stored_instead:
+        typer.echo(f"error: {out.stored_instead}; the run was stored in {out.path} instead", err=True)
+    elif out.storage_failed:
+        typer.echo(f"error: {out.storage_failed}", err=True)
+    elif out.late_signal:
+        typer.echo(f"interrupted ({out.late_signal}) after the run was stored ({out.status})", err=True)
+    elif code == EXIT_INTERRUPTED:
+        typer.echo(f"interrupted: {out.reason}; the rows so far are stored in {out.path}", err=True)
+    elif code == EXIT_FAILED and not json_out:
         typer.echo(f"error: run failed: {out.reason}", err=True)
+    if late.pending and code != EXIT_INTERRUPTED:
+        typer.echo(f"interrupted ({late.pending}) after the run was stored ({out.status})", err=True)
+        code = EXIT_INTERRUPTED
     raise typer.Exit(code)
 
 
@@ -439,10 +464,15 @@ def note(run_id: RunArg,
 def main() -> None:
     from hydrocli.output import stdout_failed
 
+    from hydrocli.interrupt import install_early
+
+    install_early()  # SIGTERM from here on: one line and exit 130, like Ctrl-C
     try:
         app()
-    except KeyboardInterrupt:
-        typer.echo("interrupted", err=True)
+    except KeyboardInterrupt as exc:
+        from hydrocli.interrupt import before_run_line
+
+        typer.echo(before_run_line(exc), err=True)
         sys.exit(EXIT_INTERRUPTED)
     except SystemExit as exc:
         code = exc.code
@@ -465,6 +495,41 @@ def main() -> None:
         gc.freeze()
 
 
+
+# ---- run files while they run: live summary (issue 6)
+@app.command()
+def watch(run_id: Annotated[str, typer.Argument(help="Run id (or a unique prefix, or a path to its run.h5), "
+                                                     "from 'hydroservo list'.", show_default=False)],
+          runs_dir: RunsDir = Path("runs"),
+          interval: Annotated[float, typer.Option("--interval", min=0.05, help="Seconds between updates.")] = 0.5,
+          timeout: Annotated[Optional[float], typer.Option("--timeout", min=0.0, help="Give up after this many "
+                                                           "seconds (default: until the run ends).",
+                                                           show_default=False)] = None):
+    """Follow a run while it is written: model time, progress, loop lateness (when the backend
+    logs it) and the last value of the key signals, until the run ends.
+
+    Works on a finished run too (one line).  Exit code: the run's (0 complete, 1 failed or
+    crashed, 130 interrupted).
+
+    Example (in a second terminal):  hydroservo watch 20261212T0815 --interval 1
+    """
+    from hydrocli import store
+    from hydrocli import watch as _watch
+
+    try:
+        path = store.find(runs_dir, run_id)
+    except store.StoreError as exc:
+        raise _fail(str(exc))
+    tty = sys.stdout.isatty()
+
+    def redraw(text: str) -> None:
+        typer.echo("\r\033[K" + text, nl=False)
+
+    try:
+        snap = _watch.watch(path, typer.echo, redraw if tty else None, interval=interval, timeout=timeout)
+    except store.StoreError as exc:
+        raise _fail(str(exc))
+    raise typer.Exit(_watch.EXIT.get(snap.status, 0))
 
 # ---- sweeps (issue 7)
 from hydrocli.sweep.cli import app as _sweep_app  # noqa: E402

@@ -33,9 +33,11 @@ from hydrocli.schema import BoolNumberError, Strict
 from hydrocli.sensors import DEFAULT_CHANNELS, Channel
 
 
-#: the longest run, in ticks: every signal is held in memory (about 0.7 kB per tick with a
-#: tracking controller, so 1e7 ticks, 2.8 h at 1 kHz, need about 7 GB)
-MAX_TICKS = 1e7
+#: the longest run, in ticks (11.6 days at 1 kHz).  Memory no longer limits it (the engine
+#: streams its rows to the run file in blocks, issue 6); the disk does: a tick takes 52 bytes
+#: (open loop, 18 signals) to 107 bytes (adaptive backstepping, 38) compressed, measured, so
+#: 1e9 ticks is a 50-110 GB file
+MAX_TICKS = 1e9
 
 
 class ConfigError(ValueError):
@@ -305,7 +307,7 @@ class ExperimentConfig(Strict):
                               f"got {self.reference.quantity!r} (allowed: {', '.join(ctl.quantities)})")
         if self.duration * self.rate > MAX_TICKS:
             raise _KeyedError(("duration",), f"{self.duration:g} s at {self.rate:g} Hz is more than "
-                              f"{MAX_TICKS:.0e} ticks; split the experiment or lower the rate")
+                              f"{MAX_TICKS:.0e} ticks (a 50-110 GB run file); split the experiment or lower the rate")
         pf = getattr(self.controller, "pressure_filter", None)
         if pf is not None and pf.enabled and not pf.cutoff < self.rate / 2:
             raise _KeyedError(("controller", "pressure_filter", "cutoff"),

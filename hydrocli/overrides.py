@@ -144,6 +144,11 @@ def branch(finfo, raw_value) -> type[BaseModel] | None | str:
         return models[0]
     if raw_value is _MISSING and isinstance(_default(finfo), BaseModel):
         return type(_default(finfo))
+    if (raw_value is None or raw_value is _MISSING) and type(None) in get_args(ann) and len(models) == 1:
+        # an optional section that is off (``substeps_auto: null``): its keys exist, with the
+        # section's defaults, so ``substeps_auto.tol=1e-5`` is a plain set (the config then
+        # judges whether the section applies)
+        return models[0]
     return None
 
 
@@ -186,6 +191,8 @@ def lookup(schema: Schema, raw: dict, path: tuple) -> _Found:
         if sub is _MISSING:
             dflt = _default(finfo)
             sub = dflt.model_dump(mode="json") if isinstance(dflt, BaseModel) else dflt
+        if sub is None and isinstance(cls, type):  # an optional section that is off
+            sub = {}
         node = sub
     return _Found(True, current=node)
 

@@ -37,8 +37,9 @@ def _load(config: Optional[Path], overrides: list[str]):
         config, overrides = None, [str(config), *overrides]  # `rig serve KEY=VALUE ...`: no config
     try:
         if config is None:
-            raw = apply_overrides({"name": "virtual_rig", "backend": {"type": "daq"}}, overrides)
-            return validate_dict(raw, "<rig defaults>")
+            raw = {"name": "virtual_rig", "backend": {"type": "daq"}}
+            overridden = apply_overrides(raw, overrides)  # sets raw in place
+            return validate_dict(raw, "<rig defaults>", overridden=overridden)
         return load_config(config, overrides)
     except ConfigError as exc:
         raise _fail(str(exc))

@@ -75,7 +75,7 @@ def _run(cfg, driver, n=None):
     ex = runner.build(cfg)
     ex.backend.driver = driver
     n = n or cfg.n_ticks
-    return run_loop(ex.backend, ex.controller, ex.r[:n], ex.r_dot[:n], cfg.T, cfg.command_limit,
+    return run_loop(ex.backend, ex.controller, ex.reference_at, n, cfg.T, cfg.command_limit,
                     ex.ref_unit), ex.backend
 
 
@@ -165,7 +165,7 @@ def test_open_failure_is_a_failed_run_at_t0():
     from hydrocli import runner
 
     ex = runner.build(cfg)
-    res = run_loop(ex.backend, ex.controller, ex.r, ex.r_dot, cfg.T, cfg.command_limit, ex.ref_unit)
+    res = run_loop(ex.backend, ex.controller, ex.reference_at, cfg.n_ticks, cfg.T, cfg.command_limit, ex.ref_unit)
     assert res.status == FAILED and res.ticks_done == 0
     assert res.reason.startswith("cannot connect to the virtual rig at unix:/nonexistent/rig.sock")
     assert ex.backend.run_attrs()["safe_output"] == "device never opened"

@@ -166,7 +166,7 @@ def _run(cfg):
     from hydrocli import runner
 
     ex = runner.build(cfg)
-    res = run_loop(ex.backend, ex.controller, ex.r, ex.r_dot, cfg.T, cfg.command_limit, ex.ref_unit)
+    res = run_loop(ex.backend, ex.controller, ex.reference_at, cfg.n_ticks, cfg.T, cfg.command_limit, ex.ref_unit)
     return res, ex.backend
 
 

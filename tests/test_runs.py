@@ -357,22 +357,3 @@ def test_stdout_to_a_full_device(tmp_path):
                               text=True, cwd=ROOT, timeout=120)
     assert proc.returncode == 1
     assert proc.stderr == "error: cannot write the output: No space left on device\n"
-
-
-def test_first_run_notice_on_a_cold_cache(tmp_path, monkeypatch):
-    import io
-
-    from hydrocli import jitnotice
-
-    class Tty(io.StringIO):
-        def isatty(self):
-            return True
-
-    assert jitnotice.cold(str(tmp_path))
-    (tmp_path / "m").mkdir()
-    (tmp_path / "m" / "k.py311.nbi").write_bytes(b"")
-    assert not jitnotice.cold(str(tmp_path))
-    s = Tty()
-    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "empty"))
-    assert jitnotice.notice(s) and "compiling" in s.getvalue() and s.getvalue().count("\n") == 1
-    assert not jitnotice.notice(io.StringIO())  # not a terminal: silent

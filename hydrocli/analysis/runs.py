@@ -21,6 +21,7 @@ import h5py
 import numpy as np
 import yaml
 
+from hydrocli import store
 from hydrocli.config import ConfigError, from_yaml_text
 from hydrocli.params import PARAM_SETS, PlantParams
 
@@ -119,7 +120,7 @@ class Run:
         if name == "t":
             data = self.t_all[lo:hi]
         else:
-            with h5py.File(self.path, "r") as f:
+            with store.open_read(self.path) as f:
                 data = np.asarray(f["signals"][name][lo:hi], dtype=np.float64)
         self._cache[key] = data
         self.forget(CACHE_BYTES)
@@ -129,7 +130,7 @@ class Run:
         """The first ``n`` samples of the window (a cheap look, not cached)."""
         if name not in self.names:
             raise RunError(f"signal {name!r}: not in run {self.run_id} (allowed: {', '.join(self.names)})")
-        with h5py.File(self.path, "r") as f:
+        with store.open_read(self.path) as f:
             return np.asarray(f["signals"][name][self.lo:min(self.hi, self.lo + n)], dtype=np.float64)
 
     def forget(self, keep_bytes: float = 0.0) -> None:
@@ -180,7 +181,7 @@ def load_run(path: Path, window: tuple[float, float] | None = None) -> Run:
     """Open a run file; RunError if it is unreadable or holds no signals."""
     path = Path(path)
     try:
-        with h5py.File(path, "r") as f:
+        with store.open_read(path) as f:
             attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
             g = f["signals"]
             names = list(g)

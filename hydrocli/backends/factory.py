@@ -30,6 +30,6 @@ def make(cfg, P, x0: np.ndarray):
     return SimBackend(
         MODELS[cfg.plant.model], pack(cfg.plant.model, P, cfg.plant.valve, cfg.plant.spring),
         x0, cfg.T, sa.base if sa else cfg.substeps, _sensors.pack(chans, enabled),
-        _sensors.noise_table(chans, enabled, cfg.n_ticks, cfg.seed), P.u_sat,
+        _sensors.NoiseStream(chans, enabled, cfg.seed), P.u_sat,
         bounds=(DIVERGENCE_FACTOR * P.x_max, DIVERGENCE_FACTOR * P.Ps),
         auto=adaptive.settings(sa.base, sa.max, sa.tol, P) if sa else None)
