@@ -46,6 +46,14 @@ class ObserverTuning(Strict):
                                   "(12-bit LVDT: 37 um/sqrt(12) = 10.7 um of quantisation, plus noise)")
     force_walk: float = Field(1.0e3, gt=0, description="intensity of the unmodelled force's random walk "
                               "(friction, offset) [N/s^0.5]: larger is faster and noisier")
+    force_input: Literal["measured", "filtered"] = Field("measured", description="the observer's force input: "
+                                                         "the measured PL or the controller's filtered x3_hat")
+    output_cutoff: float | None = Field(None, ge=0, description="Butterworth low-pass on the observer's "
+                                        "velocity [rad/s]; null: the LPD's corner (velocity.cutoff), so the "
+                                        "loop keeps the LPD's roll-off below the plant's modes; 0: none")
+    output_order: int = Field(1, ge=1, le=3, description="order of that Butterworth low-pass")
+    acceleration: Literal["lpd", "model"] = Field("lpd", description="a_hat: LPD of x2_hat or the "
+                                                  "observer's model acceleration")
 
 
 class VelocityConfig(Strict):

@@ -8,7 +8,8 @@ import pytest
 from conftest import CONFIGS
 
 from hydrocli.config import ConfigError, load_config
-from hydrocli.estimators import Observer, ObserverConfig, kalman_design
+from hydrocli.controllers import REGISTRY
+from hydrocli.estimators import OP, Observer, ObserverConfig, kalman_design
 from hydrocli.runner import simulate
 
 T = 1e-3
@@ -68,3 +69,40 @@ def test_observer_options_are_checked():
         simulate(load_config(CONFIGS / "sim_ch6_force_tracking_1hz.yaml", ["controller.velocity.estimator=observer"]))
     with pytest.raises(ConfigError, match="position_noise: must be > 0"):
         load_config(CONFIGS / "rig_ch6_force_tracking_observer.yaml", ["controller.velocity.observer.position_noise=0"])
+
+
+def _rms_error_pct(preset: str, overrides: list[str]) -> float:
+    from hydrocli import metrics
+
+    cfg = load_config(CONFIGS / preset, overrides)
+    res = simulate(cfg)
+    m, v = metrics.judge(res.as_dict(), cfg, res.status, res.reason)
+    assert v.verdict == "stable", v.reason
+    return m["rms_error_pct"][0]
+
+
+@pytest.mark.parametrize("preset, short, lpd_at_least, obs_at_most", [
+    # measured: 67.5 % (LPD + median) against 57.2 % (observer)
+    ("rig_ch4_pressure_tracking.yaml", ["duration=4", "metrics.settle_time=2"], 63.0, 61.0),
+    # force error against F_est, measured: 15.5 % against 12.7 %
+    ("rig_ch6_force_tracking_1hz.yaml", ["duration=8", "metrics.settle_time=3"], 14.5, 14.0),
+])
+def test_observer_beats_the_lpd_in_the_loop(preset, short, lpd_at_least, obs_at_most):
+    """Same gains, same sensors, same seed: only controller.velocity changes.  The observer's
+    velocity goes through the LPD's roll-off (output_cutoff null: velocity.cutoff), so the loop
+    keeps the LPD's bandwidth and gains the observer's lower noise and lag."""
+    lpd = _rms_error_pct(preset, short)
+    obs = _rms_error_pct(preset, short + ["controller.velocity.estimator=observer", "controller.velocity.median=false"])
+    assert obs < lpd, (obs, lpd)
+    assert lpd > lpd_at_least and obs < obs_at_most, (obs, lpd)
+
+
+def test_observer_roll_off_defaults_to_the_lpd_corner():
+    cfg = load_config(CONFIGS / "rig_ch6_force_tracking_observer.yaml", ["controller.velocity.cutoff=90"])
+    ctl = REGISTRY[cfg.controller.type](cfg.controller, cfg.plant.parameters(), cfg.T, cfg.reference.quantity)
+    assert ctl.observer.cfg.output_cutoff == 90.0 and ctl.observer.cfg.output_order == 1
+    off = load_config(CONFIGS / "rig_ch6_force_tracking_observer.yaml", ["controller.velocity.observer.output_cutoff=0"])
+    ctl = REGISTRY[off.controller.type](off.controller, off.plant.parameters(), off.T, off.reference.quantity)
+    assert ctl.observer.params[OP.kal_out] == 0.0
+    with pytest.raises(ConfigError, match="output_order"):
+        load_config(CONFIGS / "rig_ch6_force_tracking_observer.yaml", ["controller.velocity.observer.output_order=4"])

@@ -51,6 +51,11 @@ class Controller:
             model=self._observer_model(),
             position_noise=vel.observer.position_noise if vel else 2.0e-5,
             force_walk=vel.observer.force_walk if vel else 1.0e3,
+            force_input=vel.observer.force_input if vel else "measured",
+            output_cutoff=(vel.cutoff if vel.observer.output_cutoff is None else vel.observer.output_cutoff)
+            if vel else 0.0,
+            output_order=vel.observer.output_order if vel else 1,
+            acceleration=vel.observer.acceleration if vel else "lpd",
         )
         self.observer = Observer(ocfg, T)
         self.signals = Observer.signals + tuple(self.law_signal_specs())
