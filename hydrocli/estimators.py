@@ -13,7 +13,12 @@ the state in place.  The arrays can be copied, stored or reset by the owner.
 
 * Model-based velocity observer (``velocity.estimator: observer``): a steady-state Kalman
   filter on the position with the measured load pressure as the force input, designed at
-  config time from the controller's model (``kalman_design``).
+  config time from the controller's model (``kalman_design``), current (filter) form, then a
+  Butterworth roll-off (``output_cutoff``, by default the LPD's corner).  The roll-off is what
+  makes it win in the loop: the law's alpha*x2 and F_est = k*x1 + m*a_hat must not see the
+  plant's ~72 Hz closed-loop / 842 rad/s hydraulic dynamics, which a wide-band velocity (even
+  the true one) feeds back; inside that band the observer's estimate has less noise and lag
+  than the LPD's.
 
 ``Observer`` chains them into the estimate vector the controllers read:
 ``z = [x1 m, x2_hat m/s, x3_hat Pa, x4 m, a_hat m/s^2]``.

@@ -106,3 +106,59 @@ def test_observer_roll_off_defaults_to_the_lpd_corner():
     assert ctl.observer.params[OP.kal_out] == 0.0
     with pytest.raises(ConfigError, match="output_order"):
         load_config(CONFIGS / "rig_ch6_force_tracking_observer.yaml", ["controller.velocity.observer.output_order=4"])
+
+
+def _synthetic(n: int = 400) -> np.ndarray:
+    """A 12-bit-like sine motion of the piston with a pressure that drives it, as y rows."""
+    t = np.arange(n) * T
+    x1 = 0.06 + 0.005 * np.sin(2 * np.pi * 3 * t) + 2e-5 * np.sin(2 * np.pi * 170 * t)
+    pl = 3.0e6 + 2.0e5 * np.sin(2 * np.pi * 3 * t + 0.3) + 3e4 * np.sin(2 * np.pi * 140 * t)
+    return np.column_stack([x1, pl, np.zeros(n), np.full(n, np.nan)])
+
+
+def _run(cfg: ObserverConfig, y: np.ndarray) -> np.ndarray:
+    ob = Observer(cfg, T)
+    log = np.zeros((1, 3))
+    ob.init(y[0])
+    return np.array([ob.step(row, log, 0).copy() for row in y])
+
+
+MODEL = (24.0, 16010.0, 3.2673e-4, 0.0)
+
+
+def test_observer_roll_off_is_a_butterworth_on_its_velocity():
+    from scipy.signal import butter, lfilter
+
+    y = _synthetic()
+    raw = _run(ObserverConfig(velocity="observer", median=False, model=MODEL), y)[:, 1]
+    for cutoff, order in ((70.0, 1), (100.0, 3)):
+        z = _run(ObserverConfig(velocity="observer", median=False, model=MODEL, output_cutoff=cutoff,
+                                output_order=order), y)
+        b, a = butter(order, 2.0 * cutoff / (2.0 * np.pi) * T)
+        np.testing.assert_allclose(z[:, 1], lfilter(b, a, raw), rtol=1e-9, atol=1e-12)
+        # a_hat is still the LPD of the velocity the controller gets
+        from hydrocli.estimators import lpd_filter
+
+        np.testing.assert_allclose(z[:, 4], lpd_filter(z[:, 1], 70.0, T, np.zeros(2))[0], rtol=1e-9, atol=1e-9)
+
+
+def test_observer_force_input_and_model_acceleration_options():
+    from hydrocli.estimators import butter_coefficients, iir_filter
+
+    y = _synthetic()
+    base = dict(velocity="observer", median=False, model=MODEL, pressure_filter=True)
+    meas = _run(ObserverConfig(**base), y)
+    filt = _run(ObserverConfig(**base, force_input="filtered"), y)
+    assert np.max(np.abs(filt[:, 1] - meas[:, 1])) > 1e-4  # a different input, a different estimate
+    # the filtered input is the controller's x3_hat: feeding that sequence as "measured" is the same filter
+    b, a = butter_coefficients(3, 10.0, 1.0 / T)
+    y_f = y.copy()
+    y_f[:, 1] = iir_filter(y[:, 1], b, a)[0]
+    np.testing.assert_allclose(filt[:, 1], _run(ObserverConfig(**{**base, "pressure_filter": False}), y_f)[:, 1],
+                               rtol=1e-9, atol=1e-12)
+    # acceleration: model is (A*PL - k*(x1 - x_s) + d_hat)/m of the corrected state: 0 at a
+    # balanced start, the velocity untouched, a_hat no longer the LPD of it
+    acc = _run(ObserverConfig(**base, acceleration="model"), y)
+    assert acc[0, 4] == pytest.approx(0.0, abs=1e-9)
+    np.testing.assert_array_equal(acc[:, 1], meas[:, 1])
+    assert np.max(np.abs(acc[:, 4] - meas[:, 4])) > 1.0  # m/s^2
