@@ -218,10 +218,11 @@ OP = layout("ObserverParams", ("pole", "gain", "median", "velocity_true", "press
                                 "b0", "b1", "b2", "b3", "a0", "a1", "a2", "a3", "kalman",
                                 "Ad00", "Ad01", "Ad02", "Ad10", "Ad11", "Ad12", "Ad20", "Ad21", "Ad22",
                                 "Bd0", "Bd1", "Bd2", "L0", "L1", "L2", "area", "spring", "x_s",
-                                # Kalman options: force input from the filtered pressure, output
-                                # low-pass (pole, 1 - pole; 0: none), a_hat from the model
-                                "kal_filtered_input", "kal_out", "kal_acc_model", "mass",
-                                "ob0", "ob1", "ob2", "ob3", "oa0", "oa1", "oa2", "oa3"))
+                                # Kalman options: force input from the filtered pressure, the
+                                # roll-off on its velocity (Butterworth b, a), the one on a_hat's input
+                                "kal_filtered_input", "kal_out", "kal_acc",
+                                "ob0", "ob1", "ob2", "ob3", "oa0", "oa1", "oa2", "oa3",
+                                "ab0", "ab1", "ab2", "ab3", "aa0", "aa1", "aa2", "aa3"))
 _POLE, _GAIN, _MEDIAN, _TRUEV, _PFILT, _B0, _KAL = OP.pole, OP.gain, OP.median, OP.velocity_true, \
     OP.pressure_filter, OP.b0, OP.kalman
 N_OBS_PARAMS = len(OP)
@@ -232,7 +233,8 @@ _S_MED = 4          # 1 + 9
 _S_IIR = 14         # 6
 _S_KAL = 20         # 3: the Kalman prediction s^-
 _S_OUT = 23         # 6: the Kalman output low-pass (direct form I, order <= 3)
-N_OBS_STATE = 29
+_S_ACF = 29         # 6: the low-pass on a_hat's input (order 1)
+N_OBS_STATE = 35
 N_Z = 5
 
 
@@ -246,6 +248,7 @@ def observe_init(op, st, y):
     iir_init(st[_S_IIR:_S_IIR + 6], y[1], op[_B0:_B0 + 4], op[_B0 + 4:_B0 + 8])
     kalman_init(st[_S_KAL:_S_KAL + 3], y[0], y[1], op[OP.area], op[OP.spring], op[OP.x_s])
     iir_init(st[_S_OUT:_S_OUT + 6], 0.0, op[OP.ob0:OP.ob3 + 1], op[OP.oa0:OP.oa3 + 1])
+    iir_init(st[_S_ACF:_S_ACF + 6], 0.0, op[OP.ab0:OP.ab3 + 1], op[OP.aa0:OP.aa3 + 1])
 
 
 @njit(cache=True)
@@ -264,13 +267,13 @@ def observe_step(op, st, y, z, log, k):
     p = iir_step(st[_S_IIR:_S_IIR + 6], y[1], op[_B0:_B0 + 4], op[_B0 + 4:_B0 + 8])
     if op[_PFILT] < 0.5:
         p = y[1]
-    acc = 0.0
+    va = 0.0
     if op[_KAL] > 0.5:
         pin = p if op[OP.kal_filtered_input] > 0.5 else y[1]
         v, dh = kalman_step(st[_S_KAL:_S_KAL + 3], x1, pin, op[OP.Ad00:OP.Ad22 + 1], op[OP.Bd0:OP.Bd2 + 1],
                             op[OP.L0:OP.L2 + 1])
-        # the model's acceleration at t_k, from the corrected state
-        acc = (op[OP.area] * pin - op[OP.spring] * (x1 - op[OP.x_s]) + dh) / op[OP.mass]
+        if op[OP.kal_acc] > 0.5:  # a_hat from its own, lower roll-off of the observer's velocity
+            va = iir_step(st[_S_ACF:_S_ACF + 6], v, op[OP.ab0:OP.ab3 + 1], op[OP.aa0:OP.aa3 + 1])
         if op[OP.kal_out] > 0.5:
             v = iir_step(st[_S_OUT:_S_OUT + 6], v, op[OP.ob0:OP.ob3 + 1], op[OP.oa0:OP.oa3 + 1])
     if op[_TRUEV] > 0.5:
@@ -279,9 +282,7 @@ def observe_step(op, st, y, z, log, k):
     z[1] = v
     z[2] = p
     z[3] = y[2]
-    z[4] = lpd_step(st[_S_ACC:_S_ACC + 2], v, op[_POLE], op[_GAIN])
-    if op[OP.kal_acc_model] > 0.5:
-        z[4] = acc
+    z[4] = lpd_step(st[_S_ACC:_S_ACC + 2], va if op[OP.kal_acc] > 0.5 else v, op[_POLE], op[_GAIN])
     if 0 <= k < log.shape[0]:
         log[k, 0] = v
         log[k, 1] = p
@@ -304,7 +305,9 @@ class ObserverConfig:
     force_input: str = "measured"   # "measured" PL or "filtered" (the controller's x3_hat)
     output_cutoff: float = 0.0      # rad/s: Butterworth low-pass on the observer's velocity (0: none)
     output_order: int = 1           # its order, 1..3
-    acceleration: str = "lpd"       # a_hat: "lpd" of x2_hat or the observer's "model" acceleration
+    #: rad/s: a_hat is the LPD of the observer's velocity through this 1st-order Butterworth
+    #: instead of the LPD of x2_hat (0: of x2_hat)
+    acceleration_cutoff: float = 0.0
 
     def kalman(self, T: float) -> KalmanDesign:
         m, k, A, _ = self.model
@@ -325,22 +328,25 @@ class ObserverConfig:
         m, k, A, x_s = self.model
         op[OP.area], op[OP.spring], op[OP.x_s] = A, k, x_s
         ob, oa = np.zeros(4), np.zeros(4)
-        ob[0] = oa[0] = 1.0  # the observer's output filter: a pass-through unless a roll-off is asked for
+        ob[0] = oa[0] = 1.0  # the observer's output filters: pass-throughs unless a roll-off is asked for
         op[OP.ob0:OP.ob3 + 1], op[OP.oa0:OP.oa3 + 1] = ob, oa
+        op[OP.ab0:OP.ab3 + 1], op[OP.aa0:OP.aa3 + 1] = ob, oa
         if self.velocity == "observer":
             kd = self.kalman(T)
             op[_KAL] = 1.0
             op[OP.Ad00:OP.Ad22 + 1] = kd.Ad.ravel()
             op[OP.Bd0:OP.Bd2 + 1] = kd.Bd
             op[OP.L0:OP.L2 + 1] = kd.L
-            op[OP.mass] = m
             op[OP.kal_filtered_input] = float(self.force_input == "filtered" and self.pressure_filter)
             op[OP.kal_out] = float(self.output_cutoff > 0.0)
             if self.output_cutoff > 0.0:
                 b, a = butter_coefficients(self.output_order, self.output_cutoff / (2.0 * math.pi), 1.0 / T)
                 ob[:b.size], oa[:a.size] = b, a
             op[OP.ob0:OP.ob3 + 1], op[OP.oa0:OP.oa3 + 1] = ob, oa
-            op[OP.kal_acc_model] = float(self.acceleration == "model")
+            op[OP.kal_acc] = float(self.acceleration_cutoff > 0.0)
+            if self.acceleration_cutoff > 0.0:
+                b, a = butter_coefficients(1, self.acceleration_cutoff / (2.0 * math.pi), 1.0 / T)
+                op[OP.ab0:OP.ab0 + 2], op[OP.aa0:OP.aa0 + 2] = b, a
         return op
 
 

@@ -52,8 +52,9 @@ class ObserverTuning(Strict):
                                         "velocity [rad/s]; null: the LPD's corner (velocity.cutoff), so the "
                                         "loop keeps the LPD's roll-off below the plant's modes; 0: none")
     output_order: int = Field(1, ge=1, le=3, description="order of that Butterworth low-pass")
-    acceleration: Literal["lpd", "model"] = Field("lpd", description="a_hat: LPD of x2_hat or the "
-                                                  "observer's model acceleration")
+    acceleration_cutoff: float = Field(20.0, ge=0, description="a_hat (in F_est = k*x1 + m*a_hat and the "
+                                       "feed-forward's derivative) is the LPD of the observer's velocity through a "
+                                       "1st-order Butterworth at this corner [rad/s]; 0: the LPD of x2_hat")
 
 
 class VelocityConfig(Strict):

@@ -15,8 +15,9 @@ On t >= settle_time:
   amplitude (the thesis's 33 % at 2 Hz on the rig);
 * ``valve_rms_error_pct``: RMS of x4d - x4 in % of the RMS of x4d about its mean;
 * ``observer_gain_*`` (``observer_gains``): the steady-state Kalman gains of the velocity
-  observer, when the controller uses it, and ``observer_output_cutoff`` (rad/s, 0: none), the
-  roll-off its velocity goes through.
+  observer, when the controller uses it, and ``observer_output_cutoff`` /
+  ``observer_acceleration_cutoff`` (rad/s, 0: none), the roll-offs its velocity and a_hat's
+  input go through.
 The verdict lives in hydrocli.verdict.
 """
 
@@ -117,4 +118,5 @@ def observer_gains(signals: dict, mask: np.ndarray, cfg) -> dict[str, tuple[floa
                                                                  kd.UNITS)}
     out["observer_pole_max"] = (float(np.max(np.abs(kd.poles))), "1")
     out["observer_output_cutoff"] = (float(ctl.observer.cfg.output_cutoff), "rad/s")
+    out["observer_acceleration_cutoff"] = (float(ctl.observer.cfg.acceleration_cutoff), "rad/s")
     return out

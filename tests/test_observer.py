@@ -71,36 +71,41 @@ def test_observer_options_are_checked():
         load_config(CONFIGS / "rig_ch6_force_tracking_observer.yaml", ["controller.velocity.observer.position_noise=0"])
 
 
-def _rms_error_pct(preset: str, overrides: list[str]) -> float:
+def _errors(preset: str, overrides: list[str]) -> tuple[float, float]:
     from hydrocli import metrics
 
     cfg = load_config(CONFIGS / preset, overrides)
     res = simulate(cfg)
     m, v = metrics.judge(res.as_dict(), cfg, res.status, res.reason)
     assert v.verdict == "stable", v.reason
-    return m["rms_error_pct"][0]
+    return m["rms_error_pct"][0], m.get("force_rms_error_pct", (np.nan,))[0]
 
 
 @pytest.mark.parametrize("preset, short, lpd_at_least, obs_at_most", [
-    # measured: 67.5 % (LPD + median) against 57.2 % (observer)
-    ("rig_ch4_pressure_tracking.yaml", ["duration=4", "metrics.settle_time=2"], 63.0, 61.0),
-    # force error against F_est, measured: 15.5 % against 12.7 %
+    # measured: 67.5 % (LPD + median) against 58.0 % (observer)
+    ("rig_ch4_pressure_tracking.yaml", ["duration=4", "metrics.settle_time=2"], 63.0, 62.0),
+    # force error against F_est, measured: 15.5 % against 12.3 %
     ("rig_ch6_force_tracking_1hz.yaml", ["duration=8", "metrics.settle_time=3"], 14.5, 14.0),
 ])
 def test_observer_beats_the_lpd_in_the_loop(preset, short, lpd_at_least, obs_at_most):
     """Same gains, same sensors, same seed: only controller.velocity changes.  The observer's
     velocity goes through the LPD's roll-off (output_cutoff null: velocity.cutoff), so the loop
-    keeps the LPD's bandwidth and gains the observer's lower noise and lag."""
-    lpd = _rms_error_pct(preset, short)
-    obs = _rms_error_pct(preset, short + ["controller.velocity.estimator=observer", "controller.velocity.median=false"])
+    keeps the LPD's bandwidth and gains the observer's lower noise and lag; a_hat gets a lower
+    one (acceleration_cutoff 20 rad/s)."""
+    lpd, lpd_f = _errors(preset, short)
+    obs, obs_f = _errors(preset, short + ["controller.velocity.estimator=observer", "controller.velocity.median=false"])
     assert obs < lpd, (obs, lpd)
     assert lpd > lpd_at_least and obs < obs_at_most, (obs, lpd)
+    if preset.startswith("rig_ch6"):
+        # and against the true force F (sim only), measured: 23.3 % against 21.8 %
+        assert obs_f < lpd_f, (obs_f, lpd_f)
 
 
 def test_observer_roll_off_defaults_to_the_lpd_corner():
     cfg = load_config(CONFIGS / "rig_ch6_force_tracking_observer.yaml", ["controller.velocity.cutoff=90"])
     ctl = REGISTRY[cfg.controller.type](cfg.controller, cfg.plant.parameters(), cfg.T, cfg.reference.quantity)
     assert ctl.observer.cfg.output_cutoff == 90.0 and ctl.observer.cfg.output_order == 1
+    assert ctl.observer.cfg.acceleration_cutoff == 20.0
     off = load_config(CONFIGS / "rig_ch6_force_tracking_observer.yaml", ["controller.velocity.observer.output_cutoff=0"])
     ctl = REGISTRY[off.controller.type](off.controller, off.plant.parameters(), off.T, off.reference.quantity)
     assert ctl.observer.params[OP.kal_out] == 0.0
@@ -142,8 +147,8 @@ def test_observer_roll_off_is_a_butterworth_on_its_velocity():
         np.testing.assert_allclose(z[:, 4], lpd_filter(z[:, 1], 70.0, T, np.zeros(2))[0], rtol=1e-9, atol=1e-9)
 
 
-def test_observer_force_input_and_model_acceleration_options():
-    from hydrocli.estimators import butter_coefficients, iir_filter
+def test_observer_force_input_and_acceleration_roll_off_options():
+    from hydrocli.estimators import butter_coefficients, iir_filter, lpd_filter
 
     y = _synthetic()
     base = dict(velocity="observer", median=False, model=MODEL, pressure_filter=True)
@@ -156,9 +161,14 @@ def test_observer_force_input_and_model_acceleration_options():
     y_f[:, 1] = iir_filter(y[:, 1], b, a)[0]
     np.testing.assert_allclose(filt[:, 1], _run(ObserverConfig(**{**base, "pressure_filter": False}), y_f)[:, 1],
                                rtol=1e-9, atol=1e-12)
-    # acceleration: model is (A*PL - k*(x1 - x_s) + d_hat)/m of the corrected state: 0 at a
-    # balanced start, the velocity untouched, a_hat no longer the LPD of it
-    acc = _run(ObserverConfig(**base, acceleration="model"), y)
-    assert acc[0, 4] == pytest.approx(0.0, abs=1e-9)
-    np.testing.assert_array_equal(acc[:, 1], meas[:, 1])
-    assert np.max(np.abs(acc[:, 4] - meas[:, 4])) > 1.0  # m/s^2
+    # acceleration_cutoff: a_hat is the LPD of the raw observer velocity through a 1st-order
+    # Butterworth at that corner; the velocity the law gets is untouched
+    both = dict(velocity="observer", median=False, model=MODEL, output_cutoff=70.0)
+    v70 = _run(ObserverConfig(**both), y)
+    raw = _run(ObserverConfig(velocity="observer", median=False, model=MODEL), y)[:, 1]
+    acc = _run(ObserverConfig(**both, acceleration_cutoff=20.0), y)
+    np.testing.assert_array_equal(acc[:, 1], v70[:, 1])
+    b1, a1 = butter_coefficients(1, 20.0 / (2.0 * np.pi), 1.0 / T)
+    v20 = iir_filter(raw, b1, a1, np.zeros(2))[0]
+    np.testing.assert_allclose(acc[:, 4], lpd_filter(v20, 70.0, T, np.zeros(2))[0], rtol=1e-9, atol=1e-9)
+    assert np.max(np.abs(acc[:, 4] - v70[:, 4])) > 1e-3

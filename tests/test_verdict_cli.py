@@ -58,6 +58,7 @@ def test_force_runs_store_both_force_errors_and_observer_gains(cli, runs_dir):
     assert m["observer_pole_max"]["value"] < 1.0
     # the preset's roll-off defaults to the LPD's corner (velocity.cutoff: 70 rad/s)
     assert m["observer_output_cutoff"] == {"value": 70.0, "units": "rad/s"}
+    assert m["observer_acceleration_cutoff"] == {"value": 20.0, "units": "rad/s"}
     sig, units, _ = load_signals(json.loads(r.stdout)["path"])
     assert units["force_estimate"] == "N" and units["force"] == "N"
 

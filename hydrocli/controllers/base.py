@@ -55,7 +55,7 @@ class Controller:
             output_cutoff=(vel.cutoff if vel.observer.output_cutoff is None else vel.observer.output_cutoff)
             if vel else 0.0,
             output_order=vel.observer.output_order if vel else 1,
-            acceleration=vel.observer.acceleration if vel else "lpd",
+            acceleration_cutoff=vel.observer.acceleration_cutoff if vel else 0.0,
         )
         self.observer = Observer(ocfg, T)
         self.signals = Observer.signals + tuple(self.law_signal_specs())
