@@ -13,12 +13,13 @@ the state in place.  The arrays can be copied, stored or reset by the owner.
 
 * Model-based velocity observer (``velocity.estimator: observer``): a steady-state Kalman
   filter on the position with the measured load pressure as the force input, designed at
-  config time from the controller's model (``kalman_design``), current (filter) form, then a
-  Butterworth roll-off (``output_cutoff``, by default the LPD's corner).  The roll-off is what
-  makes it win in the loop: the law's alpha*x2 and F_est = k*x1 + m*a_hat must not see the
-  plant's ~72 Hz closed-loop / 842 rad/s hydraulic dynamics, which a wide-band velocity (even
-  the true one) feeds back; inside that band the observer's estimate has less noise and lag
-  than the LPD's.
+  config time from the controller's model (``kalman_design``), current (filter) form, then two
+  Butterworth roll-offs: x2_hat through ``output_cutoff`` (by default the LPD's corner) and
+  a_hat as the LPD of the velocity through ``acceleration_cutoff`` (20 rad/s).  The roll-offs
+  are what make it win in the loop: the law's alpha*x2 and F_est = k*x1 + m*a_hat must not
+  see the ~72 Hz oscillation / 842 rad/s hydraulic mode, which a wide-band velocity (even the
+  true one) feeds back; inside their band the observer's estimate has less noise and lag than
+  the LPD's (README "The velocity observer").
 
 ``Observer`` chains them into the estimate vector the controllers read:
 ``z = [x1 m, x2_hat m/s, x3_hat Pa, x4 m, a_hat m/s^2]``.
@@ -257,7 +258,8 @@ def observe_step(op, st, y, z, log, k):
 
     x2_hat is the LPD of x1 (then the optional median), the Kalman observer's estimate, or
     the true velocity;
-    x3_hat is PL through the optional Butterworth; a_hat is the LPD of x2_hat.
+    x3_hat is PL through the optional Butterworth; a_hat is the LPD of x2_hat (of the
+    observer's velocity through its acceleration roll-off when that is on).
     Writes (x2_hat, x3_hat, a_hat) to log[k, 0:3] when k is a row of the log.
     """
     x1 = y[0]
@@ -356,7 +358,7 @@ class Observer:
     signals = (
         ("velocity_estimate", "m/s", "x2_hat: velocity seen by the controller (LPD+median, observer or true)"),
         ("pressure_estimate", "Pa", "x3_hat: load pressure seen by the controller"),
-        ("acceleration_estimate", "m/s^2", "a_hat: LPD of x2_hat"),
+        ("acceleration_estimate", "m/s^2", "a_hat: LPD of x2_hat (observer: of its a_hat roll-off)"),
     )
 
     def __init__(self, cfg: ObserverConfig, T: float):
