@@ -27,7 +27,7 @@ PINNED = {
     "rig_ch4_pressure_tracking": "420c3aea348afd823af50eec5da7e3ef",
     "rig_ch6_force_tracking_1hz": "6e699b8099603669457921622aaebf01",
     "rig_ch6_force_tracking_2hz": "440347d2c4eb7653297040cbed66c085",
-    "rig_ch6_force_tracking_observer": "ef75c545f8987aea640bf880ec22ad09",
+    "rig_ch6_force_tracking_observer": "63a5b92e101166f67d0abda2a04479c5",  # re-pinned: observer roll-offs (issue 10)
     "rig_ch6_force_tracking_prephase": "fb2e8aad1f03dc62b2dcd1e2dad5c265",
     "sim_ch4_k3_2000": "77312b019b55899285565bb6795afe9a",
     "sim_ch4_k4_2000": "761dc8efb42247ae8aafdecb152fd58e",
