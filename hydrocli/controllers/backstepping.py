@@ -189,6 +189,8 @@ DIRECTIONAL_SIGNALS = (
     ("gamma_hat_lower", "Pa^0.5/(m s)", "estimate for x4 < 0"),
 )
 N_LAW = len(LAW_SIGNALS)
+#: column of each law signal after the observer's (names, not positions)
+LAW = layout("LawLog", (n for n, _, _ in LAW_SIGNALS + DIRECTIONAL_SIGNALS))
 
 
 @njit(cache=True, error_model="numpy")
@@ -277,29 +279,29 @@ def _clip(v, lim):
 def log_law(row, c0, cp, x1, a, x3d, dx3d, x4d, dx4d, e3, e4, t_x4, t_dx4d, t_k4, t_cross, g3p, ff, g,
             g_up, g_low, with_dir):
     """The law's internals into row[c0:] (LAW_SIGNALS, then DIRECTIONAL_SIGNALS when with_dir)."""
-    row[c0 + 0] = 1.0
-    row[c0 + 1] = x3d
-    row[c0 + 2] = dx3d
-    row[c0 + 3] = x4d
-    row[c0 + 4] = dx4d
-    row[c0 + 5] = e3
-    row[c0 + 6] = e4
+    row[c0 + LAW.phase] = 1.0
+    row[c0 + LAW.pressure_desired] = x3d
+    row[c0 + LAW.pressure_desired_rate] = dx3d
+    row[c0 + LAW.valve_desired] = x4d
+    row[c0 + LAW.valve_desired_rate] = dx4d
+    row[c0 + LAW.e3] = e3
+    row[c0 + LAW.e4] = e4
     v3 = 0.5 * cp[BS.r34] * e3 * e3
     v4 = 0.5 * e4 * e4
-    row[c0 + 7] = v3 + v4
-    row[c0 + 8] = v3
-    row[c0 + 9] = v4
-    row[c0 + 10] = t_x4
-    row[c0 + 11] = t_dx4d
-    row[c0 + 12] = t_k4
-    row[c0 + 13] = t_cross
-    row[c0 + 14] = g3p
-    row[c0 + 15] = ff
-    row[c0 + 16] = cp[BS.k] * (x1 - cp[BS.x_s]) + cp[BS.m] * a
-    row[c0 + 17] = g
+    row[c0 + LAW.lyapunov] = v3 + v4
+    row[c0 + LAW.lyapunov_e3_term] = v3
+    row[c0 + LAW.lyapunov_e4_term] = v4
+    row[c0 + LAW.u_term_x4_tau] = t_x4
+    row[c0 + LAW.u_term_x4d_dot] = t_dx4d
+    row[c0 + LAW.u_term_k4e4] = t_k4
+    row[c0 + LAW.u_term_cross] = t_cross
+    row[c0 + LAW.g3_prime] = g3p
+    row[c0 + LAW.friction_estimate] = ff
+    row[c0 + LAW.force_estimate] = cp[BS.k] * (x1 - cp[BS.x_s]) + cp[BS.m] * a
+    row[c0 + LAW.gamma_hat] = g
     if with_dir:
-        row[c0 + 18] = g_up
-        row[c0 + 19] = g_low
+        row[c0 + LAW.gamma_hat_upper] = g_up
+        row[c0 + LAW.gamma_hat_lower] = g_low
 
 
 @njit(cache=True)
@@ -460,7 +462,7 @@ class _Tracking(Controller):
                 self.state[CS.phase] = 1.0  # switch: tracking starts from this sample (bumpless, see kernel)
             else:
                 u = min(max(sv.gain * err, -sv.limit), sv.limit)
-                log[row, c0] = 0.0
+                log[row, c0 + LAW.phase] = 0.0
                 return u
         return tracking_step(self.params, self.state, z, r, r_dot, log, row, c0)
 

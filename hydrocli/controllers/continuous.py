@@ -27,7 +27,7 @@ import math
 import numpy as np
 from numba import njit
 
-from hydrocli.controllers.backstepping import BS, N_LAW, _clip, gamma_rate, law_front, log_law, valve_command
+from hydrocli.controllers.backstepping import BS, LAW, N_LAW, _clip, gamma_rate, law_front, log_law, valve_command
 from hydrocli.layout import layout, pack
 from hydrocli.plants import integrator
 
@@ -251,7 +251,7 @@ class ContinuousLaw:
         cp, xc = self.ctl.params, self.xc
         if not self._started:
             continuous_step(cp, self.cc, xc, y, r, r_dot, self._dxc, log, row, c0)
-            xc[CT.eta] = log[row, c0 + 3]  # x4d' starts at 0
+            xc[CT.eta] = log[row, c0 + LAW.valve_desired]  # x4d' starts at 0
             self._started = True
         return continuous_step(cp, self.cc, xc, y, r, r_dot, self._dxc, log, row, c0)
 
