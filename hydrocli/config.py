@@ -29,7 +29,7 @@ from hydrocli.controllers import REGISTRY
 from hydrocli.inputs import MAX_CONFIG_BYTES, InputError, decode, load_yaml, read_file, short
 from hydrocli.params import PARAM_SETS, PlantParams
 from hydrocli.references import KINDS, QUANTITY_UNITS, read_table
-from hydrocli.schema import BoolNumberError, Strict
+from hydrocli.schema import BoolNumberError, Strict, fill_defaults
 from hydrocli.sensors import DEFAULT_CHANNELS, Channel
 
 
@@ -142,13 +142,7 @@ class SensorsConfig(Strict):
     @model_validator(mode="before")
     @classmethod
     def _default_gains(cls, v):
-        # overriding one field of a channel (sensors.load_pressure.noise=0.01) keeps its calibration
-        if isinstance(v, dict):
-            v = dict(v)
-            for name, gain in _CHANNEL_GAINS.items():
-                if isinstance(v.get(name), dict) and "gain" not in v[name]:
-                    v[name] = {"gain": gain, **v[name]}
-        return v
+        return fill_defaults(v, {name: {"gain": gain} for name, gain in _CHANNEL_GAINS.items()})
 
     enabled: bool = Field(False, description="sim: measure through calibration, quantisation and noise")
     position: ChannelConfig = _ch(_CHANNEL_GAINS["position"])

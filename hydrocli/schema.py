@@ -93,3 +93,17 @@ class PressureFilterConfig(Strict):
 
     enabled: bool = False
     cutoff: float = Field(10.0, gt=0, description="corner frequency [Hz]")
+
+
+def fill_defaults(v, defaults: dict[str, dict]):
+    """A section's raw mapping with each named sub-mapping completed from ``defaults[name]``:
+    giving one key of a channel (``sensors.load_pressure.noise=0.01``,
+    ``backend.channels.position.offset=0.05``) keeps the channel's other defaults
+    (its calibration) instead of requiring them all."""
+    if not isinstance(v, dict):
+        return v
+    v = dict(v)
+    for name, d in defaults.items():
+        if isinstance(v.get(name), dict):
+            v[name] = {**d, **v[name]}
+    return v

@@ -31,7 +31,7 @@ from typing import Literal, Optional
 
 from pydantic import Field, field_validator, model_validator
 
-from hydrocli.schema import Strict
+from hydrocli.schema import Strict, fill_defaults
 from hydrocli.sensors import DEFAULT_CHANNELS
 
 #: the measured channels, in the order of the measurement vector y (hydrocli.signals.MEASURED)
@@ -93,14 +93,8 @@ class Channels(Strict):
     @model_validator(mode="before")
     @classmethod
     def _defaults(cls, v):
-        # giving one key of a channel (channels.position.offset: 0.05) keeps the others' defaults
-        if isinstance(v, dict):
-            v = dict(v)
-            for name in AI_CHANNELS:
-                if isinstance(v.get(name), dict):
-                    v[name] = {"physical": _DEFAULT_PHYSICAL[name], "gain": DEFAULT_CHANNELS[name].gain,
-                               **v[name]}
-        return v
+        return fill_defaults(v, {name: {"physical": _DEFAULT_PHYSICAL[name], "gain": DEFAULT_CHANNELS[name].gain}
+                                 for name in AI_CHANNELS})
 
     position: AnalogInput = _ai("position")
     load_pressure: AnalogInput = _ai("load_pressure")
