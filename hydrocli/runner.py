@@ -167,8 +167,6 @@ def _start_attrs(cfg: ExperimentConfig, run_id: str) -> dict:
         "reference_quantity": cfg.reference.quantity,
         "numpy_version": np.__version__, "numba_version": _numba_version(),
     }
-    if cfg.reference.kind == "table":  # the bytes read at validation (the table is stored in the run)
-        attrs["reference_table_sha256"] = cfg.table_sha256
     return attrs
 
 

@@ -67,7 +67,9 @@ def config_key(cfg) -> str:
     dump.pop("description", None)
     doc = {"config": canonical(dump), "model": model_version()}
     if cfg.reference.kind == "table":
-        doc["reference_table_sha256"] = hashlib.sha256(Path(cfg.reference.file).read_bytes()).hexdigest()
+        # the bytes read at validation (a config validated without its file reads it here)
+        doc["reference_table_sha256"] = cfg.table_sha256 or \
+            hashlib.sha256(Path(cfg.reference.file).read_bytes()).hexdigest()
     text = json.dumps(doc, sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(text.encode()).hexdigest()
 
