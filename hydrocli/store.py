@@ -101,15 +101,6 @@ def _new_folder(root: Path, d: Path) -> bool:
         raise StoreUnwritable(f"--runs-dir {root}: cannot make a run folder in it ({os_reason(exc)})") from None
 
 
-def allocate(root: Path, name: str) -> tuple[str, Path]:
-    """Create a fresh, empty run directory (never reuses one)."""
-    _ensure_root(root)
-    while True:
-        run_id = new_run_id(name)
-        if _new_folder(root, root / run_id):
-            return run_id, root / run_id
-
-
 #: a staging folder (``.<run_id>.<pid>.new``) older than this whose writer is gone is removed
 STALE_STAGING_S = 60.0
 

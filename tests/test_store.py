@@ -131,7 +131,7 @@ def test_find_by_prefix_and_path(stored):
 
 
 def test_run_ids_are_unique_and_sort_by_time(tmp_path):
-    ids = [store.allocate(tmp_path, "x")[0] for _ in range(5)]
+    ids = [store.stage(tmp_path, "x")[0] for _ in range(5)]
     assert len(set(ids)) == 5
     assert ids == sorted(ids)
     stamp = ids[0].split("_")[0]

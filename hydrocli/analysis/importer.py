@@ -164,7 +164,7 @@ def import_run(path: Path, maps: list[Mapping], root: Path, time: str | None = N
             raise RunError(str(exc)) from None
     else:
         cfg = ExperimentConfig(name=name, duration=n * T, rate=rate)
-    run_id, run_dir = store.allocate(root, name)
+    run_id, staging = store.stage(root, name)  # hidden until whole, as every run (store.publish)
     P = cfg.plant.parameters()
     desc = {"position": "x1 as measured (imported)", "load_pressure": "PL as measured (imported)",
             "valve_position": "xv as measured (imported)", "command": "u: command sent to the valve (imported)",
@@ -180,11 +180,12 @@ def import_run(path: Path, maps: list[Mapping], root: Path, time: str | None = N
              + (f"; t={time}" if time else f"; rate={rate:g} Hz")}
     pp = {k: (getattr(P, k), PlantParams.describe(k)) for k in PlantParams.names()}
     try:
-        return store.write_run(run_dir, attrs, rows, {}, pp)
+        store.write_run(staging, attrs, rows, {}, pp)
+        return store.publish(staging, run_id) / store.FILENAME
     except BaseException:
         import shutil
 
-        shutil.rmtree(run_dir, ignore_errors=True)
+        shutil.rmtree(staging, ignore_errors=True)
         raise
 
 
