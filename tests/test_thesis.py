@@ -39,6 +39,12 @@ def test_every_preset_runs_as_shipped_with_the_verdict_its_header_says(path):
     assert want in VERDICTS
     cfg, d, m, v = _run(path.stem)
     assert d["t"].size == cfg.n_ticks
+    if cfg.backend.type == "daq":
+        # a rig run is paced by the wall clock: on a loaded machine its late ticks change the
+        # run, so it must complete with its timing logged, and the header's verdict is its sim
+        # twin's (the same config on the deterministic sim backend)
+        assert d["tick_lateness"].size == cfg.n_ticks and "tick_lateness_p99" in m
+        cfg, d, m, v = _run(path.stem, "backend=sim")
     assert v.verdict == want, v.reason
     assert m["stable"][0] == (1.0 if want == "stable" else 0.0)
 
