@@ -277,12 +277,13 @@ def plot(
     from hydrocli import store
 
     runs_dir = _root_dir(runs_dir)
+    from hydrocli.analysis.vouch import Vouch
+
     try:
         paths = [store.find(runs_dir, rid) for rid in run_ids]
-        for p in paths:  # a damaged file can hang HDF5: vouch for it first (issue 11)
-            e = store.check_readable(p.parent)
-            if e.status in ("unreadable", "damaged"):
-                raise store.StoreError(f"{p}: {e.problem}")
+        # a damaged file can hang HDF5: a child vouches for it (issue 11), its checksum
+        # step while the figures are drawn (hydrocli.analysis.vouch)
+        vouch = Vouch(paths).start()
     except store.StoreError as exc:
         raise _fail(str(exc))
     from hydrocli import plots
@@ -292,7 +293,7 @@ def plot(
     target = out if out is not None else (paths[0].parent / "plots" if len(paths) == 1 else
                                           plots.overlay_dir(runs_dir, [p.parent.name for p in paths]))
     try:
-        written = plots.render(paths, target, fmt, parse_window(window))
+        written = plots.render(paths, target, fmt, parse_window(window), vouch=vouch)
     except plots.PlotError as exc:
         raise _fail(str(exc))
     for p in written:

@@ -59,6 +59,8 @@ FIG_SIZE = (6.4, 4.0)   # in
 PNG_DPI = 150
 #: min/max buckets per line (a PNG is about 900 px wide: two points per pixel column)
 BUCKETS = 1000
+#: a trace with this many samples per bucket or more is drawn as its min/max band (``_line``)
+BAND_SAMPLES = 16
 #: at most this many points in a scatter-like (friction) line
 MAX_POINTS = 30_000
 
@@ -172,7 +174,8 @@ def _fits(spec: FigureSpec, run: Run) -> bool:
             if s not in run:
                 return False
             v = run.read(s, spec.whole_record)
-            if np.unique(v[np.isfinite(v)]).size < 2:
+            finite = v[np.isfinite(v)]
+            if finite.size < 2 or finite.min() == finite.max():
                 return False
     if needed:
         return run.has(*needed)
@@ -199,11 +202,25 @@ def _title(title: str, runs: list[Run]) -> str:
     return line
 
 
+class _TickFormatter(ScalarFormatter):
+    """ScalarFormatter with the offset in math text ("x10^6") but plain tick labels: with
+    ``useMathText`` every tick label is a math-text string, parsed and laid out on each
+    save (about 4 ms a label, half the cost of a figure)."""
+
+    _WRAP = r"$\mathdefault{"
+
+    def __init__(self) -> None:
+        super().__init__(useMathText=True)
+        self.set_powerlimits((-3, 4))
+
+    def __call__(self, x, pos=None):
+        s = super().__call__(x, pos)
+        return s[len(self._WRAP):-2] if s.startswith(self._WRAP) and s.endswith("}$") else s
+
+
 def _style(ax) -> None:
     ax.grid(True, linewidth=0.5, alpha=0.6)
-    fmt = ScalarFormatter(useMathText=True)
-    fmt.set_powerlimits((-3, 4))
-    ax.yaxis.set_major_formatter(fmt)
+    ax.yaxis.set_major_formatter(_TickFormatter())
 
 
 def new_figure(title: str, runs: list[Run], panels: int = 1, size=FIG_SIZE):
@@ -230,8 +247,21 @@ def _unit(runs: list[Run], signal: str) -> str:
 
 
 def _line(ax, t, y, **kw):
+    """A trace, min/max decimated.  A trace with ``BAND_SAMPLES`` or more samples per bucket
+    (a long run) is drawn as its envelope: the band between each bucket's minimum and maximum,
+    edged with the line's width, which is what the decimated zigzag would paint, at a fraction
+    of the rasterising cost; an empty line of the same style is the legend's handle."""
     td, yd = decimate(t, y, BUCKETS)
-    return ax.plot(td, yd, **kw)[0]
+    if y.size < BAND_SAMPLES * BUCKETS or kw.get("drawstyle", "default") != "default":
+        return ax.plot(td, yd, **kw)[0]
+    proxy = ax.plot([], [], **kw)[0]
+    m = yd.size // 2 * 2
+    tb = 0.5 * (td[0:m:2] + td[1:m:2])
+    lo, hi = np.fmin(yd[0:m:2], yd[1:m:2]), np.fmax(yd[0:m:2], yd[1:m:2])
+    color = proxy.get_color()
+    ax.fill_between(tb, lo, hi, facecolor=color, edgecolor=color, linewidth=proxy.get_linewidth(),
+                    alpha=kw.get("alpha"), zorder=proxy.get_zorder(), label="_band")
+    return proxy
 
 
 def _legend(fig, ax) -> None:
@@ -470,72 +500,163 @@ def save(figures: list[tuple[str, Figure]], out_dir: Path, fmt: str) -> list[Pat
         target = out_dir / f"{name}.{fmt}"
         _layout(fig)
         try:
-            fig.savefig(target, format=fmt, dpi=PNG_DPI)  # constrained layout: no second (tight) draw
+            # fixed margins (_layout): no second, tight-bbox draw; PNG at zlib level 1 (the
+            # default 6 costs a quarter of a figure's time for 15 % smaller files)
+            fig.savefig(target, format=fmt, dpi=PNG_DPI,
+                        **({"pil_kwargs": {"compress_level": 1}} if fmt == "png" else {}))
         except OSError as exc:
             raise PlotError(f"{target}: cannot write ({exc.strerror})") from None
         written.append(target)
     return written
 
 
-#: a run this long (samples in the window) is drawn by two processes, one figure each at a time
-PARALLEL_SAMPLES = 1_000_000
+#: a run this long (samples in its window) or longer is drawn by one process (its signals
+#: are read once, while a second core checks the file's checksum); a shorter one by up to
+#: ``WORKERS`` processes, each taking the next figure
+LONG_SAMPLES = 1_000_000
+WORKERS = 2
+#: fewer figures than this are drawn in the calling process only (a fork would not pay)
+MIN_PARALLEL_FIGURES = 4
 
 
-def _render_group(job) -> list[Path]:
-    """Worker: draw and save some of the figures (a long run, split over processes)."""
-    from hydrocli.analysis import runs as _runs
+def _reads(spec: FigureSpec) -> set[str]:
+    """The signals a figure may read (for the cache's plan; a name too many costs nothing)."""
+    names = {s for s, _ in spec.signals} | {f"{s}_true" for s, _ in spec.signals} | {"reference"}
+    names |= set(spec.error or ())
+    if spec.kind == "u_terms":
+        names.add("command")
+    if spec.kind == "friction":
+        names |= {"position", "load_pressure", "velocity_true"}
+    return names
 
-    paths, window, names, out_dir, fmt, cache = job
-    _runs.CACHE_BYTES = cache
-    runs = [load_run(Path(p), window) for p in paths]
-    chosen = {spec.name: spec for spec in select(runs)}
-    written = []
-    for name in names:
-        spec = chosen[name]
-        written += save([(spec.name, _DRAW[spec.kind](spec, runs))], out_dir, fmt)
-    return written
+
+def _draw_and_save(spec: FigureSpec, runs: list[Run], out_dir: Path, fmt: str) -> Path:
+    return save([(spec.name, _DRAW[spec.kind](spec, runs))], out_dir, fmt)[0]
+
+
+def _worker(specs, runs, out_dir, fmt, counter, conn) -> None:
+    """A forked drawer: takes the next undrawn figure until none is left; sends (index, path)
+    or ("error", message) and, last, None."""
+    try:
+        while True:
+            with counter.get_lock():
+                i = counter.value
+                counter.value += 1
+            if i >= len(specs):
+                break
+            conn.send((i, str(_draw_and_save(specs[i], runs, out_dir, fmt))))
+    except PlotError as exc:
+        conn.send(("error", str(exc)))
+    except BaseException as exc:  # noqa: BLE001 - reported by the parent, which raises
+        import traceback
+
+        conn.send(("crash", "".join(traceback.format_exception(exc)).strip()))
+    finally:
+        conn.send(None)
+        conn.close()
+
+
+def _draw_parallel(specs, runs, out_dir, fmt, n) -> list[Path]:
+    """Draw ``specs`` in this process and ``n - 1`` forked ones, each taking the next figure."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("fork")
+    counter = ctx.Value("i", 0)
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    kids = []
+    for _ in range(n - 1):
+        recv, send = ctx.Pipe(duplex=False)
+        proc = ctx.Process(target=_worker, args=(specs, runs, out_dir, fmt, counter, send), daemon=True)
+        proc.start()
+        send.close()
+        kids.append((proc, recv))
+    done: dict[int, Path] = {}
+    problem: tuple[str, str] | None = None
+    try:
+        while True:
+            with counter.get_lock():
+                i = counter.value
+                counter.value += 1
+            if i >= len(specs):
+                break
+            done[i] = _draw_and_save(specs[i], runs, out_dir, fmt)
+    finally:
+        for proc, recv in kids:
+            try:
+                while (msg := recv.recv()) is not None:
+                    if msg[0] in ("error", "crash"):
+                        problem = problem or msg
+                    else:
+                        done[msg[0]] = Path(msg[1])
+            except (EOFError, OSError):
+                problem = problem or ("crash", f"a drawing process died (exit code {proc.exitcode})")
+            proc.join()
+            recv.close()
+    if problem is not None:
+        if problem[0] == "error":
+            raise PlotError(problem[1])
+        raise RuntimeError(problem[1])
+    missing = [specs[i].name for i in range(len(specs)) if i not in done]
+    if missing:
+        raise RuntimeError(f"figures not drawn: {', '.join(missing)}")
+    return [done[i] for i in range(len(specs))]
 
 
 def render(paths: list[Path], out_dir: Path, fmt: str, window: tuple[float, float] | None = None,
-           workers: int | None = None) -> list[Path]:
+           workers: int | None = None, vouch=None) -> list[Path]:
     """Write the figures of one run (or an overlay of several) to ``out_dir``.
 
-    A long run (more than ``PARALLEL_SAMPLES`` in its window) is drawn by two worker
-    processes (``workers``; fork), each holding at most half the signal cache, so the wall
-    time halves on two cores and the memory stays bounded."""
-    import os
+    ``vouch`` (``analysis.vouch.Vouch``, started) checks the files meanwhile: its metadata
+    step is awaited before a file is opened, its checksum step before the figures are
+    reported; a damaged file removes the figures drawn and raises PlotError.
+
+    A short run is drawn by up to ``WORKERS`` processes (fork; each takes the next figure),
+    a long one (``LONG_SAMPLES``) by this process alone, each signal read once and kept up to
+    ``analysis.runs.CACHE_BYTES``; ``workers`` overrides the choice."""
+    from hydrocli import store
+    from hydrocli.analysis.vouch import cpu_count
 
     if fmt not in FORMATS:
         raise PlotError(f"format {fmt!r}: unsupported (allowed: {', '.join(FORMATS)})")
-    runs = [load_run(Path(p), window) for p in paths]
-    if not runs:
-        raise PlotError("no runs to plot")
-    specs = select(runs)
-    if not specs:
-        names = ", ".join(r.label for r in runs)
-        raise PlotError(f"runs {names} have no figure in common (different signals or plant models)")
-    n = workers if workers is not None else (min(2, os.cpu_count() or 1)
-                                              if max(r.hi - r.lo for r in runs) > PARALLEL_SAMPLES else 1)
-    n = max(1, min(n, len(specs)))
-    if n > 1:
-        import multiprocessing
-
-        from hydrocli.analysis import runs as _runs
-
-        for r in runs:
-            r.forget()
-        Path(out_dir).mkdir(parents=True, exist_ok=True)
-        groups = [[s.name for s in specs[i::n]] for i in range(n)]
-        jobs = [([str(p) for p in paths], window, g, Path(out_dir), fmt, _runs.CACHE_BYTES / n) for g in groups]
-        with multiprocessing.get_context("fork").Pool(n) as pool:
-            parts = pool.map(_render_group, jobs)
-        by_name = {p.stem: p for part in parts for p in part}
-        return [by_name[s.name] for s in specs]
-    written = []
-    for spec in specs:
-        # one figure at a time: a long run's signals are read per figure and kept only up to
-        # analysis.runs.CACHE_BYTES
-        written += save([(spec.name, _DRAW[spec.kind](spec, runs))], out_dir, fmt)
+    try:
+        if vouch is not None:
+            vouch.metadata()
+        runs = [load_run(Path(p), window) for p in paths]
+        if not runs:
+            raise PlotError("no runs to plot")
+        specs = select(runs)
+        if not specs:
+            names = ", ".join(r.label for r in runs)
+            raise PlotError(f"runs {names} have no figure in common (different signals or plant models)")
+        if workers is None:
+            long = max(r.hi - r.lo for r in runs) >= LONG_SAMPLES
+            workers = 1 if long or len(specs) < MIN_PARALLEL_FIGURES else min(WORKERS, cpu_count())
+        n = max(1, min(workers, len(specs)))
+        if n > 1:
+            written = _draw_parallel(specs, runs, out_dir, fmt, n)
+        else:
+            # one figure at a time: a long run's signals are read per figure and kept only up to
+            # analysis.runs.CACHE_BYTES
+            uses = [_reads(spec) for spec in specs]
+            for r in runs:
+                r.plan(uses)
+            written = []
+            for i, spec in enumerate(specs):
+                for r in runs:
+                    r.at_step(i)
+                written.append(_draw_and_save(spec, runs, out_dir, fmt))
+        if vouch is not None:
+            try:
+                vouch.signals()
+            except store.StoreError:
+                for p in written:
+                    Path(p).unlink(missing_ok=True)
+                raise
+    except store.StoreError as exc:
+        raise PlotError(str(exc)) from None
+    finally:
+        if vouch is not None:
+            vouch.close()
     return written
 
 

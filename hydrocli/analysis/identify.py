@@ -29,7 +29,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hydrocli.friction import friction_curve
 from hydrocli.params import PlantParams
 
 Z95 = 1.96
@@ -51,6 +50,18 @@ def savgol_derivatives(y: np.ndarray, dt: float, window: int, order: int = 3):
             savgol_filter(y, window, order, deriv=2, delta=dt))
 
 
+def _gradient(v: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """dv/dt (second-order central differences); a fixed-rate time base as one scalar step,
+    which numpy differentiates several times faster than an array of times."""
+    if t.size < 2:
+        return np.zeros_like(v)
+    dt = (float(t[-1]) - float(t[0])) / (t.size - 1)
+    d = np.diff(t)
+    if dt > 0 and float(np.max(np.abs(d - dt))) <= 1e-6 * dt:
+        return np.gradient(v, dt)
+    return np.gradient(v, t)
+
+
 def friction_kinematics(run, source: str = "auto", window_s: float = 0.03):
     """(t, x1, x2, a, source label) of a run over its window: the true velocity and its
     gradient when the run has it (``source="auto"``), else derivatives of the measured position."""
@@ -58,7 +69,7 @@ def friction_kinematics(run, source: str = "auto", window_s: float = 0.03):
     x1 = run.read("position")
     if source == "auto" and "velocity_true" in run:
         v = run.read("velocity_true")
-        a = np.gradient(v, t) if t.size > 1 else np.zeros_like(v)
+        a = _gradient(v, t)
         return t, x1, v, a, "true velocity"
     dt = float(np.median(np.diff(t)))
     _, v, a = savgol_derivatives(x1, dt, int(round(window_s / dt)))
@@ -76,16 +87,26 @@ def estimate_friction(position: np.ndarray, acceleration: np.ndarray, load_press
         - params.m * np.asarray(acceleration, dtype=float)
 
 
+def slip_friction(v: np.ndarray, params: PlantParams) -> np.ndarray:
+    """Ff [N] on the slip branches (|v| >= v_stick) of MODEL.md §2.3, vectorised:
+    Fc(v) + f_str*v inside the Stribeck range, Fc(v) + f_v*v beyond it, Fc = +Fk_pos (v > 0)
+    or -Fk_neg.  The same law as ``hydrocli.friction.friction_force`` outside the stick band
+    (a test compares them sample for sample); numpy only, so the figures need no numba."""
+    p = params
+    v = np.asarray(v, dtype=float)
+    Fc = np.where(v > 0.0, p.Fk_pos, -p.Fk_neg)
+    return Fc + np.where(np.abs(v) < p.v_str, p.f_str * v, p.f_v * v)
+
+
 def model_friction_curve(params: PlantParams, v_max: float) -> tuple[np.ndarray, np.ndarray]:
     """The model Ff(v) of thesis Fig. 2.2 for |v| <= v_max: the slip branches joined through the
     stick band by the breakaway range [-Fs_neg, +Fs_pos] at v = 0."""
     vs = params.v_stick
     v_neg = np.linspace(-v_max, -vs, 500)
     v_pos = np.linspace(vs, v_max, 500)
-    stick = np.array([friction_curve(np.zeros(1), params, F_ext=-np.inf)[0],
-                      friction_curve(np.zeros(1), params, F_ext=np.inf)[0]])
     v = np.concatenate([v_neg, [0.0, 0.0], v_pos])
-    return v, np.concatenate([friction_curve(v_neg, params), stick, friction_curve(v_pos, params)])
+    stick = np.array([-params.Fs_neg, params.Fs_pos])
+    return v, np.concatenate([slip_friction(v_neg, params), stick, slip_friction(v_pos, params)])
 
 
 def adaptation_bounds(run) -> tuple[float, float] | None:
@@ -347,4 +368,4 @@ def identify(run, what: tuple[str, ...] = ("mechanics", "hydraulics"), source: s
 
 
 __all__ = ["Estimate", "Identification", "IdentifyError", "identify", "identify_mechanics", "identify_hydraulics",
-           "estimate_friction", "friction_kinematics", "model_friction_curve", "savgol_derivatives", "ols_hac"]
+           "estimate_friction", "friction_kinematics", "model_friction_curve", "slip_friction", "savgol_derivatives", "ols_hac"]

@@ -22,7 +22,6 @@ import numpy as np
 import yaml
 
 from hydrocli import store
-from hydrocli.config import ConfigError, from_yaml_text
 from hydrocli.params import PARAM_SETS, PlantParams
 
 
@@ -51,6 +50,8 @@ class Run:
     hi: int
     window_note: str = ""
     _cache: dict = field(default_factory=dict, repr=False)
+    _uses: list = field(default_factory=list, repr=False)   # signals each coming step reads (``plan``)
+    _step: int = 0
 
     # identity
     @property
@@ -109,22 +110,28 @@ class Run:
         return all(n in self.names for n in names)
 
     def read(self, name: str, whole_record: bool = False) -> np.ndarray:
-        """Signal ``name`` over the window (or the whole record), float64."""
-        key = (name, whole_record)
-        if key in self._cache:
-            self._cache[key] = self._cache.pop(key)   # most recently used last
-            return self._cache[key]
+        """Signal ``name`` over the window (or the whole record), float64.
+
+        A window that holds most of the record (t >= settle_time, usually) is a view into the
+        whole record, read once: a figure of the window and a history of the whole record
+        (gamma_hat, phase) share one read."""
         if name not in self.names:
             raise RunError(f"signal {name!r}: not in run {self.run_id} (allowed: {', '.join(self.names)})")
-        lo, hi = (0, self.t_all.size) if whole_record else (self.lo, self.hi)
-        if name == "t":
-            data = self.t_all[lo:hi]
+        n = self.t_all.size
+        if name == "t":   # held by the run already: never cached, never read again
+            return self.t_all if whole_record else self.t_all[self.lo:self.hi]
+        shared = 2 * (self.hi - self.lo) >= n
+        key = (name, whole_record or shared)
+        if key in self._cache:
+            self._cache[key] = self._cache.pop(key)   # most recently used last
+            data = self._cache[key]
         else:
+            lo, hi = (0, n) if key[1] else (self.lo, self.hi)
             with store.open_read(self.path) as f:
                 data = np.asarray(f["signals"][name][lo:hi], dtype=np.float64)
-        self._cache[key] = data
-        self.forget(CACHE_BYTES)
-        return data
+            self._cache[key] = data
+            self.forget(CACHE_BYTES)
+        return data[self.lo:self.hi] if shared and not whole_record else data
 
     def head(self, name: str, n: int = 4096) -> np.ndarray:
         """The first ``n`` samples of the window (a cheap look, not cached)."""
@@ -133,26 +140,63 @@ class Run:
         with store.open_read(self.path) as f:
             return np.asarray(f["signals"][name][self.lo:min(self.hi, self.lo + n)], dtype=np.float64)
 
+    def plan(self, uses: list[set[str]]) -> None:
+        """Tell the cache which signals each coming step (a figure) reads: beyond
+        ``CACHE_BYTES`` the signal needed farthest ahead is dropped first (not the least
+        recently used one), so a signal several figures draw is read once."""
+        self._uses, self._step = [set(u) for u in uses], 0
+
+    def at_step(self, i: int) -> None:
+        self._step = i
+
+    def _next_use(self, key) -> float:
+        for j in range(self._step, len(self._uses)):
+            if key[0] in self._uses[j]:
+                return j
+        return np.inf
+
     def forget(self, keep_bytes: float = 0.0) -> None:
-        """Drop read signals, least recently used first, until at most ``keep_bytes`` are kept."""
+        """Drop read signals until at most ``keep_bytes`` are kept: with a ``plan`` the one
+        needed farthest ahead first, else the least recently used first."""
         total = sum(a.nbytes for a in self._cache.values())
-        for k in list(self._cache):
+        order = list(self._cache)
+        if self._uses:
+            order.sort(key=self._next_use, reverse=True)
+        for k in order:
             if total <= keep_bytes:
                 break
             total -= self._cache.pop(k).nbytes
 
 
-def _settings(attrs: dict) -> tuple[PlantParams, str, float]:
-    """(plant params, spring, settle_time) from the stored resolved config; the YAML text
-    directly if it no longer validates (e.g. a table reference whose CSV has moved)."""
+def _yaml(text: str):
+    return yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+
+
+def _settings(attrs: dict, stored: dict[str, float] | None = None) -> tuple[PlantParams, str, float]:
+    """(plant params, spring, settle_time) of a run.  The plant parameters are the ones the
+    run stored (/plant_params, every field of PlantParams) when it has them; spring and
+    settle time come from the stored resolved config.  A file without /plant_params is
+    validated as a config (pydantic, imported only then), or, if that fails (e.g. a table
+    reference whose CSV has moved), read from the YAML text directly."""
     text = str(attrs.get("config", ""))
+    if stored is not None and set(PlantParams.names()) <= set(stored):
+        try:
+            raw = _yaml(text) or {}
+            plant = raw.get("plant") or {}
+            metrics = raw.get("metrics") or {}
+            return (PlantParams(**{k: stored[k] for k in PlantParams.names()}), str(plant.get("spring", "linear")),
+                    float(metrics.get("settle_time", 0.0)))
+        except (yaml.YAMLError, AttributeError, TypeError, ValueError):
+            pass
+    from hydrocli.config import ConfigError, from_yaml_text
+
     try:
         cfg = from_yaml_text(text)
         return cfg.plant.parameters(), cfg.plant.spring, float(cfg.metrics.settle_time)
     except (ConfigError, yaml.YAMLError):
         pass
     try:
-        raw = yaml.safe_load(text) or {}
+        raw = _yaml(text) or {}
         plant = raw.get("plant") or {}
         P = PARAM_SETS[plant.get("param_set", "thesis_rig")].replace(**(plant.get("params") or {}))
         return P, str(plant.get("spring", "linear")), float((raw.get("metrics") or {}).get("settle_time", 0.0))
@@ -188,13 +232,17 @@ def load_run(path: Path, window: tuple[float, float] | None = None) -> Run:
             units = {k: str(g[k].attrs.get("units", "")) for k in names}
             origins = {k: str(g[k].attrs.get("origin", "")) for k in names}
             t = np.asarray(g["t"][()], dtype=np.float64) if "t" in g else np.zeros(0)
+            stored = None
+            if isinstance(f.get("plant_params"), h5py.Group):
+                stored = {k: float(ds[()]) for k, ds in f["plant_params"].items()
+                          if isinstance(ds, h5py.Dataset) and ds.shape == ()}
     except (OSError, KeyError) as exc:
         raise RunError(f"{path}: not a readable hydroservo run ({exc})") from None
     if t.size == 0:
         status, reason = attrs.get("status", "?"), attrs.get("reason", "")
         raise RunError(f"{path}: the run holds no signals (status {status}" + (f": {reason})" if reason else ")"))
     try:
-        params, spring, settle = _settings(attrs)
+        params, spring, settle = _settings(attrs, stored)
     except RunError as exc:
         raise RunError(f"{path}: {exc}") from None
     note = ""

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -75,32 +76,53 @@ class MapCell:
     verdict: str         # "stable" | "unstable" | "no operating point"
 
 
+def _predict_cell(c: ExperimentConfig, good) -> tuple[float, str, object]:
+    """(spectral radius, verdict, operating point) of one cell; ``good`` is the last operating
+    point found, a start for a cell whose loop cannot relax."""
+    lin = None
+    for start in ("relax", "neighbour"):
+        try:
+            if start == "relax":
+                lin = linearise(c, s_guess=operating_point(c))
+            elif good is not None:
+                lin = linearise(c, s_guess=good)
+        except AnalysisError:
+            lin = None
+        if lin is not None and lin.residual <= 1e-6:
+            break
+    if lin is None or lin.residual > 1e-6:
+        return float("nan"), "no operating point", good
+    rho = lin.spectral_radius
+    return rho, "stable" if rho < 1.0 else "unstable", lin.s0
+
+
 def stability_map(cfg: ExperimentConfig, grid: dict[str, list[float]]) -> list[MapCell]:
     """The predicted verdict of every cell of the grid (outer product of the axes, in order)."""
     keys = list(grid)
-    cells = []
-    good = None   # the last operating point found: a start for cells whose loop cannot relax
-    for combo in itertools.product(*(grid[k] for k in keys)):
-        values = dict(zip(keys, combo))
-        c = with_overrides(cfg, values)
-        lin = None
-        for start in ("relax", "neighbour"):
-            try:
-                if start == "relax":
-                    lin = linearise(c, s_guess=operating_point(c))
-                elif good is not None:
-                    lin = linearise(c, s_guess=good)
-            except AnalysisError:
-                lin = None
-            if lin is not None and lin.residual <= 1e-6:
-                break
-        if lin is None or lin.residual > 1e-6:
-            cells.append(MapCell(values, float("nan"), "no operating point"))
-            continue
-        good = lin.s0
-        rho = lin.spectral_radius
-        cells.append(MapCell(values, rho, "stable" if rho < 1.0 else "unstable"))
-    return cells
+    combos = [dict(zip(keys, combo)) for combo in itertools.product(*(grid[k] for k in keys))]
+    return predict_cells([(values, with_overrides(cfg, values)) for values in combos])
+
+
+def predict_cells(cells: list[tuple[dict, ExperimentConfig]]) -> list[MapCell]:
+    """The predicted verdict of each (values, config) cell, e.g. the points of a stored sweep."""
+    out = []
+    good = None
+    for values, c in cells:
+        rho, verdict, good = _predict_cell(c, good)
+        out.append(MapCell(dict(values), rho, verdict))
+    return out
+
+
+#: a sweep point's class (hydrocli.sweep.manifest.verdict_class) as a stable/unstable verdict:
+#: a loop that limit-cycles, saturates, hits a limit or diverges is not stable; a failed,
+#: missing or interrupted point says nothing about stability
+MEASURED_UNSTABLE = ("unstable", "limit_cycle", "saturated", "hit_limit", "diverged")
+
+
+def measured_verdict(point_class: str) -> str | None:
+    if point_class == "stable":
+        return "stable"
+    return "unstable" if point_class in MEASURED_UNSTABLE else None
 
 
 def agreement(predicted: list[MapCell], measured: dict[tuple, str]) -> tuple[int, int]:
@@ -113,6 +135,47 @@ def agreement(predicted: list[MapCell], measured: dict[tuple, str]) -> tuple[int
             n += 1
             hit += measured[key] == cell.verdict
     return hit, n
+
+
+@dataclass
+class SweepPrediction:
+    """The linearised prediction of every point of a stored sweep, against its runs."""
+
+    cells: dict[str, MapCell]                 # by the point's short key (the table's ``point``)
+    compared: list[tuple[dict, str, MapCell]]  # (row, measured verdict, prediction) of comparable cells
+
+    @property
+    def agree(self) -> int:
+        return sum(m == c.verdict for _, m, c in self.compared)
+
+    @property
+    def disagreements(self) -> list[tuple[dict, str, MapCell]]:
+        return [(r, m, c) for r, m, c in self.compared if m != c.verdict]
+
+
+def predict_sweep(doc: dict, rows: list[dict]) -> SweepPrediction:
+    """Linearise every point of a stored sweep (``doc``: its sweep.json; each point's own
+    overrides on its base config) and compare with the table ``rows`` (their ``verdict``
+    class, ``measured_verdict``).  AnalysisError (one line) if a point's config cannot load."""
+    from hydrocli.config import load_config
+
+    cells = []
+    for p in doc.get("points", []):
+        try:
+            cfg = load_config(Path(doc["config"]), list(p["overrides"]))
+        except (ConfigError, OSError, KeyError) as exc:
+            raise AnalysisError(f"sweep {doc.get('name', '?')}: point {p.get('key', '?')[:12]}: "
+                                f"its config does not load ({exc})".splitlines()[0]) from None
+        cells.append((p, cfg))
+    predicted = predict_cells([(p["params"], cfg) for p, cfg in cells])
+    by_key = {p["key"][:12]: c for (p, _), c in zip(cells, predicted)}
+    compared = []
+    for r in rows:
+        c = by_key.get(r.get("point"))
+        m = measured_verdict(str(r.get("verdict", "")))
+        if c is not None and m is not None and c.verdict in ("stable", "unstable"):
+            compared.append((r, m, c))
+    return SweepPrediction(by_key, compared)
 
 
 def parse_sweep(text: str) -> tuple[str, list[float]]:
@@ -141,4 +204,4 @@ def parse_sweep(text: str) -> tuple[str, list[float]]:
                             "(COUNT >= 2)") from None
 
 
-__all__ = ["analyze", "Prediction", "stability_map", "MapCell", "agreement", "with_overrides", "parse_sweep"]
+__all__ = ["analyze", "Prediction", "stability_map", "predict_cells", "measured_verdict", "predict_sweep", "SweepPrediction", "MapCell", "agreement", "with_overrides", "parse_sweep"]

@@ -250,6 +250,9 @@ def plot_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
                                                          "folder to put it in [default: "
                                                          "runs/sweeps/NAME/<metric>.<format>].",
                                                          show_default=False)] = None,
+             predicted: Annotated[bool, typer.Option("--predicted", help="Overlay the linearised stability "
+                                                     "prediction of every point (hydroservo analyze) on the map and "
+                                                     "print how many cells agree with the runs.")] = False,
              runs_dir: RunsDir = Path("runs")):
     """Plot a sweep: two axes give a stability map, one axis metric-versus-parameter curves.
 
@@ -257,11 +260,21 @@ def plot_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
     distinctly (limit cycle, saturated, hit limit, diverged, unstable, failed, missing),
     with a legend.  Axes are labelled with units.
 
+    --predicted linearises each point's own config (as hydroservo analyze does), marks
+    each cell o (predicted stable, spectral radius < 1) or x, draws the predicted
+    boundary rho = 1, frames in magenta the cells where the run's class differs (a limit
+    cycle, saturation, a hit limit or divergence count as not stable), and prints the
+    agreement and the cells that differ.
+
     Examples:
 
       hydroservo sweep plot ch4_k3_k4_map
 
       hydroservo sweep plot ch4_rate_estimator --metric rms_error_pct --curves
+
+      hydroservo sweep sweeps/ch4_k3_rate_stability.yaml
+
+      hydroservo sweep plot ch4_k3_rate_stability --predicted
     """
     if fmt not in ("png", "pdf", "svg"):
         raise _fail(f"--format: got {fmt!r} (allowed: png, pdf, svg)")
@@ -275,9 +288,23 @@ def plot_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
         doc = sd.read_spec()
         t = _table.build(sd, doc, sd.rows())
         metric = metric or (doc.get("plot") or {}).get("metric") or "rms_error_pct"
-        fname = f"{metric}{'_curves' if curves else ''}.{fmt}"
+        fname = f"{metric}{'_curves' if curves else ''}{'_predicted' if predicted else ''}.{fmt}"
         target = out / f"{sd.path.name}_{fname}" if out is not None and out.is_dir() else (out or sd.path / fname)
-        path = maps.render(t, doc, metric=metric, x=x, y=y, curves=curves, fmt=fmt, out=target)
+        pred = None
+        if predicted:
+            from hydrocli.analysis.linearize import AnalysisError
+            from hydrocli.analysis.stability import predict_sweep
+
+            try:
+                pred = predict_sweep(doc, t.rows)
+            except AnalysisError as exc:
+                raise _fail(f"--predicted: {exc}")
+        path = maps.render(t, doc, metric=metric, x=x, y=y, curves=curves, fmt=fmt, out=target, predicted=pred)
     except (SweepError, maps.MapError) as exc:
         raise _fail(str(exc))
     typer.echo(str(path))
+    if pred is not None:
+        from hydrocli.sweep.maps import prediction_lines
+
+        for line in prediction_lines(pred, doc):
+            typer.echo(line)

@@ -76,8 +76,8 @@ def _cls(verdict: str) -> str:
 
 
 def render(t, doc: dict, *, metric: str | None = None, x: str | None = None, y: str | None = None,
-           curves: bool = False, fmt: str = "png", out: Path | None = None) -> Path:
-    fig = figure(t, doc, metric=metric, x=x, y=y, curves=curves)
+           curves: bool = False, fmt: str = "png", out: Path | None = None, predicted=None) -> Path:
+    fig = figure(t, doc, metric=metric, x=x, y=y, curves=curves, predicted=predicted)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, format=fmt, dpi=120)
@@ -85,7 +85,9 @@ def render(t, doc: dict, *, metric: str | None = None, x: str | None = None, y: 
 
 
 def figure(t, doc: dict, *, metric: str | None = None, x: str | None = None, y: str | None = None,
-           curves: bool = False) -> Figure:
+           curves: bool = False, predicted=None) -> Figure:
+    """The map (or curves) of a sweep's table; ``predicted`` (hydrocli.analysis.stability.
+    SweepPrediction) overlays the linearised prediction on a map."""
     plot = doc.get("plot") or {}
     metric = metric or plot.get("metric") or "rms_error_pct"
     if metric not in t.columns:
@@ -107,8 +109,11 @@ def figure(t, doc: dict, *, metric: str | None = None, x: str | None = None, y: 
         raise MapError(f"sweep {t.name}: {', '.join(others)} also varies, so (x, y) do not pick one point; "
                        "plot a sweep with at most two axes")
     kind = "curves" if curves or y is None or plot.get("kind") == "curves" else "map"
+    if predicted is not None and kind != "map":
+        raise MapError(f"--predicted: draws over a map of two swept settings; sweep {t.name} is drawn as curves "
+                       "(give --x and --y, without --curves)")
     if kind == "map":
-        return _map(t, metric, x, y, doc, plot)
+        return _map(t, metric, x, y, doc, plot, predicted)
     return _curves(t, metric, x, y, doc, plot)
 
 
@@ -117,7 +122,7 @@ def _follows(doc: dict, k: str, axes) -> bool:
     return any(k in a["keys"] and any(ax in a["keys"] for ax in axes if ax) for a in doc.get("axes", []))
 
 
-def _map(t, metric, x, y, doc, plot) -> Figure:
+def _map(t, metric, x, y, doc, plot, predicted=None) -> Figure:
     xs, ys = _order(t.column(x)), _order(t.column(y))
     cell: dict = {}
     for r in t.rows:
@@ -160,6 +165,8 @@ def _map(t, metric, x, y, doc, plot) -> Figure:
     ax.set_ylabel(_label(y, units.get(y, "")))
     unit = t.units.get(metric, "")
     ax.set_title(f"{t.name}: {metric}" + (f" [{unit}]" if unit else ""), fontsize=10)
+    if predicted is not None:
+        _overlay(ax, t, x, y, xs, ys, predicted)
     sm = matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
     fig.colorbar(sm, ax=ax, label=f"{metric} [{unit}]" if unit else metric, pad=0.02)
     handles = [Patch(facecolor="white", edgecolor="0.3", hatch=HATCH[c], label=c.replace("_", " "))
@@ -167,10 +174,77 @@ def _map(t, metric, x, y, doc, plot) -> Figure:
     handles += [Patch(facecolor=SOLID[c], edgecolor="0.3", label=LABEL.get(c, c).replace("_", " "))
                 for c in ("diverged", "failed", "interrupted", "missing") if c in seen]
     if handles:
-        ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.1), fontsize=8, frameon=False,
+        ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.12), fontsize=8, frameon=False,
                   ncol=min(4, len(handles)), title="not stable:", title_fontsize=8)
+    if predicted is not None:
+        from matplotlib.lines import Line2D
+
+        pred = [Line2D([], [], ls="none", marker="o", mfc="white", mec="black", mew=1.2, label="predicted stable"),
+                Line2D([], [], ls="none", marker="x", color="black", mew=1.5, label="predicted unstable"),
+                Line2D([], [], color="red", lw=2.0, label=r"predicted boundary $\rho = 1$"),
+                Patch(facecolor="none", edgecolor="magenta", lw=2.0, label="run and prediction differ")]
+        leg = ax.get_legend()
+        ax.legend(handles=pred, loc="upper center", bbox_to_anchor=(0.5, -0.12 - (0.17 if handles else 0.0)),
+                  fontsize=8, frameon=False, ncol=2,
+                  title=f"linearised prediction: {predicted.agree} of {len(predicted.compared)} cells agree",
+                  title_fontsize=8)
+        if leg is not None:
+            ax.add_artist(leg)
     fig.tight_layout()
     return fig
+
+
+def _overlay(ax, t, x, y, xs, ys, predicted) -> None:
+    """The linearised prediction over a map: per cell o (stable) or x (unstable) in its upper
+    left corner, the rho = 1 contour between cells, and a magenta frame where the run's class
+    and the prediction differ."""
+    Z = np.full((len(ys), len(xs)), np.nan)
+    differ = {id(r) for r, _, _ in predicted.disagreements}
+    for r in t.rows:
+        c = predicted.cells.get(r.get("point"))
+        if c is None or r.get(x) not in xs or r.get(y) not in ys:
+            continue
+        i, j = xs.index(r[x]), ys.index(r[y])
+        Z[j, i] = c.spectral_radius
+        px, py = i - 0.32, j + 0.28
+        if c.verdict == "stable":
+            ax.plot(px, py, "o", ms=6, mfc="white", mec="black", mew=1.2, zorder=4)
+        elif c.verdict == "unstable":
+            ax.plot(px, py, "x", ms=6, color="white", mew=3.0, zorder=4)
+            ax.plot(px, py, "x", ms=6, color="black", mew=1.5, zorder=4)
+        else:
+            ax.text(px, py, "?", ha="center", va="center", fontsize=8, zorder=4)
+        if id(r) in differ:
+            ax.add_patch(Rectangle((i - 0.46, j - 0.46), 0.92, 0.92, facecolor="none", edgecolor="magenta", lw=2.0,
+                                   zorder=5))
+    finite = Z[np.isfinite(Z)]
+    if min(Z.shape) > 1 and finite.size and finite.min() < 1.0 < finite.max():
+        I, J = np.meshgrid(np.arange(len(xs)), np.arange(len(ys)))
+        ax.contour(I, J, np.where(np.isfinite(Z), Z, 1.0), levels=[1.0], colors="red", linewidths=2.0, zorder=3)
+
+
+#: a predicted spectral radius this close to 1 is called marginal in the report
+MARGINAL = 1e-3
+
+
+def prediction_lines(pred, doc: dict) -> list[str]:
+    """The agreement of a sweep's runs with the linearised prediction, and the cells that differ."""
+    swept = doc.get("swept", [])
+    n = len(pred.compared)
+    out = [f"predicted (linearised, spectral radius of the sampled loop) against the runs: {pred.agree} of {n} "
+           f"cells agree" + (f" ({100.0 * pred.agree / n:.0f} %)" if n else "")]
+    for r, m, c in pred.disagreements:
+        where = ", ".join(f"{k.split('.')[-1]}={_fmt(r.get(k))}" for k in swept)
+        out.append(f"  differs at {where}: run {r.get('verdict')}, predicted {c.verdict} "
+                   f"(rho = {c.spectral_radius:.4f})")
+    marginal = [c for _, _, c in pred.disagreements if abs(c.spectral_radius - 1.0) < MARGINAL]
+    if marginal:
+        out.append(f"  {len(marginal)} of the {len(pred.disagreements)} that differ have |rho - 1| < {MARGINAL:g}: "
+                   "a margin the linearisation (friction as viscous, no saturation) cannot settle")
+    left = len([c for c in pred.cells.values() if c.verdict not in ("stable", "unstable")])
+    if left:
+        out.append(f"  {left} point(s) without an operating point: not compared")
+    return out
 
 
 MARK = {"stable": "o", "diverged": "X", "failed": "X", "limit_cycle": "^", "saturated": "v", "hit_limit": "s",
