@@ -697,6 +697,7 @@ def analyze(
 
     One engine tick (plant + estimators + controller) through the real kernels: continuous-
     time modes and the sampled loop's spectral radius; with --sweep, the predicted map.
+    Over a measured map (a sweep's runs): hydroservo sweep plot SWEEP --predicted.
 
     Examples:
 

@@ -291,7 +291,7 @@ def test_min_max_decimation_keeps_every_extreme():
     assert np.all(np.diff(td) >= 0)
 
 
-def test_a_long_run_is_drawn_by_two_processes_with_the_same_files(noisy_ch2, tmp_path):
+def test_figures_drawn_by_two_processes_are_the_same_files(noisy_ch2, tmp_path):
     from hydrocli import plots
 
     one = plots.render([noisy_ch2.path], tmp_path / "one", "svg", workers=1)
