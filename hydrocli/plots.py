@@ -475,15 +475,20 @@ def _friction_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
 _DRAW = {"time": _time_figure, "friction": _friction_figure, "u_terms": _u_terms_figure, "gamma": _gamma_figure}
 
 
-def build_figures(runs: list[Run]) -> list[tuple[str, Figure]]:
-    """(file stem, figure) for every figure the runs have in common; PlotError if none."""
+def _common(runs: list[Run]) -> list[FigureSpec]:
+    """The figures every run can draw; PlotError if there are no runs or no such figure."""
     if not runs:
         raise PlotError("no runs to plot")
     specs = select(runs)
     if not specs:
         names = ", ".join(r.label for r in runs)
         raise PlotError(f"runs {names} have no figure in common (different signals or plant models)")
-    return [(spec.name, _DRAW[spec.kind](spec, runs)) for spec in specs]
+    return specs
+
+
+def build_figures(runs: list[Run]) -> list[tuple[str, Figure]]:
+    """(file stem, figure) for every figure the runs have in common; PlotError if none."""
+    return [(spec.name, _DRAW[spec.kind](spec, runs)) for spec in _common(runs)]
 
 
 def save(figures: list[tuple[str, Figure]], out_dir: Path, fmt: str) -> list[Path]:
@@ -534,16 +539,22 @@ def _draw_and_save(spec: FigureSpec, runs: list[Run], out_dir: Path, fmt: str) -
     return save([(spec.name, _DRAW[spec.kind](spec, runs))], out_dir, fmt)[0]
 
 
+def _take(counter, n: int):
+    """The indices of the figures this process draws: each the next one nobody has taken."""
+    while True:
+        with counter.get_lock():
+            i = counter.value
+            counter.value += 1
+        if i >= n:
+            return
+        yield i
+
+
 def _worker(specs, runs, out_dir, fmt, counter, conn) -> None:
     """A forked drawer: takes the next undrawn figure until none is left; sends (index, path)
     or ("error", message) and, last, None."""
     try:
-        while True:
-            with counter.get_lock():
-                i = counter.value
-                counter.value += 1
-            if i >= len(specs):
-                break
+        for i in _take(counter, len(specs)):
             conn.send((i, str(_draw_and_save(specs[i], runs, out_dir, fmt))))
     except PlotError as exc:
         conn.send(("error", str(exc)))
@@ -573,12 +584,7 @@ def _draw_parallel(specs, runs, out_dir, fmt, n) -> list[Path]:
     done: dict[int, Path] = {}
     problem: tuple[str, str] | None = None
     try:
-        while True:
-            with counter.get_lock():
-                i = counter.value
-                counter.value += 1
-            if i >= len(specs):
-                break
+        for i in _take(counter, len(specs)):
             done[i] = _draw_and_save(specs[i], runs, out_dir, fmt)
     finally:
         for proc, recv in kids:
@@ -622,12 +628,7 @@ def render(paths: list[Path], out_dir: Path, fmt: str, window: tuple[float, floa
         if vouch is not None:
             vouch.metadata()
         runs = [load_run(Path(p), window) for p in paths]
-        if not runs:
-            raise PlotError("no runs to plot")
-        specs = select(runs)
-        if not specs:
-            names = ", ".join(r.label for r in runs)
-            raise PlotError(f"runs {names} have no figure in common (different signals or plant models)")
+        specs = _common(runs)
         if workers is None:
             long = max(r.hi - r.lo for r in runs) >= LONG_SAMPLES
             workers = 1 if long or len(specs) < MIN_PARALLEL_FIGURES else min(WORKERS, cpu_count())
