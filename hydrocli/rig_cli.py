@@ -10,7 +10,6 @@ import tempfile
 from pathlib import Path
 from typing import Annotated, Optional
 
-import numpy as np
 import typer
 
 rig_app = typer.Typer(
@@ -117,6 +116,8 @@ def check(
     from hydrocli.backends.daq_config import AI_CHANNELS, AI_UNITS
     from hydrocli.backends.drivers import DriverError, make_driver
     from hydrocli.backends.pacing import Pacer
+
+    import numpy as np  # here, not at the top: every command imports this module (hydroservo --help)
 
     b = cfg.backend
     drv = make_driver(cfg)
