@@ -171,3 +171,15 @@ def test_prediction_lines_name_the_cells_that_differ():
     assert "1 of 2 cells agree (50 %)" in lines[0]
     assert lines[1].strip() == "differs at k3=500, rate=1000: run limit_cycle, predicted stable (rho = 0.9800)"
     assert S.measured_verdict("failed") is None and S.measured_verdict("diverged") == "unstable"
+
+
+def test_a_failing_figure_in_a_drawing_process_is_reported(ch4_run, tmp_path, monkeypatch):
+    def boom(spec, runs):
+        raise plots.PlotError("friction: cannot draw")
+
+    monkeypatch.setitem(plots._DRAW, "friction", boom)   # the last figure: a forked drawer or this process
+    with pytest.raises(plots.PlotError, match="friction: cannot draw"):
+        plots.render([ch4_run.path], tmp_path / "figs", "png", workers=2)
+    monkeypatch.setitem(plots._DRAW, "friction", lambda spec, runs: 1 / 0)
+    with pytest.raises((RuntimeError, ZeroDivisionError), match="ZeroDivisionError|division by zero"):
+        plots.render([ch4_run.path], tmp_path / "figs2", "png", workers=2)
