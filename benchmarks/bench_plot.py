@@ -17,7 +17,8 @@ Long run (issue 9: under 10 s and under 1 GB):
 ``--one-run`` (issue 8: ``plot`` of one 10 s run under 1.5 s, whole process, warm): each
 config (default rig_ch4_pressure_tracking and ch2_open_loop_sine) is run once, then
 ``hydroservo plot RUN`` in a fresh process --repeats times after one untimed warm-up (page
-and font caches); the median and the best wall and CPU time are printed.
+and font caches); the median and the best wall and CPU time are printed, after the floor:
+a process that only imports what ``plot`` imports.
 
 No assertion: this machine is shared; the load average is printed with each figure.
 """
@@ -141,8 +142,24 @@ def long_run(args) -> None:
                   f"{r['figures']} figures (target < 10 s, < 1024 MB; load average {_load()})")
 
 
+def _floor(repeats: int) -> tuple[float, float]:
+    """(median wall, median CPU) of a process that only imports what plot imports."""
+    walls, cpus = [], []
+    for _ in range(repeats):
+        ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-c", "import hydrocli.cli, hydrocli.plots, hydrocli.analysis.vouch"],
+                       cwd=ROOT, env=_env(), check=True)
+        walls.append(time.perf_counter() - t0)
+        ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpus.append((ru.ru_utime + ru.ru_stime) - (ru0.ru_utime + ru0.ru_stime))
+    return statistics.median(walls), statistics.median(cpus)
+
+
 def one_run(args) -> None:
     configs = args.config or [ROOT / "configs" / c for c in DEFAULT_ONE_RUN]
+    wall, cpu = _floor(args.repeats)
+    print(f"floor: a process that only imports what plot imports: wall median {wall:.2f} s, CPU median {cpu:.2f} s")
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         for config in configs:

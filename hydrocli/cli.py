@@ -296,6 +296,8 @@ def plot(
         written = plots.render(paths, target, fmt, parse_window(window), vouch=vouch)
     except plots.PlotError as exc:
         raise _fail(str(exc))
+    finally:
+        vouch.close()
     for p in written:
         typer.echo(str(p))
 
