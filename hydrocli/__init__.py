@@ -6,6 +6,14 @@ R. Liu, *Nonlinear Control of Electro-Hydraulic Servosystems*, UIUC 1998).
 
 __version__ = "0.1.0"
 
+import os as _os
+
+# one BLAS thread: the package's linear algebra is small (a 10 000 x 12 least-squares fit in the
+# verdict), where OpenBLAS's thread pool costs 60 ms instead of 1 ms on this 2-core machine, and
+# a sweep's workers already fill the cores (only when numpy is not imported yet; a user's own
+# setting wins)
+_os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 
 def _numba_cache() -> None:
     """Key numba's cache of each kernel module by its source and the sources it imports, so an

@@ -9,6 +9,7 @@ Nothing touches the disk before the config is valid and the parts are built.
 
 from __future__ import annotations
 
+import hashlib
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -158,10 +159,11 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
 
 
 def _start_attrs(cfg: ExperimentConfig, run_id: str) -> dict:
+    text = cfg.resolved_yaml()  # (once: cfg.sha256() is the hash of this text)
     attrs = {
         "run_id": run_id, "name": cfg.name, "kind": "sim" if cfg.backend.type == "sim" else "rig",
-        "created": store.utc_now_iso(), "config": cfg.resolved_yaml(),
-        "config_sha256": cfg.sha256(), "seed": cfg.seed, "backend": cfg.backend.type,
+        "created": store.utc_now_iso(), "config": text,
+        "config_sha256": hashlib.sha256(text.encode()).hexdigest(), "seed": cfg.seed, "backend": cfg.backend.type,
         "duration_s": cfg.duration, "rate_Hz": cfg.rate, "ticks_planned": cfg.n_ticks,
         "plant_model": cfg.plant.model, "controller": cfg.controller.type,
         "reference_quantity": cfg.reference.quantity,
@@ -189,7 +191,8 @@ def _new_writer(root: Path, cfg: ExperimentConfig, specs, pp, extra: dict) -> st
         run_id, staging = store.stage(root, cfg.name)
         try:
             writer = store.RunWriter(staging, {**_start_attrs(cfg, run_id), **extra}, specs, pp,
-                                     tables=provenance.tables(cfg))
+                                     tables=provenance.tables(cfg), compress=cfg.n_ticks > METRICS_MAX_TICKS,
+                                     durable=cfg.backend.type != "sim", keep=METRICS_MAX_TICKS)
         except BaseException:
             shutil.rmtree(staging, ignore_errors=True)
             raise
@@ -245,7 +248,7 @@ def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: G
         writer.close_stream()
     mets, stability, note, verdict = {}, "unknown: metrics not computed", "", None
     try:
-        mets, verdict, note = _metrics_from_file(writer.path, writer.rows, cfg, status, reason)
+        mets, verdict, note = _metrics_from_file(writer, cfg, status, reason)
         stability = verdict.summary()
     except KeyboardInterrupt as exc:
         if status == COMPLETE:
@@ -307,11 +310,11 @@ def _finish_elsewhere(writer: store.RunWriter, attrs, mets, last_word) -> tuple[
         return writer.path, store.os_reason(exc) if isinstance(exc, OSError) else str(exc)
 
 
-def _metrics_from_file(path: Path, rows: int, cfg: ExperimentConfig, status: str, reason: str):
-    """(metrics, verdict, window note) from the stored rows: the last METRICS_MAX_TICKS at most."""
-    a = max(0, rows - METRICS_MAX_TICKS)
-    with store.open_read(path) as f:
-        sig = {name: ds[a:rows] for name, ds in f["signals"].items()}
+def _metrics_from_file(writer: store.RunWriter, cfg: ExperimentConfig, status: str, reason: str):
+    """(metrics, verdict, window note) from the stored rows: the last METRICS_MAX_TICKS at most
+    (read back once; when that is every row, the final file is written from them)."""
+    rows = writer.rows
+    a, sig = writer.tail(METRICS_MAX_TICKS)
     mets, verdict = _metrics.judge(sig, cfg, status, reason)
     note = _metrics.window_note(cfg, rows * cfg.T)
     if a:

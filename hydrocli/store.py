@@ -58,7 +58,11 @@ RUNNING, CRASHED = "running", "crashed"
 CHUNK = 4096
 #: gzip level of the signals (1-4 with shuffle, ECOSYSTEM.md; 1 keeps the writer cheap)
 GZIP_LEVEL = 1
-#: the streamed file is fsynced at most this often [s of wall time] (flushed after every block)
+#: the streamed file is flushed (its rows made visible to readers and kept by a crash) at most
+#: this often [s of wall time], and when it is closed; a rig hands its rows over once a second,
+#: so each of its hand-overs is flushed; a fast simulation flushes a few times, not per block
+FLUSH_EVERY_S = 0.05
+#: a durable (rig) run's streamed file is fsynced at most this often [s of wall time]
 FSYNC_EVERY_S = 1.0
 
 
@@ -157,32 +161,31 @@ def write_run(run_dir: Path, attrs: dict, signals: list[tuple[str, np.ndarray, s
     ``hydroservo rerun`` needs nothing outside the file)."""
     final = run_dir / FILENAME
     part = run_dir / (FILENAME + ".partial")
+    data = {name: np.asarray(d, dtype=np.float64) for name, d, _, _ in signals}
     with h5py.File(part, "w") as f:
-        _set_attrs(f, attrs)
+        _set_attrs(f, {k: v for k, v in attrs.items() if k != "status"})
         g = f.create_group("signals")
-        n = len(signals[0][1]) if signals else 0
-        # an empty signal (run stopped before its first tick) is stored contiguous
-        packing = dict(chunks=(min(n, CHUNK),), compression="gzip", compression_opts=GZIP_LEVEL, shuffle=True) \
-            if n else {}
-        for name, data, _, _ in signals:
-            g.create_dataset(name, data=np.asarray(data, dtype=np.float64), **packing)
+        for name, d in data.items():
+            _new_dataset(g.id, name, d.size, data=d)
         _describe_signals(g, [(name, units, desc) for name, _, units, desc in signals])
         _write_tail(f, attrs, metrics, plant_params)
-        _write_tables_and_checksum(f, tables)
+        _write_tables_and_checksum(f, tables, data)
         # status is written last: a file that says complete has everything above
-        f.attrs["status"] = attrs["status"]
+        _put_attrs(f.id, {"status": attrs["status"]})
     os.replace(part, final)
     return final
 
 
-def _write_tables_and_checksum(f, tables: dict | None) -> None:
+def _write_tables_and_checksum(f, tables: dict | None, data=None) -> None:
     """/tables (a run's reference table, for ``rerun``) and ``signals_sha256`` over the signal
-    data (checked on every read, so a flipped bit reads as damaged, never as complete)."""
-    for name, (data, meta) in (tables or {}).items():
-        ds = f.require_group("tables").create_dataset(name, data=np.asarray(data, dtype=np.float64))
-        for k, v in meta.items():
-            ds.attrs[k] = v
-    f.attrs["signals_sha256"] = signals_checksum(f["signals"])
+    data (checked on every read, so a flipped bit reads as damaged, never as complete);
+    ``data`` (name -> array, the signals as written) spares reading them back."""
+    for name, (d, meta) in (tables or {}).items():
+        gt = f.require_group("tables")
+        d = np.asarray(d, dtype=np.float64)
+        did = _new_dataset(gt.id, name, d.shape, data=d)
+        _put_attrs(did, meta)
+    _put_attrs(f.id, {"signals_sha256": signals_checksum(f["signals"] if data is None else data)})
 
 
 def fallback_root() -> Path:
@@ -253,44 +256,98 @@ def liveness(path: Path, stored_status: str) -> str:
     return stored_status
 
 
-def _set_attrs(f, attrs: dict) -> None:
+# ---------------------------------------------------------------- writing HDF5 objects, cheaply
+#
+# Through h5py's low-level API: the high-level ``attrs[k] = v`` and ``create_dataset`` cost
+# 50-90 us each here (type guessing, a temporary name, existence checks), the low-level calls
+# 10-15 us, and a run file has ~300 such objects (measured: benchmarks/bench_store.py).  The
+# objects are the ones h5py's high-level API makes: a str is a scalar variable-length UTF-8
+# string, an int an int64, a float a float64 (anything else goes through h5py's own
+# conversion); datasets are float64, without time stamps (h5py's default).
+
+_SCALAR = h5py.h5s.create(h5py.h5s.SCALAR)
+_STR = h5py.string_dtype()
+_VSTR = h5py.h5t.py_create(_STR, logical=True)
+
+
+def _put_attrs(oid, attrs: dict, replace: bool = False) -> None:
+    """Create each attribute of ``attrs`` on the object ``oid`` (a low-level id); ``replace``:
+    one that is there already is replaced."""
     for k, v in attrs.items():
-        if k != "status":
-            f.attrs[k] = v
-    f.attrs["hydroservo_version"] = __version__
+        name = k.encode()
+        if replace and h5py.h5a.exists(oid, name):
+            h5py.h5a.delete(oid, name)
+        if isinstance(v, str):
+            a = h5py.h5a.create(oid, name, _VSTR, _SCALAR)
+            a.write(np.array(v, dtype=_STR))
+        elif isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)):
+            a = h5py.h5a.create(oid, name, h5py.h5t.STD_I64LE, _SCALAR)
+            a.write(np.array(v, dtype=np.int64))
+        elif isinstance(v, (float, np.floating)):
+            a = h5py.h5a.create(oid, name, h5py.h5t.IEEE_F64LE, _SCALAR)
+            a.write(np.array(v, dtype=np.float64))
+        else:  # bools, arrays, bytes: as h5py's high-level API stores them
+            h5py.AttributeManager(_object(oid)).create(k, v)
+
+
+def _object(oid):
+    return h5py.Dataset(oid) if isinstance(oid, h5py.h5d.DatasetID) else h5py.Group(oid)
+
+
+def _new_dataset(gid, name: str, shape, data=None, resizable: bool = False, compress: bool = False):
+    """A float64 dataset in the group ``gid``: contiguous when it is written whole from
+    ``data``; chunked (CHUNK samples) and resizable when ``resizable`` (the streamed file),
+    gzip + shuffle when ``compress``.  Returns its low-level id."""
+    shape = (shape,) if isinstance(shape, (int, np.integer)) else tuple(shape)
+    dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
+    dcpl.set_obj_track_times(False)
+    if resizable:
+        space = h5py.h5s.create_simple(shape, (h5py.h5s.UNLIMITED,) * len(shape))
+        dcpl.set_chunk((CHUNK,))
+        if compress:
+            dcpl.set_shuffle()
+            dcpl.set_deflate(GZIP_LEVEL)
+    else:
+        space = _SCALAR if shape == () else h5py.h5s.create_simple(shape)
+    did = h5py.h5d.create(gid, name.encode(), h5py.h5t.IEEE_F64LE, space, dcpl=dcpl)
+    if data is not None and np.size(data):
+        did.write(h5py.h5s.ALL, h5py.h5s.ALL, np.ascontiguousarray(data, dtype=np.float64))
+    return did
+
+
+def _set_attrs(f, attrs: dict) -> None:
+    _put_attrs(f.id, {**{k: v for k, v in attrs.items() if k != "status"}, "hydroservo_version": __version__})
 
 
 def _describe_signals(g, specs) -> None:
+    """units, description, origin of every signal in the group ``g``; ``t`` the dimension scale."""
+    gid = g.id
+    ids = {}
     for name, units, desc in specs:
-        ds = g[name]
-        ds.attrs["units"] = units
-        ds.attrs["description"] = desc
-        ds.attrs["origin"] = _signals.origin(name)
+        did = h5py.h5d.open(gid, name.encode())
+        ids[name] = did
+        _put_attrs(did, {"units": units, "description": desc, "origin": _signals.origin(name)})
     # the time base, as NIX and CF readers expect it: t is the dimension scale of
     # every signal (xarray names the axis 't'), and the sampling interval is an attribute
-    if "t" in g:
-        g["t"].make_scale("t")
-        for name, _, _ in specs:
+    if "t" in ids:
+        h5py.h5ds.set_scale(ids["t"], b"t")
+        for name, did in ids.items():
             if name != "t":
-                g[name].dims[0].attach_scale(g["t"])
+                h5py.h5ds.attach_scale(did, ids["t"], 0)
 
 
 def _write_tail(f, attrs: dict, metrics: dict, plant_params: dict | None) -> None:
     g = f["signals"]
     if "rate_Hz" in attrs:
-        g.attrs["sampling_interval"] = 1.0 / float(attrs["rate_Hz"])
-        g.attrs["sampling_interval_units"] = "s"
+        _put_attrs(g.id, {"sampling_interval": 1.0 / float(attrs["rate_Hz"]), "sampling_interval_units": "s"})
     gm = f.require_group("metrics")
     for name, (value, units) in metrics.items():
-        ds = gm.create_dataset(name, data=float(value))
-        ds.attrs["units"] = units
+        _put_attrs(_new_dataset(gm.id, name, (), data=float(value)), {"units": units})
     if plant_params is not None:
         gp = f.create_group("plant_params")
         for name, (value, meta) in plant_params.items():
-            ds = gp.create_dataset(name, data=float(value))
-            ds.attrs["units"] = meta["unit"]
-            ds.attrs["source"] = meta["source"]
-            ds.attrs["description"] = meta["description"]
+            _put_attrs(_new_dataset(gp.id, name, (), data=float(value)),
+                       {"units": meta["unit"], "source": meta["source"], "description": meta["description"]})
 
 
 def _fsync(path: Path) -> None:
@@ -332,36 +389,48 @@ def check_room(directory: Path, size_now: int, extra: int) -> None:
 
 
 def _copy_chunks(src, g, name: str, rows: int) -> None:
-    """Copy the first ``rows`` of a streamed dataset into a fixed-size one in ``g``, compressed
-    chunk for chunk (no recompression).  The copy is in the file's default (earliest) format,
+    """Copy the first ``rows`` of a streamed dataset into a fixed-size one in ``g``, chunk for
+    chunk as stored (no recompression).  The copy is in the file's default (earliest) format,
     with a version-1 B-tree chunk index that HDF5 1.8 readers (older MATLAB) open; the SWMR
     dataset's extensible-array index needs HDF5 >= 1.10."""
     if rows == 0:
-        g.create_dataset(name, shape=(0,), dtype=np.float64)
+        _new_dataset(g.id, name, 0)
         return
     # (resizable, so a run shorter than one chunk keeps the chunk shape; in this format that
     # is still a version-1 B-tree)
-    d = g.create_dataset(name, shape=(rows,), maxshape=(None,), dtype=np.float64, chunks=(CHUNK,),
-                         compression="gzip", compression_opts=GZIP_LEVEL, shuffle=True)
+    did = _new_dataset(g.id, name, rows, resizable=True, compress=src.compression == "gzip")
     for k0 in range(0, rows, CHUNK):
         mask, chunk = src.id.read_direct_chunk((k0,))
-        d.id.write_direct_chunk((k0,), chunk, mask)
+        did.write_direct_chunk((k0,), chunk, mask)
 
 
 class RunWriter:
     """``run.h5`` of a run in progress: created whole but empty, appended block by block in
     SWMR mode, rebuilt and renamed at ``finish`` (see the module docstring).  Not thread-safe:
-    one thread (hydrocli.stream's writer) calls ``append``."""
+    one thread (hydrocli.stream's writer) calls ``append``.
 
-    def __init__(self, run_dir: Path, attrs: dict, specs, plant_params: dict, tables: dict | None = None):
+    ``compress``: gzip + shuffle the streamed chunks (a long run, whose final file is copied
+    chunk for chunk); otherwise they are stored plain and the final file is written from the
+    rows read back whole (``tail``).  ``durable``: fsync the streamed file (once a second), the
+    final file and the folder renames, so a power cut cannot lose what was stored; a process
+    crash needs none of it (the page cache outlives the process, and the flock says crashed)."""
+
+    def __init__(self, run_dir: Path, attrs: dict, specs, plant_params: dict, tables: dict | None = None,
+                 compress: bool = True, durable: bool = True, keep: int = 0):
         self.tables = tables or {}
         self.dir = Path(run_dir)
         self.path = self.dir / FILENAME
         self.specs = tuple(specs)
         self.attrs = dict(attrs)
         self.plant_params = plant_params
+        self.compress = compress
+        self.durable = durable
         self.rows = 0
         self.f = None
+        self._ids: list = []
+        self._whole: dict | None = None  # every row, as given to ``tail`` (a short run)
+        self.keep = int(keep)            # rows kept in memory too (up to this many): no read-back
+        self._kept: list | None = [] if keep > 0 else None
         self._lock = _take_lock(self.dir)
         try:
             self._create()
@@ -378,19 +447,16 @@ class RunWriter:
         f = h5py.File(self.path, "w", libver="latest", rdcc_nbytes=2 * CHUNK * 8)
         self.f = f
         _set_attrs(f, {**self.attrs, "writer_pid": os.getpid(), "writer_host": socket.gethostname()})
-        f.attrs["status"] = RUNNING
-        f.attrs["reason"] = ""
+        _put_attrs(f.id, {"status": RUNNING, "reason": ""}, replace=True)
         g = f.create_group("signals")
-        for name, _, _ in self.specs:
-            g.create_dataset(name, shape=(0,), dtype=np.float64, maxshape=(None,), chunks=(CHUNK,),
-                             compression="gzip", compression_opts=GZIP_LEVEL, shuffle=True)
+        self._ids = [_new_dataset(g.id, name, 0, resizable=True, compress=self.compress) for name, _, _ in self.specs]
         _describe_signals(g, self.specs)
         _write_tail(f, self.attrs, {}, self.plant_params)
         # SWMR: every dataset and attribute exists before this line; from here on only resize + write
         f.swmr_mode = True
         f.flush()
-        self.ds = [g[name] for name, _, _ in self.specs]
-        self._synced = 0.0
+        self._synced = self._flushed = time.monotonic()
+        self._unflushed = 0
 
     def _drop_file(self) -> None:
         if self.f is not None:
@@ -408,17 +474,27 @@ class RunWriter:
     def append(self, rows: np.ndarray) -> None:
         """Append rows (m, n_signals) and flush: a reader sees them from now on."""
         m = rows.shape[0]
-        n1 = self.rows + m
-        check_room(self.dir, self._size(), rows.nbytes + 4096 * len(self.ds))
-        for i, ds in enumerate(self.ds):
-            ds.resize((n1,))
-            ds[self.rows:n1] = rows[:, i]
-        self.f.flush()
+        a, n1 = self.rows, self.rows + m
+        # (the rows appended since the last flush may still be in HDF5's caches, not in st_size)
+        check_room(self.dir, self._size() + self._unflushed, rows.nbytes + 4096 * len(self._ids))
+        cols = np.ascontiguousarray(np.asarray(rows, dtype=np.float64).T)  # each signal's samples contiguous
+        mspace = h5py.h5s.create_simple((m,))
+        for i, did in enumerate(self._ids):
+            did.set_extent((n1,))
+            fspace = did.get_space()
+            fspace.select_hyperslab((a,), (m,))
+            did.write(mspace, fspace, cols[i])
         self.rows = n1
+        if self._kept is not None:
+            self._kept = self._kept + [cols] if n1 <= self.keep else None
+        self._unflushed += rows.nbytes
         now = time.monotonic()
-        if now - self._synced >= FSYNC_EVERY_S:  # to the disk, not only to the OS: a power cut
-            _fsync(self.path)
-            self._synced = now
+        if now - self._flushed >= FLUSH_EVERY_S:
+            self.f.flush()
+            self._flushed, self._unflushed = now, 0
+            if self.durable and now - self._synced >= FSYNC_EVERY_S:  # to the disk: a power cut
+                _fsync(self.path)
+                self._synced = now
 
     def _size(self) -> int:
         try:
@@ -428,19 +504,48 @@ class RunWriter:
 
     def read_rows(self, a: int, b: int) -> np.ndarray:
         """Rows a .. b-1 as stored (to move the run elsewhere)."""
-        return np.column_stack([ds[a:b] for ds in self.ds])
+        return np.column_stack([h5py.Dataset(did)[a:b] for did in self._ids])
+
+    def tail(self, limit: int) -> tuple[int, dict[str, np.ndarray]]:
+        """(a, {signal: rows a .. rows-1}) with a = max(0, rows - limit): the stored rows, kept
+        in memory (``keep``) or read back from the file (after ``close_stream``).  When that is
+        every row (a == 0), ``finish`` writes the final file from them instead of copying the
+        file's chunks."""
+        a = max(0, self.rows - int(limit))
+        m = self.rows - a
+        out: dict[str, np.ndarray] = {}
+        if self._kept is not None and sum(c.shape[1] for c in self._kept) == self.rows:
+            whole = np.concatenate(self._kept, axis=1) if self._kept else np.empty((len(self.specs), 0))
+            out = {name: whole[i, a:] for i, (name, _, _) in enumerate(self.specs)}
+            self._whole = out if a == 0 else None
+            return a, out
+        with open_read(self.path) as f:
+            gid = f["signals"].id
+            mspace = h5py.h5s.create_simple((m,)) if m else None
+            for name, _, _ in self.specs:
+                did = h5py.h5d.open(gid, name.encode())
+                buf = np.empty(m, dtype=np.float64)
+                if m:
+                    fspace = did.get_space()
+                    fspace.select_hyperslab((a,), (m,))
+                    did.read(mspace, fspace, buf)
+                out[name] = buf
+        self._whole = out if a == 0 else None
+        return a, out
 
     def close_stream(self) -> None:
         """End the SWMR phase (the rows stay; ``finish`` builds the final file)."""
         if self.f is not None:
             f, self.f = self.f, None
+            self._ids = []
             f.close()
 
     def moved(self, new_dir: Path) -> None:
         """The run folder was renamed (``publish``); the open file and lock go with it."""
         self.dir = Path(new_dir)
         self.path = self.dir / FILENAME
-        _fsync(self.dir.parent)  # the new name, durably
+        if self.durable:
+            _fsync(self.dir.parent)  # the new name, durably
 
     def finish(self, attrs: dict, metrics: dict[str, tuple[float, str]], last_word=None,
                dest_dir: Path | None = None) -> Path:
@@ -452,23 +557,34 @@ class RunWriter:
         part = out_dir / (FILENAME + ".partial")
         size = self._size()
         check_room(out_dir, 0, size + 4096 * (len(self.specs) + len(metrics) + 8))
-        with h5py.File(self.path, "r") as src, h5py.File(part, "w") as dst:
+        whole = self._whole
+        if whole is not None and any(v.size != self.rows for v in whole.values()):
+            whole = None
+        with h5py.File(part, "w") as dst:
             _set_attrs(dst, {**attrs, "ticks": attrs.get("ticks", self.rows)})
             g = dst.create_group("signals")
-            for name, _, _ in self.specs:
-                _copy_chunks(src["signals"][name], g, name, self.rows)
+            with h5py.File(self.path, "r") as src:
+                if whole is not None:  # every row is in memory: written whole, contiguous
+                    for name, _, _ in self.specs:
+                        _new_dataset(g.id, name, self.rows, data=whole[name])
+                else:
+                    for name, _, _ in self.specs:
+                        _copy_chunks(src["signals"][name], g, name, self.rows)
+                # the plant parameters as streamed (H5Ocopy: in C, 5x faster than writing them again)
+                h5py.h5o.copy(src.id, b"plant_params", dst.id, b"plant_params")
             _describe_signals(g, self.specs)
             _write_tail(dst, attrs, metrics, None)
-            src.copy(src["plant_params"], dst, "plant_params")
-            _write_tables_and_checksum(dst, self.tables)
+            _write_tables_and_checksum(dst, self.tables, whole)
             status, reason = last_word() if last_word is not None else (attrs["status"], attrs.get("reason", ""))
-            dst.attrs["reason"] = reason
+            _put_attrs(dst.id, {"reason": reason}, replace=True)
             # status is written last: a file that says complete has everything above
-            dst.attrs["status"] = status
-        _fsync(part)
+            _put_attrs(dst.id, {"status": status})
+        if self.durable:
+            _fsync(part)
         final = out_dir / FILENAME
         os.replace(part, final)
-        _fsync(out_dir)
+        if self.durable:
+            _fsync(out_dir)
         self.release()
         return final
 

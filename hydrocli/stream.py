@@ -94,7 +94,8 @@ class FileSink:
         """Copy the run so far into a fresh run folder under the fallback root; go on there."""
         old = self.writer
         run_id, staging = store.stage(store.fallback_root(), "", run_id=old.dir.name)
-        new = store.RunWriter(staging, old.attrs, old.specs, old.plant_params)
+        new = store.RunWriter(staging, old.attrs, old.specs, old.plant_params, tables=old.tables,
+                              compress=old.compress, durable=old.durable, keep=old.keep)
         try:
             for a in range(0, old.rows, _MOVE_ROWS):
                 new.append(old.read_rows(a, min(old.rows, a + _MOVE_ROWS)))

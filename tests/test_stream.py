@@ -70,11 +70,48 @@ def test_final_file_keeps_the_contract(tmp_path):
             assert {"units", "description", "origin"} <= set(ds.attrs), name
             if name != "t":
                 assert list(ds.dims[0].keys()) == ["t"], name
-            assert ds.compression == "gzip" and ds.shuffle and ds.chunks == (store.CHUNK,)
+            # a short run (its rows fit the metrics window) is written whole: plain, contiguous
+            assert ds.compression is None and ds.chunks is None, name
         assert len(f["metrics"]) > 5 and f["metrics/position_p2p"].attrs["units"] == "m"
         assert f["plant_params/Ps"].attrs["units"] == "Pa"
+        assert f.attrs["signals_sha256"] == store.signals_checksum(g)
     assert sorted(os.listdir(out.path.parent)) == ["run.h5"]  # lock and partial gone
     assert not [d for d in os.listdir(tmp_path) if d.startswith(".")]  # no staging folder left
+
+
+def test_a_long_run_is_streamed_compressed_and_copied_chunk_for_chunk(tmp_path, monkeypatch):
+    """Past the metrics window (2^18 ticks; 3000 here) the streamed chunks are gzip + shuffle
+    and the final file copies them as they are: the same rows, bit for bit, as a short run's
+    whole write, in HDF5 1.8's chunk index."""
+    cfg = short(CLOSED_LOOP_SINE, 5.0, *NOISY)
+    plain = runner.execute(cfg, tmp_path / "a", block=700)
+    monkeypatch.setattr(runner, "METRICS_MAX_TICKS", 3000)
+    packed = runner.execute(cfg, tmp_path / "b", block=700)
+    assert plain.status == packed.status == "complete"
+    _, a = _stored(plain.path)
+    _, b = _stored(packed.path)
+    with h5py.File(packed.path, "r") as f:
+        for name, ds in f["signals"].items():
+            assert ds.compression == "gzip" and ds.shuffle and ds.chunks == (store.CHUNK,), name
+            if name != "t":
+                assert list(ds.dims[0].keys()) == ["t"], name
+        assert f.attrs["signals_sha256"] == store.signals_checksum(a)
+    assert set(a) == set(b) and all(np.array_equal(a[k], b[k], equal_nan=True) for k in a)
+    assert os.path.getsize(packed.path) < 0.8 * os.path.getsize(plain.path)
+
+
+def test_readers_of_the_contract_xarray_h5py(tmp_path):
+    """xarray (h5netcdf engine, group "signals") names the axis t and carries the units."""
+    xr = pytest.importorskip("xarray")
+    pytest.importorskip("h5netcdf")
+    out = runner.execute(short(CLOSED_LOOP_SINE, 0.5), tmp_path)
+    ds = xr.open_dataset(out.path, engine="h5netcdf", group="signals", phony_dims="sort")
+    try:
+        assert ds["position"].dims == ("t",) and ds["position"].attrs["units"] == "m"
+        assert ds["t"].size == 500 and float(ds["t"][-1]) == pytest.approx(0.499)
+        assert ds["load_pressure"].attrs["origin"] in ("measured", "sim")
+    finally:
+        ds.close()
 
 
 def test_memory_does_not_grow_with_the_duration(tmp_path, monkeypatch):
