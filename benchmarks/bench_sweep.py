@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import sys
 import tempfile
@@ -47,10 +48,9 @@ def main() -> None:
     ap.add_argument("--config", default=str(ROOT / "configs" / "rig_ch4_pressure_tracking.yaml"))
     args = ap.parse_args()
     sys.path.insert(0, str(ROOT))
-    from hydrocli import metrics, runner, store
+    from hydrocli import metrics, provenance, runner, store  # first: it sets the BLAS threads
     from hydrocli.config import load_config
     from hydrocli.engine import run_loop
-    from hydrocli.params import PlantParams
     from hydrocli.sweep import spec as sspec
     from hydrocli.sweep.executors import LocalPool
     from hydrocli.sweep.run import run_sweep
@@ -64,51 +64,82 @@ def main() -> None:
     loops, loops_cpu = [], []
     for ex in exs:
         t0, c0 = time.perf_counter(), time.process_time()
-        res = run_loop(ex.backend, ex.controller, ex.r, ex.r_dot, cfg.T, cfg.command_limit, ex.ref_unit)
+        run_loop(ex.backend, ex.controller, ex.reference_at, cfg.n_ticks, cfg.T, cfg.command_limit, ex.ref_unit)
         loops.append(time.perf_counter() - t0)
         loops_cpu.append(time.process_time() - c0)
     t_loop, c_loop = statistics.median(loops), statistics.median(loops_cpu)
-    sig = res.as_dict()
-    t_metrics = _median(lambda: metrics.evaluate(sig, cfg))
-    mets, _ = metrics.evaluate(sig, cfg)
-    signals = [(n, res.data[:, i], res.units[i], res.descriptions[i]) for i, n in enumerate(res.names)]
-    P = cfg.plant.parameters()
-    pp = {n: (getattr(P, n), PlantParams.describe(n)) for n in PlantParams.names()}
-    attrs = {"status": "complete", "rate_Hz": cfg.rate, "config": cfg.resolved_yaml()}
+    # execute, with its parts timed inside it (CPU time of the thread that runs them)
+    parts: dict[str, list[float]] = {"metrics + verdict": [], "storing": [], "provenance": []}
+    acc = {k: 0.0 for k in parts}
 
-    def write():
-        d = tmp / f"w{time.perf_counter_ns()}"
-        d.mkdir()
-        store.write_run(d, attrs, signals, mets, pp)
+    def timed(owner, attr, label):
+        fn = getattr(owner, attr)
 
-    t_store = _median(write)
-    t_exec = _median(lambda: runner.execute(cfg, tmp / "exec"))
-    c_exec = _median(lambda: runner.execute(cfg, tmp / "exec"), clock=time.process_time)
+        def w(*a, **k):
+            c0 = time.thread_time()
+            try:
+                return fn(*a, **k)
+            finally:
+                acc[label] += time.thread_time() - c0
+        setattr(owner, attr, w)
+        return fn
+
+    orig = [(metrics, "judge", timed(metrics, "judge", "metrics + verdict")),
+            (provenance, "attrs", timed(provenance, "attrs", "provenance"))]
+    for cls, attr in ((store.RunWriter, "_create"), (store.RunWriter, "append"), (store.RunWriter, "tail"),
+                      (store.RunWriter, "finish")):
+        orig.append((cls, attr, timed(cls, attr, "storing")))
+    ex_w, ex_c = [], []
+    for _ in range(7):
+        for k in acc:
+            acc[k] = 0.0
+        t0, c0 = time.perf_counter(), time.process_time()
+        runner.execute(cfg, tmp / "exec")
+        ex_w.append(time.perf_counter() - t0)
+        ex_c.append(time.process_time() - c0)
+        for k in acc:
+            parts[k].append(acc[k])
+    for owner, attr, fn in orig:
+        setattr(owner, attr, fn)
+    t_exec, c_exec = statistics.median(ex_w), statistics.median(ex_c)
+    c_parts = {k: statistics.median(v) for k, v in parts.items()}
     print(f"config {Path(args.config).name}: {cfg.duration:g} s at {cfg.rate:g} Hz, {cfg.plant.model} plant, "
           f"{cfg.controller.type}")
-    print("per point, warm, in one process (median of 5):")
-    for name, t in (("validation (load_config)", t_valid), ("build", t_build), ("pure loop (run_loop)", t_loop),
-                    ("metrics", t_metrics), ("storing (write_run)", t_store), ("whole runner.execute", t_exec)):
-        print(f"  {name:<26} {1e3 * t:8.1f} ms wall")
-    print(f"  {'pure loop, CPU time':<26} {1e3 * c_loop:8.1f} ms; whole execute {1e3 * c_exec:.1f} ms CPU")
+    print("per point, warm, in one process (median; CPU time unless said):")
+    print(f"  {'validation (load_config)':<28} {1e3 * t_valid:8.1f} ms wall (in the parent, before the pool starts)")
+    print(f"  {'build':<28} {1e3 * t_build:8.1f} ms wall")
+    print(f"  {'pure loop (run_loop)':<28} {1e3 * c_loop:8.1f} ms CPU, {1e3 * t_loop:.1f} ms wall")
+    print(f"  {'whole runner.execute':<28} {1e3 * c_exec:8.1f} ms CPU, {1e3 * t_exec:.1f} ms wall")
+    print(f"  {'  beyond the loop':<28} {1e3 * (c_exec - c_loop):8.1f} ms CPU, of which:")
+    for k, v in c_parts.items():
+        print(f"  {'    ' + k:<28} {1e3 * v:8.1f} ms CPU")
+    rest = c_exec - c_loop - sum(c_parts.values())
+    print(f"  {'    the rest':<28} {1e3 * rest:8.1f} ms CPU (build, threads; negative: the streamed loop "
+          "is cheaper than the in-memory one, which joins its rows)")
 
     n = args.workers
     spec = sspec.from_cli(Path(args.config), [f"seed=range(1000,{1000 + args.points})"], name="bench")
     spec.build()
     stamps: list[float] = []
     pool = LocalPool(n)
+    r0s, r0c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    la0 = os.getloadavg()[0]
     t0 = time.perf_counter()
     res = run_sweep(spec, tmp / "sweep", pool, on_progress=lambda i, tot, row: stamps.append(time.perf_counter())
                     if row else None, table_every=1.0)
     total = time.perf_counter() - t0
+    r1s, r1c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu_parent = (r1s.ru_utime + r1s.ru_stime) - (r0s.ru_utime + r0s.ru_stime)
+    cpu_workers = (r1c.ru_utime + r1c.ru_stime) - (r0c.ru_utime + r0c.ru_stime)
     steady = (len(stamps) - 1) / (stamps[-1] - stamps[0]) if len(stamps) > 1 else float("nan")
     ideal_loop = n / t_loop
     ideal_exec = n / t_exec
+    pts = len(stamps)
     print(f"sweep of {args.points} points on {n} workers (local pool):")
-    print(f"  pool start-up              {pool.startup_s:8.2f} s (until every worker is ready; "
-          "kernels load with its first point)")
-    print(f"  first result after         {stamps[0] - t0:8.2f} s; all {len(stamps)} after {total:.2f} s")
-    print(f"  steady-state rate          {steady:8.2f} points/s")
+    print(f"  pool start-up              {pool.startup_s:8.2f} s (fork until every worker is ready)")
+    print(f"  first result after         {stamps[0] - t0:8.2f} s; all {pts} after {total:.2f} s")
+    print("wall-time based (measures the other jobs too on a shared machine):")
+    print(f"  steady-state rate          {steady:8.2f} points/s (first to last result)")
     print(f"  ideal, cores / pure loop   {ideal_loop:8.2f} points/s  -> efficiency {100 * steady / ideal_loop:5.1f} %")
     print(f"  ideal, cores / execute     {ideal_exec:8.2f} points/s  -> efficiency {100 * steady / ideal_exec:5.1f} %")
     journal = tmp / "sweep" / "sweeps" / "bench" / "journal.jsonl"
@@ -117,19 +148,27 @@ def main() -> None:
     cpu = sum(r["cpu_s"] for r in rows)
     # from the first point's start (the first result minus its own time) to the last result
     span = stamps[-1] - (stamps[0] - rows[0]["wall_s"])
-    print(f"  workers busy               {100 * wall / (n * span):8.1f} % of the sweep's span (dispatch loss)")
-    print(f"  per point in a worker      {1e3 * wall / len(rows):8.1f} ms wall, {1e3 * cpu / len(rows):.1f} ms CPU "
-          f"(alone: {1e3 * t_exec:.1f} ms wall; wall > CPU means the cores were shared)")
     busy = wall / (n * span)
-    print("the same, in CPU time (robust when other jobs share the cores):")
-    print(f"  rate with free cores       {n * busy / (cpu / len(rows)):8.2f} points/s = cores x busy / CPU per point")
-    print(f"  ideal, cores / loop CPU    {n / c_loop:8.2f} points/s  -> efficiency "
-          f"{100 * busy * c_loop / (cpu / len(rows)):5.1f} %")
-    print(f"  ideal, cores / execute CPU {n / c_exec:8.2f} points/s  -> efficiency "
-          f"{100 * busy * c_exec / (cpu / len(rows)):5.1f} %")
+    print(f"  workers busy               {100 * busy:8.1f} % of the sweep's span (dispatch loss)")
+    print("CPU-time based (the steadier figure):")
+    print(f"  CPU per point in run_point {1e3 * cpu / len(rows):8.1f} ms (execute + the journal row)")
+    print(f"  CPU per point, workers     {1e3 * cpu_workers / pts:8.1f} ms (all their CPU: start-up, pipes, "
+          "warm-up included)")
+    print(f"  CPU per point, parent      {1e3 * cpu_parent / pts:8.1f} ms (dispatch, journal, tables; "
+          "its own start-up included)")
+    per = (cpu_workers + cpu_parent) / pts
+    print(f"  per-point overhead         {1e3 * (per - c_loop):8.1f} ms CPU outside the loop "
+          f"({1e3 * c_loop:.1f} ms loop)")
+    print(f"  efficiency, loop CPU       {100 * c_loop / per:8.1f} %  = loop CPU / all CPU per point "
+          "(the rate on free cores over the ideal)")
+    print(f"  efficiency, execute CPU    {100 * c_exec / per:8.1f} %  (what the pool itself loses)")
+    loop_w = sum(r.get("loop_cpu_s", 0.0) for r in rows) / len(rows)
+    print(f"  loop CPU in the workers    {1e3 * loop_w:8.1f} ms per point (alone {1e3 * c_loop:.1f} ms: two busy "
+          "cores slow each other)")
+    print(f"  efficiency, workers' loop  {100 * loop_w / per:8.1f} %  = their loop CPU / all CPU per point "
+          "(overhead only, contention apart)")
     print(f"  verdicts                   {res.counts}")
-    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
-
+    print(f"load average {la0:.2f} before, {os.getloadavg()[0]:.2f} after, on {os.cpu_count()} cores")
 
 if __name__ == "__main__":
     main()

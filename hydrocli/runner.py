@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import shutil
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -108,6 +109,10 @@ class Outcome:
     storage_failed: str = ""
     #: a signal that arrived after the run was stored complete ('' if none): exit 130 anyway
     late_signal: str = ""
+    #: the root attributes written into the final file (status and reason as stored)
+    attrs: dict | None = None
+    #: CPU time of the loop's thread while the loop ran [s] (the writer thread's appends apart)
+    loop_cpu_s: float = 0.0
 
 
 #: metrics read back at most this many of the last ticks of a run (bounded memory for any
@@ -218,6 +223,7 @@ def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: G
     n, T = cfg.n_ticks, cfg.T
     B = max(1, min(int(block), n))
     sink = FileSink(writer, len(specs), B)
+    c0 = time.thread_time()
     try:
         res = run_loop(ex.backend, ex.controller, ex.reference_at, n, T, cfg.command_limit, ex.ref_unit,
                        sink=sink, block=B, progress=progress, guard=guard)
@@ -228,6 +234,7 @@ def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: G
             res = LoopResult([s[0] for s in specs], [s[1] for s in specs], [s[2] for s in specs], None,
                              INTERRUPTED if isinstance(exc, KeyboardInterrupt) else FAILED,
                              f"{type(exc).__name__}: {one_line(exc)}", 0, way)
+    loop_cpu = time.thread_time() - c0
     with guard.hold():
         sink.close()
         writer = sink.writer  # the fallback's, if the runs folder failed during the run
@@ -292,7 +299,8 @@ def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: G
     return Outcome(path.parent.name, path, status, reason, mets, res, stability, note,
                    verdict.verdict if verdict is not None else "unknown",
                    verdict.reason if verdict is not None else stability,
-                   stored_instead=stored_instead, storage_failed=storage_failed, late_signal=late_signal)
+                   stored_instead=stored_instead, storage_failed=storage_failed, late_signal=late_signal,
+                   attrs={**attrs, "status": status, "reason": reason}, loop_cpu_s=loop_cpu)
 
 
 def _finish_elsewhere(writer: store.RunWriter, attrs, mets, last_word) -> tuple[Path, str | None]:

@@ -67,7 +67,13 @@ def run_point(task: Task, root: str) -> dict:
     t0, c0 = time.perf_counter(), time.process_time()
     try:
         out = runner.execute(task.cfg, Path(root), extra_attrs=task.attrs)
-        row = result_row(store.info(Path(root), out.run_id))
+        if out.stored_instead or out.storage_failed or out.attrs is None:
+            row = result_row(store.info(Path(root), out.run_id))  # not where it should be: as a reader sees it
+        else:  # the attributes and metrics just written (the row a rebuild reads back from the file)
+            # (in the file's order: HDF5 lists a group's members by name)
+            mets = {k: (float(out.metrics[k][0]), str(out.metrics[k][1])) for k in sorted(out.metrics)}
+            row = result_row(store.RunInfo(out.run_id, out.path, out.attrs, mets))
+        row["loop_cpu_s"] = out.loop_cpu_s
     except Exception as exc:  # a point that raises: recorded, the sweep goes on
         tb = traceback.extract_tb(exc.__traceback__)
         where = f" (at {Path(tb[-1].filename).name}:{tb[-1].lineno})" if tb else ""
