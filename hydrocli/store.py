@@ -171,7 +171,7 @@ def write_run(run_dir: Path, attrs: dict, signals: list[tuple[str, np.ndarray, s
         _write_tail(f, attrs, metrics, plant_params)
         _write_tables_and_checksum(f, tables, data)
         # status is written last: a file that says complete has everything above
-        _put_attrs(f.id, {"status": attrs["status"]})
+        _put_attrs(f.id, {"status": attrs["status"]}, replace=True)
     os.replace(part, final)
     return final
 
@@ -185,7 +185,7 @@ def _write_tables_and_checksum(f, tables: dict | None, data=None) -> None:
         d = np.asarray(d, dtype=np.float64)
         did = _new_dataset(gt.id, name, d.shape, data=d)
         _put_attrs(did, meta)
-    _put_attrs(f.id, {"signals_sha256": signals_checksum(f["signals"] if data is None else data)})
+    _put_attrs(f.id, {"signals_sha256": signals_checksum(f["signals"] if data is None else data)}, replace=True)
 
 
 def fallback_root() -> Path:
@@ -350,6 +350,49 @@ def _write_tail(f, attrs: dict, metrics: dict, plant_params: dict | None) -> Non
                        {"units": meta["unit"], "source": meta["source"], "description": meta["description"]})
 
 
+def _sampling_interval(f, attrs: dict) -> None:
+    if "rate_Hz" in attrs:
+        _put_attrs(f["signals"].id, {"sampling_interval": 1.0 / float(attrs["rate_Hz"]),
+                                     "sampling_interval_units": "s"}, replace=True)
+
+
+def _parameter_values(f, plant_params: dict | None) -> None:
+    """The values of /plant_params (a skeleton has them named and described, with zeros)."""
+    gid = f["plant_params"].id
+    for name, (value, _) in (plant_params or {}).items():
+        h5py.h5d.open(gid, name.encode()).write(h5py.h5s.ALL, h5py.h5s.ALL, np.array(float(value)))
+
+
+def _pp_key(plant_params: dict | None) -> tuple:
+    return tuple((k, m["unit"], m["source"], m["description"]) for k, (_, m) in (plant_params or {}).items())
+
+
+#: file images of skeletons (the objects a kind of run always has), made once per process
+_SKELETONS: dict[tuple, bytes] = {}
+_SKELETONS_MAX = 16
+
+
+def _skeleton(key: tuple, build, libver=None) -> bytes:
+    """The image of an HDF5 file that ``build(f)`` fills (in memory, core driver), cached by
+    ``key``: copying it costs a few microseconds, making its ~250 objects a few milliseconds."""
+    image = _SKELETONS.get(key)
+    if image is None:
+        kw = {"libver": libver} if libver else {}
+        with h5py.File(f"skeleton-{len(_SKELETONS)}", "w", driver="core", backing_store=False, **kw) as f:
+            build(f)
+            f.flush()
+            image = f.id.get_file_image()
+        if len(_SKELETONS) >= _SKELETONS_MAX:
+            _SKELETONS.pop(next(iter(_SKELETONS)))
+        _SKELETONS[key] = image
+    return image
+
+
+def _write_image(path: Path, image: bytes) -> None:
+    with open(path, "wb") as fh:
+        fh.write(image)
+
+
 def _fsync(path: Path) -> None:
     try:
         fd = os.open(path, os.O_RDONLY)
@@ -442,21 +485,33 @@ class RunWriter:
 
     def _create(self) -> None:
         check_room(self.dir, 0, 4096 * (len(self.specs) + 8))
+        # the objects every run of this kind has (signals described, t their scale, the plant
+        # parameters named) come from a skeleton file made once per process; the run adds its
+        # own attributes and parameter values
+        key = ("stream", self.specs, _pp_key(self.plant_params), self.compress)
+        _write_image(self.path, _skeleton(key, lambda f: self._skeleton(f), libver="latest"))
         # a chunk cache of two chunks per dataset: the writer appends whole chunks and never
         # reads back, and HDF5's default (8 MiB per dataset) would hold 8 MiB x n_signals
-        f = h5py.File(self.path, "w", libver="latest", rdcc_nbytes=2 * CHUNK * 8)
+        f = h5py.File(self.path, "r+", libver="latest", rdcc_nbytes=2 * CHUNK * 8)
         self.f = f
         _set_attrs(f, {**self.attrs, "writer_pid": os.getpid(), "writer_host": socket.gethostname()})
         _put_attrs(f.id, {"status": RUNNING, "reason": ""}, replace=True)
-        g = f.create_group("signals")
-        self._ids = [_new_dataset(g.id, name, 0, resizable=True, compress=self.compress) for name, _, _ in self.specs]
-        _describe_signals(g, self.specs)
-        _write_tail(f, self.attrs, {}, self.plant_params)
+        gid = f["signals"].id
+        self._ids = [h5py.h5d.open(gid, name.encode()) for name, _, _ in self.specs]
+        _sampling_interval(f, self.attrs)
+        _parameter_values(f, self.plant_params)
         # SWMR: every dataset and attribute exists before this line; from here on only resize + write
         f.swmr_mode = True
         f.flush()
         self._synced = self._flushed = time.monotonic()
         self._unflushed = 0
+
+    def _skeleton(self, f) -> None:
+        g = f.create_group("signals")
+        for name, _, _ in self.specs:
+            _new_dataset(g.id, name, 0, resizable=True, compress=self.compress)
+        _describe_signals(g, self.specs)
+        _write_tail(f, {}, {}, self.plant_params)
 
     def _drop_file(self) -> None:
         if self.f is not None:
@@ -560,20 +615,31 @@ class RunWriter:
         whole = self._whole
         if whole is not None and any(v.size != self.rows for v in whole.values()):
             whole = None
-        with h5py.File(part, "w") as dst:
+        if whole is not None:  # every row is in memory: a skeleton of the final file, then the run's own
+            key = ("final", self.specs, self.rows, _pp_key(self.plant_params),
+                   tuple((k, str(u)) for k, (_, u) in metrics.items()))
+            _write_image(part, _skeleton(key, lambda f: self._final_skeleton(f, metrics)))
+        with h5py.File(part, "r+" if whole is not None else "w") as dst:
             _set_attrs(dst, {**attrs, "ticks": attrs.get("ticks", self.rows)})
-            g = dst.create_group("signals")
-            with h5py.File(self.path, "r") as src:
-                if whole is not None:  # every row is in memory: written whole, contiguous
-                    for name, _, _ in self.specs:
-                        _new_dataset(g.id, name, self.rows, data=whole[name])
-                else:
+            if whole is not None:
+                gid = dst["signals"].id
+                for name, _, _ in self.specs:  # contiguous, written whole
+                    if self.rows:
+                        h5py.h5d.open(gid, name.encode()).write(h5py.h5s.ALL, h5py.h5s.ALL, whole[name])
+                _sampling_interval(dst, attrs)
+                _parameter_values(dst, self.plant_params)
+                gm = dst["metrics"].id
+                for name, (value, _) in metrics.items():
+                    h5py.h5d.open(gm, name.encode()).write(h5py.h5s.ALL, h5py.h5s.ALL, np.array(float(value)))
+            else:
+                g = dst.create_group("signals")
+                with h5py.File(self.path, "r") as src:
                     for name, _, _ in self.specs:
                         _copy_chunks(src["signals"][name], g, name, self.rows)
-                # the plant parameters as streamed (H5Ocopy: in C, 5x faster than writing them again)
-                h5py.h5o.copy(src.id, b"plant_params", dst.id, b"plant_params")
-            _describe_signals(g, self.specs)
-            _write_tail(dst, attrs, metrics, None)
+                    # the plant parameters as streamed (H5Ocopy: in C, 5x faster than writing them again)
+                    h5py.h5o.copy(src.id, b"plant_params", dst.id, b"plant_params")
+                _describe_signals(g, self.specs)
+                _write_tail(dst, attrs, metrics, None)
             _write_tables_and_checksum(dst, self.tables, whole)
             status, reason = last_word() if last_word is not None else (attrs["status"], attrs.get("reason", ""))
             _put_attrs(dst.id, {"reason": reason}, replace=True)
@@ -587,6 +653,15 @@ class RunWriter:
             _fsync(out_dir)
         self.release()
         return final
+
+    def _final_skeleton(self, f, metrics: dict) -> None:
+        """The final file's objects without the run's values: signals (contiguous, rows long,
+        described, t their scale), metrics and plant parameters named, with their units."""
+        g = f.create_group("signals")
+        for name, _, _ in self.specs:
+            _new_dataset(g.id, name, self.rows)
+        _describe_signals(g, self.specs)
+        _write_tail(f, {}, {k: (0.0, u) for k, (_, u) in metrics.items()}, self.plant_params)
 
     def release(self) -> None:
         """Let go of the lock (what is left reads as whatever its status says, or crashed)."""

@@ -79,6 +79,30 @@ def test_final_file_keeps_the_contract(tmp_path):
     assert not [d for d in os.listdir(tmp_path) if d.startswith(".")]  # no staging folder left
 
 
+def test_runs_made_from_one_skeleton_carry_their_own_values(tmp_path):
+    """The store makes the objects a kind of run always has once per process (a skeleton file
+    image) and copies it: two runs of one kind, differing in a plant parameter and the noise,
+    each hold their own parameters, metrics, signals and checksum; a run of another kind (other
+    signals, other parameter sources) gets its own skeleton."""
+    a = runner.execute(short(CLOSED_LOOP_SINE, 0.3, "plant.params.Ps=9e6", *NOISY), tmp_path)
+    b = runner.execute(short(CLOSED_LOOP_SINE, 0.3, "plant.params.Ps=8e6", *NOISY[:-1], "seed=12"), tmp_path)
+    c = runner.execute(short(OPEN_LOOP_SINE, 0.3), tmp_path)
+    nominal = short(OPEN_LOOP_SINE, 0.3).plant.parameters().Ps
+    for out, ps, override in ((a, 9e6, True), (b, 8e6, True), (c, nominal, False)):
+        info = store.info(tmp_path, out.run_id)  # verified against its checksum
+        assert info.attrs["status"] == "complete" and info.attrs["run_id"] == out.run_id
+        assert {k: v for k, (v, _) in info.metrics.items()} == {k: v for k, (v, _) in out.metrics.items()}
+        value, units, src = store.load_plant_params(out.path)["Ps"]
+        assert value == ps and units == "Pa" and (src == "override") == override
+        with h5py.File(out.path, "r") as f:
+            assert f["signals"].attrs["sampling_interval"] == pytest.approx(1e-3)
+            assert f["signals/position"].attrs["units"] == "m"
+            assert list(f["signals/position"].dims[0].keys()) == ["t"]
+    _, sa = _stored(a.path)
+    _, sb = _stored(b.path)
+    assert not np.array_equal(sa["position"], sb["position"])
+
+
 def test_a_long_run_is_streamed_compressed_and_copied_chunk_for_chunk(tmp_path, monkeypatch):
     """Past the metrics window (2^18 ticks; 3000 here) the streamed chunks are gzip + shuffle
     and the final file copies them as they are: the same rows, bit for bit, as a short run's
@@ -251,16 +275,16 @@ def test_a_signal_while_the_file_is_made_leaves_nothing(tmp_path, monkeypatch):
 def test_a_signal_while_the_final_file_is_written_keeps_the_run(tmp_path, monkeypatch):
     import signal
 
-    describe = store._describe_signals
+    checksum = store._write_tables_and_checksum
     sent = []
 
-    def interrupted_describe(g, specs):
-        if not sent and g.file.filename.endswith(".partial"):
+    def interrupted_checksum(f, tables, data=None):
+        if not sent and f.filename.endswith(".partial"):
             sent.append(1)
             os.kill(os.getpid(), signal.SIGTERM)
-        return describe(g, specs)
+        return checksum(f, tables, data)
 
-    monkeypatch.setattr(store, "_describe_signals", interrupted_describe)
+    monkeypatch.setattr(store, "_write_tables_and_checksum", interrupted_checksum)
     cfg = short(OPEN_LOOP_SINE, 0.5)
     out = runner.execute(cfg, tmp_path)
     assert sent and out.status == "interrupted"
