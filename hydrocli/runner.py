@@ -222,7 +222,7 @@ def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: G
                    stored_instead: str) -> Outcome:
     n, T = cfg.n_ticks, cfg.T
     B = max(1, min(int(block), n))
-    sink = FileSink(writer, len(specs), B)
+    sink = FileSink(writer, len(specs), B, threaded=cfg.backend.type != "sim")  # a rig: h5py off the loop thread
     c0 = time.thread_time()
     try:
         res = run_loop(ex.backend, ex.controller, ex.reference_at, n, T, cfg.command_limit, ex.ref_unit,

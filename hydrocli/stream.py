@@ -35,18 +35,26 @@ class StorageError(OSError):
 
 
 class FileSink:
-    def __init__(self, writer: store.RunWriter, n_cols: int, block: int, pool: int = POOL):
+    """``threaded=False`` (a simulation: its loop thread holds the GIL, so a writer thread
+    overlaps nothing and costs its hand-offs) appends in ``submit`` itself, which the engine
+    calls in its critical section (signals wait for the end of the append)."""
+
+    def __init__(self, writer: store.RunWriter, n_cols: int, block: int, pool: int = POOL,
+                 threaded: bool = True):
         self.writer = writer
         self.block = block
+        self.threaded = threaded
         self._free: queue.Queue = queue.Queue()
-        for _ in range(pool):
+        for _ in range(pool if threaded else 1):
             self._free.put(np.empty((block, n_cols)))
         self._todo: queue.Queue = queue.Queue()
         self.error: BaseException | None = None  # the fallback failed too: nothing more is stored
         self.storage_error: str = ""             # the first storage error (the run moved)
         self.moved_from: Path | None = None
-        self._thread = threading.Thread(target=self._run, name="hydroservo-writer", daemon=True)
-        self._thread.start()
+        self._thread = None
+        if threaded:
+            self._thread = threading.Thread(target=self._run, name="hydroservo-writer", daemon=True)
+            self._thread.start()
 
     # ---- the loop thread's side
     def acquire(self) -> np.ndarray:
@@ -56,12 +64,22 @@ class FileSink:
         if self.error is not None:
             self._free.put(buf)
             raise StorageError(f"storing the run failed ({self.error})")
-        self._todo.put((buf, m))
+        if self.threaded:
+            self._todo.put((buf, m))
+            return
+        try:
+            self._append(buf[:m])
+        except BaseException as exc:  # noqa: BLE001 - the run ends failed with the rows stored so far
+            self.error = exc
+            raise StorageError(f"storing the run failed ({exc})") from None
+        finally:
+            self._free.put(buf)
 
     def close(self) -> None:
         """Wait until every row handed over is written."""
-        self._todo.put(None)
-        self._thread.join()
+        if self._thread is not None:
+            self._todo.put(None)
+            self._thread.join()
 
     # ---- the writer thread
     def _run(self) -> None:
