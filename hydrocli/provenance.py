@@ -122,7 +122,45 @@ def plant_params(P: PlantParams, cfg) -> dict[str, tuple[float, dict]]:
 
 @lru_cache(maxsize=1)
 def packages() -> dict[str, str]:
-    """{distribution: version} of hydroservo's dependencies, transitively (extras left out)."""
+    """{distribution: version} of hydroservo's dependencies, transitively (extras left out),
+    plus ``hdf5``.  Listing them reads ~40 distributions' metadata (30-80 ms here), so the
+    result is cached per process and on disk (``_cache_file``), keyed by the interpreter and
+    every import-path folder's modification time (an install or removal changes it)."""
+    stamp = _path_stamp()
+    cache = _cache_file()
+    try:
+        doc = json.loads(cache.read_text(encoding="utf-8"))
+        if doc.get("stamp") == stamp and isinstance(doc.get("packages"), dict):
+            return doc["packages"]
+    except (OSError, ValueError, AttributeError):
+        pass
+    out = _list_packages()
+    try:
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        tmp = cache.with_name(f".{cache.name}.{os.getpid()}")
+        tmp.write_text(json.dumps({"stamp": stamp, "packages": out}), encoding="utf-8")
+        os.replace(tmp, cache)
+    except OSError:  # no writable cache folder: listed again by the next process
+        pass
+    return out
+
+
+def _cache_file() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "hydroservo" / "packages.json"
+
+
+def _path_stamp() -> list:
+    out: list = [sys.executable, sys.version, __version__]
+    for entry in sys.path:
+        try:
+            out.append([entry, os.stat(entry or ".").st_mtime_ns])
+        except OSError:
+            out.append([entry, None])
+    return out
+
+
+def _list_packages() -> dict[str, str]:
     out: dict[str, str] = {}
     try:
         todo = [_req_name(r) for r in (metadata.requires("hydroservo") or []) if "extra ==" not in r]
