@@ -129,9 +129,15 @@ def simulate(cfg: ExperimentConfig, progress: Callable[[int], None] | None = Non
                     ex.ref_unit, block=block, progress=progress)
 
 
+#: the log block of a simulated run streamed to its file [ticks]: four chunks, so a 10-s run is
+#: one append (a rig keeps engine.BLOCK: it hands its rows over once a second anyway); a crash
+#: keeps every whole block handed over (the engine also hands over once a second of wall time)
+SIM_BLOCK = 4 * BLOCK
+
+
 def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] | None = None,
             source: provenance.Source | None = None, extra_attrs: dict | None = None,
-            block: int = BLOCK) -> Outcome:
+            block: int | None = None) -> Outcome:
     """Build, run and store one experiment, streaming its rows to ``root/<run_id>/run.h5``.
 
     Nothing touches the disk before the config is valid and the parts are built.  The run
@@ -221,6 +227,8 @@ def _new_writer(root: Path, cfg: ExperimentConfig, specs, pp, extra: dict) -> st
 def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: Guard, progress, block: int,
                    stored_instead: str) -> Outcome:
     n, T = cfg.n_ticks, cfg.T
+    if block is None:
+        block = SIM_BLOCK if cfg.backend.type == "sim" else BLOCK
     B = max(1, min(int(block), n))
     sink = FileSink(writer, len(specs), B, threaded=cfg.backend.type != "sim")  # a rig: h5py off the loop thread
     c0 = time.thread_time()

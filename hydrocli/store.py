@@ -40,6 +40,7 @@ import json
 import os
 import socket
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -176,16 +177,40 @@ def write_run(run_dir: Path, attrs: dict, signals: list[tuple[str, np.ndarray, s
     return final
 
 
-def _write_tables_and_checksum(f, tables: dict | None, data=None) -> None:
+def _write_tables_and_checksum(f, tables: dict | None, data=None, digest=None) -> None:
     """/tables (a run's reference table, for ``rerun``) and ``signals_sha256`` over the signal
     data (checked on every read, so a flipped bit reads as damaged, never as complete);
-    ``data`` (name -> array, the signals as written) spares reading them back."""
+    ``data`` (name -> array, the signals as written) spares reading them back, and ``digest()``
+    (its checksum, computed meanwhile) spares computing it here."""
     for name, (d, meta) in (tables or {}).items():
         gt = f.require_group("tables")
         d = np.asarray(d, dtype=np.float64)
         did = _new_dataset(gt.id, name, d.shape, data=d)
         _put_attrs(did, meta)
-    _put_attrs(f.id, {"signals_sha256": signals_checksum(f["signals"] if data is None else data)}, replace=True)
+    sha = digest() if digest is not None else signals_checksum(f["signals"] if data is None else data)
+    _put_attrs(f.id, {"signals_sha256": sha}, replace=True)
+
+
+class _Checksum(threading.Thread):
+    """``signals_checksum`` in a thread: hashlib lets go of the GIL over large buffers, so the
+    hashing runs on another core while the final file is written (same result, less wall time)."""
+
+    def __init__(self, data: dict):
+        super().__init__(name="hydroservo-checksum", daemon=True)
+        self.data, self.value, self.error = data, None, None
+        self.start()
+
+    def run(self) -> None:
+        try:
+            self.value = signals_checksum(self.data)
+        except BaseException as exc:  # noqa: BLE001 - raised in the writer's thread instead
+            self.error = exc
+
+    def __call__(self) -> str:
+        self.join()
+        if self.error is not None:
+            raise self.error
+        return self.value
 
 
 def fallback_root() -> Path:
@@ -615,6 +640,7 @@ class RunWriter:
         whole = self._whole
         if whole is not None and any(v.size != self.rows for v in whole.values()):
             whole = None
+        digest = _Checksum(whole) if whole is not None else None
         if whole is not None:  # every row is in memory: a skeleton of the final file, then the run's own
             key = ("final", self.specs, self.rows, _pp_key(self.plant_params),
                    tuple((k, str(u)) for k, (_, u) in metrics.items()))
@@ -640,7 +666,7 @@ class RunWriter:
                     h5py.h5o.copy(src.id, b"plant_params", dst.id, b"plant_params")
                 _describe_signals(g, self.specs)
                 _write_tail(dst, attrs, metrics, None)
-            _write_tables_and_checksum(dst, self.tables, whole)
+            _write_tables_and_checksum(dst, self.tables, whole, digest)
             status, reason = last_word() if last_word is not None else (attrs["status"], attrs.get("reason", ""))
             _put_attrs(dst.id, {"reason": reason}, replace=True)
             # status is written last: a file that says complete has everything above

@@ -226,7 +226,7 @@ def test_a_backend_fault_gives_its_message(tmp_path, monkeypatch):
         return advance(self)
 
     monkeypatch.setattr(SimBackend, "advance", faulty)
-    out = runner.execute(short(OPEN_LOOP_SINE, 6.0), tmp_path)
+    out = runner.execute(short(OPEN_LOOP_SINE, 6.0), tmp_path, block=4096)
     a, sig = _stored(out.path)
     assert a["status"] == "failed" and a["way_out"] == "fault"
     assert a["reason"] == "position limit 0.05 m crossed (x1 = 0.0503 m) at t = 4.0990 s"
@@ -278,11 +278,11 @@ def test_a_signal_while_the_final_file_is_written_keeps_the_run(tmp_path, monkey
     checksum = store._write_tables_and_checksum
     sent = []
 
-    def interrupted_checksum(f, tables, data=None):
+    def interrupted_checksum(f, *args):
         if not sent and f.filename.endswith(".partial"):
             sent.append(1)
             os.kill(os.getpid(), signal.SIGTERM)
-        return checksum(f, tables, data)
+        return checksum(f, *args)
 
     monkeypatch.setattr(store, "_write_tables_and_checksum", interrupted_checksum)
     cfg = short(OPEN_LOOP_SINE, 0.5)
@@ -442,13 +442,13 @@ def test_a_failing_final_write_moves_the_finished_run(tmp_path, fallback, monkey
 def test_when_the_fallback_fails_too_the_rows_so_far_are_kept_and_the_run_fails(tmp_path, fallback, monkeypatch):
     runs = tmp_path / "runs"
     _fail_appends_under(monkeypatch, tmp_path, after=1)  # runs/ and the fallback both fail
-    result = CliRunner().invoke(app, ["run", str(OPEN_LOOP_SINE), "duration=10", "--runs-dir", str(runs)])
+    result = CliRunner().invoke(app, ["run", str(OPEN_LOOP_SINE), "duration=40", "--runs-dir", str(runs)])
     assert result.exit_code == 1 and "Traceback" not in result.stderr
     assert len([ln for ln in result.stderr.splitlines() if ln.startswith("error:")]) == 1
     (run,) = list(runs.iterdir())
     info = store.info(runs, run.name)
     assert info.attrs["status"] == "failed" and "StorageError" in info.attrs["reason"]
-    assert int(info.attrs["ticks"]) == 4096  # the block stored before the failure
+    assert int(info.attrs["ticks"]) == runner.SIM_BLOCK == 16384  # the block stored before the failure
     assert not list(fallback.iterdir())
 
 
