@@ -136,10 +136,18 @@ def publish(staging: Path, run_id: str) -> Path:
     return final
 
 
+#: when this process last looked for stale staging folders, per runs folder (a look lists the
+#: whole folder: once per run would make a long sweep's runs cost O(n) each)
+_SWEPT: dict[str, float] = {}
+
+
 def _sweep_staging(root: Path) -> None:
     import shutil
-    import time
 
+    now = time.monotonic()
+    if now - _SWEPT.get(str(root), -1e9) < STALE_STAGING_S / 2:
+        return
+    _SWEPT[str(root)] = now
     try:
         entries = [d for d in root.iterdir() if d.name.startswith(".") and d.name.endswith(".new")]
     except OSError:
