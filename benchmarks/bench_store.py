@@ -42,7 +42,9 @@ class Timers:
         self._depth: dict[str, int] = defaultdict(int)
 
     def wrap(self, owner, attr: str, label: str) -> None:
-        fn = getattr(owner, attr)
+        fn = getattr(owner, attr, None)
+        if fn is None:  # (an older store without this step: benchmarks/bench_store.py run on it)
+            return
         t = self
 
         def timed(*a, **k):

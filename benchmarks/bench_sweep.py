@@ -73,7 +73,9 @@ def main() -> None:
     acc = {k: 0.0 for k in parts}
 
     def timed(owner, attr, label):
-        fn = getattr(owner, attr)
+        fn = getattr(owner, attr, None)
+        if fn is None:  # (an older store without this step)
+            return None
 
         def w(*a, **k):
             c0 = time.thread_time()
@@ -100,7 +102,8 @@ def main() -> None:
         for k in acc:
             parts[k].append(acc[k])
     for owner, attr, fn in orig:
-        setattr(owner, attr, fn)
+        if fn is not None:
+            setattr(owner, attr, fn)
     t_exec, c_exec = statistics.median(ex_w), statistics.median(ex_c)
     c_parts = {k: statistics.median(v) for k, v in parts.items()}
     print(f"config {Path(args.config).name}: {cfg.duration:g} s at {cfg.rate:g} Hz, {cfg.plant.model} plant, "
