@@ -12,13 +12,18 @@ Layout (MATLAB's ``h5read`` and h5py read it in three lines):
     /plant_params/<n> scalar float64; attrs units, source, description
 
 Written while the run runs (``RunWriter``): ``run.h5`` is created before the first tick
-with every dataset empty, chunked (4096 samples), gzip + shuffle and resizable, and
-``status = running``; then it is switched to SWMR mode, and each block of rows the
-engine hands over is appended and flushed (fsynced at most once a second), so a reader
+with every dataset empty, chunked (4096 samples) and resizable (plain for a run within the
+metrics window, gzip + shuffle beyond), and ``status = running``; then it is switched to
+SWMR mode, and each block of rows the engine hands over is appended and flushed (at most
+every 50 ms of wall time; a rig's file is fsynced at most once a second), so a reader
 (``hydroservo watch``, ``show``, ``plot``) can open it live with ``swmr=True``.  At the end
-the file is rebuilt as ``run.h5.partial`` in the default (HDF5 1.8-readable) format: the
-datasets copied compressed chunk for chunk, no recompression; metrics; ``status`` written
-last; fsynced, then renamed over ``run.h5``: a file that says ``complete`` is whole.
+the file is rebuilt as ``run.h5.partial`` in the default (HDF5 1.8-readable) format: a run
+within the metrics window from its rows kept in memory (contiguous datasets), a longer one
+with its chunks copied as stored (no recompression); metrics; ``status`` written last;
+renamed over ``run.h5`` (fsynced first on a rig): a file that says ``complete`` is whole.
+The objects every run of a kind has (signals with units, descriptions, origin and ``t``
+as their dimension scale; plant parameters and metrics named) are made once per process
+as in-memory file images (skeletons) and copied; each run writes its own values.
 
 Running or crashed: while it writes, the writer holds an exclusive ``flock`` on
 ``run.lock`` beside the file (the kernel drops it when the process dies, however it

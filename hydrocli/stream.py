@@ -1,11 +1,13 @@
-"""The writer thread between the loop and the run file (ECOSYSTEM.md: keep h5py out of the
-loop thread).
+"""The hand-over between the loop and the run file: on a rig a writer thread (ECOSYSTEM.md:
+keep h5py out of a real-time loop thread); in a simulation the hand-over itself.
 
 The engine fills a preallocated buffer (``acquire``) with the rows of a block and hands
-it over (``submit``); this thread appends it to the ``store.RunWriter`` and flushes, then
-gives the buffer back.  A pool of ``POOL`` buffers bounds the memory whatever the run's
+it over (``submit``); the writer thread appends it to the ``store.RunWriter``, then gives
+the buffer back.  A pool of ``POOL`` buffers bounds the memory whatever the run's
 duration; if the disk is slower than the loop for longer than the pool lasts, ``acquire``
-waits.
+waits.  A simulation's loop thread holds the GIL, so a thread would overlap nothing and
+cost its hand-offs: there ``submit`` appends (``threaded=False``, one buffer), inside the
+engine's critical section, so a signal waits for the end of the append.
 
 A storage error (full disk, a file-size limit, a folder gone read-only) does not lose the
 run: the file so far is copied to a fresh run in ``store.fallback_root()`` and the rows
