@@ -394,11 +394,15 @@ def _sampling_interval(f, attrs: dict) -> None:
                                      "sampling_interval_units": "s"}, replace=True)
 
 
-def _parameter_values(f, plant_params: dict | None) -> None:
-    """The values of /plant_params (a skeleton has them named and described, with zeros)."""
+def _parameter_values(f, plant_params: dict | None, key: tuple) -> None:
+    """The values of /plant_params: those that differ from the ones the skeleton ``key`` was
+    made with (the values of the run that made it; a sweep over gains writes none)."""
     gid = f["plant_params"].id
+    have = _SKELETON_VALUES.get(key, {})
     for name, (value, _) in (plant_params or {}).items():
-        h5py.h5d.open(gid, name.encode()).write(h5py.h5s.ALL, h5py.h5s.ALL, np.array(float(value)))
+        v = float(value)
+        if have.get(name) != v or v != v:  # (NaN: written)
+            h5py.h5d.open(gid, name.encode()).write(h5py.h5s.ALL, h5py.h5s.ALL, np.array(v))
 
 
 def _pp_key(plant_params: dict | None) -> tuple:
@@ -407,10 +411,12 @@ def _pp_key(plant_params: dict | None) -> tuple:
 
 #: file images of skeletons (the objects a kind of run always has), made once per process
 _SKELETONS: dict[tuple, bytes] = {}
+#: the plant parameter values each skeleton holds (of the run that made it)
+_SKELETON_VALUES: dict[tuple, dict] = {}
 _SKELETONS_MAX = 16
 
 
-def _skeleton(key: tuple, build, libver=None) -> bytes:
+def _skeleton(key: tuple, build, libver=None, values: dict | None = None) -> bytes:
     """The image of an HDF5 file that ``build(f)`` fills (in memory, core driver), cached by
     ``key``: copying it costs a few microseconds, making its ~250 objects a few milliseconds."""
     image = _SKELETONS.get(key)
@@ -421,8 +427,11 @@ def _skeleton(key: tuple, build, libver=None) -> bytes:
             f.flush()
             image = f.id.get_file_image()
         if len(_SKELETONS) >= _SKELETONS_MAX:
-            _SKELETONS.pop(next(iter(_SKELETONS)))
+            oldest = next(iter(_SKELETONS))
+            del _SKELETONS[oldest]
+            _SKELETON_VALUES.pop(oldest, None)
         _SKELETONS[key] = image
+        _SKELETON_VALUES[key] = {k: float(v) for k, (v, _) in (values or {}).items()}
     return image
 
 
@@ -527,7 +536,8 @@ class RunWriter:
         # parameters named) come from a skeleton file made once per process; the run adds its
         # own attributes and parameter values
         key = ("stream", self.specs, _pp_key(self.plant_params), self.compress)
-        _write_image(self.path, _skeleton(key, lambda f: self._skeleton(f), libver="latest"))
+        _write_image(self.path, _skeleton(key, lambda f: self._skeleton(f), libver="latest",
+                                          values=self.plant_params))
         # a chunk cache of two chunks per dataset: the writer appends whole chunks and never
         # reads back, and HDF5's default (8 MiB per dataset) would hold 8 MiB x n_signals
         f = h5py.File(self.path, "r+", libver="latest", rdcc_nbytes=2 * CHUNK * 8)
@@ -537,7 +547,7 @@ class RunWriter:
         gid = f["signals"].id
         self._ids = [h5py.h5d.open(gid, name.encode()) for name, _, _ in self.specs]
         _sampling_interval(f, self.attrs)
-        _parameter_values(f, self.plant_params)
+        _parameter_values(f, self.plant_params, key)
         # SWMR: every dataset and attribute exists before this line; from here on only resize + write
         f.swmr_mode = True
         f.flush()
@@ -657,7 +667,7 @@ class RunWriter:
         if whole is not None:  # every row is in memory: a skeleton of the final file, then the run's own
             key = ("final", self.specs, self.rows, _pp_key(self.plant_params),
                    tuple((k, str(u)) for k, (_, u) in metrics.items()))
-            _write_image(part, _skeleton(key, lambda f: self._final_skeleton(f, metrics)))
+            _write_image(part, _skeleton(key, lambda f: self._final_skeleton(f, metrics), values=self.plant_params))
         with h5py.File(part, "r+" if whole is not None else "w") as dst:
             _set_attrs(dst, {**attrs, "ticks": attrs.get("ticks", self.rows)})
             if whole is not None:
@@ -666,7 +676,7 @@ class RunWriter:
                     if self.rows:
                         h5py.h5d.open(gid, name.encode()).write(h5py.h5s.ALL, h5py.h5s.ALL, whole[name])
                 _sampling_interval(dst, attrs)
-                _parameter_values(dst, self.plant_params)
+                _parameter_values(dst, self.plant_params, key)
                 gm = dst["metrics"].id
                 for name, (value, _) in metrics.items():
                     h5py.h5d.open(gm, name.encode()).write(h5py.h5s.ALL, h5py.h5s.ALL, np.array(float(value)))
