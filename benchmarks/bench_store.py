@@ -88,7 +88,7 @@ def main() -> None:
     T.wrap(provenance, "attrs", "provenance + start attrs")
     T.wrap(runner, "_start_attrs", "provenance + start attrs")
     T.wrap(store.RunWriter, "_create", "create streamed file")
-    T.wrap(store.RunWriter, "append", "appends (writer thread)")
+    T.wrap(store.RunWriter, "append", "appends")
     T.wrap(store.RunWriter, "tail", "read rows back")
     T.wrap(store, "_describe_signals", "final: descriptions, scales")
     T.wrap(store, "_write_tail", "final: metrics, plant params")
@@ -96,7 +96,7 @@ def main() -> None:
     T.wrap(store, "_fsync", "fsync")
     T.wrap(store.RunWriter, "finish", "final file (all)")
     T.wrap(metrics, "judge", "metrics + verdict")
-    order = ("provenance + start attrs", "create streamed file", "appends (writer thread)", "read rows back",
+    order = ("provenance + start attrs", "create streamed file", "appends", "read rows back",
              "final: descriptions, scales", "final: metrics, plant params", "final: checksum", "fsync",
              "final file (all)")
 
