@@ -500,8 +500,9 @@ class RunWriter:
     one thread (hydrocli.stream's writer) calls ``append``.
 
     ``compress``: gzip + shuffle the streamed chunks (a long run, whose final file is copied
-    chunk for chunk); otherwise they are stored plain and the final file is written from the
-    rows read back whole (``tail``).  ``durable``: fsync the streamed file (once a second), the
+    chunk for chunk); otherwise they are stored plain.  ``keep``: the rows are also kept in
+    memory up to this many; when ``tail`` hands every row out (kept, or read back), the final
+    file is written from them.  ``durable``: fsync the streamed file (once a second), the
     final file and the folder renames, so a power cut cannot lose what was stored; a process
     crash needs none of it (the page cache outlives the process, and the flock says crashed)."""
 
