@@ -1,19 +1,21 @@
 """Throughput of a sweep on the local pool against the ideal; prints its figures.
 
-    python benchmarks/bench_sweep.py [--points 32] [--workers N] [--config configs/rig_ch4_pressure_tracking.yaml]
+    python benchmarks/bench_sweep.py [--points 48] [--workers N] [--config configs/rig_ch4_pressure_tracking.yaml]
 
-1. Per point, in this process, warm (medians over 5): validation (load_config),
-   build, the pure loop (engine.run_loop), metrics, storing (store.write_run), and
-   the whole runner.execute.
-2. A sweep of ``--points`` ten-second detailed-plant points (the config with the
-   seed varied, so every point is its own experiment and costs the same) on the local
-   pool with one worker per core: pool start-up (until every worker is ready) apart,
-   the steady-state rate between the first and the last result.
-3. Efficiency = steady-state rate / ideal rate, the ideal being cores / pure loop time
-   per point (the issue's definition), and also against cores / whole-execute time per
-   point (what the pool itself loses: dispatch, journal, tables).  Both again in CPU
-   time: on a shared machine wall times mostly measure the other jobs; CPU time per
-   point and the workers' busy fraction do not.
+1. Per point, in this process, warm (medians): validation (load_config, done in the
+   parent for every point before the pool starts), build, the pure loop (engine.run_loop
+   in memory), and the whole runner.execute with its parts timed inside it (metrics +
+   verdict, storing, provenance), CPU time.
+2. A sweep of ``--points`` ten-second detailed-plant points (the config with the seed
+   varied, so every point is its own experiment and costs the same) on the local pool
+   with one worker per core: pool start-up (until every worker is ready) apart, the
+   steady-state rate between the first and the last result.
+3. Efficiency against the issue's ideal, cores / pure loop time per point: in wall time
+   (steady rate / ideal; on a shared machine this measures the other jobs too) and in CPU
+   time (loop CPU / all the CPU a point costs, workers and parent together: the rate on
+   free cores over the ideal), also against the loop's CPU as it ran in the workers
+   (two busy cores slow each other's loop), and against whole execute (what the pool
+   itself loses).  Per-point overhead = all CPU per point - loop CPU.
 No assertion: this machine is shared; the load average is printed alongside.
 """
 
@@ -43,7 +45,7 @@ def _median(f, n=5, clock=time.perf_counter) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--points", type=int, default=32)
+    ap.add_argument("--points", type=int, default=48)
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--config", default=str(ROOT / "configs" / "rig_ch4_pressure_tracking.yaml"))
     args = ap.parse_args()
