@@ -619,7 +619,8 @@ class RunWriter:
         m = self.rows - a
         out: dict[str, np.ndarray] = {}
         if self._kept is not None and sum(c.shape[1] for c in self._kept) == self.rows:
-            whole = np.concatenate(self._kept, axis=1) if self._kept else np.empty((len(self.specs), 0))
+            whole = (self._kept[0] if len(self._kept) == 1 else np.concatenate(self._kept, axis=1)) \
+                if self._kept else np.empty((len(self.specs), 0))
             out = {name: whole[i, a:] for i, (name, _, _) in enumerate(self.specs)}
             self._whole = out if a == 0 else None
             return a, out
