@@ -517,7 +517,7 @@ def watch(run_id: Annotated[str, typer.Argument(help="Run id (or a unique prefix
     from hydrocli import watch as _watch
 
     try:
-        path = store.find(runs_dir, run_id)
+        path = store.find(runs_dir, run_id, started=True)  # (a run before its first hand-over too)
     except store.StoreError as exc:
         raise _fail(str(exc))
     tty = sys.stdout.isatty()

@@ -202,7 +202,8 @@ def _new_writer(root: Path, cfg: ExperimentConfig, specs, pp, extra: dict) -> st
         try:
             writer = store.RunWriter(staging, {**_start_attrs(cfg, run_id), **extra}, specs, pp,
                                      tables=provenance.tables(cfg), compress=cfg.n_ticks > METRICS_MAX_TICKS,
-                                     durable=cfg.backend.type != "sim", keep=METRICS_MAX_TICKS)
+                                     durable=cfg.backend.type != "sim", keep=METRICS_MAX_TICKS,
+                                     lazy=cfg.backend.type == "sim")  # a rig's file from its first second
         except BaseException:
             shutil.rmtree(staging, ignore_errors=True)
             raise

@@ -59,6 +59,10 @@ from hydrocli import signals as _signals
 
 FILENAME = "run.h5"
 LOCKNAME = "run.lock"
+#: the start sidecar: a run's start attributes and plant parameters (JSON), written before its
+#: first tick and removed once the final file is in place; a run whose streamed file was never
+#: made (a short simulation writes only its final file) is listed and shown from it
+START = "run.start.json"
 RUNNING, CRASHED = "running", "crashed"
 #: chunk length of every signal [samples] (32 KiB of float64, ECOSYSTEM.md: 4096-16384)
 CHUNK = 4096
@@ -478,6 +482,15 @@ def check_room(directory: Path, size_now: int, extra: int) -> None:
         raise OSError(errno.ENOSPC, "No space left on device")
 
 
+def _json_default(v):
+    """JSON for what the start attributes may hold besides str/int/float/bool (numpy scalars)."""
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    return str(v)
+
+
 def _copy_chunks(src, g, name: str, rows: int) -> None:
     """Copy the first ``rows`` of a streamed dataset into a fixed-size one in ``g``, chunk for
     chunk as stored (no recompression).  The copy is in the file's default (earliest) format,
@@ -507,7 +520,7 @@ class RunWriter:
     crash needs none of it (the page cache outlives the process, and the flock says crashed)."""
 
     def __init__(self, run_dir: Path, attrs: dict, specs, plant_params: dict, tables: dict | None = None,
-                 compress: bool = True, durable: bool = True, keep: int = 0):
+                 compress: bool = True, durable: bool = True, keep: int = 0, lazy: bool = False):
         self.tables = tables or {}
         self.dir = Path(run_dir)
         self.path = self.dir / FILENAME
@@ -518,13 +531,23 @@ class RunWriter:
         self.durable = durable
         self.rows = 0
         self.f = None
+        self.made = False  # the streamed file exists (made at the start, or at the first hand-over when lazy)
         self._ids: list = []
         self._whole: dict | None = None  # every row, as given to ``tail`` (a short run)
         self.keep = int(keep)            # rows kept in memory too (up to this many): no read-back
         self._kept: list | None = [] if keep > 0 else None
+        # lazy: the streamed file is made at the first hand-over before the run's end (a block
+        # filled, or the engine's hand-over once a second); a run whose rows come in one
+        # hand-over at its end (a short simulation) writes only its final file
+        self.lazy = bool(lazy) and self.keep > 0
+        self.planned = int(self.attrs.get("ticks_planned", 0) or 0)
         self._lock = _take_lock(self.dir)
         try:
-            self._create()
+            self._write_start()
+            if self.lazy:
+                check_room(self.dir, 0, 4096 * (len(self.specs) + 8))
+            else:
+                self._create()
         except BaseException:
             self._drop_file()
             _release_lock(self.dir, self._lock, remove=True)
@@ -552,8 +575,22 @@ class RunWriter:
         # SWMR: every dataset and attribute exists before this line; from here on only resize + write
         f.swmr_mode = True
         f.flush()
+        self.made = True
         self._synced = self._flushed = time.monotonic()
         self._unflushed = 0
+
+    def _write_start(self) -> None:
+        """The start sidecar (``START``): what ``list`` and ``show`` need of a run that has no
+        file yet (it reads ``running`` while the writer holds the lock, else ``crashed``)."""
+        doc = {"format": 1,
+               "attrs": {**self.attrs, "writer_pid": os.getpid(), "writer_host": socket.gethostname(),
+                         "status": RUNNING, "reason": ""},
+               "plant_params": {k: [float(v), str(m.get("units", "")), str(m.get("source", "")),
+                                    str(m.get("description", ""))]
+                                for k, (v, m) in (self.plant_params or {}).items()}}
+        text = json.dumps(doc, ensure_ascii=False, default=_json_default)
+        with open(self.dir / START, "w", encoding="utf-8") as fh:  # (in the staging folder: never seen half-written)
+            fh.write(text)
 
     def _skeleton(self, f) -> None:
         g = f.create_group("signals")
@@ -576,22 +613,36 @@ class RunWriter:
                 pass
 
     def append(self, rows: np.ndarray) -> None:
-        """Append rows (m, n_signals) and flush: a reader sees them from now on."""
+        """Append rows (m, n_signals) and flush: a reader sees them from now on.  A lazy writer
+        whose file is not made yet keeps the last hand-over of a run (the planned ticks
+        reached) in memory only; any other hand-over makes the file first."""
         m = rows.shape[0]
         a, n1 = self.rows, self.rows + m
-        # (the rows appended since the last flush may still be in HDF5's caches, not in st_size)
-        check_room(self.dir, self._size() + self._unflushed, rows.nbytes + 4096 * len(self._ids))
         cols = np.ascontiguousarray(np.asarray(rows, dtype=np.float64).T)  # each signal's samples contiguous
+        if not self.made:
+            if self.lazy and self._kept is not None and n1 >= self.planned and n1 <= self.keep:
+                self._kept = self._kept + [cols]
+                self.rows = n1
+                return
+            self._create()
+            if a:  # (rows kept before the file was made: into it first)
+                self._write(np.concatenate(self._kept, axis=1), 0, a)
+        self._write(cols, a, n1)
+        self.rows = n1
+        if self._kept is not None:
+            self._kept = self._kept + [cols] if n1 <= self.keep else None
+
+    def _write(self, cols: np.ndarray, a: int, n1: int) -> None:
+        m = n1 - a
+        # (the rows appended since the last flush may still be in HDF5's caches, not in st_size)
+        check_room(self.dir, self._size() + self._unflushed, cols.nbytes + 4096 * len(self._ids))
         mspace = h5py.h5s.create_simple((m,))
         for i, did in enumerate(self._ids):
             did.set_extent((n1,))
             fspace = did.get_space()
             fspace.select_hyperslab((a,), (m,))
             did.write(mspace, fspace, cols[i])
-        self.rows = n1
-        if self._kept is not None:
-            self._kept = self._kept + [cols] if n1 <= self.keep else None
-        self._unflushed += rows.nbytes
+        self._unflushed += cols.nbytes
         now = time.monotonic()
         if now - self._flushed >= FLUSH_EVERY_S:
             self.f.flush()
@@ -608,6 +659,9 @@ class RunWriter:
 
     def read_rows(self, a: int, b: int) -> np.ndarray:
         """Rows a .. b-1 as stored (to move the run elsewhere)."""
+        if not self.made and self._kept is not None:  # no file made yet: the rows kept
+            whole = np.concatenate(self._kept, axis=1) if self._kept else np.empty((len(self.specs), 0))
+            return np.ascontiguousarray(whole[:, a:b].T)
         return np.column_stack([h5py.Dataset(did)[a:b] for did in self._ids])
 
     def tail(self, limit: int) -> tuple[int, dict[str, np.ndarray]]:
@@ -660,7 +714,7 @@ class RunWriter:
         self.close_stream()
         out_dir = Path(dest_dir) if dest_dir is not None else self.dir
         part = out_dir / (FILENAME + ".partial")
-        size = self._size()
+        size = self._size() or self.rows * 8 * len(self.specs)
         check_room(out_dir, 0, size + 4096 * (len(self.specs) + len(metrics) + 8))
         whole = self._whole
         if whole is not None and any(v.size != self.rows for v in whole.values()):
@@ -700,6 +754,11 @@ class RunWriter:
             _fsync(part)
         final = out_dir / FILENAME
         os.replace(part, final)
+        if out_dir == self.dir:
+            try:  # the final file is in place: the start sidecar has said its part
+                os.unlink(self.dir / START)
+            except OSError:
+                pass
         if self.durable:
             _fsync(out_dir)
         self.release()
@@ -825,11 +884,13 @@ def find_dir(root: Path, run_id: str) -> Path:
     raise StoreError(f"run id {run_id!r}: no such run in {root}/ (see 'hydroservo list')")
 
 
-def find(root: Path, run_id: str) -> Path:
-    """Path of a run's file (see ``find_dir``); StoreError if the run has none."""
+def find(root: Path, run_id: str, started: bool = False) -> Path:
+    """Path of a run's file (see ``find_dir``); StoreError if the run has none.  With
+    ``started``, also the path of a run that has only its start sidecar (``START``: running
+    before its first hand-over, or crashed then), which ``info``, ``show`` and ``watch`` read."""
     d = find_dir(root, run_id)
     f = d / FILENAME
-    if not f.is_file():
+    if not f.is_file() and not (started and (d / START).is_file()):
         raise StoreError(f"run {d.name}: no {FILENAME} (the run is still going, or stopped before it was stored)")
     return f
 
@@ -878,9 +939,50 @@ def open_read(path: Path) -> h5py.File:
     raise last
 
 
+def read_start(run_dir: Path) -> dict | None:
+    """The start sidecar of a run folder ({"attrs": ..., "plant_params": {name: [value, units,
+    source, description]}}), or None if it has none (or it cannot be read)."""
+    try:
+        doc = json.loads((Path(run_dir) / START).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(doc, dict) or not isinstance(doc.get("attrs"), dict):
+        return None
+    if not isinstance(doc.get("plant_params"), dict):
+        doc["plant_params"] = {}
+    return doc
+
+
+def start_attrs(path: Path) -> dict | None:
+    """Root attributes of a run that has no file at ``path`` but a start sidecar, as a reader
+    reports them: ``running`` while its writer holds the lock, else ``crashed``; 0 ticks.
+    None if there is a file after all, or no sidecar."""
+    path = Path(path)
+    if path.exists():
+        return None
+    doc = read_start(path.parent)
+    if doc is None:
+        return None
+    attrs = {k: _scalar(v) for k, v in doc["attrs"].items()}
+    attrs["status"] = liveness(path, RUNNING)
+    attrs["ticks"] = 0
+    return attrs
+
+
 def _read(path: Path, verify: bool = True) -> tuple[dict, dict, dict, str]:
     """(attrs, metrics, plant params, problem) of a run file; problem '' if it is sound.
-    Raises StoreError if it is not a hydroservo run at all."""
+    Raises StoreError if it is not a hydroservo run at all.  A run with no file but its
+    start sidecar is read from that: running or crashed, no metrics, 0 ticks."""
+    attrs = start_attrs(path)
+    if attrs is not None:
+        doc = read_start(Path(path).parent) or {"plant_params": {}}
+        params = {}
+        for k, v in doc["plant_params"].items():
+            try:
+                params[k] = float(v[0])
+            except (TypeError, ValueError, IndexError):
+                pass
+        return attrs, {}, params, ""
     try:
         with open_read(path) as f:
             attrs = live_attrs(f, path)
@@ -957,8 +1059,9 @@ def read_info(path: Path) -> RunInfo:
 
 
 def info(root: Path, run_id: str) -> RunInfo:
-    """Root attributes and metrics of a sound run; StoreError (one line) otherwise."""
-    path = find(root, run_id)
+    """Root attributes and metrics of a sound run (or of one that has only its start sidecar:
+    running or crashed before its first rows were stored); StoreError (one line) otherwise."""
+    path = find(root, run_id, started=True)
     vouched = check_readable(path.parent)
     if vouched.status in ("unreadable", "damaged"):
         raise StoreError(f"{path}: {vouched.problem}")
@@ -970,6 +1073,9 @@ def info(root: Path, run_id: str) -> RunInfo:
 
 def load_signals(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str], dict]:
     """(signals, units, root attrs) of a stored run; StoreError if it is unreadable or damaged."""
+    early = start_attrs(path)
+    if early is not None:
+        raise StoreError(f"{path}: the run stored no rows ({early['status']} before its first hand-over)")
     try:
         with open_read(path) as f:
             problem = _verify(f) if isinstance(f.get("signals"), h5py.Group) else \
@@ -990,6 +1096,12 @@ def load_signals(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str], dic
 
 def load_plant_params(path: Path) -> dict[str, tuple[float, str, str]]:
     """{name: (value, units, source)} of the plant parameters a stored run used."""
+    if start_attrs(path) is not None:  # no file yet (or crashed before it): the start sidecar's
+        doc = read_start(Path(path).parent) or {"plant_params": {}}
+        try:
+            return {k: (float(v[0]), str(v[1]), str(v[2])) for k, v in doc["plant_params"].items()}
+        except (TypeError, ValueError, IndexError) as exc:
+            raise StoreError(f"{path}: no readable plant parameters ({_reason(exc)})") from None
     try:
         with open_read(path) as f:
             return {k: (float(ds[()]), str(_scalar(ds.attrs["units"])), str(_scalar(ds.attrs["source"])))
@@ -1102,7 +1214,7 @@ def _entry(run_dir: Path) -> RunEntry:
     """Read one run folder into an index entry; never raises."""
     meta = read_meta(run_dir)
     f = run_dir / FILENAME
-    if not f.is_file():
+    if not f.is_file() and not (run_dir / START).is_file():
         what = "run.h5.partial only" if (run_dir / (FILENAME + ".partial")).exists() else "no run.h5"
         return RunEntry(run_dir.name, "incomplete", tags=meta["tags"], notes=meta["notes"],
                         problem=f"{what}: the run is still going, or stopped before it was stored")
@@ -1222,7 +1334,8 @@ def check_readable(run_dir: Path) -> RunEntry:
             return RunEntry.from_json(cached["entry"])
         except (KeyError, TypeError, AttributeError):
             pass
-    e = _read_entries([run_dir])[run_dir.name]
+    # (no run.h5: nothing that could hang HDF5, read in-process)
+    e = _read_entries([run_dir])[run_dir.name] if stamp is not None else _entry(run_dir)
     if e.status == RUNNING:
         e.status = liveness(run_dir / FILENAME, RUNNING)
     return e

@@ -3,7 +3,8 @@
 Every ``interval`` seconds the run file is opened for reading (SWMR: the writer keeps
 writing), and one line says the model time reached, the progress against the planned
 ticks, the lateness of the loop when the backend logs it, and the last value of the key
-signals.  On a terminal the line is redrawn in place; in a pipe one line per update.  It
+signals (a simulation's file appears at its first hand-over: until then the run is read
+from its start sidecar, 0 ticks).  On a terminal the line is redrawn in place; in a pipe one line per update.  It
 ends when the run does (complete, failed, interrupted, or crashed: its writer is gone)
 with a last line, and its exit code is the run's: 0 complete, 1 failed or crashed, 130
 interrupted.
@@ -44,6 +45,10 @@ class Snapshot:
 
 def snapshot(path: Path) -> Snapshot:
     """What the file holds right now (raises OSError/KeyError if it cannot be read yet)."""
+    early = store.start_attrs(path)  # no file yet: a run before its first hand-over (or crashed then)
+    if early is not None:
+        return Snapshot(str(early["status"]), 0, int(early.get("ticks_planned", 0) or 0), 0.0, {}, None,
+                        str(early.get("reason", "")))
     with store.open_read(path) as f:
         attrs = store.live_attrs(f, path)
         g = f["signals"]

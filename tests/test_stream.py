@@ -260,13 +260,15 @@ def test_a_signal_while_the_file_is_made_leaves_nothing(tmp_path, monkeypatch):
 
     from hydrocli.interrupt import Interrupted
 
-    create = store.RunWriter._create
+    # (a simulation's streamed file is made at its first hand-over, lazily: what it makes at
+    # the start is its start sidecar)
+    create = store.RunWriter._write_start
 
     def slow_create(self):
-        os.kill(os.getpid(), signal.SIGINT)  # arrives in the middle of making the file
+        os.kill(os.getpid(), signal.SIGINT)  # arrives in the middle of making the run's start files
         return create(self)
 
-    monkeypatch.setattr(store.RunWriter, "_create", slow_create)
+    monkeypatch.setattr(store.RunWriter, "_write_start", slow_create)
     with pytest.raises(Interrupted):
         runner.execute(short(OPEN_LOOP_SINE, 0.5), tmp_path)
     assert os.listdir(tmp_path) == []
