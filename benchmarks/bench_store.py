@@ -9,8 +9,9 @@ ch4 pressure loop, ~20-37 signals, 10 000 ticks), in one warm process:
   streamed to the run file, metrics, final file), median of the repeats, wall and CPU;
 * storing = execute - simulate - metrics (the issue's definition), and its split, timed
   inside execute by wrapping the store's steps: provenance and start attributes, creating
-  the streamed file (SWMR, every dataset and attribute), the block appends (writer
-  thread), reading the rows back, the final file (signals, descriptions and scales,
+  the start sidecar (run.start.json), the streamed file (SWMR, every dataset and
+  attribute; a simulation makes it only at a hand-over before its end, so a 10-s run
+  has none), the block appends (writer thread), reading the rows back, the final file (signals, descriptions and scales,
   metrics and plant parameters, checksum), fsyncs, and the rest (staging, lock, rename);
 * the file size, and what gzip + shuffle (the streamed chunks of a long run) would give.
 
@@ -87,6 +88,7 @@ def main() -> None:
     # the store's steps (the writer thread's appends are timed in that thread: thread_time)
     T.wrap(provenance, "attrs", "provenance + start attrs")
     T.wrap(runner, "_start_attrs", "provenance + start attrs")
+    T.wrap(store.RunWriter, "_write_start", "start sidecar (JSON)")
     T.wrap(store.RunWriter, "_create", "create streamed file")
     T.wrap(store.RunWriter, "append", "appends")
     T.wrap(store.RunWriter, "tail", "read rows back")
@@ -96,7 +98,7 @@ def main() -> None:
     T.wrap(store, "_fsync", "fsync")
     T.wrap(store.RunWriter, "finish", "final file (all)")
     T.wrap(metrics, "judge", "metrics + verdict")
-    order = ("provenance + start attrs", "create streamed file", "appends", "read rows back",
+    order = ("provenance + start attrs", "start sidecar (JSON)", "create streamed file", "appends", "read rows back",
              "final: descriptions, scales", "final: metrics, plant params", "final: checksum", "fsync",
              "final file (all)")
 

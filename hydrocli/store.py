@@ -11,7 +11,11 @@ Layout (MATLAB's ``h5read`` and h5py read it in three lines):
     /metrics/<name>   scalar float64; attr units
     /plant_params/<n> scalar float64; attrs units, source, description
 
-Written while the run runs (``RunWriter``): ``run.h5`` is created before the first tick
+Written while the run runs (``RunWriter``): before the first tick the start sidecar
+``run.start.json`` (the start attributes and plant parameters, JSON; removed once the final
+file is in place) is written; ``run.h5`` is created (a rig: before the first tick; a
+simulation: lazily, at its first hand-over before the run's end, so a short simulation
+whose rows come in one hand-over at its end never has one and writes only its final file)
 with every dataset empty, chunked (4096 samples) and resizable (plain for a run within the
 metrics window, gzip + shuffle beyond), and ``status = running``; then it is switched to
 SWMR mode, and each block of rows the engine hands over is appended and flushed (at most
@@ -28,7 +32,8 @@ as in-memory file images (skeletons) and copied; each run writes its own values.
 Running or crashed: while it writes, the writer holds an exclusive ``flock`` on
 ``run.lock`` beside the file (the kernel drops it when the process dies, however it
 dies; a power loss takes it too).  A file whose status says ``running`` is
-``crashed`` when nobody holds that lock (``liveness``).  A crashed file keeps every
+``crashed`` when nobody holds that lock (``liveness``); so is a folder with no ``run.h5``
+but its start sidecar (``start_attrs``: 0 ticks, listed and shown from the sidecar).  A crashed file keeps every
 block flushed before the crash (at most about one second of rows is lost).
 
 Statuses: complete | failed | interrupted | running (only while its writer lives) |
@@ -861,7 +866,8 @@ def find_dir(root: Path, run_id: str) -> Path:
         p = Path(run_id)
         if p.suffix in (".h5", ".partial") and p.is_file():
             return p.parent
-        if p.is_dir() and ((p / FILENAME).is_file() or (p / (FILENAME + ".partial")).exists()):
+        if p.is_dir() and ((p / FILENAME).is_file() or (p / (FILENAME + ".partial")).exists()
+                           or (p / START).is_file()):
             return p
     except OSError:
         pass
