@@ -28,10 +28,40 @@ import numpy as np
 from hydrocli.signals import prefer
 
 
+#: least-squares designs kept per process (a sweep's points and the fits of one run share their
+#: time axis): at most this many, of at most ``_DESIGN_MAX_ROWS`` rows each (22 columns: 5.8 MB)
+_DESIGN_KEEP = 4
+_DESIGN_MAX_ROWS = 32768
+_DESIGNS: dict = {}
+
+
+def design(key: tuple, t: np.ndarray, build) -> np.ndarray:
+    """The design matrix ``build()`` of the time axis ``t``, made once per (key, t): the
+    sin/cos bases of a fit cost more than the fit itself (22 transcendental columns of 10 000
+    rows: 3 ms).  A cached matrix is the very array ``build()`` gave for an equal ``t`` (same
+    values, bit for bit), read-only."""
+    if t.size > _DESIGN_MAX_ROWS:
+        return build()
+    k = (key, t.size, float(t[0]), float(t[-1])) if t.size else (key, 0)
+    hit = _DESIGNS.get(k)
+    if hit is not None and np.array_equal(hit[0], t):
+        return hit[1]
+    M = build()
+    M.flags.writeable = False
+    try:
+        while len(_DESIGNS) >= _DESIGN_KEEP:
+            _DESIGNS.pop(next(iter(_DESIGNS)), None)
+    except (RuntimeError, StopIteration):  # (another thread changed it meanwhile: no matter)
+        pass
+    _DESIGNS[k] = (np.array(t, copy=True), M)
+    return M
+
+
 def fit_sinusoid(t: np.ndarray, y: np.ndarray, f: float) -> tuple[float, float, float]:
     """(amplitude, phase rad, offset) of the least-squares fit y ~ A sin(2 pi f t + phase) + c."""
     w = 2.0 * np.pi * f
-    M = np.column_stack([np.sin(w * t), np.cos(w * t), np.ones_like(t)])
+    M = design(("sinusoid", float(f)), t,
+               lambda: np.column_stack([np.sin(w * t), np.cos(w * t), np.ones_like(t)]))
     (a, b, c), *_ = np.linalg.lstsq(M, y, rcond=None)
     return float(np.hypot(a, b)), float(np.arctan2(b, a)), float(c)
 

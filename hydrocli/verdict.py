@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hydrocli.signals import prefer, truth_or_measured
+from hydrocli.tracking_metrics import design
 
 VERDICTS = ("stable", "limit_cycle", "saturated", "hit_limit", "diverged")
 SATURATED_FRACTION = 0.9
@@ -71,16 +72,23 @@ def tracking_error(signals: dict, cfg) -> tuple[np.ndarray, str] | None:
 def oscillation(t: np.ndarray, e: np.ndarray, cfg) -> tuple[float, float, float]:
     """(frequency Hz, sinusoid amplitude, band power fraction) of the residual's spectral peak."""
     rc = cfg.reference
-    cols = [np.ones_like(t), t - t.mean()]
+    harmonic = rc.kind in ("sine", "square")
     f_min = 0.0
-    if rc.kind in ("sine", "square"):
-        w = 2.0 * np.pi * rc.frequency
-        for h in range(1, HARMONICS + 1):
-            cols += [np.sin(h * w * t), np.cos(h * w * t)]
+    if harmonic:
         f_min = (HARMONICS + 0.5) * rc.frequency
     elif rc.kind == "chirp":
         f_min = 1.5 * max(rc.frequency, rc.frequency_end)
-    M = np.column_stack(cols)
+
+    def build() -> np.ndarray:
+        cols = [np.ones_like(t), t - t.mean()]
+        if harmonic:
+            w = 2.0 * np.pi * rc.frequency
+            for h in range(1, HARMONICS + 1):
+                cols += [np.sin(h * w * t), np.cos(h * w * t)]
+        return np.column_stack(cols)
+
+    # (made once per time axis and frequency: a sweep's points share it)
+    M = design(("oscillation", float(rc.frequency) if harmonic else None, HARMONICS), t, build)
     coef, *_ = np.linalg.lstsq(M, e, rcond=None)
     res = e - M @ coef
     n = res.size

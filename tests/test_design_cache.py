@@ -1,0 +1,36 @@
+"""The least-squares designs of the verdict and the sinusoid fits are made once per time axis
+(``tracking_metrics.design``): a cached design gives the very values a fresh one does, and a
+different time axis of the same length never gets another's design."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from conftest import ROOT, load
+from hydrocli import tracking_metrics as tm
+from hydrocli import verdict
+
+
+def test_a_cached_design_gives_the_same_bits_and_follows_its_time_axis(monkeypatch):
+    cfg = load(ROOT / "configs/rig_ch4_pressure_tracking.yaml")  # a sine reference: the harmonic design
+    rng = np.random.default_rng(7)
+    t1 = np.arange(6000) * 1e-3
+    t2 = t1 + 0.25  # same length, another window
+    e = np.sin(2 * np.pi * cfg.reference.frequency * t1) + 0.1 * np.sin(2 * np.pi * 37.0 * t1) \
+        + 1e-3 * rng.standard_normal(t1.size)
+    monkeypatch.setattr(tm, "_DESIGNS", {})
+    fresh = [verdict.oscillation(t, e, cfg) for t in (t1, t2)] + [tm.fit_sinusoid(t1, e, 2.0)]
+    assert len(tm._DESIGNS) == 3
+    cached = [verdict.oscillation(t, e, cfg) for t in (t1, t2)] + [tm.fit_sinusoid(t1, e, 2.0)]
+    assert cached == fresh  # bit for bit
+    assert fresh[0] != fresh[1]  # the two axes give their own fits
+    assert abs(fresh[0][0] - 37.0) < 0.5 and abs(fresh[0][1] - 0.1) < 0.01  # the 37 Hz residual
+    # without any cache (over the row limit) the same values again
+    monkeypatch.setattr(tm, "_DESIGN_MAX_ROWS", 10)
+    assert [verdict.oscillation(t, e, cfg) for t in (t1, t2)] + [tm.fit_sinusoid(t1, e, 2.0)] == fresh
+    # at most _DESIGN_KEEP designs are kept
+    monkeypatch.setattr(tm, "_DESIGN_MAX_ROWS", 32768)
+    for k in range(8):
+        tm.fit_sinusoid(t1 + k, e, 2.0)
+    assert len(tm._DESIGNS) == tm._DESIGN_KEEP
+    assert not next(iter(tm._DESIGNS.values()))[1].flags.writeable
