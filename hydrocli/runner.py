@@ -299,8 +299,9 @@ def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: G
                 stored_instead = stored_instead or f"storing in {writer.dir} failed ({first})"
                 shutil.rmtree(writer.dir, ignore_errors=True)
             else:
-                storage_failed = (f"storing the run failed ({first}; in {store.fallback_root()}: {why}); "
-                                  f"the rows stored so far are in {path}")
+                kept = f"the rows stored so far are in {path}" if path.is_file() else \
+                    f"no rows were stored (they came in one hand-over at the end; {writer.dir} reads crashed)"
+                storage_failed = f"storing the run failed ({first}; in {store.fallback_root()}: {why}); {kept}"
                 writer.release()
         late_signal = guard.take() or ""
     status, reason = final["status"], final["reason"]
