@@ -140,8 +140,10 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
     """Build, run and store one experiment, streaming its rows to ``root/<run_id>/run.h5``.
 
     Nothing touches the disk before the config is valid and the parts are built.  The run
-    folder appears (renamed from a hidden staging folder) holding a file whose status is
-    ``running``; the rows follow block by block; at the end the metrics are computed from
+    folder appears (renamed from a hidden staging folder) holding its start sidecar and, on
+    a rig, a file whose status is ``running`` (a simulation makes that file lazily, at its
+    first hand-over before its end: a short one writes only its final file); the rows
+    follow block by block; at the end the metrics are computed from
     the file and the final file replaces it.  Ctrl-C or SIGTERM at any moment stores the run
     as ``interrupted`` with its rows, or, before the first tick, leaves nothing and raises
     ``Interrupted``.  When the runs folder cannot take the run (read-only, full disk, a
