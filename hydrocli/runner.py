@@ -9,12 +9,13 @@ Nothing touches the disk before the config is valid and the parts are built.
 
 from __future__ import annotations
 
+import hashlib
 import shutil
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-import h5py
 import numpy as np
 
 from hydrocli import metrics as _metrics
@@ -107,6 +108,10 @@ class Outcome:
     storage_failed: str = ""
     #: a signal that arrived after the run was stored complete ('' if none): exit 130 anyway
     late_signal: str = ""
+    #: the root attributes written into the final file (status and reason as stored)
+    attrs: dict | None = None
+    #: CPU time of the loop's thread while the loop ran [s] (the writer thread's appends apart)
+    loop_cpu_s: float = 0.0
 
 
 #: metrics read back at most this many of the last ticks of a run (bounded memory for any
@@ -123,14 +128,22 @@ def simulate(cfg: ExperimentConfig, progress: Callable[[int], None] | None = Non
                     ex.ref_unit, block=block, progress=progress)
 
 
+#: the log block of a simulated run streamed to its file [ticks]: four chunks, so a 10-s run is
+#: one append (a rig keeps engine.BLOCK: it hands its rows over once a second anyway); a crash
+#: keeps every whole block handed over (the engine also hands over once a second of wall time)
+SIM_BLOCK = 4 * BLOCK
+
+
 def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] | None = None,
             source: provenance.Source | None = None, extra_attrs: dict | None = None,
-            block: int = BLOCK) -> Outcome:
+            block: int | None = None) -> Outcome:
     """Build, run and store one experiment, streaming its rows to ``root/<run_id>/run.h5``.
 
     Nothing touches the disk before the config is valid and the parts are built.  The run
-    folder appears (renamed from a hidden staging folder) holding a file whose status is
-    ``running``; the rows follow block by block; at the end the metrics are computed from
+    folder appears (renamed from a hidden staging folder) holding its start sidecar and, on
+    a rig, a file whose status is ``running`` (a simulation makes that file lazily, at its
+    first hand-over before its end: a short one writes only its final file); the rows
+    follow block by block; at the end the metrics are computed from
     the file and the final file replaces it.  Ctrl-C or SIGTERM at any moment stores the run
     as ``interrupted`` with its rows, or, before the first tick, leaves nothing and raises
     ``Interrupted``.  When the runs folder cannot take the run (read-only, full disk, a
@@ -158,10 +171,11 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
 
 
 def _start_attrs(cfg: ExperimentConfig, run_id: str) -> dict:
+    text = cfg.resolved_yaml()  # (once: cfg.sha256() is the hash of this text)
     attrs = {
         "run_id": run_id, "name": cfg.name, "kind": "sim" if cfg.backend.type == "sim" else "rig",
-        "created": store.utc_now_iso(), "config": cfg.resolved_yaml(),
-        "config_sha256": cfg.sha256(), "seed": cfg.seed, "backend": cfg.backend.type,
+        "created": store.utc_now_iso(), "config": text,
+        "config_sha256": hashlib.sha256(text.encode()).hexdigest(), "seed": cfg.seed, "backend": cfg.backend.type,
         "duration_s": cfg.duration, "rate_Hz": cfg.rate, "ticks_planned": cfg.n_ticks,
         "plant_model": cfg.plant.model, "controller": cfg.controller.type,
         "reference_quantity": cfg.reference.quantity,
@@ -189,7 +203,9 @@ def _new_writer(root: Path, cfg: ExperimentConfig, specs, pp, extra: dict) -> st
         run_id, staging = store.stage(root, cfg.name)
         try:
             writer = store.RunWriter(staging, {**_start_attrs(cfg, run_id), **extra}, specs, pp,
-                                     tables=provenance.tables(cfg))
+                                     tables=provenance.tables(cfg), compress=cfg.n_ticks > METRICS_MAX_TICKS,
+                                     durable=cfg.backend.type != "sim", keep=METRICS_MAX_TICKS,
+                                     lazy=cfg.backend.type == "sim")  # a rig's file from its first second
         except BaseException:
             shutil.rmtree(staging, ignore_errors=True)
             raise
@@ -213,8 +229,11 @@ def _new_writer(root: Path, cfg: ExperimentConfig, specs, pp, extra: dict) -> st
 def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: Guard, progress, block: int,
                    stored_instead: str) -> Outcome:
     n, T = cfg.n_ticks, cfg.T
+    if block is None:
+        block = SIM_BLOCK if cfg.backend.type == "sim" else BLOCK
     B = max(1, min(int(block), n))
-    sink = FileSink(writer, len(specs), B)
+    sink = FileSink(writer, len(specs), B, threaded=cfg.backend.type != "sim")  # a rig: h5py off the loop thread
+    c0 = time.thread_time()
     try:
         res = run_loop(ex.backend, ex.controller, ex.reference_at, n, T, cfg.command_limit, ex.ref_unit,
                        sink=sink, block=B, progress=progress, guard=guard)
@@ -225,6 +244,7 @@ def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: G
             res = LoopResult([s[0] for s in specs], [s[1] for s in specs], [s[2] for s in specs], None,
                              INTERRUPTED if isinstance(exc, KeyboardInterrupt) else FAILED,
                              f"{type(exc).__name__}: {one_line(exc)}", 0, way)
+    loop_cpu = time.thread_time() - c0
     with guard.hold():
         sink.close()
         writer = sink.writer  # the fallback's, if the runs folder failed during the run
@@ -245,7 +265,7 @@ def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: G
         writer.close_stream()
     mets, stability, note, verdict = {}, "unknown: metrics not computed", "", None
     try:
-        mets, verdict, note = _metrics_from_file(writer.path, writer.rows, cfg, status, reason)
+        mets, verdict, note = _metrics_from_file(writer, cfg, status, reason)
         stability = verdict.summary()
     except KeyboardInterrupt as exc:
         if status == COMPLETE:
@@ -281,15 +301,17 @@ def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: G
                 stored_instead = stored_instead or f"storing in {writer.dir} failed ({first})"
                 shutil.rmtree(writer.dir, ignore_errors=True)
             else:
-                storage_failed = (f"storing the run failed ({first}; in {store.fallback_root()}: {why}); "
-                                  f"the rows stored so far are in {path}")
+                kept = f"the rows stored so far are in {path}" if path.is_file() else \
+                    f"no rows were stored (they came in one hand-over at the end; {writer.dir} reads crashed)"
+                storage_failed = f"storing the run failed ({first}; in {store.fallback_root()}: {why}); {kept}"
                 writer.release()
         late_signal = guard.take() or ""
     status, reason = final["status"], final["reason"]
     return Outcome(path.parent.name, path, status, reason, mets, res, stability, note,
                    verdict.verdict if verdict is not None else "unknown",
                    verdict.reason if verdict is not None else stability,
-                   stored_instead=stored_instead, storage_failed=storage_failed, late_signal=late_signal)
+                   stored_instead=stored_instead, storage_failed=storage_failed, late_signal=late_signal,
+                   attrs={**attrs, "status": status, "reason": reason}, loop_cpu_s=loop_cpu)
 
 
 def _finish_elsewhere(writer: store.RunWriter, attrs, mets, last_word) -> tuple[Path, str | None]:
@@ -307,11 +329,11 @@ def _finish_elsewhere(writer: store.RunWriter, attrs, mets, last_word) -> tuple[
         return writer.path, store.os_reason(exc) if isinstance(exc, OSError) else str(exc)
 
 
-def _metrics_from_file(path: Path, rows: int, cfg: ExperimentConfig, status: str, reason: str):
-    """(metrics, verdict, window note) from the stored rows: the last METRICS_MAX_TICKS at most."""
-    a = max(0, rows - METRICS_MAX_TICKS)
-    with store.open_read(path) as f:
-        sig = {name: ds[a:rows] for name, ds in f["signals"].items()}
+def _metrics_from_file(writer: store.RunWriter, cfg: ExperimentConfig, status: str, reason: str):
+    """(metrics, verdict, window note) from the stored rows: the last METRICS_MAX_TICKS at most
+    (read back once; when that is every row, the final file is written from them)."""
+    rows = writer.rows
+    a, sig = writer.tail(METRICS_MAX_TICKS)
     mets, verdict = _metrics.judge(sig, cfg, status, reason)
     note = _metrics.window_note(cfg, rows * cfg.T)
     if a:

@@ -11,19 +11,29 @@ Layout (MATLAB's ``h5read`` and h5py read it in three lines):
     /metrics/<name>   scalar float64; attr units
     /plant_params/<n> scalar float64; attrs units, source, description
 
-Written while the run runs (``RunWriter``): ``run.h5`` is created before the first tick
-with every dataset empty, chunked (4096 samples), gzip + shuffle and resizable, and
-``status = running``; then it is switched to SWMR mode, and each block of rows the
-engine hands over is appended and flushed (fsynced at most once a second), so a reader
+Written while the run runs (``RunWriter``): before the first tick the start sidecar
+``run.start.json`` (the start attributes and plant parameters, JSON; removed once the final
+file is in place) is written; ``run.h5`` is created (a rig: before the first tick; a
+simulation: lazily, at its first hand-over before the run's end, so a short simulation
+whose rows come in one hand-over at its end never has one and writes only its final file)
+with every dataset empty, chunked (4096 samples) and resizable (plain for a run within the
+metrics window, gzip + shuffle beyond), and ``status = running``; then it is switched to
+SWMR mode, and each block of rows the engine hands over is appended and flushed (at most
+every 50 ms of wall time; a rig's file is fsynced at most once a second), so a reader
 (``hydroservo watch``, ``show``, ``plot``) can open it live with ``swmr=True``.  At the end
-the file is rebuilt as ``run.h5.partial`` in the default (HDF5 1.8-readable) format: the
-datasets copied compressed chunk for chunk, no recompression; metrics; ``status`` written
-last; fsynced, then renamed over ``run.h5``: a file that says ``complete`` is whole.
+the file is rebuilt as ``run.h5.partial`` in the default (HDF5 1.8-readable) format: a run
+within the metrics window from its rows kept in memory (contiguous datasets), a longer one
+with its chunks copied as stored (no recompression); metrics; ``status`` written last;
+renamed over ``run.h5`` (fsynced first on a rig): a file that says ``complete`` is whole.
+The objects every run of a kind has (signals with units, descriptions, origin and ``t``
+as their dimension scale; plant parameters and metrics named) are made once per process
+as in-memory file images (skeletons) and copied; each run writes its own values.
 
 Running or crashed: while it writes, the writer holds an exclusive ``flock`` on
 ``run.lock`` beside the file (the kernel drops it when the process dies, however it
 dies; a power loss takes it too).  A file whose status says ``running`` is
-``crashed`` when nobody holds that lock (``liveness``).  A crashed file keeps every
+``crashed`` when nobody holds that lock (``liveness``); so is a folder with no ``run.h5``
+but its start sidecar (``start_attrs``: 0 ticks, listed and shown from the sidecar).  A crashed file keeps every
 block flushed before the crash (at most about one second of rows is lost).
 
 Statuses: complete | failed | interrupted | running (only while its writer lives) |
@@ -40,6 +50,7 @@ import json
 import os
 import socket
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -53,12 +64,20 @@ from hydrocli import signals as _signals
 
 FILENAME = "run.h5"
 LOCKNAME = "run.lock"
+#: the start sidecar: a run's start attributes and plant parameters (JSON), written before its
+#: first tick and removed once the final file is in place; a run whose streamed file was never
+#: made (a short simulation writes only its final file) is listed and shown from it
+START = "run.start.json"
 RUNNING, CRASHED = "running", "crashed"
 #: chunk length of every signal [samples] (32 KiB of float64, ECOSYSTEM.md: 4096-16384)
 CHUNK = 4096
 #: gzip level of the signals (1-4 with shuffle, ECOSYSTEM.md; 1 keeps the writer cheap)
 GZIP_LEVEL = 1
-#: the streamed file is fsynced at most this often [s of wall time] (flushed after every block)
+#: the streamed file is flushed (its rows made visible to readers and kept by a crash) at most
+#: this often [s of wall time], and when it is closed; a rig hands its rows over once a second,
+#: so each of its hand-overs is flushed; a fast simulation flushes a few times, not per block
+FLUSH_EVERY_S = 0.05
+#: a durable (rig) run's streamed file is fsynced at most this often [s of wall time]
 FSYNC_EVERY_S = 1.0
 
 
@@ -131,10 +150,18 @@ def publish(staging: Path, run_id: str) -> Path:
     return final
 
 
+#: when this process last looked for stale staging folders, per runs folder (a look lists the
+#: whole folder: once per run would make a long sweep's runs cost O(n) each)
+_SWEPT: dict[str, float] = {}
+
+
 def _sweep_staging(root: Path) -> None:
     import shutil
-    import time
 
+    now = time.monotonic()
+    if now - _SWEPT.get(str(root), -1e9) < STALE_STAGING_S / 2:
+        return
+    _SWEPT[str(root)] = now
     try:
         entries = [d for d in root.iterdir() if d.name.startswith(".") and d.name.endswith(".new")]
     except OSError:
@@ -157,32 +184,55 @@ def write_run(run_dir: Path, attrs: dict, signals: list[tuple[str, np.ndarray, s
     ``hydroservo rerun`` needs nothing outside the file)."""
     final = run_dir / FILENAME
     part = run_dir / (FILENAME + ".partial")
+    data = {name: np.asarray(d, dtype=np.float64) for name, d, _, _ in signals}
     with h5py.File(part, "w") as f:
-        _set_attrs(f, attrs)
+        _set_attrs(f, {k: v for k, v in attrs.items() if k != "status"})
         g = f.create_group("signals")
-        n = len(signals[0][1]) if signals else 0
-        # an empty signal (run stopped before its first tick) is stored contiguous
-        packing = dict(chunks=(min(n, CHUNK),), compression="gzip", compression_opts=GZIP_LEVEL, shuffle=True) \
-            if n else {}
-        for name, data, _, _ in signals:
-            g.create_dataset(name, data=np.asarray(data, dtype=np.float64), **packing)
+        for name, d in data.items():
+            _new_dataset(g.id, name, d.size, data=d)
         _describe_signals(g, [(name, units, desc) for name, _, units, desc in signals])
         _write_tail(f, attrs, metrics, plant_params)
-        _write_tables_and_checksum(f, tables)
+        _write_tables_and_checksum(f, tables, data)
         # status is written last: a file that says complete has everything above
-        f.attrs["status"] = attrs["status"]
+        _put_attrs(f.id, {"status": attrs["status"]}, replace=True)
     os.replace(part, final)
     return final
 
 
-def _write_tables_and_checksum(f, tables: dict | None) -> None:
+def _write_tables_and_checksum(f, tables: dict | None, data=None, digest=None) -> None:
     """/tables (a run's reference table, for ``rerun``) and ``signals_sha256`` over the signal
-    data (checked on every read, so a flipped bit reads as damaged, never as complete)."""
-    for name, (data, meta) in (tables or {}).items():
-        ds = f.require_group("tables").create_dataset(name, data=np.asarray(data, dtype=np.float64))
-        for k, v in meta.items():
-            ds.attrs[k] = v
-    f.attrs["signals_sha256"] = signals_checksum(f["signals"])
+    data (checked on every read, so a flipped bit reads as damaged, never as complete);
+    ``data`` (name -> array, the signals as written) spares reading them back, and ``digest()``
+    (its checksum, computed meanwhile) spares computing it here."""
+    for name, (d, meta) in (tables or {}).items():
+        gt = f.require_group("tables")
+        d = np.asarray(d, dtype=np.float64)
+        did = _new_dataset(gt.id, name, d.shape, data=d)
+        _put_attrs(did, meta)
+    sha = digest() if digest is not None else signals_checksum(f["signals"] if data is None else data)
+    _put_attrs(f.id, {"signals_sha256": sha}, replace=True)
+
+
+class _Checksum(threading.Thread):
+    """``signals_checksum`` in a thread: hashlib lets go of the GIL over large buffers, so the
+    hashing runs on another core while the final file is written (same result, less wall time)."""
+
+    def __init__(self, data: dict):
+        super().__init__(name="hydroservo-checksum", daemon=True)
+        self.data, self.value, self.error = data, None, None
+        self.start()
+
+    def run(self) -> None:
+        try:
+            self.value = signals_checksum(self.data)
+        except BaseException as exc:  # noqa: BLE001 - raised in the writer's thread instead
+            self.error = exc
+
+    def __call__(self) -> str:
+        self.join()
+        if self.error is not None:
+            raise self.error
+        return self.value
 
 
 def fallback_root() -> Path:
@@ -253,44 +303,150 @@ def liveness(path: Path, stored_status: str) -> str:
     return stored_status
 
 
-def _set_attrs(f, attrs: dict) -> None:
+# ---------------------------------------------------------------- writing HDF5 objects, cheaply
+#
+# Through h5py's low-level API: the high-level ``attrs[k] = v`` and ``create_dataset`` cost
+# 50-90 us each here (type guessing, a temporary name, existence checks), the low-level calls
+# 10-15 us, and a run file has ~300 such objects (measured: benchmarks/bench_store.py).  The
+# objects are the ones h5py's high-level API makes: a str is a scalar variable-length UTF-8
+# string, an int an int64, a float a float64 (anything else goes through h5py's own
+# conversion); datasets are float64, without time stamps (h5py's default).
+
+_SCALAR = h5py.h5s.create(h5py.h5s.SCALAR)
+_STR = h5py.string_dtype()
+_VSTR = h5py.h5t.py_create(_STR, logical=True)
+
+
+def _put_attrs(oid, attrs: dict, replace: bool = False) -> None:
+    """Create each attribute of ``attrs`` on the object ``oid`` (a low-level id); ``replace``:
+    one that is there already is replaced."""
     for k, v in attrs.items():
-        if k != "status":
-            f.attrs[k] = v
-    f.attrs["hydroservo_version"] = __version__
+        name = k.encode()
+        if replace and h5py.h5a.exists(oid, name):
+            h5py.h5a.delete(oid, name)
+        if isinstance(v, str):
+            a = h5py.h5a.create(oid, name, _VSTR, _SCALAR)
+            a.write(np.array(v, dtype=_STR))
+        elif isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)):
+            a = h5py.h5a.create(oid, name, h5py.h5t.STD_I64LE, _SCALAR)
+            a.write(np.array(v, dtype=np.int64))
+        elif isinstance(v, (float, np.floating)):
+            a = h5py.h5a.create(oid, name, h5py.h5t.IEEE_F64LE, _SCALAR)
+            a.write(np.array(v, dtype=np.float64))
+        else:  # bools, arrays, bytes: as h5py's high-level API stores them
+            h5py.AttributeManager(_object(oid)).create(k, v)
+
+
+def _object(oid):
+    return h5py.Dataset(oid) if isinstance(oid, h5py.h5d.DatasetID) else h5py.Group(oid)
+
+
+def _new_dataset(gid, name: str, shape, data=None, resizable: bool = False, compress: bool = False):
+    """A float64 dataset in the group ``gid``: contiguous when it is written whole from
+    ``data``; chunked (CHUNK samples) and resizable when ``resizable`` (the streamed file),
+    gzip + shuffle when ``compress``.  Returns its low-level id."""
+    shape = (shape,) if isinstance(shape, (int, np.integer)) else tuple(shape)
+    dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
+    dcpl.set_obj_track_times(False)
+    if resizable:
+        space = h5py.h5s.create_simple(shape, (h5py.h5s.UNLIMITED,) * len(shape))
+        dcpl.set_chunk((CHUNK,))
+        if compress:
+            dcpl.set_shuffle()
+            dcpl.set_deflate(GZIP_LEVEL)
+    else:
+        space = _SCALAR if shape == () else h5py.h5s.create_simple(shape)
+    did = h5py.h5d.create(gid, name.encode(), h5py.h5t.IEEE_F64LE, space, dcpl=dcpl)
+    if data is not None and np.size(data):
+        did.write(h5py.h5s.ALL, h5py.h5s.ALL, np.ascontiguousarray(data, dtype=np.float64))
+    return did
+
+
+def _set_attrs(f, attrs: dict) -> None:
+    _put_attrs(f.id, {**{k: v for k, v in attrs.items() if k != "status"}, "hydroservo_version": __version__})
 
 
 def _describe_signals(g, specs) -> None:
+    """units, description, origin of every signal in the group ``g``; ``t`` the dimension scale."""
+    gid = g.id
+    ids = {}
     for name, units, desc in specs:
-        ds = g[name]
-        ds.attrs["units"] = units
-        ds.attrs["description"] = desc
-        ds.attrs["origin"] = _signals.origin(name)
+        did = h5py.h5d.open(gid, name.encode())
+        ids[name] = did
+        _put_attrs(did, {"units": units, "description": desc, "origin": _signals.origin(name)})
     # the time base, as NIX and CF readers expect it: t is the dimension scale of
     # every signal (xarray names the axis 't'), and the sampling interval is an attribute
-    if "t" in g:
-        g["t"].make_scale("t")
-        for name, _, _ in specs:
+    if "t" in ids:
+        h5py.h5ds.set_scale(ids["t"], b"t")
+        for name, did in ids.items():
             if name != "t":
-                g[name].dims[0].attach_scale(g["t"])
+                h5py.h5ds.attach_scale(did, ids["t"], 0)
 
 
 def _write_tail(f, attrs: dict, metrics: dict, plant_params: dict | None) -> None:
     g = f["signals"]
     if "rate_Hz" in attrs:
-        g.attrs["sampling_interval"] = 1.0 / float(attrs["rate_Hz"])
-        g.attrs["sampling_interval_units"] = "s"
+        _put_attrs(g.id, {"sampling_interval": 1.0 / float(attrs["rate_Hz"]), "sampling_interval_units": "s"})
     gm = f.require_group("metrics")
     for name, (value, units) in metrics.items():
-        ds = gm.create_dataset(name, data=float(value))
-        ds.attrs["units"] = units
+        _put_attrs(_new_dataset(gm.id, name, (), data=float(value)), {"units": units})
     if plant_params is not None:
         gp = f.create_group("plant_params")
         for name, (value, meta) in plant_params.items():
-            ds = gp.create_dataset(name, data=float(value))
-            ds.attrs["units"] = meta["unit"]
-            ds.attrs["source"] = meta["source"]
-            ds.attrs["description"] = meta["description"]
+            _put_attrs(_new_dataset(gp.id, name, (), data=float(value)),
+                       {"units": meta["unit"], "source": meta["source"], "description": meta["description"]})
+
+
+def _sampling_interval(f, attrs: dict) -> None:
+    if "rate_Hz" in attrs:
+        _put_attrs(f["signals"].id, {"sampling_interval": 1.0 / float(attrs["rate_Hz"]),
+                                     "sampling_interval_units": "s"}, replace=True)
+
+
+def _parameter_values(f, plant_params: dict | None, key: tuple) -> None:
+    """The values of /plant_params: those that differ from the ones the skeleton ``key`` was
+    made with (the values of the run that made it; a sweep over gains writes none)."""
+    gid = f["plant_params"].id
+    have = _SKELETON_VALUES.get(key, {})
+    for name, (value, _) in (plant_params or {}).items():
+        v = float(value)
+        if have.get(name) != v or v != v:  # (NaN: written)
+            h5py.h5d.open(gid, name.encode()).write(h5py.h5s.ALL, h5py.h5s.ALL, np.array(v))
+
+
+def _pp_key(plant_params: dict | None) -> tuple:
+    return tuple((k, m["unit"], m["source"], m["description"]) for k, (_, m) in (plant_params or {}).items())
+
+
+#: file images of skeletons (the objects a kind of run always has), made once per process
+_SKELETONS: dict[tuple, bytes] = {}
+#: the plant parameter values each skeleton holds (of the run that made it)
+_SKELETON_VALUES: dict[tuple, dict] = {}
+_SKELETONS_MAX = 16
+
+
+def _skeleton(key: tuple, build, libver=None, values: dict | None = None) -> bytes:
+    """The image of an HDF5 file that ``build(f)`` fills (in memory, core driver), cached by
+    ``key``: copying it costs a few microseconds, making its ~250 objects a few milliseconds."""
+    image = _SKELETONS.get(key)
+    if image is None:
+        kw = {"libver": libver} if libver else {}
+        with h5py.File(f"skeleton-{len(_SKELETONS)}", "w", driver="core", backing_store=False, **kw) as f:
+            build(f)
+            f.flush()
+            image = f.id.get_file_image()
+        if len(_SKELETONS) >= _SKELETONS_MAX:
+            oldest = next(iter(_SKELETONS))
+            del _SKELETONS[oldest]
+            _SKELETON_VALUES.pop(oldest, None)
+        _SKELETONS[key] = image
+        _SKELETON_VALUES[key] = {k: float(v) for k, (v, _) in (values or {}).items()}
+    return image
+
+
+def _write_image(path: Path, image: bytes) -> None:
+    with open(path, "wb") as fh:
+        fh.write(image)
 
 
 def _fsync(path: Path) -> None:
@@ -331,40 +487,72 @@ def check_room(directory: Path, size_now: int, extra: int) -> None:
         raise OSError(errno.ENOSPC, "No space left on device")
 
 
+def _json_default(v):
+    """JSON for what the start attributes may hold besides str/int/float/bool (numpy scalars)."""
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    return str(v)
+
+
 def _copy_chunks(src, g, name: str, rows: int) -> None:
-    """Copy the first ``rows`` of a streamed dataset into a fixed-size one in ``g``, compressed
-    chunk for chunk (no recompression).  The copy is in the file's default (earliest) format,
+    """Copy the first ``rows`` of a streamed dataset into a fixed-size one in ``g``, chunk for
+    chunk as stored (no recompression).  The copy is in the file's default (earliest) format,
     with a version-1 B-tree chunk index that HDF5 1.8 readers (older MATLAB) open; the SWMR
     dataset's extensible-array index needs HDF5 >= 1.10."""
     if rows == 0:
-        g.create_dataset(name, shape=(0,), dtype=np.float64)
+        _new_dataset(g.id, name, 0)
         return
     # (resizable, so a run shorter than one chunk keeps the chunk shape; in this format that
     # is still a version-1 B-tree)
-    d = g.create_dataset(name, shape=(rows,), maxshape=(None,), dtype=np.float64, chunks=(CHUNK,),
-                         compression="gzip", compression_opts=GZIP_LEVEL, shuffle=True)
+    did = _new_dataset(g.id, name, rows, resizable=True, compress=src.compression == "gzip")
     for k0 in range(0, rows, CHUNK):
         mask, chunk = src.id.read_direct_chunk((k0,))
-        d.id.write_direct_chunk((k0,), chunk, mask)
+        did.write_direct_chunk((k0,), chunk, mask)
 
 
 class RunWriter:
     """``run.h5`` of a run in progress: created whole but empty, appended block by block in
     SWMR mode, rebuilt and renamed at ``finish`` (see the module docstring).  Not thread-safe:
-    one thread (hydrocli.stream's writer) calls ``append``."""
+    one thread (hydrocli.stream's writer) calls ``append``.
 
-    def __init__(self, run_dir: Path, attrs: dict, specs, plant_params: dict, tables: dict | None = None):
+    ``compress``: gzip + shuffle the streamed chunks (a long run, whose final file is copied
+    chunk for chunk); otherwise they are stored plain.  ``keep``: the rows are also kept in
+    memory up to this many; when ``tail`` hands every row out (kept, or read back), the final
+    file is written from them.  ``durable``: fsync the streamed file (once a second), the
+    final file and the folder renames, so a power cut cannot lose what was stored; a process
+    crash needs none of it (the page cache outlives the process, and the flock says crashed)."""
+
+    def __init__(self, run_dir: Path, attrs: dict, specs, plant_params: dict, tables: dict | None = None,
+                 compress: bool = True, durable: bool = True, keep: int = 0, lazy: bool = False):
         self.tables = tables or {}
         self.dir = Path(run_dir)
         self.path = self.dir / FILENAME
         self.specs = tuple(specs)
         self.attrs = dict(attrs)
         self.plant_params = plant_params
+        self.compress = compress
+        self.durable = durable
         self.rows = 0
         self.f = None
+        self.made = False  # the streamed file exists (made at the start, or at the first hand-over when lazy)
+        self._ids: list = []
+        self._whole: dict | None = None  # every row, as given to ``tail`` (a short run)
+        self.keep = int(keep)            # rows kept in memory too (up to this many): no read-back
+        self._kept: list | None = [] if keep > 0 else None
+        # lazy: the streamed file is made at the first hand-over before the run's end (a block
+        # filled, or the engine's hand-over once a second); a run whose rows come in one
+        # hand-over at its end (a short simulation) writes only its final file
+        self.lazy = bool(lazy) and self.keep > 0
+        self.planned = int(self.attrs.get("ticks_planned", 0) or 0)
         self._lock = _take_lock(self.dir)
         try:
-            self._create()
+            self._write_start()
+            if self.lazy:
+                check_room(self.dir, 0, 4096 * (len(self.specs) + 8))
+            else:
+                self._create()
         except BaseException:
             self._drop_file()
             _release_lock(self.dir, self._lock, remove=True)
@@ -373,24 +561,48 @@ class RunWriter:
 
     def _create(self) -> None:
         check_room(self.dir, 0, 4096 * (len(self.specs) + 8))
+        # the objects every run of this kind has (signals described, t their scale, the plant
+        # parameters named) come from a skeleton file made once per process; the run adds its
+        # own attributes and parameter values
+        key = ("stream", self.specs, _pp_key(self.plant_params), self.compress)
+        _write_image(self.path, _skeleton(key, lambda f: self._skeleton(f), libver="latest",
+                                          values=self.plant_params))
         # a chunk cache of two chunks per dataset: the writer appends whole chunks and never
         # reads back, and HDF5's default (8 MiB per dataset) would hold 8 MiB x n_signals
-        f = h5py.File(self.path, "w", libver="latest", rdcc_nbytes=2 * CHUNK * 8)
+        f = h5py.File(self.path, "r+", libver="latest", rdcc_nbytes=2 * CHUNK * 8)
         self.f = f
         _set_attrs(f, {**self.attrs, "writer_pid": os.getpid(), "writer_host": socket.gethostname()})
-        f.attrs["status"] = RUNNING
-        f.attrs["reason"] = ""
-        g = f.create_group("signals")
-        for name, _, _ in self.specs:
-            g.create_dataset(name, shape=(0,), dtype=np.float64, maxshape=(None,), chunks=(CHUNK,),
-                             compression="gzip", compression_opts=GZIP_LEVEL, shuffle=True)
-        _describe_signals(g, self.specs)
-        _write_tail(f, self.attrs, {}, self.plant_params)
+        _put_attrs(f.id, {"status": RUNNING, "reason": ""}, replace=True)
+        gid = f["signals"].id
+        self._ids = [h5py.h5d.open(gid, name.encode()) for name, _, _ in self.specs]
+        _sampling_interval(f, self.attrs)
+        _parameter_values(f, self.plant_params, key)
         # SWMR: every dataset and attribute exists before this line; from here on only resize + write
         f.swmr_mode = True
         f.flush()
-        self.ds = [g[name] for name, _, _ in self.specs]
-        self._synced = 0.0
+        self.made = True
+        self._synced = self._flushed = time.monotonic()
+        self._unflushed = 0
+
+    def _write_start(self) -> None:
+        """The start sidecar (``START``): what ``list`` and ``show`` need of a run that has no
+        file yet (it reads ``running`` while the writer holds the lock, else ``crashed``)."""
+        doc = {"format": 1,
+               "attrs": {**self.attrs, "writer_pid": os.getpid(), "writer_host": socket.gethostname(),
+                         "status": RUNNING, "reason": ""},
+               "plant_params": {k: [float(v), str(m.get("units", "")), str(m.get("source", "")),
+                                    str(m.get("description", ""))]
+                                for k, (v, m) in (self.plant_params or {}).items()}}
+        text = json.dumps(doc, ensure_ascii=False, default=_json_default)
+        with open(self.dir / START, "w", encoding="utf-8") as fh:  # (in the staging folder: never seen half-written)
+            fh.write(text)
+
+    def _skeleton(self, f) -> None:
+        g = f.create_group("signals")
+        for name, _, _ in self.specs:
+            _new_dataset(g.id, name, 0, resizable=True, compress=self.compress)
+        _describe_signals(g, self.specs)
+        _write_tail(f, {}, {}, self.plant_params)
 
     def _drop_file(self) -> None:
         if self.f is not None:
@@ -406,19 +618,43 @@ class RunWriter:
                 pass
 
     def append(self, rows: np.ndarray) -> None:
-        """Append rows (m, n_signals) and flush: a reader sees them from now on."""
+        """Append rows (m, n_signals) and flush: a reader sees them from now on.  A lazy writer
+        whose file is not made yet keeps the last hand-over of a run (the planned ticks
+        reached) in memory only; any other hand-over makes the file first."""
         m = rows.shape[0]
-        n1 = self.rows + m
-        check_room(self.dir, self._size(), rows.nbytes + 4096 * len(self.ds))
-        for i, ds in enumerate(self.ds):
-            ds.resize((n1,))
-            ds[self.rows:n1] = rows[:, i]
-        self.f.flush()
+        a, n1 = self.rows, self.rows + m
+        cols = np.ascontiguousarray(np.asarray(rows, dtype=np.float64).T)  # each signal's samples contiguous
+        if not self.made:
+            if self.lazy and self._kept is not None and n1 >= self.planned and n1 <= self.keep:
+                self._kept = self._kept + [cols]
+                self.rows = n1
+                return
+            self._create()
+            if a:  # (rows kept before the file was made: into it first)
+                self._write(np.concatenate(self._kept, axis=1), 0, a)
+        self._write(cols, a, n1)
         self.rows = n1
+        if self._kept is not None:
+            self._kept = self._kept + [cols] if n1 <= self.keep else None
+
+    def _write(self, cols: np.ndarray, a: int, n1: int) -> None:
+        m = n1 - a
+        # (the rows appended since the last flush may still be in HDF5's caches, not in st_size)
+        check_room(self.dir, self._size() + self._unflushed, cols.nbytes + 4096 * len(self._ids))
+        mspace = h5py.h5s.create_simple((m,))
+        for i, did in enumerate(self._ids):
+            did.set_extent((n1,))
+            fspace = did.get_space()
+            fspace.select_hyperslab((a,), (m,))
+            did.write(mspace, fspace, cols[i])
+        self._unflushed += cols.nbytes
         now = time.monotonic()
-        if now - self._synced >= FSYNC_EVERY_S:  # to the disk, not only to the OS: a power cut
-            _fsync(self.path)
-            self._synced = now
+        if now - self._flushed >= FLUSH_EVERY_S:
+            self.f.flush()
+            self._flushed, self._unflushed = now, 0
+            if self.durable and now - self._synced >= FSYNC_EVERY_S:  # to the disk: a power cut
+                _fsync(self.path)
+                self._synced = now
 
     def _size(self) -> int:
         try:
@@ -428,19 +664,52 @@ class RunWriter:
 
     def read_rows(self, a: int, b: int) -> np.ndarray:
         """Rows a .. b-1 as stored (to move the run elsewhere)."""
-        return np.column_stack([ds[a:b] for ds in self.ds])
+        if not self.made and self._kept is not None:  # no file made yet: the rows kept
+            whole = np.concatenate(self._kept, axis=1) if self._kept else np.empty((len(self.specs), 0))
+            return np.ascontiguousarray(whole[:, a:b].T)
+        return np.column_stack([h5py.Dataset(did)[a:b] for did in self._ids])
+
+    def tail(self, limit: int) -> tuple[int, dict[str, np.ndarray]]:
+        """(a, {signal: rows a .. rows-1}) with a = max(0, rows - limit): the stored rows, kept
+        in memory (``keep``) or read back from the file (after ``close_stream``).  When that is
+        every row (a == 0), ``finish`` writes the final file from them instead of copying the
+        file's chunks."""
+        a = max(0, self.rows - int(limit))
+        m = self.rows - a
+        out: dict[str, np.ndarray] = {}
+        if self._kept is not None and sum(c.shape[1] for c in self._kept) == self.rows:
+            whole = (self._kept[0] if len(self._kept) == 1 else np.concatenate(self._kept, axis=1)) \
+                if self._kept else np.empty((len(self.specs), 0))
+            out = {name: whole[i, a:] for i, (name, _, _) in enumerate(self.specs)}
+            self._whole = out if a == 0 else None
+            return a, out
+        with open_read(self.path) as f:
+            gid = f["signals"].id
+            mspace = h5py.h5s.create_simple((m,)) if m else None
+            for name, _, _ in self.specs:
+                did = h5py.h5d.open(gid, name.encode())
+                buf = np.empty(m, dtype=np.float64)
+                if m:
+                    fspace = did.get_space()
+                    fspace.select_hyperslab((a,), (m,))
+                    did.read(mspace, fspace, buf)
+                out[name] = buf
+        self._whole = out if a == 0 else None
+        return a, out
 
     def close_stream(self) -> None:
         """End the SWMR phase (the rows stay; ``finish`` builds the final file)."""
         if self.f is not None:
             f, self.f = self.f, None
+            self._ids = []
             f.close()
 
     def moved(self, new_dir: Path) -> None:
         """The run folder was renamed (``publish``); the open file and lock go with it."""
         self.dir = Path(new_dir)
         self.path = self.dir / FILENAME
-        _fsync(self.dir.parent)  # the new name, durably
+        if self.durable:
+            _fsync(self.dir.parent)  # the new name, durably
 
     def finish(self, attrs: dict, metrics: dict[str, tuple[float, str]], last_word=None,
                dest_dir: Path | None = None) -> Path:
@@ -450,27 +719,64 @@ class RunWriter:
         self.close_stream()
         out_dir = Path(dest_dir) if dest_dir is not None else self.dir
         part = out_dir / (FILENAME + ".partial")
-        size = self._size()
+        size = self._size() or self.rows * 8 * len(self.specs)
         check_room(out_dir, 0, size + 4096 * (len(self.specs) + len(metrics) + 8))
-        with h5py.File(self.path, "r") as src, h5py.File(part, "w") as dst:
+        whole = self._whole
+        if whole is not None and any(v.size != self.rows for v in whole.values()):
+            whole = None
+        digest = _Checksum(whole) if whole is not None else None
+        if whole is not None:  # every row is in memory: a skeleton of the final file, then the run's own
+            key = ("final", self.specs, self.rows, _pp_key(self.plant_params),
+                   tuple((k, str(u)) for k, (_, u) in metrics.items()))
+            _write_image(part, _skeleton(key, lambda f: self._final_skeleton(f, metrics), values=self.plant_params))
+        with h5py.File(part, "r+" if whole is not None else "w") as dst:
             _set_attrs(dst, {**attrs, "ticks": attrs.get("ticks", self.rows)})
-            g = dst.create_group("signals")
-            for name, _, _ in self.specs:
-                _copy_chunks(src["signals"][name], g, name, self.rows)
-            _describe_signals(g, self.specs)
-            _write_tail(dst, attrs, metrics, None)
-            src.copy(src["plant_params"], dst, "plant_params")
-            _write_tables_and_checksum(dst, self.tables)
+            if whole is not None:
+                gid = dst["signals"].id
+                for name, _, _ in self.specs:  # contiguous, written whole
+                    if self.rows:
+                        h5py.h5d.open(gid, name.encode()).write(h5py.h5s.ALL, h5py.h5s.ALL, whole[name])
+                _sampling_interval(dst, attrs)
+                _parameter_values(dst, self.plant_params, key)
+                gm = dst["metrics"].id
+                for name, (value, _) in metrics.items():
+                    h5py.h5d.open(gm, name.encode()).write(h5py.h5s.ALL, h5py.h5s.ALL, np.array(float(value)))
+            else:
+                g = dst.create_group("signals")
+                with h5py.File(self.path, "r") as src:
+                    for name, _, _ in self.specs:
+                        _copy_chunks(src["signals"][name], g, name, self.rows)
+                    # the plant parameters as streamed (H5Ocopy: in C, 5x faster than writing them again)
+                    h5py.h5o.copy(src.id, b"plant_params", dst.id, b"plant_params")
+                _describe_signals(g, self.specs)
+                _write_tail(dst, attrs, metrics, None)
+            _write_tables_and_checksum(dst, self.tables, whole, digest)
             status, reason = last_word() if last_word is not None else (attrs["status"], attrs.get("reason", ""))
-            dst.attrs["reason"] = reason
+            _put_attrs(dst.id, {"reason": reason}, replace=True)
             # status is written last: a file that says complete has everything above
-            dst.attrs["status"] = status
-        _fsync(part)
+            _put_attrs(dst.id, {"status": status})
+        if self.durable:
+            _fsync(part)
         final = out_dir / FILENAME
         os.replace(part, final)
-        _fsync(out_dir)
+        if out_dir == self.dir:
+            try:  # the final file is in place: the start sidecar has said its part
+                os.unlink(self.dir / START)
+            except OSError:
+                pass
+        if self.durable:
+            _fsync(out_dir)
         self.release()
         return final
+
+    def _final_skeleton(self, f, metrics: dict) -> None:
+        """The final file's objects without the run's values: signals (contiguous, rows long,
+        described, t their scale), metrics and plant parameters named, with their units."""
+        g = f.create_group("signals")
+        for name, _, _ in self.specs:
+            _new_dataset(g.id, name, self.rows)
+        _describe_signals(g, self.specs)
+        _write_tail(f, {}, {k: (0.0, u) for k, (_, u) in metrics.items()}, self.plant_params)
 
     def release(self) -> None:
         """Let go of the lock (what is left reads as whatever its status says, or crashed)."""
@@ -560,7 +866,8 @@ def find_dir(root: Path, run_id: str) -> Path:
         p = Path(run_id)
         if p.suffix in (".h5", ".partial") and p.is_file():
             return p.parent
-        if p.is_dir() and ((p / FILENAME).is_file() or (p / (FILENAME + ".partial")).exists()):
+        if p.is_dir() and ((p / FILENAME).is_file() or (p / (FILENAME + ".partial")).exists()
+                           or (p / START).is_file()):
             return p
     except OSError:
         pass
@@ -583,11 +890,13 @@ def find_dir(root: Path, run_id: str) -> Path:
     raise StoreError(f"run id {run_id!r}: no such run in {root}/ (see 'hydroservo list')")
 
 
-def find(root: Path, run_id: str) -> Path:
-    """Path of a run's file (see ``find_dir``); StoreError if the run has none."""
+def find(root: Path, run_id: str, started: bool = False) -> Path:
+    """Path of a run's file (see ``find_dir``); StoreError if the run has none.  With
+    ``started``, also the path of a run that has only its start sidecar (``START``: running
+    before its first hand-over, or crashed then), which ``info``, ``show`` and ``watch`` read."""
     d = find_dir(root, run_id)
     f = d / FILENAME
-    if not f.is_file():
+    if not f.is_file() and not (started and (d / START).is_file()):
         raise StoreError(f"run {d.name}: no {FILENAME} (the run is still going, or stopped before it was stored)")
     return f
 
@@ -636,9 +945,50 @@ def open_read(path: Path) -> h5py.File:
     raise last
 
 
+def read_start(run_dir: Path) -> dict | None:
+    """The start sidecar of a run folder ({"attrs": ..., "plant_params": {name: [value, units,
+    source, description]}}), or None if it has none (or it cannot be read)."""
+    try:
+        doc = json.loads((Path(run_dir) / START).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(doc, dict) or not isinstance(doc.get("attrs"), dict):
+        return None
+    if not isinstance(doc.get("plant_params"), dict):
+        doc["plant_params"] = {}
+    return doc
+
+
+def start_attrs(path: Path) -> dict | None:
+    """Root attributes of a run that has no file at ``path`` but a start sidecar, as a reader
+    reports them: ``running`` while its writer holds the lock, else ``crashed``; 0 ticks.
+    None if there is a file after all, or no sidecar."""
+    path = Path(path)
+    if path.exists():
+        return None
+    doc = read_start(path.parent)
+    if doc is None:
+        return None
+    attrs = {k: _scalar(v) for k, v in doc["attrs"].items()}
+    attrs["status"] = liveness(path, RUNNING)
+    attrs["ticks"] = 0
+    return attrs
+
+
 def _read(path: Path, verify: bool = True) -> tuple[dict, dict, dict, str]:
     """(attrs, metrics, plant params, problem) of a run file; problem '' if it is sound.
-    Raises StoreError if it is not a hydroservo run at all."""
+    Raises StoreError if it is not a hydroservo run at all.  A run with no file but its
+    start sidecar is read from that: running or crashed, no metrics, 0 ticks."""
+    attrs = start_attrs(path)
+    if attrs is not None:
+        doc = read_start(Path(path).parent) or {"plant_params": {}}
+        params = {}
+        for k, v in doc["plant_params"].items():
+            try:
+                params[k] = float(v[0])
+            except (TypeError, ValueError, IndexError):
+                pass
+        return attrs, {}, params, ""
     try:
         with open_read(path) as f:
             attrs = live_attrs(f, path)
@@ -715,8 +1065,9 @@ def read_info(path: Path) -> RunInfo:
 
 
 def info(root: Path, run_id: str) -> RunInfo:
-    """Root attributes and metrics of a sound run; StoreError (one line) otherwise."""
-    path = find(root, run_id)
+    """Root attributes and metrics of a sound run (or of one that has only its start sidecar:
+    running or crashed before its first rows were stored); StoreError (one line) otherwise."""
+    path = find(root, run_id, started=True)
     vouched = check_readable(path.parent)
     if vouched.status in ("unreadable", "damaged"):
         raise StoreError(f"{path}: {vouched.problem}")
@@ -728,6 +1079,9 @@ def info(root: Path, run_id: str) -> RunInfo:
 
 def load_signals(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str], dict]:
     """(signals, units, root attrs) of a stored run; StoreError if it is unreadable or damaged."""
+    early = start_attrs(path)
+    if early is not None:
+        raise StoreError(f"{path}: the run stored no rows ({early['status']} before its first hand-over)")
     try:
         with open_read(path) as f:
             problem = _verify(f) if isinstance(f.get("signals"), h5py.Group) else \
@@ -748,6 +1102,12 @@ def load_signals(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str], dic
 
 def load_plant_params(path: Path) -> dict[str, tuple[float, str, str]]:
     """{name: (value, units, source)} of the plant parameters a stored run used."""
+    if start_attrs(path) is not None:  # no file yet (or crashed before it): the start sidecar's
+        doc = read_start(Path(path).parent) or {"plant_params": {}}
+        try:
+            return {k: (float(v[0]), str(v[1]), str(v[2])) for k, v in doc["plant_params"].items()}
+        except (TypeError, ValueError, IndexError) as exc:
+            raise StoreError(f"{path}: no readable plant parameters ({_reason(exc)})") from None
     try:
         with open_read(path) as f:
             return {k: (float(ds[()]), str(_scalar(ds.attrs["units"])), str(_scalar(ds.attrs["source"])))
@@ -860,7 +1220,7 @@ def _entry(run_dir: Path) -> RunEntry:
     """Read one run folder into an index entry; never raises."""
     meta = read_meta(run_dir)
     f = run_dir / FILENAME
-    if not f.is_file():
+    if not f.is_file() and not (run_dir / START).is_file():
         what = "run.h5.partial only" if (run_dir / (FILENAME + ".partial")).exists() else "no run.h5"
         return RunEntry(run_dir.name, "incomplete", tags=meta["tags"], notes=meta["notes"],
                         problem=f"{what}: the run is still going, or stopped before it was stored")
@@ -980,7 +1340,8 @@ def check_readable(run_dir: Path) -> RunEntry:
             return RunEntry.from_json(cached["entry"])
         except (KeyError, TypeError, AttributeError):
             pass
-    e = _read_entries([run_dir])[run_dir.name]
+    # (no run.h5: nothing that could hang HDF5, read in-process)
+    e = _read_entries([run_dir])[run_dir.name] if stamp is not None else _entry(run_dir)
     if e.status == RUNNING:
         e.status = liveness(run_dir / FILENAME, RUNNING)
     return e

@@ -1,11 +1,13 @@
-"""The writer thread between the loop and the run file (ECOSYSTEM.md: keep h5py out of the
-loop thread).
+"""The hand-over between the loop and the run file: on a rig a writer thread (ECOSYSTEM.md:
+keep h5py out of a real-time loop thread); in a simulation the hand-over itself.
 
 The engine fills a preallocated buffer (``acquire``) with the rows of a block and hands
-it over (``submit``); this thread appends it to the ``store.RunWriter`` and flushes, then
-gives the buffer back.  A pool of ``POOL`` buffers bounds the memory whatever the run's
+it over (``submit``); the writer thread appends it to the ``store.RunWriter``, then gives
+the buffer back.  A pool of ``POOL`` buffers bounds the memory whatever the run's
 duration; if the disk is slower than the loop for longer than the pool lasts, ``acquire``
-waits.
+waits.  A simulation's loop thread holds the GIL, so a thread would overlap nothing and
+cost its hand-offs: there ``submit`` appends (``threaded=False``, one buffer), inside the
+engine's critical section, so a signal waits for the end of the append.
 
 A storage error (full disk, a file-size limit, a folder gone read-only) does not lose the
 run: the file so far is copied to a fresh run in ``store.fallback_root()`` and the rows
@@ -35,18 +37,26 @@ class StorageError(OSError):
 
 
 class FileSink:
-    def __init__(self, writer: store.RunWriter, n_cols: int, block: int, pool: int = POOL):
+    """``threaded=False`` (a simulation: its loop thread holds the GIL, so a writer thread
+    overlaps nothing and costs its hand-offs) appends in ``submit`` itself, which the engine
+    calls in its critical section (signals wait for the end of the append)."""
+
+    def __init__(self, writer: store.RunWriter, n_cols: int, block: int, pool: int = POOL,
+                 threaded: bool = True):
         self.writer = writer
         self.block = block
+        self.threaded = threaded
         self._free: queue.Queue = queue.Queue()
-        for _ in range(pool):
+        for _ in range(pool if threaded else 1):
             self._free.put(np.empty((block, n_cols)))
         self._todo: queue.Queue = queue.Queue()
         self.error: BaseException | None = None  # the fallback failed too: nothing more is stored
         self.storage_error: str = ""             # the first storage error (the run moved)
         self.moved_from: Path | None = None
-        self._thread = threading.Thread(target=self._run, name="hydroservo-writer", daemon=True)
-        self._thread.start()
+        self._thread = None
+        if threaded:
+            self._thread = threading.Thread(target=self._run, name="hydroservo-writer", daemon=True)
+            self._thread.start()
 
     # ---- the loop thread's side
     def acquire(self) -> np.ndarray:
@@ -56,12 +66,22 @@ class FileSink:
         if self.error is not None:
             self._free.put(buf)
             raise StorageError(f"storing the run failed ({self.error})")
-        self._todo.put((buf, m))
+        if self.threaded:
+            self._todo.put((buf, m))
+            return
+        try:
+            self._append(buf[:m])
+        except BaseException as exc:  # noqa: BLE001 - the run ends failed with the rows stored so far
+            self.error = exc
+            raise StorageError(f"storing the run failed ({exc})") from None
+        finally:
+            self._free.put(buf)
 
     def close(self) -> None:
         """Wait until every row handed over is written."""
-        self._todo.put(None)
-        self._thread.join()
+        if self._thread is not None:
+            self._todo.put(None)
+            self._thread.join()
 
     # ---- the writer thread
     def _run(self) -> None:
@@ -94,7 +114,8 @@ class FileSink:
         """Copy the run so far into a fresh run folder under the fallback root; go on there."""
         old = self.writer
         run_id, staging = store.stage(store.fallback_root(), "", run_id=old.dir.name)
-        new = store.RunWriter(staging, old.attrs, old.specs, old.plant_params)
+        new = store.RunWriter(staging, old.attrs, old.specs, old.plant_params, tables=old.tables,
+                              compress=old.compress, durable=old.durable, keep=old.keep)
         try:
             for a in range(0, old.rows, _MOVE_ROWS):
                 new.append(old.read_rows(a, min(old.rows, a + _MOVE_ROWS)))

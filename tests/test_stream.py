@@ -70,11 +70,72 @@ def test_final_file_keeps_the_contract(tmp_path):
             assert {"units", "description", "origin"} <= set(ds.attrs), name
             if name != "t":
                 assert list(ds.dims[0].keys()) == ["t"], name
-            assert ds.compression == "gzip" and ds.shuffle and ds.chunks == (store.CHUNK,)
+            # a short run (its rows fit the metrics window) is written whole: plain, contiguous
+            assert ds.compression is None and ds.chunks is None, name
         assert len(f["metrics"]) > 5 and f["metrics/position_p2p"].attrs["units"] == "m"
         assert f["plant_params/Ps"].attrs["units"] == "Pa"
+        assert f.attrs["signals_sha256"] == store.signals_checksum(g)
     assert sorted(os.listdir(out.path.parent)) == ["run.h5"]  # lock and partial gone
     assert not [d for d in os.listdir(tmp_path) if d.startswith(".")]  # no staging folder left
+
+
+def test_runs_made_from_one_skeleton_carry_their_own_values(tmp_path):
+    """The store makes the objects a kind of run always has once per process (a skeleton file
+    image) and copies it: two runs of one kind, differing in a plant parameter and the noise,
+    each hold their own parameters, metrics, signals and checksum; a run of another kind (other
+    signals, other parameter sources) gets its own skeleton."""
+    a = runner.execute(short(CLOSED_LOOP_SINE, 0.3, "plant.params.Ps=9e6", *NOISY), tmp_path)
+    b = runner.execute(short(CLOSED_LOOP_SINE, 0.3, "plant.params.Ps=8e6", *NOISY[:-1], "seed=12"), tmp_path)
+    c = runner.execute(short(OPEN_LOOP_SINE, 0.3), tmp_path)
+    nominal = short(OPEN_LOOP_SINE, 0.3).plant.parameters().Ps
+    for out, ps, override in ((a, 9e6, True), (b, 8e6, True), (c, nominal, False)):
+        info = store.info(tmp_path, out.run_id)  # verified against its checksum
+        assert info.attrs["status"] == "complete" and info.attrs["run_id"] == out.run_id
+        assert {k: v for k, (v, _) in info.metrics.items()} == {k: v for k, (v, _) in out.metrics.items()}
+        value, units, src = store.load_plant_params(out.path)["Ps"]
+        assert value == ps and units == "Pa" and (src == "override") == override
+        with h5py.File(out.path, "r") as f:
+            assert f["signals"].attrs["sampling_interval"] == pytest.approx(1e-3)
+            assert f["signals/position"].attrs["units"] == "m"
+            assert list(f["signals/position"].dims[0].keys()) == ["t"]
+    _, sa = _stored(a.path)
+    _, sb = _stored(b.path)
+    assert not np.array_equal(sa["position"], sb["position"])
+
+
+def test_a_long_run_is_streamed_compressed_and_copied_chunk_for_chunk(tmp_path, monkeypatch):
+    """Past the metrics window (2^18 ticks; 3000 here) the streamed chunks are gzip + shuffle
+    and the final file copies them as they are: the same rows, bit for bit, as a short run's
+    whole write, in HDF5 1.8's chunk index."""
+    cfg = short(CLOSED_LOOP_SINE, 5.0, *NOISY)
+    plain = runner.execute(cfg, tmp_path / "a", block=700)
+    monkeypatch.setattr(runner, "METRICS_MAX_TICKS", 3000)
+    packed = runner.execute(cfg, tmp_path / "b", block=700)
+    assert plain.status == packed.status == "complete"
+    _, a = _stored(plain.path)
+    _, b = _stored(packed.path)
+    with h5py.File(packed.path, "r") as f:
+        for name, ds in f["signals"].items():
+            assert ds.compression == "gzip" and ds.shuffle and ds.chunks == (store.CHUNK,), name
+            if name != "t":
+                assert list(ds.dims[0].keys()) == ["t"], name
+        assert f.attrs["signals_sha256"] == store.signals_checksum(a)
+    assert set(a) == set(b) and all(np.array_equal(a[k], b[k], equal_nan=True) for k in a)
+    assert os.path.getsize(packed.path) < 0.8 * os.path.getsize(plain.path)
+
+
+def test_readers_of_the_contract_xarray_h5py(tmp_path):
+    """xarray (h5netcdf engine, group "signals") names the axis t and carries the units."""
+    xr = pytest.importorskip("xarray")
+    pytest.importorskip("h5netcdf")
+    out = runner.execute(short(CLOSED_LOOP_SINE, 0.5), tmp_path)
+    ds = xr.open_dataset(out.path, engine="h5netcdf", group="signals", phony_dims="sort")
+    try:
+        assert ds["position"].dims == ("t",) and ds["position"].attrs["units"] == "m"
+        assert ds["t"].size == 500 and float(ds["t"][-1]) == pytest.approx(0.499)
+        assert ds["load_pressure"].attrs["origin"] in ("measured", "sim")
+    finally:
+        ds.close()
 
 
 def test_memory_does_not_grow_with_the_duration(tmp_path, monkeypatch):
@@ -165,7 +226,7 @@ def test_a_backend_fault_gives_its_message(tmp_path, monkeypatch):
         return advance(self)
 
     monkeypatch.setattr(SimBackend, "advance", faulty)
-    out = runner.execute(short(OPEN_LOOP_SINE, 6.0), tmp_path)
+    out = runner.execute(short(OPEN_LOOP_SINE, 6.0), tmp_path, block=4096)
     a, sig = _stored(out.path)
     assert a["status"] == "failed" and a["way_out"] == "fault"
     assert a["reason"] == "position limit 0.05 m crossed (x1 = 0.0503 m) at t = 4.0990 s"
@@ -199,13 +260,15 @@ def test_a_signal_while_the_file_is_made_leaves_nothing(tmp_path, monkeypatch):
 
     from hydrocli.interrupt import Interrupted
 
-    create = store.RunWriter._create
+    # (a simulation's streamed file is made at its first hand-over, lazily: what it makes at
+    # the start is its start sidecar)
+    create = store.RunWriter._write_start
 
     def slow_create(self):
-        os.kill(os.getpid(), signal.SIGINT)  # arrives in the middle of making the file
+        os.kill(os.getpid(), signal.SIGINT)  # arrives in the middle of making the run's start files
         return create(self)
 
-    monkeypatch.setattr(store.RunWriter, "_create", slow_create)
+    monkeypatch.setattr(store.RunWriter, "_write_start", slow_create)
     with pytest.raises(Interrupted):
         runner.execute(short(OPEN_LOOP_SINE, 0.5), tmp_path)
     assert os.listdir(tmp_path) == []
@@ -214,16 +277,16 @@ def test_a_signal_while_the_file_is_made_leaves_nothing(tmp_path, monkeypatch):
 def test_a_signal_while_the_final_file_is_written_keeps_the_run(tmp_path, monkeypatch):
     import signal
 
-    describe = store._describe_signals
+    checksum = store._write_tables_and_checksum
     sent = []
 
-    def interrupted_describe(g, specs):
-        if not sent and g.file.filename.endswith(".partial"):
+    def interrupted_checksum(f, *args):
+        if not sent and f.filename.endswith(".partial"):
             sent.append(1)
             os.kill(os.getpid(), signal.SIGTERM)
-        return describe(g, specs)
+        return checksum(f, *args)
 
-    monkeypatch.setattr(store, "_describe_signals", interrupted_describe)
+    monkeypatch.setattr(store, "_write_tables_and_checksum", interrupted_checksum)
     cfg = short(OPEN_LOOP_SINE, 0.5)
     out = runner.execute(cfg, tmp_path)
     assert sent and out.status == "interrupted"
@@ -381,13 +444,13 @@ def test_a_failing_final_write_moves_the_finished_run(tmp_path, fallback, monkey
 def test_when_the_fallback_fails_too_the_rows_so_far_are_kept_and_the_run_fails(tmp_path, fallback, monkeypatch):
     runs = tmp_path / "runs"
     _fail_appends_under(monkeypatch, tmp_path, after=1)  # runs/ and the fallback both fail
-    result = CliRunner().invoke(app, ["run", str(OPEN_LOOP_SINE), "duration=10", "--runs-dir", str(runs)])
+    result = CliRunner().invoke(app, ["run", str(OPEN_LOOP_SINE), "duration=40", "--runs-dir", str(runs)])
     assert result.exit_code == 1 and "Traceback" not in result.stderr
     assert len([ln for ln in result.stderr.splitlines() if ln.startswith("error:")]) == 1
     (run,) = list(runs.iterdir())
     info = store.info(runs, run.name)
     assert info.attrs["status"] == "failed" and "StorageError" in info.attrs["reason"]
-    assert int(info.attrs["ticks"]) == 4096  # the block stored before the failure
+    assert int(info.attrs["ticks"]) == runner.SIM_BLOCK == 16384  # the block stored before the failure
     assert not list(fallback.iterdir())
 
 
