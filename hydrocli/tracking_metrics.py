@@ -28,41 +28,91 @@ import numpy as np
 from hydrocli.signals import prefer
 
 
-#: least-squares designs kept per process (a sweep's points and the fits of one run share their
+#: least-squares fits kept per process (a sweep's points and the fits of one run share their
 #: time axis): at most this many, of at most ``_DESIGN_MAX_ROWS`` rows each (22 columns: 5.8 MB)
 _DESIGN_KEEP = 4
 _DESIGN_MAX_ROWS = 32768
 _DESIGNS: dict = {}
 
 
-def design(key: tuple, t: np.ndarray, build) -> np.ndarray:
-    """The design matrix ``build()`` of the time axis ``t``, made once per (key, t): the
-    sin/cos bases of a fit cost more than the fit itself (22 transcendental columns of 10 000
-    rows: 3 ms).  A cached matrix is the very array ``build()`` gave for an equal ``t`` (same
-    values, bit for bit), read-only."""
+class Fit:
+    """A linear least-squares fit y ~ M c over a fixed design M (n x p, p small), solved by the
+    normal equations with numpy's elementwise reductions only, never BLAS: a multi-threaded
+    BLAS splits its sums by the number of threads it has at the moment (OpenBLAS runs a
+    concurrent caller single-threaded), so ``np.linalg.lstsq`` gave results that differed in
+    their last bits between a pool worker, a Dask thread and a notebook, and the same config
+    and seed must give the same metrics everywhere.  The design's sin/cos bases over many
+    periods are close to orthogonal, so the normal equations lose nothing that matters."""
+
+    def __init__(self, M: np.ndarray):
+        self.M = M
+        p = M.shape[1]
+        G = np.empty((p, p))
+        for i in range(p):  # the Gram matrix, column by column (elementwise product and sum)
+            G[i] = (M * M[:, i:i + 1]).sum(axis=0)
+        self.G_inv = _invert(G)
+
+    def coefficients(self, y: np.ndarray) -> np.ndarray:
+        rhs = (self.M * y[:, None]).sum(axis=0)
+        return (self.G_inv * rhs[None, :]).sum(axis=1)
+
+    def predict(self, c: np.ndarray) -> np.ndarray:
+        return (self.M * c[None, :]).sum(axis=1)
+
+
+def _invert(G: np.ndarray) -> np.ndarray:
+    """G^-1 by Gauss-Jordan elimination with partial pivoting (p x p, p <= a few dozen), in
+    elementwise numpy: the same bits on every thread count; a singular G gives its
+    pseudo-inverse (a design with a column of zeros, e.g. t - mean(t) of one sample)."""
+    p = G.shape[0]
+    scale = float(np.abs(G).max()) if G.size else 0.0
+    if scale == 0.0 or not np.isfinite(scale):
+        return np.zeros_like(G)
+    A = np.concatenate([G, np.eye(p)], axis=1)
+    for j in range(p):
+        r = j + int(np.argmax(np.abs(A[j:, j])))
+        if abs(A[r, j]) <= 1e-13 * scale:  # a dependent column: leave it out of the fit
+            A[:, j] = 0.0
+            A[j, :] = 0.0
+            continue
+        if r != j:
+            A[[j, r]] = A[[r, j]]
+        A[j] = A[j] / A[j, j]
+        col = A[:, j].copy()
+        col[j] = 0.0
+        A -= col[:, None] * A[j][None, :]
+    return A[:, p:]
+
+
+def design(key: tuple, t: np.ndarray, build) -> Fit:
+    """The fit over the design matrix ``build()`` of the time axis ``t``, made once per (key, t):
+    the sin/cos bases of a fit and their normal equations cost more than the fit itself (22
+    transcendental columns of 10 000 rows: 3 ms).  A cached fit holds the very array
+    ``build()`` gave for an equal ``t`` (same values, bit for bit), read-only."""
     if t.size > _DESIGN_MAX_ROWS:
-        return build()
+        return Fit(build())
     k = (key, t.size, float(t[0]), float(t[-1])) if t.size else (key, 0)
     hit = _DESIGNS.get(k)
     if hit is not None and np.array_equal(hit[0], t):
         return hit[1]
     M = build()
     M.flags.writeable = False
+    fit = Fit(M)
     try:
         while len(_DESIGNS) >= _DESIGN_KEEP:
             _DESIGNS.pop(next(iter(_DESIGNS)), None)
     except (RuntimeError, StopIteration):  # (another thread changed it meanwhile: no matter)
         pass
-    _DESIGNS[k] = (np.array(t, copy=True), M)
-    return M
+    _DESIGNS[k] = (np.array(t, copy=True), fit)
+    return fit
 
 
 def fit_sinusoid(t: np.ndarray, y: np.ndarray, f: float) -> tuple[float, float, float]:
     """(amplitude, phase rad, offset) of the least-squares fit y ~ A sin(2 pi f t + phase) + c."""
     w = 2.0 * np.pi * f
-    M = design(("sinusoid", float(f)), t,
-               lambda: np.column_stack([np.sin(w * t), np.cos(w * t), np.ones_like(t)]))
-    (a, b, c), *_ = np.linalg.lstsq(M, y, rcond=None)
+    fit = design(("sinusoid", float(f)), t,
+                 lambda: np.column_stack([np.sin(w * t), np.cos(w * t), np.ones_like(t)]))
+    a, b, c = fit.coefficients(y)
     return float(np.hypot(a, b)), float(np.arctan2(b, a)), float(c)
 
 

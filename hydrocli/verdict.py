@@ -88,9 +88,8 @@ def oscillation(t: np.ndarray, e: np.ndarray, cfg) -> tuple[float, float, float]
         return np.column_stack(cols)
 
     # (made once per time axis and frequency: a sweep's points share it)
-    M = design(("oscillation", float(rc.frequency) if harmonic else None, HARMONICS), t, build)
-    coef, *_ = np.linalg.lstsq(M, e, rcond=None)
-    res = e - M @ coef
+    fit = design(("oscillation", float(rc.frequency) if harmonic else None, HARMONICS), t, build)
+    res = e - fit.predict(fit.coefficients(e))
     n = res.size
     win = np.hanning(n)
     X = np.fft.rfft(res * win)

@@ -33,4 +33,27 @@ def test_a_cached_design_gives_the_same_bits_and_follows_its_time_axis(monkeypat
     for k in range(8):
         tm.fit_sinusoid(t1 + k, e, 2.0)
     assert len(tm._DESIGNS) == tm._DESIGN_KEEP
-    assert not next(iter(tm._DESIGNS.values()))[1].flags.writeable
+    assert not next(iter(tm._DESIGNS.values()))[1].M.flags.writeable
+
+
+def test_the_fit_agrees_with_lstsq_and_does_not_depend_on_the_thread_it_runs_in():
+    """The normal equations in elementwise numpy give lstsq's coefficients (to rounding), and the
+    same bits from concurrent threads (a multi-threaded BLAS would not: a Dask worker's threads)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    rng = np.random.default_rng(3)
+    t = np.arange(10_000) * 1e-3
+    w = 2 * np.pi * 1.0
+    cols = [np.ones_like(t), t - t.mean()] + [f(h * w * t) for h in range(1, 11) for f in (np.sin, np.cos)]
+    M = np.column_stack(cols)
+    y = M @ rng.standard_normal(M.shape[1]) + 0.01 * rng.standard_normal(t.size)
+    fit = tm.Fit(M)
+    c = fit.coefficients(y)
+    ref, *_ = np.linalg.lstsq(M, y, rcond=None)
+    assert np.allclose(c, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+    with ThreadPoolExecutor(4) as pool:
+        got = list(pool.map(lambda _: tm.Fit(M).coefficients(y).tobytes(), range(8)))
+    assert set(got) == {c.tobytes()}
+    # a dependent column (t - mean of a constant axis) is left out, not a division by zero
+    M1 = np.column_stack([np.ones(5), np.zeros(5)])
+    assert np.allclose(tm.Fit(M1).coefficients(np.full(5, 2.0)), [2.0, 0.0])
