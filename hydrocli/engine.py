@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 import time
+import types
 from contextlib import nullcontext
 from dataclasses import dataclass
 from typing import Callable
@@ -50,8 +51,13 @@ WAYS_OUT = ("completion", "fault", "exception", "sigint", "sigterm")
 BLOCK = 4096
 #: hand the rows over at least this often [s of wall time], whatever B is
 FLUSH_EVERY_S = 1.0
-#: ticks between two looks at the wall clock (a power of two minus one, for a mask)
+#: ticks between two looks at the wall clock in the interpreted tick (a power of two minus one)
 _CLOCK_MASK = 63
+#: ticks of one compiled chunk at most (between two looks at the clock, progress and signals:
+#: 4096 ticks of the detailed plant take about 10 ms)
+COMPILED_CHUNK = 4096
+#: why ``ticks`` returned
+OK, BAD_COMMAND, FAULT = 0, 1, 2
 
 
 @dataclass
@@ -106,7 +112,7 @@ class _Stop(Exception):
 def run_loop(backend, controller, reference: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]], n: int,
              T: float, command_limit: float, ref_unit: str, sink=None, block: int = BLOCK,
              progress: Callable[[int], None] | None = None, progress_every: int = 500,
-             guard=None) -> LoopResult:
+             guard=None, tick: str = "auto") -> LoopResult:
     """Run n ticks of period T [s].
 
     ``reference(t)`` gives (r, r') at the times t of one block; ``sink`` receives the rows
@@ -114,6 +120,11 @@ def run_loop(backend, controller, reference: Callable[[np.ndarray], tuple[np.nda
     ``LoopResult.data`` holds them).  ``guard`` (hydrocli.interrupt.Guard) holds a signal back
     while a block is handed over and while the loop winds down, so a second Ctrl-C cannot
     skip the safe stop or tear a block.
+
+    ``tick``: ``auto`` runs the tick compiled when both parts provide a kernel for it
+    (``compiled_tick``), else in the interpreter; ``python`` always in the interpreter;
+    ``compiled`` requires the kernels.  Either way the tick is the one function ``ticks``, and
+    the rows are the same, bit for bit (tests/test_tick.py).
     """
     critical = guard.critical if guard is not None else nullcontext
     hold = guard.hold if guard is not None else nullcontext
@@ -152,43 +163,60 @@ def run_loop(backend, controller, reference: Callable[[np.ndarray], tuple[np.nda
             sink.submit(buf, m)
             handed[0] = upto
 
-    # the hot loop touches only locals and Python floats (numpy scalar indexing and
-    # attribute lookups would cost more than the plant itself)
-    sample, step, apply, advance = backend.sample, controller.step, backend.apply, backend.advance
+    # the tick itself: compiled over the parts' kernels when both provide one, else the
+    # interpreter runs the same function (``ticks``) over their methods
+    fast = None if tick == "python" else compiled_tick(backend, controller)
+    if tick == "compiled" and fast is None:
+        raise ValueError("tick: compiled: a part of this run provides no compiled tick")
+    apply, advance = backend.apply, backend.advance
+
+    def py_advance(k: int, u: float):
+        apply(u)
+        return advance()
+
+    py_ticks = bind_tick(backend.sample, controller.step, py_advance) if fast is None else None
+    chunk = COMPILED_CHUNK if fast is not None else _CLOCK_MASK + 1
+    pe = int(progress_every) if progress is not None else 0
+    at = np.zeros(1, dtype=np.int64)  # the tick a chunk is at (where an exception came from)
     lim = float(command_limit)
     clock = time.monotonic
     status, reason, way, k, k0, done = COMPLETE, "", "completion", 0, 0, 0
-    bad_u = None
     try:
-        controller.init(sample(0))
+        controller.init(backend.sample(0))
         last = clock()
         for k0 in range(0, n, B):
             m = min(B, n - k0)
             t_blk[:m] = np.arange(k0, k0 + m) * T
             r_b, rd_b = reference(t_blk[:m])
             r_blk[:m], rd_blk[:m] = r_b, rd_b
-            r_list, rd_list = r_b.tolist(), rd_b.tolist()
             u_log[:] = np.nan
-            for k in range(k0, k0 + m):
-                j = k - k0
-                y = sample(k)
-                u = step(k, y, r_list[j], rd_list[j])
-                if not math.isfinite(u):
-                    bad_u, done = u, k + 1
-                    raise _Stop(f"controller returned a non-finite command at t = {k * T:.4f} s")
-                u = lim if u > lim else (-lim if u < -lim else u)
-                u_log[j] = u
-                apply(u)
-                fault = advance()
-                if fault is not None:
-                    done = k + 1
-                    raise _Stop(f"{fault} at t = {(k + 1) * T:.4f} s")
-                if progress is not None and k % progress_every == 0:
-                    progress(k)
-                if k & _CLOCK_MASK == _CLOCK_MASK and clock() - last >= FLUSH_EVERY_S:
-                    hand(k0, k + 1)
+            if fast is not None:  # run(S, C, A, ...): the parts' kernel arguments for this block
+                run, head = fast.block(k0)
+                r_in, rd_in = r_blk, rd_blk
+            else:  # ticks over the parts' methods
+                run, head = py_ticks, ((), (), ())
+                r_in, rd_in = r_b.tolist(), rd_b.tolist()
+            j = 0
+            while j < m:
+                j1 = _chunk_end(k0, j, m, chunk, pe)
+                try:
+                    jj, why, fault = run(*head, k0, j, j1, r_in, rd_in, lim, u_log, at)
+                except BaseException:
+                    k = k0 + int(at[0])
+                    raise
+                if why != OK:
+                    k, done = k0 + jj, k0 + jj + 1
+                    if why == BAD_COMMAND:
+                        raise _Stop(f"controller returned a non-finite command at t = {k * T:.4f} s")
+                    text = fault if isinstance(fault, str) else backend.fault_text(int(fault))
+                    raise _Stop(f"{text} at t = {(k + 1) * T:.4f} s")
+                k = k0 + j1
+                if pe and (k - 1) % pe == 0:
+                    progress(k - 1)
+                if clock() - last >= FLUSH_EVERY_S:
+                    hand(k0, k)
                     last = clock()
-            k = k0 + m
+                j = j1
             if k < n:  # the last block is handed over after the safe stop
                 hand(k0, k)
                 last = clock()
@@ -197,8 +225,6 @@ def run_loop(backend, controller, reference: Callable[[np.ndarray], tuple[np.nda
         with hold():
             stop_error = _stop(backend)
             status, way, reason, done = _classify(exc, k, done, T)
-            if bad_u is not None:
-                u_log[done - 1 - k0] = bad_u
             if stop_error:
                 reason += f"; the safe stop failed too ({stop_error})"
             try:
@@ -232,6 +258,85 @@ def run_loop(backend, controller, reference: Callable[[np.ndarray], tuple[np.nda
         names=[s[0] for s in specs], units=[s[1] for s in specs], descriptions=[s[2] for s in specs],
         data=sink.data() if memory else None, status=status, reason=reason, ticks_done=done, way_out=way,
     )
+
+
+#: the parts' pieces of the tick, global names in ``ticks``: ``bind_tick`` gives a copy of ``ticks``
+#: that sees the parts' methods under them, hydrocli.kernels.tick_runner one that sees their kernels
+sample = step = advance = None
+
+
+def ticks(S, C, A, k0, j0, j1, r, rd, lim, u_log, at):
+    """Ticks k0+j0 .. k0+j1-1 of the block that starts at k0: THE tick (module docstring, 1.-6.).
+
+    The one copy of it, run two ways (the code object is shared, only its globals differ): by
+    the interpreter over the parts' methods (``bind_tick``: ``sample(k)``, ``step(k, y, r, r')``,
+    ``advance(k, u)`` = apply then advance; S, C, A empty), or compiled by numba over the parts'
+    kernels ``sample(k, *S)``, ``step(k, y, r, r', *C)``, ``advance(k, u, *A)``
+    (hydrocli.kernels.tick_runner: numba caches a kernel that calls kernels named as globals,
+    not one that takes them as arguments).  r, rd are the block's reference, u_log its command
+    column; at[0] is the tick under way (so an exception can say where).  Returns (j, OK, 0) after the last tick, or at tick k0+j
+    (j, BAD_COMMAND, 0) for a non-finite command (logged) and (j, FAULT, fault) for a fault
+    from advance (a string, or a backend's code for ``fault_text``).
+    """
+    for j in range(j0, j1):
+        k = k0 + j
+        at[0] = j
+        y = sample(k, *S)
+        u = step(k, y, r[j], rd[j], *C)
+        if not math.isfinite(u):
+            u_log[j] = u
+            return j, BAD_COMMAND, 0
+        u = lim if u > lim else (-lim if u < -lim else u)
+        u_log[j] = u
+        fault = advance(k, u, *A)
+        if fault:
+            return j, FAULT, fault
+    return j1, OK, 0
+
+
+def bind_tick(sample_, step_, advance_):
+    """``ticks`` over the given functions as ``sample``, ``step`` and ``advance``."""
+    g = dict(ticks.__globals__, sample=sample_, step=step_, advance=advance_)
+    return types.FunctionType(ticks.__code__, g, "ticks", ticks.__defaults__, ticks.__closure__)
+
+
+def _chunk_end(k0: int, j: int, m: int, chunk: int, pe: int) -> int:
+    """End (exclusive, in the block) of the chunk from row j: at the block's end, at the next
+    multiple of ``chunk`` ticks, or just after the next tick that reports progress (k % pe == 0)."""
+    k = k0 + j
+    end = min(m, (k // chunk + 1) * chunk - k0)
+    if pe:
+        kp = -(-k // pe) * pe  # the next k >= this tick with k % pe == 0
+        end = min(end, kp - k0 + 1)
+    return end
+
+
+class _Compiled:
+    """The compiled tick of one run: the composed kernel and the parts' kernel arguments."""
+
+    def __init__(self, run, sample, step, advance):
+        self.run, self.sample, self.step, self.advance = run, sample, step, advance
+
+    def block(self, k0: int):
+        """(run, (S, C, A)) for the ticks of the block that starts at k0."""
+        return self.run, (self.sample.args(k0), self.step.args(k0), self.advance.args(k0))
+
+
+def compiled_tick(backend, controller) -> _Compiled | None:
+    """The compiled tick when both parts provide kernels for it (``backend.tick_kernels()`` ->
+    (sample, advance), ``controller.tick_kernel()`` -> step, each a hydrocli.kernels.Kernel or
+    None), else None: the interpreter runs the tick (a rig backend, a part without kernels)."""
+    bk = getattr(backend, "tick_kernels", None)
+    ck = getattr(controller, "tick_kernel", None)
+    if bk is None or ck is None:
+        return None
+    parts, step = bk(), ck()
+    if parts is None or step is None:
+        return None
+    sample, advance = parts
+    from hydrocli.kernels import tick_runner
+
+    return _Compiled(tick_runner(sample, step, advance), sample, step, advance)
 
 
 def _classify(exc: BaseException, k: int, done: int, T: float) -> tuple[str, str, str, int]:

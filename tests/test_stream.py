@@ -411,13 +411,21 @@ def test_real_file_size_limit_in_a_subprocess(tmp_path):
     assert "File too large" in p.stderr
 
 
-def test_rows_are_handed_over_at_least_once_a_second_of_wall_time(tmp_path, monkeypatch):
+@pytest.mark.parametrize("tick", ["python", "compiled"])
+def test_rows_are_handed_over_at_least_once_a_second_of_wall_time(tmp_path, monkeypatch, tick):
     """On a slow (paced) backend a block of B ticks lasts longer than a second: the rows filled
-    so far are handed over anyway (here the clock is made to say a second passed every time)."""
+    so far are handed over anyway (here the clock is made to say a second passed every time).
+    A paced backend has no compiled tick (python); the compiled tick looks at the clock between
+    its chunks (here made as short as the interpreter's look, 64 ticks)."""
     from hydrocli import engine
+    from hydrocli.backends.sim import SimBackend
 
     rec = _Recorder(monkeypatch)
     monkeypatch.setattr(engine, "FLUSH_EVERY_S", 0.0)
+    if tick == "python":
+        monkeypatch.setattr(SimBackend, "tick_kernels", lambda self: None)
+    else:
+        monkeypatch.setattr(engine, "COMPILED_CHUNK", engine._CLOCK_MASK + 1)
     out = runner.execute(short(OPEN_LOOP_SINE, 0.3), tmp_path, block=4096)
     assert out.status == "complete"
     mask = engine._CLOCK_MASK + 1

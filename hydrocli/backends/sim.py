@@ -95,6 +95,31 @@ def _advance_auto(model, x, u, p, T, ap, work, scratch, bounds, log, k):
     return 0
 
 
+# ---- the backend's pieces of the engine's compiled tick (hydrocli.engine.ticks): the kernels
+# above, with the tick k first and the command u of advance as an argument
+
+
+@njit(cache=True)
+def sample_tick(k, model, x, p, cal, noise, nk0, u_sat, aux, y, log):
+    """``SimBackend.sample(k)`` for the ticks of the noise block that starts at tick nk0 (the
+    block's arguments cover the log block, ``SimBackend.tick_kernels``)."""
+    if not _sample(model, x, p, cal, noise, k - nk0, k, u_sat, aux, y, log):
+        raise IndexError("sim: a tick outside the sensor-noise block")
+    return y
+
+
+@njit(cache=True)
+def advance_tick(k, u, model, x, p, T, N, work, bounds):
+    """``apply(u); advance()`` with fixed N substeps: 0, or the fault code (``fault_text``)."""
+    return _advance(model, x, u, p, T, N, work, bounds)
+
+
+@njit(cache=True)
+def advance_auto_tick(k, u, model, x, p, T, ap, work, scratch, bounds, log):
+    """``apply(u); advance()`` with substeps: auto."""
+    return _advance_auto(model, x, u, p, T, ap, work, scratch, bounds, log, k)
+
+
 class SimBackend:
     signals = SIGNALS
     kind = "sim"
@@ -179,12 +204,50 @@ class SimBackend:
         else:
             code = _advance_auto(self.model, self.x, self.u, self.p, self.T, self.auto, self.work, self.scratch,
                                  self.bounds, self.log, self._k)
-        if code == 0:
-            return None
+        return None if code == 0 else self.fault_text(code)
+
+    def fault_text(self, code: int) -> str:
+        """The fault an advance code (1 non-finite, 2 beyond the bounds, 3 a tick outside the closed
+        loop's reference table) stands for."""
+        if code == 3:
+            return "a tick outside the closed loop's reference table"
         if code == 1:
             return "diverged: the plant state became non-finite"
         return (f"diverged: |x1| = {abs(self.x[0]):.3g} m or |PL| = {abs(self.x[2]):.3g} Pa beyond "
                 f"{self.bounds[0]:.3g} m / {self.bounds[1]:.3g} Pa")
 
+    def tick_kernels(self):
+        """The backend's pieces of the engine's compiled tick: (sample, advance), each a
+        hydrocli.kernels.Kernel over this backend's arrays (the same kernels ``sample`` and
+        ``advance`` call), or None where ``sample``, ``apply`` or ``advance`` is not this class's own
+        (a subclass or a test replaced it: the interpreter runs the tick over them)."""
+        from hydrocli.kernels import Kernel
+
+        cls = type(self)
+        if (cls.sample, cls.apply, cls.advance) != _AS_DEFINED:
+            return None
+
+        def sample_args(k0: int) -> tuple:
+            """The arguments for the log block from k0 on: its sensor noise is drawn (a stream's
+            block is the log block; a pre-drawn table, standalone use only, must cover the run)."""
+            if not self._nk0 <= k0 < self._nend:
+                self._noise_for(k0)
+            return (self.model, self.x, self.p, self.cal, self._nblock, self._nk0, self.u_sat, self.aux, self.y,
+                    self.log)
+
+        if self._loop is not None:  # continuous timing: the closed loop's own kernel
+            advance = self._loop.tick_kernel()
+        elif self.auto is None:
+            advance = Kernel(__name__, "advance_tick", lambda k0: (self.model, self.x, self.p, self.T, self.N,
+                                                                   self.work, self.bounds))
+        else:
+            advance = Kernel(__name__, "advance_auto_tick", lambda k0: (
+                self.model, self.x, self.p, self.T, self.auto, self.work, self.scratch, self.bounds, self.log))
+        return Kernel(__name__, "sample_tick", sample_args), advance
+
     def stop(self) -> None:
         self.u = 0.0
+
+
+#: the methods ``tick_kernels`` compiles (as the class defines them)
+_AS_DEFINED = (SimBackend.sample, SimBackend.apply, SimBackend.advance)

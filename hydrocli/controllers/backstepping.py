@@ -352,11 +352,33 @@ def tracking_step(cp, cs, z, r, r_dot, log, k, c0):
     return u
 
 
+#: the supervisor's settings (C code pre-phase)
+SV = layout("SupervisorParams", ("target", "timeout", "gain", "limit"))
+
+
 @njit(cache=True)
-def tracking_tick(op, ost, y, z, cp, cs, r, r_dot, log, k, c0):
-    """Observer then law in one compiled call (the engine's hot path for tracking)."""
-    observe_step(op, ost, y, z, log, k)
-    return tracking_step(cp, cs, z, r, r_dot, log, k, c0)
+def supervised_law(cp, cs, sv, k, z, r, r_dot, log, row, c0):
+    """u at tick k from the estimates z: the supervisor's position regulation
+    u = clip(gain*(target - x1), +/-limit) while in phase 0, until the target is reached or
+    ``timeout`` passes (that tick already tracks: bumpless, see ``tracking_step``); then
+    ``tracking_step``."""
+    if cs[CS.phase] == 0.0:
+        err = sv[SV.target] - z[0]
+        if k * cp[BS.T] >= sv[SV.timeout] or err * cs[CS.side] <= 0.0:
+            cs[CS.phase] = 1.0
+        else:
+            log[row, c0 + LAW.phase] = 0.0
+            return min(max(sv[SV.gain] * err, -sv[SV.limit]), sv[SV.limit])
+    return tracking_step(cp, cs, z, r, r_dot, log, row, c0)
+
+
+@njit(cache=True)
+def sampled_tick(k, y, r, r_dot, op, ost, z, cp, cs, sv, log, c0):
+    """``step`` of sampled timing in one kernel: the observer, then ``supervised_law``; logs row
+    k mod len(log)."""
+    row = k % log.shape[0]
+    observe_step(op, ost, y, z, log, row)
+    return supervised_law(cp, cs, sv, k, z, r, r_dot, log, row, c0)
 
 
 # ---------------------------------------------------------------- controllers
@@ -390,6 +412,7 @@ class _Tracking(Controller):
         self.state = np.zeros(N_STATE)
         sv = cfg.supervisor
         self._sup = sv if sv.enabled else None
+        self.sv = pack(SV, dict(target=sv.target, timeout=sv.timeout, gain=sv.gain, limit=sv.limit))
         self.state[CS.phase] = 0.0 if sv.enabled else 1.0
         self._continuous = None
         if cfg.timing == "continuous":
@@ -446,25 +469,21 @@ class _Tracking(Controller):
         row = k % self.log.shape[0]
         self._last = row
         if self._continuous is not None:  # timing: continuous
-            return self._continuous.step(y, r, r_dot, self.log, row, self._n_obs)
-        if self.state[CS.phase] == 1.0:  # tracking: one compiled call
-            ob = self.observer
-            return tracking_tick(ob.params, ob.state, y, ob.z, self.params, self.state, r, r_dot, self.log, row,
-                                 self._n_obs)
-        return super().step(k, y, r, r_dot)
+            return self._continuous.step(k, y, r, r_dot, self.log, self._n_obs)
+        ob = self.observer  # observer and law: one compiled call, the compiled tick's own kernel
+        return sampled_tick(k, y, r, r_dot, ob.params, ob.state, ob.z, self.params, self.state, self.sv, self.log,
+                            self._n_obs)
 
     def _law(self, k, z, r, r_dot, log, row):
-        c0 = self._n_obs
-        if self.state[CS.phase] == 0.0:
-            sv = self._sup
-            err = sv.target - z[0]
-            if k * self.T >= sv.timeout or err * self.state[CS.side] <= 0.0:
-                self.state[CS.phase] = 1.0  # switch: tracking starts from this sample (bumpless, see kernel)
-            else:
-                u = min(max(sv.gain * err, -sv.limit), sv.limit)
-                log[row, c0 + LAW.phase] = 0.0
-                return u
-        return tracking_step(self.params, self.state, z, r, r_dot, log, row, c0)
+        return supervised_law(self.params, self.state, self.sv, k, z, r, r_dot, log, row, self._n_obs)
+
+    def _tick_kernel(self):
+        from hydrocli.kernels import Kernel
+
+        if self._continuous is not None:
+            return self._continuous.tick_kernel(self._n_obs)
+        return Kernel(__name__, "sampled_tick", lambda k0: (*self._observer_args(), self.params, self.state,
+                                                            self.sv, self.log, self._n_obs))
 
 
 @register

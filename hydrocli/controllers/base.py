@@ -8,6 +8,12 @@ writes its internals into row k of its log (``begin``), named by ``self.signals`
 
 Subclasses set ``name``, ``Config`` (a pydantic model with ``type: Literal[name]``),
 ``quantities`` (reference quantities they track) and implement ``_law``.
+
+The engine's compiled tick (hydrocli.engine.ticks) asks ``tick_kernel()`` for a numba kernel
+``step(k, y, r, r', *args)`` that is this ``step``: the same kernels, one compiled call.  A
+subclass provides it in ``_tick_kernel``; where ``step`` or ``_law`` is not the one its class
+was defined with (a subclass or a test replaced it), there is none and the interpreter runs
+``step`` itself.
 """
 
 from __future__ import annotations
@@ -28,11 +34,17 @@ def register(cls: type["Controller"]) -> type["Controller"]:
 
 
 class Controller:
+    #: (step, _law) as the class was defined (``tick_kernel`` compiles exactly these)
+    _as_defined: ClassVar[tuple] = ()
     name: ClassVar[str]
     Config: ClassVar[type]
     quantities: ClassVar[tuple[str, ...]]
     #: (name, unit, description) of the controller's own logged internals
     law_signals: ClassVar[tuple[tuple[str, str, str], ...]] = ()
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        cls._as_defined = (cls.step, cls._law)
 
     def __init__(self, cfg, plant: PlantParams, T: float, quantity: str | None = None):
         self.cfg = cfg
@@ -100,6 +112,22 @@ class Controller:
         self._last = row
         z = self.observer.step(y, self.log, row)
         return self._law(k, z, r, r_dot, self.log, row)
+
+    def tick_kernel(self):
+        """This ``step`` as a hydrocli.kernels.Kernel for the engine's compiled tick, or None."""
+        cls = type(self)
+        if (cls.step, cls._law) != cls._as_defined:
+            return None
+        return self._tick_kernel()
+
+    def _tick_kernel(self):
+        """The subclass's Kernel (None: the interpreter runs ``step``)."""
+        return None
+
+    def _observer_args(self) -> tuple:
+        """The observer's arrays, the first trailing arguments of a controller's tick kernel."""
+        ob = self.observer
+        return (ob.params, ob.state, ob.z)
 
     def _law(self, k: int, z: np.ndarray, r: float, r_dot: float, log: np.ndarray, row: int) -> float:
         """u_k from the estimates z at tick k; write the law's internals to log[row, n_obs:]."""

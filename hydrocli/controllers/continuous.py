@@ -185,6 +185,25 @@ def continuous_step(cp, cc, xc, y, r, r_dot, dxc, log, row, c0):
     return u
 
 
+@njit(cache=True, error_model="numpy")
+def continuous_tick(k, y, r, r_dot, cp, cc, xc, dxc, started, log, c0):
+    """``ContinuousLaw.step`` in one kernel (the engine's compiled tick): at the first call the
+    x4d' differentiator starts from that step's x4d (x4d' = 0); logs row k mod len(log)."""
+    row = k % log.shape[0]
+    if started[0] == 0.0:
+        continuous_step(cp, cc, xc, y, r, r_dot, dxc, log, row, c0)
+        xc[CT.eta] = log[row, c0 + LAW.valve_desired]
+        started[0] = 1.0
+    return continuous_step(cp, cc, xc, y, r, r_dot, dxc, log, row, c0)
+
+
+@njit(cache=True, error_model="numpy")
+def advance_tick(k, u, x, p, cp, cc, xc, rtab, rdtab, lp, work):
+    """The sim backend's advance under continuous timing (u, the command logged at t_k, is
+    recomputed at every stage); 0 or the fault code of ``advance_closed``."""
+    return advance_closed(x, p, cp, cc, xc, rtab, rdtab, k, lp, work)
+
+
 class ClosedLoop:
     """What the sim backend integrates under continuous timing (``SimBackend.close_loop``)."""
 
@@ -201,12 +220,16 @@ class ClosedLoop:
         self._args = (x, p, self.cp, self.cc, self.xc, self.rtab, self.rdtab)
         self._tail = (lp, self.work)
 
+    def tick_kernel(self):
+        """``advance`` as a hydrocli.kernels.Kernel for the engine's compiled tick."""
+        from hydrocli.kernels import Kernel
+
+        return Kernel(__name__, "advance_tick", lambda k0: (*self._args, *self._tail))
+
     def advance(self, k: int) -> int:
-        """t_k -> t_k+1; 0 ok, 1 non-finite, 2 beyond the divergence bounds."""
-        code = advance_closed(*self._args, k, *self._tail)
-        if code == 3:
-            raise IndexError(f"tick {k} outside the closed loop's reference table")
-        return code
+        """t_k -> t_k+1; 0 ok, 1 non-finite, 2 beyond the divergence bounds, 3 a tick outside the
+        reference table (SimBackend.fault_text)."""
+        return advance_closed(*self._args, k, *self._tail)
 
 
 class ContinuousLaw:
@@ -229,7 +252,7 @@ class ContinuousLaw:
         self.cc = pack(CC, vals)
         self.xc = np.zeros(N_CT)
         self._dxc = np.zeros(N_CT)
-        self._started = False
+        self._started = np.zeros(1)  # 1 once the first step started the x4d' differentiator
 
     def init(self, y: np.ndarray) -> None:
         """Bumpless start at the first sample y = [x1, PL, xv, v_true]: the LPDs at rest (or at the
@@ -243,17 +266,19 @@ class ContinuousLaw:
             Af, Bf = self._filt
             xc[CT.xf0:CT.xf2 + 1] = -np.linalg.solve(Af, Bf) * y[1]
         xc[CT.g_up] = xc[CT.g_low] = cp[BS.g0]
-        self._started = False
+        self._started[0] = 0.0
 
-    def step(self, y, r, r_dot, log, row, c0) -> float:
-        """The command at t_k from the current augmented state (logged); the plant's own
-        integration evaluates the same law at every stage."""
-        cp, xc = self.ctl.params, self.xc
-        if not self._started:
-            continuous_step(cp, self.cc, xc, y, r, r_dot, self._dxc, log, row, c0)
-            xc[CT.eta] = log[row, c0 + LAW.valve_desired]  # x4d' starts at 0
-            self._started = True
-        return continuous_step(cp, self.cc, xc, y, r, r_dot, self._dxc, log, row, c0)
+    def step(self, k, y, r, r_dot, log, c0) -> float:
+        """The command at t_k from the current augmented state (logged in row k mod len(log));
+        the plant's own integration evaluates the same law at every stage."""
+        return continuous_tick(k, y, r, r_dot, self.ctl.params, self.cc, self.xc, self._dxc, self._started, log, c0)
+
+    def tick_kernel(self, c0: int):
+        """``step`` as a hydrocli.kernels.Kernel for the engine's compiled tick."""
+        from hydrocli.kernels import Kernel
+
+        return Kernel(__name__, "continuous_tick", lambda k0: (self.ctl.params, self.cc, self.xc, self._dxc,
+                                                               self._started, self.ctl.log, c0))
 
     def closed_loop(self, reference, n_ticks: int, substeps: int, command_limit: float) -> ClosedLoop:
         """Reference at every RK4 stage time t = i*h/2 (h = T/N) and the compiled closed loop."""

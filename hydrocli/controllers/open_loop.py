@@ -4,9 +4,11 @@ from __future__ import annotations
 
 from typing import Literal
 
+from numba import njit
 from pydantic import Field
 
 from hydrocli.controllers.base import Controller, register
+from hydrocli.estimators import observe_step
 from hydrocli.schema import Strict, VelocityConfig
 
 
@@ -18,6 +20,13 @@ class OpenLoopConfig(Strict):
     velocity: VelocityConfig = Field(default_factory=VelocityConfig)
 
 
+@njit(cache=True)
+def tick(k, y, r, r_dot, op, ost, z, log):
+    """``OpenLoop.step`` as one kernel (the engine's compiled tick): the estimates logged, u = r."""
+    observe_step(op, ost, y, z, log, k % log.shape[0])
+    return r
+
+
 @register
 class OpenLoop(Controller):
     name = "open_loop"
@@ -26,3 +35,8 @@ class OpenLoop(Controller):
 
     def _law(self, k, z, r, r_dot, log, row):
         return r
+
+    def _tick_kernel(self):
+        from hydrocli.kernels import Kernel
+
+        return Kernel(__name__, "tick", lambda k0: (*self._observer_args(), self.log))

@@ -9,9 +9,11 @@ from __future__ import annotations
 
 from typing import Literal
 
+from numba import njit
 from pydantic import Field
 
 from hydrocli.controllers.base import Controller, register
+from hydrocli.estimators import observe_step
 from hydrocli.schema import PressureFilterConfig, Strict, VelocityConfig
 
 
@@ -26,6 +28,22 @@ class PositionPConfig(Strict):
     pressure_filter: PressureFilterConfig = Field(default_factory=PressureFilterConfig)
 
 
+@njit(cache=True)
+def law(Kp, z, r, log, row, c0):
+    """u = Kp*(r - x1); the error into log[row, c0]."""
+    e = r - z[0]
+    log[row, c0] = e
+    return Kp * e
+
+
+@njit(cache=True)
+def tick(k, y, r, r_dot, op, ost, z, log, c0, Kp):
+    """``PositionP.step`` as one kernel (the engine's compiled tick)."""
+    row = k % log.shape[0]
+    observe_step(op, ost, y, z, log, row)
+    return law(Kp, z, r, log, row, c0)
+
+
 @register
 class PositionP(Controller):
     name = "position_p"
@@ -34,6 +52,10 @@ class PositionP(Controller):
     law_signals = (("position_error", "m", "e = r - x1"),)
 
     def _law(self, k, z, r, r_dot, log, row):
-        e = r - z[0]
-        log[row, self._n_obs] = e
-        return self.cfg.gains.Kp * e
+        return law(float(self.cfg.gains.Kp), z, r, log, row, self._n_obs)
+
+    def _tick_kernel(self):
+        from hydrocli.kernels import Kernel
+
+        return Kernel(__name__, "tick", lambda k0: (*self._observer_args(), self.log, self._n_obs,
+                                                    float(self.cfg.gains.Kp)))
