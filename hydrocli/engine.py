@@ -88,21 +88,27 @@ def signal_specs(backend, controller, ref_unit: str) -> tuple[tuple[str, str, st
 
 
 class MemorySink:
-    """Keeps every row in memory (``runner.simulate``: tests, benchmarks, sweeps)."""
+    """Keeps every row in memory (``runner.simulate``: tests, benchmarks, sweeps): one array of
+    all the run's rows, each hand-over written in place (no copy beyond the engine's own)."""
 
-    def __init__(self, n_cols: int, block: int):
-        self._buf = np.empty((block, n_cols))
-        self._parts: list[np.ndarray] = []
+    def __init__(self, n_cols: int, block: int, n_rows: int | None = None):
+        self._all = np.empty((int(n_rows) + block if n_rows is not None else block, n_cols))
+        self._rows = 0
         self.n_cols = n_cols
+        self._block = block
 
     def acquire(self) -> np.ndarray:
-        return self._buf
+        if self._rows + self._block > self._all.shape[0]:  # more rows than announced: grow
+            grown = np.empty((max(2 * self._all.shape[0], self._rows + self._block), self.n_cols))
+            grown[:self._rows] = self._all[:self._rows]
+            self._all = grown
+        return self._all[self._rows:self._rows + self._block]
 
     def submit(self, buf: np.ndarray, m: int) -> None:
-        self._parts.append(buf[:m].copy())
+        self._rows += m
 
     def data(self) -> np.ndarray:
-        return np.concatenate(self._parts) if self._parts else np.zeros((0, self.n_cols))
+        return self._all[:self._rows]
 
 
 class _Stop(Exception):
@@ -133,7 +139,7 @@ def run_loop(backend, controller, reference: Callable[[np.ndarray], tuple[np.nda
     B = max(1, min(int(block), n))
     memory = sink is None
     if memory:
-        sink = MemorySink(len(specs), B)
+        sink = MemorySink(len(specs), B, n)
     nb = len(backend.signals)
     c_u = 1 + nb + 2  # column of the command
     # each part logs into its own preallocated block, row k - k0 per tick (no allocation in the loop)
@@ -168,13 +174,7 @@ def run_loop(backend, controller, reference: Callable[[np.ndarray], tuple[np.nda
     fast = None if tick == "python" else compiled_tick(backend, controller)
     if tick == "compiled" and fast is None:
         raise ValueError("tick: compiled: a part of this run provides no compiled tick")
-    apply, advance = backend.apply, backend.advance
-
-    def py_advance(k: int, u: float):
-        apply(u)
-        return advance()
-
-    py_ticks = bind_tick(backend.sample, controller.step, py_advance) if fast is None else None
+    py_ticks = python_tick(backend, controller) if fast is None else None
     chunk = COMPILED_CHUNK if fast is not None else _CLOCK_MASK + 1
     pe = int(progress_every) if progress is not None else 0
     at = np.zeros(1, dtype=np.int64)  # the tick a chunk is at (where an exception came from)
@@ -194,7 +194,7 @@ def run_loop(backend, controller, reference: Callable[[np.ndarray], tuple[np.nda
                 run, head = fast.block(k0)
                 r_in, rd_in = r_blk, rd_blk
             else:  # ticks over the parts' methods
-                run, head = py_ticks, ((), (), ())
+                run, head = py_ticks, (None, None, None)
                 r_in, rd_in = r_b.tolist(), rd_b.tolist()
             j = 0
             while j < m:
@@ -268,36 +268,55 @@ sample = step = advance = None
 def ticks(S, C, A, k0, j0, j1, r, rd, lim, u_log, at):
     """Ticks k0+j0 .. k0+j1-1 of the block that starts at k0: THE tick (module docstring, 1.-6.).
 
-    The one copy of it, run two ways (the code object is shared, only its globals differ): by
-    the interpreter over the parts' methods (``bind_tick``: ``sample(k)``, ``step(k, y, r, r')``,
-    ``advance(k, u)`` = apply then advance; S, C, A empty), or compiled by numba over the parts'
-    kernels ``sample(k, *S)``, ``step(k, y, r, r', *C)``, ``advance(k, u, *A)``
-    (hydrocli.kernels.tick_runner: numba caches a kernel that calls kernels named as globals,
-    not one that takes them as arguments).  r, rd are the block's reference, u_log its command
-    column; at[0] is the tick under way (so an exception can say where).  Returns (j, OK, 0) after the last tick, or at tick k0+j
-    (j, BAD_COMMAND, 0) for a non-finite command (logged) and (j, FAULT, fault) for a fault
-    from advance (a string, or a backend's code for ``fault_text``).
+    The one copy of it, run two ways (one code object; only the functions its globals
+    ``sample``, ``step``, ``advance`` name differ): by the interpreter over the parts' methods
+    (``python_tick``), or compiled by numba over the parts' kernels, each given its arguments
+    S, C, A (hydrocli.kernels.tick_runner: numba caches a kernel that calls kernels named as
+    globals, not one that takes them as arguments).  r, rd are the block's reference, u_log its
+    command column; at[0] is the tick under way, so an exception can say where.  Returns
+    (j1, OK, 0) after the last tick, or at tick k0+j (j, BAD_COMMAND, 0) for a non-finite
+    command (logged) and (j, FAULT, fault) for a fault from advance (a string, or a backend's
+    code for ``fault_text``).
     """
     for j in range(j0, j1):
         k = k0 + j
         at[0] = j
-        y = sample(k, *S)
-        u = step(k, y, r[j], rd[j], *C)
+        y = sample(k, S)
+        u = step(k, y, r[j], rd[j], C)
         if not math.isfinite(u):
             u_log[j] = u
             return j, BAD_COMMAND, 0
         u = lim if u > lim else (-lim if u < -lim else u)
         u_log[j] = u
-        fault = advance(k, u, *A)
+        fault = advance(k, u, A)
         if fault:
             return j, FAULT, fault
+    at[0] = j1  # all done: an interrupt from here on is after these ticks
     return j1, OK, 0
 
 
 def bind_tick(sample_, step_, advance_):
-    """``ticks`` over the given functions as ``sample``, ``step`` and ``advance``."""
+    """``ticks`` seeing the given functions as ``sample(k, S)``, ``step(k, y, r, r', C)`` and
+    ``advance(k, u, A)``."""
     g = dict(ticks.__globals__, sample=sample_, step=step_, advance=advance_)
     return types.FunctionType(ticks.__code__, g, "ticks", ticks.__defaults__, ticks.__closure__)
+
+
+def python_tick(backend, controller):
+    """``ticks`` over the parts' methods (the Backend and Controller protocols)."""
+    sample_, step_, apply_, advance_ = backend.sample, controller.step, backend.apply, backend.advance
+
+    def sample_k(k, S):
+        return sample_(k)
+
+    def step_k(k, y, r, r_dot, C):
+        return step_(k, y, r, r_dot)
+
+    def advance_k(k, u, A):
+        apply_(u)
+        return advance_()
+
+    return bind_tick(sample_k, step_k, advance_k)
 
 
 def _chunk_end(k0: int, j: int, m: int, chunk: int, pe: int) -> int:

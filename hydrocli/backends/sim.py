@@ -42,12 +42,14 @@ ROW = layout("SimRow", (s[0] for s in SIGNALS))
 _USED = len(SIGNALS)
 
 
-@njit(cache=True)
-def _sample(model, x, p, cal, noise, j, k, u_sat, aux, y, log):
-    """Measure the state at t_k into y (with row j of the noise block) and record row k mod
-    len(log) of the log; False if j is outside the noise block."""
+@njit(cache=True, inline="always")
+def sample_tick(k, model, x, p, cal, noise, nk0, u_sat, aux, y, log):
+    """Measure the state at t_k into y (with row k - nk0 of the noise block, which starts at tick
+    nk0) and record row k mod len(log) of the log; returns y.  ``SimBackend.sample`` and the
+    engine's compiled tick (hydrocli.engine.ticks) both call it."""
+    j = k - nk0
     if j < 0 or j >= noise.shape[0]:
-        return False
+        raise IndexError("sim: a tick outside the sensor-noise block")
     nk = noise[j]
     y[0] = measure(x[0], cal, nk, 0)
     y[1] = measure(x[2], cal, nk, 1)
@@ -70,12 +72,13 @@ def _sample(model, x, p, cal, noise, j, k, u_sat, aux, y, log):
     row[ROW.friction] = aux[0]
     row[ROW.force] = aux[1]
     row[ROW.flow] = aux[2]
-    return True
+    return y
 
 
-@njit(cache=True)
-def _advance(model, x, u, p, T, N, work, bounds):
-    """Integrate one period; 0 ok, 1 non-finite state, 2 beyond the divergence bounds."""
+@njit(cache=True, inline="always")
+def advance_tick(k, u, model, x, p, T, N, work, bounds):
+    """Integrate one period under the held command u [V] (``apply(u); advance()``); 0 ok, 1
+    non-finite state, 2 beyond the divergence bounds (``SimBackend.fault_text``)."""
     if not integrator.advance(model, x, u, p, T, N, work):
         return 1
     if abs(x[0]) > bounds[0] or abs(x[2]) > bounds[1]:
@@ -83,9 +86,9 @@ def _advance(model, x, u, p, T, N, work, bounds):
     return 0
 
 
-@njit(cache=True)
-def _advance_auto(model, x, u, p, T, ap, work, scratch, bounds, log, k):
-    """``_advance`` with substeps: auto (hydrocli.plants.adaptive); logs the substeps used in row k."""
+@njit(cache=True, inline="always")
+def advance_auto_tick(k, u, model, x, p, T, ap, work, scratch, bounds, log):
+    """``advance_tick`` with substeps: auto (hydrocli.plants.adaptive); logs the substeps used in row k."""
     used = adaptive.advance(model, x, u, p, T, ap, work, scratch[0], scratch[1])
     log[k % log.shape[0], _USED] = abs(used)
     if used < 0:
@@ -93,31 +96,6 @@ def _advance_auto(model, x, u, p, T, ap, work, scratch, bounds, log, k):
     if abs(x[0]) > bounds[0] or abs(x[2]) > bounds[1]:
         return 2
     return 0
-
-
-# ---- the backend's pieces of the engine's compiled tick (hydrocli.engine.ticks): the kernels
-# above, with the tick k first and the command u of advance as an argument
-
-
-@njit(cache=True)
-def sample_tick(k, model, x, p, cal, noise, nk0, u_sat, aux, y, log):
-    """``SimBackend.sample(k)`` for the ticks of the noise block that starts at tick nk0 (the
-    block's arguments cover the log block, ``SimBackend.tick_kernels``)."""
-    if not _sample(model, x, p, cal, noise, k - nk0, k, u_sat, aux, y, log):
-        raise IndexError("sim: a tick outside the sensor-noise block")
-    return y
-
-
-@njit(cache=True)
-def advance_tick(k, u, model, x, p, T, N, work, bounds):
-    """``apply(u); advance()`` with fixed N substeps: 0, or the fault code (``fault_text``)."""
-    return _advance(model, x, u, p, T, N, work, bounds)
-
-
-@njit(cache=True)
-def advance_auto_tick(k, u, model, x, p, T, ap, work, scratch, bounds, log):
-    """``apply(u); advance()`` with substeps: auto."""
-    return _advance_auto(model, x, u, p, T, ap, work, scratch, bounds, log, k)
 
 
 class SimBackend:
@@ -188,8 +166,8 @@ class SimBackend:
     def sample(self, k: int) -> np.ndarray:
         if not self._nk0 <= k < self._nend:
             self._noise_for(k)
-        _sample(self.model, self.x, self.p, self.cal, self._nblock, k - self._nk0, k, self.u_sat, self.aux,
-                self.y, self.log)
+        sample_tick(k, self.model, self.x, self.p, self.cal, self._nblock, self._nk0, self.u_sat, self.aux, self.y,
+                    self.log)
         self._k = k
         return self.y
 
@@ -200,10 +178,10 @@ class SimBackend:
         if self._loop is not None:
             code = self._loop.advance(self._k)
         elif self.auto is None:
-            code = _advance(self.model, self.x, self.u, self.p, self.T, self.N, self.work, self.bounds)
+            code = advance_tick(self._k, self.u, self.model, self.x, self.p, self.T, self.N, self.work, self.bounds)
         else:
-            code = _advance_auto(self.model, self.x, self.u, self.p, self.T, self.auto, self.work, self.scratch,
-                                 self.bounds, self.log, self._k)
+            code = advance_auto_tick(self._k, self.u, self.model, self.x, self.p, self.T, self.auto, self.work,
+                                     self.scratch, self.bounds, self.log)
         return None if code == 0 else self.fault_text(code)
 
     def fault_text(self, code: int) -> str:

@@ -356,7 +356,7 @@ def tracking_step(cp, cs, z, r, r_dot, log, k, c0):
 SV = layout("SupervisorParams", ("target", "timeout", "gain", "limit"))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def supervised_law(cp, cs, sv, k, z, r, r_dot, log, row, c0):
     """u at tick k from the estimates z: the supervisor's position regulation
     u = clip(gain*(target - x1), +/-limit) while in phase 0, until the target is reached or
@@ -372,7 +372,7 @@ def supervised_law(cp, cs, sv, k, z, r, r_dot, log, row, c0):
     return tracking_step(cp, cs, z, r, r_dot, log, row, c0)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def sampled_tick(k, y, r, r_dot, op, ost, z, cp, cs, sv, log, c0):
     """``step`` of sampled timing in one kernel: the observer, then ``supervised_law``; logs row
     k mod len(log)."""

@@ -185,7 +185,7 @@ def continuous_step(cp, cc, xc, y, r, r_dot, dxc, log, row, c0):
     return u
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def continuous_tick(k, y, r, r_dot, cp, cc, xc, dxc, started, log, c0):
     """``ContinuousLaw.step`` in one kernel (the engine's compiled tick): at the first call the
     x4d' differentiator starts from that step's x4d (x4d' = 0); logs row k mod len(log)."""
@@ -197,7 +197,7 @@ def continuous_tick(k, y, r, r_dot, cp, cc, xc, dxc, started, log, c0):
     return continuous_step(cp, cc, xc, y, r, r_dot, dxc, log, row, c0)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def advance_tick(k, u, x, p, cp, cc, xc, rtab, rdtab, lp, work):
     """The sim backend's advance under continuous timing (u, the command logged at t_k, is
     recomputed at every stage); 0 or the fault code of ``advance_closed``."""

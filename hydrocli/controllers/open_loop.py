@@ -20,7 +20,7 @@ class OpenLoopConfig(Strict):
     velocity: VelocityConfig = Field(default_factory=VelocityConfig)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def tick(k, y, r, r_dot, op, ost, z, log):
     """``OpenLoop.step`` as one kernel (the engine's compiled tick): the estimates logged, u = r."""
     observe_step(op, ost, y, z, log, k % log.shape[0])

@@ -36,7 +36,7 @@ def law(Kp, z, r, log, row, c0):
     return Kp * e
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def tick(k, y, r, r_dot, op, ost, z, log, c0, Kp):
     """``PositionP.step`` as one kernel (the engine's compiled tick)."""
     row = k % log.shape[0]

@@ -1,0 +1,135 @@
+"""The engine's tick against a hand-written compiled loop (issue 8); prints its figures.
+
+    python benchmarks/bench_tick.py [--repeats 5] [--duration 10]
+
+For each preset (detailed plant: ch2_open_loop_sine, rig_ch4_pressure_tracking; reduced plant:
+reduced_open_loop, reduced_backstepping), in ms of CPU time per simulated second (time.process_time: on a shared machine wall time swings 2x), warm:
+
+* reference: one @njit loop over all the ticks, written here by hand, that calls the same
+  kernels the engine's parts call (``sim.sample_tick`` = the sensors and the plant's outputs,
+  ``estimators.observe_step``, the law: u = r or ``backstepping.tracking_step``,
+  ``sim.advance_tick`` = integrator.advance), logging into whole-run arrays: the floor for
+  this computation;
+* engine, Python tick: ``engine.run_loop(..., tick="python")`` (the interpreter runs the tick);
+* engine, compiled tick: ``engine.run_loop`` (the default: the parts' kernels composed into one
+  cached kernel, hydrocli.kernels.tick_runner), which also evaluates the reference block by
+  block, copies the rows to the sink and looks at the clock between chunks.
+
+It checks that the reference computes the same rows as the engine (bit for bit), so the
+comparison is of equal work.  Best and median over --repeats; the ratios are of the best; no assertion (the machine is shared).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from numba import njit
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from hydrocli.backends.sim import advance_tick, sample_tick  # noqa: E402
+from hydrocli.controllers.backstepping import tracking_step  # noqa: E402
+from hydrocli.estimators import observe_step  # noqa: E402
+
+PRESETS = ("ch2_open_loop_sine", "rig_ch4_pressure_tracking", "reduced_open_loop", "reduced_backstepping")
+
+
+@njit(cache=True)
+def reference_loop(model, x, p, cal, noise, u_sat, aux, y, blog, op, ost, z, cp, cs, clog, c0, tracking,
+                   r, rd, lim, T, N, work, bounds, ulog):
+    """Every tick of a run in one compiled loop; returns the ticks done."""
+    n = r.shape[0]
+    for k in range(n):
+        sample_tick(k, model, x, p, cal, noise, 0, u_sat, aux, y, blog)
+        observe_step(op, ost, y, z, clog, k)
+        if tracking:
+            u = tracking_step(cp, cs, z, r[k], rd[k], clog, k, c0)
+        else:
+            u = r[k]
+        u = lim if u > lim else (-lim if u < -lim else u)
+        ulog[k] = u
+        if advance_tick(k, u, model, x, p, T, N, work, bounds) != 0:
+            return k + 1
+    return n
+
+
+def reference(cfg):
+    """(seconds, rows as {name: column}) of the hand-written loop on a freshly built experiment."""
+    from hydrocli.runner import build
+
+    ex = build(cfg)
+    b, c, n = ex.backend, ex.controller, cfg.n_ticks
+    blog, clog = b.begin(n), c.begin(n)
+    noise = np.zeros((n, 3))
+    b.noise.fill(noise, 0)
+    b.noise = noise  # the same noise, pre-drawn (a table the backend reads too)
+    c.init(b.sample(0))
+    t = np.arange(n) * cfg.T
+    r, rd = ex.reference_at(t)
+    r, rd = np.ascontiguousarray(r, dtype=np.float64), np.ascontiguousarray(rd, dtype=np.float64)
+    tracking = hasattr(c, "params")
+    cp = c.params if tracking else np.zeros(1)
+    cs = c.state if tracking else np.zeros(1)
+    ob = c.observer
+    ulog = np.full(n, np.nan)
+    t0 = time.process_time()
+    done = reference_loop(b.model, b.x, b.p, b.cal, noise, b.u_sat, b.aux, b.y, blog, ob.params, ob.state, ob.z,
+                          cp, cs, clog, len(ob.signals), tracking, r, rd, float(cfg.command_limit), b.T, b.N, b.work,
+                          b.bounds, ulog)
+    dt = time.process_time() - t0
+    rows = {name: blog[:done, i] for i, (name, _, _) in enumerate(b.signals)}
+    rows["command"] = ulog[:done]
+    rows.update({name: clog[:done, i] for i, (name, _, _) in enumerate(c.signals)})
+    return dt, rows
+
+
+def engine(cfg, tick: str):
+    from hydrocli.engine import run_loop
+    from hydrocli.runner import build
+
+    ex = build(cfg)
+    t0 = time.process_time()
+    res = run_loop(ex.backend, ex.controller, ex.reference_at, cfg.n_ticks, cfg.T, cfg.command_limit, ex.ref_unit,
+                   tick=tick)
+    return time.process_time() - t0, res
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run")
+    ap.add_argument("presets", nargs="*", default=list(PRESETS))
+    args = ap.parse_args()
+    from hydrocli.config import load_config
+
+    print(f"ms of CPU time (this process; steadier than wall time on a shared machine) per simulated second, warm kernels, best of {args.repeats} (the least disturbed "
+          f"by other load; the median in brackets)")
+    print(f"{'preset':<28}{'plant':<10}{'reference':>16}{'Python tick':>16}{'compiled':>16}"
+          f"{'Py/ref':>8}{'comp/ref':>10}  same rows")
+    for name in args.presets:
+        cfg = load_config(ROOT / "configs" / f"{name}.yaml", [f"duration={args.duration:g}"])
+        s = cfg.duration
+        reference(cfg), engine(cfg, "python"), engine(cfg, "auto")  # warm: load every kernel
+        ref, py, comp = [], [], []
+        for _ in range(args.repeats):  # interleaved, so a burst of load hits all three alike
+            dt, rows = reference(cfg)
+            ref.append(dt / s)
+            dt, _ = engine(cfg, "python")
+            py.append(dt / s)
+            dt, res = engine(cfg, "auto")
+            comp.append(dt / s)
+        same = all(np.array_equal(res.signal(k), v, equal_nan=True) for k, v in rows.items())
+        br, bp, bc = (1e3 * min(v) for v in (ref, py, comp))
+        mr, mp, mc = (1e3 * statistics.median(v) for v in (ref, py, comp))
+        cells = "".join(f"{b:>8.2f} ({m:5.2f})" for b, m in ((br, mr), (bp, mp), (bc, mc)))
+        print(f"{name:<28}{cfg.plant.model:<10}{cells}{bp / br:>7.2f}x{bc / br:>9.2f}x  {'yes' if same else 'NO'}")
+
+
+if __name__ == "__main__":
+    main()
