@@ -19,6 +19,12 @@ CPU time (user + sys of the child; the steadier figure on a shared machine), med
 cache (every kernel compiles), then the same run after an edit to one module (hydrocli.kernels
 recompiles only that module's kernels and its importers').
 
+Bytecode: an installed package runs from its ``.pyc`` files, so the children may write and
+read them (in a private ``PYTHONPYCACHEPREFIX``, nothing lands in the tree) even where the
+environment sets ``PYTHONDONTWRITEBYTECODE`` (this VM does: every process would then compile
+hydrocli's ~40 modules from source, about 0.15-0.2 s of CPU the floor's one-line module does
+not pay).  ``--no-bytecode`` measures with the environment as it is.
+
 ``--tree DIR`` measures another checkout of the package (e.g. ``git archive`` of main into a
 temp folder) for before/after figures.  No assertion: this machine is shared and noisy.
 """
@@ -64,6 +70,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--tree", type=Path, default=ROOT, help="checkout whose hydrocli to measure")
     ap.add_argument("--recompile", action="store_true", help="also time a cold cache and one-module edits")
+    ap.add_argument("--no-bytecode", action="store_true",
+                    help="keep the environment's PYTHONDONTWRITEBYTECODE (compile every module from source)")
     args = ap.parse_args()
     if args.recompile:
         recompile(args.tree.resolve())
@@ -74,6 +82,9 @@ def main() -> None:
     env.pop("NUMBA_CACHE_DIR", None)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
+        if not args.no_bytecode:
+            env.pop("PYTHONDONTWRITEBYTECODE", None)
+            env["PYTHONPYCACHEPREFIX"] = str(tmp / "pycache")
         (tmp / "floor_kernel.py").write_text(FLOOR_KERNEL)
         runs = tmp / "runs"
         cfg = str(ROOT / "configs")
@@ -103,7 +114,8 @@ def main() -> None:
         for _ in range(args.repeats):  # interleaved, so a burst of load hits every case alike
             for label, cmd in cases:
                 results.setdefault(label, []).append(timed(cmd, env, tree))
-    print(f"tree: {tree}   python {sys.version.split()[0]}   median of {args.repeats}, warm caches")
+    print(f"tree: {tree}   python {sys.version.split()[0]}   median of {args.repeats}, warm caches, "
+          f"{'no bytecode (.py compiled in every process)' if args.no_bytecode else 'bytecode cached (.pyc)'}")
     print(f"{'process':<44}{'wall s':>8}{'CPU s':>8}{'wall/floor':>12}{'CPU/floor':>11}")
     floor = results["numba floor: import + 1 cached kernel"]
     floor_wall = statistics.median(w for w, _ in floor)

@@ -155,14 +155,17 @@ def _install(caching, base: str) -> bool:
     # so two checkouts never invalidate each other's kernels
     tree = hashlib.sha1(str(PACKAGE).encode()).hexdigest()[:16]
 
+    #: per source file: its cache folder, once found writable (None: not a hydrocli file or not
+    #: writable); the ~60 kernels of a run are decorated at import, so this is looked up once a module
+    folders: dict[str, str | None] = {}
+
     class KernelLocator(Base):
         """Cache of a hydrocli kernel: <base>/<checkout>/<module path>/, stamped with its module's key."""
 
-        def __init__(self, py_func, py_file):
+        def __init__(self, py_func, py_file, cache_path):
             self._py_file = py_file
             self._lineno = py_func.__code__.co_firstlineno
-            rel = Path(py_file).resolve().relative_to(PACKAGE).with_suffix("")
-            self._cache_path = os.path.join(base, tree, *rel.parts)
+            self._cache_path = cache_path
 
         def get_cache_path(self):
             return self._cache_path
@@ -175,16 +178,16 @@ def _install(caching, base: str) -> bool:
 
         @classmethod
         def from_function(cls, py_func, py_file):
-            try:
-                Path(py_file).resolve().relative_to(PACKAGE)
-            except (ValueError, OSError):
-                return None  # not a hydrocli kernel: numba's own locators
-            self = cls(py_func, py_file)
-            try:
-                self.ensure_cache_path()
-            except OSError:
+            if py_file not in folders:
+                try:
+                    rel = Path(py_file).resolve().relative_to(PACKAGE).with_suffix("")
+                    folders[py_file] = os.path.join(base, tree, *rel.parts)
+                    cls(py_func, py_file, folders[py_file]).ensure_cache_path()
+                except (ValueError, OSError):
+                    folders[py_file] = None  # not a hydrocli kernel, or no cache: numba's own locators
+            if folders[py_file] is None:
                 return None
-            return self
+            return cls(py_func, py_file, folders[py_file])
 
     if not any(getattr(c, "__name__", "") == "KernelLocator" for c in impl._locator_classes):
         impl._locator_classes.insert(0, KernelLocator)
