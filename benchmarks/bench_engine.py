@@ -4,7 +4,9 @@
 
 1. wall time per simulated second: detailed plant, 1 kHz, 10 RK4 substeps, warm
    (kernels compiled and cached), through the real engine loop with the
-   open-loop controller and its estimator chain (target <= 5 ms);
+   open-loop controller and its estimator chain (target <= 5 ms), with its compiled
+   tick (the default) and with the interpreter's (``tick="python"``);
+   benchmarks/bench_tick.py compares both with a hand-written compiled loop;
 2. the same for the plant integration alone (backend.advance), to show what the
    Python-level loop costs on top;
 3. the whole CLI: ``hydroservo run configs/ch2_open_loop_sine.yaml`` (10 s) in a
@@ -43,12 +45,14 @@ def main() -> None:
     ex = build(cfg)
     run_loop(ex.backend, ex.controller, ex.reference_at, 10, cfg.T, cfg.command_limit, ex.ref_unit)
 
-    loop, adv = [], []
+    loop, py_loop, adv = [], [], []
     for _ in range(args.repeats):
-        ex = build(cfg)
-        t0 = time.perf_counter()
-        run_loop(ex.backend, ex.controller, ex.reference_at, cfg.n_ticks, cfg.T, cfg.command_limit, ex.ref_unit)
-        loop.append((time.perf_counter() - t0) / sim_s)
+        for tick, out in (("auto", loop), ("python", py_loop)):
+            ex = build(cfg)
+            t0 = time.perf_counter()
+            run_loop(ex.backend, ex.controller, ex.reference_at, cfg.n_ticks, cfg.T, cfg.command_limit, ex.ref_unit,
+                     tick=tick)
+            out.append((time.perf_counter() - t0) / sim_s)
         ex = build(cfg)
         b = ex.backend
         r = ex.reference_at(np.arange(cfg.n_ticks) * cfg.T)[0].tolist()
@@ -69,7 +73,9 @@ def main() -> None:
     print(f"config: {args.config}  ({cfg.plant.model} plant, {cfg.rate:g} Hz, {cfg.substeps} substeps, "
           f"{sim_s:g} s simulated)")
     print(f"engine loop, warm:        {1e3 * statistics.median(loop):7.2f} ms per simulated second "
-          f"(min {1e3 * min(loop):.2f}; target <= 5)")
+          f"(min {1e3 * min(loop):.2f}; target <= 5; compiled tick)")
+    print(f"  with the Python tick:   {1e3 * statistics.median(py_loop):7.2f} ms per simulated second "
+          f"(min {1e3 * min(py_loop):.2f})")
     print(f"plant advance only:       {1e3 * statistics.median(adv):7.2f} ms per simulated second")
     print(f"whole 'hydroservo run':   {statistics.median(cli):7.2f} s for {sim_s:g} s simulated, start-up "
           f"included (min {min(cli):.2f}; target < 3)")

@@ -3,7 +3,8 @@
     python benchmarks/bench_tick.py [--repeats 5] [--duration 10]
 
 For each preset (detailed plant: ch2_open_loop_sine, rig_ch4_pressure_tracking; reduced plant:
-reduced_open_loop, reduced_backstepping), in ms of CPU time per simulated second (time.process_time: on a shared machine wall time swings 2x), warm:
+reduced_open_loop, reduced_backstepping), in ms of CPU time per simulated second, warm
+(time.process_time: on a shared machine wall time swings 2x, CPU time much less):
 
 * reference: one @njit loop over all the ticks, written here by hand, that calls the same
   kernels the engine's parts call (``sim.sample_tick`` = the sensors and the plant's outputs,
@@ -16,7 +17,8 @@ reduced_open_loop, reduced_backstepping), in ms of CPU time per simulated second
   block, copies the rows to the sink and looks at the clock between chunks.
 
 It checks that the reference computes the same rows as the engine (bit for bit), so the
-comparison is of equal work.  Best and median over --repeats; the ratios are of the best; no assertion (the machine is shared).
+comparison is of equal work.  Best and median over --repeats, the ratios of the best; no
+assertion (the machine is shared).
 """
 
 from __future__ import annotations
@@ -108,7 +110,7 @@ def main() -> None:
     args = ap.parse_args()
     from hydrocli.config import load_config
 
-    print(f"ms of CPU time (this process; steadier than wall time on a shared machine) per simulated second, warm kernels, best of {args.repeats} (the least disturbed "
+    print(f"ms of CPU time per simulated second, warm kernels, best of {args.repeats} (the least disturbed "
           f"by other load; the median in brackets)")
     print(f"{'preset':<28}{'plant':<10}{'reference':>16}{'Python tick':>16}{'compiled':>16}"
           f"{'Py/ref':>8}{'comp/ref':>10}  same rows")

@@ -21,9 +21,11 @@ always correct, but any edit recompiles everything.  ``NUMBA_CACHE_DIR`` sets th
 (``hydrocli.engine.ticks``) with the parts' kernels (a ``Kernel`` each: sample, step, advance)
 into one cached kernel.  numba cannot cache a function that takes other kernels as arguments
 (a new compile in every process), so the composition is a small generated module in which
-``ticks`` sees them as globals (``engine.bind_tick``), written once under the kernel cache (``ticks/``) with a file name keyed by the
-modules it composes (their ``module_key``s): an edit to any of them, or to the engine, makes a
-new composition; otherwise a warm process loads it from numba's cache like any kernel.
+``ticks`` sees them as globals (``engine.bind_tick``) and calls them with their arguments
+spelled out (so numba inlines them), written once under the kernel cache (``ticks/``) with a
+file name keyed by the modules it composes (their ``module_key``s): an edit to any of them, or
+to the engine, makes a new composition; otherwise a warm process loads it from numba's cache
+like any kernel.
 
 **Compile notice.**  A compile of every kernel takes 6-13 s on 2 cores; ``compile_notice``
 prints one line when numba starts compiling (its ``numba:compile`` event fires only on a cache
