@@ -10,6 +10,14 @@ Tick k at t_k = k*T:
 The controller never reads a clock: model time comes from k.  The loop does not
 know which backend it drives.
 
+The tick is one function, ``ticks``, run two ways: compiled, when both parts provide numba
+kernels for their pieces (``compiled_tick``: every sim preset; the kernels are the ones the
+parts' own methods call, composed into one cached kernel by hydrocli.kernels.tick_runner), or
+by the interpreter over the parts' methods (a rig, a part without kernels).  The ticks of a
+block run in chunks (compiled: up to COMPILED_CHUNK ticks; interpreted: 64), and between
+chunks the loop looks at the wall clock, reports progress and lets a signal through, so the
+ways out below stay here, the same for both.
+
 Streaming, in bounded memory: every part logs into a block of B rows (row k mod B,
 the log protocol); the reference r, r' of a block is evaluated when the block starts.
 Every B ticks, and at least once a second of wall time, the rows filled since the last
@@ -171,6 +179,8 @@ def run_loop(backend, controller, reference: Callable[[np.ndarray], tuple[np.nda
 
     # the tick itself: compiled over the parts' kernels when both provide one, else the
     # interpreter runs the same function (``ticks``) over their methods
+    if tick not in ("auto", "python", "compiled"):
+        raise ValueError(f"tick: {tick!r} (allowed: auto, python, compiled)")
     fast = None if tick == "python" else compiled_tick(backend, controller)
     if tick == "compiled" and fast is None:
         raise ValueError("tick: compiled: a part of this run provides no compiled tick")
