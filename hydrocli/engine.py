@@ -181,17 +181,17 @@ def run_loop(backend, controller, reference: Callable[[np.ndarray], tuple[np.nda
     # interpreter runs the same function (``ticks``) over their methods
     if tick not in ("auto", "python", "compiled"):
         raise ValueError(f"tick: {tick!r} (allowed: auto, python, compiled)")
-    fast = None if tick == "python" else compiled_tick(backend, controller)
-    if tick == "compiled" and fast is None:
+    if tick == "compiled" and compiled_tick(backend, controller, probe=True) is None:
         raise ValueError("tick: compiled: a part of this run provides no compiled tick")
-    py_ticks = python_tick(backend, controller) if fast is None else None
-    chunk = COMPILED_CHUNK if fast is not None else _CLOCK_MASK + 1
     pe = int(progress_every) if progress is not None else 0
     at = np.zeros(1, dtype=np.int64)  # the tick a chunk is at (where an exception came from)
     lim = float(command_limit)
     clock = time.monotonic
     status, reason, way, k, k0, done = COMPLETE, "", "completion", 0, 0, 0
-    try:
+    try:  # (composing the compiled tick is inside: a failure there ends the run like any other)
+        fast = None if tick == "python" else compiled_tick(backend, controller)
+        py_ticks = python_tick(backend, controller) if fast is None else None
+        chunk = COMPILED_CHUNK if fast is not None else _CLOCK_MASK + 1
         controller.init(backend.sample(0))
         last = clock()
         for k0 in range(0, n, B):
@@ -351,10 +351,11 @@ class _Compiled:
         return self.run, (self.sample.args(k0), self.step.args(k0), self.advance.args(k0))
 
 
-def compiled_tick(backend, controller) -> _Compiled | None:
+def compiled_tick(backend, controller, probe: bool = False) -> _Compiled | bool | None:
     """The compiled tick when both parts provide kernels for it (``backend.tick_kernels()`` ->
     (sample, advance), ``controller.tick_kernel()`` -> step, each a hydrocli.kernels.Kernel or
-    None), else None: the interpreter runs the tick (a rig backend, a part without kernels)."""
+    None), else None: the interpreter runs the tick (a rig backend, a part without kernels).
+    ``probe``: only say whether there is one (True or None), composing nothing."""
     bk = getattr(backend, "tick_kernels", None)
     ck = getattr(controller, "tick_kernel", None)
     if bk is None or ck is None:
@@ -362,6 +363,8 @@ def compiled_tick(backend, controller) -> _Compiled | None:
     parts, step = bk(), ck()
     if parts is None or step is None:
         return None
+    if probe:
+        return True
     sample, advance = parts
     from hydrocli.kernels import tick_runner
 

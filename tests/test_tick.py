@@ -203,3 +203,20 @@ def test_a_warm_run_compiles_nothing(tmp_path, preset):
         compiles = json.loads(p.stdout.strip().splitlines()[-1])
     assert compiles == []
     assert len(list((tmp_path / "runs").iterdir())) == 2
+
+
+def test_a_composition_that_fails_ends_the_run_like_any_exception(monkeypatch):
+    """Composing the compiled tick happens inside the loop's ways out: the safe stop, a failed run."""
+    from hydrocli import kernels
+    from hydrocli.backends.sim import SimBackend
+
+    def broken(*a):
+        raise RuntimeError("no composition")
+
+    stops = []
+    stop = SimBackend.stop
+    monkeypatch.setattr(kernels, "tick_runner", broken)
+    monkeypatch.setattr(SimBackend, "stop", lambda self: (stops.append(1), stop(self)))
+    res = _run(short(OPEN_LOOP_SINE, 0.1), "auto")
+    assert res.status == "failed" and res.way_out == "exception" and "no composition" in res.reason
+    assert res.ticks_done == 0 and stops == [1]
