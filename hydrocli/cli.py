@@ -161,7 +161,7 @@ def run(
         if out.window_note:
             typer.echo(f"note: {out.window_note}", err=True)
         typer.echo(f"verdict {out.verdict}: {out.verdict_reason}")
-        if out.verdict != "stable":
+        if out.verdict != "stable" and out.status != "interrupted":  # interrupted: its one line below says so
             typer.echo(f"warning: not stable: {out.stability}", err=True)
     if out.stored_instead and code == EXIT_FAILED and out.status == "failed":
         typer.echo(f"error: run failed: {out.reason} (stored in {out.path} instead: {out.stored_instead})", err=True)

@@ -220,3 +220,20 @@ def test_a_composition_that_fails_ends_the_run_like_any_exception(monkeypatch):
     res = _run(short(OPEN_LOOP_SINE, 0.1), "auto")
     assert res.status == "failed" and res.way_out == "exception" and "no composition" in res.reason
     assert res.ticks_done == 0 and stops == [1]
+
+
+def test_ctrl_c_while_the_metrics_are_computed_says_one_line(tmp_path, monkeypatch):
+    """A faster loop makes a late Ctrl-C more likely to land in the metrics (tests/test_crash.py
+    hits it): the run is stored interrupted and the CLI says so in one line, no 'not stable'."""
+    from typer.testing import CliRunner
+
+    from hydrocli.cli import app
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(runner, "_metrics_from_file", interrupted)
+    res = CliRunner().invoke(app, ["run", str(OPEN_LOOP_SINE), "duration=0.2", "--runs-dir", str(tmp_path)])
+    assert res.exit_code == 130
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip() and not ln.startswith("note:")]
+    assert len(lines) == 1 and "interrupted" in lines[0] and "while the metrics were computed" in lines[0], lines
