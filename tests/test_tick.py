@@ -237,3 +237,26 @@ def test_ctrl_c_while_the_metrics_are_computed_says_one_line(tmp_path, monkeypat
     assert res.exit_code == 130
     lines = [ln for ln in res.stderr.splitlines() if ln.strip() and not ln.startswith("note:")]
     assert len(lines) == 1 and "interrupted" in lines[0] and "while the metrics were computed" in lines[0], lines
+
+
+def test_an_edit_to_a_composed_module_makes_a_new_composition(tmp_path, monkeypatch):
+    """The composition's file is named by the module keys of the engine and the parts' modules
+    (hydrocli.kernels.module_key: a module and what it imports): an edit to any of them gives a
+    new file, so a stale compiled tick is never loaded."""
+    from pathlib import Path
+
+    from hydrocli import kernels
+
+    cfg = short(OPEN_LOOP_SINE, 0.01)
+    ex = runner.build(cfg)
+    sample, advance = ex.backend.tick_kernels()
+    step = ex.controller.tick_kernel()
+    monkeypatch.setattr(kernels, "_GENERATED", [tmp_path])
+    real_key = kernels.module_key
+    for edited in (None, "sim.py", "open_loop.py", "engine.py"):
+        monkeypatch.setattr(kernels, "_RUNNERS", {})
+        monkeypatch.setattr(kernels, "module_key", lambda f, e=edited: real_key(f) + ("*" if Path(f).name == e else ""))
+        kernels.tick_runner(sample, step, advance)
+    files = sorted(tmp_path.glob("tick_*.py"))
+    assert len(files) == 4
+    assert all("from hydrocli.engine import bind_tick" in f.read_text() for f in files)
