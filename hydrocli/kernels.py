@@ -17,6 +17,16 @@ it.  Where that is not possible (the user set ``NUMBA_CACHE_LOCATOR_CLASSES``, o
 without that hook), the cache falls back to one folder keyed by a hash of the whole package:
 always correct, but any edit recompiles everything.  ``NUMBA_CACHE_DIR`` sets the folder.
 
+**The compiled tick.**  ``tick_runner`` composes the engine's one tick function
+(``hydrocli.engine.ticks``) with the parts' kernels (a ``Kernel`` each: sample, step, advance)
+into one cached kernel.  numba cannot cache a function that takes other kernels as arguments
+(a new compile in every process), so the composition is a small generated module in which
+``ticks`` sees them as globals (``engine.bind_tick``) and calls them with their arguments
+spelled out (so numba inlines them), written once under the kernel cache (``ticks/``) with a
+file name keyed by the modules it composes (their ``module_key``s): an edit to any of them, or
+to the engine, makes a new composition; otherwise a warm process loads it from numba's cache
+like any kernel.
+
 **Compile notice.**  A compile of every kernel takes 6-13 s on 2 cores; ``compile_notice``
 prints one line when numba starts compiling (its ``numba:compile`` event fires only on a cache
 miss), so a terminal user knows why a first run is slow.
@@ -29,6 +39,8 @@ import hashlib
 import os
 import re
 import sys
+import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -145,14 +157,17 @@ def _install(caching, base: str) -> bool:
     # so two checkouts never invalidate each other's kernels
     tree = hashlib.sha1(str(PACKAGE).encode()).hexdigest()[:16]
 
+    #: per source file: its cache folder, once found writable (None: not a hydrocli file or not
+    #: writable); the ~60 kernels of a run are decorated at import, so this is looked up once a module
+    folders: dict[str, str | None] = {}
+
     class KernelLocator(Base):
         """Cache of a hydrocli kernel: <base>/<checkout>/<module path>/, stamped with its module's key."""
 
-        def __init__(self, py_func, py_file):
+        def __init__(self, py_func, py_file, cache_path):
             self._py_file = py_file
             self._lineno = py_func.__code__.co_firstlineno
-            rel = Path(py_file).resolve().relative_to(PACKAGE).with_suffix("")
-            self._cache_path = os.path.join(base, tree, *rel.parts)
+            self._cache_path = cache_path
 
         def get_cache_path(self):
             return self._cache_path
@@ -165,16 +180,16 @@ def _install(caching, base: str) -> bool:
 
         @classmethod
         def from_function(cls, py_func, py_file):
-            try:
-                Path(py_file).resolve().relative_to(PACKAGE)
-            except (ValueError, OSError):
-                return None  # not a hydrocli kernel: numba's own locators
-            self = cls(py_func, py_file)
-            try:
-                self.ensure_cache_path()
-            except OSError:
+            if py_file not in folders:
+                try:
+                    rel = Path(py_file).resolve().relative_to(PACKAGE).with_suffix("")
+                    folders[py_file] = os.path.join(base, tree, *rel.parts)
+                    cls(py_func, py_file, folders[py_file]).ensure_cache_path()
+                except (ValueError, OSError):
+                    folders[py_file] = None  # not a hydrocli kernel, or no cache: numba's own locators
+            if folders[py_file] is None:
                 return None
-            return self
+            return cls(py_func, py_file, folders[py_file])
 
     if not any(getattr(c, "__name__", "") == "KernelLocator" for c in impl._locator_classes):
         impl._locator_classes.insert(0, KernelLocator)
@@ -210,6 +225,10 @@ class _AfterNumbaCaching:
         return spec
 
 
+#: where generated compositions go (set by ``setup_cache``)
+_GENERATED: list[Path] = []
+
+
 def setup_cache(version: str) -> None:
     """Called by hydrocli/__init__: per-module keys if possible, else one package-keyed folder."""
     import tempfile
@@ -233,6 +252,7 @@ def setup_cache(version: str) -> None:
         if numba is not None:  # numba read the environment when it was imported
             numba.config.CACHE_DIR = cache
 
+    _GENERATED[:] = [base / hashlib.sha1(str(PACKAGE).encode()).hexdigest()[:16] / "ticks"]
     if env.get("NUMBA_CACHE_LOCATOR_CLASSES"):
         fallback()
         return
@@ -246,6 +266,122 @@ def setup_cache(version: str) -> None:
         then(caching)
     elif not any(isinstance(h, _AfterNumbaCaching) for h in sys.meta_path):
         sys.meta_path.insert(0, _AfterNumbaCaching(then))
+
+
+# ---------------------------------------------------------------- the compiled tick
+
+
+@dataclass(frozen=True)
+class Kernel:
+    """A part's compiled piece of the engine's tick: the numba function ``module.name``, and
+    ``args(k0)``, its trailing arguments for the ticks of the log block that starts at k0."""
+
+    module: str
+    name: str
+    args: Callable[[int], tuple]
+
+
+_TEMPLATE = '''"""Generated by hydrocli.kernels.tick_runner (do not edit): the engine's tick over
+{sample}, {step}, {advance}; key {key}."""
+from numba import njit
+
+from {engine} import bind_tick
+from {sm} import {sn} as _s
+from {cm} import {cn} as _c
+from {am} import {an} as _a
+
+
+@njit(inline="always")
+def _sample(k, S):
+    return _s(k{s_args})
+
+
+@njit(inline="always")
+def _step(k, y, r, r_dot, C):
+    return _c(k, y, r, r_dot{c_args})
+
+
+@njit(inline="always")
+def _advance(k, u, A):
+    return _a(k, u{a_args})
+
+
+_loop = njit(bind_tick(_sample, _step, _advance))
+
+
+@njit(cache=True)
+def run(S, C, A, k0, j0, j1, r, rd, lim, u_log, at):
+    return _loop(S, C, A, k0, j0, j1, r, rd, lim, u_log, at)
+'''
+
+_RUNNERS: dict[tuple, Callable] = {}
+
+
+def _trailing(kernel: Kernel, fixed: int, tup: str) -> str:
+    """', T[0], T[1], ...' for the parameters of ``kernel`` after its first ``fixed`` ones (the
+    call spelled out, so numba can inline the kernel: it cannot inline a call with *args)."""
+    import importlib
+    import inspect
+
+    f = getattr(importlib.import_module(kernel.module), kernel.name)
+    n = len(inspect.signature(getattr(f, "py_func", f)).parameters) - fixed
+    return "".join(f", {tup}[{i}]" for i in range(n))
+
+
+def tick_runner(sample: Kernel, step: Kernel, advance: Kernel) -> Callable:
+    """The cached compiled tick ``run(S, C, A, k0, j0, j1, r, rd, lim, u_log, at)`` over the three
+    kernels (see the module docstring): ``sample(k, *S)``, ``step(k, y, r, r', *C)``,
+    ``advance(k, u, *A)``, where S, C, A are the kernels' ``args``."""
+    import importlib
+    import importlib.util
+
+    names = ((sample.module, sample.name), (step.module, step.name), (advance.module, advance.name))
+    run = _RUNNERS.get(names)
+    if run is not None:
+        return run
+    h = hashlib.sha256()
+    for mod in sorted({"hydrocli.engine", *(m for m, _ in names)}):
+        f = Path(importlib.import_module(mod).__file__).resolve()
+        try:
+            f.relative_to(PACKAGE)
+            part = module_key(f)
+        except ValueError:  # a kernel outside the package (a test's): its own source
+            part = hashlib.sha256(_source(f)).hexdigest()
+        h.update(mod.encode() + b"\0" + part.encode())
+    # (the module names are formatted in, so this file's own import scan does not see them)
+    text = _TEMPLATE.format(engine="hydrocli.engine", sample=".".join(names[0]), step=".".join(names[1]),
+                            advance=".".join(names[2]), sm=names[0][0], sn=names[0][1], cm=names[1][0],
+                            cn=names[1][1], am=names[2][0], an=names[2][1], key="{key}",
+                            s_args=_trailing(sample, 1, "S"), c_args=_trailing(step, 4, "C"),
+                            a_args=_trailing(advance, 2, "A"))
+    h.update(text.encode())
+    key = h.hexdigest()[:20]
+    text = text.replace("{key}", key)
+    folder = _GENERATED[0] if _GENERATED else Path(tempfile.gettempdir()) / "hydroservo" / "ticks"
+    f = folder / f"tick_{key}.py"
+    if not f.is_file() or _source_text(f) != text:
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            tmp = folder / f".{f.name}.{os.getpid()}.tmp"
+            tmp.write_text(text)
+            os.replace(tmp, f)  # whole or not at all: other processes may be reading it
+        except OSError:  # an unwritable cache: a private temp copy (compiled, not cached)
+            f = Path(tempfile.mkdtemp(prefix="hydroservo-tick-")) / f.name
+            f.write_text(text)
+    name = f"hydrocli._tick_{key}"
+    spec = importlib.util.spec_from_file_location(name, f)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    _RUNNERS[names] = module.run
+    return module.run
+
+
+def _source_text(f: Path) -> str:
+    try:
+        return f.read_text()
+    except OSError:
+        return ""
 
 
 # ---------------------------------------------------------------- notice
