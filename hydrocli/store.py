@@ -721,6 +721,8 @@ class RunWriter:
         part = out_dir / (FILENAME + ".partial")
         size = self._size() or self.rows * 8 * len(self.specs)
         check_room(out_dir, 0, size + 4096 * (len(self.specs) + len(metrics) + 8))
+        if self._whole is None and self._kept is not None and sum(c.shape[1] for c in self._kept) == self.rows:
+            self.tail(self.rows)  # the metrics never read the rows (interrupted, or failed): they are still here
         whole = self._whole
         if whole is not None and any(v.size != self.rows for v in whole.values()):
             whole = None

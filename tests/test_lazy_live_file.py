@@ -131,3 +131,18 @@ def test_a_short_run_that_fails_is_stored_failed_with_its_rows(tmp_path, monkeyp
     sig, _, attrs = store.load_signals(out.path)
     assert sig["t"].size == 2499 and attrs["ticks"] == 2499 and attrs["status"] == "failed"
     assert sorted(os.listdir(out.path.parent)) == ["run.h5"]
+
+
+@pytest.mark.parametrize("exc", [KeyboardInterrupt, RuntimeError])
+def test_a_short_run_whose_metrics_never_read_its_rows_keeps_them(tmp_path, monkeypatch, exc):
+    """Ctrl-C (or a bug) before the metrics read the rows: the rows exist only in memory (no
+    live file was made), and the final file is still written from them."""
+    def broken(*a, **k):
+        raise exc("in the metrics")
+
+    monkeypatch.setattr(runner, "_metrics_from_file", broken)
+    out = runner.execute(short(OPEN_LOOP_SINE, 0.5), tmp_path)
+    assert out.status == ("interrupted" if exc is KeyboardInterrupt else "complete")
+    sig, _, attrs = store.load_signals(out.path)
+    assert sig["t"].size == 500 and attrs["ticks"] == 500 and attrs["status"] == out.status
+    assert sorted(os.listdir(out.path.parent)) == ["run.h5"]
