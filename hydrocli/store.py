@@ -341,13 +341,19 @@ def _object(oid):
     return h5py.Dataset(oid) if isinstance(oid, h5py.h5d.DatasetID) else h5py.Group(oid)
 
 
-def _new_dataset(gid, name: str, shape, data=None, resizable: bool = False, compress: bool = False):
+def _new_dataset(gid, name: str, shape, data=None, resizable: bool = False, compress: bool = False,
+                 early: bool = False):
     """A float64 dataset in the group ``gid``: contiguous when it is written whole from
     ``data``; chunked (CHUNK samples) and resizable when ``resizable`` (the streamed file),
-    gzip + shuffle when ``compress``.  Returns its low-level id."""
+    gzip + shuffle when ``compress``.  ``early``: its (contiguous) space is allocated at once
+    and never filled, so a skeleton knows where its values go (``_splice``).  Returns its
+    low-level id."""
     shape = (shape,) if isinstance(shape, (int, np.integer)) else tuple(shape)
     dcpl = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
     dcpl.set_obj_track_times(False)
+    if early:
+        dcpl.set_alloc_time(h5py.h5d.ALLOC_TIME_EARLY)
+        dcpl.set_fill_time(h5py.h5d.FILL_TIME_NEVER)
     if resizable:
         space = h5py.h5s.create_simple(shape, (h5py.h5s.UNLIMITED,) * len(shape))
         dcpl.set_chunk((CHUNK,))
@@ -383,17 +389,17 @@ def _describe_signals(g, specs) -> None:
                 h5py.h5ds.attach_scale(did, ids["t"], 0)
 
 
-def _write_tail(f, attrs: dict, metrics: dict, plant_params: dict | None) -> None:
+def _write_tail(f, attrs: dict, metrics: dict, plant_params: dict | None, early: bool = False) -> None:
     g = f["signals"]
     if "rate_Hz" in attrs:
         _put_attrs(g.id, {"sampling_interval": 1.0 / float(attrs["rate_Hz"]), "sampling_interval_units": "s"})
     gm = f.require_group("metrics")
     for name, (value, units) in metrics.items():
-        _put_attrs(_new_dataset(gm.id, name, (), data=float(value)), {"units": units})
+        _put_attrs(_new_dataset(gm.id, name, (), data=float(value), early=early), {"units": units})
     if plant_params is not None:
         gp = f.create_group("plant_params")
         for name, (value, meta) in plant_params.items():
-            _put_attrs(_new_dataset(gp.id, name, (), data=float(value)),
+            _put_attrs(_new_dataset(gp.id, name, (), data=float(value), early=early),
                        {"units": meta["unit"], "source": meta["source"], "description": meta["description"]})
 
 
@@ -422,26 +428,93 @@ def _pp_key(plant_params: dict | None) -> tuple:
 _SKELETONS: dict[tuple, bytes] = {}
 #: the plant parameter values each skeleton holds (of the run that made it)
 _SKELETON_VALUES: dict[tuple, dict] = {}
+#: what a skeleton's ``build`` returned (a final skeleton: where its values go, its root attributes)
+_SKELETON_EXTRA: dict[tuple, dict] = {}
 _SKELETONS_MAX = 16
 
 
 def _skeleton(key: tuple, build, libver=None, values: dict | None = None) -> bytes:
     """The image of an HDF5 file that ``build(f)`` fills (in memory, core driver), cached by
-    ``key``: copying it costs a few microseconds, making its ~250 objects a few milliseconds."""
+    ``key``: copying it costs a few microseconds, making its ~250 objects a few milliseconds.
+    What ``build`` returns is kept in ``_SKELETON_EXTRA[key]``; when it names ``regions``
+    (offset, size) of early-allocated data, those bytes (zeros) are cut out of the cached
+    image, and ``_splice`` writes the file with a run's values in their place."""
     image = _SKELETONS.get(key)
     if image is None:
         kw = {"libver": libver} if libver else {}
         with h5py.File(f"skeleton-{len(_SKELETONS)}", "w", driver="core", backing_store=False, **kw) as f:
-            build(f)
+            extra = build(f) or {}
             f.flush()
             image = f.id.get_file_image()
+        if "regions" in extra:  # (a long run's zeros are not worth keeping in memory)
+            gaps, pos = [], 0
+            for off, n in extra["regions"]:
+                gaps.append(image[pos:off])
+                pos = off + n
+            gaps.append(image[pos:])
+            extra["gaps"] = gaps
+            image = b""
         if len(_SKELETONS) >= _SKELETONS_MAX:
             oldest = next(iter(_SKELETONS))
             del _SKELETONS[oldest]
             _SKELETON_VALUES.pop(oldest, None)
+            _SKELETON_EXTRA.pop(oldest, None)
         _SKELETONS[key] = image
         _SKELETON_VALUES[key] = {k: float(v) for k, (v, _) in (values or {}).items()}
+        _SKELETON_EXTRA[key] = extra
     return image
+
+
+def _regions(gid, names) -> list[tuple[int, int, str]]:
+    """(file offset, size in bytes, name) of the early-allocated datasets ``names`` of ``gid``."""
+    out = []
+    for name in names:
+        did = h5py.h5d.open(gid, name.encode())
+        off = did.get_offset()
+        if off is not None and did.get_storage_size():
+            out.append((int(off), int(did.get_storage_size()), name))
+    return out
+
+
+def _splice(path: Path, extra: dict, values: dict) -> None:
+    """Write a final skeleton's image with the run's values in its data regions (``values``:
+    region key -> float64 array of exactly the region's size), in one pass: the signals, metric
+    and parameter values go to the file as raw little-endian float64, the bytes HDF5 would write."""
+    gaps = extra["gaps"]
+    for key, (_, n) in zip(extra["keys"], extra["regions"]):
+        if values[key].nbytes != n:
+            raise ValueError(f"store: {key[1]}: {values[key].nbytes} bytes for a region of {n}")
+    with open(path, "wb") as fh:
+        for i, key in enumerate(extra["keys"]):
+            fh.write(gaps[i])
+            fh.write(values[key])
+        fh.write(gaps[-1])
+
+
+#: root attribute values that are compared with the skeleton's (others are always written)
+_PLAIN = (str, int, bool)
+
+
+def _put_changed(oid, attrs: dict, have: dict) -> None:
+    """Make the root attributes of a file from a skeleton (which holds ``have``, those of the
+    run that made it) equal to ``attrs``: an equal str/int/bool is left, any other is written
+    again (a float always: -0.0 == 0.0), one the run does not have is removed."""
+    todo = {}
+    for k, v in attrs.items():
+        if k in have:
+            old = have[k]
+            if type(old) is type(v) and type(v) in _PLAIN and old == v:
+                continue
+            h5py.h5a.delete(oid, k.encode())
+        todo[k] = v
+    for k in have:
+        if k not in attrs:
+            h5py.h5a.delete(oid, k.encode())
+    _put_attrs(oid, todo)
+
+
+#: root attributes a run writes at its very end (not in a skeleton)
+_LAST = ("status", "reason", "signals_sha256")
 
 
 def _write_image(path: Path, image: bytes) -> None:
@@ -539,6 +612,7 @@ class RunWriter:
         self.made = False  # the streamed file exists (made at the start, or at the first hand-over when lazy)
         self._ids: list = []
         self._whole: dict | None = None  # every row, as given to ``tail`` (a short run)
+        self._digest = None  # their checksum, hashed in a thread from ``tail`` on
         self.keep = int(keep)            # rows kept in memory too (up to this many): no read-back
         self._kept: list | None = [] if keep > 0 else None
         # lazy: the streamed file is made at the first hand-over before the run's end (a block
@@ -682,6 +756,8 @@ class RunWriter:
                 if self._kept else np.empty((len(self.specs), 0))
             out = {name: whole[i, a:] for i, (name, _, _) in enumerate(self.specs)}
             self._whole = out if a == 0 else None
+            if a == 0 and self._digest is None:  # every row: hashed meanwhile (the metrics run), for finish
+                self._digest = _Checksum(out)
             return a, out
         with open_read(self.path) as f:
             gid = f["signals"].id
@@ -726,24 +802,27 @@ class RunWriter:
         whole = self._whole
         if whole is not None and any(v.size != self.rows for v in whole.values()):
             whole = None
-        digest = _Checksum(whole) if whole is not None else None
-        if whole is not None:  # every row is in memory: a skeleton of the final file, then the run's own
+        digest = self._digest if whole is not None and self._digest is not None else None
+        if digest is None and whole is not None:
+            digest = _Checksum(whole)
+        root = {**{k: v for k, v in attrs.items() if k not in _LAST}, "ticks": attrs.get("ticks", self.rows),
+                "hydroservo_version": __version__}
+        if whole is not None:  # every row is in memory: a skeleton of the final file, with the run's values spliced in
             key = ("final", self.specs, self.rows, _pp_key(self.plant_params),
                    tuple((k, str(u)) for k, (_, u) in metrics.items()))
-            _write_image(part, _skeleton(key, lambda f: self._final_skeleton(f, metrics), values=self.plant_params))
+            _skeleton(key, lambda f: self._final_skeleton(f, root, metrics), values=self.plant_params)
+            extra = _SKELETON_EXTRA[key]
+            values = {("s", name): whole[name] for name, _, _ in self.specs}
+            values.update({("m", k): np.float64(float(v)) for k, (v, _) in metrics.items()})
+            values.update({("p", k): np.float64(float(v)) for k, (v, _) in (self.plant_params or {}).items()})
+            _splice(part, extra, {k: np.ascontiguousarray(values[k], dtype="<f8") for k in extra["keys"]})
         with h5py.File(part, "r+" if whole is not None else "w") as dst:
-            _set_attrs(dst, {**attrs, "ticks": attrs.get("ticks", self.rows)})
             if whole is not None:
-                gid = dst["signals"].id
-                for name, _, _ in self.specs:  # contiguous, written whole
-                    if self.rows:
-                        h5py.h5d.open(gid, name.encode()).write(h5py.h5s.ALL, h5py.h5s.ALL, whole[name])
-                _sampling_interval(dst, attrs)
-                _parameter_values(dst, self.plant_params, key)
-                gm = dst["metrics"].id
-                for name, (value, _) in metrics.items():
-                    h5py.h5d.open(gm, name.encode()).write(h5py.h5s.ALL, h5py.h5s.ALL, np.array(float(value)))
+                _put_changed(dst.id, root, extra["attrs"])
+                if extra["rate"] != attrs.get("rate_Hz"):
+                    _sampling_interval(dst, attrs)
             else:
+                _put_attrs(dst.id, root)
                 g = dst.create_group("signals")
                 with h5py.File(self.path, "r") as src:
                     for name, _, _ in self.specs:
@@ -754,7 +833,7 @@ class RunWriter:
                 _write_tail(dst, attrs, metrics, None)
             _write_tables_and_checksum(dst, self.tables, whole, digest)
             status, reason = last_word() if last_word is not None else (attrs["status"], attrs.get("reason", ""))
-            _put_attrs(dst.id, {"reason": reason}, replace=True)
+            _put_attrs(dst.id, {"reason": reason})
             # status is written last: a file that says complete has everything above
             _put_attrs(dst.id, {"status": status})
         if self.durable:
@@ -771,14 +850,29 @@ class RunWriter:
         self.release()
         return final
 
-    def _final_skeleton(self, f, metrics: dict) -> None:
-        """The final file's objects without the run's values: signals (contiguous, rows long,
-        described, t their scale), metrics and plant parameters named, with their units."""
+    def _final_skeleton(self, f, root: dict, metrics: dict) -> dict:
+        """The final file's objects: signals (contiguous, rows long, allocated early, described,
+        t their scale), metrics and plant parameters named, with their units, and the root
+        attributes of the run that makes it (the next runs of the kind rewrite only those that
+        differ: in a process, provenance and most of the config repeat).  Returns where the
+        values go (``_splice``) and what it holds."""
         g = f.create_group("signals")
         for name, _, _ in self.specs:
-            _new_dataset(g.id, name, self.rows)
+            _new_dataset(g.id, name, self.rows, early=True)
         _describe_signals(g, self.specs)
-        _write_tail(f, {}, {k: (0.0, u) for k, (_, u) in metrics.items()}, self.plant_params)
+        rate = {"rate_Hz": root["rate_Hz"]} if "rate_Hz" in root else {}
+        _write_tail(f, rate, {k: (0.0, u) for k, (_, u) in metrics.items()}, self.plant_params, early=True)
+        _put_attrs(f.id, root)
+        regions = [(o, n, ("s", k)) for o, n, k in _regions(g.id, [name for name, _, _ in self.specs])]
+        regions += [(o, n, ("m", k)) for o, n, k in _regions(f["metrics"].id, list(metrics))]
+        if self.plant_params is not None:
+            regions += [(o, n, ("p", k)) for o, n, k in _regions(f["plant_params"].id, list(self.plant_params))]
+        regions.sort()
+        for (o0, n0, _), (o1, _, _) in zip(regions, regions[1:]):
+            if o0 + n0 > o1:
+                raise RuntimeError("store: overlapping data regions in a final skeleton")
+        return {"regions": [(o, n) for o, n, _ in regions], "keys": [k for _, _, k in regions],
+                "attrs": dict(root), "rate": root.get("rate_Hz")}
 
     def release(self) -> None:
         """Let go of the lock (what is left reads as whatever its status says, or crashed)."""
