@@ -103,6 +103,71 @@ def test_runs_made_from_one_skeleton_carry_their_own_values(tmp_path):
     assert not np.array_equal(sa["position"], sb["position"])
 
 
+def _fresh_skeletons():
+    for cache in (store._SKELETONS, store._SKELETON_VALUES, store._SKELETON_EXTRA):
+        cache.clear()
+
+
+def _objects(path):
+    """Every object of a file: name -> (its attributes, its value), the root as '' (the scale
+    references are per file: test_final_file_keeps_the_contract checks them)."""
+    out = {}
+    with h5py.File(path, "r") as f:
+        def visit(name, obj):
+            value = obj[()] if isinstance(obj, h5py.Dataset) else None
+            out[name] = ({k: v for k, v in obj.attrs.items() if k not in ("DIMENSION_LIST", "REFERENCE_LIST")}, value)
+        out[""] = (dict(f.attrs), None)
+        f.visititems(visit)
+    return out
+
+
+def test_a_run_from_a_skeleton_holds_what_a_fresh_file_holds(tmp_path):
+    """The final skeleton keeps the root attributes of the run that made it and has its data
+    allocated early (signals, metric and parameter values spliced in as raw bytes): a later
+    run of the kind, whose attributes differ (one gone, one changed in type, one new) and whose
+    plant parameter and noise differ, holds exactly what the same run written from a skeleton
+    of its own holds: every object, attribute and value, bit for bit."""
+    cfg_a = short(CLOSED_LOOP_SINE, 0.3, "plant.params.Ps=9e6", *NOISY)
+    cfg_b = short(CLOSED_LOOP_SINE, 0.3, "plant.params.Ps=8e6", *NOISY[:-1], "seed=12")
+    _fresh_skeletons()
+    runner.execute(cfg_a, tmp_path / "a", extra_attrs={"only_a": "x", "changes": 1, "same": "s"})
+    n = len(store._SKELETONS)
+    b = runner.execute(cfg_b, tmp_path / "b", extra_attrs={"changes": "one", "same": "s", "only_b": 2.5})
+    assert len(store._SKELETONS) == n  # b came from a's skeleton
+    _fresh_skeletons()
+    c = runner.execute(cfg_b, tmp_path / "c", extra_attrs={"changes": "one", "same": "s", "only_b": 2.5})
+    ob, oc = _objects(b.path), _objects(c.path)
+    assert set(ob) == set(oc)
+    for name in ob:
+        (ab, vb), (ac, vc) = ob[name], oc[name]
+        if name == "":
+            for k in ("run_id", "created"):
+                ab.pop(k), ac.pop(k)
+        assert set(ab) == set(ac), name
+        for k in ab:
+            assert type(ab[k]) is type(ac[k]) and np.array_equal(ab[k], ac[k]), (name, k)
+        assert (vb is None and vc is None) or (vb.tobytes() == vc.tobytes()), name
+    root = ob[""][0]
+    assert "only_a" not in root and root["changes"] == "one" and root["only_b"] == 2.5 and root["same"] == "s"
+    assert root["status"] == "complete" and root["reason"] == "" and root["seed"] == 12
+    info = store.info(tmp_path / "b", b.run_id)  # its checksum verified
+    assert {k: v for k, (v, _) in info.metrics.items()} == {k: v for k, (v, _) in b.metrics.items()}
+    assert store.load_plant_params(b.path)["Ps"][0] == 8e6
+
+
+def test_a_skeleton_run_at_another_rate_gets_its_sampling_interval(tmp_path):
+    """Same signals and rows (300), another rate: one skeleton, each file its own interval."""
+    _fresh_skeletons()
+    a = runner.execute(short(CLOSED_LOOP_SINE, 0.3), tmp_path)
+    b = runner.execute(short(CLOSED_LOOP_SINE, 0.6, "rate=500"), tmp_path)
+    assert len(store._SKELETONS) == 1
+    for out, dt in ((a, 1e-3), (b, 2e-3)):
+        with h5py.File(out.path, "r") as f:
+            assert f["signals"].attrs["sampling_interval"] == dt and f["signals/t"].size == 300
+            assert f.attrs["rate_Hz"] == 1 / dt
+        assert store.info(tmp_path, out.run_id).attrs["status"] == "complete"
+
+
 def test_a_long_run_is_streamed_compressed_and_copied_chunk_for_chunk(tmp_path, monkeypatch):
     """Past the metrics window (2^18 ticks; 3000 here) the streamed chunks are gzip + shuffle
     and the final file copies them as they are: the same rows, bit for bit, as a short run's
