@@ -491,6 +491,11 @@ def _splice(path: Path, extra: dict, values: dict) -> None:
         fh.write(gaps[-1])
 
 
+#: signal data up to this size [bytes] is allocated in the final skeleton and spliced in; past
+#: it (a run near the metrics window) the skeleton would hold that much in zeros, twice, so
+#: the signals are written through HDF5 into the file made from the image
+_SPLICE_MAX = 32 * 1024 * 1024
+
 #: root attribute values that are compared with the skeleton's (others are always written)
 _PLAIN = (str, int, bool)
 
@@ -831,6 +836,10 @@ class RunWriter:
             _splice(part, extra, {k: np.ascontiguousarray(values[k], dtype="<f8") for k in extra["keys"]})
         with h5py.File(part, "r+" if whole is not None else "w") as dst:
             if whole is not None:
+                if self.rows and ("s", self.specs[0][0]) not in extra["keys"]:  # (too large to splice)
+                    gid = dst["signals"].id
+                    for name, _, _ in self.specs:  # contiguous, written whole
+                        h5py.h5d.open(gid, name.encode()).write(h5py.h5s.ALL, h5py.h5s.ALL, whole[name])
                 _put_changed(dst.id, root, extra["attrs"])
                 if extra["rate"] != attrs.get("rate_Hz"):
                     _sampling_interval(dst, attrs)
@@ -870,8 +879,9 @@ class RunWriter:
         differ: in a process, provenance and most of the config repeat).  Returns where the
         values go (``_splice``) and what it holds."""
         g = f.create_group("signals")
+        early = self.rows * len(self.specs) * 8 <= _SPLICE_MAX
         for name, _, _ in self.specs:
-            _new_dataset(g.id, name, self.rows, early=True)
+            _new_dataset(g.id, name, self.rows, early=early)
         _describe_signals(g, self.specs)
         rate = {"rate_Hz": root["rate_Hz"]} if "rate_Hz" in root else {}
         _write_tail(f, rate, {k: (0.0, u) for k, (_, u) in metrics.items()}, self.plant_params, early=True)

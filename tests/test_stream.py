@@ -168,6 +168,26 @@ def test_a_skeleton_run_at_another_rate_gets_its_sampling_interval(tmp_path):
         assert store.info(tmp_path, out.run_id).attrs["status"] == "complete"
 
 
+def test_signals_too_large_to_splice_are_written_through_hdf5(tmp_path, monkeypatch):
+    """Past store._SPLICE_MAX the final skeleton leaves the signals unallocated and HDF5 writes
+    them: the same file contents, bit for bit, as the spliced one."""
+    cfg = short(CLOSED_LOOP_SINE, 0.4, *NOISY)
+    _fresh_skeletons()
+    spliced = runner.execute(cfg, tmp_path / "a")
+    monkeypatch.setattr(store, "_SPLICE_MAX", 0)
+    _fresh_skeletons()
+    written = runner.execute(cfg, tmp_path / "b")
+    oa, ob = _objects(spliced.path), _objects(written.path)
+    assert set(oa) == set(ob)
+    for name in oa:
+        (_, va), (_, vb) = oa[name], ob[name]
+        assert (va is None and vb is None) or va.tobytes() == vb.tobytes(), name
+    assert oa[""][0]["signals_sha256"] == ob[""][0]["signals_sha256"]
+    assert store.info(tmp_path / "b", written.run_id).attrs["status"] == "complete"
+    with h5py.File(written.path, "r") as f:
+        assert f["signals/position"].chunks is None and f["signals/position"].size == 400
+
+
 def test_a_long_run_is_streamed_compressed_and_copied_chunk_for_chunk(tmp_path, monkeypatch):
     """Past the metrics window (2^18 ticks; 3000 here) the streamed chunks are gzip + shuffle
     and the final file copies them as they are: the same rows, bit for bit, as a short run's
