@@ -94,12 +94,15 @@ def main() -> None:
     T.wrap(store.RunWriter, "tail", "read rows back")
     T.wrap(store, "_describe_signals", "final: descriptions, scales")
     T.wrap(store, "_write_tail", "final: metrics, plant params")
+    T.wrap(store, "_splice", "final: image + values (splice)")
+    T.wrap(store, "_put_changed", "final: root attrs changed")
     T.wrap(store, "_write_tables_and_checksum", "final: checksum")
     T.wrap(store, "_fsync", "fsync")
     T.wrap(store.RunWriter, "finish", "final file (all)")
     T.wrap(metrics, "judge", "metrics + verdict")
     order = ("provenance + start attrs", "start sidecar (JSON)", "create streamed file", "appends", "read rows back",
-             "final: descriptions, scales", "final: metrics, plant params", "final: checksum", "fsync",
+             "final: descriptions, scales", "final: metrics, plant params", "final: image + values (splice)",
+             "final: root attrs changed", "final: checksum", "fsync",
              "final file (all)")
 
     print(f"h5py {h5py.__version__}, HDF5 {h5py.version.hdf5_version}; package listing {1e3 * t_pk:.1f} ms and "
