@@ -163,11 +163,16 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
         with guard.hold():
             writer, stored_instead = _open_run(root, cfg, specs, pp, extra_attrs)
             interrupted_early = guard.take()
-        if interrupted_early:  # nothing ran: leave nothing
-            with guard.hold():
+            if interrupted_early:  # nothing ran: leave nothing
                 writer.discard()
-            raise Interrupted(interrupted_early)
-        return _run_and_store(cfg, ex, writer, specs, guard, progress, block, stored_instead)
+                raise Interrupted(interrupted_early)
+        try:
+            return _run_and_store(cfg, ex, writer, specs, guard, progress, block, stored_instead)
+        except KeyboardInterrupt:  # a signal before the loop's own ways out took over: nothing ran
+            with guard.hold():
+                if writer.owned and writer.rows == 0:
+                    writer.discard()
+            raise
 
 
 def _start_attrs(cfg: ExperimentConfig, run_id: str) -> dict:
@@ -232,20 +237,26 @@ def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: G
     if block is None:
         block = SIM_BLOCK if cfg.backend.type == "sim" else BLOCK
     B = max(1, min(int(block), n))
-    sink = FileSink(writer, len(specs), B, threaded=cfg.backend.type != "sim")  # a rig: h5py off the loop thread
     c0 = time.thread_time()
+    sink = None
     try:
+        sink = FileSink(writer, len(specs), B, threaded=cfg.backend.type != "sim")  # a rig: h5py off the loop thread
         res = run_loop(ex.backend, ex.controller, ex.reference_at, n, T, cfg.command_limit, ex.ref_unit,
                        sink=sink, block=B, progress=progress, guard=guard)
     except BaseException as exc:  # run_loop ends every way itself; this is the last line of defence
         with guard.hold():
             _safe_stop(ex.backend)
+            if sink is None:  # before the loop: nothing ran, leave nothing
+                writer.discard()
+                raise
             way = getattr(exc, "way_out", "sigint") if isinstance(exc, KeyboardInterrupt) else "exception"
             res = LoopResult([s[0] for s in specs], [s[1] for s in specs], [s[2] for s in specs], None,
                              INTERRUPTED if isinstance(exc, KeyboardInterrupt) else FAILED,
                              f"{type(exc).__name__}: {one_line(exc)}", 0, way)
-    loop_cpu = time.thread_time() - c0
+    # from the end of the loop on, a signal never escapes half-way: it is held, and read where it
+    # decides the run's status (after the loop, after the metrics, before status is written)
     with guard.hold():
+        loop_cpu = time.thread_time() - c0
         sink.close()
         writer = sink.writer  # the fallback's, if the runs folder failed during the run
         if res.status == INTERRUPTED and writer.rows == 0:  # interrupted before the first tick: leave nothing
@@ -263,35 +274,38 @@ def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: G
             status, way = INTERRUPTED, late
             reason = f"{interrupt_text(late)} after the last tick (all {writer.rows} ticks ran)"
         writer.close_stream()
-    mets, stability, note, verdict = {}, "unknown: metrics not computed", "", None
-    try:
-        mets, verdict, note = _metrics_from_file(writer, cfg, status, reason)
-        stability = verdict.summary()
-    except KeyboardInterrupt as exc:
-        if status == COMPLETE:
-            status, way = INTERRUPTED, getattr(exc, "way_out", "sigint")
-            reason = f"{interrupt_text(way)} while the metrics were computed (all {writer.rows} ticks ran)"
-    except Exception as exc:  # noqa: BLE001 - a metric bug must not cost the run
-        stability = f"unknown: metrics failed ({type(exc).__name__}: {one_line(exc)})"
-    attrs = {**writer.attrs, "reason": reason, "way_out": way, "ticks": writer.rows, "stability": stability,
-             "metrics_window": note or "t >= metrics.settle_time", "status": status}
-    if verdict is not None:
-        attrs.update(verdict=verdict.verdict, verdict_reason=verdict.reason)
-    try:  # issue 6 (rig): a backend's own root attributes (daq: timing mode, real-time set-up, safe output)
-        attrs.update(getattr(ex.backend, "run_attrs", dict)())
-    except Exception as exc:  # noqa: BLE001 - an attribute must not cost the run
-        attrs["backend_attrs_error"] = f"{type(exc).__name__}: {one_line(exc)}"
-    final = {"status": status, "reason": reason}
-
-    def last_word():
+        mets, stability, note, verdict = {}, "unknown: metrics not computed", "", None
+        try:
+            mets, verdict, note = _metrics_from_file(writer, cfg, status, reason)
+            stability = verdict.summary()
+        except KeyboardInterrupt as exc:
+            if status == COMPLETE:
+                status, way = INTERRUPTED, getattr(exc, "way_out", "sigint")
+                reason = f"{interrupt_text(way)} while the metrics were computed (all {writer.rows} ticks ran)"
+        except Exception as exc:  # noqa: BLE001 - a metric bug must not cost the run
+            stability = f"unknown: metrics failed ({type(exc).__name__}: {one_line(exc)})"
         late = guard.take()
-        if late and final["status"] == COMPLETE:
-            final["status"] = INTERRUPTED
-            final["reason"] = f"{interrupt_text(late)} while the run was stored (all {writer.rows} ticks ran)"
-        return final["status"], final["reason"]
+        if late and status == COMPLETE:  # a signal while the metrics were computed (held, not raised)
+            status, way = INTERRUPTED, late
+            reason = f"{interrupt_text(way)} while the metrics were computed (all {writer.rows} ticks ran)"
+        attrs = {**writer.attrs, "reason": reason, "way_out": way, "ticks": writer.rows, "stability": stability,
+                 "metrics_window": note or "t >= metrics.settle_time", "status": status}
+        if verdict is not None:
+            attrs.update(verdict=verdict.verdict, verdict_reason=verdict.reason)
+        try:  # issue 6 (rig): a backend's own root attributes (daq: timing mode, real-time set-up, safe output)
+            attrs.update(getattr(ex.backend, "run_attrs", dict)())
+        except Exception as exc:  # noqa: BLE001 - an attribute must not cost the run
+            attrs["backend_attrs_error"] = f"{type(exc).__name__}: {one_line(exc)}"
+        final = {"status": status, "reason": reason}
 
-    storage_failed, late_signal = "", ""
-    with guard.hold():
+        def last_word():
+            late = guard.take()
+            if late and final["status"] == COMPLETE:
+                final["status"] = INTERRUPTED
+                final["reason"] = f"{interrupt_text(late)} while the run was stored (all {writer.rows} ticks ran)"
+            return final["status"], final["reason"]
+
+        storage_failed, late_signal = "", ""
         try:
             path = writer.finish(attrs, mets, last_word)
         except OSError as exc:
@@ -306,12 +320,12 @@ def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: G
                 storage_failed = f"storing the run failed ({first}; in {store.fallback_root()}: {why}); {kept}"
                 writer.release()
         late_signal = guard.take() or ""
-    status, reason = final["status"], final["reason"]
-    return Outcome(path.parent.name, path, status, reason, mets, res, stability, note,
-                   verdict.verdict if verdict is not None else "unknown",
-                   verdict.reason if verdict is not None else stability,
-                   stored_instead=stored_instead, storage_failed=storage_failed, late_signal=late_signal,
-                   attrs={**attrs, "status": status, "reason": reason}, loop_cpu_s=loop_cpu)
+        status, reason = final["status"], final["reason"]
+        return Outcome(path.parent.name, path, status, reason, mets, res, stability, note,
+                       verdict.verdict if verdict is not None else "unknown",
+                       verdict.reason if verdict is not None else stability,
+                       stored_instead=stored_instead, storage_failed=storage_failed, late_signal=late_signal,
+                       attrs={**attrs, "status": status, "reason": reason}, loop_cpu_s=loop_cpu)
 
 
 def _finish_elsewhere(writer: store.RunWriter, attrs, mets, last_word) -> tuple[Path, str | None]:

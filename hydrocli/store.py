@@ -902,6 +902,11 @@ class RunWriter:
         _release_lock(self.dir, self._lock, remove=True)
         self._lock = None
 
+    @property
+    def owned(self) -> bool:
+        """True while this writer holds the run's lock (neither finished, released nor discarded)."""
+        return self._lock is not None
+
     def discard(self) -> None:
         """Remove the file and its folder (a run stopped before its first tick)."""
         self._drop_file()

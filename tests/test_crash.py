@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from conftest import OPEN_LOOP_SINE, ROOT
+from conftest import OPEN_LOOP_SINE, ROOT, short
 from hydrocli import store
 from hydrocli.cli import app
 
@@ -140,3 +140,37 @@ def test_ctrl_c_or_sigterm_at_a_random_moment(tmp_path, trial):
     (run,) = found
     status = store.info(runs, run.name).attrs["status"]
     assert status == "interrupted" or (status == "complete" and "after the run was stored" in lines[0])
+
+
+def test_a_signal_between_the_run_folder_and_the_loop_leaves_nothing(tmp_path, monkeypatch):
+    """The run folder exists before the loop's own ways out take over (the sink is being made):
+    a signal there leaves no folder that would read crashed, and says interrupted."""
+    from hydrocli import runner
+    from hydrocli.interrupt import Interrupted
+
+    def signalled(*a, **k):
+        raise Interrupted("sigterm")
+
+    monkeypatch.setattr(runner, "FileSink", signalled)
+    with pytest.raises(Interrupted):
+        runner.execute(short(OPEN_LOOP_SINE, 0.2), tmp_path)
+    assert [p.name for p in tmp_path.iterdir() if not p.name.startswith(".")] == []
+
+
+def test_a_real_signal_while_the_metrics_are_computed_is_held_and_the_run_kept(tmp_path, monkeypatch):
+    """SIGINT delivered while the metrics run: it is held (never raised half-way), the metrics
+    finish, and the run is stored interrupted with every row."""
+    from hydrocli import runner, store
+
+    metrics = runner._metrics_from_file
+
+    def with_a_signal(*a, **k):
+        os.kill(os.getpid(), signal.SIGINT)
+        return metrics(*a, **k)
+
+    monkeypatch.setattr(runner, "_metrics_from_file", with_a_signal)
+    out = runner.execute(short(OPEN_LOOP_SINE, 0.3), tmp_path)
+    assert out.status == "interrupted" and "while the metrics were computed" in out.reason
+    sig, _, attrs = store.load_signals(out.path)
+    assert sig["t"].size == 300 and attrs["status"] == "interrupted"
+    assert out.metrics and out.verdict != "unknown"  # the metrics ran to their end
