@@ -1,7 +1,7 @@
 """Start-up cost of whole ``hydroservo`` processes, side by side with the floor of any numba
 program; prints a table.
 
-    python benchmarks/bench_startup.py [--repeats 5] [--tree DIR]
+    python benchmarks/bench_startup.py [--repeats 5] [--tree DIR] [--only-cli]
 
 Every figure is a fresh process (``python -m hydrocli ...``, warm numba cache), wall time and
 CPU time (user + sys of the child; the steadier figure on a shared machine), median over
@@ -24,6 +24,9 @@ read them (in a private ``PYTHONPYCACHEPREFIX``, nothing lands in the tree) even
 environment sets ``PYTHONDONTWRITEBYTECODE`` (this VM does: every process would then compile
 hydrocli's ~40 modules from source, about 0.15-0.2 s of CPU the floor's one-line module does
 not pay).  ``--no-bytecode`` measures with the environment as it is.
+
+``--only-cli`` times only the floors, ``--help``, ``list`` and ``show`` (the three runs that
+make the stored runs still run, once, untimed).
 
 ``--tree DIR`` measures another checkout of the package (e.g. ``git archive`` of main into a
 temp folder) for before/after figures.  No assertion: this machine is shared and noisy.
@@ -70,6 +73,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--tree", type=Path, default=ROOT, help="checkout whose hydrocli to measure")
     ap.add_argument("--recompile", action="store_true", help="also time a cold cache and one-module edits")
+    ap.add_argument("--only-cli", action="store_true",
+                    help="time only the floors, --help, list and show (not the runs)")
     ap.add_argument("--no-bytecode", action="store_true",
                     help="keep the environment's PYTHONDONTWRITEBYTECODE (compile every module from source)")
     args = ap.parse_args()
@@ -110,6 +115,8 @@ def main() -> None:
             ("run rig_ch4_pressure_tracking (10 s, filtered)", run_ch4),
             ("run ch2_open_loop_sine, no gc.freeze", no_freeze),
         ]
+        if args.only_cli:
+            cases = [(label, cmd) for label, cmd in cases if not label.startswith("run ")]
         results = {}
         for _ in range(args.repeats):  # interleaved, so a burst of load hits every case alike
             for label, cmd in cases:

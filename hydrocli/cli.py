@@ -41,9 +41,9 @@ def _fail(msg: str, code: int = EXIT_USAGE, json_out: bool = False) -> typer.Exi
 
 
 def _root_dir(runs_dir: Optional[Path]) -> Path:
-    from hydrocli import store
+    from hydrocli import runindex
 
-    return store.resolve_root(runs_dir)
+    return runindex.resolve_root(runs_dir)
 
 
 def _fmt(value: float, unit: str) -> str:

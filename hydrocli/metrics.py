@@ -28,6 +28,7 @@ import numpy as np
 
 from hydrocli import tracking_metrics, verdict
 from hydrocli.backends import timing_metrics
+from hydrocli.metric_names import KEY_METRICS  # noqa: F401 (the table of list's metrics, re-exported)
 
 TRACKED = {"position": "position", "pressure": "load_pressure", "force": "force_estimate"}
 UNITS = {"position": "m", "pressure": "Pa", "force": "N"}
@@ -47,9 +48,8 @@ def substeps(signals: dict[str, np.ndarray], mask: np.ndarray, cfg) -> dict[str,
 EXTRA: list[Callable] = [tracking_metrics.tracking, tracking_metrics.observer_gains, timing_metrics.timing,
                          substeps]
 
-#: metrics shown by ``hydroservo list`` when present
-KEY_METRICS = ("rms_error_pct", "force_rms_error_pct", "phase_lag", "gamma_hat_ratio", "stable", "position_p2p",
-               "velocity_true_max", "tick_lateness_p99", "tick_overruns")
+#: metrics shown by ``hydroservo list`` when present: ``KEY_METRICS`` (name -> units), imported
+#: above from hydrocli.metric_names, where ``list`` reads it without numpy
 
 
 def window(signals: dict[str, np.ndarray], cfg) -> np.ndarray:

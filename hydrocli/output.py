@@ -8,19 +8,25 @@ import math
 import os
 import sys
 
-import numpy as np
-
 
 def clean(obj):
-    """obj with numpy scalars made Python and every non-finite float made None."""
+    """obj with numpy scalars made Python and every non-finite float made None.
+
+    numpy is not imported here (``hydroservo list`` and ``--help`` never load it): a process
+    that has not imported numpy cannot hold a numpy value."""
+    return _clean(obj, sys.modules.get("numpy"))
+
+
+def _clean(obj, np):
     if isinstance(obj, dict):
-        return {str(k): clean(v) for k, v in obj.items()}
+        return {str(k): _clean(v, np) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [clean(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return clean(obj.tolist())
-    if isinstance(obj, np.generic):
-        obj = obj.item()
+        return [_clean(v, np) for v in obj]
+    if np is not None:
+        if isinstance(obj, np.ndarray):
+            return _clean(obj.tolist(), np)
+        if isinstance(obj, np.generic):
+            obj = obj.item()
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
     if isinstance(obj, bytes):

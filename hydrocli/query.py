@@ -34,7 +34,7 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
-from hydrocli.store import RunEntry
+from hydrocli.runindex import RunEntry
 
 OPS = ("<=", ">=", "!=", "==", "=", "<", ">", "~")
 _SPECIAL = ("id", "run_id", "name", "status", "verdict", "sweep", "created", "controller", "plant_model", "note")

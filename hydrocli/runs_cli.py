@@ -13,7 +13,7 @@ from pathlib import Path
 
 import typer
 
-from hydrocli import output, store
+from hydrocli import output, runindex  # not store (h5py, numpy): list, rm, tag, note need neither
 from hydrocli.output import fail
 
 EXIT_FAILED, EXIT_USAGE = 1, 2
@@ -29,7 +29,7 @@ def _fmt(value: float, unit: str) -> str:
     return f"{value:.5g} {unit}".rstrip()
 
 
-def _duration(e: store.RunEntry) -> str:
+def _duration(e: runindex.RunEntry) -> str:
     a = e.attrs
     if not a:
         return "-"
@@ -43,10 +43,10 @@ def _duration(e: store.RunEntry) -> str:
 
 def list_runs(root: Path, limit: int, where: list[str], sort: str | None, json_out: bool) -> None:
     from hydrocli import query
-    from hydrocli.metrics import KEY_METRICS
+    from hydrocli.metric_names import KEY_METRICS  # not hydrocli.metrics: it imports numpy
 
     # -n alone reads only the newest n runs; a filter or a sort needs them all (from the index)
-    entries = store.list_runs(root, limit=None if (where or sort) else limit)
+    entries = runindex.list_runs(root, limit=None if (where or sort) else limit)
     try:
         chosen = query.select(entries, where, sort)[:limit]
     except query.QueryError as exc:
@@ -73,7 +73,7 @@ def list_runs(root: Path, limit: int, where: list[str], sort: str | None, json_o
                    + (f"  {tags}" if tags else ""))
 
 
-def _entry_json(e: store.RunEntry) -> dict:
+def _entry_json(e: runindex.RunEntry) -> dict:
     a = e.attrs
     return {"id": e.run_id, "name": e.name, "status": e.status, "problem": e.problem,
             "created": a.get("created"), "duration_s": a.get("duration_s"), "ticks": a.get("ticks"),
@@ -102,6 +102,8 @@ SHOWN = ("name", "status", "reason", "stability", "metrics_window", "created", "
 
 
 def show(root: Path, run_id: str, params: bool, config_only: bool, json_out: bool) -> None:
+    from hydrocli import store
+
     try:
         info = store.info(root, run_id)
         pp = store.load_plant_params(info.path) if (params or json_out) else {}
@@ -154,7 +156,7 @@ def show(root: Path, run_id: str, params: bool, config_only: bool, json_out: boo
 
 def rerun(root: Path, run_id: str, json_out: bool) -> int:
     """Run a stored run's resolved config again (with its stored table) and compare."""
-    from hydrocli import provenance, runner
+    from hydrocli import provenance, runner, store
     from hydrocli.config import ConfigError, from_yaml_text
 
     try:
@@ -203,8 +205,8 @@ def rerun(root: Path, run_id: str, json_out: bool) -> int:
 
 def rm(root: Path, run_ids: list[str], yes: bool) -> None:
     try:
-        dirs = list(dict.fromkeys(store.find_dir(root, r) for r in run_ids))
-    except store.StoreError as exc:
+        dirs = list(dict.fromkeys(runindex.find_dir(root, r) for r in run_ids))
+    except runindex.StoreError as exc:
         raise fail(str(exc))
     if not yes:
         names = ", ".join(d.name for d in dirs[:3]) + (", ..." if len(dirs) > 3 else "")
@@ -230,8 +232,8 @@ _TAG_KEY = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,63}$")
 
 def tag(root: Path, run_id: str, pairs: list[str], note: str | None) -> None:
     try:
-        d = store.find_dir(root, run_id)
-    except store.StoreError as exc:
+        d = runindex.find_dir(root, run_id)
+    except runindex.StoreError as exc:
         raise fail(str(exc))
     tags: dict[str, str | None] = {}
     for p in pairs:
@@ -245,11 +247,11 @@ def tag(root: Path, run_id: str, pairs: list[str], note: str | None) -> None:
     if note is not None and not note.strip():
         raise fail("note: empty text")
     if not tags and note is None:
-        meta = store.read_meta(d)
+        meta = runindex.read_meta(d)
     else:
         try:
-            meta = store.update_meta(d, tags, note)
-        except store.StoreError as exc:
+            meta = runindex.update_meta(d, tags, note)
+        except runindex.StoreError as exc:
             raise fail(str(exc), EXIT_FAILED)
     for k, v in meta["tags"].items():
         typer.echo(f"{k}={v}")
@@ -260,8 +262,8 @@ def tag(root: Path, run_id: str, pairs: list[str], note: str | None) -> None:
 
 def note(root: Path, run_id: str, text: str | None) -> None:
     try:
-        d = store.find_dir(root, run_id)
-    except store.StoreError as exc:
+        d = runindex.find_dir(root, run_id)
+    except runindex.StoreError as exc:
         raise fail(str(exc))
     if text is not None:
         if not text.strip():
@@ -269,11 +271,11 @@ def note(root: Path, run_id: str, text: str | None) -> None:
         if len(text) > 10000:
             raise fail(f"note: {len(text)} characters (allowed: <= 10000)")
         try:
-            meta = store.update_meta(d, None, text)
-        except store.StoreError as exc:
+            meta = runindex.update_meta(d, None, text)
+        except runindex.StoreError as exc:
             raise fail(str(exc), EXIT_FAILED)
     else:
-        meta = store.read_meta(d)
+        meta = runindex.read_meta(d)
     for n in meta["notes"]:
         typer.echo(f"{n.get('at', '')}  {n.get('text', '')}")
 

@@ -52,23 +52,22 @@ import socket
 import tempfile
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
 import numpy as np
-import yaml
 
 from hydrocli import __version__
 from hydrocli import signals as _signals
 
-FILENAME = "run.h5"
-LOCKNAME = "run.lock"
-#: the start sidecar: a run's start attributes and plant parameters (JSON), written before its
-#: first tick and removed once the final file is in place; a run whose streamed file was never
-#: made (a short simulation writes only its final file) is listed and shown from it
-START = "run.start.json"
-RUNNING, CRASHED = "running", "crashed"
+# where runs are, liveness, tags and notes, the runs index: hydrocli.runindex (no h5py, so that
+# `hydroservo list` starts fast), re-exported here
+from hydrocli.runindex import (  # noqa: F401
+    CRASHED, FILENAME, INDEX, INDEX_FORMAT, LOCKNAME, MAX_ID, META, NOT_RUNS, RUNNING, START, STATUSES, RunEntry,
+    StoreError, _atomic_write, _entry, _flatten, _load_index, _run_dirs, _short, _stamp, find, find_dir, list_runs,
+    liveness, read_meta, resolve_root, update_meta, utc_now_iso, writer_alive)
+
 #: chunk length of every signal [samples] (32 KiB of float64, ECOSYSTEM.md: 4096-16384)
 CHUNK = 4096
 #: gzip level of the signals (1-4 with shuffle, ECOSYSTEM.md; 1 keeps the writer cheap)
@@ -79,10 +78,6 @@ GZIP_LEVEL = 1
 FLUSH_EVERY_S = 0.05
 #: a durable (rig) run's streamed file is fsynced at most this often [s of wall time]
 FSYNC_EVERY_S = 1.0
-
-
-class StoreError(LookupError):
-    """Unknown run id or unreadable run: one line for the user (exit code 2)."""
 
 
 def new_run_id(name: str, now: _dt.datetime | None = None) -> str:
@@ -270,37 +265,6 @@ def _release_lock(run_dir: Path, fd: int | None, remove: bool) -> None:
         os.close(fd)
     except OSError:
         pass
-
-
-def writer_alive(run_dir: Path) -> bool:
-    """True while a live process holds the run's ``run.lock`` (see the module docstring)."""
-    lock = run_dir / LOCKNAME
-    try:
-        fd = os.open(lock, os.O_RDONLY)
-    except OSError:
-        return False
-    try:
-        import fcntl
-
-        try:
-            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
-        except BlockingIOError:
-            return True
-        except OSError:
-            return False
-        fcntl.flock(fd, fcntl.LOCK_UN)
-        return False
-    except ImportError:
-        return True
-    finally:
-        os.close(fd)
-
-
-def liveness(path: Path, stored_status: str) -> str:
-    """The status a reader reports: ``running`` in a file whose writer is gone reads ``crashed``."""
-    if stored_status == RUNNING and not writer_alive(Path(path).parent):
-        return CRASHED
-    return stored_status
 
 
 # ---------------------------------------------------------------- writing HDF5 objects, cheaply
@@ -817,97 +781,6 @@ def signals_checksum(signals) -> str:
     return h.hexdigest()
 
 
-# ================================================================ reading: where runs are, which run
-
-
-#: the statuses a run file may have (written last, by write_run)
-STATUSES = ("complete", "failed", "interrupted")
-#: the sidecar of a run folder: tags and notes, changed without touching run.h5
-META = "meta.json"
-#: the index of a runs folder (hydroservo list), rebuilt entry by entry when stale
-INDEX = ".hydroservo-index.json"
-INDEX_FORMAT = 1
-#: the longest run id (a folder name) [characters]
-MAX_ID = 200
-
-
-def resolve_root(given: Path | str | None = None, cwd: Path | None = None) -> Path:
-    """The runs folder: ``given`` (--runs-dir), else $HYDROSERVO_RUNS, else the nearest
-    ``runs/`` folder in the working directory or above it (as git finds its repository),
-    else ``./runs`` (created by the first run)."""
-    if given is not None and str(given) != "":
-        return Path(given)
-    env = os.environ.get("HYDROSERVO_RUNS")
-    if env:
-        return Path(env)
-    here = Path(cwd or Path.cwd()).absolute()
-    for d in (here, *here.parents):
-        if (d / "runs").is_dir():
-            return d / "runs"
-    return here / "runs"
-
-
-#: folders of a runs folder that hold no run: sweep state (hydrocli.sweep) and plot overlays
-NOT_RUNS = frozenset({"sweeps", "overlays"})
-
-
-def _run_dirs(root: Path) -> list[Path]:
-    """Run folders of root, newest first (ids sort by creation time)."""
-    try:
-        return sorted((d for d in root.iterdir() if not d.name.startswith(".") and d.name not in NOT_RUNS
-                       and d.is_dir()), reverse=True)
-    except OSError:
-        return []
-
-
-def find_dir(root: Path, run_id: str) -> Path:
-    """The folder of a run: its id, a unique prefix of it, or a path to the folder or its file."""
-    if not run_id or len(run_id) > 4 * MAX_ID or "\0" in run_id:
-        raise StoreError(f"run id {_short(run_id)}: not a run id (see 'hydroservo list')")
-    try:
-        p = Path(run_id)
-        if p.suffix in (".h5", ".partial") and p.is_file():
-            return p.parent
-        if p.is_dir() and ((p / FILENAME).is_file() or (p / (FILENAME + ".partial")).exists()
-                           or (p / START).is_file()):
-            return p
-    except OSError:
-        pass
-    if "/" in run_id or "\\" in run_id or run_id in (".", "..") or run_id.startswith("."):
-        raise StoreError(f"run id {_short(run_id)}: not a run id (see 'hydroservo list')")
-    if len(run_id) > MAX_ID:
-        raise StoreError(f"run id {_short(run_id)}: longer than any run id ({len(run_id)} characters; "
-                         f"allowed: <= {MAX_ID})")
-    try:
-        if (root / run_id).is_dir():
-            return root / run_id
-    except OSError as exc:
-        raise StoreError(f"run id {_short(run_id)}: {exc.strerror}") from None
-    matches = [d for d in _run_dirs(root) if d.name.startswith(run_id)]
-    if len(matches) == 1:
-        return matches[0]
-    if len(matches) > 1:
-        names = ", ".join(m.name for m in sorted(matches)[:3])
-        raise StoreError(f"run id {run_id!r} is ambiguous in {root}/ ({names}{', ...' if len(matches) > 3 else ''})")
-    raise StoreError(f"run id {run_id!r}: no such run in {root}/ (see 'hydroservo list')")
-
-
-def find(root: Path, run_id: str, started: bool = False) -> Path:
-    """Path of a run's file (see ``find_dir``); StoreError if the run has none.  With
-    ``started``, also the path of a run that has only its start sidecar (``START``: running
-    before its first hand-over, or crashed then), which ``info``, ``show`` and ``watch`` read."""
-    d = find_dir(root, run_id)
-    f = d / FILENAME
-    if not f.is_file() and not (started and (d / START).is_file()):
-        raise StoreError(f"run {d.name}: no {FILENAME} (the run is still going, or stopped before it was stored)")
-    return f
-
-
-def _short(text: str, limit: int = 60) -> str:
-    r = repr(text)
-    return r if len(r) <= limit else r[: limit - 4] + " ..."
-
-
 # ================================================================ reading: one run
 
 
@@ -1128,144 +1001,6 @@ def load_table(path: Path, name: str = "reference") -> np.ndarray | None:
         raise StoreError(f"{path}: the stored table cannot be read ({_reason(exc)})") from None
 
 
-# ================================================================ the sidecar: tags and notes
-
-
-def read_meta(run_dir: Path) -> dict:
-    """{"tags": {key: value}, "notes": [{"at": ISO time, "text": ...}]} of a run folder."""
-    try:
-        doc = json.loads((run_dir / META).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return {"tags": {}, "notes": []}
-    if not isinstance(doc, dict):
-        return {"tags": {}, "notes": []}
-    tags = doc.get("tags") if isinstance(doc.get("tags"), dict) else {}
-    notes = [n for n in doc.get("notes", []) if isinstance(n, dict)] if isinstance(doc.get("notes"), list) else []
-    return {"tags": {str(k): str(v) for k, v in tags.items()}, "notes": notes}
-
-
-def update_meta(run_dir: Path, tags: dict[str, str | None] | None = None, note: str | None = None) -> dict:
-    """Set (value) or remove (None) tags and append a note; written atomically next to run.h5,
-    so a reader of run.h5 is never disturbed.  StoreError if the folder cannot be written."""
-    meta = read_meta(run_dir)
-    for k, v in (tags or {}).items():
-        if v is None:
-            meta["tags"].pop(k, None)
-        else:
-            meta["tags"][k] = v
-    if note:
-        meta["notes"].append({"at": utc_now_iso(), "text": note})
-    _atomic_write(run_dir / META, json.dumps(meta, indent=1, ensure_ascii=False))
-    return meta
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except OSError as exc:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise StoreError(f"{path}: cannot write ({exc.strerror})") from None
-
-
-# ================================================================ the index: what `list` reads
-
-
-@dataclass
-class RunEntry:
-    """One row of ``hydroservo list``: what the index keeps of a run folder."""
-
-    run_id: str
-    status: str                      # complete | failed | interrupted | unreadable | damaged | incomplete
-    attrs: dict = field(default_factory=dict)      # scalar root attributes (no config text)
-    metrics: dict = field(default_factory=dict)    # name -> (value, units)
-    params: dict = field(default_factory=dict)     # plant parameter -> value
-    config: dict = field(default_factory=dict)     # resolved config, flattened to dotted keys
-    tags: dict = field(default_factory=dict)
-    notes: list = field(default_factory=list)
-    problem: str = ""
-    path: Path | None = None                       # the run file (set by list_runs; not in the index)
-
-    @property
-    def name(self) -> str:
-        return str(self.attrs.get("name", self.run_id.partition("_")[2]))
-
-    def as_json(self) -> dict:
-        return {"run_id": self.run_id, "status": self.status, "attrs": self.attrs,
-                "metrics": {k: list(v) for k, v in self.metrics.items()}, "params": self.params,
-                "config": self.config, "tags": self.tags, "notes": self.notes, "problem": self.problem}
-
-    @classmethod
-    def from_json(cls, d: dict) -> "RunEntry":
-        return cls(run_id=d["run_id"], status=d["status"], attrs=d.get("attrs", {}),
-                   metrics={k: tuple(v) for k, v in d.get("metrics", {}).items()}, params=d.get("params", {}),
-                   config=d.get("config", {}), tags=d.get("tags", {}), notes=d.get("notes", []),
-                   problem=d.get("problem", ""))
-
-
-def _flatten(node, prefix: str = "") -> dict:
-    out: dict = {}
-    if isinstance(node, dict):
-        for k, v in node.items():
-            out.update(_flatten(v, f"{prefix}{k}."))
-    elif isinstance(node, (str, int, float, bool)) or node is None:
-        out[prefix[:-1]] = node
-    return out
-
-
-def _entry(run_dir: Path) -> RunEntry:
-    """Read one run folder into an index entry; never raises."""
-    meta = read_meta(run_dir)
-    f = run_dir / FILENAME
-    if not f.is_file() and not (run_dir / START).is_file():
-        what = "run.h5.partial only" if (run_dir / (FILENAME + ".partial")).exists() else "no run.h5"
-        return RunEntry(run_dir.name, "incomplete", tags=meta["tags"], notes=meta["notes"],
-                        problem=f"{what}: the run is still going, or stopped before it was stored")
-    try:
-        attrs, metrics, params, problem = _read(f)
-    except StoreError as exc:
-        return RunEntry(run_dir.name, "unreadable", tags=meta["tags"], notes=meta["notes"],
-                        problem=str(exc).split(": ", 1)[-1])
-    config = {}
-    text = attrs.pop("config", "")
-    try:
-        config = _flatten(yaml.safe_load(text)) if isinstance(text, str) and len(text) < 1 << 20 else {}
-    except yaml.YAMLError:
-        config = {}
-    small = {k: v for k, v in attrs.items() if isinstance(v, (str, int, float, bool)) and len(str(v)) < 4096}
-    return RunEntry(run_dir.name, "damaged" if problem else str(attrs.get("status")), attrs=small, metrics=metrics,
-                    params=params, config=config, tags=meta["tags"], notes=meta["notes"], problem=problem)
-
-
-def _stamp(run_dir: Path) -> list | None:
-    """What makes an index entry stale: the file's and the sidecar's size and mtime."""
-    out = []
-    for name in (FILENAME, META):
-        try:
-            st = os.stat(run_dir / name)
-            out += [st.st_mtime_ns, st.st_size]
-        except OSError:
-            if name == FILENAME:
-                return None  # no file yet: never cached (it may appear any moment)
-            out += [0, 0]
-    return out
-
-
-def _load_index(root: Path) -> dict:
-    try:
-        doc = json.loads((root / INDEX).read_text(encoding="utf-8"))
-        if isinstance(doc, dict) and doc.get("format") == INDEX_FORMAT and isinstance(doc.get("runs"), dict):
-            return doc["runs"]
-    except (OSError, ValueError):
-        pass
-    return {}
-
-
 # ---------------------------------------------------------------- reading a file that may hang HDF5
 #
 # Some damage to HDF5 metadata (a zeroed heap, for one) makes the HDF5 library loop forever
@@ -1347,64 +1082,3 @@ def check_readable(run_dir: Path) -> RunEntry:
     if e.status == RUNNING:
         e.status = liveness(run_dir / FILENAME, RUNNING)
     return e
-
-
-def list_runs(root: Path, limit: int | None = None) -> list[RunEntry]:
-    """Every run folder under root, newest first, unreadable ones included (as such).
-
-    Reads the index file of the runs folder (``INDEX``) and only the run files whose entry
-    is missing or stale (size or mtime changed); with ``limit`` only the newest ``limit``
-    folders are looked at.  The index is rewritten atomically when it changed (a
-    concurrent writer can lose an update, never corrupt it; a read-only folder is fine).
-    """
-    dirs = _run_dirs(root)
-    full = limit is None
-    if limit is not None:
-        dirs = dirs[:limit]
-    index = _load_index(root)
-    changed = False
-    out = []
-    stamps = {d.name: _stamp(d) for d in dirs}
-    fresh: dict[str, RunEntry] = {}
-    for d in dirs:
-        cached = index.get(d.name)
-        if stamps[d.name] is not None and isinstance(cached, dict) and cached.get("stamp") == stamps[d.name]:
-            try:
-                fresh[d.name] = RunEntry.from_json(cached["entry"])
-            except (KeyError, TypeError, AttributeError):
-                pass
-    stale = [d for d in dirs if d.name not in fresh]
-    read = _read_entries([d for d in stale if stamps[d.name] is not None])
-    for d in dirs:
-        if d.name in fresh:
-            out.append(fresh[d.name])
-            continue
-        stamp = stamps[d.name]
-        e = read.get(d.name) or _entry(d)  # no run.h5: nothing that could hang
-        out.append(e)
-        if stamp is not None:
-            index[d.name] = {"stamp": stamp, "entry": e.as_json()}
-            changed = True
-        elif d.name in index:
-            del index[d.name]
-            changed = True
-    if full:
-        names = {d.name for d in dirs}
-        for gone in [k for k in index if k not in names]:
-            del index[gone]
-            changed = True
-    if changed:
-        try:
-            _atomic_write(root / INDEX, json.dumps({"format": INDEX_FORMAT, "runs": index}))
-        except StoreError:
-            pass  # a read-only runs folder: list still works, just without the cache
-    for e in out:
-        e.path = root / e.run_id / FILENAME
-        if e.status == RUNNING:  # a cached entry of a run whose writer has died since: crashed
-            e.status = liveness(e.path, RUNNING)
-            e.attrs["status"] = e.status
-    return out
-
-
-def utc_now_iso() -> str:
-    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds").replace("+00:00", "Z")

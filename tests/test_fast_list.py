@@ -1,0 +1,119 @@
+"""``hydroservo list`` answers from the runs index without numpy or h5py (issue 8: list under
+0.3 s whole-process), and falls back to reading the run files (h5py) for stale or missing
+entries; its output is the same either way.  The speed itself: benchmarks/bench_startup.py."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from conftest import CONFIGS, OPEN_LOOP_SINE, ROOT
+from hydrocli import metric_names, metrics, output, runindex, store
+from hydrocli.backends import timing_metrics
+from hydrocli.cli import app
+
+HEAVY = ("numpy", "h5py", "yaml", "numba", "scipy", "matplotlib")
+
+LISTS = [("list",), ("list", "-n", "2"), ("list", "--json"), ("list", "--where", "position_p2p>0", "--sort",
+                                                                  "-position_p2p"),
+         ("list", "--where", "name=sim_ch6_*", "--json"), ("list", "--sort", "name", "-n", "3")]
+
+
+def invoke(*args):
+    return CliRunner().invoke(app, [str(a) for a in args], catch_exceptions=True)
+
+
+def child(*args) -> tuple[str, set[str]]:
+    """stdout of ``python -m hydrocli ARGS`` in a fresh process, and the modules it imported
+    (from ``-X importtime``: every module, however deep)."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.run([sys.executable, "-X", "importtime", "-m", "hydrocli", *map(str, args)],
+                          capture_output=True, text=True, env=env, cwd=ROOT, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    mods = {line.split("|")[-1].strip() for line in proc.stderr.splitlines() if line.startswith("import time:")}
+    assert "hydrocli.cli" in mods  # the parse worked: the check below is not vacuous
+    return proc.stdout, {m.split(".")[0] for m in mods}
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("fast_list") / "runs"
+    for cfg in (OPEN_LOOP_SINE, CONFIGS / "sim_ch6_force_tracking_1hz.yaml", OPEN_LOOP_SINE):
+        res = invoke("run", cfg, "duration=0.2", "metrics.settle_time=0", "--runs-dir", root)
+        assert res.exit_code == 0, res.output
+    assert invoke("tag", runindex._run_dirs(root)[-1].name, "who=me", "--runs-dir", root).exit_code == 0
+    return root
+
+
+def test_a_fresh_index_lists_without_numpy_or_h5py(runs):
+    """Every form of list (plain, -n, --json, --where, --sort), in a fresh process, imports
+    none of the heavy packages once the index is fresh, and prints what the in-process CLI prints."""
+    invoke("list", "--runs-dir", runs)  # (re)builds the index
+    for args in LISTS:
+        want = invoke(*args, "--runs-dir", runs)
+        assert want.exit_code == 0, want.output
+        got, mods = child(*args, "--runs-dir", runs)
+        assert got == want.stdout, args
+        assert not mods & set(HEAVY), (args, sorted(mods & set(HEAVY)))
+    plain = child("list", "--runs-dir", runs)[0]
+    assert plain.count("complete") == 3 and "[who=me]" in plain and "force_rms_error_pct=" in plain
+    assert len(json.loads(child("list", "--json", "--runs-dir", runs)[0])["runs"]) == 3
+
+
+def test_help_imports_no_numpy():
+    out, mods = child("--help")
+    assert "Usage" in out and not mods & set(HEAVY)
+
+
+def test_stale_or_missing_entries_are_read_from_the_files(runs):
+    """A changed run (its sidecar: new mtime and size) and a deleted index fall back to h5py,
+    and the output is what a fresh read of every file gives."""
+    invoke("list", "--runs-dir", runs)
+    newest = runindex._run_dirs(runs)[0]
+    runindex.update_meta(newest, {"fresh": "no"})
+    out, mods = child("list", "--runs-dir", runs)
+    assert "h5py" in mods and "[fresh=no]" in out.splitlines()[1]
+    assert "h5py" not in child("list", "--runs-dir", runs)[1]  # the index caught up
+    (runs / runindex.INDEX).unlink()
+    out2, mods2 = child("list", "--runs-dir", runs)
+    assert "h5py" in mods2 and out2 == out
+    # -n reads only the newest entries it shows; a stale one beyond them stays unread
+    runindex.update_meta(runindex._run_dirs(runs)[-1], {"fresh": "old"})
+    assert "h5py" not in child("list", "-n", "2", "--runs-dir", runs)[1]
+    assert "[fresh=old]" in child("list", "--runs-dir", runs)[0]
+    runindex.update_meta(newest, {"fresh": None})
+
+
+def test_store_reexports_the_index_side():
+    """One definition of each name: store's are runindex's (code and tests keep store.X)."""
+    for name in ("RunEntry", "StoreError", "list_runs", "find_dir", "resolve_root", "read_meta", "update_meta",
+                 "liveness", "FILENAME", "INDEX", "RUNNING", "CRASHED"):
+        assert getattr(store, name) is getattr(runindex, name), name
+
+
+def test_key_metrics_table_is_what_the_metrics_produce():
+    """The light table of list's metrics is hydrocli.metrics' own, and every name in it is a
+    metric the metrics modules produce, with the units the table says."""
+    assert metrics.KEY_METRICS is metric_names.KEY_METRICS
+    res = invoke("run", CONFIGS / "sim_ch6_force_tracking_1hz.yaml", "duration=0.3", "metrics.settle_time=0",
+                 "--json")
+    assert res.exit_code == 0, res.output
+    produced = {k: v["units"] for k, v in json.loads(res.stdout)["metrics"].items()}
+    n = 200
+    late = np.linspace(0.0, 2e-3, n)
+    cfg = SimpleNamespace(T=1e-3, backend=SimpleNamespace(timing=None))
+    produced.update({k: u for k, (_, u) in timing_metrics.timing({"tick_lateness": late, "tick_compute": late / 2},
+                                                                 np.ones(n, bool), cfg).items()})
+    assert {k: produced.get(k) for k in metric_names.KEY_METRICS} == metric_names.KEY_METRICS
+
+
+def test_clean_still_converts_numpy_values():
+    doc = {"a": np.float64(1.5), "b": np.arange(3), "c": [np.int64(2), float("nan")], "d": np.bool_(True)}
+    assert output.dumps(doc) == '{"a": 1.5, "b": [0, 1, 2], "c": [2, null], "d": true}'
