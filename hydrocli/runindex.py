@@ -35,9 +35,8 @@ class StoreError(LookupError):
 # ================================================================ is its writer alive
 
 
-
 def writer_alive(run_dir: Path) -> bool:
-    """True while a live process holds the run's ``run.lock`` (see the module docstring)."""
+    """True while a live process holds the run's ``run.lock`` (see hydrocli.store's docstring)."""
     lock = run_dir / LOCKNAME
     try:
         fd = os.open(lock, os.O_RDONLY)
@@ -299,7 +298,6 @@ def _load_index(root: Path) -> dict:
     except (OSError, ValueError):
         pass
     return {}
-
 
 
 def list_runs(root: Path, limit: int | None = None) -> list[RunEntry]:
