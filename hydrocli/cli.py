@@ -138,6 +138,9 @@ def run(
         typer.echo(before_run_line(exc), err=True)
         raise typer.Exit(EXIT_INTERRUPTED)
     late = hold_from_now()  # the run is stored: a signal now only changes the exit code
+    from hydrocli import runindex
+
+    runindex.record(out.path.parent)  # the next `list` reads the index, not the file
     code = {"complete": 0, "failed": EXIT_FAILED, "interrupted": EXIT_INTERRUPTED}[out.status]
     if strict and code == 0 and out.verdict != "stable":
         code = EXIT_NOT_STABLE

@@ -300,6 +300,24 @@ def _load_index(root: Path) -> dict:
     return {}
 
 
+def record(run_dir: Path) -> None:
+    """Put the entry of a run this process has just stored into its runs folder's index
+    (``hydroservo run``, ``rerun``), so the next ``list`` answers from the index without
+    opening the file (and without importing h5py).  Reads the file in-process: its writer is
+    this process.  Never raises: the index is a cache, and ``list`` mends a missing entry."""
+    try:
+        stamp = _stamp(run_dir)
+        if stamp is None:
+            return
+        root = run_dir.parent
+        entry = _entry(run_dir)
+        index = _load_index(root)
+        index[run_dir.name] = {"stamp": stamp, "entry": entry.as_json()}
+        _atomic_write(root / INDEX, json.dumps({"format": INDEX_FORMAT, "runs": index}))
+    except Exception:  # noqa: BLE001 - a cache that could not be updated
+        pass
+
+
 def list_runs(root: Path, limit: int | None = None) -> list[RunEntry]:
     """Every run folder under root, newest first, unreadable ones included (as such).
 

@@ -181,6 +181,9 @@ def rerun(root: Path, run_id: str, json_out: bool) -> int:
         out = runner.execute(cfg, root, source=src)
     except (ConfigError, store.StoreError) as exc:
         raise fail(str(exc), EXIT_USAGE, json_out)
+    from hydrocli import runindex
+
+    runindex.record(out.path.parent)  # the next `list` reads the index, not the file
     old = str(attrs.get("signals_sha256", ""))
     with_sig = store.load_signals(out.path)[2]
     new = str(with_sig.get("signals_sha256", ""))

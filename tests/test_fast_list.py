@@ -117,3 +117,20 @@ def test_key_metrics_table_is_what_the_metrics_produce():
 def test_clean_still_converts_numpy_values():
     doc = {"a": np.float64(1.5), "b": np.arange(3), "c": [np.int64(2), float("nan")], "d": np.bool_(True)}
     assert output.dumps(doc) == '{"a": 1.5, "b": [0, 1, 2], "c": [2, null], "d": true}'
+
+
+def test_a_run_puts_its_own_entry_in_the_index(tmp_path):
+    """``hydroservo run`` (and ``rerun``) record the run in the index as they finish, so the very
+    next ``list`` needs no h5py, and prints what a list that reads the file prints."""
+    root = tmp_path / "runs"
+    res = invoke("run", OPEN_LOOP_SINE, "duration=0.2", "--runs-dir", root, "--json")
+    assert res.exit_code == 0, res.output
+    rid = json.loads(res.stdout)["run_id"]
+    out, mods = child("list", "--runs-dir", root)
+    assert not mods & {"h5py", "numpy"} and rid in out
+    res = invoke("rerun", rid, "--runs-dir", root, "--json")
+    assert res.exit_code == 0, res.output
+    out, mods = child("list", "--runs-dir", root)
+    assert not mods & {"h5py", "numpy"} and json.loads(res.stdout)["run_id"] in out
+    (root / runindex.INDEX).unlink()  # read from the files instead: the same rows
+    assert invoke("list", "--runs-dir", root).stdout == out
