@@ -140,7 +140,7 @@ def run(
     late = hold_from_now()  # the run is stored: a signal now only changes the exit code
     from hydrocli import runindex
 
-    runindex.record(out.path.parent)  # the next `list` reads the index, not the file
+    runindex.record(out.path.parent, out.attrs, out.metrics, out.params)  # the next `list` reads the index
     code = {"complete": 0, "failed": EXIT_FAILED, "interrupted": EXIT_INTERRUPTED}[out.status]
     if strict and code == 0 and out.verdict != "stable":
         code = EXIT_NOT_STABLE

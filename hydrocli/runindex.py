@@ -300,20 +300,38 @@ def _load_index(root: Path) -> dict:
     return {}
 
 
-def record(run_dir: Path) -> None:
+def record(run_dir: Path, attrs: dict | None = None, metrics: dict | None = None,
+           params: dict | None = None) -> None:
     """Put the entry of a run this process has just stored into its runs folder's index
     (``hydroservo run``, ``rerun``), so the next ``list`` answers from the index without
-    opening the file (and without importing h5py).  Reads the file in-process: its writer is
-    this process.  Never raises: the index is a cache, and ``list`` mends a missing entry."""
+    opening the file (and without importing h5py).  ``attrs``, ``metrics`` (name -> (value,
+    units)) and ``params`` (name -> value) are what the writer has just stored (the root
+    attributes with ``signals_sha256``; ``runner.Outcome``): the entry is made from them as
+    ``_entry`` makes it from the file, without reading it back (that costs 20-40 ms); without
+    them the file is read.  Never raises: the index is a cache, and ``list`` mends a missing
+    entry."""
     try:
         stamp = _stamp(run_dir)
         if stamp is None:
             return
-        root = run_dir.parent
-        entry = _entry(run_dir)
-        index = _load_index(root)
+        if attrs is None or attrs.get("status") not in STATUSES or not attrs.get("signals_sha256"):
+            entry = _entry(run_dir)
+        else:
+            import yaml
+
+            meta = read_meta(run_dir)
+            loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+            text = attrs.get("config", "")
+            config = _flatten(yaml.load(text, Loader=loader)) if isinstance(text, str) and len(text) < 1 << 20 else {}
+            small = {k: v for k, v in attrs.items()
+                     if k != "config" and isinstance(v, (str, int, float, bool)) and len(str(v)) < 4096}
+            entry = RunEntry(run_dir.name, str(attrs["status"]), attrs=small,
+                             metrics={k: (float(v), str(u)) for k, (v, u) in sorted((metrics or {}).items())},
+                             params=dict(sorted((params or {}).items())), config=config, tags=meta["tags"],
+                             notes=meta["notes"])
+        index = _load_index(run_dir.parent)
         index[run_dir.name] = {"stamp": stamp, "entry": entry.as_json()}
-        _atomic_write(root / INDEX, json.dumps({"format": INDEX_FORMAT, "runs": index}))
+        _atomic_write(run_dir.parent / INDEX, json.dumps({"format": INDEX_FORMAT, "runs": index}))
     except Exception:  # noqa: BLE001 - a cache that could not be updated
         pass
 

@@ -112,6 +112,8 @@ class Outcome:
     attrs: dict | None = None
     #: CPU time of the loop's thread while the loop ran [s] (the writer thread's appends apart)
     loop_cpu_s: float = 0.0
+    #: the plant parameters stored (name -> value, SI), as /plant_params holds them
+    params: dict | None = None
 
 
 #: metrics read back at most this many of the last ticks of a run (bounded memory for any
@@ -325,7 +327,9 @@ def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: G
                        verdict.verdict if verdict is not None else "unknown",
                        verdict.reason if verdict is not None else stability,
                        stored_instead=stored_instead, storage_failed=storage_failed, late_signal=late_signal,
-                       attrs={**attrs, "status": status, "reason": reason}, loop_cpu_s=loop_cpu)
+                       attrs={**attrs, "status": status, "reason": reason,
+                              "signals_sha256": writer.signals_sha256},
+                       loop_cpu_s=loop_cpu, params={k: float(v) for k, (v, _) in writer.plant_params.items()})
 
 
 def _finish_elsewhere(writer: store.RunWriter, attrs, mets, last_word) -> tuple[Path, str | None]:

@@ -183,7 +183,7 @@ def rerun(root: Path, run_id: str, json_out: bool) -> int:
         raise fail(str(exc), EXIT_USAGE, json_out)
     from hydrocli import runindex
 
-    runindex.record(out.path.parent)  # the next `list` reads the index, not the file
+    runindex.record(out.path.parent, out.attrs, out.metrics, out.params)  # the next `list` reads the index
     old = str(attrs.get("signals_sha256", ""))
     with_sig = store.load_signals(out.path)[2]
     new = str(with_sig.get("signals_sha256", ""))

@@ -194,7 +194,7 @@ def write_run(run_dir: Path, attrs: dict, signals: list[tuple[str, np.ndarray, s
     return final
 
 
-def _write_tables_and_checksum(f, tables: dict | None, data=None, digest=None) -> None:
+def _write_tables_and_checksum(f, tables: dict | None, data=None, digest=None) -> str:
     """/tables (a run's reference table, for ``rerun``) and ``signals_sha256`` over the signal
     data (checked on every read, so a flipped bit reads as damaged, never as complete);
     ``data`` (name -> array, the signals as written) spares reading them back, and ``digest()``
@@ -206,6 +206,7 @@ def _write_tables_and_checksum(f, tables: dict | None, data=None, digest=None) -
         _put_attrs(did, meta)
     sha = digest() if digest is not None else signals_checksum(f["signals"] if data is None else data)
     _put_attrs(f.id, {"signals_sha256": sha}, replace=True)
+    return sha
 
 
 class _Checksum(threading.Thread):
@@ -587,6 +588,7 @@ class RunWriter:
         self.specs = tuple(specs)
         self.attrs = dict(attrs)
         self.plant_params = plant_params
+        self.signals_sha256 = ""  # the final file's checksum, once ``finish`` has written it
         self.compress = compress
         self.durable = durable
         self.rows = 0
@@ -817,7 +819,7 @@ class RunWriter:
                     h5py.h5o.copy(src.id, b"plant_params", dst.id, b"plant_params")
                 _describe_signals(g, self.specs)
                 _write_tail(dst, attrs, metrics, None)
-            _write_tables_and_checksum(dst, self.tables, whole, digest)
+            self.signals_sha256 = _write_tables_and_checksum(dst, self.tables, whole, digest)
             status, reason = last_word() if last_word is not None else (attrs["status"], attrs.get("reason", ""))
             _put_attrs(dst.id, {"reason": reason})
             # status is written last: a file that says complete has everything above

@@ -134,3 +134,21 @@ def test_a_run_puts_its_own_entry_in_the_index(tmp_path):
     assert not mods & {"h5py", "numpy"} and json.loads(res.stdout)["run_id"] in out
     (root / runindex.INDEX).unlink()  # read from the files instead: the same rows
     assert invoke("list", "--runs-dir", root).stdout == out
+
+
+@pytest.mark.parametrize("name", ["ch2_open_loop_sine", "rig_ch6_force_tracking_1hz", "reduced_backstepping"])
+def test_the_entry_a_run_records_is_the_one_its_file_gives(tmp_path, name, monkeypatch):
+    """``runindex.record`` makes the entry from what the writer has just stored (no read-back):
+    it equals, field by field, the entry ``list`` makes from the file."""
+    from conftest import short
+    from hydrocli import runner
+
+    out = runner.execute(short(CONFIGS / f"{name}.yaml", 0.3, "metrics.settle_time=0"), tmp_path)
+    read_back = runindex._entry
+    with monkeypatch.context() as m:
+        m.setattr(runindex, "_entry", lambda d: 1 / 0)  # the file is not read
+        runindex.record(out.path.parent, out.attrs, out.metrics, out.params)
+    monkeypatch.setattr(runindex, "_entry", read_back)
+    recorded = runindex._load_index(tmp_path)[out.run_id]
+    assert recorded["stamp"] == runindex._stamp(out.path.parent)
+    assert recorded["entry"] == json.loads(json.dumps(runindex._entry(out.path.parent).as_json()))
