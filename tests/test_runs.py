@@ -201,6 +201,7 @@ def test_list_reads_only_what_it_shows(tmp_path, monkeypatch):
     root = tmp_path / "runs"
     for _ in range(3):
         assert invoke("run", OPEN_LOOP_SINE, "duration=0.1", "metrics.settle_time=0", "--runs-dir", root).exit_code == 0
+    (root / store.INDEX).unlink()  # each run recorded itself (runindex.record): start with no index
     opened = []
     real = store._read_entries
     monkeypatch.setattr(store, "_read_entries", lambda dirs: opened.extend(d.name for d in dirs) or real(dirs))
@@ -296,7 +297,7 @@ def test_rm_asks_and_deletes(tmp_path):
     root = tmp_path / "runs"
     for _ in range(2):
         assert invoke("run", OPEN_LOOP_SINE, "duration=0.1", "metrics.settle_time=0", "--runs-dir", root).exit_code == 0
-    a, b = sorted(d.name for d in root.iterdir())
+    a, b = sorted(d.name for d in root.iterdir() if not d.name.startswith("."))  # (not the index)
     res = invoke("rm", a, "--runs-dir", root, input="n\n")
     assert res.exit_code == 0 and (root / a).exists() and "nothing deleted" in res.stderr
     res = invoke("rm", a, "--runs-dir", root)  # no answer at all

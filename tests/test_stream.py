@@ -492,7 +492,7 @@ def test_cli_says_where_the_run_went_and_exits_non_zero(tmp_path, fallback, monk
     err = [ln for ln in result.stderr.splitlines() if ln.startswith("error:")]
     assert len(err) == 1 and "File too large" in err[0] and f"stored in {fallback}" in err[0]
     assert "Traceback" not in result.stderr
-    (run,) = list(fallback.iterdir())
+    (run,) = [d for d in fallback.iterdir() if not d.name.startswith(".")]  # (not the index)
     assert store.info(fallback, run.name).attrs["status"] == "complete"
 
 
@@ -532,7 +532,7 @@ def test_when_the_fallback_fails_too_the_rows_so_far_are_kept_and_the_run_fails(
     result = CliRunner().invoke(app, ["run", str(OPEN_LOOP_SINE), "duration=40", "--runs-dir", str(runs)])
     assert result.exit_code == 1 and "Traceback" not in result.stderr
     assert len([ln for ln in result.stderr.splitlines() if ln.startswith("error:")]) == 1
-    (run,) = list(runs.iterdir())
+    (run,) = [d for d in runs.iterdir() if not d.name.startswith(".")]  # (not the index)
     info = store.info(runs, run.name)
     assert info.attrs["status"] == "failed" and "StorageError" in info.attrs["reason"]
     assert int(info.attrs["ticks"]) == runner.SIM_BLOCK == 16384  # the block stored before the failure

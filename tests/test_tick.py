@@ -202,7 +202,7 @@ def test_a_warm_run_compiles_nothing(tmp_path, preset):
         assert p.returncode == 0, p.stderr[-2000:]
         compiles = json.loads(p.stdout.strip().splitlines()[-1])
     assert compiles == []
-    assert len(list((tmp_path / "runs").iterdir())) == 2
+    assert len([d for d in (tmp_path / "runs").iterdir() if not d.name.startswith(".")]) == 2  # (not the index)
 
 
 def test_a_composition_that_fails_ends_the_run_like_any_exception(monkeypatch):
