@@ -198,7 +198,7 @@ def test_import_the_example_data_and_compare_with_its_sim_twin(tmp_path):
     runs = tmp_path / "runs"
     res = cli("import", ROOT / "docs" / "example_rig_data.csv", *EXAMPLE_IMPORT, "--runs-dir", runs)
     assert res.exit_code == 0, res.output
-    (run_dir,) = [d for d in runs.iterdir()]
+    (run_dir,) = [d for d in runs.iterdir() if d.is_dir()]
     with h5py.File(run_dir / "run.h5") as f:
         assert f.attrs["kind"] == "measured"
         assert set(f["signals"]) == {"t", "command", "position", "load_pressure", "valve_position"}

@@ -222,7 +222,7 @@ def test_list_reads_only_what_it_shows(tmp_path, monkeypatch):
 def test_damaged_runs_are_listed_not_hidden(tmp_path):
     root = tmp_path / "runs"
     assert invoke("run", OPEN_LOOP_SINE, "duration=0.1", "metrics.settle_time=0", "--runs-dir", root).exit_code == 0
-    good = next(root.iterdir()).name
+    good = store._run_dirs(root)[0].name  # (not the runs index beside it)
     (root / "20990101T000000000Z_junk").mkdir()
     (root / "20990101T000000000Z_junk" / "run.h5").write_bytes(b"not hdf5 at all")
     (root / "20990101T000000001Z_empty").mkdir()
