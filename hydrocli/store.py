@@ -46,6 +46,7 @@ from __future__ import annotations
 import datetime as _dt
 import errno
 import hashlib
+import itertools
 import json
 import os
 import socket
@@ -391,6 +392,7 @@ def _pp_key(plant_params: dict | None) -> tuple:
 
 #: file images of skeletons (the objects a kind of run always has), made once per process
 _SKELETONS: dict[tuple, bytes] = {}
+_SKELETON_SEQ = itertools.count()
 #: the plant parameter values each skeleton holds (of the run that made it)
 _SKELETON_VALUES: dict[tuple, dict] = {}
 #: what a skeleton's ``build`` returned (a final skeleton: where its values go, its root attributes)
@@ -407,7 +409,10 @@ def _skeleton(key: tuple, build, libver=None, values: dict | None = None) -> byt
     image = _SKELETONS.get(key)
     if image is None:
         kw = {"libver": libver} if libver else {}
-        with h5py.File(f"skeleton-{len(_SKELETONS)}", "w", driver="core", backing_store=False, **kw) as f:
+        # (a name of its own: HDF5 keeps in-memory files by name, process-wide, so two threads
+        # building skeletons at once (Dask's threaded workers) must not share one)
+        name = f"skeleton-{os.getpid()}-{threading.get_ident()}-{next(_SKELETON_SEQ)}"
+        with h5py.File(name, "w", driver="core", backing_store=False, **kw) as f:
             extra = build(f) or {}
             f.flush()
             image = f.id.get_file_image()

@@ -272,3 +272,31 @@ def test_time_is_the_dimension_scale_of_every_signal(tmp_path):
         for name, ds in g.items():
             if name != "t":
                 assert list(ds.dims[0].keys()) == ["t"], name
+
+
+def test_runs_in_concurrent_threads_each_store_their_file(tmp_path, monkeypatch):
+    """Dask's threaded workers run points side by side in one process: skeletons built at the
+    same moment get names of their own (HDF5 keeps in-memory files by name, process-wide; a
+    shared name made all but one fail with 'file already open' and lose their rows)."""
+    import threading
+
+    from conftest import REDUCED_OPEN_LOOP, short
+
+    monkeypatch.setattr(store, "_SKELETONS", {})  # every thread builds its skeleton now
+    cfg = short(REDUCED_OPEN_LOOP, 0.2)
+    outs, errors = [], []
+
+    def go():
+        try:
+            outs.append(runner.execute(cfg, tmp_path))
+        except BaseException as exc:  # noqa: BLE001 - reported below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=go) for _ in range(6)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors and len(outs) == 6
+    assert all(o.status == "complete" and not o.storage_failed and not o.stored_instead for o in outs)
+    assert all(o.path.is_file() and o.path.parent.parent == tmp_path for o in outs)
