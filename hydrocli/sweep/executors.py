@@ -194,8 +194,12 @@ class LocalPool:
             size = 1 if est is None else max(1, int(self.bundle_s / max(est, 1e-3)))
             size = min(size, max(1, len(pending) // (2 * len(workers))) if len(pending) > len(workers) else 1)
             bundle = [pending.popleft() for _ in range(min(size, len(pending)))]
+            try:
+                w.conn.send(bundle)
+            except OSError:  # (BrokenPipeError) it died since it was last heard from: the points go
+                pending.extendleft(reversed(bundle))  # back, and its death is handled below like any
+                return
             w.bundle.extend(bundle)
-            w.conn.send(bundle)
 
         failed_starts = [0]
 
