@@ -256,8 +256,6 @@ def _entry(run_dir: Path) -> RunEntry:
         what = "run.h5.partial only" if (run_dir / (FILENAME + ".partial")).exists() else "no run.h5"
         return RunEntry(run_dir.name, "incomplete", tags=meta["tags"], notes=meta["notes"],
                         problem=f"{what}: the run is still going, or stopped before it was stored")
-    import yaml
-
     from hydrocli.store import _read
 
     try:
@@ -265,15 +263,29 @@ def _entry(run_dir: Path) -> RunEntry:
     except StoreError as exc:
         return RunEntry(run_dir.name, "unreadable", tags=meta["tags"], notes=meta["notes"],
                         problem=str(exc).split(": ", 1)[-1])
+    return _entry_of(run_dir.name, attrs, metrics, params, meta, problem)
+
+
+def _entry_of(run_id: str, attrs: dict, metrics: dict, params: dict, meta: dict, problem: str = "") -> RunEntry:
+    """The index entry of a run from its root attributes, metrics (name -> (value, units)),
+    plant parameters (name -> value) and tags/notes sidecar: what ``_entry`` read from the
+    file, or what ``record`` was given by the writer.  The config text becomes dotted keys;
+    only short scalar attributes are kept."""
+    import yaml
+
     config = {}
-    text = attrs.pop("config", "")
+    text = attrs.get("config", "")
     try:
-        config = _flatten(yaml.safe_load(text)) if isinstance(text, str) and len(text) < 1 << 20 else {}
+        loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+        config = _flatten(yaml.load(text, Loader=loader)) if isinstance(text, str) and len(text) < 1 << 20 else {}
     except yaml.YAMLError:
         config = {}
-    small = {k: v for k, v in attrs.items() if isinstance(v, (str, int, float, bool)) and len(str(v)) < 4096}
-    return RunEntry(run_dir.name, "damaged" if problem else str(attrs.get("status")), attrs=small, metrics=metrics,
-                    params=params, config=config, tags=meta["tags"], notes=meta["notes"], problem=problem)
+    small = {k: v for k, v in attrs.items()
+             if k != "config" and isinstance(v, (str, int, float, bool)) and len(str(v)) < 4096}
+    return RunEntry(run_id, "damaged" if problem else str(attrs.get("status")), attrs=small,
+                    metrics={k: (float(v), str(u)) for k, (v, u) in sorted(metrics.items())},
+                    params=dict(sorted(params.items())), config=config, tags=meta["tags"], notes=meta["notes"],
+                    problem=problem)
 
 
 def _stamp(run_dir: Path) -> list | None:
@@ -317,18 +329,7 @@ def record(run_dir: Path, attrs: dict | None = None, metrics: dict | None = None
         if attrs is None or attrs.get("status") not in STATUSES or not attrs.get("signals_sha256"):
             entry = _entry(run_dir)
         else:
-            import yaml
-
-            meta = read_meta(run_dir)
-            loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
-            text = attrs.get("config", "")
-            config = _flatten(yaml.load(text, Loader=loader)) if isinstance(text, str) and len(text) < 1 << 20 else {}
-            small = {k: v for k, v in attrs.items()
-                     if k != "config" and isinstance(v, (str, int, float, bool)) and len(str(v)) < 4096}
-            entry = RunEntry(run_dir.name, str(attrs["status"]), attrs=small,
-                             metrics={k: (float(v), str(u)) for k, (v, u) in sorted((metrics or {}).items())},
-                             params=dict(sorted((params or {}).items())), config=config, tags=meta["tags"],
-                             notes=meta["notes"])
+            entry = _entry_of(run_dir.name, attrs, metrics or {}, params or {}, read_meta(run_dir))
         index = _load_index(run_dir.parent)
         index[run_dir.name] = {"stamp": stamp, "entry": entry.as_json()}
         _atomic_write(run_dir.parent / INDEX, json.dumps({"format": INDEX_FORMAT, "runs": index}))
