@@ -29,7 +29,7 @@ from hydrocli.controllers import REGISTRY
 from hydrocli.inputs import MAX_CONFIG_BYTES, InputError, decode, load_yaml, read_file, short
 from hydrocli.params import PARAM_SETS, PlantParams
 from hydrocli.references import KINDS, QUANTITY_UNITS, read_table
-from hydrocli.schema import BoolNumberError, Strict, fill_defaults
+from hydrocli.schema import BoolNumberError, Strict, fill_defaults, nonzero_gain
 from hydrocli.sensors import DEFAULT_CHANNELS, Channel
 
 
@@ -115,12 +115,7 @@ class ChannelConfig(Strict):
     bits: int = Field(12, ge=2, le=24)
     v_range: float = Field(10.0, gt=0, description="bipolar input range [V]")
 
-    @field_validator("gain")
-    @classmethod
-    def _nonzero(cls, v: float) -> float:
-        if v == 0:
-            raise ValueError("must be non-zero [SI/V]")
-        return v
+    _nonzero = field_validator("gain")(classmethod(lambda cls, v: nonzero_gain(v)))
 
 
 def _ch(gain: float):

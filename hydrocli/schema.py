@@ -95,6 +95,13 @@ class PressureFilterConfig(Strict):
     cutoff: float = Field(10.0, gt=0, description="corner frequency [Hz]")
 
 
+def nonzero_gain(v: float) -> float:
+    """A calibration gain [SI/V] (``sensors.*.gain``, ``backend.channels.*.gain``): never zero."""
+    if v == 0:
+        raise ValueError("must be non-zero [SI/V]")
+    return v
+
+
 def fill_defaults(v, defaults: dict[str, dict]):
     """A section's raw mapping with each named sub-mapping completed from ``defaults[name]``:
     giving one key of a channel (``sensors.load_pressure.noise=0.01``,

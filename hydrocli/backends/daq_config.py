@@ -31,7 +31,7 @@ from typing import Literal, Optional
 
 from pydantic import Field, field_validator, model_validator
 
-from hydrocli.schema import Strict, fill_defaults
+from hydrocli.schema import Strict, fill_defaults, nonzero_gain
 from hydrocli.sensors import DEFAULT_CHANNELS
 
 #: the measured channels, in the order of the measurement vector y (hydrocli.signals.MEASURED)
@@ -60,12 +60,7 @@ class AnalogInput(Strict):
 
     _range = field_validator("range")(classmethod(lambda cls, v: _check_range(v)))
 
-    @field_validator("gain")
-    @classmethod
-    def _nonzero(cls, v: float) -> float:
-        if v == 0:
-            raise ValueError("must be non-zero [SI/V]")
-        return v
+    _nonzero = field_validator("gain")(classmethod(lambda cls, v: nonzero_gain(v)))
 
     def to_si(self, volts: float) -> float:
         return self.gain * volts + self.offset
