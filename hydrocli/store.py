@@ -493,8 +493,12 @@ _LAST = ("status", "reason", "signals_sha256")
 
 
 def _write_image(path: Path, image: bytes) -> None:
-    with open(path, "wb") as fh:
+    """Write a file image so that ``path`` appears whole or not at all (a process killed while
+    writing leaves only ``<path>.new``, never a truncated run file)."""
+    tmp = path.with_name(path.name + ".new")
+    with open(tmp, "wb") as fh:
         fh.write(image)
+    os.replace(tmp, path)
 
 
 def _fsync(path: Path) -> None:
@@ -674,7 +678,7 @@ class RunWriter:
             except Exception:  # noqa: BLE001 - closing a file whose disk failed
                 pass
             self.f = None
-        for p in (self.path, self.dir / (FILENAME + ".partial")):
+        for p in (self.path, self.dir / (FILENAME + ".partial"), self.dir / (FILENAME + ".new")):
             try:
                 p.unlink()
             except OSError:
@@ -970,31 +974,47 @@ def start_attrs(path: Path) -> dict | None:
     path = Path(path)
     if path.exists():
         return None
-    doc = read_start(path.parent)
+    early = _from_start(path)
+    return None if early is None else early[0]
+
+
+def _from_start(path: Path) -> tuple[dict, dict, dict, str] | None:
+    """(attrs, metrics, plant params, problem) of a run as its start sidecar tells it (running
+    or crashed, 0 ticks, no metrics), or None if it has no sidecar: for a run with no file yet,
+    and for one whose streamed file cannot be opened because its writer died while making it
+    (the file image is in place, but HDF5 still marks it open for writing until SWMR mode)."""
+    doc = read_start(Path(path).parent)
     if doc is None:
         return None
     attrs = {k: _scalar(v) for k, v in doc["attrs"].items()}
     attrs["status"] = liveness(path, RUNNING)
     attrs["ticks"] = 0
-    return attrs
+    params = {}
+    for k, v in doc["plant_params"].items():
+        try:
+            params[k] = float(v[0])
+        except (TypeError, ValueError, IndexError):
+            pass
+    return attrs, {}, params, ""
 
 
 def _read(path: Path, verify: bool = True) -> tuple[dict, dict, dict, str]:
     """(attrs, metrics, plant params, problem) of a run file; problem '' if it is sound.
     Raises StoreError if it is not a hydroservo run at all.  A run with no file but its
     start sidecar is read from that: running or crashed, no metrics, 0 ticks."""
-    attrs = start_attrs(path)
-    if attrs is not None:
-        doc = read_start(Path(path).parent) or {"plant_params": {}}
-        params = {}
-        for k, v in doc["plant_params"].items():
-            try:
-                params[k] = float(v[0])
-            except (TypeError, ValueError, IndexError):
-                pass
-        return attrs, {}, params, ""
+    if not Path(path).exists():
+        early = _from_start(path)
+        if early is not None:
+            return early
     try:
-        with open_read(path) as f:
+        f = open_read(path)
+    except Exception as exc:  # noqa: BLE001
+        early = _from_start(path)  # (its writer died making it: the sidecar tells the run)
+        if early is not None:
+            return early
+        raise StoreError(f"{path}: not a readable hydroservo run ({_reason(exc)})") from None
+    try:
+        with f:
             attrs = live_attrs(f, path)
             if attrs.get("status") not in STATUSES + (RUNNING, CRASHED) or "signals" not in f or not isinstance(f["signals"], h5py.Group):
                 raise StoreError(f"{path}: not a hydroservo run (no status of {', '.join(STATUSES)}, "
@@ -1087,7 +1107,15 @@ def load_signals(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str], dic
     if early is not None:
         raise StoreError(f"{path}: the run stored no rows ({early['status']} before its first hand-over)")
     try:
-        with open_read(path) as f:
+        f = open_read(path)
+    except Exception as exc:  # noqa: BLE001
+        early = _from_start(path)  # (its writer died making the file)
+        if early is not None:
+            raise StoreError(f"{path}: the run stored no rows ({early[0]['status']} before its first "
+                             "hand-over)") from None
+        raise StoreError(f"{path}: not a readable hydroservo run ({_reason(exc)})") from None
+    try:
+        with f:
             problem = _verify(f) if isinstance(f.get("signals"), h5py.Group) else \
                 "not a readable hydroservo run (no /signals)"
             if problem:

@@ -86,14 +86,15 @@ def test_ten_runs_at_once_some_killed_at_random_never_read_complete_when_they_ar
     infos = store.list_runs(runs)
     by_status = {}
     for info in infos:
-        by_status.setdefault(info.attrs["status"], []).append(info)
-        if info.attrs["status"] == "complete":  # complete means whole
+        # (the entry's status: an unreadable folder has no attributes to say it)
+        by_status.setdefault(info.status, []).append(info)
+        if info.status == "complete":  # complete means whole
             sig, _, _ = store.load_signals(info.path)
             assert sig["t"].size == 20_000 == int(info.attrs["ticks"])
             assert info.metrics and "position_p2p" in info.metrics
             assert not (info.path.parent / store.LOCKNAME).exists()
         else:
-            assert info.attrs["status"] == "crashed", info.attrs["status"]
+            assert info.status == info.attrs["status"] == "crashed", (info.status, info.problem)
     assert len(by_status.get("complete", [])) == len(finished)
     assert len({i.run_id for i in infos}) == len(infos)
 
@@ -174,3 +175,31 @@ def test_a_real_signal_while_the_metrics_are_computed_is_held_and_the_run_kept(t
     sig, _, attrs = store.load_signals(out.path)
     assert sig["t"].size == 300 and attrs["status"] == "interrupted"
     assert out.metrics and out.verdict != "unknown"  # the metrics ran to their end
+
+
+def test_a_writer_killed_between_its_file_image_and_its_attributes_leaves_a_crashed_run(tmp_path):
+    """The streamed file is made from a skeleton image, then given the run's attributes; a
+    SIGKILL in between (here: the process ends itself there) must leave a run that reads
+    crashed, not one with no status (which read as unreadable)."""
+    runs = tmp_path / "runs"
+    script = f"""
+import os
+from pathlib import Path
+from hydrocli import store
+from hydrocli.config import load_config
+from hydrocli import runner
+store._set_attrs = lambda *a, **k: os._exit(9)
+runner.execute(load_config({str(OPEN_LOOP_SINE)!r}, ["duration=30"]), Path({str(runs)!r}))
+"""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    p = subprocess.run([sys.executable, "-c", script], env=env, cwd=ROOT, capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 9, p.stderr
+    (run,) = _visible_runs(runs)
+    assert (run / "run.h5").is_file() and not (run / "run.h5.new").exists()
+    info = store.info(runs, run.name)
+    assert info.attrs["status"] == "crashed" and int(info.attrs["ticks"]) == 0
+    (entry,) = store.list_runs(runs)
+    assert entry.status == "crashed"
+    with pytest.raises(store.StoreError, match="stored no rows .crashed before its first hand-over"):
+        store.load_signals(run / "run.h5")
