@@ -12,8 +12,9 @@ CPU time (user + sys of the child; the steadier figure on a shared machine), med
 * ``hydroservo --help``, ``list -n 5`` (three stored runs), ``show RUN``;
 * ``hydroservo run`` of a 10 s preset: ch2_open_loop_sine (no filter) and
   rig_ch4_pressure_tracking (Butterworth-filtered pressure), ``--json``;
-* the same ch2 run without the ``gc.freeze()`` at exit (the app called directly instead of
-  ``hydrocli.cli.main``), to show what the interpreter's final collection costs.
+* the same ch2 run with Python's collector as the interpreter leaves it (the app called
+  directly instead of ``hydrocli.cli.main``: no pause through start-up and the loop,
+  hydrocli.collector, and no ``gc.freeze()`` at exit), to show what the collector costs.
 
 ``--recompile`` adds the cost of a first run: a copy of the package with an empty kernel
 cache (every kernel compiles), then the same run after an edit to one module (hydrocli.kernels
@@ -113,7 +114,7 @@ def main() -> None:
             ("hydroservo show RUN", [py, "-m", "hydrocli", "show", run_id, "--runs-dir", str(runs)]),
             ("run ch2_open_loop_sine (10 s)", run_ch2),
             ("run rig_ch4_pressure_tracking (10 s, filtered)", run_ch4),
-            ("run ch2_open_loop_sine, no gc.freeze", no_freeze),
+            ("run ch2_open_loop_sine, default gc", no_freeze),
         ]
         if args.only_cli:
             cases = [(label, cmd) for label, cmd in cases if not label.startswith("run ")]

@@ -68,9 +68,13 @@ def _version(value: bool):
 
 
 @app.callback()
-def _root(version: Annotated[Optional[bool], typer.Option("--version", callback=_version, is_eager=True,
+def _root(ctx: typer.Context,
+          version: Annotated[Optional[bool], typer.Option("--version", callback=_version, is_eager=True,
                                                           help="Print the version and exit.")] = None):
     """Run electro-hydraulic servo experiments from YAML."""
+    from hydrocli import lifecycle
+
+    lifecycle.command(ctx.invoked_subcommand)  # the collector resumes now unless it is a short command
 
 
 @app.command()
@@ -468,7 +472,10 @@ def note(run_id: RunArg,
 
 
 def main() -> None:
+    from hydrocli import lifecycle
     from hydrocli.output import stdout_failed
+
+    lifecycle.pause()  # the start-up's objects are not garbage: see hydrocli.lifecycle
 
     from hydrocli.interrupt import install_early
 
@@ -486,6 +493,7 @@ def main() -> None:
             sys.stdout.flush()  # > /dev/full fails here, not at the interpreter's exit
         except OSError as err:
             code = stdout_failed(err)
+        lifecycle.exit_now(code)  # a short command ends here, without the interpreter's finalization
         sys.exit(code)
     except OSError as err:  # stdout could not be written mid-command (a full device, a closed pipe)
         import errno

@@ -18,6 +18,7 @@ from typing import Callable
 
 import numpy as np
 
+from hydrocli import lifecycle
 from hydrocli import metrics as _metrics
 from hydrocli import provenance
 from hydrocli import store
@@ -259,6 +260,7 @@ def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: G
     # decides the run's status (after the loop, after the metrics, before status is written)
     with guard.hold():
         loop_cpu = time.thread_time() - c0
+        lifecycle.resume()  # (the CLI paused the collector through start-up and the loop: hydrocli.lifecycle)
         sink.close()
         writer = sink.writer  # the fallback's, if the runs folder failed during the run
         if res.status == INTERRUPTED and writer.rows == 0:  # interrupted before the first tick: leave nothing

@@ -1,0 +1,229 @@
+"""The CLI pauses Python's cyclic collector through start-up and the loop (hydrocli.lifecycle,
+issue 8): what makes that safe, and where it is resumed."""
+
+from __future__ import annotations
+
+import gc
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+from typer.testing import CliRunner
+
+import hydrocli.runner as runner_mod
+from conftest import CONFIGS, OPEN_LOOP_SINE, ROOT, SHIPPED_CONFIGS
+from hydrocli import lifecycle
+from hydrocli.cli import app
+from hydrocli.config import load_config
+
+SIM_PRESETS = [p for p in SHIPPED_CONFIGS if load_config(p).backend.type == "sim"]
+
+
+@pytest.fixture
+def restored_gc():
+    """Leave the collector as the test found it (enabled, nothing frozen, not paused)."""
+    was = gc.isenabled()
+    yield
+    lifecycle._paused = False
+    gc.unfreeze()
+    (gc.enable if was else gc.disable)()
+
+
+def _cyclic_garbage_of_the_loop(monkeypatch, cfg, tmp_path) -> int:
+    """Objects in reference cycles that one run's loop leaves behind (collector off in it)."""
+    loop = runner_mod.run_loop
+    got = {}
+
+    def counted(*a, **k):
+        gc.collect()
+        gc.disable()
+        try:
+            return loop(*a, **k)
+        finally:
+            got["n"] = gc.collect()
+            gc.enable()
+
+    # (warm first: the first run of a kind in a process leaves a one-time few hundred objects
+    # from numba loading its kernels, e.g. 739 for the first numba run, 7 for a next kind)
+    runner_mod.execute(cfg.model_copy(update={"duration": 0.1}), tmp_path / "warm")
+    monkeypatch.setattr(runner_mod, "run_loop", counted)
+    out = runner_mod.execute(cfg, tmp_path / "runs")
+    assert out.status == "complete", out.reason
+    return got["n"]
+
+
+@pytest.mark.parametrize("path", SIM_PRESETS, ids=lambda p: p.stem)
+def test_the_loop_of_every_sim_preset_makes_no_cyclic_garbage(path, tmp_path, monkeypatch, restored_gc):
+    # (3 s of each: every part's kernels and Python objects run; the long run is below)
+    assert _cyclic_garbage_of_the_loop(monkeypatch, load_config(path, ["duration=3"]), tmp_path) == 0
+
+
+def test_a_long_loop_makes_none_either(tmp_path, monkeypatch, restored_gc):
+    cfg = load_config(CONFIGS / "rig_ch4_pressure_tracking.yaml", ["duration=60"])  # 15 hand-overs of rows
+    assert _cyclic_garbage_of_the_loop(monkeypatch, cfg, tmp_path) == 0
+
+
+def test_the_check_itself_sees_cyclic_garbage(tmp_path, monkeypatch, restored_gc):
+    """A loop that does leave a cycle behind is counted (so the tests above can fail)."""
+    step = runner_mod.run_loop
+
+    def leaky(*a, **k):
+        for _ in range(5):
+            node: dict = {}
+            node["self"] = node
+        return step(*a, **k)
+
+    monkeypatch.setattr(runner_mod, "run_loop", leaky)
+    assert _cyclic_garbage_of_the_loop(monkeypatch, load_config(OPEN_LOOP_SINE, ["duration=0.5"]), tmp_path) >= 5
+
+
+def test_pause_and_resume_freeze_what_exists_and_collect_again(restored_gc):
+    lifecycle.pause()
+    assert not gc.isenabled() and lifecycle.paused()
+    frozen_before = gc.get_freeze_count()
+    lifecycle.resume()
+    assert gc.isenabled() and not lifecycle.paused() and gc.get_freeze_count() > frozen_before
+    lifecycle.resume()  # twice: nothing more
+    assert gc.isenabled()
+
+
+def test_a_process_that_never_paused_is_left_alone(restored_gc):
+    gc.disable()  # a user's own choice (or a rig loop's)
+    lifecycle.resume()
+    assert not gc.isenabled() and gc.get_freeze_count() == 0
+
+
+def test_run_resumes_after_its_loop_and_short_commands_stay_paused(tmp_path, restored_gc, monkeypatch):
+    runs = tmp_path / "runs"
+    seen = {}
+    loop = runner_mod.run_loop
+
+    def watched(*a, **k):
+        seen["paused in the loop"] = lifecycle.paused() and not gc.isenabled()
+        return loop(*a, **k)
+
+    monkeypatch.setattr(runner_mod, "run_loop", watched)
+    lifecycle.pause()  # what hydrocli.cli.main does first
+    r = CliRunner().invoke(app, ["run", str(OPEN_LOOP_SINE), "duration=0.5", "--runs-dir", str(runs)])
+    assert r.exit_code == 0, r.output
+    assert seen["paused in the loop"] and gc.isenabled() and not lifecycle.paused()
+
+    lifecycle.pause()
+    for args in (["list", "--runs-dir", str(runs)], ["validate", str(OPEN_LOOP_SINE)], ["--help"]):
+        r = CliRunner().invoke(app, args)
+        assert r.exit_code == 0, r.output
+        assert lifecycle.paused() and not gc.isenabled(), args
+
+
+@pytest.mark.parametrize("args", [["plot", "no-such-run"], ["sweep", "status", "no-such-sweep"],
+                                  ["watch", "no-such-run"], ["identify", "no-such-run"]], ids=lambda a: a[0])
+def test_long_or_drawing_commands_resume_before_they_start(args, tmp_path, restored_gc):
+    lifecycle.pause()
+    r = CliRunner().invoke(app, [*args, "--runs-dir", str(tmp_path)])
+    assert r.exit_code == 2, r.output  # (no such run: the command started, and said so)
+    assert gc.isenabled() and not lifecycle.paused()
+
+
+# ---------------------------------------------------------------- the exit
+
+
+def test_a_clean_short_command_may_end_without_finalization(monkeypatch):
+    monkeypatch.setattr(lifecycle, "_command", "list")
+    monkeypatch.setattr(sys, "gettrace", lambda: None)  # (pytest-cov or a debugger may trace this process)
+    monkeypatch.setattr(sys, "getprofile", lambda: None)
+    assert lifecycle.why_not_exit_now() == ""
+
+
+@pytest.mark.parametrize("case", ["not short", "thread", "child", "hdf5", "tracer"])
+def test_anything_that_needs_the_interpreter_s_exit_keeps_it(case, monkeypatch, tmp_path):
+    monkeypatch.setattr(lifecycle, "_command", "list")
+    monkeypatch.setattr(sys, "gettrace", lambda: None)
+    monkeypatch.setattr(sys, "getprofile", lambda: None)
+    release = threading.Event()
+    keep = []
+    if case == "not short":
+        monkeypatch.setattr(lifecycle, "_command", "plot")
+        want = "'plot' is not a short command"
+    elif case == "thread":
+        t = threading.Thread(target=release.wait)
+        t.start()
+        keep.append(t)
+        want = "a thread that is not a daemon is alive"
+    elif case == "child":
+        import multiprocessing
+
+        p = multiprocessing.get_context("spawn").Process(target=time.sleep, args=(30,), daemon=True)
+        p.start()
+        keep.append(p)
+        want = "a child process is alive"
+    elif case == "hdf5":
+        import h5py
+
+        keep.append(h5py.File(tmp_path / "open.h5", "w"))
+        want = "an HDF5 file is open"
+    else:
+        monkeypatch.setattr(sys, "gettrace", lambda: (lambda *a: None))
+        want = "a tracer or profiler is installed"
+    try:
+        assert lifecycle.why_not_exit_now() == want
+        monkeypatch.setattr(lifecycle, "_command", "list")
+        monkeypatch.setattr(sys, "gettrace", lambda: None)
+    finally:
+        release.set()
+        for k in keep:
+            if isinstance(k, threading.Thread):
+                k.join()
+            elif hasattr(k, "terminate"):
+                k.terminate()
+                k.join()
+            else:
+                k.close()
+    assert lifecycle.why_not_exit_now() == ""
+
+
+def test_exit_codes_are_python_s():
+    assert [lifecycle.exit_code(c) for c in (None, 0, 3, 130)] == [0, 0, 3, 130]
+    assert lifecycle.exit_code("a message") == 1
+
+
+_PROBE = """
+import atexit, os, sys
+class Teardown:
+    def __del__(self, write=os.write):
+        write(2, b"finalized\\n")
+keep = Teardown()  # deleted by the interpreter's module teardown, if it runs
+atexit.register(lambda: sys.stderr.write("atexit ran\\n"))
+sys.argv = ["hydroservo", *sys.argv[1:]]
+from hydrocli.cli import main
+main()
+"""
+
+
+def _probe(*args, cwd):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run([sys.executable, "-c", _PROBE, *args], capture_output=True, text=True, env=env, cwd=cwd,
+                          timeout=300)
+
+
+def test_a_short_command_ends_after_its_exit_handlers_without_finalization(tmp_path):
+    runs = tmp_path / "runs"
+    r = _probe("run", str(OPEN_LOOP_SINE), "duration=1", "--json", "--runs-dir", str(runs), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["status"] == "complete"  # the whole output, flushed
+    assert "atexit ran" in r.stderr and "finalized" not in r.stderr
+    (run,) = [d for d in runs.iterdir() if not d.name.startswith(".")]
+    shown = _probe("show", run.name, "--config", "--runs-dir", str(runs), cwd=tmp_path)
+    assert shown.returncode == 0 and shown.stdout.startswith("name: ch2_open_loop_sine")
+    assert "atexit ran" in shown.stderr and "finalized" not in shown.stderr
+    bad = _probe("run", str(tmp_path / "missing.yaml"), cwd=tmp_path)
+    assert bad.returncode == 2 and "no such config file" in bad.stderr and "finalized" not in bad.stderr
+
+
+def test_other_commands_exit_as_python_does(tmp_path):
+    r = _probe("sweep", "status", "no-such-sweep", "--runs-dir", str(tmp_path), cwd=tmp_path)
+    assert r.returncode == 2, r.stderr
+    assert "atexit ran" in r.stderr and "finalized" in r.stderr
