@@ -114,7 +114,7 @@ def main() -> None:
             ("hydroservo show RUN", [py, "-m", "hydrocli", "show", run_id, "--runs-dir", str(runs)]),
             ("run ch2_open_loop_sine (10 s)", run_ch2),
             ("run rig_ch4_pressure_tracking (10 s, filtered)", run_ch4),
-            ("run ch2_open_loop_sine, default gc", no_freeze),
+            ("run ch2_open_loop_sine, no hydrocli.lifecycle", no_freeze),
         ]
         if args.only_cli:
             cases = [(label, cmd) for label, cmd in cases if not label.startswith("run ")]
