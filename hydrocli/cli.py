@@ -83,7 +83,7 @@ def run(
                                            show_default=False, metavar="CONFIG")],
     overrides: Annotated[Optional[list[str]], typer.Argument(
         help="Overrides KEY=VALUE (+KEY=VALUE adds, ++KEY=VALUE sets or adds, ~KEY deletes), "
-             "e.g. plant.params.k=20000 duration=5.", show_default=False, metavar="KEY=VALUE")] = None,
+             "e.g. plant.params.k=20000 duration=5.", show_default=False, metavar="KEY=VALUE...")] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object (run id, status, metrics).")] = False,
     runs_dir: RunsDir = None,
     progress: Annotated[bool, typer.Option(help="Progress bar on stderr (only on a terminal).")] = True,
@@ -192,7 +192,7 @@ def run(
 def validate(
     config: Annotated[Path, typer.Argument(help="Experiment YAML to check.", show_default=False, metavar="CONFIG")],
     overrides: Annotated[Optional[list[str]], typer.Argument(help="Overrides KEY=VALUE (as for run).",
-                                                             show_default=False, metavar="KEY=VALUE")] = None,
+                                                             show_default=False, metavar="KEY=VALUE...")] = None,
     resolved: Annotated[bool, typer.Option("--resolved", help="Print the resolved config (all defaults).")] = False,
 ):
     """Check a config in full without running it (exit 0 if valid, 2 with one line if not).
@@ -444,7 +444,7 @@ def rm(run_ids: Annotated[list[str], typer.Argument(help="Runs to delete (ids or
 def tag(run_id: RunArg,
         pairs: Annotated[Optional[list[str]], typer.Argument(help="Tags KEY=VALUE to set (KEY= removes one); "
                                                                   "none: print the run's tags.",
-                                                             show_default=False, metavar="KEY=VALUE")] = None,
+                                                             show_default=False, metavar="KEY=VALUE...")] = None,
         note: Annotated[Optional[str], typer.Option("--note", metavar="TEXT", help="Also add a note.",
                                                     show_default=False)] = None,
         runs_dir: RunsDir = None):
