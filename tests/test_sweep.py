@@ -285,3 +285,27 @@ def test_map_and_curves(cli, runs_dir, tmp_path):
         maps.figure(t, doc3, metric="position_p2p")
     r = cli("sweep", "plot", "m2", "--metric", "nope", "--runs-dir", runs_dir)
     assert r.exit_code == 2 and "not a column" in r.stderr
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "sweeps").glob("*.yaml")), ids=lambda p: p.stem)
+def test_every_axis_of_every_shipped_sweep_has_a_unit(path):
+    """Issue 7: maps and curves have their axes labelled with units (hydrocli.sweep.table.param_unit)."""
+    from hydrocli.config import load_config
+    from hydrocli.sweep.table import param_unit
+
+    s = sspec.from_file(path)
+    cfg = load_config(s.config)
+    # (an axis is labelled by its first key; a categorical one, e.g. the estimator, has no unit)
+    numeric = [a.label for a in s.axes
+               if all(isinstance(v[0], (int, float)) and not isinstance(v[0], bool) for v in a.values)]
+    units = {k: param_unit(k, cfg) for k in numeric}
+    assert units and all(units.values()), units
+
+
+def test_the_adaptation_weights_units():
+    from hydrocli.sweep.table import param_unit
+
+    # rho_gamma*(gamma_hat - gamma)^2 and rho3*e3^2 (e3 in Pa) are terms of one Lyapunov function (MODEL.md
+    # §5), gamma in Pa^0.5/(m s): rho_gamma/rho3 = Pa^2 / (Pa/(m^2 s^2)) = Pa m^2 s^2
+    assert param_unit("controller.adaptation.rho_gamma_over_rho3") == "Pa m^2 s^2"
+    assert param_unit("controller.adaptation.gamma0") == "x gamma"

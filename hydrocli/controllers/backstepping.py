@@ -99,10 +99,12 @@ class Supervisor(Strict):
 
 
 class Adaptation(Strict):
-    rho_gamma_over_rho3: float = Field(6.4e-7, gt=0, description="adaptation weight (SI, MODEL.md §5)")
-    gamma0: float = Field(0.5, gt=0, description="gamma_hat(0) as a multiple of the controller model's gamma")
-    gamma_min: float = Field(0.05, gt=0, description="projection lower bound, multiple of gamma")
-    gamma_max: float = Field(20.0, gt=0, description="projection upper bound, multiple of gamma")
+    rho_gamma_over_rho3: float = Field(6.4e-7, gt=0, description="adaptation weight rho_gamma/rho3 [Pa m^2 s^2] "
+                                       "(SI, MODEL.md §5: rho_gamma*(gamma_hat - gamma)^2 and rho3*e3^2 are terms of "
+                                       "one Lyapunov function, gamma in Pa^0.5/(m s))")
+    gamma0: float = Field(0.5, gt=0, description="gamma_hat(0) [x gamma]: a multiple of the controller model's gamma")
+    gamma_min: float = Field(0.05, gt=0, description="projection lower bound [x gamma]")
+    gamma_max: float = Field(20.0, gt=0, description="projection upper bound [x gamma]")
     directional: bool = Field(False, description="two estimates, for x4 >= 0 and x4 < 0 (thesis §6.2)")
     freeze_beyond_stroke: bool = Field(
         False, description="hold gamma_hat while |x4d| exceeds the spool stroke (conditional integration; "
