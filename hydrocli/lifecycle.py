@@ -117,7 +117,10 @@ def exit_now(code) -> None:
         return
     import atexit
 
-    atexit._run_exitfuncs()
+    run_exit_handlers = getattr(atexit, "_run_exitfuncs", None)  # (CPython's; elsewhere the usual exit)
+    if run_exit_handlers is None:
+        return
+    run_exit_handlers()
     if why_not_exit_now():  # (an exit handler started something)
         return
     try:

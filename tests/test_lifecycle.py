@@ -227,3 +227,14 @@ def test_other_commands_exit_as_python_does(tmp_path):
     r = _probe("sweep", "status", "no-such-sweep", "--runs-dir", str(tmp_path), cwd=tmp_path)
     assert r.returncode == 2, r.stderr
     assert "atexit ran" in r.stderr and "finalized" in r.stderr
+
+
+def test_without_cpython_s_exit_handler_runner_the_usual_exit_is_taken(monkeypatch):
+    import atexit
+
+    monkeypatch.setattr(lifecycle, "_command", "list")
+    monkeypatch.setattr(sys, "gettrace", lambda: None)
+    monkeypatch.setattr(sys, "getprofile", lambda: None)
+    monkeypatch.delattr(atexit, "_run_exitfuncs")
+    monkeypatch.setattr(os, "_exit", lambda code: pytest.fail("os._exit called"))
+    assert lifecycle.exit_now(0) is None  # returned: the caller exits as usual
