@@ -471,11 +471,22 @@ def note(run_id: RunArg,
     runs_cli.note(_root_dir(runs_dir), run_id, text)
 
 
-def main() -> None:
+def entry() -> None:
+    """The console script ``hydroservo`` (and ``python -m hydrocli``): the CLI in a process of its own."""
+    main(own_process=True)
+
+
+def main(own_process: bool = False) -> None:
+    """Run the CLI on ``sys.argv`` and exit with the command's code (``SystemExit``).
+
+    ``own_process``: the process ends with the command (``entry``), so the collector is paused
+    through start-up and a short command ends without the interpreter's finalization
+    (hydrocli.lifecycle); a script that calls ``main()`` keeps its process as it was."""
     from hydrocli import lifecycle
     from hydrocli.output import stdout_failed
 
-    lifecycle.pause()  # the start-up's objects are not garbage: see hydrocli.lifecycle
+    if own_process:
+        lifecycle.pause()  # the start-up's objects are not garbage: see hydrocli.lifecycle
 
     from hydrocli.interrupt import install_early
 
@@ -493,7 +504,8 @@ def main() -> None:
             sys.stdout.flush()  # > /dev/full fails here, not at the interpreter's exit
         except OSError as err:
             code = stdout_failed(err)
-        lifecycle.exit_now(code)  # a short command ends here, without the interpreter's finalization
+        if own_process:
+            lifecycle.exit_now(code)  # a short command ends here, without the interpreter's finalization
         sys.exit(code)
     except OSError as err:  # stdout could not be written mid-command (a full device, a closed pipe)
         import errno
@@ -502,11 +514,14 @@ def main() -> None:
             raise
         sys.exit(stdout_failed(err))
     finally:
-        # the interpreter's last garbage collection walks every object a run allocated (0.3-0.6 s
-        # after a run, benchmarks/bench_startup.py); nothing here needs it: freeze them instead
-        import gc
+        if own_process:
+            # the interpreter's last garbage collection walks every object a run allocated (0.3-0.6 s
+            # after a run, benchmarks/bench_startup.py); nothing here needs it: freeze them instead
+            import gc
 
-        gc.freeze()
+            gc.freeze()
+        else:
+            lifecycle.resume()
 
 
 

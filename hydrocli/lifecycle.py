@@ -4,8 +4,11 @@
 hundreds of thousands of objects, nearly all of them alive until the process ends.  With
 CPython's default thresholds (700, 10, 10) the collector walks them again and again: for a
 10 s ``hydroservo run`` about 300 young, 26 middle and 2 full collections, 100-140 ms of a
-1 s process, and none of it finds garbage (reference counting frees what a start-up drops).
-So ``hydrocli.cli.main`` calls ``pause`` first thing, and the collector is resumed, with
+1 s process, for about a thousand objects of garbage (numba's loading of cached kernels;
+reference counting frees the rest), which then stay frozen.  A numba compile (a cache miss)
+is different: it leaves some 100 000 objects in cycles, so ``resume_when_numba_compiles``
+(``hydrocli.runner.build``) resumes the collector the moment one starts.
+So ``hydrocli.cli.entry`` calls ``pause`` first thing, and the collector is resumed, with
 everything made so far frozen (``gc.freeze``: never walked again), where a command's own
 work begins:
 
@@ -26,9 +29,10 @@ rest: no other live thread that is not a daemon, no child process, no HDF5 file 
 and no tracer or profiler (coverage, cProfile, a debugger) installed.  Otherwise it returns
 and the interpreter exits as usual.
 
-A process that never called ``pause`` (a library user's script or notebook, a sweep's
-worker, tests through CliRunner) is never touched: ``resume`` then does nothing, and only
-``hydrocli.cli.main`` calls ``exit_now``.
+A process that never called ``pause`` (a library user's script or notebook, a script that
+calls ``hydrocli.cli.main()``, a sweep's worker, tests through CliRunner) is never touched:
+``resume`` then does nothing, and only ``hydrocli.cli.entry`` (the console script and
+``python -m hydrocli``) pauses and may call ``exit_now``.
 """
 
 from __future__ import annotations
@@ -77,11 +81,35 @@ def paused() -> bool:
     return _paused
 
 
+_listening = False
+
+
+def resume_when_numba_compiles() -> None:
+    """While paused, resume the collector as soon as numba starts compiling (a cache miss: the
+    first run after install or an edit).  A compile takes seconds and leaves some 100 000
+    objects in reference cycles; paused through it, a cold run's peak memory grew by about
+    100 MB (283 -> 388 MB on rig_ch4), and freezing would keep that garbage to the end."""
+    global _listening
+    if not _paused or _listening:
+        return
+    from numba.core import event
+
+    class _Resume(event.Listener):
+        def on_start(self, ev):
+            resume()
+
+        def on_end(self, ev):
+            pass
+
+    event.register("numba:compile", _Resume())
+    _listening = True
+
+
 def why_not_exit_now() -> str:
     """'' if the process may end without the interpreter's finalization, else why not."""
     if _command is not None and _command not in SHORT:
         return f"'{_command}' is not a short command"
-    if sys.gettrace() is not None or sys.getprofile() is not None:
+    if sys.gettrace() is not None or sys.getprofile() is not None or _monitored():
         return "a tracer or profiler is installed"
     main = threading.main_thread()
     if any(t is not main and t.is_alive() and not t.daemon for t in threading.enumerate()):
@@ -93,6 +121,15 @@ def why_not_exit_now() -> str:
     if h5f is not None and h5f.get_obj_count(h5f.OBJ_ALL, h5f.OBJ_FILE):
         return "an HDF5 file is open"
     return ""
+
+
+def _monitored() -> bool:
+    """A tool registered with ``sys.monitoring`` (Python 3.12+: cProfile, coverage's sysmon
+    core and debuggers use it, and ``sys.getprofile()`` no longer shows them)."""
+    mon = getattr(sys, "monitoring", None)
+    if mon is None:
+        return False
+    return any(mon.get_tool(i) is not None for i in range(6))  # (ids 0-5: debugger .. optimizer)
 
 
 def exit_code(code) -> int:

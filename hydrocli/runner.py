@@ -76,6 +76,7 @@ class Experiment:
 
 
 def build(cfg: ExperimentConfig) -> Experiment:
+    lifecycle.resume_when_numba_compiles()  # (a CLI process, collector paused: hydrocli.lifecycle)
     P = cfg.plant.parameters()
     T = cfg.T
     backend = make_backend(cfg, P, initial_state(cfg, P))

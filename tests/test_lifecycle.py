@@ -107,7 +107,7 @@ def test_run_resumes_after_its_loop_and_short_commands_stay_paused(tmp_path, res
         return loop(*a, **k)
 
     monkeypatch.setattr(runner_mod, "run_loop", watched)
-    lifecycle.pause()  # what hydrocli.cli.main does first
+    lifecycle.pause()  # what hydrocli.cli.entry does first
     r = CliRunner().invoke(app, ["run", str(OPEN_LOOP_SINE), "duration=0.5", "--runs-dir", str(runs)])
     assert r.exit_code == 0, r.output
     assert seen["paused in the loop"] and gc.isenabled() and not lifecycle.paused()
@@ -198,8 +198,8 @@ class Teardown:
 keep = Teardown()  # deleted by the interpreter's module teardown, if it runs
 atexit.register(lambda: sys.stderr.write("atexit ran\\n"))
 sys.argv = ["hydroservo", *sys.argv[1:]]
-from hydrocli.cli import main
-main()
+from hydrocli.cli import entry
+entry()
 """
 
 
@@ -238,3 +238,62 @@ def test_without_cpython_s_exit_handler_runner_the_usual_exit_is_taken(monkeypat
     monkeypatch.delattr(atexit, "_run_exitfuncs")
     monkeypatch.setattr(os, "_exit", lambda code: pytest.fail("os._exit called"))
     assert lifecycle.exit_now(0) is None  # returned: the caller exits as usual
+
+
+def test_a_monitoring_tool_keeps_the_interpreter_s_exit(monkeypatch):
+    """Python 3.12+: cProfile, coverage (sysmon) and debuggers register with sys.monitoring,
+    and sys.getprofile() no longer shows them."""
+
+    class Monitoring:
+        def __init__(self, tools):
+            self.tools = tools
+
+        def get_tool(self, i):
+            return self.tools.get(i)
+
+    monkeypatch.setattr(lifecycle, "_command", "list")
+    monkeypatch.setattr(sys, "gettrace", lambda: None)
+    monkeypatch.setattr(sys, "getprofile", lambda: None)
+    monkeypatch.setattr(sys, "monitoring", Monitoring({}), raising=False)
+    assert lifecycle.why_not_exit_now() == ""
+    monkeypatch.setattr(sys, "monitoring", Monitoring({2: "cProfile"}), raising=False)
+    assert lifecycle.why_not_exit_now() == "a tracer or profiler is installed"
+
+
+def test_a_numba_compile_resumes_the_collector(restored_gc, monkeypatch):
+    """A cache miss compiles for seconds and leaves ~100 000 objects in cycles: collect from then on."""
+    from numba import njit
+
+    monkeypatch.setattr(lifecycle, "_listening", False)
+    lifecycle.pause()
+    lifecycle.resume_when_numba_compiles()
+    assert lifecycle.paused()
+
+    @njit
+    def fresh(x):  # (never cached: compiled now)
+        return 2.0 * x + 1.0
+
+    assert fresh(1.0) == 3.0
+    assert gc.isenabled() and not lifecycle.paused()
+
+
+_EMBED = """
+import gc, sys
+from hydrocli.cli import main
+for args in (["list", "--runs-dir", sys.argv[1]], ["validate", sys.argv[2]]):
+    sys.argv = ["hydroservo", *args]
+    try:
+        main()
+    except SystemExit as exc:
+        print("exit", exc.code, "gc", gc.isenabled(), "frozen", gc.get_freeze_count() > 0)
+print("the script goes on")
+"""
+
+
+def test_a_script_that_calls_main_keeps_its_process(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    r = subprocess.run([sys.executable, "-c", _EMBED, str(tmp_path / "runs"), str(OPEN_LOOP_SINE)],
+                       capture_output=True, text=True, env=env, cwd=tmp_path, timeout=300)
+    assert r.returncode == 0, r.stderr
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith(("exit", "the script"))]
+    assert lines == ["exit 0 gc True frozen False", "exit 0 gc True frozen False", "the script goes on"]
