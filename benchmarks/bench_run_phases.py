@@ -3,7 +3,8 @@
     python benchmarks/bench_run_phases.py [--repeats 5] [CONFIG ...]
 
 Each repeat is a fresh process running ``hydrocli.cli.main`` on the config (``--json``, a temp
-runs folder) with a few functions wrapped to time themselves (CPU time, time.process_time):
+runs folder; the collector paused as ``hydrocli.cli.entry`` pauses it, but the process then
+exits as usual, to print its table) with a few functions wrapped to time themselves (CPU time, time.process_time):
 the imports, config loading, building the parts, provenance, opening the run file, the loop
 (with the first kernel call, which pays numba's one-off start-up, the floor of any numba
 program, given apart), the hand-over of the last rows, the metrics (read back from the file)
@@ -28,6 +29,8 @@ CHILD = r'''
 import json, sys, time
 cpu = time.process_time
 marks = {"interpreter start": cpu()}
+import hydrocli.lifecycle
+hydrocli.lifecycle.pause()  # as hydrocli.cli.entry does (the runner resumes the collector after the loop)
 t = cpu()
 import hydrocli.cli as cli
 marks["import hydrocli.cli (typer, pydantic)"] = cpu() - t
