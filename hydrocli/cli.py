@@ -501,7 +501,8 @@ def main(own_process: bool = False) -> None:
     except SystemExit as exc:
         code = exc.code
         try:
-            sys.stdout.flush()  # > /dev/full fails here, not at the interpreter's exit
+            if sys.stdout is not None:  # (None: started with stdout closed, ``>&-``)
+                sys.stdout.flush()  # > /dev/full fails here, not at the interpreter's exit
         except OSError as err:
             code = stdout_failed(err)
         if own_process:

@@ -139,7 +139,8 @@ def exit_code(code) -> int:
     if isinstance(code, int):
         return code
     try:
-        print(code, file=sys.stderr)
+        if sys.stderr is not None:
+            print(code, file=sys.stderr)
     except (OSError, ValueError):
         pass
     return 1
@@ -161,13 +162,15 @@ def exit_now(code) -> None:
     if why_not_exit_now():  # (an exit handler started something)
         return
     try:
-        sys.stdout.flush()
-        sys.stderr.flush()
+        for stream in (sys.stdout, sys.stderr):
+            if stream is not None:  # (None: the process started with it closed)
+                stream.flush()
     except (OSError, ValueError):
         return
     status = exit_code(code)
     try:
-        sys.stderr.flush()
+        if sys.stderr is not None:
+            sys.stderr.flush()
     except (OSError, ValueError):
         pass
     os._exit(status)

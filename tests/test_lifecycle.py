@@ -297,3 +297,16 @@ def test_a_script_that_calls_main_keeps_its_process(tmp_path):
     assert r.returncode == 0, r.stderr
     lines = [ln for ln in r.stdout.splitlines() if ln.startswith(("exit", "the script"))]
     assert lines == ["exit 0 gc True frozen False", "exit 0 gc True frozen False", "the script goes on"]
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="closes fd 1 before exec")
+def test_a_process_started_with_stdout_closed_runs_and_says_nothing_on_stderr(tmp_path):
+    """``hydroservo ... >&-``: Python's sys.stdout is None; the commands still run, without a traceback."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    runs = tmp_path / "runs"
+    for args in (["run", str(OPEN_LOOP_SINE), "duration=0.5", "--json", "--runs-dir", str(runs)],
+                 ["list", "--runs-dir", str(runs)]):
+        r = subprocess.run([sys.executable, "-m", "hydrocli", *args], stderr=subprocess.PIPE, text=True, env=env,
+                           cwd=tmp_path, timeout=300, preexec_fn=lambda: os.close(1))
+        assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    assert [d for d in runs.iterdir() if not d.name.startswith(".")]
