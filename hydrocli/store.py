@@ -998,21 +998,30 @@ def _from_start(path: Path) -> tuple[dict, dict, dict, str] | None:
     return attrs, {}, params, ""
 
 
+def _open_or_start(path: Path) -> tuple[h5py.File | None, tuple | None]:
+    """(the run file opened for reading, None), or (None, its start sidecar's reading,
+    ``_from_start``) for a run that has no file yet or whose writer died while making it;
+    StoreError (one line) if it has neither."""
+    if not Path(path).exists():
+        early = _from_start(path)
+        if early is not None:
+            return None, early
+    try:
+        return open_read(path), None
+    except Exception as exc:  # noqa: BLE001
+        early = _from_start(path)  # (its writer died making it: the sidecar tells the run)
+        if early is not None:
+            return None, early
+        raise StoreError(f"{path}: not a readable hydroservo run ({_reason(exc)})") from None
+
+
 def _read(path: Path, verify: bool = True) -> tuple[dict, dict, dict, str]:
     """(attrs, metrics, plant params, problem) of a run file; problem '' if it is sound.
     Raises StoreError if it is not a hydroservo run at all.  A run with no file but its
     start sidecar is read from that: running or crashed, no metrics, 0 ticks."""
-    if not Path(path).exists():
-        early = _from_start(path)
-        if early is not None:
-            return early
-    try:
-        f = open_read(path)
-    except Exception as exc:  # noqa: BLE001
-        early = _from_start(path)  # (its writer died making it: the sidecar tells the run)
-        if early is not None:
-            return early
-        raise StoreError(f"{path}: not a readable hydroservo run ({_reason(exc)})") from None
+    f, early = _open_or_start(path)
+    if early is not None:
+        return early
     try:
         with f:
             attrs = live_attrs(f, path)
@@ -1103,17 +1112,9 @@ def info(root: Path, run_id: str) -> RunInfo:
 
 def load_signals(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str], dict]:
     """(signals, units, root attrs) of a stored run; StoreError if it is unreadable or damaged."""
-    early = start_attrs(path)
+    f, early = _open_or_start(path)
     if early is not None:
-        raise StoreError(f"{path}: the run stored no rows ({early['status']} before its first hand-over)")
-    try:
-        f = open_read(path)
-    except Exception as exc:  # noqa: BLE001
-        early = _from_start(path)  # (its writer died making the file)
-        if early is not None:
-            raise StoreError(f"{path}: the run stored no rows ({early[0]['status']} before its first "
-                             "hand-over)") from None
-        raise StoreError(f"{path}: not a readable hydroservo run ({_reason(exc)})") from None
+        raise StoreError(f"{path}: the run stored no rows ({early[0]['status']} before its first hand-over)")
     try:
         with f:
             problem = _verify(f) if isinstance(f.get("signals"), h5py.Group) else \
