@@ -521,8 +521,6 @@ def main(own_process: bool = False) -> None:
             import gc
 
             gc.freeze()
-        else:
-            lifecycle.resume()
 
 
 
