@@ -63,6 +63,17 @@ def window(signals: dict[str, np.ndarray], cfg) -> np.ndarray:
     return mask if mask.any() else base
 
 
+def as_index(mask: np.ndarray):
+    """``mask`` as a ``slice`` when its ticks are one run (t >= settle_time within one phase: the
+    usual case), else ``mask`` itself.  Indexing by either gives the same elements in the same
+    order (so the same metrics, bit for bit); the slice gives views, not copies, of the signals
+    (a 10-s run has ~40 signals of 10 000 samples, indexed several times each)."""
+    idx = np.flatnonzero(mask)
+    if idx.size and int(idx[-1]) - int(idx[0]) + 1 == idx.size:
+        return slice(int(idx[0]), int(idx[-1]) + 1)
+    return mask
+
+
 def window_note(cfg, t_end: float) -> str:
     """'' or a one-line note that the metrics fell back to the whole run."""
     if cfg.metrics.settle_time > t_end:
@@ -83,13 +94,16 @@ def reference_amplitude(r: np.ndarray, cfg) -> float:
     return 0.0
 
 
-def compute(signals: dict[str, np.ndarray], cfg) -> dict[str, tuple[float, str]]:
-    """Every metric but the stability verdict (see ``evaluate``)."""
+def compute(signals: dict[str, np.ndarray], cfg, mask=None) -> dict[str, tuple[float, str]]:
+    """Every metric but the stability verdict (see ``evaluate``); ``mask``: the window
+    (``window``, or ``as_index`` of it), made here when not given.  A consumer of ``mask`` only
+    indexes with it and never writes into what it gets (a slice gives views)."""
     t = signals["t"]
     out: dict[str, tuple[float, str]] = {}
     if t.size == 0:
         return out
-    mask = window(signals, cfg)
+    if mask is None:
+        mask = as_index(window(signals, cfg))
     q = cfg.reference.quantity
     if q in TRACKED and TRACKED[q] in signals:
         desired = signals.get("pressure_desired", signals["reference"]) if q == "pressure" else signals["reference"]
@@ -104,11 +118,17 @@ def compute(signals: dict[str, np.ndarray], cfg) -> dict[str, tuple[float, str]]
     for name, unit in STATES:
         if name in signals:
             v = signals[name][mask]
-            v = v[np.isfinite(v)]
-            if v.size:
-                out[f"{name}_min"] = (float(v.min()), unit)
-                out[f"{name}_max"] = (float(v.max()), unit)
-                out[f"{name}_p2p"] = (float(v.max() - v.min()), unit)
+            if not v.size:
+                continue
+            lo, hi = v.min(), v.max()
+            if not (np.isfinite(lo) and np.isfinite(hi)):  # (a NaN or inf in v: over its finite values)
+                v = v[np.isfinite(v)]
+                if not v.size:
+                    continue
+                lo, hi = v.min(), v.max()
+            out[f"{name}_min"] = (float(lo), unit)
+            out[f"{name}_max"] = (float(hi), unit)
+            out[f"{name}_p2p"] = (float(hi - lo), unit)
     u = signals["command"][mask]
     if u.size:
         out["command_rms"] = (float(np.sqrt(np.mean(u * u))), "V")
@@ -122,12 +142,13 @@ def judge(signals: dict[str, np.ndarray], cfg, status: str = "complete", reason:
         dict[str, tuple[float, str]], verdict.Verdict]:
     """(every metric with the verdict's evidence and ``stable``, the verdict) of a run; ``status``
     and ``reason`` are the run's (a failed run is never stable)."""
-    out = compute(signals, cfg)
-    if signals["t"].size == 0:
+    mask = as_index(window(signals, cfg)) if signals["t"].size else None
+    out = compute(signals, cfg, mask)
+    if mask is None:
         # nothing to judge, so nothing is shown to be stable
         v = verdict.Verdict("diverged", f"no ticks were run{': ' + reason if reason else ''}")
     else:
-        v = verdict.judge(signals, window(signals, cfg), cfg, status, reason)
+        v = verdict.judge(signals, mask, cfg, status, reason)
     out.update(v.evidence)
     out["stable"] = (1.0 if v.stable else 0.0, "1")
     return out, v

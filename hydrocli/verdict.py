@@ -27,6 +27,7 @@ The evidence goes into the metrics (``saturated_fraction``, ``oscillation_freque
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -54,6 +55,21 @@ class Verdict:
     def summary(self) -> str:
         """'stable' or '<verdict>: <reason>' (the run's ``stability`` attribute)."""
         return "stable" if self.stable else f"{self.verdict}: {self.reason}"
+
+
+def _finite(v: np.ndarray) -> bool:
+    """Every value of v is finite.  A non-finite value makes the sum non-finite (NaN and inf
+    propagate), so a finite sum settles it in one pass; a non-finite sum (or an overflow) is
+    checked value by value."""
+    return bool(np.isfinite(np.add.reduce(v))) or bool(np.all(np.isfinite(v)))
+
+
+@functools.lru_cache(maxsize=4)
+def _hann(n: int) -> tuple[np.ndarray, float]:
+    """(np.hanning(n) read-only, its sum): one per record length (a sweep's points share it)."""
+    w = np.hanning(n)
+    w.flags.writeable = False
+    return w, float(w.sum())
 
 
 def tracking_error(signals: dict, cfg) -> tuple[np.ndarray, str] | None:
@@ -91,7 +107,7 @@ def oscillation(t: np.ndarray, e: np.ndarray, cfg) -> tuple[float, float, float]
     fit = design(("oscillation", float(rc.frequency) if harmonic else None, HARMONICS), t, build)
     res = e - fit.predict(fit.coefficients(e))
     n = res.size
-    win = np.hanning(n)
+    win, win_sum = _hann(n)
     X = np.fft.rfft(res * win)
     f = np.fft.rfftfreq(n, float(t[1] - t[0]))
     sel = f > max(f_min, 2.0 * (f[1] - f[0]))
@@ -101,7 +117,7 @@ def oscillation(t: np.ndarray, e: np.ndarray, cfg) -> tuple[float, float, float]
     i = int(np.argmax(np.where(sel, P, -1.0)))
     band = sel & (np.abs(f - f[i]) <= max(0.05 * f[i], 2.0 * (f[1] - f[0])))
     total = P[sel].sum()
-    amp = 2.0 * np.abs(X[i]) / win.sum()
+    amp = 2.0 * np.abs(X[i]) / win_sum
     return float(f[i]), float(amp), float(P[band].sum() / total) if total > 0 else 0.0
 
 
@@ -156,7 +172,7 @@ def judge(signals: dict, mask: np.ndarray, cfg, status: str = "complete", reason
     ev["saturated_fraction"] = (sat, "1")
     if status == "failed":
         return Verdict("diverged", f"the run failed: {reason}", ev)
-    bad = sorted(k for k, v in signals.items() if k != "phase" and not np.all(np.isfinite(v[mask])))
+    bad = sorted(k for k, v in signals.items() if k != "phase" and not _finite(v[mask]))
     if bad:
         return Verdict("diverged", f"non-finite {', '.join(bad[:3])} in the window", ev)
     lim = _limits(signals, mask, cfg)
