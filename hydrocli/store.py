@@ -454,7 +454,7 @@ def _splice(path: Path, extra: dict, values: dict) -> None:
     for key, (_, n) in zip(extra["keys"], extra["regions"]):
         if values[key].nbytes != n:
             raise ValueError(f"store: {key[1]}: {values[key].nbytes} bytes for a region of {n}")
-    with open(path, "wb") as fh:
+    with open(path, "wb") as fh:  # (os.writev of the ~200 regions measured 6-9 ms more system time here)
         for i, key in enumerate(extra["keys"]):
             fh.write(gaps[i])
             fh.write(values[key])
@@ -684,13 +684,19 @@ class RunWriter:
             except OSError:
                 pass
 
-    def append(self, rows: np.ndarray) -> None:
+    def append(self, rows: np.ndarray, owned: bool = False) -> None:
         """Append rows (m, n_signals) and flush: a reader sees them from now on.  A lazy writer
         whose file is not made yet keeps the last hand-over of a run (the planned ticks
-        reached) in memory only; any other hand-over makes the file first."""
+        reached) in memory only; any other hand-over makes the file first.  ``owned``: the
+        caller never writes into ``rows`` again, so rows laid out by column (float64, each
+        signal's samples contiguous) are kept as they are, not copied."""
         m = rows.shape[0]
         a, n1 = self.rows, self.rows + m
-        cols = _columns(rows)  # each signal's samples contiguous
+        if owned and rows.ndim == 2 and rows.dtype == np.float64 and rows.strides[0] == 8 and \
+                (rows.base is None or rows.base.size <= 2 * rows.size):  # (a short hand-over of a big buffer: copied)
+            cols = rows.T  # (n_signals, m), each row contiguous
+        else:
+            cols = _columns(rows)  # each signal's samples contiguous
         if not self.made:
             if self.lazy and self._kept is not None and n1 >= self.planned and n1 <= self.keep:
                 self._kept = self._kept + [cols]
@@ -910,7 +916,7 @@ def signals_checksum(signals) -> str:
         a = np.asarray(signals[name][()])
         a = np.ascontiguousarray(a, dtype=a.dtype.newbyteorder("<"))
         h.update(f"{name}\0{a.dtype.str}\0{a.shape}\0".encode())
-        h.update(a.tobytes())
+        h.update(a)  # (its buffer as it is: the bytes tobytes() would copy)
     return h.hexdigest()
 
 

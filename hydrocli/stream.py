@@ -46,8 +46,9 @@ class FileSink:
         self.writer = writer
         self.block = block
         self.threaded = threaded
+        self.n_cols = n_cols
         self._free: queue.Queue = queue.Queue()
-        for _ in range(pool if threaded else 1):
+        for _ in range(pool if threaded else 0):
             self._free.put(np.empty((block, n_cols)))
         self._todo: queue.Queue = queue.Queue()
         self.error: BaseException | None = None  # the fallback failed too: nothing more is stored
@@ -60,22 +61,27 @@ class FileSink:
 
     # ---- the loop thread's side
     def acquire(self) -> np.ndarray:
-        return self._free.get()
+        """A buffer for one block's rows.  Threaded: one of the pool's, given back once written.
+        Not threaded: a fresh one laid out by column (each signal's samples contiguous), handed
+        over to the writer for good, so it keeps the columns as they are instead of copying
+        them out of a row-major buffer (a 10-s simulation's 2.9 MB)."""
+        if self.threaded:
+            return self._free.get()
+        return np.empty((self.n_cols, self.block)).T
 
     def submit(self, buf: np.ndarray, m: int) -> None:
         if self.error is not None:
-            self._free.put(buf)
+            if self.threaded:
+                self._free.put(buf)
             raise StorageError(f"storing the run failed ({self.error})")
         if self.threaded:
             self._todo.put((buf, m))
             return
         try:
-            self._append(buf[:m])
+            self._append(buf[:m], owned=True)
         except BaseException as exc:  # noqa: BLE001 - the run ends failed with the rows stored so far
             self.error = exc
             raise StorageError(f"storing the run failed ({exc})") from None
-        finally:
-            self._free.put(buf)
 
     def close(self) -> None:
         """Wait until every row handed over is written."""
@@ -100,15 +106,15 @@ class FileSink:
             finally:
                 self._free.put(buf)
 
-    def _append(self, rows: np.ndarray) -> None:
+    def _append(self, rows: np.ndarray, owned: bool = False) -> None:
         try:
-            self.writer.append(rows)
+            self.writer.append(rows, owned=owned)
         except (OSError, RuntimeError) as exc:  # h5py reports some write failures as RuntimeError
             if self.moved_from is not None:
                 raise
             self.storage_error = f"{self.writer.path}: {store.os_reason(exc) if isinstance(exc, OSError) else exc}"
             self._move()
-            self.writer.append(rows)
+            self.writer.append(rows, owned=owned)
 
     def _move(self) -> None:
         """Copy the run so far into a fresh run folder under the fallback root; go on there."""

@@ -445,6 +445,33 @@ def test_watch_follows_a_live_run_until_it_ends(tmp_path):
     assert running and len({ln.split()[2] for ln in running}) >= 2  # model time moved while watched
 
 
+def test_a_simulation_hands_its_column_buffers_over_and_a_pool_buffer_is_copied(tmp_path):
+    """A simulation's sink gives each block's buffer (laid out by column) to the writer, which
+    keeps it as it is; a rig's pooled buffer is reused, so the writer copies it."""
+    from hydrocli.stream import FileSink
+
+    specs = [("a", "m", ""), ("b", "Pa", "")]
+    (tmp_path / "r").mkdir()
+    w = store.RunWriter(tmp_path / "r", {"ticks_planned": 10, "rate_Hz": 1000.0}, specs, {}, keep=100, lazy=True,
+                        durable=False)
+    sink = FileSink(w, 2, 10, threaded=False)
+    buf = sink.acquire()
+    assert buf.shape == (10, 2) and buf.T.flags.c_contiguous
+    buf[:] = np.arange(20.0).reshape(10, 2)
+    sink.submit(buf, 10)
+    kept = w._kept[0]
+    assert np.shares_memory(kept, buf) and np.array_equal(kept, np.arange(20.0).reshape(10, 2).T)
+    pooled = np.arange(20.0).reshape(10, 2)  # row-major, the caller's to reuse
+    (tmp_path / "s").mkdir()
+    w2 = store.RunWriter(tmp_path / "s", {"ticks_planned": 10, "rate_Hz": 1000.0}, specs, {}, keep=100, lazy=True,
+                         durable=False)
+    w2.append(pooled)
+    pooled[:] = -1.0
+    assert not np.shares_memory(w2._kept[0], pooled) and w2._kept[0][1, 9] == 19.0
+    for wr in (w, w2):
+        wr.discard()
+
+
 # ---------------------------------------------------------------- storage failures
 
 
@@ -459,12 +486,12 @@ def _fail_appends_under(monkeypatch, root, after: int, err=errno.ENOSPC):
     append = store.RunWriter.append
     calls = {"n": 0}
 
-    def failing(self, rows):
+    def failing(self, rows, **kw):
         if str(self.dir).startswith(str(root)):
             calls["n"] += 1
             if calls["n"] > after:
                 raise OSError(err, os.strerror(err))
-        return append(self, rows)
+        return append(self, rows, **kw)
 
     monkeypatch.setattr(store.RunWriter, "append", failing)
 
