@@ -375,11 +375,12 @@ class ExperimentConfig(Strict):
         doc["reference"] = {k: v for k, v in doc["reference"].items() if k in used}
         return doc
 
-    def resolved_yaml(self) -> str:
-        """``resolved()`` as YAML (the text stored in every run).  libyaml's emitter when PyYAML has
-        it (4x faster; the same text: the representer is the same Python code, checked on every
-        shipped preset)."""
-        return yaml.dump(self.resolved(), Dumper=getattr(yaml, "CSafeDumper", yaml.SafeDumper), sort_keys=False)
+    def resolved_yaml(self, doc: dict | None = None) -> str:
+        """``resolved()`` (or ``doc``, that dict already made) as YAML: the text stored in every
+        run.  libyaml's emitter when PyYAML has it (4x faster; the same text: the representer is
+        the same Python code, checked on every shipped preset)."""
+        return yaml.dump(self.resolved() if doc is None else doc,
+                         Dumper=getattr(yaml, "CSafeDumper", yaml.SafeDumper), sort_keys=False)
 
     def sha256(self) -> str:
         return hashlib.sha256(self.resolved_yaml().encode()).hexdigest()

@@ -140,7 +140,7 @@ SIM_BLOCK = 4 * BLOCK
 
 def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] | None = None,
             source: provenance.Source | None = None, extra_attrs: dict | None = None,
-            block: int | None = None) -> Outcome:
+            block: int | None = None, config_text: str | None = None) -> Outcome:
     """Build, run and store one experiment, streaming its rows to ``root/<run_id>/run.h5``.
 
     Nothing touches the disk before the config is valid and the parts are built.  The run
@@ -153,7 +153,8 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
     ``Interrupted``.  When the runs folder cannot take the run (read-only, full disk, a
     file-size limit) it goes to ``store.fallback_root()`` and ``Outcome.stored_instead``
     says so.  ``extra_attrs`` are merged into the root attributes (a sweep stores ``sweep``,
-    ``sweep_point`` and ``overrides`` there).
+    ``sweep_point`` and ``overrides`` there).  ``config_text``: ``cfg.resolved_yaml()``, when the
+    caller made it already (a sweep's parent, with the point's key), else it is made here.
     """
     try:
         ex = build(cfg)
@@ -165,7 +166,7 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
     extra_attrs = {**provenance.attrs(cfg, source), **(extra_attrs or {})}
     with Guard() as guard:
         with guard.hold():
-            writer, stored_instead = _open_run(root, cfg, specs, pp, extra_attrs)
+            writer, stored_instead = _open_run(root, cfg, specs, pp, extra_attrs, config_text)
             interrupted_early = guard.take()
             if interrupted_early:  # nothing ran: leave nothing
                 writer.discard()
@@ -179,8 +180,9 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
             raise
 
 
-def _start_attrs(cfg: ExperimentConfig, run_id: str) -> dict:
-    text = cfg.resolved_yaml()  # (once: cfg.sha256() is the hash of this text)
+def _start_attrs(cfg: ExperimentConfig, run_id: str, text: str | None = None) -> dict:
+    if text is None:
+        text = cfg.resolved_yaml()  # (once: cfg.sha256() is the hash of this text)
     attrs = {
         "run_id": run_id, "name": cfg.name, "kind": "sim" if cfg.backend.type == "sim" else "rig",
         "created": store.utc_now_iso(), "config": text,
@@ -193,25 +195,27 @@ def _start_attrs(cfg: ExperimentConfig, run_id: str) -> dict:
     return attrs
 
 
-def _open_run(root: Path, cfg: ExperimentConfig, specs, pp, extra: dict) -> tuple[store.RunWriter, str]:
+def _open_run(root: Path, cfg: ExperimentConfig, specs, pp, extra: dict,
+              text: str | None = None) -> tuple[store.RunWriter, str]:
     """The run's writer, in ``root`` or, if root cannot take it, in the fallback folder."""
     try:
-        return _new_writer(root, cfg, specs, pp, extra), ""
+        return _new_writer(root, cfg, specs, pp, extra, text), ""
     except store.StoreUnwritable as exc:
         why = str(exc)
     except OSError as exc:
         why = f"--runs-dir {root}: cannot write a run file in it ({store.os_reason(exc)})"
     try:
-        return _new_writer(store.fallback_root(), cfg, specs, pp, extra), why
+        return _new_writer(store.fallback_root(), cfg, specs, pp, extra, text), why
     except (OSError, store.StoreError) as exc:
         raise store.StoreUnwritable(f"{why}; the fallback folder {store.fallback_root()} failed too ({exc})") from None
 
 
-def _new_writer(root: Path, cfg: ExperimentConfig, specs, pp, extra: dict) -> store.RunWriter:
+def _new_writer(root: Path, cfg: ExperimentConfig, specs, pp, extra: dict, text: str | None = None
+                ) -> store.RunWriter:
     for _ in range(100):
         run_id, staging = store.stage(root, cfg.name)
         try:
-            writer = store.RunWriter(staging, {**_start_attrs(cfg, run_id), **extra}, specs, pp,
+            writer = store.RunWriter(staging, {**_start_attrs(cfg, run_id, text), **extra}, specs, pp,
                                      tables=provenance.tables(cfg), compress=cfg.n_ticks > METRICS_MAX_TICKS,
                                      durable=cfg.backend.type != "sim", keep=METRICS_MAX_TICKS,
                                      lazy=cfg.backend.type == "sim")  # a rig's file from its first second

@@ -19,7 +19,7 @@ def install() -> None:
 
     execute, simulate = runner.execute, runner.simulate
 
-    def faulty(cfg, root, progress=None, extra_attrs=None):
+    def faulty(cfg, root, progress=None, extra_attrs=None, **kw):
         if cfg.seed == RAISE:
             raise RuntimeError("injected fault")
         if cfg.seed == EXIT:
@@ -28,7 +28,7 @@ def install() -> None:
             os.kill(os.getpid(), signal.SIGKILL)
         if cfg.seed == HANG:
             time.sleep(600)
-        return execute(cfg, root, progress, extra_attrs=extra_attrs)
+        return execute(cfg, root, progress, extra_attrs=extra_attrs, **kw)
 
     def faulty_simulate(cfg, progress=None):
         if cfg.seed == WARMUP:

@@ -223,6 +223,45 @@ def test_rebuild_and_adoption(cli, runs_dir):
     assert len(list(runs_dir.glob("*/run.h5"))) == 3 == len(t.rows)
 
 
+def test_a_point_stores_the_config_text_its_parent_made(runs_dir):
+    """The parent resolves each point once (key and YAML text); the run stores that very text,
+    which is the point's own resolved config (its config_sha256 is that config's)."""
+    from hydrocli import api, store
+    from hydrocli.config import load_config
+
+    api.sweep(REDUCED_OPEN_LOOP, ["duration=0.2", "reference.amplitude=0.5,2.0"], runs_dir, workers=1)
+    infos = [store.info(runs_dir, f.parent.name) for f in runs_dir.glob("*/run.h5")]
+    runs = {i.attrs["overrides"]: i for i in infos}
+    assert len(runs) == 2
+    for ov, info in runs.items():
+        cfg = load_config(REDUCED_OPEN_LOOP, json.loads(ov))
+        assert info.attrs["config"] == cfg.resolved_yaml()
+        assert info.attrs["config_sha256"] == cfg.sha256()
+
+
+def test_the_journal_is_synced_per_table_refresh_not_per_row(runs_dir, monkeypatch):
+    """A row is written through at once (a killed parent loses none), fsynced with the tables."""
+    import os
+
+    from hydrocli import api
+
+    synced = []
+    real = os.fsync
+
+    def fsync(fd):
+        synced.append(os.readlink(f"/proc/self/fd/{fd}") if os.path.exists(f"/proc/self/fd/{fd}") else fd)
+        return real(fd)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    t = api.sweep(REDUCED_OPEN_LOOP, ["duration=0.1", "reference.amplitude=0.5,1.0,1.5,2.0,2.5"], runs_dir,
+                  workers=1)
+    assert len(t.rows) == 5
+    journal = [f for f in synced if str(f).endswith("journal.jsonl")]
+    assert 1 <= len(journal) <= 3  # the refreshes (at the start, at most once a second, at the end), not 5 rows
+    rows = (runs_dir / "sweeps" / "reduced_open_loop" / "journal.jsonl").read_text().splitlines()
+    assert len(rows) == 5 and all(json.loads(r)["state"] == "done" for r in rows)
+
+
 def test_table_loads_in_one_line_with_pandas(runs_dir):
     pd = pytest.importorskip("pandas")
     from hydrocli import api

@@ -52,6 +52,7 @@ class Task:
     key: str
     cfg: object          # ExperimentConfig
     attrs: dict          # sweep, sweep_point, overrides
+    config_text: str = ""  # cfg.resolved_yaml(), made by the parent with the point's key
 
 
 def _one_line(exc: BaseException) -> str:
@@ -66,7 +67,7 @@ def run_point(task: Task, root: str) -> dict:
 
     t0, c0 = time.perf_counter(), time.process_time()
     try:
-        out = runner.execute(task.cfg, Path(root), extra_attrs=task.attrs)
+        out = runner.execute(task.cfg, Path(root), extra_attrs=task.attrs, config_text=task.config_text or None)
         if out.stored_instead or out.storage_failed or out.attrs is None:
             row = result_row(store.info(Path(root), out.run_id))  # not where it should be: as a reader sees it
         else:  # the attributes and metrics just written (the row a rebuild reads back from the file)

@@ -61,9 +61,10 @@ def model_version() -> str:
     return f"{hydrocli.__version__}+{h.hexdigest()[:12]}"
 
 
-def config_key(cfg) -> str:
-    """The point key (64 hex) of a validated ``ExperimentConfig``."""
-    dump = cfg.resolved()
+def config_key(cfg, resolved: dict | None = None) -> str:
+    """The point key (64 hex) of a validated ``ExperimentConfig`` (``resolved``: its
+    ``cfg.resolved()``, when the caller has made it already)."""
+    dump = dict(cfg.resolved() if resolved is None else resolved)
     dump.pop("description", None)
     doc = {"config": canonical(dump), "model": model_version()}
     if cfg.reference.kind == "table":

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from hydrocli import store
@@ -69,6 +69,7 @@ def result_row(info: store.RunInfo) -> dict:
 class SweepDir:
     root: Path           # the runs folder
     name: str
+    _ends_whole: bool = field(default=False, init=False, repr=False, compare=False)  # journal's last row whole
 
     @property
     def path(self) -> Path:
@@ -143,18 +144,35 @@ class SweepDir:
                 out[row["key"]] = row
         return out
 
-    def append(self, row: dict) -> None:
-        """Append one row and make it durable (fsync): the single writer's commit."""
+    def append(self, row: dict, sync: bool = True) -> None:
+        """Append one row: the single writer's commit.  Written through at once (a killed
+        parent loses nothing); ``sync`` makes it durable on the disk too (fsync).  A running
+        sweep appends with ``sync=False`` and calls ``sync()`` when it rewrites its tables (at
+        most once a second) and at its end: a power cut can lose the rows since the last sync,
+        which the next invocation adopts back from their run files (or runs again)."""
         self.path.mkdir(parents=True, exist_ok=True)
         with open(self.journal, "ab") as f:
-            if f.tell() > 0:
+            if f.tell() > 0 and not self._ends_whole:
                 with open(self.journal, "rb") as r:
                     r.seek(-1, os.SEEK_END)
                     if r.read(1) != b"\n":  # a row torn by a kill: end it so this one parses
                         f.write(b"\n")
             f.write((json.dumps(row, allow_nan=True) + "\n").encode())
             f.flush()
-            os.fsync(f.fileno())
+            if sync:
+                os.fsync(f.fileno())
+        self._ends_whole = True  # (only a kill tears a row: checked once per writer)
+
+    def sync(self) -> None:
+        """fsync the journal (the rows appended with ``sync=False`` are on the disk after this)."""
+        try:
+            fd = os.open(self.journal, os.O_RDONLY)
+        except FileNotFoundError:
+            return
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
     def stored_runs(self) -> dict[str, store.RunInfo]:
         """Run files of this sweep under the runs folder, by point key (newest finished wins)."""

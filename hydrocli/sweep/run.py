@@ -10,8 +10,9 @@
    of the run file and the row), then runs the points with no result: never run, or
    interrupted, and with ``retry_failed`` also those that raised, timed out or killed
    their worker;
-4. appends each result to the journal as it arrives and rewrites the tables at most
-   every ``table_every`` seconds and at the end (also after Ctrl-C).
+4. appends each result to the journal as it arrives (written through; fsynced with each
+   rewrite of the tables) and rewrites the tables at most every ``table_every`` seconds and
+   at the end (also after Ctrl-C).
 """
 
 from __future__ import annotations
@@ -140,10 +141,11 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
                     from hydrocli.config import load_config
 
                     cfg = load_config(doc["config"], p["overrides"])
+                    text = cfg.resolved_yaml()
                 else:
-                    cfg = pt.cfg
+                    cfg, text = pt.cfg, pt.text
                 todo.append(Task(p["key"], cfg, {"sweep": spec.name, "sweep_point": p["key"],
-                                                 "overrides": _json(p["overrides"])}))
+                                                 "overrides": _json(p["overrides"])}, text))
         res = SweepResult(spec.name, sd.path, _table.build(sd, doc, rows), skipped=len(want) - len(todo),
                           adopted=adopted)
         done_now = [0]
@@ -152,13 +154,14 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
 
         def refresh(force: bool = False) -> None:
             if force or time.perf_counter() - last[0] >= table_every:
+                sd.sync()  # (the rows appended since the last refresh, durable)
                 res.table = _table.build(sd, doc, rows)
                 _table.write(sd, res.table)
                 last[0] = time.perf_counter()
 
         def on_result(key: str, row: dict) -> None:
             row = {**row, "finished": utc_now_iso()}
-            sd.append(row)
+            sd.append(row, sync=False)
             rows[key] = row
             done_now[0] += 1
             refresh()
@@ -206,7 +209,8 @@ def rebuild(root: Path, name: str) -> _table.Table:
         sd.journal.unlink(missing_ok=True)
         for p in doc["points"]:
             if p["key"] in rows:
-                sd.append(rows[p["key"]])
+                sd.append(rows[p["key"]], sync=False)
+        sd.sync()
         t = _table.build(sd, doc, rows)
         _table.write(sd, t)
         return t

@@ -60,6 +60,7 @@ class Point:
     overrides: tuple[str, ...]     # the whole override list that makes this point's config
     params: dict[str, Any]         # the swept values, by full key path
     cfg: ExperimentConfig
+    text: str = ""                 # cfg.resolved_yaml(), made with the key (the run stores it)
 
 
 @dataclass
@@ -83,11 +84,12 @@ class SweepSpec:
         for params in combos:
             ov = tuple(self.fixed) + tuple(f"{k}={grammar.yaml_value(v)}" for k, v in params.items())
             cfg = load_config(self.config, list(ov))
-            key = config_key(cfg)
+            doc = cfg.resolved()  # (once, for the key and the text every run stores)
+            key = config_key(cfg, doc)
             if key in seen:
                 continue
             seen.add(key)
-            out.append(Point(key, ov, dict(params), cfg))
+            out.append(Point(key, ov, dict(params), cfg, cfg.resolved_yaml(doc)))
         if not out:
             raise ConfigError(f"{self.source}: the sweep has no points")
         self._built = out
