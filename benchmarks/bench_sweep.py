@@ -25,6 +25,7 @@ import argparse
 import json
 import os
 import resource
+import shutil
 import statistics
 import sys
 import tempfile
@@ -124,7 +125,9 @@ def main() -> None:
 
     n = args.workers
     spec = sspec.from_cli(Path(args.config), [f"seed=range(1000,{1000 + args.points})"], name="bench")
-    spec.build()
+    t0 = time.perf_counter()
+    spec.build()  # every point validated, keyed and its resolved YAML made, before the pool starts
+    t_prep = (time.perf_counter() - t0) / args.points
     stamps: list[float] = []
     pool = LocalPool(n)
     r0s, r0c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -141,6 +144,8 @@ def main() -> None:
     ideal_exec = n / t_exec
     pts = len(stamps)
     print(f"sweep of {args.points} points on {n} workers (local pool):")
+    print(f"  parent's preparation       {1e3 * t_prep:8.1f} ms per point (validate, key, resolved YAML; "
+          f"{t_prep * args.points:.2f} s before the pool starts)")
     print(f"  pool start-up              {pool.startup_s:8.2f} s (fork until every worker is ready)")
     print(f"  first result after         {stamps[0] - t0:8.2f} s; all {pts} after {total:.2f} s")
     print("wall-time based (measures the other jobs too on a shared machine):")
@@ -159,6 +164,9 @@ def main() -> None:
     print(f"  CPU per point in run_point {1e3 * cpu / len(rows):8.1f} ms (execute + the journal row)")
     print(f"  CPU per point, workers     {1e3 * cpu_workers / pts:8.1f} ms (all their CPU: start-up, pipes, "
           "warm-up included)")
+    sys_w = (r1c.ru_stime - r0c.ru_stime) / pts
+    print(f"    of which system time     {1e3 * sys_w:8.1f} ms (page faults, the page cache of ~3 MB of new file "
+          "per point, the writes)")
     print(f"  CPU per point, parent      {1e3 * cpu_parent / pts:8.1f} ms (dispatch, journal, tables; "
           "its own start-up included)")
     per = (cpu_workers + cpu_parent) / pts
@@ -174,6 +182,8 @@ def main() -> None:
           "(overhead only, contention apart)")
     print(f"  verdicts                   {res.counts}")
     print(f"load average {la0:.2f} before, {os.getloadavg()[0]:.2f} after, on {os.cpu_count()} cores")
+    # (its runs, ~3 MB a point: left behind, they fill the page cache and slow the next pass)
+    shutil.rmtree(tmp, ignore_errors=True)
 
 if __name__ == "__main__":
     main()
