@@ -54,6 +54,10 @@ def test_the_fit_agrees_with_lstsq_and_does_not_depend_on_the_thread_it_runs_in(
     with ThreadPoolExecutor(4) as pool:
         got = list(pool.map(lambda _: tm.Fit(M).coefficients(y).tobytes(), range(8)))
     assert set(got) == {c.tobytes()}
+    # its right-hand side (einsum, no temporary) is the elementwise product summed row by row, bit
+    # for bit, as the fits were made before: a numpy whose einsum sums otherwise fails here
+    rhs = (M * y[:, None]).sum(axis=0)
+    assert np.array_equal(c, (fit.G_inv * rhs[None, :]).sum(axis=1))
     # a dependent column (t - mean of a constant axis) is left out, not a division by zero
     M1 = np.column_stack([np.ones(5), np.zeros(5)])
     assert np.allclose(tm.Fit(M1).coefficients(np.full(5, 2.0)), [2.0, 0.0])
