@@ -15,6 +15,7 @@ it (``hydroservo rerun`` validates a stored config against the stored table).
 from __future__ import annotations
 
 import difflib
+import functools
 import hashlib
 import math
 from pathlib import Path
@@ -52,6 +53,11 @@ class InitialState(Strict):
     velocity: float = Field(0.0, description="x2 [m/s]")
     load_pressure: float = Field(0.0, description="PL [Pa]")
     valve_position: float = Field(0.0, description="xv [m]")
+
+
+@functools.lru_cache(maxsize=64)
+def _parameters(param_set: str, overrides: tuple) -> PlantParams:
+    return PARAM_SETS[param_set].replace(**dict(overrides))
 
 
 class PlantConfig(Strict):
@@ -105,7 +111,9 @@ class PlantConfig(Strict):
         return v
 
     def parameters(self) -> PlantParams:
-        return PARAM_SETS[self.param_set].replace(**self.params)
+        """The parameter set with ``params`` applied (a frozen PlantParams, shared: made once per
+        distinct set and overrides; the build and the metrics of a run ask several times)."""
+        return _parameters(self.param_set, tuple(sorted(self.params.items())))
 
 
 class ChannelConfig(Strict):
