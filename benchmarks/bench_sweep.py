@@ -1,6 +1,6 @@
 """Throughput of a sweep on the local pool against the ideal; prints its figures.
 
-    python benchmarks/bench_sweep.py [--points 48] [--workers N] [--config configs/rig_ch4_pressure_tracking.yaml]
+    python benchmarks/bench_sweep.py [--points 48] [--workers N] [--rounds 3] [--config configs/...yaml]
 
 1. Per point, in this process, warm (medians): validation (load_config, done in the
    parent for every point before the pool starts), build, the pure loop (engine.run_loop
@@ -16,6 +16,10 @@
    free cores over the ideal), also against the loop's CPU as it ran in the workers
    (two busy cores slow each other's loop), and against whole execute (what the pool
    itself loses).  Per-point overhead = all CPU per point - loop CPU.
+4. ``--rounds`` interleaved rounds: the pure loops of every point on all cores at once (the
+   ideal, measured in the same minute as the sweep and with every core busy), then the
+   sweep; the efficiency of each round and their median (the figure the README quotes: it
+   is the one this VM's drift does not move).
 No assertion: this machine is shared; the load average is printed alongside.
 """
 
@@ -49,6 +53,7 @@ def main() -> None:
     ap.add_argument("--points", type=int, default=48)
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--config", default=str(ROOT / "configs" / "rig_ch4_pressure_tracking.yaml"))
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds of pure loops and the sweep (0: none)")
     args = ap.parse_args()
     sys.path.insert(0, str(ROOT))
     from hydrocli import metrics, provenance, runner, store  # first: it sets the BLAS threads
@@ -184,6 +189,62 @@ def main() -> None:
     print(f"load average {la0:.2f} before, {os.getloadavg()[0]:.2f} after, on {os.cpu_count()} cores")
     # (its runs, ~3 MB a point: left behind, they fill the page cache and slow the next pass)
     shutil.rmtree(tmp, ignore_errors=True)
+    if args.rounds:
+        interleaved(args, spec, n)
+
+
+_POINTS: list = []  # the sweep's points, for the pure-loop workers (forked: they inherit them)
+
+
+def _pure_loops(idx: list[int]) -> list[float]:
+    """Loop CPU [s] of the points ``idx``, each built and run in memory (no storing, no metrics)."""
+    from hydrocli import runner
+    from hydrocli.engine import run_loop
+
+    out = []
+    for i in idx:
+        cfg = _POINTS[i].cfg
+        ex = runner.build(cfg)
+        c0 = time.process_time()
+        run_loop(ex.backend, ex.controller, ex.reference_at, cfg.n_ticks, cfg.T, cfg.command_limit, ex.ref_unit)
+        out.append(time.process_time() - c0)
+    return out
+
+
+def interleaved(args, spec, n: int) -> None:
+    """Rounds of (the pure loops of every point on all cores at once, then the sweep itself): the
+    ideal is measured beside the sweep, in the same minute and with every core busy as in the
+    sweep, so the machine's drift (+-30 % from pass to pass on this VM) falls out of the ratio."""
+    import multiprocessing as mp
+
+    from hydrocli.sweep import spec as sspec
+    from hydrocli.sweep.executors import LocalPool
+    from hydrocli.sweep.run import run_sweep
+
+    print(f"interleaved rounds ({args.rounds}): pure loops of the {args.points} points on {n} cores, then the sweep")
+    effs = []
+    for r in range(args.rounds):
+        _POINTS[:] = spec.build()
+        with mp.get_context("fork").Pool(n) as pool:
+            loops = sorted(x for part in pool.map(_pure_loops, [list(range(i, len(_POINTS), n)) for i in range(n)])
+                           for x in part)
+        t_loop = statistics.median(loops)
+        sp = sspec.from_cli(Path(args.config), [f"seed=range(1000,{1000 + args.points})"], name=f"bench{r}")
+        sp.build()
+        root = Path(tempfile.mkdtemp(prefix="bench_sweep_"))
+        stamps: list[float] = []
+        try:
+            run_sweep(sp, root, LocalPool(n), table_every=1.0,
+                      on_progress=lambda i, tot, row: stamps.append(time.perf_counter()) if row else None)
+        finally:
+            shutil.rmtree(root, ignore_errors=True)
+        steady = (len(stamps) - 1) / (stamps[-1] - stamps[0])
+        ideal = n / t_loop
+        effs.append(steady / ideal)
+        print(f"  round {r + 1}: pure loop {1e3 * t_loop:5.1f} ms CPU (all cores busy) -> ideal {ideal:5.1f} points/s; "
+              f"sweep {steady:5.1f} points/s -> efficiency {100 * steady / ideal:5.1f} %")
+    print(f"  efficiency over the rounds: median {100 * statistics.median(effs):.1f} % "
+          f"(min {100 * min(effs):.1f}, max {100 * max(effs):.1f})")
 
 if __name__ == "__main__":
     main()
