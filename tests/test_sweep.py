@@ -262,6 +262,35 @@ def test_the_journal_is_synced_per_table_refresh_not_per_row(runs_dir, monkeypat
     assert len(rows) == 5 and all(json.loads(r)["state"] == "done" for r in rows)
 
 
+def test_the_journal_syncs_through_a_writable_descriptor(runs_dir, monkeypatch):
+    """Windows cannot fsync a read-only descriptor (EBADF); a sweep syncs its journal through a
+    writable one, and an fsync that fails anyway does not end the sweep."""
+    import errno
+    import fcntl
+    import os
+
+    from hydrocli import api
+
+    real = os.fsync
+    synced = []
+
+    def windows_like(fd):
+        if fcntl.fcntl(fd, fcntl.F_GETFL) & os.O_ACCMODE == os.O_RDONLY:
+            raise OSError(errno.EBADF, "Bad file descriptor")
+        synced.append(os.readlink(f"/proc/self/fd/{fd}"))
+        return real(fd)
+
+    monkeypatch.setattr(os, "fsync", windows_like)
+    t = api.sweep(REDUCED_OPEN_LOOP, ["duration=0.1", "reference.amplitude=0.5,1.0"], runs_dir, workers=1)
+    assert len(t.rows) == 2 and t.exit_code == 0
+    assert any(f.endswith("journal.jsonl") for f in synced)  # it was synced, not skipped
+    monkeypatch.setattr(os, "fsync", lambda fd: (_ for _ in ()).throw(OSError(errno.EINVAL, "no fsync here")))
+    t = api.sweep(REDUCED_OPEN_LOOP, ["duration=0.1", "reference.amplitude=0.5,1.0,1.5"], runs_dir, workers=1,
+                  extend=True)
+    assert len(t.rows) == 3 and t.exit_code == 0
+    assert (runs_dir / "sweeps" / "reduced_open_loop" / "table.csv").is_file()
+
+
 def test_table_loads_in_one_line_with_pandas(runs_dir):
     pd = pytest.importorskip("pandas")
     from hydrocli import api
