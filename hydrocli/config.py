@@ -57,7 +57,7 @@ class InitialState(Strict):
 
 @functools.lru_cache(maxsize=64)
 def _parameters(param_set: str, overrides: tuple) -> PlantParams:
-    return PARAM_SETS[param_set].replace(**dict(overrides))
+    return PARAM_SETS[param_set].replace(**{k: v for k, v, _ in overrides})
 
 
 class PlantConfig(Strict):
@@ -113,7 +113,9 @@ class PlantConfig(Strict):
     def parameters(self) -> PlantParams:
         """The parameter set with ``params`` applied (a frozen PlantParams, shared: made once per
         distinct set and overrides; the build and the metrics of a run ask several times)."""
-        return _parameters(self.param_set, tuple(sorted(self.params.items())))
+        # (the sign of each value in the key too: -0.0 == 0.0, and a parameter keeps its own)
+        key = tuple(sorted((k, v, math.copysign(1.0, v)) for k, v in self.params.items()))
+        return _parameters(self.param_set, key)
 
 
 class ChannelConfig(Strict):

@@ -455,3 +455,17 @@ def test_controller_model_errors_name_key_and_rule():
     assert "ControllerModel" not in msg
     msg = _error(CH4, "controller.model=exakt")
     assert "controller.model: got 'exakt' (allowed: exact, or a mapping of alpha, beta" in msg
+
+
+def test_plant_parameters_are_shared_per_set_and_keep_their_sign():
+    """parameters() is made once per distinct set and overrides (the same frozen object), and
+    -0.0 and 0.0, which compare equal, stay apart."""
+    import math
+
+    a = load_config(OPEN_LOOP_SINE, ["plant.params.f_str=0.0"])
+    b = load_config(OPEN_LOOP_SINE, ["plant.params.f_str=-0.0"])
+    again = load_config(OPEN_LOOP_SINE, ["plant.params.f_str=0.0"])
+    assert math.copysign(1, a.plant.parameters().f_str) == 1.0
+    assert math.copysign(1, b.plant.parameters().f_str) == -1.0
+    assert a.plant.parameters() is again.plant.parameters() is a.plant.parameters()
+    assert load_config(OPEN_LOOP_SINE, ["plant.params.m=30"]).plant.parameters().m == 30.0
