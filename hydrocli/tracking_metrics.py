@@ -55,7 +55,9 @@ class Fit:
     def coefficients(self, y: np.ndarray) -> np.ndarray:
         # rhs_j = sum_i M_ij y_i, summed in i order by einsum's own loop (no BLAS, no n x p
         # temporary: 5x faster than (M * y[:, None]).sum(axis=0), which sums in the same order;
-        # the same bits on every shipped preset, tests/test_design_cache.py)
+        # the same bits on every shipped preset, tests/test_design_cache.py).  A numpy whose
+        # einsum fuses the multiply-add (an aarch64 build) rounds otherwise: the test fails
+        # there, and its bits are that machine's, as np.sin's already are
         rhs = np.einsum("ij,i->j", self.M, y)
         return (self.G_inv * rhs[None, :]).sum(axis=1)
 
