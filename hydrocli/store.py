@@ -980,6 +980,13 @@ def start_attrs(path: Path) -> dict | None:
     path = Path(path)
     if path.exists():
         return None
+    return sidecar_attrs(path)
+
+
+def sidecar_attrs(path: Path) -> dict | None:
+    """Root attributes of the run at ``path`` as its start sidecar tells them (``running``
+    while its writer holds the lock, else ``crashed``; 0 ticks), file or not; None if it has no
+    sidecar (its final file is in place, or it is not a hydroservo run)."""
     early = _from_start(path)
     return None if early is None else early[0]
 

@@ -47,9 +47,15 @@ def snapshot(path: Path) -> Snapshot:
     """What the file holds right now (raises OSError/KeyError if it cannot be read yet)."""
     early = store.start_attrs(path)  # no file yet: a run before its first hand-over (or crashed then)
     if early is not None:
-        return Snapshot(str(early["status"]), 0, int(early.get("ticks_planned", 0) or 0), 0.0, {}, None,
-                        str(early.get("reason", "")))
-    with store.open_read(path) as f:
+        return _from_sidecar(early)
+    try:
+        f = store.open_read(path)
+    except OSError:  # (a file HDF5 cannot open yet: between two writes, or its writer died making it)
+        dead = store.sidecar_attrs(path)
+        if dead is not None and dead["status"] != store.RUNNING:  # died making it: crashed, as list says
+            return _from_sidecar(dead)
+        raise
+    with f:
         attrs = store.live_attrs(f, path)
         g = f["signals"]
         n = min((ds.shape[0] for ds in g.values()), default=0)
@@ -68,6 +74,10 @@ def snapshot(path: Path) -> Snapshot:
         t = float(g["t"][n - 1]) if n else 0.0
     return Snapshot(str(attrs.get("status", "?")), n, int(attrs.get("ticks_planned", 0) or 0), t, values, late,
                     str(attrs.get("reason", "")))
+
+
+def _from_sidecar(a: dict) -> Snapshot:
+    return Snapshot(str(a["status"]), 0, int(a.get("ticks_planned", 0) or 0), 0.0, {}, None, str(a.get("reason", "")))
 
 
 def line(s: Snapshot) -> str:
