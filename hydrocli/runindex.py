@@ -337,6 +337,20 @@ def record(run_dir: Path, attrs: dict | None = None, metrics: dict | None = None
         pass
 
 
+def forget(root: Path, run_ids) -> None:
+    """Drop the index entries of runs just deleted (``rm``), so the index does not carry them
+    until the next full ``list``.  Never raises: the index is a cache."""
+    try:
+        index = _load_index(root)
+        gone = [r for r in run_ids if r in index]
+        if gone:
+            for r in gone:
+                del index[r]
+            _atomic_write(root / INDEX, json.dumps({"format": INDEX_FORMAT, "runs": index}))
+    except Exception:  # noqa: BLE001 - a cache that could not be updated
+        pass
+
+
 def list_runs(root: Path, limit: int | None = None) -> list[RunEntry]:
     """Every run folder under root, newest first, unreadable ones included (as such).
 

@@ -222,12 +222,17 @@ def rm(root: Path, run_ids: list[str], yes: bool) -> None:
         if not ok:
             typer.echo("nothing deleted", err=True)
             return
-    for d in dirs:
-        try:
-            shutil.rmtree(d)
-        except OSError as exc:
-            raise fail(f"rm: {d}: cannot delete ({exc.strerror})", EXIT_FAILED)
-        typer.echo(f"deleted {d}")
+    deleted = []
+    try:
+        for d in dirs:
+            try:
+                shutil.rmtree(d)
+            except OSError as exc:
+                raise fail(f"rm: {d}: cannot delete ({exc.strerror})", EXIT_FAILED)
+            deleted.append(d.name)
+            typer.echo(f"deleted {d}")
+    finally:
+        runindex.forget(root, deleted)
 
 
 _TAG_KEY = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,63}$")

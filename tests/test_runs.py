@@ -304,8 +304,11 @@ def test_rm_asks_and_deletes(tmp_path):
     assert res.exit_code == 2 and "--yes" in one_error(res) and (root / a).exists()
     res = invoke("rm", a, "nonexistent_run", "--runs-dir", root, "--yes")
     assert res.exit_code == 2 and (root / a).exists()  # nothing deleted when one id is wrong
+    index = lambda: json.loads((root / ".hydroservo-index.json").read_text())["runs"]  # noqa: E731
+    assert {a, b} <= set(index())
     res = invoke("rm", a, "--runs-dir", root, input="y\n")
     assert res.exit_code == 0 and not (root / a).exists()
+    assert a not in index() and b in index()  # its index entry goes with it (not at the next full list)
     assert invoke("rm", b, "--yes", "--runs-dir", root).exit_code == 0
     assert [r.run_id for r in store.list_runs(root)] == []
 
