@@ -22,6 +22,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     no_args_is_help=True,
     add_completion=True,
+    rich_markup_mode=None,  # (help text is plain: '[default: ...]' must show, not be read as a style tag)
     context_settings={"help_option_names": ["-h", "--help"]},
 )
 
@@ -527,7 +528,7 @@ def main(own_process: bool = False) -> None:
 # ---- run files while they run: live summary (issue 6)
 @app.command()
 def watch(run_id: Annotated[str, typer.Argument(help="Run id (or a unique prefix, or a path to its run.h5), "
-                                                     "from 'hydroservo list'.", show_default=False)],
+                                                     "from 'hydroservo list'.", show_default=False, metavar="RUN")],
           runs_dir: RunsDir = Path("runs"),
           interval: Annotated[float, typer.Option("--interval", min=0.05, help="Seconds between updates.")] = 0.5,
           timeout: Annotated[Optional[float], typer.Option("--timeout", min=0.0, help="Give up after this many "
@@ -592,7 +593,7 @@ Json = Annotated[bool, typer.Option("--json", help="Print one JSON object.")]
 
 @app.command("import")
 def import_(
-    data: Annotated[Path, typer.Argument(help="CSV (header row of column names) or MATLAB .mat file.",
+    data: Annotated[Path, typer.Argument(help="CSV (header row of column names) or MATLAB .mat file.", metavar="DATA",
                                          show_default=False)],
     maps: Annotated[list[str], typer.Option("--map", "-m", help="SIGNAL=COLUMN[*SCALE][+OFFSET] to SI; signals: "
                                             "position, load_pressure, valve_position, command, reference.",
@@ -624,7 +625,7 @@ def import_(
 @app.command()
 def compare(
     run_ids: Annotated[list[str], typer.Argument(help="Runs; the first is the reference (e.g. the measured one).",
-                                                 show_default=False)],
+                                                 show_default=False, metavar="RUN...")],
     window: Window = None,
     signals: Annotated[Optional[list[str]], typer.Option("--signal", "-s", help="Signal to compare (repeat) "
                                                          "[default: the measured channels, command, force].",
@@ -656,7 +657,7 @@ def compare(
 
 @app.command()
 def identify(
-    run_id: Annotated[str, typer.Argument(help="Run id (or prefix).", show_default=False)],
+    run_id: Annotated[str, typer.Argument(metavar="RUN", help="Run id (or prefix).", show_default=False)],
     window: Window = None,
     what: Annotated[str, typer.Option("--what", help="all, mechanics (m, k, F_offset, friction) or hydraulics "
                                       "(alpha, beta, gamma).")] = "all",
@@ -678,7 +679,7 @@ def identify(
 
 @app.command()
 def bode(
-    run_id: Annotated[str, typer.Argument(help="Run id (or prefix) of a chirp or broadband run.",
+    run_id: Annotated[str, typer.Argument(metavar="RUN", help="Run id (or prefix) of a chirp or broadband run.",
                                           show_default=False)],
     input: Annotated[str, typer.Option("--input", "-i", help="Input signal.")] = "command",
     output: Annotated[str, typer.Option("--output", "-y", help="Output signal.")] = "valve_position",
@@ -708,8 +709,8 @@ def bode(
 
 @app.command()
 def analyze(
-    config: Annotated[Path, typer.Argument(help="Experiment YAML.", show_default=False)],
-    overrides: Annotated[Optional[list[str]], typer.Argument(help="Dotted overrides KEY=VALUE.",
+    config: Annotated[Path, typer.Argument(metavar="CONFIG", help="Experiment YAML.", show_default=False)],
+    overrides: Annotated[Optional[list[str]], typer.Argument(help="Dotted overrides KEY=VALUE.", metavar="KEY=VALUE...",
                                                              show_default=False)] = None,
     sweep: Annotated[Optional[list[str]], typer.Option("--sweep", help="Grid axis KEY=V1,V2,... or "
                                                        "KEY=START:STOP:COUNT (one or two).",
@@ -742,7 +743,7 @@ def analyze(
 
 @app.command()
 def export(
-    run_id: Annotated[str, typer.Argument(help="Run id (or prefix).", show_default=False)],
+    run_id: Annotated[str, typer.Argument(metavar="RUN", help="Run id (or prefix).", show_default=False)],
     fmt: Annotated[str, typer.Option("--format", "-f", help="csv, mat or netcdf.")] = "csv",
     out: Annotated[Optional[Path], typer.Option("--out", "-o", help="File (or folder) [default: "
                                                 "runs/<id>/<id>.csv|.mat|.nc].", show_default=False)] = None,

@@ -17,6 +17,7 @@ rig_app = typer.Typer(
     help="The rig side of a daq run: start a virtual rig, or check a device's channels before a run.\n\n"
     "Start with:  hydroservo rig serve   (prints its address for backend.address)",
     no_args_is_help=True,
+    rich_markup_mode=None,  # (plain help text: '[default: ...]' shows, hydrocli.cli)
     context_settings={"help_option_names": ["-h", "--help"]},
 )
 
@@ -46,10 +47,10 @@ def _load(config: Optional[Path], overrides: list[str]):
 
 @rig_app.command()
 def serve(
-    config: Annotated[Optional[Path], typer.Argument(
+    config: Annotated[Optional[Path], typer.Argument(metavar="CONFIG",
         help="Experiment YAML whose plant, sensors and backend (channels, watchdog, virtual.faults) "
         "the rig takes; none: the thesis rig with default channels.", show_default=False)] = None,
-    overrides: Annotated[Optional[list[str]], typer.Argument(
+    overrides: Annotated[Optional[list[str]], typer.Argument(metavar="KEY=VALUE...",
         help="Dotted overrides KEY=VALUE, e.g. backend.watchdog=0.05.", show_default=False)] = None,
     socket_path: Annotated[Optional[Path], typer.Option("--socket", help="Unix socket to listen on "
                                                         "[default: a fresh one under the temp folder].",
@@ -96,8 +97,9 @@ def serve(
 
 @rig_app.command()
 def check(
-    config: Annotated[Path, typer.Argument(help="A daq experiment YAML (backend.type: daq).", show_default=False)],
-    overrides: Annotated[Optional[list[str]], typer.Argument(help="Dotted overrides KEY=VALUE.",
+    config: Annotated[Path, typer.Argument(help="A daq experiment YAML (backend.type: daq).", show_default=False,
+                                           metavar="CONFIG")],
+    overrides: Annotated[Optional[list[str]], typer.Argument(help="Dotted overrides KEY=VALUE.", metavar="KEY=VALUE...",
                                                              show_default=False)] = None,
     seconds: Annotated[float, typer.Option("--seconds", min=0.01, max=60.0,
                                            help="How long to read every channel.")] = 1.0,

@@ -270,6 +270,31 @@ def test_help_has_an_example(cli, command):
     assert "Example" in result.stdout, f"'hydroservo {command} --help' shows no example"
 
 
+def _commands(group, prefix=()):
+    import click
+
+    for name, cmd in group.commands.items():
+        if isinstance(cmd, click.Group):
+            yield from _commands(cmd, prefix + (name,))
+        else:
+            yield prefix + (name,), cmd
+
+
+def test_help_is_plain_text_that_keeps_brackets_and_names_arguments_in_capitals(cli):
+    """Help text is not read as markup: '[default: ...]' in an option's help shows (rich
+    markup swallowed it: 'Sweep id .'); every usage line names its arguments in capitals."""
+    import typer
+
+    out = cli("sweep", "run", "--help").stdout
+    assert "Sweep id [default: the sweep file's name" in " ".join(out.split())
+    assert "Worker processes [default: one per core]" in " ".join(out.split())
+    assert "Output folder [default: runs/<id>/plots/" in " ".join(cli("plot", "--help").stdout.split())
+    for path, cmd in _commands(typer.main.get_command(app)):
+        usage = cli(*path, "--help").stdout.splitlines()[0]
+        args = usage.split("[OPTIONS]", 1)[1].strip()
+        assert args == args.upper(), f"hydroservo {' '.join(path)}: {usage}"
+
+
 def test_top_level_help_and_version(cli):
     result = cli("--help")
     assert result.exit_code == 0

@@ -27,6 +27,7 @@ class _DefaultRun(TyperGroup):
 
 app = typer.Typer(
     cls=_DefaultRun, no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # (plain help text: '[default: ...]' shows, hydrocli.cli)
     context_settings={"help_option_names": ["-h", "--help"]},
     help="Batch sweeps: a grid of overrides or a sweep file, resumable, on local cores or Dask.\n\n"
     "hydroservo sweep CONFIG|SWEEP.yaml [OVERRIDES] is 'hydroservo sweep run'.\n\n"
@@ -58,8 +59,9 @@ def _executor(name: str, workers: int | None, scheduler: str | None, timeout: fl
 @app.command("run")
 def run_cmd(
     target: Annotated[Path, typer.Argument(help="An experiment config (then give axes as overrides) or a sweep "
-                                                "file, e.g. sweeps/ch4_k3_k4_map.yaml.", show_default=False)],
-    overrides: Annotated[Optional[list[str]], typer.Argument(
+                                                "file, e.g. sweeps/ch4_k3_k4_map.yaml.", show_default=False,
+                                           metavar="TARGET")],
+    overrides: Annotated[Optional[list[str]], typer.Argument(metavar="KEY=VALUE...",
         help="KEY=VALUE fixed, KEY=a,b,c or KEY='range(start,stop,step)' or KEY='choice(a,b)' axes; a key may be "
              "its last parts (k3).", show_default=False)] = None,
     name: Annotated[Optional[str], typer.Option("--name", help="Sweep id [default: the sweep file's name, "
@@ -165,7 +167,8 @@ def _with_bar(spec, runs_dir, ex, extend, retry_failed):
 
 @app.command("status")
 def status_cmd(sweep: Annotated[Optional[str], typer.Argument(help="Sweep name or sweep file [default: list all "
-                                                                    "sweeps].", show_default=False)] = None,
+                                                                    "sweeps].", show_default=False,
+                                                              metavar="SWEEP")] = None,
                json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
                runs_dir: RunsDir = Path("runs")):
     """How far a sweep got: points by class, whether it is running now.
@@ -202,7 +205,8 @@ def status_cmd(sweep: Annotated[Optional[str], typer.Argument(help="Sweep name o
 
 
 @app.command("show")
-def show_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file.", show_default=False)],
+def show_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file.", show_default=False,
+                                                  metavar="SWEEP")],
              rebuild: Annotated[bool, typer.Option("--rebuild", help="Rebuild the table from the run files "
                                                                      "first.")] = False,
              columns: Annotated[Optional[str], typer.Option("--columns", "-c", help="Comma-separated columns "
@@ -235,7 +239,8 @@ def show_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
 
 
 @app.command("plot")
-def plot_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file.", show_default=False)],
+def plot_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file.", show_default=False,
+                                                  metavar="SWEEP")],
              metric: Annotated[Optional[str], typer.Option("--metric", "-m", help="Metric to map [default: the "
                                                            "sweep file's plot.metric, else rms_error_pct].",
                                                            show_default=False)] = None,
