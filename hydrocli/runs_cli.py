@@ -222,17 +222,18 @@ def rm(root: Path, run_ids: list[str], yes: bool) -> None:
         if not ok:
             typer.echo("nothing deleted", err=True)
             return
-    deleted = []
+    deleted: dict[Path, list[str]] = {}  # runs folder -> the ids deleted from it (a path may name another)
     try:
         for d in dirs:
             try:
                 shutil.rmtree(d)
             except OSError as exc:
                 raise fail(f"rm: {d}: cannot delete ({exc.strerror})", EXIT_FAILED)
-            deleted.append(d.name)
+            deleted.setdefault(d.parent, []).append(d.name)
             typer.echo(f"deleted {d}")
     finally:
-        runindex.forget(root, deleted)
+        for folder, ids in deleted.items():
+            runindex.forget(folder, ids)
 
 
 _TAG_KEY = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,63}$")

@@ -313,6 +313,25 @@ def test_rm_asks_and_deletes(tmp_path):
     assert [r.run_id for r in store.list_runs(root)] == []
 
 
+def test_rm_by_path_forgets_the_run_in_its_own_folder_s_index(tmp_path):
+    """rm of a path into another runs folder drops the entry from that folder's index, and
+    leaves the --runs-dir folder's index alone."""
+    import shutil
+
+    r1, r2 = tmp_path / "r1", tmp_path / "r2"
+    assert invoke("run", OPEN_LOOP_SINE, "duration=0.1", "metrics.settle_time=0", "--runs-dir", r1).exit_code == 0
+    (rid,) = [d.name for d in r1.iterdir() if not d.name.startswith(".")]
+    r2.mkdir()
+    shutil.copytree(r1 / rid, r2 / rid)
+    for r in (r1, r2):
+        assert invoke("list", "--runs-dir", r).exit_code == 0
+    index = lambda r: json.loads((r / ".hydroservo-index.json").read_text())["runs"]  # noqa: E731
+    assert rid in index(r1) and rid in index(r2)
+    assert invoke("rm", str(r2 / rid), "--yes", "--runs-dir", r1).exit_code == 0
+    assert not (r2 / rid).exists() and (r1 / rid).exists()
+    assert rid not in index(r2) and rid in index(r1)
+
+
 # ---------------------------------------------------------------- the runs folder
 
 
