@@ -12,10 +12,11 @@ from typing import Annotated, Optional
 
 import typer
 
-from hydrocli import __version__
+from hydrocli import __version__, cli_format
 
 app = typer.Typer(
     name="hydroservo",
+    cls=cli_format.HelpGroup,
     help="Run electro-hydraulic servo experiments (after R. Liu, UIUC 1998) from YAML: "
     "simulate the thesis rig, store every signal in HDF5 under runs/, print metrics, plot "
     "thesis-style figures.\n\nStart with:  hydroservo run configs/ch2_open_loop_sine.yaml",
@@ -23,7 +24,7 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=True,
     rich_markup_mode=None,  # (help text is plain: '[default: ...]' must show, not be read as a style tag)
-    context_settings={"help_option_names": ["-h", "--help"]},
+    context_settings=cli_format.CONTEXT,
 )
 
 EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 1, 2, 130
@@ -614,8 +615,8 @@ def import_(
 
     Example:
 
-      hydroservo import docs/example_rig_data.csv --time t_s --map position=x_mm*1e-3
-      --map load_pressure=PL_bar*1e5 --map valve_position=xv_um*1e-6 --map command=u_V
+      hydroservo import docs/example_rig_data.csv --time t_s --map position=x_mm*1e-3 \\
+        --map load_pressure=PL_bar*1e5 --map valve_position=xv_um*1e-6 --map command=u_V
     """
     from hydrocli.analysis.commands import do_import
 
@@ -723,17 +724,17 @@ def analyze(
 ):
     """Predict stability: linearise the closed loop about its operating point.
 
-    One engine tick (plant + estimators + controller) through the real kernels: continuous-
-    time modes and the sampled loop's spectral radius; with --sweep, the predicted map.
+    One engine tick (plant + estimators + controller) through the real kernels:
+    continuous-time modes and the sampled loop's spectral radius; with --sweep, the predicted map.
     Over a measured map (a sweep's runs): hydroservo sweep plot SWEEP --predicted.
 
     Examples:
 
-      hydroservo analyze configs/rig_ch4_pressure_tracking.yaml controller.velocity.estimator=true controller.velocity.median=false
-      controller.pressure_filter.enabled=false
+      hydroservo analyze configs/rig_ch4_pressure_tracking.yaml controller.velocity.estimator=true \\
+        controller.velocity.median=false controller.pressure_filter.enabled=false
 
-      hydroservo analyze configs/rig_ch4_pressure_tracking.yaml controller.velocity.estimator=true controller.velocity.median=false
-      --sweep controller.gains.k3=100:2000:6 --sweep rate=1000:10000:5
+      hydroservo analyze configs/rig_ch4_pressure_tracking.yaml controller.velocity.estimator=true \\
+        controller.velocity.median=false --sweep controller.gains.k3=100:2000:6 --sweep rate=1000:10000:5
     """
     from hydrocli.analysis.commands import do_analyze
 
@@ -764,6 +765,8 @@ def export(
 
     _analysis(do_export, run_id, runs_dir, fmt, out, window or "-inf:inf", signals)
 
+
+cli_format.polish(app)
 
 if __name__ == "__main__":
     main()

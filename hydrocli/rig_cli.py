@@ -12,13 +12,16 @@ from typing import Annotated, Optional
 
 import typer
 
+from hydrocli import cli_format
+
 rig_app = typer.Typer(
     name="rig",
+    cls=cli_format.HelpGroup,
     help="The rig side of a daq run: start a virtual rig, or check a device's channels before a run.\n\n"
     "Start with:  hydroservo rig serve   (prints its address for backend.address)",
     no_args_is_help=True,
     rich_markup_mode=None,  # (plain help text: '[default: ...]' shows, hydrocli.cli)
-    context_settings={"help_option_names": ["-h", "--help"]},
+    context_settings=cli_format.CONTEXT,
 )
 
 EXIT_FAILED, EXIT_USAGE = 1, 2
@@ -175,3 +178,6 @@ def check(
         if not json_out:
             typer.echo(f"error: rig check: {'; '.join(bad)}", err=True)
         raise typer.Exit(EXIT_FAILED)
+
+
+cli_format.polish(rig_app)

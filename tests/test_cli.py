@@ -290,9 +290,28 @@ def test_help_is_plain_text_that_keeps_brackets_and_names_arguments_in_capitals(
     assert "Worker processes [default: one per core]" in " ".join(out.split())
     assert "Output folder [default: runs/<id>/plots/" in " ".join(cli("plot", "--help").stdout.split())
     for path, cmd in _commands(typer.main.get_command(app)):
-        usage = cli(*path, "--help").stdout.splitlines()[0]
+        text = cli(*path, "--help").stdout
+        usage = text.splitlines()[0]
         args = usage.split("[OPTIONS]", 1)[1].strip()
         assert args == args.upper(), f"hydroservo {' '.join(path)}: {usage}"
+        # an example is never broken in the middle of its command (only where it says \)
+        lines = text.splitlines()
+        for i, ln in enumerate(lines):
+            if ln.lstrip().startswith("hydroservo ") and ln.startswith("    ") and i + 1 < len(lines):
+                nxt = lines[i + 1]
+                assert not nxt.strip() or ln.rstrip().endswith("\\") or not nxt.startswith("    "), \
+                    f"hydroservo {' '.join(path)} --help breaks an example: {ln!r} / {nxt!r}"
+
+
+def test_a_bare_group_prints_its_help_on_stdout(cli):
+    """hydroservo, hydroservo sweep, hydroservo rig alone: the help on stdout (so | less shows
+    it), exit 2 (no command given)."""
+    for args in ((), ("sweep",), ("rig",)):
+        res = cli(*args)
+        assert res.exit_code == 2 and res.stdout.startswith("Usage: hydroservo"), (args, res.output)
+        assert "Commands:" in res.stdout and not res.stderr
+    short = cli().stdout
+    assert "Check a config in full without running it (exit 0 if valid, 2 with one line" in " ".join(short.split())
 
 
 def test_top_level_help_and_version(cli):

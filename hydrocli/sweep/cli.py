@@ -11,12 +11,13 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
-from typer.core import TyperGroup
+
+from hydrocli import cli_format
 
 EXIT_USAGE = 2
 
 
-class _DefaultRun(TyperGroup):
+class _DefaultRun(cli_format.HelpGroup):
     """``sweep CONFIG ...`` means ``sweep run CONFIG ...`` (the first word is not a command)."""
 
     def parse_args(self, ctx, args):
@@ -28,7 +29,7 @@ class _DefaultRun(TyperGroup):
 app = typer.Typer(
     cls=_DefaultRun, no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
     rich_markup_mode=None,  # (plain help text: '[default: ...]' shows, hydrocli.cli)
-    context_settings={"help_option_names": ["-h", "--help"]},
+    context_settings=cli_format.CONTEXT,
     help="Batch sweeps: a grid of overrides or a sweep file, resumable, on local cores or Dask.\n\n"
     "hydroservo sweep CONFIG|SWEEP.yaml [OVERRIDES] is 'hydroservo sweep run'.\n\n"
     "Example:  hydroservo sweep configs/rig_ch4_pressure_tracking.yaml k3=250,500,1000 "
@@ -313,3 +314,6 @@ def plot_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
 
         for line in prediction_lines(pred, doc):
             typer.echo(line)
+
+
+cli_format.polish(app)

@@ -9,7 +9,7 @@ A point's key is the SHA-256 of
 * the content of a table reference's CSV, when the config uses one;
 * the model version: ``hydrocli.__version__`` plus a hash of every source file that can
   change a stored signal or metric (the package without its presentation layers:
-  ``cli.py``, ``plots.py``, ``api.py``, ``__main__.py`` and ``sweep/``).
+  ``cli.py``, ``cli_format.py``, ``plots.py``, ``api.py``, ``__main__.py`` and ``sweep/``).
 
 Same key means the same stored signals, bit for bit (a sim run is deterministic in its
 config and seed), which is what makes resume exact.
@@ -24,7 +24,7 @@ import math
 from pathlib import Path
 
 #: files and folders of hydrocli that cannot change a result (presentation and orchestration)
-PRESENTATION = ("cli.py", "plots.py", "api.py", "__main__.py", "sweep")
+PRESENTATION = ("cli.py", "cli_format.py", "plots.py", "api.py", "__main__.py", "sweep")
 
 
 def canonical(value):
