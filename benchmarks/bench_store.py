@@ -97,7 +97,7 @@ def main() -> None:
     T.wrap(store, "_splice", "final: image + values (splice)")
     T.wrap(store, "_put_changed", "final: root attrs changed")
     T.wrap(store, "_write_tables_and_checksum", "final: checksum")
-    T.wrap(store, "_fsync", "fsync")
+    T.wrap(store, "fsync_path", "fsync")
     T.wrap(store.RunWriter, "finish", "final file (all)")
     T.wrap(metrics, "judge", "metrics + verdict")
     order = ("provenance + start attrs", "start sidecar (JSON)", "create streamed file", "appends", "read rows back",

@@ -501,9 +501,13 @@ def _write_image(path: Path, image: bytes) -> None:
     os.replace(tmp, path)
 
 
-def _fsync(path: Path) -> None:
+def fsync_path(path: Path) -> None:
+    """fsync a file or a folder by its path; a path that cannot be opened or flushed is let be
+    (its data are written through, which a killed process needs; only a power cut needs more).
+    A file through a descriptor open for writing (Windows refuses to flush a read-only one), a
+    folder read-only (POSIX cannot open one for writing)."""
     try:
-        fd = os.open(path, os.O_RDONLY)
+        fd = os.open(path, os.O_RDONLY if os.path.isdir(path) else os.O_WRONLY)
     except OSError:
         return
     try:
@@ -726,7 +730,7 @@ class RunWriter:
             self.f.flush()
             self._flushed, self._unflushed = now, 0
             if self.durable and now - self._synced >= FSYNC_EVERY_S:  # to the disk: a power cut
-                _fsync(self.path)
+                fsync_path(self.path)
                 self._synced = now
 
     def _size(self) -> int:
@@ -784,7 +788,7 @@ class RunWriter:
         self.dir = Path(new_dir)
         self.path = self.dir / FILENAME
         if self.durable:
-            _fsync(self.dir.parent)  # the new name, durably
+            fsync_path(self.dir.parent)  # the new name, durably
 
     def finish(self, attrs: dict, metrics: dict[str, tuple[float, str]], last_word=None,
                dest_dir: Path | None = None) -> Path:
@@ -840,7 +844,7 @@ class RunWriter:
             # status is written last: a file that says complete has everything above
             _put_attrs(dst.id, {"status": status})
         if self.durable:
-            _fsync(part)
+            fsync_path(part)
         final = out_dir / FILENAME
         os.replace(part, final)
         if out_dir == self.dir:
@@ -849,7 +853,7 @@ class RunWriter:
             except OSError:
                 pass
         if self.durable:
-            _fsync(out_dir)
+            fsync_path(out_dir)
         self.release()
         return final
 

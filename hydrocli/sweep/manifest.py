@@ -164,20 +164,9 @@ class SweepDir:
         self._ends_whole = True  # (only a kill tears a row: checked once per writer)
 
     def sync(self) -> None:
-        """fsync the journal (the rows appended with ``sync=False`` are on the disk after this).
-        Through a descriptor open for writing (Windows refuses to flush a read-only one); a
-        file system that cannot fsync leaves the rows written through, which is what a killed
-        parent needs, so its error does not end the sweep."""
-        try:
-            fd = os.open(self.journal, os.O_WRONLY | os.O_APPEND)
-        except FileNotFoundError:
-            return
-        try:
-            os.fsync(fd)
-        except OSError:
-            pass
-        finally:
-            os.close(fd)
+        """fsync the journal (the rows appended with ``sync=False`` are on the disk after this;
+        ``store.fsync_path``: a file system that cannot fsync does not end the sweep)."""
+        store.fsync_path(self.journal)
 
     def stored_runs(self) -> dict[str, store.RunInfo]:
         """Run files of this sweep under the runs folder, by point key (newest finished wins)."""
