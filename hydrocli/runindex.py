@@ -312,6 +312,12 @@ def _load_index(root: Path) -> dict:
     return {}
 
 
+def _save_index(root: Path, index: dict) -> None:
+    """Write the index of ``root`` (atomically: a concurrent writer can lose an update, never
+    corrupt it); StoreError if the folder cannot take it."""
+    _atomic_write(root / INDEX, json.dumps({"format": INDEX_FORMAT, "runs": index}))
+
+
 def record(run_dir: Path, attrs: dict | None = None, metrics: dict | None = None,
            params: dict | None = None) -> None:
     """Put the entry of a run this process has just stored into its runs folder's index
@@ -332,7 +338,7 @@ def record(run_dir: Path, attrs: dict | None = None, metrics: dict | None = None
             entry = _entry_of(run_dir.name, attrs, metrics or {}, params or {}, read_meta(run_dir))
         index = _load_index(run_dir.parent)
         index[run_dir.name] = {"stamp": stamp, "entry": entry.as_json()}
-        _atomic_write(run_dir.parent / INDEX, json.dumps({"format": INDEX_FORMAT, "runs": index}))
+        _save_index(run_dir.parent, index)
     except Exception:  # noqa: BLE001 - a cache that could not be updated
         pass
 
@@ -346,7 +352,7 @@ def forget(root: Path, run_ids) -> None:
         if gone:
             for r in gone:
                 del index[r]
-            _atomic_write(root / INDEX, json.dumps({"format": INDEX_FORMAT, "runs": index}))
+            _save_index(root, index)
     except Exception:  # noqa: BLE001 - a cache that could not be updated
         pass
 
@@ -401,7 +407,7 @@ def list_runs(root: Path, limit: int | None = None) -> list[RunEntry]:
             changed = True
     if changed:
         try:
-            _atomic_write(root / INDEX, json.dumps({"format": INDEX_FORMAT, "runs": index}))
+            _save_index(root, index)
         except StoreError:
             pass  # a read-only runs folder: list still works, just without the cache
     for e in out:
