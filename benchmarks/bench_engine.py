@@ -36,8 +36,8 @@ def main() -> None:
     args = ap.parse_args()
     sys.path.insert(0, str(ROOT))
     from hydrocli.config import load_config
-    from hydrocli.engine import run_loop
-    from hydrocli.runner import build
+    from hydrocli.run.engine import run_loop
+    from hydrocli.run.runner import build
 
     cfg = load_config(args.config)
     sim_s = cfg.duration

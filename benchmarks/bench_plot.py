@@ -47,7 +47,7 @@ def _env() -> dict:
 
 
 def base_run(config: Path, root: Path, duration: float | None = 10.0) -> Path:
-    from hydrocli import runner
+    from hydrocli.run import runner
     from hydrocli.config import load_config
 
     return runner.execute(load_config(config, [f"duration={duration:g}"] if duration else []), root).path
@@ -55,7 +55,7 @@ def base_run(config: Path, root: Path, duration: float | None = 10.0) -> Path:
 
 def make_long_run(config: Path, hours: float, root: Path) -> Path:
     """A run file of ``hours`` made by tiling a 10 s run of ``config`` (see the module docstring)."""
-    from hydrocli import store
+    from hydrocli.storage import store
 
     src = base_run(config, root / "base")
     with h5py.File(src, "r") as f:
@@ -148,7 +148,7 @@ def _floor(repeats: int) -> tuple[float, float]:
     for _ in range(repeats):
         ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-c", "import hydrocli.cli, hydrocli.plots, hydrocli.analysis.vouch"],
+        subprocess.run([sys.executable, "-c", "import hydrocli.cli, hydrocli.analysis.plots, hydrocli.analysis.vouch"],
                        cwd=ROOT, env=_env(), check=True)
         walls.append(time.perf_counter() - t0)
         ru = resource.getrusage(resource.RUSAGE_CHILDREN)

@@ -43,8 +43,8 @@ def main() -> None:
     sys.path.insert(0, str(ROOT))
     from hydrocli.backends.drivers.virtual import VirtualDriver
     from hydrocli.config import load_config
-    from hydrocli.engine import run_loop
-    from hydrocli.runner import build
+    from hydrocli.run.engine import run_loop
+    from hydrocli.run.runner import build
 
     ov = [f"duration={args.duration}"]
     if args.fifo is not None:

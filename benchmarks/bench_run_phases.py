@@ -29,8 +29,8 @@ CHILD = r'''
 import json, sys, time
 cpu = time.process_time
 marks = {"interpreter start": cpu()}
-import hydrocli.lifecycle
-hydrocli.lifecycle.pause()  # as hydrocli.cli.entry does (the runner resumes the collector after the loop)
+import hydrocli.run.lifecycle
+hydrocli.run.lifecycle.pause()  # as hydrocli.cli.entry does (the runner resumes the collector after the loop)
 t = cpu()
 import hydrocli.cli as cli
 marks["import hydrocli.cli (typer, pydantic)"] = cpu() - t
@@ -38,7 +38,8 @@ t = cpu()
 import hydrocli.config as config
 marks["import hydrocli.config (numba, the parts)"] = cpu() - t
 t = cpu()
-from hydrocli import engine, provenance, runner, store, stream
+from hydrocli.run import engine, provenance, runner
+from hydrocli.storage import store, stream
 marks["import runner, store (h5py)"] = cpu() - t
 timed = {}
 

@@ -17,7 +17,7 @@ CPU time (user + sys of the child; the steadier figure on a shared machine), med
   hydrocli.collector, and no ``gc.freeze()`` at exit), to show what the collector costs.
 
 ``--recompile`` adds the cost of a first run: a copy of the package with an empty kernel
-cache (every kernel compiles), then the same run after an edit to one module (hydrocli.kernels
+cache (every kernel compiles), then the same run after an edit to one module (hydrocli.model.kernels
 recompiles only that module's kernels and its importers').
 
 Bytecode: an installed package runs from its ``.pyc`` files, so the children may write and
@@ -114,7 +114,7 @@ def main() -> None:
             ("hydroservo show RUN", [py, "-m", "hydrocli", "show", run_id, "--runs-dir", str(runs)]),
             ("run ch2_open_loop_sine (10 s)", run_ch2),
             ("run rig_ch4_pressure_tracking (10 s, filtered)", run_ch4),
-            ("run ch2_open_loop_sine, no hydrocli.lifecycle", no_freeze),
+            ("run ch2_open_loop_sine, no hydrocli.run.lifecycle", no_freeze),
         ]
         if args.only_cli:
             cases = [(label, cmd) for label, cmd in cases if not label.startswith("run ")]

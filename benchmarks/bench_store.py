@@ -73,7 +73,9 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=15)
     args = ap.parse_args()
     sys.path.insert(0, str(ROOT))
-    from hydrocli import metrics, provenance, runner, store  # first: it sets the BLAS threads
+    from hydrocli.judge import metrics  # first: it sets the BLAS threads
+    from hydrocli.run import provenance, runner
+    from hydrocli.storage import store
     import h5py
     from hydrocli.config import load_config
 

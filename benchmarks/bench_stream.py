@@ -31,7 +31,7 @@ _TIMER = r"""
 import json, statistics, sys, tempfile, time
 from pathlib import Path
 from hydrocli.config import load_config
-from hydrocli import runner
+from hydrocli.run import runner
 cfg = load_config(sys.argv[1], ["duration=10"])
 runner.simulate(cfg)
 sim, exe = [], []

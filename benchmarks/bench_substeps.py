@@ -37,9 +37,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from hydrocli.config import load_config  # noqa: E402
-from hydrocli.engine import run_loop  # noqa: E402
-from hydrocli.plants import adaptive, integrator  # noqa: E402
-from hydrocli.runner import build  # noqa: E402
+from hydrocli.run.engine import run_loop  # noqa: E402
+from hydrocli.model.plants import adaptive, integrator  # noqa: E402
+from hydrocli.run.runner import build  # noqa: E402
 
 SCENARIOS = ("ch2_open_loop_sine", "rig_ch6_force_tracking_1hz")
 SETTINGS = (("fixed 3", ["substeps=3"]), ("fixed 10 (default)", ["substeps=10"]), ("fixed 20", ["substeps=20"]),

@@ -56,9 +56,11 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds of pure loops and the sweep (0: none)")
     args = ap.parse_args()
     sys.path.insert(0, str(ROOT))
-    from hydrocli import metrics, provenance, runner, store  # first: it sets the BLAS threads
+    from hydrocli.judge import metrics  # first: it sets the BLAS threads
+    from hydrocli.run import provenance, runner
+    from hydrocli.storage import store
     from hydrocli.config import load_config
-    from hydrocli.engine import run_loop
+    from hydrocli.run.engine import run_loop
     from hydrocli.sweep import spec as sspec
     from hydrocli.sweep.executors import LocalPool
     from hydrocli.sweep.run import run_sweep
@@ -198,8 +200,8 @@ _POINTS: list = []  # the sweep's points, for the pure-loop workers (forked: the
 
 def _pure_loops(idx: list[int]) -> list[float]:
     """Loop CPU [s] of the points ``idx``, each built and run in memory (no storing, no metrics)."""
-    from hydrocli import runner
-    from hydrocli.engine import run_loop
+    from hydrocli.run import runner
+    from hydrocli.run.engine import run_loop
 
     out = []
     for i in idx:

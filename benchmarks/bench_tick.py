@@ -13,7 +13,7 @@ reduced_open_loop, reduced_backstepping), in ms of CPU time per simulated second
   this computation;
 * engine, Python tick: ``engine.run_loop(..., tick="python")`` (the interpreter runs the tick);
 * engine, compiled tick: ``engine.run_loop`` (the default: the parts' kernels composed into one
-  cached kernel, hydrocli.kernels.tick_runner), which also evaluates the reference block by
+  cached kernel, hydrocli.model.kernels.tick_runner), which also evaluates the reference block by
   block, copies the rows to the sink and looks at the clock between chunks.
 
 It checks that the reference computes the same rows as the engine (bit for bit), so the
@@ -36,8 +36,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from hydrocli.backends.sim import advance_tick, sample_tick  # noqa: E402
-from hydrocli.controllers.backstepping import tracking_step  # noqa: E402
-from hydrocli.estimators import observe_step  # noqa: E402
+from hydrocli.model.controllers.backstepping import tracking_step  # noqa: E402
+from hydrocli.model.estimators import observe_step  # noqa: E402
 
 PRESETS = ("ch2_open_loop_sine", "rig_ch4_pressure_tracking", "reduced_open_loop", "reduced_backstepping")
 
@@ -63,7 +63,7 @@ def reference_loop(model, x, p, cal, noise, u_sat, aux, y, blog, op, ost, z, cp,
 
 def reference(cfg):
     """(seconds, rows as {name: column}) of the hand-written loop on a freshly built experiment."""
-    from hydrocli.runner import build
+    from hydrocli.run.runner import build
 
     ex = build(cfg)
     b, c, n = ex.backend, ex.controller, cfg.n_ticks
@@ -92,8 +92,8 @@ def reference(cfg):
 
 
 def engine(cfg, tick: str):
-    from hydrocli.engine import run_loop
-    from hydrocli.runner import build
+    from hydrocli.run.engine import run_loop
+    from hydrocli.run.runner import build
 
     ex = build(cfg)
     t0 = time.process_time()

@@ -31,8 +31,8 @@ def main() -> None:
     args = ap.parse_args()
     sys.path.insert(0, str(ROOT))
     from hydrocli.config import load_config
-    from hydrocli.engine import run_loop
-    from hydrocli.runner import build
+    from hydrocli.run.engine import run_loop
+    from hydrocli.run.runner import build
 
     cfgs, per, cpu = {}, {"sampled": [], "continuous": []}, {"sampled": [], "continuous": []}
     for timing in per:

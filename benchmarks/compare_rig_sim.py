@@ -33,10 +33,10 @@ def main() -> None:
                     "to run a sim preset on the rig")
     args = ap.parse_args()
     sys.path.insert(0, str(ROOT))
-    from hydrocli import metrics
+    from hydrocli.judge import metrics
     from hydrocli.config import load_config
-    from hydrocli.engine import run_loop
-    from hydrocli.runner import build
+    from hydrocli.run.engine import run_loop
+    from hydrocli.run.runner import build
 
     ov = list(args.overrides) + ([f"duration={args.duration}"] if args.duration else [])
     rig_cfg = load_config(args.config, ov)

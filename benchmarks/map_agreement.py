@@ -4,7 +4,7 @@
 
 The measured map: one simulation per cell (the nonlinear detailed plant with its friction,
 the friction feed-forward and the median on, as configured), 3 s, judged over t >= 1 s:
-unstable when the run fails, the run's own verdict says so (hydrocli.metrics), or the
+unstable when the run fails, the run's own verdict says so (hydrocli.judge.metrics), or the
 command sits on its limit for more than 1 % of the ticks (a loop that is unstable in small
 signal grows until the command saturates: a limit cycle, MODEL.md §7's last point; the
 verdict on main does not catch that yet).
@@ -20,7 +20,8 @@ import csv
 import time
 from pathlib import Path
 
-from hydrocli import metrics, runner
+from hydrocli.judge import metrics
+from hydrocli.run import runner
 from hydrocli.analysis import stability
 from hydrocli.config import load_config
 

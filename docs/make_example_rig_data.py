@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hydrocli import runner
+from hydrocli.run import runner
 from hydrocli.config import load_config
 
 ROOT = Path(__file__).resolve().parents[1]

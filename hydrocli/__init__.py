@@ -17,8 +17,8 @@ _os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 def _numba_cache() -> None:
     """Key numba's cache of each kernel module by its source and the sources it imports, so an
-    edit recompiles only what it can change and a stale kernel is impossible (hydrocli.kernels)."""
-    from hydrocli.kernels import setup_cache
+    edit recompiles only what it can change and a stale kernel is impossible (hydrocli.model.kernels)."""
+    from hydrocli.model.kernels import setup_cache
 
     setup_cache(__version__)
 

@@ -2,7 +2,7 @@
 
 import sys
 
-from hydrocli.interrupt import install_early
+from hydrocli.run.interrupt import install_early
 
 install_early()  # before the imports below: SIGTERM during start-up is one line and exit 130
 try:

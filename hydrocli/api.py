@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from hydrocli.config import ConfigError
-from hydrocli.store import StoreError
+from hydrocli.storage.store import StoreError
 from hydrocli.sweep.manifest import SweepError
 from hydrocli.sweep.table import Table
 
@@ -57,7 +57,7 @@ class Run:
 
     def _load(self) -> None:
         if self._signals is None:
-            from hydrocli import store
+            from hydrocli.storage import store
 
             self._signals, self._units, _ = store.load_signals(self.path)
 
@@ -83,7 +83,8 @@ def _from_info(info) -> Run:
 
 def run(config, overrides: list[str] | tuple = (), runs_dir=None) -> Run:
     """Validate, run and store one experiment (as ``hydroservo run``); the stored run."""
-    from hydrocli import runner, store
+    from hydrocli.run import runner
+    from hydrocli.storage import store
     from hydrocli.config import load_config
 
     cfg = load_config(Path(config), list(overrides))
@@ -121,14 +122,14 @@ def sweep(target, overrides: list[str] | tuple = (), runs_dir=None, *, name: str
 
 def load_run(run_id: str, runs_dir=None) -> Run:
     """A stored run by id (or unique prefix, or path)."""
-    from hydrocli import store
+    from hydrocli.storage import store
 
     return _from_info(store.info(_root(runs_dir), run_id))
 
 
 def load_runs(runs_dir=None, sweep: str | None = None) -> list[Run]:
     """Every stored run, newest first; only those of one sweep when ``sweep`` is given."""
-    from hydrocli import store
+    from hydrocli.storage import store
 
     runs = store.list_runs(_root(runs_dir))
     if sweep is not None:

@@ -47,7 +47,7 @@ def interrupt_at(monkeypatch):
     """interrupt_at(k): the open-loop controller raises KeyboardInterrupt at tick k (a Ctrl-C)."""
 
     def arm(tick: int = 100) -> None:
-        from hydrocli.controllers import REGISTRY
+        from hydrocli.model.controllers import REGISTRY
 
         cls = REGISTRY["open_loop"]
         step = cls.step
@@ -64,7 +64,7 @@ def interrupt_at(monkeypatch):
 
 @pytest.fixture(scope="session")
 def params():
-    from hydrocli.params import PlantParams
+    from hydrocli.model.params import PlantParams
 
     return PlantParams()
 
@@ -82,7 +82,7 @@ def short(path: Path | str = OPEN_LOOP_SINE, duration: float = 1.0, *overrides: 
 
 
 def simulate(cfg):
-    from hydrocli import runner
+    from hydrocli.run import runner
 
     return runner.simulate(cfg)
 

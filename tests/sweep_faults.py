@@ -15,7 +15,7 @@ RAISE, EXIT, KILL, HANG, WARMUP = 101, 102, 103, 104, 105
 
 
 def install() -> None:
-    from hydrocli import runner
+    from hydrocli.run import runner
 
     execute, simulate = runner.execute, runner.simulate
 

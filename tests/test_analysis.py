@@ -16,7 +16,7 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from hydrocli import runner
+from hydrocli.run import runner
 from hydrocli.analysis import identify as ident
 from hydrocli.analysis import linearize, stability
 from hydrocli.analysis.frf import run_frf, second_order_zoh
@@ -206,7 +206,7 @@ def test_import_the_example_data_and_compare_with_its_sim_twin(tmp_path):
         assert f["signals"]["t"].shape == (10000,)
     assert cli("list", "--runs-dir", runs).exit_code == 0
     assert cli("show", run_dir.name, "--runs-dir", runs).exit_code == 0
-    from hydrocli import plots
+    from hydrocli.analysis import plots
 
     stems = {spec.name for spec in plots.select([load_run(run_dir / "run.h5", (7.0, 10.0))])}
     assert {"position", "load_pressure", "friction_velocity"} <= stems and "velocity" not in stems  # no truth
@@ -261,7 +261,7 @@ def test_export_round_trips(noisy_ch2, root, tmp_path, fmt):
 
 
 def test_plot_window_and_overlays_into_their_own_folder(noisy_ch2, valve_run, root):
-    from hydrocli import plots
+    from hydrocli.analysis import plots
 
     figs = dict(plots.build_figures([load_run(noisy_ch2.path, (2.0, 3.0))]))
     t = figs["position"].axes[0].get_lines()[0].get_xdata()
@@ -276,7 +276,7 @@ def test_plot_window_and_overlays_into_their_own_folder(noisy_ch2, valve_run, ro
 
 
 def test_measured_channels_are_drawn_next_to_the_truth(noisy_ch2):
-    from hydrocli import plots
+    from hydrocli.analysis import plots
 
     figs = dict(plots.build_figures([load_run(noisy_ch2.path)]))
     labels = [ln.get_label() for ln in figs["load_pressure"].axes[0].get_lines()]
@@ -292,7 +292,7 @@ def test_min_max_decimation_keeps_every_extreme():
 
 
 def test_figures_drawn_by_two_processes_are_the_same_files(noisy_ch2, tmp_path):
-    from hydrocli import plots
+    from hydrocli.analysis import plots
 
     one = plots.render([noisy_ch2.path], tmp_path / "one", "svg", workers=1)
     two = plots.render([noisy_ch2.path], tmp_path / "two", "svg", workers=2)

@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 
 from conftest import CLOSED_LOOP_SINE, OPEN_LOOP_SINE, ROOT, SHIPPED_CONFIGS
 from hydrocli.cli import app
-from hydrocli.params import PlantParams
+from hydrocli.model.params import PlantParams
 
 COMMANDS = ("run", "validate", "list", "show", "params", "plot")
 
@@ -91,7 +91,7 @@ def test_bad_config_exits_2_with_one_line(cli, runs_dir, command, path, override
 
 
 def test_unknown_controller_lists_the_allowed_ones(cli, runs_dir):
-    from hydrocli.controllers import REGISTRY
+    from hydrocli.model.controllers import REGISTRY
 
     line = _one_error_line(cli("run", OPEN_LOOP_SINE, "controller.type=foo", "--runs-dir", runs_dir))
     assert "unknown controller 'foo'" in line

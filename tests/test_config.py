@@ -7,7 +7,7 @@ import pytest
 
 from conftest import CLOSED_LOOP_SINE, OPEN_LOOP_SINE, SHIPPED_CONFIGS, load
 from hydrocli.config import ConfigError, from_yaml_text, load_config, parse_override
-from hydrocli.params import NON_NEGATIVE, POSITIVE, PlantParams
+from hydrocli.model.params import NON_NEGATIVE, POSITIVE, PlantParams
 
 
 def _error(path=OPEN_LOOP_SINE, *overrides) -> str:
@@ -163,7 +163,7 @@ def test_infinite_duration_or_rate_is_a_config_error(override):
 
 
 def test_controller_type_error_lists_the_registry():
-    from hydrocli.controllers import REGISTRY
+    from hydrocli.model.controllers import REGISTRY
 
     msg = _error(OPEN_LOOP_SINE, "controller.type=foo")
     for name in REGISTRY:

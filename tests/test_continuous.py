@@ -8,10 +8,10 @@ import pytest
 from conftest import CONFIGS
 
 from hydrocli.config import ConfigError, load_config
-from hydrocli.params import PARAM_SETS, PlantParams
-from hydrocli.plants import integrator, pack
-from hydrocli.plants.operating_point import operating_point
-from hydrocli.runner import simulate
+from hydrocli.model.params import PARAM_SETS, PlantParams
+from hydrocli.model.plants import integrator, pack
+from hydrocli.model.plants.operating_point import operating_point
+from hydrocli.run.runner import simulate
 
 REDUCED = CONFIGS / "reduced_backstepping.yaml"
 BASE = ["duration=1", "metrics.settle_time=0", "controller.velocity.median=false"]
@@ -137,7 +137,7 @@ def test_the_resolved_config_of_every_preset_builds(path):
     import yaml
 
     from hydrocli.config import validate_dict
-    from hydrocli.runner import build
+    from hydrocli.run.runner import build
 
     cfg = load_config(path, ["duration=0.01", "metrics.settle_time=0"])
     build(validate_dict(yaml.safe_load(cfg.resolved_yaml())))

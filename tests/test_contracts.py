@@ -13,13 +13,13 @@ import pytest
 from pydantic import ValidationError
 
 from conftest import REDUCED_OPEN_LOOP, SHIPPED_CONFIGS, load
-from hydrocli import estimators as est
-from hydrocli import runner
+from hydrocli.model import estimators as est
+from hydrocli.run import runner
 from hydrocli.backends.sim import SIGNALS as BACKEND_SIGNALS
 from hydrocli.config import load_config, validate_dict
-from hydrocli.controllers import REGISTRY, Controller
-from hydrocli.params import PlantParams
-from hydrocli.plants import MODELS, integrator, pack
+from hydrocli.model.controllers import REGISTRY, Controller
+from hydrocli.model.params import PlantParams
+from hydrocli.model.plants import MODELS, integrator, pack
 
 P = PlantParams()
 T = 1e-3

@@ -16,7 +16,7 @@ import pytest
 from typer.testing import CliRunner
 
 from conftest import OPEN_LOOP_SINE, ROOT, short
-from hydrocli import store
+from hydrocli.storage import store
 from hydrocli.cli import app
 
 pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
@@ -146,8 +146,8 @@ def test_ctrl_c_or_sigterm_at_a_random_moment(tmp_path, trial):
 def test_a_signal_between_the_run_folder_and_the_loop_leaves_nothing(tmp_path, monkeypatch):
     """The run folder exists before the loop's own ways out take over (the sink is being made):
     a signal there leaves no folder that would read crashed, and says interrupted."""
-    from hydrocli import runner
-    from hydrocli.interrupt import Interrupted
+    from hydrocli.run import runner
+    from hydrocli.run.interrupt import Interrupted
 
     def signalled(*a, **k):
         raise Interrupted("sigterm")
@@ -161,7 +161,8 @@ def test_a_signal_between_the_run_folder_and_the_loop_leaves_nothing(tmp_path, m
 def test_a_real_signal_while_the_metrics_are_computed_is_held_and_the_run_kept(tmp_path, monkeypatch):
     """SIGINT delivered while the metrics run: it is held (never raised half-way), the metrics
     finish, and the run is stored interrupted with every row."""
-    from hydrocli import runner, store
+    from hydrocli.run import runner
+    from hydrocli.storage import store
 
     metrics = runner._metrics_from_file
 
@@ -185,9 +186,9 @@ def test_a_writer_killed_between_its_file_image_and_its_attributes_leaves_a_cras
     script = f"""
 import os
 from pathlib import Path
-from hydrocli import store
+from hydrocli.storage import store
 from hydrocli.config import load_config
-from hydrocli import runner
+from hydrocli.run import runner
 store._set_attrs = lambda *a, **k: os._exit(9)
 runner.execute(load_config({str(OPEN_LOOP_SINE)!r}, ["duration=30"]), Path({str(runs)!r}))
 """
@@ -204,7 +205,7 @@ runner.execute(load_config({str(OPEN_LOOP_SINE)!r}, ["duration=30"]), Path({str(
     with pytest.raises(store.StoreError, match="stored no rows .crashed before its first hand-over"):
         store.load_signals(run / "run.h5")
     # watch says so too, at once (it used to retry, then call it not a readable run)
-    from hydrocli import watch
+    from hydrocli.cli import watch
 
     lines = []
     snap = watch.watch(run / "run.h5", lines.append, interval=0.01, timeout=5.0)

@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 
 from conftest import ROOT, load
-from hydrocli import tracking_metrics as tm
-from hydrocli import verdict
+from hydrocli.judge import tracking_metrics as tm
+from hydrocli.judge import verdict
 
 
 def test_a_cached_design_gives_the_same_bits_and_follows_its_time_axis(monkeypatch):

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from conftest import CLOSED_LOOP_SINE, OPEN_LOOP_SINE, REDUCED_OPEN_LOOP, short, simulate
-from hydrocli import runner
-from hydrocli.controllers import REGISTRY
-from hydrocli.params import PlantParams
-from hydrocli.plants import integrator, reduced
+from hydrocli.run import runner
+from hydrocli.model.controllers import REGISTRY
+from hydrocli.model.params import PlantParams
+from hydrocli.model.plants import integrator, reduced
 
 P = PlantParams()
 NOISY = ("sensors.enabled=true", "sensors.load_pressure.noise=0.01",

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.signal import lfilter, lfilter_zi
 
-from hydrocli import estimators as est
+from hydrocli.model import estimators as est
 
 T = 1e-3
 

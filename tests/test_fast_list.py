@@ -15,7 +15,9 @@ import pytest
 from typer.testing import CliRunner
 
 from conftest import CONFIGS, OPEN_LOOP_SINE, ROOT
-from hydrocli import metric_names, metrics, output, runindex, store
+from hydrocli.judge import metric_names, metrics
+from hydrocli.cli import output
+from hydrocli.storage import runindex, store
 from hydrocli.backends import timing_metrics
 from hydrocli.cli import app
 
@@ -99,7 +101,7 @@ def test_store_reexports_the_index_side():
 
 
 def test_key_metrics_table_is_what_the_metrics_produce():
-    """The light table of list's metrics is hydrocli.metrics' own, and every name in it is a
+    """The light table of list's metrics is hydrocli.judge.metrics' own, and every name in it is a
     metric the metrics modules produce, with the units the table says."""
     assert metrics.KEY_METRICS is metric_names.KEY_METRICS
     res = invoke("run", CONFIGS / "sim_ch6_force_tracking_1hz.yaml", "duration=0.3", "metrics.settle_time=0",
@@ -141,7 +143,7 @@ def test_the_entry_a_run_records_is_the_one_its_file_gives(tmp_path, name, monke
     """``runindex.record`` makes the entry from what the writer has just stored (no read-back):
     it equals, field by field, the entry ``list`` makes from the file."""
     from conftest import short
-    from hydrocli import runner
+    from hydrocli.run import runner
 
     out = runner.execute(short(CONFIGS / f"{name}.yaml", 0.3, "metrics.settle_time=0"), tmp_path)
     read_back = runindex._entry

@@ -10,9 +10,9 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from conftest import OPEN_LOOP_SINE, load, simulate
-from hydrocli.friction import friction_curve, friction_force, holds_stick
-from hydrocli.params import PlantParams
-from hydrocli.plants import detailed, integrator, reduced
+from hydrocli.model.friction import friction_curve, friction_force, holds_stick
+from hydrocli.model.params import PlantParams
+from hydrocli.model.plants import detailed, integrator, reduced
 
 P = PlantParams()
 

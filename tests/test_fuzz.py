@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from conftest import OPEN_LOOP_SINE
-from hydrocli import store
+from hydrocli.storage import store
 from hydrocli.cli import app
 
 FUZZ = settings(max_examples=30, deadline=None, derandomize=True, database=None,

@@ -1,4 +1,4 @@
-"""The kernel cache is keyed per module (hydrocli.kernels): an edit to one kernel module
+"""The kernel cache is keyed per module (hydrocli.model.kernels): an edit to one kernel module
 recompiles its kernels and those of the modules importing it, and loads every other one."""
 
 from __future__ import annotations
@@ -19,9 +19,9 @@ from conftest import ROOT
 CHILD = r"""
 import json
 import numpy as np
-from hydrocli import friction, sensors
-from hydrocli.plants import detailed
-from hydrocli.params import PlantParams
+from hydrocli.model import friction, sensors
+from hydrocli.model.plants import detailed
+from hydrocli.model.params import PlantParams
 
 friction.friction_force(0.01, 100.0, 225.0, 225.0, 240.0, 220.0, -1700.0, 0.1, 20.0, 0.005)
 sensors.measure(0.1, np.zeros((3, 5)), np.zeros(3), 0)
@@ -78,7 +78,7 @@ def test_an_edit_recompiles_the_edited_module_and_its_importers_only(package_cop
 
 
 def test_module_key_follows_imports_transitively():
-    from hydrocli import kernels
+    from hydrocli.model import kernels
 
     pkg = kernels.PACKAGE
 
@@ -93,7 +93,7 @@ def test_module_key_follows_imports_transitively():
 
     assert closure("friction.py") == {"__init__.py", "kernels.py", "friction.py"}
     sim = closure("backends/sim.py")
-    # from hydrocli.plants import adaptive, integrator: the package and both submodules, and
+    # from hydrocli.model.plants import adaptive, integrator: the package and both submodules, and
     # what they import in turn (detailed -> friction)
     assert {"plants/__init__.py", "plants/adaptive.py", "plants/integrator.py", "plants/detailed.py",
             "friction.py", "sensors.py", "layout.py"} <= sim
@@ -104,7 +104,7 @@ def test_module_key_follows_imports_transitively():
 def test_the_compile_notice_is_said_once_when_numba_compiles():
     from numba import njit
 
-    from hydrocli.kernels import NOTICE, compile_notice
+    from hydrocli.model.kernels import NOTICE, compile_notice
 
     said = []
     stop = compile_notice(said.append)

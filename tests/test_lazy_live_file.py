@@ -17,7 +17,8 @@ import pytest
 from typer.testing import CliRunner
 
 from conftest import OPEN_LOOP_SINE, ROOT, short
-from hydrocli import runner, store
+from hydrocli.run import runner
+from hydrocli.storage import store
 from hydrocli.cli import app
 from hydrocli.config import load_config
 
@@ -58,7 +59,7 @@ def test_a_run_killed_before_its_first_hand_over_reads_crashed(tmp_path):
     script = textwrap.dedent(f"""
         import sys, time
         from pathlib import Path
-        from hydrocli import runner
+        from hydrocli.run import runner
         from hydrocli.config import load_config
         def progress(k):
             print("ticking", flush=True)

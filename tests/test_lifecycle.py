@@ -1,4 +1,4 @@
-"""The CLI pauses Python's cyclic collector through start-up and the loop (hydrocli.lifecycle,
+"""The CLI pauses Python's cyclic collector through start-up and the loop (hydrocli.run.lifecycle,
 issue 8): what makes that safe, and where it is resumed."""
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ import time
 import pytest
 from typer.testing import CliRunner
 
-import hydrocli.runner as runner_mod
+import hydrocli.run.runner as runner_mod
 from conftest import CONFIGS, OPEN_LOOP_SINE, ROOT, SHIPPED_CONFIGS
-from hydrocli import lifecycle
+from hydrocli.run import lifecycle
 from hydrocli.cli import app
 from hydrocli.config import load_config
 

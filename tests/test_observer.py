@@ -8,9 +8,9 @@ import pytest
 from conftest import CONFIGS
 
 from hydrocli.config import ConfigError, load_config
-from hydrocli.controllers import REGISTRY
-from hydrocli.estimators import OP, Observer, ObserverConfig, kalman_design
-from hydrocli.runner import simulate
+from hydrocli.model.controllers import REGISTRY
+from hydrocli.model.estimators import OP, Observer, ObserverConfig, kalman_design
+from hydrocli.run.runner import simulate
 
 T = 1e-3
 
@@ -72,7 +72,7 @@ def test_observer_options_are_checked():
 
 
 def _errors(preset: str, overrides: list[str]) -> tuple[float, float]:
-    from hydrocli import metrics
+    from hydrocli.judge import metrics
 
     cfg = load_config(CONFIGS / preset, overrides)
     res = simulate(cfg)
@@ -142,13 +142,13 @@ def test_observer_roll_off_is_a_butterworth_on_its_velocity():
         b, a = butter(order, 2.0 * cutoff / (2.0 * np.pi) * T)
         np.testing.assert_allclose(z[:, 1], lfilter(b, a, raw), rtol=1e-9, atol=1e-12)
         # a_hat is still the LPD of the velocity the controller gets
-        from hydrocli.estimators import lpd_filter
+        from hydrocli.model.estimators import lpd_filter
 
         np.testing.assert_allclose(z[:, 4], lpd_filter(z[:, 1], 70.0, T, np.zeros(2))[0], rtol=1e-9, atol=1e-9)
 
 
 def test_observer_force_input_and_acceleration_roll_off_options():
-    from hydrocli.estimators import butter_coefficients, iir_filter, lpd_filter
+    from hydrocli.model.estimators import butter_coefficients, iir_filter, lpd_filter
 
     y = _synthetic()
     base = dict(velocity="observer", median=False, model=MODEL, pressure_filter=True)

@@ -19,14 +19,16 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from hydrocli import plots, runner, store
+from hydrocli.analysis import plots
+from hydrocli.run import runner
+from hydrocli.storage import store
 from hydrocli.analysis import runs as R
 from hydrocli.analysis import stability as S
 from hydrocli.analysis.identify import model_friction_curve, slip_friction
 from hydrocli.cli import app
 from hydrocli.config import load_config
-from hydrocli.friction import friction_force
-from hydrocli.params import PARAM_SETS
+from hydrocli.model.friction import friction_force
+from hydrocli.model.params import PARAM_SETS
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"

@@ -1,4 +1,4 @@
-"""hydrocli.plots: thesis-style figures of stored runs (thesis Figs. 2.5-2.10, 4.3-4.6, 6.5).
+"""hydrocli.analysis.plots: thesis-style figures of stored runs (thesis Figs. 2.5-2.10, 4.3-4.6, 6.5).
 
 Two short real runs (2 s, settle_time 0.5 s) are made once per module; tracking
 runs are written from the open-loop run's signals plus the signals a tracking
@@ -17,7 +17,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from hydrocli import plots, runner, store
+from hydrocli.analysis import plots
+from hydrocli.run import runner
+from hydrocli.storage import store
 from hydrocli.cli import app
 from hydrocli.config import load_config
 
@@ -143,7 +145,7 @@ def test_friction_estimate_recovers_the_model_friction_while_sliding(sine_run):
 
 
 def test_friction_estimate_contact_spring_is_one_sided():
-    from hydrocli.params import PlantParams
+    from hydrocli.model.params import PlantParams
 
     P = PlantParams(x_s=0.01)
     t = np.linspace(0, 1, 11)
@@ -333,6 +335,6 @@ def test_cli_plot_bad_run_is_one_line(plot_root, tmp_path):
 
 
 def test_running_does_not_import_matplotlib():
-    code = ("import sys, hydrocli.cli, hydrocli.runner, hydrocli.store; "
+    code = ("import sys, hydrocli.cli, hydrocli.run.runner, hydrocli.storage.store; "
             "sys.exit(1 if 'matplotlib' in sys.modules else 0)")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0

@@ -79,7 +79,7 @@ DIRECTIVES = {"base"}
 
 @pytest.mark.parametrize("key", [k for k in _reference_keys() if k not in DIRECTIVES])
 def test_every_documented_key_exists(key):
-    from hydrocli import overrides
+    from hydrocli.config import overrides
     from hydrocli.config import SCHEMA
 
     raw = {"name": "x", "controller": {"type": "adaptive_backstepping"}, "plant": {"initial": {}},

@@ -12,7 +12,7 @@ import pytest
 from conftest import CONFIGS, OPEN_LOOP_SINE, load
 from hydrocli.backends.drivers import SOFTWARE, DriverError
 from hydrocli.config import ConfigError
-from hydrocli.engine import FAILED, INTERRUPTED, run_loop
+from hydrocli.run.engine import FAILED, INTERRUPTED, run_loop
 
 RIG_PRESET = CONFIGS / "rig_ch6_force_tracking_1hz_daq.yaml"
 
@@ -70,7 +70,7 @@ def _daq_cfg(*overrides):
 
 
 def _run(cfg, driver, n=None):
-    from hydrocli import runner
+    from hydrocli.run import runner
 
     ex = runner.build(cfg)
     ex.backend.driver = driver
@@ -162,7 +162,7 @@ def test_stall_is_an_overrun_and_the_stop_policy_acts():
 
 def test_open_failure_is_a_failed_run_at_t0():
     cfg = _daq_cfg("duration=0.05", "backend.address=unix:/nonexistent/rig.sock")
-    from hydrocli import runner
+    from hydrocli.run import runner
 
     ex = runner.build(cfg)
     res = run_loop(ex.backend, ex.controller, ex.reference_at, cfg.n_ticks, cfg.T, cfg.command_limit, ex.ref_unit)

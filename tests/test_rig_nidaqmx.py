@@ -14,7 +14,7 @@ import pytest
 
 from conftest import OPEN_LOOP_SINE, load
 from hydrocli.backends.drivers import HARDWARE, SOFTWARE, DriverError
-from hydrocli.engine import FAILED, INTERRUPTED, run_loop
+from hydrocli.run.engine import FAILED, INTERRUPTED, run_loop
 
 
 class FakeDaqError(Exception):
@@ -163,7 +163,7 @@ def _cfg(*overrides):
 
 
 def _run(cfg):
-    from hydrocli import runner
+    from hydrocli.run import runner
 
     ex = runner.build(cfg)
     res = run_loop(ex.backend, ex.controller, ex.reference_at, cfg.n_ticks, cfg.T, cfg.command_limit, ex.ref_unit)

@@ -123,8 +123,8 @@ def test_closed_loop_on_the_rig_tracks_like_the_sim(tmp_path, shared_rig):
     # error of a closed loop is within what jitter and 12-bit quantisation explain (open loop would
     # integrate every late tick into a position drift, so the comparison is closed loop)
     from hydrocli.config import load_config
-    from hydrocli.metrics import compute
-    from hydrocli.runner import simulate
+    from hydrocli.judge.metrics import compute
+    from hydrocli.run.runner import simulate
 
     cfg = CONFIGS / "ch2_closed_loop_sine.yaml"
     res = CliRunner().invoke(app, ["run", str(cfg), *DAQ, "duration=2", f"backend.address={shared_rig[0]}",

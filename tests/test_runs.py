@@ -15,7 +15,7 @@ import yaml
 from typer.testing import CliRunner
 
 from conftest import CLOSED_LOOP_SINE, OPEN_LOOP_SINE, ROOT
-from hydrocli import store
+from hydrocli.storage import store
 from hydrocli.cli import app
 
 
@@ -78,7 +78,7 @@ def test_provenance_is_stored(runs):
 
 
 def test_no_git_means_no_commit_attribute(monkeypatch):
-    from hydrocli import provenance
+    from hydrocli.run import provenance
 
     provenance.git_commit.cache_clear()
     monkeypatch.setenv("PATH", "/nonexistent")
@@ -137,7 +137,7 @@ def test_table_percent_error_uses_the_tables_own_amplitude(runs):
 
 def test_constant_reference_reports_no_percent_error(tmp_path):
     from conftest import short, simulate
-    from hydrocli import metrics
+    from hydrocli.judge import metrics
 
     cfg = short(CLOSED_LOOP_SINE, 0.3, "reference.kind=constant", "reference.offset=0.002")
     out = metrics.compute(simulate(cfg).as_dict(), cfg)
@@ -366,7 +366,7 @@ def test_json_config_error_is_json_on_stdout(tmp_path):
 
 
 def test_json_has_no_nan():
-    from hydrocli.output import dumps
+    from hydrocli.cli.output import dumps
 
     text = dumps({"a": float("nan"), "b": [np.float64("inf"), 1.5], "c": np.float32(2)})
     assert json.loads(text) == {"a": None, "b": [None, 1.5], "c": 2.0}

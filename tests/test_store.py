@@ -13,11 +13,13 @@ import numpy as np
 import pytest
 
 from conftest import MODEL_SIGNALS, OPEN_LOOP_SINE, REDUCED_OPEN_LOOP, short
-from hydrocli import __version__, runner, store
+from hydrocli import __version__
+from hydrocli.run import runner
+from hydrocli.storage import store
 from hydrocli.backends.sim import SimBackend
 from hydrocli.config import from_yaml_text
-from hydrocli.controllers import REGISTRY
-from hydrocli.params import PlantParams
+from hydrocli.model.controllers import REGISTRY
+from hydrocli.model.params import PlantParams
 
 
 @pytest.fixture(scope="module")

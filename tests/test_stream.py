@@ -18,11 +18,12 @@ import pytest
 from typer.testing import CliRunner
 
 from conftest import CLOSED_LOOP_SINE, CONFIGS, OPEN_LOOP_SINE, REDUCED_OPEN_LOOP, short
-from hydrocli import runner, store
+from hydrocli.run import runner
+from hydrocli.storage import store
 from hydrocli.backends import BackendFault
 from hydrocli.backends.sim import SimBackend
 from hydrocli.cli import app
-from hydrocli.engine import signal_specs
+from hydrocli.run.engine import signal_specs
 
 NOISY = ("sensors.enabled=true", "sensors.load_pressure.noise=0.01", "sensors.position.noise=0.002", "seed=11")
 
@@ -248,7 +249,7 @@ class _Recorder:
     """Records, in order, the backend's stop() and every block the loop hands to the writer."""
 
     def __init__(self, monkeypatch):
-        from hydrocli.stream import FileSink
+        from hydrocli.storage.stream import FileSink
 
         self.events = []
         stop, submit = SimBackend.stop, FileSink.submit
@@ -278,7 +279,7 @@ def test_completion_stops_first_then_writes_the_last_block(tmp_path, monkeypatch
 
 def test_an_exception_in_a_part_fails_the_run_with_its_rows(tmp_path, monkeypatch):
     rec = _Recorder(monkeypatch)
-    from hydrocli.controllers import REGISTRY
+    from hydrocli.model.controllers import REGISTRY
 
     cls = REGISTRY["open_loop"]
     step = cls.step
@@ -343,7 +344,7 @@ def test_a_signal_while_the_file_is_made_leaves_nothing(tmp_path, monkeypatch):
     left, and the interrupt is raised (the CLI says so in one line, exit 130)."""
     import signal
 
-    from hydrocli.interrupt import Interrupted
+    from hydrocli.run.interrupt import Interrupted
 
     # (a simulation's streamed file is made at its first hand-over, lazily: what it makes at
     # the start is its start sidecar)
@@ -448,7 +449,7 @@ def test_watch_follows_a_live_run_until_it_ends(tmp_path):
 def test_a_simulation_hands_its_column_buffers_over_and_a_pool_buffer_is_copied(tmp_path):
     """A simulation's sink gives each block's buffer (laid out by column) to the writer, which
     keeps it as it is; a rig's pooled buffer is reused, so the writer copies it."""
-    from hydrocli.stream import FileSink
+    from hydrocli.storage.stream import FileSink
 
     specs = [("a", "m", ""), ("b", "Pa", "")]
     (tmp_path / "r").mkdir()
@@ -592,7 +593,7 @@ def test_rows_are_handed_over_at_least_once_a_second_of_wall_time(tmp_path, monk
     so far are handed over anyway (here the clock is made to say a second passed every time).
     A paced backend has no compiled tick (python); the compiled tick looks at the clock between
     its chunks (here made as short as the interpreter's look, 64 ticks)."""
-    from hydrocli import engine
+    from hydrocli.run import engine
     from hydrocli.backends.sim import SimBackend
 
     rec = _Recorder(monkeypatch)

@@ -1,4 +1,4 @@
-"""substeps: fixed N (the default, unchanged bit for bit) and auto (hydrocli.plants.adaptive)."""
+"""substeps: fixed N (the default, unchanged bit for bit) and auto (hydrocli.model.plants.adaptive)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 
 from conftest import CONFIGS, SHIPPED_CONFIGS
 from hydrocli.config import ConfigError, load_config
-from hydrocli.runner import simulate
+from hydrocli.run.runner import simulate
 
 #: sha256 (first 32 hex digits) over every signal's name and float64 bytes of simulate() on each
 #: shipped sim-backend preset at duration=1, computed on main just before substeps: auto was merged

@@ -226,7 +226,8 @@ def test_rebuild_and_adoption(cli, runs_dir):
 def test_a_point_stores_the_config_text_its_parent_made(runs_dir):
     """The parent resolves each point once (key and YAML text); the run stores that very text,
     which is the point's own resolved config (its config_sha256 is that config's)."""
-    from hydrocli import api, store
+    from hydrocli import api
+    from hydrocli.storage import store
     from hydrocli.config import load_config
 
     api.sweep(REDUCED_OPEN_LOOP, ["duration=0.2", "reference.amplitude=0.5,2.0"], runs_dir, workers=1)

@@ -17,7 +17,8 @@ import pytest
 import sweep_faults
 from conftest import REDUCED_OPEN_LOOP, ROOT
 
-from hydrocli import store, api
+from hydrocli import api
+from hydrocli.storage import store
 
 
 def _faulty_sweep(tmp_path: Path) -> Path:

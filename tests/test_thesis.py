@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from conftest import CONFIGS, SHIPPED_CONFIGS
 
-from hydrocli import metrics
+from hydrocli.judge import metrics
 from hydrocli.config import load_config
-from hydrocli.runner import simulate
-from hydrocli.verdict import VERDICTS
+from hydrocli.run.runner import simulate
+from hydrocli.judge.verdict import VERDICTS
 
 
 @lru_cache(maxsize=None)

@@ -14,11 +14,11 @@ import pytest
 from numba import njit
 
 from conftest import CONFIGS, OPEN_LOOP_SINE, REDUCED_OPEN_LOOP, ROOT, short
-from hydrocli import engine, runner
+from hydrocli.run import engine, runner
 from hydrocli.config import load_config
-from hydrocli.controllers.open_loop import OpenLoop
-from hydrocli.estimators import observe_step
-from hydrocli.kernels import Kernel
+from hydrocli.model.controllers.open_loop import OpenLoop
+from hydrocli.model.estimators import observe_step
+from hydrocli.model.kernels import Kernel
 from test_substeps import PINNED
 
 
@@ -158,7 +158,7 @@ def test_an_interrupt_during_a_compiled_chunk_is_stored_as_interrupted_with_its_
     assert out.status == "interrupted" and "Ctrl-C" in out.reason
     ticks = out.result.ticks_done
     assert ticks % chunk == 0 and 0 < ticks < 240000  # whole chunks: the one the signal met is kept
-    from hydrocli import store
+    from hydrocli.storage import store
 
     sig, _, attrs = store.load_signals(out.path)
     assert attrs["status"] == "interrupted" and int(attrs["ticks"]) == ticks
@@ -207,7 +207,7 @@ def test_a_warm_run_compiles_nothing(tmp_path, preset):
 
 def test_a_composition_that_fails_ends_the_run_like_any_exception(monkeypatch):
     """Composing the compiled tick happens inside the loop's ways out: the safe stop, a failed run."""
-    from hydrocli import kernels
+    from hydrocli.model import kernels
     from hydrocli.backends.sim import SimBackend
 
     def broken(*a):
@@ -241,11 +241,11 @@ def test_ctrl_c_while_the_metrics_are_computed_says_one_line(tmp_path, monkeypat
 
 def test_an_edit_to_a_composed_module_makes_a_new_composition(tmp_path, monkeypatch):
     """The composition's file is named by the module keys of the engine and the parts' modules
-    (hydrocli.kernels.module_key: a module and what it imports): an edit to any of them gives a
+    (hydrocli.model.kernels.module_key: a module and what it imports): an edit to any of them gives a
     new file, so a stale compiled tick is never loaded."""
     from pathlib import Path
 
-    from hydrocli import kernels
+    from hydrocli.model import kernels
 
     cfg = short(OPEN_LOOP_SINE, 0.01)
     ex = runner.build(cfg)
@@ -259,4 +259,4 @@ def test_an_edit_to_a_composed_module_makes_a_new_composition(tmp_path, monkeypa
         kernels.tick_runner(sample, step, advance)
     files = sorted(tmp_path.glob("tick_*.py"))
     assert len(files) == 4
-    assert all("from hydrocli.engine import bind_tick" in f.read_text() for f in files)
+    assert all("from hydrocli.run.engine import bind_tick" in f.read_text() for f in files)

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hydrocli import metrics
+from hydrocli.judge import metrics
 from hydrocli.config import load_config
-from hydrocli.controllers.backstepping import friction_feedforward
-from hydrocli.runner import execute, simulate
-from hydrocli.store import load_signals
+from hydrocli.model.controllers.backstepping import friction_feedforward
+from hydrocli.run.runner import execute, simulate
+from hydrocli.storage.store import load_signals
 
 
 def _run(config: str, *overrides: str):
@@ -180,7 +180,7 @@ def test_true_velocity_is_the_plant_velocity():
 def test_standalone_controller_keeps_time_without_a_log():
     # without begin() the internals go to row 0, but k still counts model time:
     # the supervisor's timeout fires at k*T = timeout
-    from hydrocli.runner import build
+    from hydrocli.run.runner import build
 
     cfg = load_config("configs/rig_ch6_force_tracking_prephase.yaml", ["duration=3", "metrics.settle_time=2.5",
                                                                     "controller.supervisor.target=1.0"])

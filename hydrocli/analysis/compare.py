@@ -86,7 +86,7 @@ def fit_metrics(ref: Run, other: Run, signals: list[str] | None = None) -> list[
 
 def metrics_table(runs: list[Run]) -> tuple[list[str], dict[str, list[str]]]:
     """(metric names, {run label: formatted values}) of the stored metrics, side by side."""
-    from hydrocli import store
+    from hydrocli.storage import store
 
     per = []
     for r in runs:

@@ -77,7 +77,7 @@ def _scalar_attrs(run: Run) -> dict:
 def _mat(run: Run, names: list[str], path: Path) -> None:
     from scipy.io import savemat
 
-    from hydrocli import store
+    from hydrocli.storage import store
 
     d = {_matlab_name(n): run.read(n) for n in names}
     d["units"] = {_matlab_name(n): run.units.get(n, "") for n in names}

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hydrocli.params import PlantParams
+from hydrocli.model.params import PlantParams
 
 Z95 = 1.96
 
@@ -90,7 +90,7 @@ def estimate_friction(position: np.ndarray, acceleration: np.ndarray, load_press
 def slip_friction(v: np.ndarray, params: PlantParams) -> np.ndarray:
     """Ff [N] on the slip branches (|v| >= v_stick) of MODEL.md §2.3, vectorised:
     Fc(v) + f_str*v inside the Stribeck range, Fc(v) + f_v*v beyond it, Fc = +Fk_pos (v > 0)
-    or -Fk_neg.  The same law as ``hydrocli.friction.friction_force`` outside the stick band
+    or -Fk_neg.  The same law as ``hydrocli.model.friction.friction_force`` outside the stick band
     (a test compares them sample for sample); numpy only, so the figures need no numba."""
     p = params
     v = np.asarray(v, dtype=float)

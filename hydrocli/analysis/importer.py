@@ -7,7 +7,7 @@ Each ``--map SIGNAL=COLUMN[*SCALE][+OFFSET]`` names a column (a CSV header, a co
 from 1 for a headerless file, or a .mat variable) and the factor that makes it SI.  The
 time base is a column (``--time COLUMN[*SCALE]``) or a sample rate (``--rate HZ``); samples
 must be evenly spaced (within 1 %), since every analysis assumes one period.  Signals are
-the measured channels and the engine's ``command`` and ``reference`` (hydrocli.signals);
+the measured channels and the engine's ``command`` and ``reference`` (hydrocli.model.signals);
 sim-only truths cannot be imported.  The run is an ordinary run file
 (``runs/<id>/run.h5``, root attr ``kind = "measured"``, plus ``source_file``,
 ``source_sha256``, ``import_map``) that list, show, plot, compare, identify, bode and
@@ -25,10 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
-from hydrocli import signals as _signals
-from hydrocli import store
+from hydrocli.model import signals as _signals
+from hydrocli.storage import store
 from hydrocli.analysis.runs import RunError
-from hydrocli.params import PlantParams
+from hydrocli.model.params import PlantParams
 
 #: what may be imported, with its SI unit
 IMPORTABLE = {"position": "m", "load_pressure": "Pa", "valve_position": "m", "command": "V", "reference": "-"}

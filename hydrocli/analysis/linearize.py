@@ -57,7 +57,7 @@ _PLANT_STATES = {
 
 
 def _observer_states():
-    from hydrocli.estimators import MEDIAN_LEN, N_OBS_STATE, _S_ACC, _S_IIR, _S_KAL, _S_LPD, _S_MED
+    from hydrocli.model.estimators import MEDIAN_LEN, N_OBS_STATE, _S_ACC, _S_IIR, _S_KAL, _S_LPD, _S_MED
 
     s: list = [None] * N_OBS_STATE
     s[_S_LPD], s[_S_LPD + 1] = ("lpd_x_prev", "m", 1e-3), ("lpd_y_prev", "m/s", 1e-3)
@@ -75,7 +75,7 @@ def _observer_states():
 
 
 def _controller_states(controller):
-    from hydrocli.controllers import backstepping as bs
+    from hydrocli.model.controllers import backstepping as bs
 
     if not isinstance(controller, bs._Tracking):
         return ()
@@ -154,7 +154,7 @@ class TickMap:
     the full state vector, through the real backend and controller objects."""
 
     def __init__(self, cfg: ExperimentConfig):
-        from hydrocli import runner
+        from hydrocli.run import runner
 
         self.cfg = cfg
         ex = runner.build(cfg)

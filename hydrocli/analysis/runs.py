@@ -21,8 +21,8 @@ import h5py
 import numpy as np
 import yaml
 
-from hydrocli import store
-from hydrocli.params import PARAM_SETS, PlantParams
+from hydrocli.storage import store
+from hydrocli.model.params import PARAM_SETS, PlantParams
 
 
 #: read signals are kept up to this many bytes per run (least recently used dropped first)

@@ -17,7 +17,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from hydrocli import store
+from hydrocli.storage import store
 
 #: seconds the metadata step may take before the file counts as hung
 META_DEADLINE_S = 10.0

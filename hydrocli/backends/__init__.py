@@ -1,6 +1,6 @@
 """Backends: what the engine's loop talks to (config ``backend.type``).
 
-The protocol is small, and the loop (hydrocli.engine) never asks which backend
+The protocol is small, and the loop (hydrocli.run.engine) never asks which backend
 it has:
 
     signals: tuple[(name, unit, description), ...]   what the backend logs per tick

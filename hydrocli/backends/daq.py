@@ -30,7 +30,7 @@ import numpy as np
 from hydrocli.backends import BackendFault
 from hydrocli.backends.drivers import HARDWARE, DriverError
 from hydrocli.backends.pacing import Pacer, clock, realtime
-from hydrocli.layout import layout
+from hydrocli.model.layout import layout
 
 SIGNALS = (
     ("position", "m", "x1 as measured: gain*V + offset of the position channel (MODEL.md §2.5)"),

@@ -31,10 +31,10 @@ from typing import Literal, Optional
 
 from pydantic import Field, field_validator, model_validator
 
-from hydrocli.schema import Strict, fill_defaults, nonzero_gain
-from hydrocli.sensors import DEFAULT_CHANNELS
+from hydrocli.config.schema import Strict, fill_defaults, nonzero_gain
+from hydrocli.model.sensors import DEFAULT_CHANNELS
 
-#: the measured channels, in the order of the measurement vector y (hydrocli.signals.MEASURED)
+#: the measured channels, in the order of the measurement vector y (hydrocli.model.signals.MEASURED)
 AI_CHANNELS = ("position", "load_pressure", "valve_position")
 #: SI unit of each measured channel
 AI_UNITS = {"position": "m", "load_pressure": "Pa", "valve_position": "m"}

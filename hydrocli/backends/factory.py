@@ -1,4 +1,4 @@
-"""The backend of an experiment config: ``make(cfg, P, x0)`` (used by hydrocli.runner.build).
+"""The backend of an experiment config: ``make(cfg, P, x0)`` (used by hydrocli.run.runner.build).
 
 Building opens nothing: a ``daq`` backend opens its device in ``begin`` (so
 ``hydroservo validate`` never touches a rig).
@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hydrocli import sensors as _sensors
+from hydrocli.model import sensors as _sensors
 
 #: a sim run is declared diverged when |x1| or |PL| exceeds this multiple of x_max or Ps
 DIVERGENCE_FACTOR = 10.0
@@ -22,7 +22,7 @@ def make(cfg, P, x0: np.ndarray):
 
         return DaqBackend(cfg.backend, cfg.T, make_driver(cfg))
     from hydrocli.backends.sim import SimBackend
-    from hydrocli.plants import MODELS, adaptive, pack
+    from hydrocli.model.plants import MODELS, adaptive, pack
 
     chans = cfg.sensors.channels()
     enabled = cfg.sensors.enabled

@@ -3,8 +3,8 @@
 ``sample`` measures the state at t_k through the sensor model (or ideally when
 sensors are off) and records row k of the backend's log; ``advance`` integrates to
 t_k+1 with RK4 in N substeps under the held command (or, with ``substeps: auto``, in
-substeps refined where the plant's right-hand side is discontinuous, hydrocli.plants.adaptive,
-which adds the signal ``substeps_used``).  The log follows the signal contract (hydrocli.signals): the measured channels under their MODEL.md names, then
+substeps refined where the plant's right-hand side is discontinuous, hydrocli.model.plants.adaptive,
+which adds the signal ``substeps_used``).  The log follows the signal contract (hydrocli.model.signals): the measured channels under their MODEL.md names, then
 the sim-only truths (``*_true``, friction, force, flow, command_applied).
 """
 
@@ -13,19 +13,19 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from hydrocli.layout import layout
-from hydrocli.plants import adaptive, integrator
-from hydrocli.sensors import NoiseStream, measure
+from hydrocli.model.layout import layout
+from hydrocli.model.plants import adaptive, integrator
+from hydrocli.model.sensors import NoiseStream, measure
 
 #: ticks of sensor noise drawn at a time when ``begin`` was not called (standalone use)
 NOISE_BLOCK = 4096
 
 SIGNALS = (
-    # the measured channels (hydrocli.signals.MEASURED): what a rig would read, in SI
+    # the measured channels (hydrocli.model.signals.MEASURED): what a rig would read, in SI
     ("position", "m", "x1 as measured by the LVDT channel (ideal when sensors are off)"),
     ("load_pressure", "Pa", "PL = P1 - P2 as measured by the pressure channel (ideal when sensors are off)"),
     ("valve_position", "m", "xv as measured by the valve channel (ideal when sensors are off)"),
-    # sim-only extras (hydrocli.signals.TRUTH): the plant's true states and internals
+    # sim-only extras (hydrocli.model.signals.TRUTH): the plant's true states and internals
     ("position_true", "m", "x1: true piston position (sim only)"),
     ("velocity_true", "m/s", "x2: true piston velocity (sim only)"),
     ("load_pressure_true", "Pa", "x3: true load pressure PL = P1 - P2 (sim only)"),
@@ -37,7 +37,7 @@ SIGNALS = (
     ("flow", "m^3/s", "Q: load flow through the valve (sim only)"),
 )
 #: column of each signal in the backend's log row (names, not positions); with substeps: auto the
-#: row has one more column, substeps_used (hydrocli.plants.adaptive.SIGNAL), after these
+#: row has one more column, substeps_used (hydrocli.model.plants.adaptive.SIGNAL), after these
 ROW = layout("SimRow", (s[0] for s in SIGNALS))
 _USED = len(SIGNALS)
 
@@ -46,7 +46,7 @@ _USED = len(SIGNALS)
 def sample_tick(k, model, x, p, cal, noise, nk0, u_sat, aux, y, log):
     """Measure the state at t_k into y (with row k - nk0 of the noise block, which starts at tick
     nk0) and record row k mod len(log) of the log; returns y.  ``SimBackend.sample`` and the
-    engine's compiled tick (hydrocli.engine.ticks) both call it."""
+    engine's compiled tick (hydrocli.run.engine.ticks) both call it."""
     j = k - nk0
     if j < 0 or j >= noise.shape[0]:
         raise IndexError("sim: a tick outside the sensor-noise block")
@@ -88,7 +88,7 @@ def advance_tick(k, u, model, x, p, T, N, work, bounds):
 
 @njit(cache=True, inline="always")
 def advance_auto_tick(k, u, model, x, p, T, ap, work, scratch, bounds, log):
-    """``advance_tick`` with substeps: auto (hydrocli.plants.adaptive); logs the substeps used in row k."""
+    """``advance_tick`` with substeps: auto (hydrocli.model.plants.adaptive); logs the substeps used in row k."""
     used = adaptive.advance(model, x, u, p, T, ap, work, scratch[0], scratch[1])
     log[k % log.shape[0], _USED] = abs(used)
     if used < 0:
@@ -109,7 +109,7 @@ class SimBackend:
         (the block is as long as the log block of ``begin``), or a pre-drawn (n, 3) table.
         ``bounds`` = (|x1| m, |PL| Pa) beyond which the run is declared diverged (the
         reduced model has no stroke or pressure clamp of its own).  ``auto``: the settings
-        vector of substeps: auto (hydrocli.plants.adaptive.settings), or None for fixed N."""
+        vector of substeps: auto (hydrocli.model.plants.adaptive.settings), or None for fixed N."""
         self.model = model
         self.p = p
         self.x = np.array(x0, dtype=np.float64)
@@ -135,7 +135,7 @@ class SimBackend:
     def close_loop(self, loop) -> None:
         """Continuous controller timing (MODEL.md §5): from now on ``advance`` integrates the plant
         together with the controller's continuous dynamics (``loop.advance``, e.g.
-        hydrocli.controllers.continuous.ClosedLoop), which evaluate the law at every RK4 stage;
+        hydrocli.model.controllers.continuous.ClosedLoop), which evaluate the law at every RK4 stage;
         the command given to ``apply`` is then the one logged at t_k, not a held input."""
         if self.auto is not None:
             raise ValueError("substeps: auto is for sampled timing; continuous timing integrates the "
@@ -196,10 +196,10 @@ class SimBackend:
 
     def tick_kernels(self):
         """The backend's pieces of the engine's compiled tick: (sample, advance), each a
-        hydrocli.kernels.Kernel over this backend's arrays (the same kernels ``sample`` and
+        hydrocli.model.kernels.Kernel over this backend's arrays (the same kernels ``sample`` and
         ``advance`` call), or None where ``sample``, ``apply`` or ``advance`` is not this class's own
         (a subclass or a test replaced it: the interpreter runs the tick over them)."""
-        from hydrocli.kernels import Kernel
+        from hydrocli.model.kernels import Kernel
 
         cls = type(self)
         if (cls.sample, cls.apply, cls.advance) != _AS_DEFINED:

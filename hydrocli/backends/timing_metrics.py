@@ -1,4 +1,4 @@
-"""Timing metrics of a run in wall-clock time (a ``daq`` run), listed in hydrocli.metrics.EXTRA.
+"""Timing metrics of a run in wall-clock time (a ``daq`` run), listed in hydrocli.judge.metrics.EXTRA.
 
 Keyed on the signals, not the backend: a run that logged ``tick_lateness`` gets, over
 every tick (timing matters in the pre-phase too, so not only the metrics window):

@@ -62,7 +62,8 @@ def _one_line(exc: BaseException) -> str:
 
 def run_point(task: Task, root: str) -> dict:
     """Run one point and return its journal row (never raises for a point's own failure)."""
-    from hydrocli import runner, store
+    from hydrocli.run import runner
+    from hydrocli.storage import store
     from hydrocli.sweep.manifest import result_row
 
     t0, c0 = time.perf_counter(), time.process_time()
@@ -110,7 +111,7 @@ def _worker_main(conn, root: str, initializer: Callable | None) -> None:
         initializer()
     import numba  # noqa: F401  (loaded once per worker)
 
-    from hydrocli import runner  # noqa: F401
+    from hydrocli.run import runner  # noqa: F401
 
     conn.send(("ready", os.getpid()))
     try:
@@ -122,7 +123,7 @@ def _worker_main(conn, root: str, initializer: Callable | None) -> None:
 def warm_up(cfg, seen: set) -> None:
     """Load the kernels a config uses with a three-tick run, once per kind of experiment, so a
     point's time (and its --timeout) does not include loading them."""
-    from hydrocli import runner
+    from hydrocli.run import runner
 
     kind = (cfg.plant.model, cfg.plant.valve, cfg.plant.spring, cfg.controller.type, cfg.sensors.enabled)
     if kind in seen:

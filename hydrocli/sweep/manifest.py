@@ -22,7 +22,7 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from hydrocli import store
+from hydrocli.storage import store
 
 DONE, FAILED, INTERRUPTED = "done", "failed", "interrupted"
 #: point classes without a result (no run file): rerun by --retry-failed

@@ -37,7 +37,7 @@ import yaml
 from pydantic import Field, ValidationError
 
 from hydrocli.config import ConfigError, ExperimentConfig, load_config
-from hydrocli.schema import Strict
+from hydrocli.config.schema import Strict
 from hydrocli.sweep import grammar
 from hydrocli.sweep.keys import config_key, definition_key
 

@@ -61,13 +61,13 @@ def param_unit(path: str, cfg=None) -> str:
     from pydantic import BaseModel
 
     if path in ("reference.offset", "reference.amplitude") and cfg is not None:
-        from hydrocli.references import QUANTITY_UNITS
+        from hydrocli.model.references import QUANTITY_UNITS
 
         return QUANTITY_UNITS[cfg.reference.quantity]
 
     from hydrocli.config import ExperimentConfig, _first_model
-    from hydrocli.controllers import REGISTRY
-    from hydrocli.params import PlantParams
+    from hydrocli.model.controllers import REGISTRY
+    from hydrocli.model.params import PlantParams
 
     parts = path.split(".")
     if parts[:2] == ["plant", "params"] and len(parts) == 3:

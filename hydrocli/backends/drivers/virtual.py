@@ -1,10 +1,10 @@
 """``virtual`` driver: a simulated rig in its own process, spoken to as to a board.
 
 The rig process (``Rig``, started by ``hydroservo rig serve`` or privately by the
-backend) integrates the detailed (or reduced) plant of hydrocli.plants in wall-clock
-time with the RK4 integrator (hydrocli.plants.integrator, step h = T/substeps of the
+backend) integrates the detailed (or reduced) plant of hydrocli.model.plants in wall-clock
+time with the RK4 integrator (hydrocli.model.plants.integrator, step h = T/substeps of the
 config), holding the last command written, and answers reads through the sensor model
-of MODEL.md §2.5 (hydrocli.sensors.measure: calibration from ``backend.channels``,
+of MODEL.md §2.5 (hydrocli.model.sensors.measure: calibration from ``backend.channels``,
 bits and noise from ``sensors``, noise only with ``sensors.enabled``), returned as
 volts.  It listens on a local Unix socket only, one client at a time.
 
@@ -63,9 +63,9 @@ class Rig:
     """The simulated rig: plant state, held command, sensor model, watchdog, faults."""
 
     def __init__(self, cfg, log_path: str | None = None, quiet: bool = False):
-        from hydrocli import sensors
-        from hydrocli.plants import MODELS, integrator, pack
-        from hydrocli.runner import initial_state
+        from hydrocli.model import sensors
+        from hydrocli.model.plants import MODELS, integrator, pack
+        from hydrocli.run.runner import initial_state
 
         self._integrator, self._measure = integrator, sensors.measure
         P = cfg.plant.parameters()

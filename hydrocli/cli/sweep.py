@@ -1,0 +1,319 @@
+"""``hydroservo sweep``: run, resume, inspect and plot batch sweeps (bodies of the commands).
+
+``hydroservo sweep CONFIG|SWEEP.yaml [OVERRIDES]`` is ``hydroservo sweep run ...``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from hydrocli.cli import helptext as cli_format
+
+EXIT_USAGE = 2
+
+
+class _DefaultRun(cli_format.HelpGroup):
+    """``sweep CONFIG ...`` means ``sweep run CONFIG ...`` (the first word is not a command)."""
+
+    def parse_args(self, ctx, args):
+        if args and args[0] not in self.commands and not args[0].startswith("-"):
+            args = ["run", *args]
+        return super().parse_args(ctx, args)
+
+
+app = typer.Typer(
+    cls=_DefaultRun, no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # (plain help text: '[default: ...]' shows, hydrocli.cli)
+    context_settings=cli_format.CONTEXT,
+    help="Batch sweeps: a grid of overrides or a sweep file, resumable, on local cores or Dask.\n\n"
+    "hydroservo sweep CONFIG|SWEEP.yaml [OVERRIDES] is 'hydroservo sweep run'.\n\n"
+    "Example:  hydroservo sweep configs/rig_ch4_pressure_tracking.yaml k3=250,500,1000 "
+    "'k4=range(500,3000,500)'")
+
+RunsDir = Annotated[Path, typer.Option("--runs-dir", envvar="HYDROSERVO_RUNS", help="Where runs are stored.")]
+
+
+def _fail(msg: str, code: int = EXIT_USAGE) -> typer.Exit:
+    typer.echo(f"error: {msg}", err=True)
+    return typer.Exit(code)
+
+
+def _executor(name: str, workers: int | None, scheduler: str | None, timeout: float | None):
+    from hydrocli.sweep.executors import DaskExecutor, LocalPool
+
+    if name not in ("local", "dask"):
+        raise _fail(f"--executor: got {name!r} (allowed: local, dask)")
+    if name == "dask":
+        if timeout is not None:
+            raise _fail("--timeout: the Dask executor cannot stop a running point (allowed with --executor local)")
+        return DaskExecutor(scheduler, workers)
+    if scheduler:
+        raise _fail("--scheduler: only with --executor dask")
+    return LocalPool(workers, timeout)
+
+
+@app.command("run")
+def run_cmd(
+    target: Annotated[Path, typer.Argument(help="An experiment config (then give axes as overrides) or a sweep "
+                                                "file, e.g. sweeps/ch4_k3_k4_map.yaml.", show_default=False,
+                                           metavar="TARGET")],
+    overrides: Annotated[Optional[list[str]], typer.Argument(metavar="KEY=VALUE...",
+        help="KEY=VALUE fixed, KEY=a,b,c or KEY='range(start,stop,step)' or KEY='choice(a,b)' axes; a key may be "
+             "its last parts (k3).", show_default=False)] = None,
+    name: Annotated[Optional[str], typer.Option("--name", help="Sweep id [default: the sweep file's name, "
+                                                "or the config's name].", show_default=False)] = None,
+    executor: Annotated[str, typer.Option("--executor", "-e", help="local (a pool of worker processes) or dask.")]
+    = "local",
+    workers: Annotated[Optional[int], typer.Option("--workers", "-j", min=1, help="Worker processes "
+                                                   "[default: one per core].", show_default=False)] = None,
+    scheduler: Annotated[Optional[str], typer.Option("--scheduler", help="Dask scheduler address, e.g. "
+                                                     "tcp://10.0.0.5:8786 [default: a LocalCluster].",
+                                                     show_default=False)] = None,
+    timeout: Annotated[Optional[float], typer.Option("--timeout", min=0.001, help="Seconds a point may take "
+                                                     "before its worker is killed (local pool).",
+                                                     show_default=False)] = None,
+    extend: Annotated[bool, typer.Option("--extend", help="Accept a changed definition: keep every stored point "
+                                                          "and add the new ones.")] = False,
+    retry_failed: Annotated[bool, typer.Option("--retry-failed", help="Rerun points that raised, timed out or "
+                                                                      "killed their worker.")] = False,
+    json_out: Annotated[bool, typer.Option("--json", help="Print one JSON summary (no progress).")] = False,
+    progress: Annotated[bool, typer.Option(help="Progress with ETA on stderr (only on a terminal).")] = True,
+    runs_dir: RunsDir = Path("runs"),
+):
+    """Run a sweep, or resume it: only points without a result run, none twice.
+
+    Every point is validated first.  Each is keyed by a hash of its resolved config and
+    the model version; the same command again runs only what is missing (after Ctrl-C or
+    a kill), and refuses a changed definition unless --extend.  Results:
+    runs/sweeps/NAME/table.csv and table.jsonl (pandas.read_json(path, lines=True,
+    precise_float=True)); each point is an ordinary run (hydroservo list/show/plot).
+
+    Exit 0 all points complete, 3 some failed (raised, timed out, killed their worker,
+    or the run failed, e.g. diverged), 130 interrupted.
+
+    Examples:
+
+      hydroservo sweep configs/rig_ch4_pressure_tracking.yaml k3=250,500,1000 'k4=range(500,3000,500)'
+
+      hydroservo sweep sweeps/ch4_k3_k4_map.yaml -j 2
+
+      hydroservo sweep sweeps/ch4_k3_k4_map.yaml --executor dask --scheduler tcp://HOST:8786
+    """
+    from hydrocli.config import ConfigError
+    from hydrocli.storage.store import StoreError
+    from hydrocli.sweep import spec as _spec
+    from hydrocli.sweep.manifest import SweepError
+    from hydrocli.sweep.run import run_sweep
+
+    ex = _executor(executor, workers, scheduler, timeout)
+    try:
+        spec = _spec.load(target, overrides or [], name)
+        spec.build()
+    except ConfigError as exc:
+        raise _fail(str(exc))
+    show_bar = progress and not json_out and sys.stderr.isatty()
+    try:
+        if show_bar:
+            res = _with_bar(spec, runs_dir, ex, extend, retry_failed)
+        else:
+            res = run_sweep(spec, runs_dir, ex, extend=extend, retry_failed=retry_failed)
+    except (ConfigError, SweepError, StoreError) as exc:
+        raise _fail(str(exc))
+    counts = ", ".join(f"{v} {k}" for k, v in sorted(res.counts.items()))
+    if json_out:
+        typer.echo(json.dumps({"sweep": res.name, "path": str(res.path), "points": len(res.table.rows),
+                               "ran": res.ran, "skipped": res.skipped, "adopted": res.adopted,
+                               "failed": res.failed, "interrupted": res.interrupted, "counts": res.counts,
+                               "wall_s": res.wall_s, "startup_s": res.startup_s,
+                               "table": str(res.path / "table.csv"), "exit_code": res.exit_code}))
+    else:
+        state = "interrupted" if res.interrupted else "done"
+        typer.echo(f"sweep {res.name}: {state}; {len(res.table.rows)} points ({counts}); ran {res.ran}, "
+                   f"already had {res.skipped}" + (f", adopted {res.adopted}" if res.adopted else "")
+                   + f"; {res.wall_s:.1f} s")
+        typer.echo(f"table {res.path / 'table.csv'}")
+        if res.failed:
+            typer.echo(f"warning: {res.failed} point(s) failed; see 'hydroservo sweep show {res.name}'"
+                       + (" (--retry-failed reruns those without a result)" if not retry_failed else ""), err=True)
+        if res.interrupted:
+            typer.echo("interrupted: finished points are kept; run the same command to resume", err=True)
+    raise typer.Exit(res.exit_code)
+
+
+def _with_bar(spec, runs_dir, ex, extend, retry_failed):
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
+        TimeRemainingColumn
+
+    from hydrocli.sweep.run import run_sweep
+
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TextColumn("{task.fields[failed]} failed"), TimeElapsedColumn(), TextColumn("ETA"),
+                  TimeRemainingColumn(), transient=True, console=Console(stderr=True)) as bar:
+        task = bar.add_task(spec.name, total=None, failed=0)
+        failed = [0]
+
+        def on_progress(done: int, total: int, row: dict) -> None:
+            if row.get("state") == "failed" or row.get("run_status") == "failed":
+                failed[0] += 1
+            bar.update(task, completed=done, total=total, failed=failed[0])
+
+        return run_sweep(spec, runs_dir, ex, extend=extend, retry_failed=retry_failed, on_progress=on_progress)
+
+
+@app.command("status")
+def status_cmd(sweep: Annotated[Optional[str], typer.Argument(help="Sweep name or sweep file [default: list all "
+                                                                    "sweeps].", show_default=False,
+                                                              metavar="SWEEP")] = None,
+               json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+               runs_dir: RunsDir = Path("runs")):
+    """How far a sweep got: points by class, whether it is running now.
+
+    Example:  hydroservo sweep status ch4_k3_k4_map
+    """
+    from hydrocli.sweep import table as _table
+    from hydrocli.sweep.manifest import SweepDir, SweepError, list_sweeps
+    from hydrocli.sweep.run import find
+
+    names = [sweep] if sweep else list_sweeps(runs_dir.resolve())
+    if not names:
+        typer.echo(f"no sweeps in {runs_dir}/sweeps/ (start one: hydroservo sweep sweeps/ch4_k3_k4_map.yaml)")
+        return
+    out = []
+    for n in names:
+        try:
+            sd = find(runs_dir, n) if sweep else SweepDir(runs_dir.resolve(), n)
+        except SweepError as exc:
+            raise _fail(str(exc))
+        doc = sd.read_spec()
+        t = _table.build(sd, doc, sd.rows())
+        c = t.counts()
+        done = len(t.rows) - c.get("missing", 0)
+        out.append({"sweep": sd.name, "points": len(t.rows), "with_row": done, "counts": c,
+                    "running": sd.is_running(), "updated": doc.get("updated", ""), "path": str(sd.path)})
+    if json_out:
+        typer.echo(json.dumps(out if not sweep else out[0]))
+        return
+    for o in out:
+        counts = ", ".join(f"{v} {k}" for k, v in sorted(o["counts"].items()))
+        typer.echo(f"{o['sweep']}: {o['with_row']}/{o['points']} points ({counts})"
+                   f"{'  RUNNING' if o['running'] else ''}  updated {o['updated']}")
+
+
+@app.command("show")
+def show_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file.", show_default=False,
+                                                  metavar="SWEEP")],
+             rebuild: Annotated[bool, typer.Option("--rebuild", help="Rebuild the table from the run files "
+                                                                     "first.")] = False,
+             columns: Annotated[Optional[str], typer.Option("--columns", "-c", help="Comma-separated columns "
+                                                            "to print [default: all but path, reason].",
+                                                            show_default=False)] = None,
+             json_out: Annotated[bool, typer.Option("--json", help="Print the rows as one JSON list.")] = False,
+             runs_dir: RunsDir = Path("runs")):
+    """Print a sweep's results table (one row per point, in the sweep's order).
+
+    Example:  hydroservo sweep show ch4_k3_k4_map -c controller.gains.k3,controller.gains.k4,verdict,rms_error_pct
+    """
+    from hydrocli.sweep import table as _table
+    from hydrocli.sweep.manifest import SweepError
+    from hydrocli.sweep.run import find, rebuild as _rebuild
+
+    try:
+        sd = find(runs_dir, sweep)
+        t = _rebuild(runs_dir, sd.name) if rebuild else _table.build(sd, sd.read_spec(), sd.rows())
+    except SweepError as exc:
+        raise _fail(str(exc))
+    cols = [c.strip() for c in columns.split(",")] if columns else None
+    if cols:
+        bad = [c for c in cols if c not in t.columns]
+        if bad:
+            raise _fail(f"--columns: {bad[0]!r}: no such column (allowed: {', '.join(t.columns)})")
+    if json_out:
+        typer.echo(json.dumps([{c: r[c] for c in (cols or t.columns)} for r in t.rows]))
+        return
+    typer.echo(_table.format_text(t, cols))
+
+
+@app.command("plot")
+def plot_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file.", show_default=False,
+                                                  metavar="SWEEP")],
+             metric: Annotated[Optional[str], typer.Option("--metric", "-m", help="Metric to map [default: the "
+                                                           "sweep file's plot.metric, else rms_error_pct].",
+                                                           show_default=False)] = None,
+             x: Annotated[Optional[str], typer.Option("--x", help="Parameter on the x axis.",
+                                                      show_default=False)] = None,
+             y: Annotated[Optional[str], typer.Option("--y", help="Parameter on the y axis (a map) or the one "
+                                                      "that names the curves (--curves).", show_default=False)] = None,
+             curves: Annotated[bool, typer.Option("--curves", help="Curves of the metric against x, one per y "
+                                                  "value, instead of a map.")] = False,
+             fmt: Annotated[str, typer.Option("--format", "-f", help="png, pdf or svg.")] = "png",
+             out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output file, or an existing "
+                                                         "folder to put it in [default: "
+                                                         "runs/sweeps/NAME/<metric>.<format>].",
+                                                         show_default=False)] = None,
+             predicted: Annotated[bool, typer.Option("--predicted", help="Overlay the linearised stability "
+                                                     "prediction of every point (hydroservo analyze) on the map and "
+                                                     "print how many cells agree with the runs.")] = False,
+             runs_dir: RunsDir = Path("runs")):
+    """Plot a sweep: two axes give a stability map, one axis metric-versus-parameter curves.
+
+    The map colours each cell by the metric; cells whose run was not stable are drawn
+    distinctly (limit cycle, saturated, hit limit, diverged, unstable, failed, missing),
+    with a legend.  Axes are labelled with units.
+
+    --predicted linearises each point's own config (as hydroservo analyze does), marks
+    each cell o (predicted stable, spectral radius < 1) or x, draws the predicted
+    boundary rho = 1, frames in magenta the cells where the run's class differs (a limit
+    cycle, saturation, a hit limit or divergence count as not stable), and prints the
+    agreement and the cells that differ.
+
+    Examples:
+
+      hydroservo sweep plot ch4_k3_k4_map
+
+      hydroservo sweep plot ch4_rate_estimator --metric rms_error_pct --curves
+
+      hydroservo sweep sweeps/ch4_k3_rate_stability.yaml
+
+      hydroservo sweep plot ch4_k3_rate_stability --predicted
+    """
+    if fmt not in ("png", "pdf", "svg"):
+        raise _fail(f"--format: got {fmt!r} (allowed: png, pdf, svg)")
+    from hydrocli.sweep import maps
+    from hydrocli.sweep import table as _table
+    from hydrocli.sweep.manifest import SweepError
+    from hydrocli.sweep.run import find
+
+    try:
+        sd = find(runs_dir, sweep)
+        doc = sd.read_spec()
+        t = _table.build(sd, doc, sd.rows())
+        metric = metric or (doc.get("plot") or {}).get("metric") or "rms_error_pct"
+        fname = f"{metric}{'_curves' if curves else ''}{'_predicted' if predicted else ''}.{fmt}"
+        target = out / f"{sd.path.name}_{fname}" if out is not None and out.is_dir() else (out or sd.path / fname)
+        pred = None
+        if predicted:
+            from hydrocli.analysis.linearize import AnalysisError
+            from hydrocli.analysis.stability import predict_sweep
+
+            try:
+                pred = predict_sweep(doc, t.rows)
+            except AnalysisError as exc:
+                raise _fail(f"--predicted: {exc}")
+        path = maps.render(t, doc, metric=metric, x=x, y=y, curves=curves, fmt=fmt, out=target, predicted=pred)
+    except (SweepError, maps.MapError) as exc:
+        raise _fail(str(exc))
+    typer.echo(str(path))
+    if pred is not None:
+        from hydrocli.sweep.maps import prediction_lines
+
+        for line in prediction_lines(pred, doc):
+            typer.echo(line)
+
+
+cli_format.polish(app)

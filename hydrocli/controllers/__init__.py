@@ -1,6 +1,0 @@
-"""Controllers, registered by name (config ``controller.type``)."""
-
-from hydrocli.controllers import backstepping, open_loop, position_p  # noqa: F401  (registration)
-from hydrocli.controllers.base import REGISTRY, Controller
-
-__all__ = ["REGISTRY", "Controller"]

@@ -1,0 +1,1 @@
+"""Judgement of a run: metrics, tracking metrics, the verdict."""

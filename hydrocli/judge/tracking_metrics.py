@@ -1,0 +1,207 @@
+"""Metrics of the tracking controllers (thesis chapters 3-6), listed in hydrocli.judge.metrics.EXTRA.
+
+On t >= settle_time:
+
+* ``phase_lag``: lag of the tracked signal behind its desired signal at the reference
+  frequency, from least-squares fitted sinusoids a*sin + b*cos + c [deg]; ``gain_ratio``
+  the ratio of the fitted amplitudes (sine references only);
+* ``valve_rms_error``: RMS of x4d - x4 [m];
+* ``gamma_hat_final``, ``gamma_hat_ratio`` (to the plant's true gamma = Cv/Ch, sim) and
+  ``gamma_hat_p2p_pct``: its peak-to-peak over the last two reference periods in % of
+  its mean (the thesis: within 0.8 %); per direction too when directional;
+* force tracking: ``force_rms_error``, ``force_max_error`` and both in % of the amplitude
+  against F = A*PL - Ff (sim only; the primary ``rms_error`` is against F_est), and
+  ``overshoot_pct``: how far the tracked signal's peak passes the reference's, in % of the
+  amplitude (the thesis's 33 % at 2 Hz on the rig);
+* ``valve_rms_error_pct``: RMS of x4d - x4 in % of the RMS of x4d about its mean;
+* ``observer_gain_*`` (``observer_gains``): the steady-state Kalman gains of the velocity
+  observer, when the controller uses it, and ``observer_output_cutoff`` /
+  ``observer_acceleration_cutoff`` (rad/s, 0: none), the roll-offs its velocity and a_hat's
+  input go through.
+The verdict lives in hydrocli.judge.verdict.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hydrocli.model.signals import prefer
+
+
+#: least-squares fits kept per process (a sweep's points and the fits of one run share their
+#: time axis): at most this many, of at most ``_DESIGN_MAX_ROWS`` rows each (22 columns: 5.8 MB)
+_DESIGN_KEEP = 4
+_DESIGN_MAX_ROWS = 32768
+_DESIGNS: dict = {}
+
+
+class Fit:
+    """A linear least-squares fit y ~ M c over a fixed design M (n x p, p small), solved by the
+    normal equations with numpy's elementwise reductions only, never BLAS: a multi-threaded
+    BLAS splits its sums by the number of threads it has at the moment (OpenBLAS runs a
+    concurrent caller single-threaded), so ``np.linalg.lstsq`` gave results that differed in
+    their last bits between a pool worker, a Dask thread and a notebook, and the same config
+    and seed must give the same metrics everywhere.  The design's sin/cos bases over many
+    periods are close to orthogonal, so the normal equations lose nothing that matters."""
+
+    def __init__(self, M: np.ndarray):
+        self.M = M
+        p = M.shape[1]
+        G = np.empty((p, p))
+        for i in range(p):  # the Gram matrix, column by column (elementwise product and sum)
+            G[i] = (M * M[:, i:i + 1]).sum(axis=0)
+        self.G_inv = _invert(G)
+
+    def coefficients(self, y: np.ndarray) -> np.ndarray:
+        # rhs_j = sum_i M_ij y_i, summed in i order by einsum's own loop (no BLAS, no n x p
+        # temporary: 5x faster than (M * y[:, None]).sum(axis=0), which sums in the same order;
+        # the same bits on every shipped preset, tests/test_design_cache.py).  A numpy whose
+        # einsum fuses the multiply-add (an aarch64 build) rounds otherwise: the test fails
+        # there, and its bits are that machine's, as np.sin's already are
+        rhs = np.einsum("ij,i->j", self.M, y)
+        return (self.G_inv * rhs[None, :]).sum(axis=1)
+
+    def predict(self, c: np.ndarray) -> np.ndarray:
+        return (self.M * c[None, :]).sum(axis=1)
+
+
+def _invert(G: np.ndarray) -> np.ndarray:
+    """G^-1 by Gauss-Jordan elimination with partial pivoting (p x p, p <= a few dozen), in
+    elementwise numpy: the same bits on every thread count; a singular G gives its
+    pseudo-inverse (a design with a column of zeros, e.g. t - mean(t) of one sample)."""
+    p = G.shape[0]
+    scale = float(np.abs(G).max()) if G.size else 0.0
+    if scale == 0.0 or not np.isfinite(scale):
+        return np.zeros_like(G)
+    A = np.concatenate([G, np.eye(p)], axis=1)
+    for j in range(p):
+        r = j + int(np.argmax(np.abs(A[j:, j])))
+        if abs(A[r, j]) <= 1e-13 * scale:  # a dependent column: leave it out of the fit
+            A[:, j] = 0.0
+            A[j, :] = 0.0
+            continue
+        if r != j:
+            A[[j, r]] = A[[r, j]]
+        A[j] = A[j] / A[j, j]
+        col = A[:, j].copy()
+        col[j] = 0.0
+        A -= col[:, None] * A[j][None, :]
+    return A[:, p:]
+
+
+def design(key: tuple, t: np.ndarray, build) -> Fit:
+    """The fit over the design matrix ``build()`` of the time axis ``t``, made once per (key, t):
+    the sin/cos bases of a fit and their normal equations cost more than the fit itself (22
+    transcendental columns of 10 000 rows: 3 ms).  A cached fit holds the very array
+    ``build()`` gave for an equal ``t`` (same values, bit for bit), read-only."""
+    if t.size > _DESIGN_MAX_ROWS:
+        return Fit(build())
+    k = (key, t.size, float(t[0]), float(t[-1])) if t.size else (key, 0)
+    hit = _DESIGNS.get(k)
+    if hit is not None and np.array_equal(hit[0], t):
+        return hit[1]
+    M = build()
+    M.flags.writeable = False
+    fit = Fit(M)
+    try:
+        while len(_DESIGNS) >= _DESIGN_KEEP:
+            _DESIGNS.pop(next(iter(_DESIGNS)), None)
+    except (RuntimeError, StopIteration):  # (another thread changed it meanwhile: no matter)
+        pass
+    _DESIGNS[k] = (np.array(t, copy=True), fit)
+    return fit
+
+
+def fit_sinusoid(t: np.ndarray, y: np.ndarray, f: float) -> tuple[float, float, float]:
+    """(amplitude, phase rad, offset) of the least-squares fit y ~ A sin(2 pi f t + phase) + c."""
+    w = 2.0 * np.pi * f
+    fit = design(("sinusoid", float(f)), t,
+                 lambda: np.column_stack([np.sin(w * t), np.cos(w * t), np.ones_like(t)]))
+    a, b, c = fit.coefficients(y)
+    return float(np.hypot(a, b)), float(np.arctan2(b, a)), float(c)
+
+
+def tracked_pair(signals: dict, quantity: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """(desired, actual) of the tracked quantity: x3d vs PL for pressure, F_ref vs F_est (else F) for force."""
+    if quantity == "pressure":
+        desired = signals.get("pressure_desired", signals.get("reference"))
+        return desired, signals["load_pressure"]
+    if quantity == "force":
+        f = prefer(signals, "force_estimate", "force")
+        return (signals["reference"], f) if f is not None else None
+    if quantity == "position":
+        return signals["reference"], signals["position"]
+    return None
+
+
+def tracking(signals: dict, mask: np.ndarray, cfg) -> dict[str, tuple[float, str]]:
+    out: dict[str, tuple[float, str]] = {}
+    t = signals["t"][mask]
+    q = cfg.reference.quantity
+    pair = tracked_pair(signals, q)
+    if pair is not None and cfg.reference.kind == "sine" and t.size > 10:
+        des, act = pair[0][mask], pair[1][mask]
+        if np.all(np.isfinite(des)) and np.all(np.isfinite(act)):
+            f = cfg.reference.frequency
+            a_d, p_d, _ = fit_sinusoid(t, des, f)
+            a_a, p_a, _ = fit_sinusoid(t, act, f)
+            lag = np.degrees(p_d - p_a)
+            out["phase_lag"] = (float((lag + 180.0) % 360.0 - 180.0), "deg")
+            out["gain_ratio"] = (a_a / a_d if a_d > 0 else float("nan"), "1")
+    if pair is not None and t.size:
+        des, act = pair[0][mask], pair[1][mask]
+        amp = abs(cfg.reference.amplitude)
+        if amp > 0 and np.all(np.isfinite(act)):
+            out["overshoot_pct"] = (float(100.0 * (act.max() - des.max()) / amp), "%")
+    if q == "force" and "force" in signals and t.size:
+        e = (signals["reference"] - signals["force"])[mask]
+        rms, mx = float(np.sqrt(np.mean(e * e))), float(np.max(np.abs(e)))
+        out["force_rms_error"] = (rms, "N")
+        out["force_max_error"] = (mx, "N")
+        amp = abs(cfg.reference.amplitude)
+        if amp > 0:
+            out["force_rms_error_pct"] = (100.0 * rms / amp, "%")
+            out["force_max_error_pct"] = (100.0 * mx / amp, "%")
+    if "valve_desired" in signals:
+        xd = signals["valve_desired"][mask]
+        e = (xd - signals["valve_position"][mask])
+        ok = np.isfinite(e)
+        if ok.any():
+            rms = float(np.sqrt(np.mean(e[ok] ** 2)))
+            out["valve_rms_error"] = (rms, "m")
+            spread = float(np.std(xd[ok]))
+            if spread > 0:
+                out["valve_rms_error_pct"] = (100.0 * rms / spread, "%")
+    P = cfg.plant.parameters()
+    if "gamma_hat" in signals and cfg.controller.type == "adaptive_backstepping":
+        period = 1.0 / cfg.reference.frequency if cfg.reference.kind in ("sine", "square") else 1.0
+        tt = signals["t"]
+        last = tt >= tt[-1] - 2.0 * period
+        for name in ("gamma_hat", "gamma_hat_upper", "gamma_hat_lower"):
+            if name in signals:
+                g = signals[name]
+                g_end = g[last][np.isfinite(g[last])]
+                if g_end.size:
+                    suffix = name[len("gamma_hat"):]
+                    out[f"gamma_hat{suffix}_final"] = (float(g_end[-1]), "Pa^0.5/(m s)")
+                    out[f"gamma_hat{suffix}_ratio"] = (float(g_end[-1] / P.gamma), "1")
+                    out[f"gamma_hat{suffix}_p2p_pct"] = (float(100.0 * np.ptp(g_end) / np.mean(g_end)), "%")
+    return out
+
+
+def observer_gains(signals: dict, mask: np.ndarray, cfg) -> dict[str, tuple[float, str]]:
+    """The velocity observer's steady-state Kalman gains L = [position, velocity, force] and the
+    largest estimator pole magnitude, designed exactly as the controller designed them."""
+    vel = getattr(cfg.controller, "velocity", None)
+    if vel is None or vel.estimator != "observer":
+        return {}
+    from hydrocli.model.controllers import REGISTRY
+
+    ctl = REGISTRY[cfg.controller.type](cfg.controller, cfg.plant.parameters(), cfg.T, cfg.reference.quantity)
+    kd = ctl.observer.cfg.kalman(cfg.T)
+    out = {f"observer_gain_{n}": (float(g), u) for n, g, u in zip(("position", "velocity", "force"), kd.L,
+                                                                 kd.UNITS)}
+    out["observer_pole_max"] = (float(np.max(np.abs(kd.poles))), "1")
+    out["observer_output_cutoff"] = (float(ctl.observer.cfg.output_cutoff), "rad/s")
+    out["observer_acceleration_cutoff"] = (float(ctl.observer.cfg.acceleration_cutoff), "rad/s")
+    return out

@@ -1,0 +1,201 @@
+"""One verdict per run: ``stable``, ``limit_cycle``, ``saturated``, ``hit_limit`` or ``diverged``.
+
+Judged on the metrics window (t >= settle_time, tracking phase), first match wins:
+
+1. ``diverged``: the run failed (non-finite state or command, beyond the divergence bounds,
+   a backend fault), or a logged signal is non-finite in the window.  A failed run is never
+   ``stable``.
+2. ``hit_limit``: the stroke limit |x1| = x_max or the supply pressure |PL| = Ps is reached,
+   a sensor channel reads at its converter's rail, or an adaptive estimate sits on its
+   projection bound.
+3. ``saturated``: the command is at its limit for at least ``SATURATED_FRACTION`` of the
+   window (the loop is open: it only pushes one way, or bangs between the limits).
+4. ``limit_cycle``: a sustained oscillation that no limit stops.  The tracking error (desired
+   minus actual of the tracked quantity: x3d - PL, F_ref - F_est (or F), r - x1; the command
+   for voltage references) minus its least-squares fit at the reference frequency and its
+   first ``HARMONICS`` harmonics leaves a residual; its Hann-windowed spectrum above the
+   fitted harmonics has a peak at ``oscillation_frequency`` with sinusoid amplitude
+   ``oscillation_amplitude``.  A limit cycle is a peak of at least ``CYCLE_AMPLITUDE`` of the
+   reference amplitude that holds at least ``CYCLE_BAND_FRACTION`` of the residual's power
+   within +/-5 % of its frequency (narrow band: chaotic stick-slip and sensor noise are broad).
+5. ``stable`` otherwise.
+
+The evidence goes into the metrics (``saturated_fraction``, ``oscillation_frequency``,
+``oscillation_amplitude``, ``oscillation_amplitude_pct``, ``oscillation_band_fraction``,
+``stable`` = 1/0) and the one-line reason into the run's ``verdict_reason`` attribute.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hydrocli.model.signals import prefer, truth_or_measured
+from hydrocli.judge.tracking_metrics import design
+
+VERDICTS = ("stable", "limit_cycle", "saturated", "hit_limit", "diverged")
+SATURATED_FRACTION = 0.9
+CYCLE_AMPLITUDE = 0.25
+CYCLE_BAND_FRACTION = 0.5
+HARMONICS = 10
+
+
+@dataclass
+class Verdict:
+    verdict: str
+    reason: str
+    evidence: dict[str, tuple[float, str]] = field(default_factory=dict)
+
+    @property
+    def stable(self) -> bool:
+        return self.verdict == "stable"
+
+    def summary(self) -> str:
+        """'stable' or '<verdict>: <reason>' (the run's ``stability`` attribute)."""
+        return "stable" if self.stable else f"{self.verdict}: {self.reason}"
+
+
+def _finite(v: np.ndarray) -> bool:
+    """Every value of v is finite.  A non-finite value makes the sum non-finite (NaN and inf
+    propagate), so a finite sum settles it in one pass; a non-finite sum (or an overflow) is
+    checked value by value."""
+    return bool(np.isfinite(np.add.reduce(v))) or bool(np.all(np.isfinite(v)))
+
+
+@functools.lru_cache(maxsize=4)
+def _hann(n: int) -> tuple[np.ndarray, float]:
+    """(np.hanning(n) read-only, its sum): one per record length (a sweep's points share it)."""
+    w = np.hanning(n)
+    w.flags.writeable = False
+    return w, float(w.sum())
+
+
+def tracking_error(signals: dict, cfg) -> tuple[np.ndarray, str] | None:
+    """(desired - actual, unit) of the tracked quantity, or the command for voltage references."""
+    q = cfg.reference.quantity
+    if q == "pressure":
+        return prefer(signals, "pressure_desired", "reference") - signals["load_pressure"], "Pa"
+    if q == "force":
+        f = prefer(signals, "force_estimate", "force")
+        return (signals["reference"] - f, "N") if f is not None else None
+    if q == "position":
+        return signals["reference"] - signals["position"], "m"
+    return signals["command"], "V"
+
+
+def oscillation(t: np.ndarray, e: np.ndarray, cfg) -> tuple[float, float, float]:
+    """(frequency Hz, sinusoid amplitude, band power fraction) of the residual's spectral peak."""
+    rc = cfg.reference
+    harmonic = rc.kind in ("sine", "square")
+    f_min = 0.0
+    if harmonic:
+        f_min = (HARMONICS + 0.5) * rc.frequency
+    elif rc.kind == "chirp":
+        f_min = 1.5 * max(rc.frequency, rc.frequency_end)
+
+    def build() -> np.ndarray:
+        cols = [np.ones_like(t), t - t.mean()]
+        if harmonic:
+            w = 2.0 * np.pi * rc.frequency
+            for h in range(1, HARMONICS + 1):
+                cols += [np.sin(h * w * t), np.cos(h * w * t)]
+        return np.column_stack(cols)
+
+    # (made once per time axis and frequency: a sweep's points share it)
+    fit = design(("oscillation", float(rc.frequency) if harmonic else None, HARMONICS), t, build)
+    res = e - fit.predict(fit.coefficients(e))
+    n = res.size
+    win, win_sum = _hann(n)
+    X = np.fft.rfft(res * win)
+    f = np.fft.rfftfreq(n, float(t[1] - t[0]))
+    sel = f > max(f_min, 2.0 * (f[1] - f[0]))
+    if not sel.any():
+        return 0.0, 0.0, 0.0
+    P = np.abs(X) ** 2
+    i = int(np.argmax(np.where(sel, P, -1.0)))
+    band = sel & (np.abs(f - f[i]) <= max(0.05 * f[i], 2.0 * (f[1] - f[0])))
+    total = P[sel].sum()
+    amp = 2.0 * np.abs(X[i]) / win_sum
+    return float(f[i]), float(amp), float(P[band].sum() / total) if total > 0 else 0.0
+
+
+def _scale(cfg) -> float:
+    rc = cfg.reference
+    if rc.kind in ("sine", "square", "chirp") and rc.amplitude != 0:
+        return abs(rc.amplitude)
+    return abs(rc.offset) if rc.offset != 0 else (abs(rc.amplitude) or 1.0)
+
+
+def _limits(signals: dict, mask: np.ndarray, cfg) -> list[str]:
+    P = cfg.plant.parameters()
+    out = []
+    x = np.abs(truth_or_measured(signals, "position")[mask])
+    if np.any(x >= P.x_max * (1 - 1e-9)):
+        out.append(f"stroke limit |x1| = {P.x_max:g} m reached for {100 * np.mean(x >= P.x_max * (1 - 1e-9)):.1f} % "
+                   "of the window")
+    pl = np.abs(truth_or_measured(signals, "load_pressure")[mask])
+    if np.any(pl >= P.Ps * (1 - 1e-9)):
+        out.append(f"supply pressure |PL| = {P.Ps:g} Pa reached for {100 * np.mean(pl >= P.Ps * (1 - 1e-9)):.1f} % "
+                   "of the window")
+    if cfg.sensors.enabled:
+        for name, ch in cfg.sensors.channels().items():
+            lo, hi = ch.span
+            v = signals.get(name)  # the measured channel (hydrocli.model.signals.MEASURED)
+            if v is not None and v[mask].size:
+                at = np.mean((v[mask] <= lo) | (v[mask] >= hi))
+                if at > 0:
+                    out.append(f"{name} channel at its converter's rail for {100 * at:.1f} % of the ticks "
+                               f"(span {lo:.4g}..{hi:.4g}; set sensors.{name}.offset to centre it)")
+    ad = getattr(cfg.controller, "adaptation", None)
+    if ad is not None:
+        # imported here: `hydroservo list` reads metric names through this module without numba
+        from hydrocli.model.controllers.backstepping import controller_model
+
+        gamma = controller_model(cfg.controller, P).gamma
+        lo, hi = ad.gamma_min * gamma, ad.gamma_max * gamma
+        for name in ("gamma_hat", "gamma_hat_upper", "gamma_hat_lower"):
+            if name in signals:
+                g = signals[name][mask]
+                at = np.mean((g <= lo * (1 + 1e-9)) | (g >= hi * (1 - 1e-9))) if g.size else 0.0
+                if at > 0:
+                    out.append(f"{name} on its projection bound for {100 * at:.1f} % of the ticks")
+    return out
+
+
+def judge(signals: dict, mask: np.ndarray, cfg, status: str = "complete", reason: str = "") -> Verdict:
+    """The verdict of a run from its signals on the window ``mask`` (see the module docstring)."""
+    ev: dict[str, tuple[float, str]] = {}
+    u = signals["command"][mask]
+    sat = float(np.mean(np.abs(u) >= cfg.command_limit * (1 - 1e-12))) if u.size else 0.0
+    ev["saturated_fraction"] = (sat, "1")
+    if status == "failed":
+        return Verdict("diverged", f"the run failed: {reason}", ev)
+    bad = sorted(k for k, v in signals.items() if k != "phase" and not _finite(v[mask]))
+    if bad:
+        return Verdict("diverged", f"non-finite {', '.join(bad[:3])} in the window", ev)
+    lim = _limits(signals, mask, cfg)
+    t = signals["t"][mask]
+    pair = tracking_error(signals, cfg)
+    if pair is not None and t.size >= 16:
+        e, unit = pair
+        f, amp, frac = oscillation(t, e[mask], cfg)
+        scale = _scale(cfg)
+        ev["oscillation_frequency"] = (f, "Hz")
+        ev["oscillation_amplitude"] = (amp, unit)
+        ev["oscillation_amplitude_pct"] = (100.0 * amp / scale, "%")
+        ev["oscillation_band_fraction"] = (frac, "1")
+        osc = f"error oscillation {f:.1f} Hz, amplitude {amp:.3g} {unit} ({100 * amp / scale:.0f} % of the " \
+              f"reference amplitude), {100 * frac:.0f} % of the residual power in its band"
+    else:
+        f = amp = frac = 0.0
+        scale, osc = 1.0, "no tracking error to analyse"
+    if lim:
+        return Verdict("hit_limit", "; ".join(lim), ev)
+    if sat >= SATURATED_FRACTION:
+        return Verdict("saturated", f"command at its limit {cfg.command_limit:g} V for {100 * sat:.1f} % of the "
+                       f"window; {osc}", ev)
+    if amp >= CYCLE_AMPLITUDE * scale and frac >= CYCLE_BAND_FRACTION:
+        return Verdict("limit_cycle", f"{osc}; command saturated {100 * sat:.1f} % of the window", ev)
+    return Verdict("stable", f"no limit reached, command saturated {100 * sat:.1f} % of the window; {osc}", ev)

@@ -1,0 +1,42 @@
+"""``open_loop``: u = r, the reference voltage (MODEL.md §5; thesis Figs. 2.6-2.10, 2.16-2.19)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from numba import njit
+from pydantic import Field
+
+from hydrocli.model.controllers.base import Controller, register
+from hydrocli.model.estimators import observe_step
+from hydrocli.config.schema import Strict, VelocityConfig
+
+
+class OpenLoopConfig(Strict):
+    """u = r uses no estimate; the velocity estimate is still logged (``velocity_estimate``).
+    A pressure filter would change nothing, so it is not an option here."""
+
+    type: Literal["open_loop"]
+    velocity: VelocityConfig = Field(default_factory=VelocityConfig)
+
+
+@njit(cache=True, inline="always")
+def tick(k, y, r, r_dot, op, ost, z, log):
+    """``OpenLoop.step`` as one kernel (the engine's compiled tick): the estimates logged, u = r."""
+    observe_step(op, ost, y, z, log, k % log.shape[0])
+    return r
+
+
+@register
+class OpenLoop(Controller):
+    name = "open_loop"
+    Config = OpenLoopConfig
+    quantities = ("voltage",)
+
+    def _law(self, k, z, r, r_dot, log, row):
+        return r
+
+    def _tick_kernel(self):
+        from hydrocli.model.kernels import Kernel
+
+        return Kernel(__name__, "tick", lambda k0: (*self._observer_args(), self.log))

@@ -1,0 +1,408 @@
+"""The compiled kernels' start-up: their on-disk cache, keyed per module, and a compile notice.
+
+**Cache key per kernel module.**  numba caches each ``@njit(cache=True)`` kernel with a
+"source stamp" of the kernel's own file (numba 0.68: a hash of its bytes) and recompiles when
+the stamp changes.  A kernel that calls a kernel of another module, or reads a constant
+defined elsewhere, embeds that code or value; editing the other module does not change the
+caller's stamp, so numba would load stale machine code (numba #6845, ECOSYSTEM.md).  Here the
+stamp of every kernel in ``hydrocli/<m>.py`` is instead a hash of ``<m>.py`` *and of every
+hydrocli module it imports, transitively* (import statements at module and function level,
+plus the packages' ``__init__.py`` files that importing it runs).  An edit
+therefore recompiles exactly the kernels of the edited module and of the modules that import
+it, directly or not; every other kernel loads from the cache (tests/test_kernel_cache.py).
+
+It is installed as numba's first cache locator (``CacheImpl._locator_classes``) right after
+``numba.core.caching`` is imported, so nothing about numba is imported before a command needs
+it.  Where that is not possible (the user set ``NUMBA_CACHE_LOCATOR_CLASSES``, or a numba
+without that hook), the cache falls back to one folder keyed by a hash of the whole package:
+always correct, but any edit recompiles everything.  ``NUMBA_CACHE_DIR`` sets the folder.
+
+**The compiled tick.**  ``tick_runner`` composes the engine's one tick function
+(``hydrocli.run.engine.ticks``) with the parts' kernels (a ``Kernel`` each: sample, step, advance)
+into one cached kernel.  numba cannot cache a function that takes other kernels as arguments
+(a new compile in every process), so the composition is a small generated module in which
+``ticks`` sees them as globals (``engine.bind_tick``) and calls them with their arguments
+spelled out (so numba inlines them), written once under the kernel cache (``ticks/``) with a
+file name keyed by the modules it composes (their ``module_key``s): an edit to any of them, or
+to the engine, makes a new composition; otherwise a warm process loads it from numba's cache
+like any kernel.
+
+**Compile notice.**  A compile of every kernel takes 6-13 s on 2 cores; ``compile_notice``
+prints one line when numba starts compiling (its ``numba:compile`` event fires only on a cache
+miss), so a terminal user knows why a first run is slow.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+import re
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+PACKAGE = Path(__file__).resolve().parent.parent  # hydrocli/ (this file is hydrocli/model/kernels.py)
+NOTICE = ("compiling the numerical kernels (first run after install or after a source edit; "
+          "about 10 s, cached afterwards) ...")
+
+
+# ---------------------------------------------------------------- dependency keys
+
+
+def _module_file(dotted: str) -> Path | None:
+    """hydrocli.a.b -> PACKAGE/a/b.py or PACKAGE/a/b/__init__.py, if it exists."""
+    parts = dotted.split(".")
+    if parts[0] != PACKAGE.name:
+        return None
+    base = PACKAGE.joinpath(*parts[1:])
+    for f in (base.with_suffix(".py"), base / "__init__.py"):
+        if f.is_file():
+            return f
+    return None
+
+
+def _package_inits(f: Path) -> list[Path]:
+    """The __init__.py files Python runs to import the module in file f."""
+    out, d = [], f.parent
+    while d == PACKAGE or PACKAGE in d.parents:
+        if (d / "__init__.py").is_file():
+            out.append(d / "__init__.py")
+        d = d.parent
+    return out
+
+
+#: an import statement naming hydrocli (or a relative one), at any indentation; the names after
+#: ``import`` matter for ``from package import submodule``.  A regex, not ``ast``: 50x faster at
+#: start-up, and where it over-matches (an import quoted in a docstring) it only adds a dependency.
+_IMPORT = re.compile(r"^[ \t]*(?:from[ \t]+(\.+[\w.]*|hydrocli[\w.]*)[ \t]+import[ \t]+(\([^)]*\)|[^\n#]*)"
+                     r"|import[ \t]+(hydrocli[\w.]*))", re.M)
+
+
+@functools.lru_cache(maxsize=None)
+def _source(f: Path) -> bytes:
+    return f.read_bytes()
+
+
+@functools.lru_cache(maxsize=None)
+def _imports(f: Path) -> frozenset[Path]:
+    """hydrocli files imported anywhere in f (absolute or relative imports)."""
+    pkg = list(f.relative_to(PACKAGE.parent).parts[:-1])  # the package f belongs to
+    names: list[str] = []
+    for m in _IMPORT.finditer(_source(f).decode("utf-8")):
+        if m.group(3):
+            names.append(m.group(3))
+            continue
+        mod = m.group(1)
+        if mod.startswith("."):
+            level = len(mod) - len(mod.lstrip("."))
+            rest = mod[level:]
+            mod = ".".join(pkg[:len(pkg) - level + 1] + ([rest] if rest else []))
+        names.append(mod)
+        for alias in m.group(2).strip("() \t").replace("\n", ",").split(","):
+            alias = alias.split(" as ")[0].strip()
+            if alias.isidentifier():
+                names.append(f"{mod}.{alias}")
+    out: set[Path] = set()
+    for n in names:
+        # a dotted import runs every package on the way: hydrocli.model.plants.detailed -> hydrocli.model.plants
+        parts = n.split(".")
+        for i in range(1, len(parts) + 1):
+            g = _module_file(".".join(parts[:i]))
+            if g is not None:
+                out.add(g)
+    return frozenset(out)
+
+
+@functools.lru_cache(maxsize=None)
+def module_key(f: Path) -> str:
+    """sha256 over the source of f and of every hydrocli file it imports, transitively."""
+    f = f.resolve()
+    seen, todo = set(), [f, *_package_inits(f)]
+    while todo:
+        g = todo.pop()
+        if g in seen:
+            continue
+        seen.add(g)
+        todo.extend(_imports(g) - seen)
+    h = hashlib.sha256()
+    for g in sorted(seen):
+        h.update(g.relative_to(PACKAGE).as_posix().encode() + b"\0")
+        h.update(_source(g) + b"\0")
+    return h.hexdigest()
+
+
+def package_key() -> str:
+    """sha256 over every source file of the package (the fallback cache key)."""
+    h = hashlib.sha256()
+    for f in sorted(PACKAGE.rglob("*.py")):
+        h.update(f.relative_to(PACKAGE).as_posix().encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+# ---------------------------------------------------------------- numba hook
+
+
+def _install(caching, base: str) -> bool:
+    """Put a locator stamping hydrocli kernels with ``module_key`` first in numba's list."""
+    Base = getattr(caching, "_CacheLocator", None)
+    impl = getattr(caching, "CacheImpl", None)
+    if Base is None or not isinstance(getattr(impl, "_locator_classes", None), list):
+        return False
+
+    # one tree per checkout of the package (as numba keys its own folders by the source folder),
+    # so two checkouts never invalidate each other's kernels
+    tree = hashlib.sha1(str(PACKAGE).encode()).hexdigest()[:16]
+
+    #: per source file: its cache folder, once found writable (None: not a hydrocli file or not
+    #: writable); the ~60 kernels of a run are decorated at import, so this is looked up once a module
+    folders: dict[str, str | None] = {}
+
+    class KernelLocator(Base):
+        """Cache of a hydrocli kernel: <base>/<checkout>/<module path>/, stamped with its module's key."""
+
+        def __init__(self, py_func, py_file, cache_path):
+            self._py_file = py_file
+            self._lineno = py_func.__code__.co_firstlineno
+            self._cache_path = cache_path
+
+        def get_cache_path(self):
+            return self._cache_path
+
+        def get_source_stamp(self):
+            return module_key(Path(self._py_file))
+
+        def get_disambiguator(self):
+            return str(self._lineno)
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            if py_file not in folders:
+                try:
+                    rel = Path(py_file).resolve().relative_to(PACKAGE).with_suffix("")
+                    folders[py_file] = os.path.join(base, tree, *rel.parts)
+                    cls(py_func, py_file, folders[py_file]).ensure_cache_path()
+                except (ValueError, OSError):
+                    folders[py_file] = None  # not a hydrocli kernel, or no cache: numba's own locators
+            if folders[py_file] is None:
+                return None
+            return cls(py_func, py_file, folders[py_file])
+
+    if not any(getattr(c, "__name__", "") == "KernelLocator" for c in impl._locator_classes):
+        impl._locator_classes.insert(0, KernelLocator)
+    return True
+
+
+class _AfterNumbaCaching:
+    """A one-shot import hook: runs ``then(module)`` right after numba.core.caching executes."""
+
+    def __init__(self, then: Callable):
+        self.then = then
+
+    def find_spec(self, fullname, path, target=None):
+        if fullname != "numba.core.caching":
+            return None
+        sys.meta_path.remove(self)
+        import importlib.util
+
+        spec = importlib.util.find_spec(fullname)
+        if spec is None or spec.loader is None:
+            return spec
+        real, then = spec.loader, self.then
+
+        class _Loader:
+            def create_module(self, spec):
+                return real.create_module(spec)
+
+            def exec_module(self, module):
+                real.exec_module(module)
+                then(module)
+
+        spec.loader = _Loader()
+        return spec
+
+
+#: where generated compositions go (set by ``setup_cache``)
+_GENERATED: list[Path] = []
+
+
+def setup_cache(version: str) -> None:
+    """Called by hydrocli/__init__: per-module keys if possible, else one package-keyed folder."""
+    import tempfile
+
+    env = os.environ
+    root = Path(env["NUMBA_CACHE_DIR"]) if "NUMBA_CACHE_DIR" in env else \
+        Path(env.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "hydroservo"
+    base = root / f"kernels-{version}"
+    try:
+        base.mkdir(parents=True, exist_ok=True)
+    except OSError:  # a read-only home: cache in the temp folder instead
+        root = Path(tempfile.gettempdir()) / "hydroservo"
+        base = root / f"kernels-{version}"
+
+    def fallback() -> None:
+        if "NUMBA_CACHE_DIR" in env:  # the user's folder, as numba uses it
+            return
+        cache = str(root / f"numba-{version}-{package_key()[:16]}")
+        env["NUMBA_CACHE_DIR"] = cache
+        numba = sys.modules.get("numba")
+        if numba is not None:  # numba read the environment when it was imported
+            numba.config.CACHE_DIR = cache
+
+    _GENERATED[:] = [base / hashlib.sha1(str(PACKAGE).encode()).hexdigest()[:16] / "ticks"]
+    if env.get("NUMBA_CACHE_LOCATOR_CLASSES"):
+        fallback()
+        return
+
+    def then(caching) -> None:
+        if not _install(caching, str(base)):
+            fallback()
+
+    caching = sys.modules.get("numba.core.caching")
+    if caching is not None:
+        then(caching)
+    elif not any(isinstance(h, _AfterNumbaCaching) for h in sys.meta_path):
+        sys.meta_path.insert(0, _AfterNumbaCaching(then))
+
+
+# ---------------------------------------------------------------- the compiled tick
+
+
+@dataclass(frozen=True)
+class Kernel:
+    """A part's compiled piece of the engine's tick: the numba function ``module.name``, and
+    ``args(k0)``, its trailing arguments for the ticks of the log block that starts at k0."""
+
+    module: str
+    name: str
+    args: Callable[[int], tuple]
+
+
+_TEMPLATE = '''"""Generated by hydrocli.model.kernels.tick_runner (do not edit): the engine's tick over
+{sample}, {step}, {advance}; key {key}."""
+from numba import njit
+
+from {engine} import bind_tick
+from {sm} import {sn} as _s
+from {cm} import {cn} as _c
+from {am} import {an} as _a
+
+
+@njit(inline="always")
+def _sample(k, S):
+    return _s(k{s_args})
+
+
+@njit(inline="always")
+def _step(k, y, r, r_dot, C):
+    return _c(k, y, r, r_dot{c_args})
+
+
+@njit(inline="always")
+def _advance(k, u, A):
+    return _a(k, u{a_args})
+
+
+_loop = njit(bind_tick(_sample, _step, _advance))
+
+
+@njit(cache=True)
+def run(S, C, A, k0, j0, j1, r, rd, lim, u_log, at):
+    return _loop(S, C, A, k0, j0, j1, r, rd, lim, u_log, at)
+'''
+
+_RUNNERS: dict[tuple, Callable] = {}
+
+
+def _trailing(kernel: Kernel, fixed: int, tup: str) -> str:
+    """', T[0], T[1], ...' for the parameters of ``kernel`` after its first ``fixed`` ones (the
+    call spelled out, so numba can inline the kernel: it cannot inline a call with *args)."""
+    import importlib
+    import inspect
+
+    f = getattr(importlib.import_module(kernel.module), kernel.name)
+    n = len(inspect.signature(getattr(f, "py_func", f)).parameters) - fixed
+    return "".join(f", {tup}[{i}]" for i in range(n))
+
+
+def tick_runner(sample: Kernel, step: Kernel, advance: Kernel) -> Callable:
+    """The cached compiled tick ``run(S, C, A, k0, j0, j1, r, rd, lim, u_log, at)`` over the three
+    kernels (see the module docstring): ``sample(k, *S)``, ``step(k, y, r, r', *C)``,
+    ``advance(k, u, *A)``, where S, C, A are the kernels' ``args``."""
+    import importlib
+    import importlib.util
+
+    names = ((sample.module, sample.name), (step.module, step.name), (advance.module, advance.name))
+    run = _RUNNERS.get(names)
+    if run is not None:
+        return run
+    h = hashlib.sha256()
+    for mod in sorted({"hydrocli.run.engine", *(m for m, _ in names)}):
+        f = Path(importlib.import_module(mod).__file__).resolve()
+        try:
+            f.relative_to(PACKAGE)
+            part = module_key(f)
+        except ValueError:  # a kernel outside the package (a test's): its own source
+            part = hashlib.sha256(_source(f)).hexdigest()
+        h.update(mod.encode() + b"\0" + part.encode())
+    # (the module names are formatted in, so this file's own import scan does not see them)
+    text = _TEMPLATE.format(engine="hydrocli.run.engine", sample=".".join(names[0]), step=".".join(names[1]),
+                            advance=".".join(names[2]), sm=names[0][0], sn=names[0][1], cm=names[1][0],
+                            cn=names[1][1], am=names[2][0], an=names[2][1], key="{key}",
+                            s_args=_trailing(sample, 1, "S"), c_args=_trailing(step, 4, "C"),
+                            a_args=_trailing(advance, 2, "A"))
+    h.update(text.encode())
+    key = h.hexdigest()[:20]
+    text = text.replace("{key}", key)
+    folder = _GENERATED[0] if _GENERATED else Path(tempfile.gettempdir()) / "hydroservo" / "ticks"
+    f = folder / f"tick_{key}.py"
+    if not f.is_file() or _source_text(f) != text:
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            tmp = folder / f".{f.name}.{os.getpid()}.tmp"
+            tmp.write_text(text)
+            os.replace(tmp, f)  # whole or not at all: other processes may be reading it
+        except OSError:  # an unwritable cache: a private temp copy (compiled, not cached)
+            f = Path(tempfile.mkdtemp(prefix="hydroservo-tick-")) / f.name
+            f.write_text(text)
+    name = f"hydrocli._tick_{key}"
+    spec = importlib.util.spec_from_file_location(name, f)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    _RUNNERS[names] = module.run
+    return module.run
+
+
+def _source_text(f: Path) -> str:
+    try:
+        return f.read_text()
+    except OSError:
+        return ""
+
+
+# ---------------------------------------------------------------- notice
+
+
+def compile_notice(say: Callable[[str], None]) -> Callable[[], None]:
+    """Call ``say(NOTICE)`` once, when numba next starts compiling; returns a function that
+    removes the listener again."""
+    from numba.core import event
+
+    class _Once(event.Listener):
+        shown = False
+
+        def on_start(self, ev):
+            if not self.shown:
+                self.shown = True
+                say(NOTICE)
+
+        def on_end(self, ev):
+            pass
+
+    listener = _Once()
+    event.register("numba:compile", listener)
+    return lambda: event.unregister("numba:compile", listener)

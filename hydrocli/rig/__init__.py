@@ -1,0 +1,1 @@
+"""The rig: its own commands (serve a virtual rig, check a device)."""

@@ -1,0 +1,183 @@
+"""``hydroservo rig``: the rig's own commands (``serve`` a virtual rig, ``check`` a device).
+
+Command bodies live here; hydrocli.cli adds this sub-app in its issue-6 block.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from hydrocli.cli import helptext as cli_format
+
+rig_app = typer.Typer(
+    name="rig",
+    cls=cli_format.HelpGroup,
+    help="The rig side of a daq run: start a virtual rig, or check a device's channels before a run.\n\n"
+    "Start with:  hydroservo rig serve   (prints its address for backend.address)",
+    no_args_is_help=True,
+    rich_markup_mode=None,  # (plain help text: '[default: ...]' shows, hydrocli.cli)
+    context_settings=cli_format.CONTEXT,
+)
+
+EXIT_FAILED, EXIT_USAGE = 1, 2
+
+
+def _fail(msg: str, code: int = EXIT_USAGE) -> typer.Exit:
+    typer.echo(f"error: {msg}", err=True)
+    return typer.Exit(code)
+
+
+def _load(config: Optional[Path], overrides: list[str]):
+    """The experiment config (or a default daq config when none is given), validated in full."""
+    from hydrocli.config import ConfigError, apply_overrides, load_config, validate_dict
+
+    if config is not None and "=" in config.name and not config.exists():
+        config, overrides = None, [str(config), *overrides]  # `rig serve KEY=VALUE ...`: no config
+    try:
+        if config is None:
+            raw = {"name": "virtual_rig", "backend": {"type": "daq"}}
+            overridden = apply_overrides(raw, overrides)  # sets raw in place
+            return validate_dict(raw, "<rig defaults>", overridden=overridden)
+        return load_config(config, overrides)
+    except ConfigError as exc:
+        raise _fail(str(exc))
+
+
+@rig_app.command()
+def serve(
+    config: Annotated[Optional[Path], typer.Argument(metavar="CONFIG",
+        help="Experiment YAML whose plant, sensors and backend (channels, watchdog, virtual.faults) "
+        "the rig takes; none: the thesis rig with default channels.", show_default=False)] = None,
+    overrides: Annotated[Optional[list[str]], typer.Argument(metavar="KEY=VALUE...",
+        help="Dotted overrides KEY=VALUE, e.g. backend.watchdog=0.05.", show_default=False)] = None,
+    socket_path: Annotated[Optional[Path], typer.Option("--socket", help="Unix socket to listen on "
+                                                        "[default: a fresh one under the temp folder].",
+                                                        show_default=False)] = None,
+    log: Annotated[Optional[Path], typer.Option("--log", help="Also append the rig's log (connections, "
+                                                "watchdog, faults, safe output) to this file.")] = None,
+    fifo: Annotated[Optional[int], typer.Option("--fifo", min=1, max=99, help="Run the rig under SCHED_FIFO "
+                                                "at this priority where the OS allows it.")] = None,
+):
+    """Start a virtual rig: the plant integrated in wall-clock time behind a board-like socket.
+
+    It prints its address (unix:PATH) on stdout, then serves one runner at a time until Ctrl-C or SIGTERM. Put the address in backend.address of a daq config to run on it.
+
+    Its watchdog writes the safe output when no command arrives for backend.watchdog seconds or the runner disconnects; the log (stderr, and --log) says when. Each connection starts the plant afresh from plant.initial.
+
+    Examples:
+
+      hydroservo rig serve
+
+      hydroservo rig serve configs/rig_ch6_force_tracking_1hz.yaml --socket /tmp/rig.sock --log rig.log
+
+      hydroservo run configs/rig_ch6_force_tracking_1hz.yaml backend.address=unix:/tmp/rig.sock
+    """
+    cfg = _load(config, overrides or [])
+    from hydrocli.backends.drivers.virtual import serve as _serve
+
+    path = socket_path or Path(tempfile.mkdtemp(prefix="hsrig-")) / "rig.sock"
+    if len(str(path)) > 100:
+        raise _fail(f"--socket {path}: too long for a Unix socket (at most 100 characters)")
+    if not path.parent.is_dir():
+        raise _fail(f"--socket {path}: no such folder {path.parent}")
+
+    def ready(address: str) -> None:
+        typer.echo(address)
+        import sys
+
+        sys.stdout.flush()
+
+    try:
+        _serve(cfg, str(path), str(log) if log else None, ready=ready, fifo=fifo)
+    except OSError as exc:
+        raise _fail(f"--socket {path}: cannot listen: {exc.strerror or exc}")
+
+
+@rig_app.command()
+def check(
+    config: Annotated[Path, typer.Argument(help="A daq experiment YAML (backend.type: daq).", show_default=False,
+                                           metavar="CONFIG")],
+    overrides: Annotated[Optional[list[str]], typer.Argument(help="Dotted overrides KEY=VALUE.", metavar="KEY=VALUE...",
+                                                             show_default=False)] = None,
+    seconds: Annotated[float, typer.Option("--seconds", min=0.01, max=60.0,
+                                           help="How long to read every channel.")] = 1.0,
+    json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+):
+    """Open the device, read every channel, print mean and noise in SI next to the expected ranges.
+
+    Writes the safe output (backend.safe_output) first and last, reads the three analog inputs at the loop rate for --seconds, then closes. A channel at its converter's rail or with its mean outside backend.safety fails the check (exit 1). The first thing to run on a rig.
+
+    Example:  hydroservo rig check configs/rig_ch6_force_tracking_1hz.yaml
+    """
+    cfg = _load(config, overrides or [])
+    if cfg.backend.type != "daq":
+        raise _fail(f"{config}: backend.type: is {cfg.backend.type!r}; rig check needs a daq backend "
+                    "(allowed: daq)")
+    from hydrocli.backends.daq_config import AI_CHANNELS, AI_UNITS
+    from hydrocli.backends.drivers import DriverError, make_driver
+    from hydrocli.backends.pacing import Pacer
+
+    import numpy as np  # here, not at the top: every command imports this module (hydroservo --help)
+
+    b = cfg.backend
+    drv = make_driver(cfg)
+    n = max(2, int(round(seconds * cfg.rate)))
+    volts = np.full((n, 3), np.nan)
+    try:
+        drv.open(cfg.T, "software")
+        drv.write(b.safe_output)
+        pacer = Pacer(cfg.T, b.timing.spin)
+        pacer.start()
+        for k in range(n):
+            pacer.wait(k)
+            volts[k] = drv.read()
+            if k % 10 == 0:
+                drv.write(b.safe_output)  # keeps the device's watchdog fed while the valve is held safe
+        drv.write(b.safe_output)
+    except DriverError as exc:
+        raise _fail(f"rig check: {exc}", EXIT_FAILED)
+    finally:
+        drv.safe(b.safe_output)
+        drv.close()
+    rows, bad = [], []
+    for i, (name, ch) in enumerate(zip(AI_CHANNELS, b.channels.inputs())):
+        si = ch.gain * volts[:, i] + ch.offset
+        lo, hi = ch.span
+        lim = getattr(b.safety, name, None)
+        edge = 1e-3 * (ch.range[1] - ch.range[0])  # within 0.1 % of the range's ends: the converter's rail
+        rail = bool(np.any((volts[:, i] <= ch.range[0] + edge) | (volts[:, i] >= ch.range[1] - edge)))
+        outside = lim is not None and not lim[0] <= float(si.mean()) <= lim[1]
+        verdict = "at its rail" if rail else ("outside backend.safety" if outside else "ok")
+        if verdict != "ok":
+            bad.append(f"{name} {verdict}")
+        rows.append({"channel": name, "physical": ch.physical, "units": AI_UNITS[name],
+                     "mean": float(si.mean()), "noise": float(abs(ch.gain) * volts[:, i].std()), "volts_mean": float(volts[:, i].mean()),
+                     "span": [lo, hi], "safety": list(lim) if lim is not None else None, "verdict": verdict})
+    info = drv.info()
+    if json_out:
+        typer.echo(json.dumps({"device": info.get("daq_device", b.driver), "samples": n, "rate_Hz": cfg.rate,
+                               "safe_output_V": b.safe_output, "channels": rows, "ok": not bad}))
+    else:
+        typer.echo(f"{info.get('daq_device', b.driver)}: {n} samples per channel at {cfg.rate:g} Hz, "
+                   f"output held at the safe {b.safe_output:g} V")
+        typer.echo(f"  {'channel':<15}{'physical':<11}{'mean':>13}{'noise (sd)':>13}   {'readable span':<25}"
+                   f"{'safety limits':<25}verdict")
+        for r in rows:
+            u = r["units"]
+            span = f"{r['span'][0]:.4g}..{r['span'][1]:.4g} {u}"
+            lim = f"{r['safety'][0]:.4g}..{r['safety'][1]:.4g} {u}" if r["safety"] else "(none)"
+            typer.echo(f"  {r['channel']:<15}{r['physical']:<11}{r['mean']:>11.5g} {u:<2}{r['noise']:>10.3g} {u:<2}"
+                       f"   {span:<25}{lim:<25}{r['verdict']}")
+        typer.echo(f"safe output {b.safe_output:g} V written; device closed")
+    if bad:
+        if not json_out:
+            typer.echo(f"error: rig check: {'; '.join(bad)}", err=True)
+        raise typer.Exit(EXIT_FAILED)
+
+
+cli_format.polish(rig_app)

@@ -1,0 +1,1 @@
+"""Where runs live: run files, their folders and the runs index."""
