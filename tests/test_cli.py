@@ -271,10 +271,12 @@ def test_help_has_an_example(cli, command):
 
 
 def _commands(group, prefix=()):
-    import click
+    # typer's own group class: typer 0.26-0.28 carry their own click, so the tests do not
+    # import click (not a dependency of hydroservo[test])
+    from typer.core import TyperGroup
 
     for name, cmd in group.commands.items():
-        if isinstance(cmd, click.Group):
+        if isinstance(cmd, TyperGroup):
             yield from _commands(cmd, prefix + (name,))
         else:
             yield prefix + (name,), cmd
@@ -289,7 +291,10 @@ def test_help_is_plain_text_that_keeps_brackets_and_names_arguments_in_capitals(
     assert "Sweep id [default: the sweep file's name" in " ".join(out.split())
     assert "Worker processes [default: one per core]" in " ".join(out.split())
     assert "Output folder [default: runs/<id>/plots/" in " ".join(cli("plot", "--help").stdout.split())
-    for path, cmd in _commands(typer.main.get_command(app)):
+    paths = [path for path, _ in _commands(typer.main.get_command(app))]
+    # the walk goes into the groups (the subcommands of sweep and rig are checked too)
+    assert ("run",) in paths and ("sweep", "run") in paths and any(p[0] == "rig" for p in paths)
+    for path in paths:
         text = cli(*path, "--help").stdout
         usage = text.splitlines()[0]
         args = usage.split("[OPTIONS]", 1)[1].strip()
