@@ -130,14 +130,50 @@ def test_base_errors(tmp_path):
     assert (cfg.name, cfg.duration, cfg.reference.amplitude) == ("e", 3.0, 1.0)  # override > file > base
 
 
-@pytest.mark.parametrize("path", sorted(CONFIGS.glob("*.yaml")), ids=lambda p: p.stem)
-def test_the_resolved_config_of_every_preset_builds(path):
-    """What `validate --resolved` prints must run again (defaults such as the friction
-    feed-forward's 'on unless force_feedback: estimate' survive the round trip)."""
+def _resolved_again(cfg):
+    """The config `validate --resolved` prints for cfg, read back."""
     import yaml
 
     from hydrocli.config import validate_dict
+
+    return validate_dict(yaml.safe_load(cfg.resolved_yaml()))
+
+
+@pytest.mark.parametrize("path", sorted(CONFIGS.glob("*.yaml")), ids=lambda p: p.stem)
+def test_the_resolved_config_of_every_preset_builds(path):
+    """What `validate --resolved` prints must run again (defaults such as the friction
+    feed-forward's 'on unless force_feedback: estimate' survive the round trip): the same
+    config, the same feed-forward gain in the built controller and, on the sim backend, the
+    same rows bit for bit (both runs on this machine)."""
+    from hydrocli.controllers.backstepping import BS
     from hydrocli.runner import build
 
-    cfg = load_config(path, ["duration=0.01", "metrics.settle_time=0"])
-    build(validate_dict(yaml.safe_load(cfg.resolved_yaml())))
+    cfg = load_config(path, ["duration=0.02", "metrics.settle_time=0"])
+    again = _resolved_again(cfg)
+    assert again == cfg
+    built, built_again = build(cfg), build(again)
+    ff = getattr(cfg.controller, "friction_feedforward", None)
+    if ff is not None:
+        assert built_again.controller.params[BS.ff] == built.controller.params[BS.ff]
+        if ff.enabled is None:  # the default: off with force_feedback: estimate, on otherwise
+            on = cfg.controller.force_feedback != "estimate"
+            assert built_again.controller.params[BS.ff] == (1.0 if on else 0.0)
+    if cfg.backend.type == "sim":  # (a rig's rows depend on its clock)
+        a, b = simulate(cfg), simulate(again)
+        assert (a.status, a.data.shape) == (b.status, b.data.shape) == ("complete", (20, len(a.names)))
+        assert np.array_equal(a.data, b.data, equal_nan=True)
+
+
+def test_the_resolved_friction_feedforward_default_follows_force_feedback():
+    """The default (null) is written as null, so the round trip keeps it a default: off with
+    force_feedback: estimate (F_est is the force after friction), on with pressure."""
+    from hydrocli.controllers.backstepping import BS
+    from hydrocli.runner import build
+
+    path = CONFIGS / "rig_ch6_force_tracking_1hz.yaml"
+    for feedback, gain in (("estimate", 0.0), ("pressure", 1.0)):
+        cfg = load_config(path, ["duration=0.02", f"controller.force_feedback={feedback}"])
+        assert cfg.controller.friction_feedforward.enabled is None
+        again = _resolved_again(cfg)
+        assert again.controller.friction_feedforward.enabled is None
+        assert build(again).controller.params[BS.ff] == gain, feedback
