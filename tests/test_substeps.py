@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-import hashlib
+import json
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,39 +13,51 @@ from conftest import CONFIGS, SHIPPED_CONFIGS
 from hydrocli.config import ConfigError, load_config
 from hydrocli.runner import simulate
 
-#: sha256 (first 32 hex digits) over every signal's name and float64 bytes of simulate() on each
-#: shipped sim-backend preset at duration=1, computed on main just before substeps: auto was merged
-#: (commit 7e7d184: issue 10's presets and laws, the daq backend); the daq preset runs on a rig
-PINNED = {
-    "closed_loop_frf": "8ad4ccbc4eb3a35a92a718b625892dd9",      # issue 9's FRF presets, pinned at merge
-    "valve_frf_chirp": "02e29240e48a01e07df439bea117d729",
-    "ch2_closed_loop_sine": "b0bd603ad9b8864cb456f1ff9b244a46",
-    "ch2_closed_loop_square": "ab8e315559b88fc7e226bd9e1cd90ccd",
-    "ch2_open_loop_sine": "b9890b20884be7abf4e53babb381b226",
-    "ch2_open_loop_square": "b755d8d534bcd45ab7456f49dc7b1b40",
-    "reduced_adaptive": "8b66e513fc7bd06ac47e44cd4f58ed87",
-    "reduced_backstepping": "fdec689d8c62eb53da169b81b3455bf8",
-    "reduced_open_loop": "2c4fa5fed84963639a3815c22ae3594b",
-    "rig_ch4_pressure_tracking": "420c3aea348afd823af50eec5da7e3ef",
-    "rig_ch6_force_tracking_1hz": "6e699b8099603669457921622aaebf01",
-    "rig_ch6_force_tracking_2hz": "440347d2c4eb7653297040cbed66c085",
-    "rig_ch6_force_tracking_observer": "63a5b92e101166f67d0abda2a04479c5",  # re-pinned: observer roll-offs (issue 10)
-    "rig_ch6_force_tracking_prephase": "fb2e8aad1f03dc62b2dcd1e2dad5c265",
-    "sim_ch4_k3_2000": "77312b019b55899285565bb6795afe9a",
-    "sim_ch4_k4_2000": "761dc8efb42247ae8aafdecb152fd58e",
-    "sim_ch4_pressure_tracking": "56534010258f16a495fc0a946cb4d16c",
-    "sim_ch6_force_tracking_1hz": "5433fe1ce5eb8f375817ef3bfd609788",
-    "sim_ch6_force_tracking_2hz": "f72a7a7f3f714216a8be44924ac34344",
-}
+#: every shipped sim-backend preset at duration=1 (the daq preset runs on a rig), pinned as
+#: numbers, not bits: per signal its mean, its RMS and its count of NaN (tests/pinned_signals.json,
+#: made by ``python tests/test_substeps.py --pin``).  A pin made on one machine is checked on
+#: another only to a tolerance (CPU features, libm and LAPACK change the last bits, and a closed
+#: loop carries them on); the bit-level checks compare two results made here: a rerun below, and
+#: the interpreted and compiled executors in tests/test_tick.py.
+PINNED_FILE = Path(__file__).with_name("pinned_signals.json")
+PINNED: dict[str, dict] = json.loads(PINNED_FILE.read_text()) if PINNED_FILE.exists() else {}
+#: mean and RMS of every signal within this fraction of the pinned RMS.  Measured: a change of
+#: the last bit of one plant parameter moves them by at most 2e-8 of it (sim_ch4_k3_2000's
+#: lyapunov_e4_term; most presets 1e-15), a 1e-5 change of the stiffness by about 1e-5.
+RTOL = 1e-6
 
 
-def _digest(res, names=None) -> str:
-    h = hashlib.sha256()
-    for i, n in enumerate(res.names):
-        if names is None or n in names:
-            h.update(n.encode())
-            h.update(res.data[:, i].tobytes())
-    return h.hexdigest()[:32]
+def _stats(res) -> dict:
+    """{"rows": rows, "signals": {name: [mean, rms, NaN count]}}; mean and RMS over the finite samples."""
+    out = {}
+    for i, name in enumerate(res.names):
+        x = res.data[:, i]
+        ok = ~np.isnan(x)
+        xs = x[ok]
+        mean, rms = (float(np.mean(xs)), float(np.sqrt(np.mean(xs * xs)))) if xs.size else (0.0, 0.0)
+        out[name] = [mean, rms, int(x.size - xs.size)]
+    return {"rows": int(res.data.shape[0]), "signals": out}
+
+
+def _off_pin(res, pinned: dict, rtol: float = RTOL) -> list[str]:
+    """What in res is not the pinned numbers (to rtol of each signal's pinned RMS); [] if nothing."""
+    got = _stats(res)
+    if got["rows"] != pinned["rows"] or sorted(got["signals"]) != sorted(pinned["signals"]):
+        return [f"rows {got['rows']} vs {pinned['rows']}, signals {sorted(got['signals'])} vs "
+                f"{sorted(pinned['signals'])}"]
+    off = []
+    for name, (mean, rms, nans) in pinned["signals"].items():
+        g_mean, g_rms, g_nans = got["signals"][name]
+        tol = rtol * rms
+        if g_nans != nans or abs(g_mean - mean) > tol or abs(g_rms - rms) > tol:
+            off.append(f"{name}: mean {g_mean!r} vs {mean!r}, rms {g_rms!r} vs {rms!r}, NaN {g_nans} vs {nans}")
+    return off
+
+
+def _preset(preset: str, *overrides: str):
+    cfg = load_config(CONFIGS / f"{preset}.yaml", ["duration=1", *overrides])
+    assert isinstance(cfg.substeps, int)
+    return simulate(cfg)
 
 
 def test_every_shipped_preset_is_pinned():
@@ -52,13 +66,24 @@ def test_every_shipped_preset_is_pinned():
 
 @pytest.mark.parametrize("preset", sorted(PINNED))
 def test_fixed_substeps_leave_every_stored_signal_unchanged(preset):
-    """Fixed N stays the default and bit for bit what main computed, every signal of every preset."""
-    cfg = load_config(CONFIGS / f"{preset}.yaml", ["duration=1"])
-    assert isinstance(cfg.substeps, int)
-    res = simulate(cfg)
+    """Fixed N stays the default and computes what was pinned, every signal of every preset (to
+    RTOL), and a rerun here gives the same bits."""
+    res = _preset(preset)
     assert res.status == "complete"
     assert "substeps_used" not in res.names
-    assert _digest(res) == PINNED[preset]
+    assert _off_pin(res, PINNED[preset]) == []
+    assert np.array_equal(_preset(preset).data, res.data, equal_nan=True)
+
+
+@pytest.mark.parametrize("preset", ["ch2_open_loop_sine", "sim_ch6_force_tracking_1hz"])
+def test_a_small_change_is_outside_the_pin(preset):
+    """The tolerance still sees a change: stiffness k 1e-5 larger moves some signals by more than RTOL."""
+    from hydrocli.params import PlantParams
+
+    k = PlantParams().k
+    assert _off_pin(_preset(preset), PINNED[preset]) == []
+    off = _off_pin(_preset(preset, f"plant.params.k={k * (1 + 1e-5)!r}"), PINNED[preset])
+    assert len(off) >= 3, off
 
 
 # ---------------------------------------------------------------- substeps: auto
@@ -181,3 +206,19 @@ def test_fixed_substeps_resolve_to_the_same_config_as_before_auto_existed():
 
     assert from_yaml_text(auto.resolved_yaml()) == auto
     assert from_yaml_text(cfg.resolved_yaml()) == cfg
+
+
+def _pin() -> None:
+    """Write tests/pinned_signals.json from this machine's runs (after a deliberate change)."""
+    doc = {p: _stats(_preset(p)) for p in sorted(c.stem for c in SHIPPED_CONFIGS if not c.stem.endswith("_daq"))}
+    lines = ["{"]
+    for i, (preset, st) in enumerate(doc.items()):
+        lines.append(f' "{preset}": {{"rows": {st["rows"]}, "signals": {{')
+        sig = sorted(st["signals"].items())
+        lines += [f'  "{n}": {json.dumps(v)}' + ("," if j < len(sig) - 1 else "") for j, (n, v) in enumerate(sig)]
+        lines.append(" }}" + ("," if i < len(doc) - 1 else ""))
+    PINNED_FILE.write_text("\n".join(lines + ["}"]) + "\n")  # (one signal a line)
+
+
+if __name__ == "__main__" and sys.argv[1:] == ["--pin"]:
+    _pin()
