@@ -130,3 +130,85 @@ def test_the_compile_notice_is_said_once_when_numba_compiles():
 
     later(1.0)
     assert said == []
+
+
+#: a short closed-loop run through the compiled tick; prints its rows' digest, the locator
+#: numba chose for a kernel and where it caches, and the cache hits and misses of the kernels
+FALLBACK_CHILD = r"""
+import hashlib, json, sys
+from hydrocli import friction
+from hydrocli.config import load_config
+from hydrocli.kernels import compile_notice
+from hydrocli.runner import simulate
+
+compiled = []
+compile_notice(compiled.append)  # (said once, at the first compile of any kernel)
+res = simulate(load_config(sys.argv[1], ["duration=0.5"]))
+kernel = friction.friction_force  # (inlined in the run's tick: called here on its own)
+kernel(0.01, 100.0, 225.0, 225.0, 240.0, 220.0, -1700.0, 0.1, 20.0, 0.005)
+print(json.dumps({"status": res.status, "rows": hashlib.sha256(res.data.tobytes()).hexdigest(),
+                  "compiled": bool(compiled), "locator": type(kernel._cache._impl.locator).__name__,
+                  "cache": kernel._cache._cache_path, "hits": sum(kernel.stats.cache_hits.values()),
+                  "misses": sum(kernel.stats.cache_misses.values())}))
+"""
+
+
+def test_the_fallback_cache_compiles_and_gives_the_locator_s_results(tmp_path):
+    """Where numba's private locator list cannot be used (here: the user set
+    NUMBA_CACHE_LOCATOR_CLASSES), the kernels cache in one package-keyed NUMBA_CACHE_DIR: they
+    compile, load from it the next time, and compute the rows the per-module locator computes."""
+    import hashlib
+
+    import numba.core.caching
+
+    from conftest import CLOSED_LOOP_SINE
+    from hydrocli import kernels
+    from hydrocli.config import load_config
+    from hydrocli.runner import simulate
+
+    # this process: the per-module locator
+    assert "NUMBA_CACHE_LOCATOR_CLASSES" not in os.environ
+    assert numba.core.caching.CacheImpl._locator_classes[0].__name__ == "KernelLocator"
+    here = simulate(load_config(CLOSED_LOOP_SINE, ["duration=0.5"]))
+    assert here.status == "complete" and here.data.shape[0] == 500
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT), XDG_CACHE_HOME=str(tmp_path / "xdg"),
+               NUMBA_CACHE_LOCATOR_CLASSES="UserProvidedCacheLocator")  # numba's NUMBA_CACHE_DIR locator
+    env.pop("NUMBA_CACHE_DIR", None)
+
+    def child() -> dict:
+        proc = subprocess.run([sys.executable, "-c", FALLBACK_CHILD, str(CLOSED_LOOP_SINE)], env=env, cwd=tmp_path,
+                              capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        return json.loads(proc.stdout.strip().splitlines()[-1])
+
+    cold, warm = child(), child()
+    import hydrocli
+
+    folder = tmp_path / "xdg" / "hydroservo" / f"numba-{hydrocli.__version__}-{kernels.package_key()[:16]}"
+    for got in (cold, warm):
+        assert got["status"] == "complete" and got["locator"] == "UserProvidedCacheLocator"
+        assert Path(got["cache"]).is_relative_to(folder), got["cache"]
+        assert got["rows"] == hashlib.sha256(here.data.tobytes()).hexdigest()  # the same bits (same machine)
+    assert cold["compiled"] and cold["misses"] >= 1 and cold["hits"] == 0  # compiled into the fallback folder
+    assert not warm["compiled"] and warm["hits"] >= 1 and warm["misses"] == 0  # and loaded from it
+    assert list(folder.rglob("*.nbi"))
+
+
+def test_a_numba_without_the_locator_list_takes_the_fallback():
+    """``_install`` only touches numba's private ``CacheImpl._locator_classes`` when it is there:
+    otherwise it says so (setup_cache then takes the package-keyed folder tested above)."""
+    import types
+
+    import numba.core.caching as caching
+
+    from hydrocli import kernels
+
+    assert kernels._install(types.SimpleNamespace(), "unused") is False
+    no_list = types.SimpleNamespace(_CacheLocator=caching._CacheLocator,
+                                    CacheImpl=types.SimpleNamespace(_locator_classes=()))
+    assert kernels._install(no_list, "unused") is False
+    hooked = types.SimpleNamespace(_CacheLocator=caching._CacheLocator,
+                                   CacheImpl=types.SimpleNamespace(_locator_classes=[]))
+    assert kernels._install(hooked, "unused") is True
+    assert [c.__name__ for c in hooked.CacheImpl._locator_classes] == ["KernelLocator"]

@@ -203,9 +203,13 @@ entry()
 """
 
 
-def _probe(*args, cwd):
+#: the probe on a Python without CPython's private ``atexit._run_exitfuncs``
+_PROBE_WITHOUT_RUN_EXITFUNCS = "import atexit\ndel atexit._run_exitfuncs\n" + _PROBE
+
+
+def _probe(*args, cwd, probe=_PROBE):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    return subprocess.run([sys.executable, "-c", _PROBE, *args], capture_output=True, text=True, env=env, cwd=cwd,
+    return subprocess.run([sys.executable, "-c", probe, *args], capture_output=True, text=True, env=env, cwd=cwd,
                           timeout=300)
 
 
@@ -238,6 +242,27 @@ def test_without_cpython_s_exit_handler_runner_the_usual_exit_is_taken(monkeypat
     monkeypatch.delattr(atexit, "_run_exitfuncs")
     monkeypatch.setattr(os, "_exit", lambda code: pytest.fail("os._exit called"))
     assert lifecycle.exit_now(0) is None  # returned: the caller exits as usual
+
+
+def test_without_cpython_s_exit_handler_runner_a_command_gives_the_same_result(tmp_path):
+    """The fallback of the private ``atexit._run_exitfuncs`` (hydrocli.lifecycle.exit_now): the
+    interpreter's usual exit, with the same exit status, output and exit handlers; only the
+    finalization it skipped now runs."""
+    runs = tmp_path / "runs"
+    out = {}
+    for way, probe in (("fast", _PROBE), ("fallback", _PROBE_WITHOUT_RUN_EXITFUNCS)):
+        r = _probe("run", str(OPEN_LOOP_SINE), "duration=1", "--json", "--runs-dir", str(runs / way), cwd=tmp_path,
+                   probe=probe)
+        assert r.returncode == 0, r.stderr
+        assert "atexit ran" in r.stderr
+        assert ("finalized" in r.stderr) == (way == "fallback"), r.stderr
+        doc = json.loads(r.stdout)
+        (run,) = [d for d in (runs / way).iterdir() if not d.name.startswith(".")]
+        shown = _probe("show", run.name, "--config", "--runs-dir", str(runs / way), cwd=tmp_path, probe=probe)
+        bad = _probe("run", str(tmp_path / "missing.yaml"), cwd=tmp_path, probe=probe)
+        out[way] = (doc["status"], doc["metrics"], shown.returncode, shown.stdout, bad.returncode, bad.stderr.splitlines()[0])
+    assert out["fast"][0] == "complete" and out["fast"][1] and out["fast"][2] == 0 and out["fast"][4] == 2
+    assert out["fallback"] == out["fast"]
 
 
 def test_a_monitoring_tool_keeps_the_interpreter_s_exit(monkeypatch):
