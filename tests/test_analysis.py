@@ -82,6 +82,7 @@ def test_linear_model_reproduces_the_nonlinear_loop_in_small_signal():
     assert np.angle(H / G) == pytest.approx(0.0, abs=1e-3)
 
 
+@pytest.mark.slow
 def test_cli_analyze_sweep_writes_the_map_and_strict_exits_3(tmp_path):
     res = cli("analyze", CONFIGS / "rig_ch4_pressure_tracking.yaml", *CH4_TRUE_V, "--json", "--strict")
     assert res.exit_code == 3, res.output
@@ -194,6 +195,7 @@ def test_identify_writes_a_parameter_file_a_config_reads(noisy_ch2, root, tmp_pa
 # ---------------------------------------------------------------- import, compare, export
 
 
+@pytest.mark.slow
 def test_import_the_example_data_and_compare_with_its_sim_twin(tmp_path):
     runs = tmp_path / "runs"
     res = cli("import", ROOT / "docs" / "example_rig_data.csv", *EXAMPLE_IMPORT, "--runs-dir", runs)
@@ -260,6 +262,7 @@ def test_export_round_trips(noisy_ch2, root, tmp_path, fmt):
 # ---------------------------------------------------------------- plot options
 
 
+@pytest.mark.slow
 def test_plot_window_and_overlays_into_their_own_folder(noisy_ch2, valve_run, root):
     from hydrocli import plots
 
@@ -291,6 +294,7 @@ def test_min_max_decimation_keeps_every_extreme():
     assert np.all(np.diff(td) >= 0)
 
 
+@pytest.mark.slow
 def test_figures_drawn_by_two_processes_are_the_same_files(noisy_ch2, tmp_path):
     from hydrocli import plots
 

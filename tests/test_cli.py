@@ -375,6 +375,7 @@ def test_interrupted_run_exits_130(cli, runs_dir, interrupt_at):
 # ---------------------------------------------------------------- the real entry points
 
 
+@pytest.mark.slow
 def test_python_m_hydrocli_runs(tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "hydrocli", "run", "configs/ch2_open_loop_sine.yaml", "duration=1",
@@ -386,6 +387,7 @@ def test_python_m_hydrocli_runs(tmp_path):
     assert (tmp_path / out["run_id"] / "run.h5").is_file()
 
 
+@pytest.mark.slow
 def test_python_m_hydrocli_bad_input(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "hydrocli", "validate", "configs/ch2_open_loop_sine.yaml",
                            "substeps=0"], cwd=ROOT, capture_output=True, text=True, timeout=120)
@@ -396,6 +398,7 @@ def test_python_m_hydrocli_bad_input(tmp_path):
     assert "Traceback" not in proc.stderr
 
 
+@pytest.mark.slow
 def test_console_script_is_installed():
     exe = shutil.which("hydroservo")
     if exe is None:

@@ -402,7 +402,7 @@ def test_table_file_in_a_config_is_relative_to_the_config(tmp_path):
     ("? [a, b]\n: 1\nname: x\n", "a list as a key"),
     ("a: &a [*a]\nname: x\n", "recursive alias"),
     ("name: x\nd: " + "[" * 100 + "]" * 100 + "\n", "nested deeper than"),
-    ("name: x\nd: " + "[" * 3000 + "]" * 3000 + "\n", "nested deeper than"),
+    pytest.param("name: x\nd: " + "[" * 3000 + "]" * 3000 + "\n", "nested deeper than", marks=pytest.mark.slow),
     ("name: x\nseed: " + "9" * 5000 + "\n", "integer with 5000 digits"),
     ("a: &a [1,1,1,1,1,1,1,1,1,1]\nb: &b [*a,*a,*a,*a,*a,*a,*a,*a,*a,*a]\nc: &c [*b,*b,*b,*b,*b,*b,*b,*b,*b,*b]\n"
      "d: &d [*c,*c,*c,*c,*c,*c,*c,*c,*c,*c]\ne: [*d,*d,*d,*d,*d,*d,*d,*d,*d,*d]\nname: x\n", "alias bomb"),

@@ -21,6 +21,7 @@ def _d(path, *ov):
     return simulate(load_config(path, list(ov))).as_dict()
 
 
+@pytest.mark.slow
 def test_sampled_loop_converges_to_continuous_timing_as_T_goes_to_zero():
     """On the reduced model the sampled law (ZOH, discrete LPD of x4d) approaches the
     continuous law as T -> 0, at first order in T (measured: 3.8e5, 1.1e5, 2.8e4 Pa)."""

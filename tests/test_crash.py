@@ -19,7 +19,8 @@ from conftest import OPEN_LOOP_SINE, ROOT, short
 from hydrocli import store
 from hydrocli.cli import app
 
-pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+pytestmark = [pytest.mark.slow,  # real processes killed at random moments
+              pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")]
 
 
 def _spawn(runs, *overrides):

@@ -52,6 +52,7 @@ def runs(tmp_path_factory):
     return root
 
 
+@pytest.mark.slow
 def test_a_fresh_index_lists_without_numpy_or_h5py(runs):
     """Every form of list (plain, -n, --json, --where, --sort), in a fresh process, imports
     none of the heavy packages once the index is fresh, and prints what the in-process CLI prints."""
@@ -67,11 +68,13 @@ def test_a_fresh_index_lists_without_numpy_or_h5py(runs):
     assert len(json.loads(child("list", "--json", "--runs-dir", runs)[0])["runs"]) == 3
 
 
+@pytest.mark.slow
 def test_help_imports_no_numpy():
     out, mods = child("--help")
     assert "Usage" in out and not mods & set(HEAVY)
 
 
+@pytest.mark.slow
 def test_stale_or_missing_entries_are_read_from_the_files(runs):
     """A changed run (its sidecar: new mtime and size) and a deleted index fall back to h5py,
     and the output is what a fresh read of every file gives."""
@@ -119,6 +122,7 @@ def test_clean_still_converts_numpy_values():
     assert output.dumps(doc) == '{"a": 1.5, "b": [0, 1, 2], "c": [2, null], "d": true}'
 
 
+@pytest.mark.slow
 def test_a_run_puts_its_own_entry_in_the_index(tmp_path):
     """``hydroservo run`` (and ``rerun``) record the run in the index as they finish, so the very
     next ``list`` needs no h5py, and prints what a list that reads the file prints."""

@@ -213,6 +213,7 @@ def radau_reference():
     return sol.y.T
 
 
+@pytest.mark.slow
 def test_reduced_rk4_agrees_with_radau(radau_reference):
     rk = _rk4_trajectory(10)
     scale = np.abs(radau_reference).max(axis=0)

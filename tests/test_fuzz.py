@@ -22,6 +22,8 @@ from conftest import OPEN_LOOP_SINE
 from hydrocli import store
 from hydrocli.cli import app
 
+pytestmark = pytest.mark.slow  # fuzzing: thousands of generated inputs
+
 FUZZ = settings(max_examples=30, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 

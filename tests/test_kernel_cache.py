@@ -55,6 +55,7 @@ def package_copy(tmp_path_factory):
     return run, edit, tmp
 
 
+@pytest.mark.slow
 def test_an_edit_recompiles_the_edited_module_and_its_importers_only(package_copy):
     run, edit, tmp = package_copy
     first = run()
@@ -153,6 +154,7 @@ print(json.dumps({"status": res.status, "rows": hashlib.sha256(res.data.tobytes(
 """
 
 
+@pytest.mark.slow
 def test_the_fallback_cache_compiles_and_gives_the_locator_s_results(tmp_path):
     """Where numba's private locator list cannot be used (here: the user set
     NUMBA_CACHE_LOCATOR_CLASSES), the kernels cache in one package-keyed NUMBA_CACHE_DIR: they

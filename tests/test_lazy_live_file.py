@@ -51,6 +51,7 @@ def test_a_short_sim_run_writes_only_its_final_file(tmp_path, monkeypatch):
     assert store.load_signals(out2.path)[2]["signals_sha256"] == attrs["signals_sha256"]
 
 
+@pytest.mark.slow
 def test_a_run_killed_before_its_first_hand_over_reads_crashed(tmp_path):
     runs = tmp_path / "runs"
     # a real runner process that stops in its first tick's progress call (before any rows are

@@ -56,12 +56,14 @@ def _cyclic_garbage_of_the_loop(monkeypatch, cfg, tmp_path) -> int:
     return got["n"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", SIM_PRESETS, ids=lambda p: p.stem)
 def test_the_loop_of_every_sim_preset_makes_no_cyclic_garbage(path, tmp_path, monkeypatch, restored_gc):
     # (3 s of each: every part's kernels and Python objects run; the long run is below)
     assert _cyclic_garbage_of_the_loop(monkeypatch, load_config(path, ["duration=3"]), tmp_path) == 0
 
 
+@pytest.mark.slow
 def test_a_long_loop_makes_none_either(tmp_path, monkeypatch, restored_gc):
     cfg = load_config(CONFIGS / "rig_ch4_pressure_tracking.yaml", ["duration=60"])  # 15 hand-overs of rows
     assert _cyclic_garbage_of_the_loop(monkeypatch, cfg, tmp_path) == 0
@@ -213,6 +215,7 @@ def _probe(*args, cwd, probe=_PROBE):
                           timeout=300)
 
 
+@pytest.mark.slow
 def test_a_short_command_ends_after_its_exit_handlers_without_finalization(tmp_path):
     runs = tmp_path / "runs"
     r = _probe("run", str(OPEN_LOOP_SINE), "duration=1", "--json", "--runs-dir", str(runs), cwd=tmp_path)
@@ -227,6 +230,7 @@ def test_a_short_command_ends_after_its_exit_handlers_without_finalization(tmp_p
     assert bad.returncode == 2 and "no such config file" in bad.stderr and "finalized" not in bad.stderr
 
 
+@pytest.mark.slow
 def test_other_commands_exit_as_python_does(tmp_path):
     r = _probe("sweep", "status", "no-such-sweep", "--runs-dir", str(tmp_path), cwd=tmp_path)
     assert r.returncode == 2, r.stderr
@@ -244,6 +248,7 @@ def test_without_cpython_s_exit_handler_runner_the_usual_exit_is_taken(monkeypat
     assert lifecycle.exit_now(0) is None  # returned: the caller exits as usual
 
 
+@pytest.mark.slow
 def test_without_cpython_s_exit_handler_runner_a_command_gives_the_same_result(tmp_path):
     """The fallback of the private ``atexit._run_exitfuncs`` (hydrocli.lifecycle.exit_now): the
     interpreter's usual exit, with the same exit status, output and exit handlers; only the
@@ -315,6 +320,7 @@ print("the script goes on")
 """
 
 
+@pytest.mark.slow
 def test_a_script_that_calls_main_keeps_its_process(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     r = subprocess.run([sys.executable, "-c", _EMBED, str(tmp_path / "runs"), str(OPEN_LOOP_SINE)],
@@ -324,6 +330,7 @@ def test_a_script_that_calls_main_keeps_its_process(tmp_path):
     assert lines == ["exit 0 gc True frozen False", "exit 0 gc True frozen False", "the script goes on"]
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(sys.platform == "win32", reason="closes fd 1 before exec")
 def test_a_process_started_with_stdout_closed_runs_and_says_nothing_on_stderr(tmp_path):
     """``hydroservo ... >&-``: Python's sys.stdout is None; the commands still run, without a traceback."""

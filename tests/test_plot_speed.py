@@ -56,6 +56,7 @@ def test_slip_friction_is_the_plants_law():
     assert list(stick) == [-P.Fs_neg, P.Fs_pos]   # the breakaway range at v = 0
 
 
+@pytest.mark.slow
 def test_plot_path_imports_no_numba_nor_config(ch4_run):
     code = ("import sys; from hydrocli import plots; from hydrocli.analysis.runs import load_run; "
             f"r = load_run({str(ch4_run.path)!r}); plots.select([r]); "
@@ -89,6 +90,7 @@ def test_long_trace_is_drawn_as_its_band():
     assert short.get_xdata().size > 0 and not ax2.collections   # a short trace stays a line
 
 
+@pytest.mark.slow
 def test_parallel_figures_equal_serial(ch4_run, tmp_path):
     import matplotlib.image as mpimg
 
@@ -111,6 +113,7 @@ def test_cache_plan_drops_the_signal_needed_farthest_ahead(ch4_run, monkeypatch)
     assert {k[0] for k in run._cache} == {"command", "load_pressure"}
 
 
+@pytest.mark.slow
 def test_damaged_run_plots_nothing(root, ch4_run, tmp_path):
     d = root / "20990101T000000000Z_flipped"
     d.mkdir()
@@ -128,6 +131,7 @@ def test_damaged_run_plots_nothing(root, ch4_run, tmp_path):
 # ---------------------------------------------------------------- predicted over measured
 
 
+@pytest.mark.slow
 def test_sweep_plot_predicted_overlays_and_reports(tmp_path):
     """k3 x rate of the ch. 4 loop with true velocity (MODEL.md §7): k3 = 500 limit-cycles at
     1 kHz and is stable at 5 kHz, k3 = 200 is stable at both; the linearisation says the same."""
@@ -173,6 +177,7 @@ def test_prediction_lines_name_the_cells_that_differ():
     assert S.measured_verdict("failed") is None and S.measured_verdict("diverged") == "unstable"
 
 
+@pytest.mark.slow
 def test_a_failing_figure_in_a_drawing_process_is_reported(ch4_run, tmp_path, monkeypatch):
     def boom(spec, runs):
         raise plots.PlotError("friction: cannot draw")

@@ -83,6 +83,7 @@ def test_render_writes_the_thesis_figures_as_png(sine_run, tmp_path):
         assert p.stat().st_size > 10_000   # a real figure, not an empty canvas
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fmt", ["pdf", "svg"])
 def test_render_formats(sine_run, tmp_path, fmt):
     written = plots.render([sine_run.path], tmp_path, fmt)
@@ -156,6 +157,7 @@ def test_friction_estimate_contact_spring_is_one_sided():
     np.testing.assert_allclose(Ff_linear, P.A * 1e5 - P.k * (0.005 - 0.01) + P.F_offset)
 
 
+@pytest.mark.slow
 def test_overlay_draws_one_line_per_run_with_a_legend(sine_run, reduced_run, tmp_path):
     a, b = plots.load_run(sine_run.path), plots.load_run(reduced_run.path)
     figs = _by_name(plots.build_figures([a, b]))
@@ -253,6 +255,7 @@ def test_lyapunov_falls_back_to_v1_and_force_tracking_draws_force(sine_run, tmp_
     assert "gamma_hat" not in _by_name(plots.build_figures([plots.load_run(plain)]))
 
 
+@pytest.mark.slow
 def test_failed_run_still_plots_with_its_status_in_the_title(sine_run, tmp_path):
     path = _derived_run(tmp_path, sine_run.path, "broken", {}, status="failed",
                         reason="plant state became non-finite (diverged) at t = 1.0000 s")
@@ -316,6 +319,7 @@ def test_overlay_without_a_common_figure_is_a_plot_error(sine_run, tmp_path):
 # ---------------------------------------------------------------- CLI
 
 
+@pytest.mark.slow
 def test_cli_plot_svg(sine_run, plot_root, tmp_path):
     out_dir = tmp_path / "figs"
     res = CliRunner().invoke(app, ["plot", sine_run.run_id, "--runs-dir", str(plot_root), "--format", "svg",
@@ -332,6 +336,7 @@ def test_cli_plot_bad_run_is_one_line(plot_root, tmp_path):
     assert "no such run" in res.output and len(res.output.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_running_does_not_import_matplotlib():
     code = ("import sys, hydrocli.cli, hydrocli.runner, hydrocli.store; "
             "sys.exit(1 if 'matplotlib' in sys.modules else 0)")

@@ -25,6 +25,8 @@ from conftest import CONFIGS, OPEN_LOOP_SINE, ROOT
 from hydrocli.backends.drivers.virtual import OP_STATUS, REP, REQ
 from hydrocli.cli import app
 
+pytestmark = pytest.mark.slow  # a virtual rig in its own process, in wall-clock time
+
 ENV = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
 DAQ = ["backend.type=daq", "metrics.settle_time=0"]
 

@@ -372,6 +372,7 @@ def test_json_has_no_nan():
     assert json.loads(text) == {"a": None, "b": [None, 1.5], "c": 2.0}
 
 
+@pytest.mark.slow
 def test_stdout_to_a_full_device(tmp_path):
     if not os.path.exists("/dev/full"):
         pytest.skip("no /dev/full")

@@ -223,6 +223,7 @@ def test_readers_of_the_contract_xarray_h5py(tmp_path):
         ds.close()
 
 
+@pytest.mark.slow
 def test_memory_does_not_grow_with_the_duration(tmp_path, monkeypatch):
     """Python-side allocations (numpy included) of a 20 s run in 500-row blocks stay under
     one n-sized copy of its rows (20 s at 1 kHz x 18 signals = 2.9 MB): no n-sized array for the
@@ -390,6 +391,7 @@ def _live_writer(run_dir, cfg):
     return store.RunWriter(run_dir, runner._start_attrs(cfg, run_dir.name), specs, {}), len(specs)
 
 
+@pytest.mark.slow
 def test_a_file_being_written_reads_running_and_a_dead_writer_crashed(tmp_path):
     cfg = short(OPEN_LOOP_SINE, 10.0)
     root = tmp_path / "runs"
@@ -566,6 +568,7 @@ def test_when_the_fallback_fails_too_the_rows_so_far_are_kept_and_the_run_fails(
     assert not list(fallback.iterdir())
 
 
+@pytest.mark.slow
 def test_real_file_size_limit_in_a_subprocess(tmp_path):
     """RLIMIT_FSIZE for real (HDF5 must never meet it: h5py cannot close such a file and the
     interpreter then crashes): the run moves or fails cleanly, one error line, no traceback."""

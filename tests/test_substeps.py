@@ -106,6 +106,7 @@ def open_loop_runs():
             (("ref", ["substeps=400"]), ("fixed10", []), ("auto", ["substeps=auto"]))}
 
 
+@pytest.mark.slow
 def test_auto_is_as_accurate_as_fixed_10_for_a_third_of_the_substeps(open_loop_runs):
     """Against N = 400 on the ch2 open loop, auto (3 base substeps, refined where friction or the
     valve switch branch) is at least as accurate in position and pressure as fixed N = 10 and
@@ -121,6 +122,7 @@ def test_auto_is_as_accurate_as_fixed_10_for_a_third_of_the_substeps(open_loop_r
     assert used.max() > 20  # a stick/slip period is refined
 
 
+@pytest.mark.slow
 def test_auto_refines_exactly_where_the_friction_branch_changes(open_loop_runs):
     auto = open_loop_runs["auto"]
     v = auto.signal("velocity_true")

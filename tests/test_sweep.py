@@ -154,6 +154,7 @@ def test_shipped_sweeps_validate(path):
 # ---------------------------------------------------------------- running (local pool)
 
 
+@pytest.mark.slow
 def test_sweep_cli_runs_resumes_refuses_extends(cli, runs_dir):
     args = ("sweep", REDUCED_OPEN_LOOP, "duration=0.3", "metrics.settle_time=0",
             "reference.amplitude=0.5,1.0", "--runs-dir", runs_dir, "-j", "2")

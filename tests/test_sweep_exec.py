@@ -19,6 +19,8 @@ from conftest import REDUCED_OPEN_LOOP, ROOT
 
 from hydrocli import store, api
 
+pytestmark = pytest.mark.slow  # sweeps in worker processes, killed and resumed
+
 
 def _faulty_sweep(tmp_path: Path) -> Path:
     p = tmp_path / "faults.yaml"

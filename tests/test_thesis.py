@@ -33,6 +33,7 @@ def _header_verdict(path) -> str:
     return m.group(1)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", SHIPPED_CONFIGS, ids=lambda p: p.stem)
 def test_every_preset_runs_as_shipped_with_the_verdict_its_header_says(path):
     want = _header_verdict(path)

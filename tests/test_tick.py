@@ -89,6 +89,7 @@ class NanAtTen(OpenLoop):
         return Kernel(__name__, "nan_at_ten", lambda k0: (*self._observer_args(), self.log))
 
 
+@pytest.mark.slow
 def test_a_non_finite_command_ends_at_the_same_tick_with_the_same_rows():
     cfg = short(OPEN_LOOP_SINE, 0.1)
     out = {}
@@ -121,6 +122,7 @@ def test_a_rig_backend_has_no_compiled_tick():
     assert engine.compiled_tick(ex.backend, ex.controller) is None
 
 
+@pytest.mark.slow
 def test_an_interrupt_during_a_compiled_chunk_is_stored_as_interrupted_with_its_rows(tmp_path, monkeypatch):
     """SIGINT from another process while a compiled chunk runs: numba does not see it; the engine
     does, right after the chunk, and the run is stored interrupted with every tick done."""
@@ -192,6 +194,7 @@ print(json.dumps(compiles))
 """
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("preset", ["ch2_open_loop_sine", "rig_ch4_pressure_tracking"])
 def test_a_warm_run_compiles_nothing(tmp_path, preset):
     """The compiled tick is a cached kernel like the others: the second process loads everything."""
