@@ -7,7 +7,7 @@ Long run (issue 9: under 10 s and under 1 GB):
 
 1. a 10 s run of the config is made, then tiled (time kept continuous) into a run file of
    the asked length with every signal of the original, written by the store's own writer
-   (``store.write_run``: the same chunking, compression and checksum as a real run): 3.6
+   (``storage.write_run``: the same chunking, compression and checksum as a real run): 3.6
    million samples per signal for one hour at 1 kHz (about 36 signals for a tracking
    controller);
 2. ``hydroservo plot RUN`` runs in a fresh process; its wall time, CPU time (all processes)
@@ -55,7 +55,7 @@ def base_run(config: Path, root: Path, duration: float | None = 10.0) -> Path:
 
 def make_long_run(config: Path, hours: float, root: Path) -> Path:
     """A run file of ``hours`` made by tiling a 10 s run of ``config`` (see the module docstring)."""
-    from hydrocli.storage import store
+    from hydrocli import storage
 
     src = base_run(config, root / "base")
     with h5py.File(src, "r") as f:
@@ -76,7 +76,7 @@ def make_long_run(config: Path, hours: float, root: Path) -> Path:
     attrs.update(run_id=run_id, duration_s=n * T, ticks=n, ticks_planned=n)
     d = root / run_id
     d.mkdir(parents=True)
-    return store.write_run(d, attrs, long_sig, metrics, params)
+    return storage.write_run(d, attrs, long_sig, metrics, params)
 
 
 def _tree_pss(pid: int) -> int:

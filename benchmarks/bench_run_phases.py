@@ -39,7 +39,8 @@ import hydrocli.config as config
 marks["import hydrocli.config (numba, the parts)"] = cpu() - t
 t = cpu()
 from hydrocli.run import engine, provenance, runner
-from hydrocli.storage import store, stream
+from hydrocli import storage
+from hydrocli.storage import stream
 marks["import runner, store (h5py)"] = cpu() - t
 timed = {}
 
@@ -60,7 +61,7 @@ for owner, name, label in [(provenance, "attrs", "provenance.attrs"), (runner, "
                            (runner, "_open_run", "open the run file"), (runner, "run_loop", "engine.run_loop"),
                            (stream.FileSink, "close", "hand over the last rows (FileSink.close)"),
                            (runner, "_metrics_from_file", "metrics (read back + compute)"),
-                           (store.RunWriter, "finish", "final file (RunWriter.finish)")]:
+                           (storage.RunWriter, "finish", "final file (RunWriter.finish)")]:
     wrap(owner, name, label)
 from numba.core import dispatcher
 

@@ -75,7 +75,8 @@ def main() -> None:
     sys.path.insert(0, str(ROOT))
     from hydrocli.judge import metrics  # first: it sets the BLAS threads
     from hydrocli.run import provenance, runner
-    from hydrocli.storage import store
+    from hydrocli import storage
+    from hydrocli.storage import folders, image, writer
     import h5py
     from hydrocli.config import load_config
 
@@ -90,17 +91,18 @@ def main() -> None:
     # the store's steps (the writer thread's appends are timed in that thread: thread_time)
     T.wrap(provenance, "attrs", "provenance + start attrs")
     T.wrap(runner, "_start_attrs", "provenance + start attrs")
-    T.wrap(store.RunWriter, "_write_start", "start sidecar (JSON)")
-    T.wrap(store.RunWriter, "_create", "create streamed file")
-    T.wrap(store.RunWriter, "append", "appends")
-    T.wrap(store.RunWriter, "tail", "read rows back")
-    T.wrap(store, "_describe_signals", "final: descriptions, scales")
-    T.wrap(store, "_write_tail", "final: metrics, plant params")
-    T.wrap(store, "_splice", "final: image + values (splice)")
-    T.wrap(store, "_put_changed", "final: root attrs changed")
-    T.wrap(store, "_write_tables_and_checksum", "final: checksum")
-    T.wrap(store, "fsync_path", "fsync")
-    T.wrap(store.RunWriter, "finish", "final file (all)")
+    T.wrap(storage.RunWriter, "_write_start", "start sidecar (JSON)")
+    T.wrap(storage.RunWriter, "_create", "create streamed file")
+    T.wrap(storage.RunWriter, "append", "appends")
+    T.wrap(storage.RunWriter, "tail", "read rows back")
+    T.wrap(writer, "_describe_signals", "final: descriptions, scales")
+    T.wrap(writer, "_write_tail", "final: metrics, plant params")
+    T.wrap(image, "final_file", "final: image + values (splice)")
+    T.wrap(writer, "put_changed", "final: root attrs changed")
+    T.wrap(writer, "_write_tables_and_checksum", "final: checksum")
+    T.wrap(writer, "fsync_path", "fsync")
+    T.wrap(folders, "fsync_path", "fsync")
+    T.wrap(storage.RunWriter, "finish", "final file (all)")
     T.wrap(metrics, "judge", "metrics + verdict")
     order = ("provenance + start attrs", "start sidecar (JSON)", "create streamed file", "appends", "read rows back",
              "final: descriptions, scales", "final: metrics, plant params", "final: image + values (splice)",
@@ -149,10 +151,10 @@ def main() -> None:
         with h5py.File(out.path) as f, tempfile.TemporaryDirectory() as d:
             with h5py.File(Path(d) / "gz.h5", "w") as g:
                 for k, ds in f["signals"].items():
-                    g.create_dataset(k, data=ds[()], chunks=(min(ds.size, store.CHUNK),), compression="gzip",
-                                     compression_opts=store.GZIP_LEVEL, shuffle=True)
+                    g.create_dataset(k, data=ds[()], chunks=(min(ds.size, storage.CHUNK),), compression="gzip",
+                                     compression_opts=storage.GZIP_LEVEL, shuffle=True)
             gz = os.path.getsize(Path(d) / "gz.h5")
-        print(f"; gzip {store.GZIP_LEVEL} + shuffle would be {gz / 1e6:.2f} MB ({100 * (1 - gz / size):.0f} % smaller)")
+        print(f"; gzip {storage.GZIP_LEVEL} + shuffle would be {gz / 1e6:.2f} MB ({100 * (1 - gz / size):.0f} % smaller)")
     print(f"\nload average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
 
 

@@ -58,7 +58,7 @@ def main() -> None:
     sys.path.insert(0, str(ROOT))
     from hydrocli.judge import metrics  # first: it sets the BLAS threads
     from hydrocli.run import provenance, runner
-    from hydrocli.storage import store
+    from hydrocli import storage
     from hydrocli.config import load_config
     from hydrocli.run.engine import run_loop
     from hydrocli.sweep import spec as sspec
@@ -98,8 +98,8 @@ def main() -> None:
 
     orig = [(metrics, "judge", timed(metrics, "judge", "metrics + verdict")),
             (provenance, "attrs", timed(provenance, "attrs", "provenance"))]
-    for cls, attr in ((store.RunWriter, "_create"), (store.RunWriter, "append"), (store.RunWriter, "tail"),
-                      (store.RunWriter, "finish")):
+    for cls, attr in ((storage.RunWriter, "_create"), (storage.RunWriter, "append"), (storage.RunWriter, "tail"),
+                      (storage.RunWriter, "finish")):
         orig.append((cls, attr, timed(cls, attr, "storing")))
     ex_w, ex_c = [], []
     for _ in range(7):

@@ -25,9 +25,10 @@ from pathlib import Path
 import numpy as np
 
 from hydrocli.config import ConfigError
-from hydrocli.storage.store import StoreError
+from hydrocli.storage import StoreError
 from hydrocli.sweep.manifest import SweepError
 from hydrocli.sweep.table import Table
+from hydrocli import storage
 
 
 def _root(runs_dir) -> Path:
@@ -57,9 +58,7 @@ class Run:
 
     def _load(self) -> None:
         if self._signals is None:
-            from hydrocli.storage import store
-
-            self._signals, self._units, _ = store.load_signals(self.path)
+            self._signals, self._units, _ = storage.load_signals(self.path)
 
     @property
     def signals(self) -> dict[str, np.ndarray]:
@@ -84,12 +83,11 @@ def _from_info(info) -> Run:
 def run(config, overrides: list[str] | tuple = (), runs_dir=None) -> Run:
     """Validate, run and store one experiment (as ``hydroservo run``); the stored run."""
     from hydrocli.run import runner
-    from hydrocli.storage import store
     from hydrocli.config import load_config
 
     cfg = load_config(Path(config), list(overrides))
     out = runner.execute(cfg, _root(runs_dir))
-    return _from_info(store.info(_root(runs_dir), out.run_id))
+    return _from_info(storage.info(_root(runs_dir), out.run_id))
 
 
 def sweep(target, overrides: list[str] | tuple = (), runs_dir=None, *, name: str | None = None,
@@ -122,16 +120,12 @@ def sweep(target, overrides: list[str] | tuple = (), runs_dir=None, *, name: str
 
 def load_run(run_id: str, runs_dir=None) -> Run:
     """A stored run by id (or unique prefix, or path)."""
-    from hydrocli.storage import store
-
-    return _from_info(store.info(_root(runs_dir), run_id))
+    return _from_info(storage.info(_root(runs_dir), run_id))
 
 
 def load_runs(runs_dir=None, sweep: str | None = None) -> list[Run]:
     """Every stored run, newest first; only those of one sweep when ``sweep`` is given."""
-    from hydrocli.storage import store
-
-    runs = store.list_runs(_root(runs_dir))
+    runs = storage.list_runs(_root(runs_dir))
     if sweep is not None:
         runs = [r for r in runs if r.attrs.get("sweep") == sweep]
     return [_from_info(r) for r in runs]

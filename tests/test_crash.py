@@ -16,7 +16,7 @@ import pytest
 from typer.testing import CliRunner
 
 from conftest import OPEN_LOOP_SINE, ROOT, short
-from hydrocli.storage import store
+from hydrocli import storage
 from hydrocli.cli import app
 
 pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
@@ -43,8 +43,8 @@ def test_sigkill_mid_run_leaves_a_crashed_file_with_the_flushed_blocks(tmp_path)
             found = _visible_runs(runs)
             if found:
                 try:
-                    seen = int(store.info(runs, found[0].name).attrs["ticks"])
-                except (store.StoreError, OSError, KeyError):
+                    seen = int(storage.info(runs, found[0].name).attrs["ticks"])
+                except (storage.StoreError, OSError, KeyError):
                     seen = 0
                 if seen >= 2 * 4096:
                     break
@@ -54,9 +54,9 @@ def test_sigkill_mid_run_leaves_a_crashed_file_with_the_flushed_blocks(tmp_path)
         p.wait()
     assert seen >= 2 * 4096, "the run never showed its rows"
     (run,) = _visible_runs(runs)
-    info = store.info(runs, run.name)
+    info = storage.info(runs, run.name)
     assert info.attrs["status"] == "crashed"
-    sig, _, attrs = store.load_signals(run / "run.h5")
+    sig, _, attrs = storage.load_signals(run / "run.h5")
     n = sig["t"].size
     assert n >= seen and n % 4096 == 0 and n < 600_000  # every block flushed before the kill
     assert np.array_equal(sig["t"], np.arange(n) * 1e-3) and np.isfinite(sig["position"]).all()
@@ -83,16 +83,16 @@ def test_ten_runs_at_once_some_killed_at_random_never_read_complete_when_they_ar
     finished = [i for i, p in enumerate(procs) if p.returncode == 0]
     assert all(p.returncode in (0, -signal.SIGKILL) for p in procs), [p.returncode for p in procs]
     assert len(finished) >= 4
-    infos = store.list_runs(runs)
+    infos = storage.list_runs(runs)
     by_status = {}
     for info in infos:
         # (the entry's status: an unreadable folder has no attributes to say it)
         by_status.setdefault(info.status, []).append(info)
         if info.status == "complete":  # complete means whole
-            sig, _, _ = store.load_signals(info.path)
+            sig, _, _ = storage.load_signals(info.path)
             assert sig["t"].size == 20_000 == int(info.attrs["ticks"])
             assert info.metrics and "position_p2p" in info.metrics
-            assert not (info.path.parent / store.LOCKNAME).exists()
+            assert not (info.path.parent / storage.LOCKNAME).exists()
         else:
             assert info.status == info.attrs["status"] == "crashed", (info.status, info.problem)
     assert len(by_status.get("complete", [])) == len(finished)
@@ -130,7 +130,7 @@ def test_ctrl_c_or_sigterm_at_a_random_moment(tmp_path, trial):
     assert "Traceback" not in err
     found = _visible_runs(runs)
     if p.returncode == 0:  # it had finished before the signal
-        assert len(found) == 1 and store.info(runs, found[0].name).attrs["status"] == "complete"
+        assert len(found) == 1 and storage.info(runs, found[0].name).attrs["status"] == "complete"
         return
     assert p.returncode == 130, (p.returncode, err)
     lines = [ln for ln in err.splitlines() if ln.strip() and not ln.startswith("note:")]
@@ -139,7 +139,7 @@ def test_ctrl_c_or_sigterm_at_a_random_moment(tmp_path, trial):
         assert "nothing stored" in lines[0]
         return
     (run,) = found
-    status = store.info(runs, run.name).attrs["status"]
+    status = storage.info(runs, run.name).attrs["status"]
     assert status == "interrupted" or (status == "complete" and "after the run was stored" in lines[0])
 
 
@@ -162,7 +162,7 @@ def test_a_real_signal_while_the_metrics_are_computed_is_held_and_the_run_kept(t
     """SIGINT delivered while the metrics run: it is held (never raised half-way), the metrics
     finish, and the run is stored interrupted with every row."""
     from hydrocli.run import runner
-    from hydrocli.storage import store
+    from hydrocli import storage
 
     metrics = runner._metrics_from_file
 
@@ -173,7 +173,7 @@ def test_a_real_signal_while_the_metrics_are_computed_is_held_and_the_run_kept(t
     monkeypatch.setattr(runner, "_metrics_from_file", with_a_signal)
     out = runner.execute(short(OPEN_LOOP_SINE, 0.3), tmp_path)
     assert out.status == "interrupted" and "while the metrics were computed" in out.reason
-    sig, _, attrs = store.load_signals(out.path)
+    sig, _, attrs = storage.load_signals(out.path)
     assert sig["t"].size == 300 and attrs["status"] == "interrupted"
     assert out.metrics and out.verdict != "unknown"  # the metrics ran to their end
 
@@ -186,10 +186,10 @@ def test_a_writer_killed_between_its_file_image_and_its_attributes_leaves_a_cras
     script = f"""
 import os
 from pathlib import Path
-from hydrocli.storage import store
+from hydrocli.storage import writer
 from hydrocli.config import load_config
 from hydrocli.run import runner
-store._set_attrs = lambda *a, **k: os._exit(9)
+writer._set_attrs = lambda *a, **k: os._exit(9)
 runner.execute(load_config({str(OPEN_LOOP_SINE)!r}, ["duration=30"]), Path({str(runs)!r}))
 """
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
@@ -197,13 +197,13 @@ runner.execute(load_config({str(OPEN_LOOP_SINE)!r}, ["duration=30"]), Path({str(
                        timeout=120)
     assert p.returncode == 9, p.stderr
     (run,) = _visible_runs(runs)
-    assert (run / "run.h5").is_file() and not (run / "run.h5.new").exists()
-    info = store.info(runs, run.name)
+    assert (run / "run.h5").is_file() and not [p for p in os.listdir(run) if p.endswith(".tmp")]
+    info = storage.info(runs, run.name)
     assert info.attrs["status"] == "crashed" and int(info.attrs["ticks"]) == 0
-    (entry,) = store.list_runs(runs)
+    (entry,) = storage.list_runs(runs)
     assert entry.status == "crashed"
-    with pytest.raises(store.StoreError, match="stored no rows .crashed before its first hand-over"):
-        store.load_signals(run / "run.h5")
+    with pytest.raises(storage.StoreError, match="stored no rows .crashed before its first hand-over"):
+        storage.load_signals(run / "run.h5")
     # watch says so too, at once (it used to retry, then call it not a readable run)
     from hydrocli.cli import watch
 

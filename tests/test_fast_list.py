@@ -17,7 +17,8 @@ from typer.testing import CliRunner
 from conftest import CONFIGS, OPEN_LOOP_SINE, ROOT
 from hydrocli.judge import metric_names, metrics
 from hydrocli.cli import output
-from hydrocli.storage import runindex, store
+from hydrocli import storage
+from hydrocli.storage import index, readers
 from hydrocli.backends import timing_metrics
 from hydrocli.cli import app
 
@@ -50,7 +51,7 @@ def runs(tmp_path_factory):
     for cfg in (OPEN_LOOP_SINE, CONFIGS / "sim_ch6_force_tracking_1hz.yaml", OPEN_LOOP_SINE):
         res = invoke("run", cfg, "duration=0.2", "metrics.settle_time=0", "--runs-dir", root)
         assert res.exit_code == 0, res.output
-    assert invoke("tag", runindex._run_dirs(root)[-1].name, "who=me", "--runs-dir", root).exit_code == 0
+    assert invoke("tag", storage.run_dirs(root)[-1].name, "who=me", "--runs-dir", root).exit_code == 0
     return root
 
 
@@ -78,26 +79,35 @@ def test_stale_or_missing_entries_are_read_from_the_files(runs):
     """A changed run (its sidecar: new mtime and size) and a deleted index fall back to h5py,
     and the output is what a fresh read of every file gives."""
     invoke("list", "--runs-dir", runs)
-    newest = runindex._run_dirs(runs)[0]
-    runindex.update_meta(newest, {"fresh": "no"})
+    newest = storage.run_dirs(runs)[0]
+    storage.update_meta(newest, {"fresh": "no"})
     out, mods = child("list", "--runs-dir", runs)
     assert "h5py" in mods and "[fresh=no]" in out.splitlines()[1]
     assert "h5py" not in child("list", "--runs-dir", runs)[1]  # the index caught up
-    (runs / runindex.INDEX).unlink()
+    (runs / storage.INDEX).unlink()
     out2, mods2 = child("list", "--runs-dir", runs)
     assert "h5py" in mods2 and out2 == out
     # -n reads only the newest entries it shows; a stale one beyond them stays unread
-    runindex.update_meta(runindex._run_dirs(runs)[-1], {"fresh": "old"})
+    storage.update_meta(storage.run_dirs(runs)[-1], {"fresh": "old"})
     assert "h5py" not in child("list", "-n", "2", "--runs-dir", runs)[1]
     assert "[fresh=old]" in child("list", "--runs-dir", runs)[0]
-    runindex.update_meta(newest, {"fresh": None})
+    storage.update_meta(newest, {"fresh": None})
 
 
-def test_store_reexports_the_index_side():
-    """One definition of each name: store's are runindex's (code and tests keep store.X)."""
-    for name in ("RunEntry", "StoreError", "list_runs", "find_dir", "resolve_root", "read_meta", "update_meta",
-                 "liveness", "FILENAME", "INDEX", "RUNNING", "CRASHED"):
-        assert getattr(store, name) is getattr(runindex, name), name
+def test_the_store_face_loads_h5py_only_for_the_names_that_need_it():
+    """``import hydrocli.storage`` (the face) imports none of the heavy packages; each of its
+    deferred names is its module's own, and asking for one loads that module."""
+    code = ("import sys, hydrocli.storage as s; heavy = [m for m in ('numpy', 'h5py', 'yaml') if m in sys.modules]; "
+            "s.FILENAME, s.list_runs, s.find_dir, s.update_meta; "
+            "print(heavy, [m for m in ('numpy', 'h5py', 'yaml') if m in sys.modules]); "
+            "s.load_signals; print('h5py' in sys.modules)")
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=ROOT,
+                         timeout=60).stdout.split("\n")
+    assert out[:2] == ["[] []", "True"], out
+    for name, loader in storage._DEFERRED.items():
+        assert getattr(storage, name) is getattr(loader(), name), name
+    assert set(storage._DEFERRED) <= set(storage.__all__) and set(dir(storage)) >= set(storage.__all__)
 
 
 def test_key_metrics_table_is_what_the_metrics_produce():
@@ -134,23 +144,21 @@ def test_a_run_puts_its_own_entry_in_the_index(tmp_path):
     assert res.exit_code == 0, res.output
     out, mods = child("list", "--runs-dir", root)
     assert not mods & {"h5py", "numpy"} and json.loads(res.stdout)["run_id"] in out
-    (root / runindex.INDEX).unlink()  # read from the files instead: the same rows
+    (root / storage.INDEX).unlink()  # read from the files instead: the same rows
     assert invoke("list", "--runs-dir", root).stdout == out
 
 
 @pytest.mark.parametrize("name", ["ch2_open_loop_sine", "rig_ch6_force_tracking_1hz", "reduced_backstepping"])
 def test_the_entry_a_run_records_is_the_one_its_file_gives(tmp_path, name, monkeypatch):
-    """``runindex.record`` makes the entry from what the writer has just stored (no read-back):
+    """``storage.record`` makes the entry from what the writer has just stored (no read-back):
     it equals, field by field, the entry ``list`` makes from the file."""
     from conftest import short
     from hydrocli.run import runner
 
     out = runner.execute(short(CONFIGS / f"{name}.yaml", 0.3, "metrics.settle_time=0"), tmp_path)
-    read_back = runindex._entry
     with monkeypatch.context() as m:
-        m.setattr(runindex, "_entry", lambda d: 1 / 0)  # the file is not read
-        runindex.record(out.path.parent, out.attrs, out.metrics, out.params)
-    monkeypatch.setattr(runindex, "_entry", read_back)
-    recorded = runindex._load_index(tmp_path)[out.run_id]
-    assert recorded["stamp"] == runindex._stamp(out.path.parent)
-    assert recorded["entry"] == json.loads(json.dumps(runindex._entry(out.path.parent).as_json()))
+        m.setattr(readers, "read_file", lambda *a, **k: 1 / 0)  # the file is not read
+        storage.record(out.path.parent, out.attrs, out.metrics, out.params)
+    recorded = index.load(tmp_path)[out.run_id]
+    assert recorded["stamp"] == index.stamp(out.path.parent)
+    assert recorded["entry"] == json.loads(json.dumps(readers.entry(out.path.parent).as_json()))

@@ -19,7 +19,8 @@ from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from conftest import OPEN_LOOP_SINE
-from hydrocli.storage import store
+from hydrocli import storage
+from hydrocli.storage import readers
 from hydrocli.cli import app
 
 FUZZ = settings(max_examples=30, deadline=None, derandomize=True, database=None,
@@ -149,7 +150,7 @@ def test_fuzz_csv_tables(tmp_path_factory, rows, hold):
 def good_run(tmp_path_factory):
     """A sound run to damage; reads get a 2 s deadline (a damaged heap can hang HDF5)."""
     mp = pytest.MonkeyPatch()
-    mp.setattr(store, "_deadline", lambda path: 2.0)
+    mp.setattr(readers, "deadline", lambda path: 2.0)
     root = tmp_path_factory.mktemp("fuzz_good")
     res = invoke("run", OPEN_LOOP_SINE, "duration=0.05", "metrics.settle_time=0", "--runs-dir", root)
     assert res.exit_code == 0, res.output
@@ -191,7 +192,7 @@ def test_fuzz_corrupted_run_files(tmp_path_factory, good_run, how, where, n):
     check(res, allowed=(0,))
     check(invoke("show", d.name, "--runs-dir", root))
     check(invoke("show", d.name, "--runs-dir", root, "--json", "--params"))
-    if store.check_readable(d).status in ("unreadable", "damaged"):
+    if storage.check_readable(d).status in ("unreadable", "damaged"):
         # plot refuses a damaged run with one line (plotting a sound run is slow, and tested in
         # test_plots)
         check(invoke("plot", d.name, "--runs-dir", root, "--out", root / "plots"), allowed=(2,))

@@ -1,7 +1,7 @@
 """The streamed live file is made lazily (issue 8): a short simulation, whose rows come in one
 hand-over at its end, writes only its final file; a run killed before its first hand-over
 (so with no file at all) still reads ``crashed`` in ``list``, ``show`` and ``watch``, with
-its config and provenance, from the start sidecar (``store.START``)."""
+its config and provenance, from the start sidecar (``storage.START``)."""
 
 from __future__ import annotations
 
@@ -18,20 +18,20 @@ from typer.testing import CliRunner
 
 from conftest import OPEN_LOOP_SINE, ROOT, short
 from hydrocli.run import runner
-from hydrocli.storage import store
+from hydrocli import storage
 from hydrocli.cli import app
 from hydrocli.config import load_config
 
 
 def _count_creates(monkeypatch) -> list:
     made = []
-    create = store.RunWriter._create
+    create = storage.RunWriter._create
 
     def counted(self):
         made.append(self.path)
         return create(self)
 
-    monkeypatch.setattr(store.RunWriter, "_create", counted)
+    monkeypatch.setattr(storage.RunWriter, "_create", counted)
     return made
 
 
@@ -43,13 +43,13 @@ def test_a_short_sim_run_writes_only_its_final_file(tmp_path, monkeypatch):
     assert made == []  # no streamed (SWMR) file at all
     assert out.status == "complete"
     assert sorted(os.listdir(out.path.parent)) == ["run.h5"]  # the sidecar and the lock are gone
-    sig, units, attrs = store.load_signals(out.path)
+    sig, units, attrs = storage.load_signals(out.path)
     assert sig["t"].size == 10_000 and attrs["status"] == "complete" and attrs["ticks"] == 10_000
     assert units["position"] == "m"
     # the same rows as a run that streams block by block (four hand-overs: the file is made once)
     out2 = runner.execute(cfg, tmp_path, block=4096)
     assert len(made) == 1 and made[0].parent.name == out2.run_id
-    assert store.load_signals(out2.path)[2]["signals_sha256"] == attrs["signals_sha256"]
+    assert storage.load_signals(out2.path)[2]["signals_sha256"] == attrs["signals_sha256"]
 
 
 def test_a_run_killed_before_its_first_hand_over_reads_crashed(tmp_path):
@@ -72,7 +72,7 @@ def test_a_run_killed_before_its_first_hand_over_reads_crashed(tmp_path):
     try:
         assert p.stdout.readline().strip() == "ticking", p.stderr.read()
         (run,) = [d for d in runs.iterdir() if not d.name.startswith(".")]
-        assert sorted(os.listdir(run)) == sorted([store.START, store.LOCKNAME])  # no run.h5 yet
+        assert sorted(os.listdir(run)) == sorted([storage.START, storage.LOCKNAME])  # no run.h5 yet
         # while it runs: running, 0 ticks, in list, show and watch
         listed = CliRunner().invoke(app, ["list", "--runs-dir", str(runs), "--json"])
         assert listed.exit_code == 0, listed.output
@@ -90,7 +90,7 @@ def test_a_run_killed_before_its_first_hand_over_reads_crashed(tmp_path):
         p.stdout.close()
         p.stderr.close()
     assert p.returncode == -signal.SIGKILL
-    info = store.info(runs, run.name)
+    info = storage.info(runs, run.name)
     assert info.attrs["status"] == "crashed" and info.attrs["ticks"] == 0 and info.metrics == {}
     assert info.attrs["ticks_planned"] == 10_000 and info.attrs["name"] == "ch2_open_loop_sine"
     listed = CliRunner().invoke(app, ["list", "--runs-dir", str(runs)])
@@ -107,8 +107,8 @@ def test_a_run_killed_before_its_first_hand_over_reads_crashed(tmp_path):
     w = CliRunner().invoke(app, ["watch", run.name, "--runs-dir", str(runs), "--timeout", "5"])
     assert w.exit_code == 1 and "crashed" in w.stdout
     # a reader that wants rows gets one line, not a traceback
-    with pytest.raises(store.StoreError, match="no rows"):
-        store.load_signals(run / store.FILENAME)
+    with pytest.raises(storage.StoreError, match="no rows"):
+        storage.load_signals(run / storage.FILENAME)
 
 
 def test_a_short_run_that_fails_is_stored_failed_with_its_rows(tmp_path, monkeypatch):
@@ -129,7 +129,7 @@ def test_a_short_run_that_fails_is_stored_failed_with_its_rows(tmp_path, monkeyp
     monkeypatch.setattr(SimBackend, "advance", faulty)
     out = runner.execute(short(OPEN_LOOP_SINE, 5.0), tmp_path)
     assert out.status == "failed" and "pump tripped" in out.reason
-    sig, _, attrs = store.load_signals(out.path)
+    sig, _, attrs = storage.load_signals(out.path)
     assert sig["t"].size == 2499 and attrs["ticks"] == 2499 and attrs["status"] == "failed"
     assert sorted(os.listdir(out.path.parent)) == ["run.h5"]
 
@@ -144,6 +144,6 @@ def test_a_short_run_whose_metrics_never_read_its_rows_keeps_them(tmp_path, monk
     monkeypatch.setattr(runner, "_metrics_from_file", broken)
     out = runner.execute(short(OPEN_LOOP_SINE, 0.5), tmp_path)
     assert out.status == ("interrupted" if exc is KeyboardInterrupt else "complete")
-    sig, _, attrs = store.load_signals(out.path)
+    sig, _, attrs = storage.load_signals(out.path)
     assert sig["t"].size == 500 and attrs["ticks"] == 500 and attrs["status"] == out.status
     assert sorted(os.listdir(out.path.parent)) == ["run.h5"]

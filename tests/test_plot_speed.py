@@ -21,7 +21,7 @@ from typer.testing import CliRunner
 
 from hydrocli.analysis import plots
 from hydrocli.run import runner
-from hydrocli.storage import store
+from hydrocli import storage
 from hydrocli.analysis import runs as R
 from hydrocli.analysis import stability as S
 from hydrocli.analysis.identify import model_friction_curve, slip_friction
@@ -116,8 +116,8 @@ def test_cache_plan_drops_the_signal_needed_farthest_ahead(ch4_run, monkeypatch)
 def test_damaged_run_plots_nothing(root, ch4_run, tmp_path):
     d = root / "20990101T000000000Z_flipped"
     d.mkdir()
-    (d / store.FILENAME).write_bytes(ch4_run.path.read_bytes())
-    with h5py.File(d / store.FILENAME, "r+") as f:
+    (d / storage.FILENAME).write_bytes(ch4_run.path.read_bytes())
+    with h5py.File(d / storage.FILENAME, "r+") as f:
         ds = f["signals/position"]
         ds[3] = ds[3] + 1e-3
     out = tmp_path / "figs"

@@ -19,7 +19,7 @@ from typer.testing import CliRunner
 
 from hydrocli.analysis import plots
 from hydrocli.run import runner
-from hydrocli.storage import store
+from hydrocli import storage
 from hydrocli.cli import app
 from hydrocli.config import load_config
 
@@ -54,14 +54,14 @@ def _derived_run(root: Path, base: Path, name: str, extra: dict[str, tuple[np.nd
                  drop: tuple[str, ...] = (), ticks: int | None = None, **attrs) -> Path:
     """A run file made of ``base``'s signals (minus ``drop``, first ``ticks`` rows) plus ``extra``
     {name: (data, unit)}."""
-    sig, units, a = store.load_signals(base)
+    sig, units, a = storage.load_signals(base)
     a = dict(a, run_id=f"20990101T000000000Z_{name}", name=name, **attrs)
     rows = [(k, v[:ticks], units[k], "") for k, v in sig.items() if k not in drop]
     rows += [(k, v, u, "") for k, (v, u) in extra.items()]
     rows.sort(key=lambda r: r[0] != "t")
     d = root / a["run_id"]
     d.mkdir(parents=True)
-    return store.write_run(d, a, rows, {}, {})
+    return storage.write_run(d, a, rows, {}, {})
 
 
 def _by_name(figures):
@@ -124,7 +124,7 @@ def test_settle_time_zero_shows_the_whole_record(tmp_path):
 
 
 def test_friction_estimate_recovers_the_model_friction_while_sliding(sine_run):
-    sig, _, attrs = store.load_signals(sine_run.path)
+    sig, _, attrs = storage.load_signals(sine_run.path)
     run = plots.load_run(sine_run.path)
     Ff = plots.estimate_friction(sig["position"], np.gradient(sig["velocity_true"], sig["t"]), sig["load_pressure"],
                                  run.params, run.spring)
@@ -194,7 +194,7 @@ def test_position_tracking_draws_the_reference(tmp_path):
 
 
 def test_tracking_figures_appear_with_their_signals(sine_run, tmp_path):
-    n = len(store.load_signals(sine_run.path)[0]["t"])
+    n = len(storage.load_signals(sine_run.path)[0]["t"])
     ramp = np.linspace(0.0, 1.0, n)
     extra = {
         "pressure_desired": (3e6 + 8e5 * ramp, "Pa"),
@@ -237,7 +237,7 @@ def test_tracking_figures_appear_with_their_signals(sine_run, tmp_path):
 
 
 def test_lyapunov_falls_back_to_v1_and_force_tracking_draws_force(sine_run, tmp_path):
-    n = len(store.load_signals(sine_run.path)[0]["t"])
+    n = len(storage.load_signals(sine_run.path)[0]["t"])
     extra = {"lyapunov": (np.ones(n), "1"), "force_estimate": (np.zeros(n), "N"),
              "gamma_hat": (np.full(n, 1e10), "Pa^0.5/(m s)")}
     path = _derived_run(tmp_path, sine_run.path, "force_tracking", extra, reference_quantity="force",
@@ -285,7 +285,7 @@ def test_unknown_format_is_a_plot_error(sine_run, tmp_path):
 def test_run_without_signals_is_a_plot_error(tmp_path):
     d = tmp_path / "20990101T000000000Z_empty"
     d.mkdir()
-    path = store.write_run(d, {"run_id": d.name, "name": "empty", "status": "interrupted",
+    path = storage.write_run(d, {"run_id": d.name, "name": "empty", "status": "interrupted",
                                "reason": "interrupted by the user at t = 0.0000 s"}, [], {}, {})
     with pytest.raises(plots.PlotError, match="no signals") as exc:
         plots.render([path], tmp_path / "out", "png")
@@ -305,7 +305,7 @@ def test_unreadable_file_is_a_plot_error(tmp_path):
 
 
 def test_overlay_without_a_common_figure_is_a_plot_error(sine_run, tmp_path):
-    sig, _, _ = store.load_signals(sine_run.path)
+    sig, _, _ = storage.load_signals(sine_run.path)
     keep = ("t",)
     path = _derived_run(tmp_path, sine_run.path, "bare", {"something": (np.zeros(len(sig["t"])), "1")},
                         drop=tuple(k for k in sig if k not in keep))
@@ -335,6 +335,6 @@ def test_cli_plot_bad_run_is_one_line(plot_root, tmp_path):
 
 
 def test_running_does_not_import_matplotlib():
-    code = ("import sys, hydrocli.cli, hydrocli.run.runner, hydrocli.storage.store; "
+    code = ("import sys, hydrocli.cli, hydrocli.run.runner, hydrocli.storage; "
             "sys.exit(1 if 'matplotlib' in sys.modules else 0)")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0

@@ -15,7 +15,8 @@ import yaml
 from typer.testing import CliRunner
 
 from conftest import CLOSED_LOOP_SINE, OPEN_LOOP_SINE, ROOT
-from hydrocli.storage import store
+from hydrocli import storage
+from hydrocli.storage import readers
 from hydrocli.cli import app
 
 
@@ -102,7 +103,7 @@ def test_provenance_round_trip(runs):
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)
     assert out["identical"] is True and out["rerun_of"] == ids[0]
-    a, b = (store.load_signals(root / i / "run.h5")[0] for i in (ids[0], out["run_id"]))
+    a, b = (storage.load_signals(root / i / "run.h5")[0] for i in (ids[0], out["run_id"]))
     assert set(a) == set(b) and all(np.array_equal(a[k], b[k], equal_nan=True) for k in a)
     with h5py.File(root / out["run_id"] / "run.h5", "r") as f:
         assert f.attrs["rerun_of"] == ids[0]
@@ -114,7 +115,7 @@ def test_provenance_round_trip(runs):
 def test_table_is_embedded_and_rerun_needs_no_csv(runs, tmp_path):
     root, made, table = runs
     rid = made["table"]["run_id"]
-    rows = store.load_table(root / rid / "run.h5")
+    rows = storage.load_table(root / rid / "run.h5")
     assert rows.tolist() == [[0, 0], [0.5, 0.003], [1.0, -0.002], [1.5, 0]]
     moved = table.with_suffix(".gone")
     table.rename(moved)
@@ -201,28 +202,28 @@ def test_list_reads_only_what_it_shows(tmp_path, monkeypatch):
     root = tmp_path / "runs"
     for _ in range(3):
         assert invoke("run", OPEN_LOOP_SINE, "duration=0.1", "metrics.settle_time=0", "--runs-dir", root).exit_code == 0
-    (root / store.INDEX).unlink()  # each run recorded itself (runindex.record): start with no index
+    (root / storage.INDEX).unlink()  # each run recorded itself (runindex.record): start with no index
     opened = []
-    real = store._read_entries
-    monkeypatch.setattr(store, "_read_entries", lambda dirs: opened.extend(d.name for d in dirs) or real(dirs))
-    assert len(store.list_runs(root, limit=2)) == 2 and len(opened) == 2  # no index yet: the 2 newest
+    real = readers.read_entries
+    monkeypatch.setattr(readers, "read_entries", lambda dirs: opened.extend(d.name for d in dirs) or real(dirs))
+    assert len(storage.list_runs(root, limit=2)) == 2 and len(opened) == 2  # no index yet: the 2 newest
     opened.clear()
-    assert len(store.list_runs(root)) == 3 and len(opened) == 1           # the third one only
+    assert len(storage.list_runs(root)) == 3 and len(opened) == 1           # the third one only
     opened.clear()
-    assert len(store.list_runs(root)) == 3 and opened == []                # all from the index
-    newest = store._run_dirs(root)[0]
-    store.update_meta(newest, {"k": "v"})
-    assert store.list_runs(root)[0].tags == {"k": "v"} and opened == [newest.name]
+    assert len(storage.list_runs(root)) == 3 and opened == []                # all from the index
+    newest = storage.run_dirs(root)[0]
+    storage.update_meta(newest, {"k": "v"})
+    assert storage.list_runs(root)[0].tags == {"k": "v"} and opened == [newest.name]
     opened.clear()
-    assert json.loads((root / store.INDEX).read_text())["format"] == store.INDEX_FORMAT
-    (root / store.INDEX).write_text("{ not json")                          # a damaged index is rebuilt
-    assert len(store.list_runs(root)) == 3
+    assert json.loads((root / storage.INDEX).read_text())["format"] == storage.INDEX_FORMAT
+    (root / storage.INDEX).write_text("{ not json")                          # a damaged index is rebuilt
+    assert len(storage.list_runs(root)) == 3
 
 
 def test_damaged_runs_are_listed_not_hidden(tmp_path):
     root = tmp_path / "runs"
     assert invoke("run", OPEN_LOOP_SINE, "duration=0.1", "metrics.settle_time=0", "--runs-dir", root).exit_code == 0
-    good = store._run_dirs(root)[0].name  # (not the runs index beside it)
+    good = storage.run_dirs(root)[0].name  # (not the runs index beside it)
     (root / "20990101T000000000Z_junk").mkdir()
     (root / "20990101T000000000Z_junk" / "run.h5").write_bytes(b"not hdf5 at all")
     (root / "20990101T000000001Z_empty").mkdir()
@@ -310,7 +311,7 @@ def test_rm_asks_and_deletes(tmp_path):
     assert res.exit_code == 0 and not (root / a).exists()
     assert a not in index() and b in index()  # its index entry goes with it (not at the next full list)
     assert invoke("rm", b, "--yes", "--runs-dir", root).exit_code == 0
-    assert [r.run_id for r in store.list_runs(root)] == []
+    assert [r.run_id for r in storage.list_runs(root)] == []
 
 
 def test_rm_by_path_forgets_the_run_in_its_own_folder_s_index(tmp_path):
@@ -340,10 +341,10 @@ def test_runs_folder_is_found_like_git(tmp_path, monkeypatch):
     (tmp_path / "runs").mkdir()
     deep = tmp_path / "a" / "b"
     deep.mkdir(parents=True)
-    assert store.resolve_root(None, cwd=deep) == tmp_path / "runs"
-    assert store.resolve_root(tmp_path / "x", cwd=deep) == tmp_path / "x"
+    assert storage.resolve_root(None, cwd=deep) == tmp_path / "runs"
+    assert storage.resolve_root(tmp_path / "x", cwd=deep) == tmp_path / "x"
     monkeypatch.setenv("HYDROSERVO_RUNS", str(tmp_path / "env"))
-    assert store.resolve_root(None, cwd=deep) == tmp_path / "env"
+    assert storage.resolve_root(None, cwd=deep) == tmp_path / "env"
     monkeypatch.delenv("HYDROSERVO_RUNS")
     monkeypatch.chdir(deep)
     res = invoke("run", OPEN_LOOP_SINE, "duration=0.1", "metrics.settle_time=0", "--json")

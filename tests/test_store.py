@@ -15,7 +15,8 @@ import pytest
 from conftest import MODEL_SIGNALS, OPEN_LOOP_SINE, REDUCED_OPEN_LOOP, short
 from hydrocli import __version__
 from hydrocli.run import runner
-from hydrocli.storage import store
+from hydrocli import storage
+from hydrocli.storage import image
 from hydrocli.backends.sim import SimBackend
 from hydrocli.config import from_yaml_text
 from hydrocli.model.controllers import REGISTRY
@@ -109,7 +110,7 @@ def test_metrics_layout(stored):
         assert m["position_max"][()] == x.max()
         u = f["signals/command"][()]
         assert m["command_rms"][()] == pytest.approx(np.sqrt(np.mean(u ** 2)), rel=1e-12)
-    assert set(out.metrics) == set(store.info(stored[2], out.run_id).metrics)
+    assert set(out.metrics) == set(storage.info(stored[2], out.run_id).metrics)
 
 
 def test_plant_params_layout(stored):
@@ -123,17 +124,17 @@ def test_plant_params_layout(stored):
 
 def test_find_by_prefix_and_path(stored):
     _, out, root = stored
-    assert store.find(root, out.run_id) == out.path
-    assert store.find(root, out.run_id[:10]) == out.path
-    assert store.find(root, str(out.path)) == out.path
-    assert store.find(root, str(out.path.parent)) == out.path
-    with pytest.raises(store.StoreError, match="no such run"):
-        store.find(root, "19990101T000000000Z_nothing")
-    assert [r.run_id for r in store.list_runs(root)] == [out.run_id]
+    assert storage.find(root, out.run_id) == out.path
+    assert storage.find(root, out.run_id[:10]) == out.path
+    assert storage.find(root, str(out.path)) == out.path
+    assert storage.find(root, str(out.path.parent)) == out.path
+    with pytest.raises(storage.StoreError, match="no such run"):
+        storage.find(root, "19990101T000000000Z_nothing")
+    assert [r.run_id for r in storage.list_runs(root)] == [out.run_id]
 
 
 def test_run_ids_are_unique_and_sort_by_time(tmp_path):
-    ids = [store.stage(tmp_path, "x")[0] for _ in range(5)]
+    ids = [storage.stage(tmp_path, "x")[0] for _ in range(5)]
     assert len(set(ids)) == 5
     assert ids == sorted(ids)
     stamp = ids[0].split("_")[0]
@@ -154,7 +155,7 @@ def test_partial_file_is_renamed_only_when_whole(tmp_path):
     d = tmp_path / "r"
     d.mkdir()
     with pytest.raises(Boom):
-        store.write_run(d, {"status": "complete", "run_id": "r"}, [("t", np.arange(3.0), "s", "time")],
+        storage.write_run(d, {"status": "complete", "run_id": "r"}, [("t", np.arange(3.0), "s", "time")],
                         BrokenMetrics(), {})
     assert not (d / "run.h5").exists()
     assert (d / "run.h5.partial").exists()
@@ -284,7 +285,7 @@ def test_runs_in_concurrent_threads_each_store_their_file(tmp_path, monkeypatch)
 
     from conftest import REDUCED_OPEN_LOOP, short
 
-    monkeypatch.setattr(store, "_SKELETONS", {})  # every thread builds its skeleton now
+    monkeypatch.setattr(image, "_SKELETONS", {})  # every thread builds its skeleton now
     cfg = short(REDUCED_OPEN_LOOP, 0.2)
     outs, errors = [], []
 

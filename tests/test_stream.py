@@ -19,7 +19,8 @@ from typer.testing import CliRunner
 
 from conftest import CLOSED_LOOP_SINE, CONFIGS, OPEN_LOOP_SINE, REDUCED_OPEN_LOOP, short
 from hydrocli.run import runner
-from hydrocli.storage import store
+from hydrocli import storage
+from hydrocli.storage import folders, image, writer
 from hydrocli.backends import BackendFault
 from hydrocli.backends.sim import SimBackend
 from hydrocli.cli import app
@@ -75,7 +76,7 @@ def test_final_file_keeps_the_contract(tmp_path):
             assert ds.compression is None and ds.chunks is None, name
         assert len(f["metrics"]) > 5 and f["metrics/position_p2p"].attrs["units"] == "m"
         assert f["plant_params/Ps"].attrs["units"] == "Pa"
-        assert f.attrs["signals_sha256"] == store.signals_checksum(g)
+        assert f.attrs["signals_sha256"] == storage.signals_checksum(g)
     assert sorted(os.listdir(out.path.parent)) == ["run.h5"]  # lock and partial gone
     assert not [d for d in os.listdir(tmp_path) if d.startswith(".")]  # no staging folder left
 
@@ -90,10 +91,10 @@ def test_runs_made_from_one_skeleton_carry_their_own_values(tmp_path):
     c = runner.execute(short(OPEN_LOOP_SINE, 0.3), tmp_path)
     nominal = short(OPEN_LOOP_SINE, 0.3).plant.parameters().Ps
     for out, ps, override in ((a, 9e6, True), (b, 8e6, True), (c, nominal, False)):
-        info = store.info(tmp_path, out.run_id)  # verified against its checksum
+        info = storage.info(tmp_path, out.run_id)  # verified against its checksum
         assert info.attrs["status"] == "complete" and info.attrs["run_id"] == out.run_id
         assert {k: v for k, (v, _) in info.metrics.items()} == {k: v for k, (v, _) in out.metrics.items()}
-        value, units, src = store.load_plant_params(out.path)["Ps"]
+        value, units, src = storage.load_plant_params(out.path)["Ps"]
         assert value == ps and units == "Pa" and (src == "override") == override
         with h5py.File(out.path, "r") as f:
             assert f["signals"].attrs["sampling_interval"] == pytest.approx(1e-3)
@@ -105,8 +106,7 @@ def test_runs_made_from_one_skeleton_carry_their_own_values(tmp_path):
 
 
 def _fresh_skeletons():
-    for cache in (store._SKELETONS, store._SKELETON_VALUES, store._SKELETON_EXTRA):
-        cache.clear()
+    image._SKELETONS.clear()
 
 
 def _objects(path):
@@ -132,9 +132,9 @@ def test_a_run_from_a_skeleton_holds_what_a_fresh_file_holds(tmp_path):
     cfg_b = short(CLOSED_LOOP_SINE, 0.3, "plant.params.Ps=8e6", *NOISY[:-1], "seed=12")
     _fresh_skeletons()
     runner.execute(cfg_a, tmp_path / "a", extra_attrs={"only_a": "x", "changes": 1, "same": "s"})
-    n = len(store._SKELETONS)
+    n = len(image._SKELETONS)
     b = runner.execute(cfg_b, tmp_path / "b", extra_attrs={"changes": "one", "same": "s", "only_b": 2.5})
-    assert len(store._SKELETONS) == n  # b came from a's skeleton
+    assert len(image._SKELETONS) == n  # b came from a's skeleton
     _fresh_skeletons()
     c = runner.execute(cfg_b, tmp_path / "c", extra_attrs={"changes": "one", "same": "s", "only_b": 2.5})
     ob, oc = _objects(b.path), _objects(c.path)
@@ -151,9 +151,9 @@ def test_a_run_from_a_skeleton_holds_what_a_fresh_file_holds(tmp_path):
     root = ob[""][0]
     assert "only_a" not in root and root["changes"] == "one" and root["only_b"] == 2.5 and root["same"] == "s"
     assert root["status"] == "complete" and root["reason"] == "" and root["seed"] == 12
-    info = store.info(tmp_path / "b", b.run_id)  # its checksum verified
+    info = storage.info(tmp_path / "b", b.run_id)  # its checksum verified
     assert {k: v for k, (v, _) in info.metrics.items()} == {k: v for k, (v, _) in b.metrics.items()}
-    assert store.load_plant_params(b.path)["Ps"][0] == 8e6
+    assert storage.load_plant_params(b.path)["Ps"][0] == 8e6
 
 
 def test_a_skeleton_run_at_another_rate_gets_its_sampling_interval(tmp_path):
@@ -161,21 +161,21 @@ def test_a_skeleton_run_at_another_rate_gets_its_sampling_interval(tmp_path):
     _fresh_skeletons()
     a = runner.execute(short(CLOSED_LOOP_SINE, 0.3), tmp_path)
     b = runner.execute(short(CLOSED_LOOP_SINE, 0.6, "rate=500"), tmp_path)
-    assert len(store._SKELETONS) == 1
+    assert len(image._SKELETONS) == 1
     for out, dt in ((a, 1e-3), (b, 2e-3)):
         with h5py.File(out.path, "r") as f:
             assert f["signals"].attrs["sampling_interval"] == dt and f["signals/t"].size == 300
             assert f.attrs["rate_Hz"] == 1 / dt
-        assert store.info(tmp_path, out.run_id).attrs["status"] == "complete"
+        assert storage.info(tmp_path, out.run_id).attrs["status"] == "complete"
 
 
 def test_signals_too_large_to_splice_are_written_through_hdf5(tmp_path, monkeypatch):
-    """Past store._SPLICE_MAX the final skeleton leaves the signals unallocated and HDF5 writes
+    """Past image.SPLICE_MAX the final skeleton leaves the signals unallocated and HDF5 writes
     them: the same file contents, bit for bit, as the spliced one."""
     cfg = short(CLOSED_LOOP_SINE, 0.4, *NOISY)
     _fresh_skeletons()
     spliced = runner.execute(cfg, tmp_path / "a")
-    monkeypatch.setattr(store, "_SPLICE_MAX", 0)
+    monkeypatch.setattr(image, "SPLICE_MAX", 0)
     _fresh_skeletons()
     written = runner.execute(cfg, tmp_path / "b")
     oa, ob = _objects(spliced.path), _objects(written.path)
@@ -184,7 +184,7 @@ def test_signals_too_large_to_splice_are_written_through_hdf5(tmp_path, monkeypa
         (_, va), (_, vb) = oa[name], ob[name]
         assert (va is None and vb is None) or va.tobytes() == vb.tobytes(), name
     assert oa[""][0]["signals_sha256"] == ob[""][0]["signals_sha256"]
-    assert store.info(tmp_path / "b", written.run_id).attrs["status"] == "complete"
+    assert storage.info(tmp_path / "b", written.run_id).attrs["status"] == "complete"
     with h5py.File(written.path, "r") as f:
         assert f["signals/position"].chunks is None and f["signals/position"].size == 400
 
@@ -202,10 +202,10 @@ def test_a_long_run_is_streamed_compressed_and_copied_chunk_for_chunk(tmp_path, 
     _, b = _stored(packed.path)
     with h5py.File(packed.path, "r") as f:
         for name, ds in f["signals"].items():
-            assert ds.compression == "gzip" and ds.shuffle and ds.chunks == (store.CHUNK,), name
+            assert ds.compression == "gzip" and ds.shuffle and ds.chunks == (storage.CHUNK,), name
             if name != "t":
                 assert list(ds.dims[0].keys()) == ["t"], name
-        assert f.attrs["signals_sha256"] == store.signals_checksum(a)
+        assert f.attrs["signals_sha256"] == storage.signals_checksum(a)
     assert set(a) == set(b) and all(np.array_equal(a[k], b[k], equal_nan=True) for k in a)
     assert os.path.getsize(packed.path) < 0.8 * os.path.getsize(plain.path)
 
@@ -249,7 +249,7 @@ class _Recorder:
     """Records, in order, the backend's stop() and every block the loop hands to the writer."""
 
     def __init__(self, monkeypatch):
-        from hydrocli.storage.stream import FileSink
+        from hydrocli.storage import FileSink
 
         self.events = []
         stop, submit = SimBackend.stop, FileSink.submit
@@ -348,13 +348,13 @@ def test_a_signal_while_the_file_is_made_leaves_nothing(tmp_path, monkeypatch):
 
     # (a simulation's streamed file is made at its first hand-over, lazily: what it makes at
     # the start is its start sidecar)
-    create = store.RunWriter._write_start
+    create = storage.RunWriter._write_start
 
     def slow_create(self):
         os.kill(os.getpid(), signal.SIGINT)  # arrives in the middle of making the run's start files
         return create(self)
 
-    monkeypatch.setattr(store.RunWriter, "_write_start", slow_create)
+    monkeypatch.setattr(storage.RunWriter, "_write_start", slow_create)
     with pytest.raises(Interrupted):
         runner.execute(short(OPEN_LOOP_SINE, 0.5), tmp_path)
     assert os.listdir(tmp_path) == []
@@ -363,7 +363,7 @@ def test_a_signal_while_the_file_is_made_leaves_nothing(tmp_path, monkeypatch):
 def test_a_signal_while_the_final_file_is_written_keeps_the_run(tmp_path, monkeypatch):
     import signal
 
-    checksum = store._write_tables_and_checksum
+    checksum = writer._write_tables_and_checksum
     sent = []
 
     def interrupted_checksum(f, *args):
@@ -372,7 +372,7 @@ def test_a_signal_while_the_final_file_is_written_keeps_the_run(tmp_path, monkey
             os.kill(os.getpid(), signal.SIGTERM)
         return checksum(f, *args)
 
-    monkeypatch.setattr(store, "_write_tables_and_checksum", interrupted_checksum)
+    monkeypatch.setattr(writer, "_write_tables_and_checksum", interrupted_checksum)
     cfg = short(OPEN_LOOP_SINE, 0.5)
     out = runner.execute(cfg, tmp_path)
     assert sent and out.status == "interrupted"
@@ -388,7 +388,7 @@ def _live_writer(run_dir, cfg):
     ex = runner.build(cfg)
     specs = signal_specs(ex.backend, ex.controller, ex.ref_unit)
     run_dir.mkdir(parents=True)
-    return store.RunWriter(run_dir, runner._start_attrs(cfg, run_dir.name), specs, {}), len(specs)
+    return storage.RunWriter(run_dir, runner._start_attrs(cfg, run_dir.name), specs, {}), len(specs)
 
 
 def test_a_file_being_written_reads_running_and_a_dead_writer_crashed(tmp_path):
@@ -398,16 +398,16 @@ def test_a_file_being_written_reads_running_and_a_dead_writer_crashed(tmp_path):
     rows = np.arange(2 * 300 * ncol, dtype=float).reshape(600, ncol)
     w.append(rows[:300])
     w.append(rows[300:])
-    info = store.info(root, "r1")  # opened while the writer holds it in SWMR mode
+    info = storage.info(root, "r1")  # opened while the writer holds it in SWMR mode
     assert info.attrs["status"] == "running" and int(info.attrs["ticks"]) == 600
-    sig, _, attrs = store.load_signals(root / "r1" / "run.h5")
+    sig, _, attrs = storage.load_signals(root / "r1" / "run.h5")
     assert np.array_equal(sig["t"], rows[:, 0]) and attrs["status"] == "running"
     result = CliRunner().invoke(app, ["list", "--runs-dir", str(root)])
     assert result.exit_code == 0 and "running" in result.stdout
     # the writer dies without finishing (as after SIGKILL: the kernel drops its lock)
     w.close_stream()
     w.release()
-    assert store.info(root, "r1").attrs["status"] == "crashed"
+    assert storage.info(root, "r1").attrs["status"] == "crashed"
     result = CliRunner().invoke(app, ["show", "r1", "--runs-dir", str(root)])
     assert result.exit_code == 0 and re.search(r"^status +crashed$", result.stdout, re.M), result.stdout
     assert re.search(r"^ticks +600 of 10000$", result.stdout, re.M)
@@ -449,11 +449,11 @@ def test_watch_follows_a_live_run_until_it_ends(tmp_path):
 def test_a_simulation_hands_its_column_buffers_over_and_a_pool_buffer_is_copied(tmp_path):
     """A simulation's sink gives each block's buffer (laid out by column) to the writer, which
     keeps it as it is; a rig's pooled buffer is reused, so the writer copies it."""
-    from hydrocli.storage.stream import FileSink
+    from hydrocli.storage import FileSink
 
     specs = [("a", "m", ""), ("b", "Pa", "")]
     (tmp_path / "r").mkdir()
-    w = store.RunWriter(tmp_path / "r", {"ticks_planned": 10, "rate_Hz": 1000.0}, specs, {}, keep=100, lazy=True,
+    w = storage.RunWriter(tmp_path / "r", {"ticks_planned": 10, "rate_Hz": 1000.0}, specs, {}, keep=100, lazy=True,
                         durable=False)
     sink = FileSink(w, 2, 10, threaded=False)
     buf = sink.acquire()
@@ -464,7 +464,7 @@ def test_a_simulation_hands_its_column_buffers_over_and_a_pool_buffer_is_copied(
     assert np.shares_memory(kept, buf) and np.array_equal(kept, np.arange(20.0).reshape(10, 2).T)
     pooled = np.arange(20.0).reshape(10, 2)  # row-major, the caller's to reuse
     (tmp_path / "s").mkdir()
-    w2 = store.RunWriter(tmp_path / "s", {"ticks_planned": 10, "rate_Hz": 1000.0}, specs, {}, keep=100, lazy=True,
+    w2 = storage.RunWriter(tmp_path / "s", {"ticks_planned": 10, "rate_Hz": 1000.0}, specs, {}, keep=100, lazy=True,
                          durable=False)
     w2.append(pooled)
     pooled[:] = -1.0
@@ -479,12 +479,13 @@ def test_a_simulation_hands_its_column_buffers_over_and_a_pool_buffer_is_copied(
 @pytest.fixture
 def fallback(tmp_path, monkeypatch):
     root = tmp_path / "fallback"
-    monkeypatch.setattr(store, "fallback_root", lambda: root)
+    for where in (storage, folders):  # (the runner asks the face, the hand-over its module)
+        monkeypatch.setattr(where, "fallback_root", lambda: root)
     return root
 
 
 def _fail_appends_under(monkeypatch, root, after: int, err=errno.ENOSPC):
-    append = store.RunWriter.append
+    append = storage.RunWriter.append
     calls = {"n": 0}
 
     def failing(self, rows, **kw):
@@ -494,7 +495,7 @@ def _fail_appends_under(monkeypatch, root, after: int, err=errno.ENOSPC):
                 raise OSError(err, os.strerror(err))
         return append(self, rows, **kw)
 
-    monkeypatch.setattr(store.RunWriter, "append", failing)
+    monkeypatch.setattr(storage.RunWriter, "append", failing)
 
 
 def test_a_full_disk_mid_run_moves_the_run_to_the_fallback_folder(tmp_path, fallback, monkeypatch):
@@ -521,19 +522,19 @@ def test_cli_says_where_the_run_went_and_exits_non_zero(tmp_path, fallback, monk
     assert len(err) == 1 and "File too large" in err[0] and f"stored in {fallback}" in err[0]
     assert "Traceback" not in result.stderr
     (run,) = [d for d in fallback.iterdir() if not d.name.startswith(".")]  # (not the index)
-    assert store.info(fallback, run.name).attrs["status"] == "complete"
+    assert storage.info(fallback, run.name).attrs["status"] == "complete"
 
 
 def test_an_unwritable_runs_folder_runs_into_the_fallback(tmp_path, fallback, monkeypatch):
     runs = tmp_path / "runs"
-    stage = store.stage
+    stage = storage.stage
 
     def read_only(root, name, run_id=None):
         if root == runs:
-            raise store.StoreUnwritable(f"--runs-dir {root}: cannot make a run folder in it (Read-only file system)")
+            raise storage.StoreUnwritable(f"--runs-dir {root}: cannot make a run folder in it (Read-only file system)")
         return stage(root, name, run_id)
 
-    monkeypatch.setattr(store, "stage", read_only)
+    monkeypatch.setattr(storage, "stage", read_only)
     out = runner.execute(short(OPEN_LOOP_SINE, 0.3), runs)
     assert out.status == "complete" and "Read-only file system" in out.stored_instead
     assert out.path.parent.parent == fallback
@@ -541,14 +542,14 @@ def test_an_unwritable_runs_folder_runs_into_the_fallback(tmp_path, fallback, mo
 
 def test_a_failing_final_write_moves_the_finished_run(tmp_path, fallback, monkeypatch):
     runs = tmp_path / "runs"
-    finish = store.RunWriter.finish
+    finish = storage.RunWriter.finish
 
     def full(self, attrs, metrics, last_word=None, dest_dir=None):
         if dest_dir is None:
             raise OSError(errno.ENOSPC, "No space left on device")
         return finish(self, attrs, metrics, last_word, dest_dir)
 
-    monkeypatch.setattr(store.RunWriter, "finish", full)
+    monkeypatch.setattr(storage.RunWriter, "finish", full)
     out = runner.execute(short(OPEN_LOOP_SINE, 0.3), runs)
     assert out.status == "complete" and out.path.parent.parent == fallback
     assert _stored(out.path)[0]["status"] == "complete" and os.listdir(runs) == []
@@ -561,7 +562,7 @@ def test_when_the_fallback_fails_too_the_rows_so_far_are_kept_and_the_run_fails(
     assert result.exit_code == 1 and "Traceback" not in result.stderr
     assert len([ln for ln in result.stderr.splitlines() if ln.startswith("error:")]) == 1
     (run,) = [d for d in runs.iterdir() if not d.name.startswith(".")]  # (not the index)
-    info = store.info(runs, run.name)
+    info = storage.info(runs, run.name)
     assert info.attrs["status"] == "failed" and "StorageError" in info.attrs["reason"]
     assert int(info.attrs["ticks"]) == runner.SIM_BLOCK == 16384  # the block stored before the failure
     assert not list(fallback.iterdir())

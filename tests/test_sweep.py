@@ -227,11 +227,11 @@ def test_a_point_stores_the_config_text_its_parent_made(runs_dir):
     """The parent resolves each point once (key and YAML text); the run stores that very text,
     which is the point's own resolved config (its config_sha256 is that config's)."""
     from hydrocli import api
-    from hydrocli.storage import store
+    from hydrocli import storage
     from hydrocli.config import load_config
 
     api.sweep(REDUCED_OPEN_LOOP, ["duration=0.2", "reference.amplitude=0.5,2.0"], runs_dir, workers=1)
-    infos = [store.info(runs_dir, f.parent.name) for f in runs_dir.glob("*/run.h5")]
+    infos = [storage.info(runs_dir, f.parent.name) for f in runs_dir.glob("*/run.h5")]
     runs = {i.attrs["overrides"]: i for i in infos}
     assert len(runs) == 2
     for ov, info in runs.items():

@@ -18,7 +18,7 @@ import sweep_faults
 from conftest import REDUCED_OPEN_LOOP, ROOT
 
 from hydrocli import api
-from hydrocli.storage import store
+from hydrocli import storage
 
 
 def _faulty_sweep(tmp_path: Path) -> Path:
@@ -127,7 +127,7 @@ grid:
     for f in cut.glob("*/run.h5"):
         if f.parent.name.startswith("."):  # a point killed while its run folder was staged
             continue
-        with store.open_read(f) as h:  # a point killed mid-run left a crashed (SWMR) file
+        with storage.open_read(f) as h:  # a point killed mid-run left a crashed (SWMR) file
             if h.attrs["status"] == "complete":
                 files.setdefault(h.attrs["sweep_point"], []).append(str(f))
     assert len(files) == 12 and all(len(v) == 1 for v in files.values())

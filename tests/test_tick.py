@@ -158,9 +158,9 @@ def test_an_interrupt_during_a_compiled_chunk_is_stored_as_interrupted_with_its_
     assert out.status == "interrupted" and "Ctrl-C" in out.reason
     ticks = out.result.ticks_done
     assert ticks % chunk == 0 and 0 < ticks < 240000  # whole chunks: the one the signal met is kept
-    from hydrocli.storage import store
+    from hydrocli import storage
 
-    sig, _, attrs = store.load_signals(out.path)
+    sig, _, attrs = storage.load_signals(out.path)
     assert attrs["status"] == "interrupted" and int(attrs["ticks"]) == ticks
     assert np.array_equal(sig["t"], np.arange(ticks) * 1e-3) and np.isfinite(sig["position"]).all()
 

@@ -9,7 +9,7 @@ from hydrocli.judge import metrics
 from hydrocli.config import load_config
 from hydrocli.model.controllers.backstepping import friction_feedforward
 from hydrocli.run.runner import execute, simulate
-from hydrocli.storage.store import load_signals
+from hydrocli.storage import load_signals
 
 
 def _run(config: str, *overrides: str):

@@ -8,7 +8,7 @@ import json
 from conftest import CONFIGS
 from test_cli import cli  # noqa: F401  (the CliRunner fixture)
 
-from hydrocli.storage.store import load_signals
+from hydrocli.storage import load_signals
 
 
 def test_strict_exits_3_for_a_limit_cycle_and_stores_the_verdict(cli, runs_dir):

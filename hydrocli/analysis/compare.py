@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from hydrocli.analysis.runs import Run, RunError
+from hydrocli import storage
 
 #: the signals compared by default, when both runs hold them
 DEFAULT_SIGNALS = ("position", "load_pressure", "valve_position", "command", "force", "velocity_true")
@@ -86,13 +87,11 @@ def fit_metrics(ref: Run, other: Run, signals: list[str] | None = None) -> list[
 
 def metrics_table(runs: list[Run]) -> tuple[list[str], dict[str, list[str]]]:
     """(metric names, {run label: formatted values}) of the stored metrics, side by side."""
-    from hydrocli.storage import store
-
     per = []
     for r in runs:
         try:
-            per.append(store.read_info(r.path).metrics)
-        except store.StoreError:
+            per.append(storage.read_info(r.path).metrics)
+        except storage.StoreError:
             per.append({})
     names = []
     for m in per:

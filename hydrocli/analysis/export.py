@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from hydrocli.analysis.runs import Run, RunError
+from hydrocli import storage
 
 FORMATS = ("csv", "mat", "netcdf")
 SUFFIX = {"csv": ".csv", "mat": ".mat", "netcdf": ".nc"}
@@ -77,15 +78,13 @@ def _scalar_attrs(run: Run) -> dict:
 def _mat(run: Run, names: list[str], path: Path) -> None:
     from scipy.io import savemat
 
-    from hydrocli.storage import store
-
     d = {_matlab_name(n): run.read(n) for n in names}
     d["units"] = {_matlab_name(n): run.units.get(n, "") for n in names}
     d["attrs"] = {_matlab_name(k): v for k, v in _scalar_attrs(run).items()}
     try:
-        info = store.read_info(run.path)
+        info = storage.read_info(run.path)
         d["metrics"] = {_matlab_name(k): v for k, (v, _u) in info.metrics.items()}
-    except store.StoreError:
+    except storage.StoreError:
         pass
     with open(path, "wb") as fh:
         savemat(fh, d, long_field_names=True, do_compression=True)

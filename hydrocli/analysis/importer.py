@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from hydrocli.model import signals as _signals
-from hydrocli.storage import store
+from hydrocli import storage
 from hydrocli.analysis.runs import RunError
 from hydrocli.model.params import PlantParams
 
@@ -164,14 +164,14 @@ def import_run(path: Path, maps: list[Mapping], root: Path, time: str | None = N
             raise RunError(str(exc)) from None
     else:
         cfg = ExperimentConfig(name=name, duration=n * T, rate=rate)
-    run_id, staging = store.stage(root, name)  # hidden until whole, as every run (store.publish)
+    run_id, staging = storage.stage(root, name)  # hidden until whole, as every run (storage.publish)
     P = cfg.plant.parameters()
     desc = {"position": "x1 as measured (imported)", "load_pressure": "PL as measured (imported)",
             "valve_position": "xv as measured (imported)", "command": "u: command sent to the valve (imported)",
             "reference": "r (imported)"}
     rows = [("t", t, "s", "time from the first sample")]
     rows += [(s, y, IMPORTABLE[s], desc[s]) for s, y in data]
-    attrs = {"run_id": run_id, "name": name, "created": store.utc_now_iso(), "kind": "measured",
+    attrs = {"run_id": run_id, "name": name, "created": storage.utc_now_iso(), "kind": "measured",
              "status": "complete", "reason": "", "config": cfg.resolved_yaml(), "backend": "imported",
              "duration_s": n * T, "rate_Hz": rate, "ticks": n, "ticks_planned": n,
              "plant_model": cfg.plant.model, "controller": "", "reference_quantity": "",
@@ -180,8 +180,8 @@ def import_run(path: Path, maps: list[Mapping], root: Path, time: str | None = N
              + (f"; t={time}" if time else f"; rate={rate:g} Hz")}
     pp = {k: (getattr(P, k), PlantParams.describe(k)) for k in PlantParams.names()}
     try:
-        store.write_run(staging, attrs, rows, {}, pp)
-        return store.publish(staging, run_id) / store.FILENAME
+        storage.write_run(staging, attrs, rows, {}, pp)
+        return storage.publish(staging, run_id) / storage.FILENAME
     except BaseException:
         import shutil
 

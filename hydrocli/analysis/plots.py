@@ -51,6 +51,7 @@ from matplotlib.ticker import ScalarFormatter  # noqa: E402
 
 from hydrocli.analysis.identify import estimate_friction, friction_kinematics, model_friction_curve  # noqa: E402
 from hydrocli.analysis.runs import Run, RunError, decimate, load_run  # noqa: E402
+from hydrocli import storage  # noqa: E402
 
 FORMATS = ("png", "pdf", "svg")
 #: one line style per overlaid run, in order (thesis: measured ---, modeled - - -)
@@ -619,7 +620,6 @@ def render(paths: list[Path], out_dir: Path, fmt: str, window: tuple[float, floa
     A short run is drawn by up to ``WORKERS`` processes (fork; each takes the next figure),
     a long one (``LONG_SAMPLES``) by this process alone, each signal read once and kept up to
     ``analysis.runs.CACHE_BYTES``; ``workers`` overrides the choice."""
-    from hydrocli.storage import store
     from hydrocli.analysis.vouch import cpu_count
 
     if fmt not in FORMATS:
@@ -649,11 +649,11 @@ def render(paths: list[Path], out_dir: Path, fmt: str, window: tuple[float, floa
         if vouch is not None:
             try:
                 vouch.signals()
-            except store.StoreError:
+            except storage.StoreError:
                 for p in written:
                     Path(p).unlink(missing_ok=True)
                 raise
-    except store.StoreError as exc:
+    except storage.StoreError as exc:
         raise PlotError(str(exc)) from None
     finally:
         if vouch is not None:

@@ -21,7 +21,7 @@ import h5py
 import numpy as np
 import yaml
 
-from hydrocli.storage import store
+from hydrocli import storage
 from hydrocli.model.params import PARAM_SETS, PlantParams
 
 
@@ -127,7 +127,7 @@ class Run:
             data = self._cache[key]
         else:
             lo, hi = (0, n) if key[1] else (self.lo, self.hi)
-            with store.open_read(self.path) as f:
+            with storage.open_read(self.path) as f:
                 data = np.asarray(f["signals"][name][lo:hi], dtype=np.float64)
             self._cache[key] = data
             self.forget(CACHE_BYTES)
@@ -137,7 +137,7 @@ class Run:
         """The first ``n`` samples of the window (a cheap look, not cached)."""
         if name not in self.names:
             raise RunError(f"signal {name!r}: not in run {self.run_id} (allowed: {', '.join(self.names)})")
-        with store.open_read(self.path) as f:
+        with storage.open_read(self.path) as f:
             return np.asarray(f["signals"][name][self.lo:min(self.hi, self.lo + n)], dtype=np.float64)
 
     def plan(self, uses: list[set[str]]) -> None:
@@ -225,7 +225,7 @@ def load_run(path: Path, window: tuple[float, float] | None = None) -> Run:
     """Open a run file; RunError if it is unreadable or holds no signals."""
     path = Path(path)
     try:
-        with store.open_read(path) as f:
+        with storage.open_read(path) as f:
             attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
             g = f["signals"]
             names = list(g)

@@ -1,8 +1,8 @@
-"""Vouching for run files while a reader works: the check of ``store.check_readable``, in
+"""Vouching for run files while a reader works: the check of ``storage.check_readable``, in
 two steps that a reader can overlap with its own work.
 
 A run file is read by a forked child with deadlines (a damaged HDF5 file can make the
-library loop forever, store.py): first its metadata (root and dataset attributes, metrics,
+library loop forever: hydrocli.storage.readers): first its metadata (root and dataset attributes, metrics,
 plant parameters: where such damage hangs), then every signal against the file's
 ``signals_sha256``.  ``hydroservo plot`` starts the child, waits for the first step (a few
 ms), draws while the child reads and hashes the signals, and waits for the second step
@@ -17,7 +17,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from hydrocli.storage import store
+from hydrocli import storage
 
 #: seconds the metadata step may take before the file counts as hung
 META_DEADLINE_S = 10.0
@@ -27,18 +27,13 @@ def _child(paths: list[str], conn) -> None:
     try:
         for p in paths:
             try:
-                _, _, _, _ = store._read(Path(p), verify=False)
+                storage.read_metadata(Path(p))
                 conn.send((p, "meta", ""))
-            except store.StoreError as exc:
+            except storage.StoreError as exc:
                 conn.send((p, "meta", str(exc).split(": ", 1)[-1]))
                 continue
         for p in paths:
-            try:
-                with store.open_read(Path(p)) as f:
-                    problem = store._verify(f)
-            except Exception as exc:  # noqa: BLE001 - h5py raises OSError, KeyError, ...
-                problem = f"not a readable hydroservo run ({store._reason(exc)})"
-            conn.send((p, "sum", problem))
+            conn.send((p, "sum", storage.verify_file(Path(p))))
     finally:
         conn.close()
 
@@ -53,9 +48,9 @@ class Vouch:
         self.recv = None
         self.meta_done: set[str] = set()
         for p in self.paths:
-            e = _indexed(p)
+            e = storage.cached_entry(p.parent)  # fresh in the runs folder's index: already vouched for
             if e is not None and e.status in ("unreadable", "damaged"):
-                raise store.StoreError(f"{p}: {e.problem}")
+                raise storage.StoreError(f"{p}: {e.problem}")
             if e is None:
                 self.todo.append(p)
 
@@ -68,9 +63,9 @@ class Vouch:
             ctx = multiprocessing.get_context("fork")
         except ValueError:   # no fork: the check as it is, before anything is read
             for p in self.todo:
-                e = store.check_readable(p.parent)
+                e = storage.check_readable(p.parent)
                 if e.status in ("unreadable", "damaged"):
-                    raise store.StoreError(f"{p}: {e.problem}")
+                    raise storage.StoreError(f"{p}: {e.problem}")
             self.todo = []
             return self
         self.recv, send = ctx.Pipe(duplex=False)
@@ -82,12 +77,12 @@ class Vouch:
     def _next(self, deadline: float, step: str) -> tuple[str, str, str]:
         if not self.recv.poll(deadline):
             self.close()
-            raise store.StoreError(f"{self._current(step)}: reading the file does not finish (damaged HDF5 metadata)")
+            raise storage.StoreError(f"{self._current(step)}: reading the file does not finish (damaged HDF5 metadata)")
         try:
             return self.recv.recv()
         except (EOFError, OSError):
             self.close()
-            raise store.StoreError(f"{self._current(step)}: not a readable hydroservo run (its reader died)") from None
+            raise storage.StoreError(f"{self._current(step)}: not a readable hydroservo run (its reader died)") from None
 
     def _current(self, step: str) -> Path:
         if step == "meta":
@@ -100,7 +95,7 @@ class Vouch:
             p, step, problem = self._next(META_DEADLINE_S, "meta")
             if problem:
                 self.close()
-                raise store.StoreError(f"{p}: {problem}")
+                raise storage.StoreError(f"{p}: {problem}")
             self.meta_done.add(p)
 
     def signals(self) -> None:
@@ -110,9 +105,9 @@ class Vouch:
         self.metadata()
         try:
             for p in list(self.todo):
-                _, _, problem = self._next(store._deadline(p), "sum")
+                _, _, problem = self._next(storage.deadline(p), "sum")
                 if problem:
-                    raise store.StoreError(f"{p}: {problem}")
+                    raise storage.StoreError(f"{p}: {problem}")
                 self.todo.remove(p)
         finally:
             self.close()
@@ -126,19 +121,6 @@ class Vouch:
         if self.recv is not None:
             self.recv.close()
             self.recv = None
-
-
-def _indexed(path: Path):
-    """The runs folder index's entry of this run when it is fresh (so already vouched), else None."""
-    run_dir = path.parent
-    stamp = store._stamp(run_dir)
-    cached = store._load_index(run_dir.parent).get(run_dir.name)
-    if stamp is not None and isinstance(cached, dict) and cached.get("stamp") == stamp:
-        try:
-            return store.RunEntry.from_json(cached["entry"])
-        except (KeyError, TypeError, AttributeError):
-            return None
-    return None
 
 
 def cpu_count() -> int:

@@ -14,6 +14,7 @@ import typer
 
 from hydrocli import __version__
 from hydrocli.cli import helptext as cli_format
+from hydrocli import storage
 
 app = typer.Typer(
     name="hydroservo",
@@ -44,9 +45,7 @@ def _fail(msg: str, code: int = EXIT_USAGE, json_out: bool = False) -> typer.Exi
 
 
 def _root_dir(runs_dir: Optional[Path]) -> Path:
-    from hydrocli.storage import runindex
-
-    return runindex.resolve_root(runs_dir)
+    return storage.resolve_root(runs_dir)
 
 
 def _fmt(value: float, unit: str) -> str:
@@ -115,7 +114,6 @@ def run(
         cfg = load_config(config, overrides or [])
         from hydrocli.cli import output
         from hydrocli.run import provenance, runner
-        from hydrocli.storage import store
     except ConfigError as exc:
         raise _fail(str(exc), json_out=json_out)
     except KeyboardInterrupt as exc:  # typer would exit 130 without a word
@@ -141,15 +139,14 @@ def run(
                                      progress=lambda k: bar.update(task, completed=k, t=k * cfg.T), source=source)
         else:
             out = runner.execute(cfg, runs_dir, source=source)
-    except (ConfigError, store.StoreError) as exc:
+    except (ConfigError, storage.StoreError) as exc:
         raise _fail(str(exc), json_out=json_out)
     except KeyboardInterrupt as exc:  # runner.execute raises it only before the first tick
         typer.echo(before_run_line(exc), err=True)
         raise typer.Exit(EXIT_INTERRUPTED)
     late = hold_from_now()  # the run is stored: a signal now only changes the exit code
-    from hydrocli.storage import runindex
 
-    runindex.record(out.path.parent, out.attrs, out.metrics, out.params)  # the next `list` reads the index
+    storage.record(out.path.parent, out.attrs, out.metrics, out.params)  # the next `list` reads the index
     code = {"complete": 0, "failed": EXIT_FAILED, "interrupted": EXIT_INTERRUPTED}[out.status]
     if strict and code == 0 and out.verdict != "stable":
         code = EXIT_NOT_STABLE
@@ -286,17 +283,16 @@ def plot(
     """
     if fmt not in ("png", "pdf", "svg"):
         raise _fail(f"--format: got {fmt!r} (allowed: png, pdf, svg)")
-    from hydrocli.storage import store
 
     runs_dir = _root_dir(runs_dir)
     from hydrocli.analysis.vouch import Vouch
 
     try:
-        paths = [store.find(runs_dir, rid) for rid in run_ids]
+        paths = [storage.find(runs_dir, rid) for rid in run_ids]
         # a damaged file can hang HDF5: a child vouches for it (issue 11), its checksum
         # step while the figures are drawn (hydrocli.analysis.vouch)
         vouch = Vouch(paths).start()
-    except store.StoreError as exc:
+    except storage.StoreError as exc:
         raise _fail(str(exc))
     from hydrocli.analysis import plots
 
@@ -546,12 +542,11 @@ def watch(run_id: Annotated[str, typer.Argument(help="Run id (or a unique prefix
 
     Example (in a second terminal):  hydroservo watch 20261212T0815 --interval 1
     """
-    from hydrocli.storage import store
     from hydrocli.cli import watch as _watch
 
     try:
-        path = store.find(runs_dir, run_id, started=True)  # (a run before its first hand-over too)
-    except store.StoreError as exc:
+        path = storage.find(runs_dir, run_id, started=True)  # (a run before its first hand-over too)
+    except storage.StoreError as exc:
         raise _fail(str(exc))
     tty = sys.stdout.isatty()
 
@@ -560,7 +555,7 @@ def watch(run_id: Annotated[str, typer.Argument(help="Run id (or a unique prefix
 
     try:
         snap = _watch.watch(path, typer.echo, redraw if tty else None, interval=interval, timeout=timeout)
-    except store.StoreError as exc:
+    except storage.StoreError as exc:
         raise _fail(str(exc))
     raise typer.Exit(_watch.EXIT.get(snap.status, 0))
 

@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from hydrocli import storage
+
 
 class CommandError(Exception):
     """One line for the user; ``code`` is the exit code."""
@@ -29,21 +31,19 @@ def _guard(fn):
         from hydrocli.analysis.linearize import AnalysisError
         from hydrocli.analysis.runs import RunError
         from hydrocli.config import ConfigError
-        from hydrocli.storage.store import StoreError
 
         try:
             return fn(*a, **kw)
-        except (RunError, AnalysisError, IdentifyError, ConfigError, StoreError) as exc:
+        except (RunError, AnalysisError, IdentifyError, ConfigError, storage.StoreError) as exc:
             raise CommandError(str(exc).splitlines()[0]) from None
 
     return wrapped
 
 
 def _load(runs_dir: Path, run_id: str, window: str | None = None):
-    from hydrocli.storage import store
     from hydrocli.analysis.runs import load_run, parse_window
 
-    return load_run(store.find(runs_dir, run_id), parse_window(window))
+    return load_run(storage.find(runs_dir, run_id), parse_window(window))
 
 
 def _out_dir(default: Path, out: Path | None) -> Path:

@@ -34,7 +34,7 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
-from hydrocli.storage.runindex import RunEntry
+from hydrocli.storage import RunEntry
 
 OPS = ("<=", ">=", "!=", "==", "=", "<", ">", "~")
 _SPECIAL = ("id", "run_id", "name", "status", "verdict", "sweep", "created", "controller", "plant_model", "note")

@@ -8,13 +8,12 @@ from __future__ import annotations
 
 import json
 import re
-import shutil
 from pathlib import Path
 
 import typer
 
-from hydrocli.cli import output  # not store (h5py, numpy): list, rm, tag, note need neither
-from hydrocli.storage import runindex
+from hydrocli import storage  # its face: list, rm, tag, note load neither h5py nor numpy
+from hydrocli.cli import output
 from hydrocli.cli.output import fail
 
 EXIT_FAILED, EXIT_USAGE = 1, 2
@@ -30,7 +29,7 @@ def _fmt(value: float, unit: str) -> str:
     return f"{value:.5g} {unit}".rstrip()
 
 
-def _duration(e: runindex.RunEntry) -> str:
+def _duration(e: storage.RunEntry) -> str:
     a = e.attrs
     if not a:
         return "-"
@@ -47,7 +46,7 @@ def list_runs(root: Path, limit: int, where: list[str], sort: str | None, json_o
     from hydrocli.judge.metric_names import KEY_METRICS  # not hydrocli.judge.metrics: it imports numpy
 
     # -n alone reads only the newest n runs; a filter or a sort needs them all (from the index)
-    entries = runindex.list_runs(root, limit=None if (where or sort) else limit)
+    entries = storage.list_runs(root, limit=None if (where or sort) else limit)
     try:
         chosen = query.select(entries, where, sort)[:limit]
     except query.QueryError as exc:
@@ -74,7 +73,7 @@ def list_runs(root: Path, limit: int, where: list[str], sort: str | None, json_o
                    + (f"  {tags}" if tags else ""))
 
 
-def _entry_json(e: runindex.RunEntry) -> dict:
+def _entry_json(e: storage.RunEntry) -> dict:
     a = e.attrs
     return {"id": e.run_id, "name": e.name, "status": e.status, "problem": e.problem,
             "created": a.get("created"), "duration_s": a.get("duration_s"), "ticks": a.get("ticks"),
@@ -103,15 +102,13 @@ SHOWN = ("name", "status", "reason", "stability", "metrics_window", "created", "
 
 
 def show(root: Path, run_id: str, params: bool, config_only: bool, json_out: bool) -> None:
-    from hydrocli.storage import store
-
     try:
-        info = store.info(root, run_id)
-        pp = store.load_plant_params(info.path) if (params or json_out) else {}
-    except store.StoreError as exc:
+        info = storage.info(root, run_id)
+        pp = storage.load_plant_params(info.path) if (params or json_out) else {}
+    except storage.StoreError as exc:
         raise fail(str(exc), EXIT_USAGE, json_out)
     a = info.attrs
-    meta = store.read_meta(info.path.parent)
+    meta = storage.read_meta(info.path.parent)
     if config_only:
         typer.echo(str(a.get("config", "")), nl=False)
         return
@@ -158,14 +155,13 @@ def show(root: Path, run_id: str, params: bool, config_only: bool, json_out: boo
 def rerun(root: Path, run_id: str, json_out: bool) -> int:
     """Run a stored run's resolved config again (with its stored table) and compare."""
     from hydrocli.run import provenance, runner
-    from hydrocli.storage import store
     from hydrocli.config import ConfigError, from_yaml_text
 
     try:
-        info = store.info(root, run_id)
-        table = store.load_table(info.path)
-        _, _, attrs = store.load_signals(info.path)
-    except store.StoreError as exc:
+        info = storage.info(root, run_id)
+        table = storage.load_table(info.path)
+        _, _, attrs = storage.load_signals(info.path)
+    except storage.StoreError as exc:
         raise fail(str(exc), EXIT_USAGE, json_out)
     a = info.attrs
     try:
@@ -181,13 +177,12 @@ def rerun(root: Path, run_id: str, json_out: bool) -> int:
                             overrides=tuple(_json_list(a.get("overrides"))), rerun_of=info.run_id)
     try:
         out = runner.execute(cfg, root, source=src)
-    except (ConfigError, store.StoreError) as exc:
+    except (ConfigError, storage.StoreError) as exc:
         raise fail(str(exc), EXIT_USAGE, json_out)
-    from hydrocli.storage import runindex
 
-    runindex.record(out.path.parent, out.attrs, out.metrics, out.params)  # the next `list` reads the index
+    storage.record(out.path.parent, out.attrs, out.metrics, out.params)  # the next `list` reads the index
     old = str(attrs.get("signals_sha256", ""))
-    with_sig = store.load_signals(out.path)[2]
+    with_sig = storage.load_signals(out.path)[2]
     new = str(with_sig.get("signals_sha256", ""))
     same = bool(old) and old == new
     code = {"complete": 0, "failed": EXIT_FAILED, "interrupted": 130}[out.status]
@@ -210,8 +205,8 @@ def rerun(root: Path, run_id: str, json_out: bool) -> int:
 
 def rm(root: Path, run_ids: list[str], yes: bool) -> None:
     try:
-        dirs = list(dict.fromkeys(runindex.find_dir(root, r) for r in run_ids))
-    except runindex.StoreError as exc:
+        dirs = list(dict.fromkeys(storage.find_dir(root, r) for r in run_ids))
+    except storage.StoreError as exc:
         raise fail(str(exc))
     if not yes:
         names = ", ".join(d.name for d in dirs[:3]) + (", ..." if len(dirs) > 3 else "")
@@ -224,18 +219,12 @@ def rm(root: Path, run_ids: list[str], yes: bool) -> None:
         if not ok:
             typer.echo("nothing deleted", err=True)
             return
-    deleted: dict[Path, list[str]] = {}  # runs folder -> the ids deleted from it (a path may name another)
-    try:
-        for d in dirs:
-            try:
-                shutil.rmtree(d)
-            except OSError as exc:
-                raise fail(f"rm: {d}: cannot delete ({exc.strerror})", EXIT_FAILED)
-            deleted.setdefault(d.parent, []).append(d.name)
-            typer.echo(f"deleted {d}")
-    finally:
-        for folder, ids in deleted.items():
-            runindex.forget(folder, ids)
+    for d in dirs:
+        try:
+            storage.delete_run(d)
+        except OSError as exc:
+            raise fail(f"rm: {d}: cannot delete ({exc.strerror})", EXIT_FAILED)
+        typer.echo(f"deleted {d}")
 
 
 _TAG_KEY = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,63}$")
@@ -243,8 +232,8 @@ _TAG_KEY = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,63}$")
 
 def tag(root: Path, run_id: str, pairs: list[str], note: str | None) -> None:
     try:
-        d = runindex.find_dir(root, run_id)
-    except runindex.StoreError as exc:
+        d = storage.find_dir(root, run_id)
+    except storage.StoreError as exc:
         raise fail(str(exc))
     tags: dict[str, str | None] = {}
     for p in pairs:
@@ -258,11 +247,11 @@ def tag(root: Path, run_id: str, pairs: list[str], note: str | None) -> None:
     if note is not None and not note.strip():
         raise fail("note: empty text")
     if not tags and note is None:
-        meta = runindex.read_meta(d)
+        meta = storage.read_meta(d)
     else:
         try:
-            meta = runindex.update_meta(d, tags, note)
-        except runindex.StoreError as exc:
+            meta = storage.update_meta(d, tags, note)
+        except storage.StoreError as exc:
             raise fail(str(exc), EXIT_FAILED)
     for k, v in meta["tags"].items():
         typer.echo(f"{k}={v}")
@@ -273,8 +262,8 @@ def tag(root: Path, run_id: str, pairs: list[str], note: str | None) -> None:
 
 def note(root: Path, run_id: str, text: str | None) -> None:
     try:
-        d = runindex.find_dir(root, run_id)
-    except runindex.StoreError as exc:
+        d = storage.find_dir(root, run_id)
+    except storage.StoreError as exc:
         raise fail(str(exc))
     if text is not None:
         if not text.strip():
@@ -282,11 +271,11 @@ def note(root: Path, run_id: str, text: str | None) -> None:
         if len(text) > 10000:
             raise fail(f"note: {len(text)} characters (allowed: <= 10000)")
         try:
-            meta = runindex.update_meta(d, None, text)
-        except runindex.StoreError as exc:
+            meta = storage.update_meta(d, None, text)
+        except storage.StoreError as exc:
             raise fail(str(exc), EXIT_FAILED)
     else:
-        meta = runindex.read_meta(d)
+        meta = storage.read_meta(d)
     for n in meta["notes"]:
         typer.echo(f"{n.get('at', '')}  {n.get('text', '')}")
 

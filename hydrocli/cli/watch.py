@@ -19,7 +19,7 @@ from typing import Callable
 
 import numpy as np
 
-from hydrocli.storage import store
+from hydrocli import storage
 
 #: the signals summarised, where the run has them: (name, label, unit shown, scale to it)
 KEY_SIGNALS = (("position", "x1", "mm", 1e3), ("load_pressure", "PL", "MPa", 1e-6), ("force", "F", "kN", 1e-3),
@@ -45,18 +45,18 @@ class Snapshot:
 
 def snapshot(path: Path) -> Snapshot:
     """What the file holds right now (raises OSError/KeyError if it cannot be read yet)."""
-    early = store.start_attrs(path)  # no file yet: a run before its first hand-over (or crashed then)
+    early = storage.start_attrs(path)  # no file yet: a run before its first hand-over (or crashed then)
     if early is not None:
         return _from_sidecar(early)
     try:
-        f = store.open_read(path)
+        f = storage.open_read(path)
     except OSError:  # (a file HDF5 cannot open yet: between two writes, or its writer died making it)
-        dead = store.sidecar_attrs(path)
-        if dead is not None and dead["status"] != store.RUNNING:  # died making it: crashed, as list says
+        dead = storage.sidecar_attrs(path)
+        if dead is not None and dead["status"] != storage.RUNNING:  # died making it: crashed, as list says
             return _from_sidecar(dead)
         raise
     with f:
-        attrs = store.live_attrs(f, path)
+        attrs = storage.live_attrs(f, path)
         g = f["signals"]
         n = min((ds.shape[0] for ds in g.values()), default=0)
         values = {}
@@ -105,11 +105,11 @@ def watch(path: Path, echo: Callable[[str], None], redraw: Callable[[str], None]
             last_err, failures = None, 0
         except (OSError, KeyError) as exc:  # between two writes, or while the final file replaces it
             last_err, failures = exc, failures + 1
-            if failures >= 5 and not store.writer_alive(Path(path).parent):
-                raise store.StoreError(f"{path}: not a readable hydroservo run ({last_err})") from None
+            if failures >= 5 and not storage.writer_alive(Path(path).parent):
+                raise storage.StoreError(f"{path}: not a readable hydroservo run ({last_err})") from None
         if snap is not None and last_err is None:
             text = line(snap)
-            if snap.status not in (store.RUNNING,):
+            if snap.status not in (storage.RUNNING,):
                 if redraw is not None:
                     redraw("")
                 echo(text + (f"  ({snap.reason})" if snap.reason else ""))
@@ -117,6 +117,6 @@ def watch(path: Path, echo: Callable[[str], None], redraw: Callable[[str], None]
             (redraw or echo)(text)
         if timeout is not None and time.monotonic() - start > timeout:
             if snap is None:
-                raise store.StoreError(f"{path}: not readable ({last_err})")
+                raise storage.StoreError(f"{path}: not readable ({last_err})")
             return snap
         sleep(interval)

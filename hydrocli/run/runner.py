@@ -2,7 +2,7 @@
 
 ``build(cfg)`` makes the backend, the controller and the reference;
 ``execute(cfg, root)`` runs them through ``engine.run_loop``, streaming the rows to
-the run file (``store.RunWriter`` fed by the writer thread of ``hydrocli.storage.stream``),
+the run file (``storage.RunWriter`` fed by the writer thread of ``hydrocli.storage.stream``),
 and finishes the file with the metrics; ``simulate(cfg)`` runs them in memory.
 Nothing touches the disk before the config is valid and the parts are built.
 """
@@ -21,7 +21,7 @@ import numpy as np
 from hydrocli.run import lifecycle
 from hydrocli.judge import metrics as _metrics
 from hydrocli.run import provenance
-from hydrocli.storage import store
+from hydrocli import storage
 from hydrocli.backends.factory import DIVERGENCE_FACTOR, make as make_backend  # noqa: F401 (re-export)
 from hydrocli.config import ConfigError, ExperimentConfig
 from hydrocli.model.controllers import REGISTRY
@@ -32,7 +32,7 @@ from hydrocli.model.params import PlantParams
 from hydrocli.model.plants.integrator import N_STATE
 from hydrocli.model.plants.operating_point import operating_point
 from hydrocli.model.references import Reference
-from hydrocli.storage.stream import FileSink
+from hydrocli.storage import FileSink
 
 
 def initial_state(cfg: ExperimentConfig, P: PlantParams) -> np.ndarray:
@@ -151,7 +151,7 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
     the file and the final file replaces it.  Ctrl-C or SIGTERM at any moment stores the run
     as ``interrupted`` with its rows, or, before the first tick, leaves nothing and raises
     ``Interrupted``.  When the runs folder cannot take the run (read-only, full disk, a
-    file-size limit) it goes to ``store.fallback_root()`` and ``Outcome.stored_instead``
+    file-size limit) it goes to ``storage.fallback_root()`` and ``Outcome.stored_instead``
     says so.  ``extra_attrs`` are merged into the root attributes (a sweep stores ``sweep``,
     ``sweep_point`` and ``overrides`` there).  ``config_text``: ``cfg.resolved_yaml()``, when the
     caller made it already (a sweep's parent, with the point's key), else it is made here.
@@ -185,7 +185,7 @@ def _start_attrs(cfg: ExperimentConfig, run_id: str, text: str | None = None) ->
         text = cfg.resolved_yaml()  # (once: cfg.sha256() is the hash of this text)
     attrs = {
         "run_id": run_id, "name": cfg.name, "kind": "sim" if cfg.backend.type == "sim" else "rig",
-        "created": store.utc_now_iso(), "config": text,
+        "created": storage.utc_now_iso(), "config": text,
         "config_sha256": hashlib.sha256(text.encode()).hexdigest(), "seed": cfg.seed, "backend": cfg.backend.type,
         "duration_s": cfg.duration, "rate_Hz": cfg.rate, "ticks_planned": cfg.n_ticks,
         "plant_model": cfg.plant.model, "controller": cfg.controller.type,
@@ -196,26 +196,26 @@ def _start_attrs(cfg: ExperimentConfig, run_id: str, text: str | None = None) ->
 
 
 def _open_run(root: Path, cfg: ExperimentConfig, specs, pp, extra: dict,
-              text: str | None = None) -> tuple[store.RunWriter, str]:
+              text: str | None = None) -> tuple[storage.RunWriter, str]:
     """The run's writer, in ``root`` or, if root cannot take it, in the fallback folder."""
     try:
         return _new_writer(root, cfg, specs, pp, extra, text), ""
-    except store.StoreUnwritable as exc:
+    except storage.StoreUnwritable as exc:
         why = str(exc)
     except OSError as exc:
-        why = f"--runs-dir {root}: cannot write a run file in it ({store.os_reason(exc)})"
+        why = f"--runs-dir {root}: cannot write a run file in it ({storage.os_reason(exc)})"
     try:
-        return _new_writer(store.fallback_root(), cfg, specs, pp, extra, text), why
-    except (OSError, store.StoreError) as exc:
-        raise store.StoreUnwritable(f"{why}; the fallback folder {store.fallback_root()} failed too ({exc})") from None
+        return _new_writer(storage.fallback_root(), cfg, specs, pp, extra, text), why
+    except (OSError, storage.StoreError) as exc:
+        raise storage.StoreUnwritable(f"{why}; the fallback folder {storage.fallback_root()} failed too ({exc})") from None
 
 
 def _new_writer(root: Path, cfg: ExperimentConfig, specs, pp, extra: dict, text: str | None = None
-                ) -> store.RunWriter:
+                ) -> storage.RunWriter:
     for _ in range(100):
-        run_id, staging = store.stage(root, cfg.name)
+        run_id, staging = storage.stage(root, cfg.name)
         try:
-            writer = store.RunWriter(staging, {**_start_attrs(cfg, run_id, text), **extra}, specs, pp,
+            writer = storage.RunWriter(staging, {**_start_attrs(cfg, run_id, text), **extra}, specs, pp,
                                      tables=provenance.tables(cfg), compress=cfg.n_ticks > METRICS_MAX_TICKS,
                                      durable=cfg.backend.type != "sim", keep=METRICS_MAX_TICKS,
                                      lazy=cfg.backend.type == "sim")  # a rig's file from its first second
@@ -226,8 +226,8 @@ def _new_writer(root: Path, cfg: ExperimentConfig, specs, pp, extra: dict, text:
             writer.discard()
             continue
         try:
-            writer.moved(store.publish(staging, run_id))
-        except store.StoreUnwritable:
+            writer.moved(storage.publish(staging, run_id))
+        except storage.StoreUnwritable:
             writer.discard()
             if (root / run_id).exists():  # lost the race for the id between the check and the rename
                 continue
@@ -236,10 +236,10 @@ def _new_writer(root: Path, cfg: ExperimentConfig, specs, pp, extra: dict, text:
             writer.discard()
             raise
         return writer
-    raise store.StoreUnwritable(f"--runs-dir {root}: no free run id for {cfg.name!r} after 100 tries")
+    raise storage.StoreUnwritable(f"--runs-dir {root}: no free run id for {cfg.name!r} after 100 tries")
 
 
-def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: Guard, progress, block: int,
+def _run_and_store(cfg, ex: Experiment, writer: storage.RunWriter, specs, guard: Guard, progress, block: int,
                    stored_instead: str) -> Outcome:
     n, T = cfg.n_ticks, cfg.T
     if block is None:
@@ -318,7 +318,7 @@ def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: G
         try:
             path = writer.finish(attrs, mets, last_word)
         except OSError as exc:
-            first = f"{writer.dir}: {store.os_reason(exc)}"
+            first = f"{writer.dir}: {storage.os_reason(exc)}"
             path, why = _finish_elsewhere(writer, attrs, mets, last_word)
             if why is None:
                 stored_instead = stored_instead or f"storing in {writer.dir} failed ({first})"
@@ -326,7 +326,7 @@ def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: G
             else:
                 kept = f"the rows stored so far are in {path}" if path.is_file() else \
                     f"no rows were stored (they came in one hand-over at the end; {writer.dir} reads crashed)"
-                storage_failed = f"storing the run failed ({first}; in {store.fallback_root()}: {why}); {kept}"
+                storage_failed = f"storing the run failed ({first}; in {storage.fallback_root()}: {why}); {kept}"
                 writer.release()
         late_signal = guard.take() or ""
         status, reason = final["status"], final["reason"]
@@ -339,22 +339,22 @@ def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: G
                        loop_cpu_s=loop_cpu, params={k: float(v) for k, (v, _) in writer.plant_params.items()})
 
 
-def _finish_elsewhere(writer: store.RunWriter, attrs, mets, last_word) -> tuple[Path, str | None]:
+def _finish_elsewhere(writer: storage.RunWriter, attrs, mets, last_word) -> tuple[Path, str | None]:
     """The final file in a fresh folder under the fallback root: (its path, None), or (the
     run's own streamed file, why the fallback failed too)."""
     try:
-        rid, staging = store.stage(store.fallback_root(), "", run_id=writer.dir.name)
-    except (OSError, store.StoreError) as exc:
+        rid, staging = storage.stage(storage.fallback_root(), "", run_id=writer.dir.name)
+    except (OSError, storage.StoreError) as exc:
         return writer.path, str(exc)
     try:
         writer.finish(attrs, mets, last_word, dest_dir=staging)
-        return store.publish(staging, rid) / store.FILENAME, None
-    except (OSError, store.StoreError) as exc:
+        return storage.publish(staging, rid) / storage.FILENAME, None
+    except (OSError, storage.StoreError) as exc:
         shutil.rmtree(staging, ignore_errors=True)
-        return writer.path, store.os_reason(exc) if isinstance(exc, OSError) else str(exc)
+        return writer.path, storage.os_reason(exc) if isinstance(exc, OSError) else str(exc)
 
 
-def _metrics_from_file(writer: store.RunWriter, cfg: ExperimentConfig, status: str, reason: str):
+def _metrics_from_file(writer: storage.RunWriter, cfg: ExperimentConfig, status: str, reason: str):
     """(metrics, verdict, window note) from the stored rows: the last METRICS_MAX_TICKS at most
     (read back once; when that is every row, the final file is written from them)."""
     rows = writer.rows

@@ -1,1 +1,150 @@
-"""Where runs live: run files, their folders and the runs index."""
+"""Where runs live: ``runs/<run_id>/run.h5`` (one HDF5 file per run), their folders and the
+runs index.  This module is the store's one face; the rest of the package uses only it.
+
+In the shape of MLflow's ``AbstractStore``, over a runs folder ``root``:
+
+    create   ``stage(root, name)`` -> (run id, hidden folder); ``RunWriter(folder, ...)``
+             (the run file, streamed); ``publish(folder, run_id)``; ``fallback_root()``
+             where a run goes when its folder cannot take it; ``FileSink`` the hand-over
+             between the loop and the writer
+    log      ``RunWriter.append`` / ``finish``; ``write_run`` (a whole run held in memory);
+             ``record`` (put a just-stored run into the index)
+    get      ``find`` / ``find_dir`` (a run by id or prefix); ``info`` (attributes and
+             metrics, checksum verified); ``load_signals``, ``load_plant_params``,
+             ``load_table``; ``open_read`` (h5py, live files too)
+    search   ``list_runs(root, limit)`` -> ``RunEntry`` rows, from the index
+    delete   ``delete_run(run_dir)``
+    tag/note ``read_meta`` / ``update_meta`` (the run folder's ``meta.json``)
+
+The modules behind it, each with one job (none imports this face; none imports another in
+a circle):
+
+    names     run ids, statuses, file names, errors               stdlib
+    folders   where runs are, stage/publish, the lock, atomic_write stdlib
+    index     the runs index and the tags/notes sidecar           stdlib
+    lowlevel  HDF5 objects through h5py's low-level API (fallback: high-level h5py)
+    image     a run file from a cached file image, the splice (fallback: plain h5py)
+    readers   reading runs, checksum, index entries read with a deadline
+    writer    the SWMR writer and the final file
+    stream    the hand-over between the loop and the writer
+
+Start-up: ``hydroservo list``, ``show``, ``rm``, ``tag``, ``note`` and ``--help`` must not
+import numpy, h5py or yaml (tests/test_fast_list.py, benchmarks/bench_startup.py).  So this
+face imports ``names``, ``folders`` and ``index`` (standard library only) at its top, and
+the rest only when one of its names is first used (PEP 562 ``__getattr__`` over
+``_DEFERRED``; the loaders below are the store's only deferred imports).  A ``list``
+whose index is fresh never loads them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from hydrocli.storage import index
+from hydrocli.storage.folders import (atomic_write, delete, fallback_root, find, find_dir, fsync_path, liveness,
+                                      publish, resolve_root, run_dirs, stage, writer_alive)
+from hydrocli.storage.index import RunEntry, cached_entry, forget, read_meta, update_meta
+from hydrocli.storage.names import (CRASHED, FILENAME, INDEX, INDEX_FORMAT, LOCKNAME, META, RUNNING, START,
+                                    STATUSES, StoreError, StoreUnwritable, os_reason, utc_now_iso)
+
+# ================================================================ the deferred modules
+
+
+def _readers():
+    from hydrocli.storage import readers  # numpy, h5py, yaml
+
+    return readers
+
+
+def _writer():
+    from hydrocli.storage import writer  # numpy, h5py
+
+    return writer
+
+
+def _lowlevel():
+    from hydrocli.storage import lowlevel  # numpy, h5py
+
+    return lowlevel
+
+
+def _stream():
+    from hydrocli.storage import stream  # numpy, h5py
+
+    return stream
+
+
+#: the face's names that live in a module importing numpy and h5py: name -> its module's loader
+_DEFERRED = {
+    **dict.fromkeys(("RunWriter", "write_run"), _writer),
+    **dict.fromkeys(("CHUNK", "GZIP_LEVEL"), _lowlevel),
+    **dict.fromkeys(("FileSink", "StorageError"), _stream),
+    **dict.fromkeys(("RunInfo", "info", "read_info", "load_signals", "load_plant_params", "load_table",
+                     "open_read", "start_attrs", "sidecar_attrs", "live_attrs", "check_readable",
+                     "signals_checksum", "read_metadata", "verify_file", "deadline"), _readers),
+}
+
+
+def __getattr__(name: str):
+    loader = _DEFERRED.get(name)
+    if loader is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(loader(), name)
+    globals()[name] = value  # (found directly from now on)
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_DEFERRED))
+
+
+# ================================================================ search, log, delete
+
+
+def _read_entries(dirs: list[Path]) -> dict[str, RunEntry]:
+    return _readers().read_entries(dirs)
+
+
+def list_runs(root: Path, limit: int | None = None) -> list[RunEntry]:
+    """Every run folder under root, newest first, unreadable ones included (as such): from the
+    runs index, reading only the run files whose entry is missing or stale (h5py, in forked
+    children with a deadline; loaded only then).  With ``limit`` only the newest ``limit``."""
+    return index.list_runs(root, limit, read=_read_entries)
+
+
+def record(run_dir: Path, attrs: dict | None = None, metrics: dict | None = None,
+           params: dict | None = None) -> None:
+    """Put the entry of a run this process has just stored into its runs folder's index
+    (``hydroservo run``, ``rerun``), so the next ``list`` answers from the index without
+    opening the file (and without importing h5py).  ``attrs``, ``metrics`` (name -> (value,
+    units)) and ``params`` (name -> value) are what the writer has just stored (the root
+    attributes with ``signals_sha256``; ``runner.Outcome``): the entry is made from them as
+    ``list`` makes it from the file, without reading it back (that costs 20-40 ms); without
+    them the file is read.  Never raises: the index is a cache, and ``list`` mends a missing
+    entry."""
+    try:
+        if index.stamp(run_dir) is None:
+            return
+        readers = _readers()
+        if attrs is None or attrs.get("status") not in STATUSES or not attrs.get("signals_sha256"):
+            entry = readers.entry(run_dir)
+        else:
+            entry = readers.entry_of(run_dir.name, attrs, metrics or {}, params or {}, read_meta(run_dir))
+        index.put(run_dir, entry)
+    except Exception:  # noqa: BLE001 - a cache that could not be updated
+        pass
+
+
+def delete_run(run_dir: Path) -> None:
+    """Remove a run folder and drop its index entry; OSError if the folder cannot be removed
+    (what was removed of it stays removed)."""
+    try:
+        delete(run_dir)
+    finally:
+        forget(run_dir.parent, [run_dir.name])
+
+
+__all__ = ["CRASHED", "FILENAME", "INDEX", "INDEX_FORMAT", "LOCKNAME", "META", "RUNNING", "START", "STATUSES",
+           "RunEntry", "StoreError", "StoreUnwritable", "atomic_write", "cached_entry", "delete_run", "fallback_root", "find",
+           "find_dir", "forget", "fsync_path", "list_runs", "liveness", "os_reason", "publish", "read_meta", "record",
+           "resolve_root", "run_dirs", "stage", "update_meta", "utc_now_iso", "writer_alive", *_DEFERRED]

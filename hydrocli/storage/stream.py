@@ -2,7 +2,7 @@
 keep h5py out of a real-time loop thread); in a simulation the hand-over itself.
 
 The engine fills a preallocated buffer (``acquire``) with the rows of a block and hands
-it over (``submit``); the writer thread appends it to the ``store.RunWriter``, then gives
+it over (``submit``); the writer thread appends it to the ``writer.RunWriter``, then gives
 the buffer back.  A pool of ``POOL`` buffers bounds the memory whatever the run's
 duration; if the disk is slower than the loop for longer than the pool lasts, ``acquire``
 waits.  A simulation's loop thread holds the GIL, so a thread would overlap nothing and
@@ -10,7 +10,7 @@ cost its hand-offs: there ``submit`` appends (``threaded=False``, one buffer), i
 engine's critical section, so a signal waits for the end of the append.
 
 A storage error (full disk, a file-size limit, a folder gone read-only) does not lose the
-run: the file so far is copied to a fresh run in ``store.fallback_root()`` and the rows
+run: the file so far is copied to a fresh run in ``folders.fallback_root()`` and the rows
 go on there (``moved_to`` and ``storage_error`` say so).  Only when that fails too does
 ``submit`` raise ``StorageError``, which ends the run as failed with the rows stored.
 """
@@ -25,7 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hydrocli.storage import store
+from hydrocli.storage import folders
+from hydrocli.storage.names import os_reason
+from hydrocli.storage.writer import RunWriter
 
 POOL = 4
 #: rows copied at a time when a run is moved to the fallback folder
@@ -41,7 +43,7 @@ class FileSink:
     overlaps nothing and costs its hand-offs) appends in ``submit`` itself, which the engine
     calls in its critical section (signals wait for the end of the append)."""
 
-    def __init__(self, writer: store.RunWriter, n_cols: int, block: int, pool: int = POOL,
+    def __init__(self, writer: RunWriter, n_cols: int, block: int, pool: int = POOL,
                  threaded: bool = True):
         self.writer = writer
         self.block = block
@@ -112,20 +114,20 @@ class FileSink:
         except (OSError, RuntimeError) as exc:  # h5py reports some write failures as RuntimeError
             if self.moved_from is not None:
                 raise
-            self.storage_error = f"{self.writer.path}: {store.os_reason(exc) if isinstance(exc, OSError) else exc}"
+            self.storage_error = f"{self.writer.path}: {os_reason(exc) if isinstance(exc, OSError) else exc}"
             self._move()
             self.writer.append(rows, owned=owned)
 
     def _move(self) -> None:
         """Copy the run so far into a fresh run folder under the fallback root; go on there."""
         old = self.writer
-        run_id, staging = store.stage(store.fallback_root(), "", run_id=old.dir.name)
-        new = store.RunWriter(staging, old.attrs, old.specs, old.plant_params, tables=old.tables,
+        run_id, staging = folders.stage(folders.fallback_root(), "", run_id=old.dir.name)
+        new = RunWriter(staging, old.attrs, old.specs, old.plant_params, tables=old.tables,
                               compress=old.compress, durable=old.durable, keep=old.keep)
         try:
             for a in range(0, old.rows, _MOVE_ROWS):
                 new.append(old.read_rows(a, min(old.rows, a + _MOVE_ROWS)))
-            new.moved(store.publish(staging, run_id))
+            new.moved(folders.publish(staging, run_id))
         except BaseException:
             new.discard()
             raise

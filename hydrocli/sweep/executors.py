@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Callable
 
 from hydrocli.sweep.manifest import FAILED, INTERRUPTED
+from hydrocli import storage
 
 
 #: Linux forks the workers from the parent, which has imported numba and the package already
@@ -63,18 +64,17 @@ def _one_line(exc: BaseException) -> str:
 def run_point(task: Task, root: str) -> dict:
     """Run one point and return its journal row (never raises for a point's own failure)."""
     from hydrocli.run import runner
-    from hydrocli.storage import store
     from hydrocli.sweep.manifest import result_row
 
     t0, c0 = time.perf_counter(), time.process_time()
     try:
         out = runner.execute(task.cfg, Path(root), extra_attrs=task.attrs, config_text=task.config_text or None)
         if out.stored_instead or out.storage_failed or out.attrs is None:
-            row = result_row(store.info(Path(root), out.run_id))  # not where it should be: as a reader sees it
+            row = result_row(storage.info(Path(root), out.run_id))  # not where it should be: as a reader sees it
         else:  # the attributes and metrics just written (the row a rebuild reads back from the file)
             # (in the file's order: HDF5 lists a group's members by name)
             mets = {k: (float(out.metrics[k][0]), str(out.metrics[k][1])) for k in sorted(out.metrics)}
-            row = result_row(store.RunInfo(out.run_id, out.path, out.attrs, mets))
+            row = result_row(storage.RunInfo(out.run_id, out.path, out.attrs, mets))
         row["loop_cpu_s"] = out.loop_cpu_s
     except Exception as exc:  # a point that raises: recorded, the sweep goes on
         tb = traceback.extract_tb(exc.__traceback__)

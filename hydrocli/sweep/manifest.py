@@ -10,7 +10,7 @@
 
 The runs themselves are ordinary runs, ``<runs>/<run_id>/run.h5``, each holding the
 attributes ``sweep`` (the name), ``sweep_point`` (the key) and ``overrides`` (JSON list).
-A point is *done* when its run file is committed (store.write_run renames it into place)
+A point is *done* when its run file is committed (storage.write_run renames it into place)
 and its row is in the journal; a run file whose row was lost (the parent was killed between
 the two) is adopted on the next start, so a point is never run twice.
 """
@@ -22,7 +22,7 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from hydrocli.storage import store
+from hydrocli import storage
 
 DONE, FAILED, INTERRUPTED = "done", "failed", "interrupted"
 #: point classes without a result (no run file): rerun by --retry-failed
@@ -54,7 +54,7 @@ def verdict_class(attrs: dict) -> str:
     return "unstable" if stability.startswith("unstable") else "unknown"
 
 
-def result_row(info: store.RunInfo) -> dict:
+def result_row(info: storage.RunInfo) -> dict:
     """The journal row of a stored run (the same whether made by a worker or a rebuild)."""
     a = info.attrs
     stability = str(a.get("stability", ""))
@@ -165,14 +165,14 @@ class SweepDir:
 
     def sync(self) -> None:
         """fsync the journal (the rows appended with ``sync=False`` are on the disk after this;
-        ``store.fsync_path``: a file system that cannot fsync does not end the sweep)."""
-        store.fsync_path(self.journal)
+        ``storage.fsync_path``: a file system that cannot fsync does not end the sweep)."""
+        storage.fsync_path(self.journal)
 
-    def stored_runs(self) -> dict[str, store.RunInfo]:
+    def stored_runs(self) -> dict[str, storage.RunInfo]:
         """Run files of this sweep under the runs folder, by point key (newest finished wins)."""
-        out: dict[str, store.RunInfo] = {}
-        for info in reversed(store.list_runs(self.root)):  # oldest first: newer ones overwrite
-            if info.attrs.get("status") in (store.RUNNING, store.CRASHED):
+        out: dict[str, storage.RunInfo] = {}
+        for info in reversed(storage.list_runs(self.root)):  # oldest first: newer ones overwrite
+            if info.attrs.get("status") in (storage.RUNNING, storage.CRASHED):
                 continue  # a point killed while it ran (issue 6: streamed files) is not a result
             if info.attrs.get("sweep") == self.name and info.attrs.get("sweep_point"):
                 key = str(info.attrs["sweep_point"])

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from hydrocli.storage.store import utc_now_iso
+from hydrocli.storage import utc_now_iso
 from hydrocli.sweep import table as _table
 from hydrocli.sweep.executors import Task
 from hydrocli.sweep import keys as _keys
