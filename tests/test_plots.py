@@ -335,6 +335,6 @@ def test_cli_plot_bad_run_is_one_line(plot_root, tmp_path):
 
 
 def test_running_does_not_import_matplotlib():
-    code = ("import sys, hydrocli.cli, hydrocli.run.runner, hydrocli.storage; "
+    code = ("import sys, hydrocli.cli, hydrocli.run.runner, hydrocli.storage.writer, hydrocli.storage.readers; "
             "sys.exit(1 if 'matplotlib' in sys.modules else 0)")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
