@@ -542,7 +542,7 @@ def watch(run_id: Annotated[str, typer.Argument(help="Run id (or a unique prefix
 
     Example (in a second terminal):  hydroservo watch 20261212T0815 --interval 1
     """
-    from hydrocli.cli import watch as _watch
+    from hydrocli.cli.watch import EXIT, watch as follow  # (hydrocli.cli.watch: this function's name)
 
     try:
         path = storage.find(runs_dir, run_id, started=True)  # (a run before its first hand-over too)
@@ -554,10 +554,10 @@ def watch(run_id: Annotated[str, typer.Argument(help="Run id (or a unique prefix
         typer.echo("\r\033[K" + text, nl=False)
 
     try:
-        snap = _watch.watch(path, typer.echo, redraw if tty else None, interval=interval, timeout=timeout)
+        snap = follow(path, typer.echo, redraw if tty else None, interval=interval, timeout=timeout)
     except storage.StoreError as exc:
         raise _fail(str(exc))
-    raise typer.Exit(_watch.EXIT.get(snap.status, 0))
+    raise typer.Exit(EXIT.get(snap.status, 0))
 
 # ---- sweeps (issue 7)
 from hydrocli.cli.sweep import app as _sweep_app  # noqa: E402
