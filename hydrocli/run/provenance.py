@@ -41,6 +41,7 @@ import numpy as np
 
 from hydrocli import __version__
 from hydrocli.model.params import PARAM_SETS, PlantParams
+from hydrocli.storage import atomic_write
 
 
 @dataclass(frozen=True)
@@ -137,9 +138,7 @@ def packages() -> dict[str, str]:
     out = _list_packages()
     try:
         cache.parent.mkdir(parents=True, exist_ok=True)
-        tmp = cache.with_name(f".{cache.name}.{os.getpid()}")
-        tmp.write_text(json.dumps({"stamp": stamp, "packages": out}), encoding="utf-8")
-        os.replace(tmp, cache)
+        atomic_write(cache, json.dumps({"stamp": stamp, "packages": out}), durable=False)  # (a cache)
     except OSError:  # no writable cache folder: listed again by the next process
         pass
     return out

@@ -1,7 +1,8 @@
 """A sweep on disk: ``<runs>/sweeps/<name>/``, written by one process (the sweep's parent).
 
     sweep.json         the definition: base config, axes, every point's key, overrides
-                       and swept values, the model version (replaced atomically)
+                       and swept values, the model version (replaced atomically:
+                       hydrocli.storage.atomic_write, as the tables)
     journal.jsonl      append-only, one JSON row per finished point: key, state (done |
                        failed | interrupted), class, reason, run id and path, metrics
     table.csv          the results table (see hydrocli.sweep.table), rewritten atomically
@@ -96,7 +97,7 @@ class SweepDir:
 
     def write_spec(self, doc: dict) -> None:
         self.path.mkdir(parents=True, exist_ok=True)
-        atomic_write(self.spec_file, json.dumps(doc, indent=1, allow_nan=True))
+        storage.atomic_write(self.spec_file, json.dumps(doc, indent=1, allow_nan=True))
 
     def lock(self):
         """Hold the sweep's lock for this process (SweepError if another process holds it)."""
@@ -182,12 +183,6 @@ class SweepDir:
                 if prev is None or finished or prev.attrs.get("status") == "interrupted":
                     out[key] = info
         return out
-
-
-def atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def list_sweeps(root: Path) -> list[str]:

@@ -24,7 +24,8 @@ import re
 from dataclasses import dataclass, field
 from typing import Any
 
-from hydrocli.sweep.manifest import SweepDir, atomic_write
+from hydrocli.storage import atomic_write
+from hydrocli.sweep.manifest import SweepDir
 
 TAIL = ("run_status", "reason", "run_id", "path")
 
