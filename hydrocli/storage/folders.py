@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import errno
 import os
+import secrets
 import shutil
 import tempfile
 import time
@@ -64,14 +65,23 @@ def commit(tmp: Path, path: Path, durable: bool) -> None:
 
 def atomic_write(path: Path, data: str | bytes, durable: bool = True) -> None:
     """Write ``data`` (text as UTF-8) to ``path`` so that it appears whole or not at all: into
-    a temporary file beside it (``.<name>.<random>.tmp``, so concurrent writers never share
-    one), then ``commit``.  Raises OSError (the temporary file removed)."""
+    a temporary file beside it (``.<name>.<pid>.<random>.tmp``, so concurrent writers never
+    share one; its mode, like any new file's, is 0o666 less the umask), then ``commit``.
+    Raises OSError (the temporary file removed)."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp", dir=path.parent)
+    for _ in range(100):
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+        try:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+            break
+        except FileExistsError:
+            continue
+    else:
+        raise FileExistsError(errno.EEXIST, f"{path}: no free temporary name beside it")
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data.encode("utf-8") if isinstance(data, str) else data)
-        commit(Path(tmp), path, durable)
+        commit(tmp, path, durable)
     except BaseException:
         try:
             os.unlink(tmp)
