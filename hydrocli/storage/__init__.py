@@ -145,6 +145,7 @@ def delete_run(run_dir: Path) -> None:
 
 
 __all__ = ["CRASHED", "FILENAME", "INDEX", "INDEX_FORMAT", "LOCKNAME", "META", "RUNNING", "START", "STATUSES",
-           "RunEntry", "StoreError", "StoreUnwritable", "atomic_write", "cached_entry", "delete_run", "fallback_root", "find",
-           "find_dir", "forget", "fsync_path", "list_runs", "liveness", "os_reason", "publish", "read_meta", "record",
-           "resolve_root", "run_dirs", "stage", "update_meta", "utc_now_iso", "writer_alive", *_DEFERRED]
+           "RunEntry", "StoreError", "StoreUnwritable", "atomic_write", "cached_entry", "delete_run",
+           "fallback_root", "find", "find_dir", "forget", "fsync_path", "list_runs", "liveness", "os_reason",
+           "publish", "read_meta", "record", "resolve_root", "run_dirs", "stage", "update_meta", "utc_now_iso",
+           "writer_alive", *_DEFERRED]

@@ -3,8 +3,9 @@
 h5py's high-level ``attrs[k] = v`` and ``create_dataset`` cost 50-90 us each here (type
 guessing, a temporary name, existence checks), the low-level calls (``h5a``, ``h5d``,
 ``h5p``, ``h5s``, ``h5ds``, direct chunk I/O) 10-15 us, and a run file has ~300 such objects
-(measured: benchmarks/bench_store.py).  Every low-level call of the store is in this module, but for the two of the file image
-(``get_file_image``, ``get_offset``: hydrocli.storage.image, which has its own fallback).
+(measured: benchmarks/bench_store.py).  Every low-level call of the store is in this
+module but the two of the file image (``get_file_image``, ``get_offset``:
+hydrocli.storage.image, which has its own fallback).
 
 Each function has two paths that make the same objects: the low-level one (``FAST``, when
 this h5py has every call it uses) and one through h5py's public high-level API.  The objects
