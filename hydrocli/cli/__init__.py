@@ -14,7 +14,6 @@ import typer
 
 from hydrocli import __version__
 from hydrocli.cli import helptext as cli_format
-from hydrocli import storage
 
 app = typer.Typer(
     name="hydroservo",
@@ -45,6 +44,8 @@ def _fail(msg: str, code: int = EXIT_USAGE, json_out: bool = False) -> typer.Exi
 
 
 def _root_dir(runs_dir: Optional[Path]) -> Path:
+    from hydrocli import storage  # (here, not at the top: --help needs none of the store)
+
     return storage.resolve_root(runs_dir)
 
 
@@ -114,6 +115,7 @@ def run(
         cfg = load_config(config, overrides or [])
         from hydrocli.cli import output
         from hydrocli.run import provenance, runner
+        from hydrocli import storage
     except ConfigError as exc:
         raise _fail(str(exc), json_out=json_out)
     except KeyboardInterrupt as exc:  # typer would exit 130 without a word
@@ -283,6 +285,7 @@ def plot(
     """
     if fmt not in ("png", "pdf", "svg"):
         raise _fail(f"--format: got {fmt!r} (allowed: png, pdf, svg)")
+    from hydrocli import storage
 
     runs_dir = _root_dir(runs_dir)
     from hydrocli.analysis.vouch import Vouch
@@ -542,6 +545,7 @@ def watch(run_id: Annotated[str, typer.Argument(help="Run id (or a unique prefix
 
     Example (in a second terminal):  hydroservo watch 20261212T0815 --interval 1
     """
+    from hydrocli import storage
     from hydrocli.cli.watch import EXIT, watch as follow  # (hydrocli.cli.watch: this function's name)
 
     try:

@@ -12,7 +12,6 @@ from typing import Annotated, Optional
 
 import typer
 
-from hydrocli import storage
 from hydrocli.cli import helptext as cli_format
 
 EXIT_USAGE = 2
@@ -106,6 +105,7 @@ def run_cmd(
       hydroservo sweep sweeps/ch4_k3_k4_map.yaml --executor dask --scheduler tcp://HOST:8786
     """
     from hydrocli.config import ConfigError
+    from hydrocli.storage import StoreError
     from hydrocli.sweep import spec as _spec
     from hydrocli.sweep.manifest import SweepError
     from hydrocli.sweep.run import run_sweep
@@ -122,7 +122,7 @@ def run_cmd(
             res = _with_bar(spec, runs_dir, ex, extend, retry_failed)
         else:
             res = run_sweep(spec, runs_dir, ex, extend=extend, retry_failed=retry_failed)
-    except (ConfigError, SweepError, storage.StoreError) as exc:
+    except (ConfigError, SweepError, StoreError) as exc:
         raise _fail(str(exc))
     counts = ", ".join(f"{v} {k}" for k, v in sorted(res.counts.items()))
     if json_out:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import errno
 import os
-import secrets
 import shutil
 import tempfile
 import time
@@ -27,10 +26,6 @@ try:
     import fcntl
 except ImportError:  # Windows: no flock; the lock file's existence is all a reader has
     fcntl = None
-try:
-    import resource
-except ImportError:  # Windows: no rlimits
-    resource = None
 
 # ================================================================ one file, written whole
 
@@ -70,7 +65,7 @@ def atomic_write(path: Path, data: str | bytes, durable: bool = True) -> None:
     Raises OSError (the temporary file removed)."""
     path = Path(path)
     for _ in range(100):
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.{os.urandom(4).hex()}.tmp")
         try:
             fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
             break
@@ -97,27 +92,6 @@ def temporaries(folder: Path, name: str) -> list[Path]:
         return [p for p in Path(folder).iterdir() if p.name.startswith("." + name + ".") and p.name.endswith(".tmp")]
     except OSError:
         return []
-
-
-#: room kept free beyond the data of a write, for HDF5's own metadata [bytes]
-_SLACK = 256 * 1024
-
-
-def check_room(directory: Path, size_now: int, extra: int) -> None:
-    """Raise OSError (EFBIG or ENOSPC) *before* HDF5 writes what would not fit: a file-size
-    limit or a full disk met inside HDF5 leaves its objects unable to close (h5py then
-    crashes the interpreter when it collects them), so the writer refuses the write first
-    and the run moves to the fallback folder with a clean file behind it."""
-    if resource is not None:
-        soft, _ = resource.getrlimit(resource.RLIMIT_FSIZE)
-        if soft != resource.RLIM_INFINITY and size_now + extra + _SLACK > soft:
-            raise OSError(errno.EFBIG, f"File too large (the process's file-size limit is {soft} bytes)")
-    try:
-        st = os.statvfs(directory)
-    except (OSError, AttributeError):
-        return
-    if st.f_bavail * st.f_frsize < extra + _SLACK:
-        raise OSError(errno.ENOSPC, "No space left on device")
 
 
 # ================================================================ where runs are, which run

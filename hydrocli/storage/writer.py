@@ -36,6 +36,7 @@ status says ``running`` reads ``crashed`` once nobody holds it.  Statuses: compl
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import socket
@@ -49,11 +50,16 @@ import numpy as np
 from hydrocli import __version__
 from hydrocli.model import signals as _signals
 from hydrocli.storage import image
-from hydrocli.storage.folders import check_room, commit, fsync_path, release_lock, take_lock, temporaries
+from hydrocli.storage.folders import commit, fsync_path, release_lock, take_lock, temporaries
 from hydrocli.storage.lowlevel import (CHUNK, append_columns, copy_chunks, copy_object, new_dataset, open_dataset,
                                        put_attrs, put_changed, read_span, set_time_scale, write_whole)
 from hydrocli.storage.names import FILENAME, PARTIAL, RUNNING, START
 from hydrocli.storage.readers import open_read, signals_checksum
+
+try:
+    import resource
+except ImportError:  # Windows: no rlimits
+    resource = None
 
 #: the streamed file is flushed (its rows made visible to readers and kept by a crash) at most
 #: this often [s of wall time], and when it is closed; a rig hands its rows over once a second,
@@ -61,6 +67,27 @@ from hydrocli.storage.readers import open_read, signals_checksum
 FLUSH_EVERY_S = 0.05
 #: a durable (rig) run's streamed file is fsynced at most this often [s of wall time]
 FSYNC_EVERY_S = 1.0
+
+
+#: room kept free beyond the data of a write, for HDF5's own metadata [bytes]
+_SLACK = 256 * 1024
+
+
+def check_room(directory: Path, size_now: int, extra: int) -> None:
+    """Raise OSError (EFBIG or ENOSPC) *before* HDF5 writes what would not fit: a file-size
+    limit or a full disk met inside HDF5 leaves its objects unable to close (h5py then
+    crashes the interpreter when it collects them), so the writer refuses the write first
+    and the run moves to the fallback folder with a clean file behind it."""
+    if resource is not None:
+        soft, _ = resource.getrlimit(resource.RLIMIT_FSIZE)
+        if soft != resource.RLIM_INFINITY and size_now + extra + _SLACK > soft:
+            raise OSError(errno.EFBIG, f"File too large (the process's file-size limit is {soft} bytes)")
+    try:
+        st = os.statvfs(directory)
+    except (OSError, AttributeError):
+        return
+    if st.f_bavail * st.f_frsize < extra + _SLACK:
+        raise OSError(errno.ENOSPC, "No space left on device")
 
 
 def write_run(run_dir: Path, attrs: dict, signals: list[tuple[str, np.ndarray, str, str]],
