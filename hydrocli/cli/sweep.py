@@ -105,7 +105,7 @@ def run_cmd(
       hydroservo sweep sweeps/ch4_k3_k4_map.yaml --executor dask --scheduler tcp://HOST:8786
     """
     from hydrocli.config import ConfigError
-    from hydrocli.storage.store import StoreError
+    from hydrocli.storage import StoreError
     from hydrocli.sweep import spec as _spec
     from hydrocli.sweep.manifest import SweepError
     from hydrocli.sweep.run import run_sweep
