@@ -108,9 +108,9 @@ def test_unknown_plant_param_exits_2_naming_the_key_path(cli, runs_dir):
     assert not runs_dir.exists()
 
 
-@pytest.mark.parametrize("override", ["duration=.inf", "duration=1e9", "plant.params.m=true"])
+@pytest.mark.parametrize("override", ["duration=inf", "duration=1e9", "plant.params.m=true"])
 def test_absurd_values_exit_2_without_a_traceback(cli, runs_dir, override):
-    """Today: .inf raises OverflowError, 1e9 s (1e12 ticks) a numpy MemoryError, and `true`
+    """Today: inf raises OverflowError, 1e9 s (1e12 ticks) a numpy MemoryError, and `true`
     is taken as 1 kg; each should be one 'error:' line and exit code 2."""
     result = cli("run", OPEN_LOOP_SINE, override, "metrics.settle_time=0", "--runs-dir", runs_dir)
     assert result.exit_code == 2, (result.exit_code, repr(result.exception))

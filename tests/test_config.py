@@ -66,14 +66,15 @@ def test_override_with_yaml_1_1_exponent_is_still_a_number():
 
 
 def test_parse_override():
-    assert parse_override("plant.params.k=2e4") == (["plant", "params", "k"], "2e4")
+    assert parse_override("plant.params.k=2e4") == (["plant", "params", "k"], 20000.0)  # Hydra: a float
     assert parse_override("+duration=5") == (["duration"], 5)
     assert parse_override("++duration=5") == (["duration"], 5)
     assert parse_override("~duration") == (["duration"], None)
-    assert parse_override("name=a=b") == (["name"], "a=b")
+    assert parse_override("name=a\\=b") == (["name"], "a=b")
+    assert parse_override("name='a=b'") == (["name"], "a=b")
     with pytest.raises(ConfigError, match="KEY=VALUE"):
         parse_override("duration")
-    with pytest.raises(ConfigError, match="empty key"):
+    with pytest.raises(ConfigError, match="not Hydra's override grammar"):
         parse_override("plant..k=1")
 
 
@@ -125,7 +126,7 @@ def test_negative_plant_parameter(name):
 
 
 def test_non_finite_plant_parameter():
-    assert "plant.params.k: expected a finite number" in _error(OPEN_LOOP_SINE, "plant.params.k=.nan")
+    assert "plant.params.k: expected a finite number" in _error(OPEN_LOOP_SINE, "plant.params.k=nan")
 
 
 def test_boolean_is_not_a_plant_parameter():
@@ -154,7 +155,7 @@ def test_bad_values_name_their_key(override, key, text):
     assert f"{key}: " in msg and text in msg, msg
 
 
-@pytest.mark.parametrize("override", ["duration=.inf", "rate=.inf"])
+@pytest.mark.parametrize("override", ["duration=inf", "rate=inf"])
 def test_infinite_duration_or_rate_is_a_config_error(override):
     """Today an OverflowError escapes from ExperimentConfig.n_ticks (int(round(inf)))."""
     with pytest.raises(ConfigError) as ei:
@@ -265,11 +266,16 @@ def test_tilde_deletes_back_to_the_default():
 
 
 @pytest.mark.parametrize("text, problem", [
-    ("duration", "expected KEY=VALUE"),
+    ("duration", "not Hydra's override grammar (missing EQUAL at '<EOF>'); expected KEY=VALUE"),
     ("=5", "empty key"),
-    ("a..b=1", "empty key"),
-    ("+~a=1", "is not a key name"),
-    ("plant.params.k k=1", "is not a key name"),
+    ("a..b=1", "not Hydra's override grammar (token recognition error at: '.')"),
+    ("+~a=1", "not Hydra's override grammar"),
+    ("plant.params.k k=1", "not Hydra's override grammar (token recognition error at: ' ')"),
+    ("duration=1,2", "a sweep (a,b,c) is for hydroservo sweep"),
+    ("duration='range(1,3)'", "duration: "),  # quoted: a string, which the schema refuses
+    ("duration=range(1,3)", "a sweep (range()) is for hydroservo sweep"),
+    ("name=${oc.env:USER}", "interpolation ${...} is not supported"),
+    ("plant@p.model=reduced", "a package (key@p.model) is not supported"),
 ])
 def test_malformed_overrides(text, problem):
     assert problem in _error(OPEN_LOOP_SINE, text)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import h5py
 import numpy as np
@@ -36,20 +37,32 @@ def test_grammar_forms():
     assert grammar.parse("a.b=range(250,2500,250)").values == tuple(range(250, 2500, 250))
     assert grammar.parse("a=range(3)").values == (0, 1, 2)
     assert grammar.parse("a=range(0,1,0.25)").values == (0.0, 0.25, 0.5, 0.75)
-    assert grammar.parse("a=range(0,0.3,0.1)").values == (0.0, 0.1, 0.2)  # no 0.30000000000000004
+    assert grammar.parse("a=range(0,0.3,0.1)").values == (0.0, 0.1, 0.2)  # Hydra's decimal arithmetic
+    assert grammar.parse("a=range (1,3)").values == (1, 2)  # a space before ( is Hydra's grammar too
     assert grammar.parse("x=choice(lpd,true)").values == ("lpd", True)
     assert grammar.parse("z=1e3,2.5e-7").values == (1000.0, 2.5e-7)  # YAML 1.1 would read 1e3 as text
+    assert grammar.parse("s=sort(3,1,2)").values == (1, 2, 3)
+    assert grammar.parse("s=sort(3,1,2,reverse=true)").values == (3, 2, 1)
+    assert grammar.parse("s=int(1.5),float(2)").values == (1, 2.0)
     o = grammar.parse("+duration=5")
-    assert o.key == "duration" and not o.is_axis and o.value == 5
-    assert grammar.parse("s='a,b'").value == "a,b"
+    assert o.key == "duration" and not o.is_axis and o.value == 5 and o.op == "add"
+    o = grammar.parse("++reference.amplitude=0.5,1")
+    assert o.op == "force" and o.values == (0.5, 1)
+    o = grammar.parse("~controller.pressure_filter")
+    assert o.op == "delete" and o.fixed_text("controller.pressure_filter") == "~controller.pressure_filter"
+    assert grammar.parse("s='a,b'").value == "a,b" and grammar.parse("s=a\\,b").value == "a,b"
+    assert grammar.parse("seed=010").value == "010" and grammar.parse("duration=1:30").value == "1:30"
 
 
 @pytest.mark.parametrize("text, words", [
     ("k3", "expected KEY=VALUE"), ("a=glob(*)", "config groups"), ("a=interval(0,1)", "optimisers"),
-    ("a=range(5,1)", "empty"), ("a=range(0,1,0)", "non-zero"), ("a=foo(1)", "unknown sweep function"),
-    ("a=1,,2", "empty value"), ("a=range(x,2)", "needs numbers")])
+    ("a=range(5,1)", "empty"), ("a=range(0,1,0)", "non-zero"), ("a=foo(1)", "Unknown function 'foo'"),
+    ("a=1,,2", "not Hydra's override grammar"), ("a=range(x,2)", "mismatch type argument start"),
+    ("a=shuffle(1,2)", "shuffle() is not supported"), ("a=tag(t,choice(1,2))", "tag() is not supported"),
+    ("~a=1,2", "takes no sweep"), ("a=${b},2", "interpolation"), ("a@pkg=1,2", "package"),
+    ("a=range(0,1000000)", "at most 100000")])
 def test_grammar_errors(text, words):
-    with pytest.raises(ConfigError, match=words):
+    with pytest.raises(ConfigError, match=re.escape(words)):
         grammar.parse(text)
 
 
@@ -65,9 +78,13 @@ def test_shorthand_keys():
         sspec.from_cli(CH4, ["k3=250"])
 
 
-def test_yaml_value_round_trips():
-    for v in (1e-7, 6.4e-7, 1e20, 0.1, 3.0, 5, "lpd", "true", True, -2.5e-12):
-        assert grammar.scalar(grammar.yaml_value(v)) == v and type(grammar.scalar(grammar.yaml_value(v))) is type(v)
+def test_point_text_round_trips():
+    """A point's override reads back (Hydra's parser) as the same value of the same type."""
+    for v in (1e-7, 6.4e-7, 1e20, 0.1, 3.0, 5, -3, "lpd", "true", "010", "1:30", "a,b", "it's", "", " x",
+              True, False, None, float("inf"), [1, "x y"], {"a": [1, 2.5]}):
+        o = grammar.parse(grammar.point_text("set", "k", v))
+        assert o.value == v and type(o.value) is type(v) and not o.is_axis
+    assert grammar.point_text("force", "a.b", 2) == "++a.b=2"
 
 
 # ---------------------------------------------------------------- keys

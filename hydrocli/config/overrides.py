@@ -9,31 +9,44 @@
                    deletes it only if it has that value
 =================  ===========================================================
 
-Keys are dotted paths (``plant.params.k``); values are YAML (``5``, ``true``,
-``[1, 2]``, ``{a: 1}``).  Overrides that switch a section's type
-(``controller.type``, ``plant.model``) are applied first, as Hydra applies
-config-group choices before values: the new type keeps the file's settings it
-also has, drops the ones it does not have, and fills the rest with its own
+The text is read by Hydra's own override parser (hydra-core), so a key, its operation and
+its value (with its type) are exactly what Hydra makes of it: ``5`` int, ``5.0``/``1e3``/
+``inf`` float, ``true`` bool, ``null`` None, ``[1, 2]`` list, ``{a: 1}`` dict, ``'a,b'`` or
+``a\\,b`` a string, ``int(5.5)``/``float()``/``str()``/``bool()``/``sort()`` evaluated.  Text
+Hydra rejects is refused with its reason; so is what Hydra accepts and hydroservo does not
+support: interpolation ``${...}``, a package ``key@pkg``, a config group path ``a/b``,
+``shuffle()``, and here (``run``, ``validate``, ``analyze``) a sweep (``a,b``, ``choice()``,
+``range()``, ``interval()``, ``glob()``; ``hydroservo sweep`` takes those, ``parse(text,
+sweep=True)``).
+
+Overrides that switch a section's type (``controller.type``, ``plant.model``) are applied
+first, as Hydra applies config-group choices before values: the new type keeps the file's
+settings it also has, drops the ones it does not have, and fills the rest with its own
 defaults, so later overrides are checked against the new type.
 
-The module walks pydantic models generically; ``config.py`` supplies the root
-model, the keys of free mappings (``plant.params``: the parameter names) and what
-a type switch drops (``Schema``).
+The module walks pydantic models generically; ``config.py`` supplies the root model, the
+keys of free mappings (``plant.params``: the parameter names) and what a type switch drops
+(``Schema``).
 """
 
 from __future__ import annotations
 
+import copy
 import difflib
-import re
+import functools
+import math
 from dataclasses import dataclass, field
 from typing import Any, Callable, get_args, get_origin
 
 from pydantic import BaseModel
 
-from hydrocli.config.inputs import InputError, load_yaml, short
+from hydrocli.config.inputs import short
 
-_KEY = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _MISSING = object()
+#: the most values a sweep of one override may give
+MAX_SWEEP = 100000
+_OPS = {"CHANGE": "set", "ADD": "add", "FORCE_ADD": "force", "DEL": "delete"}
+PREFIX = {"set": "", "add": "+", "force": "++", "delete": "~"}
 
 
 class OverrideError(ValueError):
@@ -44,12 +57,18 @@ class OverrideError(ValueError):
 class Override:
     op: str            # "set" | "add" | "force" | "delete"
     path: tuple[str, ...]
-    value: Any         # parsed YAML; _MISSING for a bare ``~key``
+    value: Any         # the parsed value; _MISSING for a bare ``~key``; for a sweep, its first value
     text: str          # as given
+    #: a sweep's values in order (``a,b,c``, ``choice()``, ``range()``); None for one value
+    values: tuple | None = None
 
     @property
     def key(self) -> str:
         return ".".join(self.path)
+
+    @property
+    def is_sweep(self) -> bool:
+        return self.values is not None
 
 
 @dataclass
@@ -63,43 +82,145 @@ class Schema:
     switches: dict[tuple, Callable[[dict, Any], list[tuple]]] = field(default_factory=dict)
 
 
-def parse(text: str) -> Override:
-    """One override string -> Override; OverrideError if it is malformed."""
+# ---------------------------------------------------------------- Hydra's parser
+
+
+@functools.lru_cache(maxsize=1)
+def _hydra():
+    """Hydra's override parser, with its functions recording which ones a text calls.
+
+    Imported here, not at the top: hydra-core (with omegaconf and the ANTLR runtime) takes
+    ~0.2 s to import, and only a command given overrides needs it (``hydroservo list``,
+    ``show`` and ``--help`` stay fast)."""
+    from hydra._internal.grammar.functions import Functions
+    from hydra.core.override_parser.overrides_parser import OverridesParser, create_functions
+    from hydra.core.override_parser.types import ChoiceSweep, Glob, IntervalSweep, RangeSweep
+
+    class Recording(Functions):
+        def eval(self, func):
+            self.used.append(func.name)
+            return super().eval(func)
+
+    base = create_functions()
+    rec = Recording(definitions=base.definitions, functions=base.functions)
+    rec.used = []
+    return OverridesParser(functions=rec), rec, (ChoiceSweep, RangeSweep, IntervalSweep, Glob)
+
+
+def _interpolated(v: Any) -> bool:
+    if isinstance(v, str):
+        return "${" in v
+    if isinstance(v, (list, tuple)):
+        return any(_interpolated(x) for x in v)
+    if isinstance(v, dict):
+        return any(_interpolated(k) or _interpolated(x) for k, x in v.items())
+    return False
+
+
+def _range_values(quoted: str, r) -> tuple:
+    """Hydra's range(start, stop[, step]) values (stop excluded; Hydra's own arithmetic)."""
+    if r.step == 0:
+        raise OverrideError(f"override {quoted}: range() step must be non-zero")
+    n = max(0, math.ceil((r.stop - r.start) / r.step))
+    if n > MAX_SWEEP:
+        raise OverrideError(f"override {quoted}: range() gives {n} values (at most {MAX_SWEEP})")
+    values = tuple(r.range())
+    if not values:
+        raise OverrideError(f"override {quoted}: range() is empty ({r.start:g} to {r.stop:g} by {r.step:g})")
+    return values
+
+
+@functools.lru_cache(maxsize=4096)
+def parse(text: str, sweep: bool = False) -> Override:
+    """One override string -> Override, as Hydra's parser reads it; OverrideError (one line)
+    if Hydra rejects it or it uses what hydroservo does not support.  ``sweep`` accepts a
+    sweep (``a,b,c``, ``choice()``, ``range()``): its values are ``Override.values``."""
     quoted = short(text)
-    op = "set"
-    body = text
-    if body.startswith("++"):
-        op, body = "force", body[2:]
-    elif body.startswith("+"):
-        op, body = "add", body[1:]
-    elif body.startswith("~"):
-        op, body = "delete", body[1:]
-    key, eq, raw = body.partition("=")
-    key = key.strip()
-    if not eq and op != "delete":
-        raise OverrideError(f"override {quoted}: expected KEY=VALUE, e.g. plant.params.k=20000 or duration=5 "
-                            "(or +KEY=VALUE, ++KEY=VALUE, ~KEY)")
-    if not key or any(not part for part in key.split(".")):
-        raise OverrideError(f"override {quoted}: empty key; expected a dotted path like plant.params.k")
-    bad = next((p for p in key.split(".") if not _KEY.match(p)), None)
-    if bad is not None:
-        raise OverrideError(f"override {quoted}: {short(bad)} is not a key name "
-                            "(letters, digits and '_'; prefixes +, ++ or ~ only at the start)")
-    if not eq:
-        return Override(op, tuple(key.split(".")), _MISSING, text)
-    return Override(op, tuple(key.split(".")), parse_value(raw, quoted), text)
-
-
-def parse_value(raw: str, quoted: str) -> Any:
-    if not raw.strip():
-        return ""
+    parser, rec, (ChoiceSweep, RangeSweep, IntervalSweep, Glob) = _hydra()
+    rec.used = []
     try:
-        value, _ = load_yaml(raw, f"override {quoted}")
-    except InputError as exc:
-        if getattr(exc, "malformed", False) or "malformed YAML" in str(exc):
-            return raw  # not YAML: the text itself, as Hydra takes an unquoted string
-        raise OverrideError(str(exc)) from None
-    return value
+        h = parser.parse_override(text)
+    except Exception as exc:  # Hydra's parser raises HydraException (and others from its functions)
+        why = " ".join(str(exc).split("\n")[0].split()) or type(exc).__name__
+        raise OverrideError(f"override {quoted}: not Hydra's override grammar ({why}); expected KEY=VALUE, "
+                            "+KEY=VALUE, ++KEY=VALUE or ~KEY, e.g. plant.params.k=20000 (quote a value with "
+                            "special characters: name='a=b')") from None
+    op, key = _OPS[h.type.name], h.key_or_group
+    if h.package is not None:
+        raise OverrideError(f"override {quoted}: a package (key@{h.package}) is not supported; hydroservo "
+                            "has no config packages (give the key's dotted path)")
+    if "/" in key:
+        raise OverrideError(f"override {quoted}: a config group path ({key}) is not supported; hydroservo "
+                            "has no config groups (give the key's dotted path, e.g. plant.model=reduced)")
+    if not key:
+        raise OverrideError(f"override {quoted}: empty key; expected a dotted path like plant.params.k")
+    if "shuffle" in rec.used:
+        raise OverrideError(f"override {quoted}: shuffle() is not supported: its order is random, and a run "
+                            "or a sweep must be the same every time (give the values in the order wanted)")
+    if "tag" in rec.used:
+        raise OverrideError(f"override {quoted}: tag() is not supported: it labels a sweep for Hydra's "
+                            "sweeper plugins, which hydroservo has none of")
+    path = tuple(key.split("."))
+    if h.value_type is None:
+        return Override(op, path, _MISSING, text)
+    v = h.value()
+    if isinstance(v, Glob):
+        raise OverrideError(f"override {quoted}: glob() selects Hydra config groups; hydroservo has none "
+                            "(list the values: key=a,b,c)")
+    if isinstance(v, IntervalSweep):
+        raise OverrideError(f"override {quoted}: interval() is for optimisers; use range(start,stop,step) "
+                            "or a random: section in a sweep file")
+    items = [h._convert_value(x) for x in v.list] if isinstance(v, ChoiceSweep) else None  # (unquoted)
+    if _interpolated(items if items is not None else v):
+        raise OverrideError(f"override {quoted}: interpolation ${{...}} is not supported; give the value "
+                            "itself")
+    if isinstance(v, (ChoiceSweep, RangeSweep)):
+        form = ("range()" if isinstance(v, RangeSweep) else "a,b,c" if v.simple_form else "choice()")
+        if not sweep:
+            raise OverrideError(f"override {quoted}: a sweep ({form}) is for hydroservo sweep; here a key "
+                                "takes one value (a list is [a,b]; quote a string with a comma: 'a,b')")
+        if op == "delete":
+            raise OverrideError(f"override {quoted}: ~KEY deletes a key; it takes no sweep ({form})")
+        values = _range_values(quoted, v) if isinstance(v, RangeSweep) else tuple(items)
+        return Override(op, path, values[0], text, values)
+    return Override(op, path, v, text)
+
+
+def value_text(v: Any) -> str:
+    """The override text of a value, read back by ``parse`` as the same value of the same
+    type (a string that would read as something else is quoted)."""
+    if v is None:
+        return "null"
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v) if isinstance(v, int) or math.isfinite(v) else str(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ",".join(value_text(x) for x in v) + "]"
+    if isinstance(v, dict):
+        items = []
+        for k, x in v.items():
+            if not isinstance(k, str) or not _bare(k):
+                raise OverrideError(f"the key {short(k)} of {short(v)} cannot be written as an override")
+            items.append(f"{k}:{value_text(x)}")
+        return "{" + ",".join(items) + "}"
+    s = str(v)
+    if _bare(s):
+        return s
+    from hydra.core.override_parser.types import Quote, QuotedString
+
+    return QuotedString(s, Quote.single).with_quotes()
+
+
+def _bare(s: str) -> bool:
+    """Does ``s`` read back from ``key=s`` as the string ``s`` itself?"""
+    if not s or s != s.strip():
+        return False
+    try:
+        o = parse(f"k={s}")
+    except OverrideError:
+        return False
+    return o.values is None and type(o.value) is str and o.value == s
 
 
 # ---------------------------------------------------------------- the schema walk
@@ -240,14 +361,14 @@ def apply(schema: Schema, raw: dict, overrides: list[Override]) -> dict[tuple, s
                 hint = (f"; add it with +{o.key}=..." if found.problem.endswith("has no keys yet") else "")
                 at = ".".join(o.path[:found.depth or len(o.path)])
                 raise OverrideError(f"override {quoted}: {at}: {found.problem}{hint}")
-            _set(raw, o.path, o.value)
+            _set(raw, o.path, copy.deepcopy(o.value))  # (parse caches its results)
         elif o.op == "add":
             if found.exists:
                 raise OverrideError(f"override {quoted}: {o.key}: already in the config (value "
                                     f"{short(found.current)}); use {o.text[1:]} or +{o.text}")
-            _set(raw, o.path, o.value)
+            _set(raw, o.path, copy.deepcopy(o.value))
         elif o.op == "force":
-            _set(raw, o.path, o.value)
+            _set(raw, o.path, copy.deepcopy(o.value))
         else:  # delete
             if not found.exists:
                 raise OverrideError(f"override {quoted}: {o.key}: nothing to delete ({found.problem})")
@@ -283,4 +404,5 @@ def prune_to_model(section: dict, model: type[BaseModel] | None) -> list[tuple]:
     return out
 
 
-__all__ = ["Override", "OverrideError", "Schema", "parse", "apply", "lookup", "prune_to_model"]
+__all__ = ["Override", "OverrideError", "Schema", "parse", "value_text", "apply", "lookup", "prune_to_model",
+           "PREFIX", "MAX_SWEEP"]

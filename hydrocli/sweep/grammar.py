@@ -1,15 +1,18 @@
-"""The sweep override grammar: Hydra's, where it means something here.
+"""The sweep override grammar: Hydra's own (hydrocli.config.overrides reads it with Hydra's
+parser), with sweeps allowed.
 
     key=value                  a fixed override, as for ``hydroservo run``
-    key=a,b,c                  one axis: the listed values
-    key=range(start,stop)      one axis: start, start+1, ... (stop excluded, as in Hydra)
-    key=range(start,stop,step) with a step (floats allowed; values rounded to 12 digits)
+    +key=value, ++key=value    add, or set-or-add, a fixed key; ``~key`` deletes one
+    key=a,b,c                  one axis: the listed values (``+``/``++`` apply to each point)
     key=choice(a,b,c)          the same as a,b,c
-    +key=value                 accepted (a key is added when the config lacks it)
+    key=range(start,stop)      one axis: start, start+1, ... (stop excluded, as in Hydra)
+    key=range(start,stop,step) with a step (floats allowed, Hydra's arithmetic)
+    key=sort(a,b,c)            the values sorted (``reverse=true`` for descending)
 
-Values are YAML scalars (``1e3``, ``2.5e-7``, ``true``, ``lpd``); quote a value that holds
-a comma (``key='a,b'``).  ``glob()`` and ``interval()`` are refused with a reason:
-hydroservo has no config groups to glob, and an interval is for optimisers, not grids.
+Values are typed as Hydra types them (``1e3`` and ``inf`` floats, ``true`` a bool, ``010``
+and ``1:30`` strings); quote a value that holds a comma (``key='a,b'``) or escape it
+(``key=a\\,b``).  ``glob()``, ``interval()``, ``shuffle()``, ``tag()``, interpolation and
+packages are refused with a reason.
 
 A key may be the last parts of a path (``k3`` for ``controller.gains.k3``) when they name
 exactly one setting of the config; ``resolve_key`` expands it.
@@ -17,119 +20,54 @@ exactly one setting of the config; ``resolve_key`` expands it.
 
 from __future__ import annotations
 
-import math
-import re
 from dataclasses import dataclass
 from typing import Any
 
-import yaml
-
-from hydrocli.config import ConfigError, parse_override
-
-_FUNC = re.compile(r"^\s*([A-Za-z_]+)\((.*)\)\s*$", re.S)
+from hydrocli.config import ConfigError
+from hydrocli.config import overrides as _ov
 
 
 @dataclass(frozen=True)
 class Override:
-    """``key`` (dotted), and either ``values`` (an axis) or a fixed ``value``."""
+    """``key`` (dotted), ``op`` (set, add, force, delete), and either ``values`` (an axis) or
+    a fixed ``value`` (``None`` for a bare ``~key``)."""
 
     text: str
     key: str
     values: tuple | None
     value: Any = None
+    op: str = "set"
 
     @property
     def is_axis(self) -> bool:
         return self.values is not None
 
+    @property
+    def prefix(self) -> str:
+        return _ov.PREFIX[self.op]
 
-def scalar(text: str) -> Any:
-    """A YAML scalar, with ``1e3``-style numbers read as numbers (YAML 1.1 reads them as text)."""
-    text = text.strip()
-    try:
-        v = yaml.safe_load(text) if text else ""
-    except yaml.YAMLError:
-        return text
-    if isinstance(v, str) and not (text[:1] in "'\"" and text[-1:] == text[:1]):
-        for conv in (int, float):
-            try:
-                return conv(v)
-            except ValueError:
-                pass
-    return v
-
-
-def split_top(text: str) -> list[str]:
-    """Split on commas outside quotes and brackets."""
-    parts, depth, quote, cur = [], 0, "", []
-    for ch in text:
-        if quote:
-            quote = "" if ch == quote else quote
-        elif ch in "'\"":
-            quote = ch
-        elif ch in "([{":
-            depth += 1
-        elif ch in ")]}":
-            depth -= 1
-        elif ch == "," and depth == 0:
-            parts.append("".join(cur))
-            cur = []
-            continue
-        cur.append(ch)
-    parts.append("".join(cur))
-    return parts
-
-
-def frange(text: str, args: list[str]) -> tuple:
-    """Hydra's range(start, stop[, step]): stop excluded."""
-    if not 1 <= len(args) <= 3:
-        raise ConfigError(f"override {text!r}: range() takes (stop), (start, stop) or (start, stop, step)")
-    nums = []
-    for a in args:
-        v = scalar(a)
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise ConfigError(f"override {text!r}: range() needs numbers, got {a.strip()!r}")
-        nums.append(v)
-    start, stop, step = (0, nums[0], 1) if len(nums) == 1 else (nums[0], nums[1], nums[2] if len(nums) == 3 else 1)
-    if step == 0:
-        raise ConfigError(f"override {text!r}: range() step must be non-zero")
-    n = max(0, math.ceil((stop - start) / step - 1e-9))
-    if n == 0:
-        raise ConfigError(f"override {text!r}: range() is empty ({start:g} to {stop:g} by {step:g})")
-    if n > 100000:
-        raise ConfigError(f"override {text!r}: range() gives {n} values (at most 100000)")
-    if all(isinstance(v, int) for v in (start, stop, step)):
-        return tuple(start + i * step for i in range(n))
-    return tuple(float(f"{start + i * step:.12g}") for i in range(n))
+    def fixed_text(self, key: str) -> str:
+        """This fixed override with its key written as ``key`` (the value as given)."""
+        eq, raw = self.text.partition("=")[1:]
+        return f"{self.prefix}{key}{eq}{raw}"
 
 
 def parse(text: str) -> Override:
     """One command-line override -> ``Override`` (ConfigError with one line if malformed)."""
-    key = ".".join(parse_override(text)[0])  # the key checks of `hydroservo run`
-    raw = text.partition("=")[2]
-    m = _FUNC.match(raw)
-    if m:
-        fn, inner = m.group(1), m.group(2)
-        args = split_top(inner) if inner.strip() else []
-        if fn == "range":
-            return Override(text, key, frange(text, args))
-        if fn == "choice":
-            if not args:
-                raise ConfigError(f"override {text!r}: choice() needs at least one value")
-            return Override(text, key, tuple(scalar(a) for a in args))
-        if fn == "glob":
-            raise ConfigError(f"override {text!r}: glob() selects Hydra config groups; hydroservo has none "
-                              "(list the values: key=a,b,c)")
-        if fn == "interval":
-            raise ConfigError(f"override {text!r}: interval() is for optimisers; use range(start,stop,step) "
-                              "or a random: section in a sweep file")
-        raise ConfigError(f"override {text!r}: unknown sweep function {fn}() (allowed: range, choice)")
-    parts = split_top(raw)
-    if len(parts) > 1:
-        if any(not p.strip() for p in parts):
-            raise ConfigError(f"override {text!r}: an empty value in the list")
-        return Override(text, key, tuple(scalar(p) for p in parts))
-    return Override(text, key, None, scalar(raw))
+    try:
+        o = _ov.parse(text, sweep=True)
+    except _ov.OverrideError as exc:
+        raise ConfigError(str(exc)) from None
+    value = None if o.value is _ov._MISSING else o.value
+    return Override(text, o.key, o.values, value, o.op)
+
+
+def point_text(op: str, key: str, value: Any) -> str:
+    """The override of one point's value of an axis (``op`` as the axis was given)."""
+    try:
+        return f"{_ov.PREFIX[op]}{key}={_ov.value_text(value)}"
+    except _ov.OverrideError as exc:
+        raise ConfigError(f"{key}: {exc}") from None
 
 
 def leaf_paths(tree: dict, prefix: tuple = ()) -> list[tuple]:
@@ -154,16 +92,14 @@ def resolve_key(key: str, resolved: dict, where: str) -> str:
                       f"{', '.join(sorted(resolved))})")
 
 
-def yaml_value(v: Any) -> str:
-    """The override text of a value, read back by the config loader as the same value."""
-    if isinstance(v, float):
-        text = repr(v)
-        if "e" in text or "E" in text:
-            mant, _, exp = text.lower().partition("e")
-            mant = mant if "." in mant else mant + ".0"
-            exp = exp if exp[:1] in "+-" else "+" + exp
-            text = f"{mant}e{exp}"
-        return text
-    if isinstance(v, str):
-        return v if scalar(v) == v and "," not in v else "'" + v.replace("'", "''") + "'"
-    return yaml.safe_dump(v, default_flow_style=True).strip().removesuffix("...").strip()
+def full_key(o: Override, resolved: dict, where: str) -> str:
+    """The full path of an override's key: ``+key`` adds a key, so it is taken as given;
+    ``++key`` is expanded when it names one existing setting, else taken as given."""
+    if o.op == "add":
+        return o.key
+    try:
+        return resolve_key(o.key, resolved, where)
+    except ConfigError:
+        if o.op == "force":
+            return o.key
+        raise

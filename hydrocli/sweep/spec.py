@@ -37,6 +37,7 @@ import yaml
 from pydantic import Field, ValidationError
 
 from hydrocli.config import ConfigError, ExperimentConfig, load_config
+from hydrocli.config.inputs import short
 from hydrocli.config.schema import Strict
 from hydrocli.sweep import grammar
 from hydrocli.sweep.keys import config_key, definition_key
@@ -48,6 +49,8 @@ class Axis:
 
     keys: tuple[str, ...]
     values: tuple[tuple, ...]
+    #: each key's operation (set, add, force), as its override was given; () for all "set"
+    ops: tuple[str, ...] = ()
 
     @property
     def label(self) -> str:
@@ -81,8 +84,9 @@ class SweepSpec:
             return self._built
         out, seen = [], set()
         combos = self._combinations()
+        ops = {k: op for a in self.axes for k, op in zip(a.keys, a.ops)}
         for params in combos:
-            ov = tuple(self.fixed) + tuple(f"{k}={grammar.yaml_value(v)}" for k, v in params.items())
+            ov = tuple(self.fixed) + tuple(grammar.point_text(ops.get(k, "set"), k, v) for k, v in params.items())
             cfg = load_config(self.config, list(ov))
             doc = cfg.resolved()  # (once, for the key and the text every run stores)
             key = config_key(cfg, doc)
@@ -128,18 +132,18 @@ def from_cli(config: Path, overrides: list[str], name: str | None = None) -> Swe
     """A sweep from a config and command-line overrides (at least one with several values)."""
     parsed = [grammar.parse(o) for o in overrides]
     plain = _base_resolved(config, [])
-    fixed = tuple(f"{grammar.resolve_key(o.key, plain, f'override {o.text!r}')}={o.text.partition('=')[2]}"
+    fixed = tuple(o.fixed_text(grammar.full_key(o, plain, f"override {short(o.text)}"))
                   for o in parsed if not o.is_axis)
     resolved = _base_resolved(config, list(fixed))
     axes, seen = [], set()
     for o in parsed:
         if not o.is_axis:
             continue
-        k = grammar.resolve_key(o.key, resolved, f"override {o.text!r}")
+        k = grammar.full_key(o, resolved, f"override {short(o.text)}")
         if k in seen:
-            raise ConfigError(f"override {o.text!r}: {k} is swept twice")
+            raise ConfigError(f"override {short(o.text)}: {k} is swept twice")
         seen.add(k)
-        axes.append(Axis((k,), tuple((v,) for v in o.values)))
+        axes.append(Axis((k,), tuple((v,) for v in o.values), (o.op,)))
     if not axes:
         raise ConfigError("no axis to sweep: give at least one override with several values, "
                           "e.g. controller.gains.k3=250,500,1000 or 'controller.gains.k4=range(500,3000,500)'")
@@ -193,6 +197,8 @@ def _values(where: str, key: str, v) -> tuple:
         if not v:
             raise ConfigError(f"{where}: {key}: an empty list of values")
         return tuple(v)
+    if not isinstance(v, str):
+        return (v,)
     o = grammar.parse(f"{key}={v}")
     if not o.is_axis:
         return (o.value,)
@@ -238,12 +244,12 @@ def from_file(path: Path, extra: list[str] | None = None) -> SweepSpec:
         raise ConfigError(f"{path}: {loc}: {msg}") from None
     config = (path.parent / sf.config).resolve() if not Path(sf.config).is_absolute() else Path(sf.config)
     fixed_in = list(sf.set) + list(extra or [])
-    for o in fixed_in:
-        if grammar.parse(o).is_axis:
-            raise ConfigError(f"{path}: set: {o!r} has several values; put an axis under grid:")
+    parsed = [grammar.parse(o) for o in fixed_in]
+    for o in parsed:
+        if o.is_axis:
+            raise ConfigError(f"{path}: set: {short(o.text)} has several values; put an axis under grid:")
     plain = _base_resolved(config, [])
-    fixed = tuple(f"{grammar.resolve_key(grammar.parse(o).key, plain, f'{path}: set')}={o.partition('=')[2]}"
-                  for o in fixed_in)
+    fixed = tuple(o.fixed_text(grammar.full_key(o, plain, f"{path}: set")) for o in parsed)
     resolved = _base_resolved(config, list(fixed))
 
     def full(k: str, where: str) -> str:
