@@ -87,6 +87,29 @@ def test_point_text_round_trips():
     assert grammar.point_text("force", "a.b", 2) == "++a.b=2"
 
 
+def test_sweep_keeps_the_operation_of_each_override():
+    """~KEY deletes, ++KEY sets or adds, +KEY adds, in every point (not rewritten as KEY=)."""
+    s = sspec.from_cli(CH4, ["~controller.pressure_filter", "++k4=1000", "+plant.initial.position=0",
+                             "++reference.amplitude=1e5,2e5", "duration=0.2"])
+    assert s.fixed == ("~controller.pressure_filter", "++controller.gains.k4=1000", "+plant.initial.position=0",
+                       "duration=0.2")
+    pts = s.build()
+    assert pts[1].overrides[-1] == "++reference.amplitude=200000.0"
+    assert pts[0].cfg.controller.pressure_filter.enabled is False  # back to its default (off)
+    assert pts[0].cfg.controller.gains.k4 == 1000 and pts[1].cfg.reference.amplitude == 2e5
+
+
+def test_dry_run_lists_the_points_without_running(cli, runs_dir):
+    r = cli("sweep", REDUCED_OPEN_LOOP, "duration=0.3", "metrics.settle_time=0", "reference.amplitude=range(1,4)",
+            "--dry-run", "--runs-dir", runs_dir)
+    assert r.exit_code == 0, r.output
+    lines = r.stdout.splitlines()
+    assert lines[0] == "sweep reduced_open_loop: 3 points (dry run, nothing run); 0 already stored"
+    assert lines[1] == "  every point: duration=0.3 metrics.settle_time=0"
+    assert [ln.split()[-2:] for ln in lines[2:]] == [[f"reference.amplitude={v}", "[none]"] for v in (1, 2, 3)]
+    assert not runs_dir.exists()
+
+
 # ---------------------------------------------------------------- keys
 
 
@@ -202,7 +225,13 @@ def test_sweep_cli_runs_resumes_refuses_extends(cli, runs_dir):
     assert "definition changed since it was started (1 new point)" in r.stderr and "--extend" in r.stderr
     r = cli(*changed, "--extend")
     assert r.exit_code == 0 and "3 points" in r.stdout and "ran 1, already had 2" in r.stdout
-    assert cli(*args).exit_code == 0  # the original command is a subset of the extended sweep: fine
+    r = cli(*args)  # the original command is a subset of the extended sweep: its own points, the rest kept
+    assert r.exit_code == 0 and "sweep reduced_open_loop: done; 2 points" in r.stdout, r.output
+    assert "ran 0, already had 2" in r.stdout and "these 2 and 1 more" in r.stdout
+    assert len((sd / "table.jsonl").read_text().splitlines()) == 3  # the table files keep every stored point
+    r = cli(*args[:4], "reference.amplitude=1.5,0.5", *args[5:], "--json")
+    doc = json.loads(r.stdout)
+    assert (doc["points"], doc["stored_points"], doc["ran"]) == (2, 3, 0)
     from hydrocli.sweep import keys
 
     with pytest.MonkeyPatch.context() as mp:  # a changed model: its results are never mixed in

@@ -63,8 +63,9 @@ def run_cmd(
                                                 "file, e.g. sweeps/ch4_k3_k4_map.yaml.", show_default=False,
                                            metavar="TARGET")],
     overrides: Annotated[Optional[list[str]], typer.Argument(metavar="KEY=VALUE...",
-        help="KEY=VALUE fixed, KEY=a,b,c or KEY='range(start,stop,step)' or KEY='choice(a,b)' axes; a key may be "
-             "its last parts (k3).", show_default=False)] = None,
+        help="Hydra's override grammar: KEY=VALUE (+KEY=, ++KEY=, ~KEY) fixed; KEY=a,b,c, KEY='choice(a,b)', "
+             "KEY='range(start,stop,step)' (stop excluded) or KEY='sort(...)' axes; a key may be its last parts "
+             "(k3).", show_default=False)] = None,
     name: Annotated[Optional[str], typer.Option("--name", help="Sweep id [default: the sweep file's name, "
                                                 "or the config's name].", show_default=False)] = None,
     executor: Annotated[str, typer.Option("--executor", "-e", help="local (a pool of worker processes) or dask.")]
@@ -82,14 +83,21 @@ def run_cmd(
     retry_failed: Annotated[bool, typer.Option("--retry-failed", help="Rerun points that raised, timed out or "
                                                                       "killed their worker.")] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print one JSON summary (no progress).")] = False,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="List the points (and which already have a result) "
+                                                            "without running them.")] = False,
     progress: Annotated[bool, typer.Option(help="Progress with ETA on stderr (only on a terminal).")] = True,
     runs_dir: RunsDir = Path("runs"),
 ):
     """Run a sweep, or resume it: only points without a result run, none twice.
 
-    Every point is validated first.  Each is keyed by a hash of its resolved config and
-    the model version; the same command again runs only what is missing (after Ctrl-C or
-    a kill), and refuses a changed definition unless --extend.  Results:
+    Overrides are Hydra's grammar, read by Hydra's parser: values typed as Hydra types
+    them (1e3 a float, 010 a string), a,b,c / choice() / range() / sort() sweeps;
+    interpolation ${...}, key@package, glob(), interval(), shuffle() and tag() are
+    refused with a reason.  Every point is validated first.  Each is keyed by a hash of
+    its resolved config and the model version; the same command again runs only what is
+    missing (after Ctrl-C or a kill), and refuses a changed definition unless --extend;
+    a subset of a stored sweep's points gives a table of just those (the rest stay
+    stored).  Results:
     runs/sweeps/NAME/table.csv and table.jsonl (pandas.read_json(path, lines=True,
     precise_float=True)); each point is an ordinary run (hydroservo list/show/plot).
 
@@ -99,6 +107,8 @@ def run_cmd(
     Examples:
 
       hydroservo sweep configs/rig_ch4_pressure_tracking.yaml k3=250,500,1000 'k4=range(500,3000,500)'
+
+      hydroservo sweep configs/rig_ch4_pressure_tracking.yaml k3=250,500 --dry-run
 
       hydroservo sweep sweeps/ch4_k3_k4_map.yaml -j 2
 
@@ -116,6 +126,9 @@ def run_cmd(
         spec.build()
     except ConfigError as exc:
         raise _fail(str(exc))
+    if dry_run:
+        _dry_run(spec, runs_dir, json_out)
+        return
     show_bar = progress and not json_out and sys.stderr.isatty()
     try:
         if show_bar:
@@ -127,6 +140,7 @@ def run_cmd(
     counts = ", ".join(f"{v} {k}" for k, v in sorted(res.counts.items()))
     if json_out:
         typer.echo(json.dumps({"sweep": res.name, "path": str(res.path), "points": len(res.table.rows),
+                               "stored_points": res.stored,
                                "ran": res.ran, "skipped": res.skipped, "adopted": res.adopted,
                                "failed": res.failed, "interrupted": res.interrupted, "counts": res.counts,
                                "wall_s": res.wall_s, "startup_s": res.startup_s,
@@ -136,13 +150,36 @@ def run_cmd(
         typer.echo(f"sweep {res.name}: {state}; {len(res.table.rows)} points ({counts}); ran {res.ran}, "
                    f"already had {res.skipped}" + (f", adopted {res.adopted}" if res.adopted else "")
                    + f"; {res.wall_s:.1f} s")
-        typer.echo(f"table {res.path / 'table.csv'}")
+        more = res.stored - len(res.table.rows)
+        typer.echo(f"table {res.path / 'table.csv'}" + (f" (every stored point: these {len(res.table.rows)} and "
+                                                        f"{more} more)" if more > 0 else ""))
         if res.failed:
             typer.echo(f"warning: {res.failed} point(s) failed; see 'hydroservo sweep show {res.name}'"
                        + (" (--retry-failed reruns those without a result)" if not retry_failed else ""), err=True)
         if res.interrupted:
             typer.echo("interrupted: finished points are kept; run the same command to resume", err=True)
     raise typer.Exit(res.exit_code)
+
+
+def _dry_run(spec, runs_dir: Path, json_out: bool) -> None:
+    """The points of ``spec`` in order, each with its stored state (nothing runs, nothing is written)."""
+    from hydrocli.sweep.manifest import SweepDir
+
+    sd = SweepDir(runs_dir.resolve(), spec.name)
+    rows = sd.rows() if sd.exists() else {}
+    points = [{"point": p.key[:12], "params": p.params, "overrides": list(p.overrides),
+               "stored": (rows.get(p.key) or {}).get("class") or (rows.get(p.key) or {}).get("state") or "none"}
+              for p in spec.build()]
+    if json_out:
+        typer.echo(json.dumps({"sweep": spec.name, "dry_run": True, "points": points}))
+        return
+    have = sum(1 for p in points if p["stored"] != "none")
+    typer.echo(f"sweep {spec.name}: {len(points)} points (dry run, nothing run); {have} already stored")
+    if spec.fixed:
+        typer.echo(f"  every point: {' '.join(spec.fixed)}")
+    for p in points:
+        params = "  ".join(f"{k}={v}" for k, v in p["params"].items())
+        typer.echo(f"  {p['point']}  {params}  [{p['stored']}]")
 
 
 def _with_bar(spec, runs_dir, ex, extend, retry_failed):

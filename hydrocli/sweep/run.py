@@ -5,7 +5,9 @@
 1. builds and validates every point (SweepSpec.build) before anything runs;
 2. locks ``<runs>/sweeps/<name>/`` and compares the definition with the stored one: a
    changed definition is refused (one line) unless ``extend``, which keeps every point
-   of both (the stored ones first); results of another model version are never mixed in;
+   of both (the stored ones first); a subset of the stored points is this command's
+   points (its result table has only those; the stored definition and the table files
+   keep every point); results of another model version are never mixed in;
 3. adopts run files of this sweep whose journal row was lost (a kill between the commit
    of the run file and the row), then runs the points with no result: never run, or
    interrupted, and with ``retry_failed`` also those that raised, timed out or killed
@@ -41,6 +43,7 @@ class SweepResult:
     ran: int = 0                 # points run by this invocation
     skipped: int = 0             # points that already had a result
     adopted: int = 0             # run files whose journal row was lost, taken back
+    stored: int = 0              # points of the stored definition (more than the table's for a subset)
     wall_s: float = 0.0
     startup_s: float = 0.0
     interrupted: bool = False
@@ -99,22 +102,23 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
     lock = sd.lock()
     try:
         old = sd.read_spec()
+        stored = doc  # the definition kept on disk (the table files show its points)
         if old is not None and old.get("definition") != doc["definition"]:
             if old.get("model_version") != doc["model_version"]:
                 raise SweepError(f"sweep {spec.name}: its results are from another model version "
                                  f"({old.get('model_version')}, now {doc['model_version']}); start a new sweep "
                                  f"with --name NEW (or remove {sd.path} to redo this one)")
             if {p["key"] for p in doc["points"]} <= {p["key"] for p in old["points"]} and not extend:
-                doc = old  # a subset of a stored sweep (e.g. its own command again after --extend)
+                stored = old  # a subset of the stored points (e.g. its own command again after --extend)
             elif not extend:
                 raise SweepError(f"sweep {spec.name}: the definition changed since it was started "
                                  f"({_changed(old, doc)}); rerun with --extend to add the new points, or "
                                  f"--name NEW for a separate sweep")
             else:
-                doc = _merge(old, doc)
-        doc["created"] = (old or {}).get("created", utc_now_iso())
-        doc["updated"] = utc_now_iso()
-        sd.write_spec(doc)
+                stored = doc = _merge(old, doc)
+        stored["created"] = (old or {}).get("created", utc_now_iso())
+        stored["updated"] = utc_now_iso()
+        sd.write_spec(stored)
         rows = sd.rows()
         want = {p["key"] for p in doc["points"]}
         adopted = 0
@@ -147,7 +151,7 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
                 todo.append(Task(p["key"], cfg, {"sweep": spec.name, "sweep_point": p["key"],
                                                  "overrides": _json(p["overrides"])}, text))
         res = SweepResult(spec.name, sd.path, _table.build(sd, doc, rows), skipped=len(want) - len(todo),
-                          adopted=adopted)
+                          adopted=adopted, stored=len(stored["points"]))
         done_now = [0]
         last = [0.0]
         t0 = time.perf_counter()
@@ -156,7 +160,7 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
             if force or time.perf_counter() - last[0] >= table_every:
                 sd.sync()  # (the rows appended since the last refresh, durable)
                 res.table = _table.build(sd, doc, rows)
-                _table.write(sd, res.table)
+                _table.write(sd, res.table if stored is doc else _table.build(sd, stored, rows))
                 last[0] = time.perf_counter()
 
         def on_result(key: str, row: dict) -> None:
