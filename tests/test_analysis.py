@@ -95,6 +95,31 @@ def test_cli_analyze_sweep_writes_the_map_and_strict_exits_3(tmp_path):
     assert res.exit_code == 2 and res.output.count("\n") == 1 and "k9" in res.output
 
 
+@pytest.mark.parametrize("axis, words", [
+    ("k3=100:2000:6", "START:STOP:COUNT is not the sweep grammar (Hydra's); write "
+                      "k3=100,182.056,331.445,603.418,1098.56,2000"),
+    ("rate=1000:10000:5", "write rate=1000,3250,5500,7750,10000 or rate='range(1000,10001,2250)'"),
+    ("k3=5", "one value; an axis needs several"),
+    ("+k3=1,2", "+KEY is for a fixed override"),
+    ("cutoff=1,2", "ambiguous; it names controller.pressure_filter.cutoff, controller.velocity.cutoff"),
+    ("k3=choice(1,2", "not Hydra's override grammar"),
+])
+def test_cli_analyze_sweep_refusals(axis, words):
+    res = cli("analyze", CONFIGS / "rig_ch4_pressure_tracking.yaml", "--sweep", axis)
+    assert res.exit_code == 2 and res.output.count("\n") == 1 and words in res.output, res.output
+
+
+def test_analyze_sweep_takes_the_sweep_grammar():
+    """Shorthand keys, a,b,c and range(), as hydroservo sweep reads them (no linearisation here)."""
+    from hydrocli.cli.analysis import sweep_grid
+    from hydrocli.config import load_config
+
+    cfg = load_config(CONFIGS / "rig_ch4_pressure_tracking.yaml")
+    grid = sweep_grid(cfg, ["controller.gains.k3=range(100,2001,380)", "rate=1000,2000.0"])
+    assert grid == {"controller.gains.k3": [100, 480, 860, 1240, 1620, 2000], "rate": [1000, 2000.0]}
+    assert list(sweep_grid(cfg, ["k4=sort(3000,1000)"]).items()) == [("controller.gains.k4", [1000, 3000])]
+
+
 # ---------------------------------------------------------------- bode
 
 

@@ -178,30 +178,4 @@ def predict_sweep(doc: dict, rows: list[dict]) -> SweepPrediction:
     return SweepPrediction(by_key, compared)
 
 
-def parse_sweep(text: str) -> tuple[str, list[float]]:
-    """``controller.gains.k3=100,200,500`` or ``rate=500:5000:10`` (start:stop:count, log-spaced
-    when both ends are positive and span more than a decade, else linear)."""
-    if "=" not in text:
-        raise AnalysisError(f"--sweep {text!r}: expected KEY=V1,V2,... or KEY=START:STOP:COUNT")
-    key, _, spec = text.partition("=")
-    try:
-        if ":" in spec:
-            a, b, n = spec.split(":")
-            a, b, n = float(a), float(b), int(n)
-            if n < 2:
-                raise ValueError
-            if a > 0 and b > 0 and max(a, b) / min(a, b) > 10:
-                vals = np.geomspace(a, b, n)
-            else:
-                vals = np.linspace(a, b, n)
-            return key.strip(), [float(v) for v in vals]
-        vals = [float(v) for v in spec.split(",") if v.strip()]
-        if not vals:
-            raise ValueError
-        return key.strip(), vals
-    except ValueError:
-        raise AnalysisError(f"--sweep {text!r}: expected KEY=V1,V2,... or KEY=START:STOP:COUNT "
-                            "(COUNT >= 2)") from None
-
-
-__all__ = ["analyze", "Prediction", "stability_map", "predict_cells", "measured_verdict", "predict_sweep", "SweepPrediction", "MapCell", "agreement", "with_overrides", "parse_sweep"]
+__all__ = ["analyze", "Prediction", "stability_map", "predict_cells", "measured_verdict", "predict_sweep", "SweepPrediction", "MapCell", "agreement", "with_overrides"]

@@ -85,8 +85,9 @@ def run(
     config: Annotated[Path, typer.Argument(help="Experiment YAML, e.g. configs/ch2_open_loop_sine.yaml.",
                                            show_default=False, metavar="CONFIG")],
     overrides: Annotated[Optional[list[str]], typer.Argument(
-        help="Overrides KEY=VALUE (+KEY=VALUE adds, ++KEY=VALUE sets or adds, ~KEY deletes), "
-             "e.g. plant.params.k=20000 duration=5.", show_default=False, metavar="KEY=VALUE...")] = None,
+        help="Overrides in Hydra's grammar: KEY=VALUE (+KEY=VALUE adds, ++KEY=VALUE sets or adds, ~KEY deletes), "
+             "values typed as Hydra types them (5 int, 1e3 float, true, null, [1,2], {a: 1}, 'quoted'), e.g. "
+             "plant.params.k=20000 duration=5.", show_default=False, metavar="KEY=VALUE...")] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object (run id, status, metrics).")] = False,
     runs_dir: RunsDir = None,
     progress: Annotated[bool, typer.Option(help="Progress bar on stderr (only on a terminal).")] = True,
@@ -95,7 +96,10 @@ def run(
 ):
     """Run one experiment and store it under runs/<run_id>/run.h5.
 
-    The config is validated in full first; nothing is written if it is wrong.
+    The config is validated in full first; nothing is written if it is wrong.  Overrides are
+    read by Hydra's parser; what hydroservo does not support is refused with its name:
+    a sweep (a,b / choice() / range(): hydroservo sweep), interpolation ${...},
+    key@package, glob(), shuffle(), tag().
 
     Examples:
 
@@ -714,10 +718,11 @@ def bode(
 @app.command()
 def analyze(
     config: Annotated[Path, typer.Argument(metavar="CONFIG", help="Experiment YAML.", show_default=False)],
-    overrides: Annotated[Optional[list[str]], typer.Argument(help="Dotted overrides KEY=VALUE.", metavar="KEY=VALUE...",
+    overrides: Annotated[Optional[list[str]], typer.Argument(help="Overrides KEY=VALUE (as for run).", metavar="KEY=VALUE...",
                                                              show_default=False)] = None,
-    sweep: Annotated[Optional[list[str]], typer.Option("--sweep", help="Grid axis KEY=V1,V2,... or "
-                                                       "KEY=START:STOP:COUNT (one or two).",
+    sweep: Annotated[Optional[list[str]], typer.Option("--sweep", help="Grid axis in the sweep grammar: "
+                                                       "KEY=V1,V2,... or KEY='range(start,stop,step)' (stop "
+                                                       "excluded); a key may be its last parts (k3). One or two.",
                                                        show_default=False)] = None,
     measured: Annotated[Optional[Path], typer.Option("--measured", help="Measured sweep map (CSV: the axes "
                                                      "and a verdict column) to overlay.",
@@ -737,7 +742,7 @@ def analyze(
         controller.velocity.median=false controller.pressure_filter.enabled=false
 
       hydroservo analyze configs/rig_ch4_pressure_tracking.yaml controller.velocity.estimator=true \\
-        controller.velocity.median=false --sweep controller.gains.k3=100:2000:6 --sweep rate=1000:10000:5
+        controller.velocity.median=false --sweep 'k3=range(100,2001,380)' --sweep rate=1000,2000,5000,10000
     """
     from hydrocli.cli.analysis import do_analyze
 

@@ -5,10 +5,13 @@ raises ``CommandError`` with one line for the user (exit code 2)."""
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
 import yaml
+
+from hydrocli.config.inputs import short
 
 
 class CommandError(Exception):
@@ -218,7 +221,7 @@ def do_analyze(config: Path, overrides: list[str], sweeps: list[str], out: Path 
         lines.append(f"sampled loop at {1 / p.T:g} Hz: spectral radius {p.spectral_radius:.4f} -> {verdict}")
         lines += [f"linearised with {n}" for n in p.notes]
         return lines, (3 if strict and not p.stable else 0)
-    grid = dict(S.parse_sweep(s) for s in sweeps)
+    grid = sweep_grid(cfg, sweeps)
     if len(grid) > 2:
         raise CommandError("--sweep: at most two axes (a map)")
     cells = S.stability_map(cfg, grid)
@@ -242,6 +245,52 @@ def do_analyze(config: Path, overrides: list[str], sweeps: list[str], out: Path 
     del w
     lines += [str(p) for p in written]
     return lines, 0
+
+
+_OLD_RANGE = re.compile(r"^\s*([-+]?[\d.]+(?:[eE][-+]?\d+)?):([-+]?[\d.]+(?:[eE][-+]?\d+)?):(\d+)\s*$")
+
+
+def _old_range(text: str, key: str, value) -> str | None:
+    """The message for the retired ``START:STOP:COUNT`` form (Hydra reads it as a string),
+    with the same values in the sweep grammar."""
+    m = _OLD_RANGE.match(value) if isinstance(value, str) else None
+    if m is None:
+        return None
+    a, b, n = float(m.group(1)), float(m.group(2)), int(m.group(3))
+    if n < 2:
+        return f"--sweep {short(text)}: START:STOP:COUNT is not the sweep grammar; list the values: {key}=A,B,C"
+    log = a > 0 and b > 0 and max(a, b) / min(a, b) > 10
+    vals = np.geomspace(a, b, n) if log else np.linspace(a, b, n)
+    listed = ",".join(f"{v:.6g}" for v in vals)
+    step = (b - a) / (n - 1)
+    as_range = (f" or {key}='range({a:g},{b + (1 if step > 0 else -1):g},{step:g})'"
+                if not log and all(float(v).is_integer() for v in (a, b, step)) else "")
+    return (f"--sweep {short(text)}: START:STOP:COUNT is not the sweep grammar (Hydra's); write "
+            f"{key}={listed}{as_range}")
+
+
+def sweep_grid(cfg, sweeps: list[str]) -> dict[str, list]:
+    """The ``--sweep`` axes in the sweep grammar (hydrocli.sweep.grammar: ``k3=100,500,1000``,
+    ``controller.gains.k3='range(100,2001,380)'``), keys expanded to their full path."""
+    from hydrocli.sweep import grammar
+
+    resolved = cfg.resolved()
+    grid: dict[str, list] = {}
+    for text in sweeps:
+        o = grammar.parse(text)
+        where = f"--sweep {short(text)}"
+        if not o.is_axis:
+            raise CommandError(_old_range(text, o.key, o.value) or
+                               f"{where}: one value; an axis needs several ({o.key}=100,500,1000 or "
+                               f"{o.key}='range(100,2001,380)')")
+        if o.op != "set":
+            raise CommandError(f"{where}: {o.prefix}KEY is for a fixed override (give it as one); an axis is "
+                               "KEY=V1,V2,...")
+        key = grammar.resolve_key(o.key, resolved, where)
+        if key in grid:
+            raise CommandError(f"{where}: {key} is swept twice")
+        grid[key] = list(o.values)
+    return grid
 
 
 def _measured_map(path: Path, keys: list[str]) -> dict:
