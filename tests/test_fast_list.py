@@ -21,7 +21,8 @@ from hydrocli.storage import runindex, store
 from hydrocli.backends import timing_metrics
 from hydrocli.cli import app
 
-HEAVY = ("numpy", "h5py", "yaml", "numba", "scipy", "matplotlib")
+HEAVY = ("numpy", "h5py", "yaml", "numba", "scipy", "matplotlib",
+         "hydra", "omegaconf", "antlr4")  # (hydra-core: loaded only to parse overrides)
 
 LISTS = [("list",), ("list", "-n", "2"), ("list", "--json"), ("list", "--where", "position_p2p>0", "--sort",
                                                                   "-position_p2p"),

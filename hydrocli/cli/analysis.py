@@ -251,8 +251,8 @@ _OLD_RANGE = re.compile(r"^\s*([-+]?[\d.]+(?:[eE][-+]?\d+)?):([-+]?[\d.]+(?:[eE]
 
 
 def _old_range(text: str, key: str, value) -> str | None:
-    """The message for the retired ``START:STOP:COUNT`` form (Hydra reads it as a string),
-    with the same values in the sweep grammar."""
+    """The message for ``START:STOP:COUNT``, which is not the sweep grammar (Hydra reads it
+    as a string), with the same values written in the grammar; None for any other value."""
     m = _OLD_RANGE.match(value) if isinstance(value, str) else None
     if m is None:
         return None

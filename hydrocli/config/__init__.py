@@ -456,7 +456,7 @@ SCHEMA.root = ExperimentConfig
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
-    """``a.b.c=value`` (or ``+``/``++``/``~`` forms) -> (["a","b","c"], parsed YAML value)."""
+    """``a.b.c=value`` (or ``+``/``++``/``~`` forms) -> (["a","b","c"], the value as Hydra's parser reads it)."""
     try:
         o = _ov.parse(text)
     except _ov.OverrideError as exc:
