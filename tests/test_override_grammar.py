@@ -107,7 +107,32 @@ CORPUS = [
     # packages and config groups
     "a@p=1", "a@p.q=1", "a@=1", "a/b=1", "a/b@c=x", "group/sub@pkg=opt", "a@p@q=1", "~a@p", "+a@p=1",
     "@p=1", "=5", "a..b=1", ".a=1", "a.=1", "a.b..c=1",
-]
+    # the kinds of case Hydra's own parser tests exercise: element specials, quoting, keys, functions
+    "key=c:\\foo\\a-b.txt", "key=a b c\t-\t1 2 3", "key=123abc", "key=10abc", "key=xyz_${a.b.c}",
+    "key=${env:USER,root}", "key=10_0", "key=3.1_4", "key=10e0", "key=-10e1", "key=0.0", "key=-3.14",
+    "key=/:-\\+.$*", "key=.", "key='foo \\'bar'", 'key="foo \\"bar"', "key='\t []{},=+~'",
+    'key="\t []{},=+~"', "key=\"[1,'2',3]\"", "key='שלום'", "key=value-123", "key=value-1.0",
+    "key=value-true", "key='foo , bar'", "key=[]aa", "key=[1,2,3]'", "choice=reverse", "range=1", "key=str([1,2])",
+    "list.0.bar=1", "0.foo=1", "abc10=1", "key@pkg1:pkg2=value", "key@:pkg2=value", "foo@=1", "foo@abc:=1",
+    "key={a:10,b:20}}", "key={a:[true,10]}", "key=['a b']", "key=['[a,b]']", "key=[[[a]]]", "key=[1 ]",
+    "key=${a}, ${b}, ${c}", "key=a , b", "key=a,10,3.14", "key=choice( 10 , 20 )", "key=choice(str(10))",
+    "key=range(start=1,stop=10,step=2)", "key=range(1.0, 3.14)", "key=range(1.0, 3.14, 0.1)",
+    "key=interval(start=2.72,end=3.14)", "key=tag(a,b,interval(0,1))", "key=tag(choice(a,b))",
+    "key=tag(tag1,tag2,sweep=range(1,2))", "key=sort(1)", "key=sort({a:10})", "key=sort(list=[])",
+    "key=sort(list=[1,2,3], reverse=True)", "key=sort(sweep=choice(1,2,3))", "key=sort(choice(1,2,3), reverse=True)",
+    "key=sort(range(1, 10))", "key=sort(range(9,0,-1))", "key=sort(range(1,10),reverse=True)",
+    "key=sort(sort(range(1, 10),reverse=true))", "key=sort(range(0,2,0.5))", "key=sort(range(1.5,-0.5,-0.5))",
+    "key=sort(range(0,2,0.5),reverse=true)", "key=sort(3,2,str(1))", "key=float(sort(3,2,1))",
+    "key=sort(float(3,2,1))", "key=float(float(10))", "key=shuffle(list=[1,2,3])", "key=shuffle(range(1,10))",
+    "key=shuffle(float(range(10,1))))", "key=glob(include=*)", "key=glob(include=[*])",
+    "key=glob(include=[a*, b*], exclude=c*)", "key= \tvalue \t", "key=value \t 123", "key='  foo,bar\t'",
+    "key='foo , \t\t bar'", "key=1 ,  2,\t\t3", "key=choice\t(  1\t\t )", "key=choice(\t\t1,   2, \t 3 )",
+    "key=[1  ,\t2\t],[\t3\t   ,4  ]", "key=str(\t  [  1,\t2  ]\t   )", "key=[", "key= ",
+] + [f"key={cast}({v})" for cast in ("int", "float", "bool", "str") for v in (
+    "10", "0", "10.0", "0.0", "inf", "nan", "1e6", "''", "'10'", "'10.0'", "'true'", "'false'", "'[1,2,3]'",
+    "'{a:10}'", "true", "false", "[]", "[0,1,2]", "[1,[2]]", "[a,1]", "{}", "{a:10}", "{a:[0,1,2]}",
+    "{a:10,b:xyz}", "choice(0,1)", "2,1,0", "a,'b',1,1.0,true,[a,b],{a:10}", "choice(a,b)", "choice(1,a)",
+    "interval(1.0, 2.0)", "range(1,10)", "range(1.0,10.0)")]
 
 
 def _same(a, b) -> bool:
@@ -203,7 +228,7 @@ def tally(texts) -> dict[str, Counter]:
 
 
 def test_the_corpus_covers_the_grammar():
-    assert len(CORPUS) >= 300 and len(set(CORPUS)) == len(CORPUS)
+    assert len(CORPUS) >= 500 and len(set(CORPUS)) == len(CORPUS)
     kinds = Counter()
     for t in CORPUS:
         h = _hydra(t)
@@ -220,7 +245,7 @@ def test_every_case_is_identical_or_refused_with_a_reason(mode):
     counts = Counter(r for r in results.values())
     print(f"\n{mode}: {len(CORPUS)} cases: " + ", ".join(f"{n} {k}" for k, n in sorted(counts.items())))
     assert not bad, bad
-    assert counts["identical"] > 150 and counts["refused: Hydra rejects it"] > 40
+    assert counts["identical"] > 300 and counts["refused: Hydra rejects it"] > 80
 
 
 def test_what_the_brief_names():

@@ -117,6 +117,7 @@ def import_run(path: Path, maps: list[Mapping], root: Path, time: str | None = N
                name: str | None = None, config: Path | None = None) -> Path:
     """Write the data file as a measured run under ``root``; returns the run file."""
     from hydrocli.config import ConfigError, ExperimentConfig, load_config
+    from hydrocli.config.overrides import value_text
 
     path = Path(path)
     if not maps:
@@ -159,7 +160,7 @@ def import_run(path: Path, maps: list[Mapping], root: Path, time: str | None = N
     name = name or re.sub(r"[^A-Za-z0-9_.-]", "_", path.stem) or "imported"
     if config is not None:
         try:
-            cfg = load_config(config, [f"name={name}", f"duration={n * T!r}", f"rate={rate!r}"])
+            cfg = load_config(config, [f"name={value_text(name)}", f"duration={n * T!r}", f"rate={rate!r}"])
         except ConfigError as exc:
             raise RunError(str(exc)) from None
     else:

@@ -35,6 +35,7 @@ import copy
 import difflib
 import functools
 import math
+import threading
 from dataclasses import dataclass, field
 from typing import Any, Callable, get_args, get_origin
 
@@ -47,6 +48,7 @@ _MISSING = object()
 MAX_SWEEP = 100000
 _OPS = {"CHANGE": "set", "ADD": "add", "FORCE_ADD": "force", "DEL": "delete"}
 PREFIX = {"set": "", "add": "+", "force": "++", "delete": "~"}
+_PARSING = threading.Lock()  # (one parse at a time: the functions it called are recorded)
 
 
 class OverrideError(ValueError):
@@ -137,11 +139,15 @@ def parse(text: str, sweep: bool = False) -> Override:
     sweep (``a,b,c``, ``choice()``, ``range()``): its values are ``Override.values``."""
     quoted = short(text)
     parser, rec, (ChoiceSweep, RangeSweep, IntervalSweep, Glob) = _hydra()
-    rec.used = []
-    try:
-        h = parser.parse_override(text)
-    except Exception as exc:  # Hydra's parser raises HydraException (and others from its functions)
-        why = " ".join(str(exc).split("\n")[0].split()) or type(exc).__name__
+    with _PARSING:
+        rec.used = []
+        try:
+            h, error = parser.parse_override(text), None
+        except Exception as exc:  # Hydra's parser raises HydraException (and others from its functions)
+            h, error = None, exc
+        used = list(rec.used)
+    if error is not None:
+        why = " ".join(str(error).split("\n")[0].split()) or type(error).__name__
         raise OverrideError(f"override {quoted}: not Hydra's override grammar ({why}); expected KEY=VALUE, "
                             "+KEY=VALUE, ++KEY=VALUE or ~KEY, e.g. plant.params.k=20000 (quote a value with "
                             "special characters: name='a=b')") from None
@@ -154,10 +160,10 @@ def parse(text: str, sweep: bool = False) -> Override:
                             "has no config groups (give the key's dotted path, e.g. plant.model=reduced)")
     if not key:
         raise OverrideError(f"override {quoted}: empty key; expected a dotted path like plant.params.k")
-    if "shuffle" in rec.used:
+    if "shuffle" in used:
         raise OverrideError(f"override {quoted}: shuffle() is not supported: its order is random, and a run "
                             "or a sweep must be the same every time (give the values in the order wanted)")
-    if "tag" in rec.used:
+    if "tag" in used:
         raise OverrideError(f"override {quoted}: tag() is not supported: it labels a sweep for Hydra's "
                             "sweeper plugins, which hydroservo has none of")
     path = tuple(key.split("."))
