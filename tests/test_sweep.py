@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import h5py
 import numpy as np
@@ -36,20 +37,32 @@ def test_grammar_forms():
     assert grammar.parse("a.b=range(250,2500,250)").values == tuple(range(250, 2500, 250))
     assert grammar.parse("a=range(3)").values == (0, 1, 2)
     assert grammar.parse("a=range(0,1,0.25)").values == (0.0, 0.25, 0.5, 0.75)
-    assert grammar.parse("a=range(0,0.3,0.1)").values == (0.0, 0.1, 0.2)  # no 0.30000000000000004
+    assert grammar.parse("a=range(0,0.3,0.1)").values == (0.0, 0.1, 0.2)  # Hydra's decimal arithmetic
+    assert grammar.parse("a=range (1,3)").values == (1, 2)  # a space before ( is Hydra's grammar too
     assert grammar.parse("x=choice(lpd,true)").values == ("lpd", True)
     assert grammar.parse("z=1e3,2.5e-7").values == (1000.0, 2.5e-7)  # YAML 1.1 would read 1e3 as text
+    assert grammar.parse("s=sort(3,1,2)").values == (1, 2, 3)
+    assert grammar.parse("s=sort(3,1,2,reverse=true)").values == (3, 2, 1)
+    assert grammar.parse("s=int(1.5),float(2)").values == (1, 2.0)
     o = grammar.parse("+duration=5")
-    assert o.key == "duration" and not o.is_axis and o.value == 5
-    assert grammar.parse("s='a,b'").value == "a,b"
+    assert o.key == "duration" and not o.is_axis and o.value == 5 and o.op == "add"
+    o = grammar.parse("++reference.amplitude=0.5,1")
+    assert o.op == "force" and o.values == (0.5, 1)
+    o = grammar.parse("~controller.pressure_filter")
+    assert o.op == "delete" and o.fixed_text("controller.pressure_filter") == "~controller.pressure_filter"
+    assert grammar.parse("s='a,b'").value == "a,b" and grammar.parse("s=a\\,b").value == "a,b"
+    assert grammar.parse("seed=010").value == "010" and grammar.parse("duration=1:30").value == "1:30"
 
 
 @pytest.mark.parametrize("text, words", [
     ("k3", "expected KEY=VALUE"), ("a=glob(*)", "config groups"), ("a=interval(0,1)", "optimisers"),
-    ("a=range(5,1)", "empty"), ("a=range(0,1,0)", "non-zero"), ("a=foo(1)", "unknown sweep function"),
-    ("a=1,,2", "empty value"), ("a=range(x,2)", "needs numbers")])
+    ("a=range(5,1)", "empty"), ("a=range(0,1,0)", "non-zero"), ("a=foo(1)", "Unknown function 'foo'"),
+    ("a=1,,2", "not Hydra's override grammar"), ("a=range(x,2)", "mismatch type argument start"),
+    ("a=shuffle(1,2)", "shuffle() is not supported"), ("a=tag(t,choice(1,2))", "tag() is not supported"),
+    ("~a=1,2", "takes no sweep"), ("a=${b},2", "interpolation"), ("a@pkg=1,2", "package"),
+    ("a=range(0,1000000)", "at most 100000")])
 def test_grammar_errors(text, words):
-    with pytest.raises(ConfigError, match=words):
+    with pytest.raises(ConfigError, match=re.escape(words)):
         grammar.parse(text)
 
 
@@ -65,9 +78,36 @@ def test_shorthand_keys():
         sspec.from_cli(CH4, ["k3=250"])
 
 
-def test_yaml_value_round_trips():
-    for v in (1e-7, 6.4e-7, 1e20, 0.1, 3.0, 5, "lpd", "true", True, -2.5e-12):
-        assert grammar.scalar(grammar.yaml_value(v)) == v and type(grammar.scalar(grammar.yaml_value(v))) is type(v)
+def test_point_text_round_trips():
+    """A point's override reads back (Hydra's parser) as the same value of the same type."""
+    for v in (1e-7, 6.4e-7, 1e20, 0.1, 3.0, 5, -3, "lpd", "true", "010", "1:30", "a,b", "it's", "", " x",
+              True, False, None, float("inf"), [1, "x y"], {"a": [1, 2.5]}):
+        o = grammar.parse(grammar.point_text("set", "k", v))
+        assert o.value == v and type(o.value) is type(v) and not o.is_axis
+    assert grammar.point_text("force", "a.b", 2) == "++a.b=2"
+
+
+def test_sweep_keeps_the_operation_of_each_override():
+    """~KEY deletes, ++KEY sets or adds, +KEY adds, in every point (not rewritten as KEY=)."""
+    s = sspec.from_cli(CH4, ["~controller.pressure_filter", "++k4=1000", "+plant.initial.position=0",
+                             "++reference.amplitude=1e5,2e5", "duration=0.2"])
+    assert s.fixed == ("~controller.pressure_filter", "++controller.gains.k4=1000", "+plant.initial.position=0",
+                       "duration=0.2")
+    pts = s.build()
+    assert pts[1].overrides[-1] == "++reference.amplitude=200000.0"
+    assert pts[0].cfg.controller.pressure_filter.enabled is False  # back to its default (off)
+    assert pts[0].cfg.controller.gains.k4 == 1000 and pts[1].cfg.reference.amplitude == 2e5
+
+
+def test_dry_run_lists_the_points_without_running(cli, runs_dir):
+    r = cli("sweep", REDUCED_OPEN_LOOP, "duration=0.3", "metrics.settle_time=0", "reference.amplitude=range(1,4)",
+            "--dry-run", "--runs-dir", runs_dir)
+    assert r.exit_code == 0, r.output
+    lines = r.stdout.splitlines()
+    assert lines[0] == "sweep reduced_open_loop: 3 points (dry run, nothing run); 0 already stored"
+    assert lines[1] == "  every point: duration=0.3 metrics.settle_time=0"
+    assert [ln.split()[-2:] for ln in lines[2:]] == [[f"reference.amplitude={v}", "[none]"] for v in (1, 2, 3)]
+    assert not runs_dir.exists()
 
 
 # ---------------------------------------------------------------- keys
@@ -186,7 +226,13 @@ def test_sweep_cli_runs_resumes_refuses_extends(cli, runs_dir):
     assert "definition changed since it was started (1 new point)" in r.stderr and "--extend" in r.stderr
     r = cli(*changed, "--extend")
     assert r.exit_code == 0 and "3 points" in r.stdout and "ran 1, already had 2" in r.stdout
-    assert cli(*args).exit_code == 0  # the original command is a subset of the extended sweep: fine
+    r = cli(*args)  # the original command is a subset of the extended sweep: its own points, the rest kept
+    assert r.exit_code == 0 and "sweep reduced_open_loop: done; 2 points" in r.stdout, r.output
+    assert "ran 0, already had 2" in r.stdout and "these 2 and 1 more" in r.stdout
+    assert len((sd / "table.jsonl").read_text().splitlines()) == 3  # the table files keep every stored point
+    r = cli(*args[:4], "reference.amplitude=1.5,0.5", *args[5:], "--json")
+    doc = json.loads(r.stdout)
+    assert (doc["points"], doc["stored_points"], doc["ran"]) == (2, 3, 0)
     from hydrocli.sweep import keys
 
     with pytest.MonkeyPatch.context() as mp:  # a changed model: its results are never mixed in
