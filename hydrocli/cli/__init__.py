@@ -20,7 +20,8 @@ app = typer.Typer(
     cls=cli_format.HelpGroup,
     help="Run electro-hydraulic servo experiments (after R. Liu, UIUC 1998) from YAML: "
     "simulate the thesis rig, store every signal in HDF5 under runs/, print metrics, plot "
-    "thesis-style figures.\n\nStart with:  hydroservo run configs/ch2_open_loop_sine.yaml",
+    "thesis-style figures.\n\nStart with:  hydroservo run ch2_open_loop_sine, then hydroservo plot latest "
+    "(hydroservo presets lists the shipped experiments)",
     pretty_exceptions_enable=False,
     no_args_is_help=True,
     add_completion=True,
@@ -47,6 +48,20 @@ def _root_dir(runs_dir: Optional[Path]) -> Path:
     from hydrocli.storage import runindex
 
     return runindex.resolve_root(runs_dir)
+
+
+def _config_path(config: Path) -> Path:
+    """The file a CONFIG argument means: the path, or the preset of that name (hydrocli.presets).
+    Unresolvable: the argument as given (load_config then says what is wrong, in one line)."""
+    from hydrocli import presets
+
+    try:
+        return presets.resolve(config)
+    except presets.PresetError:
+        return config
+
+
+ConfigArg = "Experiment YAML, or the name of a preset (hydroservo presets), e.g. ch2_open_loop_sine."
 
 
 def _fmt(value: float, unit: str) -> str:
@@ -82,8 +97,7 @@ def _root(ctx: typer.Context,
 
 @app.command()
 def run(
-    config: Annotated[Path, typer.Argument(help="Experiment YAML, e.g. configs/ch2_open_loop_sine.yaml.",
-                                           show_default=False, metavar="CONFIG")],
+    config: Annotated[Path, typer.Argument(help=ConfigArg, show_default=False, metavar="CONFIG")],
     overrides: Annotated[Optional[list[str]], typer.Argument(
         help="Overrides KEY=VALUE (+KEY=VALUE adds, ++KEY=VALUE sets or adds, ~KEY deletes), "
              "e.g. plant.params.k=20000 duration=5.", show_default=False, metavar="KEY=VALUE...")] = None,
@@ -95,9 +109,12 @@ def run(
 ):
     """Run one experiment and store it under runs/<run_id>/run.h5.
 
-    The config is validated in full first; nothing is written if it is wrong.
+    The config is validated in full first; nothing is written if it is wrong.  CONFIG is a
+    file or a preset's name (hydroservo presets lists them).
 
     Examples:
+
+      hydroservo run ch2_open_loop_sine
 
       hydroservo run configs/ch2_open_loop_sine.yaml
 
@@ -111,6 +128,7 @@ def run(
 
     from hydrocli.run.interrupt import before_run_line, hold_from_now
 
+    config = _config_path(config)
     try:
         cfg = load_config(config, overrides or [])
         from hydrocli.cli import output
@@ -195,7 +213,8 @@ def run(
 
 @app.command()
 def validate(
-    config: Annotated[Path, typer.Argument(help="Experiment YAML to check.", show_default=False, metavar="CONFIG")],
+    config: Annotated[Path, typer.Argument(help="Experiment YAML (or a preset's name) to check.", show_default=False,
+                                           metavar="CONFIG")],
     overrides: Annotated[Optional[list[str]], typer.Argument(help="Overrides KEY=VALUE (as for run).",
                                                              show_default=False, metavar="KEY=VALUE...")] = None,
     resolved: Annotated[bool, typer.Option("--resolved", help="Print the resolved config (all defaults).")] = False,
@@ -206,6 +225,7 @@ def validate(
     """
     from hydrocli.config import ConfigError, load_config
 
+    config = _config_path(config)
     try:
         cfg = load_config(config, overrides or [])
         from hydrocli.run import runner
@@ -222,6 +242,32 @@ def validate(
     else:
         typer.echo(f"{config}: ok ({cfg.name}: {cfg.plant.model} plant, {cfg.controller.type}, "
                    f"{cfg.reference.kind} {cfg.reference.quantity}, {cfg.duration:g} s at {cfg.rate:g} Hz)")
+
+
+@app.command("presets")
+def presets_(json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False):
+    """List the presets: the shipped experiment configs, with what each one runs.
+
+    Presets are the YAML files of the nearest configs/ folder (here or above) and those shipped
+    with the package; run one by its name.
+
+    Example:  hydroservo presets, then hydroservo run sim_ch4_pressure_tracking
+    """
+    from hydrocli import presets
+
+    found = presets.presets()
+    if json_out:
+        from hydrocli.cli.output import dumps
+
+        typer.echo(dumps({p.name: {"path": str(p.path), "description": p.description} for p in found}))
+        return
+    if not found:
+        raise _fail("no presets found (no configs/ folder here or above, and none shipped with the package)")
+    w = max(len(p.name) for p in found)
+    for p in found:
+        typer.echo(f"{p.name:<{w}}  {p.description}")
+    folders = ", ".join(sorted({str(p.path.parent) for p in found}))
+    typer.echo(f"({len(found)} presets in {folders}; run one: hydroservo run NAME)")
 
 
 @app.command("params")
@@ -259,8 +305,9 @@ def params_(set_name: Annotated[str, typer.Argument(help="Parameter set: thesis_
 
 @app.command()
 def plot(
-    run_ids: Annotated[list[str], typer.Argument(help="One run id, or several to overlay (measured vs modeled "
-                                                      "style).", show_default=False, metavar="RUN...")],
+    run_ids: Annotated[list[str], typer.Argument(help="One run id (a unique prefix, or latest: the newest run), or "
+                                                      "several to overlay (measured vs modeled style).",
+                                                 show_default=False, metavar="RUN...")],
     fmt: Annotated[str, typer.Option("--format", "-f", help="png, pdf or svg.", metavar="FORMAT")] = "png",
     out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output folder [default: "
                                                 "runs/<id>/plots/; an overlay: runs/overlays/<id>_vs_<id>/].",
@@ -274,9 +321,12 @@ def plot(
 
     Picks the figures that fit the run: control input, valve position, load pressure,
     velocity, position versus time (thesis Figs. 2.6-2.23) and the friction-velocity
-    relation (Figs. 2.2, 2.5); tracking runs add their own.
+    relation (Figs. 2.2, 2.5); tracking runs add their own.  Prints the path of every
+    figure it writes.
 
     Examples:
+
+      hydroservo plot latest
 
       hydroservo plot 20261212T081530123Z_ch2_open_loop_sine
 
@@ -359,8 +409,9 @@ def _plain_help_types() -> None:
 
 _plain_help_types()
 
-RunArg = Annotated[str, typer.Argument(help="Run id (or a unique prefix) from 'hydroservo list', or a path to "
-                                            "a run folder or its run.h5.", show_default=False, metavar="RUN")]
+RunArg = Annotated[str, typer.Argument(help="Run id (or a unique prefix) from 'hydroservo list', latest (the "
+                                            "newest run), or a path to a run folder or its run.h5.",
+                                       show_default=False, metavar="RUN")]
 JsonOut = Annotated[bool, typer.Option("--json", help="Print one JSON object (errors too: {\"error\": ...}).")]
 
 
@@ -408,6 +459,8 @@ def show(run_id: RunArg,
     Provenance: the overrides as given, the source file and its sha256, the command, git commit, host, versions.
 
     Examples:
+
+      hydroservo show latest
 
       hydroservo show 20261212T0815 --params
 

@@ -1,7 +1,8 @@
 """The experiment config language: YAML, validated in full before anything runs.
 
-``load_config(path, overrides)`` reads the file (a regular file of at most 1 MiB, through
-the bounded YAML loader of hydrocli.config.inputs), applies command-line overrides in Hydra's
+``load_config(path, overrides)`` reads the file (a path, or a bare preset name found by
+hydrocli.presets; a regular file of at most 1 MiB, through the bounded YAML loader of
+hydrocli.config.inputs), applies command-line overrides in Hydra's
 grammar (hydrocli.config.overrides: ``key=v``, ``+key=v``, ``++key=v``, ``~key``), validates
 everything with pydantic (unknown keys are errors), and returns an ``ExperimentConfig``.
 Any problem raises ``ConfigError`` whose message is one line:
@@ -24,6 +25,7 @@ from typing import Annotated, Any, Literal, Optional, Union
 import yaml
 from pydantic import BaseModel, Field, PrivateAttr, ValidationError, field_validator, model_validator
 
+from hydrocli import presets as _presets
 from hydrocli.backends.daq_config import DaqBackendConfig, _Keyed
 from hydrocli.config import overrides as _ov
 from hydrocli.model.controllers import REGISTRY
@@ -824,8 +826,13 @@ def merge_base(raw: Any, path: Path, _seen: tuple = ()) -> Any:
 
 
 def load_config(path: str | Path, overrides: list[str] | None = None) -> ExperimentConfig:
-    """Read, override and validate a YAML experiment file (``base:`` see ``merge_base``)."""
-    path = Path(path)
+    """Read, override and validate a YAML experiment file (``base:`` see ``merge_base``).
+
+    ``path`` is a file, or a bare preset name (``ch2_open_loop_sine``: hydrocli.presets)."""
+    try:
+        path = _presets.resolve(path)
+    except _presets.PresetError as exc:
+        raise ConfigError(str(exc)) from None
     raw, lines = read_yaml(path)
     if raw is None:
         raise ConfigError(f"{path}: the file is empty; a config needs at least 'name'")

@@ -109,8 +109,13 @@ def _run_dirs(root: Path) -> list[Path]:
         return []
 
 
+#: the run id that means the newest run of a runs folder (ids sort by creation time)
+LATEST = "latest"
+
+
 def find_dir(root: Path, run_id: str) -> Path:
-    """The folder of a run: its id, a unique prefix of it, or a path to the folder or its file."""
+    """The folder of a run: its id, a unique prefix of it, ``latest`` (the newest run in
+    ``root``), or a path to the folder or its file."""
     if not run_id or len(run_id) > 4 * MAX_ID or "\0" in run_id:
         raise StoreError(f"run id {_short(run_id)}: not a run id (see 'hydroservo list')")
     try:
@@ -122,6 +127,11 @@ def find_dir(root: Path, run_id: str) -> Path:
             return p
     except OSError:
         pass
+    if run_id == LATEST and not (root / LATEST).is_dir():
+        dirs = _run_dirs(root)
+        if not dirs:
+            raise StoreError(f"run 'latest': no runs in {root}/ yet (make one: hydroservo run ch2_open_loop_sine)")
+        return dirs[0]
     if "/" in run_id or "\\" in run_id or run_id in (".", "..") or run_id.startswith("."):
         raise StoreError(f"run id {_short(run_id)}: not a run id (see 'hydroservo list')")
     if len(run_id) > MAX_ID:
