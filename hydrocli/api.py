@@ -2,14 +2,14 @@
 
     from hydrocli import api
 
-    run = api.run("configs/rig_ch4_pressure_tracking.yaml", ["controller.gains.k4=1500"])
+    run = api.run("rig_ch4_pressure_tracking", ["controller.gains.k4=1500"])   # a preset, or a file
     run.status, run.metrics["rms_error_pct"], run.signal("load_pressure")
 
     table = api.sweep("sweeps/ch4_k3_k4_map.yaml")            # runs or resumes it
     table = api.sweep("configs/rig_ch4_pressure_tracking.yaml", ["k3=250,500", "k4=1000,2000"])
-    table.rows[0], table.column("rms_error_pct"), table.to_pandas()
+    table.rows[0], table.column("rms_error_pct"), table.to_pandas()   # (to_pandas: if pandas is installed)
 
-    api.load_run("20261213T0815"), api.load_runs(sweep="ch4_k3_k4_map"), api.load_table("ch4_k3_k4_map")
+    api.load_run("latest"), api.load_runs(sweep="ch4_k3_k4_map"), api.load_table("ch4_k3_k4_map")
 
 Errors are the CLI's: ``ConfigError`` (a bad config or override), ``SweepError``,
 ``StoreError``.  A script that starts a sweep on the local pool needs the usual
@@ -18,7 +18,6 @@ Errors are the CLI's: ``ConfigError`` (a bad config or override), ``SweepError``
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -31,7 +30,11 @@ from hydrocli.sweep.table import Table
 
 
 def _root(runs_dir) -> Path:
-    return Path(runs_dir if runs_dir is not None else os.environ.get("HYDROSERVO_RUNS", "runs"))
+    """The runs folder, by the CLI's rule (hydrocli.storage.runindex.resolve_root): ``runs_dir``,
+    else $HYDROSERVO_RUNS, else the nearest runs/ folder here or above, else ./runs."""
+    from hydrocli.storage.runindex import resolve_root
+
+    return resolve_root(runs_dir)
 
 
 @dataclass
@@ -128,12 +131,18 @@ def load_run(run_id: str, runs_dir=None) -> Run:
 
 
 def load_runs(runs_dir=None, sweep: str | None = None) -> list[Run]:
-    """Every stored run, newest first; only those of one sweep when ``sweep`` is given."""
+    """Every stored run, newest first; only those of one sweep when ``sweep`` is given
+    (SweepError, naming the sweeps there are, when the runs folder has no such sweep)."""
     from hydrocli.storage import store
 
-    runs = store.list_runs(_root(runs_dir))
+    root = _root(runs_dir)
+    runs = store.list_runs(root)
     if sweep is not None:
         runs = [r for r in runs if r.attrs.get("sweep") == sweep]
+        if not runs:
+            from hydrocli.sweep.run import find
+
+            find(root, sweep)  # an unknown name is an error, not an empty list
     return [_from_info(r) for r in runs]
 
 
