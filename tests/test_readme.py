@@ -1,6 +1,7 @@
-"""The README and the CLI agree: its commands run, its printed errors are what the CLI
-prints, every key of its config reference exists in the config language, and every
-documented `list --where` example parses."""
+"""The README and the CLI agree: its printed errors are what the CLI prints, its set-up,
+test and quick-start lines are what they should be, its one-page config validates, and every
+documented `list --where` example parses.  (tests/test_docs.py runs every command of the README
+and of docs/, and checks the generated config reference.)"""
 
 from __future__ import annotations
 
@@ -14,21 +15,22 @@ from conftest import ROOT
 from hydrocli.cli import app
 
 README = (ROOT / "README.md").read_text(encoding="utf-8")
+DOCS = "\n".join(p.read_text(encoding="utf-8") for p in [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))])
 
 
 def _blocks() -> list[str]:
-    # fenced blocks, any language tag, also indented inside a list item
-    return re.findall(r"^[ \t]*```[a-z]*\n(.*?)^[ \t]*```", README, re.S | re.M)
+    # fenced blocks of the README and docs/, any language tag, also indented inside a list item
+    return re.findall(r"^[ \t]*```[a-z]*\n(.*?)^[ \t]*```", DOCS, re.S | re.M)
 
 
 def _transcripts() -> list[tuple[list[str], str]]:
-    """(argv, expected first line of output) of each `$ hydroservo validate|run configs/...`
-    line in the README followed by an output line."""
+    """(argv, expected first line of output) of each `$ hydroservo validate|run CONFIG ...`
+    line of the docs followed by an output line."""
     out = []
     for block in _blocks():
         lines = block.splitlines()
         for i, line in enumerate(lines[:-1]):
-            m = re.match(r"\$ hydroservo ((?:validate|run) configs/\S+\.yaml.*)$", line)
+            m = re.match(r"\$ hydroservo ((?:validate|run) \S+.*)$", line)
             if m and not lines[i + 1].startswith("$"):
                 out.append((shlex.split(m.group(1)), lines[i + 1]))
     return out
@@ -61,45 +63,44 @@ def test_the_first_command_makes_a_venv_and_runs_a_shipped_preset(monkeypatch, t
     assert res.exit_code == 0, res.output
 
 
-def _reference_keys() -> list[str]:
-    """The keys of the README's config reference table, expanded ({a, b} and a.NAME forms)."""
-    section = README.split("## The config language", 1)[1].split("\n## ", 1)[0]
-    keys = []
-    for row in re.findall(r"^\| `([^`]+)`", section, re.M):
-        for part in re.findall(r"`([^`]+)`", "`" + row + "`"):
-            m = re.match(r"^(.*)\{(.*)\}$", part)
-            expanded = [m.group(1) + k.strip() for k in m.group(2).split(",")] if m else [part]
-            keys += [k.replace("CHANNEL", "position").replace("NAME", "k") for k in expanded]
-    return keys
+def test_the_readme_is_a_guide_of_a_few_hundred_lines():
+    assert len(README.splitlines()) <= 300
+    for heading in ("## Set up and run", "## Run the tests", "## Quick start", "## Presets", "## The config in one page",
+                    "## Sweeps", "## Running on a rig", "## Analysis", "## The Python API", "## Where to read more"):
+        assert heading in README, heading
 
 
-#: file-level directives of the loader (config.merge_base), not keys of the language
-DIRECTIVES = {"base"}
+def test_the_tests_are_run_by_one_documented_line():
+    section = README.split("## Run the tests", 1)[1].split("\n## ", 1)[0]
+    blocks = re.findall(r"^```\n(.*?)^```", section, re.S | re.M)
+    assert len(blocks) == 1 and len(blocks[0].strip().splitlines()) == 1
+    assert blocks[0].strip().startswith('pip install -e ".[test]"') and "python -m pytest -q" in blocks[0]
 
 
-@pytest.mark.parametrize("key", [k for k in _reference_keys() if k not in DIRECTIVES])
-def test_every_documented_key_exists(key):
-    from hydrocli.config import overrides
-    from hydrocli.config import SCHEMA
-
-    raw = {"name": "x", "controller": {"type": "adaptive_backstepping"}, "plant": {"initial": {}},
-           "reference": {"kind": "chirp"}}
-    if key.startswith("reference.") and key.split(".")[1] in ("file", "hold"):
-        raw["reference"] = {"kind": "table"}
-    if key.startswith("substeps_auto"):
-        raw.update(substeps="auto", substeps_auto={})  # the section exists with substeps: auto
-    if key.startswith("controller.gains.Kp") or key == "controller.gains":
-        raw["controller"] = {"type": "position_p"}
-    found = overrides.lookup(SCHEMA, raw, tuple(key.split(".")))
-    assert found.exists, (key, found.problem)
+def test_the_quick_start_ends_at_a_figure():
+    section = README.split("## Quick start", 1)[1].split("\n## ", 1)[0]
+    first = re.findall(r"^```\n(.*?)^```", section, re.S | re.M)[0].strip().splitlines()
+    assert first == ["hydroservo presets", "hydroservo run ch2_open_loop_sine", "hydroservo plot latest"]
+    assert "plots/" in section and ".png" in section
 
 
-def test_the_reference_table_names_the_keys_of_the_language():
-    """Every top-level key and section of the config language appears in the README table."""
-    from hydrocli.config import ExperimentConfig
+def test_the_presets_table_names_every_shipped_preset():
+    section = README.split("## Presets", 1)[1].split("\n## ", 1)[0]
+    named = set(re.findall(r"`([a-z0-9_]+)`", section))
+    shipped = {p.stem for p in (ROOT / "configs").glob("*.yaml")}
+    assert shipped <= named, shipped - named
 
-    documented = {k.split(".")[0] for k in _reference_keys()}
-    assert set(ExperimentConfig.model_fields) <= documented
+
+def test_the_config_page_validates(tmp_path):
+    """The README's one-page config, saved beside the presets, is a valid config."""
+    section = README.split("## The config in one page", 1)[1].split("\n## ", 1)[0]
+    text = re.findall(r"^```yaml\n(.*?)^```", section, re.S | re.M)[0]
+    import shutil
+
+    shutil.copytree(ROOT / "configs", tmp_path / "configs")
+    (tmp_path / "configs" / "my_experiment.yaml").write_text(text)
+    res = CliRunner().invoke(app, ["validate", str(tmp_path / "configs" / "my_experiment.yaml")])
+    assert res.exit_code == 0, res.output
 
 
 def _where_examples() -> list[list[str]]:
