@@ -586,7 +586,7 @@ def main(own_process: bool = False) -> None:
 @app.command()
 def watch(run_id: Annotated[str, typer.Argument(help="Run id (or a unique prefix, or a path to its run.h5), "
                                                      "from 'hydroservo list'.", show_default=False, metavar="RUN")],
-          runs_dir: RunsDir = Path("runs"),
+          runs_dir: RunsDir = None,
           interval: Annotated[float, typer.Option("--interval", min=0.05, help="Seconds between updates.")] = 0.5,
           timeout: Annotated[Optional[float], typer.Option("--timeout", min=0.0, help="Give up after this many "
                                                            "seconds (default: until the run ends).",
@@ -599,11 +599,15 @@ def watch(run_id: Annotated[str, typer.Argument(help="Run id (or a unique prefix
 
     Example (in a second terminal):  hydroservo watch 20261212T0815 --interval 1
     """
+    import importlib
+
     from hydrocli.storage import store
-    from hydrocli.cli import watch as _watch
+
+    # (the module by its full name: in this package, `watch` is this command, not hydrocli.cli.watch)
+    _watch = importlib.import_module("hydrocli.cli.watch")
 
     try:
-        path = store.find(runs_dir, run_id, started=True)  # (a run before its first hand-over too)
+        path = store.find(_root_dir(runs_dir), run_id, started=True)  # (a run before its first hand-over too)
     except store.StoreError as exc:
         raise _fail(str(exc))
     tty = sys.stdout.isatty()
@@ -663,7 +667,7 @@ def import_(
                                                 show_default=False)] = None,
     config: Annotated[Optional[Path], typer.Option("--config", help="A config describing the rig (plant "
                                                    "parameters).", show_default=False)] = None,
-    runs_dir: RunsDir = Path("runs"),
+    runs_dir: RunsDir = None,
 ):
     """Import rig data (CSV or .mat) as a run of kind 'measured'.
 
@@ -676,7 +680,7 @@ def import_(
     """
     from hydrocli.cli.analysis import do_import
 
-    _analysis(do_import, data, maps, runs_dir, time, rate, name, config)
+    _analysis(do_import, data, maps, _root_dir(runs_dir), time, rate, name, config)
 
 
 @app.command()
@@ -692,7 +696,7 @@ def compare(
                                                   show_default=False)] = None,
     overrides: Annotated[Optional[list[str]], typer.Option("--set", help="Override for --rerun, KEY=VALUE.",
                                                            show_default=False)] = None,
-    out: Out = None, fmt: Fmt = "png", json_out: Json = False, runs_dir: RunsDir = Path("runs"),
+    out: Out = None, fmt: Fmt = "png", json_out: Json = False, runs_dir: RunsDir = None,
 ):
     """Compare runs: metrics side by side, fit metrics, overlays with a difference panel.
 
@@ -708,7 +712,7 @@ def compare(
     """
     from hydrocli.cli.analysis import do_compare
 
-    _analysis(do_compare, run_ids, runs_dir, window, signals, rerun, overrides or [], out, fmt, json_out,
+    _analysis(do_compare, run_ids, _root_dir(runs_dir), window, signals, rerun, overrides or [], out, fmt, json_out,
               json_out=json_out)
 
 
@@ -720,7 +724,7 @@ def identify(
                                       "(alpha, beta, gamma).")] = "all",
     velocity: Annotated[str, typer.Option("--velocity", help="auto (the sim's true velocity if logged) or "
                                           "measured (differentiate the measured position).")] = "auto",
-    out: Out = None, fmt: Fmt = "png", json_out: Json = False, runs_dir: RunsDir = Path("runs"),
+    out: Out = None, fmt: Fmt = "png", json_out: Json = False, runs_dir: RunsDir = None,
 ):
     """Identify m, k, F_offset, friction and alpha, beta, gamma (eq. 2.3) with 95 % intervals.
 
@@ -731,7 +735,7 @@ def identify(
     """
     from hydrocli.cli.analysis import do_identify
 
-    _analysis(do_identify, run_id, runs_dir, window, what, velocity, out, fmt, json_out, json_out=json_out)
+    _analysis(do_identify, run_id, _root_dir(runs_dir), window, what, velocity, out, fmt, json_out, json_out=json_out)
 
 
 @app.command()
@@ -745,7 +749,7 @@ def bode(
     nperseg: Annotated[Optional[int], typer.Option("--nperseg", min=16, help="Welch segment length [samples].",
                                                    show_default=False)] = None,
     window: Window = None, out: Out = None, fmt: Fmt = "png", json_out: Json = False,
-    runs_dir: RunsDir = Path("runs"),
+    runs_dir: RunsDir = None,
 ):
     """Frequency response between two logged signals, with coherence, against the linearised model.
 
@@ -760,7 +764,7 @@ def bode(
     """
     from hydrocli.cli.analysis import do_bode
 
-    _analysis(do_bode, run_id, runs_dir, window, input, output, fmax, nperseg, out, fmt, json_out,
+    _analysis(do_bode, run_id, _root_dir(runs_dir), window, input, output, fmax, nperseg, out, fmt, json_out,
               json_out=json_out)
 
 
@@ -808,7 +812,7 @@ def export(
                                                          "[default: all].", show_default=False)] = None,
     window: Annotated[Optional[str], typer.Option("--window", "-w", help="Time window T0:T1 in s "
                                                   "[default: the whole record].", show_default=False)] = None,
-    runs_dir: RunsDir = Path("runs"),
+    runs_dir: RunsDir = None,
 ):
     """Export a run as CSV, MATLAB .mat or NetCDF.
 
@@ -819,7 +823,7 @@ def export(
     """
     from hydrocli.cli.analysis import do_export
 
-    _analysis(do_export, run_id, runs_dir, fmt, out, window or "-inf:inf", signals)
+    _analysis(do_export, run_id, _root_dir(runs_dir), fmt, out, window or "-inf:inf", signals)
 
 
 cli_format.polish(app)
