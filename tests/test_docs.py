@@ -4,7 +4,8 @@
   fresh folder that holds what a checkout holds (configs/, sweeps/, docs/example_rig_data.csv),
   each file's blocks in order (a later command may use an earlier one's run as ``latest``).
   A ``$ `` line followed by ``error: ...`` must fail with exit code 2 and print that line; one
-  followed by other output must print output that starts with the same word; ``$ echo $?``
+  followed by other output must print output that starts with the same word (a path: the same
+  file name); ``$ echo $?``
   followed by a number checks the exit code of the command before it; any other command must
   exit 0.  Python blocks run too, unless they import a package hydroservo does not install.
   The few commands that cannot run inside the test suite are listed in SKIPPED with the test
@@ -202,7 +203,8 @@ def _run_file(name: str, tmp_path: Path) -> None:
                 continue
             assert res.returncode == (st.rc if st.rc is not None else 0), what
             if st.output is not None and st.output != "...":
-                assert res.stdout.split()[:1] == st.output.split()[:1], what
+                got, want = (res.stdout.split() or [""])[0], st.output.split()[0]
+                assert got == want or ("/" in want and Path(got).name == Path(want).name), what
             if re.match(r"hydroservo plot\b", cmd) and "--format" not in cmd:
                 pngs = res.stdout.split()
                 assert pngs and all(p.endswith(".png") and Path(tmp_path, p).is_file() for p in pngs), what

@@ -80,8 +80,9 @@ def test_presets_lists_a_local_folder_first(tmp_path, monkeypatch):
 def test_latest_is_the_newest_run(tmp_path):
     for rid in ("20261201T000000000Z_a", "20261203T000000000Z_c", "20261202T000000000Z_b"):
         (tmp_path / rid).mkdir()
-    (tmp_path / "sweeps").mkdir()
-    (tmp_path / "overlays").mkdir()
+        (tmp_path / rid / "run.h5").write_bytes(b"")
+    for other in ("sweeps", "overlays", "analyze", "zz_not_a_run"):  # folders that hold no run
+        (tmp_path / other).mkdir()
     assert runindex.find_dir(tmp_path, "latest").name == "20261203T000000000Z_c"
     with pytest.raises(runindex.StoreError, match="no runs in .* yet"):
         runindex.find_dir(tmp_path / "empty", "latest")

@@ -128,7 +128,8 @@ def find_dir(root: Path, run_id: str) -> Path:
     except OSError:
         pass
     if run_id == LATEST and not (root / LATEST).is_dir():
-        dirs = _run_dirs(root)
+        # (only folders that hold a run: other tools keep their own folders here too)
+        dirs = [d for d in _run_dirs(root) if any((d / f).exists() for f in (FILENAME, FILENAME + ".partial", START))]
         if not dirs:
             raise StoreError(f"run 'latest': no runs in {root}/ yet (make one: hydroservo run ch2_open_loop_sine)")
         return dirs[0]
