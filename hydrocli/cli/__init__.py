@@ -20,7 +20,8 @@ app = typer.Typer(
     cls=cli_format.HelpGroup,
     help="Run electro-hydraulic servo experiments (after R. Liu, UIUC 1998) from YAML: "
     "simulate the thesis rig, store every signal in HDF5 under runs/, print metrics, plot "
-    "thesis-style figures.\n\nStart with:  hydroservo run configs/ch2_open_loop_sine.yaml",
+    "thesis-style figures.\n\nStart with:  hydroservo run ch2_open_loop_sine, then hydroservo plot latest "
+    "(hydroservo presets lists the shipped experiments)",
     pretty_exceptions_enable=False,
     no_args_is_help=True,
     add_completion=True,
@@ -47,6 +48,20 @@ def _root_dir(runs_dir: Optional[Path]) -> Path:
     from hydrocli import storage  # (here, not at the top: --help needs none of the store)
 
     return storage.resolve_root(runs_dir)
+
+
+def _config_path(config: Path) -> Path:
+    """The file a CONFIG argument means: the path, or the preset of that name (hydrocli.presets).
+    Unresolvable: the argument as given (load_config then says what is wrong, in one line)."""
+    from hydrocli import presets
+
+    try:
+        return presets.resolve(config)
+    except presets.PresetError:
+        return config
+
+
+ConfigArg = "Experiment YAML, or the name of a preset (hydroservo presets), e.g. ch2_open_loop_sine."
 
 
 def _fmt(value: float, unit: str) -> str:
@@ -82,8 +97,7 @@ def _root(ctx: typer.Context,
 
 @app.command()
 def run(
-    config: Annotated[Path, typer.Argument(help="Experiment YAML, e.g. configs/ch2_open_loop_sine.yaml.",
-                                           show_default=False, metavar="CONFIG")],
+    config: Annotated[Path, typer.Argument(help=ConfigArg, show_default=False, metavar="CONFIG")],
     overrides: Annotated[Optional[list[str]], typer.Argument(
         help="Overrides in Hydra's grammar: KEY=VALUE (+KEY=VALUE adds, ++KEY=VALUE sets or adds, ~KEY deletes), "
              "values typed as Hydra types them (5 int, 1e3 float, true, null, [1,2], {a: 1}, 'quoted'), e.g. "
@@ -96,12 +110,15 @@ def run(
 ):
     """Run one experiment and store it under runs/<run_id>/run.h5.
 
-    The config is validated in full first; nothing is written if it is wrong.  Overrides are
-    read by Hydra's parser; what hydroservo does not support is refused with its name:
-    a sweep (a,b / choice() / range(): hydroservo sweep), interpolation ${...},
-    key@package, glob(), shuffle(), tag().
+    The config is validated in full first; nothing is written if it is wrong.  CONFIG is a
+    file or a preset's name (hydroservo presets lists them).  Overrides are read by Hydra's
+    parser; what hydroservo does not support is refused with its name: a sweep (a,b /
+    choice() / range(): hydroservo sweep), interpolation ${...}, key@package, glob(),
+    shuffle(), tag().
 
     Examples:
+
+      hydroservo run ch2_open_loop_sine
 
       hydroservo run configs/ch2_open_loop_sine.yaml
 
@@ -115,6 +132,7 @@ def run(
 
     from hydrocli.run.interrupt import before_run_line, hold_from_now
 
+    config = _config_path(config)
     try:
         cfg = load_config(config, overrides or [])
         from hydrocli.cli import output
@@ -198,7 +216,8 @@ def run(
 
 @app.command()
 def validate(
-    config: Annotated[Path, typer.Argument(help="Experiment YAML to check.", show_default=False, metavar="CONFIG")],
+    config: Annotated[Path, typer.Argument(help="Experiment YAML (or a preset's name) to check.", show_default=False,
+                                           metavar="CONFIG")],
     overrides: Annotated[Optional[list[str]], typer.Argument(help="Overrides KEY=VALUE (as for run).",
                                                              show_default=False, metavar="KEY=VALUE...")] = None,
     resolved: Annotated[bool, typer.Option("--resolved", help="Print the resolved config (all defaults).")] = False,
@@ -209,6 +228,7 @@ def validate(
     """
     from hydrocli.config import ConfigError, load_config
 
+    config = _config_path(config)
     try:
         cfg = load_config(config, overrides or [])
         from hydrocli.run import runner
@@ -225,6 +245,32 @@ def validate(
     else:
         typer.echo(f"{config}: ok ({cfg.name}: {cfg.plant.model} plant, {cfg.controller.type}, "
                    f"{cfg.reference.kind} {cfg.reference.quantity}, {cfg.duration:g} s at {cfg.rate:g} Hz)")
+
+
+@app.command("presets")
+def presets_(json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False):
+    """List the presets: the shipped experiment configs, with what each one runs.
+
+    Presets are the YAML files of the nearest configs/ folder (here or above) and those shipped
+    with the package; run one by its name.
+
+    Example:  hydroservo presets, then hydroservo run sim_ch4_pressure_tracking
+    """
+    from hydrocli import presets
+
+    found = presets.presets()
+    if json_out:
+        from hydrocli.cli.output import dumps
+
+        typer.echo(dumps({p.name: {"path": str(p.path), "description": p.description} for p in found}))
+        return
+    if not found:
+        raise _fail("no presets found (no configs/ folder here or above, and none shipped with the package)")
+    w = max(len(p.name) for p in found)
+    for p in found:
+        typer.echo(f"{p.name:<{w}}  {p.description}")
+    folders = ", ".join(sorted({str(p.path.parent) for p in found}))
+    typer.echo(f"({len(found)} presets in {folders}; run one: hydroservo run NAME)")
 
 
 @app.command("params")
@@ -262,8 +308,9 @@ def params_(set_name: Annotated[str, typer.Argument(help="Parameter set: thesis_
 
 @app.command()
 def plot(
-    run_ids: Annotated[list[str], typer.Argument(help="One run id, or several to overlay (measured vs modeled "
-                                                      "style).", show_default=False, metavar="RUN...")],
+    run_ids: Annotated[list[str], typer.Argument(help="One run id (a unique prefix, or latest: the newest run), or "
+                                                      "several to overlay (measured vs modeled style).",
+                                                 show_default=False, metavar="RUN...")],
     fmt: Annotated[str, typer.Option("--format", "-f", help="png, pdf or svg.", metavar="FORMAT")] = "png",
     out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output folder [default: "
                                                 "runs/<id>/plots/; an overlay: runs/overlays/<id>_vs_<id>/].",
@@ -277,9 +324,12 @@ def plot(
 
     Picks the figures that fit the run: control input, valve position, load pressure,
     velocity, position versus time (thesis Figs. 2.6-2.23) and the friction-velocity
-    relation (Figs. 2.2, 2.5); tracking runs add their own.
+    relation (Figs. 2.2, 2.5); tracking runs add their own.  Prints the path of every
+    figure it writes.
 
     Examples:
+
+      hydroservo plot latest
 
       hydroservo plot 20261212T081530123Z_ch2_open_loop_sine
 
@@ -362,8 +412,9 @@ def _plain_help_types() -> None:
 
 _plain_help_types()
 
-RunArg = Annotated[str, typer.Argument(help="Run id (or a unique prefix) from 'hydroservo list', or a path to "
-                                            "a run folder or its run.h5.", show_default=False, metavar="RUN")]
+RunArg = Annotated[str, typer.Argument(help="Run id (or a unique prefix) from 'hydroservo list', latest (the "
+                                            "newest run), or a path to a run folder or its run.h5.",
+                                       show_default=False, metavar="RUN")]
 JsonOut = Annotated[bool, typer.Option("--json", help="Print one JSON object (errors too: {\"error\": ...}).")]
 
 
@@ -411,6 +462,8 @@ def show(run_id: RunArg,
     Provenance: the overrides as given, the source file and its sha256, the command, git commit, host, versions.
 
     Examples:
+
+      hydroservo show latest
 
       hydroservo show 20261212T0815 --params
 
@@ -536,7 +589,7 @@ def main(own_process: bool = False) -> None:
 @app.command()
 def watch(run_id: Annotated[str, typer.Argument(help="Run id (or a unique prefix, or a path to its run.h5), "
                                                      "from 'hydroservo list'.", show_default=False, metavar="RUN")],
-          runs_dir: RunsDir = Path("runs"),
+          runs_dir: RunsDir = None,
           interval: Annotated[float, typer.Option("--interval", min=0.05, help="Seconds between updates.")] = 0.5,
           timeout: Annotated[Optional[float], typer.Option("--timeout", min=0.0, help="Give up after this many "
                                                            "seconds (default: until the run ends).",
@@ -553,7 +606,7 @@ def watch(run_id: Annotated[str, typer.Argument(help="Run id (or a unique prefix
     from hydrocli.cli.watch import EXIT, watch as follow  # (hydrocli.cli.watch: this function's name)
 
     try:
-        path = storage.find(runs_dir, run_id, started=True)  # (a run before its first hand-over too)
+        path = storage.find(_root_dir(runs_dir), run_id, started=True)  # (a run before its first hand-over too)
     except storage.StoreError as exc:
         raise _fail(str(exc))
     tty = sys.stdout.isatty()
@@ -613,7 +666,7 @@ def import_(
                                                 show_default=False)] = None,
     config: Annotated[Optional[Path], typer.Option("--config", help="A config describing the rig (plant "
                                                    "parameters).", show_default=False)] = None,
-    runs_dir: RunsDir = Path("runs"),
+    runs_dir: RunsDir = None,
 ):
     """Import rig data (CSV or .mat) as a run of kind 'measured'.
 
@@ -626,7 +679,7 @@ def import_(
     """
     from hydrocli.cli.analysis import do_import
 
-    _analysis(do_import, data, maps, runs_dir, time, rate, name, config)
+    _analysis(do_import, data, maps, _root_dir(runs_dir), time, rate, name, config)
 
 
 @app.command()
@@ -642,7 +695,7 @@ def compare(
                                                   show_default=False)] = None,
     overrides: Annotated[Optional[list[str]], typer.Option("--set", help="Override for --rerun, KEY=VALUE.",
                                                            show_default=False)] = None,
-    out: Out = None, fmt: Fmt = "png", json_out: Json = False, runs_dir: RunsDir = Path("runs"),
+    out: Out = None, fmt: Fmt = "png", json_out: Json = False, runs_dir: RunsDir = None,
 ):
     """Compare runs: metrics side by side, fit metrics, overlays with a difference panel.
 
@@ -658,7 +711,7 @@ def compare(
     """
     from hydrocli.cli.analysis import do_compare
 
-    _analysis(do_compare, run_ids, runs_dir, window, signals, rerun, overrides or [], out, fmt, json_out,
+    _analysis(do_compare, run_ids, _root_dir(runs_dir), window, signals, rerun, overrides or [], out, fmt, json_out,
               json_out=json_out)
 
 
@@ -670,7 +723,7 @@ def identify(
                                       "(alpha, beta, gamma).")] = "all",
     velocity: Annotated[str, typer.Option("--velocity", help="auto (the sim's true velocity if logged) or "
                                           "measured (differentiate the measured position).")] = "auto",
-    out: Out = None, fmt: Fmt = "png", json_out: Json = False, runs_dir: RunsDir = Path("runs"),
+    out: Out = None, fmt: Fmt = "png", json_out: Json = False, runs_dir: RunsDir = None,
 ):
     """Identify m, k, F_offset, friction and alpha, beta, gamma (eq. 2.3) with 95 % intervals.
 
@@ -681,7 +734,7 @@ def identify(
     """
     from hydrocli.cli.analysis import do_identify
 
-    _analysis(do_identify, run_id, runs_dir, window, what, velocity, out, fmt, json_out, json_out=json_out)
+    _analysis(do_identify, run_id, _root_dir(runs_dir), window, what, velocity, out, fmt, json_out, json_out=json_out)
 
 
 @app.command()
@@ -695,7 +748,7 @@ def bode(
     nperseg: Annotated[Optional[int], typer.Option("--nperseg", min=16, help="Welch segment length [samples].",
                                                    show_default=False)] = None,
     window: Window = None, out: Out = None, fmt: Fmt = "png", json_out: Json = False,
-    runs_dir: RunsDir = Path("runs"),
+    runs_dir: RunsDir = None,
 ):
     """Frequency response between two logged signals, with coherence, against the linearised model.
 
@@ -710,7 +763,7 @@ def bode(
     """
     from hydrocli.cli.analysis import do_bode
 
-    _analysis(do_bode, run_id, runs_dir, window, input, output, fmax, nperseg, out, fmt, json_out,
+    _analysis(do_bode, run_id, _root_dir(runs_dir), window, input, output, fmax, nperseg, out, fmt, json_out,
               json_out=json_out)
 
 
@@ -759,7 +812,7 @@ def export(
                                                          "[default: all].", show_default=False)] = None,
     window: Annotated[Optional[str], typer.Option("--window", "-w", help="Time window T0:T1 in s "
                                                   "[default: the whole record].", show_default=False)] = None,
-    runs_dir: RunsDir = Path("runs"),
+    runs_dir: RunsDir = None,
 ):
     """Export a run as CSV, MATLAB .mat or NetCDF.
 
@@ -770,7 +823,7 @@ def export(
     """
     from hydrocli.cli.analysis import do_export
 
-    _analysis(do_export, run_id, runs_dir, fmt, out, window or "-inf:inf", signals)
+    _analysis(do_export, run_id, _root_dir(runs_dir), fmt, out, window or "-inf:inf", signals)
 
 
 cli_format.polish(app)
