@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 from conftest import ROOT
 from hydrocli import presets
 from hydrocli.cli import app
-from hydrocli.storage import runindex
+from hydrocli import storage
 
 SHIPPED = sorted(p.stem for p in (ROOT / "configs").glob("*.yaml"))
 
@@ -83,9 +83,9 @@ def test_latest_is_the_newest_run(tmp_path):
         (tmp_path / rid / "run.h5").write_bytes(b"")
     for other in ("sweeps", "overlays", "analyze", "zz_not_a_run"):  # folders that hold no run
         (tmp_path / other).mkdir()
-    assert runindex.find_dir(tmp_path, "latest").name == "20261203T000000000Z_c"
-    with pytest.raises(runindex.StoreError, match="no runs in .* yet"):
-        runindex.find_dir(tmp_path / "empty", "latest")
+    assert storage.find_dir(tmp_path, "latest").name == "20261203T000000000Z_c"
+    with pytest.raises(storage.StoreError, match="no runs in .* yet"):
+        storage.find_dir(tmp_path / "empty", "latest")
 
 
 def test_plot_latest_and_show_latest(tmp_path, monkeypatch):
