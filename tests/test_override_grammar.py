@@ -271,3 +271,25 @@ def test_fuzz_never_mismatches(tail, head):
     for sweep in (False, True):
         r = classify(text, sweep)
         assert not r.startswith("mismatch"), (text, sweep, r)
+
+
+@pytest.mark.parametrize("command, override, words", [
+    ("run", "duration=choice(1,2)", "a sweep (choice()) is for hydroservo sweep"),
+    ("run", "seed=${oc.env:SEED}", "interpolation ${...} is not supported"),
+    ("validate", "plant@pkg.model=reduced", "a package (key@pkg.model) is not supported"),
+    ("validate", "seed=shuffle([1,2])", "shuffle() is not supported"),
+    ("validate", "reference.amplitude=1:30", "reference.amplitude: expected a number, got '1:30'"),
+    ("sweep", "duration=glob(*)", "glob() selects Hydra config groups"),
+    ("sweep", "seed=interval(0,1)", "interval() is for optimisers"),
+    ("sweep", "~seed=1,2", "it takes no sweep"),
+])
+def test_commands_refuse_in_one_line(runs_dir, command, override, words):
+    from typer.testing import CliRunner
+
+    from conftest import OPEN_LOOP_SINE
+    from hydrocli.cli import app
+
+    extra = ["--runs-dir", str(runs_dir)] if command in ("run", "sweep") else []
+    res = CliRunner().invoke(app, [command, str(OPEN_LOOP_SINE), override, *extra])
+    assert res.exit_code == 2 and res.stderr.count("\n") == 1 and words in res.stderr, res.output
+    assert not runs_dir.exists()

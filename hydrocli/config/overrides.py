@@ -91,9 +91,9 @@ class Schema:
 def _hydra():
     """Hydra's override parser, with its functions recording which ones a text calls.
 
-    Imported here, not at the top: hydra-core (with omegaconf and the ANTLR runtime) takes
-    ~0.2 s to import, and only a command given overrides needs it (``hydroservo list``,
-    ``show`` and ``--help`` stay fast)."""
+    Imported here, not at the top: hydra-core (with omegaconf and the ANTLR runtime, ~130
+    modules) costs about 0.12 s of CPU to import, and only a command given overrides needs
+    it (``hydroservo list``, ``show`` and ``--help`` stay fast)."""
     from hydra._internal.grammar.functions import Functions
     from hydra.core.override_parser.overrides_parser import OverridesParser, create_functions
     from hydra.core.override_parser.types import ChoiceSweep, Glob, IntervalSweep, RangeSweep
