@@ -73,8 +73,12 @@ def test_the_readme_is_a_guide_of_a_few_hundred_lines():
 def test_the_tests_are_run_by_one_documented_line():
     section = README.split("## Run the tests", 1)[1].split("\n## ", 1)[0]
     blocks = re.findall(r"^```\n(.*?)^```", section, re.S | re.M)
-    assert len(blocks) == 1 and len(blocks[0].strip().splitlines()) == 1
-    assert blocks[0].strip().startswith('pip install -e ".[test]"') and "python -m pytest -q" in blocks[0]
+    assert len(blocks) == 2 and all(len(b.strip().splitlines()) == 1 for b in blocks)
+    full, fast = blocks[0].strip(), blocks[1].strip()
+    assert full == 'pip install -c constraints.txt -e ".[test]" && python -m pytest -q'
+    assert fast == 'python -m pytest -q -m "not slow"'
+    ci = (ROOT / ".ci" / "run").read_text().splitlines()
+    assert ci[-1] == full, "the last line of .ci/run is the README's test command"
 
 
 def test_the_quick_start_ends_at_a_figure():
