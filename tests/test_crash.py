@@ -5,6 +5,7 @@ SIGTERM at a random moment gives one line, exit 130, and an ``interrupted`` run 
 
 from __future__ import annotations
 
+import importlib
 import os
 import signal
 import subprocess
@@ -205,7 +206,7 @@ runner.execute(load_config({str(OPEN_LOOP_SINE)!r}, ["duration=30"]), Path({str(
     with pytest.raises(store.StoreError, match="stored no rows .crashed before its first hand-over"):
         store.load_signals(run / "run.h5")
     # watch says so too, at once (it used to retry, then call it not a readable run)
-    from hydrocli.cli import watch
+    watch = importlib.import_module("hydrocli.cli.watch")  # (``from hydrocli.cli import watch`` is the command)
 
     lines = []
     snap = watch.watch(run / "run.h5", lines.append, interval=0.01, timeout=5.0)

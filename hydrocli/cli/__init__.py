@@ -6,6 +6,7 @@ Exit codes: 0 ok, 1 run failed, 2 usage or config error, 3 sweep partly failed,
 
 from __future__ import annotations
 
+import importlib
 import sys
 from pathlib import Path
 from typing import Annotated, Optional
@@ -547,7 +548,7 @@ def watch(run_id: Annotated[str, typer.Argument(help="Run id (or a unique prefix
     Example (in a second terminal):  hydroservo watch 20261212T0815 --interval 1
     """
     from hydrocli.storage import store
-    from hydrocli.cli import watch as _watch
+    _watch = importlib.import_module("hydrocli.cli.watch")  # (by its full name: hydrocli.cli.watch is this command)
 
     try:
         path = store.find(runs_dir, run_id, started=True)  # (a run before its first hand-over too)
