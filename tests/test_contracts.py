@@ -20,6 +20,7 @@ from hydrocli.config import load_config, validate_dict
 from hydrocli.model.controllers import REGISTRY, Controller
 from hydrocli.model.params import PlantParams
 from hydrocli.model.plants import MODELS, integrator, pack
+from hydrocli.model.plants.initial import initial_state
 
 P = PlantParams()
 T = 1e-3
@@ -31,7 +32,7 @@ ENGINE_NAMES = {"t", "reference", "reference_rate", "command"}
 def _x0(model: str) -> np.ndarray:
     """The runner's ``initial: equilibrium`` state of the model."""
     cfg = load(REDUCED_OPEN_LOOP, f"plant.model={model}")
-    return runner.initial_state(cfg, cfg.plant.parameters())
+    return initial_state(cfg, cfg.plant.parameters())
 
 
 def test_plant_registry_matches_the_config_language():

@@ -29,28 +29,9 @@ from hydrocli.run.engine import BLOCK, COMPLETE, FAILED, INTERRUPTED, LoopResult
     signal_specs
 from hydrocli.run.interrupt import Guard, Interrupted
 from hydrocli.model.params import PlantParams
-from hydrocli.model.plants.integrator import N_STATE
-from hydrocli.model.plants.operating_point import operating_point
+from hydrocli.model.plants.initial import initial_state
 from hydrocli.model.references import Reference
 from hydrocli.storage.stream import FileSink
-
-
-def initial_state(cfg: ExperimentConfig, P: PlantParams) -> np.ndarray:
-    """Plant state at t = 0.  ``equilibrium``: at rest with PL = 0 and xv = 0, the spring
-    balancing the force offset (linear spring), or clear of a contact spring."""
-    x0 = np.zeros(N_STATE)
-    init = cfg.plant.initial
-    if init == "operating_point":
-        return operating_point(P, cfg.plant.model, cfg.reference.quantity, cfg.reference.offset)
-    if init == "equilibrium":
-        if cfg.plant.model == "detailed":
-            if cfg.plant.spring == "linear" and P.k > 0:
-                x0[0] = P.x_s + P.F_offset / P.k
-            else:
-                x0[0] = min(0.0, P.x_s)
-        return x0
-    x0[0], x0[1], x0[2], x0[3] = init.position, init.velocity, init.load_pressure, init.valve_position
-    return x0
 
 
 def reference(cfg: ExperimentConfig) -> Reference:

@@ -65,7 +65,7 @@ class Rig:
     def __init__(self, cfg, log_path: str | None = None, quiet: bool = False):
         from hydrocli.model import sensors
         from hydrocli.model.plants import MODELS, integrator, pack
-        from hydrocli.run.runner import initial_state
+        from hydrocli.model.plants.initial import initial_state
 
         self._integrator, self._measure = integrator, sensors.measure
         P = cfg.plant.parameters()
