@@ -17,6 +17,7 @@ import pytest
 from typer.testing import CliRunner
 
 from conftest import OPEN_LOOP_SINE, ROOT, short
+from hydrocli.backends import registry
 from hydrocli.run import runner
 from hydrocli.storage import store
 from hydrocli.cli import app
@@ -37,8 +38,8 @@ def _count_creates(monkeypatch) -> list:
 
 def test_a_short_sim_run_writes_only_its_final_file(tmp_path, monkeypatch):
     made = _count_creates(monkeypatch)
-    cfg = load_config(OPEN_LOOP_SINE)  # the 10-s preset: 10 000 ticks, within one SIM_BLOCK
-    assert cfg.n_ticks <= runner.SIM_BLOCK
+    cfg = load_config(OPEN_LOOP_SINE)  # the 10-s preset: 10 000 ticks, within one hand-over of the sim traits
+    assert cfg.n_ticks <= registry.traits("sim").block
     out = runner.execute(cfg, tmp_path)
     assert made == []  # no streamed (SWMR) file at all
     assert out.status == "complete"

@@ -18,6 +18,7 @@ import pytest
 from typer.testing import CliRunner
 
 from conftest import CLOSED_LOOP_SINE, CONFIGS, OPEN_LOOP_SINE, REDUCED_OPEN_LOOP, short
+from hydrocli.backends import registry
 from hydrocli.run import runner
 from hydrocli.storage import store
 from hydrocli.backends import BackendFault
@@ -388,7 +389,7 @@ def _live_writer(run_dir, cfg):
     ex = runner.build(cfg)
     specs = signal_specs(ex.backend, ex.controller, ex.ref_unit)
     run_dir.mkdir(parents=True)
-    return store.RunWriter(run_dir, runner._start_attrs(cfg, run_dir.name), specs, {}), len(specs)
+    return store.RunWriter(run_dir, runner._start_attrs(cfg, ex.traits, run_dir.name), specs, {}), len(specs)
 
 
 def test_a_file_being_written_reads_running_and_a_dead_writer_crashed(tmp_path):
@@ -563,7 +564,7 @@ def test_when_the_fallback_fails_too_the_rows_so_far_are_kept_and_the_run_fails(
     (run,) = [d for d in runs.iterdir() if not d.name.startswith(".")]  # (not the index)
     info = store.info(runs, run.name)
     assert info.attrs["status"] == "failed" and "StorageError" in info.attrs["reason"]
-    assert int(info.attrs["ticks"]) == runner.SIM_BLOCK == 16384  # the block stored before the failure
+    assert int(info.attrs["ticks"]) == registry.traits("sim").block == 16384  # the block stored before the failure
     assert not list(fallback.iterdir())
 
 

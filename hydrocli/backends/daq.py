@@ -27,8 +27,8 @@ import sys
 
 import numpy as np
 
-from hydrocli.backends import BackendFault
-from hydrocli.backends.drivers import HARDWARE, DriverError
+from hydrocli.backends import BackendFault, registry
+from hydrocli.backends.drivers import HARDWARE, DriverError, make_driver
 from hydrocli.backends.pacing import Pacer, clock, realtime
 from hydrocli.model.layout import layout
 
@@ -197,3 +197,16 @@ class DaqBackend:
         except Exception:  # noqa: BLE001
             pass
         return out
+
+
+def from_config(cfg, P) -> DaqBackend:
+    """The daq backend of an experiment config: its ``backend`` section's driver, not opened
+    yet (``begin`` opens it).  The plant parameters P are the model's, not the rig's: unused."""
+    return DaqBackend(cfg.backend, cfg.T, make_driver(cfg))
+
+
+#: a rig's rows cannot be made again: its run file exists (status ``running``) from the start and
+#: is fsynced at every hand-over, once a log block or a second; a writer thread keeps h5py off the
+#: real-time loop thread (ECOSYSTEM.md)
+TRAITS = registry.Traits(kind=registry.HARDWARE, durable=True, lazy=False, block=4096, sink=registry.SINK_THREAD)
+registry.register("daq", from_config, TRAITS)

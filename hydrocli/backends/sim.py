@@ -13,10 +13,20 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from hydrocli.backends import registry
+from hydrocli.model import sensors
+from hydrocli.model.kernels import Kernel
 from hydrocli.model.layout import layout
-from hydrocli.model.plants import adaptive, integrator
+from hydrocli.model.plants import MODELS, adaptive, integrator, pack
+from hydrocli.model.plants.initial import initial_state
 from hydrocli.model.sensors import NoiseStream, measure
 
+#: a sim run is declared diverged when |x1| or |PL| exceeds this multiple of x_max or Ps
+DIVERGENCE_FACTOR = 10.0
+#: the log block of a simulated run, the ticks per hand-over to its file: four chunks of the run
+#: file (hydrocli.storage.store.CHUNK), so a 10-s run at 1 kHz is one append; a crash keeps every
+#: whole block handed over (the engine also hands over once a second of wall time)
+HAND_OVER = 4 * 4096
 #: ticks of sensor noise drawn at a time when ``begin`` was not called (standalone use)
 NOISE_BLOCK = 4096
 
@@ -199,8 +209,6 @@ class SimBackend:
         hydrocli.model.kernels.Kernel over this backend's arrays (the same kernels ``sample`` and
         ``advance`` call), or None where ``sample``, ``apply`` or ``advance`` is not this class's own
         (a subclass or a test replaced it: the interpreter runs the tick over them)."""
-        from hydrocli.model.kernels import Kernel
-
         cls = type(self)
         if (cls.sample, cls.apply, cls.advance) != _AS_DEFINED:
             return None
@@ -229,3 +237,25 @@ class SimBackend:
 
 #: the methods ``tick_kernels`` compiles (as the class defines them)
 _AS_DEFINED = (SimBackend.sample, SimBackend.apply, SimBackend.advance)
+
+
+def from_config(cfg, P) -> SimBackend:
+    """The sim backend of an experiment config on the plant parameters P: the plant of
+    ``plant.model`` from ``plant.initial`` (hydrocli.model.plants.initial), the sensor model
+    of ``sensors`` seeded by ``seed``, ``substeps`` (or ``substeps_auto``)."""
+    chans = cfg.sensors.channels()
+    enabled = cfg.sensors.enabled
+    sa = cfg.substeps_auto  # substeps: auto (None for a fixed N)
+    return SimBackend(
+        MODELS[cfg.plant.model], pack(cfg.plant.model, P, cfg.plant.valve, cfg.plant.spring),
+        initial_state(cfg, P), cfg.T, sa.base if sa else cfg.substeps, sensors.pack(chans, enabled),
+        NoiseStream(chans, enabled, cfg.seed), P.u_sat,
+        bounds=(DIVERGENCE_FACTOR * P.x_max, DIVERGENCE_FACTOR * P.Ps),
+        auto=adaptive.settings(sa.base, sa.max, sa.tol, P) if sa else None)
+
+
+#: a simulation's run file is made again from its config, so it is not fsynced; its loop thread holds
+#: the GIL, so a writer thread would overlap nothing: the loop appends each hand-over itself
+TRAITS = registry.Traits(kind=registry.SIMULATED, durable=False, lazy=True, block=HAND_OVER,
+                         sink=registry.SINK_INLINE)
+registry.register("sim", from_config, TRAITS)

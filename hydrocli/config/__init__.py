@@ -24,6 +24,7 @@ from typing import Annotated, Any, Literal, Optional, Union
 import yaml
 from pydantic import BaseModel, Field, PrivateAttr, ValidationError, field_validator, model_validator
 
+from hydrocli.backends import registry as backend_registry
 from hydrocli.backends.daq_config import DaqBackendConfig, _Keyed
 from hydrocli.config import overrides as _ov
 from hydrocli.model.controllers import REGISTRY
@@ -315,7 +316,7 @@ class ExperimentConfig(Strict):
         if vel is not None and vel.cutoff * self.T > 50:
             raise _KeyedError(("controller", "velocity", "cutoff"),
                               f"{vel.cutoff:g} rad/s is far above the loop rate; allowed: cutoff*T <= 50")
-        if self.backend.type == "daq":
+        if backend_registry.traits(self.backend.type).kind == backend_registry.HARDWARE:
             # a rig has no true states and runs in wall-clock time at the sampled rate
             if vel is not None and vel.estimator == "true":
                 raise _KeyedError(("controller", "velocity", "estimator"),

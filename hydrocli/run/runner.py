@@ -22,14 +22,13 @@ from hydrocli.run import lifecycle
 from hydrocli.judge import metrics as _metrics
 from hydrocli.run import provenance
 from hydrocli.storage import store
-from hydrocli.backends.factory import DIVERGENCE_FACTOR, make as make_backend  # noqa: F401 (re-export)
+from hydrocli.backends import registry
 from hydrocli.config import ConfigError, ExperimentConfig
 from hydrocli.model.controllers import REGISTRY
 from hydrocli.run.engine import BLOCK, COMPLETE, FAILED, INTERRUPTED, LoopResult, interrupt_text, one_line, run_loop, \
     signal_specs
 from hydrocli.run.interrupt import Guard, Interrupted
 from hydrocli.model.params import PlantParams
-from hydrocli.model.plants.initial import initial_state
 from hydrocli.model.references import Reference
 from hydrocli.storage.stream import FileSink
 
@@ -50,6 +49,8 @@ class Experiment:
     controller: object
     ref: Reference
     ref_unit: str
+    #: how the backend's runs are run and stored (durability, laziness, hand-over block, sink)
+    traits: registry.Traits
 
     def reference_at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(r, r') at the times t [s] (the engine asks one block at a time)."""
@@ -60,7 +61,8 @@ def build(cfg: ExperimentConfig) -> Experiment:
     lifecycle.resume_when_numba_compiles()  # (a CLI process, collector paused: hydrocli.run.lifecycle)
     P = cfg.plant.parameters()
     T = cfg.T
-    backend = make_backend(cfg, P, initial_state(cfg, P))
+    entry = registry.get(cfg.backend.type)
+    backend = entry.factory(cfg, P)
     ctl_cls = REGISTRY[cfg.controller.type]
     try:
         controller = ctl_cls(cfg.controller, P, T, cfg.reference.quantity)
@@ -70,7 +72,7 @@ def build(cfg: ExperimentConfig) -> Experiment:
     loop = controller.closed_loop(ref, cfg.n_ticks, cfg.substeps, cfg.command_limit)
     if loop is not None:  # controller.timing: continuous
         backend.close_loop(loop)
-    return Experiment(cfg, P, backend, controller, ref, ref.unit)
+    return Experiment(cfg, P, backend, controller, ref, ref.unit, entry.traits)
 
 
 @dataclass
@@ -113,12 +115,6 @@ def simulate(cfg: ExperimentConfig, progress: Callable[[int], None] | None = Non
                     ex.ref_unit, block=block, progress=progress)
 
 
-#: the log block of a simulated run streamed to its file [ticks]: four chunks, so a 10-s run is
-#: one append (a rig keeps engine.BLOCK: it hands its rows over once a second anyway); a crash
-#: keeps every whole block handed over (the engine also hands over once a second of wall time)
-SIM_BLOCK = 4 * BLOCK
-
-
 def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] | None = None,
             source: provenance.Source | None = None, extra_attrs: dict | None = None,
             block: int | None = None, config_text: str | None = None) -> Outcome:
@@ -147,7 +143,7 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
     extra_attrs = {**provenance.attrs(cfg, source), **(extra_attrs or {})}
     with Guard() as guard:
         with guard.hold():
-            writer, stored_instead = _open_run(root, cfg, specs, pp, extra_attrs, config_text)
+            writer, stored_instead = _open_run(root, cfg, ex.traits, specs, pp, extra_attrs, config_text)
             interrupted_early = guard.take()
             if interrupted_early:  # nothing ran: leave nothing
                 writer.discard()
@@ -161,11 +157,11 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
             raise
 
 
-def _start_attrs(cfg: ExperimentConfig, run_id: str, text: str | None = None) -> dict:
+def _start_attrs(cfg: ExperimentConfig, traits: registry.Traits, run_id: str, text: str | None = None) -> dict:
     if text is None:
         text = cfg.resolved_yaml()  # (once: cfg.sha256() is the hash of this text)
     attrs = {
-        "run_id": run_id, "name": cfg.name, "kind": "sim" if cfg.backend.type == "sim" else "rig",
+        "run_id": run_id, "name": cfg.name, "kind": traits.run_kind,
         "created": store.utc_now_iso(), "config": text,
         "config_sha256": hashlib.sha256(text.encode()).hexdigest(), "seed": cfg.seed, "backend": cfg.backend.type,
         "duration_s": cfg.duration, "rate_Hz": cfg.rate, "ticks_planned": cfg.n_ticks,
@@ -176,30 +172,29 @@ def _start_attrs(cfg: ExperimentConfig, run_id: str, text: str | None = None) ->
     return attrs
 
 
-def _open_run(root: Path, cfg: ExperimentConfig, specs, pp, extra: dict,
+def _open_run(root: Path, cfg: ExperimentConfig, traits: registry.Traits, specs, pp, extra: dict,
               text: str | None = None) -> tuple[store.RunWriter, str]:
     """The run's writer, in ``root`` or, if root cannot take it, in the fallback folder."""
     try:
-        return _new_writer(root, cfg, specs, pp, extra, text), ""
+        return _new_writer(root, cfg, traits, specs, pp, extra, text), ""
     except store.StoreUnwritable as exc:
         why = str(exc)
     except OSError as exc:
         why = f"--runs-dir {root}: cannot write a run file in it ({store.os_reason(exc)})"
     try:
-        return _new_writer(store.fallback_root(), cfg, specs, pp, extra, text), why
+        return _new_writer(store.fallback_root(), cfg, traits, specs, pp, extra, text), why
     except (OSError, store.StoreError) as exc:
         raise store.StoreUnwritable(f"{why}; the fallback folder {store.fallback_root()} failed too ({exc})") from None
 
 
-def _new_writer(root: Path, cfg: ExperimentConfig, specs, pp, extra: dict, text: str | None = None
-                ) -> store.RunWriter:
+def _new_writer(root: Path, cfg: ExperimentConfig, traits: registry.Traits, specs, pp, extra: dict,
+                text: str | None = None) -> store.RunWriter:
     for _ in range(100):
         run_id, staging = store.stage(root, cfg.name)
         try:
-            writer = store.RunWriter(staging, {**_start_attrs(cfg, run_id, text), **extra}, specs, pp,
+            writer = store.RunWriter(staging, {**_start_attrs(cfg, traits, run_id, text), **extra}, specs, pp,
                                      tables=provenance.tables(cfg), compress=cfg.n_ticks > METRICS_MAX_TICKS,
-                                     durable=cfg.backend.type != "sim", keep=METRICS_MAX_TICKS,
-                                     lazy=cfg.backend.type == "sim")  # a rig's file from its first second
+                                     durable=traits.durable, keep=METRICS_MAX_TICKS, lazy=traits.lazy)
         except BaseException:
             shutil.rmtree(staging, ignore_errors=True)
             raise
@@ -223,13 +218,11 @@ def _new_writer(root: Path, cfg: ExperimentConfig, specs, pp, extra: dict, text:
 def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: Guard, progress, block: int,
                    stored_instead: str) -> Outcome:
     n, T = cfg.n_ticks, cfg.T
-    if block is None:
-        block = SIM_BLOCK if cfg.backend.type == "sim" else BLOCK
-    B = max(1, min(int(block), n))
+    B = max(1, min(int(block if block is not None else ex.traits.block), n))
     c0 = time.thread_time()
     sink = None
     try:
-        sink = FileSink(writer, len(specs), B, threaded=cfg.backend.type != "sim")  # a rig: h5py off the loop thread
+        sink = FileSink(writer, len(specs), B, threaded=ex.traits.sink == registry.SINK_THREAD)
         res = run_loop(ex.backend, ex.controller, ex.reference_at, n, T, cfg.command_limit, ex.ref_unit,
                        sink=sink, block=B, progress=progress, guard=guard)
     except BaseException as exc:  # run_loop ends every way itself; this is the last line of defence
