@@ -38,7 +38,7 @@ t = cpu()
 import hydrocli.config as config
 marks["import hydrocli.config (numba, the parts)"] = cpu() - t
 t = cpu()
-from hydrocli.run import engine, provenance, runner
+from hydrocli.run import engine, judging, provenance, runfile, runner
 from hydrocli.storage import store, stream
 marks["import runner, store (h5py)"] = cpu() - t
 timed = {}
@@ -57,9 +57,9 @@ def wrap(owner, name, label):
 
 
 for owner, name, label in [(provenance, "attrs", "provenance.attrs"), (runner, "build", "runner.build"),
-                           (runner, "_open_run", "open the run file"), (runner, "run_loop", "engine.run_loop"),
+                           (runfile, "open_run", "open the run file"), (runner, "run_loop", "engine.run_loop"),
                            (stream.FileSink, "close", "hand over the last rows (FileSink.close)"),
-                           (runner, "_metrics_from_file", "metrics (read back + compute)"),
+                           (judging, "judge", "metrics (read back + compute)"),
                            (store.RunWriter, "finish", "final file (RunWriter.finish)")]:
     wrap(owner, name, label)
 from numba.core import dispatcher

@@ -74,7 +74,7 @@ def main() -> None:
     args = ap.parse_args()
     sys.path.insert(0, str(ROOT))
     from hydrocli.judge import metrics  # first: it sets the BLAS threads
-    from hydrocli.run import provenance, runner
+    from hydrocli.run import provenance, runfile, runner
     from hydrocli.storage import store
     import h5py
     from hydrocli.config import load_config
@@ -89,7 +89,7 @@ def main() -> None:
     T = Timers()
     # the store's steps (the writer thread's appends are timed in that thread: thread_time)
     T.wrap(provenance, "attrs", "provenance + start attrs")
-    T.wrap(runner, "_start_attrs", "provenance + start attrs")
+    T.wrap(runfile, "start_attrs", "provenance + start attrs")
     T.wrap(store.RunWriter, "_write_start", "start sidecar (JSON)")
     T.wrap(store.RunWriter, "_create", "create streamed file")
     T.wrap(store.RunWriter, "append", "appends")

@@ -147,13 +147,13 @@ def test_ctrl_c_or_sigterm_at_a_random_moment(tmp_path, trial):
 def test_a_signal_between_the_run_folder_and_the_loop_leaves_nothing(tmp_path, monkeypatch):
     """The run folder exists before the loop's own ways out take over (the sink is being made):
     a signal there leaves no folder that would read crashed, and says interrupted."""
-    from hydrocli.run import runner
+    from hydrocli.run import runfile, runner
     from hydrocli.run.interrupt import Interrupted
 
     def signalled(*a, **k):
         raise Interrupted("sigterm")
 
-    monkeypatch.setattr(runner, "FileSink", signalled)
+    monkeypatch.setattr(runfile, "FileSink", signalled)
     with pytest.raises(Interrupted):
         runner.execute(short(OPEN_LOOP_SINE, 0.2), tmp_path)
     assert [p.name for p in tmp_path.iterdir() if not p.name.startswith(".")] == []
@@ -162,16 +162,16 @@ def test_a_signal_between_the_run_folder_and_the_loop_leaves_nothing(tmp_path, m
 def test_a_real_signal_while_the_metrics_are_computed_is_held_and_the_run_kept(tmp_path, monkeypatch):
     """SIGINT delivered while the metrics run: it is held (never raised half-way), the metrics
     finish, and the run is stored interrupted with every row."""
-    from hydrocli.run import runner
+    from hydrocli.run import judging, runner
     from hydrocli.storage import store
 
-    metrics = runner._metrics_from_file
+    metrics = judging.judge
 
     def with_a_signal(*a, **k):
         os.kill(os.getpid(), signal.SIGINT)
         return metrics(*a, **k)
 
-    monkeypatch.setattr(runner, "_metrics_from_file", with_a_signal)
+    monkeypatch.setattr(judging, "judge", with_a_signal)
     out = runner.execute(short(OPEN_LOOP_SINE, 0.3), tmp_path)
     assert out.status == "interrupted" and "while the metrics were computed" in out.reason
     sig, _, attrs = store.load_signals(out.path)

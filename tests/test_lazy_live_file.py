@@ -18,7 +18,7 @@ from typer.testing import CliRunner
 
 from conftest import OPEN_LOOP_SINE, ROOT, short
 from hydrocli.backends import registry
-from hydrocli.run import runner
+from hydrocli.run import judging, runner
 from hydrocli.storage import store
 from hydrocli.cli import app
 from hydrocli.config import load_config
@@ -142,7 +142,7 @@ def test_a_short_run_whose_metrics_never_read_its_rows_keeps_them(tmp_path, monk
     def broken(*a, **k):
         raise exc("in the metrics")
 
-    monkeypatch.setattr(runner, "_metrics_from_file", broken)
+    monkeypatch.setattr(judging, "judge", broken)
     out = runner.execute(short(OPEN_LOOP_SINE, 0.5), tmp_path)
     assert out.status == ("interrupted" if exc is KeyboardInterrupt else "complete")
     sig, _, attrs = store.load_signals(out.path)

@@ -19,7 +19,7 @@ from typer.testing import CliRunner
 
 from conftest import CLOSED_LOOP_SINE, CONFIGS, OPEN_LOOP_SINE, REDUCED_OPEN_LOOP, short
 from hydrocli.backends import registry
-from hydrocli.run import runner
+from hydrocli.run import runfile, runner
 from hydrocli.storage import store
 from hydrocli.backends import BackendFault
 from hydrocli.backends.sim import SimBackend
@@ -196,7 +196,7 @@ def test_a_long_run_is_streamed_compressed_and_copied_chunk_for_chunk(tmp_path, 
     whole write, in HDF5 1.8's chunk index."""
     cfg = short(CLOSED_LOOP_SINE, 5.0, *NOISY)
     plain = runner.execute(cfg, tmp_path / "a", block=700)
-    monkeypatch.setattr(runner, "METRICS_MAX_TICKS", 3000)
+    monkeypatch.setattr(runfile, "METRICS_MAX_TICKS", 3000)
     packed = runner.execute(cfg, tmp_path / "b", block=700)
     assert plain.status == packed.status == "complete"
     _, a = _stored(plain.path)
@@ -229,7 +229,7 @@ def test_memory_does_not_grow_with_the_duration(tmp_path, monkeypatch):
     """Python-side allocations (numpy included) of a 20 s run in 500-row blocks stay under
     one n-sized copy of its rows (20 s at 1 kHz x 18 signals = 2.9 MB): no n-sized array for the
     logs, the reference or the noise; the metrics read a bounded tail (2000 rows here)."""
-    monkeypatch.setattr(runner, "METRICS_MAX_TICKS", 2000)
+    monkeypatch.setattr(runfile, "METRICS_MAX_TICKS", 2000)
     cfg = short(OPEN_LOOP_SINE, 20.0, *NOISY)
     runner.execute(short(OPEN_LOOP_SINE, 0.1), tmp_path)  # warm: kernels loaded
     tracemalloc.start()
@@ -389,7 +389,7 @@ def _live_writer(run_dir, cfg):
     ex = runner.build(cfg)
     specs = signal_specs(ex.backend, ex.controller, ex.ref_unit)
     run_dir.mkdir(parents=True)
-    return store.RunWriter(run_dir, runner._start_attrs(cfg, ex.traits, run_dir.name), specs, {}), len(specs)
+    return store.RunWriter(run_dir, runfile.start_attrs(cfg, ex.traits, run_dir.name), specs, {}), len(specs)
 
 
 def test_a_file_being_written_reads_running_and_a_dead_writer_crashed(tmp_path):

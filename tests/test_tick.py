@@ -14,7 +14,7 @@ import pytest
 from numba import njit
 
 from conftest import CONFIGS, OPEN_LOOP_SINE, REDUCED_OPEN_LOOP, ROOT, short
-from hydrocli.run import engine, runner
+from hydrocli.run import engine, judging, runner
 from hydrocli.config import load_config
 from hydrocli.model.controllers.open_loop import OpenLoop
 from hydrocli.model.estimators import observe_step
@@ -232,7 +232,7 @@ def test_ctrl_c_while_the_metrics_are_computed_says_one_line(tmp_path, monkeypat
     def interrupted(*a, **k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(runner, "_metrics_from_file", interrupted)
+    monkeypatch.setattr(judging, "judge", interrupted)
     res = CliRunner().invoke(app, ["run", str(OPEN_LOOP_SINE), "duration=0.2", "--runs-dir", str(tmp_path)])
     assert res.exit_code == 130
     lines = [ln for ln in res.stderr.splitlines() if ln.strip() and not ln.startswith("note:")]

@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hydrocli.config import REFERENCE_KEYS, ExperimentConfig, validate_dict
+from hydrocli.run.build import build
 
 #: period at which the "continuous-time" eigenvalues are taken [s]
 T_CONTINUOUS = 1e-5
@@ -154,10 +155,8 @@ class TickMap:
     the full state vector, through the real backend and controller objects."""
 
     def __init__(self, cfg: ExperimentConfig):
-        from hydrocli.run import runner
-
         self.cfg = cfg
-        ex = runner.build(cfg)
+        ex = build(cfg)
         self.backend, self.controller = ex.backend, ex.controller
         self.T = cfg.T
         self.limit = cfg.command_limit

@@ -148,9 +148,9 @@ def run(
         typer.echo(before_run_line(exc), err=True)
         raise typer.Exit(EXIT_INTERRUPTED)
     late = hold_from_now()  # the run is stored: a signal now only changes the exit code
-    from hydrocli.storage import runindex
+    from hydrocli.run import finish
 
-    runindex.record(out.path.parent, out.attrs, out.metrics, out.params)  # the next `list` reads the index
+    finish.index(out)  # the next `list` reads the index
     code = {"complete": 0, "failed": EXIT_FAILED, "interrupted": EXIT_INTERRUPTED}[out.status]
     if strict and code == 0 and out.verdict != "stable":
         code = EXIT_NOT_STABLE
@@ -209,13 +209,13 @@ def validate(
 
     try:
         cfg = load_config(config, overrides or [])
-        from hydrocli.run import runner
+        from hydrocli.run.build import build
 
         if sys.stderr.isatty():  # building compiles the kernels on a first run
             from hydrocli.model.kernels import compile_notice
 
             compile_notice(lambda msg: typer.echo(msg, err=True))
-        runner.build(cfg)  # also checks what only building can (e.g. controller parameters)
+        build(cfg)  # also checks what only building can (e.g. controller parameters)
     except ConfigError as exc:
         raise _fail(str(exc))
     if resolved:

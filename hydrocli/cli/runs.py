@@ -157,7 +157,7 @@ def show(root: Path, run_id: str, params: bool, config_only: bool, json_out: boo
 
 def rerun(root: Path, run_id: str, json_out: bool) -> int:
     """Run a stored run's resolved config again (with its stored table) and compare."""
-    from hydrocli.run import provenance, runner
+    from hydrocli.run import finish, provenance, runner
     from hydrocli.storage import store
     from hydrocli.config import ConfigError, from_yaml_text
 
@@ -183,9 +183,7 @@ def rerun(root: Path, run_id: str, json_out: bool) -> int:
         out = runner.execute(cfg, root, source=src)
     except (ConfigError, store.StoreError) as exc:
         raise fail(str(exc), EXIT_USAGE, json_out)
-    from hydrocli.storage import runindex
-
-    runindex.record(out.path.parent, out.attrs, out.metrics, out.params)  # the next `list` reads the index
+    finish.index(out)  # the next `list` reads the index
     old = str(attrs.get("signals_sha256", ""))
     with_sig = store.load_signals(out.path)[2]
     new = str(with_sig.get("signals_sha256", ""))

@@ -7,7 +7,7 @@ CPython's default thresholds (700, 10, 10) the collector walks them again and ag
 1 s process, for about a thousand objects of garbage (numba's loading of cached kernels;
 reference counting frees the rest), which then stay frozen.  A numba compile (a cache miss)
 is different: it leaves some 100 000 objects in cycles, so ``resume_when_numba_compiles``
-(``hydrocli.run.runner.build``) resumes the collector the moment one starts.
+(``hydrocli.run.build.build``) resumes the collector the moment one starts.
 So ``hydrocli.cli.entry`` calls ``pause`` first thing, and the collector is resumed, with
 everything made so far frozen (``gc.freeze``: never walked again), where a command's own
 work begins:

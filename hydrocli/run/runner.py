@@ -1,109 +1,31 @@
-"""From a validated config to a stored run: build the parts, run the loop, write the file.
+"""From a validated config to a stored run: the pipeline's steps, composed.
 
-``build(cfg)`` makes the backend, the controller and the reference;
-``execute(cfg, root)`` runs them through ``engine.run_loop``, streaming the rows to
-the run file (``store.RunWriter`` fed by the writer thread of ``hydrocli.storage.stream``),
-and finishes the file with the metrics; ``simulate(cfg)`` runs them in memory.
-Nothing touches the disk before the config is valid and the parts are built.
+``execute(cfg, root)`` runs the steps in turn:
+
+    build   config -> parts: backend (with its traits), controller, reference   hydrocli.run.build
+    open    the run file and the sink the loop hands its rows to                 hydrocli.run.runfile
+    loop    the fixed-rate loop, streaming block by block                        hydrocli.run.engine
+    judge   metrics and verdict from the stored rows                            hydrocli.run.judging
+    finish  the final status, the final file published                          hydrocli.run.finish
+
+(and the CLI records the stored run in the runs index, ``finish.index``).  ``simulate(cfg)``
+is build and loop alone, in memory.  Nothing touches the disk before the config is valid
+and the parts are built; the pipeline never asks which backend it runs, only its traits.
 """
 
 from __future__ import annotations
 
-import hashlib
-import shutil
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-import numpy as np
-
-from hydrocli.run import lifecycle
-from hydrocli.judge import metrics as _metrics
-from hydrocli.run import provenance
-from hydrocli.storage import store
-from hydrocli.backends import registry
 from hydrocli.config import ConfigError, ExperimentConfig
-from hydrocli.model.controllers import REGISTRY
-from hydrocli.run.engine import BLOCK, COMPLETE, FAILED, INTERRUPTED, LoopResult, interrupt_text, one_line, run_loop, \
-    signal_specs
+from hydrocli.run import finish, judging, lifecycle, provenance, runfile
+from hydrocli.run.build import Experiment, build
+from hydrocli.run.engine import BLOCK, FAILED, INTERRUPTED, LoopResult, one_line, run_loop, signal_specs
+from hydrocli.run.finish import Outcome
 from hydrocli.run.interrupt import Guard, Interrupted
-from hydrocli.model.params import PlantParams
-from hydrocli.model.references import Reference
-from hydrocli.storage.stream import FileSink
-
-
-def reference(cfg: ExperimentConfig) -> Reference:
-    rc = cfg.reference
-    table = cfg.table if rc.kind == "table" else ()  # read once, at validation
-    return Reference(kind=rc.kind, quantity=rc.quantity, offset=rc.offset, amplitude=rc.amplitude,
-                     frequency=rc.frequency, frequency_end=rc.frequency_end, phase=rc.phase,
-                     duration=cfg.duration, table=table)
-
-
-@dataclass
-class Experiment:
-    cfg: ExperimentConfig
-    params: PlantParams
-    backend: object
-    controller: object
-    ref: Reference
-    ref_unit: str
-    #: how the backend's runs are run and stored (durability, laziness, hand-over block, sink)
-    traits: registry.Traits
-
-    def reference_at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(r, r') at the times t [s] (the engine asks one block at a time)."""
-        return self.ref.evaluate(t)
-
-
-def build(cfg: ExperimentConfig) -> Experiment:
-    lifecycle.resume_when_numba_compiles()  # (a CLI process, collector paused: hydrocli.run.lifecycle)
-    P = cfg.plant.parameters()
-    T = cfg.T
-    entry = registry.get(cfg.backend.type)
-    backend = entry.factory(cfg, P)
-    ctl_cls = REGISTRY[cfg.controller.type]
-    try:
-        controller = ctl_cls(cfg.controller, P, T, cfg.reference.quantity)
-    except ValueError as exc:
-        raise ConfigError(f"controller: {exc}") from None
-    ref = reference(cfg)
-    loop = controller.closed_loop(ref, cfg.n_ticks, cfg.substeps, cfg.command_limit)
-    if loop is not None:  # controller.timing: continuous
-        backend.close_loop(loop)
-    return Experiment(cfg, P, backend, controller, ref, ref.unit, entry.traits)
-
-
-@dataclass
-class Outcome:
-    run_id: str
-    path: Path
-    status: str
-    reason: str
-    metrics: dict[str, tuple[float, str]]
-    result: LoopResult
-    stability: str = "stable"
-    window_note: str = ""
-    verdict: str = "stable"          # hydrocli.judge.verdict.VERDICTS
-    verdict_reason: str = ""
-    #: '' or one line: the runs folder could not take the run, and ``path`` is where it went
-    stored_instead: str = ""
-    #: '' or one line: storing failed everywhere; ``path`` holds what was stored (reads crashed)
-    storage_failed: str = ""
-    #: a signal that arrived after the run was stored complete ('' if none): exit 130 anyway
-    late_signal: str = ""
-    #: the root attributes written into the final file (status and reason as stored)
-    attrs: dict | None = None
-    #: CPU time of the loop's thread while the loop ran [s] (the writer thread's appends apart)
-    loop_cpu_s: float = 0.0
-    #: the plant parameters stored (name -> value, SI), as /plant_params holds them
-    params: dict | None = None
-
-
-#: metrics read back at most this many of the last ticks of a run (bounded memory for any
-#: duration: 2^18 ticks = 262 s at 1 kHz); a longer run's metrics window is its tail
-METRICS_MAX_TICKS = 2 ** 18
+from hydrocli.storage import store
 
 
 def simulate(cfg: ExperimentConfig, progress: Callable[[int], None] | None = None,
@@ -121,17 +43,18 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
     """Build, run and store one experiment, streaming its rows to ``root/<run_id>/run.h5``.
 
     Nothing touches the disk before the config is valid and the parts are built.  The run
-    folder appears (renamed from a hidden staging folder) holding its start sidecar and, on
-    a rig, a file whose status is ``running`` (a simulation makes that file lazily, at its
-    first hand-over before its end: a short one writes only its final file); the rows
-    follow block by block; at the end the metrics are computed from
-    the file and the final file replaces it.  Ctrl-C or SIGTERM at any moment stores the run
-    as ``interrupted`` with its rows, or, before the first tick, leaves nothing and raises
-    ``Interrupted``.  When the runs folder cannot take the run (read-only, full disk, a
-    file-size limit) it goes to ``store.fallback_root()`` and ``Outcome.stored_instead``
-    says so.  ``extra_attrs`` are merged into the root attributes (a sweep stores ``sweep``,
-    ``sweep_point`` and ``overrides`` there).  ``config_text``: ``cfg.resolved_yaml()``, when the
-    caller made it already (a sweep's parent, with the point's key), else it is made here.
+    folder appears (renamed from a hidden staging folder) holding its start sidecar and,
+    unless the backend's traits say ``lazy``, a file whose status is ``running`` (a lazy
+    one, a simulation, makes that file at its first hand-over before its end: a short run
+    writes only its final file); the rows follow block by block (``block`` ticks, default
+    the traits' own); at the end the metrics are computed from the file and the final file
+    replaces it.  Ctrl-C or SIGTERM at any moment stores the run as ``interrupted`` with its
+    rows, or, before the first tick, leaves nothing and raises ``Interrupted``.  When the
+    runs folder cannot take the run (read-only, full disk, a file-size limit) it goes to
+    ``store.fallback_root()`` and ``Outcome.stored_instead`` says so.  ``extra_attrs`` are
+    merged into the root attributes (a sweep stores ``sweep``, ``sweep_point`` and
+    ``overrides`` there).  ``config_text``: ``cfg.resolved_yaml()``, when the caller made it
+    already (a sweep's parent, with the point's key), else it is made here.
     """
     try:
         ex = build(cfg)
@@ -143,7 +66,7 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
     extra_attrs = {**provenance.attrs(cfg, source), **(extra_attrs or {})}
     with Guard() as guard:
         with guard.hold():
-            writer, stored_instead = _open_run(root, cfg, ex.traits, specs, pp, extra_attrs, config_text)
+            writer, stored_instead = runfile.open_run(root, cfg, ex.traits, specs, pp, extra_attrs, config_text)
             interrupted_early = guard.take()
             if interrupted_early:  # nothing ran: leave nothing
                 writer.discard()
@@ -157,72 +80,15 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
             raise
 
 
-def _start_attrs(cfg: ExperimentConfig, traits: registry.Traits, run_id: str, text: str | None = None) -> dict:
-    if text is None:
-        text = cfg.resolved_yaml()  # (once: cfg.sha256() is the hash of this text)
-    attrs = {
-        "run_id": run_id, "name": cfg.name, "kind": traits.run_kind,
-        "created": store.utc_now_iso(), "config": text,
-        "config_sha256": hashlib.sha256(text.encode()).hexdigest(), "seed": cfg.seed, "backend": cfg.backend.type,
-        "duration_s": cfg.duration, "rate_Hz": cfg.rate, "ticks_planned": cfg.n_ticks,
-        "plant_model": cfg.plant.model, "controller": cfg.controller.type,
-        "reference_quantity": cfg.reference.quantity,
-        "numpy_version": np.__version__, "numba_version": _numba_version(),
-    }
-    return attrs
-
-
-def _open_run(root: Path, cfg: ExperimentConfig, traits: registry.Traits, specs, pp, extra: dict,
-              text: str | None = None) -> tuple[store.RunWriter, str]:
-    """The run's writer, in ``root`` or, if root cannot take it, in the fallback folder."""
-    try:
-        return _new_writer(root, cfg, traits, specs, pp, extra, text), ""
-    except store.StoreUnwritable as exc:
-        why = str(exc)
-    except OSError as exc:
-        why = f"--runs-dir {root}: cannot write a run file in it ({store.os_reason(exc)})"
-    try:
-        return _new_writer(store.fallback_root(), cfg, traits, specs, pp, extra, text), why
-    except (OSError, store.StoreError) as exc:
-        raise store.StoreUnwritable(f"{why}; the fallback folder {store.fallback_root()} failed too ({exc})") from None
-
-
-def _new_writer(root: Path, cfg: ExperimentConfig, traits: registry.Traits, specs, pp, extra: dict,
-                text: str | None = None) -> store.RunWriter:
-    for _ in range(100):
-        run_id, staging = store.stage(root, cfg.name)
-        try:
-            writer = store.RunWriter(staging, {**_start_attrs(cfg, traits, run_id, text), **extra}, specs, pp,
-                                     tables=provenance.tables(cfg), compress=cfg.n_ticks > METRICS_MAX_TICKS,
-                                     durable=traits.durable, keep=METRICS_MAX_TICKS, lazy=traits.lazy)
-        except BaseException:
-            shutil.rmtree(staging, ignore_errors=True)
-            raise
-        if (root / run_id).exists():  # another process took this id in the same millisecond
-            writer.discard()
-            continue
-        try:
-            writer.moved(store.publish(staging, run_id))
-        except store.StoreUnwritable:
-            writer.discard()
-            if (root / run_id).exists():  # lost the race for the id between the check and the rename
-                continue
-            raise
-        except BaseException:
-            writer.discard()
-            raise
-        return writer
-    raise store.StoreUnwritable(f"--runs-dir {root}: no free run id for {cfg.name!r} after 100 tries")
-
-
-def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: Guard, progress, block: int,
-                   stored_instead: str) -> Outcome:
+def _run_and_store(cfg: ExperimentConfig, ex: Experiment, writer: store.RunWriter, specs, guard: Guard,
+                   progress, block: int | None, stored_instead: str) -> Outcome:
+    """The loop, judge and finish steps of an opened run."""
     n, T = cfg.n_ticks, cfg.T
     B = max(1, min(int(block if block is not None else ex.traits.block), n))
     c0 = time.thread_time()
     sink = None
     try:
-        sink = FileSink(writer, len(specs), B, threaded=ex.traits.sink == registry.SINK_THREAD)
+        sink = runfile.open_sink(writer, ex.traits, len(specs), B)
         res = run_loop(ex.backend, ex.controller, ex.reference_at, n, T, cfg.command_limit, ex.ref_unit,
                        sink=sink, block=B, progress=progress, guard=guard)
     except BaseException as exc:  # run_loop ends every way itself; this is the last line of defence
@@ -245,100 +111,11 @@ def _run_and_store(cfg, ex: Experiment, writer: store.RunWriter, specs, guard: G
         if res.status == INTERRUPTED and writer.rows == 0:  # interrupted before the first tick: leave nothing
             writer.discard()
             raise Interrupted(res.way_out)
-        if sink.moved_from is not None and not stored_instead:
-            stored_instead = f"storing in {sink.moved_from} failed ({sink.storage_error})"
-        status, reason, way = res.status, res.reason, res.way_out
-        if sink.error is not None and "StorageError" not in reason:  # the writer failed after the last hand-over
-            lost = f"StorageError: storing the run failed ({one_line(sink.error)}); {writer.rows} of " \
-                   f"{res.ticks_done} ticks stored"
-            status, way, reason = FAILED, "exception", (f"{reason}; {lost}" if reason else lost)
-        late = guard.take()
-        if late and status == COMPLETE:  # a signal between the last tick and here
-            status, way = INTERRUPTED, late
-            reason = f"{interrupt_text(late)} after the last tick (all {writer.rows} ticks ran)"
+        status, reason, way, stored_instead = finish.settle(res, sink, guard, stored_instead)
         writer.close_stream()
-        mets, stability, note, verdict = {}, "unknown: metrics not computed", "", None
-        try:
-            mets, verdict, note = _metrics_from_file(writer, cfg, status, reason)
-            stability = verdict.summary()
-        except KeyboardInterrupt as exc:
-            if status == COMPLETE:
-                status, way = INTERRUPTED, getattr(exc, "way_out", "sigint")
-                reason = f"{interrupt_text(way)} while the metrics were computed (all {writer.rows} ticks ran)"
-        except Exception as exc:  # noqa: BLE001 - a metric bug must not cost the run
-            stability = f"unknown: metrics failed ({type(exc).__name__}: {one_line(exc)})"
-        late = guard.take()
-        if late and status == COMPLETE:  # a signal while the metrics were computed (held, not raised)
-            status, way = INTERRUPTED, late
-            reason = f"{interrupt_text(way)} while the metrics were computed (all {writer.rows} ticks ran)"
-        attrs = {**writer.attrs, "reason": reason, "way_out": way, "ticks": writer.rows, "stability": stability,
-                 "metrics_window": note or "t >= metrics.settle_time", "status": status}
-        if verdict is not None:
-            attrs.update(verdict=verdict.verdict, verdict_reason=verdict.reason)
-        try:  # issue 6 (rig): a backend's own root attributes (daq: timing mode, real-time set-up, safe output)
-            attrs.update(getattr(ex.backend, "run_attrs", dict)())
-        except Exception as exc:  # noqa: BLE001 - an attribute must not cost the run
-            attrs["backend_attrs_error"] = f"{type(exc).__name__}: {one_line(exc)}"
-        final = {"status": status, "reason": reason}
-
-        def last_word():
-            late = guard.take()
-            if late and final["status"] == COMPLETE:
-                final["status"] = INTERRUPTED
-                final["reason"] = f"{interrupt_text(late)} while the run was stored (all {writer.rows} ticks ran)"
-            return final["status"], final["reason"]
-
-        storage_failed, late_signal = "", ""
-        try:
-            path = writer.finish(attrs, mets, last_word)
-        except OSError as exc:
-            first = f"{writer.dir}: {store.os_reason(exc)}"
-            path, why = _finish_elsewhere(writer, attrs, mets, last_word)
-            if why is None:
-                stored_instead = stored_instead or f"storing in {writer.dir} failed ({first})"
-                shutil.rmtree(writer.dir, ignore_errors=True)
-            else:
-                kept = f"the rows stored so far are in {path}" if path.is_file() else \
-                    f"no rows were stored (they came in one hand-over at the end; {writer.dir} reads crashed)"
-                storage_failed = f"storing the run failed ({first}; in {store.fallback_root()}: {why}); {kept}"
-                writer.release()
-        late_signal = guard.take() or ""
-        status, reason = final["status"], final["reason"]
-        return Outcome(path.parent.name, path, status, reason, mets, res, stability, note,
-                       verdict.verdict if verdict is not None else "unknown",
-                       verdict.reason if verdict is not None else stability,
-                       stored_instead=stored_instead, storage_failed=storage_failed, late_signal=late_signal,
-                       attrs={**attrs, "status": status, "reason": reason,
-                              "signals_sha256": writer.signals_sha256},
-                       loop_cpu_s=loop_cpu, params={k: float(v) for k, (v, _) in writer.plant_params.items()})
-
-
-def _finish_elsewhere(writer: store.RunWriter, attrs, mets, last_word) -> tuple[Path, str | None]:
-    """The final file in a fresh folder under the fallback root: (its path, None), or (the
-    run's own streamed file, why the fallback failed too)."""
-    try:
-        rid, staging = store.stage(store.fallback_root(), "", run_id=writer.dir.name)
-    except (OSError, store.StoreError) as exc:
-        return writer.path, str(exc)
-    try:
-        writer.finish(attrs, mets, last_word, dest_dir=staging)
-        return store.publish(staging, rid) / store.FILENAME, None
-    except (OSError, store.StoreError) as exc:
-        shutil.rmtree(staging, ignore_errors=True)
-        return writer.path, store.os_reason(exc) if isinstance(exc, OSError) else str(exc)
-
-
-def _metrics_from_file(writer: store.RunWriter, cfg: ExperimentConfig, status: str, reason: str):
-    """(metrics, verdict, window note) from the stored rows: the last METRICS_MAX_TICKS at most
-    (read back once; when that is every row, the final file is written from them)."""
-    rows = writer.rows
-    a, sig = writer.tail(METRICS_MAX_TICKS)
-    mets, verdict = _metrics.judge(sig, cfg, status, reason)
-    note = _metrics.window_note(cfg, rows * cfg.T)
-    if a:
-        tail = f"the last {rows - a} ticks (t >= {a * cfg.T:g} s; metrics read a bounded tail of a long run)"
-        note = f"{note}; {tail}" if note else f"t >= metrics.settle_time within {tail}"
-    return mets, verdict, note
+        judgement = judging.judge_run(writer, cfg, status, reason, way, guard)
+        attrs = finish.final_attrs(writer, ex.backend, judgement)
+        return finish.store_run(writer, attrs, judgement, res, guard, stored_instead, loop_cpu)
 
 
 def _safe_stop(backend) -> None:
@@ -348,10 +125,4 @@ def _safe_stop(backend) -> None:
         pass
 
 
-def _numba_version() -> str:
-    import numba
-
-    return numba.__version__
-
-
-__all__ = ["build", "execute", "simulate", "Experiment", "Outcome", "COMPLETE"]
+__all__ = ["execute", "simulate"]

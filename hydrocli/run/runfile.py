@@ -1,0 +1,97 @@
+"""The open step of a run: its run file (``store.RunWriter``) and the sink the loop hands rows to.
+
+``open_run`` stages a fresh run id in the runs folder (or, when that cannot take the run,
+in ``store.fallback_root()``), writes the start attributes and publishes the folder; the
+backend's traits (hydrocli.backends.registry.Traits) say whether the streamed file is
+fsynced at every hand-over (``durable``) and made only at the first hand-over before the
+end (``lazy``).  ``open_sink`` is the hand-over itself (hydrocli.storage.stream.FileSink),
+on the loop thread or a writer thread as the traits' ``sink`` says.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import shutil
+from pathlib import Path
+
+import numba
+import numpy as np
+
+from hydrocli.backends import registry
+from hydrocli.config import ExperimentConfig
+from hydrocli.run import provenance
+from hydrocli.storage import store
+from hydrocli.storage.stream import FileSink
+
+#: metrics read back at most this many of the last ticks of a run (bounded memory for any
+#: duration: 2^18 ticks = 262 s at 1 kHz); a longer run's metrics window is its tail, and its
+#: file is compressed
+METRICS_MAX_TICKS = 2 ** 18
+
+
+def start_attrs(cfg: ExperimentConfig, traits: registry.Traits, run_id: str, text: str | None = None) -> dict:
+    """The run file's root attributes at the start.  ``text``: ``cfg.resolved_yaml()``, when the
+    caller made it already."""
+    if text is None:
+        text = cfg.resolved_yaml()  # (once: cfg.sha256() is the hash of this text)
+    return {
+        "run_id": run_id, "name": cfg.name, "kind": traits.run_kind,
+        "created": store.utc_now_iso(), "config": text,
+        "config_sha256": hashlib.sha256(text.encode()).hexdigest(), "seed": cfg.seed, "backend": cfg.backend.type,
+        "duration_s": cfg.duration, "rate_Hz": cfg.rate, "ticks_planned": cfg.n_ticks,
+        "plant_model": cfg.plant.model, "controller": cfg.controller.type,
+        "reference_quantity": cfg.reference.quantity,
+        "numpy_version": np.__version__, "numba_version": numba.__version__,
+    }
+
+
+def open_run(root: Path, cfg: ExperimentConfig, traits: registry.Traits, specs, pp, extra: dict,
+             text: str | None = None) -> tuple[store.RunWriter, str]:
+    """(the run's writer, '') in ``root`` or, if root cannot take it, (the writer in the fallback
+    folder, why root could not)."""
+    try:
+        return _new_writer(root, cfg, traits, specs, pp, extra, text), ""
+    except store.StoreUnwritable as exc:
+        why = str(exc)
+    except OSError as exc:
+        why = f"--runs-dir {root}: cannot write a run file in it ({store.os_reason(exc)})"
+    try:
+        return _new_writer(store.fallback_root(), cfg, traits, specs, pp, extra, text), why
+    except (OSError, store.StoreError) as exc:
+        raise store.StoreUnwritable(f"{why}; the fallback folder {store.fallback_root()} failed too ({exc})") from None
+
+
+def _new_writer(root: Path, cfg: ExperimentConfig, traits: registry.Traits, specs, pp, extra: dict,
+                text: str | None = None) -> store.RunWriter:
+    for _ in range(100):
+        run_id, staging = store.stage(root, cfg.name)
+        try:
+            writer = store.RunWriter(staging, {**start_attrs(cfg, traits, run_id, text), **extra}, specs, pp,
+                                     tables=provenance.tables(cfg), compress=cfg.n_ticks > METRICS_MAX_TICKS,
+                                     durable=traits.durable, keep=METRICS_MAX_TICKS, lazy=traits.lazy)
+        except BaseException:
+            shutil.rmtree(staging, ignore_errors=True)
+            raise
+        if (root / run_id).exists():  # another process took this id in the same millisecond
+            writer.discard()
+            continue
+        try:
+            writer.moved(store.publish(staging, run_id))
+        except store.StoreUnwritable:
+            writer.discard()
+            if (root / run_id).exists():  # lost the race for the id between the check and the rename
+                continue
+            raise
+        except BaseException:
+            writer.discard()
+            raise
+        return writer
+    raise store.StoreUnwritable(f"--runs-dir {root}: no free run id for {cfg.name!r} after 100 tries")
+
+
+def open_sink(writer: store.RunWriter, traits: registry.Traits, n_cols: int, block: int) -> FileSink:
+    """The loop's hand-over to ``writer`` in blocks of ``block`` rows of ``n_cols`` signals."""
+    return FileSink(writer, n_cols, block, threaded=traits.sink == registry.SINK_THREAD)
+
+
+__all__ = ["METRICS_MAX_TICKS", "start_attrs", "open_run", "open_sink"]
