@@ -300,7 +300,7 @@ def _private_rig_of(pid: int, timeout: float = 120.0) -> tuple[int, Path]:
                 argv = Path(f"/proc/{kid}/cmdline").read_bytes().split(b"\0")
             except OSError:
                 continue
-            if b"hydrocli.backends.drivers.virtual" in argv:
+            if b"hydrocli.rig.virtual" in argv:
                 found.append((int(kid), Path(argv[argv.index(b"--log") + 1].decode())))
                 return True
         return False

@@ -1,6 +1,7 @@
 """``hydroservo rig``: the rig's own commands (``serve`` a virtual rig, ``check`` a device).
 
-Command bodies live here; hydrocli.cli adds this sub-app in its issue-6 block.
+Command bodies live here (the virtual rig itself: hydrocli.rig.virtual); hydrocli.cli adds this
+sub-app.  The rig depends on the library (config, backends, model), never the other way.
 """
 
 from __future__ import annotations
@@ -78,7 +79,7 @@ def serve(
       hydroservo run configs/rig_ch6_force_tracking_1hz.yaml backend.address=unix:/tmp/rig.sock
     """
     cfg = _load(config, overrides or [])
-    from hydrocli.backends.drivers.virtual import serve as _serve
+    from hydrocli.rig.virtual import serve as _serve  # (here: every command imports this module)
 
     path = socket_path or Path(tempfile.mkdtemp(prefix="hsrig-")) / "rig.sock"
     if len(str(path)) > 100:
@@ -115,10 +116,11 @@ def check(
     Example:  hydroservo rig check configs/rig_ch6_force_tracking_1hz.yaml
     """
     cfg = _load(config, overrides or [])
-    if cfg.backend.type != "daq":
+    from hydrocli.backends.daq_config import AI_CHANNELS, AI_UNITS, DaqBackendConfig
+
+    if not isinstance(cfg.backend, DaqBackendConfig):  # the check reads the daq section's channels and driver
         raise _fail(f"{config}: backend.type: is {cfg.backend.type!r}; rig check needs a daq backend "
                     "(allowed: daq)")
-    from hydrocli.backends.daq_config import AI_CHANNELS, AI_UNITS
     from hydrocli.backends.drivers import DriverError, make_driver
     from hydrocli.backends.pacing import Pacer
 
