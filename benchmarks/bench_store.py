@@ -74,7 +74,7 @@ def main() -> None:
     args = ap.parse_args()
     sys.path.insert(0, str(ROOT))
     from hydrocli.judge import metrics  # first: it sets the BLAS threads
-    from hydrocli.run import provenance, runner
+    from hydrocli.run import provenance, runfile, runner
     from hydrocli import storage
     from hydrocli.storage import folders, image, writer
     import h5py
@@ -90,7 +90,7 @@ def main() -> None:
     T = Timers()
     # the store's steps (the writer thread's appends are timed in that thread: thread_time)
     T.wrap(provenance, "attrs", "provenance + start attrs")
-    T.wrap(runner, "_start_attrs", "provenance + start attrs")
+    T.wrap(runfile, "start_attrs", "provenance + start attrs")
     T.wrap(storage.RunWriter, "_write_start", "start sidecar (JSON)")
     T.wrap(storage.RunWriter, "_create", "create streamed file")
     T.wrap(storage.RunWriter, "append", "appends")

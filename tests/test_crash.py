@@ -5,6 +5,7 @@ SIGTERM at a random moment gives one line, exit 130, and an ``interrupted`` run 
 
 from __future__ import annotations
 
+import importlib
 import os
 import signal
 import subprocess
@@ -147,13 +148,13 @@ def test_ctrl_c_or_sigterm_at_a_random_moment(tmp_path, trial):
 def test_a_signal_between_the_run_folder_and_the_loop_leaves_nothing(tmp_path, monkeypatch):
     """The run folder exists before the loop's own ways out take over (the sink is being made):
     a signal there leaves no folder that would read crashed, and says interrupted."""
-    from hydrocli.run import runner
+    from hydrocli.run import runfile, runner
     from hydrocli.run.interrupt import Interrupted
 
     def signalled(*a, **k):
         raise Interrupted("sigterm")
 
-    monkeypatch.setattr(runner, "FileSink", signalled)
+    monkeypatch.setattr(runfile, "FileSink", signalled)
     with pytest.raises(Interrupted):
         runner.execute(short(OPEN_LOOP_SINE, 0.2), tmp_path)
     assert [p.name for p in tmp_path.iterdir() if not p.name.startswith(".")] == []
@@ -162,16 +163,16 @@ def test_a_signal_between_the_run_folder_and_the_loop_leaves_nothing(tmp_path, m
 def test_a_real_signal_while_the_metrics_are_computed_is_held_and_the_run_kept(tmp_path, monkeypatch):
     """SIGINT delivered while the metrics run: it is held (never raised half-way), the metrics
     finish, and the run is stored interrupted with every row."""
-    from hydrocli.run import runner
+    from hydrocli.run import judging, runner
     from hydrocli import storage
 
-    metrics = runner._metrics_from_file
+    metrics = judging.judge
 
     def with_a_signal(*a, **k):
         os.kill(os.getpid(), signal.SIGINT)
         return metrics(*a, **k)
 
-    monkeypatch.setattr(runner, "_metrics_from_file", with_a_signal)
+    monkeypatch.setattr(judging, "judge", with_a_signal)
     out = runner.execute(short(OPEN_LOOP_SINE, 0.3), tmp_path)
     assert out.status == "interrupted" and "while the metrics were computed" in out.reason
     sig, _, attrs = storage.load_signals(out.path)
@@ -206,7 +207,7 @@ runner.execute(load_config({str(OPEN_LOOP_SINE)!r}, ["duration=30"]), Path({str(
     with pytest.raises(storage.StoreError, match="stored no rows .crashed before its first hand-over"):
         storage.load_signals(run / "run.h5")
     # watch says so too, at once (it used to retry, then call it not a readable run)
-    from hydrocli.cli import watch
+    watch = importlib.import_module("hydrocli.cli.watch")  # (``from hydrocli.cli import watch`` is the command)
 
     lines = []
     snap = watch.watch(run / "run.h5", lines.append, interval=0.01, timeout=5.0)

@@ -17,7 +17,8 @@ import pytest
 from typer.testing import CliRunner
 
 from conftest import OPEN_LOOP_SINE, ROOT, short
-from hydrocli.run import runner
+from hydrocli.backends import registry
+from hydrocli.run import judging, runner
 from hydrocli import storage
 from hydrocli.cli import app
 from hydrocli.config import load_config
@@ -37,8 +38,8 @@ def _count_creates(monkeypatch) -> list:
 
 def test_a_short_sim_run_writes_only_its_final_file(tmp_path, monkeypatch):
     made = _count_creates(monkeypatch)
-    cfg = load_config(OPEN_LOOP_SINE)  # the 10-s preset: 10 000 ticks, within one SIM_BLOCK
-    assert cfg.n_ticks <= runner.SIM_BLOCK
+    cfg = load_config(OPEN_LOOP_SINE)  # the 10-s preset: 10 000 ticks, within one hand-over of the sim traits
+    assert cfg.n_ticks <= registry.traits("sim").block
     out = runner.execute(cfg, tmp_path)
     assert made == []  # no streamed (SWMR) file at all
     assert out.status == "complete"
@@ -142,7 +143,7 @@ def test_a_short_run_whose_metrics_never_read_its_rows_keeps_them(tmp_path, monk
     def broken(*a, **k):
         raise exc("in the metrics")
 
-    monkeypatch.setattr(runner, "_metrics_from_file", broken)
+    monkeypatch.setattr(judging, "judge", broken)
     out = runner.execute(short(OPEN_LOOP_SINE, 0.5), tmp_path)
     assert out.status == ("interrupted" if exc is KeyboardInterrupt else "complete")
     sig, _, attrs = storage.load_signals(out.path)

@@ -18,7 +18,8 @@ import pytest
 from typer.testing import CliRunner
 
 from conftest import CLOSED_LOOP_SINE, CONFIGS, OPEN_LOOP_SINE, REDUCED_OPEN_LOOP, short
-from hydrocli.run import runner
+from hydrocli.backends import registry
+from hydrocli.run import runfile, runner
 from hydrocli import storage
 from hydrocli.storage import folders, image, writer
 from hydrocli.backends import BackendFault
@@ -195,7 +196,7 @@ def test_a_long_run_is_streamed_compressed_and_copied_chunk_for_chunk(tmp_path, 
     whole write, in HDF5 1.8's chunk index."""
     cfg = short(CLOSED_LOOP_SINE, 5.0, *NOISY)
     plain = runner.execute(cfg, tmp_path / "a", block=700)
-    monkeypatch.setattr(runner, "METRICS_MAX_TICKS", 3000)
+    monkeypatch.setattr(runfile, "METRICS_MAX_TICKS", 3000)
     packed = runner.execute(cfg, tmp_path / "b", block=700)
     assert plain.status == packed.status == "complete"
     _, a = _stored(plain.path)
@@ -229,7 +230,7 @@ def test_memory_does_not_grow_with_the_duration(tmp_path, monkeypatch):
     """Python-side allocations (numpy included) of a 20 s run in 500-row blocks stay under
     one n-sized copy of its rows (20 s at 1 kHz x 18 signals = 2.9 MB): no n-sized array for the
     logs, the reference or the noise; the metrics read a bounded tail (2000 rows here)."""
-    monkeypatch.setattr(runner, "METRICS_MAX_TICKS", 2000)
+    monkeypatch.setattr(runfile, "METRICS_MAX_TICKS", 2000)
     cfg = short(OPEN_LOOP_SINE, 20.0, *NOISY)
     runner.execute(short(OPEN_LOOP_SINE, 0.1), tmp_path)  # warm: kernels loaded
     tracemalloc.start()
@@ -389,7 +390,7 @@ def _live_writer(run_dir, cfg):
     ex = runner.build(cfg)
     specs = signal_specs(ex.backend, ex.controller, ex.ref_unit)
     run_dir.mkdir(parents=True)
-    return storage.RunWriter(run_dir, runner._start_attrs(cfg, run_dir.name), specs, {}), len(specs)
+    return storage.RunWriter(run_dir, runfile.start_attrs(cfg, ex.traits, run_dir.name), specs, {}), len(specs)
 
 
 @pytest.mark.slow
@@ -566,7 +567,7 @@ def test_when_the_fallback_fails_too_the_rows_so_far_are_kept_and_the_run_fails(
     (run,) = [d for d in runs.iterdir() if not d.name.startswith(".")]  # (not the index)
     info = storage.info(runs, run.name)
     assert info.attrs["status"] == "failed" and "StorageError" in info.attrs["reason"]
-    assert int(info.attrs["ticks"]) == runner.SIM_BLOCK == 16384  # the block stored before the failure
+    assert int(info.attrs["ticks"]) == registry.traits("sim").block == 16384  # the block stored before the failure
     assert not list(fallback.iterdir())
 
 
