@@ -12,6 +12,7 @@ from __future__ import annotations
 KEY_METRICS: dict[str, str] = {
     "rms_error_pct": "%",          # RMS tracking error in % of the reference amplitude (metrics)
     "force_rms_error_pct": "%",    # against F = A*PL - Ff (tracking_metrics)
+    "load_force_rms_error_pct": "%",  # against F_load = k*(x1 - x_s), the load cell's force (tracking_metrics)
     "phase_lag": "deg",            # fitted sinusoid, actual behind desired (tracking_metrics)
     "gamma_hat_ratio": "1",        # adaptive gamma estimate / true Cv/Ch (tracking_metrics)
     "stable": "1",                 # 1 if the verdict is stable (metrics, verdict)

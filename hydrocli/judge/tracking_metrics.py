@@ -13,6 +13,11 @@ On t >= settle_time:
   against F = A*PL - Ff (sim only; the primary ``rms_error`` is against F_est), and
   ``overshoot_pct``: how far the tracked signal's peak passes the reference's, in % of the
   amplitude (the thesis's 33 % at 2 Hz on the rig);
+* force tracking, the load force (MODEL.md §5): ``load_force_rms_error``,
+  ``load_force_max_error`` and both in % of the amplitude against
+  F_load = F_spring(x1) = k*(x1 - x_s) (``load_force``: in sim from the true position, on a
+  rig from a logged load-cell channel ``load_force``; absent on a run with neither, never
+  made up from the measured position);
 * ``valve_rms_error_pct``: RMS of x4d - x4 in % of the RMS of x4d about its mean;
 * ``observer_gain_*`` (``observer_gains``): the steady-state Kalman gains of the velocity
   observer, when the controller uses it, and ``observer_output_cutoff`` /
@@ -121,6 +126,26 @@ def fit_sinusoid(t: np.ndarray, y: np.ndarray, f: float) -> tuple[float, float, 
     return float(np.hypot(a, b)), float(np.arctan2(b, a)), float(c)
 
 
+def load_force(signals: dict, cfg) -> np.ndarray | None:
+    """F_load [N] of MODEL.md §5: the force a load cell between the rod and the spring reads,
+    F_spring(x1) = k*(x1 - x_s), k*max(x1 - x_s, 0) with ``spring: contact`` (the reduced model
+    of eq. 2.3: k*x1).  A logged ``load_force`` channel where the run has one (a rig's load
+    cell), else from the true position ``position_true`` (sim); None otherwise: a rig run
+    without a load cell has no load force."""
+    if "load_force" in signals:
+        return signals["load_force"]
+    x = signals.get("position_true")
+    if x is None:
+        return None
+    P = cfg.plant.parameters()
+    if cfg.plant.model == "reduced":
+        return P.k * x
+    d = x - P.x_s
+    if cfg.plant.spring == "contact":
+        d = np.maximum(d, 0.0)
+    return P.k * d
+
+
 def tracked_pair(signals: dict, quantity: str) -> tuple[np.ndarray, np.ndarray] | None:
     """(desired, actual) of the tracked quantity: x3d vs PL for pressure, F_ref vs F_est (else F) for force."""
     if quantity == "pressure":
@@ -162,6 +187,16 @@ def tracking(signals: dict, mask: np.ndarray, cfg) -> dict[str, tuple[float, str
         if amp > 0:
             out["force_rms_error_pct"] = (100.0 * rms / amp, "%")
             out["force_max_error_pct"] = (100.0 * mx / amp, "%")
+    fl = load_force(signals, cfg) if q == "force" and t.size else None
+    if fl is not None:
+        e = (signals["reference"] - fl)[mask]
+        rms, mx = float(np.sqrt(np.mean(e * e))), float(np.max(np.abs(e)))
+        out["load_force_rms_error"] = (rms, "N")
+        out["load_force_max_error"] = (mx, "N")
+        amp = abs(cfg.reference.amplitude)
+        if amp > 0:
+            out["load_force_rms_error_pct"] = (100.0 * rms / amp, "%")
+            out["load_force_max_error_pct"] = (100.0 * mx / amp, "%")
     if "valve_desired" in signals:
         xd = signals["valve_desired"][mask]
         e = (xd - signals["valve_position"][mask])

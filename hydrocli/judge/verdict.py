@@ -18,11 +18,31 @@ Judged on the metrics window (t >= settle_time, tracking phase), first match win
    ``oscillation_amplitude``.  A limit cycle is a peak of at least ``CYCLE_AMPLITUDE`` of the
    reference amplitude that holds at least ``CYCLE_BAND_FRACTION`` of the residual's power
    within +/-5 % of its frequency (narrow band: chaotic stick-slip and sensor noise are broad).
+   The same test runs on every signal the run has that shows the plant's health
+   (``plant_signals``), not only on the tracked one: a tracked estimate (F_est, a filtered
+   pressure) can look fine while the plant oscillates.  In sim these are the true states
+   (``position_true``, ``load_pressure_true``, ``valve_position_true``), on a rig the measured
+   channels (``position``, ``load_pressure``, ``valve_position``), each against its physical
+   full scale (x_max, Ps, the spool stroke xv_max): a narrow-band peak of at least
+   ``PLANT_CYCLE_AMPLITUDE`` of the full scale, or a nearly pure tone (at least
+   ``PLANT_TONE_BAND_FRACTION`` of the residual power in its band) of at least
+   ``PLANT_TONE_AMPLITUDE``, is a limit cycle of the plant.  Force runs add the
+   load-force error F_ref - F_load (hydrocli.judge.tracking_metrics.load_force), against
+   ``CYCLE_AMPLITUDE`` of the reference amplitude like the tracked error.  The reason names the
+   signal, its frequency and amplitude.
 5. ``stable`` otherwise.
 
 The evidence goes into the metrics (``saturated_fraction``, ``oscillation_frequency``,
-``oscillation_amplitude``, ``oscillation_amplitude_pct``, ``oscillation_band_fraction``,
+``oscillation_amplitude``, ``oscillation_amplitude_pct``, ``oscillation_band_fraction``;
+``plant_oscillation_frequency``, ``plant_oscillation_amplitude_pct`` (% of that signal's full
+scale) and ``plant_oscillation_band_fraction`` of the plant signal nearest its threshold;
 ``stable`` = 1/0) and the one-line reason into the run's ``verdict_reason`` attribute.
+Measured on the shipped stable presets: plant peaks at most 2.3 % of full scale (the spool of
+sim_ch4_pressure_tracking), 1.1 % for the pressure; the ch. 6 observer loop at k3 = 5000,
+k4 = 3000 with the exact model (10 s), whose F_est error is 13 %, has a 37 %-of-Ps pressure
+peak at 83 Hz with 97 % of the residual power in its band; its continuous-timing sim twin a
+4.8 %-of-Ps pure tone at 75 Hz (96 % in its band); no stable preset has a plant peak above
+0.6 of the residual power in its band.
 """
 
 from __future__ import annotations
@@ -33,13 +53,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hydrocli.model.signals import prefer, truth_or_measured
-from hydrocli.judge.tracking_metrics import design
+from hydrocli.judge.tracking_metrics import design, load_force
 
 VERDICTS = ("stable", "limit_cycle", "saturated", "hit_limit", "diverged")
 SATURATED_FRACTION = 0.9
 CYCLE_AMPLITUDE = 0.25
 CYCLE_BAND_FRACTION = 0.5
 HARMONICS = 10
+PLANT_CYCLE_AMPLITUDE = 0.05
+PLANT_TONE_AMPLITUDE = 0.02
+PLANT_TONE_BAND_FRACTION = 0.9
 
 
 @dataclass
@@ -121,6 +144,59 @@ def oscillation(t: np.ndarray, e: np.ndarray, cfg) -> tuple[float, float, float]
     return float(f[i]), float(amp), float(P[band].sum() / total) if total > 0 else 0.0
 
 
+@dataclass
+class PlantSignal:
+    """One signal that shows the plant's health, with the full scale its oscillation is judged against."""
+
+    name: str
+    values: np.ndarray
+    unit: str
+    scale: float          # full scale [unit]
+    scale_name: str       # e.g. "Ps"
+    threshold: float      # a limit cycle: amplitude >= threshold * scale (and a narrow band)
+
+
+def plant_signals(signals: dict, cfg) -> list[PlantSignal]:
+    """The plant's health signals of a run (module docstring, rule 4): the true states in sim,
+    else the measured channels; the load-force error of a force run where F_load is known."""
+    P = cfg.plant.parameters()
+    out = []
+    for name, unit, scale, what in (("position", "m", P.x_max, "the stroke x_max"),
+                                    ("load_pressure", "Pa", P.Ps, "Ps"),
+                                    ("valve_position", "m", P.xv_max, "the spool stroke")):
+        key = f"{name}_true" if f"{name}_true" in signals else name
+        if key in signals:
+            out.append(PlantSignal(key, signals[key], unit, scale, what, PLANT_CYCLE_AMPLITUDE))
+    if cfg.reference.quantity == "force":
+        f = load_force(signals, cfg)
+        if f is not None:
+            out.append(PlantSignal("load-force error F_ref - F_load", signals["reference"] - f, "N", _scale(cfg),
+                                   "the reference amplitude", CYCLE_AMPLITUDE))
+    return out
+
+
+def _plant_oscillation(signals: dict, mask, t: np.ndarray, cfg) -> tuple[dict, str, str]:
+    """(evidence, '' or the reason of a plant limit cycle, a short note of the largest peak)."""
+    worst = None
+    for ps in plant_signals(signals, cfg):
+        f, amp, frac = oscillation(t, ps.values[mask], cfg)
+        rel = amp / ps.scale if ps.scale > 0 else 0.0
+        cyc = rel >= ps.threshold and frac >= CYCLE_BAND_FRACTION
+        if ps.threshold == PLANT_CYCLE_AMPLITUDE:
+            cyc = cyc or (rel >= PLANT_TONE_AMPLITUDE and frac >= PLANT_TONE_BAND_FRACTION)
+        key = (cyc, rel / ps.threshold if frac >= CYCLE_BAND_FRACTION else 0.0, rel / ps.threshold)
+        if worst is None or key > worst[0]:
+            worst = (key, ps, f, amp, rel, frac)
+    if worst is None:
+        return {}, "", ""
+    (cyc, _, _), ps, f, amp, rel, frac = worst
+    ev = {"plant_oscillation_frequency": (f, "Hz"), "plant_oscillation_amplitude_pct": (100.0 * rel, "%"),
+          "plant_oscillation_band_fraction": (frac, "1")}
+    text = (f"{ps.name} oscillates at {f:.1f} Hz, amplitude {amp:.3g} {ps.unit} ({100 * rel:.1f} % of "
+            f"{ps.scale_name}), {100 * frac:.0f} % of its residual power in its band")
+    return ev, (text if cyc else ""), f"largest plant peak: {text}"
+
+
 def _scale(cfg) -> float:
     rc = cfg.reference
     if rc.kind in ("sine", "square", "chirp") and rc.amplitude != 0:
@@ -131,14 +207,19 @@ def _scale(cfg) -> float:
 def _limits(signals: dict, mask: np.ndarray, cfg) -> list[str]:
     P = cfg.plant.parameters()
     out = []
+
+    def share(hit: np.ndarray) -> str:
+        n = int(np.count_nonzero(hit))
+        return f"{100 * n / hit.size:.1f} % of the window" if n >= 0.001 * hit.size else f"{n} ticks of {hit.size}"
+
     x = np.abs(truth_or_measured(signals, "position")[mask])
     if np.any(x >= P.x_max * (1 - 1e-9)):
-        out.append(f"stroke limit |x1| = {P.x_max:g} m reached for {100 * np.mean(x >= P.x_max * (1 - 1e-9)):.1f} % "
-                   "of the window")
+        out.append(f"stroke limit |x1| = {P.x_max:g} m reached for "
+                   f"{share(x >= P.x_max * (1 - 1e-9))}")
     pl = np.abs(truth_or_measured(signals, "load_pressure")[mask])
     if np.any(pl >= P.Ps * (1 - 1e-9)):
-        out.append(f"supply pressure |PL| = {P.Ps:g} Pa reached for {100 * np.mean(pl >= P.Ps * (1 - 1e-9)):.1f} % "
-                   "of the window")
+        out.append(f"supply pressure |PL| = {P.Ps:g} Pa reached for "
+                   f"{share(pl >= P.Ps * (1 - 1e-9))}")
     if cfg.sensors.enabled:
         for name, ch in cfg.sensors.channels().items():
             lo, hi = ch.span
@@ -191,11 +272,19 @@ def judge(signals: dict, mask: np.ndarray, cfg, status: str = "complete", reason
     else:
         f = amp = frac = 0.0
         scale, osc = 1.0, "no tracking error to analyse"
+    plant_cycle, plant_note = "", ""
+    if t.size >= 16:
+        pev, plant_cycle, plant_note = _plant_oscillation(signals, mask, t, cfg)
+        ev.update(pev)
     if lim:
-        return Verdict("hit_limit", "; ".join(lim), ev)
+        return Verdict("hit_limit", "; ".join(lim + ([plant_cycle] if plant_cycle else [])), ev)
     if sat >= SATURATED_FRACTION:
         return Verdict("saturated", f"command at its limit {cfg.command_limit:g} V for {100 * sat:.1f} % of the "
                        f"window; {osc}", ev)
     if amp >= CYCLE_AMPLITUDE * scale and frac >= CYCLE_BAND_FRACTION:
         return Verdict("limit_cycle", f"{osc}; command saturated {100 * sat:.1f} % of the window", ev)
-    return Verdict("stable", f"no limit reached, command saturated {100 * sat:.1f} % of the window; {osc}", ev)
+    if plant_cycle:
+        return Verdict("limit_cycle", f"the plant oscillates while the tracked error looks fine: {plant_cycle}; "
+                       f"tracked: {osc}; command saturated {100 * sat:.1f} % of the window", ev)
+    return Verdict("stable", f"no limit reached, command saturated {100 * sat:.1f} % of the window; {osc}"
+                   + (f"; {plant_note}" if plant_note else ""), ev)
