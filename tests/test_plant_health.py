@@ -132,3 +132,12 @@ def test_load_force_is_absent_without_true_position_or_load_cell():
     sig["load_force"] = sig["reference"] + 13.1      # a load cell reading 10 % of the amplitude high
     out = tracking_metrics.tracking(sig, mask, cfg)
     assert out["load_force_rms_error_pct"][0] == pytest.approx(10.0)
+
+
+def test_directional_ripple_is_each_estimates_own(runs_dir):
+    r = _run("rig_ch6_force_tracking_1hz.yaml", [], runs_dir)
+    m = r.metrics
+    own = max(m["gamma_hat_upper_p2p_pct"][0], m["gamma_hat_lower_p2p_pct"][0])
+    assert m["gamma_hat_p2p_pct"][0] == own
+    up, lo = m["gamma_hat_upper_final"][0], m["gamma_hat_lower_final"][0]
+    assert m["gamma_hat_direction_gap_pct"][0] == pytest.approx(200 * abs(up - lo) / (up + lo))

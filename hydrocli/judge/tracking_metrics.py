@@ -8,7 +8,10 @@ On t >= settle_time:
 * ``valve_rms_error``: RMS of x4d - x4 [m];
 * ``gamma_hat_final``, ``gamma_hat_ratio`` (to the plant's true gamma = Cv/Ch, sim) and
   ``gamma_hat_p2p_pct``: its peak-to-peak over the last two reference periods in % of
-  its mean (the thesis: within 0.8 %); per direction too when directional;
+  its mean (the thesis: within 0.8 %); per direction too when directional, where
+  ``gamma_hat_p2p_pct`` is the larger of the two estimates' own ripples and
+  ``gamma_hat_direction_gap_pct`` the gap between their final values in % of their mean (the
+  active estimate jumps by it at each valve reversal);
 * force tracking: ``force_rms_error``, ``force_max_error`` and both in % of the amplitude
   against F = A*PL - Ff (sim only; the primary ``rms_error`` is against F_est), and
   ``overshoot_pct``: how far the tracked signal's peak passes the reference's, in % of the
@@ -212,15 +215,25 @@ def tracking(signals: dict, mask: np.ndarray, cfg) -> dict[str, tuple[float, str
         period = 1.0 / cfg.reference.frequency if cfg.reference.kind in ("sine", "square") else 1.0
         tt = signals["t"]
         last = tt >= tt[-1] - 2.0 * period
+        finals = {}
         for name in ("gamma_hat", "gamma_hat_upper", "gamma_hat_lower"):
             if name in signals:
                 g = signals[name]
                 g_end = g[last][np.isfinite(g[last])]
                 if g_end.size:
                     suffix = name[len("gamma_hat"):]
+                    finals[name] = float(g_end[-1])
                     out[f"gamma_hat{suffix}_final"] = (float(g_end[-1]), "Pa^0.5/(m s)")
                     out[f"gamma_hat{suffix}_ratio"] = (float(g_end[-1] / P.gamma), "1")
                     out[f"gamma_hat{suffix}_p2p_pct"] = (float(100.0 * np.ptp(g_end) / np.mean(g_end)), "%")
+        if "gamma_hat_upper_p2p_pct" in out and "gamma_hat_lower_p2p_pct" in out:
+            # directional: gamma_hat is the active estimate, so its own peak-to-peak is the gap
+            # between the two estimates each time the valve reverses, not a ripple; the ripple is
+            # each estimate's own, and the gap is reported by its name
+            out["gamma_hat_p2p_pct"] = (max(out["gamma_hat_upper_p2p_pct"][0], out["gamma_hat_lower_p2p_pct"][0]), "%")
+            up, lo = finals["gamma_hat_upper"], finals["gamma_hat_lower"]
+            out["gamma_hat_direction_gap_pct"] = (float(200.0 * abs(up - lo) / (up + lo)) if up + lo else float("nan"),
+                                                  "%")
     return out
 
 
