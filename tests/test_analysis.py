@@ -138,7 +138,7 @@ def noisy_ch2(root):
 
 
 def test_identify_recovers_the_mechanics_within_its_intervals(noisy_ch2):
-    r = ident.identify_mechanics(load_run(noisy_ch2.path))
+    r = ident.identify_mechanics(load_run(noisy_ch2.path), "true")  # the method, on the sim's truth
     for name in ("m", "k", "F_offset", "Fk_pos", "Fk_neg", "f_str"):
         e = r.get(name)
         assert e.contains_truth(), (name, e)
@@ -146,7 +146,7 @@ def test_identify_recovers_the_mechanics_within_its_intervals(noisy_ch2):
 
 
 def test_identify_recovers_alpha_beta_gamma_within_their_intervals(noisy_ch2):
-    r = ident.identify_hydraulics(load_run(noisy_ch2.path))
+    r = ident.identify_hydraulics(load_run(noisy_ch2.path), "true")
     for name in ("alpha", "beta", "gamma"):
         e = r.get(name)
         assert e.contains_truth() and e.reliable and e.ci < 0.05 * e.true, (name, e)
@@ -155,7 +155,7 @@ def test_identify_recovers_alpha_beta_gamma_within_their_intervals(noisy_ch2):
 def test_friction_estimate_of_the_ch2_run_lies_on_the_model_curve(noisy_ch2):
     """thesis Fig. 2.5: the estimate from the data against the model Ff(v), both directions."""
     run = load_run(noisy_ch2.path)
-    t, x1, v, a, _ = ident.friction_kinematics(run)
+    t, x1, v, a, _ = ident.friction_kinematics(run, "true")
     Ff = ident.estimate_friction(x1, a, run.read("load_pressure"), run.params, run.spring)
     vv, Fm = ident.model_friction_curve(run.params, 0.06)
     for sliding, branch in ((v > 0.01, vv > run.params.v_stick / 2), (v < -0.01, vv < -run.params.v_stick / 2)):
@@ -165,7 +165,7 @@ def test_friction_estimate_of_the_ch2_run_lies_on_the_model_curve(noisy_ch2):
 
 
 def test_identify_writes_a_parameter_file_a_config_reads(noisy_ch2, root, tmp_path):
-    res = cli("identify", noisy_ch2.run_id, "--runs-dir", root, "--out", tmp_path)
+    res = cli("identify", noisy_ch2.run_id, "--runs-dir", root, "--out", tmp_path, "--velocity", "true")
     assert res.exit_code == 0, res.output
     pfile = tmp_path / "params.yaml"
     doc = yaml.safe_load(pfile.read_text())

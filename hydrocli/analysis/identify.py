@@ -16,11 +16,30 @@ F_offset = -(mean up + mean down)/2 and Fs = (mean up - mean down)/2.
 Hydraulics (eq. 2.3): PL' = -alpha*x2 - beta*PL + gamma*sqrt(Ps - sgn(xv)*PL)*xv, linear
 in (alpha, beta, gamma), on samples where the spool is inside its stroke.
 
-Velocity and acceleration: the sim's true velocity when the run has it and ``source`` is
-"auto"; otherwise (a measured run, or ``source="measured"``) Savitzky-Golay derivatives of
-the measured position (zero phase).  PL' likewise from the measured pressure.
+Measured channels only, by default (``source="measured"``): position, load pressure, valve
+position (and the command for the figures), as a rig has them.  Velocity and acceleration are
+the first and second derivatives of the measured position through one zero-phase (non-causal)
+Gaussian filter, the same filter as every other column of the regression (the equations are
+linear, so one linear filter keeps them exact); PL' likewise from the measured pressure.
+``source="true"`` uses a sim's true velocity instead (a check of the method, never a rig's).
+
+Estimates are physically bounded: constrained least squares (``scipy.optimize.lsq_linear``,
+m > 0, k >= 0, f_v >= 0, alpha, gamma > 0, beta >= 0).  A parameter the data cannot determine
+(on its bound, a 95 % interval wider than ``MAX_REL_CI`` of its value, or outside the range
+the validator allows) is reported as not determined and left out of the parameter file, which
+is checked against the config validator before it is written (``Identification.parameter_file``).
 Confidence intervals are 95 %, from the Newey-West (HAC) covariance with a lag of the
-smoothing window, because the residuals of smoothed derivatives are correlated.
+smoothing window (the residuals of smoothed derivatives are correlated), over the parameters
+off their bounds.
+
+Excitation (``Identification.excitation``): the regressor's condition number (columns scaled
+to unit norm; above ``MAX_CONDITION`` the data do not separate the parameters) and the
+velocity range covered, and the correlation of acceleration and position (motion at one
+frequency makes m*a and k*x1 collinear: neither is then determined): f_v and v_str need |x2| beyond the Stribeck range v_str (0.1 m/s on
+thesis_rig), m needs acceleration at more than one frequency (its force m*a against the
+residual).  The 1 Hz open-loop sine moves the piston at up to 0.053 m/s at one frequency: it
+determines the friction levels and F_offset, not m, k, f_v, v_str or the hydraulics from a
+12-bit position.
 """
 
 from __future__ import annotations
@@ -32,6 +51,12 @@ import numpy as np
 from hydrocli.model.params import PlantParams
 
 Z95 = 1.96
+#: an estimate whose 95 % half-width is wider than this share of its value is not determined
+MAX_REL_CI = 0.2
+#: above this condition number of the (unit-norm column) regressor the excitation is too poor
+MAX_CONDITION = 1.0e4
+#: above this |correlation| of acceleration and position m and k are not separable
+MAX_CORRELATION = 0.9
 
 
 class IdentifyError(ValueError):
@@ -62,12 +87,24 @@ def _gradient(v: np.ndarray, t: np.ndarray) -> np.ndarray:
     return np.gradient(v, t)
 
 
-def friction_kinematics(run, source: str = "auto", window_s: float = 0.03):
-    """(t, x1, x2, a, source label) of a run over its window: the true velocity and its
-    gradient when the run has it (``source="auto"``), else derivatives of the measured position."""
+SOURCES = ("measured", "true")
+
+
+def _check_source(run, source: str) -> bool:
+    """True for the sim's true velocity (``source="true"``), False for the measured position."""
+    if source not in SOURCES:
+        raise IdentifyError(f"velocity source {source!r}: unknown (allowed: {', '.join(SOURCES)})")
+    if source == "true" and "velocity_true" not in run:
+        raise IdentifyError(f"run {run.run_id} has no true velocity (a measured run): use the measured position")
+    return source == "true"
+
+
+def friction_kinematics(run, source: str = "measured", window_s: float = 0.03):
+    """(t, x1, x2, a, source label) of a run over its window: derivatives of the measured position,
+    or the true velocity and its gradient with ``source="true"`` (a sim run)."""
     t = run.read("t")
     x1 = run.read("position")
-    if source == "auto" and "velocity_true" in run:
+    if _check_source(run, source):
         v = run.read("velocity_true")
         a = _gradient(v, t)
         return t, x1, v, a, "true velocity"
@@ -137,27 +174,48 @@ class Estimate:
     unit: str
     true: float | None = None   # the run's own value, when it is a simulation
     reliable: bool = True       # False: the data do not pin it (kept out of the parameter file)
+    why: str = ""               # why it is not determined
 
     def contains_truth(self) -> bool:
         return self.true is not None and abs(self.value - self.true) <= self.ci
 
 
-def ols_hac(X: np.ndarray, y: np.ndarray, lag: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(theta, 95 % half-widths, residuals) of y = X theta, Newey-West covariance with ``lag``."""
+def ols_hac(X: np.ndarray, y: np.ndarray, lag: int, lower=None, upper=None):
+    """(theta, 95 % half-widths, residuals, on-bound mask, condition number) of y = X theta under
+    lower <= theta <= upper (``scipy.optimize.lsq_linear``, bounded-variable least squares on
+    unit-norm columns); the Newey-West covariance with ``lag`` over the parameters off their
+    bounds (one on its bound has no interval: 0, and ``on_bound`` says so)."""
+    from scipy.optimize import lsq_linear
+
+    p = X.shape[1]
+    lower = np.full(p, -np.inf) if lower is None else np.asarray(lower, dtype=float)
+    upper = np.full(p, np.inf) if upper is None else np.asarray(upper, dtype=float)
     scale = np.linalg.norm(X, axis=0)
     scale[scale == 0] = 1.0
     Xs = X / scale
-    theta_s, *_ = np.linalg.lstsq(Xs, y, rcond=None)
+    cond = float(np.linalg.cond(Xs))
+    if np.all(np.isinf(lower)) and np.all(np.isinf(upper)):
+        theta_s, *_ = np.linalg.lstsq(Xs, y, rcond=None)
+        on_bound = np.zeros(p, dtype=bool)
+    else:
+        sol = lsq_linear(Xs, y, bounds=(lower * scale, upper * scale), method="bvls")
+        theta_s = sol.x
+        on_bound = sol.active_mask != 0
     res = y - Xs @ theta_s
-    XtX_inv = np.linalg.pinv(Xs.T @ Xs)
-    g = Xs * res[:, None]
-    S = g.T @ g
-    for L in range(1, lag + 1):
-        w = 1.0 - L / (lag + 1.0)
-        G = g[L:].T @ g[:-L]
-        S += w * (G + G.T)
-    cov = XtX_inv @ S @ XtX_inv
-    return theta_s / scale, Z95 * np.sqrt(np.maximum(np.diag(cov), 0.0)) / scale, res
+    free = ~on_bound
+    ci = np.zeros(p)
+    if free.any():
+        Xf = Xs[:, free]
+        XtX_inv = np.linalg.pinv(Xf.T @ Xf)
+        g = Xf * res[:, None]
+        S = g.T @ g
+        for L in range(1, lag + 1):
+            w = 1.0 - L / (lag + 1.0)
+            G = g[L:].T @ g[:-L]
+            S += w * (G + G.T)
+        cov = XtX_inv @ S @ XtX_inv
+        ci[free] = Z95 * np.sqrt(np.maximum(np.diag(cov), 0.0))
+    return theta_s / scale, ci / scale, res, on_bound, cond
 
 
 @dataclass
@@ -166,32 +224,79 @@ class Identification:
     residuals: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)  # name -> (t, r)
     notes: list[str] = field(default_factory=list)
     samples: dict[str, int] = field(default_factory=dict)
+    excitation: dict[str, float] = field(default_factory=dict)  # condition numbers, velocity range
 
     def get(self, name: str) -> Estimate:
         return next(e for e in self.estimates if e.name == name)
 
     def parameter_file(self) -> dict:
-        """The YAML mapping a config reads (plant.params: {file: ...}, controller.model: {file: ...})."""
+        """The YAML mapping a config reads (plant.params: {file: ...}, controller.model: {file: ...}):
+        the determined estimates only, each checked against the config validator (a value it
+        refuses is left out, with a note), so the file always validates."""
+        from hydrocli.config import ConfigError, validate_dict
+
         by = {e.name: float(e.value) for e in self.estimates if e.reliable}
-        plant = {k: by[k] for k in ("m", "k", "F_offset", "Fk_pos", "Fk_neg", "f_str", "v_str", "f_v") if k in by}
-        out = {"plant": {"params": plant}}
-        model = {k: by[k] for k in ("alpha", "beta", "gamma") if k in by}
-        for k in ("m", "k"):
-            if k in by:
-                model[k] = by[k]
-        if model:
+
+        def build(by):
+            plant = {k: by[k] for k in ("m", "k", "F_offset", "Fk_pos", "Fk_neg", "f_str", "v_str", "f_v") if k in by}
+            out = {"plant": {"params": plant}}
+            model = {k: by[k] for k in ("alpha", "beta", "gamma") if k in by}
+            for k in ("m", "k"):
+                if k in by:
+                    model[k] = by[k]
+            # always there, empty when nothing of the controller's model was determined, so a
+            # config that reads controller.model: {file: ...} keeps its own values
             out["controller"] = {"model": model}
-        return out
+            return out
+
+        def valid(doc) -> bool:
+            raw = {"name": "identified", "plant": doc["plant"],
+                   "reference": {"kind": "sine", "quantity": "pressure", "offset": 3.0e6, "amplitude": 1.0e5},
+                   "controller": {"type": "backstepping", **doc["controller"]}}
+            try:
+                validate_dict(raw, "<identified parameters>")
+                return True
+            except ConfigError:
+                return False
+
+        for name in list(by):
+            if not valid(build({name: by[name]})):
+                self.notes.append(f"{name} = {by[name]:.6g}: refused by the config validator; left out of the file")
+                del by[name]
+        doc = build(by)
+        if not valid(doc):  # (parameters valid one by one but not together, e.g. v_str with its slopes)
+            raise IdentifyError("the identified parameters do not validate together: " + ", ".join(sorted(by)))
+        return doc
 
 
-def identify_mechanics(run, source: str = "auto", v_min: float | None = None,
+def _judge(est: list[Estimate], notes: list[str]) -> None:
+    """Mark the estimates the data do not determine: on a bound, or a 95 % interval wider than
+    ``MAX_REL_CI`` of the value, or a value the physics forbids (a negative mass or friction)."""
+    from hydrocli.model.params import NON_NEGATIVE, POSITIVE
+
+    for e in est:
+        e.value, e.ci = float(e.value), float(e.ci)
+        why = e.why
+        if not why and not np.isfinite(e.value):
+            why = "no finite estimate"
+        if not why and ((e.name in POSITIVE or e.name in ("alpha", "gamma")) and e.value <= 0
+                        or (e.name in NON_NEGATIVE or e.name == "beta") and e.value < 0):
+            why = f"{e.value:.4g} {e.unit} is outside its physical range"
+        if not why and e.ci > MAX_REL_CI * abs(e.value) and e.name != "breakaway":
+            why = f"95 % interval {e.ci:.3g} {e.unit} is wider than {100 * MAX_REL_CI:.0f} % of the value"
+        if why:
+            e.reliable, e.why = False, why
+            notes.append(f"{e.name}: not determined by the data ({why}); left out of the parameter file")
+
+
+def identify_mechanics(run, source: str = "measured", v_min: float | None = None,
                        window_s: float | None = None) -> Identification:
     """m, k, F_offset and the friction curve (module docstring).  Every column of the
     regression and its left side go through one Gaussian filter (sigma ``window_s``; 3 ms
     with the true velocity, 10 ms from the measured position): the equation holds at
     every instant, so it holds for the filtered columns exactly, and a is the exact
     derivative of the filtered velocity.  Samples within 4 sigma of the stick band are left
-    out (the slip law does not hold there)."""
+    out (the slip law does not hold there).  Bounds: m >= 0, k >= 0, f_v >= 0."""
     from scipy.ndimage import binary_dilation, gaussian_filter1d
 
     P = run.params
@@ -200,16 +305,17 @@ def identify_mechanics(run, source: str = "auto", v_min: float | None = None,
         raise IdentifyError(f"run {run.run_id}: {t.size} samples in the window; identification needs more")
     dt = float(np.median(np.diff(t)))
     x1 = run.read("position")
-    true_v = source == "auto" and "velocity_true" in run
+    true_v = _check_source(run, source)
     if window_s is None:
         window_s = 0.003 if true_v else 0.01
     sig = max(1.0, window_s / dt)
     gf = lambda y, d=0: gaussian_filter1d(np.asarray(y, dtype=float), sig, order=d, mode="nearest") / dt ** d  # noqa: E731
     if true_v:
         v_raw = run.read("velocity_true")
-        v, a, src = gf(v_raw), gf(v_raw, 1), "true velocity"
+        v, a, src = gf(v_raw), gf(v_raw, 1), "true velocity (sim)"
     else:
-        v, a, src = gf(x1, 1), gf(x1, 2), "differentiated position"
+        v, a = gf(x1, 1), gf(x1, 2)
+        src = f"measured position through a zero-phase Gaussian derivative filter (sigma {1e3 * sig * dt:g} ms)"
         v_raw = v
     PL = gf(run.read("load_pressure"))
     d_raw = x1 - P.x_s
@@ -228,16 +334,21 @@ def identify_mechanics(run, source: str = "auto", v_min: float | None = None,
     up_c, dn_c = gf((v_raw > 0).astype(float))[slide], -gf((v_raw < 0).astype(float))[slide]
     ds, as_ = d[slide], a[slide]
     vmax = float(np.max(np.abs(vs)))
+    inf = np.inf
 
     def fit(v_str):
         inner = np.abs(v_raw) < v_str
         cols = [as_, ds, up_c, dn_c, gf(v_raw * inner)[slide]]
+        lo, hi = [0.0, 0.0, -inf, -inf, -inf], [inf] * 5
         if (~inner[slide]).any():
             cols.append(gf(v_raw * ~inner)[slide])
-        th, ci, res = ols_hac(np.column_stack(cols), y, lag)
-        return float(res @ res), v_str, th, ci, res
+            lo.append(0.0)
+            hi.append(inf)
+        th, ci, res, on_bound, cond = ols_hac(np.column_stack(cols), y, lag, lo, hi)
+        return float(res @ res), v_str, th, ci, res, on_bound, cond
 
-    # one slope first; a Stribeck range is accepted only if it explains clearly more (5 %)
+    # one slope first; a Stribeck range is accepted only if it explains clearly more (5 %) with
+    # a viscous slope off its bound (f_v >= 0)
     best = fit(np.inf)
     cands = np.linspace(max(v_min * 1.5, 0.02), 0.95 * vmax, 40) if vmax > 0.03 else np.zeros(0)
     for v_str in cands:
@@ -245,17 +356,44 @@ def identify_mechanics(run, source: str = "auto", v_min: float | None = None,
         if n_out < 50 or (np.abs(vs) < v_str).sum() < 50:
             continue
         cand = fit(v_str)
+        if cand[5][-1]:
+            continue
         if cand[0] < 0.95 * best[0] and (not np.isfinite(best[1]) or cand[0] < best[0]):
             best = cand
-    _, v_str, th, ci, res = best
+    _, v_str, th, ci, res, on_bound, cond = best
     # breakaway: F_ext without the offset at the last stuck sample before each start
     stuck = np.abs(v) < P.v_stick
     starts = np.flatnonzero(stuck[:-1] & ~stuck[1:])
     Fext = P.A * run.read("load_pressure") - P.k * d_raw
     up = [Fext[i] for i in starts if i + lag < v.size and v[i + lag] > 0]
     dn = [Fext[i] for i in starts if i + lag < v.size and v[i + lag] < 0]
+    ma_rms = float(np.sqrt(np.mean((th[0] * as_) ** 2)))
+    res_rms = float(np.sqrt(np.mean(res ** 2)))
     notes = [f"velocity and acceleration: {src}", f"sliding samples: |x2| > {v_min:g} m/s"]
+    excitation = {"mechanics_condition": cond, "velocity_max": vmax, "inertial_force_rms": ma_rms,
+                  "mechanics_residual_rms": res_rms}
+    notes.append(f"excitation: regressor condition number {cond:.3g} (above {MAX_CONDITION:g}: the data do not "
+                 f"separate the parameters), |x2| up to {vmax:.3g} m/s, m*a RMS {ma_rms:.3g} N against a "
+                 f"residual of {res_rms:.3g} N RMS")
     est = [Estimate("m", th[0], ci[0], "kg", P.m), Estimate("k", th[1], ci[1], "N/m", P.k)]
+    for e, b in zip(est, on_bound[:2]):
+        if b:
+            e.why = "on its bound 0"
+    if cond > MAX_CONDITION:
+        for e in est:
+            e.why = e.why or f"regressor condition number {cond:.3g} > {MAX_CONDITION:g}"
+    corr = float(np.corrcoef(as_, ds)[0, 1]) if as_.std() > 0 and ds.std() > 0 else 1.0
+    excitation["acceleration_position_correlation"] = corr
+    if abs(corr) > MAX_CORRELATION and not true_v:
+        # one frequency: a = -w^2 (x1 - c), so m*a and k*x1 trade against each other; what
+        # separates them is the acceleration's fast content, which the derivative filter of
+        # the measured position removes (a bias the interval does not show)
+        for e in est:
+            e.why = e.why or (f"acceleration and position are {abs(corr):.3f} correlated (motion at one "
+                              "frequency): m*a and k*x1 are not separable; excite several frequencies")
+    if ma_rms < res_rms:
+        est[0].why = est[0].why or (f"the inertial force m*a ({ma_rms:.3g} N RMS) is below the residual "
+                                    f"({res_rms:.3g} N RMS): excite more acceleration")
     if len(up) >= 2 and len(dn) >= 2:
         up_m, dn_m = float(np.mean(up)), float(np.mean(dn))
         up_ci = Z95 * float(np.std(up, ddof=1)) / np.sqrt(len(up)) + P.A * 1e4
@@ -270,42 +408,41 @@ def identify_mechanics(run, source: str = "auto", v_min: float | None = None,
                      "it is reported, not written to the parameter file")
         notes.append(f"breakaway: {len(up)} starts upward, {len(dn)} downward; Fs_pos = Fs_neg assumed "
                      "(thesis §2.2) to separate F_offset")
+        fk_why = ""
     else:
-        F_off, F_ci = P.F_offset, 0.0
-        notes.append("breakaway: fewer than two starts each way; F_offset kept at the run's value "
-                     f"({P.F_offset:g} N), Fs not identified")
+        F_off, F_ci = 0.0, 0.0
+        fk_why = "fewer than two starts each way: F_offset and the kinetic levels are not separable"
+        notes.append("breakaway: fewer than two starts each way; F_offset, Fk_pos and Fk_neg not identified "
+                     f"(only Fk_pos - F_offset = {th[2]:.4g} N and Fk_neg + F_offset = {th[3]:.4g} N)")
     # th[2] = Fk_pos - F_offset, th[3] = Fk_neg + F_offset (the regressor of Fk_neg is -[x2<0])
-    est += [Estimate("Fk_pos", th[2] + F_off, float(np.hypot(ci[2], F_ci)), "N", P.Fk_pos),
-            Estimate("Fk_neg", th[3] - F_off, float(np.hypot(ci[3], F_ci)), "N", P.Fk_neg)]
+    fk = [Estimate("Fk_pos", th[2] + F_off, float(np.hypot(ci[2], F_ci)), "N", P.Fk_pos, why=fk_why),
+          Estimate("Fk_neg", th[3] - F_off, float(np.hypot(ci[3], F_ci)), "N", P.Fk_neg, why=fk_why)]
+    est += fk
+    est += [Estimate("f_str", th[4], ci[4], "N s/m", P.f_str)]
     if np.isfinite(v_str):
-        est += [Estimate("f_str", th[4], ci[4], "N s/m", P.f_str)]
         step = (cands[1] - cands[0]) if cands.size > 1 else 0.0
         est += [Estimate("v_str", float(v_str), float(step), "m/s", P.v_str)]
         if th.size > 5:
-            est += [Estimate("f_v", th[5], ci[5], "N s/m", P.f_v)]
+            est += [Estimate("f_v", th[5], ci[5], "N s/m", P.f_v, why="on its bound 0" if on_bound[5] else "")]
     else:
-        est += [Estimate("f_str", th[4], ci[4], "N s/m", P.f_str)]
         notes.append(f"one friction slope over |x2| <= {vmax:.3g} m/s: no Stribeck edge in the data, "
-                     "so v_str and f_v are not identified (run faster than v_str to see them)")
-    for e in est:
-        e.value, e.ci = float(e.value), float(e.ci)
-        if e.name in ("m", "k") and (e.value <= 0 or e.ci > 0.2 * abs(e.value)):
-            e.reliable = False
-            notes.append(f"{e.name}: not pinned by the data (95 % interval {e.ci:.3g} {e.unit}); excite more "
-                         "acceleration (a faster or larger reference)")
+                     "so v_str and f_v are not identified (excite velocities beyond v_str to see them)")
+    _judge(est, notes)
     if run.kind == "measured":
         for e in est:
             e.true = None
-    return Identification(est, {"mechanics": (t[slide], res)}, notes, {"mechanics": int(slide.sum())})
+    out = Identification(est, {"mechanics": (t[slide], res)}, notes, {"mechanics": int(slide.sum())})
+    out.excitation.update(excitation)
+    return out
 
 
-def identify_hydraulics(run, source: str = "auto", window_s: float = 0.02) -> Identification:
-    """alpha, beta, gamma of eq. 2.3 from PL, xv and the velocity.
+def identify_hydraulics(run, source: str = "measured", window_s: float = 0.02) -> Identification:
+    """alpha, beta, gamma of eq. 2.3 from PL, xv and the velocity (bounds: alpha, gamma, beta >= 0).
 
     PL' is the small difference of two large flows (alpha*x2 and gamma*g*xv nearly cancel),
     so every regressor goes through the same Gaussian filter (sigma ``window_s``; the equation
-    is linear in them, so one linear filter keeps it exact): PL' and, on a measured run, x2
-    as the derivative of the smoothed signal, PL, the true x2 and g*xv smoothed.
+    is linear in them, so one linear filter keeps it exact): PL' and, from the measured
+    position, x2 as the derivative of the smoothed signal, PL, the true x2 and g*xv smoothed.
     """
     from scipy.ndimage import gaussian_filter1d
 
@@ -315,39 +452,61 @@ def identify_hydraulics(run, source: str = "auto", window_s: float = 0.02) -> Id
     w = max(1.0, window_s / dt)   # Gaussian sigma in samples
     PL_raw = run.read("load_pressure")
     xv_raw = run.read("valve_position")
-    sg = lambda y, d=0: gaussian_filter1d(y, w, order=d, mode="nearest") / dt ** d  # noqa: E731
-    if source == "auto" and "velocity_true" in run:
-        v, src = sg(run.read("velocity_true")), "true velocity"
+    true_v = _check_source(run, source)
+
+    def fit(w):
+        sg = lambda y, d=0: gaussian_filter1d(y, w, order=d, mode="nearest") / dt ** d  # noqa: E731
+        v = sg(run.read("velocity_true")) if true_v else sg(run.read("position"), 1)
+        g_raw = np.sqrt(np.maximum(P.Ps - np.sign(xv_raw) * PL_raw, 0.0))
+        gxv = sg(g_raw * xv_raw)
+        PL, dPL = sg(PL_raw), sg(PL_raw, 1)
+        ok = np.isfinite(dPL) & np.isfinite(v) & (np.abs(xv_raw) < 0.98 * P.xv_max) & (np.abs(PL) < 0.95 * P.Ps)
+        ok &= np.abs(P.Cv * gxv) < 0.98 * P.Q_max   # the flow limit clips Q
+        # away from the stick band, where PL' jumps (the smoothing window straddles the jump)
+        ok &= np.abs(v) > max(3.0 * P.v_stick, 0.01)
+        if ok.sum() < 50:
+            raise IdentifyError(f"run {run.run_id}: too few samples with the piston sliding and the spool inside "
+                                "its stroke to identify alpha, beta, gamma")
+        X = np.column_stack([-v[ok], -PL[ok], gxv[ok]])
+        return ok, ols_hac(X, dPL[ok], int(4 * w), [0.0, 0.0, 0.0], [np.inf] * 3)
+
+    src = "true velocity (sim)" if true_v else "measured position (zero-phase Gaussian derivative)"
+    ok, (th, ci, res, on_bound, cond) = fit(w)
+    # a differentiated position carries the filter's error into the regressor x2 (errors in
+    # variables): a bias the interval does not show.  It moves with the filter's width, so the
+    # fit at half the width must agree within the intervals
+    if true_v:
+        th2, moved = th, np.zeros(th.size, dtype=bool)
     else:
-        v, src = sg(run.read("position"), 1), "differentiated position"
-    g_raw = np.sqrt(np.maximum(P.Ps - np.sign(xv_raw) * PL_raw, 0.0))
-    gxv = sg(g_raw * xv_raw)
-    PL, dPL = sg(PL_raw), sg(PL_raw, 1)
-    ok = np.isfinite(dPL) & np.isfinite(v) & (np.abs(xv_raw) < 0.98 * P.xv_max) & (np.abs(PL) < 0.95 * P.Ps)
-    ok &= np.abs(P.Cv * gxv) < 0.98 * P.Q_max   # the flow limit clips Q
-    # away from the stick band, where PL' jumps (the smoothing window straddles the jump)
-    ok &= np.abs(v) > max(3.0 * P.v_stick, 0.01)
-    if ok.sum() < 50:
-        raise IdentifyError(f"run {run.run_id}: too few samples with the piston sliding and the spool inside "
-                            "its stroke to identify alpha, beta, gamma")
-    X = np.column_stack([-v[ok], -PL[ok], gxv[ok]])
-    th, ci, res = ols_hac(X, dPL[ok], int(4 * w))
+        _, (th2, ci2, *_) = fit(max(1.0, w / 2))
+        moved = np.abs(th - th2) > np.maximum(ci, ci2)
     names = (("alpha", "N/m^3", P.alpha), ("beta", "1/s", P.beta), ("gamma", "Pa^0.5/(m s)", P.gamma))
-    est = [Estimate(n, float(th[i]), float(ci[i]), u, None if run.kind == "measured" else tv)
+    est = [Estimate(n, float(th[i]), float(ci[i]), u, None if run.kind == "measured" else tv,
+                    why="on its bound 0" if on_bound[i] else "")
            for i, (n, u, tv) in enumerate(names)]
-    notes = []
-    if any(e.value <= 0 or e.ci > 0.2 * abs(e.value) for e in est):
+    notes = [f"hydraulics: {src}; PL', x2, PL and g*xv through one Gaussian filter (sigma {w:g} samples)",
+             f"hydraulics excitation: regressor condition number {cond:.3g}"]
+    for e, t1, t2, mv in zip(est, th, th2, moved):
+        if mv:
+            e.why = e.why or (f"moves with the derivative filter's width ({t1:.4g} at sigma {w:g} samples, "
+                              f"{t2:.4g} at {max(1.0, w / 2):g}): biased by the filtered velocity")
+    if cond > MAX_CONDITION:
         for e in est:
-            e.reliable = False
-        notes.append("hydraulics: not identified reliably (an estimate <= 0 or a 95 % interval wider than 20 %); "
-                     "alpha*x2 and gamma*g*xv nearly cancel, so this needs a clean velocity (a sim's true "
-                     "velocity or a velocity sensor), not a differentiated 12-bit position")
-    return Identification(est, {"hydraulics": (t[ok], res)},
-                          [f"hydraulics: {src}; PL', x2, PL and g*xv through one Gaussian filter "
-                           f"(sigma {w:g} samples)"] + notes, {"hydraulics": int(ok.sum())})
+            e.why = e.why or f"regressor condition number {cond:.3g} > {MAX_CONDITION:g}"
+    _judge(est, notes)
+    if any(not e.reliable for e in est):
+        # the three are one fit: when one is not determined, the others absorb it
+        for e in est:
+            if e.reliable:
+                e.reliable, e.why = False, "fitted together with a parameter the data do not determine"
+        notes.append("hydraulics: alpha*x2 and gamma*g*xv nearly cancel, so this needs a clean velocity (a "
+                     "velocity sensor) and excitation of PL'")
+    out = Identification(est, {"hydraulics": (t[ok], res)}, notes, {"hydraulics": int(ok.sum())})
+    out.excitation["hydraulics_condition"] = cond
+    return out
 
 
-def identify(run, what: tuple[str, ...] = ("mechanics", "hydraulics"), source: str = "auto") -> Identification:
+def identify(run, what: tuple[str, ...] = ("mechanics", "hydraulics"), source: str = "measured") -> Identification:
     out = Identification([])
     errors = []
     for part in what:
@@ -361,6 +520,7 @@ def identify(run, what: tuple[str, ...] = ("mechanics", "hydraulics"), source: s
         out.residuals.update(r.residuals)
         out.notes += r.notes
         out.samples.update(r.samples)
+        out.excitation.update(r.excitation)
     if not out.estimates:
         raise IdentifyError("; ".join(errors))
     out.notes += errors

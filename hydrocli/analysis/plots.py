@@ -441,7 +441,7 @@ def _friction_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
     multi_run = len(runs) > 1
     v_max = 0.0
     for i, run in enumerate(runs):
-        t, x1, v, a, source = friction_kinematics(run)
+        t, x1, v, a, source = friction_kinematics(run, "true" if "velocity_true" in run else "measured")
         Ff = estimate_friction(x1, a, run.read("load_pressure"), run.params, run.spring)
         step = max(1, v.size // MAX_POINTS)
         v_max = max(v_max, float(np.nanmax(np.abs(v))))

@@ -665,14 +665,20 @@ def identify(
     window: Window = None,
     what: Annotated[str, typer.Option("--what", help="all, mechanics (m, k, F_offset, friction) or hydraulics "
                                       "(alpha, beta, gamma).")] = "all",
-    velocity: Annotated[str, typer.Option("--velocity", help="auto (the sim's true velocity if logged) or "
-                                          "measured (differentiate the measured position).")] = "auto",
+    velocity: Annotated[str, typer.Option("--velocity", help="measured (the measured position through a "
+                                          "zero-phase Gaussian derivative filter, as on a rig) or true (a sim's "
+                                          "true velocity, to check the method).")] = "measured",
     out: Out = None, fmt: Fmt = "png", json_out: Json = False, runs_dir: RunsDir = Path("runs"),
 ):
     """Identify m, k, F_offset, friction and alpha, beta, gamma (eq. 2.3) with 95 % intervals.
 
-    Least squares; residual plots and a parameter file (runs/<id>/identify/params.yaml) that
-    a config reads as plant.params: {file: ...} or controller.model: {file: ...}.
+    From the measured channels (position, pressure, valve; velocity and acceleration from the
+    position by a zero-phase filter) by bounded least squares; a parameter the data do not
+    determine is reported as such and left out.  Residual plots and a parameter file
+    (runs/<id>/identify/params.yaml) that always validates, read by a config as
+    plant.params: {file: ...} or controller.model: {file: ...}.  The excitation it needs
+    (velocity range, acceleration at several frequencies, condition number) is checked and
+    reported.
 
     Example:  hydroservo identify RUN --window 1:10
     """

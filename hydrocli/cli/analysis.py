@@ -126,15 +126,18 @@ def do_identify(run_id: str, runs_dir: Path, window: str | None, what: str, sour
     parts = {"all": ("mechanics", "hydraulics"), "mechanics": ("mechanics",), "hydraulics": ("hydraulics",)}
     if what not in parts:
         raise CommandError(f"--what {what!r}: unknown (allowed: {', '.join(parts)})")
-    if source not in ("auto", "measured"):
-        raise CommandError(f"--velocity {source!r}: unknown (allowed: auto, measured)")
+    if source not in ("measured", "true"):
+        raise CommandError(f"--velocity {source!r}: unknown (allowed: measured, true)")
     run = _load(runs_dir, run_id, window)
     ident = identify(run, parts[what], source)
     target = _out_dir(run.path.parent / "identify", out)
     written = plots.save(plots.identify_figures(run, ident), target, fmt)
     pfile = target / "params.yaml"
     doc = ident.parameter_file()
-    doc["estimates"] = {e.name: {"value": float(e.value), "ci95": float(e.ci), "unit": e.unit} for e in ident.estimates}
+    doc["estimates"] = {e.name: {"value": float(e.value), "ci95": float(e.ci), "unit": e.unit,
+                                 "determined": e.reliable, **({"why": e.why} if e.why else {})}
+                        for e in ident.estimates}
+    doc["excitation"] = {k: float(v) for k, v in ident.excitation.items()}
     doc["source_run"] = run.run_id
     doc["notes"] = ident.notes
     header = (f"# identified by hydroservo identify from run {run.run_id}\n"
@@ -143,15 +146,16 @@ def do_identify(run_id: str, runs_dir: Path, window: str | None, what: str, sour
     pfile.write_text(header + yaml.safe_dump(doc, sort_keys=False))
     if json_out:
         return {"run": run.run_id, "parameter_file": str(pfile), "figures": [str(p) for p in written],
-                "notes": ident.notes, "estimates": {e.name: {"value": e.value, "ci95": e.ci, "unit": e.unit,
-                                                             "run_value": e.true, "reliable": e.reliable} for e in ident.estimates}}
+                "notes": ident.notes, "excitation": ident.excitation,
+                "estimates": {e.name: {"value": e.value, "ci95": e.ci, "unit": e.unit, "run_value": e.true,
+                                       "reliable": e.reliable, "why": e.why} for e in ident.estimates}}
     lines = [f"identified from {run.label}, window {run.read('t')[0]:g} ... {run.read('t')[-1]:g} s "
              f"({', '.join(f'{k}: {n} samples' for k, n in ident.samples.items())})",
              f"  {'parameter':<10}{'estimate':>14}  {'95 % CI':>12}  {'unit':<14}{'run value':>12}"]
     for e in ident.estimates:
         tv = f"{e.true:12.5g}" if e.true is not None else f"{'-':>12}"
         lines.append(f"  {e.name:<10}{e.value:>14.6g}  ±{e.ci:>11.3g}  {e.unit:<14}{tv}"
-                     + ("" if e.reliable else "  (not reliable: left out of the file)"))
+                     + ("" if e.reliable else "  (not determined: left out of the file)"))
     lines += [f"note: {n}" for n in ident.notes]
     lines.append(f"parameter file {pfile}")
     lines += [str(p) for p in written]

@@ -1,0 +1,101 @@
+"""``identify`` from measured channels only: bounded estimates, parameters the data do not
+determine reported as such, and a parameter file the config validator always accepts."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from conftest import CONFIGS
+from hydrocli.analysis import identify as ident
+from hydrocli.analysis.runs import load_run
+from hydrocli.cli import app
+from hydrocli.config import load_config
+from hydrocli.run import runner
+
+#: a plant 30 % away from thesis_rig (mass up, spring down, friction levels apart, offset up)
+PLANT_30 = ["plant.params.m=31.2", "plant.params.k=11207", "plant.params.Fk_pos=288", "plant.params.Fk_neg=176",
+            "plant.params.F_offset=-36.7"]
+
+
+def cli(*args):
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+def _validates(pfile, tmp_path):
+    cfg_file = tmp_path / "fitted.yaml"
+    cfg_file.write_text("name: fitted\nduration: 0.2\nplant:\n  params: {file: %s}\n"
+                        "reference: {kind: sine, quantity: pressure, offset: 3.0e6, amplitude: 1.0e5}\n"
+                        "controller:\n  type: backstepping\n  model: {file: %s}\n" % (pfile.name, pfile.name))
+    return load_config(cfg_file)
+
+
+@pytest.mark.parametrize("plant", [[], PLANT_30], ids=["thesis_rig", "30 % away"])
+def test_sensors_on_open_loop_run_gives_a_file_that_validates(plant, tmp_path):
+    root = tmp_path / "runs"
+    out = runner.execute(load_config(CONFIGS / "ch2_open_loop_sine.yaml", ["sensors.enabled=true"] + plant), root)
+    res = cli("identify", out.run_id, "--runs-dir", root, "--out", tmp_path, "--json")
+    assert res.exit_code == 0, res.output
+    j = json.loads(res.stdout)
+    est = j["estimates"]
+    assert any("measured position" in n for n in j["notes"])     # the default: no true velocity
+    doc = yaml.safe_load((tmp_path / "params.yaml").read_text())
+    P = _validates(tmp_path / "params.yaml", tmp_path).plant.parameters()
+    written = doc["plant"]["params"]
+    # the sliding data of a 1 Hz sine pin the kinetic friction levels: within 10 %, inside their interval
+    for name in ("Fk_pos", "Fk_neg"):
+        assert est[name]["reliable"], est[name]
+        assert written[name] == pytest.approx(est[name]["run_value"], rel=0.10), name
+        assert abs(est[name]["value"] - est[name]["run_value"]) <= est[name]["ci95"]
+    assert P.Fk_pos == written["Fk_pos"]
+    # the offset (-28 N against +-10 N of breakaway scatter): written only when within its interval
+    e = est["F_offset"]
+    assert abs(e["value"] - e["run_value"]) <= e["ci95"]
+    assert ("F_offset" in written) == e["reliable"]
+    # one frequency, 0.053 m/s and a 12-bit position: m, k, f_v, v_str and the hydraulics are
+    # reported as not determined, never written (the old default wrote f_v = -1698 N s/m)
+    assert "f_v" not in written and "v_str" not in written and "m" not in written
+    assert not est["m"]["reliable"] and "correlated" in est["m"]["why"]
+    for name in ("alpha", "beta", "gamma"):
+        assert not est[name]["reliable"] and name not in doc.get("controller", {}).get("model", {})
+    assert j["excitation"]["velocity_max"] < 0.06 and j["excitation"]["mechanics_condition"] > 1
+
+
+def test_true_velocity_is_refused_on_a_run_without_one(tmp_path):
+    root = tmp_path / "runs"
+    out = runner.execute(load_config(CONFIGS / "ch2_open_loop_sine.yaml", ["duration=3", "metrics.settle_time=0"]),
+                         root)
+    run = load_run(out.path)
+    run.names = [n for n in run.names if n != "velocity_true"]
+    with pytest.raises(ident.IdentifyError, match="no true velocity"):
+        ident.identify_mechanics(run, "true")
+    res = cli("identify", out.run_id, "--runs-dir", root, "--velocity", "auto")
+    assert res.exit_code == 2 and "allowed: measured, true" in res.output
+
+
+def test_bounded_least_squares_keeps_a_parameter_on_its_bound_and_says_so():
+    rng = np.random.default_rng(0)
+    X = rng.standard_normal((500, 2))
+    y = X @ np.array([2.0, -0.5]) + 0.01 * rng.standard_normal(500)
+    th, ci, res, on_bound, cond = ident.ols_hac(X, y, 2, [0.0, 0.0], [np.inf, np.inf])
+    assert th[1] == 0.0 and on_bound.tolist() == [False, True] and ci[1] == 0.0
+    assert th[0] == pytest.approx(2.0, abs=0.05) and 1.0 <= cond < 2.0
+    th, *_ = ident.ols_hac(X, y, 2)                    # unbounded: the plain least squares
+    assert th[1] == pytest.approx(-0.5, abs=0.01)
+
+
+def test_an_undetermined_or_unphysical_estimate_never_reaches_the_file(tmp_path):
+    r = ident.Identification([ident.Estimate("m", 24.0, 1.0, "kg"), ident.Estimate("k", 16000.0, 50.0, "N/m"),
+                              ident.Estimate("f_v", -1698.0, 3.0, "N s/m"),
+                              ident.Estimate("Fk_pos", 240.0, 200.0, "N")], notes=[])
+    ident._judge(r.estimates, r.notes)
+    assert [e.reliable for e in r.estimates] == [True, True, False, False]
+    doc = r.parameter_file()
+    assert doc["plant"]["params"] == {"m": 24.0, "k": 16000.0}
+    pfile = tmp_path / "p.yaml"
+    pfile.write_text(yaml.safe_dump(doc))
+    assert _validates(pfile, tmp_path).plant.parameters().m == 24.0
