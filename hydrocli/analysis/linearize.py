@@ -24,8 +24,11 @@ constant reference r0 (the offset of the config's reference):
 Non-smooth elements have no derivative at the operating point, so the linearisation
 replaces them (``LINEARISATION_OVERRIDES``; ``analyze`` prints the list): the plant's
 Karnopp/Stribeck friction by its viscous part f_v (a piston at rest sticks, and the stick
-band has no slope), the friction feed-forward's sgn(v) off, the 3-tap median off (a
-median of equal values passes no small perturbation), sensors ideal (no quantisation).
+band has no slope), the friction feed-forward's sgn(v) off, the 3-tap median off (the
+identity: a median of equal values passes no small perturbation), the command's rate limiter
+the identity (no small perturbation reaches its 800 V/s), sensors ideal (no quantisation).
+A continuous-timing controller is linearised as the same law sampled once a tick: its T -> 0
+modes are the continuous loop's, its spectral radius that of the loop sampled at the rate.
 """
 
 from __future__ import annotations
@@ -98,6 +101,8 @@ LINEARISATION_OVERRIDES = (
     ("plant.params.Fs_neg", 0.0, ""),
     ("plant.params.Fk_pos", 0.0, ""),
     ("plant.params.Fk_neg", 0.0, ""),
+    ("plant.params.rate_limit", 1.0e12, "the rate limiter as the identity (a small perturbation never reaches "
+                                         "its 800 V/s; off the fixed point it would stall Newton's steps)"),
 )
 
 
@@ -123,6 +128,17 @@ def linearisable(cfg: ExperimentConfig, rate: float | None = None, substeps: int
             node[keys[-1]] = value
             if why:
                 notes.append(f"{path}: {old!r} -> {value!r} ({why})")
+    be = raw.get("backend")
+    if isinstance(be, dict) and be.get("type", "sim") != "sim" or isinstance(be, str) and be != "sim":
+        kind = be.get("type") if isinstance(be, dict) else be
+        raw["backend"] = "sim"
+        notes.append(f"backend: {kind!r} -> 'sim' (the loop is linearised on its model: the config's plant)")
+    ctl = raw.get("controller") or {}
+    if ctl.get("timing") == "continuous":
+        ctl["timing"] = "sampled"
+        notes.append("controller.timing: 'continuous' -> 'sampled' (the tick map is the law sampled once a "
+                     "tick; its T -> 0 modes are the continuous-timing loop's, its spectral radius the "
+                     "loop's if it ran sampled at this rate)")
     if raw["plant"]["model"] == "detailed":
         P = cfg.plant.parameters()
         if P.f_str != P.f_v:
@@ -235,6 +251,7 @@ class Linearisation:
     output_units: list[str]
     r0: float
     residual: float      # max |F(s0) - s0| / scale at the operating point
+    drift: tuple[str, float, str] = ("", 0.0, "")  # the state that moves most per tick there: name, change, unit
     notes: list[str] = field(default_factory=list)
     keep: np.ndarray | None = None   # states that take part (inert flags removed)
 
@@ -304,31 +321,41 @@ def _jacobians(tm: TickMap, s0: np.ndarray, r0: float, eps: float = 1e-4):
 
 
 def _operating_point(tm: TickMap, r0: float, s_guess: np.ndarray) -> tuple[np.ndarray, float]:
-    """Fixed point s* = F(s*, r0, 0) by damped Newton steps with a least-squares solve
-    (F - I is singular along a marginal mode such as gamma_hat at zero error)."""
+    """Fixed point s* = F(s*, r0, 0) by Newton steps with a least-squares solve (F - I is
+    singular along a marginal mode such as gamma_hat at zero error, and along inert slots).
+    A full step is tried first and kept when it lowers the residual or, in the first
+    iterations, when it stays finite (from a guess far off, Newton's first step often passes
+    through a larger residual: a monotone line search then stalls); otherwise it is halved.
+    Returns the best point met and its residual (max |F(s) - s| / scale)."""
     snap = tm.snapshot()
     s = s_guess.copy()
     sc = tm.scales
     best = (np.inf, s.copy())
-    for _ in range(60):
+    stalled = 0
+    for it in range(60):
         f, _o = tm(s, r0)
         tm.restore(snap)
         res = (f - s) / sc
         err = float(np.max(np.abs(res))) if np.all(np.isfinite(res)) else np.inf
+        if err < 0.999 * best[0]:
+            stalled = 0
+        else:
+            stalled += 1
         if err < best[0]:
             best = (err, s.copy())
-        if err < 1e-9:
+        if err < 1e-9 or stalled > 4:
             break
         _, _, A, _, _, _ = _jacobians(tm, s, r0)
         M = (A - np.eye(s.size)) * sc[None, :] / sc[:, None]
         step, *_ = np.linalg.lstsq(M, -res, rcond=1e-10)
         lam = 1.0
+        trial = s + step * sc
         for _ls in range(20):
             trial = s + lam * step * sc
             ft, _ = tm(trial, r0)
             tm.restore(snap)
             rt = (ft - trial) / sc
-            if np.all(np.isfinite(rt)) and np.max(np.abs(rt)) < err:
+            if np.all(np.isfinite(rt)) and (np.max(np.abs(rt)) < err or (it < 3 and lam == 1.0)):
                 break
             lam *= 0.5
         s = trial
@@ -351,6 +378,84 @@ def _relax(tm: TickMap, r0: float, ticks: int) -> np.ndarray:
     return s
 
 
+def _rest_state(cfg: ExperimentConfig, x1: float) -> np.ndarray:
+    """The plant state at rest at position x1 (MODEL.md §2.1/2.2 with x2 = 0): the load pressure
+    that balances the spring and the offset, the spool that passes the leakage flow, the
+    command that holds that spool: [x1, 0, PL, xv, 0, u]."""
+    P = cfg.plant.parameters()
+    if cfg.plant.model == "reduced":
+        PL = P.k * x1 / P.A
+        xv = P.beta * PL / (P.gamma * math.sqrt(max(P.Ps - math.copysign(1.0, PL) * PL, 1.0)))
+    else:
+        d = x1 - P.x_s
+        if cfg.plant.spring == "contact":
+            d = max(d, 0.0)
+        PL = (P.k * d - P.F_offset) / P.A
+        xv = P.Ctp * PL / (P.Cv * math.sqrt(max(P.Ps - math.copysign(1.0, PL) * PL, 1.0)))
+    return np.array([x1, 0.0, PL, xv, 0.0, xv / P.K])
+
+
+def _rest_residual(tm: TickMap, r0: float, z: np.ndarray, ticks: int) -> tuple[np.ndarray, np.ndarray]:
+    """The loop with the plant frozen at rest at x1 = z[0] (and the adaptive estimates held at
+    z[1], when the loop adapts), after ``ticks`` ticks in which the estimators and filters settle
+    on that plant state: ([command the controller gives - command that holds the plant, the
+    estimates' drift per tick / scale], the state)."""
+    snap = tm.snapshot()
+    plant = _rest_state(tm.cfg, float(z[0]))
+    n_plant = len(_PLANT_STATES[tm.cfg.plant.model])
+    s = tm.get()
+    s[:n_plant] = plant
+    held = np.array([n.startswith("gamma_hat") for n in tm.names])
+    if z.size > 1:
+        s[held] = z[1]
+    g0 = s[held].copy()
+    o = None
+    for _ in range(ticks):
+        nxt, o = tm(s, r0)
+        drift = (nxt[held] - g0) / tm.scales[held] if held.any() else np.zeros(0)
+        nxt[:n_plant] = plant
+        nxt[held] = g0
+        if not np.all(np.isfinite(nxt)):
+            tm.restore(snap)
+            return np.full(z.size, np.nan), s
+        s = nxt
+    tm.restore(snap)
+    u = float(o[tm.output_names.index("command")]) if o is not None else np.nan
+    out = [u - plant[5]]
+    if z.size > 1:
+        out.append(float(drift[np.argmax(np.abs(drift))]) if drift.size else 0.0)
+    return np.array(out), s
+
+
+def _operating_point_at_rest(tm: TickMap, r0: float, x1_guess: float) -> np.ndarray | None:
+    """The fixed point as the position x1 at which the loop's command holds the plant at rest
+    and, in an adaptive loop, the estimate gamma_hat at which it stops adapting (Newton on
+    ``_rest_residual`` in these one or two unknowns), for loops whose full-state Newton wanders
+    off (the force loop: weakly damped without friction, its filters near-singular).  Under a
+    model mismatch an adaptive loop has no fixed point at the initial gamma_hat: its estimate
+    moves until the tracking error vanishes."""
+    ticks = max(int(0.5 * tm.cfg.rate), 200)
+    names = tm.names
+    adaptive = getattr(tm.cfg.controller, "adaptation", None) is not None and "gamma_hat_u" in names
+    z = np.array([x1_guess] + ([tm.get()[names.index("gamma_hat_u")]] if adaptive else []))
+    h = np.array([1e-5] + ([1e-4 * z[1]] if adaptive else []))
+    for _ in range(30):
+        f, st = _rest_residual(tm, r0, z, ticks)
+        if not np.all(np.isfinite(f)):
+            return None
+        if np.max(np.abs(f)) < 1e-9:
+            return st
+        J = np.empty((f.size, z.size))
+        for j in range(z.size):
+            dz = np.zeros(z.size)
+            dz[j] = h[j]
+            J[:, j] = (_rest_residual(tm, r0, z + dz, ticks)[0] - f) / h[j]
+        step = np.linalg.lstsq(J, -f, rcond=None)[0]
+        z = z + step
+    f, st = _rest_residual(tm, r0, z, ticks)
+    return st if np.all(np.isfinite(f)) and np.max(np.abs(f)) < 1e-6 else None
+
+
 #: period at which the operating point is searched (the fixed point is the same physical
 #: state at any period; 10 kHz is close to continuous time and cheap to relax)
 RATE_SEARCH = 1e4
@@ -370,7 +475,16 @@ def operating_point(cfg: ExperimentConfig) -> np.ndarray:
     if res > 1e-6:
         s1, res1 = _operating_point(TickMap(lcfg), r0, start)
         if res1 < res:
-            s0 = s1
+            s0, res = s1, res1
+    if res > 1e-6:
+        # at the config's own rate: the plant at rest, the estimators settled on it
+        own, _ = linearisable(cfg)
+        tm = TickMap(own)
+        rest = _operating_point_at_rest(tm, r0, float(start[0]))
+        if rest is not None:
+            s2, res2 = _operating_point(tm, r0, rest)
+            if res2 < res:
+                s0 = s2
     return s0
 
 
@@ -389,9 +503,12 @@ def linearise(cfg: ExperimentConfig, rate: float | None = None, substeps: int | 
     eye = np.eye(n)
     keep = np.array([not (np.allclose(A[i], eye[i], atol=1e-12) and np.allclose(A[:, i], eye[:, i], atol=1e-12))
                      for i in range(n)])
+    d = (f0 - s0) / tm.scales
+    i = int(np.nanargmax(np.abs(d))) if np.any(np.isfinite(d)) else 0
+    drift = (tm.names[i], float(f0[i] - s0[i]), tm.units[i])
     return Linearisation(T=lcfg.T, names=tm.names, units=tm.units, s0=s0, o0=o0, A=A, B=B, C=C, D=D,
                          output_names=tm.output_names, output_units=tm.output_units, r0=r0,
-                         residual=residual, notes=notes, keep=keep)
+                         residual=residual, notes=notes, keep=keep, drift=drift)
 
 
 def continuous_eigenvalues(cfg: ExperimentConfig, T_c: float = T_CONTINUOUS,

@@ -18,6 +18,7 @@ import numpy as np
 from hydrocli.analysis.linearize import (AnalysisError, continuous_eigenvalues, linearise, modes,
                                          operating_point)
 from hydrocli.config import ConfigError, ExperimentConfig, validate_dict
+from hydrocli.model.controllers.backstepping import controller_model
 
 
 def with_overrides(cfg: ExperimentConfig, values: dict[str, object]) -> ExperimentConfig:
@@ -61,10 +62,22 @@ def analyze(cfg: ExperimentConfig, continuous: bool = True) -> Prediction:
     s0 = operating_point(cfg)
     lin = linearise(cfg, s_guess=s0)
     if lin.residual > 1e-6:
-        raise AnalysisError(f"no operating point found under the constant reference {lin.r0:g} "
-                            f"(fixed-point residual {lin.residual:.3g}); the loop may have none")
+        name, step, unit = lin.drift
+        raise AnalysisError(f"no operating point found under the constant reference {lin.r0:g}: {name} runs away "
+                            f"({step:+.3g} {unit} per tick at the nearest point found, {lin.T * 1e3:g} ms ticks; "
+                            f"fixed-point residual {lin.residual:.3g}); the loop may have none")
     ms = modes(continuous_eigenvalues(cfg, s_guess=s0)) if continuous else []
     op = {n: float(v) for n, v in zip(lin.names, lin.s0) if n in ("x1", "x2", "PL", "x3", "xv", "x4", "u_rl")}
+    if getattr(cfg.controller, "adaptation", None) is not None and "gamma_hat_u" in lin.names:
+        # the estimate at which the loop stops adapting under the constant reference
+        op["gamma_hat"] = float(lin.s0[lin.names.index("gamma_hat_u")])
+        ad = cfg.controller.adaptation
+        g = controller_model(cfg.controller, cfg.plant.parameters()).gamma
+        for what, bound in (("gamma_min", ad.gamma_min * g), ("gamma_max", ad.gamma_max * g)):
+            if abs(op["gamma_hat"] - bound) <= 1e-6 * bound:
+                lin.notes.append(f"gamma_hat on its projection bound {what} = {bound:.4g} at the operating point: "
+                                 "under the constant reference the adaptation drives it there (the tracking "
+                                 "error does not vanish with the controller's model), and the projection holds it")
     rho = lin.spectral_radius
     return Prediction(rho, rho < 1.0, op, ms, lin.notes, lin.T)
 
