@@ -56,12 +56,16 @@ def test_sensors_on_open_loop_run_gives_a_file_that_validates(plant, tmp_path):
     e = est["F_offset"]
     assert abs(e["value"] - e["run_value"]) <= e["ci95"]
     assert ("F_offset" in written) == e["reliable"]
-    # one frequency, 0.053 m/s and a 12-bit position: m, k, f_v, v_str and the hydraulics are
-    # reported as not determined, never written (the old default wrote f_v = -1698 N s/m)
+    # one frequency, 0.053 m/s and a 12-bit position: m, k, f_v and v_str are reported as not
+    # determined, never written (the old default wrote f_v = -1698 N s/m)
     assert "f_v" not in written and "v_str" not in written and "m" not in written
     assert not est["m"]["reliable"] and "correlated" in est["m"]["why"]
+    # the integrated flow equation needs no derivative: alpha, gamma within 10 % (measured: 1-2 %)
+    model = doc["controller"]["model"]
     for name in ("alpha", "beta", "gamma"):
-        assert not est[name]["reliable"] and name not in doc.get("controller", {}).get("model", {})
+        e = est[name]
+        assert e["reliable"] and model[name] == pytest.approx(e["run_value"], rel=0.10), (name, e)
+        assert abs(e["value"] - e["run_value"]) <= e["ci95"] + 0.02 * e["run_value"]
     assert j["excitation"]["velocity_max"] < 0.06 and j["excitation"]["mechanics_condition"] > 1
 
 
@@ -99,3 +103,21 @@ def test_an_undetermined_or_unphysical_estimate_never_reaches_the_file(tmp_path)
     pfile = tmp_path / "p.yaml"
     pfile.write_text(yaml.safe_dump(doc))
     assert _validates(pfile, tmp_path).plant.parameters().m == 24.0
+
+
+def test_rig_family_run_identifies_the_hydraulics_of_a_plant_30_percent_away(tmp_path):
+    # the 1 kHz rig preset (sensors, noise, closed force loop), Ch and Cv 30 % off thesis_rig
+    root = tmp_path / "runs"
+    over = ["duration=8", "metrics.settle_time=2", "plant.params.Ch=2.6e-14", "plant.params.Cv=3.19e-4"] + PLANT_30
+    out = runner.execute(load_config(CONFIGS / "rig_ch6_force_tracking_1hz.yaml", over), root)
+    r = ident.identify(load_run(out.path))
+    for name in ("alpha", "gamma"):
+        e = r.get(name)
+        assert e.reliable and e.value == pytest.approx(e.true, rel=0.10), e
+    doc = r.parameter_file()
+    pfile = tmp_path / "params.yaml"
+    pfile.write_text(yaml.safe_dump(doc))
+    _validates(pfile, tmp_path)
+    for e in r.estimates:      # what is written is within its interval of the truth, or 10 %
+        if e.reliable and e.true is not None and e.name != "breakaway":
+            assert abs(e.value - e.true) <= max(e.ci, 0.10 * abs(e.true)), e

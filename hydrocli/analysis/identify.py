@@ -13,8 +13,9 @@ F_ext = A*PL - k*(x1 - x_s) at the last stuck sample before each start is +Fs_po
 (moving up) or -Fs_neg - F_offset (moving down), so with Fs_pos = Fs_neg (thesis §2.2)
 F_offset = -(mean up + mean down)/2 and Fs = (mean up - mean down)/2.
 
-Hydraulics (eq. 2.3): PL' = -alpha*x2 - beta*PL + gamma*sqrt(Ps - sgn(xv)*PL)*xv, linear
-in (alpha, beta, gamma), on samples where the spool is inside its stroke.
+Hydraulics (eq. 2.3): PL' = -alpha*x2 - beta*PL + gamma*sqrt(Ps - sgn(xv)*PL)*xv, times
+Ch = A/alpha and integrated over short windows (``identify_hydraulics``): linear in
+(Ch, Ctp, Cv) with the piston's displacement on the left, nothing differentiated.
 
 Measured channels only, by default (``source="measured"``): position, load pressure, valve
 position (and the command for the figures), as a rig has them.  Velocity and acceleration are
@@ -39,7 +40,7 @@ frequency makes m*a and k*x1 collinear: neither is then determined): f_v and v_s
 thesis_rig), m needs acceleration at more than one frequency (its force m*a against the
 residual).  The 1 Hz open-loop sine moves the piston at up to 0.053 m/s at one frequency: it
 determines the friction levels and F_offset, not m, k, f_v, v_str or the hydraulics from a
-12-bit position.
+12-bit position; the hydraulics it does determine.
 """
 
 from __future__ import annotations
@@ -436,72 +437,68 @@ def identify_mechanics(run, source: str = "measured", v_min: float | None = None
     return out
 
 
-def identify_hydraulics(run, source: str = "measured", window_s: float = 0.02) -> Identification:
-    """alpha, beta, gamma of eq. 2.3 from PL, xv and the velocity (bounds: alpha, gamma, beta >= 0).
+def identify_hydraulics(run, source: str = "measured", window_s: float = 0.05) -> Identification:
+    """alpha, beta, gamma of eq. 2.3 from the measured position, pressure and spool, integrated
+    over windows of ``window_s`` (every tenth of a window), so that nothing is differentiated:
 
-    PL' is the small difference of two large flows (alpha*x2 and gamma*g*xv nearly cancel),
-    so every regressor goes through the same Gaussian filter (sigma ``window_s``; the equation
-    is linear in them, so one linear filter keeps it exact): PL' and, from the measured
-    position, x2 as the derivative of the smoothed signal, PL, the true x2 and g*xv smoothed.
-    """
-    from scipy.ndimage import gaussian_filter1d
+        A*(x1(b) - x1(a)) = -Ch*(PL(b) - PL(a)) - Ctp*int_a^b PL dt + Cv*int_a^b g*xv dt,
+        g = sqrt(Ps - sgn(xv)*PL)
 
+    (the compressibility equation of MODEL.md §2.2 step 5 times Ch, integrated).  The piston's
+    displacement is the left side: it is the large, accurate term (alpha*x2 and gamma*g*xv
+    nearly cancel, so with PL' on the left any noise in the velocity or the spool biases all three
+    towards zero together).  Then alpha = A/Ch, beta = Ctp/Ch, gamma = Cv/Ch with their
+    intervals by the delta method.  Stuck samples count (there x1 does not move and the valve's
+    flow goes into PL alone, which pins Ch best); windows where the spool is at its stroke, the
+    flow at its limit or |PL| near Ps are left out.  Bounds: Ch > 0, Ctp >= 0, Cv >= 0.
+    ``source`` is accepted for symmetry with the mechanics: no velocity is used."""
+    _check_source(run, source)
     P = run.params
     t = run.read("t")
+    if t.size < 64:
+        raise IdentifyError(f"run {run.run_id}: {t.size} samples in the window; identification needs more")
     dt = float(np.median(np.diff(t)))
-    w = max(1.0, window_s / dt)   # Gaussian sigma in samples
-    PL_raw = run.read("load_pressure")
-    xv_raw = run.read("valve_position")
-    true_v = _check_source(run, source)
+    x1 = run.read("position")
+    PL = run.read("load_pressure")
+    xv = run.read("valve_position")
+    g = np.sqrt(np.maximum(P.Ps - np.sign(xv) * PL, 0.0))
+    ok = (np.abs(xv) < 0.98 * P.xv_max) & (np.abs(PL) < 0.95 * P.Ps) & (np.abs(P.Cv * g * xv) < 0.98 * P.Q_max)
+    ok &= np.isfinite(x1) & np.isfinite(PL) & np.isfinite(xv)
 
-    def fit(w):
-        sg = lambda y, d=0: gaussian_filter1d(y, w, order=d, mode="nearest") / dt ** d  # noqa: E731
-        v = sg(run.read("velocity_true")) if true_v else sg(run.read("position"), 1)
-        g_raw = np.sqrt(np.maximum(P.Ps - np.sign(xv_raw) * PL_raw, 0.0))
-        gxv = sg(g_raw * xv_raw)
-        PL, dPL = sg(PL_raw), sg(PL_raw, 1)
-        ok = np.isfinite(dPL) & np.isfinite(v) & (np.abs(xv_raw) < 0.98 * P.xv_max) & (np.abs(PL) < 0.95 * P.Ps)
-        ok &= np.abs(P.Cv * gxv) < 0.98 * P.Q_max   # the flow limit clips Q
-        # away from the stick band, where PL' jumps (the smoothing window straddles the jump)
-        ok &= np.abs(v) > max(3.0 * P.v_stick, 0.01)
-        if ok.sum() < 50:
-            raise IdentifyError(f"run {run.run_id}: too few samples with the piston sliding and the spool inside "
-                                "its stroke to identify alpha, beta, gamma")
-        X = np.column_stack([-v[ok], -PL[ok], gxv[ok]])
-        return ok, ols_hac(X, dPL[ok], int(4 * w), [0.0, 0.0, 0.0], [np.inf] * 3)
+    def cumtrapz(y):
+        return np.concatenate([[0.0], np.cumsum(0.5 * (y[1:] + y[:-1]) * dt)])
 
-    src = "true velocity (sim)" if true_v else "measured position (zero-phase Gaussian derivative)"
-    ok, (th, ci, res, on_bound, cond) = fit(w)
-    # a differentiated position carries the filter's error into the regressor x2 (errors in
-    # variables): a bias the interval does not show.  It moves with the filter's width, so the
-    # fit at half the width must agree within the intervals
-    if true_v:
-        th2, moved = th, np.zeros(th.size, dtype=bool)
-    else:
-        _, (th2, ci2, *_) = fit(max(1.0, w / 2))
-        moved = np.abs(th - th2) > np.maximum(ci, ci2)
+    L = max(2, int(round(window_s / dt)))
+    step = max(1, L // 10)
+    a = np.arange(0, t.size - L, step)
+    bad = np.concatenate([[0], np.cumsum(~ok)])
+    a = a[bad[a + L + 1] - bad[a] == 0]          # windows with every sample usable
+    if a.size < 20:
+        raise IdentifyError(f"run {run.run_id}: too few {1e3 * window_s:g} ms windows with the spool inside its "
+                            "stroke to identify alpha, beta, gamma")
+    b = a + L
+    cPL, cG = cumtrapz(np.where(ok, PL, 0.0)), cumtrapz(np.where(ok, g * xv, 0.0))
+    y = P.A * (x1[b] - x1[a])
+    X = np.column_stack([-(PL[b] - PL[a]), -(cPL[b] - cPL[a]), cG[b] - cG[a]])
+    # windows overlap by 9/10: the HAC lag covers that
+    th, ci, res, on_bound, cond = ols_hac(X, y, 2 * (L // step), [0.0, 0.0, 0.0], [np.inf] * 3)
+    Ch, Ctp, Cv = th
+    rel_ch = ci[0] / Ch if Ch > 0 else np.inf
+    vals = (P.A / Ch if Ch > 0 else np.nan, Ctp / Ch if Ch > 0 else np.nan, Cv / Ch if Ch > 0 else np.nan)
+    cis = [vals[0] * rel_ch, abs(vals[1]) * float(np.hypot(rel_ch, ci[1] / Ctp if Ctp > 0 else np.inf)),
+           vals[2] * float(np.hypot(rel_ch, ci[2] / Cv if Cv > 0 else np.inf))]
     names = (("alpha", "N/m^3", P.alpha), ("beta", "1/s", P.beta), ("gamma", "Pa^0.5/(m s)", P.gamma))
-    est = [Estimate(n, float(th[i]), float(ci[i]), u, None if run.kind == "measured" else tv,
+    est = [Estimate(n, float(vals[i]), float(cis[i]), u, None if run.kind == "measured" else tv,
                     why="on its bound 0" if on_bound[i] else "")
            for i, (n, u, tv) in enumerate(names)]
-    notes = [f"hydraulics: {src}; PL', x2, PL and g*xv through one Gaussian filter (sigma {w:g} samples)",
+    notes = [f"hydraulics: the compressibility equation integrated over {1e3 * window_s:g} ms windows "
+             f"({a.size} windows), the measured displacement on the left: no derivative of a measured signal",
              f"hydraulics excitation: regressor condition number {cond:.3g}"]
-    for e, t1, t2, mv in zip(est, th, th2, moved):
-        if mv:
-            e.why = e.why or (f"moves with the derivative filter's width ({t1:.4g} at sigma {w:g} samples, "
-                              f"{t2:.4g} at {max(1.0, w / 2):g}): biased by the filtered velocity")
     if cond > MAX_CONDITION:
         for e in est:
             e.why = e.why or f"regressor condition number {cond:.3g} > {MAX_CONDITION:g}"
     _judge(est, notes)
-    if any(not e.reliable for e in est):
-        # the three are one fit: when one is not determined, the others absorb it
-        for e in est:
-            if e.reliable:
-                e.reliable, e.why = False, "fitted together with a parameter the data do not determine"
-        notes.append("hydraulics: alpha*x2 and gamma*g*xv nearly cancel, so this needs a clean velocity (a "
-                     "velocity sensor) and excitation of PL'")
-    out = Identification(est, {"hydraulics": (t[ok], res)}, notes, {"hydraulics": int(ok.sum())})
+    out = Identification(est, {"hydraulics": (t[a + L // 2], res)}, notes, {"hydraulics": int(a.size)})
     out.excitation["hydraulics_condition"] = cond
     return out
 
