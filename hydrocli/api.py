@@ -28,6 +28,13 @@ from hydrocli.storage import StoreError
 from hydrocli.sweep.manifest import SweepError
 from hydrocli.sweep.table import Table
 from hydrocli import storage
+from hydrocli.config import load_config
+from hydrocli.run import runner
+from hydrocli.sweep import spec as _spec
+from hydrocli.sweep import table as _table
+from hydrocli.sweep.executors import DaskExecutor, LocalPool
+from hydrocli.sweep.run import find
+from hydrocli.sweep.run import run_sweep
 
 
 def _root(runs_dir) -> Path:
@@ -83,8 +90,6 @@ def _from_info(info) -> Run:
 
 def run(config, overrides: list[str] | tuple = (), runs_dir=None) -> Run:
     """Validate, run and store one experiment (as ``hydroservo run``); the stored run."""
-    from hydrocli.run import runner
-    from hydrocli.config import load_config
 
     cfg = load_config(Path(config), list(overrides))
     out = runner.execute(cfg, _root(runs_dir))
@@ -100,9 +105,6 @@ def sweep(target, overrides: list[str] | tuple = (), runs_dir=None, *, name: str
     ``target`` is a sweep file or an experiment config with axes in ``overrides``.  The
     table's ``exit_code`` attribute is the CLI's (0, 3 some failed, 130 interrupted).
     """
-    from hydrocli.sweep import spec as _spec
-    from hydrocli.sweep.executors import DaskExecutor, LocalPool
-    from hydrocli.sweep.run import run_sweep
 
     if executor == "local":
         ex = LocalPool(workers, timeout, initializer=initializer)
@@ -132,7 +134,6 @@ def load_runs(runs_dir=None, sweep: str | None = None) -> list[Run]:
     if sweep is not None:
         runs = [r for r in runs if r.attrs.get("sweep") == sweep]
         if not runs:
-            from hydrocli.sweep.run import find
 
             find(root, sweep)  # an unknown name is an error, not an empty list
     return [_from_info(r) for r in runs]
@@ -140,8 +141,6 @@ def load_runs(runs_dir=None, sweep: str | None = None) -> list[Run]:
 
 def load_table(sweep: str, runs_dir=None) -> Table:
     """A sweep's table as it stands (built from its journal)."""
-    from hydrocli.sweep import table as _table
-    from hydrocli.sweep.run import find
 
     sd = find(_root(runs_dir), sweep)
     return _table.build(sd, sd.read_spec(), sd.rows())

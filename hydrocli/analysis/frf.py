@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from hydrocli.analysis.linearize import AnalysisError
+from hydrocli.analysis.linearize import linearise
+from hydrocli.config import ConfigError, from_yaml_text
 
 
 @dataclass
@@ -85,8 +87,6 @@ def run_frf(run, input: str, output: str, fmax: float | None = None, nperseg: in
 
 def model_response(run, input: str, output: str, f: np.ndarray) -> tuple[np.ndarray | None, str]:
     """The linearised model's FRF output/input at f, or (None, why not)."""
-    from hydrocli.analysis.linearize import linearise
-    from hydrocli.config import ConfigError, from_yaml_text
 
     if run.kind != "sim":
         return None, f"no model curve: a {run.kind} run has no model of its own"

@@ -29,6 +29,8 @@ from hydrocli.model import signals as _signals
 from hydrocli import storage
 from hydrocli.analysis.runs import RunError
 from hydrocli.model.params import PlantParams
+from hydrocli.config import ConfigError, ExperimentConfig, load_config
+from hydrocli.config.overrides import value_text
 
 #: what may be imported, with its SI unit
 IMPORTABLE = {"position": "m", "load_pressure": "Pa", "valve_position": "m", "command": "V", "reference": "-"}
@@ -116,8 +118,6 @@ def _isnum(c: str) -> bool:
 def import_run(path: Path, maps: list[Mapping], root: Path, time: str | None = None, rate: float | None = None,
                name: str | None = None, config: Path | None = None) -> Path:
     """Write the data file as a measured run under ``root``; returns the run file."""
-    from hydrocli.config import ConfigError, ExperimentConfig, load_config
-    from hydrocli.config.overrides import value_text
 
     path = Path(path)
     if not maps:

@@ -40,6 +40,8 @@ import numpy as np
 
 from hydrocli.config import REFERENCE_KEYS, ExperimentConfig, validate_dict
 from hydrocli.run.build import build
+from hydrocli.model.controllers import backstepping as bs
+from hydrocli.model.estimators import MEDIAN_LEN, N_OBS_STATE, _S_ACC, _S_IIR, _S_KAL, _S_LPD, _S_MED
 
 #: period at which the "continuous-time" eigenvalues are taken [s]
 T_CONTINUOUS = 1e-5
@@ -61,7 +63,6 @@ _PLANT_STATES = {
 
 
 def _observer_states():
-    from hydrocli.model.estimators import MEDIAN_LEN, N_OBS_STATE, _S_ACC, _S_IIR, _S_KAL, _S_LPD, _S_MED
 
     s: list = [None] * N_OBS_STATE
     s[_S_LPD], s[_S_LPD + 1] = ("lpd_x_prev", "m", 1e-3), ("lpd_y_prev", "m/s", 1e-3)
@@ -79,7 +80,6 @@ def _observer_states():
 
 
 def _controller_states(controller):
-    from hydrocli.model.controllers import backstepping as bs
 
     if not isinstance(controller, bs._Tracking):
         return ()

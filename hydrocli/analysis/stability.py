@@ -19,6 +19,7 @@ from hydrocli.analysis.linearize import (AnalysisError, continuous_eigenvalues, 
                                          operating_point)
 from hydrocli.config import ConfigError, ExperimentConfig, validate_dict
 from hydrocli.model.controllers.backstepping import controller_model
+from hydrocli.config import load_config
 
 
 def with_overrides(cfg: ExperimentConfig, values: dict[str, object]) -> ExperimentConfig:
@@ -170,7 +171,6 @@ def predict_sweep(doc: dict, rows: list[dict]) -> SweepPrediction:
     """Linearise every point of a stored sweep (``doc``: its sweep.json; each point's own
     overrides on its base config) and compare with the table ``rows`` (their ``verdict``
     class, ``measured_verdict``).  AnalysisError (one line) if a point's config cannot load."""
-    from hydrocli.config import load_config
 
     cells = []
     for p in doc.get("points", []):

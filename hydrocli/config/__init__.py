@@ -35,6 +35,7 @@ from hydrocli.model.params import PARAM_SETS, PlantParams
 from hydrocli.model.references import KINDS, QUANTITY_UNITS, read_table
 from hydrocli.config.schema import BoolNumberError, Strict, fill_defaults, nonzero_gain
 from hydrocli.model.sensors import DEFAULT_CHANNELS, Channel
+from hydrocli.model.plants.operating_point import operating_point
 
 
 #: the longest run, in ticks (11.6 days at 1 kHz).  Memory no longer limits it (the engine
@@ -402,7 +403,6 @@ class ExperimentConfig(Strict):
 def _timing_and_start_checks(cfg: "ExperimentConfig") -> None:
     """Continuous controller timing has no sensors (MODEL.md §5); the operating point needs a
     pressure, force or position reference (hydrocli.model.plants.operating_point)."""
-    from hydrocli.model.plants.operating_point import operating_point
 
     if getattr(cfg.controller, "timing", "sampled") == "continuous" and cfg.sensors.enabled:
         raise _KeyedError(("sensors", "enabled"), "sensors do not apply with controller.timing: continuous "

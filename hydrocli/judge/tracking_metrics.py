@@ -34,6 +34,7 @@ from __future__ import annotations
 import numpy as np
 
 from hydrocli.model.signals import prefer
+from hydrocli.model.controllers import REGISTRY
 
 
 #: least-squares fits kept per process (a sweep's points and the fits of one run share their
@@ -243,7 +244,6 @@ def observer_gains(signals: dict, mask: np.ndarray, cfg) -> dict[str, tuple[floa
     vel = getattr(cfg.controller, "velocity", None)
     if vel is None or vel.estimator != "observer":
         return {}
-    from hydrocli.model.controllers import REGISTRY
 
     ctl = REGISTRY[cfg.controller.type](cfg.controller, cfg.plant.parameters(), cfg.T, cfg.reference.quantity)
     kd = ctl.observer.cfg.kalman(cfg.T)

@@ -41,6 +41,9 @@ from typing import Callable
 
 from hydrocli.sweep.manifest import FAILED, INTERRUPTED
 from hydrocli import storage
+from hydrocli.run import runner
+from hydrocli.sweep.manifest import SweepError
+from hydrocli.sweep.manifest import result_row
 
 
 #: Linux forks the workers from the parent, which has imported numba and the package already
@@ -63,8 +66,6 @@ def _one_line(exc: BaseException) -> str:
 
 def run_point(task: Task, root: str) -> dict:
     """Run one point and return its journal row (never raises for a point's own failure)."""
-    from hydrocli.run import runner
-    from hydrocli.sweep.manifest import result_row
 
     t0, c0 = time.perf_counter(), time.process_time()
     try:
@@ -111,8 +112,6 @@ def _worker_main(conn, root: str, initializer: Callable | None) -> None:
         initializer()
     import numba  # noqa: F401  (loaded once per worker)
 
-    from hydrocli.run import runner  # noqa: F401
-
     conn.send(("ready", os.getpid()))
     try:
         _serve(conn, root)
@@ -123,7 +122,6 @@ def _worker_main(conn, root: str, initializer: Callable | None) -> None:
 def warm_up(cfg, seen: set) -> None:
     """Load the kernels a config uses with a three-tick run, once per kind of experiment, so a
     point's time (and its --timeout) does not include loading them."""
-    from hydrocli.run import runner
 
     kind = (cfg.plant.model, cfg.plant.valve, cfg.plant.spring, cfg.controller.type, cfg.sensors.enabled)
     if kind in seen:
@@ -209,7 +207,6 @@ class LocalPool:
             if not w.ready:
                 failed_starts[0] += 1
                 if failed_starts[0] >= 3:
-                    from hydrocli.sweep.manifest import SweepError
 
                     raise SweepError(f"the local pool's workers exit before they are ready ({reason}); "
                                      "a script that starts a sweep needs an  if __name__ == '__main__':  guard")
@@ -334,7 +331,6 @@ class DaskExecutor:
         try:
             from distributed import Client, LocalCluster, as_completed
         except ImportError:
-            from hydrocli.sweep.manifest import SweepError
 
             raise SweepError("--executor dask: Dask is not installed (pip install 'hydroservo[sweep]')") from None
         t0 = time.perf_counter()

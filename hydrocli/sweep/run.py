@@ -31,6 +31,8 @@ from hydrocli.sweep import keys as _keys
 from hydrocli.sweep.keys import definition_key
 from hydrocli.sweep.manifest import DONE, INTERRUPTED, NO_RESULT, SweepDir, SweepError, result_row
 from hydrocli.sweep.spec import SweepSpec
+from hydrocli.config import load_config
+from hydrocli.sweep.manifest import list_sweeps
 
 EXIT_OK, EXIT_PARTLY_FAILED, EXIT_INTERRUPTED = 0, 3, 130
 
@@ -142,7 +144,6 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
             if needs_run(p["key"]):
                 pt = by_key.get(p["key"])
                 if pt is None:  # a stored point of an extended sweep that this command does not define
-                    from hydrocli.config import load_config
 
                     cfg = load_config(doc["config"], p["overrides"])
                     text = cfg.resolved_yaml()
@@ -237,7 +238,6 @@ def find(root: Path, target: str) -> SweepDir:
         name = (head or {}).get("name") or p.stem if isinstance(head, dict) else p.stem
     sd = SweepDir(root, name)
     if not sd.exists():
-        from hydrocli.sweep.manifest import list_sweeps
 
         have = list_sweeps(root)
         raise SweepError(f"sweep {name!r}: no such sweep in {root}/sweeps/ "

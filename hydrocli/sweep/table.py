@@ -26,6 +26,10 @@ from typing import Any
 
 from hydrocli.storage import atomic_write
 from hydrocli.sweep.manifest import SweepDir
+from hydrocli.config import ExperimentConfig, _first_model
+from hydrocli.model.controllers import REGISTRY
+from hydrocli.model.params import PlantParams
+from hydrocli.model.references import QUANTITY_UNITS
 
 TAIL = ("run_status", "reason", "run_id", "path")
 
@@ -62,13 +66,8 @@ def param_unit(path: str, cfg=None) -> str:
     from pydantic import BaseModel
 
     if path in ("reference.offset", "reference.amplitude") and cfg is not None:
-        from hydrocli.model.references import QUANTITY_UNITS
 
         return QUANTITY_UNITS[cfg.reference.quantity]
-
-    from hydrocli.config import ExperimentConfig, _first_model
-    from hydrocli.model.controllers import REGISTRY
-    from hydrocli.model.params import PlantParams
 
     parts = path.split(".")
     if parts[:2] == ["plant", "params"] and len(parts) == 3:
