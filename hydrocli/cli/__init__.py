@@ -14,6 +14,7 @@ import typer
 
 from hydrocli import __version__
 from hydrocli.cli import helptext as cli_format
+from hydrocli.core import units
 
 app = typer.Typer(
     name="hydroservo",
@@ -49,19 +50,12 @@ def _root_dir(runs_dir: Optional[Path]) -> Path:
     return runindex.resolve_root(runs_dir)
 
 
-def _fmt(value: float, unit: str) -> str:
-    if unit == "%":
-        return f"{value:.3g} %"
-    if unit == "1":
-        return f"{value:.4g}"
-    return f"{value:.5g} {unit}"
-
-
 def _metrics_table(metrics: dict) -> str:
+    """One line per metric, its value in the display units of hydrocli.core.units (stored SI)."""
     if not metrics:
         return "  (no metrics)"
     w = max(len(k) for k in metrics)
-    return "\n".join(f"  {k:<{w}}  {_fmt(v, u)}" for k, (v, u) in metrics.items())
+    return "\n".join(f"  {k:<{w}}  {units.fmt(v, u)}" for k, (v, u) in metrics.items())
 
 
 def _version(value: bool):

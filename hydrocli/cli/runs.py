@@ -16,18 +16,9 @@ import typer
 from hydrocli.cli import output  # not store (h5py, numpy): list, rm, tag, note need neither
 from hydrocli.storage import runindex
 from hydrocli.cli.output import fail
+from hydrocli.core import units
 
 EXIT_FAILED, EXIT_USAGE = 1, 2
-
-
-def _fmt(value: float, unit: str) -> str:
-    if value != value:  # NaN
-        return "nan"
-    if unit == "%":
-        return f"{value:.3g} %"
-    if unit == "1":
-        return f"{value:.4g}"
-    return f"{value:.5g} {unit}".rstrip()
 
 
 def _duration(e: runindex.RunEntry) -> str:
@@ -68,7 +59,7 @@ def list_runs(root: Path, limit: int, where: list[str], sort: str | None, json_o
         if e.problem:
             tail = e.problem
         else:
-            tail = "  ".join(f"{k}={_fmt(*e.metrics[k])}" for k in KEY_METRICS if k in e.metrics)
+            tail = "  ".join(f"{k}={units.fmt(*e.metrics[k])}" for k in KEY_METRICS if k in e.metrics)
         tags = " ".join(f"[{k}={v}]" for k, v in e.tags.items())
         typer.echo(f"{e.run_id:<{wi}}  {e.name:<{wn}}  {e.status:<11} {_duration(e):>11}  {tail}"
                    + (f"  {tags}" if tags else ""))
@@ -141,7 +132,7 @@ def show(root: Path, run_id: str, params: bool, config_only: bool, json_out: boo
     typer.echo("metrics:")
     if info.metrics:
         wm = max(len(k) for k in info.metrics)
-        typer.echo("\n".join(f"  {k:<{wm}}  {_fmt(v, u)}" for k, (v, u) in info.metrics.items()))
+        typer.echo("\n".join(f"  {k:<{wm}}  {units.fmt(v, u)}" for k, (v, u) in info.metrics.items()))
     else:
         typer.echo("  (no metrics)")
     if params:

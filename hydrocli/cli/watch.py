@@ -19,11 +19,12 @@ from typing import Callable
 
 import numpy as np
 
+from hydrocli.core import units
 from hydrocli.storage import store
 
-#: the signals summarised, where the run has them: (name, label, unit shown, scale to it)
-KEY_SIGNALS = (("position", "x1", "mm", 1e3), ("load_pressure", "PL", "MPa", 1e-6), ("force", "F", "kN", 1e-3),
-               ("command", "u", "V", 1.0))
+#: the signals summarised, where the run has them: (name, label, stored SI unit); shown in the
+#: display units of hydrocli.core.units (mm, bar, N or kN, V)
+KEY_SIGNALS = (("position", "x1", "m"), ("load_pressure", "PL", "Pa"), ("force", "F", "N"), ("command", "u", "V"))
 #: lateness signals a backend may log (the DAQ backend: lateness of each tick) [s]
 LATENESS = ("lateness", "tick_lateness")
 #: rows read back per update to summarise lateness
@@ -85,9 +86,9 @@ def line(s: Snapshot) -> str:
     parts = [f"{s.status:<11}", f"t {s.t:9.3f} s", pct, f"{s.rows} ticks"]
     if s.lateness is not None:
         parts.append(f"late p50 {1e6 * s.lateness[0]:.0f} us max {1e6 * s.lateness[1]:.0f} us")
-    for name, label, unit, scale in KEY_SIGNALS:
+    for name, label, unit in KEY_SIGNALS:
         if name in s.values:
-            parts.append(f"{label} {s.values[name] * scale:.4g} {unit}")
+            parts.append(f"{label} {units.fmt(s.values[name], unit, digits=4)}")
     return "  ".join(parts)
 
 

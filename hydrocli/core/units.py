@@ -1,0 +1,141 @@
+"""Display units: what a value stored in SI is shown in, on the terminal and in figures.
+
+Stored data stay SI (run files, indexes, tables, exports, JSON); this table only changes
+what people read.  One table for all output (``run``/``show``/``list`` metric lines,
+``watch``, figures, sweep maps):
+
+    stored      shown      factor
+    Pa          bar        1e-5
+    Pa/s        bar/s      1e-5
+    m           mm         1e3
+    m/s         mm/s       1e3
+    m/s^2       mm/s^2     1e3
+    m^3/s       L/min      6e4
+    N           N below 1 kN, kN from 1 kN up (of the value shown, or of the largest
+                magnitude on a figure's axis or in a table column: one unit per axis)
+    V, s, Hz, deg, %, 1 and every other unit: as stored
+
+``shown(unit, magnitude)`` gives (display unit, factor); ``fmt(value, unit)`` the text of one
+value with its unit; ``label(text, unit, magnitude)`` an axis label "text [unit]"; ``name(key)``
+the name people read for a metric or a config setting.
+
+This module imports nothing but the standard library (``hydroservo list`` stays numpy-free).
+"""
+
+from __future__ import annotations
+
+import math
+
+#: SI unit -> (display unit, factor: display value = SI value * factor)
+TABLE: dict[str, tuple[str, float]] = {
+    "Pa": ("bar", 1e-5),
+    "Pa/s": ("bar/s", 1e-5),
+    "m": ("mm", 1e3),
+    "m/s": ("mm/s", 1e3),
+    "m/s^2": ("mm/s^2", 1e3),
+    "m^3/s": ("L/min", 6e4),
+}
+#: forces of this magnitude [N] and above are shown in kN, smaller ones in N
+KILONEWTON_FROM = 1e3
+#: significant digits of a value on the terminal (percentages: ``PCT_DIGITS``)
+DIGITS = 5
+PCT_DIGITS = 3
+
+
+def shown(unit: str, magnitude: float | None = None) -> tuple[str, float]:
+    """(display unit, factor) of a quantity stored in ``unit``; ``magnitude`` [SI] picks N or kN
+    (the value itself, or the largest magnitude of the values shown together)."""
+    if unit == "N":
+        big = magnitude is not None and math.isfinite(magnitude) and abs(magnitude) >= KILONEWTON_FROM
+        return ("kN", 1e-3) if big else ("N", 1.0)
+    return TABLE.get(unit, (unit, 1.0))
+
+
+def convert(value: float, unit: str, magnitude: float | None = None) -> tuple[float, str]:
+    """(value in its display unit, display unit); ``magnitude`` defaults to the value's own."""
+    u, k = shown(unit, value if magnitude is None else magnitude)
+    return value * k, u
+
+
+def fmt(value: float, unit: str, digits: int = DIGITS) -> str:
+    """One value with its display unit: ``-12.079 bar``, ``16.279 mm``, ``3.77 %``, ``1.2 kN``.
+
+    Dimensionless (``1`` or no unit) values are shown with 4 digits and no unit; NaN as ``nan``."""
+    if value != value:  # NaN
+        return "nan"
+    if unit == "%":
+        return f"{value:.{PCT_DIGITS}g} %"
+    if unit in ("1", ""):
+        return f"{value:.4g}"
+    v, u = convert(value, unit)
+    return f"{v:.{digits}g} {u}"
+
+
+#: what a metric is called where people read it (maps, curves, legends); others: ``name``
+METRIC_NAMES: dict[str, str] = {
+    "rms_error_pct": "RMS tracking error (% of the reference amplitude)",
+    "max_error_pct": "max tracking error (% of the reference amplitude)",
+    "force_rms_error_pct": "force RMS error (% of the reference amplitude)",
+    "force_max_error_pct": "force max error (% of the reference amplitude)",
+    "valve_rms_error_pct": "valve RMS error (% of the reference amplitude)",
+    "rms_error": "RMS tracking error",
+    "max_error": "max tracking error",
+    "force_rms_error": "force RMS error",
+    "valve_rms_error": "valve position RMS error",
+    "phase_lag": "phase lag",
+    "gain_ratio": "gain ratio (actual / desired)",
+    "overshoot_pct": "overshoot (%)",
+    "saturated_fraction": "fraction of the window at the command limit",
+    "oscillation_frequency": "error oscillation frequency",
+    "oscillation_amplitude": "error oscillation amplitude",
+    "oscillation_amplitude_pct": "error oscillation amplitude (% of the reference amplitude)",
+    "oscillation_band_fraction": "error oscillation: power fraction in its band",
+    "stable": "stable (1) or not (0)",
+    "command_rms": "RMS command",
+    "gamma_hat_ratio": "adaptive estimate / plant gamma",
+    "gamma_hat_upper_ratio": "upper adaptive estimate / plant gamma",
+    "gamma_hat_lower_ratio": "lower adaptive estimate / plant gamma",
+    "tick_lateness_p99": "tick lateness, 99th percentile",
+    "tick_overruns": "tick overruns",
+}
+#: what a config setting is called there (the last key part of those not listed, spaces for _)
+SETTING_NAMES: dict[str, str] = {
+    "rate": "loop rate",
+    "substeps": "RK4 substeps",
+    "duration": "duration",
+    "controller.gains.k1": "gain k1",
+    "controller.gains.k2": "gain k2",
+    "controller.gains.k3": "pressure gain k3",
+    "controller.gains.k4": "valve gain k4",
+    "controller.adaptation.gamma0": "initial estimate gamma0",
+    "controller.adaptation.rho_gamma_over_rho3": "adaptation weight rho_gamma/rho3",
+    "controller.velocity.estimator": "velocity estimator",
+    "controller.velocity.median": "median filter",
+    "reference.frequency": "reference frequency",
+    "reference.amplitude": "reference amplitude",
+}
+_SUFFIXES = (("_p2p", " peak-to-peak"), ("_max", " max"), ("_min", " min"), ("_rms", " RMS"), ("_pct", " (%)"))
+
+
+def name(key: str) -> str:
+    """The name people read for a metric or a config setting (``rms_error_pct`` ->
+    ``RMS tracking error (% of the reference amplitude)``, ``controller.gains.k3`` ->
+    ``pressure gain k3``, ``load_pressure_p2p`` -> ``load pressure peak-to-peak``)."""
+    if key in METRIC_NAMES:
+        return METRIC_NAMES[key]
+    if key in SETTING_NAMES:
+        return SETTING_NAMES[key]
+    last = key.rsplit(".", 1)[-1]
+    for suffix, text in _SUFFIXES:
+        if last.endswith(suffix) and len(last) > len(suffix):
+            return last[: -len(suffix)].replace("_", " ") + text
+    return last.replace("_", " ")
+
+
+def label(text: str, unit: str, magnitude: float | None = None) -> str:
+    """An axis label ``text [display unit]`` (``[-]`` for a dimensionless quantity)."""
+    u, _ = shown(unit, magnitude)
+    return f"{text} [{u if u not in ('', '1') else '-'}]"
+
+
+__all__ = ["TABLE", "KILONEWTON_FROM", "METRIC_NAMES", "SETTING_NAMES", "shown", "convert", "fmt", "name", "label"]
