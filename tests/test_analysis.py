@@ -242,7 +242,8 @@ def test_export_round_trips(noisy_ch2, root, tmp_path, fmt):
     if fmt == "csv":
         data = np.loadtxt(path, delimiter=",", skiprows=2)
         assert path.read_text().splitlines()[1] == "t [s],position [m],load_pressure [Pa]"
-        np.testing.assert_allclose(data[:, 1], x, rtol=1e-9)
+        np.testing.assert_array_equal(data[:, 1], x)   # %.17g: every double reads back exactly
+        assert "full float64 precision" in path.read_text().splitlines()[0]
     elif fmt == "mat":
         from scipy.io import loadmat
 

@@ -1,4 +1,5 @@
-"""Export a stored run: ``csv`` (one column per signal, units in the header), ``mat``
+"""Export a stored run: ``csv`` (one column per signal, SI units in the header, every value
+at full float64 precision: ``%.17g``, which reads back to the same double), ``mat``
 (scipy.io.savemat: one variable per signal, plus ``units``, ``attrs`` and ``metrics``
 structs, as the thesis's ``data.m`` had one vector per signal) or ``netcdf``
 (scipy.io.netcdf_file, NetCDF-3 classic: dimension ``t``, one variable per signal with
@@ -58,12 +59,17 @@ def export(run: Run, fmt: str, target: Path, signals: list[str] | None = None) -
     return target
 
 
+#: the CSV's number format: 17 significant digits, so every float64 reads back exactly
+CSV_FORMAT = "%.17g"
+
+
 def _csv(run: Run, names: list[str], path: Path) -> None:
     header = ",".join(f"{n} [{run.units.get(n) or '-'}]" for n in names)
     data = np.column_stack([run.read(n) for n in names])
     with open(path, "w") as fh:
-        fh.write(f"# hydroservo run {run.run_id} ({run.kind}, status {run.status})\n")
-        np.savetxt(fh, data, delimiter=",", header=header, comments="", fmt="%.10g")
+        fh.write(f"# hydroservo run {run.run_id} ({run.kind}, status {run.status}); SI units, full float64 "
+                 f"precision ({CSV_FORMAT})\n")
+        np.savetxt(fh, data, delimiter=",", header=header, comments="", fmt=CSV_FORMAT)
 
 
 def _scalar_attrs(run: Run) -> dict:
