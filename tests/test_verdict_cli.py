@@ -36,6 +36,18 @@ def test_strict_exits_0_for_a_stable_run(cli, runs_dir):
     assert attrs["verdict"] == "stable" and attrs["verdict_reason"].startswith("no limit reached")
 
 
+def test_a_numerically_zero_oscillation_is_not_cited(cli, runs_dir):
+    """Open loop, the tracking error is the command, an exact sine: its residual after the
+    fitted harmonics is rounding error (about 1e-18 V), which the reason must not quote."""
+    r = cli("run", CONFIGS / "ch2_open_loop_sine.yaml", "duration=2", "metrics.settle_time=0.5", "--runs-dir",
+            runs_dir, "--json")
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    assert out["verdict"] == "stable"
+    assert out["metrics"]["oscillation_amplitude"]["value"] < 1e-12   # the evidence stays as computed
+    assert "numerically zero" in out["verdict_reason"] and "amplitude" not in out["verdict_reason"]
+
+
 def test_a_failed_run_is_diverged_and_exits_1_even_under_strict(cli, runs_dir):
     r = cli("run", "--strict", CONFIGS / "reduced_open_loop.yaml", "duration=0.5", "metrics.settle_time=0",
             "plant.params.m=1e-6", "--runs-dir", runs_dir, "--json")

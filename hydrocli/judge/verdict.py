@@ -40,6 +40,9 @@ SATURATED_FRACTION = 0.9
 CYCLE_AMPLITUDE = 0.25
 CYCLE_BAND_FRACTION = 0.5
 HARMONICS = 10
+#: a residual oscillation at most this fraction of the reference amplitude is rounding error
+#: (an exact sine minus its fit) and is not cited in the reason
+ZERO_OSCILLATION = 1e-9
 
 
 @dataclass
@@ -186,8 +189,11 @@ def judge(signals: dict, mask: np.ndarray, cfg, status: str = "complete", reason
         ev["oscillation_amplitude"] = (amp, unit)
         ev["oscillation_amplitude_pct"] = (100.0 * amp / scale, "%")
         ev["oscillation_band_fraction"] = (frac, "1")
-        osc = f"error oscillation {f:.1f} Hz, amplitude {amp:.3g} {unit} ({100 * amp / scale:.0f} % of the " \
-              f"reference amplitude), {100 * frac:.0f} % of the residual power in its band"
+        if amp <= ZERO_OSCILLATION * scale:  # rounding error of the fit: no oscillation to cite
+            osc = "no error oscillation (the residual after the fitted harmonics is numerically zero)"
+        else:
+            osc = f"error oscillation {f:.1f} Hz, amplitude {amp:.3g} {unit} ({100 * amp / scale:.0f} % of the " \
+                  f"reference amplitude), {100 * frac:.0f} % of the residual power in its band"
     else:
         f = amp = frac = 0.0
         scale, osc = 1.0, "no tracking error to analyse"
