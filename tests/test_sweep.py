@@ -297,10 +297,44 @@ def test_table_loads_in_one_line_with_pandas(runs_dir):
     from hydrocli import api
 
     t = api.sweep(REDUCED_OPEN_LOOP, ["duration=0.2", "reference.amplitude=0.5,1.0"], runs_dir, workers=1)
-    df = pd.read_json(runs_dir / "sweeps" / "reduced_open_loop" / "table.jsonl", lines=True, precise_float=True)
+    schema = json.loads((runs_dir / "sweeps" / "reduced_open_loop" / "table.schema.json").read_text())
+    df = pd.read_json(runs_dir / "sweeps" / "reduced_open_loop" / "table.jsonl", lines=True, precise_float=True,
+                      dtype=schema["dtype"])
     assert list(df.columns) == t.columns and len(df) == 2
     assert df["reference.amplitude"].tolist() == [0.5, 1.0] and df["position_p2p"].dtype == "float64"
     assert t.to_pandas()["position_p2p"].tolist() == df["position_p2p"].tolist()
+
+
+def test_float_columns_stay_float_in_the_csv_json_and_schema(tmp_path):
+    """A float column's whole numbers are written as floats (1.0), and the schema names the
+    dtypes a reader must force (pandas.read_json makes integral floats int64 otherwise)."""
+    from types import SimpleNamespace
+
+    from hydrocli.sweep import table as stable
+
+    doc = {"swept": ["reference.amplitude"], "metrics": ["stable", "position_p2p"],
+           "units": {"reference.amplitude": "V"},
+           "points": [{"key": "a" * 64, "params": {"reference.amplitude": 1}},
+                      {"key": "b" * 64, "params": {"reference.amplitude": 2.5}}]}
+    rows = {"a" * 64: {"class": "stable", "metrics": {"stable": [1, "1"], "position_p2p": [2, "m"]}},
+            "b" * 64: {"class": "stable", "metrics": {"stable": [0, "1"], "position_p2p": [0.5, "m"]}}}
+    sd = SimpleNamespace(name="floats", path=tmp_path)
+    t = stable.build(sd, doc, rows)
+    assert t.types["reference.amplitude"] == t.types["stable"] == "float"
+    stable.write(sd, t)
+    lines = (tmp_path / "table.jsonl").read_text().splitlines()
+    first = json.loads(lines[0])
+    assert '"stable": 1.0' in lines[0] and '"reference.amplitude": 1.0' in lines[0] and '"position_p2p": 2.0' in lines[0]
+    assert all(isinstance(first[c], float) for c in ("reference.amplitude", "stable", "position_p2p"))
+    csv_row = (tmp_path / "table.csv").read_text().splitlines()[1].split(",")
+    assert csv_row[1:5] == ["1.0", "stable", "1.0", "2.0"]
+    schema = json.loads((tmp_path / "table.schema.json").read_text())
+    assert schema["dtype"] == {"reference.amplitude": "float64", "stable": "float64", "position_p2p": "float64"}
+    assert "dtype=schema['dtype']" in schema["load"]
+    # a table written before: its whole numbers read back as floats too
+    (tmp_path / "table.jsonl").write_text(lines[0].replace("1.0", "1") + "\n" + lines[1] + "\n")
+    back = stable.read(sd)
+    assert isinstance(back.rows[0]["stable"], float) and isinstance(back.rows[0]["reference.amplitude"], float)
 
 
 def test_api_run_and_load(runs_dir):
@@ -337,14 +371,16 @@ def test_map_and_curves(cli, runs_dir, tmp_path):
     t = stable.build(sd, doc, rows)
     fig = maps.figure(t, doc, metric="position_p2p")
     ax = fig.axes[0]
-    assert ax.get_xlabel() == "amplitude [V]" and ax.get_ylabel() == "m [kg]"
+    assert ax.get_xlabel() == "reference amplitude [V]" and ax.get_ylabel() == "m [kg]"
+    assert "position peak-to-peak [mm]" in ax.get_title()   # the metric by its name, in mm
     assert [x.get_text() for x in ax.get_xticklabels()] == ["0.5", "1"]
     assert [x.get_text() for x in ax.get_yticklabels()] == ["1e-06", "24", "48"]
     assert [x.get_text() for x in ax.get_legend().get_texts()] == ["diverged", "missing"]
     assert "?" in [x.get_text() for x in ax.texts]
     fig = maps.figure(t, doc, metric="position_p2p", curves=True)
     labels = [x.get_text() for x in fig.axes[0].get_legend().get_texts()]
-    assert fig.axes[0].get_ylabel() == "position_p2p [m]" and labels[:3] == ["m = 1e-06", "m = 24", "m = 48"]
+    assert fig.axes[0].get_ylabel() == "position peak-to-peak [mm]" and labels[:3] == ["m = 1e-06 kg", "m = 24 kg",
+                                                                                     "m = 48 kg"]
     # a third varying axis: (x, y) no longer pick one point
     doc3 = dict(doc, axes=doc["axes"] + [{"keys": ["seed"], "values": [[0], [1]]}], swept=doc["swept"] + ["seed"])
     for i, row in enumerate(t.rows):

@@ -12,14 +12,24 @@ that was not stable carries its class on top, so the boundary reads at a glance:
     failed          black: error, timeout, worker_died, failed run
     missing         white with "?" (no result yet)
 
+The colour scale is set by the stable cells alone: a not-stable cell beyond their range
+takes the end colour (the colour bar's arrow) and shows its class and value, so a limit
+cycle at 500 % does not squash the stable cells' 2 to 8 % into one colour; a range of
+more than ``LOG_RATIO`` is drawn on a log scale.
+
 Curves: the metric against x, one line per value of y (or a single line), markers by
-class (o stable, x diverged or failed, triangles for the others).  Axes carry the
-parameter's unit (hydrocli.sweep.table.param_unit) and the metric's unit.
+class (o stable, x diverged or failed, triangles for the others).
+
+Names and units are those people read: metrics and settings by ``hydrocli.core.units.name``
+(``RMS tracking error (% of the reference amplitude)``, ``pressure gain k3``), values in the
+display units of ``hydrocli.core.units`` (bar, mm, N or kN), the unit in the axis label; the
+parameter's unit comes from hydrocli.sweep.table.param_unit.
 """
 
 from __future__ import annotations
 
 import math
+import textwrap
 from pathlib import Path
 
 import matplotlib
@@ -31,18 +41,42 @@ from matplotlib.colors import LogNorm, Normalize  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Patch, Rectangle  # noqa: E402
 
+from hydrocli.core import units  # noqa: E402
+
 HATCH = {"unstable": "xx", "limit_cycle": "///", "saturated": "\\\\\\", "hit_limit": "++"}
 SOLID = {"diverged": "#8b0000", "failed": "black", "error": "black", "timeout": "black", "worker_died": "black",
          "interrupted": "0.6", "missing": "white"}
 LABEL = {"failed": "failed (error, timeout, worker died)"}
+#: stable values spanning more than this ratio are coloured on a log scale
+LOG_RATIO = 10.0
 
 
 class MapError(ValueError):
     """The table cannot be drawn as asked: one line for the user."""
 
 
-def _label(key: str, unit: str) -> str:
-    return f"{key.split('.')[-1]} [{unit}]" if unit else key.split(".")[-1]
+def _label(key: str, unit: str, values=()) -> str:
+    """``name [display unit]`` of a setting or metric (no brackets without a unit, nor for a
+    percentage whose name says what it is a percentage of)."""
+    shown, _ = _scale(unit, values)
+    name = units.name(key)
+    if shown in ("", "1") or shown == "%" and "%" in name:
+        return name
+    return f"{name} [{shown}]"
+
+
+def _scale(unit: str, values) -> tuple[str, float]:
+    """(display unit, factor) of a column: hydrocli.core.units by its largest |value|."""
+    nums = [abs(v) for v in values if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)]
+    return units.shown(unit, max(nums) if nums else None)
+
+
+def _scaled(v, k: float):
+    return v * k if isinstance(v, (int, float)) and not isinstance(v, bool) and k != 1.0 else v
+
+
+def _title(text: str) -> str:
+    return "\n".join(textwrap.wrap(text, 70, break_long_words=False)) or text
 
 
 def _order(values: list) -> list:
@@ -127,14 +161,25 @@ def _map(t, metric, x, y, doc, plot, predicted=None) -> Figure:
     cell: dict = {}
     for r in t.rows:
         cell[(xs.index(r[x]), ys.index(r[y]))] = r
-    vals = np.array([r[metric] for r in t.rows if r[metric] is not None and _cls(r["verdict"]) not in SOLID],
-                    dtype=float)
+    unit = t.units.get(metric, "")
+    shown, k = _scale(unit, t.column(metric))
+    drawn = [(r[metric], _cls(r["verdict"])) for r in t.rows if r[metric] is not None and _cls(r["verdict"]) not in SOLID]
+    vals = np.array([v * k for v, c in drawn if c == "stable"], dtype=float)
     vals = vals[np.isfinite(vals)]
-    if vals.size and vals.min() > 0 and vals.max() / vals.min() > 50:
-        norm = LogNorm(vals.min(), vals.max())
+    if not vals.size:   # no stable cell: the range of every coloured one
+        vals = np.array([v * k for v, _ in drawn], dtype=float)
+        vals = vals[np.isfinite(vals)]
+    lo, hi = (float(vals.min()), float(vals.max())) if vals.size else (0.0, 1.0)
+    if hi == lo:
+        lo, hi = (lo - 0.5, hi + 0.5) if lo == 0 else (lo * 0.9, hi * 1.1) if lo > 0 else (lo * 1.1, hi * 0.9)
+    if lo > 0 and hi / lo > LOG_RATIO:
+        norm = LogNorm(lo, hi, clip=False)
     else:
-        norm = Normalize(vals.min() if vals.size else 0.0, vals.max() if vals.size else 1.0)
-    cmap = matplotlib.colormaps["viridis"]
+        norm = Normalize(lo, hi, clip=False)
+    every = np.array([v * k for v, _ in drawn], dtype=float)
+    every = every[np.isfinite(every)]
+    over, under = bool(every.size and every.max() > hi), bool(every.size and every.min() < lo)
+    cmap = matplotlib.colormaps["viridis"].with_extremes(over="#d62728", under="#1f77b4")
     fig = Figure(figsize=(2.6 + 0.85 * len(xs), 2.0 + 0.6 * len(ys)))
     ax = fig.add_subplot(1, 1, 1)
     seen: set = set()
@@ -149,27 +194,36 @@ def _map(t, metric, x, y, doc, plot, predicted=None) -> Figure:
                 if c == "missing":
                     ax.text(i, j, "?", ha="center", va="center", color="0.5", fontsize=9)
                 continue
+            v = None if v is None else v * k
             face = cmap(norm(v)) if v is not None and math.isfinite(v) else "0.85"
-            ax.add_patch(Rectangle((i - 0.5, j - 0.5), 1, 1, facecolor=face, edgecolor="0.7", lw=0.5,
-                                   hatch=HATCH.get(c)))
+            ax.add_patch(Rectangle((i - 0.5, j - 0.5), 1, 1, facecolor=face, edgecolor="0.7", lw=0.5))
+            if c in HATCH:   # a not-stable class: its hatch in black over the colour, the cell framed
+                ax.add_patch(Rectangle((i - 0.5, j - 0.5), 1, 1, facecolor="none", edgecolor="black", lw=0.8,
+                                       hatch=HATCH[c], alpha=0.55))
             if v is not None and math.isfinite(v):
                 rgb = matplotlib.colors.to_rgb(face)
+                boxed = c != "stable"   # over a hatch: on a white box to stay legible
                 ax.text(i, j, f"{v:.3g}", ha="center", va="center", fontsize=7,
-                        color="black" if sum(rgb) > 1.6 else "white")
+                        color="black" if boxed or sum(rgb) > 1.6 else "white",
+                        bbox=dict(boxstyle="round,pad=0.1", fc="white", ec="none", alpha=0.8) if boxed else None)
     ax.set_xlim(-0.5, len(xs) - 0.5)
     ax.set_ylim(-0.5, len(ys) - 0.5)
-    ax.set_xticks(range(len(xs)), [_fmt(v) for v in xs])
-    ax.set_yticks(range(len(ys)), [_fmt(v) for v in ys])
-    units = doc.get("units", {})
-    ax.set_xlabel(_label(x, units.get(x, "")))
-    ax.set_ylabel(_label(y, units.get(y, "")))
-    unit = t.units.get(metric, "")
-    ax.set_title(f"{t.name}: {metric}" + (f" [{unit}]" if unit else ""), fontsize=10)
+    punits = doc.get("units", {})
+    kx, ky = _scale(punits.get(x, ""), xs)[1], _scale(punits.get(y, ""), ys)[1]
+    ax.set_xticks(range(len(xs)), [_fmt(_scaled(v, kx)) for v in xs])
+    ax.set_yticks(range(len(ys)), [_fmt(_scaled(v, ky)) for v in ys])
+    ax.set_xlabel(_label(x, punits.get(x, ""), xs))
+    ax.set_ylabel(_label(y, punits.get(y, ""), ys))
+    metric_label = _label(metric, unit, t.column(metric))
+    ax.set_title(_title(f"{t.name}: {metric_label}"), fontsize=10)
     if predicted is not None:
         _overlay(ax, t, x, y, xs, ys, predicted)
     sm = matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
-    fig.colorbar(sm, ax=ax, label=f"{metric} [{unit}]" if unit else metric, pad=0.02)
-    handles = [Patch(facecolor="white", edgecolor="0.3", hatch=HATCH[c], label=c.replace("_", " "))
+    extend = {(True, True): "both", (True, False): "max", (False, True): "min"}.get((over, under), "neither")
+    cb = fig.colorbar(sm, ax=ax, pad=0.02, extend=extend)
+    cb.set_label("\n".join(textwrap.wrap(metric_label + (" (colour scale: the stable cells)" if extend != "neither"
+                                                        else ""), 40)), fontsize=8)
+    handles = [Patch(facecolor="white", edgecolor="black", hatch=HATCH[c], label=c.replace("_", " "))
                for c in HATCH if c in seen]
     handles += [Patch(facecolor=SOLID[c], edgecolor="0.3", label=LABEL.get(c, c).replace("_", " "))
                 for c in ("diverged", "failed", "interrupted", "missing") if c in seen]
@@ -255,38 +309,43 @@ def _curves(t, metric, x, y, doc, plot) -> Figure:
     xs = _order(t.column(x))
     numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in xs)
     groups = _order(t.column(y)) if y else [None]
+    punits = doc.get("units", {})
+    kx = _scale(punits.get(x, ""), xs)[1]
+    gshown, ky = _scale(punits.get(y, ""), groups) if y else ("", 1.0)
+    unit = t.units.get(metric, "")
+    shown, km = _scale(unit, t.column(metric))
     fig = Figure(figsize=(7.0, 4.2))
     ax = fig.add_subplot(1, 1, 1)
     seen: set = set()
     for g in groups:
         rows = sorted((r for r in t.rows if y is None or r[y] == g), key=lambda r: xs.index(r[x]))
-        px = [r[x] if numeric else xs.index(r[x]) for r in rows]
-        py = [np.nan if r[metric] is None or _cls(r["verdict"]) in SOLID else r[metric] for r in rows]
-        label = None if y is None else f"{y.split('.')[-1]} = {_fmt(g)}"
+        px = [r[x] * kx if numeric else xs.index(r[x]) for r in rows]
+        py = [np.nan if r[metric] is None or _cls(r["verdict"]) in SOLID else r[metric] * km for r in rows]
+        label = None if y is None else f"{units.name(y)} = {_fmt(_scaled(g, ky))}" + (
+            f" {gshown}" if gshown not in ("", "1") else "")
         line, = ax.plot(px, py, "-", lw=1.2, label=label)
         for xv, r in zip(px, rows):
             c = _cls(r["verdict"])
             seen.add(c)
-            yv = r[metric] if r[metric] is not None and c not in SOLID else None
+            yv = r[metric] * km if r[metric] is not None and c not in SOLID else None
             if yv is None:
                 ax.plot([xv], [0], MARK.get(c, "*"), color=line.get_color(), ms=8, mfc="none", clip_on=False,
                         transform=ax.get_xaxis_transform())
             else:
                 ax.plot([xv], [yv], MARK.get(c, "*"), color=line.get_color(), ms=6)
-    units = doc.get("units", {})
-    ax.set_xlabel(_label(x, units.get(x, "")))
-    unit = t.units.get(metric, "")
-    ax.set_ylabel(f"{metric} [{unit}]" if unit else metric)
+    ax.set_xlabel(_label(x, punits.get(x, ""), xs))
+    metric_label = _label(metric, unit, t.column(metric))
+    ax.set_ylabel("\n".join(textwrap.wrap(metric_label, 45)))
     if numeric and plot.get("log_x") or numeric and min(xs) > 0 and max(xs) / min(xs) > 30:
         ax.set_xscale("log")
         if len(xs) <= 12:  # label the swept values themselves, not powers of ten
-            ax.set_xticks(xs, [_fmt(v) for v in xs])
+            ax.set_xticks([v * kx for v in xs], [_fmt(_scaled(v, kx)) for v in xs])
             ax.minorticks_off()
     if not numeric:
         ax.set_xticks(range(len(xs)), [_fmt(v) for v in xs])
     if plot.get("log_y"):
         ax.set_yscale("log")
-    ax.set_title(f"{t.name}: {metric} against {x.split('.')[-1]}", fontsize=10)
+    ax.set_title(_title(f"{t.name}: {units.name(metric)} against {units.name(x)}"), fontsize=10)
     ax.grid(True, alpha=0.3)
     from matplotlib.lines import Line2D
 

@@ -7,10 +7,12 @@ result), the metrics (the sweep's list, or every metric the runs have, with unit
 then ``run_status``, ``reason``, ``run_id``, ``path``.
 
 Written as ``table.csv`` (units in the header: ``rms_error_pct [%]``) and as JSON lines,
-``table.jsonl``, with ``table.schema.json`` giving each column's type and unit; a
-DataFrame loads it in one line:
-``pandas.read_json("table.jsonl", lines=True, precise_float=True)`` (without
-``precise_float`` pandas rounds the floats' last digits).
+``table.jsonl``, with ``table.schema.json`` giving each column's type and unit.  A float
+column's numbers are all written as floats (``1.0``, never ``1``), so ``pandas.read_csv``
+keeps it float64; ``pandas.read_json`` makes a float column of whole numbers int64 whatever
+the text says, so the schema carries the dtypes to force, and a DataFrame loads in one line:
+``pandas.read_json("table.jsonl", lines=True, precise_float=True, dtype=schema["dtype"])``
+(without ``precise_float`` pandas rounds the floats' last digits).
 (JSON lines rather than parquet: no new dependency, and any language reads it.)
 """
 
@@ -141,7 +143,20 @@ def build(sd: SweepDir, doc: dict, rows: dict[str, dict]) -> Table:
     types = {c: _type([row[c] for row in out]) for c in columns}
     for m in metrics:
         types[m] = "float"
-    return Table(sd.name, columns, units, types, out)
+    return Table(sd.name, columns, units, types, _floats(out, types))
+
+
+def _floats(rows: list[dict], types: dict[str, str]) -> list[dict]:
+    """``rows`` with every number of a float column made a float (an int 0 of a metric, or the
+    1 among 0.5 and 2 of a swept setting), so table.jsonl and table.csv write it with a decimal
+    point (``0.0``) and a reader's type inference keeps the column float (pandas: float64)."""
+    cols = [c for c, ty in types.items() if ty == "float"]
+    for r in rows:
+        for c in cols:
+            v = r.get(c)
+            if isinstance(v, int) and not isinstance(v, bool):
+                r[c] = float(v)
+    return rows
 
 
 def _header(t: Table, c: str) -> str:
@@ -158,7 +173,9 @@ def write(sd: SweepDir, t: Table) -> None:
         w.writerow(["" if r[c] is None else (repr(r[c]) if isinstance(r[c], float) else r[c]) for c in t.columns])
     atomic_write(sd.path / "table.csv", buf.getvalue())
     atomic_write(sd.path / "table.jsonl", "".join(json.dumps(r, allow_nan=False) + "\n" for r in t.rows))
-    schema = {"sweep": t.name, "load": "pandas.read_json('table.jsonl', lines=True, precise_float=True)",
+    schema = {"sweep": t.name,
+              "load": "pandas.read_json('table.jsonl', lines=True, precise_float=True, dtype=schema['dtype'])",
+              "dtype": {c: "float64" for c in t.columns if t.types[c] == "float"},
               "columns": [{"name": c, "type": t.types[c], "unit": t.units.get(c, "")} for c in t.columns]}
     atomic_write(sd.path / "table.schema.json", json.dumps(schema, indent=1))
 
@@ -168,8 +185,8 @@ def read(sd: SweepDir) -> Table:
     schema = json.loads((sd.path / "table.schema.json").read_text())
     cols = [c["name"] for c in schema["columns"]]
     rows = [json.loads(line) for line in (sd.path / "table.jsonl").read_text().splitlines() if line.strip()]
-    return Table(sd.name, cols, {c["name"]: c["unit"] for c in schema["columns"]},
-                 {c["name"]: c["type"] for c in schema["columns"]}, rows)
+    types = {c["name"]: c["type"] for c in schema["columns"]}
+    return Table(sd.name, cols, {c["name"]: c["unit"] for c in schema["columns"]}, types, _floats(rows, types))
 
 
 def format_text(t: Table, columns: list[str] | None = None) -> str:
