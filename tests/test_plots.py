@@ -100,19 +100,27 @@ def test_render_formats(sine_run, tmp_path, fmt):
 # ---------------------------------------------------------------- content
 
 
-def test_time_figures_show_the_settled_window_with_si_labels(sine_run):
-    figs = _by_name(plots.build_figures([plots.load_run(sine_run.path)]))
+def test_time_figures_show_the_settled_window_in_display_units_without_offset_text(sine_run):
+    run = plots.load_run(sine_run.path)
+    figs = _by_name(plots.build_figures([run]))
     ax = _ax(figs["load_pressure"])
     assert ax.get_xlabel() == "time $t$ [s]"
-    assert ax.get_ylabel() == "load pressure $P_L$ [Pa]"
+    assert ax.get_ylabel() == "load pressure $P_L$ [bar]"
     assert sine_run.run_id.split("_")[0] in ax.get_title()
     (line,) = ax.get_lines()
     t = line.get_xdata()
     assert t[0] == pytest.approx(0.5) and t[-1] == pytest.approx(1.999)
     assert ax.get_xlim() == pytest.approx((0.5, 1.999))
-    assert _ax(figs["velocity"]).get_ylabel() == "piston velocity $x_2$ [m/s]"
+    np.testing.assert_allclose(line.get_ydata(), run.read("load_pressure") * 1e-5)   # Pa -> bar
+    assert _ax(figs["velocity"]).get_ylabel() == "piston velocity $x_2$ [mm/s]"
+    assert _ax(figs["position"]).get_ylabel() == "piston position $x_1$ [mm]"
+    assert _ax(figs["valve_position"]).get_ylabel() == "valve position $x_v$ [mm]"
     assert _ax(figs["command"]).get_ylabel() == "control input $u$ [V]"
     for fig in figs.values():
+        fig.canvas.draw()   # the offset text ("x10^6", "+1.2e6") is set when the ticks are laid out
+        for a in fig.axes:
+            assert a.yaxis.get_offset_text().get_text() == "" and a.xaxis.get_offset_text().get_text() == ""
+            assert not any("e" in t.get_text() or "10^" in t.get_text() for t in a.get_yticklabels())
         assert _ax(fig).xaxis.get_gridlines()[0].get_visible()
 
 
@@ -134,10 +142,10 @@ def test_friction_estimate_recovers_the_model_friction_while_sliding(sine_run):
     # and the figure draws that estimate against the model curve of MODEL.md §2.3
     ax = _ax(_by_name(plots.build_figures([run]))["friction_velocity"])
     est, model = ax.get_lines()[:2]
-    assert ax.get_xlabel() == "piston velocity $x_2$ [m/s]" and ax.get_ylabel() == "friction $F_f$ [N]"
-    np.testing.assert_allclose(est.get_xdata(), run.read("velocity_true"))
+    assert ax.get_xlabel() == "piston velocity $x_2$ [mm/s]" and ax.get_ylabel() == "friction $F_f$ [N]"
+    np.testing.assert_allclose(est.get_xdata(), 1e3 * run.read("velocity_true"))
     assert run.read("t")[0] == pytest.approx(0.5)
-    v, f = model.get_xdata(), model.get_ydata()
+    v, f = model.get_xdata() * 1e-3, model.get_ydata()
     slip = np.abs(v) > 0.02
     assert np.all(f[slip & (v > 0)] > 0) and np.all(f[slip & (v < 0)] < 0)
     # the stick band is the breakaway range at v = 0, as in thesis Fig. 2.2
@@ -170,11 +178,14 @@ def test_overlay_draws_one_line_per_run_with_a_legend(sine_run, reduced_run, tmp
         assert len(lines) == 2 * per_run, name
         assert {ln.get_linestyle() for ln in lines} == {"-", "--"}
         labels = [t.get_text() for t in fig.legends[0].get_texts()]
+        # the legend names what differs between the configs; the title names the runs
+        names = plots.legend_names([a, b])
+        assert "model = detailed" in names[0] and "model = reduced" in names[1]
         if per_run == 1:
-            assert labels == [a.label, b.label]
+            assert labels == names
         else:
-            assert len(labels) == 4 and all(any(r.label in lab for lab in labels) for r in (a, b))
-        assert "ch2_open_loop_sine" in labels[0] and a.short_id in labels[0]
+            assert len(labels) == 4 and all(any(n in lab for lab in labels) for n in names)
+        assert "ch2_open_loop_sine" in ax.get_title() and a.short_id in ax.get_title()
         assert "reduced_open_loop" in ax.get_title()
     written = plots.render([sine_run.path, reduced_run.path], tmp_path, "png")
     assert [p.stem for p in written] == BASIC
@@ -189,7 +200,7 @@ def test_position_tracking_draws_the_reference(tmp_path):
     # and an error panel r - x1 under it
     err_ax = figs["position"].axes[1]
     np.testing.assert_allclose(err_ax.get_lines()[0].get_ydata(), desired.get_ydata() - actual.get_ydata())
-    assert err_ax.get_ylabel() == "$r - x_1$ [m]"
+    assert err_ax.get_ylabel() == "$r - x_1$ [mm]"
     assert len(_ax(figs["load_pressure"]).get_lines()) == 1   # no pressure reference here
 
 
@@ -223,7 +234,9 @@ def test_tracking_figures_appear_with_their_signals(sine_run, tmp_path):
     # two estimates, the plant's gamma, and the projection bounds when the config has them
     g_lines = _ax(figs["gamma_hat"]).get_lines()
     assert len(g_lines) >= 3
-    assert g_lines[2].get_ydata()[0] == pytest.approx(plots.load_run(path).params.gamma)
+    # gamma ~ 1e10 Pa^0.5/(m s): drawn in 10^9 of that unit, the power in the label, not on the axis
+    assert _ax(figs["gamma_hat"]).get_ylabel() == r"$\hat{\gamma}$ [$10^{9}$ Pa^0.5/(m s)]"
+    assert g_lines[2].get_ydata()[0] == pytest.approx(plots.load_run(path).params.gamma * 1e-9)
     (phase,) = _ax(figs["phase"]).get_lines()
     assert phase.get_drawstyle() == "steps-post"
     assert phase.get_xdata()[0] == 0.0   # histories show the whole record, not the settled window
@@ -231,7 +244,7 @@ def test_tracking_figures_appear_with_their_signals(sine_run, tmp_path):
     assert [ln.get_label() for ln in _ax(figs["pressure_tracking"]).get_lines()] == [
         r"desired $x_{3d}$", "actual $P_L$", "reference $r$ (raw)"]
     assert len(figs["pressure_tracking"].axes) == 2          # the error panel x3d - PL
-    assert figs["pressure_tracking"].axes[1].get_ylabel() == "$x_{3d} - P_L$ [Pa]"
+    assert figs["pressure_tracking"].axes[1].get_ylabel() == "$x_{3d} - P_L$ [bar]"
     # pressure tracking: the load pressure figure shows the reference too
     assert [ln.get_label() for ln in _ax(figs["load_pressure"]).get_lines()] == ["desired $r$", "actual $P_L$"]
 
@@ -332,6 +345,66 @@ def test_cli_plot_bad_run_is_one_line(plot_root, tmp_path):
     res = CliRunner().invoke(app, ["plot", "no_such_run", "--runs-dir", str(plot_root), "--out", str(tmp_path)])
     assert res.exit_code == 2
     assert "no such run" in res.output and len(res.output.strip().splitlines()) == 1
+
+
+def test_cli_plot_out_on_an_existing_file_is_one_line_and_exit_2(sine_run, plot_root, tmp_path):
+    f = tmp_path / "figures.png"
+    f.write_bytes(b"not a folder")
+    for out in (f, f / "sub"):
+        res = subprocess.run([sys.executable, "-m", "hydrocli", "plot", sine_run.run_id, "--runs-dir", str(plot_root),
+                              "--out", str(out)], capture_output=True, text=True)
+        assert res.returncode == 2, res.stderr
+        assert res.stderr.startswith("error: ") and len(res.stderr.strip().splitlines()) == 1, res.stderr
+        assert str(f) in res.stderr and "Traceback" not in res.stderr and res.stdout == ""
+    assert f.read_bytes() == b"not a folder"
+
+
+def test_overlay_legend_names_the_differing_parameter(tmp_path):
+    """Two runs of one config that differ in one override: the legend says what differs
+    (``amplitude = 0.5`` against ``amplitude = 1``), not the run ids."""
+    outs = [runner.execute(load_config(CONFIGS / "ch2_open_loop_sine.yaml",
+                                       ["duration=0.3", "metrics.settle_time=0", f"reference.amplitude={a}"]),
+                           tmp_path) for a in ("0.5", "1.0")]
+    runs = [plots.load_run(o.path) for o in outs]
+    assert plots.legend_names(runs) == ["amplitude = 0.5", "amplitude = 1"]
+    fig = _by_name(plots.build_figures(runs))["command"]
+    assert [t.get_text() for t in fig.legends[0].get_texts()] == ["amplitude = 0.5", "amplitude = 1"]
+    assert all(o.run_id.split("_")[0] in _ax(fig).get_title() for o in outs)
+    # one run overlaid with itself: nothing differs, the runs' own labels
+    assert plots.legend_names(runs[:1] * 2) == [runs[0].label] * 2
+
+
+def test_default_window_shows_the_last_three_periods(tmp_path):
+    out = runner.execute(load_config(CONFIGS / "ch2_open_loop_sine.yaml",
+                                     ["duration=3", "metrics.settle_time=0.5", "reference.frequency=4"]), tmp_path)
+    run = plots.load_run(out.path)
+    assert plots.default_window(run) == pytest.approx((2.999 - 0.75, 2.999))   # 3 periods of 4 Hz
+    (drawn,) = plots.load_runs([out.path])
+    assert drawn.read("t")[0] == pytest.approx(2.249) and drawn.read("t")[-1] == pytest.approx(2.999)
+    (line,) = _ax(_by_name(plots.build_figures([drawn]))["position"]).get_lines()
+    assert line.get_xdata()[0] == pytest.approx(2.249)
+    # an explicit window wins; a settled window no longer than 3 periods is shown whole
+    assert plots.load_runs([out.path], (1.0, 2.0))[0].read("t")[0] == pytest.approx(1.0)
+    short = runner.execute(load_config(CONFIGS / "ch2_open_loop_sine.yaml", ["duration=2", "metrics.settle_time=0.5"]),
+                           tmp_path)
+    assert plots.default_window(plots.load_run(short.path)) is None   # 1.5 s settled, 3 periods of 1 Hz = 3 s
+
+
+def test_measured_trace_is_drawn_on_top_of_the_true_one(tmp_path):
+    out = runner.execute(load_config(CONFIGS / "ch2_open_loop_sine.yaml",
+                                     ["duration=0.5", "metrics.settle_time=0", "sensors.enabled=true"]), tmp_path)
+    ax = _ax(_by_name(plots.build_figures([plots.load_run(out.path)]))["load_pressure"])
+    measured, true = ax.get_lines()
+    assert "true" in true.get_label() and "true" not in measured.get_label()
+    assert measured.get_zorder() > true.get_zorder() and true.get_linewidth() > measured.get_linewidth()
+
+
+def test_long_titles_wrap_instead_of_being_cut(sine_run):
+    run = plots.load_run(sine_run.path)
+    run.attrs["verdict_reason"] = "word " * 60 + "END"
+    title = plots.new_figure("Load pressure", [run])[1][0].get_title()
+    assert title.endswith("END") and "..." not in title
+    assert max(len(line) for line in title.splitlines()) <= plots.TITLE_WIDTH
 
 
 def test_running_does_not_import_matplotlib():

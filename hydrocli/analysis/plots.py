@@ -27,8 +27,13 @@ it needs, so a new figure is one ``FigureSpec`` line.
 
 Under every desired-vs-actual figure an error panel shows desired - actual.  Where a sim
 run with sensors on logs a measured channel that differs from its truth (``*_true``),
-both are drawn.  Time figures show t >= ``metrics.settle_time`` (or ``--window``); the
-histories gamma_hat and phase the whole record.  Lines are min/max decimated
+both are drawn, the measured one on top.  Time figures show the last ``DEFAULT_PERIODS``
+periods of the first run's reference (``DEFAULT_SECONDS`` without a period) after
+``metrics.settle_time``, or ``--window``; the histories gamma_hat and phase the whole record.
+Values are drawn in the display units of ``hydrocli.core.units`` (bar, mm, mm/s, N or kN,
+L/min), the unit in the axis label and no offset or exponent text on the axes.  An overlay's
+legend names what differs between the runs' resolved configs (``k3 = 500`` against
+``k3 = 2000``); the run ids are in the title, which wraps instead of being cut.  Lines are min/max decimated
 (``analysis.runs.decimate``), so a run of any length draws in bounded time and memory.
 
 matplotlib is imported here only (``hydroservo run`` does not pay for it), on the Agg
@@ -37,6 +42,8 @@ backend; figures are ``matplotlib.figure.Figure`` objects, not pyplot's.
 
 from __future__ import annotations
 
+import json
+import math
 import textwrap
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,10 +54,12 @@ matplotlib.use("Agg")
 
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
+import yaml  # noqa: E402
 from matplotlib.ticker import ScalarFormatter  # noqa: E402
 
 from hydrocli.analysis.identify import estimate_friction, friction_kinematics, model_friction_curve  # noqa: E402
 from hydrocli.analysis.runs import Run, RunError, decimate, load_run  # noqa: E402
+from hydrocli.core import units  # noqa: E402
 
 FORMATS = ("png", "pdf", "svg")
 #: one line style per overlaid run, in order (thesis: measured ---, modeled - - -)
@@ -63,6 +72,14 @@ BUCKETS = 1000
 BAND_SAMPLES = 16
 #: at most this many points in a scatter-like (friction) line
 MAX_POINTS = 30_000
+#: a time figure shows, by default, this many of the last periods of a periodic reference ...
+DEFAULT_PERIODS = 3
+#: ... or this many of the last seconds [s] when the reference has no period
+DEFAULT_SECONDS = 3.0
+#: characters per title line before it wraps
+TITLE_WIDTH = 76
+#: at most this many differing settings name a run in an overlay's legend
+LEGEND_KEYS = 3
 
 PlotError = RunError
 
@@ -149,6 +166,23 @@ FIGURES: tuple[FigureSpec, ...] = (
                plant="detailed", kind="friction"),
 )
 
+#: what a signal is called on an axis (the figures' own labels; others by their name)
+SIGNAL_NAMES = {"command": "control input $u$", "valve_position": "valve position $x_v$",
+                "load_pressure": "load pressure $P_L$", "position": "piston position $x_1$",
+                "velocity_true": "piston velocity $x_2$", "velocity_estimate": r"velocity estimate $\hat{x}_2$",
+                "force": "force $F$", "force_estimate": r"force estimate $\hat{F}$", "reference": "reference $r$",
+                "pressure_desired": r"desired pressure $x_{3d}$", "valve_desired": r"desired valve position $x_{4d}$",
+                "friction": "friction $F_f$", "flow": "flow $Q_L$"}
+
+
+def signal_name(sig: str) -> str:
+    if sig in SIGNAL_NAMES:
+        return SIGNAL_NAMES[sig]
+    if sig.endswith("_true") and sig[:-5] in SIGNAL_NAMES:
+        return SIGNAL_NAMES[sig[:-5]] + " (true)"
+    return sig.replace("_", " ")
+
+
 #: symbols of the signals that appear in error panels
 SYMBOLS = {"pressure_desired": r"x_{3d}", "load_pressure": r"P_L", "valve_desired": r"x_{4d}",
            "valve_position": r"x_v", "reference": "r", "force": "F", "position": "x_1"}
@@ -194,33 +228,56 @@ def select(runs: list[Run]) -> list[FigureSpec]:
 # ---------------------------------------------------------------- drawing helpers
 
 
+def _wrap(text: str) -> str:
+    return "\n".join(textwrap.wrap(text, TITLE_WIDTH, break_long_words=False, break_on_hyphens=False)) or text
+
+
 def _title(title: str, runs: list[Run]) -> str:
-    which = runs[0].label if len(runs) == 1 else " vs ".join(r.name for r in runs)
-    line = f"{title}\n" + textwrap.shorten(which, 90, placeholder=" ...")
+    """The figure's title, the run(s) and a single run's verdict, each wrapped, never cut."""
+    which = runs[0].label if len(runs) == 1 else " vs ".join(r.label for r in runs)
+    line = f"{title}\n" + _wrap(which)
     if len(runs) == 1 and runs[0].verdict:
-        line += "\n" + textwrap.shorten("verdict: " + runs[0].verdict, 90, placeholder=" ...")
+        line += "\n" + _wrap("verdict: " + runs[0].verdict)
     return line
 
 
-class _TickFormatter(ScalarFormatter):
-    """ScalarFormatter with the offset in math text ("x10^6") but plain tick labels: with
-    ``useMathText`` every tick label is a math-text string, parsed and laid out on each
-    save (about 4 ms a label, half the cost of a figure)."""
-
-    _WRAP = r"$\mathdefault{"
-
-    def __init__(self) -> None:
-        super().__init__(useMathText=True)
-        self.set_powerlimits((-3, 4))
-
-    def __call__(self, x, pos=None):
-        s = super().__call__(x, pos)
-        return s[len(self._WRAP):-2] if s.startswith(self._WRAP) and s.endswith("}$") else s
+def _tick_formatter() -> ScalarFormatter:
+    """Plain tick labels: no offset ("+1.2e6") and no exponent ("x10^6") text; the values are
+    in display units (``scale``), whose unit the axis label carries."""
+    f = ScalarFormatter(useOffset=False)
+    f.set_scientific(False)
+    return f
 
 
 def _style(ax) -> None:
     ax.grid(True, linewidth=0.5, alpha=0.6)
-    ax.yaxis.set_major_formatter(_TickFormatter())
+    ax.xaxis.set_major_formatter(_tick_formatter())
+    ax.yaxis.set_major_formatter(_tick_formatter())
+
+
+def _magnitude(arrays) -> float:
+    """The largest finite |value| of the arrays (0.0 if none)."""
+    m = 0.0
+    for a in arrays:
+        a = np.asarray(a, dtype=np.float64)
+        if a.size:
+            v = np.nanmax(np.abs(np.where(np.isfinite(a), a, np.nan))) if np.isfinite(a).any() else 0.0
+            m = max(m, float(v))
+    return m
+
+
+def scale(unit: str, magnitude: float) -> tuple[str, float]:
+    """(unit text of an axis, factor from SI): the display unit of hydrocli.core.units
+    (``magnitude`` [SI], the axis's largest |value|, picks N or kN); a value still far from 1
+    in it (below 0.01 or from 10^4 up) gets a power of ten in the unit, e.g. ``10^-6 Pa^0.5/(m s)``,
+    so no tick label needs an exponent."""
+    shown, k = units.shown(unit, magnitude)
+    m = magnitude * k
+    if m > 0 and math.isfinite(m) and (m < 1e-2 or m >= 1e4):
+        p = 3 * math.floor(math.log10(m) / 3)
+        k *= 10.0 ** -p
+        shown = f"$10^{{{p}}}$ {shown}" if shown not in ("", "-", "1") else f"$10^{{{p}}}$"
+    return shown or "-", k
 
 
 def new_figure(title: str, runs: list[Run], panels: int = 1, size=FIG_SIZE):
@@ -244,6 +301,93 @@ def _unit(runs: list[Run], signal: str) -> str:
         if u:
             return u
     return "-"
+
+
+def _config(run: Run) -> dict:
+    """The run's stored resolved config as a dict ({} if it has none or it cannot be read)."""
+    try:
+        doc = yaml.safe_load(str(run.attrs.get("config", ""))) or {}
+    except yaml.YAMLError:
+        return {}
+    return doc if isinstance(doc, dict) else {}
+
+
+def _flat(doc, prefix: str = "") -> dict[str, object]:
+    out: dict[str, object] = {}
+    for k, v in doc.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict) and v:
+            out.update(_flat(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def _overrides(run: Run) -> list[str]:
+    """The run's command-line overrides (``KEY=VALUE``), [] if it stored none."""
+    try:
+        v = json.loads(str(run.attrs.get("overrides", "[]")))
+    except ValueError:
+        return []
+    return [str(o) for o in v] if isinstance(v, list) else []
+
+
+def _value_text(v) -> str:
+    if isinstance(v, float):
+        return f"{v:g}"
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_value_text(x) for x in v) + "]"
+    return "-" if v is None else str(v)
+
+
+def legend_names(runs: list[Run]) -> list[str]:
+    """One legend entry per run: the settings of its resolved config that differ between the
+    runs, ``k3 = 500, rate = 1000`` (at most ``LEGEND_KEYS``, the overridden ones first, by
+    their last key part, or more where that is ambiguous; name and description left out), its kind when runs of both kinds are drawn, and its label when
+    nothing differs or for a single run."""
+    if len(runs) < 2:
+        return [r.label for r in runs]
+    flats = [_flat(_config(r)) for r in runs]
+    keys = list(dict.fromkeys(k for f in flats for k in f))
+    differ = [k for k in keys if len({repr(f.get(k)) for f in flats}) > 1 and k not in ("name", "description")]
+    given = {o.split("=", 1)[0].strip() for r in runs for o in _overrides(r)}
+    named = sorted(differ, key=lambda k: not any(k == g or k.endswith("." + g) for g in given))
+    shown = named[:LEGEND_KEYS]
+    short = {}
+    for k in shown:
+        parts = k.split(".")
+        n = 1
+        while n < len(parts) and sum(1 for o in shown if o.split(".")[-n:] == parts[-n:]) > 1:
+            n += 1
+        short[k] = ".".join(parts[-n:])
+    kinds = len({r.kind for r in runs}) > 1
+    out = []
+    for r, f in zip(runs, flats):
+        bits = [f"{short[k]} = {_value_text(f.get(k))}" for k in shown]
+        if len(named) > LEGEND_KEYS:
+            bits.append(f"+{len(named) - LEGEND_KEYS} more")
+        text = ", ".join(bits) if bits else r.label
+        if kinds:
+            text = f"{r.kind}: {text}" if bits else text
+        out.append(text)
+    if len(set(out)) < len(out):   # the configs do not tell them apart: the runs' own labels
+        out = [f"{o} ({r.short_id})" if o != r.label else o for o, r in zip(out, runs)]
+    return out
+
+
+def default_window(run: Run) -> tuple[float, float] | None:
+    """The window a time figure of ``run`` shows without ``--window``: the last
+    ``DEFAULT_PERIODS`` periods of a sine or square reference (``DEFAULT_SECONDS`` for any
+    other) within the settled window; None when the settled window is no longer than that."""
+    ref = _config(run).get("reference") or {}
+    f = ref.get("frequency") if isinstance(ref, dict) else None
+    periodic = isinstance(ref, dict) and ref.get("kind") in ("sine", "square")
+    span = DEFAULT_PERIODS / float(f) if periodic and isinstance(f, (int, float)) and f > 0 else DEFAULT_SECONDS
+    t = run.t_all
+    t0, t1 = float(t[run.lo]), float(t[run.hi - 1])
+    if t1 - t0 <= 1.05 * span:
+        return None
+    return (t1 - span, t1)
 
 
 def _line(ax, t, y, **kw):
@@ -326,41 +470,49 @@ def _time_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
     fig, axes = new_figure(spec.title, runs, panels=2 if err else 1)
     ax = axes[0]
     multi_run = len(runs) > 1
+    names = legend_names(runs)
     traces = _traces(spec, runs)
     multi_sig = len(traces) > 1
     whole = spec.whole_record
+
+    def drawn(run: Run, sig: str) -> bool:
+        return sig != "reference" or run.reference_quantity in (spec.reference, spec.raw_reference)
+
+    unit = _unit(runs, traces[-1][0] if traces[-1][0] != "reference" else traces[0][0])
+    shown, k = scale(unit, _magnitude(run.read(sig, whole) for run in runs for sig, _ in traces
+                                      if sig in run and drawn(run, sig)))
     t_lo, t_hi = np.inf, -np.inf
     for i, run in enumerate(runs):
         t = run.read("t", whole)
         t_lo, t_hi = min(t_lo, float(t[0])), max(t_hi, float(t[-1]))
         for j, (sig, lab) in enumerate(traces):
-            if sig == "reference" and run.reference_quantity not in (spec.reference, spec.raw_reference):
+            if not drawn(run, sig):
                 continue
             y = run.read(sig, whole)
             raw = sig == "reference" and "raw" in lab
             style = ":" if raw else LINE_STYLES[(i if multi_run else j) % len(LINE_STYLES)]
             color = f"C{i % 10}" if multi_run else f"C{j % 10}"
-            label = f"{lab}, {run.label}" if multi_run and multi_sig else (run.label if multi_run else lab)
-            _line(ax, t, y, linestyle=style, color=color, linewidth=1.0 if raw else 1.2, label=label,
+            label = f"{lab}, {names[i]}" if multi_run and multi_sig else (names[i] if multi_run else lab)
+            _line(ax, t, y * k, linestyle=style, color=color, linewidth=1.0 if raw else 1.2, label=label,
                   drawstyle="steps-post" if spec.step else "default", zorder=2.5 - 0.1 * j)
             if sig != "reference" and _with_truth(run, sig):
-                _line(ax, t, run.read(f"{sig}_true", whole), linestyle=(0, (1, 1)), color="0.15", linewidth=0.9,
-                      label=f"{lab.replace('actual ', '')} true (sim)" + (f", {run.label}" if multi_run else ""),
-                      zorder=2.6)
+                # the truth wide and light underneath, the measured trace on top of it
+                _line(ax, t, run.read(f"{sig}_true", whole) * k, linestyle="-", color="0.55", linewidth=2.4,
+                      alpha=0.6, label=f"{lab.replace('actual ', '')} true (sim)" + (f", {names[i]}" if multi_run
+                                                                                      else ""), zorder=1.9)
     if t_hi > t_lo:
         ax.set_xlim(t_lo, t_hi)
-    ax.set_ylabel(f"{spec.ylabel} [{_unit(runs, traces[-1][0] if traces[-1][0] != 'reference' else traces[0][0])}]")
+    ax.set_ylabel(f"{spec.ylabel} [{shown}]")
     if err:
         d, a = err
         eax = axes[1]
-        for i, run in enumerate(runs):
-            if not run.has(d, a):
-                continue
-            t = run.read("t", whole)
-            _line(eax, t, run.read(d, whole) - run.read(a, whole), color=f"C{i % 10}" if multi_run else "C3",
+        errors = [(i, run, run.read(d, whole) - run.read(a, whole)) for i, run in enumerate(runs) if run.has(d, a)]
+        eunit, ek = scale(_unit(runs, a), _magnitude(e for _, _, e in errors))
+        for i, run, e in errors:
+            _line(eax, run.read("t", whole), e * ek, color=f"C{i % 10}" if multi_run else "C3",
                   linewidth=1.0, linestyle=LINE_STYLES[i % len(LINE_STYLES)], label="_error")
         eax.axhline(0.0, color="0.3", linewidth=0.6)
-        eax.set_ylabel(f"${SYMBOLS.get(d, d)} - {SYMBOLS.get(a, a)}$ [{_unit(runs, a)}]", fontsize=9)
+        eax.set_ylabel(f"${SYMBOLS.get(d, d)} - {SYMBOLS.get(a, a)}$ [{eunit}]", fontsize=9)
         eax.set_xlabel("time $t$ [s]")
         ax.tick_params(labelbottom=False)
     else:
@@ -373,10 +525,11 @@ def _u_terms_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
     """The terms of u (eq. 3.60), their sum (the unclipped law) and the command u as applied
     (clipped to the command limit), one axes (thesis Fig. 4.6)."""
     fig, (ax,) = new_figure(spec.title, runs)
+    names = legend_names(runs)
     for i, run in enumerate(runs):
         t = run.read("t")
         ls = LINE_STYLES[i % len(LINE_STYLES)]
-        suffix = f", {run.label}" if len(runs) > 1 else ""
+        suffix = f", {names[i]}" if len(runs) > 1 else ""
         total = None
         for j, (sig, lab) in enumerate(spec.signals):
             if sig in run:
@@ -401,15 +554,19 @@ def _gamma_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
     from hydrocli.analysis.identify import adaptation_bounds
 
     fig, (ax,) = new_figure(spec.title, runs)
+    names = legend_names(runs)
+    shown, k = scale(_unit(runs, spec.signals[0][0]),
+                     _magnitude([[r.params.gamma for r in runs]] + [run.read(sig, True) for run in runs
+                                                                     for sig, _ in spec.signals if sig in run]))
     for i, run in enumerate(runs):
         t = run.read("t", True)
         ls = LINE_STYLES[i % len(LINE_STYLES)]
-        suffix = f", {run.label}" if len(runs) > 1 else ""
+        suffix = f", {names[i]}" if len(runs) > 1 else ""
         for j, (sig, lab) in enumerate(spec.signals):
             if sig in run:
-                _line(ax, t, run.read(sig, True), color=f"C{(i if len(runs) > 1 else j) % 10}", linestyle=ls,
+                _line(ax, t, run.read(sig, True) * k, color=f"C{(i if len(runs) > 1 else j) % 10}", linestyle=ls,
                       linewidth=1.2, label=lab + suffix)
-        g = run.params.gamma
+        g = run.params.gamma * k
         ax.axhline(g, color="black", linewidth=0.9, linestyle=ls, label=r"plant $\gamma = C_v/C_h$" + suffix)
         ax.set_xlim(float(t[0]), float(t[-1]))
     # the scale of the estimates and gamma; a projection bound far off it is named, not drawn
@@ -420,17 +577,18 @@ def _gamma_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
         bounds = adaptation_bounds(run)
         if bounds is None:
             continue
-        shown = [b for b in bounds if lo - pad <= b <= hi + pad]
-        for b in shown:
+        bounds = [b * k for b in bounds]
+        inside = [b for b in bounds if lo - pad <= b <= hi + pad]
+        for b in inside:
             ax.axhline(b, color="0.5", linewidth=0.8, linestyle=(0, (4, 2)),
-                       label="projection bound" if b == shown[0] else "_bound")
-        off = [b for b in bounds if b not in shown]
+                       label="projection bound" if b == inside[0] else "_bound")
+        off = [b for b in bounds if b not in inside]
         if off:
             ax.plot([], [], color="0.5", linewidth=0.8, linestyle=(0, (4, 2)),
                     label="projection bound" + ("s " if len(off) > 1 else " ")
                     + " and ".join(f"{b:.3g}" for b in off) + " (off scale)")
     ax.set_xlabel("time $t$ [s]")
-    ax.set_ylabel(f"{spec.ylabel} [{_unit(runs, spec.signals[0][0])}]")
+    ax.set_ylabel(f"{spec.ylabel} [{shown}]")
     _legend(fig, ax)
     return fig
 
@@ -439,13 +597,19 @@ def _friction_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
     """Estimated friction against velocity, lighter, and the model curve, darker (thesis Fig. 2.5)."""
     fig, (ax,) = new_figure(spec.title, runs)
     multi_run = len(runs) > 1
+    names = legend_names(runs)
     v_max = 0.0
-    for i, run in enumerate(runs):
+    data = []
+    for run in runs:
         t, x1, v, a, source = friction_kinematics(run)
-        Ff = estimate_friction(x1, a, run.read("load_pressure"), run.params, run.spring)
+        data.append((v, estimate_friction(x1, a, run.read("load_pressure"), run.params, run.spring), source))
+    v_unit, kv = units.shown("m/s")
+    f_unit, kf = scale("N", max(_magnitude([Ff]) for _, Ff, _ in data))
+    for i, (v, Ff, source) in enumerate(data):
         step = max(1, v.size // MAX_POINTS)
         v_max = max(v_max, float(np.nanmax(np.abs(v))))
-        label = f"estimated ({source})" + (f", {run.label}" if multi_run else "")
+        label = f"estimated ({source})" + (f", {names[i]}" if multi_run else "")
+        v, Ff = v * kv, Ff * kf
         if step == 1:
             ax.plot(v, Ff, linestyle=LINE_STYLES[i % len(LINE_STYLES)], linewidth=3.0,
                     color=f"C{i % 10}", alpha=0.35, solid_capstyle="round", label=label)
@@ -461,13 +625,13 @@ def _friction_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
             continue
         drawn.append(key)
         vv, Ff_model = model_friction_curve(p, v_max)
-        ax.plot(vv, Ff_model, color="black", linewidth=1.0, linestyle=LINE_STYLES[i % len(LINE_STYLES)],
-                label="model" + (f", {run.label}" if multi_run and len(drawn) > 1 else ""))
-    ax.set_xlim(-v_max, v_max)
+        ax.plot(vv * kv, Ff_model * kf, color="black", linewidth=1.0, linestyle=LINE_STYLES[i % len(LINE_STYLES)],
+                label="model" + (f", {names[i]}" if multi_run and len(drawn) > 1 else ""))
+    ax.set_xlim(-v_max * kv, v_max * kv)
     ax.axhline(0.0, color="0.3", linewidth=0.6)
     ax.axvline(0.0, color="0.3", linewidth=0.6)
-    ax.set_xlabel("piston velocity $x_2$ [m/s]")
-    ax.set_ylabel(f"{spec.ylabel} [N]")
+    ax.set_xlabel(f"piston velocity $x_2$ [{v_unit}]")
+    ax.set_ylabel(f"{spec.ylabel} [{f_unit}]")
     ax.legend(fontsize=8, loc="upper left")
     return fig
 
@@ -573,7 +737,10 @@ def _draw_parallel(specs, runs, out_dir, fmt, n) -> list[Path]:
 
     ctx = multiprocessing.get_context("fork")
     counter = ctx.Value("i", 0)
-    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    try:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise PlotError(f"{out_dir}: cannot create the output folder ({exc.strerror})") from None
     kids = []
     for _ in range(n - 1):
         recv, send = ctx.Pipe(duplex=False)
@@ -608,6 +775,31 @@ def _draw_parallel(specs, runs, out_dir, fmt, n) -> list[Path]:
     return [done[i] for i in range(len(specs))]
 
 
+def check_out_dir(out_dir: Path) -> None:
+    """PlotError (one line) if ``out_dir`` exists and is not a folder."""
+    p = Path(out_dir)
+    if p.exists() and not p.is_dir():
+        raise PlotError(f"--out {p}: exists and is not a folder (figures go into a folder; give a new "
+                        "or existing folder)")
+
+
+def load_runs(paths: list[Path], window: tuple[float, float] | None = None) -> list[Run]:
+    """The runs to draw, over ``window`` [s], or by default over ``default_window`` of the first
+    run (the last periods of its reference), which every run shares where it holds it."""
+    runs = [load_run(Path(p), window) for p in paths]
+    if window is None and runs:
+        w = default_window(runs[0])
+        if w is not None:
+            narrowed = []
+            for p, r in zip(paths, runs):
+                try:
+                    narrowed.append(load_run(Path(p), w))
+                except RunError:   # a run that does not reach the first one's window: its own
+                    narrowed.append(r)
+            runs = narrowed
+    return runs
+
+
 def render(paths: list[Path], out_dir: Path, fmt: str, window: tuple[float, float] | None = None,
            workers: int | None = None, vouch=None) -> list[Path]:
     """Write the figures of one run (or an overlay of several) to ``out_dir``.
@@ -618,16 +810,18 @@ def render(paths: list[Path], out_dir: Path, fmt: str, window: tuple[float, floa
 
     A short run is drawn by up to ``WORKERS`` processes (fork; each takes the next figure),
     a long one (``LONG_SAMPLES``) by this process alone, each signal read once and kept up to
-    ``analysis.runs.CACHE_BYTES``; ``workers`` overrides the choice."""
+    ``analysis.runs.CACHE_BYTES``; ``workers`` overrides the choice.  Without ``window`` the
+    time figures show ``load_runs``'s default (the last ``DEFAULT_PERIODS`` periods)."""
     from hydrocli.storage import store
     from hydrocli.analysis.vouch import cpu_count
 
     if fmt not in FORMATS:
         raise PlotError(f"format {fmt!r}: unsupported (allowed: {', '.join(FORMATS)})")
+    check_out_dir(out_dir)
     try:
         if vouch is not None:
             vouch.metadata()
-        runs = [load_run(Path(p), window) for p in paths]
+        runs = load_runs(paths, window)
         specs = _common(runs)
         if workers is None:
             long = max(r.hi - r.lo for r in runs) >= LONG_SAMPLES
@@ -664,28 +858,39 @@ def render(paths: list[Path], out_dir: Path, fmt: str, window: tuple[float, floa
 # ---------------------------------------------------------------- analysis figures
 
 
-def compare_figures(runs: list[Run], signals: list[str]) -> list[tuple[str, Figure]]:
+def compare_figures(runs: list[Run], signals: list[str],
+                    shown_window: tuple[float, float] | None = None) -> list[tuple[str, Figure]]:
     """Per signal: every run in its own colour over the first run's window, and below it the
-    difference of each run from the first (on the first run's time base)."""
+    difference of each run from the first (on the first run's time base).  The figures show
+    ``shown_window`` [s] of it, by default ``default_window`` of the first run."""
     from hydrocli.analysis.compare import on_base
 
     out = []
     ref = runs[0]
+    names = legend_names(runs)
     t = ref.read("t")
+    w = default_window(ref) if shown_window is None else shown_window
+    sel = slice(None) if w is None else slice(int(np.searchsorted(t, w[0], "left")),
+                                              int(np.searchsorted(t, w[1], "right")))
+    if t[sel].size < 2:
+        sel = slice(None)
+    t = t[sel]
     for s in signals:
-        fig, (ax, dax) = new_figure(f"{s}: runs compared", runs, panels=2)
-        for i, run in enumerate(runs):
-            y = ref.read(s) if i == 0 else on_base(ref, run, s)
-            _line(ax, t, y, color=f"C{i % 10}", linestyle=LINE_STYLES[i % len(LINE_STYLES)], linewidth=1.1,
-                  label=run.label)
+        fig, (ax, dax) = new_figure(f"{signal_name(s)}: runs compared", runs, panels=2)
+        ys = [(ref.read(s) if i == 0 else on_base(ref, run, s))[sel] for i, run in enumerate(runs)]
+        unit = _unit(runs, s)
+        shown, k = scale(unit, _magnitude(ys))
+        dshown, dk = scale(unit, _magnitude(y - ys[0] for y in ys[1:]))
+        for i, y in enumerate(ys):
+            _line(ax, t, y * k, color=f"C{i % 10}", linestyle=LINE_STYLES[i % len(LINE_STYLES)], linewidth=1.1,
+                  label=names[i], zorder=2.5 + 0.1 * i)
             if i > 0:
-                _line(dax, t, y - ref.read(s), color=f"C{i % 10}", linestyle=LINE_STYLES[i % len(LINE_STYLES)],
+                _line(dax, t, (y - ys[0]) * dk, color=f"C{i % 10}", linestyle=LINE_STYLES[i % len(LINE_STYLES)],
                       linewidth=1.0, label="_diff")
         dax.axhline(0.0, color="0.3", linewidth=0.6)
         ax.set_xlim(float(t[0]), float(t[-1]))
-        unit = _unit(runs, s)
-        ax.set_ylabel(f"{s} [{unit}]")
-        dax.set_ylabel(f"minus first [{unit}]", fontsize=9)
+        ax.set_ylabel(f"{signal_name(s)} [{shown}]")
+        dax.set_ylabel(f"minus first [{dshown}]", fontsize=9)
         dax.set_xlabel("time $t$ [s]")
         ax.tick_params(labelbottom=False)
         _legend(fig, ax)
@@ -694,18 +899,22 @@ def compare_figures(runs: list[Run], signals: list[str]) -> list[tuple[str, Figu
 
 
 def bode_figure(frf, run: Run, coherence_min: float = 0.9) -> Figure:
-    """Magnitude, phase and coherence of a measured FRF, the linearised model's dashed."""
-    fig, (am, ap, ac) = new_figure(f"Frequency response {frf.output} / {frf.input}", [run], panels=3,
-                                   size=(6.4, 5.6))
+    """Magnitude, phase and coherence of a measured FRF, the linearised model's dashed; the
+    magnitude in dB re the display units (``hydrocli.core.units``: mm/V, bar/V, ...)."""
+    fig, (am, ap, ac) = new_figure(f"Frequency response: {signal_name(frf.output)} / {signal_name(frf.input)}",
+                                   [run], panels=3, size=(6.4, 5.6))
     good = frf.coherence >= coherence_min
-    mag = np.abs(frf.H)
+    u_in, u_out = frf.units
+    (s_in, k_in), (s_out, k_out) = units.shown(u_in or "", 1.0), units.shown(u_out or "", 1.0)
+    gain = k_out / k_in
+    mag = np.abs(frf.H) * gain
     ph = np.degrees(np.unwrap(np.angle(frf.H)))
     am.semilogx(frf.f, 20 * np.log10(mag), color="C0", linewidth=0.6, alpha=0.4, label="_all")
     am.semilogx(np.where(good, frf.f, np.nan), 20 * np.log10(mag), color="C0", linewidth=1.3,
                 label=f"from the run (coherence >= {coherence_min:g})")
     ap.semilogx(np.where(good, frf.f, np.nan), ph, color="C0", linewidth=1.3)
     if frf.model is not None:
-        am.semilogx(frf.f, 20 * np.log10(np.abs(frf.model)), color="black", linestyle="--", linewidth=1.1,
+        am.semilogx(frf.f, 20 * np.log10(np.abs(frf.model) * gain), color="black", linestyle="--", linewidth=1.1,
                     label="linearised model (sampled)")
         mph = np.degrees(np.unwrap(np.angle(frf.model)))
         ap.semilogx(frf.f, mph, color="black", linestyle="--", linewidth=1.1)
@@ -715,8 +924,7 @@ def bode_figure(frf, run: Run, coherence_min: float = 0.9) -> Figure:
     ac.semilogx(frf.f, frf.coherence, color="C2", linewidth=1.0)
     ac.axhline(coherence_min, color="0.4", linewidth=0.6, linestyle=":")
     ac.set_ylim(0, 1.05)
-    u_in, u_out = frf.units
-    am.set_ylabel(f"$|H|$ [dB re {u_out or '-'}/{u_in or '-'}]", fontsize=9)
+    am.set_ylabel(f"$|H|$ [dB re {s_out or '-'}/{s_in or '-'}]", fontsize=9)
     ap.set_ylabel(r"$\angle H$ [deg]", fontsize=9)
     ac.set_ylabel(r"coherence $\gamma^2$", fontsize=9)
     ac.set_xlabel("frequency $f$ [Hz]")
@@ -796,10 +1004,11 @@ def identify_figures(run: Run, ident) -> list[tuple[str, Figure]]:
     out = []
     for part, (t, r) in ident.residuals.items():
         fig, (ax,) = new_figure(f"Identification residuals: {part}", [run])
-        ax.plot(t, r, ".", markersize=1.5, color="C0", label="_r")
+        shown, k = scale("N" if part == "mechanics" else "Pa/s", _magnitude([r]))
+        ax.plot(t, np.asarray(r) * k, ".", markersize=1.5, color="C0", label="_r")
         ax.axhline(0.0, color="0.3", linewidth=0.6)
         ax.set_xlabel("time $t$ [s]")
-        ax.set_ylabel("residual [N]" if part == "mechanics" else "residual [Pa/s]")
+        ax.set_ylabel(f"residual [{shown}]")
         out.append((f"identify_residuals_{part}", fig))
     if "position" in run and "load_pressure" in run:
         by = {e.name: e.value for e in ident.estimates}
@@ -814,16 +1023,19 @@ def identify_figures(run: Run, ident) -> list[tuple[str, Figure]]:
         t, x1, v, a, src = friction_kinematics(run)
         Ff = estimate_friction(x1, a, run.read("load_pressure"), run.params, run.spring)
         step = max(1, v.size // MAX_POINTS)
-        ax.plot(v[::step], Ff[::step], color="C0", linewidth=3.0, alpha=0.35, label=f"estimated from the data ({src})")
+        v_unit, kv = units.shown("m/s")
+        f_unit, kf = scale("N", _magnitude([Ff]))
+        ax.plot(v[::step] * kv, Ff[::step] * kf, color="C0", linewidth=3.0, alpha=0.35,
+                label=f"estimated from the data ({src})")
         v_max = max(1.1 * float(np.nanmax(np.abs(v))), 4 * run.params.v_stick)
         vv, Fm = model_friction_curve(run.params, v_max)
-        ax.plot(vv, Fm, color="black", linewidth=1.0, label="the run's model")
+        ax.plot(vv * kv, Fm * kf, color="black", linewidth=1.0, label="the run's model")
         if P_fit is not None and isinstance(P_fit, PlantParams):
             vv, Fi = model_friction_curve(P_fit, v_max)
-            ax.plot(vv, Fi, color="C3", linewidth=1.0, linestyle="--", label="identified")
-        ax.set_xlim(-v_max, v_max)
-        ax.set_xlabel("piston velocity $x_2$ [m/s]")
-        ax.set_ylabel("friction $F_f$ [N]")
+            ax.plot(vv * kv, Fi * kf, color="C3", linewidth=1.0, linestyle="--", label="identified")
+        ax.set_xlim(-v_max * kv, v_max * kv)
+        ax.set_xlabel(f"piston velocity $x_2$ [{v_unit}]")
+        ax.set_ylabel(f"friction $F_f$ [{f_unit}]")
         ax.legend(fontsize=8, loc="lower right")
         out.append(("identify_friction", fig))
     return out
@@ -835,5 +1047,6 @@ def overlay_dir(runs_root: Path, run_ids: list[str]) -> Path:
     return Path(runs_root) / "overlays" / "_vs_".join(stems)
 
 
-__all__ = ["PlotError", "FigureSpec", "FIGURES", "FORMATS", "Run", "load_run", "estimate_friction", "select",
-           "build_figures", "render", "save", "new_figure", "overlay_dir"]
+__all__ = ["PlotError", "FigureSpec", "FIGURES", "FORMATS", "Run", "load_run", "load_runs", "estimate_friction",
+           "select", "build_figures", "render", "save", "new_figure", "overlay_dir", "legend_names", "default_window",
+           "scale", "signal_name", "check_out_dir"]
