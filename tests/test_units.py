@@ -60,6 +60,15 @@ def test_human_names_of_metrics_and_settings():
     assert units.name("rate") == "loop rate"
 
 
+def test_values_quoted_in_text_are_shown_in_display_units():
+    assert units.in_text("error oscillation 112.0 Hz, amplitude 3.06e+04 Pa (4 % of the reference amplitude)") == \
+        "error oscillation 112.0 Hz, amplitude 0.306 bar (4 % of the reference amplitude)"
+    assert units.in_text("stroke limit |x1| = 0.05 m reached; x2 = 0.05 m/s; 2.5e3 N") == \
+        "stroke limit |x1| = 50 mm reached; x2 = 50 mm/s; 2.5 kN"
+    # other units, and numbers without one, as they are
+    assert units.in_text("span -0.1..0.1; 12 ms, 3 mm, 5 Pa^2, 4 N/m, 7 V") == "span -0.1..0.1; 12 ms, 3 mm, 5 Pa^2, 4 N/m, 7 V"
+
+
 def test_the_units_module_imports_nothing_heavy():
     code = ("import sys, hydrocli.core.units; "
             "sys.exit(sorted(m for m in ('numpy', 'h5py', 'yaml', 'numba', 'pydantic', 'matplotlib') "

@@ -161,14 +161,15 @@ def run(
             **({"storage_failed": out.storage_failed} if out.storage_failed else {}),
         }))
     else:
-        typer.echo(f"run {out.run_id}  status {out.status}" + (f"  ({out.reason})" if out.reason else ""))
+        typer.echo(f"run {out.run_id}  status {out.status}" + (f"  ({units.in_text(out.reason)})" if out.reason
+                                                                  else ""))
         typer.echo(f"stored {out.path}")
         typer.echo(_metrics_table(out.metrics))
         if out.window_note:
             typer.echo(f"note: {out.window_note}", err=True)
-        typer.echo(f"verdict {out.verdict}: {out.verdict_reason}")
+        typer.echo(f"verdict {out.verdict}: {units.in_text(out.verdict_reason)}")
         if out.verdict != "stable" and out.status != "interrupted":  # interrupted: its one line below says so
-            typer.echo(f"warning: not stable: {out.stability}", err=True)
+            typer.echo(f"warning: not stable: {units.in_text(out.stability)}", err=True)
     if out.stored_instead and code == EXIT_FAILED and out.status == "failed":
         typer.echo(f"error: run failed: {out.reason} (stored in {out.path} instead: {out.stored_instead})", err=True)
     elif out.stored_instead:

@@ -8,6 +8,8 @@ import math
 import os
 import sys
 
+from hydrocli.core import units
+
 
 def clean(obj):
     """obj with numpy scalars made Python and every non-finite float made None.
@@ -65,10 +67,11 @@ def stdout_failed(exc: OSError) -> int:
 
 def fail(msg: str, code: int = 2, json_out: bool = False):
     """Print ``error: msg`` (one line) on stderr, and the JSON error object on stdout under
-    --json; returns the typer.Exit to raise."""
+    --json; returns the typer.Exit to raise.  Values the message quotes in SI (``1.2e+07 Pa``)
+    are shown in the display units of hydrocli.core.units (``120 bar``)."""
     import typer
 
-    msg = " ".join(str(msg).split())
+    msg = units.in_text(" ".join(str(msg).split()))
     typer.echo(f"error: {msg}", err=True)
     if json_out:
         typer.echo(error_json(msg, code))

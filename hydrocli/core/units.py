@@ -17,7 +17,8 @@ what people read.  One table for all output (``run``/``show``/``list`` metric li
 
 ``shown(unit, magnitude)`` gives (display unit, factor); ``fmt(value, unit)`` the text of one
 value with its unit; ``label(text, unit, magnitude)`` an axis label "text [unit]"; ``name(key)``
-the name people read for a metric or a config setting.
+the name people read for a metric or a config setting; ``in_text(text)`` the values a stored
+text (a verdict's reason) quotes in SI, in their display units.
 
 This module imports nothing but the standard library (``hydroservo list`` stays numpy-free).
 """
@@ -25,6 +26,7 @@ This module imports nothing but the standard library (``hydroservo list`` stays 
 from __future__ import annotations
 
 import math
+import re
 
 #: SI unit -> (display unit, factor: display value = SI value * factor)
 TABLE: dict[str, tuple[str, float]] = {
@@ -132,10 +134,20 @@ def name(key: str) -> str:
     return last.replace("_", " ")
 
 
+_QUOTED = re.compile(r"(?<![\w.])([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?) (Pa/s|Pa|m/s\^2|m/s|m\^3/s|m|N)(?![\w^/])")
+
+
+def in_text(text: str) -> str:
+    """``text`` with every value it quotes in an SI unit of the table (``3.06e+04 Pa``,
+    ``0.05 m``) shown in its display unit (``0.306 bar``, ``50 mm``), 4 digits: for stored
+    free text (a verdict's reason, an error message) printed where people read it."""
+    return _QUOTED.sub(lambda m: fmt(float(m.group(1)), m.group(2), digits=4), text)
+
+
 def label(text: str, unit: str, magnitude: float | None = None) -> str:
     """An axis label ``text [display unit]`` (``[-]`` for a dimensionless quantity)."""
     u, _ = shown(unit, magnitude)
     return f"{text} [{u if u not in ('', '1') else '-'}]"
 
 
-__all__ = ["TABLE", "KILONEWTON_FROM", "METRIC_NAMES", "SETTING_NAMES", "shown", "convert", "fmt", "name", "label"]
+__all__ = ["TABLE", "KILONEWTON_FROM", "METRIC_NAMES", "SETTING_NAMES", "shown", "convert", "fmt", "name", "label", "in_text"]
