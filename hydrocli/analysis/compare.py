@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from hydrocli.analysis.runs import Run, RunError
+from hydrocli.core import units
 
 #: the signals compared by default, when both runs hold them
 DEFAULT_SIGNALS = ("position", "load_pressure", "valve_position", "command", "force", "velocity_true")
@@ -85,7 +86,8 @@ def fit_metrics(ref: Run, other: Run, signals: list[str] | None = None) -> list[
 
 
 def metrics_table(runs: list[Run]) -> tuple[list[str], dict[str, list[str]]]:
-    """(metric names, {run label: formatted values}) of the stored metrics, side by side."""
+    """(metric names, {run label: formatted values}) of the stored metrics, side by side, in
+    the display units of hydrocli.core.units."""
     from hydrocli.storage import store
 
     per = []
@@ -97,7 +99,7 @@ def metrics_table(runs: list[Run]) -> tuple[list[str], dict[str, list[str]]]:
     names = []
     for m in per:
         names += [k for k in m if k not in names]
-    table = {r.label: [f"{m[k][0]:.5g} {m[k][1]}" if k in m else "-" for k in names] for r, m in zip(runs, per)}
+    table = {r.label: [units.fmt(*m[k]) if k in m else "-" for k in names] for r, m in zip(runs, per)}
     return names, table
 
 

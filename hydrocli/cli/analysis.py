@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from hydrocli.core import units
+
 
 class CommandError(Exception):
     """One line for the user; ``code`` is the exit code."""
@@ -109,7 +111,8 @@ def do_compare(run_ids: list[str], runs_dir: Path, window: str | None, signals: 
         lines.append(f"fit of {lab} against the reference:")
         lines.append(f"  {'signal':<16}{'NRMSE':>10}{'max error':>16}{'lag':>12}")
         for f in fl:
-            lines.append(f"  {f.signal:<16}{f.nrmse:>10.4f}{f.max_error:>12.4g} {f.unit:<4}{f.lag * 1e3:>9.2f} ms")
+            lines.append(f"  {f.signal:<16}{f.nrmse:>10.4f}{units.fmt(f.max_error, f.unit, digits=4):>16}"
+                         f"{f.lag * 1e3:>9.2f} ms")
     lines += [str(p) for p in written]
     return lines
 
