@@ -281,7 +281,7 @@ def test_measured_channels_are_drawn_next_to_the_truth(noisy_ch2):
 
     figs = dict(plots.build_figures([load_run(noisy_ch2.path)]))
     labels = [ln.get_label() for ln in figs["load_pressure"].axes[0].get_lines()]
-    assert labels == ["$P_L$", "$P_L$ true (sim)"]
+    assert labels == ["$P_L$ (measured)", "$P_L$ true (sim)"]
 
 
 def test_min_max_decimation_keeps_every_extreme():

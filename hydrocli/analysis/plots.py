@@ -78,8 +78,10 @@ DEFAULT_PERIODS = 3
 DEFAULT_SECONDS = 3.0
 #: characters per title line before it wraps
 TITLE_WIDTH = 76
-#: at most this many differing settings name a run in an overlay's legend
+#: at most this many differing settings, in about this many characters, name a run in an
+#: overlay's legend
 LEGEND_KEYS = 3
+LEGEND_CHARS = 40
 
 PlotError = RunError
 
@@ -237,7 +239,7 @@ def _title(title: str, runs: list[Run]) -> str:
     which = runs[0].label if len(runs) == 1 else " vs ".join(r.label for r in runs)
     line = f"{title}\n" + _wrap(which)
     if len(runs) == 1 and runs[0].verdict:
-        line += "\n" + _wrap("verdict: " + runs[0].verdict)
+        line += "\n" + _wrap("verdict: " + units.in_text(runs[0].verdict))
     return line
 
 
@@ -343,8 +345,9 @@ def _value_text(v) -> str:
 def legend_names(runs: list[Run]) -> list[str]:
     """One legend entry per run: the settings of its resolved config that differ between the
     runs, ``k3 = 500, rate = 1000`` (at most ``LEGEND_KEYS``, the overridden ones first, by
-    their last key part, or more where that is ambiguous; name and description left out), its kind when runs of both kinds are drawn, and its label when
-    nothing differs or for a single run."""
+    their last key part, or more where that is ambiguous; name and description left out);
+    ``measured: NAME`` and ``sim: NAME`` when runs of both kinds are drawn; the run's label
+    when nothing differs or for a single run."""
     if len(runs) < 2:
         return [r.label for r in runs]
     flats = [_flat(_config(r)) for r in runs]
@@ -360,16 +363,17 @@ def legend_names(runs: list[Run]) -> list[str]:
         while n < len(parts) and sum(1 for o in shown if o.split(".")[-n:] == parts[-n:]) > 1:
             n += 1
         short[k] = ".".join(parts[-n:])
-    kinds = len({r.kind for r in runs}) > 1
+    if len({r.kind for r in runs}) > 1:   # measured against sim: their configs differ everywhere
+        out = [f"{r.kind}: {r.name}" for r in runs]
+        return out if len(set(out)) == len(out) else [f"{r.kind}: {r.label}" for r in runs]
     out = []
     for r, f in zip(runs, flats):
         bits = [f"{short[k]} = {_value_text(f.get(k))}" for k in shown]
-        if len(named) > LEGEND_KEYS:
-            bits.append(f"+{len(named) - LEGEND_KEYS} more")
-        text = ", ".join(bits) if bits else r.label
-        if kinds:
-            text = f"{r.kind}: {text}" if bits else text
-        out.append(text)
+        while len(bits) > 1 and len(", ".join(bits)) > LEGEND_CHARS:
+            bits.pop()
+        if len(bits) < len(named):
+            bits.append(f"+{len(named) - len(bits)} more")
+        out.append(", ".join(bits) if bits else r.label)
     if len(set(out)) < len(out):   # the configs do not tell them apart: the runs' own labels
         out = [f"{o} ({r.short_id})" if o != r.label else o for o, r in zip(out, runs)]
     return out
@@ -493,9 +497,12 @@ def _time_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
             style = ":" if raw else LINE_STYLES[(i if multi_run else j) % len(LINE_STYLES)]
             color = f"C{i % 10}" if multi_run else f"C{j % 10}"
             label = f"{lab}, {names[i]}" if multi_run and multi_sig else (names[i] if multi_run else lab)
+            truth = sig != "reference" and _with_truth(run, sig)
+            if truth:
+                label += " (measured)"
             _line(ax, t, y * k, linestyle=style, color=color, linewidth=1.0 if raw else 1.2, label=label,
                   drawstyle="steps-post" if spec.step else "default", zorder=2.5 - 0.1 * j)
-            if sig != "reference" and _with_truth(run, sig):
+            if truth:
                 # the truth wide and light underneath, the measured trace on top of it
                 _line(ax, t, run.read(f"{sig}_true", whole) * k, linestyle="-", color="0.55", linewidth=2.4,
                       alpha=0.6, label=f"{lab.replace('actual ', '')} true (sim)" + (f", {names[i]}" if multi_run
@@ -876,7 +883,8 @@ def compare_figures(runs: list[Run], signals: list[str],
         sel = slice(None)
     t = t[sel]
     for s in signals:
-        fig, (ax, dax) = new_figure(f"{signal_name(s)}: runs compared", runs, panels=2)
+        title = signal_name(s)
+        fig, (ax, dax) = new_figure(f"{title[:1].upper()}{title[1:]}: runs compared", runs, panels=2)
         ys = [(ref.read(s) if i == 0 else on_base(ref, run, s))[sel] for i, run in enumerate(runs)]
         unit = _unit(runs, s)
         shown, k = scale(unit, _magnitude(ys))
