@@ -221,14 +221,14 @@ def _map(t, metric, x, y, doc, plot, predicted=None) -> Figure:
     sm = matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
     extend = {(True, True): "both", (True, False): "max", (False, True): "min"}.get((over, under), "neither")
     cb = fig.colorbar(sm, ax=ax, pad=0.02, extend=extend)
-    cb.set_label("\n".join(textwrap.wrap(metric_label + (" (colour scale: the stable cells)" if extend != "neither"
+    cb.set_label("\n".join(textwrap.wrap(metric_label + ("; colours: the stable cells' range" if extend != "neither"
                                                         else ""), 40)), fontsize=8)
     handles = [Patch(facecolor="white", edgecolor="black", hatch=HATCH[c], label=c.replace("_", " "))
                for c in HATCH if c in seen]
     handles += [Patch(facecolor=SOLID[c], edgecolor="0.3", label=LABEL.get(c, c).replace("_", " "))
                 for c in ("diverged", "failed", "interrupted", "missing") if c in seen]
     if handles:
-        ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.12), fontsize=8, frameon=False,
+        ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.16), fontsize=8, frameon=False,
                   ncol=min(4, len(handles)), title="not stable:", title_fontsize=8)
     if predicted is not None:
         from matplotlib.lines import Line2D
@@ -238,7 +238,7 @@ def _map(t, metric, x, y, doc, plot, predicted=None) -> Figure:
                 Line2D([], [], color="red", lw=2.0, label=r"predicted boundary $\rho = 1$"),
                 Patch(facecolor="none", edgecolor="magenta", lw=2.0, label="run and prediction differ")]
         leg = ax.get_legend()
-        ax.legend(handles=pred, loc="upper center", bbox_to_anchor=(0.5, -0.12 - (0.17 if handles else 0.0)),
+        ax.legend(handles=pred, loc="upper center", bbox_to_anchor=(0.5, -0.16 - (0.19 if handles else 0.0)),
                   fontsize=8, frameon=False, ncol=2,
                   title=f"linearised prediction: {predicted.agree} of {len(predicted.compared)} cells agree",
                   title_fontsize=8)
