@@ -55,7 +55,7 @@ matplotlib.use("Agg")
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 import yaml  # noqa: E402
-from matplotlib.ticker import ScalarFormatter  # noqa: E402
+from matplotlib.ticker import FixedLocator, ScalarFormatter  # noqa: E402
 
 from hydrocli.analysis.identify import estimate_friction, friction_kinematics, model_friction_curve  # noqa: E402
 from hydrocli.analysis.runs import Run, RunError, decimate, load_run  # noqa: E402
@@ -943,8 +943,12 @@ def bode_figure(frf, run: Run, coherence_min: float = 0.9) -> Figure:
 
 
 #: axis labels of common sweep keys
-SWEEP_LABELS = {"rate": "loop rate [Hz]", "controller.gains.k3": "$k_3$ [1/s]", "controller.gains.k4": "$k_4$ [1/s]",
-                "substeps": "RK4 substeps N"}
+SWEEP_LABELS = {"rate": "loop rate [Hz]", "controller.gains.k3": "pressure gain $k_3$ [1/s]",
+                "controller.gains.k4": "valve gain $k_4$ [1/s]", "substeps": "RK4 substeps N"}
+
+
+def _sweep_label(key: str) -> str:
+    return SWEEP_LABELS.get(key) or units.name(key)
 
 
 def stability_map_figure(cells, keys: list[str], title: str, measured: dict | None = None) -> Figure:
@@ -960,7 +964,7 @@ def stability_map_figure(cells, keys: list[str], title: str, measured: dict | No
         rho = [next(c.spectral_radius for c in cells if c.values[keys[0]] == x) for x in xs]
         ax.plot(xs, rho, "o-", color="C0", label="predicted spectral radius")
         ax.axhline(1.0, color="C3", linewidth=1.0, linestyle="--", label=r"$\rho = 1$ (stability boundary)")
-        ax.set_xlabel(SWEEP_LABELS.get(keys[0], keys[0]))
+        ax.set_xlabel(_sweep_label(keys[0]))
         ax.set_ylabel(r"spectral radius $\rho$ of the sampled loop")
         ax.legend(fontsize=8)
         return fig
@@ -975,7 +979,10 @@ def stability_map_figure(cells, keys: list[str], title: str, measured: dict | No
     hi = max(float(finite.max()), 1.01) if finite.size else 1.1
     X, Y = np.meshgrid(xs, ys)
     pc = ax.pcolormesh(X, Y, Z, shading="nearest", cmap="RdYlGn_r", norm=TwoSlopeNorm(1.0, lo, hi))
-    fig.colorbar(pc, ax=ax, label=r"spectral radius $\rho$")
+    cb = fig.colorbar(pc, ax=ax, label=r"spectral radius $\rho$")
+    # ticks on both slopes (the default locator sees only the longer one)
+    ticks = [v for v in np.round(np.r_[np.linspace(lo, 1.0, 3), np.linspace(1.0, hi, 4)[1:]], 3) if lo <= v <= hi]
+    cb.ax.yaxis.set_major_locator(FixedLocator(ticks))
     if finite.size and np.nanmin(Z) < 1.0 < np.nanmax(Z) and min(Z.shape) > 1:
         ax.contour(X, Y, Z, levels=[1.0], colors="black", linewidths=1.2)
     for c in cells:
@@ -993,8 +1000,8 @@ def stability_map_figure(cells, keys: list[str], title: str, measured: dict | No
         ax.set_xscale("log")
     if len(ys) > 2 and ys[-1] / max(ys[0], 1e-300) > 10:
         ax.set_yscale("log")
-    ax.set_xlabel(SWEEP_LABELS.get(keys[0], keys[0]))
-    ax.set_ylabel(SWEEP_LABELS.get(keys[1], keys[1]))
+    ax.set_xlabel(_sweep_label(keys[0]))
+    ax.set_ylabel(_sweep_label(keys[1]))
     ax.plot([], [], "o", color="black", markerfacecolor="none", label=r"predicted stable ($\rho < 1$)")
     ax.plot([], [], "x", color="black", label="predicted unstable")
     if measured:
