@@ -13,7 +13,7 @@ that was not stable carries its class on top, so the boundary reads at a glance:
     missing         white with "?" (no result yet)
 
 The colour scale is set by the stable cells alone: a not-stable cell beyond their range
-takes the end colour (the colour bar's arrow) and shows its class and value, so a limit
+is grey (light above, dark below: the colour bar's arrows) and shows its class and value, so a limit
 cycle at 500 % does not squash the stable cells' 2 to 8 % into one colour; a range of
 more than ``LOG_RATIO`` is drawn on a log scale.
 
@@ -179,7 +179,7 @@ def _map(t, metric, x, y, doc, plot, predicted=None) -> Figure:
     every = np.array([v * k for v, _ in drawn], dtype=float)
     every = every[np.isfinite(every)]
     over, under = bool(every.size and every.max() > hi), bool(every.size and every.min() < lo)
-    cmap = matplotlib.colormaps["viridis"].with_extremes(over="#d62728", under="#1f77b4")
+    cmap = matplotlib.colormaps["viridis"].with_extremes(over="0.72", under="0.45")
     fig = Figure(figsize=(2.6 + 0.85 * len(xs), 2.0 + 0.6 * len(ys)))
     ax = fig.add_subplot(1, 1, 1)
     seen: set = set()
