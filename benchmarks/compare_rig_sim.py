@@ -97,9 +97,12 @@ def draw(path: Path, cfg, rig: dict, sim: dict) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from hydrocli.core import units
+
     q = cfg.reference.quantity
-    name, unit, scale = {"force": ("force_estimate", "N", 1.0), "pressure": ("load_pressure", "bar", 1e-5),
-                         "position": ("position", "mm", 1e3)}.get(q, ("position", "mm", 1e3))
+    name, si = {"force": ("force_estimate", "N"), "pressure": ("load_pressure", "Pa"),
+                "position": ("position", "m")}.get(q, ("position", "m"))
+    unit, scale = units.shown(si, float(np.nanmax(np.abs(sim[name]))))
     fig, ax = plt.subplots(3, 1, figsize=(9, 8), constrained_layout=True)
     ax[0].plot(sim["t"], sim["reference"] * scale, "k--", lw=1, label="reference")
     ax[0].plot(sim["t"], sim[name] * scale, lw=1, label=f"sim: {name}")
