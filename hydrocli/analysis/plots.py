@@ -1,4 +1,4 @@
-"""Thesis-style figures of stored runs: one quantity per axes, time in s, SI units.
+"""Thesis-style figures of stored runs: one quantity per axes, time in s, display units (core.units).
 
 Plots only draw: runs are read by ``hydrocli.analysis.runs`` (lazily, one signal and one
 window at a time), the friction estimate comes from ``hydrocli.analysis.identify``.

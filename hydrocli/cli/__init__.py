@@ -262,10 +262,14 @@ def plot(
                                                 show_default=False, metavar="DIR")] = None,
     runs_dir: RunsDir = None,
     window: Annotated[Optional[str], typer.Option("--window", "-w", help="Time window T0:T1 in s, e.g. 7:10 "
-                                                  "[default: t >= metrics.settle_time].", show_default=False,
+                                                  "[default: the last 3 periods of the reference (3 s without "
+                                                  "one) after metrics.settle_time].", show_default=False,
                                                   metavar="T0:T1")] = None,
 ):
     """Render the thesis-style figures of a run (or overlay several runs).
+
+    Values are drawn in bar, mm, mm/s, N or kN (stored SI); an overlay's legend names the
+    settings that differ between the runs.
 
     Picks the figures that fit the run: control input, valve position, load pressure,
     velocity, position versus time (thesis Figs. 2.6-2.23) and the friction-velocity
