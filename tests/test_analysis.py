@@ -269,7 +269,8 @@ def test_export_round_trips(noisy_ch2, root, tmp_path, fmt):
     if fmt == "csv":
         data = np.loadtxt(path, delimiter=",", skiprows=2)
         assert path.read_text().splitlines()[1] == "t [s],position [m],load_pressure [Pa]"
-        np.testing.assert_allclose(data[:, 1], x, rtol=1e-9)
+        np.testing.assert_array_equal(data[:, 1], x)   # %.17g: every double reads back exactly
+        assert "full float64 precision" in path.read_text().splitlines()[0]
     elif fmt == "mat":
         from scipy.io import loadmat
 
@@ -308,7 +309,7 @@ def test_measured_channels_are_drawn_next_to_the_truth(noisy_ch2):
 
     figs = dict(plots.build_figures([load_run(noisy_ch2.path)]))
     labels = [ln.get_label() for ln in figs["load_pressure"].axes[0].get_lines()]
-    assert labels == ["$P_L$", "$P_L$ true (sim)"]
+    assert labels == ["$P_L$ (measured)", "$P_L$ true (sim)"]
 
 
 def test_min_max_decimation_keeps_every_extreme():

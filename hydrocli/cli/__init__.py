@@ -15,6 +15,7 @@ import typer
 
 from hydrocli import __version__
 from hydrocli.cli import helptext as cli_format
+from hydrocli.core import units
 
 app = typer.Typer(
     name="hydroservo",
@@ -65,19 +66,12 @@ def _config_path(config: Path) -> Path:
 ConfigArg = "Experiment YAML, or the name of a preset (hydroservo presets), e.g. ch2_open_loop_sine."
 
 
-def _fmt(value: float, unit: str) -> str:
-    if unit == "%":
-        return f"{value:.3g} %"
-    if unit == "1":
-        return f"{value:.4g}"
-    return f"{value:.5g} {unit}"
-
-
 def _metrics_table(metrics: dict) -> str:
+    """One line per metric, its value in the display units of hydrocli.core.units (stored SI)."""
     if not metrics:
         return "  (no metrics)"
     w = max(len(k) for k in metrics)
-    return "\n".join(f"  {k:<{w}}  {_fmt(v, u)}" for k, (v, u) in metrics.items())
+    return "\n".join(f"  {k:<{w}}  {units.fmt(v, u)}" for k, (v, u) in metrics.items())
 
 
 def _version(value: bool):
@@ -190,14 +184,15 @@ def run(
             **({"storage_failed": out.storage_failed} if out.storage_failed else {}),
         }))
     else:
-        typer.echo(f"run {out.run_id}  status {out.status}" + (f"  ({out.reason})" if out.reason else ""))
+        typer.echo(f"run {out.run_id}  status {out.status}" + (f"  ({units.in_text(out.reason)})" if out.reason
+                                                                  else ""))
         typer.echo(f"stored {out.path}")
         typer.echo(_metrics_table(out.metrics))
         if out.window_note:
             typer.echo(f"note: {out.window_note}", err=True)
-        typer.echo(f"verdict {out.verdict}: {out.verdict_reason}")
+        typer.echo(f"verdict {out.verdict}: {units.in_text(out.verdict_reason)}")
         if out.verdict != "stable" and out.status != "interrupted":  # interrupted: its one line below says so
-            typer.echo(f"warning: not stable: {out.stability}", err=True)
+            typer.echo(f"warning: not stable: {units.in_text(out.stability)}", err=True)
     if out.stored_instead and code == EXIT_FAILED and out.status == "failed":
         typer.echo(f"error: run failed: {out.reason} (stored in {out.path} instead: {out.stored_instead})", err=True)
     elif out.stored_instead:
@@ -319,10 +314,14 @@ def plot(
                                                 show_default=False, metavar="DIR")] = None,
     runs_dir: RunsDir = None,
     window: Annotated[Optional[str], typer.Option("--window", "-w", help="Time window T0:T1 in s, e.g. 7:10 "
-                                                  "[default: t >= metrics.settle_time].", show_default=False,
+                                                  "[default: the last 3 periods of the reference (3 s without "
+                                                  "one) after metrics.settle_time].", show_default=False,
                                                   metavar="T0:T1")] = None,
 ):
     """Render the thesis-style figures of a run (or overlay several runs).
+
+    Values are drawn in bar, mm, mm/s, N or kN (stored SI); an overlay's legend names the
+    settings that differ between the runs.
 
     Picks the figures that fit the run: control input, valve position, load pressure,
     velocity, position versus time (thesis Figs. 2.6-2.23) and the friction-velocity
@@ -824,8 +823,9 @@ def export(
 ):
     """Export a run as CSV, MATLAB .mat or NetCDF.
 
-    .mat by scipy.io.savemat, NetCDF-3 by scipy.io.netcdf_file; only the signals and the
-    window asked for are read.
+    Values in SI, as stored. CSV at full float64 precision (%.17g: every value reads back
+    to the same double); .mat by scipy.io.savemat, NetCDF-3 by scipy.io.netcdf_file; only
+    the signals and the window asked for are read.
 
     Example:  hydroservo export RUN --format mat --signal position --signal load_pressure
     """
