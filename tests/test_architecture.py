@@ -28,7 +28,11 @@ LAYERS = (
 #: modules whose imports of hydrocli sit inside functions, because start-up time needs it
 #: (``hydroservo --help``, ``list`` and ``show`` must not load numpy, numba, h5py or pydantic)
 DEFERRED = {
+    # the CLI: each command imports what its body needs (typer builds every command at start-up)
     "hydrocli.cli", "hydrocli.cli.runs", "hydrocli.cli.sweep", "hydrocli.cli.analysis", "hydrocli.rig.cli",
+    # the store's face: the numpy/h5py modules behind it load on first use (PEP 562), so that
+    # `list` and `show` read the index with the standard library alone
+    "hydrocli.storage",
 }
 
 

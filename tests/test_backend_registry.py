@@ -11,7 +11,7 @@ import pytest
 
 from conftest import OPEN_LOOP_SINE, short
 from hydrocli.backends import registry
-from hydrocli.config.schema import Strict
+from hydrocli.core.schema import Strict
 from hydrocli.run import runner
 from hydrocli import storage
 

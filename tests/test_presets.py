@@ -8,7 +8,7 @@ import pytest
 from typer.testing import CliRunner
 
 from conftest import ROOT
-from hydrocli import presets
+from hydrocli.core import presets
 from hydrocli.cli import app
 from hydrocli import storage
 

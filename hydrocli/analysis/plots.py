@@ -61,6 +61,10 @@ from hydrocli.analysis.identify import estimate_friction, friction_kinematics, m
 from hydrocli.analysis.runs import Run, RunError, decimate, load_run  # noqa: E402
 from hydrocli import storage  # noqa: E402
 from hydrocli.core import units  # noqa: E402
+from hydrocli.analysis.compare import on_base
+from hydrocli.analysis.identify import adaptation_bounds
+from hydrocli.analysis.vouch import cpu_count
+from hydrocli.model.params import PlantParams
 
 FORMATS = ("png", "pdf", "svg")
 #: one line style per overlaid run, in order (thesis: measured ---, modeled - - -)
@@ -559,7 +563,6 @@ def _u_terms_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
 
 def _gamma_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
     """gamma_hat histories with the plant's own gamma = Cv/Ch and the projection bounds."""
-    from hydrocli.analysis.identify import adaptation_bounds
 
     fig, (ax,) = new_figure(spec.title, runs)
     names = legend_names(runs)
@@ -820,7 +823,6 @@ def render(paths: list[Path], out_dir: Path, fmt: str, window: tuple[float, floa
     a long one (``LONG_SAMPLES``) by this process alone, each signal read once and kept up to
     ``analysis.runs.CACHE_BYTES``; ``workers`` overrides the choice.  Without ``window`` the
     time figures show ``load_runs``'s default (the last ``DEFAULT_PERIODS`` periods)."""
-    from hydrocli.analysis.vouch import cpu_count
 
     if fmt not in FORMATS:
         raise PlotError(f"format {fmt!r}: unsupported (allowed: {', '.join(FORMATS)})")
@@ -870,7 +872,6 @@ def compare_figures(runs: list[Run], signals: list[str],
     """Per signal: every run in its own colour over the first run's window, and below it the
     difference of each run from the first (on the first run's time base).  The figures show
     ``shown_window`` [s] of it, by default ``default_window`` of the first run."""
-    from hydrocli.analysis.compare import on_base
 
     out = []
     ref = runs[0]
@@ -1014,7 +1015,6 @@ def stability_map_figure(cells, keys: list[str], title: str, measured: dict | No
 def identify_figures(run: Run, ident) -> list[tuple[str, Figure]]:
     """Residuals of each least-squares fit against time, and the friction curve: the estimate
     from the data, the run's model curve and the identified curve."""
-    from hydrocli.model.params import PlantParams
 
     out = []
     for part, (t, r) in ident.residuals.items():

@@ -31,7 +31,7 @@ from typing import Literal, Optional
 
 from pydantic import Field, field_validator, model_validator
 
-from hydrocli.config.schema import Strict, fill_defaults, nonzero_gain
+from hydrocli.core.schema import Strict, fill_defaults, nonzero_gain
 from hydrocli.model.sensors import DEFAULT_CHANNELS
 
 #: the measured channels, in the order of the measurement vector y (hydrocli.model.signals.MEASURED)

@@ -53,9 +53,9 @@ def _root_dir(runs_dir: Optional[Path]) -> Path:
 
 
 def _config_path(config: Path) -> Path:
-    """The file a CONFIG argument means: the path, or the preset of that name (hydrocli.presets).
+    """The file a CONFIG argument means: the path, or the preset of that name (hydrocli.core.presets).
     Unresolvable: the argument as given (load_config then says what is wrong, in one line)."""
-    from hydrocli import presets
+    from hydrocli.core import presets
 
     try:
         return presets.resolve(config)
@@ -253,7 +253,7 @@ def presets_(json_out: Annotated[bool, typer.Option("--json", help="Print one JS
 
     Example:  hydroservo presets, then hydroservo run sim_ch4_pressure_tracking
     """
-    from hydrocli import presets
+    from hydrocli.core import presets
 
     found = presets.presets()
     if json_out:

@@ -12,7 +12,7 @@ import numpy as np
 import yaml
 
 from hydrocli import storage
-from hydrocli.config.inputs import short
+from hydrocli.core.inputs import short
 from hydrocli.core import units
 
 

@@ -1,8 +1,8 @@
 """The experiment config language: YAML, validated in full before anything runs.
 
 ``load_config(path, overrides)`` reads the file (a path, or a bare preset name found by
-hydrocli.presets; a regular file of at most 1 MiB, through the bounded YAML loader of
-hydrocli.config.inputs), applies command-line overrides in Hydra's
+hydrocli.core.presets; a regular file of at most 1 MiB, through the bounded YAML loader of
+hydrocli.core.inputs), applies command-line overrides in Hydra's
 grammar (hydrocli.config.overrides: ``key=v``, ``+key=v``, ``++key=v``, ``~key``), validates
 everything with pydantic (unknown keys are errors), and returns an ``ExperimentConfig``.
 Any problem raises ``ConfigError`` whose message is one line:
@@ -25,15 +25,15 @@ from typing import Annotated, Any, Literal, Optional, Union
 import yaml
 from pydantic import BaseModel, Field, PrivateAttr, ValidationError, field_validator, model_validator
 
-from hydrocli import presets as _presets
+from hydrocli.core import presets as _presets
 from hydrocli.backends import registry as backend_registry
 from hydrocli.backends.daq_config import DaqBackendConfig, _Keyed
 from hydrocli.config import overrides as _ov
 from hydrocli.model.controllers import REGISTRY
-from hydrocli.config.inputs import MAX_CONFIG_BYTES, InputError, decode, load_yaml, read_file, short
+from hydrocli.core.inputs import MAX_CONFIG_BYTES, InputError, decode, load_yaml, read_file, short
 from hydrocli.model.params import PARAM_SETS, PlantParams
 from hydrocli.model.references import KINDS, QUANTITY_UNITS, read_table
-from hydrocli.config.schema import BoolNumberError, Strict, fill_defaults, nonzero_gain
+from hydrocli.core.schema import BoolNumberError, Strict, fill_defaults, nonzero_gain
 from hydrocli.model.sensors import DEFAULT_CHANNELS, Channel
 from hydrocli.model.plants.operating_point import operating_point
 
@@ -793,7 +793,7 @@ def validate_dict(raw: Any, source: str = "<config>", lines: dict | None = None,
 
 def read_yaml(path: Path) -> tuple[Any, dict[tuple, int]]:
     """(document, {key path: line}) of a config file: a regular file of at most 1 MiB,
-    UTF-8, through the bounded loader of hydrocli.config.inputs.  ConfigError on any problem."""
+    UTF-8, through the bounded loader of hydrocli.core.inputs.  ConfigError on any problem."""
     try:
         text = decode(read_file(path, "config file", MAX_CONFIG_BYTES), path, "YAML config file")
         return load_yaml(text, str(path))
@@ -829,7 +829,7 @@ def merge_base(raw: Any, path: Path, _seen: tuple = ()) -> Any:
 def load_config(path: str | Path, overrides: list[str] | None = None) -> ExperimentConfig:
     """Read, override and validate a YAML experiment file (``base:`` see ``merge_base``).
 
-    ``path`` is a file, or a bare preset name (``ch2_open_loop_sine``: hydrocli.presets)."""
+    ``path`` is a file, or a bare preset name (``ch2_open_loop_sine``: hydrocli.core.presets)."""
     try:
         path = _presets.resolve(path)
     except _presets.PresetError as exc:

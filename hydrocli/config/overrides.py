@@ -41,7 +41,7 @@ from typing import Any, Callable, get_args, get_origin
 
 from pydantic import BaseModel
 
-from hydrocli.config.inputs import short
+from hydrocli.core.inputs import short
 
 _MISSING = object()
 #: the most values a sweep of one override may give

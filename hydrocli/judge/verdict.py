@@ -54,6 +54,7 @@ import numpy as np
 
 from hydrocli.model.signals import prefer, truth_or_measured
 from hydrocli.judge.tracking_metrics import design, load_force
+from hydrocli.model.controllers.backstepping import controller_model
 
 VERDICTS = ("stable", "limit_cycle", "saturated", "hit_limit", "diverged")
 SATURATED_FRACTION = 0.9
@@ -235,7 +236,6 @@ def _limits(signals: dict, mask: np.ndarray, cfg) -> list[str]:
     ad = getattr(cfg.controller, "adaptation", None)
     if ad is not None:
         # imported here: `hydroservo list` reads metric names through this module without numba
-        from hydrocli.model.controllers.backstepping import controller_model
 
         gamma = controller_model(cfg.controller, P).gamma
         lo, hi = ad.gamma_min * gamma, ad.gamma_max * gamma

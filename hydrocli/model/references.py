@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hydrocli.config.inputs import MAX_TABLE_BYTES, decode, read_file, short
+from hydrocli.core.inputs import MAX_TABLE_BYTES, decode, read_file, short
 
 QUANTITY_UNITS = {"voltage": "V", "position": "m", "pressure": "Pa", "force": "N"}
 KINDS = ("constant", "sine", "square", "chirp", "table")

@@ -35,7 +35,7 @@ import numpy as np
 
 from hydrocli.backends.drivers.virtual import BAD_OP, OK, OP_HELLO, OP_READ, OP_STATUS, OP_WRITE, REP, REQ
 # the daq section through the config package (hydrocli.backends.daq_config imported first would
-# meet hydrocli.config half-made: the config imports it, and it imports hydrocli.config.schema)
+# meet hydrocli.config half-made: the config imports it, and it imports hydrocli.core.schema)
 from hydrocli.config import DaqBackendConfig, from_yaml_text
 from hydrocli.model import sensors
 from hydrocli.model.plants import MODELS, integrator, pack

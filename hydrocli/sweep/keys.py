@@ -22,6 +22,7 @@ import hashlib
 import json
 import math
 from pathlib import Path
+import hydrocli
 
 #: files and folders of hydrocli that cannot change a result (presentation and orchestration)
 PRESENTATION = ("cli.py", "cli_format.py", "plots.py", "api.py", "__main__.py", "sweep")
@@ -48,7 +49,6 @@ def canonical(value):
 @functools.lru_cache(maxsize=1)
 def model_version() -> str:
     """``<version>+<12 hex>``: the package version and a hash of its computing sources."""
-    import hydrocli
 
     here = Path(hydrocli.__file__).resolve().parent
     h = hashlib.sha256()

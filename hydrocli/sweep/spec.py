@@ -37,8 +37,8 @@ import yaml
 from pydantic import Field, ValidationError
 
 from hydrocli.config import ConfigError, ExperimentConfig, load_config
-from hydrocli.config.inputs import short
-from hydrocli.config.schema import Strict
+from hydrocli.core.inputs import short
+from hydrocli.core.schema import Strict
 from hydrocli.sweep import grammar
 from hydrocli.sweep.keys import config_key, definition_key
 

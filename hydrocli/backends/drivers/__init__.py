@@ -19,53 +19,17 @@ into a BackendFault that ends the run as failed.
 
 from __future__ import annotations
 
-from typing import Protocol
-
-import numpy as np
-
-HARDWARE = "hardware-timed single point"
-SOFTWARE = "software-timed on demand"
-
-
-class DriverError(RuntimeError):
-    """The device failed: one line for the run's reason."""
-
-
-class Driver(Protocol):
-    name: str
-
-    def open(self, T: float, mode: str) -> str: ...
-
-    def read(self) -> np.ndarray: ...
-
-    def write(self, volts: float) -> None: ...
-
-    def wait_for_next_sample_clock(self) -> bool: ...
-
-    def safe(self, volts: float) -> None: ...
-
-    def close(self) -> None: ...
-
-    def info(self) -> dict: ...
-
-
-class DriverBase:
-    """What every driver shares: ``safe`` is a best-effort ``write``."""
-
-    def safe(self, volts: float) -> None:
-        try:
-            self.write(volts)
-        except DriverError:
-            pass
+from hydrocli.backends.drivers.base import HARDWARE, SOFTWARE, Driver, DriverBase, DriverError
+from hydrocli.backends.drivers.nidaqmx import NidaqmxDriver  # (imports the nidaqmx package only when opened)
+from hydrocli.backends.drivers.virtual import VirtualDriver
 
 
 def make_driver(cfg):
     """The driver named by ``cfg.backend.driver`` for an experiment config (not opened yet)."""
     b = cfg.backend
     if b.driver == "virtual":
-        from hydrocli.backends.drivers.virtual import VirtualDriver
-
         return VirtualDriver(cfg)
-    from hydrocli.backends.drivers.nidaqmx import NidaqmxDriver
-
     return NidaqmxDriver(b)
+
+
+__all__ = ["HARDWARE", "SOFTWARE", "Driver", "DriverBase", "DriverError", "NidaqmxDriver", "VirtualDriver", "make_driver"]

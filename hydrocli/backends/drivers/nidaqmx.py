@@ -31,7 +31,7 @@ import ctypes
 
 import numpy as np
 
-from hydrocli.backends.drivers import HARDWARE, SOFTWARE, DriverBase, DriverError
+from hydrocli.backends.drivers.base import HARDWARE, SOFTWARE, DriverBase, DriverError
 
 
 def _device(physical: str) -> str:

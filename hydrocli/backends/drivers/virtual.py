@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 import hydrocli
-from hydrocli.backends.drivers import SOFTWARE, DriverBase, DriverError
+from hydrocli.backends.drivers.base import SOFTWARE, DriverBase, DriverError
 
 REQ = struct.Struct("<B7xd")
 REP = struct.Struct("<B7x4d")

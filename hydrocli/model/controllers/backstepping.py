@@ -46,7 +46,7 @@ from pydantic import Field, model_validator
 from hydrocli.model.controllers.base import Controller, register
 from hydrocli.model.estimators import lpd_coefficients, observe_step
 from hydrocli.model.layout import layout, pack
-from hydrocli.config.schema import PressureFilterConfig, Strict, VelocityConfig
+from hydrocli.core.schema import PressureFilterConfig, Strict, VelocityConfig
 
 # ---------------------------------------------------------------- config
 

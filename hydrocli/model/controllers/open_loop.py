@@ -9,7 +9,7 @@ from pydantic import Field
 
 from hydrocli.model.controllers.base import Controller, register
 from hydrocli.model.estimators import observe_step
-from hydrocli.config.schema import Strict, VelocityConfig
+from hydrocli.core.schema import Strict, VelocityConfig
 
 
 class OpenLoopConfig(Strict):

@@ -14,7 +14,7 @@ from pydantic import Field
 
 from hydrocli.model.controllers.base import Controller, register
 from hydrocli.model.estimators import observe_step
-from hydrocli.config.schema import PressureFilterConfig, Strict, VelocityConfig
+from hydrocli.core.schema import PressureFilterConfig, Strict, VelocityConfig
 
 
 class PositionPGains(Strict):

@@ -23,7 +23,7 @@ FOLDER = "configs"
 #: file suffixes of a config
 SUFFIXES = (".yaml", ".yml")
 #: the presets shipped with the package: ``configs/`` beside the package folder
-SHIPPED = Path(__file__).resolve().parent.parent / FOLDER
+SHIPPED = Path(__file__).resolve().parents[2] / FOLDER  # (this file is hydrocli/core/presets.py)
 
 
 class PresetError(LookupError):
