@@ -45,7 +45,8 @@ def test_a_numerically_zero_oscillation_is_not_cited(cli, runs_dir):
     out = json.loads(r.stdout)
     assert out["verdict"] == "stable"
     assert out["metrics"]["oscillation_amplitude"]["value"] < 1e-12   # the evidence stays as computed
-    assert "numerically zero" in out["verdict_reason"] and "amplitude" not in out["verdict_reason"]
+    (clause,) = [c for c in out["verdict_reason"].split(";") if "error oscillation" in c]
+    assert "numerically zero" in clause and "amplitude" not in clause  # (the plant's own peak may follow)
 
 
 def test_a_failed_run_is_diverged_and_exits_1_even_under_strict(cli, runs_dir):

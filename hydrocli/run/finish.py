@@ -19,7 +19,6 @@ from hydrocli.run.engine import COMPLETE, FAILED, INTERRUPTED, LoopResult, inter
 from hydrocli.run.interrupt import Guard
 from hydrocli.run.judging import Judgement
 from hydrocli import storage
-from hydrocli.storage.stream import FileSink
 
 
 @dataclass
@@ -48,7 +47,7 @@ class Outcome:
     params: dict | None = None
 
 
-def settle(res: LoopResult, sink: FileSink, guard: Guard, stored_instead: str) -> tuple[str, str, str, str]:
+def settle(res: LoopResult, sink: storage.FileSink, guard: Guard, stored_instead: str) -> tuple[str, str, str, str]:
     """(status, reason, way out, stored_instead) of a run whose loop ended with ``res`` and whose
     sink is closed (``sink.writer`` the run's writer, the fallback's if the run moved)."""
     writer = sink.writer

@@ -21,7 +21,6 @@ from hydrocli.backends import registry
 from hydrocli.config import ExperimentConfig
 from hydrocli.run import provenance
 from hydrocli import storage
-from hydrocli.storage.stream import FileSink
 
 #: metrics read back at most this many of the last ticks of a run (bounded memory for any
 #: duration: 2^18 ticks = 262 s at 1 kHz); a longer run's metrics window is its tail, and its
@@ -89,9 +88,9 @@ def _new_writer(root: Path, cfg: ExperimentConfig, traits: registry.Traits, spec
     raise storage.StoreUnwritable(f"--runs-dir {root}: no free run id for {cfg.name!r} after 100 tries")
 
 
-def open_sink(writer: storage.RunWriter, traits: registry.Traits, n_cols: int, block: int) -> FileSink:
+def open_sink(writer: storage.RunWriter, traits: registry.Traits, n_cols: int, block: int) -> storage.FileSink:
     """The loop's hand-over to ``writer`` in blocks of ``block`` rows of ``n_cols`` signals."""
-    return FileSink(writer, n_cols, block, threaded=traits.sink == registry.SINK_THREAD)
+    return storage.FileSink(writer, n_cols, block, threaded=traits.sink == registry.SINK_THREAD)
 
 
 __all__ = ["METRICS_MAX_TICKS", "start_attrs", "open_run", "open_sink"]
