@@ -18,7 +18,7 @@ from conftest import CONFIGS, OPEN_LOOP_SINE, ROOT
 from hydrocli.judge import metric_names, metrics
 from hydrocli.cli import output
 from hydrocli import storage
-from hydrocli.storage import index, readers
+from hydrocli.storage import entries, index, readers
 from hydrocli.backends import timing_metrics
 from hydrocli.cli import app
 
@@ -161,4 +161,4 @@ def test_the_entry_a_run_records_is_the_one_its_file_gives(tmp_path, name, monke
         storage.record(out.path.parent, out.attrs, out.metrics, out.params)
     recorded = index.load(tmp_path)[out.run_id]
     assert recorded["stamp"] == index.stamp(out.path.parent)
-    assert recorded["entry"] == json.loads(json.dumps(readers.entry(out.path.parent).as_json()))
+    assert recorded["entry"] == json.loads(json.dumps(entries.entry(out.path.parent).as_json()))

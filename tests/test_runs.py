@@ -16,7 +16,7 @@ from typer.testing import CliRunner
 
 from conftest import CLOSED_LOOP_SINE, OPEN_LOOP_SINE, ROOT
 from hydrocli import storage
-from hydrocli.storage import readers
+from hydrocli.storage import entries
 from hydrocli.cli import app
 
 
@@ -204,8 +204,8 @@ def test_list_reads_only_what_it_shows(tmp_path, monkeypatch):
         assert invoke("run", OPEN_LOOP_SINE, "duration=0.1", "metrics.settle_time=0", "--runs-dir", root).exit_code == 0
     (root / storage.INDEX).unlink()  # each run recorded itself (runindex.record): start with no index
     opened = []
-    real = readers.read_entries
-    monkeypatch.setattr(readers, "read_entries", lambda dirs: opened.extend(d.name for d in dirs) or real(dirs))
+    real = entries.read_entries
+    monkeypatch.setattr(entries, "read_entries", lambda dirs: opened.extend(d.name for d in dirs) or real(dirs))
     assert len(storage.list_runs(root, limit=2)) == 2 and len(opened) == 2  # no index yet: the 2 newest
     opened.clear()
     assert len(storage.list_runs(root)) == 3 and len(opened) == 1           # the third one only

@@ -24,7 +24,8 @@ a circle):
     index     the runs index and the tags/notes sidecar           stdlib
     lowlevel  HDF5 objects through h5py's low-level API (fallback: high-level h5py)
     image     a run file from a cached file image, the splice (fallback: plain h5py)
-    readers   reading runs, checksum, index entries read with a deadline
+    readers   reading a run, its checksum
+    entries   index entries read from run files, with a deadline; vouching for a run
     writer    the SWMR writer and the final file
     stream    the hand-over between the loop and the writer
 
@@ -51,9 +52,15 @@ from hydrocli.storage.names import (CRASHED, FILENAME, INDEX, INDEX_FORMAT, LOCK
 
 
 def _readers():
-    from hydrocli.storage import readers  # numpy, h5py, yaml
+    from hydrocli.storage import readers  # numpy, h5py
 
     return readers
+
+
+def _entries():
+    from hydrocli.storage import entries  # numpy, h5py, yaml, multiprocessing
+
+    return entries
 
 
 def _writer():
@@ -79,9 +86,10 @@ _DEFERRED = {
     **dict.fromkeys(("RunWriter", "write_run"), _writer),
     **dict.fromkeys(("CHUNK", "GZIP_LEVEL"), _lowlevel),
     **dict.fromkeys(("FileSink", "StorageError"), _stream),
-    **dict.fromkeys(("RunInfo", "info", "read_info", "load_signals", "load_plant_params", "load_table",
-                     "open_read", "start_attrs", "sidecar_attrs", "live_attrs", "check_readable",
-                     "signals_checksum", "read_metadata", "verify_file", "deadline"), _readers),
+    **dict.fromkeys(("RunInfo", "read_info", "load_signals", "load_plant_params", "load_table", "open_read",
+                     "start_attrs", "sidecar_attrs", "live_attrs", "signals_checksum", "read_metadata",
+                     "verify_file", "deadline"), _readers),
+    "check_readable": _entries,
 }
 
 
@@ -89,20 +97,30 @@ def __getattr__(name: str):
     loader = _DEFERRED.get(name)
     if loader is None:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(loader(), name)
-    globals()[name] = value  # (found directly from now on)
-    return value
+    return getattr(loader(), name)  # (looked up each time: a test's patch of the module holds)
 
 
 def __dir__() -> list[str]:
     return sorted(set(globals()) | set(_DEFERRED))
 
 
-# ================================================================ search, log, delete
+# ================================================================ get, search, log, delete
+
+
+def info(root: Path, run_id: str):
+    """Root attributes and metrics of a sound run (``RunInfo``; or of one that has only its
+    start sidecar: running or crashed before its first rows were stored), its checksum
+    verified; StoreError (one line) otherwise.  A run the index has not vouched for is first
+    read with a deadline (``check_readable``)."""
+    path = find(root, run_id, started=True)
+    vouched = cached_entry(path.parent) or _entries().check_readable(path.parent)
+    if vouched.status in ("unreadable", "damaged"):
+        raise StoreError(f"{path}: {vouched.problem}")
+    return _readers().read_sound(path)
 
 
 def _read_entries(dirs: list[Path]) -> dict[str, RunEntry]:
-    return _readers().read_entries(dirs)
+    return _entries().read_entries(dirs)
 
 
 def list_runs(root: Path, limit: int | None = None) -> list[RunEntry]:
@@ -125,11 +143,11 @@ def record(run_dir: Path, attrs: dict | None = None, metrics: dict | None = None
     try:
         if index.stamp(run_dir) is None:
             return
-        readers = _readers()
+        entries = _entries()
         if attrs is None or attrs.get("status") not in STATUSES or not attrs.get("signals_sha256"):
-            entry = readers.entry(run_dir)
+            entry = entries.entry(run_dir)
         else:
-            entry = readers.entry_of(run_dir.name, attrs, metrics or {}, params or {}, read_meta(run_dir))
+            entry = entries.entry_of(run_dir.name, attrs, metrics or {}, params or {}, read_meta(run_dir))
         index.put(run_dir, entry)
     except Exception:  # noqa: BLE001 - a cache that could not be updated
         pass
@@ -146,6 +164,6 @@ def delete_run(run_dir: Path) -> None:
 
 __all__ = ["CRASHED", "FILENAME", "INDEX", "INDEX_FORMAT", "LOCKNAME", "META", "RUNNING", "START", "STATUSES",
            "RunEntry", "StoreError", "StoreUnwritable", "atomic_write", "cached_entry", "delete_run",
-           "fallback_root", "find", "find_dir", "forget", "fsync_path", "list_runs", "liveness", "os_reason",
+           "fallback_root", "find", "find_dir", "forget", "fsync_path", "info", "list_runs", "liveness", "os_reason",
            "publish", "read_meta", "record", "resolve_root", "run_dirs", "stage", "update_meta", "utc_now_iso",
            "writer_alive", *_DEFERRED]

@@ -3,7 +3,7 @@
 Standard library only: ``list`` (and ``rm``, ``tag``, ``note``) answer from here without
 numpy, h5py or yaml when the index is fresh.  An entry that is missing or stale (its run
 file's size or mtime changed) is read from the run folder by a function the caller hands in
-(``list_runs(read=...)``; the package face hands in ``readers.read_entries``), so this module
+(``list_runs(read=...)``; the package face hands in ``entries.read_entries``), so this module
 never imports the readers.
 """
 
