@@ -479,17 +479,13 @@ class RunWriter:
             put_attrs(dst.id, {"reason": reason})
             # status is written last: a file that says complete has everything above
             put_attrs(dst.id, {"status": status})
-        if self.durable:
-            fsync_path(part)
         final = out_dir / FILENAME
-        os.replace(part, final)
+        commit(part, final, self.durable)
         if out_dir == self.dir:
-            try:  # the final file is in place: the start sidecar has said its part
-                os.unlink(self.dir / START)
+            try:  # the final file is in place: the start sidecar has said its part (a copy a
+                os.unlink(self.dir / START)  # power cut brings back is ignored beside run.h5)
             except OSError:
                 pass
-        if self.durable:
-            fsync_path(out_dir)
         self.release()
         return final
 
