@@ -75,6 +75,16 @@ def test_help_imports_no_numpy():
     assert "Usage" in out and not mods & set(HEAVY)
 
 
+def test_show_of_a_vouched_run_needs_neither_yaml_nor_the_forked_readers(runs):
+    """``show`` reads the run with h5py; when the index vouches for it, the entries side of
+    the store (yaml, multiprocessing: hydrocli.storage.entries) is not loaded."""
+    invoke("list", "--runs-dir", runs)  # (re)builds the index
+    run_id = storage.run_dirs(runs)[0].name
+    out, mods = child("show", run_id, "--runs-dir", runs)
+    assert run_id in out.splitlines()[0]
+    assert "h5py" in mods and not mods & {"yaml", "multiprocessing"}, sorted(mods & {"yaml", "multiprocessing"})
+
+
 def test_stale_or_missing_entries_are_read_from_the_files(runs):
     """A changed run (its sidecar: new mtime and size) and a deleted index fall back to h5py,
     and the output is what a fresh read of every file gives."""

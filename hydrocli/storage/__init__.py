@@ -29,12 +29,14 @@ a circle):
     writer    the SWMR writer and the final file
     stream    the hand-over between the loop and the writer
 
-Start-up: ``hydroservo list``, ``show``, ``rm``, ``tag``, ``note`` and ``--help`` must not
-import numpy, h5py or yaml (tests/test_fast_list.py, benchmarks/bench_startup.py).  So this
-face imports ``names``, ``folders`` and ``index`` (standard library only) at its top, and
-the rest only when one of its names is first used (PEP 562 ``__getattr__`` over
-``_DEFERRED``; the loaders below are the store's only deferred imports).  A ``list``
-whose index is fresh never loads them.
+Start-up: ``hydroservo list``, ``rm``, ``tag`` and ``note`` must not import numpy, h5py or
+yaml, and ``show`` of a run the index vouches for needs h5py but neither yaml nor
+multiprocessing (tests/test_fast_list.py, benchmarks/bench_startup.py).  So this face
+imports ``names``, ``folders`` and ``index`` (standard library only) at its top, and each
+other module only when one of its names is asked for (PEP 562 ``__getattr__`` over
+``_DEFERRED``, looked up on every use; the loaders below are the store's only deferred
+imports).  A ``list`` whose index is fresh never loads them.  (``--help`` loads not even the
+face: hydrocli.cli imports it inside the commands.)
 """
 
 from __future__ import annotations
