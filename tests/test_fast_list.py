@@ -18,7 +18,7 @@ from conftest import CONFIGS, OPEN_LOOP_SINE, ROOT
 from hydrocli.judge import metric_names, metrics
 from hydrocli.cli import output
 from hydrocli import storage
-from hydrocli.storage import index, readers
+from hydrocli.storage import entries, index, readers
 from hydrocli.backends import timing_metrics
 from hydrocli.cli import app
 
@@ -76,6 +76,17 @@ def test_a_fresh_index_lists_without_numpy_or_h5py(runs):
 def test_help_imports_no_numpy():
     out, mods = child("--help")
     assert "Usage" in out and not mods & set(HEAVY)
+
+
+@pytest.mark.slow
+def test_show_of_a_vouched_run_needs_neither_yaml_nor_the_forked_readers(runs):
+    """``show`` reads the run with h5py; when the index vouches for it, the entries side of
+    the store (yaml, multiprocessing: hydrocli.storage.entries) is not loaded."""
+    invoke("list", "--runs-dir", runs)  # (re)builds the index
+    run_id = storage.run_dirs(runs)[0].name
+    out, mods = child("show", run_id, "--runs-dir", runs)
+    assert run_id in out.splitlines()[0]
+    assert "h5py" in mods and not mods & {"yaml", "multiprocessing"}, sorted(mods & {"yaml", "multiprocessing"})
 
 
 @pytest.mark.slow
@@ -166,4 +177,4 @@ def test_the_entry_a_run_records_is_the_one_its_file_gives(tmp_path, name, monke
         storage.record(out.path.parent, out.attrs, out.metrics, out.params)
     recorded = index.load(tmp_path)[out.run_id]
     assert recorded["stamp"] == index.stamp(out.path.parent)
-    assert recorded["entry"] == json.loads(json.dumps(readers.entry(out.path.parent).as_json()))
+    assert recorded["entry"] == json.loads(json.dumps(entries.entry(out.path.parent).as_json()))
