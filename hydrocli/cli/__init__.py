@@ -20,8 +20,8 @@ app = typer.Typer(
     cls=cli_format.HelpGroup,
     help="Run electro-hydraulic servo experiments (after R. Liu, UIUC 1998) from YAML: "
     "simulate the thesis rig, store every signal in HDF5 under runs/, print metrics, plot "
-    "thesis-style figures.\n\nStart with:  hydroservo run ch2_open_loop_sine, then hydroservo plot latest "
-    "(hydroservo presets lists the shipped experiments)",
+    "thesis-style figures. 'hydroservo presets' lists the shipped experiments.\n\n"
+    "Start with:  hydroservo run ch2_open_loop_sine && hydroservo plot latest",
     pretty_exceptions_enable=False,
     no_args_is_help=True,
     add_completion=True,
