@@ -312,7 +312,8 @@ def test_api_run_and_load(runs_dir):
     again = api.load_run(run.run_id[:20], runs_dir)
     assert again.path == run.path and again.metrics == run.metrics
     assert [r.run_id for r in api.load_runs(runs_dir)] == [run.run_id]
-    assert api.load_runs(runs_dir, sweep="x") == []
+    with pytest.raises(api.SweepError, match="sweep 'x': no such sweep"):  # a stale name is an error, not []
+        api.load_runs(runs_dir, sweep="x")
 
 
 # ---------------------------------------------------------------- maps
