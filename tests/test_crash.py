@@ -209,6 +209,7 @@ runner.execute(load_config({str(OPEN_LOOP_SINE)!r}, ["duration=30"]), Path({str(
     # watch says so too, at once (it used to retry, then call it not a readable run)
     from hydrocli.cli.watch import watch  # (hydrocli.cli.watch is also the name of the command)
 
+    watch = importlib.import_module("hydrocli.cli.watch")  # (hydrocli.cli.watch the attribute is the command)
     lines = []
     snap = watch(run / "run.h5", lines.append, interval=0.01, timeout=5.0)
     assert snap.status == "crashed" and snap.rows == 0 and lines[-1].startswith("crashed")
