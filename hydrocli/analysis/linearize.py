@@ -57,19 +57,19 @@ _PLANT_STATES = {
 
 
 def _observer_states():
-    from hydrocli.model.estimators import MEDIAN_LEN, N_OBS_STATE, _S_ACC, _S_IIR, _S_KAL, _S_LPD, _S_MED
+    from hydrocli.model.estimators import MEDIAN_LEN, N_OBS_STATE, OS
 
     s: list = [None] * N_OBS_STATE
-    s[_S_LPD], s[_S_LPD + 1] = ("lpd_x_prev", "m", 1e-3), ("lpd_y_prev", "m/s", 1e-3)
-    s[_S_ACC], s[_S_ACC + 1] = ("acc_x_prev", "m/s", 1e-3), ("acc_y_prev", "m/s^2", 1e-2)
-    s[_S_MED] = None  # ring index: a flag
+    s[OS.lpd], s[OS.lpd + 1] = ("lpd_x_prev", "m", 1e-3), ("lpd_y_prev", "m/s", 1e-3)
+    s[OS.acc], s[OS.acc + 1] = ("acc_x_prev", "m/s", 1e-3), ("acc_y_prev", "m/s^2", 1e-2)
+    s[OS.median] = None  # ring index: a flag
     for i in range(MEDIAN_LEN):
-        s[_S_MED + 1 + i] = (f"median_{i}", "m/s", 1e-3)
+        s[OS.median + 1 + i] = (f"median_{i}", "m/s", 1e-3)
     for i in range(3):
-        s[_S_IIR + i] = (f"pfilt_x{i + 1}", "Pa", 1e4)
-        s[_S_IIR + 3 + i] = (f"pfilt_y{i + 1}", "Pa", 1e4)
+        s[OS.iir + i] = (f"pfilt_x{i + 1}", "Pa", 1e4)
+        s[OS.iir + 3 + i] = (f"pfilt_y{i + 1}", "Pa", 1e4)
     # the Kalman velocity observer's prediction s^- = [x1, x2, d] (velocity.estimator: observer)
-    s[_S_KAL], s[_S_KAL + 1], s[_S_KAL + 2] = ("kalman_x1", "m", 1e-3), ("kalman_x2", "m/s", 1e-3), \
+    s[OS.kalman], s[OS.kalman + 1], s[OS.kalman + 2] = ("kalman_x1", "m", 1e-3), ("kalman_x2", "m/s", 1e-3), \
         ("kalman_d", "N", 1.0)
     return tuple(s)
 

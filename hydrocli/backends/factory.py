@@ -22,14 +22,14 @@ def make(cfg, P, x0: np.ndarray):
 
         return DaqBackend(cfg.backend, cfg.T, make_driver(cfg))
     from hydrocli.backends.sim import SimBackend
-    from hydrocli.model.plants import MODELS, adaptive, pack
+    from hydrocli.model.plants import PLANTS, adaptive, pack
 
     chans = cfg.sensors.channels()
     enabled = cfg.sensors.enabled
     sa = cfg.substeps_auto  # substeps: auto (None for a fixed N)
+    p, f = pack(cfg.plant.model, P, cfg.plant.valve, cfg.plant.spring)
     return SimBackend(
-        MODELS[cfg.plant.model], pack(cfg.plant.model, P, cfg.plant.valve, cfg.plant.spring),
-        x0, cfg.T, sa.base if sa else cfg.substeps, _sensors.pack(chans, enabled),
-        _sensors.NoiseStream(chans, enabled, cfg.seed), P.u_sat,
+        PLANTS[cfg.plant.model], p, f, x0, cfg.T, sa.base if sa else cfg.substeps, _sensors.pack(chans, enabled),
+        _sensors.NoiseStream(chans, enabled, cfg.seed),
         bounds=(DIVERGENCE_FACTOR * P.x_max, DIVERGENCE_FACTOR * P.Ps),
         auto=adaptive.settings(sa.base, sa.max, sa.tol, P) if sa else None)

@@ -29,7 +29,7 @@ from hydrocli.run.engine import BLOCK, COMPLETE, FAILED, INTERRUPTED, LoopResult
     signal_specs
 from hydrocli.run.interrupt import Guard, Interrupted
 from hydrocli.model.params import PlantParams
-from hydrocli.model.plants.integrator import N_STATE
+from hydrocli.model.plants.state import N_STATE, X
 from hydrocli.model.plants.operating_point import operating_point
 from hydrocli.model.references import Reference
 from hydrocli.storage.stream import FileSink
@@ -45,11 +45,11 @@ def initial_state(cfg: ExperimentConfig, P: PlantParams) -> np.ndarray:
     if init == "equilibrium":
         if cfg.plant.model == "detailed":
             if cfg.plant.spring == "linear" and P.k > 0:
-                x0[0] = P.x_s + P.F_offset / P.k
+                x0[X.x1] = P.x_s + P.F_offset / P.k
             else:
-                x0[0] = min(0.0, P.x_s)
+                x0[X.x1] = min(0.0, P.x_s)
         return x0
-    x0[0], x0[1], x0[2], x0[3] = init.position, init.velocity, init.load_pressure, init.valve_position
+    x0[X.x1], x0[X.x2], x0[X.PL], x0[X.xv] = init.position, init.velocity, init.load_pressure, init.valve_position
     return x0
 
 
