@@ -7,12 +7,14 @@ import re
 
 import h5py
 import numpy as np
+from pathlib import Path
+
 import pytest
 
 from conftest import CONFIGS, OPEN_LOOP_SINE, REDUCED_OPEN_LOOP, ROOT
 
 from hydrocli.config import ConfigError
-from hydrocli.sweep import grammar, spec as sspec
+from hydrocli.sweep import grammar, keys, spec as sspec
 from hydrocli.sweep.keys import canonical, config_key
 
 CH4 = CONFIGS / "rig_ch4_pressure_tracking.yaml"
@@ -462,3 +464,16 @@ def test_the_adaptation_weights_units():
     # §5), gamma in Pa^0.5/(m s): rho_gamma/rho3 = Pa^2 / (Pa/(m^2 s^2)) = Pa m^2 s^2
     assert param_unit("controller.adaptation.rho_gamma_over_rho3") == "Pa m^2 s^2"
     assert param_unit("controller.adaptation.gamma0") == "x gamma"
+
+
+def test_the_presentation_files_the_model_version_leaves_out_exist():
+    """The model version hashes the computing sources only; its list of presentation files
+    names paths of the package as it is laid out (a stale name would silently hash the CLI,
+    so any edit of a figure or a help text would refuse to resume every sweep)."""
+    pkg = Path(keys.__file__).resolve().parents[1]
+    assert all((pkg / s).exists() for s in keys.PRESENTATION), [s for s in keys.PRESENTATION if not (pkg / s).exists()]
+    hashed = [f.relative_to(pkg).as_posix() for f in sorted(pkg.rglob("*.py"))
+              if not any(f.relative_to(pkg).as_posix() == s or f.relative_to(pkg).as_posix().startswith(s + "/")
+                         for s in keys.PRESENTATION)]
+    assert "model/plants/detailed.py" in hashed and "run/engine.py" in hashed
+    assert not [h for h in hashed if h.startswith(("cli/", "sweep/"))]

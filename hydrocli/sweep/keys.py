@@ -24,8 +24,9 @@ import math
 from pathlib import Path
 import hydrocli
 
-#: files and folders of hydrocli that cannot change a result (presentation and orchestration)
-PRESENTATION = ("cli.py", "cli_format.py", "plots.py", "api.py", "__main__.py", "sweep")
+#: files and folders of hydrocli (paths under the package) that cannot change a result:
+#: presentation and orchestration
+PRESENTATION = ("cli", "sweep", "rig", "api.py", "__main__.py", "analysis/plots.py", "core/units.py")
 
 
 def canonical(value):
@@ -54,7 +55,7 @@ def model_version() -> str:
     h = hashlib.sha256()
     for f in sorted(here.rglob("*.py")):
         rel = f.relative_to(here)
-        if rel.parts[0] in PRESENTATION:
+        if any(rel.as_posix() == s or rel.as_posix().startswith(s + "/") for s in PRESENTATION):
             continue
         h.update(rel.as_posix().encode())
         h.update(f.read_bytes())
