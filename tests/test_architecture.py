@@ -22,7 +22,8 @@ LAYERS = (
     ("judge", "storage"),
     ("run",),
     ("analysis", "sweep", "rig"),
-    ("cli", "api", "__main__"),
+    ("cli", "api"),
+    ("__main__",),
 )
 
 #: modules whose imports of hydrocli sit inside functions, because start-up time needs it

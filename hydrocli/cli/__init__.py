@@ -14,7 +14,7 @@ from typing import Annotated, Optional
 import typer
 
 from hydrocli import __version__
-from hydrocli.cli import helptext as cli_format
+from hydrocli.core import helptext as cli_format
 from hydrocli.core import units
 
 app = typer.Typer(

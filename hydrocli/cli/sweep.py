@@ -12,7 +12,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from hydrocli.cli import helptext as cli_format
+from hydrocli.core import helptext as cli_format
 
 EXIT_USAGE = 2
 

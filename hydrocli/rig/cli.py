@@ -13,7 +13,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from hydrocli.cli import helptext as cli_format
+from hydrocli.core import helptext as cli_format
 
 rig_app = typer.Typer(
     name="rig",
