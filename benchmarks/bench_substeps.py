@@ -25,7 +25,6 @@ No assertion: this machine is noisy.  Kernels are compiled (or loaded) before ti
 from __future__ import annotations
 
 import argparse
-import functools
 import statistics
 import sys
 import time
@@ -71,22 +70,16 @@ def advance_time(cfg, commands: np.ndarray) -> float:
     return time.perf_counter() - t0
 
 
-@functools.lru_cache(maxsize=None)
-def _replays(plant):
-    """The compiled replay loops (fixed N, substeps: auto) over one plant module's integrators."""
-    it, au = integrator.for_plant(plant), adaptive.for_plant(plant)
+@njit
+def _replay_fixed(model, x, commands, p, T, N, work):
+    for k in range(commands.size):
+        integrator.advance(model, x, commands[k], p, T, N, work)
 
-    @njit
-    def fixed(x, commands, p, f, T, N, work):
-        for k in range(commands.size):
-            it.advance(x, commands[k], p, f, T, N, work)
 
-    @njit
-    def auto(x, commands, p, f, T, ap, work, start, coarse):
-        for k in range(commands.size):
-            au.advance(x, commands[k], p, f, T, ap, work, start, coarse)
-
-    return fixed, auto
+@njit
+def _replay_auto(model, x, commands, p, T, ap, work, start, coarse):
+    for k in range(commands.size):
+        adaptive.advance(model, x, commands[k], p, T, ap, work, start, coarse)
 
 
 def compiled_time(cfg, commands: np.ndarray, repeats: int) -> float:
@@ -95,11 +88,10 @@ def compiled_time(cfg, commands: np.ndarray, repeats: int) -> float:
     for _ in range(repeats + 1):
         b = build(cfg).backend
         t0 = time.perf_counter()
-        fixed, auto = _replays(b.plant)
         if b.auto is None:
-            fixed(b.x, commands, b.p, b.f, cfg.T, b.N, b.work)
+            _replay_fixed(b.model, b.x, commands, b.p, cfg.T, b.N, b.work)
         else:
-            auto(b.x, commands, b.p, b.f, cfg.T, b.auto, b.work, b.scratch[0], b.scratch[1])
+            _replay_auto(b.model, b.x, commands, b.p, cfg.T, b.auto, b.work, b.scratch[0], b.scratch[1])
         best = min(best, time.perf_counter() - t0)
     return best / commands.size
 
@@ -111,7 +103,7 @@ def reference_states(cfg, commands: np.ndarray, N: int) -> np.ndarray:
     X[0] = b.x
     x = b.x.copy()
     for k in range(commands.size):
-        integrator.for_plant(b.plant).advance(x, commands[k], b.p, b.f, cfg.T, N, b.work)
+        integrator.advance(b.model, x, commands[k], b.p, cfg.T, N, b.work)
         X[k + 1] = x
     return X
 

@@ -7,8 +7,7 @@ reduced_open_loop, reduced_backstepping), in ms of CPU time per simulated second
 (time.process_time: on a shared machine wall time swings 2x, CPU time much less):
 
 * reference: one @njit loop over all the ticks, written here by hand, that calls the same
-  kernels the engine's parts call (the sim backend's ``sample_tick`` for the plant, hydrocli.backends.sim.for_plant,
-  = the sensors and the plant's outputs,
+  kernels the engine's parts call (``sim.sample_tick`` = the sensors and the plant's outputs,
   ``estimators.observe_step``, the law: u = r or ``backstepping.tracking_step``,
   ``sim.advance_tick`` = integrator.advance), logging into whole-run arrays: the floor for
   this computation;
@@ -36,38 +35,30 @@ from numba import njit
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from hydrocli.backends.sim import advance_tick, sample_tick  # noqa: E402
 from hydrocli.model.controllers.backstepping import tracking_step  # noqa: E402
 from hydrocli.model.estimators import observe_step  # noqa: E402
 
 PRESETS = ("ch2_open_loop_sine", "rig_ch4_pressure_tracking", "reduced_open_loop", "reduced_backstepping")
 
 
-def _reference_loop(ns):
-    """The hand-written loop over the sim backend's kernels for one plant (``ns``: its namespace,
-    hydrocli.backends.sim.for_plant)."""
-
-    @njit(cache=True)
-    def reference_loop(x, p, f, cal, noise, aux, y, blog, op, of, ost, z, cp, bf, cs, clog, c0, tracking,
-                       r, rd, lim, T, N, work, bounds, ulog):
-        """Every tick of a run in one compiled loop; returns the ticks done."""
-        n = r.shape[0]
-        for k in range(n):
-            ns.sample_tick(k, x, p, f, cal, noise, 0, aux, y, blog)
-            observe_step(op, of, ost, y, z, clog, k)
-            if tracking:
-                u = tracking_step(cp, bf, cs, z, r[k], rd[k], clog, k, c0)
-            else:
-                u = r[k]
-            u = lim if u > lim else (-lim if u < -lim else u)
-            ulog[k] = u
-            if ns.advance_tick(k, u, x, p, f, T, N, work, bounds) != 0:
-                return k + 1
-        return n
-
-    return reference_loop
-
-
-_LOOPS: dict = {}
+@njit(cache=True)
+def reference_loop(model, x, p, cal, noise, u_sat, aux, y, blog, op, ost, z, cp, cs, clog, c0, tracking,
+                   r, rd, lim, T, N, work, bounds, ulog):
+    """Every tick of a run in one compiled loop; returns the ticks done."""
+    n = r.shape[0]
+    for k in range(n):
+        sample_tick(k, model, x, p, cal, noise, 0, u_sat, aux, y, blog)
+        observe_step(op, ost, y, z, clog, k)
+        if tracking:
+            u = tracking_step(cp, cs, z, r[k], rd[k], clog, k, c0)
+        else:
+            u = r[k]
+        u = lim if u > lim else (-lim if u < -lim else u)
+        ulog[k] = u
+        if advance_tick(k, u, model, x, p, T, N, work, bounds) != 0:
+            return k + 1
+    return n
 
 
 def reference(cfg):
@@ -86,17 +77,13 @@ def reference(cfg):
     r, rd = np.ascontiguousarray(r, dtype=np.float64), np.ascontiguousarray(rd, dtype=np.float64)
     tracking = hasattr(c, "params")
     cp = c.params if tracking else np.zeros(1)
-    bf = c.flags if tracking else np.zeros(1, dtype=np.int64)
     cs = c.state if tracking else np.zeros(1)
     ob = c.observer
     ulog = np.full(n, np.nan)
     t0 = time.process_time()
-    loop = _LOOPS.get(b.kernels.__name__)
-    if loop is None:
-        loop = _LOOPS[b.kernels.__name__] = _reference_loop(b.kernels)
-    done = loop(b.x, b.p, b.f, b.cal, noise, b.aux, b.y, blog, ob.params, ob.flags, ob.state, ob.z,
-                cp, bf, cs, clog, len(ob.signals), tracking, r, rd, float(cfg.command_limit), b.T, b.N, b.work,
-                b.bounds, ulog)
+    done = reference_loop(b.model, b.x, b.p, b.cal, noise, b.u_sat, b.aux, b.y, blog, ob.params, ob.state, ob.z,
+                          cp, cs, clog, len(ob.signals), tracking, r, rd, float(cfg.command_limit), b.T, b.N, b.work,
+                          b.bounds, ulog)
     dt = time.process_time() - t0
     rows = {name: blog[:done, i] for i, (name, _, _) in enumerate(b.signals)}
     rows["command"] = ulog[:done]

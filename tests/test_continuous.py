@@ -74,7 +74,7 @@ def test_operating_point_is_an_equilibrium_of_the_plant():
     x0 = operating_point(P, "detailed", "force", 1013.0)
     assert x0[0] == pytest.approx(1013.0 / P.k)              # F_est = k*x1 = 1013 N
     assert P.A * x0[2] == pytest.approx(P.k * x0[0] - P.F_offset)
-    dx = integrator.derivatives(integrator.PLANTS["detailed"], x0, x0[5], *pack("detailed", P))
+    dx = integrator.derivatives(integrator.DETAILED, x0, x0[5], pack("detailed", P))
     assert abs(dx[1]) < 1e-9 and abs(dx[2]) < 1e-3 * x0[2] and abs(dx[4]) < 1e-9
     x4 = operating_point(PlantParams(), "detailed", "pressure", 30e5)
     assert x4[2] == 30e5

@@ -14,29 +14,21 @@ import pytest
 
 from conftest import ROOT
 
-#: compiles (or loads) three kernels of three modules, and the integrator made for each plant (a
-#: closure over the plant's module: one cache entry per plant); detailed.derivatives calls
+#: compiles (or loads) three kernels of three modules; detailed.derivatives calls
 #: friction.friction_force; prints {kernel: [cache hits, cache misses]}
 CHILD = r"""
 import json
 import numpy as np
 from hydrocli.model import friction, sensors
-from hydrocli.model.plants import detailed, integrator, reduced
+from hydrocli.model.plants import detailed
 from hydrocli.model.params import PlantParams
 
 friction.friction_force(0.01, 100.0, 225.0, 225.0, 240.0, 220.0, -1700.0, 0.1, 20.0, 0.005)
 sensors.measure(0.1, np.zeros((3, 5)), np.zeros(3), 0)
-detailed.derivatives(np.zeros(6), 0.5, *detailed.pack(PlantParams()), np.zeros(6))
-per_plant = {}
-for plant in (detailed, reduced):
-    adv = integrator.for_plant(plant).advance
-    x = np.zeros(6)
-    assert adv(x, 0.5, *plant.pack(PlantParams()), 1e-3, 2, np.zeros((5, 6)))
-    per_plant[plant.__name__.rsplit(".", 1)[1]] = (adv, x[0])
-out = {"x1": [per_plant["detailed"][1], per_plant["reduced"][1]]}
+detailed.derivatives(np.zeros(6), 0.5, detailed.pack(PlantParams()), np.zeros(6))
+out = {}
 for name, f in (("friction", friction.friction_force), ("sensors", sensors.measure),
-                ("detailed", detailed.derivatives), ("advance_detailed", per_plant["detailed"][0]),
-                ("advance_reduced", per_plant["reduced"][0])):
+                ("detailed", detailed.derivatives)):
     out[name] = [sum(f.stats.cache_hits.values()), sum(f.stats.cache_misses.values())]
 print(json.dumps(out))
 """
@@ -67,26 +59,22 @@ def package_copy(tmp_path_factory):
 def test_an_edit_recompiles_the_edited_module_and_its_importers_only(package_copy):
     run, edit, tmp = package_copy
     first = run()
-    x1 = first.pop("x1")
-    assert x1[0] != x1[1], x1  # each plant's integrator runs that plant's own kernels
     assert all(miss >= 1 and hit == 0 for hit, miss in first.values()), first  # a cold cache
     again = run()
-    assert again.pop("x1") == x1, x1  # each loads its own plant's machine code
     assert all(hit >= 1 and miss == 0 for hit, miss in again.values()), again  # all loaded
     # the kernels live in one folder per module (per checkout), under NUMBA_CACHE_DIR
-    assert len(list((tmp / "cache").glob("kernels-*/*/model/friction/friction.friction_force-*.nbi"))) == 1
-    assert len(list((tmp / "cache").glob("kernels-*/*/model/plants/detailed/detailed.derivatives-*.nbi"))) == 1
+    assert len(list((tmp / "cache").glob("kernels-*/*/friction/friction.friction_force-*.nbi"))) == 1
+    assert len(list((tmp / "cache").glob("kernels-*/*/plants/detailed/detailed.derivatives-*.nbi"))) == 1
 
-    edit("model/sensors.py")  # nothing imports sensors among these
+    edit("sensors.py")  # nothing imports sensors among these
     after = run()
     assert after["sensors"][1] >= 1, after
     assert after["friction"] == [after["friction"][0], 0] and after["friction"][0] >= 1, after
-    assert after["detailed"][1] == 0 and after["advance_detailed"][1] == 0, after
+    assert after["detailed"][1] == 0, after
 
-    edit("model/friction.py")  # detailed imports friction and embeds friction_force
+    edit("friction.py")  # detailed imports friction and embeds friction_force
     after = run()
     assert after["friction"][1] >= 1 and after["detailed"][1] >= 1, after
-    assert after["advance_detailed"][1] >= 1, after  # the integrator embeds detailed's kernels
     assert after["sensors"][1] == 0, after
 
 
@@ -104,14 +92,14 @@ def test_module_key_follows_imports_transitively():
                 todo.extend(kernels._imports(g) - seen)
         return {g.relative_to(pkg).as_posix() for g in seen}
 
-    assert closure("model/friction.py") == {"__init__.py", "model/__init__.py", "model/kernels.py", "model/friction.py"}
+    assert closure("friction.py") == {"__init__.py", "kernels.py", "friction.py"}
     sim = closure("backends/sim.py")
     # from hydrocli.model.plants import adaptive, integrator: the package and both submodules, and
     # what they import in turn (detailed -> friction)
-    assert {"model/plants/__init__.py", "model/plants/adaptive.py", "model/plants/integrator.py",
-            "model/plants/detailed.py", "model/friction.py", "model/sensors.py", "model/layout.py"} <= sim
-    assert "storage/store.py" not in sim and "cli/__init__.py" not in sim
-    assert kernels.module_key(pkg / "model/friction.py") != kernels.module_key(pkg / "model/sensors.py")
+    assert {"plants/__init__.py", "plants/adaptive.py", "plants/integrator.py", "plants/detailed.py",
+            "friction.py", "sensors.py", "layout.py"} <= sim
+    assert "store.py" not in sim and "cli.py" not in sim
+    assert kernels.module_key(pkg / "friction.py") != kernels.module_key(pkg / "sensors.py")
 
 
 def test_the_compile_notice_is_said_once_when_numba_compiles():

@@ -74,8 +74,8 @@ def test_a_diverging_plant_ends_at_the_same_tick_with_the_same_rows():
 
 
 @njit(cache=False)
-def nan_at_ten(k, y, r, r_dot, op, of, ost, z, log):
-    observe_step(op, of, ost, y, z, log, k % log.shape[0])
+def nan_at_ten(k, y, r, r_dot, op, ost, z, log):
+    observe_step(op, ost, y, z, log, k % log.shape[0])
     return np.nan if k == 10 else r
 
 
@@ -83,7 +83,7 @@ class NanAtTen(OpenLoop):
     def step(self, k, y, r, r_dot):
         self._last = k % self.log.shape[0]
         ob = self.observer
-        return nan_at_ten(k, y, r, r_dot, ob.params, ob.flags, ob.state, ob.z, self.log)
+        return nan_at_ten(k, y, r, r_dot, ob.params, ob.state, ob.z, self.log)
 
     def _tick_kernel(self):
         return Kernel(__name__, "nan_at_ten", lambda k0: (*self._observer_args(), self.log))

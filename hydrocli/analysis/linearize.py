@@ -41,7 +41,7 @@ import numpy as np
 from hydrocli.config import REFERENCE_KEYS, ExperimentConfig, validate_dict
 from hydrocli.run.build import build
 from hydrocli.model.controllers import backstepping as bs
-from hydrocli.model.estimators import MEDIAN_LEN, N_OBS_STATE, OS
+from hydrocli.model.estimators import MEDIAN_LEN, N_OBS_STATE, _S_ACC, _S_IIR, _S_KAL, _S_LPD, _S_MED
 
 #: period at which the "continuous-time" eigenvalues are taken [s]
 T_CONTINUOUS = 1e-5
@@ -65,16 +65,16 @@ _PLANT_STATES = {
 def _observer_states():
 
     s: list = [None] * N_OBS_STATE
-    s[OS.lpd], s[OS.lpd + 1] = ("lpd_x_prev", "m", 1e-3), ("lpd_y_prev", "m/s", 1e-3)
-    s[OS.acc], s[OS.acc + 1] = ("acc_x_prev", "m/s", 1e-3), ("acc_y_prev", "m/s^2", 1e-2)
-    s[OS.median] = None  # ring index: a flag
+    s[_S_LPD], s[_S_LPD + 1] = ("lpd_x_prev", "m", 1e-3), ("lpd_y_prev", "m/s", 1e-3)
+    s[_S_ACC], s[_S_ACC + 1] = ("acc_x_prev", "m/s", 1e-3), ("acc_y_prev", "m/s^2", 1e-2)
+    s[_S_MED] = None  # ring index: a flag
     for i in range(MEDIAN_LEN):
-        s[OS.median + 1 + i] = (f"median_{i}", "m/s", 1e-3)
+        s[_S_MED + 1 + i] = (f"median_{i}", "m/s", 1e-3)
     for i in range(3):
-        s[OS.iir + i] = (f"pfilt_x{i + 1}", "Pa", 1e4)
-        s[OS.iir + 3 + i] = (f"pfilt_y{i + 1}", "Pa", 1e4)
+        s[_S_IIR + i] = (f"pfilt_x{i + 1}", "Pa", 1e4)
+        s[_S_IIR + 3 + i] = (f"pfilt_y{i + 1}", "Pa", 1e4)
     # the Kalman velocity observer's prediction s^- = [x1, x2, d] (velocity.estimator: observer)
-    s[OS.kalman], s[OS.kalman + 1], s[OS.kalman + 2] = ("kalman_x1", "m", 1e-3), ("kalman_x2", "m/s", 1e-3), \
+    s[_S_KAL], s[_S_KAL + 1], s[_S_KAL + 2] = ("kalman_x1", "m", 1e-3), ("kalman_x2", "m/s", 1e-3), \
         ("kalman_d", "N", 1.0)
     return tuple(s)
 

@@ -4,27 +4,22 @@
 sensors are off) and records row k of the backend's log; ``advance`` integrates to
 t_k+1 with RK4 in N substeps under the held command (or, with ``substeps: auto``, in
 substeps refined where the plant's right-hand side is discontinuous, hydrocli.model.plants.adaptive,
-which adds the signal ``substeps_used``).  The kernels are compiled per plant module
-(``for_plant``: they call the plant's own ``spool``, ``outputs``, ``command_applied`` and its
-integrator), so no kernel branches on which plant it runs.  The log follows the signal contract (hydrocli.model.signals): the measured channels under their MODEL.md names, then
+which adds the signal ``substeps_used``).  The log follows the signal contract (hydrocli.model.signals): the measured channels under their MODEL.md names, then
 the sim-only truths (``*_true``, friction, force, flow, command_applied).
 """
 
 from __future__ import annotations
-
-import types
 
 import numpy as np
 from numba import njit
 
 from hydrocli.backends import registry
 from hydrocli.model import sensors
-from hydrocli.model.kernels import Kernel, namespace
+from hydrocli.model.kernels import Kernel
 from hydrocli.model.layout import layout
-from hydrocli.model.plants import PLANTS, adaptive, integrator, pack
+from hydrocli.model.plants import MODELS, adaptive, integrator, pack
 from hydrocli.model.plants.initial import initial_state
-from hydrocli.model.plants.state import N_STATE, OUT, X
-from hydrocli.model.sensors import NoiseStream, Y, measure
+from hydrocli.model.sensors import NoiseStream, measure
 
 #: a sim run is declared diverged when |x1| or |PL| exceeds this multiple of x_max or Ps
 DIVERGENCE_FACTOR = 10.0
@@ -57,93 +52,76 @@ ROW = layout("SimRow", (s[0] for s in SIGNALS))
 _USED = len(SIGNALS)
 
 
-#: the divergence bounds (``SimBackend(bounds=...)``)
-BOUNDS = layout("Bounds", ("x1", "PL"))
+@njit(cache=True, inline="always")
+def sample_tick(k, model, x, p, cal, noise, nk0, u_sat, aux, y, log):
+    """Measure the state at t_k into y (with row k - nk0 of the noise block, which starts at tick
+    nk0) and record row k mod len(log) of the log; returns y.  ``SimBackend.sample`` and the
+    engine's compiled tick (hydrocli.run.engine.ticks) both call it."""
+    j = k - nk0
+    if j < 0 or j >= noise.shape[0]:
+        raise IndexError("sim: a tick outside the sensor-noise block")
+    nk = noise[j]
+    y[0] = measure(x[0], cal, nk, 0)
+    y[1] = measure(x[2], cal, nk, 1)
+    y[2] = measure(integrator.spool(model, x, p), cal, nk, 2)
+    y[3] = x[1]
+    row = log[k % log.shape[0]]
+    integrator.outputs(model, x, p, aux)
+    if model == integrator.DETAILED:  # the rate limiter's state, saturated, is what the valve sees at t_k
+        u_applied = min(max(x[5], -u_sat), u_sat)
+    else:  # reduced: the command held over the previous period
+        u_applied = x[5]
+    row[ROW.position] = y[0]
+    row[ROW.load_pressure] = y[1]
+    row[ROW.valve_position] = y[2]
+    row[ROW.position_true] = x[0]
+    row[ROW.velocity_true] = x[1]
+    row[ROW.load_pressure_true] = x[2]
+    row[ROW.valve_position_true] = integrator.spool(model, x, p)
+    row[ROW.command_applied] = u_applied
+    row[ROW.friction] = aux[0]
+    row[ROW.force] = aux[1]
+    row[ROW.flow] = aux[2]
+    return y
 
 
-def _make(it, au, ns):
-    """The backend's kernels for one plant (``it.plant``, its integrator ``it``, its substeps: auto
-    ``au``) into the namespace ``ns`` (hydrocli.model.kernels.namespace)."""
-    plant = it.plant
-
-    @njit(cache=True, inline="always")
-    def sample_tick(k, x, p, f, cal, noise, nk0, aux, y, log):
-        """Measure the state at t_k into y (with row k - nk0 of the noise block, which starts at tick
-        nk0) and record row k mod len(log) of the log; returns y.  ``SimBackend.sample`` and the
-        engine's compiled tick (hydrocli.run.engine.ticks) both call it."""
-        j = k - nk0
-        if j < 0 or j >= noise.shape[0]:
-            raise IndexError("sim: a tick outside the sensor-noise block")
-        nk = noise[j]
-        y[Y.position] = measure(x[X.x1], cal, nk, Y.position)
-        y[Y.load_pressure] = measure(x[X.PL], cal, nk, Y.load_pressure)
-        y[Y.valve_position] = measure(plant.spool(x, p, f), cal, nk, Y.valve_position)
-        y[Y.velocity] = x[X.x2]
-        row = log[k % log.shape[0]]
-        plant.outputs(x, p, f, aux)
-        row[ROW.position] = y[Y.position]
-        row[ROW.load_pressure] = y[Y.load_pressure]
-        row[ROW.valve_position] = y[Y.valve_position]
-        row[ROW.position_true] = x[X.x1]
-        row[ROW.velocity_true] = x[X.x2]
-        row[ROW.load_pressure_true] = x[X.PL]
-        row[ROW.valve_position_true] = plant.spool(x, p, f)
-        row[ROW.command_applied] = plant.command_applied(x, p, f)
-        row[ROW.friction] = aux[OUT.friction]
-        row[ROW.force] = aux[OUT.force]
-        row[ROW.flow] = aux[OUT.flow]
-        return y
-
-    @njit(cache=True, inline="always")
-    def advance_tick(k, u, x, p, f, T, N, work, bounds):
-        """Integrate one period under the held command u [V] (``apply(u); advance()``); 0 ok, 1
-        non-finite state, 2 beyond the divergence bounds (``SimBackend.fault_text``)."""
-        if not it.advance(x, u, p, f, T, N, work):
-            return 1
-        if abs(x[X.x1]) > bounds[BOUNDS.x1] or abs(x[X.PL]) > bounds[BOUNDS.PL]:
-            return 2
-        return 0
-
-    @njit(cache=True, inline="always")
-    def advance_auto_tick(k, u, x, p, f, T, ap, work, scratch, bounds, log):
-        """``advance_tick`` with substeps: auto (hydrocli.model.plants.adaptive); logs the substeps used in row k."""
-        used = au.advance(x, u, p, f, T, ap, work, scratch[0], scratch[1])
-        log[k % log.shape[0], _USED] = abs(used)
-        if used < 0:
-            return 1
-        if abs(x[X.x1]) > bounds[BOUNDS.x1] or abs(x[X.PL]) > bounds[BOUNDS.PL]:
-            return 2
-        return 0
-
-    ns.sample_tick, ns.advance_tick, ns.advance_auto_tick = sample_tick, advance_tick, advance_auto_tick
+@njit(cache=True, inline="always")
+def advance_tick(k, u, model, x, p, T, N, work, bounds):
+    """Integrate one period under the held command u [V] (``apply(u); advance()``); 0 ok, 1
+    non-finite state, 2 beyond the divergence bounds (``SimBackend.fault_text``)."""
+    if not integrator.advance(model, x, u, p, T, N, work):
+        return 1
+    if abs(x[0]) > bounds[0] or abs(x[2]) > bounds[1]:
+        return 2
+    return 0
 
 
-def for_plant(plant) -> types.ModuleType:
-    """The backend's kernels for the plant module ``plant``: a namespace with ``sample_tick``,
-    ``advance_tick`` and ``advance_auto_tick`` (made once per plant and process)."""
-    ns = namespace(__name__, plant.__name__.rsplit(".", 1)[-1])
-    if getattr(ns, "sample_tick", None) is None:
-        _make(integrator.for_plant(plant), adaptive.for_plant(plant), ns)
-    return ns
+@njit(cache=True, inline="always")
+def advance_auto_tick(k, u, model, x, p, T, ap, work, scratch, bounds, log):
+    """``advance_tick`` with substeps: auto (hydrocli.model.plants.adaptive); logs the substeps used in row k."""
+    used = adaptive.advance(model, x, u, p, T, ap, work, scratch[0], scratch[1])
+    log[k % log.shape[0], _USED] = abs(used)
+    if used < 0:
+        return 1
+    if abs(x[0]) > bounds[0] or abs(x[2]) > bounds[1]:
+        return 2
+    return 0
 
 
 class SimBackend:
     signals = SIGNALS
     kind = "sim"
 
-    def __init__(self, plant, p: np.ndarray, f: np.ndarray, x0: np.ndarray, T: float, substeps: int,
-                 cal: np.ndarray, noise: NoiseStream | np.ndarray, bounds: tuple[float, float],
+    def __init__(self, model: int, p: np.ndarray, x0: np.ndarray, T: float, substeps: int,
+                 cal: np.ndarray, noise: NoiseStream | np.ndarray, u_sat: float, bounds: tuple[float, float],
                  auto: np.ndarray | None = None):
-        """``plant``: the plant module (hydrocli.model.plants.PLANTS), ``p`` and ``f`` its parameter
-        vector and flags (its ``pack``).  ``noise``: the sensor noise, a ``NoiseStream`` drawn one block of ticks at a time
+        """``noise``: the sensor noise, a ``NoiseStream`` drawn one block of ticks at a time
         (the block is as long as the log block of ``begin``), or a pre-drawn (n, 3) table.
         ``bounds`` = (|x1| m, |PL| Pa) beyond which the run is declared diverged (the
         reduced model has no stroke or pressure clamp of its own).  ``auto``: the settings
         vector of substeps: auto (hydrocli.model.plants.adaptive.settings), or None for fixed N."""
-        self.plant = plant
-        self.kernels = for_plant(plant)
+        self.model = model
         self.p = p
-        self.f = f
         self.x = np.array(x0, dtype=np.float64)
         self.T = float(T)
         self.N = int(substeps)
@@ -151,16 +129,17 @@ class SimBackend:
         self.noise = noise
         self._nblock = np.zeros((NOISE_BLOCK, 3))
         self._nk0, self._nend = 0, -1  # the noise block holds ticks _nk0 .. _nend - 1 (none yet)
+        self.u_sat = float(u_sat)
         self.u = 0.0
-        self.y = np.zeros(len(Y))
-        self.aux = np.zeros(len(OUT))
-        self.work = np.zeros((5, N_STATE))
-        self.bounds = np.array(bounds, dtype=np.float64)  # laid out by BOUNDS
+        self.y = np.zeros(4)
+        self.aux = np.zeros(4)
+        self.work = np.zeros((5, integrator.N_STATE))
+        self.bounds = np.array(bounds, dtype=np.float64)
         self._loop = None
         self.auto, self._k = auto, 0
         if auto is not None:
             self.signals = SIGNALS + (adaptive.SIGNAL,)
-            self.scratch = np.zeros((2, N_STATE))
+            self.scratch = np.zeros((2, integrator.N_STATE))
         self.log = np.full((1, len(self.signals)), np.nan)
 
     def close_loop(self, loop) -> None:
@@ -171,7 +150,7 @@ class SimBackend:
         if self.auto is not None:
             raise ValueError("substeps: auto is for sampled timing; continuous timing integrates the "
                              "closed loop with a fixed N")
-        loop.bind(self.plant, self.x, self.p, self.f, self.T, self.N, self.bounds)
+        loop.bind(self.model, self.x, self.p, self.T, self.N, self.bounds)
         self._loop = loop
 
     def begin(self, n_ticks: int) -> np.ndarray:
@@ -197,8 +176,8 @@ class SimBackend:
     def sample(self, k: int) -> np.ndarray:
         if not self._nk0 <= k < self._nend:
             self._noise_for(k)
-        self.kernels.sample_tick(k, self.x, self.p, self.f, self.cal, self._nblock, self._nk0, self.aux, self.y,
-                                 self.log)
+        sample_tick(k, self.model, self.x, self.p, self.cal, self._nblock, self._nk0, self.u_sat, self.aux, self.y,
+                    self.log)
         self._k = k
         return self.y
 
@@ -209,11 +188,10 @@ class SimBackend:
         if self._loop is not None:
             code = self._loop.advance(self._k)
         elif self.auto is None:
-            code = self.kernels.advance_tick(self._k, self.u, self.x, self.p, self.f, self.T, self.N, self.work,
-                                             self.bounds)
+            code = advance_tick(self._k, self.u, self.model, self.x, self.p, self.T, self.N, self.work, self.bounds)
         else:
-            code = self.kernels.advance_auto_tick(self._k, self.u, self.x, self.p, self.f, self.T, self.auto, self.work,
-                                                  self.scratch, self.bounds, self.log)
+            code = advance_auto_tick(self._k, self.u, self.model, self.x, self.p, self.T, self.auto, self.work,
+                                     self.scratch, self.bounds, self.log)
         return None if code == 0 else self.fault_text(code)
 
     def fault_text(self, code: int) -> str:
@@ -223,8 +201,8 @@ class SimBackend:
             return "a tick outside the closed loop's reference table"
         if code == 1:
             return "diverged: the plant state became non-finite"
-        return (f"diverged: |x1| = {abs(self.x[X.x1]):.3g} m or |PL| = {abs(self.x[X.PL]):.3g} Pa beyond "
-                f"{self.bounds[BOUNDS.x1]:.3g} m / {self.bounds[BOUNDS.PL]:.3g} Pa")
+        return (f"diverged: |x1| = {abs(self.x[0]):.3g} m or |PL| = {abs(self.x[2]):.3g} Pa beyond "
+                f"{self.bounds[0]:.3g} m / {self.bounds[1]:.3g} Pa")
 
     def tick_kernels(self):
         """The backend's pieces of the engine's compiled tick: (sample, advance), each a
@@ -240,17 +218,18 @@ class SimBackend:
             block is the log block; a pre-drawn table, standalone use only, must cover the run)."""
             if not self._nk0 <= k0 < self._nend:
                 self._noise_for(k0)
-            return (self.x, self.p, self.f, self.cal, self._nblock, self._nk0, self.aux, self.y, self.log)
+            return (self.model, self.x, self.p, self.cal, self._nblock, self._nk0, self.u_sat, self.aux, self.y,
+                    self.log)
 
         if self._loop is not None:  # continuous timing: the closed loop's own kernel
             advance = self._loop.tick_kernel()
         elif self.auto is None:
-            advance = Kernel(self.kernels.__name__, "advance_tick", lambda k0: (
-                self.x, self.p, self.f, self.T, self.N, self.work, self.bounds))
+            advance = Kernel(__name__, "advance_tick", lambda k0: (self.model, self.x, self.p, self.T, self.N,
+                                                                   self.work, self.bounds))
         else:
-            advance = Kernel(self.kernels.__name__, "advance_auto_tick", lambda k0: (
-                self.x, self.p, self.f, self.T, self.auto, self.work, self.scratch, self.bounds, self.log))
-        return Kernel(self.kernels.__name__, "sample_tick", sample_args), advance
+            advance = Kernel(__name__, "advance_auto_tick", lambda k0: (
+                self.model, self.x, self.p, self.T, self.auto, self.work, self.scratch, self.bounds, self.log))
+        return Kernel(__name__, "sample_tick", sample_args), advance
 
     def stop(self) -> None:
         self.u = 0.0
@@ -267,10 +246,10 @@ def from_config(cfg, P) -> SimBackend:
     chans = cfg.sensors.channels()
     enabled = cfg.sensors.enabled
     sa = cfg.substeps_auto  # substeps: auto (None for a fixed N)
-    p, f = pack(cfg.plant.model, P, cfg.plant.valve, cfg.plant.spring)
     return SimBackend(
-        PLANTS[cfg.plant.model], p, f, initial_state(cfg, P), cfg.T, sa.base if sa else cfg.substeps,
-        sensors.pack(chans, enabled), NoiseStream(chans, enabled, cfg.seed),
+        MODELS[cfg.plant.model], pack(cfg.plant.model, P, cfg.plant.valve, cfg.plant.spring),
+        initial_state(cfg, P), cfg.T, sa.base if sa else cfg.substeps, sensors.pack(chans, enabled),
+        NoiseStream(chans, enabled, cfg.seed), P.u_sat,
         bounds=(DIVERGENCE_FACTOR * P.x_max, DIVERGENCE_FACTOR * P.Ps),
         auto=adaptive.settings(sa.base, sa.max, sa.tol, P) if sa else None)
 

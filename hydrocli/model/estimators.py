@@ -21,10 +21,8 @@ the state in place.  The arrays can be copied, stored or reset by the owner.
   true one) feeds back; inside their band the observer's estimate has less noise and lag than
   the LPD's (README "The velocity observer").
 
-``Observer`` chains them into the estimate vector the controllers read, laid out by ``Z``:
-``z = [x1 m, x2_hat m/s, x3_hat Pa, x4 m, a_hat m/s^2]``, from the measurement y laid out by
-hydrocli.model.sensors.Y; its parameters are laid out by ``OP``, its options are int64 flags laid
-out by ``OF``, its state by the blocks of ``OS``.
+``Observer`` chains them into the estimate vector the controllers read:
+``z = [x1 m, x2_hat m/s, x3_hat Pa, x4 m, a_hat m/s^2]``.
 """
 
 from __future__ import annotations
@@ -35,8 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from hydrocli.model.layout import layout, pack, pack_flags, segments
-from hydrocli.model.sensors import Y
+from hydrocli.model.layout import layout
 
 # ---------------------------------------------------------------- LPD
 
@@ -237,84 +234,81 @@ def kalman_step(ks, x1, PL, Ad, Bd, L):
 
 # ---------------------------------------------------------------- observer
 
-#: observer parameter vector: LPD, pressure filter (b, a), Kalman (Ad, Bd, L, A, k, x_s), the
-#: Kalman output roll-off (ob, oa) and the one on a_hat's input (ab, aa)
-OP = layout("ObserverParams", ("pole", "gain",
-                                "b0", "b1", "b2", "b3", "a0", "a1", "a2", "a3",
+#: observer parameter vector: LPD, median, velocity source, pressure filter (b, a), Kalman (Ad, Bd, L, A, k, x_s)
+OP = layout("ObserverParams", ("pole", "gain", "median", "velocity_true", "pressure_filter",
+                                "b0", "b1", "b2", "b3", "a0", "a1", "a2", "a3", "kalman",
                                 "Ad00", "Ad01", "Ad02", "Ad10", "Ad11", "Ad12", "Ad20", "Ad21", "Ad22",
                                 "Bd0", "Bd1", "Bd2", "L0", "L1", "L2", "area", "spring", "x_s",
+                                # Kalman options: force input from the filtered pressure, the
+                                # roll-off on its velocity (Butterworth b, a), the one on a_hat's input
+                                "kal_filtered_input", "kal_out", "kal_acc",
                                 "ob0", "ob1", "ob2", "ob3", "oa0", "oa1", "oa2", "oa3",
                                 "ab0", "ab1", "ab2", "ab3", "aa0", "aa1", "aa2", "aa3"))
+_POLE, _GAIN, _MEDIAN, _TRUEV, _PFILT, _B0, _KAL = OP.pole, OP.gain, OP.median, OP.velocity_true, \
+    OP.pressure_filter, OP.b0, OP.kalman
 N_OBS_PARAMS = len(OP)
-#: observer option flags: the median after the LPD, the true velocity, the pressure filter, the
-#: Kalman observer, its force input from the filtered pressure, its output roll-off, and a_hat
-#: from its own roll-off
-OF = layout("ObserverFlags", ("median", "velocity_true", "pressure_filter", "kalman", "kal_filtered_input",
-                              "kal_out", "kal_acc"))
-#: observer state: each filter's block
-OS = segments("ObserverState", (("lpd", 2), ("acc", 2), ("median", 1 + MEDIAN_LEN), ("iir", 6),
-                                ("kalman", 3),   # the Kalman prediction s^-
-                                ("out", 6),      # the Kalman output low-pass (direct form I, order <= 3)
-                                ("acf", 6)))     # the low-pass on a_hat's input (order 1)
-N_OBS_STATE = OS.size
-#: the estimates the controllers read (MODEL.md §4)
-Z = layout("Estimates", ("x1", "x2_hat", "x3_hat", "x4", "a_hat"))
-N_Z = len(Z)
-#: the observer's logged columns, the first of a controller's log (``Observer.signals``)
-OL = layout("ObserverLog", ("velocity_estimate", "pressure_estimate", "acceleration_estimate"))
+# observer state layout
+_S_LPD = 0          # 2
+_S_ACC = 2          # 2
+_S_MED = 4          # 1 + 9
+_S_IIR = 14         # 6
+_S_KAL = 20         # 3: the Kalman prediction s^-
+_S_OUT = 23         # 6: the Kalman output low-pass (direct form I, order <= 3)
+_S_ACF = 29         # 6: the low-pass on a_hat's input (order 1)
+N_OBS_STATE = 35
+N_Z = 5
 
 
 @njit(cache=True)
-def observe_init(op, of, st, y):
-    """Bumpless start of every filter from the first measurement y (laid out by Y)."""
-    lpd_init(st[OS.lpd:OS.lpd_end], y[Y.position])
+def observe_init(op, st, y):
+    """Bumpless start of every filter from the first measurement y = [x1, PL, xv, v_true]."""
+    lpd_init(st[_S_LPD:_S_LPD + 2], y[0])
     # a_hat differentiates x2_hat, which starts at 0 (LPD) or at the true velocity
-    lpd_init(st[OS.acc:OS.acc_end], y[Y.velocity] if of[OF.velocity_true] else 0.0)
-    median_init(st[OS.median:OS.median_end], 0.0)
-    iir_init(st[OS.iir:OS.iir_end], y[Y.load_pressure], op[OP.b0:OP.b3 + 1], op[OP.a0:OP.a3 + 1])
-    kalman_init(st[OS.kalman:OS.kalman_end], y[Y.position], y[Y.load_pressure], op[OP.area], op[OP.spring],
-                op[OP.x_s])
-    iir_init(st[OS.out:OS.out_end], 0.0, op[OP.ob0:OP.ob3 + 1], op[OP.oa0:OP.oa3 + 1])
-    iir_init(st[OS.acf:OS.acf_end], 0.0, op[OP.ab0:OP.ab3 + 1], op[OP.aa0:OP.aa3 + 1])
+    lpd_init(st[_S_ACC:_S_ACC + 2], y[3] if op[_TRUEV] > 0.5 else 0.0)
+    median_init(st[_S_MED:_S_MED + 1 + MEDIAN_LEN], 0.0)
+    iir_init(st[_S_IIR:_S_IIR + 6], y[1], op[_B0:_B0 + 4], op[_B0 + 4:_B0 + 8])
+    kalman_init(st[_S_KAL:_S_KAL + 3], y[0], y[1], op[OP.area], op[OP.spring], op[OP.x_s])
+    iir_init(st[_S_OUT:_S_OUT + 6], 0.0, op[OP.ob0:OP.ob3 + 1], op[OP.oa0:OP.oa3 + 1])
+    iir_init(st[_S_ACF:_S_ACF + 6], 0.0, op[OP.ab0:OP.ab3 + 1], op[OP.aa0:OP.aa3 + 1])
 
 
 @njit(cache=True)
-def observe_step(op, of, st, y, z, log, k):
-    """z (laid out by Z: x1, x2_hat, x3_hat, x4, a_hat) from y (laid out by Y: x1, PL, xv, v_true).
+def observe_step(op, st, y, z, log, k):
+    """z = [x1, x2_hat, x3_hat, x4, a_hat] from y = [x1, PL, xv, v_true].
 
     x2_hat is the LPD of x1 (then the optional median), the Kalman observer's estimate, or
     the true velocity;
     x3_hat is PL through the optional Butterworth; a_hat is the LPD of x2_hat (of the
     observer's velocity through its acceleration roll-off when that is on).
-    Writes (x2_hat, x3_hat, a_hat) to log[k, OL] when k is a row of the log.
+    Writes (x2_hat, x3_hat, a_hat) to log[k, 0:3] when k is a row of the log.
     """
-    x1 = y[Y.position]
-    v = lpd_step(st[OS.lpd:OS.lpd_end], x1, op[OP.pole], op[OP.gain])
-    if of[OF.median]:
-        v = median_step(st[OS.median:OS.median_end], v)
-    p = iir_step(st[OS.iir:OS.iir_end], y[Y.load_pressure], op[OP.b0:OP.b3 + 1], op[OP.a0:OP.a3 + 1])
-    if not of[OF.pressure_filter]:
-        p = y[Y.load_pressure]
+    x1 = y[0]
+    v = lpd_step(st[_S_LPD:_S_LPD + 2], x1, op[_POLE], op[_GAIN])
+    if op[_MEDIAN] > 0.5:
+        v = median_step(st[_S_MED:_S_MED + 1 + MEDIAN_LEN], v)
+    p = iir_step(st[_S_IIR:_S_IIR + 6], y[1], op[_B0:_B0 + 4], op[_B0 + 4:_B0 + 8])
+    if op[_PFILT] < 0.5:
+        p = y[1]
     va = 0.0
-    if of[OF.kalman]:
-        pin = p if of[OF.kal_filtered_input] else y[Y.load_pressure]
-        v, dh = kalman_step(st[OS.kalman:OS.kalman_end], x1, pin, op[OP.Ad00:OP.Ad22 + 1], op[OP.Bd0:OP.Bd2 + 1],
+    if op[_KAL] > 0.5:
+        pin = p if op[OP.kal_filtered_input] > 0.5 else y[1]
+        v, dh = kalman_step(st[_S_KAL:_S_KAL + 3], x1, pin, op[OP.Ad00:OP.Ad22 + 1], op[OP.Bd0:OP.Bd2 + 1],
                             op[OP.L0:OP.L2 + 1])
-        if of[OF.kal_acc]:  # a_hat from its own, lower roll-off of the observer's velocity
-            va = iir_step(st[OS.acf:OS.acf_end], v, op[OP.ab0:OP.ab3 + 1], op[OP.aa0:OP.aa3 + 1])
-        if of[OF.kal_out]:
-            v = iir_step(st[OS.out:OS.out_end], v, op[OP.ob0:OP.ob3 + 1], op[OP.oa0:OP.oa3 + 1])
-    if of[OF.velocity_true]:
-        v = y[Y.velocity]
-    z[Z.x1] = x1
-    z[Z.x2_hat] = v
-    z[Z.x3_hat] = p
-    z[Z.x4] = y[Y.valve_position]
-    z[Z.a_hat] = lpd_step(st[OS.acc:OS.acc_end], va if of[OF.kal_acc] else v, op[OP.pole], op[OP.gain])
+        if op[OP.kal_acc] > 0.5:  # a_hat from its own, lower roll-off of the observer's velocity
+            va = iir_step(st[_S_ACF:_S_ACF + 6], v, op[OP.ab0:OP.ab3 + 1], op[OP.aa0:OP.aa3 + 1])
+        if op[OP.kal_out] > 0.5:
+            v = iir_step(st[_S_OUT:_S_OUT + 6], v, op[OP.ob0:OP.ob3 + 1], op[OP.oa0:OP.oa3 + 1])
+    if op[_TRUEV] > 0.5:
+        v = y[3]
+    z[0] = x1
+    z[1] = v
+    z[2] = p
+    z[3] = y[2]
+    z[4] = lpd_step(st[_S_ACC:_S_ACC + 2], va if op[OP.kal_acc] > 0.5 else v, op[_POLE], op[_GAIN])
     if 0 <= k < log.shape[0]:
-        log[k, OL.velocity_estimate] = v
-        log[k, OL.pressure_estimate] = p
-        log[k, OL.acceleration_estimate] = z[Z.a_hat]
+        log[k, 0] = v
+        log[k, 1] = p
+        log[k, 2] = z[4]
 
 
 @dataclass(frozen=True)
@@ -341,41 +335,41 @@ class ObserverConfig:
         m, k, A, _ = self.model
         return kalman_design(m, k, A, T, self.position_noise, self.force_walk)
 
-    def pack(self, T: float) -> tuple[np.ndarray, np.ndarray]:
-        """(parameter vector laid out by OP, flags laid out by OF) at period T [s]."""
-        vals = {n: 0.0 for n in OP._fields}
-        vals["pole"], vals["gain"] = lpd_coefficients(self.cutoff, T)
+    def pack(self, T: float) -> np.ndarray:
+        op = np.zeros(N_OBS_PARAMS)
+        op[_POLE], op[_GAIN] = lpd_coefficients(self.cutoff, T)
+        op[_MEDIAN] = float(self.median and self.velocity == "lpd")
+        op[_TRUEV] = float(self.velocity == "true")
+        op[_PFILT] = float(self.pressure_filter)
         if self.pressure_filter:
             b, a = butter_coefficients(3, self.pressure_cutoff, 1.0 / T)
         else:  # unused (the filter runs but its output is not read): a pass-through
             b, a = np.array([1.0, 0.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0, 0.0])
-        for i in range(4):
-            vals[f"b{i}"], vals[f"a{i}"] = b[i], a[i]
+        op[_B0:_B0 + 4] = b
+        op[_B0 + 4:_B0 + 8] = a
         m, k, A, x_s = self.model
-        vals["area"], vals["spring"], vals["x_s"] = A, k, x_s
+        op[OP.area], op[OP.spring], op[OP.x_s] = A, k, x_s
         ob, oa = np.zeros(4), np.zeros(4)
         ob[0] = oa[0] = 1.0  # the observer's output filters: pass-throughs unless a roll-off is asked for
-        ab, aa = ob.copy(), oa.copy()
-        kalman = self.velocity == "observer"
-        if kalman:
+        op[OP.ob0:OP.ob3 + 1], op[OP.oa0:OP.oa3 + 1] = ob, oa
+        op[OP.ab0:OP.ab3 + 1], op[OP.aa0:OP.aa3 + 1] = ob, oa
+        if self.velocity == "observer":
             kd = self.kalman(T)
-            for i in range(3):
-                for j in range(3):
-                    vals[f"Ad{i}{j}"] = kd.Ad[i, j]
-                vals[f"Bd{i}"], vals[f"L{i}"] = kd.Bd[i], kd.L[i]
+            op[_KAL] = 1.0
+            op[OP.Ad00:OP.Ad22 + 1] = kd.Ad.ravel()
+            op[OP.Bd0:OP.Bd2 + 1] = kd.Bd
+            op[OP.L0:OP.L2 + 1] = kd.L
+            op[OP.kal_filtered_input] = float(self.force_input == "filtered" and self.pressure_filter)
+            op[OP.kal_out] = float(self.output_cutoff > 0.0)
             if self.output_cutoff > 0.0:
                 b, a = butter_coefficients(self.output_order, self.output_cutoff / (2.0 * math.pi), 1.0 / T)
                 ob[:b.size], oa[:a.size] = b, a
+            op[OP.ob0:OP.ob3 + 1], op[OP.oa0:OP.oa3 + 1] = ob, oa
+            op[OP.kal_acc] = float(self.acceleration_cutoff > 0.0)
             if self.acceleration_cutoff > 0.0:
                 b, a = butter_coefficients(1, self.acceleration_cutoff / (2.0 * math.pi), 1.0 / T)
-                ab[:2], aa[:2] = b, a
-        for i in range(4):
-            vals[f"ob{i}"], vals[f"oa{i}"], vals[f"ab{i}"], vals[f"aa{i}"] = ob[i], oa[i], ab[i], aa[i]
-        flags = dict(median=self.median and self.velocity == "lpd", velocity_true=self.velocity == "true",
-                     pressure_filter=self.pressure_filter, kalman=kalman,
-                     kal_filtered_input=kalman and self.force_input == "filtered" and self.pressure_filter,
-                     kal_out=kalman and self.output_cutoff > 0.0, kal_acc=kalman and self.acceleration_cutoff > 0.0)
-        return pack(OP, vals), pack_flags(OF, flags)
+                op[OP.ab0:OP.ab0 + 2], op[OP.aa0:OP.aa0 + 2] = b, a
+        return op
 
 
 class Observer:
@@ -389,16 +383,16 @@ class Observer:
 
     def __init__(self, cfg: ObserverConfig, T: float):
         self.cfg = cfg
-        self.params, self.flags = cfg.pack(T)
+        self.params = cfg.pack(T)
         self.state = np.zeros(N_OBS_STATE)
         self.z = np.zeros(N_Z)
 
     def init(self, y: np.ndarray) -> None:
-        observe_init(self.params, self.flags, self.state, y)
+        observe_init(self.params, self.state, y)
 
     def step(self, y: np.ndarray, log: np.ndarray, k: int) -> np.ndarray:
-        """z from y; the three estimates go to log[k, OL]."""
-        observe_step(self.params, self.flags, self.state, y, self.z, log, k)
+        """z from y; the three estimates go to log[k, 0:3]."""
+        observe_step(self.params, self.state, y, self.z, log, k)
         return self.z
 
 

@@ -40,7 +40,6 @@ import os
 import re
 import sys
 import tempfile
-import types
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -267,29 +266,6 @@ def setup_cache(version: str) -> None:
         then(caching)
     elif not any(isinstance(h, _AfterNumbaCaching) for h in sys.meta_path):
         sys.meta_path.insert(0, _AfterNumbaCaching(then))
-
-
-# ---------------------------------------------------------------- kernels made per plant
-
-
-def namespace(owner: str, key: str) -> types.ModuleType:
-    """The module object ``<owner>.<key>`` (made once, registered in ``sys.modules``) that holds
-    the kernels module ``owner`` compiles for one part, e.g. hydrocli.backends.sim.detailed.
-
-    A kernel made for one plant is a closure, and numba caches a closure keyed by a hash of what
-    it closes over: a module is hashed by its name, a kernel by a new id in every process (so a
-    closure over a kernel would compile again in every process).  So per-part kernels close over
-    modules only, this namespace and the plant's module, and call each other through them
-    (``ns.advance``).  The namespace's ``__file__`` is the owner's, whose ``module_key`` covers
-    every module the owner imports (the plants among them), so an edit to a plant recompiles the
-    kernels made for it.  The compiled tick imports them from here like any module's kernels."""
-    name = f"{owner}.{key}"
-    ns = sys.modules.get(name)
-    if ns is None:
-        ns = types.ModuleType(name, f"kernels of {owner} made for {key}")
-        ns.__file__ = sys.modules[owner].__file__
-        sys.modules[name] = ns
-    return ns
 
 
 # ---------------------------------------------------------------- the compiled tick

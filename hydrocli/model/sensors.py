@@ -18,16 +18,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from hydrocli.model.layout import layout, pack as layout_pack
-
 #: Measured channels, in the order of the measurement vector y.  ``velocity`` is
 #: not a sensor: the sim backend fills it with the plant's true velocity (for
 #: ``controller.velocity.estimator: true``); a rig backend fills NaN.
 CHANNELS = ("position", "load_pressure", "valve_position", "velocity")
-#: the measurement vector y a backend hands the controller (``y[Y.position]``, ...)
-Y = layout("Measurement", CHANNELS)
-#: columns of a channel's row in the calibration array (``pack``)
-CAL = layout("Calibration", ("gain", "offset", "lsb", "code_min", "code_max"))
 UNITS = {"position": "m", "load_pressure": "Pa", "valve_position": "m", "velocity": "m/s"}
 N_MEASURED = 3
 
@@ -63,14 +57,12 @@ DEFAULT_CHANNELS = {
 
 
 def pack(channels: dict[str, Channel], enabled: bool) -> np.ndarray:
-    """(3, 5) array: row Y.<channel> of each measured channel laid out by CAL (gain, offset, lsb,
-    code_min, code_max); gain 0 = ideal."""
-    out = np.zeros((N_MEASURED, len(CAL)))
-    for name in CHANNELS[:N_MEASURED]:
+    """(3, 5) array of [gain, offset, lsb, code_min, code_max] per channel; gain 0 = ideal."""
+    out = np.zeros((N_MEASURED, 5))
+    for i, name in enumerate(CHANNELS[:N_MEASURED]):
         ch = channels[name]
         half = 2 ** (ch.bits - 1)
-        out[getattr(Y, name)] = layout_pack(CAL, dict(gain=ch.gain if enabled else 0.0, offset=ch.offset, lsb=ch.lsb,
-                                                      code_min=-half, code_max=half - 1))
+        out[i] = (ch.gain if enabled else 0.0, ch.offset, ch.lsb, -half, half - 1)
     return out
 
 
@@ -113,16 +105,16 @@ def noise_table(channels: dict[str, Channel], enabled: bool, n_ticks: int, seed:
 
 @njit(cache=True)
 def measure(x_true, cal, noise, i):
-    """Measured SI value of channel i (Y.<channel>) for true value x_true (see module docstring)."""
-    gain = cal[i, CAL.gain]
+    """Measured SI value of channel i for true value x_true (see module docstring)."""
+    gain = cal[i, 0]
     if gain == 0.0:
         return x_true
-    offset = cal[i, CAL.offset]
-    lsb = cal[i, CAL.lsb]
+    offset = cal[i, 1]
+    lsb = cal[i, 2]
     v = (x_true - offset) / gain + noise[i]
     code = np.floor(v / lsb + 0.5)
-    if code < cal[i, CAL.code_min]:
-        code = cal[i, CAL.code_min]
-    elif code > cal[i, CAL.code_max]:
-        code = cal[i, CAL.code_max]
+    if code < cal[i, 3]:
+        code = cal[i, 3]
+    elif code > cal[i, 4]:
+        code = cal[i, 4]
     return gain * (code * lsb) + offset

@@ -38,8 +38,7 @@ from hydrocli.backends.drivers.virtual import BAD_OP, OK, OP_HELLO, OP_READ, OP_
 # meet hydrocli.config half-made: the config imports it, and it imports hydrocli.core.schema)
 from hydrocli.config import DaqBackendConfig, from_yaml_text
 from hydrocli.model import sensors
-from hydrocli.model.plants import PLANTS, integrator, pack
-from hydrocli.model.plants.state import X
+from hydrocli.model.plants import MODELS, integrator, pack
 from hydrocli.model.plants.initial import initial_state
 
 clock = time.perf_counter
@@ -55,11 +54,10 @@ class Rig:
     """The simulated rig: plant state, held command, sensor model, watchdog, faults."""
 
     def __init__(self, cfg, log_path: str | None = None, quiet: bool = False):
-        self.plant = PLANTS[cfg.plant.model]
-        self._measured = (X.x1, X.PL)  # the state slots the position and pressure channels read
-        self._advance, self._measure = integrator.for_plant(self.plant).advance, sensors.measure
+        self._integrator, self._measure = integrator, sensors.measure
         P = cfg.plant.parameters()
-        self.p, self.f = pack(cfg.plant.model, P, cfg.plant.valve, cfg.plant.spring)
+        self.model = MODELS[cfg.plant.model]
+        self.p = pack(cfg.plant.model, P, cfg.plant.valve, cfg.plant.spring)
         self.x0 = initial_state(cfg, P)
         self.x = self.x0.copy()
         self.work = np.zeros((5, integrator.N_STATE))
@@ -95,20 +93,20 @@ class Rig:
     def integrate(self, now: float) -> None:
         n = int((now - self.t_wall) / self.h)
         if n > 0:
-            self._advance(self.x, self.u, self.p, self.f, n * self.h, n, self.work)
+            self._integrator.advance(self.model, self.x, self.u, self.p, n * self.h, n, self.work)
             self.t_wall += n * self.h
             self.t_plant += n * self.h
 
     def warm_up(self) -> None:
         """Compile (or load from the cache) the plant and sensor kernels before anyone connects."""
         x = self.x.copy()
-        self._advance(x, self.u, self.p, self.f, self.h, 1, self.work)
+        self._integrator.advance(self.model, x, self.u, self.p, self.h, 1, self.work)
         self.volts(0.0)
         self.t_wall = clock()
 
     def volts(self, t_session: float) -> tuple[float, float, float]:
         self.noise[:] = self.rng.standard_normal(3) * self.sd
-        true = (self.x[self._measured[0]], self.x[self._measured[1]], self.plant.spool(self.x, self.p, self.f))
+        true = (self.x[0], self.x[2], self._integrator.spool(self.model, self.x, self.p))
         out = []
         for i in range(3):
             si = self._measure(true[i], self.cal, self.noise, i)

@@ -44,8 +44,8 @@ from numba import njit
 from pydantic import Field, model_validator
 
 from hydrocli.model.controllers.base import Controller, register
-from hydrocli.model.estimators import Z, lpd_coefficients, observe_step
-from hydrocli.model.layout import layout, pack, pack_flags
+from hydrocli.model.estimators import lpd_coefficients, observe_step
+from hydrocli.model.layout import layout, pack
 from hydrocli.core.schema import PressureFilterConfig, Strict, VelocityConfig
 
 # ---------------------------------------------------------------- config
@@ -157,14 +157,11 @@ def controller_model(cfg, plant) -> ControllerModel:
 #: parameter vector of the law (names, not positions)
 BS = layout("BacksteppingParams", (
     "alpha", "beta", "gamma", "tau", "K", "Ps", "A", "k", "m", "x_s", "k3", "k4", "r34", "g_min",
-    "d_pole", "d_gain", "d_max", "d_cut", "ff_offset", "ff_slope", "ff_high", "ff_vmax",
-    "rho_g", "g_lo", "g_hi", "T", "g0", "x4_max",
+    "d_pole", "d_gain", "d_max", "d_cut", "ff", "ff_offset", "ff_slope", "ff_high", "ff_vmax",
+    "force", "estimate", "adapt", "rho_g", "g_lo", "g_hi", "directional", "T", "g0", "freeze", "x4_max",
     # reciprocals, so the law (evaluated 40 times a tick under continuous timing) divides less
     "inv_A", "inv_K", "tau_over_K", "inv_rho_g"))
 N_PARAMS = len(BS)
-#: the law's options (int64 flags): force tracking, with force_feedback: estimate, the friction
-#: feed-forward, adaptation, directional estimates, gamma_hat frozen beyond the spool stroke
-BF = layout("BacksteppingFlags", ("force", "estimate", "ff", "adapt", "directional", "freeze"))
 #: sampled-timing state; phase (0 pre-phase, 1 tracking) and side are the supervisor's
 CS = layout("BacksteppingState", ("init", "x4d_prev", "x4d_rate", "g_up", "g_low", "phase", "side"))
 N_STATE = len(CS)
@@ -215,7 +212,7 @@ def friction_feedforward(v, offset, slope, high, v_max):
 # x4d' from a discrete LPD of x4d, the continuous loop from a continuous LPD state.
 
 @njit(cache=True, error_model="numpy")
-def desired_pressure(cp, bf, x1, x2, x3, a, r, r_dot):
+def desired_pressure(cp, x1, x2, x3, a, r, r_dot):
     """(x3c, x3d, x3d', Ff_hat): the tracked variable, its desired value and rate, the feed-forward.
 
     Pressure tracking: x3c = x3, x3d = P_ref + Ff_hat/A.  Force tracking with
@@ -224,15 +221,15 @@ def desired_pressure(cp, bf, x1, x2, x3, a, r, r_dot):
     feed-forward's own derivative (dFf_hat/dv)*a_hat (C code ``dx3des``).
     """
     iA = cp[BS.inv_A]
-    if bf[BF.force] and bf[BF.estimate]:
+    if cp[BS.force] > 0.5 and cp[BS.estimate] > 0.5:
         x3c = (cp[BS.k] * (x1 - cp[BS.x_s]) + cp[BS.m] * a) * iA
         return x3c, r * iA, r_dot * iA, 0.0
     ff = 0.0
     dff = 0.0
-    if bf[BF.ff]:
+    if cp[BS.ff] > 0.5:
         ff, slope = friction_feedforward(x2, cp[BS.ff_offset], cp[BS.ff_slope], cp[BS.ff_high], cp[BS.ff_vmax])
         dff = slope * a
-    if bf[BF.force]:
+    if cp[BS.force] > 0.5:
         return x3, (r + ff) * iA, (r_dot + dff) * iA, ff
     return x3, r + ff * iA, r_dot + dff * iA, ff
 
@@ -258,18 +255,18 @@ def valve_command(cp, x4, x4d, dx4d, e3, g, g3p):
 
 
 @njit(cache=True, error_model="numpy")
-def gamma_rate(cp, bf, e3, e4, num, g, g3p, x4d):
+def gamma_rate(cp, e3, e4, num, g, g3p, x4d):
     """gamma_hat' of eq. 5.35 = (rho3/rho_gamma)*e3*(num/g + g3'*e4) (0 while frozen)."""
-    if bf[BF.freeze] and abs(x4d) > cp[BS.x4_max]:
+    if cp[BS.freeze] > 0.5 and abs(x4d) > cp[BS.x4_max]:
         return 0.0
     return (e3 * cp[BS.inv_rho_g]) * (num / g + g3p * e4)
 
 
 @njit(cache=True, error_model="numpy")
-def law_front(cp, bf, x1, x2, x3, x4, a, r, r_dot, g):
+def law_front(cp, x1, x2, x3, x4, a, r, r_dot, g):
     """The law up to x4d, from the estimates the controller sees (both timings):
     (x3d, x3d', Ff_hat, e3, x4d, num, g3')."""
-    x3c, x3d, dx3d, ff = desired_pressure(cp, bf, x1, x2, x3, a, r, r_dot)
+    x3c, x3d, dx3d, ff = desired_pressure(cp, x1, x2, x3, a, r, r_dot)
     e3 = x3c - x3d
     x4d, num, g3p = valve_desired(cp, x2, x3, x4, e3, dx3d, g)
     return x3d, dx3d, ff, e3, x4d, num, g3p
@@ -310,29 +307,28 @@ def log_law(row, c0, cp, x1, a, x3d, dx3d, x4d, dx4d, e3, e4, t_x4, t_dx4d, t_k4
 
 
 @njit(cache=True)
-def tracking_step(cp, bf, cs, z, r, r_dot, log, k, c0):
+def tracking_step(cp, cs, z, r, r_dot, log, k, c0):
     """One sampled tick of (adaptive) backstepping; returns u [V], writes log[k, c0:c0+N_LAW(+2)].
 
-    z laid out by hydrocli.model.estimators.Z (x1, x2_hat, x3_hat, x4, a_hat); r, r_dot: pressure
-    [Pa] or force [N] reference.
+    z = [x1, x2_hat, x3_hat, x4, a_hat]; r, r_dot: pressure [Pa] or force [N] reference.
     x4d' is the LPD of x4d (bumpless start at the first tracking tick); gamma_hat is
     Euler-integrated once per tick and projected.
     """
-    x1 = z[Z.x1]
-    x2 = z[Z.x2_hat]
-    x3 = z[Z.x3_hat]
-    x4 = z[Z.x4]
-    a = z[Z.a_hat]
+    x1 = z[0]
+    x2 = z[1]
+    x3 = z[2]
+    x4 = z[3]
+    a = z[4]
     up = x4 >= 0.0
-    directional = bf[BF.directional]
-    if bf[BF.adapt]:
+    directional = cp[BS.directional] > 0.5
+    if cp[BS.adapt] > 0.5:
         if cs[CS.init] < 0.5:
             cs[CS.g_up] = cp[BS.g0]
             cs[CS.g_low] = cp[BS.g0]
         g = cs[CS.g_low] if directional and not up else cs[CS.g_up]
     else:
         g = cp[BS.gamma]
-    x3d, dx3d, ff, e3, x4d, num, g3p = law_front(cp, bf, x1, x2, x3, x4, a, r, r_dot, g)
+    x3d, dx3d, ff, e3, x4d, num, g3p = law_front(cp, x1, x2, x3, x4, a, r, r_dot, g)
     if cs[CS.init] < 0.5:
         cs[CS.x4d_prev] = x4d
         cs[CS.x4d_rate] = 0.0
@@ -345,8 +341,8 @@ def tracking_step(cp, bf, cs, z, r, r_dot, log, k, c0):
     # the log shows the estimates used at t_k, i.e. before this tick's update
     g_up = cs[CS.g_up]
     g_low = cs[CS.g_low]
-    if bf[BF.adapt]:
-        gn = g + cp[BS.T] * gamma_rate(cp, bf, e3, e4, num, g, g3p, x4d)
+    if cp[BS.adapt] > 0.5:
+        gn = g + cp[BS.T] * gamma_rate(cp, e3, e4, num, g, g3p, x4d)
         gn = min(max(gn, cp[BS.g_lo]), cp[BS.g_hi])
         if directional and not up:
             cs[CS.g_low] = gn
@@ -363,28 +359,28 @@ SV = layout("SupervisorParams", ("target", "timeout", "gain", "limit"))
 
 
 @njit(cache=True, inline="always")
-def supervised_law(cp, bf, cs, sv, k, z, r, r_dot, log, row, c0):
+def supervised_law(cp, cs, sv, k, z, r, r_dot, log, row, c0):
     """u at tick k from the estimates z: the supervisor's position regulation
     u = clip(gain*(target - x1), +/-limit) while in phase 0, until the target is reached or
     ``timeout`` passes (that tick already tracks: bumpless, see ``tracking_step``); then
     ``tracking_step``."""
     if cs[CS.phase] == 0.0:
-        err = sv[SV.target] - z[Z.x1]
+        err = sv[SV.target] - z[0]
         if k * cp[BS.T] >= sv[SV.timeout] or err * cs[CS.side] <= 0.0:
             cs[CS.phase] = 1.0
         else:
             log[row, c0 + LAW.phase] = 0.0
             return min(max(sv[SV.gain] * err, -sv[SV.limit]), sv[SV.limit])
-    return tracking_step(cp, bf, cs, z, r, r_dot, log, row, c0)
+    return tracking_step(cp, cs, z, r, r_dot, log, row, c0)
 
 
 @njit(cache=True, inline="always")
-def sampled_tick(k, y, r, r_dot, op, of, ost, z, cp, bf, cs, sv, log, c0):
+def sampled_tick(k, y, r, r_dot, op, ost, z, cp, cs, sv, log, c0):
     """``step`` of sampled timing in one kernel: the observer, then ``supervised_law``; logs row
     k mod len(log)."""
     row = k % log.shape[0]
-    observe_step(op, of, ost, y, z, log, row)
-    return supervised_law(cp, bf, cs, sv, k, z, r, r_dot, log, row, c0)
+    observe_step(op, ost, y, z, log, row)
+    return supervised_law(cp, cs, sv, k, z, r, r_dot, log, row, c0)
 
 
 # ---------------------------------------------------------------- controllers
@@ -407,15 +403,14 @@ class _Tracking(Controller):
         vals = dict(alpha=m.alpha, beta=m.beta, gamma=m.gamma, tau=m.tau, K=m.K, Ps=m.Ps, A=m.A, k=m.k, m=m.m,
                     x_s=m.x_s, k3=g.k3, k4=g.k4, r34=g.rho3_over_rho4, g_min=cfg.g3_floor, d_pole=d_pole,
                     d_gain=d_gain, d_max=cfg.x4d_rate_limit, d_cut=cfg.x4d_cutoff,
-                    ff_offset=ff.offset, ff_slope=ff.slope, ff_high=ff.high, ff_vmax=ff.v_max, T=T, x4_max=m.x4_max,
+                    ff=float(not estimate if ff.enabled is None else ff.enabled), ff_offset=ff.offset, ff_slope=ff.slope,
+                    ff_high=ff.high, ff_vmax=ff.v_max, force=float(force), estimate=float(estimate),
+                    adapt=float(ad is not None), T=T, x4_max=m.x4_max,
                     rho_g=ad.rho_gamma_over_rho3 if ad else 1.0, g0=ad.gamma0 * m.gamma if ad else m.gamma,
-                    g_lo=ad.gamma_min * m.gamma if ad else m.gamma, g_hi=ad.gamma_max * m.gamma if ad else m.gamma)
+                    g_lo=ad.gamma_min * m.gamma if ad else m.gamma, g_hi=ad.gamma_max * m.gamma if ad else m.gamma,
+                    directional=float(bool(ad and ad.directional)), freeze=float(bool(ad and ad.freeze_beyond_stroke)))
         vals.update(inv_A=1.0 / m.A, inv_K=1.0 / m.K, tau_over_K=m.tau / m.K, inv_rho_g=1.0 / vals["rho_g"])
         self.params = pack(BS, vals)
-        self.flags = pack_flags(BF, dict(
-            force=force, estimate=estimate, ff=bool(not estimate if ff.enabled is None else ff.enabled),
-            adapt=ad is not None, directional=bool(ad and ad.directional),
-            freeze=bool(ad and ad.freeze_beyond_stroke)))
         self.state = np.zeros(N_STATE)
         sv = cfg.supervisor
         self._sup = sv if sv.enabled else None
@@ -478,19 +473,19 @@ class _Tracking(Controller):
         if self._continuous is not None:  # timing: continuous
             return self._continuous.step(k, y, r, r_dot, self.log, self._n_obs)
         ob = self.observer  # observer and law: one compiled call, the compiled tick's own kernel
-        return sampled_tick(k, y, r, r_dot, ob.params, ob.flags, ob.state, ob.z, self.params, self.flags, self.state,
-                            self.sv, self.log, self._n_obs)
+        return sampled_tick(k, y, r, r_dot, ob.params, ob.state, ob.z, self.params, self.state, self.sv, self.log,
+                            self._n_obs)
 
     def _law(self, k, z, r, r_dot, log, row):
-        return supervised_law(self.params, self.flags, self.state, self.sv, k, z, r, r_dot, log, row, self._n_obs)
+        return supervised_law(self.params, self.state, self.sv, k, z, r, r_dot, log, row, self._n_obs)
 
     def _tick_kernel(self):
         from hydrocli.model.kernels import Kernel
 
         if self._continuous is not None:
             return self._continuous.tick_kernel(self._n_obs)
-        return Kernel(__name__, "sampled_tick", lambda k0: (*self._observer_args(), self.params, self.flags,
-                                                            self.state, self.sv, self.log, self._n_obs))
+        return Kernel(__name__, "sampled_tick", lambda k0: (*self._observer_args(), self.params, self.state,
+                                                            self.sv, self.log, self._n_obs))
 
 
 @register

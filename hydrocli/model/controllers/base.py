@@ -2,8 +2,7 @@
 
 A controller owns the estimator chain it reads through (``Observer``: velocity
 by LPD + median or the true velocity, pressure optionally low-passed), so the
-engine hands it only the raw measurement ``y = [x1 m, PL Pa, xv m, v_true m/s]`` (laid out by
-hydrocli.model.sensors.Y)
+engine hands it only the raw measurement ``y = [x1 m, PL Pa, xv m, v_true m/s]``
 and the reference (r, r') at tick k.  ``step`` returns the command u [V] and
 writes its internals into row k of its log (``begin``), named by ``self.signals``.
 
@@ -128,7 +127,7 @@ class Controller:
     def _observer_args(self) -> tuple:
         """The observer's arrays, the first trailing arguments of a controller's tick kernel."""
         ob = self.observer
-        return (ob.params, ob.flags, ob.state, ob.z)
+        return (ob.params, ob.state, ob.z)
 
     def _law(self, k: int, z: np.ndarray, r: float, r_dot: float, log: np.ndarray, row: int) -> float:
         """u_k from the estimates z at tick k; write the law's internals to log[row, n_obs:]."""

@@ -18,36 +18,25 @@ the command limit, then passes the plant's input stage (rate limiter from the
 limiter's state at the substep start, amplifier saturation).  Sensors, quantisation
 and the ZOH do not apply.  At t_k the controller's ``step`` evaluates the same law on the
 current augmented state, for the logged command and internals.
-
-The closed loop's kernels (``advance_closed``) are compiled per plant module (``for_plant``):
-they call the plant's own ``limited_input``, ``derivatives``, ``constrain`` and ``spool``.
 """
 
 from __future__ import annotations
 
 import math
 
-import types
-
 import numpy as np
 from numba import njit
 
-from hydrocli.model.controllers.backstepping import BF, BS, LAW, N_LAW, _clip, gamma_rate, law_front, log_law, valve_command
-from hydrocli.model.estimators import OL
-from hydrocli.model.kernels import namespace
-from hydrocli.model.layout import layout, pack, pack_flags
+from hydrocli.model.controllers.backstepping import BS, LAW, N_LAW, _clip, gamma_rate, law_front, log_law, valve_command
+from hydrocli.model.layout import layout, pack
 from hydrocli.model.plants import integrator
-from hydrocli.model.plants.state import N_STATE, X
-from hydrocli.model.sensors import Y
 
 #: the controller's continuous states
 CT = layout("ContinuousState", ("xi_v", "xi_a", "xf0", "xf1", "xf2", "eta", "g_up", "g_low"))
 N_CT = len(CT)
 #: parameters of the continuous filters
-CC = layout("ContinuousParams", ("a", "Af00", "Af01", "Af02", "Af10", "Af11", "Af12",
+CC = layout("ContinuousParams", ("a", "true_v", "pfilt", "Af00", "Af01", "Af02", "Af10", "Af11", "Af12",
                                  "Af20", "Af21", "Af22", "Bf0", "Bf1", "Bf2", "Cf0", "Cf1", "Cf2", "Df"))
-#: their options (int64 flags): the true velocity instead of the LPD, the pressure low-pass
-CF = layout("ContinuousFlags", ("true_v", "pfilt"))
 
 
 def butter_state_space(cutoff_hz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
@@ -60,7 +49,7 @@ def butter_state_space(cutoff_hz: float) -> tuple[np.ndarray, np.ndarray, np.nda
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def law_continuous(cp, bf, cc, cf, xc, x1, x2_true, PL, x4, r, r_dot, dxc):
+def law_continuous(cp, cc, xc, x1, x2_true, PL, x4, r, r_dot, dxc):
     """The law at one instant from the plant's (x1, x2, PL, x4) and the controller states xc.
 
     Writes the states' derivatives into dxc; returns u [V] first, then the internals
@@ -69,10 +58,10 @@ def law_continuous(cp, bf, cc, cf, xc, x1, x2_true, PL, x4, r, r_dot, dxc):
     a_c = cc[CC.a]
     lpd_v = a_c * (x1 - xc[CT.xi_v])
     dxc[CT.xi_v] = lpd_v
-    v = x2_true if cf[CF.true_v] else lpd_v
+    v = x2_true if cc[CC.true_v] > 0.5 else lpd_v
     acc = a_c * (v - xc[CT.xi_a])
     dxc[CT.xi_a] = acc
-    if cf[CF.pfilt]:
+    if cc[CC.pfilt] > 0.5:
         f0, f1, f2 = xc[CT.xf0], xc[CT.xf1], xc[CT.xf2]
         p = cc[CC.Df] * PL + cc[CC.Cf0] * f0 + cc[CC.Cf1] * f1 + cc[CC.Cf2] * f2
         dxc[CT.xf0] = cc[CC.Af00] * f0 + cc[CC.Af01] * f1 + cc[CC.Af02] * f2 + cc[CC.Bf0] * PL
@@ -84,20 +73,20 @@ def law_continuous(cp, bf, cc, cf, xc, x1, x2_true, PL, x4, r, r_dot, dxc):
         dxc[CT.xf1] = 0.0
         dxc[CT.xf2] = 0.0
     up = x4 >= 0.0
-    directional = bf[BF.directional]
-    if bf[BF.adapt]:
+    directional = cp[BS.directional] > 0.5
+    if cp[BS.adapt] > 0.5:
         g = xc[CT.g_low] if directional and not up else xc[CT.g_up]
     else:
         g = cp[BS.gamma]
-    x3d, dx3d, ff, e3, x4d, num, g3p = law_front(cp, bf, x1, v, p, x4, acc, r, r_dot, g)
+    x3d, dx3d, ff, e3, x4d, num, g3p = law_front(cp, x1, v, p, x4, acc, r, r_dot, g)
     rate = cp[BS.d_cut] * (x4d - xc[CT.eta])
     dxc[CT.eta] = rate
     dx4d = _clip(rate, cp[BS.d_max])
     u, e4, t_x4, t_dx4d, t_k4, t_cross = valve_command(cp, x4, x4d, dx4d, e3, g, g3p)
     dxc[CT.g_up] = 0.0
     dxc[CT.g_low] = 0.0
-    if bf[BF.adapt]:
-        gr = gamma_rate(cp, bf, e3, e4, num, g, g3p, x4d)
+    if cp[BS.adapt] > 0.5:
+        gr = gamma_rate(cp, e3, e4, num, g, g3p, x4d)
         if (g <= cp[BS.g_lo] and gr < 0.0) or (g >= cp[BS.g_hi] and gr > 0.0):
             gr = 0.0  # projection
         if directional and not up:
@@ -107,154 +96,140 @@ def law_continuous(cp, bf, cc, cf, xc, x1, x2_true, PL, x4, r, r_dot, dxc):
     return u, v, p, acc, x3d, dx3d, x4d, dx4d, e3, e4, t_x4, t_dx4d, t_k4, t_cross, g3p, ff, g
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _stage(model, xs, xcs, p, cp, cc, r, r_dot, u_rl0, h, lim, dx, dxc):
+    """Derivatives of the augmented state at one RK4 stage; returns the stage's command [V]."""
+    u = _clip(law_continuous(cp, cc, xcs, xs[0], xs[1], xs[2], integrator.spool(model, xs, p), r, r_dot,
+                             dxc)[0], lim)
+    _, ua = integrator.stage_input(model, u_rl0, u, p, h)
+    integrator.rhs(model, xs, ua, p, dx)
+    return u
+
+
 #: the closed loop's fixed settings, packed so the per-tick call stays short
-LP = layout("LoopParams", ("T", "N", "lim", "x1_bound", "PL_bound"))
-
-
-def _make(plant, ns):
-    """The closed loop's kernels for the plant module ``plant`` into the namespace ``ns``
-    (hydrocli.model.kernels.namespace)."""
-
-    @njit(cache=True, error_model="numpy", inline="always")
-    def _stage(xs, xcs, p, f, cp, bf, cc, cf, r, r_dot, u_rl0, h, lim, dx, dxc):
-        """Derivatives of the augmented state at one RK4 stage; returns the stage's command [V]."""
-        u = _clip(law_continuous(cp, bf, cc, cf, xcs, xs[X.x1], xs[X.x2], xs[X.PL], plant.spool(xs, p, f), r, r_dot,
-                                 dxc)[0], lim)
-        _, ua = plant.limited_input(u_rl0, u, p, f, h)
-        plant.derivatives(xs, ua, p, f, dx)
-        return u
-
-    @njit(cache=True, error_model="numpy")
-    def advance_closed(x, p, f, cp, bf, cc, cf, xc, rtab, rdtab, k, lp, work):
-        """Integrate plant x and controller xc in place from t_k to t_k+1 (N RK4 substeps).
-
-        rtab/rdtab hold r, r' at t = i*h/2; lp = LP (T, N, command limit, divergence bounds).
-        ``work``: (10, >= 8) scratch.  Returns 0 ok, 1 non-finite state, 2 beyond the
-        divergence bounds (as the sampled backend does), 3 tick outside the reference table.
-        """
-        N = int(lp[LP.N])
-        h = lp[LP.T] / N
-        lim = lp[LP.lim]
-        if 2 * (k + 1) * N >= rtab.shape[0]:
-            return 3
-        n = x.shape[0]
-        m = xc.shape[0]
-        K1, K2, K3, K4 = work[0], work[1], work[2], work[3]
-        C1, C2, C3, C4 = work[4], work[5], work[6], work[7]
-        xs = work[8]
-        xcs = work[9]
-        for j in range(N):
-            i0 = 2 * (k * N + j)
-            u_rl0 = x[X.u_rl]
-            ns.stage(x, xc, p, f, cp, bf, cc, cf, rtab[i0], rdtab[i0], u_rl0, h, lim, K1, C1)
-            for i in range(n):
-                xs[i] = x[i] + 0.5 * h * K1[i]
-            for i in range(m):
-                xcs[i] = xc[i] + 0.5 * h * C1[i]
-            ns.stage(xs, xcs, p, f, cp, bf, cc, cf, rtab[i0 + 1], rdtab[i0 + 1], u_rl0, h, lim, K2, C2)
-            for i in range(n):
-                xs[i] = x[i] + 0.5 * h * K2[i]
-            for i in range(m):
-                xcs[i] = xc[i] + 0.5 * h * C2[i]
-            ns.stage(xs, xcs, p, f, cp, bf, cc, cf, rtab[i0 + 1], rdtab[i0 + 1], u_rl0, h, lim, K3, C3)
-            for i in range(n):
-                xs[i] = x[i] + h * K3[i]
-            for i in range(m):
-                xcs[i] = xc[i] + h * C3[i]
-            u4 = ns.stage(xs, xcs, p, f, cp, bf, cc, cf, rtab[i0 + 2], rdtab[i0 + 2], u_rl0, h, lim, K4, C4)
-            for i in range(n):
-                x[i] += (h / 6.0) * (K1[i] + 2.0 * K2[i] + 2.0 * K3[i] + K4[i])
-            for i in range(m):
-                xc[i] += (h / 6.0) * (C1[i] + 2.0 * C2[i] + 2.0 * C3[i] + C4[i])
-            # the input stage's state after the substep: towards the command at its end
-            x[X.u_rl], _ = plant.limited_input(u_rl0, u4, p, f, h)
-            plant.constrain(x, p, f)
-            xc[CT.g_up] = min(max(xc[CT.g_up], cp[BS.g_lo]), cp[BS.g_hi])
-            xc[CT.g_low] = min(max(xc[CT.g_low], cp[BS.g_lo]), cp[BS.g_hi])
-        for i in range(n):
-            if not math.isfinite(x[i]):
-                return 1
-        for i in range(m):
-            if not math.isfinite(xc[i]):
-                return 1
-        if abs(x[X.x1]) > lp[LP.x1_bound] or abs(x[X.PL]) > lp[LP.PL_bound]:
-            return 2
-        return 0
-
-    @njit(cache=True, error_model="numpy", inline="always")
-    def advance_tick(k, u, x, p, f, cp, bf, cc, cf, xc, rtab, rdtab, lp, work):
-        """The sim backend's advance under continuous timing (u, the command logged at t_k, is
-        recomputed at every stage); 0 or the fault code of ``advance_closed``."""
-        return ns.advance_closed(x, p, f, cp, bf, cc, cf, xc, rtab, rdtab, k, lp, work)
-
-    ns.stage, ns.advance_closed, ns.advance_tick = _stage, advance_closed, advance_tick
-
-
-def for_plant(plant) -> types.ModuleType:
-    """The closed loop's kernels for the plant module ``plant``: a namespace with ``advance_closed``
-    and ``advance_tick`` (made once per plant and process)."""
-    ns = namespace(__name__, plant.__name__.rsplit(".", 1)[-1])
-    if getattr(ns, "advance_tick", None) is None:
-        _make(integrator.for_plant(plant).plant, ns)  # (a plant module: it has the plant's kernels)
-    return ns
+LP = layout("LoopParams", ("model", "T", "N", "lim", "x1_bound", "PL_bound"))
 
 
 @njit(cache=True, error_model="numpy")
-def continuous_step(cp, bf, cc, cf, xc, y, r, r_dot, dxc, log, row, c0):
-    """The command at t_k from y (laid out by Y) and the controller states; logs the estimates
-    into log[row, OL] and the law's internals into log[row, c0:]."""
+def advance_closed(x, p, cp, cc, xc, rtab, rdtab, k, lp, work):
+    """Integrate plant x and controller xc in place from t_k to t_k+1 (N RK4 substeps).
+
+    rtab/rdtab hold r, r' at t = i*h/2; lp = LP (model, T, N, command limit, divergence
+    bounds).  ``work``: (10, >= 8) scratch.  Returns 0 ok, 1 non-finite state, 2 beyond the
+    divergence bounds (as the sampled backend does), 3 tick outside the reference table.
+    """
+    model = int(lp[LP.model])
+    N = int(lp[LP.N])
+    h = lp[LP.T] / N
+    lim = lp[LP.lim]
+    if 2 * (k + 1) * N >= rtab.shape[0]:
+        return 3
+    n = x.shape[0]
+    m = xc.shape[0]
+    K1, K2, K3, K4 = work[0], work[1], work[2], work[3]
+    C1, C2, C3, C4 = work[4], work[5], work[6], work[7]
+    xs = work[8]
+    xcs = work[9]
+    for j in range(N):
+        i0 = 2 * (k * N + j)
+        u_rl0 = x[5]
+        _stage(model, x, xc, p, cp, cc, rtab[i0], rdtab[i0], u_rl0, h, lim, K1, C1)
+        for i in range(n):
+            xs[i] = x[i] + 0.5 * h * K1[i]
+        for i in range(m):
+            xcs[i] = xc[i] + 0.5 * h * C1[i]
+        _stage(model, xs, xcs, p, cp, cc, rtab[i0 + 1], rdtab[i0 + 1], u_rl0, h, lim, K2, C2)
+        for i in range(n):
+            xs[i] = x[i] + 0.5 * h * K2[i]
+        for i in range(m):
+            xcs[i] = xc[i] + 0.5 * h * C2[i]
+        _stage(model, xs, xcs, p, cp, cc, rtab[i0 + 1], rdtab[i0 + 1], u_rl0, h, lim, K3, C3)
+        for i in range(n):
+            xs[i] = x[i] + h * K3[i]
+        for i in range(m):
+            xcs[i] = xc[i] + h * C3[i]
+        u4 = _stage(model, xs, xcs, p, cp, cc, rtab[i0 + 2], rdtab[i0 + 2], u_rl0, h, lim, K4, C4)
+        for i in range(n):
+            x[i] += (h / 6.0) * (K1[i] + 2.0 * K2[i] + 2.0 * K3[i] + K4[i])
+        for i in range(m):
+            xc[i] += (h / 6.0) * (C1[i] + 2.0 * C2[i] + 2.0 * C3[i] + C4[i])
+        # the input stage's state after the substep: towards the command at its end
+        x[5], _ = integrator.stage_input(model, u_rl0, u4, p, h)
+        integrator.constrain(model, x, p)
+        xc[CT.g_up] = min(max(xc[CT.g_up], cp[BS.g_lo]), cp[BS.g_hi])
+        xc[CT.g_low] = min(max(xc[CT.g_low], cp[BS.g_lo]), cp[BS.g_hi])
+    for i in range(n):
+        if not math.isfinite(x[i]):
+            return 1
+    for i in range(m):
+        if not math.isfinite(xc[i]):
+            return 1
+    if abs(x[0]) > lp[LP.x1_bound] or abs(x[2]) > lp[LP.PL_bound]:
+        return 2
+    return 0
+
+
+@njit(cache=True, error_model="numpy")
+def continuous_step(cp, cc, xc, y, r, r_dot, dxc, log, row, c0):
+    """The command at t_k from y = [x1, PL, xv, v_true] and the controller states; logs the
+    estimates into log[row, 0:3] and the law's internals into log[row, c0:]."""
     (u, v, p, acc, x3d, dx3d, x4d, dx4d, e3, e4, t_x4, t_dx4d, t_k4, t_cross, g3p, ff,
-     g) = law_continuous(cp, bf, cc, cf, xc, y[Y.position], y[Y.velocity], y[Y.load_pressure], y[Y.valve_position],
-                         r, r_dot, dxc)
+     g) = law_continuous(cp, cc, xc, y[0], y[3], y[1], y[2], r, r_dot, dxc)
     if 0 <= row < log.shape[0]:
         lr = log[row]
-        lr[OL.velocity_estimate] = v
-        lr[OL.pressure_estimate] = p
-        lr[OL.acceleration_estimate] = acc
-        log_law(lr, c0, cp, y[Y.position], acc, x3d, dx3d, x4d, dx4d, e3, e4, t_x4, t_dx4d, t_k4, t_cross, g3p, ff,
-                g, xc[CT.g_up], xc[CT.g_low], bf[BF.directional] and log.shape[1] >= c0 + N_LAW + 2)
+        lr[0] = v
+        lr[1] = p
+        lr[2] = acc
+        log_law(lr, c0, cp, y[0], acc, x3d, dx3d, x4d, dx4d, e3, e4, t_x4, t_dx4d, t_k4, t_cross, g3p, ff, g,
+                xc[CT.g_up], xc[CT.g_low], cp[BS.directional] > 0.5 and log.shape[1] >= c0 + N_LAW + 2)
     return u
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def continuous_tick(k, y, r, r_dot, cp, bf, cc, cf, xc, dxc, started, log, c0):
+def continuous_tick(k, y, r, r_dot, cp, cc, xc, dxc, started, log, c0):
     """``ContinuousLaw.step`` in one kernel (the engine's compiled tick): at the first call the
     x4d' differentiator starts from that step's x4d (x4d' = 0); logs row k mod len(log)."""
     row = k % log.shape[0]
     if started[0] == 0.0:
-        continuous_step(cp, bf, cc, cf, xc, y, r, r_dot, dxc, log, row, c0)
+        continuous_step(cp, cc, xc, y, r, r_dot, dxc, log, row, c0)
         xc[CT.eta] = log[row, c0 + LAW.valve_desired]
         started[0] = 1.0
-    return continuous_step(cp, bf, cc, cf, xc, y, r, r_dot, dxc, log, row, c0)
+    return continuous_step(cp, cc, xc, y, r, r_dot, dxc, log, row, c0)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def advance_tick(k, u, x, p, cp, cc, xc, rtab, rdtab, lp, work):
+    """The sim backend's advance under continuous timing (u, the command logged at t_k, is
+    recomputed at every stage); 0 or the fault code of ``advance_closed``."""
+    return advance_closed(x, p, cp, cc, xc, rtab, rdtab, k, lp, work)
 
 
 class ClosedLoop:
     """What the sim backend integrates under continuous timing (``SimBackend.close_loop``)."""
 
-    def __init__(self, cp, bf, cc, cf, xc, rtab, rdtab, command_limit):
-        self.cp, self.bf, self.cc, self.cf, self.xc = cp, bf, cc, cf, xc
+    def __init__(self, cp, cc, xc, rtab, rdtab, command_limit):
+        self.cp, self.cc, self.xc = cp, cc, xc
         self.rtab, self.rdtab = rtab, rdtab
         self.lim = float(command_limit)
-        self.work = np.zeros((10, max(N_STATE, N_CT)))
+        self.work = np.zeros((10, max(integrator.N_STATE, N_CT)))
         self._args = None
 
-    def bind(self, plant, x: np.ndarray, p: np.ndarray, f: np.ndarray, T: float, N: int, bounds) -> None:
-        """The backend's plant: its module, state (integrated in place), parameters and flags."""
-        lp = pack(LP, dict(T=T, N=N, lim=self.lim, x1_bound=bounds[0], PL_bound=bounds[1]))
-        self.kernels = for_plant(plant)
-        self._args = (x, p, f, self.cp, self.bf, self.cc, self.cf, self.xc, self.rtab, self.rdtab)
+    def bind(self, model: int, x: np.ndarray, p: np.ndarray, T: float, N: int, bounds) -> None:
+        """The backend's plant (its state array is integrated in place)."""
+        lp = pack(LP, dict(model=model, T=T, N=N, lim=self.lim, x1_bound=bounds[0], PL_bound=bounds[1]))
+        self._args = (x, p, self.cp, self.cc, self.xc, self.rtab, self.rdtab)
         self._tail = (lp, self.work)
 
     def tick_kernel(self):
         """``advance`` as a hydrocli.model.kernels.Kernel for the engine's compiled tick."""
         from hydrocli.model.kernels import Kernel
 
-        return Kernel(self.kernels.__name__, "advance_tick", lambda k0: (*self._args, *self._tail))
+        return Kernel(__name__, "advance_tick", lambda k0: (*self._args, *self._tail))
 
     def advance(self, k: int) -> int:
         """t_k -> t_k+1; 0 ok, 1 non-finite, 2 beyond the divergence bounds, 3 a tick outside the
         reference table (SimBackend.fault_text)."""
-        return self.kernels.advance_closed(*self._args, k, *self._tail)
+        return advance_closed(*self._args, k, *self._tail)
 
 
 class ContinuousLaw:
@@ -265,7 +240,7 @@ class ContinuousLaw:
         self.T = T
         vel, pf = cfg.velocity, cfg.pressure_filter
         vals = {name: 0.0 for name in CC._fields}
-        vals.update(a=vel.cutoff)
+        vals.update(a=vel.cutoff, true_v=float(vel.estimator == "true"), pfilt=float(pf.enabled))
         if pf.enabled:
             Af, Bf, Cf, Df = butter_state_space(pf.cutoff)
             for i in range(3):
@@ -275,45 +250,39 @@ class ContinuousLaw:
             vals["Df"] = Df
             self._filt = (Af, Bf)
         self.cc = pack(CC, vals)
-        self.cf = pack_flags(CF, dict(true_v=vel.estimator == "true", pfilt=pf.enabled))
         self.xc = np.zeros(N_CT)
         self._dxc = np.zeros(N_CT)
         self._started = np.zeros(1)  # 1 once the first step started the x4d' differentiator
 
     def init(self, y: np.ndarray) -> None:
-        """Bumpless start at the first sample y (laid out by Y): the LPDs at rest (or at the
+        """Bumpless start at the first sample y = [x1, PL, xv, v_true]: the LPDs at rest (or at the
         true velocity), the low-pass in steady state, gamma_hat at gamma_hat(0); the x4d'
         differentiator is started at the first step from that step's x4d."""
         cp, xc = self.ctl.params, self.xc
         xc[:] = 0.0
-        xc[CT.xi_v] = y[Y.position]
-        xc[CT.xi_a] = y[Y.velocity] if self.cf[CF.true_v] else 0.0
-        if self.cf[CF.pfilt]:
+        xc[CT.xi_v] = y[0]
+        xc[CT.xi_a] = y[3] if self.cc[CC.true_v] > 0.5 else 0.0
+        if self.cc[CC.pfilt] > 0.5:
             Af, Bf = self._filt
-            xc[CT.xf0:CT.xf2 + 1] = -np.linalg.solve(Af, Bf) * y[Y.load_pressure]
+            xc[CT.xf0:CT.xf2 + 1] = -np.linalg.solve(Af, Bf) * y[1]
         xc[CT.g_up] = xc[CT.g_low] = cp[BS.g0]
         self._started[0] = 0.0
 
     def step(self, k, y, r, r_dot, log, c0) -> float:
         """The command at t_k from the current augmented state (logged in row k mod len(log));
         the plant's own integration evaluates the same law at every stage."""
-        ctl = self.ctl
-        return continuous_tick(k, y, r, r_dot, ctl.params, ctl.flags, self.cc, self.cf, self.xc, self._dxc,
-                               self._started, log, c0)
+        return continuous_tick(k, y, r, r_dot, self.ctl.params, self.cc, self.xc, self._dxc, self._started, log, c0)
 
     def tick_kernel(self, c0: int):
         """``step`` as a hydrocli.model.kernels.Kernel for the engine's compiled tick."""
         from hydrocli.model.kernels import Kernel
 
-        ctl = self.ctl
-        return Kernel(__name__, "continuous_tick", lambda k0: (ctl.params, ctl.flags, self.cc, self.cf, self.xc,
-                                                               self._dxc, self._started, ctl.log, c0))
+        return Kernel(__name__, "continuous_tick", lambda k0: (self.ctl.params, self.cc, self.xc, self._dxc,
+                                                               self._started, self.ctl.log, c0))
 
     def closed_loop(self, reference, n_ticks: int, substeps: int, command_limit: float) -> ClosedLoop:
         """Reference at every RK4 stage time t = i*h/2 (h = T/N) and the compiled closed loop."""
         t = np.arange(2 * n_ticks * substeps + 1) * (self.T / substeps / 2.0)
         rtab, rdtab = reference.evaluate(t)
-        ctl = self.ctl
-        return ClosedLoop(ctl.params, ctl.flags, self.cc, self.cf, self.xc,
-                          np.ascontiguousarray(rtab, dtype=np.float64), np.ascontiguousarray(rdtab, dtype=np.float64),
-                          command_limit)
+        return ClosedLoop(self.ctl.params, self.cc, self.xc, np.ascontiguousarray(rtab, dtype=np.float64),
+                          np.ascontiguousarray(rdtab, dtype=np.float64), command_limit)

@@ -21,9 +21,9 @@ class OpenLoopConfig(Strict):
 
 
 @njit(cache=True, inline="always")
-def tick(k, y, r, r_dot, op, of, ost, z, log):
+def tick(k, y, r, r_dot, op, ost, z, log):
     """``OpenLoop.step`` as one kernel (the engine's compiled tick): the estimates logged, u = r."""
-    observe_step(op, of, ost, y, z, log, k % log.shape[0])
+    observe_step(op, ost, y, z, log, k % log.shape[0])
     return r
 
 

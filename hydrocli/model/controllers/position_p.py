@@ -13,7 +13,7 @@ from numba import njit
 from pydantic import Field
 
 from hydrocli.model.controllers.base import Controller, register
-from hydrocli.model.estimators import Z, observe_step
+from hydrocli.model.estimators import observe_step
 from hydrocli.core.schema import PressureFilterConfig, Strict, VelocityConfig
 
 
@@ -31,16 +31,16 @@ class PositionPConfig(Strict):
 @njit(cache=True)
 def law(Kp, z, r, log, row, c0):
     """u = Kp*(r - x1); the error into log[row, c0]."""
-    e = r - z[Z.x1]
+    e = r - z[0]
     log[row, c0] = e
     return Kp * e
 
 
 @njit(cache=True, inline="always")
-def tick(k, y, r, r_dot, op, of, ost, z, log, c0, Kp):
+def tick(k, y, r, r_dot, op, ost, z, log, c0, Kp):
     """``PositionP.step`` as one kernel (the engine's compiled tick)."""
     row = k % log.shape[0]
-    observe_step(op, of, ost, y, z, log, row)
+    observe_step(op, ost, y, z, log, row)
     return law(Kp, z, r, log, row, c0)
 
 

@@ -12,12 +12,12 @@ of fixed N (MODEL.md §3) comes from three places, where it is first order in h:
 
 So, per period T with the command u held:
 
-1. the ramp, tau = |u - u_rl| / R (the plant's ``ramp_time``; none if shorter than T/max), is
+1. the ramp, tau = |u - u_rl| / R (``integrator.ramp_time``; none if shorter than T/max), is
    one piece, always error-checked (step 3);
-2. the rest of the period is ``base`` equal pieces, each one RK4 step of the plant's fixed-N
-   integrator (``integrator.for_plant(plant).advance(x, u, p, f, h, 1, work)``: the same input
-   stage, RK4 and constraints as fixed N, no copy);
-3. a piece whose two ends have different branch codes (the plant's ``regime``), or that ends on
+2. the rest of the period is ``base`` equal pieces, each one RK4 step of the fixed-N
+   integrator (``integrator.advance(model, x, u, p, h, 1, work)``: the same input stage, RK4
+   and constraints as fixed N, no copy);
+3. a piece whose two ends have different branch codes (``integrator.regime``), or that ends on
    a constraint (bit 0 of the code), is redone from its start in m = 2, 4, 8, ... equal parts
    until two successive results differ by at most ``tol`` in every state (scaled by the
    plant's ranges; the difference estimates the error of the finer one, the scheme being
@@ -26,21 +26,15 @@ So, per period T with the command u held:
 With no ramp and no refinement this is fixed N = base, bit for bit (tests/test_substeps.py).
 ``substeps_used`` (logged per tick) counts every RK4 step computed over the period,
 rejected attempts included, so its mean compares directly with a fixed N.
-
-``for_plant(plant)`` is this scheme compiled over one plant module's kernels.
 """
 
 from __future__ import annotations
 
-import types
-
 import numpy as np
 from numba import njit
 
-from hydrocli.model.kernels import namespace
 from hydrocli.model.layout import layout, pack
 from hydrocli.model.plants import integrator
-from hydrocli.model.plants.state import X
 
 #: the per-tick signal a backend running auto logs (name, unit, description)
 SIGNAL = ("substeps_used", "1", "RK4 substeps computed over t_k..t_k+1 by substeps: auto, "
@@ -59,79 +53,64 @@ def settings(base: int, max_substeps: int, tol: float, params) -> np.ndarray:
                      "scale_xv": params.xv_max})
 
 
-def _make(it, ns):
-    """The kernels of substeps: auto over the integrator ``it`` of one plant (``it.plant``), into
-    the namespace ``ns`` (closures over the two namespaces, see hydrocli.model.kernels.namespace)."""
-
-    @njit(cache=True, error_model="numpy")
-    def _piece(x, u, p, f, h, check, r0, ap, finest, work, start, coarse):
-        """Integrate x over one piece of length h [s]: one RK4 step, redone in 2, 4, ... equal parts
-        (at most ``finest``) while two successive results differ by more than tol, when ``check``
-        or when the step crossed a branch (r0: the branch code at its start) or ended on a
-        constraint.  Returns (RK4 steps computed, negated if the state became non-finite; the
-        branch code at the end)."""
-        n = x.shape[0]
+@njit(cache=True, error_model="numpy")
+def _piece(model, x, u, p, h, check, r0, ap, finest, work, start, coarse):
+    """Integrate x over one piece of length h [s]: one RK4 step, redone in 2, 4, ... equal parts
+    (at most ``finest``) while two successive results differ by more than tol, when ``check``
+    or when the step crossed a branch (r0: the branch code at its start) or ended on a
+    constraint.  Returns (RK4 steps computed, negated if the state became non-finite; the
+    branch code at the end)."""
+    n = x.shape[0]
+    for i in range(n):
+        start[i] = x[i]
+    if not integrator.advance(model, x, u, p, h, 1, work):
+        return -1, r0
+    used = 1
+    r1 = integrator.regime(model, x, p)
+    if not check and r1 == r0 and not r1 & 1:
+        return used, r1
+    tol = ap[AP.tol]
+    m = 2
+    while m <= finest:
         for i in range(n):
-            start[i] = x[i]
-        if not it.advance(x, u, p, f, h, 1, work):
-            return -1, r0
-        used = 1
-        r1 = it.plant.regime(x, p, f)
-        if not check and r1 == r0 and not r1 & 1:
-            return used, r1
-        tol = ap[AP.tol]
-        m = 2
-        while m <= finest:
-            for i in range(n):
-                coarse[i] = x[i]
-                x[i] = start[i]
-            ok = it.advance(x, u, p, f, h, m, work)
-            used += m
-            if not ok:
-                return -used, r0
-            err = max(abs(x[X.x1] - coarse[X.x1]) / ap[AP.scale_x1], abs(x[X.x2] - coarse[X.x2]) / ap[AP.scale_x2],
-                      abs(x[X.PL] - coarse[X.PL]) / ap[AP.scale_PL], abs(x[X.xv] - coarse[X.xv]) / ap[AP.scale_xv])
-            if err <= tol:
-                break
-            m *= 2
-        return used, it.plant.regime(x, p, f)
+            coarse[i] = x[i]
+            x[i] = start[i]
+        ok = integrator.advance(model, x, u, p, h, m, work)
+        used += m
+        if not ok:
+            return -used, r0
+        err = max(abs(x[0] - coarse[0]) / ap[AP.scale_x1], abs(x[1] - coarse[1]) / ap[AP.scale_x2],
+                  abs(x[2] - coarse[2]) / ap[AP.scale_PL], abs(x[3] - coarse[3]) / ap[AP.scale_xv])
+        if err <= tol:
+            break
+        m *= 2
+    return used, integrator.regime(model, x, p)
 
-    @njit(cache=True, error_model="numpy")
-    def advance(x, u, p, f, T, ap, work, start, coarse):
-        """Integrate x in place from t_k to t_k + T under the held command u [V] (see the module
-        docstring).  ``work`` is the integrator's (5, 6) scratch, ``start`` and ``coarse`` two
-        6-vectors.  Returns the number of RK4 steps computed, negated if the state became
-        non-finite."""
-        base = int(ap[AP.base])
-        finest = max(int(ap[AP.max]) // base, 1)
-        used = 0
-        r = it.plant.regime(x, p, f)
-        # the input stage's ramp toward u (rate limiter) first, as one always-checked piece
-        tau = min(it.plant.ramp_time(x, u, p, f), T)
-        if tau * ap[AP.max] < T:  # shorter than the finest piece: nothing to resolve
-            tau = 0.0
-        if tau > 0.0:
-            n, r = ns.piece(x, u, p, f, tau, True, r, ap, int(ap[AP.max]), work, start, coarse)
+
+@njit(cache=True, error_model="numpy")
+def advance(model, x, u, p, T, ap, work, start, coarse):
+    """Integrate x in place from t_k to t_k + T under the held command u [V] (see the module
+    docstring).  ``work`` is the integrator's (5, 6) scratch, ``start`` and ``coarse`` two
+    6-vectors.  Returns the number of RK4 steps computed, negated if the state became
+    non-finite."""
+    base = int(ap[AP.base])
+    finest = max(int(ap[AP.max]) // base, 1)
+    used = 0
+    r = integrator.regime(model, x, p)
+    # the input stage's ramp toward u (rate limiter) first, as one always-checked piece
+    tau = min(integrator.ramp_time(model, x, u, p), T)
+    if tau * ap[AP.max] < T:  # shorter than the finest piece: nothing to resolve
+        tau = 0.0
+    if tau > 0.0:
+        n, r = _piece(model, x, u, p, tau, True, r, ap, int(ap[AP.max]), work, start, coarse)
+        if n < 0:
+            return n
+        used += n
+    if tau < T:
+        h0 = (T - tau) / base if tau > 0.0 else T / base
+        for _ in range(base):
+            n, r = _piece(model, x, u, p, h0, False, r, ap, finest, work, start, coarse)
             if n < 0:
-                return n
+                return n - used
             used += n
-        if tau < T:
-            h0 = (T - tau) / base if tau > 0.0 else T / base
-            for _ in range(base):
-                n, r = ns.piece(x, u, p, f, h0, False, r, ap, finest, work, start, coarse)
-                if n < 0:
-                    return n - used
-                used += n
-        return used
-
-    ns.piece = _piece
-    ns.advance = advance
-
-
-def for_plant(plant) -> types.ModuleType:
-    """substeps: auto for the plant module ``plant``: a namespace with
-    ``advance(x, u, p, f, T, ap, work, start, coarse)`` (made once per plant and process)."""
-    ns = namespace(__name__, plant.__name__.rsplit(".", 1)[-1])
-    if getattr(ns, "advance", None) is None:
-        _make(integrator.for_plant(plant), ns)
-    return ns
+    return used

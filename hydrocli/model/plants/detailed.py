@@ -12,10 +12,7 @@
 7. stroke limit       |x1| <= x_max, outward velocity zeroed (after each substep)
 
 Friction Ff is MODEL.md §2.3 (hydrocli.model.friction).
-State layout X = [x1 m, x2 m/s, PL Pa, xv m, xv' m/s, u_rl V] (hydrocli.model.plants.state); the
-parameters are laid out by ``P`` (PlantParams names) and the options (``plant.valve``,
-``plant.spring``) are flags laid out by ``F``.  Every kernel takes the parameter vector p and the
-flags f, with the signatures every plant module shares (hydrocli.model.plants.reduced).
+State layout: [x1 m, x2 m/s, PL Pa, xv m, xv' m/s, u_rl V].
 """
 
 from __future__ import annotations
@@ -26,131 +23,131 @@ import numpy as np
 from numba import njit
 
 from hydrocli.model.friction import friction_force, friction_regime, holds_stick
-from hydrocli.model.layout import layout, pack as pack_by_name, pack_flags
 from hydrocli.model.params import PlantParams
-from hydrocli.model.plants.state import OUT, X
 
-#: parameter vector (PlantParams fields, SI)
-P = layout("DetailedParams", ("m", "k", "A", "x_s", "F_offset", "x_max", "Ps", "Ch", "Ctp", "Cv", "Q_max",
-                              "K", "wn2", "c", "tau", "xv_max", "rate_limit", "u_sat",
-                              "Fs_pos", "Fs_neg", "Fk_pos", "Fk_neg", "f_str", "v_str", "f_v", "v_stick"))
-#: option flags: the valve's order (``plant.valve``) and the spring's kind (``plant.spring``)
-F = layout("DetailedFlags", ("second_order_valve", "contact_spring"))
+P_NAMES = ("m", "k", "A", "x_s", "F_offset", "x_max", "Ps", "Ch", "Ctp", "Cv", "Q_max",
+           "K", "wn2", "c", "tau", "xv_max", "rate_limit", "u_sat",
+           "Fs_pos", "Fs_neg", "Fk_pos", "Fk_neg", "f_str", "v_str", "f_v", "v_stick")
+(_M, _K, _A, _XS, _FOFF, _XMAX, _PS, _CH, _CTP, _CV, _QMAX, _KV, _WN2, _C, _TAU, _XVMAX,
+ _RATE, _USAT, _FSP, _FSN, _FKP, _FKN, _FSTR, _VSTR, _FV, _VSTICK) = range(26)
+# two option flags follow the physical parameters
+_VALVE_ORDER = 26   # 2.0 or 1.0
+_CONTACT = 27       # 1.0 for spring: contact
 
 
-def pack(params: PlantParams, valve: str = "second_order", spring: str = "linear") -> tuple[np.ndarray, np.ndarray]:
-    """(parameter vector laid out by P, flags laid out by F)."""
-    p = pack_by_name(P, {n: getattr(params, n) for n in P._fields})
-    f = pack_flags(F, {"second_order_valve": valve == "second_order", "contact_spring": spring == "contact"})
-    return p, f
+def pack(params: PlantParams, valve: str = "second_order", spring: str = "linear") -> np.ndarray:
+    vec = [getattr(params, n) for n in P_NAMES]
+    vec.append(2.0 if valve == "second_order" else 1.0)
+    vec.append(1.0 if spring == "contact" else 0.0)
+    return np.array(vec, dtype=np.float64)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _external_force(x1, PL, p, f):
+def _external_force(x1, PL, p):
     """F_ext = A*PL - F_spring(x1) + F_offset [N]."""
-    d = x1 - p[P.x_s]
-    if f[F.contact_spring] and d < 0.0:
+    d = x1 - p[_XS]
+    if p[_CONTACT] > 0.5 and d < 0.0:
         d = 0.0
-    return p[P.A] * PL - p[P.k] * d + p[P.F_offset]
+    return p[_A] * PL - p[_K] * d + p[_FOFF]
 
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _friction(x2, F_ext, p):
-    return friction_force(x2, F_ext, p[P.Fs_pos], p[P.Fs_neg], p[P.Fk_pos], p[P.Fk_neg],
-                          p[P.f_str], p[P.v_str], p[P.f_v], p[P.v_stick])
+    return friction_force(x2, F_ext, p[_FSP], p[_FSN], p[_FKP], p[_FKN],
+                          p[_FSTR], p[_VSTR], p[_FV], p[_VSTICK])
 
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _flow(xv, PL, p):
     """Orifice flow, eq. 2.2, with the spool limit, the sqrt guard and the flow limit [m^3/s]."""
-    xmax = p[P.xv_max]
+    xmax = p[_XVMAX]
     xv_c = min(max(xv, -xmax), xmax)
     s = 1.0 if xv_c > 0.0 else (-1.0 if xv_c < 0.0 else 0.0)
-    Q = p[P.Cv] * xv_c * math.sqrt(max(p[P.Ps] - s * PL, 0.0))
-    return min(max(Q, -p[P.Q_max]), p[P.Q_max])
+    Q = p[_CV] * xv_c * math.sqrt(max(p[_PS] - s * PL, 0.0))
+    return min(max(Q, -p[_QMAX]), p[_QMAX])
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def limited_input(u_rl, u, p, f, h):
+def limited_input(u_rl, u, p, h):
     """Blocks 1-2 without side effects: (rate limiter output after a substep h [s] from its
     state u_rl towards u, amplifier output u_a) [V]."""
-    step = p[P.rate_limit] * h
+    step = p[_RATE] * h
     v = u_rl + min(max(u - u_rl, -step), step)
-    return v, min(max(v, -p[P.u_sat]), p[P.u_sat])
+    return v, min(max(v, -p[_USAT]), p[_USAT])
 
 
 @njit(cache=True, error_model="numpy")
-def input_stage(x, u, p, f, h):
-    """Blocks 1-2 for one substep of length h [s]: advance the rate limiter state x[X.u_rl], return u_a [V]."""
-    x[X.u_rl], ua = limited_input(x[X.u_rl], u, p, f, h)
+def input_stage(x, u, p, h):
+    """Blocks 1-2 for one substep of length h [s]: advance the rate limiter state x[5], return u_a [V]."""
+    x[5], ua = limited_input(x[5], u, p, h)
     return ua
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def derivatives(x, u_a, p, f, dx):
+def derivatives(x, u_a, p, dx):
     """Blocks 3-6: state derivative under the amplifier output u_a [V] held over the substep."""
-    x1 = x[X.x1]
-    x2 = x[X.x2]
-    PL = x[X.PL]
-    xv = x[X.xv]
+    x1 = x[0]
+    x2 = x[1]
+    PL = x[2]
+    xv = x[3]
     Q = _flow(xv, PL, p)
-    F_ext = _external_force(x1, PL, p, f)
+    F_ext = _external_force(x1, PL, p)
     Ff = _friction(x2, F_ext, p)
-    dx[X.x1] = x2
-    dx[X.x2] = (F_ext - Ff) / p[P.m]
-    dx[X.PL] = (Q - p[P.A] * x2 - p[P.Ctp] * PL) / p[P.Ch]
-    if f[F.second_order_valve]:
-        dx[X.xv] = x[X.xv_dot]
-        dx[X.xv_dot] = p[P.wn2] * (p[P.K] * u_a - xv) - p[P.c] * x[X.xv_dot]
+    dx[0] = x2
+    dx[1] = (F_ext - Ff) / p[_M]
+    dx[2] = (Q - p[_A] * x2 - p[_CTP] * PL) / p[_CH]
+    if p[_VALVE_ORDER] > 1.5:
+        dx[3] = x[4]
+        dx[4] = p[_WN2] * (p[_KV] * u_a - xv) - p[_C] * x[4]
     else:
-        dx[X.xv] = (p[P.K] * u_a - xv) / p[P.tau]
-        dx[X.xv_dot] = 0.0
-    dx[X.u_rl] = 0.0
+        dx[3] = (p[_KV] * u_a - xv) / p[_TAU]
+        dx[4] = 0.0
+    dx[5] = 0.0
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def constrain(x, p, f):
+def constrain(x, p):
     """After each substep: pressure clamp, stroke limit (block 7) and stick hold (§2.3)."""
-    Ps = p[P.Ps]
-    if x[X.PL] > Ps:
-        x[X.PL] = Ps
-    elif x[X.PL] < -Ps:
-        x[X.PL] = -Ps
-    xm = p[P.x_max]
-    if x[X.x1] >= xm:
-        x[X.x1] = xm
-        if x[X.x2] > 0.0:
-            x[X.x2] = 0.0
-    elif x[X.x1] <= -xm:
-        x[X.x1] = -xm
-        if x[X.x2] < 0.0:
-            x[X.x2] = 0.0
-    F_ext = _external_force(x[X.x1], x[X.PL], p, f)
-    if holds_stick(x[X.x2], F_ext, p[P.Fs_pos], p[P.Fs_neg], p[P.v_stick]):
-        x[X.x2] = 0.0
-    if not f[F.second_order_valve]:
-        x[X.xv_dot] = 0.0
+    Ps = p[_PS]
+    if x[2] > Ps:
+        x[2] = Ps
+    elif x[2] < -Ps:
+        x[2] = -Ps
+    xm = p[_XMAX]
+    if x[0] >= xm:
+        x[0] = xm
+        if x[1] > 0.0:
+            x[1] = 0.0
+    elif x[0] <= -xm:
+        x[0] = -xm
+        if x[1] < 0.0:
+            x[1] = 0.0
+    F_ext = _external_force(x[0], x[2], p)
+    if holds_stick(x[1], F_ext, p[_FSP], p[_FSN], p[_VSTICK]):
+        x[1] = 0.0
+    if p[_VALVE_ORDER] < 1.5:
+        x[4] = 0.0
 
 
 @njit(cache=True, error_model="numpy")
-def outputs(x, p, f, out):
+def outputs(x, p, out):
     """Derived signals at state x: out = [friction N, force N, flow m^3/s, spring force N]."""
-    F_ext = _external_force(x[X.x1], x[X.PL], p, f)
-    Ff = _friction(x[X.x2], F_ext, p)
-    out[OUT.friction] = Ff
-    out[OUT.force] = p[P.A] * x[X.PL] - Ff
-    out[OUT.flow] = _flow(x[X.xv], x[X.PL], p)
-    out[OUT.spring] = p[P.A] * x[X.PL] + p[P.F_offset] - F_ext
+    F_ext = _external_force(x[0], x[2], p)
+    Ff = _friction(x[1], F_ext, p)
+    out[0] = Ff
+    out[1] = p[_A] * x[2] - Ff
+    out[2] = _flow(x[3], x[2], p)
+    out[3] = p[_A] * x[2] + p[_FOFF] - F_ext
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def spool(x, p, f):
+def spool(x, p):
     """Effective spool position xv_c [m] (the clipped valve state)."""
-    return min(max(x[X.xv], -p[P.xv_max]), p[P.xv_max])
+    return min(max(x[3], -p[_XVMAX]), p[_XVMAX])
 
 
 @njit(cache=True, error_model="numpy")
-def regime(x, p, f):
+def regime(x, p):
     """The branch of every discontinuous block at state x, packed in one integer.
 
     Bit 0 is set when a constraint holds the state (the stroke limit or the pressure clamp of
@@ -160,20 +157,20 @@ def regime(x, p, f):
     spring.  Two states with the same code lie on the same smooth branch of the right-hand side.
     """
     code = 0
-    if x[X.PL] >= p[P.Ps] or x[X.PL] <= -p[P.Ps] or x[X.x1] >= p[P.x_max] or x[X.x1] <= -p[P.x_max]:
+    if x[2] >= p[_PS] or x[2] <= -p[_PS] or x[0] >= p[_XMAX] or x[0] <= -p[_XMAX]:
         code = 1
-        if x[X.PL] >= p[P.Ps]:
+        if x[2] >= p[_PS]:
             code |= 1 << 1
-        elif x[X.PL] <= -p[P.Ps]:
+        elif x[2] <= -p[_PS]:
             code |= 1 << 2
-        if x[X.x1] >= p[P.x_max]:
+        if x[0] >= p[_XMAX]:
             code |= 1 << 3
-        elif x[X.x1] <= -p[P.x_max]:
+        elif x[0] <= -p[_XMAX]:
             code |= 1 << 4
-    F_ext = _external_force(x[X.x1], x[X.PL], p, f)
-    code |= friction_regime(x[X.x2], F_ext, p[P.Fs_pos], p[P.Fs_neg], p[P.v_str], p[P.v_stick]) << 5
-    xmax = p[P.xv_max]
-    xv = x[X.xv]
+    F_ext = _external_force(x[0], x[2], p)
+    code |= friction_regime(x[1], F_ext, p[_FSP], p[_FSN], p[_VSTR], p[_VSTICK]) << 5
+    xmax = p[_XVMAX]
+    xv = x[3]
     if xv >= xmax:
         code |= 1 << 8
     elif xv <= -xmax:
@@ -184,28 +181,21 @@ def regime(x, p, f):
         code |= 1 << 10
     elif xv_c < 0.0:
         code |= 1 << 11
-    if p[P.Ps] - s * x[X.PL] <= 0.0:
+    if p[_PS] - s * x[2] <= 0.0:
         code |= 1 << 12
-    Q = p[P.Cv] * xv_c * math.sqrt(max(p[P.Ps] - s * x[X.PL], 0.0))
-    if Q >= p[P.Q_max]:
+    Q = p[_CV] * xv_c * math.sqrt(max(p[_PS] - s * x[2], 0.0))
+    if Q >= p[_QMAX]:
         code |= 1 << 13
-    elif Q <= -p[P.Q_max]:
+    elif Q <= -p[_QMAX]:
         code |= 1 << 14
-    if f[F.contact_spring] and x[X.x1] < p[P.x_s]:
+    if p[_CONTACT] > 0.5 and x[0] < p[_XS]:
         code |= 1 << 15
     return code
 
 
 @njit(cache=True, error_model="numpy")
-def ramp_time(x, u, p, f):
-    """Time [s] the rate limiter (block 1) needs to bring its state x[X.u_rl] to the held command u:
+def ramp_time(x, u, p):
+    """Time [s] the rate limiter (block 1) needs to bring its state x[5] to the held command u:
     |u - u_rl| / R.  Over it the amplifier input is a ramp, which substeps hold piecewise constant
     (first order in h); after it, the input is constant."""
-    return abs(u - x[X.u_rl]) / p[P.rate_limit]
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def command_applied(x, p, f):
-    """u_a at state x [V]: the rate limiter's state through the amplifier (block 2), what the valve
-    sees at t_k."""
-    return min(max(x[X.u_rl], -p[P.u_sat]), p[P.u_sat])
+    return abs(u - x[5]) / p[_RATE]

@@ -12,12 +12,12 @@ from __future__ import annotations
 import numpy as np
 
 from hydrocli.model.params import PlantParams
+from hydrocli.model.plants.integrator import N_STATE
 from hydrocli.model.plants.operating_point import operating_point
-from hydrocli.model.plants.state import N_STATE, X
 
 
 def initial_state(cfg, P: PlantParams) -> np.ndarray:
-    """The state vector (hydrocli.model.plants.state.N_STATE) at t = 0 for an experiment
+    """The state vector (hydrocli.model.plants.integrator.N_STATE) at t = 0 for an experiment
     config ``cfg`` (its ``plant`` and ``reference`` sections) on the plant parameters ``P``."""
     x0 = np.zeros(N_STATE)
     init = cfg.plant.initial
@@ -26,11 +26,11 @@ def initial_state(cfg, P: PlantParams) -> np.ndarray:
     if init == "equilibrium":
         if cfg.plant.model == "detailed":
             if cfg.plant.spring == "linear" and P.k > 0:
-                x0[X.x1] = P.x_s + P.F_offset / P.k
+                x0[0] = P.x_s + P.F_offset / P.k
             else:
-                x0[X.x1] = min(0.0, P.x_s)
+                x0[0] = min(0.0, P.x_s)
         return x0
-    x0[X.x1], x0[X.x2], x0[X.PL], x0[X.xv] = init.position, init.velocity, init.load_pressure, init.valve_position
+    x0[0], x0[1], x0[2], x0[3] = init.position, init.velocity, init.load_pressure, init.valve_position
     return x0
 
 

@@ -19,7 +19,7 @@ import math
 import numpy as np
 
 from hydrocli.model.params import PlantParams
-from hydrocli.model.plants.state import N_STATE, X
+from hydrocli.model.plants.integrator import N_STATE
 
 QUANTITIES = ("pressure", "force", "position")
 
@@ -46,5 +46,5 @@ def operating_point(P: PlantParams, model: str, quantity: str, r0: float) -> np.
     s = 1.0 if PL > 0 else (-1.0 if PL < 0 else 0.0)
     xv = P.Ctp * PL / (P.Cv * math.sqrt(P.Ps - s * PL))
     x0 = np.zeros(N_STATE)
-    x0[X.x1], x0[X.PL], x0[X.xv], x0[X.u_rl] = x1, PL, xv, xv / P.K
+    x0[0], x0[2], x0[3], x0[5] = x1, PL, xv, xv / P.K
     return x0

@@ -6,9 +6,7 @@
     x4' = (-x4 + K*u) / tau
 
 with alpha = A/Ch, beta = Ctp/Ch, gamma = Cv/Ch.  No limits, no friction but b.
-State layout X (shared with ``detailed``, hydrocli.model.plants.state): [x1 m, x2 m/s, x3 Pa, x4 m,
-x4' m/s, u_rl V], the last holding the command applied.  Parameters laid out by ``P``, no option
-flags (``F`` is empty); the kernels have the signatures every plant module shares.
+State layout (shared with ``detailed``): [x1 m, x2 m/s, x3 Pa, x4 m, x4' m/s, u_rl V].
 """
 
 from __future__ import annotations
@@ -18,100 +16,60 @@ import math
 import numpy as np
 from numba import njit
 
-from hydrocli.model.layout import layout, pack as pack_by_name, pack_flags
 from hydrocli.model.params import PlantParams
-from hydrocli.model.plants.state import OUT, X
 
-#: parameter vector (PlantParams fields, SI)
-P = layout("ReducedParams", ("m", "k", "A", "b", "Ps", "Ch", "Ctp", "Cv", "K", "tau"))
-#: option flags: none (``plant.valve`` and ``plant.spring`` are options of ``detailed``)
-F = layout("ReducedFlags", ())
+# parameter vector layout (indices are local to this file so that numba's cache,
+# which only watches this file, stays consistent)
+P_NAMES = ("m", "k", "A", "b", "Ps", "Ch", "Ctp", "Cv", "K", "tau")
+_M, _K, _A, _B, _PS, _CH, _CTP, _CV, _KV, _TAU = range(10)
 
 
-def pack(params: PlantParams, valve: str = "second_order", spring: str = "linear") -> tuple[np.ndarray, np.ndarray]:
-    """(parameter vector laid out by P, flags laid out by F); ``valve`` and ``spring`` do not apply."""
-    return pack_by_name(P, {n: getattr(params, n) for n in P._fields}), pack_flags(F, {})
+def pack(params: PlantParams) -> np.ndarray:
+    return np.array([getattr(params, n) for n in P_NAMES], dtype=np.float64)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def limited_input(u_rl, u, p, f, h):
-    """No input stage: (its state after a substep, the applied input) = (u, u) [V]."""
-    return u, u
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def input_stage(x, u, p, f, h):
-    """No rate limiter or amplifier: the state slot u_rl holds the applied command; returns u [V]."""
-    x[X.u_rl] = u
-    return u
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def derivatives(x, u, p, f, dx):
+def derivatives(x, u, p, dx):
     """Right-hand side of eq. 2.3 for state ``x`` under command ``u`` [V]; writes ``dx``."""
-    m = p[P.m]
-    A = p[P.A]
-    Ch = p[P.Ch]
+    m = p[_M]
+    A = p[_A]
+    Ch = p[_CH]
     alpha = A / Ch
-    beta = p[P.Ctp] / Ch
-    gamma = p[P.Cv] / Ch
-    x1 = x[X.x1]
-    x2 = x[X.x2]
-    x3 = x[X.PL]
-    x4 = x[X.xv]
+    beta = p[_CTP] / Ch
+    gamma = p[_CV] / Ch
+    x1 = x[0]
+    x2 = x[1]
+    x3 = x[2]
+    x4 = x[3]
     s4 = 1.0 if x4 > 0.0 else (-1.0 if x4 < 0.0 else 0.0)
-    g3 = math.sqrt(max(p[P.Ps] - s4 * x3, 0.0))
-    dx[X.x1] = x2
-    dx[X.x2] = (-p[P.k] * x1 - p[P.b] * x2 + A * x3) / m
-    dx[X.PL] = -alpha * x2 - beta * x3 + gamma * g3 * x4
-    dx[X.xv] = (-x4 + p[P.K] * u) / p[P.tau]
-    dx[X.xv_dot] = 0.0
-    dx[X.u_rl] = 0.0
+    g3 = math.sqrt(max(p[_PS] - s4 * x3, 0.0))
+    dx[0] = x2
+    dx[1] = (-p[_K] * x1 - p[_B] * x2 + A * x3) / m
+    dx[2] = -alpha * x2 - beta * x3 + gamma * g3 * x4
+    dx[3] = (-x4 + p[_KV] * u) / p[_TAU]
+    dx[4] = 0.0
+    dx[5] = 0.0
 
 
 @njit(cache=True, error_model="numpy")
-def outputs(x, p, f, out):
+def outputs(x, p, out):
     """Derived signals at state x: out = [friction N, force N, flow m^3/s, spring force N]."""
-    x4 = x[X.xv]
+    x4 = x[3]
     s4 = 1.0 if x4 > 0.0 else (-1.0 if x4 < 0.0 else 0.0)
-    out[OUT.friction] = p[P.b] * x[X.x2]
-    out[OUT.force] = p[P.A] * x[X.PL] - out[OUT.friction]
-    out[OUT.flow] = p[P.Cv] * x4 * math.sqrt(max(p[P.Ps] - s4 * x[X.PL], 0.0))
-    out[OUT.spring] = p[P.k] * x[X.x1]
+    out[0] = p[_B] * x[1]
+    out[1] = p[_A] * x[2] - out[0]
+    out[2] = p[_CV] * x4 * math.sqrt(max(p[_PS] - s4 * x[2], 0.0))
+    out[3] = p[_K] * x[0]
 
 
 @njit(cache=True, error_model="numpy")
-def regime(x, p, f):
+def regime(x, p):
     """The branch of eq. 2.3's one discontinuity at state x: sgn(x4) in the orifice term and its
     sqrt guard, packed in one integer (layout of hydrocli.model.plants.detailed.regime; bit 0, a
     constraint holding the state, is never set: the reduced model has none)."""
-    x4 = x[X.xv]
+    x4 = x[3]
     s4 = 1.0 if x4 > 0.0 else (-1.0 if x4 < 0.0 else 0.0)
     code = (1 << 10) if x4 > 0.0 else ((1 << 11) if x4 < 0.0 else 0)
-    if p[P.Ps] - s4 * x[X.PL] <= 0.0:
+    if p[_PS] - s4 * x[2] <= 0.0:
         code |= 1 << 12
     return code
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def constrain(x, p, f):
-    """No constraints after a substep (eq. 2.3 has no limits)."""
-    return
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def spool(x, p, f):
-    """Spool position seen downstream [m]: the state x4 itself (no spool clamp)."""
-    return x[X.xv]
-
-
-@njit(cache=True, error_model="numpy")
-def ramp_time(x, u, p, f):
-    """Time [s] over which the input stage ramps toward u: 0, there is none."""
-    return 0.0
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def command_applied(x, p, f):
-    """u_a at state x [V]: the command held over the previous period."""
-    return x[X.u_rl]
