@@ -63,16 +63,16 @@ def test_an_edit_recompiles_the_edited_module_and_its_importers_only(package_cop
     again = run()
     assert all(hit >= 1 and miss == 0 for hit, miss in again.values()), again  # all loaded
     # the kernels live in one folder per module (per checkout), under NUMBA_CACHE_DIR
-    assert len(list((tmp / "cache").glob("kernels-*/*/friction/friction.friction_force-*.nbi"))) == 1
-    assert len(list((tmp / "cache").glob("kernels-*/*/plants/detailed/detailed.derivatives-*.nbi"))) == 1
+    assert len(list((tmp / "cache").glob("kernels-*/*/model/friction/friction.friction_force-*.nbi"))) == 1
+    assert len(list((tmp / "cache").glob("kernels-*/*/model/plants/detailed/detailed.derivatives-*.nbi"))) == 1
 
-    edit("sensors.py")  # nothing imports sensors among these
+    edit("model/sensors.py")  # nothing imports sensors among these
     after = run()
     assert after["sensors"][1] >= 1, after
     assert after["friction"] == [after["friction"][0], 0] and after["friction"][0] >= 1, after
     assert after["detailed"][1] == 0, after
 
-    edit("friction.py")  # detailed imports friction and embeds friction_force
+    edit("model/friction.py")  # detailed imports friction and embeds friction_force
     after = run()
     assert after["friction"][1] >= 1 and after["detailed"][1] >= 1, after
     assert after["sensors"][1] == 0, after
@@ -92,14 +92,14 @@ def test_module_key_follows_imports_transitively():
                 todo.extend(kernels._imports(g) - seen)
         return {g.relative_to(pkg).as_posix() for g in seen}
 
-    assert closure("friction.py") == {"__init__.py", "kernels.py", "friction.py"}
+    assert closure("model/friction.py") == {"__init__.py", "model/__init__.py", "model/kernels.py", "model/friction.py"}
     sim = closure("backends/sim.py")
     # from hydrocli.model.plants import adaptive, integrator: the package and both submodules, and
     # what they import in turn (detailed -> friction)
-    assert {"plants/__init__.py", "plants/adaptive.py", "plants/integrator.py", "plants/detailed.py",
-            "friction.py", "sensors.py", "layout.py"} <= sim
-    assert "store.py" not in sim and "cli.py" not in sim
-    assert kernels.module_key(pkg / "friction.py") != kernels.module_key(pkg / "sensors.py")
+    assert {"model/plants/__init__.py", "model/plants/adaptive.py", "model/plants/integrator.py",
+            "model/plants/detailed.py", "model/friction.py", "model/sensors.py", "model/layout.py"} <= sim
+    assert "storage/store.py" not in sim and "cli/__init__.py" not in sim
+    assert kernels.module_key(pkg / "model/friction.py") != kernels.module_key(pkg / "model/sensors.py")
 
 
 def test_the_compile_notice_is_said_once_when_numba_compiles():
