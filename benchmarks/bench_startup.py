@@ -17,7 +17,7 @@ CPU time (user + sys of the child; the steadier figure on a shared machine), med
   hydrocli.collector, and no ``gc.freeze()`` at exit), to show what the collector costs.
 
 ``--recompile`` adds the cost of a first run: a copy of the package with an empty kernel
-cache (every kernel compiles), then the same run after an edit to one module (hydrocli.model.kernels
+cache (every kernel compiles), then the same run after an edit to one module (hydrocli.core.kernels
 recompiles only that module's kernels and its importers').
 
 Bytecode: an installed package runs from its ``.pyc`` files, so the children may write and

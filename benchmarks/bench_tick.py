@@ -13,7 +13,7 @@ reduced_open_loop, reduced_backstepping), in ms of CPU time per simulated second
   this computation;
 * engine, Python tick: ``engine.run_loop(..., tick="python")`` (the interpreter runs the tick);
 * engine, compiled tick: ``engine.run_loop`` (the default: the parts' kernels composed into one
-  cached kernel, hydrocli.model.kernels.tick_runner), which also evaluates the reference block by
+  cached kernel, hydrocli.core.kernels.tick_runner), which also evaluates the reference block by
   block, copies the rows to the sink and looks at the clock between chunks.
 
 It checks that the reference computes the same rows as the engine (bit for bit), so the

@@ -15,12 +15,9 @@ import os as _os
 _os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 
-def _numba_cache() -> None:
-    """Key numba's cache of each kernel module by its source and the sources it imports, so an
-    edit recompiles only what it can change and a stale kernel is impossible (hydrocli.model.kernels)."""
-    from hydrocli.model.kernels import setup_cache
+# key numba's cache of each kernel module by its source and the sources it imports, so an edit
+# recompiles only what it can change and a stale kernel is impossible (hydrocli.core.kernels;
+# importing it imports nothing of numba)
+from hydrocli.core.kernels import setup_cache as _setup_cache  # noqa: E402
 
-    setup_cache(__version__)
-
-
-_numba_cache()
+_setup_cache(__version__)

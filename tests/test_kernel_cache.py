@@ -1,4 +1,4 @@
-"""The kernel cache is keyed per module (hydrocli.model.kernels): an edit to one kernel module
+"""The kernel cache is keyed per module (hydrocli.core.kernels): an edit to one kernel module
 recompiles its kernels and those of the modules importing it, and loads every other one."""
 
 from __future__ import annotations
@@ -79,7 +79,7 @@ def test_an_edit_recompiles_the_edited_module_and_its_importers_only(package_cop
 
 
 def test_module_key_follows_imports_transitively():
-    from hydrocli.model import kernels
+    from hydrocli.core import kernels
 
     pkg = kernels.PACKAGE
 
@@ -105,7 +105,7 @@ def test_module_key_follows_imports_transitively():
 def test_the_compile_notice_is_said_once_when_numba_compiles():
     from numba import njit
 
-    from hydrocli.model.kernels import NOTICE, compile_notice
+    from hydrocli.core.kernels import NOTICE, compile_notice
 
     said = []
     stop = compile_notice(said.append)
@@ -139,7 +139,7 @@ FALLBACK_CHILD = r"""
 import hashlib, json, sys
 from hydrocli.model import friction
 from hydrocli.config import load_config
-from hydrocli.model.kernels import compile_notice
+from hydrocli.core.kernels import compile_notice
 from hydrocli.run.runner import simulate
 
 compiled = []
@@ -164,7 +164,7 @@ def test_the_fallback_cache_compiles_and_gives_the_locator_s_results(tmp_path):
     import numba.core.caching
 
     from conftest import CLOSED_LOOP_SINE
-    from hydrocli.model import kernels
+    from hydrocli.core import kernels
     from hydrocli.config import load_config
     from hydrocli.run.runner import simulate
 
@@ -204,7 +204,7 @@ def test_a_numba_without_the_locator_list_takes_the_fallback():
 
     import numba.core.caching as caching
 
-    from hydrocli.model import kernels
+    from hydrocli.core import kernels
 
     assert kernels._install(types.SimpleNamespace(), "unused") is False
     no_list = types.SimpleNamespace(_CacheLocator=caching._CacheLocator,

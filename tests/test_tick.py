@@ -18,7 +18,7 @@ from hydrocli.run import engine, judging, runner
 from hydrocli.config import load_config
 from hydrocli.model.controllers.open_loop import OpenLoop
 from hydrocli.model.estimators import observe_step
-from hydrocli.model.kernels import Kernel
+from hydrocli.core.kernels import Kernel
 from test_substeps import PINNED
 
 
@@ -210,7 +210,7 @@ def test_a_warm_run_compiles_nothing(tmp_path, preset):
 
 def test_a_composition_that_fails_ends_the_run_like_any_exception(monkeypatch):
     """Composing the compiled tick happens inside the loop's ways out: the safe stop, a failed run."""
-    from hydrocli.model import kernels
+    from hydrocli.core import kernels
     from hydrocli.backends.sim import SimBackend
 
     def broken(*a):
@@ -244,11 +244,11 @@ def test_ctrl_c_while_the_metrics_are_computed_says_one_line(tmp_path, monkeypat
 
 def test_an_edit_to_a_composed_module_makes_a_new_composition(tmp_path, monkeypatch):
     """The composition's file is named by the module keys of the engine and the parts' modules
-    (hydrocli.model.kernels.module_key: a module and what it imports): an edit to any of them gives a
+    (hydrocli.core.kernels.module_key: a module and what it imports): an edit to any of them gives a
     new file, so a stale compiled tick is never loaded."""
     from pathlib import Path
 
-    from hydrocli.model import kernels
+    from hydrocli.core import kernels
 
     cfg = short(OPEN_LOOP_SINE, 0.01)
     ex = runner.build(cfg)

@@ -15,7 +15,7 @@ from numba import njit
 
 from hydrocli.backends import registry
 from hydrocli.model import sensors
-from hydrocli.model.kernels import Kernel
+from hydrocli.core.kernels import Kernel
 from hydrocli.model.layout import layout
 from hydrocli.model.plants import MODELS, adaptive, integrator, pack
 from hydrocli.model.plants.initial import initial_state
@@ -206,7 +206,7 @@ class SimBackend:
 
     def tick_kernels(self):
         """The backend's pieces of the engine's compiled tick: (sample, advance), each a
-        hydrocli.model.kernels.Kernel over this backend's arrays (the same kernels ``sample`` and
+        hydrocli.core.kernels.Kernel over this backend's arrays (the same kernels ``sample`` and
         ``advance`` call), or None where ``sample``, ``apply`` or ``advance`` is not this class's own
         (a subclass or a test replaced it: the interpreter runs the tick over them)."""
         cls = type(self)

@@ -142,7 +142,7 @@ def run(
     source = provenance.from_file(config, overrides or [])
     show_bar = progress and not json_out and sys.stderr.isatty() and sys.stdout.isatty()
     if not json_out and sys.stderr.isatty():  # a first run compiles the kernels for seconds: say so
-        from hydrocli.model.kernels import compile_notice
+        from hydrocli.core.kernels import compile_notice
 
         compile_notice(lambda msg: typer.echo(msg, err=True))
     try:
@@ -231,7 +231,7 @@ def validate(
         from hydrocli.run.build import build
 
         if sys.stderr.isatty():  # building compiles the kernels on a first run
-            from hydrocli.model.kernels import compile_notice
+            from hydrocli.core.kernels import compile_notice
 
             compile_notice(lambda msg: typer.echo(msg, err=True))
         build(cfg)  # also checks what only building can (e.g. controller parameters)

@@ -12,7 +12,7 @@ know which backend it drives.
 
 The tick is one function, ``ticks``, run two ways: compiled, when both parts provide numba
 kernels for their pieces (``compiled_tick``: every sim preset; the kernels are the ones the
-parts' own methods call, composed into one cached kernel by hydrocli.model.kernels.tick_runner), or
+parts' own methods call, composed into one cached kernel by hydrocli.core.kernels.tick_runner), or
 by the interpreter over the parts' methods (a rig, a part without kernels).  The ticks of a
 block run in chunks (compiled: up to COMPILED_CHUNK ticks; interpreted: 64), and between
 chunks the loop looks at the wall clock, reports progress and lets a signal through, so the
@@ -51,6 +51,7 @@ from typing import Callable
 import numpy as np
 
 from hydrocli.backends import BackendFault
+from hydrocli.core.kernels import tick_runner
 
 COMPLETE, FAILED, INTERRUPTED = "complete", "failed", "interrupted"
 WAYS_OUT = ("completion", "fault", "exception", "sigint", "sigterm")
@@ -271,7 +272,7 @@ def run_loop(backend, controller, reference: Callable[[np.ndarray], tuple[np.nda
 
 
 #: the parts' pieces of the tick, global names in ``ticks``: ``bind_tick`` gives a copy of ``ticks``
-#: that sees the parts' methods under them, hydrocli.model.kernels.tick_runner one that sees their kernels
+#: that sees the parts' methods under them, hydrocli.core.kernels.tick_runner one that sees their kernels
 sample = step = advance = None
 
 
@@ -281,7 +282,7 @@ def ticks(S, C, A, k0, j0, j1, r, rd, lim, u_log, at):
     The one copy of it, run two ways (one code object; only the functions its globals
     ``sample``, ``step``, ``advance`` name differ): by the interpreter over the parts' methods
     (``python_tick``), or compiled by numba over the parts' kernels, each given its arguments
-    S, C, A (hydrocli.model.kernels.tick_runner: numba caches a kernel that calls kernels named as
+    S, C, A (hydrocli.core.kernels.tick_runner: numba caches a kernel that calls kernels named as
     globals, not one that takes them as arguments).  r, rd are the block's reference, u_log its
     command column; at[0] is the tick under way, so an exception can say where.  Returns
     (j1, OK, 0) after the last tick, or at tick k0+j (j, BAD_COMMAND, 0) for a non-finite
@@ -353,7 +354,7 @@ class _Compiled:
 
 def compiled_tick(backend, controller, probe: bool = False) -> _Compiled | bool | None:
     """The compiled tick when both parts provide kernels for it (``backend.tick_kernels()`` ->
-    (sample, advance), ``controller.tick_kernel()`` -> step, each a hydrocli.model.kernels.Kernel or
+    (sample, advance), ``controller.tick_kernel()`` -> step, each a hydrocli.core.kernels.Kernel or
     None), else None: the interpreter runs the tick (a rig backend, a part without kernels).
     ``probe``: only say whether there is one (True or None), composing nothing."""
     bk = getattr(backend, "tick_kernels", None)
@@ -366,7 +367,6 @@ def compiled_tick(backend, controller, probe: bool = False) -> _Compiled | bool 
     if probe:
         return True
     sample, advance = parts
-    from hydrocli.model.kernels import tick_runner
 
     return _Compiled(tick_runner(sample, step, advance), sample, step, advance)
 

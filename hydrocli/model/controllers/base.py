@@ -114,7 +114,7 @@ class Controller:
         return self._law(k, z, r, r_dot, self.log, row)
 
     def tick_kernel(self):
-        """This ``step`` as a hydrocli.model.kernels.Kernel for the engine's compiled tick, or None."""
+        """This ``step`` as a hydrocli.core.kernels.Kernel for the engine's compiled tick, or None."""
         cls = type(self)
         if (cls.step, cls._law) != cls._as_defined:
             return None

@@ -27,9 +27,10 @@ import math
 import numpy as np
 from numba import njit
 
-from hydrocli.model.controllers.backstepping import BS, LAW, N_LAW, _clip, gamma_rate, law_front, log_law, valve_command
+from hydrocli.model.controllers.law import BS, LAW, N_LAW, _clip, gamma_rate, law_front, log_law, valve_command
 from hydrocli.model.layout import layout, pack
 from hydrocli.model.plants import integrator
+from hydrocli.core.kernels import Kernel
 
 #: the controller's continuous states
 CT = layout("ContinuousState", ("xi_v", "xi_a", "xf0", "xf1", "xf2", "eta", "g_up", "g_low"))
@@ -221,8 +222,7 @@ class ClosedLoop:
         self._tail = (lp, self.work)
 
     def tick_kernel(self):
-        """``advance`` as a hydrocli.model.kernels.Kernel for the engine's compiled tick."""
-        from hydrocli.model.kernels import Kernel
+        """``advance`` as a hydrocli.core.kernels.Kernel for the engine's compiled tick."""
 
         return Kernel(__name__, "advance_tick", lambda k0: (*self._args, *self._tail))
 
@@ -274,8 +274,7 @@ class ContinuousLaw:
         return continuous_tick(k, y, r, r_dot, self.ctl.params, self.cc, self.xc, self._dxc, self._started, log, c0)
 
     def tick_kernel(self, c0: int):
-        """``step`` as a hydrocli.model.kernels.Kernel for the engine's compiled tick."""
-        from hydrocli.model.kernels import Kernel
+        """``step`` as a hydrocli.core.kernels.Kernel for the engine's compiled tick."""
 
         return Kernel(__name__, "continuous_tick", lambda k0: (self.ctl.params, self.cc, self.xc, self._dxc,
                                                                self._started, self.ctl.log, c0))

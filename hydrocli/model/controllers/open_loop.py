@@ -10,6 +10,7 @@ from pydantic import Field
 from hydrocli.model.controllers.base import Controller, register
 from hydrocli.model.estimators import observe_step
 from hydrocli.core.schema import Strict, VelocityConfig
+from hydrocli.core.kernels import Kernel
 
 
 class OpenLoopConfig(Strict):
@@ -37,6 +38,5 @@ class OpenLoop(Controller):
         return r
 
     def _tick_kernel(self):
-        from hydrocli.model.kernels import Kernel
 
         return Kernel(__name__, "tick", lambda k0: (*self._observer_args(), self.log))

@@ -15,6 +15,7 @@ from pydantic import Field
 from hydrocli.model.controllers.base import Controller, register
 from hydrocli.model.estimators import observe_step
 from hydrocli.core.schema import PressureFilterConfig, Strict, VelocityConfig
+from hydrocli.core.kernels import Kernel
 
 
 class PositionPGains(Strict):
@@ -55,7 +56,6 @@ class PositionP(Controller):
         return law(float(self.cfg.gains.Kp), z, r, log, row, self._n_obs)
 
     def _tick_kernel(self):
-        from hydrocli.model.kernels import Kernel
 
         return Kernel(__name__, "tick", lambda k0: (*self._observer_args(), self.log, self._n_obs,
                                                     float(self.cfg.gains.Kp)))
