@@ -148,13 +148,13 @@ def test_ctrl_c_or_sigterm_at_a_random_moment(tmp_path, trial):
 def test_a_signal_between_the_run_folder_and_the_loop_leaves_nothing(tmp_path, monkeypatch):
     """The run folder exists before the loop's own ways out take over (the sink is being made):
     a signal there leaves no folder that would read crashed, and says interrupted."""
-    from hydrocli.run import runfile, runner
+    from hydrocli.run import runner
     from hydrocli.run.interrupt import Interrupted
 
     def signalled(*a, **k):
         raise Interrupted("sigterm")
 
-    monkeypatch.setattr(runfile, "FileSink", signalled)
+    monkeypatch.setattr(storage, "FileSink", signalled)  # (the open step makes the sink through the face)
     with pytest.raises(Interrupted):
         runner.execute(short(OPEN_LOOP_SINE, 0.2), tmp_path)
     assert [p.name for p in tmp_path.iterdir() if not p.name.startswith(".")] == []
