@@ -22,7 +22,8 @@ import pytest
 from typer.testing import CliRunner
 
 from conftest import CONFIGS, OPEN_LOOP_SINE, ROOT
-from hydrocli.backends.drivers.virtual import OP_STATUS, REP, REQ
+from hydrocli.backends.drivers.virtual import (BAD_VERSION, HELLO_LEN, OK, OP_HELLO, OP_STATUS, OP_WRITE, PROTOCOL,
+                                               REP, REQ)
 from hydrocli.cli import app
 
 pytestmark = pytest.mark.slow  # a virtual rig in its own process, in wall-clock time
@@ -76,6 +77,24 @@ def status(address: str, timeout: float = 5.0) -> dict:
     s.close()
     _, u, tripped, since, t = REP.unpack(buf)
     return {"output": u, "tripped": bool(tripped), "since": since, "t": t}
+
+
+def recv_exact(s: socket.socket, n: int) -> bytes:
+    buf = b""
+    while len(buf) < n:
+        chunk = s.recv(n - len(buf))
+        assert chunk, "the rig closed the connection"
+        buf += chunk
+    return buf
+
+
+def hello(s: socket.socket) -> tuple[tuple, dict]:
+    """The handshake of this version's wire protocol: (the answer, the served plant)."""
+    s.sendall(REQ.pack(OP_HELLO, float(PROTOCOL)))
+    reply = REP.unpack(recv_exact(s, REP.size))
+    assert reply[0] == OK and reply[4] == PROTOCOL, reply
+    n = HELLO_LEN.unpack(recv_exact(s, HELLO_LEN.size))[0]
+    return reply, json.loads(recv_exact(s, n))
 
 
 def wait_for(pred, timeout: float = 10.0) -> bool:
@@ -172,9 +191,8 @@ def test_rig_watchdog_goes_safe_when_commands_stop(shared_rig):
     if True:  # a hung runner: connected, one command, then silent
         s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         s.connect(address[len("unix:"):])
-        from hydrocli.backends.drivers.virtual import OP_HELLO, OP_WRITE
-
-        for op, v in ((OP_HELLO, 0.0), (OP_WRITE, 2.0), (OP_STATUS, 0.0)):
+        hello(s)
+        for op, v in ((OP_WRITE, 2.0), (OP_STATUS, 0.0)):
             s.sendall(REQ.pack(op, v))
             reply = REP.unpack(s.recv(REP.size))
         assert reply[1] == 2.0 and reply[2] == 0.0  # holding 2 V, watchdog not tripped
@@ -274,7 +292,7 @@ def test_rig_check_reports_channels_and_a_stuck_sensor(tmp_path, shared_rig):
     lines = res.output.splitlines()
     assert lines[0].startswith(f"virtual rig at {shared_rig[0]}: 300 samples per channel at 1000 Hz, output held at the safe")
     row = next(ln for ln in lines if ln.strip().startswith("position"))
-    assert "Dev1/ai0" in row and "-0.075..0.075 m" in row and row.endswith("ok")
+    assert "Dev1/ai0" in row and "-75..75 mm" in row and row.endswith("ok")
     assert lines[-1] == "safe output -0.05 V written; device closed"
     res = cli.invoke(app, ["rig", "check", str(OPEN_LOOP_SINE), "backend.type=daq", "--seconds", "0.2", "--json",
                            "backend.virtual.faults.stuck.channel=position", "backend.virtual.faults.stuck.at=0"])
@@ -362,3 +380,113 @@ def test_sigterm_and_sigkill_of_the_runner_with_a_private_rig(tmp_path):
     import shutil
 
     shutil.rmtree(log.parent, ignore_errors=True)
+
+
+# -- the served plant: reported in the handshake, stored by the run, checked by `rig check ADDRESS`
+
+STIFF = "plant.params.k=20000"  # not the config's plant: the controller's model says k = 16010 N/m
+
+
+def test_served_plant_is_stored_by_the_run_warned_and_checked_at_its_address(tmp_path):
+    from hydrocli.backends.drivers.virtual import served_plant
+    from hydrocli.config import load_config
+
+    want = served_plant(load_config(OPEN_LOOP_SINE, [*DAQ, STIFF]))
+    own = served_plant(load_config(OPEN_LOOP_SINE, DAQ))
+    assert want["sha256"] != own["sha256"] and want["overrides"] == {"k": 20000.0}
+    with rig_server(tmp_path, STIFF) as (address, log, proc):
+        assert want["sha256"][:12] in log.read_text()  # the rig's log names the plant it listens with
+        res = CliRunner().invoke(app, ["run", str(OPEN_LOOP_SINE), *DAQ, "duration=0.3", f"backend.address={address}",
+                                       "--runs-dir", str(tmp_path / "runs")])
+        assert res.exit_code == 0, res.output
+        warnings = [ln for ln in res.output.splitlines() if ln.startswith("warning: the rig at")]
+        assert len(warnings) == 1 and "k = 20000 N/m" in warnings[0] and own["sha256"][:12] in warnings[0]
+        path = next((tmp_path / "runs").glob("*/run.h5"))
+        with h5py.File(path) as f:
+            assert f.attrs["rig_plant"] == "thesis_rig"
+            assert f.attrs["rig_plant_sha256"] == want["sha256"]
+            assert json.loads(f.attrs["rig_plant_overrides"]) == {"k": 20000.0}
+            assert f.attrs["rig_plant_is_config_plant"] == "no"
+        shown = CliRunner().invoke(app, ["show", path.parent.name, "--runs-dir", str(tmp_path / "runs")])
+        assert shown.exit_code == 0, shown.output
+        assert re.search(rf"^rig_plant_sha256\s+{want['sha256']}$", shown.output, re.M)
+
+        res = CliRunner().invoke(app, ["rig", "check", address, "--seconds", "0.2"])
+        assert res.exit_code == 0, res.output
+        lines = res.output.splitlines()
+        assert lines[0].startswith(f"virtual rig at {address}: 200 samples")
+        assert lines[1] == (f"served plant: detailed thesis_rig (k = 20000 N/m), sha256 {want['sha256']}, "
+                            f"substeps {want['substeps']}")
+        row = next(ln for ln in lines if ln.strip().startswith("load_pressure"))
+        assert re.search(r"-?\d+\.\d{4} V .* bar ", row) and row.endswith("ok")  # volts and SI in display units
+        d = json.loads(CliRunner().invoke(app, ["rig", "check", address, "--seconds", "0.1", "--json"]).stdout)
+        assert d["plant"]["sha256"] == want["sha256"] and d["ok"]
+
+
+def test_a_run_on_a_rig_of_its_own_plant_does_not_warn(tmp_path, shared_rig):
+    res = CliRunner().invoke(app, ["run", str(OPEN_LOOP_SINE), *DAQ, "duration=0.2", f"backend.address={shared_rig[0]}",
+                                   "--runs-dir", str(tmp_path / "runs")])
+    assert res.exit_code == 0, res.output
+    assert "warning: the rig at" not in res.output
+    with h5py.File(next((tmp_path / "runs").glob("*/run.h5"))) as f:
+        assert f.attrs["rig_plant_is_config_plant"] == "yes"
+
+
+def test_rig_check_of_a_dead_address_is_one_line_exit_1(tmp_path):
+    res = CliRunner().invoke(app, ["rig", "check", f"unix:{tmp_path}/nobody.sock"])
+    assert res.exit_code == 1
+    assert res.output.splitlines() == [f"error: rig check: cannot connect to the virtual rig at unix:{tmp_path}/"
+                                       "nobody.sock: No such file or directory (start one with: hydroservo rig serve)"]
+
+
+def test_serve_without_config_says_its_plant_first(tmp_path):
+    sock = tmp_path / "rig.sock"
+    proc = subprocess.Popen([sys.executable, "-m", "hydrocli", "rig", "serve", "--socket", str(sock)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=ENV, cwd=ROOT)
+    try:
+        first = proc.stderr.readline().decode().strip()
+        assert proc.stdout.readline().decode().strip() == f"unix:{sock}"
+    finally:
+        proc.terminate()
+        proc.wait(10)
+        proc.stdout.close()
+        proc.stderr.close()
+    assert re.fullmatch(r"virtual rig: simulating the detailed thesis_rig \(no overrides\), sha256 [0-9a-f]{12}, "
+                        r"substeps 10, sensors \w+ \(no CONFIG: the defaults\)", first), first
+
+
+def test_a_handshake_of_another_protocol_fails_with_one_line(tmp_path, shared_rig):
+    # an older client (HELLO without this protocol) is refused, and the rig closes the connection
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.settimeout(5)
+    s.connect(shared_rig[0][len("unix:"):])
+    s.sendall(REQ.pack(OP_HELLO, 0.0))
+    status_, proto, *_ = REP.unpack(recv_exact(s, REP.size))
+    assert status_ == BAD_VERSION and proto == PROTOCOL
+    assert s.recv(1) == b""
+    s.close()
+    assert wait_for(lambda: "handshake refused: the client speaks wire protocol 0, this rig" in shared_rig[1].read_text())
+    # an older rig (answers HELLO without echoing the protocol): this client refuses it in one line
+    import threading
+
+    path = tmp_path / "old.sock"
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    listener.bind(str(path))
+    listener.listen(1)
+
+    def old_rig():
+        c, _ = listener.accept()
+        c.recv(REQ.size)
+        c.sendall(REP.pack(OK, 1e-4, 0.1, -0.05, 0.0))
+        c.recv(REQ.size)  # then the client's safe output, or its close
+        c.close()
+
+    th = threading.Thread(target=old_rig, daemon=True)
+    th.start()
+    res = CliRunner().invoke(app, ["rig", "check", f"unix:{path}", "--seconds", "0.1"])
+    th.join(10)
+    listener.close()
+    assert res.exit_code == 1
+    assert res.output.splitlines() == [f"error: rig check: the virtual rig at unix:{path} answered the handshake "
+                                       f"without wire protocol {PROTOCOL} (an older hydroservo?): run the rig and "
+                                       "the runner from the same hydroservo version"]

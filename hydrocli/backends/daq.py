@@ -18,7 +18,8 @@ raises ``BackendFault`` naming what and t_k; the engine then calls ``stop``.  Th
 follows the signal contract: ``position``, ``load_pressure``, ``valve_position`` as
 measured, plus ``tick_lateness`` and ``tick_compute`` [s].  ``run_attrs`` gives the
 run's root attributes: the timing mode that ran, the real-time set-up achieved, the
-overrun count, how the safe output was written.
+overrun count, how the safe output was written, and the plant a virtual rig reported in its
+handshake (``rig_plant``, ``rig_plant_sha256``; a one-line warning when it is not the config's).
 """
 
 from __future__ import annotations
@@ -89,6 +90,9 @@ class DaqBackend:
         except DriverError as exc:
             self.open_error = str(exc)
             return self.log
+        warning = getattr(self.driver, "plant_warning", None)
+        if warning:  # legitimate on a real rig (the model is an estimate): said, not refused
+            print(f"warning: {warning}", file=sys.stderr)
         self.rt, self._undo_rt = realtime(self.b.timing.realtime)
         return self.log
 

@@ -89,7 +89,7 @@ def _json_list(text) -> list:
 SHOWN = ("name", "status", "reason", "stability", "metrics_window", "created", "hydroservo_version", "git_commit",
          "git_dirty", "host", "python_version", "command_line", "overrides", "config_path", "config_file_sha256",
          "config_sha256", "reference_table_file", "reference_table_sha256", "signals_sha256", "rerun_of", "backend",
-         "seed")
+         "seed", "rig_plant", "rig_plant_sha256", "rig_plant_overrides", "rig_plant_is_config_plant")
 
 
 def show(root: Path, run_id: str, params: bool, config_only: bool, json_out: bool) -> None:

@@ -33,13 +33,19 @@ def _fail(msg: str, code: int = EXIT_USAGE) -> typer.Exit:
     return typer.Exit(code)
 
 
-def _load(config: Optional[Path], overrides: list[str]):
-    """The experiment config (or a default daq config when none is given), validated in full."""
-    from hydrocli.config import ConfigError, apply_overrides, load_config, validate_dict
+def _load(config: Optional[Path], overrides: list[str], params: Optional[Path] = None):
+    """The experiment config (or a default daq config when none is given), validated in full.
+    ``params``: a parameter file (as ``hydroservo identify`` writes it) whose ``plant.params``
+    go in as overrides before the command line's own."""
+    from hydrocli.config import ConfigError, apply_overrides, expand_parameter_files, load_config, validate_dict
 
     if config is not None and "=" in config.name and not config.exists():
         config, overrides = None, [str(config), *overrides]  # `rig serve KEY=VALUE ...`: no config
     try:
+        if params is not None:
+            node = {"plant": {"params": {"file": str(params)}}}
+            expand_parameter_files(node, Path.cwd(), "--params")
+            overrides = [f"plant.params.{k}={v!r}" for k, v in node["plant"]["params"].items()] + overrides
         if config is None:
             raw = {"name": "virtual_rig", "backend": {"type": "daq"}}
             overridden = apply_overrides(raw, overrides)  # sets raw in place
@@ -55,7 +61,10 @@ def serve(
         help="Experiment YAML whose plant, sensors and backend (channels, watchdog, virtual.faults) "
         "the rig takes; none: the thesis rig with default channels.", show_default=False)] = None,
     overrides: Annotated[Optional[list[str]], typer.Argument(metavar="KEY=VALUE...",
-        help="Dotted overrides KEY=VALUE, e.g. backend.watchdog=0.05.", show_default=False)] = None,
+        help="Dotted overrides KEY=VALUE, e.g. backend.watchdog=0.05 or plant.params.k=20000.",
+        show_default=False)] = None,
+    params: Annotated[Optional[Path], typer.Option("--params", help="A parameter file (hydroservo identify "
+        "writes one): its plant.params go in before the overrides.", show_default=False)] = None,
     socket_path: Annotated[Optional[Path], typer.Option("--socket", help="Unix socket to listen on "
                                                         "[default: a fresh one under the temp folder].",
                                                         show_default=False)] = None,
@@ -66,20 +75,30 @@ def serve(
 ):
     """Start a virtual rig: the plant integrated in wall-clock time behind a board-like socket.
 
-    It prints its address (unix:PATH) on stdout, then serves one runner at a time until Ctrl-C or SIGTERM. Put the address in backend.address of a daq config to run on it.
+    It first says which plant it simulates (parameter set, overrides in display units, a sha256 of the resolved parameters; stderr), prints its address (unix:PATH) on stdout, then serves one runner at a time until Ctrl-C or SIGTERM. Put the address in backend.address of a daq config to run on it.
 
-    Its watchdog writes the safe output when no command arrives for backend.watchdog seconds or the runner disconnects; the log (stderr, and --log) says when. Each connection starts the plant afresh from plant.initial.
+    Its watchdog writes the safe output when no command arrives for backend.watchdog seconds or the runner disconnects; the log (stderr, and --log) says when. Each connection starts the plant afresh from plant.initial. Every client is told the plant in the handshake: a daq run stores it (rig_plant, rig_plant_sha256) and warns when it is not the config's own.
 
     Examples:
 
       hydroservo rig serve
 
+      hydroservo rig serve plant.params.k=20000
+
       hydroservo rig serve configs/rig_ch6_force_tracking_1hz.yaml --socket /tmp/rig.sock --log rig.log
 
       hydroservo run configs/rig_ch6_force_tracking_1hz.yaml backend.address=unix:/tmp/rig.sock
     """
-    cfg = _load(config, overrides or [])
+    cfg = _load(config, overrides or [], params)
+    import sys
+
+    from hydrocli.backends.drivers.virtual import describe_plant, served_plant
     from hydrocli.rig.virtual import serve as _serve  # (here: every command imports this module)
+
+    plant = served_plant(cfg)
+    typer.echo(f"virtual rig: simulating the {describe_plant(plant)}, substeps {plant['substeps']}, sensors "
+               f"{'with noise' if plant['sensors'] else 'noiseless'}"
+               + ("" if config is not None or params is not None else " (no CONFIG: the defaults)"), err=True)
 
     path = socket_path or Path(tempfile.mkdtemp(prefix="hsrig-")) / "rig.sock"
     if len(str(path)) > 100:
@@ -89,8 +108,6 @@ def serve(
 
     def ready(address: str) -> None:
         typer.echo(address)
-        import sys
-
         sys.stdout.flush()
 
     try:
@@ -101,8 +118,9 @@ def serve(
 
 @rig_app.command()
 def check(
-    config: Annotated[Path, typer.Argument(help="A daq experiment YAML (backend.type: daq).", show_default=False,
-                                           metavar="CONFIG")],
+    config: Annotated[Path, typer.Argument(help="A daq experiment YAML (backend.type: daq), or the address "
+                                           "unix:PATH of a served rig.", show_default=False,
+                                           metavar="CONFIG|ADDRESS")],
     overrides: Annotated[Optional[list[str]], typer.Argument(help="Dotted overrides KEY=VALUE.", metavar="KEY=VALUE...",
                                                              show_default=False)] = None,
     seconds: Annotated[float, typer.Option("--seconds", min=0.01, max=60.0,
@@ -111,11 +129,21 @@ def check(
 ):
     """Open the device, read every channel, print mean and noise in SI next to the expected ranges.
 
+    ADDRESS (unix:PATH, from hydroservo rig serve), or a config whose backend.address names one: checks THAT rig and reports the plant it serves (parameter set, sha256); nothing listening there is one line, exit 1. A config without an address: its device (the virtual driver starts a private rig).
+
     Writes the safe output (backend.safe_output) first and last, reads the three analog inputs at the loop rate for --seconds, then closes. A channel at its converter's rail or with its mean outside backend.safety fails the check (exit 1). The first thing to run on a rig.
 
-    Example:  hydroservo rig check configs/rig_ch6_force_tracking_1hz.yaml
+    Examples:
+
+      hydroservo rig check unix:/tmp/rig.sock
+
+      hydroservo rig check configs/rig_ch6_force_tracking_1hz.yaml
     """
-    cfg = _load(config, overrides or [])
+    served_address = str(config).startswith("unix:")
+    if served_address:  # the address of a served rig: a daq config of defaults pointed at it
+        cfg = _load(None, [f"backend.address={config}", *(overrides or [])])
+    else:
+        cfg = _load(config, overrides or [])
     from hydrocli.backends.daq_config import AI_CHANNELS, AI_UNITS, DaqBackendConfig
 
     if not isinstance(cfg.backend, DaqBackendConfig):  # the check reads the daq section's channels and driver
@@ -146,9 +174,13 @@ def check(
     finally:
         drv.safe(b.safe_output)
         drv.close()
+    served = getattr(drv, "served", None)
+    # a served rig's own calibration turns its volts back into SI (ADDRESS: no config to say it)
+    cal = served.get("channels", {}) if served_address and served else {}
     rows, bad = [], []
     for i, (name, ch) in enumerate(zip(AI_CHANNELS, b.channels.inputs())):
-        si = ch.gain * volts[:, i] + ch.offset
+        gain, offset = cal.get(name, (ch.gain, ch.offset))
+        si = gain * volts[:, i] + offset
         lo, hi = ch.span
         lim = getattr(b.safety, name, None)
         edge = 1e-3 * (ch.range[1] - ch.range[0])  # within 0.1 % of the range's ends: the converter's rail
@@ -158,23 +190,32 @@ def check(
         if verdict != "ok":
             bad.append(f"{name} {verdict}")
         rows.append({"channel": name, "physical": ch.physical, "units": AI_UNITS[name],
-                     "mean": float(si.mean()), "noise": float(abs(ch.gain) * volts[:, i].std()), "volts_mean": float(volts[:, i].mean()),
+                     "mean": float(si.mean()), "noise": float(abs(gain) * volts[:, i].std()), "volts_mean": float(volts[:, i].mean()),
                      "span": [lo, hi], "safety": list(lim) if lim is not None else None, "verdict": verdict})
     info = drv.info()
     if json_out:
         typer.echo(json.dumps({"device": info.get("daq_device", b.driver), "samples": n, "rate_Hz": cfg.rate,
-                               "safe_output_V": b.safe_output, "channels": rows, "ok": not bad}))
+                               "safe_output_V": b.safe_output, "plant": served, "channels": rows, "ok": not bad}))
     else:
+        from hydrocli.backends.drivers.virtual import describe_plant
+        from hydrocli.core import units
+
         typer.echo(f"{info.get('daq_device', b.driver)}: {n} samples per channel at {cfg.rate:g} Hz, "
                    f"output held at the safe {b.safe_output:g} V")
-        typer.echo(f"  {'channel':<15}{'physical':<11}{'mean':>13}{'noise (sd)':>13}   {'readable span':<25}"
-                   f"{'safety limits':<25}verdict")
+        if served is not None:
+            typer.echo(f"served plant: {describe_plant(served, full=True)}, substeps {served.get('substeps', '?')}")
+        typer.echo(f"  {'channel':<15}{'physical':<11}{'volts':>10}{'mean':>16}{'noise (sd)':>14}   "
+                   f"{'readable span':<25}{'safety limits':<25}verdict")
+
+        def pair(lo_hi, u):
+            (a, du), (c, _) = units.convert(lo_hi[0], u, max(map(abs, lo_hi))), units.convert(lo_hi[1], u, max(map(abs, lo_hi)))
+            return f"{a:.4g}..{c:.4g} {du}"
+
         for r in rows:
             u = r["units"]
-            span = f"{r['span'][0]:.4g}..{r['span'][1]:.4g} {u}"
-            lim = f"{r['safety'][0]:.4g}..{r['safety'][1]:.4g} {u}" if r["safety"] else "(none)"
-            typer.echo(f"  {r['channel']:<15}{r['physical']:<11}{r['mean']:>11.5g} {u:<2}{r['noise']:>10.3g} {u:<2}"
-                       f"   {span:<25}{lim:<25}{r['verdict']}")
+            lim = pair(r["safety"], u) if r["safety"] else "(none)"
+            typer.echo(f"  {r['channel']:<15}{r['physical']:<11}{r['volts_mean']:>8.4f} V{units.fmt(r['mean'], u):>16}"
+                       f"{units.fmt(r['noise'], u, 3):>14}   {pair(r['span'], u):<25}{lim:<25}{r['verdict']}")
         typer.echo(f"safe output {b.safe_output:g} V written; device closed")
     if bad:
         if not json_out:

@@ -9,6 +9,9 @@ answers reads through the sensor model of MODEL.md §2.5 (hydrocli.model.sensors
 calibration from ``backend.channels``, bits and noise from ``sensors``, noise only with
 ``sensors.enabled``), returned as volts.  It listens on a local Unix socket only, one client
 at a time, and speaks the driver's wire format (hydrocli.backends.drivers.virtual: REQ, REP).
+Its handshake tells every client the plant it simulates: the parameter set's name, the
+overrides and a sha256 of the resolved parameters (``served_plant``), with its substeps and
+channel calibration; a client of another wire protocol is refused with one log line.
 
 The rig has its own watchdog: no WRITE for ``backend.watchdog`` seconds, or the client
 gone, and it writes ``backend.safe_output`` by itself; both are logged (each log line:
@@ -23,6 +26,7 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import faulthandler
+import json
 import os
 import select
 import signal
@@ -33,7 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hydrocli.backends.drivers.virtual import BAD_OP, OK, OP_HELLO, OP_READ, OP_STATUS, OP_WRITE, REP, REQ
+from hydrocli.backends.drivers.virtual import (BAD_OP, BAD_VERSION, HELLO_LEN, OK, OP_HELLO, OP_READ, OP_STATUS,
+                                               OP_WRITE, PROTOCOL, REP, REQ, describe_plant, served_plant)
 # the daq section through the config package (hydrocli.backends.daq_config imported first would
 # meet hydrocli.config half-made: the config imports it, and it imports hydrocli.core.schema)
 from hydrocli.config import DaqBackendConfig, from_yaml_text
@@ -89,6 +94,13 @@ class Rig:
         self.stall_done = False
         self.stopping = False
         self.quiet = quiet
+        #: what every client is told in the handshake (hydrocli.backends.drivers.virtual.served_plant)
+        self.plant_info = served_plant(cfg)
+        self.plant_info["channels"] = {name: [ai.gain, ai.offset] for name, ai in
+                                       zip(("position", "load_pressure", "valve_position"), b.channels.inputs())}
+        plant_json = json.dumps(self.plant_info, sort_keys=True).encode()
+        self.hello_tail = HELLO_LEN.pack(len(plant_json)) + plant_json
+        self.refused = False
         self.log_file = open(log_path, "a", buffering=1) if log_path else None
 
     # -- the plant in wall-clock time
@@ -143,11 +155,16 @@ class Rig:
     # -- one request
     def handle(self, op: int, value: float, now: float) -> bytes:
         if op == OP_HELLO:  # a new session starts from the plant's initial state (a re-homed rig)
+            if value != PROTOCOL:
+                self.refused = True
+                self.log(f"handshake refused: the client speaks wire protocol {value:g}, this rig {PROTOCOL} "
+                         "(run both from the same hydroservo version)")
+                return REP.pack(BAD_VERSION, float(PROTOCOL), 0.0, 0.0, 0.0)
             self.session = None
             self.stall_done = False
             self.x[:] = self.x0
             self.u = self.safe_v
-            return REP.pack(OK, self.h, self.watchdog or 0.0, self.safe_v, 0.0)
+            return REP.pack(OK, self.h, self.watchdog or 0.0, self.safe_v, float(PROTOCOL)) + self.hello_tail
         if op == OP_STATUS:
             since = now - self.last_cmd if self.last_cmd is not None else -1.0
             return REP.pack(OK, self.u, float(self.tripped), since, self.t_plant)
@@ -232,6 +249,9 @@ class Rig:
             try:
                 client.sendall(self.handle(op, value, now))
             except OSError:
+                self.refused = True
+            if self.refused:
+                self.refused = False
                 client.close()
                 client = None
                 self.go_safe("client disconnected")
@@ -268,7 +288,7 @@ def serve(cfg, socket_path: str, log_path: str | None = None, parent: int | None
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
     address = f"unix:{path}"
-    rig.log(f"listening on {address} (plant {cfg.plant.model}, step {rig.h:g} s, watchdog "
+    rig.log(f"listening on {address} (plant {describe_plant(rig.plant_info)}, step {rig.h:g} s, watchdog "
             f"{rig.watchdog if rig.watchdog is not None else 'off'} s, output safe {rig.safe_v:g} V)")
     if ready is not None:
         ready(address)

@@ -9,11 +9,16 @@ at a time.
 Wire format (little endian, fixed size): request ``<B7xd`` = (op, value), answer
 ``<B7x4d`` = (status, a, b, c, d):
 
-    HELLO  -> (h s, watchdog s or 0, safe output V, 0)        a new session: the plant is reset to
-                                                              plant.initial, the output to safe
+    HELLO p-> (h s, watchdog s or 0, safe output V, p)        a new session: the plant is reset to
+              then ``<I`` n and n bytes of JSON: the served  plant.initial, the output to safe;
+              plant (``served_plant``)                       p is the wire protocol, ``PROTOCOL``
     READ   -> (V position, V load_pressure, V valve_position, rig time s)
     WRITE v-> (V applied, 0, 0, 0)                            the valve command
     STATUS -> (V output, watchdog tripped 0/1, s since the last command or -1, rig time)
+
+A HELLO whose protocol is not the rig's own is answered ``(BAD_VERSION, rig's protocol, 0, 0, 0)``
+and the connection closed; a rig that answers without echoing ``PROTOCOL`` (an older one) is
+refused by this client.  Both are one ``DriverError`` line naming the two protocols.
 
 A connection refused, a closed connection or no answer within ``backend.io_timeout`` is a
 ``DriverError`` ("device lost"), which ends the run as failed.
@@ -21,6 +26,8 @@ A connection refused, a closed connection or no answer within ``backend.io_timeo
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import select
 import shutil
@@ -36,13 +43,48 @@ import numpy as np
 
 import hydrocli
 from hydrocli.backends.drivers.base import SOFTWARE, DriverBase, DriverError
+from hydrocli.core import units
+from hydrocli.model.params import PlantParams
 
 REQ = struct.Struct("<B7xd")
 REP = struct.Struct("<B7x4d")
 OP_HELLO, OP_READ, OP_WRITE, OP_STATUS = 1, 2, 3, 4
-OK, BAD_OP = 0, 1
+OK, BAD_OP, BAD_VERSION = 0, 1, 2
+#: the wire protocol this client and the rig of the same version speak (sent in HELLO, echoed back)
+PROTOCOL = 2
+#: the handshake's JSON: its length prefix, and the most a rig may send [bytes]
+HELLO_LEN = struct.Struct("<I")
+HELLO_MAX = 1 << 16
 #: the module a private rig process runs (``python -m``): the rig's server side
 RIG_MODULE = "hydrocli.rig.virtual"
+
+
+def served_plant(cfg) -> dict:
+    """The plant a rig built from ``cfg`` simulates, as it reports it in the handshake.
+
+    ``sha256`` is over the plant model, its valve and spring options and every resolved
+    parameter of MODEL.md §2.4 in SI (the parameter set with ``plant.params`` applied), as
+    sorted JSON: two configs that integrate the same equations with the same numbers have the
+    same hash, whatever set name and overrides spelled them."""
+    pl = cfg.plant
+    values = pl.parameters().as_dict()
+    doc = {"model": pl.model, "valve": pl.valve, "spring": pl.spring, "params": values}
+    sha = hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
+    b = cfg.backend
+    chans = getattr(getattr(b, "channels", None), "inputs", None)
+    return {"param_set": pl.param_set, "model": pl.model, "valve": pl.valve, "spring": pl.spring,
+            "overrides": {k: float(v) for k, v in sorted(pl.params.items())}, "sha256": sha,
+            "substeps": cfg.substeps, "sensors": bool(cfg.sensors.enabled),
+            "channels": {name: [c.gain, c.offset] for name, c in
+                         zip(("position", "load_pressure", "valve_position"), chans())} if chans else {}}
+
+
+def describe_plant(plant: dict, full: bool = False) -> str:
+    """One line of a served plant in display units: ``detailed thesis_rig (k = 20000 N/m),
+    sha256 1a2b3c4d5e6f`` (``full``: the whole hash)."""
+    over = ", ".join(f"{k} = {units.fmt(v, PlantParams.unit(k))}" for k, v in plant.get("overrides", {}).items())
+    return (f"{plant.get('model', '?')} {plant.get('param_set', '?')}"
+            f" ({over or 'no overrides'}), sha256 {str(plant.get('sha256', ''))[:None if full else 12]}")
 
 
 class VirtualDriver(DriverBase):
@@ -62,6 +104,10 @@ class VirtualDriver(DriverBase):
         self._buf = bytearray(REP.size)
         self._view = memoryview(self._buf)
         self._volts = np.zeros(3)
+        #: the plant the rig reported in the handshake (``served_plant``), once open
+        self.served: dict | None = None
+        #: one line when the served plant is not the config's own (the controller's model)
+        self.plant_warning: str | None = None
 
     def open(self, T: float, mode: str) -> str:
         if self.address is None:
@@ -76,8 +122,50 @@ class VirtualDriver(DriverBase):
             raise DriverError(f"cannot connect to the virtual rig at {self.address}: "
                               f"{exc.strerror or exc} (start one with: hydroservo rig serve)") from None
         self.sock = s
-        self._call(OP_HELLO, 0.0)
+        try:
+            self._handshake()
+        except DriverError:
+            s.close()
+            self.sock = None
+            raise
         return SOFTWARE
+
+    def _handshake(self) -> None:
+        status, a, _, _, proto = self._call(OP_HELLO, float(PROTOCOL))
+        if status == BAD_VERSION:
+            raise DriverError(f"the virtual rig at {self.address} speaks wire protocol {a:g}, this client "
+                              f"{PROTOCOL}: run the rig and the runner from the same hydroservo version")
+        if status != OK or proto != PROTOCOL:
+            raise DriverError(f"the virtual rig at {self.address} answered the handshake without wire "
+                              f"protocol {PROTOCOL} (an older hydroservo?): run the rig and the runner "
+                              "from the same hydroservo version")
+        n = HELLO_LEN.unpack(self._recv_exact(HELLO_LEN.size))[0]
+        if n > HELLO_MAX:
+            raise DriverError(f"the virtual rig at {self.address} sent a handshake of {n} bytes "
+                              f"(at most {HELLO_MAX}): not a hydroservo rig of this version")
+        try:
+            self.served = json.loads(self._recv_exact(n).decode())
+        except (UnicodeDecodeError, ValueError):
+            raise DriverError(f"the virtual rig at {self.address} sent an unreadable handshake") from None
+        own = served_plant(self.cfg)
+        if self.served.get("sha256") != own["sha256"]:
+            self.plant_warning = (f"the rig at {self.address} simulates {describe_plant(self.served)}; "
+                                  f"this config's plant (the controller's model) is {describe_plant(own)}")
+
+    def _recv_exact(self, n: int) -> bytes:
+        out = bytearray()
+        try:
+            while len(out) < n:
+                chunk = self.sock.recv(n - len(out))
+                if not chunk:
+                    raise DriverError("device lost: the virtual rig closed the connection")
+                out += chunk
+        except socket.timeout:
+            raise DriverError(f"device lost: no answer from the virtual rig within {self.b.io_timeout:g} s "
+                              "(backend.io_timeout)") from None
+        except OSError as exc:
+            raise DriverError(f"device lost: {exc.strerror or exc}") from None
+        return bytes(out)
 
     def _spawn(self) -> str:
         self.tmp = tempfile.mkdtemp(prefix="hsrig-")
@@ -174,4 +262,11 @@ class VirtualDriver(DriverBase):
         out = {"daq_device": f"virtual rig at {self.address}" if self.b.address else "private virtual rig"}
         if self.rig_log:
             out["rig_log"] = self.rig_log
+        if self.served is not None:
+            sp = self.served
+            out.update({"rig_plant": str(sp.get("param_set", "")), "rig_plant_sha256": str(sp.get("sha256", "")),
+                        "rig_plant_model": str(sp.get("model", "")),
+                        "rig_plant_overrides": json.dumps(sp.get("overrides", {}), sort_keys=True),
+                        "rig_substeps": str(sp.get("substeps", "")),
+                        "rig_plant_is_config_plant": "no" if self.plant_warning else "yes"})
         return out
