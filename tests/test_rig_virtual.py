@@ -490,3 +490,28 @@ def test_a_handshake_of_another_protocol_fails_with_one_line(tmp_path, shared_ri
     assert res.output.splitlines() == [f"error: rig check: the virtual rig at unix:{path} answered the handshake "
                                        f"without wire protocol {PROTOCOL} (an older hydroservo?): run the rig and "
                                        "the runner from the same hydroservo version"]
+
+
+def test_serve_takes_a_parameter_file_and_says_so(tmp_path):
+    fit = tmp_path / "fit.yaml"
+    fit.write_text("plant:\n  params:\n    k: 18000.0\n    m: 30.0\n")
+    sock = tmp_path / "rig.sock"
+    proc = subprocess.Popen([sys.executable, "-m", "hydrocli", "rig", "serve", str(OPEN_LOOP_SINE), *DAQ,
+                             "--params", str(fit), "plant.params.m=25", "--socket", str(sock)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=ENV, cwd=ROOT)
+    try:
+        first = proc.stderr.readline().decode().strip()
+        address = proc.stdout.readline().decode().strip()
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        s.settimeout(10)
+        s.connect(str(sock))
+        _, plant = hello(s)
+        s.close()
+    finally:
+        proc.terminate()
+        proc.wait(10)
+        proc.stdout.close()
+        proc.stderr.close()
+    assert address == f"unix:{sock}"
+    assert plant["overrides"] == {"k": 18000.0, "m": 25.0}  # the command line's override wins over the file
+    assert "(k = 18000 N/m, m = 25 kg)" in first and plant["sha256"][:12] in first
