@@ -416,20 +416,28 @@ def test_served_plant_is_stored_by_the_run_warned_and_checked_at_its_address(tmp
         lines = res.output.splitlines()
         assert lines[0].startswith(f"virtual rig at {address}: 200 samples")
         assert lines[1] == (f"served plant: detailed thesis_rig (k = 20000 N/m), sha256 {want['sha256']}, "
-                            f"substeps {want['substeps']}")
+                            f"substeps {want['substeps']}, sensors 12/12/12 bits, noiseless")
         row = next(ln for ln in lines if ln.strip().startswith("load_pressure"))
         assert re.search(r"-?\d+\.\d{4} V .* bar ", row) and row.endswith("ok")  # volts and SI in display units
         d = json.loads(CliRunner().invoke(app, ["rig", "check", address, "--seconds", "0.1", "--json"]).stdout)
         assert d["plant"]["sha256"] == want["sha256"] and d["ok"]
 
 
-def test_a_run_on_a_rig_of_its_own_plant_does_not_warn(tmp_path, shared_rig):
+def test_a_run_on_a_rig_of_its_own_plant_does_not_warn_but_other_sensors_do(tmp_path, shared_rig):
     res = CliRunner().invoke(app, ["run", str(OPEN_LOOP_SINE), *DAQ, "duration=0.2", f"backend.address={shared_rig[0]}",
                                    "--runs-dir", str(tmp_path / "runs")])
     assert res.exit_code == 0, res.output
     assert "warning: the rig at" not in res.output
     with h5py.File(next((tmp_path / "runs").glob("*/run.h5"))) as f:
         assert f.attrs["rig_plant_is_config_plant"] == "yes"
+        assert json.loads(f.attrs["rig_sensors"])["position"] == {"bits": 12, "noise_V": 0.0}
+    # the same plant with the config's sensors noisy: the served (noiseless) rig is not what it describes
+    res = CliRunner().invoke(app, ["run", str(OPEN_LOOP_SINE), *DAQ, "duration=0.2", "sensors.enabled=true",
+                                   "sensors.position.noise=0.002", f"backend.address={shared_rig[0]}",
+                                   "--runs-dir", str(tmp_path / "runs2")])
+    assert res.exit_code == 0, res.output
+    warnings = [ln for ln in res.output.splitlines() if ln.startswith("warning: the rig at")]
+    assert len(warnings) == 1 and "noiseless" in warnings[0] and "noise 0.002/" in warnings[0]
 
 
 def test_rig_check_of_a_dead_address_is_one_line_exit_1(tmp_path):
@@ -452,7 +460,7 @@ def test_serve_without_config_says_its_plant_first(tmp_path):
         proc.stdout.close()
         proc.stderr.close()
     assert re.fullmatch(r"virtual rig: simulating the detailed thesis_rig \(no overrides\), sha256 [0-9a-f]{12}, "
-                        r"substeps 10, sensors \w+ \(no CONFIG: the defaults\)", first), first
+                        r"substeps 10, sensors 12/12/12 bits, noiseless \(no CONFIG: the defaults\)", first), first
 
 
 def test_a_handshake_of_another_protocol_fails_with_one_line(tmp_path, shared_rig):

@@ -92,12 +92,12 @@ def serve(
     cfg = _load(config, overrides or [], params)
     import sys
 
-    from hydrocli.backends.drivers.virtual import describe_plant, served_plant
+    from hydrocli.backends.drivers.virtual import describe_plant, describe_sensors, served_plant
     from hydrocli.rig.virtual import serve as _serve  # (here: every command imports this module)
 
     plant = served_plant(cfg)
-    typer.echo(f"virtual rig: simulating the {describe_plant(plant)}, substeps {plant['substeps']}, sensors "
-               f"{'with noise' if plant['sensors'] else 'noiseless'}"
+    typer.echo(f"virtual rig: simulating the {describe_plant(plant)}, substeps {plant['substeps']}, "
+               f"{describe_sensors(plant['sensors'])}"
                + ("" if config is not None or params is not None else " (no CONFIG: the defaults)"), err=True)
 
     path = socket_path or Path(tempfile.mkdtemp(prefix="hsrig-")) / "rig.sock"
@@ -197,13 +197,14 @@ def check(
         typer.echo(json.dumps({"device": info.get("daq_device", b.driver), "samples": n, "rate_Hz": cfg.rate,
                                "safe_output_V": b.safe_output, "plant": served, "channels": rows, "ok": not bad}))
     else:
-        from hydrocli.backends.drivers.virtual import describe_plant
+        from hydrocli.backends.drivers.virtual import describe_plant, describe_sensors
         from hydrocli.core import units
 
         typer.echo(f"{info.get('daq_device', b.driver)}: {n} samples per channel at {cfg.rate:g} Hz, "
                    f"output held at the safe {b.safe_output:g} V")
         if served is not None:
-            typer.echo(f"served plant: {describe_plant(served, full=True)}, substeps {served.get('substeps', '?')}")
+            typer.echo(f"served plant: {describe_plant(served, full=True)}, substeps {served.get('substeps', '?')}, "
+                       f"{describe_sensors(served.get('sensors') or {})}")
         typer.echo(f"  {'channel':<15}{'physical':<11}{'volts':>10}{'mean':>16}{'noise (sd)':>14}   "
                    f"{'readable span':<25}{'safety limits':<25}verdict")
 

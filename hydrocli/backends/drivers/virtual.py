@@ -74,9 +74,27 @@ def served_plant(cfg) -> dict:
     chans = getattr(getattr(b, "channels", None), "inputs", None)
     return {"param_set": pl.param_set, "model": pl.model, "valve": pl.valve, "spring": pl.spring,
             "overrides": {k: float(v) for k, v in sorted(pl.params.items())}, "sha256": sha,
-            "substeps": cfg.substeps, "sensors": bool(cfg.sensors.enabled),
+            "substeps": cfg.substeps, "sensors": sensor_model(cfg.sensors),
             "channels": {name: [c.gain, c.offset] for name, c in
                          zip(("position", "load_pressure", "valve_position"), chans())} if chans else {}}
+
+
+def sensor_model(sensors) -> dict:
+    """The measured channels' bits and noise [V] as the rig applies them (MODEL.md §2.5: noise only
+    with ``sensors.enabled``)."""
+    return {name: {"bits": int(getattr(sensors, name).bits),
+                   "noise_V": float(getattr(sensors, name).noise) if sensors.enabled else 0.0}
+            for name in ("position", "load_pressure", "valve_position")}
+
+
+def describe_sensors(model: dict) -> str:
+    """``sensors 12/12/12 bits, noise 0.002/0.001/0 V`` (position/load_pressure/valve_position)."""
+    chans = [model[k] for k in ("position", "load_pressure", "valve_position") if k in model]
+    if not chans:
+        return "sensors ?"
+    bits = "/".join(str(c["bits"]) for c in chans)
+    noise = "/".join(f"{c['noise_V']:g}" for c in chans)
+    return f"sensors {bits} bits, " + ("noiseless" if not any(c["noise_V"] for c in chans) else f"noise {noise} V")
 
 
 def describe_plant(plant: dict, full: bool = False) -> str:
@@ -147,10 +165,14 @@ class VirtualDriver(DriverBase):
             self.served = json.loads(self._recv_exact(n).decode())
         except (UnicodeDecodeError, ValueError):
             raise DriverError(f"the virtual rig at {self.address} sent an unreadable handshake") from None
-        own = served_plant(self.cfg)
-        if self.served.get("sha256") != own["sha256"]:
-            self.plant_warning = (f"the rig at {self.address} simulates {describe_plant(self.served)}; "
-                                  f"this config's plant (the controller's model) is {describe_plant(own)}")
+        own = json.loads(json.dumps(served_plant(self.cfg)))
+        differs = [k for k in ("sha256", "sensors", "substeps") if self.served.get(k) != own[k]]
+        if differs:
+            def said(p):
+                return (f"{describe_plant(p)}, substeps {p.get('substeps', '?')}, "
+                        f"{describe_sensors(p.get('sensors') or {})}")
+            self.plant_warning = (f"the rig at {self.address} simulates {said(self.served)}; this config's "
+                                  f"plant (the controller's model) is {said(own)}")
 
     def _recv_exact(self, n: int) -> bytes:
         out = bytearray()
@@ -268,5 +290,6 @@ class VirtualDriver(DriverBase):
                         "rig_plant_model": str(sp.get("model", "")),
                         "rig_plant_overrides": json.dumps(sp.get("overrides", {}), sort_keys=True),
                         "rig_substeps": str(sp.get("substeps", "")),
+                        "rig_sensors": json.dumps(sp.get("sensors", {}), sort_keys=True),
                         "rig_plant_is_config_plant": "no" if self.plant_warning else "yes"})
         return out
