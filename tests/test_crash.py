@@ -12,6 +12,7 @@ import subprocess
 import sys
 import time
 
+import h5py
 import numpy as np
 import pytest
 from typer.testing import CliRunner
@@ -64,6 +65,60 @@ def test_sigkill_mid_run_leaves_a_crashed_file_with_the_flushed_blocks(tmp_path)
     assert np.array_equal(sig["t"], np.arange(n) * 1e-3) and np.isfinite(sig["position"]).all()
     listed = CliRunner().invoke(app, ["list", "--runs-dir", str(runs)])
     assert "crashed" in listed.stdout and "complete" not in listed.stdout
+
+
+def test_a_sigkilled_run_opens_with_plain_h5py_and_xarray_after_list(tmp_path):
+    """The file a SIGKILLed writer leaves is marked open for writing (plain h5py refuses it);
+    ``hydroservo list`` closes it: then h5py and xarray (h5netcdf) open it as any file, with
+    every row stored before the kill, and its status is crashed."""
+    runs = tmp_path / "runs"
+    p = _spawn(runs, "duration=600")
+    seen = 0
+    deadline = time.monotonic() + 60
+    try:
+        while time.monotonic() < deadline:
+            files = list(runs.glob("*/run.h5")) if runs.is_dir() else []
+            if files:
+                try:
+                    with h5py.File(files[0], "r", swmr=True, locking=False) as f:
+                        seen = f["signals/t"].shape[0]
+                except (OSError, KeyError):
+                    seen = 0
+                if seen >= 3 * 4096:
+                    break
+            time.sleep(0.02)
+        p.send_signal(signal.SIGKILL)
+    finally:
+        p.wait()
+    assert seen >= 3 * 4096, "the run never showed its rows"
+    (run,) = _visible_runs(runs)
+    path = run / "run.h5"
+    with pytest.raises(OSError, match="already open for write"):
+        h5py.File(path, "r")
+    with h5py.File(path, "r", swmr=True, locking=False) as f:  # what was stored before the kill
+        n = min(ds.shape[0] for ds in f["signals"].values())
+        stored = {k: ds[:n] for k, ds in f["signals"].items()}
+    assert n >= seen
+
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    listed = subprocess.run([sys.executable, "-m", "hydrocli", "list", "--runs-dir", str(runs)], env=env, cwd=ROOT,
+                            capture_output=True, text=True, timeout=120)
+    assert listed.returncode == 0, listed.stderr
+    assert run.name in listed.stdout and "crashed" in listed.stdout
+
+    with h5py.File(path) as f:  # plain h5py: no swmr, default locking
+        assert f.attrs["status"] == "crashed" and int(f.attrs["ticks"]) == n
+        assert sorted(f["signals"]) == sorted(stored)
+        for k, v in stored.items():
+            assert f["signals"][k][()].tobytes() == v.tobytes(), k
+    assert storage.list_runs(runs)[0].status == "crashed"
+    xr = pytest.importorskip("xarray")
+    pytest.importorskip("h5netcdf")
+    with xr.open_dataset(path, engine="h5netcdf", group="signals") as ds:
+        assert ds.sizes["t"] == n
+        assert np.array_equal(ds["t"].values, stored["t"]) and np.array_equal(ds["position"].values, stored["position"])
+    with xr.open_dataset(path, engine="h5netcdf") as root:
+        assert root.attrs["status"] == "crashed"
 
 
 def test_ten_runs_at_once_some_killed_at_random_never_read_complete_when_they_are_not(tmp_path):

@@ -26,6 +26,7 @@ a circle):
     image     a run file from a cached file image, the splice (fallback: plain h5py)
     readers   reading a run, its checksum
     entries   index entries read from run files, with a deadline; vouching for a run
+    repair    closing the file a crashed writer left open (``close_crashed``)
     writer    the SWMR writer and the final file
     stream    the hand-over between the loop and the writer
 
@@ -44,8 +45,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from hydrocli.storage import index
-from hydrocli.storage.folders import (atomic_write, delete, fallback_root, find, find_dir, fsync_path, liveness,
-                                      publish, resolve_root, run_dirs, stage, writer_alive)
+from hydrocli.storage.folders import (atomic_write, delete, fallback_root, find, find_dir, fsync_path, left_open,
+                                      liveness, publish, resolve_root, run_dirs, stage, writer_alive)
 from hydrocli.storage.index import RunEntry, cached_entry, forget, read_meta, update_meta
 from hydrocli.storage.names import (CRASHED, FILENAME, INDEX, INDEX_FORMAT, LOCKNAME, META, RUNNING, START,
                                     STATUSES, StoreError, StoreUnwritable, os_reason, utc_now_iso)
@@ -77,6 +78,12 @@ def _lowlevel():
     return lowlevel
 
 
+def _repair():
+    from hydrocli.storage import repair  # numpy, h5py
+
+    return repair
+
+
 def _stream():
     from hydrocli.storage import stream  # numpy, h5py
 
@@ -92,6 +99,7 @@ _DEFERRED = {
                      "start_attrs", "sidecar_attrs", "live_attrs", "signals_checksum", "read_metadata",
                      "verify_file", "deadline"), _readers),
     "check_readable": _entries,
+    "close_crashed": _repair,
 }
 
 
@@ -116,6 +124,8 @@ def info(root: Path, run_id: str):
     read with a deadline (``check_readable``)."""
     path = find(root, run_id, started=True)
     vouched = cached_entry(path.parent) or _entries().check_readable(path.parent)
+    if vouched.status == CRASHED and left_open(path) and _close(path.parent):
+        vouched = _entries().check_readable(path.parent)
     if vouched.status in ("unreadable", "damaged"):
         raise StoreError(f"{path}: {vouched.problem}")
     return _readers().read_sound(path)
@@ -128,8 +138,32 @@ def _read_entries(dirs: list[Path]) -> dict[str, RunEntry]:
 def list_runs(root: Path, limit: int | None = None) -> list[RunEntry]:
     """Every run folder under root, newest first, unreadable ones included (as such): from the
     runs index, reading only the run files whose entry is missing or stale (h5py, in forked
-    children with a deadline; loaded only then).  With ``limit`` only the newest ``limit``."""
-    return index.list_runs(root, limit, read=_read_entries)
+    children with a deadline; loaded only then).  With ``limit`` only the newest ``limit``.
+
+    A crashed run whose file its dead writer left marked open for writing (``left_open``: 12
+    bytes read, no h5py) and that holds rows is closed first (``close_crashed``: h5py loaded
+    only then), so any HDF5 reader opens it; its entry is then read again."""
+    out = index.list_runs(root, limit, read=_read_entries)
+    dead = [e for e in out if e.status == CRASHED and _rows(e) and e.path is not None and left_open(e.path)]
+    if dead and any([_close(e.path.parent) for e in dead]):
+        out = index.list_runs(root, limit, read=_read_entries)
+    return out
+
+
+def _rows(e: RunEntry) -> bool:
+    try:
+        return int(e.attrs.get("ticks", 0)) > 0
+    except (TypeError, ValueError):
+        return False
+
+
+def _close(run_dir: Path) -> bool:
+    """``close_crashed`` of one run folder; False (the file left as it is, still read with
+    SWMR) if it cannot be done now (a folder that cannot be written, a full disk)."""
+    try:
+        return _repair().close_crashed(run_dir)
+    except OSError:
+        return False
 
 
 def record(run_dir: Path, attrs: dict | None = None, metrics: dict | None = None,
@@ -166,6 +200,6 @@ def delete_run(run_dir: Path) -> None:
 
 __all__ = ["CRASHED", "FILENAME", "INDEX", "INDEX_FORMAT", "LOCKNAME", "META", "RUNNING", "START", "STATUSES",
            "RunEntry", "StoreError", "StoreUnwritable", "atomic_write", "cached_entry", "delete_run",
-           "fallback_root", "find", "find_dir", "forget", "fsync_path", "info", "list_runs", "liveness", "os_reason",
+           "fallback_root", "find", "find_dir", "forget", "fsync_path", "info", "left_open", "list_runs", "liveness", "os_reason",
            "publish", "read_meta", "record", "resolve_root", "run_dirs", "stage", "update_meta", "utc_now_iso",
            "writer_alive", *_DEFERRED]

@@ -316,6 +316,33 @@ def writer_alive(run_dir: Path) -> bool:
         os.close(fd)
 
 
+#: the signature that opens an HDF5 superblock (HDF5 file format specification, "Superblock")
+_HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+
+
+def left_open(path: Path) -> bool:
+    """True if the HDF5 file at ``path`` is still marked open for writing: the file-consistency
+    flags of its superblock (version 2 or 3: the byte after the signature, version and the
+    sizes of offsets and lengths) are set, as a writer that died in SWMR mode leaves them.
+    h5py, xarray and MATLAB refuse such a file ("file is already open for write").  Reads 12
+    bytes at each place a superblock may start (0, 512, 1024, ...: after a user block);
+    False for anything else (no file, not HDF5, a version 0/1 superblock, which keeps no
+    such flags)."""
+    try:
+        with open(path, "rb") as fh:
+            size = os.fstat(fh.fileno()).st_size
+            at = 0
+            while at + 12 <= size and at <= 1 << 20:
+                fh.seek(at)
+                head = fh.read(12)
+                if head[:8] == _HDF5_SIGNATURE:
+                    return head[8] in (2, 3) and head[11] != 0
+                at = 512 if at == 0 else 2 * at
+    except OSError:
+        return False
+    return False
+
+
 def liveness(path: Path, stored_status: str) -> str:
     """The status a reader reports: ``running`` in a file whose writer is gone reads ``crashed``."""
     if stored_status == RUNNING and not writer_alive(Path(path).parent):
