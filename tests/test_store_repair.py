@@ -208,3 +208,19 @@ def test_left_open_reads_only_the_superblock_flags(tmp_path):
         assert not folders.left_open(p)
     (tmp_path / "y.h5").write_bytes(b"not hdf5 at all")
     assert not folders.left_open(tmp_path / "y.h5") and not folders.left_open(tmp_path / "none.h5")
+
+
+def test_show_closes_a_run_the_index_still_has_as_running(tmp_path):
+    """An index entry made while the writer lived says running; show after its death closes it."""
+    root = tmp_path / "runs"
+    run_dir = crash(root)
+    lock = folders.take_lock(run_dir, "here")
+    try:
+        assert storage.list_runs(root)[0].status == "running"
+    finally:
+        folders.release_lock(run_dir, lock, remove=False)
+    assert storage.cached_entry(run_dir).status == "running"
+    assert storage.info(root, RUN_ID).attrs["status"] == "crashed"
+    assert not folders.left_open(run_dir / "run.h5")
+    with h5py.File(run_dir / "run.h5", "r") as f:
+        assert f.attrs["status"] == "crashed" and int(f.attrs["ticks"]) == ROWS

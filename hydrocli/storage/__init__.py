@@ -121,10 +121,11 @@ def info(root: Path, run_id: str):
     """Root attributes and metrics of a sound run (``RunInfo``; or of one that has only its
     start sidecar: running or crashed before its first rows were stored), its checksum
     verified; StoreError (one line) otherwise.  A run the index has not vouched for is first
-    read with a deadline (``check_readable``)."""
+    read with a deadline (``check_readable``); a crashed run whose file its dead writer left
+    marked open for writing is closed first (``close_crashed``), as ``list_runs`` does."""
     path = find(root, run_id, started=True)
     vouched = cached_entry(path.parent) or _entries().check_readable(path.parent)
-    if vouched.status == CRASHED and left_open(path) and _close(path.parent):
+    if liveness(path, vouched.status) == CRASHED and left_open(path) and _close(path.parent):
         vouched = _entries().check_readable(path.parent)
     if vouched.status in ("unreadable", "damaged"):
         raise StoreError(f"{path}: {vouched.problem}")
