@@ -224,3 +224,16 @@ def test_show_closes_a_run_the_index_still_has_as_running(tmp_path):
     assert not folders.left_open(run_dir / "run.h5")
     with h5py.File(run_dir / "run.h5", "r") as f:
         assert f.attrs["status"] == "crashed" and int(f.attrs["ticks"]) == ROWS
+
+
+def test_a_list_after_the_close_imports_neither_numpy_nor_h5py(tmp_path):
+    root = tmp_path / "runs"
+    crash(root)
+    storage.list_runs(root)  # closes it, and the index takes the closed file's entry
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    p = subprocess.run([sys.executable, "-X", "importtime", "-m", "hydrocli", "list", "--runs-dir", str(root)],
+                       env=env, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0 and "crashed" in p.stdout, p.stderr[-2000:]
+    mods = {line.split("|")[-1].strip().split(".")[0] for line in p.stderr.splitlines()
+            if line.startswith("import time:")}
+    assert "hydrocli" in mods and not mods & {"numpy", "h5py"}
