@@ -262,9 +262,7 @@ runner.execute(load_config({str(OPEN_LOOP_SINE)!r}, ["duration=30"]), Path({str(
     with pytest.raises(storage.StoreError, match="stored no rows .crashed before its first hand-over"):
         storage.load_signals(run / "run.h5")
     # watch says so too, at once (it used to retry, then call it not a readable run)
-    from hydrocli.cli.watch import watch  # (hydrocli.cli.watch is also the name of the command)
-
-    watch = importlib.import_module("hydrocli.cli.watch")  # (hydrocli.cli.watch the attribute is the command)
+    watch = importlib.import_module("hydrocli.cli.watch").watch  # (hydrocli.cli.watch the attribute is the command)
     lines = []
     snap = watch(run / "run.h5", lines.append, interval=0.01, timeout=5.0)
     assert snap.status == "crashed" and snap.rows == 0 and lines[-1].startswith("crashed")

@@ -42,6 +42,7 @@ face: hydrocli.cli imports it inside the commands.)
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from hydrocli.storage import index
@@ -145,7 +146,8 @@ def list_runs(root: Path, limit: int | None = None) -> list[RunEntry]:
     bytes read, no h5py) and that holds rows is closed first (``close_crashed``: h5py loaded
     only then), so any HDF5 reader opens it; its entry is then read again."""
     out = index.list_runs(root, limit, read=_read_entries)
-    dead = [e for e in out if e.status == CRASHED and _rows(e) and e.path is not None and left_open(e.path)]
+    dead = [e for e in out if e.status == CRASHED and _rows(e) and e.path is not None and left_open(e.path)
+            and os.access(e.path.parent, os.W_OK)]  # (a folder it cannot write: read with SWMR, as it is)
     if dead and any([_close(e.path.parent) for e in dead]):
         out = index.list_runs(root, limit, read=_read_entries)
     return out
