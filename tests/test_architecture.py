@@ -23,6 +23,7 @@ LAYERS = (
     ("run",),
     ("analysis", "sweep", "rig"),
     ("cli", "api"),
+    ("launch",),
     ("__main__",),
 )
 
@@ -34,6 +35,8 @@ DEFERRED = {
     # the store's face: the numpy/h5py modules behind it load on first use (PEP 562), so that
     # `list` and `show` read the index with the standard library alone
     "hydrocli.storage",
+    # the process entry: the signal handlers go in before the CLI is imported
+    "hydrocli.launch",
 }
 
 

@@ -342,3 +342,32 @@ def test_a_process_started_with_stdout_closed_runs_and_says_nothing_on_stderr(tm
                            cwd=tmp_path, timeout=300, preexec_fn=lambda: os.close(1))
         assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
     assert [d for d in runs.iterdir() if not d.name.startswith(".")]
+
+
+def test_an_interrupt_while_the_cli_loads_is_one_line_and_exit_130(monkeypatch, capsys):
+    """The console script's entry (hydrocli.launch.main) installs the signal handlers before it
+    imports the CLI, so a Ctrl-C while typer and click load is one line and exit 130, not a
+    traceback of whichever module was importing."""
+    import signal
+    import sys
+
+    from hydrocli import launch
+
+    class Interrupting:
+        def find_spec(self, name, path=None, target=None):
+            if name == "hydrocli.cli":
+                raise KeyboardInterrupt
+            return None
+
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    monkeypatch.delitem(sys.modules, "hydrocli.cli", raising=False)
+    monkeypatch.setattr(sys, "meta_path", [Interrupting(), *sys.meta_path])
+    try:
+        with pytest.raises(SystemExit) as exit_:
+            launch.main()
+    finally:
+        for s, h in saved.items():
+            signal.signal(s, h)
+    assert exit_.value.code == 130
+    err = capsys.readouterr().err
+    assert err == "interrupted (Ctrl-C) before the run started: nothing stored\n"
