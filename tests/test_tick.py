@@ -210,15 +210,15 @@ def test_a_warm_run_compiles_nothing(tmp_path, preset):
 
 def test_a_composition_that_fails_ends_the_run_like_any_exception(monkeypatch):
     """Composing the compiled tick happens inside the loop's ways out: the safe stop, a failed run."""
-    from hydrocli.core import kernels
     from hydrocli.backends.sim import SimBackend
+    from hydrocli.run import engine
 
     def broken(*a):
         raise RuntimeError("no composition")
 
     stops = []
     stop = SimBackend.stop
-    monkeypatch.setattr(kernels, "tick_runner", broken)
+    monkeypatch.setattr(engine, "tick_runner", broken)  # (the engine's name for core.kernels.tick_runner)
     monkeypatch.setattr(SimBackend, "stop", lambda self: (stops.append(1), stop(self)))
     res = _run(short(OPEN_LOOP_SINE, 0.1), "auto")
     assert res.status == "failed" and res.way_out == "exception" and "no composition" in res.reason

@@ -265,9 +265,14 @@ def delete(run_dir: Path) -> None:
 # ================================================================ the writer's lock
 
 
-def take_lock(run_dir: Path, host: str) -> int:
+#: what the lock file says after the pid and host when a repair (not a writer) holds it
+REPAIR = "repair"
+
+
+def take_lock(run_dir: Path, host: str, role: str = "") -> int:
     """Create ``run.lock`` and hold an exclusive flock on it for as long as the writer lives;
-    it says who holds it (pid, ``host``)."""
+    it says who holds it (pid, ``host``, and ``REPAIR`` when a repair of a dead writer's file
+    holds it: readers then still see the run as crashed, ``writer_alive``)."""
     fd = os.open(run_dir / LOCKNAME, os.O_RDWR | os.O_CREAT, 0o644)
     if fcntl is not None:
         try:
@@ -275,7 +280,8 @@ def take_lock(run_dir: Path, host: str) -> int:
         except OSError:
             os.close(fd)
             raise
-    os.write(fd, f"{os.getpid()} {host}\n".encode())
+    os.ftruncate(fd, 0)
+    os.write(fd, f"{os.getpid()} {host}{' ' + role if role else ''}\n".encode())
     return fd
 
 
@@ -306,8 +312,11 @@ def writer_alive(run_dir: Path) -> bool:
             return True
         try:
             fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
-        except BlockingIOError:
-            return True
+        except BlockingIOError:  # held: by the writer, unless a repair of its file holds it
+            try:
+                return os.read(fd, 256).decode(errors="replace").split()[2:3] != [REPAIR]
+            except OSError:
+                return True
         except OSError:
             return False
         fcntl.flock(fd, fcntl.LOCK_UN)

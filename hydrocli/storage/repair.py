@@ -35,7 +35,7 @@ from pathlib import Path
 
 import h5py
 
-from hydrocli.storage.folders import commit, left_open, release_lock, take_lock
+from hydrocli.storage.folders import REPAIR, commit, left_open, release_lock, take_lock
 from hydrocli.storage.lowlevel import copy_chunks, copy_object, put_attrs, set_time_scale
 from hydrocli.storage.names import CRASHED, FILENAME, RUNNING, START, utc_now_iso
 from hydrocli.storage.readers import open_read, signals_checksum
@@ -57,7 +57,7 @@ def close_crashed(run_dir: Path) -> bool:
     if not left_open(path):
         return False
     try:
-        lock = take_lock(run_dir, socket.gethostname())
+        lock = take_lock(run_dir, socket.gethostname(), REPAIR)
     except OSError as exc:
         if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
             return False  # a live writer, or another repair at work
