@@ -35,6 +35,8 @@ DEFERRED = {
     # the store's face: the numpy/h5py modules behind it load on first use (PEP 562), so that
     # `list` and `show` read the index with the standard library alone
     "hydrocli.storage",
+    # what `plot` loads imports no config (pydantic, numba) nor scipy: tests/test_plot_speed.py
+    "hydrocli.analysis.identify", "hydrocli.analysis.compare", "hydrocli.analysis.runs",
     # the process entry: the signal handlers go in before the CLI is imported
     "hydrocli.launch",
 }

@@ -60,7 +60,7 @@ def test_slip_friction_is_the_plants_law():
 
 @pytest.mark.slow
 def test_plot_path_imports_no_numba_nor_config(ch4_run):
-    code = ("import sys; from hydrocli import plots; from hydrocli.analysis.runs import load_run; "
+    code = ("import sys; from hydrocli.analysis import plots; from hydrocli.analysis.runs import load_run; "
             f"r = load_run({str(ch4_run.path)!r}); plots.select([r]); "
             "print(sorted(m for m in ('numba', 'scipy', 'hydrocli.config', 'pydantic') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,

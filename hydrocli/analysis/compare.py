@@ -20,7 +20,6 @@ import numpy as np
 
 from hydrocli.analysis.runs import Run, RunError
 from hydrocli import storage
-from hydrocli.config import ConfigError, load_config, validate_dict
 from hydrocli.core import units
 
 #: the signals compared by default, when both runs hold them
@@ -120,6 +119,7 @@ def twin_config(config: Path, run: Run, table: Path, overrides: list[str] | None
     """``config`` re-targeted on the measured run's command: its plant, sensors and integration,
     driven open loop by a voltage table reference of the command, over the run's duration and
     rate, with the run's settle time.  The config's own controller and reference are replaced."""
+    from hydrocli.config import ConfigError, load_config, validate_dict
 
     rate = run.rate
     dur = float(run.read("t", whole_record=True).size / rate)

@@ -50,8 +50,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hydrocli.model.params import PlantParams
-from hydrocli.config import ConfigError, validate_dict
-from hydrocli.model.params import NON_NEGATIVE, POSITIVE
 
 Z95 = 1.96
 #: an estimate whose 95 % half-width is wider than this share of its value is not determined
@@ -236,6 +234,7 @@ class Identification:
         """The YAML mapping a config reads (plant.params: {file: ...}, controller.model: {file: ...}):
         the determined estimates only, each checked against the config validator (a value it
         refuses is left out, with a note), so the file always validates."""
+        from hydrocli.config import ConfigError, validate_dict
 
         by = {e.name: float(e.value) for e in self.estimates if e.reliable}
 
@@ -274,6 +273,7 @@ class Identification:
 def _judge(est: list[Estimate], notes: list[str]) -> None:
     """Mark the estimates the data do not determine: on a bound, or a 95 % interval wider than
     ``MAX_REL_CI`` of the value, or a value the physics forbids (a negative mass or friction)."""
+    from hydrocli.model.params import NON_NEGATIVE, POSITIVE
 
     for e in est:
         e.value, e.ci = float(e.value), float(e.ci)

@@ -23,7 +23,6 @@ import yaml
 
 from hydrocli import storage
 from hydrocli.model.params import PARAM_SETS, PlantParams
-from hydrocli.config import ConfigError, from_yaml_text
 
 
 #: read signals are kept up to this many bytes per run (least recently used dropped first)
@@ -189,6 +188,7 @@ def _settings(attrs: dict, stored: dict[str, float] | None = None) -> tuple[Plan
                     float(metrics.get("settle_time", 0.0)))
         except (yaml.YAMLError, AttributeError, TypeError, ValueError):
             pass
+    from hydrocli.config import ConfigError, from_yaml_text
 
     try:
         cfg = from_yaml_text(text)
