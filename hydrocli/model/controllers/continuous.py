@@ -14,10 +14,30 @@ filters are continuous states integrated together with the plant:
 
 The augmented state [plant (6), controller (8)] goes through classical RK4 in the
 backend's N substeps of h = T/N per tick; the command at each stage is clipped to
-the command limit, then passes the plant's input stage (rate limiter from the
-limiter's state at the substep start, amplifier saturation).  Sensors, quantisation
-and the ZOH do not apply.  At t_k the controller's ``step`` evaluates the same law on the
-current augmented state, for the logged command and internals.
+the command limit, then passes the plant's input stage (rate limiter, amplifier
+saturation).  Sensors, quantisation and the ZOH do not apply.  At t_k the controller's
+``step`` evaluates the same law on the current augmented state, for the logged command
+and internals.
+
+The rate limiter in continuous time.  MODEL.md §2.2 defines it per substep under a
+held command, ``u_rl += clip(u - u_rl, -R*h, +R*h)``, and §3 holds u over the substep:
+under sampled timing the substep's input is that limited value, held.  Here u changes
+from stage to stage, so the limiter is taken as what it models, the continuous element
+|du_rl/dt| <= R with u_rl = u wherever the command moves slower than R.  RK4 stage i
+sits at the offset c_i*h (c = 0, 1/2, 1/2, 1) into the substep, and its input is the
+§2.2 rule applied over that offset from the limiter's state u_rl0 at the substep's start,
+towards the stage's own command u_i:
+
+    u_rl(t0 + c_i*h) = u_rl0 + clip(u_i - u_rl0, -R*c_i*h, +R*c_i*h)
+
+which is the limiter's exact response over [t0, t0 + c_i*h] to the command held at u_i
+(stage 1 applies u_rl0 itself).  The state after the substep is stage 4's value (c = 1):
+the §2.2 rule over h towards the command at the substep's end, so that the next
+substep's first stage continues from the input this one's last stage applied.  While the
+limiter is not rate-bound every stage applies its own command (u_rl = u), and while it is
+the input ramps at R through the substep rather than jumping to the substep's end value.
+Integrating u_rl as a state with du_rl/dt = clip((u - u_rl)/eps, -R, R) instead would add
+a lag eps and make the loop stiff (RK4 needs h < 2.8*eps).
 """
 
 from __future__ import annotations
@@ -98,11 +118,13 @@ def law_continuous(cp, cc, xc, x1, x2_true, PL, x4, r, r_dot, dxc):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _stage(model, xs, xcs, p, cp, cc, r, r_dot, u_rl0, h, lim, dx, dxc):
-    """Derivatives of the augmented state at one RK4 stage; returns the stage's command [V]."""
+def _stage(model, xs, xcs, p, cp, cc, r, r_dot, u_rl0, dt, lim, dx, dxc):
+    """Derivatives of the augmented state at one RK4 stage, which lies dt [s] into its substep
+    (0, h/2, h/2, h); the input stage advances from its state u_rl0 at the substep's start over
+    dt towards the stage's command.  Returns the stage's command [V]."""
     u = _clip(law_continuous(cp, cc, xcs, xs[0], xs[1], xs[2], integrator.spool(model, xs, p), r, r_dot,
                              dxc)[0], lim)
-    _, ua = integrator.stage_input(model, u_rl0, u, p, h)
+    _, ua = integrator.stage_input(model, u_rl0, u, p, dt)
     integrator.rhs(model, xs, ua, p, dx)
     return u
 
@@ -134,17 +156,17 @@ def advance_closed(x, p, cp, cc, xc, rtab, rdtab, k, lp, work):
     for j in range(N):
         i0 = 2 * (k * N + j)
         u_rl0 = x[5]
-        _stage(model, x, xc, p, cp, cc, rtab[i0], rdtab[i0], u_rl0, h, lim, K1, C1)
+        _stage(model, x, xc, p, cp, cc, rtab[i0], rdtab[i0], u_rl0, 0.0, lim, K1, C1)
         for i in range(n):
             xs[i] = x[i] + 0.5 * h * K1[i]
         for i in range(m):
             xcs[i] = xc[i] + 0.5 * h * C1[i]
-        _stage(model, xs, xcs, p, cp, cc, rtab[i0 + 1], rdtab[i0 + 1], u_rl0, h, lim, K2, C2)
+        _stage(model, xs, xcs, p, cp, cc, rtab[i0 + 1], rdtab[i0 + 1], u_rl0, 0.5 * h, lim, K2, C2)
         for i in range(n):
             xs[i] = x[i] + 0.5 * h * K2[i]
         for i in range(m):
             xcs[i] = xc[i] + 0.5 * h * C2[i]
-        _stage(model, xs, xcs, p, cp, cc, rtab[i0 + 1], rdtab[i0 + 1], u_rl0, h, lim, K3, C3)
+        _stage(model, xs, xcs, p, cp, cc, rtab[i0 + 1], rdtab[i0 + 1], u_rl0, 0.5 * h, lim, K3, C3)
         for i in range(n):
             xs[i] = x[i] + h * K3[i]
         for i in range(m):
@@ -154,7 +176,7 @@ def advance_closed(x, p, cp, cc, xc, rtab, rdtab, k, lp, work):
             x[i] += (h / 6.0) * (K1[i] + 2.0 * K2[i] + 2.0 * K3[i] + K4[i])
         for i in range(m):
             xc[i] += (h / 6.0) * (C1[i] + 2.0 * C2[i] + 2.0 * C3[i] + C4[i])
-        # the input stage's state after the substep: towards the command at its end
+        # the input stage's state after the substep: stage 4's, over h towards the command at its end
         x[5], _ = integrator.stage_input(model, u_rl0, u4, p, h)
         integrator.constrain(model, x, p)
         xc[CT.g_up] = min(max(xc[CT.g_up], cp[BS.g_lo]), cp[BS.g_hi])
