@@ -197,12 +197,27 @@ def test_each_stage_sees_the_limiter_advanced_by_its_own_offset():
     assert seen[-1][1] == pytest.approx(u)               # caught up
 
 
+def test_the_limiter_state_after_a_substep_moves_towards_the_command_at_its_end():
+    """With one substep per tick the limiter's state at t_k+1 is MODEL.md §2.2's rule over T from
+    its state at t_k towards the command at t_k+1 (the law at the substep's end state, which the
+    run logs at t_k+1): u_rl(k+1) = u_rl(k) + clip(u(k+1) - u_rl(k), -R*T, +R*T).  So it ramps
+    at R where the command jumps, and equals the command wherever it moves slower than R."""
+    cfg, d, _, _ = _hydroservo(K4, "substeps=1")
+    R, T = cfg.plant.parameters().rate_limit, cfg.T
+    ua, u = d["command_applied"], d["command"]
+    want = ua[:-1] + np.clip(u[1:] - ua[:-1], -R * T, R * T)
+    np.testing.assert_allclose(ua[1:], want, rtol=0, atol=1e-9)
+    bound = np.abs(u[1:] - ua[:-1]) > R * T
+    assert 0.05 < bound.mean() < 0.95                     # both regimes occur in this run
+    np.testing.assert_allclose(ua[1:][~bound], u[1:][~bound], rtol=0, atol=1e-9)
+
+
 @pytest.mark.slow
 def test_continuous_timing_converges_to_the_reference_in_the_step():
     """sim_ch4_k4_2000's first 0.2 s from the operating point: the command starts with a step
     the limiter ramps over at R and the oscillation grows into the limit cycle.  The load
     pressure's deviation from the reference falls with h much faster than first order
-    (measured 0.27, 0.024, 0.0068, 0.0006, 0.0002 bar at h = 1, 0.5, 0.2, 0.1, 0.05 ms; the
+    (measured 0.17, 0.014, 0.008, 0.0004, 0.00017 bar at h = 1, 0.5, 0.2, 0.1, 0.05 ms; the
     limiter applied at its end-of-substep value at every stage falls at first order: 0.97,
     0.54, 0.28, 0.17, 0.096 bar), down to the reference's own error."""
     ref = _reference_window(K4)
@@ -220,7 +235,7 @@ def test_continuous_timing_converges_to_the_reference_in_the_step():
 def test_sim_ch4_k4_2000_limit_cycles_at_every_step_as_the_reference_does():
     """Thesis Fig. 4.7: k4 = 2000 is unstable.  hydroservo says limit_cycle from the thesis's own
     1 ms step (substeps=1) down, and the limit cycle's RMS error approaches the reference's
-    (measured 120, 367, 420, 428, 435 % against 440 %)."""
+    (measured 249, 367, 422, 428, 435 % against 441 %)."""
     mr, vr = _reference_stats(K4)
     assert vr.verdict == "limit_cycle"
     ref_rms = mr["rms_error_pct"][0]

@@ -31,13 +31,17 @@ towards the stage's own command u_i:
     u_rl(t0 + c_i*h) = u_rl0 + clip(u_i - u_rl0, -R*c_i*h, +R*c_i*h)
 
 which is the limiter's exact response over [t0, t0 + c_i*h] to the command held at u_i
-(stage 1 applies u_rl0 itself).  The state after the substep is stage 4's value (c = 1):
-the §2.2 rule over h towards the command at the substep's end, so that the next
-substep's first stage continues from the input this one's last stage applied.  While the
-limiter is not rate-bound every stage applies its own command (u_rl = u), and while it is
-the input ramps at R through the substep rather than jumping to the substep's end value.
-Integrating u_rl as a state with du_rl/dt = clip((u - u_rl)/eps, -R, R) instead would add
-a lag eps and make the loop stiff (RK4 needs h < 2.8*eps).
+(stage 1 applies u_rl0 itself).  The state after the substep is the §2.2 rule over h
+towards the command at the substep's end state (the law evaluated there, after the plant's
+constraints; the next substep's first stage reuses that evaluation, so a tick costs one
+evaluation more than 4*N).  While the limiter is not rate-bound every stage applies its own
+command (u_rl = u, the first stage included), and while it is bound the input
+ramps at R through the substep instead of jumping to the substep's end value at its first
+stage, half a substep early on average.  Integrating u_rl as a state with
+du_rl/dt = clip((u - u_rl)/eps, -R, R) instead would add a lag eps (u_rl trails the command
+by eps*du/dt) and a stiff mode (RK4 needs h < 2.8*eps, and eps << 1 ms for the lag to stay
+small), so the substep would be set by eps rather than by the loop.  tests/test_limiter_reference.py
+checks the staged limiter against that formulation integrated at 1 us, extrapolated to eps -> 0.
 """
 
 from __future__ import annotations
@@ -118,14 +122,28 @@ def law_continuous(cp, cc, xc, x1, x2_true, PL, x4, r, r_dot, dxc):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _stage(model, xs, xcs, p, cp, cc, r, r_dot, u_rl0, dt, lim, dx, dxc):
-    """Derivatives of the augmented state at one RK4 stage, which lies dt [s] into its substep
-    (0, h/2, h/2, h); the input stage advances from its state u_rl0 at the substep's start over
-    dt towards the stage's command.  Returns the stage's command [V]."""
-    u = _clip(law_continuous(cp, cc, xcs, xs[0], xs[1], xs[2], integrator.spool(model, xs, p), r, r_dot,
-                             dxc)[0], lim)
+def _command(model, xs, xcs, p, cp, cc, r, r_dot, lim, dxc):
+    """The law's command [V] at one instant, clipped to the command limit; the controller
+    states' derivatives go into dxc."""
+    return _clip(law_continuous(cp, cc, xcs, xs[0], xs[1], xs[2], integrator.spool(model, xs, p), r, r_dot,
+                                dxc)[0], lim)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _plant_stage(model, xs, p, u, u_rl0, dt, dx):
+    """The plant's derivatives at a stage dt [s] into its substep (0, h/2, h/2, h) under the
+    command u [V]: the input stage advanced from its state u_rl0 at the substep's start over dt
+    towards u."""
     _, ua = integrator.stage_input(model, u_rl0, u, p, dt)
     integrator.rhs(model, xs, ua, p, dx)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _stage(model, xs, xcs, p, cp, cc, r, r_dot, u_rl0, dt, lim, dx, dxc):
+    """Derivatives of the augmented state at one RK4 stage dt [s] into its substep; returns the
+    stage's command [V]."""
+    u = _command(model, xs, xcs, p, cp, cc, r, r_dot, lim, dxc)
+    _plant_stage(model, xs, p, u, u_rl0, dt, dx)
     return u
 
 
@@ -153,10 +171,14 @@ def advance_closed(x, p, cp, cc, xc, rtab, rdtab, k, lp, work):
     C1, C2, C3, C4 = work[4], work[5], work[6], work[7]
     xs = work[8]
     xcs = work[9]
+    u_end = 0.0
     for j in range(N):
         i0 = 2 * (k * N + j)
         u_rl0 = x[5]
-        _stage(model, x, xc, p, cp, cc, rtab[i0], rdtab[i0], u_rl0, 0.0, lim, K1, C1)
+        if j == 0:
+            _stage(model, x, xc, p, cp, cc, rtab[i0], rdtab[i0], u_rl0, 0.0, lim, K1, C1)
+        else:  # the law at this state ran at the end of the last substep (its u_end, C1)
+            _plant_stage(model, x, p, u_end, u_rl0, 0.0, K1)
         for i in range(n):
             xs[i] = x[i] + 0.5 * h * K1[i]
         for i in range(m):
@@ -171,16 +193,18 @@ def advance_closed(x, p, cp, cc, xc, rtab, rdtab, k, lp, work):
             xs[i] = x[i] + h * K3[i]
         for i in range(m):
             xcs[i] = xc[i] + h * C3[i]
-        u4 = _stage(model, xs, xcs, p, cp, cc, rtab[i0 + 2], rdtab[i0 + 2], u_rl0, h, lim, K4, C4)
+        _stage(model, xs, xcs, p, cp, cc, rtab[i0 + 2], rdtab[i0 + 2], u_rl0, h, lim, K4, C4)
         for i in range(n):
             x[i] += (h / 6.0) * (K1[i] + 2.0 * K2[i] + 2.0 * K3[i] + K4[i])
         for i in range(m):
             xc[i] += (h / 6.0) * (C1[i] + 2.0 * C2[i] + 2.0 * C3[i] + C4[i])
-        # the input stage's state after the substep: stage 4's, over h towards the command at its end
-        x[5], _ = integrator.stage_input(model, u_rl0, u4, p, h)
         integrator.constrain(model, x, p)
         xc[CT.g_up] = min(max(xc[CT.g_up], cp[BS.g_lo]), cp[BS.g_hi])
         xc[CT.g_low] = min(max(xc[CT.g_low], cp[BS.g_lo]), cp[BS.g_hi])
+        # the input stage's state after the substep: over h towards the command at its end state
+        # (the next substep's first stage: that law evaluation, C1 included, is its own)
+        u_end = _command(model, x, xc, p, cp, cc, rtab[i0 + 2], rdtab[i0 + 2], lim, C1)
+        x[5], _ = integrator.stage_input(model, u_rl0, u_end, p, h)
     for i in range(n):
         if not math.isfinite(x[i]):
             return 1
