@@ -17,7 +17,8 @@ h_ref = eps = 10 us (the limit cycle's RMS error moves by 0.1 % between 10 us an
 hydroservo's continuous timing must approach it as its substep h = T/N shrinks, and
 ``sim_ch4_k4_2000`` must limit-cycle already at the thesis's own step (h = 1 ms, substeps=1),
 as the thesis's Fig. 4.7 shows.  ``python tests/test_limiter_reference.py`` prints the
-convergence table of docs/model.md.
+convergence table of docs/model.md, ``... --family`` the README's table of every
+continuous-timing preset.
 """
 
 from __future__ import annotations
@@ -51,12 +52,13 @@ K4 = CONFIGS / "sim_ch4_k4_2000.yaml"
 
 #: the reference's log columns at every tick t_k
 LOG = ("position", "velocity_true", "load_pressure", "valve_position", "command_applied", "command",
-       "pressure_desired")
+       "pressure_desired", "force_estimate", "gamma_hat")
 
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _derivs(z, p, cp, cc, R, u_sat, lim, inv_eps, r, r_dot, dz, dxc):
-    """d/dt of z = [plant x (6, x[5] = u_rl), controller xc] at one instant; returns (u, x3d)."""
+    """d/dt of z = [plant x (6, x[5] = u_rl), controller xc] at one instant; returns
+    (u, x3d, a_hat, gamma_hat) of the law."""
     x = z[:6]
     xv_c = min(max(x[3], -p[detailed._XVMAX]), p[detailed._XVMAX])
     out = law_continuous(cp, cc, z[6:], x[0], x[1], x[2], xv_c, r, r_dot, dxc)
@@ -64,7 +66,7 @@ def _derivs(z, p, cp, cc, R, u_sat, lim, inv_eps, r, r_dot, dz, dxc):
     detailed.derivatives(x, min(max(x[5], -u_sat), u_sat), p, dz[:6])  # blocks 3-6 under u_a
     dz[5] = min(max((u - x[5]) * inv_eps, -R), R)                       # block 1, the limiter
     dz[6:] = dxc
-    return u, out[4]
+    return u, out[4], out[3], out[16]
 
 
 @njit(cache=True, error_model="numpy")
@@ -80,11 +82,13 @@ def _reference(z, p, cp, cc, R, u_sat, lim, eps, h, per_tick, rtab, rdtab, log):
     for k in range(log.shape[0]):
         for j in range(per_tick):
             i0 = 2 * (k * per_tick + j)
-            u, x3d = _derivs(z, p, cp, cc, R, u_sat, lim, inv_eps, rtab[i0], rdtab[i0], k1, dxc)
+            u, x3d, acc, g = _derivs(z, p, cp, cc, R, u_sat, lim, inv_eps, rtab[i0], rdtab[i0], k1, dxc)
             if j == 0:
                 log[k, 0], log[k, 1], log[k, 2] = z[0], z[1], z[2]
                 log[k, 3] = min(max(z[3], -p[detailed._XVMAX]), p[detailed._XVMAX])
                 log[k, 4], log[k, 5], log[k, 6] = min(max(z[5], -u_sat), u_sat), u, x3d
+                log[k, 7] = cp[BS.k] * (z[0] - cp[BS.x_s]) + cp[BS.m] * acc  # F_est (MODEL.md §5)
+                log[k, 8] = g
             for i in range(n):
                 zs[i] = z[i] + 0.5 * h * k1[i]
             _derivs(zs, p, cp, cc, R, u_sat, lim, inv_eps, rtab[i0 + 1], rdtab[i0 + 1], k2, dxc)
@@ -268,6 +272,28 @@ def convergence_table() -> str:
     return "\n".join(rows)
 
 
+#: the continuous-timing presets of the README's table
+FAMILY = ("sim_ch4_pressure_tracking", "sim_ch4_k3_2000", "sim_ch4_k4_2000", "sim_ch6_force_tracking_1hz",
+          "sim_ch6_force_tracking_2hz")
+
+
+def family_table() -> str:
+    """The README's table: per continuous-timing preset, the verdict and RMS error at each
+    substep and the reference's."""
+    rows = ["| preset | " + " | ".join(f"{1.0 / n:g} ms" for n in SUBSTEPS) + " | reference |",
+            "|---" * (len(SUBSTEPS) + 2) + "|"]
+    for name in FAMILY:
+        path = CONFIGS / f"{name}.yaml"
+        cells = []
+        for n in SUBSTEPS:
+            _, _, m, v = _hydroservo(path, f"substeps={n}")
+            cells.append(f"{v.verdict} {m['rms_error_pct'][0]:.3g}")
+        m, v = _reference_stats(path)
+        cells.append(f"{v.verdict} {m['rms_error_pct'][0]:.3g}")
+        rows.append(f"| `{name}` | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
 if __name__ == "__main__":
-    print(convergence_table())
+    print(family_table() if sys.argv[1:] == ["--family"] else convergence_table())
     sys.exit(0)
