@@ -31,12 +31,12 @@ import time
 from pathlib import Path
 
 import numpy as np
-from numba import njit
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from hydrocli.config import load_config  # noqa: E402
+from hydrocli.core.kernels import generic, variant  # noqa: E402
 from hydrocli.run.engine import run_loop  # noqa: E402
 from hydrocli.model.plants import adaptive, integrator  # noqa: E402
 from hydrocli.run.runner import build  # noqa: E402
@@ -70,16 +70,21 @@ def advance_time(cfg, commands: np.ndarray) -> float:
     return time.perf_counter() - t0
 
 
-@njit
-def _replay_fixed(model, x, commands, p, T, N, work):
-    for k in range(commands.size):
-        integrator.advance(model, x, commands[k], p, T, N, work)
+#: the replay loops are generic over the plant, as the integrators are (hydrocli.core.kernels.variant)
+GENERIC = ("plant",)
+plant = None
 
 
-@njit
-def _replay_auto(model, x, commands, p, T, ap, work, start, coarse):
+@generic()
+def _replay_fixed(x, commands, p, f, T, N, work):
     for k in range(commands.size):
-        adaptive.advance(model, x, commands[k], p, T, ap, work, start, coarse)
+        integrator.advance(x, commands[k], p, f, T, N, work)
+
+
+@generic()
+def _replay_auto(x, commands, p, f, T, ap, work, start, coarse):
+    for k in range(commands.size):
+        adaptive.advance(x, commands[k], p, f, T, ap, work, start, coarse)
 
 
 def compiled_time(cfg, commands: np.ndarray, repeats: int) -> float:
@@ -87,11 +92,12 @@ def compiled_time(cfg, commands: np.ndarray, repeats: int) -> float:
     best = np.inf
     for _ in range(repeats + 1):
         b = build(cfg).backend
+        replay = variant(sys.modules[__name__], plant=b.plant)
         t0 = time.perf_counter()
         if b.auto is None:
-            _replay_fixed(b.model, b.x, commands, b.p, cfg.T, b.N, b.work)
+            replay._replay_fixed(b.x, commands, b.p, b.f, cfg.T, b.N, b.work)
         else:
-            _replay_auto(b.model, b.x, commands, b.p, cfg.T, b.auto, b.work, b.scratch[0], b.scratch[1])
+            replay._replay_auto(b.x, commands, b.p, b.f, cfg.T, b.auto, b.work, b.scratch[0], b.scratch[1])
         best = min(best, time.perf_counter() - t0)
     return best / commands.size
 
@@ -103,7 +109,7 @@ def reference_states(cfg, commands: np.ndarray, N: int) -> np.ndarray:
     X[0] = b.x
     x = b.x.copy()
     for k in range(commands.size):
-        integrator.advance(b.model, x, commands[k], b.p, cfg.T, N, b.work)
+        integrator.for_plant(b.plant).advance(x, commands[k], b.p, b.f, cfg.T, N, b.work)
         X[k + 1] = x
     return X
 

@@ -7,10 +7,11 @@ reduced_open_loop, reduced_backstepping), in ms of CPU time per simulated second
 (time.process_time: on a shared machine wall time swings 2x, CPU time much less):
 
 * reference: one @njit loop over all the ticks, written here by hand, that calls the same
-  kernels the engine's parts call (``sim.sample_tick`` = the sensors and the plant's outputs,
-  ``estimators.observe_step``, the law: u = r or ``backstepping.tracking_step``,
-  ``sim.advance_tick`` = integrator.advance), logging into whole-run arrays: the floor for
-  this computation;
+  kernels the engine's parts call (the plant's ``sim.sample_tick`` = the sensors and the plant's
+  outputs, ``estimators.observe_step``, the law: u = r or ``backstepping.tracking_step``, the
+  plant's ``sim.advance_tick`` = integrator.advance; generic over the plant's sim kernels as
+  those are over the plant, hydrocli.core.kernels.variant), logging into whole-run arrays: the
+  floor for this computation;
 * engine, Python tick: ``engine.run_loop(..., tick="python")`` (the interpreter runs the tick);
 * engine, compiled tick: ``engine.run_loop`` (the default: the parts' kernels composed into one
   cached kernel, hydrocli.core.kernels.tick_runner), which also evaluates the reference block by
@@ -30,33 +31,37 @@ import time
 from pathlib import Path
 
 import numpy as np
-from numba import njit
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from hydrocli.backends.sim import advance_tick, sample_tick  # noqa: E402
+from hydrocli.backends import sim  # noqa: E402
+from hydrocli.core.kernels import generic, variant  # noqa: E402
 from hydrocli.model.controllers.backstepping import tracking_step  # noqa: E402
 from hydrocli.model.estimators import observe_step  # noqa: E402
+
+#: the reference loop is generic over the plant, as the sim backend's kernels are: its variant
+#: for a plant calls that plant's ``sim.sample_tick`` and ``sim.advance_tick``
+GENERIC = ("plant",)
+plant = None
 
 PRESETS = ("ch2_open_loop_sine", "rig_ch4_pressure_tracking", "reduced_open_loop", "reduced_backstepping")
 
 
-@njit(cache=True)
-def reference_loop(model, x, p, cal, noise, u_sat, aux, y, blog, op, ost, z, cp, cs, clog, c0, tracking,
-                   r, rd, lim, T, N, work, bounds, ulog):
+@generic(cache=True)
+def reference_loop(sargs, aargs, op, of, ost, z, cp, bf, cs, clog, c0, tracking, r, rd, lim, ulog):
     """Every tick of a run in one compiled loop; returns the ticks done."""
     n = r.shape[0]
     for k in range(n):
-        sample_tick(k, model, x, p, cal, noise, 0, u_sat, aux, y, blog)
-        observe_step(op, ost, y, z, clog, k)
+        y = sim.sample_tick(k, sargs)
+        observe_step(op, of, ost, y, z, clog, k)
         if tracking:
-            u = tracking_step(cp, cs, z, r[k], rd[k], clog, k, c0)
+            u = tracking_step(cp, bf, cs, z, r[k], rd[k], clog, k, c0)
         else:
             u = r[k]
         u = lim if u > lim else (-lim if u < -lim else u)
         ulog[k] = u
-        if advance_tick(k, u, model, x, p, T, N, work, bounds) != 0:
+        if sim.advance_tick(k, u, aargs) != 0:
             return k + 1
     return n
 
@@ -77,13 +82,14 @@ def reference(cfg):
     r, rd = np.ascontiguousarray(r, dtype=np.float64), np.ascontiguousarray(rd, dtype=np.float64)
     tracking = hasattr(c, "params")
     cp = c.params if tracking else np.zeros(1)
+    bf = c.flags if tracking else np.zeros(1, dtype=np.int64)
     cs = c.state if tracking else np.zeros(1)
     ob = c.observer
     ulog = np.full(n, np.nan)
     t0 = time.process_time()
-    done = reference_loop(b.model, b.x, b.p, b.cal, noise, b.u_sat, b.aux, b.y, blog, ob.params, ob.state, ob.z,
-                          cp, cs, clog, len(ob.signals), tracking, r, rd, float(cfg.command_limit), b.T, b.N, b.work,
-                          b.bounds, ulog)
+    loop = variant(sys.modules[__name__], plant=b.plant).reference_loop
+    done = loop(b._sample_args(0), b._advance_args(), ob.params, ob.flags, ob.state, ob.z, cp, bf, cs, clog,
+                len(ob.signals), tracking, r, rd, float(cfg.command_limit), ulog)
     dt = time.process_time() - t0
     rows = {name: blog[:done, i] for i, (name, _, _) in enumerate(b.signals)}
     rows["command"] = ulog[:done]

@@ -9,7 +9,7 @@ from conftest import CONFIGS
 
 from hydrocli.config import ConfigError, load_config
 from hydrocli.model.params import PARAM_SETS, PlantParams
-from hydrocli.model.plants import integrator, pack
+from hydrocli.model.plants import PLANTS, integrator, pack
 from hydrocli.model.plants.operating_point import operating_point
 from hydrocli.run.runner import simulate
 
@@ -74,7 +74,7 @@ def test_operating_point_is_an_equilibrium_of_the_plant():
     x0 = operating_point(P, "detailed", "force", 1013.0)
     assert x0[0] == pytest.approx(1013.0 / P.k)              # F_est = k*x1 = 1013 N
     assert P.A * x0[2] == pytest.approx(P.k * x0[0] - P.F_offset)
-    dx = integrator.derivatives(integrator.DETAILED, x0, x0[5], pack("detailed", P))
+    dx = integrator.derivatives(PLANTS["detailed"], x0, x0[5], *pack("detailed", P))
     assert abs(dx[1]) < 1e-9 and abs(dx[2]) < 1e-3 * x0[2] and abs(dx[4]) < 1e-9
     x4 = operating_point(PlantParams(), "detailed", "pressure", 30e5)
     assert x4[2] == 30e5
@@ -146,7 +146,7 @@ def test_the_resolved_config_of_every_preset_builds(path):
     feed-forward's 'on unless force_feedback: estimate' survive the round trip): the same
     config, the same feed-forward gain in the built controller and, on the sim backend, the
     same rows bit for bit (both runs on this machine)."""
-    from hydrocli.model.controllers.backstepping import BS
+    from hydrocli.model.controllers.backstepping import BF
     from hydrocli.run.runner import build
 
     cfg = load_config(path, ["duration=0.02", "metrics.settle_time=0"])
@@ -155,10 +155,10 @@ def test_the_resolved_config_of_every_preset_builds(path):
     built, built_again = build(cfg), build(again)
     ff = getattr(cfg.controller, "friction_feedforward", None)
     if ff is not None:
-        assert built_again.controller.params[BS.ff] == built.controller.params[BS.ff]
+        assert built_again.controller.flags[BF.ff] == built.controller.flags[BF.ff]
         if ff.enabled is None:  # the default: off with force_feedback: estimate, on otherwise
             on = cfg.controller.force_feedback != "estimate"
-            assert built_again.controller.params[BS.ff] == (1.0 if on else 0.0)
+            assert built_again.controller.flags[BF.ff] == on
     if cfg.backend.type == "sim":  # (a rig's rows depend on its clock)
         a, b = simulate(cfg), simulate(again)
         assert (a.status, a.data.shape) == (b.status, b.data.shape) == ("complete", (20, len(a.names)))
@@ -168,13 +168,13 @@ def test_the_resolved_config_of_every_preset_builds(path):
 def test_the_resolved_friction_feedforward_default_follows_force_feedback():
     """The default (null) is written as null, so the round trip keeps it a default: off with
     force_feedback: estimate (F_est is the force after friction), on with pressure."""
-    from hydrocli.model.controllers.backstepping import BS
+    from hydrocli.model.controllers.backstepping import BF
     from hydrocli.run.runner import build
 
     path = CONFIGS / "rig_ch6_force_tracking_1hz.yaml"
-    for feedback, gain in (("estimate", 0.0), ("pressure", 1.0)):
+    for feedback, on in (("estimate", False), ("pressure", True)):
         cfg = load_config(path, ["duration=0.02", f"controller.force_feedback={feedback}"])
         assert cfg.controller.friction_feedforward.enabled is None
         again = _resolved_again(cfg)
         assert again.controller.friction_feedforward.enabled is None
-        assert build(again).controller.params[BS.ff] == gain, feedback
+        assert build(again).controller.flags[BF.ff] == on, feedback

@@ -19,7 +19,7 @@ from hydrocli.backends.sim import SIGNALS as BACKEND_SIGNALS
 from hydrocli.config import load_config, validate_dict
 from hydrocli.model.controllers import REGISTRY, Controller
 from hydrocli.model.params import PlantParams
-from hydrocli.model.plants import MODELS, integrator, pack
+from hydrocli.model.plants import PLANTS, integrator, pack
 from hydrocli.model.plants.initial import initial_state
 
 P = PlantParams()
@@ -39,78 +39,81 @@ def test_plant_registry_matches_the_config_language():
     from hydrocli.config import PlantConfig
 
     allowed = set(PlantConfig.model_fields["model"].annotation.__args__)
-    assert allowed == set(MODELS)
-    assert sorted(MODELS.values()) == list(range(len(MODELS)))
+    assert allowed == set(PLANTS)
 
 
-@pytest.mark.parametrize("model", sorted(MODELS))
+@pytest.mark.parametrize("model", sorted(PLANTS))
 def test_plant_derivatives_have_the_state_shape(model):
-    p = pack(model, P)
+    p, f = pack(model, P)
     x = np.array([0.004, 0.02, 2e6, 3e-5, 1e-3, 0.5])
-    dx = integrator.derivatives(MODELS[model], x, 0.7, p)
+    dx = integrator.derivatives(PLANTS[model], x, 0.7, p, f)
     assert dx.shape == (integrator.N_STATE,) and dx.dtype == np.float64
     assert np.isfinite(dx).all()
     assert dx[0] == x[1]  # x1' = x2 in every model
     out = np.zeros(4)
-    integrator.outputs(MODELS[model], x, p, out)
+    PLANTS[model].outputs(x, p, f, out)
     assert np.isfinite(out).all()
 
 
-@pytest.mark.parametrize("model", sorted(MODELS))
+@pytest.mark.parametrize("model", sorted(PLANTS))
 def test_plant_rests_at_its_equilibrium(model):
     """Zero command from the equilibrium initial state: zero derivative, and the state does not
     move at all over 1 s (reduced: the origin; detailed: x1 = F_offset/k, held by stiction)."""
-    p = pack(model, P)
+    p, f = pack(model, P)
     x0 = _x0(model)
     known = {"reduced": 0.0, "detailed": P.x_s + P.F_offset / P.k}
     assert x0[0] == known.get(model, x0[0]) and (x0[1:] == 0).all()
-    dx = integrator.derivatives(MODELS[model], x0, 0.0, p)
+    dx = integrator.derivatives(PLANTS[model], x0, 0.0, p, f)
     assert np.array_equal(dx, np.zeros(integrator.N_STATE)), dx
     x = x0.copy()
     work = np.zeros((5, integrator.N_STATE))
+    advance = integrator.for_plant(PLANTS[model]).advance
     for _ in range(1000):
-        assert integrator.advance(MODELS[model], x, 0.0, p, T, 10, work)
+        assert advance(x, 0.0, p, f, T, 10, work)
     assert np.array_equal(x, x0), x - x0
 
 
-@pytest.mark.parametrize("model", sorted(MODELS))
+@pytest.mark.parametrize("model", sorted(PLANTS))
 def test_plant_state_stays_finite_released_off_equilibrium(model):
-    p = pack(model, P)
+    p, f = pack(model, P)
     x = _x0(model)
     x[0] += 0.03  # 30 mm off: beyond breakaway for the detailed plant (k*0.03 = 480 N > 225 N)
     work = np.zeros((5, integrator.N_STATE))
+    advance = integrator.for_plant(PLANTS[model]).advance
     for _ in range(2000):
-        assert integrator.advance(MODELS[model], x, 0.0, p, T, 10, work)
+        assert advance(x, 0.0, p, f, T, 10, work)
     assert np.isfinite(x).all()
     assert abs(x[0]) < 0.031 and abs(x[2]) <= P.Ps * 1.01
 
 
-@pytest.mark.parametrize("model", sorted(MODELS))
+@pytest.mark.parametrize("model", sorted(PLANTS))
 def test_plant_integration_is_pure(model):
-    """advance depends only on (x, u, p): the same call twice gives the same bits."""
-    p = pack(model, P)
+    """advance depends only on (x, u, p, f): the same call twice gives the same bits."""
+    p, f = pack(model, P)
+    advance = integrator.for_plant(PLANTS[model]).advance
     a = _x0(model)
     b = a.copy()
     wa, wb = np.zeros((5, 6)), np.full((5, 6), 123.0)  # scratch content must not matter
     for k in range(200):
         u = math.sin(0.05 * k)
-        integrator.advance(MODELS[model], a, u, p, T, 10, wa)
-        integrator.advance(MODELS[model], b, u, p, T, 10, wb)
+        advance(a, u, p, f, T, 10, wa)
+        advance(b, u, p, f, T, 10, wb)
     assert np.array_equal(a, b)
 
 
 def test_detailed_stiction_holds_within_breakaway():
-    p = pack("detailed", P)
+    p, f = pack("detailed", P)
+    advance = integrator.for_plant(PLANTS["detailed"]).advance
     work = np.zeros((5, 6))
     inside = (P.F_offset + 200.0) / P.k  # F_ext = -200 N: within the 225 N breakaway
     x = np.array([inside, 0.0, 0.0, 0.0, 0.0, 0.0])
     for _ in range(500):
-        integrator.advance(1, x, 0.0, p, T, 10, work)
+        advance(x, 0.0, p, f, T, 10, work)
     assert x[0] == inside and x[1] == 0.0
     outside = (P.F_offset + 260.0) / P.k  # -260 N: breaks away, the spring pulls it back
     x = np.array([outside, 0.0, 0.0, 0.0, 0.0, 0.0])
     for _ in range(500):
-        integrator.advance(1, x, 0.0, p, T, 10, work)
+        advance(x, 0.0, p, f, T, 10, work)
     assert x[0] < outside - 1e-4
 
 
@@ -234,7 +237,7 @@ def test_controller_has_explicit_state(controller_name):
     assert np.array_equal(np.array(ua), u1)
 
 
-@pytest.mark.parametrize("plant_model", sorted(MODELS))
+@pytest.mark.parametrize("plant_model", sorted(PLANTS))
 def test_controller_runs_in_the_loop(controller_name, plant_model):
     cfg = controller_experiment(controller_name, plant_model)
     res = runner.simulate(cfg)
@@ -261,15 +264,15 @@ _POLE, _GAIN = est.lpd_coefficients(70.0, T)
 
 
 def _observer_filter(cfg: est.ObserverConfig) -> Filt:
-    op = cfg.pack(T)
+    op, of = cfg.pack(T), cfg.flags()
     log = np.zeros((1, 3))
 
     def init(st, x0):
-        est.observe_init(op, st, np.array([x0, 1e3 * x0, 1e-3 * x0, 0.0]))
+        est.observe_init(op, of, st, np.array([x0, 1e3 * x0, 1e-3 * x0, 0.0]))
 
     def step(st, x):
         z = np.zeros(est.N_Z)
-        est.observe_step(op, st, np.array([x, 1e3 * x, 1e-3 * x, 0.0]), z, log, 0)
+        est.observe_step(op, of, st, np.array([x, 1e3 * x, 1e-3 * x, 0.0]), z, log, 0)
         return float(z[1] + z[2] + z[4])
 
     return Filt(est.N_OBS_STATE, init, step)

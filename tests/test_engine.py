@@ -44,12 +44,12 @@ def test_every_row_is_the_previous_row_advanced_under_its_command():
     res = simulate(cfg)
     s = res.as_dict()
     assert len(np.unique(s["command"])) == 2
-    p = reduced.pack(cfg.plant.parameters())
+    p, f = reduced.pack(cfg.plant.parameters())
     work = np.zeros((5, integrator.N_STATE))
     for k in range(len(s["t"]) - 1):
         x = np.array([s["position_true"][k], s["velocity_true"][k], s["load_pressure_true"][k], s["valve_position_true"][k],
                       0.0, s["command_applied"][k]])
-        assert integrator.advance(integrator.REDUCED, x, s["command"][k], p, cfg.T, cfg.substeps, work)
+        assert integrator.for_plant(reduced).advance(x, s["command"][k], p, f, cfg.T, cfg.substeps, work)
         got = np.array([s["position_true"][k + 1], s["velocity_true"][k + 1], s["load_pressure_true"][k + 1],
                         s["valve_position_true"][k + 1]])
         assert np.array_equal(x[:4], got), k

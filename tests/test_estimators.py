@@ -50,15 +50,16 @@ def test_butterworth_coefficients_match_the_c_code():
 
 def test_observer_packs_the_c_code_coefficients():
     op = est.ObserverConfig(pressure_filter=True).pack(T)
-    assert abs(op[0] - C_POLE) < 1e-14 and op[1] == 70.0
-    np.testing.assert_allclose(op[5:9], C_B, atol=1e-10)
-    np.testing.assert_allclose(op[9:13], C_A, atol=1e-10)
+    OP = est.OP
+    assert abs(op[OP.pole] - C_POLE) < 1e-14 and op[OP.gain] == 70.0
+    np.testing.assert_allclose(op[OP.b0:OP.b3 + 1], C_B, atol=1e-10)
+    np.testing.assert_allclose(op[OP.a0:OP.a3 + 1], C_A, atol=1e-10)
 
 
 def test_observer_without_pressure_filter_designs_none():
     # a disabled filter is not designed (so e.g. rate=20 Hz with its 10 Hz default is no error)
     op = est.ObserverConfig(pressure_filter=False).pack(1 / 20.0)
-    np.testing.assert_array_equal(op[5:13], [1, 0, 0, 0, 1, 0, 0, 0])
+    np.testing.assert_array_equal(op[est.OP.b0:est.OP.a3 + 1], [1, 0, 0, 0, 1, 0, 0, 0])
 
 
 # ---------------------------------------------------------------- IIR against scipy

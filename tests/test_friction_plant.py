@@ -94,7 +94,7 @@ def test_friction_curve_is_the_kernel_vectorised():
 
 # ---------------------------------------------------------------- orifice flow and limits, §2.2
 
-PD = detailed.pack(P)
+PD, FD = detailed.pack(P)
 
 
 def test_flow_follows_eq_2_2():
@@ -117,7 +117,7 @@ def test_flow_clips_the_spool_at_its_stroke():
 
 def test_flow_limit():
     assert P.Q_max == 3e-4
-    p = detailed.pack(P.replace(Cv=1e-3))  # big enough for the flow limit to bind
+    p, _ = detailed.pack(P.replace(Cv=1e-3))  # big enough for the flow limit to bind
     assert 1e-3 * 1.27e-4 * math.sqrt(P.Ps) > 3e-4
     assert detailed._flow(1.27e-4, 0.0, p) == 3e-4
     assert detailed._flow(-1.27e-4, 0.0, p) == -3e-4
@@ -131,25 +131,25 @@ def test_flow_sqrt_guard(xv, PL):
 
 
 def test_reduced_model_sqrt_guard():
-    p = reduced.pack(P)
+    p, f = reduced.pack(P)
     x = np.array([0.0, 0.0, 1.2 * P.Ps, 5e-5, 0.0, 0.0])  # PL above supply, spool opening into it
-    dx = integrator.derivatives(integrator.REDUCED, x, 0.0, p)
+    dx = integrator.derivatives(reduced, x, 0.0, p, f)
     assert np.isfinite(dx).all()
     assert dx[2] == pytest.approx(-P.beta * x[2], rel=1e-14)  # no flow term, only leakage
     x[3] = -5e-5
     x[2] = -1.2 * P.Ps
-    dx = integrator.derivatives(integrator.REDUCED, x, 0.0, p)
+    dx = integrator.derivatives(reduced, x, 0.0, p, f)
     assert dx[2] == pytest.approx(-P.beta * x[2], rel=1e-14)
     out = np.zeros(4)
-    reduced.outputs(x, p, out)
+    reduced.outputs(x, p, f, out)
     assert out[2] == 0.0
 
 
 def test_reduced_derivatives_are_eq_2_3():
-    p = reduced.pack(P)
+    p, f = reduced.pack(P)
     x = np.array([0.003, 0.02, 2e6, 4e-5, 0.0, 0.0])
     u = 1.5
-    dx = integrator.derivatives(integrator.REDUCED, x, u, p)
+    dx = integrator.derivatives(reduced, x, u, p, f)
     x1, x2, x3, x4 = x[:4]
     np.testing.assert_allclose(dx[:4], [
         x2,
@@ -164,20 +164,20 @@ def test_reduced_derivatives_are_eq_2_3():
 
 def test_pressure_clamp_and_stroke_limit():
     x = np.array([0.15, 0.3, 1.5 * P.Ps, 0.0, 0.0, 0.0])
-    detailed.constrain(x, PD)
+    detailed.constrain(x, PD, FD)
     assert x[0] == P.x_max and x[1] == 0.0 and x[2] == P.Ps
     x = np.array([-0.15, 0.3, -1.5 * P.Ps, 0.0, 0.0, 0.0])
-    detailed.constrain(x, PD)
+    detailed.constrain(x, PD, FD)
     assert x[0] == -P.x_max and x[1] == 0.3 and x[2] == -P.Ps  # inward velocity kept
 
 
 def test_rate_limiter_and_amplifier():
     x = np.zeros(6)
     h = 1e-4
-    ua = detailed.input_stage(x, 5.0, PD, h)
+    ua = detailed.input_stage(x, 5.0, PD, FD, h)
     assert x[5] == pytest.approx(800.0 * h) and ua == pytest.approx(0.08)
     x[5] = 9.99
-    ua = detailed.input_stage(x, 50.0, PD, h)
+    ua = detailed.input_stage(x, 50.0, PD, FD, h)
     assert x[5] == pytest.approx(10.07) and ua == 10.0  # amplifier saturation at 10 V
 
 
@@ -189,22 +189,22 @@ N_TICKS = 200
 
 
 def _rk4_trajectory(N, n=N_TICKS, u=U):
-    p = reduced.pack(P)
+    p, f = reduced.pack(P)
     x = np.zeros(integrator.N_STATE)
     work = np.zeros((5, integrator.N_STATE))
     out = [x[:4].copy()]
     for _ in range(n):
-        assert integrator.advance(integrator.REDUCED, x, u, p, T, N, work)
+        assert integrator.for_plant(reduced).advance(x, u, p, f, T, N, work)
         out.append(x[:4].copy())
     return np.array(out)
 
 
 @pytest.fixture(scope="module")
 def radau_reference():
-    p = reduced.pack(P)
+    p, flags = reduced.pack(P)
 
     def f(t, x):
-        return integrator.derivatives(integrator.REDUCED, np.r_[x, 0.0, 0.0], U, p)[:4]
+        return integrator.derivatives(reduced, np.r_[x, 0.0, 0.0], U, p, flags)[:4]
 
     sol = solve_ivp(f, (0.0, N_TICKS * T), np.zeros(4), method="Radau", rtol=1e-10,
                     atol=[1e-14, 1e-12, 1e-4, 1e-16],  # ~1e-10 of each state's scale
@@ -234,13 +234,13 @@ def test_rk4_convergence_is_fourth_order():
 
 def test_engine_holds_u_per_tick_as_one_advance():
     """One tick of the engine equals one ``advance`` of T (a ZOH over the whole period)."""
-    p = reduced.pack(P)
+    p, f = reduced.pack(P)
     x1 = np.zeros(6)
     x2 = np.zeros(6)
     work = np.zeros((5, 6))
-    integrator.advance(integrator.REDUCED, x1, U, p, T, 10, work)
+    integrator.for_plant(reduced).advance(x1, U, p, f, T, 10, work)
     for _ in range(10):
-        integrator.advance(integrator.REDUCED, x2, U, p, T / 10, 1, work)
+        integrator.for_plant(reduced).advance(x2, U, p, f, T / 10, 1, work)
     np.testing.assert_allclose(x1, x2, rtol=1e-13, atol=1e-300)
 
 

@@ -25,7 +25,7 @@ from hydrocli.model.params import PlantParams
 
 friction.friction_force(0.01, 100.0, 225.0, 225.0, 240.0, 220.0, -1700.0, 0.1, 20.0, 0.005)
 sensors.measure(0.1, np.zeros((3, 5)), np.zeros(3), 0)
-detailed.derivatives(np.zeros(6), 0.5, detailed.pack(PlantParams()), np.zeros(6))
+detailed.derivatives(np.zeros(6), 0.5, *detailed.pack(PlantParams()), np.zeros(6))
 out = {}
 for name, f in (("friction", friction.friction_force), ("sensors", sensors.measure),
                 ("detailed", detailed.derivatives)):
@@ -92,7 +92,8 @@ def test_module_key_follows_imports_transitively():
                 todo.extend(kernels._imports(g) - seen)
         return {g.relative_to(pkg).as_posix() for g in seen}
 
-    assert closure("model/friction.py") == {"__init__.py", "core/__init__.py", "core/kernels.py", "model/__init__.py",
+    assert closure("model/friction.py") == {"__init__.py", "core/__init__.py", "core/files.py", "core/kernels.py",
+                                            "model/__init__.py",
                                             "model/friction.py"}
     sim = closure("backends/sim.py")
     # from hydrocli.model.plants import adaptive, integrator: the package and both submodules, and

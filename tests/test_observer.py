@@ -9,7 +9,7 @@ from conftest import CONFIGS
 
 from hydrocli.config import ConfigError, load_config
 from hydrocli.model.controllers import REGISTRY
-from hydrocli.model.estimators import OP, Observer, ObserverConfig, kalman_design
+from hydrocli.model.estimators import OF, Observer, ObserverConfig, kalman_design
 from hydrocli.run.runner import simulate
 
 T = 1e-3
@@ -108,7 +108,7 @@ def test_observer_roll_off_defaults_to_the_lpd_corner():
     assert ctl.observer.cfg.acceleration_cutoff == 20.0
     off = load_config(CONFIGS / "rig_ch6_force_tracking_observer.yaml", ["controller.velocity.observer.output_cutoff=0"])
     ctl = REGISTRY[off.controller.type](off.controller, off.plant.parameters(), off.T, off.reference.quantity)
-    assert ctl.observer.params[OP.kal_out] == 0.0
+    assert ctl.observer.flags[OF.kal_out] == 0
     with pytest.raises(ConfigError, match="output_order"):
         load_config(CONFIGS / "rig_ch6_force_tracking_observer.yaml", ["controller.velocity.observer.output_order=4"])
 

@@ -16,7 +16,7 @@ from numba import njit
 from conftest import CONFIGS, OPEN_LOOP_SINE, REDUCED_OPEN_LOOP, ROOT, short
 from hydrocli.run import engine, judging, runner
 from hydrocli.config import load_config
-from hydrocli.model.controllers.open_loop import OpenLoop
+from hydrocli.model.controllers.open_loop import OpenLoop, TickArgs
 from hydrocli.model.estimators import observe_step
 from hydrocli.core.kernels import Kernel
 from test_substeps import PINNED
@@ -74,19 +74,18 @@ def test_a_diverging_plant_ends_at_the_same_tick_with_the_same_rows():
 
 
 @njit(cache=False)
-def nan_at_ten(k, y, r, r_dot, op, ost, z, log):
-    observe_step(op, ost, y, z, log, k % log.shape[0])
+def nan_at_ten(k, y, r, r_dot, a):
+    observe_step(a.op, a.of, a.ost, y, a.z, a.log, k % a.log.shape[0])
     return np.nan if k == 10 else r
 
 
 class NanAtTen(OpenLoop):
     def step(self, k, y, r, r_dot):
         self._last = k % self.log.shape[0]
-        ob = self.observer
-        return nan_at_ten(k, y, r, r_dot, ob.params, ob.state, ob.z, self.log)
+        return nan_at_ten(k, y, r, r_dot, TickArgs(**self._observer_args(), log=self.log))
 
     def _tick_kernel(self):
-        return Kernel(__name__, "nan_at_ten", lambda k0: (*self._observer_args(), self.log))
+        return Kernel(__name__, "nan_at_ten", lambda k0: TickArgs(**self._observer_args(), log=self.log))
 
 
 @pytest.mark.slow

@@ -17,15 +17,24 @@ it.  Where that is not possible (the user set ``NUMBA_CACHE_LOCATOR_CLASSES``, o
 without that hook), the cache falls back to one folder keyed by a hash of the whole package:
 always correct, but any edit recompiles everything.  ``NUMBA_CACHE_DIR`` sets the folder.
 
+**Variants.**  A kernel generic over a part (``@generic``: the integrator, substeps: auto, the
+sim backend's and the continuous closed loop's kernels are generic over the plant) is compiled
+once per binding by ``variant``: the kernel's own code over its module's globals with the part
+bound (``plant.derivatives`` is the plant's kernel, compiled in).  No closures and no branch
+on a part code; each variant has its own cache files (its qualified name names the part) and a
+stamp over the module's and the part's keys.
+
 **The compiled tick.**  ``tick_runner`` composes the engine's one tick function
-(``hydrocli.run.engine.ticks``) with the parts' kernels (a ``Kernel`` each: sample, step, advance)
-into one cached kernel.  numba cannot cache a function that takes other kernels as arguments
-(a new compile in every process), so the composition is a small generated module in which
-``ticks`` sees them as globals (``engine.bind_tick``) and calls them with their arguments
-spelled out (so numba inlines them), written once under the kernel cache (``ticks/``) with a
-file name keyed by the modules it composes (their ``module_key``s): an edit to any of them, or
-to the engine, makes a new composition; otherwise a warm process loads it from numba's cache
-like any kernel.
+(``hydrocli.run.engine.ticks``) with the parts' kernels (a ``Kernel`` each: sample, step, advance,
+with the role's fixed signature, ``SIGNATURES``: the part's arrays come as one NamedTuple
+built by keyword) into one cached kernel.  numba cannot cache a function that takes other
+kernels as arguments (a new compile in every process), so the composition is a small generated
+module that imports the three kernels as ``sample``, ``step`` and ``advance`` and binds them to
+``ticks`` (``engine.bind_tick``), written once under the kernel cache (``ticks/``, by
+``hydrocli.core.files.atomic_write``) with a file name keyed by the modules it composes (their
+``module_key``s, a variant's over its module and part): an edit to any of them, or to the
+engine, makes a new composition; otherwise a warm process loads it from numba's cache like any
+kernel.
 
 **Compile notice.**  A compile of every kernel takes 6-13 s on 2 cores; ``compile_notice``
 prints one line when numba starts compiling (its ``numba:compile`` event fires only on a cache
@@ -40,9 +49,12 @@ import os
 import re
 import sys
 import tempfile
+import types
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
+
+from hydrocli.core.files import atomic_write
 
 PACKAGE = Path(__file__).resolve().parent.parent  # hydrocli/ (this file is hydrocli/core/kernels.py)
 NOTICE = ("compiling the numerical kernels (first run after install or after a source edit; "
@@ -168,14 +180,20 @@ def _install(caching, base: str) -> bool:
             self._py_file = py_file
             self._lineno = py_func.__code__.co_firstlineno
             self._cache_path = cache_path
+            #: a kernel's variant (``variant``): (a hash of its binding, its stamp)
+            self._variant = getattr(py_func, "__kernel_variant__", None)
 
         def get_cache_path(self):
             return self._cache_path
 
         def get_source_stamp(self):
+            if self._variant is not None:
+                return self._variant[1]
             return module_key(Path(self._py_file))
 
         def get_disambiguator(self):
+            if self._variant is not None:
+                return f"{self._lineno}-{self._variant[0]}"
             return str(self._lineno)
 
         @classmethod
@@ -271,67 +289,141 @@ def setup_cache(version: str) -> None:
 # ---------------------------------------------------------------- the compiled tick
 
 
+# ---------------------------------------------------------------- variants
+
+
+def generic(**options):
+    """Mark a kernel generic over the parts its module binds per variant (the module's
+    ``GENERIC``, e.g. ``("plant",)``): the function stays plain Python here, and ``variant``
+    compiles it with ``njit(**options)`` once per binding.  Another module calls it through its
+    module (``integrator.advance``, which a variant rebinds), never by a name imported from it."""
+
+    def mark(fn):
+        fn.__kernel_options__ = options
+        return fn
+
+    return mark
+
+
+def _file_key(module) -> str:
+    """The cache key of a module: ``module_key`` in the package, a hash of its source outside it
+    (a test's module), that of its module and parts for a variant (``variant``)."""
+    parts = getattr(module, "__kernel_parts__", None)
+    if parts is not None:
+        return _variant_key(*parts)
+    f = Path(module.__file__).resolve()
+    try:
+        f.relative_to(PACKAGE)
+        return module_key(f)
+    except ValueError:
+        return hashlib.sha256(_source(f)).hexdigest()
+
+
+def _variant_key(module: types.ModuleType, bind: dict) -> str:
+    h = hashlib.sha256(_file_key(module).encode())
+    for k, v in sorted(bind.items()):
+        h.update(b"\0" + k.encode() + b"\0" + v.__name__.encode() + b"\0" + _file_key(v).encode())
+    return h.hexdigest()
+
+
+def variant(module: types.ModuleType, **bind: types.ModuleType) -> types.ModuleType:
+    """``module``'s generic kernels for the parts ``bind`` names (``plant=detailed``).
+
+    A namespace module ``<module>__<part>`` (in sys.modules, so a generated tick imports from it
+    like from any module) with one compiled dispatcher per generic kernel, made from that
+    kernel's own code (a traceback lands in its own source) over the module's globals in which
+    the bound names are the given modules, every generic module the module names is that
+    module's variant for the same parts, and every generic kernel is its variant.  So the
+    integrator calls ``plant.derivatives`` and the plant's kernels are compiled in: no branch on
+    a plant code, no closure.
+
+    Each variant kernel has its own cache files: its qualified name is the kernel's with the
+    parts' names (``advance__detailed``), which names numba's index file, so two processes that
+    compile two variants at once never write into one cache index (numba keeps one index per
+    function and rewrites it whole; two writers of different entries can leave an entry naming
+    the other's machine code).  Its stamp (``KernelLocator``) hashes the module's and the
+    parts' keys, so an edit to the plant recompiles its variants.
+    """
+    from numba import njit
+
+    tag = "_".join(v.__name__.rpartition(".")[2] for _, v in sorted(bind.items()))
+    name = f"{module.__name__}__{tag}"
+    ns = sys.modules.get(name)
+    if ns is not None:
+        if ns.__kernel_bind__ != {k: v.__name__ for k, v in bind.items()}:
+            raise ValueError(f"{name}: a variant of another binding exists already")
+        return ns
+    over = tuple(getattr(module, "GENERIC", ()))
+    if set(bind) != set(over):
+        raise ValueError(f"{module.__name__} is generic over {over}, bound: {tuple(bind)}")
+    key = _variant_key(module, bind)
+    ns = types.ModuleType(name, f"{module.__name__}'s kernels for {', '.join(f'{k}={v.__name__}' for k, v in sorted(bind.items()))}"
+                                f" (hydrocli.core.kernels.variant)")
+    ns.__kernel_parts__, ns.__kernel_bind__ = (module, dict(bind)), {k: v.__name__ for k, v in bind.items()}
+    g = dict(vars(module))
+    g.update(bind)
+    for attr, val in vars(module).items():  # the generic modules it calls: their variants
+        sub = getattr(val, "GENERIC", None) if isinstance(val, types.ModuleType) else None
+        if sub and val is not module:
+            g[attr] = variant(val, **{k: bind[k] for k in sub})
+    disamb = hashlib.sha1(repr(sorted(ns.__kernel_bind__.items())).encode()).hexdigest()[:8]
+    for attr, fn in vars(module).items():
+        opts = getattr(fn, "__kernel_options__", None)
+        if opts is None or not isinstance(fn, types.FunctionType):
+            continue
+        vf = types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__, fn.__closure__)
+        vf.__qualname__, vf.__module__, vf.__doc__ = f"{fn.__qualname__}__{tag}", fn.__module__, fn.__doc__
+        vf.__kernel_variant__ = (disamb, key)
+        d = njit(**opts)(vf)
+        g[attr] = d
+        setattr(ns, attr, d)
+    sys.modules[name] = ns
+    return ns
+
+
+# ---------------------------------------------------------------- the compiled tick
+
+
 @dataclass(frozen=True)
 class Kernel:
-    """A part's compiled piece of the engine's tick: the numba function ``module.name``, and
-    ``args(k0)``, its trailing arguments for the ticks of the log block that starts at k0."""
+    """A part's compiled piece of the engine's tick: the numba function ``module.name`` with the
+    fixed signature of its role (``sample(k, a)``, ``step(k, y, r, r_dot, a)``,
+    ``advance(k, u, a)``), and ``args(k0)``: ``a``, the part's NamedTuple of arrays and settings
+    (built by keyword) for the ticks of the log block that starts at k0."""
 
     module: str
     name: str
     args: Callable[[int], tuple]
 
 
-_TEMPLATE = '''"""Generated by hydrocli.core.kernels.tick_runner (do not edit): the engine's tick over
-{sample}, {step}, {advance}; key {key}."""
+#: the parameter names of each role's kernel (the contract tests check every part's)
+SIGNATURES = {"sample": ("k", "a"), "step": ("k", "y", "r", "r_dot", "a"), "advance": ("k", "u", "a")}
+
+_TEMPLATE = '''"""Generated by hydrocli.core.kernels.tick_runner (do not edit): the engine's tick
+(hydrocli.run.engine.ticks) over sample = {sample}, step = {step}, advance = {advance}.
+Key {key}."""
 from numba import njit
 
 from {engine} import bind_tick
-from {sm} import {sn} as _s
-from {cm} import {cn} as _c
-from {am} import {an} as _a
+from {sm} import {sn} as sample
+from {cm} import {cn} as step
+from {am} import {an} as advance
 
-
-@njit(inline="always")
-def _sample(k, S):
-    return _s(k{s_args})
-
-
-@njit(inline="always")
-def _step(k, y, r, r_dot, C):
-    return _c(k, y, r, r_dot{c_args})
-
-
-@njit(inline="always")
-def _advance(k, u, A):
-    return _a(k, u{a_args})
-
-
-_loop = njit(bind_tick(_sample, _step, _advance))
+_ticks = njit(bind_tick(sample, step, advance))
 
 
 @njit(cache=True)
 def run(S, C, A, k0, j0, j1, r, rd, lim, u_log, at):
-    return _loop(S, C, A, k0, j0, j1, r, rd, lim, u_log, at)
+    """Ticks k0+j0 .. k0+j1-1 of the block at k0 (hydrocli.run.engine.ticks), cached."""
+    return _ticks(S, C, A, k0, j0, j1, r, rd, lim, u_log, at)
 '''
 
 _RUNNERS: dict[tuple, Callable] = {}
 
 
-def _trailing(kernel: Kernel, fixed: int, tup: str) -> str:
-    """', T[0], T[1], ...' for the parameters of ``kernel`` after its first ``fixed`` ones (the
-    call spelled out, so numba can inline the kernel: it cannot inline a call with *args)."""
-    import importlib
-    import inspect
-
-    f = getattr(importlib.import_module(kernel.module), kernel.name)
-    n = len(inspect.signature(getattr(f, "py_func", f)).parameters) - fixed
-    return "".join(f", {tup}[{i}]" for i in range(n))
-
-
 def tick_runner(sample: Kernel, step: Kernel, advance: Kernel) -> Callable:
     """The cached compiled tick ``run(S, C, A, k0, j0, j1, r, rd, lim, u_log, at)`` over the three
-    kernels (see the module docstring): ``sample(k, *S)``, ``step(k, y, r, r', *C)``,
-    ``advance(k, u, *A)``, where S, C, A are the kernels' ``args``."""
+    kernels (see the module docstring), where S, C, A are the kernels' ``args``."""
     import importlib
     import importlib.util
 
@@ -341,19 +433,11 @@ def tick_runner(sample: Kernel, step: Kernel, advance: Kernel) -> Callable:
         return run
     h = hashlib.sha256()
     for mod in sorted({"hydrocli.run.engine", *(m for m, _ in names)}):
-        f = Path(importlib.import_module(mod).__file__).resolve()
-        try:
-            f.relative_to(PACKAGE)
-            part = module_key(f)
-        except ValueError:  # a kernel outside the package (a test's): its own source
-            part = hashlib.sha256(_source(f)).hexdigest()
-        h.update(mod.encode() + b"\0" + part.encode())
+        h.update(mod.encode() + b"\0" + _file_key(importlib.import_module(mod)).encode())
     # (the module names are formatted in, so this file's own import scan does not see them)
     text = _TEMPLATE.format(engine="hydrocli.run.engine", sample=".".join(names[0]), step=".".join(names[1]),
                             advance=".".join(names[2]), sm=names[0][0], sn=names[0][1], cm=names[1][0],
-                            cn=names[1][1], am=names[2][0], an=names[2][1], key="{key}",
-                            s_args=_trailing(sample, 1, "S"), c_args=_trailing(step, 4, "C"),
-                            a_args=_trailing(advance, 2, "A"))
+                            cn=names[1][1], am=names[2][0], an=names[2][1], key="{key}")
     h.update(text.encode())
     key = h.hexdigest()[:20]
     text = text.replace("{key}", key)
@@ -362,9 +446,7 @@ def tick_runner(sample: Kernel, step: Kernel, advance: Kernel) -> Callable:
     if not f.is_file() or _source_text(f) != text:
         try:
             folder.mkdir(parents=True, exist_ok=True)
-            tmp = folder / f".{f.name}.{os.getpid()}.tmp"
-            tmp.write_text(text)
-            os.replace(tmp, f)  # whole or not at all: other processes may be reading it
+            atomic_write(f, text, durable=False)  # whole or not at all: other processes may be reading it
         except OSError:  # an unwritable cache: a private temp copy (compiled, not cached)
             f = Path(tempfile.mkdtemp(prefix="hydroservo-tick-")) / f.name
             f.write_text(text)

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from hydrocli.model.layout import layout
+from hydrocli.model.layout import layout, pack_flags
 
 # ---------------------------------------------------------------- LPD
 
@@ -235,18 +235,21 @@ def kalman_step(ks, x1, PL, Ad, Bd, L):
 # ---------------------------------------------------------------- observer
 
 #: observer parameter vector: LPD, median, velocity source, pressure filter (b, a), Kalman (Ad, Bd, L, A, k, x_s)
-OP = layout("ObserverParams", ("pole", "gain", "median", "velocity_true", "pressure_filter",
-                                "b0", "b1", "b2", "b3", "a0", "a1", "a2", "a3", "kalman",
+OP = layout("ObserverParams", ("pole", "gain",
+                                "b0", "b1", "b2", "b3", "a0", "a1", "a2", "a3",
                                 "Ad00", "Ad01", "Ad02", "Ad10", "Ad11", "Ad12", "Ad20", "Ad21", "Ad22",
                                 "Bd0", "Bd1", "Bd2", "L0", "L1", "L2", "area", "spring", "x_s",
-                                # Kalman options: force input from the filtered pressure, the
-                                # roll-off on its velocity (Butterworth b, a), the one on a_hat's input
-                                "kal_filtered_input", "kal_out", "kal_acc",
+                                # the Kalman observer's roll-off on its velocity (Butterworth b, a)
+                                # and the one on a_hat's input
                                 "ob0", "ob1", "ob2", "ob3", "oa0", "oa1", "oa2", "oa3",
                                 "ab0", "ab1", "ab2", "ab3", "aa0", "aa1", "aa2", "aa3"))
-_POLE, _GAIN, _MEDIAN, _TRUEV, _PFILT, _B0, _KAL = OP.pole, OP.gain, OP.median, OP.velocity_true, \
-    OP.pressure_filter, OP.b0, OP.kalman
+_POLE, _GAIN, _B0 = OP.pole, OP.gain, OP.b0
 N_OBS_PARAMS = len(OP)
+#: the observer's option flags (int64, hydrocli.model.layout.pack_flags): the 3-tap median, the
+#: true velocity, the pressure Butterworth, the Kalman observer and its options (force input from
+#: the filtered pressure, the roll-off on its velocity, a_hat from its own roll-off)
+OF = layout("ObserverFlags", ("median", "velocity_true", "pressure_filter", "kalman",
+                              "kal_filtered_input", "kal_out", "kal_acc"))
 # observer state layout
 _S_LPD = 0          # 2
 _S_ACC = 2          # 2
@@ -260,11 +263,11 @@ N_Z = 5
 
 
 @njit(cache=True)
-def observe_init(op, st, y):
+def observe_init(op, of, st, y):
     """Bumpless start of every filter from the first measurement y = [x1, PL, xv, v_true]."""
     lpd_init(st[_S_LPD:_S_LPD + 2], y[0])
     # a_hat differentiates x2_hat, which starts at 0 (LPD) or at the true velocity
-    lpd_init(st[_S_ACC:_S_ACC + 2], y[3] if op[_TRUEV] > 0.5 else 0.0)
+    lpd_init(st[_S_ACC:_S_ACC + 2], y[3] if of[OF.velocity_true] else 0.0)
     median_init(st[_S_MED:_S_MED + 1 + MEDIAN_LEN], 0.0)
     iir_init(st[_S_IIR:_S_IIR + 6], y[1], op[_B0:_B0 + 4], op[_B0 + 4:_B0 + 8])
     kalman_init(st[_S_KAL:_S_KAL + 3], y[0], y[1], op[OP.area], op[OP.spring], op[OP.x_s])
@@ -273,7 +276,7 @@ def observe_init(op, st, y):
 
 
 @njit(cache=True)
-def observe_step(op, st, y, z, log, k):
+def observe_step(op, of, st, y, z, log, k):
     """z = [x1, x2_hat, x3_hat, x4, a_hat] from y = [x1, PL, xv, v_true].
 
     x2_hat is the LPD of x1 (then the optional median), the Kalman observer's estimate, or
@@ -284,27 +287,27 @@ def observe_step(op, st, y, z, log, k):
     """
     x1 = y[0]
     v = lpd_step(st[_S_LPD:_S_LPD + 2], x1, op[_POLE], op[_GAIN])
-    if op[_MEDIAN] > 0.5:
+    if of[OF.median]:
         v = median_step(st[_S_MED:_S_MED + 1 + MEDIAN_LEN], v)
     p = iir_step(st[_S_IIR:_S_IIR + 6], y[1], op[_B0:_B0 + 4], op[_B0 + 4:_B0 + 8])
-    if op[_PFILT] < 0.5:
+    if not of[OF.pressure_filter]:
         p = y[1]
     va = 0.0
-    if op[_KAL] > 0.5:
-        pin = p if op[OP.kal_filtered_input] > 0.5 else y[1]
+    if of[OF.kalman]:
+        pin = p if of[OF.kal_filtered_input] else y[1]
         v, dh = kalman_step(st[_S_KAL:_S_KAL + 3], x1, pin, op[OP.Ad00:OP.Ad22 + 1], op[OP.Bd0:OP.Bd2 + 1],
                             op[OP.L0:OP.L2 + 1])
-        if op[OP.kal_acc] > 0.5:  # a_hat from its own, lower roll-off of the observer's velocity
+        if of[OF.kal_acc]:  # a_hat from its own, lower roll-off of the observer's velocity
             va = iir_step(st[_S_ACF:_S_ACF + 6], v, op[OP.ab0:OP.ab3 + 1], op[OP.aa0:OP.aa3 + 1])
-        if op[OP.kal_out] > 0.5:
+        if of[OF.kal_out]:
             v = iir_step(st[_S_OUT:_S_OUT + 6], v, op[OP.ob0:OP.ob3 + 1], op[OP.oa0:OP.oa3 + 1])
-    if op[_TRUEV] > 0.5:
+    if of[OF.velocity_true]:
         v = y[3]
     z[0] = x1
     z[1] = v
     z[2] = p
     z[3] = y[2]
-    z[4] = lpd_step(st[_S_ACC:_S_ACC + 2], va if op[OP.kal_acc] > 0.5 else v, op[_POLE], op[_GAIN])
+    z[4] = lpd_step(st[_S_ACC:_S_ACC + 2], va if of[OF.kal_acc] else v, op[_POLE], op[_GAIN])
     if 0 <= k < log.shape[0]:
         log[k, 0] = v
         log[k, 1] = p
@@ -335,12 +338,19 @@ class ObserverConfig:
         m, k, A, _ = self.model
         return kalman_design(m, k, A, T, self.position_noise, self.force_walk)
 
+    def flags(self) -> np.ndarray:
+        """The option flags laid out by OF."""
+        kal = self.velocity == "observer"
+        return pack_flags(OF, dict(
+            median=self.median and self.velocity == "lpd", velocity_true=self.velocity == "true",
+            pressure_filter=self.pressure_filter, kalman=kal,
+            kal_filtered_input=kal and self.force_input == "filtered" and self.pressure_filter,
+            kal_out=kal and self.output_cutoff > 0.0, kal_acc=kal and self.acceleration_cutoff > 0.0))
+
     def pack(self, T: float) -> np.ndarray:
+        """The parameter vector laid out by OP (the flags: ``flags``)."""
         op = np.zeros(N_OBS_PARAMS)
         op[_POLE], op[_GAIN] = lpd_coefficients(self.cutoff, T)
-        op[_MEDIAN] = float(self.median and self.velocity == "lpd")
-        op[_TRUEV] = float(self.velocity == "true")
-        op[_PFILT] = float(self.pressure_filter)
         if self.pressure_filter:
             b, a = butter_coefficients(3, self.pressure_cutoff, 1.0 / T)
         else:  # unused (the filter runs but its output is not read): a pass-through
@@ -355,17 +365,13 @@ class ObserverConfig:
         op[OP.ab0:OP.ab3 + 1], op[OP.aa0:OP.aa3 + 1] = ob, oa
         if self.velocity == "observer":
             kd = self.kalman(T)
-            op[_KAL] = 1.0
             op[OP.Ad00:OP.Ad22 + 1] = kd.Ad.ravel()
             op[OP.Bd0:OP.Bd2 + 1] = kd.Bd
             op[OP.L0:OP.L2 + 1] = kd.L
-            op[OP.kal_filtered_input] = float(self.force_input == "filtered" and self.pressure_filter)
-            op[OP.kal_out] = float(self.output_cutoff > 0.0)
             if self.output_cutoff > 0.0:
                 b, a = butter_coefficients(self.output_order, self.output_cutoff / (2.0 * math.pi), 1.0 / T)
                 ob[:b.size], oa[:a.size] = b, a
             op[OP.ob0:OP.ob3 + 1], op[OP.oa0:OP.oa3 + 1] = ob, oa
-            op[OP.kal_acc] = float(self.acceleration_cutoff > 0.0)
             if self.acceleration_cutoff > 0.0:
                 b, a = butter_coefficients(1, self.acceleration_cutoff / (2.0 * math.pi), 1.0 / T)
                 op[OP.ab0:OP.ab0 + 2], op[OP.aa0:OP.aa0 + 2] = b, a
@@ -373,7 +379,10 @@ class ObserverConfig:
 
 
 class Observer:
-    """The estimator chain with its state arrays (a thin holder around the kernels)."""
+    """The estimator chain with its state arrays (a thin holder around the kernels): parameters
+    laid out by ``OP``, option flags by ``OF``."""
+
+    params_layout, flags_layout = OP, OF
 
     signals = (
         ("velocity_estimate", "m/s", "x2_hat: velocity seen by the controller (LPD+median, observer or true)"),
@@ -384,15 +393,16 @@ class Observer:
     def __init__(self, cfg: ObserverConfig, T: float):
         self.cfg = cfg
         self.params = cfg.pack(T)
+        self.flags = cfg.flags()
         self.state = np.zeros(N_OBS_STATE)
         self.z = np.zeros(N_Z)
 
     def init(self, y: np.ndarray) -> None:
-        observe_init(self.params, self.state, y)
+        observe_init(self.params, self.flags, self.state, y)
 
     def step(self, y: np.ndarray, log: np.ndarray, k: int) -> np.ndarray:
         """z from y; the three estimates go to log[k, 0:3]."""
-        observe_step(self.params, self.state, y, self.z, log, k)
+        observe_step(self.params, self.flags, self.state, y, self.z, log, k)
         return self.z
 
 

@@ -43,7 +43,7 @@ from hydrocli.backends.drivers.virtual import (BAD_OP, BAD_VERSION, HELLO_LEN, O
 # meet hydrocli.config half-made: the config imports it, and it imports hydrocli.core.schema)
 from hydrocli.config import DaqBackendConfig, from_yaml_text
 from hydrocli.model import sensors
-from hydrocli.model.plants import MODELS, integrator, pack
+from hydrocli.model.plants import PLANTS, integrator, pack
 from hydrocli.model.plants.initial import initial_state
 
 clock = time.perf_counter
@@ -59,10 +59,9 @@ class Rig:
     """The simulated rig: plant state, held command, sensor model, watchdog, faults."""
 
     def __init__(self, cfg, log_path: str | None = None, quiet: bool = False):
-        self._integrator, self._measure = integrator, sensors.measure
+        self._integrator, self._measure = integrator.for_plant(PLANTS[cfg.plant.model]), sensors.measure
         P = cfg.plant.parameters()
-        self.model = MODELS[cfg.plant.model]
-        self.p = pack(cfg.plant.model, P, cfg.plant.valve, cfg.plant.spring)
+        self.p, self.f = pack(cfg.plant.model, P, cfg.plant.valve, cfg.plant.spring)
         self.x0 = initial_state(cfg, P)
         self.x = self.x0.copy()
         self.work = np.zeros((5, integrator.N_STATE))
@@ -105,20 +104,20 @@ class Rig:
     def integrate(self, now: float) -> None:
         n = int((now - self.t_wall) / self.h)
         if n > 0:
-            self._integrator.advance(self.model, self.x, self.u, self.p, n * self.h, n, self.work)
+            self._integrator.advance(self.x, self.u, self.p, self.f, n * self.h, n, self.work)
             self.t_wall += n * self.h
             self.t_plant += n * self.h
 
     def warm_up(self) -> None:
         """Compile (or load from the cache) the plant and sensor kernels before anyone connects."""
         x = self.x.copy()
-        self._integrator.advance(self.model, x, self.u, self.p, self.h, 1, self.work)
+        self._integrator.advance(x, self.u, self.p, self.f, self.h, 1, self.work)
         self.volts(0.0)
         self.t_wall = clock()
 
     def volts(self, t_session: float) -> tuple[float, float, float]:
         self.noise[:] = self.rng.standard_normal(3) * self.sd
-        true = (self.x[0], self.x[2], self._integrator.spool(self.model, self.x, self.p))
+        true = (self.x[0], self.x[2], self._integrator.spool(self.x, self.p, self.f))
         out = []
         for i in range(3):
             si = self._measure(true[i], self.cal, self.noise, i)

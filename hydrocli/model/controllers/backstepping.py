@@ -48,11 +48,11 @@ from hydrocli.model.estimators import lpd_coefficients, observe_step
 from hydrocli.model.controllers import law
 from hydrocli.model.controllers.continuous import ContinuousLaw
 from hydrocli.model.controllers.law import (  # noqa: F401 (the laws' layouts and kernels, named here too)
-    BS, CS, DIRECTIONAL_SIGNALS, LAW, LAW_SIGNALS, N_LAW,
-    N_PARAMS, N_STATE, SV, _clip, _sgn, desired_pressure,
+    BF, BS, CS, DIRECTIONAL_SIGNALS, LAW, LAW_SIGNALS, N_LAW,
+    N_PARAMS, N_STATE, PHASE, SV, SampledArgs, _clip, _sgn, desired_pressure,
     friction_feedforward, gamma_rate, law_front, log_law, sampled_tick, supervised_law,
     tracking_step, valve_command, valve_desired)
-from hydrocli.model.layout import layout, pack
+from hydrocli.model.layout import layout, pack, pack_flags
 from hydrocli.core.schema import PressureFilterConfig, Strict, VelocityConfig
 from hydrocli.core.kernels import Kernel
 
@@ -165,6 +165,7 @@ def controller_model(cfg, plant) -> ControllerModel:
 
 class _Tracking(Controller):
     quantities = ("pressure", "force")
+    params_layout, flags_layout, state_layout = BS, BF, CS
 
     def __init__(self, cfg, plant, T, quantity=None):
         self.model = self._model(cfg, plant)
@@ -180,19 +181,20 @@ class _Tracking(Controller):
         vals = dict(alpha=m.alpha, beta=m.beta, gamma=m.gamma, tau=m.tau, K=m.K, Ps=m.Ps, A=m.A, k=m.k, m=m.m,
                     x_s=m.x_s, k3=g.k3, k4=g.k4, r34=g.rho3_over_rho4, g_min=cfg.g3_floor, d_pole=d_pole,
                     d_gain=d_gain, d_max=cfg.x4d_rate_limit, d_cut=cfg.x4d_cutoff,
-                    ff=float(not estimate if ff.enabled is None else ff.enabled), ff_offset=ff.offset, ff_slope=ff.slope,
-                    ff_high=ff.high, ff_vmax=ff.v_max, force=float(force), estimate=float(estimate),
-                    adapt=float(ad is not None), T=T, x4_max=m.x4_max,
+                    ff_offset=ff.offset, ff_slope=ff.slope, ff_high=ff.high, ff_vmax=ff.v_max, T=T, x4_max=m.x4_max,
                     rho_g=ad.rho_gamma_over_rho3 if ad else 1.0, g0=ad.gamma0 * m.gamma if ad else m.gamma,
-                    g_lo=ad.gamma_min * m.gamma if ad else m.gamma, g_hi=ad.gamma_max * m.gamma if ad else m.gamma,
-                    directional=float(bool(ad and ad.directional)), freeze=float(bool(ad and ad.freeze_beyond_stroke)))
+                    g_lo=ad.gamma_min * m.gamma if ad else m.gamma, g_hi=ad.gamma_max * m.gamma if ad else m.gamma)
         vals.update(inv_A=1.0 / m.A, inv_K=1.0 / m.K, tau_over_K=m.tau / m.K, inv_rho_g=1.0 / vals["rho_g"])
         self.params = pack(BS, vals)
+        self.flags = pack_flags(BF, dict(
+            force=force, estimate=estimate, ff=bool(not estimate if ff.enabled is None else ff.enabled),
+            adapt=ad is not None, directional=bool(ad and ad.directional),
+            freeze=bool(ad and ad.freeze_beyond_stroke)))
         self.state = np.zeros(N_STATE)
         sv = cfg.supervisor
         self._sup = sv if sv.enabled else None
         self.sv = pack(SV, dict(target=sv.target, timeout=sv.timeout, gain=sv.gain, limit=sv.limit))
-        self.state[CS.phase] = 0.0 if sv.enabled else 1.0
+        self.state[CS.phase] = PHASE.PRE if sv.enabled else PHASE.START
         self._continuous = None
         if cfg.timing == "continuous":
             self._continuous = ContinuousLaw(self, cfg, T)
@@ -229,9 +231,9 @@ class _Tracking(Controller):
     def init(self, y):
         super().init(y)
         self.state[:] = 0.0
-        self.state[CS.phase] = 1.0
+        self.state[CS.phase] = PHASE.START
         if self._sup is not None:
-            self.state[CS.phase] = 0.0
+            self.state[CS.phase] = PHASE.PRE
             self.state[CS.side] = math.copysign(1.0, self._sup.target - y[0])
         if self._continuous is not None:
             self._continuous.init(y)
@@ -247,19 +249,24 @@ class _Tracking(Controller):
         self._last = row
         if self._continuous is not None:  # timing: continuous
             return self._continuous.step(k, y, r, r_dot, self.log, self._n_obs)
-        ob = self.observer  # observer and law: one compiled call, the compiled tick's own kernel
-        return sampled_tick(k, y, r, r_dot, ob.params, ob.state, ob.z, self.params, self.state, self.sv, self.log,
-                            self._n_obs)
+        # observer and law: one compiled call, the compiled tick's own kernel
+        return sampled_tick(k, y, r, r_dot, self._sampled_args())
+
+    def _sampled_args(self) -> SampledArgs:
+        """``sampled_tick``'s arguments (made again when ``begin`` gave a new log block)."""
+        a = getattr(self, "_sargs", None)
+        if a is None or a.log is not self.log:
+            a = self._sargs = SampledArgs(**self._observer_args(), cp=self.params, bf=self.flags, cs=self.state,
+                                          sv=self.sv, log=self.log, c0=self._n_obs)
+        return a
 
     def _law(self, k, z, r, r_dot, log, row):
-        return supervised_law(self.params, self.state, self.sv, k, z, r, r_dot, log, row, self._n_obs)
+        return supervised_law(self.params, self.flags, self.state, self.sv, k, z, r, r_dot, log, row, self._n_obs)
 
     def _tick_kernel(self):
-
         if self._continuous is not None:
             return self._continuous.tick_kernel(self._n_obs)
-        return Kernel(law.__name__, "sampled_tick", lambda k0: (*self._observer_args(), self.params, self.state,
-                                                            self.sv, self.log, self._n_obs))
+        return Kernel(law.__name__, "sampled_tick", lambda k0: self._sampled_args())
 
 
 @register

@@ -10,7 +10,8 @@ Subclasses set ``name``, ``Config`` (a pydantic model with ``type: Literal[name]
 ``quantities`` (reference quantities they track) and implement ``_law``.
 
 The engine's compiled tick (hydrocli.run.engine.ticks) asks ``tick_kernel()`` for a numba kernel
-``step(k, y, r, r', *args)`` that is this ``step``: the same kernels, one compiled call.  A
+``step(k, y, r, r_dot, a)`` that is this ``step`` (``a``: the controller's NamedTuple of arrays,
+built by keyword): the same kernels, one compiled call.  A
 subclass provides it in ``_tick_kernel``; where ``step`` or ``_law`` is not the one its class
 was defined with (a subclass or a test replaced it), there is none and the interpreter runs
 ``step`` itself.
@@ -18,11 +19,14 @@ was defined with (a subclass or a test replaced it), there is none and the inter
 
 from __future__ import annotations
 
+import importlib
 from typing import ClassVar
 
 import numpy as np
 
+from hydrocli.core.kernels import SIGNATURES
 from hydrocli.model.estimators import Observer, ObserverConfig
+from hydrocli.model.layout import PartSpec
 from hydrocli.model.params import PlantParams
 
 REGISTRY: dict[str, type["Controller"]] = {}
@@ -41,6 +45,10 @@ class Controller:
     quantities: ClassVar[tuple[str, ...]]
     #: (name, unit, description) of the controller's own logged internals
     law_signals: ClassVar[tuple[tuple[str, str, str], ...]] = ()
+    #: the layouts of the law's float parameters, int64 option flags and state (None: none)
+    params_layout: ClassVar = None
+    flags_layout: ClassVar = None
+    state_layout: ClassVar = None
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
@@ -113,6 +121,15 @@ class Controller:
         z = self.observer.step(y, self.log, row)
         return self._law(k, z, r, r_dot, self.log, row)
 
+    def spec(self) -> PartSpec:
+        """This controller's part spec: its layouts, its logged columns and its step kernel
+        (none where the interpreter runs ``step``)."""
+        k = self.tick_kernel()
+        kernels = {} if k is None else {"step": getattr(importlib.import_module(k.module), k.name)}
+        return PartSpec(name=self.name, params=self.params_layout, flags=self.flags_layout,
+                        state=self.state_layout, log=self.signals, kernels=kernels,
+                        signatures={"step": SIGNATURES["step"]})
+
     def tick_kernel(self):
         """This ``step`` as a hydrocli.core.kernels.Kernel for the engine's compiled tick, or None."""
         cls = type(self)
@@ -124,10 +141,10 @@ class Controller:
         """The subclass's Kernel (None: the interpreter runs ``step``)."""
         return None
 
-    def _observer_args(self) -> tuple:
-        """The observer's arrays, the first trailing arguments of a controller's tick kernel."""
+    def _observer_args(self) -> dict:
+        """The observer's arrays by name (op, of, ost, z), fields of a controller's tick arguments."""
         ob = self.observer
-        return (ob.params, ob.state, ob.z)
+        return dict(op=ob.params, of=ob.flags, ost=ob.state, z=ob.z)
 
     def _law(self, k: int, z: np.ndarray, r: float, r_dot: float, log: np.ndarray, row: int) -> float:
         """u_k from the estimates z at tick k; write the law's internals to log[row, n_obs:]."""

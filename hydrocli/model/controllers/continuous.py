@@ -23,21 +23,31 @@ current augmented state, for the logged command and internals.
 from __future__ import annotations
 
 import math
+import sys
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
-from hydrocli.model.controllers.law import BS, LAW, N_LAW, _clip, gamma_rate, law_front, log_law, valve_command
-from hydrocli.model.layout import layout, pack
-from hydrocli.model.plants import integrator
-from hydrocli.core.kernels import Kernel
+from hydrocli.core.kernels import Kernel, generic, variant
+from hydrocli.model.controllers.law import BF, BS, LAW, N_LAW, _clip, gamma_rate, law_front, log_law, valve_command
+from hydrocli.model.layout import layout, pack, pack_flags
+from hydrocli.model.plants import N_STATE, integrator
+
+#: what the closed loop's kernels are generic over (hydrocli.core.kernels.variant binds it per plant)
+GENERIC = ("plant",)
+#: the plant module of a variant (None here: ``ClosedLoop.bind`` takes the plant's variant)
+plant = None
 
 #: the controller's continuous states
 CT = layout("ContinuousState", ("xi_v", "xi_a", "xf0", "xf1", "xf2", "eta", "g_up", "g_low"))
 N_CT = len(CT)
 #: parameters of the continuous filters
-CC = layout("ContinuousParams", ("a", "true_v", "pfilt", "Af00", "Af01", "Af02", "Af10", "Af11", "Af12",
+CC = layout("ContinuousParams", ("a", "Af00", "Af01", "Af02", "Af10", "Af11", "Af12",
                                  "Af20", "Af21", "Af22", "Bf0", "Bf1", "Bf2", "Cf0", "Cf1", "Cf2", "Df"))
+#: the continuous filters' option flags (int64): the true velocity instead of the LPD's, the
+#: pressure low-pass
+CF = layout("ContinuousFlags", ("true_v", "pfilt"))
 
 
 def butter_state_space(cutoff_hz: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
@@ -50,7 +60,7 @@ def butter_state_space(cutoff_hz: float) -> tuple[np.ndarray, np.ndarray, np.nda
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def law_continuous(cp, cc, xc, x1, x2_true, PL, x4, r, r_dot, dxc):
+def law_continuous(cp, bf, cc, cf, xc, x1, x2_true, PL, x4, r, r_dot, dxc):
     """The law at one instant from the plant's (x1, x2, PL, x4) and the controller states xc.
 
     Writes the states' derivatives into dxc; returns u [V] first, then the internals
@@ -59,10 +69,10 @@ def law_continuous(cp, cc, xc, x1, x2_true, PL, x4, r, r_dot, dxc):
     a_c = cc[CC.a]
     lpd_v = a_c * (x1 - xc[CT.xi_v])
     dxc[CT.xi_v] = lpd_v
-    v = x2_true if cc[CC.true_v] > 0.5 else lpd_v
+    v = x2_true if cf[CF.true_v] else lpd_v
     acc = a_c * (v - xc[CT.xi_a])
     dxc[CT.xi_a] = acc
-    if cc[CC.pfilt] > 0.5:
+    if cf[CF.pfilt]:
         f0, f1, f2 = xc[CT.xf0], xc[CT.xf1], xc[CT.xf2]
         p = cc[CC.Df] * PL + cc[CC.Cf0] * f0 + cc[CC.Cf1] * f1 + cc[CC.Cf2] * f2
         dxc[CT.xf0] = cc[CC.Af00] * f0 + cc[CC.Af01] * f1 + cc[CC.Af02] * f2 + cc[CC.Bf0] * PL
@@ -74,20 +84,20 @@ def law_continuous(cp, cc, xc, x1, x2_true, PL, x4, r, r_dot, dxc):
         dxc[CT.xf1] = 0.0
         dxc[CT.xf2] = 0.0
     up = x4 >= 0.0
-    directional = cp[BS.directional] > 0.5
-    if cp[BS.adapt] > 0.5:
+    directional = bf[BF.directional] != 0
+    if bf[BF.adapt]:
         g = xc[CT.g_low] if directional and not up else xc[CT.g_up]
     else:
         g = cp[BS.gamma]
-    x3d, dx3d, ff, e3, x4d, num, g3p = law_front(cp, x1, v, p, x4, acc, r, r_dot, g)
+    x3d, dx3d, ff, e3, x4d, num, g3p = law_front(cp, bf, x1, v, p, x4, acc, r, r_dot, g)
     rate = cp[BS.d_cut] * (x4d - xc[CT.eta])
     dxc[CT.eta] = rate
     dx4d = _clip(rate, cp[BS.d_max])
     u, e4, t_x4, t_dx4d, t_k4, t_cross = valve_command(cp, x4, x4d, dx4d, e3, g, g3p)
     dxc[CT.g_up] = 0.0
     dxc[CT.g_low] = 0.0
-    if cp[BS.adapt] > 0.5:
-        gr = gamma_rate(cp, e3, e4, num, g, g3p, x4d)
+    if bf[BF.adapt]:
+        gr = gamma_rate(cp, bf, e3, e4, num, g, g3p, x4d)
         if (g <= cp[BS.g_lo] and gr < 0.0) or (g >= cp[BS.g_hi] and gr > 0.0):
             gr = 0.0  # projection
         if directional and not up:
@@ -97,29 +107,29 @@ def law_continuous(cp, cc, xc, x1, x2_true, PL, x4, r, r_dot, dxc):
     return u, v, p, acc, x3d, dx3d, x4d, dx4d, e3, e4, t_x4, t_dx4d, t_k4, t_cross, g3p, ff, g
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def _stage(model, xs, xcs, p, cp, cc, r, r_dot, u_rl0, h, lim, dx, dxc):
+@generic(cache=True, error_model="numpy", inline="always")
+def _stage(xs, xcs, p, f, cp, bf, cc, cf, r, r_dot, u_rl0, h, lim, dx, dxc):
     """Derivatives of the augmented state at one RK4 stage; returns the stage's command [V]."""
-    u = _clip(law_continuous(cp, cc, xcs, xs[0], xs[1], xs[2], integrator.spool(model, xs, p), r, r_dot,
+    u = _clip(law_continuous(cp, bf, cc, cf, xcs, xs[0], xs[1], xs[2], integrator.spool(xs, p, f), r, r_dot,
                              dxc)[0], lim)
-    _, ua = integrator.stage_input(model, u_rl0, u, p, h)
-    integrator.rhs(model, xs, ua, p, dx)
+    _, ua = integrator.stage_input(u_rl0, u, p, f, h)
+    integrator.rhs(xs, ua, p, f, dx)
     return u
 
 
 #: the closed loop's fixed settings, packed so the per-tick call stays short
-LP = layout("LoopParams", ("model", "T", "N", "lim", "x1_bound", "PL_bound"))
+LP = layout("LoopParams", ("T", "N", "lim", "x1_bound", "PL_bound"))
 
 
-@njit(cache=True, error_model="numpy")
-def advance_closed(x, p, cp, cc, xc, rtab, rdtab, k, lp, work):
+@generic(cache=True, error_model="numpy")
+def advance_closed(x, p, f, cp, bf, cc, cf, xc, rtab, rdtab, k, lp, work):
     """Integrate plant x and controller xc in place from t_k to t_k+1 (N RK4 substeps).
 
-    rtab/rdtab hold r, r' at t = i*h/2; lp = LP (model, T, N, command limit, divergence
-    bounds).  ``work``: (10, >= 8) scratch.  Returns 0 ok, 1 non-finite state, 2 beyond the
+    p, f: the plant's parameters and flags; cp, bf, cc, cf: the law's and the filters' parameters
+    and flags; rtab/rdtab hold r, r' at t = i*h/2; lp = LP (T, N,
+    command limit, divergence bounds).  ``work``: (10, >= 8) scratch.  Returns 0 ok, 1 non-finite state, 2 beyond the
     divergence bounds (as the sampled backend does), 3 tick outside the reference table.
     """
-    model = int(lp[LP.model])
     N = int(lp[LP.N])
     h = lp[LP.T] / N
     lim = lp[LP.lim]
@@ -134,29 +144,29 @@ def advance_closed(x, p, cp, cc, xc, rtab, rdtab, k, lp, work):
     for j in range(N):
         i0 = 2 * (k * N + j)
         u_rl0 = x[5]
-        _stage(model, x, xc, p, cp, cc, rtab[i0], rdtab[i0], u_rl0, h, lim, K1, C1)
+        _stage(x, xc, p, f, cp, bf, cc, cf, rtab[i0], rdtab[i0], u_rl0, h, lim, K1, C1)
         for i in range(n):
             xs[i] = x[i] + 0.5 * h * K1[i]
         for i in range(m):
             xcs[i] = xc[i] + 0.5 * h * C1[i]
-        _stage(model, xs, xcs, p, cp, cc, rtab[i0 + 1], rdtab[i0 + 1], u_rl0, h, lim, K2, C2)
+        _stage(xs, xcs, p, f, cp, bf, cc, cf, rtab[i0 + 1], rdtab[i0 + 1], u_rl0, h, lim, K2, C2)
         for i in range(n):
             xs[i] = x[i] + 0.5 * h * K2[i]
         for i in range(m):
             xcs[i] = xc[i] + 0.5 * h * C2[i]
-        _stage(model, xs, xcs, p, cp, cc, rtab[i0 + 1], rdtab[i0 + 1], u_rl0, h, lim, K3, C3)
+        _stage(xs, xcs, p, f, cp, bf, cc, cf, rtab[i0 + 1], rdtab[i0 + 1], u_rl0, h, lim, K3, C3)
         for i in range(n):
             xs[i] = x[i] + h * K3[i]
         for i in range(m):
             xcs[i] = xc[i] + h * C3[i]
-        u4 = _stage(model, xs, xcs, p, cp, cc, rtab[i0 + 2], rdtab[i0 + 2], u_rl0, h, lim, K4, C4)
+        u4 = _stage(xs, xcs, p, f, cp, bf, cc, cf, rtab[i0 + 2], rdtab[i0 + 2], u_rl0, h, lim, K4, C4)
         for i in range(n):
             x[i] += (h / 6.0) * (K1[i] + 2.0 * K2[i] + 2.0 * K3[i] + K4[i])
         for i in range(m):
             xc[i] += (h / 6.0) * (C1[i] + 2.0 * C2[i] + 2.0 * C3[i] + C4[i])
         # the input stage's state after the substep: towards the command at its end
-        x[5], _ = integrator.stage_input(model, u_rl0, u4, p, h)
-        integrator.constrain(model, x, p)
+        x[5], _ = integrator.stage_input(u_rl0, u4, p, f, h)
+        integrator.constrain(x, p, f)
         xc[CT.g_up] = min(max(xc[CT.g_up], cp[BS.g_lo]), cp[BS.g_hi])
         xc[CT.g_low] = min(max(xc[CT.g_low], cp[BS.g_lo]), cp[BS.g_hi])
     for i in range(n):
@@ -171,65 +181,107 @@ def advance_closed(x, p, cp, cc, xc, rtab, rdtab, k, lp, work):
 
 
 @njit(cache=True, error_model="numpy")
-def continuous_step(cp, cc, xc, y, r, r_dot, dxc, log, row, c0):
+def continuous_step(cp, bf, cc, cf, xc, y, r, r_dot, dxc, log, row, c0):
     """The command at t_k from y = [x1, PL, xv, v_true] and the controller states; logs the
     estimates into log[row, 0:3] and the law's internals into log[row, c0:]."""
     (u, v, p, acc, x3d, dx3d, x4d, dx4d, e3, e4, t_x4, t_dx4d, t_k4, t_cross, g3p, ff,
-     g) = law_continuous(cp, cc, xc, y[0], y[3], y[1], y[2], r, r_dot, dxc)
+     g) = law_continuous(cp, bf, cc, cf, xc, y[0], y[3], y[1], y[2], r, r_dot, dxc)
     if 0 <= row < log.shape[0]:
         lr = log[row]
         lr[0] = v
         lr[1] = p
         lr[2] = acc
         log_law(lr, c0, cp, y[0], acc, x3d, dx3d, x4d, dx4d, e3, e4, t_x4, t_dx4d, t_k4, t_cross, g3p, ff, g,
-                xc[CT.g_up], xc[CT.g_low], cp[BS.directional] > 0.5 and log.shape[1] >= c0 + N_LAW + 2)
+                xc[CT.g_up], xc[CT.g_low], bf[BF.directional] != 0 and log.shape[1] >= c0 + N_LAW + 2)
     return u
 
 
+class StepArgs(NamedTuple):
+    """``continuous_tick``'s arrays: the law's parameters cp and flags bf, the filters' cc and cf, the controller
+    states xc and their derivatives' scratch dxc, the start phase (``PHASE``), the log block and
+    the column c0 where the law's signals start."""
+
+    cp: np.ndarray
+    bf: np.ndarray
+    cc: np.ndarray
+    cf: np.ndarray
+    xc: np.ndarray
+    dxc: np.ndarray
+    phase: np.ndarray
+    log: np.ndarray
+    c0: int
+
+
+#: the continuous law's phase (an int64 array of one): START until its first step has started
+#: the x4d' differentiator from that step's x4d (the bumpless start), then TRACK
+PHASE = layout("ContinuousPhase", ("START", "TRACK"))
+
+
 @njit(cache=True, error_model="numpy", inline="always")
-def continuous_tick(k, y, r, r_dot, cp, cc, xc, dxc, started, log, c0):
-    """``ContinuousLaw.step`` in one kernel (the engine's compiled tick): at the first call the
+def continuous_tick(k, y, r, r_dot, a):
+    """``ContinuousLaw.step`` in one kernel (the engine's compiled tick): in phase START the
     x4d' differentiator starts from that step's x4d (x4d' = 0); logs row k mod len(log)."""
+    cp, bf, cc, cf, xc, dxc, log, c0 = a.cp, a.bf, a.cc, a.cf, a.xc, a.dxc, a.log, a.c0
     row = k % log.shape[0]
-    if started[0] == 0.0:
-        continuous_step(cp, cc, xc, y, r, r_dot, dxc, log, row, c0)
+    if a.phase[0] == PHASE.START:
+        continuous_step(cp, bf, cc, cf, xc, y, r, r_dot, dxc, log, row, c0)
         xc[CT.eta] = log[row, c0 + LAW.valve_desired]
-        started[0] = 1.0
-    return continuous_step(cp, cc, xc, y, r, r_dot, dxc, log, row, c0)
+        a.phase[0] = PHASE.TRACK
+    return continuous_step(cp, bf, cc, cf, xc, y, r, r_dot, dxc, log, row, c0)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def advance_tick(k, u, x, p, cp, cc, xc, rtab, rdtab, lp, work):
+class LoopArgs(NamedTuple):
+    """``advance_tick``'s arrays: the plant's state x, parameters p and flags f, the law's cp and bf,
+    the filters' cc and cf, the controller states xc, the reference tables, the loop's settings lp (``LP``)
+    and the scratch."""
+
+    x: np.ndarray
+    p: np.ndarray
+    f: np.ndarray
+    cp: np.ndarray
+    bf: np.ndarray
+    cc: np.ndarray
+    cf: np.ndarray
+    xc: np.ndarray
+    rtab: np.ndarray
+    rdtab: np.ndarray
+    lp: np.ndarray
+    work: np.ndarray
+
+
+@generic(cache=True, error_model="numpy", inline="always")
+def advance_tick(k, u, a):
     """The sim backend's advance under continuous timing (u, the command logged at t_k, is
     recomputed at every stage); 0 or the fault code of ``advance_closed``."""
-    return advance_closed(x, p, cp, cc, xc, rtab, rdtab, k, lp, work)
+    return advance_closed(a.x, a.p, a.f, a.cp, a.bf, a.cc, a.cf, a.xc, a.rtab, a.rdtab, k, a.lp, a.work)
 
 
 class ClosedLoop:
     """What the sim backend integrates under continuous timing (``SimBackend.close_loop``)."""
 
-    def __init__(self, cp, cc, xc, rtab, rdtab, command_limit):
-        self.cp, self.cc, self.xc = cp, cc, xc
+    def __init__(self, cp, bf, cc, cf, xc, rtab, rdtab, command_limit):
+        self.cp, self.bf, self.cc, self.cf, self.xc = cp, bf, cc, cf, xc
         self.rtab, self.rdtab = rtab, rdtab
         self.lim = float(command_limit)
-        self.work = np.zeros((10, max(integrator.N_STATE, N_CT)))
+        self.work = np.zeros((10, max(N_STATE, N_CT)))
         self._args = None
+        self.kernels = None
 
-    def bind(self, model: int, x: np.ndarray, p: np.ndarray, T: float, N: int, bounds) -> None:
-        """The backend's plant (its state array is integrated in place)."""
-        lp = pack(LP, dict(model=model, T=T, N=N, lim=self.lim, x1_bound=bounds[0], PL_bound=bounds[1]))
-        self._args = (x, p, self.cp, self.cc, self.xc, self.rtab, self.rdtab)
-        self._tail = (lp, self.work)
+    def bind(self, plant_module, x: np.ndarray, p: np.ndarray, f: np.ndarray, T: float, N: int, bounds) -> None:
+        """The backend's plant: its module, state array (integrated in place), parameters, flags."""
+        self.kernels = variant(sys.modules[__name__], plant=plant_module)
+        lp = pack(LP, dict(T=T, N=N, lim=self.lim, x1_bound=bounds[0], PL_bound=bounds[1]))
+        self._args = LoopArgs(x=x, p=p, f=f, cp=self.cp, bf=self.bf, cc=self.cc, cf=self.cf, xc=self.xc, rtab=self.rtab, rdtab=self.rdtab,
+                              lp=lp, work=self.work)
 
     def tick_kernel(self):
         """``advance`` as a hydrocli.core.kernels.Kernel for the engine's compiled tick."""
-
-        return Kernel(__name__, "advance_tick", lambda k0: (*self._args, *self._tail))
+        return Kernel(self.kernels.__name__, "advance_tick", lambda k0: self._args)
 
     def advance(self, k: int) -> int:
         """t_k -> t_k+1; 0 ok, 1 non-finite, 2 beyond the divergence bounds, 3 a tick outside the
         reference table (SimBackend.fault_text)."""
-        return advance_closed(*self._args, k, *self._tail)
+        return self.kernels.advance_tick(k, 0.0, self._args)
 
 
 class ContinuousLaw:
@@ -240,7 +292,8 @@ class ContinuousLaw:
         self.T = T
         vel, pf = cfg.velocity, cfg.pressure_filter
         vals = {name: 0.0 for name in CC._fields}
-        vals.update(a=vel.cutoff, true_v=float(vel.estimator == "true"), pfilt=float(pf.enabled))
+        vals.update(a=vel.cutoff)
+        self.cf = pack_flags(CF, dict(true_v=vel.estimator == "true", pfilt=pf.enabled))
         if pf.enabled:
             Af, Bf, Cf, Df = butter_state_space(pf.cutoff)
             for i in range(3):
@@ -252,7 +305,7 @@ class ContinuousLaw:
         self.cc = pack(CC, vals)
         self.xc = np.zeros(N_CT)
         self._dxc = np.zeros(N_CT)
-        self._started = np.zeros(1)  # 1 once the first step started the x4d' differentiator
+        self._phase = np.zeros(1, dtype=np.int64)  # PHASE: the bumpless start of the first step
 
     def init(self, y: np.ndarray) -> None:
         """Bumpless start at the first sample y = [x1, PL, xv, v_true]: the LPDs at rest (or at the
@@ -261,27 +314,30 @@ class ContinuousLaw:
         cp, xc = self.ctl.params, self.xc
         xc[:] = 0.0
         xc[CT.xi_v] = y[0]
-        xc[CT.xi_a] = y[3] if self.cc[CC.true_v] > 0.5 else 0.0
-        if self.cc[CC.pfilt] > 0.5:
+        xc[CT.xi_a] = y[3] if self.cf[CF.true_v] else 0.0
+        if self.cf[CF.pfilt]:
             Af, Bf = self._filt
             xc[CT.xf0:CT.xf2 + 1] = -np.linalg.solve(Af, Bf) * y[1]
         xc[CT.g_up] = xc[CT.g_low] = cp[BS.g0]
-        self._started[0] = 0.0
+        self._phase[0] = PHASE.START
 
     def step(self, k, y, r, r_dot, log, c0) -> float:
         """The command at t_k from the current augmented state (logged in row k mod len(log));
         the plant's own integration evaluates the same law at every stage."""
-        return continuous_tick(k, y, r, r_dot, self.ctl.params, self.cc, self.xc, self._dxc, self._started, log, c0)
+        return continuous_tick(k, y, r, r_dot, self._args(log, c0))
+
+    def _args(self, log, c0: int) -> StepArgs:
+        return StepArgs(cp=self.ctl.params, bf=self.ctl.flags, cc=self.cc, cf=self.cf, xc=self.xc, dxc=self._dxc, phase=self._phase, log=log, c0=c0)
 
     def tick_kernel(self, c0: int):
         """``step`` as a hydrocli.core.kernels.Kernel for the engine's compiled tick."""
 
-        return Kernel(__name__, "continuous_tick", lambda k0: (self.ctl.params, self.cc, self.xc, self._dxc,
-                                                               self._started, self.ctl.log, c0))
+        return Kernel(__name__, "continuous_tick", lambda k0: self._args(self.ctl.log, c0))
 
     def closed_loop(self, reference, n_ticks: int, substeps: int, command_limit: float) -> ClosedLoop:
         """Reference at every RK4 stage time t = i*h/2 (h = T/N) and the compiled closed loop."""
         t = np.arange(2 * n_ticks * substeps + 1) * (self.T / substeps / 2.0)
         rtab, rdtab = reference.evaluate(t)
-        return ClosedLoop(self.ctl.params, self.cc, self.xc, np.ascontiguousarray(rtab, dtype=np.float64),
+        return ClosedLoop(self.ctl.params, self.ctl.flags, self.cc, self.cf, self.xc,
+                          np.ascontiguousarray(rtab, dtype=np.float64),
                           np.ascontiguousarray(rdtab, dtype=np.float64), command_limit)

@@ -8,6 +8,7 @@ at every RK4 stage.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -19,14 +20,22 @@ from hydrocli.model.layout import layout, pack
 #: parameter vector of the law (names, not positions)
 BS = layout("BacksteppingParams", (
     "alpha", "beta", "gamma", "tau", "K", "Ps", "A", "k", "m", "x_s", "k3", "k4", "r34", "g_min",
-    "d_pole", "d_gain", "d_max", "d_cut", "ff", "ff_offset", "ff_slope", "ff_high", "ff_vmax",
-    "force", "estimate", "adapt", "rho_g", "g_lo", "g_hi", "directional", "T", "g0", "freeze", "x4_max",
+    "d_pole", "d_gain", "d_max", "d_cut", "ff_offset", "ff_slope", "ff_high", "ff_vmax",
+    "rho_g", "g_lo", "g_hi", "T", "g0", "x4_max",
     # reciprocals, so the law (evaluated 40 times a tick under continuous timing) divides less
     "inv_A", "inv_K", "tau_over_K", "inv_rho_g"))
 N_PARAMS = len(BS)
-#: sampled-timing state; phase (0 pre-phase, 1 tracking) and side are the supervisor's
-CS = layout("BacksteppingState", ("init", "x4d_prev", "x4d_rate", "g_up", "g_low", "phase", "side"))
+#: the law's option flags (an int64 vector, hydrocli.model.layout.pack_flags): force tracking,
+#: with force_feedback: estimate, the friction feed-forward, adaptation, two directional
+#: estimates, gamma_hat held beyond the spool stroke
+BF = layout("BacksteppingFlags", ("force", "estimate", "ff", "adapt", "directional", "freeze"))
+#: sampled-timing state; ``phase`` is one of PHASE, ``side`` the supervisor's approach direction
+CS = layout("BacksteppingState", ("x4d_prev", "x4d_rate", "g_up", "g_low", "phase", "side"))
 N_STATE = len(CS)
+#: the sampled law's phases: the supervisor's position regulation (PRE), the first tracking tick
+#: (START: the bumpless start, x4d's differentiator at rest at that tick's x4d and gamma_hat at
+#: gamma_hat(0)), tracking (TRACK); ``init`` sets PRE with a supervisor, else START
+PHASE = layout("TrackingPhase", ("PRE", "START", "TRACK"))
 # logged columns (after the observer's)
 LAW_SIGNALS = (
     ("phase", "1", "0: supervisor position regulation, 1: tracking"),
@@ -74,7 +83,7 @@ def friction_feedforward(v, offset, slope, high, v_max):
 # x4d' from a discrete LPD of x4d, the continuous loop from a continuous LPD state.
 
 @njit(cache=True, error_model="numpy")
-def desired_pressure(cp, x1, x2, x3, a, r, r_dot):
+def desired_pressure(cp, bf, x1, x2, x3, a, r, r_dot):
     """(x3c, x3d, x3d', Ff_hat): the tracked variable, its desired value and rate, the feed-forward.
 
     Pressure tracking: x3c = x3, x3d = P_ref + Ff_hat/A.  Force tracking with
@@ -83,15 +92,15 @@ def desired_pressure(cp, x1, x2, x3, a, r, r_dot):
     feed-forward's own derivative (dFf_hat/dv)*a_hat (C code ``dx3des``).
     """
     iA = cp[BS.inv_A]
-    if cp[BS.force] > 0.5 and cp[BS.estimate] > 0.5:
+    if bf[BF.force] and bf[BF.estimate]:
         x3c = (cp[BS.k] * (x1 - cp[BS.x_s]) + cp[BS.m] * a) * iA
         return x3c, r * iA, r_dot * iA, 0.0
     ff = 0.0
     dff = 0.0
-    if cp[BS.ff] > 0.5:
+    if bf[BF.ff]:
         ff, slope = friction_feedforward(x2, cp[BS.ff_offset], cp[BS.ff_slope], cp[BS.ff_high], cp[BS.ff_vmax])
         dff = slope * a
-    if cp[BS.force] > 0.5:
+    if bf[BF.force]:
         return x3, (r + ff) * iA, (r_dot + dff) * iA, ff
     return x3, r + ff * iA, r_dot + dff * iA, ff
 
@@ -117,18 +126,18 @@ def valve_command(cp, x4, x4d, dx4d, e3, g, g3p):
 
 
 @njit(cache=True, error_model="numpy")
-def gamma_rate(cp, e3, e4, num, g, g3p, x4d):
+def gamma_rate(cp, bf, e3, e4, num, g, g3p, x4d):
     """gamma_hat' of eq. 5.35 = (rho3/rho_gamma)*e3*(num/g + g3'*e4) (0 while frozen)."""
-    if cp[BS.freeze] > 0.5 and abs(x4d) > cp[BS.x4_max]:
+    if bf[BF.freeze] and abs(x4d) > cp[BS.x4_max]:
         return 0.0
     return (e3 * cp[BS.inv_rho_g]) * (num / g + g3p * e4)
 
 
 @njit(cache=True, error_model="numpy")
-def law_front(cp, x1, x2, x3, x4, a, r, r_dot, g):
+def law_front(cp, bf, x1, x2, x3, x4, a, r, r_dot, g):
     """The law up to x4d, from the estimates the controller sees (both timings):
     (x3d, x3d', Ff_hat, e3, x4d, num, g3')."""
-    x3c, x3d, dx3d, ff = desired_pressure(cp, x1, x2, x3, a, r, r_dot)
+    x3c, x3d, dx3d, ff = desired_pressure(cp, bf, x1, x2, x3, a, r, r_dot)
     e3 = x3c - x3d
     x4d, num, g3p = valve_desired(cp, x2, x3, x4, e3, dx3d, g)
     return x3d, dx3d, ff, e3, x4d, num, g3p
@@ -169,12 +178,12 @@ def log_law(row, c0, cp, x1, a, x3d, dx3d, x4d, dx4d, e3, e4, t_x4, t_dx4d, t_k4
 
 
 @njit(cache=True)
-def tracking_step(cp, cs, z, r, r_dot, log, k, c0):
+def tracking_step(cp, bf, cs, z, r, r_dot, log, k, c0):
     """One sampled tick of (adaptive) backstepping; returns u [V], writes log[k, c0:c0+N_LAW(+2)].
 
     z = [x1, x2_hat, x3_hat, x4, a_hat]; r, r_dot: pressure [Pa] or force [N] reference.
-    x4d' is the LPD of x4d (bumpless start at the first tracking tick); gamma_hat is
-    Euler-integrated once per tick and projected.
+    x4d' is the LPD of x4d (bumpless start in phase START, the first tracking tick); gamma_hat
+    is Euler-integrated once per tick and projected.
     """
     x1 = z[0]
     x2 = z[1]
@@ -182,19 +191,20 @@ def tracking_step(cp, cs, z, r, r_dot, log, k, c0):
     x4 = z[3]
     a = z[4]
     up = x4 >= 0.0
-    directional = cp[BS.directional] > 0.5
-    if cp[BS.adapt] > 0.5:
-        if cs[CS.init] < 0.5:
+    directional = bf[BF.directional] != 0
+    start = cs[CS.phase] == PHASE.START
+    if bf[BF.adapt]:
+        if start:
             cs[CS.g_up] = cp[BS.g0]
             cs[CS.g_low] = cp[BS.g0]
         g = cs[CS.g_low] if directional and not up else cs[CS.g_up]
     else:
         g = cp[BS.gamma]
-    x3d, dx3d, ff, e3, x4d, num, g3p = law_front(cp, x1, x2, x3, x4, a, r, r_dot, g)
-    if cs[CS.init] < 0.5:
+    x3d, dx3d, ff, e3, x4d, num, g3p = law_front(cp, bf, x1, x2, x3, x4, a, r, r_dot, g)
+    if start:
         cs[CS.x4d_prev] = x4d
         cs[CS.x4d_rate] = 0.0
-        cs[CS.init] = 1.0
+        cs[CS.phase] = PHASE.TRACK
     dx4d = cp[BS.d_pole] * cs[CS.x4d_rate] + cp[BS.d_gain] * (x4d - cs[CS.x4d_prev])
     cs[CS.x4d_prev] = x4d
     cs[CS.x4d_rate] = dx4d
@@ -203,8 +213,8 @@ def tracking_step(cp, cs, z, r, r_dot, log, k, c0):
     # the log shows the estimates used at t_k, i.e. before this tick's update
     g_up = cs[CS.g_up]
     g_low = cs[CS.g_low]
-    if cp[BS.adapt] > 0.5:
-        gn = g + cp[BS.T] * gamma_rate(cp, e3, e4, num, g, g3p, x4d)
+    if bf[BF.adapt]:
+        gn = g + cp[BS.T] * gamma_rate(cp, bf, e3, e4, num, g, g3p, x4d)
         gn = min(max(gn, cp[BS.g_lo]), cp[BS.g_hi])
         if directional and not up:
             cs[CS.g_low] = gn
@@ -221,28 +231,46 @@ SV = layout("SupervisorParams", ("target", "timeout", "gain", "limit"))
 
 
 @njit(cache=True, inline="always")
-def supervised_law(cp, cs, sv, k, z, r, r_dot, log, row, c0):
+def supervised_law(cp, bf, cs, sv, k, z, r, r_dot, log, row, c0):
     """u at tick k from the estimates z: the supervisor's position regulation
-    u = clip(gain*(target - x1), +/-limit) while in phase 0, until the target is reached or
-    ``timeout`` passes (that tick already tracks: bumpless, see ``tracking_step``); then
-    ``tracking_step``."""
-    if cs[CS.phase] == 0.0:
+    u = clip(gain*(target - x1), +/-limit) while in phase PRE, until the target is reached or
+    ``timeout`` passes (that tick already tracks, in phase START: bumpless, see ``tracking_step``);
+    then ``tracking_step``."""
+    if cs[CS.phase] == PHASE.PRE:
         err = sv[SV.target] - z[0]
         if k * cp[BS.T] >= sv[SV.timeout] or err * cs[CS.side] <= 0.0:
-            cs[CS.phase] = 1.0
+            cs[CS.phase] = PHASE.START
         else:
             log[row, c0 + LAW.phase] = 0.0
             return min(max(sv[SV.gain] * err, -sv[SV.limit]), sv[SV.limit])
-    return tracking_step(cp, cs, z, r, r_dot, log, row, c0)
+    return tracking_step(cp, bf, cs, z, r, r_dot, log, row, c0)
+
+
+class SampledArgs(NamedTuple):
+    """``sampled_tick``'s arrays: the observer's parameters, flags, state and estimates, the law's
+    parameters cp, flags bf and state cs, the supervisor's settings sv, the log block and the
+    column c0 where the law's signals start."""
+
+    op: np.ndarray
+    of: np.ndarray
+    ost: np.ndarray
+    z: np.ndarray
+    cp: np.ndarray
+    bf: np.ndarray
+    cs: np.ndarray
+    sv: np.ndarray
+    log: np.ndarray
+    c0: int
 
 
 @njit(cache=True, inline="always")
-def sampled_tick(k, y, r, r_dot, op, ost, z, cp, cs, sv, log, c0):
+def sampled_tick(k, y, r, r_dot, a):
     """``step`` of sampled timing in one kernel: the observer, then ``supervised_law``; logs row
     k mod len(log)."""
+    log = a.log
     row = k % log.shape[0]
-    observe_step(op, ost, y, z, log, row)
-    return supervised_law(cp, cs, sv, k, z, r, r_dot, log, row, c0)
+    observe_step(a.op, a.of, a.ost, y, a.z, log, row)
+    return supervised_law(a.cp, a.bf, a.cs, a.sv, k, a.z, r, r_dot, log, row, a.c0)
 
 
 # ---------------------------------------------------------------- controllers

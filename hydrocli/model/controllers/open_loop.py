@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, NamedTuple
 
+import numpy as np
 from numba import njit
 from pydantic import Field
 
@@ -21,10 +22,20 @@ class OpenLoopConfig(Strict):
     velocity: VelocityConfig = Field(default_factory=VelocityConfig)
 
 
+class TickArgs(NamedTuple):
+    """``tick``'s arrays: the observer's parameters, flags, state and estimates, the log block."""
+
+    op: np.ndarray
+    of: np.ndarray
+    ost: np.ndarray
+    z: np.ndarray
+    log: np.ndarray
+
+
 @njit(cache=True, inline="always")
-def tick(k, y, r, r_dot, op, ost, z, log):
+def tick(k, y, r, r_dot, a):
     """``OpenLoop.step`` as one kernel (the engine's compiled tick): the estimates logged, u = r."""
-    observe_step(op, ost, y, z, log, k % log.shape[0])
+    observe_step(a.op, a.of, a.ost, y, a.z, a.log, k % a.log.shape[0])
     return r
 
 
@@ -38,5 +49,4 @@ class OpenLoop(Controller):
         return r
 
     def _tick_kernel(self):
-
-        return Kernel(__name__, "tick", lambda k0: (*self._observer_args(), self.log))
+        return Kernel(__name__, "tick", lambda k0: TickArgs(**self._observer_args(), log=self.log))

@@ -7,8 +7,9 @@ reference given in metres (1 V on the LVDT = 7.5 mm).
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, NamedTuple
 
+import numpy as np
 from numba import njit
 from pydantic import Field
 
@@ -37,12 +38,26 @@ def law(Kp, z, r, log, row, c0):
     return Kp * e
 
 
+class TickArgs(NamedTuple):
+    """``tick``'s arrays: the observer's parameters, flags, state and estimates, the log block, the
+    column of the law's signal and the gain Kp [V/m]."""
+
+    op: np.ndarray
+    of: np.ndarray
+    ost: np.ndarray
+    z: np.ndarray
+    log: np.ndarray
+    c0: int
+    Kp: float
+
+
 @njit(cache=True, inline="always")
-def tick(k, y, r, r_dot, op, ost, z, log, c0, Kp):
+def tick(k, y, r, r_dot, a):
     """``PositionP.step`` as one kernel (the engine's compiled tick)."""
+    log = a.log
     row = k % log.shape[0]
-    observe_step(op, ost, y, z, log, row)
-    return law(Kp, z, r, log, row, c0)
+    observe_step(a.op, a.of, a.ost, y, a.z, log, row)
+    return law(a.Kp, a.z, r, log, row, a.c0)
 
 
 @register
@@ -56,6 +71,5 @@ class PositionP(Controller):
         return law(float(self.cfg.gains.Kp), z, r, log, row, self._n_obs)
 
     def _tick_kernel(self):
-
-        return Kernel(__name__, "tick", lambda k0: (*self._observer_args(), self.log, self._n_obs,
-                                                    float(self.cfg.gains.Kp)))
+        return Kernel(__name__, "tick", lambda k0: TickArgs(**self._observer_args(), log=self.log, c0=self._n_obs,
+                                                            Kp=float(self.cfg.gains.Kp)))

@@ -12,29 +12,37 @@ of fixed N (MODEL.md §3) comes from three places, where it is first order in h:
 
 So, per period T with the command u held:
 
-1. the ramp, tau = |u - u_rl| / R (``integrator.ramp_time``; none if shorter than T/max), is
+1. the ramp, tau = |u - u_rl| / R (``plant.ramp_time``; none if shorter than T/max), is
    one piece, always error-checked (step 3);
 2. the rest of the period is ``base`` equal pieces, each one RK4 step of the fixed-N
-   integrator (``integrator.advance(model, x, u, p, h, 1, work)``: the same input stage, RK4
+   integrator (``integrator.advance(x, u, p, f, h, 1, work)``: the same input stage, RK4
    and constraints as fixed N, no copy);
-3. a piece whose two ends have different branch codes (``integrator.regime``), or that ends on
+3. a piece whose two ends have different branch codes (``plant.regime``), or that ends on
    a constraint (bit 0 of the code), is redone from its start in m = 2, 4, 8, ... equal parts
    until two successive results differ by at most ``tol`` in every state (scaled by the
    plant's ranges; the difference estimates the error of the finer one, the scheme being
    first order there) or the parts reach T/``max``.
 
 With no ramp and no refinement this is fixed N = base, bit for bit (tests/test_substeps.py).
+The kernels are generic over the plant: ``for_plant(plant).advance`` (hydrocli.core.kernels.variant).
 ``substeps_used`` (logged per tick) counts every RK4 step computed over the period,
 rejected attempts included, so its mean compares directly with a fixed N.
 """
 
 from __future__ import annotations
 
-import numpy as np
-from numba import njit
+import sys
 
+import numpy as np
+
+from hydrocli.core.kernels import generic, variant
 from hydrocli.model.layout import layout, pack
 from hydrocli.model.plants import integrator
+
+#: what the kernels here are generic over (hydrocli.core.kernels.variant binds it per plant)
+GENERIC = ("plant",)
+#: the plant module of a variant (None here: call the kernels of ``for_plant(plant)``)
+plant = None
 
 #: the per-tick signal a backend running auto logs (name, unit, description)
 SIGNAL = ("substeps_used", "1", "RK4 substeps computed over t_k..t_k+1 by substeps: auto, "
@@ -53,8 +61,13 @@ def settings(base: int, max_substeps: int, tol: float, params) -> np.ndarray:
                      "scale_xv": params.xv_max})
 
 
-@njit(cache=True, error_model="numpy")
-def _piece(model, x, u, p, h, check, r0, ap, finest, work, start, coarse):
+def for_plant(plant_module):
+    """This module's kernels compiled for the plant module (``advance``)."""
+    return variant(sys.modules[__name__], plant=plant_module)
+
+
+@generic(cache=True, error_model="numpy")
+def _piece(x, u, p, f, h, check, r0, ap, finest, work, start, coarse):
     """Integrate x over one piece of length h [s]: one RK4 step, redone in 2, 4, ... equal parts
     (at most ``finest``) while two successive results differ by more than tol, when ``check``
     or when the step crossed a branch (r0: the branch code at its start) or ended on a
@@ -63,10 +76,10 @@ def _piece(model, x, u, p, h, check, r0, ap, finest, work, start, coarse):
     n = x.shape[0]
     for i in range(n):
         start[i] = x[i]
-    if not integrator.advance(model, x, u, p, h, 1, work):
+    if not integrator.advance(x, u, p, f, h, 1, work):
         return -1, r0
     used = 1
-    r1 = integrator.regime(model, x, p)
+    r1 = plant.regime(x, p, f)
     if not check and r1 == r0 and not r1 & 1:
         return used, r1
     tol = ap[AP.tol]
@@ -75,7 +88,7 @@ def _piece(model, x, u, p, h, check, r0, ap, finest, work, start, coarse):
         for i in range(n):
             coarse[i] = x[i]
             x[i] = start[i]
-        ok = integrator.advance(model, x, u, p, h, m, work)
+        ok = integrator.advance(x, u, p, f, h, m, work)
         used += m
         if not ok:
             return -used, r0
@@ -84,11 +97,11 @@ def _piece(model, x, u, p, h, check, r0, ap, finest, work, start, coarse):
         if err <= tol:
             break
         m *= 2
-    return used, integrator.regime(model, x, p)
+    return used, plant.regime(x, p, f)
 
 
-@njit(cache=True, error_model="numpy")
-def advance(model, x, u, p, T, ap, work, start, coarse):
+@generic(cache=True, error_model="numpy")
+def advance(x, u, p, f, T, ap, work, start, coarse):
     """Integrate x in place from t_k to t_k + T under the held command u [V] (see the module
     docstring).  ``work`` is the integrator's (5, 6) scratch, ``start`` and ``coarse`` two
     6-vectors.  Returns the number of RK4 steps computed, negated if the state became
@@ -96,20 +109,20 @@ def advance(model, x, u, p, T, ap, work, start, coarse):
     base = int(ap[AP.base])
     finest = max(int(ap[AP.max]) // base, 1)
     used = 0
-    r = integrator.regime(model, x, p)
+    r = plant.regime(x, p, f)
     # the input stage's ramp toward u (rate limiter) first, as one always-checked piece
-    tau = min(integrator.ramp_time(model, x, u, p), T)
+    tau = min(plant.ramp_time(x, u, p, f), T)
     if tau * ap[AP.max] < T:  # shorter than the finest piece: nothing to resolve
         tau = 0.0
     if tau > 0.0:
-        n, r = _piece(model, x, u, p, tau, True, r, ap, int(ap[AP.max]), work, start, coarse)
+        n, r = _piece(x, u, p, f, tau, True, r, ap, int(ap[AP.max]), work, start, coarse)
         if n < 0:
             return n
         used += n
     if tau < T:
         h0 = (T - tau) / base if tau > 0.0 else T / base
         for _ in range(base):
-            n, r = _piece(model, x, u, p, h0, False, r, ap, finest, work, start, coarse)
+            n, r = _piece(x, u, p, f, h0, False, r, ap, finest, work, start, coarse)
             if n < 0:
                 return n - used
             used += n

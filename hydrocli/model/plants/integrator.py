@@ -1,4 +1,4 @@
-"""Classical RK4 over one control period in N equal substeps (MODEL.md §3).
+"""Classical RK4 over one control period in N equal substeps (MODEL.md §3), for any plant.
 
 The command u is held (zero-order hold) over the whole period T.  Per substep h = T/N:
 the plant's input stage runs first (rate limiter and amplifier saturation for
@@ -6,32 +6,44 @@ the plant's input stage runs first (rate limiter and amplifier saturation for
 constraints (pressure clamp, stroke limit, stick hold).  The plants are
 autonomous, so no time argument is needed: model time lives in the engine's
 tick counter.
+
+The kernels here are generic over ``plant``, a plant module (hydrocli.model.plants.PLANTS)
+whose kernels have the signatures of hydrocli.model.plants.KERNELS: ``for_plant(plant)`` is
+this module compiled for that plant (hydrocli.core.kernels.variant), and its ``advance`` calls
+``plant.input_stage``, ``plant.derivatives`` and ``plant.constrain`` directly.  Every plant's
+parameters ``p`` (float64) and option flags ``f`` (int64) are its own layouts (``plant.P``,
+``plant.F``); the state vector is ``X`` for both.
 """
 
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
-from numba import njit
 
-from hydrocli.model.plants import detailed, reduced
+from hydrocli.core.kernels import generic, variant
+from hydrocli.model.layout import layout
 
-REDUCED = 0
-DETAILED = 1
-N_STATE = 6
+#: what the kernels here are generic over (hydrocli.core.kernels.variant binds it per plant)
+GENERIC = ("plant",)
+#: the plant module of a variant (None here: call the kernels of ``for_plant(plant)``)
+plant = None
 
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _rhs(model, x, u, p, dx):
-    if model == DETAILED:
-        detailed.derivatives(x, u, p, dx)
-    else:
-        reduced.derivatives(x, u, p, dx)
+#: the state vector shared by the plants (reduced: x3 = PL, x4 = xv; xv_dot unused, u_rl the
+#: command held)
+X = layout("PlantState", ("x1", "x2", "PL", "xv", "xv_dot", "u_rl"))
+N_STATE = len(X)
 
 
-@njit(cache=True, error_model="numpy")
-def advance(model, x, u, p, T, N, work):
+def for_plant(plant_module):
+    """This module's kernels compiled for the plant module (``advance``, ``stage_input``,
+    ``rhs``, ``constrain``, ``spool``)."""
+    return variant(sys.modules[__name__], plant=plant_module)
+
+
+@generic(cache=True, error_model="numpy")
+def advance(x, u, p, f, T, N, work):
     """Integrate state ``x`` in place from t_k to t_k + T under held command u [V].
 
     ``work`` is a (5, 6) scratch array.  Returns False if the state became non-finite.
@@ -44,91 +56,53 @@ def advance(model, x, u, p, T, N, work):
     xs = work[4]
     n = x.shape[0]
     for _ in range(N):
-        if model == DETAILED:
-            ua = detailed.input_stage(x, u, p, h)
-        else:
-            ua = u
-            x[5] = u  # reduced: no rate limiter; the state slot holds the applied command
-        _rhs(model, x, ua, p, k1)
+        ua = plant.input_stage(x, u, p, f, h)
+        plant.derivatives(x, ua, p, f, k1)
         for i in range(n):
             xs[i] = x[i] + 0.5 * h * k1[i]
-        _rhs(model, xs, ua, p, k2)
+        plant.derivatives(xs, ua, p, f, k2)
         for i in range(n):
             xs[i] = x[i] + 0.5 * h * k2[i]
-        _rhs(model, xs, ua, p, k3)
+        plant.derivatives(xs, ua, p, f, k3)
         for i in range(n):
             xs[i] = x[i] + h * k3[i]
-        _rhs(model, xs, ua, p, k4)
+        plant.derivatives(xs, ua, p, f, k4)
         for i in range(n):
             x[i] += (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-        if model == DETAILED:
-            detailed.constrain(x, p)
+        plant.constrain(x, p, f)
     for i in range(n):
         if not math.isfinite(x[i]):
             return False
     return True
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def rhs(model, x, ua, p, dx):
+@generic(cache=True, error_model="numpy", inline="always")
+def rhs(x, ua, p, f, dx):
     """The plant's right-hand side under the input stage's output ua [V] (for closed-loop kernels)."""
-    _rhs(model, x, ua, p, dx)
+    plant.derivatives(x, ua, p, f, dx)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def stage_input(model, u_rl, u, p, h):
+@generic(cache=True, error_model="numpy", inline="always")
+def stage_input(u_rl, u, p, f, h):
     """(input-stage state after a substep h, applied input) for command u from state u_rl:
     the rate limiter and amplifier of ``detailed``; the command itself for ``reduced``."""
-    if model == DETAILED:
-        return detailed.limited_input(u_rl, u, p, h)
-    return u, u
+    return plant.limited_input(u_rl, u, p, f, h)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def constrain(model, x, p):
+@generic(cache=True, error_model="numpy", inline="always")
+def constrain(x, p, f):
     """The plant's after-substep constraints (``detailed``: clamps, stroke limit, stick hold)."""
-    if model == DETAILED:
-        detailed.constrain(x, p)
+    plant.constrain(x, p, f)
 
 
-@njit(cache=True, error_model="numpy")
-def outputs(model, x, p, out):
-    """Derived signals: out = [friction N, force N, flow m^3/s, spring force N]."""
-    if model == DETAILED:
-        detailed.outputs(x, p, out)
-    else:
-        reduced.outputs(x, p, out)
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def spool(model, x, p):
+@generic(cache=True, error_model="numpy", inline="always")
+def spool(x, p, f):
     """Spool position seen downstream [m]: clipped in ``detailed``, the state in ``reduced``."""
-    if model == DETAILED:
-        return detailed.spool(x, p)
-    return x[3]
+    return plant.spool(x, p, f)
 
 
-def derivatives(model: int, x: np.ndarray, u: float, p: np.ndarray) -> np.ndarray:
-    """Convenience (tests, offline references): the state derivative as a new array."""
+def derivatives(plant_module, x: np.ndarray, u: float, p: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Convenience (tests, offline references): the plant's state derivative as a new array."""
     dx = np.zeros(N_STATE)
-    _rhs(model, np.asarray(x, dtype=np.float64), float(u), p, dx)
+    plant_module.derivatives(np.asarray(x, dtype=np.float64), float(u), p, f, dx)
     return dx
-
-
-@njit(cache=True, error_model="numpy")
-def regime(model, x, p):
-    """The plant's branch code at state x (``detailed.regime`` / ``reduced.regime``): a step whose
-    two ends have different codes crossed a discontinuity of the right-hand side; bit 0 set
-    means a constraint holds the state (projected after every substep, so first order)."""
-    if model == DETAILED:
-        return detailed.regime(x, p)
-    return reduced.regime(x, p)
-
-
-@njit(cache=True, error_model="numpy")
-def ramp_time(model, x, u, p):
-    """Time [s] over which the input stage ramps toward the held command u (``detailed``: the
-    rate limiter, ``detailed.ramp_time``; ``reduced`` has no input stage: 0)."""
-    if model == DETAILED:
-        return detailed.ramp_time(x, u, p)
-    return 0.0
