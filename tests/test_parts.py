@@ -144,6 +144,23 @@ def test_the_sim_backend_s_kernels_have_the_fixed_signatures(preset):
     assert sample.module == "hydrocli.backends.sim__" + ex.backend.plant.__name__.rpartition(".")[2]
 
 
+def test_each_composition_s_tick_has_a_name_of_its_own():
+    """numba names compiled code by module, qualified name, argument types and a per-process
+    counter; the two plants' compositions take the same argument types, so their ``ticks`` must
+    differ by name, or a process that loads both from the cache (compiled in two processes)
+    could run one plant's tick on the other's arrays."""
+    from conftest import short
+    from hydrocli.run.engine import compiled_tick
+
+    runs = {}
+    for preset in (OPEN_LOOP_SINE, REDUCED_OPEN_LOOP):
+        ex = runner.build(short(preset, 0.01))
+        run = compiled_tick(ex.backend, ex.controller).run
+        runs[preset] = sys.modules[run.py_func.__module__]._ticks.py_func.__qualname__
+    names = list(runs.values())
+    assert names[0] != names[1] and all(n.startswith("ticks_") for n in names), runs
+
+
 # ---------------------------------------------------------------- the numba cache, two plants at once
 
 #: one short run of the preset in argv[1]; prints the digest of its rows

@@ -409,7 +409,12 @@ from {sm} import {sn} as sample
 from {cm} import {cn} as step
 from {am} import {an} as advance
 
-_ticks = njit(bind_tick(sample, step, advance))
+_ticks = bind_tick(sample, step, advance)
+# a name of its own: numba names machine code by module, qualified name, argument types and a
+# per-process counter, so two compositions over the same argument types compiled in two
+# processes could otherwise define one symbol twice when a third process loads both
+_ticks.__qualname__ = "ticks_{key}"
+_ticks = njit(_ticks)
 
 
 @njit(cache=True)
