@@ -79,7 +79,7 @@ def limited_input(u_rl, u, p, f, h):
     return v, min(max(v, -p[P.u_sat]), p[P.u_sat])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def input_stage(x, u, p, f, h):
     """Blocks 1-2 for one substep of length h [s]: advance the rate limiter state x[5], return u_a [V]."""
     x[5], ua = limited_input(x[5], u, p, f, h)
