@@ -33,6 +33,8 @@ from numba import njit
 from conftest import CONFIGS
 from hydrocli.config import load_config
 from hydrocli.judge import metrics
+from hydrocli.core.kernels import variant
+from hydrocli.model.controllers import continuous
 from hydrocli.model.controllers.continuous import CT, law_continuous
 from hydrocli.model.controllers.law import BS
 from hydrocli.model.plants import detailed
@@ -56,21 +58,21 @@ LOG = ("position", "velocity_true", "load_pressure", "valve_position", "command_
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _derivs(z, p, cp, cc, R, u_sat, lim, inv_eps, r, r_dot, dz, dxc):
+def _derivs(z, p, f, cp, bf, cc, cf, R, u_sat, lim, inv_eps, r, r_dot, dz, dxc):
     """d/dt of z = [plant x (6, x[5] = u_rl), controller xc] at one instant; returns
     (u, x3d, a_hat, gamma_hat) of the law."""
     x = z[:6]
-    xv_c = min(max(x[3], -p[detailed._XVMAX]), p[detailed._XVMAX])
-    out = law_continuous(cp, cc, z[6:], x[0], x[1], x[2], xv_c, r, r_dot, dxc)
+    xv_c = detailed.spool(x, p, f)
+    out = law_continuous(cp, bf, cc, cf, z[6:], x[0], x[1], x[2], xv_c, r, r_dot, dxc)
     u = min(max(out[0], -lim), lim)
-    detailed.derivatives(x, min(max(x[5], -u_sat), u_sat), p, dz[:6])  # blocks 3-6 under u_a
+    detailed.derivatives(x, min(max(x[5], -u_sat), u_sat), p, f, dz[:6])  # blocks 3-6 under u_a
     dz[5] = min(max((u - x[5]) * inv_eps, -R), R)                       # block 1, the limiter
     dz[6:] = dxc
     return u, out[4], out[3], out[16]
 
 
 @njit(cache=True, error_model="numpy")
-def _reference(z, p, cp, cc, R, u_sat, lim, eps, h, per_tick, rtab, rdtab, log):
+def _reference(z, p, f, cp, bf, cc, cf, R, u_sat, lim, eps, h, per_tick, rtab, rdtab, log):
     """Integrate z from t_0 over log.shape[0] ticks of per_tick RK4 steps h, logging LOG at every
     t_k (before that tick's steps); rtab/rdtab hold r, r' at t = i*h/2."""
     n = z.shape[0]
@@ -82,25 +84,25 @@ def _reference(z, p, cp, cc, R, u_sat, lim, eps, h, per_tick, rtab, rdtab, log):
     for k in range(log.shape[0]):
         for j in range(per_tick):
             i0 = 2 * (k * per_tick + j)
-            u, x3d, acc, g = _derivs(z, p, cp, cc, R, u_sat, lim, inv_eps, rtab[i0], rdtab[i0], k1, dxc)
+            u, x3d, acc, g = _derivs(z, p, f, cp, bf, cc, cf, R, u_sat, lim, inv_eps, rtab[i0], rdtab[i0], k1, dxc)
             if j == 0:
                 log[k, 0], log[k, 1], log[k, 2] = z[0], z[1], z[2]
-                log[k, 3] = min(max(z[3], -p[detailed._XVMAX]), p[detailed._XVMAX])
+                log[k, 3] = detailed.spool(z, p, f)
                 log[k, 4], log[k, 5], log[k, 6] = min(max(z[5], -u_sat), u_sat), u, x3d
                 log[k, 7] = cp[BS.k] * (z[0] - cp[BS.x_s]) + cp[BS.m] * acc  # F_est (MODEL.md §5)
                 log[k, 8] = g
             for i in range(n):
                 zs[i] = z[i] + 0.5 * h * k1[i]
-            _derivs(zs, p, cp, cc, R, u_sat, lim, inv_eps, rtab[i0 + 1], rdtab[i0 + 1], k2, dxc)
+            _derivs(zs, p, f, cp, bf, cc, cf, R, u_sat, lim, inv_eps, rtab[i0 + 1], rdtab[i0 + 1], k2, dxc)
             for i in range(n):
                 zs[i] = z[i] + 0.5 * h * k2[i]
-            _derivs(zs, p, cp, cc, R, u_sat, lim, inv_eps, rtab[i0 + 1], rdtab[i0 + 1], k3, dxc)
+            _derivs(zs, p, f, cp, bf, cc, cf, R, u_sat, lim, inv_eps, rtab[i0 + 1], rdtab[i0 + 1], k3, dxc)
             for i in range(n):
                 zs[i] = z[i] + h * k3[i]
-            _derivs(zs, p, cp, cc, R, u_sat, lim, inv_eps, rtab[i0 + 2], rdtab[i0 + 2], k4, dxc)
+            _derivs(zs, p, f, cp, bf, cc, cf, R, u_sat, lim, inv_eps, rtab[i0 + 2], rdtab[i0 + 2], k4, dxc)
             for i in range(n):
                 z[i] += (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-            detailed.constrain(z[:6], p)  # MODEL.md §2.2-2.3: pressure clamp, stroke limit, stick hold
+            detailed.constrain(z[:6], p, f)  # MODEL.md §2.2-2.3: pressure clamp, stroke limit, stick hold
             z[g_up] = min(max(z[g_up], cp[BS.g_lo]), cp[BS.g_hi])  # gamma_hat's projection
             z[g_low] = min(max(z[g_low], cp[BS.g_lo]), cp[BS.g_hi])
 
@@ -122,7 +124,8 @@ def reference_run(cfg, h: float = H_REF, eps: float = EPS) -> dict:
     z = np.concatenate([be.x, ctl._continuous.xc])
     log = np.zeros((n, len(LOG)))
     P = ex.params
-    _reference(z, be.p, ctl.params, ctl._continuous.cc, P.rate_limit, P.u_sat, cfg.command_limit, eps, h,
+    cl = ctl._continuous
+    _reference(z, be.p, be.f, ctl.params, ctl.flags, cl.cc, cl.cf, P.rate_limit, P.u_sat, cfg.command_limit, eps, h,
                per_tick, np.ascontiguousarray(rtab, dtype=np.float64), np.ascontiguousarray(rdtab, dtype=np.float64),
                log)
     out = {name: log[:, i].copy() for i, name in enumerate(LOG)}
@@ -172,9 +175,6 @@ def test_each_stage_sees_the_limiter_advanced_by_its_own_offset():
     (MODEL.md §2.2's rule over the stage's offset): u_rl0 itself at the first stage, the command
     once the limiter has caught up.  Read from the valve's acceleration at xv = xv' = 0:
     xv'' = wn2*K*u_a."""
-    from hydrocli.model.controllers.continuous import _stage
-    from hydrocli.model.plants import integrator
-
     cfg = load_config(K4, ["duration=0.01"])
     ex = build(cfg)
     be, ctl = ex.backend, ex.controller
@@ -185,11 +185,13 @@ def test_each_stage_sees_the_limiter_advanced_by_its_own_offset():
     R = P.rate_limit
     u_rl0 = x[5] - 3.0  # the limiter 3 V below the command: a step it ramps over in 3.75 ms
     dx, dxc = np.zeros(6), np.zeros(x.size + 2)
-    xc = ctl._continuous.xc.copy()
+    cl = ctl._continuous
+    stage = variant(continuous, plant=be.plant)._stage
+    xc = cl.xc.copy()
     seen = []
     for dt in (0.0, 0.25e-3, 0.5e-3, 1e-3, 5e-3):
-        u = _stage(integrator.DETAILED, x, xc, be.p, ctl.params, ctl._continuous.cc, 30e5, 0.0, u_rl0, dt,
-                   cfg.command_limit, dx, dxc)
+        u = stage(x, xc, be.p, be.f, ctl.params, ctl.flags, cl.cc, cl.cf, 30e5, 0.0, u_rl0, dt,
+                  cfg.command_limit, dx, dxc)
         ua = dx[4] / (P.wn2 * P.K)
         want = min(max(u_rl0 + min(max(u - u_rl0, -R * dt), R * dt), -P.u_sat), P.u_sat)
         assert ua == pytest.approx(want, rel=1e-9, abs=1e-12)
