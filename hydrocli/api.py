@@ -88,12 +88,41 @@ def _from_info(info) -> Run:
     return Run(info.run_id, info.path, info.attrs, info.metrics)
 
 
-def run(config, overrides: list[str] | tuple = (), runs_dir=None) -> Run:
-    """Validate, run and store one experiment (as ``hydroservo run``); the stored run."""
+def _from_outcome(out: runner.Outcome) -> Run:
+    """The Run of an experiment this process has just stored, from what its writer stored:
+    the root attributes (``signals_sha256`` the writer's checksum of the rows it wrote) and
+    the metrics, as a reader of the file reports them (scalars as Python values, metrics by
+    name).  The signals are read on demand, verified against that checksum then."""
+    attrs = {k: _plain(v) for k, v in out.attrs.items()}
+    metrics = {k: (float(v), str(u)) for k, (v, u) in sorted(out.metrics.items())}
+    return Run(out.run_id, out.path, attrs, metrics)
 
+
+def _plain(v):
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    return v
+
+
+def run(config, overrides: list[str] | tuple = (), runs_dir=None) -> Run:
+    """Validate, run and store one experiment (as ``hydroservo run``); the stored run.
+
+    The run is the one its writer has just stored: its attributes and metrics as written, its
+    status the final one (complete, failed or interrupted), its signals read from the file
+    when first asked for and checked against the writer's checksum then.  Nothing is read
+    back from the file here; a run that could not be stored in the runs folder (stored
+    elsewhere, or storing failed) is read back from where it went, as ``load_run`` reads it
+    (a StoreError when the runs folder does not hold it).
+    """
+
+    root = _root(runs_dir)
     cfg = load_config(Path(config), list(overrides))
-    out = runner.execute(cfg, _root(runs_dir))
-    return _from_info(storage.info(_root(runs_dir), out.run_id))
+    out = runner.execute(cfg, root)
+    if out.stored_instead or out.storage_failed or out.path.parent.parent != root:
+        return _from_info(storage.info(root, out.run_id))
+    return _from_outcome(out)
 
 
 def sweep(target, overrides: list[str] | tuple = (), runs_dir=None, *, name: str | None = None,
