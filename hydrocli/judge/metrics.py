@@ -143,12 +143,13 @@ def judge(signals: dict[str, np.ndarray], cfg, status: str = "complete", reason:
     """(every metric with the verdict's evidence and ``stable``, the verdict) of a run; ``status``
     and ``reason`` are the run's (a failed run is never stable)."""
     mask = as_index(window(signals, cfg)) if signals["t"].size else None
-    out = compute(signals, cfg, mask)
-    if mask is None:
-        # nothing to judge, so nothing is shown to be stable
-        v = verdict.Verdict("diverged", f"no ticks were run{': ' + reason if reason else ''}")
-    else:
-        v = verdict.judge(signals, mask, cfg, status, reason)
+    with tracking_metrics.designs_shared():  # (the fits of the metrics and of the verdict share their designs)
+        out = compute(signals, cfg, mask)
+        if mask is None:
+            # nothing to judge, so nothing is shown to be stable
+            v = verdict.Verdict("diverged", f"no ticks were run{': ' + reason if reason else ''}")
+        else:
+            v = verdict.judge(signals, mask, cfg, status, reason)
     out.update(v.evidence)
     out["stable"] = (1.0 if v.stable else 0.0, "1")
     return out, v

@@ -31,8 +31,13 @@ The verdict lives in hydrocli.judge.verdict.
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
+import functools
+
 import numpy as np
 
+from hydrocli.judge import fit_kernels
 from hydrocli.model.signals import prefer
 from hydrocli.model.controllers import REGISTRY
 
@@ -42,6 +47,8 @@ from hydrocli.model.controllers import REGISTRY
 _DESIGN_KEEP = 4
 _DESIGN_MAX_ROWS = 32768
 _DESIGNS: dict = {}
+#: the designs kept within ``designs_shared`` (None outside it)
+_SCOPE: contextvars.ContextVar = contextvars.ContextVar("hydroservo_designs", default=None)
 
 
 class Fit:
@@ -53,25 +60,48 @@ class Fit:
     and seed must give the same metrics everywhere.  The design's sin/cos bases over many
     periods are close to orthogonal, so the normal equations lose nothing that matters."""
 
-    def __init__(self, M: np.ndarray):
+    def __init__(self, M: np.ndarray, G: np.ndarray | None = None):
         self.M = M
-        p = M.shape[1]
-        G = np.empty((p, p))
-        for i in range(p):  # the Gram matrix, column by column (elementwise product and sum)
-            G[i] = (M * M[:, i:i + 1]).sum(axis=0)
+        self._compiled = _compiled(M) and M.ndim == 2 and M.shape[1] >= 2
+        if G is None:
+            G = gram(M)
         self.G_inv = _invert(G)
 
     def coefficients(self, y: np.ndarray) -> np.ndarray:
-        # rhs_j = sum_i M_ij y_i, summed in i order by einsum's own loop (no BLAS, no n x p
-        # temporary: 5x faster than (M * y[:, None]).sum(axis=0), which sums in the same order;
-        # the same bits on every shipped preset, tests/test_design_cache.py).  A numpy whose
-        # einsum fuses the multiply-add (an aarch64 build) rounds otherwise: the test fails
+        # rhs_j = sum_i M_ij y_i, summed in i order (no BLAS, no n x p temporary): the compiled
+        # kernel, or einsum's own loop, which sums in that order too, as (M * y[:, None]).sum(axis=0)
+        # does (the same bits on every shipped preset, tests/test_design_cache.py).  A numpy
+        # whose einsum fuses the multiply-add (an aarch64 build) rounds otherwise: the test fails
         # there, and its bits are that machine's, as np.sin's already are
-        rhs = np.einsum("ij,i->j", self.M, y)
+        if self._compiled and _compiled(y):
+            rhs = fit_kernels.rhs(self.M, y)
+        else:
+            rhs = np.einsum("ij,i->j", self.M, y)
         return (self.G_inv * rhs[None, :]).sum(axis=1)
 
     def predict(self, c: np.ndarray) -> np.ndarray:
+        """M c, each row summed as ``(M * c[None, :]).sum(axis=1)`` sums it."""
+        if self._compiled and self.M.shape[1] <= fit_kernels.PAIRWISE_BLOCK and _compiled(c):
+            return fit_kernels.predict(self.M, c)
         return (self.M * c[None, :]).sum(axis=1)
+
+
+def _compiled(a: np.ndarray) -> bool:
+    """The compiled kernels take ``a``: float64 (they round as numpy rounds float64).  A design
+    of one column is numpy's (an n x 1 array reduces as a contiguous series, pairwise)."""
+    return isinstance(a, np.ndarray) and a.dtype == np.float64 and a.ndim in (1, 2)
+
+
+def gram(M: np.ndarray) -> np.ndarray:
+    """The Gram matrix M^T M, G_ij = sum_k M_kj M_ki summed in row order: the compiled kernel,
+    or column by column in numpy (elementwise product and sum), with the same bits."""
+    if _compiled(M) and M.ndim == 2 and M.shape[1] >= 2:
+        return fit_kernels.gram(M)
+    p = M.shape[1]
+    G = np.empty((p, p))
+    for i in range(p):
+        G[i] = (M * M[:, i:i + 1]).sum(axis=0)
+    return G
 
 
 def _invert(G: np.ndarray) -> np.ndarray:
@@ -98,14 +128,37 @@ def _invert(G: np.ndarray) -> np.ndarray:
     return A[:, p:]
 
 
+@contextlib.contextmanager
+def designs_shared():
+    """Within the block every design made is kept, whatever its size, until the block ends:
+    the fits of one run's metrics and verdict share theirs (the verdict fits one design to
+    each of up to five signals; over a long run's window that design is 22 columns of up to
+    2^18 rows, 46 MB, made once instead of once per signal).  Per thread and task
+    (``contextvars``), so concurrent judges in threads keep their own."""
+    token = _SCOPE.set({})
+    try:
+        yield
+    finally:
+        _SCOPE.reset(token)
+
+
 def design(key: tuple, t: np.ndarray, build) -> Fit:
     """The fit over the design matrix ``build()`` of the time axis ``t``, made once per (key, t):
     the sin/cos bases of a fit and their normal equations cost more than the fit itself (22
-    transcendental columns of 10 000 rows: 3 ms).  A cached fit holds the very array
-    ``build()`` gave for an equal ``t`` (same values, bit for bit), read-only."""
-    if t.size > _DESIGN_MAX_ROWS:
-        return Fit(build())
+    transcendental columns of 10 000 rows).  A cached fit holds the very array ``build()``
+    gave for an equal ``t`` (same values, bit for bit), read-only.  Designs of more than
+    ``_DESIGN_MAX_ROWS`` rows are kept only within ``designs_shared``."""
     k = (key, t.size, float(t[0]), float(t[-1])) if t.size else (key, 0)
+    if t.size > _DESIGN_MAX_ROWS:
+        scope = _SCOPE.get()
+        if scope is None:
+            return Fit(build())
+        hit = scope.get(k)
+        if hit is not None and (hit[0] is t or np.array_equal(hit[0], t)):
+            return hit[1]
+        fit = Fit(build())
+        scope[k] = (t, fit)
+        return fit
     hit = _DESIGNS.get(k)
     if hit is not None and np.array_equal(hit[0], t):
         return hit[1]
@@ -121,11 +174,51 @@ def design(key: tuple, t: np.ndarray, build) -> Fit:
     return fit
 
 
+def harmonic_design(t: np.ndarray, w: float, harmonics: int) -> np.ndarray:
+    """The n x (2 + 2 harmonics) design [1, t - mean(t), sin(h w t), cos(h w t) for h = 1 ..
+    harmonics], C-ordered: the values of ``np.column_stack`` of those numpy expressions, bit
+    for bit (the sines and cosines from the compiled kernel where its libm agrees with
+    numpy's, ``_trig_agrees``)."""
+    M = np.empty((t.size, 2 + 2 * harmonics))
+    M[:, 0] = 1.0
+    M[:, 1] = t - t.mean()
+    _trig_columns(t, [h * w for h in range(1, harmonics + 1)], M, 2)
+    return M
+
+
+def _trig_columns(t: np.ndarray, a: list[float], M: np.ndarray, first: int) -> None:
+    """M[:, first + 2i] = np.sin(a[i] * t), M[:, first + 2i + 1] = np.cos(a[i] * t)."""
+    if t.dtype == np.float64 and _trig_agrees():
+        fit_kernels.harmonic_columns(t, np.array(a, dtype=np.float64), M, first)
+        return
+    for i, ai in enumerate(a):
+        M[:, first + 2 * i] = np.sin(ai * t)
+        M[:, first + 2 * i + 1] = np.cos(ai * t)
+
+
+@functools.lru_cache(maxsize=1)
+def _trig_agrees() -> bool:
+    """The compiled kernel's sin and cos (the C library's) give numpy's bits on a probe of
+    arguments from 1e-9 to 1e9 of either sign (where numpy has its own vectorised sin and
+    cos, they may differ: the columns are then numpy's)."""
+    x = np.geomspace(1e-9, 1e9, 6007)
+    x = np.concatenate([x, -x, np.arange(4096) * 7.3e-3, [0.0, -0.0]])
+    M = np.empty((x.size, 2))
+    fit_kernels.harmonic_columns(x, np.ones(1), M, 0)
+    return np.array_equal(M[:, 0], np.sin(x)) and np.array_equal(M[:, 1], np.cos(x))
+
+
 def fit_sinusoid(t: np.ndarray, y: np.ndarray, f: float) -> tuple[float, float, float]:
     """(amplitude, phase rad, offset) of the least-squares fit y ~ A sin(2 pi f t + phase) + c."""
     w = 2.0 * np.pi * f
-    fit = design(("sinusoid", float(f)), t,
-                 lambda: np.column_stack([np.sin(w * t), np.cos(w * t), np.ones_like(t)]))
+
+    def build() -> np.ndarray:  # [sin(w t), cos(w t), 1]
+        M = np.empty((t.size, 3))
+        _trig_columns(t, [w], M, 0)
+        M[:, 2] = 1.0
+        return M
+
+    fit = design(("sinusoid", float(f)), t, build)
     a, b, c = fit.coefficients(y)
     return float(np.hypot(a, b)), float(np.arctan2(b, a)), float(c)
 

@@ -53,7 +53,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hydrocli.model.signals import prefer, truth_or_measured
-from hydrocli.judge.tracking_metrics import design, load_force
+from hydrocli.judge.tracking_metrics import design, harmonic_design, load_force
 from hydrocli.model.controllers.backstepping import controller_model
 
 VERDICTS = ("stable", "limit_cycle", "saturated", "hit_limit", "diverged")
@@ -122,13 +122,8 @@ def oscillation(t: np.ndarray, e: np.ndarray, cfg) -> tuple[float, float, float]
     elif rc.kind == "chirp":
         f_min = 1.5 * max(rc.frequency, rc.frequency_end)
 
-    def build() -> np.ndarray:
-        cols = [np.ones_like(t), t - t.mean()]
-        if harmonic:
-            w = 2.0 * np.pi * rc.frequency
-            for h in range(1, HARMONICS + 1):
-                cols += [np.sin(h * w * t), np.cos(h * w * t)]
-        return np.column_stack(cols)
+    def build() -> np.ndarray:  # [1, t - mean(t), sin(h w t), cos(h w t) for h = 1 .. HARMONICS]
+        return harmonic_design(t, 2.0 * np.pi * rc.frequency if harmonic else 0.0, HARMONICS if harmonic else 0)
 
     # (made once per time axis and frequency: a sweep's points share it)
     fit = design(("oscillation", float(rc.frequency) if harmonic else None, HARMONICS), t, build)

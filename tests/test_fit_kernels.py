@@ -1,0 +1,94 @@
+"""The compiled kernels of the fits (hydrocli.judge.fit_kernels) give the numpy expressions'
+values bit for bit: the design, its Gram matrix, the right-hand side and the prediction."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import CONFIGS, load
+from hydrocli.judge import fit_kernels as fk
+from hydrocli.judge import tracking_metrics as tm
+from hydrocli.judge import verdict
+
+
+def _numpy_design(t, w, harmonics):
+    cols = [np.ones_like(t), t - t.mean()]
+    for h in range(1, harmonics + 1):
+        cols += [np.sin(h * w * t), np.cos(h * w * t)]
+    return np.column_stack(cols)
+
+
+def _numpy_gram(M):
+    p = M.shape[1]
+    G = np.empty((p, p))
+    for i in range(p):
+        G[i] = (M * M[:, i:i + 1]).sum(axis=0)
+    return G
+
+
+@pytest.mark.parametrize("preset", ["rig_ch4_pressure_tracking", "sim_ch6_force_tracking_2hz",
+                                    "ch2_closed_loop_sine", "rig_ch6_force_tracking_prephase"])
+def test_the_harmonic_design_is_numpys_on_the_presets_time_axes(preset):
+    cfg = load(CONFIGS / f"{preset}.yaml")
+    t = np.arange(cfg.n_ticks) * cfg.T
+    t = t[t >= cfg.metrics.settle_time]
+    w = 2.0 * np.pi * cfg.reference.frequency
+    assert tm._trig_agrees()
+    M = tm.harmonic_design(t, w, verdict.HARMONICS)
+    ref = _numpy_design(t, w, verdict.HARMONICS)
+    assert M.flags.c_contiguous and np.array_equal(M, ref)
+    assert np.array_equal(tm.gram(M), _numpy_gram(ref))
+
+
+@pytest.mark.parametrize("p", [2, 3, 7, 8, 9, 15, 16, 22, 23, 40, 128])
+def test_gram_rhs_and_predict_round_as_numpy(p):
+    rng = np.random.default_rng(p)
+    n = 3001
+    M = rng.standard_normal((n, p)) * np.exp(rng.uniform(-20, 20, p))
+    y = rng.standard_normal(2 * n)[::2] * 1e3  # (a strided series too)
+    c = rng.standard_normal(p) * np.exp(rng.uniform(-5, 5, p))
+    assert np.array_equal(fk.gram(M), _numpy_gram(M))
+    assert np.array_equal(fk.rhs(M, y), np.einsum("ij,i->j", M, y))
+    assert np.array_equal(fk.rhs(M, y), (M * y[:, None]).sum(axis=0))
+    assert np.array_equal(fk.predict(M, c), (M * c[None, :]).sum(axis=1))
+
+
+def test_a_one_column_design_is_numpys():
+    rng = np.random.default_rng(1)
+    M, y = rng.standard_normal((3001, 1)), rng.standard_normal(3001)
+    fit = tm.Fit(M)
+    assert np.array_equal(tm.gram(M), _numpy_gram(M))
+    assert np.array_equal(fit.coefficients(y), (fit.G_inv * np.einsum("ij,i->j", M, y)[None, :]).sum(axis=1))
+
+
+def test_signed_zeros_sum_as_numpy_sums_them():
+    M = np.array([[-0.0, 1.0], [-0.0, -1.0]] * 5)
+    c = np.array([1.0, -0.0])
+    for got, want in ((fk.gram(M), _numpy_gram(M)), (fk.predict(M, c), (M * c[None, :]).sum(axis=1)),
+                      (fk.rhs(M, np.ones(10)), np.einsum("ij,i->j", M, np.ones(10)))):
+        assert np.array_equal(got, want) and np.array_equal(np.signbit(got), np.signbit(want))
+
+
+def test_a_long_window_shares_its_design_within_a_judge_and_gets_the_same_values(monkeypatch):
+    cfg = load(CONFIGS / "rig_ch4_pressure_tracking.yaml")
+    rng = np.random.default_rng(5)
+    t = np.arange(40_000) * 1e-3  # more rows than the per-process cache keeps
+    e = np.sin(2 * np.pi * cfg.reference.frequency * t) + 0.05 * np.sin(2 * np.pi * 23.0 * t) \
+        + 1e-3 * rng.standard_normal(t.size)
+    assert t.size > tm._DESIGN_MAX_ROWS
+    alone = [verdict.oscillation(t, e, cfg), verdict.oscillation(t, 2 * e, cfg), tm.fit_sinusoid(t, e, 2.0)]
+    built = []
+    fit = tm.Fit
+
+    def counting(M, G=None):
+        built.append(M.shape)
+        return fit(M, G)
+
+    monkeypatch.setattr(tm, "Fit", counting)
+    with tm.designs_shared():
+        shared = [verdict.oscillation(t, e, cfg), verdict.oscillation(t, 2 * e, cfg), tm.fit_sinusoid(t, e, 2.0),
+                  tm.fit_sinusoid(t, 3 * e, 2.0)]
+    assert shared[:3] == alone  # bit for bit
+    assert len(built) == 2  # one harmonic design and one sinusoid design, each made once
+    assert tm._SCOPE.get() is None  # nothing kept after the block
