@@ -47,11 +47,20 @@ def test_gram_rhs_and_predict_round_as_numpy(p):
     n = 3001
     M = rng.standard_normal((n, p)) * np.exp(rng.uniform(-20, 20, p))
     y = rng.standard_normal(2 * n)[::2] * 1e3  # (a strided series too)
-    c = rng.standard_normal(p) * np.exp(rng.uniform(-5, 5, p))
     assert np.array_equal(fk.gram(M), _numpy_gram(M))
-    assert np.array_equal(fk.rhs(M, y), np.einsum("ij,i->j", M, y))
-    assert np.array_equal(fk.rhs(M, y), (M * y[:, None]).sum(axis=0))
-    assert np.array_equal(fk.predict(M, c), (M * c[None, :]).sum(axis=1))
+    G_inv = rng.standard_normal((p, p))
+    Y = np.stack([y, -2 * y, y[::-1]])
+    C, R = fk.fit_rows(M, G_inv, Y, True)
+    for s in range(3):
+        rhs = np.einsum("ij,i->j", M, Y[s])
+        assert np.array_equal(rhs, (M * Y[s][:, None]).sum(axis=0))
+        assert np.array_equal(C[s], (G_inv * rhs[None, :]).sum(axis=1))
+        assert np.array_equal(R[s], Y[s] - (M * C[s][None, :]).sum(axis=1))
+    assert np.array_equal(fk.fit_rows(M, G_inv, Y[:1], False)[0], C[:1])
+    fit = tm.Fit(M)  # through the fit, a series at a time (and its numpy expressions)
+    assert np.array_equal(fit.coefficients(y), (fit.G_inv * np.einsum("ij,i->j", M, y)[None, :]).sum(axis=1))
+    assert [r.tobytes() for r in fit.residuals([y, 2 * y])] == \
+        [(v - (M * fit.coefficients(v)[None, :]).sum(axis=1)).tobytes() for v in (y, 2 * y)]
 
 
 def test_a_one_column_design_is_numpys():
@@ -64,9 +73,10 @@ def test_a_one_column_design_is_numpys():
 
 def test_signed_zeros_sum_as_numpy_sums_them():
     M = np.array([[-0.0, 1.0], [-0.0, -1.0]] * 5)
-    c = np.array([1.0, -0.0])
-    for got, want in ((fk.gram(M), _numpy_gram(M)), (fk.predict(M, c), (M * c[None, :]).sum(axis=1)),
-                      (fk.rhs(M, np.ones(10)), np.einsum("ij,i->j", M, np.ones(10)))):
+    C, R = fk.fit_rows(M, np.eye(2), np.ones((1, 10)), True)
+    rhs = np.einsum("ij,i->j", M, np.ones(10))
+    for got, want in ((fk.gram(M), _numpy_gram(M)), (C[0], (np.eye(2) * rhs[None, :]).sum(axis=1)),
+                      (R[0], 1.0 - (M * C[0][None, :]).sum(axis=1))):
         assert np.array_equal(got, want) and np.array_equal(np.signbit(got), np.signbit(want))
 
 
@@ -81,9 +91,9 @@ def test_a_long_window_shares_its_design_within_a_judge_and_gets_the_same_values
     built = []
     fit = tm.Fit
 
-    def counting(M, G=None):
+    def counting(M):
         built.append(M.shape)
-        return fit(M, G)
+        return fit(M)
 
     monkeypatch.setattr(tm, "Fit", counting)
     with tm.designs_shared():

@@ -10,9 +10,10 @@ the same order (tests/test_fit_kernels.py compares them bit for bit):
 * ``gram``: G_ij = sum_k M_kj M_ki, each sum from 0 in row order, as
   ``(M * M[:, i:i + 1]).sum(axis=0)`` sums a C-ordered array along its outer axis; G is
   symmetric bit for bit (the same products in the same order), so half of it is summed;
-* ``rhs``: r_j = sum_k M_kj y_k from 0 in row order (``np.einsum("ij,i->j", M, y)``);
-* ``predict``: (M c)_k = sum_j M_kj c_j, the row summed as numpy's pairwise sum sums a
-  contiguous row (``(M * c[None, :]).sum(axis=1)``): eight partial sums over blocks of eight,
+* ``fit_rows``, for several series at once: the right-hand side r_j = sum_k M_kj y_k from 0
+  in row order (``np.einsum("ij,i->j", M, y)``), the coefficients c = G^-1 r and the residual
+  y - M c, each row of a matrix-vector product summed as numpy's pairwise sum sums a
+  contiguous row (``(A * v[None, :]).sum(axis=1)``): eight partial sums over blocks of eight,
   combined pairwise, then the rest in order (rows of at most 128 columns).
 
 No fast-math: the compiler neither reorders the sums nor fuses a multiply and an add.  Designs
@@ -58,49 +59,64 @@ def gram(M):
     return G
 
 
-@njit(cache=True)
-def rhs(M, y):
-    """r_j = sum_k M_kj * y_k summed from 0 in row order."""
-    n, p = M.shape
-    r = np.zeros(p)
-    for k in range(n):
-        yk = y[k]
+@njit(cache=True, inline="always")
+def _pairwise(row):
+    """sum(row) as numpy's pairwise sum adds a contiguous row of at most PAIRWISE_BLOCK values
+    (from its identity 0: eight partial sums over blocks of eight, combined pairwise, the rest in order)."""
+    p = row.size
+    if p < 8:
+        s = 0.0
         for j in range(p):
-            r[j] += M[k, j] * yk
-    return r
-
-
-@njit(cache=True)
-def predict(M, c):
-    """(M c)_k = sum_j M_kj * c_j, each row summed as numpy's pairwise sum (p <= PAIRWISE_BLOCK)."""
-    n, p = M.shape
-    out = np.empty(n)
-    row = np.empty(p)
+            s += row[j]
+        return s
+    r0, r1, r2, r3 = row[0], row[1], row[2], row[3]
+    r4, r5, r6, r7 = row[4], row[5], row[6], row[7]
     m = p - p % 8
+    for j in range(8, m, 8):
+        r0 += row[j]
+        r1 += row[j + 1]
+        r2 += row[j + 2]
+        r3 += row[j + 3]
+        r4 += row[j + 4]
+        r5 += row[j + 5]
+        r6 += row[j + 6]
+        r7 += row[j + 7]
+    s = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    for j in range(m, p):
+        s += row[j]
+    return 0.0 + s  # (-0.0 sums to 0.0, as from the identity)
+
+
+@njit(cache=True)
+def fit_rows(M, G_inv, Y, residuals):
+    """(C, R) of the series Y[s] (rows of Y, n each) over the design M (n x p, p <= PAIRWISE_BLOCK):
+    C[s] = G_inv r_s with r_sj = sum_k M_kj Y_sk (from 0 in row order) and C_si the pairwise sum
+    of G_inv_ij r_sj over j; R[s] = Y[s] - M C[s], each row of M C summed pairwise (when
+    ``residuals``; else R has no columns).  One pass over M for every series' right-hand side,
+    one for every residual."""
+    n, p = M.shape
+    S = Y.shape[0]
+    r = np.zeros((S, p))
     for k in range(n):
-        for j in range(p):
-            row[j] = M[k, j] * c[j]
-        if p < 8:
-            s = 0.0
+        for s in range(S):
+            ys = Y[s, k]
             for j in range(p):
-                s += row[j]
-        else:
-            r0, r1, r2, r3 = row[0], row[1], row[2], row[3]
-            r4, r5, r6, r7 = row[4], row[5], row[6], row[7]
-            for j in range(8, m, 8):
-                r0 += row[j]
-                r1 += row[j + 1]
-                r2 += row[j + 2]
-                r3 += row[j + 3]
-                r4 += row[j + 4]
-                r5 += row[j + 5]
-                r6 += row[j + 6]
-                r7 += row[j + 7]
-            s = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-            for j in range(m, p):
-                s += row[j]
-        out[k] = 0.0 + s  # (the reduction starts from its identity: -0.0 sums to 0.0)
-    return out
+                r[s, j] += M[k, j] * ys
+    C = np.empty((S, p))
+    row = np.empty(p)
+    for s in range(S):
+        for i in range(p):
+            for j in range(p):
+                row[j] = G_inv[i, j] * r[s, j]
+            C[s, i] = _pairwise(row)
+    R = np.empty((S, n if residuals else 0))
+    if residuals:
+        for k in range(n):
+            for s in range(S):
+                for j in range(p):
+                    row[j] = M[k, j] * C[s, j]
+                R[s, k] = Y[s, k] - _pairwise(row)
+    return C, R
 
 
-__all__ = ["harmonic_columns", "gram", "rhs", "predict", "PAIRWISE_BLOCK"]
+__all__ = ["harmonic_columns", "gram", "fit_rows", "PAIRWISE_BLOCK"]

@@ -60,12 +60,10 @@ class Fit:
     and seed must give the same metrics everywhere.  The design's sin/cos bases over many
     periods are close to orthogonal, so the normal equations lose nothing that matters."""
 
-    def __init__(self, M: np.ndarray, G: np.ndarray | None = None):
+    def __init__(self, M: np.ndarray):
         self.M = M
-        self._compiled = _compiled(M) and M.ndim == 2 and M.shape[1] >= 2
-        if G is None:
-            G = gram(M)
-        self.G_inv = _invert(G)
+        self._compiled = _compiled(M) and M.ndim == 2 and 2 <= M.shape[1] <= fit_kernels.PAIRWISE_BLOCK
+        self.G_inv = np.ascontiguousarray(_invert(gram(M)))
 
     def coefficients(self, y: np.ndarray) -> np.ndarray:
         # rhs_j = sum_i M_ij y_i, summed in i order (no BLAS, no n x p temporary): the compiled
@@ -73,17 +71,22 @@ class Fit:
         # does (the same bits on every shipped preset, tests/test_design_cache.py).  A numpy
         # whose einsum fuses the multiply-add (an aarch64 build) rounds otherwise: the test fails
         # there, and its bits are that machine's, as np.sin's already are
-        if self._compiled and _compiled(y):
-            rhs = fit_kernels.rhs(self.M, y)
-        else:
-            rhs = np.einsum("ij,i->j", self.M, y)
+        if self._compiled and _compiled(y) and y.ndim == 1:
+            return fit_kernels.fit_rows(self.M, self.G_inv, np.ascontiguousarray(y)[None, :], False)[0][0]
+        rhs = np.einsum("ij,i->j", self.M, y)
         return (self.G_inv * rhs[None, :]).sum(axis=1)
 
     def predict(self, c: np.ndarray) -> np.ndarray:
         """M c, each row summed as ``(M * c[None, :]).sum(axis=1)`` sums it."""
-        if self._compiled and self.M.shape[1] <= fit_kernels.PAIRWISE_BLOCK and _compiled(c):
-            return fit_kernels.predict(self.M, c)
         return (self.M * c[None, :]).sum(axis=1)
+
+    def residuals(self, Y: list[np.ndarray]) -> list[np.ndarray]:
+        """y - M c(y) of each series y of Y (``predict(coefficients(y))``, bit for bit), every
+        series' right-hand side in one pass over M and every residual in one more."""
+        if self._compiled and all(_compiled(y) and y.ndim == 1 for y in Y) and Y:
+            _, R = fit_kernels.fit_rows(self.M, self.G_inv, np.stack(Y), True)
+            return list(R)
+        return [y - self.predict(self.coefficients(y)) for y in Y]
 
 
 def _compiled(a: np.ndarray) -> bool:
@@ -151,20 +154,17 @@ def design(key: tuple, t: np.ndarray, build) -> Fit:
     k = (key, t.size, float(t[0]), float(t[-1])) if t.size else (key, 0)
     if t.size > _DESIGN_MAX_ROWS:
         scope = _SCOPE.get()
-        if scope is None:
-            return Fit(build())
-        hit = scope.get(k)
+        hit = scope.get(k) if scope is not None else None
         if hit is not None and (hit[0] is t or np.array_equal(hit[0], t)):
             return hit[1]
-        fit = Fit(build())
-        scope[k] = (t, fit)
+        fit = _fit(build())
+        if scope is not None:
+            scope[k] = (t, fit)
         return fit
     hit = _DESIGNS.get(k)
     if hit is not None and np.array_equal(hit[0], t):
         return hit[1]
-    M = build()
-    M.flags.writeable = False
-    fit = Fit(M)
+    fit = _fit(build())
     try:
         while len(_DESIGNS) >= _DESIGN_KEEP:
             _DESIGNS.pop(next(iter(_DESIGNS)), None)
@@ -172,6 +172,11 @@ def design(key: tuple, t: np.ndarray, build) -> Fit:
         pass
     _DESIGNS[k] = (np.array(t, copy=True), fit)
     return fit
+
+
+def _fit(M: np.ndarray) -> Fit:
+    M.flags.writeable = False  # (a design is never written once made; one compiled signature)
+    return Fit(M)
 
 
 def harmonic_design(t: np.ndarray, w: float, harmonics: int) -> np.ndarray:

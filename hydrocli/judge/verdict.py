@@ -114,6 +114,13 @@ def tracking_error(signals: dict, cfg) -> tuple[np.ndarray, str] | None:
 
 def oscillation(t: np.ndarray, e: np.ndarray, cfg) -> tuple[float, float, float]:
     """(frequency Hz, sinusoid amplitude, band power fraction) of the residual's spectral peak."""
+    return oscillations(t, [e], cfg)[0]
+
+
+def oscillations(t: np.ndarray, series: list[np.ndarray], cfg) -> list[tuple[float, float, float]]:
+    """``oscillation`` of each series over the same time axis: one design (made once per time
+    axis and frequency: a run's series and a sweep's points share it), every residual in one
+    pass over it."""
     rc = cfg.reference
     harmonic = rc.kind in ("sine", "square")
     f_min = 0.0
@@ -125,9 +132,12 @@ def oscillation(t: np.ndarray, e: np.ndarray, cfg) -> tuple[float, float, float]
     def build() -> np.ndarray:  # [1, t - mean(t), sin(h w t), cos(h w t) for h = 1 .. HARMONICS]
         return harmonic_design(t, 2.0 * np.pi * rc.frequency if harmonic else 0.0, HARMONICS if harmonic else 0)
 
-    # (made once per time axis and frequency: a sweep's points share it)
     fit = design(("oscillation", float(rc.frequency) if harmonic else None, HARMONICS), t, build)
-    res = e - fit.predict(fit.coefficients(e))
+    return [_peak(t, res, f_min) for res in fit.residuals(series)]
+
+
+def _peak(t: np.ndarray, res: np.ndarray, f_min: float) -> tuple[float, float, float]:
+    """(frequency, amplitude, band fraction) of the largest peak of res's Hann-windowed spectrum above f_min."""
     n = res.size
     win, win_sum = _hann(n)
     X = np.fft.rfft(res * win)
@@ -174,11 +184,11 @@ def plant_signals(signals: dict, cfg) -> list[PlantSignal]:
     return out
 
 
-def _plant_oscillation(signals: dict, mask, t: np.ndarray, cfg) -> tuple[dict, str, str]:
-    """(evidence, '' or the reason of a plant limit cycle, a short note of the largest peak)."""
+def _plant_oscillation(plants: list[PlantSignal], peaks: list[tuple[float, float, float]]) -> tuple[dict, str, str]:
+    """(evidence, '' or the reason of a plant limit cycle, a short note of the largest peak) of
+    the plant signals and their ``oscillation``s."""
     worst = None
-    for ps in plant_signals(signals, cfg):
-        f, amp, frac = oscillation(t, ps.values[mask], cfg)
+    for ps, (f, amp, frac) in zip(plants, peaks):
         rel = amp / ps.scale if ps.scale > 0 else 0.0
         cyc = rel >= ps.threshold and frac >= CYCLE_BAND_FRACTION
         if ps.threshold == PLANT_CYCLE_AMPLITUDE:
@@ -257,9 +267,14 @@ def judge(signals: dict, mask: np.ndarray, cfg, status: str = "complete", reason
     lim = _limits(signals, mask, cfg)
     t = signals["t"][mask]
     pair = tracking_error(signals, cfg)
-    if pair is not None and t.size >= 16:
+    pair = pair if t.size >= 16 else None
+    plants = plant_signals(signals, cfg) if t.size >= 16 else []
+    # the tracked error's and the plant signals' residuals over one design, in one pass
+    peaks = oscillations(t, ([pair[0][mask]] if pair is not None else []) + [ps.values[mask] for ps in plants],
+                         cfg) if pair is not None or plants else []
+    if pair is not None:
         e, unit = pair
-        f, amp, frac = oscillation(t, e[mask], cfg)
+        f, amp, frac = peaks.pop(0)
         scale = _scale(cfg)
         ev["oscillation_frequency"] = (f, "Hz")
         ev["oscillation_amplitude"] = (amp, unit)
@@ -275,7 +290,7 @@ def judge(signals: dict, mask: np.ndarray, cfg, status: str = "complete", reason
         scale, osc = 1.0, "no tracking error to analyse"
     plant_cycle, plant_note = "", ""
     if t.size >= 16:
-        pev, plant_cycle, plant_note = _plant_oscillation(signals, mask, t, cfg)
+        pev, plant_cycle, plant_note = _plant_oscillation(plants, peaks)
         ev.update(pev)
     if lim:
         return Verdict("hit_limit", "; ".join(lim + ([plant_cycle] if plant_cycle else [])), ev)

@@ -1,0 +1,101 @@
+"""The metrics and verdict of a run against its loop, in CPU time; prints a table.
+
+    python benchmarks/bench_judge.py [--repeats 5] [--tree PATH ...] [--durations 10 200] [CONFIG]
+
+For each tree (this checkout by default; ``--tree /work/main --tree .`` compares two) a fresh
+process with ``PYTHONPATH`` set to it runs the config (rig_ch4_pressure_tracking by default)
+through ``runner.execute`` at each duration, storing into a temporary runs folder: one run
+first, then ``--repeats`` timed ones.  Per run it reads the loop's CPU time (``Outcome.loop_cpu_s``:
+the loop thread's, ``time.thread_time``) and the CPU time of the judge step
+(``hydrocli.run.judging.judge``: the metrics and the verdict over the stored rows, on the
+thread that runs it; the checksum thread that hashes the rows meanwhile is not counted).
+"first" is the first run of its duration in the process (a ``hydroservo run``: the kernels
+loaded, every design made); "warm" the median of the repeats (a sweep's points: designs of
+up to 32 768 rows are kept per process, longer ones are made per run).  The trees' processes
+alternate, so a burst of load on the shared machine hits them alike.  Nothing is asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+CHILD = r'''
+import json, sys, tempfile, time
+from pathlib import Path
+from hydrocli.config import load_config
+from hydrocli.run import judging, runner
+config, repeats, durations = Path(sys.argv[1]), int(sys.argv[2]), [float(d) for d in sys.argv[3:]]
+spent = []
+judge = judging.judge
+
+
+def timed(*a, **k):
+    t = time.thread_time()
+    try:
+        return judge(*a, **k)
+    finally:
+        spent.append(time.thread_time() - t)
+
+
+judging.judge = timed
+out = {}
+with tempfile.TemporaryDirectory() as tmp:
+    for d in durations:
+        cfg = load_config(config, [f"duration={d:g}"])
+        rows = []
+        for i in range(repeats + 1):
+            o = runner.execute(cfg, Path(tmp) / f"{d:g}")
+            rows.append((o.loop_cpu_s, spent[-1]))
+        out[f"{d:g}"] = rows
+print(json.dumps(out))
+'''
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--rounds", type=int, default=1, help="processes per tree, alternating")
+    ap.add_argument("--durations", type=float, nargs="+", default=[10.0, 200.0])
+    ap.add_argument("--tree", type=Path, action="append",
+                    help="checkout whose hydrocli to measure (repeat to compare trees); default: this one")
+    ap.add_argument("config", nargs="?", default=str(ROOT / "configs" / "rig_ch4_pressure_tracking.yaml"))
+    args = ap.parse_args()
+    trees = [t.resolve() for t in (args.tree or [ROOT])]
+    got = {t: {} for t in trees}
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(args.rounds):
+            for tree in trees:
+                env = dict(os.environ, PYTHONPATH=str(tree))
+                p = subprocess.run([sys.executable, "-c", CHILD, args.config, str(args.repeats),
+                                    *[str(d) for d in args.durations]], env=env, capture_output=True, text=True,
+                                   cwd=tmp)
+                if p.returncode != 0:
+                    sys.exit(f"{tree}: the child failed:\n{p.stderr}")
+                for d, rows in json.loads(p.stdout.strip().splitlines()[-1]).items():
+                    got[tree].setdefault(d, []).append(rows)
+    print(f"{Path(args.config).name}: CPU time per run (ms), loop thread vs metrics + verdict")
+    print(f"{'tree':<24} {'duration':>8} {'':>6} {'loop':>8} {'judge':>8} {'judge/loop':>11}")
+    for d in [f"{d:g}" for d in args.durations]:
+        for tree in trees:
+            procs = got[tree][d]
+            first = [r[0] for r in procs]
+            warm = [row for r in procs for row in r[1:]]
+            for label, rows in (("first", first), ("warm", warm)):
+                loop = statistics.median(r[0] for r in rows)
+                judge = statistics.median(r[1] for r in rows)
+                ratio = statistics.median(r[1] / r[0] for r in rows)
+                print(f"{str(tree)[-24:]:<24} {d + ' s':>8} {label:>6} {loop * 1e3:8.1f} {judge * 1e3:8.1f} "
+                      f"{100 * ratio:10.1f}%")
+
+
+if __name__ == "__main__":
+    main()
