@@ -6,9 +6,10 @@ For each tree (this checkout by default; ``--tree /work/main --tree .`` compares
 process with ``PYTHONPATH`` set to it runs the config (rig_ch4_pressure_tracking by default)
 through ``runner.execute`` at each duration, storing into a temporary runs folder: one run
 first, then ``--repeats`` timed ones.  Per run it reads the loop's CPU time (``Outcome.loop_cpu_s``:
-the loop thread's, ``time.thread_time``) and the CPU time of the judge step
-(``hydrocli.run.judging.judge``: the metrics and the verdict over the stored rows, on the
-thread that runs it; the checksum thread that hashes the rows meanwhile is not counted).
+the loop thread's, ``time.thread_time``), the CPU time of the metrics and the verdict
+(``hydrocli.judge.metrics.judge``) and that of the whole judge step (``hydrocli.run.judging.judge``:
+the writer's hand-over of the stored rows too, which the final file is then written from),
+on the thread that runs them (the checksum thread that hashes the rows meanwhile is not counted).
 "first" is the first run of its duration in the process (a ``hydroservo run``: the kernels
 loaded, every design made); "warm" the median of the repeats (a sweep's points: designs of
 up to 32 768 rows are kept per process, longer ones are made per run).  The trees' processes
@@ -32,21 +33,25 @@ CHILD = r'''
 import json, sys, tempfile, time
 from pathlib import Path
 from hydrocli.config import load_config
+from hydrocli.judge import metrics
 from hydrocli.run import judging, runner
 config, repeats, durations = Path(sys.argv[1]), int(sys.argv[2]), [float(d) for d in sys.argv[3:]]
-spent = []
-judge = judging.judge
+spent = {"step": [], "judge": []}
 
 
-def timed(*a, **k):
-    t = time.thread_time()
-    try:
-        return judge(*a, **k)
-    finally:
-        spent.append(time.thread_time() - t)
+def timed(f, key):
+    def w(*a, **k):
+        t = time.thread_time()
+        try:
+            return f(*a, **k)
+        finally:
+            spent[key].append(time.thread_time() - t)
+    return w
 
 
-judging.judge = timed
+judging.judge = timed(judging.judge, "step")
+judging._metrics = type("M", (), {"judge": staticmethod(timed(metrics.judge, "judge")),
+                                  "window_note": staticmethod(metrics.window_note)})
 out = {}
 with tempfile.TemporaryDirectory() as tmp:
     for d in durations:
@@ -54,7 +59,7 @@ with tempfile.TemporaryDirectory() as tmp:
         rows = []
         for i in range(repeats + 1):
             o = runner.execute(cfg, Path(tmp) / f"{d:g}")
-            rows.append((o.loop_cpu_s, spent[-1]))
+            rows.append((o.loop_cpu_s, spent["judge"][-1], spent["step"][-1]))
         out[f"{d:g}"] = rows
 print(json.dumps(out))
 '''
@@ -82,19 +87,19 @@ def main() -> None:
                     sys.exit(f"{tree}: the child failed:\n{p.stderr}")
                 for d, rows in json.loads(p.stdout.strip().splitlines()[-1]).items():
                     got[tree].setdefault(d, []).append(rows)
-    print(f"{Path(args.config).name}: CPU time per run (ms), loop thread vs metrics + verdict")
-    print(f"{'tree':<24} {'duration':>8} {'':>6} {'loop':>8} {'judge':>8} {'judge/loop':>11}")
+    print(f"{Path(args.config).name}: CPU time per run (ms): the loop thread; the metrics and verdict "
+          "(hydrocli.judge.metrics.judge); the judge step (the rows' hand-over from the writer too)")
+    print(f"{'tree':<24} {'duration':>8} {'':>6} {'loop':>8} {'metrics':>8} {'ratio':>7} {'step':>8} {'ratio':>7}")
     for d in [f"{d:g}" for d in args.durations]:
         for tree in trees:
             procs = got[tree][d]
             first = [r[0] for r in procs]
             warm = [row for r in procs for row in r[1:]]
             for label, rows in (("first", first), ("warm", warm)):
-                loop = statistics.median(r[0] for r in rows)
-                judge = statistics.median(r[1] for r in rows)
-                ratio = statistics.median(r[1] / r[0] for r in rows)
-                print(f"{str(tree)[-24:]:<24} {d + ' s':>8} {label:>6} {loop * 1e3:8.1f} {judge * 1e3:8.1f} "
-                      f"{100 * ratio:10.1f}%")
+                med = [statistics.median(r[i] for r in rows) for i in range(3)]
+                ratio = [statistics.median(r[i] / r[0] for r in rows) for i in (1, 2)]
+                print(f"{str(tree)[-24:]:<24} {d + ' s':>8} {label:>6} {med[0] * 1e3:8.1f} {med[1] * 1e3:8.1f} "
+                      f"{100 * ratio[0]:6.1f}% {med[2] * 1e3:8.1f} {100 * ratio[1]:6.1f}%")
 
 
 if __name__ == "__main__":

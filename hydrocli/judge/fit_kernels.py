@@ -45,14 +45,28 @@ def harmonic_columns(t, a, M, first):
 
 @njit(cache=True)
 def gram(M):
-    """G = M^T M, G_ij = sum_k M_kj * M_ki summed from 0 in row order."""
+    """G = M^T M, G_ij = sum_k M_kj * M_ki summed from 0 in row order (four rows a step, each
+    added in turn to the loaded partial sum: the same order, a quarter of the loads and stores)."""
     n, p = M.shape
     G = np.zeros((p, p))
-    for k in range(n):
+    k = 0
+    while k + 4 <= n:
         for i in range(p):
-            mi = M[k, i]
+            a0, a1, a2, a3 = M[k, i], M[k + 1, i], M[k + 2, i], M[k + 3, i]
             for j in range(i + 1):
-                G[i, j] += M[k, j] * mi
+                g = G[i, j]
+                g += M[k, j] * a0
+                g += M[k + 1, j] * a1
+                g += M[k + 2, j] * a2
+                g += M[k + 3, j] * a3
+                G[i, j] = g
+        k += 4
+    while k < n:
+        for i in range(p):
+            a0 = M[k, i]
+            for j in range(i + 1):
+                G[i, j] += M[k, j] * a0
+        k += 1
     for i in range(p):
         for j in range(i):
             G[j, i] = G[i, j]
@@ -97,11 +111,24 @@ def fit_rows(M, G_inv, Y, residuals):
     n, p = M.shape
     S = Y.shape[0]
     r = np.zeros((S, p))
-    for k in range(n):
+    k = 0
+    while k + 4 <= n:  # (four rows a step, as in ``gram``)
         for s in range(S):
-            ys = Y[s, k]
+            y0, y1, y2, y3 = Y[s, k], Y[s, k + 1], Y[s, k + 2], Y[s, k + 3]
             for j in range(p):
-                r[s, j] += M[k, j] * ys
+                g = r[s, j]
+                g += M[k, j] * y0
+                g += M[k + 1, j] * y1
+                g += M[k + 2, j] * y2
+                g += M[k + 3, j] * y3
+                r[s, j] = g
+        k += 4
+    while k < n:
+        for s in range(S):
+            y0 = Y[s, k]
+            for j in range(p):
+                r[s, j] += M[k, j] * y0
+        k += 1
     C = np.empty((S, p))
     row = np.empty(p)
     for s in range(S):
