@@ -82,23 +82,37 @@ def test_signed_zeros_sum_as_numpy_sums_them():
 
 def test_a_long_window_shares_its_design_within_a_judge_and_gets_the_same_values(monkeypatch):
     cfg = load(CONFIGS / "rig_ch4_pressure_tracking.yaml")
+    f = cfg.reference.frequency
     rng = np.random.default_rng(5)
     t = np.arange(40_000) * 1e-3  # more rows than the per-process cache keeps
-    e = np.sin(2 * np.pi * cfg.reference.frequency * t) + 0.05 * np.sin(2 * np.pi * 23.0 * t) \
-        + 1e-3 * rng.standard_normal(t.size)
+    e = np.sin(2 * np.pi * f * t) + 0.05 * np.sin(2 * np.pi * 23.0 * t) + 1e-3 * rng.standard_normal(t.size)
     assert t.size > tm._DESIGN_MAX_ROWS
-    alone = [verdict.oscillation(t, e, cfg), verdict.oscillation(t, 2 * e, cfg), tm.fit_sinusoid(t, e, 2.0)]
+    alone = [verdict.oscillation(t, e, cfg), verdict.oscillation(t, 2 * e, cfg), tm.fit_sinusoid(t, e, f)]
     built = []
     fit = tm.Fit
 
-    def counting(M):
-        built.append(M.shape)
-        return fit(M)
+    def counting(M, G=None):
+        if G is None:
+            built.append(M.shape)
+        return fit(M, G)
 
     monkeypatch.setattr(tm, "Fit", counting)
     with tm.designs_shared():
-        shared = [verdict.oscillation(t, e, cfg), verdict.oscillation(t, 2 * e, cfg), tm.fit_sinusoid(t, e, 2.0),
-                  tm.fit_sinusoid(t, 3 * e, 2.0)]
+        shared = [verdict.oscillation(t, e, cfg), verdict.oscillation(t, 2 * e, cfg), tm.fit_sinusoid(t, e, f),
+                  tm.fit_sinusoid(t, 3 * e, f)]
     assert shared[:3] == alone  # bit for bit
-    assert len(built) == 2  # one harmonic design and one sinusoid design, each made once
+    assert built == [(t.size, 2 + 2 * verdict.HARMONICS)]  # one design, made once, for every fit
     assert tm._SCOPE.get() is None  # nothing kept after the block
+
+
+def test_the_sinusoid_fit_is_the_fit_of_its_three_columns_alone():
+    """Its columns of the harmonic design and the block of its Gram matrix give what a design of
+    [sin(w t), cos(w t), 1] made in numpy gives, bit for bit."""
+    rng = np.random.default_rng(11)
+    t = 1.5 + np.arange(9000) * 1e-3
+    y = 3.0 * np.sin(2 * np.pi * 2.0 * t + 0.4) + 0.2 + 0.01 * rng.standard_normal(t.size)
+    w = 2.0 * np.pi * 2.0
+    M = np.column_stack([np.sin(w * t), np.cos(w * t), np.ones_like(t)])
+    G_inv = tm._invert(_numpy_gram(M))
+    a, b, c = (G_inv * np.einsum("ij,i->j", M, y)[None, :]).sum(axis=1)
+    assert tm.fit_sinusoid(t, y, 2.0) == (float(np.hypot(a, b)), float(np.arctan2(b, a)), float(c))

@@ -45,6 +45,9 @@ from hydrocli.model.controllers import REGISTRY
 #: least-squares fits kept per process (a sweep's points and the fits of one run share their
 #: time axis): at most this many, of at most ``_DESIGN_MAX_ROWS`` rows each (22 columns: 5.8 MB)
 _DESIGN_KEEP = 4
+#: harmonics of the reference frequency in the harmonic design (``harmonic_design``): the
+#: verdict fits them out of the tracking error (hydrocli.judge.verdict)
+HARMONICS = 10
 _DESIGN_MAX_ROWS = 32768
 _DESIGNS: dict = {}
 #: the designs kept within ``designs_shared`` (None outside it)
@@ -60,10 +63,24 @@ class Fit:
     and seed must give the same metrics everywhere.  The design's sin/cos bases over many
     periods are close to orthogonal, so the normal equations lose nothing that matters."""
 
-    def __init__(self, M: np.ndarray):
+    def __init__(self, M: np.ndarray, G: np.ndarray | None = None):
         self.M = M
         self._compiled = _compiled(M) and M.ndim == 2 and 2 <= M.shape[1] <= fit_kernels.PAIRWISE_BLOCK
-        self.G_inv = np.ascontiguousarray(_invert(gram(M)))
+        #: the Gram matrix M^T M (``gram``), given when known
+        self.G = gram(M) if G is None else G
+        self.G_inv = np.ascontiguousarray(_invert(self.G))
+        self._columns: dict = {}
+
+    def columns(self, idx: tuple[int, ...]) -> Fit:
+        """The fit over the columns ``idx`` of M, in that order (made once): its Gram matrix is
+        the block of this one's (each entry the same products summed in the same order), so it
+        is the fit a design of those columns alone gives, bit for bit."""
+        sub = self._columns.get(idx)
+        if sub is None:
+            M = np.ascontiguousarray(self.M[:, list(idx)])
+            M.flags.writeable = False
+            sub = self._columns[idx] = Fit(M, np.ascontiguousarray(self.G[np.ix_(idx, idx)]))
+        return sub
 
     def coefficients(self, y: np.ndarray) -> np.ndarray:
         # rhs_j = sum_i M_ij y_i, summed in i order (no BLAS, no n x p temporary): the compiled
@@ -213,17 +230,17 @@ def _trig_agrees() -> bool:
     return np.array_equal(M[:, 0], np.sin(x)) and np.array_equal(M[:, 1], np.cos(x))
 
 
-def fit_sinusoid(t: np.ndarray, y: np.ndarray, f: float) -> tuple[float, float, float]:
-    """(amplitude, phase rad, offset) of the least-squares fit y ~ A sin(2 pi f t + phase) + c."""
+def harmonic_fit(t: np.ndarray, f: float, harmonics: int = HARMONICS) -> Fit:
+    """The fit over ``harmonic_design(t, 2 pi f, harmonics)`` (``design``: made once per time
+    axis and frequency; the verdict's residuals and the sinusoid fits share it)."""
     w = 2.0 * np.pi * f
+    return design(("harmonics", float(f), harmonics), t, lambda: harmonic_design(t, w, harmonics))
 
-    def build() -> np.ndarray:  # [sin(w t), cos(w t), 1]
-        M = np.empty((t.size, 3))
-        _trig_columns(t, [w], M, 0)
-        M[:, 2] = 1.0
-        return M
 
-    fit = design(("sinusoid", float(f)), t, build)
+def fit_sinusoid(t: np.ndarray, y: np.ndarray, f: float) -> tuple[float, float, float]:
+    """(amplitude, phase rad, offset) of the least-squares fit y ~ A sin(2 pi f t + phase) + c:
+    over the columns [sin(w t), cos(w t), 1] of the harmonic design (``harmonic_fit``)."""
+    fit = harmonic_fit(t, f).columns((2, 3, 0))
     a, b, c = fit.coefficients(y)
     return float(np.hypot(a, b)), float(np.arctan2(b, a)), float(c)
 

@@ -53,14 +53,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hydrocli.model.signals import prefer, truth_or_measured
-from hydrocli.judge.tracking_metrics import design, harmonic_design, load_force
+from hydrocli.judge.tracking_metrics import HARMONICS, design, harmonic_design, harmonic_fit, load_force
 from hydrocli.model.controllers.backstepping import controller_model
 
 VERDICTS = ("stable", "limit_cycle", "saturated", "hit_limit", "diverged")
 SATURATED_FRACTION = 0.9
 CYCLE_AMPLITUDE = 0.25
 CYCLE_BAND_FRACTION = 0.5
-HARMONICS = 10
 PLANT_CYCLE_AMPLITUDE = 0.05
 PLANT_TONE_AMPLITUDE = 0.02
 PLANT_TONE_BAND_FRACTION = 0.9
@@ -129,10 +128,10 @@ def oscillations(t: np.ndarray, series: list[np.ndarray], cfg) -> list[tuple[flo
     elif rc.kind == "chirp":
         f_min = 1.5 * max(rc.frequency, rc.frequency_end)
 
-    def build() -> np.ndarray:  # [1, t - mean(t), sin(h w t), cos(h w t) for h = 1 .. HARMONICS]
-        return harmonic_design(t, 2.0 * np.pi * rc.frequency if harmonic else 0.0, HARMONICS if harmonic else 0)
-
-    fit = design(("oscillation", float(rc.frequency) if harmonic else None, HARMONICS), t, build)
+    if harmonic:  # [1, t - mean(t), sin(h w t), cos(h w t) for h = 1 .. HARMONICS]
+        fit = harmonic_fit(t, rc.frequency, HARMONICS)
+    else:  # [1, t - mean(t)]
+        fit = design(("trend",), t, lambda: harmonic_design(t, 0.0, 0))
     return [_peak(t, res, f_min) for res in fit.residuals(series)]
 
 
