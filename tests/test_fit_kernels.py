@@ -116,3 +116,14 @@ def test_the_sinusoid_fit_is_the_fit_of_its_three_columns_alone():
     G_inv = tm._invert(_numpy_gram(M))
     a, b, c = (G_inv * np.einsum("ij,i->j", M, y)[None, :]).sum(axis=1)
     assert tm.fit_sinusoid(t, y, 2.0) == (float(np.hypot(a, b)), float(np.arctan2(b, a)), float(c))
+
+
+def test_the_finiteness_check_is_numpys():
+    rng = np.random.default_rng(2)
+    for bad in (np.nan, np.inf, -np.inf, None):
+        v = rng.standard_normal(1001) * 1e307
+        if bad is not None:
+            v[rng.integers(v.size)] = bad
+        for x in (v, v[::3], v[:0], v[500:]):
+            assert verdict._finite(x) == bool(np.all(np.isfinite(x)))
+    assert verdict._finite(np.array([1e308, 1e308]))  # (a sum that overflows: every value is finite)

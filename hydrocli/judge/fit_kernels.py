@@ -1,4 +1,5 @@
-"""Compiled kernels of the least-squares fits of hydrocli.judge.tracking_metrics (``Fit``).
+"""Compiled kernels of the least-squares fits of hydrocli.judge.tracking_metrics (``Fit``), and
+the verdict's finiteness check of a signal (``all_finite``).
 
 Each kernel does what a numpy expression of ``Fit`` did, in one pass and without the n x p
 temporaries, and rounds exactly as that expression rounds: the same products, summed in
@@ -146,4 +147,13 @@ def fit_rows(M, G_inv, Y, residuals):
     return C, R
 
 
-__all__ = ["harmonic_columns", "gram", "fit_rows", "PAIRWISE_BLOCK"]
+@njit(cache=True)
+def all_finite(v):
+    """Every value of v is finite (no NaN, no infinity): the verdict's check of each signal."""
+    for k in range(v.size):
+        if not math.isfinite(v[k]):
+            return False
+    return True
+
+
+__all__ = ["harmonic_columns", "gram", "fit_rows", "all_finite", "PAIRWISE_BLOCK"]

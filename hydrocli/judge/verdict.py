@@ -52,6 +52,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hydrocli.judge import fit_kernels
 from hydrocli.model.signals import prefer, truth_or_measured
 from hydrocli.judge.tracking_metrics import HARMONICS, design, harmonic_design, harmonic_fit, load_force
 from hydrocli.model.controllers.backstepping import controller_model
@@ -84,9 +85,11 @@ class Verdict:
 
 
 def _finite(v: np.ndarray) -> bool:
-    """Every value of v is finite.  A non-finite value makes the sum non-finite (NaN and inf
-    propagate), so a finite sum settles it in one pass; a non-finite sum (or an overflow) is
-    checked value by value."""
+    """Every value of v is finite: the compiled kernel (one pass, stops at the first that is
+    not) for float64, else numpy (a non-finite value makes the sum non-finite, so a finite sum
+    settles it; a non-finite sum, or an overflow, is checked value by value)."""
+    if isinstance(v, np.ndarray) and v.dtype == np.float64 and v.ndim == 1:
+        return bool(fit_kernels.all_finite(v))
     return bool(np.isfinite(np.add.reduce(v))) or bool(np.all(np.isfinite(v)))
 
 
@@ -132,21 +135,25 @@ def oscillations(t: np.ndarray, series: list[np.ndarray], cfg) -> list[tuple[flo
         fit = harmonic_fit(t, rc.frequency, HARMONICS)
     else:  # [1, t - mean(t)]
         fit = design(("trend",), t, lambda: harmonic_design(t, 0.0, 0))
-    return [_peak(t, res, f_min) for res in fit.residuals(series)]
+    residuals = fit.residuals(series)
+    if not residuals:
+        return []
+    f = np.fft.rfftfreq(t.size, float(t[1] - t[0]))  # (the series' common frequency axis)
+    df2 = 2.0 * (f[1] - f[0])
+    sel = f > max(f_min, df2)
+    return [_peak(res, f, sel, df2) for res in residuals]
 
 
-def _peak(t: np.ndarray, res: np.ndarray, f_min: float) -> tuple[float, float, float]:
-    """(frequency, amplitude, band fraction) of the largest peak of res's Hann-windowed spectrum above f_min."""
-    n = res.size
-    win, win_sum = _hann(n)
-    X = np.fft.rfft(res * win)
-    f = np.fft.rfftfreq(n, float(t[1] - t[0]))
-    sel = f > max(f_min, 2.0 * (f[1] - f[0]))
+def _peak(res: np.ndarray, f: np.ndarray, sel: np.ndarray, df2: float) -> tuple[float, float, float]:
+    """(frequency, amplitude, band fraction) of the largest peak of res's Hann-windowed spectrum
+    (frequencies ``f``) within ``sel``; ``df2`` two frequency steps, the narrowest band."""
     if not sel.any():
         return 0.0, 0.0, 0.0
+    win, win_sum = _hann(res.size)
+    X = np.fft.rfft(res * win)
     P = np.abs(X) ** 2
     i = int(np.argmax(np.where(sel, P, -1.0)))
-    band = sel & (np.abs(f - f[i]) <= max(0.05 * f[i], 2.0 * (f[1] - f[0])))
+    band = sel & (np.abs(f - f[i]) <= max(0.05 * f[i], df2))
     total = P[sel].sum()
     amp = 2.0 * np.abs(X[i]) / win_sum
     return float(f[i]), float(amp), float(P[band].sum() / total) if total > 0 else 0.0
