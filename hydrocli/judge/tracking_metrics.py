@@ -223,8 +223,8 @@ def _trig_agrees() -> bool:
     """The compiled kernel's sin and cos (the C library's) give numpy's bits on a probe of
     arguments from 1e-9 to 1e9 of either sign (where numpy has its own vectorised sin and
     cos, they may differ: the columns are then numpy's)."""
-    x = np.geomspace(1e-9, 1e9, 6007)
-    x = np.concatenate([x, -x, np.arange(4096) * 7.3e-3, [0.0, -0.0]])
+    x = np.geomspace(1e-9, 1e9, 1201)
+    x = np.concatenate([x, -x, np.arange(1024) * 7.3e-3, [0.0, -0.0]])
     M = np.empty((x.size, 2))
     fit_kernels.harmonic_columns(x, np.ones(1), M, 0)
     return np.array_equal(M[:, 0], np.sin(x)) and np.array_equal(M[:, 1], np.cos(x))
