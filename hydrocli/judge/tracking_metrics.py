@@ -31,8 +31,13 @@ The verdict lives in hydrocli.judge.verdict.
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
+import functools
+
 import numpy as np
 
+from hydrocli.judge import fit_kernels
 from hydrocli.model.signals import prefer
 from hydrocli.model.controllers import REGISTRY
 
@@ -40,8 +45,13 @@ from hydrocli.model.controllers import REGISTRY
 #: least-squares fits kept per process (a sweep's points and the fits of one run share their
 #: time axis): at most this many, of at most ``_DESIGN_MAX_ROWS`` rows each (22 columns: 5.8 MB)
 _DESIGN_KEEP = 4
+#: harmonics of the reference frequency in the harmonic design (``harmonic_design``): the
+#: verdict fits them out of the tracking error (hydrocli.judge.verdict)
+HARMONICS = 10
 _DESIGN_MAX_ROWS = 32768
 _DESIGNS: dict = {}
+#: the designs kept within ``designs_shared`` (None outside it)
+_SCOPE: contextvars.ContextVar = contextvars.ContextVar("hydroservo_designs", default=None)
 
 
 class Fit:
@@ -53,25 +63,65 @@ class Fit:
     and seed must give the same metrics everywhere.  The design's sin/cos bases over many
     periods are close to orthogonal, so the normal equations lose nothing that matters."""
 
-    def __init__(self, M: np.ndarray):
+    def __init__(self, M: np.ndarray, G: np.ndarray | None = None):
         self.M = M
-        p = M.shape[1]
-        G = np.empty((p, p))
-        for i in range(p):  # the Gram matrix, column by column (elementwise product and sum)
-            G[i] = (M * M[:, i:i + 1]).sum(axis=0)
-        self.G_inv = _invert(G)
+        self._compiled = _compiled(M) and M.ndim == 2 and 2 <= M.shape[1] <= fit_kernels.PAIRWISE_BLOCK
+        #: the Gram matrix M^T M (``gram``), given when known
+        self.G = gram(M) if G is None else G
+        self.G_inv = np.ascontiguousarray(_invert(self.G))
+        self._columns: dict = {}
+
+    def columns(self, idx: tuple[int, ...]) -> Fit:
+        """The fit over the columns ``idx`` of M, in that order (made once): its Gram matrix is
+        the block of this one's (each entry the same products summed in the same order), so it
+        is the fit a design of those columns alone gives, bit for bit."""
+        sub = self._columns.get(idx)
+        if sub is None:
+            M = np.ascontiguousarray(self.M[:, list(idx)])
+            M.flags.writeable = False
+            sub = self._columns[idx] = Fit(M, np.ascontiguousarray(self.G[np.ix_(idx, idx)]))
+        return sub
 
     def coefficients(self, y: np.ndarray) -> np.ndarray:
-        # rhs_j = sum_i M_ij y_i, summed in i order by einsum's own loop (no BLAS, no n x p
-        # temporary: 5x faster than (M * y[:, None]).sum(axis=0), which sums in the same order;
-        # the same bits on every shipped preset, tests/test_design_cache.py).  A numpy whose
-        # einsum fuses the multiply-add (an aarch64 build) rounds otherwise: the test fails
+        # rhs_j = sum_i M_ij y_i, summed in i order (no BLAS, no n x p temporary): the compiled
+        # kernel, or einsum's own loop, which sums in that order too, as (M * y[:, None]).sum(axis=0)
+        # does (the same bits on every shipped preset, tests/test_design_cache.py).  A numpy
+        # whose einsum fuses the multiply-add (an aarch64 build) rounds otherwise: the test fails
         # there, and its bits are that machine's, as np.sin's already are
+        if self._compiled and _compiled(y) and y.ndim == 1:
+            return fit_kernels.fit_rows(self.M, self.G_inv, np.ascontiguousarray(y)[None, :], False)[0][0]
         rhs = np.einsum("ij,i->j", self.M, y)
         return (self.G_inv * rhs[None, :]).sum(axis=1)
 
     def predict(self, c: np.ndarray) -> np.ndarray:
+        """M c, each row summed as ``(M * c[None, :]).sum(axis=1)`` sums it."""
         return (self.M * c[None, :]).sum(axis=1)
+
+    def residuals(self, Y: list[np.ndarray]) -> list[np.ndarray]:
+        """y - M c(y) of each series y of Y (``predict(coefficients(y))``, bit for bit), every
+        series' right-hand side in one pass over M and every residual in one more."""
+        if self._compiled and all(_compiled(y) and y.ndim == 1 for y in Y) and Y:
+            _, R = fit_kernels.fit_rows(self.M, self.G_inv, np.stack(Y), True)
+            return list(R)
+        return [y - self.predict(self.coefficients(y)) for y in Y]
+
+
+def _compiled(a: np.ndarray) -> bool:
+    """The compiled kernels take ``a``: float64 (they round as numpy rounds float64).  A design
+    of one column is numpy's (an n x 1 array reduces as a contiguous series, pairwise)."""
+    return isinstance(a, np.ndarray) and a.dtype == np.float64 and a.ndim in (1, 2)
+
+
+def gram(M: np.ndarray) -> np.ndarray:
+    """The Gram matrix M^T M, G_ij = sum_k M_kj M_ki summed in row order: the compiled kernel,
+    or column by column in numpy (elementwise product and sum), with the same bits."""
+    if _compiled(M) and M.ndim == 2 and M.shape[1] >= 2:
+        return fit_kernels.gram(M)
+    p = M.shape[1]
+    G = np.empty((p, p))
+    for i in range(p):
+        G[i] = (M * M[:, i:i + 1]).sum(axis=0)
+    return G
 
 
 def _invert(G: np.ndarray) -> np.ndarray:
@@ -98,20 +148,40 @@ def _invert(G: np.ndarray) -> np.ndarray:
     return A[:, p:]
 
 
+@contextlib.contextmanager
+def designs_shared():
+    """Within the block every design made is kept, whatever its size, until the block ends:
+    the fits of one run's metrics and verdict share theirs (the verdict fits one design to
+    each of up to five signals; over a long run's window that design is 22 columns of up to
+    2^18 rows, 46 MB, made once instead of once per signal).  Per thread and task
+    (``contextvars``), so concurrent judges in threads keep their own."""
+    token = _SCOPE.set({})
+    try:
+        yield
+    finally:
+        _SCOPE.reset(token)
+
+
 def design(key: tuple, t: np.ndarray, build) -> Fit:
     """The fit over the design matrix ``build()`` of the time axis ``t``, made once per (key, t):
     the sin/cos bases of a fit and their normal equations cost more than the fit itself (22
-    transcendental columns of 10 000 rows: 3 ms).  A cached fit holds the very array
-    ``build()`` gave for an equal ``t`` (same values, bit for bit), read-only."""
-    if t.size > _DESIGN_MAX_ROWS:
-        return Fit(build())
+    transcendental columns of 10 000 rows).  A cached fit holds the very array ``build()``
+    gave for an equal ``t`` (same values, bit for bit), read-only.  Designs of more than
+    ``_DESIGN_MAX_ROWS`` rows are kept only within ``designs_shared``."""
     k = (key, t.size, float(t[0]), float(t[-1])) if t.size else (key, 0)
+    if t.size > _DESIGN_MAX_ROWS:
+        scope = _SCOPE.get()
+        hit = scope.get(k) if scope is not None else None
+        if hit is not None and (hit[0] is t or np.array_equal(hit[0], t)):
+            return hit[1]
+        fit = _fit(build())
+        if scope is not None:
+            scope[k] = (t, fit)
+        return fit
     hit = _DESIGNS.get(k)
     if hit is not None and np.array_equal(hit[0], t):
         return hit[1]
-    M = build()
-    M.flags.writeable = False
-    fit = Fit(M)
+    fit = _fit(build())
     try:
         while len(_DESIGNS) >= _DESIGN_KEEP:
             _DESIGNS.pop(next(iter(_DESIGNS)), None)
@@ -121,11 +191,56 @@ def design(key: tuple, t: np.ndarray, build) -> Fit:
     return fit
 
 
-def fit_sinusoid(t: np.ndarray, y: np.ndarray, f: float) -> tuple[float, float, float]:
-    """(amplitude, phase rad, offset) of the least-squares fit y ~ A sin(2 pi f t + phase) + c."""
+def _fit(M: np.ndarray) -> Fit:
+    M.flags.writeable = False  # (a design is never written once made; one compiled signature)
+    return Fit(M)
+
+
+def harmonic_design(t: np.ndarray, w: float, harmonics: int) -> np.ndarray:
+    """The n x (2 + 2 harmonics) design [1, t - mean(t), sin(h w t), cos(h w t) for h = 1 ..
+    harmonics], C-ordered: the values of ``np.column_stack`` of those numpy expressions, bit
+    for bit (the sines and cosines from the compiled kernel where its libm agrees with
+    numpy's, ``_trig_agrees``)."""
+    M = np.empty((t.size, 2 + 2 * harmonics))
+    M[:, 0] = 1.0
+    M[:, 1] = t - t.mean()
+    _trig_columns(t, [h * w for h in range(1, harmonics + 1)], M, 2)
+    return M
+
+
+def _trig_columns(t: np.ndarray, a: list[float], M: np.ndarray, first: int) -> None:
+    """M[:, first + 2i] = np.sin(a[i] * t), M[:, first + 2i + 1] = np.cos(a[i] * t)."""
+    if t.dtype == np.float64 and _trig_agrees():
+        fit_kernels.harmonic_columns(t, np.array(a, dtype=np.float64), M, first)
+        return
+    for i, ai in enumerate(a):
+        M[:, first + 2 * i] = np.sin(ai * t)
+        M[:, first + 2 * i + 1] = np.cos(ai * t)
+
+
+@functools.lru_cache(maxsize=1)
+def _trig_agrees() -> bool:
+    """The compiled kernel's sin and cos (the C library's) give numpy's bits on a probe of
+    arguments from 1e-9 to 1e9 of either sign (where numpy has its own vectorised sin and
+    cos, they may differ: the columns are then numpy's)."""
+    x = np.geomspace(1e-9, 1e9, 1201)
+    x = np.concatenate([x, -x, np.arange(1024) * 7.3e-3, [0.0, -0.0]])
+    M = np.empty((x.size, 2))
+    fit_kernels.harmonic_columns(x, np.ones(1), M, 0)
+    return np.array_equal(M[:, 0], np.sin(x)) and np.array_equal(M[:, 1], np.cos(x))
+
+
+def harmonic_fit(t: np.ndarray, f: float, harmonics: int = HARMONICS) -> Fit:
+    """The fit over ``harmonic_design(t, 2 pi f, harmonics)`` (``design``: made once per time
+    axis and frequency; the verdict's residuals and the sinusoid fits share it)."""
     w = 2.0 * np.pi * f
-    fit = design(("sinusoid", float(f)), t,
-                 lambda: np.column_stack([np.sin(w * t), np.cos(w * t), np.ones_like(t)]))
+    return design(("harmonics", float(f), harmonics), t, lambda: harmonic_design(t, w, harmonics))
+
+
+def fit_sinusoid(t: np.ndarray, y: np.ndarray, f: float) -> tuple[float, float, float]:
+    """(amplitude, phase rad, offset) of the least-squares fit y ~ A sin(2 pi f t + phase) + c:
+    over the columns [sin(w t), cos(w t), 1] of the harmonic design (``harmonic_fit``)."""
+    fit = harmonic_fit(t, f).columns((2, 3, 0))
     a, b, c = fit.coefficients(y)
     return float(np.hypot(a, b)), float(np.arctan2(b, a)), float(c)
 

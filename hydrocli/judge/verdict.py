@@ -52,15 +52,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hydrocli.judge import fit_kernels
 from hydrocli.model.signals import prefer, truth_or_measured
-from hydrocli.judge.tracking_metrics import design, load_force
+from hydrocli.judge.tracking_metrics import HARMONICS, design, harmonic_design, harmonic_fit, load_force
 from hydrocli.model.controllers.backstepping import controller_model
 
 VERDICTS = ("stable", "limit_cycle", "saturated", "hit_limit", "diverged")
 SATURATED_FRACTION = 0.9
 CYCLE_AMPLITUDE = 0.25
 CYCLE_BAND_FRACTION = 0.5
-HARMONICS = 10
 PLANT_CYCLE_AMPLITUDE = 0.05
 PLANT_TONE_AMPLITUDE = 0.02
 PLANT_TONE_BAND_FRACTION = 0.9
@@ -85,9 +85,11 @@ class Verdict:
 
 
 def _finite(v: np.ndarray) -> bool:
-    """Every value of v is finite.  A non-finite value makes the sum non-finite (NaN and inf
-    propagate), so a finite sum settles it in one pass; a non-finite sum (or an overflow) is
-    checked value by value."""
+    """Every value of v is finite: the compiled kernel (one pass, stops at the first that is
+    not) for float64, else numpy (a non-finite value makes the sum non-finite, so a finite sum
+    settles it; a non-finite sum, or an overflow, is checked value by value)."""
+    if isinstance(v, np.ndarray) and v.dtype == np.float64 and v.ndim == 1:
+        return bool(fit_kernels.all_finite(v))
     return bool(np.isfinite(np.add.reduce(v))) or bool(np.all(np.isfinite(v)))
 
 
@@ -114,6 +116,13 @@ def tracking_error(signals: dict, cfg) -> tuple[np.ndarray, str] | None:
 
 def oscillation(t: np.ndarray, e: np.ndarray, cfg) -> tuple[float, float, float]:
     """(frequency Hz, sinusoid amplitude, band power fraction) of the residual's spectral peak."""
+    return oscillations(t, [e], cfg)[0]
+
+
+def oscillations(t: np.ndarray, series: list[np.ndarray], cfg) -> list[tuple[float, float, float]]:
+    """``oscillation`` of each series over the same time axis: one design (made once per time
+    axis and frequency: a run's series and a sweep's points share it), every residual in one
+    pass over it."""
     rc = cfg.reference
     harmonic = rc.kind in ("sine", "square")
     f_min = 0.0
@@ -122,27 +131,29 @@ def oscillation(t: np.ndarray, e: np.ndarray, cfg) -> tuple[float, float, float]
     elif rc.kind == "chirp":
         f_min = 1.5 * max(rc.frequency, rc.frequency_end)
 
-    def build() -> np.ndarray:
-        cols = [np.ones_like(t), t - t.mean()]
-        if harmonic:
-            w = 2.0 * np.pi * rc.frequency
-            for h in range(1, HARMONICS + 1):
-                cols += [np.sin(h * w * t), np.cos(h * w * t)]
-        return np.column_stack(cols)
+    if harmonic:  # [1, t - mean(t), sin(h w t), cos(h w t) for h = 1 .. HARMONICS]
+        fit = harmonic_fit(t, rc.frequency, HARMONICS)
+    else:  # [1, t - mean(t)]
+        fit = design(("trend",), t, lambda: harmonic_design(t, 0.0, 0))
+    residuals = fit.residuals(series)
+    if not residuals:
+        return []
+    f = np.fft.rfftfreq(t.size, float(t[1] - t[0]))  # (the series' common frequency axis)
+    df2 = 2.0 * (f[1] - f[0])
+    sel = f > max(f_min, df2)
+    return [_peak(res, f, sel, df2) for res in residuals]
 
-    # (made once per time axis and frequency: a sweep's points share it)
-    fit = design(("oscillation", float(rc.frequency) if harmonic else None, HARMONICS), t, build)
-    res = e - fit.predict(fit.coefficients(e))
-    n = res.size
-    win, win_sum = _hann(n)
-    X = np.fft.rfft(res * win)
-    f = np.fft.rfftfreq(n, float(t[1] - t[0]))
-    sel = f > max(f_min, 2.0 * (f[1] - f[0]))
+
+def _peak(res: np.ndarray, f: np.ndarray, sel: np.ndarray, df2: float) -> tuple[float, float, float]:
+    """(frequency, amplitude, band fraction) of the largest peak of res's Hann-windowed spectrum
+    (frequencies ``f``) within ``sel``; ``df2`` two frequency steps, the narrowest band."""
     if not sel.any():
         return 0.0, 0.0, 0.0
+    win, win_sum = _hann(res.size)
+    X = np.fft.rfft(res * win)
     P = np.abs(X) ** 2
     i = int(np.argmax(np.where(sel, P, -1.0)))
-    band = sel & (np.abs(f - f[i]) <= max(0.05 * f[i], 2.0 * (f[1] - f[0])))
+    band = sel & (np.abs(f - f[i]) <= max(0.05 * f[i], df2))
     total = P[sel].sum()
     amp = 2.0 * np.abs(X[i]) / win_sum
     return float(f[i]), float(amp), float(P[band].sum() / total) if total > 0 else 0.0
@@ -179,11 +190,11 @@ def plant_signals(signals: dict, cfg) -> list[PlantSignal]:
     return out
 
 
-def _plant_oscillation(signals: dict, mask, t: np.ndarray, cfg) -> tuple[dict, str, str]:
-    """(evidence, '' or the reason of a plant limit cycle, a short note of the largest peak)."""
+def _plant_oscillation(plants: list[PlantSignal], peaks: list[tuple[float, float, float]]) -> tuple[dict, str, str]:
+    """(evidence, '' or the reason of a plant limit cycle, a short note of the largest peak) of
+    the plant signals and their ``oscillation``s."""
     worst = None
-    for ps in plant_signals(signals, cfg):
-        f, amp, frac = oscillation(t, ps.values[mask], cfg)
+    for ps, (f, amp, frac) in zip(plants, peaks):
         rel = amp / ps.scale if ps.scale > 0 else 0.0
         cyc = rel >= ps.threshold and frac >= CYCLE_BAND_FRACTION
         if ps.threshold == PLANT_CYCLE_AMPLITUDE:
@@ -262,9 +273,14 @@ def judge(signals: dict, mask: np.ndarray, cfg, status: str = "complete", reason
     lim = _limits(signals, mask, cfg)
     t = signals["t"][mask]
     pair = tracking_error(signals, cfg)
-    if pair is not None and t.size >= 16:
+    pair = pair if t.size >= 16 else None
+    plants = plant_signals(signals, cfg) if t.size >= 16 else []
+    # the tracked error's and the plant signals' residuals over one design, in one pass
+    peaks = oscillations(t, ([pair[0][mask]] if pair is not None else []) + [ps.values[mask] for ps in plants],
+                         cfg) if pair is not None or plants else []
+    if pair is not None:
         e, unit = pair
-        f, amp, frac = oscillation(t, e[mask], cfg)
+        f, amp, frac = peaks.pop(0)
         scale = _scale(cfg)
         ev["oscillation_frequency"] = (f, "Hz")
         ev["oscillation_amplitude"] = (amp, unit)
@@ -280,7 +296,7 @@ def judge(signals: dict, mask: np.ndarray, cfg, status: str = "complete", reason
         scale, osc = 1.0, "no tracking error to analyse"
     plant_cycle, plant_note = "", ""
     if t.size >= 16:
-        pev, plant_cycle, plant_note = _plant_oscillation(signals, mask, t, cfg)
+        pev, plant_cycle, plant_note = _plant_oscillation(plants, peaks)
         ev.update(pev)
     if lim:
         return Verdict("hit_limit", "; ".join(lim + ([plant_cycle] if plant_cycle else [])), ev)

@@ -1,0 +1,159 @@
+"""Compiled kernels of the least-squares fits of hydrocli.judge.tracking_metrics (``Fit``), and
+the verdict's finiteness check of a signal (``all_finite``).
+
+Each kernel does what a numpy expression of ``Fit`` did, in one pass and without the n x p
+temporaries, and rounds exactly as that expression rounds: the same products, summed in
+the same order (tests/test_fit_kernels.py compares them bit for bit):
+
+* ``harmonic_columns``: sin(a_h t) and cos(a_h t), the libm functions numpy's ``np.sin`` and
+  ``np.cos`` call on this platform (``tracking_metrics`` checks that they agree, else builds
+  the columns with numpy);
+* ``gram``: G_ij = sum_k M_kj M_ki, each sum from 0 in row order, as
+  ``(M * M[:, i:i + 1]).sum(axis=0)`` sums a C-ordered array along its outer axis; G is
+  symmetric bit for bit (the same products in the same order), so half of it is summed;
+* ``fit_rows``, for several series at once: the right-hand side r_j = sum_k M_kj y_k from 0
+  in row order (``np.einsum("ij,i->j", M, y)``), the coefficients c = G^-1 r and the residual
+  y - M c, each row of a matrix-vector product summed as numpy's pairwise sum sums a
+  contiguous row (``(A * v[None, :]).sum(axis=1)``): eight partial sums over blocks of eight,
+  combined pairwise, then the rest in order (rows of at most 128 columns).
+
+No fast-math: the compiler neither reorders the sums nor fuses a multiply and an add.  Designs
+of at least two columns (numpy reduces an n x 1 array as a contiguous series, pairwise).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+#: longest row ``predict`` sums (numpy's pairwise block; longer rows recurse in numpy)
+PAIRWISE_BLOCK = 128
+
+
+@njit(cache=True)
+def harmonic_columns(t, a, M, first):
+    """M[:, first + 2h] = sin(a[h] * t), M[:, first + 2h + 1] = cos(a[h] * t) for each h."""
+    n = t.size
+    for k in range(n):
+        tk = t[k]
+        for h in range(a.size):
+            x = a[h] * tk
+            M[k, first + 2 * h] = math.sin(x)
+            M[k, first + 2 * h + 1] = math.cos(x)
+
+
+@njit(cache=True)
+def gram(M):
+    """G = M^T M, G_ij = sum_k M_kj * M_ki summed from 0 in row order (four rows a step, each
+    added in turn to the loaded partial sum: the same order, a quarter of the loads and stores)."""
+    n, p = M.shape
+    G = np.zeros((p, p))
+    k = 0
+    while k + 4 <= n:
+        for i in range(p):
+            a0, a1, a2, a3 = M[k, i], M[k + 1, i], M[k + 2, i], M[k + 3, i]
+            for j in range(i + 1):
+                g = G[i, j]
+                g += M[k, j] * a0
+                g += M[k + 1, j] * a1
+                g += M[k + 2, j] * a2
+                g += M[k + 3, j] * a3
+                G[i, j] = g
+        k += 4
+    while k < n:
+        for i in range(p):
+            a0 = M[k, i]
+            for j in range(i + 1):
+                G[i, j] += M[k, j] * a0
+        k += 1
+    for i in range(p):
+        for j in range(i):
+            G[j, i] = G[i, j]
+    return G
+
+
+@njit(cache=True, inline="always")
+def _pairwise(row):
+    """sum(row) as numpy's pairwise sum adds a contiguous row of at most PAIRWISE_BLOCK values
+    (from its identity 0: eight partial sums over blocks of eight, combined pairwise, the rest in order)."""
+    p = row.size
+    if p < 8:
+        s = 0.0
+        for j in range(p):
+            s += row[j]
+        return s
+    r0, r1, r2, r3 = row[0], row[1], row[2], row[3]
+    r4, r5, r6, r7 = row[4], row[5], row[6], row[7]
+    m = p - p % 8
+    for j in range(8, m, 8):
+        r0 += row[j]
+        r1 += row[j + 1]
+        r2 += row[j + 2]
+        r3 += row[j + 3]
+        r4 += row[j + 4]
+        r5 += row[j + 5]
+        r6 += row[j + 6]
+        r7 += row[j + 7]
+    s = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    for j in range(m, p):
+        s += row[j]
+    return 0.0 + s  # (-0.0 sums to 0.0, as from the identity)
+
+
+@njit(cache=True)
+def fit_rows(M, G_inv, Y, residuals):
+    """(C, R) of the series Y[s] (rows of Y, n each) over the design M (n x p, p <= PAIRWISE_BLOCK):
+    C[s] = G_inv r_s with r_sj = sum_k M_kj Y_sk (from 0 in row order) and C_si the pairwise sum
+    of G_inv_ij r_sj over j; R[s] = Y[s] - M C[s], each row of M C summed pairwise (when
+    ``residuals``; else R has no columns).  One pass over M for every series' right-hand side,
+    one for every residual."""
+    n, p = M.shape
+    S = Y.shape[0]
+    r = np.zeros((S, p))
+    k = 0
+    while k + 4 <= n:  # (four rows a step, as in ``gram``)
+        for s in range(S):
+            y0, y1, y2, y3 = Y[s, k], Y[s, k + 1], Y[s, k + 2], Y[s, k + 3]
+            for j in range(p):
+                g = r[s, j]
+                g += M[k, j] * y0
+                g += M[k + 1, j] * y1
+                g += M[k + 2, j] * y2
+                g += M[k + 3, j] * y3
+                r[s, j] = g
+        k += 4
+    while k < n:
+        for s in range(S):
+            y0 = Y[s, k]
+            for j in range(p):
+                r[s, j] += M[k, j] * y0
+        k += 1
+    C = np.empty((S, p))
+    row = np.empty(p)
+    for s in range(S):
+        for i in range(p):
+            for j in range(p):
+                row[j] = G_inv[i, j] * r[s, j]
+            C[s, i] = _pairwise(row)
+    R = np.empty((S, n if residuals else 0))
+    if residuals:
+        for k in range(n):
+            for s in range(S):
+                for j in range(p):
+                    row[j] = M[k, j] * C[s, j]
+                R[s, k] = Y[s, k] - _pairwise(row)
+    return C, R
+
+
+@njit(cache=True)
+def all_finite(v):
+    """Every value of v is finite (no NaN, no infinity): the verdict's check of each signal."""
+    for k in range(v.size):
+        if not math.isfinite(v[k]):
+            return False
+    return True
+
+
+__all__ = ["harmonic_columns", "gram", "fit_rows", "all_finite", "PAIRWISE_BLOCK"]

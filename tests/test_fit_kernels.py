@@ -1,0 +1,129 @@
+"""The compiled kernels of the fits (hydrocli.judge.fit_kernels) give the numpy expressions'
+values bit for bit: the design, its Gram matrix, the right-hand side and the prediction."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import CONFIGS, load
+from hydrocli.judge import fit_kernels as fk
+from hydrocli.judge import tracking_metrics as tm
+from hydrocli.judge import verdict
+
+
+def _numpy_design(t, w, harmonics):
+    cols = [np.ones_like(t), t - t.mean()]
+    for h in range(1, harmonics + 1):
+        cols += [np.sin(h * w * t), np.cos(h * w * t)]
+    return np.column_stack(cols)
+
+
+def _numpy_gram(M):
+    p = M.shape[1]
+    G = np.empty((p, p))
+    for i in range(p):
+        G[i] = (M * M[:, i:i + 1]).sum(axis=0)
+    return G
+
+
+@pytest.mark.parametrize("preset", ["rig_ch4_pressure_tracking", "sim_ch6_force_tracking_2hz",
+                                    "ch2_closed_loop_sine", "rig_ch6_force_tracking_prephase"])
+def test_the_harmonic_design_is_numpys_on_the_presets_time_axes(preset):
+    cfg = load(CONFIGS / f"{preset}.yaml")
+    t = np.arange(cfg.n_ticks) * cfg.T
+    t = t[t >= cfg.metrics.settle_time]
+    w = 2.0 * np.pi * cfg.reference.frequency
+    assert tm._trig_agrees()
+    M = tm.harmonic_design(t, w, verdict.HARMONICS)
+    ref = _numpy_design(t, w, verdict.HARMONICS)
+    assert M.flags.c_contiguous and np.array_equal(M, ref)
+    assert np.array_equal(tm.gram(M), _numpy_gram(ref))
+
+
+@pytest.mark.parametrize("p", [2, 3, 7, 8, 9, 15, 16, 22, 23, 40, 128])
+def test_gram_rhs_and_predict_round_as_numpy(p):
+    rng = np.random.default_rng(p)
+    n = 3001
+    M = rng.standard_normal((n, p)) * np.exp(rng.uniform(-20, 20, p))
+    y = rng.standard_normal(2 * n)[::2] * 1e3  # (a strided series too)
+    assert np.array_equal(fk.gram(M), _numpy_gram(M))
+    G_inv = rng.standard_normal((p, p))
+    Y = np.stack([y, -2 * y, y[::-1]])
+    C, R = fk.fit_rows(M, G_inv, Y, True)
+    for s in range(3):
+        rhs = np.einsum("ij,i->j", M, Y[s])
+        assert np.array_equal(rhs, (M * Y[s][:, None]).sum(axis=0))
+        assert np.array_equal(C[s], (G_inv * rhs[None, :]).sum(axis=1))
+        assert np.array_equal(R[s], Y[s] - (M * C[s][None, :]).sum(axis=1))
+    assert np.array_equal(fk.fit_rows(M, G_inv, Y[:1], False)[0], C[:1])
+    fit = tm.Fit(M)  # through the fit, a series at a time (and its numpy expressions)
+    assert np.array_equal(fit.coefficients(y), (fit.G_inv * np.einsum("ij,i->j", M, y)[None, :]).sum(axis=1))
+    assert [r.tobytes() for r in fit.residuals([y, 2 * y])] == \
+        [(v - (M * fit.coefficients(v)[None, :]).sum(axis=1)).tobytes() for v in (y, 2 * y)]
+
+
+def test_a_one_column_design_is_numpys():
+    rng = np.random.default_rng(1)
+    M, y = rng.standard_normal((3001, 1)), rng.standard_normal(3001)
+    fit = tm.Fit(M)
+    assert np.array_equal(tm.gram(M), _numpy_gram(M))
+    assert np.array_equal(fit.coefficients(y), (fit.G_inv * np.einsum("ij,i->j", M, y)[None, :]).sum(axis=1))
+
+
+def test_signed_zeros_sum_as_numpy_sums_them():
+    M = np.array([[-0.0, 1.0], [-0.0, -1.0]] * 5)
+    C, R = fk.fit_rows(M, np.eye(2), np.ones((1, 10)), True)
+    rhs = np.einsum("ij,i->j", M, np.ones(10))
+    for got, want in ((fk.gram(M), _numpy_gram(M)), (C[0], (np.eye(2) * rhs[None, :]).sum(axis=1)),
+                      (R[0], 1.0 - (M * C[0][None, :]).sum(axis=1))):
+        assert np.array_equal(got, want) and np.array_equal(np.signbit(got), np.signbit(want))
+
+
+def test_a_long_window_shares_its_design_within_a_judge_and_gets_the_same_values(monkeypatch):
+    cfg = load(CONFIGS / "rig_ch4_pressure_tracking.yaml")
+    f = cfg.reference.frequency
+    rng = np.random.default_rng(5)
+    t = np.arange(40_000) * 1e-3  # more rows than the per-process cache keeps
+    e = np.sin(2 * np.pi * f * t) + 0.05 * np.sin(2 * np.pi * 23.0 * t) + 1e-3 * rng.standard_normal(t.size)
+    assert t.size > tm._DESIGN_MAX_ROWS
+    alone = [verdict.oscillation(t, e, cfg), verdict.oscillation(t, 2 * e, cfg), tm.fit_sinusoid(t, e, f)]
+    built = []
+    fit = tm.Fit
+
+    def counting(M, G=None):
+        if G is None:
+            built.append(M.shape)
+        return fit(M, G)
+
+    monkeypatch.setattr(tm, "Fit", counting)
+    with tm.designs_shared():
+        shared = [verdict.oscillation(t, e, cfg), verdict.oscillation(t, 2 * e, cfg), tm.fit_sinusoid(t, e, f),
+                  tm.fit_sinusoid(t, 3 * e, f)]
+    assert shared[:3] == alone  # bit for bit
+    assert built == [(t.size, 2 + 2 * verdict.HARMONICS)]  # one design, made once, for every fit
+    assert tm._SCOPE.get() is None  # nothing kept after the block
+
+
+def test_the_sinusoid_fit_is_the_fit_of_its_three_columns_alone():
+    """Its columns of the harmonic design and the block of its Gram matrix give what a design of
+    [sin(w t), cos(w t), 1] made in numpy gives, bit for bit."""
+    rng = np.random.default_rng(11)
+    t = 1.5 + np.arange(9000) * 1e-3
+    y = 3.0 * np.sin(2 * np.pi * 2.0 * t + 0.4) + 0.2 + 0.01 * rng.standard_normal(t.size)
+    w = 2.0 * np.pi * 2.0
+    M = np.column_stack([np.sin(w * t), np.cos(w * t), np.ones_like(t)])
+    G_inv = tm._invert(_numpy_gram(M))
+    a, b, c = (G_inv * np.einsum("ij,i->j", M, y)[None, :]).sum(axis=1)
+    assert tm.fit_sinusoid(t, y, 2.0) == (float(np.hypot(a, b)), float(np.arctan2(b, a)), float(c))
+
+
+def test_the_finiteness_check_is_numpys():
+    rng = np.random.default_rng(2)
+    for bad in (np.nan, np.inf, -np.inf, None):
+        v = rng.standard_normal(1001) * 1e307
+        if bad is not None:
+            v[rng.integers(v.size)] = bad
+        for x in (v, v[::3], v[:0], v[500:]):
+            assert verdict._finite(x) == bool(np.all(np.isfinite(x)))
+    assert verdict._finite(np.array([1e308, 1e308]))  # (a sum that overflows: every value is finite)
