@@ -20,6 +20,7 @@ the same.
 
 from __future__ import annotations
 
+import decimal
 import math
 from collections import Counter
 
@@ -213,8 +214,25 @@ def classify(text: str, sweep: bool) -> str:
         return "identical" if o.values is None and _same(o.value, h.value()) else \
             f"mismatch: value {o.value!r} ({type(o.value).__name__}) vs {h.value()!r} ({type(h.value()).__name__})"
     want = [h._convert_value(x) for x in h.sweep_iterator()]
-    return "identical" if o.values is not None and _same(list(o.values), want) else \
-        f"mismatch: sweep {o.values!r} vs {want!r}"
+    if o.values is not None and _same(list(o.values), want):
+        return "identical"
+    v = h.value()
+    if isinstance(v, RangeSweep) and o.values is not None and _same(list(o.values), _decimal_range(v)):
+        return "identical to Hydra's current range arithmetic"
+    return f"mismatch: sweep {o.values!r} vs {want!r}"
+
+
+def _decimal_range(r) -> list:
+    """A range's values as Hydra's current parser makes them (its ``FloatRange``): value i is
+    start + i step, each bound the decimal number it is written as; hydra-core 1.3 adds the
+    binary doubles (``range(0,1,0.1)``: 0.7000000000000001 where the current parser has 0.7)."""
+    if all(isinstance(x, int) for x in (r.start, r.stop, r.step)):
+        return list(range(r.start, r.stop, r.step))
+    start, stop, step = (decimal.Decimal(str(x)) for x in (r.start, r.stop, r.step))
+    out: list = []
+    while (start + step * len(out) < stop) if step > 0 else (start + step * len(out) > stop):
+        out.append(float(start + step * len(out)))
+    return out
 
 
 def tally(texts) -> dict[str, Counter]:

@@ -32,6 +32,7 @@ keys of free mappings (``plant.params``: the parameter names) and what a type sw
 from __future__ import annotations
 
 import copy
+import decimal
 import difflib
 import functools
 import math
@@ -104,9 +105,35 @@ def _hydra():
             return super().eval(func)
 
     base = create_functions()
+    base.functions["sort"] = _sorting_ranges(base.functions["sort"], RangeSweep)
     rec = Recording(definitions=base.definitions, functions=base.functions)
     rec.used = []
     return OverridesParser(functions=rec), rec, (ChoiceSweep, RangeSweep, IntervalSweep, Glob)
+
+
+def _sorting_ranges(hydra_sort: Callable, RangeSweep: type) -> Callable:
+    """Hydra's ``sort()``, except that a sorted ``range()`` holds the range's own values.
+
+    hydra-core 1.3 flips a range by moving its bounds one step, so a range whose last value
+    is not ``stop - step`` comes out shifted (``sort(range(0,5,2),reverse=true)`` gives 3, 1,
+    -1); Hydra's current parser (its test suite's ``sort:range:non_landing`` cases) gives
+    4, 2, 0.  A range is monotonic, so sorting it keeps it or reverses it: the reversed range
+    starts at its last value and stops one step beyond its first.  The signature is Hydra's
+    (the parser binds the arguments against the registered definition)."""
+
+    def sort(*args, sweep=None, list=None, reverse=False):  # noqa: A002 (Hydra's keyword names)
+        r = sweep if sweep is not None else args[0] if len(args) == 1 and list is None else None
+        if not isinstance(r, RangeSweep) or r.step == 0:
+            return hydra_sort(*args, sweep=sweep, list=list, reverse=reverse)
+        start, stop, step = _bounds(r)
+        n = sum(1 for _ in _steps(start, stop, step, MAX_SWEEP + 1))
+        if n == 0 or n > MAX_SWEEP or (step > 0) != bool(reverse):
+            return copy.copy(r)  # empty, refused as too long later, or already in the order asked
+        typed = (lambda x: x) if isinstance(start, int) else float  # (a float's repr is its decimal)
+        return RangeSweep(start=typed(start + step * (n - 1)), stop=typed(start - step), step=typed(-step),
+                          tags=set(r.tags), shuffle=r.shuffle)
+
+    return sort
 
 
 def _interpolated(v: Any) -> bool:
@@ -119,14 +146,35 @@ def _interpolated(v: Any) -> bool:
     return False
 
 
+def _bounds(r) -> tuple:
+    """A range's start, stop and step: ints when all three are ints, else each as the decimal
+    number it is written as (``0.1`` is one tenth, not the binary double nearest to it)."""
+    bounds = (r.start, r.stop, r.step)
+    if all(isinstance(x, int) for x in bounds):
+        return bounds
+    return tuple(decimal.Decimal(repr(float(x))) for x in bounds)
+
+
+def _steps(start, stop, step, cap: int):
+    """start, start + step, start + 2 step, ... while short of stop; at most ``cap`` of them."""
+    for i in range(cap):
+        current = start + step * i
+        if not (current < stop if step > 0 else current > stop):
+            return
+        yield current
+
+
 def _range_values(quoted: str, r) -> tuple:
-    """Hydra's range(start, stop[, step]) values (stop excluded; Hydra's own arithmetic)."""
+    """Hydra's range(start, stop[, step]) values: stop excluded, value i is start + i step in
+    decimal arithmetic (Hydra's current ``FloatRange``: ``range(0,1,0.1)`` holds 0.7, where
+    hydra-core 1.3's binary arithmetic gives 0.7000000000000001); ints for an int range."""
     if r.step == 0:
         raise OverrideError(f"override {quoted}: range() step must be non-zero")
+    start, stop, step = _bounds(r)
     n = max(0, math.ceil((r.stop - r.start) / r.step))
     if n > MAX_SWEEP:
         raise OverrideError(f"override {quoted}: range() gives {n} values (at most {MAX_SWEEP})")
-    values = tuple(r.range())
+    values = tuple(x if isinstance(x, int) else float(x) for x in _steps(start, stop, step, MAX_SWEEP + 1))
     if not values:
         raise OverrideError(f"override {quoted}: range() is empty ({r.start:g} to {r.stop:g} by {r.step:g})")
     return values
@@ -163,13 +211,13 @@ def parse(text: str, sweep: bool = False) -> Override:
     if "shuffle" in used:
         raise OverrideError(f"override {quoted}: shuffle() is not supported: its order is random, and a run "
                             "or a sweep must be the same every time (give the values in the order wanted)")
-    if "tag" in used:
-        raise OverrideError(f"override {quoted}: tag() is not supported: it labels a sweep for Hydra's "
-                            "sweeper plugins, which hydroservo has none of")
     path = tuple(key.split("."))
     if h.value_type is None:
         return Override(op, path, _MISSING, text)
     v = h.value()
+    if "tag" in used and getattr(v, "tags", True):  # (a tag() without tags is the sweep itself, as in Hydra)
+        raise OverrideError(f"override {quoted}: tag() is not supported: it labels a sweep for Hydra's "
+                            "sweeper plugins, which hydroservo has none of")
     if isinstance(v, Glob):
         raise OverrideError(f"override {quoted}: glob() selects Hydra config groups; hydroservo has none "
                             "(list the values: key=a,b,c)")
