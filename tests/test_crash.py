@@ -236,9 +236,10 @@ def test_a_real_signal_while_the_metrics_are_computed_is_held_and_the_run_kept(t
 
 
 def test_a_writer_killed_between_its_file_image_and_its_attributes_leaves_a_crashed_run(tmp_path):
-    """The streamed file is made from a skeleton image, then given the run's attributes; a
-    SIGKILL in between (here: the process ends itself there) must leave a run that reads
-    crashed, not one with no status (which read as unreadable)."""
+    """The streamed file is made from a skeleton image, then given the run's attributes, beside
+    ``run.h5``; a SIGKILL in between (here: the process ends itself there) must leave a run
+    that reads crashed (from its start sidecar), not one with no status (which read as
+    unreadable), nor a ``run.h5`` no reader opens."""
     runs = tmp_path / "runs"
     script = f"""
 import os
@@ -254,7 +255,7 @@ runner.execute(load_config({str(OPEN_LOOP_SINE)!r}, ["duration=30"]), Path({str(
                        timeout=120)
     assert p.returncode == 9, p.stderr
     (run,) = _visible_runs(runs)
-    assert (run / "run.h5").is_file() and not [p for p in os.listdir(run) if p.endswith(".tmp")]
+    assert not (run / "run.h5").exists() and [p for p in os.listdir(run) if p.endswith(".tmp")]
     info = storage.info(runs, run.name)
     assert info.attrs["status"] == "crashed" and int(info.attrs["ticks"]) == 0
     (entry,) = storage.list_runs(runs)

@@ -46,8 +46,8 @@ import os
 from pathlib import Path
 
 from hydrocli.storage import index
-from hydrocli.storage.folders import (atomic_write, delete, fallback_root, find, find_dir, fsync_path, left_open,
-                                      liveness, publish, resolve_root, run_dirs, stage, writer_alive)
+from hydrocli.storage.folders import (atomic_write, closable, delete, fallback_root, find, find_dir, fsync_path,
+                                      left_open, liveness, publish, resolve_root, run_dirs, stage, writer_alive)
 from hydrocli.storage.index import RunEntry, cached_entry, forget, read_meta, update_meta
 from hydrocli.storage.names import (CRASHED, FILENAME, INDEX, INDEX_FORMAT, LOCKNAME, META, RUNNING, START,
                                     STATUSES, StoreError, StoreUnwritable, os_reason, utc_now_iso)
@@ -123,10 +123,10 @@ def info(root: Path, run_id: str):
     start sidecar: running or crashed before its first rows were stored), its checksum
     verified; StoreError (one line) otherwise.  A run the index has not vouched for is first
     read with a deadline (``check_readable``); a crashed run whose file its dead writer left
-    marked open for writing is closed first (``close_crashed``), as ``list_runs`` does."""
+    open or saying ``running`` is closed first (``close_crashed``), as ``list_runs`` does."""
     path = find(root, run_id, started=True)
     vouched = cached_entry(path.parent) or _entries().check_readable(path.parent)
-    if liveness(path, vouched.status) == CRASHED and left_open(path) and _close(path.parent):
+    if liveness(path, vouched.status) == CRASHED and closable(path) and _close(path.parent):
         vouched = _entries().check_readable(path.parent)
     if vouched.status in ("unreadable", "damaged"):
         raise StoreError(f"{path}: {vouched.problem}")
@@ -142,22 +142,16 @@ def list_runs(root: Path, limit: int | None = None) -> list[RunEntry]:
     runs index, reading only the run files whose entry is missing or stale (h5py, in forked
     children with a deadline; loaded only then).  With ``limit`` only the newest ``limit``.
 
-    A crashed run whose file its dead writer left marked open for writing (``left_open``: 12
-    bytes read, no h5py) and that holds rows is closed first (``close_crashed``: h5py loaded
-    only then), so any HDF5 reader opens it; its entry is then read again."""
+    A crashed run whose file its dead writer left open (in SWMR mode) or still saying
+    ``running`` (``closable``: 12 bytes read, no h5py) is closed and marked crashed first
+    (``close_crashed``: h5py loaded only then), so any HDF5 reader opens it; its entry is then
+    read again."""
     out = index.list_runs(root, limit, read=_read_entries)
-    dead = [e for e in out if e.status == CRASHED and _rows(e) and e.path is not None and left_open(e.path)
+    dead = [e for e in out if e.status == CRASHED and e.path is not None and closable(e.path)
             and os.access(e.path.parent, os.W_OK)]  # (a folder it cannot write: read with SWMR, as it is)
     if dead and any([_close(e.path.parent) for e in dead]):
         out = index.list_runs(root, limit, read=_read_entries)
     return out
-
-
-def _rows(e: RunEntry) -> bool:
-    try:
-        return int(e.attrs.get("ticks", 0)) > 0
-    except (TypeError, ValueError):
-        return False
 
 
 def _close(run_dir: Path) -> bool:

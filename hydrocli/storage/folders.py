@@ -1,5 +1,5 @@
 """Run folders on disk: where runs are, staging and publishing, the writer's lock, and the
-one way a file is written whole (``atomic_write``).
+one way a file is written whole (``staged``, ``atomic_write``).
 
 Standard library only (``hydroservo list``, ``rm``, ``tag``, ``note`` use it without numpy).
 
@@ -12,12 +12,14 @@ tells a live writer from a dead one (``writer_alive``, ``liveness``).
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import os
 import shutil
 import tempfile
 import time
 from pathlib import Path
+from typing import Iterator
 
 from hydrocli.storage.names import (CRASHED, FILENAME, LOCKNAME, MAX_ID, NOT_RUNS, PARTIAL, RUNNING, START,
                                     StoreError, StoreUnwritable, new_run_id, os_reason, short)
@@ -58,24 +60,25 @@ def commit(tmp: Path, path: Path, durable: bool) -> None:
         fsync_path(Path(path).parent)
 
 
-def atomic_write(path: Path, data: str | bytes, durable: bool = True) -> None:
-    """Write ``data`` (text as UTF-8) to ``path`` so that it appears whole or not at all: into
-    a temporary file beside it (``.<name>.<pid>.<random>.tmp``, so concurrent writers never
-    share one; its mode, like any new file's, is 0o666 less the umask), then ``commit``.
-    Raises OSError (the temporary file removed)."""
+@contextlib.contextmanager
+def staged(path: Path, durable: bool = True) -> Iterator[Path]:
+    """A new empty temporary file beside ``path`` for the block to fill
+    (``.<name>.<pid>.<random>.tmp``, so concurrent writers never share one; its mode, like any
+    new file's, is 0o666 less the umask), renamed over ``path`` when the block ends
+    (``commit``; ``durable``: fsynced) and removed if the block raises, so ``path`` holds the
+    whole new file or what it held before.  ``temporaries`` finds one a killed process left."""
     path = Path(path)
     for _ in range(100):
         tmp = path.with_name(f".{path.name}.{os.getpid()}.{os.urandom(4).hex()}.tmp")
         try:
-            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+            os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
             break
         except FileExistsError:
             continue
     else:
         raise FileExistsError(errno.EEXIST, f"{path}: no free temporary name beside it")
     try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data.encode("utf-8") if isinstance(data, str) else data)
+        yield tmp
         commit(tmp, path, durable)
     except BaseException:
         try:
@@ -85,8 +88,15 @@ def atomic_write(path: Path, data: str | bytes, durable: bool = True) -> None:
         raise
 
 
+def atomic_write(path: Path, data: str | bytes, durable: bool = True) -> None:
+    """Write ``data`` (text as UTF-8) to ``path`` so that it appears whole or not at all
+    (``staged``).  Raises OSError (the temporary file removed)."""
+    with staged(path, durable) as tmp, open(tmp, "wb") as fh:
+        fh.write(data.encode("utf-8") if isinstance(data, str) else data)
+
+
 def temporaries(folder: Path, name: str) -> list[Path]:
-    """The temporary files ``atomic_write`` may have left for ``folder/name`` (a process killed
+    """The temporary files ``staged`` (``atomic_write``) may have left for ``folder/name`` (a process killed
     between its write and its rename)."""
     try:
         return [p for p in Path(folder).iterdir() if p.name.startswith("." + name + ".") and p.name.endswith(".tmp")]
@@ -329,14 +339,13 @@ def writer_alive(run_dir: Path) -> bool:
 _HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
 
 
-def left_open(path: Path) -> bool:
-    """True if the HDF5 file at ``path`` is still marked open for writing: the file-consistency
-    flags of its superblock (version 2 or 3: the byte after the signature, version and the
-    sizes of offsets and lengths) are set, as a writer that died in SWMR mode leaves them.
-    h5py, xarray and MATLAB refuse such a file ("file is already open for write").  Reads 12
-    bytes at each place a superblock may start (0, 512, 1024, ...: after a user block);
-    False for anything else (no file, not HDF5, a version 0/1 superblock, which keeps no
-    such flags)."""
+def open_flags(path: Path) -> int:
+    """The file-consistency flags of the superblock of the HDF5 file at ``path`` (version 2 or
+    3: the byte after the signature, version and the sizes of offsets and lengths): 0 for a
+    closed file; ``WRITE_ACCESS`` while a writer has it open (and after it died), with
+    ``SWMR_WRITE_ACCESS`` in SWMR mode.  Reads 12 bytes at each place a superblock may start
+    (0, 512, 1024, ...: after a user block); 0 for anything else (no file, not HDF5, a
+    version 0/1 superblock, which keeps no such flags)."""
     try:
         with open(path, "rb") as fh:
             size = os.fstat(fh.fileno()).st_size
@@ -345,11 +354,34 @@ def left_open(path: Path) -> bool:
                 fh.seek(at)
                 head = fh.read(12)
                 if head[:8] == _HDF5_SIGNATURE:
-                    return head[8] in (2, 3) and head[11] != 0
+                    return head[11] if head[8] in (2, 3) else 0
                 at = 512 if at == 0 else 2 * at
     except OSError:
-        return False
-    return False
+        return 0
+    return 0
+
+
+#: ``open_flags``: the file is open for writing; in SWMR mode (HDF5's H5F_SUPER_* status flags)
+WRITE_ACCESS, SWMR_WRITE_ACCESS = 0x01, 0x04
+
+
+def left_open(path: Path) -> bool:
+    """True if the HDF5 file at ``path`` is still marked open for writing (``open_flags``), as
+    a writer that died in SWMR mode leaves it: h5py, xarray and MATLAB refuse such a file
+    ("file is already open for write")."""
+    return open_flags(path) != 0
+
+
+def closable(path: Path) -> bool:
+    """Is the run file at ``path``, whose writer is gone, one ``repair.close_crashed`` closes
+    and marks crashed?  One its writer left in SWMR mode, or a closed one (made, or streamed
+    and closed for the final file) with the start sidecar still beside it, which the writer
+    removes only once its final file is in place.  (Not a file marked open without SWMR: an
+    older writer killed while it switched to SWMR left those, which HDF5 opens no way at all.)"""
+    flags = open_flags(path)
+    if flags:
+        return bool(flags & SWMR_WRITE_ACCESS)
+    return Path(path).is_file() and (Path(path).parent / START).is_file()
 
 
 def liveness(path: Path, stored_status: str) -> str:

@@ -31,7 +31,6 @@ import h5py
 import numpy as np
 
 from hydrocli.storage import lowlevel
-from hydrocli.storage.folders import atomic_write, commit
 
 #: the file image and the splice are used (needs the low-level path and the core driver's image)
 FAST = lowlevel.FAST and hasattr(h5py.h5f.FileID, "get_file_image")
@@ -98,27 +97,19 @@ def _skeleton(key: tuple, build: Callable, libver: str | None, values: dict, spl
     return sk
 
 
-def stream_file(path: Path, key: tuple, build: Callable, values: dict[str, float], durable: bool) -> dict:
-    """Create the file ``path`` (HDF5's latest format, for SWMR) holding what ``build(f,
-    early)`` makes, whole or not at all (``folders.atomic_write``; ``durable``: fsynced).
+def stream_file(path: Path, key: tuple, build: Callable, values: dict[str, float]) -> dict:
+    """Write into the new empty file ``path`` (the caller's ``folders.staged``: it appears whole
+    or not at all) what ``build(f, early)`` makes, in HDF5's latest format (for SWMR).
     ``values`` are the (plant parameter) values the caller's build writes; returns the values
     the new file holds, those of the run that made the skeleton (the caller writes those of
     its run that differ)."""
     if FAST:
         sk = _skeleton(key, build, "latest", values, None)
-        atomic_write(path, sk.image, durable=durable)
+        with open(path, "wb") as fh:
+            fh.write(sk.image)
         return sk.values
-    tmp = path.with_name("." + path.name + ".plain.tmp")
-    try:
-        with h5py.File(tmp, "w", libver="latest") as f:
-            build(f, False)
-        commit(tmp, path, durable)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    with h5py.File(path, "w", libver="latest") as f:
+        build(f, False)
     return dict(values)
 
 

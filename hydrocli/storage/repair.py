@@ -1,13 +1,17 @@
-"""Closing the file of a crashed run, so any HDF5 reader opens it.
+"""Closing the file of a crashed run, so any HDF5 reader opens it and it says ``crashed``.
 
 A writer killed in SWMR mode (SIGKILL, a power cut, an out-of-memory kill) leaves its
 ``run.h5`` marked open for writing (the superblock's file-consistency flags stay set:
 ``folders.left_open``).  hydroservo reads such a file with ``swmr=True``; plain h5py, xarray
-and MATLAB refuse it ("file is already open for write ... h5clear").  ``close_crashed``
-rewrites it through HDF5's public API only: the crashed file is opened for reading (SWMR),
-its contents are copied into a new file in HDF5's default (1.8-readable) format beside it,
-and that file is renamed over ``run.h5`` (fsynced first, the folder after), as the writer's
-final file is.  What the new file holds:
+and MATLAB refuse it ("file is already open for write ... h5clear").  A writer killed just
+after it renamed its new file into place, or while it wrote its final file, leaves a closed
+``run.h5`` that still says ``running``, with the start sidecar beside it (``folders.closable``
+tells both kinds).  ``close_crashed`` rewrites either through HDF5's public API only: the file
+is opened for reading (SWMR if need be), its contents are copied into a new file in HDF5's
+default (1.8-readable) format beside it, and that file is renamed over ``run.h5`` (fsynced
+first, the folder after: ``folders.staged``), as the writer's final file is; the start
+sidecar, an unfinished final file (``run.h5.partial``) and the writer's temporary files go.
+What the new file holds:
 
 - every row stored before the crash, in every signal (a row is in every signal: a block
   flushed to some signals only is left out, as readers leave it out), chunk for chunk as
@@ -18,12 +22,15 @@ final file is.  What the new file holds:
   closed, ``ticks`` the rows kept, and ``signals_sha256`` over the signals as readers
   recompute it (``readers.signals_checksum``); ``status`` written last.
 
+A writer killed before its ``run.h5`` was in place leaves only the start sidecar (and perhaps
+a temporary file), which ``list`` and ``show`` read: there is no run file to open.
+
 It runs only for a run whose writer is dead and never beside a live one: it takes the run's
 lock (``folders.take_lock``, non-blocking), which a live writer holds for as long as it
 lives, and a second ``list`` that repairs at the same moment holds while it works; it then
-reads the file again and does nothing unless the file still says ``running`` and is still
-marked open.  So it is idempotent, and a file it leaves half-written is only its temporary
-file (``.run.h5.<pid>.<hex>.tmp``), never ``run.h5``.
+reads the file again and does nothing unless it still says ``running``.  So it is
+idempotent, and a file it leaves half-written is only its temporary file
+(``.run.h5.<pid>.<hex>.tmp``), never ``run.h5``.
 """
 
 from __future__ import annotations
@@ -35,9 +42,9 @@ from pathlib import Path
 
 import h5py
 
-from hydrocli.storage.folders import REPAIR, commit, left_open, release_lock, take_lock
+from hydrocli.storage.folders import REPAIR, closable, release_lock, staged, take_lock, temporaries
 from hydrocli.storage.lowlevel import copy_chunks, copy_object, put_attrs, set_time_scale
-from hydrocli.storage.names import CRASHED, FILENAME, RUNNING, START, utc_now_iso
+from hydrocli.storage.names import CRASHED, FILENAME, PARTIAL, RUNNING, START, utc_now_iso
 from hydrocli.storage.readers import open_read, signals_checksum
 
 #: attributes of a dimension scale and of the datasets it is attached to: HDF5's dimension
@@ -46,15 +53,14 @@ _SCALE_ATTRS = frozenset({"CLASS", "NAME", "REFERENCE_LIST", "DIMENSION_LIST"})
 
 
 def close_crashed(run_dir: Path) -> bool:
-    """Rewrite the crashed run file of ``run_dir`` as a closed file (see the module
-    docstring).  True if it did; False if there was nothing to do (no file, not marked open,
-    no longer ``running``), if its writer (or another repair) holds the lock, or if the file
-    cannot be read with SWMR (a writer killed before its file went into SWMR mode: it holds
-    no rows; the start sidecar tells the run).  OSError if the new file cannot be written
-    (``run.h5`` is left as it was)."""
+    """Rewrite the crashed run file of ``run_dir`` as a closed file that says ``crashed`` (see
+    the module docstring).  True if it did; False if there was nothing to do (no file, not
+    ``closable``, no longer ``running``), if its writer (or another repair) holds the lock, or
+    if the file cannot be read.  OSError if the new file cannot be written (``run.h5`` is left
+    as it was)."""
     run_dir = Path(run_dir)
     path = run_dir / FILENAME
-    if not left_open(path):
+    if not closable(path):
         return False
     try:
         lock = take_lock(run_dir, socket.gethostname(), REPAIR)
@@ -63,7 +69,7 @@ def close_crashed(run_dir: Path) -> bool:
             return False  # a live writer, or another repair at work
         raise
     try:
-        if not left_open(path):  # (repaired meanwhile by the one that held the lock)
+        if not closable(path):  # (repaired meanwhile by the one that held the lock)
             return False
         try:
             src = open_read(path)
@@ -72,14 +78,10 @@ def close_crashed(run_dir: Path) -> bool:
         with src:
             if _text(src.attrs.get("status")) != RUNNING:
                 return False
-            tmp = _temporary(run_dir)
-            try:
+            with staged(path, durable=True) as tmp:  # (renamed over the file src still reads: POSIX)
                 _copy(src, tmp)
-            except BaseException:
-                _unlink(tmp)
-                raise
-        commit(tmp, path, durable=True)
-        _unlink(run_dir / START)  # (the file says it all now, as a final file does)
+        for left in (run_dir / START, run_dir / PARTIAL, *temporaries(run_dir, FILENAME)):
+            _unlink(left)  # (the file says it all now, as a final file does)
         return True
     finally:
         release_lock(run_dir, lock, remove=True)
@@ -136,15 +138,6 @@ def _text(v) -> str:
     if isinstance(v, bytes):
         return v.decode("utf-8", "replace")
     return "" if v is None else str(v)
-
-
-def _temporary(run_dir: Path) -> Path:
-    """A fresh temporary name beside ``run.h5`` (``folders.temporaries`` finds those left)."""
-    for _ in range(100):
-        tmp = run_dir / f".{FILENAME}.{os.getpid()}.{os.urandom(4).hex()}.tmp"
-        if not tmp.exists():
-            return tmp
-    raise FileExistsError(errno.EEXIST, f"{run_dir}: no free temporary name beside {FILENAME}")
 
 
 def _unlink(path: Path) -> None:

@@ -19,8 +19,9 @@ file is in place) is written; ``run.h5`` is created (a rig: before the first tic
 simulation: lazily, at its first hand-over before the run's end, so a short simulation
 whose rows come in one hand-over at its end never has one and writes only its final file)
 with every dataset empty, chunked (4096 samples) and resizable (plain for a run within the
-metrics window, gzip + shuffle beyond), and ``status = running``; then it is switched to
-SWMR mode, and each block of rows the engine hands over is appended and flushed (at most
+metrics window, gzip + shuffle beyond), and ``status = running``, beside it, then renamed into
+place and opened in SWMR mode (so whenever the writer dies, every HDF5 reader opens what it
+leaves once ``list`` or ``show`` has closed it: hydrocli.storage.repair), and each block of rows the engine hands over is appended and flushed (at most
 every 50 ms of wall time; a rig's file is fsynced at most once a second), so a reader
 (``hydroservo watch``, ``show``, ``plot``) can open it live with ``swmr=True``.  At the end
 the file is rebuilt as ``run.h5.partial`` in the default (HDF5 1.8-readable) format: a run
@@ -50,7 +51,7 @@ import numpy as np
 from hydrocli import __version__
 from hydrocli.model import signals as _signals
 from hydrocli.storage import image
-from hydrocli.storage.folders import commit, fsync_path, release_lock, take_lock, temporaries
+from hydrocli.storage.folders import commit, fsync_path, release_lock, staged, take_lock, temporaries
 from hydrocli.storage.lowlevel import (CHUNK, append_columns, copy_chunks, copy_object, new_dataset, open_dataset,
                                        put_attrs, put_changed, read_span, set_time_scale, write_whole)
 from hydrocli.storage.names import FILENAME, PARTIAL, RUNNING, START
@@ -234,6 +235,20 @@ def _columns(rows) -> np.ndarray:
     return out
 
 
+def _open_swmr_write(path: Path) -> h5py.File:
+    """The run file at ``path`` opened for writing in SWMR mode from the start (HDF5's
+    ``H5F_ACC_SWMR_WRITE``; h5py's ``swmr_mode = True`` switches a file already open for
+    writing, and a process killed between the two leaves a file no reader opens), in HDF5's
+    latest format, with a chunk cache of two chunks per dataset: the writer appends whole
+    chunks and never reads back, and HDF5's default (8 MiB per dataset) would hold 8 MiB x
+    n_signals."""
+    fapl = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
+    fapl.set_libver_bounds(h5py.h5f.LIBVER_LATEST, h5py.h5f.LIBVER_LATEST)
+    mdc, slots, _, w0 = fapl.get_cache()
+    fapl.set_cache(mdc, slots, 2 * CHUNK * 8, w0)
+    return h5py.File(h5py.h5f.open(os.fsencode(path), h5py.h5f.ACC_RDWR | h5py.h5f.ACC_SWMR_WRITE, fapl=fapl))
+
+
 class RunWriter:
     """``run.h5`` of a run in progress: created whole but empty, appended block by block in
     SWMR mode, rebuilt and renamed at ``finish`` (see the module docstring).  Not thread-safe:
@@ -287,23 +302,23 @@ class RunWriter:
         check_room(self.dir, 0, 4096 * (len(self.specs) + 8))
         # the objects every run of this kind has (signals described, t their scale, the plant
         # parameters named) come from a skeleton file made once per process; the run adds its
-        # own attributes and parameter values
+        # own attributes and parameter values.  The file is made whole beside run.h5, renamed
+        # into place closed, and opened straight in SWMR mode: whenever the process dies there
+        # is no run.h5 yet, a closed one, or one in SWMR mode, and every reader opens each of
+        # them (``repair`` closes the last, as it marks the other two crashed)
         key = ("stream", self.specs, _pp_key(self.plant_params), self.compress)
-        held = image.stream_file(self.path, key, self._skeleton,
-                                 {k: float(v) for k, (v, _) in (self.plant_params or {}).items()}, self.durable)
-        # a chunk cache of two chunks per dataset: the writer appends whole chunks and never
-        # reads back, and HDF5's default (8 MiB per dataset) would hold 8 MiB x n_signals
-        f = h5py.File(self.path, "r+", libver="latest", rdcc_nbytes=2 * CHUNK * 8)
-        self.f = f
-        _set_attrs(f, {**self.attrs, "writer_pid": os.getpid(), "writer_host": socket.gethostname()})
-        put_attrs(f.id, {"status": RUNNING, "reason": ""}, replace=True)
+        with staged(self.path, self.durable) as tmp:
+            held = image.stream_file(tmp, key, self._skeleton,
+                                     {k: float(v) for k, (v, _) in (self.plant_params or {}).items()})
+            with h5py.File(tmp, "r+", libver="latest") as f:
+                _set_attrs(f, {**self.attrs, "writer_pid": os.getpid(), "writer_host": socket.gethostname()})
+                put_attrs(f.id, {"status": RUNNING, "reason": ""}, replace=True)
+                _sampling_interval(f, self.attrs)
+                _parameter_values(f, self.plant_params, held)
+        # SWMR: every dataset and attribute exists; from here on only resize + write
+        self.f = f = _open_swmr_write(self.path)
         gid = f["signals"].id
         self._ids = [open_dataset(gid, name) for name, _, _ in self.specs]
-        _sampling_interval(f, self.attrs)
-        _parameter_values(f, self.plant_params, held)
-        # SWMR: every dataset and attribute exists before this line; from here on only resize + write
-        f.swmr_mode = True
-        f.flush()
         self.made = True
         self._synced = self._flushed = time.monotonic()
         self._unflushed = 0
