@@ -9,6 +9,7 @@ and any lower layer, never a higher one.
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "hydrocli"
@@ -42,6 +43,7 @@ DEFERRED = {
 }
 
 
+@functools.cache
 def _modules() -> dict[str, Path]:
     out = {}
     for f in PACKAGE.rglob("*.py"):
@@ -51,6 +53,7 @@ def _modules() -> dict[str, Path]:
     return out
 
 
+@functools.cache  # (read once for all the tests below; none changes what it returns)
 def _graph():
     mods = _modules()
 

@@ -17,7 +17,6 @@ the override text and what Hydra's tests expect of it.  Each goes through
 from __future__ import annotations
 
 import json
-import math
 from collections import Counter
 from pathlib import Path
 
@@ -26,6 +25,7 @@ import pytest
 from hydrocli.config import ConfigError
 from hydrocli.config import overrides as ov
 from hydrocli.sweep import grammar
+from test_override_grammar import _same as same  # equal, and of the same type all the way down
 
 DATA = json.loads((Path(__file__).parent / "hydra_override_cases.json").read_text(encoding="utf-8"))
 CASES = DATA["cases"]
@@ -39,19 +39,6 @@ def decode(v):
             return float(v["float"])
         return {decode(k): decode(x) for k, x in v["dict"]}
     return v
-
-
-def same(a, b) -> bool:
-    """Equal and of the same type all the way down (1 is not 1.0 nor True; nan is nan)."""
-    if type(a) is not type(b):
-        return False
-    if isinstance(a, float):
-        return a == b or (math.isnan(a) and math.isnan(b))
-    if isinstance(a, (list, tuple)):
-        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
-    if isinstance(a, dict):
-        return len(a) == len(b) and all(any(same(k, j) and same(a[k], b[j]) for j in b) for k in a)
-    return a == b
 
 
 def refusal(mode: str, text: str) -> str | None:

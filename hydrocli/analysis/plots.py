@@ -425,6 +425,20 @@ def _legend(fig, ax) -> None:
                    ncols=2 if len(handles) <= 4 else 3, frameon=False)
 
 
+def _one_axes(spec: FigureSpec, runs: list[Run]):
+    """(figure, its one axes, the runs' legend names) of a one-axes figure of ``spec``."""
+    fig, (ax,) = new_figure(spec.title, runs)
+    return fig, ax, legend_names(runs)
+
+
+def _time_labels(fig, ax, ylabel: str) -> Figure:
+    """A one-axes time figure finished: time on x, ``ylabel`` (with its unit) on y, the legend."""
+    ax.set_xlabel("time $t$ [s]")
+    ax.set_ylabel(ylabel)
+    _legend(fig, ax)
+    return fig
+
+
 def _layout(fig) -> None:
     """Fixed margins from what the figure holds (title lines, legend rows, stacked panels):
     constrained layout measures every text on each save and costs more than the lines do."""
@@ -536,8 +550,7 @@ def _time_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
 def _u_terms_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
     """The terms of u (eq. 3.60), their sum (the unclipped law) and the command u as applied
     (clipped to the command limit), one axes (thesis Fig. 4.6)."""
-    fig, (ax,) = new_figure(spec.title, runs)
-    names = legend_names(runs)
+    fig, ax, names = _one_axes(spec, runs)
     for i, run in enumerate(runs):
         t = run.read("t")
         ls = LINE_STYLES[i % len(LINE_STYLES)]
@@ -555,17 +568,13 @@ def _u_terms_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
             _line(ax, t, run.read("command"), color="black", linestyle=(0, (3, 2)), linewidth=0.9,
                   label=r"$u$ applied (clipped)" + suffix, zorder=2.5)
         ax.set_xlim(float(t[0]), float(t[-1]))
-    ax.set_xlabel("time $t$ [s]")
-    ax.set_ylabel(f"{spec.ylabel} [V]")
-    _legend(fig, ax)
-    return fig
+    return _time_labels(fig, ax, f"{spec.ylabel} [V]")
 
 
 def _gamma_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
     """gamma_hat histories with the plant's own gamma = Cv/Ch and the projection bounds."""
 
-    fig, (ax,) = new_figure(spec.title, runs)
-    names = legend_names(runs)
+    fig, ax, names = _one_axes(spec, runs)
     shown, k = scale(_unit(runs, spec.signals[0][0]),
                      _magnitude([[r.params.gamma for r in runs]] + [run.read(sig, True) for run in runs
                                                                      for sig, _ in spec.signals if sig in run]))
@@ -598,17 +607,13 @@ def _gamma_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
             ax.plot([], [], color="0.5", linewidth=0.8, linestyle=(0, (4, 2)),
                     label="projection bound" + ("s " if len(off) > 1 else " ")
                     + " and ".join(f"{b:.3g}" for b in off) + " (off scale)")
-    ax.set_xlabel("time $t$ [s]")
-    ax.set_ylabel(f"{spec.ylabel} [{shown}]")
-    _legend(fig, ax)
-    return fig
+    return _time_labels(fig, ax, f"{spec.ylabel} [{shown}]")
 
 
 def _friction_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
     """Estimated friction against velocity, lighter, and the model curve, darker (thesis Fig. 2.5)."""
-    fig, (ax,) = new_figure(spec.title, runs)
+    fig, ax, names = _one_axes(spec, runs)
     multi_run = len(runs) > 1
-    names = legend_names(runs)
     v_max = 0.0
     data = []
     for run in runs:

@@ -144,23 +144,20 @@ def _type(tp: Any) -> str:
     return getattr(tp, "__name__", str(tp))
 
 
+#: how the reference writes each constraint a field's metadata may hold (the first that fits)
+_BOUNDS = ((at.Gt, lambda m: f"> {_num(m.gt)}"), (at.Ge, lambda m: f"≥ {_num(m.ge)}"),
+           (at.Lt, lambda m: f"< {_num(m.lt)}"), (at.Le, lambda m: f"≤ {_num(m.le)}"),
+           (at.MinLen, lambda m: f"length ≥ {m.min_length}"), (at.MaxLen, lambda m: f"length ≤ {m.max_length}"))
+
+
 def _bounds(field) -> str:
     out = []
     for m in field.metadata:
-        if isinstance(m, at.Gt):
-            out.append(f"> {_num(m.gt)}")
-        elif isinstance(m, at.Ge):
-            out.append(f"≥ {_num(m.ge)}")
-        elif isinstance(m, at.Lt):
-            out.append(f"< {_num(m.lt)}")
-        elif isinstance(m, at.Le):
-            out.append(f"≤ {_num(m.le)}")
-        elif isinstance(m, at.MinLen):
-            out.append(f"length ≥ {m.min_length}")
-        elif isinstance(m, at.MaxLen):
-            out.append(f"length ≤ {m.max_length}")
-        elif getattr(m, "pattern", None):
-            out.append(f"matching `{m.pattern}`")
+        text = next((write(m) for kind, write in _BOUNDS if isinstance(m, kind)), None)
+        if text is None and getattr(m, "pattern", None):
+            text = f"matching `{m.pattern}`"
+        if text is not None:
+            out.append(text)
     return ", ".join(out)
 
 
