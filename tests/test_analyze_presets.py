@@ -26,7 +26,15 @@ def test_the_closed_loop_presets_are_all_there():
     assert len(CLOSED_LOOP) == 16
 
 
-@pytest.mark.parametrize("preset", CLOSED_LOOP, ids=lambda p: p.stem)
+def _tier(preset):
+    """The force-tracking presets find their operating point by relaxing the loop, some 20 000
+    ticks of the controller stepped in Python (about 1 s each): they run in the full suite; the
+    fast tier keeps the others, and the CLI test below linearises a force preset in it too."""
+    force = load_config(preset).reference.quantity == "force"
+    return pytest.param(preset, marks=pytest.mark.slow) if force else preset
+
+
+@pytest.mark.parametrize("preset", [_tier(p) for p in CLOSED_LOOP], ids=lambda p: p.stem)
 def test_analyze_finds_the_operating_point_of_every_closed_loop_preset(preset):
     cfg = load_config(preset)
     p = stability.analyze(cfg)
@@ -69,6 +77,7 @@ def test_the_daq_preset_is_linearised_on_its_model_and_the_cli_exits_0():
     assert any("gamma_hat on its projection bound gamma_min" in n for n in doc["linearised_with"])
 
 
+@pytest.mark.slow  # the search steps the loop in Python until it gives up (about 1.4 s)
 def test_no_operating_point_names_the_state_that_runs_away():
     # a spring-less piston under a constant valve command: the flow moves it for ever
     cfg = load_config(CONFIGS / "reduced_open_loop.yaml", ["plant.params.k=0", "reference.kind=constant",

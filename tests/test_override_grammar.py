@@ -21,6 +21,7 @@ the same.
 from __future__ import annotations
 
 import decimal
+import functools
 import math
 from collections import Counter
 
@@ -150,6 +151,7 @@ def _same(a, b) -> bool:
     return a == b
 
 
+@functools.lru_cache(maxsize=None)  # (the same corpus texts are read by three tests)
 def _hydra(text):
     try:
         return HYDRA.parse_override(text)
@@ -282,6 +284,7 @@ def test_what_the_brief_names():
 ALPHABET = "ab1.0e_-+~=,:()[]{}'\"\\ $@/"
 
 
+@pytest.mark.slow  # a fuzz: 600 texts through both parsers
 @settings(max_examples=600, deadline=None, derandomize=True, database=None)
 @given(st.text(alphabet=ALPHABET, max_size=14), st.sampled_from(["", "a=", "+a.b=", "~a=", "a=choice(", "a=["]))
 def test_fuzz_never_mismatches(tail, head):

@@ -19,7 +19,8 @@ from conftest import ROOT
 from hydrocli import storage
 from hydrocli.storage import folders, repair
 
-pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals and flock")
+pytestmark = [pytest.mark.slow,  # every crash is a real writer process that SIGKILLs itself
+              pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals and flock")]
 
 RUN_ID = "20260101T000000000Z_fake_crash"
 SPECS = [("t", "s", "time"), ("position", "m", "piston position"), ("force", "N", "piston force")]
