@@ -1,4 +1,5 @@
-"""One way a file is written whole: ``atomic_write`` (a temporary file beside it, then a rename).
+"""One way a file is written whole: ``staged`` and ``atomic_write`` (a temporary file beside it,
+then a rename).
 
 Standard library only; the store (hydrocli.storage.folders) and the kernel cache's generated
 modules (hydrocli.core.kernels) both write through it.
@@ -6,9 +7,11 @@ modules (hydrocli.core.kernels) both write through it.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import os
 from pathlib import Path
+from typing import Iterator
 
 
 def fsync_path(path: Path) -> None:
@@ -39,24 +42,25 @@ def commit(tmp: Path, path: Path, durable: bool) -> None:
         fsync_path(Path(path).parent)
 
 
-def atomic_write(path: Path, data: str | bytes, durable: bool = True) -> None:
-    """Write ``data`` (text as UTF-8) to ``path`` so that it appears whole or not at all: into
-    a temporary file beside it (``.<name>.<pid>.<random>.tmp``, so concurrent writers never
-    share one; its mode, like any new file's, is 0o666 less the umask), then ``commit``.
-    Raises OSError (the temporary file removed)."""
+@contextlib.contextmanager
+def staged(path: Path, durable: bool = True) -> Iterator[Path]:
+    """A new empty temporary file beside ``path`` for the block to fill
+    (``.<name>.<pid>.<random>.tmp``, so concurrent writers never share one; its mode, like any
+    new file's, is 0o666 less the umask), renamed over ``path`` when the block ends
+    (``commit``; ``durable``: fsynced) and removed if the block raises, so ``path`` holds the
+    whole new file or what it held before."""
     path = Path(path)
     for _ in range(100):
         tmp = path.with_name(f".{path.name}.{os.getpid()}.{os.urandom(4).hex()}.tmp")
         try:
-            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+            os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
             break
         except FileExistsError:
             continue
     else:
         raise FileExistsError(errno.EEXIST, f"{path}: no free temporary name beside it")
     try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data.encode("utf-8") if isinstance(data, str) else data)
+        yield tmp
         commit(tmp, path, durable)
     except BaseException:
         try:
@@ -64,3 +68,10 @@ def atomic_write(path: Path, data: str | bytes, durable: bool = True) -> None:
         except OSError:
             pass
         raise
+
+
+def atomic_write(path: Path, data: str | bytes, durable: bool = True) -> None:
+    """Write ``data`` (text as UTF-8) to ``path`` so that it appears whole or not at all
+    (``staged``).  Raises OSError (the temporary file removed)."""
+    with staged(path, durable) as tmp, open(tmp, "wb") as fh:
+        fh.write(data.encode("utf-8") if isinstance(data, str) else data)
