@@ -45,6 +45,13 @@ class Outcome:
     loop_cpu_s: float = 0.0
     #: the plant parameters stored (name -> value, SI), as /plant_params holds them
     params: dict | None = None
+    #: the rows by signal of a run held in memory (``runner.execute(keep=...)``), else None
+    signals: dict | None = None
+
+    @property
+    def stored(self) -> bool:
+        """False for a run held in memory that its keep policy did not store (``path`` is None)."""
+        return self.path is not None
 
 
 def settle(res: LoopResult, sink: storage.FileSink, guard: Guard, stored_instead: str) -> tuple[str, str, str, str]:
@@ -96,7 +103,8 @@ def store_run(writer: storage.RunWriter, attrs: dict, j: Judgement, res: LoopRes
 
     storage_failed = ""
     try:
-        path = writer.finish(attrs, mets, last_word)
+        path = writer.finish(attrs, mets, last_word)  # (a deferred run: None when not kept)
+        stored_instead = stored_instead or getattr(writer, "stored_instead", "")
     except OSError as exc:
         first = f"{writer.dir}: {storage.os_reason(exc)}"
         path, why = _finish_elsewhere(writer, attrs, mets, last_word)
@@ -111,12 +119,13 @@ def store_run(writer: storage.RunWriter, attrs: dict, j: Judgement, res: LoopRes
     late_signal = guard.take() or ""
     status, reason = final["status"], final["reason"]
     verdict = j.verdict
-    return Outcome(path.parent.name, path, status, reason, mets, res, j.stability, j.window_note,
+    return Outcome(path.parent.name if path is not None else "", path, status, reason, mets, res, j.stability, j.window_note,
                    verdict.verdict if verdict is not None else "unknown",
                    verdict.reason if verdict is not None else j.stability,
                    stored_instead=stored_instead, storage_failed=storage_failed, late_signal=late_signal,
                    attrs={**attrs, "status": status, "reason": reason, "signals_sha256": writer.signals_sha256},
-                   loop_cpu_s=loop_cpu, params={k: float(v) for k, (v, _) in writer.plant_params.items()})
+                   loop_cpu_s=loop_cpu, params={k: float(v) for k, (v, _) in writer.plant_params.items()},
+                   signals=getattr(writer, "signals", None))
 
 
 def _finish_elsewhere(writer: storage.RunWriter, attrs, mets, last_word) -> tuple[Path, str | None]:
@@ -136,6 +145,8 @@ def _finish_elsewhere(writer: storage.RunWriter, attrs, mets, last_word) -> tupl
 
 def index(out: Outcome) -> None:
     """Record a stored run in its folder's runs index (the next ``hydroservo list`` reads it)."""
+    if out.path is None:  # a run its keep policy did not store
+        return
     storage.record(out.path.parent, out.attrs, out.metrics, out.params)
 
 

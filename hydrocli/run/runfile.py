@@ -45,23 +45,23 @@ def start_attrs(cfg: ExperimentConfig, traits: registry.Traits, run_id: str, tex
 
 
 def open_run(root: Path, cfg: ExperimentConfig, traits: registry.Traits, specs, pp, extra: dict,
-             text: str | None = None) -> tuple[storage.RunWriter, str]:
+             text: str | None = None, on_store=None) -> tuple[storage.RunWriter, str]:
     """(the run's writer, '') in ``root`` or, if root cannot take it, (the writer in the fallback
-    folder, why root could not)."""
+    folder, why root could not); ``on_store(run_id)`` is called before the folder is published."""
     try:
-        return _new_writer(root, cfg, traits, specs, pp, extra, text), ""
+        return _new_writer(root, cfg, traits, specs, pp, extra, text, on_store), ""
     except storage.StoreUnwritable as exc:
         why = str(exc)
     except OSError as exc:
         why = f"--runs-dir {root}: cannot write a run file in it ({storage.os_reason(exc)})"
     try:
-        return _new_writer(storage.fallback_root(), cfg, traits, specs, pp, extra, text), why
+        return _new_writer(storage.fallback_root(), cfg, traits, specs, pp, extra, text, on_store), why
     except (OSError, storage.StoreError) as exc:
         raise storage.StoreUnwritable(f"{why}; the fallback folder {storage.fallback_root()} failed too ({exc})") from None
 
 
 def _new_writer(root: Path, cfg: ExperimentConfig, traits: registry.Traits, specs, pp, extra: dict,
-                text: str | None = None) -> storage.RunWriter:
+                text: str | None = None, on_store=None) -> storage.RunWriter:
     for _ in range(100):
         run_id, staging = storage.stage(root, cfg.name)
         try:
@@ -75,6 +75,8 @@ def _new_writer(root: Path, cfg: ExperimentConfig, traits: registry.Traits, spec
             writer.discard()
             continue
         try:
+            if on_store is not None:
+                on_store(run_id)
             writer.moved(storage.publish(staging, run_id))
         except storage.StoreUnwritable:
             writer.discard()
@@ -88,9 +90,25 @@ def _new_writer(root: Path, cfg: ExperimentConfig, traits: registry.Traits, spec
     raise storage.StoreUnwritable(f"--runs-dir {root}: no free run id for {cfg.name!r} after 100 tries")
 
 
+def defer_run(root: Path, cfg: ExperimentConfig, traits: registry.Traits, specs, pp, extra: dict,
+              decide, text: str | None = None, on_store=None) -> storage.DeferredWriter:
+    """A writer that holds the run in memory and stores it at its end only if ``decide(final
+    attrs)`` says so (hydrocli.storage.deferred); the start attributes (the config text among
+    them) are made only for a run that is kept; ``on_store(run_id)`` is called before a kept
+    run's folder is published."""
+    base = {k: v for k, v in start_attrs(cfg, traits, "", "").items() if k not in ("run_id", "config", "config_sha256")}
+
+    def start(run_id: str) -> dict:
+        doc = start_attrs(cfg, traits, run_id, text)
+        return {"run_id": run_id, "config": doc["config"], "config_sha256": doc["config_sha256"]}
+
+    return storage.DeferredWriter(root, cfg.name, {**base, **extra}, specs, pp, start, decide,
+                                  tables=provenance.tables(cfg), keep=METRICS_MAX_TICKS, on_store=on_store)
+
+
 def open_sink(writer: storage.RunWriter, traits: registry.Traits, n_cols: int, block: int) -> storage.FileSink:
     """The loop's hand-over to ``writer`` in blocks of ``block`` rows of ``n_cols`` signals."""
     return storage.FileSink(writer, n_cols, block, threaded=traits.sink == registry.SINK_THREAD)
 
 
-__all__ = ["METRICS_MAX_TICKS", "start_attrs", "open_run", "open_sink"]
+__all__ = ["METRICS_MAX_TICKS", "start_attrs", "open_run", "defer_run", "open_sink"]

@@ -39,7 +39,8 @@ def simulate(cfg: ExperimentConfig, progress: Callable[[int], None] | None = Non
 
 def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] | None = None,
             source: provenance.Source | None = None, extra_attrs: dict | None = None,
-            block: int | None = None, config_text: str | None = None) -> Outcome:
+            block: int | None = None, config_text: str | None = None,
+            keep: Callable[[dict], bool] | None = None, on_store: Callable[[str], None] | None = None) -> Outcome:
     """Build, run and store one experiment, streaming its rows to ``root/<run_id>/run.h5``.
 
     Nothing touches the disk before the config is valid and the parts are built.  The run
@@ -55,6 +56,14 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
     merged into the root attributes (a sweep stores ``sweep``, ``sweep_point`` and
     ``overrides`` there).  ``config_text``: ``cfg.resolved_yaml()``, when the caller made it
     already (a sweep's parent, with the point's key), else it is made here.
+
+    ``keep(final attrs) -> bool`` (a sweep's keep policy): a simulation whose rows fit in the
+    metrics window is held in memory (``runfile.defer_run``) and stored, as the same file it
+    would have been, only if ``keep`` says so at its end; otherwise nothing is written and
+    ``Outcome.path`` is None.  ``Outcome.signals`` holds the rows of a run held in memory.
+    Any other run is stored as usual, whatever ``keep`` says.  ``on_store(run_id)`` is called
+    before the run's folder is published (a sweep records its point's run file there first,
+    so a kill can never leave a run file it does not know of).
     """
     try:
         ex = build(cfg)
@@ -66,7 +75,12 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
     extra_attrs = {**provenance.attrs(cfg, source), **(extra_attrs or {})}
     with Guard() as guard:
         with guard.hold():
-            writer, stored_instead = runfile.open_run(root, cfg, ex.traits, specs, pp, extra_attrs, config_text)
+            if keep is not None and ex.traits.lazy and cfg.n_ticks <= runfile.METRICS_MAX_TICKS:
+                writer, stored_instead = runfile.defer_run(root, cfg, ex.traits, specs, pp, extra_attrs, keep,
+                                                           config_text, on_store), ""
+            else:
+                writer, stored_instead = runfile.open_run(root, cfg, ex.traits, specs, pp, extra_attrs, config_text,
+                                                          on_store)
             interrupted_early = guard.take()
             if interrupted_early:  # nothing ran: leave nothing
                 writer.discard()

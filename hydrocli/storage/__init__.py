@@ -85,6 +85,12 @@ def _repair():
     return repair
 
 
+def _deferred():
+    from hydrocli.storage import deferred  # numpy, h5py
+
+    return deferred
+
+
 def _stream():
     from hydrocli.storage import stream  # numpy, h5py
 
@@ -99,6 +105,7 @@ _DEFERRED = {
     **dict.fromkeys(("RunInfo", "read_info", "load_signals", "load_plant_params", "load_table", "open_read",
                      "start_attrs", "sidecar_attrs", "live_attrs", "signals_checksum", "read_metadata",
                      "verify_file", "deadline"), _readers),
+    "DeferredWriter": _deferred,
     "check_readable": _entries,
     "close_crashed": _repair,
 }
@@ -188,6 +195,21 @@ def record(run_dir: Path, attrs: dict | None = None, metrics: dict | None = None
         else:
             entry = entries.entry_of(run_dir.name, attrs, metrics or {}, params or {}, read_meta(run_dir))
         index.put(run_dir, entry)
+    except Exception:  # noqa: BLE001 - a cache that could not be updated
+        pass
+
+
+def entry_json(run_id: str, attrs: dict, metrics: dict, params: dict | None = None) -> dict:
+    """The runs-index entry (JSON) of a run just stored, from what its writer stored (as
+    ``record`` makes it), for a process that records it later (``record_many``)."""
+    return _entries().entry_of(run_id, attrs, metrics, params or {}, {"tags": {}, "notes": []}).as_json()
+
+
+def record_many(root: Path, entries: list[dict]) -> None:
+    """Put several runs just stored (``entry_json`` each) into the runs index of ``root`` at
+    once (one read and one write of it).  Never raises: the index is a cache."""
+    try:
+        index.put_many(root, [RunEntry.from_json(e) for e in entries])
     except Exception:  # noqa: BLE001 - a cache that could not be updated
         pass
 
