@@ -199,7 +199,7 @@ def test_shipped_sweeps_validate(path):
 @pytest.mark.slow
 def test_sweep_cli_runs_resumes_refuses_extends(cli, runs_dir):
     args = ("sweep", REDUCED_OPEN_LOOP, "duration=0.3", "metrics.settle_time=0",
-            "reference.amplitude=0.5,1.0", "--runs-dir", runs_dir, "-j", "2")
+            "reference.amplitude=0.5,1.0", "--runs-dir", runs_dir, "-j", "2", "--keep", "all")
     r = cli(*args)
     assert r.exit_code == 0, r.output
     assert "2 points (2 stable); ran 2, already had 0" in r.stdout
@@ -252,16 +252,24 @@ def test_sweep_cli_runs_resumes_refuses_extends(cli, runs_dir):
     assert r.exit_code == 2 and "no such sweep" in r.stderr and "reduced_open_loop" in r.stderr
 
 
-def test_rebuild_and_adoption(cli, runs_dir):
-    from hydrocli import api
+def _sweep(target, overrides, runs_dir, keep=None, workers=1):
+    """run_sweep with a keep policy (api.sweep's table, its result attached)."""
+    from hydrocli.sweep.executors import LocalPool
+    from hydrocli.sweep.run import run_sweep
 
-    t = api.sweep(REDUCED_OPEN_LOOP, ["duration=0.2", "reference.amplitude=0.5,1.0,2.0"], runs_dir, workers=1)
+    res = run_sweep(sspec.load(Path(target), list(overrides)), runs_dir, LocalPool(workers), keep=keep)
+    res.table.result, res.table.exit_code = res, res.exit_code
+    return res.table
+
+
+def test_rebuild_and_adoption(cli, runs_dir):
+    t = _sweep(REDUCED_OPEN_LOOP, ["duration=0.2", "reference.amplitude=0.5,1.0,2.0"], runs_dir, keep="all")
     sd = runs_dir / "sweeps" / "reduced_open_loop"
     before = (sd / "table.jsonl").read_text()
     # lose the journal's last row (a kill between the run file's commit and its row)
     lines = (sd / "journal.jsonl").read_text().splitlines()
     (sd / "journal.jsonl").write_text("\n".join(lines[:-1]) + "\n" + lines[-1][:17])  # and tear it
-    t2 = api.sweep(REDUCED_OPEN_LOOP, ["duration=0.2", "reference.amplitude=0.5,1.0,2.0"], runs_dir, workers=1)
+    t2 = _sweep(REDUCED_OPEN_LOOP, ["duration=0.2", "reference.amplitude=0.5,1.0,2.0"], runs_dir)
     assert t2.result.adopted == 1 and t2.result.ran == 0 and t2.exit_code == 0
     assert (sd / "table.jsonl").read_text() == before
     (sd / "journal.jsonl").unlink()
@@ -273,13 +281,12 @@ def test_rebuild_and_adoption(cli, runs_dir):
 
 
 def test_a_point_stores_the_config_text_its_parent_made(runs_dir):
-    """The parent resolves each point once (key and YAML text); the run stores that very text,
-    which is the point's own resolved config (its config_sha256 is that config's)."""
-    from hydrocli import api
+    """The parent validates each point from the base config read once; the run stores the
+    point's own resolved config, as load_config gives it (its config_sha256 is that config's)."""
     from hydrocli import storage
     from hydrocli.config import load_config
 
-    api.sweep(REDUCED_OPEN_LOOP, ["duration=0.2", "reference.amplitude=0.5,2.0"], runs_dir, workers=1)
+    _sweep(REDUCED_OPEN_LOOP, ["duration=0.2", "reference.amplitude=0.5,2.0"], runs_dir, keep="all")
     infos = [storage.info(runs_dir, f.parent.name) for f in runs_dir.glob("*/run.h5")]
     runs = {i.attrs["overrides"]: i for i in infos}
     assert len(runs) == 2

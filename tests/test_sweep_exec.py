@@ -61,7 +61,9 @@ def test_failures_are_isolated_and_retried(tmp_path, runs_dir):
     assert diverged["verdict"] == "diverged" and diverged["run_status"] == "failed" and "diverged" in diverged["reason"]
     for seed in (0, 1, 2):  # the rest finish
         assert by[(seed, None)]["verdict"] == "stable" and by[(seed, None)]["run_status"] == "complete"
-    assert len(list(runs_dir.glob("*/run.h5"))) == 4  # three good points and the diverged run
+    # the default keep policy: the diverged run keeps its run file, the stable points only their rows
+    assert len(list(runs_dir.glob("*/run.h5"))) == 1 and diverged["kept"] == "run"
+    assert {by[(s, None)]["kept"] for s in (0, 1, 2)} == {"none"} and by[(0, None)]["signals_hash"]
     # again: nothing to run (failures are recorded results); --retry-failed reruns the five
     # without a result (here without the injected faults, so they now complete)
     assert api.sweep(sweep, runs_dir=runs_dir, workers=2).result.ran == 0
@@ -93,10 +95,12 @@ def _signals(path: str) -> dict[str, bytes]:
         return {k: ds[()].tobytes() for k, ds in f["signals"].items()}
 
 
-def test_resume_after_sigkill_and_ctrl_c_is_exact(tmp_path):
+@pytest.mark.parametrize("keep", ["all", "preview", "none"])
+def test_resume_after_sigkill_and_ctrl_c_is_exact(tmp_path, keep):
     sweep = tmp_path / "resume.yaml"
     sweep.write_text(f"""name: resume
 config: {REDUCED_OPEN_LOOP}
+keep: {keep}
 set: [duration=2, metrics.settle_time=0, sensors.enabled=true, sensors.position.noise=0.01]
 grid:
   reference.amplitude: [0.5, 1.0, 1.5]
@@ -123,7 +127,19 @@ grid:
     summary = json.loads(p.stdout.read())
     assert summary["points"] == 12 and summary["failed"] == 0
     a, b = _stable_table(ref, "resume"), _stable_table(cut, "resume")
-    assert a == b and len({r["point"] for r in b}) == 12
+    assert a == b and len({r["point"] for r in b}) == 12 and all(r["signals_hash"] for r in b)
+    if keep != "all":  # the rows are the record of a stable point (no run file), and the previews match
+        assert all(r["kept"] == (keep if r["verdict"] == "stable" else "run") for r in b)
+        assert len(list(cut.glob("*/run.h5"))) == sum(r["verdict"] != "stable" for r in b)
+        if keep == "preview":
+            from hydrocli.sweep.policy import load_preview
+
+            for r in b:
+                name = f"sweeps/resume/previews/{r['point']}"
+                (pa,), (pb,) = list(ref.glob(name + "*.npz")), list(cut.glob(name + "*.npz"))
+                x, y = load_preview(pa), load_preview(pb)
+                assert x.keys() == y.keys() and all(np.array_equal(x[k], y[k]) for k in x)
+        return
     # every point exactly once among the run files, bit for bit the uninterrupted sweep's signals
     files = {}
     for f in cut.glob("*/run.h5"):

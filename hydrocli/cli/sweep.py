@@ -82,6 +82,11 @@ def run_cmd(
                                                           "and add the new ones.")] = False,
     retry_failed: Annotated[bool, typer.Option("--retry-failed", help="Rerun points that raised, timed out or "
                                                                       "killed their worker.")] = False,
+    keep: Annotated[Optional[str], typer.Option("--keep", help="What each point keeps on disk: all (its run "
+                                                "file), preview (decimated signals) or none (its row: metrics, "
+                                                "verdict, checksum); a failed or not-stable point keeps its run "
+                                                "file whatever this says [default: the sweep file's keep:, "
+                                                "else none].", show_default=False)] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print one JSON summary (no progress).")] = False,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="List the points (and which already have a result) "
                                                             "without running them.")] = False,
@@ -98,8 +103,11 @@ def run_cmd(
     missing (after Ctrl-C or a kill), and refuses a changed definition unless --extend;
     a subset of a stored sweep's points gives a table of just those (the rest stay
     stored).  Results:
-    runs/sweeps/NAME/table.csv and table.jsonl (pandas.read_json(path, lines=True,
-    precise_float=True)); each point is an ordinary run (hydroservo list/show/plot).
+    runs/sweeps/NAME/table.csv, table.jsonl (pandas.read_json(path, lines=True,
+    precise_float=True)) and, with pyarrow installed, table.parquet.  --keep says what each
+    point keeps: a kept point is an ordinary run (hydroservo list/show/plot); any point's
+    run comes back on demand, checked against its recorded checksum: hydroservo sweep
+    regenerate NAME POINT.
 
     Exit 0 all points complete, 3 some failed (raised, timed out, killed their worker,
     or the run failed, e.g. diverged), 130 interrupted.
@@ -121,6 +129,8 @@ def run_cmd(
     from hydrocli.sweep.run import run_sweep
 
     ex = _executor(executor, workers, scheduler, timeout)
+    if keep is not None and keep not in ("all", "preview", "none"):
+        raise _fail(f"--keep: got {keep!r} (allowed: all, preview, none)")
     try:
         spec = _spec.load(target, overrides or [], name)
         spec.build()
@@ -132,9 +142,9 @@ def run_cmd(
     show_bar = progress and not json_out and sys.stderr.isatty()
     try:
         if show_bar:
-            res = _with_bar(spec, runs_dir, ex, extend, retry_failed)
+            res = _with_bar(spec, runs_dir, ex, extend, retry_failed, keep)
         else:
-            res = run_sweep(spec, runs_dir, ex, extend=extend, retry_failed=retry_failed)
+            res = run_sweep(spec, runs_dir, ex, extend=extend, retry_failed=retry_failed, keep=keep)
     except (ConfigError, SweepError, StoreError) as exc:
         raise _fail(str(exc))
     counts = ", ".join(f"{v} {k}" for k, v in sorted(res.counts.items()))
@@ -182,7 +192,7 @@ def _dry_run(spec, runs_dir: Path, json_out: bool) -> None:
         typer.echo(f"  {p['point']}  {params}  [{p['stored']}]")
 
 
-def _with_bar(spec, runs_dir, ex, extend, retry_failed):
+def _with_bar(spec, runs_dir, ex, extend, retry_failed, keep):
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
         TimeRemainingColumn
@@ -200,7 +210,8 @@ def _with_bar(spec, runs_dir, ex, extend, retry_failed):
                 failed[0] += 1
             bar.update(task, completed=done, total=total, failed=failed[0])
 
-        return run_sweep(spec, runs_dir, ex, extend=extend, retry_failed=retry_failed, on_progress=on_progress)
+        return run_sweep(spec, runs_dir, ex, extend=extend, retry_failed=retry_failed, on_progress=on_progress,
+                         keep=keep)
 
 
 @app.command("status")
@@ -248,7 +259,7 @@ def show_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
              rebuild: Annotated[bool, typer.Option("--rebuild", help="Rebuild the table from the run files "
                                                                      "first.")] = False,
              columns: Annotated[Optional[str], typer.Option("--columns", "-c", help="Comma-separated columns "
-                                                            "to print [default: all but path, reason].",
+                                                            "to print [default: all but path, reason, signals_hash].",
                                                             show_default=False)] = None,
              json_out: Annotated[bool, typer.Option("--json", help="Print the rows as one JSON list.")] = False,
              runs_dir: RunsDir = Path("runs")):
@@ -274,6 +285,55 @@ def show_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
         typer.echo(json.dumps([{c: r[c] for c in (cols or t.columns)} for r in t.rows]))
         return
     typer.echo(_table.format_text(t, cols))
+
+
+@app.command("regenerate")
+def regenerate_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file.", show_default=False,
+                                                        metavar="SWEEP")],
+                   point: Annotated[str, typer.Argument(help="The point: its key or the table's point column "
+                                                        "(a unique prefix).", show_default=False, metavar="POINT")],
+                   json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+                   runs_dir: RunsDir = Path("runs")):
+    """Run a sweep point again as an ordinary run, checked against the sweep's checksum.
+
+    The point's config (the sweep's base config with the point's overrides) runs and is
+    stored as any run (hydroservo plot / export / compare take its run id); the checksum of
+    its signals is compared with the one the sweep recorded.  Says so if the model (the code
+    that computes a run) changed since the sweep ran the point.  Exit 0 equal, 1 they differ
+    (or the point has no recorded checksum), 2 no such sweep or point.
+
+    Example:  hydroservo sweep regenerate ch4_k3_k4_map 07591dbd2af2
+    """
+    from hydrocli.config import ConfigError
+    from hydrocli.storage import StoreError
+    from hydrocli.sweep.manifest import SweepError
+    from hydrocli.sweep.run import regenerate
+
+    try:
+        r = regenerate(runs_dir, sweep, point)
+    except (SweepError, ConfigError, StoreError) as exc:
+        raise _fail(str(exc))
+    if json_out:
+        typer.echo(json.dumps({"point": r.key, "run_id": r.run_id, "path": str(r.path), "recorded": r.recorded,
+                               "regenerated": r.now, "equal": r.equal, "code_changed": r.code_changed,
+                               "recorded_model_version": r.recorded_version, "model_version": r.model_version,
+                               "config_changed": r.config_changed}))
+    else:
+        typer.echo(f"{r.run_id}  {r.path}")
+        if not r.recorded:
+            typer.echo(f"point {r.key[:12]}: the sweep recorded no checksum of its signals (it failed, or ran "
+                       "before checksums were recorded); nothing to compare", err=True)
+        elif r.equal:
+            typer.echo(f"signals equal the sweep's ({r.now})")
+        else:
+            typer.echo(f"error: the signals differ from the sweep's (recorded {r.recorded}, now {r.now})", err=True)
+        if r.code_changed:
+            typer.echo(f"note: the model changed since the sweep ran this point ({r.recorded_version} -> "
+                       f"{r.model_version})", err=True)
+        if r.config_changed:
+            typer.echo(f"note: the sweep's base config file changed since: these overrides give another key now",
+                       err=True)
+    raise typer.Exit(0 if r.equal else 1)
 
 
 @app.command("plot")

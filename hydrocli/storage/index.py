@@ -174,6 +174,20 @@ def put(run_dir: Path, entry: RunEntry) -> None:
     save(run_dir.parent, index)
 
 
+def put_many(root: Path, entries: list[RunEntry]) -> None:
+    """Put the entries of several run folders of ``root`` into its index with one read and one
+    write of it (a sweep's parent records its points' kept runs this way); an entry whose run
+    file is not there is left out.  StoreError if the index cannot be written."""
+    if not entries:
+        return
+    index = load(root)
+    for e in entries:
+        st = stamp(root / e.run_id)
+        if st is not None:
+            index[e.run_id] = {"stamp": st, "entry": e.as_json()}
+    save(root, index)
+
+
 def forget(root: Path, run_ids) -> None:
     """Drop the index entries of runs just deleted (``rm``), so the index does not carry them
     until the next full ``list``.  Never raises: the index is a cache."""

@@ -42,8 +42,9 @@ from typing import Callable
 from hydrocli.sweep.manifest import FAILED, INTERRUPTED
 from hydrocli import storage
 from hydrocli.run import runner
-from hydrocli.sweep.manifest import SweepError
-from hydrocli.sweep.manifest import result_row
+from hydrocli.sweep import keys as _keys
+from hydrocli.sweep import policy
+from hydrocli.sweep.manifest import SweepDir, SweepError, result_row
 
 
 #: Linux forks the workers from the parent, which has imported numba and the package already
@@ -56,7 +57,8 @@ class Task:
     key: str
     cfg: object          # ExperimentConfig
     attrs: dict          # sweep, sweep_point, overrides
-    config_text: str = ""  # cfg.resolved_yaml(), made by the parent with the point's key
+    config_text: str = ""  # cfg.resolved_yaml() if the parent made it ('': made if the run is stored)
+    keep: str = "none"     # the keep policy (hydrocli.sweep.policy)
 
 
 def _one_line(exc: BaseException) -> str:
@@ -65,17 +67,39 @@ def _one_line(exc: BaseException) -> str:
 
 
 def run_point(task: Task, root: str) -> dict:
-    """Run one point and return its journal row (never raises for a point's own failure)."""
+    """Run one point and return its journal row (never raises for a point's own failure).
+
+    The run is held in memory and stored as a run file only as the keep policy says
+    (hydrocli.sweep.policy); the row has the checksum of its signals (``signals_hash``), the
+    model version, and what was kept (``kept``: run, preview or none).  A kept run's file is
+    recorded in the sweep's own index of files (``SweepDir.record_file``) before its folder
+    is published, and the row carries its runs-index entry (``_index``) for the parent to record;
+    a preview goes back in the row (``_preview``, .npz bytes) for the parent to write."""
 
     t0, c0 = time.perf_counter(), time.process_time()
     try:
-        out = runner.execute(task.cfg, Path(root), extra_attrs=task.attrs, config_text=task.config_text or None)
-        if out.stored_instead or out.storage_failed or out.attrs is None:
+        sd = SweepDir(Path(root), str(task.attrs.get("sweep", "")))
+        out = runner.execute(task.cfg, Path(root), extra_attrs=task.attrs, config_text=task.config_text or None,
+                             keep=policy.keeps_whole(task.keep),
+                             on_store=lambda run_id: sd.record_file(task.key, run_id))
+        if out.stored and (out.stored_instead or out.storage_failed or out.attrs is None):
             row = result_row(storage.info(Path(root), out.run_id))  # not where it should be: as a reader sees it
         else:  # the attributes and metrics just written (the row a rebuild reads back from the file)
             # (in the file's order: HDF5 lists a group's members by name)
             mets = {k: (float(out.metrics[k][0]), str(out.metrics[k][1])) for k in sorted(out.metrics)}
             row = result_row(storage.RunInfo(out.run_id, out.path, out.attrs, mets))
+        signals = out.signals
+        if signals is None and out.stored:  # (a run too long to be held in memory: read back)
+            signals = storage.load_signals(out.path)[0]
+        if signals is not None:
+            row["signals_hash"] = policy.signals_hash(signals)
+        row["model_version"] = _keys.model_version()
+        row["kept"] = "run" if out.stored else ("preview" if task.keep == "preview" and signals is not None
+                                                else "none")
+        if row["kept"] == "preview":
+            row["_preview"] = policy.preview(signals)
+        if out.stored and not out.storage_failed:
+            row["_index"] = storage.entry_json(out.run_id, out.attrs, out.metrics, out.params)
         row["loop_cpu_s"] = out.loop_cpu_s
     except Exception as exc:  # a point that raises: recorded, the sweep goes on
         tb = traceback.extract_tb(exc.__traceback__)

@@ -8,18 +8,26 @@
     table.csv          the results table (see hydrocli.sweep.table), rewritten atomically
     table.jsonl        the same rows, typed; table.schema.json gives columns, types, units
     lock               held (a POSIX lock) while a sweep process runs
+    files/             the sweep's index of its run files: one append-only JSON-lines file
+                       per worker process (``<host>-<pid>.jsonl``: key, run id), a line
+                       written before a point's run folder is published
+    previews/          ``<point>.npz``: the decimated signals of a point (keep: preview)
 
-The runs themselves are ordinary runs, ``<runs>/<run_id>/run.h5``, each holding the
-attributes ``sweep`` (the name), ``sweep_point`` (the key) and ``overrides`` (JSON list).
-A point is *done* when its run file is committed (storage.write_run renames it into place)
-and its row is in the journal; a run file whose row was lost (the parent was killed between
-the two) is adopted on the next start, so a point is never run twice.
+The runs a sweep keeps (hydrocli.sweep.policy) are ordinary runs, ``<runs>/<run_id>/run.h5``,
+each holding the attributes ``sweep`` (the name), ``sweep_point`` (the key) and ``overrides``
+(JSON list).  A point is *done* when its row is in the journal (and, if it keeps a run file,
+that file is committed first); a run file whose row was lost (the parent was killed between
+the two) is adopted on the next start, so a point is never run twice.  The run files are
+found through ``files/``, never by listing the runs folder (which may hold any number of
+other runs); a sweep made before ``files/`` existed (``sweep.json`` without
+``"files_index"``) is looked for in the runs folder's listing, as it was stored.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import socket
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -62,7 +70,8 @@ def result_row(info: storage.RunInfo) -> dict:
     reason = str(a.get("verdict_reason", "") or a.get("reason", "") or ("" if stability == "stable" else stability))
     return {"key": str(a.get("sweep_point", "")), "state": INTERRUPTED if a.get("status") == "interrupted" else DONE,
             "class": verdict_class(a), "reason": reason,
-            "run_id": info.run_id, "path": str(info.path), "run_status": str(a.get("status", "")),
+            "run_id": info.run_id, "path": str(info.path) if info.path is not None else "",
+            "run_status": str(a.get("status", "")),
             "metrics": {k: [v, u] for k, (v, u) in info.metrics.items()}}
 
 
@@ -169,19 +178,90 @@ class SweepDir:
         ``storage.fsync_path``: a file system that cannot fsync does not end the sweep)."""
         storage.fsync_path(self.journal)
 
-    def stored_runs(self) -> dict[str, storage.RunInfo]:
-        """Run files of this sweep under the runs folder, by point key (newest finished wins)."""
+    def write_preview(self, key: str, data: bytes) -> str:
+        """Write a point's preview (.npz bytes) as ``previews/<key[:16]>.npz``; its path,
+        relative to the sweep's folder."""
+        rel = f"previews/{key[:16]}.npz"
+        (self.path / "previews").mkdir(parents=True, exist_ok=True)
+        storage.atomic_write(self.path / rel, data, durable=False)
+        return rel
+
+    @property
+    def files_dir(self) -> Path:
+        return self.path / "files"
+
+    def record_file(self, key: str, run_id: str) -> None:
+        """Record the run id of a run file of point ``key`` before its folder is published (a
+        worker): one line appended to this process's own file under ``files/``; a run id
+        whose run never was stored reads as no result."""
+        self.files_dir.mkdir(parents=True, exist_ok=True)
+        line = json.dumps({"key": key, "run_id": run_id}) + "\n"
+        fd = os.open(self.files_dir / f"{socket.gethostname()}-{os.getpid()}.jsonl",
+                     os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        try:
+            os.write(fd, line.encode())
+        finally:
+            os.close(fd)
+
+    def recorded_files(self) -> dict[str, list[str]]:
+        """Point key -> the run ids recorded under ``files/`` (oldest first; a torn line ignored)."""
+        out: dict[str, list[str]] = {}
+        try:
+            parts = sorted(self.files_dir.iterdir())
+        except OSError:
+            return out
+        for p in parts:
+            try:
+                text = p.read_text()
+            except OSError:
+                continue
+            for line in text.splitlines():
+                try:
+                    d = json.loads(line)
+                    out.setdefault(str(d["key"]), []).append(str(d["run_id"]))
+                except (ValueError, KeyError, TypeError):
+                    continue
+        for ids in out.values():
+            ids.sort()  # (run ids begin with their UTC time: oldest first)
+        return out
+
+    def stored_runs(self, keys=None, indexed: bool = True) -> dict[str, storage.RunInfo]:
+        """Run files of this sweep, by point key (newest finished wins); only of ``keys`` when
+        given.  ``indexed``: from the sweep's own index of files (``files/``), reading only the
+        files of those points; else (a sweep stored without that index) every run of the runs
+        folder is listed."""
+        if not indexed:
+            return {k: v for k, v in self._listed_runs().items() if keys is None or k in keys}
+        out: dict[str, storage.RunInfo] = {}
+        for key, ids in self.recorded_files().items():
+            if keys is not None and key not in keys:
+                continue
+            for rid in ids:
+                try:
+                    info = storage.info(self.root, rid)
+                except storage.StoreError:
+                    continue  # removed since (hydroservo rm), or damaged: not a result
+                self._take(out, info)
+        return out
+
+    @staticmethod
+    def _take(out: dict, info) -> None:
+        if info.attrs.get("status") in (storage.RUNNING, storage.CRASHED):
+            return  # a point killed while it ran (streamed files) is not a result
+        key = str(info.attrs.get("sweep_point", ""))
+        if not key:
+            return
+        prev = out.get(key)
+        # a finished run beats an interrupted one of the same point
+        finished = info.attrs.get("status") != "interrupted"
+        if prev is None or finished or prev.attrs.get("status") == "interrupted":
+            out[key] = info
+
+    def _listed_runs(self) -> dict[str, storage.RunInfo]:
         out: dict[str, storage.RunInfo] = {}
         for info in reversed(storage.list_runs(self.root)):  # oldest first: newer ones overwrite
-            if info.attrs.get("status") in (storage.RUNNING, storage.CRASHED):
-                continue  # a point killed while it ran (issue 6: streamed files) is not a result
-            if info.attrs.get("sweep") == self.name and info.attrs.get("sweep_point"):
-                key = str(info.attrs["sweep_point"])
-                prev = out.get(key)
-                # a finished run beats an interrupted one of the same point
-                finished = info.attrs.get("status") != "interrupted"
-                if prev is None or finished or prev.attrs.get("status") == "interrupted":
-                    out[key] = info
+            if info.attrs.get("sweep") == self.name:
+                self._take(out, info)
         return out
 
 

@@ -2,19 +2,26 @@
 
 ``run_sweep(spec, root, executor)``:
 
-1. builds and validates every point (SweepSpec.build) before anything runs;
+1. builds and validates every point (SweepSpec.build: the base config read once, each
+   point's overrides applied to a copy) before anything runs;
 2. locks ``<runs>/sweeps/<name>/`` and compares the definition with the stored one: a
    changed definition is refused (one line) unless ``extend``, which keeps every point
    of both (the stored ones first); a subset of the stored points is this command's
    points (its result table has only those; the stored definition and the table files
    keep every point); results of another model version are never mixed in;
 3. adopts run files of this sweep whose journal row was lost (a kill between the commit
-   of the run file and the row), then runs the points with no result: never run, or
-   interrupted, and with ``retry_failed`` also those that raised, timed out or killed
-   their worker;
+   of the run file and the row; found through the sweep's own index of files, so the cost
+   does not grow with what else the runs folder holds), then runs the points with no
+   result: never run, or interrupted, and with ``retry_failed`` also those that raised,
+   timed out or killed their worker;
 4. appends each result to the journal as it arrives (written through; fsynced with each
-   rewrite of the tables) and rewrites the tables at most every ``table_every`` seconds and
-   at the end (also after Ctrl-C).
+   rewrite of the tables), writes its preview (``keep="preview"``), and at most every
+   ``table_every`` seconds (or 25 times as long as the last rewrite took, for a large
+   table) and at the end (also after Ctrl-C) rewrites the tables and puts the kept run
+   files into the runs index (one write of it for all of them).
+
+``keep`` is what each point keeps on disk (hydrocli.sweep.policy): the argument, else the
+sweep file's ``keep:``, else ``none``.
 """
 
 from __future__ import annotations
@@ -24,7 +31,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from hydrocli import storage
+from hydrocli.run import finish, runner
 from hydrocli.storage import utc_now_iso
+from hydrocli.sweep import policy
 from hydrocli.sweep import table as _table
 from hydrocli.sweep.executors import Task
 from hydrocli.sweep import keys as _keys
@@ -63,14 +73,14 @@ class SweepResult:
         return EXIT_PARTLY_FAILED if self.failed else EXIT_OK
 
 
-def definition_doc(spec: SweepSpec) -> dict:
+def definition_doc(spec: SweepSpec, keep: str = policy.DEFAULT) -> dict:
     pts = spec.build()
     return {
-        "name": spec.name, "source": spec.source, "config": str(spec.config), "fixed": list(spec.fixed),
+        "name": spec.name, "source": spec.source, "config": str(Path(spec.config).absolute()), "fixed": list(spec.fixed),
         "axes": [{"keys": list(a.keys), "values": [list(v) for v in a.values]} for a in spec.axes],
         "swept": spec.swept_keys, "units": {k: _table.param_unit(k, pts[0].cfg) for k in spec.swept_keys},
         "metrics": list(spec.metrics) if spec.metrics else None, "plot": spec.plot,
-        "model_version": _keys.model_version(), "definition": spec.definition,
+        "model_version": _keys.model_version(), "definition": spec.definition, "keep": keep, "files_index": True,
         "points": [{"key": p.key, "overrides": list(p.overrides), "params": p.params} for p in pts],
     }
 
@@ -97,9 +107,11 @@ def _changed(old: dict, new: dict) -> str:
 
 
 def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, retry_failed: bool = False,
-              on_progress: Callable[[int, int, dict], None] | None = None, table_every: float = 1.0) -> SweepResult:
+              on_progress: Callable[[int, int, dict], None] | None = None, table_every: float = 1.0,
+              keep: str | None = None) -> SweepResult:
     root = Path(root).resolve()
-    doc = definition_doc(spec)
+    keep = policy.check(keep or spec.keep or policy.DEFAULT)
+    doc = definition_doc(spec, keep)
     sd = SweepDir(root, spec.name)
     lock = sd.lock()
     try:
@@ -120,14 +132,18 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
                 stored = doc = _merge(old, doc)
         stored["created"] = (old or {}).get("created", utc_now_iso())
         stored["updated"] = utc_now_iso()
+        stored["keep"] = keep
+        indexed = bool(old.get("files_index")) if old is not None else True  # (a sweep stored before files/)
+        stored["files_index"] = doc["files_index"] = indexed
         sd.write_spec(stored)
         rows = sd.rows()
         want = {p["key"] for p in doc["points"]}
         adopted = 0
-        if any(rows.get(k, {}).get("state") != DONE for k in want):
-            for key, info in sd.stored_runs().items():
-                if key in want and rows.get(key, {}).get("state") != DONE and info.attrs.get("status") != "interrupted":
-                    row = result_row(info)
+        lost = {k for k in want if rows.get(k, {}).get("state") != DONE}
+        if lost:
+            for key, info in sd.stored_runs(lost, indexed=indexed).items():
+                if info.attrs.get("status") != "interrupted":
+                    row = _file_row(info, doc)
                     sd.append(row)
                     rows[key] = row
                     adopted += 1
@@ -145,27 +161,41 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
                 pt = by_key.get(p["key"])
                 if pt is None:  # a stored point of an extended sweep that this command does not define
 
-                    cfg = load_config(doc["config"], p["overrides"])
-                    text = cfg.resolved_yaml()
+                    cfg, text = load_config(doc["config"], p["overrides"]), ""
                 else:
                     cfg, text = pt.cfg, pt.text
                 todo.append(Task(p["key"], cfg, {"sweep": spec.name, "sweep_point": p["key"],
-                                                 "overrides": _json(p["overrides"])}, text))
+                                                 "overrides": _json(p["overrides"])}, text, keep))
         res = SweepResult(spec.name, sd.path, _table.build(sd, doc, rows), skipped=len(want) - len(todo),
                           adopted=adopted, stored=len(stored["points"]))
         done_now = [0]
         last = [0.0]
         t0 = time.perf_counter()
 
+        entries: list[dict] = []  # runs-index entries of the kept run files, put in at each refresh
+
+        every = [table_every]
+
         def refresh(force: bool = False) -> None:
-            if force or time.perf_counter() - last[0] >= table_every:
+            if force or time.perf_counter() - last[0] >= every[0]:
+                c0 = time.perf_counter()
                 sd.sync()  # (the rows appended since the last refresh, durable)
+                if entries:
+                    storage.record_many(root, entries)
+                    entries.clear()
                 res.table = _table.build(sd, doc, rows)
                 _table.write(sd, res.table if stored is doc else _table.build(sd, stored, rows))
                 last[0] = time.perf_counter()
+                # a large table is rewritten less often: its rewrites stay a small share of the parent
+                every[0] = max(table_every, 25 * (last[0] - c0))
 
         def on_result(key: str, row: dict) -> None:
             row = {**row, "finished": utc_now_iso()}
+            entry, data = row.pop("_index", None), row.pop("_preview", None)
+            if entry:
+                entries.append(entry)
+            if data is not None:
+                row["preview"] = sd.write_preview(key, data)
             sd.append(row, sync=False)
             rows[key] = row
             done_now[0] += 1
@@ -191,6 +221,18 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         lock.close()
 
 
+def _file_row(info, doc: dict) -> dict:
+    """The journal row of a point from its run file (adopted, or rebuilt): its checksum made
+    from the file's signals, which its key says the sweep's model version computed."""
+    row = result_row(info)
+    try:
+        row["signals_hash"] = policy.signals_hash(storage.load_signals(Path(info.path))[0])
+    except (OSError, storage.StoreError):
+        pass
+    row["model_version"], row["kept"] = doc.get("model_version", ""), "run"
+    return row
+
+
 def _json(v) -> str:
     import json
 
@@ -198,7 +240,11 @@ def _json(v) -> str:
 
 
 def rebuild(root: Path, name: str) -> _table.Table:
-    """Rebuild the journal's results and the tables from the run files (sweep show --rebuild)."""
+    """Rebuild the journal's results and the tables from the run files (sweep show --rebuild).
+
+    A point's journal row stays when its run file is the one the row names, or when it kept
+    no run file (keep none or preview: the row is its only record); a run file of the sweep
+    whose row is lost or differs is read back into the row."""
     root = Path(root).resolve()
     sd = SweepDir(root, name)
     doc = sd.read_spec()
@@ -206,10 +252,11 @@ def rebuild(root: Path, name: str) -> _table.Table:
         raise SweepError(f"sweep {name!r}: no such sweep in {root}/sweeps/")
     lock = sd.lock()
     try:
-        rows = {k: r for k, r in sd.rows().items() if r.get("state") != DONE}  # failures have no file
-        for key, info in sd.stored_runs().items():
-            row = result_row(info)
-            if row["state"] == DONE or key not in rows:
+        rows = sd.rows()
+        for key, info in sd.stored_runs(indexed=bool(doc.get("files_index"))).items():
+            row = _file_row(info, doc)
+            have = rows.get(key)
+            if have is None or have.get("state") != DONE or (row["state"] == DONE and have.get("run_id") != row["run_id"]):
                 rows[key] = row
         sd.journal.unlink(missing_ok=True)
         for p in doc["points"]:
@@ -243,3 +290,73 @@ def find(root: Path, target: str) -> SweepDir:
         raise SweepError(f"sweep {name!r}: no such sweep in {root}/sweeps/ "
                          f"({'have: ' + ', '.join(have) if have else 'none yet; start one with hydroservo sweep'})")
     return sd
+
+
+@dataclass
+class Regenerated:
+    """A point of a sweep run again as an ordinary run (``regenerate``)."""
+
+    key: str
+    run_id: str
+    path: Path
+    recorded: str                # the checksum the sweep recorded ('' if none)
+    now: str                     # the regenerated run's, by the same algorithm
+    recorded_version: str        # the model version the point ran with
+    model_version: str           # the model version now
+    config_changed: bool = False  # the point's overrides now give another key (the base config file changed)
+
+    @property
+    def code_changed(self) -> bool:
+        return self.recorded_version != self.model_version
+
+    @property
+    def equal(self) -> bool:
+        return bool(self.recorded) and self.recorded == self.now
+
+
+def point_of(doc: dict, prefix: str) -> dict:
+    """The stored point whose key begins with ``prefix`` (the table's ``point`` column)."""
+    hits = [p for p in doc["points"] if p["key"].startswith(prefix.strip().lower())] if prefix.strip() else []
+    if len(hits) != 1:
+        some = ", ".join(p["key"][:12] for p in doc["points"][:5])
+        raise SweepError(f"point {prefix!r}: " + ("no such point" if not hits else f"{len(hits)} points begin so; "
+                                                  "give more digits") + f" (the table's point column: {some}, ...)")
+    return hits[0]
+
+
+def regenerate(root: Path, name: str, point: str) -> Regenerated:
+    """Run a point of a stored sweep again as an ordinary run in ``root`` (recorded in the runs
+    index and the sweep's index of files, and, unless the sweep is running, in its journal),
+    and compare its signals' checksum with the one recorded when the sweep ran it."""
+    root = Path(root).resolve()
+    sd = find(root, name)
+    doc = sd.read_spec()
+    p = point_of(doc, point)
+    key = p["key"]
+    row = sd.rows().get(key) or {}
+    recorded = str(row.get("signals_hash", "") or "")
+    cfg = load_config(doc["config"], p["overrides"])
+    out = runner.execute(cfg, root, extra_attrs={"sweep": sd.name, "sweep_point": key,
+                                                 "overrides": _json(p["overrides"])},
+                         on_store=lambda run_id: sd.record_file(key, run_id))
+    finish.index(out)
+    signals = storage.load_signals(out.path)[0]
+    try:
+        now = policy.signals_hash(signals, policy.algorithm_of(recorded) if recorded else None)
+    except ValueError as exc:  # recorded with xxh3_128, and xxhash is not installed here
+        raise SweepError(f"point {key[:12]}: {exc} (the regenerated run is stored: {out.run_id})") from None
+    res = Regenerated(key, out.run_id, out.path, recorded, now,
+                      str(row.get("model_version") or doc.get("model_version", "")), _keys.model_version(),
+                      config_changed=_keys.config_key(cfg) != key and
+                      doc.get("model_version") == _keys.model_version())
+    if row.get("state") == DONE and res.equal:  # the journal names the run file now (not while it runs)
+        try:
+            lock = sd.lock()
+        except SweepError:
+            return res
+        try:
+            sd.append({**row, "kept": "run", "run_id": out.run_id, "path": str(out.path)})
+            _table.write(sd, _table.build(sd, doc, sd.rows()))
+        finally:
+            lock.close()
+    return res

@@ -21,12 +21,18 @@ the product.  A sweep file (``sweeps/*.yaml``) says more::
     metrics: [rms_error_pct, phase_lag]       # columns of the table (default: all)
     plot: {metric: rms_error_pct, x: controller.gains.k4, y: controller.gains.k3}
 
+    keep: none                                # what a point keeps on disk: all | preview | none
+
 The grid is the product of the grid axes and the zip groups, in the order written (the
-last axis varies fastest).  Every point is validated in full before anything runs.
+last axis varies fastest).  Every point is validated in full before anything runs: the
+base config file is read and parsed once (``BaseConfig``), and each point is its copy with
+the point's overrides applied and validated (about 0.2 ms, against 4 ms for reading the
+file again), the same config ``load_config(file, overrides)`` gives.
 """
 
 from __future__ import annotations
 
+import copy
 import itertools
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,11 +42,34 @@ import numpy as np
 import yaml
 from pydantic import Field, ValidationError
 
-from hydrocli.config import ConfigError, ExperimentConfig, load_config
+from hydrocli.config import ConfigError, ExperimentConfig, apply_overrides, load_config, merge_base, read_yaml, \
+    validate_dict
+from hydrocli.core import presets as _presets
 from hydrocli.core.inputs import short
 from hydrocli.core.schema import Strict
 from hydrocli.sweep import grammar
 from hydrocli.sweep.keys import config_key, definition_key
+
+
+class BaseConfig:
+    """A config file read and parsed once; ``load(overrides)`` is ``load_config(path, overrides)``
+    without reading the file again (the parsed mapping copied, the overrides applied, the copy
+    validated by ``validate_dict`` as ``load_config`` does)."""
+
+    def __init__(self, path: Path):
+        try:
+            self.path = _presets.resolve(path)
+        except _presets.PresetError as exc:
+            raise ConfigError(str(exc)) from None
+        raw, self.lines = read_yaml(self.path)
+        if raw is None:
+            raise ConfigError(f"{self.path}: the file is empty; a config needs at least 'name'")
+        self.raw = merge_base(raw, self.path)
+
+    def load(self, overrides: list[str]) -> ExperimentConfig:
+        raw = copy.deepcopy(self.raw)
+        overridden = apply_overrides(raw, list(overrides)) if isinstance(raw, dict) else {}
+        return validate_dict(raw, str(self.path), self.lines, base_dir=self.path.parent, overridden=overridden)
 
 
 @dataclass(frozen=True)
@@ -63,7 +92,7 @@ class Point:
     overrides: tuple[str, ...]     # the whole override list that makes this point's config
     params: dict[str, Any]         # the swept values, by full key path
     cfg: ExperimentConfig
-    text: str = ""                 # cfg.resolved_yaml(), made with the key (the run stores it)
+    text: str = ""                 # cfg.resolved_yaml() if made already ('': the run makes it if it stores it)
 
 
 @dataclass
@@ -76,6 +105,7 @@ class SweepSpec:
     metrics: tuple[str, ...] | None = None
     plot: dict = field(default_factory=dict)
     source: str = ""
+    keep: str | None = None        # the sweep file's keep: (None: the command's, default none)
     _built: list[Point] | None = None
 
     def build(self) -> list[Point]:
@@ -85,15 +115,15 @@ class SweepSpec:
         out, seen = [], set()
         combos = self._combinations()
         ops = {k: op for a in self.axes for k, op in zip(a.keys, a.ops)}
+        base = BaseConfig(self.config)
         for params in combos:
             ov = tuple(self.fixed) + tuple(grammar.point_text(ops.get(k, "set"), k, v) for k, v in params.items())
-            cfg = load_config(self.config, list(ov))
-            doc = cfg.resolved()  # (once, for the key and the text every run stores)
-            key = config_key(cfg, doc)
+            cfg = base.load(list(ov))
+            key = config_key(cfg)
             if key in seen:
                 continue
             seen.add(key)
-            out.append(Point(key, ov, dict(params), cfg, cfg.resolved_yaml(doc)))
+            out.append(Point(key, ov, dict(params), cfg))
         if not out:
             raise ConfigError(f"{self.source}: the sweep has no points")
         self._built = out
@@ -190,6 +220,9 @@ class SweepFile(Strict):
     random: RandomSection | None = None
     metrics: list[str] | None = None
     plot: PlotSection = Field(default_factory=PlotSection)
+    keep: Literal["all", "preview", "none"] | None = Field(
+        None, description="what each point keeps on disk: every signal (all), a decimated preview, or none "
+                          "(failed and not-stable points keep every signal whatever this says) [default: none]")
 
 
 def _values(where: str, key: str, v) -> tuple:
@@ -284,7 +317,7 @@ def from_file(path: Path, extra: list[str] | None = None) -> SweepSpec:
             plot[ax] = full(plot[ax], f"{path}: plot.{ax}")
     return SweepSpec(name=sf.name or path.stem, config=config, fixed=fixed, axes=tuple(axes),
                      points=tuple(points), metrics=tuple(sf.metrics) if sf.metrics else None, plot=plot,
-                     source=str(path))
+                     source=str(path), keep=sf.keep)
 
 
 def load(target: Path, overrides: list[str], name: str | None = None) -> SweepSpec:

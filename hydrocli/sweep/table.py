@@ -4,7 +4,9 @@ Columns: ``point`` (the key's first 12 hex digits), the swept settings (full key
 with units), ``verdict`` (the class, hydrocli.sweep.manifest.verdict_class, or ``error``,
 ``timeout``, ``worker_died``, ``interrupted``, ``missing`` for a point without a
 result), the metrics (the sweep's list, or every metric the runs have, with units),
-then ``run_status``, ``reason``, ``run_id``, ``path``.
+then ``run_status``, ``reason``, ``kept`` (what the point kept on disk: run, preview or
+none; hydrocli.sweep.policy), ``signals_hash`` (the checksum of its signals), ``run_id``
+and ``path`` (of its run file, if it kept one).
 
 Written as ``table.csv`` (units in the header: ``rms_error_pct [%]``) and as JSON lines,
 ``table.jsonl``, with ``table.schema.json`` giving each column's type and unit.  A float
@@ -13,7 +15,11 @@ keeps it float64; ``pandas.read_json`` makes a float column of whole numbers int
 the text says, so the schema carries the dtypes to force, and a DataFrame loads in one line:
 ``pandas.read_json("table.jsonl", lines=True, precise_float=True, dtype=schema["dtype"])``
 (without ``precise_float`` pandas rounds the floats' last digits).
-(JSON lines rather than parquet: no new dependency, and any language reads it.)
+
+With pyarrow installed (``pip install 'hydroservo[parquet]'``) the table is also written as
+``table.parquet``: each column typed (float64, int64, bool, string; a missing value null),
+its unit in the field's metadata, so ``pandas.read_parquet(path)`` or
+``polars.read_parquet(path)`` loads it in one line with its types.
 """
 
 from __future__ import annotations
@@ -33,7 +39,7 @@ from hydrocli.model.controllers import REGISTRY
 from hydrocli.model.params import PlantParams
 from hydrocli.model.references import QUANTITY_UNITS
 
-TAIL = ("run_status", "reason", "run_id", "path")
+TAIL = ("run_status", "reason", "kept", "signals_hash", "run_id", "path")
 
 
 @dataclass
@@ -165,7 +171,8 @@ def _header(t: Table, c: str) -> str:
 
 
 def write(sd: SweepDir, t: Table) -> None:
-    """table.csv, table.jsonl and table.schema.json, each replaced atomically."""
+    """table.csv, table.jsonl, table.schema.json and (pyarrow installed) table.parquet, each
+    replaced atomically."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow([_header(t, c) for c in t.columns])
@@ -178,6 +185,33 @@ def write(sd: SweepDir, t: Table) -> None:
               "dtype": {c: "float64" for c in t.columns if t.types[c] == "float"},
               "columns": [{"name": c, "type": t.types[c], "unit": t.units.get(c, "")} for c in t.columns]}
     atomic_write(sd.path / "table.schema.json", json.dumps(schema, indent=1))
+    data = parquet_bytes(t)
+    if data is not None:
+        atomic_write(sd.path / "table.parquet", data)
+
+
+_ARROW = {"float": "float64", "integer": "int64", "boolean": "bool_", "string": "string"}
+
+
+def parquet_bytes(t: Table) -> bytes | None:
+    """The table as Parquet (pyarrow), or None when pyarrow is not installed."""
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:
+        return None
+    fields, arrays = [], []
+    for c in t.columns:
+        ty = getattr(pa, _ARROW[t.types[c]])()
+        vals = [r.get(c) for r in t.rows]
+        if t.types[c] == "string":
+            vals = [None if v is None else str(v) for v in vals]
+        fields.append(pa.field(c, ty, metadata={"unit": t.units.get(c, "")}))
+        arrays.append(pa.array(vals, type=ty))
+    table = pa.Table.from_arrays(arrays, schema=pa.schema(fields, metadata={"sweep": t.name}))
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink)
+    return sink.getvalue().to_pybytes()
 
 
 def read(sd: SweepDir) -> Table:
@@ -191,7 +225,7 @@ def read(sd: SweepDir) -> Table:
 
 def format_text(t: Table, columns: list[str] | None = None) -> str:
     """The table as aligned text (for ``hydroservo sweep show``)."""
-    cols = columns or [c for c in t.columns if c not in ("path", "reason")]
+    cols = columns or [c for c in t.columns if c not in ("path", "reason", "signals_hash")]
 
     def cell(v) -> str:
         if v is None or v == "":
