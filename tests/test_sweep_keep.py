@@ -86,7 +86,7 @@ def test_preview_is_decimated_float32():
 
 
 def test_base_config_read_once_gives_load_config():
-    for path in sorted((ROOT / "sweeps").glob("*.yaml"))[:4]:
+    for path in sorted((ROOT / "sweeps").glob("*.yaml")):
         s = sspec.from_file(path)
         pts = s.build()
         for p in pts[:: max(1, len(pts) // 3)]:

@@ -31,6 +31,23 @@ PRESENTATION = ("cli", "sweep", "rig", "api.py", "__main__.py", "analysis/plots.
 
 def canonical(value):
     """A JSON-ready copy of ``value`` with numbers in one spelling (see the module docstring)."""
+    t = type(value)  # (the exact types a config holds first: a sweep keys every point)
+    if t is dict:
+        return {str(k): canonical(value[k]) for k in sorted(value, key=str)}
+    if t is str or t is bool or value is None:
+        return value
+    if t is float:
+        if math.isfinite(value):
+            return int(value) if value.is_integer() and abs(value) < 2**53 else value
+        return repr(value)
+    if t is int:
+        return value
+    if t is list:
+        return [canonical(v) for v in value]
+    return _canonical_other(value)
+
+
+def _canonical_other(value):
     if isinstance(value, dict):
         return {str(k): canonical(value[k]) for k in sorted(value, key=str)}
     if isinstance(value, (list, tuple)):

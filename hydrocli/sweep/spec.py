@@ -42,8 +42,8 @@ import numpy as np
 import yaml
 from pydantic import Field, ValidationError
 
-from hydrocli.config import ConfigError, ExperimentConfig, apply_overrides, load_config, merge_base, read_yaml, \
-    validate_dict
+from hydrocli.config import SCHEMA, ConfigError, ExperimentConfig, load_config, merge_base, read_yaml, validate_dict
+from hydrocli.config import overrides as _ov
 from hydrocli.core import presets as _presets
 from hydrocli.core.inputs import short
 from hydrocli.core.schema import Strict
@@ -51,10 +51,28 @@ from hydrocli.sweep import grammar
 from hydrocli.sweep.keys import config_key, definition_key
 
 
+_SCALARS = (str, int, float, bool, type(None))
+
+
+def _copy(v):
+    """A deep copy of parsed YAML (mappings, lists, scalars; anything else by copy.deepcopy)."""
+    t = type(v)
+    if t is dict:
+        return {k: _copy(x) for k, x in v.items()}
+    if t is list:
+        return [_copy(x) for x in v]
+    if t in _SCALARS:
+        return v
+    return copy.deepcopy(v)
+
+
 class BaseConfig:
-    """A config file read and parsed once; ``load(overrides)`` is ``load_config(path, overrides)``
-    without reading the file again (the parsed mapping copied, the overrides applied, the copy
-    validated by ``validate_dict`` as ``load_config`` does)."""
+    """A config file read and parsed once; ``load(fixed, values)`` is ``load_config(path, fixed +
+    [point_text(op, key, value) ...])`` without reading the file again, and without parsing the
+    text of each point's values: the parsed mapping is copied, the fixed overrides (parsed
+    once) and the point's values (already parsed: ``point_text`` round-trips through Hydra's
+    parser to the same value, hydrocli.config.overrides.value_text) are applied, and the copy
+    is validated by ``validate_dict`` as ``load_config`` does."""
 
     def __init__(self, path: Path):
         try:
@@ -66,9 +84,24 @@ class BaseConfig:
             raise ConfigError(f"{self.path}: the file is empty; a config needs at least 'name'")
         self.raw = merge_base(raw, self.path)
 
-    def load(self, overrides: list[str]) -> ExperimentConfig:
-        raw = copy.deepcopy(self.raw)
-        overridden = apply_overrides(raw, list(overrides)) if isinstance(raw, dict) else {}
+    def load(self, fixed: list[str], values: list[tuple[str, str, Any]] = ()) -> ExperimentConfig:
+        """The config with the ``fixed`` override texts and the ``values`` (op, key, value) applied."""
+        raw = _copy(self.raw)
+        try:
+            parsed = [_ov.parse(t) for t in fixed]
+        except _ov.OverrideError as exc:
+            raise ConfigError(str(exc)) from None
+        parsed += [_ov.Override(op, tuple(key.split(".")), value, grammar.point_text(op, key, value))
+                   for op, key, value in values]
+        for i, o in enumerate(parsed):  # (as apply_overrides: a file given as an override is from the cwd)
+            if o.path == ("reference", "file") and isinstance(o.value, str) and o.value:
+                parsed[i] = _ov.Override(o.op, o.path, str((Path.cwd() / o.value).absolute()), o.text)
+        overridden = {}
+        if isinstance(raw, dict):
+            try:
+                overridden = _ov.apply(SCHEMA, raw, parsed)
+            except _ov.OverrideError as exc:
+                raise ConfigError(str(exc)) from None
         return validate_dict(raw, str(self.path), self.lines, base_dir=self.path.parent, overridden=overridden)
 
 
@@ -117,8 +150,9 @@ class SweepSpec:
         ops = {k: op for a in self.axes for k, op in zip(a.keys, a.ops)}
         base = BaseConfig(self.config)
         for params in combos:
-            ov = tuple(self.fixed) + tuple(grammar.point_text(ops.get(k, "set"), k, v) for k, v in params.items())
-            cfg = base.load(list(ov))
+            values = [(ops.get(k, "set"), k, v) for k, v in params.items()]
+            ov = tuple(self.fixed) + tuple(grammar.point_text(*x) for x in values)
+            cfg = base.load(list(self.fixed), values)
             key = config_key(cfg)
             if key in seen:
                 continue
