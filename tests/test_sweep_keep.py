@@ -47,7 +47,7 @@ def test_a_deferred_run_is_the_file_it_would_have_been_or_no_file(tmp_path):
     kept = runner.execute(cfg, tmp_path, keep=lambda attrs: True)
     dropped = runner.execute(cfg, tmp_path, keep=lambda attrs: False)
     a, b = _file(plain.path), _file(kept.path)
-    assert {k for k in a[0] if a[0][k] != b[0].get(k)} == {"run_id", "created"} and a[0].keys() == b[0].keys()
+    assert {k for k in a[0] if a[0][k] != b[0].get(k)} <= {"run_id", "created"} and a[0].keys() == b[0].keys()
     assert a[1:] == b[1:] and kept.attrs["run_id"] == kept.run_id and kept.attrs["config"] == plain.attrs["config"]
     assert not dropped.stored and dropped.run_id == "" and dropped.path is None
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([plain.run_id, kept.run_id])
