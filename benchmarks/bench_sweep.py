@@ -1,211 +1,62 @@
-"""Throughput of a sweep on the local pool against the ideal; prints its figures.
+"""Sweeps at scale against the ideal measured in the same run; prints its figures.
 
-    python benchmarks/bench_sweep.py [--points 48] [--workers N] [--rounds 3] [--config configs/...yaml]
+    python benchmarks/bench_sweep.py [--points 1000] [--workers 2] [--config configs/...yaml]
+                                     [--skip-scaling] [--scaling-points 200]
 
-1. Per point, in this process, warm (medians): validation (load_config, done in the
-   parent for every point before the pool starts), build, the pure loop (engine.run_loop
-   in memory), and the whole runner.execute with its parts timed inside it (metrics +
-   verdict, storing, provenance), CPU time.
-2. A sweep of ``--points`` ten-second detailed-plant points (the config with the seed
-   varied, so every point is its own experiment and costs the same) on the local pool
-   with one worker per core: pool start-up (until every worker is ready) apart, the
-   steady-state rate between the first and the last result.
-3. Efficiency against the issue's ideal, cores / pure loop time per point: in wall time
-   (steady rate / ideal; on a shared machine this measures the other jobs too) and in CPU
-   time (loop CPU / all the CPU a point costs, workers and parent together: the rate on
-   free cores over the ideal), also against the loop's CPU as it ran in the workers
-   (two busy cores slow each other's loop), and against whole execute (what the pool
-   itself loses).  Per-point overhead = all CPU per point - loop CPU.
-4. ``--rounds`` interleaved rounds: the pure loops of every point on all cores at once (the
-   ideal, measured in the same minute as the sweep and with every core busy), then the
-   sweep; the efficiency of each round and their median (the figure the README quotes: it
-   is the one this VM's drift does not move).
-No assertion: this machine is shared; the load average is printed alongside.
+1. The ideal: the pure loop (engine.run_loop in memory, no storing, no metrics) of sample
+   points on every core at once, CPU time per point; ideal wall time = points x that / cores.
+2. The whole command: ``hydroservo sweep CONFIG seed=range(...) -j N`` as a user types it
+   (a fresh process: start-up, preparation and the final table included), ``--points``
+   ten-second points of the default keep policy; its wall time against the ideal, and the
+   steady state (the rate between the first and the last result, from the journal's
+   stamps) against the ideal rate.  Parent and worker CPU per point beside the loop's.
+3. Disk per point for each keep policy (none, preview, all) on a small sweep of the same
+   points, stable ones; none is also given from the whole command's sweep.
+4. Resume: the whole command's sweep with its last 10 % of rows lost (as after a kill),
+   beside 500 unrelated runs in the runs folder; the resume's wall time against the time
+   of the points it had left at the steady rate.
+5. Regeneration: random points of the sweep run again (``sweep regenerate``): equal checksums.
+6. Scaling: points per second on 1 and 2 local workers and on a Dask LocalCluster of 4 and 8
+   single-threaded worker processes (BLAS and numba threads pinned to one), the overhead per
+   point (all CPU per point less the loop's).
+No assertion: the machine is shared; the load average (``uptime``) is printed beside each part.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing as mp
 import os
+import random
 import resource
 import shutil
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
+from datetime import datetime
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+PIN = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
 
 
-def _median(f, n=5, clock=time.perf_counter) -> float:
-    ts = []
-    for _ in range(n):
-        t0 = clock()
-        f()
-        ts.append(clock() - t0)
-    return statistics.median(ts)
+def load() -> str:
+    return "load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--points", type=int, default=48)
-    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    ap.add_argument("--config", default=str(ROOT / "configs" / "rig_ch4_pressure_tracking.yaml"))
-    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds of pure loops and the sweep (0: none)")
-    args = ap.parse_args()
-    sys.path.insert(0, str(ROOT))
-    from hydrocli.judge import metrics  # first: it sets the BLAS threads
-    from hydrocli.run import provenance, runner
-    from hydrocli import storage
-    from hydrocli.config import load_config
-    from hydrocli.run.engine import run_loop
-    from hydrocli.sweep import spec as sspec
-    from hydrocli.sweep.executors import LocalPool
-    from hydrocli.sweep.run import run_sweep
-
-    cfg = load_config(args.config)
-    runner.simulate(cfg)  # warm: kernels loaded
-    tmp = Path(tempfile.mkdtemp(prefix="bench_sweep_"))
-    t_valid = _median(lambda: load_config(args.config, ["seed=3"]))
-    t_build = _median(lambda: runner.build(cfg))
-    exs = [runner.build(cfg) for _ in range(5)]
-    loops, loops_cpu = [], []
-    for ex in exs:
-        t0, c0 = time.perf_counter(), time.process_time()
-        run_loop(ex.backend, ex.controller, ex.reference_at, cfg.n_ticks, cfg.T, cfg.command_limit, ex.ref_unit)
-        loops.append(time.perf_counter() - t0)
-        loops_cpu.append(time.process_time() - c0)
-    t_loop, c_loop = statistics.median(loops), statistics.median(loops_cpu)
-    # execute, with its parts timed inside it (CPU time of the thread that runs them)
-    parts: dict[str, list[float]] = {"metrics + verdict": [], "storing": [], "provenance": []}
-    acc = {k: 0.0 for k in parts}
-
-    def timed(owner, attr, label):
-        fn = getattr(owner, attr, None)
-        if fn is None:  # (an older store without this step)
-            return None
-
-        def w(*a, **k):
-            c0 = time.thread_time()
-            try:
-                return fn(*a, **k)
-            finally:
-                acc[label] += time.thread_time() - c0
-        setattr(owner, attr, w)
-        return fn
-
-    orig = [(metrics, "judge", timed(metrics, "judge", "metrics + verdict")),
-            (provenance, "attrs", timed(provenance, "attrs", "provenance"))]
-    for cls, attr in ((storage.RunWriter, "_create"), (storage.RunWriter, "append"), (storage.RunWriter, "tail"),
-                      (storage.RunWriter, "finish")):
-        orig.append((cls, attr, timed(cls, attr, "storing")))
-    ex_w, ex_c = [], []
-    for _ in range(7):
-        for k in acc:
-            acc[k] = 0.0
-        t0, c0 = time.perf_counter(), time.process_time()
-        runner.execute(cfg, tmp / "exec")
-        ex_w.append(time.perf_counter() - t0)
-        ex_c.append(time.process_time() - c0)
-        for k in acc:
-            parts[k].append(acc[k])
-    for owner, attr, fn in orig:
-        if fn is not None:
-            setattr(owner, attr, fn)
-    t_exec, c_exec = statistics.median(ex_w), statistics.median(ex_c)
-    c_parts = {k: statistics.median(v) for k, v in parts.items()}
-    print(f"config {Path(args.config).name}: {cfg.duration:g} s at {cfg.rate:g} Hz, {cfg.plant.model} plant, "
-          f"{cfg.controller.type}")
-    print("per point, warm, in one process (median; CPU time unless said):")
-    print(f"  {'validation (load_config)':<28} {1e3 * t_valid:8.1f} ms wall (in the parent, before the pool starts)")
-    print(f"  {'build':<28} {1e3 * t_build:8.1f} ms wall")
-    print(f"  {'pure loop (run_loop)':<28} {1e3 * c_loop:8.1f} ms CPU, {1e3 * t_loop:.1f} ms wall")
-    print(f"  {'whole runner.execute':<28} {1e3 * c_exec:8.1f} ms CPU, {1e3 * t_exec:.1f} ms wall")
-    print(f"  {'  beyond the loop':<28} {1e3 * (c_exec - c_loop):8.1f} ms CPU, of which:")
-    for k, v in c_parts.items():
-        print(f"  {'    ' + k:<28} {1e3 * v:8.1f} ms CPU")
-    rest = c_exec - c_loop - sum(c_parts.values())
-    print(f"  {'    the rest':<28} {1e3 * rest:8.1f} ms CPU (build, threads; negative: the streamed loop "
-          "is cheaper than the in-memory one, which joins its rows)")
-
-    n = args.workers
-    spec = sspec.from_cli(Path(args.config), [f"seed=range(1000,{1000 + args.points})"], name="bench")
-    t0 = time.perf_counter()
-    spec.build()  # every point validated, keyed and its resolved YAML made, before the pool starts
-    t_prep = (time.perf_counter() - t0) / args.points
-    stamps: list[float] = []
-    pool = LocalPool(n)
-    r0s, r0c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    la0 = os.getloadavg()[0]
-    t0 = time.perf_counter()
-    res = run_sweep(spec, tmp / "sweep", pool, on_progress=lambda i, tot, row: stamps.append(time.perf_counter())
-                    if row else None, table_every=1.0)
-    total = time.perf_counter() - t0
-    r1s, r1c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    cpu_parent = (r1s.ru_utime + r1s.ru_stime) - (r0s.ru_utime + r0s.ru_stime)
-    cpu_workers = (r1c.ru_utime + r1c.ru_stime) - (r0c.ru_utime + r0c.ru_stime)
-    steady = (len(stamps) - 1) / (stamps[-1] - stamps[0]) if len(stamps) > 1 else float("nan")
-    ideal_loop = n / t_loop
-    ideal_exec = n / t_exec
-    pts = len(stamps)
-    print(f"sweep of {args.points} points on {n} workers (local pool):")
-    print(f"  parent's preparation       {1e3 * t_prep:8.1f} ms per point (validate, key, resolved YAML; "
-          f"{t_prep * args.points:.2f} s before the pool starts)")
-    print(f"  pool start-up              {pool.startup_s:8.2f} s (fork until every worker is ready)")
-    print(f"  first result after         {stamps[0] - t0:8.2f} s; all {pts} after {total:.2f} s")
-    print("wall-time based (measures the other jobs too on a shared machine):")
-    print(f"  steady-state rate          {steady:8.2f} points/s (first to last result)")
-    print(f"  ideal, cores / pure loop   {ideal_loop:8.2f} points/s  -> efficiency {100 * steady / ideal_loop:5.1f} %")
-    print(f"  ideal, cores / execute     {ideal_exec:8.2f} points/s  -> efficiency {100 * steady / ideal_exec:5.1f} %")
-    journal = tmp / "sweep" / "sweeps" / "bench" / "journal.jsonl"
-    rows = [json.loads(line) for line in journal.read_text().splitlines()]
-    wall = sum(r["wall_s"] for r in rows)
-    cpu = sum(r["cpu_s"] for r in rows)
-    # from the first point's start (the first result minus its own time) to the last result
-    span = stamps[-1] - (stamps[0] - rows[0]["wall_s"])
-    busy = wall / (n * span)
-    print(f"  workers busy               {100 * busy:8.1f} % of the sweep's span (dispatch loss)")
-    print("CPU-time based (the steadier figure):")
-    print(f"  CPU per point in run_point {1e3 * cpu / len(rows):8.1f} ms (execute + the journal row)")
-    print(f"  CPU per point, workers     {1e3 * cpu_workers / pts:8.1f} ms (all their CPU: start-up, pipes, "
-          "warm-up included)")
-    sys_w = (r1c.ru_stime - r0c.ru_stime) / pts
-    print(f"    of which system time     {1e3 * sys_w:8.1f} ms (page faults, the page cache of ~3 MB of new file "
-          "per point, the writes)")
-    print(f"  CPU per point, parent      {1e3 * cpu_parent / pts:8.1f} ms (dispatch, journal, tables; "
-          "its own start-up included)")
-    per = (cpu_workers + cpu_parent) / pts
-    print(f"  per-point overhead         {1e3 * (per - c_loop):8.1f} ms CPU outside the loop "
-          f"({1e3 * c_loop:.1f} ms loop)")
-    print(f"  efficiency, loop CPU       {100 * c_loop / per:8.1f} %  = loop CPU / all CPU per point "
-          "(the rate on free cores over the ideal)")
-    print(f"  efficiency, execute CPU    {100 * c_exec / per:8.1f} %  (what the pool itself loses)")
-    loop_w = sum(r.get("loop_cpu_s", 0.0) for r in rows) / len(rows)
-    print(f"  loop CPU in the workers    {1e3 * loop_w:8.1f} ms per point (alone {1e3 * c_loop:.1f} ms: two busy "
-          "cores slow each other)")
-    print(f"  efficiency, workers' loop  {100 * loop_w / per:8.1f} %  = their loop CPU / all CPU per point "
-          "(overhead only, contention apart)")
-    print(f"  verdicts                   {res.counts}")
-    print(f"load average {la0:.2f} before, {os.getloadavg()[0]:.2f} after, on {os.cpu_count()} cores")
-    # (its runs, ~3 MB a point: left behind, they fill the page cache and slow the next pass)
-    shutil.rmtree(tmp, ignore_errors=True)
-    if args.rounds:
-        interleaved(args, spec, n)
+_CFGS: list = []
 
 
-_POINTS: list = []  # the sweep's points, for the pure-loop workers (forked: they inherit them)
-
-
-def _pure_loops(idx: list[int]) -> list[float]:
-    """Loop CPU [s] of the points ``idx``, each built and run in memory (no storing, no metrics)."""
+def _pure(idx: list[int]) -> list[float]:
     from hydrocli.run import runner
     from hydrocli.run.engine import run_loop
 
     out = []
     for i in idx:
-        cfg = _POINTS[i].cfg
+        cfg = _CFGS[i]
         ex = runner.build(cfg)
         c0 = time.process_time()
         run_loop(ex.backend, ex.controller, ex.reference_at, cfg.n_ticks, cfg.T, cfg.command_limit, ex.ref_unit)
@@ -213,40 +64,160 @@ def _pure_loops(idx: list[int]) -> list[float]:
     return out
 
 
-def interleaved(args, spec, n: int) -> None:
-    """Rounds of (the pure loops of every point on all cores at once, then the sweep itself): the
-    ideal is measured beside the sweep, in the same minute and with every core busy as in the
-    sweep, so the machine's drift (+-30 % from pass to pass on this VM) falls out of the ratio."""
-    import multiprocessing as mp
+def pure_loop(config: Path, n_workers: int, samples: int) -> float:
+    """Median loop CPU [s] of ``samples`` points, run on every core at once (forked workers)."""
+    from hydrocli.config import load_config
+    from hydrocli.run import runner
 
+    _CFGS[:] = [load_config(config, [f"seed={1000 + i}"]) for i in range(samples)]
+    runner.simulate(_CFGS[0])  # kernels loaded before the fork
+    with mp.get_context("fork").Pool(n_workers) as pool:
+        parts = pool.map(_pure, [list(range(i, samples, n_workers)) for i in range(n_workers)])
+    return statistics.median(x for p in parts for x in p)
+
+
+def stamps(journal: Path) -> list[float]:
+    out = []
+    for line in journal.read_text().splitlines():
+        try:
+            out.append(datetime.fromisoformat(json.loads(line)["finished"].replace("Z", "+00:00")).timestamp())
+        except (ValueError, KeyError):
+            continue
+    return sorted(out)
+
+
+def du(path: Path) -> int:
+    return sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
+
+
+def command(config: Path, points: int, workers: int, runs: Path, name: str, keep: str | None = None,
+            seed0: int = 1000) -> tuple[float, dict, float]:
+    """(wall time, the --json summary, children's CPU) of one whole ``hydroservo sweep`` command."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT), **PIN)
+    args = [sys.executable, "-m", "hydrocli", "sweep", str(config), f"seed=range({seed0},{seed0 + points})",
+            "-j", str(workers), "--runs-dir", str(runs), "--name", name, "--json"] + (["--keep", keep] if keep else [])
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    p = subprocess.run(args, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if p.returncode not in (0, 3):
+        raise SystemExit(f"the sweep failed ({p.returncode}): {p.stderr[-2000:]}")
+    return wall, json.loads(p.stdout), (r1.ru_utime + r1.ru_stime) - (r0.ru_utime + r0.ru_stime)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--points", type=int, default=1000)
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--config", type=Path, default=ROOT / "configs" / "rig_ch4_pressure_tracking.yaml")
+    ap.add_argument("--samples", type=int, default=40, help="points whose pure loop gives the ideal")
+    ap.add_argument("--scaling-points", type=int, default=200)
+    ap.add_argument("--skip-scaling", action="store_true")
+    args = ap.parse_args()
+    os.environ.update(PIN)
+    sys.path.insert(0, str(ROOT))
+    n, N = args.workers, args.points
+    tmp = Path(tempfile.mkdtemp(prefix="bench_sweep_"))
+    print(f"{os.cpu_count()} cores; {load()}")
+    try:
+        # 1 + 2: the ideal, the whole command, the ideal again (its median: the machine drifts)
+        loop_a = pure_loop(args.config, n, args.samples)
+        runs = tmp / "whole"
+        wall, summary, cpu = command(args.config, N, n, runs, "whole")
+        loop_b = pure_loop(args.config, n, args.samples)
+        loop = statistics.median([loop_a, loop_b])
+        ideal = N * loop / n
+        st = stamps(runs / "sweeps" / "whole" / "journal.jsonl")
+        steady = (len(st) - 1) / (st[-1] - st[0])
+        rows = [json.loads(x) for x in (runs / "sweeps" / "whole" / "journal.jsonl").read_text().splitlines()]
+        loop_w = statistics.median(r["loop_cpu_s"] for r in rows)
+        cpu_w = statistics.median(r["cpu_s"] for r in rows)
+        print(f"\nwhole command: hydroservo sweep {args.config.name} seed=range(...) -j {n}: {N} points of "
+              f"{summary['counts']}; {load()}")
+        print(f"  pure loop, all cores busy   {1e3 * loop:7.1f} ms CPU per point (before {1e3 * loop_a:.1f}, "
+              f"after {1e3 * loop_b:.1f})")
+        print(f"  ideal                       {ideal:7.2f} s   = {N} x {1e3 * loop:.1f} ms / {n} cores")
+        print(f"  whole command               {wall:7.2f} s   -> {100 * ideal / wall:5.1f} % of the ideal")
+        print(f"  steady state                {steady:7.2f} points/s against {n / loop:.2f} ideal -> "
+              f"{100 * steady * loop / n:5.1f} %")
+        print(f"  outside the steady state    {wall - (st[-1] - st[0]):7.2f} s   (start-up to the first result, "
+              "and the end)")
+        print(f"  CPU per point               {1e3 * cpu / N:7.1f} ms all processes (workers: {1e3 * cpu_w:.1f} ms "
+              f"in run_point, of which the loop {1e3 * loop_w:.1f} ms)")
+        disk_whole = du(runs) / N
+        print(f"  disk per point              {disk_whole / 1e3:7.1f} kB (keep none, the default)")
+
+        # 3: disk per point by policy
+        print(f"\ndisk per point by keep policy (40 stable points each); {load()}")
+        for keep in ("none", "preview", "all"):
+            r = tmp / f"disk_{keep}"
+            _, s, _ = command(args.config, 40, n, r, "disk", keep, seed0=5000)
+            print(f"  {keep:<8} {du(r) / 40 / 1e3:9.1f} kB per point   ({s['counts']})")
+
+        # 4: resume after losing the last 10 % of rows, beside 500 unrelated runs
+        lost = max(1, N // 10)
+        journal = runs / "sweeps" / "whole" / "journal.jsonl"
+        lines = journal.read_text().splitlines()
+        journal.write_text("\n".join(lines[:-lost]) + "\n")
+        from hydrocli.config import load_config
+        from hydrocli.run import runner
+
+        one = runner.execute(load_config(args.config, ["duration=1"]), runs)
+        for i in range(500):
+            d = runs / f"20200101T0000{i:04d}Z_unrelated"
+            d.mkdir()
+            shutil.copy(one.path, d / "run.h5")
+        wall_r, s, _ = command(args.config, N, n, runs, "whole")
+        left = lost / steady
+        print(f"\nresume: {N} points with {lost} left, beside {len(list(runs.iterdir())) - 1} other runs; {load()}")
+        print(f"  ran {s['ran']}, already had {s['skipped']}: {wall_r:.2f} s against {left:.2f} s for {lost} points "
+              f"at the steady rate: {wall_r - left:+.2f} s beyond them")
+
+        # 5: regeneration
+        from hydrocli.sweep.run import regenerate
+
+        got = [regenerate(runs, "whole", r["key"][:12]) for r in random.Random(1).sample(rows, 3)]
+        print(f"\nregeneration of 3 random points: {['equal' if g.equal else 'DIFFERENT' for g in got]} "
+              f"({got[0].now.split(':')[0]})")
+
+        if not args.skip_scaling:
+            scaling(args, tmp)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def scaling(args, tmp: Path) -> None:
     from hydrocli.sweep import spec as sspec
-    from hydrocli.sweep.executors import LocalPool
+    from hydrocli.sweep.executors import DaskExecutor, LocalPool
     from hydrocli.sweep.run import run_sweep
 
-    print(f"interleaved rounds ({args.rounds}): pure loops of the {args.points} points on {n} cores, then the sweep")
-    effs = []
-    for r in range(args.rounds):
-        _POINTS[:] = spec.build()
-        with mp.get_context("fork").Pool(n) as pool:
-            loops = sorted(x for part in pool.map(_pure_loops, [list(range(i, len(_POINTS), n)) for i in range(n)])
-                           for x in part)
-        t_loop = statistics.median(loops)
-        sp = sspec.from_cli(Path(args.config), [f"seed=range(1000,{1000 + args.points})"], name=f"bench{r}")
-        sp.build()
-        root = Path(tempfile.mkdtemp(prefix="bench_sweep_"))
-        stamps: list[float] = []
-        try:
-            run_sweep(sp, root, LocalPool(n), table_every=1.0,
-                      on_progress=lambda i, tot, row: stamps.append(time.perf_counter()) if row else None)
-        finally:
-            shutil.rmtree(root, ignore_errors=True)
-        steady = (len(stamps) - 1) / (stamps[-1] - stamps[0])
-        ideal = n / t_loop
-        effs.append(steady / ideal)
-        print(f"  round {r + 1}: pure loop {1e3 * t_loop:5.1f} ms CPU (all cores busy) -> ideal {ideal:5.1f} points/s; "
-              f"sweep {steady:5.1f} points/s -> efficiency {100 * steady / ideal:5.1f} %")
-    print(f"  efficiency over the rounds: median {100 * statistics.median(effs):.1f} % "
-          f"(min {100 * min(effs):.1f}, max {100 * max(effs):.1f})")
+    P = args.scaling_points
+    print(f"\nscaling: {P} points, points/s against workers (threads pinned to one per worker); {load()}")
+    loop = pure_loop(args.config, 1, 10)
+    print(f"  pure loop alone: {1e3 * loop:.1f} ms CPU -> {1 / loop:.1f} points/s per busy core")
+    for label, ex in (("local pool, 1 worker", LocalPool(1)), ("local pool, 2 workers", LocalPool(2)),
+                      ("Dask LocalCluster, 4 workers", DaskExecutor(workers=4)),
+                      ("Dask LocalCluster, 8 workers", DaskExecutor(workers=8))):
+        spec = sspec.from_cli(args.config, [f"seed=range(7000,{7000 + P})"], name="scale")
+        root = tmp / f"scale_{label.split(',')[0].split()[0]}_{ex.n}"
+        st: list[float] = []
+        r0s, r0c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        res = run_sweep(spec, root, ex, on_progress=lambda i, tot, row: st.append(time.perf_counter()) if row else None)
+        wall = time.perf_counter() - t0
+        r1s, r1c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = sum(getattr(r1s, f) - getattr(r0s, f) + getattr(r1c, f) - getattr(r0c, f) for f in ("ru_utime", "ru_stime"))
+        rows = [json.loads(x) for x in (root / "sweeps" / "scale" / "journal.jsonl").read_text().splitlines()]
+        lw = statistics.median(r["loop_cpu_s"] for r in rows)
+        steady = (len(st) - 1) / (st[-1] - st[0])
+        # (Dask workers are the scheduler's grandchildren: their CPU is in the rows, not in rusage)
+        per = cpu / P if ex.name == "local" else statistics.median(r["cpu_s"] for r in rows)
+        print(f"  {label:<30} {steady:6.1f} points/s steady, {P / wall:5.1f} whole ({wall:5.1f} s, start-up "
+              f"{ex.startup_s:.1f} s); loop {1e3 * lw:5.1f} ms, overhead {1e3 * (per - lw):5.1f} ms CPU per point"
+              f" {'(all processes)' if ex.name == 'local' else '(in the worker)'}; {res.counts}")
+    print(f"  {load()}")
+
 
 if __name__ == "__main__":
     main()

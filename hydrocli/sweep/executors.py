@@ -17,9 +17,13 @@ and is replaced; a point past ``timeout`` seconds has its worker killed, is reco
 sends them SIGTERM, which ``runner.execute`` turns into an interrupted run (stored,
 status ``interrupted``), and collects those rows before it re-raises.
 
-``DaskExecutor``: ``client.map(run_point, ...)`` on a scheduler (``address``) or on a
+``DaskExecutor``: ``client.map(dask_point, ...)`` on a scheduler (``address``) or on a
 LocalCluster of ``workers`` single-threaded processes; one task per point (Dask's 0.2-1 ms
-per task is small against a 10-s point's ~0.1 s).  The run folder must be visible to the
+per task is small against a 10-s point's ~20 ms loop).  Each worker process loads the
+kernels once (``dask_point``'s warm-up).  Results stream back as the tasks finish
+(``as_completed``): the row, and under ``keep: preview`` the preview's bytes, which the
+parent writes; a point that keeps its run file (``keep: all``, or a failed or not-stable
+point) writes it from its worker into the runs folder, which must then be visible to the
 workers (a shared file system on a cluster).  A task whose worker died is retried by
 Dask and then reported as ``worker_died``.  ``timeout`` is not offered with Dask: it
 cannot stop a running task.
@@ -109,6 +113,17 @@ def run_point(task: Task, root: str) -> dict:
     row["cpu_s"] = time.process_time() - c0
     row["key"] = task.key
     return row
+
+
+#: kinds of experiment whose kernels this process has loaded (a Dask worker's tasks)
+_WARM: set = set()
+
+
+def dask_point(task: Task, root: str) -> dict:
+    """``run_point`` as a Dask task: the kernels of its kind of experiment loaded first, once
+    per worker process (as the local pool's workers do), so no point's time includes them."""
+    warm_up(task.cfg, _WARM)
+    return run_point(task, root)
 
 
 def failure(key: str, cls: str, reason: str) -> dict:
@@ -367,7 +382,7 @@ class DaskExecutor:
             client = Client(cluster)
         self.startup_s = time.perf_counter() - t0
         try:
-            futs = client.map(run_point, tasks, root=str(root), pure=False,
+            futs = client.map(dask_point, tasks, root=str(root), pure=False,
                               key=[f"hydroservo-point-{t.key[:16]}-{i}" for i, t in enumerate(tasks)])
             by_key = {f.key: t.key for f, t in zip(futs, tasks)}
             try:

@@ -27,6 +27,7 @@ sweep file's ``keep:``, else ``none``.
 from __future__ import annotations
 
 import time
+from datetime import datetime, timezone
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -190,7 +191,7 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
                 every[0] = max(table_every, 25 * (last[0] - c0))
 
         def on_result(key: str, row: dict) -> None:
-            row = {**row, "finished": utc_now_iso()}
+            row = {**row, "finished": _now_ms()}
             entry, data = row.pop("_index", None), row.pop("_preview", None)
             if entry:
                 entries.append(entry)
@@ -219,6 +220,11 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         return res
     finally:
         lock.close()
+
+
+def _now_ms() -> str:
+    """The time now, ISO 8601 UTC to the millisecond (a row's ``finished``)."""
+    return datetime.now(timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")
 
 
 def _file_row(info, doc: dict) -> dict:
