@@ -91,16 +91,18 @@ def _new_writer(root: Path, cfg: ExperimentConfig, traits: registry.Traits, spec
 
 
 def defer_run(root: Path, cfg: ExperimentConfig, traits: registry.Traits, specs, pp, extra: dict,
-              decide, text: str | None = None, on_store=None) -> storage.DeferredWriter:
+              decide, text: str | None = None, on_store=None, provenance_attrs=None) -> storage.DeferredWriter:
     """A writer that holds the run in memory and stores it at its end only if ``decide(final
-    attrs)`` says so (hydrocli.storage.deferred); the start attributes (the config text among
-    them) are made only for a run that is kept; ``on_store(run_id)`` is called before a kept
-    run's folder is published."""
+    attrs)`` says so (hydrocli.storage.deferred); the start attributes that only a stored run
+    needs (the config text, and ``provenance_attrs()``: overrides, argv, git, host, packages,
+    under ``extra``) are made only for a run that is kept; ``on_store(run_id)`` is called
+    before a kept run's folder is published."""
     base = {k: v for k, v in start_attrs(cfg, traits, "", "").items() if k not in ("run_id", "config", "config_sha256")}
 
     def start(run_id: str) -> dict:
         doc = start_attrs(cfg, traits, run_id, text)
-        return {"run_id": run_id, "config": doc["config"], "config_sha256": doc["config_sha256"]}
+        prov = provenance_attrs() if provenance_attrs is not None else {}
+        return {**prov, **extra, "run_id": run_id, "config": doc["config"], "config_sha256": doc["config_sha256"]}
 
     return storage.DeferredWriter(root, cfg.name, {**base, **extra}, specs, pp, start, decide,
                                   tables=provenance.tables(cfg), keep=METRICS_MAX_TICKS, on_store=on_store)

@@ -72,14 +72,18 @@ def execute(cfg: ExperimentConfig, root: Path, progress: Callable[[int], None] |
     specs = signal_specs(ex.backend, ex.controller, ex.ref_unit)
     pp = provenance.plant_params(ex.params, cfg)  # overridden parameters carry source "override"
     # provenance (overrides, source file, argv, git, host, packages), then a sweep's own attributes
-    extra_attrs = {**provenance.attrs(cfg, source), **(extra_attrs or {})}
+    # (a deferred run makes its provenance only if it is kept)
+    deferred = keep is not None and ex.traits.lazy and cfg.n_ticks <= runfile.METRICS_MAX_TICKS
+    extra = dict(extra_attrs or {})
     with Guard() as guard:
         with guard.hold():
-            if keep is not None and ex.traits.lazy and cfg.n_ticks <= runfile.METRICS_MAX_TICKS:
-                writer, stored_instead = runfile.defer_run(root, cfg, ex.traits, specs, pp, extra_attrs, keep,
-                                                           config_text, on_store), ""
+            if deferred:
+                writer, stored_instead = runfile.defer_run(root, cfg, ex.traits, specs, pp, extra, keep,
+                                                           config_text, on_store,
+                                                           lambda: provenance.attrs(cfg, source)), ""
             else:
-                writer, stored_instead = runfile.open_run(root, cfg, ex.traits, specs, pp, extra_attrs, config_text,
+                writer, stored_instead = runfile.open_run(root, cfg, ex.traits, specs, pp,
+                                                          {**provenance.attrs(cfg, source), **extra}, config_text,
                                                           on_store)
             interrupted_early = guard.take()
             if interrupted_early:  # nothing ran: leave nothing
