@@ -166,10 +166,17 @@ def test_resume_never_lists_the_runs_folder(tmp_path, monkeypatch):
         raise AssertionError("the runs folder was listed")
 
     monkeypatch.setattr(storage, "list_runs", boom)
+    loads = []
+    real = sspec.BaseConfig.load
+    monkeypatch.setattr(sspec.BaseConfig, "load", lambda self, *a, **k: loads.append(a) or real(self, *a, **k))
     again = _sweep(tmp_path, runs, "all", n=4)
-    assert again.adopted == 2 and again.ran == 0
-    strip = lambda t: [{k: v for k, v in r.items()} for r in t.rows]  # noqa: E731
-    assert strip(again.table) == strip(first.table)
+    assert again.adopted == 2 and again.ran == 0 and loads == []  # the stored keys taken: nothing to validate
+    sd.journal.write_text("\n".join(lines[:-3]) + "\n")
+    sd.files_dir.rename(sd.path / "files.away")  # (their files not found either: they run again)
+    third = _sweep(tmp_path, runs, "all", n=4)
+    assert third.ran == 3 and len(loads) == 3  # only the points left to run are validated
+    strip = lambda t: [{k: v for k, v in r.items() if k not in ("run_id", "path")} for r in t.rows]  # noqa: E731
+    assert strip(again.table) == strip(first.table) == strip(third.table)
     monkeypatch.undo()
     # the kept runs are in the runs index: `list` answers without reading any file
     index = json.loads((runs / storage.INDEX).read_text())["runs"]

@@ -133,7 +133,8 @@ def run_cmd(
         raise _fail(f"--keep: got {keep!r} (allowed: all, preview, none)")
     try:
         spec = _spec.load(target, overrides or [], name)
-        spec.build()
+        if dry_run:
+            spec.build()
     except ConfigError as exc:
         raise _fail(str(exc))
     if dry_run:

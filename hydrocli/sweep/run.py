@@ -3,7 +3,11 @@
 ``run_sweep(spec, root, executor)``:
 
 1. builds and validates every point (SweepSpec.build: the base config read once, each
-   point's overrides applied to a copy) before anything runs;
+   point's overrides applied to a copy) before anything runs; when the sweep is stored with
+   the same inputs (``SweepSpec.inputs_key``: the base config's mapping, the overrides, the
+   axes and points, the model version), its stored points and keys are taken as they are,
+   and only the points left to run are validated (each one's key checked against the
+   stored one; any difference and every point is built again);
 2. locks ``<runs>/sweeps/<name>/`` and compares the definition with the stored one: a
    changed definition is refused (one line) unless ``extend``, which keeps every point
    of both (the stored ones first); a subset of the stored points is this command's
@@ -112,11 +116,17 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
               keep: str | None = None) -> SweepResult:
     root = Path(root).resolve()
     keep = policy.check(keep or spec.keep or policy.DEFAULT)
-    doc = definition_doc(spec, keep)
     sd = SweepDir(root, spec.name)
     lock = sd.lock()
     try:
         old = sd.read_spec()
+        inputs = spec.inputs_key()
+        reused = old is not None and inputs is not None and old.get("inputs") == inputs
+        # the same definition as stored (its inputs and the model version): its points and keys as stored,
+        # and only the points that run are validated (a resume costs what it has left to run)
+        doc = {**old, "keep": keep} if reused else definition_doc(spec, keep)
+        if inputs is not None and not reused:
+            doc["inputs"] = inputs
         stored = doc  # the definition kept on disk (the table files show its points)
         if old is not None and old.get("definition") != doc["definition"]:
             if old.get("model_version") != doc["model_version"]:
@@ -155,18 +165,18 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
                 return True
             return r.get("class") in NO_RESULT and retry_failed
 
-        by_key = {p.key: p for p in spec.build()}
+        points = [p for p in doc["points"] if needs_run(p["key"])]
+        made = spec.points_of(points) if reused else None  # (None: a stored key differs; build them all)
+        by_key = made if made is not None else {p.key: p for p in spec.build()}
         todo = []
-        for p in doc["points"]:
-            if needs_run(p["key"]):
-                pt = by_key.get(p["key"])
-                if pt is None:  # a stored point of an extended sweep that this command does not define
-
-                    cfg, text = load_config(doc["config"], p["overrides"]), ""
-                else:
-                    cfg, text = pt.cfg, pt.text
-                todo.append(Task(p["key"], cfg, {"sweep": spec.name, "sweep_point": p["key"],
-                                                 "overrides": _json(p["overrides"])}, text, keep))
+        for p in points:
+            pt = by_key.get(p["key"])
+            if pt is None:  # a stored point of an extended sweep that this command does not define
+                cfg, text = load_config(doc["config"], p["overrides"]), ""
+            else:
+                cfg, text = pt.cfg, pt.text
+            todo.append(Task(p["key"], cfg, {"sweep": spec.name, "sweep_point": p["key"],
+                                             "overrides": _json(p["overrides"])}, text, keep))
         res = SweepResult(spec.name, sd.path, _table.build(sd, doc, rows), skipped=len(want) - len(todo),
                           adopted=adopted, stored=len(stored["points"]))
         done_now = [0]

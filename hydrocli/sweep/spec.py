@@ -33,7 +33,9 @@ file again), the same config ``load_config(file, overrides)`` gives.
 from __future__ import annotations
 
 import copy
+import hashlib
 import itertools
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Union
@@ -48,6 +50,7 @@ from hydrocli.core import presets as _presets
 from hydrocli.core.inputs import short
 from hydrocli.core.schema import Strict
 from hydrocli.sweep import grammar
+from hydrocli.sweep import keys as _keys
 from hydrocli.sweep.keys import config_key, definition_key
 
 
@@ -140,6 +143,7 @@ class SweepSpec:
     source: str = ""
     keep: str | None = None        # the sweep file's keep: (None: the command's, default none)
     _built: list[Point] | None = None
+    _base_config: "BaseConfig | None" = None
 
     def build(self) -> list[Point]:
         """Every point, validated, duplicates (same key) merged; ConfigError with one line."""
@@ -148,7 +152,7 @@ class SweepSpec:
         out, seen = [], set()
         combos = self._combinations()
         ops = {k: op for a in self.axes for k, op in zip(a.keys, a.ops)}
-        base = BaseConfig(self.config)
+        base = self._base()
         for params in combos:
             values = [(ops.get(k, "set"), k, v) for k, v in params.items()]
             ov = tuple(self.fixed) + tuple(grammar.point_text(*x) for x in values)
@@ -173,6 +177,45 @@ class SweepSpec:
                 combos.append(p)
         combos.extend(dict(p) for p in self.points)
         return combos
+
+    def _base(self) -> "BaseConfig":
+        if getattr(self, "_base_config", None) is None:
+            self._base_config = BaseConfig(self.config)
+        return self._base_config
+
+    def inputs_key(self) -> str | None:
+        """A hash of what defines the points (the base config's parsed mapping, the fixed
+        overrides, the axes, the explicit points, the model version), or None when a point's
+        config can depend on another file (a ``file:`` key: a parameter file, a reference
+        table), whose content only validating reads."""
+        base = self._base()
+        doc = {"config": str(Path(self.config).absolute()), "base": base.raw, "fixed": list(self.fixed),
+               "axes": [[list(a.keys), [list(v) for v in a.values], list(a.ops)] for a in self.axes],
+               "points": list(self.points), "model": _keys.model_version(),
+               "metrics": list(self.metrics) if self.metrics else None, "plot": self.plot}
+        text = json.dumps(doc, sort_keys=True, default=repr)
+        if '"file"' in text or "file=" in text:
+            return None
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    def points_of(self, stored: list[dict]) -> dict[str, Point] | None:
+        """The ``stored`` points (sweep.json's: key, overrides, params) validated again from the
+        base config, by key; None if one of them gives another key than the stored one."""
+        base = self._base()
+        ops = {k: op for a in self.axes for k, op in zip(a.keys, a.ops)}
+        out: dict[str, Point] = {}
+        for p in stored:
+            params = p.get("params") or {}
+            values = [(ops.get(k, "set"), k, v) for k, v in params.items()]
+            try:
+                cfg = base.load(list(self.fixed), values)
+            except ConfigError:
+                return None
+            if config_key(cfg) != p["key"] or tuple(p.get("overrides", ())) != \
+                    tuple(self.fixed) + tuple(grammar.point_text(*x) for x in values):
+                return None
+            out[p["key"]] = Point(p["key"], tuple(p["overrides"]), dict(params), cfg)
+        return out
 
     @property
     def definition(self) -> str:
