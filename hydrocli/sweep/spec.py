@@ -21,13 +21,21 @@ the product.  A sweep file (``sweeps/*.yaml``) says more::
     metrics: [rms_error_pct, phase_lag]       # columns of the table (default: all)
     plot: {metric: rms_error_pct, x: controller.gains.k4, y: controller.gains.k3}
 
+    keep: none                                # what a point keeps on disk: all | preview | none
+
 The grid is the product of the grid axes and the zip groups, in the order written (the
-last axis varies fastest).  Every point is validated in full before anything runs.
+last axis varies fastest).  Every point is validated in full before anything runs: the
+base config file is read and parsed once (``BaseConfig``), and each point is its copy with
+the point's overrides applied and validated (about 0.2 ms, against 4 ms for reading the
+file again), the same config ``load_config(file, overrides)`` gives.
 """
 
 from __future__ import annotations
 
+import copy
+import hashlib
 import itertools
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Union
@@ -36,11 +44,68 @@ import numpy as np
 import yaml
 from pydantic import Field, ValidationError
 
-from hydrocli.config import ConfigError, ExperimentConfig, load_config
+from hydrocli.config import SCHEMA, ConfigError, ExperimentConfig, load_config, merge_base, read_yaml, validate_dict
+from hydrocli.config import overrides as _ov
+from hydrocli.core import presets as _presets
 from hydrocli.core.inputs import short
 from hydrocli.core.schema import Strict
 from hydrocli.sweep import grammar
+from hydrocli.sweep import keys as _keys
 from hydrocli.sweep.keys import config_key, definition_key
+
+
+_SCALARS = (str, int, float, bool, type(None))
+
+
+def _copy(v):
+    """A deep copy of parsed YAML (mappings, lists, scalars; anything else by copy.deepcopy)."""
+    t = type(v)
+    if t is dict:
+        return {k: _copy(x) for k, x in v.items()}
+    if t is list:
+        return [_copy(x) for x in v]
+    if t in _SCALARS:
+        return v
+    return copy.deepcopy(v)
+
+
+class BaseConfig:
+    """A config file read and parsed once; ``load(fixed, values)`` is ``load_config(path, fixed +
+    [point_text(op, key, value) ...])`` without reading the file again, and without parsing the
+    text of each point's values: the parsed mapping is copied, the fixed overrides (parsed
+    once) and the point's values (already parsed: ``point_text`` round-trips through Hydra's
+    parser to the same value, hydrocli.config.overrides.value_text) are applied, and the copy
+    is validated by ``validate_dict`` as ``load_config`` does."""
+
+    def __init__(self, path: Path):
+        try:
+            self.path = _presets.resolve(path)
+        except _presets.PresetError as exc:
+            raise ConfigError(str(exc)) from None
+        raw, self.lines = read_yaml(self.path)
+        if raw is None:
+            raise ConfigError(f"{self.path}: the file is empty; a config needs at least 'name'")
+        self.raw = merge_base(raw, self.path)
+
+    def load(self, fixed: list[str], values: list[tuple[str, str, Any]] = ()) -> ExperimentConfig:
+        """The config with the ``fixed`` override texts and the ``values`` (op, key, value) applied."""
+        raw = _copy(self.raw)
+        try:
+            parsed = [_ov.parse(t) for t in fixed]
+        except _ov.OverrideError as exc:
+            raise ConfigError(str(exc)) from None
+        parsed += [_ov.Override(op, tuple(key.split(".")), value, grammar.point_text(op, key, value))
+                   for op, key, value in values]
+        for i, o in enumerate(parsed):  # (as apply_overrides: a file given as an override is from the cwd)
+            if o.path == ("reference", "file") and isinstance(o.value, str) and o.value:
+                parsed[i] = _ov.Override(o.op, o.path, str((Path.cwd() / o.value).absolute()), o.text)
+        overridden = {}
+        if isinstance(raw, dict):
+            try:
+                overridden = _ov.apply(SCHEMA, raw, parsed)
+            except _ov.OverrideError as exc:
+                raise ConfigError(str(exc)) from None
+        return validate_dict(raw, str(self.path), self.lines, base_dir=self.path.parent, overridden=overridden)
 
 
 @dataclass(frozen=True)
@@ -63,7 +128,7 @@ class Point:
     overrides: tuple[str, ...]     # the whole override list that makes this point's config
     params: dict[str, Any]         # the swept values, by full key path
     cfg: ExperimentConfig
-    text: str = ""                 # cfg.resolved_yaml(), made with the key (the run stores it)
+    text: str = ""                 # cfg.resolved_yaml() if made already ('': the run makes it if it stores it)
 
 
 @dataclass
@@ -76,7 +141,9 @@ class SweepSpec:
     metrics: tuple[str, ...] | None = None
     plot: dict = field(default_factory=dict)
     source: str = ""
+    keep: str | None = None        # the sweep file's keep: (None: the command's, default none)
     _built: list[Point] | None = None
+    _base_config: "BaseConfig | None" = None
 
     def build(self) -> list[Point]:
         """Every point, validated, duplicates (same key) merged; ConfigError with one line."""
@@ -85,15 +152,16 @@ class SweepSpec:
         out, seen = [], set()
         combos = self._combinations()
         ops = {k: op for a in self.axes for k, op in zip(a.keys, a.ops)}
+        base = self._base()
         for params in combos:
-            ov = tuple(self.fixed) + tuple(grammar.point_text(ops.get(k, "set"), k, v) for k, v in params.items())
-            cfg = load_config(self.config, list(ov))
-            doc = cfg.resolved()  # (once, for the key and the text every run stores)
-            key = config_key(cfg, doc)
+            values = [(ops.get(k, "set"), k, v) for k, v in params.items()]
+            ov = tuple(self.fixed) + tuple(grammar.point_text(*x) for x in values)
+            cfg = base.load(list(self.fixed), values)
+            key = config_key(cfg)
             if key in seen:
                 continue
             seen.add(key)
-            out.append(Point(key, ov, dict(params), cfg, cfg.resolved_yaml(doc)))
+            out.append(Point(key, ov, dict(params), cfg))
         if not out:
             raise ConfigError(f"{self.source}: the sweep has no points")
         self._built = out
@@ -109,6 +177,45 @@ class SweepSpec:
                 combos.append(p)
         combos.extend(dict(p) for p in self.points)
         return combos
+
+    def _base(self) -> "BaseConfig":
+        if getattr(self, "_base_config", None) is None:
+            self._base_config = BaseConfig(self.config)
+        return self._base_config
+
+    def inputs_key(self) -> str | None:
+        """A hash of what defines the points (the base config's parsed mapping, the fixed
+        overrides, the axes, the explicit points, the model version), or None when a point's
+        config can depend on another file (a ``file:`` key: a parameter file, a reference
+        table), whose content only validating reads."""
+        base = self._base()
+        doc = {"config": str(Path(self.config).absolute()), "base": base.raw, "fixed": list(self.fixed),
+               "axes": [[list(a.keys), [list(v) for v in a.values], list(a.ops)] for a in self.axes],
+               "points": list(self.points), "model": _keys.model_version(),
+               "metrics": list(self.metrics) if self.metrics else None, "plot": self.plot}
+        text = json.dumps(doc, sort_keys=True, default=repr)
+        if '"file"' in text or "file=" in text:
+            return None
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    def points_of(self, stored: list[dict]) -> dict[str, Point] | None:
+        """The ``stored`` points (sweep.json's: key, overrides, params) validated again from the
+        base config, by key; None if one of them gives another key than the stored one."""
+        base = self._base()
+        ops = {k: op for a in self.axes for k, op in zip(a.keys, a.ops)}
+        out: dict[str, Point] = {}
+        for p in stored:
+            params = p.get("params") or {}
+            values = [(ops.get(k, "set"), k, v) for k, v in params.items()]
+            try:
+                cfg = base.load(list(self.fixed), values)
+            except ConfigError:
+                return None
+            if config_key(cfg) != p["key"] or tuple(p.get("overrides", ())) != \
+                    tuple(self.fixed) + tuple(grammar.point_text(*x) for x in values):
+                return None
+            out[p["key"]] = Point(p["key"], tuple(p["overrides"]), dict(params), cfg)
+        return out
 
     @property
     def definition(self) -> str:
@@ -190,6 +297,9 @@ class SweepFile(Strict):
     random: RandomSection | None = None
     metrics: list[str] | None = None
     plot: PlotSection = Field(default_factory=PlotSection)
+    keep: Literal["all", "preview", "none"] | None = Field(
+        None, description="what each point keeps on disk: every signal (all), a decimated preview, or none "
+                          "(failed and not-stable points keep every signal whatever this says) [default: none]")
 
 
 def _values(where: str, key: str, v) -> tuple:
@@ -284,7 +394,7 @@ def from_file(path: Path, extra: list[str] | None = None) -> SweepSpec:
             plot[ax] = full(plot[ax], f"{path}: plot.{ax}")
     return SweepSpec(name=sf.name or path.stem, config=config, fixed=fixed, axes=tuple(axes),
                      points=tuple(points), metrics=tuple(sf.metrics) if sf.metrics else None, plot=plot,
-                     source=str(path))
+                     source=str(path), keep=sf.keep)
 
 
 def load(target: Path, overrides: list[str], name: str | None = None) -> SweepSpec:
