@@ -52,10 +52,10 @@ def test_sensors_on_open_loop_run_gives_a_file_that_validates(plant, tmp_path):
         assert written[name] == pytest.approx(est[name]["run_value"], rel=0.10), name
         assert abs(est[name]["value"] - est[name]["run_value"]) <= est[name]["ci95"]
     assert P.Fk_pos == written["Fk_pos"]
-    # the offset (-28 N against +-10 N of breakaway scatter): written only when within its interval
+    # the offset (-28 N against +-10 N of breakaway scatter) rests on k*x1 at the starts: with k
+    # not determined (one frequency) it is not determined either, and never written
     e = est["F_offset"]
-    assert abs(e["value"] - e["run_value"]) <= e["ci95"]
-    assert ("F_offset" in written) == e["reliable"]
+    assert not e["reliable"] and "do not determine" in e["why"] and "F_offset" not in written
     # one frequency, 0.053 m/s and a 12-bit position: m, k, f_v and v_str are reported as not
     # determined, never written (the old default wrote f_v = -1698 N s/m)
     assert "f_v" not in written and "v_str" not in written and "m" not in written

@@ -181,11 +181,13 @@ class Estimate:
         return self.true is not None and abs(self.value - self.true) <= self.ci
 
 
-def ols_hac(X: np.ndarray, y: np.ndarray, lag: int, lower=None, upper=None):
+def ols_hac(X: np.ndarray, y: np.ndarray, lag: int, lower=None, upper=None, edges=None):
     """(theta, 95 % half-widths, residuals, on-bound mask, condition number) of y = X theta under
     lower <= theta <= upper (``scipy.optimize.lsq_linear``, bounded-variable least squares on
     unit-norm columns); the Newey-West covariance with ``lag`` over the parameters off their
-    bounds (one on its bound has no interval: 0, and ``on_bound`` says so)."""
+    bounds (one on its bound has no interval: 0, and ``on_bound`` says so).  ``edges`` (row
+    indices 0 = e0 < e1 < ... = n) splits the rows into independent blocks (stacked runs): the
+    lagged products stay inside each block."""
     from scipy.optimize import lsq_linear
 
     p = X.shape[1]
@@ -208,12 +210,15 @@ def ols_hac(X: np.ndarray, y: np.ndarray, lag: int, lower=None, upper=None):
     if free.any():
         Xf = Xs[:, free]
         XtX_inv = np.linalg.pinv(Xf.T @ Xf)
-        g = Xf * res[:, None]
-        S = g.T @ g
-        for L in range(1, lag + 1):
-            w = 1.0 - L / (lag + 1.0)
-            G = g[L:].T @ g[:-L]
-            S += w * (G + G.T)
+        g_all = Xf * res[:, None]
+        S = g_all.T @ g_all
+        bounds = [0, len(y)] if edges is None else [int(e) for e in edges]
+        for lo_, hi_ in zip(bounds[:-1], bounds[1:]):
+            g = g_all[lo_:hi_]
+            for L in range(1, min(lag, g.shape[0] - 1) + 1):
+                w = 1.0 - L / (lag + 1.0)
+                G = g[L:].T @ g[:-L]
+                S += w * (G + G.T)
         cov = XtX_inv @ S @ XtX_inv
         ci[free] = Z95 * np.sqrt(np.maximum(np.diag(cov), 0.0))
     return theta_s / scale, ci / scale, res, on_bound, cond
@@ -226,9 +231,16 @@ class Identification:
     notes: list[str] = field(default_factory=list)
     samples: dict[str, int] = field(default_factory=dict)
     excitation: dict[str, float] = field(default_factory=dict)  # condition numbers, velocity range
+    runs: list[str] = field(default_factory=list)  # the run ids identified from
 
     def get(self, name: str) -> Estimate:
         return next(e for e in self.estimates if e.name == name)
+
+    def to_dict(self) -> dict[str, dict]:
+        """``{name: {value, low, high, unit, reliable}}`` of every estimate, in SI, low and high
+        the ends of its 95 % interval, for a JSON report."""
+        return {e.name: {"value": float(e.value), "low": float(e.value - e.ci), "high": float(e.value + e.ci),
+                         "unit": e.unit, "reliable": bool(e.reliable)} for e in self.estimates}
 
     def parameter_file(self) -> dict:
         """The YAML mapping a config reads (plant.params: {file: ...}, controller.model: {file: ...}):
@@ -290,14 +302,26 @@ def _judge(est: list[Estimate], notes: list[str]) -> None:
             notes.append(f"{e.name}: not determined by the data ({why}); left out of the parameter file")
 
 
-def identify_mechanics(run, source: str = "measured", v_min: float | None = None,
-                       window_s: float | None = None) -> Identification:
-    """m, k, F_offset and the friction curve (module docstring).  Every column of the
-    regression and its left side go through one Gaussian filter (sigma ``window_s``; 3 ms
-    with the true velocity, 10 ms from the measured position): the equation holds at
-    every instant, so it holds for the filtered columns exactly, and a is the exact
-    derivative of the filtered velocity.  Samples within 4 sigma of the stick band are left
-    out (the slip law does not hold there).  Bounds: m >= 0, k >= 0, f_v >= 0."""
+def _runs(runs) -> list:
+    """One run or a sequence of runs, as a non-empty list."""
+    out = list(runs) if isinstance(runs, (list, tuple)) else [runs]
+    if not out:
+        raise IdentifyError("identify needs at least one run")
+    return out
+
+
+def _sim_truth(run) -> bool:
+    """True when the run's stored parameters are the plant's own (a simulation with its true states);
+    a rig's or an imported run's are the config's, the controller's model, not the plant's."""
+    return run.kind != "measured" and "position_true" in run
+
+
+def _ids(runs) -> str:
+    return ", ".join(r.run_id for r in runs)
+
+
+def _mechanics_block(run, source: str, v_min: float | None, window_s: float | None) -> dict:
+    """One run's filtered regression columns for the mechanics (``identify_mechanics``)."""
     from scipy.ndimage import binary_dilation, gaussian_filter1d
 
     P = run.params
@@ -310,7 +334,10 @@ def identify_mechanics(run, source: str = "measured", v_min: float | None = None
     if window_s is None:
         window_s = 0.003 if true_v else 0.01
     sig = max(1.0, window_s / dt)
-    gf = lambda y, d=0: gaussian_filter1d(np.asarray(y, dtype=float), sig, order=d, mode="nearest") / dt ** d  # noqa: E731
+
+    def gf(y, d=0):
+        return gaussian_filter1d(np.asarray(y, dtype=float), sig, order=d, mode="nearest") / dt ** d
+
     if true_v:
         v_raw = run.read("velocity_true")
         v, a, src = gf(v_raw), gf(v_raw, 1), "true velocity (sim)"
@@ -318,7 +345,8 @@ def identify_mechanics(run, source: str = "measured", v_min: float | None = None
         v, a = gf(x1, 1), gf(x1, 2)
         src = f"measured position through a zero-phase Gaussian derivative filter (sigma {1e3 * sig * dt:g} ms)"
         v_raw = v
-    PL = gf(run.read("load_pressure"))
+    PL_raw = run.read("load_pressure")
+    PL = gf(PL_raw)
     d_raw = x1 - P.x_s
     if run.spring == "contact":
         d_raw = np.maximum(d_raw, 0.0)
@@ -326,26 +354,74 @@ def identify_mechanics(run, source: str = "measured", v_min: float | None = None
     v_min = v_min if v_min is not None else max(3.0 * P.v_stick, 0.01)
     near_stick = binary_dilation(np.abs(v_raw) <= v_min, iterations=int(4 * sig) + 1)
     slide = np.isfinite(v) & np.isfinite(a) & np.isfinite(PL) & ~near_stick
-    if slide.sum() < 50 or not ((v[slide] > 0).any() and (v[slide] < 0).any()):
-        raise IdentifyError(f"run {run.run_id}: too few sliding samples (|x2| > {v_min:g} m/s) in both "
+    return {"run": run, "t": t, "gf": gf, "v": v, "v_raw": v_raw, "a": a, "PL": PL, "PL_raw": PL_raw,
+            "d": d, "d_raw": d_raw, "slide": slide, "lag": int(4 * sig) + 1, "src": src, "v_min": v_min,
+            "true_v": true_v, "dt": dt}
+
+
+def _breakaways(blocks: list[dict], k: float, A: float, v_stick: float, min_stuck_s: float = 0.05):
+    """(upward starts, downward starts), each a list of (F_ext, x1 - x_s): F_ext = A*PL - k*(x1 - x_s)
+    at the last stuck sample before each start after at least ``min_stuck_s`` at rest."""
+    up, dn = [], []
+    for b in blocks:
+        v, lag = b["v"], b["lag"]
+        stuck = np.abs(v) < v_stick
+        Fext = A * b["PL_raw"] - k * b["d_raw"]
+        n_min = max(1, int(round(min_stuck_s / b["dt"])))
+        # length of the stuck stretch ending at each sample
+        idx = np.arange(stuck.size)
+        run_len = idx - np.maximum.accumulate(np.where(~stuck, idx, -1))
+        for i in np.flatnonzero(stuck[:-1] & ~stuck[1:]):
+            if run_len[i] < n_min or i + lag >= v.size:
+                continue
+            (up if v[i + lag] > 0 else dn).append((float(Fext[i]), float(b["d_raw"][i])))
+    return up, dn
+
+
+def identify_mechanics(runs, source: str = "measured", v_min: float | None = None,
+                       window_s: float | None = None) -> Identification:
+    """m, k, F_offset and the friction curve (module docstring) from one run or several, their
+    regressions stacked (the same plant: one set of parameters).  In each run every column of
+    the regression and its left side go through one Gaussian filter (sigma ``window_s``; 3 ms
+    with the true velocity, 10 ms from the measured position): the equation holds at every
+    instant, so it holds for the filtered columns exactly, and a is the exact derivative of the
+    filtered velocity.  Samples within 4 sigma of the stick band are left out (the slip law
+    does not hold there).  Bounds: m >= 0, k >= 0, f_v >= 0.  The breakaway forces use the
+    identified k, at starts after at least 50 ms at rest."""
+    runs = _runs(runs)
+    P = runs[0].params
+    blocks = [_mechanics_block(r, source, v_min, window_s) for r in runs]
+    v_min = blocks[0]["v_min"]
+    true_v = blocks[0]["true_v"]
+    n_slide = sum(int(b["slide"].sum()) for b in blocks)
+    v_all = np.concatenate([b["v"][b["slide"]] for b in blocks])
+    if n_slide < 50 or not ((v_all > 0).any() and (v_all < 0).any()):
+        raise IdentifyError(f"run {_ids(runs)}: too few sliding samples (|x2| > {v_min:g} m/s) in both "
                             "directions to identify the mechanics; use a run that moves both ways")
-    lag = int(4 * sig) + 1
-    y = P.A * PL[slide]
-    vs = v[slide]
-    up_c, dn_c = gf((v_raw > 0).astype(float))[slide], -gf((v_raw < 0).astype(float))[slide]
-    ds, as_ = d[slide], a[slide]
+    lag = max(b["lag"] for b in blocks)
+    edges = np.cumsum([0] + [int(b["slide"].sum()) for b in blocks])
+    y = np.concatenate([P.A * b["PL"][b["slide"]] for b in blocks])
+    up_c = np.concatenate([b["gf"]((b["v_raw"] > 0).astype(float))[b["slide"]] for b in blocks])
+    dn_c = np.concatenate([-b["gf"]((b["v_raw"] < 0).astype(float))[b["slide"]] for b in blocks])
+    ds = np.concatenate([b["d"][b["slide"]] for b in blocks])
+    as_ = np.concatenate([b["a"][b["slide"]] for b in blocks])
+    vs = v_all
     vmax = float(np.max(np.abs(vs)))
     inf = np.inf
 
+    def col(fn):
+        return np.concatenate([b["gf"](fn(b["v_raw"]))[b["slide"]] for b in blocks])
+
     def fit(v_str):
-        inner = np.abs(v_raw) < v_str
-        cols = [as_, ds, up_c, dn_c, gf(v_raw * inner)[slide]]
+        inner_col = col(lambda v: v * (np.abs(v) < v_str))
+        cols = [as_, ds, up_c, dn_c, inner_col]
         lo, hi = [0.0, 0.0, -inf, -inf, -inf], [inf] * 5
-        if (~inner[slide]).any():
-            cols.append(gf(v_raw * ~inner)[slide])
+        outer = (np.abs(vs) >= v_str)
+        if outer.any():
+            cols.append(col(lambda v: v * (np.abs(v) >= v_str)))
             lo.append(0.0)
             hi.append(inf)
-        th, ci, res, on_bound, cond = ols_hac(np.column_stack(cols), y, lag, lo, hi)
+        th, ci, res, on_bound, cond = ols_hac(np.column_stack(cols), y, lag, lo, hi, edges)
         return float(res @ res), v_str, th, ci, res, on_bound, cond
 
     # one slope first; a Stribeck range is accepted only if it explains clearly more (5 %) with
@@ -362,15 +438,12 @@ def identify_mechanics(run, source: str = "measured", v_min: float | None = None
         if cand[0] < 0.95 * best[0] and (not np.isfinite(best[1]) or cand[0] < best[0]):
             best = cand
     _, v_str, th, ci, res, on_bound, cond = best
-    # breakaway: F_ext without the offset at the last stuck sample before each start
-    stuck = np.abs(v) < P.v_stick
-    starts = np.flatnonzero(stuck[:-1] & ~stuck[1:])
-    Fext = P.A * run.read("load_pressure") - P.k * d_raw
-    up = [Fext[i] for i in starts if i + lag < v.size and v[i + lag] > 0]
-    dn = [Fext[i] for i in starts if i + lag < v.size and v[i + lag] < 0]
     ma_rms = float(np.sqrt(np.mean((th[0] * as_) ** 2)))
     res_rms = float(np.sqrt(np.mean(res ** 2)))
-    notes = [f"velocity and acceleration: {src}", f"sliding samples: |x2| > {v_min:g} m/s"]
+    notes = [f"velocity and acceleration: {blocks[0]['src']}", f"sliding samples: |x2| > {v_min:g} m/s"]
+    if len(runs) > 1:
+        notes.append(f"mechanics: {len(runs)} runs stacked ({', '.join(str(int(n)) for n in np.diff(edges))} "
+                     "sliding samples), one parameter set")
     excitation = {"mechanics_condition": cond, "velocity_max": vmax, "inertial_force_rms": ma_rms,
                   "mechanics_residual_rms": res_rms}
     notes.append(f"excitation: regressor condition number {cond:.3g} (above {MAX_CONDITION:g}: the data do not "
@@ -395,29 +468,43 @@ def identify_mechanics(run, source: str = "measured", v_min: float | None = None
     if ma_rms < res_rms:
         est[0].why = est[0].why or (f"the inertial force m*a ({ma_rms:.3g} N RMS) is below the residual "
                                     f"({res_rms:.3g} N RMS): excite more acceleration")
+    # breakaway: F_ext without the offset at the last stuck sample before each start, with the
+    # identified spring rate where the data determine it
+    # (with the regression's own k the kinetic levels come out consistent: a k off by dk shifts
+    # the sliding constants by -dk*mean(x1 - x_s) and F_offset by +dk*mean(x1 - x_s at the starts);
+    # F_offset's interval carries that, the levels' only the difference of the two means)
+    k_used, k_ci = (float(th[1]), float(ci[1])) if th[1] > 0 and not on_bound[1] else (P.k, 0.0)
+    up, dn = _breakaways(blocks, k_used, P.A, P.v_stick)
     if len(up) >= 2 and len(dn) >= 2:
-        up_m, dn_m = float(np.mean(up)), float(np.mean(dn))
-        up_ci = Z95 * float(np.std(up, ddof=1)) / np.sqrt(len(up)) + P.A * 1e4
-        dn_ci = Z95 * float(np.std(dn, ddof=1)) / np.sqrt(len(dn)) + P.A * 1e4
+        fu, fd = np.array([f for f, _ in up]), np.array([f for f, _ in dn])
+        x_break = float(np.mean([x for _, x in up + dn]))
+        up_m, dn_m = float(np.mean(fu)), float(np.mean(fd))
+        up_ci = Z95 * float(np.std(fu, ddof=1)) / np.sqrt(fu.size) + P.A * 1e4
+        dn_ci = Z95 * float(np.std(fd, ddof=1)) / np.sqrt(fd.size) + P.A * 1e4
         F_off = -(up_m + dn_m) / 2
-        F_ci = 0.5 * (up_ci + dn_ci)
+        F_scatter = 0.5 * (up_ci + dn_ci)
+        F_ci = float(np.hypot(F_scatter, x_break * k_ci))
+        lev_ci = float(np.hypot(F_scatter, (x_break - float(np.mean(ds))) * k_ci))
         Fs = (up_m - dn_m) / 2
-        est += [Estimate("F_offset", F_off, F_ci, "N", P.F_offset),
-                Estimate("breakaway", Fs, F_ci, "N", None)]
+        off_why = (f"F_ext at the starts uses k, which the data do not determine ({est[1].why})"
+                   if est[1].why else "")
+        est += [Estimate("F_offset", F_off, F_ci, "N", P.F_offset, why=off_why),
+                Estimate("breakaway", Fs, F_scatter, "N", None)]
         notes.append("breakaway is |F_ext| when the piston leaves the stick band; in the model Fs (225 N) is "
                      "below the slip friction at v_stick, so motion starts later and this reads above Fs; "
                      "it is reported, not written to the parameter file")
-        notes.append(f"breakaway: {len(up)} starts upward, {len(dn)} downward; Fs_pos = Fs_neg assumed "
-                     "(thesis §2.2) to separate F_offset")
+        notes.append(f"breakaway: {len(up)} starts upward, {len(dn)} downward (after >= 50 ms at rest; "
+                     f"spring rate {k_used:.6g} N/m); Fs_pos = Fs_neg assumed (thesis §2.2) to separate F_offset")
         fk_why = ""
     else:
-        F_off, F_ci = 0.0, 0.0
+        F_off, F_ci, lev_ci = 0.0, 0.0, 0.0
         fk_why = "fewer than two starts each way: F_offset and the kinetic levels are not separable"
-        notes.append("breakaway: fewer than two starts each way; F_offset, Fk_pos and Fk_neg not identified "
-                     f"(only Fk_pos - F_offset = {th[2]:.4g} N and Fk_neg + F_offset = {th[3]:.4g} N)")
+        notes.append("breakaway: fewer than two starts each way after >= 50 ms at rest; F_offset, Fk_pos and "
+                     f"Fk_neg not identified (only Fk_pos - F_offset = {th[2]:.4g} N and Fk_neg + F_offset = "
+                     f"{th[3]:.4g} N); add a slow position sine (hydrocli.analysis.excitation)")
     # th[2] = Fk_pos - F_offset, th[3] = Fk_neg + F_offset (the regressor of Fk_neg is -[x2<0])
-    fk = [Estimate("Fk_pos", th[2] + F_off, float(np.hypot(ci[2], F_ci)), "N", P.Fk_pos, why=fk_why),
-          Estimate("Fk_neg", th[3] - F_off, float(np.hypot(ci[3], F_ci)), "N", P.Fk_neg, why=fk_why)]
+    fk = [Estimate("Fk_pos", th[2] + F_off, float(np.hypot(ci[2], lev_ci)), "N", P.Fk_pos, why=fk_why),
+          Estimate("Fk_neg", th[3] - F_off, float(np.hypot(ci[3], lev_ci)), "N", P.Fk_neg, why=fk_why)]
     est += fk
     est += [Estimate("f_str", th[4], ci[4], "N s/m", P.f_str)]
     if np.isfinite(v_str):
@@ -429,30 +516,17 @@ def identify_mechanics(run, source: str = "measured", v_min: float | None = None
         notes.append(f"one friction slope over |x2| <= {vmax:.3g} m/s: no Stribeck edge in the data, "
                      "so v_str and f_v are not identified (excite velocities beyond v_str to see them)")
     _judge(est, notes)
-    if run.kind == "measured":
+    if not all(_sim_truth(r) for r in runs):
         for e in est:
             e.true = None
-    out = Identification(est, {"mechanics": (t[slide], res)}, notes, {"mechanics": int(slide.sum())})
+    t_res = np.concatenate([b["t"][b["slide"]] for b in blocks])
+    out = Identification(est, {"mechanics": (t_res, res)}, notes, {"mechanics": n_slide})
     out.excitation.update(excitation)
     return out
 
 
-def identify_hydraulics(run, source: str = "measured", window_s: float = 0.05) -> Identification:
-    """alpha, beta, gamma of eq. 2.3 from the measured position, pressure and spool, integrated
-    over windows of ``window_s`` (every tenth of a window), so that nothing is differentiated:
-
-        A*(x1(b) - x1(a)) = -Ch*(PL(b) - PL(a)) - Ctp*int_a^b PL dt + Cv*int_a^b g*xv dt,
-        g = sqrt(Ps - sgn(xv)*PL)
-
-    (the compressibility equation of MODEL.md §2.2 step 5 times Ch, integrated).  The piston's
-    displacement is the left side: it is the large, accurate term (alpha*x2 and gamma*g*xv
-    nearly cancel, so with PL' on the left any noise in the velocity or the spool biases all three
-    towards zero together).  Then alpha = A/Ch, beta = Ctp/Ch, gamma = Cv/Ch with their
-    intervals by the delta method.  Stuck samples count (there x1 does not move and the valve's
-    flow goes into PL alone, which pins Ch best); windows where the spool is at its stroke, the
-    flow at its limit or |PL| near Ps are left out.  Bounds: Ch > 0, Ctp >= 0, Cv >= 0.
-    ``source`` is accepted for symmetry with the mechanics: no velocity is used."""
-    _check_source(run, source)
+def _hydraulics_block(run, window_s: float):
+    """One run's integrated windows (y, X, window centre times) for ``identify_hydraulics``."""
     P = run.params
     t = run.read("t")
     if t.size < 64:
@@ -473,44 +547,113 @@ def identify_hydraulics(run, source: str = "measured", window_s: float = 0.05) -
     a = np.arange(0, t.size - L, step)
     bad = np.concatenate([[0], np.cumsum(~ok)])
     a = a[bad[a + L + 1] - bad[a] == 0]          # windows with every sample usable
-    if a.size < 20:
-        raise IdentifyError(f"run {run.run_id}: too few {1e3 * window_s:g} ms windows with the spool inside its "
-                            "stroke to identify alpha, beta, gamma")
     b = a + L
     cPL, cG = cumtrapz(np.where(ok, PL, 0.0)), cumtrapz(np.where(ok, g * xv, 0.0))
     y = P.A * (x1[b] - x1[a])
     X = np.column_stack([-(PL[b] - PL[a]), -(cPL[b] - cPL[a]), cG[b] - cG[a]])
+    return y, X, t[a + L // 2], 2 * (L // step), float(ok.mean())
+
+
+def identify_hydraulics(runs, source: str = "measured", window_s: float = 0.05) -> Identification:
+    """alpha, beta, gamma of eq. 2.3 from the measured position, pressure and spool of one run or
+    several (their windows stacked), integrated over windows of ``window_s`` (every tenth of a
+    window), so that nothing is differentiated:
+
+        A*(x1(b) - x1(a)) = -Ch*(PL(b) - PL(a)) - Ctp*int_a^b PL dt + Cv*int_a^b g*xv dt,
+        g = sqrt(Ps - sgn(xv)*PL)
+
+    (the compressibility equation of MODEL.md §2.2 step 5 times Ch, integrated).  The piston's
+    displacement is the left side: it is the large, accurate term (alpha*x2 and gamma*g*xv
+    nearly cancel, so with PL' on the left any noise in the velocity or the spool biases all three
+    towards zero together).  Then alpha = A/Ch, beta = Ctp/Ch, gamma = Cv/Ch with their
+    intervals by the delta method.  Stuck samples count (there x1 does not move and the valve's
+    flow goes into PL alone, which pins Ch best); windows where the spool is at its stroke, the
+    flow at its limit or |PL| near Ps are left out.  Bounds: Ch > 0, Ctp >= 0, Cv >= 0.
+    ``source`` is accepted for symmetry with the mechanics: no velocity is used."""
+    runs = _runs(runs)
+    for r in runs:
+        _check_source(r, source)
+    P = runs[0].params
+    parts = [_hydraulics_block(r, window_s) for r in runs]
+    n_win = sum(p[0].size for p in parts)
+    if n_win < 20:
+        usable = ", ".join(f"{100 * p[4]:.0f} %" for p in parts)
+        raise IdentifyError(f"run {_ids(runs)}: too few {1e3 * window_s:g} ms windows with the spool inside its "
+                            f"stroke to identify alpha, beta, gamma (usable samples: {usable}); lower the "
+                            "excitation's command")
+    y = np.concatenate([p[0] for p in parts])
+    X = np.concatenate([p[1] for p in parts])
+    edges = np.cumsum([0] + [p[0].size for p in parts])
     # windows overlap by 9/10: the HAC lag covers that
-    th, ci, res, on_bound, cond = ols_hac(X, y, 2 * (L // step), [0.0, 0.0, 0.0], [np.inf] * 3)
+    th, ci, res, on_bound, cond = ols_hac(X, y, max(p[3] for p in parts), [0.0, 0.0, 0.0], [np.inf] * 3, edges)
     Ch, Ctp, Cv = th
     rel_ch = ci[0] / Ch if Ch > 0 else np.inf
     vals = (P.A / Ch if Ch > 0 else np.nan, Ctp / Ch if Ch > 0 else np.nan, Cv / Ch if Ch > 0 else np.nan)
     cis = [vals[0] * rel_ch, abs(vals[1]) * float(np.hypot(rel_ch, ci[1] / Ctp if Ctp > 0 else np.inf)),
            vals[2] * float(np.hypot(rel_ch, ci[2] / Cv if Cv > 0 else np.inf))]
     names = (("alpha", "N/m^3", P.alpha), ("beta", "1/s", P.beta), ("gamma", "Pa^0.5/(m s)", P.gamma))
-    est = [Estimate(n, float(vals[i]), float(cis[i]), u, None if run.kind == "measured" else tv,
+    truth = all(_sim_truth(r) for r in runs)
+    est = [Estimate(n, float(vals[i]), float(cis[i]), u, tv if truth else None,
                     why="on its bound 0" if on_bound[i] else "")
            for i, (n, u, tv) in enumerate(names)]
     notes = [f"hydraulics: the compressibility equation integrated over {1e3 * window_s:g} ms windows "
-             f"({a.size} windows), the measured displacement on the left: no derivative of a measured signal",
+             f"({n_win} windows), the measured displacement on the left: no derivative of a measured signal",
              f"hydraulics excitation: regressor condition number {cond:.3g}"]
     if cond > MAX_CONDITION:
         for e in est:
             e.why = e.why or f"regressor condition number {cond:.3g} > {MAX_CONDITION:g}"
     _judge(est, notes)
-    out = Identification(est, {"hydraulics": (t[a + L // 2], res)}, notes, {"hydraulics": int(a.size)})
+    out = Identification(est, {"hydraulics": (np.concatenate([p[2] for p in parts]), res)}, notes,
+                         {"hydraulics": int(n_win)})
     out.excitation["hydraulics_condition"] = cond
     return out
 
 
-def identify(run, what: tuple[str, ...] = ("mechanics", "hydraulics"), source: str = "measured") -> Identification:
+#: the spool may sit at its stroke in at most this share of a run's samples
+MAX_SATURATED = 0.5
+PARTS = {"mechanics": identify_mechanics, "hydraulics": identify_hydraulics}
+
+
+def check_excitation(runs) -> dict[str, float]:
+    """Checks every identification needs, before any fit: the measured channels are there and
+    the valve is not saturated through most of a run (then the flow no longer follows the
+    spool and the piston's motion says nothing of gamma).  IdentifyError with the run and the
+    share otherwise; the shares as ``excitation`` entries."""
+    out = {}
+    for r in _runs(runs):
+        missing = [n for n in ("position", "load_pressure", "valve_position") if n not in r]
+        if missing:
+            raise IdentifyError(f"run {r.run_id}: no {', '.join(missing)} channel; identification needs the "
+                                "measured position, load pressure and valve position")
+        xv = r.read("valve_position")
+        sat = float(np.mean(np.abs(xv) >= 0.98 * r.params.xv_max)) if xv.size else 1.0
+        out[f"valve_saturated_share[{r.run_id}]"] = sat
+        if sat > MAX_SATURATED:
+            raise IdentifyError(f"run {r.run_id}: the valve is at its stroke limit in {100 * sat:.0f} % of the "
+                                f"samples (more than {100 * MAX_SATURATED:.0f} %): the data cannot identify the "
+                                "plant; lower the excitation's amplitude (hydrocli.analysis.excitation)")
+    return out
+
+
+def identify(runs, what: tuple[str, ...] = ("mechanics", "hydraulics"), source: str = "measured",
+             strict: bool = False) -> Identification:
+    """Identify ``what`` (mechanics, hydraulics) from one run or a sequence of runs of one plant,
+    their regressions stacked (each run through its own filters).  ``check_excitation`` first.
+    A part the data cannot support is a note, or with ``strict`` an IdentifyError; no part at
+    all is always an IdentifyError."""
+    runs = _runs(runs)
+    unknown = [p for p in what if p not in PARTS]
+    if unknown:
+        raise IdentifyError(f"identify: unknown part {unknown[0]!r} (allowed: {', '.join(PARTS)})")
     out = Identification([])
+    out.excitation.update(check_excitation(runs))
     errors = []
     for part in what:
-        fn = {"mechanics": identify_mechanics, "hydraulics": identify_hydraulics}[part]
         try:
-            r = fn(run, source)
+            r = PARTS[part](runs, source)
         except IdentifyError as exc:
+            if strict:
+                raise
             errors.append(str(exc))
             continue
         out.estimates += r.estimates
@@ -521,8 +664,10 @@ def identify(run, what: tuple[str, ...] = ("mechanics", "hydraulics"), source: s
     if not out.estimates:
         raise IdentifyError("; ".join(errors))
     out.notes += errors
+    out.runs = [r.run_id for r in runs]
     return out
 
 
 __all__ = ["Estimate", "Identification", "IdentifyError", "identify", "identify_mechanics", "identify_hydraulics",
-           "estimate_friction", "friction_kinematics", "model_friction_curve", "slip_friction", "savgol_derivatives", "ols_hac"]
+           "check_excitation", "estimate_friction", "friction_kinematics", "model_friction_curve", "slip_friction",
+           "savgol_derivatives", "ols_hac"]

@@ -718,7 +718,8 @@ def compare(
 
 @app.command()
 def identify(
-    run_id: Annotated[str, typer.Argument(metavar="RUN", help="Run id (or prefix).", show_default=False)],
+    run_ids: Annotated[list[str], typer.Argument(metavar="RUN...", help="Run ids (or prefixes) of one plant: "
+                                                 "their regressions are stacked.", show_default=False)],
     window: Window = None,
     what: Annotated[str, typer.Option("--what", help="all, mechanics (m, k, F_offset, friction) or hydraulics "
                                       "(alpha, beta, gamma).")] = "all",
@@ -737,11 +738,15 @@ def identify(
     (velocity range, acceleration at several frequencies, condition number) is checked and
     reported.
 
+    Several runs of one plant (e.g. the excitation runs of configs/ident_excite.yaml) are
+    identified together, each through its own filters, one parameter set.
+
     Example:  hydroservo identify RUN --window 1:10
     """
     from hydrocli.cli.analysis import do_identify
 
-    _analysis(do_identify, run_id, _root_dir(runs_dir), window, what, velocity, out, fmt, json_out, json_out=json_out)
+    _analysis(do_identify, run_ids, _root_dir(runs_dir), window, what, velocity, out, fmt, json_out,
+              json_out=json_out)
 
 
 @app.command()

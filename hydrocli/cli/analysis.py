@@ -122,7 +122,7 @@ def do_compare(run_ids: list[str], runs_dir: Path, window: str | None, signals: 
 
 
 @_guard
-def do_identify(run_id: str, runs_dir: Path, window: str | None, what: str, source: str, out: Path | None,
+def do_identify(run_ids, runs_dir: Path, window: str | None, what: str, source: str, out: Path | None,
                 fmt: str, json_out: bool):
     from hydrocli.analysis import plots
     from hydrocli.analysis.identify import identify
@@ -132,8 +132,10 @@ def do_identify(run_id: str, runs_dir: Path, window: str | None, what: str, sour
         raise CommandError(f"--what {what!r}: unknown (allowed: {', '.join(parts)})")
     if source not in ("measured", "true"):
         raise CommandError(f"--velocity {source!r}: unknown (allowed: measured, true)")
-    run = _load(runs_dir, run_id, window)
-    ident = identify(run, parts[what], source)
+    run_ids = [run_ids] if isinstance(run_ids, str) else list(run_ids)
+    runs = [_load(runs_dir, r, window) for r in run_ids]
+    run = runs[0]
+    ident = identify(runs, parts[what], source)
     target = _out_dir(run.path.parent / "identify", out)
     written = plots.save(plots.identify_figures(run, ident), target, fmt)
     pfile = target / "params.yaml"
@@ -142,19 +144,20 @@ def do_identify(run_id: str, runs_dir: Path, window: str | None, what: str, sour
                                  "determined": e.reliable, **({"why": e.why} if e.why else {})}
                         for e in ident.estimates}
     doc["excitation"] = {k: float(v) for k, v in ident.excitation.items()}
-    doc["source_run"] = run.run_id
+    doc["source_run"] = run.run_id if len(runs) == 1 else [r.run_id for r in runs]
     doc["notes"] = ident.notes
-    header = (f"# identified by hydroservo identify from run {run.run_id}\n"
+    header = (f"# identified by hydroservo identify from run {', '.join(r.run_id for r in runs)}\n"
               "# use it in a config:  plant: {params: {file: params.yaml}}  and/or  "
               "controller: {model: {file: params.yaml}}\n")
     pfile.write_text(header + yaml.safe_dump(doc, sort_keys=False))
     if json_out:
-        return {"run": run.run_id, "parameter_file": str(pfile), "figures": [str(p) for p in written],
-                "notes": ident.notes, "excitation": ident.excitation,
+        return {"run": run.run_id, "runs": [r.run_id for r in runs], "parameter_file": str(pfile),
+                "figures": [str(p) for p in written], "notes": ident.notes, "excitation": ident.excitation,
+                "identified": ident.to_dict(),
                 "estimates": {e.name: {"value": e.value, "ci95": e.ci, "unit": e.unit, "run_value": e.true,
                                        "reliable": e.reliable, "why": e.why} for e in ident.estimates}}
-    lines = [f"identified from {run.label}, window {run.read('t')[0]:g} ... {run.read('t')[-1]:g} s "
-             f"({', '.join(f'{k}: {n} samples' for k, n in ident.samples.items())})",
+    span = "; ".join(f"{r.label}, window {r.read('t')[0]:g} ... {r.read('t')[-1]:g} s" for r in runs)
+    lines = [f"identified from {span} ({', '.join(f'{k}: {n} samples' for k, n in ident.samples.items())})",
              f"  {'parameter':<10}{'estimate':>14}  {'95 % CI':>12}  {'unit':<14}{'run value':>12}"]
     for e in ident.estimates:
         tv = f"{e.true:12.5g}" if e.true is not None else f"{'-':>12}"

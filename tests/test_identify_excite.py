@@ -1,0 +1,81 @@
+"""Excitation designed for identification (hydrocli.analysis.excitation) and identification from
+several runs at once: the designed runs stay inside the config's limits, and the stacked
+identification recovers the plant from measured channels only."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from conftest import CONFIGS
+from hydrocli.analysis import excitation
+from hydrocli.analysis import identify as ident
+from hydrocli.analysis.runs import load_run
+from hydrocli.cli import app
+from hydrocli.config import load_config, validate_dict
+from hydrocli.run import runner
+
+
+def cli(*args):
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+def test_design_gives_runs_that_validate_inside_the_config_limits():
+    cfg = load_config(CONFIGS / "rig_ch6_force_tracking_1hz_daq.yaml")
+    runs = excitation.design(cfg)
+    assert [r.name for r in runs] == ["sine", "chirp"]
+    L = excitation.limits(cfg)
+    lo, hi = cfg.backend.safety.position
+    assert lo < L.position[0] < L.centre - L.a_sine and L.centre + L.a_sine < L.position[1] < hi
+    for name, doc in runs:
+        c = validate_dict(doc)
+        assert c.backend.type == "daq" and c.controller.type == "position_p"
+        assert c.reference.quantity == "position"
+        # the largest command the loop may ask for the whole swing stays within the limit
+        assert c.controller.gains.Kp * 2 * L.a_sine <= excitation.COMMAND_SHARE * 9.95 + 1e-6
+
+
+def test_the_shipped_presets_are_the_design_of_the_rig_preset():
+    L = excitation.limits(load_config(CONFIGS / "rig_ch6_force_tracking_1hz.yaml"))
+    sine = load_config(CONFIGS / "ident_excite_sine.yaml")
+    chirp = load_config(CONFIGS / "ident_excite_chirp.yaml")
+    assert sine.reference.offset == pytest.approx(L.centre, rel=1e-3)
+    assert sine.reference.amplitude == pytest.approx(L.a_sine, rel=1e-3)
+    assert chirp.reference.amplitude == pytest.approx(L.a_chirp, rel=1e-3)
+    assert chirp.reference.frequency_end == pytest.approx(L.f_end, rel=1e-3)
+    assert sine.controller.gains.Kp == pytest.approx(L.Kp, rel=1e-3) == chirp.controller.gains.Kp
+
+
+def test_identify_takes_several_runs_and_reports_a_dict(tmp_path):
+    root = tmp_path / "runs"
+    ids = [runner.execute(load_config(CONFIGS / f"ident_excite_{n}.yaml"), root).run_id for n in ("sine", "chirp")]
+    res = cli("identify", *ids, "--runs-dir", root, "--out", tmp_path, "--json")
+    assert res.exit_code == 0, res.output
+    j = json.loads(res.stdout)
+    assert j["runs"] == ids
+    d = j["identified"]
+    for name in ("m", "k", "Fk_pos", "Fk_neg", "alpha", "beta", "gamma"):
+        e = d[name]
+        assert set(e) == {"value", "low", "high", "unit", "reliable"}
+        assert e["low"] <= e["value"] <= e["high"]
+    doc = yaml.safe_load((tmp_path / "params.yaml").read_text())
+    assert doc["source_run"] == ids
+    r = ident.identify([load_run(p) for p in sorted(root.glob("*/run.h5"))])
+    assert r.to_dict()["k"]["value"] == pytest.approx(d["k"]["value"])
+    for name in ("k", "Fk_pos", "Fk_neg", "alpha", "gamma"):
+        e = r.get(name)
+        assert e.value == pytest.approx(e.true, rel=0.10), e
+
+
+def test_a_saturated_valve_ends_with_a_clear_message(tmp_path):
+    root = tmp_path / "runs"
+    # the command far beyond the amplifier's range: the spool sits at its stroke throughout
+    out = runner.execute(load_config(CONFIGS / "ch2_open_loop_square.yaml",
+                                     ["reference.amplitude=40", "duration=2", "metrics.settle_time=0"]), root)
+    with pytest.raises(ident.IdentifyError, match="valve is at its stroke limit in .* of the samples"):
+        ident.identify(load_run(out.path))
+    res = cli("identify", out.run_id, "--runs-dir", root)
+    assert res.exit_code == 2 and "valve is at its stroke limit" in res.output
