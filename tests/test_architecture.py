@@ -22,6 +22,7 @@ LAYERS = (
     ("judge", "storage"),
     ("run",),
     ("analysis", "sweep", "rig"),
+    ("commission",),
     ("cli", "api"),
     ("launch",),
     ("__main__",),
@@ -32,6 +33,7 @@ LAYERS = (
 DEFERRED = {
     # the CLI: each command imports what its body needs (typer builds every command at start-up)
     "hydrocli.cli", "hydrocli.cli.runs", "hydrocli.cli.sweep", "hydrocli.cli.analysis", "hydrocli.rig.cli",
+    "hydrocli.cli.commission",
     # the store's face: the numpy/h5py modules behind it load on first use (PEP 562), so that
     # `list` and `show` read the index with the standard library alone
     "hydrocli.storage",

@@ -626,6 +626,11 @@ from hydrocli.cli.sweep import app as _sweep_app  # noqa: E402
 
 app.add_typer(_sweep_app, name="sweep")
 
+# ---- commissioning a rig: excite, identify, map, choose, prove, record
+from hydrocli.cli.commission import commission as _commission  # noqa: E402
+
+app.command("commission")(_commission)
+
 
 # ---- analysis: import, compare, identify, bode, analyze, export (issue 9)
 

@@ -1,0 +1,280 @@
+"""A commissioning, stage by stage: excite, identify, map, choose, prove, record.
+
+``commission(config, overrides, root)`` runs the six stages on the rig the config names
+(any backend: a ``daq`` rig, or ``sim`` for a dry run) and returns the ``commission.json``
+document.  Every run it makes is an ordinary run in the runs folder ``root`` (listed by
+``hydroservo list``), tagged ``commission=<name>`` and ``commission_stage=<stage>``; its
+files are in one folder, ``<root>/commissions/<name>/``:
+
+    params.yaml          the identified parameter file (Identification.parameter_file)
+    model.yaml           the commissioned experiment in simulation on the identified plant
+    commissioned.yaml    the rig config with the identified model and the chosen settings:
+                         ``hydroservo run commissioned.yaml`` repeats the proof
+    map.json             the linearised map and the coarse sweep, cell by cell
+    report.md, *.png     the report and its figures (hydrocli.commission.report)
+    commission.json      identified, chosen, margin, proof (``--json`` prints the same)
+
+A stage that cannot go on raises ``CommissionError`` with one line; the runs made so far stay
+(and the folder says where the commissioning stopped, in ``commission.json``).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Callable
+
+import yaml
+
+from hydrocli import storage
+from hydrocli.analysis import excitation
+from hydrocli.analysis.identify import Identification, IdentifyError, identify
+from hydrocli.analysis.runs import RunError, load_run
+from hydrocli.commission import configs, report
+from hydrocli.commission.timing import on_tick_times
+from hydrocli.commission.search import (CommissionError, Grid, K3, K4, choose, coarse_sweep, identified_mass,
+                                        linear_map, merge, option_of, settings_of, uses_mass)
+from hydrocli.config import ConfigError, ExperimentConfig, load_config, validate_dict
+from hydrocli.run import finish, provenance, runner
+
+#: the folder of a runs folder that holds the commissionings (not runs: hydrocli.storage.names.NOT_RUNS)
+FOLDER = "commissions"
+#: what the controller's model needs from the identification (m only for the options that use it)
+REQUIRED = ("alpha", "gamma", "k")
+STAGES = ("excite", "identify", "map", "choose", "prove", "record")
+
+
+@dataclass
+class Options:
+    grid: Grid = field(default_factory=Grid)
+    name: str | None = None
+    workers: int | None = None
+
+
+def _dump(path: Path, doc: dict, header: str = "") -> None:
+    storage.atomic_write(path, (header + yaml.safe_dump(doc, sort_keys=False)).encode())
+
+
+def _json(path: Path, doc: dict) -> None:
+    storage.atomic_write(path, (json.dumps(doc, indent=1, default=float) + "\n").encode())
+
+
+def _metrics(out) -> dict:
+    return {k: {"value": float(v), "units": u} for k, (v, u) in out.metrics.items()}
+
+
+class Commissioning:
+    """One commissioning's state: its folder, its runs and the document it writes."""
+
+    def __init__(self, cfg: ExperimentConfig, config_path: Path, overrides: list[str], root: Path,
+                 options: Options, say: Callable[[str], None]):
+        self.cfg, self.config_path, self.overrides = cfg, config_path, list(overrides)
+        self.root = Path(root)
+        self.options = options
+        self.say = say
+        stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+        self.name = options.name or f"{cfg.name}-{stamp}"
+        self.folder = self.root / FOLDER / self.name
+        self.folder.mkdir(parents=True, exist_ok=False)
+        self.t0 = time.perf_counter()
+        self.doc: dict = {"name": self.name, "config": str(config_path), "overrides": self.overrides,
+                          "folder": str(self.folder), "backend": cfg.backend.type, "runs": [], "stage": "excite"}
+        self.ident: Identification | None = None
+        self.excitation_runs: list = []
+
+    # -------------------------------------------------------------- runs
+
+    def _run(self, cfg: ExperimentConfig, stage: str, source_path: Path | None = None):
+        source = provenance.from_file(source_path or self.config_path, [] if source_path else self.overrides,
+                                      command="commission")
+        out = runner.execute(cfg, self.root, source=source, extra_attrs={"commission": self.name,
+                                                                          "commission_stage": stage})
+        finish.index(out)
+        try:
+            storage.update_meta(out.path.parent, {"commission": self.name, "commission_stage": stage})
+        except storage.StoreError:
+            pass
+        self.doc["runs"].append({"run_id": out.run_id, "stage": stage, "status": out.status,
+                                 "verdict": out.verdict})
+        self._save()
+        return out
+
+    def _save(self) -> None:
+        _json(self.folder / "commission.json", self.doc)
+
+    def _line(self, stage: str, text: str, t_stage: float) -> None:
+        i = STAGES.index(stage) + 1
+        self.say(f"[{i}/6] {stage:<8} {text}  ({time.perf_counter() - t_stage:.0f} s)")
+
+    def fail(self, stage: str, msg: str) -> CommissionError:
+        self.doc["stage"] = stage
+        self.doc["error"] = msg
+        self.doc["wall_s"] = time.perf_counter() - self.t0
+        self._save()
+        kept = ", ".join(r["run_id"] for r in self.doc["runs"])
+        return CommissionError(f"commission {self.name}: {stage}: {msg}" + (f" (runs kept: {kept}; "
+                               f"folder {self.folder})" if kept else f" (folder {self.folder})"))
+
+    # -------------------------------------------------------------- stages
+
+    def excite(self) -> None:
+        t = time.perf_counter()
+        try:
+            design = excitation.design(self.cfg)
+        except (ValueError, ConfigError) as exc:
+            raise self.fail("excite", f"no excitation fits the config's limits: {exc}") from None
+        for rname, doc in design:
+            try:
+                c = doc if isinstance(doc, ExperimentConfig) else validate_dict(doc, f"<excitation {rname}>",
+                                                                                 check_files=False)
+            except ConfigError as exc:
+                raise self.fail("excite", f"excitation {rname}: {exc}") from None
+            out = self._run(c, f"excite_{rname}")
+            if out.status != "complete":
+                raise self.fail("excite", f"excitation run {rname} ({out.run_id}) {out.status}: {out.reason}")
+            self.excitation_runs.append(out)
+        self._line("excite", ", ".join(f"{r.run_id} ({s})" for r, (s, _) in zip(self.excitation_runs, design)), t)
+
+    def identify(self) -> dict:
+        t = time.perf_counter()
+        self.doc["stage"] = "identify"
+        try:
+            runs = [on_tick_times(load_run(o.path)) for o in self.excitation_runs]
+        except RunError as exc:
+            raise self.fail("identify", str(exc)) from None
+        try:
+            ident = identify(runs)
+            pfile = ident.parameter_file()
+        except IdentifyError as exc:
+            raise self.fail("identify", f"the excitation runs cannot identify the plant: {exc}") from None
+        self.ident = ident
+        est = {e.name: e for e in ident.estimates}
+        missing = [n for n in REQUIRED if n not in est or not est[n].reliable]
+        self.doc["identified"] = ident.to_dict()
+        self.doc["identification_notes"] = list(ident.notes)
+        if missing:
+            why = "; ".join(f"{n}: {est[n].why if n in est else 'not estimated'}" for n in missing)
+            raise self.fail("identify", f"the excitation runs do not determine {', '.join(missing)} ({why})")
+        if "m" not in est or not est["m"].reliable:
+            keep = tuple(o for o in self.options.grid.estimators if not uses_mass(o))
+            why = est["m"].why if "m" in est else "not estimated"
+            if not keep:
+                raise self.fail("identify", f"the excitation runs do not determine m ({why}), and every option "
+                                "of the grid uses it (add --options load)")
+            self.options.grid = replace(self.options.grid, estimators=keep)
+            self.doc["identification_notes"].append(
+                f"m not determined ({why}): the options whose force estimate or observer use m are left out "
+                f"(mapped: {', '.join(keep)}); the model twin keeps the config's m")
+        _dump(self.folder / "params.yaml", pfile,
+              f"# identified by hydroservo commission {self.name} from runs "
+              f"{', '.join(o.run_id for o in self.excitation_runs)}\n")
+        shown = [n for n in ("m", *REQUIRED) if n in est and est[n].reliable]
+        self._line("identify", "  ".join(f"{n} {est[n].value:.4g} ±{100 * est[n].ci / abs(est[n].value):.1f} %"
+                                         for n in shown)
+                   + ("" if "m" in shown else "  (m not determined: options without m only)"), t)
+        return pfile
+
+    def map(self, pfile: dict) -> tuple[ExperimentConfig, list]:
+        t = time.perf_counter()
+        self.doc["stage"] = "map"
+        g = self.options.grid
+        m_id = float(configs.identified_controller_model(pfile, self.cfg)["m"])
+        start = settings_of(g.cells()[0], m_id)
+        try:
+            twin_doc = configs.model_twin(configs.commissioned(self.cfg, pfile, start, f"{self.name}"))
+            _dump(self.folder / "model.yaml", twin_doc, "# the commissioned experiment simulated on the "
+                  "identified plant (the coarse sweep's config)\n")
+            twin = configs.validated(twin_doc, str(self.folder / "model.yaml"))
+        except ConfigError as exc:
+            raise self.fail("map", f"the identified model does not make a config: {exc}") from None
+        cells = linear_map(twin, g)
+        rows, sweep_dir = coarse_sweep(self.folder / "model.yaml", g, self.root, f"{self.name}_map",
+                                       identified_mass(twin), self.options.workers)
+        cells = merge(cells, rows)
+        for c in cells:  # the sweep's runs are the commissioning's too
+            if c.run_id:
+                try:
+                    storage.update_meta(storage.find_dir(self.root, c.run_id),
+                                        {"commission": self.name, "commission_stage": "map"})
+                except storage.StoreError:
+                    pass
+        self.doc["map"] = {"sweep": f"{self.name}_map", "sweep_folder": str(sweep_dir),
+                           "cells": [c.as_dict() for c in cells]}
+        _json(self.folder / "map.json", self.doc["map"])
+        n_lin = sum(c.predicted == "stable" for c in cells)
+        n_sw = sum(c.verdict == "stable" for c in cells)
+        self._line("map", f"{len(cells)} cells: {n_lin} stable linearised, {n_sw} stable in the coarse sweep "
+                   f"(sweep {self.name}_map)", t)
+        return twin, cells
+
+    def choose(self, twin: ExperimentConfig, cells: list):
+        t = time.perf_counter()
+        self.doc["stage"] = "choose"
+        try:
+            ch = choose(twin, cells)
+        except CommissionError as exc:
+            raise self.fail("choose", str(exc).removeprefix("choose: ")) from None
+        s = ch.cell.settings
+        self.doc["chosen"] = {"option": option_of(s), **s, "predicted": {k: ch.cell.metrics.get(k) for k in
+                                                 ("rms_error_pct", "load_force_rms_error_pct")},
+                              "sweep_run_id": ch.cell.run_id}
+        self.doc["margin"] = ch.margin_doc()
+        self._line("choose", f"{option_of(s)}, k3 {s[K3]:g} 1/s, k4 {s[K4]:g} 1/s: predicted "
+                   f"{ch.cell.metrics.get('rms_error_pct', float('nan')):.1f} % vs F_est, "
+                   f"{ch.cell.metrics.get('load_force_rms_error_pct', float('nan')):.1f} % vs load force; "
+                   f"margin held ({len(ch.checks)} checks, worst rho {self.doc['margin']['worst_spectral_radius']:.5f})",
+                   t)
+        return ch
+
+    def prove(self, pfile: dict, ch) -> tuple[object, Path]:
+        t = time.perf_counter()
+        self.doc["stage"] = "prove"
+        doc = configs.commissioned(self.cfg, pfile, ch.cell.settings, f"{self.cfg.name}_commissioned")
+        path = self.folder / "commissioned.yaml"
+        _dump(path, doc, f"# commissioned by hydroservo commission {self.name}: the identified model "
+              f"(params.yaml) and the chosen settings; run it with: hydroservo run {path}\n")
+        cfg = configs.validated(doc, str(path))
+        out = self._run(cfg, "proof", source_path=path)
+        self.doc["proof"] = {"run_id": out.run_id, "status": out.status, "reason": out.reason,
+                             "verdict": out.verdict, "verdict_reason": out.verdict_reason, "metrics": _metrics(out)}
+        self.doc["commissioned"] = str(path)
+        m = out.metrics
+        lf = m.get("load_force_rms_error_pct")
+        self._line("prove", f"{out.run_id} {out.status}, verdict {out.verdict}, "
+                   f"{m.get('rms_error_pct', (float('nan'),))[0]:.1f} % vs F_est"
+                   + (f", {lf[0]:.1f} % vs load force" if lf else ""), t)
+        if out.status != "complete":
+            raise self.fail("prove", f"the proof run {out.run_id} {out.status}: {out.reason}")
+        return out, path
+
+    def record(self, proof) -> dict:
+        t = time.perf_counter()
+        self.doc["stage"] = "done"
+        self.doc["wall_s"] = time.perf_counter() - self.t0
+        figures = report.write(self, proof)
+        self.doc["report"] = str(self.folder / "report.md")
+        self.doc["figures"] = [str(p) for p in figures]
+        self.doc["wall_s"] = time.perf_counter() - self.t0
+        self._save()
+        self._line("record", f"{self.folder} (report.md, commissioned.yaml, commission.json; "
+                   f"{self.doc['wall_s']:.0f} s in all)", t)
+        return self.doc
+
+
+def commission(config: Path, overrides: list[str], root: Path, options: Options | None = None,
+               say: Callable[[str], None] = lambda s: None) -> dict:
+    """Commission the rig of ``config`` (module doc); the commission.json document."""
+    options = options or Options()
+    cfg = load_config(config, overrides)
+    c = Commissioning(cfg, Path(config), overrides, root, options, say)
+    c.excite()
+    pfile = c.identify()
+    twin, cells = c.map(pfile)
+    ch = c.choose(twin, cells)
+    proof, _ = c.prove(pfile, ch)
+    return c.record(proof)
+
+
+__all__ = ["commission", "Commissioning", "Options", "FOLDER", "STAGES", "CommissionError"]
