@@ -99,7 +99,7 @@ def commission(
         d = cm.Grid()
         grid = cm.Grid(_floats(k3, "--k3") or d.k3, _floats(k4, "--k4") or d.k4, ests)
         root = storage.resolve_root(runs_dir)
-        say = (lambda s: typer.echo(s, err=True)) if (not json_out or sys.stderr.isatty()) else (lambda s: None)
+        say = lambda s: typer.echo(s, err=True)  # noqa: E731 - one line per stage, on stderr (the JSON is stdout's)
         if sys.stderr.isatty() and not json_out:
             compile_notice(lambda msg: typer.echo(msg, err=True))
         doc = cm.commission(config, overrides or [], root, cm.Options(grid, name, workers), say)

@@ -21,6 +21,7 @@ A stage that cannot go on raises ``CommissionError`` with one line; the runs mad
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -57,8 +58,19 @@ def _dump(path: Path, doc: dict, header: str = "") -> None:
     storage.atomic_write(path, (header + yaml.safe_dump(doc, sort_keys=False)).encode())
 
 
+def clean(obj):
+    """``obj`` as plain JSON data: a NaN or infinite number is None (null), as ``--json`` prints it."""
+    if isinstance(obj, dict):
+        return {str(k): clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [clean(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
 def _json(path: Path, doc: dict) -> None:
-    storage.atomic_write(path, (json.dumps(doc, indent=1, default=float) + "\n").encode())
+    storage.atomic_write(path, (json.dumps(clean(doc), indent=1) + "\n").encode())
 
 
 def _metrics(out) -> dict:
@@ -260,7 +272,7 @@ class Commissioning:
         self._save()
         self._line("record", f"{self.folder} (report.md, commissioned.yaml, commission.json; "
                    f"{self.doc['wall_s']:.0f} s in all)", t)
-        return self.doc
+        return clean(self.doc)
 
 
 def commission(config: Path, overrides: list[str], root: Path, options: Options | None = None,

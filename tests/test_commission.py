@@ -1,0 +1,260 @@
+"""hydroservo commission, stage by stage on small inputs (simulation: no rig process, no wall clock).
+
+The end to end commissioning on the virtual rig, in wall-clock time, is
+tests/test_commission_rig.py (slow)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from conftest import CONFIGS
+from hydrocli.analysis.linearize import linearise, operating_point
+from hydrocli.analysis.stability import with_overrides
+from hydrocli.cli import app
+from hydrocli.commission import configs, report, search
+from hydrocli.commission.search import K3, K4, MEDIAN, MODEL_M, Cell, Grid
+from hydrocli.commission.timing import OnTickTimes, on_tick_times
+from hydrocli.config import load_config
+from hydrocli.run.runner import simulate
+
+PLANT_A = CONFIGS / "plants" / "plant_a.yaml"
+TRACKING = CONFIGS / "rig_ch6_force_tracking_1hz.yaml"
+
+
+def cli(*args):
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+@pytest.fixture(scope="module")
+def plant_a():
+    """The tracking config on plant_a, and the parameter file a perfect identification would give."""
+    cfg = load_config(TRACKING, [f"plant.params={{file: {PLANT_A}}}"])
+    P = cfg.plant.parameters()
+    pfile = {"plant": {"params": {"m": P.m, "k": P.k, "Fk_pos": P.Fk_pos, "Fk_neg": P.Fk_neg}},
+             "controller": {"model": {"alpha": P.alpha, "beta": P.beta, "gamma": P.gamma, "m": P.m, "k": P.k}}}
+    return cfg, pfile
+
+
+# ---------------------------------------------------------------- configs
+
+
+def test_the_commissioned_config_carries_the_identified_model_and_the_settings(plant_a):
+    cfg, pfile = plant_a
+    nominal = load_config(TRACKING)
+    settings = search.settings_of({search.OPTION: "observer", K3: 4000.0, K4: 1500.0}, 31.2)
+    doc = configs.commissioned(nominal, pfile, settings, "x_commissioned")
+    c = configs.validated(doc, "<test>")
+    P, Q = c.plant.parameters(), cfg.plant.parameters()
+    # the plant section is the identified plant: its alpha, beta, gamma through Ch, Ctp, Cv
+    for name in ("alpha", "beta", "gamma", "m", "k"):
+        assert getattr(P, name) == pytest.approx(getattr(Q, name), rel=1e-12), name
+    m = c.controller.model
+    assert (m.alpha, m.gamma, m.m, m.k) == pytest.approx((Q.alpha, Q.gamma, Q.m, Q.k))
+    assert (c.controller.gains.k3, c.controller.gains.k4) == (4000.0, 1500.0)
+    assert c.controller.velocity.estimator == "observer" and c.controller.velocity.median is False
+    assert c.duration == configs.PROOF_DURATION
+    twin = configs.validated(configs.model_twin(doc), "<twin>")
+    assert twin.backend.type == "sim" and twin.sensors.enabled
+    assert twin.plant.parameters().alpha == pytest.approx(Q.alpha)
+
+
+def test_a_config_that_is_no_force_tracking_proves_the_tracking_preset():
+    cfg = load_config(CONFIGS / "ch2_open_loop_sine.yaml")
+    assert not configs.is_force_tracking(cfg)
+    doc = configs.tracking_doc(cfg)
+    preset = load_config(configs.TRACKING_PRESET)
+    assert doc["reference"] == preset.resolved()["reference"]
+    assert doc["controller"]["type"] == "adaptive_backstepping"
+    assert doc["backend"] == cfg.resolved()["backend"]
+
+
+# ---------------------------------------------------------------- the grid and its options
+
+
+def test_options_map_to_settings_and_back():
+    g = Grid(k3=(1000.0, 2000.0), k4=(500.0,), estimators=("lpd", "observer", "load"))
+    cells = g.cells()
+    assert len(cells) == 6
+    for c in cells:
+        s = search.settings_of(c, 24.0)
+        assert search.option_of(s) == c[search.OPTION]
+        assert s[MODEL_M] == (search.LOAD_MASS if c[search.OPTION] == "load" else 24.0)
+        assert s[MEDIAN] == (c[search.OPTION] != "observer")
+    assert [search.uses_mass(o) for o in ("lpd", "observer", "load")] == [True, True, False]
+
+
+def test_the_load_option_tracks_the_load_force():
+    """With m negligible in F_est = k*(x1 - x_s) + m*a_hat, F_est is the load-cell force from the
+    measured position: the law tracks the load force itself (sim, plant_a's own model)."""
+    cfg = load_config(TRACKING, [f"plant.params={{file: {PLANT_A}}}", "controller.model=exact"])
+    doc = configs.apply_settings(cfg.resolved(), {"controller.model": configs.identified_controller_model(
+        {}, cfg), "duration": 6.0, "metrics.settle_time": 3.0})
+    doc = configs.apply_settings(doc, search.settings_of({search.OPTION: "load", K3: 5000.0, K4: 1000.0}, 0.0))
+    c = configs.validated(doc, "<load>")
+    res = simulate(c)
+    P = c.plant.parameters()
+    w = res.signal("t") >= 3.0
+    fl = P.k * (res.signal("position_true") - P.x_s)
+    assert np.sqrt(np.mean((res.signal("force_estimate") - fl)[w] ** 2)) < 0.03 * 131.0
+
+
+# ---------------------------------------------------------------- map and margin
+
+
+@pytest.fixture(scope="module")
+def twin(plant_a):
+    cfg, pfile = plant_a
+    doc = configs.commissioned(cfg, pfile, search.settings_of({search.OPTION: "lpd", K3: 3000.0, K4: 1000.0},
+                                                                31.2), "twin")
+    return configs.validated(configs.model_twin(doc), "<twin>")
+
+
+def test_linear_map_finds_the_valve_gain_boundary(twin):
+    cells = search.linear_map(twin, Grid(k3=(3000.0,), k4=(1000.0, 20000.0), estimators=("load",)))
+    assert [c.predicted for c in cells] == ["stable", "unstable"]
+    assert cells[0].spectral_radius < 1.0 < cells[1].spectral_radius
+    # each cell from its neighbour's operating point gives what the relaxed loop gives
+    c = cells[1]
+    lin = linearise(with_overrides(twin, c.settings), s_guess=operating_point(with_overrides(twin, c.settings)))
+    assert lin.spectral_radius == pytest.approx(c.spectral_radius, rel=1e-6)
+
+
+def test_margin_holds_at_moderate_gains_and_not_at_the_edge(twin):
+    ok = search.margin(twin, search.settings_of({search.OPTION: "load", K3: 3000.0, K4: 1000.0}, 31.2))
+    assert len(ok) == 2 * len(search.PERTURBED) + 2
+    assert search.passes(ok), [c.as_dict() for c in ok]
+    # k4 = 12000 is stable, but not at twice that
+    edge = search.margin(twin, search.settings_of({search.OPTION: "load", K3: 3000.0, K4: 12000.0}, 31.2))
+    bad = [c.what for c in edge if c.result == "unstable"]
+    assert "k4 x2" in bad and not search.passes(edge)
+
+
+def _cell(option, k3, k4, predicted="stable", verdict="stable", err=10.0):
+    s = search.settings_of({search.OPTION: option, K3: k3, K4: k4}, 24.0)
+    return Cell(s, 0.99, predicted, verdict, {"load_force_rms_error_pct": err, "rms_error_pct": err / 2})
+
+
+def test_candidates_are_stable_in_both_least_error_first():
+    cells = [_cell("lpd", 1000, 1000, err=20.0), _cell("lpd", 2000, 1000, err=5.0, verdict="limit_cycle"),
+             _cell("load", 3000, 1000, err=8.0), _cell("observer", 3000, 1000, predicted="unstable", err=1.0),
+             _cell("load", 4000, 1000, err=6.0)]
+    got = [(c.option, c.settings[K3]) for c in search.candidates(cells)]
+    assert got == [("load", 4000.0), ("load", 3000.0), ("lpd", 1000.0)]
+
+
+def test_choose_without_a_stable_cell_says_so(twin):
+    with pytest.raises(search.CommissionError, match="no cell of the grid is stable"):
+        search.choose(twin, [_cell("lpd", 1000, 1000, verdict="diverged")])
+
+
+# ---------------------------------------------------------------- timing
+
+
+class FakeRun:
+    def __init__(self, t, late, x):
+        self.s = {"t": t, "tick_lateness": late, "position": x, "command": x.copy()}
+        self.run_id = "fake"
+
+    def read(self, name):
+        return self.s[name]
+
+    def __contains__(self, name):
+        return name in self.s
+
+
+def test_measured_channels_are_read_at_the_tick_times():
+    t = np.arange(0.0, 1.0, 1e-3)
+    late = np.zeros_like(t)
+    late[300:340] = np.linspace(0.04, 0.0, 40)   # a 40 ms stall, then the ticks catch up
+    read_at = t + late
+    x = np.sin(2 * np.pi * 3 * read_at)           # what the rig read, when it read it
+    r = on_tick_times(FakeRun(t, late, x))
+    assert isinstance(r, OnTickTimes) and r.run_id == "fake" and "position" in r
+    truth = np.sin(2 * np.pi * 3 * t)
+    assert np.max(np.abs(x - truth)) > 0.5                     # taken at t_k, the stall shifts the sine
+    assert np.max(np.abs(r.read("position") - truth)) < 0.03   # read at their times: a straight line across it
+    assert np.array_equal(r.read("command"), x)   # not a measured channel: as stored
+    sim = FakeRun(t, late, x)
+    del sim.s["tick_lateness"]
+    assert on_tick_times(sim) is sim
+
+
+# ---------------------------------------------------------------- report
+
+
+def test_report_and_map_figure_from_a_document(tmp_path):
+    cells = [c.as_dict() for c in (_cell("lpd", 1000, 1000), _cell("load", 1000, 1000, err=4.0),
+                                   _cell("load", 2000, 1000, predicted="unstable"))]
+    chosen = {"option": "load", **_cell("load", 1000, 1000).settings, "predicted": {"load_force_rms_error_pct": 4.0,
+                                                                                     "rms_error_pct": 2.0}}
+    fig = report.map_figure(cells, chosen, "test map")
+    assert len(fig.axes) == 3  # two options and the colour bar
+    doc = {"name": "t", "config": "c.yaml", "overrides": [], "backend": "daq", "wall_s": 12.0,
+           "identified": {"k": {"value": 12000.0, "low": 11800.0, "high": 12200.0, "unit": "N/m", "reliable": True}},
+           "chosen": chosen, "margin": {"rule": "r", "checks": [{"check": "k3 x2", "spectral_radius": 0.99,
+                                                                  "result": "stable"}]},
+           "proof": {"run_id": "R", "status": "complete", "verdict": "stable", "verdict_reason": "",
+                     "metrics": {"rms_error_pct": {"value": 3.0, "units": "%"}}}}
+    text = report.markdown(doc, [tmp_path / "map.png"])
+    assert "| k | 12000 | 11800 .. 12200 | N/m | yes |" in text
+    assert "Option `load`" in text and "![map](map.png)" in text
+    assert "no load-cell channel" in text
+
+
+# ---------------------------------------------------------------- the pipeline, in simulation
+
+
+def test_commission_in_simulation_end_to_end(tmp_path):
+    """The six stages on a sim backend (a dry run: the proof simulates the identified plant),
+    on a small grid: every file, the JSON, the tags."""
+    root = tmp_path / "runs"
+    res = cli("commission", TRACKING, f"plant.params={{file: {PLANT_A}}}", "--k3", "3000,6000", "--k4", "1000",
+              "--options", "load", "--workers", "1", "--name", "dry", "--json", "--runs-dir", root)
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    folder = root / "commissions" / "dry"
+    assert json.loads((folder / "commission.json").read_text()) == doc
+    for f in ("params.yaml", "model.yaml", "commissioned.yaml", "map.json", "report.md", "map.png",
+              "proof_force.png"):
+        assert (folder / f).is_file(), f
+    for name in ("k", "alpha", "gamma"):
+        e = doc["identified"][name]
+        assert set(e) >= {"value", "low", "high", "unit"} and e["low"] <= e["value"] <= e["high"]
+    assert doc["chosen"]["option"] == "load" and doc["chosen"][K3] in (3000.0, 6000.0)
+    assert doc["margin"]["checks"] and doc["margin"]["param_error"] == 0.2
+    assert doc["proof"]["verdict"] == "stable" and "rms_error_pct" in doc["proof"]["metrics"]
+    stages = [r["stage"] for r in doc["runs"]]
+    assert stages == ["excite_sine", "excite_chirp", "proof"]
+    listed = cli("list", "--where", "tag.commission=dry", "--json", "--runs-dir", root)
+    ids = {r["id"] for r in json.loads(listed.stdout)["runs"]}
+    assert {r["run_id"] for r in doc["runs"]} <= ids and len(ids) == 3 + 2  # and the sweep's two points
+    again = cli("run", folder / "commissioned.yaml", "--json", "--runs-dir", root)
+    assert again.exit_code == 0 and json.loads(again.stdout)["verdict"] == "stable"
+    pf = yaml.safe_load((folder / "params.yaml").read_text())
+    assert set(pf) >= {"plant", "controller"}
+
+
+def test_a_saturated_valve_ends_with_a_clear_message_and_keeps_its_runs(tmp_path):
+    root = tmp_path / "runs"
+    # a valve 100 times as sensitive as the config says: the spool sits at its stroke
+    res = cli("commission", TRACKING, "plant.params.K=1.27e-3", "--name", "sat", "--runs-dir", root)
+    assert res.exit_code == 2
+    assert "identify: the excitation runs cannot identify the plant" in res.output
+    assert "valve is at its stroke limit" in res.output and "runs kept:" in res.output
+    doc = json.loads((root / "commissions" / "sat" / "commission.json").read_text())
+    assert doc["stage"] == "identify" and len(doc["runs"]) == 2
+    listed = json.loads(cli("list", "--where", "tag.commission=sat", "--json", "--runs-dir", root).stdout)["runs"]
+    assert len(listed) == 2 and {r["tags"]["commission_stage"] for r in listed} == {"excite_sine", "excite_chirp"}
+
+
+def test_bad_options_are_one_line(tmp_path):
+    res = cli("commission", TRACKING, "--options", "lpd,kalman", "--runs-dir", tmp_path)
+    assert res.exit_code == 2 and "unknown kalman" in res.output
+    res = cli("commission", TRACKING, "--k3", "1000,x", "--runs-dir", tmp_path)
+    assert res.exit_code == 2
+    assert not (tmp_path / "commissions").exists()
