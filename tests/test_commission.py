@@ -193,7 +193,7 @@ def test_report_and_map_figure_from_a_document(tmp_path):
     chosen = {"option": "load", **_cell("load", 1000, 1000).settings, "predicted": {"load_force_rms_error_pct": 4.0,
                                                                                      "rms_error_pct": 2.0}}
     fig = report.map_figure(cells, chosen, "test map")
-    assert len(fig.axes) == 3  # two options and the colour bar
+    assert len(fig.axes) == 2  # one panel per option
     doc = {"name": "t", "config": "c.yaml", "overrides": [], "backend": "daq", "wall_s": 12.0,
            "identified": {"k": {"value": 12000.0, "low": 11800.0, "high": 12200.0, "unit": "N/m", "reliable": True}},
            "chosen": chosen, "margin": {"rule": "r", "checks": [{"check": "k3 x2", "spectral_radius": 0.99,

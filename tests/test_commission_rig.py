@@ -77,7 +77,11 @@ def test_commission_plant_a_on_the_virtual_rig(tmp_path):
 
 
 def test_a_rig_whose_valve_saturates_ends_with_a_clear_message(tmp_path):
-    # the served valve is 100 times as sensitive as the config says: the spool sits at its stroke
+    """The served valve is 100 times as sensitive as the config says.  On the rig the safe
+    output alone (-0.05 V) then drives the piston to its end stop before the first tick, so the
+    first excitation run stops at the safety limit; in simulation the same plant reaches the
+    identification, which finds the spool at its stroke (tests/test_commission.py).  Either
+    way: one line naming the stage and the runs kept, exit 2, commission.json says where."""
     proc, address = served(tmp_path, "plant.params.K=1.27e-3")
     root = tmp_path / "runs"
     try:
@@ -86,7 +90,10 @@ def test_a_rig_whose_valve_saturates_ends_with_a_clear_message(tmp_path):
         stop(proc)
     assert res.returncode == 2, res.stderr[-2000:]
     last = res.stderr.strip().splitlines()[-1]
-    assert last.startswith("error: commission sat: identify:") and "valve is at its stroke limit" in last
+    assert (last.startswith("error: commission sat: excite: excitation run sine") and "safety: position" in last
+            or last.startswith("error: commission sat: identify:") and "valve is at its stroke limit" in last), last
     assert "runs kept:" in last
     doc = json.loads((root / "commissions" / "sat" / "commission.json").read_text())
-    assert doc["stage"] == "identify" and len(doc["runs"]) == 2
+    assert doc["stage"] in ("excite", "identify") and doc["runs"] and doc["error"]
+    kept = [r["run_id"] for r in doc["runs"]]
+    assert all((root / r / "run.h5").is_file() for r in kept)

@@ -25,22 +25,22 @@ from hydrocli.judge.tracking_metrics import load_force
 
 
 def map_figure(cells: list[dict], chosen: dict, title: str) -> Figure:
-    """The coarse sweep's predicted load-force error over (k3, k4), one panel per estimator;
-    o stable in both, x unstable in either, the choice a star."""
+    """The coarse sweep's predicted load-force error over (k3, k4), one panel per option; o
+    stable in both (coloured and labelled with the error), x unstable in either, the choice a star."""
     ests = list(dict.fromkeys(c["option"] for c in cells))
-    fig = Figure(figsize=(plots.FIG_SIZE[0] * (1 + 0.45 * (len(ests) - 1)), plots.FIG_SIZE[1] + 0.6))
+    fig = Figure(figsize=(plots.FIG_SIZE[0] * (1 + 0.6 * (len(ests) - 1)), plots.FIG_SIZE[1] + 0.6),
+                 layout="constrained")
     axes = [fig.add_subplot(1, len(ests), i + 1) for i in range(len(ests))]
     vals = [c.get(OBJECTIVE) for c in cells if c.get(OBJECTIVE) is not None and c["verdict"] == "stable"]
     vmax = min(max(vals), 3 * min(vals)) if vals else 1.0
     vmin = min(vals) if vals else 0.0
-    sc = None
     for ax, est in zip(axes, ests):
         plots._style(ax)
         mine = [c for c in cells if c["option"] == est]
         ok = [c for c in mine if c["predicted"] == "stable" and c["verdict"] == "stable"]
         bad = [c for c in mine if c not in ok]
         if ok:
-            sc = ax.scatter([c["k3"] for c in ok], [c["k4"] for c in ok], c=[c.get(OBJECTIVE) or np.nan for c in ok],
+            ax.scatter([c["k3"] for c in ok], [c["k4"] for c in ok], c=[c.get(OBJECTIVE) or np.nan for c in ok],
                             cmap="viridis", vmin=vmin, vmax=vmax, s=90, edgecolors="0.2", label="stable")
             for c in ok:
                 ax.annotate(f"{c.get(OBJECTIVE) or float('nan'):.1f}", (c["k3"], c["k4"]), textcoords="offset points",
@@ -52,12 +52,10 @@ def map_figure(cells: list[dict], chosen: dict, title: str) -> Figure:
             ax.scatter([chosen[K3]], [chosen[K4]], marker="*", s=320, facecolors="none", edgecolors="C1",
                        linewidths=2.0, label="chosen")
         ax.set_xlabel("pressure gain $k_3$ [1/s]")
-        ax.set_ylabel("valve gain $k_4$ [1/s]")
+        if ax is axes[0]:
+            ax.set_ylabel("valve gain $k_4$ [1/s]")
         ax.set_title(f"option: {est}", fontsize=9)
-        ax.legend(fontsize=7, loc="upper right")
-    if sc is not None:
-        cb = fig.colorbar(sc, ax=axes, shrink=0.85)
-        cb.set_label("predicted load-force RMS error [% of amplitude]")
+        ax.legend(fontsize=7, loc="center")
     fig.suptitle(plots._wrap(title), fontsize=10)
     return fig
 
@@ -79,7 +77,7 @@ def tracking_figure(run) -> Figure:
     fig, (ax, ex) = plots.new_figure("Force tracking: reference, F_est and the load force", [run], panels=2)
     shown, k = plots.scale("N", plots._magnitude([ref[sel]]))
     for y, lab, kw in ((ref, "reference $F_{ref}$", {"color": "0.2", "linestyle": "--"}),
-                       (fest, r"estimate $F_{est} = k x_1 + m\hat{a}$", {"color": "C0"}),
+                       (fest, r"the controller's estimate $F_{est}$", {"color": "C0"}),
                        (fl, r"load force $k (x_1 - x_s)$", {"color": "C1"})):
         if y is None:
             continue
@@ -159,7 +157,8 @@ def write(c, proof) -> list[Path]:
     cells = c.doc.get("map", {}).get("cells", [])
     if cells:
         figs.append(("map", map_figure(cells, c.doc.get("chosen", {}),
-                                       f"Commissioning {c.name}: predicted load-force error on the identified plant")))
+                                       f"Commissioning {c.name}: predicted load-force RMS error [% of the "
+                                       "amplitude] on the identified plant")))
     run = load_run(proof.path)
     if "force_estimate" in run:
         figs.append(("proof_force", tracking_figure(run)))
