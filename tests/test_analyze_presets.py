@@ -22,8 +22,9 @@ CLOSED_LOOP = [p for p in SHIPPED_CONFIGS if "type: open_loop" not in p.read_tex
 def test_the_closed_loop_presets_are_all_there():
     names = {p.stem for p in CLOSED_LOOP}
     assert {"rig_ch4_pressure_tracking", "sim_ch4_pressure_tracking", "rig_ch6_force_tracking_observer",
-            "sim_ch6_force_tracking_1hz", "rig_ch6_force_tracking_1hz_daq", "ch2_closed_loop_sine"} <= names
-    assert len(CLOSED_LOOP) == 16
+            "sim_ch6_force_tracking_1hz", "rig_ch6_force_tracking_1hz_daq", "ch2_closed_loop_sine",
+            "ident_excite_sine", "ident_excite_chirp"} <= names
+    assert len(CLOSED_LOOP) == 18
 
 
 def _tier(preset):
