@@ -36,10 +36,12 @@ def _x0(model: str) -> np.ndarray:
 
 
 def test_plant_registry_matches_the_config_language():
-    from hydrocli.config import PlantConfig
+    from hydrocli.config import ConfigError
 
-    allowed = set(PlantConfig.model_fields["model"].annotation.__args__)
-    assert allowed == set(PLANTS)
+    for model in PLANTS:
+        assert load(REDUCED_OPEN_LOOP, f"plant.model={model}").plant.model == model
+    with pytest.raises(ConfigError, match=r"plant.model: got 'nope' \(allowed: " + " or ".join(PLANTS) + r"\)"):
+        load(REDUCED_OPEN_LOOP, "plant.model=nope")
 
 
 @pytest.mark.parametrize("model", sorted(PLANTS))

@@ -35,6 +35,7 @@ from hydrocli.model.params import PARAM_SETS, PlantParams
 from hydrocli.model.references import KINDS, QUANTITY_UNITS, read_table
 from hydrocli.core.schema import BoolNumberError, Strict, fill_defaults, nonzero_gain
 from hydrocli.model.sensors import DEFAULT_CHANNELS, Channel
+from hydrocli.model.plants import PLANTS
 from hydrocli.model.plants.operating_point import operating_point
 
 
@@ -65,7 +66,8 @@ def _parameters(param_set: str, overrides: tuple) -> PlantParams:
 
 
 class PlantConfig(Strict):
-    model: Literal["reduced", "detailed"] = "detailed"
+    model: str = Field("detailed", description="`detailed` (Fig. 2.4 chain, MODEL.md §2.2) or `reduced` (eq. 2.3); "
+                       "any plant of hydrocli.model.plants.PLANTS")
     param_set: Literal[tuple(PARAM_SETS)] = "thesis_rig"  # type: ignore[valid-type]
     params: dict[str, float] = Field(default_factory=dict, description="overrides of the parameter set, SI")
     valve: Literal["second_order", "first_order"] = Field(
@@ -98,6 +100,14 @@ class PlantConfig(Strict):
             if unused:
                 raise _KeyedError(("plant", "params", unused[0]), "has no effect on the detailed model "
                                   "(its damping is the friction model's f_v) (use plant.model: reduced)")
+        return v
+
+    @field_validator("model", mode="before")
+    @classmethod
+    def _registered_plant(cls, v):
+        # the registry, not a list written here: a new plant is its module and its entry in PLANTS
+        if not isinstance(v, str) or v not in PLANTS:
+            raise _KeyedError(("plant", "model"), f"got {v!r} (allowed: {' or '.join(PLANTS)})")
         return v
 
     @field_validator("params", mode="before")

@@ -23,8 +23,12 @@ from pydantic_core import PydanticUndefined
 
 from hydrocli.config import ExperimentConfig
 from hydrocli.model.params import DERIVED, PARAM_SET_NOTES, PARAM_SETS, PlantParams
+from hydrocli.model.plants import PLANTS
 
 #: meanings of the keys whose model field carries no description
+#: keys whose values a registry holds, not the annotation (the validator checks the registry)
+CHOICES = {"plant.model": lambda: tuple(PLANTS)}
+
 MEANINGS = {
     "name": "names the run (its id is the UTC time and this name)",
     "description": "free text, shown by `hydroservo presets`",
@@ -32,7 +36,6 @@ MEANINGS = {
     "rate": "loop rate [Hz]; the period T = 1/rate",
     "seed": "sensor-noise seed: the same config and seed give the same run, bit for bit",
     "backend": "where the loop runs: `sim` (or `{type: sim}`), or a rig `{type: daq, ...}`",
-    "plant.model": "`detailed` (Fig. 2.4 chain, MODEL.md §2.2) or `reduced` (eq. 2.3)",
     "plant.param_set": "the parameter set (MODEL.md §2.4); `hydroservo params NAME` lists one",
     "reference.kind": "the reference signal r(t); each kind takes only its own keys",
     "reference.quantity": "what the controller tracks (its unit: V, m, Pa, N)",
@@ -207,7 +210,8 @@ class _Writer:
             meaning = (field.description or MEANINGS.get(key) or MEANINGS.get(name, "")
                        or (_doc_meaning(sub[0]) if len(sub) == 1 else ""))
             bounds = _bounds(field)
-            kind = _type(tp) + (f", {bounds}" if bounds else "")
+            kind = (" | ".join(f"`{c}`" for c in CHOICES[key]()) if key in CHOICES else _type(tp)) + (
+                f", {bounds}" if bounds else "")
             if sub and getattr(field, "discriminator", None) is None and len(sub) == 1:
                 section = sub[0]
                 dump = default.model_dump(mode="json") if isinstance(default, BaseModel) else default
