@@ -138,7 +138,8 @@ ALL_STEPS = {_rel(p): steps(p) for p in DOC_FILES}
 def test_the_docs_show_commands():
     shell = [s for ss in ALL_STEPS.values() for s in ss if s.kind == "sh"]
     assert len(shell) >= 60
-    for name in ("README.md", "docs/guide.md", "docs/sweeps.md", "docs/rig.md", "docs/analysis.md"):
+    for name in ("README.md", "docs/guide.md", "docs/sweeps.md", "docs/rig.md", "docs/analysis.md", "docs/commission.md",
+                 "docs/presets.md"):
         assert any(s.kind == "sh" for s in ALL_STEPS[name]), name
 
 

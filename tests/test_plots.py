@@ -237,7 +237,7 @@ def test_tracking_figures_appear_with_their_signals(sine_run, tmp_path):
     g_lines = _ax(figs["gamma_hat"]).get_lines()
     assert len(g_lines) >= 3
     # gamma ~ 1e10 Pa^0.5/(m s): drawn in 10^9 of that unit, the power in the label, not on the axis
-    assert _ax(figs["gamma_hat"]).get_ylabel() == r"$\hat{\gamma}$ [$10^{9}$ Pa^0.5/(m s)]"
+    assert _ax(figs["gamma_hat"]).get_ylabel() == r"$\hat{\gamma}$ [$10^{9}$ Pa$^{1/2}$/(m s)]"
     assert g_lines[2].get_ydata()[0] == pytest.approx(plots.load_run(path).params.gamma * 1e-9)
     (phase,) = _ax(figs["phase"]).get_lines()
     assert phase.get_drawstyle() == "steps-post"
@@ -410,6 +410,18 @@ def test_long_titles_wrap_instead_of_being_cut(sine_run):
     title = plots.new_figure("Load pressure", [run])[1][0].get_title()
     assert title.endswith("END") and "..." not in title
     assert max(len(line) for line in title.splitlines()) <= plots.TITLE_WIDTH
+
+
+def test_a_verdict_of_many_clauses_keeps_whole_clauses_in_two_lines_and_counts_the_rest(sine_run):
+    run = plots.load_run(sine_run.path)
+    run.attrs["verdict_reason"] = "; ".join(f"reason {i} " + "word " * 6 + f"end{i}" for i in range(6))
+    title = plots.new_figure("Load pressure", [run])[1][0].get_title()
+    verdict = title[title.index("verdict:"):]
+    assert len(verdict.splitlines()) <= plots.VERDICT_LINES
+    kept = [i for i in range(6) if f"reason {i} " in verdict]
+    assert kept == list(range(len(kept))) and 1 <= len(kept) < 6
+    assert all(f"end{i}" in verdict for i in kept)            # whole clauses, none cut
+    assert verdict.replace("\u00a0", " ").endswith(f"; [+{6 - len(kept)} more in hydroservo show]")
 
 
 @pytest.mark.slow

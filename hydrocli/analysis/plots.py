@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import textwrap
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,6 +55,7 @@ matplotlib.use("Agg")
 
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.patches import Rectangle  # noqa: E402
 import yaml  # noqa: E402
 from matplotlib.ticker import FixedLocator, ScalarFormatter  # noqa: E402
 
@@ -239,12 +241,32 @@ def _wrap(text: str) -> str:
     return "\n".join(textwrap.wrap(text, TITLE_WIDTH, break_long_words=False, break_on_hyphens=False)) or text
 
 
+#: wrapped lines of the verdict in a figure's title: its reasons are whole clauses (``; ``),
+#: kept while they fit (the first always, in full); the rest are counted (``hydroservo show``)
+VERDICT_LINES = 3
+
+
+def _verdict(text: str) -> str:
+    clauses = text.split("; ")
+
+    def kept(n: int) -> str:
+        left = len(clauses) - n
+        more = f"[+{left} more in hydroservo show]".replace(" ", "\u00a0")  # one piece: never wrapped apart
+        return "; ".join(clauses[:n]) + (f"; {more}" if left else "")
+
+    for n in range(len(clauses), 1, -1):
+        if len(textwrap.wrap(kept(n), TITLE_WIDTH, break_long_words=False, break_on_hyphens=False)) <= VERDICT_LINES:
+            return kept(n)
+    return kept(1)
+
+
 def _title(title: str, runs: list[Run]) -> str:
-    """The figure's title, the run(s) and a single run's verdict, each wrapped, never cut."""
+    """The figure's title, the run(s) and a single run's verdict, each wrapped, never cut (the
+    verdict to the clauses that fit in ``VERDICT_LINES``, and how many more there are)."""
     which = runs[0].label if len(runs) == 1 else " vs ".join(r.label for r in runs)
     line = f"{title}\n" + _wrap(which)
     if len(runs) == 1 and runs[0].verdict:
-        line += "\n" + _wrap("verdict: " + units.in_text(runs[0].verdict))
+        line += "\n" + _wrap(_verdict("verdict: " + units.in_text(runs[0].verdict)))
     return line
 
 
@@ -279,12 +301,17 @@ def scale(unit: str, magnitude: float) -> tuple[str, float]:
     in it (below 0.01 or from 10^4 up) gets a power of ten in the unit, e.g. ``10^-6 Pa^0.5/(m s)``,
     so no tick label needs an exponent."""
     shown, k = units.shown(unit, magnitude)
+    shown = _POWER.sub(lambda g: "$^{1/2}$" if g.group(1) == "0.5" else f"$^{{{g.group(1)}}}$", shown)
     m = magnitude * k
     if m > 0 and math.isfinite(m) and (m < 1e-2 or m >= 1e4):
         p = 3 * math.floor(math.log10(m) / 3)
         k *= 10.0 ** -p
         shown = f"$10^{{{p}}}$ {shown}" if shown not in ("", "-", "1") else f"$10^{{{p}}}$"
     return shown or "-", k
+
+
+#: a power in a unit's text (``Pa^0.5``, ``mm/s^2``), drawn as a superscript
+_POWER = re.compile(r"\^(-?\d+(?:\.\d+)?)")
 
 
 def new_figure(title: str, runs: list[Run], panels: int = 1, size=FIG_SIZE):
@@ -904,7 +931,9 @@ def compare_figures(runs: list[Run], signals: list[str],
         dax.axhline(0.0, color="0.3", linewidth=0.6)
         ax.set_xlim(float(t[0]), float(t[-1]))
         ax.set_ylabel(f"{signal_name(s)} [{shown}]")
-        dax.set_ylabel(f"minus first [{dshown}]", fontsize=9)
+        # the difference panel names the run it is taken from (the legend's name of the first)
+        dax.set_ylabel("\n".join(textwrap.wrap(f"minus {names[0]} [{dshown}]", 26, break_long_words=False)),
+                       fontsize=8)
         dax.set_xlabel("time $t$ [s]")
         ax.tick_params(labelbottom=False)
         _legend(fig, ax)
@@ -983,37 +1012,52 @@ def stability_map_figure(cells, keys: list[str], title: str, measured: dict | No
     finite = Z[np.isfinite(Z)]
     lo = min(float(finite.min()), 0.99) if finite.size else 0.9
     hi = max(float(finite.max()), 1.01) if finite.size else 1.1
-    X, Y = np.meshgrid(xs, ys)
-    pc = ax.pcolormesh(X, Y, Z, shading="nearest", cmap="RdYlGn_r", norm=TwoSlopeNorm(1.0, lo, hi))
-    cb = fig.colorbar(pc, ax=ax, label=r"spectral radius $\rho$")
+    # one square per grid point, the axes' values as tick labels: an uneven grid (rates 1, 2, 5,
+    # 10 kHz) keeps every cell whole and centred on its marker, and no cell reaches past the grid
+    ix, iy = np.arange(len(xs)), np.arange(len(ys))
+    pc = ax.pcolormesh(np.arange(len(xs) + 1) - 0.5, np.arange(len(ys) + 1) - 0.5, Z, cmap="RdYlGn_r",
+                       norm=TwoSlopeNorm(1.0, lo, hi))
+    ax.grid(False)
+    cb = fig.colorbar(pc, ax=ax, label=r"spectral radius $\rho$ (green: stable, red: unstable)")
     # ticks on both slopes (the default locator sees only the longer one)
     ticks = [v for v in np.round(np.r_[np.linspace(lo, 1.0, 3), np.linspace(1.0, hi, 4)[1:]], 3) if lo <= v <= hi]
     cb.ax.yaxis.set_major_locator(FixedLocator(ticks))
-    if finite.size and np.nanmin(Z) < 1.0 < np.nanmax(Z) and min(Z.shape) > 1:
-        ax.contour(X, Y, Z, levels=[1.0], colors="black", linewidths=1.2)
+    # the boundary rho = 1 along the cell edges that part a stable cell from an unstable one
+    side = np.where(np.isfinite(Z), Z < 1.0, np.nan)
+    edges = [([i + 0.5, i + 0.5], [j - 0.5, j + 0.5]) for j in iy for i in ix[:-1]
+             if np.isfinite(side[j, i] + side[j, i + 1]) and side[j, i] != side[j, i + 1]]
+    edges += [([i - 0.5, i + 0.5], [j + 0.5, j + 0.5]) for j in iy[:-1] for i in ix
+              if np.isfinite(side[j, i] + side[j + 1, i]) and side[j, i] != side[j + 1, i]]
+    for ex, ey in edges:
+        ax.plot(ex, ey, color="black", linewidth=2.0, solid_capstyle="projecting")
     for c in cells:
         x, y = c.values[keys[0]], c.values[keys[1]]
+        i, j = xs.index(x), ys.index(y)
         mk = {"stable": "o", "unstable": "x"}.get(c.verdict, "?")
         if mk == "?":
-            ax.text(x, y, "?", ha="center", va="center", fontsize=9)
+            ax.text(i, j + 0.12, "?", ha="center", va="center", fontsize=9)
         else:
-            ax.plot(x, y, mk, color="black", markersize=6, markerfacecolor="none")
+            ax.plot(i, j + 0.12, mk, color="black", markersize=6, markerfacecolor="none")
+        if np.isfinite(c.spectral_radius):
+            ax.text(i, j - 0.2, f"{c.spectral_radius:.4f}", ha="center", va="center", fontsize=7)
         if measured and (x, y) in measured:
             agree = measured[(x, y)] == c.verdict
-            ax.plot(x, y, "s", markersize=13, markerfacecolor="none", markeredgewidth=1.5,
-                    color="C0" if agree else "C6")
-    if len(xs) > 2 and xs[-1] / max(xs[0], 1e-300) > 10:
-        ax.set_xscale("log")
-    if len(ys) > 2 and ys[-1] / max(ys[0], 1e-300) > 10:
-        ax.set_yscale("log")
+            ax.add_patch(Rectangle((i - 0.45, j - 0.45), 0.9, 0.9, fill=False, linewidth=1.5,
+                                   edgecolor="C0" if agree else "C6"))
+    ax.set_xticks(ix, [f"{v:g}" for v in xs])
+    ax.set_yticks(iy, [f"{v:g}" for v in ys])
+    ax.set_xlim(-0.5, len(xs) - 0.5)
+    ax.set_ylim(-0.5, len(ys) - 0.5)
     ax.set_xlabel(_sweep_label(keys[0]))
     ax.set_ylabel(_sweep_label(keys[1]))
     ax.plot([], [], "o", color="black", markerfacecolor="none", label=r"predicted stable ($\rho < 1$)")
     ax.plot([], [], "x", color="black", label="predicted unstable")
+    if edges:
+        ax.plot([], [], color="black", linewidth=2.0, label=r"boundary $\rho = 1$")
     if measured:
         ax.plot([], [], "s", color="C0", markerfacecolor="none", markeredgewidth=1.5, label="measured agrees")
         ax.plot([], [], "s", color="C6", markerfacecolor="none", markeredgewidth=1.5, label="measured disagrees")
-    ax.legend(fontsize=8, loc="upper right", framealpha=0.9)
+    fig.legend(*ax.get_legend_handles_labels(), fontsize=8, loc="outside lower center", ncols=3, frameon=False)
     return fig
 
 
@@ -1056,7 +1100,7 @@ def identify_figures(run: Run, ident) -> list[tuple[str, Figure]]:
         ax.set_xlim(-v_max * kv, v_max * kv)
         ax.set_xlabel(f"piston velocity $x_2$ [{v_unit}]")
         ax.set_ylabel(f"friction $F_f$ [{f_unit}]")
-        ax.legend(fontsize=8, loc="lower right")
+        ax.legend(fontsize=8, loc="upper left")  # the quadrant friction never enters (v < 0, F > 0)
         out.append(("identify_friction", fig))
     return out
 
