@@ -108,7 +108,10 @@ def draw(path: Path, cfg, rig: dict, sim: dict) -> None:
     ax[0].plot(sim["t"], sim[name] * scale, lw=1, label=f"sim: {name}")
     ax[0].plot(rig["t"], rig[name] * scale, lw=1, alpha=0.8, label=f"virtual rig: {name}")
     ax[0].set_ylabel(f"{q} [{unit}]")
-    ax[0].legend(loc="upper right", fontsize=8)
+    ax[0].set_xlabel("time t [s]")
+    lo, hi = ax[0].get_ylim()
+    ax[0].set_ylim(lo, hi + 0.3 * (hi - lo))  # room above the traces for the legend
+    ax[0].legend(loc="upper center", fontsize=8, ncols=3)
     ax[0].set_title(f"{cfg.name}: the same config in sim and on the virtual rig ({cfg.rate:g} Hz wall clock)")
     ax[1].plot(rig["t"], rig["tick_lateness"] * 1e3, lw=0.7)
     ax[1].set_ylabel("tick lateness [ms]")
@@ -118,7 +121,7 @@ def draw(path: Path, cfg, rig: dict, sim: dict) -> None:
     ax[2].set_xscale("log")
     ax[2].set_xlabel("tick compute time: I/O + controller [ms]")
     ax[2].set_ylabel("ticks")
-    ax[1].set_xlabel("t [s]")
+    ax[1].set_xlabel("time t [s]")
     fig.savefig(path, dpi=110)
 
 

@@ -628,7 +628,8 @@ def _gamma_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
         inside = [b for b in bounds if lo - pad <= b <= hi + pad]
         for b in inside:
             ax.axhline(b, color="0.5", linewidth=0.8, linestyle=(0, (4, 2)),
-                       label="projection bound" if b == inside[0] else "_bound")
+                       label=("projection bound" + ("s " if len(inside) > 1 else " ")
+                              + " and ".join(f"{v:.3g}" for v in inside)) if b == inside[0] else "_bound")
         off = [b for b in bounds if b not in inside]
         if off:
             ax.plot([], [], color="0.5", linewidth=0.8, linestyle=(0, (4, 2)),
