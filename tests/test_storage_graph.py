@@ -90,7 +90,7 @@ def test_only_the_face_defers_imports_and_the_light_modules_stay_light():
         deferred = [m for m, at_top in _imports(f) if not at_top]
         if f.stem == "__init__":
             assert set(deferred) == {f"hydrocli.storage.{m}" for m in ("readers", "entries", "writer", "stream", "lowlevel",
-                                                                           "repair")}
+                                                                           "repair", "deferred")}
         else:
             assert deferred == [], (f.stem, deferred)
         if f.stem in LIGHT:
