@@ -6,6 +6,7 @@ tests/test_commission_rig.py (slow)."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -232,7 +233,14 @@ def test_commission_in_simulation_end_to_end(tmp_path):
     assert stages == ["excite_sine", "excite_chirp", "proof"]
     listed = cli("list", "--where", "tag.commission=dry", "--json", "--runs-dir", root)
     ids = {r["id"] for r in json.loads(listed.stdout)["runs"]}
-    assert {r["run_id"] for r in doc["runs"]} <= ids and len(ids) == 3 + 2  # and the sweep's two points
+    assert {r["run_id"] for r in doc["runs"]} <= ids
+    # the sweep's stable points keep their row and a preview, not a run file (MAP_KEEP); one that is
+    # not stable keeps its run file, tagged with the commissioning
+    cells = doc["map"]["cells"]
+    assert len(cells) == 2 and all(c["point"] and c["kept"] in ("preview", "run") for c in cells)
+    assert len(ids) == 3 + sum(c["kept"] == "run" for c in cells)
+    sweep = Path(doc["map"]["sweep_folder"])
+    assert len(list((sweep / "previews").glob("*.npz"))) == sum(c["kept"] == "preview" for c in cells)
     again = cli("run", folder / "commissioned.yaml", "--json", "--runs-dir", root)
     assert again.exit_code == 0 and json.loads(again.stdout)["verdict"] == "stable"
     pf = yaml.safe_load((folder / "params.yaml").read_text())

@@ -79,3 +79,39 @@ def test_a_saturated_valve_ends_with_a_clear_message(tmp_path):
         ident.identify(load_run(out.path))
     res = cli("identify", out.run_id, "--runs-dir", root)
     assert res.exit_code == 2 and "valve is at its stroke limit" in res.output
+
+
+PLANTS = CONFIGS / "plants"
+
+
+@pytest.mark.slow  # six 8-12 s runs at 1 kHz with sensors (about 15 s)
+@pytest.mark.parametrize("plant", ["plant_a", "plant_b", "plant_c"])
+def test_the_designed_runs_identify_a_plant_the_design_does_not_know(plant, tmp_path):
+    """The rig family (the 1 kHz rig preset: 12-bit noisy sensors, measured channels only): the
+    runs designed from the nominal config, run on a plant up to 30 % away from it (as a rig
+    would be), identify its m, k, kinetic friction, alpha and gamma within 10 % and write a
+    file that a config reads.  F_offset (-28 N) rests on the breakaway forces, whose detection
+    is not symmetric up and down: within 15 N, and not written when its interval is wide."""
+    root = tmp_path / "runs"
+    truth = yaml.safe_load((PLANTS / f"{plant}.yaml").read_text())["plant"]["params"]
+    runs = []
+    for _, doc in excitation.design(load_config(CONFIGS / "rig_ch6_force_tracking_1hz.yaml")):
+        doc["plant"]["params"] = {**doc["plant"].get("params", {}), **truth}
+        runs.append(load_run(runner.execute(validate_dict(doc, check_files=False), root).path))
+    r = ident.identify(runs)
+    P = runs[0].params
+    assert P.m == truth["m"] and P.Cv == truth["Cv"]            # the runs' truth is the plant's
+    for name in ("m", "k", "Fk_pos", "Fk_neg", "alpha", "gamma"):
+        e = r.get(name)
+        assert e.reliable and e.value == pytest.approx(e.true, rel=0.10), e
+    assert r.get("k").value == pytest.approx(P.k, rel=0.01)     # the load force's scale (docs/commission.md)
+    e = r.get("F_offset")
+    assert abs(e.value - P.F_offset) <= 15.0, e
+    doc = r.parameter_file()
+    pfile = tmp_path / "params.yaml"
+    pfile.write_text(yaml.safe_dump(doc))
+    cfg = load_config(CONFIGS / "rig_ch6_force_tracking_1hz.yaml",
+                      [f"plant.params={{file: {pfile}}}", f"controller.model={{file: {pfile}}}"])
+    Q = cfg.plant.parameters()
+    assert Q.k == doc["plant"]["params"]["k"] and cfg.controller.model.gamma == doc["controller"]["model"]["gamma"]
+    assert ("F_offset" in doc["plant"]["params"]) == e.reliable

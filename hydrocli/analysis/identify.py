@@ -1,7 +1,7 @@
 """Identification from logged data: friction, mechanics (m, k, F_offset) and the flow
 coefficients alpha, beta, gamma of eq. 2.3, by least squares with confidence intervals.
 
-Mechanics (MODEL.md §2.2 step 6), on samples where the piston slides (|x2| > v_min):
+Mechanics (MODEL.md §2.2 step 6), on samples where the piston slides (|x2| >= v_stick):
 
     A*PL = m*a + k*(x1 - x_s) - F_offset + Ff(x2),
     Ff = Fk_pos*[x2 > 0] - Fk_neg*[x2 < 0] + (f_str*x2 if |x2| < v_str else f_v*x2)   (§2.3)
@@ -74,6 +74,37 @@ def savgol_derivatives(y: np.ndarray, dt: float, window: int, order: int = 3):
     window = max(order + 2, window | 1)
     return (savgol_filter(y, window, order), savgol_filter(y, window, order, deriv=1, delta=dt),
             savgol_filter(y, window, order, deriv=2, delta=dt))
+
+
+def gauss_filter(y: np.ndarray, sigma: float, order: int = 0) -> np.ndarray:
+    """y through a zero-phase Gaussian of ``sigma`` samples, or its first or second derivative
+    (per sample; divide by dt**order), with kernels whose moments are exact: the smoothing
+    sums to 1, the first derivative of a ramp is its slope and the second derivative of a
+    constant is 0 and of a parabola its curvature.  (A sampled, truncated Gaussian's second
+    derivative sums to about 1e-4/sigma^2, not 0: on a position of 63 mm that is a spurious
+    acceleration of metres per second squared, a spring m*eps/dt^2 of 9 % of k at 3 ms.)
+    The ends are padded with the end values."""
+    y = np.asarray(y, dtype=float)
+    r = int(np.ceil(5.0 * sigma))
+    k = np.arange(-r, r + 1, dtype=float)
+    g = np.exp(-0.5 * (k / sigma) ** 2)
+    g /= g.sum()
+    if order == 0:
+        ker = g
+    elif order == 1:
+        ker = k * g
+        ker /= (ker * k).sum()
+    elif order == 2:
+        ker = (k * k - sigma * sigma) * g
+        ker -= ker.sum() * g
+        ker /= 0.5 * (ker * k * k).sum()
+    else:
+        raise ValueError(f"order {order}: 0, 1 or 2")
+    if y.size == 0:
+        return y.copy()
+    pad = np.pad(y, r, mode="edge")
+    # correlation with the kernel: out[i] = sum_j ker[j] y[i + j]
+    return np.convolve(pad, ker[::-1], mode="valid")
 
 
 def _gradient(v: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -320,9 +351,17 @@ def _ids(runs) -> str:
     return ", ".join(r.run_id for r in runs)
 
 
+#: sigma [s] of the derivative filter for the velocity the friction law is evaluated at
+V_INST_S = 0.002
+#: samples within this many filter sigmas after the piston enters the stick band are left out
+ENTRY_GUARD = 3.0
+#: a sample is in the regression where at least this share of its filter's weight is on sliding samples
+MIN_WEIGHT = 0.2
+
+
 def _mechanics_block(run, source: str, v_min: float | None, window_s: float | None) -> dict:
     """One run's filtered regression columns for the mechanics (``identify_mechanics``)."""
-    from scipy.ndimage import binary_dilation, gaussian_filter1d
+    from scipy.ndimage import binary_dilation
 
     P = run.params
     t = run.read("t")
@@ -332,11 +371,11 @@ def _mechanics_block(run, source: str, v_min: float | None, window_s: float | No
     x1 = run.read("position")
     true_v = _check_source(run, source)
     if window_s is None:
-        window_s = 0.003 if true_v else 0.01
+        window_s = 0.003 if true_v else 0.02
     sig = max(1.0, window_s / dt)
 
     def gf(y, d=0):
-        return gaussian_filter1d(np.asarray(y, dtype=float), sig, order=d, mode="nearest") / dt ** d
+        return gauss_filter(y, sig, d) / dt ** d
 
     if true_v:
         v_raw = run.read("velocity_true")
@@ -344,7 +383,10 @@ def _mechanics_block(run, source: str, v_min: float | None, window_s: float | No
     else:
         v, a = gf(x1, 1), gf(x1, 2)
         src = f"measured position through a zero-phase Gaussian derivative filter (sigma {1e3 * sig * dt:g} ms)"
-        v_raw = v
+        # the friction law's argument: the velocity at the instant, not the smoothed one (the
+        # columns are filtered after the law: a smoothed argument would filter them twice)
+        s_inst = V_INST_S / dt
+        v_raw = gauss_filter(x1, s_inst, 1) / dt if s_inst > 0.3 else np.gradient(x1, dt)
     PL_raw = run.read("load_pressure")
     PL = gf(PL_raw)
     d_raw = x1 - P.x_s
@@ -352,22 +394,40 @@ def _mechanics_block(run, source: str, v_min: float | None, window_s: float | No
         d_raw = np.maximum(d_raw, 0.0)
     d = gf(d_raw)
     v_min = v_min if v_min is not None else max(3.0 * P.v_stick, 0.01)
-    near_stick = binary_dilation(np.abs(v_raw) <= v_min, iterations=int(4 * sig) + 1)
-    slide = np.isfinite(v) & np.isfinite(a) & np.isfinite(PL) & ~near_stick
+    # the slip law holds where |x2| >= v_stick: the columns are the law times this mask, filtered
+    # (a stuck sample contributes nothing), and a sample enters the regression where most of its
+    # filter's weight is on sliding samples
+    mask = (np.abs(v_raw) >= P.v_stick).astype(float)
+    w = gf(mask)
+    # entering the stick band, the velocity jumps to 0 (the stick hold): an impulse in the
+    # acceleration that the filtered a carries and the masked equation does not
+    entry = np.zeros(mask.size, dtype=bool)
+    entry[1:] = (mask[:-1] > 0) & (mask[1:] == 0)
+    w = np.where(binary_dilation(entry, iterations=int(ENTRY_GUARD * sig) + 1), 0.0, w)
+    slide = np.isfinite(v) & np.isfinite(a) & np.isfinite(PL) & (w > MIN_WEIGHT)
+    edge = int(5 * sig) + 1
+    slide[:edge] = slide[-edge:] = False
     return {"run": run, "t": t, "gf": gf, "v": v, "v_raw": v_raw, "a": a, "PL": PL, "PL_raw": PL_raw,
             "d": d, "d_raw": d_raw, "slide": slide, "lag": int(4 * sig) + 1, "src": src, "v_min": v_min,
-            "true_v": true_v, "dt": dt}
+            "true_v": true_v, "dt": dt, "mask": mask, "x1": x1}
+
+
+#: the velocity that says when the piston starts: the measured position through a Gaussian
+#: derivative of this sigma [s], below ``BREAK_THRESHOLD`` * v_stick counting as at rest
+BREAK_SIGMA_S = 0.01
+BREAK_THRESHOLD = 0.5
 
 
 def _breakaways(blocks: list[dict], k: float, A: float, v_stick: float, min_stuck_s: float = 0.05):
     """(upward starts, downward starts), each a list of (F_ext, x1 - x_s): F_ext = A*PL - k*(x1 - x_s)
-    at the last stuck sample before each start after at least ``min_stuck_s`` at rest."""
+    at the last sample at rest before each start after at least ``min_stuck_s`` at rest."""
     up, dn = [], []
     for b in blocks:
-        v, lag = b["v"], b["lag"]
-        stuck = np.abs(v) < v_stick
+        dt, lag = b["dt"], b["lag"]
+        v = b["v"] if b["true_v"] else gauss_filter(b["x1"], BREAK_SIGMA_S / dt, 1) / dt
+        stuck = np.abs(v) < BREAK_THRESHOLD * v_stick
         Fext = A * b["PL_raw"] - k * b["d_raw"]
-        n_min = max(1, int(round(min_stuck_s / b["dt"])))
+        n_min = max(1, int(round(min_stuck_s / dt)))
         # length of the stuck stretch ending at each sample
         idx = np.arange(stuck.size)
         run_len = idx - np.maximum.accumulate(np.where(~stuck, idx, -1))
@@ -382,12 +442,18 @@ def identify_mechanics(runs, source: str = "measured", v_min: float | None = Non
                        window_s: float | None = None) -> Identification:
     """m, k, F_offset and the friction curve (module docstring) from one run or several, their
     regressions stacked (the same plant: one set of parameters).  In each run every column of
-    the regression and its left side go through one Gaussian filter (sigma ``window_s``; 3 ms
-    with the true velocity, 10 ms from the measured position): the equation holds at every
-    instant, so it holds for the filtered columns exactly, and a is the exact derivative of the
-    filtered velocity.  Samples within 4 sigma of the stick band are left out (the slip law
-    does not hold there).  Bounds: m >= 0, k >= 0, f_v >= 0.  The breakaway forces use the
-    identified k, at starts after at least 50 ms at rest."""
+    the regression and its left side go through one zero-phase Gaussian filter (``gauss_filter``,
+    sigma ``window_s``; 3 ms with the true velocity, 20 ms from the measured position): the
+    equation holds at every instant, so it holds for the filtered columns exactly, and a is the
+    exact second derivative of the filtered position.  The friction law is evaluated at the
+    instant's velocity (a 2 ms derivative, ``V_INST_S``) and only where the piston slides
+    (|x2| >= v_stick); a sample enters where at least ``MIN_WEIGHT`` of its filter's weight
+    slides, and not within ``ENTRY_GUARD`` sigma after the piston sticks.  (20 ms, not less:
+    m comes out 5-25 % low at 10 ms on the test plants, within 4 % at 20 ms; at 30 ms the
+    acceleration of the designed chirp is 0.95 correlated with the position and m, k are not
+    separable.)  ``v_min`` is the lowest Stribeck velocity tried.  Bounds: m >= 0, k >= 0,
+    f_v >= 0.  The breakaway forces use the identified k, at starts after at least 50 ms at
+    rest."""
     runs = _runs(runs)
     P = runs[0].params
     blocks = [_mechanics_block(r, source, v_min, window_s) for r in runs]
@@ -396,29 +462,29 @@ def identify_mechanics(runs, source: str = "measured", v_min: float | None = Non
     n_slide = sum(int(b["slide"].sum()) for b in blocks)
     v_all = np.concatenate([b["v"][b["slide"]] for b in blocks])
     if n_slide < 50 or not ((v_all > 0).any() and (v_all < 0).any()):
-        raise IdentifyError(f"run {_ids(runs)}: too few sliding samples (|x2| > {v_min:g} m/s) in both "
+        raise IdentifyError(f"run {_ids(runs)}: too few sliding samples (|x2| >= {P.v_stick:g} m/s) in both "
                             "directions to identify the mechanics; use a run that moves both ways")
     lag = max(b["lag"] for b in blocks)
     edges = np.cumsum([0] + [int(b["slide"].sum()) for b in blocks])
-    y = np.concatenate([P.A * b["PL"][b["slide"]] for b in blocks])
-    up_c = np.concatenate([b["gf"]((b["v_raw"] > 0).astype(float))[b["slide"]] for b in blocks])
-    dn_c = np.concatenate([-b["gf"]((b["v_raw"] < 0).astype(float))[b["slide"]] for b in blocks])
-    ds = np.concatenate([b["d"][b["slide"]] for b in blocks])
+    def col(fn):
+        return np.concatenate([b["gf"](b["mask"] * fn(b))[b["slide"]] for b in blocks])
+
+    y = P.A * col(lambda b: b["PL_raw"])
+    up_c = col(lambda b: (b["v_raw"] > 0).astype(float))
+    dn_c = -col(lambda b: (b["v_raw"] < 0).astype(float))
+    ds = col(lambda b: b["d_raw"])
     as_ = np.concatenate([b["a"][b["slide"]] for b in blocks])
     vs = v_all
     vmax = float(np.max(np.abs(vs)))
     inf = np.inf
 
-    def col(fn):
-        return np.concatenate([b["gf"](fn(b["v_raw"]))[b["slide"]] for b in blocks])
-
     def fit(v_str):
-        inner_col = col(lambda v: v * (np.abs(v) < v_str))
+        inner_col = col(lambda b: b["v_raw"] * (np.abs(b["v_raw"]) < v_str))
         cols = [as_, ds, up_c, dn_c, inner_col]
         lo, hi = [0.0, 0.0, -inf, -inf, -inf], [inf] * 5
         outer = (np.abs(vs) >= v_str)
         if outer.any():
-            cols.append(col(lambda v: v * (np.abs(v) >= v_str)))
+            cols.append(col(lambda b: b["v_raw"] * (np.abs(b["v_raw"]) >= v_str)))
             lo.append(0.0)
             hi.append(inf)
         th, ci, res, on_bound, cond = ols_hac(np.column_stack(cols), y, lag, lo, hi, edges)
@@ -440,7 +506,8 @@ def identify_mechanics(runs, source: str = "measured", v_min: float | None = Non
     _, v_str, th, ci, res, on_bound, cond = best
     ma_rms = float(np.sqrt(np.mean((th[0] * as_) ** 2)))
     res_rms = float(np.sqrt(np.mean(res ** 2)))
-    notes = [f"velocity and acceleration: {blocks[0]['src']}", f"sliding samples: |x2| > {v_min:g} m/s"]
+    notes = [f"velocity and acceleration: {blocks[0]['src']}", f"sliding samples: |x2| >= v_stick = {P.v_stick:g} m/s, "
+             f"{100 * MIN_WEIGHT:.0f} % of the filter's weight sliding"]
     if len(runs) > 1:
         notes.append(f"mechanics: {len(runs)} runs stacked ({', '.join(str(int(n)) for n in np.diff(edges))} "
                      "sliding samples), one parameter set")
@@ -525,7 +592,13 @@ def identify_mechanics(runs, source: str = "measured", v_min: float | None = Non
     return out
 
 
-def _hydraulics_block(run, window_s: float):
+#: sigma [s] of the zero-phase Gaussian through which every signal of the integrated flow
+#: equation goes (it is linear: the filtered signals obey it exactly; the pressure's noise at
+#: the window's ends, which biases Ch, drops by the filter's gain)
+SMOOTH_HYDRAULICS = 0.002
+
+
+def _hydraulics_block(run, window_s: float, smooth_s: float = SMOOTH_HYDRAULICS):
     """One run's integrated windows (y, X, window centre times) for ``identify_hydraulics``."""
     P = run.params
     t = run.read("t")
@@ -548,9 +621,15 @@ def _hydraulics_block(run, window_s: float):
     bad = np.concatenate([[0], np.cumsum(~ok)])
     a = a[bad[a + L + 1] - bad[a] == 0]          # windows with every sample usable
     b = a + L
-    cPL, cG = cumtrapz(np.where(ok, PL, 0.0)), cumtrapz(np.where(ok, g * xv, 0.0))
-    y = P.A * (x1[b] - x1[a])
-    X = np.column_stack([-(PL[b] - PL[a]), -(cPL[b] - cPL[a]), cG[b] - cG[a]])
+    sig = smooth_s / dt
+
+    def sm(y):
+        return gauss_filter(y, sig) if sig > 0.3 else y
+
+    cPL, cG = cumtrapz(sm(np.where(ok, PL, 0.0))), cumtrapz(sm(np.where(ok, g * xv, 0.0)))
+    x1s, PLs = sm(x1), sm(PL)
+    y = P.A * (x1s[b] - x1s[a])
+    X = np.column_stack([-(PLs[b] - PLs[a]), -(cPL[b] - cPL[a]), cG[b] - cG[a]])
     return y, X, t[a + L // 2], 2 * (L // step), float(ok.mean())
 
 

@@ -10,7 +10,10 @@ files are in one folder, ``<root>/commissions/<name>/``:
     model.yaml           the commissioned experiment in simulation on the identified plant
     commissioned.yaml    the rig config with the identified model and the chosen settings:
                          ``hydroservo run commissioned.yaml`` repeats the proof
-    map.json             the linearised map and the coarse sweep, cell by cell
+    map.json             the linearised map and the coarse sweep, cell by cell (the sweep, under
+                         ``<root>/sweeps/<name>_map``, keeps each point's row and a preview of its
+                         signals, and a point that is not stable its run file;
+                         ``hydroservo sweep regenerate <name>_map POINT`` makes any point's run)
     report.md, *.png     the report and its figures (hydrocli.commission.report)
     commission.json      identified, chosen, margin, proof (``--json`` prints the same)
 
@@ -205,7 +208,7 @@ class Commissioning:
         rows, sweep_dir = coarse_sweep(self.folder / "model.yaml", g, self.root, f"{self.name}_map",
                                        identified_mass(twin), self.options.workers)
         cells = merge(cells, rows)
-        for c in cells:  # the sweep's runs are the commissioning's too
+        for c in cells:  # the sweep's run files (its points that are not stable) are the commissioning's too
             if c.run_id:
                 try:
                     storage.update_meta(storage.find_dir(self.root, c.run_id),
@@ -231,7 +234,7 @@ class Commissioning:
         s = ch.cell.settings
         self.doc["chosen"] = {"option": option_of(s), **s, "predicted": {k: ch.cell.metrics.get(k) for k in
                                                  ("rms_error_pct", "load_force_rms_error_pct")},
-                              "sweep_run_id": ch.cell.run_id}
+                              "sweep_point": ch.cell.point, "sweep_run_id": ch.cell.run_id}
         self.doc["margin"] = ch.margin_doc()
         self._line("choose", f"{option_of(s)}, k3 {s[K3]:g} 1/s, k4 {s[K4]:g} 1/s: predicted "
                    f"{ch.cell.metrics.get('rms_error_pct', float('nan')):.1f} % vs F_est, "

@@ -7,9 +7,11 @@ median, or the Kalman velocity observer).  Every cell is
 
 * linearised (``hydrocli.analysis.stability.predict_cells``: the sampled loop's spectral
   radius about its operating point, on the model twin, the identified plant), and
-* run in simulation by a sweep (``hydrocli.sweep``: ordinary runs, stored, on the model twin
-  with the rig's sensor model), which gives the verdict and the predicted errors against
-  F_est and against the load force.
+* run in simulation by a sweep (``hydrocli.sweep``, on the model twin with the rig's sensor
+  model), which gives the verdict and the predicted errors against F_est and against the
+  load force.  The sweep keeps each point's row and a preview of its signals
+  (``MAP_KEEP``); a point that is not stable keeps its whole run file, and every point's run
+  can be made again bit for bit (``hydroservo sweep regenerate``).
 
 The choice (``choose``) is the cell with the least predicted load-force RMS error among those
 the linearisation and the sweep both call stable, that also passes the margin (``margin``):
@@ -60,6 +62,10 @@ GAIN_MARGIN = 2.0
 OBJECTIVE = "load_force_rms_error_pct"
 FALLBACK_OBJECTIVE = "rms_error_pct"
 OPTION = "option"
+#: what the coarse sweep keeps of each point (hydrocli.sweep.policy): its row and a preview of
+#: every signal; a point that is not stable keeps its whole run file, and any point's run is
+#: made again, bit for bit, by ``hydroservo sweep regenerate <name>_map POINT``
+MAP_KEEP = "preview"
 
 
 class CommissionError(ValueError):
@@ -113,7 +119,9 @@ class Cell:
     predicted: str = ""            # linearised: stable | unstable | no operating point
     verdict: str = ""              # the sweep's class: stable, limit_cycle, ...
     metrics: dict = field(default_factory=dict)   # the sweep point's metrics {name: value}
-    run_id: str = ""
+    run_id: str = ""               # the point's run file, when it keeps one (not stable, or regenerated)
+    point: str = ""                # the sweep table's point (``hydroservo sweep regenerate``)
+    kept: str = ""                 # what the point keeps on disk: run, preview or none
 
     @property
     def option(self) -> str:
@@ -130,7 +138,7 @@ class Cell:
     def as_dict(self) -> dict:
         return {"option": self.option, "estimator": self.settings[ESTIMATOR], "k3": self.settings[K3], "k4": self.settings[K4],
                 "spectral_radius": self.spectral_radius, "predicted": self.predicted, "verdict": self.verdict,
-                "run_id": self.run_id, **{k: self.metrics.get(k) for k in (FALLBACK_OBJECTIVE, OBJECTIVE)}}
+                "point": self.point, "kept": self.kept, "run_id": self.run_id, **{k: self.metrics.get(k) for k in (FALLBACK_OBJECTIVE, OBJECTIVE)}}
 
 
 def _linearise(cfg: ExperimentConfig, guess=None) -> tuple[float, str, object]:
@@ -181,7 +189,7 @@ def coarse_sweep(twin_file: Path, grid: Grid, root: Path, name: str, m: float, w
             sweep_spec.Axis((K4,), tuple((float(v),) for v in grid.k4)))
     spec = sweep_spec.SweepSpec(name=name, config=Path(twin_file), axes=axes, source=str(twin_file))
     try:
-        res = run_sweep(spec, root, LocalPool(workers), on_progress=on_progress)
+        res = run_sweep(spec, root, LocalPool(workers), on_progress=on_progress, keep=MAP_KEEP)
     except ConfigError as exc:
         raise CommissionError(f"coarse sweep: {exc}") from None
     if res.interrupted:
@@ -200,7 +208,9 @@ def merge(cells: list[Cell], rows: dict[tuple, dict]) -> list[Cell]:
             c.verdict = "missing"
             continue
         c.verdict = str(r.get("verdict", ""))
-        c.run_id = str(r.get("run_id", ""))
+        c.run_id = str(r.get("run_id", "") or "")
+        c.point = str(r.get("point", "") or "")
+        c.kept = str(r.get("kept", "") or "")
         c.metrics = {k: v for k, v in r.items() if isinstance(v, float)}
     return cells
 
