@@ -413,19 +413,22 @@ def _mechanics_block(run, source: str, v_min: float | None, window_s: float | No
 
 
 #: the velocity that says when the piston starts: the measured position through a Gaussian
-#: derivative of this sigma [s], below ``BREAK_THRESHOLD`` * v_stick counting as at rest
+#: derivative of this sigma [s], below a share of v_stick counting as at rest: the first of
+#: ``BREAK_THRESHOLDS`` that finds two starts each way (the stricter share reads the force
+#: nearer the true start; a 1 Hz open-loop sine dwells at its reversals too briefly for it)
 BREAK_SIGMA_S = 0.01
-BREAK_THRESHOLD = 0.5
+BREAK_THRESHOLDS = (0.5, 1.0)
 
 
-def _breakaways(blocks: list[dict], k: float, A: float, v_stick: float, min_stuck_s: float = 0.05):
+def _breakaways(blocks: list[dict], k: float, A: float, v_stick: float, min_stuck_s: float = 0.05,
+                threshold: float = BREAK_THRESHOLDS[0]):
     """(upward starts, downward starts), each a list of (F_ext, x1 - x_s): F_ext = A*PL - k*(x1 - x_s)
     at the last sample at rest before each start after at least ``min_stuck_s`` at rest."""
     up, dn = [], []
     for b in blocks:
         dt, lag = b["dt"], b["lag"]
         v = b["v"] if b["true_v"] else gauss_filter(b["x1"], BREAK_SIGMA_S / dt, 1) / dt
-        stuck = np.abs(v) < BREAK_THRESHOLD * v_stick
+        stuck = np.abs(v) < threshold * v_stick
         Fext = A * b["PL_raw"] - k * b["d_raw"]
         n_min = max(1, int(round(min_stuck_s / dt)))
         # length of the stuck stretch ending at each sample
@@ -478,6 +481,8 @@ def identify_mechanics(runs, source: str = "measured", v_min: float | None = Non
     vmax = float(np.max(np.abs(vs)))
     inf = np.inf
 
+    wrow = np.ones(y.size)
+
     def fit(v_str):
         inner_col = col(lambda b: b["v_raw"] * (np.abs(b["v_raw"]) < v_str))
         cols = [as_, ds, up_c, dn_c, inner_col]
@@ -487,9 +492,21 @@ def identify_mechanics(runs, source: str = "measured", v_min: float | None = Non
             cols.append(col(lambda b: b["v_raw"] * (np.abs(b["v_raw"]) >= v_str)))
             lo.append(0.0)
             hi.append(inf)
-        th, ci, res, on_bound, cond = ols_hac(np.column_stack(cols), y, lag, lo, hi, edges)
-        return float(res @ res), v_str, th, ci, res, on_bound, cond
+        X = np.column_stack(cols) * wrow[:, None]
+        th, ci, res, on_bound, cond = ols_hac(X, y * wrow, lag, lo, hi, edges)
+        res = res / wrow
+        return float((res * wrow) @ (res * wrow)), v_str, th, ci, res, on_bound, cond
 
+    # stacked runs: each run's rows weighted by the inverse of its own residual RMS (feasible
+    # weighted least squares), so that a run the model fits worse does not bias what another
+    # determines better (plant_b on the virtual rig: its slow sine leaves 1.6-1.8 N RMS, its
+    # chirp 0.3 N; unweighted, m came out 10-11 % low, weighted 3 %)
+    if len(blocks) > 1:
+        res0 = fit(np.inf)[4]
+        rms = [float(np.sqrt(np.mean(res0[a:b] ** 2))) for a, b in zip(edges[:-1], edges[1:])]
+        ref = float(np.median(rms))
+        wrow = np.concatenate([np.full(int(b - a), ref / max(r, 1e-12 * ref + 1e-300))
+                               for (a, b), r in zip(zip(edges[:-1], edges[1:]), rms)])
     # one slope first; a Stribeck range is accepted only if it explains clearly more (5 %) with
     # a viscous slope off its bound (f_v >= 0)
     best = fit(np.inf)
@@ -541,7 +558,10 @@ def identify_mechanics(runs, source: str = "measured", v_min: float | None = Non
     # the sliding constants by -dk*mean(x1 - x_s) and F_offset by +dk*mean(x1 - x_s at the starts);
     # F_offset's interval carries that, the levels' only the difference of the two means)
     k_used, k_ci = (float(th[1]), float(ci[1])) if th[1] > 0 and not on_bound[1] else (P.k, 0.0)
-    up, dn = _breakaways(blocks, k_used, P.A, P.v_stick)
+    for thr in BREAK_THRESHOLDS:
+        up, dn = _breakaways(blocks, k_used, P.A, P.v_stick, threshold=thr)
+        if len(up) >= 2 and len(dn) >= 2:
+            break
     if len(up) >= 2 and len(dn) >= 2:
         fu, fd = np.array([f for f, _ in up]), np.array([f for f, _ in dn])
         x_break = float(np.mean([x for _, x in up + dn]))
