@@ -1,5 +1,5 @@
 """hydroservo commission end to end on the virtual rig: a served plant it has never seen
-(plant_a: up to 30 % from thesis_rig), its own process, wall-clock time.
+(plants a, b, c: up to 30 % from thesis_rig), its own process, wall-clock time.
 
 Bounds are the issue's, with the load force scored by the commissioned config in simulation
 on the plant itself (only a simulation knows the true position)."""
@@ -14,14 +14,15 @@ import time
 from pathlib import Path
 
 import pytest
+import yaml
 
 from conftest import CONFIGS, ROOT
+from hydrocli.model.params import PlantParams
 
 pytestmark = pytest.mark.slow  # the virtual rig in its own process, in wall-clock time, for minutes
 
 ENV = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
 RIG = CONFIGS / "rig_ch6_force_tracking_1hz_daq.yaml"
-PLANT_A = CONFIGS / "plants" / "plant_a.yaml"
 
 
 def hydroservo(*args, timeout=600):
@@ -45,12 +46,14 @@ def stop(proc):
     proc.stdout.close()
 
 
-def test_commission_plant_a_on_the_virtual_rig(tmp_path):
-    proc, address = served(tmp_path, "--params", str(PLANT_A))
+@pytest.mark.parametrize("plant", ["plant_a", "plant_b", "plant_c"])
+def test_commission_a_plant_on_the_virtual_rig(plant, tmp_path):
+    pfile = CONFIGS / "plants" / f"{plant}.yaml"
+    proc, address = served(tmp_path, "--params", str(pfile))
     root = tmp_path / "runs"
     try:
         t0 = time.perf_counter()
-        res = hydroservo("commission", RIG, f"backend.address={address}", "--name", "a", "--json", "--runs-dir", root)
+        res = hydroservo("commission", RIG, f"backend.address={address}", "--name", plant, "--json", "--runs-dir", root)
         wall = time.perf_counter() - t0
     finally:
         stop(proc)
@@ -63,16 +66,19 @@ def test_commission_plant_a_on_the_virtual_rig(tmp_path):
     assert doc["proof"]["metrics"]["rms_error_pct"]["value"] <= 10.0
     for name in ("k", "alpha", "gamma"):
         assert {"value", "low", "high", "unit"} <= set(doc["identified"][name])
-    folder = root / "commissions" / "a"
-    sim = hydroservo("run", folder / "commissioned.yaml", "backend=sim", f"plant.params={{file: {PLANT_A}}}",
+    # the identified model against the served plant's (the rig's timing on a loaded machine
+    # biases alpha and gamma first: docs/commission.md)
+    truth = PlantParams(**yaml.safe_load(pfile.read_text())["plant"]["params"])
+    got = {n: e["value"] for n, e in doc["identified"].items()}
+    for name in ("m", "k", "Fk_pos", "Fk_neg", "alpha", "gamma"):
+        assert got[name] == pytest.approx(getattr(truth, name), rel=0.10), (name, got[name], getattr(truth, name))
+    folder = root / "commissions" / plant
+    sim = hydroservo("run", folder / "commissioned.yaml", "backend=sim", f"plant.params={{file: {pfile}}}",
                      "--json", "--runs-dir", root)
     assert sim.returncode == 0, sim.stderr
     m = json.loads(sim.stdout)["metrics"]
-    # the load force is k_plant/k_identified of the tracked estimate: each 1 % of k is 7.7 % of the
-    # amplitude at the 1013 N mean (docs/commission.md), so the bound follows the identified k
-    k_err = abs(doc["identified"]["k"]["value"] / 12007.5 - 1.0)
-    assert m["load_force_rms_error_pct"]["value"] <= max(15.0, 100 * 7.7 * k_err + 5.0), (m, k_err)
-    listed = json.loads(hydroservo("list", "--where", "tag.commission=a", "--json", "--runs-dir", root).stdout)
+    assert m["load_force_rms_error_pct"]["value"] <= 15.0, m
+    listed = json.loads(hydroservo("list", "--where", f"tag.commission={plant}", "--json", "--runs-dir", root).stdout)
     assert {r["run_id"] for r in doc["runs"]} <= {r["id"] for r in listed["runs"]}
 
 
