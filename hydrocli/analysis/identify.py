@@ -355,6 +355,8 @@ def _ids(runs) -> str:
 V_INST_S = 0.002
 #: samples within this many filter sigmas after the piston enters the stick band are left out
 ENTRY_GUARD = 3.0
+#: with the sim's true velocity: samples within this many filter sigmas of |x2| <= v_min are left out
+STICK_GUARD = 4.0
 #: a sample is in the regression where at least this share of its filter's weight is on sliding samples
 MIN_WEIGHT = 0.2
 
@@ -405,6 +407,13 @@ def _mechanics_block(run, source: str, v_min: float | None, window_s: float | No
     entry[1:] = (mask[:-1] > 0) & (mask[1:] == 0)
     w = np.where(binary_dilation(entry, iterations=int(ENTRY_GUARD * sig) + 1), 0.0, w)
     slide = np.isfinite(v) & np.isfinite(a) & np.isfinite(PL) & (w > MIN_WEIGHT)
+    if true_v:
+        # the sim's velocity creeps inside the stick band, where the slip law does not hold and
+        # the acceleration is not 0: samples within STICK_GUARD sigma of |x2| <= v_min are left
+        # out, the columns unmasked
+        mask = np.ones_like(mask)
+        near_stick = binary_dilation(np.abs(v_raw) <= v_min, iterations=int(STICK_GUARD * sig) + 1)
+        slide = np.isfinite(v) & np.isfinite(a) & np.isfinite(PL) & ~near_stick
     edge = int(5 * sig) + 1
     slide[:edge] = slide[-edge:] = False
     return {"run": run, "t": t, "gf": gf, "v": v, "v_raw": v_raw, "a": a, "PL": PL, "PL_raw": PL_raw,
@@ -451,10 +460,12 @@ def identify_mechanics(runs, source: str = "measured", v_min: float | None = Non
     exact second derivative of the filtered position.  The friction law is evaluated at the
     instant's velocity (a 2 ms derivative, ``V_INST_S``) and only where the piston slides
     (|x2| >= v_stick); a sample enters where at least ``MIN_WEIGHT`` of its filter's weight
-    slides, and not within ``ENTRY_GUARD`` sigma after the piston sticks.  (20 ms, not less:
-    m comes out 5-25 % low at 10 ms on the test plants, within 4 % at 20 ms; at 30 ms the
-    acceleration of the designed chirp is 0.95 correlated with the position and m, k are not
-    separable.)  ``v_min`` is the lowest Stribeck velocity tried.  Bounds: m >= 0, k >= 0,
+    slides, and not within ``ENTRY_GUARD`` sigma after the piston sticks.  (20 ms: on the
+    designed runs of the test plants in simulation m comes out 2-9 % low at 10 ms, within
+    1.5 % at 20 ms; at 30 ms the acceleration is 0.86-0.92 correlated with the position,
+    near ``MAX_CORRELATION``, where m and k are not separable.)  With the sim's true velocity (a check of the method) the columns are not masked:
+    samples within 4 sigma of |x2| <= ``v_min`` are left out instead.  ``v_min`` is also the
+    lowest Stribeck velocity tried.  Bounds: m >= 0, k >= 0,
     f_v >= 0.  The breakaway forces use the identified k, at starts after at least 50 ms at
     rest."""
     runs = _runs(runs)
