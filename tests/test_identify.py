@@ -34,7 +34,12 @@ def _validates(pfile, tmp_path):
     return load_config(cfg_file)
 
 
-@pytest.mark.parametrize("plant", [[], PLANT_30], ids=["thesis_rig", "30 % away"])
+#: the three test plants of configs/plants (m, k, friction, Cv and Ch up to 30 % from thesis_rig)
+TEST_PLANTS = {n: [f"plant.params={{file: {CONFIGS / 'plants' / n}.yaml}}"] for n in ("plant_a", "plant_b", "plant_c")}
+
+
+@pytest.mark.parametrize("plant", [[], PLANT_30, TEST_PLANTS["plant_a"], TEST_PLANTS["plant_c"]],
+                         ids=["thesis_rig", "30 % away", "plant_a", "plant_c"])
 def test_sensors_on_open_loop_run_gives_a_file_that_validates(plant, tmp_path):
     root = tmp_path / "runs"
     out = runner.execute(load_config(CONFIGS / "ch2_open_loop_sine.yaml", ["sensors.enabled=true"] + plant), root)
@@ -67,6 +72,27 @@ def test_sensors_on_open_loop_run_gives_a_file_that_validates(plant, tmp_path):
         assert e["reliable"] and model[name] == pytest.approx(e["run_value"], rel=0.10), (name, e)
         assert abs(e["value"] - e["run_value"]) <= e["ci95"] + 0.02 * e["run_value"]
     assert j["excitation"]["velocity_max"] < 0.06 and j["excitation"]["mechanics_condition"] > 1
+
+
+def test_an_open_loop_run_without_rests_leaves_the_friction_levels_undetermined(tmp_path):
+    # plant_b's stiff spring: the 1 V sine's reversals rest about 25 ms, less than the 50 ms the
+    # breakaway needs, so F_offset and the kinetic levels are not separable: reported as such,
+    # not written; the hydraulics need no rest (within 10 %) and the file validates
+    root = tmp_path / "runs"
+    out = runner.execute(load_config(CONFIGS / "ch2_open_loop_sine.yaml",
+                                     ["sensors.enabled=true"] + TEST_PLANTS["plant_b"]), root)
+    r = ident.identify(load_run(out.path))
+    for name in ("Fk_pos", "Fk_neg"):
+        e = r.get(name)
+        assert not e.reliable and "fewer than two starts" in e.why, e
+    for name in ("alpha", "gamma"):
+        e = r.get(name)
+        assert e.reliable and e.value == pytest.approx(e.true, rel=0.10), e
+    pfile = tmp_path / "params.yaml"
+    pfile.write_text(yaml.safe_dump(r.parameter_file()))
+    written = yaml.safe_load(pfile.read_text())["plant"]["params"]
+    assert not {"Fk_pos", "Fk_neg", "F_offset", "m", "k"} & set(written)
+    _validates(pfile, tmp_path)
 
 
 def test_true_velocity_is_refused_on_a_run_without_one(tmp_path):
