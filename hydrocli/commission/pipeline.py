@@ -2,9 +2,10 @@
 
 ``commission(config, overrides, root)`` runs the six stages on the rig the config names
 (any backend: a ``daq`` rig, or ``sim`` for a dry run) and returns the ``commission.json``
-document.  Every run it makes is an ordinary run in the runs folder ``root`` (listed by
-``hydroservo list``), tagged ``commission=<name>`` and ``commission_stage=<stage>``; its
-files are in one folder, ``<root>/commissions/<name>/``:
+document.  Every run file it makes (the excitation, the proof, the map's sweep points that
+keep one) is an ordinary run in the runs folder ``root`` (listed by ``hydroservo list``),
+tagged ``commission=<name>`` and ``commission_stage=<stage>``; its files are in one folder,
+``<root>/commissions/<name>/``:
 
     params.yaml          the identified parameter file (Identification.parameter_file)
     model.yaml           the commissioned experiment in simulation on the identified plant
