@@ -247,6 +247,17 @@ def test_import_the_example_data_and_compare_with_its_sim_twin(tmp_path):
     assert abs(fit["position"]["lag_s"]) < 1e-3
     figs = [Path(p) for p in doc["figures"]]
     assert figs and all(p.parent.parent.name == "overlays" and p.is_file() for p in figs)
+    # the table people read: display units, the valve spool (about 0.1 mm of stroke) in µm
+    twin = doc["runs"][1]
+    res = cli("compare", run_dir.name, twin, "--runs-dir", runs, "--window", "7:10")
+    assert res.exit_code == 0, res.output
+    rows = {ln.split()[0]: ln.split()[1:] for ln in res.stdout.splitlines() if ln.startswith("  ")}
+    nrmse, err, unit = rows["valve_position"][:3]
+    assert unit == "µm" and 0.01 < float(err) < 10.0, rows["valve_position"]
+    assert float(err) == pytest.approx(fit["valve_position"]["max_error"] * 1e6, rel=1e-3)
+    assert rows["position"][2] == "mm" and rows["load_pressure"][2] == "bar"
+    assert rows["valve_position_p2p"][-1] == "µm" and rows["position_p2p"][-1] == "mm"
+    assert " m " not in res.stdout and "e-0" not in res.stdout
 
 
 def test_import_errors_are_one_line(tmp_path):

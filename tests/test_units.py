@@ -52,6 +52,18 @@ def test_the_table_factors_and_labels():
     assert units.fmt(float("nan"), "Pa") == "nan"
 
 
+def test_a_valve_position_is_shown_in_micrometres():
+    """The spool strokes about 0.1 mm: by its name, a valve's length reads in µm, other lengths in mm."""
+    assert units.fmt(1.133e-7, "m", 4, of="valve_position") == "0.1133 µm"
+    assert units.fmt(1.133e-7, "m", 4) == "0.0001133 mm"
+    assert units.fmt(1.27e-5, "m", of="valve_position_p2p") == "12.7 µm"
+    assert units.fmt(2e-6, "m", of="valve_rms_error") == "2 µm"
+    assert units.fmt(3.5, "%", of="valve_rms_error_pct") == "3.5 %"
+    assert units.shown("m", of="signals.valve_desired") == ("µm", 1e6)
+    assert units.shown("m", of="position") == ("mm", 1e3) and units.shown("Pa", of="valve_position") == ("bar", 1e-5)
+    assert units.label("spool", "m", of="valve_position") == "spool [µm]"
+
+
 def test_human_names_of_metrics_and_settings():
     assert units.name("rms_error_pct") == "RMS tracking error (% of the reference amplitude)"
     assert units.name("controller.gains.k3") == "pressure gain k3"

@@ -88,7 +88,7 @@ def fit_metrics(ref: Run, other: Run, signals: list[str] | None = None) -> list[
 
 def metrics_table(runs: list[Run]) -> tuple[list[str], dict[str, list[str]]]:
     """(metric names, {run label: formatted values}) of the stored metrics, side by side, in
-    the display units of hydrocli.core.units."""
+    the display units of hydrocli.core.units (each metric's by its name: a valve's in µm)."""
     per = []
     for r in runs:
         try:
@@ -98,7 +98,7 @@ def metrics_table(runs: list[Run]) -> tuple[list[str], dict[str, list[str]]]:
     names = []
     for m in per:
         names += [k for k in m if k not in names]
-    table = {r.label: [units.fmt(*m[k]) if k in m else "-" for k in names] for r, m in zip(runs, per)}
+    table = {r.label: [units.fmt(*m[k], of=k) if k in m else "-" for k in names] for r, m in zip(runs, per)}
     return names, table
 
 

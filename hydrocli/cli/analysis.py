@@ -112,7 +112,7 @@ def do_compare(run_ids: list[str], runs_dir: Path, window: str | None, signals: 
         lines.append(f"fit of {lab} against the reference:")
         lines.append(f"  {'signal':<16}{'NRMSE':>10}{'max error':>16}{'lag':>12}")
         for f in fl:
-            lines.append(f"  {f.signal:<16}{f.nrmse:>10.4f}{units.fmt(f.max_error, f.unit, digits=4):>16}"
+            lines.append(f"  {f.signal:<16}{f.nrmse:>10.4f}{units.fmt(f.max_error, f.unit, digits=4, of=f.signal):>16}"
                          f"{f.lag * 1e3:>9.2f} ms")
     lines += [str(p) for p in written]
     return lines

@@ -15,8 +15,12 @@ what people read.  One table for all output (``run``/``show``/``list`` metric li
                 magnitude on a figure's axis or in a table column: one unit per axis)
     V, s, Hz, deg, %, 1 and every other unit: as stored
 
-``shown(unit, magnitude)`` gives (display unit, factor); ``fmt(value, unit)`` the text of one
-value with its unit; ``label(text, unit, magnitude)`` an axis label "text [unit]"; ``name(key)``
+    by name     a quantity whose scale the unit alone does not tell (``BY_NAME``):
+    valve_*  m  µm         1e6   (the spool strokes about 0.1 mm: valve_position, valve_desired,
+                                 valve_rms_error, valve_position_p2p, ...)
+
+``shown(unit, magnitude, of=name)`` gives (display unit, factor); ``fmt(value, unit, of=name)``
+the text of one value with its unit (``of``: the signal's or metric's name, for ``BY_NAME``); ``label(text, unit, magnitude)`` an axis label "text [unit]"; ``name(key)``
 the name people read for a metric or a config setting; ``in_text(text)`` the values a stored
 text (a verdict's reason) quotes in SI, in their display units.
 
@@ -37,6 +41,11 @@ TABLE: dict[str, tuple[str, float]] = {
     "m/s^2": ("mm/s^2", 1e3),
     "m^3/s": ("L/min", 6e4),
 }
+#: (name prefix, SI unit) -> (display unit, factor): the unit of a quantity by what it is, before
+#: ``TABLE``; the prefix is matched on the last part of a signal's or metric's name
+BY_NAME: dict[tuple[str, str], tuple[str, float]] = {
+    ("valve_", "m"): ("µm", 1e6),
+}
 #: forces of this magnitude [N] and above are shown in kN, smaller ones in N
 KILONEWTON_FROM = 1e3
 #: significant digits of a value on the terminal (percentages: ``PCT_DIGITS``)
@@ -44,23 +53,30 @@ DIGITS = 5
 PCT_DIGITS = 3
 
 
-def shown(unit: str, magnitude: float | None = None) -> tuple[str, float]:
+def shown(unit: str, magnitude: float | None = None, of: str | None = None) -> tuple[str, float]:
     """(display unit, factor) of a quantity stored in ``unit``; ``magnitude`` [SI] picks N or kN
-    (the value itself, or the largest magnitude of the values shown together)."""
+    (the value itself, or the largest magnitude of the values shown together); ``of`` (the
+    signal's or metric's name) picks a unit of ``BY_NAME`` (a valve position in µm)."""
+    if of:
+        last = of.rsplit(".", 1)[-1]
+        for (prefix, si), disp in BY_NAME.items():
+            if unit == si and last.startswith(prefix):
+                return disp
     if unit == "N":
         big = magnitude is not None and math.isfinite(magnitude) and abs(magnitude) >= KILONEWTON_FROM
         return ("kN", 1e-3) if big else ("N", 1.0)
     return TABLE.get(unit, (unit, 1.0))
 
 
-def convert(value: float, unit: str, magnitude: float | None = None) -> tuple[float, str]:
+def convert(value: float, unit: str, magnitude: float | None = None, of: str | None = None) -> tuple[float, str]:
     """(value in its display unit, display unit); ``magnitude`` defaults to the value's own."""
-    u, k = shown(unit, value if magnitude is None else magnitude)
+    u, k = shown(unit, value if magnitude is None else magnitude, of)
     return value * k, u
 
 
-def fmt(value: float, unit: str, digits: int = DIGITS) -> str:
-    """One value with its display unit: ``-12.079 bar``, ``16.279 mm``, ``3.77 %``, ``1.2 kN``.
+def fmt(value: float, unit: str, digits: int = DIGITS, of: str | None = None) -> str:
+    """One value with its display unit: ``-12.079 bar``, ``16.279 mm``, ``3.77 %``, ``1.2 kN``;
+    ``of`` names the signal or metric (``fmt(1.133e-7, "m", of="valve_position")``: ``0.1133 µm``).
 
     Dimensionless (``1`` or no unit) values are shown with 4 digits and no unit; NaN as ``nan``."""
     if value != value:  # NaN
@@ -69,7 +85,7 @@ def fmt(value: float, unit: str, digits: int = DIGITS) -> str:
         return f"{value:.{PCT_DIGITS}g} %"
     if unit in ("1", ""):
         return f"{value:.4g}"
-    v, u = convert(value, unit)
+    v, u = convert(value, unit, of=of)
     return f"{v:.{digits}g} {u}"
 
 
@@ -144,10 +160,10 @@ def in_text(text: str) -> str:
     return _QUOTED.sub(lambda m: fmt(float(m.group(1)), m.group(2), digits=4), text)
 
 
-def label(text: str, unit: str, magnitude: float | None = None) -> str:
+def label(text: str, unit: str, magnitude: float | None = None, of: str | None = None) -> str:
     """An axis label ``text [display unit]`` (``[-]`` for a dimensionless quantity)."""
-    u, _ = shown(unit, magnitude)
+    u, _ = shown(unit, magnitude, of)
     return f"{text} [{u if u not in ('', '1') else '-'}]"
 
 
-__all__ = ["TABLE", "KILONEWTON_FROM", "METRIC_NAMES", "SETTING_NAMES", "shown", "convert", "fmt", "name", "label", "in_text"]
+__all__ = ["TABLE", "BY_NAME", "KILONEWTON_FROM", "METRIC_NAMES", "SETTING_NAMES", "shown", "convert", "fmt", "name", "label", "in_text"]
