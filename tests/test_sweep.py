@@ -431,13 +431,13 @@ def test_map_and_curves(cli, runs_dir, tmp_path):
     assert ax.get_xlabel() == "reference amplitude [V]" and ax.get_ylabel() == "m [kg]"
     assert "position peak-to-peak [mm]" in ax.get_title()   # the metric by its name, in mm
     assert [x.get_text() for x in ax.get_xticklabels()] == ["0.5", "1"]
-    assert [x.get_text() for x in ax.get_yticklabels()] == ["1e-06", "24", "48"]
-    assert [x.get_text() for x in ax.get_legend().get_texts()] == ["diverged", "missing"]
+    assert [x.get_text() for x in ax.get_yticklabels()] == ["$10^{-6}$", "24", "48"]
+    assert [x.get_text() for x in fig.legends[0].get_texts()] == ["diverged", "missing"]   # under the axes
     assert "?" in [x.get_text() for x in ax.texts]
     fig = maps.figure(t, doc, metric="position_p2p", curves=True)
     labels = [x.get_text() for x in fig.axes[0].get_legend().get_texts()]
-    assert fig.axes[0].get_ylabel() == "position peak-to-peak [mm]" and labels[:3] == ["m = 1e-06 kg", "m = 24 kg",
-                                                                                     "m = 48 kg"]
+    assert fig.axes[0].get_ylabel() == "position peak-to-peak [mm]" and labels[:3] == ["m = $10^{-6}$ kg",
+                                                                                     "m = 24 kg", "m = 48 kg"]
     # a third varying axis: (x, y) no longer pick one point
     doc3 = dict(doc, axes=doc["axes"] + [{"keys": ["seed"], "values": [[0], [1]]}], swept=doc["swept"] + ["seed"])
     for i, row in enumerate(t.rows):
@@ -447,6 +447,85 @@ def test_map_and_curves(cli, runs_dir, tmp_path):
         maps.figure(t, doc3, metric="position_p2p")
     r = cli("sweep", "plot", "m2", "--metric", "nope", "--runs-dir", runs_dir)
     assert r.exit_code == 2 and "not a column" in r.stderr
+
+
+RHO, G0 = "controller.adaptation.rho_gamma_over_rho3", "controller.adaptation.gamma0"
+
+
+def _adaptation_map():
+    """A 3 x 2 table shaped like sweeps/ch6_adaptation_speed.yaml: three stable cells (16 to 105 %)
+    and three that are not, one of them (224 %) beyond the stable range, two within it."""
+    from hydrocli.sweep.table import Table
+
+    cells = {(6.45e-9, 0.5): ("hit_limit", 68.5), (6.45e-9, 2.0): ("limit_cycle", 67.9),
+             (6.45e-7, 0.5): ("stable", 16.0), (6.45e-7, 2.0): ("stable", 17.2),
+             (6.45e-5, 0.5): ("hit_limit", 224.0), (6.45e-5, 2.0): ("stable", 105.0)}
+    rows = [{"point": f"p{i}", RHO: r, G0: g, "verdict": v, "rms_error_pct": e}
+            for i, ((r, g), (v, e)) in enumerate(cells.items())]
+    t = Table("adapt", ["point", RHO, G0, "verdict", "rms_error_pct"], {"rms_error_pct": "%"}, {}, rows)
+    doc = {"axes": [{"keys": [RHO]}, {"keys": [G0]}], "swept": [RHO, G0],
+           "units": {RHO: "Pa m^2 s^2", G0: "x gamma"}}
+    return t, doc, cells
+
+
+def test_a_map_colours_only_its_stable_cells_and_names_its_axes():
+    from matplotlib.colors import to_rgba
+
+    from hydrocli.sweep import maps
+
+    t, doc, cells = _adaptation_map()
+    fig = maps.figure(t, doc)
+    ax = fig.axes[0]
+    face = {(round(p.get_x() + 0.5), round(p.get_y() + 0.5)): p.get_facecolor() for p in ax.patches if not p.get_hatch()}
+    hatched = {(round(p.get_x() + 0.5), round(p.get_y() + 0.5)): p.get_hatch() for p in ax.patches if p.get_hatch()}
+    xs, ys = sorted({r for r, _ in cells}), sorted({g for _, g in cells})
+    for (r, g), (verdict, _) in cells.items():
+        at = (xs.index(r), ys.index(g))
+        if verdict == "stable":
+            assert face[at] != to_rgba(maps.NOT_STABLE) and at not in hatched
+        else:   # within the stable range (68 %) or beyond it (224 %): the same grey, its class hatched
+            assert face[at] == to_rgba(maps.NOT_STABLE) and hatched[at] == maps.HATCH[verdict], (at, verdict)
+    # the colour bar spans the stable cells, no arrow for the others
+    assert fig.axes[1].get_ylim() == pytest.approx((16.0, 105.0))
+    assert "stable cells only" in fig.axes[1].get_ylabel()
+    # readable names, units with superscripts, powers of ten as such
+    assert ax.get_xlabel() == r"adaptation weight $\rho_\gamma/\rho_3$ [Pa m$^{2}$ s$^{2}$]"
+    assert ax.get_ylabel() == r"initial estimate $\hat\gamma(0)/\gamma$"   # a multiple of gamma: no "[x gamma]"
+    assert [x.get_text() for x in ax.get_xticklabels()] == [r"$6.45\times10^{-9}$", r"$6.45\times10^{-7}$",
+                                                            r"$6.45\times10^{-5}$"]
+    assert [x.get_text() for x in ax.get_yticklabels()] == ["0.5", "2"]
+    assert [x.get_text() for x in fig.legends[0].get_texts()] == ["limit cycle", "hit limit"]
+    # all stable, 16 to 224 %: a log colour scale, its ticks plain numbers
+    for r in t.rows:
+        r["verdict"] = "stable"
+    fig = maps.figure(t, doc)
+    cax = fig.axes[1]
+    assert cax.get_yscale() == "log" and not fig.legends
+    ticks = [x.get_text() for x in cax.get_yticklabels() + cax.get_yticklabels(minor=True) if x.get_text()]
+    assert "100" in ticks and not [x for x in ticks if "times" in x or "^" in x], ticks
+
+
+def test_a_predicted_map_keeps_its_legends_under_the_axes_without_a_blank_strip():
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from hydrocli.analysis.stability import MapCell, SweepPrediction
+    from hydrocli.sweep import maps
+
+    t, doc, _ = _adaptation_map()
+    pcells = {r["point"]: MapCell({}, 0.99 if r["verdict"] == "stable" else 1.01,
+                                  "stable" if r["verdict"] == "stable" else "unstable") for r in t.rows}
+    pred = SweepPrediction(pcells, [(r, "stable" if r["verdict"] == "stable" else "unstable", pcells[r["point"]])
+                                    for r in t.rows])
+    fig = maps.figure(t, doc, predicted=pred)
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    fig.draw(renderer)
+    inch = fig.dpi
+    axes_bottom = min(a.get_tightbbox(renderer).y0 for a in fig.axes)   # the tick labels and axis label
+    classes, prediction = (leg.get_window_extent(renderer) for leg in fig.legends)
+    assert axes_bottom > classes.y1 > classes.y0 > prediction.y1   # stacked, nothing overlaps
+    assert (axes_bottom - classes.y1) / inch < 0.2   # the classes right under the axis label
+    assert prediction.y0 / inch < 0.15               # and the prediction's legend ends the figure
+    assert "6 of 6 cells agree" in fig.legends[1].get_title().get_text()
 
 
 @pytest.mark.parametrize("path", sorted((ROOT / "sweeps").glob("*.yaml")), ids=lambda p: p.stem)

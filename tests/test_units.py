@@ -66,7 +66,10 @@ def test_a_valve_position_is_shown_in_micrometres():
 
 def test_human_names_of_metrics_and_settings():
     assert units.name("rms_error_pct") == "RMS tracking error (% of the reference amplitude)"
-    assert units.name("controller.gains.k3") == "pressure gain k3"
+    assert units.name("controller.gains.k3") == "pressure gain $k_3$"   # figures' mathtext
+    assert units.name("controller.adaptation.rho_gamma_over_rho3") == r"adaptation weight $\rho_\gamma/\rho_3$"
+    for key, text in units.SETTING_NAMES.items():   # wrapped at spaces: none inside a symbol
+        assert all(" " not in sym for sym in text.split("$")[1::2]), key
     assert units.name("load_pressure_p2p") == "load pressure peak-to-peak"
     assert units.name("plant.params.m") == "m"
     assert units.name("rate") == "loop rate"

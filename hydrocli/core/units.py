@@ -110,23 +110,29 @@ METRIC_NAMES: dict[str, str] = {
     "oscillation_band_fraction": "error oscillation: power fraction in its band",
     "stable": "stable (1) or not (0)",
     "command_rms": "RMS command",
-    "gamma_hat_ratio": "adaptive estimate / plant gamma",
-    "gamma_hat_upper_ratio": "upper adaptive estimate / plant gamma",
-    "gamma_hat_lower_ratio": "lower adaptive estimate / plant gamma",
+    "gamma_hat_ratio": r"adaptive estimate $\hat\gamma/\gamma$",
+    "gamma_hat_upper_ratio": r"upper adaptive estimate $\hat\gamma_u/\gamma$",
+    "gamma_hat_lower_ratio": r"lower adaptive estimate $\hat\gamma_l/\gamma$",
     "tick_lateness_p99": "tick lateness, 99th percentile",
     "tick_overruns": "tick overruns",
 }
-#: what a config setting is called there (the last key part of those not listed, spaces for _)
+#: what a config setting is called there (the last key part of those not listed, spaces for _);
+#: symbols in matplotlib's mathtext (``$k_3$``), as the figures draw them, without spaces inside
+#: ``$...$`` (a title or colour-bar label is wrapped at spaces).  A setting whose unit is a multiple
+#: of another quantity (``[x gamma]``) says so in its name (``$\hat\gamma(0)/\gamma$``)
 SETTING_NAMES: dict[str, str] = {
     "rate": "loop rate",
     "substeps": "RK4 substeps",
     "duration": "duration",
-    "controller.gains.k1": "gain k1",
-    "controller.gains.k2": "gain k2",
-    "controller.gains.k3": "pressure gain k3",
-    "controller.gains.k4": "valve gain k4",
-    "controller.adaptation.gamma0": "initial estimate gamma0",
-    "controller.adaptation.rho_gamma_over_rho3": "adaptation weight rho_gamma/rho3",
+    "controller.gains.k1": "gain $k_1$",
+    "controller.gains.k2": "gain $k_2$",
+    "controller.gains.k3": "pressure gain $k_3$",
+    "controller.gains.k4": "valve gain $k_4$",
+    "controller.gains.rho3_over_rho4": r"Lyapunov weight $\rho_3/\rho_4$",
+    "controller.adaptation.gamma0": r"initial estimate $\hat\gamma(0)/\gamma$",
+    "controller.adaptation.gamma_min": r"projection lower bound $\gamma_{min}/\gamma$",
+    "controller.adaptation.gamma_max": r"projection upper bound $\gamma_{max}/\gamma$",
+    "controller.adaptation.rho_gamma_over_rho3": r"adaptation weight $\rho_\gamma/\rho_3$",
     "controller.velocity.estimator": "velocity estimator",
     "controller.velocity.median": "median filter",
     "reference.frequency": "reference frequency",
@@ -136,9 +142,9 @@ _SUFFIXES = (("_p2p", " peak-to-peak"), ("_max", " max"), ("_min", " min"), ("_r
 
 
 def name(key: str) -> str:
-    """The name people read for a metric or a config setting (``rms_error_pct`` ->
+    """The name people read for a metric or a config setting in a figure (``rms_error_pct`` ->
     ``RMS tracking error (% of the reference amplitude)``, ``controller.gains.k3`` ->
-    ``pressure gain k3``, ``load_pressure_p2p`` -> ``load pressure peak-to-peak``)."""
+    ``pressure gain $k_3$``, ``load_pressure_p2p`` -> ``load pressure peak-to-peak``)."""
     if key in METRIC_NAMES:
         return METRIC_NAMES[key]
     if key in SETTING_NAMES:

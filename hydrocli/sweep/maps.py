@@ -1,29 +1,31 @@
 """Figures of a sweep's table: a stability map (two axes) or curves (one axis).
 
-Map: one cell per (x, y) point, coloured by the metric where the run completed; a run
-that was not stable carries its class on top, so the boundary reads at a glance:
+Map: one cell per (x, y) point; a stable run is coloured by the metric, a run that was not
+stable is grey with its class hatched on top, so the boundary reads at a glance:
 
     stable          the metric's colour, nothing else
-    unstable        colour + hatched "xx" (a stability verdict without a finer class)
-    limit_cycle     colour + "///"
-    saturated       colour + "\\\\"
-    hit_limit       colour + "++"
+    unstable        grey + hatched "xx" (a stability verdict without a finer class)
+    limit_cycle     grey + "///"
+    saturated       grey + "\\\\"
+    hit_limit       grey + "++"
     diverged        dark red, no metric (the run stopped)
     failed          black: error, timeout, worker_died, failed run
     missing         white with "?" (no result yet)
 
-The colour scale is set by the stable cells alone: a not-stable cell beyond their range
-is grey (light above, dark below: the colour bar's arrows) and shows its class and value, so a limit
-cycle at 500 % does not squash the stable cells' 2 to 8 % into one colour; a range of
-more than ``LOG_RATIO`` is drawn on a log scale.
+Every cell with a value prints it.  The colour scale is the stable cells' alone (a limit
+cycle at 500 % does not squash the stable cells' 2 to 8 % into one colour, and a not-stable
+cell is never mistaken for a stable one of the same colour); a range of more than
+``LOG_RATIO`` is drawn on a log scale.  The legends of the classes (and of a prediction)
+sit below the axes, in room added to the figure for them.
 
 Curves: the metric against x, one line per value of y (or a single line), markers by
 class (o stable, x diverged or failed, triangles for the others).
 
 Names and units are those people read: metrics and settings by ``hydrocli.core.units.name``
-(``RMS tracking error (% of the reference amplitude)``, ``pressure gain k3``), values in the
-display units of ``hydrocli.core.units`` (bar, mm, N or kN), the unit in the axis label; the
-parameter's unit comes from hydrocli.sweep.table.param_unit.
+(``RMS tracking error (% of the reference amplitude)``, ``pressure gain $k_3$``), values in the
+display units of ``hydrocli.core.units`` (bar, mm, N or kN), the unit in the axis label with its
+powers as superscripts (hydrocli.analysis.plots.scale: ``Pa m$^{2}$ s$^{2}$``), tick values far
+from 1 as ``6.45×10⁻⁹``; the parameter's unit comes from hydrocli.sweep.table.param_unit.
 """
 
 from __future__ import annotations
@@ -47,6 +49,8 @@ HATCH = {"unstable": "xx", "limit_cycle": "///", "saturated": "\\\\\\", "hit_lim
 SOLID = {"diverged": "#8b0000", "failed": "black", "error": "black", "timeout": "black", "worker_died": "black",
          "interrupted": "0.6", "missing": "white"}
 LABEL = {"failed": "failed (error, timeout, worker died)"}
+#: the face of a cell that was not stable (its class hatched on top)
+NOT_STABLE = "0.8"
 #: stable values spanning more than this ratio are coloured on a log scale
 LOG_RATIO = 10.0
 
@@ -57,12 +61,22 @@ class MapError(ValueError):
 
 def _label(key: str, unit: str, values=()) -> str:
     """``name [display unit]`` of a setting or metric (no brackets without a unit, nor for a
-    percentage whose name says what it is a percentage of)."""
+    percentage whose name says what it is a percentage of, nor for a multiple of a quantity
+    (``x gamma``) whose name says so)."""
     shown, _ = _scale(unit, values)
     name = units.name(key)
-    if shown in ("", "1") or shown == "%" and "%" in name:
+    if shown in ("", "1") or shown == "%" and "%" in name or shown.startswith("x ") and key in units.SETTING_NAMES:
         return name
-    return f"{name} [{shown}]"
+    if shown.startswith("x "):   # a multiple of a quantity
+        return f"{name} [× {shown[2:]}]"
+    return f"{name} [{_unit_text(shown)}]"
+
+
+def _unit_text(shown: str) -> str:
+    """A display unit as the figures write it: its powers as superscripts (``Pa m$^{2}$ s$^{2}$``)."""
+    from hydrocli.analysis.plots import scale
+
+    return scale(shown, 0.0)[0]   # (a display unit is its own display unit; magnitude 0: no power of ten)
 
 
 def _scale(unit: str, values) -> tuple[str, float]:
@@ -75,8 +89,9 @@ def _scaled(v, k: float):
     return v * k if isinstance(v, (int, float)) and not isinstance(v, bool) and k != 1.0 else v
 
 
-def _title(text: str) -> str:
-    return "\n".join(textwrap.wrap(text, 70, break_long_words=False)) or text
+def _title(text: str, width: float = 6.0) -> str:
+    """``text`` wrapped to a figure ``width`` [in] wide (10 characters an inch at 10 pt)."""
+    return "\n".join(textwrap.wrap(text, max(50, int(10 * width)), break_long_words=False)) or text
 
 
 def _order(values: list) -> list:
@@ -103,6 +118,31 @@ def _varying(doc: dict, rows: list[dict]) -> list[str]:
 
 def _fmt(v) -> str:
     return f"{v:g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else str(v)
+
+
+def _num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _ticks(values) -> list[str]:
+    """Tick labels of one axis's values: as ``%g`` does, or, when one of them needs an exponent,
+    those below 0.01 or from 10^4 up (as hydrocli.analysis.plots.scale draws a unit) as a mantissa
+    times a power of ten in mathtext (``$6.45\\times10^{-9}$``, ``$10^{-6}$``), the others as they are."""
+    plain = [_fmt(v) for v in values]
+    if not any("e" in t for t, v in zip(plain, values) if _num(v)):
+        return plain
+    out = []
+    for t, v in zip(plain, values):
+        if not _num(v) or v == 0 or 1e-2 <= abs(v) < 1e4:
+            out.append(t)
+            continue
+        p = math.floor(math.log10(abs(v)))
+        mant = f"{v / 10.0 ** p:g}"
+        if mant in ("10", "-10"):   # rounding carried into the next power
+            p, mant = p + 1, mant[:-1]
+        out.append(f"$10^{{{p}}}$" if mant == "1" else f"$-10^{{{p}}}$" if mant == "-1"
+                   else f"${mant}\\times10^{{{p}}}$")
+    return out
 
 
 def _cls(verdict: str) -> str:
@@ -163,23 +203,13 @@ def _map(t, metric, x, y, doc, plot, predicted=None) -> Figure:
         cell[(xs.index(r[x]), ys.index(r[y]))] = r
     unit = t.units.get(metric, "")
     shown, k = _scale(unit, t.column(metric))
-    drawn = [(r[metric], _cls(r["verdict"])) for r in t.rows if r[metric] is not None and _cls(r["verdict"]) not in SOLID]
-    vals = np.array([v * k for v, c in drawn if c == "stable"], dtype=float)
-    vals = vals[np.isfinite(vals)]
-    if not vals.size:   # no stable cell: the range of every coloured one
-        vals = np.array([v * k for v, _ in drawn], dtype=float)
-        vals = vals[np.isfinite(vals)]
+    vals = np.array([r[metric] * k for r in t.rows if _cls(r["verdict"]) == "stable" and _num(r[metric])],
+                    dtype=float)
     lo, hi = (float(vals.min()), float(vals.max())) if vals.size else (0.0, 1.0)
     if hi == lo:
         lo, hi = (lo - 0.5, hi + 0.5) if lo == 0 else (lo * 0.9, hi * 1.1) if lo > 0 else (lo * 1.1, hi * 0.9)
-    if lo > 0 and hi / lo > LOG_RATIO:
-        norm = LogNorm(lo, hi, clip=False)
-    else:
-        norm = Normalize(lo, hi, clip=False)
-    every = np.array([v * k for v, _ in drawn], dtype=float)
-    every = every[np.isfinite(every)]
-    over, under = bool(every.size and every.max() > hi), bool(every.size and every.min() < lo)
-    cmap = matplotlib.colormaps["viridis"].with_extremes(over="0.72", under="0.45")
+    norm = LogNorm(lo, hi, clip=False) if lo > 0 and hi / lo > LOG_RATIO else Normalize(lo, hi, clip=False)
+    cmap = matplotlib.colormaps["viridis"]
     fig = Figure(figsize=(2.6 + 0.85 * len(xs), 2.0 + 0.6 * len(ys)))
     ax = fig.add_subplot(1, 1, 1)
     seen: set = set()
@@ -187,49 +217,57 @@ def _map(t, metric, x, y, doc, plot, predicted=None) -> Figure:
         for j in range(len(ys)):
             r = cell.get((i, j))
             c = "missing" if r is None else _cls(r["verdict"])
-            v = None if r is None else r[metric]
             seen.add(c)
             if c in SOLID:
                 ax.add_patch(Rectangle((i - 0.5, j - 0.5), 1, 1, facecolor=SOLID[c], edgecolor="0.7", lw=0.5))
                 if c == "missing":
                     ax.text(i, j, "?", ha="center", va="center", color="0.5", fontsize=9)
                 continue
-            v = None if v is None else v * k
-            face = cmap(norm(v)) if v is not None and math.isfinite(v) else "0.85"
-            ax.add_patch(Rectangle((i - 0.5, j - 0.5), 1, 1, facecolor=face, edgecolor="0.7", lw=0.5))
-            if c in HATCH:   # a not-stable class: its hatch in black over the colour, the cell framed
+            v = r[metric] * k if _num(r[metric]) else None
+            if c == "stable":
+                face = cmap(norm(v)) if v is not None else NOT_STABLE
+                ax.add_patch(Rectangle((i - 0.5, j - 0.5), 1, 1, facecolor=face, edgecolor="0.7", lw=0.5))
+            else:   # not stable: grey, its hatch in black, the cell framed
+                ax.add_patch(Rectangle((i - 0.5, j - 0.5), 1, 1, facecolor=NOT_STABLE, edgecolor="0.7", lw=0.5))
                 ax.add_patch(Rectangle((i - 0.5, j - 0.5), 1, 1, facecolor="none", edgecolor="black", lw=0.8,
-                                       hatch=HATCH[c], alpha=0.55))
-            if v is not None and math.isfinite(v):
-                rgb = matplotlib.colors.to_rgb(face)
+                                       hatch=HATCH.get(c, HATCH["unstable"]), alpha=0.55))
+            if v is not None:
                 boxed = c != "stable"   # over a hatch: on a white box to stay legible
-                ax.text(i, j, f"{v:.3g}", ha="center", va="center", fontsize=7,
-                        color="black" if boxed or sum(rgb) > 1.6 else "white",
-                        bbox=dict(boxstyle="round,pad=0.1", fc="white", ec="none", alpha=0.8) if boxed else None)
+                light = sum(matplotlib.colors.to_rgb(face)[:3]) > 1.6 if not boxed else True
+                ax.text(i, j, f"{v:.3g}", ha="center", va="center", fontsize=7, color="black" if light else "white",
+                        zorder=6, bbox=dict(boxstyle="round,pad=0.1", fc="white", ec="none", alpha=0.8) if boxed else None)
     ax.set_xlim(-0.5, len(xs) - 0.5)
     ax.set_ylim(-0.5, len(ys) - 0.5)
     punits = doc.get("units", {})
     kx, ky = _scale(punits.get(x, ""), xs)[1], _scale(punits.get(y, ""), ys)[1]
-    ax.set_xticks(range(len(xs)), [_fmt(_scaled(v, kx)) for v in xs])
-    ax.set_yticks(range(len(ys)), [_fmt(_scaled(v, ky)) for v in ys])
+    ax.set_xticks(range(len(xs)), _ticks([_scaled(v, kx) for v in xs]))
+    ax.set_yticks(range(len(ys)), _ticks([_scaled(v, ky) for v in ys]))
+    if any("times" in tl.get_text() for tl in ax.get_xticklabels()):   # ``6.45×10⁻⁹``: one to a cell
+        ax.tick_params(axis="x", labelsize=8)
     ax.set_xlabel(_label(x, punits.get(x, ""), xs))
     ax.set_ylabel(_label(y, punits.get(y, ""), ys))
     metric_label = _label(metric, unit, t.column(metric))
-    ax.set_title(_title(f"{t.name}: {metric_label}"), fontsize=10)
+    ax.set_title(_title(f"{t.name}: {metric_label}", fig.get_size_inches()[0]), fontsize=10)
     if predicted is not None:
         _overlay(ax, t, x, y, xs, ys, predicted)
-    sm = matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
-    extend = {(True, True): "both", (True, False): "max", (False, True): "min"}.get((over, under), "neither")
-    cb = fig.colorbar(sm, ax=ax, pad=0.02, extend=extend)
-    cb.set_label("\n".join(textwrap.wrap(metric_label + ("; colours: the stable cells' range" if extend != "neither"
-                                                        else ""), 40)), fontsize=8)
-    handles = [Patch(facecolor="white", edgecolor="black", hatch=HATCH[c], label=c.replace("_", " "))
+    if vals.size:   # the colour bar of the stable cells (none without one)
+        cb = fig.colorbar(matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap), ax=ax, pad=0.02)
+        if isinstance(norm, LogNorm):   # plain numbers (20, 50, 100), not 2x10^1
+            from matplotlib.ticker import LogFormatter
+
+            for which in ("major", "minor"):
+                getattr(cb.ax.yaxis, f"set_{which}_formatter")(LogFormatter(labelOnlyBase=False,
+                                                                             minor_thresholds=(2, 0.4)))
+        not_stable = any(c not in ("stable", "missing") for c in seen)
+        cb.set_label("\n".join(textwrap.wrap(metric_label + ("; colour: stable cells only" if not_stable else ""),
+                                             40)), fontsize=8)
+    legends = []
+    handles = [Patch(facecolor=NOT_STABLE, edgecolor="black", hatch=HATCH[c], label=c.replace("_", " "))
                for c in HATCH if c in seen]
     handles += [Patch(facecolor=SOLID[c], edgecolor="0.3", label=LABEL.get(c, c).replace("_", " "))
                 for c in ("diverged", "failed", "interrupted", "missing") if c in seen]
     if handles:
-        ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.16), fontsize=8, frameon=False,
-                  ncol=min(4, len(handles)), title="not stable:", title_fontsize=8)
+        legends.append(dict(handles=handles, ncol=min(4, len(handles)), title="not stable:"))
     if predicted is not None:
         from matplotlib.lines import Line2D
 
@@ -237,15 +275,36 @@ def _map(t, metric, x, y, doc, plot, predicted=None) -> Figure:
                 Line2D([], [], ls="none", marker="x", color="black", mew=1.5, label="predicted unstable"),
                 Line2D([], [], color="red", lw=2.0, label=r"predicted boundary $\rho = 1$"),
                 Patch(facecolor="none", edgecolor="magenta", lw=2.0, label="run and prediction differ")]
-        leg = ax.get_legend()
-        ax.legend(handles=pred, loc="upper center", bbox_to_anchor=(0.5, -0.16 - (0.19 if handles else 0.0)),
-                  fontsize=8, frameon=False, ncol=2,
-                  title=f"linearised prediction: {predicted.agree} of {len(predicted.compared)} cells agree",
-                  title_fontsize=8)
-        if leg is not None:
-            ax.add_artist(leg)
-    fig.tight_layout()
+        legends.append(dict(handles=pred, ncol=2, title=f"linearised prediction: {predicted.agree} of "
+                            f"{len(predicted.compared)} cells agree"))
+    _below(fig, legends)
     return fig
+
+
+#: space [in] between the legends under a map, and below the last
+LEGEND_GAP = 0.08
+
+
+def _below(fig: Figure, legends: list[dict]) -> None:
+    """Lay out ``fig`` with ``legends`` (keyword sets of ``Figure.legend``) stacked below its
+    axes: the figure grows by their measured height, and the axes keep the room they had."""
+    if not legends:
+        fig.tight_layout()
+        return
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    renderer = FigureCanvasAgg(fig).get_renderer()   # (measures text as savefig draws it, in points)
+    made = [fig.legend(loc="upper center", fontsize=8, title_fontsize=8, frameon=False, borderpad=0.2, **kw)
+            for kw in legends]
+    heights = [leg.get_window_extent(renderer).height / fig.dpi for leg in made]   # [in]
+    room = sum(heights) + LEGEND_GAP * len(made)
+    w, h = fig.get_size_inches()
+    fig.set_size_inches(w, h + room)
+    top = room
+    for leg, height in zip(made, heights):
+        leg.set_bbox_to_anchor((0.5, top / (h + room)), transform=fig.transFigure)
+        top -= height + LEGEND_GAP
+    fig.tight_layout(pad=0.6, rect=(0.0, room / (h + room), 1.0, 1.0))
 
 
 def _overlay(ax, t, x, y, xs, ys, predicted) -> None:
@@ -312,6 +371,7 @@ def _curves(t, metric, x, y, doc, plot) -> Figure:
     punits = doc.get("units", {})
     kx = _scale(punits.get(x, ""), xs)[1]
     gshown, ky = _scale(punits.get(y, ""), groups) if y else ("", 1.0)
+    gtext = _ticks([_scaled(g, ky) for g in groups])
     unit = t.units.get(metric, "")
     shown, km = _scale(unit, t.column(metric))
     fig = Figure(figsize=(7.0, 4.2))
@@ -321,8 +381,8 @@ def _curves(t, metric, x, y, doc, plot) -> Figure:
         rows = sorted((r for r in t.rows if y is None or r[y] == g), key=lambda r: xs.index(r[x]))
         px = [r[x] * kx if numeric else xs.index(r[x]) for r in rows]
         py = [np.nan if r[metric] is None or _cls(r["verdict"]) in SOLID else r[metric] * km for r in rows]
-        label = None if y is None else f"{units.name(y)} = {_fmt(_scaled(g, ky))}" + (
-            f" {gshown}" if gshown not in ("", "1") else "")
+        label = None if y is None else f"{units.name(y)} = {gtext[groups.index(g)]}" + (
+            f" {_unit_text(gshown)}" if gshown not in ("", "1") else "")
         line, = ax.plot(px, py, "-", lw=1.2, label=label)
         for xv, r in zip(px, rows):
             c = _cls(r["verdict"])
@@ -339,13 +399,14 @@ def _curves(t, metric, x, y, doc, plot) -> Figure:
     if numeric and plot.get("log_x") or numeric and min(xs) > 0 and max(xs) / min(xs) > 30:
         ax.set_xscale("log")
         if len(xs) <= 12:  # label the swept values themselves, not powers of ten
-            ax.set_xticks([v * kx for v in xs], [_fmt(_scaled(v, kx)) for v in xs])
+            ax.set_xticks([v * kx for v in xs], _ticks([_scaled(v, kx) for v in xs]))
             ax.minorticks_off()
     if not numeric:
-        ax.set_xticks(range(len(xs)), [_fmt(v) for v in xs])
+        ax.set_xticks(range(len(xs)), _ticks(xs))
     if plot.get("log_y"):
         ax.set_yscale("log")
-    ax.set_title(_title(f"{t.name}: {units.name(metric)} against {units.name(x)}"), fontsize=10)
+    ax.set_title(_title(f"{t.name}: {units.name(metric)} against {units.name(x)}", fig.get_size_inches()[0]),
+                 fontsize=10)
     ax.grid(True, alpha=0.3)
     from matplotlib.lines import Line2D
 
