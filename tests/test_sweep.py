@@ -528,6 +528,18 @@ def test_a_predicted_map_keeps_its_legends_under_the_axes_without_a_blank_strip(
     assert "6 of 6 cells agree" in fig.legends[1].get_title().get_text()
 
 
+def test_the_predicted_boundary_runs_along_the_cell_edges():
+    from hydrocli.sweep import maps
+
+    # rows: y = 0, 1, 2; columns: x = 0, 1; unstable (rho > 1) at (0, 1), (0, 2), (1, 2); no prediction at (1, 0)
+    Z = np.array([[0.9, np.nan], [1.1, 0.95], [1.2, 1.3]])
+    edges = sorted(maps._boundary(Z))
+    assert edges == sorted([([0.5, 0.5], [0.5, 1.5]),        # between (0, 1) unstable and (1, 1) stable
+                            ([-0.5, 0.5], [0.5, 0.5]),       # between (0, 0) stable and (0, 1) unstable
+                            ([0.5, 1.5], [1.5, 1.5])])       # between (1, 1) stable and (1, 2) unstable
+    assert maps._boundary(np.full((2, 2), 0.9)) == []
+
+
 @pytest.mark.parametrize("path", sorted((ROOT / "sweeps").glob("*.yaml")), ids=lambda p: p.stem)
 def test_every_axis_of_every_shipped_sweep_has_a_unit(path):
     """Issue 7: maps and curves have their axes labelled with units (hydrocli.sweep.table.param_unit)."""

@@ -309,8 +309,8 @@ def _below(fig: Figure, legends: list[dict]) -> None:
 
 def _overlay(ax, t, x, y, xs, ys, predicted) -> None:
     """The linearised prediction over a map: per cell o (stable) or x (unstable) in its upper
-    left corner, the rho = 1 contour between cells, and a magenta frame where the run's class
-    and the prediction differ."""
+    left corner, the boundary rho = 1 along the cell edges (``_boundary``), and a magenta frame
+    where the run's class and the prediction differ."""
     Z = np.full((len(ys), len(xs)), np.nan)
     differ = {id(r) for r, _, _ in predicted.disagreements}
     for r in t.rows:
@@ -330,10 +330,21 @@ def _overlay(ax, t, x, y, xs, ys, predicted) -> None:
         if id(r) in differ:
             ax.add_patch(Rectangle((i - 0.46, j - 0.46), 0.92, 0.92, facecolor="none", edgecolor="magenta", lw=2.0,
                                    zorder=5))
-    finite = Z[np.isfinite(Z)]
-    if min(Z.shape) > 1 and finite.size and finite.min() < 1.0 < finite.max():
-        I, J = np.meshgrid(np.arange(len(xs)), np.arange(len(ys)))
-        ax.contour(I, J, np.where(np.isfinite(Z), Z, 1.0), levels=[1.0], colors="red", linewidths=2.0, zorder=3)
+    for ex, ey in _boundary(Z):
+        ax.plot(ex, ey, color="red", lw=2.5, solid_capstyle="projecting", zorder=5)
+
+
+def _boundary(Z: np.ndarray) -> list[tuple[list[float], list[float]]]:
+    """The predicted boundary rho = 1 as the cell edges (x pair, y pair) that part a cell
+    predicted stable (``Z`` < 1) from a neighbour predicted unstable; a cell without a
+    prediction (NaN) parts nothing."""
+    side = np.where(np.isfinite(Z), Z < 1.0, np.nan)
+    ny, nx = Z.shape
+    out = [([i + 0.5, i + 0.5], [j - 0.5, j + 0.5]) for j in range(ny) for i in range(nx - 1)
+           if np.isfinite(side[j, i] + side[j, i + 1]) and side[j, i] != side[j, i + 1]]
+    out += [([i - 0.5, i + 0.5], [j + 0.5, j + 0.5]) for j in range(ny - 1) for i in range(nx)
+            if np.isfinite(side[j, i] + side[j + 1, i]) and side[j, i] != side[j + 1, i]]
+    return out
 
 
 #: a predicted spectral radius this close to 1 is called marginal in the report
