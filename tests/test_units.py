@@ -64,6 +64,12 @@ def test_a_valve_position_is_shown_in_micrometres():
     assert units.label("spool", "m", of="valve_position") == "spool [µm]"
 
 
+def test_a_units_powers_are_superscripts_in_a_figure():
+    assert units.powers("Pa m^2 s^2") == "Pa m$^{2}$ s$^{2}$"
+    assert units.powers("Pa^0.5/(m s)") == "Pa$^{1/2}$/(m s)" and units.powers("mm/s^2") == "mm/s$^{2}$"
+    assert units.powers("m^-1") == "m$^{-1}$" and units.powers("bar") == "bar"
+
+
 def test_human_names_of_metrics_and_settings():
     assert units.name("rms_error_pct") == "RMS tracking error (% of the reference amplitude)"
     assert units.name("controller.gains.k3") == "pressure gain $k_3$"   # figures' mathtext

@@ -44,7 +44,6 @@ from __future__ import annotations
 
 import json
 import math
-import re
 import textwrap
 from dataclasses import dataclass
 from pathlib import Path
@@ -301,7 +300,7 @@ def scale(unit: str, magnitude: float) -> tuple[str, float]:
     in it (below 0.01 or from 10^4 up) gets a power of ten in the unit, e.g. ``10^-6 Pa^0.5/(m s)``,
     so no tick label needs an exponent."""
     shown, k = units.shown(unit, magnitude)
-    shown = _POWER.sub(lambda g: "$^{1/2}$" if g.group(1) == "0.5" else f"$^{{{g.group(1)}}}$", shown)
+    shown = units.powers(shown)
     m = magnitude * k
     if m > 0 and math.isfinite(m) and (m < 1e-2 or m >= 1e4):
         p = 3 * math.floor(math.log10(m) / 3)
@@ -309,9 +308,6 @@ def scale(unit: str, magnitude: float) -> tuple[str, float]:
         shown = f"$10^{{{p}}}$ {shown}" if shown not in ("", "-", "1") else f"$10^{{{p}}}$"
     return shown or "-", k
 
-
-#: a power in a unit's text (``Pa^0.5``, ``mm/s^2``), drawn as a superscript
-_POWER = re.compile(r"\^(-?\d+(?:\.\d+)?)")
 
 
 def new_figure(title: str, runs: list[Run], panels: int = 1, size=FIG_SIZE):

@@ -22,7 +22,8 @@ what people read.  One table for all output (``run``/``show``/``list`` metric li
 ``shown(unit, magnitude, of=name)`` gives (display unit, factor); ``fmt(value, unit, of=name)``
 the text of one value with its unit (``of``: the signal's or metric's name, for ``BY_NAME``); ``label(text, unit, magnitude)`` an axis label "text [unit]"; ``name(key)``
 the name people read for a metric or a config setting; ``in_text(text)`` the values a stored
-text (a verdict's reason) quotes in SI, in their display units.
+text (a verdict's reason) quotes in SI, in their display units; ``powers(unit)`` a unit's powers
+as a figure's superscripts.
 
 This module imports nothing but the standard library (``hydroservo list`` stays numpy-free).
 """
@@ -166,10 +167,20 @@ def in_text(text: str) -> str:
     return _QUOTED.sub(lambda m: fmt(float(m.group(1)), m.group(2), digits=4), text)
 
 
+#: a power in a unit's text (``Pa^0.5``, ``mm/s^2``), drawn as a superscript
+_POWER = re.compile(r"\^(-?\d+(?:\.\d+)?)")
+
+
+def powers(unit: str) -> str:
+    """A unit's text as a figure writes it (matplotlib mathtext): its powers as superscripts,
+    ``Pa^0.5/(m s)`` -> ``Pa$^{1/2}$/(m s)``, ``Pa m^2 s^2`` -> ``Pa m$^{2}$ s$^{2}$``."""
+    return _POWER.sub(lambda g: "$^{1/2}$" if g.group(1) == "0.5" else f"$^{{{g.group(1)}}}$", unit)
+
+
 def label(text: str, unit: str, magnitude: float | None = None, of: str | None = None) -> str:
     """An axis label ``text [display unit]`` (``[-]`` for a dimensionless quantity)."""
     u, _ = shown(unit, magnitude, of)
     return f"{text} [{u if u not in ('', '1') else '-'}]"
 
 
-__all__ = ["TABLE", "BY_NAME", "KILONEWTON_FROM", "METRIC_NAMES", "SETTING_NAMES", "shown", "convert", "fmt", "name", "label", "in_text"]
+__all__ = ["TABLE", "BY_NAME", "KILONEWTON_FROM", "METRIC_NAMES", "SETTING_NAMES", "shown", "convert", "fmt", "name", "label", "powers", "in_text"]

@@ -24,7 +24,7 @@ class (o stable, x diverged or failed, triangles for the others).
 Names and units are those people read: metrics and settings by ``hydrocli.core.units.name``
 (``RMS tracking error (% of the reference amplitude)``, ``pressure gain $k_3$``), values in the
 display units of ``hydrocli.core.units`` (bar, mm, N or kN), the unit in the axis label with its
-powers as superscripts (hydrocli.analysis.plots.scale: ``Pa m$^{2}$ s$^{2}$``), tick values far
+powers as superscripts (hydrocli.core.units.powers, as every figure: ``Pa m$^{2}$ s$^{2}$``), tick values far
 from 1 as ``6.45×10⁻⁹``; the parameter's unit comes from hydrocli.sweep.table.param_unit.
 """
 
@@ -74,9 +74,7 @@ def _label(key: str, unit: str, values=()) -> str:
 
 def _unit_text(shown: str) -> str:
     """A display unit as the figures write it: its powers as superscripts (``Pa m$^{2}$ s$^{2}$``)."""
-    from hydrocli.analysis.plots import scale
-
-    return scale(shown, 0.0)[0]   # (a display unit is its own display unit; magnitude 0: no power of ten)
+    return units.powers(shown)
 
 
 def _scale(unit: str, values) -> tuple[str, float]:
