@@ -15,10 +15,15 @@ what people read.  One table for all output (``run``/``show``/``list`` metric li
                 magnitude on a figure's axis or in a table column: one unit per axis)
     V, s, Hz, deg, %, 1 and every other unit: as stored
 
-``shown(unit, magnitude)`` gives (display unit, factor); ``fmt(value, unit)`` the text of one
-value with its unit; ``label(text, unit, magnitude)`` an axis label "text [unit]"; ``name(key)``
+    by name     a quantity whose scale the unit alone does not tell (``BY_NAME``):
+    valve_*  m  µm         1e6   (the spool strokes about 0.1 mm: valve_position, valve_desired,
+                                 valve_rms_error, valve_position_p2p, ...)
+
+``shown(unit, magnitude, of=name)`` gives (display unit, factor); ``fmt(value, unit, of=name)``
+the text of one value with its unit (``of``: the signal's or metric's name, for ``BY_NAME``); ``label(text, unit, magnitude)`` an axis label "text [unit]"; ``name(key)``
 the name people read for a metric or a config setting; ``in_text(text)`` the values a stored
-text (a verdict's reason) quotes in SI, in their display units.
+text (a verdict's reason) quotes in SI, in their display units; ``powers(unit)`` a unit's powers
+as a figure's superscripts.
 
 This module imports nothing but the standard library (``hydroservo list`` stays numpy-free).
 """
@@ -37,6 +42,11 @@ TABLE: dict[str, tuple[str, float]] = {
     "m/s^2": ("mm/s^2", 1e3),
     "m^3/s": ("L/min", 6e4),
 }
+#: (name prefix, SI unit) -> (display unit, factor): the unit of a quantity by what it is, before
+#: ``TABLE``; the prefix is matched on the last part of a signal's or metric's name
+BY_NAME: dict[tuple[str, str], tuple[str, float]] = {
+    ("valve_", "m"): ("µm", 1e6),
+}
 #: forces of this magnitude [N] and above are shown in kN, smaller ones in N
 KILONEWTON_FROM = 1e3
 #: significant digits of a value on the terminal (percentages: ``PCT_DIGITS``)
@@ -44,23 +54,30 @@ DIGITS = 5
 PCT_DIGITS = 3
 
 
-def shown(unit: str, magnitude: float | None = None) -> tuple[str, float]:
+def shown(unit: str, magnitude: float | None = None, of: str | None = None) -> tuple[str, float]:
     """(display unit, factor) of a quantity stored in ``unit``; ``magnitude`` [SI] picks N or kN
-    (the value itself, or the largest magnitude of the values shown together)."""
+    (the value itself, or the largest magnitude of the values shown together); ``of`` (the
+    signal's or metric's name) picks a unit of ``BY_NAME`` (a valve position in µm)."""
+    if of:
+        last = of.rsplit(".", 1)[-1]
+        for (prefix, si), disp in BY_NAME.items():
+            if unit == si and last.startswith(prefix):
+                return disp
     if unit == "N":
         big = magnitude is not None and math.isfinite(magnitude) and abs(magnitude) >= KILONEWTON_FROM
         return ("kN", 1e-3) if big else ("N", 1.0)
     return TABLE.get(unit, (unit, 1.0))
 
 
-def convert(value: float, unit: str, magnitude: float | None = None) -> tuple[float, str]:
+def convert(value: float, unit: str, magnitude: float | None = None, of: str | None = None) -> tuple[float, str]:
     """(value in its display unit, display unit); ``magnitude`` defaults to the value's own."""
-    u, k = shown(unit, value if magnitude is None else magnitude)
+    u, k = shown(unit, value if magnitude is None else magnitude, of)
     return value * k, u
 
 
-def fmt(value: float, unit: str, digits: int = DIGITS) -> str:
-    """One value with its display unit: ``-12.079 bar``, ``16.279 mm``, ``3.77 %``, ``1.2 kN``.
+def fmt(value: float, unit: str, digits: int = DIGITS, of: str | None = None) -> str:
+    """One value with its display unit: ``-12.079 bar``, ``16.279 mm``, ``3.77 %``, ``1.2 kN``;
+    ``of`` names the signal or metric (``fmt(1.133e-7, "m", of="valve_position")``: ``0.1133 µm``).
 
     Dimensionless (``1`` or no unit) values are shown with 4 digits and no unit; NaN as ``nan``."""
     if value != value:  # NaN
@@ -69,7 +86,7 @@ def fmt(value: float, unit: str, digits: int = DIGITS) -> str:
         return f"{value:.{PCT_DIGITS}g} %"
     if unit in ("1", ""):
         return f"{value:.4g}"
-    v, u = convert(value, unit)
+    v, u = convert(value, unit, of=of)
     return f"{v:.{digits}g} {u}"
 
 
@@ -94,23 +111,29 @@ METRIC_NAMES: dict[str, str] = {
     "oscillation_band_fraction": "error oscillation: power fraction in its band",
     "stable": "stable (1) or not (0)",
     "command_rms": "RMS command",
-    "gamma_hat_ratio": "adaptive estimate / plant gamma",
-    "gamma_hat_upper_ratio": "upper adaptive estimate / plant gamma",
-    "gamma_hat_lower_ratio": "lower adaptive estimate / plant gamma",
+    "gamma_hat_ratio": r"adaptive estimate $\hat\gamma/\gamma$",
+    "gamma_hat_upper_ratio": r"upper adaptive estimate $\hat\gamma_u/\gamma$",
+    "gamma_hat_lower_ratio": r"lower adaptive estimate $\hat\gamma_l/\gamma$",
     "tick_lateness_p99": "tick lateness, 99th percentile",
     "tick_overruns": "tick overruns",
 }
-#: what a config setting is called there (the last key part of those not listed, spaces for _)
+#: what a config setting is called there (the last key part of those not listed, spaces for _);
+#: symbols in matplotlib's mathtext (``$k_3$``), as the figures draw them, without spaces inside
+#: ``$...$`` (a title or colour-bar label is wrapped at spaces).  A setting whose unit is a multiple
+#: of another quantity (``[x gamma]``) says so in its name (``$\hat\gamma(0)/\gamma$``)
 SETTING_NAMES: dict[str, str] = {
     "rate": "loop rate",
     "substeps": "RK4 substeps",
     "duration": "duration",
-    "controller.gains.k1": "gain k1",
-    "controller.gains.k2": "gain k2",
-    "controller.gains.k3": "pressure gain k3",
-    "controller.gains.k4": "valve gain k4",
-    "controller.adaptation.gamma0": "initial estimate gamma0",
-    "controller.adaptation.rho_gamma_over_rho3": "adaptation weight rho_gamma/rho3",
+    "controller.gains.k1": "gain $k_1$",
+    "controller.gains.k2": "gain $k_2$",
+    "controller.gains.k3": "pressure gain $k_3$",
+    "controller.gains.k4": "valve gain $k_4$",
+    "controller.gains.rho3_over_rho4": r"Lyapunov weight $\rho_3/\rho_4$",
+    "controller.adaptation.gamma0": r"initial estimate $\hat\gamma(0)/\gamma$",
+    "controller.adaptation.gamma_min": r"projection lower bound $\gamma_{min}/\gamma$",
+    "controller.adaptation.gamma_max": r"projection upper bound $\gamma_{max}/\gamma$",
+    "controller.adaptation.rho_gamma_over_rho3": r"adaptation weight $\rho_\gamma/\rho_3$",
     "controller.velocity.estimator": "velocity estimator",
     "controller.velocity.median": "median filter",
     "reference.frequency": "reference frequency",
@@ -120,9 +143,9 @@ _SUFFIXES = (("_p2p", " peak-to-peak"), ("_max", " max"), ("_min", " min"), ("_r
 
 
 def name(key: str) -> str:
-    """The name people read for a metric or a config setting (``rms_error_pct`` ->
+    """The name people read for a metric or a config setting in a figure (``rms_error_pct`` ->
     ``RMS tracking error (% of the reference amplitude)``, ``controller.gains.k3`` ->
-    ``pressure gain k3``, ``load_pressure_p2p`` -> ``load pressure peak-to-peak``)."""
+    ``pressure gain $k_3$``, ``load_pressure_p2p`` -> ``load pressure peak-to-peak``)."""
     if key in METRIC_NAMES:
         return METRIC_NAMES[key]
     if key in SETTING_NAMES:
@@ -144,10 +167,20 @@ def in_text(text: str) -> str:
     return _QUOTED.sub(lambda m: fmt(float(m.group(1)), m.group(2), digits=4), text)
 
 
-def label(text: str, unit: str, magnitude: float | None = None) -> str:
+#: a power in a unit's text (``Pa^0.5``, ``mm/s^2``), drawn as a superscript
+_POWER = re.compile(r"\^(-?\d+(?:\.\d+)?)")
+
+
+def powers(unit: str) -> str:
+    """A unit's text as a figure writes it (matplotlib mathtext): its powers as superscripts,
+    ``Pa^0.5/(m s)`` -> ``Pa$^{1/2}$/(m s)``, ``Pa m^2 s^2`` -> ``Pa m$^{2}$ s$^{2}$``."""
+    return _POWER.sub(lambda g: "$^{1/2}$" if g.group(1) == "0.5" else f"$^{{{g.group(1)}}}$", unit)
+
+
+def label(text: str, unit: str, magnitude: float | None = None, of: str | None = None) -> str:
     """An axis label ``text [display unit]`` (``[-]`` for a dimensionless quantity)."""
-    u, _ = shown(unit, magnitude)
+    u, _ = shown(unit, magnitude, of)
     return f"{text} [{u if u not in ('', '1') else '-'}]"
 
 
-__all__ = ["TABLE", "KILONEWTON_FROM", "METRIC_NAMES", "SETTING_NAMES", "shown", "convert", "fmt", "name", "label", "in_text"]
+__all__ = ["TABLE", "BY_NAME", "KILONEWTON_FROM", "METRIC_NAMES", "SETTING_NAMES", "shown", "convert", "fmt", "name", "label", "powers", "in_text"]
