@@ -71,7 +71,7 @@ def _metrics_table(metrics: dict) -> str:
     if not metrics:
         return "  (no metrics)"
     w = max(len(k) for k in metrics)
-    return "\n".join(f"  {k:<{w}}  {units.fmt(v, u)}" for k, (v, u) in metrics.items())
+    return "\n".join(f"  {k:<{w}}  {units.fmt(v, u, of=k)}" for k, (v, u) in metrics.items())
 
 
 def _version(value: bool):

@@ -58,7 +58,7 @@ def list_runs(root: Path, limit: int, where: list[str], sort: str | None, json_o
         if e.problem:
             tail = e.problem
         else:
-            tail = "  ".join(f"{k}={units.fmt(*e.metrics[k])}" for k in KEY_METRICS if k in e.metrics)
+            tail = "  ".join(f"{k}={units.fmt(*e.metrics[k], of=k)}" for k in KEY_METRICS if k in e.metrics)
         tags = " ".join(f"[{k}={v}]" for k, v in e.tags.items())
         typer.echo(f"{e.run_id:<{wi}}  {e.name:<{wn}}  {e.status:<11} {_duration(e):>11}  {tail}"
                    + (f"  {tags}" if tags else ""))
@@ -129,7 +129,7 @@ def show(root: Path, run_id: str, params: bool, config_only: bool, json_out: boo
     typer.echo("metrics:")
     if info.metrics:
         wm = max(len(k) for k in info.metrics)
-        typer.echo("\n".join(f"  {k:<{wm}}  {units.fmt(v, u)}" for k, (v, u) in info.metrics.items()))
+        typer.echo("\n".join(f"  {k:<{wm}}  {units.fmt(v, u, of=k)}" for k, (v, u) in info.metrics.items()))
     else:
         typer.echo("  (no metrics)")
     if params:

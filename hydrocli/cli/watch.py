@@ -88,7 +88,7 @@ def line(s: Snapshot) -> str:
         parts.append(f"late p50 {1e6 * s.lateness[0]:.0f} us max {1e6 * s.lateness[1]:.0f} us")
     for name, label, unit in KEY_SIGNALS:
         if name in s.values:
-            parts.append(f"{label} {units.fmt(s.values[name], unit, digits=4)}")
+            parts.append(f"{label} {units.fmt(s.values[name], unit, digits=4, of=name)}")
     return "  ".join(parts)
 
 
