@@ -79,7 +79,7 @@ def _cycle(g: dict[str, set[str]]) -> list[str] | None:
 def test_no_circle_and_nothing_imports_the_face():
     g = graph()
     assert {"names", "folders", "index", "lowlevel", "image", "readers", "entries", "writer", "stream",
-            "repair"} <= set(g)
+            "repair", "deferred"} <= set(g)
     assert _cycle(g) is None, _cycle(g)
     assert not [m for m, deps in g.items() if "__init__" in deps and m != "__init__"]
     assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]  # (the check can fail)
@@ -90,7 +90,7 @@ def test_only_the_face_defers_imports_and_the_light_modules_stay_light():
         deferred = [m for m, at_top in _imports(f) if not at_top]
         if f.stem == "__init__":
             assert set(deferred) == {f"hydrocli.storage.{m}" for m in ("readers", "entries", "writer", "stream", "lowlevel",
-                                                                           "repair")}
+                                                                           "repair", "deferred")}
         else:
             assert deferred == [], (f.stem, deferred)
         if f.stem in LIGHT:

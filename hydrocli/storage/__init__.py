@@ -4,7 +4,8 @@ runs index.  This module is the store's one face; the rest of the package uses o
 In the shape of MLflow's ``AbstractStore``, over a runs folder ``root``:
 
     create   ``stage(root, name)`` -> (run id, hidden folder); ``RunWriter(folder, ...)``
-             (the run file, streamed); ``publish(folder, run_id)``; ``fallback_root()``
+             (the run file, streamed); ``DeferredWriter`` (held in memory, a file only if
+             kept); ``publish(folder, run_id)``; ``fallback_root()``
              where a run goes when its folder cannot take it; ``FileSink`` the hand-over
              between the loop and the writer
     log      ``RunWriter.append`` / ``finish``; ``write_run`` (a whole run held in memory);
@@ -28,6 +29,7 @@ a circle):
     entries   index entries read from run files, with a deadline; vouching for a run
     repair    closing the file a crashed writer left open (``close_crashed``)
     writer    the SWMR writer and the final file
+    deferred  a run held in memory, stored as a run file only if asked at its end (sweeps)
     stream    the hand-over between the loop and the writer
 
 Start-up: ``hydroservo list``, ``rm``, ``tag`` and ``note`` must not import numpy, h5py or
