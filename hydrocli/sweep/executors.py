@@ -181,6 +181,9 @@ def _serve(conn, root: str) -> None:
             return
         if bundle is None:
             return
+        if isinstance(bundle, tuple):  # ("warm", cfg): load the kernels before the first point comes
+            warm_up(bundle[1], seen)
+            continue
         for task in bundle:
             warm_up(task.cfg, seen)
             conn.send(("start", task.key))
@@ -189,11 +192,13 @@ def _serve(conn, root: str) -> None:
 
 
 class _Worker:
-    def __init__(self, ctx, root: str, initializer):
+    def __init__(self, ctx, root: str, initializer, warm=None):
         self.conn, child = ctx.Pipe()
         self.proc = ctx.Process(target=_worker_main, args=(child, root, initializer), daemon=True)
         self.proc.start()
         child.close()
+        if warm is not None:  # (a small message: the pipe's buffer takes it before the worker reads)
+            self.conn.send(("warm", warm))
         self.ready = False
         self.bundle: deque[Task] = deque()   # sent, not yet reported done
         self.current: str | None = None
@@ -216,16 +221,40 @@ class LocalPool:
         self.bundle_s = bundle_s
         self.initializer = initializer
         self.startup_s = 0.0
+        self._started: tuple | None = None  # (root, workers, t0) of ``start``
+
+    def start(self, root: Path, warm=None) -> None:
+        """Start the workers now, each loading the kernels of ``warm`` (a config), while the
+        caller prepares the points; ``run`` then uses them (``close`` if it is not called)."""
+        if self._started is None:
+            ctx = mp.get_context(START_METHOD)
+            t0 = time.perf_counter()
+            self._started = (str(root), [_Worker(ctx, str(root), self.initializer, warm) for _ in range(self.n)], t0)
+
+    def close(self) -> None:
+        """Stop workers that ``start`` started and ``run`` did not use."""
+        if self._started is not None:
+            _stop(self._started[1])
+            self._started = None
 
     def run(self, tasks: list[Task], root: Path, on_result: Callable[[str, dict], None],
             on_start: Callable[[str], None] | None = None) -> None:
         if not tasks:
+            self.close()
             return
         ctx = mp.get_context(START_METHOD)
         pending = deque(tasks)
         n = min(self.n, len(tasks))
-        t0 = time.perf_counter()
-        workers = [_Worker(ctx, str(root), self.initializer) for _ in range(n)]
+        started, self._started = self._started, None
+        if started is not None and started[0] == str(root):
+            workers, t0 = started[1], started[2]
+            _stop(workers[n:])
+            workers = workers[:n]
+        else:
+            if started is not None:
+                _stop(started[1])
+            t0 = time.perf_counter()
+            workers = [_Worker(ctx, str(root), self.initializer) for _ in range(n)]
         per_point: list[float] = []
 
         def send(w: _Worker) -> None:
@@ -311,18 +340,7 @@ class LocalPool:
             self._interrupt([w for w in workers if w is not None], handle, on_result)
             raise
         finally:
-            for w in workers:
-                if w is None:
-                    continue
-                if w.proc.is_alive():
-                    try:
-                        w.conn.send(None)
-                    except (OSError, BrokenPipeError):
-                        pass
-                w.proc.join(2)
-                if w.proc.is_alive():
-                    w.proc.kill()
-                    w.proc.join(2)
+            _stop(workers)
 
     def _interrupt(self, workers: list[_Worker], handle, on_result) -> None:
         """Ctrl-C: SIGTERM the busy workers, keep their interrupted runs, mark the rest."""
@@ -348,6 +366,22 @@ class LocalPool:
             w.bundle.clear()
             if w.proc.is_alive():
                 w.proc.kill()
+
+
+def _stop(workers: list) -> None:
+    """Tell each worker to exit (after its current point), then wait for it (kill after 2 s)."""
+    live = [w for w in workers if w is not None]
+    for w in live:
+        if w.proc.is_alive():
+            try:
+                w.conn.send(None)
+            except (OSError, BrokenPipeError):
+                pass
+    for w in live:
+        w.proc.join(2)
+        if w.proc.is_alive():
+            w.proc.kill()
+            w.proc.join(2)
 
 
 # ---------------------------------------------------------------- dask

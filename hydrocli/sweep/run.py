@@ -20,7 +20,7 @@
    timed out or killed their worker;
 4. appends each result to the journal as it arrives (written through; fsynced with each
    rewrite of the tables), writes its preview (``keep="preview"``), and at most every
-   ``table_every`` seconds (or 25 times as long as the last rewrite took, for a large
+   ``table_every`` seconds (or 50 times as long as the last rewrite took, for a large
    table) and at the end (also after Ctrl-C) rewrites the tables and puts the kept run
    files into the runs index (one write of it for all of them).
 
@@ -120,6 +120,8 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
     lock = sd.lock()
     try:
         old = sd.read_spec()
+        if old is None:  # a new sweep runs every point: its workers load the kernels while it prepares them
+            _prestart(executor, spec, root)
         inputs = spec.inputs_key()
         reused = old is not None and inputs is not None and old.get("inputs") == inputs
         # the same definition as stored (its inputs and the model version): its points and keys as stored,
@@ -166,6 +168,8 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
             return r.get("class") in NO_RESULT and retry_failed
 
         points = [p for p in doc["points"] if needs_run(p["key"])]
+        if points:
+            _prestart(executor, spec, root)
         made = spec.points_of(points) if reused else None  # (None: a stored key differs; build them all)
         by_key = made if made is not None else {p.key: p for p in spec.build()}
         todo = []
@@ -198,7 +202,7 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
                 _table.write(sd, res.table if stored is doc else _table.build(sd, stored, rows))
                 last[0] = time.perf_counter()
                 # a large table is rewritten less often: its rewrites stay a small share of the parent
-                every[0] = max(table_every, 25 * (last[0] - c0))
+                every[0] = max(table_every, 50 * (last[0] - c0))
 
         def on_result(key: str, row: dict) -> None:
             row = {**row, "finished": _now_ms()}
@@ -229,7 +233,23 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         res.counts = res.table.counts()
         return res
     finally:
+        close = getattr(executor, "close", None)
+        if close is not None:  # (workers started early whose points never came: a refusal, an error)
+            close()
         lock.close()
+
+
+def _prestart(executor, spec: SweepSpec, root: Path) -> None:
+    """Start the executor's workers now (if it can), warmed up on the base config with the fixed
+    overrides, so their start-up overlaps the preparation of the points."""
+    start = getattr(executor, "start", None)
+    if start is None:
+        return
+    try:
+        warm = spec._base().load(list(spec.fixed))
+    except Exception:  # (the points will say what is wrong; the workers warm up on their first point)
+        warm = None
+    start(root, warm)
 
 
 def _now_ms() -> str:
