@@ -97,13 +97,15 @@ def command(config: Path, points: int, workers: int, runs: Path, name: str, keep
     args = [sys.executable, "-m", "hydrocli", "sweep", str(config), f"seed=range({seed0},{seed0 + points})",
             "-j", str(workers), "--runs-dir", str(runs), "--name", name, "--json"] + (["--keep", keep] if keep else [])
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    t0 = time.perf_counter()
+    t0, e0 = time.perf_counter(), time.time()
     p = subprocess.run(args, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     if p.returncode not in (0, 3):
         raise SystemExit(f"the sweep failed ({p.returncode}): {p.stderr[-2000:]}")
-    return wall, json.loads(p.stdout), (r1.ru_utime + r1.ru_stime) - (r0.ru_utime + r0.ru_stime)
+    out = json.loads(p.stdout)
+    out["_epoch"] = (e0, e0 + wall)  # (the command's start and end, wall clock: against the journal's stamps)
+    return wall, out, (r1.ru_utime + r1.ru_stime) - (r0.ru_utime + r0.ru_stime)
 
 
 def main() -> None:
@@ -141,10 +143,13 @@ def main() -> None:
         print(f"  whole command               {wall:7.2f} s   -> {100 * ideal / wall:5.1f} % of the ideal")
         print(f"  steady state                {steady:7.2f} points/s against {n / loop:.2f} ideal -> "
               f"{100 * steady * loop / n:5.1f} %")
-        print(f"  outside the steady state    {wall - (st[-1] - st[0]):7.2f} s   (start-up to the first result, "
-              "and the end)")
+        e0, e1 = summary["_epoch"]
+        print(f"  outside the steady state    {wall - (st[-1] - st[0]):7.2f} s   (command start to the first result "
+              f"{st[0] - e0:.2f} s, the last result to the command's exit {e1 - st[-1]:.2f} s)")
+        in_points = sum(r["cpu_s"] for r in rows)
         print(f"  CPU per point               {1e3 * cpu / N:7.1f} ms all processes (workers: {1e3 * cpu_w:.1f} ms "
-              f"in run_point, of which the loop {1e3 * loop_w:.1f} ms)")
+              f"in run_point, of which the loop {1e3 * loop_w:.1f} ms; outside run_point, the parent and the "
+              f"workers' start: {cpu - in_points:.2f} s in all)")
         disk_whole = du(runs) / N
         print(f"  disk per point              {disk_whole / 1e3:7.1f} kB (keep none, the default)")
 

@@ -217,3 +217,29 @@ def test_parquet_table_keeps_the_types(tmp_path):
 
     schema = pq.read_schema(tmp_path / "table.parquet")
     assert schema.field("k3").metadata == {b"unit": b"1/s"} and pa.types.is_float64(schema.field("rms").type)
+
+
+def test_parquet_from_the_jsonl_equals_parquet_from_the_values(tmp_path):
+    """The table's rows read by pyarrow's JSON reader give the table made from the Python values,
+    bit for bit in every float; a row the reader cannot take typed falls back to the values."""
+    pa = pytest.importorskip("pyarrow")
+    import io
+
+    import pyarrow.parquet as pq
+
+    from hydrocli.sweep import table as _table
+
+    rng = np.random.default_rng(5)
+    floats = [float(x) for x in rng.standard_normal(50) * 10.0 ** rng.integers(-200, 200, 50)] + [0.1, 5e-324]
+    types = {"point": "string", "x": "float", "n": "integer", "ok": "boolean", "label": "string"}
+    rows = [{"point": f"p{i}", "x": v, "n": i, "ok": i % 2 == 0, "label": None if i % 3 else "a"}
+            for i, v in enumerate(floats)]
+    t = _table.Table("p", list(types), {"x": "m"}, types, rows)
+    jsonl = "".join(json.dumps(r) + "\n" for r in rows).encode()
+    a = pq.read_table(io.BytesIO(_table.parquet_bytes(t, jsonl)))
+    b = pq.read_table(io.BytesIO(_table.parquet_bytes(t)))
+    assert a.equals(b, check_metadata=True) and a.schema.field("x").metadata == {b"unit": b"m"}
+    assert np.array_equal(a.column("x").to_numpy().view(np.int64), np.array(floats).view(np.int64))
+    odd = _table.Table("p", ["label"], {}, {"label": "string"}, [{"label": 5}])  # a number in a string column
+    got = pq.read_table(io.BytesIO(_table.parquet_bytes(odd, b'{"label": 5}\n')))
+    assert got.column("label").to_pylist() == ["5"]

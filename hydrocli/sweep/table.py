@@ -179,13 +179,14 @@ def write(sd: SweepDir, t: Table) -> None:
     for r in t.rows:
         w.writerow(["" if r[c] is None else (repr(r[c]) if isinstance(r[c], float) else r[c]) for c in t.columns])
     atomic_write(sd.path / "table.csv", buf.getvalue())
-    atomic_write(sd.path / "table.jsonl", "".join(json.dumps(r, allow_nan=False) + "\n" for r in t.rows))
+    jsonl = "".join(json.dumps(r, allow_nan=False) + "\n" for r in t.rows)
+    atomic_write(sd.path / "table.jsonl", jsonl)
     schema = {"sweep": t.name,
               "load": "pandas.read_json('table.jsonl', lines=True, precise_float=True, dtype=schema['dtype'])",
               "dtype": {c: "float64" for c in t.columns if t.types[c] == "float"},
               "columns": [{"name": c, "type": t.types[c], "unit": t.units.get(c, "")} for c in t.columns]}
     atomic_write(sd.path / "table.schema.json", json.dumps(schema, indent=1))
-    data = parquet_bytes(t)
+    data = parquet_bytes(t, jsonl.encode())
     if data is not None:
         atomic_write(sd.path / "table.parquet", data)
 
@@ -193,22 +194,39 @@ def write(sd: SweepDir, t: Table) -> None:
 _ARROW = {"float": "float64", "integer": "int64", "boolean": "bool_", "string": "string"}
 
 
-def parquet_bytes(t: Table) -> bytes | None:
-    """The table as Parquet (pyarrow), or None when pyarrow is not installed."""
+def parquet_bytes(t: Table, jsonl: bytes | None = None) -> bytes | None:
+    """The table as Parquet (pyarrow), or None when pyarrow is not installed.
+
+    ``jsonl``, the table's rows as table.jsonl holds them, is read by pyarrow's own JSON
+    reader against the schema (no Python object per cell, and pandas is not imported: a
+    ``pyarrow.array`` of Python values imports it, 0.2 s); a row it cannot take as typed
+    (a string column holding a number) makes the table from the rows' values instead."""
     try:
         import pyarrow as pa
         import pyarrow.parquet as pq
     except ImportError:
         return None
-    fields, arrays = [], []
-    for c in t.columns:
-        ty = getattr(pa, _ARROW[t.types[c]])()
-        vals = [r.get(c) for r in t.rows]
-        if t.types[c] == "string":
-            vals = [None if v is None else str(v) for v in vals]
-        fields.append(pa.field(c, ty, metadata={"unit": t.units.get(c, "")}))
-        arrays.append(pa.array(vals, type=ty))
-    table = pa.Table.from_arrays(arrays, schema=pa.schema(fields, metadata={"sweep": t.name}))
+    fields = [pa.field(c, getattr(pa, _ARROW[t.types[c]])(), metadata={"unit": t.units.get(c, "")})
+              for c in t.columns]
+    schema = pa.schema(fields, metadata={"sweep": t.name})
+    table = None
+    if jsonl and t.rows:
+        import pyarrow.json as pj
+
+        try:
+            read = pj.read_json(pa.py_buffer(jsonl), parse_options=pj.ParseOptions(
+                explicit_schema=schema, unexpected_field_behavior="ignore"))
+            table = read.select(schema.names).cast(schema)
+        except (pa.ArrowInvalid, pa.ArrowNotImplementedError, KeyError):
+            table = None
+    if table is None:
+        arrays = []
+        for c, f in zip(t.columns, fields):
+            vals = [r.get(c) for r in t.rows]
+            if t.types[c] == "string":
+                vals = [None if v is None else str(v) for v in vals]
+            arrays.append(pa.array(vals, type=f.type))
+        table = pa.Table.from_arrays(arrays, schema=schema)
     sink = pa.BufferOutputStream()
     pq.write_table(table, sink)
     return sink.getvalue().to_pybytes()
