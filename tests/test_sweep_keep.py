@@ -55,6 +55,29 @@ def test_a_deferred_run_is_the_file_it_would_have_been_or_no_file(tmp_path):
     assert dropped.metrics == plain.metrics and dropped.verdict == plain.verdict
 
 
+def test_a_kept_run_whose_id_another_process_took_takes_the_next(tmp_path, monkeypatch):
+    """Two sweep workers that keep a run in the same millisecond stage the same run id; the one
+    whose publish finds the id taken stores under the next free id (in the runs folder)."""
+    from hydrocli.storage import folders
+
+    cfg = load_config(CH4, ["duration=0.2"])
+    real = folders.publish
+    raced = []
+
+    def publish(staging, run_id):
+        if not raced:  # the other worker publishes this id first
+            raced.append(run_id)
+            (staging.parent / run_id).mkdir()
+            (staging.parent / run_id / "other").write_text("x")
+        return real(staging, run_id)
+
+    monkeypatch.setattr(folders, "publish", publish)
+    out = runner.execute(cfg, tmp_path, keep=lambda attrs: True)
+    assert out.stored and not out.stored_instead and out.path.parent.parent == tmp_path
+    assert out.run_id != raced[0] and (tmp_path / raced[0] / "other").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".new")]
+
+
 def test_the_policy_keeps_what_was_not_stable():
     keep = policy.keeps_whole("none")
     assert not keep({"status": "complete", "verdict": "stable"})

@@ -52,6 +52,7 @@ class DeferredWriter:
         self.stored_instead = ""       # '' or why the runs folder could not take the kept run
         self._started: dict = {}
         self._open = True
+        self._lost_race = False
         self.dir: Path | None = None
         self.path: Path | None = None
 
@@ -112,6 +113,19 @@ class DeferredWriter:
         return path
 
     def _store(self, root: Path, attrs: dict, metrics: dict, status: str, reason: str) -> Path:
+        """Write and publish the run file; another process that took the same run id in the same
+        millisecond (a sweep's other workers) makes it take the next free one, as ``RunWriter``'s
+        callers do."""
+        for _ in range(100):
+            try:
+                return self._store_as(root, attrs, metrics, status, reason)
+            except folders.StoreUnwritable:
+                if not self._lost_race:
+                    raise
+        raise StoreError(f"{root}: no free run id for {self.name!r} after 100 tries")
+
+    def _store_as(self, root: Path, attrs: dict, metrics: dict, status: str, reason: str) -> Path:
+        self._lost_race = False
         run_id, staging = folders.stage(root, self.name)
         start = self._start(run_id)
         writer = None
@@ -122,7 +136,11 @@ class DeferredWriter:
                                compress=False, durable=False, keep=max(self.keep, self.rows, 1), lazy=True)
             writer._kept = [self._whole()]  # (the rows as the lazy writer keeps a short simulation's)
             writer.rows = self.rows
-            writer.moved(folders.publish(staging, run_id))
+            try:
+                writer.moved(folders.publish(staging, run_id))
+            except folders.StoreUnwritable:
+                self._lost_race = (root / run_id).exists()  # the id was taken between stage and publish
+                raise
             path = writer.finish({**attrs, **start}, metrics, lambda: (status, reason))
         except BaseException:
             if writer is not None and writer.owned:
