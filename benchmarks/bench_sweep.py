@@ -1,7 +1,8 @@
 """Sweeps at scale against the ideal measured in the same run; prints its figures.
 
     python benchmarks/bench_sweep.py [--points 1000] [--workers 2] [--config configs/...yaml]
-                                     [--skip-scaling] [--scaling-points 200]
+                                     [--skip-scaling | --only-scaling] [--scaling-points 200]
+                                     [--rounds 1]
 
 1. The ideal: the pure loop (engine.run_loop in memory, no storing, no metrics) of sample
    points on every core at once, CPU time per point; ideal wall time = points x that / cores.
@@ -116,6 +117,8 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=40, help="points whose pure loop gives the ideal")
     ap.add_argument("--scaling-points", type=int, default=200)
     ap.add_argument("--skip-scaling", action="store_true")
+    ap.add_argument("--only-scaling", action="store_true")
+    ap.add_argument("--rounds", type=int, default=1, help="whole commands, each between two ideals")
     args = ap.parse_args()
     os.environ.update(PIN)
     sys.path.insert(0, str(ROOT))
@@ -123,12 +126,21 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="bench_sweep_"))
     print(f"{os.cpu_count()} cores; {load()}")
     try:
-        # 1 + 2: the ideal, the whole command, the ideal again (its median: the machine drifts)
-        loop_a = pure_loop(args.config, n, args.samples)
-        runs = tmp / "whole"
-        wall, summary, cpu = command(args.config, N, n, runs, "whole")
-        loop_b = pure_loop(args.config, n, args.samples)
-        loop = statistics.median([loop_a, loop_b])
+        if args.only_scaling:
+            scaling(args, tmp)
+            return
+        # 1 + 2: the ideal, the whole command, the ideal again (its median: the machine drifts);
+        # --rounds R repeats the pair on fresh runs folders (the last one is reported in full)
+        for rnd in range(args.rounds):
+            loop_a = pure_loop(args.config, n, args.samples)
+            runs = tmp / f"whole{rnd}"
+            l0 = load()
+            wall, summary, cpu = command(args.config, N, n, runs, "whole")
+            loop_b = pure_loop(args.config, n, args.samples)
+            loop = statistics.median([loop_a, loop_b])
+            if args.rounds > 1:
+                print(f"  round {rnd + 1}: whole command {wall:6.2f} s against the ideal {N * loop / n:5.2f} s "
+                      f"({1e3 * loop:.1f} ms loop): {100 * N * loop / n / wall:5.1f} %; {l0}")
         ideal = N * loop / n
         st = stamps(runs / "sweeps" / "whole" / "journal.jsonl")
         steady = (len(st) - 1) / (st[-1] - st[0])
@@ -150,6 +162,8 @@ def main() -> None:
         print(f"  CPU per point               {1e3 * cpu / N:7.1f} ms all processes (workers: {1e3 * cpu_w:.1f} ms "
               f"in run_point, of which the loop {1e3 * loop_w:.1f} ms; outside run_point, the parent and the "
               f"workers' start: {cpu - in_points:.2f} s in all)")
+        print(f"  CPU share of the loop       {100 * N * loop_w / cpu:7.1f} %   (the points' loops over all CPU of the "
+              f"command: the share of the ideal it would reach with the cores to itself)")
         disk_whole = du(runs) / N
         print(f"  disk per point              {disk_whole / 1e3:7.1f} kB (keep none, the default)")
 
