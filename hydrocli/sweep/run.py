@@ -168,8 +168,6 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
             return r.get("class") in NO_RESULT and retry_failed
 
         points = [p for p in doc["points"] if needs_run(p["key"])]
-        if points:
-            _prestart(executor, spec, root)
         made = spec.points_of(points) if reused else None  # (None: a stored key differs; build them all)
         by_key = made if made is not None else {p.key: p for p in spec.build()}
         todo = []
@@ -181,6 +179,8 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
                 cfg, text = pt.cfg, pt.text
             todo.append(Task(p["key"], cfg, {"sweep": spec.name, "sweep_point": p["key"],
                                              "overrides": _json(p["overrides"])}, text, keep))
+        if todo:  # (a resume: its workers load the kernels while the tables are made)
+            _prestart(executor, spec, root, todo[0].cfg)
         res = SweepResult(spec.name, sd.path, _table.build(sd, doc, rows), skipped=len(want) - len(todo),
                           adopted=adopted, stored=len(stored["points"]))
         done_now = [0]
@@ -191,14 +191,15 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
 
         every = [table_every]
 
-        def refresh(force: bool = False) -> None:
+        def refresh(force: bool = False, built: bool = False) -> None:
             if force or time.perf_counter() - last[0] >= every[0]:
                 c0 = time.perf_counter()
                 sd.sync()  # (the rows appended since the last refresh, durable)
                 if entries:
                     storage.record_many(root, entries)
                     entries.clear()
-                res.table = _table.build(sd, doc, rows)
+                if not built:
+                    res.table = _table.build(sd, doc, rows)
                 _table.write(sd, res.table if stored is doc else _table.build(sd, stored, rows))
                 last[0] = time.perf_counter()
                 # a large table is rewritten less often: its rewrites stay a small share of the parent
@@ -218,7 +219,12 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
             if on_progress:
                 on_progress(done_now[0], len(todo), row)
 
-        refresh(force=True)
+        # the tables before the first point: as they will be read until the first result (a resume
+        # whose stored tables already say so, nothing adopted, leaves them as they are)
+        if adopted or not (sd.path / "table.csv").exists() or stored is not doc:
+            refresh(force=True, built=True)
+        else:
+            last[0] = time.perf_counter()
         if on_progress:
             on_progress(0, len(todo), {})
         try:
@@ -239,16 +245,17 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         lock.close()
 
 
-def _prestart(executor, spec: SweepSpec, root: Path) -> None:
-    """Start the executor's workers now (if it can), warmed up on the base config with the fixed
-    overrides, so their start-up overlaps the preparation of the points."""
+def _prestart(executor, spec: SweepSpec, root: Path, warm=None) -> None:
+    """Start the executor's workers now (if it can), warmed up on ``warm`` (default: the base
+    config with the fixed overrides), so their start-up overlaps the preparation of the points."""
     start = getattr(executor, "start", None)
-    if start is None:
+    if start is None or getattr(executor, "_started", None) is not None:
         return
-    try:
-        warm = spec._base().load(list(spec.fixed))
-    except Exception:  # (the points will say what is wrong; the workers warm up on their first point)
-        warm = None
+    if warm is None:
+        try:
+            warm = spec._base().load(list(spec.fixed))
+        except Exception:  # (the points will say what is wrong; the workers warm up on their first point)
+            warm = None
     start(root, warm)
 
 
