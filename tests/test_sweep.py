@@ -484,3 +484,20 @@ def test_the_presentation_files_the_model_version_leaves_out_exist():
                          for s in keys.PRESENTATION)]
     assert "model/plants/detailed.py" in hashed and "run/engine.py" in hashed
     assert not [h for h in hashed if h.startswith(("cli/", "sweep/"))]
+
+
+def test_workers_started_early_are_stopped_when_the_points_are_refused(runs_dir):
+    """A new sweep starts its local pool's workers (loading the kernels) while it validates the
+    points; a point that does not validate stops them again: no worker outlives the refusal."""
+    import multiprocessing as mp
+
+    from hydrocli.sweep.executors import LocalPool
+    from hydrocli.sweep.run import run_sweep
+
+    pool = LocalPool(2)
+    spec = sspec.from_cli(REDUCED_OPEN_LOOP, ["duration=0.2,-1", "metrics.settle_time=0"], name="refused")
+    with pytest.raises(ConfigError, match="duration"):
+        run_sweep(spec, runs_dir, pool)
+    assert pool._started is None and mp.active_children() == []
+    ok = sspec.from_cli(REDUCED_OPEN_LOOP, ["duration=0.2,0.3", "metrics.settle_time=0"], name="fine")
+    assert run_sweep(ok, runs_dir, pool).counts == {"stable": 2} and mp.active_children() == []
