@@ -6,7 +6,9 @@ parent through ``on_result(key, row)``, and only the parent writes the journal a
 
 ``LocalPool``: one worker process per core (forked on Linux from the parent, which has
 numba and the package imported; spawned elsewhere), each loading the kernels once (a
-three-tick warm-up per kind of experiment) and then running many points.  Points go out
+three-tick warm-up per kind of experiment) and then running many points.  ``start(root,
+warm)`` starts them before ``run`` (a sweep does so while it validates its points), each
+warming up on the config ``warm``; ``close`` stops them if ``run`` never comes.  Points go out
 in bundles of about ``bundle_s`` seconds of work (estimated from the points finished so
 far), one bundle queued ahead of the running point, so a pipe round trip is paid per
 bundle, not per short point, and a worker never waits for the parent.  The parent
