@@ -3,7 +3,8 @@
 ``run_sweep(spec, root, executor)``:
 
 1. builds and validates every point (SweepSpec.build: the base config read once, each
-   point's overrides applied to a copy) before anything runs; when the sweep is stored with
+   point's overrides applied to a copy) before any point runs (a new sweep's local workers
+   start meanwhile and load the kernels; a resume's, once it knows what is left); when the sweep is stored with
    the same inputs (``SweepSpec.inputs_key``: the base config's mapping, the overrides, the
    axes and points, the model version), its stored points and keys are taken as they are,
    and only the points left to run are validated (each one's key checked against the
