@@ -95,6 +95,9 @@ def _signals(path: str) -> dict[str, bytes]:
         return {k: ds[()].tobytes() for k, ds in f["signals"].items()}
 
 
+N = 24  # the points of the resume test's sweep
+
+
 @pytest.mark.parametrize("keep", ["all", "preview", "none"])
 def test_resume_after_sigkill_and_ctrl_c_is_exact(tmp_path, keep):
     sweep = tmp_path / "resume.yaml"
@@ -104,15 +107,16 @@ keep: {keep}
 set: [duration=2, metrics.settle_time=0, sensors.enabled=true, sensors.position.noise=0.01]
 grid:
   reference.amplitude: [0.5, 1.0, 1.5]
-  seed: [1, 2, 3, 4]
+  seed: [1, 2, 3, 4, 5, 6, 7, 8]
 """)
     ref, cut = tmp_path / "ref", tmp_path / "cut"
     assert api.sweep(sweep, runs_dir=ref, workers=2).exit_code == 0  # uninterrupted
     journal = cut / "sweeps" / "resume" / "journal.jsonl"
     rng = np.random.default_rng(7)
     kills = 0
-    for sig in (signal.SIGKILL, signal.SIGKILL, signal.SIGINT):  # kills at random points, a Ctrl-C
-        target = _rows(journal) + int(rng.integers(1, 4))
+    for left, sig in enumerate((signal.SIGKILL, signal.SIGKILL, signal.SIGINT)):  # kills at random points, a Ctrl-C
+        # (a point takes milliseconds: rows land between the look and the kill; room is left for them)
+        target = min(_rows(journal) + int(rng.integers(1, 4)), N - 4 * (3 - left))
         p = _start(sweep, cut)
         while p.poll() is None and _rows(journal) < target:
             time.sleep(0.01)
@@ -121,13 +125,13 @@ grid:
             kills += 1
             code = p.wait(60)
             assert code == (-9 if sig == signal.SIGKILL else 130), p.stderr.read()
-    assert kills == 3 and _rows(journal) < 12  # the sweep really was cut short
+    assert kills == 3 and _rows(journal) < N  # the sweep really was cut short
     p = _start(sweep, cut)
     assert p.wait(120) == 0, p.stderr.read()
     summary = json.loads(p.stdout.read())
-    assert summary["points"] == 12 and summary["failed"] == 0
+    assert summary["points"] == N and summary["failed"] == 0
     a, b = _stable_table(ref, "resume"), _stable_table(cut, "resume")
-    assert a == b and len({r["point"] for r in b}) == 12 and all(r["signals_hash"] for r in b)
+    assert a == b and len({r["point"] for r in b}) == N and all(r["signals_hash"] for r in b)
     if keep != "all":  # the rows are the record of a stable point (no run file), and the previews match
         assert all(r["kept"] == (keep if r["verdict"] == "stable" else "run") for r in b)
         assert len(list(cut.glob("*/run.h5"))) == sum(r["verdict"] != "stable" for r in b)
@@ -148,7 +152,7 @@ grid:
         with storage.open_read(f) as h:  # a point killed mid-run left a crashed (SWMR) file
             if h.attrs["status"] == "complete":
                 files.setdefault(h.attrs["sweep_point"], []).append(str(f))
-    assert len(files) == 12 and all(len(v) == 1 for v in files.values())
+    assert len(files) == N and all(len(v) == 1 for v in files.values())
     ref_rows = {json.loads(line)["point"]: json.loads(line)["path"]
                 for line in (ref / "sweeps" / "resume" / "table.jsonl").read_text().splitlines()}
     for key, (path,) in files.items():
