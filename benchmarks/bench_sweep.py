@@ -14,8 +14,8 @@
 3. Disk per point for each keep policy (none, preview, all) on a small sweep of the same
    points, stable ones; none is also given from the whole command's sweep.
 4. Resume: the whole command's sweep with its last 10 % of rows lost (as after a kill),
-   beside 500 unrelated runs in the runs folder; the resume's wall time against the time
-   of the points it had left at the steady rate.
+   beside 500 unrelated runs in the runs folder (hard links to one run file); the resume's
+   wall time against the time of the points it had left at the steady rate.
 5. Regeneration: random points of the sweep run again (``sweep regenerate``): equal checksums.
 6. Scaling: points per second on 1 and 2 local workers and on a Dask LocalCluster of 4 and 8
    single-threaded worker processes (BLAS and numba threads pinned to one), the overhead per
@@ -183,10 +183,11 @@ def main() -> None:
         from hydrocli.run import runner
 
         one = runner.execute(load_config(args.config, ["duration=1"]), runs)
-        for i in range(500):
+        for i in range(500):  # (hard links: 1.5 GB of copies would still be written back during the resume)
             d = runs / f"20200101T0000{i:04d}Z_unrelated"
             d.mkdir()
-            shutil.copy(one.path, d / "run.h5")
+            os.link(one.path, d / "run.h5")
+        os.sync()
         wall_r, s, _ = command(args.config, N, n, runs, "whole")
         left = lost / steady
         print(f"\nresume: {N} points with {lost} left, beside {len(list(runs.iterdir())) - 1} other runs; {load()}")
