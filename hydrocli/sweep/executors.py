@@ -240,9 +240,14 @@ class LocalPool:
             self._started = None
 
     def run(self, tasks: list[Task], root: Path, on_result: Callable[[str, dict], None],
-            on_start: Callable[[str], None] | None = None) -> None:
+            on_start: Callable[[str], None] | None = None, on_running: Callable[[], None] | None = None) -> None:
+        """Run ``tasks``, reporting each result to ``on_result``; ``on_running()`` is called
+        once, when the first points have gone out (or the workers are still loading the
+        kernels), for work of the caller's that need not delay them."""
         if not tasks:
             self.close()
+            if on_running is not None:
+                on_running()
             return
         ctx = mp.get_context(START_METHOD)
         pending = deque(tasks)
@@ -315,6 +320,9 @@ class LocalPool:
                 for w in workers:  # one bundle queued ahead of the running point hides the round trip
                     if w is not None and w.ready and len(w.bundle) <= (1 if w.current else 0) and pending:
                         send(w)
+                if on_running is not None:
+                    on_running, call = None, on_running
+                    call()
                 live = [w for w in workers if w is not None]
                 if not live:
                     break
@@ -400,8 +408,10 @@ class DaskExecutor:
         self.startup_s = 0.0
 
     def run(self, tasks: list[Task], root: Path, on_result: Callable[[str, dict], None],
-            on_start: Callable[[str], None] | None = None) -> None:
+            on_start: Callable[[str], None] | None = None, on_running: Callable[[], None] | None = None) -> None:
         if not tasks:
+            if on_running is not None:
+                on_running()
             return
         try:
             from distributed import Client, LocalCluster, as_completed
@@ -421,6 +431,8 @@ class DaskExecutor:
             futs = client.map(dask_point, tasks, root=str(root), pure=False,
                               key=[f"hydroservo-point-{t.key[:16]}-{i}" for i, t in enumerate(tasks)])
             by_key = {f.key: t.key for f, t in zip(futs, tasks)}
+            if on_running is not None:
+                on_running()
             try:
                 for fut in as_completed(futs):
                     key = by_key[fut.key]

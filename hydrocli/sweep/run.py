@@ -220,16 +220,19 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
             if on_progress:
                 on_progress(done_now[0], len(todo), row)
 
-        # the tables before the first point: as they will be read until the first result (a resume
-        # whose stored tables already say so, nothing adopted, leaves them as they are)
-        if adopted or not (sd.path / "table.csv").exists() or stored is not doc:
-            refresh(force=True, built=True)
-        else:
-            last[0] = time.perf_counter()
+        # the tables as they stand before the first result, written once the first points have
+        # gone out (a resume whose stored tables already say so, nothing adopted, leaves them)
+        first_tables = adopted or not (sd.path / "table.csv").exists() or stored is not doc
+        last[0] = time.perf_counter()
+
+        def on_running() -> None:
+            if first_tables and not done_now[0]:
+                refresh(force=True, built=True)
+
         if on_progress:
             on_progress(0, len(todo), {})
         try:
-            executor.run(todo, root, on_result)
+            executor.run(todo, root, on_result, on_running=on_running)
         except KeyboardInterrupt:
             res.interrupted = True
         finally:
