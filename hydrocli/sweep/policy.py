@@ -2,7 +2,8 @@
 
 Policies (``hydroservo sweep --keep``, a sweep file's ``keep:``):
 
-    none      the point's row only (its metrics, verdict, checksum): about 1-2 kB a point
+    none      the point's row only (its metrics, verdict, checksum), in the journal and each
+              table file: about 6 kB a point on disk (a 10-s rig_ch4 point)
     preview   the row and a decimated preview of every signal (``PREVIEW_SAMPLES`` samples
               each, float32, in ``<sweep>/previews/<point>.npz``): enough to draw a point
     all       the row and the whole run file, as ``hydroservo run`` stores it
