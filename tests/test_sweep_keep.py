@@ -245,7 +245,7 @@ def test_parquet_table_keeps_the_types(tmp_path):
 def test_parquet_from_the_jsonl_equals_parquet_from_the_values(tmp_path):
     """The table's rows read by pyarrow's JSON reader give the table made from the Python values,
     bit for bit in every float; a row the reader cannot take typed falls back to the values."""
-    pa = pytest.importorskip("pyarrow")
+    pytest.importorskip("pyarrow")
     import io
 
     import pyarrow.parquet as pq
