@@ -1,7 +1,8 @@
 """Sweeps at scale against the ideal measured in the same run; prints its figures.
 
     python benchmarks/bench_sweep.py [--points 1000] [--workers 2] [--config configs/...yaml]
-                                     [--skip-scaling] [--scaling-points 200]
+                                     [--skip-scaling | --only-scaling] [--scaling-points 200]
+                                     [--rounds 1]
 
 1. The ideal: the pure loop (engine.run_loop in memory, no storing, no metrics) of sample
    points on every core at once, CPU time per point; ideal wall time = points x that / cores.
@@ -13,8 +14,8 @@
 3. Disk per point for each keep policy (none, preview, all) on a small sweep of the same
    points, stable ones; none is also given from the whole command's sweep.
 4. Resume: the whole command's sweep with its last 10 % of rows lost (as after a kill),
-   beside 500 unrelated runs in the runs folder; the resume's wall time against the time
-   of the points it had left at the steady rate.
+   beside 500 unrelated runs in the runs folder (hard links to one run file); the resume's
+   wall time against the time of the points it had left at the steady rate.
 5. Regeneration: random points of the sweep run again (``sweep regenerate``): equal checksums.
 6. Scaling: points per second on 1 and 2 local workers and on a Dask LocalCluster of 4 and 8
    single-threaded worker processes (BLAS and numba threads pinned to one), the overhead per
@@ -97,13 +98,15 @@ def command(config: Path, points: int, workers: int, runs: Path, name: str, keep
     args = [sys.executable, "-m", "hydrocli", "sweep", str(config), f"seed=range({seed0},{seed0 + points})",
             "-j", str(workers), "--runs-dir", str(runs), "--name", name, "--json"] + (["--keep", keep] if keep else [])
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    t0 = time.perf_counter()
+    t0, e0 = time.perf_counter(), time.time()
     p = subprocess.run(args, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     if p.returncode not in (0, 3):
         raise SystemExit(f"the sweep failed ({p.returncode}): {p.stderr[-2000:]}")
-    return wall, json.loads(p.stdout), (r1.ru_utime + r1.ru_stime) - (r0.ru_utime + r0.ru_stime)
+    out = json.loads(p.stdout)
+    out["_epoch"] = (e0, e0 + wall)  # (the command's start and end, wall clock: against the journal's stamps)
+    return wall, out, (r1.ru_utime + r1.ru_stime) - (r0.ru_utime + r0.ru_stime)
 
 
 def main() -> None:
@@ -114,6 +117,8 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=40, help="points whose pure loop gives the ideal")
     ap.add_argument("--scaling-points", type=int, default=200)
     ap.add_argument("--skip-scaling", action="store_true")
+    ap.add_argument("--only-scaling", action="store_true")
+    ap.add_argument("--rounds", type=int, default=1, help="whole commands, each between two ideals")
     args = ap.parse_args()
     os.environ.update(PIN)
     sys.path.insert(0, str(ROOT))
@@ -121,12 +126,21 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="bench_sweep_"))
     print(f"{os.cpu_count()} cores; {load()}")
     try:
-        # 1 + 2: the ideal, the whole command, the ideal again (its median: the machine drifts)
-        loop_a = pure_loop(args.config, n, args.samples)
-        runs = tmp / "whole"
-        wall, summary, cpu = command(args.config, N, n, runs, "whole")
-        loop_b = pure_loop(args.config, n, args.samples)
-        loop = statistics.median([loop_a, loop_b])
+        if args.only_scaling:
+            scaling(args, tmp)
+            return
+        # 1 + 2: the ideal, the whole command, the ideal again (its median: the machine drifts);
+        # --rounds R repeats the pair on fresh runs folders (the last one is reported in full)
+        for rnd in range(args.rounds):
+            loop_a = pure_loop(args.config, n, args.samples)
+            runs = tmp / f"whole{rnd}"
+            l0 = load()
+            wall, summary, cpu = command(args.config, N, n, runs, "whole")
+            loop_b = pure_loop(args.config, n, args.samples)
+            loop = statistics.median([loop_a, loop_b])
+            if args.rounds > 1:
+                print(f"  round {rnd + 1}: whole command {wall:6.2f} s against the ideal {N * loop / n:5.2f} s "
+                      f"({1e3 * loop:.1f} ms loop): {100 * N * loop / n / wall:5.1f} %; {l0}")
         ideal = N * loop / n
         st = stamps(runs / "sweeps" / "whole" / "journal.jsonl")
         steady = (len(st) - 1) / (st[-1] - st[0])
@@ -141,10 +155,15 @@ def main() -> None:
         print(f"  whole command               {wall:7.2f} s   -> {100 * ideal / wall:5.1f} % of the ideal")
         print(f"  steady state                {steady:7.2f} points/s against {n / loop:.2f} ideal -> "
               f"{100 * steady * loop / n:5.1f} %")
-        print(f"  outside the steady state    {wall - (st[-1] - st[0]):7.2f} s   (start-up to the first result, "
-              "and the end)")
+        e0, e1 = summary["_epoch"]
+        print(f"  outside the steady state    {wall - (st[-1] - st[0]):7.2f} s   (command start to the first result "
+              f"{st[0] - e0:.2f} s, the last result to the command's exit {e1 - st[-1]:.2f} s)")
+        in_points = sum(r["cpu_s"] for r in rows)
         print(f"  CPU per point               {1e3 * cpu / N:7.1f} ms all processes (workers: {1e3 * cpu_w:.1f} ms "
-              f"in run_point, of which the loop {1e3 * loop_w:.1f} ms)")
+              f"in run_point, of which the loop {1e3 * loop_w:.1f} ms; outside run_point, the parent and the "
+              f"workers' start: {cpu - in_points:.2f} s in all)")
+        print(f"  CPU share of the loop       {100 * N * loop_w / cpu:7.1f} %   (the points' loops over all CPU of the "
+              f"command: the share of the ideal it would reach with the cores to itself)")
         disk_whole = du(runs) / N
         print(f"  disk per point              {disk_whole / 1e3:7.1f} kB (keep none, the default)")
 
@@ -164,10 +183,11 @@ def main() -> None:
         from hydrocli.run import runner
 
         one = runner.execute(load_config(args.config, ["duration=1"]), runs)
-        for i in range(500):
+        for i in range(500):  # (hard links: 1.5 GB of copies would still be written back during the resume)
             d = runs / f"20200101T0000{i:04d}Z_unrelated"
             d.mkdir()
-            shutil.copy(one.path, d / "run.h5")
+            os.link(one.path, d / "run.h5")
+        os.sync()
         wall_r, s, _ = command(args.config, N, n, runs, "whole")
         left = lost / steady
         print(f"\nresume: {N} points with {lost} left, beside {len(list(runs.iterdir())) - 1} other runs; {load()}")

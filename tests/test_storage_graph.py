@@ -79,7 +79,7 @@ def _cycle(g: dict[str, set[str]]) -> list[str] | None:
 def test_no_circle_and_nothing_imports_the_face():
     g = graph()
     assert {"names", "folders", "index", "lowlevel", "image", "readers", "entries", "writer", "stream",
-            "repair"} <= set(g)
+            "repair", "deferred"} <= set(g)
     assert _cycle(g) is None, _cycle(g)
     assert not [m for m, deps in g.items() if "__init__" in deps and m != "__init__"]
     assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]  # (the check can fail)

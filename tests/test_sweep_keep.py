@@ -55,6 +55,29 @@ def test_a_deferred_run_is_the_file_it_would_have_been_or_no_file(tmp_path):
     assert dropped.metrics == plain.metrics and dropped.verdict == plain.verdict
 
 
+def test_a_kept_run_whose_id_another_process_took_takes_the_next(tmp_path, monkeypatch):
+    """Two sweep workers that keep a run in the same millisecond stage the same run id; the one
+    whose publish finds the id taken stores under the next free id (in the runs folder)."""
+    from hydrocli.storage import folders
+
+    cfg = load_config(CH4, ["duration=0.2"])
+    real = folders.publish
+    raced = []
+
+    def publish(staging, run_id):
+        if not raced:  # the other worker publishes this id first
+            raced.append(run_id)
+            (staging.parent / run_id).mkdir()
+            (staging.parent / run_id / "other").write_text("x")
+        return real(staging, run_id)
+
+    monkeypatch.setattr(folders, "publish", publish)
+    out = runner.execute(cfg, tmp_path, keep=lambda attrs: True)
+    assert out.stored and not out.stored_instead and out.path.parent.parent == tmp_path
+    assert out.run_id != raced[0] and (tmp_path / raced[0] / "other").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".new")]
+
+
 def test_the_policy_keeps_what_was_not_stable():
     keep = policy.keeps_whole("none")
     assert not keep({"status": "complete", "verdict": "stable"})
@@ -217,3 +240,29 @@ def test_parquet_table_keeps_the_types(tmp_path):
 
     schema = pq.read_schema(tmp_path / "table.parquet")
     assert schema.field("k3").metadata == {b"unit": b"1/s"} and pa.types.is_float64(schema.field("rms").type)
+
+
+def test_parquet_from_the_jsonl_equals_parquet_from_the_values(tmp_path):
+    """The table's rows read by pyarrow's JSON reader give the table made from the Python values,
+    bit for bit in every float; a row the reader cannot take typed falls back to the values."""
+    pytest.importorskip("pyarrow")
+    import io
+
+    import pyarrow.parquet as pq
+
+    from hydrocli.sweep import table as _table
+
+    rng = np.random.default_rng(5)
+    floats = [float(x) for x in rng.standard_normal(50) * 10.0 ** rng.integers(-200, 200, 50)] + [0.1, 5e-324]
+    types = {"point": "string", "x": "float", "n": "integer", "ok": "boolean", "label": "string"}
+    rows = [{"point": f"p{i}", "x": v, "n": i, "ok": i % 2 == 0, "label": None if i % 3 else "a"}
+            for i, v in enumerate(floats)]
+    t = _table.Table("p", list(types), {"x": "m"}, types, rows)
+    jsonl = "".join(json.dumps(r) + "\n" for r in rows).encode()
+    a = pq.read_table(io.BytesIO(_table.parquet_bytes(t, jsonl)))
+    b = pq.read_table(io.BytesIO(_table.parquet_bytes(t)))
+    assert a.equals(b, check_metadata=True) and a.schema.field("x").metadata == {b"unit": b"m"}
+    assert np.array_equal(a.column("x").to_numpy().view(np.int64), np.array(floats).view(np.int64))
+    odd = _table.Table("p", ["label"], {}, {"label": "string"}, [{"label": 5}])  # a number in a string column
+    got = pq.read_table(io.BytesIO(_table.parquet_bytes(odd, b'{"label": 5}\n')))
+    assert got.column("label").to_pylist() == ["5"]

@@ -6,7 +6,9 @@ parent through ``on_result(key, row)``, and only the parent writes the journal a
 
 ``LocalPool``: one worker process per core (forked on Linux from the parent, which has
 numba and the package imported; spawned elsewhere), each loading the kernels once (a
-three-tick warm-up per kind of experiment) and then running many points.  Points go out
+three-tick warm-up per kind of experiment) and then running many points.  ``start(root,
+warm)`` starts them before ``run`` (a sweep does so while it validates its points), each
+warming up on the config ``warm``; ``close`` stops them if ``run`` never comes.  Points go out
 in bundles of about ``bundle_s`` seconds of work (estimated from the points finished so
 far), one bundle queued ahead of the running point, so a pipe round trip is paid per
 bundle, not per short point, and a worker never waits for the parent.  The parent
@@ -181,6 +183,9 @@ def _serve(conn, root: str) -> None:
             return
         if bundle is None:
             return
+        if isinstance(bundle, tuple):  # ("warm", cfg): load the kernels before the first point comes
+            warm_up(bundle[1], seen)
+            continue
         for task in bundle:
             warm_up(task.cfg, seen)
             conn.send(("start", task.key))
@@ -189,11 +194,13 @@ def _serve(conn, root: str) -> None:
 
 
 class _Worker:
-    def __init__(self, ctx, root: str, initializer):
+    def __init__(self, ctx, root: str, initializer, warm=None):
         self.conn, child = ctx.Pipe()
         self.proc = ctx.Process(target=_worker_main, args=(child, root, initializer), daemon=True)
         self.proc.start()
         child.close()
+        if warm is not None:  # (a small message: the pipe's buffer takes it before the worker reads)
+            self.conn.send(("warm", warm))
         self.ready = False
         self.bundle: deque[Task] = deque()   # sent, not yet reported done
         self.current: str | None = None
@@ -216,16 +223,45 @@ class LocalPool:
         self.bundle_s = bundle_s
         self.initializer = initializer
         self.startup_s = 0.0
+        self._started: tuple | None = None  # (root, workers, t0) of ``start``
+
+    def start(self, root: Path, warm=None) -> None:
+        """Start the workers now, each loading the kernels of ``warm`` (a config), while the
+        caller prepares the points; ``run`` then uses them (``close`` if it is not called)."""
+        if self._started is None:
+            ctx = mp.get_context(START_METHOD)
+            t0 = time.perf_counter()
+            self._started = (str(root), [_Worker(ctx, str(root), self.initializer, warm) for _ in range(self.n)], t0)
+
+    def close(self) -> None:
+        """Stop workers that ``start`` started and ``run`` did not use."""
+        if self._started is not None:
+            _stop(self._started[1])
+            self._started = None
 
     def run(self, tasks: list[Task], root: Path, on_result: Callable[[str, dict], None],
-            on_start: Callable[[str], None] | None = None) -> None:
+            on_start: Callable[[str], None] | None = None, on_running: Callable[[], None] | None = None) -> None:
+        """Run ``tasks``, reporting each result to ``on_result``; ``on_running()`` is called
+        once, when the first points have gone out (or the workers are still loading the
+        kernels), for work of the caller's that need not delay them."""
         if not tasks:
+            self.close()
+            if on_running is not None:
+                on_running()
             return
         ctx = mp.get_context(START_METHOD)
         pending = deque(tasks)
         n = min(self.n, len(tasks))
-        t0 = time.perf_counter()
-        workers = [_Worker(ctx, str(root), self.initializer) for _ in range(n)]
+        started, self._started = self._started, None
+        if started is not None and started[0] == str(root):
+            workers, t0 = started[1], started[2]
+            _stop(workers[n:])
+            workers = workers[:n]
+        else:
+            if started is not None:
+                _stop(started[1])
+            t0 = time.perf_counter()
+            workers = [_Worker(ctx, str(root), self.initializer) for _ in range(n)]
         per_point: list[float] = []
 
         def send(w: _Worker) -> None:
@@ -284,6 +320,9 @@ class LocalPool:
                 for w in workers:  # one bundle queued ahead of the running point hides the round trip
                     if w is not None and w.ready and len(w.bundle) <= (1 if w.current else 0) and pending:
                         send(w)
+                if on_running is not None:
+                    on_running, call = None, on_running
+                    call()
                 live = [w for w in workers if w is not None]
                 if not live:
                     break
@@ -311,18 +350,7 @@ class LocalPool:
             self._interrupt([w for w in workers if w is not None], handle, on_result)
             raise
         finally:
-            for w in workers:
-                if w is None:
-                    continue
-                if w.proc.is_alive():
-                    try:
-                        w.conn.send(None)
-                    except (OSError, BrokenPipeError):
-                        pass
-                w.proc.join(2)
-                if w.proc.is_alive():
-                    w.proc.kill()
-                    w.proc.join(2)
+            _stop(workers)
 
     def _interrupt(self, workers: list[_Worker], handle, on_result) -> None:
         """Ctrl-C: SIGTERM the busy workers, keep their interrupted runs, mark the rest."""
@@ -350,6 +378,22 @@ class LocalPool:
                 w.proc.kill()
 
 
+def _stop(workers: list) -> None:
+    """Tell each worker to exit (after its current point), then wait for it (kill after 2 s)."""
+    live = [w for w in workers if w is not None]
+    for w in live:
+        if w.proc.is_alive():
+            try:
+                w.conn.send(None)
+            except (OSError, BrokenPipeError):
+                pass
+    for w in live:
+        w.proc.join(2)
+        if w.proc.is_alive():
+            w.proc.kill()
+            w.proc.join(2)
+
+
 # ---------------------------------------------------------------- dask
 
 
@@ -364,8 +408,10 @@ class DaskExecutor:
         self.startup_s = 0.0
 
     def run(self, tasks: list[Task], root: Path, on_result: Callable[[str, dict], None],
-            on_start: Callable[[str], None] | None = None) -> None:
+            on_start: Callable[[str], None] | None = None, on_running: Callable[[], None] | None = None) -> None:
         if not tasks:
+            if on_running is not None:
+                on_running()
             return
         try:
             from distributed import Client, LocalCluster, as_completed
@@ -385,6 +431,8 @@ class DaskExecutor:
             futs = client.map(dask_point, tasks, root=str(root), pure=False,
                               key=[f"hydroservo-point-{t.key[:16]}-{i}" for i, t in enumerate(tasks)])
             by_key = {f.key: t.key for f, t in zip(futs, tasks)}
+            if on_running is not None:
+                on_running()
             try:
                 for fut in as_completed(futs):
                     key = by_key[fut.key]

@@ -3,7 +3,8 @@
 ``run_sweep(spec, root, executor)``:
 
 1. builds and validates every point (SweepSpec.build: the base config read once, each
-   point's overrides applied to a copy) before anything runs; when the sweep is stored with
+   point's overrides applied to a copy) before any point runs (a new sweep's local workers
+   start meanwhile and load the kernels; a resume's, once it knows what is left); when the sweep is stored with
    the same inputs (``SweepSpec.inputs_key``: the base config's mapping, the overrides, the
    axes and points, the model version), its stored points and keys are taken as they are,
    and only the points left to run are validated (each one's key checked against the
@@ -20,7 +21,7 @@
    timed out or killed their worker;
 4. appends each result to the journal as it arrives (written through; fsynced with each
    rewrite of the tables), writes its preview (``keep="preview"``), and at most every
-   ``table_every`` seconds (or 25 times as long as the last rewrite took, for a large
+   ``table_every`` seconds (or 50 times as long as the last rewrite took, for a large
    table) and at the end (also after Ctrl-C) rewrites the tables and puts the kept run
    files into the runs index (one write of it for all of them).
 
@@ -120,6 +121,8 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
     lock = sd.lock()
     try:
         old = sd.read_spec()
+        if old is None:  # a new sweep runs every point: its workers load the kernels while it prepares them
+            _prestart(executor, spec, root)
         inputs = spec.inputs_key()
         reused = old is not None and inputs is not None and old.get("inputs") == inputs
         # the same definition as stored (its inputs and the model version): its points and keys as stored,
@@ -177,6 +180,8 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
                 cfg, text = pt.cfg, pt.text
             todo.append(Task(p["key"], cfg, {"sweep": spec.name, "sweep_point": p["key"],
                                              "overrides": _json(p["overrides"])}, text, keep))
+        if todo:  # (a resume: its workers load the kernels while the tables are made)
+            _prestart(executor, spec, root, todo[0].cfg)
         res = SweepResult(spec.name, sd.path, _table.build(sd, doc, rows), skipped=len(want) - len(todo),
                           adopted=adopted, stored=len(stored["points"]))
         done_now = [0]
@@ -187,18 +192,19 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
 
         every = [table_every]
 
-        def refresh(force: bool = False) -> None:
+        def refresh(force: bool = False, built: bool = False) -> None:
             if force or time.perf_counter() - last[0] >= every[0]:
                 c0 = time.perf_counter()
                 sd.sync()  # (the rows appended since the last refresh, durable)
                 if entries:
                     storage.record_many(root, entries)
                     entries.clear()
-                res.table = _table.build(sd, doc, rows)
+                if not built:
+                    res.table = _table.build(sd, doc, rows)
                 _table.write(sd, res.table if stored is doc else _table.build(sd, stored, rows))
                 last[0] = time.perf_counter()
                 # a large table is rewritten less often: its rewrites stay a small share of the parent
-                every[0] = max(table_every, 25 * (last[0] - c0))
+                every[0] = max(table_every, 50 * (last[0] - c0))
 
         def on_result(key: str, row: dict) -> None:
             row = {**row, "finished": _now_ms()}
@@ -214,11 +220,19 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
             if on_progress:
                 on_progress(done_now[0], len(todo), row)
 
-        refresh(force=True)
+        # the tables as they stand before the first result, written once the first points have
+        # gone out (a resume whose stored tables already say so, nothing adopted, leaves them)
+        first_tables = adopted or not (sd.path / "table.csv").exists() or stored is not doc
+        last[0] = time.perf_counter()
+
+        def on_running() -> None:
+            if first_tables and not done_now[0]:
+                refresh(force=True, built=True)
+
         if on_progress:
             on_progress(0, len(todo), {})
         try:
-            executor.run(todo, root, on_result)
+            executor.run(todo, root, on_result, on_running=on_running)
         except KeyboardInterrupt:
             res.interrupted = True
         finally:
@@ -229,7 +243,24 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         res.counts = res.table.counts()
         return res
     finally:
+        close = getattr(executor, "close", None)
+        if close is not None:  # (workers started early whose points never came: a refusal, an error)
+            close()
         lock.close()
+
+
+def _prestart(executor, spec: SweepSpec, root: Path, warm=None) -> None:
+    """Start the executor's workers now (if it can), warmed up on ``warm`` (default: the base
+    config with the fixed overrides), so their start-up overlaps the preparation of the points."""
+    start = getattr(executor, "start", None)
+    if start is None or getattr(executor, "_started", None) is not None:
+        return
+    if warm is None:
+        try:
+            warm = spec._base().load(list(spec.fixed))
+        except Exception:  # (the points will say what is wrong; the workers warm up on their first point)
+            warm = None
+    start(root, warm)
 
 
 def _now_ms() -> str:
