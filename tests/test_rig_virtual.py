@@ -463,6 +463,31 @@ def test_serve_without_config_says_its_plant_first(tmp_path):
                         r"substeps 10, sensors 12/12/12 bits, noiseless \(no CONFIG: the defaults\)", first), first
 
 
+def test_a_second_serve_on_a_live_socket_is_refused_and_the_first_rig_keeps_it(tmp_path):
+    """A second `rig serve` on a socket a live rig listens on is one line, exit 2, and leaves the
+    socket to the first rig; a socket file that nobody listens on (a dead rig's) is taken over."""
+    with rig_server(tmp_path) as (address, log, proc):
+        sock = address[len("unix:"):]
+        second = subprocess.run([sys.executable, "-m", "hydrocli", "rig", "serve", "--socket", sock],
+                                capture_output=True, text=True, env=ENV, cwd=ROOT, timeout=60)
+        assert second.returncode == 2, second.stderr
+        assert second.stderr.strip().splitlines()[-1] == (
+            f"error: --socket {sock}: cannot listen: a rig already listens there (stop it, or give another --socket)")
+        assert status(address)["output"] == pytest.approx(-0.05)   # the first rig still answers on it, safe
+    stale = tmp_path / "stale.sock"
+    dead = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    dead.bind(str(stale))
+    dead.close()                                           # the file stays, nobody listens
+    proc = subprocess.Popen([sys.executable, "-m", "hydrocli", "rig", "serve", "--socket", str(stale)],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=ENV, cwd=ROOT)
+    try:
+        assert proc.stdout.readline().decode().strip() == f"unix:{stale}"
+    finally:
+        proc.terminate()
+        proc.wait(10)
+        proc.stdout.close()
+
+
 def test_a_handshake_of_another_protocol_fails_with_one_line(tmp_path, shared_rig):
     # an older client (HELLO without this protocol) is refused, and the rig closes the connection
     s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)

@@ -208,15 +208,17 @@ def check(
         typer.echo(f"  {'channel':<15}{'physical':<11}{'volts':>10}{'mean':>16}{'noise (sd)':>14}   "
                    f"{'readable span':<25}{'safety limits':<25}verdict")
 
-        def pair(lo_hi, u):
-            (a, du), (c, _) = units.convert(lo_hi[0], u, max(map(abs, lo_hi))), units.convert(lo_hi[1], u, max(map(abs, lo_hi)))
+        def pair(lo_hi, u, name):
+            big = max(map(abs, lo_hi))
+            (a, du), (c, _) = units.convert(lo_hi[0], u, big, of=name), units.convert(lo_hi[1], u, big, of=name)
             return f"{a:.4g}..{c:.4g} {du}"
 
         for r in rows:
             u = r["units"]
-            lim = pair(r["safety"], u) if r["safety"] else "(none)"
-            typer.echo(f"  {r['channel']:<15}{r['physical']:<11}{r['volts_mean']:>8.4f} V{units.fmt(r['mean'], u):>16}"
-                       f"{units.fmt(r['noise'], u, 3):>14}   {pair(r['span'], u):<25}{lim:<25}{r['verdict']}")
+            name = r["channel"]
+            lim = pair(r["safety"], u, name) if r["safety"] else "(none)"
+            typer.echo(f"  {name:<15}{r['physical']:<11}{r['volts_mean']:>8.4f} V{units.fmt(r['mean'], u, of=name):>16}"
+                       f"{units.fmt(r['noise'], u, 3, of=name):>14}   {pair(r['span'], u, name):<25}{lim:<25}{r['verdict']}")
         typer.echo(f"safe output {b.safe_output:g} V written; device closed")
     if bad:
         if not json_out:

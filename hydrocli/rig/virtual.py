@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import errno
 import faulthandler
 import json
 import os
@@ -259,11 +260,36 @@ class Rig:
         self.log("rig stopped")
 
 
+def _claim(path: Path) -> None:
+    """Make ``path`` free for a new rig's socket: a socket file nobody listens on (a rig that
+    died) is removed; one a live rig answers on raises OSError(EADDRINUSE), so a second
+    ``rig serve`` never cuts the first one off its clients."""
+    if not path.exists() and not path.is_symlink():
+        return
+    probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    probe.settimeout(1.0)
+    try:
+        probe.connect(str(path))
+    except (ConnectionRefusedError, FileNotFoundError):
+        try:
+            path.unlink()
+        except FileNotFoundError:
+            pass
+        return
+    except OSError:  # not a socket, or no permission: binding tells what it is
+        return
+    finally:
+        probe.close()
+    raise OSError(errno.EADDRINUSE, "a rig already listens there (stop it, or give another --socket)")
+
+
 def serve(cfg, socket_path: str, log_path: str | None = None, parent: int | None = None,
           quiet: bool = False, ready=None, fifo: int | None = None) -> None:
     """Run a rig on ``socket_path`` until SIGTERM/SIGINT; ``ready(address)`` once it listens.
     ``fifo``: run the rig under SCHED_FIFO at this priority (as a board's firmware would not
     be starved by other processes); refused quietly where the OS does not allow it."""
+    path = Path(socket_path)
+    _claim(path)
     rig = Rig(cfg, log_path, quiet=quiet)
     rig.warm_up()
     if fifo is not None:
@@ -272,12 +298,11 @@ def serve(cfg, socket_path: str, log_path: str | None = None, parent: int | None
             rig.log(f"SCHED_FIFO priority {fifo}")
         except (OSError, AttributeError) as exc:
             rig.log(f"SCHED_FIFO refused: {getattr(exc, 'strerror', None) or exc}")
-    path = Path(socket_path)
-    if path.exists():
-        path.unlink()
+    _claim(path)   # again: another rig may have taken it while this one warmed up
     listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     listener.bind(str(path))
     listener.listen(1)
+    ours = path.stat().st_ino
 
     def _stop(signum, frame):
         rig.stopping = True
@@ -294,7 +319,8 @@ def serve(cfg, socket_path: str, log_path: str | None = None, parent: int | None
     finally:
         listener.close()
         try:
-            path.unlink()
+            if path.stat().st_ino == ours:   # a socket file another rig made since is left alone
+                path.unlink()
         except OSError:
             pass
 
