@@ -85,9 +85,9 @@ def serve(
 
       hydroservo rig serve plant.params.k=20000
 
-      hydroservo rig serve configs/rig_ch6_force_tracking_1hz.yaml --socket /tmp/rig.sock --log rig.log
+      hydroservo rig serve configs/rig_ch6_force_tracking_1hz_daq.yaml --socket /tmp/rig.sock --log rig.log
 
-      hydroservo run configs/rig_ch6_force_tracking_1hz.yaml backend.address=unix:/tmp/rig.sock
+      hydroservo run configs/rig_ch6_force_tracking_1hz_daq.yaml backend.address=unix:/tmp/rig.sock
     """
     cfg = _load(config, overrides or [], params)
     import sys
