@@ -128,12 +128,16 @@ def run(config, overrides: list[str] | tuple = (), runs_dir=None) -> Run:
 def sweep(target, overrides: list[str] | tuple = (), runs_dir=None, *, name: str | None = None,
           executor: str = "local", workers: int | None = None, scheduler: str | None = None,
           timeout: float | None = None, extend: bool = False, retry_failed: bool = False,
-          initializer=None) -> Table:
+          initializer=None, keep: str | None = None) -> Table:
     """Run or resume a sweep (as ``hydroservo sweep``) and return its table.
 
-    ``target`` is a sweep file or an experiment config with axes in ``overrides``.  The
-    table's ``exit_code`` attribute is the CLI's (0, 3 some failed, 130 interrupted).
+    ``target`` is a sweep file or an experiment config with axes in ``overrides``.  ``keep``
+    is ``--keep``: what each point keeps on disk (``all``, ``preview``, ``none``; default the
+    sweep file's, else ``none``: rows only, a failed or not-stable point keeps its run file).
+    The table's ``exit_code`` attribute is the CLI's (0, 3 some failed, 130 interrupted).
     """
+    if keep is not None and keep not in ("all", "preview", "none"):
+        raise SweepError(f"keep: got {keep!r} (allowed: all, preview, none)")
 
     if executor == "local":
         ex = LocalPool(workers, timeout, initializer=initializer)
@@ -144,7 +148,7 @@ def sweep(target, overrides: list[str] | tuple = (), runs_dir=None, *, name: str
     else:
         raise SweepError(f"executor: got {executor!r} (allowed: local, dask)")
     spec = _spec.load(Path(target), list(overrides), name)
-    res = run_sweep(spec, _root(runs_dir), ex, extend=extend, retry_failed=retry_failed)
+    res = run_sweep(spec, _root(runs_dir), ex, extend=extend, retry_failed=retry_failed, keep=keep)
     res.table.exit_code = res.exit_code
     res.table.result = res
     return res.table
