@@ -236,11 +236,13 @@ class Commissioning:
         self.doc["chosen"] = {"option": option_of(s), **s, "predicted": {k: ch.cell.metrics.get(k) for k in
                                                  ("rms_error_pct", "load_force_rms_error_pct")},
                               "sweep_point": ch.cell.point, "sweep_run_id": ch.cell.run_id}
-        self.doc["margin"] = ch.margin_doc()
+        self.doc["margin"] = mg = ch.margin_doc(twin.T)
         self._line("choose", f"{option_of(s)}, k3 {s[K3]:g} 1/s, k4 {s[K4]:g} 1/s: predicted "
                    f"{ch.cell.metrics.get('rms_error_pct', float('nan')):.1f} % vs F_est, "
                    f"{ch.cell.metrics.get('load_force_rms_error_pct', float('nan')):.1f} % vs load force; "
-                   f"margin held ({len(ch.checks)} checks, worst rho {self.doc['margin']['worst_spectral_radius']:.5f})",
+                   f"margin held ({mg['checks_stable']} checks stable, worst rho {mg['worst_spectral_radius']:.5f}"
+                   + (f", its mode's time constant {mg['slowest_time_constant_s']:.3g} s" if mg["slowest_time_constant_s"] else "")
+                   + (f"; not checked: {'; '.join(mg['not_checked'])}" if mg["not_checked"] else "") + ")",
                    t)
         return ch
 

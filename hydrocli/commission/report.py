@@ -129,7 +129,17 @@ def markdown(doc: dict, figures: list[Path]) -> str:
               "stable both linearised and simulated, that keeps the margin.", "",
               f"Margin: {mg.get('rule', '')}.", "", "| check | spectral radius | result |", "|---|---|---|"]
     for c in mg.get("checks", []):
-        lines.append(f"| {c['check']} | {c['spectral_radius']:.6f} | {c['result']} |")
+        rho = c["spectral_radius"]
+        lines.append(f"| {c['check']} | {'–' if rho != rho else f'{rho:.6f}'} | "
+                     f"{c['result'] if c['result'] in ('stable', 'unstable') else 'not checked: ' + c['result']} |")
+    if mg.get("worst_spectral_radius") is not None:
+        tau = mg.get("slowest_time_constant_s")
+        lines += ["", f"{mg.get('checks_stable', '?')} checks stable; the worst spectral radius "
+                      f"{mg['worst_spectral_radius']:.6f} is the slowest mode of the sampled loop"
+                      + (f", which decays with a time constant of {tau:.3g} s (T/(-ln rho))" if tau else "")
+                      + ": below 1 the loop is stable, the closer to 1 the slower it settles."]
+    if mg.get("not_checked"):
+        lines += ["", "Not checked (they count neither way): " + "; ".join(mg["not_checked"]) + "."]
     pr = doc.get("proof", {})
     m = pr.get("metrics", {})
     lines += ["", "## Proof on the rig", "",

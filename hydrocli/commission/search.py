@@ -31,6 +31,7 @@ gains; neither is moved by them.  A perturbed plant whose operating point leaves
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -258,13 +259,20 @@ class Choice:
     checks: list[Check]
     rejected: list[tuple[Cell, list[Check]]]
 
-    def margin_doc(self) -> dict:
+    def margin_doc(self, T: float | None = None) -> dict:
+        """The margin as commission.json records it; ``T`` [s], the loop's period, gives the
+        slowest mode's time constant T/(-ln rho) of the worst stable check."""
         rhos = [c.spectral_radius for c in self.checks if c.result == "stable"]
+        worst = max(rhos) if rhos else None
+        tau = (T / -math.log(worst)) if (T and worst is not None and 0.0 < worst < 1.0) else None
         return {"rule": (f"sampled spectral radius < 1 with the plant's {', '.join(PERTURBED)} each "
                          f"+-{100 * PARAM_ERROR:.0f} % from the identified model and with k3 or k4 x{GAIN_MARGIN:g}"),
                 "param_error": PARAM_ERROR, "gain_margin": GAIN_MARGIN,
                 "spectral_radius": self.cell.spectral_radius,
-                "worst_spectral_radius": max(rhos) if rhos else None,
+                "worst_spectral_radius": worst,
+                "slowest_time_constant_s": tau,
+                "checks_stable": len(rhos),
+                "not_checked": [f"{c.what}: {c.result}" for c in self.checks if c.result not in ("stable", "unstable")],
                 "checks": [c.as_dict() for c in self.checks]}
 
 
