@@ -266,3 +266,15 @@ def test_bad_options_are_one_line(tmp_path):
     res = cli("commission", TRACKING, "--k3", "1000,x", "--runs-dir", tmp_path)
     assert res.exit_code == 2
     assert not (tmp_path / "commissions").exists()
+
+
+def test_a_margin_check_without_an_operating_point_is_not_checked_and_the_slowest_mode_is_timed():
+    from hydrocli.commission.search import Cell, Check, Choice, passes
+
+    checks = [Check("plant k -20 %", float("nan"), "no operating point"), Check("plant k +20 %", 0.999, "stable"),
+              Check("k3 x2", 0.99, "stable")]
+    doc = Choice(Cell({}, 0.98, "stable"), checks, []).margin_doc(T=1e-3)
+    assert doc["checks_stable"] == 2 and doc["worst_spectral_radius"] == 0.999
+    assert doc["not_checked"] == ["plant k -20 %: no operating point"]
+    assert doc["slowest_time_constant_s"] == pytest.approx(1e-3 / -np.log(0.999))   # about 1 s
+    assert passes(checks) and not passes(checks + [Check("k4 x2", 1.01, "unstable")])
