@@ -51,11 +51,14 @@ def map_figure(cells: list[dict], chosen: dict, title: str) -> Figure:
         if chosen.get("option") == est:
             ax.scatter([chosen[K3]], [chosen[K4]], marker="*", s=320, facecolors="none", edgecolors="C1",
                        linewidths=2.0, label="chosen")
+        # the grid's own values as the ticks (a single k4 would get an axis of 960..1040 around it)
+        ax.set_xticks(sorted({c["k3"] for c in mine}))
+        ax.set_yticks(sorted({c["k4"] for c in mine}))
         ax.set_xlabel("pressure gain $k_3$ [1/s]")
         if ax is axes[0]:
             ax.set_ylabel("valve gain $k_4$ [1/s]")
         ax.set_title(f"option: {est}", fontsize=9)
-        ax.legend(fontsize=7, loc="center")
+        ax.legend(fontsize=7, loc="best")
     fig.suptitle(plots._wrap(title), fontsize=10)
     return fig
 
