@@ -437,7 +437,8 @@ def test_a_run_on_a_rig_of_its_own_plant_does_not_warn_but_other_sensors_do(tmp_
                                    "--runs-dir", str(tmp_path / "runs2")])
     assert res.exit_code == 0, res.output
     warnings = [ln for ln in res.output.splitlines() if ln.startswith("warning: the rig at")]
-    assert len(warnings) == 1 and "noiseless" in warnings[0] and "noise 0.002/" in warnings[0]
+    assert len(warnings) == 1 and "position noise 0 V (config: 0.002 V)" in warnings[0], warnings
+    assert warnings[0].endswith("(to serve this config's own: hydroservo rig serve CONFIG)")
 
 
 def test_rig_check_of_a_dead_address_is_one_line_exit_1(tmp_path):

@@ -44,7 +44,7 @@ import numpy as np
 import hydrocli
 from hydrocli.backends.drivers.base import SOFTWARE, DriverBase, DriverError
 from hydrocli.core import units
-from hydrocli.model.params import PlantParams
+from hydrocli.model.params import PARAM_SETS, PlantParams
 
 REQ = struct.Struct("<B7xd")
 REP = struct.Struct("<B7x4d")
@@ -103,6 +103,43 @@ def describe_plant(plant: dict, full: bool = False) -> str:
     over = ", ".join(f"{k} = {units.fmt(v, PlantParams.unit(k))}" for k, v in plant.get("overrides", {}).items())
     return (f"{plant.get('model', '?')} {plant.get('param_set', '?')}"
             f" ({over or 'no overrides'}), sha256 {str(plant.get('sha256', ''))[:None if full else 12]}")
+
+
+def plant_differences(served: dict, own: dict) -> list[str]:
+    """What a served rig (its handshake, ``served_plant``) does otherwise than the config's own
+    plant, one phrase each in display units: ``k = 20000 N/m (config: 12007 N/m)``,
+    ``position noise 0 V (config: 0.002 V)``, ``position channel 0.01 m/V + 0 m (config: ...)``."""
+    out = []
+    for key in ("model", "param_set", "valve", "spring"):
+        if served.get(key) != own.get(key):
+            out.append(f"{key} {served.get(key)} (config: {own.get(key)})")
+    so, oo = served.get("overrides") or {}, own.get("overrides") or {}
+    for k in sorted(set(so) | set(oo)):
+        if so.get(k) != oo.get(k):
+            def v(x, side, k=k):
+                if x is None:   # not overridden: the parameter set's own value
+                    base = PARAM_SETS.get(str(side.get("param_set")))
+                    x = getattr(base, k, None) if base is not None else None
+                return "?" if x is None else units.fmt(float(x), PlantParams.unit(k))
+            out.append(f"{k} = {v(so.get(k), served)} (config: {v(oo.get(k), own)})")
+    if served.get("sha256") != own.get("sha256"):
+        out.append(f"plant sha256 {str(served.get('sha256'))[:12]} (config: {str(own.get('sha256'))[:12]})")
+    ss, os_ = served.get("sensors") or {}, own.get("sensors") or {}
+    for ch in ("position", "load_pressure", "valve_position"):
+        a, b = ss.get(ch) or {}, os_.get(ch) or {}
+        if a.get("bits") != b.get("bits"):
+            out.append(f"{ch} {a.get('bits')} bits (config: {b.get('bits')})")
+        if a.get("noise_V") != b.get("noise_V"):
+            out.append(f"{ch} noise {a.get('noise_V', 0):g} V (config: {b.get('noise_V', 0):g} V)")
+    if served.get("substeps") != own.get("substeps"):
+        out.append(f"substeps {served.get('substeps')} (config: {own.get('substeps')})")
+    sc, oc = served.get("channels") or {}, own.get("channels") or {}
+    for ch, unit in (("position", "m"), ("load_pressure", "Pa"), ("valve_position", "m")):
+        if ch in sc and ch in oc and [float(x) for x in sc[ch]] != [float(x) for x in oc[ch]]:
+            def cal(gain_offset, unit=unit):
+                return f"{gain_offset[0]:g} {unit}/V + {gain_offset[1]:g} {unit}"
+            out.append(f"{ch} channel {cal(sc[ch])} (config: {cal(oc[ch])}): its readings are not this config's")
+    return out
 
 
 class VirtualDriver(DriverBase):
@@ -166,13 +203,10 @@ class VirtualDriver(DriverBase):
         except (UnicodeDecodeError, ValueError):
             raise DriverError(f"the virtual rig at {self.address} sent an unreadable handshake") from None
         own = json.loads(json.dumps(served_plant(self.cfg)))
-        differs = [k for k in ("sha256", "sensors", "substeps") if self.served.get(k) != own[k]]
+        differs = plant_differences(self.served, own)
         if differs:
-            def said(p):
-                return (f"{describe_plant(p)}, substeps {p.get('substeps', '?')}, "
-                        f"{describe_sensors(p.get('sensors') or {})}")
-            self.plant_warning = (f"the rig at {self.address} simulates {said(self.served)}; this config's "
-                                  f"plant (the controller's model) is {said(own)}")
+            self.plant_warning = (f"the rig at {self.address} is not this config's plant: {'; '.join(differs)} "
+                                  "(to serve this config's own: hydroservo rig serve CONFIG)")
 
     def _recv_exact(self, n: int) -> bytes:
         out = bytearray()
