@@ -147,3 +147,21 @@ def test_rig_family_run_identifies_the_hydraulics_of_a_plant_30_percent_away(tmp
     for e in r.estimates:      # what is written is within its interval of the truth, or 10 %
         if e.reliable and e.true is not None and e.name != "breakaway":
             assert abs(e.value - e.true) <= max(e.ci, 0.10 * abs(e.true)), e
+
+
+def test_a_stacked_run_at_rest_adds_no_rows_and_breaks_nothing(tmp_path):
+    # a run whose piston never leaves the stick band has no sliding samples: stacked with a
+    # run that slides, the regression is that run's alone (it used to weight by the residual
+    # RMS of an empty block, NaN, and end in an SVD error)
+    root = tmp_path / "runs"
+    moving = runner.execute(load_config(CONFIGS / "ch2_open_loop_sine.yaml",
+                                         ["sensors.enabled=true", "duration=3", "metrics.settle_time=0"]), root)
+    still = runner.execute(load_config(CONFIGS / "ch2_open_loop_sine.yaml",
+                                       ["sensors.enabled=true", "duration=1", "metrics.settle_time=0",
+                                        "reference.amplitude=0"]), root)
+    rest = load_run(still.path)
+    assert not ident._mechanics_block(rest, "measured", None, None)["slide"].any()
+    one = ident.identify_mechanics(load_run(moving.path))
+    both = ident.identify_mechanics([load_run(moving.path), rest])
+    for name in ("m", "k"):
+        assert both.get(name).value == pytest.approx(one.get(name).value, rel=1e-12), name

@@ -514,8 +514,10 @@ def identify_mechanics(runs, source: str = "measured", v_min: float | None = Non
     # chirp 0.3 N; unweighted, m came out 10-11 % low, weighted 3 %)
     if len(blocks) > 1:
         res0 = fit(np.inf)[4]
-        rms = [float(np.sqrt(np.mean(res0[a:b] ** 2))) for a, b in zip(edges[:-1], edges[1:])]
-        ref = float(np.median(rms))
+        # a run without sliding samples (the piston at rest throughout) has no rows to weight;
+        # it still counts for the breakaways
+        rms = [float(np.sqrt(np.mean(res0[a:b] ** 2))) if b > a else 1.0 for a, b in zip(edges[:-1], edges[1:])]
+        ref = float(np.median([r for r, a, b in zip(rms, edges[:-1], edges[1:]) if b > a]))
         wrow = np.concatenate([np.full(int(b - a), ref / max(r, 1e-12 * ref + 1e-300))
                                for (a, b), r in zip(zip(edges[:-1], edges[1:]), rms)])
     # one slope first; a Stribeck range is accepted only if it explains clearly more (5 %) with
