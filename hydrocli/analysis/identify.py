@@ -9,9 +9,13 @@ Mechanics (MODEL.md §2.2 step 6), on samples where the piston slides (|x2| >= v
 is linear in (m, k, Fk_pos - F_offset, Fk_neg + F_offset, f_str, f_v) for a given Stribeck
 range v_str, which is found by a 1-D search (least residual).  F_offset and the two kinetic
 levels are not separable from sliding data; the breakaway forces separate them:
-F_ext = A*PL - k*(x1 - x_s) at the last stuck sample before each start is +Fs_pos - F_offset
-(moving up) or -Fs_neg - F_offset (moving down), so with Fs_pos = Fs_neg (thesis §2.2)
-F_offset = -(mean up + mean down)/2 and Fs = (mean up - mean down)/2.
+F_ext = A*PL - k*(x1 - x_s) at the instant of each start is +Fs_pos - F_offset (moving up) or
+-Fs_neg - F_offset (moving down), so with Fs_pos = Fs_neg (thesis §2.2)
+F_offset = -(mean up + mean down)/2 and Fs = (mean up - mean down)/2.  The instant comes from
+the pressure (``_hydraulic_starts``: the force ramps through the stick band at 10-80 N/ms on a
+position loop, so a start read 1 ms late is 10-80 N off, and the 12-bit position sees the
+first micrometres of motion only milliseconds later); without identified hydraulics, from the
+last sample at rest of the measured position's velocity.
 
 Hydraulics (eq. 2.3): PL' = -alpha*x2 - beta*PL + gamma*sqrt(Ps - sgn(xv)*PL)*xv, times
 Ch = A/alpha and integrated over short windows (``identify_hydraulics``): linear in
@@ -450,6 +454,56 @@ def _breakaways(blocks: list[dict], k: float, A: float, v_stick: float, min_stuc
     return up, dn
 
 
+#: the start of motion from the flow equation (``_hydraulic_starts``): the velocity
+#: v = (gamma*sqrt(Ps - sgn(xv)*PL)*xv - beta*PL - PL')/alpha through a Gaussian of this sigma [s]
+#: (PL' its derivative), the start where |v| first exceeds ``HYD_START_V`` after at least
+#: ``HYD_REST_S`` below it
+HYD_SIGMA_S = 0.002
+HYD_START_V = 0.001
+HYD_REST_S = 0.035
+#: per start, the timing uncertainty [s] and the force noise [N] that weight it (a start on a
+#: force ramp r reads r*HYD_TIMING_S off for a timing error HYD_TIMING_S)
+HYD_TIMING_S = 5e-4
+HYD_FORCE_N = 3.0
+
+
+def _hydraulic_starts(blocks: list[dict], k: float, m: float, alpha: float, beta: float, gamma: float):
+    """(upward starts, downward starts), each a list of (F_ext, x1 - x_s, ramp [N/s]): F_ext =
+    A*PL - k*(x1 - x_s) at the instant the piston leaves rest.  The pressure sees the start
+    (A*alpha, about 4e6 N/m, turns a micrometre into newtons) where the 12-bit position does
+    not: v from the flow equation (``HYD_SIGMA_S``) crosses ``HYD_START_V``; in the stick band
+    the piston accelerates by (F_ext - Fs)/m with F_ext ramping at r, so it started
+    sqrt(2*m*HYD_START_V/|r|) before the crossing, and F_ext there is the straight line
+    through the 10 ms of force before the crossing."""
+    up, dn = [], []
+    for b in blocks:
+        run, dt = b["run"], b["dt"]
+        P = run.params
+        PL, xv = b["PL_raw"], run.read("valve_position")
+        g = np.sqrt(np.maximum(P.Ps - np.sign(xv) * PL, 0.0))
+        s = HYD_SIGMA_S / dt
+        v = (gamma * gauss_filter(g * xv, s) - beta * gauss_filter(PL, s) - gauss_filter(PL, s, 1) / dt) / alpha
+        F = P.A * PL - k * b["d_raw"]
+        still = np.abs(v) < HYD_START_V
+        idx = np.arange(v.size)
+        run_len = idx - np.maximum.accumulate(np.where(~still, idx, -1))
+        n_rest = max(12, int(round(HYD_REST_S / dt)))
+        edge = int(5 * s) + 1
+        for i in np.flatnonzero(still[:-1] & ~still[1:]):
+            if run_len[i] < n_rest or i < edge + 12 or i + edge >= v.size:
+                continue
+            sign = 1.0 if v[i + 1] > 0 else -1.0
+            n = np.arange(i - 12, i - 2)
+            slope, icpt = np.polyfit(n, F[n], 1)
+            r = slope / dt
+            if sign * r <= 0:
+                continue
+            t_cross = i + (HYD_START_V - abs(v[i])) / (abs(v[i + 1]) - abs(v[i]))
+            t0 = t_cross - np.sqrt(2.0 * m * HYD_START_V / abs(r)) / dt
+            (up if sign > 0 else dn).append((float(slope * t0 + icpt), float(b["d_raw"][i]), float(abs(r))))
+    return up, dn
+
+
 def identify_mechanics(runs, source: str = "measured", v_min: float | None = None,
                        window_s: float | None = None) -> Identification:
     """m, k, F_offset and the friction curve (module docstring) from one run or several, their
@@ -466,8 +520,9 @@ def identify_mechanics(runs, source: str = "measured", v_min: float | None = Non
     near ``MAX_CORRELATION``, where m and k are not separable.)  With the sim's true velocity (a check of the method) the columns are not masked:
     samples within 4 sigma of |x2| <= ``v_min`` are left out instead.  ``v_min`` is also the
     lowest Stribeck velocity tried.  Bounds: m >= 0, k >= 0,
-    f_v >= 0.  The breakaway forces use the identified k, at starts after at least 50 ms at
-    rest."""
+    f_v >= 0.  The breakaway forces use the identified k and m and the identified hydraulics
+    (``_hydraulic_starts``; with the true velocity, without them, or with fewer than two starts
+    each way, starts after at least 50 ms at rest of the velocity)."""
     runs = _runs(runs)
     P = runs[0].params
     blocks = [_mechanics_block(r, source, v_min, window_s) for r in runs]
@@ -571,16 +626,39 @@ def identify_mechanics(runs, source: str = "measured", v_min: float | None = Non
     # the sliding constants by -dk*mean(x1 - x_s) and F_offset by +dk*mean(x1 - x_s at the starts);
     # F_offset's interval carries that, the levels' only the difference of the two means)
     k_used, k_ci = (float(th[1]), float(ci[1])) if th[1] > 0 and not on_bound[1] else (P.k, 0.0)
-    for thr in BREAK_THRESHOLDS:
-        up, dn = _breakaways(blocks, k_used, P.A, P.v_stick, threshold=thr)
-        if len(up) >= 2 and len(dn) >= 2:
-            break
+    m_used = float(th[0]) if not est[0].why else P.m
+    hyd = {}
+    if not true_v:
+        try:
+            hyd = {e.name: e for e in identify_hydraulics(runs).estimates}
+        except IdentifyError:
+            pass
+    up = dn = []
+    how = ""
+    # with the sim's true velocity the start is exact: the flow equation is for measured channels
+    if not true_v and all(n in hyd and hyd[n].reliable for n in ("alpha", "gamma")) and "beta" in hyd:
+        up, dn = _hydraulic_starts(blocks, k_used, m_used, hyd["alpha"].value, max(hyd["beta"].value, 0.0),
+                                   hyd["gamma"].value)
+        how = "hydraulic"
+    if len(up) < 2 or len(dn) < 2:
+        how = "position"
+        for thr in BREAK_THRESHOLDS:
+            up, dn = _breakaways(blocks, k_used, P.A, P.v_stick, threshold=thr)
+            if len(up) >= 2 and len(dn) >= 2:
+                break
     if len(up) >= 2 and len(dn) >= 2:
-        fu, fd = np.array([f for f, _ in up]), np.array([f for f, _ in dn])
-        x_break = float(np.mean([x for _, x in up + dn]))
-        up_m, dn_m = float(np.mean(fu)), float(np.mean(fd))
-        up_ci = Z95 * float(np.std(fu, ddof=1)) / np.sqrt(fu.size) + P.A * 1e4
-        dn_ci = Z95 * float(np.std(fd, ddof=1)) / np.sqrt(fd.size) + P.A * 1e4
+        x_break = float(np.mean([e[1] for e in up + dn]))
+        if how == "hydraulic":
+            def wmean(starts):
+                f, r = np.array([e[0] for e in starts]), np.array([e[2] for e in starts])
+                w = 1.0 / ((r * HYD_TIMING_S) ** 2 + HYD_FORCE_N ** 2)
+                return float(w @ f / w.sum()), Z95 / float(np.sqrt(w.sum())) + P.A * 1e4
+            (up_m, up_ci), (dn_m, dn_ci) = wmean(up), wmean(dn)
+        else:
+            fu, fd = np.array([e[0] for e in up]), np.array([e[0] for e in dn])
+            up_m, dn_m = float(np.mean(fu)), float(np.mean(fd))
+            up_ci = Z95 * float(np.std(fu, ddof=1)) / np.sqrt(fu.size) + P.A * 1e4
+            dn_ci = Z95 * float(np.std(fd, ddof=1)) / np.sqrt(fd.size) + P.A * 1e4
         F_off = -(up_m + dn_m) / 2
         F_scatter = 0.5 * (up_ci + dn_ci)
         F_ci = float(np.hypot(F_scatter, x_break * k_ci))
@@ -590,10 +668,18 @@ def identify_mechanics(runs, source: str = "measured", v_min: float | None = Non
                    if est[1].why else "")
         est += [Estimate("F_offset", F_off, F_ci, "N", P.F_offset, why=off_why),
                 Estimate("breakaway", Fs, F_scatter, "N", None)]
-        notes.append("breakaway is |F_ext| when the piston leaves the stick band; in the model Fs (225 N) is "
-                     "below the slip friction at v_stick, so motion starts later and this reads above Fs; "
-                     "it is reported, not written to the parameter file")
-        notes.append(f"breakaway: {len(up)} starts upward, {len(dn)} downward (after >= 50 ms at rest; "
+        if how == "hydraulic":
+            notes.append("breakaway is |F_ext| at the instant the piston leaves rest, found from the flow "
+                         "equation's velocity (identified alpha, beta, gamma) and the force ramp before it, "
+                         "each start weighted by its ramp (Fs within 3 % on the designed excitation of the test "
+                         "plants, 10 % on a 1 Hz open-loop sine); it is reported, not written to the parameter file")
+            rest = f">= {1e3 * HYD_REST_S:g} ms at rest by the flow equation"
+        else:
+            notes.append("breakaway is |F_ext| when the measured position leaves rest; the force ramps through "
+                         "the stick band at 10-80 N/ms on a position loop, so the late reading is biased; "
+                         "it is reported, not written to the parameter file")
+            rest = ">= 50 ms at rest"
+        notes.append(f"breakaway: {len(up)} starts upward, {len(dn)} downward (after {rest}; "
                      f"spring rate {k_used:.6g} N/m); Fs_pos = Fs_neg assumed (thesis §2.2) to separate F_offset")
         fk_why = ""
     else:
