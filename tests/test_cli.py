@@ -75,6 +75,15 @@ BAD_OVERRIDES = [
     (ROOT / "configs" / "rig_ch4_pressure_tracking.yaml", ["controller.pressure_filter.cutoff=600"],
      "controller.pressure_filter.cutoff", "below half the loop rate"),
     (OPEN_LOOP_SINE, ["duration=2e6"], "duration", "ticks"),
+    # a bare key: the one setting it ends (as sweep expands k3=), of this config or of a controller type
+    (ROOT / "configs" / "sim_ch4_k3_2000.yaml", ["k3=abc"], "k3", "unknown key 'k3'"
+     " (allowed: backend, command_limit, controller, description, duration, metrics, name, plant, rate, reference,"
+     " seed, sensors, substeps, substeps_auto); did you mean controller.gains.k3?"),
+    (OPEN_LOOP_SINE, ["k3=500"], "k3", "; did you mean controller.gains.k3? (a setting of the controller types "
+     "adaptive_backstepping, backstepping: set controller.type=adaptive_backstepping)"),
+    (OPEN_LOOP_SINE, ["controller.gains.k3=abc"], "controller.gains", "unknown key 'gains' (allowed: type, "
+     "velocity); gains belong to closed-loop controllers: set controller.type to one of adaptive_backstepping, "
+     "backstepping, position_p"),
 ]
 
 
@@ -88,6 +97,15 @@ def test_bad_config_exits_2_with_one_line(cli, runs_dir, command, path, override
     line = _one_error_line(result)
     assert key in line and text in line, line
     assert not runs_dir.exists()
+
+
+def test_a_bare_key_naming_no_or_several_settings_gets_no_guess(cli, runs_dir):
+    # a key that ends no setting: no guess; k3 on a position_p config (gains.Kp): the tracking
+    # controllers' gains.k3, with the type to set
+    line = _one_error_line(cli("validate", OPEN_LOOP_SINE, "nosuchkey=1"))
+    assert "unknown key 'nosuchkey'" in line and "did you mean" not in line, line
+    line = _one_error_line(cli("validate", CLOSED_LOOP_SINE, "k3=1"))
+    assert "did you mean controller.gains.k3? (a setting of the controller types" in line, line
 
 
 def test_unknown_controller_lists_the_allowed_ones(cli, runs_dir):
@@ -362,6 +380,20 @@ def test_failed_run_exits_1(cli, runs_dir):
     assert "status failed" in result.stdout
     assert _one_error_line(result).startswith("error: run failed: diverg")
     assert len(list(runs_dir.glob("*/run.h5"))) == 1  # the failed run is stored
+
+
+def test_a_run_cut_before_the_settle_time_says_its_verdict_is_inconclusive(cli, runs_dir, interrupt_at):
+    interrupt_at(1400)
+    result = cli("run", OPEN_LOOP_SINE, "duration=3", "metrics.settle_time=2", "--runs-dir", runs_dir)
+    assert result.exit_code == 130, result.output
+    line = next(ln for ln in result.stdout.splitlines() if ln.startswith("verdict "))
+    assert line.startswith("verdict stable (inconclusive: metrics.settle_time (2 s) is past the end of the run "
+                           "(1.4 s): metrics use the whole run): "), line
+    shown = cli("show", next(runs_dir.glob("*/run.h5")).parent.name, "--runs-dir", runs_dir).output
+    assert "metrics.settle_time (2 s) is past the end of the run (1.4 s)" in shown
+    # within the window: the verdict plain, no note
+    result = cli("run", OPEN_LOOP_SINE, "duration=3", "metrics.settle_time=1", "--runs-dir", runs_dir)
+    assert "\nverdict stable: " in result.stdout and "inconclusive" not in result.output
 
 
 def test_interrupted_run_exits_130(cli, runs_dir, interrupt_at):

@@ -46,6 +46,52 @@ def _fail(msg: str, code: int = EXIT_USAGE, json_out: bool = False) -> typer.Exi
     return fail(msg, code, json_out)
 
 
+def _key_hint(config: Path, overrides: list[str], msg: str) -> str:
+    """``msg`` (a config error) with "; did you mean controller.gains.k3?" when the override that
+    failed gives a bare key that is the last part of exactly one setting: of this config's
+    resolved settings (as ``hydroservo sweep`` expands ``k3=``: hydrocli.sweep.grammar.resolve_key),
+    else of a controller type's (then with the controller type to set)."""
+    from hydrocli.config import ConfigError, load_config
+    from hydrocli.core.inputs import short
+    from hydrocli.model.controllers import REGISTRY
+    from hydrocli.sweep import grammar
+
+    for text in overrides:
+        if not msg.startswith(f"override {short(text)}: ") or "unknown key" not in msg:
+            continue
+        try:
+            key = grammar.parse(text).key
+        except ConfigError:
+            return msg
+        if "." in key:
+            return msg
+
+        def full(resolved: dict) -> str | None:
+            try:
+                hit = grammar.resolve_key(key, resolved, "")
+            except ConfigError:
+                return None
+            return hit if hit != key else None
+
+        try:
+            hit = full(load_config(config, []).resolved())
+        except ConfigError:
+            hit = None
+        if hit:
+            return f"{msg}; did you mean {hit}?"
+        hits: dict[str, list[str]] = {}
+        for t, c in sorted(REGISTRY.items()):
+            h = full({"controller": c.Config(type=t).model_dump(mode="json")})
+            if h:
+                hits.setdefault(h, []).append(t)
+        if len(hits) == 1:
+            (hit, types), = hits.items()
+            return (f"{msg}; did you mean {hit}? (a setting of the controller type{'s' * (len(types) > 1)} "
+                    f"{', '.join(types)}: set controller.type={types[0]})")
+        return msg
+    return msg
+
+
 def _root_dir(runs_dir: Optional[Path]) -> Path:
     from hydrocli import storage  # (here, not at the top: --help needs none of the store)
 
@@ -134,7 +180,7 @@ def run(
         from hydrocli.run import provenance, runner
         from hydrocli import storage
     except ConfigError as exc:
-        raise _fail(str(exc), json_out=json_out)
+        raise _fail(_key_hint(config, overrides or [], str(exc)), json_out=json_out)
     except KeyboardInterrupt as exc:  # typer would exit 130 without a word
         typer.echo(before_run_line(exc), err=True)
         raise typer.Exit(EXIT_INTERRUPTED)
@@ -188,9 +234,15 @@ def run(
                                                                   else ""))
         typer.echo(f"stored {out.path}")
         typer.echo(_metrics_table(out.metrics))
-        if out.window_note:
+        from hydrocli.judge.metrics import window_note
+
+        # the verdict's window (t >= metrics.settle_time) past the end of the run: the verdict,
+        # judged on the whole run, is inconclusive (`show` names the window as metrics_window)
+        past = window_note(cfg, int((out.attrs or {}).get("ticks", cfg.n_ticks)) * cfg.T)
+        if out.window_note and not past:
             typer.echo(f"note: {out.window_note}", err=True)
-        typer.echo(f"verdict {out.verdict}: {units.in_text(out.verdict_reason)}")
+        typer.echo(f"verdict {out.verdict}" + (f" (inconclusive: {out.window_note})" if past else "")
+                   + f": {units.in_text(out.verdict_reason)}")
         if out.verdict != "stable" and out.status != "interrupted":  # interrupted: its one line below says so
             typer.echo(f"warning: not stable: {units.in_text(out.stability)}", err=True)
     if out.stored_instead and code == EXIT_FAILED and out.status == "failed":
@@ -236,7 +288,7 @@ def validate(
             compile_notice(lambda msg: typer.echo(msg, err=True))
         build(cfg)  # also checks what only building can (e.g. controller parameters)
     except ConfigError as exc:
-        raise _fail(str(exc))
+        raise _fail(_key_hint(config, overrides or [], str(exc)))
     if resolved:
         typer.echo(cfg.resolved_yaml(), nl=False)
     else:

@@ -495,7 +495,21 @@ def apply_overrides(raw: dict, overrides: list[str], cwd: Path | None = None) ->
     try:
         return _ov.apply(SCHEMA, raw, fixed)
     except _ov.OverrideError as exc:
-        raise ConfigError(str(exc)) from None
+        msg = str(exc)
+        for o in fixed:
+            if len(o.path) >= 2 and o.path[0] == "controller" and f": controller.{o.path[1]}: unknown key" in msg:
+                msg += controller_hint(o.path[1])
+                break
+        raise ConfigError(msg) from None
+
+
+def controller_hint(part: str) -> str:
+    """What to add to 'unknown key' for a key of ``controller`` that only other controller types
+    have (``gains`` on an open-loop config): the types to switch to; "" if no type has it."""
+    types = sorted(t for t, c in REGISTRY.items() if part in c.Config.model_fields)
+    if not types:
+        return ""
+    return f"; {part} belong to closed-loop controllers: set controller.type to one of {', '.join(types)}"
 
 
 # ---------------------------------------------------------------- error messages
@@ -628,7 +642,8 @@ def _format_error(err: dict, errs: list[dict]) -> tuple[tuple, str]:
     if typ == "extra_forbidden":
         parent = _model_at(loc[:-1])
         allowed = list(parent.model_fields) if parent is not None else []
-        return loc_c, _unknown(str(loc[-1]), allowed)
+        hint = controller_hint(str(loc[-1])) if len(loc_c) == 2 and loc_c[0] == "controller" else ""
+        return loc_c, _unknown(str(loc[-1]), allowed) + hint
     if typ in ("union_tag_invalid", "union_tag_not_found") and loc[:1] == ("backend",):
         return ("backend", "type"), f"got {ctx.get('tag')!r} (allowed: {', '.join(BACKENDS)})" \
             if typ == "union_tag_invalid" else f"missing (allowed: {', '.join(BACKENDS)})"
