@@ -82,6 +82,21 @@ def test_linear_model_reproduces_the_nonlinear_loop_in_small_signal():
     assert np.angle(H / G) == pytest.approx(0.0, abs=1e-3)
 
 
+def test_cli_analyze_prints_the_operating_point_in_display_units():
+    res = cli("analyze", CONFIGS / "rig_ch4_pressure_tracking.yaml", *CH4_TRUE_V)
+    assert res.exit_code == 0, res.output
+    first = res.stdout.splitlines()[0]
+    op = dict(kv.split(" = ") for kv in first.split("operating point ", 1)[1].split(", "))
+    assert set(op) == {"x1", "x2", "PL", "xv", "u_rl"}, first
+    value, unit = op["PL"].split(" ")
+    assert unit == "bar" and float(value) == pytest.approx(26.1, rel=0.01)    # 2.61e6 Pa
+    assert op["x1"].endswith(" mm") and op["x2"].endswith(" mm/s") and op["u_rl"].endswith(" V")
+    assert op["xv"].endswith(" µm")                                             # the spool, as run prints it
+    doc = json.loads(cli("analyze", CONFIGS / "rig_ch4_pressure_tracking.yaml", *CH4_TRUE_V, "--json").stdout)
+    assert doc["operating_point"]["PL"] == pytest.approx(2.61e6, rel=0.01)      # JSON: SI
+    assert doc["operating_point_units"]["PL"] == "Pa"
+
+
 @pytest.mark.slow
 def test_cli_analyze_sweep_writes_the_map_and_strict_exits_3(tmp_path):
     res = cli("analyze", CONFIGS / "rig_ch4_pressure_tracking.yaml", *CH4_TRUE_V, "--json", "--strict")

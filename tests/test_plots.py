@@ -115,7 +115,10 @@ def test_time_figures_show_the_settled_window_in_display_units_without_offset_te
     np.testing.assert_allclose(line.get_ydata(), run.read("load_pressure") * 1e-5)   # Pa -> bar
     assert _ax(figs["velocity"]).get_ylabel() == "piston velocity $x_2$ [mm/s]"
     assert _ax(figs["position"]).get_ylabel() == "piston position $x_1$ [mm]"
-    assert _ax(figs["valve_position"]).get_ylabel() == "valve position $x_v$ [mm]"
+    # the valve position in µm, as run/list/show print it (the spool strokes about 0.1 mm)
+    valve = _ax(figs["valve_position"])
+    assert valve.get_ylabel() == "valve position $x_v$ [µm]"
+    np.testing.assert_allclose(valve.get_lines()[0].get_ydata(), run.read("valve_position") * 1e6)
     assert _ax(figs["command"]).get_ylabel() == "control input $u$ [V]"
     for fig in figs.values():
         fig.canvas.draw()   # the offset text ("x10^6", "+1.2e6") is set when the ticks are laid out
@@ -247,6 +250,8 @@ def test_tracking_figures_appear_with_their_signals(sine_run, tmp_path):
         r"desired $x_{3d}$", "actual $P_L$", "reference $r$ (raw)"]
     assert len(figs["pressure_tracking"].axes) == 2          # the error panel x3d - PL
     assert figs["pressure_tracking"].axes[1].get_ylabel() == "$x_{3d} - P_L$ [bar]"
+    assert _ax(figs["valve_tracking"]).get_ylabel().endswith("[µm]")
+    assert figs["valve_tracking"].axes[1].get_ylabel() == "$x_{4d} - x_v$ [µm]"
     # pressure tracking: the load pressure figure shows the reference too
     assert [ln.get_label() for ln in _ax(figs["load_pressure"]).get_lines()] == ["desired $r$", "actual $P_L$"]
 

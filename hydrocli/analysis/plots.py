@@ -31,7 +31,7 @@ both are drawn, the measured one on top.  Time figures show the last ``DEFAULT_P
 periods of the first run's reference (``DEFAULT_SECONDS`` without a period) after
 ``metrics.settle_time``, or ``--window``; the histories gamma_hat and phase the whole record.
 Values are drawn in the display units of ``hydrocli.core.units`` (bar, mm, mm/s, N or kN,
-L/min), the unit in the axis label and no offset or exponent text on the axes.  An overlay's
+L/min; a valve position in µm), the unit in the axis label and no offset or exponent text on the axes.  An overlay's
 legend names what differs between the runs' resolved configs (``k3 = 500`` against
 ``k3 = 2000``); the run ids are in the title, which wraps instead of being cut.  Lines are min/max decimated
 (``analysis.runs.decimate``), so a run of any length draws in bounded time and memory.
@@ -294,12 +294,13 @@ def _magnitude(arrays) -> float:
     return m
 
 
-def scale(unit: str, magnitude: float) -> tuple[str, float]:
+def scale(unit: str, magnitude: float, of: str | None = None) -> tuple[str, float]:
     """(unit text of an axis, factor from SI): the display unit of hydrocli.core.units
-    (``magnitude`` [SI], the axis's largest |value|, picks N or kN); a value still far from 1
+    (``magnitude`` [SI], the axis's largest |value|, picks N or kN; ``of``, the signal's name,
+    a unit by name: a valve position in µm); a value still far from 1
     in it (below 0.01 or from 10^4 up) gets a power of ten in the unit, e.g. ``10^-6 Pa^0.5/(m s)``,
     so no tick label needs an exponent."""
-    shown, k = units.shown(unit, magnitude)
+    shown, k = units.shown(unit, magnitude, of)
     shown = units.powers(shown)
     m = magnitude * k
     if m > 0 and math.isfinite(m) and (m < 1e-2 or m >= 1e4):
@@ -524,9 +525,10 @@ def _time_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
     def drawn(run: Run, sig: str) -> bool:
         return sig != "reference" or run.reference_quantity in (spec.reference, spec.raw_reference)
 
-    unit = _unit(runs, traces[-1][0] if traces[-1][0] != "reference" else traces[0][0])
+    named = traces[-1][0] if traces[-1][0] != "reference" else traces[0][0]
+    unit = _unit(runs, named)
     shown, k = scale(unit, _magnitude(run.read(sig, whole) for run in runs for sig, _ in traces
-                                      if sig in run and drawn(run, sig)))
+                                      if sig in run and drawn(run, sig)), of=named)
     t_lo, t_hi = np.inf, -np.inf
     for i, run in enumerate(runs):
         t = run.read("t", whole)
@@ -556,7 +558,7 @@ def _time_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
         d, a = err
         eax = axes[1]
         errors = [(i, run, run.read(d, whole) - run.read(a, whole)) for i, run in enumerate(runs) if run.has(d, a)]
-        eunit, ek = scale(_unit(runs, a), _magnitude(e for _, _, e in errors))
+        eunit, ek = scale(_unit(runs, a), _magnitude(e for _, _, e in errors), of=a)
         for i, run, e in errors:
             _line(eax, run.read("t", whole), e * ek, color=f"C{i % 10}" if multi_run else "C3",
                   linewidth=1.0, linestyle=LINE_STYLES[i % len(LINE_STYLES)], label="_error")
@@ -917,8 +919,8 @@ def compare_figures(runs: list[Run], signals: list[str],
         fig, (ax, dax) = new_figure(f"{title[:1].upper()}{title[1:]}: runs compared", runs, panels=2)
         ys = [(ref.read(s) if i == 0 else on_base(ref, run, s))[sel] for i, run in enumerate(runs)]
         unit = _unit(runs, s)
-        shown, k = scale(unit, _magnitude(ys))
-        dshown, dk = scale(unit, _magnitude(y - ys[0] for y in ys[1:]))
+        shown, k = scale(unit, _magnitude(ys), of=s)
+        dshown, dk = scale(unit, _magnitude(y - ys[0] for y in ys[1:]), of=s)
         for i, y in enumerate(ys):
             _line(ax, t, y * k, color=f"C{i % 10}", linestyle=LINE_STYLES[i % len(LINE_STYLES)], linewidth=1.1,
                   label=names[i], zorder=2.5 + 0.1 * i)

@@ -10,7 +10,7 @@ verdict per cell, so a measured sweep map can be laid over it cell by cell
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -50,10 +50,13 @@ class Prediction:
     modes: list[tuple[float, float, complex]]   # continuous time: (wn, zeta, lambda)
     notes: list[str]
     T: float
+    #: the SI unit of each operating-point value (the linearisation's state units)
+    operating_units: dict[str, str] = field(default_factory=dict)
 
     def as_dict(self) -> dict:
         return {"T_s": self.T, "spectral_radius": self.spectral_radius,
                 "stable": self.stable, "operating_point": self.operating_point,
+                "operating_point_units": self.operating_units,
                 "continuous_modes": [{"wn_rad_s": w, "zeta": z, "re": l.real, "im": l.imag}
                                      for w, z, l in self.modes],
                 "linearised_with": self.notes}
@@ -80,7 +83,9 @@ def analyze(cfg: ExperimentConfig, continuous: bool = True) -> Prediction:
                                  "under the constant reference the adaptation drives it there (the tracking "
                                  "error does not vanish with the controller's model), and the projection holds it")
     rho = lin.spectral_radius
-    return Prediction(rho, rho < 1.0, op, ms, lin.notes, lin.T)
+    unit = dict(zip(lin.names, lin.units))
+    ops_units = {n: unit.get("gamma_hat_u" if n == "gamma_hat" else n, "") for n in op}
+    return Prediction(rho, rho < 1.0, op, ms, lin.notes, lin.T, ops_units)
 
 
 @dataclass

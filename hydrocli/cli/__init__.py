@@ -372,8 +372,8 @@ def plot(
 ):
     """Render the thesis-style figures of a run (or overlay several runs).
 
-    Values are drawn in bar, mm, mm/s, N or kN (stored SI); an overlay's legend names the
-    settings that differ between the runs.
+    Values are drawn in bar, mm, mm/s, N or kN, a valve position in µm (stored SI); an
+    overlay's legend names the settings that differ between the runs.
 
     Picks the figures that fit the run: control input, valve position, load pressure,
     velocity, position versus time (thesis Figs. 2.6-2.23) and the friction-velocity

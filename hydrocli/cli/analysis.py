@@ -218,8 +218,13 @@ def do_analyze(config: Path, overrides: list[str], sweeps: list[str], out: Path 
         p = S.analyze(cfg)
         if json_out:
             return {"config": str(config), **p.as_dict()}, (3 if strict and not p.stable else 0)
+        from hydrocli.core import units
+
+        # in display units (bar, mm, µm for the spool): the state names say which quantity
+        of = {"xv": "valve_position", "x4": "valve_position"}
         lines = [f"{cfg.name}: loop linearised about its operating point "
-                 + ", ".join(f"{k} = {v:.5g}" for k, v in p.operating_point.items())]
+                 + ", ".join(f"{k} = {units.fmt(v, p.operating_units.get(k, ''), of=of.get(k))}"
+                             for k, v in p.operating_point.items())]
         lines.append("continuous-time modes (T -> 0):")
         lines.append(f"  {'wn rad/s':>10}  {'f Hz':>8}  {'zeta':>8}  eigenvalue")
         for wn, z, lam in sorted(p.modes):
