@@ -174,6 +174,42 @@ def test_list_where(runs, where, keys):
     assert got == {made[k]["run_id"] for k in keys}
 
 
+def test_list_where_reads_a_value_given_in_its_display_unit(runs):
+    root, made, _ = runs
+
+    def ids(*where):
+        res = invoke("list", *(a for w in where for a in ("--where", w)), "--runs-dir", root, "--json")
+        assert res.exit_code == 0, res.output
+        return {r["id"] for r in json.loads(res.stdout)["runs"]}
+
+    p2p = {k: made[k]["metrics"]["position_p2p"]["value"] for k in made}   # m
+    cut = sorted(p2p.values())[1]
+    above = {made[k]["run_id"] for k, v in p2p.items() if v > cut * 0.999}
+    assert 0 < len(above) < len(made)
+    assert ids(f"position_p2p>{cut * 0.999 * 1e3}mm") == above == ids(f"position_p2p>{cut * 0.999}")
+    assert ids(f"position_p2p>{cut * 0.999 * 1e6}um") == above == ids(f"position_p2p > {cut * 0.999 * 1e6} µm")
+    lp = made["plain"]["metrics"]["load_pressure_max"]["value"]   # Pa
+    assert made["plain"]["run_id"] in ids(f"load_pressure_max<={lp * 1.001 * 1e-5}bar")
+    assert ids(f"load_pressure_max<={lp * 1.001 * 1e-5}bar") == ids(f"load_pressure_max<={lp * 1.001 * 1e-6}MPa")
+
+
+def test_list_where_matching_nothing_says_bare_values_are_si_and_gives_the_range(runs):
+    root, made, _ = runs
+    p2p = [made[k]["metrics"]["position_p2p"]["value"] for k in made]
+    res = invoke("list", "--where", "position_p2p>10", "--runs-dir", root)
+    assert res.exit_code == 0, res.output
+    (line,) = res.stdout.splitlines()
+    assert line == (f"no run in {root}/ matches position_p2p>10 (values without a unit are SI: position_p2p ranges "
+                    f"{min(p2p):.3g} ... {max(p2p):.3g} m ({min(p2p) * 1e3:.3g} ... {max(p2p) * 1e3:.3g} mm) "
+                    f"over {len(p2p)} runs)")
+    # given in a unit: only the range
+    res = invoke("list", "--where", "position_p2p>1000mm", "--runs-dir", root)
+    assert "values without a unit" not in res.stdout and "position_p2p ranges" in res.stdout
+    # a field stored as shown (seed): a bare number is no surprise
+    res = invoke("list", "--where", "seed>100", "--runs-dir", root)
+    assert "values without a unit" not in res.stdout and "seed ranges" in res.stdout
+
+
 def test_list_sort_and_limit(runs):
     root, made, _ = runs
     res = invoke("list", "--sort", "-seed", "-n", "1", "--runs-dir", root, "--json")
@@ -187,6 +223,8 @@ def test_list_sort_and_limit(runs):
     (["--where", "rms_eror_pct<1"], "did you mean rms_error_pct"),
     (["--where", "<3"], "expected FIELD OP VALUE"),
     (["--where", "seed<abc"], "compares numbers"),
+    (["--where", "position_p2p>10bar"], "position_p2p is stored in m, '10bar' is in Pa"),
+    (["--where", "position_p2p>10furlong"], "compares numbers, got '10furlong'"),
     (["--sort", "-nonsense_field"], "no run has a field"),
 ])
 def test_list_bad_queries(runs, args, text):

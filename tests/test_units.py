@@ -64,6 +64,24 @@ def test_a_valve_position_is_shown_in_micrometres():
     assert units.label("spool", "m", of="valve_position") == "spool [µm]"
 
 
+@pytest.mark.parametrize("text, si, unit", [
+    ("10mm", 0.01, "m"), ("10 mm", 0.01, "m"), ("25bar", 2.5e6, "Pa"), ("-3 bar", -3e5, "Pa"),
+    ("5um", 5e-6, "m"), ("5\u00b5m", 5e-6, "m"), ("5\u03bcm", 5e-6, "m"), ("3MPa", 3e6, "Pa"),
+    ("1.2kN", 1200.0, "N"), ("800 N", 800.0, "N"), ("5%", 5.0, "%"), ("0.01m", 0.01, "m"),
+    ("20 mm/s", 0.02, "m/s"), ("6 L/min", 1e-4, "m^3/s"), ("2e-3 m", 2e-3, "m"), ("0.5 V", 0.5, "V"),
+])
+def test_read_gives_a_value_with_a_display_unit_in_si(text, si, unit):
+    value, u = units.read(text)
+    assert value == pytest.approx(si, rel=1e-12) and u == unit
+    # what fmt prints reads back
+    assert units.read(units.fmt(si, unit))[0] == pytest.approx(si, rel=1e-4)
+
+
+@pytest.mark.parametrize("text", ["10", "abc", "10furlong", "mm", "10 m m", ""])
+def test_read_refuses_a_bare_number_or_an_unknown_unit(text):
+    assert units.read(text) is None
+
+
 def test_a_units_powers_are_superscripts_in_a_figure():
     assert units.powers("Pa m^2 s^2") == "Pa m$^{2}$ s$^{2}$"
     assert units.powers("Pa^0.5/(m s)") == "Pa$^{1/2}$/(m s)" and units.powers("mm/s^2") == "mm/s$^{2}$"

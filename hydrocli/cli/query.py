@@ -12,6 +12,10 @@ OP          meaning
 ``~``       contains, case-insensitive (``note~friction``)
 ==========  ================================================================================
 
+A number without a unit is SI (``position_p2p>0.01``, in m, as runs are stored); a number with a
+display unit (``position_p2p>10mm``, ``load_pressure_max<25bar``, ``valve_position_p2p>5um``,
+``force_max>1.2kN``, ``3MPa``, ``rms_error_pct<5%``) is read in it (``hydrocli.core.units.read``).
+
 FIELD is, in this order:
 
 * ``id``, ``name``, ``status`` (complete, failed, interrupted, damaged, unreadable,
@@ -34,6 +38,7 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
+from hydrocli.core import units
 from hydrocli.storage import RunEntry
 
 OPS = ("<=", ">=", "!=", "==", "=", "<", ">", "~")
@@ -52,11 +57,23 @@ class Condition:
     value: str
     text: str
 
+    def wanted(self) -> tuple[float | None, str | None]:
+        """(the number VALUE means, in SI; the SI unit it was given in, None for a bare number)."""
+        n = _number(self.value)
+        if n is not None:
+            return n, None
+        q = units.read(self.value)
+        return q if q is not None else (None, None)
+
     def matches(self, e: RunEntry) -> bool:
         have = value_of(e, self.field)
         if have is _MISSING or have is None:
             return self.op == "!="
-        want_num = _number(self.value)
+        want_num, want_unit = self.wanted()
+        stored = unit_of(e, self.field)
+        if want_unit is not None and stored is not None and stored != want_unit:
+            raise QueryError(f"--where {self.text!r}: {self.field} is stored in {stored or 'no unit'}, "
+                             f"{self.value!r} is in {want_unit}")
         have_num = _number(have)
         if self.op == "~":
             return self.value.lower() in str(have).lower()
@@ -112,6 +129,41 @@ def value_of(e: RunEntry, name: str) -> Any:
     if name in a:
         return a[name]
     return _MISSING
+
+
+def unit_of(e: RunEntry, name: str) -> str | None:
+    """The SI unit a field is stored in, where the run says it (a metric's); None otherwise."""
+    if name in e.metrics and name not in _SPECIAL:
+        return str(e.metrics[name][1])
+    return None
+
+
+def no_match(entries: list[RunEntry], where: list[str]) -> str:
+    """Why a --where may have matched nothing, in one clause: "" or, for each numeric condition,
+    the range its field takes over the runs (``position_p2p ranges 0.0163 ... 0.0191 m (16.3
+    ... 19.1 mm) over 5 runs``), after "values without a unit are SI" when one was given bare for a
+    field shown in another unit than it is stored in."""
+    parts, bare = [], False
+    for c in (parse(w) for w in where):
+        want, unit = c.wanted()
+        if c.op == "~" or want is None:
+            continue
+        have = [(n, unit_of(e, c.field)) for e in entries if (n := _number(value_of(e, c.field))) is not None
+                and value_of(e, c.field) is not _MISSING]
+        if not have:
+            parts.append(f"no run has a number for {c.field}")
+            continue
+        lo, hi = min(n for n, _ in have), max(n for n, _ in have)
+        si = next((u for _, u in have if u), "")
+        text = f"{c.field} ranges {lo:.3g} ... {hi:.3g}" + (f" {si}" if si and si != "1" else "")
+        shown, k = units.shown(si, max(abs(lo), abs(hi)), of=c.field) if si else ("", 1.0)
+        if shown != si:  # stored in SI, shown in another unit: a bare number was read in SI
+            text += f" ({lo * k:.3g} ... {hi * k:.3g} {shown})"
+            bare = bare or unit is None
+        parts.append(f"{text} over {len(have)} run{'s' * (len(have) != 1)}")
+    if not parts:
+        return ""
+    return ("values without a unit are SI: " if bare else "") + "; ".join(parts)
 
 
 def fields_of(e: RunEntry) -> set[str]:
@@ -175,4 +227,4 @@ def _text(v) -> str:
     return str(v)
 
 
-__all__ = ["QueryError", "Condition", "parse", "select", "value_of"]
+__all__ = ["QueryError", "Condition", "parse", "select", "value_of", "unit_of", "no_match"]

@@ -47,7 +47,8 @@ def list_runs(root: Path, limit: int, where: list[str], sort: str | None, json_o
         return
     if not chosen:
         if entries:
-            typer.echo(f"no run in {root}/ matches {' and '.join(where)}")
+            why = query.no_match(entries, where) if where else ""
+            typer.echo(f"no run in {root}/ matches {' and '.join(where)}" + (f" ({why})" if why else ""))
         else:
             typer.echo(f"no runs in {root}/ (make one: hydroservo run configs/ch2_open_loop_sine.yaml)")
         return

@@ -23,7 +23,7 @@ what people read.  One table for all output (``run``/``show``/``list`` metric li
 the text of one value with its unit (``of``: the signal's or metric's name, for ``BY_NAME``); ``label(text, unit, magnitude)`` an axis label "text [unit]"; ``name(key)``
 the name people read for a metric or a config setting; ``in_text(text)`` the values a stored
 text (a verdict's reason) quotes in SI, in their display units; ``powers(unit)`` a unit's powers
-as a figure's superscripts.
+as a figure's superscripts; ``read(text)`` a value given in a display unit (``10mm``), in SI.
 
 This module imports nothing but the standard library (``hydroservo list`` stays numpy-free).
 """
@@ -46,6 +46,14 @@ TABLE: dict[str, tuple[str, float]] = {
 #: ``TABLE``; the prefix is matched on the last part of a signal's or metric's name
 BY_NAME: dict[tuple[str, str], tuple[str, float]] = {
     ("valve_", "m"): ("µm", 1e6),
+}
+#: units a value may be given in (``hydroservo list --where "position_p2p>10mm"``) beyond the
+#: display units above and the SI units: display unit -> (SI unit, factor), as ``TABLE``
+ALSO_READ: dict[str, tuple[str, float]] = {
+    "kN": ("N", 1e-3),
+    "um": ("m", 1e6), "\u03bcm": ("m", 1e6),   # µm typed without the micro sign (u, Greek mu)
+    "MPa": ("Pa", 1e-6), "kPa": ("Pa", 1e-3),
+    "ms": ("s", 1e3),
 }
 #: forces of this magnitude [N] and above are shown in kN, smaller ones in N
 KILONEWTON_FROM = 1e3
@@ -88,6 +96,30 @@ def fmt(value: float, unit: str, digits: int = DIGITS, of: str | None = None) ->
         return f"{value:.4g}"
     v, u = convert(value, unit, of=of)
     return f"{v:.{digits}g} {u}"
+
+
+#: SI units (and others stored as shown) a value may name as they are
+_AS_STORED = ("Pa", "Pa/s", "m", "m/s", "m/s^2", "m^3/s", "N", "V", "s", "Hz", "deg", "rad", "%")
+_QUANTITY = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([^\d\s.+-][^\s]*)\s*$")
+
+
+def read(text: str) -> tuple[float, str] | None:
+    """(value in SI, SI unit) of a value given with a unit: a display unit of ``TABLE``,
+    ``BY_NAME`` or ``ALSO_READ`` (``10mm`` -> (0.01, "m"), ``25 bar``, ``5um``, ``3MPa``, ``1.2kN``)
+    or an SI unit (``0.01m``, ``5%``); None if ``text`` is not a number with a unit this table knows."""
+    m = _QUANTITY.match(text)
+    if not m:
+        return None
+    value, unit = float(m.group(1)), m.group(2)
+    if unit in _AS_STORED:
+        return value, unit
+    read_as = {disp: (si, k) for si, (disp, k) in TABLE.items()}
+    read_as.update({disp: (si, k) for (_, si), (disp, k) in BY_NAME.items()})
+    read_as.update(ALSO_READ)
+    if unit not in read_as:
+        return None
+    si, k = read_as[unit]
+    return value / k, si
 
 
 #: what a metric is called where people read it (maps, curves, legends); others: ``name``
@@ -183,4 +215,4 @@ def label(text: str, unit: str, magnitude: float | None = None, of: str | None =
     return f"{text} [{u if u not in ('', '1') else '-'}]"
 
 
-__all__ = ["TABLE", "BY_NAME", "KILONEWTON_FROM", "METRIC_NAMES", "SETTING_NAMES", "shown", "convert", "fmt", "name", "label", "powers", "in_text"]
+__all__ = ["TABLE", "BY_NAME", "ALSO_READ", "KILONEWTON_FROM", "read", "METRIC_NAMES", "SETTING_NAMES", "shown", "convert", "fmt", "name", "label", "powers", "in_text"]
