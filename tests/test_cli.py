@@ -81,6 +81,10 @@ BAD_OVERRIDES = [
      " seed, sensors, substeps, substeps_auto); did you mean controller.gains.k3?"),
     (OPEN_LOOP_SINE, ["k3=500"], "k3", "; did you mean controller.gains.k3? (a setting of the controller types "
      "adaptive_backstepping, backstepping: set controller.type=adaptive_backstepping)"),
+    (ROOT / "configs" / "sim_ch4_k3_2000.yaml", ["controller.adaptation.gamma0=2"], "controller.adaptation",
+     "; adaptation belongs to the adaptive_backstepping controller: set controller.type=adaptive_backstepping"),
+    (OPEN_LOOP_SINE, ["controller.model.alpha=1"], "controller.model", "; model belongs to the controllers "
+     "adaptive_backstepping, backstepping: set controller.type to one of them"),
     (OPEN_LOOP_SINE, ["controller.gains.k3=abc"], "controller.gains", "unknown key 'gains' (allowed: type, "
      "velocity); gains belong to closed-loop controllers: set controller.type to one of adaptive_backstepping, "
      "backstepping, position_p"),

@@ -97,6 +97,17 @@ def test_unknown_top_level_key():
     assert "allowed:" in msg
 
 
+def test_gains_on_an_open_loop_config_name_the_controller_types_that_have_them(tmp_path):
+    text = OPEN_LOOP_SINE.read_text().replace("  type: open_loop\n", "  type: open_loop\n  gains: {k3: 500}\n")
+    assert "gains:" in text
+    (tmp_path / "c.yaml").write_text(text)
+    with pytest.raises(ConfigError) as e:
+        load_config(tmp_path / "c.yaml")
+    assert str(e.value).endswith("controller.gains: unknown key 'gains' (allowed: type, velocity); gains belong to "
+                                 "closed-loop controllers: set controller.type to one of adaptive_backstepping, "
+                                 "backstepping, position_p"), str(e.value)
+
+
 def test_unknown_nested_key_with_suggestion():
     msg = _error(CLOSED_LOOP_SINE, "controller.gains.Kpx=3")
     assert "controller.gains.Kpx" in msg and "did you mean Kp" in msg

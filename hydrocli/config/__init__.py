@@ -509,7 +509,12 @@ def controller_hint(part: str) -> str:
     types = sorted(t for t, c in REGISTRY.items() if part in c.Config.model_fields)
     if not types:
         return ""
-    return f"; {part} belong to closed-loop controllers: set controller.type to one of {', '.join(types)}"
+    verb = "belong" if part.endswith("s") else "belongs"   # gains belong, adaptation belongs
+    if len(types) == 1:
+        return f"; {part} {verb} to the {types[0]} controller: set controller.type={types[0]}"
+    if set(types) == set(REGISTRY) - {"open_loop"}:
+        return f"; {part} {verb} to closed-loop controllers: set controller.type to one of {', '.join(types)}"
+    return f"; {part} {verb} to the controllers {', '.join(types)}: set controller.type to one of them"
 
 
 # ---------------------------------------------------------------- error messages
