@@ -80,29 +80,54 @@ def test_signed_zeros_sum_as_numpy_sums_them():
         assert np.array_equal(got, want) and np.array_equal(np.signbit(got), np.signbit(want))
 
 
-def test_a_long_window_shares_its_design_within_a_judge_and_gets_the_same_values(monkeypatch):
+def test_a_long_window_is_streamed_shared_within_a_judge_and_gets_the_made_designs_values(monkeypatch):
+    """A window longer than the per-process cache keeps is fitted without making its design
+    (the rows made block by block as the kernels sum), over one fit per judge, with the values
+    the made design gives, bit for bit."""
     cfg = load(CONFIGS / "rig_ch4_pressure_tracking.yaml")
     f = cfg.reference.frequency
     rng = np.random.default_rng(5)
-    t = np.arange(40_000) * 1e-3  # more rows than the per-process cache keeps
+    t = np.arange(40_001) * 1e-3  # more rows than the per-process cache keeps (and not a multiple of 4)
     e = np.sin(2 * np.pi * f * t) + 0.05 * np.sin(2 * np.pi * 23.0 * t) + 1e-3 * rng.standard_normal(t.size)
     assert t.size > tm._DESIGN_MAX_ROWS
-    alone = [verdict.oscillation(t, e, cfg), verdict.oscillation(t, 2 * e, cfg), tm.fit_sinusoid(t, e, f)]
-    built = []
-    fit = tm.Fit
+
+    def fits():
+        return [verdict.oscillation(t, e, cfg), verdict.oscillation(t, 2 * e, cfg), tm.fit_sinusoid(t, e, f)]
+
+    alone = fits()
+    built, streamed = [], []
+    fit, sfit = tm.Fit, tm.StreamedFit
 
     def counting(M, G=None):
         if G is None:
             built.append(M.shape)
         return fit(M, G)
 
+    def counting_streamed(t_, mean, a, cols, G=None):
+        streamed.append(len(cols))
+        return sfit(t_, mean, a, cols, G)
+
     monkeypatch.setattr(tm, "Fit", counting)
+    monkeypatch.setattr(tm, "StreamedFit", counting_streamed)
     with tm.designs_shared():
-        shared = [verdict.oscillation(t, e, cfg), verdict.oscillation(t, 2 * e, cfg), tm.fit_sinusoid(t, e, f),
-                  tm.fit_sinusoid(t, 3 * e, f)]
+        shared = fits() + [tm.fit_sinusoid(t, 3 * e, f)]
     assert shared[:3] == alone  # bit for bit
-    assert built == [(t.size, 2 + 2 * verdict.HARMONICS)]  # one design, made once, for every fit
+    assert built == [] and streamed == [2 + 2 * verdict.HARMONICS, 3]  # one design, never made, for every fit
     assert tm._SCOPE.get() is None  # nothing kept after the block
+    # the sinusoid fit first (as the metrics run before the verdict): its three columns summed alone
+    with tm.designs_shared():
+        first = [tm.fit_sinusoid(t, e, f), verdict.oscillation(t, e, cfg)]
+    assert first == [alone[2], alone[0]]
+    # the same bits as the made design (where the streamed kernels cannot be used)
+    monkeypatch.setattr(tm, "streamed_design", lambda *a: None)
+    assert fits() == alone and built == [(t.size, 2 + 2 * verdict.HARMONICS)] * 3
+    made = tm.harmonic_fit(t, f)
+    s = sfit(t, float(t.mean()), np.array([h * 2 * np.pi * f for h in range(1, 11)]), tuple(range(22)))
+    assert [r.tobytes() for r in s.residuals([e, -e])] == [r.tobytes() for r in made.residuals([e, -e])]
+    assert np.array_equal(s.G, made.G) and np.array_equal(s.coefficients(e), made.coefficients(e))
+    sub = sfit(t, float(t.mean()), np.array([2 * np.pi * f]), (2, 3, 0))
+    assert np.array_equal(sub.coefficients(e), made.columns((2, 3, 0)).coefficients(e))
+    assert np.array_equal(sub.G, made.columns((2, 3, 0)).G)
 
 
 def test_the_sinusoid_fit_is_the_fit_of_its_three_columns_alone():

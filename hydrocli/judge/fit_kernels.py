@@ -147,6 +147,112 @@ def fit_rows(M, G_inv, Y, residuals):
     return C, R
 
 
+@njit(cache=True, inline="always")
+def _design_row(t, mean, a, cols, k, full, out, o):
+    """out[o, :] = row k of the harmonic design [1, t - mean, sin(a_h t), cos(a_h t) ...] at the
+    columns ``cols`` (``full``: a buffer of the whole row; the sines and cosines as in
+    ``harmonic_columns``, the trend as numpy's ``t - mean``)."""
+    tk = t[k]
+    full[0] = 1.0
+    full[1] = tk - mean
+    for h in range(a.size):
+        x = a[h] * tk
+        full[2 + 2 * h] = math.sin(x)
+        full[3 + 2 * h] = math.cos(x)
+    for j in range(cols.size):
+        out[o, j] = full[cols[j]]
+
+
+@njit(cache=True)
+def streamed_gram_rhs(t, mean, a, cols, Y, with_gram):
+    """(G, r) of the harmonic design at ``cols`` (``_design_row``) without making it: each block
+    of four rows made in a small buffer, then summed as ``gram`` and ``fit_rows`` sum the rows
+    of the made design (the same products in the same order, so the same bits); G only when
+    ``with_gram`` (else zeros).  One pass over the rows for the Gram matrix and every series'
+    right-hand side."""
+    n = t.size
+    p = cols.size
+    S = Y.shape[0]
+    full = np.empty(2 + 2 * a.size)
+    B = np.empty((4, p))
+    G = np.zeros((p, p))
+    r = np.zeros((S, p))
+    k = 0
+    while k + 4 <= n:
+        for q in range(4):
+            _design_row(t, mean, a, cols, k + q, full, B, q)
+        if with_gram:
+            for i in range(p):
+                a0, a1, a2, a3 = B[0, i], B[1, i], B[2, i], B[3, i]
+                for j in range(i + 1):
+                    g = G[i, j]
+                    g += B[0, j] * a0
+                    g += B[1, j] * a1
+                    g += B[2, j] * a2
+                    g += B[3, j] * a3
+                    G[i, j] = g
+        for s in range(S):
+            y0, y1, y2, y3 = Y[s, k], Y[s, k + 1], Y[s, k + 2], Y[s, k + 3]
+            for j in range(p):
+                g = r[s, j]
+                g += B[0, j] * y0
+                g += B[1, j] * y1
+                g += B[2, j] * y2
+                g += B[3, j] * y3
+                r[s, j] = g
+        k += 4
+    while k < n:
+        _design_row(t, mean, a, cols, k, full, B, 0)
+        if with_gram:
+            for i in range(p):
+                a0 = B[0, i]
+                for j in range(i + 1):
+                    G[i, j] += B[0, j] * a0
+        for s in range(S):
+            y0 = Y[s, k]
+            for j in range(p):
+                r[s, j] += B[0, j] * y0
+        k += 1
+    for i in range(p):
+        for j in range(i):
+            G[j, i] = G[i, j]
+    return G, r
+
+
+@njit(cache=True)
+def solve_rows(G_inv, r):
+    """C[s] = G_inv r[s], each C_si the pairwise sum of G_inv_ij r_sj over j (as ``fit_rows``)."""
+    S, p = r.shape
+    C = np.empty((S, p))
+    row = np.empty(p)
+    for s in range(S):
+        for i in range(p):
+            for j in range(p):
+                row[j] = G_inv[i, j] * r[s, j]
+            C[s, i] = _pairwise(row)
+    return C
+
+
+@njit(cache=True)
+def streamed_residuals(t, mean, a, cols, C, Y):
+    """R[s] = Y[s] - M C[s] over the harmonic design at ``cols``, each row of M made in a small
+    buffer and its product summed pairwise (as ``fit_rows``)."""
+    n = t.size
+    p = cols.size
+    S = Y.shape[0]
+    full = np.empty(2 + 2 * a.size)
+    B = np.empty((1, p))
+    row = np.empty(p)
+    R = np.empty((S, n))
+    for k in range(n):
+        _design_row(t, mean, a, cols, k, full, B, 0)
+        for s in range(S):
+            for j in range(p):
+                row[j] = B[0, j] * C[s, j]
+            R[s, k] = Y[s, k] - _pairwise(row)
+    return R
+
+
 @njit(cache=True)
 def all_finite(v):
     """Every value of v is finite (no NaN, no infinity): the verdict's check of each signal."""
@@ -156,4 +262,5 @@ def all_finite(v):
     return True
 
 
-__all__ = ["harmonic_columns", "gram", "fit_rows", "all_finite", "PAIRWISE_BLOCK"]
+__all__ = ["harmonic_columns", "gram", "fit_rows", "streamed_gram_rhs", "solve_rows", "streamed_residuals",
+           "all_finite", "PAIRWISE_BLOCK"]

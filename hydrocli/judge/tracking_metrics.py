@@ -106,6 +106,57 @@ class Fit:
         return [y - self.predict(self.coefficients(y)) for y in Y]
 
 
+class StreamedFit:
+    """The ``Fit`` over the harmonic design [1, t - mean(t), sin(a_h t), cos(a_h t) ...] at the
+    columns ``cols`` (``harmonic_design``'s, bit for bit), never made: the compiled kernels make
+    each block of rows in a small buffer as they sum (``fit_kernels.streamed_gram_rhs``,
+    ``streamed_residuals``).  A long window's design is tens of MB that would be made, read
+    three times and dropped per run; streamed, the Gram matrix and the right-hand sides take one
+    pass over the rows and the residuals one more.  The Gram matrix is summed in the first pass
+    that needs it, with that pass's right-hand sides."""
+
+    def __init__(self, t: np.ndarray, mean: float, a: np.ndarray, cols: tuple[int, ...],
+                 G: np.ndarray | None = None):
+        self.t, self.mean, self.a = t, mean, a
+        self.cols = np.array(cols, dtype=np.int64)
+        self.G = G
+        self.G_inv = None if G is None else np.ascontiguousarray(_invert(G))
+        self._columns: dict = {}
+
+    def _rhs(self, Y: np.ndarray) -> np.ndarray:
+        G, r = fit_kernels.streamed_gram_rhs(self.t, self.mean, self.a, self.cols, Y, self.G is None)
+        if self.G is None:
+            self.G = G
+            self.G_inv = np.ascontiguousarray(_invert(G))
+        return r
+
+    def columns(self, idx: tuple[int, ...]) -> StreamedFit:
+        """The fit over the columns ``idx`` of this design: its Gram matrix the block of this
+        one's when known, else summed over those columns alone (the same products in the same
+        order: the same bits), with only the harmonics they use made."""
+        sub = self._columns.get(idx)
+        if sub is None:
+            full = [int(self.cols[i]) for i in idx]
+            hs = sorted({(c - 2) // 2 for c in full if c >= 2})
+            cols = tuple(c if c < 2 else 2 + 2 * hs.index((c - 2) // 2) + (c - 2) % 2 for c in full)
+            G = None if self.G is None else np.ascontiguousarray(self.G[np.ix_(idx, idx)])
+            sub = self._columns[idx] = StreamedFit(self.t, self.mean, np.ascontiguousarray(self.a[hs]), cols, G)
+        return sub
+
+    def coefficients(self, y: np.ndarray) -> np.ndarray:
+        r = self._rhs(np.ascontiguousarray(y, dtype=np.float64)[None, :])
+        return fit_kernels.solve_rows(self.G_inv, r)[0]
+
+    def residuals(self, Y: list[np.ndarray]) -> list[np.ndarray]:
+        """y - M c(y) of each series y of Y (``Fit.residuals``, bit for bit)."""
+        if not Y:
+            return []
+        Ys = np.stack(Y).astype(np.float64, copy=False)
+        r = self._rhs(Ys)  # (the Gram matrix too, in this pass, when not yet known)
+        C = fit_kernels.solve_rows(self.G_inv, r)
+        return list(fit_kernels.streamed_residuals(self.t, self.mean, self.a, self.cols, C, Ys))
+
+
 def _compiled(a: np.ndarray) -> bool:
     """The compiled kernels take ``a``: float64 (they round as numpy rounds float64).  A design
     of one column is numpy's (an n x 1 array reduces as a contiguous series, pairwise)."""
@@ -162,19 +213,20 @@ def designs_shared():
         _SCOPE.reset(token)
 
 
-def design(key: tuple, t: np.ndarray, build) -> Fit:
+def design(key: tuple, t: np.ndarray, build, stream=None) -> Fit | StreamedFit:
     """The fit over the design matrix ``build()`` of the time axis ``t``, made once per (key, t):
     the sin/cos bases of a fit and their normal equations cost more than the fit itself (22
     transcendental columns of 10 000 rows).  A cached fit holds the very array ``build()``
     gave for an equal ``t`` (same values, bit for bit), read-only.  Designs of more than
-    ``_DESIGN_MAX_ROWS`` rows are kept only within ``designs_shared``."""
+    ``_DESIGN_MAX_ROWS`` rows are kept only within ``designs_shared``, and are streamed
+    (``stream()``, a ``StreamedFit``: never made) where ``stream`` is given and returns one."""
     k = (key, t.size, float(t[0]), float(t[-1])) if t.size else (key, 0)
     if t.size > _DESIGN_MAX_ROWS:
         scope = _SCOPE.get()
         hit = scope.get(k) if scope is not None else None
         if hit is not None and (hit[0] is t or np.array_equal(hit[0], t)):
             return hit[1]
-        fit = _fit(build())
+        fit = (stream() if stream is not None else None) or _fit(build())
         if scope is not None:
             scope[k] = (t, fit)
         return fit
@@ -208,6 +260,17 @@ def harmonic_design(t: np.ndarray, w: float, harmonics: int) -> np.ndarray:
     return M
 
 
+def streamed_design(t: np.ndarray, w: float, harmonics: int) -> StreamedFit | None:
+    """The ``StreamedFit`` of ``harmonic_design(t, w, harmonics)`` (the same values, never made),
+    or None where the compiled kernels cannot give numpy's bits (not float64, or the C
+    library's sin and cos differ from numpy's, ``_trig_agrees``)."""
+    if not (isinstance(t, np.ndarray) and t.dtype == np.float64 and t.ndim == 1 and t.size
+            and (harmonics == 0 or _trig_agrees())):
+        return None
+    a = np.array([h * w for h in range(1, harmonics + 1)], dtype=np.float64)
+    return StreamedFit(np.ascontiguousarray(t), float(t.mean()), a, tuple(range(2 + 2 * harmonics)))
+
+
 def _trig_columns(t: np.ndarray, a: list[float], M: np.ndarray, first: int) -> None:
     """M[:, first + 2i] = np.sin(a[i] * t), M[:, first + 2i + 1] = np.cos(a[i] * t)."""
     if t.dtype == np.float64 and _trig_agrees():
@@ -234,7 +297,8 @@ def harmonic_fit(t: np.ndarray, f: float, harmonics: int = HARMONICS) -> Fit:
     """The fit over ``harmonic_design(t, 2 pi f, harmonics)`` (``design``: made once per time
     axis and frequency; the verdict's residuals and the sinusoid fits share it)."""
     w = 2.0 * np.pi * f
-    return design(("harmonics", float(f), harmonics), t, lambda: harmonic_design(t, w, harmonics))
+    return design(("harmonics", float(f), harmonics), t, lambda: harmonic_design(t, w, harmonics),
+                  lambda: streamed_design(t, w, harmonics))
 
 
 def fit_sinusoid(t: np.ndarray, y: np.ndarray, f: float) -> tuple[float, float, float]:

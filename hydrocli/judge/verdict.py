@@ -54,7 +54,8 @@ import numpy as np
 
 from hydrocli.judge import fit_kernels
 from hydrocli.model.signals import prefer, truth_or_measured
-from hydrocli.judge.tracking_metrics import HARMONICS, design, harmonic_design, harmonic_fit, load_force
+from hydrocli.judge.tracking_metrics import (HARMONICS, design, harmonic_design, harmonic_fit, load_force,
+                                             streamed_design)
 from hydrocli.model.controllers.backstepping import controller_model
 
 VERDICTS = ("stable", "limit_cycle", "saturated", "hit_limit", "diverged")
@@ -134,7 +135,7 @@ def oscillations(t: np.ndarray, series: list[np.ndarray], cfg) -> list[tuple[flo
     if harmonic:  # [1, t - mean(t), sin(h w t), cos(h w t) for h = 1 .. HARMONICS]
         fit = harmonic_fit(t, rc.frequency, HARMONICS)
     else:  # [1, t - mean(t)]
-        fit = design(("trend",), t, lambda: harmonic_design(t, 0.0, 0))
+        fit = design(("trend",), t, lambda: harmonic_design(t, 0.0, 0), lambda: streamed_design(t, 0.0, 0))
     residuals = fit.residuals(series)
     if not residuals:
         return []
