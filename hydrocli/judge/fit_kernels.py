@@ -220,8 +220,12 @@ def streamed_gram_rhs(t, mean, a, cols, Y, with_gram):
 
 
 @njit(cache=True)
-def solve_rows(G_inv, r):
-    """C[s] = G_inv r[s], each C_si the pairwise sum of G_inv_ij r_sj over j (as ``fit_rows``)."""
+def streamed_fit(t, mean, a, cols, G_inv, r, Y, residuals):
+    """(C, R) of the series Y over the harmonic design at ``cols`` from their right-hand sides
+    r (``streamed_gram_rhs``): C[s] = G_inv r[s], each C_si the pairwise sum of G_inv_ij r_sj
+    over j, and (when ``residuals``; else R has no columns) R[s] = Y[s] - M C[s], each row of M
+    made in a small buffer and its product summed pairwise: ``fit_rows``'s values."""
+    n = t.size
     S, p = r.shape
     C = np.empty((S, p))
     row = np.empty(p)
@@ -230,27 +234,25 @@ def solve_rows(G_inv, r):
             for j in range(p):
                 row[j] = G_inv[i, j] * r[s, j]
             C[s, i] = _pairwise(row)
-    return C
+    R = np.empty((S, n if residuals else 0))
+    if residuals:
+        full = np.empty(2 + 2 * a.size)
+        B = np.empty((1, p))
+        for k in range(n):
+            _design_row(t, mean, a, cols, k, full, B, 0)
+            for s in range(S):
+                for j in range(p):
+                    row[j] = B[0, j] * C[s, j]
+                R[s, k] = Y[s, k] - _pairwise(row)
+    return C, R
 
 
 @njit(cache=True)
-def streamed_residuals(t, mean, a, cols, C, Y):
-    """R[s] = Y[s] - M C[s] over the harmonic design at ``cols``, each row of M made in a small
-    buffer and its product summed pairwise (as ``fit_rows``)."""
-    n = t.size
-    p = cols.size
-    S = Y.shape[0]
-    full = np.empty(2 + 2 * a.size)
-    B = np.empty((1, p))
-    row = np.empty(p)
-    R = np.empty((S, n))
-    for k in range(n):
-        _design_row(t, mean, a, cols, k, full, B, 0)
-        for s in range(S):
-            for j in range(p):
-                row[j] = B[0, j] * C[s, j]
-            R[s, k] = Y[s, k] - _pairwise(row)
-    return R
+def series_rows(S, n):
+    """An S x n buffer for the series of a streamed fit (the compiled allocator's: a long
+    window's series are several MB, which numpy would ask the kernel to back with huge pages,
+    a stall of tens of ms on a fragmented machine's first allocation)."""
+    return np.empty((S, n))
 
 
 @njit(cache=True)
@@ -262,5 +264,5 @@ def all_finite(v):
     return True
 
 
-__all__ = ["harmonic_columns", "gram", "fit_rows", "streamed_gram_rhs", "solve_rows", "streamed_residuals",
+__all__ = ["harmonic_columns", "gram", "fit_rows", "streamed_gram_rhs", "streamed_fit", "series_rows",
            "all_finite", "PAIRWISE_BLOCK"]

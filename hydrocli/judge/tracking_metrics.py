@@ -93,6 +93,12 @@ class Fit:
         rhs = np.einsum("ij,i->j", self.M, y)
         return (self.G_inv * rhs[None, :]).sum(axis=1)
 
+    def coefficients_of(self, Y: list[np.ndarray]) -> list[np.ndarray]:
+        """``coefficients`` of each series of Y (bit for bit), every right-hand side in one pass."""
+        if self._compiled and Y and all(_compiled(y) and y.ndim == 1 for y in Y):
+            return list(fit_kernels.fit_rows(self.M, self.G_inv, np.stack(Y), False)[0])
+        return [self.coefficients(y) for y in Y]
+
     def predict(self, c: np.ndarray) -> np.ndarray:
         """M c, each row summed as ``(M * c[None, :]).sum(axis=1)`` sums it."""
         return (self.M * c[None, :]).sum(axis=1)
@@ -143,18 +149,24 @@ class StreamedFit:
             sub = self._columns[idx] = StreamedFit(self.t, self.mean, np.ascontiguousarray(self.a[hs]), cols, G)
         return sub
 
+    def _fit(self, Y: list[np.ndarray], residuals: bool) -> tuple[np.ndarray, np.ndarray]:
+        Ys = fit_kernels.series_rows(len(Y), self.t.size)
+        for s, y in enumerate(Y):
+            Ys[s] = y
+        r = self._rhs(Ys)  # (the Gram matrix too, in this pass, when not yet known)
+        return fit_kernels.streamed_fit(self.t, self.mean, self.a, self.cols, self.G_inv, r, Ys, residuals)
+
     def coefficients(self, y: np.ndarray) -> np.ndarray:
-        r = self._rhs(np.ascontiguousarray(y, dtype=np.float64)[None, :])
-        return fit_kernels.solve_rows(self.G_inv, r)[0]
+        return self._fit([y], False)[0][0]
+
+    def coefficients_of(self, Y: list[np.ndarray]) -> list[np.ndarray]:
+        """``coefficients`` of each series of Y, every right-hand side in one pass."""
+        return list(self._fit(Y, False)[0]) if Y else []
 
     def residuals(self, Y: list[np.ndarray]) -> list[np.ndarray]:
-        """y - M c(y) of each series y of Y (``Fit.residuals``, bit for bit)."""
-        if not Y:
-            return []
-        Ys = np.stack(Y).astype(np.float64, copy=False)
-        r = self._rhs(Ys)  # (the Gram matrix too, in this pass, when not yet known)
-        C = fit_kernels.solve_rows(self.G_inv, r)
-        return list(fit_kernels.streamed_residuals(self.t, self.mean, self.a, self.cols, C, Ys))
+        """y - M c(y) of each series y of Y (``Fit.residuals``, bit for bit): one pass for the
+        right-hand sides (and the Gram matrix), one for the residuals."""
+        return list(self._fit(Y, True)[1]) if Y else []
 
 
 def _compiled(a: np.ndarray) -> bool:
@@ -304,9 +316,16 @@ def harmonic_fit(t: np.ndarray, f: float, harmonics: int = HARMONICS) -> Fit:
 def fit_sinusoid(t: np.ndarray, y: np.ndarray, f: float) -> tuple[float, float, float]:
     """(amplitude, phase rad, offset) of the least-squares fit y ~ A sin(2 pi f t + phase) + c:
     over the columns [sin(w t), cos(w t), 1] of the harmonic design (``harmonic_fit``)."""
+    return fit_sinusoids(t, [y], f)[0]
+
+
+def fit_sinusoids(t: np.ndarray, Y: list[np.ndarray], f: float) -> list[tuple[float, float, float]]:
+    """``fit_sinusoid`` of each series of Y (bit for bit), in one pass over the rows."""
     fit = harmonic_fit(t, f).columns((2, 3, 0))
-    a, b, c = fit.coefficients(y)
-    return float(np.hypot(a, b)), float(np.arctan2(b, a)), float(c)
+    out = []
+    for a, b, c in fit.coefficients_of(Y):
+        out.append((float(np.hypot(a, b)), float(np.arctan2(b, a)), float(c)))
+    return out
 
 
 def load_force(signals: dict, cfg) -> np.ndarray | None:
@@ -351,8 +370,7 @@ def tracking(signals: dict, mask: np.ndarray, cfg) -> dict[str, tuple[float, str
         des, act = pair[0][mask], pair[1][mask]
         if np.all(np.isfinite(des)) and np.all(np.isfinite(act)):
             f = cfg.reference.frequency
-            a_d, p_d, _ = fit_sinusoid(t, des, f)
-            a_a, p_a, _ = fit_sinusoid(t, act, f)
+            (a_d, p_d, _), (a_a, p_a, _) = fit_sinusoids(t, [des, act], f)
             lag = np.degrees(p_d - p_a)
             out["phase_lag"] = (float((lag + 180.0) % 360.0 - 180.0), "deg")
             out["gain_ratio"] = (a_a / a_d if a_d > 0 else float("nan"), "1")
