@@ -152,3 +152,30 @@ def test_the_finiteness_check_is_numpys():
         for x in (v, v[::3], v[:0], v[500:]):
             assert verdict._finite(x) == bool(np.all(np.isfinite(x)))
     assert verdict._finite(np.array([1e308, 1e308]))  # (a sum that overflows: every value is finite)
+
+
+def test_a_long_windows_gram_matrix_is_kept_for_its_time_axis_only(monkeypatch):
+    """A streamed design's Gram matrix is reused for an equal time axis (the same bits as summed
+    afresh) and never for another axis with the same length, start and end."""
+    cfg = load(CONFIGS / "rig_ch4_pressure_tracking.yaml")
+    monkeypatch.setattr(tm, "_LONG_GRAMS", {})
+    summed = []
+    kernel = fk.streamed_gram_rhs
+
+    def recording(t_, mean, a, cols, Y, with_gram):
+        summed.append(with_gram)
+        return kernel(t_, mean, a, cols, Y, with_gram)
+
+    monkeypatch.setattr(fk, "streamed_gram_rhs", recording)
+    t = np.arange(40_000) * 1e-3
+    t2 = t.copy()
+    t2[1:-1] += 1e-7  # same size, first and last sample: another axis
+    e = np.sin(2 * np.pi * 3.0 * t) + 0.05 * np.sin(2 * np.pi * 23.0 * t)
+    first = verdict.oscillation(t, e, cfg)
+    assert verdict.oscillation(t, e, cfg) == first and summed == [True, False]  # kept, the same bits
+    other = verdict.oscillation(t2, e, cfg)
+    assert summed[2] is True and other != first  # not another axis's
+    monkeypatch.setattr(tm, "_LONG_GRAMS", {})
+    assert verdict.oscillation(t2, e, cfg) == other
+    made = tm.Fit(tm.harmonic_design(t2, 2 * np.pi * cfg.reference.frequency, verdict.HARMONICS))
+    assert np.array_equal(next(iter(tm._LONG_GRAMS.values()))[1], made.G)

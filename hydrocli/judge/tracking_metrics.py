@@ -50,6 +50,10 @@ _DESIGN_KEEP = 4
 HARMONICS = 10
 _DESIGN_MAX_ROWS = 32768
 _DESIGNS: dict = {}
+#: Gram matrices of streamed designs (longer than ``_DESIGN_MAX_ROWS``) kept per process, with
+#: their time axis: at most this many
+_LONG_KEEP = 2
+_LONG_GRAMS: dict = {}
 #: the designs kept within ``designs_shared`` (None outside it)
 _SCOPE: contextvars.ContextVar = contextvars.ContextVar("hydroservo_designs", default=None)
 
@@ -128,12 +132,16 @@ class StreamedFit:
         self.G = G
         self.G_inv = None if G is None else np.ascontiguousarray(_invert(G))
         self._columns: dict = {}
+        #: called with the Gram matrix once summed (``design`` keeps it for the time axis)
+        self.on_gram = None
 
     def _rhs(self, Y: np.ndarray) -> np.ndarray:
         G, r = fit_kernels.streamed_gram_rhs(self.t, self.mean, self.a, self.cols, Y, self.G is None)
         if self.G is None:
             self.G = G
             self.G_inv = np.ascontiguousarray(_invert(G))
+            if self.on_gram is not None:
+                self.on_gram(G)
         return r
 
     def columns(self, idx: tuple[int, ...]) -> StreamedFit:
@@ -238,7 +246,8 @@ def design(key: tuple, t: np.ndarray, build, stream=None) -> Fit | StreamedFit:
         hit = scope.get(k) if scope is not None else None
         if hit is not None and (hit[0] is t or np.array_equal(hit[0], t)):
             return hit[1]
-        fit = (stream() if stream is not None else None) or _fit(build())
+        fit = _streamed(k, t, stream) if stream is not None else None
+        fit = fit or _fit(build())
         if scope is not None:
             scope[k] = (t, fit)
         return fit
@@ -252,6 +261,29 @@ def design(key: tuple, t: np.ndarray, build, stream=None) -> Fit | StreamedFit:
     except (RuntimeError, StopIteration):  # (another thread changed it meanwhile: no matter)
         pass
     _DESIGNS[k] = (np.array(t, copy=True), fit)
+    return fit
+
+
+def _streamed(k: tuple, t: np.ndarray, stream) -> StreamedFit | None:
+    """``stream()``, with the Gram matrix of an equal time axis when one was summed before in
+    this process (it depends on the time axis alone: a sweep's long points, repeated runs),
+    else keeping the one it sums (``_LONG_KEEP`` at most, with a copy of their time axis)."""
+    fit = stream()
+    if fit is None:
+        return None
+    hit = _LONG_GRAMS.get(k)
+    if hit is not None and np.array_equal(hit[0], t):
+        return type(fit)(fit.t, fit.mean, fit.a, tuple(fit.cols), hit[1])
+
+    def keep(G: np.ndarray) -> None:
+        try:
+            while len(_LONG_GRAMS) >= _LONG_KEEP:
+                _LONG_GRAMS.pop(next(iter(_LONG_GRAMS)), None)
+        except (RuntimeError, StopIteration):  # (another thread changed it meanwhile: no matter)
+            pass
+        _LONG_GRAMS[k] = (np.array(t, copy=True), G)
+
+    fit.on_gram = keep
     return fit
 
 
