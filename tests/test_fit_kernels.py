@@ -162,9 +162,9 @@ def test_a_long_windows_gram_matrix_is_kept_for_its_time_axis_only(monkeypatch):
     summed = []
     kernel = fk.streamed_gram_rhs
 
-    def recording(t_, mean, a, cols, Y, with_gram):
+    def recording(t_, mean, a, cols, Y, with_gram, M):
         summed.append(with_gram)
-        return kernel(t_, mean, a, cols, Y, with_gram)
+        return kernel(t_, mean, a, cols, Y, with_gram, M)
 
     monkeypatch.setattr(fk, "streamed_gram_rhs", recording)
     t = np.arange(40_000) * 1e-3
@@ -179,3 +179,21 @@ def test_a_long_windows_gram_matrix_is_kept_for_its_time_axis_only(monkeypatch):
     assert verdict.oscillation(t2, e, cfg) == other
     made = tm.Fit(tm.harmonic_design(t2, 2 * np.pi * cfg.reference.frequency, verdict.HARMONICS))
     assert np.array_equal(next(iter(tm._LONG_GRAMS.values()))[1], made.G)
+
+
+def test_streamed_fits_in_threads_and_without_the_rows_buffer_give_the_same_bits(monkeypatch):
+    """Each thread keeps its own buffer of a streamed design's rows; a design too long for it
+    makes its rows again for the residuals, with the same values."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    cfg = load(CONFIGS / "rig_ch4_pressure_tracking.yaml")
+    rng = np.random.default_rng(9)
+    ts = [np.arange(40_000 + 7 * i) * 1e-3 for i in range(4)]  # different lengths: buffers resized
+    es = [np.sin(2 * np.pi * 2.0 * t) + 0.1 * np.sin(2 * np.pi * 31.0 * t) + 1e-3 * rng.standard_normal(t.size)
+          for t in ts]
+    alone = [verdict.oscillation(t, e, cfg) for t, e in zip(ts, es)]
+    with ThreadPoolExecutor(4) as pool:
+        for _ in range(3):
+            assert list(pool.map(lambda te: verdict.oscillation(*te, cfg), zip(ts, es))) == alone
+    monkeypatch.setattr(tm, "_SCRATCH_MAX", 10)
+    assert [verdict.oscillation(t, e, cfg) for t, e in zip(ts, es)] == alone

@@ -164,12 +164,13 @@ def _design_row(t, mean, a, cols, k, full, out, o):
 
 
 @njit(cache=True)
-def streamed_gram_rhs(t, mean, a, cols, Y, with_gram):
-    """(G, r) of the harmonic design at ``cols`` (``_design_row``) without making it: each block
-    of four rows made in a small buffer, then summed as ``gram`` and ``fit_rows`` sum the rows
-    of the made design (the same products in the same order, so the same bits); G only when
-    ``with_gram`` (else zeros).  One pass over the rows for the Gram matrix and every series'
-    right-hand side."""
+def streamed_gram_rhs(t, mean, a, cols, Y, with_gram, M):
+    """(G, r) of the harmonic design at ``cols`` (``_design_row``) without a design array: each
+    block of four rows made in a small buffer, then summed as ``gram`` and ``fit_rows`` sum the
+    rows of the made design (the same products in the same order, so the same bits); G only
+    when ``with_gram`` (else zeros).  One pass over the rows for the Gram matrix and every
+    series' right-hand side; the rows are also left in ``M`` (row after row, C order) when it
+    has room for them all, for ``streamed_fit``."""
     n = t.size
     p = cols.size
     S = Y.shape[0]
@@ -177,10 +178,15 @@ def streamed_gram_rhs(t, mean, a, cols, Y, with_gram):
     B = np.empty((4, p))
     G = np.zeros((p, p))
     r = np.zeros((S, p))
+    keep = M.shape[0] >= n * p
     k = 0
     while k + 4 <= n:
         for q in range(4):
             _design_row(t, mean, a, cols, k + q, full, B, q)
+        if keep:
+            for q in range(4):
+                for j in range(p):
+                    M[(k + q) * p + j] = B[q, j]
         if with_gram:
             for i in range(p):
                 a0, a1, a2, a3 = B[0, i], B[1, i], B[2, i], B[3, i]
@@ -203,6 +209,9 @@ def streamed_gram_rhs(t, mean, a, cols, Y, with_gram):
         k += 4
     while k < n:
         _design_row(t, mean, a, cols, k, full, B, 0)
+        if keep:
+            for j in range(p):
+                M[k * p + j] = B[0, j]
         if with_gram:
             for i in range(p):
                 a0 = B[0, i]
@@ -220,11 +229,12 @@ def streamed_gram_rhs(t, mean, a, cols, Y, with_gram):
 
 
 @njit(cache=True)
-def streamed_fit(t, mean, a, cols, G_inv, r, Y, residuals):
+def streamed_fit(t, mean, a, cols, G_inv, r, Y, residuals, M):
     """(C, R) of the series Y over the harmonic design at ``cols`` from their right-hand sides
     r (``streamed_gram_rhs``): C[s] = G_inv r[s], each C_si the pairwise sum of G_inv_ij r_sj
     over j, and (when ``residuals``; else R has no columns) R[s] = Y[s] - M C[s], each row of M
-    made in a small buffer and its product summed pairwise: ``fit_rows``'s values."""
+    taken from ``M`` when ``streamed_gram_rhs`` left them there (else made again in a small
+    buffer) and its product summed pairwise: ``fit_rows``'s values."""
     n = t.size
     S, p = r.shape
     C = np.empty((S, p))
@@ -238,13 +248,24 @@ def streamed_fit(t, mean, a, cols, G_inv, r, Y, residuals):
     if residuals:
         full = np.empty(2 + 2 * a.size)
         B = np.empty((1, p))
+        stored = M.shape[0] >= n * p
         for k in range(n):
-            _design_row(t, mean, a, cols, k, full, B, 0)
+            if stored:
+                for j in range(p):
+                    B[0, j] = M[k * p + j]
+            else:
+                _design_row(t, mean, a, cols, k, full, B, 0)
             for s in range(S):
                 for j in range(p):
                     row[j] = B[0, j] * C[s, j]
                 R[s, k] = Y[s, k] - _pairwise(row)
     return C, R
+
+
+@njit(cache=True)
+def scratch(n):
+    """n values from the compiled allocator (ordinary pages: ``tracking_metrics._rows_buffer``)."""
+    return np.empty(n)
 
 
 @njit(cache=True)
@@ -264,5 +285,5 @@ def all_finite(v):
     return True
 
 
-__all__ = ["harmonic_columns", "gram", "fit_rows", "streamed_gram_rhs", "streamed_fit", "series_rows",
+__all__ = ["harmonic_columns", "gram", "fit_rows", "streamed_gram_rhs", "streamed_fit", "series_rows", "scratch",
            "all_finite", "PAIRWISE_BLOCK"]

@@ -34,6 +34,7 @@ from __future__ import annotations
 import contextlib
 import contextvars
 import functools
+import threading
 
 import numpy as np
 
@@ -54,6 +55,12 @@ _DESIGNS: dict = {}
 #: their time axis: at most this many
 _LONG_KEEP = 2
 _LONG_GRAMS: dict = {}
+#: the rows of a streamed design, made in its first pass, are kept for its residual pass in a
+#: buffer of this thread's, reused by every later long fit (up to this many values, 2^18 rows
+#: of 24 columns, 50 MB; a longer design is made again for its residuals)
+_SCRATCH_MAX = (1 << 18) * 24
+_SCRATCH = threading.local()
+_NONE = np.empty(0)
 #: the designs kept within ``designs_shared`` (None outside it)
 _SCOPE: contextvars.ContextVar = contextvars.ContextVar("hydroservo_designs", default=None)
 
@@ -118,12 +125,14 @@ class Fit:
 
 class StreamedFit:
     """The ``Fit`` over the harmonic design [1, t - mean(t), sin(a_h t), cos(a_h t) ...] at the
-    columns ``cols`` (``harmonic_design``'s, bit for bit), never made: the compiled kernels make
-    each block of rows in a small buffer as they sum (``fit_kernels.streamed_gram_rhs``,
-    ``streamed_residuals``).  A long window's design is tens of MB that would be made, read
-    three times and dropped per run; streamed, the Gram matrix and the right-hand sides take one
-    pass over the rows and the residuals one more.  The Gram matrix is summed in the first pass
-    that needs it, with that pass's right-hand sides."""
+    columns ``cols`` (``harmonic_design``'s, bit for bit), without a design array of its own:
+    the compiled kernels make each block of four rows in a small buffer as they sum the Gram
+    matrix and the right-hand sides (``fit_kernels.streamed_gram_rhs``), and the residuals
+    (``streamed_fit``) read the rows that pass left in this thread's reused buffer
+    (``_rows_buffer``), or make them again.  A long window's design is tens of MB that numpy
+    would allocate per run, in huge pages whose first touch stalls; the sines and cosines are
+    made once per fit either way.  The Gram matrix is summed in the first pass that needs it,
+    with that pass's right-hand sides."""
 
     def __init__(self, t: np.ndarray, mean: float, a: np.ndarray, cols: tuple[int, ...],
                  G: np.ndarray | None = None):
@@ -135,8 +144,8 @@ class StreamedFit:
         #: called with the Gram matrix once summed (``design`` keeps it for the time axis)
         self.on_gram = None
 
-    def _rhs(self, Y: np.ndarray) -> np.ndarray:
-        G, r = fit_kernels.streamed_gram_rhs(self.t, self.mean, self.a, self.cols, Y, self.G is None)
+    def _rhs(self, Y: np.ndarray, M: np.ndarray = _NONE) -> np.ndarray:
+        G, r = fit_kernels.streamed_gram_rhs(self.t, self.mean, self.a, self.cols, Y, self.G is None, M)
         if self.G is None:
             self.G = G
             self.G_inv = np.ascontiguousarray(_invert(G))
@@ -161,8 +170,9 @@ class StreamedFit:
         Ys = fit_kernels.series_rows(len(Y), self.t.size)
         for s, y in enumerate(Y):
             Ys[s] = y
-        r = self._rhs(Ys)  # (the Gram matrix too, in this pass, when not yet known)
-        return fit_kernels.streamed_fit(self.t, self.mean, self.a, self.cols, self.G_inv, r, Ys, residuals)
+        M = _rows_buffer(self.t.size * self.cols.size) if residuals else _NONE
+        r = self._rhs(Ys, M)  # (the Gram matrix too, in this pass, when not yet known)
+        return fit_kernels.streamed_fit(self.t, self.mean, self.a, self.cols, self.G_inv, r, Ys, residuals, M)
 
     def coefficients(self, y: np.ndarray) -> np.ndarray:
         return self._fit([y], False)[0][0]
@@ -175,6 +185,18 @@ class StreamedFit:
         """y - M c(y) of each series y of Y (``Fit.residuals``, bit for bit): one pass for the
         right-hand sides (and the Gram matrix), one for the residuals."""
         return list(self._fit(Y, True)[1]) if Y else []
+
+
+def _rows_buffer(size: int) -> np.ndarray:
+    """This thread's buffer of at least ``size`` values for a streamed design's rows (from the
+    compiled allocator, in ordinary pages: numpy would ask for huge pages, whose first touch
+    stalls for tens of ms on a fragmented machine), or an empty one beyond ``_SCRATCH_MAX``."""
+    if size > _SCRATCH_MAX:
+        return _NONE
+    buf = getattr(_SCRATCH, "rows", None)
+    if buf is None or buf.size < size:
+        buf = _SCRATCH.rows = fit_kernels.scratch(size)
+    return buf
 
 
 def _compiled(a: np.ndarray) -> bool:
