@@ -264,16 +264,10 @@ def streamed_fit(t, mean, a, cols, G_inv, r, Y, residuals, M):
 
 @njit(cache=True)
 def scratch(n):
-    """n values from the compiled allocator (ordinary pages: ``tracking_metrics._rows_buffer``)."""
+    """n values from the compiled allocator, in ordinary pages (a long window's series and
+    design rows are several MB, which numpy would ask the kernel to back with huge pages: a
+    stall of tens of ms on a fragmented machine's first allocation)."""
     return np.empty(n)
-
-
-@njit(cache=True)
-def series_rows(S, n):
-    """An S x n buffer for the series of a streamed fit (the compiled allocator's: a long
-    window's series are several MB, which numpy would ask the kernel to back with huge pages,
-    a stall of tens of ms on a fragmented machine's first allocation)."""
-    return np.empty((S, n))
 
 
 @njit(cache=True)
@@ -285,5 +279,5 @@ def all_finite(v):
     return True
 
 
-__all__ = ["harmonic_columns", "gram", "fit_rows", "streamed_gram_rhs", "streamed_fit", "series_rows", "scratch",
+__all__ = ["harmonic_columns", "gram", "fit_rows", "streamed_gram_rhs", "streamed_fit", "scratch",
            "all_finite", "PAIRWISE_BLOCK"]

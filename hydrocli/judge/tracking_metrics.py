@@ -167,7 +167,7 @@ class StreamedFit:
         return sub
 
     def _fit(self, Y: list[np.ndarray], residuals: bool) -> tuple[np.ndarray, np.ndarray]:
-        Ys = fit_kernels.series_rows(len(Y), self.t.size)
+        Ys = fit_kernels.scratch(len(Y) * self.t.size).reshape(len(Y), self.t.size)
         for s, y in enumerate(Y):
             Ys[s] = y
         M = _rows_buffer(self.t.size * self.cols.size) if residuals else _NONE
