@@ -17,6 +17,11 @@ the same order (tests/test_fit_kernels.py compares them bit for bit):
   contiguous row (``(A * v[None, :]).sum(axis=1)``): eight partial sums over blocks of eight,
   combined pairwise, then the rest in order (rows of at most 128 columns).
 
+* ``streamed_gram_rhs`` and ``streamed_fit``: the same sums over the harmonic design without a
+  design array (``tracking_metrics.StreamedFit``, for windows too long to cache): each row made
+  in a small buffer as it is summed (``_design_row``: ``harmonic_columns``' values, the trend as
+  numpy's ``t - mean``), and left in a caller's buffer for the residual pass when it has room.
+
 No fast-math: the compiler neither reorders the sums nor fuses a multiply and an add.  Designs
 of at least two columns (numpy reduces an n x 1 array as a contiguous series, pairwise).
 """
