@@ -245,8 +245,8 @@ def _invert(G: np.ndarray) -> np.ndarray:
 def designs_shared():
     """Within the block every design made is kept, whatever its size, until the block ends:
     the fits of one run's metrics and verdict share theirs (the verdict fits one design to
-    each of up to five signals; over a long run's window that design is 22 columns of up to
-    2^18 rows, 46 MB, made once instead of once per signal).  Per thread and task
+    each of up to five signals; over a long run's window that design, 22 columns of up to
+    2^18 rows, is a ``StreamedFit`` whose Gram matrix is summed once for them all).  Per thread and task
     (``contextvars``), so concurrent judges in threads keep their own."""
     token = _SCOPE.set({})
     try:
