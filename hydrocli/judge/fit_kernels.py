@@ -17,6 +17,11 @@ the same order (tests/test_fit_kernels.py compares them bit for bit):
   contiguous row (``(A * v[None, :]).sum(axis=1)``): eight partial sums over blocks of eight,
   combined pairwise, then the rest in order (rows of at most 128 columns).
 
+* ``streamed_gram_rhs`` and ``streamed_fit``: the same sums over the harmonic design without a
+  design array (``tracking_metrics.StreamedFit``, for windows too long to cache): each row made
+  in a small buffer as it is summed (``_design_row``: ``harmonic_columns``' values, the trend as
+  numpy's ``t - mean``), and left in a caller's buffer for the residual pass when it has room.
+
 No fast-math: the compiler neither reorders the sums nor fuses a multiply and an add.  Designs
 of at least two columns (numpy reduces an n x 1 array as a contiguous series, pairwise).
 """
@@ -147,6 +152,129 @@ def fit_rows(M, G_inv, Y, residuals):
     return C, R
 
 
+@njit(cache=True, inline="always")
+def _design_row(t, mean, a, cols, k, full, out, o):
+    """out[o, :] = row k of the harmonic design [1, t - mean, sin(a_h t), cos(a_h t) ...] at the
+    columns ``cols`` (``full``: a buffer of the whole row; the sines and cosines as in
+    ``harmonic_columns``, the trend as numpy's ``t - mean``)."""
+    tk = t[k]
+    full[0] = 1.0
+    full[1] = tk - mean
+    for h in range(a.size):
+        x = a[h] * tk
+        full[2 + 2 * h] = math.sin(x)
+        full[3 + 2 * h] = math.cos(x)
+    for j in range(cols.size):
+        out[o, j] = full[cols[j]]
+
+
+@njit(cache=True)
+def streamed_gram_rhs(t, mean, a, cols, Y, with_gram, M):
+    """(G, r) of the harmonic design at ``cols`` (``_design_row``) without a design array: each
+    block of four rows made in a small buffer, then summed as ``gram`` and ``fit_rows`` sum the
+    rows of the made design (the same products in the same order, so the same bits); G only
+    when ``with_gram`` (else zeros).  One pass over the rows for the Gram matrix and every
+    series' right-hand side; the rows are also left in ``M`` (row after row, C order) when it
+    has room for them all, for ``streamed_fit``."""
+    n = t.size
+    p = cols.size
+    S = Y.shape[0]
+    full = np.empty(2 + 2 * a.size)
+    B = np.empty((4, p))
+    G = np.zeros((p, p))
+    r = np.zeros((S, p))
+    keep = M.shape[0] >= n * p
+    k = 0
+    while k + 4 <= n:
+        for q in range(4):
+            _design_row(t, mean, a, cols, k + q, full, B, q)
+        if keep:
+            for q in range(4):
+                for j in range(p):
+                    M[(k + q) * p + j] = B[q, j]
+        if with_gram:
+            for i in range(p):
+                a0, a1, a2, a3 = B[0, i], B[1, i], B[2, i], B[3, i]
+                for j in range(i + 1):
+                    g = G[i, j]
+                    g += B[0, j] * a0
+                    g += B[1, j] * a1
+                    g += B[2, j] * a2
+                    g += B[3, j] * a3
+                    G[i, j] = g
+        for s in range(S):
+            y0, y1, y2, y3 = Y[s, k], Y[s, k + 1], Y[s, k + 2], Y[s, k + 3]
+            for j in range(p):
+                g = r[s, j]
+                g += B[0, j] * y0
+                g += B[1, j] * y1
+                g += B[2, j] * y2
+                g += B[3, j] * y3
+                r[s, j] = g
+        k += 4
+    while k < n:
+        _design_row(t, mean, a, cols, k, full, B, 0)
+        if keep:
+            for j in range(p):
+                M[k * p + j] = B[0, j]
+        if with_gram:
+            for i in range(p):
+                a0 = B[0, i]
+                for j in range(i + 1):
+                    G[i, j] += B[0, j] * a0
+        for s in range(S):
+            y0 = Y[s, k]
+            for j in range(p):
+                r[s, j] += B[0, j] * y0
+        k += 1
+    for i in range(p):
+        for j in range(i):
+            G[j, i] = G[i, j]
+    return G, r
+
+
+@njit(cache=True)
+def streamed_fit(t, mean, a, cols, G_inv, r, Y, residuals, M):
+    """(C, R) of the series Y over the harmonic design at ``cols`` from their right-hand sides
+    r (``streamed_gram_rhs``): C[s] = G_inv r[s], each C_si the pairwise sum of G_inv_ij r_sj
+    over j, and (when ``residuals``; else R has no columns) R[s] = Y[s] - M C[s], each row of M
+    taken from ``M`` when ``streamed_gram_rhs`` left them there (else made again in a small
+    buffer) and its product summed pairwise: ``fit_rows``'s values."""
+    n = t.size
+    S, p = r.shape
+    C = np.empty((S, p))
+    row = np.empty(p)
+    for s in range(S):
+        for i in range(p):
+            for j in range(p):
+                row[j] = G_inv[i, j] * r[s, j]
+            C[s, i] = _pairwise(row)
+    R = np.empty((S, n if residuals else 0))
+    if residuals:
+        full = np.empty(2 + 2 * a.size)
+        B = np.empty((1, p))
+        stored = M.shape[0] >= n * p
+        for k in range(n):
+            if stored:
+                for j in range(p):
+                    B[0, j] = M[k * p + j]
+            else:
+                _design_row(t, mean, a, cols, k, full, B, 0)
+            for s in range(S):
+                for j in range(p):
+                    row[j] = B[0, j] * C[s, j]
+                R[s, k] = Y[s, k] - _pairwise(row)
+    return C, R
+
+
+@njit(cache=True)
+def scratch(n):
+    """n values from the compiled allocator, in ordinary pages (a long window's series and
+    design rows are several MB, which numpy would ask the kernel to back with huge pages: a
+    stall of tens of ms on a fragmented machine's first allocation)."""
+    return np.empty(n)
+
+
 @njit(cache=True)
 def all_finite(v):
     """Every value of v is finite (no NaN, no infinity): the verdict's check of each signal."""
@@ -156,4 +284,5 @@ def all_finite(v):
     return True
 
 
-__all__ = ["harmonic_columns", "gram", "fit_rows", "all_finite", "PAIRWISE_BLOCK"]
+__all__ = ["harmonic_columns", "gram", "fit_rows", "streamed_gram_rhs", "streamed_fit", "scratch",
+           "all_finite", "PAIRWISE_BLOCK"]

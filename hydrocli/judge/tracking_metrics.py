@@ -34,6 +34,7 @@ from __future__ import annotations
 import contextlib
 import contextvars
 import functools
+import threading
 
 import numpy as np
 
@@ -50,6 +51,16 @@ _DESIGN_KEEP = 4
 HARMONICS = 10
 _DESIGN_MAX_ROWS = 32768
 _DESIGNS: dict = {}
+#: Gram matrices of streamed designs (longer than ``_DESIGN_MAX_ROWS``) kept per process, with
+#: their time axis: at most this many
+_LONG_KEEP = 2
+_LONG_GRAMS: dict = {}
+#: the rows of a streamed design, made in its first pass, are kept for its residual pass in a
+#: buffer of this thread's, reused by every later long fit (up to this many values, 2^18 rows
+#: of 24 columns, 50 MB; a longer design is made again for its residuals)
+_SCRATCH_MAX = (1 << 18) * 24
+_SCRATCH = threading.local()
+_NONE = np.empty(0)
 #: the designs kept within ``designs_shared`` (None outside it)
 _SCOPE: contextvars.ContextVar = contextvars.ContextVar("hydroservo_designs", default=None)
 
@@ -93,6 +104,12 @@ class Fit:
         rhs = np.einsum("ij,i->j", self.M, y)
         return (self.G_inv * rhs[None, :]).sum(axis=1)
 
+    def coefficients_of(self, Y: list[np.ndarray]) -> list[np.ndarray]:
+        """``coefficients`` of each series of Y (bit for bit), every right-hand side in one pass."""
+        if self._compiled and Y and all(_compiled(y) and y.ndim == 1 for y in Y):
+            return list(fit_kernels.fit_rows(self.M, self.G_inv, np.stack(Y), False)[0])
+        return [self.coefficients(y) for y in Y]
+
     def predict(self, c: np.ndarray) -> np.ndarray:
         """M c, each row summed as ``(M * c[None, :]).sum(axis=1)`` sums it."""
         return (self.M * c[None, :]).sum(axis=1)
@@ -104,6 +121,82 @@ class Fit:
             _, R = fit_kernels.fit_rows(self.M, self.G_inv, np.stack(Y), True)
             return list(R)
         return [y - self.predict(self.coefficients(y)) for y in Y]
+
+
+class StreamedFit:
+    """The ``Fit`` over the harmonic design [1, t - mean(t), sin(a_h t), cos(a_h t) ...] at the
+    columns ``cols`` (``harmonic_design``'s, bit for bit), without a design array of its own:
+    the compiled kernels make each block of four rows in a small buffer as they sum the Gram
+    matrix and the right-hand sides (``fit_kernels.streamed_gram_rhs``), and the residuals
+    (``streamed_fit``) read the rows that pass left in this thread's reused buffer
+    (``_rows_buffer``), or make them again.  A long window's design is tens of MB that numpy
+    would allocate per run, in huge pages whose first touch stalls; the sines and cosines are
+    made once per fit either way.  The Gram matrix is summed in the first pass that needs it,
+    with that pass's right-hand sides."""
+
+    def __init__(self, t: np.ndarray, mean: float, a: np.ndarray, cols: tuple[int, ...],
+                 G: np.ndarray | None = None):
+        self.t, self.mean, self.a = t, mean, a
+        self.cols = np.array(cols, dtype=np.int64)
+        self.G = G
+        self.G_inv = None if G is None else np.ascontiguousarray(_invert(G))
+        self._columns: dict = {}
+        #: called with the Gram matrix once summed (``design`` keeps it for the time axis)
+        self.on_gram = None
+
+    def _rhs(self, Y: np.ndarray, M: np.ndarray = _NONE) -> np.ndarray:
+        G, r = fit_kernels.streamed_gram_rhs(self.t, self.mean, self.a, self.cols, Y, self.G is None, M)
+        if self.G is None:
+            self.G = G
+            self.G_inv = np.ascontiguousarray(_invert(G))
+            if self.on_gram is not None:
+                self.on_gram(G)
+        return r
+
+    def columns(self, idx: tuple[int, ...]) -> StreamedFit:
+        """The fit over the columns ``idx`` of this design: its Gram matrix the block of this
+        one's when known, else summed over those columns alone (the same products in the same
+        order: the same bits), with only the harmonics they use made."""
+        sub = self._columns.get(idx)
+        if sub is None:
+            full = [int(self.cols[i]) for i in idx]
+            hs = sorted({(c - 2) // 2 for c in full if c >= 2})
+            cols = tuple(c if c < 2 else 2 + 2 * hs.index((c - 2) // 2) + (c - 2) % 2 for c in full)
+            G = None if self.G is None else np.ascontiguousarray(self.G[np.ix_(idx, idx)])
+            sub = self._columns[idx] = StreamedFit(self.t, self.mean, np.ascontiguousarray(self.a[hs]), cols, G)
+        return sub
+
+    def _fit(self, Y: list[np.ndarray], residuals: bool) -> tuple[np.ndarray, np.ndarray]:
+        Ys = fit_kernels.scratch(len(Y) * self.t.size).reshape(len(Y), self.t.size)
+        for s, y in enumerate(Y):
+            Ys[s] = y
+        M = _rows_buffer(self.t.size * self.cols.size) if residuals else _NONE
+        r = self._rhs(Ys, M)  # (the Gram matrix too, in this pass, when not yet known)
+        return fit_kernels.streamed_fit(self.t, self.mean, self.a, self.cols, self.G_inv, r, Ys, residuals, M)
+
+    def coefficients(self, y: np.ndarray) -> np.ndarray:
+        return self._fit([y], False)[0][0]
+
+    def coefficients_of(self, Y: list[np.ndarray]) -> list[np.ndarray]:
+        """``coefficients`` of each series of Y, every right-hand side in one pass."""
+        return list(self._fit(Y, False)[0]) if Y else []
+
+    def residuals(self, Y: list[np.ndarray]) -> list[np.ndarray]:
+        """y - M c(y) of each series y of Y (``Fit.residuals``, bit for bit): one pass for the
+        right-hand sides (and the Gram matrix), one for the residuals."""
+        return list(self._fit(Y, True)[1]) if Y else []
+
+
+def _rows_buffer(size: int) -> np.ndarray:
+    """This thread's buffer of at least ``size`` values for a streamed design's rows (from the
+    compiled allocator, in ordinary pages: numpy would ask for huge pages, whose first touch
+    stalls for tens of ms on a fragmented machine), or an empty one beyond ``_SCRATCH_MAX``."""
+    if size > _SCRATCH_MAX:
+        return _NONE
+    buf = getattr(_SCRATCH, "rows", None)
+    if buf is None or buf.size < size:
+        buf = _SCRATCH.rows = fit_kernels.scratch(size)
+    return buf
 
 
 def _compiled(a: np.ndarray) -> bool:
@@ -152,8 +245,8 @@ def _invert(G: np.ndarray) -> np.ndarray:
 def designs_shared():
     """Within the block every design made is kept, whatever its size, until the block ends:
     the fits of one run's metrics and verdict share theirs (the verdict fits one design to
-    each of up to five signals; over a long run's window that design is 22 columns of up to
-    2^18 rows, 46 MB, made once instead of once per signal).  Per thread and task
+    each of up to five signals; over a long run's window that design, 22 columns of up to
+    2^18 rows, is a ``StreamedFit`` whose Gram matrix is summed once for them all).  Per thread and task
     (``contextvars``), so concurrent judges in threads keep their own."""
     token = _SCOPE.set({})
     try:
@@ -162,19 +255,21 @@ def designs_shared():
         _SCOPE.reset(token)
 
 
-def design(key: tuple, t: np.ndarray, build) -> Fit:
+def design(key: tuple, t: np.ndarray, build, stream=None) -> Fit | StreamedFit:
     """The fit over the design matrix ``build()`` of the time axis ``t``, made once per (key, t):
     the sin/cos bases of a fit and their normal equations cost more than the fit itself (22
     transcendental columns of 10 000 rows).  A cached fit holds the very array ``build()``
     gave for an equal ``t`` (same values, bit for bit), read-only.  Designs of more than
-    ``_DESIGN_MAX_ROWS`` rows are kept only within ``designs_shared``."""
+    ``_DESIGN_MAX_ROWS`` rows are kept only within ``designs_shared``, and are streamed
+    (``stream()``, a ``StreamedFit``: never made) where ``stream`` is given and returns one."""
     k = (key, t.size, float(t[0]), float(t[-1])) if t.size else (key, 0)
     if t.size > _DESIGN_MAX_ROWS:
         scope = _SCOPE.get()
         hit = scope.get(k) if scope is not None else None
         if hit is not None and (hit[0] is t or np.array_equal(hit[0], t)):
             return hit[1]
-        fit = _fit(build())
+        fit = _streamed(k, t, stream) if stream is not None else None
+        fit = fit or _fit(build())
         if scope is not None:
             scope[k] = (t, fit)
         return fit
@@ -188,6 +283,29 @@ def design(key: tuple, t: np.ndarray, build) -> Fit:
     except (RuntimeError, StopIteration):  # (another thread changed it meanwhile: no matter)
         pass
     _DESIGNS[k] = (np.array(t, copy=True), fit)
+    return fit
+
+
+def _streamed(k: tuple, t: np.ndarray, stream) -> StreamedFit | None:
+    """``stream()``, with the Gram matrix of an equal time axis when one was summed before in
+    this process (it depends on the time axis alone: a sweep's long points, repeated runs),
+    else keeping the one it sums (``_LONG_KEEP`` at most, with a copy of their time axis)."""
+    fit = stream()
+    if fit is None:
+        return None
+    hit = _LONG_GRAMS.get(k)
+    if hit is not None and np.array_equal(hit[0], t):
+        return type(fit)(fit.t, fit.mean, fit.a, tuple(fit.cols), hit[1])
+
+    def keep(G: np.ndarray) -> None:
+        try:
+            while len(_LONG_GRAMS) >= _LONG_KEEP:
+                _LONG_GRAMS.pop(next(iter(_LONG_GRAMS)), None)
+        except (RuntimeError, StopIteration):  # (another thread changed it meanwhile: no matter)
+            pass
+        _LONG_GRAMS[k] = (np.array(t, copy=True), G)
+
+    fit.on_gram = keep
     return fit
 
 
@@ -206,6 +324,17 @@ def harmonic_design(t: np.ndarray, w: float, harmonics: int) -> np.ndarray:
     M[:, 1] = t - t.mean()
     _trig_columns(t, [h * w for h in range(1, harmonics + 1)], M, 2)
     return M
+
+
+def streamed_design(t: np.ndarray, w: float, harmonics: int) -> StreamedFit | None:
+    """The ``StreamedFit`` of ``harmonic_design(t, w, harmonics)`` (the same values, never made),
+    or None where the compiled kernels cannot give numpy's bits (not float64, or the C
+    library's sin and cos differ from numpy's, ``_trig_agrees``)."""
+    if not (isinstance(t, np.ndarray) and t.dtype == np.float64 and t.ndim == 1 and t.size
+            and (harmonics == 0 or _trig_agrees())):
+        return None
+    a = np.array([h * w for h in range(1, harmonics + 1)], dtype=np.float64)
+    return StreamedFit(np.ascontiguousarray(t), float(t.mean()), a, tuple(range(2 + 2 * harmonics)))
 
 
 def _trig_columns(t: np.ndarray, a: list[float], M: np.ndarray, first: int) -> None:
@@ -234,15 +363,23 @@ def harmonic_fit(t: np.ndarray, f: float, harmonics: int = HARMONICS) -> Fit:
     """The fit over ``harmonic_design(t, 2 pi f, harmonics)`` (``design``: made once per time
     axis and frequency; the verdict's residuals and the sinusoid fits share it)."""
     w = 2.0 * np.pi * f
-    return design(("harmonics", float(f), harmonics), t, lambda: harmonic_design(t, w, harmonics))
+    return design(("harmonics", float(f), harmonics), t, lambda: harmonic_design(t, w, harmonics),
+                  lambda: streamed_design(t, w, harmonics))
 
 
 def fit_sinusoid(t: np.ndarray, y: np.ndarray, f: float) -> tuple[float, float, float]:
     """(amplitude, phase rad, offset) of the least-squares fit y ~ A sin(2 pi f t + phase) + c:
     over the columns [sin(w t), cos(w t), 1] of the harmonic design (``harmonic_fit``)."""
+    return fit_sinusoids(t, [y], f)[0]
+
+
+def fit_sinusoids(t: np.ndarray, Y: list[np.ndarray], f: float) -> list[tuple[float, float, float]]:
+    """``fit_sinusoid`` of each series of Y (bit for bit), in one pass over the rows."""
     fit = harmonic_fit(t, f).columns((2, 3, 0))
-    a, b, c = fit.coefficients(y)
-    return float(np.hypot(a, b)), float(np.arctan2(b, a)), float(c)
+    out = []
+    for a, b, c in fit.coefficients_of(Y):
+        out.append((float(np.hypot(a, b)), float(np.arctan2(b, a)), float(c)))
+    return out
 
 
 def load_force(signals: dict, cfg) -> np.ndarray | None:
@@ -287,8 +424,7 @@ def tracking(signals: dict, mask: np.ndarray, cfg) -> dict[str, tuple[float, str
         des, act = pair[0][mask], pair[1][mask]
         if np.all(np.isfinite(des)) and np.all(np.isfinite(act)):
             f = cfg.reference.frequency
-            a_d, p_d, _ = fit_sinusoid(t, des, f)
-            a_a, p_a, _ = fit_sinusoid(t, act, f)
+            (a_d, p_d, _), (a_a, p_a, _) = fit_sinusoids(t, [des, act], f)
             lag = np.degrees(p_d - p_a)
             out["phase_lag"] = (float((lag + 180.0) % 360.0 - 180.0), "deg")
             out["gain_ratio"] = (a_a / a_d if a_d > 0 else float("nan"), "1")
