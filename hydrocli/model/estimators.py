@@ -27,6 +27,7 @@ the state in place.  The arrays can be copied, stored or reset by the owner.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -97,7 +98,15 @@ def median_step(state, s):
 
 
 def butter_coefficients(order: int, cutoff_hz: float, rate: float) -> tuple[np.ndarray, np.ndarray]:
-    """(b, a) of a digital Butterworth low-pass; 3rd order 10 Hz at 1 kHz is the C code's.
+    """(b, a) of a digital Butterworth low-pass; 3rd order 10 Hz at 1 kHz is the C code's
+    (``_butter``'s, remembered per (order, cutoff, rate): copies, the caller may change them)."""
+    b, a = _butter(int(order), float(cutoff_hz), float(rate))
+    return b.copy(), a.copy()
+
+
+@functools.lru_cache(maxsize=64)
+def _butter(order: int, cutoff_hz: float, rate: float) -> tuple[np.ndarray, np.ndarray]:
+    """(b, a) of a digital Butterworth low-pass, computed.
 
     The bilinear transform of the analog prototype, in closed form and in numpy (importing
     ``scipy.signal`` costs about a second at start-up): the prototype's poles

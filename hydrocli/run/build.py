@@ -42,8 +42,29 @@ class Experiment:
     traits: registry.Traits
 
     def reference_at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(r, r') at the times t [s] (the engine asks one block at a time)."""
-        return self.ref.evaluate(t)
+        """(r, r') at the times t [s] (the engine asks one block at a time), read-only arrays.
+
+        The same reference at the same times gives the same arrays, so a process that runs
+        many points (a sweep's worker: points differing in a seed or a gain) evaluates each
+        block once: the values are remembered by the reference (a frozen, hashable value)
+        and the times' bytes, the same floats ``evaluate`` would compute again."""
+        t = np.asarray(t, dtype=np.float64)
+        key = (self.ref, t.tobytes())
+        hit = _REF_CACHE.get(key)
+        if hit is None:
+            if len(_REF_CACHE) >= _REF_CACHE_MAX:
+                _REF_CACHE.clear()
+            r, rd = self.ref.evaluate(t)
+            r, rd = np.array(r, dtype=np.float64), np.array(rd, dtype=np.float64)
+            r.setflags(write=False)
+            rd.setflags(write=False)
+            hit = _REF_CACHE[key] = (r, rd)
+        return hit
+
+
+#: (reference, times' bytes) -> (r, r'): blocks of the references a process has run (bounded)
+_REF_CACHE: dict = {}
+_REF_CACHE_MAX = 64
 
 
 def build(cfg: ExperimentConfig) -> Experiment:

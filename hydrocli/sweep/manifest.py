@@ -80,6 +80,7 @@ class SweepDir:
     root: Path           # the runs folder
     name: str
     _ends_whole: bool = field(default=False, init=False, repr=False, compare=False)  # journal's last row whole
+    _fh: object = field(default=None, init=False, repr=False, compare=False)  # journal handle of a stream of rows
 
     @property
     def path(self) -> Path:
@@ -157,21 +158,37 @@ class SweepDir:
     def append(self, row: dict, sync: bool = True) -> None:
         """Append one row: the single writer's commit.  Written through at once (a killed
         parent loses nothing); ``sync`` makes it durable on the disk too (fsync).  A running
-        sweep appends with ``sync=False`` and calls ``sync()`` when it rewrites its tables (at
-        most once a second) and at its end: a power cut can lose the rows since the last sync,
-        which the next invocation adopts back from their run files (or runs again)."""
-        self.path.mkdir(parents=True, exist_ok=True)
-        with open(self.journal, "ab") as f:
+        sweep appends with ``sync=False`` and calls ``sync()`` at most once a second (and at
+        its end): a power cut can lose the rows since the last sync,
+        which the next invocation adopts back from their run files (or runs again).  Rows
+        appended with ``sync=False`` go through one handle kept open until ``close()`` (or
+        the next ``append`` with ``sync``), so a stream of them costs a write each, not an
+        open of the file."""
+        f = self._fh
+        if f is None:
+            self.path.mkdir(parents=True, exist_ok=True)
+            f = open(self.journal, "ab")
             if f.tell() > 0 and not self._ends_whole:
                 with open(self.journal, "rb") as r:
                     r.seek(-1, os.SEEK_END)
                     if r.read(1) != b"\n":  # a row torn by a kill: end it so this one parses
                         f.write(b"\n")
-            f.write((json.dumps(row, allow_nan=True) + "\n").encode())
-            f.flush()
-            if sync:
-                os.fsync(f.fileno())
-        self._ends_whole = True  # (only a kill tears a row: checked once per writer)
+            self._ends_whole = True  # (only a kill tears a row: checked once per writer)
+        f.write((json.dumps(row, allow_nan=True) + "\n").encode())
+        f.flush()
+        if sync:
+            os.fsync(f.fileno())
+            f.close()
+            self._fh = None
+        else:
+            self._fh = f
+
+    def close(self) -> None:
+        """Close the journal's handle kept open by ``append(..., sync=False)`` (its rows were
+        written through already; ``sync`` first to make them durable)."""
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
 
     def sync(self) -> None:
         """fsync the journal (the rows appended with ``sync=False`` are on the disk after this;

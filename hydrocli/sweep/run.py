@@ -19,11 +19,12 @@
    does not grow with what else the runs folder holds), then runs the points with no
    result: never run, or interrupted, and with ``retry_failed`` also those that raised,
    timed out or killed their worker;
-4. appends each result to the journal as it arrives (written through; fsynced with each
-   rewrite of the tables), writes its preview (``keep="preview"``), and at most every
-   ``table_every`` seconds (or 50 times as long as the last rewrite took, for a large
-   table) and at the end (also after Ctrl-C) rewrites the tables and puts the kept run
-   files into the runs index (one write of it for all of them).
+4. appends each result to the journal as it arrives (written through, one open handle;
+   fsynced at most every ``table_every`` seconds, when it also puts the kept run files
+   since into the runs index, one write of it for all of them), writes its preview
+   (``keep="preview"``), and rewrites the tables at most every ``table_every`` seconds or
+   200 times as long as the last rewrite took (a rewrite of a 1,000-point table takes
+   about 60 ms: every 12 s), and at the end (also after Ctrl-C).
 
 ``keep`` is what each point keeps on disk (hydrocli.sweep.policy): the argument, else the
 sweep file's ``keep:``, else ``none``.
@@ -188,23 +189,28 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         last = [0.0]
         t0 = time.perf_counter()
 
-        entries: list[dict] = []  # runs-index entries of the kept run files, put in at each refresh
+        entries: list[dict] = []  # runs-index entries of the kept run files, put in at each sync
 
         every = [table_every]
+        synced = [0.0]
 
         def refresh(force: bool = False, built: bool = False) -> None:
-            if force or time.perf_counter() - last[0] >= every[0]:
-                c0 = time.perf_counter()
-                sd.sync()  # (the rows appended since the last refresh, durable)
+            now = time.perf_counter()
+            if force or now - synced[0] >= table_every:
+                sd.sync()  # (the rows appended since the last sync, durable)
                 if entries:
                     storage.record_many(root, entries)
                     entries.clear()
+                synced[0] = now
+            if force or now - last[0] >= every[0]:
+                c0 = time.perf_counter()
                 if not built:
                     res.table = _table.build(sd, doc, rows)
                 _table.write(sd, res.table if stored is doc else _table.build(sd, stored, rows))
                 last[0] = time.perf_counter()
-                # a large table is rewritten less often: its rewrites stay a small share of the parent
-                every[0] = max(table_every, 50 * (last[0] - c0))
+                # a large table is rewritten less often: its rewrites stay a small share (0.5 %)
+                # of the parent's time, which on a machine with a worker per core is the workers'
+                every[0] = max(table_every, 200 * (last[0] - c0))
 
         def on_result(key: str, row: dict) -> None:
             row = {**row, "finished": _now_ms()}
@@ -237,6 +243,7 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
             res.interrupted = True
         finally:
             refresh(force=True)
+            sd.close()
         res.ran = done_now[0]
         res.wall_s = time.perf_counter() - t0
         res.startup_s = getattr(executor, "startup_s", 0.0)
@@ -305,6 +312,7 @@ def rebuild(root: Path, name: str) -> _table.Table:
             have = rows.get(key)
             if have is None or have.get("state") != DONE or (row["state"] == DONE and have.get("run_id") != row["run_id"]):
                 rows[key] = row
+        sd.close()
         sd.journal.unlink(missing_ok=True)
         for p in doc["points"]:
             if p["key"] in rows:
