@@ -592,3 +592,24 @@ def test_workers_started_early_are_stopped_when_the_points_are_refused(runs_dir)
     assert pool._started is None and mp.active_children() == []
     ok = sspec.from_cli(REDUCED_OPEN_LOOP, ["duration=0.2,0.3", "metrics.settle_time=0"], name="fine")
     assert run_sweep(ok, runs_dir, pool).counts == {"stable": 2} and mp.active_children() == []
+
+
+def test_points_with_fixed_overrides_are_the_configs_load_config_gives():
+    """The fixed overrides are parsed once for all points; each point is still the config
+    load_config(file, its overrides) gives, and a mapping value is not shared between points."""
+    import copy
+
+    from hydrocli.config import load_config
+
+    s = sspec.from_cli(CH4, ["controller.pressure_filter={enabled: true, cutoff: 25.0}", "duration=0.2",
+                             "~plant.initial", "seed=1,2,3"])
+    raw = copy.deepcopy(s._base().raw)
+    pts = s.build()
+    assert len(pts) == 3
+    for p in pts:
+        assert p.cfg == load_config(CH4, list(p.overrides))
+    assert pts[0].cfg.controller.pressure_filter.cutoff == 25.0
+    assert s._base().raw == raw  # (the base mapping as read: each point changed its own copy)
+    parsed = s._base()._fixed(list(s.fixed))
+    values = [p.value for p in parsed if isinstance(p.value, dict)]
+    assert values == [{"enabled": True, "cutoff": 25.0}]  # (the parsed value itself never applied)

@@ -86,14 +86,25 @@ class BaseConfig:
         if raw is None:
             raise ConfigError(f"{self.path}: the file is empty; a config needs at least 'name'")
         self.raw = merge_base(raw, self.path)
+        self._parsed: dict[tuple, list] = {}
+
+    def _fixed(self, fixed: list[str]) -> list:
+        """The fixed override texts parsed (once per list: Hydra's parser is the costly part
+        of a point that has them; each point applies copies of their values)."""
+        key = tuple(fixed)
+        got = self._parsed.get(key)
+        if got is None:
+            try:
+                got = self._parsed[key] = [_ov.parse(t) for t in fixed]
+            except _ov.OverrideError as exc:
+                raise ConfigError(str(exc)) from None
+        return got
 
     def load(self, fixed: list[str], values: list[tuple[str, str, Any]] = ()) -> ExperimentConfig:
         """The config with the ``fixed`` override texts and the ``values`` (op, key, value) applied."""
         raw = _copy(self.raw)
-        try:
-            parsed = [_ov.parse(t) for t in fixed]
-        except _ov.OverrideError as exc:
-            raise ConfigError(str(exc)) from None
+        parsed = [_ov.Override(o.op, o.path, _copy(o.value), o.text, o.values) if type(o.value) in (dict, list)
+                  else o for o in self._fixed(fixed)]  # (a mapping or list value: a copy per point)
         parsed += [_ov.Override(op, tuple(key.split(".")), value, grammar.point_text(op, key, value))
                    for op, key, value in values]
         for i, o in enumerate(parsed):  # (as apply_overrides: a file given as an override is from the cwd)
@@ -236,12 +247,15 @@ def _base_resolved(config: Path, fixed: list[str]) -> dict:
 
 
 def from_cli(config: Path, overrides: list[str], name: str | None = None) -> SweepSpec:
-    """A sweep from a config and command-line overrides (at least one with several values)."""
+    """A sweep from a config and command-line overrides (at least one with several values);
+    the config file is read once (``BaseConfig``, which the points are then made from)."""
     parsed = [grammar.parse(o) for o in overrides]
-    plain = _base_resolved(config, [])
+    base = BaseConfig(config)
+    plain = base.load([]).resolved()
     fixed = tuple(o.fixed_text(grammar.full_key(o, plain, f"override {short(o.text)}"))
                   for o in parsed if not o.is_axis)
-    resolved = _base_resolved(config, list(fixed))
+    with_fixed = base.load(list(fixed)) if fixed else None
+    resolved = with_fixed.resolved() if with_fixed is not None else plain
     axes, seen = [], set()
     for o in parsed:
         if not o.is_axis:
@@ -254,8 +268,8 @@ def from_cli(config: Path, overrides: list[str], name: str | None = None) -> Swe
     if not axes:
         raise ConfigError("no axis to sweep: give at least one override with several values, "
                           "e.g. controller.gains.k3=250,500,1000 or 'controller.gains.k4=range(500,3000,500)'")
-    return SweepSpec(name=name or load_config(config, list(fixed)).name, config=config, fixed=fixed,
-                     axes=tuple(axes), source=str(config))
+    return SweepSpec(name=name or resolved["name"], config=config, fixed=fixed,
+                     axes=tuple(axes), source=str(config), _base_config=base)
 
 
 # ---------------------------------------------------------------- sweep files
