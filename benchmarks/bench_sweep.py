@@ -11,6 +11,8 @@
    ten-second points of the default keep policy; its wall time against the ideal, and the
    steady state (the rate between the first and the last result, from the journal's
    stamps) against the ideal rate.  Parent and worker CPU per point beside the loop's.
+   The command runs with the package's bytecode cached (an installed package's, whatever
+   PYTHONDONTWRITEBYTECODE says here).
 3. Disk per point for each keep policy (none, preview, all) on a small sweep of the same
    points, stable ones; none is also given from the whole command's sweep.
 4. Resume: the whole command's sweep with its last 10 % of rows lost (as after a kill),
@@ -95,6 +97,10 @@ def command(config: Path, points: int, workers: int, runs: Path, name: str, keep
             seed0: int = 1000) -> tuple[float, dict, float]:
     """(wall time, the --json summary, children's CPU) of one whole ``hydroservo sweep`` command."""
     env = dict(os.environ, PYTHONPATH=str(ROOT), **PIN)
+    # the package's bytecode cached, as an installed package has it (pip compiles it): a
+    # PYTHONDONTWRITEBYTECODE in the caller's environment would have every command compile
+    # the whole package again before its first point (about 0.1 s, one core)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     args = [sys.executable, "-m", "hydrocli", "sweep", str(config), f"seed=range({seed0},{seed0 + points})",
             "-j", str(workers), "--runs-dir", str(runs), "--name", name, "--json"] + (["--keep", keep] if keep else [])
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)

@@ -326,14 +326,15 @@ class LocalPool:
                 live = [w for w in workers if w is not None]
                 if not live:
                     break
-                ready = wait([w.conn for w in live] + [w.proc.sentinel for w in live], timeout=0.2)
-                for w in live:
-                    try:
-                        while w.conn.poll():
-                            handle(w, w.conn.recv())
-                    except (EOFError, OSError):
-                        pass
-                    if w.proc.sentinel in ready or not w.proc.is_alive():
+                ready = set(wait([w.conn for w in live] + [w.proc.sentinel for w in live], timeout=0.2))
+                for w in live:  # (only what wait() says is ready: a system call per worker and message saved)
+                    if w.conn in ready or w.proc.sentinel in ready:
+                        try:
+                            while w.conn.poll():
+                                handle(w, w.conn.recv())
+                        except (EOFError, OSError):
+                            pass
+                    if w.proc.sentinel in ready:  # (readable once the process has exited)
                         w.proc.join(1)
                         code = w.proc.exitcode
                         why = f"killed by signal {signal.Signals(-code).name}" if code is not None and code < 0 \
