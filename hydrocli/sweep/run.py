@@ -23,8 +23,8 @@
    fsynced at most every ``table_every`` seconds, when it also puts the kept run files
    since into the runs index, one write of it for all of them), writes its preview
    (``keep="preview"``), and rewrites the tables at most every ``table_every`` seconds or
-   200 times as long as the last rewrite took (a rewrite of a 1,000-point table takes
-   about 60 ms: every 12 s), and at the end (also after Ctrl-C).
+   200 times as long as the last rewrite took (a rewrite of a 1,000-point table takes 60-100
+   ms: every 12-20 s), and at the end (also after Ctrl-C).
 
 ``keep`` is what each point keeps on disk (hydrocli.sweep.policy): the argument, else the
 sweep file's ``keep:``, else ``none``.
