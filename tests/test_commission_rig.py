@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -96,7 +97,9 @@ def test_a_rig_whose_valve_saturates_ends_with_a_clear_message(tmp_path):
         stop(proc)
     assert res.returncode == 2, res.stderr[-2000:]
     last = res.stderr.strip().splitlines()[-1]
-    assert (last.startswith("error: commission sat: excite: excitation run sine") and "safety: position" in last
+    # (which safety limit stops it first, the end stop or the pressure, depends on the rig's timing)
+    assert (last.startswith("error: commission sat: excite: excitation run sine")
+            and re.search(r"safety: (position|load_pressure) .* (above|below) its limit", last)
             or last.startswith("error: commission sat: identify:") and "valve is at its stroke limit" in last), last
     assert "runs kept:" in last
     doc = json.loads((root / "commissions" / "sat" / "commission.json").read_text())
