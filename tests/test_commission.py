@@ -5,6 +5,7 @@ tests/test_commission_rig.py (slow)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -278,3 +279,35 @@ def test_a_margin_check_without_an_operating_point_is_not_checked_and_the_slowes
     assert doc["not_checked"] == ["plant k -20 %: no operating point"]
     assert doc["slowest_time_constant_s"] == pytest.approx(1e-3 / -np.log(0.999))   # about 1 s
     assert passes(checks) and not passes(checks + [Check("k4 x2", 1.01, "unstable")])
+
+
+def test_a_proof_the_rig_calls_not_stable_is_kept_and_the_next_cell_is_proven(tmp_path, monkeypatch):
+    """The rig has the last word: the first proof, made to read limit_cycle here, is kept and
+    recorded, and the next cell that keeps the margin is proven and written as commissioned.yaml."""
+    from hydrocli.commission import pipeline
+
+    real = pipeline.Commissioning.prove
+    calls = []
+
+    def prove(self, pfile, ch):
+        out, path = real(self, pfile, ch)
+        calls.append(dict(ch.cell.settings))
+        if len(calls) == 1:                       # the rig's verdict on the first cell
+            out = dataclasses.replace(out, verdict="limit_cycle")
+            self.doc["proof"]["verdict"] = "limit_cycle"
+        return out, path
+
+    monkeypatch.setattr(pipeline.Commissioning, "prove", prove)
+    root = tmp_path / "runs"
+    res = cli("commission", TRACKING, f"plant.params={{file: {PLANT_A}}}", "--k3", "3000,6000", "--k4", "1000",
+              "--options", "load", "--workers", "1", "--name", "retry", "--json", "--runs-dir", root)
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    assert len(calls) == 2 and calls[0][K3] != calls[1][K3]
+    assert [p["verdict"] for p in doc["proofs_not_stable"]] == ["limit_cycle"]
+    assert doc["proofs_not_stable"][0]["settings"][K3] == calls[0][K3]
+    assert doc["proof"]["verdict"] == "stable" and doc["chosen"][K3] == calls[1][K3]
+    assert [r["stage"] for r in doc["runs"]] == ["excite_sine", "excite_chirp", "proof", "proof"]
+    commissioned = yaml.safe_load((root / "commissions" / "retry" / "commissioned.yaml").read_text())
+    assert commissioned["controller"]["gains"]["k3"] == calls[1][K3]
+    assert "the next cell that keeps the margin was proven" in (root / "commissions" / "retry" / "report.md").read_text()

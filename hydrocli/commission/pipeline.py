@@ -39,7 +39,7 @@ from hydrocli.analysis.identify import Identification, IdentifyError, identify
 from hydrocli.analysis.runs import RunError, load_run
 from hydrocli.commission import configs, report
 from hydrocli.commission.timing import on_tick_times
-from hydrocli.commission.search import (CommissionError, Grid, K3, K4, choose, coarse_sweep, identified_mass,
+from hydrocli.commission.search import (CommissionError, Grid, K3, K4, choices, coarse_sweep, identified_mass,
                                         linear_map, merge, option_of, settings_of, uses_mass)
 from hydrocli.config import ConfigError, ExperimentConfig, load_config, validate_dict
 from hydrocli.run import finish, provenance, runner
@@ -49,6 +49,9 @@ FOLDER = "commissions"
 #: what the controller's model needs from the identification (m only for the options that use it)
 REQUIRED = ("alpha", "gamma", "k")
 STAGES = ("excite", "identify", "map", "choose", "prove", "record")
+#: at most this many proof runs: the chosen cell, then the next that keeps the margin after each proof
+#: that is not stable
+PROOF_TRIES = 3
 
 
 @dataclass
@@ -99,6 +102,7 @@ class Commissioning:
                           "folder": str(self.folder), "backend": cfg.backend.type, "runs": [], "stage": "excite"}
         self.ident: Identification | None = None
         self.excitation_runs: list = []
+        self._choices = None   # search.choices' iterator, once choose has run
 
     # -------------------------------------------------------------- runs
 
@@ -226,11 +230,20 @@ class Commissioning:
         return twin, cells
 
     def choose(self, twin: ExperimentConfig, cells: list):
+        """The best cell that keeps the margin; called again after a proof that was not stable,
+        the next one (None when no further cell keeps it)."""
         t = time.perf_counter()
         self.doc["stage"] = "choose"
+        first = self._choices is None
+        if first:
+            self._choices = choices(twin, cells)
         try:
-            ch = choose(twin, cells)
+            ch = next(self._choices)
+        except StopIteration:
+            return None
         except CommissionError as exc:
+            if not first:
+                return None
             raise self.fail("choose", str(exc).removeprefix("choose: ")) from None
         s = ch.cell.settings
         self.doc["chosen"] = {"option": option_of(s), **s, "predicted": {k: ch.cell.metrics.get(k) for k in
@@ -292,6 +305,21 @@ def commission(config: Path, overrides: list[str], root: Path, options: Options 
     twin, cells = c.map(pfile)
     ch = c.choose(twin, cells)
     proof, _ = c.prove(pfile, ch)
+    # the rig has the last word: a proof that is not stable (a loop the model and its margin
+    # call stable, e.g. from the rig's own timing) is kept, and the next cell that keeps the
+    # margin is proven, at most PROOF_TRIES in all
+    for _ in range(PROOF_TRIES - 1):
+        if proof.verdict == "stable":
+            break
+        c.doc.setdefault("proofs_not_stable", []).append(
+            {**{k: c.doc["proof"][k] for k in ("run_id", "verdict", "verdict_reason")},
+             "settings": dict(ch.cell.settings)})
+        say(f"      the rig calls it {proof.verdict}: proving the next cell that keeps the margin")
+        nxt = c.choose(twin, cells)
+        if nxt is None:
+            break
+        ch = nxt
+        proof, _ = c.prove(pfile, ch)
     return c.record(proof)
 
 

@@ -152,6 +152,12 @@ def markdown(doc: dict, figures: list[Path]) -> str:
               "tick_lateness_p99", "tick_overruns"):
         if k in m:
             lines.append(f"| {k} | {_fmt(m[k]['value'], m[k]['units'])} |")
+    for bad in doc.get("proofs_not_stable", []):
+        st = bad.get("settings", {})
+        lines += ["", f"An earlier proof, run `{bad['run_id']}` with k3 = {st.get(K3, float('nan')):g} 1/s, "
+                      f"k4 = {st.get(K4, float('nan')):g} 1/s, was **{bad['verdict']}** "
+                      f"({units.in_text(bad.get('verdict_reason', ''))}): the model and its margin called it "
+                      "stable, the rig did not, so the next cell that keeps the margin was proven."]
     if "load_force_rms_error_pct" not in m:
         lines += ["", "The rig has no load-cell channel, so the proof has no load-force error; run "
                   "`commissioned.yaml` with `backend=sim` on the plant to see it."]

@@ -282,25 +282,34 @@ def candidates(cells: list[Cell]) -> list[Cell]:
     return sorted(ok, key=lambda c: (c.objective(), c.metrics.get(FALLBACK_OBJECTIVE, float("inf"))))
 
 
-def choose(twin: ExperimentConfig, cells: list[Cell], tries: int = 6) -> Choice:
-    """The best candidate that passes the margin (module doc); CommissionError if none of the
-    first ``tries`` does."""
+def choices(twin: ExperimentConfig, cells: list[Cell], tries: int = 6):
+    """The candidates that pass the margin (module doc), best first, as they are checked (the
+    next is asked for only when the rig's proof of the one before was not stable);
+    CommissionError if none of the first ``tries`` does."""
     cands = candidates(cells)
     if not cands:
         raise CommissionError("choose: no cell of the grid is stable both in the linearised map and in the "
                               "coarse sweep on the identified model; widen the grid (--k3, --k4)")
-    rejected = []
+    rejected, found = [], False
     for c in cands[:tries]:
         checks = margin(twin, c.settings)
         if passes(checks):
-            return Choice(c, checks, rejected)
-        rejected.append((c, checks))
-    worst = "; ".join(f"{c.option} k3 {c.settings[K3]:g} k4 {c.settings[K4]:g}: "
-                      + ", ".join(k.what for k in ch if k.result == "unstable") for c, ch in rejected)
-    raise CommissionError(f"choose: none of the {len(rejected)} best cells keeps the margin ({worst})")
+            found = True
+            yield Choice(c, checks, list(rejected))
+        else:
+            rejected.append((c, checks))
+    if not found:
+        worst = "; ".join(f"{c.option} k3 {c.settings[K3]:g} k4 {c.settings[K4]:g}: "
+                          + ", ".join(k.what for k in ch if k.result == "unstable") for c, ch in rejected)
+        raise CommissionError(f"choose: none of the {len(rejected)} best cells keeps the margin ({worst})")
+
+
+def choose(twin: ExperimentConfig, cells: list[Cell], tries: int = 6) -> Choice:
+    """The best candidate that passes the margin (``choices``' first)."""
+    return next(choices(twin, cells, tries))
 
 
 __all__ = ["CommissionError", "Grid", "Cell", "Check", "Choice", "linear_map", "coarse_sweep", "merge", "margin",
-           "passes", "choose", "candidates", "settings_of", "option_of", "uses_mass", "option_values", "identified_mass", "ESTIMATORS",
+           "passes", "choose", "choices", "candidates", "settings_of", "option_of", "uses_mass", "option_values", "identified_mass", "ESTIMATORS",
            "LOAD_MASS", "OPTION", "K3", "K4", "ESTIMATOR", "MEDIAN", "MODEL_M",
            "PARAM_ERROR", "GAIN_MARGIN", "OBJECTIVE"]

@@ -105,6 +105,10 @@ def describe_plant(plant: dict, full: bool = False) -> str:
             f" ({over or 'no overrides'}), sha256 {str(plant.get('sha256', ''))[:None if full else 12]}")
 
 
+#: the differences a plant warning names (the rest are counted; the run stores the served plant)
+SHOWN_DIFFERENCES = 4
+
+
 def plant_differences(served: dict, own: dict) -> list[str]:
     """What a served rig (its handshake, ``served_plant``) does otherwise than the config's own
     plant, one phrase each in display units: ``k = 20000 N/m (config: 12007 N/m)``,
@@ -205,7 +209,9 @@ class VirtualDriver(DriverBase):
         own = json.loads(json.dumps(served_plant(self.cfg)))
         differs = plant_differences(self.served, own)
         if differs:
-            self.plant_warning = (f"the rig at {self.address} is not this config's plant: {'; '.join(differs)} "
+            shown = "; ".join(differs[:SHOWN_DIFFERENCES]) + (
+                f"; and {len(differs) - SHOWN_DIFFERENCES} more" if len(differs) > SHOWN_DIFFERENCES else "")
+            self.plant_warning = (f"the rig at {self.address} is not this config's plant: {shown} "
                                   "(to serve this config's own: hydroservo rig serve CONFIG)")
 
     def _recv_exact(self, n: int) -> bytes:
