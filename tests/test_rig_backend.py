@@ -190,6 +190,10 @@ def test_open_failure_is_a_failed_run_at_t0():
     (["backend.driver=nidaqmx", "backend.virtual.faults.latency=0.01"], "backend.virtual", "virtual only"),
     (["backend.safe_output=12"], "backend.safe_output", "outside the command channel's range"),
     (["backend.watchdog=0"], "backend.watchdog", "must be > 0"),
+    (["backend.channels.load_force={physical: Dev1/ai3}"], "backend.channels.load_force.gain", "required"),
+    (["backend.channels.load_force={physical: Dev1/ai3, gain: 200, bits: 16}"], "backend.channels.load_force.bits",
+     "unknown key"),
+    (["backend.channels.load_force={physical: Dev1/ai3, gain: 0}"], "backend.channels.load_force.gain", "non-zero"),
 ])
 def test_daq_config_errors_name_the_key(overrides, where, says):
     base = CONFIGS / "rig_ch6_force_tracking_1hz.yaml"
@@ -233,3 +237,49 @@ def test_rig_cli_bad_input_is_one_line_exit_2(tmp_path):
         assert res.exit_code == 2, res.output
         err = [ln for ln in res.output.splitlines() if ln.startswith("error:")]
         assert len(err) == 1 and says in err[0] and "Traceback" not in res.output
+
+
+LOAD_CELL = "backend.channels.load_force={physical: Dev1/ai3, range: [-5, 5], gain: 200.0, offset: 10.0}"
+
+
+def test_load_cell_is_absent_by_default_and_logged_as_measured_when_configured():
+    from hydrocli.backends import daq
+
+    plain = _daq_cfg()
+    assert plain.backend.channels.load_force is None
+    assert [n for n, _ in plain.backend.channels.measured()] == ["position", "load_pressure", "valve_position"]
+    res, b = _run(plain, ScriptedDriver(lambda k: (1.0, -0.5, 0.25)), n=5)
+    assert res.status == "complete" and "load_force" not in res.names and b.signals == daq.SIGNALS
+
+    cfg = _daq_cfg(LOAD_CELL)
+    lc = cfg.backend.channels.load_force
+    assert (lc.physical, lc.range, lc.gain, lc.offset) == ("Dev1/ai3", (-5.0, 5.0), 200.0, 10.0)
+    assert [n for n, _ in cfg.backend.channels.measured()][-1] == "load_force"
+    res, b = _run(cfg, ScriptedDriver(lambda k: (1.0, -0.5, 0.25, 0.03)), n=5)
+    assert res.status == "complete"
+    assert ("load_force", "N") in [(s[0], s[1]) for s in b.signals]
+    assert np.allclose(res.signal("load_force"), 200.0 * 0.03 + 10.0)
+    assert np.allclose(res.signal("position"), 0.0075 * 1.0)  # the other channels as without it
+    from hydrocli.model.signals import origin
+    assert origin("load_force") == "measured"
+
+
+@pytest.mark.parametrize("overrides", [[], ["plant.spring=contact", "plant.params.x_s=0.02"], ["plant.model=reduced"]])
+def test_virtual_rig_load_cell_reads_the_plants_spring_force(overrides):
+    # the rig's load cell is the plant's spring force (the plant kernel), the force the judge scores
+    # (tracking_metrics.load_force), through the channel's calibration and a 12-bit converter
+    from hydrocli.judge.tracking_metrics import load_force
+    from hydrocli.rig.virtual import Rig
+
+    cfg = _daq_cfg(LOAD_CELL, *overrides)
+    rig = Rig(cfg, quiet=True)
+    lsb = 200.0 * 10.0 / 4096
+    for x1 in (0.0, 0.01, 0.03, 0.05):
+        rig.x[0] = x1
+        got = 200.0 * rig.load_cell_volts() + 10.0
+        want = float(load_force({"position_true": np.array([x1])}, cfg)[0])
+        assert abs(got - want) <= lsb / 2 + 1e-9, (x1, got, want)
+    rig.x[0] = 0.01
+    if "plant.spring=contact" in overrides:  # below the contact the spring carries nothing
+        assert abs(200.0 * rig.load_cell_volts() + 10.0) <= lsb / 2
+    assert np.isnan(Rig(_daq_cfg(*overrides), quiet=True).load_cell_volts())  # no load cell: no reading

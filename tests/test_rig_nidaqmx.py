@@ -217,6 +217,16 @@ def test_hardware_timed_single_point_channels_clock_watchdog_and_safe_exit(stand
     assert np.allclose(res.signal("load_pressure"), -1.5232e6 * -0.5)
 
 
+def test_a_load_cell_is_one_more_ai_channel_read_with_the_others(standin):
+    s = standin(volts=(1.0, -0.5, 0.25, 2.5))
+    res, b = _run(_cfg("backend.channels.load_force={physical: Dev1/ai3, range: [-5, 5], gain: 200.0, offset: -4.0}"))
+    assert res.status == "complete" and res.ticks_done == 20
+    assert s.names("add_ai_voltage_chan")[-1] == ("add_ai_voltage_chan", "hydroservo_ai", "Dev1/ai3", -5.0, 5.0)
+    assert len(s.names("add_ai_voltage_chan")) == 4
+    assert np.allclose(res.signal("load_force"), 200.0 * 2.5 - 4.0)
+    assert np.allclose(res.signal("position"), 0.0075 * 1.0)
+
+
 def test_a_device_without_hwtsp_or_watchdog_runs_software_timed(standin):
     s = standin(hwtsp=False, watchdog=False)
     res, b = _run(_cfg())

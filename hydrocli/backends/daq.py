@@ -3,7 +3,8 @@
 Per tick k (deadline d_k = t0 + k*T; tick 0 is the start-up tick, whose lateness is 0 by
 definition, since the controller's first call may compile: t0 + T is T after it ends):
 
-    sample(k)  lateness_k = now - d_k; read the three analog inputs [V] from the driver and
+    sample(k)  lateness_k = now - d_k; read the three analog inputs [V] from the driver (and
+               the load cell, ``backend.channels.load_force``, where configured) and
                convert them to SI with each channel's calibration SI = gain*V + offset
                (MODEL.md §2.5); check the position and pressure limits; log row k
     apply(u)   check the command limit; write u [V]; compute_k = now - start of sample(k)
@@ -16,7 +17,9 @@ definition, since the controller's first call may compile: t0 + T is T after it 
 A limit crossed, the device lost, or an overrun under ``timing.overrun.policy: stop``
 raises ``BackendFault`` naming what and t_k; the engine then calls ``stop``.  The log
 follows the signal contract: ``position``, ``load_pressure``, ``valve_position`` as
-measured, plus ``tick_lateness`` and ``tick_compute`` [s].  ``run_attrs`` gives the
+measured, ``load_force`` [N] as measured where the config has a load cell (the force
+F_load = F_spring(x1) the metrics score, hydrocli.judge.tracking_metrics.load_force), plus
+``tick_lateness`` and ``tick_compute`` [s].  ``run_attrs`` gives the
 run's root attributes: the timing mode that ran, the real-time set-up achieved, the
 overrun count, how the safe output was written, and the plant a virtual rig reported in its
 handshake (``rig_plant``, ``rig_plant_sha256``; a one-line warning when it is not the config's).
@@ -41,6 +44,10 @@ SIGNALS = (
     ("tick_compute", "s", "wall time from the start of tick k to the command written (I/O + controller)"),
 )
 ROW = layout("DaqRow", (s[0] for s in SIGNALS))
+#: the signals and row of a config with a load cell (backend.channels.load_force)
+LOAD_FORCE = ("load_force", "N", "F_load as measured: gain*V + offset of the load-cell channel")
+SIGNALS_LOAD_CELL = SIGNALS[:3] + (LOAD_FORCE,) + SIGNALS[3:]
+ROW_LOAD_CELL = layout("DaqRowLoadCell", (s[0] for s in SIGNALS_LOAD_CELL))
 _LIMITED = (("position", "m", 0), ("load_pressure", "Pa", 1))
 
 
@@ -55,6 +62,12 @@ class DaqBackend:
         ch = bcfg.channels.inputs()
         self.gain = [c.gain for c in ch]
         self.offset = [c.offset for c in ch]
+        lc = bcfg.channels.load_force
+        #: the load cell's calibration (gain N/V, offset N), or None: no load cell
+        self.load_cell = (lc.gain, lc.offset) if lc is not None else None
+        if lc is not None:
+            self.signals = SIGNALS_LOAD_CELL
+        self.row = ROW_LOAD_CELL if lc is not None else ROW
         lim = bcfg.safety
         self.limits = [(name, unit, i, getattr(lim, name)) for name, unit, i in _LIMITED
                        if getattr(lim, name) is not None]
@@ -64,7 +77,7 @@ class DaqBackend:
         self.stop_on_overrun = bcfg.timing.overrun.policy == "stop"
         self.pacer = Pacer(self.T, bcfg.timing.spin)
         self.y = np.full(4, np.nan)  # [x1, PL, xv, v_true]: no true velocity on a rig
-        self.log = np.full((1, len(SIGNALS)), np.nan)
+        self.log = np.full((1, len(self.signals)), np.nan)
         self.mode = ""
         self.hardware = False
         self.overruns = 0
@@ -82,7 +95,7 @@ class DaqBackend:
     def begin(self, n_ticks: int) -> np.ndarray:
         """Allocate the log, open the device, apply the real-time set-up.  A device that cannot
         be opened is reported by the first ``sample`` (BackendFault at t = 0)."""
-        self.log = np.full((n_ticks, len(SIGNALS)), np.nan)
+        self.log = np.full((n_ticks, len(self.signals)), np.nan)
         try:
             self.mode = self.driver.open(self.T, self.b.timing.mode)
             self.hardware = self.mode == HARDWARE
@@ -112,11 +125,13 @@ class DaqBackend:
         y[0] = g[0] * v[0] + o[0]
         y[1] = g[1] * v[1] + o[1]
         y[2] = g[2] * v[2] + o[2]
-        row = self.log[k % self.log.shape[0]]
-        row[ROW.position] = y[0]
-        row[ROW.load_pressure] = y[1]
-        row[ROW.valve_position] = y[2]
-        row[ROW.tick_lateness] = late
+        row, R = self.log[k % self.log.shape[0]], self.row
+        row[R.position] = y[0]
+        row[R.load_pressure] = y[1]
+        row[R.valve_position] = y[2]
+        row[R.tick_lateness] = late
+        if self.load_cell is not None:
+            row[R.load_force] = self.load_cell[0] * v[3] + self.load_cell[1]
         for name, unit, i, (lo, hi) in self.limits:
             if not lo <= y[i] <= hi:
                 side = f"below its limit {lo:g}" if y[i] < lo else f"above its limit {hi:g}"
@@ -141,7 +156,7 @@ class DaqBackend:
             self.driver.write(u)
         except DriverError as exc:
             raise BackendFault(f"{exc} at t = {k * self.T:.4f} s") from None
-        self.log[k % self.log.shape[0], ROW.tick_compute] = clock() - self.t_start
+        self.log[k % self.log.shape[0], self.row.tick_compute] = clock() - self.t_start
 
     def advance(self) -> str | None:
         if self.hardware:

@@ -9,6 +9,8 @@
         load_pressure:  {physical: Dev1/ai1, range: [-10, 10], gain: -1.5232e6, offset: 0.0}
         valve_position: {physical: Dev1/ai2, range: [-10, 10], gain: 1.27e-5, offset: 0.0}
         command:        {physical: Dev1/ao0, range: [-10, 10]}
+        load_force:     {physical: Dev1/ai3, range: [-10, 10], gain: 200.0, offset: 0.0}   # optional:
+                                 # a load cell between the rod and the spring [N/V, N]; absent by default
       safety:                    # a measured value or command outside [lo, hi] stops the run at that tick
         position: [-0.07, 0.07]  # m
         load_pressure: null      # Pa (null: not checked)
@@ -37,7 +39,9 @@ from hydrocli.model.sensors import DEFAULT_CHANNELS
 #: the measured channels, in the order of the measurement vector y (hydrocli.model.signals.MEASURED)
 AI_CHANNELS = ("position", "load_pressure", "valve_position")
 #: SI unit of each measured channel
-AI_UNITS = {"position": "m", "load_pressure": "Pa", "valve_position": "m"}
+AI_UNITS = {"position": "m", "load_pressure": "Pa", "valve_position": "m", "load_force": "N"}
+#: the optional load-cell input (F_load = F_spring(x1), MODEL.md §5), read after the three when configured
+LOAD_CELL = "load_force"
 _DEFAULT_PHYSICAL = {"position": "Dev1/ai0", "load_pressure": "Dev1/ai1", "valve_position": "Dev1/ai2",
                      "command": "Dev1/ao0"}
 #: MODEL.md §2.5: the safe-stop output of the thesis rig [V]
@@ -95,9 +99,19 @@ class Channels(Strict):
     load_pressure: AnalogInput = _ai("load_pressure")
     valve_position: AnalogInput = _ai("valve_position")
     command: AnalogOutput = Field(default_factory=AnalogOutput)
+    load_force: Optional[AnalogInput] = Field(
+        None, description="optional load cell between the rod and the spring: gain [N/V], offset [N]; "
+        "logged as the measured signal load_force (null: no load cell)")
 
     def inputs(self) -> tuple[AnalogInput, AnalogInput, AnalogInput]:
+        """The three measured channels of the measurement vector y."""
         return (self.position, self.load_pressure, self.valve_position)
+
+    def measured(self) -> tuple[tuple[str, AnalogInput], ...]:
+        """(name, channel) of every analog input read per tick, in the order a driver reads them:
+        the three of ``inputs``, then the load cell when configured."""
+        out = tuple(zip(AI_CHANNELS, self.inputs()))
+        return out + (((LOAD_CELL, self.load_force),) if self.load_force is not None else ())
 
 
 Limits = Optional[tuple[float, float]]

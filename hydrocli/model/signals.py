@@ -6,6 +6,10 @@ Every backend logs what its sensors read, in SI, under the MODEL.md §1 names:
     load_pressure   Pa   PL as measured (pressure channel)
     valve_position  m    xv as measured (valve channel)
 
+and, where the rig has one (``backend.channels.load_force`` of a daq config), its load cell:
+
+    load_force      N    F_load = F_spring(x1) as measured (load cell between rod and spring)
+
 On the sim backend with ``sensors.enabled: false`` the measurement is ideal (equal
 to the true state).  The sim backend also logs the plant's true states and
 internals, which no rig can know; they are *sim-only extras* (``TRUTH``), marked
@@ -22,6 +26,8 @@ from __future__ import annotations
 
 #: measured channels, the same on every backend
 MEASURED = ("position", "load_pressure", "valve_position")
+#: measured channels a rig logs only when configured (not part of the measurement vector y)
+OPTIONAL_MEASURED = ("load_force",)
 
 #: sim-only extras: the plant's true states and internals
 TRUTH = ("position_true", "velocity_true", "load_pressure_true", "valve_position_true",
@@ -34,7 +40,7 @@ ORIGIN_MEASURED, ORIGIN_SIM, ORIGIN_CONTROLLER, ORIGIN_ENGINE = "measured", "sim
 
 def origin(name: str) -> str:
     """Which part produced a signal: measured, sim (truth), engine (t, reference, command) or controller."""
-    if name in MEASURED:
+    if name in MEASURED or name in OPTIONAL_MEASURED:
         return ORIGIN_MEASURED
     if name in TRUTH:
         return ORIGIN_SIM

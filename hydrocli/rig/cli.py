@@ -144,7 +144,7 @@ def check(
         cfg = _load(None, [f"backend.address={config}", *(overrides or [])])
     else:
         cfg = _load(config, overrides or [])
-    from hydrocli.backends.daq_config import AI_CHANNELS, AI_UNITS, DaqBackendConfig
+    from hydrocli.backends.daq_config import AI_UNITS, DaqBackendConfig
 
     if not isinstance(cfg.backend, DaqBackendConfig):  # the check reads the daq section's channels and driver
         raise _fail(f"{config}: backend.type: is {cfg.backend.type!r}; rig check needs a daq backend "
@@ -157,7 +157,8 @@ def check(
     b = cfg.backend
     drv = make_driver(cfg)
     n = max(2, int(round(seconds * cfg.rate)))
-    volts = np.full((n, 3), np.nan)
+    inputs = b.channels.measured()  # the three channels, then the load cell where configured
+    volts = np.full((n, len(inputs)), np.nan)
     try:
         drv.open(cfg.T, "software")
         drv.write(b.safe_output)
@@ -178,7 +179,7 @@ def check(
     # a served rig's own calibration turns its volts back into SI (ADDRESS: no config to say it)
     cal = served.get("channels", {}) if served_address and served else {}
     rows, bad = [], []
-    for i, (name, ch) in enumerate(zip(AI_CHANNELS, b.channels.inputs())):
+    for i, (name, ch) in enumerate(inputs):
         gain, offset = cal.get(name, (ch.gain, ch.offset))
         si = gain * volts[:, i] + offset
         lo, hi = ch.span

@@ -7,7 +7,11 @@ integrator (hydrocli.model.plants.integrator, step h = T/substeps of the config)
 plant's initial state (hydrocli.model.plants.initial), holding the last command written, and
 answers reads through the sensor model of MODEL.md §2.5 (hydrocli.model.sensors.measure:
 calibration from ``backend.channels``, bits and noise from ``sensors``, noise only with
-``sensors.enabled``), returned as volts.  It listens on a local Unix socket only, one client
+``sensors.enabled``), returned as volts.  With a load cell (``backend.channels.load_force``)
+a read also returns its volts: the plant's spring force F_spring(x1) (the plant kernel
+``outputs``: k*(x1 - x_s), k*max(x1 - x_s, 0) with ``spring: contact``, k*x1 in the reduced
+model) through the channel's gain and offset, quantised to 12 bits over the channel's range and
+noiseless (``LOAD_CELL_SENSOR``: the sensors section has no load-cell entry).  It listens on a local Unix socket only, one client
 at a time, and speaks the driver's wire format (hydrocli.backends.drivers.virtual: REQ, REP).
 Its handshake tells every client the plant it simulates: the parameter set's name, the
 overrides and a sha256 of the resolved parameters (``served_plant``), with its substeps and
@@ -39,7 +43,8 @@ from pathlib import Path
 import numpy as np
 
 from hydrocli.backends.drivers.virtual import (BAD_OP, BAD_VERSION, HELLO_LEN, OK, OP_HELLO, OP_READ, OP_STATUS,
-                                               OP_WRITE, PROTOCOL, REP, REQ, describe_plant, served_plant)
+                                               OP_WRITE, PROTOCOL, READ_REP, REP, REQ, LOAD_CELL_SENSOR,
+                                               describe_plant, served_plant)
 # the daq section through the config package (hydrocli.backends.daq_config imported first would
 # meet hydrocli.config half-made: the config imports it, and it imports hydrocli.core.schema)
 from hydrocli.config import DaqBackendConfig, from_yaml_text
@@ -76,6 +81,16 @@ class Rig:
                                           v_range=max(abs(ai.range[0]), abs(ai.range[1])))
         self.channels = chans
         self.cal = sensors.pack(chans, True)
+        lc = b.channels.load_force
+        self.load_cell = None
+        if lc is not None:  # one row of sensors.pack's layout: [gain, offset, lsb, code_min, code_max]
+            c = sensors.Channel(gain=lc.gain, offset=lc.offset, bits=LOAD_CELL_SENSOR["bits"],
+                                noise=LOAD_CELL_SENSOR["noise_V"], v_range=max(abs(lc.range[0]), abs(lc.range[1])))
+            half = 2 ** (c.bits - 1)
+            self.load_cell = np.array([[c.gain, c.offset, c.lsb, -half, half - 1]])
+            self._outputs = PLANTS[cfg.plant.model].outputs
+            self._out = np.zeros(4)
+            self._no_noise = np.zeros(1)
         self.sd = np.array([c.noise for c in chans.values()])
         self.rng = np.random.default_rng(cfg.seed)
         self.noise = np.zeros(3)
@@ -94,8 +109,7 @@ class Rig:
         self.quiet = quiet
         #: what every client is told in the handshake (hydrocli.backends.drivers.virtual.served_plant)
         self.plant_info = served_plant(cfg)
-        self.plant_info["channels"] = {name: [ai.gain, ai.offset] for name, ai in
-                                       zip(("position", "load_pressure", "valve_position"), b.channels.inputs())}
+        self.plant_info["channels"] = {name: [ai.gain, ai.offset] for name, ai in b.channels.measured()}
         plant_json = json.dumps(self.plant_info, sort_keys=True).encode()
         self.hello_tail = HELLO_LEN.pack(len(plant_json)) + plant_json
         self.refused = False
@@ -114,7 +128,16 @@ class Rig:
         x = self.x.copy()
         self._integrator.advance(x, self.u, self.p, self.f, self.h, 1, self.work)
         self.volts(0.0)
+        self.load_cell_volts()
         self.t_wall = clock()
+
+    def load_cell_volts(self) -> float:
+        """The load cell's volts: the spring force at the plant's state, measured (NaN: none)."""
+        if self.load_cell is None:
+            return float("nan")
+        self._outputs(self.x, self.p, self.f, self._out)
+        si = self._measure(self._out[3], self.load_cell, self._no_noise, 0)
+        return (si - self.load_cell[0, 1]) / self.load_cell[0, 0]
 
     def volts(self, t_session: float) -> tuple[float, float, float]:
         self.noise[:] = self.rng.standard_normal(3) * self.sd
@@ -185,7 +208,7 @@ class Rig:
             time.sleep(delay)
         if op == OP_READ:
             a, b, c = self.volts(ts)
-            return REP.pack(OK, a, b, c, self.t_plant)
+            return READ_REP.pack(OK, a, b, c, self.load_cell_volts(), self.t_plant)
         if op == OP_WRITE:
             lo, hi = self.out_range
             prev, self.u = self.u, min(max(value, lo), hi)

@@ -5,7 +5,9 @@ A driver moves volts, nothing else; the daq backend owns calibration, pacing and
     open(T, mode)      -> str   open the device for a loop of period T [s]; ``mode`` is
                                  backend.timing.mode (auto | hardware | software); returns the
                                  timing mode achieved: HARDWARE or SOFTWARE
-    read()             -> (3,) volts of position, load_pressure, valve_position (AI)
+    read()             -> (n,) volts of position, load_pressure, valve_position (AI), then
+                                 the load cell's where backend.channels.load_force is set
+                                 (n = 3 or 4: ``backend.channels.measured()``)
     write(volts)                 the valve command (AO)
     wait_for_next_sample_clock() -> bool   hardware mode only: block until the next sample
                                  clock tick; True if the loop was already late for it

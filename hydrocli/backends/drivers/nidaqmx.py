@@ -1,7 +1,8 @@
 """``nidaqmx`` driver: NI boards through the nidaqmx Python API (extra ``daq``).
 
-Two tasks: analog in (position, load pressure, valve position: ``add_ai_voltage_chan``
-with each channel's range) and analog out (the valve command, ``add_ao_voltage_chan``).
+Two tasks: analog in (position, load pressure, valve position, and the load cell where
+``backend.channels.load_force`` is set: ``add_ai_voltage_chan`` with each channel's range, in
+that order, read together each tick) and analog out (the valve command, ``add_ao_voltage_chan``).
 
 Timing (``backend.timing.mode``):
 
@@ -52,7 +53,7 @@ class NidaqmxDriver(DriverBase):
         self.watchdog_state = "off (backend.watchdog: null)" if bcfg.watchdog is None else "not armed"
         self._wait = None
         self._timeout = 1.0
-        self._buf = np.zeros(3)
+        self._buf = np.zeros(len(bcfg.channels.measured()))
         self.device = _device(bcfg.channels.position.physical)
 
     # -- set-up
@@ -72,7 +73,7 @@ class NidaqmxDriver(DriverBase):
         ai = nd.Task("hydroservo_ai")
         ao = nd.Task("hydroservo_ao")
         self.ai, self.ao = ai, ao
-        for c in ch.inputs():
+        for _, c in ch.measured():
             ai.ai_channels.add_ai_voltage_chan(c.physical, min_val=c.range[0], max_val=c.range[1])
         ao.ao_channels.add_ao_voltage_chan(ch.command.physical, min_val=ch.command.range[0],
                                            max_val=ch.command.range[1])

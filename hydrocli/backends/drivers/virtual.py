@@ -7,12 +7,15 @@ address, a private one this driver starts on ``open`` as ``python -m hydrocli.ri
 at a time.
 
 Wire format (little endian, fixed size): request ``<B7xd`` = (op, value), answer
-``<B7x4d`` = (status, a, b, c, d):
+``<B7x4d`` = (status, a, b, c, d), except READ's, ``<B7x5d`` (``READ_REP``):
 
     HELLO p-> (h s, watchdog s or 0, safe output V, p)        a new session: the plant is reset to
               then ``<I`` n and n bytes of JSON: the served  plant.initial, the output to safe;
               plant (``served_plant``)                       p is the wire protocol, ``PROTOCOL``
-    READ   -> (V position, V load_pressure, V valve_position, rig time s)
+    READ   -> (V position, V load_pressure, V valve_position, V load cell, rig time s)
+              the load cell's volts are NaN on a rig served without one (the handshake's
+              ``channels`` has ``load_force`` when it has one; a client whose config has a
+              load cell refuses a rig without one)
     WRITE v-> (V applied, 0, 0, 0)                            the valve command
     STATUS -> (V output, watchdog tripped 0/1, s since the last command or -1, rig time)
 
@@ -48,10 +51,12 @@ from hydrocli.model.params import PARAM_SETS, PlantParams
 
 REQ = struct.Struct("<B7xd")
 REP = struct.Struct("<B7x4d")
+#: READ's answer: the three channels, the load cell's volts (NaN: no load cell), rig time
+READ_REP = struct.Struct("<B7x5d")
 OP_HELLO, OP_READ, OP_WRITE, OP_STATUS = 1, 2, 3, 4
 OK, BAD_OP, BAD_VERSION = 0, 1, 2
 #: the wire protocol this client and the rig of the same version speak (sent in HELLO, echoed back)
-PROTOCOL = 2
+PROTOCOL = 3
 #: the handshake's JSON: its length prefix, and the most a rig may send [bytes]
 HELLO_LEN = struct.Struct("<I")
 HELLO_MAX = 1 << 16
@@ -71,12 +76,19 @@ def served_plant(cfg) -> dict:
     doc = {"model": pl.model, "valve": pl.valve, "spring": pl.spring, "params": values}
     sha = hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
     b = cfg.backend
-    chans = getattr(getattr(b, "channels", None), "inputs", None)
+    chans = getattr(getattr(b, "channels", None), "measured", None)
+    sensors = sensor_model(cfg.sensors)
+    channels = {name: [c.gain, c.offset] for name, c in chans()} if chans else {}
+    if "load_force" in channels:
+        sensors["load_force"] = LOAD_CELL_SENSOR
     return {"param_set": pl.param_set, "model": pl.model, "valve": pl.valve, "spring": pl.spring,
             "overrides": {k: float(v) for k, v in sorted(pl.params.items())}, "sha256": sha,
-            "substeps": cfg.substeps, "sensors": sensor_model(cfg.sensors),
-            "channels": {name: [c.gain, c.offset] for name, c in
-                         zip(("position", "load_pressure", "valve_position"), chans())} if chans else {}}
+            "substeps": cfg.substeps, "sensors": sensors, "channels": channels}
+
+
+#: the virtual rig's load cell: quantised like a channel of the sensors section's defaults (12 bits
+#: over the channel's range) and noiseless (the sensors section has no load-cell entry)
+LOAD_CELL_SENSOR = {"bits": 12, "noise_V": 0.0}
 
 
 def sensor_model(sensors) -> dict:
@@ -134,7 +146,7 @@ def plant_differences(served: dict, own: dict) -> list[str]:
     if served.get("substeps") != own.get("substeps"):
         out.append(f"substeps {served.get('substeps')} (config: {own.get('substeps')})")
     sc, oc = served.get("channels") or {}, own.get("channels") or {}
-    for ch, unit in (("position", "m"), ("load_pressure", "Pa"), ("valve_position", "m")):
+    for ch, unit in (("position", "m"), ("load_pressure", "Pa"), ("valve_position", "m"), ("load_force", "N")):
         if ch in sc and ch in oc and [float(x) for x in sc[ch]] != [float(x) for x in oc[ch]]:
             def cal(gain_offset, unit=unit):
                 return f"{gain_offset[0]:g} {unit}/V + {gain_offset[1]:g} {unit}"
@@ -156,9 +168,10 @@ class VirtualDriver(DriverBase):
         self.tmp: str | None = None
         self.address = self.b.address
         self.rig_log = ""
-        self._buf = bytearray(REP.size)
+        self._buf = bytearray(READ_REP.size)
         self._view = memoryview(self._buf)
-        self._volts = np.zeros(3)
+        self.load_cell = self.b.channels.load_force is not None
+        self._volts = np.zeros(4 if self.load_cell else 3)
         #: the plant the rig reported in the handshake (``served_plant``), once open
         self.served: dict | None = None
         #: one line when the served plant is not the config's own (the controller's model)
@@ -203,6 +216,10 @@ class VirtualDriver(DriverBase):
         except (UnicodeDecodeError, ValueError):
             raise DriverError(f"the virtual rig at {self.address} sent an unreadable handshake") from None
         own = json.loads(json.dumps(served_plant(self.cfg)))
+        if self.load_cell and "load_force" not in (self.served.get("channels") or {}):
+            raise DriverError(f"the virtual rig at {self.address} has no load cell, this config's "
+                              "backend.channels.load_force needs one: serve a config with the channel "
+                              "(hydroservo rig serve CONFIG)")
         differs = plant_differences(self.served, own)
         if differs:
             self.plant_warning = (f"the rig at {self.address} is not this config's plant: {'; '.join(differs)} "
@@ -252,15 +269,15 @@ class VirtualDriver(DriverBase):
             raise DriverError("the private virtual rig did not start")
         return line.decode().strip()
 
-    def _call(self, op: int, value: float):
+    def _call(self, op: int, value: float, rep: struct.Struct = REP):
         s = self.sock
         if s is None:
             raise DriverError("device lost: the connection to the virtual rig is closed")
         try:
             s.sendall(REQ.pack(op, value))
             n = 0
-            while n < REP.size:
-                m = s.recv_into(self._view[n:])
+            while n < rep.size:
+                m = s.recv_into(self._view[n:rep.size])
                 if m == 0:
                     raise DriverError("device lost: the virtual rig closed the connection")
                 n += m
@@ -271,12 +288,14 @@ class VirtualDriver(DriverBase):
             raise
         except OSError as exc:
             raise DriverError(f"device lost: {exc.strerror or exc}") from None
-        return REP.unpack(self._buf)
+        return rep.unpack_from(self._buf)
 
     def read(self) -> np.ndarray:
-        _, a, b, c, _ = self._call(OP_READ, 0.0)
+        _, a, b, c, d, _ = self._call(OP_READ, 0.0, READ_REP)
         v = self._volts
         v[0], v[1], v[2] = a, b, c
+        if self.load_cell:
+            v[3] = d
         return v
 
     def write(self, volts: float) -> None:
