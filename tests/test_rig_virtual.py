@@ -549,3 +549,57 @@ def test_serve_takes_a_parameter_file_and_says_so(tmp_path):
     assert address == f"unix:{sock}"
     assert plant["overrides"] == {"k": 18000.0, "m": 25.0}  # the command line's override wins over the file
     assert "(k = 18000 N/m, m = 25 kg)" in first and plant["sha256"][:12] in first
+
+
+FORCE_DAQ = CONFIGS / "rig_ch6_force_tracking_1hz_daq.yaml"
+LOAD_CELL = "backend.channels.load_force={physical: Dev1/ai3, gain: 200.0, offset: 0.0}"
+
+
+def test_a_load_cell_on_the_rig_reads_the_spring_force_and_is_scored(tmp_path):
+    # a force run with a load cell logs it as measured, and the judge scores the load force from it;
+    # noiseless sensors: the load cell and k*(position - x_s), both read at the same instant, differ
+    # only by the two converters' half counts
+    from hydrocli.config import load_config
+
+    over = ["duration=1.5", "metrics.settle_time=0.5", "sensors.enabled=false", LOAD_CELL,
+            "backend.timing.realtime.sched_fifo=false", "backend.timing.realtime.lock_memory=false"]
+    res = CliRunner().invoke(app, ["run", str(FORCE_DAQ), *over, "--runs-dir", str(tmp_path / "runs"), "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    m = out["metrics"]
+    assert m["load_force_rms_error_pct"]["units"] == "%" and 0 < m["load_force_rms_error_pct"]["value"] < 100
+    cfg = load_config(FORCE_DAQ, over)
+    P = cfg.plant.parameters()
+    with h5py.File(out["path"]) as f:
+        sig = f["signals"]
+        assert sig["load_force"].attrs["units"] == "N" and sig["load_force"].attrs["origin"] == "measured"
+        assert "position_true" not in sig
+        lf, x = sig["load_force"][:], sig["position"][:]
+        assert json.loads(f.attrs["rig_sensors"])["load_force"] == {"bits": 12, "noise_V": 0.0}
+    assert np.ptp(lf) > 100.0  # the 131 N sine moves the spring's force
+    counts = lf / (200.0 * 20.0 / 4096)
+    assert np.allclose(counts, np.round(counts), atol=1e-6)  # whole counts of the 12-bit converter
+    bound = P.k * 0.0075 * 20.0 / 4096 / 2 + 200.0 * 20.0 / 4096 / 2
+    err = np.abs(lf - P.k * (x - P.x_s))
+    assert err.max() <= bound + 1e-6, (err.max(), bound)
+    # rig check lists the load cell with the other inputs
+    d = json.loads(CliRunner().invoke(app, ["rig", "check", str(FORCE_DAQ), *over[3:], "--seconds", "0.1",
+                                            "--json"]).stdout)
+    row = d["channels"][-1]
+    assert (row["channel"], row["physical"], row["units"], row["verdict"]) == ("load_force", "Dev1/ai3", "N", "ok")
+    assert 500.0 < row["mean"] < P.k * 0.1  # the spring compressed near the operating point (about 1 kN)
+
+
+def test_without_a_load_cell_a_force_run_has_no_load_force_and_a_rig_without_one_is_refused(tmp_path, shared_rig):
+    res = CliRunner().invoke(app, ["run", str(FORCE_DAQ), "duration=0.3", "metrics.settle_time=0",
+                                   "backend.timing.realtime.sched_fifo=false", "backend.timing.realtime.lock_memory=false",
+                                   f"backend.address={shared_rig[0]}", "--runs-dir", str(tmp_path / "runs"), "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert "load_force_rms_error_pct" not in out["metrics"] and "rms_error_pct" in out["metrics"]
+    with h5py.File(out["path"]) as f:
+        assert "load_force" not in f["signals"]
+    # the shared rig serves no load cell: a config that has one is refused at the handshake, one line
+    res, out = run_cli(tmp_path, "duration=0.2", LOAD_CELL, f"backend.address={shared_rig[0]}")
+    assert res.exit_code == 1, res.output
+    assert "has no load cell, this config's backend.channels.load_force needs one" in out["reason"], out
