@@ -19,6 +19,9 @@ backend:
     load_pressure: {physical: Dev1/ai1, range: [-10.0, 10.0], gain: -1.5232e6, offset: 0.0}
     valve_position: {physical: Dev1/ai2, range: [-10.0, 10.0], gain: 1.27e-5, offset: 0.0}
     command: {physical: Dev1/ao0, range: [-10.0, 10.0]}
+    load_force: {physical: Dev1/ai3, range: [-10.0, 10.0], gain: 200.0, offset: 0.0}   # the load cell
+                            # between rod and spring (N/V): scored as load_force_rms_error_pct; the
+                            # stroke's spring force (0..1.6 kN) within its +-2 kN; null: no load cell
   safety:
     position: [-0.005, 0.1005]        # m: the stroke with 0.5 mm of margin
     load_pressure: [-1.03e7, 1.03e7]  # Pa: the supply pressure

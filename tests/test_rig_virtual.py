@@ -555,6 +555,14 @@ FORCE_DAQ = CONFIGS / "rig_ch6_force_tracking_1hz_daq.yaml"
 LOAD_CELL = "backend.channels.load_force={physical: Dev1/ai3, gain: 200.0, offset: 0.0}"
 
 
+def test_the_shipped_force_preset_has_a_load_cell():
+    from hydrocli.config import load_config
+
+    lc = load_config(FORCE_DAQ, []).backend.channels.load_force
+    assert (lc.physical, lc.gain, lc.offset) == ("Dev1/ai3", 200.0, 0.0)
+    assert load_config(FORCE_DAQ, ["backend.channels.load_force=null"]).backend.channels.load_force is None
+
+
 def test_a_load_cell_on_the_rig_reads_the_spring_force_and_is_scored(tmp_path):
     # a force run with a load cell logs it as measured, and the judge scores the load force from it;
     # noiseless sensors: the load cell and k*(position - x_s), both read at the same instant, differ
@@ -592,6 +600,7 @@ def test_a_load_cell_on_the_rig_reads_the_spring_force_and_is_scored(tmp_path):
 
 def test_without_a_load_cell_a_force_run_has_no_load_force_and_a_rig_without_one_is_refused(tmp_path, shared_rig):
     res = CliRunner().invoke(app, ["run", str(FORCE_DAQ), "duration=0.3", "metrics.settle_time=0",
+                                   "backend.channels.load_force=null",
                                    "backend.timing.realtime.sched_fifo=false", "backend.timing.realtime.lock_memory=false",
                                    f"backend.address={shared_rig[0]}", "--runs-dir", str(tmp_path / "runs"), "--json"])
     assert res.exit_code == 0, res.output
