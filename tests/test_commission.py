@@ -311,3 +311,49 @@ def test_a_proof_the_rig_calls_not_stable_is_kept_and_the_next_cell_is_proven(tm
     commissioned = yaml.safe_load((root / "commissions" / "retry" / "commissioned.yaml").read_text())
     assert commissioned["controller"]["gains"]["k3"] == calls[1][K3]
     assert "the next cell that keeps the margin was proven" in (root / "commissions" / "retry" / "report.md").read_text()
+
+
+def test_excitation_runs_with_late_ticks_that_identify_nothing_are_kept_and_the_plant_excited_again(
+        tmp_path, monkeypatch):
+    """A rig on a loaded machine: the first excitation runs (made here to have late ticks and to
+    identify nothing) are kept, the plant is excited once more, and the new runs identify it."""
+    from hydrocli.analysis.identify import IdentifyError
+    from hydrocli.commission import pipeline
+
+    real, calls = pipeline.identify, []
+
+    def identify(runs):
+        calls.append(len(runs))
+        if len(calls) == 1:
+            raise IdentifyError("made to fail")
+        return real(runs)
+
+    monkeypatch.setattr(pipeline, "identify", identify)
+    monkeypatch.setattr(pipeline.Commissioning, "late_ticks", lambda self: 7)
+    root = tmp_path / "runs"
+    res = cli("commission", TRACKING, f"plant.params={{file: {PLANT_A}}}", "--k3", "3000", "--k4", "1000",
+              "--options", "load", "--workers", "1", "--name", "late", "--json", "--runs-dir", root)
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    assert calls == [2, 2]
+    assert [r["stage"] for r in doc["runs"]] == ["excite_sine", "excite_chirp"] * 2 + ["proof"]
+    assert "7 late tick(s) and cannot identify the plant: exciting again" in res.stderr
+
+
+def test_late_ticks_are_named_when_the_second_excitation_cannot_identify_either(tmp_path, monkeypatch):
+    from hydrocli.analysis.identify import IdentifyError
+    from hydrocli.commission import pipeline
+
+    def identify(runs):
+        raise IdentifyError("made to fail")
+
+    monkeypatch.setattr(pipeline, "identify", identify)
+    monkeypatch.setattr(pipeline.Commissioning, "late_ticks", lambda self: 7)
+    root = tmp_path / "runs"
+    res = cli("commission", TRACKING, f"plant.params={{file: {PLANT_A}}}", "--k3", "3000", "--k4", "1000",
+              "--options", "load", "--workers", "1", "--name", "late2", "--runs-dir", root)
+    assert res.exit_code == 2, res.output
+    last = res.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: commission late2: identify: the excitation runs cannot identify the plant: "
+                           "made to fail; their 7 late tick(s) may be why (a loaded machine)"), last
+    assert last.count("excite_") == 4   # all four runs kept and named

@@ -157,26 +157,51 @@ class Commissioning:
             self.excitation_runs.append(out)
         self._line("excite", ", ".join(f"{r.run_id} ({s})" for r, (s, _) in zip(self.excitation_runs, design)), t)
 
-    def identify(self) -> dict:
+    def late_ticks(self) -> int:
+        """Ticks of the excitation runs that started late (``tick_overruns``; 0 in simulation)."""
+        return int(sum((o.metrics.get("tick_overruns") or (0.0,))[0] or 0 for o in self.excitation_runs))
+
+    def identify(self, again: bool = True) -> dict:
+        """The identified parameter file.  When the excitation runs had late ticks (a rig on a
+        loaded machine) and do not identify the plant, they are kept and the plant is excited
+        once more (``again``), the new runs alone identified."""
         t = time.perf_counter()
         self.doc["stage"] = "identify"
         try:
             runs = [on_tick_times(load_run(o.path)) for o in self.excitation_runs]
         except RunError as exc:
             raise self.fail("identify", str(exc)) from None
+        late = self.late_ticks()
+
+        def retry(what: str):
+            if not (again and late):
+                return None
+            self.say(f"      the excitation runs had {late} late tick(s) and {what}: exciting again")
+            self.excitation_runs = []
+            self.excite()
+            return self.identify(again=False)
+
+        late_note = f"; their {late} late tick(s) may be why (a loaded machine)" if late else ""
         try:
             ident = identify(runs)
             pfile = ident.parameter_file()
         except IdentifyError as exc:
-            raise self.fail("identify", f"the excitation runs cannot identify the plant: {exc}") from None
+            done = retry("cannot identify the plant")
+            if done is not None:
+                return done
+            raise self.fail("identify", f"the excitation runs cannot identify the plant: {exc}{late_note}") from None
         self.ident = ident
         est = {e.name: e for e in ident.estimates}
         missing = [n for n in REQUIRED if n not in est or not est[n].reliable]
         self.doc["identified"] = ident.to_dict()
         self.doc["identification_notes"] = list(ident.notes)
         if missing:
+            done = retry(f"do not determine {', '.join(missing)}")
+            if done is not None:
+                return done
             why = "; ".join(f"{n}: {est[n].why if n in est else 'not estimated'}" for n in missing)
-            raise self.fail("identify", f"the excitation runs do not determine {', '.join(missing)} ({why})")
+            raise self.fail("identify", f"the excitation runs do not determine {', '.join(missing)} ({why})"
+                            + late_note)
         if "m" not in est or not est["m"].reliable:
             keep = tuple(o for o in self.options.grid.estimators if not uses_mass(o))
             why = est["m"].why if "m" in est else "not estimated"
