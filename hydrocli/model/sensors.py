@@ -56,13 +56,17 @@ DEFAULT_CHANNELS = {
 }
 
 
+def row(ch: Channel, enabled: bool) -> tuple[float, float, float, float, float]:
+    """One channel's calibration row [gain, offset, lsb, code_min, code_max]; gain 0 = ideal."""
+    half = 2 ** (ch.bits - 1)
+    return (ch.gain if enabled else 0.0, ch.offset, ch.lsb, -half, half - 1)
+
+
 def pack(channels: dict[str, Channel], enabled: bool) -> np.ndarray:
-    """(3, 5) array of [gain, offset, lsb, code_min, code_max] per channel; gain 0 = ideal."""
+    """(3, 5) array of ``row`` per measured channel."""
     out = np.zeros((N_MEASURED, 5))
     for i, name in enumerate(CHANNELS[:N_MEASURED]):
-        ch = channels[name]
-        half = 2 ** (ch.bits - 1)
-        out[i] = (ch.gain if enabled else 0.0, ch.offset, ch.lsb, -half, half - 1)
+        out[i] = row(channels[name], enabled)
     return out
 
 

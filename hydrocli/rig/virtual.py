@@ -83,11 +83,10 @@ class Rig:
         self.cal = sensors.pack(chans, True)
         lc = b.channels.load_force
         self.load_cell = None
-        if lc is not None:  # one row of sensors.pack's layout: [gain, offset, lsb, code_min, code_max]
+        if lc is not None:  # one row of sensors.pack's layout
             c = sensors.Channel(gain=lc.gain, offset=lc.offset, bits=LOAD_CELL_SENSOR["bits"],
                                 noise=LOAD_CELL_SENSOR["noise_V"], v_range=max(abs(lc.range[0]), abs(lc.range[1])))
-            half = 2 ** (c.bits - 1)
-            self.load_cell = np.array([[c.gain, c.offset, c.lsb, -half, half - 1]])
+            self.load_cell = np.array([sensors.row(c, True)])
             self._outputs = PLANTS[cfg.plant.model].outputs
             self._out = np.zeros(4)
             self._no_noise = np.zeros(1)
