@@ -277,13 +277,18 @@ def design(key: tuple, t: np.ndarray, build, stream=None) -> Fit | StreamedFit:
     if hit is not None and np.array_equal(hit[0], t):
         return hit[1]
     fit = _fit(build())
+    _keep(_DESIGNS, _DESIGN_KEEP, k, t, fit)
+    return fit
+
+
+def _keep(cache: dict, most: int, k: tuple, t: np.ndarray, value) -> None:
+    """``cache[k] = (a copy of t, value)``, the oldest entries dropped to keep at most ``most``."""
     try:
-        while len(_DESIGNS) >= _DESIGN_KEEP:
-            _DESIGNS.pop(next(iter(_DESIGNS)), None)
+        while len(cache) >= most:
+            cache.pop(next(iter(cache)), None)
     except (RuntimeError, StopIteration):  # (another thread changed it meanwhile: no matter)
         pass
-    _DESIGNS[k] = (np.array(t, copy=True), fit)
-    return fit
+    cache[k] = (np.array(t, copy=True), value)
 
 
 def _streamed(k: tuple, t: np.ndarray, stream) -> StreamedFit | None:
@@ -297,15 +302,7 @@ def _streamed(k: tuple, t: np.ndarray, stream) -> StreamedFit | None:
     if hit is not None and np.array_equal(hit[0], t):
         return type(fit)(fit.t, fit.mean, fit.a, tuple(fit.cols), hit[1])
 
-    def keep(G: np.ndarray) -> None:
-        try:
-            while len(_LONG_GRAMS) >= _LONG_KEEP:
-                _LONG_GRAMS.pop(next(iter(_LONG_GRAMS)), None)
-        except (RuntimeError, StopIteration):  # (another thread changed it meanwhile: no matter)
-            pass
-        _LONG_GRAMS[k] = (np.array(t, copy=True), G)
-
-    fit.on_gram = keep
+    fit.on_gram = lambda G: _keep(_LONG_GRAMS, _LONG_KEEP, k, t, G)
     return fit
 
 
