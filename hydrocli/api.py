@@ -30,6 +30,7 @@ from hydrocli.sweep.table import Table
 from hydrocli import storage
 from hydrocli.config import load_config
 from hydrocli.run import runner
+from hydrocli.sweep import policy
 from hydrocli.sweep import spec as _spec
 from hydrocli.sweep import table as _table
 from hydrocli.sweep.executors import DaskExecutor, LocalPool
@@ -136,8 +137,8 @@ def sweep(target, overrides: list[str] | tuple = (), runs_dir=None, *, name: str
     sweep file's, else ``none``: rows only, a failed or not-stable point keeps its run file).
     The table's ``exit_code`` attribute is the CLI's (0, 3 some failed, 130 interrupted).
     """
-    if keep is not None and keep not in ("all", "preview", "none"):
-        raise SweepError(f"keep: got {keep!r} (allowed: all, preview, none)")
+    if keep is not None and keep not in policy.KEEP:
+        raise SweepError(f"keep: got {keep!r} (allowed: {', '.join(policy.KEEP)})")
 
     if executor == "local":
         ex = LocalPool(workers, timeout, initializer=initializer)
