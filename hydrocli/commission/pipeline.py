@@ -259,16 +259,13 @@ class Commissioning:
         the next one (None when no further cell keeps it)."""
         t = time.perf_counter()
         self.doc["stage"] = "choose"
-        first = self._choices is None
-        if first:
+        if self._choices is None:
             self._choices = choices(twin, cells)
         try:
             ch = next(self._choices)
-        except StopIteration:
+        except StopIteration:  # (choices raises only before its first cell)
             return None
         except CommissionError as exc:
-            if not first:
-                return None
             raise self.fail("choose", str(exc).removeprefix("choose: ")) from None
         s = ch.cell.settings
         self.doc["chosen"] = {"option": option_of(s), **s, "predicted": {k: ch.cell.metrics.get(k) for k in
