@@ -90,9 +90,9 @@ def test_the_designed_runs_identify_a_plant_the_design_does_not_know(plant, tmp_
     """The rig family (the 1 kHz rig preset: 12-bit noisy sensors, measured channels only): the
     runs designed from the nominal config, run on a plant up to 30 % away from it (as a rig
     would be), identify its m, k, kinetic friction, alpha and gamma within 10 % and write a
-    file that a config reads.  F_offset (-28 N) rests on the breakaway forces, read at the
-    start the pressure sees (the force ramps at 10-80 N/ms there): within 5 N (measured 1.3-3.2 N),
-    and not written when its interval is wide."""
+    file that a config reads.  F_offset (-28 N) rests on the breakaway forces, fitted to the
+    start the pressure sees (the force ramps at 10-80 N/ms there): within 10 % (measured
+    0.1-0.9 N, 0.2-3.1 %), inside its interval, and written exactly when it is determined."""
     root = tmp_path / "runs"
     truth = yaml.safe_load((PLANTS / f"{plant}.yaml").read_text())["plant"]["params"]
     runs = []
@@ -107,7 +107,7 @@ def test_the_designed_runs_identify_a_plant_the_design_does_not_know(plant, tmp_
         assert e.reliable and e.value == pytest.approx(e.true, rel=0.10), e
     assert r.get("k").value == pytest.approx(P.k, rel=0.01)     # the load force's scale (docs/commission.md)
     e = r.get("F_offset")
-    assert abs(e.value - P.F_offset) <= 5.0, e
+    assert abs(e.value - P.F_offset) <= 0.10 * abs(P.F_offset) and e.contains_truth(), e
     doc = r.parameter_file()
     pfile = tmp_path / "params.yaml"
     pfile.write_text(yaml.safe_dump(doc))

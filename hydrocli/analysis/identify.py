@@ -454,36 +454,109 @@ def _breakaways(blocks: list[dict], k: float, A: float, v_stick: float, min_stuc
     return up, dn
 
 
-#: the start of motion from the flow equation (``_hydraulic_starts``): the velocity
-#: v = (gamma*sqrt(Ps - sgn(xv)*PL)*xv - beta*PL - PL')/alpha through a Gaussian of this sigma [s]
-#: (PL' its derivative), the start where |v| first exceeds ``HYD_START_V`` after at least
-#: ``HYD_REST_S`` below it
+#: the starts of motion from the flow equation (``_hydraulic_starts``): candidates where the
+#: velocity v = (gamma*sqrt(Ps - sgn(xv)*PL)*xv - beta*PL - PL')/alpha through a Gaussian of
+#: ``HYD_SIGMA_S`` (PL' its derivative) first exceeds ``HYD_START_V`` after at least ``HYD_REST_S``
+#: below it; each candidate's breakaway then comes from the fit of the stick band's start
+#: (``_fit_start``) to the pressure, not from the crossing
 HYD_SIGMA_S = 0.002
 HYD_START_V = 0.001
 HYD_REST_S = 0.035
-#: per start, the timing uncertainty [s] and the force noise [N] that weight it (a start on a
-#: force ramp r reads r*HYD_TIMING_S off for a timing error HYD_TIMING_S)
-HYD_TIMING_S = 5e-4
-HYD_FORCE_N = 3.0
+
+
+def _start_model(t: np.ndarray, drive: np.ndarray, F_b: float, sign: float, m: float, K_a: float,
+                 K: float, v_stick: float):
+    """(model of the measured force, start time t0, end): the piston at rest until the drive
+    reaches F_b at t0, then the stick band's first acceleration m*D'' = drive - K*D - F_b
+    (``_fit_start``), solved exactly for the drive linear between samples; the measured force
+    is drive - K_a*D.  ``end`` is the first sample where the model leaves that stretch: its
+    velocity reaches v_stick (the slip law takes over) or its force falls back below F_b (the
+    piston sticks again, MODEL.md §2.3)."""
+    u = drive - F_b
+    s = sign * u
+    Fm = drive.copy()
+    pos = np.flatnonzero(s > 0)
+    if pos.size == 0 or pos[0] == 0:
+        return Fm, float(t[-1] if pos.size == 0 else t[0]), t.size
+    c = int(pos[0])
+    t0 = float(t[c - 1] + (t[c] - t[c - 1]) * (-s[c - 1]) / (s[c] - s[c - 1]))
+    w = np.sqrt(K / m)
+    D = V = 0.0
+    tp, up = t0, 0.0
+    for j in range(c, t.size):
+        h = float(t[j] - tp)
+        u1 = (u[j] - up) / h if h > 0 else 0.0
+        a, b = D - up / K, (V - u1 / K) / w
+        cs, sn = np.cos(w * h), np.sin(w * h)
+        D = (up + u1 * h) / K + a * cs + b * sn
+        V = u1 / K - a * w * sn + b * w * cs
+        Fm[j] = drive[j] - K_a * D
+        if abs(V) >= v_stick or sign * (drive[j] - K * D - F_b) < 0:
+            return Fm, t0, j
+        tp, up = float(t[j]), float(u[j])
+    return Fm, t0, t.size
+
+
+def _fit_start(t: np.ndarray, F: np.ndarray, phi: np.ndarray, sign: float, m: float, K_a: float, K: float,
+               v_stick: float, t0_guess: float):
+    """(F_b, its standard error, t0) of one start, or None: least squares of the measured force F
+    (A*PL - k*(x1 - x_s) at rest) against the stick band's start (``_start_model``), the drive
+    F0 + c*A*phi the force the valve's flow phi = int(gamma*g*xv - beta*PL) dt would build with
+    the piston still.  F0, c and F_b are fitted together on the rest stretch and the start:
+    at rest x2 = 0, so the flow equation holds without alpha and c corrects the identified
+    gamma and beta where they share an error (both are over Ch); after t0 the motion's flow
+    alpha*x2 takes pressure out, so the force lags the drive by K_a*D (K_a = A*alpha), which
+    pins t0, and F_b is the drive there."""
+    from scipy.optimize import least_squares
+
+    rest = t < t0_guess
+    if rest.sum() < 12:
+        return None
+    X = np.column_stack([np.ones(t.size), phi])
+    th, *_ = np.linalg.lstsq(X[rest], F[rest], rcond=None)
+    p = np.array([th[0], th[1], float(np.interp(t0_guess, t, X @ th))])
+    n_end = t.size
+    sol = None
+    for _ in range(6):
+        _, _, end = _start_model(t, X @ p[:2], p[2], sign, m, K_a, K, v_stick)
+        if sol is not None and end == n_end:
+            break
+        n_end = end
+        if n_end <= int(rest.sum()) + 2:
+            return None
+
+        def resid(q):
+            return (F - _start_model(t, X @ q[:2], q[2], sign, m, K_a, K, v_stick)[0])[:n_end]
+
+        sol = least_squares(resid, p, x_scale="jac")
+        p = sol.x
+    _, t0, end = _start_model(t, X @ p[:2], p[2], sign, m, K_a, K, v_stick)
+    n = sol.fun.size
+    if not sol.success or end <= np.searchsorted(t, t0) or n <= 3:
+        return None
+    J = sol.jac
+    cov = np.linalg.pinv(J.T @ J) * (2.0 * sol.cost / (n - 3))
+    return float(p[2]), float(np.sqrt(max(cov[2, 2], 0.0))), t0
 
 
 def _hydraulic_starts(blocks: list[dict], k: float, m: float, alpha: float, beta: float, gamma: float):
-    """(upward starts, downward starts), each a list of (F_ext, x1 - x_s, ramp [N/s]): F_ext =
-    A*PL - k*(x1 - x_s) at the instant the piston leaves rest.  The pressure sees the start
-    (A*alpha, about 4e6 N/m, turns a micrometre into newtons) where the 12-bit position does
-    not: v from the flow equation (``HYD_SIGMA_S``) crosses ``HYD_START_V``; in the stick band
-    the piston accelerates by (F_ext - Fs)/m with F_ext ramping at r, so it started
-    sqrt(2*m*HYD_START_V/|r|) before the crossing, and F_ext there is the straight line
-    through the 10 ms of force before the crossing."""
+    """(upward starts, downward starts), each a list of (F_ext, x1 - x_s, standard error [N]):
+    F_ext = A*PL - k*(x1 - x_s) at the instant the piston leaves rest.  The pressure sees the
+    start (A*alpha, about 4e6 N/m, turns a micrometre into newtons) where the 12-bit position
+    does not.  Candidates come from the flow equation's velocity (``HYD_SIGMA_S``, ``HYD_START_V``
+    after ``HYD_REST_S`` at rest); each is fitted (``_fit_start``) on its rest stretch (less the
+    Gaussian's radius at its beginning, where a sample counted at rest may still move) and the
+    stick band's first acceleration after it."""
     up, dn = [], []
     for b in blocks:
         run, dt = b["run"], b["dt"]
         P = run.params
-        PL, xv = b["PL_raw"], run.read("valve_position")
+        t, PL, xv = b["t"], b["PL_raw"], run.read("valve_position")
         g = np.sqrt(np.maximum(P.Ps - np.sign(xv) * PL, 0.0))
         s = HYD_SIGMA_S / dt
-        v = (gamma * gauss_filter(g * xv, s) - beta * gauss_filter(PL, s) - gauss_filter(PL, s, 1) / dt) / alpha
-        F = P.A * PL - k * b["d_raw"]
+        q = gamma * g * xv - beta * PL
+        v = (gauss_filter(q, s) - gauss_filter(PL, s, 1) / dt) / alpha
+        x1 = b["x1"]
         still = np.abs(v) < HYD_START_V
         idx = np.arange(v.size)
         run_len = idx - np.maximum.accumulate(np.where(~still, idx, -1))
@@ -493,14 +566,21 @@ def _hydraulic_starts(blocks: list[dict], k: float, m: float, alpha: float, beta
             if run_len[i] < n_rest or i < edge + 12 or i + edge >= v.size:
                 continue
             sign = 1.0 if v[i + 1] > 0 else -1.0
-            n = np.arange(i - 12, i - 2)
-            slope, icpt = np.polyfit(n, F[n], 1)
-            r = slope / dt
-            if sign * r <= 0:
+            a0, a1 = i - int(run_len[i]) + 1 + edge, min(i + n_rest, v.size)
+            w = slice(a0, a1)
+            tw = t[w]
+            phi = P.A * np.concatenate([[0.0], np.cumsum(0.5 * (q[w][1:] + q[w][:-1]) * np.diff(tw))])
+            d_rest = float(np.mean(b["d_raw"][a0:i + 1]))
+            F = P.A * PL[w] - k * d_rest
+            slope = np.polyfit(tw[:i + 1 - a0], F[:i + 1 - a0], 1)[0]
+            if sign * slope <= 0:
                 continue
-            t_cross = i + (HYD_START_V - abs(v[i])) / (abs(v[i + 1]) - abs(v[i]))
-            t0 = t_cross - np.sqrt(2.0 * m * HYD_START_V / abs(r)) / dt
-            (up if sign > 0 else dn).append((float(slope * t0 + icpt), float(b["d_raw"][i]), float(abs(r))))
+            t_cross = t[i] + (t[i + 1] - t[i]) * (HYD_START_V - abs(v[i])) / (abs(v[i + 1]) - abs(v[i]))
+            fit = _fit_start(tw, F, phi, sign, m, P.A * alpha, P.A * alpha + k, P.v_stick,
+                             t_cross - np.sqrt(2.0 * m * HYD_START_V / abs(slope)))
+            if fit is None:
+                continue
+            (up if sign > 0 else dn).append((fit[0], d_rest, fit[1]))
     return up, dn
 
 
@@ -650,9 +730,13 @@ def identify_mechanics(runs, source: str = "measured", v_min: float | None = Non
         x_break = float(np.mean([e[1] for e in up + dn]))
         if how == "hydraulic":
             def wmean(starts):
-                f, r = np.array([e[0] for e in starts]), np.array([e[2] for e in starts])
-                w = 1.0 / ((r * HYD_TIMING_S) ** 2 + HYD_FORCE_N ** 2)
-                return float(w @ f / w.sum()), Z95 / float(np.sqrt(w.sum())) + P.A * 1e4
+                # each start by the inverse variance of its fit; the interval from the fits' own
+                # errors or the starts' scatter about the mean, whichever is wider
+                f, se = np.array([e[0] for e in starts]), np.array([e[2] for e in starts])
+                w = 1.0 / np.maximum(se, 1e-6) ** 2
+                mean = float(w @ f / w.sum())
+                var = max(1.0 / w.sum(), float(w @ (f - mean) ** 2) / ((f.size - 1) * w.sum()))
+                return mean, Z95 * float(np.sqrt(var)) + P.A * 1e4
             (up_m, up_ci), (dn_m, dn_ci) = wmean(up), wmean(dn)
         else:
             fu, fd = np.array([e[0] for e in up]), np.array([e[0] for e in dn])
