@@ -11,11 +11,19 @@ range v_str, which is found by a 1-D search (least residual).  F_offset and the 
 levels are not separable from sliding data; the breakaway forces separate them:
 F_ext = A*PL - k*(x1 - x_s) at the instant of each start is +Fs_pos - F_offset (moving up) or
 -Fs_neg - F_offset (moving down), so with Fs_pos = Fs_neg (thesis §2.2)
-F_offset = -(mean up + mean down)/2 and Fs = (mean up - mean down)/2.  The instant comes from
-the pressure (``_hydraulic_starts``: the force ramps through the stick band at 10-80 N/ms on a
-position loop, so a start read 1 ms late is 10-80 N off, and the 12-bit position sees the
-first micrometres of motion only milliseconds later); without identified hydraulics, from the
-last sample at rest of the measured position's velocity.
+F_offset = -(mean up + mean down)/2 and Fs = (mean up - mean down)/2.  On a position loop the
+force ramps through the stick band at 10-80 N/ms, so a start read 1 ms off is 10-80 N off, and
+the 12-bit position sees the first micrometres of motion only milliseconds later; the pressure
+sees them (A*alpha, about 4e6 N/m, turns a micrometre into newtons).  So each start is fitted
+to the pressure (``_hydraulic_starts``, ``_fit_start``): at rest x2 = 0 and the flow equation
+gives the force the valve builds, F = F0 + c*A*int(gamma*g*xv - beta*PL) dt (c corrects the
+identified gamma and beta, which share the error of Ch); past the breakaway F_b the stick band
+of MODEL.md §2.3 accelerates the piston by m*x2' = F_ext - F_b, whose flow alpha*x2 takes
+pressure out, so the measured force falls behind that drive by A*alpha*(x1 - x1(t0)).  F0, c
+and F_b are fitted by least squares over the rest stretch and that first acceleration (until
+the model's velocity reaches v_stick or its force falls back below F_b), with the identified
+m and alpha; the starts are weighted by their fits' errors.  Without identified hydraulics
+the instant is the last sample at rest of the measured position's velocity.
 
 Hydraulics (eq. 2.3): PL' = -alpha*x2 - beta*PL + gamma*sqrt(Ps - sgn(xv)*PL)*xv, times
 Ch = A/alpha and integrated over short windows (``identify_hydraulics``): linear in
@@ -753,10 +761,11 @@ def identify_mechanics(runs, source: str = "measured", v_min: float | None = Non
         est += [Estimate("F_offset", F_off, F_ci, "N", P.F_offset, why=off_why),
                 Estimate("breakaway", Fs, F_scatter, "N", None)]
         if how == "hydraulic":
-            notes.append("breakaway is |F_ext| at the instant the piston leaves rest, found from the flow "
-                         "equation's velocity (identified alpha, beta, gamma) and the force ramp before it, "
-                         "each start weighted by its ramp (Fs within 3 % on the designed excitation of the test "
-                         "plants, 10 % on a 1 Hz open-loop sine); it is reported, not written to the parameter file")
+            notes.append("breakaway is |F_ext| at the instant the piston leaves rest: each start's rest stretch "
+                         "and the stick band's first acceleration fitted to the pressure (flow equation with the "
+                         "identified alpha, beta, gamma and m), the starts weighted by their fits' errors (Fs "
+                         "within 0.5 % on the designed excitation of the test plants in sim); it is reported, "
+                         "not written to the parameter file")
             rest = f">= {1e3 * HYD_REST_S:g} ms at rest by the flow equation"
         else:
             notes.append("breakaway is |F_ext| when the measured position leaves rest; the force ramps through "
