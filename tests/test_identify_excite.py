@@ -92,7 +92,7 @@ def test_the_designed_runs_identify_a_plant_the_design_does_not_know(plant, tmp_
     would be), identify its m, k, kinetic friction, alpha and gamma within 10 % and write a
     file that a config reads.  F_offset (-28 N) rests on the breakaway forces, fitted to the
     start the pressure sees (the force ramps at 10-80 N/ms there): within 10 % (measured
-    0.1-0.9 N, 0.2-3.1 %), inside its interval, and written exactly when it is determined."""
+    0.1-0.9 N, 0.4-3.2 %), inside its interval, and written exactly when it is determined."""
     root = tmp_path / "runs"
     truth = yaml.safe_load((PLANTS / f"{plant}.yaml").read_text())["plant"]["params"]
     runs = []

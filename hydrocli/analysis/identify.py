@@ -464,12 +464,13 @@ def _breakaways(blocks: list[dict], k: float, A: float, v_stick: float, min_stuc
 
 #: the starts of motion from the flow equation (``_hydraulic_starts``): candidates where the
 #: velocity v = (gamma*sqrt(Ps - sgn(xv)*PL)*xv - beta*PL - PL')/alpha through a Gaussian of
-#: ``HYD_SIGMA_S`` (PL' its derivative) first exceeds ``HYD_START_V`` after at least ``HYD_REST_S``
-#: below it; each candidate's breakaway then comes from the fit of the stick band's start
-#: (``_fit_start``) to the pressure, not from the crossing
+#: ``HYD_SIGMA_S`` (PL' its derivative) first exceeds ``HYD_START_V`` after a rest below it long
+#: enough for the fit: the Gaussian's radius (5 sigma, left out: a sample counted at rest there
+#: may still move) and ``HYD_REST_FIT`` samples more; each candidate's breakaway then comes from
+#: the fit of the stick band's start (``_fit_start``) to the pressure, not from the crossing
 HYD_SIGMA_S = 0.002
 HYD_START_V = 0.001
-HYD_REST_S = 0.035
+HYD_REST_FIT = 12
 
 
 def _start_model(t: np.ndarray, drive: np.ndarray, F_b: float, sign: float, m: float, K_a: float,
@@ -540,11 +541,19 @@ def _fit_start(t: np.ndarray, F: np.ndarray, phi: np.ndarray, sign: float, m: fl
         p = sol.x
     _, t0, end = _start_model(t, X @ p[:2], p[2], sign, m, K_a, K, v_stick)
     n = sol.fun.size
-    if not sol.success or end <= np.searchsorted(t, t0) or n <= 3:
+    # a start the data pin: rest samples before it (they fix F0 and c), samples of the
+    # acceleration after it (they fix F_b), and a covariance that exists
+    j0 = int(np.searchsorted(t, t0))
+    if not sol.success or j0 < HYD_REST_FIT or end <= j0 or n <= 3:
         return None
     J = sol.jac
-    cov = np.linalg.pinv(J.T @ J) * (2.0 * sol.cost / (n - 3))
-    return float(p[2]), float(np.sqrt(max(cov[2, 2], 0.0))), t0
+    try:
+        cov = np.linalg.inv(J.T @ J) * (2.0 * sol.cost / (n - 3))
+    except np.linalg.LinAlgError:
+        return None
+    if not np.isfinite(cov[2, 2]) or cov[2, 2] <= 0:
+        return None
+    return float(p[2]), float(np.sqrt(cov[2, 2])), t0
 
 
 def _hydraulic_starts(blocks: list[dict], k: float, m: float, alpha: float, beta: float, gamma: float):
@@ -552,7 +561,7 @@ def _hydraulic_starts(blocks: list[dict], k: float, m: float, alpha: float, beta
     F_ext = A*PL - k*(x1 - x_s) at the instant the piston leaves rest.  The pressure sees the
     start (A*alpha, about 4e6 N/m, turns a micrometre into newtons) where the 12-bit position
     does not.  Candidates come from the flow equation's velocity (``HYD_SIGMA_S``, ``HYD_START_V``
-    after ``HYD_REST_S`` at rest); each is fitted (``_fit_start``) on its rest stretch (less the
+    after a rest of the Gaussian's radius and ``HYD_REST_FIT`` samples); each is fitted (``_fit_start``) on its rest stretch (less the
     Gaussian's radius at its beginning, where a sample counted at rest may still move) and the
     stick band's first acceleration after it."""
     up, dn = [], []
@@ -564,17 +573,19 @@ def _hydraulic_starts(blocks: list[dict], k: float, m: float, alpha: float, beta
         s = HYD_SIGMA_S / dt
         q = gamma * g * xv - beta * PL
         v = (gauss_filter(q, s) - gauss_filter(PL, s, 1) / dt) / alpha
-        x1 = b["x1"]
         still = np.abs(v) < HYD_START_V
         idx = np.arange(v.size)
         run_len = idx - np.maximum.accumulate(np.where(~still, idx, -1))
-        n_rest = max(12, int(round(HYD_REST_S / dt)))
         edge = int(5 * s) + 1
+        n_rest = edge + HYD_REST_FIT
+        # the first acceleration ends within half a period of the hydraulic mode (the force is
+        # back at F_b by then), which begins before the crossing
+        n_after = edge + int(np.ceil(np.pi * np.sqrt(m / (P.A * alpha)) / dt)) + 1
         for i in np.flatnonzero(still[:-1] & ~still[1:]):
-            if run_len[i] < n_rest or i < edge + 12 or i + edge >= v.size:
+            if run_len[i] < n_rest or i < n_rest or i + edge >= v.size:
                 continue
             sign = 1.0 if v[i + 1] > 0 else -1.0
-            a0, a1 = i - int(run_len[i]) + 1 + edge, min(i + n_rest, v.size)
+            a0, a1 = i - int(run_len[i]) + 1 + edge, min(i + n_after, v.size)
             w = slice(a0, a1)
             tw = t[w]
             phi = P.A * np.concatenate([[0.0], np.cumsum(0.5 * (q[w][1:] + q[w][:-1]) * np.diff(tw))])
@@ -766,7 +777,7 @@ def identify_mechanics(runs, source: str = "measured", v_min: float | None = Non
                          "identified alpha, beta, gamma and m), the starts weighted by their fits' errors (Fs "
                          "within 0.5 % on the designed excitation of the test plants in sim); it is reported, "
                          "not written to the parameter file")
-            rest = f">= {1e3 * HYD_REST_S:g} ms at rest by the flow equation"
+            rest = (f">= {1e3 * HYD_SIGMA_S * 5:g} ms + {HYD_REST_FIT} samples at rest by the flow equation")
         else:
             notes.append("breakaway is |F_ext| when the measured position leaves rest; the force ramps through "
                          "the stick band at 10-80 N/ms on a position loop, so the late reading is biased; "
