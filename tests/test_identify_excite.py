@@ -116,3 +116,20 @@ def test_the_designed_runs_identify_a_plant_the_design_does_not_know(plant, tmp_
     Q = cfg.plant.parameters()
     assert Q.k == doc["plant"]["params"]["k"] and cfg.controller.model.gamma == doc["controller"]["model"]["gamma"]
     assert ("F_offset" in doc["plant"]["params"]) == e.reliable
+
+
+def test_noise_free_designed_runs_find_the_short_rests_of_a_stiff_plant(tmp_path):
+    """plant_b without sensor noise: its slow sine rests only 27-32 ms at the reversals.  Each
+    start's fit needs the flow velocity's Gaussian radius and 12 samples at rest, so every
+    reversal counts (F_offset within 10 %, inside its interval); with one start upward the
+    offset would come from the late reading of the position instead (25 N off)."""
+    root = tmp_path / "runs"
+    truth = yaml.safe_load((PLANTS / "plant_b.yaml").read_text())["plant"]["params"]
+    runs = []
+    for _, doc in excitation.design(load_config(CONFIGS / "rig_ch6_force_tracking_1hz.yaml", ["sensors.enabled=false"])):
+        doc["plant"]["params"] = {**doc["plant"].get("params", {}), **truth}
+        runs.append(load_run(runner.execute(validate_dict(doc, check_files=False), root).path))
+    r = ident.identify(runs)
+    assert any("flow equation" in n and n.startswith("breakaway:") for n in r.notes), r.notes
+    e = r.get("F_offset")
+    assert abs(e.value - e.true) <= 0.10 * abs(e.true) and e.contains_truth(), e

@@ -519,7 +519,7 @@ def _fit_start(t: np.ndarray, F: np.ndarray, phi: np.ndarray, sign: float, m: fl
     from scipy.optimize import least_squares
 
     rest = t < t0_guess
-    if rest.sum() < 12:
+    if rest.sum() < HYD_REST_FIT:
         return None
     X = np.column_stack([np.ones(t.size), phi])
     th, *_ = np.linalg.lstsq(X[rest], F[rest], rcond=None)
@@ -560,10 +560,11 @@ def _hydraulic_starts(blocks: list[dict], k: float, m: float, alpha: float, beta
     """(upward starts, downward starts), each a list of (F_ext, x1 - x_s, standard error [N]):
     F_ext = A*PL - k*(x1 - x_s) at the instant the piston leaves rest.  The pressure sees the
     start (A*alpha, about 4e6 N/m, turns a micrometre into newtons) where the 12-bit position
-    does not.  Candidates come from the flow equation's velocity (``HYD_SIGMA_S``, ``HYD_START_V``
-    after a rest of the Gaussian's radius and ``HYD_REST_FIT`` samples); each is fitted (``_fit_start``) on its rest stretch (less the
-    Gaussian's radius at its beginning, where a sample counted at rest may still move) and the
-    stick band's first acceleration after it."""
+    does not.  Candidates come from the flow equation's velocity (``HYD_SIGMA_S``,
+    ``HYD_START_V`` after a rest of the Gaussian's radius and ``HYD_REST_FIT`` samples); each is
+    fitted (``_fit_start``) on its rest stretch (less the Gaussian's radius at its beginning,
+    where a sample counted at rest may still move) and the stick band's first acceleration
+    after it."""
     up, dn = [], []
     for b in blocks:
         run, dt = b["run"], b["dt"]
