@@ -122,15 +122,28 @@ def run_cmd(
 
       hydroservo sweep sweeps/ch4_k3_k4_map.yaml --executor dask --scheduler tcp://HOST:8786
     """
+    ex = _executor(executor, workers, scheduler, timeout)
+    if keep is not None and keep not in ("all", "preview", "none"):
+        raise _fail(f"--keep: got {keep!r} (allowed: all, preview, none)")
+    if not dry_run and hasattr(ex, "start"):
+        # the local pool's workers start numba (about 0.2 s of CPU each) while this process reads
+        # the sweep; a sweep that stops before its points run discards them (run_sweep closes them)
+        ex.start(runs_dir.resolve())
+    try:
+        _run(ex, target, overrides, name, extend, retry_failed, keep, json_out, dry_run, progress, runs_dir)
+    finally:
+        if hasattr(ex, "close"):
+            ex.close()
+
+
+def _run(ex, target, overrides, name, extend, retry_failed, keep, json_out, dry_run, progress, runs_dir):
+    """The body of ``sweep run`` (its workers, if any, started)."""
     from hydrocli.config import ConfigError
     from hydrocli.storage import StoreError
     from hydrocli.sweep import spec as _spec
     from hydrocli.sweep.manifest import SweepError
     from hydrocli.sweep.run import run_sweep
 
-    ex = _executor(executor, workers, scheduler, timeout)
-    if keep is not None and keep not in ("all", "preview", "none"):
-        raise _fail(f"--keep: got {keep!r} (allowed: all, preview, none)")
     try:
         spec = _spec.load(target, overrides or [], name)
         if dry_run:

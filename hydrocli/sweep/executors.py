@@ -5,10 +5,13 @@ an ordinary run) and reads the committed file back into a journal row; both repo
 parent through ``on_result(key, row)``, and only the parent writes the journal and tables.
 
 ``LocalPool``: one worker process per core (forked on Linux from the parent, which has
-numba and the package imported; spawned elsewhere), each loading the kernels once (a
-three-tick warm-up per kind of experiment) and then running many points.  ``start(root,
-warm)`` starts them before ``run`` (a sweep does so while it validates its points), each
-warming up on the config ``warm``; ``close`` stops them if ``run`` never comes.  Points go out
+numba and the package imported; spawned elsewhere), each starting numba's compiler as soon
+as it exists (``start_numba``), loading the kernels once (a three-tick warm-up per kind of
+experiment) and then running many points.  ``start(root, warm)`` starts them before ``run``
+(``hydroservo sweep`` does so before it reads the sweep, and gives them the config to warm up
+on, ``warm_up(cfg)``, once it has one); ``close`` kills them if ``run`` never comes.  A worker
+says when a point starts only for a bundle's first point and one that loads kernels first
+(the others start as the one before ends), and when each ends with its row.  Points go out
 in bundles of about ``bundle_s`` seconds of work (estimated from the points finished so
 far), one bundle queued ahead of the running point, so a pipe round trip is paid per
 bundle, not per short point, and a worker never waits for the parent.  The parent
@@ -45,8 +48,11 @@ from multiprocessing.connection import wait
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
 from hydrocli.sweep.manifest import FAILED, INTERRUPTED
 from hydrocli import storage
+from hydrocli.judge import fit_kernels
 from hydrocli.run import runner
 from hydrocli.sweep import keys as _keys
 from hydrocli.sweep import policy
@@ -151,8 +157,7 @@ def _worker_main(conn, root: str, initializer: Callable | None) -> None:
     _set_parent_death_signal()
     if initializer is not None:
         initializer()
-    import numba  # noqa: F401  (loaded once per worker)
-
+    start_numba()
     conn.send(("ready", os.getpid()))
     try:
         _serve(conn, root)
@@ -160,11 +165,25 @@ def _worker_main(conn, root: str, initializer: Callable | None) -> None:
         return
 
 
+def start_numba() -> None:
+    """Start numba's compiler in this process: its first kernel, whichever it is, first sets up
+    numba's typing and target contexts (about 0.2 s of CPU, most of it numba importing its
+    implementations, scipy.linalg among them), which needs no config; a worker does it as soon
+    as it is forked, while the parent still reads the sweep, with a verdict kernel that every
+    point then uses."""
+    fit_kernels.all_finite(np.zeros(1))
+
+
+def _kind(cfg) -> tuple:
+    """The kind of experiment of a config: configs of one kind use the same kernels."""
+    return cfg.plant.model, cfg.plant.valve, cfg.plant.spring, cfg.controller.type, cfg.sensors.enabled
+
+
 def warm_up(cfg, seen: set) -> None:
     """Load the kernels a config uses with a three-tick run, once per kind of experiment, so a
     point's time (and its --timeout) does not include loading them."""
 
-    kind = (cfg.plant.model, cfg.plant.valve, cfg.plant.spring, cfg.controller.type, cfg.sensors.enabled)
+    kind = _kind(cfg)
     if kind in seen:
         return
     seen.add(kind)
@@ -186,9 +205,15 @@ def _serve(conn, root: str) -> None:
         if isinstance(bundle, tuple):  # ("warm", cfg): load the kernels before the first point comes
             warm_up(bundle[1], seen)
             continue
-        for task in bundle:
-            warm_up(task.cfg, seen)
-            conn.send(("start", task.key))
+        for i, task in enumerate(bundle):
+            # a point starts as the one before it ends, unless it is a bundle's first or has
+            # kernels to load first: then it says so (its --timeout counts from its "start")
+            if _kind(task.cfg) not in seen:
+                conn.send(("warming", task.key))
+                warm_up(task.cfg, seen)
+                conn.send(("start", task.key))
+            elif i == 0:
+                conn.send(("start", task.key))
             conn.send(("done", task.key, run_point(task, root)))
         conn.send(("idle",))
 
@@ -199,12 +224,23 @@ class _Worker:
         self.proc = ctx.Process(target=_worker_main, args=(child, root, initializer), daemon=True)
         self.proc.start()
         child.close()
-        if warm is not None:  # (a small message: the pipe's buffer takes it before the worker reads)
-            self.conn.send(("warm", warm))
+        self.warmed = False
+        if warm is not None:
+            self.warm(warm)
         self.ready = False
         self.bundle: deque[Task] = deque()   # sent, not yet reported done
         self.current: str | None = None
         self.started = 0.0
+
+    def warm(self, cfg) -> None:
+        """Send the config to load the kernels of (once; a small message: the pipe's buffer takes
+        it before the worker reads)."""
+        if not self.warmed:
+            self.warmed = True
+            try:
+                self.conn.send(("warm", cfg))
+            except OSError:  # (it died: run() finds that out and replaces it)
+                pass
 
     @property
     def busy(self) -> bool:
@@ -226,17 +262,29 @@ class LocalPool:
         self._started: tuple | None = None  # (root, workers, t0) of ``start``
 
     def start(self, root: Path, warm=None) -> None:
-        """Start the workers now, each loading the kernels of ``warm`` (a config), while the
-        caller prepares the points; ``run`` then uses them (``close`` if it is not called)."""
+        """Start the workers now, each starting numba and then loading the kernels of ``warm``
+        (a config; or of the config ``warm_up`` gives later), while the caller prepares the
+        points; ``run`` then uses them (``close`` if it is not called)."""
         if self._started is None:
             ctx = mp.get_context(START_METHOD)
             t0 = time.perf_counter()
             self._started = (str(root), [_Worker(ctx, str(root), self.initializer, warm) for _ in range(self.n)], t0)
 
-    def close(self) -> None:
-        """Stop workers that ``start`` started and ``run`` did not use."""
+    @property
+    def started(self) -> bool:
+        return self._started is not None
+
+    def warm_up(self, cfg) -> None:
+        """Have the started workers that were given no config yet load the kernels of ``cfg``."""
         if self._started is not None:
-            _stop(self._started[1])
+            for w in self._started[1]:
+                w.warm(cfg)
+
+    def close(self) -> None:
+        """Stop the workers that ``start`` started and ``run`` did not use (they hold no point:
+        killed at once, whatever they are loading)."""
+        if self._started is not None:
+            _discard(self._started[1])
             self._started = None
 
     def run(self, tasks: list[Task], root: Path, on_result: Callable[[str, dict], None],
@@ -255,11 +303,11 @@ class LocalPool:
         started, self._started = self._started, None
         if started is not None and started[0] == str(root):
             workers, t0 = started[1], started[2]
-            _stop(workers[n:])
+            _discard(workers[n:])
             workers = workers[:n]
         else:
             if started is not None:
-                _stop(started[1])
+                _discard(started[1])
             t0 = time.perf_counter()
             workers = [_Worker(ctx, str(root), self.initializer) for _ in range(n)]
         per_point: list[float] = []
@@ -303,16 +351,21 @@ class LocalPool:
                 w.ready = True
                 if not self.startup_s and all(x is None or x.ready for x in workers):
                     self.startup_s = time.perf_counter() - t0
+            elif kind == "warming":  # (loading the kernels of its next point: not running it yet)
+                w.current = None
             elif kind == "start":
-                w.current, w.started = msg[1], time.monotonic()
-                if on_start:
+                if on_start and w.current != msg[1]:
                     on_start(msg[1])
+                w.current, w.started = msg[1], time.monotonic()
             elif kind == "done":
                 row = msg[2]
                 if row.get("wall_s"):
                     per_point.append(row["wall_s"])
-                w.current = None
                 w.bundle.popleft()
+                # the next point of its bundle starts now (a "start" follows if it loads kernels first)
+                w.current, w.started = (w.bundle[0].key, time.monotonic()) if w.bundle else (None, 0.0)
+                if w.current is not None and on_start:
+                    on_start(w.current)
                 on_result(msg[1], row)
 
         try:
@@ -377,6 +430,17 @@ class LocalPool:
             w.bundle.clear()
             if w.proc.is_alive():
                 w.proc.kill()
+
+
+def _discard(workers: list) -> None:
+    """Kill workers that were never given a point (they may be starting numba or warming up)."""
+    live = [w for w in workers if w is not None]
+    for w in live:
+        if w.proc.is_alive():
+            w.proc.kill()
+    for w in live:
+        w.proc.join(2)
+        w.conn.close()
 
 
 def _stop(workers: list) -> None:

@@ -122,7 +122,9 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
     lock = sd.lock()
     try:
         old = sd.read_spec()
-        if old is None:  # a new sweep runs every point: its workers load the kernels while it prepares them
+        # a new sweep runs every point: its workers load the kernels while it prepares them (and so
+        # do workers started before the sweep was read, which a resume with nothing to run discards)
+        if old is None or getattr(executor, "started", False):
             _prestart(executor, spec, root)
         inputs = spec.inputs_key()
         reused = old is not None and inputs is not None and old.get("inputs") == inputs
@@ -183,6 +185,7 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
                                              "overrides": _json(p["overrides"])}, text, keep))
         if todo:  # (a resume: its workers load the kernels while the tables are made)
             _prestart(executor, spec, root, todo[0].cfg)
+        b0 = time.perf_counter()
         res = SweepResult(spec.name, sd.path, _table.build(sd, doc, rows), skipped=len(want) - len(todo),
                           adopted=adopted, stored=len(stored["points"]))
         done_now = [0]
@@ -191,7 +194,11 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
 
         entries: list[dict] = []  # runs-index entries of the kept run files, put in at each sync
 
-        every = [table_every]
+        # the tables are rewritten at most every ``table_every`` s, and a large one less often, so
+        # that its rewrites stay a small share (0.5 %) of the parent's time (on a machine with a
+        # worker per core, the workers' time): 200 times the last write's cost, and before the
+        # first, 200 times an estimate of it (writing the four files costs about five builds)
+        every = [max(table_every, 1000.0 * (t0 - b0))]
         synced = [0.0]
 
         def refresh(force: bool = False, built: bool = False) -> None:
@@ -208,9 +215,7 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
                     res.table = _table.build(sd, doc, rows)
                 _table.write(sd, res.table if stored is doc else _table.build(sd, stored, rows))
                 last[0] = time.perf_counter()
-                # a large table is rewritten less often: its rewrites stay a small share (0.5 %)
-                # of the parent's time, which on a machine with a worker per core is the workers'
-                every[0] = max(table_every, 200 * (last[0] - c0))
+                every[0] = max(table_every, 200 * (last[0] - c0))  # (see ``every``)
 
         def on_result(key: str, row: dict) -> None:
             row = {**row, "finished": _now_ms()}
@@ -234,6 +239,8 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         def on_running() -> None:
             if first_tables and not done_now[0]:
                 refresh(force=True, built=True)
+            else:  # (the writer's modules loaded while the workers run, not after the last point)
+                _table.prepare()
 
         if on_progress:
             on_progress(0, len(todo), {})
@@ -257,16 +264,22 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
 
 
 def _prestart(executor, spec: SweepSpec, root: Path, warm=None) -> None:
-    """Start the executor's workers now (if it can), warmed up on ``warm`` (default: the base
-    config with the fixed overrides), so their start-up overlaps the preparation of the points."""
+    """Start the executor's workers now (if it can and they are not started yet), warmed up on
+    ``warm`` (default: the base config with the fixed overrides), so their start-up overlaps
+    the preparation of the points; workers started earlier (``hydroservo sweep`` starts them
+    before it reads the sweep) are given ``warm`` if they have no config yet."""
     start = getattr(executor, "start", None)
-    if start is None or getattr(executor, "_started", None) is not None:
+    if start is None:
         return
     if warm is None:
         try:
             warm = spec._base().load(list(spec.fixed))
         except Exception:  # (the points will say what is wrong; the workers warm up on their first point)
             warm = None
+    if getattr(executor, "started", False):
+        if warm is not None:
+            executor.warm_up(warm)
+        return
     start(root, warm)
 
 

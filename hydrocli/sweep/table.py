@@ -194,6 +194,14 @@ def write(sd: SweepDir, t: Table) -> None:
 _ARROW = {"float": "float64", "integer": "int64", "boolean": "bool_", "string": "string"}
 
 
+def prepare() -> None:
+    """Load what ``write`` uses for Parquet, if pyarrow is installed: its modules and the
+    first use of its JSON reader and Parquet writer (a one-row table), about 0.1 s in all,
+    which a sweep spends while its first points run, not after its last."""
+    t = Table("prepare", ["x"], {"x": ""}, {"x": "float"}, [{"x": 0.0}])
+    parquet_bytes(t, b'{"x": 0.0}\n')
+
+
 def parquet_bytes(t: Table, jsonl: bytes | None = None) -> bytes | None:
     """The table as Parquet (pyarrow), or None when pyarrow is not installed.
 
