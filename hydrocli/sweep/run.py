@@ -192,7 +192,13 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         last = [0.0]
         t0 = time.perf_counter()
 
-        entries: list[dict] = []  # runs-index entries of the kept run files, put in at each sync
+        # runs-index entries of the kept run files, put into the runs folder's index (one read and
+        # one rewrite of it, which grows with the runs folder) at most every ``table_every`` s and
+        # at most 200 times as often as that took last (as the tables below): a sweep that keeps
+        # thousands of run files (``keep: all``, or most points not stable) would otherwise spend
+        # its parent's time rewriting a large index every second
+        entries: list[dict] = []
+        indexed, index_every = [time.perf_counter()], [table_every]
 
         # the tables are rewritten at most every ``table_every`` s, and a large one less often, so
         # that its rewrites stay a small share (0.5 %) of the parent's time (on a machine with a
@@ -205,10 +211,12 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
             now = time.perf_counter()
             if force or now - synced[0] >= table_every:
                 sd.sync()  # (the rows appended since the last sync, durable)
-                if entries:
-                    storage.record_many(root, entries)
-                    entries.clear()
                 synced[0] = now
+            if entries and (force or now - indexed[0] >= index_every[0]):
+                storage.record_many(root, entries)
+                entries.clear()
+                indexed[0] = time.perf_counter()
+                index_every[0] = max(table_every, 200 * (indexed[0] - now))
             if force or now - last[0] >= every[0]:
                 c0 = time.perf_counter()
                 if not built:
