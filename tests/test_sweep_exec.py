@@ -172,3 +172,41 @@ def test_dask_gives_the_local_table(tmp_path):
     strip = lambda t: [{k: v for k, v in r.items() if k not in ("run_id", "path")} for r in t.rows]  # noqa: E731
     assert local.columns == dask.columns and strip(local) == strip(dask)
     assert dask.exit_code == 0 and dask.counts() == {"stable": 4}
+
+
+def _pids_with(marker: str) -> list[int]:
+    """The processes whose command line holds ``marker`` (the sweep's parent and its forked workers)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit() and int(d.name) != os.getpid():
+            try:
+                if marker in (d / "cmdline").read_bytes().decode(errors="replace"):
+                    out.append(int(d.name))
+            except OSError:
+                pass
+    return out
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_workers_started_before_the_sweep_is_read_go_with_a_refusal_or_nothing_to_run(tmp_path):
+    """``hydroservo sweep`` forks its workers before it reads the sweep: a bad override ends in one
+    line (exit 2), a resume with every point done runs none (exit 0), and neither leaves a
+    worker behind."""
+    runs = tmp_path / "runs-early-start"
+    base = [sys.executable, "-m", "hydrocli", "sweep", str(REDUCED_OPEN_LOOP), "duration=0.2",
+            "metrics.settle_time=0", "--runs-dir", str(runs), "-j", "2"]
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    bad = subprocess.run(base + ["seed=0,1", "plant.params.no_such_key=1"], capture_output=True, text=True,
+                         env=env, cwd=ROOT, timeout=120)
+    assert bad.returncode == 2 and bad.stderr.startswith("error: ") and len(bad.stderr.splitlines()) == 1, bad.stderr
+    assert "Traceback" not in bad.stderr and not (runs / "sweeps").exists()
+    first = subprocess.run(base + ["seed=0,1", "--json"], capture_output=True, text=True, env=env, cwd=ROOT,
+                           timeout=300)
+    assert first.returncode == 0, first.stderr
+    assert json.loads(first.stdout)["ran"] == 2
+    again = subprocess.run(base + ["seed=0,1", "--json"], capture_output=True, text=True, env=env, cwd=ROOT,
+                           timeout=120)
+    out = json.loads(again.stdout)
+    assert again.returncode == 0 and out["ran"] == 0 and out["skipped"] == 2, again.stderr
+    time.sleep(0.2)  # (a killed worker is reaped by the kernel as its parent exits)
+    assert _pids_with(str(runs)) == []
