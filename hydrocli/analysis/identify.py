@@ -471,6 +471,10 @@ def _breakaways(blocks: list[dict], k: float, A: float, v_stick: float, min_stuc
 HYD_SIGMA_S = 0.002
 HYD_START_V = 0.001
 HYD_REST_FIT = 12
+#: the floor [Pa] of the 95 % interval of each direction's mean breakaway force, as a load
+#: pressure: about one step of a 12-bit load-pressure channel (7.4 kPa on the rig presets),
+#: a resolution that averaging over the starts does not remove (times A: 3.3 N of force)
+BREAK_FLOOR_PA = 1.0e4
 
 
 def _start_model(t: np.ndarray, drive: np.ndarray, F_b: float, sign: float, m: float, K_a: float,
@@ -756,13 +760,13 @@ def identify_mechanics(runs, source: str = "measured", v_min: float | None = Non
                 w = 1.0 / np.maximum(se, 1e-6) ** 2
                 mean = float(w @ f / w.sum())
                 var = max(1.0 / w.sum(), float(w @ (f - mean) ** 2) / ((f.size - 1) * w.sum()))
-                return mean, Z95 * float(np.sqrt(var)) + P.A * 1e4
+                return mean, Z95 * float(np.sqrt(var)) + P.A * BREAK_FLOOR_PA
             (up_m, up_ci), (dn_m, dn_ci) = wmean(up), wmean(dn)
         else:
             fu, fd = np.array([e[0] for e in up]), np.array([e[0] for e in dn])
             up_m, dn_m = float(np.mean(fu)), float(np.mean(fd))
-            up_ci = Z95 * float(np.std(fu, ddof=1)) / np.sqrt(fu.size) + P.A * 1e4
-            dn_ci = Z95 * float(np.std(fd, ddof=1)) / np.sqrt(fd.size) + P.A * 1e4
+            up_ci = Z95 * float(np.std(fu, ddof=1)) / np.sqrt(fu.size) + P.A * BREAK_FLOOR_PA
+            dn_ci = Z95 * float(np.std(fd, ddof=1)) / np.sqrt(fd.size) + P.A * BREAK_FLOOR_PA
         F_off = -(up_m + dn_m) / 2
         F_scatter = 0.5 * (up_ci + dn_ci)
         F_ci = float(np.hypot(F_scatter, x_break * k_ci))
