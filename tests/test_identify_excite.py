@@ -84,7 +84,7 @@ def test_a_saturated_valve_ends_with_a_clear_message(tmp_path):
 PLANTS = CONFIGS / "plants"
 
 
-@pytest.mark.slow  # six 8-12 s runs at 1 kHz with sensors (about 15 s)
+@pytest.mark.slow  # six 8-12 s runs at 1 kHz with sensors (about 1 s a plant)
 @pytest.mark.parametrize("plant", ["plant_a", "plant_b", "plant_c"])
 def test_the_designed_runs_identify_a_plant_the_design_does_not_know(plant, tmp_path):
     """The rig family (the 1 kHz rig preset: 12-bit noisy sensors, measured channels only): the
