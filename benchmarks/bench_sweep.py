@@ -17,7 +17,8 @@
    points, stable ones; none is also given from the whole command's sweep.
 4. Resume: the whole command's sweep with its last 10 % of rows lost (as after a kill),
    beside 500 unrelated runs in the runs folder (hard links to one run file); the resume's
-   wall time against the time of the points it had left at the steady rate.
+   wall time against the time of the points it had left at the steady rate, and against a
+   new sweep of just those points (what starting any sweep costs).
 5. Regeneration: random points of the sweep run again (``sweep regenerate``): equal checksums.
 6. Scaling: points per second on 1 and 2 local workers and on a Dask LocalCluster of 4 and 8
    single-threaded worker processes (BLAS and numba threads pinned to one), the overhead per
@@ -199,6 +200,10 @@ def main() -> None:
         print(f"\nresume: {N} points with {lost} left, beside {len(list(runs.iterdir())) - 1} other runs; {load()}")
         print(f"  ran {s['ran']}, already had {s['skipped']}: {wall_r:.2f} s against {left:.2f} s for {lost} points "
               f"at the steady rate: {wall_r - left:+.2f} s beyond them")
+        # the same points as a new sweep of their own: what starting any sweep costs, beside what resuming adds
+        wall_f, _, _ = command(args.config, lost, n, tmp / "fresh_left", "fresh", seed0=1000 + N - lost)
+        print(f"  the same {lost} points as a new sweep: {wall_f:.2f} s ({wall_f - left:+.2f} s beyond the steady rate; "
+              f"the resume {wall_r - wall_f:+.2f} s beyond that)")
 
         # 5: regeneration
         from hydrocli.sweep.run import regenerate
