@@ -141,18 +141,26 @@ def test_ten_runs_at_once_some_killed_at_random_never_read_complete_when_they_ar
     assert all(p.returncode in (0, -signal.SIGKILL) for p in procs), [p.returncode for p in procs]
     assert len(finished) >= 4
     infos = storage.list_runs(runs)
-    by_status = {}
+    by_seed = {}
     for info in infos:
         # (the entry's status: an unreadable folder has no attributes to say it)
-        by_status.setdefault(info.status, []).append(info)
+        seed = int(info.attrs["seed"]) if "seed" in info.attrs else None
+        assert seed not in by_seed, seed
+        by_seed[seed] = info
         if info.status == "complete":  # complete means whole
             sig, _, _ = storage.load_signals(info.path)
             assert sig["t"].size == 20_000 == int(info.attrs["ticks"])
             assert info.metrics and "position_p2p" in info.metrics
-            assert not (info.path.parent / storage.LOCKNAME).exists()
+            assert not storage.writer_alive(info.path.parent)
+            # a writer that ended by itself took its lock file away; one killed after its complete
+            # file was committed (the microseconds before the lock file goes) leaves it, unheld
+            if procs[seed].returncode == 0:
+                assert not (info.path.parent / storage.LOCKNAME).exists(), seed
         else:
             assert info.status == info.attrs["status"] == "crashed", (info.status, info.problem)
-    assert len(by_status.get("complete", [])) == len(finished)
+            assert seed in killed
+    for i in finished:  # every process that ended by itself stored its run, complete
+        assert by_seed[i].status == "complete", (i, by_seed[i].status)
     assert len({i.run_id for i in infos}) == len(infos)
 
 
