@@ -119,6 +119,11 @@ def gauss_filter(y: np.ndarray, sigma: float, order: int = 0) -> np.ndarray:
     return np.convolve(pad, ker[::-1], mode="valid")
 
 
+def _cumtrapz(y: np.ndarray, dx) -> np.ndarray:
+    """The running trapezoid integral of y from 0 (``dx``: the step, or each step between samples)."""
+    return np.concatenate([[0.0], np.cumsum(0.5 * (y[1:] + y[:-1]) * dx)])
+
+
 def _gradient(v: np.ndarray, t: np.ndarray) -> np.ndarray:
     """dv/dt (second-order central differences); a fixed-rate time base as one scalar step,
     which numpy differentiates several times faster than an array of times."""
@@ -593,7 +598,7 @@ def _hydraulic_starts(blocks: list[dict], k: float, m: float, alpha: float, beta
             a0, a1 = i - int(run_len[i]) + 1 + edge, min(i + n_after, v.size)
             w = slice(a0, a1)
             tw = t[w]
-            phi = P.A * np.concatenate([[0.0], np.cumsum(0.5 * (q[w][1:] + q[w][:-1]) * np.diff(tw))])
+            phi = P.A * _cumtrapz(q[w], np.diff(tw))
             d_rest = float(np.mean(b["d_raw"][a0:i + 1]))
             F = P.A * PL[w] - k * d_rest
             slope = np.polyfit(tw[:i + 1 - a0], F[:i + 1 - a0], 1)[0]
@@ -840,9 +845,6 @@ def _hydraulics_block(run, window_s: float, smooth_s: float = SMOOTH_HYDRAULICS)
     ok = (np.abs(xv) < 0.98 * P.xv_max) & (np.abs(PL) < 0.95 * P.Ps) & (np.abs(P.Cv * g * xv) < 0.98 * P.Q_max)
     ok &= np.isfinite(x1) & np.isfinite(PL) & np.isfinite(xv)
 
-    def cumtrapz(y):
-        return np.concatenate([[0.0], np.cumsum(0.5 * (y[1:] + y[:-1]) * dt)])
-
     L = max(2, int(round(window_s / dt)))
     step = max(1, L // 10)
     a = np.arange(0, t.size - L, step)
@@ -854,7 +856,7 @@ def _hydraulics_block(run, window_s: float, smooth_s: float = SMOOTH_HYDRAULICS)
     def sm(y):
         return gauss_filter(y, sig) if sig > 0.3 else y
 
-    cPL, cG = cumtrapz(sm(np.where(ok, PL, 0.0))), cumtrapz(sm(np.where(ok, g * xv, 0.0)))
+    cPL, cG = _cumtrapz(sm(np.where(ok, PL, 0.0)), dt), _cumtrapz(sm(np.where(ok, g * xv, 0.0)), dt)
     x1s, PLs = sm(x1), sm(PL)
     y = P.A * (x1s[b] - x1s[a])
     X = np.column_stack([-(PLs[b] - PLs[a]), -(cPL[b] - cPL[a]), cG[b] - cG[a]])
