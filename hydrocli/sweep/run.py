@@ -189,22 +189,17 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         res = SweepResult(spec.name, sd.path, _table.build(sd, doc, rows), skipped=len(want) - len(todo),
                           adopted=adopted, stored=len(stored["points"]))
         done_now = [0]
-        last = [0.0]
         t0 = time.perf_counter()
 
         # runs-index entries of the kept run files, put into the runs folder's index (one read and
-        # one rewrite of it, which grows with the runs folder) at most every ``table_every`` s and
-        # at most 200 times as often as that took last (as the tables below): a sweep that keeps
-        # thousands of run files (``keep: all``, or most points not stable) would otherwise spend
-        # its parent's time rewriting a large index every second
+        # one rewrite of it, which grows with the runs folder): a sweep that keeps thousands of
+        # run files (``keep: all``, or most points not stable) would otherwise spend its parent's
+        # time rewriting a large index every second
         entries: list[dict] = []
-        indexed, index_every = [time.perf_counter()], [table_every]
-
-        # the tables are rewritten at most every ``table_every`` s, and a large one less often, so
-        # that its rewrites stay a small share (0.5 %) of the parent's time (on a machine with a
-        # worker per core, the workers' time): 200 times the last write's cost, and before the
-        # first, 200 times an estimate of it (writing the four files costs about five builds)
-        every = [max(table_every, 1000.0 * (t0 - b0))]
+        indexed = _Pace(table_every)
+        # the tables, before their first write 200 times an estimate of its cost (writing the four
+        # files costs about five builds)
+        tables = _Pace(table_every, first=1000.0 * (t0 - b0))
         synced = [0.0]
 
         def refresh(force: bool = False, built: bool = False) -> None:
@@ -212,18 +207,16 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
             if force or now - synced[0] >= table_every:
                 sd.sync()  # (the rows appended since the last sync, durable)
                 synced[0] = now
-            if entries and (force or now - indexed[0] >= index_every[0]):
+            if entries and indexed.due(now, force):
                 storage.record_many(root, entries)
                 entries.clear()
-                indexed[0] = time.perf_counter()
-                index_every[0] = max(table_every, 200 * (indexed[0] - now))
-            if force or now - last[0] >= every[0]:
+                indexed.took(now)
+            if tables.due(now, force):
                 c0 = time.perf_counter()
                 if not built:
                     res.table = _table.build(sd, doc, rows)
                 _table.write(sd, res.table if stored is doc else _table.build(sd, stored, rows))
-                last[0] = time.perf_counter()
-                every[0] = max(table_every, 200 * (last[0] - c0))  # (see ``every``)
+                tables.took(c0)
 
         def on_result(key: str, row: dict) -> None:
             row = {**row, "finished": _now_ms()}
@@ -242,12 +235,12 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         # the tables as they stand before the first result, written once the first points have
         # gone out (a resume whose stored tables already say so, nothing adopted, leaves them)
         first_tables = adopted or not (sd.path / "table.csv").exists() or stored is not doc
-        last[0] = time.perf_counter()
+        tables.last = time.perf_counter()
 
         def on_running() -> None:
             if first_tables and not done_now[0]:
                 refresh(force=True, built=True)
-            else:  # (the writer's modules loaded while the workers run, not after the last point)
+            elif todo:  # (the writer's modules loaded while the workers run, not after the last point)
                 _table.prepare()
 
         if on_progress:
@@ -269,6 +262,26 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         if close is not None:  # (workers started early whose points never came: a refusal, an error)
             close()
         lock.close()
+
+
+class _Pace:
+    """When a rewrite whose cost grows with what it holds (the tables, the runs index) is due:
+    at most every ``least`` s, and no more often than 200 times its last cost, so that it stays
+    a small share (0.5 %) of the parent's time, which on a machine with a worker per core is
+    the workers'; ``first``: the spacing before the first rewrite (default ``least``)."""
+
+    def __init__(self, least: float, first: float | None = None):
+        self.least = least
+        self.every = max(least, least if first is None else first)
+        self.last = time.perf_counter()
+
+    def due(self, now: float, force: bool = False) -> bool:
+        return force or now - self.last >= self.every
+
+    def took(self, start: float) -> None:
+        """The rewrite that began at ``start`` (``time.perf_counter``) has just ended."""
+        self.last = time.perf_counter()
+        self.every = max(self.least, 200 * (self.last - start))
 
 
 def _prestart(executor, spec: SweepSpec, root: Path, warm=None) -> None:
