@@ -224,8 +224,10 @@ def parquet_bytes(t: Table, jsonl: bytes | None = None) -> bytes | None:
         try:
             read = pj.read_json(pa.py_buffer(jsonl), parse_options=pj.ParseOptions(
                 explicit_schema=schema, unexpected_field_behavior="ignore"))
-            table = read.select(schema.names).cast(schema)
-        except (pa.ArrowInvalid, pa.ArrowNotImplementedError, KeyError):
+            # (the columns as read, with the schema's metadata: ``Table.cast`` would import
+            # pyarrow.compute, 0.1 s, for types that are already the schema's)
+            table = pa.Table.from_arrays(read.select(schema.names).columns, schema=schema)
+        except (pa.ArrowInvalid, pa.ArrowNotImplementedError, pa.ArrowTypeError, KeyError, TypeError):
             table = None
     if table is None:
         arrays = []
