@@ -14,7 +14,8 @@ says when a point starts only for a bundle's first point and one that loads kern
 (the others start as the one before ends), and when each ends with its row.  Points go out
 in bundles of about ``bundle_s`` seconds of work (estimated from the points finished so
 far), one bundle queued ahead of the running point, so a pipe round trip is paid per
-bundle, not per short point, and a worker never waits for the parent.  The parent
+bundle, not per short point, and a worker never waits for the parent, which reads the
+results every ``DRAIN_S`` or so rather than waking for each.  The parent
 watches every worker: a point that raises is recorded as ``error``; a worker that dies
 (``os._exit``, SIGKILL, a segfault) has its running point recorded as ``worker_died``
 and is replaced; a point past ``timeout`` seconds has its worker killed, is recorded as
@@ -62,6 +63,13 @@ from hydrocli.sweep.manifest import SweepDir, SweepError, result_row
 #: Linux forks the workers from the parent, which has imported numba and the package already
 #: (start-up in milliseconds); elsewhere they are spawned (each imports them once)
 START_METHOD = "fork" if sys.platform.startswith("linux") else "spawn"
+
+#: the parent reads the workers' results in batches, about this often, instead of waking for
+#: each point: a wake-up per ten-second point cost it about 0.1 ms of CPU more, on a core a
+#: worker needs (0.27 against 0.17 ms a result); it does not wait while a worker could run out
+#: of queued points meanwhile, nor while results pour in (short points: their rows would fill
+#: the pipes)
+DRAIN_S = 0.05
 
 
 @dataclass
@@ -380,11 +388,13 @@ class LocalPool:
                 if not live:
                     break
                 ready = set(wait([w.conn for w in live] + [w.proc.sentinel for w in live], timeout=0.2))
+                got = 0
                 for w in live:  # (only what wait() says is ready: a system call per worker and message saved)
                     if w.conn in ready or w.proc.sentinel in ready:
                         try:
                             while w.conn.poll():
                                 handle(w, w.conn.recv())
+                                got += 1
                         except (EOFError, OSError):
                             pass
                     if w.proc.sentinel in ready:  # (readable once the process has exited)
@@ -400,6 +410,11 @@ class LocalPool:
                         replace(w, "timeout", f"no result within --timeout {self.timeout:g} s (worker killed)")
                 if workers and all(w is None for w in workers) and pending:
                     workers[0] = _Worker(ctx, str(root), self.initializer)
+                if 0 < got < 8 and per_point:
+                    est = sorted(per_point)[len(per_point) // 2]
+                    if all(w is None or (len(w.bundle) - 1) * est >= DRAIN_S for w in workers) and \
+                            any(w is not None and w.busy for w in workers):
+                        time.sleep(DRAIN_S)
         except KeyboardInterrupt:
             self._interrupt([w for w in workers if w is not None], handle, on_result)
             raise
