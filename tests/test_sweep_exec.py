@@ -42,7 +42,22 @@ points:
     return p
 
 
-def test_failures_are_isolated_and_retried(tmp_path, runs_dir):
+@pytest.fixture(params=["fork", "fork server"])
+def start_method(request):
+    """The local pool's workers forked from this process, or from the fork server that
+    ``hydroservo sweep`` starts (hydrocli.sweep.server: exit codes come through it)."""
+    if request.param == "fork server":
+        from hydrocli.sweep import server
+
+        if not server.start():
+            pytest.skip("no fork server on this system")
+        yield request.param
+        server.stop()
+    else:
+        yield request.param
+
+
+def test_failures_are_isolated_and_retried(tmp_path, runs_dir, start_method):
     sweep = _faulty_sweep(tmp_path)
     t = api.sweep(sweep, runs_dir=runs_dir, workers=2, timeout=3.0, initializer=sweep_faults.install)
     by = {(r["seed"], r["plant.params.m"]): r for r in t.rows}

@@ -4,9 +4,11 @@ Both call ``run_point`` for each point, which runs ``runner.execute`` (so a poin
 an ordinary run) and reads the committed file back into a journal row; both report to the
 parent through ``on_result(key, row)``, and only the parent writes the journal and tables.
 
-``LocalPool``: one worker process per core (forked on Linux from the parent, which has
-numba and the package imported; spawned elsewhere), each starting numba's compiler as soon
-as it exists (``start_numba``), loading the kernels once (a three-tick warm-up per kind of
+``LocalPool``: one worker process per core (on Linux forked from the fork server that
+``hydroservo sweep`` starts, hydrocli.sweep.server, which has numba set up and the judge's
+kernels loaded, else from the parent, which has numba and the package imported; spawned
+elsewhere), each starting numba's compiler as soon as it exists (``start_numba``: nothing to
+do in a server's worker), loading the kernels once (a three-tick warm-up per kind of
 experiment) and then running many points.  ``start(root, warm)`` starts them before ``run``
 (``hydroservo sweep`` does so before it reads the sweep, and gives them the config to warm up
 on, ``warm_up(cfg)``, once it has one); ``close`` kills them if ``run`` never comes.  A worker
@@ -57,6 +59,7 @@ from hydrocli.judge import fit_kernels
 from hydrocli.run import runner
 from hydrocli.sweep import keys as _keys
 from hydrocli.sweep import policy
+from hydrocli.sweep import server
 from hydrocli.sweep.manifest import SweepDir, SweepError, result_row
 
 
@@ -272,8 +275,10 @@ class LocalPool:
     def start(self, root: Path, warm=None) -> None:
         """Start the workers now, each starting numba and then loading the kernels of ``warm``
         (a config; or of the config ``warm_up`` gives later), while the caller prepares the
-        points; ``run`` then uses them (``close`` if it is not called)."""
-        if self._started is None:
+        points; ``run`` then uses them (``close`` if it is not called).  With the fork server
+        running (hydrocli.sweep.server) it does nothing: the workers ``run`` forks from it are
+        ready in milliseconds."""
+        if self._started is None and not server.started():
             ctx = mp.get_context(START_METHOD)
             t0 = time.perf_counter()
             self._started = (str(root), [_Worker(ctx, str(root), self.initializer, warm) for _ in range(self.n)], t0)
@@ -305,7 +310,7 @@ class LocalPool:
             if on_running is not None:
                 on_running()
             return
-        ctx = mp.get_context(START_METHOD)
+        ctx = mp.get_context(server.method(START_METHOD))
         pending = deque(tasks)
         n = min(self.n, len(tasks))
         started, self._started = self._started, None

@@ -26,7 +26,7 @@ import hydrocli
 
 #: files and folders of hydrocli (paths under the package) that cannot change a result:
 #: presentation and orchestration
-PRESENTATION = ("cli", "sweep", "rig", "api.py", "__main__.py", "analysis/plots.py", "core/units.py")
+PRESENTATION = ("cli", "sweep", "rig", "api.py", "__main__.py", "launch.py", "analysis/plots.py", "core/units.py")
 
 
 def canonical(value):

@@ -1,0 +1,42 @@
+"""What the local pool's fork server (hydrocli.sweep.server) does once, for every worker it
+forks: importing this module imports the workers' modules (the package's run, storage and
+judge, numba, h5py), sets up numba's typing and target contexts (``executors.start_numba``)
+and loads the judge's fit kernels on a small design (``load_fit_kernels``), with the
+collector paused and what was made frozen (as the CLI's start-up, hydrocli.run.lifecycle).
+A worker forked from the server has all of that already; its first point then loads only
+the kernels of its kind of experiment (``executors.warm_up``).
+
+Only the fork server imports it.  It never raises: the server must come up whatever happens
+here (a worker then does what is missing with its first point).
+"""
+
+import gc
+
+gc.disable()
+try:
+    import numpy as np
+
+    from hydrocli.judge import tracking_metrics
+    from hydrocli.storage import deferred as _deferred, writer as _writer  # noqa: F401  (h5py)
+    from hydrocli.sweep import executors
+except Exception:  # noqa: BLE001 - see the module docstring
+    executors = None
+
+
+def load_fit_kernels() -> None:
+    """The compiled kernels a point's metrics and verdict use (the harmonic design's columns,
+    its Gram matrix, the fits' coefficients and residuals) and the libm probe, on 64 samples."""
+    t = np.arange(64) * 1e-3
+    y = np.sin(2.0 * np.pi * t)
+    tracking_metrics.harmonic_fit(t, 1.0, 2).residuals([y, y])
+    tracking_metrics.fit_sinusoids(t, [y, y], 1.0)
+
+
+if executors is not None:
+    try:
+        executors.start_numba()
+        load_fit_kernels()
+    except Exception:  # noqa: BLE001 - see the module docstring
+        pass
+gc.freeze()
+gc.enable()

@@ -1,0 +1,129 @@
+"""The local pool's fork server (Linux): every worker forked from one process that has imported
+the package and set numba up, once for all of them.
+
+A worker forked from the sweep's own process sets up numba's typing and target contexts itself
+(about 0.2 s of CPU: numba imports its implementations, scipy.linalg among them) and loads h5py
+and the judge's kernels with its first point: per worker, on cores the parent needs to read
+the sweep.  So when a command line runs a sweep's points on the local pool (``wanted``), the
+process entry (hydrocli.launch) calls ``start`` before it imports the CLI: multiprocessing's
+fork server starts and imports ``hydrocli.sweep.preload``, which does all of that once, on
+another core, while this process imports the CLI and reads the sweep (on 2 cores the first
+result of ``rig_ch4`` comes about 0.1 s sooner, and a worker's first point costs 28 ms of CPU
+instead of 50; the server's own imports take about what the second worker's set-up saves).  ``LocalPool`` forks its
+workers from it (``method``), each ready in milliseconds.  The server reports each worker's
+exit code to the pool (multiprocessing's forkserver protocol), so a worker's death, a timeout
+and Ctrl-C are handled as with a plain fork; a worker still dies with the server (its parent
+death signal), and the server with this process.  At this process's exit the server is ended
+at once (``_end``) rather than left to tear numba down while it holds the command's output
+pipes open.
+
+Everything else (a library user's pool, a test through CliRunner, other systems, a server that
+could not start) forks from, or spawns, the calling process as before.
+
+Imports only the standard library: the process entry calls it first.
+"""
+
+from __future__ import annotations
+
+import atexit
+import os
+import signal
+import sys
+
+#: the module the server imports before it forks any worker
+PRELOAD = "hydrocli.sweep.preload"
+
+#: the ``hydroservo sweep`` commands that run no points (``sweep TARGET`` means ``sweep run TARGET``;
+#: tests/test_sweep_server.py checks this against the CLI's commands)
+NOT_RUN = frozenset({"status", "show", "regenerate", "plot"})
+
+_started = False
+
+
+def wanted(argv: list[str]) -> bool:
+    """Whether the command line ``argv`` (the program's arguments) runs a sweep's points on the
+    local pool: ``sweep [run] TARGET ...`` without --help, --dry-run or another executor.  When
+    unsure it says no (the pool then forks its workers from this process, as a library's does)."""
+    if len(argv) < 2 or argv[0] != "sweep":
+        return False
+    rest = argv[1:]
+    if rest[0] == "run":
+        rest = rest[1:]
+    elif rest[0] in NOT_RUN or rest[0].startswith("-"):
+        return False
+    if not rest:
+        return False
+    for i, a in enumerate(rest):
+        if a in ("--help", "-h", "--dry-run"):
+            return False
+        if a in ("--executor", "-e"):
+            executor = rest[i + 1] if i + 1 < len(rest) else ""
+        elif a.startswith("--executor="):
+            executor = a.split("=", 1)[1]
+        elif a.startswith("-e") and not a.startswith("--") and len(a) > 2:
+            executor = a[2:]
+        else:
+            continue
+        if executor != "local":
+            return False
+    return True
+
+
+def start() -> bool:
+    """Start the fork server now (Linux; idempotent); False if it cannot (the pool forks from
+    this process then)."""
+    global _started
+    if _started:
+        return True
+    if not sys.platform.startswith("linux"):
+        return False
+    import multiprocessing as mp
+    from multiprocessing import forkserver
+
+    try:
+        mp.get_context("forkserver").set_forkserver_preload([PRELOAD])
+        forkserver.ensure_running()
+    except (OSError, ValueError):
+        return False
+    _started = True
+    atexit.register(_end)
+    return True
+
+
+def started() -> bool:
+    return _started
+
+
+def method(default: str) -> str:
+    """The start method the local pool uses: the fork server's when it was started, else ``default``."""
+    return "forkserver" if _started else default
+
+
+def stop() -> None:
+    """End the server now and fork from this process again (the pool's default): SIGKILL, then
+    multiprocessing's own stop, which reaps it and removes its socket."""
+    global _started
+    if not _started:
+        return
+    _started = False
+    from multiprocessing import forkserver
+
+    fs = forkserver._forkserver
+    pid = getattr(fs, "_forkserver_pid", None)
+    if pid is not None:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except OSError:
+            pass
+    try:
+        fs._stop()
+    except (AttributeError, OSError):
+        pass
+
+
+def _end() -> None:
+    """At this process's exit: ``stop``.  The server holds nothing but imported modules, and the
+    pool has stopped its workers; left to itself it would exit after this process, tearing
+    numba's modules down (0.1-0.2 s) with the command's stdout and stderr still open (a pipe
+    reader, ``hydroservo sweep ... | jq``, would wait for it)."""
+    stop()

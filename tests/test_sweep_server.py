@@ -1,0 +1,88 @@
+"""The local pool's fork server (hydrocli.sweep.server): which command lines start it, a sweep
+through it gives the rows a sweep forked from its own process gives, a worker's death and a
+timeout are reported through it as they are from a plain fork, and the command leaves no
+process behind."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import uuid
+from pathlib import Path
+
+import pytest
+import typer
+
+from conftest import REDUCED_OPEN_LOOP, ROOT
+
+from hydrocli.sweep import server
+
+LINUX = sys.platform.startswith("linux")
+
+
+def test_which_command_lines_start_the_fork_server():
+    w = server.wanted
+    for argv in (["sweep", "configs/x.yaml", "k3=1,2"], ["sweep", "run", "s.yaml", "-j", "2"],
+                 ["sweep", "x.yaml", "-e", "local"], ["sweep", "x.yaml", "--executor=local"], ["sweep", "x.yaml", "-elocal"]):
+        assert w(argv), argv
+    for argv in (["run", "x.yaml"], ["sweep"], ["sweep", "run"], ["sweep", "--help"], ["sweep", "x.yaml", "--help"],
+                 ["sweep", "x.yaml", "-h"], ["sweep", "x.yaml", "--dry-run"], ["sweep", "x.yaml", "-e", "dask"],
+                 ["sweep", "x.yaml", "--executor", "dask"], ["sweep", "x.yaml", "--executor=dask"],
+                 ["sweep", "x.yaml", "-edask"], ["sweep", "x.yaml", "-e"], ["sweep", "--runs-dir", "r", "x.yaml"],
+                 *[["sweep", c, "x"] for c in sorted(server.NOT_RUN)]):
+        assert not w(argv), argv
+
+
+def test_the_sweep_commands_that_run_no_points_are_the_clis():
+    """server.NOT_RUN (it reads the command line before the CLI is imported) names every
+    ``hydroservo sweep`` command but ``run``."""
+    from hydrocli.cli import sweep as cli_sweep
+
+    assert server.NOT_RUN == set(typer.main.get_group(cli_sweep.app).commands) - {"run"}
+
+
+def _alive_with(mark: str) -> list[str]:
+    """The processes whose environment holds ``mark``."""
+    out = []
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{pid}/environ", "rb") as f:
+                if mark.encode() in f.read():
+                    out.append(pid)
+        except OSError:
+            pass
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not LINUX, reason="the fork server is used on Linux")
+def test_a_sweep_through_the_fork_server_equals_a_forked_one_and_leaves_no_process(tmp_path):
+    """``hydroservo sweep`` starts the fork server before it loads the CLI; its points' rows
+    (checksums of the signals, metrics, verdicts) are those of the same sweep in this process's
+    own pool, and when the command has returned no process it started is left (the server,
+    its workers, multiprocessing's resource tracker)."""
+    from hydrocli.sweep import spec as sspec
+    from hydrocli.sweep.executors import LocalPool
+    from hydrocli.sweep.run import run_sweep
+
+    overrides = ["seed=1,2,3", "duration=0.3", "metrics.settle_time=0"]
+    mark = f"HYDROSERVO_TEST_{uuid.uuid4().hex}"
+    runs = tmp_path / "cli"
+    code = ("import sys; from hydrocli.sweep import server; start = server.start; "
+            "server.start = lambda: print('SERVER', start(), file=sys.stderr); "
+            "sys.argv[0] = 'hydroservo'; from hydrocli.launch import main; main()")
+    p = subprocess.run([sys.executable, "-c", code, "sweep", str(REDUCED_OPEN_LOOP), *overrides, "-j", "2",
+                        "--runs-dir", str(runs), "--name", "s", "--json"], capture_output=True, text=True,
+                       env=dict(os.environ, PYTHONPATH=str(ROOT), **{mark: "1"}), cwd=tmp_path, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert "SERVER True" in p.stderr  # (it was the server's workers that ran the points)
+    assert _alive_with(mark) == []
+    run_sweep(sspec.from_cli(REDUCED_OPEN_LOOP, overrides, name="s"), tmp_path / "own", LocalPool(2))
+
+    def rows(runs_dir: Path) -> dict:
+        lines = (runs_dir / "sweeps" / "s" / "journal.jsonl").read_text().splitlines()
+        return {r["key"]: (r["signals_hash"], r["class"], r["metrics"]) for r in map(json.loads, lines)}
+
+    assert rows(runs) == rows(tmp_path / "own") and len(rows(runs)) == 3
