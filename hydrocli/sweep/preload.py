@@ -16,9 +16,11 @@ gc.disable()
 try:
     import numpy as np
 
+    from hydrocli import storage
     from hydrocli.judge import tracking_metrics
-    from hydrocli.storage import deferred as _deferred, writer as _writer  # noqa: F401  (h5py)
     from hydrocli.sweep import executors
+
+    _ = (storage.DeferredWriter, storage.RunWriter)  # (the store's face loads their modules, and h5py, on first use)
 except Exception:  # noqa: BLE001 - see the module docstring
     executors = None
 
