@@ -174,6 +174,34 @@ grid:
         assert _signals(path) == _signals(ref_rows[key[:12]])
 
 
+
+def test_ctrl_c_of_the_command_keeps_the_interrupted_points_and_reports_them(tmp_path):
+    """Ctrl-C (SIGINT to the process group, as a terminal sends it) of ``hydroservo sweep``
+    while points run: the busy workers' runs are recorded as interrupted, the summary says
+    so, exit 130; the same command then runs just what is missing."""
+    runs = tmp_path / "runs"
+    journal = runs / "sweeps" / "cut" / "journal.jsonl"
+    cmd = [sys.executable, "-m", "hydrocli", "sweep", str(ROOT / "configs" / "rig_ch4_pressure_tracking.yaml"),
+           "seed=range(1,9)", "duration=40", "-j", "2", "--runs-dir", str(runs), "--name", "cut", "--json"]
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+                         start_new_session=True)
+    while p.poll() is None and _rows(journal) < 1:  # (a point takes about 0.3 s: both workers are in one)
+        time.sleep(0.01)
+    assert p.poll() is None, p.stderr.read()
+    os.killpg(p.pid, signal.SIGINT)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    summary = json.loads(out)
+    assert summary["interrupted"] and summary["counts"].get("interrupted", 0) >= 1, out
+    rows = [json.loads(line) for line in journal.read_text().splitlines()]
+    assert sum(r.get("class") == "interrupted" for r in rows) == summary["counts"]["interrupted"]
+    done = summary["counts"].get("stable", 0)
+    again = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert again.returncode == 0, again.stderr
+    resumed = json.loads(again.stdout)
+    assert resumed["ran"] == 8 - done and resumed["counts"] == {"stable": 8}
+
 def test_dask_gives_the_local_table(tmp_path):
     pytest.importorskip("distributed")
     args = (REDUCED_OPEN_LOOP, ["duration=0.5", "metrics.settle_time=0", "reference.amplitude=0.5,1.0",

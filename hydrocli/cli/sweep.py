@@ -139,6 +139,7 @@ def run_cmd(
 def _run(ex, target, overrides, name, extend, retry_failed, keep, json_out, dry_run, progress, runs_dir):
     """The body of ``sweep run`` (its workers, if any, started)."""
     from hydrocli.config import ConfigError
+    from hydrocli.run.interrupt import Guard
     from hydrocli.storage import StoreError
     from hydrocli.sweep import spec as _spec
     from hydrocli.sweep.manifest import SweepError
@@ -155,10 +156,14 @@ def _run(ex, target, overrides, name, extend, retry_failed, keep, json_out, dry_
         return
     show_bar = progress and not json_out and sys.stderr.isatty()
     try:
-        if show_bar:
-            res = _with_bar(spec, runs_dir, ex, extend, retry_failed, keep)
-        else:
-            res = run_sweep(spec, runs_dir, ex, extend=extend, retry_failed=retry_failed, keep=keep)
+        # Ctrl-C and SIGTERM while the points run raise KeyboardInterrupt (the process entry's
+        # handlers would end the process at once): the pool SIGTERMs its busy workers, keeps
+        # their interrupted runs, and the sweep is reported as interrupted (exit 130)
+        with Guard():
+            if show_bar:
+                res = _with_bar(spec, runs_dir, ex, extend, retry_failed, keep)
+            else:
+                res = run_sweep(spec, runs_dir, ex, extend=extend, retry_failed=retry_failed, keep=keep)
     except (ConfigError, SweepError, StoreError) as exc:
         raise _fail(str(exc))
     counts = ", ".join(f"{v} {k}" for k, v in sorted(res.counts.items()))
