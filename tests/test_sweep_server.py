@@ -86,3 +86,37 @@ def test_a_sweep_through_the_fork_server_equals_a_forked_one_and_leaves_no_proce
         return {r["key"]: (r["signals_hash"], r["class"], r["metrics"]) for r in map(json.loads, lines)}
 
     assert rows(runs) == rows(tmp_path / "own") and len(rows(runs)) == 3
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not LINUX, reason="the fork server is used on Linux")
+def test_a_sweep_killed_with_sigkill_leaves_no_process(tmp_path):
+    """SIGKILL of ``hydroservo sweep`` while its workers run long points: the fork server and
+    the workers (which hold the server's "alive" pipe) go within seconds, not when their
+    points end."""
+    import signal
+    import time
+
+    mark = f"HYDROSERVO_TEST_{uuid.uuid4().hex}"
+    cmd = [sys.executable, "-m", "hydrocli", "sweep", str(ROOT / "configs" / "rig_ch4_pressure_tracking.yaml"),
+           "seed=1,2", "duration=3000", "-j", "2", "--runs-dir", str(tmp_path / "runs")]  # (a point: about 20 s)
+    p = subprocess.Popen(cmd, env=dict(os.environ, PYTHONPATH=str(ROOT), **{mark: "1"}), cwd=tmp_path,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        while len(_alive_with(mark)) < 5 and time.monotonic() < deadline:  # itself, tracker, server, 2 workers
+            time.sleep(0.05)
+        assert len(_alive_with(mark)) >= 5
+        time.sleep(0.5)  # (the workers are in their points)
+        p.kill()
+        p.wait()
+        deadline = time.monotonic() + 5
+        while _alive_with(mark) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert _alive_with(mark) == []
+    finally:
+        for pid in _alive_with(mark):  # (only processes this test started carry the mark)
+            try:
+                os.kill(int(pid), signal.SIGKILL)
+            except OSError:
+                pass

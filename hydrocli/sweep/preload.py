@@ -6,12 +6,29 @@ collector paused and what was made frozen (as the CLI's start-up, hydrocli.run.l
 A worker forked from the server has all of that already; its first point then loads only
 the kernels of its kind of experiment (``executors.warm_up``).
 
+First of all it has the kernel SIGKILL the server when the process that started it dies
+(``PR_SET_PDEATHSIG``): the workers hold the server's "alive" pipe open, so a sweep killed
+with SIGKILL would otherwise leave the server, and its workers running their points to the
+end; the workers die with the server (their own parent death signal).
+
 Only the fork server imports it.  It never raises: the server must come up whatever happens
 here (a worker then does what is missing with its first point).
 """
 
 import gc
 
+
+def _die_with_parent() -> None:
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+_die_with_parent()  # (if the parent is already gone, the server ends by itself: nothing holds its pipe yet)
 gc.disable()
 try:
     import numpy as np
