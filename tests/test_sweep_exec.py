@@ -217,6 +217,20 @@ def test_dask_gives_the_local_table(tmp_path):
     assert dask.exit_code == 0 and dask.counts() == {"stable": 4}
 
 
+def test_a_dask_scheduler_that_cannot_be_reached_is_one_line_and_exit_2(tmp_path, monkeypatch):
+    pytest.importorskip("distributed")
+    from typer.testing import CliRunner
+
+    from hydrocli.cli import app
+    from hydrocli.sweep import executors
+
+    monkeypatch.setattr(executors, "CONNECT_S", 1.0)
+    r = CliRunner().invoke(app, ["sweep", str(REDUCED_OPEN_LOOP), "seed=1,2", "-e", "dask", "--scheduler",
+                                 "tcp://127.0.0.1:1", "--runs-dir", str(tmp_path / "runs")])
+    assert r.exit_code == 2, r.output
+    lines = [line for line in r.output.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: --scheduler tcp://127.0.0.1:1: cannot connect"), r.output
+
 def _pids_with(marker: str) -> list[int]:
     """The processes whose command line holds ``marker`` (the sweep's parent and its forked workers)."""
     out = []

@@ -74,6 +74,9 @@ START_METHOD = "fork" if sys.platform.startswith("linux") else "spawn"
 #: the pipes)
 DRAIN_S = 0.05
 
+#: how long the Dask executor tries to reach a scheduler (``--scheduler``) before it gives up
+CONNECT_S = 20.0
+
 
 @dataclass
 class Task:
@@ -506,7 +509,11 @@ class DaskExecutor:
         t0 = time.perf_counter()
         cluster = None
         if self.address:
-            client = Client(self.address, timeout="20s")
+            try:
+                client = Client(self.address, timeout=CONNECT_S)
+            except OSError as exc:  # (refused, unreachable, timed out: distributed raises OSError)
+                raise SweepError(f"--scheduler {self.address}: cannot connect to the Dask scheduler "
+                                 f"({_one_line(exc)})") from None
         else:
             cluster = LocalCluster(n_workers=min(self.n, len(tasks)), threads_per_worker=1, processes=True,
                                    silence_logs=50, dashboard_address=None)
