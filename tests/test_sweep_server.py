@@ -120,3 +120,44 @@ def test_a_sweep_killed_with_sigkill_leaves_no_process(tmp_path):
                 os.kill(int(pid), signal.SIGKILL)
             except OSError:
                 pass
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not LINUX, reason="the fork server is used on Linux")
+def test_ctrl_c_while_the_fork_server_starts_is_one_line(tmp_path):
+    """Ctrl-C (SIGINT to the process group) while the fork server still imports its preload:
+    the command's one line and exit 130, no traceback from the server, no process left."""
+    import signal
+    import time
+
+    mark = f"HYDROSERVO_TEST_{uuid.uuid4().hex}"
+    cmd = [sys.executable, "-m", "hydrocli", "sweep", str(REDUCED_OPEN_LOOP), "seed=1,2", "-j", "2",
+           "--runs-dir", str(tmp_path / "runs")]
+    p = subprocess.Popen(cmd, env=dict(os.environ, PYTHONPATH=str(ROOT), **{mark: "1"}), cwd=tmp_path,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+    def server() -> int | None:
+        for pid in _alive_with(mark):
+            try:
+                with open(f"/proc/{pid}/cmdline", "rb") as f:
+                    if b"forkserver" in f.read():
+                        return int(pid)
+            except OSError:
+                pass
+        return None
+
+    deadline = time.monotonic() + 30
+    while server() is None and p.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.002)
+    pid = server()
+    assert p.poll() is None and pid is not None
+    time.sleep(0.05)  # (the server is importing the package: 0.3 s or more)
+    os.kill(pid, signal.SIGINT)  # the server first, so that it has time to print, were it to
+    time.sleep(0.1)
+    os.killpg(p.pid, signal.SIGINT)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 130 and "Traceback" not in err and len(err.splitlines()) == 1, err
+    deadline = time.monotonic() + 5
+    while _alive_with(mark) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert _alive_with(mark) == []

@@ -80,9 +80,19 @@ def start() -> bool:
     import multiprocessing as mp
     from multiprocessing import forkserver
 
+    from multiprocessing import resource_tracker
+
     try:
         mp.get_context("forkserver").set_forkserver_preload([PRELOAD])
-        forkserver.ensure_running()
+        resource_tracker.ensure_running()  # (first: it unblocks SIGINT once it has started its process)
+        # the server starts with SIGINT blocked (a mask survives exec), as multiprocessing starts its
+        # resource tracker: a Ctrl-C while it imports the preload would print its traceback
+        # after this process's one line; here the signal waits until the spawn has returned
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            forkserver.ensure_running()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
     except (OSError, ValueError):
         return False
     _started = True
