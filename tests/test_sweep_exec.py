@@ -231,6 +231,31 @@ def test_a_dask_scheduler_that_cannot_be_reached_is_one_line_and_exit_2(tmp_path
     lines = [line for line in r.output.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: --scheduler tcp://127.0.0.1:1: cannot connect"), r.output
 
+def test_a_worker_whose_parent_left_before_it_was_ready_exits_quietly(tmp_path):
+    """A worker forked as the sweep ends (Ctrl-C while the pool starts): its "ready" finds the
+    pipe closed, and it exits without a traceback."""
+    code = ("import multiprocessing as mp; from hydrocli.sweep import executors as e; a, b = mp.Pipe(); "
+            f"a.close(); e._worker_main(b, {str(tmp_path)!r}, None); print('left')")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                       env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert p.returncode == 0 and p.stdout.strip() == "left" and p.stderr == "", p.stderr
+
+
+def test_an_interrupt_before_the_points_go_out_is_one_line_and_exit_130(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from hydrocli.cli import app
+    from hydrocli.run.interrupt import Interrupted
+    from hydrocli.sweep import run as sweep_run
+
+    def interrupted(*a, **k):
+        raise Interrupted("sigint")  # (as the Guard raises it while the sweep is validated and locked)
+
+    monkeypatch.setattr(sweep_run, "run_sweep", interrupted)
+    r = CliRunner().invoke(app, ["sweep", str(REDUCED_OPEN_LOOP), "seed=1,2", "--runs-dir", str(tmp_path / "r")])
+    assert r.exit_code == 130 and r.output.strip() == \
+        "interrupted (Ctrl-C): finished points are kept; run the same command to resume", r.output
+
 def _pids_with(marker: str) -> list[int]:
     """The processes whose command line holds ``marker`` (the sweep's parent and its forked workers)."""
     out = []

@@ -166,6 +166,10 @@ def _run(ex, target, overrides, name, extend, retry_failed, keep, json_out, dry_
                 res = run_sweep(spec, runs_dir, ex, extend=extend, retry_failed=retry_failed, keep=keep)
     except (ConfigError, SweepError, StoreError) as exc:
         raise _fail(str(exc))
+    except KeyboardInterrupt as exc:  # before the points went out, or a second one: typer would say nothing
+        way = "SIGTERM" if getattr(exc, "way_out", "sigint") == "sigterm" else "Ctrl-C"
+        typer.echo(f"interrupted ({way}): finished points are kept; run the same command to resume", err=True)
+        raise typer.Exit(130)
     counts = ", ".join(f"{v} {k}" for k, v in sorted(res.counts.items()))
     if json_out:
         typer.echo(json.dumps({"sweep": res.name, "path": str(res.path), "points": len(res.table.rows),

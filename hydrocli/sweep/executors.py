@@ -172,8 +172,8 @@ def _worker_main(conn, root: str, initializer: Callable | None) -> None:
     if initializer is not None:
         initializer()
     start_numba()
-    conn.send(("ready", os.getpid()))
     try:
+        conn.send(("ready", os.getpid()))
         _serve(conn, root)
     except (KeyboardInterrupt, BrokenPipeError, EOFError):  # SIGTERM between points, or the parent left
         return
