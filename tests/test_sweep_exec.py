@@ -174,7 +174,6 @@ grid:
         assert _signals(path) == _signals(ref_rows[key[:12]])
 
 
-
 def test_ctrl_c_of_the_command_keeps_the_interrupted_points_and_reports_them(tmp_path):
     """Ctrl-C (SIGINT to the process group, as a terminal sends it) of ``hydroservo sweep``
     while points run: the busy workers' runs are recorded as interrupted, the summary says
@@ -201,6 +200,7 @@ def test_ctrl_c_of_the_command_keeps_the_interrupted_points_and_reports_them(tmp
     assert again.returncode == 0, again.stderr
     resumed = json.loads(again.stdout)
     assert resumed["ran"] == 8 - done and resumed["counts"] == {"stable": 8}
+
 
 def test_dask_gives_the_local_table(tmp_path):
     pytest.importorskip("distributed")
@@ -231,6 +231,7 @@ def test_a_dask_scheduler_that_cannot_be_reached_is_one_line_and_exit_2(tmp_path
     lines = [line for line in r.output.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: --scheduler tcp://127.0.0.1:1: cannot connect"), r.output
 
+
 def test_a_worker_whose_parent_left_before_it_was_ready_exits_quietly(tmp_path):
     """A worker forked as the sweep ends (Ctrl-C while the pool starts): its "ready" finds the
     pipe closed, and it exits without a traceback."""
@@ -255,6 +256,7 @@ def test_an_interrupt_before_the_points_go_out_is_one_line_and_exit_130(tmp_path
     r = CliRunner().invoke(app, ["sweep", str(REDUCED_OPEN_LOOP), "seed=1,2", "--runs-dir", str(tmp_path / "r")])
     assert r.exit_code == 130 and r.output.strip() == \
         "interrupted (Ctrl-C): finished points are kept; run the same command to resume", r.output
+
 
 def _pids_with(marker: str) -> list[int]:
     """The processes whose command line holds ``marker`` (the sweep's parent and its forked workers)."""

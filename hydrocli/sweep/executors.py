@@ -155,20 +155,9 @@ def failure(key: str, cls: str, reason: str) -> dict:
 # ---------------------------------------------------------------- local pool
 
 
-def _set_parent_death_signal() -> None:
-    """Linux: the kernel SIGKILLs this worker when the sweep's parent dies (no orphans)."""
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
-
-
 def _worker_main(conn, root: str, initializer: Callable | None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _set_parent_death_signal()
+    server.die_with_parent()  # (the kernel SIGKILLs this worker when its parent dies: no orphans)
     if initializer is not None:
         initializer()
     start_numba()

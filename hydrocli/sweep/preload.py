@@ -17,18 +17,9 @@ here (a worker then does what is missing with its first point).
 
 import gc
 
+from hydrocli.sweep import server
 
-def _die_with_parent() -> None:
-    try:
-        import ctypes
-        import signal
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
-
-
-_die_with_parent()  # (if the parent is already gone, the server ends by itself: nothing holds its pipe yet)
+server.die_with_parent()  # (if the parent is already gone, the server ends by itself: nothing holds its pipe yet)
 gc.disable()
 try:
     import numpy as np
