@@ -399,7 +399,7 @@ def plot(
 
     try:
         paths = [storage.find(runs_dir, rid) for rid in run_ids]
-        # a damaged file can hang HDF5: a child vouches for it (issue 11), its checksum
+        # a damaged file can hang HDF5: a child vouches for it, its checksum
         # step while the figures are drawn (hydrocli.analysis.vouch)
         vouch = Vouch(paths).start()
     except storage.StoreError as exc:
@@ -420,13 +420,13 @@ def plot(
         typer.echo(str(p))
 
 
-# ---- rig: `hydroservo rig serve` and `hydroservo rig check` (issue 6); bodies in hydrocli.rig.cli
+# ---- rig: `hydroservo rig serve` and `hydroservo rig check`; bodies in hydrocli.rig.cli
 from hydrocli.rig.cli import rig_app  # noqa: E402
 
 app.add_typer(rig_app, name="rig")
 
 
-# ---- runs as data: list, show, rerun, rm, tag, note; help formatting (issue 11)
+# ---- runs as data: list, show, rerun, rm, tag, note; help formatting
 
 
 def _plain_help_types() -> None:
@@ -638,7 +638,7 @@ def main(own_process: bool = False) -> None:
 
 
 
-# ---- run files while they run: live summary (issue 6)
+# ---- run files while they run: live summary
 @app.command()
 def watch(run_id: Annotated[str, typer.Argument(help="Run id (or a unique prefix, or a path to its run.h5), "
                                                      "from 'hydroservo list'.", show_default=False, metavar="RUN")],
@@ -673,7 +673,7 @@ def watch(run_id: Annotated[str, typer.Argument(help="Run id (or a unique prefix
         raise _fail(str(exc))
     raise typer.Exit(EXIT.get(snap.status, 0))
 
-# ---- sweeps (issue 7)
+# ---- sweeps
 from hydrocli.cli.sweep import app as _sweep_app  # noqa: E402
 
 app.add_typer(_sweep_app, name="sweep")
@@ -684,7 +684,7 @@ from hydrocli.cli.commission import commission as _commission  # noqa: E402
 app.command("commission")(_commission)
 
 
-# ---- analysis: import, compare, identify, bode, analyze, export (issue 9)
+# ---- analysis: import, compare, identify, bode, analyze, export
 
 def _analysis(fn, *args, json_out: bool = False):
     """Run an analysis command body; print its lines (or JSON); one-line errors, exit 2."""

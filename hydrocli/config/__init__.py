@@ -40,7 +40,7 @@ from hydrocli.model.plants.operating_point import operating_point
 
 
 #: the longest run, in ticks (11.6 days at 1 kHz).  Memory no longer limits it (the engine
-#: streams its rows to the run file in blocks, issue 6); the disk does: a tick takes 52 bytes
+#: streams its rows to the run file in blocks); the disk does: a tick takes 52 bytes
 #: (open loop, 18 signals) to 107 bytes (adaptive backstepping, 38) compressed, measured, so
 #: 1e9 ticks is a 50-110 GB file
 MAX_TICKS = 1e9

@@ -1,5 +1,5 @@
 """The metrics ``hydroservo list`` shows, by name, with their units: a table that imports
-nothing, so that ``list`` never loads numpy (issue 8: under 0.3 s whole-process).
+nothing, so that ``list`` never loads numpy (under 0.3 s whole-process).
 
 The one definition: ``hydrocli.judge.metrics.KEY_METRICS`` is this table; the metrics themselves
 are computed by hydrocli.judge.metrics, hydrocli.judge.tracking_metrics and hydrocli.backends.timing_metrics

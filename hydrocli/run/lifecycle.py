@@ -1,4 +1,4 @@
-"""The CLI process's start and end: what a short process skips (issue 8: a run in under a second).
+"""The CLI process's start and end: what a short process skips (a run in under a second).
 
 **The collector.**  A command's start-up imports numba, pydantic and h5py and loads kernels:
 hundreds of thousands of objects, nearly all of them alive until the process ends.  With
