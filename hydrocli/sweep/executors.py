@@ -316,9 +316,16 @@ class LocalPool:
             t0 = time.perf_counter()
             workers = [_Worker(ctx, str(root), self.initializer) for _ in range(n)]
         per_point: list[float] = []
+        median = [0, None]  # (how many points it is of, the median wall time of a point)
+
+        def estimate() -> float | None:
+            """The median wall time of the points finished so far (None before the first)."""
+            if median[0] != len(per_point):
+                median[:] = [len(per_point), sorted(per_point)[len(per_point) // 2]]
+            return median[1]
 
         def send(w: _Worker) -> None:
-            est = sorted(per_point)[len(per_point) // 2] if per_point else None
+            est = estimate()
             size = 1 if est is None else max(1, int(self.bundle_s / max(est, 1e-3)))
             size = min(size, max(1, len(pending) // (2 * len(workers))) if len(pending) > len(workers) else 1)
             bundle = [pending.popleft() for _ in range(min(size, len(pending)))]
@@ -407,11 +414,10 @@ class LocalPool:
                         replace(w, "timeout", f"no result within --timeout {self.timeout:g} s (worker killed)")
                 if workers and all(w is None for w in workers) and pending:
                     workers[0] = _Worker(ctx, str(root), self.initializer)
-                if 0 < got < 8 and per_point:
-                    est = sorted(per_point)[len(per_point) // 2]
-                    if all(w is None or (len(w.bundle) - 1) * est >= DRAIN_S for w in workers) and \
-                            any(w is not None and w.busy for w in workers):
-                        time.sleep(DRAIN_S)
+                est = estimate() if 0 < got < 8 else None
+                if est is not None and any(w is not None and w.busy for w in workers) and \
+                        all(w is None or (len(w.bundle) - 1) * est >= DRAIN_S for w in workers):
+                    time.sleep(DRAIN_S)
         except KeyboardInterrupt:
             self._interrupt([w for w in workers if w is not None], handle, on_result)
             raise

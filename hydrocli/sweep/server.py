@@ -9,12 +9,12 @@ process entry (hydrocli.launch) calls ``start`` before it imports the CLI: multi
 fork server starts and imports ``hydrocli.sweep.preload``, which does all of that once, on
 another core, while this process imports the CLI and reads the sweep (on 2 cores the first
 result of ``rig_ch4`` comes about 0.1 s sooner, and a worker's first point costs 28 ms of CPU
-instead of 50; the server's own imports take about what the second worker's set-up saves).  ``LocalPool`` forks its
-workers from it (``method``), each ready in milliseconds.  The server reports each worker's
+instead of 50; the server's own imports take about what the second worker's set-up saves).
+``LocalPool`` forks its workers from it (``method``), each ready in milliseconds.  The server reports each worker's
 exit code to the pool (multiprocessing's forkserver protocol), so a worker's death, a timeout
 and Ctrl-C are handled as with a plain fork; a worker still dies with the server (its parent
 death signal), and the server with this process.  At this process's exit the server is ended
-at once (``_end``) rather than left to tear numba down while it holds the command's output
+at once (``stop``) rather than left to tear numba down while it holds the command's output
 pipes open.
 
 Everything else (a library user's pool, a test through CliRunner, other systems, a server that
@@ -78,9 +78,7 @@ def start() -> bool:
     if not sys.platform.startswith("linux"):
         return False
     import multiprocessing as mp
-    from multiprocessing import forkserver
-
-    from multiprocessing import resource_tracker
+    from multiprocessing import forkserver, resource_tracker
 
     try:
         mp.get_context("forkserver").set_forkserver_preload([PRELOAD])
@@ -96,7 +94,7 @@ def start() -> bool:
     except (OSError, ValueError):
         return False
     _started = True
-    atexit.register(_end)
+    atexit.register(stop)
     return True
 
 
@@ -122,7 +120,11 @@ def method(default: str) -> str:
 
 def stop() -> None:
     """End the server now and fork from this process again (the pool's default): SIGKILL, then
-    multiprocessing's own stop, which reaps it and removes its socket."""
+    multiprocessing's own stop, which reaps it and removes its socket.  Called at this process's
+    exit too: the server holds nothing but imported modules, and the pool has stopped its
+    workers; left to itself it would exit after this process, tearing numba's modules down
+    (0.1-0.2 s) with the command's stdout and stderr still open (a pipe reader,
+    ``hydroservo sweep ... | jq``, would wait for it)."""
     global _started
     if not _started:
         return
@@ -140,11 +142,3 @@ def stop() -> None:
         fs._stop()
     except (AttributeError, OSError):
         pass
-
-
-def _end() -> None:
-    """At this process's exit: ``stop``.  The server holds nothing but imported modules, and the
-    pool has stopped its workers; left to itself it would exit after this process, tearing
-    numba's modules down (0.1-0.2 s) with the command's stdout and stderr still open (a pipe
-    reader, ``hydroservo sweep ... | jq``, would wait for it)."""
-    stop()
