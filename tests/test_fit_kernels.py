@@ -57,6 +57,11 @@ def test_gram_rhs_and_predict_round_as_numpy(p):
         assert np.array_equal(C[s], (G_inv * rhs[None, :]).sum(axis=1))
         assert np.array_equal(R[s], Y[s] - (M * C[s][None, :]).sum(axis=1))
     assert np.array_equal(fk.fit_rows(M, G_inv, Y[:1], False)[0], C[:1])
+    # the residuals over the transposed design, a block of rows as lanes: the same bits
+    MT = np.ascontiguousarray(M.T)
+    assert fk.residuals_t(MT, C, Y).tobytes() == R.tobytes()
+    assert fk.residuals_t(MT[:, :fk.RESIDUAL_BLOCK - 3], C, Y[:, :fk.RESIDUAL_BLOCK - 3]).tobytes() == \
+        R[:, :fk.RESIDUAL_BLOCK - 3].tobytes()  # (one block, shorter than its size)
     fit = tm.Fit(M)  # through the fit, a series at a time (and its numpy expressions)
     assert np.array_equal(fit.coefficients(y), (fit.G_inv * np.einsum("ij,i->j", M, y)[None, :]).sum(axis=1))
     assert [r.tobytes() for r in fit.residuals([y, 2 * y])] == \
@@ -76,7 +81,8 @@ def test_signed_zeros_sum_as_numpy_sums_them():
     C, R = fk.fit_rows(M, np.eye(2), np.ones((1, 10)), True)
     rhs = np.einsum("ij,i->j", M, np.ones(10))
     for got, want in ((fk.gram(M), _numpy_gram(M)), (C[0], (np.eye(2) * rhs[None, :]).sum(axis=1)),
-                      (R[0], 1.0 - (M * C[0][None, :]).sum(axis=1))):
+                      (R[0], 1.0 - (M * C[0][None, :]).sum(axis=1)),
+                      (fk.residuals_t(np.ascontiguousarray(M.T), C, np.ones((1, 10)))[0], R[0])):
         assert np.array_equal(got, want) and np.array_equal(np.signbit(got), np.signbit(want))
 
 

@@ -216,3 +216,35 @@ def test_a_numba_without_the_locator_list_takes_the_fallback():
                                    CacheImpl=types.SimpleNamespace(_locator_classes=[]))
     assert kernels._install(hooked, "unused") is True
     assert [c.__name__ for c in hooked.CacheImpl._locator_classes] == ["KernelLocator"]
+
+
+BLAS_CHILD = """
+import sys
+import numpy as np
+import hydrocli
+from hydrocli.judge import fit_kernels
+assert fit_kernels.all_finite(np.ones(3))  # numba's target set up: a kernel loaded
+import numba.np.arraymath as arraymath, numba.np.linalg as linalg
+out = {"setup_loaded_scipy_linalg": "scipy.linalg" in sys.modules, "have_blas": arraymath._HAVE_BLAS,
+       "restored": arraymath.ensure_blas is linalg.ensure_blas and not hasattr(linalg.ensure_blas, "real")}
+from numba import njit
+
+@njit
+def dot(a, b):
+    return np.dot(a, b)
+
+out["dot"] = float(dot(np.arange(3.0), np.arange(3.0)))
+out["dot_loaded_scipy_linalg"] = "scipy.linalg" in sys.modules
+print(json.dumps(out) if (json := __import__("json")) else "")
+"""
+
+
+def test_numbas_setup_finds_blas_without_importing_scipy_linalg_and_a_blas_kernel_still_works():
+    """The first kernel of a process sets numba's target up without scipy.linalg (0.08 s of
+    CPU); numba still knows BLAS is there, and a kernel calling np.dot imports it then."""
+    proc = subprocess.run([sys.executable, "-c", BLAS_CHILD], cwd=ROOT, capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out == {"setup_loaded_scipy_linalg": False, "have_blas": True, "restored": True, "dot": 5.0,
+                   "dot_loaded_scipy_linalg": True}

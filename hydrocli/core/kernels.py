@@ -214,14 +214,15 @@ def _install(caching, base: str) -> bool:
     return True
 
 
-class _AfterNumbaCaching:
-    """A one-shot import hook: runs ``then(module)`` right after numba.core.caching executes."""
+class _AfterImport:
+    """A one-shot import hook: runs ``before(module)`` and ``then(module)`` around the execution
+    of the module ``name``."""
 
-    def __init__(self, then: Callable):
-        self.then = then
+    def __init__(self, name: str, then: Callable, before: Callable | None = None):
+        self.name, self.then, self.before = name, then, before
 
     def find_spec(self, fullname, path, target=None):
-        if fullname != "numba.core.caching":
+        if fullname != self.name:
             return None
         sys.meta_path.remove(self)
         import importlib.util
@@ -229,18 +230,67 @@ class _AfterNumbaCaching:
         spec = importlib.util.find_spec(fullname)
         if spec is None or spec.loader is None:
             return spec
-        real, then = spec.loader, self.then
+        real, then, before = spec.loader, self.then, self.before
 
         class _Loader:
             def create_module(self, spec):
                 return real.create_module(spec)
 
             def exec_module(self, module):
-                real.exec_module(module)
-                then(module)
+                if before is not None:
+                    before(module)
+                try:
+                    real.exec_module(module)
+                finally:
+                    then(module)
 
         spec.loader = _Loader()
         return spec
+
+
+def _hook(name: str, then: Callable, before: Callable | None = None) -> None:
+    """``_AfterImport(name, ...)`` first on the import path, unless ``name`` is imported already
+    (then nothing: the module ran without it) or the hook is there."""
+    if name not in sys.modules and not any(isinstance(h, _AfterImport) and h.name == name for h in sys.meta_path):
+        sys.meta_path.insert(0, _AfterImport(name, then, before))
+
+
+def _blas_probe_without_scipy_linalg() -> None:
+    """numba's setup of its target (the first kernel a process compiles or loads) imports
+    ``numba.np.arraymath``, whose module-level BLAS probe (``ensure_blas``) imports
+    ``scipy.linalg.cython_blas``, that is, all of scipy.linalg: about 0.08 s of CPU in every
+    process, for the BLAS that ``np.dot`` in a kernel would call.  No kernel of the package
+    calls BLAS.  While that module executes, the probe only finds scipy.linalg (the same
+    answer: scipy is a dependency); afterwards both names are numba's own function again, so a
+    kernel that does use BLAS imports scipy.linalg, and gets numba's integer-width check, when
+    it is compiled, as numba does it anyway."""
+    def before(_arraymath) -> None:
+        try:
+            import numba.np.linalg as linalg  # (arraymath's own first import of it, made here)
+        except Exception:  # noqa: BLE001 - another numba: arraymath runs as it is
+            return
+        if not callable(getattr(linalg, "ensure_blas", None)):
+            return
+        real = linalg.ensure_blas
+
+        def probe() -> None:
+            import importlib.util
+
+            if importlib.util.find_spec("scipy.linalg") is None:
+                raise ImportError("scipy 0.16+ is required for linear algebra")
+
+        probe.real = real
+        linalg.ensure_blas = probe
+
+    def then(arraymath) -> None:
+        linalg = sys.modules.get("numba.np.linalg")
+        real = getattr(getattr(linalg, "ensure_blas", None), "real", None)
+        if real is not None:
+            linalg.ensure_blas = real
+            if getattr(arraymath, "ensure_blas", None) is not real:
+                arraymath.ensure_blas = real
+
+    _hook("numba.np.arraymath", then, before)
 
 
 #: where generated compositions go (set by ``setup_cache``)
@@ -279,11 +329,12 @@ def setup_cache(version: str) -> None:
         if not _install(caching, str(base)):
             fallback()
 
+    _blas_probe_without_scipy_linalg()
     caching = sys.modules.get("numba.core.caching")
     if caching is not None:
         then(caching)
-    elif not any(isinstance(h, _AfterNumbaCaching) for h in sys.meta_path):
-        sys.meta_path.insert(0, _AfterNumbaCaching(then))
+    else:
+        _hook("numba.core.caching", then)
 
 
 # ---------------------------------------------------------------- the compiled tick

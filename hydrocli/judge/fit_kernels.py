@@ -15,7 +15,11 @@ the same order (tests/test_fit_kernels.py compares them bit for bit):
   in row order (``np.einsum("ij,i->j", M, y)``), the coefficients c = G^-1 r and the residual
   y - M c, each row of a matrix-vector product summed as numpy's pairwise sum sums a
   contiguous row (``(A * v[None, :]).sum(axis=1)``): eight partial sums over blocks of eight,
-  combined pairwise, then the rest in order (rows of at most 128 columns).
+  combined pairwise, then the rest in order (rows of at most 128 columns);
+* ``residuals_t``: the same residuals y - M c over the design transposed (p x n, each column of
+  M a contiguous row), a block of rows at a time: each row's products summed in
+  ``_pairwise``'s order, with the rows of the block as independent lanes, so the compiler
+  vectorises across rows without reordering any sum (the same bits as ``fit_rows``).
 
 * ``streamed_gram_rhs`` and ``streamed_fit``: the same sums over the harmonic design without a
   design array (``tracking_metrics.StreamedFit``, for windows too long to cache): each row made
@@ -152,6 +156,61 @@ def fit_rows(M, G_inv, Y, residuals):
     return C, R
 
 
+#: rows of the design ``residuals_t`` takes at a time (its partial sums, 8 x this, stay in L1)
+RESIDUAL_BLOCK = 128
+
+
+@njit(cache=True, boundscheck=False)
+def residuals_t(MT, C, Y):
+    """R[s] = Y[s] - M C[s] over the transposed design MT = M^T (p x n, C order), each row's
+    sum of M_kj C_sj in ``_pairwise``'s order (eight partial sums over blocks of eight,
+    combined pairwise, the rest in order; fewer than eight columns: in order from 0), so R is
+    ``fit_rows``' residual bit for bit.  The rows of a block are independent lanes: every
+    step is one elementwise multiply or add over a contiguous slice."""
+    p, n = MT.shape
+    S = Y.shape[0]
+    m = p - p % 8
+    R = np.empty((S, n))
+    acc = np.empty((8, RESIDUAL_BLOCK))
+    tot = np.empty(RESIDUAL_BLOCK)
+    k0 = 0
+    while k0 < n:
+        b = min(RESIDUAL_BLOCK, n - k0)
+        for s in range(S):
+            if m == 0:
+                for i in range(b):
+                    tot[i] = 0.0
+            else:
+                for q in range(8):
+                    c = C[s, q]
+                    a = acc[q]
+                    col = MT[q, k0:k0 + b]
+                    for i in range(b):
+                        a[i] = col[i] * c
+                for j in range(8, m, 8):
+                    for q in range(8):
+                        c = C[s, j + q]
+                        a = acc[q]
+                        col = MT[j + q, k0:k0 + b]
+                        for i in range(b):
+                            a[i] = a[i] + col[i] * c
+                a0, a1, a2, a3 = acc[0], acc[1], acc[2], acc[3]
+                a4, a5, a6, a7 = acc[4], acc[5], acc[6], acc[7]
+                for i in range(b):
+                    tot[i] = ((a0[i] + a1[i]) + (a2[i] + a3[i])) + ((a4[i] + a5[i]) + (a6[i] + a7[i]))
+            for j in range(m, p):
+                c = C[s, j]
+                col = MT[j, k0:k0 + b]
+                for i in range(b):
+                    tot[i] = tot[i] + col[i] * c
+            y = Y[s, k0:k0 + b]
+            r = R[s, k0:k0 + b]
+            for i in range(b):
+                r[i] = y[i] - (0.0 + tot[i])
+        k0 += b
+    return R
+
+
 @njit(cache=True, inline="always")
 def _design_row(t, mean, a, cols, k, full, out, o):
     """out[o, :] = row k of the harmonic design [1, t - mean, sin(a_h t), cos(a_h t) ...] at the
@@ -284,5 +343,5 @@ def all_finite(v):
     return True
 
 
-__all__ = ["harmonic_columns", "gram", "fit_rows", "streamed_gram_rhs", "streamed_fit", "scratch",
-           "all_finite", "PAIRWISE_BLOCK"]
+__all__ = ["harmonic_columns", "gram", "fit_rows", "residuals_t", "streamed_gram_rhs", "streamed_fit", "scratch",
+           "all_finite", "PAIRWISE_BLOCK", "RESIDUAL_BLOCK"]

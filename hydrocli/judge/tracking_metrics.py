@@ -81,6 +81,8 @@ class Fit:
         self.G = gram(M) if G is None else G
         self.G_inv = np.ascontiguousarray(_invert(self.G))
         self._columns: dict = {}
+        #: M transposed (p x n, C order) for the residuals, made with the first of them
+        self._MT: np.ndarray | None = None
 
     def columns(self, idx: tuple[int, ...]) -> Fit:
         """The fit over the columns ``idx`` of M, in that order (made once): its Gram matrix is
@@ -116,10 +118,17 @@ class Fit:
 
     def residuals(self, Y: list[np.ndarray]) -> list[np.ndarray]:
         """y - M c(y) of each series y of Y (``predict(coefficients(y))``, bit for bit), every
-        series' right-hand side in one pass over M and every residual in one more."""
+        series' right-hand side in one pass over M and every residual in one more, over the
+        transposed design (``fit_kernels.residuals_t``, made once per fit: a sweep's points share
+        it with their design)."""
         if self._compiled and all(_compiled(y) and y.ndim == 1 for y in Y) and Y:
-            _, R = fit_kernels.fit_rows(self.M, self.G_inv, np.stack(Y), True)
-            return list(R)
+            Ys = np.stack(Y)
+            C, _ = fit_kernels.fit_rows(self.M, self.G_inv, Ys, False)
+            if self._MT is None:
+                MT = np.ascontiguousarray(self.M.T)
+                MT.flags.writeable = False
+                self._MT = MT
+            return list(fit_kernels.residuals_t(self._MT, C, Ys))
         return [y - self.predict(self.coefficients(y)) for y in Y]
 
 
