@@ -55,6 +55,7 @@ import numpy as np
 
 from hydrocli.sweep.manifest import FAILED, INTERRUPTED
 from hydrocli import storage
+from hydrocli.core.memory import keep_freed_memory
 from hydrocli.judge import fit_kernels
 from hydrocli.run import runner
 from hydrocli.sweep import keys as _keys
@@ -143,7 +144,10 @@ _WARM: set = set()
 
 def dask_point(task: Task, root: str) -> dict:
     """``run_point`` as a Dask task: the kernels of its kind of experiment loaded first, once
-    per worker process (as the local pool's workers do), so no point's time includes them."""
+    per worker process (as the local pool's workers do), so no point's time includes them;
+    the worker's allocator keeps the memory of one point's blocks for the next
+    (hydrocli.core.memory)."""
+    keep_freed_memory()
     warm_up(task.cfg, _WARM)
     return run_point(task, root)
 
@@ -158,6 +162,7 @@ def failure(key: str, cls: str, reason: str) -> dict:
 def _worker_main(conn, root: str, initializer: Callable | None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     server.die_with_parent()  # (the kernel SIGKILLs this worker when its parent dies: no orphans)
+    keep_freed_memory()  # (a point's blocks reuse the last one's pages: hydrocli.core.memory)
     if initializer is not None:
         initializer()
     start_numba()

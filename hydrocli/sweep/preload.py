@@ -3,8 +3,10 @@ forks: importing this module imports the workers' modules (the package's run, st
 judge, numba, h5py), sets up numba's typing and target contexts (``executors.start_numba``)
 and loads the judge's fit kernels on a small design (``load_fit_kernels``), with the
 collector paused and what was made frozen (as the CLI's start-up, hydrocli.run.lifecycle).
-A worker forked from the server has all of that already; its first point then loads only
-the kernels of its kind of experiment (``executors.warm_up``).
+It also sets the allocator's thresholds the workers inherit (hydrocli.core.memory: a
+point's large blocks reuse the last point's pages).  A worker forked from the server has
+all of that already; its first point then loads only the kernels of its kind of experiment
+(``executors.warm_up``).
 
 First of all it has the kernel SIGKILL the server when the process that started it dies
 (``PR_SET_PDEATHSIG``): the workers hold the server's "alive" pipe open, so a sweep killed
@@ -21,6 +23,12 @@ from hydrocli.sweep import server
 
 server.die_with_parent()  # (if the parent is already gone, the server ends by itself: nothing holds its pipe yet)
 gc.disable()
+try:  # (the workers inherit it: a point's blocks reuse the last one's pages, hydrocli.core.memory)
+    from hydrocli.core.memory import keep_freed_memory
+
+    keep_freed_memory()
+except Exception:  # noqa: BLE001 - see the module docstring
+    pass
 try:
     import numpy as np
 
