@@ -19,7 +19,7 @@ def main() -> None:
     install_early()  # before the imports below: SIGTERM during start-up is one line and exit 130
     try:
         if server.wanted(sys.argv[1:]):  # a sweep's workers' fork server, set up while the CLI loads
-            server.start()
+            server.start(server.target(sys.argv[1:]))
         from hydrocli.cli import entry
     except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM while Python loads the CLI
         way = getattr(exc, "way_out", "sigint")

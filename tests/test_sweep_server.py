@@ -35,6 +35,36 @@ def test_which_command_lines_start_the_fork_server():
         assert not w(argv), argv
 
 
+def test_the_sweeps_target_is_read_where_it_usually_stands():
+    t = server.target
+    assert t(["sweep", "configs/x.yaml", "k3=1,2", "-j", "2"]) == "configs/x.yaml"
+    assert t(["sweep", "run", "s.yaml"]) == "s.yaml"
+    for argv in (["sweep", "-j", "2", "x.yaml"], ["sweep"], ["sweep", "run"], ["run", "x.yaml"]):
+        assert t(argv) is None, argv  # (the workers then load their kernels with their first point)
+
+
+WARM_CHILD = """
+import json, os, sys
+from hydrocli.sweep import server
+os.environ[server.TARGET_ENV] = sys.argv[1]
+import hydrocli.sweep.preload
+from hydrocli.sweep import executors
+print(json.dumps({"warm": sorted(map(str, executors.WARM)), "env_left": server.TARGET_ENV in os.environ}))
+"""
+
+
+@pytest.mark.parametrize("target, kinds", [(str(REDUCED_OPEN_LOOP), 1), (str(ROOT / "sweeps" / "ch4_k3_k4_map.yaml"), 1),
+                                           ("rig_ch4_pressure_tracking", 1), ("no/such/file.yaml", 0)])
+def test_the_fork_server_loads_the_kernels_of_the_sweeps_base_config(target, kinds):
+    """The server warms up on the target's base config (a config, or a sweep file's), so its
+    workers inherit the kind as loaded; a target that does not load leaves it to the points."""
+    proc = subprocess.run([sys.executable, "-c", WARM_CHILD, target], cwd=ROOT, capture_output=True, text=True,
+                          timeout=300, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert len(out["warm"]) == kinds and out["env_left"] is False
+
+
 def test_the_sweep_commands_that_run_no_points_are_the_clis():
     """server.NOT_RUN (it reads the command line before the CLI is imported) names every
     ``hydroservo sweep`` command but ``run``."""
@@ -71,7 +101,7 @@ def test_a_sweep_through_the_fork_server_equals_a_forked_one_and_leaves_no_proce
     mark = f"HYDROSERVO_TEST_{uuid.uuid4().hex}"
     runs = tmp_path / "cli"
     code = ("import sys; from hydrocli.sweep import server; start = server.start; "
-            "server.start = lambda: print('SERVER', start(), file=sys.stderr); "
+            "server.start = lambda *a: print('SERVER', start(*a), file=sys.stderr); "
             "sys.argv[0] = 'hydroservo'; from hydrocli.launch import main; main()")
     p = subprocess.run([sys.executable, "-c", code, "sweep", str(REDUCED_OPEN_LOOP), *overrides, "-j", "2",
                         "--runs-dir", str(runs), "--name", "s", "--json"], capture_output=True, text=True,

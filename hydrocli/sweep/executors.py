@@ -138,8 +138,10 @@ def run_point(task: Task, root: str) -> dict:
     return row
 
 
-#: kinds of experiment whose kernels this process has loaded (a Dask worker's tasks)
-_WARM: set = set()
+#: kinds of experiment whose kernels this process has loaded (``warm_up``): a Dask worker's
+#: tasks, a pool's worker, and what a worker inherits from the process it was forked from
+#: (the fork server warms up on the sweep's base config, hydrocli.sweep.preload)
+WARM: set = set()
 
 
 def dask_point(task: Task, root: str) -> dict:
@@ -148,7 +150,7 @@ def dask_point(task: Task, root: str) -> dict:
     the worker's allocator keeps the memory of one point's blocks for the next
     (hydrocli.core.memory)."""
     keep_freed_memory()
-    warm_up(task.cfg, _WARM)
+    warm_up(task.cfg, WARM)
     return run_point(task, root)
 
 
@@ -202,7 +204,7 @@ def warm_up(cfg, seen: set) -> None:
 
 
 def _serve(conn, root: str) -> None:
-    seen: set = set()
+    seen = WARM
     while True:
         try:
             bundle = conn.recv()

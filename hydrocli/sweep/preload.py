@@ -4,9 +4,10 @@ judge, numba, h5py), sets up numba's typing and target contexts (``executors.sta
 and loads the judge's fit kernels on a small design (``load_fit_kernels``), with the
 collector paused and what was made frozen (as the CLI's start-up, hydrocli.run.lifecycle).
 It also sets the allocator's thresholds the workers inherit (hydrocli.core.memory: a
-point's large blocks reuse the last point's pages).  A worker forked from the server has
-all of that already; its first point then loads only the kernels of its kind of experiment
-(``executors.warm_up``).
+point's large blocks reuse the last point's pages), and loads the kernels of the sweep's base
+config when the command line names it (``warm_target``; hydrocli.sweep.server.start).  A
+worker forked from the server has all of that already; a point of another kind of experiment
+loads its kernels first (``executors.warm_up``).
 
 First of all it has the kernel SIGKILL the server when the process that started it dies
 (``PR_SET_PDEATHSIG``): the workers hold the server's "alive" pipe open, so a sweep killed
@@ -18,6 +19,7 @@ here (a worker then does what is missing with its first point).
 """
 
 import gc
+import os
 
 from hydrocli.sweep import server
 
@@ -50,11 +52,40 @@ def load_fit_kernels() -> None:
     tracking_metrics.fit_sinusoids(t, [y, y], 1.0)
 
 
+def warm_target(target: str) -> None:
+    """Load the kernels of the sweep's base config (its file, or the config of a sweep file,
+    with the sweep file's fixed overrides): the kind of experiment the points usually are
+    (``executors.warm_up``, recorded in the set the workers inherit).  A target that does not
+    load is left to the points (a worker warms up on its first point's config)."""
+    from pathlib import Path
+
+    import yaml
+
+    from hydrocli.config import load_config
+    from hydrocli.core import presets
+    from hydrocli.sweep import spec as sweep_spec
+
+    path = presets.resolve(Path(target))  # (a file, else the preset of that name)
+    head = yaml.safe_load(path.read_text())
+    if isinstance(head, dict) and "config" in head:  # a sweep file (as hydrocli.sweep.spec.load tells them)
+        spec = sweep_spec.from_file(path, [])
+        cfg = spec._base().load(list(spec.fixed))
+    else:
+        cfg = load_config(path)
+    executors.warm_up(cfg, executors.WARM)
+
+
 if executors is not None:
     try:
         executors.start_numba()
         load_fit_kernels()
     except Exception:  # noqa: BLE001 - see the module docstring
         pass
+    _target = os.environ.pop(server.TARGET_ENV, None)
+    if _target:
+        try:
+            warm_target(_target)
+        except Exception:  # noqa: BLE001 - see the module docstring
+            pass
 gc.freeze()
 gc.enable()

@@ -37,7 +37,20 @@ PRELOAD = "hydrocli.sweep.preload"
 #: tests/test_sweep_server.py checks this against the CLI's commands)
 NOT_RUN = frozenset({"status", "show", "regenerate", "plot"})
 
+#: the environment variable that tells the server the sweep's target (``start``'s ``target``)
+TARGET_ENV = "HYDROSERVO_SWEEP_TARGET"
+
 _started = False
+
+
+def target(argv: list[str]) -> str | None:
+    """The sweep's TARGET in the command line ``argv`` when it comes first (``sweep [run] TARGET
+    ...``, the usual spelling), else None (the server then warms up on nothing: each worker
+    loads its kernels with its first point)."""
+    rest = argv[1:] if argv[:1] == ["sweep"] else []
+    if rest[:1] == ["run"]:
+        rest = rest[1:]
+    return rest[0] if rest and not rest[0].startswith("-") else None
 
 
 def wanted(argv: list[str]) -> bool:
@@ -69,9 +82,11 @@ def wanted(argv: list[str]) -> bool:
     return True
 
 
-def start() -> bool:
+def start(target: str | None = None) -> bool:
     """Start the fork server now (Linux; idempotent); False if it cannot (the pool forks from
-    this process then)."""
+    this process then).  ``target``: the sweep's file or config (``target``), whose base config
+    the server loads the kernels of (hydrocli.sweep.preload), so that its workers need not;
+    passed in the server's environment (``TARGET_ENV``), which this process does not keep."""
     global _started
     if _started:
         return True
@@ -80,6 +95,9 @@ def start() -> bool:
     import multiprocessing as mp
     from multiprocessing import forkserver, resource_tracker
 
+    had = os.environ.get(TARGET_ENV)
+    if target:
+        os.environ[TARGET_ENV] = str(target)
     try:
         mp.get_context("forkserver").set_forkserver_preload([PRELOAD])
         resource_tracker.ensure_running()  # (first: it unblocks SIGINT once it has started its process)
@@ -93,6 +111,11 @@ def start() -> bool:
             signal.pthread_sigmask(signal.SIG_SETMASK, mask)
     except (OSError, ValueError):
         return False
+    finally:
+        if had is None:
+            os.environ.pop(TARGET_ENV, None)
+        else:
+            os.environ[TARGET_ENV] = had
     _started = True
     atexit.register(stop)
     return True
