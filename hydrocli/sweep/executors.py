@@ -302,8 +302,8 @@ class LocalPool:
     def run(self, tasks: list[Task], root: Path, on_result: Callable[[str, dict], None],
             on_start: Callable[[str], None] | None = None, on_running: Callable[[], None] | None = None) -> None:
         """Run ``tasks``, reporting each result to ``on_result``; ``on_running()`` is called
-        once, when the first points have gone out (or the workers are still loading the
-        kernels), for work of the caller's that need not delay them."""
+        once, when the first points have gone out to the workers (ready, their kernels
+        loaded), for work of the caller's that need not delay them."""
         if not tasks:
             self.close()
             if on_running is not None:
@@ -392,7 +392,9 @@ class LocalPool:
                 for w in workers:  # one bundle queued ahead of the running point hides the round trip
                     if w is not None and w.ready and len(w.bundle) <= (1 if w.current else 0) and pending:
                         send(w)
-                if on_running is not None:
+                # (once the first points have gone out: the workers are ready within milliseconds,
+                # and what ``on_running`` does, the first tables, must not keep them waiting)
+                if on_running is not None and (not pending or any(w is not None and w.busy for w in workers)):
                     on_running, call = None, on_running
                     call()
                 live = [w for w in workers if w is not None]
