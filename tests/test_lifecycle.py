@@ -149,7 +149,7 @@ def test_anything_that_needs_the_interpreter_s_exit_keeps_it(case, monkeypatch, 
     keep = []
     if case == "not short":
         monkeypatch.setattr(lifecycle, "_command", "plot")
-        want = "'plot' is not a short command"
+        want = "'plot' is not a command that ends without it"
     elif case == "thread":
         t = threading.Thread(target=release.wait)
         t.start()
@@ -230,11 +230,36 @@ def test_a_short_command_ends_after_its_exit_handlers_without_finalization(tmp_p
     assert bad.returncode == 2 and "no such config file" in bad.stderr and "finalized" not in bad.stderr
 
 
+#: the probe, telling whether the process ended through ``os._exit`` (``exit_now``)
+_PROBE_EXIT = _PROBE.replace("from hydrocli.cli import entry", """_exit, _main = os._exit, os.getpid()
+def _told(code):
+    if os.getpid() == _main:  # (not a child of its: plot reads a run in a forked child)
+        os.write(2, b"ended now\\n")
+    _exit(code)
+os._exit = _told
+from hydrocli.cli import entry""")
+
+
+@pytest.mark.slow
+def test_a_sweep_ends_after_its_exit_handlers_without_finalization(tmp_path):
+    runs = tmp_path / "runs"
+    r = _probe("sweep", str(OPEN_LOOP_SINE), "seed=1,2", "duration=0.5", "-j", "2", "--json", "--runs-dir", str(runs),
+               cwd=tmp_path, probe=_PROBE_EXIT)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["ran"] == 2  # the whole output, flushed
+    assert "atexit ran" in r.stderr and "ended now" in r.stderr
+    assert (runs / "sweeps" / "ch2_open_loop_sine" / "table.csv").read_text().count("\n") == 3
+
+
 @pytest.mark.slow
 def test_other_commands_exit_as_python_does(tmp_path):
-    r = _probe("sweep", "status", "no-such-sweep", "--runs-dir", str(tmp_path), cwd=tmp_path)
-    assert r.returncode == 2, r.stderr
-    assert "atexit ran" in r.stderr and "finalized" in r.stderr
+    runs = tmp_path / "runs"
+    made = _probe("run", str(OPEN_LOOP_SINE), "duration=0.5", "--json", "--runs-dir", str(runs), cwd=tmp_path)
+    assert made.returncode == 0, made.stderr
+    r = _probe("plot", json.loads(made.stdout)["run_id"], "--out", str(tmp_path / "plots"), "--runs-dir", str(runs),
+               cwd=tmp_path, probe=_PROBE_EXIT)
+    assert r.returncode == 0, r.stderr
+    assert "atexit ran" in r.stderr and "ended now" not in r.stderr
 
 
 def test_without_cpython_s_exit_handler_runner_the_usual_exit_is_taken(monkeypatch):

@@ -23,7 +23,7 @@ work begins:
 **The exit.**  After ``main`` has flushed its output, the interpreter's finalization (module
 teardown of every numba, LLVM and pydantic object, HDF5's and LLVM's C exit handlers) costs
 another 100-200 ms (the numba floor pays about 0.2 s of it too).  ``exit_now`` skips it for
-the short commands and run/rerun: it runs the Python exit handlers (``atexit``), flushes
+the short commands, run/rerun and sweep (``ENDS_NOW``): it runs the Python exit handlers (``atexit``), flushes
 stdout and stderr and ends the process with ``os._exit`` -- only when nothing can need the
 rest: no other live thread that is not a daemon, no child process, no HDF5 file still open,
 and no tracer or profiler (coverage, cProfile, a debugger) installed.  Otherwise it returns
@@ -45,6 +45,10 @@ import threading
 #: commands that keep the collector paused to their end, and may end with ``exit_now``: the
 #: short ones, and run/rerun, whose runner resumes the collector after the loop
 SHORT = frozenset({"run", "rerun", "validate", "params", "list", "show", "rm", "tag", "note"})
+#: commands that may end with ``exit_now``: the short ones, and sweep (its workers, and the
+#: pool's fork server, are stopped by then: the server at exit, by its exit handler; a Dask
+#: cluster's processes are children and keep the usual exit)
+ENDS_NOW = SHORT | {"sweep"}
 
 _paused = False
 #: the command the CLI runs (``command``); None before its root callback (``--help``)
@@ -107,8 +111,8 @@ def resume_when_numba_compiles() -> None:
 
 def why_not_exit_now() -> str:
     """'' if the process may end without the interpreter's finalization, else why not."""
-    if _command is not None and _command not in SHORT:
-        return f"'{_command}' is not a short command"
+    if _command is not None and _command not in ENDS_NOW:
+        return f"'{_command}' is not a command that ends without it"
     if sys.gettrace() is not None or sys.getprofile() is not None or _monitored():
         return "a tracer or profiler is installed"
     main = threading.main_thread()
