@@ -22,8 +22,10 @@ class Strict(BaseModel):
     def _no_bool_numbers(cls, data):
         if isinstance(data, dict):
             for name, v in data.items():
+                if not isinstance(v, bool):  # (the fields are looked up for booleans only: a sweep validates
+                    continue                 # thousands of configs of a few dozen values each)
                 field = cls.model_fields.get(name)
-                if isinstance(v, bool) and field is not None and field.annotation in (float, int):
+                if field is not None and field.annotation in (float, int):
                     want = "a number" if field.annotation is float else "an integer"
                     raise BoolNumberError(name, f"expected {want}, got {v!r}")
         return data
