@@ -294,3 +294,21 @@ def test_workers_started_before_the_sweep_is_read_go_with_a_refusal_or_nothing_t
     assert again.returncode == 0 and out["ran"] == 0 and out["skipped"] == 2, again.stderr
     time.sleep(0.2)  # (a killed worker is reaped by the kernel as its parent exits)
     assert _pids_with(str(runs)) == []
+
+
+@pytest.mark.parametrize("way, said", [("sigint", "interrupted by the user (Ctrl-C)"), ("sigterm", "interrupted by SIGTERM")])
+def test_a_point_left_running_by_an_interrupt_says_how_the_sweep_was_interrupted(way, said):
+    """A busy worker that sends no interrupted run back has its point recorded as interrupted
+    the way the sweep was: Ctrl-C or SIGTERM."""
+    import multiprocessing as mp
+    from collections import deque
+    from types import SimpleNamespace
+
+    from hydrocli.sweep.executors import LocalPool
+
+    mine, _theirs = mp.Pipe()
+    w = SimpleNamespace(busy=False, current="k1", bundle=deque(), conn=mine,
+                        proc=SimpleNamespace(is_alive=lambda: False, pid=0))
+    got = []
+    LocalPool(1)._interrupt([w], lambda *a: None, lambda key, row: got.append((key, row)), way)
+    assert got == [("k1", {"key": "k1", "state": "interrupted", "class": "interrupted", "reason": said})]

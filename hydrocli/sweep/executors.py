@@ -58,6 +58,7 @@ from hydrocli import storage
 from hydrocli.core.memory import keep_freed_memory
 from hydrocli.judge import fit_kernels
 from hydrocli.run import runner
+from hydrocli.run.engine import interrupt_text
 from hydrocli.sweep import keys as _keys
 from hydrocli.sweep import policy
 from hydrocli.sweep import server
@@ -427,14 +428,15 @@ class LocalPool:
                 if est is not None and any(w is not None and w.busy for w in workers) and \
                         all(w is None or (len(w.bundle) - 1) * est >= DRAIN_S for w in workers):
                     time.sleep(DRAIN_S)
-        except KeyboardInterrupt:
-            self._interrupt([w for w in workers if w is not None], handle, on_result)
+        except KeyboardInterrupt as exc:
+            self._interrupt([w for w in workers if w is not None], handle, on_result, getattr(exc, "way_out", "sigint"))
             raise
         finally:
             _stop(workers)
 
-    def _interrupt(self, workers: list[_Worker], handle, on_result) -> None:
-        """Ctrl-C: SIGTERM the busy workers, keep their interrupted runs, mark the rest."""
+    def _interrupt(self, workers: list[_Worker], handle, on_result, way: str = "sigint") -> None:
+        """Ctrl-C or SIGTERM (``way``): SIGTERM the busy workers, keep their interrupted runs, mark
+        the rest as interrupted the way the sweep was."""
         for w in workers:
             if w.busy and w.proc.is_alive():
                 os.kill(w.proc.pid, signal.SIGTERM)
@@ -452,7 +454,7 @@ class LocalPool:
             pass
         for w in workers:
             if w.current is not None:
-                on_result(w.current, failure(w.current, "interrupted", "interrupted by the user (Ctrl-C)"))
+                on_result(w.current, failure(w.current, "interrupted", interrupt_text(way)))
                 w.current = None
             w.bundle.clear()
             if w.proc.is_alive():
@@ -538,11 +540,11 @@ class DaskExecutor:
                         cls = "worker_died" if type(exc).__name__ == "KilledWorker" else "error"
                         row = failure(key, cls, _one_line(exc))
                     on_result(key, row)
-            except KeyboardInterrupt:
+            except KeyboardInterrupt as exc:
+                said = interrupt_text(getattr(exc, "way_out", "sigint"))
                 for f in futs:
                     if not f.done():
-                        on_result(by_key[f.key], failure(by_key[f.key], "interrupted",
-                                                         "interrupted by the user (Ctrl-C)"))
+                        on_result(by_key[f.key], failure(by_key[f.key], "interrupted", said))
                 client.cancel(futs)
                 raise
         finally:

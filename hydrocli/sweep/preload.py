@@ -20,6 +20,7 @@ here (a worker then does what is missing with its first point).
 
 import gc
 import os
+from pathlib import Path
 
 from hydrocli.sweep import server
 
@@ -33,10 +34,14 @@ except Exception:  # noqa: BLE001 - see the module docstring
     pass
 try:
     import numpy as np
+    import yaml
 
     from hydrocli import storage
+    from hydrocli.config import load_config
+    from hydrocli.core import presets
     from hydrocli.judge import tracking_metrics
     from hydrocli.sweep import executors
+    from hydrocli.sweep import spec as sweep_spec
 
     _ = (storage.DeferredWriter, storage.RunWriter)  # (the store's face loads their modules, and h5py, on first use)
 except Exception:  # noqa: BLE001 - see the module docstring
@@ -57,14 +62,6 @@ def warm_target(target: str) -> None:
     with the sweep file's fixed overrides): the kind of experiment the points usually are
     (``executors.warm_up``, recorded in the set the workers inherit).  A target that does not
     load is left to the points (a worker warms up on its first point's config)."""
-    from pathlib import Path
-
-    import yaml
-
-    from hydrocli.config import load_config
-    from hydrocli.core import presets
-    from hydrocli.sweep import spec as sweep_spec
-
     path = presets.resolve(Path(target))  # (a file, else the preset of that name)
     head = yaml.safe_load(path.read_text())
     if isinstance(head, dict) and "config" in head:  # a sweep file (as hydrocli.sweep.spec.load tells them)
