@@ -191,3 +191,54 @@ def test_ctrl_c_while_the_fork_server_starts_is_one_line(tmp_path):
     while _alive_with(mark) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert _alive_with(mark) == []
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not LINUX, reason="the fork server is used on Linux")
+def test_a_fork_server_killed_mid_sweep_is_named_and_the_sweep_goes_on(tmp_path):
+    """SIGKILL of the fork server while its workers run points: those points are recorded as
+    worker_died with the server named as the cause (not "exited with code 255"), a new server
+    forks the next workers, and every other point runs."""
+    import signal
+    import time
+
+    mark = f"HYDROSERVO_TEST_{uuid.uuid4().hex}"
+    runs = tmp_path / "runs"
+    journal = runs / "sweeps" / "k" / "journal.jsonl"
+    cmd = [sys.executable, "-m", "hydrocli", "sweep", str(ROOT / "configs" / "rig_ch4_pressure_tracking.yaml"),
+           "seed=range(1,7)", "duration=150", "-j", "2", "--runs-dir", str(runs), "--name", "k", "--json"]
+    p = subprocess.Popen(cmd, env=dict(os.environ, PYTHONPATH=str(ROOT), **{mark: "1"}), cwd=tmp_path,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def server_pid() -> int | None:  # (the command's child that runs the server, not a worker it forked)
+        for pid in _alive_with(mark):
+            try:
+                with open(f"/proc/{pid}/cmdline", "rb") as f:
+                    cmdline = f.read()
+                with open(f"/proc/{pid}/stat") as f:
+                    parent = int(f.read().rsplit(")", 1)[1].split()[1])
+            except OSError:
+                continue
+            if b"forkserver" in cmdline and parent == p.pid:
+                return int(pid)
+        return None
+
+    try:
+        deadline = time.monotonic() + 120
+        while not (journal.exists() and journal.read_text().strip()) and time.monotonic() < deadline:
+            time.sleep(0.02)  # (a point: about 1.3 s; the first one done, the next two running)
+        pid = server_pid()
+        assert pid is not None and p.poll() is None
+        os.kill(pid, signal.SIGKILL)
+        out, err = p.communicate(timeout=180)
+    finally:
+        for pid in _alive_with(mark):
+            try:
+                os.kill(int(pid), signal.SIGKILL)
+            except OSError:
+                pass
+    assert p.returncode == 3, err  # (some points failed: those the server took with it)
+    rows = [json.loads(line) for line in journal.read_text().splitlines()]
+    died = [r for r in rows if r["class"] == "worker_died"]
+    assert 1 <= len(died) <= 2 and all("fork server, which died" in r["reason"] for r in died), died
+    assert sum(r["class"] == "stable" for r in rows) == 6 - len(died)

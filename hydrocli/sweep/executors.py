@@ -234,6 +234,8 @@ class _Worker:
         self.conn, child = ctx.Pipe()
         self.proc = ctx.Process(target=_worker_main, args=(child, root, initializer), daemon=True)
         self.proc.start()
+        #: the fork server that forked it (None: forked or spawned by this process), which reports its exit
+        self.server = server.pid() if ctx.get_start_method() == "forkserver" else None
         child.close()
         self.warmed = False
         if warm is not None:
@@ -416,6 +418,8 @@ class LocalPool:
                         code = w.proc.exitcode
                         why = f"killed by signal {signal.Signals(-code).name}" if code is not None and code < 0 \
                             else f"exited with code {code}"
+                        if code == 255 and server.ended(w.server, within=0.5):  # (no report from it: 255)
+                            why = "ended with the pool's fork server, which died (a new one starts the next worker)"
                         replace(w, "worker_died", f"the worker process {why}" +
                                 (" while running this point" if w.current else " while preparing its next point"))
                     elif self.timeout and w.current is not None and time.monotonic() - w.started > self.timeout:

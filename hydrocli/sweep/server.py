@@ -136,6 +136,36 @@ def started() -> bool:
     return _started
 
 
+def pid() -> int | None:
+    """The process id of the fork server running now (None if this process started none)."""
+    if not _started:
+        return None
+    from multiprocessing import forkserver
+
+    return getattr(forkserver._forkserver, "_forkserver_pid", None)
+
+
+def ended(server_pid: int | None, within: float = 0.0) -> bool:
+    """Whether the fork server ``server_pid`` (``pid``: the one that forked a given worker) has
+    ended, waiting up to ``within`` seconds for it (its workers' pipes close while it is still
+    exiting).  It is not reaped here: multiprocessing reaps it, and starts another for the next
+    worker."""
+    if server_pid is None:
+        return False
+    import time
+
+    deadline = time.monotonic() + within
+    while True:
+        try:
+            if os.waitid(os.P_PID, server_pid, os.WEXITED | os.WNOHANG | os.WNOWAIT) is not None:
+                return True
+        except (ChildProcessError, OSError):  # (reaped already: multiprocessing saw it gone)
+            return True
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.01)
+
+
 def method(default: str) -> str:
     """The start method the local pool uses: the fork server's when it was started, else ``default``."""
     return "forkserver" if _started else default
