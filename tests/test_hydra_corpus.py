@@ -116,3 +116,56 @@ def test_every_case_agrees_with_hydra(mode):
 ])
 def test_ranges_are_hydras_current_arithmetic(text, values):
     assert grammar.parse(text).values == values
+
+
+def _outcome(parse, text: str, sweep: bool):
+    try:
+        o = parse(text, sweep)
+    except ov.OverrideError as exc:
+        return ("refused", str(exc))
+    return ("accepted", o.op, o.path, o.value, o.values, o.text)
+
+
+_NUMBERS = ["0", "5", "-3", "+7", "0.5", "-0.0", "1e3", "1E-3", "10e0", "2.50", "1.5e+10", "12345678901234567890",
+            "007", "1_000", "1.", ".5", "1e", "inf", "-nan", "0x10", "1,2,3", "1,2.5,-3e2", "1, 2", "1,,2", "1,",
+            "range(0,10)", "range(10,0,-3)", "range(-5,5,2)", "range(0,10,0)", "range(0,0)", "range(0,300000)",
+            "range(0, 10)", "range(0.5,2)", "range(1,2,3,4)", "range(+1,4)", "range(01,4)"]
+_KEYS = ["k", "a.b", "a_b.c_1", "_x", "A9.b", "a-b", "a..b", "9a", "a.", "$a", "a@pkg", "a/b"]
+
+
+@pytest.mark.parametrize("sweep", [False, True])
+def test_numbers_read_without_hydra_are_what_hydras_parser_makes_of_them(sweep):
+    """``overrides._plain`` (a key set to numbers, read without importing hydra-core) gives,
+    for every text it takes, the Override of Hydra's parser (op, key, value and values of the
+    same types, or the same refusal); it takes the common forms and leaves the rest to Hydra."""
+    texts = [c["override"] for c in CASES] + [f"{p}{k}={v}" for p in ("", "+", "++", "~") for k in _KEYS
+                                               for v in _NUMBERS]
+    taken = 0
+    for text in texts:
+        try:
+            plain = ov._plain(text, sweep)
+        except ov.OverrideError as exc:
+            got = ("refused", str(exc))
+        else:
+            if plain is None:  # (left to Hydra's parser)
+                continue
+            got = ("accepted", plain.op, plain.path, plain.value, plain.values, plain.text)
+        taken += 1
+        assert same(got, _outcome(ov._parse_hydra, text, sweep)), text
+    assert taken >= (60 if sweep else 40)
+    assert ov._plain("seed=range(1000,2000)", True).values == tuple(range(1000, 2000))
+    assert ov._plain("k=1,2", False) is None and ov._plain("k=abc", sweep) is None
+
+
+def test_a_command_of_numeric_overrides_does_not_import_hydra(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    code = ("import sys; from hydrocli.config import overrides as ov; from hydrocli.sweep import grammar; "
+            "ov.parse('seed=2'); ov.parse('+plant.params.k=2e4'); grammar.parse('seed=range(1,5)'); "
+            "grammar.parse('controller.gains.k3=250,500'); print('hydra' in sys.modules)")
+    root = Path(__file__).resolve().parents[1]
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=120,
+                       env={**os.environ, "PYTHONPATH": str(root)})
+    assert p.returncode == 0 and p.stdout.strip() == "False", p.stderr

@@ -36,6 +36,7 @@ import decimal
 import difflib
 import functools
 import math
+import re
 import threading
 from dataclasses import dataclass, field
 from typing import Any, Callable, get_args, get_origin
@@ -180,11 +181,66 @@ def _range_values(quoted: str, r) -> tuple:
     return values
 
 
+#: a key of dotted plain names, and a number as Hydra's grammar writes an int or a float
+#: (no underscores, no leading zeros, no bare dot, no inf/nan: those go to Hydra's parser)
+_KEY_TEXT = r"[A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z_][A-Za-z0-9_]*)*"
+_INT_TEXT = r"[+-]?(?:0|[1-9][0-9]*)"
+_NUM_TEXT = _INT_TEXT + r"(?:\.[0-9]+)?(?:[eE][+-]?[0-9]+)?"
+_PLAIN = re.compile(rf"(\+{{0,2}})({_KEY_TEXT})=({_NUM_TEXT}(?:,{_NUM_TEXT})*|range\(({_INT_TEXT}),({_INT_TEXT})"
+                    rf"(?:,({_INT_TEXT}))?\))")
+_INT = re.compile(_INT_TEXT)
+
+
+@dataclass(frozen=True)
+class _Range:
+    """range(start, stop, step) of ints, as ``_range_values`` reads Hydra's RangeSweep."""
+    start: int
+    stop: int
+    step: int
+
+
+def _number(text: str) -> int | float:
+    return int(text) if _INT.fullmatch(text) else float(text)
+
+
+def _plain(text: str, sweep: bool) -> Override | None:
+    """The Override of an override that sets a dotted key to numbers (``k=5``, ``+k=1e3``,
+    ``k=1,2,3``, ``k=range(0,10,2)``), which Hydra's parser reads the same (tests/
+    test_hydra_corpus.py compares the two on every case of Hydra's own tests and more), without
+    importing hydra-core (about 60 ms of a command's start); None for anything else, and for a
+    sweep where one value belongs (Hydra's parser then says why)."""
+    m = _PLAIN.fullmatch(text)
+    if m is None:
+        return None
+    prefix, key, value, a, b, c = m.groups()
+    op = {"": "set", "+": "add", "++": "force"}[prefix]
+    path = tuple(key.split("."))
+    if a is not None:
+        if not sweep:
+            return None
+        values = _range_values(short(text), _Range(int(a), int(b), int(c) if c is not None else 1))
+        return Override(op, path, values[0], text, values)
+    items = value.split(",")
+    if len(items) == 1:
+        return Override(op, path, _number(value), text)
+    if not sweep:
+        return None
+    values = tuple(_number(x) for x in items)
+    return Override(op, path, values[0], text, values)
+
+
 @functools.lru_cache(maxsize=4096)
 def parse(text: str, sweep: bool = False) -> Override:
     """One override string -> Override, as Hydra's parser reads it; OverrideError (one line)
     if Hydra rejects it or it uses what hydroservo does not support.  ``sweep`` accepts a
-    sweep (``a,b,c``, ``choice()``, ``range()``): its values are ``Override.values``."""
+    sweep (``a,b,c``, ``choice()``, ``range()``): its values are ``Override.values``.  A key set
+    to numbers is read without importing Hydra (``_plain``: the same Override)."""
+    got = _plain(text, sweep)
+    return got if got is not None else _parse_hydra(text, sweep)
+
+
+def _parse_hydra(text: str, sweep: bool = False) -> Override:
+    """``parse`` by Hydra's parser itself."""
     quoted = short(text)
     parser, rec, (ChoiceSweep, RangeSweep, IntervalSweep, Glob) = _hydra()
     with _PARSING:
