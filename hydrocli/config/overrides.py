@@ -9,8 +9,9 @@
                    deletes it only if it has that value
 =================  ===========================================================
 
-The text is read by Hydra's own override parser (hydra-core), so a key, its operation and
-its value (with its type) are exactly what Hydra makes of it: ``5`` int, ``5.0``/``1e3``/
+The text is read by Hydra's own override parser (hydra-core; a dotted key set to numbers,
+``k=5``, ``k=1,2``, ``k=range(0,10)``, is read without importing it, the same way: ``_plain``),
+so a key, its operation and its value (with its type) are exactly what Hydra makes of it: ``5`` int, ``5.0``/``1e3``/
 ``inf`` float, ``true`` bool, ``null`` None, ``[1, 2]`` list, ``{a: 1}`` dict, ``'a,b'`` or
 ``a\\,b`` a string, ``int(5.5)``/``float()``/``str()``/``bool()``/``sort()`` evaluated.  Text
 Hydra rejects is refused with its reason; so is what Hydra accepts and hydroservo does not
