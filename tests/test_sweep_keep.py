@@ -18,7 +18,7 @@ from hydrocli.config import load_config
 from hydrocli.run import runner
 from hydrocli.sweep import policy, spec as sspec
 from hydrocli.sweep.executors import LocalPool
-from hydrocli.sweep.manifest import SweepDir
+from hydrocli.sweep.manifest import INTERRUPTED, SweepDir
 from hydrocli.sweep.run import regenerate, run_sweep
 
 CH4 = CONFIGS / "rig_ch4_pressure_tracking.yaml"
@@ -266,3 +266,30 @@ def test_parquet_from_the_jsonl_equals_parquet_from_the_values(tmp_path):
     odd = _table.Table("p", ["label"], {}, {"label": "string"}, [{"label": 5}])  # a number in a string column
     got = pq.read_table(io.BytesIO(_table.parquet_bytes(odd, b'{"label": 5}\n')))
     assert got.column("label").to_pylist() == ["5"]
+
+
+def test_a_sweep_of_a_preset_name_regenerates_and_extends_from_its_stored_config(tmp_path, cli, monkeypatch):
+    """``hydroservo sweep PRESET ...`` (the README's spelling): sweep.json names the preset's
+    file, so ``sweep regenerate`` and an extended sweep's stored points load it from anywhere
+    (a sweep stored with the bare name under the working directory too)."""
+    monkeypatch.chdir(tmp_path)
+    runs = tmp_path / "runs"
+    res = run_sweep(sspec.load(Path("reduced_backstepping"), ["duration=0.2", "k3=250,500", "k4=1000,2000"]), runs, LocalPool(1))
+    sd = SweepDir(runs.resolve(), res.name)
+    doc = sd.read_spec()
+    assert Path(doc["config"]) == (CONFIGS / "reduced_backstepping.yaml").resolve()
+    point = res.table.rows[0]["point"]
+    assert regenerate(runs, res.name, point).equal
+    # a sweep.json written with the bare name made absolute (no such file): the preset still
+    sd.write_spec({**doc, "config": str(tmp_path / "reduced_backstepping")})
+    assert regenerate(runs, res.name, point).equal
+    r = cli("sweep", "regenerate", res.name, point, "--runs-dir", runs)
+    assert r.exit_code == 0, r.output
+    r = cli("sweep", "plot", res.name, "--predicted", "--runs-dir", runs)
+    assert r.exit_code == 0 and "its config does not load" not in r.output, r.output
+    # a stored point this command does not define, left to run (interrupted), runs on a resume
+    other = next(p["key"] for p in doc["points"] if not p["key"].startswith(point))  # (no run file)
+    sd.append({**sd.rows()[other], "state": INTERRUPTED})
+    again = run_sweep(sspec.load(Path("reduced_backstepping"), ["duration=0.2", "k3=250,500", "k4=3000"]), runs, LocalPool(1),
+                      extend=True)
+    assert again.ran == 3 and not again.failed

@@ -408,7 +408,7 @@ def plot_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
     from hydrocli.sweep import maps
     from hydrocli.sweep import table as _table
     from hydrocli.sweep.manifest import SweepError
-    from hydrocli.sweep.run import find
+    from hydrocli.sweep.run import find, stored_config
 
     try:
         sd = find(runs_dir, sweep)
@@ -423,7 +423,7 @@ def plot_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
             from hydrocli.analysis.stability import predict_sweep
 
             try:
-                pred = predict_sweep(doc, t.rows)
+                pred = predict_sweep({**doc, "config": str(stored_config(doc))}, t.rows)
             except AnalysisError as exc:
                 raise _fail(f"--predicted: {exc}")
         path = maps.render(t, doc, metric=metric, x=x, y=y, curves=curves, fmt=fmt, out=target, predicted=pred)

@@ -49,6 +49,7 @@ from hydrocli.sweep.keys import definition_key
 from hydrocli.sweep.manifest import DONE, INTERRUPTED, NO_RESULT, SweepDir, SweepError, result_row
 from hydrocli.sweep.spec import SweepSpec
 from hydrocli.config import load_config
+from hydrocli.core import presets as _presets
 from hydrocli.sweep.manifest import list_sweeps
 
 EXIT_OK, EXIT_PARTLY_FAILED, EXIT_INTERRUPTED = 0, 3, 130
@@ -80,10 +81,28 @@ class SweepResult:
         return EXIT_PARTLY_FAILED if self.failed else EXIT_OK
 
 
+def _config_file(config) -> Path:
+    """The file a sweep's config names (a path, or a preset's name: hydrocli.core.presets), absolute."""
+    try:
+        return _presets.resolve(config).absolute()
+    except _presets.PresetError:
+        return Path(config).absolute()
+
+
+def stored_config(doc: dict) -> Path:
+    """The base config file of a stored sweep (sweep.json's ``config``).  A sweep of a preset's
+    name stored that name made absolute under the working directory of the time, no file:
+    then the preset of that name."""
+    path = Path(doc["config"])
+    if not path.exists() and str(doc.get("source", "")) == path.name:
+        return _config_file(path.name)
+    return path
+
+
 def definition_doc(spec: SweepSpec, keep: str = policy.DEFAULT) -> dict:
     pts = spec.build()
     return {
-        "name": spec.name, "source": spec.source, "config": str(Path(spec.config).absolute()), "fixed": list(spec.fixed),
+        "name": spec.name, "source": spec.source, "config": str(_config_file(spec.config)), "fixed": list(spec.fixed),
         "axes": [{"keys": list(a.keys), "values": [list(v) for v in a.values]} for a in spec.axes],
         "swept": spec.swept_keys, "units": {k: _table.param_unit(k, pts[0].cfg) for k in spec.swept_keys},
         "metrics": list(spec.metrics) if spec.metrics else None, "plot": spec.plot,
@@ -178,7 +197,7 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         for p in points:
             pt = by_key.get(p["key"])
             if pt is None:  # a stored point of an extended sweep that this command does not define
-                cfg, text = load_config(doc["config"], p["overrides"]), ""
+                cfg, text = load_config(stored_config(doc), p["overrides"]), ""
             else:
                 cfg, text = pt.cfg, pt.text
             todo.append(Task(p["key"], cfg, {"sweep": spec.name, "sweep_point": p["key"],
@@ -424,7 +443,7 @@ def regenerate(root: Path, name: str, point: str) -> Regenerated:
     key = p["key"]
     row = sd.rows().get(key) or {}
     recorded = str(row.get("signals_hash", "") or "")
-    cfg = load_config(doc["config"], p["overrides"])
+    cfg = load_config(stored_config(doc), p["overrides"])
     out = runner.execute(cfg, root, extra_attrs={"sweep": sd.name, "sweep_point": key,
                                                  "overrides": _json(p["overrides"])},
                          on_store=lambda run_id: sd.record_file(key, run_id))
