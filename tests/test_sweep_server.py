@@ -242,3 +242,47 @@ def test_a_fork_server_killed_mid_sweep_is_named_and_the_sweep_goes_on(tmp_path)
     died = [r for r in rows if r["class"] == "worker_died"]
     assert 1 <= len(died) <= 2 and all("fork server, which died" in r["reason"] for r in died), died
     assert sum(r["class"] == "stable" for r in rows) == 6 - len(died)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not LINUX, reason="the fork server is used on Linux")
+def test_sigterm_to_the_process_group_keeps_the_busy_points_interrupted_runs(tmp_path):
+    """SIGTERM to the whole process group (a service manager's stop, ``kill -- -PGID``) mid-sweep:
+    the fork server outlives it (were it to die, its workers would die with it, by their parent
+    death signal, and take their interrupted runs along), so the busy points are stored as
+    interrupted runs, as on Ctrl-C; exit 130, no process left."""
+    import signal
+    import time
+
+    mark = f"HYDROSERVO_TEST_{uuid.uuid4().hex}"
+    runs = tmp_path / "runs"
+    journal = runs / "sweeps" / "k" / "journal.jsonl"
+    cmd = [sys.executable, "-m", "hydrocli", "sweep", str(ROOT / "configs" / "rig_ch4_pressure_tracking.yaml"),
+           "seed=range(1,7)", "duration=150", "-j", "2", "--runs-dir", str(runs), "--name", "k"]
+    p = subprocess.Popen(cmd, env=dict(os.environ, PYTHONPATH=str(ROOT), **{mark: "1"}), cwd=tmp_path,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (journal.exists() and journal.read_text().strip()) and time.monotonic() < deadline:
+            time.sleep(0.02)  # (a point: about 1.3 s; the first one done, the next two running)
+        assert p.poll() is None
+        time.sleep(0.2)
+        os.killpg(p.pid, signal.SIGTERM)
+        out, err = p.communicate(timeout=60)
+    finally:
+        for pid in _alive_with(mark):
+            try:
+                os.kill(int(pid), signal.SIGKILL)
+            except OSError:
+                pass
+    assert p.returncode == 130 and "Traceback" not in err, err
+    rows = {}
+    for line in journal.read_text().splitlines():
+        row = json.loads(line)
+        rows[row["key"]] = row
+    stopped = [r for r in rows.values() if r.get("state") == "interrupted"]
+    assert stopped and all(not str(r.get("reason", "")).startswith("interrupted by") for r in stopped), stopped
+    deadline = time.monotonic() + 5
+    while _alive_with(mark) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert _alive_with(mark) == []

@@ -164,6 +164,7 @@ def failure(key: str, cls: str, reason: str) -> dict:
 
 def _worker_main(conn, root: str, initializer: Callable | None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    server.restore_sigterm()  # (forked from the fork server, which ignores it)
     server.die_with_parent()  # (the kernel SIGKILLs this worker when its parent dies: no orphans)
     keep_freed_memory()  # (a point's blocks reuse the last one's pages: hydrocli.core.memory)
     if initializer is not None:

@@ -25,6 +25,7 @@ from pathlib import Path
 from hydrocli.sweep import server
 
 server.die_with_parent()  # (if the parent is already gone, the server ends by itself: nothing holds its pipe yet)
+server.ignore_sigterm()  # (a SIGTERM to the process group would take the workers' runs along: see there)
 gc.disable()
 try:  # (the workers inherit it: a point's blocks reuse the last one's pages, hydrocli.core.memory)
     from hydrocli.core.memory import keep_freed_memory

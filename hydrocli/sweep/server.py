@@ -132,6 +132,28 @@ def die_with_parent() -> None:
         pass
 
 
+#: SIGTERM's disposition before ``ignore_sigterm`` (this process is the fork server), else None
+_sigterm_before = None
+
+
+def ignore_sigterm() -> None:
+    """The fork server ignores SIGTERM: one sent to the whole process group (a service manager's
+    stop, ``kill -- -PGID``) would end it, and its workers with it (their parent death signal),
+    taking the busy points' interrupted runs along; the command's own SIGTERM handling decides
+    (it stops the server at exit, with SIGKILL, and the server dies with it)."""
+    global _sigterm_before
+    if _sigterm_before is None:
+        _sigterm_before = signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+
+def restore_sigterm() -> None:
+    """In a worker forked from the fork server: SIGTERM as it was before ``ignore_sigterm``."""
+    global _sigterm_before
+    if _sigterm_before is not None:
+        signal.signal(signal.SIGTERM, _sigterm_before)
+        _sigterm_before = None
+
+
 def started() -> bool:
     return _started
 
