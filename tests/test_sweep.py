@@ -613,3 +613,44 @@ def test_points_with_fixed_overrides_are_the_configs_load_config_gives():
     parsed = s._base()._fixed(list(s.fixed))
     values = [p.value for p in parsed if isinstance(p.value, dict)]
     assert values == [{"enabled": True, "cutoff": 25.0}]  # (the parsed value itself never applied)
+
+
+SPECIAL_TARGET = """
+import resource, sys
+resource.setrlimit(resource.RLIMIT_AS, (3 << 30, 3 << 30))  # (were it read to its end: MemoryError, not the OOM killer)
+from pathlib import Path
+from hydrocli.config import ConfigError
+from hydrocli.sweep import spec
+for load in (lambda p: spec.load(p, ["seed=1,2"]), lambda p: spec.from_file(p)):
+    try:
+        load(Path(sys.argv[1]))
+    except ConfigError as exc:
+        print(exc)
+from hydrocli.sweep import preload, executors
+try:
+    preload.warm_target(sys.argv[1])
+except Exception as exc:
+    print(type(exc).__name__, exc)
+print("WARM", sorted(executors.WARM))
+"""
+
+
+@pytest.mark.parametrize("special", ["fifo", "/dev/zero"])
+def test_a_sweep_target_that_is_no_regular_file_is_refused_before_it_is_read(tmp_path, special):
+    """A FIFO (open would wait for a writer) or a device (/dev/zero: read without end) as the
+    sweep's TARGET: the one-line error at once, from the sweep's reading of its head and a sweep
+    file's, and from the fork server's warm-up (hydrocli.sweep.preload)."""
+    import os
+    import subprocess
+    import sys
+
+    path = special
+    if special == "fifo":
+        path = str(tmp_path / "f.yaml")
+        os.mkfifo(path)
+    p = subprocess.run([sys.executable, "-c", SPECIAL_TARGET, path], capture_output=True, text=True, timeout=60,
+                       env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    want = "is a FIFO" if special == "fifo" else "is a device"
+    lines = p.stdout.splitlines()
+    assert p.returncode == 0 and len(lines) == 4 and all(want in line for line in lines[:3]), p.stdout + p.stderr
+    assert lines[3] == "WARM []"

@@ -64,7 +64,7 @@ def warm_target(target: str) -> None:
     (``executors.warm_up``, recorded in the set the workers inherit).  A target that does not
     load is left to the points (a worker warms up on its first point's config)."""
     path = presets.resolve(Path(target))  # (a file, else the preset of that name)
-    head = yaml.safe_load(path.read_text())
+    head = yaml.safe_load(sweep_spec.read_text(path, "config file"))  # (no FIFO or device: see there)
     if isinstance(head, dict) and "config" in head:  # a sweep file (as hydrocli.sweep.spec.load tells them)
         spec = sweep_spec.from_file(path, [])
         cfg = spec._base().load(list(spec.fixed))

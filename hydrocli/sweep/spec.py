@@ -47,7 +47,7 @@ from pydantic import Field, ValidationError
 from hydrocli.config import SCHEMA, ConfigError, ExperimentConfig, load_config, merge_base, read_yaml, validate_dict
 from hydrocli.config import overrides as _ov
 from hydrocli.core import presets as _presets
-from hydrocli.core.inputs import short
+from hydrocli.core.inputs import MAX_CONFIG_BYTES, InputError, decode, read_file, short
 from hydrocli.core.schema import Strict
 from hydrocli.sweep import grammar
 from hydrocli.sweep import keys as _keys
@@ -345,14 +345,19 @@ def _draw(r: RandomAxis, rng: np.random.Generator, where: str):
     return r.choice[int(rng.integers(len(r.choice)))]
 
 
+def read_text(path: Path, what: str) -> str:
+    """The text of a sweep file or config, read as the config loader reads one (a regular file of
+    at most ``MAX_CONFIG_BYTES``, UTF-8): a FIFO or a device is refused before it is opened, so
+    neither waits for a writer nor reads without end.  InputError otherwise."""
+    return decode(read_file(path, what, MAX_CONFIG_BYTES), path, f"YAML {what}")
+
+
 def from_file(path: Path, extra: list[str] | None = None) -> SweepSpec:
     """A sweep from a sweep file; ``extra`` command-line overrides join its fixed ``set``."""
     try:
-        raw = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such sweep file") from None
-    except (OSError, UnicodeDecodeError):
-        raise ConfigError(f"{path}: cannot read it as a YAML sweep file") from None
+        raw = yaml.safe_load(read_text(path, "sweep file"))
+    except InputError as exc:  # (no such file, a FIFO, a device, too large, not UTF-8)
+        raise ConfigError(str(exc)) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         raise ConfigError(f"{path}{':' + str(mark.line + 1) if mark else ''}: malformed YAML") from None
@@ -414,8 +419,8 @@ def from_file(path: Path, extra: list[str] | None = None) -> SweepSpec:
 def load(target: Path, overrides: list[str], name: str | None = None) -> SweepSpec:
     """A sweep file (it has a top-level ``config:``) or an experiment config plus overrides."""
     try:
-        head = yaml.safe_load(target.read_text())
-    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        head = yaml.safe_load(read_text(target, "config file"))
+    except (InputError, yaml.YAMLError):  # (a preset's name, or what the config's loader refuses in one line)
         head = None
     if isinstance(head, dict) and "config" in head:  # an experiment config has no config: key
         spec = from_file(target, overrides)
