@@ -461,7 +461,8 @@ def test_special_files_are_refused_before_reading(tmp_path, special):
         path = special
     with pytest.raises(ConfigError) as ei:
         load_config(path)  # must return at once (a FIFO would block a plain open())
-    assert {"fifo": "is a FIFO", "/dev/zero": "is a device", "dir": "is a directory",
+    assert {"fifo": "is a FIFO, expected a config file (a regular file)",
+            "/dev/zero": "is a device, expected a config file (a regular file)", "dir": "is a directory",
             "big": "larger than a config file may be"}[special] in str(ei.value)
 
 

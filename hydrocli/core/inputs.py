@@ -61,7 +61,7 @@ def read_file(path: Path, what: str, limit: int) -> bytes:
         kind = "a FIFO" if stat.S_ISFIFO(st.st_mode) else "a device" if (
             stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode)) else "a socket" if stat.S_ISSOCK(
             st.st_mode) else "not a regular file"
-        raise InputError(f"{path}: is {kind}, expected a regular {what} file")
+        raise InputError(f"{path}: is {kind}, expected a {what} (a regular file)")
     if st.st_size > limit:
         raise InputError(f"{path}: {st.st_size} bytes, larger than a {what} may be (allowed: <= {limit} bytes)")
     try:
