@@ -17,8 +17,10 @@ worker then holds at most that much memory it is not using.  Longer runs' blocks
 32 MB: runs of about two minutes at 1 kHz) are still mapped per run; their loops are long
 enough for the faults to be a small share.
 
-Only for processes of the package's own (the local pool's workers and its fork server, a
-Dask worker's first point): a library user's process keeps its allocator as it is.  Any
+Only for processes of the package's own (the local pool's workers and its fork server): a
+library user's process keeps its allocator as it is, and so does a Dask worker (Dask sets
+``MALLOC_TRIM_THRESHOLD_`` low on purpose, so that freed memory goes back to the system and
+its memory limits see it).  Any
 other C library (musl, macOS, Windows) has no ``mallopt``: nothing is done.  The setting
 changes where memory comes from, never a value computed in it.
 """

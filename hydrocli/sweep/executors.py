@@ -147,10 +147,9 @@ WARM: set = set()
 
 def dask_point(task: Task, root: str) -> dict:
     """``run_point`` as a Dask task: the kernels of its kind of experiment loaded first, once
-    per worker process (as the local pool's workers do), so no point's time includes them;
-    the worker's allocator keeps the memory of one point's blocks for the next
-    (hydrocli.core.memory)."""
-    keep_freed_memory()
+    per worker process (as the local pool's workers do), so no point's time includes them.
+    The worker's allocator is left as Dask sets it (it hands freed memory back, for its own
+    memory limits: hydrocli.core.memory is for the local pool's workers only)."""
     warm_up(task.cfg, WARM)
     return run_point(task, root)
 
