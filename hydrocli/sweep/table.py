@@ -28,6 +28,7 @@ import csv
 import io
 import json
 import math
+import operator
 import re
 from dataclasses import dataclass, field
 from typing import Any
@@ -176,10 +177,12 @@ def write(sd: SweepDir, t: Table) -> None:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow([_header(t, c) for c in t.columns])
-    for r in t.rows:
-        w.writerow(["" if r[c] is None else (repr(r[c]) if isinstance(r[c], float) else r[c]) for c in t.columns])
+    # (the csv writer writes None as an empty field and a float as its repr, as the table wants)
+    cells = operator.itemgetter(*t.columns) if len(t.columns) > 1 else (lambda r: (r[t.columns[0]],))
+    w.writerows(map(cells, t.rows))
     atomic_write(sd.path / "table.csv", buf.getvalue())
-    jsonl = "".join(json.dumps(r, allow_nan=False) + "\n" for r in t.rows)
+    line = json.JSONEncoder(allow_nan=False).encode  # (one encoder: json.dumps makes one per call with allow_nan)
+    jsonl = "".join([line(r) + "\n" for r in t.rows])
     atomic_write(sd.path / "table.jsonl", jsonl)
     schema = {"sweep": t.name,
               "load": "pandas.read_json('table.jsonl', lines=True, precise_float=True, dtype=schema['dtype'])",
