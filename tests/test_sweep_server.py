@@ -86,6 +86,26 @@ def _alive_with(mark: str) -> list[str]:
     return out
 
 
+def _kill_marked(mark: str) -> None:
+    """SIGKILL what is left of the processes a test started (only they carry its mark)."""
+    import signal
+
+    for pid in _alive_with(mark):
+        try:
+            os.kill(int(pid), signal.SIGKILL)
+        except OSError:
+            pass
+
+
+def _first_row(journal: Path, within: float = 120.0) -> None:
+    """Wait until a sweep's journal has its first row."""
+    import time
+
+    deadline = time.monotonic() + within
+    while not (journal.exists() and journal.read_text().strip()) and time.monotonic() < deadline:
+        time.sleep(0.02)
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not LINUX, reason="the fork server is used on Linux")
 def test_a_sweep_through_the_fork_server_equals_a_forked_one_and_leaves_no_process(tmp_path):
@@ -124,7 +144,6 @@ def test_a_sweep_killed_with_sigkill_leaves_no_process(tmp_path):
     """SIGKILL of ``hydroservo sweep`` while its workers run long points: the fork server and
     the workers (which hold the server's "alive" pipe) go within seconds, not when their
     points end."""
-    import signal
     import time
 
     mark = f"HYDROSERVO_TEST_{uuid.uuid4().hex}"
@@ -145,11 +164,7 @@ def test_a_sweep_killed_with_sigkill_leaves_no_process(tmp_path):
             time.sleep(0.05)
         assert _alive_with(mark) == []
     finally:
-        for pid in _alive_with(mark):  # (only processes this test started carry the mark)
-            try:
-                os.kill(int(pid), signal.SIGKILL)
-            except OSError:
-                pass
+        _kill_marked(mark)
 
 
 @pytest.mark.slow
@@ -200,7 +215,6 @@ def test_a_fork_server_killed_mid_sweep_is_named_and_the_sweep_goes_on(tmp_path)
     worker_died with the server named as the cause (not "exited with code 255"), a new server
     forks the next workers, and every other point runs."""
     import signal
-    import time
 
     mark = f"HYDROSERVO_TEST_{uuid.uuid4().hex}"
     runs = tmp_path / "runs"
@@ -224,19 +238,13 @@ def test_a_fork_server_killed_mid_sweep_is_named_and_the_sweep_goes_on(tmp_path)
         return None
 
     try:
-        deadline = time.monotonic() + 120
-        while not (journal.exists() and journal.read_text().strip()) and time.monotonic() < deadline:
-            time.sleep(0.02)  # (a point: about 1.3 s; the first one done, the next two running)
+        _first_row(journal)  # (a point: about 1.3 s; the first one done, the next two running)
         pid = server_pid()
         assert pid is not None and p.poll() is None
         os.kill(pid, signal.SIGKILL)
         out, err = p.communicate(timeout=180)
     finally:
-        for pid in _alive_with(mark):
-            try:
-                os.kill(int(pid), signal.SIGKILL)
-            except OSError:
-                pass
+        _kill_marked(mark)
     assert p.returncode == 3, err  # (some points failed: those the server took with it)
     rows = [json.loads(line) for line in journal.read_text().splitlines()]
     died = [r for r in rows if r["class"] == "worker_died"]
@@ -262,19 +270,13 @@ def test_sigterm_to_the_process_group_keeps_the_busy_points_interrupted_runs(tmp
     p = subprocess.Popen(cmd, env=dict(os.environ, PYTHONPATH=str(ROOT), **{mark: "1"}), cwd=tmp_path,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
-        deadline = time.monotonic() + 120
-        while not (journal.exists() and journal.read_text().strip()) and time.monotonic() < deadline:
-            time.sleep(0.02)  # (a point: about 1.3 s; the first one done, the next two running)
+        _first_row(journal)  # (a point: about 1.3 s; the first one done, the next two running)
         assert p.poll() is None
         time.sleep(0.2)
         os.killpg(p.pid, signal.SIGTERM)
         out, err = p.communicate(timeout=60)
     finally:
-        for pid in _alive_with(mark):
-            try:
-                os.kill(int(pid), signal.SIGKILL)
-            except OSError:
-                pass
+        _kill_marked(mark)
     assert p.returncode == 130 and "Traceback" not in err, err
     rows = {}
     for line in journal.read_text().splitlines():
