@@ -654,3 +654,24 @@ def test_a_sweep_target_that_is_no_regular_file_is_refused_before_it_is_read(tmp
     lines = p.stdout.splitlines()
     assert p.returncode == 0 and len(lines) == 4 and all(want in line for line in lines[:3]), p.stdout + p.stderr
     assert lines[3] == "WARM []"
+
+
+def test_the_tables_are_rewritten_no_more_often_than_200_times_their_cost():
+    """A rewrite is spaced by 200 times the last one's cost (at least ``least``); after a sweep's
+    first tables, written before any result, by 200 times what the next one will cost with the
+    metrics' columns too (``grows``)."""
+    import time
+
+    from hydrocli.sweep.run import _Pace
+
+    p = _Pace(1.0, first=3.0)
+    assert p.every == 3.0 and not p.due(time.perf_counter()) and p.due(time.perf_counter(), force=True)
+    p.took(time.perf_counter() - 0.01)  # a rewrite of 10 ms
+    assert 2.0 <= p.every < 2.2 and abs(p.cost - 0.01) < 0.005
+    p.grows(5.0)  # the next one will hold five times the cells
+    assert 10.0 <= p.every < 11.0
+    p.grows(0.5)  # (never closer than the last cost says)
+    assert 10.0 <= p.every < 11.0
+    q = _Pace(1.0)
+    q.took(time.perf_counter())  # (a rewrite of nothing: the least spacing)
+    assert q.every == 1.0

@@ -24,7 +24,8 @@
    since into the runs index, one write of it for all of them), writes its preview
    (``keep="preview"``), and rewrites the tables at most every ``table_every`` seconds or
    200 times as long as the last rewrite took (a rewrite of a 1,000-point table takes 60-100
-   ms: every 12-20 s), and at the end (also after Ctrl-C).
+   ms: every 12-20 s; the first tables, of the points alone, as long as they will take once
+   the results bring their metrics' columns), and at the end (also after Ctrl-C).
 
 ``keep`` is what each point keeps on disk (hydrocli.sweep.policy): the argument, else the
 sweep file's ``keep:``, else ``none``.
@@ -219,6 +220,7 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         # the tables, before their first write 200 times an estimate of its cost (writing the four
         # files costs about five builds)
         tables = _Pace(table_every, first=1000.0 * (t0 - b0))
+        pending = [0]  # (the columns of the tables last written, if they were written before any result)
         synced = [0.0]
 
         def refresh(force: bool = False, built: bool = False) -> None:
@@ -236,6 +238,7 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
                     res.table = _table.build(sd, doc, rows)
                 _table.write(sd, res.table if stored is doc else _table.build(sd, stored, rows))
                 tables.took(c0)
+                pending[0] = not done_now[0] and len(res.table.columns)
 
         def on_result(key: str, row: dict) -> None:
             row = {**row, "finished": _now_ms()}
@@ -247,6 +250,9 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
             sd.append(row, sync=False)
             rows[key] = row
             done_now[0] += 1
+            if pending[0]:  # (the tables were written before any result: the next rewrite has the metrics' columns too)
+                tables.grows((pending[0] + len(row.get("metrics") or {})) / pending[0])
+                pending[0] = 0
             refresh()
             if on_progress:
                 on_progress(done_now[0], len(todo), row)
@@ -293,6 +299,7 @@ class _Pace:
         self.least = least
         self.every = max(least, least if first is None else first)
         self.last = time.perf_counter()
+        self.cost = 0.0
 
     def due(self, now: float, force: bool = False) -> bool:
         return force or now - self.last >= self.every
@@ -300,7 +307,13 @@ class _Pace:
     def took(self, start: float) -> None:
         """The rewrite that began at ``start`` (``time.perf_counter``) has just ended."""
         self.last = time.perf_counter()
-        self.every = max(self.least, 200 * (self.last - start))
+        self.cost = self.last - start
+        self.every = max(self.least, 200 * self.cost)
+
+    def grows(self, factor: float) -> None:
+        """The next rewrite will cost about ``factor`` times the last one (a sweep's first tables,
+        of its points alone, before the results bring their metrics' columns): space it so."""
+        self.every = max(self.every, 200 * self.cost * factor)
 
 
 def _prestart(executor, spec: SweepSpec, root: Path, warm=None) -> None:
