@@ -35,11 +35,8 @@ except Exception:  # noqa: BLE001 - see the module docstring
     pass
 try:
     import numpy as np
-    import yaml
 
     from hydrocli import storage
-    from hydrocli.config import load_config
-    from hydrocli.core import presets
     from hydrocli.judge import tracking_metrics
     from hydrocli.sweep import executors
     from hydrocli.sweep import spec as sweep_spec
@@ -63,14 +60,7 @@ def warm_target(target: str) -> None:
     with the sweep file's fixed overrides): the kind of experiment the points usually are
     (``executors.warm_up``, recorded in the set the workers inherit).  A target that does not
     load is left to the points (a worker warms up on its first point's config)."""
-    path = presets.resolve(Path(target))  # (a file, else the preset of that name)
-    head = yaml.safe_load(sweep_spec.read_text(path, "config file"))  # (no FIFO or device: see there)
-    if isinstance(head, dict) and "config" in head:  # a sweep file (as hydrocli.sweep.spec.load tells them)
-        spec = sweep_spec.from_file(path, [])
-        cfg = spec._base().load(list(spec.fixed))
-    else:
-        cfg = load_config(path)
-    executors.warm_up(cfg, executors.WARM)
+    executors.warm_up(sweep_spec.base_config(Path(target)), executors.WARM)
 
 
 if executors is not None:

@@ -416,13 +416,30 @@ def from_file(path: Path, extra: list[str] | None = None) -> SweepSpec:
                      source=str(path), keep=sf.keep)
 
 
-def load(target: Path, overrides: list[str], name: str | None = None) -> SweepSpec:
-    """A sweep file (it has a top-level ``config:``) or an experiment config plus overrides."""
+def _is_sweep_file(target: Path) -> bool:
+    """``target`` is a sweep file: a YAML mapping with a top-level ``config:`` (an experiment
+    config has no such key).  A preset's name, or what the config loader refuses (it says why
+    in one line), is not."""
     try:
         head = yaml.safe_load(read_text(target, "config file"))
-    except (InputError, yaml.YAMLError):  # (a preset's name, or what the config's loader refuses in one line)
-        head = None
-    if isinstance(head, dict) and "config" in head:  # an experiment config has no config: key
+    except (InputError, yaml.YAMLError):
+        return False
+    return isinstance(head, dict) and "config" in head
+
+
+def base_config(target: Path) -> ExperimentConfig:
+    """The base config of a sweep's TARGET: a sweep file's config with its fixed overrides, else
+    the experiment config itself (a file, or a preset's name)."""
+    target = _presets.resolve(target)
+    if _is_sweep_file(target):
+        spec = from_file(target, [])
+        return spec._base().load(list(spec.fixed))
+    return load_config(target)
+
+
+def load(target: Path, overrides: list[str], name: str | None = None) -> SweepSpec:
+    """A sweep file (it has a top-level ``config:``) or an experiment config plus overrides."""
+    if _is_sweep_file(target):
         spec = from_file(target, overrides)
         if name:
             spec.name = name
