@@ -126,7 +126,7 @@ def run_cmd(
     if keep is not None and keep not in ("all", "preview", "none"):
         raise _fail(f"--keep: got {keep!r} (allowed: all, preview, none)")
     if not dry_run and hasattr(ex, "start"):
-        # the local pool's workers start numba (about 0.2 s of CPU each) while this process reads
+        # the local pool's workers start numba (about 0.1 s of CPU each) while this process reads
         # the sweep; a sweep that stops before its points run discards them (run_sweep closes them).
         # (Forked from the fork server, hydrocli.sweep.server, they have it already: nothing starts.)
         ex.start(runs_dir.resolve())

@@ -178,10 +178,10 @@ def _worker_main(conn, root: str, initializer: Callable | None) -> None:
 
 def start_numba() -> None:
     """Start numba's compiler in this process: its first kernel, whichever it is, first sets up
-    numba's typing and target contexts (about 0.2 s of CPU, most of it numba importing its
-    implementations, scipy.linalg among them), which needs no config; a worker does it as soon
-    as it is forked, while the parent still reads the sweep, with a verdict kernel that every
-    point then uses."""
+    numba's typing and target contexts (0.07-0.10 s of CPU, most of it numba importing its
+    implementations; hydrocli.core.kernels keeps scipy.linalg out), which needs no config; a
+    worker does it as soon as it is forked, while the parent still reads the sweep, with a
+    verdict kernel that every point then uses."""
     fit_kernels.all_finite(np.zeros(1))
 
 

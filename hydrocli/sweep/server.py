@@ -2,9 +2,9 @@
 the package and set numba up, once for all of them.
 
 A worker forked from the sweep's own process sets up numba's typing and target contexts itself
-(about 0.2 s of CPU: numba imports its implementations, scipy.linalg among them) and loads h5py
-and the judge's kernels with its first point: per worker, on cores the parent needs to read
-the sweep.  So when a command line runs a sweep's points on the local pool (``wanted``), the
+(0.07-0.10 s of CPU: numba imports its implementations) and loads h5py, the judge's kernels
+and its kind of experiment's with its first point: per worker, on cores the parent needs to
+read the sweep.  So when a command line runs a sweep's points on the local pool (``wanted``), the
 process entry (hydrocli.launch) calls ``start`` before it imports the CLI: multiprocessing's
 fork server starts and imports ``hydrocli.sweep.preload``, which does all of that once, on
 another core, while this process imports the CLI and reads the sweep (on 2 cores the first
@@ -203,17 +203,16 @@ def stop() -> None:
     global _started
     if not _started:
         return
-    _started = False
     from multiprocessing import forkserver
 
-    fs = forkserver._forkserver
-    pid = getattr(fs, "_forkserver_pid", None)
-    if pid is not None:
+    running = pid()
+    _started = False
+    if running is not None:
         try:
-            os.kill(pid, signal.SIGKILL)
+            os.kill(running, signal.SIGKILL)
         except OSError:
             pass
     try:
-        fs._stop()
+        forkserver._forkserver._stop()
     except (AttributeError, OSError):
         pass
