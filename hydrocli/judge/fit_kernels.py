@@ -327,14 +327,6 @@ def streamed_fit(t, mean, a, cols, G_inv, r, Y, residuals, M):
 
 
 @njit(cache=True)
-def scratch(n):
-    """n values from the compiled allocator, in ordinary pages (a long window's series and
-    design rows are several MB, which numpy would ask the kernel to back with huge pages: a
-    stall of tens of ms on a fragmented machine's first allocation)."""
-    return np.empty(n)
-
-
-@njit(cache=True)
 def all_finite(v):
     """Every value of v is finite (no NaN, no infinity): the verdict's check of each signal."""
     for k in range(v.size):
@@ -343,5 +335,5 @@ def all_finite(v):
     return True
 
 
-__all__ = ["harmonic_columns", "gram", "fit_rows", "residuals_t", "streamed_gram_rhs", "streamed_fit", "scratch",
+__all__ = ["harmonic_columns", "gram", "fit_rows", "residuals_t", "streamed_gram_rhs", "streamed_fit",
            "all_finite", "PAIRWISE_BLOCK", "RESIDUAL_BLOCK"]

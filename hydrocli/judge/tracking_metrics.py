@@ -34,6 +34,7 @@ from __future__ import annotations
 import contextlib
 import contextvars
 import functools
+import mmap
 import threading
 
 import numpy as np
@@ -176,7 +177,7 @@ class StreamedFit:
         return sub
 
     def _fit(self, Y: list[np.ndarray], residuals: bool) -> tuple[np.ndarray, np.ndarray]:
-        Ys = fit_kernels.scratch(len(Y) * self.t.size).reshape(len(Y), self.t.size)
+        Ys = _buffer("series", len(Y) * self.t.size).reshape(len(Y), self.t.size)
         for s, y in enumerate(Y):
             Ys[s] = y
         M = _rows_buffer(self.t.size * self.cols.size) if residuals else _NONE
@@ -197,15 +198,26 @@ class StreamedFit:
 
 
 def _rows_buffer(size: int) -> np.ndarray:
-    """This thread's buffer of at least ``size`` values for a streamed design's rows (from the
-    compiled allocator, in ordinary pages: numpy would ask for huge pages, whose first touch
-    stalls for tens of ms on a fragmented machine), or an empty one beyond ``_SCRATCH_MAX``."""
+    """This thread's buffer of at least ``size`` values for a streamed design's rows
+    (``_buffer``), or an empty one beyond ``_SCRATCH_MAX``."""
     if size > _SCRATCH_MAX:
         return _NONE
-    buf = getattr(_SCRATCH, "rows", None)
+    return _buffer("rows", size)
+
+
+def _buffer(name: str, size: int) -> np.ndarray:
+    """The first ``size`` values of this thread's buffer ``name``, grown as needed and reused by
+    every later long fit of the thread.  Its pages are ordinary ones, from a private anonymous
+    mapping of its own (a shared one, ``mmap``'s default, faults its pages in slower): numpy asks the kernel to back an array of several MB with huge pages,
+    whose first touch stalls for tens of ms on a fragmented machine (its defragmentation).
+    The caller writes every value it reads."""
+    bufs = getattr(_SCRATCH, "bufs", None)
+    if bufs is None:
+        bufs = _SCRATCH.bufs = {}
+    buf = bufs.get(name)
     if buf is None or buf.size < size:
-        buf = _SCRATCH.rows = fit_kernels.scratch(size)
-    return buf
+        buf = bufs[name] = np.frombuffer(mmap.mmap(-1, max(8, 8 * size), flags=mmap.MAP_PRIVATE), dtype=np.float64)
+    return buf[:size]
 
 
 def _compiled(a: np.ndarray) -> bool:
@@ -337,7 +349,7 @@ def streamed_design(t: np.ndarray, w: float, harmonics: int) -> StreamedFit | No
     or None where the compiled kernels cannot give numpy's bits (not float64, or the C
     library's sin and cos differ from numpy's, ``_trig_agrees``)."""
     if not (isinstance(t, np.ndarray) and t.dtype == np.float64 and t.ndim == 1 and t.size
-            and (harmonics == 0 or _trig_agrees())):
+            and (harmonics == 0 or _trig_agrees(streamed=True))):
         return None
     a = np.array([h * w for h in range(1, harmonics + 1)], dtype=np.float64)
     return StreamedFit(np.ascontiguousarray(t), float(t.mean()), a, tuple(range(2 + 2 * harmonics)))
@@ -353,15 +365,23 @@ def _trig_columns(t: np.ndarray, a: list[float], M: np.ndarray, first: int) -> N
         M[:, first + 2 * i + 1] = np.cos(ai * t)
 
 
-@functools.lru_cache(maxsize=1)
-def _trig_agrees() -> bool:
-    """The compiled kernel's sin and cos (the C library's) give numpy's bits on a probe of
+@functools.lru_cache(maxsize=2)
+def _trig_agrees(streamed: bool = False) -> bool:
+    """A compiled kernel's sin and cos (the C library's) give numpy's bits on a probe of
     arguments from 1e-9 to 1e9 of either sign (where numpy has its own vectorised sin and
-    cos, they may differ: the columns are then numpy's)."""
+    cos, they may differ: the columns are then numpy's).  The kernel probed is the one the
+    design will use: ``harmonic_columns``, or (``streamed``) ``streamed_gram_rhs``, whose rows
+    it leaves in its buffer, so a long run's first fit loads no kernel for the probe alone."""
     x = np.geomspace(1e-9, 1e9, 1201)
     x = np.concatenate([x, -x, np.arange(1024) * 7.3e-3, [0.0, -0.0]])
-    M = np.empty((x.size, 2))
-    fit_kernels.harmonic_columns(x, np.ones(1), M, 0)
+    if streamed:  # (the rows [sin(1 * x), cos(1 * x)] of the design at the columns 2, 3)
+        rows = np.empty(2 * x.size)
+        fit_kernels.streamed_gram_rhs(x, 0.0, np.ones(1), np.array([2, 3], dtype=np.int64), np.empty((0, x.size)),
+                                      False, rows)
+        M = rows.reshape(x.size, 2)
+    else:
+        M = np.empty((x.size, 2))
+        fit_kernels.harmonic_columns(x, np.ones(1), M, 0)
     return np.array_equal(M[:, 0], np.sin(x)) and np.array_equal(M[:, 1], np.cos(x))
 
 
