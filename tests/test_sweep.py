@@ -393,6 +393,54 @@ def test_float_columns_stay_float_in_the_csv_json_and_schema(tmp_path):
     assert isinstance(back.rows[0]["stable"], float) and isinstance(back.rows[0]["reference.amplitude"], float)
 
 
+@pytest.mark.parametrize("listed", [False, True])
+def test_tables_written_from_kept_lines_are_the_same_bytes(tmp_path, listed):
+    """``table.Lines`` keeps each row's lines between rewrites (made when its result comes):
+    the four files are the same bytes as tables made from nothing, at every rewrite, as results
+    come in any order, with failed points (no metrics), a metric that only a later point has
+    (the columns change), whole numbers in float columns and a string among them."""
+    from types import SimpleNamespace
+
+    from hydrocli.sweep import table as stable
+
+    keys = [f"{i:064x}" for i in range(12)]
+    doc = {"swept": ["controller.k3", "seed"], "metrics": ["rms_error", "stable"] if listed else None,
+           "units": {"controller.k3": "1/s", "seed": ""},
+           "points": [{"key": k, "params": {"controller.k3": (250 if i % 3 else 312.5), "seed": 1000 + i}}
+                      for i, k in enumerate(keys)]}
+
+    def result(i):
+        if i == 4:
+            return {"class": "error", "state": "failed", "reason": "boom", "kept": "none"}
+        mets = {"rms_error": [0.1 * i if i % 2 else i, "Pa"], "stable": [1, "1"], "command_rms": [float(i), "V"]}
+        if i == 9:
+            mets["gamma_hat_final"] = [5e-8, "Pa^0.5/(m s)"]
+        if i == 6:
+            mets["rms_error"] = [float("nan"), "Pa"]
+        return {"class": "stable", "state": "done", "metrics": mets, "run_status": "complete", "kept": "none",
+                "signals_hash": f"h{i}", "run_id": "", "path": ""}
+
+    kept, plain = tmp_path / "kept", tmp_path / "plain"
+    kept.mkdir(), plain.mkdir()
+    lines, rows = stable.Lines(), {}
+    written = 0
+    for n, i in enumerate([3, 0, 7, 4, 1, 9, 2, 11, 6, 5, 8, 10]):
+        rows[keys[i]] = result(i)
+        lines.add(doc, keys[i], rows[keys[i]])
+        if n % 3 == 0 or n == 11:
+            sd = SimpleNamespace(name="kept", path=kept)
+            stable.write(sd, stable.build(sd, doc, rows, lines), lines)
+            sd = SimpleNamespace(name="kept", path=plain)
+            stable.write(sd, stable.build(sd, doc, {k: json.loads(json.dumps(r)) for k, r in rows.items()}))
+            for f in ("table.csv", "table.jsonl", "table.schema.json", "table.parquet"):
+                if (plain / f).exists():
+                    assert (kept / f).read_bytes() == (plain / f).read_bytes(), (n, f)
+            written += 1
+    assert written == 5
+    header = (kept / "table.csv").read_text().splitlines()[0]
+    assert ("gamma_hat_final" in header) is not listed and "controller.k3 [1/s]" in header
+
+
 def test_api_run_and_load(runs_dir):
     from hydrocli import api
 

@@ -206,7 +206,10 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         if todo:  # (a resume: its workers load the kernels while the tables are made)
             _prestart(executor, spec, root, todo[0].cfg)
         b0 = time.perf_counter()
-        res = SweepResult(spec.name, sd.path, _table.build(sd, doc, rows), skipped=len(want) - len(todo),
+        # the tables' rows and lines, each made once (when its result comes), for their rewrites
+        lines = _table.Lines()
+        res = SweepResult(spec.name, sd.path, _table.build(sd, doc, rows, lines if stored is doc else None),
+                          skipped=len(want) - len(todo),
                           adopted=adopted, stored=len(stored["points"]))
         done_now = [0]
         t0 = time.perf_counter()
@@ -235,8 +238,8 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
             if tables.due(now, force):
                 c0 = time.perf_counter()
                 if not built:
-                    res.table = _table.build(sd, doc, rows)
-                _table.write(sd, res.table if stored is doc else _table.build(sd, stored, rows))
+                    res.table = _table.build(sd, doc, rows, lines if stored is doc else None)
+                _table.write(sd, res.table if stored is doc else _table.build(sd, stored, rows, lines), lines)
                 tables.took(c0)
                 pending[0] = not done_now[0] and len(res.table.columns)
 
@@ -249,6 +252,7 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
                 row["preview"] = sd.write_preview(key, data)
             sd.append(row, sync=False)
             rows[key] = row
+            lines.add(stored, key, row)  # (its table lines made now, not when the tables are written)
             done_now[0] += 1
             if pending[0]:  # (the tables were written before any result: the next rewrite has the metrics' columns too)
                 tables.grows((pending[0] + len(row.get("metrics") or {})) / pending[0])

@@ -120,37 +120,153 @@ def _type(values) -> str:
     return "string"
 
 
-def build(sd: SweepDir, doc: dict, rows: dict[str, dict]) -> Table:
-    """The table of a sweep definition ``doc`` (sweep.json) and its journal ``rows``."""
+class Lines:
+    """One sweep's table rows and their formatted lines (table.csv's and table.jsonl's), kept
+    between the rewrites of its tables (``build`` and ``write`` given ``lines=``): a point's
+    row is made and formatted once, when its result comes (``add``) or at the first rewrite
+    after it, and again only when the table's columns change (a metric that only a later
+    point has).  The files are the same bytes as without it; the last tables of a sweep are
+    written from lines made while its points ran."""
+
+    def __init__(self):
+        #: (columns, their kinds: "metric", "swept:<type>" or "") of the last build, and
+        #: whether its metrics are the sweep's own list (not those the rows have)
+        self.sig: tuple | None = None
+        self.listed = False
+        self._made: dict[str, tuple] = {}  # point key -> (its journal row, sig, its table row)
+        self._text: dict[int, tuple] = {}  # id(a made row) -> (that row, csv line, json line)
+        self._doc: dict | None = None
+        self._points: dict[str, dict] = {}
+        self._csv = io.StringIO()
+        self._writer = csv.writer(self._csv, lineterminator="\n")
+
+    def row(self, doc: dict, key: str, r: dict, swept: list[str], metrics: list[str], sig: tuple):
+        """(the table row of point ``key`` with the journal row ``r``, whether it is new): the
+        one made before for this very ``r`` and ``sig``, else a new one (kept)."""
+        made = self._made.get(key)
+        if made is not None and made[0] is r and made[1] == sig:
+            return made[2], False
+        self.use(doc)
+        row = _row(self._points[key], r, swept, metrics)
+        if made is not None:
+            self._text.pop(id(made[2]), None)
+        self._made[key] = (r, sig, row)
+        self._text[id(row)] = (row, None, None)
+        return row, True
+
+    def use(self, doc: dict) -> None:
+        """The sweep definition whose points the rows are of (sweep.json's)."""
+        if doc is not self._doc:
+            self._doc, self._points = doc, {p["key"]: p for p in doc["points"]}
+
+    def add(self, doc: dict, key: str, r: dict) -> None:
+        """Make and format the row of a result that just came, with the columns of the last
+        build (none yet, or a metric the table does not have: left to the next build)."""
+        if self.sig is None or doc is not self._doc or key not in self._points:
+            return
+        columns, kinds = self.sig
+        metrics = [c for c, k in zip(columns, kinds) if k == "metric"]
+        mets = r.get("metrics") or {}
+        if not self.listed and not mets.keys() <= set(metrics):
+            if metrics:
+                return
+            # the first result with metrics (the tables so far had the points alone): the
+            # columns the next build will have, unless an earlier point's metrics differ
+            i = columns.index("verdict") + 1
+            columns, kinds = (*columns[:i], *mets, *columns[i:]), (*kinds[:i], *["metric"] * len(mets), *kinds[i:])
+            self.sig, metrics = (columns, kinds), list(mets)
+        swept = [c for c, k in zip(columns, kinds) if k.startswith("swept:")]
+        row, new = self.row(doc, key, r, swept, metrics, self.sig)
+        if new:
+            _floats([row], {c: "float" for c, k in zip(columns, kinds) if k in ("metric", "swept:float")})
+        self.text(row, list(columns))
+
+    def reformat(self) -> None:
+        """Forget the made rows' lines (their values were changed: formatted again when written)."""
+        for k, (row, _, _) in list(self._text.items()):
+            self._text[k] = (row, None, None)
+
+    def text(self, row: dict, columns: list[str]) -> tuple[str, str]:
+        """(csv line, json line) of a row of this table (kept for a made row)."""
+        got = self._text.get(id(row))
+        if got is not None and got[0] is row and got[1] is not None:
+            return got[1], got[2]
+        self._csv.seek(0)
+        self._csv.truncate()
+        self._writer.writerow([row[c] for c in columns])
+        out = (self._csv.getvalue(), _LINE(row) + "\n")
+        if got is not None and got[0] is row:
+            self._text[id(row)] = (row, *out)
+        return out
+
+
+#: one encoder for every line (json.dumps makes one per call with allow_nan)
+_LINE = json.JSONEncoder(allow_nan=False).encode
+
+
+def _row(p: dict, r: dict, swept: list[str], metrics: list[str]) -> dict[str, Any]:
+    row: dict[str, Any] = {"point": p["key"][:12]}
+    for k in swept:
+        row[k] = p["params"].get(k)
+    row["verdict"] = r.get("class", "missing")
+    mets = r.get("metrics", {})
+    for m in metrics:
+        v = mets.get(m, [None])[0]
+        row[m] = None if v is None or (isinstance(v, float) and math.isnan(v)) else v
+    for k in TAIL:
+        row[k] = r.get(k, "")
+    return row
+
+
+def build(sd: SweepDir, doc: dict, rows: dict[str, dict], lines: Lines | None = None) -> Table:
+    """The table of a sweep definition ``doc`` (sweep.json) and its journal ``rows``; with
+    ``lines``, the rows made before for the same results and columns are taken from it."""
     swept: list[str] = doc.get("swept", [])
     wanted = doc.get("metrics")
     metric_units: dict[str, str] = {}
     for p in doc["points"]:
         r = rows.get(p["key"])
-        for m, (_, u) in (r or {}).get("metrics", {}).items():
-            metric_units.setdefault(m, u)
+        mets = (r or {}).get("metrics")
+        if mets and not mets.keys() <= metric_units.keys():
+            for m, (_, u) in mets.items():
+                metric_units.setdefault(m, u)
     metrics = list(wanted) if wanted else list(metric_units)
-    out = []
-    for p in doc["points"]:
-        r = rows.get(p["key"]) or {}
-        row: dict[str, Any] = {"point": p["key"][:12]}
-        for k in swept:
-            row[k] = p["params"].get(k)
-        row["verdict"] = r.get("class", "missing")
-        mets = r.get("metrics", {})
-        for m in metrics:
-            v = mets.get(m, [None])[0]
-            row[m] = None if v is None or (isinstance(v, float) and math.isnan(v)) else v
-        for k in TAIL:
-            row[k] = r.get(k, "")
-        out.append(row)
     columns = ["point", *swept, "verdict", *metrics, *TAIL]
     units = {k: doc.get("units", {}).get(k, "") for k in swept}
     units.update({m: metric_units.get(m, "") for m in metrics})
-    types = {c: _type([row[c] for row in out]) for c in columns}
+    swept_types = {k: _type([p["params"].get(k) for p in doc["points"]]) for k in swept}
+    out, new = [], []
+    sig = None
+    if lines is not None:
+        mset = set(metrics)
+        sig = (tuple(columns), tuple("metric" if c in mset else ("swept:" + swept_types[c] if c in swept_types
+                                                                 else "") for c in columns))
+    for p in doc["points"]:
+        r = rows.get(p["key"])
+        if r is not None and lines is not None:
+            row, made = lines.row(doc, p["key"], r, swept, metrics, sig)
+        else:
+            row, made = _row(p, r or {}, swept, metrics), True
+        out.append(row)
+        if made:
+            new.append(row)
+    types = dict(swept_types)
+    types.update({c: _type([row[c] for row in out]) for c in ("point", "verdict", *TAIL)})
     for m in metrics:
         types[m] = "float"
-    return Table(sd.name, columns, units, types, _floats(out, types))
+    types = {c: types[c] for c in columns}
+    # (the rows made before were made floats by the same kinds of columns; the others' types are
+    # text, unless a column of theirs holds numbers only: then every row, as without ``lines``)
+    if all(types[c] == "string" for c in ("point", "verdict", *TAIL)):
+        _floats(new, types)
+    else:
+        _floats(out, types)
+        if lines is not None:
+            lines.reformat()
+    if lines is not None:
+        lines.sig, lines.listed = sig, bool(wanted)
+        lines.use(doc)
+    return Table(sd.name, columns, units, types, out)
 
 
 def _floats(rows: list[dict], types: dict[str, str]) -> list[dict]:
@@ -171,18 +287,23 @@ def _header(t: Table, c: str) -> str:
     return f"{c} [{u}]" if u else c
 
 
-def write(sd: SweepDir, t: Table) -> None:
+def write(sd: SweepDir, t: Table, lines: Lines | None = None) -> None:
     """table.csv, table.jsonl, table.schema.json and (pyarrow installed) table.parquet, each
-    replaced atomically."""
+    replaced atomically; with ``lines`` (the table built with them), each row's lines as
+    made before."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow([_header(t, c) for c in t.columns])
     # (the csv writer writes None as an empty field and a float as its repr, as the table wants)
-    cells = operator.itemgetter(*t.columns) if len(t.columns) > 1 else (lambda r: (r[t.columns[0]],))
-    w.writerows(map(cells, t.rows))
+    if lines is not None:
+        made = [lines.text(r, t.columns) for r in t.rows]
+        buf.write("".join([m[0] for m in made]))
+        jsonl = "".join([m[1] for m in made])
+    else:
+        cells = operator.itemgetter(*t.columns) if len(t.columns) > 1 else (lambda r: (r[t.columns[0]],))
+        w.writerows(map(cells, t.rows))
+        jsonl = "".join([_LINE(r) + "\n" for r in t.rows])
     atomic_write(sd.path / "table.csv", buf.getvalue())
-    line = json.JSONEncoder(allow_nan=False).encode  # (one encoder: json.dumps makes one per call with allow_nan)
-    jsonl = "".join([line(r) + "\n" for r in t.rows])
     atomic_write(sd.path / "table.jsonl", jsonl)
     schema = {"sweep": t.name,
               "load": "pandas.read_json('table.jsonl', lines=True, precise_float=True, dtype=schema['dtype'])",
