@@ -22,10 +22,10 @@
 4. appends each result to the journal as it arrives (written through, one open handle;
    fsynced at most every ``table_every`` seconds, when it also puts the kept run files
    since into the runs index, one write of it for all of them), writes its preview
-   (``keep="preview"``), and rewrites the tables at most every ``table_every`` seconds or
-   200 times as long as the last rewrite took (a rewrite of a 1,000-point table takes 60-100
-   ms: every 12-20 s; the first tables, of the points alone, as long as they will take once
-   the results bring their metrics' columns), and at the end (also after Ctrl-C).
+   (``keep="preview"``), makes the result's table lines (``table.Lines``), and rewrites the
+   tables at most every ``table_every`` seconds or 200 times as long as the last rewrite took
+   (the first tables, of the points alone, as long as they will take once the results bring
+   their metrics' columns), and at the end (also after Ctrl-C), from the lines made.
 
 ``keep`` is what each point keeps on disk (hydrocli.sweep.policy): the argument, else the
 sweep file's ``keep:``, else ``none``.
