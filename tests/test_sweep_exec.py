@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import signal
@@ -172,6 +173,47 @@ grid:
                 for line in (ref / "sweeps" / "resume" / "table.jsonl").read_text().splitlines()}
     for key, (path,) in files.items():
         assert _signals(path) == _signals(ref_rows[key[:12]])
+
+
+def test_a_ctrl_c_while_a_result_is_half_read_keeps_the_pipes_in_step(tmp_path, monkeypatch):
+    """A Ctrl-C that lands after the parent read a message's length but before its body is
+    raised once the message is read and handled: the interrupt's own reads of the workers'
+    last messages stay in step (they failed with an UnpicklingError, exit 1), the sweep says
+    it was interrupted, and a rerun finishes it with the uninterrupted sweep's table."""
+    from multiprocessing import connection
+
+    sweep = tmp_path / "half.yaml"
+    sweep.write_text(f"""name: half
+config: {REDUCED_OPEN_LOOP}
+keep: all
+set: [duration=0.5, metrics.settle_time=0]
+grid:
+  seed: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12]
+""")
+    ref, cut = tmp_path / "ref", tmp_path / "cut"
+    assert api.sweep(sweep, runs_dir=ref, workers=2).exit_code == 0
+    headers, whole = [0], []
+    recv = connection.Connection._recv
+
+    def recv_then_ctrl_c(self, size, *a, **k):
+        if size == 4:  # (a message's length: its body is read next)
+            headers[0] += 1
+            return recv(self, size, *a, **k)
+        if headers[0] != 12 or whole:
+            return recv(self, size, *a, **k)
+        part = recv(self, size // 2).getvalue()
+        os.kill(os.getpid(), signal.SIGINT)  # (the handler runs here: half the body is still in the pipe)
+        rest = recv(self, size - size // 2).getvalue()
+        whole.append(len(part) + len(rest))
+        return io.BytesIO(part + rest)
+
+    monkeypatch.setattr(connection.Connection, "_recv", recv_then_ctrl_c)
+    res = api.sweep(sweep, runs_dir=cut, workers=2)
+    assert whole and res.result.interrupted and res.exit_code == 130  # (the message was read whole)
+    monkeypatch.setattr(connection.Connection, "_recv", recv)
+    again = api.sweep(sweep, runs_dir=cut, workers=2)
+    assert again.exit_code == 0 and again.result.ran + again.result.skipped == 12 and again.result.ran < 12
+    assert _stable_table(ref, "half") == _stable_table(cut, "half")
 
 
 def test_ctrl_c_of_the_command_keeps_the_interrupted_points_and_reports_them(tmp_path):

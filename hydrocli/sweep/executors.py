@@ -59,6 +59,7 @@ from hydrocli.core.memory import keep_freed_memory
 from hydrocli.judge import fit_kernels
 from hydrocli.run import runner
 from hydrocli.run.engine import interrupt_text
+from hydrocli.run.interrupt import Guard
 from hydrocli.sweep import keys as _keys
 from hydrocli.sweep import policy
 from hydrocli.sweep import server
@@ -390,48 +391,54 @@ class LocalPool:
                     on_start(w.current)
                 on_result(msg[1], row)
 
+        # a signal while a worker's message is half read would leave its pipe out of step (the
+        # next read takes the rest as a message): each message is read and handled whole, and
+        # the signal raised after it
+        guard = Guard()
         try:
-            while pending or any(w is not None and w.busy for w in workers):
-                for w in workers:  # one bundle queued ahead of the running point hides the round trip
-                    if w is not None and w.ready and len(w.bundle) <= (1 if w.current else 0) and pending:
-                        send(w)
-                # (once the first points have gone out: the workers are ready within milliseconds,
-                # and what ``on_running`` does, the first tables, must not keep them waiting)
-                if on_running is not None and (not pending or any(w is not None and w.busy for w in workers)):
-                    on_running, call = None, on_running
-                    call()
-                live = [w for w in workers if w is not None]
-                if not live:
-                    break
-                ready = set(wait([w.conn for w in live] + [w.proc.sentinel for w in live], timeout=0.2))
-                got = 0
-                for w in live:  # (only what wait() says is ready: a system call per worker and message saved)
-                    if w.conn in ready or w.proc.sentinel in ready:
-                        try:
-                            while w.conn.poll():
-                                handle(w, w.conn.recv())
-                                got += 1
-                        except (EOFError, OSError):
-                            pass
-                    if w.proc.sentinel in ready:  # (readable once the process has exited)
-                        w.proc.join(1)
-                        code = w.proc.exitcode
-                        why = f"killed by signal {signal.Signals(-code).name}" if code is not None and code < 0 \
-                            else f"exited with code {code}"
-                        if code == 255 and server.ended(w.server, within=0.5):  # (no report from it: 255)
-                            why = "ended with the pool's fork server, which died (a new one starts the next worker)"
-                        replace(w, "worker_died", f"the worker process {why}" +
-                                (" while running this point" if w.current else " while preparing its next point"))
-                    elif self.timeout and w.current is not None and time.monotonic() - w.started > self.timeout:
-                        w.proc.kill()
-                        w.proc.join(5)
-                        replace(w, "timeout", f"no result within --timeout {self.timeout:g} s (worker killed)")
-                if workers and all(w is None for w in workers) and pending:
-                    workers[0] = _Worker(ctx, str(root), self.initializer)
-                est = estimate() if 0 < got < 8 else None
-                if est is not None and any(w is not None and w.busy for w in workers) and \
-                        all(w is None or (len(w.bundle) - 1) * est >= DRAIN_S for w in workers):
-                    time.sleep(DRAIN_S)
+            with guard:
+                while pending or any(w is not None and w.busy for w in workers):
+                    for w in workers:  # one bundle queued ahead of the running point hides the round trip
+                        if w is not None and w.ready and len(w.bundle) <= (1 if w.current else 0) and pending:
+                            send(w)
+                    # (once the first points have gone out: the workers are ready within milliseconds,
+                    # and what ``on_running`` does, the first tables, must not keep them waiting)
+                    if on_running is not None and (not pending or any(w is not None and w.busy for w in workers)):
+                        on_running, call = None, on_running
+                        call()
+                    live = [w for w in workers if w is not None]
+                    if not live:
+                        break
+                    ready = set(wait([w.conn for w in live] + [w.proc.sentinel for w in live], timeout=0.2))
+                    got = 0
+                    for w in live:  # (only what wait() says is ready: a system call per worker and message saved)
+                        if w.conn in ready or w.proc.sentinel in ready:
+                            try:
+                                while w.conn.poll():
+                                    with guard.critical():
+                                        handle(w, w.conn.recv())
+                                    got += 1
+                            except (EOFError, OSError):
+                                pass
+                        if w.proc.sentinel in ready:  # (readable once the process has exited)
+                            w.proc.join(1)
+                            code = w.proc.exitcode
+                            why = f"killed by signal {signal.Signals(-code).name}" if code is not None and code < 0 \
+                                else f"exited with code {code}"
+                            if code == 255 and server.ended(w.server, within=0.5):  # (no report from it: 255)
+                                why = "ended with the pool's fork server, which died (a new one starts the next worker)"
+                            replace(w, "worker_died", f"the worker process {why}" +
+                                    (" while running this point" if w.current else " while preparing its next point"))
+                        elif self.timeout and w.current is not None and time.monotonic() - w.started > self.timeout:
+                            w.proc.kill()
+                            w.proc.join(5)
+                            replace(w, "timeout", f"no result within --timeout {self.timeout:g} s (worker killed)")
+                    if workers and all(w is None for w in workers) and pending:
+                        workers[0] = _Worker(ctx, str(root), self.initializer)
+                    est = estimate() if 0 < got < 8 else None
+                    if est is not None and any(w is not None and w.busy for w in workers) and \
+                            all(w is None or (len(w.bundle) - 1) * est >= DRAIN_S for w in workers):
+                        time.sleep(DRAIN_S)
         except KeyboardInterrupt as exc:
             self._interrupt([w for w in workers if w is not None], handle, on_result, getattr(exc, "way_out", "sigint"))
             raise
