@@ -208,9 +208,10 @@ def _rows_buffer(size: int) -> np.ndarray:
 def _buffer(name: str, size: int) -> np.ndarray:
     """The first ``size`` values of this thread's buffer ``name``, grown as needed and reused by
     every later long fit of the thread.  Its pages are ordinary ones, from a private anonymous
-    mapping of its own (a shared one, ``mmap``'s default, faults its pages in slower): numpy asks the kernel to back an array of several MB with huge pages,
-    whose first touch stalls for tens of ms on a fragmented machine (its defragmentation).
-    The caller writes every value it reads."""
+    mapping of its own (a shared one, ``mmap``'s default, faults its pages in slower): numpy
+    asks the kernel to back an array of several MB with huge pages, whose first touch stalls
+    for tens of ms on a fragmented machine (its defragmentation).  The caller writes every
+    value it reads."""
     bufs = getattr(_SCRATCH, "bufs", None)
     if bufs is None:
         bufs = _SCRATCH.bufs = {}
