@@ -330,7 +330,7 @@ def _prestart(executor, spec: SweepSpec, root: Path, warm=None) -> None:
         return
     if warm is None:
         try:
-            warm = spec._base().load(list(spec.fixed))
+            warm = spec.fixed_config()
         except Exception:  # (the points will say what is wrong; the workers warm up on their first point)
             warm = None
     if getattr(executor, "started", False):

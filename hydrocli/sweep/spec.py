@@ -194,6 +194,11 @@ class SweepSpec:
             self._base_config = BaseConfig(self.config)
         return self._base_config
 
+    def fixed_config(self) -> ExperimentConfig:
+        """The base config with the fixed overrides: the kind of experiment the points usually are
+        (what the workers warm up on)."""
+        return self._base().load(list(self.fixed))
+
     def inputs_key(self) -> str | None:
         """A hash of what defines the points (the base config's parsed mapping, the fixed
         overrides, the axes, the explicit points, the model version), or None when a point's
@@ -432,8 +437,7 @@ def base_config(target: Path) -> ExperimentConfig:
     the experiment config itself (a file, or a preset's name)."""
     target = _presets.resolve(target)
     if _is_sweep_file(target):
-        spec = from_file(target, [])
-        return spec._base().load(list(spec.fixed))
+        return from_file(target, []).fixed_config()
     return load_config(target)
 
 
