@@ -12,10 +12,18 @@ from hydrocli.judge import tracking_metrics as tm
 from hydrocli.judge import verdict
 
 
-def _numpy_design(t, w, harmonics):
+def _numpy_design(t, w, harmonics, rotate=False):
+    """The harmonic design in numpy: np.sin(h * w * t) ..., or (``rotate``, a long window's)
+    sin(w t), cos(w t), then angle addition for each harmonic."""
     cols = [np.ones_like(t), t - t.mean()]
+    s1, c1 = np.sin(w * t), np.cos(w * t)
+    s, c = s1, c1
     for h in range(1, harmonics + 1):
-        cols += [np.sin(h * w * t), np.cos(h * w * t)]
+        if not rotate:
+            s, c = np.sin(h * w * t), np.cos(h * w * t)
+        elif h > 1:
+            s, c = s * c1 + c * s1, c * c1 - s * s1
+        cols += [s, c]
     return np.column_stack(cols)
 
 
@@ -39,6 +47,34 @@ def test_the_harmonic_design_is_numpys_on_the_presets_time_axes(preset):
     ref = _numpy_design(t, w, verdict.HARMONICS)
     assert M.flags.c_contiguous and np.array_equal(M, ref)
     assert np.array_equal(tm.gram(M), _numpy_gram(ref))
+
+
+@pytest.mark.parametrize("f", [0.5, 1.0, 2.0, 7.3])
+def test_a_long_windows_harmonics_come_from_angle_addition_as_close_as_numpys_own(f):
+    """Beyond ROTATE_ROWS the harmonics above the first are made by angle addition: numpy's
+    expressions of it give the same bits, the fundamental is np.sin's bit for bit (the sinusoid
+    fits of phase_lag read it), and every harmonic is np.sin(h * w * t) to within the rounding
+    of that argument (a few eps times h w t)."""
+    t = 3.0 + np.arange(tm.ROTATE_ROWS + 1001) * 1e-3
+    w = 2.0 * np.pi * f
+    M = tm.harmonic_design(t, w, verdict.HARMONICS)
+    assert np.array_equal(M, _numpy_design(t, w, verdict.HARMONICS, rotate=True))
+    exact = _numpy_design(t, w, verdict.HARMONICS)
+    assert np.array_equal(M[:, :4], exact[:, :4])
+    gap = np.abs(M - exact).max()
+    assert 0 < gap < 4 * np.finfo(float).eps * verdict.HARMONICS * w * t.max()
+    with_numpy = np.empty_like(M)  # (where the kernel's libm differs from numpy's: numpy's steps)
+    orig = tm._trig_agrees
+    try:
+        tm._trig_agrees = lambda streamed=False: False
+        tm._trig_columns(t, w, verdict.HARMONICS, True, with_numpy, 2)
+        tm._trig_columns(t[:100], w, verdict.HARMONICS, False, with_numpy[:100], 2)
+    finally:
+        tm._trig_agrees = orig
+    assert np.array_equal(with_numpy[100:, 2:], M[100:, 2:])
+    assert np.array_equal(with_numpy[:100, 2:], exact[:100, 2:])
+    # one window past the bound is a long one; one at it, a short one
+    assert np.array_equal(tm.harmonic_design(t[:tm.ROTATE_ROWS], w, 3), _numpy_design(t[:tm.ROTATE_ROWS], w, 3))
 
 
 @pytest.mark.parametrize("p", [2, 3, 7, 8, 9, 15, 16, 22, 23, 40, 128])
@@ -109,9 +145,9 @@ def test_a_long_window_is_streamed_shared_within_a_judge_and_gets_the_made_desig
             built.append(M.shape)
         return fit(M, G)
 
-    def counting_streamed(t_, mean, a, cols, G=None):
+    def counting_streamed(t_, mean, w, harmonics, cols, G=None):
         streamed.append(len(cols))
-        return sfit(t_, mean, a, cols, G)
+        return sfit(t_, mean, w, harmonics, cols, G)
 
     monkeypatch.setattr(tm, "Fit", counting)
     monkeypatch.setattr(tm, "StreamedFit", counting_streamed)
@@ -128,12 +164,20 @@ def test_a_long_window_is_streamed_shared_within_a_judge_and_gets_the_made_desig
     monkeypatch.setattr(tm, "streamed_design", lambda *a: None)
     assert fits() == alone and built == [(t.size, 2 + 2 * verdict.HARMONICS)] * 3
     made = tm.harmonic_fit(t, f)
-    s = sfit(t, float(t.mean()), np.array([h * 2 * np.pi * f for h in range(1, 11)]), tuple(range(22)))
+    s = sfit(t, float(t.mean()), 2 * np.pi * f, 10, tuple(range(22)))
     assert [r.tobytes() for r in s.residuals([e, -e])] == [r.tobytes() for r in made.residuals([e, -e])]
     assert np.array_equal(s.G, made.G) and np.array_equal(s.coefficients(e), made.coefficients(e))
-    sub = sfit(t, float(t.mean()), np.array([2 * np.pi * f]), (2, 3, 0))
+    sub = sfit(t, float(t.mean()), 2 * np.pi * f, 1, (2, 3, 0))
     assert np.array_equal(sub.coefficients(e), made.columns((2, 3, 0)).coefficients(e))
     assert np.array_equal(sub.G, made.columns((2, 3, 0)).G)
+    # a sub-fit of higher harmonics makes them up to the highest it uses, with the full design's values
+    cols = (7, 1, 12, 0)
+    hi = s.columns((7, 1, 12, 0))
+    assert hi.harmonics == 6 and tuple(hi.cols) == cols
+    assert np.array_equal(hi.coefficients(e), made.columns(cols).coefficients(e))
+    alone_hi = sfit(t, float(t.mean()), 2 * np.pi * f, 6, cols)  # (its Gram matrix summed over these columns)
+    assert np.array_equal(alone_hi.coefficients(e), made.columns(cols).coefficients(e))
+    assert np.array_equal(alone_hi.G, made.columns(cols).G)
 
 
 def test_the_sinusoid_fit_is_the_fit_of_its_three_columns_alone():
@@ -168,9 +212,9 @@ def test_a_long_windows_gram_matrix_is_kept_for_its_time_axis_only(monkeypatch):
     summed = []
     kernel = fk.streamed_gram_rhs
 
-    def recording(t_, mean, a, cols, Y, with_gram, M):
+    def recording(t_, mean, w, harmonics, cols, Y, with_gram, M):
         summed.append(with_gram)
-        return kernel(t_, mean, a, cols, Y, with_gram, M)
+        return kernel(t_, mean, w, harmonics, cols, Y, with_gram, M)
 
     monkeypatch.setattr(fk, "streamed_gram_rhs", recording)
     t = np.arange(40_000) * 1e-3

@@ -427,20 +427,28 @@ def test_watch_follows_a_live_run_until_it_ends(tmp_path):
     w, ncol = _live_writer(root / "live", cfg)
     block = np.zeros((400, ncol))
 
+    failed = []
+
     def writer():
-        for i in range(5):
-            block[:, 0] = (np.arange(400) + 400 * i) * 1e-3
-            block[:, 1] = 0.01 * i  # position, m
-            w.append(block)
-            time.sleep(0.15)
-        w.finish({**w.attrs, "status": "complete", "reason": "", "ticks": w.rows}, {})
+        try:
+            for i in range(5):
+                block[:, 0] = (np.arange(400) + 400 * i) * 1e-3
+                block[:, 1] = 0.01 * i  # position, m
+                w.append(block)
+                time.sleep(0.15)
+            w.finish({**w.attrs, "status": "complete", "reason": "", "ticks": w.rows}, {})
+        except BaseException as exc:  # (said below: a writer that fails would leave the watch waiting)
+            failed.append(exc)
+            raise
 
     th = threading.Thread(target=writer)
     th.start()
     try:
-        result = CliRunner().invoke(app, ["watch", "live", "--runs-dir", str(root), "--interval", "0.05"])
+        result = CliRunner().invoke(app, ["watch", "live", "--runs-dir", str(root), "--interval", "0.05",
+                                          "--timeout", "60"])
     finally:
         th.join()
+    assert not failed, f"the writer failed: {failed[0]!r}"
     lines = result.stdout.strip().splitlines()
     assert result.exit_code == 0, result.stdout
     assert lines[-1].startswith("complete") and "t     1.999 s" in lines[-1] and "100.0 %" in lines[-1]

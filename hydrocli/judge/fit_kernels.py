@@ -5,9 +5,11 @@ Each kernel does what a numpy expression of ``Fit`` did, in one pass and without
 temporaries, and rounds exactly as that expression rounds: the same products, summed in
 the same order (tests/test_fit_kernels.py compares them bit for bit):
 
-* ``harmonic_columns``: sin(a_h t) and cos(a_h t), the libm functions numpy's ``np.sin`` and
-  ``np.cos`` call on this platform (``tracking_metrics`` checks that they agree, else builds
-  the columns with numpy);
+* ``harmonic_columns``: the harmonic design's sines and cosines s_h, c_h of h w t, from the libm
+  functions numpy's ``np.sin`` and ``np.cos`` call on this platform (``tracking_metrics``
+  checks that they agree, else builds the columns with numpy); for a long window, the
+  harmonics above the first by angle addition (``_rotate``: products and sums that numpy
+  rounds the same way), one sine and one cosine a row instead of one per harmonic;
 * ``gram``: G_ij = sum_k M_kj M_ki, each sum from 0 in row order, as
   ``(M * M[:, i:i + 1]).sum(axis=0)`` sums a C-ordered array along its outer axis; G is
   symmetric bit for bit (the same products in the same order), so half of it is summed;
@@ -42,15 +44,34 @@ PAIRWISE_BLOCK = 128
 
 
 @njit(cache=True)
-def harmonic_columns(t, a, M, first):
-    """M[:, first + 2h] = sin(a[h] * t), M[:, first + 2h + 1] = cos(a[h] * t) for each h."""
+def harmonic_columns(t, w, harmonics, rotate, M, first):
+    """M[:, first + 2(h-1)] = s_h, M[:, first + 2(h-1) + 1] = c_h for h = 1 .. ``harmonics``:
+    the C library's sin(h w t) and cos(h w t) (h w rounded first, as numpy's ``(h * w) * t``),
+    or (``rotate``) s_1 = sin(w t), c_1 = cos(w t) and ``_rotate``'s recurrence."""
     n = t.size
     for k in range(n):
         tk = t[k]
-        for h in range(a.size):
-            x = a[h] * tk
-            M[k, first + 2 * h] = math.sin(x)
-            M[k, first + 2 * h + 1] = math.cos(x)
+        if rotate:
+            s1 = math.sin(w * tk)
+            c1 = math.cos(w * tk)
+            s, c = s1, c1
+            for h in range(harmonics):
+                if h:
+                    s, c = _rotate(s, c, s1, c1)
+                M[k, first + 2 * h] = s
+                M[k, first + 2 * h + 1] = c
+        else:
+            for h in range(harmonics):
+                x = ((h + 1) * w) * tk
+                M[k, first + 2 * h] = math.sin(x)
+                M[k, first + 2 * h + 1] = math.cos(x)
+
+
+@njit(cache=True, inline="always")
+def _rotate(s, c, s1, c1):
+    """(sin, cos) of the next harmonic by angle addition: (s c1 + c s1, c c1 - s s1), each
+    product and sum rounded in that order (numpy's ``s * c1 + c * s1`` gives the same bits)."""
+    return s * c1 + c * s1, c * c1 - s * s1
 
 
 @njit(cache=True)
@@ -212,23 +233,29 @@ def residuals_t(MT, C, Y):
 
 
 @njit(cache=True, inline="always")
-def _design_row(t, mean, a, cols, k, full, out, o):
-    """out[o, :] = row k of the harmonic design [1, t - mean, sin(a_h t), cos(a_h t) ...] at the
-    columns ``cols`` (``full``: a buffer of the whole row; the sines and cosines as in
-    ``harmonic_columns``, the trend as numpy's ``t - mean``)."""
+def _design_row(t, mean, w, harmonics, cols, k, full, out, o):
+    """out[o, :] = row k of the harmonic design [1, t - mean, s_h, c_h for h = 1 .. harmonics]
+    at the columns ``cols`` (``full``: a buffer of the whole row; s_h, c_h as in
+    ``harmonic_columns`` with ``rotate``: a streamed design is a long window's, the trend as
+    numpy's ``t - mean``)."""
     tk = t[k]
     full[0] = 1.0
     full[1] = tk - mean
-    for h in range(a.size):
-        x = a[h] * tk
-        full[2 + 2 * h] = math.sin(x)
-        full[3 + 2 * h] = math.cos(x)
+    if harmonics:
+        s1 = math.sin(w * tk)
+        c1 = math.cos(w * tk)
+        s, c = s1, c1
+        for h in range(harmonics):
+            if h:
+                s, c = _rotate(s, c, s1, c1)
+            full[2 + 2 * h] = s
+            full[3 + 2 * h] = c
     for j in range(cols.size):
         out[o, j] = full[cols[j]]
 
 
 @njit(cache=True)
-def streamed_gram_rhs(t, mean, a, cols, Y, with_gram, M):
+def streamed_gram_rhs(t, mean, w, harmonics, cols, Y, with_gram, M):
     """(G, r) of the harmonic design at ``cols`` (``_design_row``) without a design array: each
     block of four rows made in a small buffer, then summed as ``gram`` and ``fit_rows`` sum the
     rows of the made design (the same products in the same order, so the same bits); G only
@@ -238,7 +265,7 @@ def streamed_gram_rhs(t, mean, a, cols, Y, with_gram, M):
     n = t.size
     p = cols.size
     S = Y.shape[0]
-    full = np.empty(2 + 2 * a.size)
+    full = np.empty(2 + 2 * harmonics)
     B = np.empty((4, p))
     G = np.zeros((p, p))
     r = np.zeros((S, p))
@@ -246,7 +273,7 @@ def streamed_gram_rhs(t, mean, a, cols, Y, with_gram, M):
     k = 0
     while k + 4 <= n:
         for q in range(4):
-            _design_row(t, mean, a, cols, k + q, full, B, q)
+            _design_row(t, mean, w, harmonics, cols, k + q, full, B, q)
         if keep:
             for q in range(4):
                 for j in range(p):
@@ -272,7 +299,7 @@ def streamed_gram_rhs(t, mean, a, cols, Y, with_gram, M):
                 r[s, j] = g
         k += 4
     while k < n:
-        _design_row(t, mean, a, cols, k, full, B, 0)
+        _design_row(t, mean, w, harmonics, cols, k, full, B, 0)
         if keep:
             for j in range(p):
                 M[k * p + j] = B[0, j]
@@ -293,7 +320,7 @@ def streamed_gram_rhs(t, mean, a, cols, Y, with_gram, M):
 
 
 @njit(cache=True)
-def streamed_fit(t, mean, a, cols, G_inv, r, Y, residuals, M):
+def streamed_fit(t, mean, w, harmonics, cols, G_inv, r, Y, residuals, M):
     """(C, R) of the series Y over the harmonic design at ``cols`` from their right-hand sides
     r (``streamed_gram_rhs``): C[s] = G_inv r[s], each C_si the pairwise sum of G_inv_ij r_sj
     over j, and (when ``residuals``; else R has no columns) R[s] = Y[s] - M C[s], each row of M
@@ -310,7 +337,7 @@ def streamed_fit(t, mean, a, cols, G_inv, r, Y, residuals, M):
             C[s, i] = _pairwise(row)
     R = np.empty((S, n if residuals else 0))
     if residuals:
-        full = np.empty(2 + 2 * a.size)
+        full = np.empty(2 + 2 * harmonics)
         B = np.empty((1, p))
         stored = M.shape[0] >= n * p
         for k in range(n):
@@ -318,7 +345,7 @@ def streamed_fit(t, mean, a, cols, G_inv, r, Y, residuals, M):
                 for j in range(p):
                     B[0, j] = M[k * p + j]
             else:
-                _design_row(t, mean, a, cols, k, full, B, 0)
+                _design_row(t, mean, w, harmonics, cols, k, full, B, 0)
             for s in range(S):
                 for j in range(p):
                     row[j] = B[0, j] * C[s, j]

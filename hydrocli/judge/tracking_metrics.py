@@ -51,6 +51,9 @@ _DESIGN_KEEP = 4
 #: verdict fits them out of the tracking error (hydrocli.judge.verdict)
 HARMONICS = 10
 _DESIGN_MAX_ROWS = 32768
+#: a window of more rows makes its harmonics by angle addition (``harmonic_design``); the streamed
+#: designs (longer than ``_DESIGN_MAX_ROWS``) are all such windows
+ROTATE_ROWS = _DESIGN_MAX_ROWS
 _DESIGNS: dict = {}
 #: Gram matrices of streamed designs (longer than ``_DESIGN_MAX_ROWS``) kept per process, with
 #: their time axis: at most this many
@@ -134,8 +137,8 @@ class Fit:
 
 
 class StreamedFit:
-    """The ``Fit`` over the harmonic design [1, t - mean(t), sin(a_h t), cos(a_h t) ...] at the
-    columns ``cols`` (``harmonic_design``'s, bit for bit), without a design array of its own:
+    """The ``Fit`` over the harmonic design [1, t - mean(t), s_h, c_h for h = 1 .. harmonics] of
+    the angular frequency ``w`` at the columns ``cols`` (``harmonic_design``'s, bit for bit), without a design array of its own:
     the compiled kernels make each block of four rows in a small buffer as they sum the Gram
     matrix and the right-hand sides (``fit_kernels.streamed_gram_rhs``), and the residuals
     (``streamed_fit``) read the rows that pass left in this thread's reused buffer
@@ -144,9 +147,9 @@ class StreamedFit:
     made once per fit either way.  The Gram matrix is summed in the first pass that needs it,
     with that pass's right-hand sides."""
 
-    def __init__(self, t: np.ndarray, mean: float, a: np.ndarray, cols: tuple[int, ...],
+    def __init__(self, t: np.ndarray, mean: float, w: float, harmonics: int, cols: tuple[int, ...],
                  G: np.ndarray | None = None):
-        self.t, self.mean, self.a = t, mean, a
+        self.t, self.mean, self.w, self.harmonics = t, mean, float(w), int(harmonics)
         self.cols = np.array(cols, dtype=np.int64)
         self.G = G
         self.G_inv = None if G is None else np.ascontiguousarray(_invert(G))
@@ -155,7 +158,8 @@ class StreamedFit:
         self.on_gram = None
 
     def _rhs(self, Y: np.ndarray, M: np.ndarray = _NONE) -> np.ndarray:
-        G, r = fit_kernels.streamed_gram_rhs(self.t, self.mean, self.a, self.cols, Y, self.G is None, M)
+        G, r = fit_kernels.streamed_gram_rhs(self.t, self.mean, self.w, self.harmonics, self.cols, Y,
+                                             self.G is None, M)
         if self.G is None:
             self.G = G
             self.G_inv = np.ascontiguousarray(_invert(G))
@@ -166,14 +170,14 @@ class StreamedFit:
     def columns(self, idx: tuple[int, ...]) -> StreamedFit:
         """The fit over the columns ``idx`` of this design: its Gram matrix the block of this
         one's when known, else summed over those columns alone (the same products in the same
-        order: the same bits), with only the harmonics they use made."""
+        order: the same bits), with the harmonics made only up to the highest they use (each
+        harmonic's values do not depend on how many are made)."""
         sub = self._columns.get(idx)
         if sub is None:
-            full = [int(self.cols[i]) for i in idx]
-            hs = sorted({(c - 2) // 2 for c in full if c >= 2})
-            cols = tuple(c if c < 2 else 2 + 2 * hs.index((c - 2) // 2) + (c - 2) % 2 for c in full)
+            cols = tuple(int(self.cols[i]) for i in idx)
+            top = max([(c - 2) // 2 + 1 for c in cols if c >= 2], default=0)
             G = None if self.G is None else np.ascontiguousarray(self.G[np.ix_(idx, idx)])
-            sub = self._columns[idx] = StreamedFit(self.t, self.mean, np.ascontiguousarray(self.a[hs]), cols, G)
+            sub = self._columns[idx] = StreamedFit(self.t, self.mean, self.w, top, cols, G)
         return sub
 
     def _fit(self, Y: list[np.ndarray], residuals: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -182,7 +186,8 @@ class StreamedFit:
             Ys[s] = y
         M = _rows_buffer(self.t.size * self.cols.size) if residuals else _NONE
         r = self._rhs(Ys, M)  # (the Gram matrix too, in this pass, when not yet known)
-        return fit_kernels.streamed_fit(self.t, self.mean, self.a, self.cols, self.G_inv, r, Ys, residuals, M)
+        return fit_kernels.streamed_fit(self.t, self.mean, self.w, self.harmonics, self.cols, self.G_inv, r, Ys,
+                                        residuals, M)
 
     def coefficients(self, y: np.ndarray) -> np.ndarray:
         return self._fit([y], False)[0][0]
@@ -322,7 +327,7 @@ def _streamed(k: tuple, t: np.ndarray, stream) -> StreamedFit | None:
         return None
     hit = _LONG_GRAMS.get(k)
     if hit is not None and np.array_equal(hit[0], t):
-        return type(fit)(fit.t, fit.mean, fit.a, tuple(fit.cols), hit[1])
+        return type(fit)(fit.t, fit.mean, fit.w, fit.harmonics, tuple(fit.cols), hit[1])
 
     fit.on_gram = lambda G: _keep(_LONG_GRAMS, _LONG_KEEP, k, t, G)
     return fit
@@ -334,36 +339,58 @@ def _fit(M: np.ndarray) -> Fit:
 
 
 def harmonic_design(t: np.ndarray, w: float, harmonics: int) -> np.ndarray:
-    """The n x (2 + 2 harmonics) design [1, t - mean(t), sin(h w t), cos(h w t) for h = 1 ..
-    harmonics], C-ordered: the values of ``np.column_stack`` of those numpy expressions, bit
-    for bit (the sines and cosines from the compiled kernel where its libm agrees with
-    numpy's, ``_trig_agrees``)."""
+    """The n x (2 + 2 harmonics) design [1, t - mean(t), s_h, c_h for h = 1 .. harmonics],
+    C-ordered, s_h and c_h the sine and cosine of h w t, both from the compiled kernel where
+    its libm agrees with numpy's (``_trig_agrees``), else from numpy, the same bits:
+
+    * up to ``_DESIGN_MAX_ROWS`` rows, ``np.sin(h * w * t)`` and ``np.cos(h * w * t)``;
+    * a longer window's (``ROTATE_ROWS``): s_1 = np.sin(w * t), c_1 = np.cos(w * t), then by
+      angle addition s_h = s_(h-1) c_1 + c_(h-1) s_1, c_h = c_(h-1) c_1 - s_(h-1) s_1, as close
+      to sin(h w t) as np.sin(h * w * t) is (whose argument's rounding is a few eps times
+      h w t), for one sine and one cosine a row instead of one per harmonic (most of what a
+      long window's fit cost).  A short window keeps np.sin's values: over a fraction of a
+      period (a run shorter than its settle time) the normal equations are so ill-conditioned
+      that their last bits decide the verdict."""
     M = np.empty((t.size, 2 + 2 * harmonics))
     M[:, 0] = 1.0
     M[:, 1] = t - t.mean()
-    _trig_columns(t, [h * w for h in range(1, harmonics + 1)], M, 2)
+    _trig_columns(t, float(w), int(harmonics), t.size > ROTATE_ROWS, M, 2)
     return M
 
 
 def streamed_design(t: np.ndarray, w: float, harmonics: int) -> StreamedFit | None:
-    """The ``StreamedFit`` of ``harmonic_design(t, w, harmonics)`` (the same values, never made),
-    or None where the compiled kernels cannot give numpy's bits (not float64, or the C
-    library's sin and cos differ from numpy's, ``_trig_agrees``)."""
-    if not (isinstance(t, np.ndarray) and t.dtype == np.float64 and t.ndim == 1 and t.size
+    """The ``StreamedFit`` of ``harmonic_design(t, w, harmonics)`` (the same values, never made)
+    of a long window (more than ``ROTATE_ROWS`` rows), or None where the compiled kernels
+    cannot give numpy's bits (not float64, or the C library's sin and cos differ from
+    numpy's, ``_trig_agrees``) and for a shorter window."""
+    if not (isinstance(t, np.ndarray) and t.dtype == np.float64 and t.ndim == 1 and t.size > ROTATE_ROWS
             and (harmonics == 0 or _trig_agrees(streamed=True))):
         return None
-    a = np.array([h * w for h in range(1, harmonics + 1)], dtype=np.float64)
-    return StreamedFit(np.ascontiguousarray(t), float(t.mean()), a, tuple(range(2 + 2 * harmonics)))
+    return StreamedFit(np.ascontiguousarray(t), float(t.mean()), float(w), int(harmonics),
+                       tuple(range(2 + 2 * harmonics)))
 
 
-def _trig_columns(t: np.ndarray, a: list[float], M: np.ndarray, first: int) -> None:
-    """M[:, first + 2i] = np.sin(a[i] * t), M[:, first + 2i + 1] = np.cos(a[i] * t)."""
-    if t.dtype == np.float64 and _trig_agrees():
-        fit_kernels.harmonic_columns(t, np.array(a, dtype=np.float64), M, first)
+def _trig_columns(t: np.ndarray, w: float, harmonics: int, rotate: bool, M: np.ndarray, first: int) -> None:
+    """M[:, first + 2(h-1)] = s_h, M[:, first + 2(h-1) + 1] = c_h for h = 1 .. harmonics
+    (``harmonic_design``; ``rotate``: by angle addition): the compiled kernel, or numpy's
+    expressions of the same steps."""
+    if not harmonics:
         return
-    for i, ai in enumerate(a):
-        M[:, first + 2 * i] = np.sin(ai * t)
-        M[:, first + 2 * i + 1] = np.cos(ai * t)
+    if t.dtype == np.float64 and _trig_agrees():
+        fit_kernels.harmonic_columns(t, w, harmonics, rotate, M, first)
+        return
+    if not rotate:
+        for h in range(1, harmonics + 1):
+            M[:, first + 2 * h - 2] = np.sin(h * w * t)
+            M[:, first + 2 * h - 1] = np.cos(h * w * t)
+        return
+    s1, c1 = np.sin(w * t), np.cos(w * t)
+    s, c = s1, c1
+    for h in range(harmonics):
+        if h:
+            s, c = s * c1 + c * s1, c * c1 - s * s1
+        M[:, first + 2 * h] = s
+        M[:, first + 2 * h + 1] = c
 
 
 @functools.lru_cache(maxsize=2)
@@ -377,12 +404,12 @@ def _trig_agrees(streamed: bool = False) -> bool:
     x = np.concatenate([x, -x, np.arange(1024) * 7.3e-3, [0.0, -0.0]])
     if streamed:  # (the rows [sin(1 * x), cos(1 * x)] of the design at the columns 2, 3)
         rows = np.empty(2 * x.size)
-        fit_kernels.streamed_gram_rhs(x, 0.0, np.ones(1), np.array([2, 3], dtype=np.int64), np.empty((0, x.size)),
+        fit_kernels.streamed_gram_rhs(x, 0.0, 1.0, 1, np.array([2, 3], dtype=np.int64), np.empty((0, x.size)),
                                       False, rows)
         M = rows.reshape(x.size, 2)
     else:
         M = np.empty((x.size, 2))
-        fit_kernels.harmonic_columns(x, np.ones(1), M, 0)
+        fit_kernels.harmonic_columns(x, 1.0, 1, False, M, 0)
     return np.array_equal(M[:, 0], np.sin(x)) and np.array_equal(M[:, 1], np.cos(x))
 
 
