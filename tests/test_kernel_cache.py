@@ -92,9 +92,8 @@ def test_module_key_follows_imports_transitively():
                 todo.extend(kernels._imports(g) - seen)
         return {g.relative_to(pkg).as_posix() for g in seen}
 
-    assert closure("model/friction.py") == {"__init__.py", "core/__init__.py", "core/files.py", "core/kernels.py",
-                                            "model/__init__.py",
-                                            "model/friction.py"}
+    assert closure("model/friction.py") == {"__init__.py", "core/__init__.py", "core/files.py", "core/jit.py",
+                                            "core/kernels.py", "model/__init__.py", "model/friction.py"}
     sim = closure("backends/sim.py")
     # from hydrocli.model.plants import adaptive, integrator: the package and both submodules, and
     # what they import in turn (detailed -> friction)

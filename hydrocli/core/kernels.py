@@ -54,6 +54,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+from hydrocli.core import jit
 from hydrocli.core.files import atomic_write
 
 PACKAGE = Path(__file__).resolve().parent.parent  # hydrocli/ (this file is hydrocli/core/kernels.py)
@@ -397,6 +398,7 @@ def variant(module: types.ModuleType, **bind: types.ModuleType) -> types.ModuleT
     """
     from numba import njit
 
+    jit.ready()  # (the module's own kernels, which its generic ones call: dispatchers among the globals)
     tag = "_".join(v.__name__.rpartition(".")[2] for _, v in sorted(bind.items()))
     name = f"{module.__name__}__{tag}"
     ns = sys.modules.get(name)
@@ -487,6 +489,7 @@ def tick_runner(sample: Kernel, step: Kernel, advance: Kernel) -> Callable:
     run = _RUNNERS.get(names)
     if run is not None:
         return run
+    jit.ready()  # (the generated module imports the kernels by name: dispatchers, not deferred ones)
     h = hashlib.sha256()
     for mod in sorted({"hydrocli.run.engine", *(m for m, _ in names)}):
         h.update(mod.encode() + b"\0" + _file_key(importlib.import_module(mod)).encode())

@@ -37,7 +37,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from hydrocli.core.jit import njit
 
 #: longest row ``predict`` sums (numpy's pairwise block; longer rows recurse in numpy)
 PAIRWISE_BLOCK = 128

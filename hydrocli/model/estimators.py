@@ -32,7 +32,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+
+from hydrocli.core.jit import njit
 
 from hydrocli.model.layout import layout, pack_flags
 

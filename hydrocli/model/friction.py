@@ -13,7 +13,8 @@ All forces in N, velocities in m/s.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from hydrocli.core.jit import njit
 
 
 @njit(cache=True, error_model="numpy")

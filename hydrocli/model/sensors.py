@@ -16,7 +16,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+
+from hydrocli.core.jit import njit
 
 #: Measured channels, in the order of the measurement vector y.  ``velocity`` is
 #: not a sensor: the sim backend fills it with the plant's true velocity (for

@@ -14,7 +14,6 @@ import hashlib
 import shutil
 from pathlib import Path
 
-import numba
 import numpy as np
 
 from hydrocli.backends import registry
@@ -31,6 +30,8 @@ METRICS_MAX_TICKS = 2 ** 18
 def start_attrs(cfg: ExperimentConfig, traits: registry.Traits, run_id: str, text: str | None = None) -> dict:
     """The run file's root attributes at the start.  ``text``: ``cfg.resolved_yaml()``, when the
     caller made it already."""
+    import numba  # (here, not at the top: a sweep's parent imports this module and never runs a kernel)
+
     if text is None:
         text = cfg.resolved_yaml()  # (once: cfg.sha256() is the hash of this text)
     return {

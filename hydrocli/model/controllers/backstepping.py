@@ -40,9 +40,9 @@ import math
 from typing import Literal, Union
 
 import numpy as np
-from numba import njit
 from pydantic import Field, model_validator
 
+from hydrocli.core.jit import njit
 from hydrocli.model.controllers.base import Controller, register
 from hydrocli.model.estimators import lpd_coefficients, observe_step
 from hydrocli.model.controllers import law

@@ -51,7 +51,8 @@ import sys
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+
+from hydrocli.core.jit import njit
 
 from hydrocli.core.kernels import Kernel, generic, variant
 from hydrocli.model.controllers.law import BF, BS, LAW, N_LAW, _clip, gamma_rate, law_front, log_law, valve_command

@@ -11,7 +11,8 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+
+from hydrocli.core.jit import njit
 
 from hydrocli.model.estimators import lpd_coefficients, observe_step
 from hydrocli.model.layout import layout, pack

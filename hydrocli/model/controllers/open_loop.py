@@ -5,9 +5,9 @@ from __future__ import annotations
 from typing import Literal, NamedTuple
 
 import numpy as np
-from numba import njit
 from pydantic import Field
 
+from hydrocli.core.jit import njit
 from hydrocli.model.controllers.base import Controller, register
 from hydrocli.model.estimators import observe_step
 from hydrocli.core.schema import Strict, VelocityConfig

@@ -22,7 +22,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from hydrocli.core.jit import njit
 
 from hydrocli.model.friction import friction_force, friction_regime, holds_stick
 from hydrocli.model.layout import layout, pack as pack_floats, pack_flags
