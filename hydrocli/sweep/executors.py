@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import select
 import signal
 import sys
 import time
@@ -76,6 +77,10 @@ START_METHOD = "fork" if sys.platform.startswith("linux") else "spawn"
 #: of queued points meanwhile, nor while results pour in (short points: their rows would fill
 #: the pipes)
 DRAIN_S = 0.05
+
+#: the points whose median wall time sizes the bundles and the batched reads: the last this many
+#: (a sorted copy per result; of every point so far, a 10,000-point sweep's parent spent seconds sorting)
+RECENT = 101
 
 #: how long the Dask executor tries to reach a scheduler (``--scheduler``) before it gives up
 CONNECT_S = 20.0
@@ -261,6 +266,42 @@ class _Worker:
         return bool(self.bundle)
 
 
+class _Waiter:
+    """``multiprocessing.connection.wait`` over the live workers' pipes and process sentinels,
+    and ``Connection.poll()`` of one pipe, with poll objects kept while the workers stay the
+    same (both make and fill a selector per call: about 40 us of the parent's CPU each time,
+    three times a result)."""
+
+    def __init__(self):
+        self._conns: list = []  # (the pipes the poll objects are for: kept, so their ids are not reused)
+        self._poll = None
+        self._fds: dict[int, object] = {}
+        self._one: dict[int, object] = {}  # id(pipe) -> a poll object of that pipe alone
+
+    def readable(self, conn) -> bool:
+        """``conn.poll()``: a message (or the end of the pipe) is there to read, now."""
+        one = self._one.get(id(conn))
+        if one is None:
+            if not hasattr(select, "poll") or not any(c is conn for c in self._conns):
+                return conn.poll()
+            one = self._one[id(conn)] = select.poll()
+            one.register(conn.fileno(), select.POLLIN)
+        return bool(one.poll(0))
+
+    def wait(self, live: list, timeout: float) -> set:
+        """The pipes and sentinels of ``live`` (workers) that are readable, waiting up to ``timeout`` s."""
+        if not hasattr(select, "poll"):  # (not on every system)
+            return set(wait([w.conn for w in live] + [w.proc.sentinel for w in live], timeout=timeout))
+        conns = [w.conn for w in live]
+        if self._poll is None or len(conns) != len(self._conns) or any(a is not b for a, b in zip(conns, self._conns)):
+            self._poll, self._fds, self._conns, self._one = select.poll(), {}, conns, {}
+            for w in live:
+                for fd, obj in ((w.conn.fileno(), w.conn), (w.proc.sentinel, w.proc.sentinel)):
+                    self._fds[fd] = obj
+                    self._poll.register(fd, select.POLLIN)
+        return {self._fds[fd] for fd, _ in self._poll.poll(max(0, int(timeout * 1000)))}
+
+
 class LocalPool:
     """A pool of long-lived worker processes (see the module docstring)."""
 
@@ -326,13 +367,14 @@ class LocalPool:
                 _discard(started[1])
             t0 = time.perf_counter()
             workers = [_Worker(ctx, str(root), self.initializer) for _ in range(n)]
-        per_point: list[float] = []
+        per_point: deque[float] = deque(maxlen=RECENT)
         median = [0, None]  # (how many points it is of, the median wall time of a point)
+        done = [0]
 
         def estimate() -> float | None:
-            """The median wall time of the points finished so far (None before the first)."""
-            if median[0] != len(per_point):
-                median[:] = [len(per_point), sorted(per_point)[len(per_point) // 2]]
+            """The median wall time of the last ``RECENT`` points finished (None before the first)."""
+            if median[0] != done[0]:
+                median[:] = [done[0], sorted(per_point)[len(per_point) // 2]]
             return median[1]
 
         def send(w: _Worker) -> None:
@@ -384,6 +426,7 @@ class LocalPool:
                 row = msg[2]
                 if row.get("wall_s"):
                     per_point.append(row["wall_s"])
+                    done[0] += 1
                 w.bundle.popleft()
                 # the next point of its bundle starts now (a "start" follows if it loads kernels first)
                 w.current, w.started = (w.bundle[0].key, time.monotonic()) if w.bundle else (None, 0.0)
@@ -395,6 +438,7 @@ class LocalPool:
         # next read takes the rest as a message): each message is read and handled whole, and
         # the signal raised after it
         guard = Guard()
+        waiter = _Waiter()
         try:
             with guard:
                 while pending or any(w is not None and w.busy for w in workers):
@@ -409,12 +453,12 @@ class LocalPool:
                     live = [w for w in workers if w is not None]
                     if not live:
                         break
-                    ready = set(wait([w.conn for w in live] + [w.proc.sentinel for w in live], timeout=0.2))
+                    ready = waiter.wait(live, 0.2)
                     got = 0
                     for w in live:  # (only what wait() says is ready: a system call per worker and message saved)
                         if w.conn in ready or w.proc.sentinel in ready:
                             try:
-                                while w.conn.poll():
+                                while waiter.readable(w.conn):
                                     with guard.critical():
                                         handle(w, w.conn.recv())
                                     got += 1

@@ -139,6 +139,8 @@ class Lines:
         self._points: dict[str, dict] = {}
         self._csv = io.StringIO()
         self._writer = csv.writer(self._csv, lineterminator="\n")
+        #: (sig, its metric columns, swept columns, float columns, all columns): made once per sig
+        self._cols: tuple | None = None
 
     def row(self, doc: dict, key: str, r: dict, swept: list[str], metrics: list[str], sig: tuple):
         """(the table row of point ``key`` with the journal row ``r``, whether it is new): the
@@ -175,11 +177,22 @@ class Lines:
             i = columns.index("verdict") + 1
             columns, kinds = (*columns[:i], *mets, *columns[i:]), (*kinds[:i], *["metric"] * len(mets), *kinds[i:])
             self.sig, metrics = (columns, kinds), list(mets)
-        swept = [c for c, k in zip(columns, kinds) if k.startswith("swept:")]
-        row, new = self.row(doc, key, r, swept, metrics, self.sig)
+        sig, metrics, swept, floats, cols = self._columns()
+        row, new = self.row(doc, key, r, swept, metrics, sig)
         if new:
-            _floats([row], {c: "float" for c, k in zip(columns, kinds) if k in ("metric", "swept:float")})
-        self.text(row, list(columns))
+            _floats_of(row, floats)
+        self.text(row, cols)
+
+    def _columns(self) -> tuple:
+        """(sig, its metric columns, swept columns, float columns, every column) of ``self.sig``,
+        made once per sig (a result's row and lines are made with them)."""
+        got = self._cols
+        if got is None or got[0] is not self.sig:
+            columns, kinds = self.sig
+            got = self._cols = (self.sig, [c for c, k in zip(columns, kinds) if k == "metric"],
+                                [c for c, k in zip(columns, kinds) if k.startswith("swept:")],
+                                [c for c, k in zip(columns, kinds) if k in ("metric", "swept:float")], list(columns))
+        return got
 
     def reformat(self) -> None:
         """Forget the made rows' lines (their values were changed: formatted again when written)."""
@@ -211,7 +224,8 @@ def _row(p: dict, r: dict, swept: list[str], metrics: list[str]) -> dict[str, An
     row["verdict"] = r.get("class", "missing")
     mets = r.get("metrics", {})
     for m in metrics:
-        v = mets.get(m, [None])[0]
+        v = mets.get(m)
+        v = None if v is None else v[0]
         row[m] = None if v is None or (isinstance(v, float) and math.isnan(v)) else v
     for k in TAIL:
         row[k] = r.get(k, "")
@@ -275,11 +289,16 @@ def _floats(rows: list[dict], types: dict[str, str]) -> list[dict]:
     point (``0.0``) and a reader's type inference keeps the column float (pandas: float64)."""
     cols = [c for c, ty in types.items() if ty == "float"]
     for r in rows:
-        for c in cols:
-            v = r.get(c)
-            if isinstance(v, int) and not isinstance(v, bool):
-                r[c] = float(v)
+        _floats_of(r, cols)
     return rows
+
+
+def _floats_of(r: dict, cols: list[str]) -> None:
+    """``_floats`` of one row over its float columns ``cols``."""
+    for c in cols:
+        v = r.get(c)
+        if type(v) is not float and isinstance(v, int) and not isinstance(v, bool):
+            r[c] = float(v)
 
 
 def _header(t: Table, c: str) -> str:
