@@ -8,7 +8,7 @@ the same order (tests/test_fit_kernels.py compares them bit for bit):
 * ``harmonic_columns``: the harmonic design's sines and cosines s_h, c_h of h w t, from the libm
   functions numpy's ``np.sin`` and ``np.cos`` call on this platform (``tracking_metrics``
   checks that they agree, else builds the columns with numpy); for a long window, the
-  harmonics above the first by angle addition (``_rotate``: products and sums that numpy
+  harmonics above the first by angle addition (``_rotated``: products and sums that numpy
   rounds the same way), one sine and one cosine a row instead of one per harmonic;
 * ``gram``: G_ij = sum_k M_kj M_ki, each sum from 0 in row order, as
   ``(M * M[:, i:i + 1]).sum(axis=0)`` sums a C-ordered array along its outer axis; G is
@@ -48,19 +48,12 @@ PAIRWISE_BLOCK = 128
 def harmonic_columns(t, w, harmonics, rotate, M, first):
     """M[:, first + 2(h-1)] = s_h, M[:, first + 2(h-1) + 1] = c_h for h = 1 .. ``harmonics``:
     the C library's sin(h w t) and cos(h w t) (h w rounded first, as numpy's ``(h * w) * t``),
-    or (``rotate``) s_1 = sin(w t), c_1 = cos(w t) and ``_rotate``'s recurrence."""
+    or (``rotate``) ``_rotated``'s recurrence from sin(w t), cos(w t)."""
     n = t.size
     for k in range(n):
         tk = t[k]
         if rotate:
-            s1 = math.sin(w * tk)
-            c1 = math.cos(w * tk)
-            s, c = s1, c1
-            for h in range(harmonics):
-                if h:
-                    s, c = _rotate(s, c, s1, c1)
-                M[k, first + 2 * h] = s
-                M[k, first + 2 * h + 1] = c
+            _rotated(w * tk, harmonics, M[k], first)
         else:
             for h in range(harmonics):
                 x = ((h + 1) * w) * tk
@@ -69,10 +62,18 @@ def harmonic_columns(t, w, harmonics, rotate, M, first):
 
 
 @njit(cache=True, inline="always")
-def _rotate(s, c, s1, c1):
-    """(sin, cos) of the next harmonic by angle addition: (s c1 + c s1, c c1 - s s1), each
-    product and sum rounded in that order (numpy's ``s * c1 + c * s1`` gives the same bits)."""
-    return s * c1 + c * s1, c * c1 - s * s1
+def _rotated(x, harmonics, out, first):
+    """out[first + 2(h-1)] = s_h, out[first + 2(h-1) + 1] = c_h for h = 1 .. ``harmonics``: s_1 =
+    sin(x), c_1 = cos(x), and each next harmonic by angle addition, (s c1 + c s1, c c1 - s s1),
+    each product and sum rounded in that order (numpy's ``s * c1 + c * s1`` gives the same bits)."""
+    s1 = math.sin(x)
+    c1 = math.cos(x)
+    s, c = s1, c1
+    for h in range(harmonics):
+        if h:
+            s, c = s * c1 + c * s1, c * c1 - s * s1
+        out[first + 2 * h] = s
+        out[first + 2 * h + 1] = c
 
 
 @njit(cache=True)
@@ -243,14 +244,7 @@ def _design_row(t, mean, w, harmonics, cols, k, full, out, o):
     full[0] = 1.0
     full[1] = tk - mean
     if harmonics:
-        s1 = math.sin(w * tk)
-        c1 = math.cos(w * tk)
-        s, c = s1, c1
-        for h in range(harmonics):
-            if h:
-                s, c = _rotate(s, c, s1, c1)
-            full[2 + 2 * h] = s
-            full[3 + 2 * h] = c
+        _rotated(w * tk, harmonics, full, 2)
     for j in range(cols.size):
         out[o, j] = full[cols[j]]
 
