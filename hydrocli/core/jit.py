@@ -14,7 +14,9 @@ modules that imported it by name, and their classes' attributes.  A kernel that 
 another finds a dispatcher among its globals, as numba's typing needs; a kernel is compiled
 or loaded from the cache at its first call, as with numba's own decorator.  Code that
 composes kernels by name (``hydrocli.core.kernels.variant``, ``tick_runner``) calls ``ready()``
-first.
+first.  A kernel kept anywhere else before then (in a dict, a closure) stays its Deferred
+there: calling it still works, but a kernel that calls it must find it among a module's
+globals, as numba requires anyway.
 
 Imports only the standard library.
 """
