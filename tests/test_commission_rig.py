@@ -68,12 +68,22 @@ def test_commission_a_plant_on_the_virtual_rig(plant, tmp_path):
     for name in ("k", "alpha", "gamma"):
         assert {"value", "low", "high", "unit"} <= set(doc["identified"][name])
     # the identified model against the served plant's (the rig's timing on a loaded machine
-    # biases alpha and gamma first: docs/commission.md)
+    # biases alpha and gamma first: docs/commission.md); alpha, gamma and k are required (the
+    # commissioning stops without them), m and the friction levels may come out not determined
+    # on a slow machine (their interval wide: the rig's timing blurs the acceleration), and are
+    # then left out of the identified parameter file, m with the options that use it
     truth = PlantParams(**yaml.safe_load(pfile.read_text())["plant"]["params"])
-    got = {n: e["value"] for n, e in doc["identified"].items()}
-    for name in ("m", "k", "Fk_pos", "Fk_neg", "alpha", "gamma"):
-        assert got[name] == pytest.approx(getattr(truth, name), rel=0.10), (name, got[name], getattr(truth, name))
     folder = root / "commissions" / plant
+    identified = yaml.safe_load((folder / "params.yaml").read_text())["plant"]["params"]
+    for name in ("m", "k", "Fk_pos", "Fk_neg", "alpha", "gamma"):
+        e = doc["identified"][name]
+        if not e["reliable"] and name in ("m", "Fk_pos", "Fk_neg"):
+            assert name not in identified, (name, e)
+            if name == "m":
+                assert any(n.startswith("m not determined") for n in doc["identification_notes"]), doc
+            continue
+        assert e["reliable"], (name, e)
+        assert e["value"] == pytest.approx(getattr(truth, name), rel=0.10), (name, e["value"], getattr(truth, name))
     sim = hydroservo("run", folder / "commissioned.yaml", "backend=sim", f"plant.params={{file: {pfile}}}",
                      "--json", "--runs-dir", root)
     assert sim.returncode == 0, sim.stderr
