@@ -92,10 +92,9 @@ def ready() -> None:
             return
         from numba import njit as numba_njit
 
-        made = []
         for d in _PENDING:
             d.dispatcher = numba_njit(**d.options)(d.fn)
-            made.append(d)
+        made = list(_PENDING)
         _PENDING.clear()
         for d in made:
             mod = sys.modules.get(d.fn.__module__)

@@ -138,14 +138,14 @@ class Fit:
 
 class StreamedFit:
     """The ``Fit`` over the harmonic design [1, t - mean(t), s_h, c_h for h = 1 .. harmonics] of
-    the angular frequency ``w`` at the columns ``cols`` (``harmonic_design``'s, bit for bit), without a design array of its own:
-    the compiled kernels make each block of four rows in a small buffer as they sum the Gram
-    matrix and the right-hand sides (``fit_kernels.streamed_gram_rhs``), and the residuals
-    (``streamed_fit``) read the rows that pass left in this thread's reused buffer
-    (``_rows_buffer``), or make them again.  A long window's design is tens of MB that numpy
-    would allocate per run, in huge pages whose first touch stalls; the sines and cosines are
-    made once per fit either way.  The Gram matrix is summed in the first pass that needs it,
-    with that pass's right-hand sides."""
+    the angular frequency ``w`` at the columns ``cols`` (``harmonic_design``'s, bit for bit),
+    without a design array of its own: the compiled kernels make each block of four rows in a
+    small buffer as they sum the Gram matrix and the right-hand sides
+    (``fit_kernels.streamed_gram_rhs``), and the residuals (``streamed_fit``) read the rows that
+    pass left in this thread's reused buffer (``_rows_buffer``), or make them again.  A long
+    window's design is tens of MB that numpy would allocate per run, in huge pages whose first
+    touch stalls; the sines and cosines are made once per fit either way.  The Gram matrix is
+    summed in the first pass that needs it, with that pass's right-hand sides."""
 
     def __init__(self, t: np.ndarray, mean: float, w: float, harmonics: int, cols: tuple[int, ...],
                  G: np.ndarray | None = None):
@@ -343,8 +343,8 @@ def harmonic_design(t: np.ndarray, w: float, harmonics: int) -> np.ndarray:
     C-ordered, s_h and c_h the sine and cosine of h w t, both from the compiled kernel where
     its libm agrees with numpy's (``_trig_agrees``), else from numpy, the same bits:
 
-    * up to ``_DESIGN_MAX_ROWS`` rows, ``np.sin(h * w * t)`` and ``np.cos(h * w * t)``;
-    * a longer window's (``ROTATE_ROWS``): s_1 = np.sin(w * t), c_1 = np.cos(w * t), then by
+    * up to ``ROTATE_ROWS`` rows, ``np.sin(h * w * t)`` and ``np.cos(h * w * t)``;
+    * a longer window's: s_1 = np.sin(w * t), c_1 = np.cos(w * t), then by
       angle addition s_h = s_(h-1) c_1 + c_(h-1) s_1, c_h = c_(h-1) c_1 - s_(h-1) s_1, as close
       to sin(h w t) as np.sin(h * w * t) is (whose argument's rounding is a few eps times
       h w t), for one sine and one cosine a row instead of one per harmonic (most of what a

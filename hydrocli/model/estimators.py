@@ -34,7 +34,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from hydrocli.core.jit import njit
-
 from hydrocli.model.layout import layout, pack_flags
 
 # ---------------------------------------------------------------- LPD

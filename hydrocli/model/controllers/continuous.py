@@ -53,7 +53,6 @@ from typing import NamedTuple
 import numpy as np
 
 from hydrocli.core.jit import njit
-
 from hydrocli.core.kernels import Kernel, generic, variant
 from hydrocli.model.controllers.law import BF, BS, LAW, N_LAW, _clip, gamma_rate, law_front, log_law, valve_command
 from hydrocli.model.layout import layout, pack, pack_flags

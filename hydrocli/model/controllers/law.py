@@ -13,7 +13,6 @@ from typing import NamedTuple
 import numpy as np
 
 from hydrocli.core.jit import njit
-
 from hydrocli.model.estimators import lpd_coefficients, observe_step
 from hydrocli.model.layout import layout, pack
 

@@ -24,7 +24,6 @@ import math
 import numpy as np
 
 from hydrocli.core.jit import njit
-
 from hydrocli.model.friction import friction_force, friction_regime, holds_stick
 from hydrocli.model.layout import layout, pack as pack_floats, pack_flags
 from hydrocli.model.params import PlantParams

@@ -18,7 +18,6 @@ import math
 import numpy as np
 
 from hydrocli.core.jit import njit
-
 from hydrocli.model.layout import layout, pack as pack_floats, pack_flags
 from hydrocli.model.params import PlantParams
 
