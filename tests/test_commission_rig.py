@@ -18,7 +18,9 @@ import pytest
 import yaml
 
 from conftest import CONFIGS, ROOT
+from hydrocli import storage
 from hydrocli.model.params import PlantParams
+from test_docs import _run_file
 
 pytestmark = pytest.mark.slow  # the virtual rig in its own process, in wall-clock time, for minutes
 
@@ -47,7 +49,38 @@ def stop(proc):
     proc.stdout.close()
 
 
-@pytest.mark.parametrize("plant", ["plant_a", "plant_b", "plant_c"])
+def _check(plant: str, doc: dict, stderr: str, root: Path, sim_metrics: dict) -> None:
+    """What a commissioning of ``plant`` on the virtual rig must give: ``doc`` (commission.json),
+    its stage lines (``stderr``), the files in ``root``, and the commissioned config's metrics
+    in simulation on the plant itself (``sim_metrics``)."""
+    lines = [ln for ln in stderr.splitlines() if ln.startswith("[")]
+    assert [ln.split()[1] for ln in lines] == ["excite", "identify", "map", "choose", "prove", "record"]
+    assert doc["proof"]["verdict"] == "stable"
+    assert doc["proof"]["metrics"]["rms_error_pct"]["value"] <= 10.0
+    for name in ("k", "alpha", "gamma"):
+        assert {"value", "low", "high", "unit"} <= set(doc["identified"][name])
+    # the identified model against the served plant's (the rig's timing on a loaded machine
+    # biases alpha and gamma first: docs/commission.md); alpha, gamma and k are required (the
+    # commissioning stops without them), m and the friction levels may come out not determined
+    # on a slow machine (their interval wide: the rig's timing blurs the acceleration), and are
+    # then left out of the identified parameter file, m with the options that use it
+    pfile = CONFIGS / "plants" / f"{plant}.yaml"
+    truth = PlantParams(**yaml.safe_load(pfile.read_text())["plant"]["params"])
+    folder = root / "commissions" / plant
+    identified = yaml.safe_load((folder / "params.yaml").read_text())["plant"]["params"]
+    for name in ("m", "k", "Fk_pos", "Fk_neg", "alpha", "gamma"):
+        e = doc["identified"][name]
+        if not e["reliable"] and name in ("m", "Fk_pos", "Fk_neg"):
+            assert name not in identified, (name, e)
+            if name == "m":
+                assert any(n.startswith("m not determined") for n in doc["identification_notes"]), doc
+            continue
+        assert e["reliable"], (name, e)
+        assert e["value"] == pytest.approx(getattr(truth, name), rel=0.10), (name, e["value"], getattr(truth, name))
+    assert sim_metrics["load_force_rms_error_pct"]["value"] <= 15.0, sim_metrics
+
+
+@pytest.mark.parametrize("plant", ["plant_b", "plant_c"])
 def test_commission_a_plant_on_the_virtual_rig(plant, tmp_path):
     pfile = CONFIGS / "plants" / f"{plant}.yaml"
     proc, address = served(tmp_path, "--params", str(pfile))
@@ -61,36 +94,32 @@ def test_commission_a_plant_on_the_virtual_rig(plant, tmp_path):
     assert res.returncode == 0, res.stderr[-3000:]
     doc = json.loads(res.stdout)
     assert wall <= 300.0
-    lines = [ln for ln in res.stderr.splitlines() if ln.startswith("[")]
-    assert [ln.split()[1] for ln in lines] == ["excite", "identify", "map", "choose", "prove", "record"]
-    assert doc["proof"]["verdict"] == "stable"
-    assert doc["proof"]["metrics"]["rms_error_pct"]["value"] <= 10.0
-    for name in ("k", "alpha", "gamma"):
-        assert {"value", "low", "high", "unit"} <= set(doc["identified"][name])
-    # the identified model against the served plant's (the rig's timing on a loaded machine
-    # biases alpha and gamma first: docs/commission.md); alpha, gamma and k are required (the
-    # commissioning stops without them), m and the friction levels may come out not determined
-    # on a slow machine (their interval wide: the rig's timing blurs the acceleration), and are
-    # then left out of the identified parameter file, m with the options that use it
-    truth = PlantParams(**yaml.safe_load(pfile.read_text())["plant"]["params"])
-    folder = root / "commissions" / plant
-    identified = yaml.safe_load((folder / "params.yaml").read_text())["plant"]["params"]
-    for name in ("m", "k", "Fk_pos", "Fk_neg", "alpha", "gamma"):
-        e = doc["identified"][name]
-        if not e["reliable"] and name in ("m", "Fk_pos", "Fk_neg"):
-            assert name not in identified, (name, e)
-            if name == "m":
-                assert any(n.startswith("m not determined") for n in doc["identification_notes"]), doc
-            continue
-        assert e["reliable"], (name, e)
-        assert e["value"] == pytest.approx(getattr(truth, name), rel=0.10), (name, e["value"], getattr(truth, name))
-    sim = hydroservo("run", folder / "commissioned.yaml", "backend=sim", f"plant.params={{file: {pfile}}}",
-                     "--json", "--runs-dir", root)
+    sim = hydroservo("run", root / "commissions" / plant / "commissioned.yaml", "backend=sim",
+                     f"plant.params={{file: {pfile}}}", "--json", "--runs-dir", root)
     assert sim.returncode == 0, sim.stderr
-    m = json.loads(sim.stdout)["metrics"]
-    assert m["load_force_rms_error_pct"]["value"] <= 15.0, m
+    _check(plant, doc, res.stderr, root, json.loads(sim.stdout)["metrics"])
     listed = json.loads(hydroservo("list", "--where", f"tag.commission={plant}", "--json", "--runs-dir", root).stdout)
     assert {r["run_id"] for r in doc["runs"]} <= {r["id"] for r in listed["runs"]}
+
+
+def test_commission_md_commissions_plant_a_on_the_virtual_rig(tmp_path):
+    """docs/commission.md's commands, verbatim (tests/test_docs.py runs them here, not itself):
+    the rig served with plant_a, its commissioning, the commissioned config in simulation on
+    plant_a, the commissioning's runs listed; then what they made, as for the other plants."""
+    t0 = time.perf_counter()
+    done = dict(_run_file("docs/commission.md", tmp_path))
+    wall = time.perf_counter() - t0
+    assert wall <= 300.0
+    (commission,) = [res for cmd, res in done.items() if cmd.startswith("hydroservo commission ")]
+    (listed,) = [res for cmd, res in done.items() if cmd.startswith("hydroservo list ")]
+    root = tmp_path / "runs"
+    doc = json.loads((root / "commissions" / "plant_a" / "commission.json").read_text())
+    latest = storage.list_runs(root)[0]  # (the commissioned config's run in simulation, the last one made)
+    assert latest.attrs["backend"] == "sim", latest.attrs
+    assert latest.run_id not in {r["run_id"] for r in doc["runs"]}
+    sim_metrics = {k: {"value": v, "unit": u} for k, (v, u) in latest.metrics.items()}
+    _check("plant_a", doc, commission.stderr, root, sim_metrics)
+    assert all(r["run_id"] in listed.stdout for r in doc["runs"]), listed.stdout
 
 
 def test_a_rig_whose_valve_saturates_ends_with_a_clear_message(tmp_path):

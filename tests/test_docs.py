@@ -168,12 +168,14 @@ def _missing_imports(code: str) -> list[str]:
     return sorted({m for m in mods if importlib.util.find_spec(m) is None})
 
 
-def _run_file(name: str, tmp_path: Path) -> None:
+def _run_file(name: str, tmp_path: Path) -> list[tuple[str, subprocess.CompletedProcess]]:
+    """Run the steps of the doc ``name`` in ``tmp_path`` (a user's folder), checking each as the
+    module docstring says; the shell commands run and what each printed, in order."""
     bin_ = _user_folder(tmp_path)
     env = {**os.environ, "PATH": f"{bin_}{os.pathsep}{os.environ.get('PATH', '')}",
            "PYTHONPATH": os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)}
     env.pop("HYDROSERVO_RUNS", None)
-    background = []
+    background, done = [], []
     try:
         for st in ALL_STEPS[name]:
             if st.kind == "python":
@@ -199,6 +201,7 @@ def _run_file(name: str, tmp_path: Path) -> None:
                 continue
             res = subprocess.run(["bash", "-c", cmd], cwd=tmp_path, env=env, capture_output=True, text=True,
                                  timeout=600)
+            done.append((cmd, res))
             what = f"{name}: {cmd!r} (exit {res.returncode})\nstdout: {res.stdout[-2000:]}\nstderr: {res.stderr[-2000:]}"
             if st.output is not None and st.output.startswith("error:"):
                 assert res.returncode == 2, what
@@ -217,12 +220,24 @@ def _run_file(name: str, tmp_path: Path) -> None:
             proc.wait(timeout=30)
             proc.stdout.close()
             proc.stderr.close()
+    return done
+
+
+#: docs whose commands another test runs verbatim (``_run_file``), checking what they make too
+RUN_ELSEWHERE = {
+    "docs/commission.md": "tests/test_commission_rig.py: plant_a commissioned on the virtual rig, the identified "
+                          "model against the served plant's",
+}
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", [n for n, ss in ALL_STEPS.items() if ss])
+@pytest.mark.parametrize("name", [n for n, ss in ALL_STEPS.items() if ss and n not in RUN_ELSEWHERE])
 def test_the_commands_of_each_doc_run_verbatim(name, tmp_path):
     _run_file(name, tmp_path)
+
+
+def test_the_docs_run_elsewhere_have_commands():
+    assert all(ALL_STEPS.get(name) for name in RUN_ELSEWHERE), RUN_ELSEWHERE
 
 
 def test_the_config_reference_is_generated_from_the_schema():

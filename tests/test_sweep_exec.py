@@ -143,8 +143,10 @@ grid:
             assert code == (-9 if sig == signal.SIGKILL else 130), p.stderr.read()
     assert kills == 3 and _rows(journal) < N  # the sweep really was cut short
     p = _start(sweep, cut)
-    assert p.wait(120) == 0, p.stderr.read()
-    summary = json.loads(p.stdout.read())
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 0, (out + err).decode() + "".join(  # (the rows that say why)
+        ln + "\n" for ln in journal.read_text().splitlines() if '"state": "done"' not in ln or '"failed"' in ln)
+    summary = json.loads(out)
     assert summary["points"] == N and summary["failed"] == 0
     a, b = _stable_table(ref, "resume"), _stable_table(cut, "resume")
     assert a == b and len({r["point"] for r in b}) == N and all(r["signals_hash"] for r in b)
