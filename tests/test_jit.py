@@ -1,5 +1,6 @@
 """The parts' kernels are declared through hydrocli.core.jit: numba is imported only when a kernel
-is first needed, so validating configs (a sweep's parent: every point) never loads it, and
+is first needed, so validating configs (a sweep's parent: every point; ``validate``, which builds
+the parts too) never loads it, and
 the first kernel used makes every declared kernel its dispatcher, in place."""
 
 from __future__ import annotations
@@ -24,14 +25,18 @@ from hydrocli.sweep import spec as sspec
 import hydrocli.sweep.run, hydrocli.sweep.executors, hydrocli.run.runner  # (what a sweep's parent imports)
 spec = sspec.from_cli(Path("configs/rig_ch4_pressure_tracking.yaml"), ["seed=range(0,20)", "k3=250,500"], name="x")
 points = spec.build()
+from hydrocli.run import lifecycle
+from hydrocli.run.build import build
+lifecycle.pause()  # (as the CLI starts: the collector paused, resumed by numba's first compile)
+build(points[0].cfg)  # (what validate does: the parts built, no kernel made)
 before = {"numba": "numba" in sys.modules, "llvmlite": "llvmlite" in sys.modules, "pending": jit.pending(),
-          "points": len(points)}
+          "points": len(points), "waiting": len(jit._THEN)}
 from hydrocli.judge import fit_kernels
 from hydrocli.model import friction
 from hydrocli.run import runner
 import numpy as np
 ok = bool(fit_kernels.all_finite(np.ones(4)))  # the first kernel used: numba set up, every kernel made
-after = {"numba": "numba" in sys.modules, "pending": jit.pending(), "ok": ok,
+after = {"numba": "numba" in sys.modules, "pending": jit.pending(), "ok": ok, "waiting": len(jit._THEN),
          "friction": type(friction.friction_force).__name__, "fit": type(fit_kernels.gram).__name__}
 res = runner.simulate(points[0].cfg.model_copy(update={"duration": 0.05}))
 after["status"], after["ticks"] = res.status, int(res.ticks_done)
@@ -45,9 +50,10 @@ def test_validating_a_sweeps_points_loads_no_numba_and_the_first_kernel_makes_th
                          timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     got = json.loads(out.stdout.strip().splitlines()[-1])
-    assert got["before"] == {"numba": False, "llvmlite": False, "pending": got["before"]["pending"], "points": 40}
+    assert got["before"] == {"numba": False, "llvmlite": False, "pending": got["before"]["pending"], "points": 40,
+                             "waiting": 1}  # (the collector's listener for numba's compile events)
     assert got["before"]["pending"] > 40  # (every part's kernels, declared and waiting)
-    assert got["after"] == {"numba": True, "pending": 0, "ok": True, "friction": "CPUDispatcher",
+    assert got["after"] == {"numba": True, "pending": 0, "ok": True, "waiting": 0, "friction": "CPUDispatcher",
                             "fit": "CPUDispatcher", "status": "complete", "ticks": 50}
 
 

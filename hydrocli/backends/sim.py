@@ -177,6 +177,13 @@ class SimBackend:
     signals = SIGNALS
     kind = "sim"
 
+    @property
+    def kernels(self):
+        """The kernels of this backend's plant (``for_plant``), made when first used."""
+        if self._kernels is None:
+            self._kernels = for_plant(self.plant)
+        return self._kernels
+
     def __init__(self, plant, p: np.ndarray, f: np.ndarray, x0: np.ndarray, T: float, substeps: int,
                  cal: np.ndarray, noise: NoiseStream | np.ndarray, bounds: tuple[float, float],
                  auto: np.ndarray | None = None):
@@ -188,7 +195,7 @@ class SimBackend:
         ``auto``: the settings vector of substeps: auto (hydrocli.model.plants.adaptive.settings),
         or None for fixed N."""
         self.plant = plant
-        self.kernels = for_plant(plant)
+        self._kernels = None  # (made at first use: building a run to validate it compiles nothing)
         self.p = p
         self.f = f
         self.x = np.array(x0, dtype=np.float64)

@@ -30,6 +30,8 @@ import types
 #: the kernels declared while numba was not imported, in declaration order, until ``ready()``
 _PENDING: list[Deferred] = []
 _LOCK = threading.RLock()
+#: what ``when_imported`` was given while numba was not imported, called by ``ready()``
+_THEN: list = []
 
 
 class Deferred:
@@ -92,6 +94,9 @@ def ready() -> None:
             return
         from numba import njit as numba_njit
 
+        for then in _THEN:  # (before any kernel exists: a listener for numba's compile events)
+            then()
+        _THEN.clear()
         for d in _PENDING:
             d.dispatcher = numba_njit(**d.options)(d.fn)
         made = list(_PENDING)
@@ -121,9 +126,19 @@ def _replace_everywhere() -> None:
                         setattr(value, attr, v.dispatcher)
 
 
+def when_imported(then) -> None:
+    """Call ``then()`` once numba is imported: now if it is, else when the first kernel is
+    needed (``ready()``, before it makes any dispatcher)."""
+    with _LOCK:
+        if _numba_ready() is not None or not _PENDING:
+            then()
+        else:
+            _THEN.append(then)
+
+
 def pending() -> int:
     """How many kernels wait for ``ready()`` (0 once numba is set up, or before any is declared)."""
     return len(_PENDING)
 
 
-__all__ = ["njit", "ready", "pending", "Deferred"]
+__all__ = ["njit", "ready", "when_imported", "pending", "Deferred"]

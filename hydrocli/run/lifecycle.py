@@ -42,6 +42,8 @@ import os
 import sys
 import threading
 
+from hydrocli.core import jit
+
 #: commands that keep the collector paused to their end, and may end with ``exit_now``: the
 #: short ones, and run/rerun, whose runner resumes the collector after the loop
 SHORT = frozenset({"run", "rerun", "validate", "params", "list", "show", "rm", "tag", "note"})
@@ -96,6 +98,11 @@ def resume_when_numba_compiles() -> None:
     global _listening
     if not _paused or _listening:
         return
+    _listening = True
+    jit.when_imported(_listen)  # (a command that builds and runs nothing, validate, imports no numba)
+
+
+def _listen() -> None:
     from numba.core import event
 
     class _Resume(event.Listener):
@@ -106,7 +113,6 @@ def resume_when_numba_compiles() -> None:
             pass
 
     event.register("numba:compile", _Resume())
-    _listening = True
 
 
 def why_not_exit_now() -> str:
