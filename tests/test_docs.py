@@ -9,7 +9,8 @@
   followed by a number checks the exit code of the command before it; any other command must
   exit 0.  Python blocks run too, unless they import a package hydroservo does not install.
   The few commands that cannot run inside the test suite are listed in SKIPPED with the test
-  that covers them, and a test fails when one of them is no longer in the docs.
+  that covers them, and a test fails when one of them is no longer in the docs.  A doc in
+  RUN_ELSEWHERE has its commands run verbatim by another test, which checks what they make too.
 * docs/reference/config.md is what ``python -m hydrocli.config.reference`` writes.
 * Every relative link points at a file that exists; the docs hold no diary (issue numbers,
   session words, commit hashes, dates).
