@@ -246,6 +246,46 @@ def test_ctrl_c_of_the_command_keeps_the_interrupted_points_and_reports_them(tmp
     assert resumed["ran"] == 8 - done and resumed["counts"] == {"stable": 8}
 
 
+def test_a_ctrl_c_as_a_bundle_is_sent_waits_until_the_pool_has_recorded_it(tmp_path, monkeypatch):
+    """A Ctrl-C that arrives just as the pool hands a worker its next bundle is held until the
+    pool has recorded what it sent (else the worker reports points the pool does not know it
+    has: the interrupted sweep ended in an IndexError); the sweep ends interrupted, its rows
+    done or interrupted, and the same sweep then completes."""
+    from multiprocessing.connection import Connection
+
+    from hydrocli.sweep import spec as sspec
+    from hydrocli.sweep.executors import LocalPool
+    from hydrocli.sweep.run import run_sweep
+
+    parent, real, sends, inside = os.getpid(), Connection.send, [0], []
+
+    def send(self, obj):
+        real(self, obj)
+        if os.getpid() == parent and isinstance(obj, list):  # (the parent's bundles, not the workers' messages)
+            sends[0] += 1
+            if sends[0] == 3:  # (a worker busy with its first point, the next one queued)
+                try:
+                    os.kill(parent, signal.SIGINT)
+                    for _ in range(10000):  # (the handler runs within a few bytecodes, unless it is held)
+                        pass
+                except KeyboardInterrupt:
+                    inside.append(True)
+                    raise
+
+    monkeypatch.setattr(Connection, "send", send)
+    spec = sspec.from_cli(Path(REDUCED_OPEN_LOOP), ["duration=1", "metrics.settle_time=0", "seed=range(1,13)"],
+                          name="cut")
+    res = run_sweep(spec, tmp_path, LocalPool(2))
+    assert res.interrupted and sends[0] == 3 and not inside
+    rows = [json.loads(line) for line in (tmp_path / "sweeps" / "cut" / "journal.jsonl").read_text().splitlines()]
+    assert all(r["state"] in ("done", "interrupted") for r in rows), rows
+    monkeypatch.undo()
+    again = run_sweep(sspec.from_cli(Path(REDUCED_OPEN_LOOP), ["duration=1", "metrics.settle_time=0",
+                                                                "seed=range(1,13)"], name="cut"), tmp_path, LocalPool(2))
+    assert again.exit_code == 0 and again.counts == {"stable": 12} and again.ran == 12 - sum(
+        r["state"] == "done" for r in rows)
+
+
 def test_dask_gives_the_local_table(tmp_path):
     pytest.importorskip("distributed")
     args = (REDUCED_OPEN_LOOP, ["duration=0.5", "metrics.settle_time=0", "reference.amplitude=0.5,1.0",

@@ -381,13 +381,16 @@ class LocalPool:
             est = estimate()
             size = 1 if est is None else max(1, int(self.bundle_s / max(est, 1e-3)))
             size = min(size, max(1, len(pending) // (2 * len(workers))) if len(pending) > len(workers) else 1)
-            bundle = [pending.popleft() for _ in range(min(size, len(pending)))]
-            try:
-                w.conn.send(bundle)
-            except OSError:  # (BrokenPipeError) it died since it was last heard from: the points go
-                pending.extendleft(reversed(bundle))  # back, and its death is handled below like any
-                return
-            w.bundle.extend(bundle)
+            # (whole, or not at all, for a Ctrl-C: a bundle the worker has but its record lacks would
+            # report points the parent does not know it sent)
+            with guard.critical():
+                bundle = [pending.popleft() for _ in range(min(size, len(pending)))]
+                try:
+                    w.conn.send(bundle)
+                except OSError:  # (BrokenPipeError) it died since it was last heard from: the points go
+                    pending.extendleft(reversed(bundle))  # back, and its death is handled below like any
+                    return
+                w.bundle.extend(bundle)
 
         failed_starts = [0]
 
@@ -395,20 +398,20 @@ class LocalPool:
             if not w.ready:
                 failed_starts[0] += 1
                 if failed_starts[0] >= 3:
-
                     raise SweepError(f"the local pool's workers exit before they are ready ({reason}); "
                                      "a script that starts a sweep needs an  if __name__ == '__main__':  guard")
             # a worker that dies before its next point's "start" died loading that point's
             # kernels (the warm-up): blame that point, or a deterministic crash would loop
             culprit = w.current if w.current is not None or cls != "worker_died" else \
                 (w.bundle[0].key if w.bundle else None)
-            if culprit is not None:
-                on_result(culprit, failure(culprit, cls, reason))
-                w.bundle.popleft()
-            pending.extendleft(reversed(w.bundle))  # the rest of its bundle goes back
-            w.bundle.clear()
-            w.conn.close()
-            workers[workers.index(w)] = _Worker(ctx, str(root), self.initializer) if pending else None
+            with guard.critical():  # (its row and its points' return, whole: see ``send``)
+                if culprit is not None:
+                    on_result(culprit, failure(culprit, cls, reason))
+                    w.bundle.popleft()
+                pending.extendleft(reversed(w.bundle))  # the rest of its bundle goes back
+                w.bundle.clear()
+                w.conn.close()
+                workers[workers.index(w)] = _Worker(ctx, str(root), self.initializer) if pending else None
 
         def handle(w: _Worker, msg) -> None:
             kind = msg[0]
