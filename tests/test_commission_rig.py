@@ -107,11 +107,11 @@ def test_commission_md_commissions_plant_a_on_the_virtual_rig(tmp_path):
     the rig served with plant_a, its commissioning, the commissioned config in simulation on
     plant_a, the commissioning's runs listed; then what they made, as for the other plants."""
     t0 = time.perf_counter()
-    done = dict(_run_file("docs/commission.md", tmp_path))
+    done = _run_file("docs/commission.md", tmp_path)
     wall = time.perf_counter() - t0
     assert wall <= 300.0
-    (commission,) = [res for cmd, res in done.items() if cmd.startswith("hydroservo commission ")]
-    (listed,) = [res for cmd, res in done.items() if cmd.startswith("hydroservo list ")]
+    (commission,) = [res for cmd, res in done if cmd.startswith("hydroservo commission ")]
+    (listed,) = [res for cmd, res in done if cmd.startswith("hydroservo list ")]
     root = tmp_path / "runs"
     doc = json.loads((root / "commissions" / "plant_a" / "commission.json").read_text())
     latest = storage.list_runs(root)[0]  # (the commissioned config's run in simulation, the last one made)

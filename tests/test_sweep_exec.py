@@ -273,15 +273,13 @@ def test_a_ctrl_c_as_a_bundle_is_sent_waits_until_the_pool_has_recorded_it(tmp_p
                     raise
 
     monkeypatch.setattr(Connection, "send", send)
-    spec = sspec.from_cli(Path(REDUCED_OPEN_LOOP), ["duration=1", "metrics.settle_time=0", "seed=range(1,13)"],
-                          name="cut")
-    res = run_sweep(spec, tmp_path, LocalPool(2))
+    overrides = ["duration=1", "metrics.settle_time=0", "seed=range(1,13)"]
+    res = run_sweep(sspec.from_cli(Path(REDUCED_OPEN_LOOP), overrides, name="cut"), tmp_path, LocalPool(2))
     assert res.interrupted and sends[0] == 3 and not inside
     rows = [json.loads(line) for line in (tmp_path / "sweeps" / "cut" / "journal.jsonl").read_text().splitlines()]
     assert all(r["state"] in ("done", "interrupted") for r in rows), rows
     monkeypatch.undo()
-    again = run_sweep(sspec.from_cli(Path(REDUCED_OPEN_LOOP), ["duration=1", "metrics.settle_time=0",
-                                                                "seed=range(1,13)"], name="cut"), tmp_path, LocalPool(2))
+    again = run_sweep(sspec.from_cli(Path(REDUCED_OPEN_LOOP), overrides, name="cut"), tmp_path, LocalPool(2))
     assert again.exit_code == 0 and again.counts == {"stable": 12} and again.ran == 12 - sum(
         r["state"] == "done" for r in rows)
 
