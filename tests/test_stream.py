@@ -457,6 +457,24 @@ def test_watch_follows_a_live_run_until_it_ends(tmp_path):
     assert running and len({ln.split()[2] for ln in running}) >= 2  # model time moved while watched
 
 
+def test_a_streamed_run_finishes_while_a_reader_of_its_process_holds_its_file_open(tmp_path):
+    """HDF5 refuses to open a file a second time in one process with other locking flags: the
+    writer's read-back of its streamed rows at its end opens the file as readers do
+    (``readers.open_read``), so a reader of the same process (``watch`` in a thread, a
+    notebook) that holds it open does not make the run fail (the race the watch test hit)."""
+    cfg = short(OPEN_LOOP_SINE, 2.0)
+    w, ncol = _live_writer(tmp_path / "live", cfg)
+    block = np.zeros((400, ncol))
+    block[:, 0] = np.arange(400) * 1e-3
+    w.append(block)
+    w.close_stream()  # (finish's first step: a reader that opens now takes open_read's first flags)
+    with storage.open_read(w.path) as held:
+        path = w.finish({**w.attrs, "status": "complete", "reason": "", "ticks": w.rows}, {})
+        assert held["signals"][w.specs[0][0]].shape == (400,)
+    with storage.open_read(path) as f:
+        assert f.attrs["status"] == "complete" and f["signals"][w.specs[0][0]].shape == (400,)
+
+
 def test_a_simulation_hands_its_column_buffers_over_and_a_pool_buffer_is_copied(tmp_path):
     """A simulation's sink gives each block's buffer (laid out by column) to the writer, which
     keeps it as it is; a rig's pooled buffer is reused, so the writer copies it."""

@@ -483,7 +483,7 @@ class RunWriter:
             else:
                 put_attrs(dst.id, root)
                 g = dst.create_group("signals")
-                with h5py.File(self.path, "r") as src:
+                with open_read(self.path) as src:  # (a reader of this process, e.g. a watch, may hold it open)
                     for name, _, _ in self.specs:
                         copy_chunks(src["signals"][name], g.id, name, self.rows)
                     copy_object(src.id, "plant_params", dst.id)  # the plant parameters as streamed
