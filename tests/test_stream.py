@@ -300,6 +300,32 @@ def test_an_exception_in_a_part_fails_the_run_with_its_rows(tmp_path, monkeypatc
     assert int(a["ticks"]) == 450 and np.array_equal(sig["t"], np.arange(450) * 1e-3)
     assert np.isfinite(sig["position"]).all()
     assert rec.after_stop() == [("append", 50)] and rec.events.count("stop") == 1
+    # an exception is not a divergence: the verdict says the run failed, not that the loop diverged
+    assert a["verdict"] == "failed" and a["verdict_reason"] == f"the run failed: {a['reason']}"
+
+
+def test_an_exception_raised_while_another_is_handled_names_both(tmp_path, monkeypatch):
+    """The reason carries the exception an exception came from (CPython's SystemError for a C
+    function that returned with an exception pending names that exception only as its cause)."""
+    from hydrocli.model.controllers import REGISTRY
+
+    cls = REGISTRY["open_loop"]
+    step = cls.step
+
+    def broken(self, k, y, r, r_dot):
+        if k == 120:
+            try:
+                raise KeyError("gain")
+            except KeyError as exc:
+                raise SystemError("a C function returned a result with an exception set") from exc
+        return step(self, k, y, r, r_dot)
+
+    monkeypatch.setattr(cls, "step", broken)
+    out = runner.execute(short(OPEN_LOOP_SINE, 0.5), tmp_path)
+    a, _ = _stored(out.path)
+    assert a["reason"] == ("SystemError: a C function returned a result with an exception set (from KeyError: "
+                           "'gain') at t = 0.1200 s")
+    assert a["verdict"] == "failed"
 
 
 def test_a_backend_fault_gives_its_message(tmp_path, monkeypatch):

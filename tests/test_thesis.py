@@ -165,6 +165,23 @@ def test_a_bang_bang_position_loop_is_saturated():
     assert "for 99" in v.reason or "for 98" in v.reason
 
 
+@pytest.mark.parametrize("reason, want", [
+    ("diverged: the plant state became non-finite at t = 0.0100 s", "diverged"),
+    ("controller returned a non-finite command at t = 0.2000 s", "diverged"),
+    ("safety: position 0.0251 m above 0.025 m (backend.safety.position) at t = 1.0000 s", "diverged"),
+    ("overrun: tick 12 started 3.1 ms late (threshold 2.0 ms) at t = 0.0120 s", "failed"),
+    ("ZeroDivisionError: float division by zero at t = 0.4500 s", "failed"),
+])
+def test_a_failed_run_is_diverged_only_when_its_loop_diverged(reason, want):
+    from hydrocli.judge import verdict
+
+    cfg = load_config(CONFIGS / "reduced_open_loop.yaml")
+    t = np.arange(100) * 1e-3
+    signals = {"t": t, "command": np.zeros_like(t), "phase": np.zeros_like(t)}
+    v = verdict.judge(signals, np.ones(t.size, bool), cfg, "failed", reason)
+    assert v.verdict == want and not v.stable and v.reason == f"the run failed: {reason}"
+
+
 def test_a_diverged_run_is_diverged_never_stable():
     # a 1 mg piston: the explicit RK4 at 0.1 ms goes unstable and the state blows up
     cfg, d, m, v = _run("reduced_open_loop", "duration=0.5", "metrics.settle_time=0", "plant.params.m=1e-6")

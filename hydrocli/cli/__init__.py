@@ -147,7 +147,7 @@ def run(
     runs_dir: RunsDir = None,
     progress: Annotated[bool, typer.Option(help="Progress bar on stderr (only on a terminal).")] = True,
     strict: Annotated[bool, typer.Option("--strict", help="Exit 3 unless the verdict is stable (limit_cycle, "
-                                         "saturated, hit_limit, diverged), for scripts and sweeps.")] = False,
+                                         "saturated, hit_limit, diverged, failed), for scripts and sweeps.")] = False,
 ):
     """Run one experiment and store it under runs/<run_id>/run.h5.
 

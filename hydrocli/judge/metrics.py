@@ -12,7 +12,7 @@
 * ``command_rms`` and ``saturated_fraction`` (ticks at the command limit);
 * the tracking metrics of hydrocli.judge.tracking_metrics, listed in ``EXTRA`` (a new family
   of metrics joins with one line);
-* the verdict (hydrocli.judge.verdict: stable, limit_cycle, saturated, hit_limit, diverged), its
+* the verdict (hydrocli.judge.verdict: stable, limit_cycle, saturated, hit_limit, diverged, failed), its
   evidence and ``stable`` (1/0) (``evaluate``).
 
 The window is t >= settle_time, restricted to the tracking phase when a supervisor ran
@@ -147,7 +147,8 @@ def judge(signals: dict[str, np.ndarray], cfg, status: str = "complete", reason:
         out = compute(signals, cfg, mask)
         if mask is None:
             # nothing to judge, so nothing is shown to be stable
-            v = verdict.Verdict("diverged", f"no ticks were run{': ' + reason if reason else ''}")
+            v = verdict.Verdict(verdict.failure(reason) if status == "failed" else "diverged",
+                                f"no ticks were run{': ' + reason if reason else ''}")
         else:
             v = verdict.judge(signals, mask, cfg, status, reason)
     out.update(v.evidence)

@@ -1,10 +1,12 @@
-"""One verdict per run: ``stable``, ``limit_cycle``, ``saturated``, ``hit_limit`` or ``diverged``.
+"""One verdict per run: ``stable``, ``limit_cycle``, ``saturated``, ``hit_limit``, ``diverged`` or
+``failed``.
 
 Judged on the metrics window (t >= settle_time, tracking phase), first match wins:
 
-1. ``diverged``: the run failed (non-finite state or command, beyond the divergence bounds,
-   a backend fault), or a logged signal is non-finite in the window.  A failed run is never
-   ``stable``.
+1. ``diverged``: the run failed because the loop diverged (a non-finite state or command,
+   beyond the divergence bounds, a rig's safety limit: ``divergence``), or a logged signal is
+   non-finite in the window; ``failed``: the run failed for any other reason (an exception, a
+   DAQ error, an overrun), which says nothing of the loop.  A failed run is never ``stable``.
 2. ``hit_limit``: the stroke limit |x1| = x_max or the supply pressure |PL| = Ps is reached,
    a sensor channel reads at its converter's rail, or an adaptive estimate sits on its
    projection bound.
@@ -58,7 +60,11 @@ from hydrocli.judge.tracking_metrics import (HARMONICS, design, harmonic_design,
                                              streamed_design)
 from hydrocli.model.controllers.backstepping import controller_model
 
-VERDICTS = ("stable", "limit_cycle", "saturated", "hit_limit", "diverged")
+VERDICTS = ("stable", "limit_cycle", "saturated", "hit_limit", "diverged", "failed")
+#: how the reason of a failed run starts when the loop diverged: the plant's bounds and
+#: non-finite state (hydrocli.backends.sim), a non-finite command (hydrocli.run.engine), a
+#: rig's safety limit (hydrocli.backends.daq)
+DIVERGENCE = ("diverged", "controller returned a non-finite command", "safety:")
 SATURATED_FRACTION = 0.9
 CYCLE_AMPLITUDE = 0.25
 CYCLE_BAND_FRACTION = 0.5
@@ -83,6 +89,11 @@ class Verdict:
     def summary(self) -> str:
         """'stable' or '<verdict>: <reason>' (the run's ``stability`` attribute)."""
         return "stable" if self.stable else f"{self.verdict}: {self.reason}"
+
+
+def failure(reason: str) -> str:
+    """The verdict of a failed run: ``diverged`` if its reason is a divergence, else ``failed``."""
+    return "diverged" if reason.startswith(DIVERGENCE) else "failed"
 
 
 def _finite(v: np.ndarray) -> bool:
@@ -267,7 +278,7 @@ def judge(signals: dict, mask: np.ndarray, cfg, status: str = "complete", reason
     sat = float(np.mean(np.abs(u) >= cfg.command_limit * (1 - 1e-12))) if u.size else 0.0
     ev["saturated_fraction"] = (sat, "1")
     if status == "failed":
-        return Verdict("diverged", f"the run failed: {reason}", ev)
+        return Verdict(failure(reason), f"the run failed: {reason}", ev)
     bad = sorted(k for k, v in signals.items() if k != "phase" and not _finite(v[mask]))
     if bad:
         return Verdict("diverged", f"non-finite {', '.join(bad[:3])} in the window", ev)

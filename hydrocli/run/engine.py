@@ -382,7 +382,7 @@ def _classify(exc: BaseException, k: int, done: int, T: float) -> tuple[str, str
         way = getattr(exc, "way_out", "sigint")
         return INTERRUPTED, way, f"{interrupt_text(way)} at t = {k * T:.4f} s", k
     if isinstance(exc, Exception):
-        return FAILED, "exception", f"{type(exc).__name__}: {one_line(exc)} at t = {k * T:.4f} s", k
+        return FAILED, "exception", f"{exc_text(exc)} at t = {k * T:.4f} s", k
     raise exc  # SystemExit, GeneratorExit: not ours to swallow
 
 
@@ -402,3 +402,14 @@ def interrupt_text(way: str) -> str:
 def one_line(exc: BaseException) -> str:
     text = " ".join(str(exc).split())
     return text if len(text) <= 300 else text[:297] + "..."
+
+
+def exc_text(exc: BaseException) -> str:
+    """'<type>: <message>' of an exception, with the one it came from (its cause, or the one
+    being handled when it was raised): a SystemError that CPython raises for a C function
+    that returned with an exception pending names that exception only there."""
+    text = f"{type(exc).__name__}: {one_line(exc)}"
+    cause = exc.__cause__ if exc.__cause__ is not None else (None if exc.__suppress_context__ else exc.__context__)
+    if cause is not None and cause is not exc:
+        text += f" (from {type(cause).__name__}: {one_line(cause)})"
+    return text

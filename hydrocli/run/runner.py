@@ -22,7 +22,7 @@ from typing import Callable
 from hydrocli.config import ConfigError, ExperimentConfig
 from hydrocli.run import finish, judging, lifecycle, provenance, runfile
 from hydrocli.run.build import Experiment, build
-from hydrocli.run.engine import BLOCK, FAILED, INTERRUPTED, LoopResult, one_line, run_loop, signal_specs
+from hydrocli.run.engine import BLOCK, FAILED, INTERRUPTED, LoopResult, exc_text, one_line, run_loop, signal_specs
 from hydrocli.run.finish import Outcome
 from hydrocli.run.interrupt import Guard, Interrupted
 from hydrocli import storage
@@ -118,7 +118,7 @@ def _run_and_store(cfg: ExperimentConfig, ex: Experiment, writer: storage.RunWri
             way = getattr(exc, "way_out", "sigint") if isinstance(exc, KeyboardInterrupt) else "exception"
             res = LoopResult([s[0] for s in specs], [s[1] for s in specs], [s[2] for s in specs], None,
                              INTERRUPTED if isinstance(exc, KeyboardInterrupt) else FAILED,
-                             f"{type(exc).__name__}: {one_line(exc)}", 0, way)
+                             exc_text(exc), 0, way)
     # from the end of the loop on, a signal never escapes half-way: it is held, and read where it
     # decides the run's status (after the loop, after the metrics, before status is written)
     with guard.hold():

@@ -59,7 +59,7 @@ from hydrocli import storage
 from hydrocli.core.memory import keep_freed_memory
 from hydrocli.judge import fit_kernels
 from hydrocli.run import runner
-from hydrocli.run.engine import interrupt_text
+from hydrocli.run.engine import exc_text, interrupt_text
 from hydrocli.run.interrupt import Guard
 from hydrocli.sweep import keys as _keys
 from hydrocli.sweep import policy
@@ -96,8 +96,7 @@ class Task:
 
 
 def _one_line(exc: BaseException) -> str:
-    text = f"{type(exc).__name__}: {exc}".strip().replace("\n", " ")
-    return text[:300]
+    return exc_text(exc)[:400]
 
 
 def run_point(task: Task, root: str) -> dict:

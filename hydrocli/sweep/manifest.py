@@ -45,7 +45,7 @@ class SweepError(RuntimeError):
 def verdict_class(attrs: dict) -> str:
     """The class of a stored run, for tables and maps.
 
-    ``verdict`` (stable | limit_cycle | saturated | hit_limit | diverged) when the run has
+    ``verdict`` (stable | limit_cycle | saturated | hit_limit | diverged | failed) when the run has
     one; else ``stable``/``unstable`` from ``stability``; a failed run is ``diverged`` when
     its reason says so and ``failed`` otherwise; an interrupted run is ``interrupted``.
     """
