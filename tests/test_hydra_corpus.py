@@ -129,7 +129,8 @@ def _outcome(parse, text: str, sweep: bool):
 _NUMBERS = ["0", "5", "-3", "+7", "0.5", "-0.0", "1e3", "1E-3", "10e0", "2.50", "1.5e+10", "12345678901234567890",
             "007", "1_000", "1.", ".5", "1e", "inf", "-nan", "0x10", "1,2,3", "1,2.5,-3e2", "1, 2", "1,,2", "1,",
             "range(0,10)", "range(10,0,-3)", "range(-5,5,2)", "range(0,10,0)", "range(0,0)", "range(0,300000)",
-            "range(0, 10)", "range(0.5,2)", "range(1,2,3,4)", "range(+1,4)", "range(01,4)"]
+            "range(0, 10)", "range(0.5,2)", "range(1,2,3,4)", "range(+1,4)", "range(01,4)", "range(5)", "range(0)",
+            "range(-3)", "range(+4)", "range(2.5)", "range()", "range(5,)"]
 _KEYS = ["k", "a.b", "a_b.c_1", "_x", "A9.b", "a-b", "a..b", "9a", "a.", "$a", "a@pkg", "a/b"]
 
 
@@ -154,6 +155,7 @@ def test_numbers_read_without_hydra_are_what_hydras_parser_makes_of_them(sweep):
         assert same(got, _outcome(ov._parse_hydra, text, sweep)), text
     assert taken >= (60 if sweep else 40)
     assert ov._plain("seed=range(1000,2000)", True).values == tuple(range(1000, 2000))
+    assert ov._plain("seed=range(1000)", True).values == tuple(range(1000))
     assert ov._plain("k=1,2", False) is None and ov._plain("k=abc", sweep) is None
 
 
@@ -163,7 +165,7 @@ def test_a_command_of_numeric_overrides_does_not_import_hydra(tmp_path):
     import sys
 
     code = ("import sys; from hydrocli.config import overrides as ov; from hydrocli.sweep import grammar; "
-            "ov.parse('seed=2'); ov.parse('+plant.params.k=2e4'); grammar.parse('seed=range(1,5)'); "
+            "ov.parse('seed=2'); ov.parse('+plant.params.k=2e4'); grammar.parse('seed=range(1,5)'); grammar.parse('seed=range(1000)'); "
             "grammar.parse('controller.gains.k3=250,500'); print('hydra' in sys.modules)")
     root = Path(__file__).resolve().parents[1]
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=120,

@@ -187,8 +187,8 @@ def _range_values(quoted: str, r) -> tuple:
 _KEY_TEXT = r"[A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z_][A-Za-z0-9_]*)*"
 _INT_TEXT = r"[+-]?(?:0|[1-9][0-9]*)"
 _NUM_TEXT = _INT_TEXT + r"(?:\.[0-9]+)?(?:[eE][+-]?[0-9]+)?"
-_PLAIN = re.compile(rf"(\+{{0,2}})({_KEY_TEXT})=({_NUM_TEXT}(?:,{_NUM_TEXT})*|range\(({_INT_TEXT}),({_INT_TEXT})"
-                    rf"(?:,({_INT_TEXT}))?\))")
+_PLAIN = re.compile(rf"(\+{{0,2}})({_KEY_TEXT})=({_NUM_TEXT}(?:,{_NUM_TEXT})*|range\(({_INT_TEXT})"
+                    rf"(?:,({_INT_TEXT})(?:,({_INT_TEXT}))?)?\))")
 _INT = re.compile(_INT_TEXT)
 
 
@@ -206,7 +206,7 @@ def _number(text: str) -> int | float:
 
 def _plain(text: str, sweep: bool) -> Override | None:
     """The Override of an override that sets a dotted key to numbers (``k=5``, ``+k=1e3``,
-    ``k=1,2,3``, ``k=range(0,10,2)``), which Hydra's parser reads the same (tests/
+    ``k=1,2,3``, ``k=range(0,10,2)``, ``k=range(10)``), which Hydra's parser reads the same (tests/
     test_hydra_corpus.py compares the two on every case of Hydra's own tests and more), without
     importing hydra-core (about 60 ms of a command's start); None for anything else, and for a
     sweep where one value belongs (Hydra's parser then says why)."""
@@ -219,7 +219,8 @@ def _plain(text: str, sweep: bool) -> Override | None:
     if a is not None:
         if not sweep:
             return None
-        values = _range_values(short(text), _Range(int(a), int(b), int(c) if c is not None else 1))
+        start, stop = (0, int(a)) if b is None else (int(a), int(b))  # (range(stop) starts at 0, as Hydra's)
+        values = _range_values(short(text), _Range(start, stop, int(c) if c is not None else 1))
         return Override(op, path, values[0], text, values)
     items = value.split(",")
     if len(items) == 1:
