@@ -2,14 +2,23 @@
 
 Every test that writes runs gets its own folder: ``HYDROSERVO_RUNS`` is pointed
 at a temporary directory for every test, so nothing lands in the repo's runs/.
+
+The suite runs a few hundred ``python -m hydrocli`` subprocesses; ``PYTHONDONTWRITEBYTECODE``
+(set in some shells and containers) would have each of them compile the package's source
+again, so it is dropped here: the suite caches bytecode as Python does by default.
 """
 
 from __future__ import annotations
 
+import os
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+sys.dont_write_bytecode = False
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"

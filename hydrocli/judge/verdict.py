@@ -4,7 +4,7 @@
 Judged on the metrics window (t >= settle_time, tracking phase), first match wins:
 
 1. ``diverged``: the run failed because the loop diverged (a non-finite state or command,
-   beyond the divergence bounds, a rig's safety limit: ``divergence``), or a logged signal is
+   beyond the divergence bounds, a rig's safety limit: ``DIVERGENCE``), or a logged signal is
    non-finite in the window; ``failed``: the run failed for any other reason (an exception, a
    DAQ error, an overrun), which says nothing of the loop.  A failed run is never ``stable``.
 2. ``hit_limit``: the stroke limit |x1| = x_max or the supply pressure |PL| = Ps is reached,
