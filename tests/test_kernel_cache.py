@@ -247,3 +247,43 @@ def test_numbas_setup_finds_blas_without_importing_scipy_linalg_and_a_blas_kerne
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert out == {"setup_loaded_scipy_linalg": False, "have_blas": True, "restored": True, "dot": 5.0,
                    "dot_loaded_scipy_linalg": True}
+
+
+def test_two_saves_of_one_kernels_index_at_once_keep_both_overloads(tmp_path):
+    """numba's ``IndexDataCacheFile.save`` reads the index, adds its entry and writes it back,
+    then writes the data: two processes saving two overloads at once lost one entry in 14 of 40
+    pairs (two workers compiling a fresh cache).  The package holds each save under a lock of
+    the index (hydrocli.core.kernels._lock_index_files): here the first save is held just after
+    it read the index, and the second must wait for it, so both entries and their data stay."""
+    import threading
+
+    from hydrocli.core import jit
+
+    jit.ready()  # (numba imported: its caching module, with the lock installed)
+    from numba.core import caching
+
+    assert getattr(caching.IndexDataCacheFile, "_hydrocli_locked", False)
+    first = caching.IndexDataCacheFile(str(tmp_path), "k-1.py311", "stamp")
+    second = caching.IndexDataCacheFile(str(tmp_path), "k-1.py311", "stamp")
+    read, go = threading.Event(), threading.Event()
+    load_index = first._load_index
+
+    def read_then_wait():
+        out = load_index()
+        read.set()
+        go.wait(10)
+        return out
+
+    first._load_index = read_then_wait
+    a = threading.Thread(target=first.save, args=(("sig_a",), b"code a"))
+    a.start()
+    assert read.wait(10)
+    b = threading.Thread(target=second.save, args=(("sig_b",), b"code b"))
+    b.start()
+    b.join(0.3)
+    waited = b.is_alive()  # (the second save waits while the first holds the index)
+    go.set()
+    a.join(10)
+    b.join(10)
+    assert waited
+    assert second.load(("sig_a",)) == b"code a" and second.load(("sig_b",)) == b"code b"

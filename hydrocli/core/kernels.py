@@ -57,6 +57,11 @@ from typing import Callable
 from hydrocli.core import jit
 from hydrocli.core.files import atomic_write
 
+try:
+    import fcntl
+except ImportError:  # (not on Windows: numba's cache index is then not locked, as numba has it)
+    fcntl = None
+
 PACKAGE = Path(__file__).resolve().parent.parent  # hydrocli/ (this file is hydrocli/core/kernels.py)
 NOTICE = ("compiling the numerical kernels (first run after install or after a source edit; "
           "about 10 s, cached afterwards) ...")
@@ -215,6 +220,49 @@ def _install(caching, base: str) -> bool:
     return True
 
 
+def _lock_index_files(caching) -> None:
+    """numba's cache index of a kernel (``IndexDataCacheFile``) is read, changed and written back
+    whole by ``save``, which writes the overload's data file after it.  Two processes saving two
+    overloads of one kernel at once (two workers compiling a fresh cache) can so lose one entry
+    (14 of 40 such pairs, measured), or leave the index naming a data file the other process
+    wrote for another overload; a ``load`` between a save's index and its data reads whatever
+    data file was there.  Here ``save`` holds an exclusive ``flock`` of the index's lock file
+    (``<index>.lock``, beside it) and ``load`` a shared one, so each save is whole when another
+    save or a load sees the index.  Without ``fcntl`` (Windows) numba's own behaviour stays."""
+    cls = getattr(caching, "IndexDataCacheFile", None)
+    if fcntl is None or cls is None or getattr(cls, "_hydrocli_locked", False):
+        return
+    save, load = cls.save, cls.load
+
+    class _Held:
+        def __init__(self, path: str, how: int):
+            self.path, self.how, self.f = path + ".lock", how, None
+
+        def __enter__(self):
+            try:
+                self.f = open(self.path, "a")
+                fcntl.flock(self.f.fileno(), self.how)
+            except OSError:  # (a read-only cache folder: numba's own behaviour)
+                if self.f is not None:
+                    self.f.close()
+                self.f = None
+            return self
+
+        def __exit__(self, *exc):
+            if self.f is not None:
+                self.f.close()  # (closing the file releases its lock)
+
+    def locked_save(self, key, data):
+        with _Held(self._index_path, fcntl.LOCK_EX):
+            return save(self, key, data)
+
+    def locked_load(self, key):
+        with _Held(self._index_path, fcntl.LOCK_SH):
+            return load(self, key)
+
+    cls.save, cls.load, cls._hydrocli_locked = locked_save, locked_load, True
+
+
 class _AfterImport:
     """A one-shot import hook: runs ``before(module)`` and ``then(module)`` around the execution
     of the module ``name``."""
@@ -322,13 +370,14 @@ def setup_cache(version: str) -> None:
             numba.config.CACHE_DIR = cache
 
     _GENERATED[:] = [base / hashlib.sha1(str(PACKAGE).encode()).hexdigest()[:16] / "ticks"]
-    if env.get("NUMBA_CACHE_LOCATOR_CLASSES"):
+    own_locator = not env.get("NUMBA_CACHE_LOCATOR_CLASSES")
+    if not own_locator:
         fallback()
-        return
 
     def then(caching) -> None:
-        if not _install(caching, str(base)):
+        if own_locator and not _install(caching, str(base)):
             fallback()
+        _lock_index_files(caching)
 
     _blas_probe_without_scipy_linalg()
     caching = sys.modules.get("numba.core.caching")
