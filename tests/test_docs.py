@@ -40,7 +40,7 @@ SKIPPED = {
         "set-up (network); tests/test_readme.py runs its hydroservo command",
     'pip install -c constraints.txt -e ".[test]" && python -m pytest -q':
         "the suite itself; tests/test_readme.py checks the line and that .ci/run runs it",
-    'python -m pytest -q -m "not slow"': "the suite's fast tier, inside the suite",
+    'python -m pytest -q -m "not slow" -n auto': "the suite's fast tier, inside the suite",
 }
 
 
