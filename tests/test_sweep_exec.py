@@ -101,6 +101,18 @@ def _rows(journal: Path) -> int:
         return 0
 
 
+def _done(journal: Path) -> int:
+    """The points whose last journal row says done (a Ctrl-C adds an interrupted row for each
+    point a worker held, running or queued: the rows can number all the points while some of
+    them are not done)."""
+    last = {}
+    for line in journal.read_text().splitlines():
+        if line.endswith("}"):
+            row = json.loads(line)
+            last[row["key"]] = row["state"]
+    return sum(1 for state in last.values() if state == "done")
+
+
 def _stable_table(runs: Path, name: str) -> list[dict]:
     rows = [json.loads(line) for line in (runs / "sweeps" / name / "table.jsonl").read_text().splitlines()]
     return [{k: v for k, v in r.items() if k not in ("run_id", "path")} for r in rows]
@@ -141,7 +153,7 @@ grid:
             kills += 1
             code = p.wait(60)
             assert code == (-9 if sig == signal.SIGKILL else 130), p.stderr.read()
-    assert kills == 3 and _rows(journal) < N  # the sweep really was cut short
+    assert kills == 3 and _done(journal) < N  # the sweep really was cut short
     p = _start(sweep, cut)
     out, err = p.communicate(timeout=120)
     assert p.returncode == 0, (out + err).decode() + "".join(  # (the rows that say why)
