@@ -171,15 +171,19 @@ def test_a_bang_bang_position_loop_is_saturated():
     ("safety: position 0.0251 m above 0.025 m (backend.safety.position) at t = 1.0000 s", "diverged"),
     ("overrun: tick 12 started 3.1 ms late (threshold 2.0 ms) at t = 0.0120 s", "failed"),
     ("ZeroDivisionError: float division by zero at t = 0.4500 s", "failed"),
+    ("RuntimeError: the solver diverged at t = 0.3000 s", "failed"),  # (a message naming it is no divergence)
 ])
 def test_a_failed_run_is_diverged_only_when_its_loop_diverged(reason, want):
     from hydrocli.judge import verdict
+    from hydrocli.sweep.manifest import verdict_class
 
     cfg = load_config(CONFIGS / "reduced_open_loop.yaml")
     t = np.arange(100) * 1e-3
     signals = {"t": t, "command": np.zeros_like(t), "phase": np.zeros_like(t)}
     v = verdict.judge(signals, np.ones(t.size, bool), cfg, "failed", reason)
     assert v.verdict == want and not v.stable and v.reason == f"the run failed: {reason}"
+    # a stored run without a verdict attribute (its metrics failed) is classed by the same rule
+    assert verdict_class({"status": "failed", "reason": reason}) == want
 
 
 def test_a_diverged_run_is_diverged_never_stable():

@@ -27,6 +27,7 @@ from typing import Callable
 import numpy as np
 
 from hydrocli.judge import tracking_metrics, verdict
+from hydrocli.judge.failure import failure
 from hydrocli.backends import timing_metrics
 from hydrocli.judge.metric_names import KEY_METRICS  # noqa: F401 (the table of list's metrics, re-exported)
 
@@ -147,7 +148,7 @@ def judge(signals: dict[str, np.ndarray], cfg, status: str = "complete", reason:
         out = compute(signals, cfg, mask)
         if mask is None:
             # nothing to judge, so nothing is shown to be stable
-            v = verdict.Verdict(verdict.failure(reason) if status == "failed" else "diverged",
+            v = verdict.Verdict(failure(reason) if status == "failed" else "diverged",
                                 f"no ticks were run{': ' + reason if reason else ''}")
         else:
             v = verdict.judge(signals, mask, cfg, status, reason)

@@ -4,7 +4,7 @@
 Judged on the metrics window (t >= settle_time, tracking phase), first match wins:
 
 1. ``diverged``: the run failed because the loop diverged (a non-finite state or command,
-   beyond the divergence bounds, a rig's safety limit: ``DIVERGENCE``), or a logged signal is
+   beyond the divergence bounds, a rig's safety limit: hydrocli.judge.failure), or a logged signal is
    non-finite in the window; ``failed``: the run failed for any other reason (an exception, a
    DAQ error, an overrun), which says nothing of the loop.  A failed run is never ``stable``.
 2. ``hit_limit``: the stroke limit |x1| = x_max or the supply pressure |PL| = Ps is reached,
@@ -55,16 +55,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hydrocli.judge import fit_kernels
+from hydrocli.judge.failure import failure
 from hydrocli.model.signals import prefer, truth_or_measured
 from hydrocli.judge.tracking_metrics import (HARMONICS, design, harmonic_design, harmonic_fit, load_force,
                                              streamed_design)
 from hydrocli.model.controllers.backstepping import controller_model
 
 VERDICTS = ("stable", "limit_cycle", "saturated", "hit_limit", "diverged", "failed")
-#: how the reason of a failed run starts when the loop diverged: the plant's bounds and
-#: non-finite state (hydrocli.backends.sim), a non-finite command (hydrocli.run.engine), a
-#: rig's safety limit (hydrocli.backends.daq)
-DIVERGENCE = ("diverged", "controller returned a non-finite command", "safety:")
 SATURATED_FRACTION = 0.9
 CYCLE_AMPLITUDE = 0.25
 CYCLE_BAND_FRACTION = 0.5
@@ -89,11 +86,6 @@ class Verdict:
     def summary(self) -> str:
         """'stable' or '<verdict>: <reason>' (the run's ``stability`` attribute)."""
         return "stable" if self.stable else f"{self.verdict}: {self.reason}"
-
-
-def failure(reason: str) -> str:
-    """The verdict of a failed run: ``diverged`` if its reason is a divergence, else ``failed``."""
-    return "diverged" if reason.startswith(DIVERGENCE) else "failed"
 
 
 def _finite(v: np.ndarray) -> bool:

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from hydrocli import storage
+from hydrocli.judge.failure import failure
 
 DONE, FAILED, INTERRUPTED = "done", "failed", "interrupted"
 #: point classes without a result (no run file): rerun by --retry-failed
@@ -47,7 +48,8 @@ def verdict_class(attrs: dict) -> str:
 
     ``verdict`` (stable | limit_cycle | saturated | hit_limit | diverged | failed) when the run has
     one; else ``stable``/``unstable`` from ``stability``; a failed run is ``diverged`` when
-    its reason says so and ``failed`` otherwise; an interrupted run is ``interrupted``.
+    its reason is a divergence and ``failed`` otherwise (hydrocli.judge.failure, the verdict's
+    own rule); an interrupted run is ``interrupted``.
     """
     status = str(attrs.get("status", ""))
     if status == "interrupted":
@@ -56,7 +58,7 @@ def verdict_class(attrs: dict) -> str:
     if verdict:
         return verdict
     if status == "failed":
-        return "diverged" if "diverged" in str(attrs.get("reason", "")) else "failed"
+        return failure(str(attrs.get("reason", "")))
     stability = str(attrs.get("stability", ""))
     if stability == "stable":
         return "stable"
