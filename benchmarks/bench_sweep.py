@@ -12,7 +12,10 @@
    steady state (the rate between the first and the last result, from the journal's
    stamps) against the ideal rate.  Parent and worker CPU per point beside the loop's.
    The command runs with the package's bytecode cached (an installed package's, whatever
-   PYTHONDONTWRITEBYTECODE says here).
+   PYTHONDONTWRITEBYTECODE says here).  With ``--rounds R``: the median and the range of the
+   rounds' shares.  Beside it, the share against the loop CPU the sweep's own workers measured
+   (the journal's ``loop_cpu_s``): the same loop in the same minutes, which the machine's drift
+   between the ideal's runs and the command does not move.
 3. Disk per point for each keep policy (none, preview, all) on a small sweep of the same
    points, stable ones; none is also given from the whole command's sweep.
 4. Resume: the whole command's sweep with its last 10 % of rows lost (as after a kill),
@@ -137,7 +140,10 @@ def main() -> None:
             scaling(args, tmp)
             return
         # 1 + 2: the ideal, the whole command, the ideal again (its median: the machine drifts);
-        # --rounds R repeats the pair on fresh runs folders (the last one is reported in full)
+        # --rounds R repeats the pair on fresh runs folders (the last one is reported in full,
+        # the median and range of the rounds' shares beside it: the machine drifts by more than
+        # the figure's distance from its target within minutes)
+        shares = []
         for rnd in range(args.rounds):
             loop_a = pure_loop(args.config, n, args.samples)
             runs = tmp / f"whole{rnd}"
@@ -145,6 +151,7 @@ def main() -> None:
             wall, summary, cpu = command(args.config, N, n, runs, "whole")
             loop_b = pure_loop(args.config, n, args.samples)
             loop = statistics.median([loop_a, loop_b])
+            shares.append(N * loop / n / wall)
             if args.rounds > 1:
                 print(f"  round {rnd + 1}: whole command {wall:6.2f} s against the ideal {N * loop / n:5.2f} s "
                       f"({1e3 * loop:.1f} ms loop): {100 * N * loop / n / wall:5.1f} %; {l0}")
@@ -160,6 +167,11 @@ def main() -> None:
               f"after {1e3 * loop_b:.1f})")
         print(f"  ideal                       {ideal:7.2f} s   = {N} x {1e3 * loop:.1f} ms / {n} cores")
         print(f"  whole command               {wall:7.2f} s   -> {100 * ideal / wall:5.1f} % of the ideal")
+        if len(shares) > 1:
+            print(f"  over the {len(shares)} rounds           median {100 * statistics.median(shares):5.1f} % of the ideal "
+                  f"(from {100 * min(shares):.1f} to {100 * max(shares):.1f} %)")
+        print(f"  against the sweep's own loop {100 * N * loop_w / n / wall:6.1f} %   (the ideal of the loop CPU its workers "
+              f"measured, {1e3 * loop_w:.1f} ms a point, in the same minutes)")
         print(f"  steady state                {steady:7.2f} points/s against {n / loop:.2f} ideal -> "
               f"{100 * steady * loop / n:5.1f} %")
         e0, e1 = summary["_epoch"]
