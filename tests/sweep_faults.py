@@ -2,7 +2,10 @@
 
 A point's seed says how it misbehaves (the seed is part of its key, so each is a point of
 its own): 101 raises, 102 calls os._exit, 103 SIGKILLs its own worker, 104 hangs, 105
-kills its worker while the kernels load (the warm-up's simulate).
+kills its worker while the kernels load (the warm-up's simulate), 106 SIGTERMs its own
+worker once its run has been stored (a late SIGTERM: the pool's after the process group's),
+107 SIGTERMs its own worker just before its run starts, once per runs folder (the point then
+runs on another worker).
 """
 
 from __future__ import annotations
@@ -11,7 +14,7 @@ import os
 import signal
 import time
 
-RAISE, EXIT, KILL, HANG, WARMUP = 101, 102, 103, 104, 105
+RAISE, EXIT, KILL, HANG, WARMUP, LATE_TERM, EARLY_TERM = 101, 102, 103, 104, 105, 106, 107
 
 
 def install() -> None:
@@ -28,7 +31,16 @@ def install() -> None:
             os.kill(os.getpid(), signal.SIGKILL)
         if cfg.seed == HANG:
             time.sleep(600)
-        return execute(cfg, root, progress, extra_attrs=extra_attrs, **kw)
+        if cfg.seed == EARLY_TERM:
+            try:
+                os.close(os.open(os.path.join(root, ".early_term"), os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+                os.kill(os.getpid(), signal.SIGTERM)
+            except FileExistsError:
+                pass
+        out = execute(cfg, root, progress, extra_attrs=extra_attrs, **kw)
+        if cfg.seed == LATE_TERM:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return out
 
     def faulty_simulate(cfg, progress=None):
         if cfg.seed == WARMUP:

@@ -87,6 +87,28 @@ def test_failures_are_isolated_and_retried(tmp_path, runs_dir, start_method):
     assert t.result.ran == 5 and t.counts() == {"stable": 8, "diverged": 1} and t.exit_code == 3
 
 
+@pytest.mark.parametrize("fault", [sweep_faults.LATE_TERM, sweep_faults.EARLY_TERM])
+def test_a_worker_told_to_stop_reports_its_point_and_runs_no_other(tmp_path, runs_dir, start_method, fault):
+    """A SIGTERM to a worker outside its run (just after the run was stored, or just before it
+    starts) does not kill it on the spot: the row of its stored run still comes back (or, before
+    its first tick, nothing ran), it starts none of its other points, and the pool gives them to
+    a new worker; no point is reported failed."""
+    p = tmp_path / "term.yaml"
+    p.write_text(f"""name: term
+config: {REDUCED_OPEN_LOOP}
+set: [duration=0.3, metrics.settle_time=0]
+points:
+  - {{seed: {fault}}}
+""" + "".join(f"  - {{seed: {s}}}\n" for s in range(6)))
+    t = api.sweep(p, runs_dir=runs_dir, workers=2, initializer=sweep_faults.install)
+    assert t.exit_code == 0 and t.counts() == {"stable": 7}, t.rows
+    assert all(r["run_status"] == "complete" for r in t.rows), t.rows
+    if fault == sweep_faults.EARLY_TERM:
+        assert (runs_dir / ".early_term").exists()  # (the signal was sent: the point ran on another worker)
+    journal = [json.loads(x) for x in (runs_dir / "sweeps" / "term" / "journal.jsonl").read_text().splitlines()]
+    assert len(journal) == 7 and {r["state"] for r in journal} == {"done"}, journal
+
+
 def _start(sweep: Path, runs: Path) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     return subprocess.Popen([sys.executable, "-m", "hydrocli", "sweep", str(sweep), "--runs-dir", str(runs),
@@ -103,8 +125,7 @@ def _rows(journal: Path) -> int:
 
 def _done(journal: Path) -> int:
     """The points whose last journal row says done (a Ctrl-C adds an interrupted row for each
-    point a worker held, running or queued: the rows can number all the points while some of
-    them are not done)."""
+    point a worker was running: the rows can outnumber the points that are done)."""
     last = {}
     for line in journal.read_text().splitlines():
         if line.endswith("}"):
@@ -243,6 +264,9 @@ def test_ctrl_c_of_the_command_keeps_the_interrupted_points_and_reports_them(tmp
                          start_new_session=True)
     while p.poll() is None and _rows(journal) < 1:  # (a point takes about 0.3 s: both workers are in one)
         time.sleep(0.01)
+    # (both workers may be starting their next points now, and a point stopped before its first
+    # tick keeps no row: a moment later both are in the loops of those points)
+    time.sleep(0.1)
     assert p.poll() is None, p.stderr.read()
     os.killpg(p.pid, signal.SIGINT)
     out, err = p.communicate(timeout=60)

@@ -10,6 +10,7 @@ import os
 import subprocess
 import sys
 import uuid
+from datetime import datetime
 from pathlib import Path
 
 import pytest
@@ -273,6 +274,7 @@ def test_sigterm_to_the_process_group_keeps_the_busy_points_interrupted_runs(tmp
         _first_row(journal)  # (a point: about 1.3 s; the first one done, the next two running)
         assert p.poll() is None
         time.sleep(0.2)
+        killed = time.time()
         os.killpg(p.pid, signal.SIGTERM)
         out, err = p.communicate(timeout=60)
     finally:
@@ -284,6 +286,10 @@ def test_sigterm_to_the_process_group_keeps_the_busy_points_interrupted_runs(tmp
         rows[row["key"]] = row
     stopped = [r for r in rows.values() if r.get("state") == "interrupted"]
     assert stopped and all(not str(r.get("reason", "")).startswith("interrupted by") for r in stopped), stopped
+    # no worker started a point after the SIGTERM (a queued one): every done point had started before it
+    started = [datetime.fromisoformat(r["finished"].replace("Z", "+00:00")).timestamp() - r["wall_s"]
+               for r in rows.values() if r.get("state") == "done"]
+    assert all(s < killed + 0.01 for s in started), (killed, started)
     deadline = time.monotonic() + 5
     while _alive_with(mark) and time.monotonic() < deadline:
         time.sleep(0.05)

@@ -60,6 +60,55 @@ def _in_c_callback(frame) -> bool:
     return frame is not None and "llvmlite" in frame.f_code.co_filename
 
 
+#: the way of the first SIGINT or SIGTERM this process received since ``defer_signals`` (None:
+#: none yet, or the process does not defer); [False] while it does not defer
+_deferred: list = [False]
+
+
+#: [True] while a deferring process waits for work (``idle``): a signal then raises at once
+_idle: list = [False]
+
+
+def _record(signum, frame) -> None:
+    way = WAY_OUT.get(signum, "sigint")
+    if _deferred[0] is None:
+        _deferred[0] = way
+    if _idle[0]:
+        raise Interrupted(way)
+
+
+def defer_signals() -> None:
+    """From now on, a SIGTERM (or SIGINT) that comes while no run's ``Guard`` is installed is only
+    recorded (``deferred``), and one that comes during a run is recorded as well as acted on:
+    a sweep's worker, which must report the point it ran before it stops, and must not start
+    another once told to stop.  A ``Guard`` entered after one was recorded starts with it
+    pending, so a run that was about to start when the signal came stops before its first tick
+    (hydrocli.run.runner: nothing stored).  Main thread only."""
+    if threading.current_thread() is threading.main_thread():
+        _deferred[0] = None
+        for s in (_signal.SIGINT, _signal.SIGTERM):
+            if _signal.getsignal(s) is not _signal.SIG_IGN:
+                _signal.signal(s, _record)
+
+
+def deferred() -> str | None:
+    """The way (``sigint``/``sigterm``) of the first signal recorded since ``defer_signals``, or None."""
+    return _deferred[0] or None
+
+
+@contextmanager
+def idle():
+    """While a deferring process waits for its next work: a signal raises ``Interrupted`` at once
+    (one recorded before raises on entry), as there is nothing to report."""
+    if _deferred[0]:
+        raise Interrupted(_deferred[0])
+    _idle[0] = True
+    try:
+        yield
+    finally:
+        _idle[0] = False
+
+
 class Guard:
     """Signal handling for one run (a context manager; puts the previous handlers back)."""
 
@@ -71,6 +120,8 @@ class Guard:
 
     def _handler(self, signum, frame):
         way = WAY_OUT.get(signum, "sigint")
+        if _deferred[0] is None:  # (a deferring process: it stops once this run is reported)
+            _deferred[0] = way
         if self.depth or self.holding or _in_c_callback(frame):
             self.pending = self.pending or way
             return
@@ -80,6 +131,8 @@ class Guard:
         if threading.current_thread() is threading.main_thread():
             for s in (_signal.SIGINT, _signal.SIGTERM):
                 self._prev[s] = _signal.signal(s, self._handler)
+            if _deferred[0]:  # (recorded before this run's handler was installed: see ``defer_signals``)
+                self.pending = self.pending or _deferred[0]
         return self
 
     def __exit__(self, *exc) -> None:

@@ -60,6 +60,7 @@ from hydrocli.core.memory import keep_freed_memory
 from hydrocli.judge import fit_kernels
 from hydrocli.run import runner
 from hydrocli.run.engine import exc_text, interrupt_text
+from hydrocli.run import interrupt
 from hydrocli.run.interrupt import Guard
 from hydrocli.sweep import keys as _keys
 from hydrocli.sweep import policy
@@ -169,6 +170,10 @@ def failure(key: str, cls: str, reason: str) -> dict:
 def _worker_main(conn, root: str, initializer: Callable | None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     server.restore_sigterm()  # (forked from the fork server, which ignores it)
+    # a SIGTERM outside a run no longer ends the worker on the spot: it would lose the row of a
+    # run that has just been stored (the pool's SIGTERM after the process group's), or go on with
+    # its next point (``_serve``)
+    interrupt.defer_signals()
     server.die_with_parent()  # (the kernel SIGKILLs this worker when its parent dies: no orphans)
     keep_freed_memory()  # (a point's blocks reuse the last one's pages: hydrocli.core.memory)
     if initializer is not None:
@@ -210,10 +215,16 @@ def warm_up(cfg, seen: set) -> None:
 
 
 def _serve(conn, root: str) -> None:
+    """A worker's loop: bundles of points in, a row per point out.  Told to stop (SIGTERM, from
+    the pool on Ctrl-C or to the process group; signals are deferred here: ``_worker_main``),
+    it reports the point it is running (its run interrupted and stored as such), starts no
+    other and says ``("stopped",)``: the rest of its bundle goes back to the pool.  Waiting
+    for a bundle, it stops at once."""
     seen = WARM
     while True:
         try:
-            bundle = conn.recv()
+            with interrupt.idle():
+                bundle = conn.recv()
         except EOFError:
             return
         if bundle is None:
@@ -222,6 +233,9 @@ def _serve(conn, root: str) -> None:
             warm_up(bundle[1], seen)
             continue
         for i, task in enumerate(bundle):
+            if interrupt.deferred():
+                conn.send(("stopped",))
+                return
             # a point starts as the one before it ends, unless it is a bundle's first or has
             # kernels to load first: then it says so (its --timeout counts from its "start")
             if _kind(task.cfg) not in seen:
@@ -230,7 +244,15 @@ def _serve(conn, root: str) -> None:
                 conn.send(("start", task.key))
             elif i == 0:
                 conn.send(("start", task.key))
-            conn.send(("done", task.key, run_point(task, root)))
+            try:
+                row = run_point(task, root)
+            except KeyboardInterrupt:  # a signal just before its first tick: nothing ran, nothing stored
+                conn.send(("stopped",))
+                return
+            conn.send(("done", task.key, row))
+        if interrupt.deferred():
+            conn.send(("stopped",))
+            return
         conn.send(("idle",))
 
 
@@ -249,6 +271,7 @@ class _Worker:
         self.bundle: deque[Task] = deque()   # sent, not yet reported done
         self.current: str | None = None
         self.started = 0.0
+        self.stopped = False  # it said ("stopped",): told to stop, it runs nothing more and exits
 
     def warm(self, cfg) -> None:
         """Send the config to load the kernels of (once; a small message: the pipe's buffer takes
@@ -394,6 +417,11 @@ class LocalPool:
         failed_starts = [0]
 
         def replace(w: _Worker, cls: str, reason: str) -> None:
+            if w.stopped:  # (it said it would run nothing more, and held nothing: another takes its place)
+                with guard.critical():
+                    w.conn.close()
+                    workers[workers.index(w)] = _Worker(ctx, str(root), self.initializer) if pending else None
+                return
             if not w.ready:
                 failed_starts[0] += 1
                 if failed_starts[0] >= 3:
@@ -424,6 +452,10 @@ class LocalPool:
                 if on_start and w.current != msg[1]:
                     on_start(msg[1])
                 w.current, w.started = msg[1], time.monotonic()
+            elif kind == "stopped":  # told to stop: it ran its last point, and runs none of the rest
+                pending.extendleft(reversed(w.bundle))
+                w.bundle.clear()
+                w.current, w.stopped = None, True
             elif kind == "done":
                 row = msg[2]
                 if row.get("wall_s"):
@@ -445,7 +477,8 @@ class LocalPool:
             with guard:
                 while pending or any(w is not None and w.busy for w in workers):
                     for w in workers:  # one bundle queued ahead of the running point hides the round trip
-                        if w is not None and w.ready and len(w.bundle) <= (1 if w.current else 0) and pending:
+                        if w is not None and w.ready and not w.stopped and len(w.bundle) <= (1 if w.current else 0) \
+                                and pending:
                             send(w)
                     # (once the first points have gone out: the workers are ready within milliseconds,
                     # and what ``on_running`` does, the first tables, must not keep them waiting)
