@@ -100,3 +100,11 @@ def window(res, t0: float, t1: float = np.inf) -> np.ndarray:
     """Boolean mask of the rows with t0 <= t <= t1."""
     t = res.signal("t")
     return (t >= t0) & (t <= t1)
+
+
+def pytest_collection_modifyitems(config, items):
+    """A ``realtime`` test (paced by the wall clock) is a ``slow`` one too: the fast tier
+    (``-m "not slow"``) never has it."""
+    for item in items:
+        if item.get_closest_marker("realtime") is not None and item.get_closest_marker("slow") is None:
+            item.add_marker(pytest.mark.slow)

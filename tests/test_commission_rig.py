@@ -22,7 +22,7 @@ from hydrocli import storage
 from hydrocli.model.params import PlantParams
 from test_docs import _run_file
 
-pytestmark = pytest.mark.slow  # the virtual rig in its own process, in wall-clock time, for minutes
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]  # the virtual rig in its own process, in wall-clock time, for minutes
 
 ENV = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
 RIG = CONFIGS / "rig_ch6_force_tracking_1hz_daq.yaml"

@@ -38,7 +38,7 @@ SHELL_TAGS = {"", "bash", "sh", "shell", "console"}
 SKIPPED = {
     "python3 -m venv .venv && . .venv/bin/activate && pip install -e . && hydroservo run configs/ch2_open_loop_sine.yaml":
         "set-up (network); tests/test_readme.py runs its hydroservo command",
-    'pip install -c constraints.txt -e ".[test]" && python -m pytest -q -m "not slow" -n auto && python -m pytest -q -m slow':
+    'pip install -c constraints.txt -e ".[test]" && python -m pytest -q -m "not realtime" -n auto && python -m pytest -q -m realtime':
         "the suite itself; tests/test_readme.py checks the line and that .ci/run runs it",
     'python -m pytest -q -m "not slow" -n auto': "the suite's fast tier, inside the suite",
 }
@@ -231,8 +231,14 @@ RUN_ELSEWHERE = {
 }
 
 
+def _paced(name: str) -> bool:
+    """Whether a doc's commands serve a virtual rig or commission one (paced by the wall clock)."""
+    return any(s.kind == "sh" and ("rig serve" in s.text or "commission " in s.text) for s in ALL_STEPS[name])
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("name", [n for n, ss in ALL_STEPS.items() if ss and n not in RUN_ELSEWHERE])
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.realtime) if _paced(n) else n
+                                  for n, ss in ALL_STEPS.items() if ss and n not in RUN_ELSEWHERE])
 def test_the_commands_of_each_doc_run_verbatim(name, tmp_path):
     _run_file(name, tmp_path)
 

@@ -26,7 +26,7 @@ from hydrocli.backends.drivers.virtual import (BAD_VERSION, HELLO_LEN, OK, OP_HE
                                                REP, REQ)
 from hydrocli.cli import app
 
-pytestmark = pytest.mark.slow  # a virtual rig in its own process, in wall-clock time
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]  # a virtual rig in its own process, in wall-clock time
 
 ENV = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
 DAQ = ["backend.type=daq", "metrics.settle_time=0"]

@@ -312,7 +312,10 @@ def test_a_ctrl_c_as_a_bundle_is_sent_waits_until_the_pool_has_recorded_it(tmp_p
     overrides = ["duration=1", "metrics.settle_time=0", "seed=range(1,13)"]
     res = run_sweep(sspec.from_cli(Path(REDUCED_OPEN_LOOP), overrides, name="cut"), tmp_path, LocalPool(2))
     assert res.interrupted and sends[0] == 3 and not inside
-    rows = [json.loads(line) for line in (tmp_path / "sweeps" / "cut" / "journal.jsonl").read_text().splitlines()]
+    # (no journal when no point had reached its first tick: a loaded machine's workers may still be
+    # loading their first points then, and a point stopped before it ran keeps no row)
+    journal = tmp_path / "sweeps" / "cut" / "journal.jsonl"
+    rows = [json.loads(line) for line in journal.read_text().splitlines()] if journal.exists() else []
     assert all(r["state"] in ("done", "interrupted") for r in rows), rows
     monkeypatch.undo()
     again = run_sweep(sspec.from_cli(Path(REDUCED_OPEN_LOOP), overrides, name="cut"), tmp_path, LocalPool(2))

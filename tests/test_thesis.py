@@ -34,7 +34,8 @@ def _header_verdict(path) -> str:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("path", SHIPPED_CONFIGS, ids=lambda p: p.stem)
+@pytest.mark.parametrize("path", [pytest.param(p, marks=pytest.mark.realtime) if p.stem.endswith("_daq") else p
+                                  for p in SHIPPED_CONFIGS], ids=lambda p: p.stem)
 def test_every_preset_runs_as_shipped_with_the_verdict_its_header_says(path):
     want = _header_verdict(path)
     assert want in VERDICTS
