@@ -58,9 +58,8 @@ from hydrocli.sweep.manifest import FAILED, INTERRUPTED
 from hydrocli import storage
 from hydrocli.core.memory import keep_freed_memory
 from hydrocli.judge import fit_kernels
-from hydrocli.run import runner
+from hydrocli.run import interrupt, runner
 from hydrocli.run.engine import exc_text, interrupt_text
-from hydrocli.run import interrupt
 from hydrocli.run.interrupt import Guard
 from hydrocli.sweep import keys as _keys
 from hydrocli.sweep import policy
@@ -417,11 +416,8 @@ class LocalPool:
         failed_starts = [0]
 
         def replace(w: _Worker, cls: str, reason: str) -> None:
-            if w.stopped:  # (it said it would run nothing more, and held nothing: another takes its place)
-                with guard.critical():
-                    w.conn.close()
-                    workers[workers.index(w)] = _Worker(ctx, str(root), self.initializer) if pending else None
-                return
+            # (a worker that said "stopped" was ready and holds nothing: it is blamed for nothing
+            # and gives nothing back, and another takes its place if points are left)
             if not w.ready:
                 failed_starts[0] += 1
                 if failed_starts[0] >= 3:
