@@ -74,6 +74,98 @@ def test_the_sweep_commands_that_run_no_points_are_the_clis():
     assert server.NOT_RUN == set(typer.main.get_group(cli_sweep.app).commands) - {"run"}
 
 
+class _SlowServer:
+    """A multiprocessing context whose processes come from a fork server, each ``start`` taking
+    ``delay`` s (a server still loading its preload), that records what happened when."""
+
+    def __init__(self, delay: float, fail_at: int | None = None):
+        import multiprocessing as mp
+        import threading
+
+        self.delay, self.fail_at, self.events = delay, fail_at, []
+        self.lock = threading.Lock()
+        self._mp = mp.get_context("fork")
+        ctx = self
+
+        class Process:
+            def __init__(self, target=None, args=(), daemon=None):
+                self.killed = False
+                self.exitcode = None
+                self.sentinel = -1
+
+            def start(self):
+                import time
+
+                time.sleep(ctx.delay)
+                with ctx.lock:
+                    if ctx.fail_at is not None and sum(e == "forked" for e in ctx.events) == ctx.fail_at:
+                        raise OSError("the fork server is gone")
+                    ctx.events.append("forked")
+
+            def is_alive(self):
+                return not self.killed
+
+            def kill(self):
+                self.killed = True
+                ctx.events.append("killed")
+
+            def join(self, timeout=None):
+                pass
+
+        self.Process = Process
+
+    def get_start_method(self):
+        return "forkserver"
+
+    def Pipe(self):
+        return self._mp.Pipe()
+
+    def meanwhile(self):
+        with self.lock:
+            self.events.append("meanwhile")
+
+
+def test_the_first_tables_are_written_while_the_fork_server_still_loads():
+    """The pool's workers come from the fork server once it has loaded its preload (up to a
+    second after the command started): if the first has not come within a few milliseconds,
+    the caller's work that need not delay the workers (the first tables) is done meanwhile
+    (and not once they are ready and idle); from a server that forks at once, the workers
+    come first and the work is left to the pool (it does it once the first points are out)."""
+    from hydrocli.sweep.executors import SERVER_WAIT_S, LocalPool
+
+    slow = _SlowServer(delay=0.3)
+    workers, left = LocalPool(2)._fork(slow, "/nonexistent", 2, slow.meanwhile)
+    assert left is None and len(workers) == 2
+    assert slow.events == ["meanwhile", "forked", "forked"]
+
+    ready = _SlowServer(delay=0.0)
+    workers, left = LocalPool(2)._fork(ready, "/nonexistent", 2, ready.meanwhile)
+    assert left == ready.meanwhile and ready.events == ["forked", "forked"]
+    assert SERVER_WAIT_S < 0.1
+
+
+def test_an_interrupt_or_a_failure_while_the_workers_come_leaves_none_behind():
+    """Ctrl-C during the work done while the fork server loads: the workers that come are
+    stopped, the interrupt goes on up; a worker the server cannot fork: the error goes on up,
+    and the workers it did fork are stopped."""
+    from hydrocli.sweep.executors import LocalPool
+
+    slow = _SlowServer(delay=0.2)
+
+    def interrupted():
+        slow.meanwhile()
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        LocalPool(2)._fork(slow, "/nonexistent", 2, interrupted)
+    assert slow.events == ["meanwhile", "forked", "forked", "killed", "killed"]
+
+    failing = _SlowServer(delay=0.1, fail_at=1)
+    with pytest.raises(OSError, match="fork server is gone"):
+        LocalPool(2)._fork(failing, "/nonexistent", 2, failing.meanwhile)
+    assert failing.events == ["meanwhile", "forked", "killed"]
+
+
 def _alive_with(mark: str) -> list[str]:
     """The processes whose environment holds ``mark``."""
     out = []

@@ -44,6 +44,7 @@ import os
 import select
 import signal
 import sys
+import threading
 import time
 import traceback
 from collections import deque
@@ -81,6 +82,11 @@ DRAIN_S = 0.05
 #: the points whose median wall time sizes the bundles and the batched reads: the last this many
 #: (a sorted copy per result; of every point so far, a 10,000-point sweep's parent spent seconds sorting)
 RECENT = 101
+
+#: how long the local pool waits for its first worker from the fork server before it does the
+#: caller's other work meanwhile (``LocalPool._fork``): a server that has loaded forks one in
+#: 5-10 ms, one that is still loading takes up to a second
+SERVER_WAIT_S = 0.02
 
 #: how long the Dask executor tries to reach a scheduler (``--scheduler``) before it gives up
 CONNECT_S = 20.0
@@ -166,7 +172,7 @@ def failure(key: str, cls: str, reason: str) -> dict:
 # ---------------------------------------------------------------- local pool
 
 
-def _worker_main(conn, root: str, initializer: Callable | None) -> None:
+def _worker_main(conn, root: str, initializer: Callable | None, model_version: str = "") -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     server.restore_sigterm()  # (forked from the fork server, which ignores it)
     # a SIGTERM outside a run no longer ends the worker on the spot: it would lose the row of a
@@ -175,6 +181,8 @@ def _worker_main(conn, root: str, initializer: Callable | None) -> None:
     interrupt.defer_signals()
     server.die_with_parent()  # (the kernel SIGKILLs this worker when its parent dies: no orphans)
     keep_freed_memory()  # (a point's blocks reuse the last one's pages: hydrocli.core.memory)
+    if model_version:  # (its parent's: the sources need not be hashed again with the first point)
+        _keys.adopt_model_version(model_version)
     if initializer is not None:
         initializer()
     start_numba()
@@ -258,7 +266,8 @@ def _serve(conn, root: str) -> None:
 class _Worker:
     def __init__(self, ctx, root: str, initializer, warm=None):
         self.conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_worker_main, args=(child, root, initializer), daemon=True)
+        self.proc = ctx.Process(target=_worker_main, args=(child, root, initializer, _keys.model_version()),
+                                daemon=True)
         self.proc.start()
         #: the fork server that forked it (None: forked or spawned by this process), which reports its exit
         self.server = server.pid() if ctx.get_start_method() == "forkserver" else None
@@ -365,6 +374,46 @@ class LocalPool:
             _discard(self._started[1])
             self._started = None
 
+    def _fork(self, ctx, root: str, n: int, meanwhile: Callable[[], None] | None) -> tuple[list, object]:
+        """(``n`` new workers, ``meanwhile`` or None once it was called).  Forked from the fork
+        server, the workers come once it has loaded (hydrocli.sweep.preload: up to a second after
+        the command started, while this process read the sweep); when the first has not come
+        within ``SERVER_WAIT_S``, ``meanwhile()`` (the caller's work that need not delay them:
+        the first tables, 0.07-0.12 s) runs while a thread waits for them, not once they are
+        ready and idle.  A server that is ready forks a worker in milliseconds: then the
+        points go out first, and ``run`` calls ``meanwhile`` after."""
+        if meanwhile is None or ctx.get_start_method() != "forkserver":
+            return [_Worker(ctx, root, self.initializer) for _ in range(n)], meanwhile
+        made: list[_Worker] = []
+        failed: list[BaseException] = []
+        first = threading.Event()
+
+        def fork() -> None:
+            try:
+                for _ in range(n):
+                    made.append(_Worker(ctx, root, self.initializer))
+                    first.set()
+            except BaseException as exc:  # noqa: BLE001 - raised again by the caller's thread
+                failed.append(exc)
+            finally:
+                first.set()
+
+        forker = threading.Thread(target=fork, name="hydroservo-pool-fork", daemon=True)
+        forker.start()
+        try:
+            if not first.wait(SERVER_WAIT_S):
+                meanwhile()
+                meanwhile = None
+            forker.join()
+        except BaseException:  # (Ctrl-C meanwhile: the workers that came are stopped, none left behind)
+            forker.join()
+            _discard(made)
+            raise
+        if failed:
+            _discard(made)
+            raise failed[0]
+        return made, meanwhile
+
     def run(self, tasks: list[Task], root: Path, on_result: Callable[[str, dict], None],
             on_start: Callable[[str], None] | None = None, on_running: Callable[[], None] | None = None) -> None:
         """Run ``tasks``, reporting each result to ``on_result``; ``on_running()`` is called
@@ -387,7 +436,7 @@ class LocalPool:
             if started is not None:
                 _discard(started[1])
             t0 = time.perf_counter()
-            workers = [_Worker(ctx, str(root), self.initializer) for _ in range(n)]
+            workers, on_running = self._fork(ctx, str(root), n, on_running)
         per_point: deque[float] = deque(maxlen=RECENT)
         median = [0, None]  # (how many points it is of, the median wall time of a point)
         done = [0]

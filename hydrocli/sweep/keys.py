@@ -17,7 +17,6 @@ config and seed), which is what makes resume exact.
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import math
@@ -64,10 +63,26 @@ def _canonical_other(value):
     return str(value)
 
 
-@functools.lru_cache(maxsize=1)
 def model_version() -> str:
-    """``<version>+<12 hex>``: the package version and a hash of its computing sources."""
+    """``<version>+<12 hex>``: the package version and a hash of its computing sources (made
+    once per process, about 17 ms; ``adopt_model_version``)."""
+    if not _MODEL_VERSION:
+        _MODEL_VERSION.append(_hash_sources())
+    return _MODEL_VERSION[0]
 
+
+#: this process's model version, once made (or adopted)
+_MODEL_VERSION: list[str] = []
+
+
+def adopt_model_version(version: str) -> None:
+    """Take ``version`` as this process's model version instead of hashing the sources again:
+    a local pool's worker, given its parent's (the same files, read a moment before the
+    worker's code was imported: by the parent, or by the fork server it started)."""
+    _MODEL_VERSION[:] = [version]
+
+
+def _hash_sources() -> str:
     here = Path(hydrocli.__file__).resolve().parent
     h = hashlib.sha256()
     for f in sorted(here.rglob("*.py")):

@@ -41,7 +41,10 @@ try:
     from hydrocli.sweep import executors
     from hydrocli.sweep import spec as sweep_spec
 
-    _ = (storage.DeferredWriter, storage.RunWriter)  # (the store's face loads their modules, and h5py, on first use)
+    import numpy.fft  # noqa: F401 - (numpy loads it on first use: a point's verdict)
+
+    # (the store's face loads their modules, and h5py, on first use)
+    _ = (storage.DeferredWriter, storage.RunWriter, storage.FileSink)
 except Exception:  # noqa: BLE001 - see the module docstring
     executors = None
 
