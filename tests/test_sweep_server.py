@@ -233,35 +233,6 @@ def test_a_sweep_through_the_fork_server_equals_a_forked_one_and_leaves_no_proce
 
 @pytest.mark.slow
 @pytest.mark.skipif(not LINUX, reason="the fork server is used on Linux")
-def test_at_exit_the_fork_server_is_killed_and_its_socket_removed(tmp_path):
-    """At the process's exit the server is killed without waiting for the kernel to free its
-    memory (``stop(wait=False)``): when the process has gone, so has the server, and its
-    socket file with it."""
-    import time
-
-    code = ("import sys, multiprocessing.forkserver as fs; from hydrocli.sweep import server; "
-            "assert server.start(); server.method('fork') == 'forkserver' and fs.ensure_running(); "
-            "print(server.pid(), fs._forkserver._forkserver_address)")
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=120,
-                       env=dict(os.environ, PYTHONPATH=str(ROOT)))
-    assert p.returncode == 0, p.stderr
-    pid, address = p.stdout.split()
-    assert address.startswith("/") and not Path(address).exists()
-
-    def gone() -> bool:
-        try:
-            return Path(f"/proc/{pid}/status").read_text().split("State:")[1].split()[0] in ("Z", "X")
-        except (OSError, IndexError):
-            return True
-
-    deadline = time.monotonic() + 5
-    while not gone() and time.monotonic() < deadline:
-        time.sleep(0.02)
-    assert gone()
-
-
-@pytest.mark.slow
-@pytest.mark.skipif(not LINUX, reason="the fork server is used on Linux")
 def test_a_sweep_killed_with_sigkill_leaves_no_process(tmp_path):
     """SIGKILL of ``hydroservo sweep`` while its workers run long points: the fork server and
     the workers (which hold the server's "alive" pipe) go within seconds, not when their

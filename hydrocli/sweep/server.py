@@ -117,7 +117,7 @@ def start(target: str | None = None) -> bool:
         else:
             os.environ[TARGET_ENV] = had
     _started = True
-    atexit.register(stop, wait=False)
+    atexit.register(stop)
     return True
 
 
@@ -193,15 +193,13 @@ def method(default: str) -> str:
     return "forkserver" if _started else default
 
 
-def stop(wait: bool = True) -> None:
+def stop() -> None:
     """End the server now and fork from this process again (the pool's default): SIGKILL, then
     multiprocessing's own stop, which reaps it and removes its socket.  Called at this process's
     exit too: the server holds nothing but imported modules, and the pool has stopped its
     workers; left to itself it would exit after this process, tearing numba's modules down
     (0.1-0.2 s) with the command's stdout and stderr still open (a pipe reader,
-    ``hydroservo sweep ... | jq``, would wait for it).  ``wait=False`` (at exit): not reaped,
-    so that the kernel frees its memory (about 18 ms) while this process ends, not before
-    (init reaps it once this process has gone)."""
+    ``hydroservo sweep ... | jq``, would wait for it)."""
     global _started
     if not _started:
         return
@@ -214,14 +212,7 @@ def stop(wait: bool = True) -> None:
             os.kill(running, signal.SIGKILL)
         except OSError:
             pass
-    fs = forkserver._forkserver
     try:
-        if wait:
-            fs._stop()
-            return
-        with fs._lock:  # (multiprocessing's _stop but for its waitpid; its socket goes with its
-            if fs._forkserver_pid is not None:  # temporary folder, at this process's exit)
-                os.close(fs._forkserver_alive_fd)
-                fs._forkserver_alive_fd = fs._forkserver_pid = fs._forkserver_address = None
+        forkserver._forkserver._stop()
     except (AttributeError, OSError):
         pass
