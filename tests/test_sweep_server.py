@@ -233,6 +233,27 @@ def test_a_sweep_through_the_fork_server_equals_a_forked_one_and_leaves_no_proce
 
 @pytest.mark.slow
 @pytest.mark.skipif(not LINUX, reason="the fork server is used on Linux")
+def test_a_worker_from_the_fork_server_takes_its_parents_model_version(tmp_path, monkeypatch):
+    """The fork server never hashed the package's sources; its workers take the version their
+    parent made (17 ms less in each worker's first point), which their rows then carry."""
+    from hydrocli.sweep import keys
+    from hydrocli.sweep import spec as sspec
+    from hydrocli.sweep.executors import LocalPool
+    from hydrocli.sweep.run import run_sweep
+
+    monkeypatch.setattr(keys, "_MODEL_VERSION", ["0.0.0+adopted"])
+    assert server.start()
+    try:
+        run_sweep(sspec.from_cli(REDUCED_OPEN_LOOP, ["seed=1,2", "duration=0.3", "metrics.settle_time=0"], name="s"),
+                  tmp_path, LocalPool(2))
+    finally:
+        server.stop()
+    lines = (tmp_path / "sweeps" / "s" / "journal.jsonl").read_text().splitlines()
+    assert [json.loads(x)["model_version"] for x in lines] == ["0.0.0+adopted"] * 2
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not LINUX, reason="the fork server is used on Linux")
 def test_a_sweep_killed_with_sigkill_leaves_no_process(tmp_path):
     """SIGKILL of ``hydroservo sweep`` while its workers run long points: the fork server and
     the workers (which hold the server's "alive" pipe) go within seconds, not when their
