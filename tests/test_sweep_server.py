@@ -144,21 +144,60 @@ def test_the_first_tables_are_written_while_the_fork_server_still_loads():
     assert SERVER_WAIT_S < 0.1
 
 
+def _settled(ctx: _SlowServer, within: float = 5.0) -> list:
+    """``ctx.events`` once no fork is under way and none came for twice a fork's delay."""
+    import time
+
+    deadline = time.monotonic() + within
+    last, since = None, time.monotonic()
+    while time.monotonic() < deadline:
+        with ctx.lock:
+            now = list(ctx.events)
+        if now != last:
+            last, since = now, time.monotonic()
+        elif time.monotonic() - since > 2 * ctx.delay + 0.1:
+            break
+        time.sleep(0.02)
+    return last
+
+
 def test_an_interrupt_or_a_failure_while_the_workers_come_leaves_none_behind():
-    """Ctrl-C during the work done while the fork server loads: the workers that come are
-    stopped, the interrupt goes on up; a worker the server cannot fork: the error goes on up,
-    and the workers it did fork are stopped."""
+    """Ctrl-C during the work done while the fork server loads, or while the pool waits for
+    its workers after it: the interrupt goes on up at once, every worker that comes is stopped
+    (those forked so far by the pool, the one being forked by its thread when it comes) and no
+    other is forked; a worker the server cannot fork: the error goes on up, and the workers it
+    did fork are stopped."""
+    import signal
+    import threading
+
     from hydrocli.sweep.executors import LocalPool
 
-    slow = _SlowServer(delay=0.2)
+    slow = _SlowServer(delay=0.3)
 
     def interrupted():
         slow.meanwhile()
         raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        LocalPool(2)._fork(slow, "/nonexistent", 2, interrupted)
-    assert slow.events == ["meanwhile", "forked", "forked", "killed", "killed"]
+        LocalPool(3)._fork(slow, "/nonexistent", 3, interrupted)
+    assert slow.events == ["meanwhile"]  # (at once: the first fork takes 0.3 s)
+    events = _settled(slow)
+    assert events.count("forked") == events.count("killed") >= 1 and events.count("forked") <= 2, events
+
+    # a Ctrl-C while the pool waits for the workers, the tables written
+    waiting = _SlowServer(delay=0.3)
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    timer = threading.Timer(0.1, os.kill, (os.getpid(), signal.SIGINT))
+    try:
+        timer.start()
+        with pytest.raises(KeyboardInterrupt):
+            LocalPool(3)._fork(waiting, "/nonexistent", 3, waiting.meanwhile)
+    finally:
+        timer.cancel()
+        signal.signal(signal.SIGINT, before)
+    events = _settled(waiting)
+    assert events[0] == "meanwhile" and events.count("forked") == events.count("killed") >= 1, events
+    assert events.count("forked") <= 2, events
 
     failing = _SlowServer(delay=0.1, fail_at=1)
     with pytest.raises(OSError, match="fork server is gone"):

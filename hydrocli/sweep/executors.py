@@ -189,7 +189,7 @@ def _worker_main(conn, root: str, initializer: Callable | None, model_version: s
     try:
         conn.send(("ready", os.getpid()))
         _serve(conn, root)
-    except (KeyboardInterrupt, BrokenPipeError, EOFError):  # SIGTERM between points, or the parent left
+    except (KeyboardInterrupt, ConnectionError, EOFError):  # SIGTERM between points, or the parent left
         return
 
 
@@ -381,33 +381,46 @@ class LocalPool:
         within ``SERVER_WAIT_S``, ``meanwhile()`` (the caller's work that need not delay them:
         the first tables, 0.07-0.12 s) runs while a thread waits for them, not once they are
         ready and idle.  A server that is ready forks a worker in milliseconds: then the
-        points go out first, and ``run`` calls ``meanwhile`` after."""
+        points go out first, and ``run`` calls ``meanwhile`` after.
+
+        An exception or a Ctrl-C meanwhile, or while the workers come, goes on up at once: the
+        workers forked so far are stopped here, and the thread stops the one it is forking
+        when it comes (the server is still loading), and forks no other."""
         if meanwhile is None or ctx.get_start_method() != "forkserver":
             return [_Worker(ctx, root, self.initializer) for _ in range(n)], meanwhile
         made: list[_Worker] = []
         failed: list[BaseException] = []
-        first = threading.Event()
+        first, done, cancelled = threading.Event(), threading.Event(), threading.Event()
+        lock = threading.Lock()
 
         def fork() -> None:
             try:
                 for _ in range(n):
-                    made.append(_Worker(ctx, root, self.initializer))
+                    w = _Worker(ctx, root, self.initializer)
+                    with lock:
+                        if cancelled.is_set():
+                            _discard([w])
+                            return
+                        made.append(w)
                     first.set()
             except BaseException as exc:  # noqa: BLE001 - raised again by the caller's thread
                 failed.append(exc)
             finally:
                 first.set()
+                done.set()
 
-        forker = threading.Thread(target=fork, name="hydroservo-pool-fork", daemon=True)
-        forker.start()
+        threading.Thread(target=fork, name="hydroservo-pool-fork", daemon=True).start()
         try:
             if not first.wait(SERVER_WAIT_S):
                 meanwhile()
                 meanwhile = None
-            forker.join()
-        except BaseException:  # (Ctrl-C meanwhile: the workers that came are stopped, none left behind)
-            forker.join()
-            _discard(made)
+            done.wait()
+        except BaseException:
+            # (not a join: one that a KeyboardInterrupt ended returns at once the next time)
+            with lock:
+                cancelled.set()
+                came = list(made)
+            _discard(came)
             raise
         if failed:
             _discard(made)
@@ -417,8 +430,9 @@ class LocalPool:
     def run(self, tasks: list[Task], root: Path, on_result: Callable[[str, dict], None],
             on_start: Callable[[str], None] | None = None, on_running: Callable[[], None] | None = None) -> None:
         """Run ``tasks``, reporting each result to ``on_result``; ``on_running()`` is called
-        once, when the first points have gone out to the workers (ready, their kernels
-        loaded), for work of the caller's that need not delay them."""
+        once, for work of the caller's that need not delay the workers: when the first points
+        have gone out to them (ready, their kernels loaded), or, while the fork server still
+        loads, before they come (``_fork``)."""
         if not tasks:
             self.close()
             if on_running is not None:
