@@ -98,9 +98,12 @@ def run_cmd(
     Overrides are Hydra's grammar, read by Hydra's parser: values typed as Hydra types
     them (1e3 a float, 010 a string), a,b,c / choice() / range() / sort() sweeps;
     interpolation ${...}, key@package, glob(), interval(), shuffle() and tag() are
-    refused with a reason.  Every point is validated first.  Each is keyed by a hash of
-    its resolved config and the model version; the same command again runs only what is
-    missing (after Ctrl-C or a kill), and refuses a changed definition unless --extend;
+    refused with a reason.  The first 1,000 points are validated before any runs (one that
+    does not validate refuses the sweep); the others are made as the workers take them,
+    and one of those that does not validate is a failed point (--dry-run validates all
+    first).  Each is keyed by a hash of its resolved config and the model version; the
+    same command again runs only what is missing (after Ctrl-C or a kill), and refuses a
+    changed definition unless --extend;
     a subset of a stored sweep's points gives a table of just those (the rest stay
     stored).  Results:
     runs/sweeps/NAME/table.csv, table.jsonl (pandas.read_json(path, lines=True,
@@ -273,14 +276,18 @@ def status_cmd(sweep: Annotated[Optional[str], typer.Argument(help="Sweep name o
         t = _table.build(sd, doc, sd.rows())
         c = t.counts()
         done = len(t.rows) - c.get("missing", 0)
+        # (points are made as they are needed, hydrocli.sweep.making: a sweep stopped before it
+        # made them all has made only some; the rest of its ``size`` combinations come when it runs again)
         out.append({"sweep": sd.name, "points": len(t.rows), "with_row": done, "counts": c,
-                    "running": sd.is_running(), "updated": doc.get("updated", ""), "path": str(sd.path)})
+                    "running": sd.is_running(), "updated": doc.get("updated", ""), "path": str(sd.path),
+                    "to_make": (int(doc["size"]) - int(doc["made"])) if "made" in doc else 0})
     if json_out:
         typer.echo(json.dumps(out if not sweep else out[0]))
         return
     for o in out:
         counts = ", ".join(f"{v} {k}" for k, v in sorted(o["counts"].items()))
-        typer.echo(f"{o['sweep']}: {o['with_row']}/{o['points']} points ({counts})"
+        more = f" (and up to {o['to_make']} more, made when it runs)" if o["to_make"] else ""
+        typer.echo(f"{o['sweep']}: {o['with_row']}/{o['points']} points{more} ({counts})"
                    f"{'  RUNNING' if o['running'] else ''}  updated {o['updated']}")
 
 

@@ -25,9 +25,10 @@ and is replaced; a point past ``timeout`` seconds has its worker killed, is reco
 sends them SIGTERM, which ``runner.execute`` turns into an interrupted run (stored,
 status ``interrupted``), and collects those rows before it re-raises.
 
-``DaskExecutor``: ``client.map(dask_point, ...)`` on a scheduler (``address``) or on a
+``DaskExecutor``: ``client.submit(dask_point, ...)`` on a scheduler (``address``) or on a
 LocalCluster of ``workers`` single-threaded processes; one task per point (Dask's 0.2-1 ms
-per task is small against a 10-s point's ~20 ms loop).  Each worker process loads the
+per task is small against a 10-s point's ~20 ms loop), a window of them ahead
+(``DASK_WINDOW``, or ``DASK_PER_THREAD`` per worker thread), refilled as they finish.  Each worker process loads the
 kernels once (``dask_point``'s warm-up).  Results stream back as the tasks finish
 (``as_completed``): the row, and under ``keep: preview`` the preview's bytes, which the
 parent writes; a point that keeps its run file (``keep: all``, or a failed or not-stable
@@ -48,7 +49,6 @@ import threading
 import time
 import traceback
 from collections import deque
-from dataclasses import dataclass
 from multiprocessing.connection import wait
 from pathlib import Path
 from typing import Callable
@@ -66,6 +66,7 @@ from hydrocli.sweep import keys as _keys
 from hydrocli.sweep import policy
 from hydrocli.sweep import server
 from hydrocli.sweep.manifest import SweepDir, SweepError, result_row
+from hydrocli.sweep.tasks import Task, TaskQueue, queue_of
 
 
 #: Linux forks the workers from the parent, which has imported numba and the package already
@@ -88,17 +89,16 @@ RECENT = 101
 #: 5-10 ms, one that is still loading takes up to a second
 SERVER_WAIT_S = 0.02
 
+#: how many tasks the local pool makes at a time while it waits for its workers (``LocalPool._fork``):
+#: a few milliseconds of work, so the workers are taken as they come
+MAKE_AHEAD = 16
+
+#: the Dask executor keeps this many points submitted ahead, at least, or ``DASK_PER_THREAD`` per
+#: worker thread of the cluster, refilled as they finish
+DASK_WINDOW, DASK_PER_THREAD = 64, 4
+
 #: how long the Dask executor tries to reach a scheduler (``--scheduler``) before it gives up
 CONNECT_S = 20.0
-
-
-@dataclass
-class Task:
-    key: str
-    cfg: object          # ExperimentConfig
-    attrs: dict          # sweep, sweep_point, overrides
-    config_text: str = ""  # cfg.resolved_yaml() if the parent made it ('': made if the run is stored)
-    keep: str = "none"     # the keep policy (hydrocli.sweep.policy)
 
 
 def _one_line(exc: BaseException) -> str:
@@ -374,14 +374,17 @@ class LocalPool:
             _discard(self._started[1])
             self._started = None
 
-    def _fork(self, ctx, root: str, n: int, meanwhile: Callable[[], None] | None) -> tuple[list, object]:
+    def _fork(self, ctx, root: str, n: int, meanwhile: Callable[[], None] | None,
+              tasks: TaskQueue | None = None) -> tuple[list, object]:
         """(``n`` new workers, ``meanwhile`` or None once it was called).  Forked from the fork
         server, the workers come once it has loaded (hydrocli.sweep.preload: up to a second after
         the command started, while this process read the sweep); when the first has not come
         within ``SERVER_WAIT_S``, ``meanwhile()`` (the caller's work that need not delay them:
         the first tables, 0.07-0.12 s) runs while a thread waits for them, not once they are
-        ready and idle.  A server that is ready forks a worker in milliseconds: then the
-        points go out first, and ``run`` calls ``meanwhile`` after.
+        ready and idle, and then ``tasks`` made as they are needed are made ahead, until the
+        workers have come (on a core that is idle now, and the workers' later).  A server
+        that is ready forks a worker in milliseconds: then the points go out first, and
+        ``run`` calls ``meanwhile`` after.
 
         An exception or a Ctrl-C meanwhile, or while the workers come, goes on up at once: the
         workers forked so far are stopped here, and the thread stops the one it is forking
@@ -414,6 +417,8 @@ class LocalPool:
             if not first.wait(SERVER_WAIT_S):
                 meanwhile()
                 meanwhile = None
+                while tasks is not None and not tasks.exhausted and not done.is_set():
+                    tasks.make(tasks.ready + MAKE_AHEAD)
             done.wait()
         except BaseException:
             # (not a join: one that a KeyboardInterrupt ended returns at once the next time)
@@ -439,8 +444,8 @@ class LocalPool:
                 on_running()
             return
         ctx = mp.get_context(server.method(START_METHOD))
-        pending = deque(tasks)
-        n = min(self.n, len(tasks))
+        pending = queue_of(tasks)
+        n = min(self.n, len(pending))
         started, self._started = self._started, None
         if started is not None and started[0] == str(root):
             workers, t0 = started[1], started[2]
@@ -450,7 +455,7 @@ class LocalPool:
             if started is not None:
                 _discard(started[1])
             t0 = time.perf_counter()
-            workers, on_running = self._fork(ctx, str(root), n, on_running)
+            workers, on_running = self._fork(ctx, str(root), n, on_running, pending)
         per_point: deque[float] = deque(maxlen=RECENT)
         median = [0, None]  # (how many points it is of, the median wall time of a point)
         done = [0]
@@ -465,10 +470,13 @@ class LocalPool:
             est = estimate()
             size = 1 if est is None else max(1, int(self.bundle_s / max(est, 1e-3)))
             size = min(size, max(1, len(pending) // (2 * len(workers))) if len(pending) > len(workers) else 1)
+            pending.make(size)  # (points made as they are needed: hydrocli.sweep.making)
             # (whole, or not at all, for a Ctrl-C: a bundle the worker has but its record lacks would
             # report points the parent does not know it sent)
             with guard.critical():
-                bundle = [pending.popleft() for _ in range(min(size, len(pending)))]
+                bundle = pending.take(size)
+                if not bundle:
+                    return
                 try:
                     w.conn.send(bundle)
                 except OSError:  # (BrokenPipeError) it died since it was last heard from: the points go
@@ -652,7 +660,8 @@ class DaskExecutor:
 
     def run(self, tasks: list[Task], root: Path, on_result: Callable[[str, dict], None],
             on_start: Callable[[str], None] | None = None, on_running: Callable[[], None] | None = None) -> None:
-        if not tasks:
+        pending = queue_of(tasks)
+        if not pending:
             if on_running is not None:
                 on_running()
             return
@@ -670,31 +679,48 @@ class DaskExecutor:
                 raise SweepError(f"--scheduler {self.address}: cannot connect to the Dask scheduler "
                                  f"({_one_line(exc)})") from None
         else:
-            cluster = LocalCluster(n_workers=min(self.n, len(tasks)), threads_per_worker=1, processes=True,
+            cluster = LocalCluster(n_workers=min(self.n, len(pending)), threads_per_worker=1, processes=True,
                                    silence_logs=50, dashboard_address=None)
             client = Client(cluster)
         self.startup_s = time.perf_counter() - t0
         try:
-            futs = client.map(dask_point, tasks, root=str(root), pure=False,
-                              key=[f"hydroservo-point-{t.key[:16]}-{i}" for i, t in enumerate(tasks)])
-            by_key = {f.key: t.key for f, t in zip(futs, tasks)}
+            by_key: dict[str, tuple[str, object]] = {}  # a submitted task's Dask key -> (point key, future)
+            count = [0]
+
+            def submit(n: int) -> list:
+                """Up to ``n`` more tasks submitted (made as they are needed)."""
+                pending.make(n)
+                out = []
+                for t in pending.take(n):
+                    f = client.submit(dask_point, t, root=str(root), pure=False,
+                                      key=f"hydroservo-point-{t.key[:16]}-{count[0]}")
+                    count[0] += 1
+                    by_key[f.key] = (t.key, f)
+                    out.append(f)
+                return out
+
+            # the points go to the scheduler a window at a time, refilled as they finish: a sweep of
+            # 100,000 points neither waits for all of them to be made nor holds all their futures
+            futs = submit(max(DASK_WINDOW, DASK_PER_THREAD * max(1, sum(client.nthreads().values()))))
             if on_running is not None:
                 on_running()
+            running = as_completed(futs)
             try:
-                for fut in as_completed(futs):
-                    key = by_key[fut.key]
+                for fut in running:
+                    key = by_key.pop(fut.key)[0]
                     try:
                         row = fut.result()
                     except Exception as exc:  # KilledWorker, a lost worker, a pickling error
                         cls = "worker_died" if type(exc).__name__ == "KilledWorker" else "error"
                         row = failure(key, cls, _one_line(exc))
                     on_result(key, row)
+                    for f in submit(1):
+                        running.add(f)
             except KeyboardInterrupt as exc:
                 said = interrupt_text(getattr(exc, "way_out", "sigint"))
-                for f in futs:
-                    if not f.done():
-                        on_result(by_key[f.key], failure(by_key[f.key], "interrupted", said))
-                client.cancel(futs)
+                for key, _ in by_key.values():  # (submitted, not reported: run again on resume)
+                    on_result(key, failure(key, "interrupted", said))
+                client.cancel([f for _, f in by_key.values()])
                 raise
         finally:
             client.close()

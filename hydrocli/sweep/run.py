@@ -44,7 +44,9 @@ from hydrocli.run import finish, runner
 from hydrocli.storage import utc_now_iso
 from hydrocli.sweep import policy
 from hydrocli.sweep import table as _table
-from hydrocli.sweep.executors import Task
+from hydrocli.sweep import making
+from hydrocli.sweep.executors import failure
+from hydrocli.sweep.tasks import Task, TaskQueue
 from hydrocli.sweep import keys as _keys
 from hydrocli.sweep.keys import definition_key
 from hydrocli.sweep.manifest import DONE, INTERRUPTED, NO_RESULT, SweepDir, SweepError, result_row
@@ -100,16 +102,32 @@ def stored_config(doc: dict) -> Path:
     return path
 
 
-def definition_doc(spec: SweepSpec, keep: str = policy.DEFAULT) -> dict:
-    pts = spec.build()
+def _head(spec: SweepSpec, keep: str) -> dict:
+    """A definition with no point made yet (hydrocli.sweep.making fills it)."""
     return {
         "name": spec.name, "source": spec.source, "config": str(_config_file(spec.config)), "fixed": list(spec.fixed),
         "axes": [{"keys": list(a.keys), "values": [list(v) for v in a.values]} for a in spec.axes],
-        "swept": spec.swept_keys, "units": {k: _table.param_unit(k, pts[0].cfg) for k in spec.swept_keys},
+        "swept": spec.swept_keys, "units": {},
         "metrics": list(spec.metrics) if spec.metrics else None, "plot": spec.plot,
-        "model_version": _keys.model_version(), "definition": spec.definition, "keep": keep, "files_index": True,
-        "points": [{"key": p.key, "overrides": list(p.overrides), "params": p.params} for p in pts],
+        "model_version": _keys.model_version(), "definition": None, "keep": keep, "files_index": True,
+        "points": [], "made": 0, "size": spec.size,
     }
+
+
+def _made(spec: SweepSpec, keep: str, n: int) -> tuple[dict, making.Maker]:
+    """(a new definition with its first ``n`` points made and validated, the maker of the rest;
+    ConfigError if one of those does not validate), with the units of the swept settings."""
+    doc = _head(spec, keep)
+    maker = making.Maker(spec, doc)
+    maker.make(n, strict=True)
+    first = maker.points[doc["points"][0]["key"]]
+    doc["units"] = {k: _table.param_unit(k, first.cfg) for k in spec.swept_keys}
+    return doc, maker
+
+
+def definition_doc(spec: SweepSpec, keep: str = policy.DEFAULT) -> dict:
+    """The definition of ``spec`` with every point made (each validated: ConfigError)."""
+    return _made(spec, keep, spec.size)[0]
 
 
 def _merge(old: dict, new: dict) -> dict:
@@ -150,11 +168,29 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         reused = old is not None and inputs is not None and old.get("inputs") == inputs
         # the same definition as stored (its inputs and the model version): its points and keys as stored,
         # and only the points that run are validated (a resume costs what it has left to run)
-        doc = {**old, "keep": keep} if reused else definition_doc(spec, keep)
+        maker = None  # (the points not made yet: hydrocli.sweep.making)
+        if reused:
+            doc = {**old, "keep": keep}
+            if not making.complete(doc):  # (stored before all its points were made: go on from there)
+                maker = making.Maker(spec, doc)
+        elif old is None:  # a new sweep: its first points made now, the rest as they are taken
+            doc, maker = _made(spec, keep, making.UPFRONT)
+        else:  # a stored sweep with other inputs: every point made, to compare the two
+            doc, maker = _made(spec, keep, spec.size)
+        made_points = maker.points if maker is not None else {}
+        if maker is not None and making.complete(doc):
+            maker = None
         if inputs is not None and not reused:
             doc["inputs"] = inputs
         stored = doc  # the definition kept on disk (the table files show its points)
-        if old is not None and old.get("definition") != doc["definition"]:
+        if old is not None and not reused and not making.complete(old):
+            # a stored sweep whose points were not all made: the same one if they begin this one
+            keys = [p["key"] for p in old["points"]]
+            if [p["key"] for p in doc["points"][:len(keys)]] != keys or extend:
+                raise SweepError(f"sweep {spec.name}: its definition was not made in full yet "
+                                 f"({len(keys)} of its points); run its own command again to finish it, "
+                                 f"or --name NEW for a separate sweep")
+        elif old is not None and old.get("definition") != doc["definition"]:
             if old.get("model_version") != doc["model_version"]:
                 raise SweepError(f"sweep {spec.name}: its results are from another model version "
                                  f"({old.get('model_version')}, now {doc['model_version']}); start a new sweep "
@@ -173,9 +209,10 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         indexed = bool(old.get("files_index")) if old is not None else True  # (a sweep stored before files/)
         stored["files_index"] = doc["files_index"] = indexed
         sd.write_spec(stored)
+        written = [len(stored["points"]), making.complete(stored)]  # (what sweep.json has)
         rows = sd.rows()
         want = {p["key"] for p in doc["points"]}
-        adopted = 0
+        adopted = [0]
         lost = {k for k in want if rows.get(k, {}).get("state") != DONE}
         if lost:
             for key, info in sd.stored_runs(lost, indexed=indexed).items():
@@ -183,7 +220,12 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
                     row = _file_row(info, doc)
                     sd.append(row)
                     rows[key] = row
-                    adopted += 1
+                    adopted[0] += 1
+        # run files of points made after the last rewrite of sweep.json (a kill): adopted as they are made
+        orphans = set(sd.recorded_files()) - want if maker is not None and old is not None else set()
+
+        # the tables' rows and lines, each made once (when its result comes), for their rewrites
+        lines = _table.Lines()
 
         def needs_run(key: str) -> bool:
             r = rows.get(key)
@@ -191,26 +233,49 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
                 return True
             return r.get("class") in NO_RESULT and retry_failed
 
-        points = [p for p in doc["points"] if needs_run(p["key"])]
-        made = spec.points_of(points) if reused else None  # (None: a stored key differs; build them all)
-        by_key = made if made is not None else {p.key: p for p in spec.build()}
-        todo = []
-        for p in points:
-            pt = by_key.get(p["key"])
-            if pt is None:  # a stored point of an extended sweep that this command does not define
+        def task(p: dict, pt) -> Task:
+            if pt is None:
+                pt = made_points.get(p["key"]) or spec.remake(p)
+            if pt is None:  # a stored point this command does not define (an extended sweep), or whose key differs
                 cfg, text = load_config(stored_config(doc), p["overrides"]), ""
             else:
                 cfg, text = pt.cfg, pt.text
-            todo.append(Task(p["key"], cfg, {"sweep": spec.name, "sweep_point": p["key"],
-                                             "overrides": _json(p["overrides"])}, text, keep))
-        if todo:  # (a resume: its workers load the kernels while the tables are made)
-            _prestart(executor, spec, root, todo[0].cfg)
+            return Task(p["key"], cfg, {"sweep": spec.name, "sweep_point": p["key"],
+                                        "overrides": _json(p["overrides"])}, text, keep)
+
+        def adopt(key: str) -> bool:
+            if key not in orphans:
+                return False
+            info = sd.stored_runs({key}).get(key)
+            if info is None or info.attrs.get("status") == "interrupted":
+                return False
+            row = _file_row(info, doc)
+            sd.append(row, sync=False)
+            rows[key] = row
+            lines.add(stored, key, row)
+            adopted[0] += 1
+            return True
+
+        def invalid(key: str, why: str) -> None:  # (a point made while the others run: hydrocli.sweep.making)
+            on_result(key, {**failure(key, "error", f"invalid config: {why}"), "model_version": doc["model_version"]})
+
+        points = [p for p in doc["points"] if needs_run(p["key"])]
+        source = making.Tasks(points, maker, task, needs_run, invalid, adopt)
+        todo = TaskQueue(more=source)
+        todo.make(making.UPFRONT)  # (the first tasks validated before any runs: ConfigError)
+        source.strict = False
+        first = todo.peek()
+        if first is not None:  # (a resume: its workers load the kernels while the tables are made)
+            _prestart(executor, spec, root, first.cfg)
+        skipped = len(want) - len(points)
+
+        def total() -> int:
+            """How many points this command runs, at most (those not made yet may hold duplicates)."""
+            return source.made + source.invalid + source.left
+
         b0 = time.perf_counter()
-        # the tables' rows and lines, each made once (when its result comes), for their rewrites
-        lines = _table.Lines()
         res = SweepResult(spec.name, sd.path, _table.build(sd, doc, rows, lines if stored is doc else None),
-                          skipped=len(want) - len(todo),
-                          adopted=adopted, stored=len(stored["points"]))
+                          skipped=skipped, adopted=adopted[0], stored=len(stored["points"]))
         done_now = [0]
         t0 = time.perf_counter()
 
@@ -237,6 +302,11 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
                 indexed.took(now)
             if tables.due(now, force):
                 c0 = time.perf_counter()
+                if written != [len(stored["points"]), making.complete(stored)]:  # (points made since)
+                    stored["updated"] = utc_now_iso()
+                    sd.write_spec(stored)
+                    written[:] = [len(stored["points"]), making.complete(stored)]
+                    built = False
                 if not built:
                     res.table = _table.build(sd, doc, rows, lines if stored is doc else None)
                 _table.write(sd, res.table if stored is doc else _table.build(sd, stored, rows, lines), lines)
@@ -259,29 +329,33 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
                 pending[0] = 0
             refresh()
             if on_progress:
-                on_progress(done_now[0], len(todo), row)
+                on_progress(done_now[0], total(), row)
 
         # the tables as they stand before the first result, written once the first points have
         # gone out (a resume whose stored tables already say so, nothing adopted, leaves them)
-        first_tables = adopted or not (sd.path / "table.csv").exists() or stored is not doc
+        first_tables = adopted[0] or not (sd.path / "table.csv").exists() or stored is not doc
         tables.last = time.perf_counter()
 
         def on_running() -> None:
             if first_tables and not done_now[0]:
                 refresh(force=True, built=True)
-            elif todo:  # (the writer's modules loaded while the workers run, not after the last point)
+            elif first is not None:  # (the writer's modules loaded while the workers run, not after the last point)
                 _table.prepare()
 
         if on_progress:
-            on_progress(0, len(todo), {})
+            on_progress(0, total(), {})
         try:
             executor.run(todo, root, on_result, on_running=on_running)
+            if on_progress:  # (the total exact now: the last points made may have been duplicates)
+                on_progress(done_now[0], total(), {})
         except KeyboardInterrupt:
             res.interrupted = True
         finally:
             refresh(force=True)
             sd.close()
         res.ran = done_now[0]
+        res.skipped = skipped + source.skipped
+        res.adopted, res.stored = adopted[0], len(stored["points"])
         res.wall_s = time.perf_counter() - t0
         res.startup_s = getattr(executor, "startup_s", 0.0)
         res.counts = res.table.counts()

@@ -155,30 +155,54 @@ class SweepSpec:
     keep: str | None = None        # the sweep file's keep: (None: the command's, default none)
     _built: list[Point] | None = None
     _base_config: "BaseConfig | None" = None
+    _combos: list[dict] | None = None
 
     def build(self) -> list[Point]:
         """Every point, validated, duplicates (same key) merged; ConfigError with one line."""
         if self._built is not None:
             return self._built
         out, seen = [], set()
-        combos = self._combinations()
-        ops = {k: op for a in self.axes for k, op in zip(a.keys, a.ops)}
-        base = self._base()
-        for params in combos:
-            values = [(ops.get(k, "set"), k, v) for k, v in params.items()]
-            ov = tuple(self.fixed) + tuple(grammar.point_text(*x) for x in values)
-            cfg = base.load(list(self.fixed), values)
-            key = config_key(cfg)
-            if key in seen:
+        for i in range(self.size):
+            pt = self.point(i)
+            if pt.key in seen:
                 continue
-            seen.add(key)
-            out.append(Point(key, ov, dict(params), cfg))
+            seen.add(pt.key)
+            out.append(pt)
         if not out:
             raise ConfigError(f"{self.source}: the sweep has no points")
         self._built = out
         return out
 
+    @property
+    def size(self) -> int:
+        """How many combinations the sweep's axes and points give (duplicates not merged)."""
+        return len(self._combinations())
+
+    def point(self, i: int) -> Point:
+        """Combination ``i`` made into a point: its overrides applied to the base config and
+        validated (ConfigError with one line), and keyed."""
+        params = self._combinations()[i]
+        ops = self._ops()
+        values = [(ops.get(k, "set"), k, v) for k, v in params.items()]
+        cfg = self._base().load(list(self.fixed), values)
+        return Point(config_key(cfg), tuple(self.fixed) + tuple(grammar.point_text(*x) for x in values),
+                     dict(params), cfg)
+
+    def overrides_of(self, i: int) -> tuple[str, ...]:
+        """The override list of combination ``i`` (without validating it)."""
+        ops = self._ops()
+        return tuple(self.fixed) + tuple(grammar.point_text(ops.get(k, "set"), k, v)
+                                         for k, v in self._combinations()[i].items())
+
+    def params_of(self, i: int) -> dict:
+        return dict(self._combinations()[i])
+
+    def _ops(self) -> dict[str, str]:
+        return {k: op for a in self.axes for k, op in zip(a.keys, a.ops)}
+
     def _combinations(self) -> list[dict]:
+        if self._combos is not None:
+            return self._combos
         combos: list[dict] = []
         if self.axes:
             for steps in itertools.product(*(a.values for a in self.axes)):
@@ -187,6 +211,7 @@ class SweepSpec:
                     p.update(zip(a.keys, vals))
                 combos.append(p)
         combos.extend(dict(p) for p in self.points)
+        self._combos = combos
         return combos
 
     def _base(self) -> "BaseConfig":
@@ -217,21 +242,27 @@ class SweepSpec:
     def points_of(self, stored: list[dict]) -> dict[str, Point] | None:
         """The ``stored`` points (sweep.json's: key, overrides, params) validated again from the
         base config, by key; None if one of them gives another key than the stored one."""
-        base = self._base()
-        ops = {k: op for a in self.axes for k, op in zip(a.keys, a.ops)}
         out: dict[str, Point] = {}
         for p in stored:
-            params = p.get("params") or {}
-            values = [(ops.get(k, "set"), k, v) for k, v in params.items()]
-            try:
-                cfg = base.load(list(self.fixed), values)
-            except ConfigError:
+            pt = self.remake(p)
+            if pt is None:
                 return None
-            if config_key(cfg) != p["key"] or tuple(p.get("overrides", ())) != \
-                    tuple(self.fixed) + tuple(grammar.point_text(*x) for x in values):
-                return None
-            out[p["key"]] = Point(p["key"], tuple(p["overrides"]), dict(params), cfg)
+            out[p["key"]] = pt
         return out
+
+    def remake(self, p: dict) -> Point | None:
+        """A stored point (sweep.json's: key, overrides, params) validated again from the base
+        config; None if it does not validate, or gives another key or overrides than stored."""
+        ops = self._ops()
+        values = [(ops.get(k, "set"), k, v) for k, v in (p.get("params") or {}).items()]
+        try:
+            cfg = self._base().load(list(self.fixed), values)
+        except ConfigError:
+            return None
+        if config_key(cfg) != p["key"] or tuple(p.get("overrides", ())) != \
+                tuple(self.fixed) + tuple(grammar.point_text(*x) for x in values):
+            return None
+        return Point(p["key"], tuple(p["overrides"]), dict(p.get("params") or {}), cfg)
 
     @property
     def definition(self) -> str:

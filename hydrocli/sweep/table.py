@@ -157,15 +157,23 @@ class Lines:
         return row, True
 
     def use(self, doc: dict) -> None:
-        """The sweep definition whose points the rows are of (sweep.json's)."""
+        """The sweep definition whose points the rows are of (sweep.json's; its points grow as
+        they are made, hydrocli.sweep.making: the new ones are taken too)."""
         if doc is not self._doc:
             self._doc, self._points = doc, {p["key"]: p for p in doc["points"]}
+        elif len(self._points) != len(doc["points"]):
+            for p in doc["points"][len(self._points):]:
+                self._points[p["key"]] = p
 
     def add(self, doc: dict, key: str, r: dict) -> None:
         """Make and format the row of a result that just came, with the columns of the last
         build (none yet, or a metric the table does not have: left to the next build)."""
-        if self.sig is None or doc is not self._doc or key not in self._points:
+        if self.sig is None or doc is not self._doc:
             return
+        if key not in self._points:
+            self.use(doc)
+            if key not in self._points:
+                return
         columns, kinds = self.sig
         metrics = [c for c, k in zip(columns, kinds) if k == "metric"]
         mets = r.get("metrics") or {}

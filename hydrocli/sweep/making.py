@@ -1,0 +1,172 @@
+"""A sweep's points made as they are needed, not all before the first one runs.
+
+A point is made from a combination of the sweep's axes (hydrocli.sweep.spec): its overrides
+applied to the base config, validated, and keyed (about 0.3 ms).  A sweep's first
+``UPFRONT`` points are made before any point runs, and one that does not validate refuses
+the sweep in one line, nothing run; the command's local workers come from the fork server
+meanwhile.  The others are made as the executor takes them (hydrocli.sweep.tasks), so a
+sweep of 10,000 or 100,000 points starts within a second or two and its parent's making
+is spread over the run; a point made then that does not validate is a failed point (class
+``error``, ``invalid config: <why>``), never run, and the others run.  ``hydroservo sweep
+--dry-run`` validates every point first.
+
+The definition (sweep.json) lists the points made so far.  One not made in full says so:
+``made`` (how many of the spec's combinations are made into its points) and ``size`` (how
+many there are), and its ``definition`` hash is None; the points are appended as they are
+made, and sweep.json is rewritten as often as the tables are (``refresh`` in
+hydrocli.sweep.run).  Once all are made, ``made`` goes and ``definition`` is set: the
+definition is then the one a sweep made in full before it ran would have stored.  The next
+command of a sweep not made in full goes on from its ``made`` combination; a point whose run
+file was committed after the last rewrite of sweep.json (a kill) is adopted when it is made
+again, never run twice.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections import deque
+from typing import Callable
+
+from hydrocli.config import ConfigError
+from hydrocli.sweep.keys import definition_key
+from hydrocli.sweep.spec import Point, SweepSpec
+from hydrocli.sweep.tasks import Task
+
+#: a sweep's points made before any runs (validated whole: an invalid one refuses the sweep)
+UPFRONT = 1000
+
+
+def complete(doc: dict) -> bool:
+    """The definition ``doc`` has all its points (a sweep stored before points were made as
+    needed has no ``made``: it has them all)."""
+    return "made" not in doc
+
+
+def invalid_key(overrides) -> str:
+    """The key of a point whose config does not validate (it has no resolved config to hash):
+    a hash of its overrides, never a valid point's key."""
+    return hashlib.sha256(("invalid\n" + json.dumps(list(overrides))).encode()).hexdigest()
+
+
+class Maker:
+    """Makes ``spec``'s points into the definition ``doc`` (its ``points``), from combination
+    ``doc["made"]`` on (0 for a new one), duplicates (a key made before) merged."""
+
+    def __init__(self, spec: SweepSpec, doc: dict):
+        self.spec, self.doc = spec, doc
+        self.size = spec.size
+        self.i = int(doc.get("made", self.size))
+        self.seen = {p["key"] for p in doc["points"]}
+        #: the points this process made, by key (their configs, for their tasks)
+        self.points: dict[str, Point] = {}
+
+    @property
+    def left(self) -> int:
+        """Combinations not made yet (duplicates among them give no point)."""
+        return self.size - self.i
+
+    def next(self, strict: bool) -> tuple[dict, Point | None, str] | None:
+        """The next point made: (its entry in the definition, the point, '') or, if it does not
+        validate, (entry, None, why), unless ``strict`` (then ConfigError); None once all are."""
+        while self.i < self.size:
+            i = self.i
+            try:
+                pt, why = self.spec.point(i), ""
+                key, overrides = pt.key, pt.overrides
+            except ConfigError as exc:
+                if strict:
+                    raise
+                pt, why = None, str(exc)
+                overrides = self.spec.overrides_of(i)
+                key = invalid_key(overrides)
+            self.i += 1
+            if key in self.seen:
+                self.doc["made"] = self.i
+                continue
+            self.seen.add(key)
+            entry = {"key": key, "overrides": list(overrides), "params": self.spec.params_of(i)}
+            self.doc["points"].append(entry)
+            self.doc["made"] = self.i
+            if pt is not None:
+                self.points[key] = pt
+            return entry, pt, why
+        self._finish()
+        return None
+
+    def make(self, n: int, strict: bool) -> None:
+        """Make up to ``n`` more points (the definition made in full once the last is)."""
+        for _ in range(n):
+            if self.next(strict) is None:
+                return
+        if self.i >= self.size:
+            self._finish()
+
+    def _finish(self) -> None:
+        if "made" in self.doc:
+            if not self.doc["points"]:
+                raise ConfigError(f"{self.spec.source}: the sweep has no points")
+            del self.doc["made"]
+            self.doc.pop("size", None)
+            self.doc["definition"] = definition_key(p["key"] for p in self.doc["points"])
+
+
+class Tasks:
+    """The tasks of a sweep's points that need a run, made as they are taken (an iterator with
+    ``left``, for hydrocli.sweep.tasks.TaskQueue): first the stored points (validated again
+    as they are taken), then the points ``maker`` makes.
+
+    ``task(entry, point)``: the task of a point (``point`` None: the stored entry is validated
+    again); ``needs_run(key)``; ``invalid(key, why)``: a point that does not validate, made
+    when ``strict`` is off; ``adopt(key)``: True if a run file of the point was taken back
+    instead (then it does not run).  ``strict``: a point that does not validate raises
+    ConfigError (before any point runs)."""
+
+    def __init__(self, stored: list[dict], maker: Maker | None, task: Callable[[dict, Point | None], Task],
+                 needs_run: Callable[[str], bool], invalid: Callable[[str, str], None],
+                 adopt: Callable[[str], bool]):
+        self._stored = deque(stored)
+        self.maker = maker
+        self._task, self._needs_run, self._invalid, self._adopt = task, needs_run, invalid, adopt
+        self.strict = True
+        self.skipped = 0  # points made here that had a result already
+        self.made = 0     # tasks given
+        self.invalid = 0  # points that did not validate (reported through ``invalid``)
+
+    @property
+    def left(self) -> int:
+        return len(self._stored) + (self.maker.left if self.maker is not None else 0)
+
+    def __iter__(self) -> "Tasks":
+        return self
+
+    def __next__(self) -> Task:
+        while self._stored:
+            p = self._stored.popleft()
+            try:
+                t = self._task(p, None)
+            except ConfigError as exc:
+                if self.strict:
+                    self._stored.appendleft(p)
+                    raise
+                self.invalid += 1
+                self._invalid(p["key"], str(exc))
+                continue
+            self.made += 1
+            return t
+        while self.maker is not None:
+            got = self.maker.next(self.strict)
+            if got is None:
+                self.maker = None
+                break
+            entry, pt, why = got
+            key = entry["key"]
+            if not self._needs_run(key):
+                self.skipped += 1
+            elif pt is None:
+                self.invalid += 1
+                self._invalid(key, why)
+            elif not self._adopt(key):
+                self.made += 1
+                return self._task(entry, pt)
+        raise StopIteration

@@ -1,0 +1,192 @@
+"""A sweep's points made as they are needed (hydrocli.sweep.making, hydrocli.sweep.tasks):
+the first ones before any runs, the rest as the executor takes them; the definition then
+the one made whole, a point that does not validate a failed point, and a sweep stopped
+before it made all its points resumed from where it stopped, no point run twice."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from conftest import REDUCED_OPEN_LOOP
+from hydrocli.cli import app
+from hydrocli.config import ConfigError
+from hydrocli.sweep import making
+from hydrocli.sweep import spec as sspec
+from hydrocli.sweep.executors import LocalPool, run_point
+from hydrocli.sweep.manifest import SweepDir
+from hydrocli.sweep.run import definition_doc, run_sweep
+from hydrocli.sweep.tasks import Task, TaskQueue
+
+#: eight points, one of them twice (the last), on the reduced plant: short and stable
+DURATIONS = ["duration=0.2,0.25,0.3,0.35,0.4,0.45,0.5,0.2", "metrics.settle_time=0"]
+#: columns of a table that differ between two runs of the same points
+VARY = ("run_id", "path")
+
+
+def _spec(overrides=DURATIONS, name="m"):
+    return sspec.from_cli(REDUCED_OPEN_LOOP, list(overrides), name=name)
+
+
+def _rows(table):
+    return [{k: v for k, v in r.items() if k not in VARY} for r in table.rows]
+
+
+class _Serial:
+    """An executor that runs the points one after another in this process, and raises
+    KeyboardInterrupt (a Ctrl-C) after ``stop_after`` results; it records each task it took."""
+
+    name = "serial"
+
+    def __init__(self, stop_after: int | None = None):
+        self.stop_after = stop_after
+        self.took: list[str] = []
+        self.startup_s = 0.0
+
+    def run(self, tasks, root, on_result, on_start=None, on_running=None):
+        if on_running is not None:
+            on_running()
+        for t in tasks:
+            if self.stop_after is not None and len(self.took) == self.stop_after:
+                raise KeyboardInterrupt
+            self.took.append(t.key)
+            on_result(t.key, run_point(t, str(root)))
+
+
+class _Source:
+    def __init__(self, tasks):
+        self.tasks = list(tasks)
+        self.left = len(self.tasks)
+
+    def __next__(self):
+        while self.tasks:
+            self.left -= 1
+            t = self.tasks.pop(0)
+            if t is not None:  # (None: a combination that gives no task, e.g. a point already done)
+                return t
+        raise StopIteration
+
+
+def test_a_task_queue_gives_its_ready_tasks_then_its_sources_and_takes_some_back_first():
+    t = [Task(str(i), None, {}) for i in range(5)]
+    q = TaskQueue([t[0]], _Source([t[1], None, t[2], None, None]))
+    assert len(q) == 6 and q.ready == 1 and not q.exhausted  # (at most: the source may give fewer)
+    q.make(2)
+    assert q.ready == 2 and len(q) == 6  # (2 made, and the 4 combinations the source has left)
+    assert [x.key for x in q.take(5)] == ["0", "1"]  # (take makes none)
+    q.extendleft([t[4], t[3]])  # (given back: first again, in their order)
+    assert [x.key for x in q.take(1)] == ["3"] and q.peek().key == "4" and q.popleft().key == "4"
+    assert q.popleft().key == "2" and bool(q) is False and len(q) == 0 and q.exhausted
+
+
+def test_points_beyond_the_first_are_made_as_they_are_taken_and_the_sweep_is_the_same(tmp_path, monkeypatch):
+    whole = run_sweep(_spec(), tmp_path / "whole", _Serial())
+    monkeypatch.setattr(making, "UPFRONT", 3)
+    ex = _Serial()
+    totals = []
+    lazy = run_sweep(_spec(), tmp_path / "lazy", ex, on_progress=lambda done, total, row: totals.append((done, total)))
+    assert lazy.exit_code == whole.exit_code == 0 and lazy.counts == whole.counts == {"stable": 7}
+    assert _rows(lazy.table) == _rows(whole.table) and lazy.ran == 7 and len(ex.took) == 7
+    # the stored definition is the one made whole before anything ran (the duplicate merged)
+    doc = SweepDir(tmp_path / "lazy", "m").read_spec()
+    want = definition_doc(_spec())
+    assert "made" not in doc and "size" not in doc
+    assert doc["definition"] == want["definition"] and doc["points"] == want["points"]
+    assert doc["units"] == want["units"] == {"duration": "s"}
+    # the progress: at most 8 at first (the duplicate not found yet), 7 once all are made
+    assert totals[0] == (0, 8) and totals[-1] == (7, 7) and all(t >= 7 for _, t in totals)
+
+
+def test_a_point_made_while_the_others_run_that_does_not_validate_is_a_failed_point(tmp_path, monkeypatch):
+    bad = ["duration=0.2,0.3,0.4,-1,0.5", "metrics.settle_time=0"]
+    with pytest.raises(ConfigError, match="duration"):  # among the first points: the sweep is refused
+        run_sweep(_spec(bad, "early"), tmp_path, _Serial())
+    assert not (tmp_path / "sweeps" / "early" / "journal.jsonl").exists()
+    monkeypatch.setattr(making, "UPFRONT", 2)
+    ex = _Serial()
+    res = run_sweep(_spec(bad, "late"), tmp_path, ex)
+    assert res.exit_code == 3 and res.counts == {"stable": 4, "error": 1} and len(ex.took) == 4
+    row = res.table.rows[3]
+    assert row["duration"] == -1 and row["verdict"] == "error"
+    assert row["reason"].startswith("invalid config: ") and "duration" in row["reason"] and "\n" not in row["reason"]
+    # the same command again: nothing to run (the invalid point has its row), the same table
+    again = run_sweep(_spec(bad, "late"), tmp_path, _Serial())
+    assert again.ran == 0 and again.skipped == 5 and _rows(again.table) == _rows(res.table)
+
+
+def test_a_sweep_stopped_before_it_made_its_points_goes_on_from_there(tmp_path, monkeypatch):
+    monkeypatch.setattr(making, "UPFRONT", 2)
+    first = _Serial(stop_after=4)
+    res = run_sweep(_spec(), tmp_path, first)
+    assert res.interrupted and res.ran == 4
+    sd = SweepDir(tmp_path, "m")
+    doc = sd.read_spec()
+    assert doc["definition"] is None and doc["size"] == 8 and 4 <= doc["made"] < 8
+    assert [p["key"] for p in doc["points"]] == [p["key"] for p in definition_doc(_spec())["points"]][:doc["made"]]
+    # its status says so
+    out = CliRunner().invoke(app, ["sweep", "status", "m", "--runs-dir", str(tmp_path)])
+    assert out.exit_code == 0 and f"4/{doc['made']} points (and up to {8 - doc['made']} more" in out.output
+    # a command with other points is refused in one line while it is so
+    other = ["duration=0.2,0.25,0.3", "metrics.settle_time=0"]
+    with pytest.raises(Exception, match="not made in full yet"):
+        run_sweep(_spec(other), tmp_path, _Serial())
+    # its own command again: the rest, and no point twice (only the combinations not made are made)
+    rest = _Serial()
+    made = []
+    point = sspec.SweepSpec.point
+    monkeypatch.setattr(sspec.SweepSpec, "point", lambda self, i: made.append(i) or point(self, i))
+    again = run_sweep(_spec(), tmp_path, rest)
+    assert made == list(range(doc["made"], 8))
+    monkeypatch.setattr(sspec.SweepSpec, "point", point)
+    assert again.exit_code == 0 and again.counts == {"stable": 7} and again.ran == 3 and again.skipped == 4
+    assert not set(rest.took) & set(first.took)
+    whole = run_sweep(_spec(), tmp_path / "whole", _Serial())
+    assert _rows(again.table) == _rows(whole.table)
+    assert sd.read_spec()["definition"] == whole_definition(tmp_path / "whole")
+
+
+def whole_definition(root: Path) -> str:
+    return SweepDir(root, "m").read_spec()["definition"]
+
+
+def test_a_run_file_committed_after_the_definition_was_last_written_is_adopted_not_run_again(tmp_path, monkeypatch):
+    """A kill after a point's run file was committed, before its row and before sweep.json was
+    rewritten with it: the next command makes the point again and adopts its file."""
+    monkeypatch.setattr(making, "UPFRONT", 3)
+    res = run_sweep(_spec(), tmp_path, _Serial(), keep="all")
+    assert res.counts == {"stable": 7}
+    sd = SweepDir(tmp_path, "m")
+    doc = sd.read_spec()
+    # as the kill left it: sweep.json with its first 3 points, the journal with their rows only
+    keys = [p["key"] for p in doc["points"]]
+    cut = {**doc, "points": doc["points"][:3], "made": 3, "size": 8, "definition": None}
+    sd.write_spec(cut)
+    rows = [json.loads(x) for x in sd.journal.read_text().splitlines()]
+    sd.journal.write_text("".join(json.dumps(r) + "\n" for r in rows if r["key"] in keys[:3]))
+    runs = sorted(p.name for p in tmp_path.iterdir() if p.name != "sweeps")
+    ex = _Serial()
+    again = run_sweep(_spec(), tmp_path, ex, keep="all")
+    assert again.adopted == 4 and again.ran == 0 and ex.took == [] and again.counts == {"stable": 7}
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name != "sweeps") == runs  # (no run file more)
+    assert sd.read_spec()["definition"] == doc["definition"]
+
+
+def test_the_local_pool_and_dask_take_points_made_as_they_are_needed(tmp_path, monkeypatch):
+    monkeypatch.setattr(making, "UPFRONT", 2)
+    whole = run_sweep(_spec(), tmp_path / "whole", _Serial())
+    local = run_sweep(_spec(), tmp_path / "local", LocalPool(2))
+    assert local.exit_code == 0 and _rows(local.table) == _rows(whole.table)
+    pytest.importorskip("distributed")
+    from distributed import LocalCluster
+
+    from hydrocli.sweep import executors
+    from hydrocli.sweep.executors import DaskExecutor
+
+    monkeypatch.setattr(executors, "DASK_WINDOW", 1)  # (a window of two: refilled as each finishes)
+    monkeypatch.setattr(executors, "DASK_PER_THREAD", 1)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+        dask = run_sweep(_spec(), tmp_path / "dask", DaskExecutor(cluster.scheduler_address))
+    assert dask.exit_code == 0 and _rows(dask.table) == _rows(whole.table)
