@@ -187,7 +187,7 @@ def _worker_main(conn, root: str, initializer: Callable | None, model_version: s
         initializer()
     start_numba()
     try:
-        conn.send(("ready", os.getpid()))
+        conn.send(("ready", os.getpid(), time.monotonic()))  # (one clock for every process: Linux's CLOCK_MONOTONIC)
         _serve(conn, root)
     except (KeyboardInterrupt, ConnectionError, EOFError):  # SIGTERM between points, or the parent left
         return
@@ -276,6 +276,7 @@ class _Worker:
         if warm is not None:
             self.warm(warm)
         self.ready = False
+        self.ready_at = 0.0  # (time.monotonic() when it said so)
         self.bundle: deque[Task] = deque()   # sent, not yet reported done
         self.current: str | None = None
         self.started = 0.0
@@ -354,7 +355,7 @@ class LocalPool:
         ready in milliseconds."""
         if self._started is None and not server.started():
             ctx = mp.get_context(START_METHOD)
-            t0 = time.perf_counter()
+            t0 = time.monotonic()
             self._started = (str(root), [_Worker(ctx, str(root), self.initializer, warm) for _ in range(self.n)], t0)
 
     @property
@@ -454,7 +455,7 @@ class LocalPool:
         else:
             if started is not None:
                 _discard(started[1])
-            t0 = time.perf_counter()
+            t0 = time.monotonic()
             workers, on_running = self._fork(ctx, str(root), n, on_running, pending)
         per_point: deque[float] = deque(maxlen=RECENT)
         median = [0, None]  # (how many points it is of, the median wall time of a point)
@@ -511,8 +512,11 @@ class LocalPool:
             kind = msg[0]
             if kind == "ready":
                 w.ready = True
+                # (when the last said it was ready, by its own clock: the parent may have read the
+                # message later, after the first tables or points it made meanwhile)
+                w.ready_at = msg[2] if len(msg) > 2 else time.monotonic()
                 if not self.startup_s and all(x is None or x.ready for x in workers):
-                    self.startup_s = time.perf_counter() - t0
+                    self.startup_s = max(x.ready_at for x in workers if x is not None) - t0
             elif kind == "warming":  # (loading the kernels of its next point: not running it yet)
                 w.current = None
             elif kind == "start":
