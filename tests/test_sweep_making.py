@@ -115,6 +115,11 @@ def test_a_point_made_while_the_others_run_that_does_not_validate_is_a_failed_po
     # the same command again: nothing to run (the invalid point has its row), the same table
     again = run_sweep(_spec(bad, "late"), tmp_path, _Serial())
     assert again.ran == 0 and again.skipped == 5 and _rows(again.table) == _rows(res.table)
+    # and with --retry-failed, now among the points taken before any runs: invalid again, not a refusal
+    monkeypatch.setattr(making, "UPFRONT", 1000)
+    retried = run_sweep(_spec(bad, "late"), tmp_path, _Serial(), retry_failed=True)
+    assert retried.ran == 1 and retried.counts == {"stable": 4, "error": 1}
+    assert retried.table.rows[3]["reason"] == row["reason"]
 
 
 def test_a_sweep_stopped_before_it_made_its_points_goes_on_from_there(tmp_path, monkeypatch):

@@ -146,7 +146,8 @@ class Tasks:
             try:
                 t = self._task(p, None)
             except ConfigError as exc:
-                if self.strict:
+                # (a point stored as invalid, rerun by --retry-failed, is invalid again: not a refusal)
+                if self.strict and p["key"] != invalid_key(p.get("overrides", ())):
                     self._stored.appendleft(p)
                     raise
                 self.invalid += 1

@@ -256,8 +256,14 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
             adopted[0] += 1
             return True
 
+        early: list[tuple[str, dict]] = []  # (rows of points found invalid before the results' handler exists)
+
         def invalid(key: str, why: str) -> None:  # (a point made while the others run: hydrocli.sweep.making)
-            on_result(key, {**failure(key, "error", f"invalid config: {why}"), "model_version": doc["model_version"]})
+            row = {**failure(key, "error", f"invalid config: {why}"), "model_version": doc["model_version"]}
+            if early is not None:
+                early.append((key, row))
+            else:
+                on_result(key, row)
 
         points = [p for p in doc["points"] if needs_run(p["key"])]
         source = making.Tasks(points, maker, task, needs_run, invalid, adopt)
@@ -345,6 +351,9 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         if on_progress:
             on_progress(0, total(), {})
         try:
+            for key, row in early:
+                on_result(key, row)
+            early = None
             executor.run(todo, root, on_result, on_running=on_running)
             if on_progress:  # (the total exact now: the last points made may have been duplicates)
                 on_progress(done_now[0], total(), {})
