@@ -2,7 +2,7 @@
 
     python benchmarks/bench_sweep.py [--points 1000] [--workers 2] [--config configs/...yaml]
                                      [--skip-scaling | --only-scaling] [--scaling-points 200]
-                                     [--rounds 1]
+                                     [--rounds 1] [--first 1000,10000,100000]
 
 1. The ideal: the pure loop (engine.run_loop in memory, no storing, no metrics) of sample
    points on every core at once, CPU time per point; ideal wall time = points x that / cores.
@@ -23,7 +23,10 @@
    wall time against the time of the points it had left at the steady rate, and against a
    new sweep of just those points (what starting any sweep costs).
 5. Regeneration: random points of the sweep run again (``sweep regenerate``): equal checksums.
-6. Scaling: points per second on 1 and 2 local workers and on a Dask LocalCluster of 4 and 8
+6. The first result of sweeps of 1,000, 10,000 and 100,000 points (``--first``; each command
+   interrupted once it has one), beside the CPU time that making every point of it takes in
+   one process (what the first point would wait for if every point were made first).
+7. Scaling: points per second on 1 and 2 local workers and on a Dask LocalCluster of 4 and 8
    single-threaded worker processes (BLAS and numba threads pinned to one), the overhead per
    point (all CPU per point less the loop's).
 No assertion: the machine is shared; the load average (``uptime``) is printed beside each part.
@@ -38,6 +41,7 @@ import os
 import random
 import resource
 import shutil
+import signal
 import statistics
 import subprocess
 import sys
@@ -129,6 +133,8 @@ def main() -> None:
     ap.add_argument("--skip-scaling", action="store_true")
     ap.add_argument("--only-scaling", action="store_true")
     ap.add_argument("--rounds", type=int, default=1, help="whole commands, each between two ideals")
+    ap.add_argument("--first", default="1000,10000,100000",
+                    help="point counts whose first result is timed (comma-separated; '' to skip)")
     args = ap.parse_args()
     os.environ.update(PIN)
     sys.path.insert(0, str(ROOT))
@@ -224,10 +230,46 @@ def main() -> None:
         print(f"\nregeneration of 3 random points: {['equal' if g.equal else 'DIFFERENT' for g in got]} "
               f"({got[0].now.split(':')[0]})")
 
+        # 6: the first result of sweeps of any size, beside what making every point first would cost
+        if args.first:
+            first_results(args, tmp)
+
         if not args.skip_scaling:
             scaling(args, tmp)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def first_results(args, tmp: Path) -> None:
+    """Time from the command to its first journal row for sweeps of ``args.first`` points (the
+    command then interrupted), beside the CPU time one process takes to make (validate and key)
+    every point of the same sweep: what the first point would wait for if all were made first."""
+    from hydrocli.sweep import spec as sspec
+
+    print(f"\nfirst result of a sweep (interrupted after it), against making every point first; {load()}")
+    env = dict(os.environ, PYTHONPATH=str(ROOT), **PIN)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    for n_points in (int(x) for x in args.first.split(",")):
+        runs = tmp / f"first_{n_points}"
+        journal = runs / "sweeps" / "first" / "journal.jsonl"
+        t0 = time.perf_counter()
+        p = subprocess.Popen([sys.executable, "-m", "hydrocli", "sweep", str(args.config), f"seed=range({n_points})",
+                              "-j", str(args.workers), "--runs-dir", str(runs), "--name", "first", "--json"],
+                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        try:
+            while not (journal.exists() and journal.stat().st_size) and p.poll() is None:
+                time.sleep(0.002)
+            first = time.perf_counter() - t0
+        finally:
+            os.killpg(p.pid, signal.SIGINT)
+            p.wait()
+        spec = sspec.from_cli(args.config, [f"seed=range({n_points})"], name="first")
+        c0 = time.process_time()
+        spec.build()
+        made = time.process_time() - c0
+        print(f"  {n_points:>7} points: first result {first:5.2f} s after the command; making every point "
+              f"first: {made:6.2f} s of CPU ({1e3 * made / n_points:.2f} ms a point)")
+        shutil.rmtree(runs, ignore_errors=True)
 
 
 def scaling(args, tmp: Path) -> None:
