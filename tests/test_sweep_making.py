@@ -17,7 +17,7 @@ from hydrocli.config import ConfigError
 from hydrocli.sweep import making
 from hydrocli.sweep import spec as sspec
 from hydrocli.sweep.executors import LocalPool, run_point
-from hydrocli.sweep.manifest import SweepDir
+from hydrocli.sweep.manifest import SweepDir, SweepError
 from hydrocli.sweep.run import definition_doc, run_sweep
 from hydrocli.sweep.tasks import Task, TaskQueue
 
@@ -134,10 +134,12 @@ def test_a_sweep_stopped_before_it_made_its_points_goes_on_from_there(tmp_path, 
     # its status says so
     out = CliRunner().invoke(app, ["sweep", "status", "m", "--runs-dir", str(tmp_path)])
     assert out.exit_code == 0 and f"4/{doc['made']} points (and up to {8 - doc['made']} more" in out.output
-    # a command with other points is refused in one line while it is so
-    other = ["duration=0.2,0.25,0.3", "metrics.settle_time=0"]
-    with pytest.raises(Exception, match="not made in full yet"):
-        run_sweep(_spec(other), tmp_path, _Serial())
+    # while it is so, a command with a point it has not made is refused in one line, and one with
+    # points among those it made is a subset of it (a table of just those)
+    with pytest.raises(SweepError, match="not made in full yet"):
+        run_sweep(_spec(["duration=0.2,0.9", "metrics.settle_time=0"]), tmp_path, _Serial())
+    subset = run_sweep(_spec(["duration=0.2,0.25,0.3", "metrics.settle_time=0"]), tmp_path, _Serial())
+    assert subset.ran == 0 and len(subset.table.rows) == 3 and sd.read_spec()["made"] == doc["made"]
     # its own command again: the rest, and no point twice (only the combinations not made are made)
     rest = _Serial()
     made = []
@@ -195,3 +197,54 @@ def test_the_local_pool_and_dask_take_points_made_as_they_are_needed(tmp_path, m
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
         dask = run_sweep(_spec(), tmp_path / "dask", DaskExecutor(cluster.scheduler_address))
     assert dask.exit_code == 0 and _rows(dask.table) == _rows(whole.table)
+
+
+def test_a_sweep_stopped_before_it_made_a_late_invalid_point_resumes_with_it_a_failed_point(tmp_path, monkeypatch):
+    """The invalid point is beyond the first points of the sweep: run whole, it is a failed row
+    (exit 3); stopped before it was made, the same command again must give the same, not refuse."""
+    bad = ["duration=0.2,0.3,-1,0.5", "metrics.settle_time=0"]
+    monkeypatch.setattr(making, "UPFRONT", 2)
+    res = run_sweep(_spec(bad, "late"), tmp_path, _Serial(stop_after=1))
+    assert res.interrupted and SweepDir(tmp_path, "late").read_spec()["made"] == 2
+    again = run_sweep(_spec(bad, "late"), tmp_path, _Serial())
+    assert again.exit_code == 3 and again.counts == {"stable": 3, "error": 1}
+
+
+def test_retry_failed_with_a_late_invalid_point_is_not_refused(tmp_path, monkeypatch):
+    bad = ["duration=0.2,0.3,0.4,-1,0.5", "metrics.settle_time=0"]
+    monkeypatch.setattr(making, "UPFRONT", 2)
+    res = run_sweep(_spec(bad, "late"), tmp_path, _Serial())
+    assert res.exit_code == 3 and res.counts == {"stable": 4, "error": 1}
+    again = run_sweep(_spec(bad, "late"), tmp_path, _Serial(), retry_failed=True)
+    assert again.exit_code == 3 and again.counts == {"stable": 4, "error": 1}
+
+
+def test_a_command_with_more_points_than_made_but_fewer_than_the_sweep_does_not_replace_its_definition(tmp_path, monkeypatch):
+    """Stopped with 2 of its 8 combinations made, the sweep's definition is not the 4-point
+    one of another command that begins with the same points: that command is refused (or
+    runs as a subset), and the sweep's own command still finishes it."""
+    monkeypatch.setattr(making, "UPFRONT", 2)
+    assert run_sweep(_spec(), tmp_path, _Serial(stop_after=1)).interrupted
+    four = ["duration=0.2,0.25,0.3,0.35", "metrics.settle_time=0"]
+    with pytest.raises(SweepError, match="not made in full yet"):
+        run_sweep(_spec(four), tmp_path, _Serial())
+    again = run_sweep(_spec(), tmp_path, _Serial())
+    assert again.exit_code == 0 and again.counts == {"stable": 7}
+
+
+def test_a_sweep_whose_config_reads_a_file_and_has_a_late_invalid_point_runs_again(tmp_path, monkeypatch):
+    """No inputs key (a file: key): every point is made again by the next command; the late
+    invalid point, a failed row the first time, must not refuse the same command then."""
+    plant = tmp_path / "plant.yaml"
+    plant.write_text("plant:\n  params:\n    m: 31.2\n")
+    cfg = tmp_path / "with_file.yaml"
+    cfg.write_text(REDUCED_OPEN_LOOP.read_text().replace("  model: reduced\n",
+                                                         f"  model: reduced\n  params: {{file: {plant}}}\n"))
+    bad = ["duration=0.2,0.3,0.4,-1,0.5", "metrics.settle_time=0"]
+    spec = lambda: sspec.from_cli(cfg, list(bad), name="f")  # noqa: E731
+    assert spec().inputs_key() is None
+    monkeypatch.setattr(making, "UPFRONT", 2)
+    res = run_sweep(spec(), tmp_path, _Serial())
+    assert res.exit_code == 3 and res.counts == {"stable": 4, "error": 1}
+    again = run_sweep(spec(), tmp_path, _Serial())
+    assert again.exit_code == 3 and again.ran == 0 and again.counts == {"stable": 4, "error": 1}

@@ -66,16 +66,18 @@ class Maker:
         """Combinations not made yet (duplicates among them give no point)."""
         return self.size - self.i
 
-    def next(self, strict: bool) -> tuple[dict, Point | None, str] | None:
+    def next(self) -> tuple[dict, Point | None, str] | None:
         """The next point made: (its entry in the definition, the point, '') or, if it does not
-        validate, (entry, None, why), unless ``strict`` (then ConfigError); None once all are."""
+        validate, (entry, None, why); None once all are.  One of the first ``UPFRONT``
+        combinations that does not validate raises ConfigError (the sweep is refused), whenever
+        it is made: the first command, or the next one of a sweep stopped before it made them."""
         while self.i < self.size:
             i = self.i
             try:
                 pt, why = self.spec.point(i), ""
                 key, overrides = pt.key, pt.overrides
             except ConfigError as exc:
-                if strict:
+                if i < UPFRONT:
                     raise
                 pt, why = None, str(exc)
                 overrides = self.spec.overrides_of(i)
@@ -94,10 +96,10 @@ class Maker:
         self._finish()
         return None
 
-    def make(self, n: int, strict: bool) -> None:
+    def make(self, n: int) -> None:
         """Make up to ``n`` more points (the definition made in full once the last is)."""
         for _ in range(n):
-            if self.next(strict) is None:
+            if self.next() is None:
                 return
         if self.i >= self.size:
             self._finish()
@@ -118,9 +120,10 @@ class Tasks:
 
     ``task(entry, point)``: the task of a point (``point`` None: the stored entry is validated
     again); ``needs_run(key)``; ``invalid(key, why)``: a point that does not validate, made
-    when ``strict`` is off; ``adopt(key)``: True if a run file of the point was taken back
-    instead (then it does not run).  ``strict``: a point that does not validate raises
-    ConfigError (before any point runs)."""
+    when ``strict`` is off (or made by ``maker`` beyond its first ``UPFRONT``); ``adopt(key)``:
+    True if a run file of the point was taken back instead (then it does not run).  ``strict``
+    (before any point runs): a stored point that no longer validates raises ConfigError, unless
+    it is stored as invalid."""
 
     def __init__(self, stored: list[dict], maker: Maker | None, task: Callable[[dict, Point | None], Task],
                  needs_run: Callable[[str], bool], invalid: Callable[[str, str], None],
@@ -156,7 +159,7 @@ class Tasks:
             self.made += 1
             return t
         while self.maker is not None:
-            got = self.maker.next(self.strict)
+            got = self.maker.next()
             if got is None:
                 self.maker = None
                 break

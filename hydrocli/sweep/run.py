@@ -115,11 +115,11 @@ def _head(spec: SweepSpec, keep: str) -> dict:
 
 
 def _made(spec: SweepSpec, keep: str, n: int) -> tuple[dict, making.Maker]:
-    """(a new definition with its first ``n`` points made and validated, the maker of the rest;
-    ConfigError if one of those does not validate), with the units of the swept settings."""
+    """(a new definition with its first ``n`` points made, the maker of the rest; ConfigError if
+    one of the first ``making.UPFRONT`` does not validate), with the units of the swept settings."""
     doc = _head(spec, keep)
     maker = making.Maker(spec, doc)
-    maker.make(n, strict=True)
+    maker.make(n)
     first = maker.points[doc["points"][0]["key"]]
     doc["units"] = {k: _table.param_unit(k, first.cfg) for k in spec.swept_keys}
     return doc, maker
@@ -184,12 +184,18 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
             doc["inputs"] = inputs
         stored = doc  # the definition kept on disk (the table files show its points)
         if old is not None and not reused and not making.complete(old):
-            # a stored sweep whose points were not all made: the same one if they begin this one
+            # a stored sweep whose points were not all made: this command's own sweep again if both
+            # have no inputs key (a ``file:`` setting) and as many combinations, its made points
+            # beginning this one's; else its points must be among those made (a subset)
             keys = [p["key"] for p in old["points"]]
-            if [p["key"] for p in doc["points"][:len(keys)]] != keys or extend:
-                raise SweepError(f"sweep {spec.name}: its definition was not made in full yet "
-                                 f"({len(keys)} of its points); run its own command again to finish it, "
-                                 f"or --name NEW for a separate sweep")
+            same = inputs is None and old.get("inputs") is None and old.get("size") == spec.size and \
+                [p["key"] for p in doc["points"][:len(keys)]] == keys
+            if not same:
+                if extend or not {p["key"] for p in doc["points"]} <= set(keys):
+                    raise SweepError(f"sweep {spec.name}: its definition was not made in full yet "
+                                     f"({len(keys)} of its points); run its own command again to finish it, "
+                                     f"or --name NEW for a separate sweep")
+                stored = old
         elif old is not None and old.get("definition") != doc["definition"]:
             if old.get("model_version") != doc["model_version"]:
                 raise SweepError(f"sweep {spec.name}: its results are from another model version "
