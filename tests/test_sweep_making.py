@@ -248,3 +248,18 @@ def test_a_sweep_whose_config_reads_a_file_and_has_a_late_invalid_point_runs_aga
     assert res.exit_code == 3 and res.counts == {"stable": 4, "error": 1}
     again = run_sweep(spec(), tmp_path, _Serial())
     assert again.exit_code == 3 and again.ran == 0 and again.counts == {"stable": 4, "error": 1}
+
+
+def test_the_status_of_a_running_sweep_counts_the_points_it_has_results_of(tmp_path, monkeypatch):
+    """sweep.json is rewritten at the tables' pace (minutes, for a large sweep's first tables):
+    the status of the running sweep must not say fewer points have a result than the journal has."""
+    monkeypatch.setattr(making, "UPFRONT", 2)
+    seen = []
+
+    def on_progress(done, total, row):
+        if done == 6 and row:
+            out = CliRunner().invoke(app, ["sweep", "status", "m", "--json", "--runs-dir", str(tmp_path)])
+            seen.append(json.loads(out.output)["with_row"])
+
+    run_sweep(_spec(), tmp_path, _Serial(), on_progress=on_progress, table_every=60.0)
+    assert seen == [6]

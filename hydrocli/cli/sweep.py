@@ -273,14 +273,23 @@ def status_cmd(sweep: Annotated[Optional[str], typer.Argument(help="Sweep name o
         except SweepError as exc:
             raise _fail(str(exc))
         doc = sd.read_spec()
-        t = _table.build(sd, doc, sd.rows())
+        rows = sd.rows()
+        t = _table.build(sd, doc, rows)
         c = t.counts()
         done = len(t.rows) - c.get("missing", 0)
-        # (points are made as they are needed, hydrocli.sweep.making: a sweep stopped before it
-        # made them all has made only some; the rest of its ``size`` combinations come when it runs again)
-        out.append({"sweep": sd.name, "points": len(t.rows), "with_row": done, "counts": c,
+        points, to_make = len(t.rows), 0
+        if "made" in doc:  # (points made as they are needed: hydrocli.sweep.making)
+            # a running sweep rewrites sweep.json only as often as its tables: the journal's rows
+            # of points made since are counted too; the rest of its combinations come as it runs
+            known = {p["key"] for p in doc["points"]}
+            extra = [r for k, r in rows.items() if k not in known]
+            for r in extra:
+                c[r.get("class") or r.get("state", "?")] = c.get(r.get("class") or r.get("state", "?"), 0) + 1
+            done, points = done + len(extra), points + len(extra)
+            to_make = max(0, int(doc["size"]) - int(doc["made"]) - len(extra))
+        out.append({"sweep": sd.name, "points": points, "with_row": done, "counts": c,
                     "running": sd.is_running(), "updated": doc.get("updated", ""), "path": str(sd.path),
-                    "to_make": (int(doc["size"]) - int(doc["made"])) if "made" in doc else 0})
+                    "to_make": to_make})
     if json_out:
         typer.echo(json.dumps(out if not sweep else out[0]))
         return
