@@ -108,7 +108,7 @@ def test_a_point_made_while_the_others_run_that_does_not_validate_is_a_failed_po
     monkeypatch.setattr(making, "UPFRONT", 2)
     ex = _Serial()
     res = run_sweep(_spec(bad, "late"), tmp_path, ex)
-    assert res.exit_code == 3 and res.counts == {"stable": 4, "error": 1} and len(ex.took) == 4
+    assert res.exit_code == 3 and res.counts == {"stable": 4, "error": 1} and len(ex.took) == 4 and res.ran == 4
     row = res.table.rows[3]
     assert row["duration"] == -1 and row["verdict"] == "error"
     assert row["reason"].startswith("invalid config: ") and "duration" in row["reason"] and "\n" not in row["reason"]
@@ -118,7 +118,7 @@ def test_a_point_made_while_the_others_run_that_does_not_validate_is_a_failed_po
     # and with --retry-failed, now among the points taken before any runs: invalid again, not a refusal
     monkeypatch.setattr(making, "UPFRONT", 1000)
     retried = run_sweep(_spec(bad, "late"), tmp_path, _Serial(), retry_failed=True)
-    assert retried.ran == 1 and retried.counts == {"stable": 4, "error": 1}
+    assert retried.ran == 0 and retried.counts == {"stable": 4, "error": 1}  # (an invalid point never runs)
     assert retried.table.rows[3]["reason"] == row["reason"]
 
 
@@ -263,3 +263,20 @@ def test_the_status_of_a_running_sweep_counts_the_points_it_has_results_of(tmp_p
 
     run_sweep(_spec(), tmp_path, _Serial(), on_progress=on_progress, table_every=60.0)
     assert seen == [6]
+
+
+def test_rebuild_of_a_sweep_killed_before_its_definition_was_rewritten_keeps_the_results_it_has(tmp_path, monkeypatch):
+    """A kill leaves sweep.json with the points made at its last rewrite and the journal with
+    the rows of the points run since (keep none: the rows are their only record).  ``sweep show
+    --rebuild`` must not drop those rows: the next command would run those points again."""
+    from hydrocli.sweep.run import rebuild
+
+    monkeypatch.setattr(making, "UPFRONT", 3)
+    assert run_sweep(_spec(), tmp_path, _Serial()).counts == {"stable": 7}
+    sd = SweepDir(tmp_path, "m")
+    doc = sd.read_spec()
+    sd.write_spec({**doc, "points": doc["points"][:3], "made": 3, "size": 8, "definition": None})
+    rebuild(tmp_path, "m")
+    ex = _Serial()
+    again = run_sweep(_spec(), tmp_path, ex)
+    assert ex.took == [] and again.ran == 0 and again.counts == {"stable": 7}

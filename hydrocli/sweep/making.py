@@ -108,9 +108,10 @@ class Maker:
         if "made" in self.doc:
             if not self.doc["points"]:
                 raise ConfigError(f"{self.spec.source}: the sweep has no points")
-            del self.doc["made"]
-            self.doc.pop("size", None)
+            # (the hash first: a Ctrl-C between the two leaves a definition still not made in full)
             self.doc["definition"] = definition_key(p["key"] for p in self.doc["points"])
+            self.doc.pop("size", None)
+            del self.doc["made"]
 
 
 class Tasks:

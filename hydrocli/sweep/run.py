@@ -192,9 +192,11 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
                 [p["key"] for p in doc["points"][:len(keys)]] == keys
             if not same:
                 if extend or not {p["key"] for p in doc["points"]} <= set(keys):
-                    raise SweepError(f"sweep {spec.name}: its definition was not made in full yet "
-                                     f"({len(keys)} of its points); run its own command again to finish it, "
-                                     f"or --name NEW for a separate sweep")
+                    raise SweepError(f"sweep {spec.name}: its definition was not made in full yet ({len(keys)} of "
+                                     f"its points), and this command's points are not among them (its config, "
+                                     f"overrides or axes, or the model, differ from those it was started with); "
+                                     f"finish it with the command that started it, or use --name NEW for a "
+                                     f"separate sweep")
                 stored = old
         elif old is not None and old.get("definition") != doc["definition"]:
             if old.get("model_version") != doc["model_version"]:
@@ -368,7 +370,7 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         finally:
             refresh(force=True)
             sd.close()
-        res.ran = done_now[0]
+        res.ran = done_now[0] - source.invalid  # (an invalid point has a row but never ran)
         res.skipped = skipped + source.skipped
         res.adopted, res.stored = adopted[0], len(stored["points"])
         res.wall_s = time.perf_counter() - t0
@@ -475,7 +477,10 @@ def rebuild(root: Path, name: str) -> _table.Table:
         sd.journal.unlink(missing_ok=True)
         for p in doc["points"]:
             if p["key"] in rows:
-                sd.append(rows[p["key"]], sync=False)
+                sd.append(rows.pop(p["key"]), sync=False)
+        if not making.complete(doc):  # (points made after sweep.json was last rewritten: their rows stay)
+            for row in rows.values():
+                sd.append(row, sync=False)
         sd.sync()
         t = _table.build(sd, doc, rows)
         _table.write(sd, t)
