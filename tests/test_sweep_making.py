@@ -280,3 +280,20 @@ def test_rebuild_of_a_sweep_killed_before_its_definition_was_rewritten_keeps_the
     ex = _Serial()
     again = run_sweep(_spec(), tmp_path, ex)
     assert ex.took == [] and again.ran == 0 and again.counts == {"stable": 7}
+
+
+def test_a_map_of_a_sweep_not_made_in_full_has_both_axes(tmp_path, monkeypatch):
+    """Stopped after its first points, which all have one value of the first axis, a two-axis
+    sweep is still drawn as a map of both axes (the cells not made yet missing), not as curves."""
+    from hydrocli.sweep import maps
+    from hydrocli.sweep import table as stable
+
+    monkeypatch.setattr(making, "UPFRONT", 2)
+    two = ["duration=0.2", "metrics.settle_time=0", "reference.amplitude=0.5,1.0", "reference.frequency=1,2,3"]
+    assert run_sweep(_spec(two, "two"), tmp_path, _Serial(stop_after=2)).interrupted
+    sd = SweepDir(tmp_path, "two")
+    doc = sd.read_spec()
+    assert {p["params"]["reference.amplitude"] for p in doc["points"]} == {0.5}
+    fig = maps.figure(stable.build(sd, doc, sd.rows()), doc, metric="position_p2p")
+    ax = fig.axes[0]
+    assert ax.get_xlabel().startswith("reference amplitude") and ax.get_ylabel().startswith("reference frequency")

@@ -101,11 +101,12 @@ def _order(values: list) -> list:
 
 
 def _varying(doc: dict, rows: list[dict]) -> list[str]:
-    """The first key of every axis that takes more than one value."""
+    """The first key of every axis that takes more than one value (in the rows; in a definition
+    whose points are not all made yet, hydrocli.sweep.making, an axis with several values)."""
     out = []
     for a in doc.get("axes", []):
         k = a["keys"][0]
-        if len({repr(r.get(k)) for r in rows}) > 1:
+        if len({repr(r.get(k)) for r in rows}) > 1 or ("made" in doc and len(a.get("values", [])) > 1):
             out.append(k)
     for k in doc.get("swept", []):
         if k not in out and not any(k in a["keys"] for a in doc.get("axes", [])) and \
