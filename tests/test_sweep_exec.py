@@ -282,6 +282,29 @@ def test_ctrl_c_of_the_command_keeps_the_interrupted_points_and_reports_them(tmp
     assert resumed["ran"] == 8 - done and resumed["counts"] == {"stable": 8}
 
 
+def test_ctrl_c_of_a_sweep_on_a_local_dask_cluster_is_one_line(tmp_path):
+    """Ctrl-C (SIGINT to the process group) of ``hydroservo sweep -e dask`` while its local
+    cluster's workers run points: exit 130 and the command's one line, no traceback from the
+    workers (they share the process group); the same command then finishes the sweep."""
+    pytest.importorskip("distributed")
+    runs = tmp_path / "runs"
+    journal = runs / "sweeps" / "d" / "journal.jsonl"
+    cmd = [sys.executable, "-m", "hydrocli", "sweep", str(REDUCED_OPEN_LOOP), "seed=range(1,41)", "duration=20",
+           "metrics.settle_time=0", "-e", "dask", "-j", "2", "--runs-dir", str(runs), "--name", "d"]
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+                         start_new_session=True)
+    while p.poll() is None and _rows(journal) < 1:
+        time.sleep(0.01)
+    assert p.poll() is None, p.stderr.read()
+    os.killpg(p.pid, signal.SIGINT)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 130 and "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    assert err.strip().splitlines() == ["interrupted: finished points are kept; run the same command to resume"]
+    again = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert again.returncode == 0 and "40 points (40 stable)" in again.stdout, again.stderr
+
+
 def test_a_ctrl_c_as_a_bundle_is_sent_waits_until_the_pool_has_recorded_it(tmp_path, monkeypatch):
     """A Ctrl-C that arrives just as the pool hands a worker its next bundle is held until the
     pool has recorded what it sent (else the worker reports points the pool does not know it

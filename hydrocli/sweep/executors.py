@@ -683,9 +683,24 @@ class DaskExecutor:
                 raise SweepError(f"--scheduler {self.address}: cannot connect to the Dask scheduler "
                                  f"({_one_line(exc)})") from None
         else:
-            cluster = LocalCluster(n_workers=min(self.n, len(pending)), threads_per_worker=1, processes=True,
-                                   silence_logs=50, dashboard_address=None)
+            # the cluster's processes, and its thread that starts them, with SIGINT blocked: a Ctrl-C
+            # in the terminal reaches the process group, and each worker printed its traceback; this
+            # process takes it once the cluster is up and cancels the points (it closes the cluster)
+            masked = hasattr(signal, "pthread_sigmask")
+            if masked:
+                signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+            try:
+                cluster = LocalCluster(n_workers=min(self.n, len(pending)), threads_per_worker=1, processes=True,
+                                       silence_logs=50, dashboard_address=None)
+            finally:
+                if masked:
+                    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
             client = Client(cluster)
+            # (and each worker ignores it, however it was started: asyncio's runner in a Dask worker
+            # turns a SIGINT into a KeyboardInterrupt and a traceback)
+            from hydrocli.sweep.dask_plugin import IgnoreSigint
+
+            client.register_plugin(IgnoreSigint(), name="hydroservo-ignore-sigint")
         self.startup_s = time.perf_counter() - t0
         try:
             by_key: dict[str, tuple[str, object]] = {}  # a submitted task's Dask key -> (point key, future)
