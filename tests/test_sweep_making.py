@@ -297,3 +297,128 @@ def test_a_map_of_a_sweep_not_made_in_full_has_both_axes(tmp_path, monkeypatch):
     fig = maps.figure(stable.build(sd, doc, sd.rows()), doc, metric="position_p2p")
     ax = fig.axes[0]
     assert ax.get_xlabel().startswith("reference amplitude") and ax.get_ylabel().startswith("reference frequency")
+
+
+def test_rebuild_gives_and_writes_the_table_of_the_results_it_keeps(tmp_path):
+    """``sweep show --rebuild`` returns and writes the table of the journal it rewrote: a sweep
+    whose points all have a result has no point missing after it (every row came out missing:
+    the rows were taken out of the mapping the table is then built from)."""
+    from hydrocli.sweep import table as stable
+    from hydrocli.sweep.run import rebuild
+
+    res = run_sweep(_spec(), tmp_path, _Serial())
+    assert res.counts == {"stable": 7}
+    t = rebuild(tmp_path, "m")
+    assert t.counts() == {"stable": 7}
+    assert "missing" not in (tmp_path / "sweeps" / "m" / "table.csv").read_text()
+    sd = SweepDir(tmp_path, "m")
+    assert stable.build(sd, sd.read_spec(), sd.rows()).counts() == {"stable": 7}
+
+
+def test_show_of_a_running_sweep_has_the_points_its_status_counts(tmp_path, monkeypatch):
+    """sweep.json is rewritten only as often as the tables: ``sweep show`` (and api.load_table)
+    of the running sweep must not list fewer points with a result than ``sweep status`` counts
+    (it listed the 3 points of the definition's last rewrite while 5 had their rows)."""
+    from hydrocli import api
+
+    monkeypatch.setattr(making, "UPFRONT", 3)
+    seen = []
+
+    def on_progress(done, total, row):
+        if done == 5 and row:
+            st = json.loads(CliRunner().invoke(app, ["sweep", "status", "m", "--json", "--runs-dir", str(tmp_path)]).output)
+            sh = json.loads(CliRunner().invoke(app, ["sweep", "show", "m", "--json", "--runs-dir", str(tmp_path)]).output)
+            seen.append((st["with_row"], sum(1 for r in sh if r["verdict"] != "missing"),
+                         sum(1 for r in api.load_table("m", tmp_path).rows if r["verdict"] != "missing")))
+
+    run_sweep(_spec(), tmp_path, _Serial(), on_progress=on_progress, table_every=60.0)
+    assert seen == [(5, 5, 5)]
+
+
+def test_extend_refusal_of_a_sweep_not_made_in_full_says_why(tmp_path, monkeypatch):
+    """--extend of a sweep not made in full is refused; with points that are among those made,
+    the line must not say they are not among them."""
+    monkeypatch.setattr(making, "UPFRONT", 3)
+    assert run_sweep(_spec(), tmp_path, _Serial(stop_after=1)).interrupted
+    with pytest.raises(SweepError) as exc:
+        run_sweep(_spec(["duration=0.2,0.25", "metrics.settle_time=0"]), tmp_path, _Serial(), extend=True)
+    assert "not among them" not in str(exc.value)
+
+
+def test_a_sweep_not_made_in_full_goes_on_after_its_files_metrics_changed(tmp_path, monkeypatch):
+    """A sweep file's ``metrics:`` (the table's columns) changes no point: a sweep made in full
+    goes on with it; one stopped before its points were all made must too (it was refused, as
+    if its config, overrides or axes differed, and could never be finished with the new file)."""
+    monkeypatch.setattr(making, "UPFRONT", 2)
+    f = tmp_path / "s.yaml"
+
+    def write(metrics):
+        f.write_text(f"name: m\nconfig: {REDUCED_OPEN_LOOP}\nset: ['metrics.settle_time=0']\n"
+                     f"grid:\n  duration: [0.2, 0.25, 0.3, 0.35, 0.4]\nmetrics: {metrics}\n")
+
+    write("[position_p2p, stable]")
+    assert run_sweep(sspec.load(f, [], None), tmp_path, _Serial(stop_after=1)).interrupted
+    assert "made" in SweepDir(tmp_path, "m").read_spec()
+    write("[position_p2p, stable, command_rms]")
+    res = run_sweep(sspec.load(f, [], None), tmp_path, _Serial())
+    assert res.counts == {"stable": 5}
+
+
+class _Window(_Serial):
+    """As the Dask executor: tasks taken a window at a time; on Ctrl-C those taken and not
+    reported get an interrupted row."""
+
+    def run(self, tasks, root, on_result, on_start=None, on_running=None):
+        from hydrocli.sweep.executors import failure
+
+        if on_running is not None:
+            on_running()
+        tasks.make(4)
+        out = tasks.take(4)
+        try:
+            while out:
+                t = out.pop(0)
+                if self.stop_after is not None and len(self.took) == self.stop_after:
+                    raise KeyboardInterrupt
+                self.took.append(t.key)
+                on_result(t.key, run_point(t, str(root)))
+                tasks.make(1)
+                out.extend(tasks.take(1))
+        except KeyboardInterrupt:
+            for t in out:
+                on_result(t.key, failure(t.key, "interrupted", "interrupted (Ctrl-C)"))
+            raise
+
+
+def test_ran_counts_the_points_run_not_the_interrupted_ones(tmp_path):
+    """A Ctrl-C gives the points sent and not reported an interrupted row: they did not run,
+    and the summary's ``ran`` must not count them (it said 90 of a Dask sweep of 30 results)."""
+    ex = _Window(stop_after=2)
+    res = run_sweep(_spec(), tmp_path, ex)
+    assert res.interrupted and res.counts.get("interrupted", 0) > 0
+    assert res.ran == len(ex.took) == 2
+
+
+def test_a_late_point_with_a_mistyped_value_leaves_the_other_points_numeric_column(tmp_path, monkeypatch):
+    """A point made while the others run whose value is not a number (a typo: ``0.3O``) is a
+    failed point; the swept column of the points that ran stays numeric in table.parquet (the
+    one string made every value of it a string: '0.2', '0.25', ...)."""
+    import pyarrow.parquet as pq
+
+    monkeypatch.setattr(making, "UPFRONT", 2)
+    res = run_sweep(_spec(["duration=0.2,0.25,0.3O,0.35", "metrics.settle_time=0"]), tmp_path, _Serial())
+    assert res.counts == {"stable": 3, "error": 1}
+    col = pq.read_table(tmp_path / "sweeps" / "m" / "table.parquet").column("duration").to_pylist()
+    assert [v for v in col if v is not None][:2] == [0.2, 0.25]
+
+
+def test_plot_of_a_sweep_with_a_late_point_of_a_list_value_is_one_line(tmp_path, monkeypatch):
+    """``sweep plot`` of a sweep one of whose late points does not validate (a list where a
+    number goes) says what it can or cannot draw in one line, no traceback (TypeError:
+    unhashable type: 'list')."""
+    monkeypatch.setattr(making, "UPFRONT", 2)
+    res = run_sweep(_spec(["duration=0.2,0.25,[1,2],0.35", "metrics.settle_time=0"]), tmp_path, _Serial())
+    assert res.counts == {"stable": 3, "error": 1}
+    out = CliRunner().invoke(app, ["sweep", "plot", "m", "--metric", "position_p2p", "--runs-dir", str(tmp_path),
+                                   "-o", str(tmp_path / "m.png")])
+    assert out.exception is None or isinstance(out.exception, SystemExit), repr(out.exception)

@@ -277,16 +277,9 @@ def status_cmd(sweep: Annotated[Optional[str], typer.Argument(help="Sweep name o
         t = _table.build(sd, doc, rows)
         c = t.counts()
         done = len(t.rows) - c.get("missing", 0)
-        points, to_make = len(t.rows), 0
-        if "made" in doc:  # (points made as they are needed: hydrocli.sweep.making)
-            # a running sweep rewrites sweep.json only as often as its tables: the journal's rows
-            # of points made since are counted too; the rest of its combinations come as it runs
-            known = {p["key"] for p in doc["points"]}
-            extra = [r for k, r in rows.items() if k not in known]
-            for r in extra:
-                c[r.get("class") or r.get("state", "?")] = c.get(r.get("class") or r.get("state", "?"), 0) + 1
-            done, points = done + len(extra), points + len(extra)
-            to_make = max(0, int(doc["size"]) - int(doc["made"]) - len(extra))
+        # (points made as they are needed, hydrocli.sweep.making: the rest of a sweep's combinations
+        # come as it runs; read_spec has every point made so far, its points log's too)
+        points, to_make = len(t.rows), (int(doc["size"]) - int(doc["made"])) if "made" in doc else 0
         out.append({"sweep": sd.name, "points": points, "with_row": done, "counts": c,
                     "running": sd.is_running(), "updated": doc.get("updated", ""), "path": str(sd.path),
                     "to_make": to_make})

@@ -687,20 +687,25 @@ class DaskExecutor:
             # in the terminal reaches the process group, and each worker printed its traceback; this
             # process takes it once the cluster is up and cancels the points (it closes the cluster)
             masked = hasattr(signal, "pthread_sigmask")
-            if masked:
-                signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-            try:
-                cluster = LocalCluster(n_workers=min(self.n, len(pending)), threads_per_worker=1, processes=True,
-                                       silence_logs=50, dashboard_address=None)
-            finally:
+            try:  # (a Ctrl-C while it starts comes when SIGINT is unblocked: the cluster is closed)
                 if masked:
-                    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
-            client = Client(cluster)
-            # (and each worker ignores it, however it was started: asyncio's runner in a Dask worker
-            # turns a SIGINT into a KeyboardInterrupt and a traceback)
-            from hydrocli.sweep.dask_plugin import IgnoreSigint
+                    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+                try:
+                    cluster = LocalCluster(n_workers=min(self.n, len(pending)), threads_per_worker=1,
+                                           processes=True, silence_logs=50, dashboard_address=None)
+                finally:
+                    if masked:
+                        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+                client = Client(cluster)
+                # (and each worker ignores it, however it was started: asyncio's runner in a Dask
+                # worker turns a SIGINT into a KeyboardInterrupt and a traceback)
+                from hydrocli.sweep.dask_plugin import IgnoreSigint
 
-            client.register_plugin(IgnoreSigint(), name="hydroservo-ignore-sigint")
+                client.register_plugin(IgnoreSigint(), name="hydroservo-ignore-sigint")
+            except BaseException:
+                if cluster is not None:
+                    cluster.close()
+                raise
         self.startup_s = time.perf_counter() - t0
         try:
             by_key: dict[str, tuple[str, object]] = {}  # a submitted task's Dask key -> (point key, future)

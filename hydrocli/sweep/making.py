@@ -12,9 +12,10 @@ is spread over the run; a point made then that does not validate is a failed poi
 
 The definition (sweep.json) lists the points made so far.  One not made in full says so:
 ``made`` (how many of the spec's combinations are made into its points) and ``size`` (how
-many there are), and its ``definition`` hash is None; the points are appended as they are
-made, and sweep.json is rewritten as often as the tables are (``refresh`` in
-hydrocli.sweep.run).  Once all are made, ``made`` goes and ``definition`` is set: the
+many there are), and its ``definition`` hash is None; each point made is appended to the
+sweep's points log (``points.jsonl``, written through before the point goes out, which
+``SweepDir.read_spec`` adds to sweep.json's), and sweep.json is rewritten as often as the
+tables are (``refresh`` in hydrocli.sweep.run), which empties the log.  Once all are made, ``made`` goes and ``definition`` is set: the
 definition is then the one a sweep made in full before it ran would have stored.  The next
 command of a sweep not made in full goes on from its ``made`` combination; a point whose run
 file was committed after the last rewrite of sweep.json (a kill) is adopted when it is made
@@ -60,6 +61,9 @@ class Maker:
         self.seen = {p["key"] for p in doc["points"]}
         #: the points this process made, by key (their configs, for their tasks)
         self.points: dict[str, Point] = {}
+        #: called with each point made (its entry, and how many combinations are made with it):
+        #: the sweep's points log (SweepDir.log_point), once sweep.json is written
+        self.log: Callable[[dict, int], None] | None = None
 
     @property
     def left(self) -> int:
@@ -88,8 +92,12 @@ class Maker:
                 continue
             self.seen.add(key)
             entry = {"key": key, "overrides": list(overrides), "params": self.spec.params_of(i)}
+            if pt is None:  # (its values are not the settings' types: the tables' columns leave them out)
+                entry["invalid"] = True
             self.doc["points"].append(entry)
             self.doc["made"] = self.i
+            if self.log is not None:
+                self.log(entry, self.i)
             if pt is not None:
                 self.points[key] = pt
             return entry, pt, why

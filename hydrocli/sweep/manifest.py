@@ -3,6 +3,9 @@
     sweep.json         the definition: base config, axes, every point's key, overrides
                        and swept values, the model version (replaced atomically:
                        hydrocli.storage.atomic_write, as the tables)
+    points.jsonl       while a definition is not made in full (hydrocli.sweep.making): each
+                       point made since sweep.json was last written, a line each, written
+                       through before the point goes out; ``read_spec`` adds them
     journal.jsonl      append-only, one JSON row per finished point: key, state (done |
                        failed | interrupted), class, reason, run id and path, metrics
     table.csv          the results table (see hydrocli.sweep.table), rewritten atomically
@@ -83,6 +86,7 @@ class SweepDir:
     name: str
     _ends_whole: bool = field(default=False, init=False, repr=False, compare=False)  # journal's last row whole
     _fh: object = field(default=None, init=False, repr=False, compare=False)  # journal handle of a stream of rows
+    _points_fh: object = field(default=None, init=False, repr=False, compare=False)  # the points log's handle
 
     @property
     def path(self) -> Path:
@@ -100,16 +104,61 @@ class SweepDir:
         return self.spec_file.is_file()
 
     def read_spec(self) -> dict | None:
+        """The definition: sweep.json, with the points of ``points.jsonl`` made since it was
+        written when it is not made in full (their ``made`` the last one's)."""
         try:
-            return json.loads(self.spec_file.read_text())
+            doc = json.loads(self.spec_file.read_text())
         except FileNotFoundError:
             return None
         except (OSError, ValueError) as exc:
             raise SweepError(f"{self.spec_file}: unreadable sweep definition ({exc})") from None
+        if "made" in doc:
+            try:
+                text = self.points_log.read_text()
+            except OSError:
+                text = ""
+            have = {p["key"] for p in doc["points"]}
+            for line in text.splitlines():
+                try:
+                    entry = json.loads(line)
+                    made = int(entry.pop("made"))
+                except (ValueError, KeyError, TypeError):
+                    continue  # (a line torn by a kill)
+                if made > int(doc["made"]) and entry.get("key") not in have:
+                    have.add(entry["key"])
+                    doc["points"].append(entry)
+                    doc["made"] = made
+        return doc
 
     def write_spec(self, doc: dict) -> None:
+        """Write the definition whole (the points log, whose points it now has, goes)."""
         self.path.mkdir(parents=True, exist_ok=True)
         storage.atomic_write(self.spec_file, json.dumps(doc, indent=1, allow_nan=True))
+        self.close_points()
+        self.points_log.unlink(missing_ok=True)
+
+    @property
+    def points_log(self) -> Path:
+        return self.path / "points.jsonl"
+
+    def log_point(self, entry: dict, made: int) -> None:
+        """Append a point just made (its definition entry, and how many combinations are made
+        with it) to the points log, written through: on the disk's cache before it goes out."""
+        f = self._points_fh
+        if f is None:
+            f = self._points_fh = open(self.points_log, "ab")
+            if f.tell() > 0:
+                with open(self.points_log, "rb") as r:
+                    r.seek(-1, os.SEEK_END)
+                    if r.read(1) != b"\n":  # a line torn by a kill: end it so the next one parses
+                        f.write(b"\n")
+        f.write((json.dumps({**entry, "made": made}, allow_nan=True) + "\n").encode())
+        f.flush()
+
+    def close_points(self) -> None:
+        if self._points_fh is not None:
+            self._points_fh.close()
+            self._points_fh = None
 
     def lock(self):
         """Hold the sweep's lock for this process (SweepError if another process holds it)."""
@@ -191,6 +240,7 @@ class SweepDir:
         if self._fh is not None:
             self._fh.close()
             self._fh = None
+        self.close_points()
 
     def sync(self) -> None:
         """fsync the journal (the rows appended with ``sync=False`` are on the disk after this;

@@ -93,7 +93,10 @@ def _title(text: str, width: float = 6.0) -> str:
 
 
 def _order(values: list) -> list:
-    uniq = list(dict.fromkeys(values))
+    try:
+        uniq = list(dict.fromkeys(values))
+    except TypeError:  # (a value that is a list or a mapping: one of each, by its text)
+        uniq = list({repr(v): v for v in values}.values())
     try:
         return sorted(uniq)
     except TypeError:

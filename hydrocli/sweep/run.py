@@ -188,10 +188,14 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
             # have no inputs key (a ``file:`` setting) and as many combinations, its made points
             # beginning this one's; else its points must be among those made (a subset)
             keys = [p["key"] for p in old["points"]]
-            same = inputs is None and old.get("inputs") is None and old.get("size") == spec.size and \
-                [p["key"] for p in doc["points"][:len(keys)]] == keys
+            same = old.get("size") == spec.size and [p["key"] for p in doc["points"][:len(keys)]] == keys and \
+                old.get("model_version") == doc["model_version"]
+            if extend and not same:
+                raise SweepError(f"sweep {spec.name}: --extend adds to a sweep whose points are all made; its "
+                                 f"definition is not made in full yet ({len(keys)} of its points): finish it "
+                                 f"with the command that started it first, or use --name NEW for a separate sweep")
             if not same:
-                if extend or not {p["key"] for p in doc["points"]} <= set(keys):
+                if not {p["key"] for p in doc["points"]} <= set(keys):
                     raise SweepError(f"sweep {spec.name}: its definition was not made in full yet ({len(keys)} of "
                                      f"its points), and this command's points are not among them (its config, "
                                      f"overrides or axes, or the model, differ from those it was started with); "
@@ -218,6 +222,8 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         stored["files_index"] = doc["files_index"] = indexed
         sd.write_spec(stored)
         written = [len(stored["points"]), making.complete(stored)]  # (what sweep.json has)
+        if maker is not None:  # (each point made from now on in the points log before it goes out)
+            maker.log = sd.log_point
         rows = sd.rows()
         want = {p["key"] for p in doc["points"]}
         adopted = [0]
@@ -291,6 +297,7 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         res = SweepResult(spec.name, sd.path, _table.build(sd, doc, rows, lines if stored is doc else None),
                           skipped=skipped, adopted=adopted[0], stored=len(stored["points"]))
         done_now = [0]
+        finished = [0]  # (results that are not an interruption)
         t0 = time.perf_counter()
 
         # runs-index entries of the kept run files, put into the runs folder's index (one read and
@@ -338,6 +345,8 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
             rows[key] = row
             lines.add(stored, key, row)  # (its table lines made now, not when the tables are written)
             done_now[0] += 1
+            if row.get("state") != INTERRUPTED:
+                finished[0] += 1
             if pending[0]:  # (the tables were written before any result: the next rewrite has the metrics' columns too)
                 tables.grows((pending[0] + len(row.get("metrics") or {})) / pending[0])
                 pending[0] = 0
@@ -370,7 +379,8 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         finally:
             refresh(force=True)
             sd.close()
-        res.ran = done_now[0] - source.invalid  # (an invalid point has a row but never ran)
+        # (points with a result: not those interrupted, some of which never started, nor the invalid ones)
+        res.ran = finished[0] - source.invalid
         res.skipped = skipped + source.skipped
         res.adopted, res.stored = adopted[0], len(stored["points"])
         res.wall_s = time.perf_counter() - t0
@@ -475,12 +485,14 @@ def rebuild(root: Path, name: str) -> _table.Table:
                 rows[key] = row
         sd.close()
         sd.journal.unlink(missing_ok=True)
+        known = {p["key"] for p in doc["points"]}
         for p in doc["points"]:
             if p["key"] in rows:
-                sd.append(rows.pop(p["key"]), sync=False)
-        if not making.complete(doc):  # (points made after sweep.json was last rewritten: their rows stay)
-            for row in rows.values():
-                sd.append(row, sync=False)
+                sd.append(rows[p["key"]], sync=False)
+        if not making.complete(doc):  # (rows of points whose entry a kill lost: kept, as the journal had them)
+            for key, row in rows.items():
+                if key not in known:
+                    sd.append(row, sync=False)
         sd.sync()
         t = _table.build(sd, doc, rows)
         _table.write(sd, t)

@@ -229,6 +229,10 @@ def _row(p: dict, r: dict, swept: list[str], metrics: list[str]) -> dict[str, An
     row: dict[str, Any] = {"point": p["key"][:12]}
     for k in swept:
         row[k] = p["params"].get(k)
+    if p.get("invalid"):  # (a value that may not fit its column, a typo, left out: its reason names it)
+        for k in swept:
+            if not isinstance(row[k], (int, float, type(None))):
+                row[k] = None
     row["verdict"] = r.get("class", "missing")
     mets = r.get("metrics", {})
     for m in metrics:
@@ -256,7 +260,9 @@ def build(sd: SweepDir, doc: dict, rows: dict[str, dict], lines: Lines | None = 
     columns = ["point", *swept, "verdict", *metrics, *TAIL]
     units = {k: doc.get("units", {}).get(k, "") for k in swept}
     units.update({m: metric_units.get(m, "") for m in metrics})
-    swept_types = {k: _type([p["params"].get(k) for p in doc["points"]]) for k in swept}
+    # (a point whose config did not validate, hydrocli.sweep.making, may hold a value of another
+    # type, a typo: the column's type is that of the others, and its cell empty if it does not fit)
+    swept_types = {k: _type([p["params"].get(k) for p in doc["points"] if not p.get("invalid")]) for k in swept}
     out, new = [], []
     sig = None
     if lines is not None:
