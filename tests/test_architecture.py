@@ -42,6 +42,9 @@ DEFERRED = {
     "hydrocli.analysis.identify", "hydrocli.analysis.compare", "hydrocli.analysis.runs",
     # the process entry: the signal handlers go in before the CLI is imported
     "hydrocli.launch",
+    # the Dask executor: Dask is an optional extra, and its worker plugin (which subclasses one of
+    # Dask's) loads with it, only when a sweep runs on Dask (about 0.4 s of imports otherwise)
+    "hydrocli.sweep.executors",
 }
 
 
