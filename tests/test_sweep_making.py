@@ -130,6 +130,7 @@ def test_a_sweep_stopped_before_it_made_its_points_goes_on_from_there(tmp_path, 
     sd = SweepDir(tmp_path, "m")
     doc = sd.read_spec()
     assert doc["definition"] is None and doc["size"] == 8 and 4 <= doc["made"] < 8
+    assert res.to_make == 8 - doc["made"]  # (the summary: "and up to N more to make when it runs again")
     assert [p["key"] for p in doc["points"]] == [p["key"] for p in definition_doc(_spec())["points"]][:doc["made"]]
     # its status says so
     out = CliRunner().invoke(app, ["sweep", "status", "m", "--runs-dir", str(tmp_path)])
@@ -422,3 +423,17 @@ def test_plot_of_a_sweep_with_a_late_point_of_a_list_value_is_one_line(tmp_path,
     out = CliRunner().invoke(app, ["sweep", "plot", "m", "--metric", "position_p2p", "--runs-dir", str(tmp_path),
                                    "-o", str(tmp_path / "m.png")])
     assert out.exception is None or isinstance(out.exception, SystemExit), repr(out.exception)
+
+
+def test_the_summary_of_a_sweep_with_invalid_points_says_so_and_offers_no_retry_for_them(tmp_path, monkeypatch):
+    """A sweep whose only failures are points that do not validate: the warning says how many,
+    and does not offer --retry-failed (they would stay invalid); --json gives the count."""
+    monkeypatch.setattr(making, "UPFRONT", 2)
+    args = ["sweep", str(REDUCED_OPEN_LOOP), "duration=0.2,0.3,-1", "metrics.settle_time=0", "-j", "1",
+            "--runs-dir", str(tmp_path), "--name", "w"]
+    out = CliRunner().invoke(app, args)
+    assert out.exit_code == 3, out.output
+    assert "1 point(s) failed, 1 of them with a config that does not validate" in out.stderr
+    assert "--retry-failed" not in out.stderr
+    js = CliRunner().invoke(app, [*args, "--json"])
+    assert json.loads(js.stdout)["invalid"] == 1 and json.loads(js.stdout)["to_make"] == 0

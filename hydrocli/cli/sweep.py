@@ -179,20 +179,26 @@ def _run(ex, target, overrides, name, extend, retry_failed, keep, json_out, dry_
         typer.echo(json.dumps({"sweep": res.name, "path": str(res.path), "points": len(res.table.rows),
                                "stored_points": res.stored,
                                "ran": res.ran, "skipped": res.skipped, "adopted": res.adopted,
-                               "failed": res.failed, "interrupted": res.interrupted, "counts": res.counts,
+                               "failed": res.failed, "invalid": res.invalid, "to_make": res.to_make,
+                               "interrupted": res.interrupted, "counts": res.counts,
                                "wall_s": res.wall_s, "startup_s": res.startup_s,
                                "table": str(res.path / "table.csv"), "exit_code": res.exit_code}))
     else:
         state = "interrupted" if res.interrupted else "done"
-        typer.echo(f"sweep {res.name}: {state}; {len(res.table.rows)} points ({counts}); ran {res.ran}, "
+        more = f" (and up to {res.to_make} more to make when it runs again)" if res.to_make else ""
+        typer.echo(f"sweep {res.name}: {state}; {len(res.table.rows)} points{more} ({counts}); ran {res.ran}, "
                    f"already had {res.skipped}" + (f", adopted {res.adopted}" if res.adopted else "")
                    + f"; {res.wall_s:.1f} s")
         more = res.stored - len(res.table.rows)
         typer.echo(f"table {res.path / 'table.csv'}" + (f" (every stored point: these {len(res.table.rows)} and "
                                                         f"{more} more)" if more > 0 else ""))
         if res.failed:
-            typer.echo(f"warning: {res.failed} point(s) failed; see 'hydroservo sweep show {res.name}'"
-                       + (" (--retry-failed reruns those without a result)" if not retry_failed else ""), err=True)
+            # (--retry-failed reruns those without a result; a point whose config does not validate stays so)
+            retry = not retry_failed and res.failed > res.invalid
+            typer.echo(f"warning: {res.failed} point(s) failed"
+                       + (f", {res.invalid} of them with a config that does not validate" if res.invalid else "")
+                       + f"; see 'hydroservo sweep show {res.name}'"
+                       + (" (--retry-failed reruns those without a result)" if retry else ""), err=True)
         if res.interrupted:
             typer.echo("interrupted: finished points are kept; run the same command to resume", err=True)
     raise typer.Exit(res.exit_code)

@@ -37,6 +37,9 @@ from hydrocli.sweep.tasks import Task
 #: a sweep's points made before any runs (validated whole: an invalid one refuses the sweep)
 UPFRONT = 1000
 
+#: how the reason of a point made later that does not validate begins (a failed point, class error)
+INVALID = "invalid config: "
+
 
 def complete(doc: dict) -> bool:
     """The definition ``doc`` has all its points (a sweep stored before points were made as

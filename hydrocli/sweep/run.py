@@ -71,11 +71,17 @@ class SweepResult:
     startup_s: float = 0.0
     interrupted: bool = False
     counts: dict = field(default_factory=dict)
+    to_make: int = 0             # combinations of a definition not made in full yet (hydrocli.sweep.making)
 
     @property
     def failed(self) -> int:
         """Points without a result (error, timeout, worker_died) or whose run failed."""
         return sum(1 for r in self.table.rows if r["verdict"] in NO_RESULT or r["run_status"] == "failed")
+
+    @property
+    def invalid(self) -> int:
+        """Points whose config did not validate (made while the others ran: hydrocli.sweep.making)."""
+        return sum(1 for r in self.table.rows if str(r.get("reason", "")).startswith(making.INVALID))
 
     @property
     def exit_code(self) -> int:
@@ -273,7 +279,7 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         early: list[tuple[str, dict]] = []  # (rows of points found invalid before the results' handler exists)
 
         def invalid(key: str, why: str) -> None:  # (a point made while the others run: hydrocli.sweep.making)
-            row = {**failure(key, "error", f"invalid config: {why}"), "model_version": doc["model_version"]}
+            row = {**failure(key, "error", making.INVALID + why), "model_version": doc["model_version"]}
             if early is not None:
                 early.append((key, row))
             else:
@@ -383,6 +389,7 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         res.ran = finished[0] - source.invalid
         res.skipped = skipped + source.skipped
         res.adopted, res.stored = adopted[0], len(stored["points"])
+        res.to_make = int(stored["size"]) - int(stored["made"]) if not making.complete(stored) else 0
         res.wall_s = time.perf_counter() - t0
         res.startup_s = getattr(executor, "startup_s", 0.0)
         res.counts = res.table.counts()
