@@ -723,3 +723,11 @@ def test_the_tables_are_rewritten_no_more_often_than_200_times_their_cost():
     q = _Pace(1.0)
     q.took(time.perf_counter())  # (a rewrite of nothing: the least spacing)
     assert q.every == 1.0
+
+
+def test_options_of_sweep_run_may_come_before_its_target(cli, runs_dir):
+    """``hydroservo sweep -j 1 CONFIG ...`` is ``sweep run -j 1 CONFIG ...`` (the group took the
+    option for its own: "No such option"); ``sweep --help`` stays the group's help."""
+    r = cli("sweep", "-j", "1", REDUCED_OPEN_LOOP, "duration=0.2,0.3", "metrics.settle_time=0", "--runs-dir", runs_dir)
+    assert r.exit_code == 0 and "2 points (2 stable)" in r.stdout, r.output
+    assert "COMMAND [ARGS]" in cli("sweep", "--help").stdout

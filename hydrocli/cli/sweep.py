@@ -18,10 +18,13 @@ EXIT_USAGE = 2
 
 
 class _DefaultRun(cli_format.HelpGroup):
-    """``sweep CONFIG ...`` means ``sweep run CONFIG ...`` (the first word is not a command)."""
+    """``sweep CONFIG ...`` means ``sweep run CONFIG ...`` (the first word is not a command), and
+    so does ``sweep -e dask CONFIG ...`` (options of ``run`` first, no command named after them)."""
 
     def parse_args(self, ctx, args):
-        if args and args[0] not in self.commands and not args[0].startswith("-"):
+        if args and args[0] not in self.commands and (
+                not args[0].startswith("-") or
+                (args[0] not in ctx.help_option_names and not any(a in self.commands for a in args))):
             args = ["run", *args]
         return super().parse_args(ctx, args)
 
