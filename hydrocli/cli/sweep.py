@@ -380,7 +380,7 @@ def regenerate_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or swee
             typer.echo(f"note: the model changed since the sweep ran this point ({r.recorded_version} -> "
                        f"{r.model_version})", err=True)
         if r.config_changed:
-            typer.echo(f"note: the sweep's base config file changed since: these overrides give another key now",
+            typer.echo("note: the sweep's base config file changed since: these overrides give another key now",
                        err=True)
     raise typer.Exit(0 if r.equal else 1)
 

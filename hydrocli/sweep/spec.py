@@ -51,7 +51,7 @@ from hydrocli.core.inputs import MAX_CONFIG_BYTES, InputError, decode, read_file
 from hydrocli.core.schema import Strict
 from hydrocli.sweep import grammar
 from hydrocli.sweep import keys as _keys
-from hydrocli.sweep.keys import config_key, definition_key
+from hydrocli.sweep.keys import config_key
 
 
 _SCALARS = (str, int, float, bool, type(None))
@@ -239,17 +239,6 @@ class SweepSpec:
             return None
         return hashlib.sha256(text.encode()).hexdigest()
 
-    def points_of(self, stored: list[dict]) -> dict[str, Point] | None:
-        """The ``stored`` points (sweep.json's: key, overrides, params) validated again from the
-        base config, by key; None if one of them gives another key than the stored one."""
-        out: dict[str, Point] = {}
-        for p in stored:
-            pt = self.remake(p)
-            if pt is None:
-                return None
-            out[p["key"]] = pt
-        return out
-
     def remake(self, p: dict) -> Point | None:
         """A stored point (sweep.json's: key, overrides, params) validated again from the base
         config; None if it does not validate, or gives another key or overrides than stored."""
@@ -263,10 +252,6 @@ class SweepSpec:
                 tuple(self.fixed) + tuple(grammar.point_text(*x) for x in values):
             return None
         return Point(p["key"], tuple(p["overrides"]), dict(p.get("params") or {}), cfg)
-
-    @property
-    def definition(self) -> str:
-        return definition_key(p.key for p in self.build())
 
     @property
     def swept_keys(self) -> list[str]:
