@@ -282,8 +282,7 @@ def status_cmd(sweep: Annotated[Optional[str], typer.Argument(help="Sweep name o
         except SweepError as exc:
             raise _fail(str(exc))
         doc = sd.read_spec()
-        rows = sd.rows()
-        t = _table.build(sd, doc, rows)
+        t = _table.build(sd, doc, sd.rows())
         c = t.counts()
         done = len(t.rows) - c.get("missing", 0)
         # (points made as they are needed, hydrocli.sweep.making: the rest of a sweep's combinations

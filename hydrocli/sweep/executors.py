@@ -433,7 +433,7 @@ class LocalPool:
             raise failed[0]
         return made, meanwhile
 
-    def run(self, tasks: list[Task], root: Path, on_result: Callable[[str, dict], None],
+    def run(self, tasks: "TaskQueue | list[Task]", root: Path, on_result: Callable[[str, dict], None],
             on_start: Callable[[str], None] | None = None, on_running: Callable[[], None] | None = None) -> None:
         """Run ``tasks``, reporting each result to ``on_result``; ``on_running()`` is called
         once, for work of the caller's that need not delay the workers: when the first points
@@ -662,7 +662,7 @@ class DaskExecutor:
         self.n = max(1, workers or os.cpu_count() or 1)
         self.startup_s = 0.0
 
-    def run(self, tasks: list[Task], root: Path, on_result: Callable[[str, dict], None],
+    def run(self, tasks: "TaskQueue | list[Task]", root: Path, on_result: Callable[[str, dict], None],
             on_start: Callable[[str], None] | None = None, on_running: Callable[[], None] | None = None) -> None:
         pending = queue_of(tasks)
         if not pending:

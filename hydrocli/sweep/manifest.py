@@ -294,15 +294,16 @@ class SweepDir:
             ids.sort()  # (run ids begin with their UTC time: oldest first)
         return out
 
-    def stored_runs(self, keys=None, indexed: bool = True) -> dict[str, storage.RunInfo]:
+    def stored_runs(self, keys=None, indexed: bool = True,
+                    recorded: dict[str, list[str]] | None = None) -> dict[str, storage.RunInfo]:
         """Run files of this sweep, by point key (newest finished wins); only of ``keys`` when
-        given.  ``indexed``: from the sweep's own index of files (``files/``), reading only the
-        files of those points; else (a sweep stored without that index) every run of the runs
-        folder is listed."""
+        given.  ``indexed``: from the sweep's own index of files (``files/``, or ``recorded``:
+        what ``recorded_files`` gave), reading only the files of those points; else (a sweep
+        stored without that index) every run of the runs folder is listed."""
         if not indexed:
             return {k: v for k, v in self._listed_runs().items() if keys is None or k in keys}
         out: dict[str, storage.RunInfo] = {}
-        for key, ids in self.recorded_files().items():
+        for key, ids in (self.recorded_files() if recorded is None else recorded).items():
             if keys is not None and key not in keys:
                 continue
             for rid in ids:

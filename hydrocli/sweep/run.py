@@ -190,9 +190,10 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
             doc["inputs"] = inputs
         stored = doc  # the definition kept on disk (the table files show its points)
         if old is not None and not reused and not making.complete(old):
-            # a stored sweep whose points were not all made: this command's own sweep again if both
-            # have no inputs key (a ``file:`` setting) and as many combinations, its made points
-            # beginning this one's; else its points must be among those made (a subset)
+            # a stored sweep whose points were not all made, with other inputs (a changed metrics:,
+            # plot: or config path, a ``file:`` setting): this command's own sweep again if it has
+            # as many combinations and the model version, its made points beginning this one's;
+            # else its points must be among those made (a subset)
             keys = [p["key"] for p in old["points"]]
             same = old.get("size") == spec.size and [p["key"] for p in doc["points"][:len(keys)]] == keys and \
                 old.get("model_version") == doc["model_version"]
@@ -241,8 +242,9 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
                     sd.append(row)
                     rows[key] = row
                     adopted[0] += 1
-        # run files of points made after the last rewrite of sweep.json (a kill): adopted as they are made
-        orphans = set(sd.recorded_files()) - want if maker is not None and old is not None else set()
+        # run files of points whose entry a kill lost (hydrocli.sweep.making): adopted as they are made again
+        recorded = sd.recorded_files() if maker is not None and old is not None else {}
+        orphans = set(recorded) - want
 
         # the tables' rows and lines, each made once (when its result comes), for their rewrites
         lines = _table.Lines()
@@ -266,7 +268,7 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         def adopt(key: str) -> bool:
             if key not in orphans:
                 return False
-            info = sd.stored_runs({key}).get(key)
+            info = sd.stored_runs({key}, recorded=recorded).get(key)
             if info is None or info.attrs.get("status") == "interrupted":
                 return False
             row = _file_row(info, doc)

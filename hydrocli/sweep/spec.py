@@ -182,23 +182,25 @@ class SweepSpec:
         """Combination ``i`` made into a point: its overrides applied to the base config and
         validated (ConfigError with one line), and keyed."""
         params = self._combinations()[i]
-        ops = self._ops()
-        values = [(ops.get(k, "set"), k, v) for k, v in params.items()]
+        values = self._values(params)
         cfg = self._base().load(list(self.fixed), values)
-        return Point(config_key(cfg), tuple(self.fixed) + tuple(grammar.point_text(*x) for x in values),
-                     dict(params), cfg)
+        return Point(config_key(cfg), self._overrides(values), dict(params), cfg)
 
     def overrides_of(self, i: int) -> tuple[str, ...]:
         """The override list of combination ``i`` (without validating it)."""
-        ops = self._ops()
-        return tuple(self.fixed) + tuple(grammar.point_text(ops.get(k, "set"), k, v)
-                                         for k, v in self._combinations()[i].items())
+        return self._overrides(self._values(self._combinations()[i]))
 
     def params_of(self, i: int) -> dict:
         return dict(self._combinations()[i])
 
-    def _ops(self) -> dict[str, str]:
-        return {k: op for a in self.axes for k, op in zip(a.keys, a.ops)}
+    def _values(self, params: dict) -> list[tuple[str, str, Any]]:
+        """(op, key, value) of a point's swept settings, each with its axis's operation."""
+        ops = {k: op for a in self.axes for k, op in zip(a.keys, a.ops)}
+        return [(ops.get(k, "set"), k, v) for k, v in params.items()]
+
+    def _overrides(self, values: list[tuple[str, str, Any]]) -> tuple[str, ...]:
+        """The whole override list of a point: the fixed ones, then its swept values'."""
+        return tuple(self.fixed) + tuple(grammar.point_text(*x) for x in values)
 
     def _combinations(self) -> list[dict]:
         if self._combos is not None:
@@ -242,14 +244,12 @@ class SweepSpec:
     def remake(self, p: dict) -> Point | None:
         """A stored point (sweep.json's: key, overrides, params) validated again from the base
         config; None if it does not validate, or gives another key or overrides than stored."""
-        ops = self._ops()
-        values = [(ops.get(k, "set"), k, v) for k, v in (p.get("params") or {}).items()]
+        values = self._values(p.get("params") or {})
         try:
             cfg = self._base().load(list(self.fixed), values)
         except ConfigError:
             return None
-        if config_key(cfg) != p["key"] or tuple(p.get("overrides", ())) != \
-                tuple(self.fixed) + tuple(grammar.point_text(*x) for x in values):
+        if config_key(cfg) != p["key"] or tuple(p.get("overrides", ())) != self._overrides(values):
             return None
         return Point(p["key"], tuple(p["overrides"]), dict(p.get("params") or {}), cfg)
 
