@@ -116,6 +116,7 @@ def twin(plant_a):
     return configs.validated(configs.model_twin(doc), "<twin>")
 
 
+@pytest.mark.slow
 def test_linear_map_finds_the_valve_gain_boundary(twin):
     cells = search.linear_map(twin, Grid(k3=(3000.0,), k4=(1000.0, 20000.0), estimators=("load",)))
     assert [c.predicted for c in cells] == ["stable", "unstable"]
@@ -126,6 +127,7 @@ def test_linear_map_finds_the_valve_gain_boundary(twin):
     assert lin.spectral_radius == pytest.approx(c.spectral_radius, rel=1e-6)
 
 
+@pytest.mark.slow
 def test_margin_holds_at_moderate_gains_and_not_at_the_edge(twin):
     ok = search.margin(twin, search.settings_of({search.OPTION: "load", K3: 3000.0, K4: 1000.0}, 31.2))
     assert len(ok) == 2 * len(search.PERTURBED) + 2
@@ -211,6 +213,7 @@ def test_report_and_map_figure_from_a_document(tmp_path):
 # ---------------------------------------------------------------- the pipeline, in simulation
 
 
+@pytest.mark.slow
 def test_commission_in_simulation_end_to_end(tmp_path):
     """The six stages on a sim backend (a dry run: the proof simulates the identified plant),
     on a small grid: every file, the JSON, the tags."""
@@ -281,6 +284,7 @@ def test_a_margin_check_without_an_operating_point_is_not_checked_and_the_slowes
     assert passes(checks) and not passes(checks + [Check("k4 x2", 1.01, "unstable")])
 
 
+@pytest.mark.slow
 def test_a_proof_the_rig_calls_not_stable_is_kept_and_the_next_cell_is_proven(tmp_path, monkeypatch):
     """The rig has the last word: the first proof, made to read limit_cycle here, is kept and
     recorded, and the next cell that keeps the margin is proven and written as commissioned.yaml."""
@@ -313,6 +317,7 @@ def test_a_proof_the_rig_calls_not_stable_is_kept_and_the_next_cell_is_proven(tm
     assert "the next cell that keeps the margin was proven" in (root / "commissions" / "retry" / "report.md").read_text()
 
 
+@pytest.mark.slow
 def test_excitation_runs_with_late_ticks_that_identify_nothing_are_kept_and_the_plant_excited_again(
         tmp_path, monkeypatch):
     """A rig on a loaded machine: the first excitation runs (made here to have late ticks and to

@@ -49,6 +49,7 @@ def test_the_shipped_presets_are_the_design_of_the_rig_preset():
     assert sine.controller.gains.Kp == pytest.approx(L.Kp, rel=1e-3) == chirp.controller.gains.Kp
 
 
+@pytest.mark.slow
 def test_identify_takes_several_runs_and_reports_a_dict(tmp_path):
     root = tmp_path / "runs"
     ids = [runner.execute(load_config(CONFIGS / f"ident_excite_{n}.yaml"), root).run_id for n in ("sine", "chirp")]

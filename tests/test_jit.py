@@ -44,6 +44,7 @@ print(json.dumps({"before": before, "after": after}))
 '''
 
 
+@pytest.mark.slow
 def test_validating_a_sweeps_points_loads_no_numba_and_the_first_kernel_makes_them_all():
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     out = subprocess.run([sys.executable, "-c", CHILD], capture_output=True, text=True, cwd=ROOT, env=env,

@@ -238,6 +238,7 @@ print(json.dumps(out) if (json := __import__("json")) else "")
 """
 
 
+@pytest.mark.slow
 def test_numbas_setup_finds_blas_without_importing_scipy_linalg_and_a_blas_kernel_still_works():
     """The first kernel of a process sets numba's target up without scipy.linalg (0.08 s of
     CPU); numba still knows BLAS is there, and a kernel calling np.dot imports it then."""

@@ -684,6 +684,7 @@ print("WARM", sorted(executors.WARM))
 
 
 @pytest.mark.parametrize("special", ["fifo", "/dev/zero"])
+@pytest.mark.slow
 def test_a_sweep_target_that_is_no_regular_file_is_refused_before_it_is_read(tmp_path, special):
     """A FIFO (open would wait for a writer) or a device (/dev/zero: read without end) as the
     sweep's TARGET: the one-line error at once, from the sweep's reading of its head and a sweep

@@ -268,6 +268,7 @@ def test_parquet_from_the_jsonl_equals_parquet_from_the_values(tmp_path):
     assert got.column("label").to_pylist() == ["5"]
 
 
+@pytest.mark.slow
 def test_a_sweep_of_a_preset_name_regenerates_and_extends_from_its_stored_config(tmp_path, cli, monkeypatch):
     """``hydroservo sweep PRESET ...`` (the README's spelling): sweep.json names the preset's
     file, so ``sweep regenerate`` and an extended sweep's stored points load it from anywhere

@@ -56,6 +56,7 @@ print(json.dumps({"warm": sorted(map(str, executors.WARM)), "env_left": server.T
 
 @pytest.mark.parametrize("target, kinds", [(str(REDUCED_OPEN_LOOP), 1), (str(ROOT / "sweeps" / "ch4_k3_k4_map.yaml"), 1),
                                            ("rig_ch4_pressure_tracking", 1), ("no/such/file.yaml", 0)])
+@pytest.mark.slow
 def test_the_fork_server_loads_the_kernels_of_the_sweeps_base_config(target, kinds):
     """The server warms up on the target's base config (a config, or a sweep file's), so its
     workers inherit the kind as loaded; a target that does not load leaves it to the points."""
@@ -161,6 +162,7 @@ def _settled(ctx: _SlowServer, within: float = 5.0) -> list:
     return last
 
 
+@pytest.mark.slow
 def test_an_interrupt_or_a_failure_while_the_workers_come_leaves_none_behind():
     """Ctrl-C during the work done while the fork server loads, or while the pool waits for
     its workers after it: the interrupt goes on up at once, every worker that comes is stopped
