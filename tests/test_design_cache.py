@@ -61,29 +61,3 @@ def test_the_fit_agrees_with_lstsq_and_does_not_depend_on_the_thread_it_runs_in(
     # a dependent column (t - mean of a constant axis) is left out, not a division by zero
     M1 = np.column_stack([np.ones(5), np.zeros(5)])
     assert np.allclose(tm.Fit(M1).coefficients(np.full(5, 2.0)), [2.0, 0.0])
-
-
-def test_the_spectral_peaks_of_several_residuals_equal_each_residual_on_its_own():
-    """One transform of every residual gives each its own peak, bit for bit: frequency,
-    amplitude and band fraction as the residual transformed alone gives them."""
-    rng = np.random.default_rng(7)
-    T, n = 1e-3, 3001
-    t = np.arange(n) * T
-    f = np.fft.rfftfreq(n, T)
-    df2 = 2.0 * (f[1] - f[0])
-    sel = f > 2.5
-    residuals = [np.sin(2 * np.pi * (17.0 + 9 * s) * t) * (s + 1) + 0.3 * rng.standard_normal(n) for s in range(4)]
-    residuals.append(np.zeros(n))  # no power at all: band fraction 0
-    got = verdict._peaks(residuals, f, sel, df2)
-    win, win_sum = np.hanning(n), np.hanning(n).sum()
-    for res, (fi, amp, frac) in zip(residuals, got):
-        X = np.fft.rfft(res * win)
-        P = np.abs(X) ** 2
-        i = int(np.argmax(np.where(sel, P, -1.0)))
-        band = sel & (np.abs(f - f[i]) <= max(0.05 * f[i], df2))
-        total = P[sel].sum()
-        assert fi == f[i] and amp == 2.0 * np.abs(X[i]) / win_sum
-        assert frac == (P[band].sum() / total if total > 0 else 0.0)
-    assert [round(g[0]) for g in got[:4]] == [17, 26, 35, 44]
-    assert got[4] == (float(f[np.argmax(sel)]), 0.0, 0.0)
-    assert verdict._peaks(residuals, f, np.zeros_like(sel), df2) == [(0.0, 0.0, 0.0)] * 5

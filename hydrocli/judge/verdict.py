@@ -145,31 +145,22 @@ def oscillations(t: np.ndarray, series: list[np.ndarray], cfg) -> list[tuple[flo
     f = np.fft.rfftfreq(t.size, float(t[1] - t[0]))  # (the series' common frequency axis)
     df2 = 2.0 * (f[1] - f[0])
     sel = f > max(f_min, df2)
-    return _peaks(residuals, f, sel, df2)
+    return [_peak(res, f, sel, df2) for res in residuals]
 
 
-def _peaks(residuals: list[np.ndarray], f: np.ndarray, sel: np.ndarray, df2: float) -> list[tuple[float, float, float]]:
-    """(frequency, amplitude, band fraction) of the largest peak of each residual's
-    Hann-windowed spectrum (frequencies ``f``) within ``sel``; ``df2`` two frequency steps,
-    the narrowest band.  Every residual's spectrum in one transform (numpy transforms each row
-    of a 2-D array as it transforms that row alone, bit for bit, several rows at a time)."""
+def _peak(res: np.ndarray, f: np.ndarray, sel: np.ndarray, df2: float) -> tuple[float, float, float]:
+    """(frequency, amplitude, band fraction) of the largest peak of res's Hann-windowed spectrum
+    (frequencies ``f``) within ``sel``; ``df2`` two frequency steps, the narrowest band."""
     if not sel.any():
-        return [(0.0, 0.0, 0.0)] * len(residuals)
-    win, win_sum = _hann(residuals[0].size)
-    W = np.empty((len(residuals), win.size))
-    for s, res in enumerate(residuals):
-        np.multiply(res, win, out=W[s])
-    X = np.fft.rfft(W, axis=1)
+        return 0.0, 0.0, 0.0
+    win, win_sum = _hann(res.size)
+    X = np.fft.rfft(res * win)
     P = np.abs(X) ** 2
-    top = np.argmax(np.where(sel, P, -1.0), axis=1)
-    out = []
-    for s, i in enumerate(top.tolist()):
-        p = P[s]
-        band = sel & (np.abs(f - f[i]) <= max(0.05 * f[i], df2))
-        total = p[sel].sum()
-        amp = 2.0 * np.abs(X[s, i]) / win_sum
-        out.append((float(f[i]), float(amp), float(p[band].sum() / total) if total > 0 else 0.0))
-    return out
+    i = int(np.argmax(np.where(sel, P, -1.0)))
+    band = sel & (np.abs(f - f[i]) <= max(0.05 * f[i], df2))
+    total = P[sel].sum()
+    amp = 2.0 * np.abs(X[i]) / win_sum
+    return float(f[i]), float(amp), float(P[band].sum() / total) if total > 0 else 0.0
 
 
 @dataclass
