@@ -489,3 +489,17 @@ def test_run_ids_are_not_patterns_or_paths(cli, stored_run, run_id):
 def test_list_limit_must_be_positive(cli, tmp_path):
     result = cli("list", "-n", "0", "--runs-dir", tmp_path)
     assert result.exit_code == 2
+
+
+@pytest.mark.parametrize("args, says, where", [
+    (("run", "configs/reduced_open_loop.yaml", "--bogus"), "No such option: --bogus", "hydroservo run"),
+    (("run",), "Missing argument 'CONFIG'.", "hydroservo run"),
+    (("sweep", "configs/reduced_open_loop.yaml", "k3=1,2", "-j", "0"),
+     "Invalid value for '--workers' / '-j': 0 is not in the range x>=1.", "hydroservo sweep run"),
+    (("sweep", "run", "x.yaml", "--timeout", "0"), "Invalid value for '--timeout'", "hydroservo sweep run"),
+    (("bogus",), "No such command 'bogus'.", "hydroservo"),
+])
+def test_what_the_parser_refuses_is_one_line_naming_the_help_to_read(cli, args, says, where):
+    r = cli(*args)
+    assert r.exit_code == 2 and r.stdout == "" and r.stderr.count("\n") == 1, r.output
+    assert r.stderr.startswith(f"error: {says}") and r.stderr.rstrip().endswith(f"(see '{where} -h')")

@@ -17,6 +17,7 @@ from hydrocli import __version__
 from hydrocli.core import helptext as cli_format
 from hydrocli.core import units
 
+cli_format.one_line_usage_errors()
 app = typer.Typer(
     name="hydroservo",
     cls=cli_format.HelpGroup,

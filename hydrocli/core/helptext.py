@@ -12,6 +12,11 @@ help from its docstring with:
 
 ``HelpGroup``: a group called bare (``hydroservo``, ``hydroservo sweep``) prints its help on
 stdout and exits 2 (click's own way prints it on stderr: ``hydroservo | less`` showed nothing).
+
+``one_line_usage_errors()``: what click refuses itself (an unknown option, a value out of an
+option's range, a missing argument) is one line on stderr, exit 2, as every other refusal:
+``error: Invalid value for '--workers' / '-j': 0 is not in the range x>=1. (see 'hydroservo
+sweep run -h')``, not click's usage block.
 """
 
 from __future__ import annotations
@@ -73,3 +78,17 @@ def polish(app: typer.Typer) -> None:
         info.help = keep_examples(doc)
         if info.short_help is None:
             info.short_help = first_paragraph(doc)
+
+
+def _show_one_line(self, file=None) -> None:
+    hint = f" (see '{self.ctx.command_path} -h')" if getattr(self, "ctx", None) is not None else ""
+    typer.echo(f"error: {self.format_message()}{hint}", file=file, err=file is None)
+
+
+def one_line_usage_errors() -> None:
+    """Click's usage errors (``UsageError`` and its kinds) shown as one line (module docstring):
+    those of the click typer parses with (recent typer has a copy of its own, not the click
+    package), found from ``typer.BadParameter``."""
+    for kind in typer.BadParameter.__mro__:
+        if kind.__name__ == "UsageError":
+            kind.show = _show_one_line
