@@ -294,3 +294,29 @@ def test_a_sweep_of_a_preset_name_regenerates_and_extends_from_its_stored_config
     again = run_sweep(sspec.load(Path("reduced_backstepping"), ["duration=0.2", "k3=250,500", "k4=3000"]), runs, LocalPool(1),
                       extend=True)
     assert again.ran == 3 and not again.failed
+
+
+def test_the_table_names_each_points_preview_and_a_missing_cell_is_null(cli, tmp_path):
+    """keep preview: the table's path is the preview's file, which numpy loads as it is; a point
+    without a run file has a null run_id in table.jsonl and table.parquet, an empty cell in
+    table.csv."""
+    runs = tmp_path / "runs"
+    r = cli("sweep", REDUCED_OPEN_LOOP, "duration=0.2", "metrics.settle_time=0", "reference.amplitude=0.5,1.0",
+            "--keep", "preview", "--name", "pv", "--runs-dir", runs, "-j", "1")
+    assert r.exit_code == 0, r.output
+    sd = runs / "sweeps" / "pv"
+    rows = [json.loads(line) for line in (sd / "table.jsonl").read_text().splitlines()]
+    assert [row["kept"] for row in rows] == ["preview", "preview"]
+    assert [row["run_id"] for row in rows] == [None, None]
+    for row in rows:
+        assert Path(row["path"]).parent == sd / "previews"
+        with np.load(row["path"]) as z:
+            assert list(z.keys())[0] == "t" and z["t"].size == policy.PREVIEW_SAMPLES
+    import csv
+
+    with open(sd / "table.csv", newline="") as f:
+        first = next(csv.DictReader(f))
+    assert first["run_id"] == "" and first["path"] == rows[0]["path"]
+    pq = pytest.importorskip("pyarrow.parquet")
+    t = pq.read_table(sd / "table.parquet")
+    assert t.column("run_id").null_count == 2 and t.column("path").to_pylist() == [row["path"] for row in rows]

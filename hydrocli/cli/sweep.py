@@ -38,7 +38,17 @@ app = typer.Typer(
     "Example:  hydroservo sweep configs/rig_ch4_pressure_tracking.yaml k3=250,500,1000 "
     "'k4=range(500,3000,500)'")
 
-RunsDir = Annotated[Path, typer.Option("--runs-dir", envvar="HYDROSERVO_RUNS", help="Where runs are stored.")]
+RunsDir = Annotated[Optional[Path], typer.Option(
+    "--runs-dir", envvar="HYDROSERVO_RUNS", metavar="DIR", show_default=False,
+    help="Where runs are stored (default: $HYDROSERVO_RUNS, else the nearest runs/ folder here or above, "
+         "else ./runs).")]
+
+
+def _runs(runs_dir: Optional[Path]) -> Path:
+    """The runs folder, as every command finds it (hydrocli.storage.resolve_root), absolute."""
+    from hydrocli.storage import resolve_root
+
+    return resolve_root(runs_dir).resolve()
 
 
 def _fail(msg: str, code: int = EXIT_USAGE) -> typer.Exit:
@@ -48,13 +58,17 @@ def _fail(msg: str, code: int = EXIT_USAGE) -> typer.Exit:
 
 def _executor(name: str, workers: int | None, scheduler: str | None, timeout: float | None):
     from hydrocli.sweep.executors import DaskExecutor, LocalPool
+    from hydrocli.sweep.manifest import SweepError
 
     if name not in ("local", "dask"):
         raise _fail(f"--executor: got {name!r} (allowed: local, dask)")
     if name == "dask":
         if timeout is not None:
             raise _fail("--timeout: the Dask executor cannot stop a running point (allowed with --executor local)")
-        return DaskExecutor(scheduler, workers)
+        try:
+            return DaskExecutor(scheduler, workers)
+        except SweepError as exc:  # (Dask not installed)
+            raise _fail(str(exc))
     if scheduler:
         raise _fail("--scheduler: only with --executor dask")
     return LocalPool(workers, timeout)
@@ -94,7 +108,7 @@ def run_cmd(
     dry_run: Annotated[bool, typer.Option("--dry-run", help="List the points (and which already have a result) "
                                                             "without running them.")] = False,
     progress: Annotated[bool, typer.Option(help="Progress with ETA on stderr (only on a terminal).")] = True,
-    runs_dir: RunsDir = Path("runs"),
+    runs_dir: RunsDir = None,
 ):
     """Run a sweep, or resume it: only points without a result run, none twice.
 
@@ -128,6 +142,7 @@ def run_cmd(
 
       hydroservo sweep sweeps/ch4_k3_k4_map.yaml --executor dask --scheduler tcp://HOST:8786
     """
+    runs_dir = _runs(runs_dir)
     ex = _executor(executor, workers, scheduler, timeout)
     if keep is not None and keep not in ("all", "preview", "none"):
         raise _fail(f"--keep: got {keep!r} (allowed: all, preview, none)")
@@ -262,7 +277,7 @@ def status_cmd(sweep: Annotated[Optional[str], typer.Argument(help="Sweep name o
                                                                     "sweeps].", show_default=False,
                                                               metavar="SWEEP")] = None,
                json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
-               runs_dir: RunsDir = Path("runs")):
+               runs_dir: RunsDir = None):
     """How far a sweep got: points by class, whether it is running now.
 
     Example:  hydroservo sweep status ch4_k3_k4_map
@@ -270,6 +285,8 @@ def status_cmd(sweep: Annotated[Optional[str], typer.Argument(help="Sweep name o
     from hydrocli.sweep import table as _table
     from hydrocli.sweep.manifest import SweepDir, SweepError, list_sweeps
     from hydrocli.sweep.run import find
+
+    runs_dir = _runs(runs_dir)
 
     names = [sweep] if sweep else list_sweeps(runs_dir.resolve())
     if not names:
@@ -310,7 +327,7 @@ def show_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
                                                             "to print [default: all but path, reason, signals_hash].",
                                                             show_default=False)] = None,
              json_out: Annotated[bool, typer.Option("--json", help="Print the rows as one JSON list.")] = False,
-             runs_dir: RunsDir = Path("runs")):
+             runs_dir: RunsDir = None):
     """Print a sweep's results table (one row per point, in the sweep's order).
 
     Example:  hydroservo sweep show ch4_k3_k4_map -c controller.gains.k3,controller.gains.k4,verdict,rms_error_pct
@@ -318,6 +335,8 @@ def show_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
     from hydrocli.sweep import table as _table
     from hydrocli.sweep.manifest import SweepError
     from hydrocli.sweep.run import find, rebuild as _rebuild
+
+    runs_dir = _runs(runs_dir)
 
     try:
         sd = find(runs_dir, sweep)
@@ -341,7 +360,7 @@ def regenerate_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or swee
                    point: Annotated[str, typer.Argument(help="The point: its key or the table's point column "
                                                         "(a unique prefix).", show_default=False, metavar="POINT")],
                    json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
-                   runs_dir: RunsDir = Path("runs")):
+                   runs_dir: RunsDir = None):
     """Run a sweep point again as an ordinary run, checked against the sweep's checksum.
 
     The point's config (the sweep's base config with the point's overrides) runs and is
@@ -356,6 +375,8 @@ def regenerate_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or swee
     from hydrocli.storage import StoreError
     from hydrocli.sweep.manifest import SweepError
     from hydrocli.sweep.run import regenerate
+
+    runs_dir = _runs(runs_dir)
 
     try:
         r = regenerate(runs_dir, sweep, point)
@@ -399,12 +420,14 @@ def plot_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
              fmt: Annotated[str, typer.Option("--format", "-f", help="png, pdf or svg.")] = "png",
              out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output file, or an existing "
                                                          "folder to put it in [default: "
-                                                         "runs/sweeps/NAME/<metric>.<format>].",
+                                                         "runs/sweeps/NAME/<metric>.<format>; "
+                                                         "<metric>_curves.<format> with --curves, "
+                                                         "..._predicted.<format> with --predicted].",
                                                          show_default=False)] = None,
              predicted: Annotated[bool, typer.Option("--predicted", help="Overlay the linearised stability "
                                                      "prediction of every point (hydroservo analyze) on the map and "
                                                      "print how many cells agree with the runs.")] = False,
-             runs_dir: RunsDir = Path("runs")):
+             runs_dir: RunsDir = None):
     """Plot a sweep: two axes give a stability map, one axis metric-versus-parameter curves.
 
     The map colours each cell by the metric; cells whose run was not stable are drawn
@@ -433,6 +456,8 @@ def plot_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
     from hydrocli.sweep import table as _table
     from hydrocli.sweep.manifest import SweepError
     from hydrocli.sweep.run import find, stored_config
+
+    runs_dir = _runs(runs_dir)
 
     try:
         sd = find(runs_dir, sweep)

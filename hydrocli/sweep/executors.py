@@ -40,8 +40,10 @@ cannot stop a running task.
 
 from __future__ import annotations
 
+import importlib.util
 import multiprocessing as mp
 import os
+import re
 import select
 import signal
 import sys
@@ -103,6 +105,11 @@ CONNECT_S = 20.0
 
 def _one_line(exc: BaseException) -> str:
     return exc_text(exc)[:400]
+
+
+def _without_addresses(text: str) -> str:
+    """``text`` without the memory addresses of objects' reprs (' object at 0x7f...')."""
+    return re.sub(r"<([\w.]+) object at 0x[0-9a-f]+>", r"\1", text)
 
 
 def run_point(task: Task, root: str) -> dict:
@@ -652,46 +659,52 @@ def _stop(workers: list) -> None:
 # ---------------------------------------------------------------- dask
 
 
+NO_DASK = ("--executor dask: Dask is not installed (pip install 'hydroservo[sweep]'; in a checkout "
+           "pip install -e '.[sweep]')")
+
+
 class DaskExecutor:
     """Points as Dask tasks (see the module docstring)."""
 
     name = "dask"
 
     def __init__(self, address: str | None = None, workers: int | None = None):
+        if importlib.util.find_spec("distributed") is None:  # (said before the sweep is read or written)
+            raise SweepError(NO_DASK)
         self.address = address
         self.n = max(1, workers or os.cpu_count() or 1)
         self.startup_s = 0.0
+        self._client = self._cluster = None
 
-    def run(self, tasks: "TaskQueue | list[Task]", root: Path, on_result: Callable[[str, dict], None],
-            on_start: Callable[[str], None] | None = None, on_running: Callable[[], None] | None = None) -> None:
-        pending = queue_of(tasks)
-        if not pending:
-            if on_running is not None:
-                on_running()
+    def connect(self, points: int | None = None) -> None:
+        """Connect to the scheduler (``address``), or start a LocalCluster of ``n`` workers (at
+        most ``points``), once; a SweepError if the scheduler cannot be reached.  A new sweep
+        connects before it writes its definition, so one that cannot reach its cluster leaves
+        nothing behind; ``close`` (or the end of ``run``) disconnects."""
+        if self._client is not None:
             return
         try:
-            from distributed import Client, LocalCluster, as_completed
+            from distributed import Client, LocalCluster
         except ImportError:
-
-            raise SweepError("--executor dask: Dask is not installed (pip install 'hydroservo[sweep]')") from None
+            raise SweepError(NO_DASK) from None
         t0 = time.perf_counter()
-        cluster = None
         if self.address:
             try:
-                client = Client(self.address, timeout=CONNECT_S)
+                self._client = Client(self.address, timeout=CONNECT_S)
             except OSError as exc:  # (refused, unreachable, timed out: distributed raises OSError)
-                raise SweepError(f"--scheduler {self.address}: cannot connect to the Dask scheduler "
-                                 f"({_one_line(exc)})") from None
+                raise SweepError(f"--scheduler {self.address}: cannot connect to the Dask scheduler within "
+                                 f"{CONNECT_S:g} s ({_without_addresses(_one_line(exc))})") from None
         else:
             # the cluster's processes, and its thread that starts them, with SIGINT blocked: a Ctrl-C
             # in the terminal reaches the process group, and each worker printed its traceback; this
             # process takes it once the cluster is up and cancels the points (it closes the cluster)
             masked = hasattr(signal, "pthread_sigmask")
+            cluster = None
             try:  # (a Ctrl-C while it starts comes when SIGINT is unblocked: the cluster is closed)
                 if masked:
                     signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
                 try:
-                    cluster = LocalCluster(n_workers=min(self.n, len(pending)), threads_per_worker=1,
+                    cluster = LocalCluster(n_workers=min(self.n, points or self.n), threads_per_worker=1,
                                            processes=True, silence_logs=50, dashboard_address=None)
                 finally:
                     if masked:
@@ -706,7 +719,28 @@ class DaskExecutor:
                 if cluster is not None:
                     cluster.close()
                 raise
+            self._client, self._cluster = client, cluster
         self.startup_s = time.perf_counter() - t0
+
+    def close(self) -> None:
+        """Disconnect (and close the LocalCluster this executor started)."""
+        client, cluster, self._client, self._cluster = self._client, self._cluster, None, None
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+
+    def run(self, tasks: "TaskQueue | list[Task]", root: Path, on_result: Callable[[str, dict], None],
+            on_start: Callable[[str], None] | None = None, on_running: Callable[[], None] | None = None) -> None:
+        pending = queue_of(tasks)
+        if not pending:
+            if on_running is not None:
+                on_running()
+            return
+        from distributed import as_completed
+
+        self.connect(len(pending))
+        client = self._client
         try:
             by_key: dict[str, tuple[str, object]] = {}  # a submitted task's Dask key -> (point key, future)
             count = [0]
@@ -747,6 +781,4 @@ class DaskExecutor:
                 client.cancel([f for _, f in by_key.values()])
                 raise
         finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
+            self.close()

@@ -20,6 +20,7 @@ exactly one setting of the config; ``resolve_key`` expands it.
 
 from __future__ import annotations
 
+import difflib
 from dataclasses import dataclass
 from typing import Any
 
@@ -88,7 +89,14 @@ def resolve_key(key: str, resolved: dict, where: str) -> str:
         return hits[0]
     if len(hits) > 1:
         raise ConfigError(f"{where}: {key}: ambiguous; it names {', '.join(hits)} (give the full path)")
-    raise ConfigError(f"{where}: {key}: no such setting in the config (allowed top-level keys: "
+    # (a typo of a shorthand: the setting whose last parts are closest, "k4x" -> controller.gains.k4)
+    tails = {}
+    for p in leaf_paths(resolved):
+        if len(p) >= len(parts):
+            tails.setdefault(".".join(p[-len(parts):]), set()).add(".".join(p))
+    close = [c for c in difflib.get_close_matches(key, sorted(tails), n=3) if len(tails[c]) == 1]
+    hint = f"; did you mean {next(iter(tails[close[0]]))}?" if close else ""
+    raise ConfigError(f"{where}: {key}: no such setting in the config{hint} (allowed top-level keys: "
                       f"{', '.join(sorted(resolved))})")
 
 

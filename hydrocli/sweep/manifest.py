@@ -177,6 +177,16 @@ class SweepDir:
                              f"({self.path}/lock is held)") from None
         return f
 
+    def discard_if_empty(self) -> None:
+        """Remove this sweep's folder if it holds nothing but its lock (a new sweep refused
+        before its definition was written leaves nothing behind)."""
+        try:
+            if {p.name for p in self.path.iterdir()} <= {"lock"}:
+                (self.path / "lock").unlink(missing_ok=True)
+                self.path.rmdir()
+        except OSError:  # (another process came meanwhile, or it is gone already: leave it)
+            pass
+
     def is_running(self) -> bool:
         try:
             import fcntl

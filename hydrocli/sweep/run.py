@@ -163,7 +163,9 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
     root = Path(root).resolve()
     keep = policy.check(keep or spec.keep or policy.DEFAULT)
     sd = SweepDir(root, spec.name)
+    created = [d for d in (root, sd.path.parent, sd.path) if not d.exists()]  # (folders the lock makes)
     lock = sd.lock()
+    defined = False  # (its definition written: from then on the folder is the sweep's)
     try:
         old = sd.read_spec()
         # a new sweep runs every point: its workers load the kernels while it prepares them (and so
@@ -227,7 +229,11 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         stored["keep"] = keep
         indexed = bool(old.get("files_index")) if old is not None else True  # (a sweep stored before files/)
         stored["files_index"] = doc["files_index"] = indexed
+        connect = getattr(executor, "connect", None)
+        if old is None and connect is not None:  # (a new sweep that cannot reach its cluster writes nothing)
+            connect(spec.size)
         sd.write_spec(stored)
+        defined = True
         written = [len(stored["points"]), making.complete(stored)]  # (what sweep.json has)
         if maker is not None:  # (each point made from now on in the points log before it goes out)
             maker.log = sd.log_point
@@ -347,8 +353,10 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
             entry, data = row.pop("_index", None), row.pop("_preview", None)
             if entry:
                 entries.append(entry)
-            if data is not None:
+            if data is not None:  # (the table's path names the file a point kept: here its preview)
                 row["preview"] = sd.write_preview(key, data)
+                if not row.get("path"):
+                    row["path"] = str(sd.path / row["preview"])
             sd.append(row, sync=False)
             rows[key] = row
             lines.add(stored, key, row)  # (its table lines made now, not when the tables are written)
@@ -401,6 +409,14 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         if close is not None:  # (workers started early whose points never came: a refusal, an error)
             close()
         lock.close()
+        if sd.path in created and not defined:  # (refused before it was written: a point that does not validate)
+            sd.discard_if_empty()
+            for d in (sd.path.parent, root):  # (and the runs folder and its sweeps/, if it made them)
+                if d in created:
+                    try:
+                        d.rmdir()
+                    except OSError:  # (not empty: something else is stored there now)
+                        pass
 
 
 class _Pace:

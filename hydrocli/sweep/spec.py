@@ -36,6 +36,7 @@ import copy
 import hashlib
 import itertools
 import json
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Union
@@ -321,8 +322,15 @@ class PlotSection(Strict):
     log_y: bool = False
 
 
+#: a sweep's id, the name of its folder under runs/sweeps/ (as a run's config name)
+NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
+NAME_MAX = 80
+NAME_RULE = (f"letters, digits, '_', '.' and '-', starting with a letter or digit, at most {NAME_MAX} "
+             "characters")
+
+
 class SweepFile(Strict):
-    name: str | None = Field(None, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", max_length=80)
+    name: str | None = Field(None, pattern=NAME_PATTERN, max_length=NAME_MAX)
     description: str = ""
     config: str
     set: list[str] = Field(default_factory=list)
@@ -458,10 +466,21 @@ def base_config(target: Path) -> ExperimentConfig:
 
 
 def load(target: Path, overrides: list[str], name: str | None = None) -> SweepSpec:
-    """A sweep file (it has a top-level ``config:``) or an experiment config plus overrides."""
+    """A sweep file (it has a top-level ``config:``) or an experiment config plus overrides;
+    ``name`` (--name) the sweep's id instead of the file's or the config's, checked first
+    (``NAME_PATTERN``: a folder of runs/sweeps/, never a path)."""
+    if name is not None and not _good_name(name):
+        raise ConfigError(f"--name: got {short(name)} (a sweep's id is its folder's name: {NAME_RULE})")
     if _is_sweep_file(target):
         spec = from_file(target, overrides)
         if name:
             spec.name = name
+        elif not _good_name(spec.name):
+            raise ConfigError(f"sweep file {short(str(target))}: its id would be the file's name {short(spec.name)} "
+                              f"({NAME_RULE} are allowed): set name: in the file or give --name")
         return spec
     return from_cli(target, overrides, name)
+
+
+def _good_name(name: str) -> bool:
+    return re.fullmatch(NAME_PATTERN, name) is not None and len(name) <= NAME_MAX

@@ -6,7 +6,8 @@ with units), ``verdict`` (the class, hydrocli.sweep.manifest.verdict_class, or `
 result), the metrics (the sweep's list, or every metric the runs have, with units),
 then ``run_status``, ``reason``, ``kept`` (what the point kept on disk: run, preview or
 none; hydrocli.sweep.policy), ``signals_hash`` (the checksum of its signals), ``run_id``
-and ``path`` (of its run file, if it kept one).
+(of its run file, if it kept one) and ``path`` (of the file it kept: its run file, or its
+preview's ``.npz``).  What a point does not have is null (an empty cell in table.csv).
 
 Written as ``table.csv`` (units in the header: ``rms_error_pct [%]``) and as JSON lines,
 ``table.jsonl``, with ``table.schema.json`` giving each column's type and unit.  A float
@@ -239,8 +240,8 @@ def _row(p: dict, r: dict, swept: list[str], metrics: list[str]) -> dict[str, An
         v = mets.get(m)
         v = None if v is None else v[0]
         row[m] = None if v is None or (isinstance(v, float) and math.isnan(v)) else v
-    for k in TAIL:
-        row[k] = r.get(k, "")
+    for k in TAIL:  # (what a point does not have is null: an empty cell in table.csv)
+        row[k] = r.get(k) or None
     return row
 
 

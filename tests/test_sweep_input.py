@@ -1,0 +1,116 @@
+"""What a sweep command does with bad input and where it looks for its runs: a one-line
+refusal, and nothing left behind in the runs folder; the nearest runs/ folder as every other
+command finds it."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+
+from conftest import CONFIGS, REDUCED_OPEN_LOOP
+
+CH4 = CONFIGS / "rig_ch4_pressure_tracking.yaml"
+
+
+@pytest.fixture
+def cli():
+    from typer.testing import CliRunner
+
+    from hydrocli.cli import app
+
+    runner = CliRunner()
+    return lambda *args: runner.invoke(app, [str(a) for a in args], catch_exceptions=False)
+
+
+@pytest.mark.parametrize("name", ["../../escaped", ".", "..", "bad/name", "", "a b", "x" * 81, "ok\n"])
+def test_a_sweep_name_that_is_no_plain_folder_name_is_refused_and_nothing_is_written(cli, tmp_path, name):
+    runs = tmp_path / "deep" / "er" / "runs"
+    r = cli("sweep", REDUCED_OPEN_LOOP, "duration=0.1", "reference.amplitude=0.5,1.0", "--name", name,
+            "--runs-dir", runs)
+    assert r.exit_code == 2, r.output
+    assert r.stderr.startswith("error: --name: got ") and r.stderr.count("\n") == 1
+    assert "letters, digits, '_', '.' and '-'" in r.stderr and "Traceback" not in r.output
+    assert not runs.exists() and sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_a_sweep_file_whose_name_would_be_no_folder_name_asks_for_one(cli, tmp_path):
+    f = tmp_path / "my sweep.yaml"
+    f.write_text(f"config: {REDUCED_OPEN_LOOP}\nset: [duration=0.1]\ngrid: {{reference.amplitude: [0.5, 1.0]}}\n")
+    r = cli("sweep", f, "--runs-dir", tmp_path / "runs", "--dry-run")
+    assert r.exit_code == 2 and "its id would be the file's name 'my sweep'" in r.stderr
+    assert "set name: in the file or give --name" in r.stderr and not (tmp_path / "runs").exists()
+    r = cli("sweep", f, "--runs-dir", tmp_path / "runs", "--dry-run", "--name", "mine")
+    assert r.exit_code == 0 and "sweep mine: 2 points" in r.stdout
+
+
+@pytest.mark.parametrize("axis", ["controller.gains.k3=250,abc", "controller.gains.k3=abc,500",
+                                  "controller.gains.k3=-1,500", "duration=3,-1"])
+def test_a_new_sweep_refused_for_a_point_leaves_no_folder(cli, runs_dir, axis):
+    """The sweep's lock is taken before its first points are validated: a refusal then removes
+    the folder it made (it held the lock alone)."""
+    r = cli("sweep", CH4, axis, "--name", "refused", "--runs-dir", runs_dir, "-j", "1")
+    assert r.exit_code == 2 and r.stderr.startswith("error: override ") and r.stderr.count("\n") == 1, r.output
+    assert not runs_dir.exists()  # (neither the sweep's folder nor the runs folder it made for it)
+
+
+def test_a_refused_point_of_a_stored_sweep_leaves_the_sweep_as_it_was(cli, runs_dir):
+    ok = cli("sweep", REDUCED_OPEN_LOOP, "duration=0.1", "reference.amplitude=0.5,1.0", "--name", "kept",
+             "--runs-dir", runs_dir, "-j", "1")
+    assert ok.exit_code == 0, ok.output
+    before = sorted(p.name for p in (runs_dir / "sweeps" / "kept").iterdir())
+    r = cli("sweep", REDUCED_OPEN_LOOP, "duration=0.1", "reference.amplitude=0.5,abc", "--name", "kept",
+            "--runs-dir", runs_dir, "-j", "1")
+    assert r.exit_code == 2
+    assert sorted(p.name for p in (runs_dir / "sweeps" / "kept").iterdir()) == before
+    assert "kept: 2/2 points (2 stable)" in cli("sweep", "status", "--runs-dir", runs_dir).stdout
+
+
+def test_dask_not_installed_is_said_before_anything_is_written(cli, runs_dir, monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda n, *a: None if n == "distributed" else real(n, *a))
+    r = cli("sweep", REDUCED_OPEN_LOOP, "duration=0.1", "reference.amplitude=0.5,1.0", "-e", "dask",
+            "--runs-dir", runs_dir)
+    assert r.exit_code == 2 and r.stderr.count("\n") == 1, r.output
+    assert "Dask is not installed" in r.stderr and "pip install -e '.[sweep]'" in r.stderr
+    assert not runs_dir.exists()
+
+
+def test_a_dask_scheduler_that_cannot_be_reached_leaves_no_sweep(cli, runs_dir, monkeypatch):
+    pytest.importorskip("distributed")
+    from hydrocli.sweep import executors
+
+    monkeypatch.setattr(executors, "CONNECT_S", 0.5)
+    r = cli("sweep", REDUCED_OPEN_LOOP, "duration=0.1", "reference.amplitude=0.5,1.0", "-e", "dask",
+            "--scheduler", "tcp://127.0.0.1:1", "--name", "unreached", "--runs-dir", runs_dir)
+    assert r.exit_code == 2 and r.stderr.count("\n") == 1, r.output
+    assert r.stderr.startswith("error: --scheduler tcp://127.0.0.1:1: cannot connect to the Dask scheduler")
+    assert " object at 0x" not in r.stderr
+    assert not (runs_dir / "sweeps" / "unreached").exists()
+
+
+def test_the_sweep_commands_find_the_nearest_runs_folder_as_every_command(cli, tmp_path, monkeypatch):
+    (tmp_path / "runs").mkdir()
+    (tmp_path / "docs" / "deeper").mkdir(parents=True)
+    monkeypatch.delenv("HYDROSERVO_RUNS", raising=False)
+    monkeypatch.chdir(tmp_path / "docs" / "deeper")
+    r = cli("sweep", REDUCED_OPEN_LOOP, "duration=0.1", "reference.amplitude=0.5,1.0", "--name", "near", "-j", "1")
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "runs" / "sweeps" / "near" / "table.csv").is_file()
+    assert not (tmp_path / "docs" / "deeper" / "runs").exists()
+    assert "near: 2/2 points" in cli("sweep", "status").stdout
+    assert json.loads(cli("sweep", "show", "near", "--json").stdout)[0]["verdict"] == "stable"
+    monkeypatch.setenv("HYDROSERVO_RUNS", str(tmp_path / "elsewhere"))
+    assert "no sweeps in" in cli("sweep", "status").stdout
+    assert os.path.basename(os.getcwd()) == "deeper"
+
+
+def test_a_typo_in_a_shorthand_key_gets_the_closest_setting(cli, runs_dir):
+    r = cli("sweep", CH4, "k4x=1000,2000", "--dry-run", "--runs-dir", runs_dir)
+    assert r.exit_code == 2 and r.stderr.count("\n") == 1
+    assert "k4x: no such setting in the config; did you mean controller.gains.k4?" in r.stderr
+    r = cli("sweep", CH4, "zzzq=1,2", "--dry-run", "--runs-dir", runs_dir)
+    assert r.exit_code == 2 and "did you mean" not in r.stderr and "allowed top-level keys: " in r.stderr
