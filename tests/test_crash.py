@@ -275,3 +275,36 @@ runner.execute(load_config({str(OPEN_LOOP_SINE)!r}, ["duration=30"]), Path({str(
     lines = []
     snap = watch(run / "run.h5", lines.append, interval=0.01, timeout=5.0)
     assert snap.status == "crashed" and snap.rows == 0 and lines[-1].startswith("crashed")
+
+
+def test_a_signal_inside_a_finalizer_is_held_not_raised_where_python_would_drop_it():
+    """A Ctrl-C that lands while an object's ``__del__`` runs (llvmlite frees its LLVM objects
+    so, numba's event hooks inside) would be printed as "Exception ignored in ..." with a
+    traceback and lost: the run's handler holds it for the next safe point instead; outside a
+    finalizer it raises."""
+    import gc
+
+    from hydrocli.run.interrupt import Guard, Interrupted
+
+    g = Guard()
+    got = []
+
+    def deep(n):
+        if n:
+            return deep(n - 1)
+        try:
+            g._handler(signal.SIGINT, sys._getframe())
+            got.append("held")
+        except Interrupted as exc:
+            got.append(f"raised {exc}")
+
+    class Freed:
+        def __del__(self):
+            deep(5)  # (the handler runs a few frames below the finalizer, as in numba's hooks)
+
+    Freed()
+    gc.collect()
+    assert got == ["held"] and g.pending == "sigint"
+    g.pending = None
+    deep(5)
+    assert got == ["held", "raised sigint"]

@@ -53,11 +53,29 @@ def install_early() -> None:
         _signal.signal(_signal.SIGINT, _early)
 
 
+#: how many frames up the stack ``_in_c_callback`` looks for a finalizer
+FINALIZER_DEPTH = 64
+
+
 def _in_c_callback(frame) -> bool:
-    """True inside a ctypes callback of llvmlite (numba compiling or caching a kernel), where an
-    exception would be printed and dropped: the signal is held for the next safe point instead
+    """True where an exception raised by a signal handler would be printed ("Exception ignored
+    in ...", a traceback) and dropped rather than raised: inside a ctypes callback of llvmlite
+    (numba compiling or caching a kernel), or anywhere within an object's finalizer
+    (``__del__``, up to ``FINALIZER_DEPTH`` frames up: llvmlite frees its LLVM objects so, with
+    numba's event hooks running inside).  The signal is held for the next safe point instead
     (the end of the block being logged, or the end of the loop)."""
-    return frame is not None and "llvmlite" in frame.f_code.co_filename
+    if frame is None:
+        return False
+    if "llvmlite" in frame.f_code.co_filename:
+        return True
+    f = frame
+    for _ in range(FINALIZER_DEPTH):
+        if f is None:
+            return False
+        if f.f_code.co_name == "__del__":
+            return True
+        f = f.f_back
+    return False
 
 
 #: the way of the first SIGINT or SIGTERM this process received since ``defer_signals`` (None:
