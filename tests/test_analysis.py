@@ -353,3 +353,24 @@ def test_figures_drawn_by_two_processes_are_the_same_files(noisy_ch2, tmp_path):
     one = plots.render([noisy_ch2.path], tmp_path / "one", "svg", workers=1)
     two = plots.render([noisy_ch2.path], tmp_path / "two", "svg", workers=2)
     assert [p.name for p in one] == [p.name for p in two] and all(p.stat().st_size > 10_000 for p in two)
+
+
+def test_analyze_maps_go_to_the_runs_folders_analyze_which_holds_no_run(tmp_path, monkeypatch):
+    """Without --out the map goes to <runs folder>/analyze/<config name>/ (the nearest runs/, as
+    every command finds it), a folder ``hydroservo list`` does not take for a run."""
+    (tmp_path / "runs").mkdir()
+    (tmp_path / "sub").mkdir()
+    monkeypatch.delenv("HYDROSERVO_RUNS", raising=False)
+    monkeypatch.chdir(tmp_path / "sub")
+    res = cli("analyze", CONFIGS / "rig_ch4_pressure_tracking.yaml", "--sweep", "controller.gains.k3=100,300")
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "runs" / "analyze" / "rig_ch4_pressure_tracking" / "stability_map.png").is_file()
+    assert not (tmp_path / "sub" / "runs").exists()
+    listed = cli("list", "--json")
+    assert listed.exit_code == 0 and json.loads(listed.stdout)["runs"] == []
+
+
+def test_analyze_measured_without_a_sweep_is_refused(tmp_path):
+    res = cli("analyze", CONFIGS / "rig_ch4_pressure_tracking.yaml", "--measured", tmp_path / "nofile.csv")
+    assert res.exit_code == 2 and res.output.count("\n") == 1
+    assert "--measured: a measured map is compared with a predicted one: give the map's axes with --sweep" in res.output

@@ -362,3 +362,24 @@ def test_late_ticks_are_named_when_the_second_excitation_cannot_identify_either(
     assert last.startswith("error: commission late2: identify: the excitation runs cannot identify the plant: "
                            "made to fail; their 7 late tick(s) may be why (a loaded machine)"), last
     assert last.count("excite_") == 4   # all four runs kept and named
+
+
+@pytest.mark.parametrize("name", ["../escape", "a/b", ".", "x" * 77])
+def test_a_commissioning_name_that_is_no_folder_name_is_refused_before_anything_runs(tmp_path, name):
+    root = tmp_path / "runs"
+    res = cli("commission", TRACKING, "--name", name, "--runs-dir", root)
+    assert res.exit_code == 2 and res.stderr.startswith("error: --name: got ") and res.stderr.count("\n") == 1
+    assert "at most 76 characters" in res.stderr and not root.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_a_config_that_tracks_something_else_is_commissioned_with_the_tracking_presets_controller():
+    """An open-loop config (ch2_open_loop_sine) names the rig; the experiment commissioned is
+    the tracking preset's (configs.tracking_doc), so is the controller whose model is identified
+    (its open-loop controller has none)."""
+    cfg = load_config(CONFIGS / "ch2_open_loop_sine.yaml")
+    params = {"controller": {"model": {"alpha": 1.5e10, "gamma": 2.0e10}}, "plant": {"params": {"m": 20.0}}}
+    model = configs.identified_controller_model(params, cfg)
+    assert (model["alpha"], model["gamma"], model["m"]) == (1.5e10, 2.0e10, 20.0)
+    assert model["x_s"] == cfg.plant.parameters().x_s
+    doc = configs.commissioned(cfg, params, {K3: 3000.0, K4: 1000.0}, "ol_commissioned")
+    assert doc["controller"]["type"] == "adaptive_backstepping" and doc["controller"]["model"]["alpha"] == 1.5e10

@@ -213,6 +213,9 @@ def do_analyze(config: Path, overrides: list[str], sweeps: list[str], out: Path 
     from hydrocli.analysis import stability as S
     from hydrocli.config import load_config
 
+    if measured_map is not None and not sweeps:
+        raise CommandError("--measured: a measured map is compared with a predicted one: give the map's axes "
+                           "with --sweep (e.g. --sweep k3=100,300)")
     cfg = load_config(config, overrides)
     if not sweeps:
         p = S.analyze(cfg)
@@ -240,7 +243,9 @@ def do_analyze(config: Path, overrides: list[str], sweeps: list[str], out: Path 
     cells = S.stability_map(cfg, grid)
     keys = list(grid)
     measured = _measured_map(measured_map, keys) if measured_map else None
-    target = _out_dir(Path("runs") / "analyze" / cfg.name, out)
+    from hydrocli.storage import resolve_root
+
+    target = _out_dir(resolve_root() / "analyze" / cfg.name, out)  # (the runs folder's analyze/: no run)
     title = f"Predicted stability of {cfg.name} (sampled loop, linearised)"
     written = plots.save([("stability_map", plots.stability_map_figure(cells, keys, title, measured))], target, fmt)
     agree = S.agreement(cells, measured) if measured else None

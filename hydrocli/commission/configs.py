@@ -61,10 +61,12 @@ def identified_plant(params_file: dict, cfg: ExperimentConfig) -> dict:
 
 
 def identified_controller_model(params_file: dict, cfg: ExperimentConfig) -> dict:
-    """``controller.model`` in full: the rig config's controller model (its values for
-    ``exact``: the config's plant), with the identified alpha, beta, gamma, m and k, and x_s
-    the plant's."""
-    base = controller_model(cfg.controller, cfg.plant.parameters()).model_dump()
+    """``controller.model`` in full: the tracking experiment's controller model (``tracking_doc``:
+    the rig config's own, or ``TRACKING_PRESET``'s for a config that tracks something else; its
+    values for ``exact``: the config's plant), with the identified alpha, beta, gamma, m and k,
+    and x_s the plant's."""
+    controller = cfg.controller if is_force_tracking(cfg) else load_config(TRACKING_PRESET).controller
+    base = controller_model(controller, cfg.plant.parameters()).model_dump()
     base.update({k: float(v) for k, v in params_file.get("controller", {}).get("model", {}).items()})
     plant = params_file.get("plant", {}).get("params", {})
     for k in ("m", "k"):  # the mechanics' own fit, when the controller section lacks it

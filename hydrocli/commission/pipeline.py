@@ -43,6 +43,7 @@ from hydrocli.commission.search import (CommissionError, Grid, K3, K4, choices, 
                                         linear_map, merge, option_of, settings_of, uses_mass)
 from hydrocli.config import ConfigError, ExperimentConfig, load_config, validate_dict
 from hydrocli.run import finish, provenance, runner
+from hydrocli.sweep import spec as sweep_spec
 
 #: the folder of a runs folder that holds the commissionings (not runs: hydrocli.storage.names.NOT_RUNS)
 FOLDER = "commissions"
@@ -82,6 +83,10 @@ def _json(path: Path, doc: dict) -> None:
 
 def _metrics(out) -> dict:
     return {k: {"value": float(v), "units": u} for k, (v, u) in out.metrics.items()}
+
+
+#: the commissioning's map is the sweep ``<name>_map``
+MAP_SUFFIX = "_map"
 
 
 class Commissioning:
@@ -235,7 +240,7 @@ class Commissioning:
         except ConfigError as exc:
             raise self.fail("map", f"the identified model does not make a config: {exc}") from None
         cells = linear_map(twin, g)
-        rows, sweep_dir = coarse_sweep(self.folder / "model.yaml", g, self.root, f"{self.name}_map",
+        rows, sweep_dir = coarse_sweep(self.folder / "model.yaml", g, self.root, f"{self.name}{MAP_SUFFIX}",
                                        identified_mass(twin), self.options.workers)
         cells = merge(cells, rows)
         for c in cells:  # the sweep's run files (its points that are not stable) are the commissioning's too
@@ -245,7 +250,7 @@ class Commissioning:
                                         {"commission": self.name, "commission_stage": "map"})
                 except storage.StoreError:
                     pass
-        self.doc["map"] = {"sweep": f"{self.name}_map", "sweep_folder": str(sweep_dir),
+        self.doc["map"] = {"sweep": f"{self.name}{MAP_SUFFIX}", "sweep_folder": str(sweep_dir),
                            "cells": [c.as_dict() for c in cells]}
         _json(self.folder / "map.json", self.doc["map"])
         n_lin = sum(c.predicted == "stable" for c in cells)
@@ -320,6 +325,11 @@ def commission(config: Path, overrides: list[str], root: Path, options: Options 
                say: Callable[[str], None] = lambda s: None) -> dict:
     """Commission the rig of ``config`` (module doc); the commission.json document."""
     options = options or Options()
+    # (the name is a folder of runs/commissions/ and, with _map, a sweep's id: checked before anything runs)
+    longest = sweep_spec.NAME_MAX - len(MAP_SUFFIX)
+    if options.name is not None and not sweep_spec.good_name(options.name, longest):
+        raise CommissionError(f"--name: got {options.name!r} (a commissioning's name is a folder's name: "
+                              f"{sweep_spec.name_rule(longest)})")
     cfg = load_config(config, overrides)
     c = Commissioning(cfg, Path(config), overrides, root, options, say)
     c.excite()

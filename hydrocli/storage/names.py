@@ -25,8 +25,9 @@ INDEX = ".hydroservo-index.json"
 INDEX_FORMAT = 1
 #: the longest run id (a folder name) [characters]
 MAX_ID = 200
-#: folders of a runs folder that hold no run: sweep state (hydrocli.sweep), plot overlays and commissionings
-NOT_RUNS = frozenset({"sweeps", "overlays", "commissions"})
+#: folders of a runs folder that hold no run: sweep state (hydrocli.sweep), plot overlays,
+#: commissionings and the maps of ``hydroservo analyze --sweep``
+NOT_RUNS = frozenset({"sweeps", "overlays", "commissions", "analyze"})
 
 RUNNING, CRASHED = "running", "crashed"
 #: the statuses a finished run file may have (written last)

@@ -325,8 +325,11 @@ class PlotSection(Strict):
 #: a sweep's id, the name of its folder under runs/sweeps/ (as a run's config name)
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
 NAME_MAX = 80
-NAME_RULE = (f"letters, digits, '_', '.' and '-', starting with a letter or digit, at most {NAME_MAX} "
-             "characters")
+
+
+def name_rule(longest: int = NAME_MAX) -> str:
+    """What ``good_name`` allows, in words (for the messages that refuse a name)."""
+    return f"letters, digits, '_', '.' and '-', starting with a letter or digit, at most {longest} characters"
 
 
 class SweepFile(Strict):
@@ -469,18 +472,19 @@ def load(target: Path, overrides: list[str], name: str | None = None) -> SweepSp
     """A sweep file (it has a top-level ``config:``) or an experiment config plus overrides;
     ``name`` (--name) the sweep's id instead of the file's or the config's, checked first
     (``NAME_PATTERN``: a folder of runs/sweeps/, never a path)."""
-    if name is not None and not _good_name(name):
-        raise ConfigError(f"--name: got {short(name)} (a sweep's id is its folder's name: {NAME_RULE})")
+    if name is not None and not good_name(name):
+        raise ConfigError(f"--name: got {short(name)} (a sweep's id is its folder's name: {name_rule()})")
     if _is_sweep_file(target):
         spec = from_file(target, overrides)
         if name:
             spec.name = name
-        elif not _good_name(spec.name):
+        elif not good_name(spec.name):
             raise ConfigError(f"sweep file {short(str(target))}: its id would be the file's name {short(spec.name)} "
-                              f"({NAME_RULE} are allowed): set name: in the file or give --name")
+                              f"({name_rule()} are allowed): set name: in the file or give --name")
         return spec
     return from_cli(target, overrides, name)
 
 
-def _good_name(name: str) -> bool:
-    return re.fullmatch(NAME_PATTERN, name) is not None and len(name) <= NAME_MAX
+def good_name(name: str, longest: int = NAME_MAX) -> bool:
+    """Whether ``name`` is a sweep's id (``NAME_PATTERN``, at most ``longest`` characters)."""
+    return re.fullmatch(NAME_PATTERN, name) is not None and len(name) <= longest
