@@ -80,3 +80,30 @@ def test_params_command_lists_the_sets(cli):
     out = cli("params", "thesis_ch4_sim").stdout
     assert "Fk_pos     200" in out and "thesis_ch6_sim" in out
     assert cli("params", "nope").exit_code == 2
+
+
+def test_an_open_loop_driven_by_a_table_is_judged_on_what_the_table_does_not_drive(tmp_path):
+    """A table reference: the frequencies it drives (and the first harmonics of its strongest)
+    are left out of the peak search, as a periodic reference's harmonics are fitted out.  The
+    ch2 open loop driven by a table of its own 1-Hz sine is stable (it was a limit cycle of the
+    valve at 1 Hz: the forced response); an oscillation at a frequency the table does not drive
+    is still found."""
+    import numpy as np
+
+    from hydrocli import api
+    from hydrocli.config import load_config
+    from hydrocli.judge import verdict
+
+    t = np.arange(0.0, 10.0, 1e-3)
+    (tmp_path / "ref.csv").write_text("time,value\n" + "\n".join(f"{x:.3f},{np.sin(2 * np.pi * x):.9f}" for x in t))
+    table = ["reference.kind=table", f"reference.file={tmp_path / 'ref.csv'}"]
+    cfg = load_config(CONFIGS / "ch2_open_loop_sine.yaml", table)
+    run = api.run(CONFIGS / "ch2_open_loop_sine.yaml", table, runs_dir=tmp_path / "runs")
+    assert run.attrs["verdict"] == "stable", run.attrs["verdict_reason"]
+    drive = np.sin(2 * np.pi * t)
+    series = [drive + 0.5 * np.sin(2 * np.pi * 37.0 * t), 0.3 * np.sin(2 * np.pi * 3.0 * t)]
+    (f1, a1, _), (f3, a3, _) = verdict.oscillations(t, series, cfg, drive)
+    assert abs(f1 - 37.0) < 0.2 and abs(a1 - 0.5) < 0.02  # not the driven 1 Hz
+    assert a3 < 1e-3  # the third harmonic of the drive is left out too
+    (g1, b1, _), _ = verdict.oscillations(t, series, cfg)  # without the drive: the 1 Hz dominates
+    assert abs(g1 - 1.0) < 0.2 and b1 > 0.9

@@ -13,8 +13,8 @@ Judged on the metrics window (t >= settle_time, tracking phase), first match win
 3. ``saturated``: the command is at its limit for at least ``SATURATED_FRACTION`` of the
    window (the loop is open: it only pushes one way, or bangs between the limits).
 4. ``limit_cycle``: a sustained oscillation that no limit stops.  The tracking error (desired
-   minus actual of the tracked quantity: x3d - PL, F_ref - F_est (or F), r - x1; the command
-   for voltage references) minus its least-squares fit at the reference frequency and its
+   minus actual of the tracked quantity: x3d - PL, F_ref - F_est (or F), r - x1; r - u for
+   voltage references, an open loop, whose plant is judged by its health signals below) minus its least-squares fit at the reference frequency and its
    first ``HARMONICS`` harmonics leaves a residual; its Hann-windowed spectrum above the
    fitted harmonics has a peak at ``oscillation_frequency`` with sinusoid amplitude
    ``oscillation_amplitude``.  A limit cycle is a peak of at least ``CYCLE_AMPLITUDE`` of the
@@ -68,6 +68,9 @@ CYCLE_BAND_FRACTION = 0.5
 PLANT_CYCLE_AMPLITUDE = 0.05
 PLANT_TONE_AMPLITUDE = 0.02
 PLANT_TONE_BAND_FRACTION = 0.9
+#: a table reference drives the frequencies where its spectrum holds at least this fraction of
+#: its largest bin's power (1 % in amplitude): a peak there is the plant's forced response
+DRIVEN_LEVEL = 1e-4
 #: a residual oscillation at most this fraction of the reference amplitude is rounding error
 #: (an exact sine minus its fit) and is not cited in the reason
 ZERO_OSCILLATION = 1e-9
@@ -106,7 +109,8 @@ def _hann(n: int) -> tuple[np.ndarray, float]:
 
 
 def tracking_error(signals: dict, cfg) -> tuple[np.ndarray, str] | None:
-    """(desired - actual, unit) of the tracked quantity, or the command for voltage references."""
+    """(desired - actual, unit) of the tracked quantity; for a voltage reference (an open loop)
+    the reference minus the command it asked for."""
     q = cfg.reference.quantity
     if q == "pressure":
         return prefer(signals, "pressure_desired", "reference") - signals["load_pressure"], "Pa"
@@ -115,7 +119,9 @@ def tracking_error(signals: dict, cfg) -> tuple[np.ndarray, str] | None:
         return (signals["reference"] - f, "N") if f is not None else None
     if q == "position":
         return signals["reference"] - signals["position"], "m"
-    return signals["command"], "V"
+    # (an open loop: the command is asked for, so what it lacks is its error: zero unless the limit
+    # clips it; the command itself had a table-driven reference judged a limit cycle of itself)
+    return signals["reference"] - signals["command"], "V"
 
 
 def oscillation(t: np.ndarray, e: np.ndarray, cfg) -> tuple[float, float, float]:
@@ -123,10 +129,14 @@ def oscillation(t: np.ndarray, e: np.ndarray, cfg) -> tuple[float, float, float]
     return oscillations(t, [e], cfg)[0]
 
 
-def oscillations(t: np.ndarray, series: list[np.ndarray], cfg) -> list[tuple[float, float, float]]:
+def oscillations(t: np.ndarray, series: list[np.ndarray], cfg,
+                 drive: np.ndarray | None = None) -> list[tuple[float, float, float]]:
     """``oscillation`` of each series over the same time axis: one design (made once per time
     axis and frequency: a run's series and a sweep's points share it), every residual in one
-    pass over it."""
+    pass over it.  ``drive``, the values of a ``table`` reference on that axis: the frequencies
+    it drives (``_driven``) are left out of every series' peak search, as a periodic
+    reference's harmonics are fitted out (a plant forced at 1 Hz by a table is no limit cycle
+    at 1 Hz; one at a frequency the table does not drive still is)."""
     rc = cfg.reference
     harmonic = rc.kind in ("sine", "square")
     f_min = 0.0
@@ -139,13 +149,34 @@ def oscillations(t: np.ndarray, series: list[np.ndarray], cfg) -> list[tuple[flo
         fit = harmonic_fit(t, rc.frequency, HARMONICS)
     else:  # [1, t - mean(t)]
         fit = design(("trend",), t, lambda: harmonic_design(t, 0.0, 0), lambda: streamed_design(t, 0.0, 0))
-    residuals = fit.residuals(series)
-    if not residuals:
+    if not series:
         return []
+    residuals = fit.residuals(series + ([drive] if drive is not None else []))
     f = np.fft.rfftfreq(t.size, float(t[1] - t[0]))  # (the series' common frequency axis)
     df2 = 2.0 * (f[1] - f[0])
     sel = f > max(f_min, df2)
+    if drive is not None:
+        sel &= ~_driven(residuals.pop(), f, df2)
     return [_peak(res, f, sel, df2) for res in residuals]
+
+
+def _driven(res: np.ndarray, f: np.ndarray, df2: float) -> np.ndarray:
+    """The frequencies (of ``f``) a reference drives: each bin of its Hann-windowed spectrum
+    (``res``, the reference minus its trend) with at least ``DRIVEN_LEVEL`` of the largest
+    bin's power, and the first ``HARMONICS`` multiples of the largest bin's frequency (the
+    harmonics a nonlinear plant adds, as a periodic reference's are fitted out), each widened
+    to the band a peak is judged in (+/-5 % of it, at least ``df2``)."""
+    win, _ = _hann(res.size)
+    P = np.abs(np.fft.rfft(res * win)) ** 2
+    top = float(P.max()) if P.size else 0.0
+    if not top > 0.0:
+        return np.zeros(f.size, dtype=bool)
+    hot = np.concatenate([f[P >= DRIVEN_LEVEL * top], f[int(np.argmax(P))] * np.arange(2, HARMONICS + 1)])
+    half = np.maximum(0.05 * hot, df2)
+    edges = np.zeros(f.size + 1, dtype=np.int64)  # (+1 where a band starts, -1 past its end)
+    np.add.at(edges, np.searchsorted(f, hot - half, side="left"), 1)
+    np.add.at(edges, np.searchsorted(f, hot + half, side="right"), -1)
+    return np.cumsum(edges[:-1]) > 0
 
 
 def _peak(res: np.ndarray, f: np.ndarray, sel: np.ndarray, df2: float) -> tuple[float, float, float]:
@@ -280,8 +311,9 @@ def judge(signals: dict, mask: np.ndarray, cfg, status: str = "complete", reason
     pair = pair if t.size >= 16 else None
     plants = plant_signals(signals, cfg) if t.size >= 16 else []
     # the tracked error's and the plant signals' residuals over one design, in one pass
+    drive = signals["reference"][mask] if cfg.reference.kind == "table" and "reference" in signals else None
     peaks = oscillations(t, ([pair[0][mask]] if pair is not None else []) + [ps.values[mask] for ps in plants],
-                         cfg) if pair is not None or plants else []
+                         cfg, drive) if pair is not None or plants else []
     if pair is not None:
         e, unit = pair
         f, amp, frac = peaks.pop(0)
