@@ -10,7 +10,7 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from conftest import CONFIGS
+from conftest import CONFIGS, REDUCED_OPEN_LOOP
 from hydrocli.analysis import identify as ident
 from hydrocli.analysis.runs import load_run
 from hydrocli.cli import app
@@ -165,3 +165,19 @@ def test_a_stacked_run_at_rest_adds_no_rows_and_breaks_nothing(tmp_path):
     both = ident.identify_mechanics([load_run(moving.path), rest])
     for name in ("m", "k"):
         assert both.get(name).value == pytest.approx(one.get(name).value, rel=1e-12), name
+
+
+def test_a_run_of_the_reduced_model_is_refused_in_one_line_and_nothing_is_written(tmp_path):
+    """identify fits the detailed model's friction and flow; a reduced-model run (eq. 2.3, viscous
+    damping b) gave alpha, beta, gamma 3.4 times off, marked determined, and a file its own
+    config refused (f_str on the reduced model)."""
+    from typer.testing import CliRunner
+
+    from hydrocli import api
+    from hydrocli.cli import app
+
+    run = api.run(REDUCED_OPEN_LOOP, ["duration=1"], runs_dir=tmp_path / "runs")
+    res = CliRunner().invoke(app, ["identify", run.run_id, "--runs-dir", str(tmp_path / "runs")])
+    assert res.exit_code == 2 and res.stderr.count("\n") == 1, res.output
+    assert "is of the reduced model (eq. 2.3" in res.stderr and "plant.model=detailed" in res.stderr
+    assert sorted(p.name for p in run.path.parent.iterdir()) == ["run.h5"]

@@ -434,3 +434,29 @@ def test_running_does_not_import_matplotlib():
     code = ("import sys, hydrocli.cli, hydrocli.run.runner, hydrocli.storage.writer, hydrocli.storage.readers; "
             "sys.exit(1 if 'matplotlib' in sys.modules else 0)")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def test_a_force_run_without_the_true_force_draws_the_estimate_and_the_load_cell():
+    """A rig's force run logs the controller's estimate and, with a load cell, load_force, but
+    no true force: its force figure is drawn from those (a sim run keeps the figure with F)."""
+    from hydrocli.analysis import plots
+
+    class Logged:
+        plant_model, kind, reference_quantity, controller, lo, hi = "detailed", "sim", "force", \
+            "adaptive_backstepping", 0, 1000
+
+        def __init__(self, names):
+            self.names = set(names)
+
+        def __contains__(self, name):
+            return name in self.names
+
+        def has(self, *names):
+            return all(n in self.names for n in names)
+
+    rig = plots.select([Logged({"reference", "force_estimate", "load_force", "command"})])
+    force = [s for s in rig if s.name == "force"]
+    assert len(force) == 1 and [n for n, _ in force[0].signals] == ["force_estimate", "load_force"]
+    sim = [s for s in plots.select([Logged({"reference", "force", "force_estimate"})]) if s.name == "force"]
+    assert [n for n, _ in sim[0].signals] == ["force", "force_estimate"]
+    assert not [s for s in plots.select([Logged({"reference", "command"})]) if s.name == "force"]

@@ -951,6 +951,13 @@ def identify(runs, what: tuple[str, ...] = ("mechanics", "hydraulics"), source: 
     A part the data cannot support is a note, or with ``strict`` an IdentifyError; no part at
     all is always an IdentifyError."""
     runs = _runs(runs)
+    # the friction and flow model fitted is the detailed one (MODEL.md 2.2); a run of the reduced
+    # model (eq. 2.3: viscous damping b, no friction) gave determined-looking values 3.4 times off
+    reduced = [r.run_id for r in runs if getattr(r, "plant_model", "") == "reduced"]
+    if reduced:
+        raise IdentifyError(f"identify: run {reduced[0]} is of the reduced model (eq. 2.3: viscous damping b, no "
+                            "friction), which identify does not fit (it fits the detailed model, MODEL.md 2.2): "
+                            "run the experiment with plant.model=detailed, or identify a rig's runs")
     unknown = [p for p in what if p not in PARTS]
     if unknown:
         raise IdentifyError(f"identify: unknown part {unknown[0]!r} (allowed: {', '.join(PARTS)})")

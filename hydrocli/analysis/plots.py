@@ -145,6 +145,10 @@ FIGURES: tuple[FigureSpec, ...] = (
     FigureSpec("force", "Force: desired and actual", "force $F$",
                (("force", r"actual $F = P_L A - F_f$"), ("force_estimate", r"estimate $k x_1 + m\hat{a}$")),
                "Figs. 6.3, 6.8, 6.12, 6.16", required=("force",), reference="force", only_for="force"),
+    # (a rig's run has no true force: the controller's estimate and, with a load cell, its channel)
+    FigureSpec("force", "Force: desired and measured", "force $F$",
+               (("force_estimate", r"estimate $k x_1 + m\hat{a}$"), ("load_force", r"load cell $F_{load}$")),
+               "Figs. 6.3, 6.8, 6.12, 6.16", required=(), reference="force", only_for="force"),
     FigureSpec("pressure_tracking", "Load pressure: desired and actual", "load pressure $P_L$",
                (("pressure_desired", r"desired $x_{3d}$"), ("load_pressure", "actual $P_L$")), "Fig. 4.3",
                error=("pressure_desired", "load_pressure"), raw_reference="pressure"),
@@ -193,7 +197,8 @@ def signal_name(sig: str) -> str:
 
 #: symbols of the signals that appear in error panels
 SYMBOLS = {"pressure_desired": r"x_{3d}", "load_pressure": r"P_L", "valve_desired": r"x_{4d}",
-           "valve_position": r"x_v", "reference": "r", "force": "F", "position": "x_1"}
+           "valve_position": r"x_v", "reference": "r", "force": "F", "position": "x_1",
+           "force_estimate": r"\hat{F}", "load_force": r"F_{load}"}
 
 
 # ---------------------------------------------------------------- choosing figures

@@ -796,8 +796,9 @@ def identify(
     (velocity range, acceleration at several frequencies, condition number) is checked and
     reported.
 
-    Several runs of one plant (e.g. the excitation runs of configs/ident_excite.yaml) are
-    identified together, each through its own filters, one parameter set.
+    Several runs of one plant (e.g. the excitation runs of configs/ident_excite_sine.yaml and
+    configs/ident_excite_chirp.yaml) are identified together, each through its own filters,
+    one parameter set.
 
     Example:  hydroservo identify RUN --window 1:10
     """
