@@ -107,6 +107,14 @@ def _plain(v):
     return v
 
 
+def _override_list(overrides) -> list[str]:
+    """The overrides as a list; a lone string is refused (``list("duration=1")`` would be its
+    characters: "override 'd': not Hydra's override grammar")."""
+    if isinstance(overrides, (str, bytes)):
+        raise TypeError(f"overrides: a list of KEY=VALUE strings, e.g. [{overrides!r}], not a string")
+    return list(overrides)
+
+
 def run(config, overrides: list[str] | tuple = (), runs_dir=None) -> Run:
     """Validate, run and store one experiment (as ``hydroservo run``); the stored run.
 
@@ -119,7 +127,7 @@ def run(config, overrides: list[str] | tuple = (), runs_dir=None) -> Run:
     """
 
     root = _root(runs_dir)
-    cfg = load_config(Path(config), list(overrides))
+    cfg = load_config(Path(config), _override_list(overrides))
     out = runner.execute(cfg, root)
     if out.stored_instead or out.storage_failed or out.path.parent.parent != root:
         return _from_info(storage.info(root, out.run_id))
@@ -148,7 +156,7 @@ def sweep(target, overrides: list[str] | tuple = (), runs_dir=None, *, name: str
         ex = DaskExecutor(scheduler, workers)
     else:
         raise SweepError(f"executor: got {executor!r} (allowed: local, dask)")
-    spec = _spec.load(Path(target), list(overrides), name)
+    spec = _spec.load(Path(target), _override_list(overrides), name)
     res = run_sweep(spec, _root(runs_dir), ex, extend=extend, retry_failed=retry_failed, keep=keep)
     res.table.exit_code = res.exit_code
     res.table.result = res

@@ -72,3 +72,15 @@ def test_api_run_not_stored_where_asked_is_read_back_from_the_runs_folder(tmp_pa
     monkeypatch.setattr(storage, "info", spy)
     run = api.run(REDUCED_OPEN_LOOP, ["duration=0.2"], tmp_path)
     assert infos == [run.run_id] and run.status == "complete"
+
+
+def test_overrides_given_as_one_string_are_refused_with_what_to_write(tmp_path):
+    import pytest
+
+    from hydrocli import api
+
+    for call in (lambda: api.run("ch2_open_loop_sine", "duration=1", runs_dir=tmp_path),
+                 lambda: api.sweep("ch2_open_loop_sine", "duration=1,2", runs_dir=tmp_path)):
+        with pytest.raises(TypeError, match=r"a list of KEY=VALUE strings, e.g. \['duration=1(,2)?'\], not a string"):
+            call()
+    assert list(tmp_path.iterdir()) == []

@@ -503,3 +503,11 @@ def test_what_the_parser_refuses_is_one_line_naming_the_help_to_read(cli, args, 
     r = cli(*args)
     assert r.exit_code == 2 and r.stdout == "" and r.stderr.count("\n") == 1, r.output
     assert r.stderr.startswith(f"error: {says}") and r.stderr.rstrip().endswith(f"(see '{where} -h')")
+
+
+def test_a_misspelt_signal_to_export_gets_the_closest_name(cli, stored_run, tmp_path):
+    root, doc = stored_run
+    r = cli("export", doc["run_id"], "--signal", "positon", "--runs-dir", root, "--out", tmp_path)
+    assert r.exit_code == 2 and r.stderr.count("\n") == 1, r.output
+    assert r.stderr.startswith("error: --signal: 'positon' is not in run ") and "did you mean position?" in r.stderr
+    assert list(tmp_path.iterdir()) == []

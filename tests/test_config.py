@@ -472,7 +472,10 @@ def test_controller_model_errors_name_key_and_rule():
     assert "controller.model.alphax: unknown key 'alphax'; did you mean alpha?" in msg
     assert "ControllerModel" not in msg
     msg = _error(CH4, "controller.model=exakt")
-    assert "controller.model: got 'exakt' (allowed: exact, or a mapping of alpha, beta" in msg
+    assert "controller.model: got 'exakt'; did you mean exact? (allowed: exact, or a mapping of alpha, beta" in msg
+    assert "did you mean" not in _error(CH4, "controller.model=betta")  # (a mapping's key is no value)
+    assert "plant.param_set: got 'thesis_rigg'; did you mean thesis_rig? (allowed: thesis_rig" in \
+        _error(CH4, "plant.param_set=thesis_rigg")
 
 
 def test_plant_parameters_are_shared_per_set_and_keep_their_sign():

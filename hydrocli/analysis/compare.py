@@ -73,7 +73,7 @@ def fit_metrics(ref: Run, other: Run, signals: list[str] | None = None) -> list[
     dt = 1.0 / ref.rate
     for s in names:
         if s not in ref or s not in other:
-            raise RunError(f"--signals: {s!r} is not in both {ref.run_id} and {other.run_id}")
+            raise RunError(f"--signal: {s!r} is not in both {ref.run_id} and {other.run_id}")
         a = ref.read(s)
         b = on_base(ref, other, s)
         ok = np.isfinite(a) & np.isfinite(b)

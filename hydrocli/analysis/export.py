@@ -9,6 +9,7 @@ window asked for, are read.
 
 from __future__ import annotations
 
+import difflib
 import re
 from pathlib import Path
 
@@ -26,7 +27,9 @@ def _names(run: Run, signals: list[str] | None) -> list[str]:
         return list(run.names)
     unknown = [s for s in signals if s not in run]
     if unknown:
-        raise RunError(f"--signals: {unknown[0]!r} is not in run {run.run_id} (allowed: {', '.join(run.names)})")
+        close = difflib.get_close_matches(unknown[0], list(run.names), n=1)
+        hint = f"; did you mean {close[0]}?" if close else ""
+        raise RunError(f"--signal: {unknown[0]!r} is not in run {run.run_id}{hint} (allowed: {', '.join(run.names)})")
     return ["t"] + [s for s in signals if s != "t"]
 
 

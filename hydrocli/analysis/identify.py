@@ -707,8 +707,9 @@ def identify_mechanics(runs, source: str = "measured", v_min: float | None = Non
                      "sliding samples), one parameter set")
     excitation = {"mechanics_condition": cond, "velocity_max": vmax, "inertial_force_rms": ma_rms,
                   "mechanics_residual_rms": res_rms}
-    notes.append(f"excitation: regressor condition number {cond:.3g} (above {MAX_CONDITION:g}: the data do not "
-                 f"separate the parameters), |x2| up to {vmax:.3g} m/s, m*a RMS {ma_rms:.3g} N against a "
+    ok = "at most" if cond <= MAX_CONDITION else "above"
+    notes.append(f"excitation: regressor condition number {cond:.3g} ({ok} {MAX_CONDITION:g}, above which the data "
+                 f"would not separate the parameters), |x2| up to {vmax:.3g} m/s, m*a RMS {ma_rms:.3g} N against a "
                  f"residual of {res_rms:.3g} N RMS")
     est = [Estimate("m", th[0], ci[0], "kg", P.m), Estimate("k", th[1], ci[1], "N/m", P.k)]
     for e, b in zip(est, on_bound[:2]):

@@ -663,9 +663,13 @@ def _format_error(err: dict, errs: list[dict]) -> tuple[tuple, str]:
         branch = next((_MODELS[str(x["loc"][len(pre)])] for x in errs if pre is not None and x is not err
                        and _union_prefix(tuple(x.get("loc", ()))) == pre and str(x["loc"][len(pre)]) in _MODELS),
                       None)
+        value = err.get("input")  # (the closest allowed value: a typo of a literal)
+        close = difflib.get_close_matches(value, [c.strip() for c in exp.replace(" or ", ",").split(",")], n=1) \
+            if isinstance(value, str) else []
         if branch is not None:
             exp += f", or a mapping of {', '.join(branch.model_fields)}"
-        return loc_c, f"got {got} (allowed: {exp})"
+        hint = f"; did you mean {close[0]}?" if close else ""
+        return loc_c, f"got {got}{hint} (allowed: {exp})"
     if typ in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
         op = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}[typ]
         bound = next(iter(ctx.values()), "")
