@@ -228,8 +228,11 @@ def test_identify_writes_a_parameter_file_a_config_reads(noisy_ch2, root, tmp_pa
     assert out.status == "complete"
     bad = tmp_path / "bad.yaml"
     bad.write_text("name: bad\nplant:\n  params: {file: missing.yaml}\n")
-    with pytest.raises(ConfigError, match=r"plant\.params\.file: cannot read 'missing.yaml'"):
+    with pytest.raises(ConfigError, match=r"plant\.params\.file: cannot read 'missing.yaml'") as ei:
         load_config(bad)
+    # (the path it read: relative paths are read from the config's folder, not the working one)
+    assert f": {tmp_path / 'missing.yaml'} (a relative path is read from the config's folder; give it whole)" \
+        in str(ei.value)
 
 
 # ---------------------------------------------------------------- import, compare, export

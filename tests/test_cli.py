@@ -511,3 +511,19 @@ def test_a_misspelt_signal_to_export_gets_the_closest_name(cli, stored_run, tmp_
     assert r.exit_code == 2 and r.stderr.count("\n") == 1, r.output
     assert r.stderr.startswith("error: --signal: 'positon' is not in run ") and "did you mean position?" in r.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+def test_an_export_of_a_part_of_a_run_never_overwrites_the_whole(cli, tmp_path):
+    import shutil
+    from pathlib import Path
+
+    root = tmp_path / "runs"
+    r = cli("run", OPEN_LOOP_SINE, "duration=2", "metrics.settle_time=0", "--runs-dir", root, "--json")
+    rid = json.loads(r.stdout)["run_id"]
+    whole = cli("export", rid, "--format", "csv", "--runs-dir", root).stdout.strip()
+    part = cli("export", rid, "--format", "csv", "--window", "1:2", "--signal", "position", "--runs-dir", root)
+    assert part.exit_code == 0, part.output
+    part = part.stdout.strip()
+    assert whole.endswith(f"{rid}.csv") and part.endswith(f"{rid}_t1-2_position.csv")
+    assert len(Path(whole).read_text().splitlines()) > 2 * len(Path(part).read_text().splitlines()) - 10
+    shutil.rmtree(root)

@@ -345,11 +345,26 @@ def do_export(run_id: str, runs_dir: Path, fmt: str, out: Path | None, window: s
     run = _load(runs_dir, run_id, window)
     if fmt not in SUFFIX:
         raise CommandError(f"--format {fmt!r}: unsupported (allowed: {', '.join(SUFFIX)})")
-    target = Path(out) if out is not None else run.path.parent / f"{run.run_id}{SUFFIX[fmt]}"
+    name = _export_name(run.run_id, window, signals) + SUFFIX[fmt]
+    target = Path(out) if out is not None else run.path.parent / name
     if target.is_dir():
-        target = target / f"{run.run_id}{SUFFIX[fmt]}"
+        target = target / name
     path = export(run, fmt, target, signals)
     return [str(path)]
+
+
+def _export_name(run_id: str, window: str | None, signals: list[str] | None) -> str:
+    """An export's file name without its suffix: the run id, and what part of the run it holds
+    (``_t1-2`` for --window 1:2, the signals' names), so that a part never overwrites the whole."""
+    import hashlib
+
+    name = run_id
+    if window and window.replace(" ", "") not in ("-inf:inf", ":"):  # (the whole run: no part named)
+        name += "_t" + re.sub(r"[^0-9A-Za-z.+-]", "-", window.strip())
+    if signals:
+        joined = "-".join(signals)
+        name += "_" + (joined if len(joined) <= 60 else hashlib.sha256(",".join(signals).encode()).hexdigest()[:12])
+    return name
 
 
 def dumps(obj) -> str:

@@ -726,7 +726,9 @@ def expand_parameter_files(raw: dict, base_dir: Path | None, source: str) -> Non
         try:
             data = yaml.safe_load(fp.read_text())
         except OSError as exc:
-            raise ConfigError(f"{source}: {where}: cannot read {name!r} ({exc.strerror})") from None
+            rel = f": {fp} (a relative path is read from the config's folder; give it whole)" \
+                if not Path(name).is_absolute() and base_dir is not None else ""
+            raise ConfigError(f"{source}: {where}: cannot read {name!r} ({exc.strerror}){rel}") from None
         except yaml.YAMLError:
             raise ConfigError(f"{source}: {where}: {name!r} is not valid YAML") from None
         values = data
