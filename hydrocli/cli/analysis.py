@@ -4,6 +4,7 @@ raises ``CommandError`` with one line for the user (exit code 2)."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 from pathlib import Path
@@ -356,8 +357,6 @@ def do_export(run_id: str, runs_dir: Path, fmt: str, out: Path | None, window: s
 def _export_name(run_id: str, window: str | None, signals: list[str] | None) -> str:
     """An export's file name without its suffix: the run id, and what part of the run it holds
     (``_t1-2`` for --window 1:2, the signals' names), so that a part never overwrites the whole."""
-    import hashlib
-
     name = run_id
     if window and window.replace(" ", "") not in ("-inf:inf", ":"):  # (the whole run: no part named)
         name += "_t" + re.sub(r"[^0-9A-Za-z.+-]", "-", window.strip())

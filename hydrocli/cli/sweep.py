@@ -150,7 +150,7 @@ def run_cmd(
         # the local pool's workers start numba (about 0.1 s of CPU each) while this process reads
         # the sweep; a sweep that stops before its points run discards them (run_sweep closes them).
         # (Forked from the fork server, hydrocli.sweep.server, they have it already: nothing starts.)
-        ex.start(runs_dir.resolve())
+        ex.start(runs_dir)
     try:
         _run(ex, target, overrides, name, extend, retry_failed, keep, json_out, dry_run, progress, runs_dir)
     finally:
@@ -226,7 +226,7 @@ def _dry_run(spec, runs_dir: Path, json_out: bool) -> None:
     """The points of ``spec`` in order, each with its stored state (nothing runs, nothing is written)."""
     from hydrocli.sweep.manifest import SweepDir
 
-    sd = SweepDir(runs_dir.resolve(), spec.name)
+    sd = SweepDir(runs_dir, spec.name)
     rows = sd.rows() if sd.exists() else {}
     points = [{"point": p.key[:12], "params": p.params, "overrides": list(p.overrides),
                "stored": (rows.get(p.key) or {}).get("class") or (rows.get(p.key) or {}).get("state") or "none"}
@@ -287,15 +287,14 @@ def status_cmd(sweep: Annotated[Optional[str], typer.Argument(help="Sweep name o
     from hydrocli.sweep.run import find
 
     runs_dir = _runs(runs_dir)
-
-    names = [sweep] if sweep else list_sweeps(runs_dir.resolve())
+    names = [sweep] if sweep else list_sweeps(runs_dir)
     if not names:
         typer.echo(f"no sweeps in {runs_dir}/sweeps/ (start one: hydroservo sweep sweeps/ch4_k3_k4_map.yaml)")
         return
     out = []
     for n in names:
         try:
-            sd = find(runs_dir, n) if sweep else SweepDir(runs_dir.resolve(), n)
+            sd = find(runs_dir, n) if sweep else SweepDir(runs_dir, n)
         except SweepError as exc:
             raise _fail(str(exc))
         doc = sd.read_spec()
@@ -337,7 +336,6 @@ def show_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
     from hydrocli.sweep.run import find, rebuild as _rebuild
 
     runs_dir = _runs(runs_dir)
-
     try:
         sd = find(runs_dir, sweep)
         t = _rebuild(runs_dir, sd.name) if rebuild else _table.build(sd, sd.read_spec(), sd.rows())
@@ -377,7 +375,6 @@ def regenerate_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or swee
     from hydrocli.sweep.run import regenerate
 
     runs_dir = _runs(runs_dir)
-
     try:
         r = regenerate(runs_dir, sweep, point)
     except (SweepError, ConfigError, StoreError) as exc:
@@ -458,7 +455,6 @@ def plot_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
     from hydrocli.sweep.run import find, stored_config
 
     runs_dir = _runs(runs_dir)
-
     try:
         sd = find(runs_dir, sweep)
         doc = sd.read_spec()

@@ -253,8 +253,13 @@ ControllerConfig = Annotated[
 ]
 
 
+#: a config's name (it names its runs; a sweep's id is one too: hydrocli.sweep.spec)
+NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
+NAME_MAX = 80
+
+
 class ExperimentConfig(Strict):
-    name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", max_length=80)
+    name: str = Field(pattern=NAME_PATTERN, max_length=NAME_MAX)
     description: str = ""
     duration: float = Field(10.0, gt=0, description="s")
     rate: float = Field(1000.0, gt=0, description="Hz")

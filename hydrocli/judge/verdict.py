@@ -14,8 +14,9 @@ Judged on the metrics window (t >= settle_time, tracking phase), first match win
    window (the loop is open: it only pushes one way, or bangs between the limits).
 4. ``limit_cycle``: a sustained oscillation that no limit stops.  The tracking error (desired
    minus actual of the tracked quantity: x3d - PL, F_ref - F_est (or F), r - x1; r - u for
-   voltage references, an open loop, whose plant is judged by its health signals below) minus its least-squares fit at the reference frequency and its
-   first ``HARMONICS`` harmonics leaves a residual; its Hann-windowed spectrum above the
+   voltage references, an open loop, whose plant is judged by its health signals below)
+   minus its least-squares fit at the reference frequency and its first ``HARMONICS``
+   harmonics leaves a residual; its Hann-windowed spectrum above the
    fitted harmonics has a peak at ``oscillation_frequency`` with sinusoid amplitude
    ``oscillation_amplitude``.  A limit cycle is a peak of at least ``CYCLE_AMPLITUDE`` of the
    reference amplitude that holds at least ``CYCLE_BAND_FRACTION`` of the residual's power
@@ -166,8 +167,7 @@ def _driven(res: np.ndarray, f: np.ndarray, df2: float) -> np.ndarray:
     bin's power, and the first ``HARMONICS`` multiples of the largest bin's frequency (the
     harmonics a nonlinear plant adds, as a periodic reference's are fitted out), each widened
     to the band a peak is judged in (+/-5 % of it, at least ``df2``)."""
-    win, _ = _hann(res.size)
-    P = np.abs(np.fft.rfft(res * win)) ** 2
+    _, P, _ = _spectrum(res)
     top = float(P.max()) if P.size else 0.0
     if not top > 0.0:
         return np.zeros(f.size, dtype=bool)
@@ -179,14 +179,19 @@ def _driven(res: np.ndarray, f: np.ndarray, df2: float) -> np.ndarray:
     return np.cumsum(edges[:-1]) > 0
 
 
+def _spectrum(res: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """(transform, power, window sum) of ``res`` Hann-windowed (``_hann``)."""
+    win, win_sum = _hann(res.size)
+    X = np.fft.rfft(res * win)
+    return X, np.abs(X) ** 2, win_sum
+
+
 def _peak(res: np.ndarray, f: np.ndarray, sel: np.ndarray, df2: float) -> tuple[float, float, float]:
     """(frequency, amplitude, band fraction) of the largest peak of res's Hann-windowed spectrum
     (frequencies ``f``) within ``sel``; ``df2`` two frequency steps, the narrowest band."""
     if not sel.any():
         return 0.0, 0.0, 0.0
-    win, win_sum = _hann(res.size)
-    X = np.fft.rfft(res * win)
-    P = np.abs(X) ** 2
+    X, P, win_sum = _spectrum(res)
     i = int(np.argmax(np.where(sel, P, -1.0)))
     band = sel & (np.abs(f - f[i]) <= max(0.05 * f[i], df2))
     total = P[sel].sum()

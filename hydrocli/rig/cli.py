@@ -183,7 +183,7 @@ def check(
         gain, offset = cal.get(name, (ch.gain, ch.offset))
         si = gain * volts[:, i] + offset
         # (the span in the calibration the values are read with: a served rig's own, where it gave one)
-        lo, hi = sorted((gain * ch.range[0] + offset, gain * ch.range[1] + offset))
+        lo, hi = ch.model_copy(update={"gain": gain, "offset": offset}).span
         lim = getattr(b.safety, name, None)
         edge = 1e-3 * (ch.range[1] - ch.range[0])  # within 0.1 % of the range's ends: the converter's rail
         rail = bool(np.any((volts[:, i] <= ch.range[0] + edge) | (volts[:, i] >= ch.range[1] - edge)))

@@ -45,7 +45,8 @@ import numpy as np
 import yaml
 from pydantic import Field, ValidationError
 
-from hydrocli.config import SCHEMA, ConfigError, ExperimentConfig, load_config, merge_base, read_yaml, validate_dict
+from hydrocli.config import (NAME_MAX, NAME_PATTERN, SCHEMA, ConfigError, ExperimentConfig, load_config, merge_base,
+                             read_yaml, validate_dict)
 from hydrocli.config import overrides as _ov
 from hydrocli.core import presets as _presets
 from hydrocli.core.inputs import MAX_CONFIG_BYTES, InputError, decode, read_file, short
@@ -322,11 +323,6 @@ class PlotSection(Strict):
     log_y: bool = False
 
 
-#: a sweep's id, the name of its folder under runs/sweeps/ (as a run's config name)
-NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
-NAME_MAX = 80
-
-
 def name_rule(longest: int = NAME_MAX) -> str:
     """What ``good_name`` allows, in words (for the messages that refuse a name)."""
     return f"letters, digits, '_', '.' and '-', starting with a letter or digit, at most {longest} characters"
@@ -486,5 +482,6 @@ def load(target: Path, overrides: list[str], name: str | None = None) -> SweepSp
 
 
 def good_name(name: str, longest: int = NAME_MAX) -> bool:
-    """Whether ``name`` is a sweep's id (``NAME_PATTERN``, at most ``longest`` characters)."""
+    """Whether ``name`` is a sweep's id, the name of its folder under runs/sweeps/: a config's
+    name (``hydrocli.config.NAME_PATTERN``), at most ``longest`` characters."""
     return re.fullmatch(NAME_PATTERN, name) is not None and len(name) <= longest
