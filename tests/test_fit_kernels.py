@@ -209,6 +209,7 @@ def test_a_long_windows_gram_matrix_is_kept_for_its_time_axis_only(monkeypatch):
     afresh) and never for another axis with the same length, start and end."""
     cfg = load(CONFIGS / "rig_ch4_pressure_tracking.yaml")
     monkeypatch.setattr(tm, "_LONG_GRAMS", {})
+    tm._trig_agrees(streamed=True)  # (the libm probe first: run alone, the test would record it too)
     summed = []
     kernel = fk.streamed_gram_rhs
 
@@ -247,3 +248,27 @@ def test_streamed_fits_in_threads_and_without_the_rows_buffer_give_the_same_bits
             assert list(pool.map(lambda te: verdict.oscillation(*te, cfg), zip(ts, es))) == alone
     monkeypatch.setattr(tm, "_SCRATCH_MAX", 10)
     assert [verdict.oscillation(t, e, cfg) for t, e in zip(ts, es)] == alone
+
+
+def test_a_threads_first_long_fit_keeps_each_rows_sine_and_cosine_and_later_ones_the_whole_rows():
+    """A process's one long run touches a tenth of the fresh pages (two values a row); from a
+    thread's second long fit on, the buffer holds whole rows; all three ways give the same bits."""
+    import threading
+
+    cfg = load(CONFIGS / "rig_ch4_pressure_tracking.yaml")
+    t = np.arange(50_000) * 1e-3
+    e = np.sin(2 * np.pi * 2.0 * t) + 0.1 * np.sin(2 * np.pi * 37.0 * t)
+    sizes, got = [], []
+
+    def fits():
+        for _ in range(3):
+            got.append(verdict.oscillation(t, e, cfg))
+            sizes.append(tm._SCRATCH.bufs["rows"].size)
+
+    tm._trig_agrees(streamed=True)
+    th = threading.Thread(target=fits)  # (a thread of its own: no long fit before)
+    th.start()
+    th.join()
+    p = 2 + 2 * verdict.HARMONICS
+    assert sizes[0] == 2 * t.size and sizes[1] >= t.size * p and sizes[2] == sizes[1]
+    assert got[0] == got[1] == got[2]

@@ -64,10 +64,15 @@ def harmonic_columns(t, w, harmonics, rotate, M, first):
 @njit(cache=True, inline="always")
 def _rotated(x, harmonics, out, first):
     """out[first + 2(h-1)] = s_h, out[first + 2(h-1) + 1] = c_h for h = 1 .. ``harmonics``: s_1 =
-    sin(x), c_1 = cos(x), and each next harmonic by angle addition, (s c1 + c s1, c c1 - s s1),
-    each product and sum rounded in that order (numpy's ``s * c1 + c * s1`` gives the same bits)."""
-    s1 = math.sin(x)
-    c1 = math.cos(x)
+    sin(x), c_1 = cos(x), and each next harmonic by angle addition (``_rotated_from``)."""
+    _rotated_from(math.sin(x), math.cos(x), harmonics, out, first)
+
+
+@njit(cache=True, inline="always")
+def _rotated_from(s1, c1, harmonics, out, first):
+    """``_rotated`` from s_1 and c_1: each next harmonic by angle addition, (s c1 + c s1,
+    c c1 - s s1), each product and sum rounded in that order (numpy's ``s * c1 + c * s1`` gives
+    the same bits)."""
     s, c = s1, c1
     for h in range(harmonics):
         if h:
@@ -189,49 +194,57 @@ def residuals_t(MT, C, Y):
     sum of M_kj C_sj in ``_pairwise``'s order (eight partial sums over blocks of eight,
     combined pairwise, the rest in order; fewer than eight columns: in order from 0), so R is
     ``fit_rows``' residual bit for bit.  The rows of a block are independent lanes: every
-    step is one elementwise multiply or add over a contiguous slice."""
+    step is one elementwise multiply or add over a contiguous slice (``_residual_block``)."""
     p, n = MT.shape
     S = Y.shape[0]
-    m = p - p % 8
     R = np.empty((S, n))
     acc = np.empty((8, RESIDUAL_BLOCK))
     tot = np.empty(RESIDUAL_BLOCK)
     k0 = 0
     while k0 < n:
         b = min(RESIDUAL_BLOCK, n - k0)
-        for s in range(S):
-            if m == 0:
-                for i in range(b):
-                    tot[i] = 0.0
-            else:
-                for q in range(8):
-                    c = C[s, q]
-                    a = acc[q]
-                    col = MT[q, k0:k0 + b]
-                    for i in range(b):
-                        a[i] = col[i] * c
-                for j in range(8, m, 8):
-                    for q in range(8):
-                        c = C[s, j + q]
-                        a = acc[q]
-                        col = MT[j + q, k0:k0 + b]
-                        for i in range(b):
-                            a[i] = a[i] + col[i] * c
-                a0, a1, a2, a3 = acc[0], acc[1], acc[2], acc[3]
-                a4, a5, a6, a7 = acc[4], acc[5], acc[6], acc[7]
-                for i in range(b):
-                    tot[i] = ((a0[i] + a1[i]) + (a2[i] + a3[i])) + ((a4[i] + a5[i]) + (a6[i] + a7[i]))
-            for j in range(m, p):
-                c = C[s, j]
-                col = MT[j, k0:k0 + b]
-                for i in range(b):
-                    tot[i] = tot[i] + col[i] * c
-            y = Y[s, k0:k0 + b]
-            r = R[s, k0:k0 + b]
-            for i in range(b):
-                r[i] = y[i] - (0.0 + tot[i])
+        _residual_block(MT, k0, b, C, Y, k0, R, acc, tot)
         k0 += b
     return R
+
+
+@njit(cache=True, inline="always", boundscheck=False)
+def _residual_block(MT, c0, b, C, Y, k0, R, acc, tot):
+    """R[s, k0:k0 + b] = Y[s, k0:k0 + b] - (M C[s]) of the rows k0 .. k0 + b - 1 of the design,
+    whose transpose is MT[:, c0:c0 + b], for every series s (``residuals_t``'s sums)."""
+    p = MT.shape[0]
+    m = p - p % 8
+    for s in range(C.shape[0]):
+        if m == 0:
+            for i in range(b):
+                tot[i] = 0.0
+        else:
+            for q in range(8):
+                c = C[s, q]
+                a = acc[q]
+                col = MT[q, c0:c0 + b]
+                for i in range(b):
+                    a[i] = col[i] * c
+            for j in range(8, m, 8):
+                for q in range(8):
+                    c = C[s, j + q]
+                    a = acc[q]
+                    col = MT[j + q, c0:c0 + b]
+                    for i in range(b):
+                        a[i] = a[i] + col[i] * c
+            a0, a1, a2, a3 = acc[0], acc[1], acc[2], acc[3]
+            a4, a5, a6, a7 = acc[4], acc[5], acc[6], acc[7]
+            for i in range(b):
+                tot[i] = ((a0[i] + a1[i]) + (a2[i] + a3[i])) + ((a4[i] + a5[i]) + (a6[i] + a7[i]))
+        for j in range(m, p):
+            c = C[s, j]
+            col = MT[j, c0:c0 + b]
+            for i in range(b):
+                tot[i] = tot[i] + col[i] * c
+        y = Y[s, k0:k0 + b]
+        r = R[s, k0:k0 + b]
+        for i in range(b):
+            r[i] = y[i] - (0.0 + tot[i])
 
 
 @njit(cache=True, inline="always")
@@ -249,14 +262,49 @@ def _design_row(t, mean, w, harmonics, cols, k, full, out, o):
         out[o, j] = full[cols[j]]
 
 
+@njit(cache=True, inline="always")
+def _design_row_trig(t, mean, w, harmonics, cols, k, full, out, o, trig, made):
+    """``_design_row`` (harmonics > 0) that leaves sin(w t_k) and cos(w t_k) in ``trig[2k]``,
+    ``trig[2k + 1]``, or (``made``) takes them from there instead of calling sin and cos (the
+    rest of the row is made from them: the same values)."""
+    tk = t[k]
+    full[0] = 1.0
+    full[1] = tk - mean
+    if made:
+        s1, c1 = trig[2 * k], trig[2 * k + 1]
+    else:
+        x = w * tk
+        s1, c1 = math.sin(x), math.cos(x)
+        trig[2 * k] = s1
+        trig[2 * k + 1] = c1
+    _rotated_from(s1, c1, harmonics, full, 2)
+    for j in range(cols.size):
+        out[o, j] = full[cols[j]]
+
+
+@njit(cache=True, inline="always")
+def _kept(M, n, p, harmonics):
+    """What a streamed design of n rows of p columns leaves in the buffer ``M`` for its residual
+    pass: 2, its whole rows (room for n p values); 1, each row's sin(w t) and cos(w t) (room
+    for 2 n, and harmonics to make from them); 0, nothing (the rows are made again)."""
+    if M.shape[0] >= n * p:
+        return 2
+    if harmonics and M.shape[0] >= 2 * n:
+        return 1
+    return 0
+
+
 @njit(cache=True)
 def streamed_gram_rhs(t, mean, w, harmonics, cols, Y, with_gram, M):
     """(G, r) of the harmonic design at ``cols`` (``_design_row``) without a design array: each
     block of four rows made in a small buffer, then summed as ``gram`` and ``fit_rows`` sum the
     rows of the made design (the same products in the same order, so the same bits); G only
     when ``with_gram`` (else zeros).  One pass over the rows for the Gram matrix and every
-    series' right-hand side; the rows are also left in ``M`` (row after row, C order) when it
-    has room for them all, for ``streamed_fit``."""
+    series' right-hand side.  For ``streamed_fit`` the rows are also left in ``M``
+    (``_kept``): whole (row after row, C order) when it has room for them all, else each row's
+    sin(w t) and cos(w t) (two values a row) when it has room for those, from which
+    ``streamed_fit`` makes the rest of each row (a tenth of the memory: a thread's first long
+    fit, whose fresh pages would cost more than the arithmetic)."""
     n = t.size
     p = cols.size
     S = Y.shape[0]
@@ -264,12 +312,16 @@ def streamed_gram_rhs(t, mean, w, harmonics, cols, Y, with_gram, M):
     B = np.empty((4, p))
     G = np.zeros((p, p))
     r = np.zeros((S, p))
-    keep = M.shape[0] >= n * p
+    kept = _kept(M, n, p, harmonics)
     k = 0
     while k + 4 <= n:
-        for q in range(4):
-            _design_row(t, mean, w, harmonics, cols, k + q, full, B, q)
-        if keep:
+        if kept == 1:
+            for q in range(4):
+                _design_row_trig(t, mean, w, harmonics, cols, k + q, full, B, q, M, False)
+        else:
+            for q in range(4):
+                _design_row(t, mean, w, harmonics, cols, k + q, full, B, q)
+        if kept == 2:
             for q in range(4):
                 for j in range(p):
                     M[(k + q) * p + j] = B[q, j]
@@ -294,8 +346,11 @@ def streamed_gram_rhs(t, mean, w, harmonics, cols, Y, with_gram, M):
                 r[s, j] = g
         k += 4
     while k < n:
-        _design_row(t, mean, w, harmonics, cols, k, full, B, 0)
-        if keep:
+        if kept == 1:
+            _design_row_trig(t, mean, w, harmonics, cols, k, full, B, 0, M, False)
+        else:
+            _design_row(t, mean, w, harmonics, cols, k, full, B, 0)
+        if kept == 2:
             for j in range(p):
                 M[k * p + j] = B[0, j]
         if with_gram:
@@ -319,8 +374,9 @@ def streamed_fit(t, mean, w, harmonics, cols, G_inv, r, Y, residuals, M):
     """(C, R) of the series Y over the harmonic design at ``cols`` from their right-hand sides
     r (``streamed_gram_rhs``): C[s] = G_inv r[s], each C_si the pairwise sum of G_inv_ij r_sj
     over j, and (when ``residuals``; else R has no columns) R[s] = Y[s] - M C[s], each row of M
-    taken from ``M`` when ``streamed_gram_rhs`` left them there (else made again in a small
-    buffer) and its product summed pairwise: ``fit_rows``'s values."""
+    taken from ``M`` where ``streamed_gram_rhs`` left it whole, else made again in a small
+    buffer (from the sines and cosines it left there, ``_kept``), and its product summed
+    pairwise: ``fit_rows``'s values."""
     n = t.size
     S, p = r.shape
     C = np.empty((S, p))
@@ -334,11 +390,13 @@ def streamed_fit(t, mean, w, harmonics, cols, G_inv, r, Y, residuals, M):
     if residuals:
         full = np.empty(2 + 2 * harmonics)
         B = np.empty((1, p))
-        stored = M.shape[0] >= n * p
+        kept = _kept(M, n, p, harmonics)
         for k in range(n):
-            if stored:
+            if kept == 2:
                 for j in range(p):
                     B[0, j] = M[k * p + j]
+            elif kept == 1:
+                _design_row_trig(t, mean, w, harmonics, cols, k, full, B, 0, M, True)
             else:
                 _design_row(t, mean, w, harmonics, cols, k, full, B, 0)
             for s in range(S):

@@ -60,8 +60,9 @@ _DESIGNS: dict = {}
 _LONG_KEEP = 2
 _LONG_GRAMS: dict = {}
 #: the rows of a streamed design, made in its first pass, are kept for its residual pass in a
-#: buffer of this thread's, reused by every later long fit (up to this many values, 2^18 rows
-#: of 24 columns, 50 MB; a longer design is made again for its residuals)
+#: buffer of this thread's, reused by every later long fit (``_rows_buffer``): up to this many
+#: values, 2^18 rows of 24 columns, 50 MB (a longer design keeps each row's sine and cosine
+#: alone, two values a row, or makes its rows again)
 _SCRATCH_MAX = (1 << 18) * 24
 _SCRATCH = threading.local()
 _NONE = np.empty(0)
@@ -141,10 +142,11 @@ class StreamedFit:
     the angular frequency ``w`` at the columns ``cols`` (``harmonic_design``'s, bit for bit),
     without a design array of its own: the compiled kernels make each block of four rows in a
     small buffer as they sum the Gram matrix and the right-hand sides
-    (``fit_kernels.streamed_gram_rhs``), and the residuals (``streamed_fit``) read the rows that
-    pass left in this thread's reused buffer (``_rows_buffer``), or make them again.  A long
-    window's design is tens of MB that numpy would allocate per run, in huge pages whose first
-    touch stalls; the sines and cosines are made once per fit either way.  The Gram matrix is
+    (``fit_kernels.streamed_gram_rhs``), and the residuals (``streamed_fit``) make each row again
+    from the sines and cosines that pass left in this thread's reused buffer (``_rows_buffer``),
+    or from new ones.  A long window's design is tens of MB that numpy would allocate per run,
+    in huge pages whose first touch stalls; even the whole rows kept in a buffer cost a first
+    run more in fresh pages (34 MB for 200 s) than making them again from sin and cos costs.  The Gram matrix is
     summed in the first pass that needs it, with that pass's right-hand sides."""
 
     def __init__(self, t: np.ndarray, mean: float, w: float, harmonics: int, cols: tuple[int, ...],
@@ -184,7 +186,7 @@ class StreamedFit:
         Ys = _buffer("series", len(Y) * self.t.size).reshape(len(Y), self.t.size)
         for s, y in enumerate(Y):
             Ys[s] = y
-        M = _rows_buffer(self.t.size * self.cols.size) if residuals else _NONE
+        M = _rows_buffer(self.t.size, self.cols.size, self.harmonics) if residuals else _NONE
         r = self._rhs(Ys, M)  # (the Gram matrix too, in this pass, when not yet known)
         return fit_kernels.streamed_fit(self.t, self.mean, self.w, self.harmonics, self.cols, self.G_inv, r, Ys,
                                         residuals, M)
@@ -202,12 +204,22 @@ class StreamedFit:
         return list(self._fit(Y, True)[1]) if Y else []
 
 
-def _rows_buffer(size: int) -> np.ndarray:
-    """This thread's buffer of at least ``size`` values for a streamed design's rows
-    (``_buffer``), or an empty one beyond ``_SCRATCH_MAX``."""
-    if size > _SCRATCH_MAX:
-        return _NONE
-    return _buffer("rows", size)
+def _rows_buffer(n: int, p: int, harmonics: int) -> np.ndarray:
+    """The buffer a streamed design of n rows and p columns leaves its rows in for its residual
+    pass (``fit_kernels._kept``), this thread's (``_buffer``): room for the whole rows once the
+    thread has had a long fit (a sweep's long points, a session's runs: its pages are reused
+    from then on), else for each row's sine and cosine alone, two values a row (a process's one
+    long run, whose fresh pages, 34 MB for 200 s, would cost it more than making the rest of
+    each row again costs: 25 ms against 9); none beyond ``_SCRATCH_MAX``."""
+    bufs = getattr(_SCRATCH, "bufs", None) or {}
+    had = bufs.get("rows")
+    whole = n * p
+    if whole <= _SCRATCH_MAX and ((had is not None and had.size >= whole) or getattr(_SCRATCH, "long_fit", False)):
+        return _buffer("rows", whole)
+    _SCRATCH.long_fit = True
+    if harmonics and 2 * n <= _SCRATCH_MAX:
+        return _buffer("rows", 2 * n)
+    return _NONE
 
 
 def _buffer(name: str, size: int) -> np.ndarray:
@@ -398,11 +410,11 @@ def _trig_agrees(streamed: bool = False) -> bool:
     """A compiled kernel's sin and cos (the C library's) give numpy's bits on a probe of
     arguments from 1e-9 to 1e9 of either sign (where numpy has its own vectorised sin and
     cos, they may differ: the columns are then numpy's).  The kernel probed is the one the
-    design will use: ``harmonic_columns``, or (``streamed``) ``streamed_gram_rhs``, whose rows
-    it leaves in its buffer, so a long run's first fit loads no kernel for the probe alone."""
+    design will use: ``harmonic_columns``, or (``streamed``) ``streamed_gram_rhs``, whose sines
+    and cosines it leaves in its buffer, so a long run's first fit loads no kernel for the probe alone."""
     x = np.geomspace(1e-9, 1e9, 1201)
     x = np.concatenate([x, -x, np.arange(1024) * 7.3e-3, [0.0, -0.0]])
-    if streamed:  # (the rows [sin(1 * x), cos(1 * x)] of the design at the columns 2, 3)
+    if streamed:  # (sin(1 * x), cos(1 * x) of each row, as a design with harmonics leaves them)
         rows = np.empty(2 * x.size)
         fit_kernels.streamed_gram_rhs(x, 0.0, 1.0, 1, np.array([2, 3], dtype=np.int64), np.empty((0, x.size)),
                                       False, rows)
