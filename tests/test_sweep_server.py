@@ -36,6 +36,19 @@ def test_which_command_lines_start_the_fork_server():
         assert not w(argv), argv
 
 
+def test_the_process_entry_reaches_the_fork_server_without_the_heavy_standard_modules():
+    """What runs before the fork server starts (the package's ``__init__``, the process entry and
+    what they import) stays light: ``dataclasses`` (with ``inspect``), ``typing`` and
+    ``tempfile`` are 20-30 ms that every sweep's first result would wait for."""
+    code = ("import sys; import hydrocli.launch; "
+            "print(' '.join(m for m in ('dataclasses', 'inspect', 'typing', 'tempfile', 'numpy', 'pydantic') "
+            "if m in sys.modules))")
+    p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60,
+                       env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip() == ""
+
+
 def test_the_sweeps_target_is_read_where_it_usually_stands():
     t = server.target
     assert t(["sweep", "configs/x.yaml", "k3=1,2", "-j", "2"]) == "configs/x.yaml"

@@ -10,8 +10,8 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 
 def fsync_path(path: Path) -> None:

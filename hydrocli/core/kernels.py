@@ -48,11 +48,10 @@ import hashlib
 import os
 import re
 import sys
-import tempfile
 import types
-from dataclasses import dataclass
+from collections import namedtuple
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from hydrocli.core import jit
 from hydrocli.core.files import atomic_write
@@ -348,8 +347,6 @@ _GENERATED: list[Path] = []
 
 def setup_cache(version: str) -> None:
     """Called by hydrocli/__init__: per-module keys if possible, else one package-keyed folder."""
-    import tempfile
-
     env = os.environ
     root = Path(env["NUMBA_CACHE_DIR"]) if "NUMBA_CACHE_DIR" in env else \
         Path(env.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "hydroservo"
@@ -357,6 +354,8 @@ def setup_cache(version: str) -> None:
     try:
         base.mkdir(parents=True, exist_ok=True)
     except OSError:  # a read-only home: cache in the temp folder instead
+        import tempfile  # (here, and no typing nor dataclasses in this module: the package's import stays light)
+
         root = Path(tempfile.gettempdir()) / "hydroservo"
         base = root / f"kernels-{version}"
 
@@ -486,16 +485,15 @@ def variant(module: types.ModuleType, **bind: types.ModuleType) -> types.ModuleT
 # ---------------------------------------------------------------- the compiled tick
 
 
-@dataclass(frozen=True)
-class Kernel:
-    """A part's compiled piece of the engine's tick: the numba function ``module.name`` with the
-    fixed signature of its role (``sample(k, a)``, ``step(k, y, r, r_dot, a)``,
+class Kernel(namedtuple("Kernel", ("module", "name", "args"))):
+    """A part's compiled piece of the engine's tick: the numba function ``module.name`` (str,
+    str) with the fixed signature of its role (``sample(k, a)``, ``step(k, y, r, r_dot, a)``,
     ``advance(k, u, a)``), and ``args(k0)``: ``a``, the part's NamedTuple of arrays and settings
-    (built by keyword) for the ticks of the log block that starts at k0."""
+    (built by keyword) for the ticks of the log block that starts at k0.  (A named tuple, not a
+    dataclass: this module is imported by the package's ``__init__``, before the process entry
+    starts a sweep's fork server, and ``dataclasses`` imports ``inspect``, 10-15 ms.)"""
 
-    module: str
-    name: str
-    args: Callable[[int], tuple]
+    __slots__ = ()
 
 
 #: the parameter names of each role's kernel (the contract tests check every part's)
@@ -549,6 +547,8 @@ def tick_runner(sample: Kernel, step: Kernel, advance: Kernel) -> Callable:
     h.update(text.encode())
     key = h.hexdigest()[:20]
     text = text.replace("{key}", key)
+    import tempfile  # (here: see setup_cache)
+
     folder = _GENERATED[0] if _GENERATED else Path(tempfile.gettempdir()) / "hydroservo" / "ticks"
     f = folder / f"tick_{key}.py"
     if not f.is_file() or _source_text(f) != text:
