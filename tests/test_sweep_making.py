@@ -437,3 +437,38 @@ def test_the_summary_of_a_sweep_with_invalid_points_says_so_and_offers_no_retry_
     assert "--retry-failed" not in out.stderr
     js = CliRunner().invoke(app, [*args, "--json"])
     assert json.loads(js.stdout)["invalid"] == 1 and json.loads(js.stdout)["to_make"] == 0
+
+
+def test_a_resume_formats_its_stored_rows_before_its_first_result_and_writes_the_same_tables(tmp_path, monkeypatch):
+    """A resume's stored rows get their table lines while its workers start (``on_running``), so
+    its last rewrite only writes them; the tables are the bytes an uninterrupted sweep writes
+    (but for the columns that differ between two runs of a point)."""
+    from hydrocli.sweep import table as stable
+
+    whole = run_sweep(_spec(name="whole"), tmp_path, _Serial())
+    run_sweep(_spec(name="cut"), tmp_path, _Serial(stop_after=3))
+    formatted: list[tuple[int, int]] = []  # (rows formatted, results so far)
+    results = [0]
+    real = stable.format_rows
+
+    def recording(t, lines):
+        formatted.append((len(t.rows), results[0]))
+        real(t, lines)
+
+    class _Counting(_Serial):
+        def run(self, tasks, root, on_result, on_start=None, on_running=None):
+            def counted(key, row):
+                results[0] += 1
+                on_result(key, row)
+            super().run(tasks, root, counted, on_start, on_running)
+
+    monkeypatch.setattr(stable, "format_rows", recording)
+    res = run_sweep(_spec(name="cut"), tmp_path, _Counting())
+    assert res.ran == 4 and formatted == [(7, 0)]
+    assert _rows(res.table) == _rows(whole.table)
+    cut, full = SweepDir(tmp_path, "cut").path, SweepDir(tmp_path, "whole").path
+    strip = [res.table.columns.index(c) for c in VARY]
+    for f in ("table.csv",):
+        a = [[c for i, c in enumerate(line.split(",")) if i not in strip] for line in (cut / f).read_text().splitlines()]
+        b = [[c for i, c in enumerate(line.split(",")) if i not in strip] for line in (full / f).read_text().splitlines()]
+        assert a == b

@@ -380,6 +380,8 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
                 refresh(force=True, built=True)
             elif first is not None:  # (the writer's modules loaded while the workers run, not after the last point)
                 _table.prepare()
+                if stored is doc:  # (a resume's stored rows formatted now, while the workers come, not after its last point)
+                    _table.format_rows(res.table, lines)
 
         if on_progress:
             on_progress(0, total(), {})
