@@ -194,57 +194,49 @@ def residuals_t(MT, C, Y):
     sum of M_kj C_sj in ``_pairwise``'s order (eight partial sums over blocks of eight,
     combined pairwise, the rest in order; fewer than eight columns: in order from 0), so R is
     ``fit_rows``' residual bit for bit.  The rows of a block are independent lanes: every
-    step is one elementwise multiply or add over a contiguous slice (``_residual_block``)."""
+    step is one elementwise multiply or add over a contiguous slice."""
     p, n = MT.shape
     S = Y.shape[0]
+    m = p - p % 8
     R = np.empty((S, n))
     acc = np.empty((8, RESIDUAL_BLOCK))
     tot = np.empty(RESIDUAL_BLOCK)
     k0 = 0
     while k0 < n:
         b = min(RESIDUAL_BLOCK, n - k0)
-        _residual_block(MT, k0, b, C, Y, k0, R, acc, tot)
+        for s in range(S):
+            if m == 0:
+                for i in range(b):
+                    tot[i] = 0.0
+            else:
+                for q in range(8):
+                    c = C[s, q]
+                    a = acc[q]
+                    col = MT[q, k0:k0 + b]
+                    for i in range(b):
+                        a[i] = col[i] * c
+                for j in range(8, m, 8):
+                    for q in range(8):
+                        c = C[s, j + q]
+                        a = acc[q]
+                        col = MT[j + q, k0:k0 + b]
+                        for i in range(b):
+                            a[i] = a[i] + col[i] * c
+                a0, a1, a2, a3 = acc[0], acc[1], acc[2], acc[3]
+                a4, a5, a6, a7 = acc[4], acc[5], acc[6], acc[7]
+                for i in range(b):
+                    tot[i] = ((a0[i] + a1[i]) + (a2[i] + a3[i])) + ((a4[i] + a5[i]) + (a6[i] + a7[i]))
+            for j in range(m, p):
+                c = C[s, j]
+                col = MT[j, k0:k0 + b]
+                for i in range(b):
+                    tot[i] = tot[i] + col[i] * c
+            y = Y[s, k0:k0 + b]
+            r = R[s, k0:k0 + b]
+            for i in range(b):
+                r[i] = y[i] - (0.0 + tot[i])
         k0 += b
     return R
-
-
-@njit(cache=True, inline="always", boundscheck=False)
-def _residual_block(MT, c0, b, C, Y, k0, R, acc, tot):
-    """R[s, k0:k0 + b] = Y[s, k0:k0 + b] - (M C[s]) of the rows k0 .. k0 + b - 1 of the design,
-    whose transpose is MT[:, c0:c0 + b], for every series s (``residuals_t``'s sums)."""
-    p = MT.shape[0]
-    m = p - p % 8
-    for s in range(C.shape[0]):
-        if m == 0:
-            for i in range(b):
-                tot[i] = 0.0
-        else:
-            for q in range(8):
-                c = C[s, q]
-                a = acc[q]
-                col = MT[q, c0:c0 + b]
-                for i in range(b):
-                    a[i] = col[i] * c
-            for j in range(8, m, 8):
-                for q in range(8):
-                    c = C[s, j + q]
-                    a = acc[q]
-                    col = MT[j + q, c0:c0 + b]
-                    for i in range(b):
-                        a[i] = a[i] + col[i] * c
-            a0, a1, a2, a3 = acc[0], acc[1], acc[2], acc[3]
-            a4, a5, a6, a7 = acc[4], acc[5], acc[6], acc[7]
-            for i in range(b):
-                tot[i] = ((a0[i] + a1[i]) + (a2[i] + a3[i])) + ((a4[i] + a5[i]) + (a6[i] + a7[i]))
-        for j in range(m, p):
-            c = C[s, j]
-            col = MT[j, c0:c0 + b]
-            for i in range(b):
-                tot[i] = tot[i] + col[i] * c
-        y = Y[s, k0:k0 + b]
-        r = R[s, k0:k0 + b]
-        for i in range(b):
-            r[i] = y[i] - (0.0 + tot[i])
 
 
 @njit(cache=True, inline="always")
