@@ -207,7 +207,9 @@ def test_report_and_map_figure_from_a_document(tmp_path):
     text = report.markdown(doc, [tmp_path / "map.png"])
     assert "| k | 12000 | 11800 .. 12200 | N/m | yes |" in text
     assert "Option `load`" in text and "![map](map.png)" in text
-    assert "no load-cell channel" in text
+    assert "no load-cell channel" in text and "## Proof on the rig" in text
+    sim = report.markdown({**doc, "backend": "sim"}, [])
+    assert "## Proof in simulation" in sim and "on the rig" not in sim and "load-cell" not in sim
 
 
 # ---------------------------------------------------------------- the pipeline, in simulation

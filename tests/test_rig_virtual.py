@@ -402,6 +402,9 @@ def test_served_plant_is_stored_by_the_run_warned_and_checked_at_its_address(tmp
         warnings = [ln for ln in res.output.splitlines() if ln.startswith("warning: the rig at")]
         assert len(warnings) == 1 and "k = 20000 N/m" in warnings[0] and own["sha256"][:12] in warnings[0]
         path = next((tmp_path / "runs").glob("*/run.h5"))
+        again = CliRunner().invoke(app, ["run", str(OPEN_LOOP_SINE), *DAQ, "duration=0.1", f"backend.address={address}",
+                                         "--runs-dir", str(tmp_path / "again")])
+        assert again.exit_code == 0 and "warning: the rig at" not in again.output  # (said once per process)
         with h5py.File(path) as f:
             assert f.attrs["rig_plant"] == "thesis_rig"
             assert f.attrs["rig_plant_sha256"] == want["sha256"]

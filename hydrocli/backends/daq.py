@@ -22,7 +22,8 @@ F_load = F_spring(x1) the metrics score, hydrocli.judge.tracking_metrics.load_fo
 ``tick_lateness`` and ``tick_compute`` [s].  ``run_attrs`` gives the
 run's root attributes: the timing mode that ran, the real-time set-up achieved, the
 overrun count, how the safe output was written, and the plant a virtual rig reported in its
-handshake (``rig_plant``, ``rig_plant_sha256``; a one-line warning when it is not the config's).
+handshake (``rig_plant``, ``rig_plant_sha256``; a one-line warning when it is not the config's,
+once per process: a commissioning's runs on one rig say it once).
 """
 
 from __future__ import annotations
@@ -49,6 +50,10 @@ LOAD_FORCE = ("load_force", "N", "F_load as measured: gain*V + offset of the loa
 SIGNALS_LOAD_CELL = SIGNALS[:3] + (LOAD_FORCE,) + SIGNALS[3:]
 ROW_LOAD_CELL = layout("DaqRowLoadCell", (s[0] for s in SIGNALS_LOAD_CELL))
 _LIMITED = (("position", "m", 0), ("load_pressure", "Pa", 1))
+
+
+#: the rig's plant warnings said so far in this process (``begin``)
+_SAID: set[str] = set()
 
 
 class DaqBackend:
@@ -104,7 +109,8 @@ class DaqBackend:
             self.open_error = str(exc)
             return self.log
         warning = getattr(self.driver, "plant_warning", None)
-        if warning:  # legitimate on a real rig (the model is an estimate): said, not refused
+        if warning and warning not in _SAID:  # legitimate on a real rig (the model is an estimate): said, not refused
+            _SAID.add(warning)  # (once per process: a commissioning's many runs on one rig say it once)
             print(f"warning: {warning}", file=sys.stderr)
         self.rt, self._undo_rt = realtime(self.b.timing.realtime)
         return self.log

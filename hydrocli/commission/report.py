@@ -145,7 +145,8 @@ def markdown(doc: dict, figures: list[Path]) -> str:
         lines += ["", "Not checked (they count neither way): " + "; ".join(mg["not_checked"]) + "."]
     pr = doc.get("proof", {})
     m = pr.get("metrics", {})
-    lines += ["", "## Proof on the rig", "",
+    rig = doc.get("backend") != "sim"  # (a commissioning of a config whose backend is sim: its proof is simulated)
+    lines += ["", "## Proof on the rig" if rig else "## Proof in simulation (the config's backend is sim: no rig ran)", "",
               f"Run `{pr.get('run_id')}`: {pr.get('status')}, verdict **{pr.get('verdict')}** "
               f"({units.in_text(pr.get('verdict_reason', ''))}).", "", "| metric | value |", "|---|---|"]
     for k in ("rms_error_pct", "max_error_pct", "load_force_rms_error_pct", "phase_lag", "gain_ratio",
@@ -158,7 +159,7 @@ def markdown(doc: dict, figures: list[Path]) -> str:
                       f"k4 = {st.get(K4, float('nan')):g} 1/s, was **{bad['verdict']}** "
                       f"({units.in_text(bad.get('verdict_reason', ''))}): the model and its margin called it "
                       "stable, the rig did not, so the next cell that keeps the margin was proven."]
-    if "load_force_rms_error_pct" not in m:
+    if "load_force_rms_error_pct" not in m and rig:
         lines += ["", "The rig has no load-cell channel, so the proof has no load-force error; run "
                   "`commissioned.yaml` with `backend=sim` on the plant to see it."]
     lines += ["", "Repeat it: `hydroservo run " + str(doc.get("commissioned", "commissioned.yaml")) + "`.", "",
