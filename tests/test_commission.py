@@ -197,7 +197,8 @@ def test_report_and_map_figure_from_a_document(tmp_path):
     chosen = {"option": "load", **_cell("load", 1000, 1000).settings, "predicted": {"load_force_rms_error_pct": 4.0,
                                                                                      "rms_error_pct": 2.0}}
     fig = report.map_figure(cells, chosen, "test map")
-    assert len(fig.axes) == 2  # one panel per option
+    assert len(fig.axes) == 3  # one panel per option, and the colour bar of the predicted error
+    assert "predicted load-force error" in fig.axes[2].get_ylabel()
     doc = {"name": "t", "config": "c.yaml", "overrides": [], "backend": "daq", "wall_s": 12.0,
            "identified": {"k": {"value": 12000.0, "low": 11800.0, "high": 12200.0, "unit": "N/m", "reliable": True}},
            "chosen": chosen, "margin": {"rule": "r", "checks": [{"check": "k3 x2", "spectral_radius": 0.99,
@@ -385,3 +386,18 @@ def test_a_config_that_tracks_something_else_is_commissioned_with_the_tracking_p
     assert model["x_s"] == cfg.plant.parameters().x_s
     doc = configs.commissioned(cfg, params, {K3: 3000.0, K4: 1000.0}, "ol_commissioned")
     assert doc["controller"]["type"] == "adaptive_backstepping" and doc["controller"]["model"]["alpha"] == 1.5e10
+
+
+def test_the_proof_figures_legends_leave_the_traces_clear(tmp_path):
+    """Each panel's legend sits in headroom above its traces (a sine fills the axes)."""
+    from hydrocli import api
+    from hydrocli.analysis.runs import load_run
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    r = api.run(CONFIGS / "sim_ch6_force_tracking_1hz.yaml", ["duration=3"], runs_dir=tmp_path)
+    fig = report.tracking_figure(load_run(r.path))
+    FigureCanvasAgg(fig).draw()
+    for ax in fig.axes:
+        top = max(float(np.nanmax(line.get_ydata())) for line in ax.get_lines())
+        box = ax.get_legend().get_window_extent().transformed(ax.transData.inverted())
+        assert box.y0 > top, (ax.get_ylabel(), box.y0, top)

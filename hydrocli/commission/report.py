@@ -28,6 +28,7 @@ def map_figure(cells: list[dict], chosen: dict, title: str) -> Figure:
     """The coarse sweep's predicted load-force error over (k3, k4), one panel per option; o
     stable in both (coloured and labelled with the error), x unstable in either, the choice a star."""
     ests = list(dict.fromkeys(c["option"] for c in cells))
+    shown = None  # (the colours of the stable cells, for the colour bar: one scale for every panel)
     fig = Figure(figsize=(plots.FIG_SIZE[0] * (1 + 0.6 * (len(ests) - 1)), plots.FIG_SIZE[1] + 0.6),
                  layout="constrained")
     axes = [fig.add_subplot(1, len(ests), i + 1) for i in range(len(ests))]
@@ -40,8 +41,9 @@ def map_figure(cells: list[dict], chosen: dict, title: str) -> Figure:
         ok = [c for c in mine if c["predicted"] == "stable" and c["verdict"] == "stable"]
         bad = [c for c in mine if c not in ok]
         if ok:
-            ax.scatter([c["k3"] for c in ok], [c["k4"] for c in ok], c=[c.get(OBJECTIVE) or np.nan for c in ok],
-                            cmap="viridis", vmin=vmin, vmax=vmax, s=90, edgecolors="0.2", label="stable")
+            shown = ax.scatter([c["k3"] for c in ok], [c["k4"] for c in ok],
+                               c=[c.get(OBJECTIVE) or np.nan for c in ok], cmap="viridis", vmin=vmin, vmax=vmax,
+                               s=90, edgecolors="0.2", label="stable")
             for c in ok:
                 ax.annotate(f"{c.get(OBJECTIVE) or float('nan'):.1f}", (c["k3"], c["k4"]), textcoords="offset points",
                             xytext=(0, 7), ha="center", fontsize=7)
@@ -59,6 +61,8 @@ def map_figure(cells: list[dict], chosen: dict, title: str) -> Figure:
             ax.set_ylabel("valve gain $k_4$ [1/s]")
         ax.set_title(f"option: {est}", fontsize=9)
         ax.legend(fontsize=7, loc="best")
+    if shown is not None:
+        fig.colorbar(shown, ax=axes, label="predicted load-force error [% of the amplitude]", shrink=0.9)
     fig.suptitle(plots._wrap(title), fontsize=10)
     return fig
 
@@ -87,7 +91,7 @@ def tracking_figure(run) -> Figure:
         tt, yy = decimate(t[sel], y[sel])
         ax.plot(tt, yy * k, label=lab, linewidth=1.0, **kw)
     ax.set_ylabel(f"force [{shown}]")
-    ax.legend(fontsize=8, loc="upper right")
+    _legend_above_traces(ax, 3)
     shown_e, ke = plots.scale("N", plots._magnitude([(ref - fest)[sel]]))
     for y, lab, c in ((fest, r"$F_{ref} - F_{est}$", "C0"), (fl, r"$F_{ref} - F_{load}$", "C1")):
         if y is None:
@@ -96,8 +100,16 @@ def tracking_figure(run) -> Figure:
         ex.plot(tt, yy * ke, color=c, label=lab, linewidth=0.8)
     ex.set_ylabel(f"error [{shown_e}]")
     ex.set_xlabel("time $t$ [s]")
-    ex.legend(fontsize=7, loc="upper right")
+    _legend_above_traces(ex, 2)
     return fig
+
+
+def _legend_above_traces(ax, ncol: int) -> None:
+    """The legend in one row at the top, in headroom added above the traces (a sine fills the
+    axes: a legend inside them covered one of its peaks)."""
+    lo, hi = ax.get_ylim()
+    ax.set_ylim(lo, hi + 0.3 * (hi - lo))
+    ax.legend(fontsize=7, loc="upper center", ncol=ncol, frameon=False)
 
 
 OPTION_TEXT = {
