@@ -3,6 +3,8 @@ name the key path, round trips.  The same errors through the CLI are in test_cli
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from conftest import CLOSED_LOOP_SINE, OPEN_LOOP_SINE, SHIPPED_CONFIGS, load
@@ -403,6 +405,27 @@ def test_table_file_override_is_relative_to_the_working_directory(tmp_path, monk
     monkeypatch.chdir(tmp_path)
     cfg = load(OPEN_LOOP_SINE, "duration=1", "reference.kind=table", "reference.file=here.csv")
     assert cfg.reference.file == str(tmp_path / "here.csv")
+
+
+def test_a_parameter_file_in_an_override_is_relative_to_the_working_directory_in_a_config_to_the_config(
+        tmp_path, monkeypatch):
+    """A path on the command line is the shell's (as ``reference.file`` is); a path in a config
+    file is from the config's folder; a sweep's points read them the same way."""
+    from hydrocli.sweep import spec as sspec
+
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "here.yaml").write_text("plant:\n  params: {k: 21000}\n")
+    (tmp_path / "sub" / "here.yaml").write_text("plant:\n  params: {k: 22000}\n")
+    (tmp_path / "sub" / "c.yaml").write_text(OPEN_LOOP_SINE.read_text() + "\n")
+    (tmp_path / "sub" / "f.yaml").write_text(OPEN_LOOP_SINE.read_text().replace("plant:", "plant:\n  params: {file: here.yaml}", 1))
+    monkeypatch.chdir(tmp_path)
+    on_line = load_config(tmp_path / "sub" / "c.yaml", ["plant.params={file: here.yaml}"])
+    assert on_line.plant.parameters().k == 21000.0
+    assert load_config(tmp_path / "sub" / "f.yaml").plant.parameters().k == 22000.0
+    point = sspec.from_cli(tmp_path / "sub" / "c.yaml", ["plant.params={file: here.yaml}", "seed=1,2"]).point(0)
+    assert point.cfg.plant.parameters().k == 21000.0
+    with pytest.raises(ConfigError, match=re.escape(str(tmp_path / "nope.yaml"))):
+        load_config(tmp_path / "sub" / "c.yaml", ["plant.params={file: nope.yaml}"])
 
 
 def test_table_file_in_a_config_is_relative_to_the_config(tmp_path):

@@ -482,21 +482,37 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     return list(o.path), (None if o.op == "delete" and o.value is _ov._MISSING else o.value)
 
 
+#: the settings whose value is a file's path (the parameter files' slots, ``PARAMETER_FILE_SLOTS``,
+#: hold ``{file: ...}``)
+_PATHS = (("reference", "file"), ("plant", "params", "file"), ("controller", "model", "file"))
+
+
+def from_cwd(o, cwd: Path | None = None):
+    """The override ``o`` with a file's path in it (``reference.file``, a parameter file's
+    ``plant.params.file`` / ``controller.model.file``, or such a slot given as a mapping with a
+    ``file``) made absolute from the working directory ``cwd``: a path on the command line is
+    the shell's, as a path in a config file is from the config's folder."""
+    def whole(name):
+        return str((Path(cwd or Path.cwd()) / name).absolute()) if isinstance(name, str) and name else name
+
+    if o.path in _PATHS:
+        return _ov.Override(o.op, o.path, whole(o.value), o.text)
+    if o.path + ("file",) in _PATHS and isinstance(o.value, dict) and "file" in o.value:
+        return _ov.Override(o.op, o.path, {**o.value, "file": whole(o.value["file"])}, o.text)
+    return o
+
+
 def apply_overrides(raw: dict, overrides: list[str], cwd: Path | None = None) -> dict[tuple, str]:
     """Apply override strings to ``raw`` in place; {key path: override text} of what they set.
 
-    A ``reference.file`` given as an override is a path from the working directory (``cwd``),
-    not from the config's folder.
+    A file's path given as an override (``reference.file``, a parameter file's ``file``) is a
+    path from the working directory (``cwd``), not from the config's folder (``from_cwd``).
     """
     try:
         parsed = [_ov.parse(t) for t in overrides]
     except _ov.OverrideError as exc:
         raise ConfigError(str(exc)) from None
-    fixed = []
-    for o in parsed:
-        if o.path == ("reference", "file") and isinstance(o.value, str) and o.value:
-            o = _ov.Override(o.op, o.path, str((Path(cwd or Path.cwd()) / o.value).absolute()), o.text)
-        fixed.append(o)
+    fixed = [from_cwd(o, cwd) for o in parsed]
     try:
         return _ov.apply(SCHEMA, raw, fixed)
     except _ov.OverrideError as exc:

@@ -45,8 +45,8 @@ import numpy as np
 import yaml
 from pydantic import Field, ValidationError
 
-from hydrocli.config import (NAME_MAX, NAME_PATTERN, SCHEMA, ConfigError, ExperimentConfig, load_config, merge_base,
-                             read_yaml, validate_dict)
+from hydrocli.config import (NAME_MAX, NAME_PATTERN, SCHEMA, ConfigError, ExperimentConfig, from_cwd, load_config,
+                             merge_base, read_yaml, validate_dict)
 from hydrocli.config import overrides as _ov
 from hydrocli.core import presets as _presets
 from hydrocli.core.inputs import MAX_CONFIG_BYTES, InputError, decode, read_file, short
@@ -109,9 +109,7 @@ class BaseConfig:
                   else o for o in self._fixed(fixed)]  # (a mapping or list value: a copy per point)
         parsed += [_ov.Override(op, tuple(key.split(".")), value, grammar.point_text(op, key, value))
                    for op, key, value in values]
-        for i, o in enumerate(parsed):  # (as apply_overrides: a file given as an override is from the cwd)
-            if o.path == ("reference", "file") and isinstance(o.value, str) and o.value:
-                parsed[i] = _ov.Override(o.op, o.path, str((Path.cwd() / o.value).absolute()), o.text)
+        parsed = [from_cwd(o) for o in parsed]  # (as apply_overrides: a file given as an override is from the cwd)
         overridden = {}
         if isinstance(raw, dict):
             try:
