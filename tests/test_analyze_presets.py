@@ -69,6 +69,18 @@ def test_pressure_presets_with_filter_and_continuous_timing_give_the_known_numbe
     assert 0.99 < q.spectral_radius < 1.0 and q.stable
 
 
+def test_analyze_of_a_continuous_timing_preset_says_what_its_own_modes_say():
+    """sim_ch4 runs stable in continuous timing; its law sampled at 1 kHz is not: the verdict line
+    says both, and a sampled preset's line is as before."""
+    res = CliRunner().invoke(app, ["analyze", "sim_ch4_pressure_tracking"])
+    assert res.exit_code == 0, res.output
+    line = next(ln for ln in res.output.splitlines() if ln.startswith("sampled loop at"))
+    assert "-> UNSTABLE if its law ran sampled" in line and line.endswith("left half-plane: stable")
+    res = CliRunner().invoke(app, ["analyze", "rig_ch4_pressure_tracking"])
+    line = next(ln for ln in res.output.splitlines() if ln.startswith("sampled loop at"))
+    assert line.endswith("-> stable")
+
+
 def test_the_daq_preset_is_linearised_on_its_model_and_the_cli_exits_0():
     res = CliRunner().invoke(app, ["analyze", str(CONFIGS / "rig_ch6_force_tracking_1hz_daq.yaml"), "--json"])
     assert res.exit_code == 0, res.output

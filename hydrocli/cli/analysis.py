@@ -235,7 +235,12 @@ def do_analyze(config: Path, overrides: list[str], sweeps: list[str], out: Path 
             im = f"{lam.real:.4g} ± {abs(lam.imag):.4g}j" if abs(lam.imag) > 1e-9 else f"{lam.real:.4g}"
             lines.append(f"  {wn:>10.4g}  {wn / (2 * np.pi):>8.4g}  {z:>8.4f}  {im}")
         verdict = "stable" if p.stable else "UNSTABLE"
-        lines.append(f"sampled loop at {1 / p.T:g} Hz: spectral radius {p.spectral_radius:.4f} -> {verdict}")
+        line = f"sampled loop at {1 / p.T:g} Hz: spectral radius {p.spectral_radius:.4f} -> {verdict}"
+        if getattr(cfg.controller, "timing", None) == "continuous":  # (what the sampled map says of a continuous law)
+            left = all(lam.real < 0 for _, _, lam in p.modes)
+            line += (" if its law ran sampled; this config's controller runs in continuous timing, whose modes "
+                     f"above are {'all in the left half-plane: stable' if left else 'not all in the left half-plane'}")
+        lines.append(line)
         lines += [f"linearised with {n}" for n in p.notes]
         return lines, (3 if strict and not p.stable else 0)
     grid = sweep_grid(cfg, sweeps)
