@@ -601,6 +601,19 @@ def test_a_load_cell_on_the_rig_reads_the_spring_force_and_is_scored(tmp_path):
     assert 500.0 < row["mean"] < P.k * 0.1  # the spring compressed near the operating point (about 1 kN)
 
 
+def test_rig_check_of_an_address_lists_the_served_load_cell_and_a_rig_without_one_has_three_inputs(tmp_path,
+                                                                                                   shared_rig):
+    """``rig check ADDRESS`` has no config to say which inputs the rig has: the served rig's
+    handshake does (a load cell in its own calibration)."""
+    with rig_server(tmp_path, "sensors.enabled=false", config=FORCE_DAQ) as (address, _, _):
+        d = json.loads(CliRunner().invoke(app, ["rig", "check", address, "--seconds", "0.1", "--json"]).stdout)
+    assert [r["channel"] for r in d["channels"]] == ["position", "load_pressure", "valve_position", "load_force"]
+    row = d["channels"][-1]
+    assert (row["units"], row["verdict"]) == ("N", "ok") and 0.0 < row["mean"] < 2000.0  # the spring's force
+    d = json.loads(CliRunner().invoke(app, ["rig", "check", shared_rig[0], "--seconds", "0.1", "--json"]).stdout)
+    assert [r["channel"] for r in d["channels"]] == ["position", "load_pressure", "valve_position"]
+
+
 def test_without_a_load_cell_a_force_run_has_no_load_force_and_a_rig_without_one_is_refused(tmp_path, shared_rig):
     res = CliRunner().invoke(app, ["run", str(FORCE_DAQ), "duration=0.3", "metrics.settle_time=0",
                                    "backend.channels.load_force=null",

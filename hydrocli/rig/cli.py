@@ -116,6 +116,27 @@ def serve(
         raise _fail(f"--socket {path}: cannot listen: {exc.strerror or exc}")
 
 
+def _with_served_load_cell(cfg, address, overrides: list[str]):
+    """The defaults' config of ``rig check ADDRESS`` with the served rig's load cell among its
+    channels, in the rig's own calibration, when its handshake has one (the defaults have none,
+    so it would not be read); as it was otherwise."""
+    from hydrocli.backends.drivers import DriverError, make_driver
+
+    probe = make_driver(cfg)
+    try:  # (the handshake alone: the check's own connection reads the channels)
+        probe.open(cfg.T, "software")
+        cell = ((getattr(probe, "served", None) or {}).get("channels") or {}).get("load_force")
+    except DriverError as exc:  # (what the check's own open would say)
+        raise _fail(f"rig check: {exc}", EXIT_FAILED)
+    finally:
+        probe.close()
+    if not cell:
+        return cfg
+    gain, offset = cell
+    return _load(None, [f"backend.address={address}", *overrides,
+                        f"backend.channels.load_force={{physical: Dev1/ai3, gain: {float(gain)!r}, offset: {float(offset)!r}}}"])
+
+
 @rig_app.command()
 def check(
     config: Annotated[Path, typer.Argument(help="A daq experiment YAML (backend.type: daq), or the address "
@@ -131,7 +152,7 @@ def check(
 
     ADDRESS (unix:PATH, from hydroservo rig serve), or a config whose backend.address names one: checks THAT rig and reports the plant it serves (parameter set, sha256); nothing listening there is one line, exit 1. A config without an address: its device (the virtual driver starts a private rig).
 
-    Writes the safe output (backend.safe_output) first and last, reads the three analog inputs at the loop rate for --seconds, then closes. A channel at its converter's rail or with its mean outside backend.safety fails the check (exit 1). The first thing to run on a rig.
+    Writes the safe output (backend.safe_output) first and last, reads the three analog inputs (and the load cell, where the config has one or the served rig does) at the loop rate for --seconds, then closes. A channel at its converter's rail or with its mean outside backend.safety fails the check (exit 1). The first thing to run on a rig.
 
     Examples:
 
@@ -154,6 +175,8 @@ def check(
 
     import numpy as np  # here, not at the top: every command imports this module (hydroservo --help)
 
+    if served_address and cfg.backend.channels.load_force is None:
+        cfg = _with_served_load_cell(cfg, config, overrides or [])
     b = cfg.backend
     drv = make_driver(cfg)
     n = max(2, int(round(seconds * cfg.rate)))
