@@ -72,13 +72,18 @@ def test_pressure_presets_with_filter_and_continuous_timing_give_the_known_numbe
 def test_analyze_of_a_continuous_timing_preset_says_what_its_own_modes_say():
     """sim_ch4 runs stable in continuous timing; its law sampled at 1 kHz is not: the verdict line
     says both, and a sampled preset's line is as before."""
-    res = CliRunner().invoke(app, ["analyze", "sim_ch4_pressure_tracking"])
-    assert res.exit_code == 0, res.output
-    line = next(ln for ln in res.output.splitlines() if ln.startswith("sampled loop at"))
-    assert "-> UNSTABLE if its law ran sampled" in line and line.endswith("left half-plane: stable")
+    res = CliRunner().invoke(app, ["analyze", "sim_ch4_pressure_tracking", "--strict"])
+    assert res.exit_code == 0, res.output  # (--strict: the config's own verdict)
+    line = next(ln for ln in res.output.splitlines() if ln.startswith("continuous-timing loop"))
+    assert line.startswith("continuous-timing loop (this config's controller): -> stable (every mode above in")
+    assert line.endswith("sampled at 1000 Hz: spectral radius 1.0546 -> UNSTABLE")
+    doc = json.loads(CliRunner().invoke(app, ["analyze", "sim_ch4_pressure_tracking", "--json"]).stdout)
+    assert (doc["timing"], doc["config_stable"], doc["stable"]) == ("continuous", True, False)
     res = CliRunner().invoke(app, ["analyze", "rig_ch4_pressure_tracking"])
     line = next(ln for ln in res.output.splitlines() if ln.startswith("sampled loop at"))
     assert line.endswith("-> stable")
+    doc = json.loads(CliRunner().invoke(app, ["analyze", "rig_ch4_pressure_tracking", "--json"]).stdout)
+    assert (doc["timing"], doc["config_stable"], doc["stable"]) == ("sampled", True, True)
 
 
 def test_the_daq_preset_is_linearised_on_its_model_and_the_cli_exits_0():

@@ -850,7 +850,7 @@ def analyze(
     measured: Annotated[Optional[Path], typer.Option("--measured", help="Measured sweep map (CSV: the axes "
                                                      "and a verdict column) to overlay.",
                                                      show_default=False)] = None,
-    strict: Annotated[bool, typer.Option("--strict", help="Exit 3 when the sampled loop is not stable.")] = False,
+    strict: Annotated[bool, typer.Option("--strict", help="Exit 3 when the config's loop is not stable: the sampled loop's spectral radius, or, for a continuous-timing controller, its continuous modes.")] = False,
     out: Out = None, fmt: Fmt = "png", json_out: Json = False,
 ):
     """Predict stability: linearise the closed loop about its operating point.

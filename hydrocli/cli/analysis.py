@@ -220,8 +220,13 @@ def do_analyze(config: Path, overrides: list[str], sweeps: list[str], out: Path 
     cfg = load_config(config, overrides)
     if not sweeps:
         p = S.analyze(cfg)
+        # a continuous-timing law is linearised sampled once a tick; its own loop is stable when its
+        # continuous modes (T -> 0) all lie in the left half-plane: that is this config's verdict
+        continuous = getattr(cfg.controller, "timing", None) == "continuous"
+        own = all(lam.real < 0 for _, _, lam in p.modes) if continuous else p.stable
         if json_out:
-            return {"config": str(config), **p.as_dict()}, (3 if strict and not p.stable else 0)
+            return {"config": str(config), **p.as_dict(), "timing": "continuous" if continuous else "sampled",
+                    "config_stable": own}, (3 if strict and not own else 0)
         from hydrocli.core import units
 
         # in display units (bar, mm, µm for the spool): the state names say which quantity
@@ -235,14 +240,15 @@ def do_analyze(config: Path, overrides: list[str], sweeps: list[str], out: Path 
             im = f"{lam.real:.4g} ± {abs(lam.imag):.4g}j" if abs(lam.imag) > 1e-9 else f"{lam.real:.4g}"
             lines.append(f"  {wn:>10.4g}  {wn / (2 * np.pi):>8.4g}  {z:>8.4f}  {im}")
         verdict = "stable" if p.stable else "UNSTABLE"
-        line = f"sampled loop at {1 / p.T:g} Hz: spectral radius {p.spectral_radius:.4f} -> {verdict}"
-        if getattr(cfg.controller, "timing", None) == "continuous":  # (what the sampled map says of a continuous law)
-            left = all(lam.real < 0 for _, _, lam in p.modes)
-            line += (" if its law ran sampled; this config's controller runs in continuous timing, whose modes "
-                     f"above are {'all in the left half-plane: stable' if left else 'not all in the left half-plane'}")
-        lines.append(line)
+        if continuous:  # (the config's own verdict first, then what the sampled map says of its law)
+            lines.append(f"continuous-timing loop (this config's controller): -> {'stable' if own else 'UNSTABLE'} "
+                         f"({'every mode above in' if own else 'a mode above outside'} the left half-plane); "
+                         f"the same law sampled at {1 / p.T:g} Hz: spectral radius {p.spectral_radius:.4f} "
+                         f"-> {verdict}")
+        else:
+            lines.append(f"sampled loop at {1 / p.T:g} Hz: spectral radius {p.spectral_radius:.4f} -> {verdict}")
         lines += [f"linearised with {n}" for n in p.notes]
-        return lines, (3 if strict and not p.stable else 0)
+        return lines, (3 if strict and not own else 0)
     grid = sweep_grid(cfg, sweeps)
     if len(grid) > 2:
         raise CommandError("--sweep: at most two axes (a map)")
