@@ -7,7 +7,7 @@ import re
 
 import pytest
 
-from conftest import CLOSED_LOOP_SINE, OPEN_LOOP_SINE, SHIPPED_CONFIGS, load
+from conftest import CLOSED_LOOP_SINE, CONFIGS, OPEN_LOOP_SINE, SHIPPED_CONFIGS, load
 from hydrocli.config import ConfigError, from_yaml_text, load_config, parse_override
 from hydrocli.model.params import NON_NEGATIVE, POSITIVE, PlantParams
 
@@ -426,6 +426,9 @@ def test_a_parameter_file_in_an_override_is_relative_to_the_working_directory_in
     assert point.cfg.plant.parameters().k == 21000.0
     with pytest.raises(ConfigError, match=re.escape(str(tmp_path / "nope.yaml"))):
         load_config(tmp_path / "sub" / "c.yaml", ["plant.params={file: nope.yaml}"])
+    # a served rig's socket too: the commissioned config that stores it then finds the rig from anywhere
+    daq = load_config(CONFIGS / "rig_ch6_force_tracking_1hz_daq.yaml", ["backend.address=unix:rig.sock"])
+    assert daq.backend.address == f"unix:{tmp_path / 'rig.sock'}"
 
 
 def test_table_file_in_a_config_is_relative_to_the_config(tmp_path):

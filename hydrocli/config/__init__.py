@@ -490,13 +490,17 @@ _PATHS = (("reference", "file"), ("plant", "params", "file"), ("controller", "mo
 def from_cwd(o, cwd: Path | None = None):
     """The override ``o`` with a file's path in it (``reference.file``, a parameter file's
     ``plant.params.file`` / ``controller.model.file``, or such a slot given as a mapping with a
-    ``file``) made absolute from the working directory ``cwd``: a path on the command line is
-    the shell's, as a path in a config file is from the config's folder."""
+    ``file``; a virtual rig's socket, ``backend.address=unix:PATH``) made absolute from the
+    working directory ``cwd``: a path on the command line is the shell's, as a path in a
+    config file is from the config's folder."""
     def whole(name):
         return str((Path(cwd or Path.cwd()) / name).absolute()) if isinstance(name, str) and name else name
 
     if o.path in _PATHS:
         return _ov.Override(o.op, o.path, whole(o.value), o.text)
+    if o.path == ("backend", "address") and isinstance(o.value, str) and o.value.startswith("unix:") \
+            and len(o.value) > len("unix:"):  # (a served rig's socket: a stored config then finds it from anywhere)
+        return _ov.Override(o.op, o.path, "unix:" + whole(o.value[len("unix:"):]), o.text)
     if o.path + ("file",) in _PATHS and isinstance(o.value, dict) and "file" in o.value:
         return _ov.Override(o.op, o.path, {**o.value, "file": whole(o.value["file"])}, o.text)
     return o
