@@ -401,3 +401,28 @@ def test_the_proof_figures_legends_leave_the_traces_clear(tmp_path):
         top = max(float(np.nanmax(line.get_ydata())) for line in ax.get_lines())
         box = ax.get_legend().get_window_extent().transformed(ax.transData.inverted())
         assert box.y0 > top, (ax.get_ylabel(), box.y0, top)
+
+
+def test_a_commissioning_that_stopped_before_its_map_leaves_its_name_free_and_one_that_got_further_does_not(
+        tmp_path):
+    """A rig that did not answer stops a commissioning at its first stage: the same command with
+    the rig up runs in the same folder (that one's runs are kept); a folder with a map, or no
+    record of a stop, still refuses the name."""
+    from hydrocli.commission import pipeline
+    from hydrocli.config import load_config
+
+    cfg = load_config(CONFIGS / "rig_ch6_force_tracking_1hz.yaml", [])
+    said: list[str] = []
+    first = pipeline.Commissioning(cfg, CONFIGS / "x.yaml", [], tmp_path, pipeline.Options(name="again"), said.append)
+    first.fail("excite", "the rig did not answer")
+    again = pipeline.Commissioning(cfg, CONFIGS / "x.yaml", [], tmp_path, pipeline.Options(name="again"), said.append)
+    assert again.folder == first.folder and not (again.folder / "commission.json").exists()
+    assert said == [f"commission again: its folder held a commissioning that stopped at excite before any map was "
+                    f"made: started again in it (that one's runs are kept)"]
+    again.doc["map"] = {"sweep": "again_map"}
+    again.fail("choose", "no stable cell")
+    with pytest.raises(FileExistsError):
+        pipeline.Commissioning(cfg, CONFIGS / "x.yaml", [], tmp_path, pipeline.Options(name="again"), said.append)
+    (tmp_path / "commissions" / "running").mkdir(parents=True)  # (no commission.json: another's, or one running)
+    with pytest.raises(FileExistsError):
+        pipeline.Commissioning(cfg, CONFIGS / "x.yaml", [], tmp_path, pipeline.Options(name="running"), said.append)

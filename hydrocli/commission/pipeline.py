@@ -85,6 +85,22 @@ def _metrics(out) -> dict:
     return {k: {"value": float(v), "units": u} for k, (v, u) in out.metrics.items()}
 
 
+def _stopped_before_map(folder: Path) -> str | None:
+    """The stage at which the commissioning in ``folder`` stopped, if it stopped (a stage could not
+    go on: a rig that did not answer, an identification that failed) before it made its map
+    sweep, and its folder holds files only; else None (the name is taken)."""
+    try:
+        doc = json.loads((folder / "commission.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(doc, dict) or "error" not in doc or "map" in doc or doc.get("stage") in ("map", "choose",
+                                                                                           "prove", "done"):
+        return None
+    if any(not f.is_file() for f in folder.iterdir()):
+        return None
+    return str(doc.get("stage", "?"))
+
+
 #: the commissioning's map is the sweep ``<name>_map``
 MAP_SUFFIX = "_map"
 
@@ -101,7 +117,16 @@ class Commissioning:
         stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
         self.name = options.name or f"{cfg.name}-{stamp}"
         self.folder = self.root / FOLDER / self.name
-        self.folder.mkdir(parents=True, exist_ok=False)
+        try:
+            self.folder.mkdir(parents=True, exist_ok=False)
+        except FileExistsError:
+            stopped = _stopped_before_map(self.folder)
+            if stopped is None:
+                raise
+            for f in self.folder.iterdir():  # (its files only: _stopped_before_map checked there is nothing else)
+                f.unlink()
+            say(f"commission {self.name}: its folder held a commissioning that stopped at {stopped} before "
+                f"any map was made: started again in it (that one's runs are kept)")
         self.t0 = time.perf_counter()
         self.doc: dict = {"name": self.name, "config": str(config_path), "overrides": self.overrides,
                           "folder": str(self.folder), "backend": cfg.backend.type, "runs": [], "stage": "excite"}
