@@ -131,6 +131,27 @@ def test_base_errors(tmp_path):
     assert (cfg.name, cfg.duration, cfg.reference.amplitude) == ("e", 3.0, 1.0)  # override > file > base
 
 
+def test_a_base_reads_its_files_from_its_own_folder_and_may_be_a_presets_name(tmp_path):
+    """A base that names a parameter file or a table by a relative path is reusable from any folder:
+    the paths are from the base's folder (as when it is loaded itself); the child's own paths
+    stay from the child's folder; ``base:`` also takes a preset's name."""
+    (tmp_path / "fit").mkdir()
+    (tmp_path / "exp").mkdir()
+    (tmp_path / "fit" / "params.yaml").write_text("plant:\n  params: {k: 21000}\n")
+    (tmp_path / "fit" / "base.yaml").write_text(f"base: {CONFIGS / 'ch2_open_loop_sine.yaml'}\n"
+                                                 "plant:\n  params: {file: params.yaml}\n")
+    (tmp_path / "exp" / "child.yaml").write_text("base: ../fit/base.yaml\nname: child\nduration: 1\n")
+    assert load_config(tmp_path / "exp" / "child.yaml").plant.parameters().k == 21000.0
+    assert load_config(tmp_path / "fit" / "base.yaml").plant.parameters().k == 21000.0
+    (tmp_path / "exp" / "params.yaml").write_text("plant:\n  params: {k: 23000}\n")
+    (tmp_path / "exp" / "own.yaml").write_text("base: ../fit/base.yaml\nname: own\nduration: 1\n"
+                                               "plant:\n  params: {file: params.yaml}\n")
+    assert load_config(tmp_path / "exp" / "own.yaml").plant.parameters().k == 23000.0  # (the child's, from its folder)
+    (tmp_path / "exp" / "preset.yaml").write_text("base: ch2_open_loop_sine\nname: preset\nduration: 2\n")
+    cfg = load_config(tmp_path / "exp" / "preset.yaml")
+    assert (cfg.name, cfg.duration, cfg.reference.amplitude) == ("preset", 2.0, 1.0)
+
+
 def _resolved_again(cfg):
     """The config `validate --resolved` prints for cfg, read back."""
     import yaml

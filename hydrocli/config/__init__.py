@@ -870,21 +870,40 @@ def _deep_merge(base: dict, over: dict) -> dict:
 
 
 def merge_base(raw: Any, path: Path, _seen: tuple = ()) -> Any:
-    """``base: other.yaml`` (relative to the file): the other file's keys, then this file's on
-    top (mappings merged key by key, anything else replaced).  A base may have its own base."""
+    """``base: other.yaml`` (relative to the file; or a preset's name, ``base: rig_ch4_pressure_tracking``,
+    where no such file is there): the other file's keys, then this file's on top (mappings
+    merged key by key, anything else replaced).  A base may have its own base.  The paths of
+    files a base names (``reference.file``, a parameter file's ``file``) are from the base's
+    own folder, as they are when it is loaded itself."""
     if not isinstance(raw, dict) or "base" not in raw:
         return raw
     ref = raw.pop("base")
     if not isinstance(ref, str) or not ref:
         raise ConfigError(f"{path}: base: expected the path of another config file, got {ref!r}")
     bpath = (path.parent / ref).resolve()
+    if not bpath.exists() and "/" not in ref and Path(ref).suffix == "":
+        found = _presets.find(ref)  # (a preset's name, as the command line takes it)
+        if found is not None:
+            bpath = Path(found).resolve()
     if bpath in _seen or bpath == path.resolve():
         raise ConfigError(f"{path}: base: {ref!r} is a cycle of base files")
     braw, _ = read_yaml(bpath)
     if not isinstance(braw, dict):
         raise ConfigError(f"{bpath}: the base config must be a YAML mapping of keys")
     braw = merge_base(braw, bpath, _seen + (path.resolve(),))
+    _files_from(braw, bpath.parent)
     return _deep_merge(braw, raw)
+
+
+def _files_from(raw: dict, folder: Path) -> None:
+    """The relative paths of the files ``raw`` names (``_PATHS``) made absolute from ``folder``."""
+    for keys in _PATHS:
+        node = raw
+        for k in keys[:-1]:
+            node = node.get(k) if isinstance(node, dict) else None
+        name = node.get(keys[-1]) if isinstance(node, dict) else None
+        if isinstance(name, str) and name and not Path(name).is_absolute():
+            node[keys[-1]] = str((folder / name).absolute())
 
 
 def load_config(path: str | Path, overrides: list[str] | None = None) -> ExperimentConfig:

@@ -262,8 +262,9 @@ def generate() -> str:
           "(m, s, kg, N, Pa, V, m³/s) unless a key says otherwise; names are MODEL.md's. Unknown keys are "
           "errors. `hydroservo validate CONFIG --resolved` prints a config with every default filled in.",
           "",
-          "A config file may also have `base: OTHER.yaml` (relative to the file): that file's keys first, "
-          "this file's on top, mappings merged key by key; a base may have its own base.",
+          "A config file may also have `base: OTHER.yaml` (relative to the file), or a preset's name: that "
+          "file's keys first, this file's on top, mappings merged key by key; a base may have its own base, and "
+          "the files it names (`reference.file`, a parameter file's `file`) are read from its own folder.",
           ""]
     top = ExperimentConfig
     sections = [n for n, f in top.model_fields.items() if _models_in(f.annotation)]
