@@ -614,6 +614,16 @@ def test_rig_check_of_an_address_lists_the_served_load_cell_and_a_rig_without_on
     assert [r["channel"] for r in d["channels"]] == ["position", "load_pressure", "valve_position"]
 
 
+def test_rig_check_reports_the_sensors_noise_not_the_pistons_drift(tmp_path):
+    """Under the safe output the piston drifts (millimetres in a second); the noise column is the
+    sample-to-sample scatter, so it is the sensor's: 2 mV on 7.5 mm/V is 15 µm."""
+    with rig_server(tmp_path, "sensors.enabled=true", "sensors.position.noise=0.002",
+                    "sensors.position.bits=16", config=FORCE_DAQ) as (address, _, _):
+        d = json.loads(CliRunner().invoke(app, ["rig", "check", address, "--seconds", "1", "--json"]).stdout)
+    row = d["channels"][0]
+    assert row["channel"] == "position" and 0.6 * 15e-6 < row["noise"] < 1.5 * 15e-6, row
+
+
 def test_without_a_load_cell_a_force_run_has_no_load_force_and_a_rig_without_one_is_refused(tmp_path, shared_rig):
     res = CliRunner().invoke(app, ["run", str(FORCE_DAQ), "duration=0.3", "metrics.settle_time=0",
                                    "backend.channels.load_force=null",

@@ -116,6 +116,16 @@ def serve(
         raise _fail(f"--socket {path}: cannot listen: {exc.strerror or exc}")
 
 
+def _noise(v) -> float:
+    """A channel's noise (sd) from its sample-to-sample scatter, sd(v[k+1] - v[k]) / sqrt(2): white
+    noise gives its sd, and the piston's slow drift while the valve is held at the safe output
+    (millimetres in a second) does not count, as the plain sd of the samples would."""
+    import numpy as np
+
+    d = np.diff(v)
+    return float(d.std() / np.sqrt(2.0)) if d.size else 0.0
+
+
 def _with_served_load_cell(cfg, address, overrides: list[str]):
     """The defaults' config of ``rig check ADDRESS`` with the served rig's load cell among its
     channels, in the rig's own calibration, when its handshake has one (the defaults have none,
@@ -152,7 +162,7 @@ def check(
 
     ADDRESS (unix:PATH, from hydroservo rig serve), or a config whose backend.address names one: checks THAT rig and reports the plant it serves (parameter set, sha256); nothing listening there is one line, exit 1. A config without an address: its device (the virtual driver starts a private rig).
 
-    Writes the safe output (backend.safe_output) first and last, reads the three analog inputs (and the load cell, where the config has one or the served rig does) at the loop rate for --seconds, then closes. A channel at its converter's rail or with its mean outside backend.safety fails the check (exit 1). The first thing to run on a rig.
+    Writes the safe output (backend.safe_output) first and last, reads the three analog inputs (and the load cell, where the config has one or the served rig does) at the loop rate for --seconds, then closes. The noise is the sample-to-sample scatter (the piston's drift under the safe output does not count). A channel at its converter's rail or with its mean outside backend.safety fails the check (exit 1). The first thing to run on a rig.
 
     Examples:
 
@@ -215,7 +225,7 @@ def check(
         if verdict != "ok":
             bad.append(f"{name} {verdict}")
         rows.append({"channel": name, "physical": ch.physical, "units": AI_UNITS[name],
-                     "mean": float(si.mean()), "noise": float(abs(gain) * volts[:, i].std()), "volts_mean": float(volts[:, i].mean()),
+                     "mean": float(si.mean()), "noise": _noise(abs(gain) * volts[:, i]), "volts_mean": float(volts[:, i].mean()),
                      "span": [lo, hi], "safety": list(lim) if lim is not None else None, "verdict": verdict})
     info = drv.info()
     if json_out:
