@@ -205,6 +205,25 @@ def test_friction_estimate_of_the_ch2_run_lies_on_the_model_curve(noisy_ch2):
         assert np.median(np.abs(Ff[sliding] - model)) < 15.0   # N, against 220-240 N of friction
 
 
+def test_the_identification_figures_name_their_residuals_units_and_keep_the_legend_off_the_curves(noisy_ch2):
+    """The hydraulics' residual is the displaced volume A*dx1 of each window (mm^3; it read
+    '10^-15 bar/s'); the friction figure's legend sits in headroom above its curves."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from hydrocli.analysis import plots
+
+    run = load_run(noisy_ch2.path)
+    figs = dict(plots.identify_figures(run, ident.identify(run, source="true")))
+    ylabel = figs["identify_residuals_hydraulics"].axes[0].get_ylabel()
+    assert "displaced volume" in ylabel and "mm$^3$" in ylabel and "bar" not in ylabel
+    assert figs["identify_residuals_mechanics"].axes[0].get_ylabel().endswith("N]")
+    fig = figs["identify_friction"]
+    FigureCanvasAgg(fig).draw()
+    ax = fig.axes[0]
+    top = max(float(np.nanmax(line.get_ydata())) for line in ax.get_lines())
+    assert ax.get_legend().get_window_extent().transformed(ax.transData.inverted()).y0 > top
+
+
 def test_identify_writes_a_parameter_file_a_config_reads(noisy_ch2, root, tmp_path):
     res = cli("identify", noisy_ch2.run_id, "--runs-dir", root, "--out", tmp_path, "--velocity", "true")
     assert res.exit_code == 0, res.output

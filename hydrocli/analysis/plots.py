@@ -1072,11 +1072,14 @@ def identify_figures(run: Run, ident) -> list[tuple[str, Figure]]:
     out = []
     for part, (t, r) in ident.residuals.items():
         fig, (ax,) = new_figure(f"Identification residuals: {part}", [run])
-        shown, k = scale("N" if part == "mechanics" else "Pa/s", _magnitude([r]))
+        # (the mechanics' residual is a force; the hydraulics' the displaced volume A*(x1(b) - x1(a))
+        # of each window, the integrated compressibility equation's left side: in mm^3)
+        shown, k = scale("N", _magnitude([r])) if part == "mechanics" else ("mm$^3$", 1e9)
         ax.plot(t, np.asarray(r) * k, ".", markersize=1.5, color="C0", label="_r")
         ax.axhline(0.0, color="0.3", linewidth=0.6)
         ax.set_xlabel("time $t$ [s]")
-        ax.set_ylabel(f"residual [{shown}]")
+        ax.set_ylabel(f"residual [{shown}]" if part == "mechanics" else
+                      f"residual of the displaced volume $A \\Delta x_1$ [{shown}]")
         out.append((f"identify_residuals_{part}", fig))
     if "position" in run and "load_pressure" in run:
         by = {e.name: e.value for e in ident.estimates}
@@ -1104,7 +1107,11 @@ def identify_figures(run: Run, ident) -> list[tuple[str, Figure]]:
         ax.set_xlim(-v_max * kv, v_max * kv)
         ax.set_xlabel(f"piston velocity $x_2$ [{v_unit}]")
         ax.set_ylabel(f"friction $F_f$ [{f_unit}]")
-        ax.legend(fontsize=8, loc="upper left")  # the quadrant friction never enters (v < 0, F > 0)
+        # (in headroom above the curves, in one row: the data's estimate fills the quadrants, and a
+        # legend in one of them covered the breakaway near v = 0 when the velocities are small)
+        lo, hi = ax.get_ylim()
+        ax.set_ylim(lo, hi + 0.3 * (hi - lo))
+        ax.legend(fontsize=7, loc="upper center", ncol=3, frameon=False)
         out.append(("identify_friction", fig))
     return out
 
