@@ -47,7 +47,7 @@ def plant_a():
 
 def test_the_commissioned_config_carries_the_identified_model_and_the_settings(plant_a):
     cfg, pfile = plant_a
-    nominal = load_config(TRACKING)
+    nominal = load_config(CONFIGS / "rig_ch6_force_tracking_1hz_daq.yaml")  # (a rig: the plant section is its model)
     settings = search.settings_of({search.OPTION: "observer", K3: 4000.0, K4: 1500.0}, 31.2)
     doc = configs.commissioned(nominal, pfile, settings, "x_commissioned")
     c = configs.validated(doc, "<test>")
@@ -63,6 +63,13 @@ def test_the_commissioned_config_carries_the_identified_model_and_the_settings(p
     twin = configs.validated(configs.model_twin(doc), "<twin>")
     assert twin.backend.type == "sim" and twin.sensors.enabled
     assert twin.plant.parameters().alpha == pytest.approx(Q.alpha)
+    # a dry run (backend sim): the plant section stays the config's own, the simulated rig the
+    # proof runs on; the map's twin is on the identified plant all the same
+    sim = load_config(TRACKING)  # (the thesis plant, commissioned with plant_a's identification)
+    dry = configs.validated(configs.commissioned(sim, pfile, settings, "dry"), "<dry>")
+    assert dry.plant.parameters() == sim.plant.parameters() and dry.controller.model.alpha == pytest.approx(Q.alpha)
+    twin = configs.validated(configs.model_twin(configs.commissioned(sim, pfile, settings, "t", identified=True)), "t")
+    assert twin.plant.parameters().k == pytest.approx(Q.k) and twin.plant.parameters().k != sim.plant.parameters().k
 
 
 def test_a_config_that_is_no_force_tracking_proves_the_tracking_preset():
@@ -218,8 +225,8 @@ def test_report_and_map_figure_from_a_document(tmp_path):
 
 @pytest.mark.slow
 def test_commission_in_simulation_end_to_end(tmp_path):
-    """The six stages on a sim backend (a dry run: the proof simulates the identified plant),
-    on a small grid: every file, the JSON, the tags."""
+    """The six stages on a sim backend (a dry run: the proof simulates the config's own plant, the
+    stand-in rig, and the map the identified one), on a small grid: every file, the JSON, the tags."""
     root = tmp_path / "runs"
     res = cli("commission", TRACKING, f"plant.params={{file: {PLANT_A}}}", "--k3", "3000,6000", "--k4", "1000",
               "--options", "load", "--workers", "1", "--name", "dry", "--json", "--runs-dir", root)

@@ -87,14 +87,19 @@ def apply_settings(doc: dict, settings: dict) -> dict:
     return doc
 
 
-def commissioned(cfg: ExperimentConfig, params_file: dict, settings: dict, name: str) -> dict:
+def commissioned(cfg: ExperimentConfig, params_file: dict, settings: dict, name: str,
+                 identified: bool | None = None) -> dict:
     """The commissioned config (plain data, validated): the tracking experiment on the rig
     (``tracking_doc``) with the identified plant as its plant (the controller's view of the
-    rig), the identified controller model and the chosen settings."""
+    rig), the identified controller model and the chosen settings.  On a sim backend (a dry
+    run) the plant section stays the config's own: it is the simulated rig, which the proof
+    then runs on, as a rig's proof runs on the rig.  ``identified`` True: the identified plant
+    whatever the backend (the map's ``model_twin``)."""
     doc = tracking_doc(cfg)
     doc["name"] = name
     doc["description"] = f"{cfg.name} commissioned: identified model, chosen gains and estimator"
-    doc["plant"]["params"] = {**doc["plant"].get("params", {}), **identified_plant(params_file, cfg)}
+    if identified or (identified is None and cfg.backend.type != "sim"):
+        doc["plant"]["params"] = {**doc["plant"].get("params", {}), **identified_plant(params_file, cfg)}
     doc["controller"]["model"] = identified_controller_model(params_file, cfg)
     apply_settings(doc, settings)
     validate_dict(doc, f"<{name}>", check_files=False)

@@ -258,7 +258,8 @@ class Commissioning:
         m_id = float(configs.identified_controller_model(pfile, self.cfg)["m"])
         start = settings_of(g.cells()[0], m_id)
         try:
-            twin_doc = configs.model_twin(configs.commissioned(self.cfg, pfile, start, f"{self.name}"))
+            twin_doc = configs.model_twin(configs.commissioned(self.cfg, pfile, start, f"{self.name}",
+                                                               identified=True))
             _dump(self.folder / "model.yaml", twin_doc, "# the commissioned experiment simulated on the "
                   "identified plant (the coarse sweep's config)\n")
             twin = configs.validated(twin_doc, str(self.folder / "model.yaml"))

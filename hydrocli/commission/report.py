@@ -158,7 +158,7 @@ def markdown(doc: dict, figures: list[Path]) -> str:
     pr = doc.get("proof", {})
     m = pr.get("metrics", {})
     rig = doc.get("backend") != "sim"  # (a commissioning of a config whose backend is sim: its proof is simulated)
-    lines += ["", "## Proof on the rig" if rig else "## Proof in simulation (the config's backend is sim: no rig ran)", "",
+    lines += ["", "## Proof on the rig" if rig else "## Proof in simulation (the config's own plant stands for the rig: no rig ran)", "",
               f"Run `{pr.get('run_id')}`: {pr.get('status')}, verdict **{pr.get('verdict')}** "
               f"({units.in_text(pr.get('verdict_reason', ''))}).", "", "| metric | value |", "|---|---|"]
     for k in ("rms_error_pct", "max_error_pct", "load_force_rms_error_pct", "phase_lag", "gain_ratio",
