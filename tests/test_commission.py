@@ -19,7 +19,7 @@ from hydrocli.analysis.linearize import linearise, operating_point
 from hydrocli.analysis.stability import with_overrides
 from hydrocli.cli import app
 from hydrocli.commission import configs, report, search
-from hydrocli.commission.search import K3, K4, MEDIAN, MODEL_M, Cell, Grid
+from hydrocli.commission.search import K3, K4, MEDIAN, MODEL_M, OBJECTIVE, Cell, Grid
 from hydrocli.commission.timing import OnTickTimes, on_tick_times
 from hydrocli.config import load_config
 from hydrocli.run.runner import simulate
@@ -206,6 +206,9 @@ def test_report_and_map_figure_from_a_document(tmp_path):
     fig = report.map_figure(cells, chosen, "test map")
     assert len(fig.axes) == 3  # one panel per option, and the colour bar of the predicted error
     assert "predicted load-force error" in fig.axes[2].get_ylabel()
+    assert fig.axes[2]._colorbar.extend == "neither"  # (the errors 2 and 4 %: within 3 times the best)
+    far = [{**cells[0], OBJECTIVE: 40.0}] + cells[1:]
+    assert report.map_figure(far, chosen, "t").axes[2]._colorbar.extend == "max"
     doc = {"name": "t", "config": "c.yaml", "overrides": [], "backend": "daq", "wall_s": 12.0,
            "identified": {"k": {"value": 12000.0, "low": 11800.0, "high": 12200.0, "unit": "N/m", "reliable": True}},
            "chosen": chosen, "margin": {"rule": "r", "checks": [{"check": "k3 x2", "spectral_radius": 0.99,

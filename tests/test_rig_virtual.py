@@ -426,6 +426,16 @@ def test_served_plant_is_stored_by_the_run_warned_and_checked_at_its_address(tmp
         assert d["plant"]["sha256"] == want["sha256"] and d["ok"]
 
 
+def test_a_plant_warning_names_the_parameters_that_differ_most_first():
+    from hydrocli.backends.drivers.virtual import plant_differences, served_plant
+    from hydrocli.config import load_config
+
+    rig = served_plant(load_config(FORCE_DAQ, ["plant.params={file: %s}" % (CONFIGS / "plants" / "plant_a.yaml")]))
+    own = served_plant(load_config(FORCE_DAQ, []))
+    names = [d.split(" = ")[0] for d in plant_differences(rig, own) if " = " in d]
+    assert names[:2] == ["k", "m"] and {"Ch", "Cv", "Fk_pos"} <= set(names)  # (k 25 %, m 23 %, Ch 20 % of the larger)
+
+
 def test_a_run_on_a_rig_of_its_own_plant_does_not_warn_but_other_sensors_do(tmp_path, shared_rig):
     res = CliRunner().invoke(app, ["run", str(OPEN_LOOP_SINE), *DAQ, "duration=0.2", f"backend.address={shared_rig[0]}",
                                    "--runs-dir", str(tmp_path / "runs")])

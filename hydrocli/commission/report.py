@@ -61,8 +61,9 @@ def map_figure(cells: list[dict], chosen: dict, title: str) -> Figure:
             ax.set_ylabel("valve gain $k_4$ [1/s]")
         ax.set_title(f"option: {est}", fontsize=9)
         ax.legend(fontsize=7, loc="best")
-    if shown is not None:
-        fig.colorbar(shown, ax=axes, label="predicted load-force error [% of the amplitude]", shrink=0.9)
+    if shown is not None:  # (its scale stops at 3 times the best cell: beyond, an arrow, and the cells' labels)
+        fig.colorbar(shown, ax=axes, label="predicted load-force error [% of the amplitude]", shrink=0.9,
+                     extend="max" if vals and max(vals) > vmax else "neither")
     fig.suptitle(plots._wrap(title), fontsize=10)
     return fig
 

@@ -123,21 +123,30 @@ SHOWN_DIFFERENCES = 4
 
 def plant_differences(served: dict, own: dict) -> list[str]:
     """What a served rig (its handshake, ``served_plant``) does otherwise than the config's own
-    plant, one phrase each in display units: ``k = 20000 N/m (config: 12007 N/m)``,
+    plant, one phrase each in display units (the parameters the most different first):
+    ``k = 20000 N/m (config: 12007 N/m)``,
     ``position noise 0 V (config: 0.002 V)``, ``position channel 0.01 m/V + 0 m (config: ...)``."""
     out = []
     for key in ("model", "param_set", "valve", "spring"):
         if served.get(key) != own.get(key):
             out.append(f"{key} {served.get(key)} (config: {own.get(key)})")
     so, oo = served.get("overrides") or {}, own.get("overrides") or {}
+
+    def value(x, side, k):
+        if x is None:   # not overridden: the parameter set's own value
+            base = PARAM_SETS.get(str(side.get("param_set")))
+            x = getattr(base, k, None) if base is not None else None
+        return None if x is None else float(x)
+
+    params = []  # (the largest relative difference first: the ones that matter lead the warning)
     for k in sorted(set(so) | set(oo)):
         if so.get(k) != oo.get(k):
-            def v(x, side, k=k):
-                if x is None:   # not overridden: the parameter set's own value
-                    base = PARAM_SETS.get(str(side.get("param_set")))
-                    x = getattr(base, k, None) if base is not None else None
-                return "?" if x is None else units.fmt(float(x), PlantParams.unit(k))
-            out.append(f"{k} = {v(so.get(k), served)} (config: {v(oo.get(k), own)})")
+            a, b = value(so.get(k), served, k), value(oo.get(k), own, k)
+            rel = abs(a - b) / max(abs(a), abs(b)) if a is not None and b is not None and max(abs(a), abs(b)) > 0 \
+                else float("inf")
+            shown = ["?" if x is None else units.fmt(x, PlantParams.unit(k)) for x in (a, b)]
+            params.append((-rel, k, f"{k} = {shown[0]} (config: {shown[1]})"))
+    out += [text for _, _, text in sorted(params)]
     if served.get("sha256") != own.get("sha256"):
         out.append(f"plant sha256 {str(served.get('sha256'))[:12]} (config: {str(own.get('sha256'))[:12]})")
     ss, os_ = served.get("sensors") or {}, own.get("sensors") or {}
