@@ -248,6 +248,11 @@ def test_sweep_cli_runs_resumes_refuses_extends(cli, runs_dir):
     r = cli("sweep", "show", "reduced_open_loop", "--runs-dir", runs_dir, "-c", "reference.amplitude,verdict")
     assert r.stdout.splitlines() == ["reference.amplitude [V]  verdict", "0.5                      stable",
                                      "1                        stable", "1.5                      stable"]
+    # a swept setting by its short name, as the command line takes it; a typo is one line with the closest
+    r = cli("sweep", "show", "reduced_open_loop", "--runs-dir", runs_dir, "-c", "amplitude,verdict")
+    assert r.exit_code == 0 and r.stdout.splitlines()[0] == "reference.amplitude [V]  verdict"
+    r = cli("sweep", "show", "reduced_open_loop", "--runs-dir", runs_dir, "-c", "verdikt")
+    assert r.exit_code == 2 and "'verdikt': no such column; did you mean verdict?" in r.stderr
     r = cli("sweep", "show", "nope", "--runs-dir", runs_dir)
     assert r.exit_code == 2 and "no such sweep" in r.stderr and "reduced_open_loop" in r.stderr
 

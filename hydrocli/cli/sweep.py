@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import difflib
 import json
 import sys
 from pathlib import Path
@@ -42,6 +43,22 @@ RunsDir = Annotated[Optional[Path], typer.Option(
     "--runs-dir", envvar="HYDROSERVO_RUNS", metavar="DIR", show_default=False,
     help="Where runs are stored (default: $HYDROSERVO_RUNS, else the nearest runs/ folder here or above, "
          "else ./runs).")]
+
+
+def _column(name: str, columns: list[str]) -> str:
+    """The table column ``name`` means: itself, or the one swept setting whose path ends with it
+    (``k3``: controller.gains.k3, as the sweep's command line takes it); else one line, exit 2."""
+    if name in columns:
+        return name
+    parts = name.split(".")
+    hits = [c for c in columns if c.split(".")[-len(parts):] == parts]
+    if len(hits) == 1:
+        return hits[0]
+    if len(hits) > 1:
+        raise _fail(f"--columns: {name!r}: ambiguous; it names {', '.join(hits)} (give the full name)")
+    close = difflib.get_close_matches(name, columns, n=1)
+    raise _fail(f"--columns: {name!r}: no such column" + (f"; did you mean {close[0]}?" if close else "")
+                + f" (allowed: {', '.join(columns)})")
 
 
 def _runs(runs_dir: Optional[Path]) -> Path:
@@ -341,11 +358,7 @@ def show_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
         t = _rebuild(runs_dir, sd.name) if rebuild else _table.build(sd, sd.read_spec(), sd.rows())
     except SweepError as exc:
         raise _fail(str(exc))
-    cols = [c.strip() for c in columns.split(",")] if columns else None
-    if cols:
-        bad = [c for c in cols if c not in t.columns]
-        if bad:
-            raise _fail(f"--columns: {bad[0]!r}: no such column (allowed: {', '.join(t.columns)})")
+    cols = [_column(c.strip(), t.columns) for c in columns.split(",")] if columns else None
     if json_out:
         typer.echo(json.dumps([{c: r[c] for c in (cols or t.columns)} for r in t.rows]))
         return
