@@ -461,6 +461,14 @@ def test_rig_check_of_a_dead_address_is_one_line_exit_1(tmp_path):
                                        "nobody.sock: No such file or directory (start one with: hydroservo rig serve)"]
 
 
+def test_a_run_that_cannot_reach_its_rig_says_why_without_a_verdict_warning_or_a_window_note(tmp_path):
+    res = CliRunner().invoke(app, ["run", str(FORCE_DAQ), f"backend.address=unix:{tmp_path}/nobody.sock", "duration=3",
+                                   "--runs-dir", str(tmp_path / "runs")])
+    assert res.exit_code == 1
+    assert "warning: not stable" not in res.output and "inconclusive" not in res.output
+    assert res.output.splitlines()[-1].startswith("error: run failed: cannot connect to the virtual rig at unix:")
+
+
 def test_serve_without_config_says_its_plant_first(tmp_path):
     sock = tmp_path / "rig.sock"
     proc = subprocess.Popen([sys.executable, "-m", "hydrocli", "rig", "serve", "--socket", str(sock)],

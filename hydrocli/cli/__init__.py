@@ -239,12 +239,14 @@ def run(
 
         # the verdict's window (t >= metrics.settle_time) past the end of the run: the verdict,
         # judged on the whole run, is inconclusive (`show` names the window as metrics_window)
-        past = window_note(cfg, int((out.attrs or {}).get("ticks", cfg.n_ticks)) * cfg.T)
-        if out.window_note and not past:
+        ticks = int((out.attrs or {}).get("ticks", cfg.n_ticks))
+        past = window_note(cfg, ticks * cfg.T) if ticks else ""  # (no tick ran: nothing was judged on any window)
+        if out.window_note and not past and ticks:
             typer.echo(f"note: {out.window_note}", err=True)
         typer.echo(f"verdict {out.verdict}" + (f" (inconclusive: {out.window_note})" if past else "")
                    + f": {units.in_text(out.verdict_reason)}")
-        if out.verdict != "stable" and out.status != "interrupted":  # interrupted: its one line below says so
+        # (interrupted, or failed: the one line below says so, with the reason)
+        if out.verdict != "stable" and out.status not in ("interrupted", "failed"):
             typer.echo(f"warning: not stable: {units.in_text(out.stability)}", err=True)
     if out.stored_instead and code == EXIT_FAILED and out.status == "failed":
         typer.echo(f"error: run failed: {out.reason} (stored in {out.path} instead: {out.stored_instead})", err=True)
