@@ -46,9 +46,9 @@ def test_analyze_finds_the_operating_point_of_every_closed_loop_preset(preset):
     notes = " ".join(p.notes)
     ctl = cfg.controller
     if getattr(ctl, "timing", "sampled") == "continuous":
-        assert "controller.timing: 'continuous' -> 'sampled'" in notes
+        assert "controller.timing: continuous -> sampled" in notes
     if getattr(getattr(ctl, "velocity", None), "median", False):
-        assert "controller.velocity.median: True -> False" in notes
+        assert "controller.velocity.median: true -> false" in notes
     if cfg.plant.model == "detailed":
         assert "rate limiter as the identity" in notes
     if cfg.reference.quantity == "force":
@@ -86,11 +86,19 @@ def test_analyze_of_a_continuous_timing_preset_says_what_its_own_modes_say():
     assert (doc["timing"], doc["config_stable"], doc["stable"]) == ("sampled", True, True)
 
 
+def test_the_settings_analyze_replaces_are_shown_in_yaml_and_display_units():
+    """A parameter left to its set shows the set's value, in its unit; booleans as YAML writes them."""
+    notes = stability.analyze(load_config(CONFIGS / "sim_ch4_pressure_tracking.yaml")).notes
+    assert "plant.params.Fs_pos: 225 N -> 0 N (friction -> its viscous part" in " ".join(notes)
+    assert "plant.params.rate_limit: 800 V/s -> 1e+12 V/s" in " ".join(notes)
+    assert not any("None" in n or "True" in n or "'continuous'" in n for n in notes), notes
+
+
 def test_the_daq_preset_is_linearised_on_its_model_and_the_cli_exits_0():
     res = CliRunner().invoke(app, ["analyze", str(CONFIGS / "rig_ch6_force_tracking_1hz_daq.yaml"), "--json"])
     assert res.exit_code == 0, res.output
     doc = json.loads(res.stdout)
-    assert any("backend: 'daq' -> 'sim'" in n for n in doc["linearised_with"])
+    assert any("backend: daq -> sim" in n for n in doc["linearised_with"])
     assert doc["spectral_radius"] > 0 and doc["continuous_modes"]
     assert any("gamma_hat on its projection bound gamma_min" in n for n in doc["linearised_with"])
 

@@ -39,9 +39,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hydrocli.config import REFERENCE_KEYS, ExperimentConfig, validate_dict
+from hydrocli.core import units
 from hydrocli.run.build import build
 from hydrocli.model.controllers import backstepping as bs
 from hydrocli.model.estimators import MEDIAN_LEN, N_OBS_STATE, _S_ACC, _S_IIR, _S_KAL, _S_LPD, _S_MED
+from hydrocli.model.params import PlantParams
 
 #: period at which the "continuous-time" eigenvalues are taken [s]
 T_CONTINUOUS = 1e-5
@@ -107,6 +109,19 @@ LINEARISATION_OVERRIDES = (
 )
 
 
+def _shown(path: str, value, cfg: ExperimentConfig) -> str:
+    """A setting's value as a note shows it: YAML's spelling (true, false, a name), a plant parameter
+    in its unit and display units, its parameter set's value where the config leaves it unset."""
+    if path.startswith("plant.params."):
+        name = path.rsplit(".", 1)[1]
+        if value is None:
+            value = getattr(cfg.plant.parameters(), name)
+        return units.fmt(float(value), PlantParams.unit(name))
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return "null" if value is None else str(value)
+
+
 def linearisable(cfg: ExperimentConfig, rate: float | None = None, substeps: int | None = None,
                  duration: float | None = None) -> tuple[ExperimentConfig, list[str]]:
     """The config with ``LINEARISATION_OVERRIDES`` applied (only where they change something)
@@ -128,23 +143,25 @@ def linearisable(cfg: ExperimentConfig, rate: float | None = None, substeps: int
         if old != value:
             node[keys[-1]] = value
             if why:
-                notes.append(f"{path}: {old!r} -> {value!r} ({why})")
+                notes.append(f"{path}: {_shown(path, old, cfg)} -> {_shown(path, value, cfg)} ({why})")
     be = raw.get("backend")
     if isinstance(be, dict) and be.get("type", "sim") != "sim" or isinstance(be, str) and be != "sim":
         kind = be.get("type") if isinstance(be, dict) else be
         raw["backend"] = "sim"
-        notes.append(f"backend: {kind!r} -> 'sim' (the loop is linearised on its model: the config's plant)")
+        notes.append(f"backend: {kind} -> sim (the loop is linearised on its model: the config's plant)")
     ctl = raw.get("controller") or {}
     if ctl.get("timing") == "continuous":
         ctl["timing"] = "sampled"
-        notes.append("controller.timing: 'continuous' -> 'sampled' (the tick map is the law sampled once a "
+        notes.append("controller.timing: continuous -> sampled (the tick map is the law sampled once a "
                      "tick; its T -> 0 modes are the continuous-timing loop's, its spectral radius the "
                      "loop's if it ran sampled at this rate)")
     if raw["plant"]["model"] == "detailed":
         P = cfg.plant.parameters()
         if P.f_str != P.f_v:
             raw["plant"]["params"]["f_str"] = P.f_v  # the Stribeck slope -> viscous as well
-            notes.append(f"plant.params.f_str: {P.f_str:g} -> {P.f_v:g} (friction -> viscous f_v)")
+            unit = PlantParams.unit("f_str")
+            notes.append(f"plant.params.f_str: {units.fmt(P.f_str, unit)} -> {units.fmt(P.f_v, unit)} "
+                         "(friction -> viscous f_v)")
     ref = raw["reference"]
     if ref["kind"] == "table":
         raise AnalysisError("reference.kind: table: linearise about a constant reference instead "
