@@ -141,3 +141,13 @@ def test_run_and_list_print_metrics_in_display_units(tmp_path):
     assert "position_p2p=" in listed.stdout and " mm" in listed.stdout and " m/s" not in listed.stdout
     shown = CliRunner().invoke(app, ["show", listed.stdout.splitlines()[1].split()[0], "--runs-dir", str(tmp_path)])
     assert "bar" in shown.stdout.split("\nmetrics:\n")[1] and "e+0" not in shown.stdout.split("\nmetrics:\n")[1]
+
+
+def test_a_ticks_timing_is_shown_in_microseconds_or_milliseconds_and_read_in_them():
+    from hydrocli.core import units
+
+    assert units.fmt(4.3585e-06, "s", of="tick_lateness_p50") == "4.3585 µs"
+    assert units.fmt(0.045, "s", of="tick_lateness_max") == "45 ms"  # (an overrun)
+    assert units.fmt(2.5e-5, "s", of="signals.tick_compute") == "25 µs"
+    assert units.fmt(2.5, "s", of="settle_time") == "2.5 s"  # (other times as they are)
+    assert units.read("50us") == units.read("50µs") == (5e-05, "s")

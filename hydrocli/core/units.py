@@ -53,8 +53,11 @@ ALSO_READ: dict[str, tuple[str, float]] = {
     "kN": ("N", 1e-3),
     "um": ("m", 1e6), "\u03bcm": ("m", 1e6),   # µm typed without the micro sign (u, Greek mu)
     "MPa": ("Pa", 1e-6), "kPa": ("Pa", 1e-3),
-    "ms": ("s", 1e3),
+    "ms": ("s", 1e3), "us": ("s", 1e6), "\u00b5s": ("s", 1e6),
 }
+#: the signals and metrics of a tick's timing (``tick_lateness``, ``tick_compute`` and their
+#: percentiles), shown in µs, or ms from 1 ms up, rather than in s
+TICK_TIMES = ("tick_lateness", "tick_compute")
 #: forces of this magnitude [N] and above are shown in kN, smaller ones in N
 KILONEWTON_FROM = 1e3
 #: significant digits of a value on the terminal (percentages: ``PCT_DIGITS``)
@@ -74,6 +77,10 @@ def shown(unit: str, magnitude: float | None = None, of: str | None = None) -> t
     if unit == "N":
         big = magnitude is not None and math.isfinite(magnitude) and abs(magnitude) >= KILONEWTON_FROM
         return ("kN", 1e-3) if big else ("N", 1.0)
+    if unit == "s" and of and of.rsplit(".", 1)[-1].startswith(TICK_TIMES):
+        # a tick's lateness or compute time: microseconds, milliseconds from an overrun's size up
+        big = magnitude is not None and math.isfinite(magnitude) and abs(magnitude) >= 1e-3
+        return ("ms", 1e3) if big else ("µs", 1e6)
     return TABLE.get(unit, (unit, 1.0))
 
 
