@@ -74,6 +74,7 @@ def test_analyze_of_a_continuous_timing_preset_says_what_its_own_modes_say():
     says both, and a sampled preset's line is as before."""
     res = CliRunner().invoke(app, ["analyze", "sim_ch4_pressure_tracking", "--strict"])
     assert res.exit_code == 0, res.output  # (--strict: the config's own verdict)
+    assert " x2 = 0 mm/s," in res.output.splitlines()[0]  # (at rest: not 1.2e-11 mm/s of the fixed point's precision)
     line = next(ln for ln in res.output.splitlines() if ln.startswith("continuous-timing loop"))
     assert line.startswith("continuous-timing loop (this config's controller): -> stable (every mode above in")
     assert line.endswith("sampled at 1000 Hz: spectral radius 1.0546 -> UNSTABLE")

@@ -231,9 +231,11 @@ def do_analyze(config: Path, overrides: list[str], sweeps: list[str], out: Path 
 
         # in display units (bar, mm, µm for the spool): the state names say which quantity
         of = {"xv": "valve_position", "x4": "valve_position"}
+        # (the piston at rest: its velocity is zero to the fixed point's precision, 1e-11 m/s)
+        at_rest = {k: (0.0 if k == "x2" and abs(v) < 1e-9 else v) for k, v in p.operating_point.items()}
         lines = [f"{cfg.name}: loop linearised about its operating point "
                  + ", ".join(f"{k} = {units.fmt(v, p.operating_units.get(k, ''), of=of.get(k))}"
-                             for k, v in p.operating_point.items())]
+                             for k, v in at_rest.items())]
         lines.append("continuous-time modes (T -> 0):")
         lines.append(f"  {'wn rad/s':>10}  {'f Hz':>8}  {'zeta':>8}  eigenvalue")
         for wn, z, lam in sorted(p.modes):
