@@ -255,6 +255,15 @@ def test_sweep_cli_runs_resumes_refuses_extends(cli, runs_dir):
     assert r.exit_code == 2 and "'verdikt': no such column; did you mean verdict?" in r.stderr
     r = cli("sweep", "show", "nope", "--runs-dir", runs_dir)
     assert r.exit_code == 2 and "no such sweep" in r.stderr and "reduced_open_loop" in r.stderr
+    # in display units; without -c the point, its settings, the verdict and the key metrics, then how many more
+    r = cli("sweep", "show", "reduced_open_loop", "--runs-dir", runs_dir, "-c", "position_p2p,load_pressure_max")
+    assert r.stdout.splitlines()[0].split() == ["position_p2p", "[mm]", "load_pressure_max", "[bar]"]
+    js = json.loads(cli("sweep", "show", "reduced_open_loop", "--runs-dir", runs_dir, "--json").stdout)
+    mm = float(r.stdout.splitlines()[1].split()[0])
+    assert mm == pytest.approx(1e3 * js[0]["position_p2p"], rel=1e-3)  # (the JSON stays SI)
+    lines = cli("sweep", "show", "reduced_open_loop", "--runs-dir", runs_dir).stdout.splitlines()
+    assert lines[0].split()[:3] == ["point", "reference.amplitude", "[V]"] and "verdict" in lines[0]
+    assert "signals_hash" not in lines[0] and lines[-1].startswith("(") and "more columns" in lines[-1]
 
 
 def _sweep(target, overrides, runs_dir, keep=None, workers=1):

@@ -34,6 +34,8 @@ import re
 from dataclasses import dataclass, field
 from typing import Any
 
+from hydrocli.core import units
+from hydrocli.judge.metric_names import KEY_METRICS
 from hydrocli.storage import atomic_write
 from hydrocli.sweep.manifest import SweepDir
 from hydrocli.config import ExperimentConfig, _first_model
@@ -418,19 +420,44 @@ def read(sd: SweepDir) -> Table:
 
 
 def format_text(t: Table, columns: list[str] | None = None) -> str:
-    """The table as aligned text (for ``hydroservo sweep show``)."""
-    cols = columns or [c for c in t.columns if c not in ("path", "reason", "signals_hash")]
+    """The table as aligned text (for ``hydroservo sweep show``), each column in its display unit
+    (bar, mm, µm for a spool, kN: hydrocli.core.units, from the column's largest value).  Without
+    ``columns``: the point, the swept settings, the verdict and the key metrics it has
+    (``KEY_METRICS``, as ``hydroservo list``), and a last line naming how many more there are."""
+    more = 0
+    if columns:
+        cols = list(columns)
+    else:
+        swept = t.columns[1:t.columns.index("verdict")] if "verdict" in t.columns else []
+        key = [m for m in KEY_METRICS if m in t.columns and m != "stable"]  # (the verdict says it)
+        cols = ["point", *swept, "verdict", *key] if "verdict" in t.columns else list(t.columns)
+        if any(r.get("reason") and r.get("verdict") != "stable" for r in t.rows):  # (why a point is not)
+            cols.append("reason")
+        more = len([c for c in t.columns if c not in cols])
 
-    def cell(v) -> str:
+    shown = {}
+    for c in cols:
+        u = t.units.get(c, "")
+        vals = [abs(r[c]) for r in t.rows if isinstance(r.get(c), float) and math.isfinite(r[c])]
+        d, k = units.shown(u, max(vals), of=c) if u and vals else (u, 1.0)
+        shown[c] = ("" if d == "1" else d, k)  # (a dimensionless column has no unit to show)
+
+    def cell(c, v) -> str:
         if v is None or v == "":
             return "-"
         if isinstance(v, float):
-            return f"{v:.4g}"
-        return str(v)
+            return f"{v * shown[c][1]:.4g}"
+        return units.in_text(v) if c == "reason" else str(v)
 
-    body = [[cell(r.get(c)) for c in cols] for r in t.rows]
-    head = [_header(t, c) for c in cols]
+    def header(c) -> str:
+        u = shown[c][0]
+        return f"{c} [{u}]" if u else c
+
+    body = [[cell(c, r.get(c)) for c in cols] for r in t.rows]
+    head = [header(c) for c in cols]
     widths = [max([len(h)] + [len(b[i]) for b in body]) for i, h in enumerate(head)]
     lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths)).rstrip()]
     lines += ["  ".join(v.ljust(w) for v, w in zip(b, widths)).rstrip() for b in body]
+    if more:
+        lines.append(f"({more} more columns: -c NAME,NAME... to show them, --json for every column)")
     return "\n".join(lines)
