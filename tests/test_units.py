@@ -99,6 +99,12 @@ def test_human_names_of_metrics_and_settings():
     assert units.name("rate") == "loop rate"
 
 
+def test_a_small_length_quoted_in_text_is_shown_in_micrometres():
+    assert units.in_text("valve_position_true oscillates at 75.0 Hz, amplitude 1.17e-07 m (0.0 % of the spool stroke)") \
+        == "valve_position_true oscillates at 75.0 Hz, amplitude 0.117 µm (0.0 % of the spool stroke)"
+    assert units.in_text("amplitude 5e-05 m; stroke 0.0001 m; 0 m") == "amplitude 50 µm; stroke 0.1 mm; 0 mm"
+
+
 def test_values_quoted_in_text_are_shown_in_display_units():
     assert units.in_text("error oscillation 112.0 Hz, amplitude 3.06e+04 Pa (4 % of the reference amplitude)") == \
         "error oscillation 112.0 Hz, amplitude 0.306 bar (4 % of the reference amplitude)"

@@ -199,11 +199,22 @@ def name(key: str) -> str:
 _QUOTED = re.compile(r"(?<![\w.])([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?) (Pa/s|Pa|m/s\^2|m/s|m\^3/s|m|N)(?![\w^/])")
 
 
+#: a length quoted in text below this [m] is shown in µm (a spool's travel), not in a fraction of a mm
+MICROMETRES_BELOW = 1e-4
+
+
 def in_text(text: str) -> str:
     """``text`` with every value it quotes in an SI unit of the table (``3.06e+04 Pa``,
-    ``0.05 m``) shown in its display unit (``0.306 bar``, ``50 mm``), 4 digits: for stored
-    free text (a verdict's reason, an error message) printed where people read it."""
-    return _QUOTED.sub(lambda m: fmt(float(m.group(1)), m.group(2), digits=4), text)
+    ``0.05 m``) shown in its display unit (``0.306 bar``, ``50 mm``; a length under 0.1 mm in µm,
+    ``1.17e-07 m``: ``0.117 µm``), 4 digits: for stored free text (a verdict's reason, an error
+    message) printed where people read it."""
+    def shown(m) -> str:
+        v, u = float(m.group(1)), m.group(2)
+        if u == "m" and 0.0 < abs(v) < MICROMETRES_BELOW:
+            return f"{v * 1e6:.4g} µm"
+        return fmt(v, u, digits=4)
+
+    return _QUOTED.sub(shown, text)
 
 
 #: a power in a unit's text (``Pa^0.5``, ``mm/s^2``), drawn as a superscript
