@@ -159,9 +159,8 @@ def linearisable(cfg: ExperimentConfig, rate: float | None = None, substeps: int
         P = cfg.plant.parameters()
         if P.f_str != P.f_v:
             raw["plant"]["params"]["f_str"] = P.f_v  # the Stribeck slope -> viscous as well
-            unit = PlantParams.unit("f_str")
-            notes.append(f"plant.params.f_str: {units.fmt(P.f_str, unit)} -> {units.fmt(P.f_v, unit)} "
-                         "(friction -> viscous f_v)")
+            notes.append(f"plant.params.f_str: {_shown('plant.params.f_str', P.f_str, cfg)} -> "
+                         f"{_shown('plant.params.f_str', P.f_v, cfg)} (friction -> viscous f_v)")
     ref = raw["reference"]
     if ref["kind"] == "table":
         raise AnalysisError("reference.kind: table: linearise about a constant reference instead "

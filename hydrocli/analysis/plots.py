@@ -1065,6 +1065,14 @@ def stability_map_figure(cells, keys: list[str], title: str, measured: dict | No
     return fig
 
 
+def legend_above(ax, ncol: int) -> None:
+    """The legend in one row at the top of ``ax``, in headroom added above its curves (a trace
+    that fills the axes, a sine, leaves no corner for it)."""
+    lo, hi = ax.get_ylim()
+    ax.set_ylim(lo, hi + 0.3 * (hi - lo))
+    ax.legend(fontsize=7, loc="upper center", ncol=ncol, frameon=False)
+
+
 def identify_figures(run: Run, ident) -> list[tuple[str, Figure]]:
     """Residuals of each least-squares fit against time, and the friction curve: the estimate
     from the data, the run's model curve and the identified curve."""
@@ -1107,11 +1115,9 @@ def identify_figures(run: Run, ident) -> list[tuple[str, Figure]]:
         ax.set_xlim(-v_max * kv, v_max * kv)
         ax.set_xlabel(f"piston velocity $x_2$ [{v_unit}]")
         ax.set_ylabel(f"friction $F_f$ [{f_unit}]")
-        # (in headroom above the curves, in one row: the data's estimate fills the quadrants, and a
-        # legend in one of them covered the breakaway near v = 0 when the velocities are small)
-        lo, hi = ax.get_ylim()
-        ax.set_ylim(lo, hi + 0.3 * (hi - lo))
-        ax.legend(fontsize=7, loc="upper center", ncol=3, frameon=False)
+        # (the data's estimate fills the quadrants: a legend in one of them covered the breakaway
+        # near v = 0 when the velocities are small)
+        legend_above(ax, 3)
         out.append(("identify_friction", fig))
     return out
 
@@ -1124,4 +1130,4 @@ def overlay_dir(runs_root: Path, run_ids: list[str]) -> Path:
 
 __all__ = ["PlotError", "FigureSpec", "FIGURES", "FORMATS", "Run", "load_run", "load_runs", "estimate_friction",
            "select", "build_figures", "render", "save", "new_figure", "overlay_dir", "legend_names", "default_window",
-           "scale", "signal_name", "check_out_dir"]
+           "scale", "signal_name", "check_out_dir", "legend_above"]

@@ -92,7 +92,7 @@ def tracking_figure(run) -> Figure:
         tt, yy = decimate(t[sel], y[sel])
         ax.plot(tt, yy * k, label=lab, linewidth=1.0, **kw)
     ax.set_ylabel(f"force [{shown}]")
-    _legend_above_traces(ax, 3)
+    plots.legend_above(ax, 3)  # (a sine fills the axes: a legend inside covered one of its peaks)
     shown_e, ke = plots.scale("N", plots._magnitude([(ref - fest)[sel]]))
     for y, lab, c in ((fest, r"$F_{ref} - F_{est}$", "C0"), (fl, r"$F_{ref} - F_{load}$", "C1")):
         if y is None:
@@ -101,16 +101,8 @@ def tracking_figure(run) -> Figure:
         ex.plot(tt, yy * ke, color=c, label=lab, linewidth=0.8)
     ex.set_ylabel(f"error [{shown_e}]")
     ex.set_xlabel("time $t$ [s]")
-    _legend_above_traces(ex, 2)
+    plots.legend_above(ex, 2)
     return fig
-
-
-def _legend_above_traces(ax, ncol: int) -> None:
-    """The legend in one row at the top, in headroom added above the traces (a sine fills the
-    axes: a legend inside them covered one of its peaks)."""
-    lo, hi = ax.get_ylim()
-    ax.set_ylim(lo, hi + 0.3 * (hi - lo))
-    ax.legend(fontsize=7, loc="upper center", ncol=ncol, frameon=False)
 
 
 OPTION_TEXT = {

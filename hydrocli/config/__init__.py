@@ -487,6 +487,11 @@ def parse_override(text: str) -> tuple[list[str], Any]:
 _PATHS = (("reference", "file"), ("plant", "params", "file"), ("controller", "model", "file"))
 
 
+def _absolute(name, folder: Path):
+    """``name``, a file's path (a non-empty string), made absolute from ``folder``; anything else as it is."""
+    return str((folder / name).absolute()) if isinstance(name, str) and name else name
+
+
 def from_cwd(o, cwd: Path | None = None):
     """The override ``o`` with a file's path in it (``reference.file``, a parameter file's
     ``plant.params.file`` / ``controller.model.file``, or such a slot given as a mapping with a
@@ -494,7 +499,7 @@ def from_cwd(o, cwd: Path | None = None):
     working directory ``cwd``: a path on the command line is the shell's, as a path in a
     config file is from the config's folder."""
     def whole(name):
-        return str((Path(cwd or Path.cwd()) / name).absolute()) if isinstance(name, str) and name else name
+        return _absolute(name, Path(cwd or Path.cwd()))
 
     if o.path in _PATHS:
         return _ov.Override(o.op, o.path, whole(o.value), o.text)
@@ -509,8 +514,9 @@ def from_cwd(o, cwd: Path | None = None):
 def apply_overrides(raw: dict, overrides: list[str], cwd: Path | None = None) -> dict[tuple, str]:
     """Apply override strings to ``raw`` in place; {key path: override text} of what they set.
 
-    A file's path given as an override (``reference.file``, a parameter file's ``file``) is a
-    path from the working directory (``cwd``), not from the config's folder (``from_cwd``).
+    A file's path given as an override (``reference.file``, a parameter file's ``file``, a
+    virtual rig's socket) is a path from the working directory (``cwd``), not from the config's
+    folder (``from_cwd``).
     """
     try:
         parsed = [_ov.parse(t) for t in overrides]
@@ -901,9 +907,8 @@ def _files_from(raw: dict, folder: Path) -> None:
         node = raw
         for k in keys[:-1]:
             node = node.get(k) if isinstance(node, dict) else None
-        name = node.get(keys[-1]) if isinstance(node, dict) else None
-        if isinstance(name, str) and name and not Path(name).is_absolute():
-            node[keys[-1]] = str((folder / name).absolute())
+        if isinstance(node, dict) and keys[-1] in node:
+            node[keys[-1]] = _absolute(node[keys[-1]], folder)
 
 
 def load_config(path: str | Path, overrides: list[str] | None = None) -> ExperimentConfig:
