@@ -431,6 +431,30 @@ def test_a_parameter_file_in_an_override_is_relative_to_the_working_directory_in
     assert daq.backend.address == f"unix:{tmp_path / 'rig.sock'}"
 
 
+def test_a_parameter_file_is_also_a_dotted_override(tmp_path, monkeypatch):
+    """``plant.params.file=F`` is ``plant.params={file: F}`` (keys beside it win, whichever
+    comes first), and so is ``controller.model.file=F``; a sweep can sweep the file; a
+    misspelt ``file`` is told so."""
+    from hydrocli.sweep import spec as sspec
+
+    (tmp_path / "a.yaml").write_text("plant:\n  params: {k: 21000, m: 30}\ncontroller:\n  model: {k: 19000}\n")
+    (tmp_path / "b.yaml").write_text("plant:\n  params: {k: 23000}\n")
+    monkeypatch.chdir(tmp_path)
+    cfg = load_config(OPEN_LOOP_SINE, ["plant.params.file=a.yaml", "plant.params.m=25"])
+    assert (cfg.plant.parameters().k, cfg.plant.parameters().m) == (21000.0, 25.0)
+    first = load_config(OPEN_LOOP_SINE, ["plant.params.m=25", "plant.params.file=a.yaml"])
+    assert first.plant.parameters().m == 25.0
+    assert cfg.resolved() == load_config(OPEN_LOOP_SINE, ["plant.params={file: a.yaml, m: 25}"]).resolved()
+    tracking = CONFIGS / "rig_ch4_pressure_tracking.yaml"
+    assert load_config(tracking, ["controller.model.file=a.yaml"]).controller.model.k == 19000.0
+    spec = sspec.from_cli(OPEN_LOOP_SINE, ["plant.params.file=a.yaml,b.yaml"])
+    assert [spec.point(i).cfg.plant.parameters().k for i in range(2)] == [21000.0, 23000.0]
+    with pytest.raises(ConfigError, match="unknown key 'fil'; did you mean file\\?"):
+        load_config(OPEN_LOOP_SINE, ["plant.params.fil=a.yaml"])
+    with pytest.raises(ConfigError, match="unknown key 'fil'; did you mean file\\?"):
+        load_config(tracking, ["controller.model.fil=a.yaml"])
+
+
 def test_table_file_in_a_config_is_relative_to_the_config(tmp_path):
     (tmp_path / "sub").mkdir()
     (tmp_path / "sub" / "r.csv").write_text("0,0\n2,1\n")

@@ -464,11 +464,16 @@ def _switch_reference(section: dict, new) -> list[tuple]:
     return [(k,) for k in section if used is not None and k not in used]
 
 
+#: where a parameter file's values go: (config key path, key path inside the file)
+PARAMETER_FILE_SLOTS = ((("plant", "params"), ("plant", "params")),
+                        (("controller", "model"), ("controller", "model")))
+
 SCHEMA = _ov.Schema(
     root=None,  # set below (ExperimentConfig)
     free_keys={("plant", "params"): PlantParams.names},
     switches={("controller", "type"): _switch_controller, ("plant", "model"): _switch_plant,
               ("reference", "kind"): _switch_reference},
+    file_slots=frozenset(slot for slot, _ in PARAMETER_FILE_SLOTS),
 )
 SCHEMA.root = ExperimentConfig
 
@@ -729,10 +734,6 @@ def _format_error(err: dict, errs: list[dict]) -> tuple[tuple, str]:
 #: the longest message a config error may have [characters]
 MAX_MESSAGE = 500
 
-
-#: where a parameter file's values go: (config key path, key path inside the file)
-PARAMETER_FILE_SLOTS = ((("plant", "params"), ("plant", "params")),
-                        (("controller", "model"), ("controller", "model")))
 
 
 def expand_parameter_files(raw: dict, base_dir: Path | None, source: str) -> None:

@@ -85,6 +85,9 @@ class Schema:
     free_keys: dict[tuple, Callable[[], list[str]]] = field(default_factory=dict)
     #: type-switch keys -> f(section_raw, new_value) -> {dropped key paths relative to the section}
     switches: dict[tuple, Callable[[dict, Any], list[tuple]]] = field(default_factory=dict)
+    #: sections that also take a ``file`` key beside their own (a parameter file's slot, e.g.
+    #: ("plant", "params"): ``plant.params.file=fit.yaml`` as ``plant.params={file: fit.yaml}``)
+    file_slots: frozenset = frozenset()
 
 
 # ---------------------------------------------------------------- Hydra's parser
@@ -401,9 +404,12 @@ def lookup(schema: Schema, raw: dict, path: tuple) -> _Found:
         last = i == len(path) - 1
         here = ".".join(path[:i]) or "the config"
         sub = node.get(part, _MISSING) if isinstance(node, dict) else _MISSING
+        if last and part == "file" and tuple(path[:i]) in schema.file_slots:
+            return _Found(True, current=sub)
+        extra = {"file"} if tuple(path[:i]) in schema.file_slots else set()
         if cls == "free":
             names = set(schema.free_keys.get(tuple(path[:i]), lambda: [])()) | (
-                set(node) if isinstance(node, dict) else set())
+                set(node) if isinstance(node, dict) else set()) | extra
             if part not in names:
                 return _Found(False, _unknown(part, names) if names else f"{here} has no keys yet", depth=i + 1)
             if last:
@@ -414,7 +420,7 @@ def lookup(schema: Schema, raw: dict, path: tuple) -> _Found:
                           depth=len(path))
         finfo = cls.model_fields.get(part)
         if finfo is None:
-            return _Found(False, _unknown(part, cls.model_fields), depth=i + 1)
+            return _Found(False, _unknown(part, set(cls.model_fields) | extra), depth=i + 1)
         if last:
             if sub is _MISSING:
                 dflt = _default(finfo)
