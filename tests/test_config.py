@@ -540,3 +540,16 @@ def test_plant_parameters_are_shared_per_set_and_keep_their_sign():
     assert math.copysign(1, b.plant.parameters().f_str) == -1.0
     assert a.plant.parameters() is again.plant.parameters() is a.plant.parameters()
     assert load_config(OPEN_LOOP_SINE, ["plant.params.m=30"]).plant.parameters().m == 30.0
+
+
+def test_another_estimator_drops_the_lpds_median_and_a_bad_one_is_named():
+    """``estimator=observer`` on a config whose LPD has its median: the median goes with the LPD
+    (a switch, as of a type); asked for with it, it is refused; a bad estimator is told its values."""
+    tracking = CONFIGS / "rig_ch4_pressure_tracking.yaml"
+    v = load_config(tracking, ["controller.velocity.estimator=observer"]).controller.velocity
+    assert (v.estimator, v.median) == ("observer", False)
+    assert load_config(tracking, ["controller.velocity.estimator=lpd"]).controller.velocity.median is True
+    with pytest.raises(ConfigError, match="median: applies to the lpd estimator only"):
+        load_config(tracking, ["controller.velocity.estimator=observer", "controller.velocity.median=true"])
+    with pytest.raises(ConfigError, match=re.escape("got 'kalman' (allowed: lpd, observer or true)")):
+        load_config(tracking, ["controller.velocity.estimator=kalman"])

@@ -64,7 +64,11 @@ def test_observer_runs_in_the_loop_from_sensors_only():
 
 def test_observer_options_are_checked():
     with pytest.raises(ConfigError, match="median: applies to the lpd estimator only"):
-        load_config(CONFIGS / "rig_ch6_force_tracking_1hz.yaml", ["controller.velocity.estimator=observer"])
+        load_config(CONFIGS / "rig_ch6_force_tracking_1hz.yaml", ["controller.velocity.estimator=observer",
+                                                                  "controller.velocity.median=true"])
+    # (the estimator alone: the LPD's median goes with the LPD)
+    assert load_config(CONFIGS / "rig_ch6_force_tracking_1hz.yaml",
+                       ["controller.velocity.estimator=observer"]).controller.velocity.median is False
     with pytest.raises(ConfigError, match="observer is a sampled-loop estimator"):
         simulate(load_config(CONFIGS / "sim_ch6_force_tracking_1hz.yaml", ["controller.velocity.estimator=observer"]))
     with pytest.raises(ConfigError, match="position_noise: must be > 0"):

@@ -464,6 +464,13 @@ def _switch_reference(section: dict, new) -> list[tuple]:
     return [(k,) for k in section if used is not None and k not in used]
 
 
+def _switch_estimator(section: dict, new) -> list[tuple]:
+    """An estimator other than the LPD drops the file's ``median`` (the LPD's own filter), as a
+    switch of type drops its section's keys: ``controller.velocity.estimator=observer`` on a
+    config whose LPD has its median (``median=true`` given with it is still refused)."""
+    return [("median",)] if (new is True or new in ("observer", "true")) and "median" in section else []
+
+
 #: where a parameter file's values go: (config key path, key path inside the file)
 PARAMETER_FILE_SLOTS = ((("plant", "params"), ("plant", "params")),
                         (("controller", "model"), ("controller", "model")))
@@ -472,7 +479,7 @@ SCHEMA = _ov.Schema(
     root=None,  # set below (ExperimentConfig)
     free_keys={("plant", "params"): PlantParams.names},
     switches={("controller", "type"): _switch_controller, ("plant", "model"): _switch_plant,
-              ("reference", "kind"): _switch_reference},
+              ("reference", "kind"): _switch_reference, ("controller", "velocity", "estimator"): _switch_estimator},
     file_slots=frozenset(slot for slot, _ in PARAMETER_FILE_SLOTS),
 )
 SCHEMA.root = ExperimentConfig

@@ -76,7 +76,7 @@ class VelocityConfig(Strict):
         # the median filters the LPD's output: off for the other estimators, an error if asked for
         if isinstance(v, dict):
             est = "true" if v.get("estimator") is True else v.get("estimator", "lpd")
-            if est != "lpd":
+            if est in ("observer", "true"):  # (another value: the estimator's own error says what is allowed)
                 if v.get("median", False) is True:
                     raise ValueError(f"median: applies to the lpd estimator only (estimator is {est!r}); "
                                      "remove it or set median: false")
