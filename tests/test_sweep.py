@@ -244,7 +244,7 @@ def test_sweep_cli_runs_resumes_refuses_extends(cli, runs_dir):
     assert len(list(runs_dir.glob("*/run.h5"))) == 3
     # status and show
     r = cli("sweep", "status", "reduced_open_loop", "--runs-dir", runs_dir)
-    assert r.exit_code == 0 and "3/3 points (3 stable)" in r.stdout
+    assert r.exit_code == 0 and "3/3 points done (3 stable)" in r.stdout
     r = cli("sweep", "show", "reduced_open_loop", "--runs-dir", runs_dir, "-c", "reference.amplitude,verdict")
     assert r.stdout.splitlines() == ["reference.amplitude [V]  verdict", "0.5                      stable",
                                      "1                        stable", "1.5                      stable"]

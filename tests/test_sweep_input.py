@@ -64,7 +64,7 @@ def test_a_refused_point_of_a_stored_sweep_leaves_the_sweep_as_it_was(cli, runs_
             "--runs-dir", runs_dir, "-j", "1")
     assert r.exit_code == 2
     assert sorted(p.name for p in (runs_dir / "sweeps" / "kept").iterdir()) == before
-    assert "kept: 2/2 points (2 stable)" in cli("sweep", "status", "--runs-dir", runs_dir).stdout
+    assert "kept: 2/2 points done (2 stable)" in cli("sweep", "status", "--runs-dir", runs_dir).stdout
 
 
 def test_dask_not_installed_is_said_before_anything_is_written(cli, runs_dir, monkeypatch):

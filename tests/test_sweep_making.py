@@ -134,7 +134,7 @@ def test_a_sweep_stopped_before_it_made_its_points_goes_on_from_there(tmp_path, 
     assert [p["key"] for p in doc["points"]] == [p["key"] for p in definition_doc(_spec())["points"]][:doc["made"]]
     # its status says so
     out = CliRunner().invoke(app, ["sweep", "status", "m", "--runs-dir", str(tmp_path)])
-    assert out.exit_code == 0 and f"4/{doc['made']} points (and up to {8 - doc['made']} more" in out.output
+    assert out.exit_code == 0 and f"4/{doc['made']} points done (and up to {8 - doc['made']} more" in out.output
     # while it is so, a command with a point it has not made is refused in one line, and one with
     # points among those it made is a subset of it (a table of just those)
     with pytest.raises(SweepError, match="not made in full yet"):

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import difflib
 import json
+import re
 import sys
 from pathlib import Path
 from typing import Annotated, Optional
@@ -59,6 +60,12 @@ def _column(name: str, columns: list[str]) -> str:
     close = difflib.get_close_matches(name, columns, n=1)
     raise _fail(f"--columns: {name!r}: no such column" + (f"; did you mean {close[0]}?" if close else "")
                 + f" (allowed: {', '.join(columns)})")
+
+
+def _safe(v) -> str:
+    """A value as it may stand in a file name (``k4=1000``, ``estimator=lpd``)."""
+    text = f"{v:g}" if isinstance(v, float) else str(v)
+    return re.sub(r"[^A-Za-z0-9_.+-]", "_", text)
 
 
 def _runs(runs_dir: Optional[Path]) -> Path:
@@ -318,10 +325,11 @@ def status_cmd(sweep: Annotated[Optional[str], typer.Argument(help="Sweep name o
         t = _table.build(sd, doc, sd.rows())
         c = t.counts()
         done = len(t.rows) - c.get("missing", 0)
+        left = c.get("missing", 0) + c.get("interrupted", 0)  # (an interrupted point runs again when resumed)
         # (points made as they are needed, hydrocli.sweep.making: the rest of a sweep's combinations
         # come as it runs; read_spec has every point made so far, its points log's too)
         points, to_make = len(t.rows), (int(doc["size"]) - int(doc["made"])) if "made" in doc else 0
-        out.append({"sweep": sd.name, "points": points, "with_row": done, "counts": c,
+        out.append({"sweep": sd.name, "points": points, "with_row": done, "done": points - left, "counts": c,
                     "running": sd.is_running(), "updated": doc.get("updated", ""), "path": str(sd.path),
                     "to_make": to_make})
     if json_out:
@@ -330,7 +338,9 @@ def status_cmd(sweep: Annotated[Optional[str], typer.Argument(help="Sweep name o
     for o in out:
         counts = ", ".join(f"{v} {k}" for k, v in sorted(o["counts"].items()))
         more = f" (and up to {o['to_make']} more, made when it runs)" if o["to_make"] else ""
-        typer.echo(f"{o['sweep']}: {o['with_row']}/{o['points']} points{more} ({counts})"
+        left = o["points"] - o["done"] + o["to_make"]
+        resume = f"; {left} to run: the sweep's command again resumes it" if left and not o["running"] else ""
+        typer.echo(f"{o['sweep']}: {o['done']}/{o['points']} points done{more} ({counts}){resume}"
                    f"{'  RUNNING' if o['running'] else ''}  updated {o['updated']}")
 
 
@@ -340,7 +350,9 @@ def show_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
              rebuild: Annotated[bool, typer.Option("--rebuild", help="Rebuild the table from the run files "
                                                                      "first.")] = False,
              columns: Annotated[Optional[str], typer.Option("--columns", "-c", help="Comma-separated columns "
-                                                            "to print [default: all but path, reason, signals_hash].",
+                                                            "to print, a swept setting by its last part (k3) [default: the point, the swept settings, "
+                                                            "the verdict, the key metrics and, for a point that is not "
+                                                            "stable, its reason; the last line names the others].",
                                                             show_default=False)] = None,
              json_out: Annotated[bool, typer.Option("--json", help="Print the rows as one JSON list.")] = False,
              runs_dir: RunsDir = None):
@@ -427,6 +439,11 @@ def plot_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
                                                       "that names the curves (--curves).", show_default=False)] = None,
              curves: Annotated[bool, typer.Option("--curves", help="Curves of the metric against x, one per y "
                                                   "value, instead of a map.")] = False,
+             where: Annotated[Optional[list[str]], typer.Option("--where", "-w", help="KEY=VALUE: draw only the "
+                                                                "points with this value of a setting (a slice of a "
+                                                                "sweep of more than two axes); repeatable "
+                                                                "[default: the sweep file's plot.where].",
+                                                                show_default=False)] = None,
              fmt: Annotated[str, typer.Option("--format", "-f", help="png, pdf or svg.")] = "png",
              out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output file, or an existing "
                                                          "folder to put it in [default: "
@@ -439,6 +456,10 @@ def plot_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
                                                      "print how many cells agree with the runs.")] = False,
              runs_dir: RunsDir = None):
     """Plot a sweep: two axes give a stability map, one axis metric-versus-parameter curves.
+
+    A sweep of more axes is drawn as a slice: --where KEY=VALUE holds each other setting
+    that varies at one of its values (KEY as the sweep's command line takes it: k4 for
+    controller.gains.k4).
 
     The map colours each cell by the metric; cells whose run was not stable are drawn
     distinctly (limit cycle, saturated, hit limit, diverged, unstable, failed, missing),
@@ -456,6 +477,8 @@ def plot_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
 
       hydroservo sweep plot ch4_rate_estimator --metric rms_error_pct --curves
 
+      hydroservo sweep plot ch4_rate_estimator --x rate --curves --where estimator=lpd
+
       hydroservo sweep sweeps/ch4_k3_rate_stability.yaml
 
       hydroservo sweep plot ch4_k3_rate_stability --predicted
@@ -472,8 +495,11 @@ def plot_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
         sd = find(runs_dir, sweep)
         doc = sd.read_spec()
         t = _table.build(sd, doc, sd.rows())
+        t, fixed = maps.where(t, doc, where if where else (doc.get("plot") or {}).get("where") or {})
         metric = metric or (doc.get("plot") or {}).get("metric") or "rms_error_pct"
-        fname = f"{metric}{'_curves' if curves else ''}{'_predicted' if predicted else ''}.{fmt}"
+        first = t.rows[0] if t.rows else {}
+        sliced = "".join(f"_{k.split('.')[-1]}={_safe(first.get(k, ''))}" for k in sorted(fixed))
+        fname = f"{metric}{'_curves' if curves else ''}{'_predicted' if predicted else ''}{sliced}.{fmt}"
         target = out / f"{sd.path.name}_{fname}" if out is not None and out.is_dir() else (out or sd.path / fname)
         pred = None
         if predicted:
@@ -484,7 +510,8 @@ def plot_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
                 pred = predict_sweep({**doc, "config": str(stored_config(doc))}, t.rows)
             except AnalysisError as exc:
                 raise _fail(f"--predicted: {exc}")
-        path = maps.render(t, doc, metric=metric, x=x, y=y, curves=curves, fmt=fmt, out=target, predicted=pred)
+        path = maps.render(t, doc, metric=metric, x=x, y=y, curves=curves, fmt=fmt, out=target, predicted=pred,
+                           fixed=fixed)
     except (SweepError, maps.MapError) as exc:
         raise _fail(str(exc))
     typer.echo(str(path))

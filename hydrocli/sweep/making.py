@@ -53,6 +53,20 @@ def invalid_key(overrides) -> str:
     return hashlib.sha256(("invalid\n" + json.dumps(list(overrides))).encode()).hexdigest()
 
 
+def ran_with(cfg, keys: list[str]) -> dict:
+    """{key: the value of dotted setting ``key`` in ``cfg``'s resolved config} for each of ``keys``
+    that holds a single value there."""
+    resolved = cfg.resolved()
+    out = {}
+    for k in keys:
+        node = resolved
+        for part in k.split("."):
+            node = node.get(part) if isinstance(node, dict) else None
+        if node is None or isinstance(node, (str, int, float, bool)):
+            out[k] = node
+    return out
+
+
 class Maker:
     """Makes ``spec``'s points into the definition ``doc`` (its ``points``), from combination
     ``doc["made"]`` on (0 for a new one), duplicates (a key made before) merged."""
@@ -62,6 +76,7 @@ class Maker:
         self.size = spec.size
         self.i = int(doc.get("made", self.size))
         self.seen = {p["key"] for p in doc["points"]}
+        self.swept = spec.swept_keys
         #: the points this process made, by key (their configs, for their tasks)
         self.points: dict[str, Point] = {}
         #: called with each point made (its entry, and how many combinations are made with it):
@@ -95,6 +110,9 @@ class Maker:
                 continue
             self.seen.add(key)
             entry = {"key": key, "overrides": list(overrides), "params": self.spec.params_of(i)}
+            missing = [k for k in self.swept if k not in entry["params"]]
+            if pt is not None and missing:  # (an explicit point, a random axis: what it ran with, for the tables)
+                entry["ran_with"] = ran_with(pt.cfg, missing)
             if pt is None:  # (its values are not the settings' types: the tables' columns leave them out)
                 entry["invalid"] = True
             self.doc["points"].append(entry)

@@ -21,6 +21,9 @@ sit below the axes, in room added to the figure for them.
 Curves: the metric against x, one line per value of y (or a single line), markers by
 class (o stable, x diverged or failed, triangles for the others).
 
+A sweep with more axes than that is drawn as a slice (``where``: ``--where k4=1000``, a sweep
+file's ``plot.where``): the points whose other settings have the given values.
+
 Names and units are those people read: metrics and settings by ``hydrocli.core.units.name``
 (``RMS tracking error (% of the reference amplitude)``, ``pressure gain $k_3$``), values in the
 display units of ``hydrocli.core.units`` (bar, mm, N or kN), the unit in the axis label with its
@@ -30,6 +33,7 @@ from 1 as ``6.45×10⁻⁹``; the parameter's unit comes from hydrocli.sweep.tab
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import textwrap
 from pathlib import Path
@@ -152,28 +156,91 @@ def _cls(verdict: str) -> str:
 
 
 def render(t, doc: dict, *, metric: str | None = None, x: str | None = None, y: str | None = None,
-           curves: bool = False, fmt: str = "png", out: Path | None = None, predicted=None) -> Path:
-    fig = figure(t, doc, metric=metric, x=x, y=y, curves=curves, predicted=predicted)
+           curves: bool = False, fmt: str = "png", out: Path | None = None, predicted=None,
+           fixed: set | None = None) -> Path:
+    fig = figure(t, doc, metric=metric, x=x, y=y, curves=curves, predicted=predicted, fixed=fixed)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, format=fmt, dpi=120)
     return out
 
 
+def swept_key(t, doc: dict, name: str, option: str) -> str:
+    """The swept setting ``name`` means: itself, or the one whose dotted path ends with it
+    (``k3``: controller.gains.k3, as the sweep's command line and ``show -c`` take it);
+    MapError naming ``option`` otherwise."""
+    swept = doc.get("swept", [])
+    if name in swept:
+        return name
+    parts = name.split(".")
+    hits = [k for k in swept if k.split(".")[-len(parts):] == parts]
+    if len(hits) == 1:
+        return hits[0]
+    if len(hits) > 1:
+        raise MapError(f"{option}: {name!r}: ambiguous; it names {', '.join(hits)} (give the full name)")
+    raise MapError(f"{option}: {name!r}: not a swept setting of sweep {t.name} (allowed: {', '.join(swept)})")
+
+
+def _matches(v, text: str) -> bool:
+    """Does the table value ``v`` read as ``text`` (a value given on the command line)?"""
+    if isinstance(v, bool) or v is None or isinstance(text, bool):
+        return str(v).lower() == str(text).lower()
+    if isinstance(v, (int, float)):
+        try:
+            return float(text) == float(v)
+        except (TypeError, ValueError):
+            return False
+    return str(v) == str(text)
+
+
+def where(t, doc: dict, conditions) -> tuple:
+    """(the table ``t`` with only the rows whose swept settings have the given values, the keys
+    so fixed): ``conditions``, ``KEY=VALUE`` texts or a mapping (a sweep file's ``plot.where``),
+    keys as ``swept_key`` reads them.  A slice of a sweep with more axes than a map has."""
+    pairs = list(conditions.items()) if isinstance(conditions, dict) else []
+    if not isinstance(conditions, dict):
+        for c in conditions or ():
+            k, sep, v = str(c).partition("=")
+            if not sep or not k.strip():
+                raise MapError(f"--where: {c!r}: expected KEY=VALUE, e.g. --where rate=1000")
+            pairs.append((k.strip(), v.strip()))
+    fixed = {}
+    for k, v in pairs:
+        fixed[swept_key(t, doc, str(k), "--where")] = v
+    rows = t.rows
+    for k, v in fixed.items():
+        kept = [r for r in rows if _matches(r.get(k), v)]
+        if not kept:
+            have = ", ".join(_fmt(u) for u in _values(rows, k))
+            raise MapError(f"--where: {k}={_fmt(v)}: no point of sweep {t.name} has it (its values: {have})")
+        rows = kept
+    if not fixed:
+        return t, set()
+    return dataclasses.replace(t, rows=rows), set(fixed)
+
+
+def _values(rows: list[dict], k: str) -> list:
+    return _order([r.get(k) for r in rows])
+
+
 def figure(t, doc: dict, *, metric: str | None = None, x: str | None = None, y: str | None = None,
-           curves: bool = False, predicted=None) -> Figure:
+           curves: bool = False, predicted=None, fixed: set | None = None) -> Figure:
     """The map (or curves) of a sweep's table; ``predicted`` (hydrocli.analysis.stability.
-    SweepPrediction) overlays the linearised prediction on a map."""
+    SweepPrediction) overlays the linearised prediction on a map; ``fixed``: the settings a
+    slice of the sweep holds at one value (``where``)."""
     plot = doc.get("plot") or {}
+    fixed = set(fixed or ())
     metric = metric or plot.get("metric") or "rms_error_pct"
     if metric not in t.columns:
         have = [c for c in t.columns if c in t.units and c not in doc.get("swept", [])]
         raise MapError(f"--metric: {metric!r}: not a column of sweep {t.name} "
                        f"(allowed: {', '.join(have) or 'none yet'})")
-    varying = _varying(doc, t.rows)
+    varying = [k for k in _varying(doc, t.rows) if k not in fixed]
     x = x or plot.get("x") or (varying[0] if varying else None)
+    x = swept_key(t, doc, x, "--x") if x is not None else None
     rest = [k for k in varying if k != x]
     y = y or plot.get("y") or (rest[0] if rest else None)
+    y = swept_key(t, doc, y, "--y") if y is not None else None
     for name, k in (("--x", x), ("--y", y)):
         if k is not None and k not in t.columns:
             raise MapError(f"{name}: {k!r}: not a swept setting of sweep {t.name} "
@@ -182,12 +249,23 @@ def figure(t, doc: dict, *, metric: str | None = None, x: str | None = None, y: 
         raise MapError(f"sweep {t.name}: nothing varies; no map to draw")
     others = [k for k in varying if k not in (x, y) and not _follows(doc, k, (x, y))]
     if others:
-        raise MapError(f"sweep {t.name}: {', '.join(others)} also varies, so (x, y) do not pick one point; "
-                       "plot a sweep with at most two axes")
+        first = others[0]
+        values = [_fmt(v) for v in _values(t.rows, first)]
+        raise MapError(f"sweep {t.name}: {', '.join(others)} also {'vary' if len(others) > 1 else 'varies'}, so "
+                       f"(x, y) do not pick one point; plot a slice: --where {first.split('.')[-1]}=VALUE "
+                       f"(its values: {', '.join(values[:8])}{', ...' if len(values) > 8 else ''})")
     kind = "curves" if curves or y is None or plot.get("kind") == "curves" else "map"
     if predicted is not None and kind != "map":
         raise MapError(f"--predicted: draws over a map of two swept settings; sweep {t.name} is drawn as curves "
                        "(give --x and --y, without --curves)")
+    if fixed and t.rows:  # (the slice in the title: "three, rate = 500 Hz")
+        held = []
+        for k in sorted(fixed):
+            v = t.rows[0].get(k)
+            shown, factor = _scale(t.units.get(k, ""), [v])
+            unit = "" if shown in ("", "1") else f" {_unit_text(shown)}"
+            held.append(f"{k.split('.')[-1]} = {_fmt(_scaled(v, factor))}{unit}")
+        t = dataclasses.replace(t, name=f"{t.name}, {', '.join(held)}")
     if kind == "map":
         return _map(t, metric, x, y, doc, plot, predicted)
     return _curves(t, metric, x, y, doc, plot)

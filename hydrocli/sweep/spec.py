@@ -319,6 +319,8 @@ class PlotSection(Strict):
     kind: Literal["map", "curves"] | None = None
     log_x: bool = False
     log_y: bool = False
+    where: dict[str, Any] = Field(default_factory=dict, description="the slice drawn: a value for each other "
+                                  "setting that varies (a sweep of more axes than the map's two)")
 
 
 def name_rule(longest: int = NAME_MAX) -> str:

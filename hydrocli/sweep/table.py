@@ -228,10 +228,20 @@ class Lines:
 _LINE = json.JSONEncoder(allow_nan=False).encode
 
 
+def swept_value(p: dict, k: str):
+    """The value of swept setting ``k`` that point ``p`` (a definition's entry) ran with: its
+    own, else (an explicit point, or a random axis, that does not set it) the value its config
+    had (``ran_with``, hydrocli.sweep.making); None if neither is known."""
+    params = p["params"]
+    if k in params:
+        return params[k]
+    return (p.get("ran_with") or {}).get(k)
+
+
 def _row(p: dict, r: dict, swept: list[str], metrics: list[str]) -> dict[str, Any]:
     row: dict[str, Any] = {"point": p["key"][:12]}
     for k in swept:
-        row[k] = p["params"].get(k)
+        row[k] = swept_value(p, k)
     if p.get("invalid"):  # (a value that may not fit its column, a typo, left out: its reason names it)
         for k in swept:
             if not isinstance(row[k], (int, float, type(None))):
@@ -265,7 +275,7 @@ def build(sd: SweepDir, doc: dict, rows: dict[str, dict], lines: Lines | None = 
     units.update({m: metric_units.get(m, "") for m in metrics})
     # (a point whose config did not validate, hydrocli.sweep.making, may hold a value of another
     # type, a typo: the column's type is that of the others, and its cell empty if it does not fit)
-    swept_types = {k: _type([p["params"].get(k) for p in doc["points"] if not p.get("invalid")]) for k in swept}
+    swept_types = {k: _type([swept_value(p, k) for p in doc["points"] if not p.get("invalid")]) for k in swept}
     out, new = [], []
     sig = None
     if lines is not None:
@@ -453,11 +463,16 @@ def format_text(t: Table, columns: list[str] | None = None) -> str:
         u = shown[c][0]
         return f"{c} [{u}]" if u else c
 
-    body = [[cell(c, r.get(c)) for c in cols] for r in t.rows]
+    # (without columns, a reason only where a point is not stable: a stable point's is long and says so)
+    quiet = not columns
+    body = [[cell(c, None if quiet and c == "reason" and r.get("verdict") == "stable" else r.get(c)) for c in cols]
+            for r in t.rows]
     head = [header(c) for c in cols]
     widths = [max([len(h)] + [len(b[i]) for b in body]) for i, h in enumerate(head)]
     lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths)).rstrip()]
     lines += ["  ".join(v.ljust(w) for v, w in zip(b, widths)).rstrip() for b in body]
     if more:
-        lines.append(f"({more} more columns: -c NAME,NAME... to show them, --json for every column)")
+        rest = [c for c in t.columns if c not in cols]
+        some = ", ".join(rest[:6]) + (", ..." if len(rest) > 6 else "")
+        lines.append(f"({more} more columns: {some}; -c NAME,NAME... to show them, --json for every column)")
     return "\n".join(lines)
