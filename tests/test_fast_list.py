@@ -178,3 +178,24 @@ def test_the_entry_a_run_records_is_the_one_its_file_gives(tmp_path, name, monke
     recorded = index.load(tmp_path)[out.run_id]
     assert recorded["stamp"] == index.stamp(out.path.parent)
     assert recorded["entry"] == json.loads(json.dumps(entries.entry(out.path.parent).as_json()))
+
+
+@pytest.mark.parametrize("preset", sorted(p.name for p in CONFIGS.glob("*.yaml")))
+def test_every_metric_a_preset_has_is_one_a_sweep_file_may_name(preset, tmp_path):
+    """``ALL_METRICS`` (what a sweep file's ``metrics:`` is checked against, without numpy) holds
+    every metric of every shipped preset (a rig's run on the sim backend, its timing metrics from
+    a paced run's signals), and its state names are the metrics' own."""
+    from hydrocli.config import load_config
+    from hydrocli.run import runner
+
+    assert metric_names.STATE_NAMES == tuple(n for n, _ in metrics.STATES)
+    cfg = load_config(CONFIGS / preset, ["duration=1", "metrics.settle_time=0.2"])
+    if type(cfg.backend).__name__ != "SimBackendConfig":
+        cfg = load_config(CONFIGS / preset, ["duration=1", "metrics.settle_time=0.2", "backend=sim"])
+    out = runner.execute(cfg, tmp_path, keep=lambda attrs: False)
+    assert set(out.metrics) <= metric_names.ALL_METRICS, sorted(set(out.metrics) - metric_names.ALL_METRICS)
+    n = 200
+    late = np.linspace(0.0, 2e-3, n)
+    paced = SimpleNamespace(T=1e-3, backend=SimpleNamespace(timing=None))
+    assert set(timing_metrics.timing({"tick_lateness": late, "tick_compute": late / 2}, np.ones(n, bool),
+                                     paced)) <= metric_names.ALL_METRICS

@@ -114,3 +114,21 @@ def test_a_typo_in_a_shorthand_key_gets_the_closest_setting(cli, runs_dir):
     assert "k4x: no such setting in the config; did you mean controller.gains.k4?" in r.stderr
     r = cli("sweep", CH4, "zzzq=1,2", "--dry-run", "--runs-dir", runs_dir)
     assert r.exit_code == 2 and "did you mean" not in r.stderr and "allowed top-level keys: " in r.stderr
+
+
+@pytest.mark.parametrize("body, said", [
+    ("grid: {controller.gains.k3: [250, 500]}\nmetrics: [rms_error_pct, nosuch_metric]\n",
+     "metrics: 'nosuch_metric' is no metric"),
+    ("grid: {controller.gains.k3: [250, 500]}\nplot: {metric: rms_eror_pct}\n",
+     "plot.metric: 'rms_eror_pct' is no metric; did you mean rms_error_pct?"),
+    ("name: a/b\ngrid: {controller.gains.k3: [250, 500]}\n",
+     "name: 'a/b': a sweep's name is a folder's: letters, digits"),
+    ("random: {n: 2, axes: {controller.gains.k3: {log_uniform: [100]}}}\n",
+     "random.axes.controller.gains.k3.log_uniform: expected [low, high], two numbers"),
+])
+def test_a_sweep_file_is_checked_whole_before_anything_is_written(cli, tmp_path, runs_dir, body, said):
+    f = tmp_path / "s.yaml"
+    f.write_text(f"config: {CONFIGS / 'rig_ch4_pressure_tracking.yaml'}\n" + body)
+    r = cli("sweep", f, "--runs-dir", runs_dir)
+    assert r.exit_code == 2 and said in r.output and "Traceback" not in r.output, r.output
+    assert len(r.output.strip().splitlines()) == 1 and not runs_dir.exists()

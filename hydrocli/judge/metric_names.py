@@ -22,4 +22,34 @@ KEY_METRICS: dict[str, str] = {
     "tick_overruns": "1",
 }
 
-__all__ = ["KEY_METRICS"]
+#: the signals whose min, max and peak-to-peak are metrics (``hydrocli.judge.metrics.STATES``'s
+#: names: tests/test_fast_list.py checks that the two agree)
+STATE_NAMES = ("position", "velocity_true", "velocity_estimate", "load_pressure", "valve_position", "command",
+               "force")
+
+
+def _all() -> frozenset:
+    names = {"rms_error", "max_error", "rms_error_pct", "max_error_pct", "command_rms", "saturated_fraction",
+             "stable", "substeps_mean",
+             # the verdict's evidence (hydrocli.judge.verdict)
+             "oscillation_frequency", "oscillation_amplitude", "oscillation_amplitude_pct",
+             "oscillation_band_fraction", "plant_oscillation_frequency", "plant_oscillation_amplitude_pct",
+             "plant_oscillation_band_fraction",
+             # the tracking metrics (hydrocli.judge.tracking_metrics)
+             "phase_lag", "gain_ratio", "overshoot_pct", "valve_rms_error", "valve_rms_error_pct",
+             "gamma_hat_direction_gap_pct", "observer_pole_max", "observer_output_cutoff",
+             "observer_acceleration_cutoff", "tick_overruns"}
+    names |= {f"{s}_{x}" for s in STATE_NAMES for x in ("min", "max", "p2p")}
+    names |= {f"{f}_{e}" for f in ("force", "load_force") for e in ("rms_error", "max_error", "rms_error_pct",
+                                                                     "max_error_pct")}
+    names |= {f"gamma_hat{s}_{x}" for s in ("", "_upper", "_lower") for x in ("final", "ratio", "p2p_pct")}
+    names |= {f"observer_gain_{n}" for n in ("position", "velocity", "force")}
+    names |= {f"{t}_{q}" for t in ("tick_lateness", "tick_compute") for q in ("p50", "p99", "max")}
+    return frozenset(names)
+
+
+#: every metric a run can have (the table's columns a sweep file's ``metrics:`` may name;
+#: tests/test_fast_list.py checks that every shipped preset's metrics are among them)
+ALL_METRICS: frozenset = _all()
+
+__all__ = ["KEY_METRICS", "ALL_METRICS", "STATE_NAMES"]

@@ -33,6 +33,7 @@ file again), the same config ``load_config(file, overrides)`` gives.
 from __future__ import annotations
 
 import copy
+import difflib
 import hashlib
 import itertools
 import json
@@ -51,6 +52,7 @@ from hydrocli.config import overrides as _ov
 from hydrocli.core import presets as _presets
 from hydrocli.core.inputs import MAX_CONFIG_BYTES, InputError, decode, read_file, short
 from hydrocli.core.schema import Strict
+from hydrocli.judge.metric_names import ALL_METRICS
 from hydrocli.sweep import grammar
 from hydrocli.sweep import keys as _keys
 from hydrocli.sweep.keys import config_key
@@ -398,7 +400,19 @@ def from_file(path: Path, extra: list[str] | None = None) -> SweepSpec:
         loc = ".".join(str(p) for p in e["loc"])
         msg = "unknown key (allowed: " + ", ".join(SweepFile.model_fields) + ")" \
             if e["type"] == "extra_forbidden" and len(e["loc"]) == 1 else e["msg"]
+        ranged = [i for i, p in enumerate(e["loc"]) if p in ("uniform", "log_uniform", "integers")]
+        if e["loc"][:1] == ("name",) and e["type"] == "string_pattern_mismatch":
+            msg = f"{raw.get('name')!r}: a sweep's name is a folder's: {name_rule()}"
+        elif ranged:  # (a draw's range: [low, high])
+            loc = ".".join(str(p) for p in e["loc"][:ranged[0] + 1])
+            msg = f"expected [low, high], two numbers ({e['msg'].lower()})"
         raise ConfigError(f"{path}: {loc}: {msg}") from None
+    for i, m in enumerate(list(sf.metrics or []) + ([sf.plot.metric] if "metric" in (raw.get("plot") or {}) else [])):
+        if m not in ALL_METRICS:
+            close = difflib.get_close_matches(m, sorted(ALL_METRICS), n=1)
+            where = "plot.metric" if i == len(sf.metrics or []) else "metrics"
+            raise ConfigError(f"{path}: {where}: {m!r} is no metric" + (f"; did you mean {close[0]}?" if close else "")
+                              + " (the metrics: hydroservo show RUN, or a sweep's table columns)")
     config = (path.parent / sf.config).resolve() if not Path(sf.config).is_absolute() else Path(sf.config)
     fixed_in = list(sf.set) + list(extra or [])
     parsed = [grammar.parse(o) for o in fixed_in]
