@@ -132,3 +132,29 @@ def test_a_sweep_file_is_checked_whole_before_anything_is_written(cli, tmp_path,
     r = cli("sweep", f, "--runs-dir", runs_dir)
     assert r.exit_code == 2 and said in r.output and "Traceback" not in r.output, r.output
     assert len(r.output.strip().splitlines()) == 1 and not runs_dir.exists()
+
+
+def test_a_sweep_of_an_edited_base_config_is_told_to_take_a_new_name(cli, tmp_path, runs_dir):
+    """Editing the base config (or the fixed overrides) makes every point another experiment with
+    the same settings: refused with the reason, with or without --extend (which would put both
+    in one table); the same base extended with new points still extends."""
+    f = tmp_path / "my.yaml"
+    f.write_text((CONFIGS / "rig_ch4_pressure_tracking.yaml").read_text())
+    assert cli("sweep", f, "k3=250,500", "duration=0.5", "--name", "ed", "--runs-dir", runs_dir).exit_code == 0
+    f.write_text(f.read_text().replace("\nseed: 0", "\nseed: 1"))
+    for extra in ([], ["--extend"]):
+        r = cli("sweep", f, "k3=250,500", "duration=0.5", "--name", "ed", "--runs-dir", runs_dir, *extra)
+        assert r.exit_code == 2 and "its base config my.yaml (or its fixed overrides) changed" in r.output, r.output
+    f.write_text(f.read_text().replace("\nseed: 1", "\nseed: 0"))
+    r = cli("sweep", f, "k3=250,500,750", "duration=0.5", "--name", "ed", "--runs-dir", runs_dir, "--extend")
+    assert r.exit_code == 0 and "ran 1, already had 2" in r.output, r.output
+
+
+def test_a_keep_that_the_stored_points_did_not_have_is_noted(cli, runs_dir):
+    args = ("sweep", CONFIGS / "rig_ch4_pressure_tracking.yaml", "k3=250,500", "duration=0.5", "--name", "kp",
+            "--runs-dir", runs_dir)
+    assert cli(*args).exit_code == 0
+    r = cli(*args, "--keep", "all")
+    assert r.exit_code == 0 and "ran 0, already had 2" in r.output
+    assert "note: 2 stored point(s) kept less than --keep all" in r.output and "sweep regenerate kp POINT" in r.output
+    assert "note:" not in cli(*args, "--keep", "none").output

@@ -234,6 +234,11 @@ def _run(ex, target, overrides, name, extend, retry_failed, keep, json_out, dry_
         more = res.stored - len(res.table.rows)
         typer.echo(f"table {res.path / 'table.csv'}" + (f" (every stored point: these {len(res.table.rows)} and "
                                                         f"{more} more)" if more > 0 else ""))
+        weaker = {"all": ("none", "preview"), "preview": ("none",)}.get(keep or "", ())
+        less = sum(1 for r in res.table.rows if r.get("kept") in weaker)
+        if less:  # (--keep is what the points a command runs keep: the stored ones keep what they kept)
+            typer.echo(f"note: {less} stored point(s) kept less than --keep {keep} (their rows were made before); "
+                       f"'hydroservo sweep regenerate {res.name} POINT' makes a point's run again", err=True)
         if res.failed:
             # (--retry-failed reruns those without a result; a point whose config does not validate stays so)
             retry = not retry_failed and res.failed > res.invalid

@@ -115,7 +115,8 @@ def _head(spec: SweepSpec, keep: str) -> dict:
         "axes": [{"keys": list(a.keys), "values": [list(v) for v in a.values]} for a in spec.axes],
         "swept": spec.swept_keys, "units": {},
         "metrics": list(spec.metrics) if spec.metrics else None, "plot": spec.plot,
-        "model_version": _keys.model_version(), "definition": None, "keep": keep, "files_index": True,
+        "model_version": _keys.model_version(), "base": spec.base_key(), "definition": None, "keep": keep,
+        "files_index": True,
         "points": [], "made": 0, "size": spec.size,
     }
 
@@ -218,6 +219,14 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
                                  f"with --name NEW (or remove {sd.path} to redo this one)")
             if {p["key"] for p in doc["points"]} <= {p["key"] for p in old["points"]} and not extend:
                 stored = old  # a subset of the stored points (e.g. its own command again after --extend)
+            elif old.get("base") and old.get("base") != doc.get("base") and \
+                    not {p["key"] for p in doc["points"]} & {p["key"] for p in old["points"]}:
+                # (an edited base config: its points are other experiments with the same settings, which
+                # --extend would put beside the stored ones in one table)
+                raise SweepError(f"sweep {spec.name}: its base config {Path(doc['config']).name} (or its fixed "
+                                 f"overrides) changed since the sweep was started, so none of its points is a "
+                                 f"stored one; use --name NEW for a sweep of the edited config (or remove "
+                                 f"{sd.path} to redo this one)")
             elif not extend:
                 raise SweepError(f"sweep {spec.name}: the definition changed since it was started "
                                  f"({_changed(old, doc)}); rerun with --extend to add the new points, or "

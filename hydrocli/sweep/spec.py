@@ -243,6 +243,12 @@ class SweepSpec:
             return None
         return hashlib.sha256(text.encode()).hexdigest()
 
+    def base_key(self) -> str:
+        """A hash of the base config as parsed (its ``base:`` merged) with the fixed overrides: what
+        every point starts from (a file it names, a parameter file or a table, is not in it)."""
+        doc = {"base": self._base().raw, "fixed": list(self.fixed)}
+        return hashlib.sha256(json.dumps(doc, sort_keys=True, default=repr).encode()).hexdigest()
+
     def remake(self, p: dict) -> Point | None:
         """A stored point (sweep.json's: key, overrides, params) validated again from the base
         config; None if it does not validate, or gives another key or overrides than stored."""
