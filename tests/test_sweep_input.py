@@ -135,7 +135,7 @@ def test_a_sweep_file_is_checked_whole_before_anything_is_written(cli, tmp_path,
 
 
 def test_a_sweep_of_an_edited_base_config_is_told_to_take_a_new_name(cli, tmp_path, runs_dir):
-    """Editing the base config (or the fixed overrides) makes every point another experiment with
+    """Editing the base config makes every point another experiment with
     the same settings: refused with the reason, with or without --extend (which would put both
     in one table); the same base extended with new points still extends."""
     f = tmp_path / "my.yaml"
@@ -144,7 +144,7 @@ def test_a_sweep_of_an_edited_base_config_is_told_to_take_a_new_name(cli, tmp_pa
     f.write_text(f.read_text().replace("\nseed: 0", "\nseed: 1"))
     for extra in ([], ["--extend"]):
         r = cli("sweep", f, "k3=250,500", "duration=0.5", "--name", "ed", "--runs-dir", runs_dir, *extra)
-        assert r.exit_code == 2 and "its base config my.yaml (or its fixed overrides) changed" in r.output, r.output
+        assert r.exit_code == 2 and "its base config my.yaml changed since" in r.output, r.output
     f.write_text(f.read_text().replace("\nseed: 1", "\nseed: 0"))
     r = cli("sweep", f, "k3=250,500,750", "duration=0.5", "--name", "ed", "--runs-dir", runs_dir, "--extend")
     assert r.exit_code == 0 and "ran 1, already had 2" in r.output, r.output
@@ -158,3 +158,10 @@ def test_a_keep_that_the_stored_points_did_not_have_is_noted(cli, runs_dir):
     assert r.exit_code == 0 and "ran 0, already had 2" in r.output
     assert "note: 2 stored point(s) kept less than --keep all" in r.output and "sweep regenerate kp POINT" in r.output
     assert "note:" not in cli(*args, "--keep", "none").output
+
+
+@pytest.mark.parametrize("value", ["range(100:500:100)", "range(100,)", "rang(1,3)"])
+def test_a_bad_sweep_function_is_taught_the_grammar(cli, runs_dir, value):
+    r = cli("sweep", CONFIGS / "rig_ch4_pressure_tracking.yaml", f"k3={value}", "--runs-dir", runs_dir)
+    assert r.exit_code == 2 and "range(start,stop[,step]) (stop excluded) or choice(a,b,...)" in r.output
+    assert not runs_dir.exists()

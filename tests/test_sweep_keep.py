@@ -320,3 +320,21 @@ def test_the_table_names_each_points_preview_and_a_missing_cell_is_null(cli, tmp
     pq = pytest.importorskip("pyarrow.parquet")
     t = pq.read_table(sd / "table.parquet")
     assert t.column("run_id").null_count == 2 and t.column("path").to_pylist() == [row["path"] for row in rows]
+
+
+def test_a_point_to_regenerate_is_named_by_its_settings_too(tmp_path, cli):
+    """``regenerate NAME k3=250 seed=2`` is the one point with those settings (as the table shows
+    them); too few settings, one no point has, or one that is not swept: one line, exit 2.  A
+    point that kept its run already is told it gets a second copy."""
+    runs = tmp_path / "runs"
+    res = _sweep(tmp_path, runs, "none")
+    want = next(r for r in res.table.rows if r["controller.gains.k3"] == 250 and r["seed"] == 2)
+    r = cli("sweep", "regenerate", "k", "k3=250", "seed=2", "--runs-dir", runs, "--json")
+    assert r.exit_code == 0 and json.loads(r.stdout)["point"].startswith(want["point"])
+    assert json.loads(r.stdout)["had_run"] == ""
+    again = cli("sweep", "regenerate", "k", "k3=250", "seed=2", "--runs-dir", runs)
+    assert again.exit_code == 0 and "note: the point had kept its run already" in again.stderr
+    for args, said in ((["k3=250"], "3 points have these settings"), (["k3=7", "seed=1"], "no point has these"),
+                       (["gains=1"], "'gains' is not a swept setting")):
+        r = cli("sweep", "regenerate", "k", *args, "--runs-dir", runs)
+        assert r.exit_code == 2 and said in r.stderr, (args, r.stderr)

@@ -145,8 +145,8 @@ def run_cmd(
     first).  Each is keyed by a hash of its resolved config and the model version; the
     same command again runs only what is missing (after Ctrl-C or a kill), and refuses a
     changed definition unless --extend;
-    a subset of a stored sweep's points gives a table of just those (the rest stay
-    stored).  Results:
+    a subset of a stored sweep's points is reported alone (the table files keep every
+    stored point).  Results:
     runs/sweeps/NAME/table.csv, table.jsonl (pandas.read_json(path, lines=True,
     precise_float=True)) and, with pyarrow installed, table.parquet.  --keep says what each
     point keeps: a kept point is an ordinary run (hydroservo list/show/plot); any point's
@@ -385,8 +385,10 @@ def show_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
 @app.command("regenerate")
 def regenerate_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file.", show_default=False,
                                                         metavar="SWEEP")],
-                   point: Annotated[str, typer.Argument(help="The point: its key or the table's point column "
-                                                        "(a unique prefix).", show_default=False, metavar="POINT")],
+                   point: Annotated[list[str], typer.Argument(help="The point: its key or the table's point "
+                                                              "column (a unique prefix), or its settings as "
+                                                              "KEY=VALUE (k3=500 k4=1000).", show_default=False,
+                                                              metavar="POINT")],
                    json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
                    runs_dir: RunsDir = None):
     """Run a sweep point again as an ordinary run, checked against the sweep's checksum.
@@ -397,7 +399,11 @@ def regenerate_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or swee
     that computes a run) changed since the sweep ran the point.  Exit 0 equal, 1 they differ
     (or the point has no recorded checksum), 2 no such sweep or point.
 
-    Example:  hydroservo sweep regenerate ch4_k3_k4_map 07591dbd2af2
+    Examples:
+
+      hydroservo sweep regenerate ch4_k3_k4_map k3=500 k4=1000
+
+      hydroservo sweep regenerate ch4_k3_k4_map 07591dbd2af2   (the table's point column)
     """
     from hydrocli.config import ConfigError
     from hydrocli.storage import StoreError
@@ -413,7 +419,7 @@ def regenerate_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or swee
         typer.echo(json.dumps({"point": r.key, "run_id": r.run_id, "path": str(r.path), "recorded": r.recorded,
                                "regenerated": r.now, "equal": r.equal, "code_changed": r.code_changed,
                                "recorded_model_version": r.recorded_version, "model_version": r.model_version,
-                               "config_changed": r.config_changed}))
+                               "config_changed": r.config_changed, "had_run": r.had_run}))
     else:
         typer.echo(f"{r.run_id}  {r.path}")
         if not r.recorded:
@@ -429,6 +435,9 @@ def regenerate_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or swee
         if r.config_changed:
             typer.echo("note: the sweep's base config file changed since: these overrides give another key now",
                        err=True)
+        if r.had_run:
+            typer.echo(f"note: the point had kept its run already ({r.had_run}); this is a second copy, which the "
+                       "sweep's table now names", err=True)
     raise typer.Exit(0 if r.equal else 1)
 
 

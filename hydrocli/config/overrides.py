@@ -257,6 +257,10 @@ def _parse_hydra(text: str, sweep: bool = False) -> Override:
         used = list(rec.used)
     if error is not None:
         why = " ".join(str(error).split("\n")[0].split()) or type(error).__name__
+        if "(" in text.partition("=")[2]:  # (a function of the grammar, misspelt or given wrong arguments)
+            raise OverrideError(f"override {quoted}: not Hydra's override grammar ({why}); a sweep's values "
+                                "are a,b,c, range(start,stop[,step]) (stop excluded) or choice(a,b,...), e.g. "
+                                "k3=range(100,900,100)") from None
         raise OverrideError(f"override {quoted}: not Hydra's override grammar ({why}); expected KEY=VALUE, "
                             "+KEY=VALUE, ++KEY=VALUE or ~KEY, e.g. plant.params.k=20000 (quote a value with "
                             "special characters: name='a=b')") from None

@@ -48,6 +48,7 @@ from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Patch, Rectangle  # noqa: E402
 
 from hydrocli.core import units  # noqa: E402
+from hydrocli.sweep import table as _table  # noqa: E402
 
 HATCH = {"unstable": "xx", "limit_cycle": "///", "saturated": "\\\\\\", "hit_limit": "++"}
 SOLID = {"diverged": "#8b0000", "failed": "black", "error": "black", "timeout": "black", "worker_died": "black",
@@ -181,18 +182,6 @@ def swept_key(t, doc: dict, name: str, option: str) -> str:
     raise MapError(f"{option}: {name!r}: not a swept setting of sweep {t.name} (allowed: {', '.join(swept)})")
 
 
-def _matches(v, text: str) -> bool:
-    """Does the table value ``v`` read as ``text`` (a value given on the command line)?"""
-    if isinstance(v, bool) or v is None or isinstance(text, bool):
-        return str(v).lower() == str(text).lower()
-    if isinstance(v, (int, float)):
-        try:
-            return float(text) == float(v)
-        except (TypeError, ValueError):
-            return False
-    return str(v) == str(text)
-
-
 def where(t, doc: dict, conditions) -> tuple:
     """(the table ``t`` with only the rows whose swept settings have the given values, the keys
     so fixed): ``conditions``, ``KEY=VALUE`` texts or a mapping (a sweep file's ``plot.where``),
@@ -209,7 +198,7 @@ def where(t, doc: dict, conditions) -> tuple:
         fixed[swept_key(t, doc, str(k), "--where")] = v
     rows = t.rows
     for k, v in fixed.items():
-        kept = [r for r in rows if _matches(r.get(k), v)]
+        kept = [r for r in rows if _table.matches(r.get(k), v)]
         if not kept:
             have = ", ".join(_fmt(u) for u in _values(rows, k))
             raise MapError(f"--where: {k}={_fmt(v)}: no point of sweep {t.name} has it (its values: {have})")

@@ -223,8 +223,8 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
                     not {p["key"] for p in doc["points"]} & {p["key"] for p in old["points"]}:
                 # (an edited base config: its points are other experiments with the same settings, which
                 # --extend would put beside the stored ones in one table)
-                raise SweepError(f"sweep {spec.name}: its base config {Path(doc['config']).name} (or its fixed "
-                                 f"overrides) changed since the sweep was started, so none of its points is a "
+                raise SweepError(f"sweep {spec.name}: its base config {Path(doc['config']).name} changed since "
+                                 f"the sweep was started, so none of its points is a "
                                  f"stored one; use --name NEW for a sweep of the edited config (or remove "
                                  f"{sd.path} to redo this one)")
             elif not extend:
@@ -571,6 +571,7 @@ class Regenerated:
     recorded_version: str        # the model version the point ran with
     model_version: str           # the model version now
     config_changed: bool = False  # the point's overrides now give another key (the base config file changed)
+    had_run: str = ""            # the run the point kept already, if it did ('' if none)
 
     @property
     def code_changed(self) -> bool:
@@ -581,8 +582,16 @@ class Regenerated:
         return bool(self.recorded) and self.recorded == self.now
 
 
-def point_of(doc: dict, prefix: str) -> dict:
-    """The stored point whose key begins with ``prefix`` (the table's ``point`` column)."""
+def point_of(doc: dict, prefix: str | list[str]) -> dict:
+    """The stored point whose key begins with ``prefix`` (the table's ``point`` column), or, given
+    ``KEY=VALUE`` settings (a list, or one text), the one point whose swept settings have those
+    values (``k3=500 k4=1000``: a setting by its last part, as on the sweep's command line)."""
+    texts = [prefix] if isinstance(prefix, str) else list(prefix)
+    if texts and all("=" in t for t in texts):
+        return _point_by_settings(doc, texts)
+    if len(texts) != 1:
+        raise SweepError(f"point {' '.join(texts)!r}: give one point's key, or its settings as KEY=VALUE")
+    prefix = texts[0]
     hits = [p for p in doc["points"] if p["key"].startswith(prefix.strip().lower())] if prefix.strip() else []
     if len(hits) != 1:
         some = ", ".join(p["key"][:12] for p in doc["points"][:5])
@@ -591,7 +600,29 @@ def point_of(doc: dict, prefix: str) -> dict:
     return hits[0]
 
 
-def regenerate(root: Path, name: str, point: str) -> Regenerated:
+def _point_by_settings(doc: dict, texts: list[str]) -> dict:
+    swept = doc.get("swept", [])
+    want = {}
+    for t in texts:
+        k, _, v = t.partition("=")
+        parts = k.strip().split(".")
+        hits = [s for s in swept if s.split(".")[-len(parts):] == parts]
+        if len(hits) != 1:
+            raise SweepError(f"point {t!r}: {k.strip()!r} " + ("names " + ", ".join(hits) + " (give the full name)"
+                                                              if hits else "is not a swept setting")
+                             + f" (the sweep's settings: {', '.join(swept)})")
+        want[hits[0]] = v.strip()
+    found = [p for p in doc["points"] if not p.get("invalid")
+             and all(_table.matches(_table.swept_value(p, k), v) for k, v in want.items())]
+    if len(found) != 1:
+        said = " ".join(texts)
+        raise SweepError(f"point {said!r}: " + (f"{len(found)} points have these settings; give more of them "
+                                                f"(the sweep's settings: {', '.join(swept)})" if found else
+                                                "no point has these settings (hydroservo sweep show NAME lists them)"))
+    return found[0]
+
+
+def regenerate(root: Path, name: str, point: str | list[str]) -> Regenerated:
     """Run a point of a stored sweep again as an ordinary run in ``root`` (recorded in the runs
     index and the sweep's index of files, and, unless the sweep is running, in its journal),
     and compare its signals' checksum with the one recorded when the sweep ran it."""
@@ -615,7 +646,8 @@ def regenerate(root: Path, name: str, point: str) -> Regenerated:
     res = Regenerated(key, out.run_id, out.path, recorded, now,
                       str(row.get("model_version") or doc.get("model_version", "")), _keys.model_version(),
                       config_changed=_keys.config_key(cfg) != key and
-                      doc.get("model_version") == _keys.model_version())
+                      doc.get("model_version") == _keys.model_version(),
+                      had_run=str(row.get("run_id") or "") if row.get("kept") == "run" else "")
     if row.get("state") == DONE and res.equal:  # the journal names the run file now (not while it runs)
         try:
             lock = sd.lock()

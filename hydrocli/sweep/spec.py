@@ -244,10 +244,10 @@ class SweepSpec:
         return hashlib.sha256(text.encode()).hexdigest()
 
     def base_key(self) -> str:
-        """A hash of the base config as parsed (its ``base:`` merged) with the fixed overrides: what
-        every point starts from (a file it names, a parameter file or a table, is not in it)."""
-        doc = {"base": self._base().raw, "fixed": list(self.fixed)}
-        return hashlib.sha256(json.dumps(doc, sort_keys=True, default=repr).encode()).hexdigest()
+        """A hash of the base config file as parsed (its ``base:`` merged): what every point starts
+        from (a file it names, a parameter file or a table, is not in it; nor are the command's
+        fixed overrides, which another command may extend the sweep with)."""
+        return hashlib.sha256(json.dumps(self._base().raw, sort_keys=True, default=repr).encode()).hexdigest()
 
     def remake(self, p: dict) -> Point | None:
         """A stored point (sweep.json's: key, overrides, params) validated again from the base

@@ -238,6 +238,18 @@ def swept_value(p: dict, k: str):
     return (p.get("ran_with") or {}).get(k)
 
 
+def matches(v, text: str) -> bool:
+    """Does the table value ``v`` read as ``text`` (a value given on the command line)?"""
+    if isinstance(v, bool) or v is None or isinstance(text, bool):
+        return str(v).lower() == str(text).lower()
+    if isinstance(v, (int, float)):
+        try:
+            return float(text) == float(v)
+        except (TypeError, ValueError):
+            return False
+    return str(v) == str(text)
+
+
 def _row(p: dict, r: dict, swept: list[str], metrics: list[str]) -> dict[str, Any]:
     row: dict[str, Any] = {"point": p["key"][:12]}
     for k in swept:
