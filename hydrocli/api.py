@@ -156,7 +156,7 @@ def sweep(target, overrides: list[str] | tuple = (), runs_dir=None, *, name: str
         ex = DaskExecutor(scheduler, workers)
     else:
         raise SweepError(f"executor: got {executor!r} (allowed: local, dask)")
-    spec = _spec.load(Path(target), _override_list(overrides), name)
+    spec = _spec.load(Path(target), _override_list(overrides), name, name_option="name")
     res = run_sweep(spec, _root(runs_dir), ex, extend=extend, retry_failed=retry_failed, keep=keep)
     res.table.exit_code = res.exit_code
     res.table.result = res

@@ -1,7 +1,7 @@
 # Predicted against measured stability (MODEL.md §7, thesis §4.3): k3 x loop rate of the ch. 4
 # pressure loop with the plant's true velocity (no LPD, no median), no pressure filter and ideal
 # sensors, the case whose valve and hydraulic modes merge near 842 rad/s and which a 1 kHz ZOH
-# tips over for k3 above about 200.  5 x 3 points, 3 s each (metrics over t >= 1 s), about 15 s
+# tips over for k3 above about 200.  5 x 3 points, 3 s each (metrics over t >= 1 s), about 2 s
 # on two cores.  Overlay the linearised prediction and print the agreement:
 #   hydroservo sweep sweeps/ch4_k3_rate_stability.yaml
 #   hydroservo sweep plot ch4_k3_rate_stability --predicted

@@ -62,6 +62,10 @@ def _column(name: str, columns: list[str]) -> str:
                 + f" (allowed: {', '.join(columns)})")
 
 
+def _points(n: int) -> str:
+    return f"{n} point{'' if n == 1 else 's'}"
+
+
 def _safe(v) -> str:
     """A value as it may stand in a file name (``k4=1000``, ``estimator=lpd``)."""
     text = f"{v:g}" if isinstance(v, float) else str(v)
@@ -228,7 +232,7 @@ def _run(ex, target, overrides, name, extend, retry_failed, keep, json_out, dry_
     else:
         state = "interrupted" if res.interrupted else "done"
         more = f" (and up to {res.to_make} more to make when it runs again)" if res.to_make else ""
-        typer.echo(f"sweep {res.name}: {state}; {len(res.table.rows)} points{more} ({counts}); ran {res.ran}, "
+        typer.echo(f"sweep {res.name}: {state}; {_points(len(res.table.rows))}{more} ({counts}); ran {res.ran}, "
                    f"already had {res.skipped}" + (f", adopted {res.adopted}" if res.adopted else "")
                    + f"; {res.wall_s:.1f} s")
         more = res.stored - len(res.table.rows)
@@ -258,13 +262,13 @@ def _dry_run(spec, runs_dir: Path, json_out: bool) -> None:
     sd = SweepDir(runs_dir, spec.name)
     rows = sd.rows() if sd.exists() else {}
     points = [{"point": p.key[:12], "params": p.params, "overrides": list(p.overrides),
-               "stored": (rows.get(p.key) or {}).get("class") or (rows.get(p.key) or {}).get("state") or "none"}
+               "stored": (rows.get(p.key) or {}).get("class") or (rows.get(p.key) or {}).get("state") or "missing"}
               for p in spec.build()]
     if json_out:
         typer.echo(json.dumps({"sweep": spec.name, "dry_run": True, "points": points}))
         return
-    have = sum(1 for p in points if p["stored"] != "none")
-    typer.echo(f"sweep {spec.name}: {len(points)} points (dry run, nothing run); {have} already stored")
+    have = sum(1 for p in points if p["stored"] != "missing")
+    typer.echo(f"sweep {spec.name}: {_points(len(points))} (dry run, nothing run); {have} already stored")
     if spec.fixed:
         typer.echo(f"  every point: {' '.join(spec.fixed)}")
     for p in points:

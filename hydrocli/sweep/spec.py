@@ -484,12 +484,13 @@ def base_config(target: Path) -> ExperimentConfig:
     return load_config(target)
 
 
-def load(target: Path, overrides: list[str], name: str | None = None) -> SweepSpec:
+def load(target: Path, overrides: list[str], name: str | None = None, name_option: str = "--name") -> SweepSpec:
     """A sweep file (it has a top-level ``config:``) or an experiment config plus overrides;
-    ``name`` (--name) the sweep's id instead of the file's or the config's, checked first
-    (``NAME_PATTERN``: a folder of runs/sweeps/, never a path)."""
+    ``name`` (--name, or the API's ``name=``: ``name_option`` names it in the message) the
+    sweep's id instead of the file's or the config's, checked first (``NAME_PATTERN``: a folder
+    of runs/sweeps/, never a path)."""
     if name is not None and not good_name(name):
-        raise ConfigError(f"--name: got {short(name)} (a sweep's id is its folder's name: {name_rule()})")
+        raise ConfigError(f"{name_option}: got {short(name)} (a sweep's id is its folder's name: {name_rule()})")
     if _is_sweep_file(target):
         spec = from_file(target, overrides)
         if name:
