@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import sweep_faults
-from conftest import REDUCED_OPEN_LOOP, ROOT
+from conftest import CONFIGS, REDUCED_OPEN_LOOP, ROOT
 
 from hydrocli import api
 from hydrocli import storage
@@ -456,3 +456,15 @@ def test_a_point_left_running_by_an_interrupt_says_how_the_sweep_was_interrupted
     got = []
     LocalPool(1)._interrupt([w], lambda *a: None, lambda key, row: got.append((key, row)), way)
     assert got == [("k1", {"key": "k1", "state": "interrupted", "class": "interrupted", "reason": said})]
+
+
+def test_a_short_timeout_is_kept_to_the_millisecond_not_to_the_pools_wake_up(runs_dir):
+    """--timeout 0.05 s on points that take about a second each: every one is stopped as a timeout
+    (the pool waits no longer than the nearest deadline, not its 0.2-s wake-up)."""
+    from hydrocli.sweep.executors import LocalPool
+
+    pool = LocalPool(1, timeout=0.05)
+    assert pool._wait_s([]) == 0.2
+    t = api.sweep(CONFIGS / "rig_ch4_pressure_tracking.yaml", ["k3=250,500,750", "duration=40"], runs_dir=runs_dir,
+                  workers=1, timeout=0.05, name="short")
+    assert [r["verdict"] for r in t.rows] == ["timeout"] * 3, [(r["verdict"], r["reason"]) for r in t.rows]

@@ -440,6 +440,17 @@ class LocalPool:
             raise failed[0]
         return made, meanwhile
 
+    def _wait_s(self, live: list) -> float:
+        """How long the pool may wait for its workers' messages: 0.2 s, or less when a running
+        point's --timeout falls due sooner (it is killed then, not at the next wake-up)."""
+        wait_s = 0.2
+        if self.timeout:
+            now = time.monotonic()
+            due = [w.started + self.timeout - now for w in live if w.current is not None]
+            if due:
+                wait_s = min(wait_s, max(0.0, min(due)) + 0.001)
+        return wait_s
+
     def run(self, tasks: "TaskQueue | list[Task]", root: Path, on_result: Callable[[str, dict], None],
             on_start: Callable[[str], None] | None = None, on_running: Callable[[], None] | None = None) -> None:
         """Run ``tasks``, reporting each result to ``on_result``; ``on_running()`` is called
@@ -566,7 +577,7 @@ class LocalPool:
                     live = [w for w in workers if w is not None]
                     if not live:
                         break
-                    ready = waiter.wait(live, 0.2)
+                    ready = waiter.wait(live, self._wait_s(live))
                     got = 0
                     for w in live:  # (only what wait() says is ready: a system call per worker and message saved)
                         if w.conn in ready or w.proc.sentinel in ready:
@@ -594,7 +605,8 @@ class LocalPool:
                         workers[0] = _Worker(ctx, str(root), self.initializer)
                     est = estimate() if 0 < got < 8 else None
                     if est is not None and any(w is not None and w.busy for w in workers) and \
-                            all(w is None or (len(w.bundle) - 1) * est >= DRAIN_S for w in workers):
+                            all(w is None or (len(w.bundle) - 1) * est >= DRAIN_S for w in workers) and \
+                            self._wait_s([w for w in workers if w is not None]) >= DRAIN_S:
                         time.sleep(DRAIN_S)
         except KeyboardInterrupt as exc:
             self._interrupt([w for w in workers if w is not None], handle, on_result, getattr(exc, "way_out", "sigint"))
