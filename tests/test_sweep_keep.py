@@ -338,3 +338,21 @@ def test_a_point_to_regenerate_is_named_by_its_settings_too(tmp_path, cli):
                        (["gains=1"], "'gains' is not a swept setting")):
         r = cli("sweep", "regenerate", "k", *args, "--runs-dir", runs)
         assert r.exit_code == 2 and said in r.stderr, (args, r.stderr)
+
+
+def test_a_resume_says_which_interrupted_runs_it_left_in_the_runs_folder(tmp_path, cli):
+    """keep all: a point interrupted with its partial run stored runs again on the resume; the
+    partial run stays (data is never deleted unasked) and the summary names it."""
+    runs = tmp_path / "runs"
+    args = ("sweep", CH4, "k3=250,500", "duration=0.5", "--name", "ik", "--keep", "all", "--runs-dir", runs)
+    assert cli(*args).exit_code == 0
+    sd = SweepDir(runs.resolve(), "ik")
+    key, row = sorted(sd.rows().items())[0]
+    with h5py.File(row["path"], "r+") as f:  # (as a Ctrl-C leaves it: its run file kept, marked interrupted)
+        f.attrs["status"] = "interrupted"
+    sd.append({**row, "state": INTERRUPTED, "class": "interrupted"})
+    r = cli(*args)
+    assert "ran 1, already had 1" in r.stdout
+    assert f"note: 1 interrupted run(s) of earlier attempts at these points stay in the runs folder; " \
+           f"'hydroservo rm {row['run_id']}' removes them" in r.stderr
+    assert (runs / row["run_id"]).is_dir()

@@ -226,7 +226,7 @@ def _run(ex, target, overrides, name, extend, retry_failed, keep, json_out, dry_
                                "stored_points": res.stored,
                                "ran": res.ran, "skipped": res.skipped, "adopted": res.adopted,
                                "failed": res.failed, "invalid": res.invalid, "to_make": res.to_make,
-                               "interrupted": res.interrupted, "counts": res.counts,
+                               "interrupted": res.interrupted, "counts": res.counts, "left_runs": res.left_runs,
                                "wall_s": res.wall_s, "startup_s": res.startup_s,
                                "table": str(res.path / "table.csv"), "exit_code": res.exit_code}))
     else:
@@ -238,6 +238,11 @@ def _run(ex, target, overrides, name, extend, retry_failed, keep, json_out, dry_
         more = res.stored - len(res.table.rows)
         typer.echo(f"table {res.path / 'table.csv'}" + (f" (every stored point: these {len(res.table.rows)} and "
                                                         f"{more} more)" if more > 0 else ""))
+        if res.left_runs:  # (the data of an interrupted attempt is never deleted unasked)
+            ids = res.left_runs
+            typer.echo(f"note: {len(ids)} interrupted run(s) of earlier attempts at these points stay in the runs "
+                       f"folder; 'hydroservo rm {' '.join(ids[:2])}{' ...' if len(ids) > 2 else ''}' removes them",
+                       err=True)
         weaker = {"all": ("none", "preview"), "preview": ("none",)}.get(keep or "", ())
         less = sum(1 for r in res.table.rows if r.get("kept") in weaker)
         if less:  # (--keep is what the points a command runs keep: the stored ones keep what they kept)

@@ -72,6 +72,8 @@ class SweepResult:
     interrupted: bool = False
     counts: dict = field(default_factory=dict)
     to_make: int = 0             # combinations of a definition not made in full yet (hydrocli.sweep.making)
+    #: run files of interrupted attempts at points this command ran to the end (left in the runs folder)
+    left_runs: list = field(default_factory=list)
 
     @property
     def failed(self) -> int:
@@ -367,6 +369,10 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
                 if not row.get("path"):
                     row["path"] = str(sd.path / row["preview"])
             sd.append(row, sync=False)
+            before = rows.get(key) or {}
+            if before.get("state") == INTERRUPTED and before.get("run_id") and row.get("state") != INTERRUPTED \
+                    and before["run_id"] != row.get("run_id"):
+                res.left_runs.append(before["run_id"])  # (an earlier attempt's partial run: kept, and said)
             rows[key] = row
             lines.add(stored, key, row)  # (its table lines made now, not when the tables are written)
             done_now[0] += 1
