@@ -108,7 +108,7 @@ def test_dry_run_lists_the_points_without_running(cli, runs_dir):
     lines = r.stdout.splitlines()
     assert lines[0] == "sweep reduced_open_loop: 3 points (dry run, nothing run); 0 already stored"
     assert lines[1] == "  every point: duration=0.3 metrics.settle_time=0"
-    assert [ln.split()[-2:] for ln in lines[2:]] == [[f"reference.amplitude={v}", "[none]"] for v in (1, 2, 3)]
+    assert [ln.split()[-2:] for ln in lines[2:]] == [[f"reference.amplitude={v}", "[missing]"] for v in (1, 2, 3)]
     assert not runs_dir.exists()
 
 
