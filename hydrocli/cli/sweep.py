@@ -157,6 +157,12 @@ def run_cmd(
     run comes back on demand, checked against its recorded checksum: hydroservo sweep
     regenerate NAME POINT.
 
+    A sweep file (TARGET, a YAML file with a config: key) says what a command line cannot:
+    config, set (fixed overrides), grid (crossed axes), zip (values that go together),
+    points (explicit ones), random (seeded draws), metrics (the table's columns), plot
+    (metric, x, y, kind, where) and keep; the shipped ones are in sweeps/, the format in
+    docs/sweeps.md.
+
     Exit 0 all points complete, 3 some failed (raised, timed out, killed their worker,
     or the run failed, e.g. diverged), 130 interrupted.
 
