@@ -49,10 +49,9 @@ RunsDir = Annotated[Optional[Path], typer.Option(
 def _column(name: str, columns: list[str]) -> str:
     """The table column ``name`` means: itself, or the one swept setting whose path ends with it
     (``k3``: controller.gains.k3, as the sweep's command line takes it); else one line, exit 2."""
-    if name in columns:
-        return name
-    parts = name.split(".")
-    hits = [c for c in columns if c.split(".")[-len(parts):] == parts]
+    from hydrocli.sweep.table import named
+
+    hits = named(name, columns)
     if len(hits) == 1:
         return hits[0]
     if len(hits) > 1:

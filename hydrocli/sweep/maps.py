@@ -171,10 +171,7 @@ def swept_key(t, doc: dict, name: str, option: str) -> str:
     (``k3``: controller.gains.k3, as the sweep's command line and ``show -c`` take it);
     MapError naming ``option`` otherwise."""
     swept = doc.get("swept", [])
-    if name in swept:
-        return name
-    parts = name.split(".")
-    hits = [k for k in swept if k.split(".")[-len(parts):] == parts]
+    hits = _table.named(name, swept)
     if len(hits) == 1:
         return hits[0]
     if len(hits) > 1:

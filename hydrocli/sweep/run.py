@@ -611,8 +611,7 @@ def _point_by_settings(doc: dict, texts: list[str]) -> dict:
     want = {}
     for t in texts:
         k, _, v = t.partition("=")
-        parts = k.strip().split(".")
-        hits = [s for s in swept if s.split(".")[-len(parts):] == parts]
+        hits = _table.named(k.strip(), swept)
         if len(hits) != 1:
             raise SweepError(f"point {t!r}: {k.strip()!r} " + ("names " + ", ".join(hits) + " (give the full name)"
                                                               if hits else "is not a swept setting")

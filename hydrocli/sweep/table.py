@@ -228,6 +228,15 @@ class Lines:
 _LINE = json.JSONEncoder(allow_nan=False).encode
 
 
+def named(name: str, names) -> list[str]:
+    """The names of ``names`` that ``name`` means: itself, else each whose dotted path ends with
+    it (``k3``: controller.gains.k3, as the sweep's command line takes a setting)."""
+    if name in names:
+        return [name]
+    parts = name.split(".")
+    return [k for k in names if k.split(".")[-len(parts):] == parts]
+
+
 def swept_value(p: dict, k: str):
     """The value of swept setting ``k`` that point ``p`` (a definition's entry) ran with: its
     own, else (an explicit point, or a random axis, that does not set it) the value its config
