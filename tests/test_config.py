@@ -453,6 +453,9 @@ def test_a_parameter_file_is_also_a_dotted_override(tmp_path, monkeypatch):
         load_config(OPEN_LOOP_SINE, ["plant.params.fil=a.yaml"])
     with pytest.raises(ConfigError, match="unknown key 'fil'; did you mean file\\?"):
         load_config(tracking, ["controller.model.fil=a.yaml"])
+    with pytest.raises(ConfigError, match="plant.params.file: a setting the config has already, at its default; "
+                                          "use plant.params.file=a.yaml or"):
+        load_config(OPEN_LOOP_SINE, ["+plant.params.file=a.yaml"])
 
 
 def test_table_file_in_a_config_is_relative_to_the_config(tmp_path):

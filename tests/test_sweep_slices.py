@@ -65,7 +65,7 @@ def test_a_sweep_of_three_settings_is_plotted_as_a_slice(cli, runs_dir):
     assert Path(ok.stdout.strip()).stat().st_size > 10_000
     curves = cli("sweep", "plot", "three", "--runs-dir", runs_dir, "--x", "k4", "--curves", "-w", "k3=250",
                  "-w", "rate=1000")
-    assert curves.exit_code == 0 and curves.stdout.strip().endswith("rms_error_pct_curves_k3=250_rate=1000.png")
+    assert curves.exit_code == 0 and curves.stdout.strip().endswith("rms_error_pct_curves_x=k4_k3=250_rate=1000.png")
     for args, said in ((["--where", "rate=700"], "no point of sweep three has it (its values: 500, 1000)"),
                        (["--where", "nope=1"], "'nope': not a swept setting"),
                        (["--where", "rate"], "expected KEY=VALUE"),
@@ -136,3 +136,61 @@ def test_the_docs_sweep_file_example_runs_and_plots_as_written(cli, tmp_path):
     assert r.exit_code == 0, r.output
     p = cli("sweep", "plot", "my_sweep", "--runs-dir", runs)
     assert p.exit_code == 0 and p.stdout.strip().endswith("rms_error_pct_k3=500_k4=1000.png"), p.output
+
+
+def test_a_random_points_value_as_printed_names_it(cli, runs_dir, tmp_path):
+    """``--where k3=740.576`` and ``regenerate NAME k3=740.6``: a drawn value as show and the
+    figures print it (an exact value wins where one exists)."""
+    f = _sweep_file(tmp_path, "name: rnd\nrandom: {n: 2, seed: 1, axes: {controller.gains.k3: {log_uniform: [100, 5000]}}}\n"
+                              "grid: {controller.gains.k4: [1000, 2000]}\n")
+    assert cli("sweep", f, "--runs-dir", runs_dir).exit_code == 0
+    rows = json.loads(cli("sweep", "show", "rnd", "--runs-dir", runs_dir, "--json").stdout)
+    drawn = sorted({r["controller.gains.k3"] for r in rows} - {500})[0]
+    shown = f"{drawn:.4g}"
+    assert shown != repr(drawn)
+    r = cli("sweep", "plot", "rnd", "--runs-dir", runs_dir, "--where", f"k3={shown}", "--x", "k4", "--curves")
+    assert r.exit_code == 0, r.output
+    g = cli("sweep", "regenerate", "rnd", f"k3={shown}", "k4=1000", "--runs-dir", runs_dir, "--json")
+    assert g.exit_code == 0 and json.loads(g.stdout)["equal"], g.output
+
+
+def test_a_true_that_the_config_reads_as_text_shows_as_the_text(cli, runs_dir):
+    """``estimator=lpd,observer,true``: Hydra reads true as a boolean; the config, and so the
+    table, the figures and regenerate, have the estimator's text."""
+    assert cli("sweep", TRACKING, "controller.velocity.estimator=lpd,true", "duration=0.5", "--name", "est",
+               "--runs-dir", runs_dir).exit_code == 0
+    rows = json.loads(cli("sweep", "show", "est", "--runs-dir", runs_dir, "--json").stdout)
+    assert [r["controller.velocity.estimator"] for r in rows] == ["lpd", "true"]
+    assert cli("sweep", "regenerate", "est", "estimator=true", "--runs-dir", runs_dir).exit_code == 0
+
+
+def test_a_plot_where_of_a_sweep_file_is_checked_with_it(cli, runs_dir, tmp_path):
+    f = _sweep_file(tmp_path, "name: pw\ngrid: {controller.gains.k3: [250, 500]}\nplot: {where: {k4: 1000}}\n")
+    r = cli("sweep", f, "--runs-dir", runs_dir)
+    assert r.exit_code == 2 and "plot.where: controller.gains.k4 is not a setting this sweep varies (it varies: " \
+                                 "controller.gains.k3)" in r.output, r.output
+    assert not runs_dir.exists()
+
+
+@pytest.mark.parametrize("draw", ["uniform: [5000, 100]", "log_uniform: [5000, 100]", "integers: [3, 3]"])
+def test_a_draws_range_must_rise(cli, runs_dir, tmp_path, draw):
+    f = _sweep_file(tmp_path, "random: {n: 2, seed: 1, axes: {controller.gains.k3: {%s}}}\n" % draw)
+    r = cli("sweep", f, "--runs-dir", runs_dir)
+    assert r.exit_code == 2 and "[low, high] with low < high" in r.output and "Traceback" not in r.output, r.output
+
+
+def test_a_swept_parameter_file_that_changes_changes_its_points(cli, runs_dir, tmp_path):
+    """The points of a sweep over parameter files are keyed by the files' values: an edited file
+    is a changed definition, never the stored results again."""
+    for n in ("a", "b"):
+        (tmp_path / f"{n}.yaml").write_text(f"plant:\n  params: {{m: {30 if n == 'a' else 35}}}\n")
+    args = ("sweep", TRACKING, f"plant.params.file={tmp_path / 'a.yaml'},{tmp_path / 'b.yaml'}", "duration=0.5",
+            "--name", "pf", "--runs-dir", runs_dir)
+    assert cli(*args).exit_code == 0
+    assert "ran 0, already had 2" in cli(*args).output
+    (tmp_path / "a.yaml").write_text("plant:\n  params: {m: 40}\n")
+    r = cli(*args)
+    assert r.exit_code == 2 and "the definition changed since it was started (1 new point, 1 stored point not " \
+                                 "in it)" in r.output, r.output
+    rows = json.loads(cli("sweep", "show", "pf", "--runs-dir", runs_dir, "--json").stdout)
+    assert [Path(r["plant.params.file"]).name for r in rows] == ["a.yaml", "b.yaml"]

@@ -477,7 +477,8 @@ def plot_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
                                                          "folder to put it in [default: "
                                                          "runs/sweeps/NAME/<metric>.<format>; "
                                                          "<metric>_curves.<format> with --curves, "
-                                                         "..._predicted.<format> with --predicted].",
+                                                         "..._predicted.<format> with --predicted, then "
+                                                         "_x=K_y=K for --x/--y and _K=V for each --where].",
                                                          show_default=False)] = None,
              predicted: Annotated[bool, typer.Option("--predicted", help="Overlay the linearised stability "
                                                      "prediction of every point (hydroservo analyze) on the map and "
@@ -523,11 +524,14 @@ def plot_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
         sd = find(runs_dir, sweep)
         doc = sd.read_spec()
         t = _table.build(sd, doc, sd.rows())
-        t, fixed = maps.where(t, doc, where if where else (doc.get("plot") or {}).get("where") or {})
+        t, fixed = maps.where(t, doc, where or (doc.get("plot") or {}).get("where") or {},
+                              "--where" if where else "plot.where")
         metric = metric or (doc.get("plot") or {}).get("metric") or "rms_error_pct"
         first = t.rows[0] if t.rows else {}
         sliced = "".join(f"_{k.split('.')[-1]}={_safe(first.get(k, ''))}" for k in sorted(fixed))
-        fname = f"{metric}{'_curves' if curves else ''}{'_predicted' if predicted else ''}{sliced}.{fmt}"
+        # (axes given on the command line name the figure too: another choice of them is another file)
+        axes = "".join(f"_{a}={_safe(v.split('.')[-1])}" for a, v in (("x", x), ("y", y)) if v)
+        fname = f"{metric}{'_curves' if curves else ''}{'_predicted' if predicted else ''}{axes}{sliced}.{fmt}"
         target = out / f"{sd.path.name}_{fname}" if out is not None and out.is_dir() else (out or sd.path / fname)
         pred = None
         if predicted:

@@ -486,8 +486,9 @@ def apply(schema: Schema, raw: dict, overrides: list[Override]) -> dict[tuple, s
             _set(raw, o.path, copy.deepcopy(o.value))  # (parse caches its results)
         elif o.op == "add":
             if found.exists:
-                raise OverrideError(f"override {quoted}: {o.key}: already in the config (value "
-                                    f"{short(found.current)}); use {o.text[1:]} or +{o.text}")
+                now = "a setting the config has already, at its default" if found.current is _MISSING else \
+                    f"already in the config (value {short(found.current)})"
+                raise OverrideError(f"override {quoted}: {o.key}: {now}; use {o.text[1:]} or +{o.text}")
             _set(raw, o.path, copy.deepcopy(o.value))
         elif o.op == "force":
             _set(raw, o.path, copy.deepcopy(o.value))

@@ -177,6 +177,9 @@ SETTING_NAMES: dict[str, str] = {
     "controller.velocity.median": "median filter",
     "reference.frequency": "reference frequency",
     "reference.amplitude": "reference amplitude",
+    "reference.file": "reference table",
+    "plant.params.file": "plant parameter file",
+    "controller.model.file": "controller model file",
 }
 _SUFFIXES = (("_p2p", " peak-to-peak"), ("_max", " max"), ("_min", " min"), ("_rms", " RMS"), ("_pct", " (%)"))
 

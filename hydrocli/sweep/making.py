@@ -110,9 +110,15 @@ class Maker:
                 continue
             self.seen.add(key)
             entry = {"key": key, "overrides": list(overrides), "params": self.spec.params_of(i)}
-            missing = [k for k in self.swept if k not in entry["params"]]
-            if pt is not None and missing:  # (an explicit point, a random axis: what it ran with, for the tables)
-                entry["ran_with"] = ran_with(pt.cfg, missing)
+            # (an explicit point, a random axis: what it ran with, for the tables; and a true/false
+            # that the config reads as text, an estimator's "true": the text it ran with)
+            missing = [k for k in self.swept if k not in entry["params"] or isinstance(entry["params"][k], bool)]
+            if pt is not None and missing:
+                got = ran_with(pt.cfg, missing)
+                got = {k: v for k, v in got.items() if k not in entry["params"] or v != entry["params"][k]
+                       or type(v) is not type(entry["params"][k])}
+                if got:
+                    entry["ran_with"] = got
             if pt is None:  # (its values are not the settings' types: the tables' columns leave them out)
                 entry["invalid"] = True
             self.doc["points"].append(entry)

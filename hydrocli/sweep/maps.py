@@ -135,7 +135,8 @@ def _ticks(values) -> list[str]:
     """Tick labels of one axis's values: as ``%g`` does, or, when one of them needs an exponent,
     those below 0.01 or from 10^4 up (as hydrocli.analysis.plots.scale draws a unit) as a mantissa
     times a power of ten in mathtext (``$6.45\\times10^{-9}$``, ``$10^{-6}$``), the others as they are."""
-    plain = [_fmt(v) for v in values]
+    # (a file's path by its name: a swept parameter file, configs/plants/plant_a.yaml)
+    plain = [Path(v).name if isinstance(v, str) and "/" in v else _fmt(v) for v in values]
     if not any("e" in t for t, v in zip(plain, values) if _num(v)):
         return plain
     out = []
@@ -179,7 +180,7 @@ def swept_key(t, doc: dict, name: str, option: str) -> str:
     raise MapError(f"{option}: {name!r}: not a swept setting of sweep {t.name} (allowed: {', '.join(swept)})")
 
 
-def where(t, doc: dict, conditions) -> tuple:
+def where(t, doc: dict, conditions, option: str = "--where") -> tuple:
     """(the table ``t`` with only the rows whose swept settings have the given values, the keys
     so fixed): ``conditions``, ``KEY=VALUE`` texts or a mapping (a sweep file's ``plot.where``),
     keys as ``swept_key`` reads them.  A slice of a sweep with more axes than a map has."""
@@ -188,17 +189,18 @@ def where(t, doc: dict, conditions) -> tuple:
         for c in conditions or ():
             k, sep, v = str(c).partition("=")
             if not sep or not k.strip():
-                raise MapError(f"--where: {c!r}: expected KEY=VALUE, e.g. --where rate=1000")
+                raise MapError(f"{option}: {c!r}: expected KEY=VALUE, e.g. --where rate=1000")
             pairs.append((k.strip(), v.strip()))
     fixed = {}
     for k, v in pairs:
-        fixed[swept_key(t, doc, str(k), "--where")] = v
+        fixed[swept_key(t, doc, str(k), option)] = v
     rows = t.rows
     for k, v in fixed.items():
-        kept = [r for r in rows if _table.matches(r.get(k), v)]
+        kept = [r for r in rows if _table.matches(r.get(k), v)] or \
+            [r for r in rows if _table.shown_as(r.get(k), v)]  # (a value as printed: 740.576)
         if not kept:
             have = ", ".join(_fmt(u) for u in _values(rows, k))
-            raise MapError(f"--where: {k}={_fmt(v)}: no point of sweep {t.name} has it (its values: {have})")
+            raise MapError(f"{option}: {k}={_fmt(v)}: no point of sweep {t.name} has it (its values: {have})")
         rows = kept
     if not fixed:
         return t, set()

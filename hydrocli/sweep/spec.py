@@ -239,7 +239,9 @@ class SweepSpec:
                "points": list(self.points), "model": _keys.model_version(),
                "metrics": list(self.metrics) if self.metrics else None, "plot": self.plot}
         text = json.dumps(doc, sort_keys=True, default=repr)
-        if '"file"' in text or "file=" in text:
+        # (a file: key as a mapping's, an override's text, or a swept setting's: reference.file,
+        # plant.params.file, controller.model.file)
+        if '"file"' in text or "file=" in text or '.file"' in text:
             return None
         return hashlib.sha256(text.encode()).hexdigest()
 
@@ -369,6 +371,11 @@ def _draw(r: RandomAxis, rng: np.random.Generator, where: str):
     given = [k for k, v in r.model_dump().items() if v is not None]
     if len(given) != 1:
         raise ConfigError(f"{where}: give exactly one of uniform, log_uniform, integers, choice")
+    bounds = r.uniform or r.log_uniform or r.integers
+    if bounds is not None and not bounds[0] < bounds[1]:
+        raise ConfigError(f"{where}: {given[0]}: [low, high] with low < high (got {list(bounds)})")
+    if r.choice is not None and not r.choice:
+        raise ConfigError(f"{where}: choice: give at least one value")
     if r.uniform is not None:
         return float(rng.uniform(*r.uniform))
     if r.log_uniform is not None:
@@ -459,6 +466,15 @@ def from_file(path: Path, extra: list[str] | None = None) -> SweepSpec:
     for ax in ("x", "y"):
         if plot.get(ax):
             plot[ax] = full(plot[ax], f"{path}: plot.{ax}")
+    varied = [k for a in axes for k in a.keys] + [k for p in points for k in p]
+    held = {}
+    for k, v in (plot.get("where") or {}).items():
+        k = full(str(k), f"{path}: plot.where")
+        if k not in varied:
+            raise ConfigError(f"{path}: plot.where: {k} is not a setting this sweep varies (it varies: "
+                              f"{', '.join(dict.fromkeys(varied))})")
+        held[k] = v
+    plot["where"] = held
     return SweepSpec(name=sf.name or path.stem, config=config, fixed=fixed, axes=tuple(axes),
                      points=tuple(points), metrics=tuple(sf.metrics) if sf.metrics else None, plot=plot,
                      source=str(path), keep=sf.keep)

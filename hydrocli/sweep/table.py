@@ -238,13 +238,14 @@ def named(name: str, names) -> list[str]:
 
 
 def swept_value(p: dict, k: str):
-    """The value of swept setting ``k`` that point ``p`` (a definition's entry) ran with: its
-    own, else (an explicit point, or a random axis, that does not set it) the value its config
-    had (``ran_with``, hydrocli.sweep.making); None if neither is known."""
-    params = p["params"]
-    if k in params:
-        return params[k]
-    return (p.get("ran_with") or {}).get(k)
+    """The value of swept setting ``k`` that point ``p`` (a definition's entry) ran with: the
+    value its config had where the entry has it (``ran_with``, hydrocli.sweep.making: a setting
+    the point does not set itself, an explicit point's or a random axis's, and a true/false the
+    config reads as text), else its own; None if neither is known."""
+    given = p.get("ran_with") or {}
+    if k in given:
+        return given[k]
+    return p["params"].get(k)
 
 
 def matches(v, text: str) -> bool:
@@ -257,6 +258,21 @@ def matches(v, text: str) -> bool:
         except (TypeError, ValueError):
             return False
     return str(v) == str(text)
+
+
+def shown_as(v, text: str) -> bool:
+    """Is the number ``v`` the value ``text`` shows, to the digits ``text`` has (``740.576`` or
+    ``740.6`` for a random point's 740.5759220128007, as ``show`` and a figure print it)?"""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        want = float(text)
+    except (TypeError, ValueError):
+        return False
+    digits = str(text).strip().lstrip("+-").lower().split("e")[0].replace(".", "").lstrip("0")
+    if not digits.isdigit():
+        return False
+    return float(f"{float(v):.{len(digits)}g}") == want
 
 
 def _row(p: dict, r: dict, swept: list[str], metrics: list[str]) -> dict[str, Any]:
