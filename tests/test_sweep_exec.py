@@ -61,7 +61,11 @@ def start_method(request):
 def test_failures_are_isolated_and_retried(tmp_path, runs_dir, start_method):
     sweep = _faulty_sweep(tmp_path)
     t = api.sweep(sweep, runs_dir=runs_dir, workers=2, timeout=3.0, initializer=sweep_faults.install)
-    by = {(r["seed"], r["plant.params.m"]): r for r in t.rows}
+    # (each point shows the value it ran with of the setting it does not set: the base's seed, the base's m)
+    diverged = next(r for r in t.rows if r["plant.params.m"] == 1e-6)
+    base_m = {r["plant.params.m"] for r in t.rows} - {1e-6}
+    assert len(base_m) == 1 and diverged["seed"] == 0
+    by = {(r["seed"], None): r for r in t.rows if r is not diverged}
     assert t.exit_code == 3
     raised = by[(sweep_faults.RAISE, None)]
     assert raised["verdict"] == "error" and "RuntimeError: injected fault" in raised["reason"]
@@ -73,7 +77,6 @@ def test_failures_are_isolated_and_retried(tmp_path, runs_dir, start_method):
     assert warm["verdict"] == "worker_died" and "code 9 while preparing its next point" in warm["reason"]
     hung = by[(sweep_faults.HANG, None)]
     assert hung["verdict"] == "timeout" and "--timeout 3 s" in hung["reason"]
-    diverged = by[(None, 1e-6)]
     assert diverged["verdict"] == "diverged" and diverged["run_status"] == "failed" and "diverged" in diverged["reason"]
     for seed in (0, 1, 2):  # the rest finish
         assert by[(seed, None)]["verdict"] == "stable" and by[(seed, None)]["run_status"] == "complete"
