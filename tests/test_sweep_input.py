@@ -165,3 +165,16 @@ def test_a_bad_sweep_function_is_taught_the_grammar(cli, runs_dir, value):
     r = cli("sweep", CONFIGS / "rig_ch4_pressure_tracking.yaml", f"k3={value}", "--runs-dir", runs_dir)
     assert r.exit_code == 2 and "range(start,stop[,step]) (stop excluded) or choice(a,b,...)" in r.output
     assert not runs_dir.exists()
+
+
+def test_the_runs_folder_may_be_given_before_the_command(cli, tmp_path, monkeypatch):
+    """``hydroservo --runs-dir DIR sweep ...`` (and any command): as $HYDROSERVO_RUNS, a
+    command's own --runs-dir winning."""
+    monkeypatch.setenv("HYDROSERVO_RUNS", "")  # (unset, as a shell's empty variable; restored after the test)
+    monkeypatch.chdir(tmp_path)
+    here = tmp_path / "here"
+    r = cli("--runs-dir", here, "sweep", CONFIGS / "rig_ch4_pressure_tracking.yaml", "k3=250,500", "duration=0.5",
+            "--name", "rd")
+    assert r.exit_code == 0 and (here / "sweeps" / "rd" / "table.csv").is_file(), r.output
+    assert "rd: 2/2 points done" in cli("--runs-dir", here, "sweep", "status").stdout
+    assert "no sweeps" in cli("--runs-dir", here, "sweep", "status", "--runs-dir", tmp_path / "other").stdout

@@ -7,6 +7,7 @@ Exit codes: 0 ok, 1 run failed, 2 usage or config error, 3 sweep partly failed,
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 from pathlib import Path
 from typing import Annotated, Optional
@@ -130,9 +131,16 @@ def _version(value: bool):
 @app.callback()
 def _root(ctx: typer.Context,
           version: Annotated[Optional[bool], typer.Option("--version", callback=_version, is_eager=True,
-                                                          help="Print the version and exit.")] = None):
+                                                          help="Print the version and exit.")] = None,
+          runs_dir: Annotated[Optional[Path], typer.Option(
+              "--runs-dir", metavar="DIR", show_default=False,
+              help="Where runs are stored, for any command (as $HYDROSERVO_RUNS; a command's own --runs-dir "
+                   "wins).")] = None):
     """Run electro-hydraulic servo experiments from YAML."""
     from hydrocli.run import lifecycle
+
+    if runs_dir is not None:  # (read by every command's own --runs-dir through its environment variable)
+        os.environ["HYDROSERVO_RUNS"] = str(runs_dir.absolute())
 
     lifecycle.command(ctx.invoked_subcommand)  # the collector resumes now unless it is a short command
 
