@@ -194,3 +194,30 @@ def test_a_swept_parameter_file_that_changes_changes_its_points(cli, runs_dir, t
                                  "in it)" in r.output, r.output
     rows = json.loads(cli("sweep", "show", "pf", "--runs-dir", runs_dir, "--json").stdout)
     assert [Path(r["plant.params.file"]).name for r in rows] == ["a.yaml", "b.yaml"]
+
+
+def test_a_files_path_in_a_sweep_file_is_read_from_its_folder(cli, tmp_path, monkeypatch):
+    """``grid: {plant.params.file: [a.yaml, b.yaml]}`` and ``set: [plant.params.file=a.yaml]`` are
+    the sweep file's neighbours, whatever the working directory (as ``config:`` is), so the
+    same sweep resumes from anywhere; on the command line such a path is the shell's."""
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "elsewhere").mkdir()
+    for n, m in (("a", 30), ("b", 35)):
+        (tmp_path / "sub" / f"{n}.yaml").write_text(f"plant:\n  params: {{m: {m}}}\n")
+    f = tmp_path / "sub" / "s.yaml"
+    f.write_text(f"name: rel\nconfig: {TRACKING}\nset: [duration=0.5]\ngrid: {{plant.params.file: [a.yaml, b.yaml]}}\n")
+    g = tmp_path / "sub" / "t.yaml"
+    g.write_text(f"name: relset\nconfig: {TRACKING}\nset: [duration=0.5, plant.params.file=b.yaml]\n"
+                 "grid: {controller.gains.k3: [250, 500]}\n")
+    runs = tmp_path / "runs"
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    assert cli("sweep", f, "--runs-dir", runs).exit_code == 0
+    rows = json.loads(cli("sweep", "show", "rel", "--runs-dir", runs, "--json").stdout)
+    assert [r["plant.params.file"] for r in rows] == [str(tmp_path.resolve() / "sub" / n) for n in ("a.yaml", "b.yaml")]
+    monkeypatch.chdir(tmp_path)
+    assert "ran 0, already had 2" in cli("sweep", f, "--runs-dir", runs).output
+    r = cli("sweep", g, "--runs-dir", runs)
+    assert r.exit_code == 0, r.output
+    from hydrocli.sweep import spec as sspec
+
+    assert sspec.from_file(g).point(0).cfg.plant.parameters().m == 35.0

@@ -46,8 +46,8 @@ import numpy as np
 import yaml
 from pydantic import Field, ValidationError
 
-from hydrocli.config import (NAME_MAX, NAME_PATTERN, SCHEMA, ConfigError, ExperimentConfig, from_cwd, load_config,
-                             merge_base, read_yaml, validate_dict)
+from hydrocli.config import (FILE_SETTINGS, NAME_MAX, NAME_PATTERN, SCHEMA, ConfigError, ExperimentConfig, from_cwd,
+                             load_config, merge_base, read_yaml, validate_dict)
 from hydrocli.config import overrides as _ov
 from hydrocli.core import presets as _presets
 from hydrocli.core.inputs import MAX_CONFIG_BYTES, InputError, decode, read_file, short
@@ -427,24 +427,43 @@ def from_file(path: Path, extra: list[str] | None = None) -> SweepSpec:
             raise ConfigError(f"{path}: {where}: {m!r} is no metric" + (f"; did you mean {close[0]}?" if close else "")
                               + " (the metrics: hydroservo show RUN, or a sweep's table columns)")
     config = (path.parent / sf.config).resolve() if not Path(sf.config).is_absolute() else Path(sf.config)
-    fixed_in = list(sf.set) + list(extra or [])
+    folder = path.parent.resolve()
+
+    def here(k: str, v):
+        """A file's path among the sweep file's values, read from the sweep file's folder (as a
+        path in a config file is from the config's); the command line's stay the shell's."""
+        return str(folder / v) if k in FILE_SETTINGS and isinstance(v, str) and v and not Path(v).is_absolute() \
+            else v
+
+    plain = _base_resolved(config, [])
+
+    def set_here(text: str) -> str:
+        o = grammar.parse(text)
+        if o.is_axis or o.op != "set":
+            return text
+        k = grammar.full_key(o, plain, f"{path}: set")
+        v = here(k, o.value)
+        return text if v is o.value else grammar.point_text("set", k, v)
+
+    fixed_in = [set_here(t) for t in sf.set] + list(extra or [])
     parsed = [grammar.parse(o) for o in fixed_in]
     for o in parsed:
         if o.is_axis:
             raise ConfigError(f"{path}: set: {short(o.text)} has several values; put an axis under grid:")
-    plain = _base_resolved(config, [])
     fixed = tuple(o.fixed_text(grammar.full_key(o, plain, f"{path}: set")) for o in parsed)
     resolved = _base_resolved(config, list(fixed))
 
     def full(k: str, where: str) -> str:
         return grammar.resolve_key(k, resolved, where)
 
-    axes = [Axis((full(k, f"{path}: grid"),), tuple((v,) for v in _values(f"{path}: grid", k, v)))
-            for k, v in sf.grid.items()]
+    axes = []
+    for k, v in sf.grid.items():
+        fk = full(k, f"{path}: grid")
+        axes.append(Axis((fk,), tuple((here(fk, x),) for x in _values(f"{path}: grid", k, v))))
     for i, group in enumerate(sf.zip):
         where = f"{path}: zip[{i}]"
         keys = tuple(full(k, where) for k in group)
-        cols = [_values(where, k, v) for k, v in group.items()]
+        cols = [[here(fk, x) for x in _values(where, k, v)] for fk, (k, v) in zip(keys, group.items())]
         if len({len(c) for c in cols}) != 1:
             raise ConfigError(f"{where}: the lists must have one length (got {', '.join(str(len(c)) for c in cols)})")
         axes.append(Axis(keys, tuple(zip(*cols))))
@@ -454,7 +473,10 @@ def from_file(path: Path, extra: list[str] | None = None) -> SweepSpec:
             if k in seen:
                 raise ConfigError(f"{path}: {k} is swept twice")
             seen.append(k)
-    points = [{full(k, f"{path}: points[{i}]"): v for k, v in p.items()} for i, p in enumerate(sf.points)]
+    points = []
+    for i, p in enumerate(sf.points):
+        keys = [full(k, f"{path}: points[{i}]") for k in p]
+        points.append({fk: here(fk, v) for fk, v in zip(keys, p.values())})
     if sf.random is not None:
         rng = np.random.default_rng(sf.random.seed)
         keys = {k: full(k, f"{path}: random.axes") for k in sf.random.axes}
