@@ -178,3 +178,12 @@ def test_the_runs_folder_may_be_given_before_the_command(cli, tmp_path, monkeypa
     assert r.exit_code == 0 and (here / "sweeps" / "rd" / "table.csv").is_file(), r.output
     assert "rd: 2/2 points done" in cli("--runs-dir", here, "sweep", "status").stdout
     assert "no sweeps" in cli("--runs-dir", here, "sweep", "status", "--runs-dir", tmp_path / "other").stdout
+
+
+def test_the_runs_folder_may_be_given_to_the_sweep_group_before_its_command(cli, tmp_path):
+    here = tmp_path / "here"
+    assert cli("sweep", "--runs-dir", here, CONFIGS / "rig_ch4_pressure_tracking.yaml", "k3=250,500", "duration=0.5",
+               "--name", "g").exit_code == 0
+    assert "g: 2/2 points done" in cli("sweep", "--runs-dir", here, "status").stdout
+    assert "g: 2/2 points done" in cli("sweep", f"--runs-dir={here}", "status", "g").stdout
+    assert cli("sweep", "--runs-dir", here, "show", "g", "-c", "k3").stdout.splitlines()[1].strip() == "250"

@@ -24,6 +24,10 @@ class _DefaultRun(cli_format.HelpGroup):
     so does ``sweep -e dask CONFIG ...`` (options of ``run`` first, no command named after them)."""
 
     def parse_args(self, ctx, args):
+        # (``sweep --runs-dir DIR status``: the option every command has, given before the command's name)
+        n = 1 if args and args[0].startswith("--runs-dir=") else 2 if args[:1] == ["--runs-dir"] else 0
+        if n and len(args) > n and args[n] in self.commands:
+            args = [args[n], *args[:n], *args[n + 1:]]
         if args and args[0] not in self.commands and (
                 not args[0].startswith("-") or
                 (args[0] not in ctx.help_option_names and not any(a in self.commands for a in args))):
