@@ -221,3 +221,7 @@ def test_a_files_path_in_a_sweep_file_is_read_from_its_folder(cli, tmp_path, mon
     from hydrocli.sweep import spec as sspec
 
     assert sspec.from_file(g).point(0).cfg.plant.parameters().m == 35.0
+    h = tmp_path / "sub" / "u.yaml"  # (the mapping spelling of the same setting, from the same folder)
+    h.write_text(f"name: relmap\nconfig: {TRACKING}\nset: [duration=0.5]\n"
+                 "grid: {plant.params: [{file: a.yaml}, {file: b.yaml}]}\n")
+    assert [sspec.from_file(h).point(i).cfg.plant.parameters().m for i in range(2)] == [30.0, 35.0]

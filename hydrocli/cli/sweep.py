@@ -15,6 +15,7 @@ from typing import Annotated, Optional
 import typer
 
 from hydrocli.core import helptext as cli_format
+from hydrocli.sweep import server
 
 EXIT_USAGE = 2
 
@@ -25,9 +26,9 @@ class _DefaultRun(cli_format.HelpGroup):
 
     def parse_args(self, ctx, args):
         # (``sweep --runs-dir DIR status``: the option every command has, given before the command's name)
-        n = 1 if args and args[0].startswith("--runs-dir=") else 2 if args[:1] == ["--runs-dir"] else 0
-        if n and len(args) > n and args[n] in self.commands:
-            args = [args[n], *args[:n], *args[n + 1:]]
+        rest = server.after_options(args)
+        if len(rest) < len(args) and rest and rest[0] in self.commands:
+            args = [rest[0], *args[:len(args) - len(rest)], *rest[1:]]
         if args and args[0] not in self.commands and (
                 not args[0].startswith("-") or
                 (args[0] not in ctx.help_option_names and not any(a in self.commands for a in args))):

@@ -497,8 +497,6 @@ def parse_override(text: str) -> tuple[list[str], Any]:
 #: the settings whose value is a file's path (the parameter files' slots, ``PARAMETER_FILE_SLOTS``,
 #: hold ``{file: ...}``)
 _PATHS = (("reference", "file"), ("plant", "params", "file"), ("controller", "model", "file"))
-#: those settings' dotted keys
-FILE_SETTINGS = frozenset(".".join(p) for p in _PATHS)
 
 
 def _absolute(name, folder: Path):

@@ -196,8 +196,7 @@ def where(t, doc: dict, conditions, option: str = "--where") -> tuple:
         fixed[swept_key(t, doc, str(k), option)] = v
     rows = t.rows
     for k, v in fixed.items():
-        kept = [r for r in rows if _table.matches(r.get(k), v)] or \
-            [r for r in rows if _table.shown_as(r.get(k), v)]  # (a value as printed: 740.576)
+        kept = _table.with_value(rows, lambda r: r.get(k), v)  # (exactly, or as printed: 740.576)
         if not kept:
             have = ", ".join(_fmt(u) for u in _values(rows, k))
             raise MapError(f"{option}: {k}={_fmt(v)}: no point of sweep {t.name} has it (its values: {have})")

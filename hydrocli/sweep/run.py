@@ -617,13 +617,11 @@ def _point_by_settings(doc: dict, texts: list[str]) -> dict:
                                                               if hits else "is not a swept setting")
                              + f" (the sweep's settings: {', '.join(swept)})")
         want[hits[0]] = v.strip()
-    def value(p, k, v) -> bool:  # (exactly, else as printed: 740.576 for 740.5759220128007)
-        x = _table.swept_value(p, k)
-        return _table.matches(x, v) or (not exact[k] and _table.shown_as(x, v))
-
     points = [p for p in doc["points"] if not p.get("invalid")]
-    exact = {k: any(_table.matches(_table.swept_value(p, k), v) for p in points) for k, v in want.items()}
-    found = [p for p in points if all(value(p, k, v) for k, v in want.items())]
+    found = points
+    for k, v in want.items():  # (each setting's value among all points: exactly, else as printed)
+        having = {id(p) for p in _table.with_value(points, lambda p: _table.swept_value(p, k), v)}
+        found = [p for p in found if id(p) in having]
     if len(found) != 1:
         said = " ".join(texts)
         raise SweepError(f"point {said!r}: " + (f"{len(found)} points have these settings; give more of them "

@@ -43,8 +43,9 @@ TARGET_ENV = "HYDROSERVO_SWEEP_TARGET"
 _started = False
 
 
-def _command(argv: list[str]) -> list[str]:
-    """``argv`` from its command on: the program's own options before it (``--runs-dir DIR``) left out."""
+def after_options(argv: list[str]) -> list[str]:
+    """``argv`` from its command on: the options every command takes, given before it
+    (``--runs-dir DIR``, ``--runs-dir=DIR``), left out."""
     i = 0
     while i < len(argv) and argv[i].startswith("--runs-dir"):
         i += 1 if "=" in argv[i] else 2
@@ -55,7 +56,7 @@ def target(argv: list[str]) -> str | None:
     """The sweep's TARGET in the command line ``argv`` when it comes first (``sweep [run] TARGET
     ...``, the usual spelling), else None (the server then warms up on nothing: each worker
     loads its kernels with its first point)."""
-    argv = _command(argv)
+    argv = after_options(argv)
     rest = argv[1:] if argv[:1] == ["sweep"] else []
     if rest[:1] == ["run"]:
         rest = rest[1:]
@@ -66,7 +67,7 @@ def wanted(argv: list[str]) -> bool:
     """Whether the command line ``argv`` (the program's arguments) runs a sweep's points on the
     local pool: ``sweep [run] TARGET ...`` without --help, --dry-run or another executor.  When
     unsure it says no (the pool then forks its workers from this process, as a library's does)."""
-    argv = _command(argv)
+    argv = after_options(argv)
     if len(argv) < 2 or argv[0] != "sweep":
         return False
     rest = argv[1:]

@@ -46,8 +46,8 @@ import numpy as np
 import yaml
 from pydantic import Field, ValidationError
 
-from hydrocli.config import (FILE_SETTINGS, NAME_MAX, NAME_PATTERN, SCHEMA, ConfigError, ExperimentConfig, from_cwd,
-                             load_config, merge_base, read_yaml, validate_dict)
+from hydrocli.config import (NAME_MAX, NAME_PATTERN, SCHEMA, ConfigError, ExperimentConfig, from_cwd, load_config,
+                             merge_base, read_yaml, validate_dict)
 from hydrocli.config import overrides as _ov
 from hydrocli.core import presets as _presets
 from hydrocli.core.inputs import MAX_CONFIG_BYTES, InputError, decode, read_file, short
@@ -431,9 +431,9 @@ def from_file(path: Path, extra: list[str] | None = None) -> SweepSpec:
 
     def here(k: str, v):
         """A file's path among the sweep file's values, read from the sweep file's folder (as a
-        path in a config file is from the config's); the command line's stay the shell's."""
-        return str(folder / v) if k in FILE_SETTINGS and isinstance(v, str) and v and not Path(v).is_absolute() \
-            else v
+        path in a config file is from the config's), as ``from_cwd`` reads the command line's
+        from the working directory: the same settings, in either spelling."""
+        return from_cwd(_ov.Override("set", tuple(k.split(".")), v, ""), folder).value
 
     plain = _base_resolved(config, [])
 
@@ -488,18 +488,18 @@ def from_file(path: Path, extra: list[str] | None = None) -> SweepSpec:
     for ax in ("x", "y"):
         if plot.get(ax):
             plot[ax] = full(plot[ax], f"{path}: plot.{ax}")
-    varied = [k for a in axes for k in a.keys] + [k for p in points for k in p]
+    spec = SweepSpec(name=sf.name or path.stem, config=config, fixed=fixed, axes=tuple(axes),
+                     points=tuple(points), metrics=tuple(sf.metrics) if sf.metrics else None, plot=plot,
+                     source=str(path), keep=sf.keep)
     held = {}
     for k, v in (plot.get("where") or {}).items():
         k = full(str(k), f"{path}: plot.where")
-        if k not in varied:
+        if k not in spec.swept_keys:
             raise ConfigError(f"{path}: plot.where: {k} is not a setting this sweep varies (it varies: "
-                              f"{', '.join(dict.fromkeys(varied))})")
+                              f"{', '.join(spec.swept_keys)})")
         held[k] = v
-    plot["where"] = held
-    return SweepSpec(name=sf.name or path.stem, config=config, fixed=fixed, axes=tuple(axes),
-                     points=tuple(points), metrics=tuple(sf.metrics) if sf.metrics else None, plot=plot,
-                     source=str(path), keep=sf.keep)
+    plot["where"] = held  # (the spec's own plot: the keys in full)
+    return spec
 
 
 def _is_sweep_file(target: Path) -> bool:

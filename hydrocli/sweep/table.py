@@ -275,6 +275,13 @@ def shown_as(v, text: str) -> bool:
     return float(f"{float(v):.{len(digits)}g}") == want
 
 
+def with_value(items: list, value_of, text: str) -> list:
+    """The ``items`` whose value (``value_of(item)``) reads as ``text``: exactly (``matches``), or,
+    where none does, as printed (``shown_as``: 740.6 for a drawn 740.5759220128007)."""
+    exact = [i for i in items if matches(value_of(i), text)]
+    return exact or [i for i in items if shown_as(value_of(i), text)]
+
+
 def _row(p: dict, r: dict, swept: list[str], metrics: list[str]) -> dict[str, Any]:
     row: dict[str, Any] = {"point": p["key"][:12]}
     for k in swept:
@@ -471,7 +478,7 @@ def format_text(t: Table, columns: list[str] | None = None) -> str:
     (bar, mm, µm for a spool, kN: hydrocli.core.units, from the column's largest value).  Without
     ``columns``: the point, the swept settings, the verdict and the key metrics it has
     (``KEY_METRICS``, as ``hydroservo list``), and a last line naming how many more there are."""
-    more = 0
+    more: list[str] = []  # (the columns not shown)
     if columns:
         cols = list(columns)
     else:
@@ -480,7 +487,7 @@ def format_text(t: Table, columns: list[str] | None = None) -> str:
         cols = ["point", *swept, "verdict", *key] if "verdict" in t.columns else list(t.columns)
         if any(r.get("reason") and r.get("verdict") != "stable" for r in t.rows):  # (why a point is not)
             cols.append("reason")
-        more = len([c for c in t.columns if c not in cols])
+        more = [c for c in t.columns if c not in cols]
 
     shown = {}
     for c in cols:
@@ -509,7 +516,6 @@ def format_text(t: Table, columns: list[str] | None = None) -> str:
     lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths)).rstrip()]
     lines += ["  ".join(v.ljust(w) for v, w in zip(b, widths)).rstrip() for b in body]
     if more:
-        rest = [c for c in t.columns if c not in cols]
-        some = ", ".join(rest[:6]) + (", ..." if len(rest) > 6 else "")
-        lines.append(f"({more} more columns: {some}; -c NAME,NAME... to show them, --json for every column)")
+        some = ", ".join(more[:6]) + (", ..." if len(more) > 6 else "")
+        lines.append(f"({len(more)} more columns: {some}; -c NAME,NAME... to show them, --json for every column)")
     return "\n".join(lines)
