@@ -6,6 +6,7 @@ import io
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -285,11 +286,19 @@ def test_ctrl_c_of_the_command_keeps_the_interrupted_points_and_reports_them(tmp
     assert resumed["ran"] == 8 - done and resumed["counts"] == {"stable": 8}
 
 
-def test_ctrl_c_of_a_sweep_on_a_local_dask_cluster_is_one_line(tmp_path):
+def test_ctrl_c_of_a_sweep_on_a_local_dask_cluster_is_one_line(tmp_path, request):
     """Ctrl-C (SIGINT to the process group) of ``hydroservo sweep -e dask`` while its local
     cluster's workers run points: exit 130 and the command's one line, no traceback from the
-    workers (they share the process group); the same command then finishes the sweep."""
+    workers (they share the process group); the same command then finishes the sweep. Dask's
+    default dashboard port (8787) is taken, as by another cluster: no warning of it either."""
     pytest.importorskip("distributed")
+    taken = socket.socket()
+    try:
+        taken.bind(("0.0.0.0", 8787))
+        taken.listen()
+    except OSError:
+        pass  # (taken already)
+    request.addfinalizer(taken.close)
     runs = tmp_path / "runs"
     journal = runs / "sweeps" / "d" / "journal.jsonl"
     cmd = [sys.executable, "-m", "hydrocli", "sweep", str(REDUCED_OPEN_LOOP), "seed=range(1,41)", "duration=20",
@@ -306,6 +315,7 @@ def test_ctrl_c_of_a_sweep_on_a_local_dask_cluster_is_one_line(tmp_path):
     assert err.strip().splitlines() == ["interrupted: finished points are kept; run the same command to resume"]
     again = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=tmp_path, timeout=300)
     assert again.returncode == 0 and "40 points (40 stable)" in again.stdout, again.stderr
+    assert "Port 8787" not in again.stderr, again.stderr
 
 
 def test_a_ctrl_c_as_a_bundle_is_sent_waits_until_the_pool_has_recorded_it(tmp_path, monkeypatch):

@@ -716,8 +716,11 @@ class DaskExecutor:
                 if masked:
                     signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
                 try:
+                    # (no dashboard; the scheduler's HTTP server, which it starts anyway, on a
+                    # free local port: on its default 8787, taken by another cluster, it warned)
                     cluster = LocalCluster(n_workers=min(self.n, points or self.n), threads_per_worker=1,
-                                           processes=True, silence_logs=50, dashboard_address=None)
+                                           processes=True, silence_logs=50, dashboard_address=None,
+                                           scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
                 finally:
                     if masked:
                         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
