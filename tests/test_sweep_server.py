@@ -27,13 +27,16 @@ def test_which_command_lines_start_the_fork_server():
     w = server.wanted
     for argv in (["sweep", "configs/x.yaml", "k3=1,2"], ["sweep", "run", "s.yaml", "-j", "2"],
                  ["sweep", "x.yaml", "-e", "local"], ["sweep", "x.yaml", "--executor=local"], ["sweep", "x.yaml", "-elocal"],
-                 ["--runs-dir", "r", "sweep", "x.yaml"], ["--runs-dir=r", "sweep", "run", "x.yaml"]):
+                 ["--runs-dir", "r", "sweep", "x.yaml"], ["--runs-dir=r", "sweep", "run", "x.yaml"],
+                 ["sweep", "--runs-dir", "r", "x.yaml"], ["sweep", "run", "--runs-dir=r", "x.yaml"]):
         assert w(argv), argv
-    assert server.target(["--runs-dir", "r", "sweep", "x.yaml", "k3=1,2"]) == "x.yaml"
+    for argv in (["--runs-dir", "r", "sweep", "x.yaml", "k3=1,2"], ["sweep", "--runs-dir", "r", "x.yaml"],
+                 ["sweep", "run", "--runs-dir", "r", "x.yaml"]):
+        assert server.target(argv) == "x.yaml", argv
     for argv in (["run", "x.yaml"], ["sweep"], ["sweep", "run"], ["sweep", "--help"], ["sweep", "x.yaml", "--help"],
                  ["sweep", "x.yaml", "-h"], ["sweep", "x.yaml", "--dry-run"], ["sweep", "x.yaml", "-e", "dask"],
                  ["sweep", "x.yaml", "--executor", "dask"], ["sweep", "x.yaml", "--executor=dask"],
-                 ["sweep", "x.yaml", "-edask"], ["sweep", "x.yaml", "-e"], ["sweep", "--runs-dir", "r", "x.yaml"],
+                 ["sweep", "x.yaml", "-edask"], ["sweep", "x.yaml", "-e"], ["sweep", "--runs-dir", "r", "status"],
                  *[["sweep", c, "x"] for c in sorted(server.NOT_RUN)]):
         assert not w(argv), argv
 

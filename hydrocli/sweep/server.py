@@ -56,26 +56,26 @@ def target(argv: list[str]) -> str | None:
     """The sweep's TARGET in the command line ``argv`` when it comes first (``sweep [run] TARGET
     ...``, the usual spelling), else None (the server then warms up on nothing: each worker
     loads its kernels with its first point)."""
-    argv = after_options(argv)
-    rest = argv[1:] if argv[:1] == ["sweep"] else []
-    if rest[:1] == ["run"]:
-        rest = rest[1:]
+    rest = _run_args(argv)
     return rest[0] if rest and not rest[0].startswith("-") else None
+
+
+def _run_args(argv: list[str]) -> list[str]:
+    """The arguments of ``sweep [run]`` in ``argv`` (``--runs-dir DIR`` before or after ``sweep``
+    or ``run`` left out), or [] when ``argv`` is no sweep."""
+    argv = after_options(argv)
+    if argv[:1] != ["sweep"]:
+        return []
+    rest = after_options(argv[1:])
+    return after_options(rest[1:]) if rest[:1] == ["run"] else rest
 
 
 def wanted(argv: list[str]) -> bool:
     """Whether the command line ``argv`` (the program's arguments) runs a sweep's points on the
     local pool: ``sweep [run] TARGET ...`` without --help, --dry-run or another executor.  When
     unsure it says no (the pool then forks its workers from this process, as a library's does)."""
-    argv = after_options(argv)
-    if len(argv) < 2 or argv[0] != "sweep":
-        return False
-    rest = argv[1:]
-    if rest[0] == "run":
-        rest = rest[1:]
-    elif rest[0] in NOT_RUN or rest[0].startswith("-"):
-        return False
-    if not rest:
+    rest = _run_args(argv)
+    if not rest or rest[0] in NOT_RUN or rest[0].startswith("-"):
         return False
     for i, a in enumerate(rest):
         if a in ("--help", "-h", "--dry-run"):
