@@ -367,7 +367,8 @@ def test_dask_gives_the_local_table(tmp_path):
 
     local = api.sweep(*args, runs_dir=tmp_path / "local", workers=2)
     # a small in-process cluster, reached by its address as a remote one would be
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None,
+                      scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}) as cluster:
         dask = api.sweep(*args, runs_dir=tmp_path / "dask", executor="dask", scheduler=cluster.scheduler_address)
     strip = lambda t: [{k: v for k, v in r.items() if k not in ("run_id", "path")} for r in t.rows]  # noqa: E731
     assert local.columns == dask.columns and strip(local) == strip(dask)

@@ -195,7 +195,8 @@ def test_the_local_pool_and_dask_take_points_made_as_they_are_needed(tmp_path, m
 
     monkeypatch.setattr(executors, "DASK_WINDOW", 1)  # (a window of two: refilled as each finishes)
     monkeypatch.setattr(executors, "DASK_PER_THREAD", 1)
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None,
+                      scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}) as cluster:
         dask = run_sweep(_spec(), tmp_path / "dask", DaskExecutor(cluster.scheduler_address))
     assert dask.exit_code == 0 and _rows(dask.table) == _rows(whole.table)
 
