@@ -22,7 +22,8 @@
    beside 500 unrelated runs in the runs folder (hard links to one run file); the resume's
    wall time against the time of the points it had left at the steady rate, and against a
    new sweep of just those points (what starting any sweep costs).
-5. Regeneration: random points of the sweep run again (``sweep regenerate``): equal checksums.
+5. Regeneration: random points of the sweep run again (``sweep regenerate``): equal checksums;
+   and the same points by ``hydroservo run CONFIG OVERRIDES`` in a fresh process: equal too.
 6. The first result of sweeps of 1,000, 10,000 and 100,000 points (``--first``; each command
    interrupted once it has one), beside the CPU time that making every point of it takes in
    one process (what the first point would wait for if every point were made first).
@@ -121,6 +122,24 @@ def command(config: Path, points: int, workers: int, runs: Path, name: str, keep
     out = json.loads(p.stdout)
     out["_epoch"] = (e0, e0 + wall)  # (the command's start and end, wall clock: against the journal's stamps)
     return wall, out, (r1.ru_utime + r1.ru_stime) - (r0.ru_utime + r0.ru_stime)
+
+
+def same_as_hydroservo_run(config: Path, runs: Path, got) -> bool:
+    """Whether ``hydroservo run CONFIG OVERRIDES`` (a fresh process) of a regenerated point's
+    overrides gives the signals the sweep recorded for it (the same checksum algorithm)."""
+    from hydrocli import storage
+    from hydrocli.sweep import policy
+    from hydrocli.sweep.run import find, point_of
+
+    point = point_of(find(runs, "whole").read_spec(), got.key[:12])
+    alone = runs.parent / "alone"
+    env = dict(os.environ, PYTHONPATH=str(ROOT), **PIN)
+    p = subprocess.run([sys.executable, "-m", "hydrocli", "run", str(config), *point["overrides"],
+                        "--runs-dir", str(alone), "--json"], env=env, capture_output=True, text=True)
+    if p.returncode != 0:
+        raise SystemExit(f"hydroservo run failed ({p.returncode}): {p.stderr[-2000:]}")
+    path = Path(json.loads(p.stdout)["path"])
+    return policy.signals_hash(storage.load_signals(path)[0], policy.algorithm_of(got.recorded)) == got.recorded
 
 
 def main() -> None:
@@ -229,6 +248,8 @@ def main() -> None:
         got = [regenerate(runs, "whole", r["key"][:12]) for r in random.Random(1).sample(rows, 3)]
         print(f"\nregeneration of 3 random points: {['equal' if g.equal else 'DIFFERENT' for g in got]} "
               f"({got[0].now.split(':')[0]})")
+        ran = [same_as_hydroservo_run(args.config, runs, g) for g in got]
+        print(f"  the same points by hydroservo run CONFIG OVERRIDES: {['equal' if r else 'DIFFERENT' for r in ran]}")
 
         # 6: the first result of sweeps of any size, beside what making every point first would cost
         if args.first:
