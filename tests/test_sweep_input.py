@@ -150,6 +150,24 @@ def test_a_sweep_of_an_edited_base_config_is_told_to_take_a_new_name(cli, tmp_pa
     assert r.exit_code == 0 and "ran 1, already had 2" in r.output, r.output
 
 
+def test_a_sweep_is_named_after_its_config_file_so_an_edited_copy_of_a_preset_is_its_own(cli, tmp_path, runs_dir):
+    """The default id is the config file's name: a copy of a preset (which keeps the preset's
+    ``name:``) edited and swept is a sweep of its own beside the preset's, not a refusal; a file
+    whose name is no sweep id falls back to the config's ``name:``."""
+    preset = CONFIGS / "rig_ch4_pressure_tracking.yaml"
+    args = ("k3=250,500", "duration=0.5", "--runs-dir", runs_dir)
+    assert cli("sweep", preset, *args).exit_code == 0
+    f = tmp_path / "my_rig.yaml"
+    f.write_text(preset.read_text().replace("\nseed: 0", "\nseed: 1"))
+    r = cli("sweep", f, *args)
+    assert r.exit_code == 0 and "sweep my_rig: done; 2 points" in r.output, r.output
+    odd = tmp_path / "my rig.yaml"
+    odd.write_text(f.read_text().replace("\nseed: 1", "\nseed: 2"))
+    r = cli("sweep", odd, *args)
+    assert r.exit_code == 2 and "--name" in r.output, r.output  # (the preset's sweep, another base: told why)
+    assert sorted(p.name for p in (runs_dir / "sweeps").iterdir()) == ["my_rig", "rig_ch4_pressure_tracking"]
+
+
 def test_a_keep_that_the_stored_points_did_not_have_is_noted(cli, runs_dir):
     args = ("sweep", CONFIGS / "rig_ch4_pressure_tracking.yaml", "k3=250,500", "duration=0.5", "--name", "kp",
             "--runs-dir", runs_dir)

@@ -115,8 +115,8 @@ def run_cmd(
         help="Hydra's override grammar: KEY=VALUE (+KEY=, ++KEY=, ~KEY) fixed; KEY=a,b,c, KEY='choice(a,b)', "
              "KEY='range(start,stop,step)' (stop excluded) or KEY='sort(...)' axes; a key may be its last parts "
              "(k3).", show_default=False)] = None,
-    name: Annotated[Optional[str], typer.Option("--name", help="Sweep id [default: the sweep file's name, "
-                                                "or the config's name].", show_default=False)] = None,
+    name: Annotated[Optional[str], typer.Option("--name", help="Sweep id [default: the sweep file's name, or "
+                                                "the config file's, without .yaml].", show_default=False)] = None,
     executor: Annotated[str, typer.Option("--executor", "-e", help="local (a pool of worker processes) or dask.")]
     = "local",
     workers: Annotated[Optional[int], typer.Option("--workers", "-j", min=1, help="Worker processes "

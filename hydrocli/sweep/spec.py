@@ -279,7 +279,8 @@ def _base_resolved(config: Path, fixed: list[str]) -> dict:
 
 def from_cli(config: Path, overrides: list[str], name: str | None = None) -> SweepSpec:
     """A sweep from a config and command-line overrides (at least one with several values);
-    the config file is read once (``BaseConfig``, which the points are then made from)."""
+    the config file is read once (``BaseConfig``, which the points are then made from).  Its
+    id: ``name``, else the config file's stem (a preset's name), else the config's ``name``."""
     parsed = [grammar.parse(o) for o in overrides]
     base = BaseConfig(config)
     plain = base.load([]).resolved()
@@ -299,7 +300,10 @@ def from_cli(config: Path, overrides: list[str], name: str | None = None) -> Swe
     if not axes:
         raise ConfigError("no axis to sweep: give at least one override with several values, "
                           "e.g. controller.gains.k3=250,500,1000 or 'controller.gains.k4=range(500,3000,500)'")
-    return SweepSpec(name=name or resolved["name"], config=config, fixed=fixed,
+    # (the id a sweep file has by default: its file's stem, so that an edited copy of a preset,
+    # which keeps the preset's name:, is a sweep of its own; the config's name if the stem is none)
+    stem = Path(config).stem
+    return SweepSpec(name=name or (stem if good_name(stem) else resolved["name"]), config=config, fixed=fixed,
                      axes=tuple(axes), source=str(config), _base_config=base)
 
 
