@@ -27,9 +27,10 @@
 6. The first result of sweeps of 1,000, 10,000 and 100,000 points (``--first``; each command
    interrupted once it has one), beside the CPU time that making every point of it takes in
    one process (what the first point would wait for if every point were made first).
-7. Scaling: points per second on 1 and 2 local workers and on a Dask LocalCluster of 4 and 8
+7. Scaling: points per second on 1 and 2 local workers and on a Dask LocalCluster of 2, 4 and 8
    single-threaded worker processes (BLAS and numba threads pinned to one), the overhead per
-   point (all CPU per point less the loop's).
+   point (all CPU per point less the loop's); Dask's 2 workers both with a task per point and
+   with the executor's bundles of points, side by side.
 No assertion: the machine is shared; the load average (``uptime``) is printed beside each part.
 """
 
@@ -302,11 +303,14 @@ def scaling(args, tmp: Path) -> None:
     print(f"\nscaling: {P} points, points/s against workers (threads pinned to one per worker); {load()}")
     loop = pure_loop(args.config, 1, 10)
     print(f"  pure loop alone: {1e3 * loop:.1f} ms CPU -> {1 / loop:.1f} points/s per busy core")
-    for label, ex in (("local pool, 1 worker", LocalPool(1)), ("local pool, 2 workers", LocalPool(2)),
-                      ("Dask LocalCluster, 4 workers", DaskExecutor(workers=4)),
-                      ("Dask LocalCluster, 8 workers", DaskExecutor(workers=8))):
+    for i, (label, ex) in enumerate((
+            ("local pool, 1 worker", LocalPool(1)), ("local pool, 2 workers", LocalPool(2)),
+            ("Dask, 2 workers, a task a point", DaskExecutor(workers=2, bundle_s=0)),
+            ("Dask, 2 workers (bundles)", DaskExecutor(workers=2)),
+            ("Dask, 4 workers (bundles)", DaskExecutor(workers=4)),
+            ("Dask, 8 workers (bundles)", DaskExecutor(workers=8)))):
         spec = sspec.from_cli(args.config, [f"seed=range(7000,{7000 + P})"], name="scale")
-        root = tmp / f"scale_{label.split(',')[0].split()[0]}_{ex.n}"
+        root = tmp / f"scale_{i}"
         st: list[float] = []
         r0s, r0c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
@@ -319,7 +323,7 @@ def scaling(args, tmp: Path) -> None:
         steady = (len(st) - 1) / (st[-1] - st[0])
         # (Dask workers are the scheduler's grandchildren: their CPU is in the rows, not in rusage)
         per = cpu / P if ex.name == "local" else statistics.median(r["cpu_s"] for r in rows)
-        print(f"  {label:<30} {steady:6.1f} points/s steady, {P / wall:5.1f} whole ({wall:5.1f} s, start-up "
+        print(f"  {label:<32} {steady:6.1f} points/s steady, {P / wall:5.1f} whole ({wall:5.1f} s, start-up "
               f"{ex.startup_s:.1f} s); loop {1e3 * lw:5.1f} ms, overhead {1e3 * (per - lw):5.1f} ms CPU per point"
               f" {'(all processes)' if ex.name == 'local' else '(in the worker)'}; {res.counts}")
     print(f"  {load()}")

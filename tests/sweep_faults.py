@@ -49,3 +49,15 @@ def install() -> None:
 
     runner.execute = faulty
     runner.simulate = faulty_simulate
+
+
+def dask_plugin():
+    """A Dask worker plugin that installs these faults in each worker process (and in each one
+    the nanny starts again after a fault killed its worker)."""
+    from distributed.diagnostics.plugin import WorkerPlugin
+
+    class Faults(WorkerPlugin):
+        def setup(self, worker):
+            install()
+
+    return Faults()

@@ -375,6 +375,40 @@ def test_dask_gives_the_local_table(tmp_path):
     assert dask.exit_code == 0 and dask.counts() == {"stable": 4}
 
 
+def test_dask_bundles_points_and_names_the_point_that_kills_its_worker(tmp_path, monkeypatch):
+    """Dask tasks are bundles of points once the first have finished; a point that kills its
+    worker (os._exit) inside a bundle fails the bundle, whose points then go again one per
+    task: that point alone is ``worker_died``, every other one is stable."""
+    pytest.importorskip("distributed")
+    from distributed import Client, LocalCluster
+
+    from hydrocli.sweep import executors
+    from hydrocli.sweep import spec as sspec
+    from hydrocli.sweep.executors import DaskExecutor
+    from hydrocli.sweep.run import run_sweep
+    from hydrocli.sweep.manifest import SweepDir
+
+    monkeypatch.setattr(executors, "DASK_WINDOW", 1)  # (two single points first, then bundles)
+    monkeypatch.setattr(executors, "DASK_PER_THREAD", 1)
+    bundled = executors.dask_points  # (each row says the size of its task's bundle)
+    monkeypatch.setattr(executors, "dask_points",
+                        lambda tasks, root: [dict(r, bundle=len(tasks)) for r in bundled(tasks, root)])
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(ROOT / "tests"), str(ROOT)]))
+    seeds = [*range(1, 21), sweep_faults.EXIT, *range(21, 40)]
+    spec = sspec.from_cli(Path(REDUCED_OPEN_LOOP), ["duration=0.2", "metrics.settle_time=0",
+                                                    "seed=" + ",".join(map(str, seeds))], name="b")
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=50,
+                      scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}) as cluster:
+        with Client(cluster) as c:
+            c.register_plugin(sweep_faults.dask_plugin(), name="faults")
+        res = run_sweep(spec, tmp_path, DaskExecutor(cluster.scheduler_address))
+    sizes = [r.get("bundle") for r in SweepDir(tmp_path, "b").rows().values()]
+    assert sizes.count(1) >= 2 and max(s or 0 for s in sizes) > 1, sizes
+    assert res.exit_code == 3 and res.counts == {"stable": 39, "worker_died": 1}, res.counts
+    died = [r for r in res.table.rows if r["verdict"] == "worker_died"]
+    assert len(died) == 1 and died[0]["seed"] == sweep_faults.EXIT, died
+
+
 def test_a_dask_scheduler_that_cannot_be_reached_is_one_line_and_exit_2(tmp_path, monkeypatch):
     pytest.importorskip("distributed")
     from typer.testing import CliRunner

@@ -25,17 +25,22 @@ and is replaced; a point past ``timeout`` seconds has its worker killed, is reco
 sends them SIGTERM, which ``runner.execute`` turns into an interrupted run (stored,
 status ``interrupted``), and collects those rows before it re-raises.
 
-``DaskExecutor``: ``client.submit(dask_point, ...)`` on a scheduler (``address``) or on a
-LocalCluster of ``workers`` single-threaded processes; one task per point (Dask's 0.2-1 ms
-per task is small against a 10-s point's ~20 ms loop), a window of them ahead
-(``DASK_WINDOW``, or ``DASK_PER_THREAD`` per worker thread), refilled as they finish.  Each worker process loads the
-kernels once (``dask_point``'s warm-up).  Results stream back as the tasks finish
-(``as_completed``): the row, and under ``keep: preview`` the preview's bytes, which the
-parent writes; a point that keeps its run file (``keep: all``, or a failed or not-stable
-point) writes it from its worker into the runs folder, which must then be visible to the
-workers (a shared file system on a cluster).  A task whose worker died is retried by
-Dask and then reported as ``worker_died``.  ``timeout`` is not offered with Dask: it
-cannot stop a running task.
+``DaskExecutor``: ``client.submit(dask_points, ...)`` on a scheduler (``address``) or on a
+LocalCluster of ``workers`` single-threaded processes.  A task is a bundle of points of about
+``bundle_s`` seconds of work, sized as the local pool's are (the first points one per task;
+then from the median wall time of the points finished), so the scheduler's 0.2-1 ms and
+the worker's round trip per task are paid per bundle, not per 20-ms point: with one task
+per point a scheduler's 1,000-5,000 tasks a second would cap a cluster at that many points
+a second.  A window of tasks ahead (``DASK_WINDOW``, or ``DASK_PER_THREAD`` per worker
+thread), refilled as they finish.  Each worker process loads the kernels once
+(``dask_point``'s warm-up).  Results stream back as the tasks finish (``as_completed``):
+the rows, and under ``keep: preview`` the previews' bytes, which the parent writes; a point
+that keeps its run file (``keep: all``, or a failed or not-stable point) writes it from its
+worker into the runs folder, which must then be visible to the workers (a shared file
+system on a cluster).  A task whose worker died is retried by Dask; a bundle that still
+fails is split and its points sent again one per task, so the point that kills its worker
+is the one reported as ``worker_died``.  ``timeout`` is not offered with Dask: it cannot
+stop a running task.
 """
 
 from __future__ import annotations
@@ -95,9 +100,12 @@ SERVER_WAIT_S = 0.02
 #: a few milliseconds of work, so the workers are taken as they come
 MAKE_AHEAD = 16
 
-#: the Dask executor keeps this many points submitted ahead, at least, or ``DASK_PER_THREAD`` per
+#: the Dask executor keeps this many tasks submitted ahead, at least, or ``DASK_PER_THREAD`` per
 #: worker thread of the cluster, refilled as they finish
 DASK_WINDOW, DASK_PER_THREAD = 64, 4
+
+#: the most points a Dask task holds (``DaskExecutor``'s bundles)
+DASK_BUNDLE_MAX = 256
 
 #: how long the Dask executor tries to reach a scheduler (``--scheduler``) before it gives up
 CONNECT_S = 20.0
@@ -170,6 +178,11 @@ def dask_point(task: Task, root: str) -> dict:
     memory limits: hydrocli.core.memory is for the local pool's workers only)."""
     warm_up(task.cfg, WARM)
     return run_point(task, root)
+
+
+def dask_points(tasks: list[Task], root: str) -> list[dict]:
+    """``dask_point`` over a bundle of points, as one Dask task: their rows, in order."""
+    return [dask_point(t, root) for t in tasks]
 
 
 def failure(key: str, cls: str, reason: str) -> dict:
@@ -680,11 +693,13 @@ class DaskExecutor:
 
     name = "dask"
 
-    def __init__(self, address: str | None = None, workers: int | None = None):
+    def __init__(self, address: str | None = None, workers: int | None = None, bundle_s: float = 0.5):
+        """``bundle_s``: the seconds of work a task is sized to (0: one point per task)."""
         if importlib.util.find_spec("distributed") is None:  # (said before the sweep is read or written)
             raise SweepError(NO_DASK)
         self.address = address
         self.n = max(1, workers or os.cpu_count() or 1)
+        self.bundle_s = float(bundle_s)
         self.startup_s = 0.0
         self._client = self._cluster = None
 
@@ -757,42 +772,69 @@ class DaskExecutor:
         self.connect(len(pending))
         client = self._client
         try:
-            by_key: dict[str, tuple[str, object]] = {}  # a submitted task's Dask key -> (point key, future)
+            # a submitted task's Dask key -> (its tasks, its future)
+            by_key: dict[str, tuple[list[Task], object]] = {}
             count = [0]
+            threads = max(1, sum(client.nthreads().values()))
+            per_point: deque[float] = deque(maxlen=RECENT)  # (the last points' wall times)
+
+            def size() -> int:
+                """Points for the next task: ``bundle_s`` of work at the median point's wall time,
+                one before any has finished, and no more than leaves every thread two tasks."""
+                if not self.bundle_s or not per_point:
+                    return 1
+                est = sorted(per_point)[len(per_point) // 2]
+                n = max(1, int(self.bundle_s / max(est, 1e-3)))
+                return max(1, min(n, DASK_BUNDLE_MAX, len(pending) // (2 * threads)))
+
+            def send(bundle: list[Task]) -> object:
+                f = client.submit(dask_points, bundle, root=str(root), pure=False,
+                                  key=f"hydroservo-points-{bundle[0].key[:16]}-{len(bundle)}-{count[0]}")
+                count[0] += 1
+                by_key[f.key] = (bundle, f)
+                return f
 
             def submit(n: int) -> list:
-                """Up to ``n`` more tasks submitted (made as they are needed)."""
-                pending.make(n)
+                """Up to ``n`` more tasks submitted (their points made as they are needed)."""
                 out = []
-                for t in pending.take(n):
-                    f = client.submit(dask_point, t, root=str(root), pure=False,
-                                      key=f"hydroservo-point-{t.key[:16]}-{count[0]}")
-                    count[0] += 1
-                    by_key[f.key] = (t.key, f)
-                    out.append(f)
+                for _ in range(n):
+                    b = size()
+                    pending.make(b)
+                    bundle = pending.take(b)
+                    if not bundle:
+                        break
+                    out.append(send(bundle))
                 return out
 
             # the points go to the scheduler a window at a time, refilled as they finish: a sweep of
             # 100,000 points neither waits for all of them to be made nor holds all their futures
-            futs = submit(max(DASK_WINDOW, DASK_PER_THREAD * max(1, sum(client.nthreads().values()))))
+            futs = submit(max(DASK_WINDOW, DASK_PER_THREAD * threads))
             if on_running is not None:
                 on_running()
             running = as_completed(futs)
             try:
                 for fut in running:
-                    key = by_key.pop(fut.key)[0]
+                    bundle = by_key.pop(fut.key)[0]
                     try:
-                        row = fut.result()
+                        rows = fut.result()
                     except Exception as exc:  # KilledWorker, a lost worker, a pickling error
+                        if len(bundle) > 1:  # (each point again in a task of its own: the one that fails is named)
+                            for t in bundle:
+                                running.add(send([t]))
+                            continue
                         cls = "worker_died" if type(exc).__name__ == "KilledWorker" else "error"
-                        row = failure(key, cls, _one_line(exc))
-                    on_result(key, row)
+                        rows = [failure(bundle[0].key, cls, _one_line(exc))]
+                    for t, row in zip(bundle, rows):
+                        if "wall_s" in row:
+                            per_point.append(float(row["wall_s"]))
+                        on_result(t.key, row)
                     for f in submit(1):
                         running.add(f)
             except KeyboardInterrupt as exc:
                 said = interrupt_text(getattr(exc, "way_out", "sigint"))
-                for key, _ in by_key.values():  # (submitted, not reported: run again on resume)
-                    on_result(key, failure(key, "interrupted", said))
+                for bundle, _ in by_key.values():  # (submitted, not reported: run again on resume)
+                    for t in bundle:
+                        on_result(t.key, failure(t.key, "interrupted", said))
                 client.cancel([f for _, f in by_key.values()])
                 raise
         finally:
