@@ -112,6 +112,22 @@ def test_dry_run_lists_the_points_without_running(cli, runs_dir):
     assert not runs_dir.exists()
 
 
+def test_a_dry_run_says_when_the_command_itself_would_be_refused(cli, runs_dir):
+    """On a stored sweep whose definition the command changes, the dry run lists the points and
+    says, exit 2, what running it would say; with --extend (which the real run takes) it does not."""
+    base = (REDUCED_OPEN_LOOP, "duration=0.3", "metrics.settle_time=0", "--runs-dir", runs_dir)
+    assert cli("sweep", *base, "reference.amplitude=1,2").exit_code == 0
+    before = sorted(p.name for p in (runs_dir / "sweeps" / "reduced_open_loop").iterdir())
+    r = cli("sweep", *base, "reference.amplitude=1,2,3", "--dry-run")
+    assert r.exit_code == 2 and "3 points (dry run, nothing run); 2 already stored" in r.stdout, r.output
+    assert "error: sweep reduced_open_loop: the definition changed since it was started (1 new point); " \
+           "rerun with --extend" in r.stderr and "(without --dry-run this command is refused)" in r.stderr, r.stderr
+    assert cli("sweep", *base, "reference.amplitude=1,2,3").exit_code == 2  # (as it said)
+    assert cli("sweep", *base, "reference.amplitude=1,2,3", "--dry-run", "--extend").exit_code == 0
+    assert cli("sweep", *base, "reference.amplitude=2,1", "--dry-run").exit_code == 0  # (stored points: runs)
+    assert sorted(p.name for p in (runs_dir / "sweeps" / "reduced_open_loop").iterdir()) == before
+
+
 # ---------------------------------------------------------------- keys
 
 

@@ -212,7 +212,7 @@ def _run(ex, target, overrides, name, extend, retry_failed, keep, json_out, dry_
     except ConfigError as exc:
         raise _fail(str(exc))
     if dry_run:
-        _dry_run(spec, runs_dir, json_out)
+        _dry_run(spec, runs_dir, json_out, extend)
         return
     show_bar = progress and not json_out and sys.stderr.isatty()
     try:
@@ -270,25 +270,34 @@ def _run(ex, target, overrides, name, extend, retry_failed, keep, json_out, dry_
     raise typer.Exit(res.exit_code)
 
 
-def _dry_run(spec, runs_dir: Path, json_out: bool) -> None:
-    """The points of ``spec`` in order, each with its stored state (nothing runs, nothing is written)."""
+def _dry_run(spec, runs_dir: Path, json_out: bool, extend: bool = False) -> None:
+    """The points of ``spec`` in order, each with its stored state (nothing runs, nothing is
+    written), and, exit 2, why the same command without --dry-run would be refused."""
+    from hydrocli.config import ConfigError
     from hydrocli.sweep.manifest import SweepDir
+    from hydrocli.sweep.run import conflict
 
     sd = SweepDir(runs_dir, spec.name)
     rows = sd.rows() if sd.exists() else {}
     points = [{"point": p.key[:12], "params": p.params, "overrides": list(p.overrides),
                "stored": (rows.get(p.key) or {}).get("class") or (rows.get(p.key) or {}).get("state") or "missing"}
               for p in spec.build()]
+    try:
+        refused = conflict(spec, runs_dir, extend)
+    except ConfigError as exc:
+        raise _fail(str(exc))
     if json_out:
-        typer.echo(json.dumps({"sweep": spec.name, "dry_run": True, "points": points}))
-        return
-    have = sum(1 for p in points if p["stored"] != "missing")
-    typer.echo(f"sweep {spec.name}: {_points(len(points))} (dry run, nothing run); {have} already stored")
-    if spec.fixed:
-        typer.echo(f"  every point: {' '.join(spec.fixed)}")
-    for p in points:
-        params = "  ".join(f"{k}={v}" for k, v in p["params"].items())
-        typer.echo(f"  {p['point']}  {params}  [{p['stored']}]")
+        typer.echo(json.dumps({"sweep": spec.name, "dry_run": True, "points": points, "refused": refused}))
+    else:
+        have = sum(1 for p in points if p["stored"] != "missing")
+        typer.echo(f"sweep {spec.name}: {_points(len(points))} (dry run, nothing run); {have} already stored")
+        if spec.fixed:
+            typer.echo(f"  every point: {' '.join(spec.fixed)}")
+        for p in points:
+            params = "  ".join(f"{k}={v}" for k, v in p["params"].items())
+            typer.echo(f"  {p['point']}  {params}  [{p['stored']}]")
+    if refused:
+        raise _fail(f"{refused} (without --dry-run this command is refused)")
 
 
 #: how often the progress bar of a sweep in a terminal is redrawn [1/s]
@@ -422,7 +431,7 @@ def regenerate_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or swee
 
       hydroservo sweep regenerate ch4_k3_k4_map k3=500 k4=1000
 
-      hydroservo sweep regenerate ch4_k3_k4_map 07591dbd2af2   (the table's point column)
+    POINT may also be a prefix of the point's key: sweep show's point column.
     """
     from hydrocli.config import ConfigError
     from hydrocli.storage import StoreError

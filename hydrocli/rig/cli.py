@@ -168,7 +168,7 @@ def check(
 
       hydroservo rig check unix:/tmp/rig.sock
 
-      hydroservo rig check configs/rig_ch6_force_tracking_1hz.yaml
+      hydroservo rig check rig_ch6_force_tracking_1hz_daq   # its virtual device: a private rig
     """
     served_address = str(config).startswith("unix:")
     if served_address:  # the address of a served rig: a daq config of defaults pointed at it

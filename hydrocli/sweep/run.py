@@ -160,6 +160,71 @@ def _changed(old: dict, new: dict) -> str:
     return ", ".join(why) or "the point order changed"
 
 
+def _against_stored(spec: SweepSpec, sd: SweepDir, old: dict, doc: dict, extend: bool) -> tuple[dict, dict]:
+    """(the definition to store, this command's) for this command's definition ``doc`` on the
+    stored sweep ``old`` (other inputs than stored): SweepError for what it may not do to it (a
+    changed definition without --extend, another model version, an edited base config, a
+    definition not made in full yet); ``--dry-run`` asks the same (``conflict``)."""
+    stored = doc  # the definition kept on disk (the table files show its points)
+    if not making.complete(old):
+        # a stored sweep whose points were not all made, with other inputs (a changed metrics:,
+        # plot: or config path, a ``file:`` setting): this command's own sweep again if it has
+        # as many combinations and the model version, its made points beginning this one's;
+        # else its points must be among those made (a subset)
+        keys = [p["key"] for p in old["points"]]
+        same = old.get("size") == spec.size and [p["key"] for p in doc["points"][:len(keys)]] == keys and \
+            old.get("model_version") == doc["model_version"]
+        if extend and not same:
+            raise SweepError(f"sweep {spec.name}: --extend adds to a sweep whose points are all made; its "
+                             f"definition is not made in full yet ({len(keys)} of its points): finish it "
+                             f"with the command that started it first, or use --name NEW for a separate sweep")
+        if not same:
+            if not {p["key"] for p in doc["points"]} <= set(keys):
+                raise SweepError(f"sweep {spec.name}: its definition was not made in full yet ({len(keys)} of "
+                                 f"its points), and this command's points are not among them (its config, "
+                                 f"overrides or axes, or the model, differ from those it was started with); "
+                                 f"finish it with the command that started it, or use --name NEW for a "
+                                 f"separate sweep")
+            stored = old
+    elif old.get("definition") != doc["definition"]:
+        if old.get("model_version") != doc["model_version"]:
+            raise SweepError(f"sweep {spec.name}: its results are from another model version "
+                             f"({old.get('model_version')}, now {doc['model_version']}); start a new sweep "
+                             f"with --name NEW (or remove {sd.path} to redo this one)")
+        if {p["key"] for p in doc["points"]} <= {p["key"] for p in old["points"]} and not extend:
+            stored = old  # a subset of the stored points (e.g. its own command again after --extend)
+        elif old.get("base") and old.get("base") != doc.get("base") and \
+                not {p["key"] for p in doc["points"]} & {p["key"] for p in old["points"]}:
+            # (an edited base config: its points are other experiments with the same settings, which
+            # --extend would put beside the stored ones in one table)
+            raise SweepError(f"sweep {spec.name}: its base config {Path(doc['config']).name} changed since "
+                             f"the sweep was started, so none of its points is a "
+                             f"stored one; use --name NEW for a sweep of the edited config (or remove "
+                             f"{sd.path} to redo this one)")
+        elif not extend:
+            raise SweepError(f"sweep {spec.name}: the definition changed since it was started "
+                             f"({_changed(old, doc)}); rerun with --extend to add the new points, or "
+                             f"--name NEW for a separate sweep")
+        else:
+            stored = doc = _merge(old, doc)
+    return stored, doc
+
+
+def conflict(spec: SweepSpec, root: Path, extend: bool = False) -> str | None:
+    """Why ``run_sweep`` would refuse ``spec`` on the sweep stored in ``root`` (None: it would
+    run), read only: what ``--dry-run`` says beside its points.  ConfigError if a point does
+    not validate."""
+    sd = SweepDir(Path(root).resolve(), spec.name)
+    old = sd.read_spec()
+    if old is None or (spec.inputs_key() is not None and old.get("inputs") == spec.inputs_key()):
+        return None
+    try:
+        _against_stored(spec, sd, old, definition_doc(spec), extend)
+    except SweepError as exc:
+        return str(exc)
+    return None
+
+
 def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, retry_failed: bool = False,
               on_progress: Callable[[int, int, dict], None] | None = None, table_every: float = 1.0,
               keep: str | None = None) -> SweepResult:
@@ -193,48 +258,7 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
             maker = None
         if inputs is not None and not reused:
             doc["inputs"] = inputs
-        stored = doc  # the definition kept on disk (the table files show its points)
-        if old is not None and not reused and not making.complete(old):
-            # a stored sweep whose points were not all made, with other inputs (a changed metrics:,
-            # plot: or config path, a ``file:`` setting): this command's own sweep again if it has
-            # as many combinations and the model version, its made points beginning this one's;
-            # else its points must be among those made (a subset)
-            keys = [p["key"] for p in old["points"]]
-            same = old.get("size") == spec.size and [p["key"] for p in doc["points"][:len(keys)]] == keys and \
-                old.get("model_version") == doc["model_version"]
-            if extend and not same:
-                raise SweepError(f"sweep {spec.name}: --extend adds to a sweep whose points are all made; its "
-                                 f"definition is not made in full yet ({len(keys)} of its points): finish it "
-                                 f"with the command that started it first, or use --name NEW for a separate sweep")
-            if not same:
-                if not {p["key"] for p in doc["points"]} <= set(keys):
-                    raise SweepError(f"sweep {spec.name}: its definition was not made in full yet ({len(keys)} of "
-                                     f"its points), and this command's points are not among them (its config, "
-                                     f"overrides or axes, or the model, differ from those it was started with); "
-                                     f"finish it with the command that started it, or use --name NEW for a "
-                                     f"separate sweep")
-                stored = old
-        elif old is not None and old.get("definition") != doc["definition"]:
-            if old.get("model_version") != doc["model_version"]:
-                raise SweepError(f"sweep {spec.name}: its results are from another model version "
-                                 f"({old.get('model_version')}, now {doc['model_version']}); start a new sweep "
-                                 f"with --name NEW (or remove {sd.path} to redo this one)")
-            if {p["key"] for p in doc["points"]} <= {p["key"] for p in old["points"]} and not extend:
-                stored = old  # a subset of the stored points (e.g. its own command again after --extend)
-            elif old.get("base") and old.get("base") != doc.get("base") and \
-                    not {p["key"] for p in doc["points"]} & {p["key"] for p in old["points"]}:
-                # (an edited base config: its points are other experiments with the same settings, which
-                # --extend would put beside the stored ones in one table)
-                raise SweepError(f"sweep {spec.name}: its base config {Path(doc['config']).name} changed since "
-                                 f"the sweep was started, so none of its points is a "
-                                 f"stored one; use --name NEW for a sweep of the edited config (or remove "
-                                 f"{sd.path} to redo this one)")
-            elif not extend:
-                raise SweepError(f"sweep {spec.name}: the definition changed since it was started "
-                                 f"({_changed(old, doc)}); rerun with --extend to add the new points, or "
-                                 f"--name NEW for a separate sweep")
-            else:
-                stored = doc = _merge(old, doc)
+        stored, doc = (doc, doc) if old is None or reused else _against_stored(spec, sd, old, doc, extend)
         stored["created"] = (old or {}).get("created", utc_now_iso())
         stored["updated"] = utc_now_iso()
         stored["keep"] = keep
