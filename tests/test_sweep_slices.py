@@ -69,7 +69,10 @@ def test_a_sweep_of_three_settings_is_plotted_as_a_slice(cli, runs_dir):
     for args, said in ((["--where", "rate=700"], "no point of sweep three has it (its values: 500, 1000)"),
                        (["--where", "nope=1"], "'nope': not a swept setting"),
                        (["--where", "rate"], "expected KEY=VALUE"),
-                       (["--x", "gains"], "'gains': not a swept setting")):
+                       (["--x", "gains"], "'gains': not a swept setting"),
+                       (["-w", "k3=250", "-w", "k4=1000", "-w", "rate=500"],
+                        "--where holds every swept setting (controller.gains.k3, controller.gains.k4, rate): one point"),
+                       (["--x", "k3", "-w", "k3=250", "-w", "rate=500"], "--x: k3 is held at one value by --where")):
         r = cli("sweep", "plot", "three", "--runs-dir", runs_dir, *args)
         assert r.exit_code == 2 and said in r.output and "Traceback" not in r.output, (args, r.output)
 
@@ -105,6 +108,20 @@ def test_status_counts_interrupted_points_as_left_to_run(cli, runs_dir):
     assert "st: 2/3 points done" in out and "1 interrupted" in out
     assert "1 to run: the sweep's command again resumes it" in out
     assert json.loads(cli("sweep", "status", "st", "--runs-dir", runs_dir, "--json").stdout)["done"] == 2
+
+
+def test_status_says_when_the_sweep_last_had_a_result(cli, runs_dir):
+    """``updated`` is the later of the definition's last write and the last result's time (a
+    sweep writes its definition when it starts, its rows as they come)."""
+    from hydrocli.sweep.manifest import SweepDir
+
+    assert cli("sweep", TRACKING, "k3=250,500", "duration=0.5", "--name", "up", "--runs-dir", runs_dir).exit_code == 0
+    sd = SweepDir(runs_dir.resolve(), "up")
+    key = sorted(sd.rows())[0]
+    sd.append({**sd.rows()[key], "finished": "2099-01-02T03:04:05.678Z"})
+    got = json.loads(cli("sweep", "status", "up", "--runs-dir", runs_dir, "--json").stdout)
+    assert got["updated"] == "2099-01-02T03:04:05Z"
+    assert "updated 2099-01-02T03:04:05Z" in cli("sweep", "status", "up", "--runs-dir", runs_dir).stdout
 
 
 def test_show_gives_a_reason_only_where_a_point_is_not_stable(cli, runs_dir):

@@ -355,15 +355,19 @@ def status_cmd(sweep: Annotated[Optional[str], typer.Argument(help="Sweep name o
         except SweepError as exc:
             raise _fail(str(exc))
         doc = sd.read_spec()
-        t = _table.build(sd, doc, sd.rows())
+        rows = sd.rows()
+        t = _table.build(sd, doc, rows)
         c = t.counts()
+        # (its definition's last write, or its last result's, whichever is later: to the second)
+        finished = [str(r["finished"])[:19] + "Z" for r in rows.values() if r.get("finished")]
+        updated = max([str(doc.get("updated", "")), *finished])
         done = len(t.rows) - c.get("missing", 0)
         left = c.get("missing", 0) + c.get("interrupted", 0)  # (an interrupted point runs again when resumed)
         # (points made as they are needed, hydrocli.sweep.making: the rest of a sweep's combinations
         # come as it runs; read_spec has every point made so far, its points log's too)
         points, to_make = len(t.rows), (int(doc["size"]) - int(doc["made"])) if "made" in doc else 0
         out.append({"sweep": sd.name, "points": points, "with_row": done, "done": points - left, "counts": c,
-                    "running": sd.is_running(), "updated": doc.get("updated", ""), "path": str(sd.path),
+                    "running": sd.is_running(), "updated": updated, "path": str(sd.path),
                     "to_make": to_make})
     if json_out:
         typer.echo(json.dumps(out if not sweep else out[0]))

@@ -223,16 +223,31 @@ def figure(t, doc: dict, *, metric: str | None = None, x: str | None = None, y: 
         raise MapError(f"--metric: {metric!r}: not a column of sweep {t.name} "
                        f"(allowed: {', '.join(have) or 'none yet'})")
     varying = [k for k in _varying(doc, t.rows) if k not in fixed]
-    x = x or plot.get("x") or (varying[0] if varying else None)
-    x = swept_key(t, doc, x, "--x") if x is not None else None
+
+    def axis(given, option: str, default):
+        """--x/--y as given (never one a --where holds), else the sweep file's (unless held), else ``default``."""
+        if given is not None:
+            k = swept_key(t, doc, given, option)
+            if k in fixed:
+                raise MapError(f"{option}: {k.split('.')[-1]} is held at one value by --where; "
+                               f"give it one or the other")
+            return k
+        filed = plot.get(option[2:])
+        if filed is not None and swept_key(t, doc, filed, option) not in fixed:
+            return swept_key(t, doc, filed, option)
+        return default
+
+    x = axis(x, "--x", varying[0] if varying else None)
     rest = [k for k in varying if k != x]
-    y = y or plot.get("y") or (rest[0] if rest else None)
-    y = swept_key(t, doc, y, "--y") if y is not None else None
+    y = axis(y, "--y", rest[0] if rest else None)
     for name, k in (("--x", x), ("--y", y)):
         if k is not None and k not in t.columns:
             raise MapError(f"{name}: {k!r}: not a swept setting of sweep {t.name} "
                            f"(allowed: {', '.join(doc.get('swept', []))})")
     if x is None:
+        if fixed:
+            raise MapError(f"sweep {t.name}: --where holds every swept setting ({', '.join(sorted(fixed))}): "
+                           f"one point, no map to draw; drop a --where to draw the metric against that setting")
         raise MapError(f"sweep {t.name}: nothing varies; no map to draw")
     others = [k for k in varying if k not in (x, y) and not _follows(doc, k, (x, y))]
     if others:
@@ -476,7 +491,10 @@ def _curves(t, metric, x, y, doc, plot) -> Figure:
     ax.set_ylabel("\n".join(textwrap.wrap(metric_label, 45)))
     if numeric and plot.get("log_x") or numeric and min(xs) > 0 and max(xs) / min(xs) > 30:
         ax.set_xscale("log")
-        if len(xs) <= 12:  # label the swept values themselves, not powers of ten
+        # label the swept values themselves, not powers of ten, when they are few and apart
+        # (random values, close together, had their labels print over each other)
+        lx = np.log10(sorted(xs))
+        if len(xs) <= 12 and (len(xs) < 2 or float(np.min(np.diff(lx))) >= (lx[-1] - lx[0]) / 15):
             ax.set_xticks([v * kx for v in xs], _ticks([_scaled(v, kx) for v in xs]))
             ax.minorticks_off()
     if not numeric:
