@@ -205,3 +205,9 @@ def test_the_runs_folder_may_be_given_to_the_sweep_group_before_its_command(cli,
     assert "g: 2/2 points done" in cli("sweep", "--runs-dir", here, "status").stdout
     assert "g: 2/2 points done" in cli("sweep", f"--runs-dir={here}", "status", "g").stdout
     assert cli("sweep", "--runs-dir", here, "show", "g", "-c", "k3").stdout.splitlines()[1].strip() == "250"
+
+
+def test_a_misspelt_sweep_command_is_named_as_one(cli, runs_dir):
+    r = cli("sweep", "stauts", "--runs-dir", runs_dir)
+    assert r.exit_code == 2 and "did you mean 'hydroservo sweep status'?" in r.output, r.output
+    assert len(r.output.strip().splitlines()) == 1 and not runs_dir.exists()

@@ -32,6 +32,12 @@ class _DefaultRun(cli_format.HelpGroup):
         if args and args[0] not in self.commands and (
                 not args[0].startswith("-") or
                 (args[0] not in ctx.help_option_names and not any(a in self.commands for a in args))):
+            near = difflib.get_close_matches(args[0], [c for c in self.commands if c != "run"], 1, 0.75) \
+                if not args[0].startswith("-") and not Path(args[0]).exists() else []
+            if near:  # (a misspelt command, not a config: 'sweep stauts')
+                typer.echo(f"error: {args[0]!r}: no such command of hydroservo sweep, nor a config file "
+                           f"(did you mean 'hydroservo sweep {near[0]}'?)", err=True)
+                raise typer.Exit(EXIT_USAGE)
             args = ["run", *args]
         return super().parse_args(ctx, args)
 
