@@ -211,3 +211,14 @@ def test_a_misspelt_sweep_command_is_named_as_one(cli, runs_dir):
     r = cli("sweep", "stauts", "--runs-dir", runs_dir)
     assert r.exit_code == 2 and "did you mean 'hydroservo sweep status'?" in r.output, r.output
     assert len(r.output.strip().splitlines()) == 1 and not runs_dir.exists()
+
+
+def test_a_shipped_sweep_file_is_found_by_its_name_from_any_folder(cli, runs_dir, tmp_path, monkeypatch):
+    """``hydroservo sweep ch4_rate_estimator`` outside the checkout runs the shipped
+    sweeps/ch4_rate_estimator.yaml (as a preset's name runs its config); a misspelt one is told
+    the name meant."""
+    monkeypatch.chdir(tmp_path)
+    r = cli("sweep", "ch4_rate_estimator", "duration=0.2", "metrics.settle_time=0", "--runs-dir", runs_dir)
+    assert r.exit_code in (0, 3) and "sweep ch4_rate_estimator: done; 15 points" in r.output, r.output
+    r = cli("sweep", "ch4_rate_estimatr", "--runs-dir", runs_dir)
+    assert r.exit_code == 2 and "did you mean ch4_rate_estimator (sweeps/ch4_rate_estimator.yaml)?" in r.output

@@ -50,7 +50,7 @@ def list_runs(root: Path, limit: int, where: list[str], sort: str | None, json_o
             why = query.no_match(entries, where) if where else ""
             typer.echo(f"no run in {root}/ matches {' and '.join(where)}" + (f" ({why})" if why else ""))
         else:
-            typer.echo(f"no runs in {root}/ (make one: hydroservo run configs/ch2_open_loop_sine.yaml)")
+            typer.echo(f"no runs in {root}/ (make one: hydroservo run ch2_open_loop_sine)")
         return
     wi = max(len("id"), *(len(e.run_id) for e in chosen))
     wn = max(len("name"), *(len(e.name) for e in chosen))

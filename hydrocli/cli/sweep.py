@@ -352,7 +352,7 @@ def status_cmd(sweep: Annotated[Optional[str], typer.Argument(help="Sweep name o
     runs_dir = _runs(runs_dir)
     names = [sweep] if sweep else list_sweeps(runs_dir)
     if not names:
-        typer.echo(f"no sweeps in {runs_dir}/sweeps/ (start one: hydroservo sweep sweeps/ch4_k3_k4_map.yaml)")
+        typer.echo(f"no sweeps in {runs_dir}/sweeps/ (start one: hydroservo sweep ch4_k3_k4_map, the shipped sweeps/ch4_k3_k4_map.yaml)")
         return
     out = []
     for n in names:

@@ -1,6 +1,7 @@
 """Presets: the shipped experiment configs, found by name.
 
-A preset is a YAML config in a ``configs/`` folder.  ``hydroservo run ch2_open_loop_sine``
+A preset is a YAML config in a ``configs/`` folder (and a shipped sweep file, in ``sweeps/``,
+is found by its name the same way: ``find_sweep``).  ``hydroservo run ch2_open_loop_sine``
 finds ``configs/ch2_open_loop_sine.yaml`` in the nearest ``configs/`` folder, searching the
 working directory and its parents (as git finds its repository), and then the presets shipped
 with the package (the ``configs/`` folder beside ``hydrocli/`` in a source checkout or an
@@ -24,6 +25,9 @@ FOLDER = "configs"
 SUFFIXES = (".yaml", ".yml")
 #: the presets shipped with the package: ``configs/`` beside the package folder
 SHIPPED = Path(__file__).resolve().parents[2] / FOLDER  # (this file is hydrocli/core/presets.py)
+#: the folder name sweep files live in: ``hydroservo sweep NAME`` finds ``sweeps/NAME.yaml`` as a
+#: preset is found (``find_sweep``), the package's shipped ones beside ``configs/``
+SWEEPS = "sweeps"
 
 
 class PresetError(LookupError):
@@ -37,17 +41,19 @@ class Preset:
     description: str
 
 
-def folders(cwd: Path | None = None) -> list[Path]:
+def folders(cwd: Path | None = None, folder: str = FOLDER) -> list[Path]:
     """The folders searched for presets, first match wins: the nearest ``configs/`` in the
-    working directory or above it, then the package's shipped presets (once, if they differ)."""
+    working directory or above it, then the package's shipped presets (once, if they differ);
+    ``folder``: another folder of that kind (``SWEEPS``)."""
     here = Path(cwd or Path.cwd()).absolute()
+    shipped = SHIPPED.parent / folder
     out: list[Path] = []
     for d in (here, *here.parents):
-        if (d / FOLDER).is_dir():
-            out.append(d / FOLDER)
+        if (d / folder).is_dir():
+            out.append(d / folder)
             break
-    if SHIPPED.is_dir() and all(SHIPPED.resolve() != d.resolve() for d in out):
-        out.append(SHIPPED)
+    if shipped.is_dir() and all(shipped.resolve() != d.resolve() for d in out):
+        out.append(shipped)
     return out
 
 
@@ -63,10 +69,10 @@ def _stem(text: str) -> str:
     return p.stem if p.suffix in SUFFIXES else p.name
 
 
-def names(cwd: Path | None = None) -> list[str]:
+def names(cwd: Path | None = None, folder: str = FOLDER) -> list[str]:
     """Every preset name, sorted (a name in an earlier folder hides the same name later)."""
     seen: dict[str, Path] = {}
-    for d in folders(cwd):
+    for d in folders(cwd, folder):
         try:
             files = sorted(f for f in d.iterdir() if f.suffix in SUFFIXES and f.is_file())
         except OSError:
@@ -76,12 +82,13 @@ def names(cwd: Path | None = None) -> list[str]:
     return sorted(seen)
 
 
-def find(name: str, cwd: Path | None = None) -> Path | None:
-    """The file of preset ``name`` (``ch2_open_loop_sine`` or ``ch2_open_loop_sine.yaml``), or None."""
+def find(name: str, cwd: Path | None = None, folder: str = FOLDER) -> Path | None:
+    """The file of preset ``name`` (``ch2_open_loop_sine`` or ``ch2_open_loop_sine.yaml``), or None;
+    ``folder=SWEEPS``: the sweep file of that name."""
     if not _is_name(name):
         return None
     stem = _stem(name)
-    for d in folders(cwd):
+    for d in folders(cwd, folder):
         for suffix in SUFFIXES:
             f = d / (stem + suffix)
             if f.is_file():
@@ -89,10 +96,20 @@ def find(name: str, cwd: Path | None = None) -> Path | None:
     return None
 
 
-def suggest(text: str, cwd: Path | None = None, n: int = 3) -> list[str]:
+def find_sweep(target: str | Path, cwd: Path | None = None) -> Path:
+    """A sweep's TARGET as given, or, a bare name that is no file, the sweep file of that name
+    (``sweeps/NAME.yaml``, nearest first, then the shipped ones) if there is one; else as given
+    (a preset's name: the config loader resolves it)."""
+    p = Path(target)
+    if p.exists() or p.is_symlink():
+        return p
+    return find(str(target), cwd, SWEEPS) or p
+
+
+def suggest(text: str, cwd: Path | None = None, n: int = 3, folder: str = FOLDER) -> list[str]:
     """The preset names closest to ``text`` (its file stem), closest first."""
     stem = _stem(text)
-    known = names(cwd)
+    known = names(cwd, folder)
     close = difflib.get_close_matches(stem, known, n=n, cutoff=0.6)
     if not close:  # a fragment: 'ch2_open' -> every preset that contains it
         close = [k for k in known if stem and stem.lower() in k.lower()][:n]

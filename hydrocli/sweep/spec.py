@@ -520,19 +520,26 @@ def _is_sweep_file(target: Path) -> bool:
 def base_config(target: Path) -> ExperimentConfig:
     """The base config of a sweep's TARGET: a sweep file's config with its fixed overrides, else
     the experiment config itself (a file, or a preset's name)."""
-    target = _presets.resolve(target)
+    target = _presets.resolve(_presets.find_sweep(target))
     if _is_sweep_file(target):
         return from_file(target, []).fixed_config()
     return load_config(target)
 
 
 def load(target: Path, overrides: list[str], name: str | None = None, name_option: str = "--name") -> SweepSpec:
-    """A sweep file (it has a top-level ``config:``) or an experiment config plus overrides;
+    """A sweep file (it has a top-level ``config:``; a bare name: ``sweeps/NAME.yaml``, found as a
+    preset is) or an experiment config plus overrides;
     ``name`` (--name, or the API's ``name=``: ``name_option`` names it in the message) the
     sweep's id instead of the file's or the config's, checked first (``NAME_PATTERN``: a folder
     of runs/sweeps/, never a path)."""
     if name is not None and not good_name(name):
         raise ConfigError(f"{name_option}: got {short(name)} (a sweep's id is its folder's name: {name_rule()})")
+    target = _presets.find_sweep(target)  # (a shipped sweep file by its name, from any folder)
+    if not target.exists() and _presets.find(str(target)) is None:  # (neither: a misspelt sweep file's name?)
+        close = _presets.suggest(str(target), folder=_presets.SWEEPS)
+        if close:
+            raise ConfigError(f"{target}: no such sweep file, config file or preset; did you mean {close[0]} "
+                              f"(sweeps/{close[0]}.yaml)?")
     if _is_sweep_file(target):
         spec = from_file(target, overrides)
         if name:
