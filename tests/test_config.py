@@ -556,3 +556,20 @@ def test_another_estimator_drops_the_lpds_median_and_a_bad_one_is_named():
         load_config(tracking, ["controller.velocity.estimator=observer", "controller.velocity.median=true"])
     with pytest.raises(ConfigError, match=re.escape("got 'kalman' (allowed: lpd, observer or true)")):
         load_config(tracking, ["controller.velocity.estimator=kalman"])
+
+
+@pytest.mark.parametrize("override, said", [
+    ("reference.offset=300e5", "override 'reference.offset=300e5': reference.offset: with it, reference.amplitude: "
+                               "the reference reaches 3.08e+07 Pa, beyond the plant's limit"),
+    ("plant.params.Ps=2e6", "override 'plant.params.Ps=2e6': plant.params: with it, reference.amplitude:"),
+    ("rate=1e9", "override 'rate=1e9': rate: with it, duration: 10 s at 1e+09 Hz is more than"),
+    ("rate=1.5", "override 'rate=1.5': rate: with it, controller.pressure_filter.cutoff: must be below half"),
+    ("reference.amplitude=300e5", "override 'reference.amplitude=300e5': reference.amplitude: the reference"),
+])
+def test_a_cross_check_an_override_fails_names_that_override(override, said):
+    """A check that compares keys (the reference against Ps, a cutoff against the rate) names the
+    override that was given, not the file's line of the key the check is about."""
+    with pytest.raises(ConfigError) as exc:
+        load_config(CH4, [override])
+    assert str(exc.value).startswith(said), str(exc.value)
+    assert "reaches" not in str(exc.value) or re.search(r"Ps = [0-9.e+]+ Pa\)$", str(exc.value))  # (its unit)

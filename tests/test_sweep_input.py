@@ -125,6 +125,14 @@ def test_a_typo_in_a_shorthand_key_gets_the_closest_setting(cli, runs_dir):
      "name: 'a/b': a sweep's name is a folder's: letters, digits"),
     ("random: {n: 2, axes: {controller.gains.k3: {log_uniform: [100]}}}\n",
      "random.axes.controller.gains.k3.log_uniform: expected [low, high], two numbers"),
+    ("random: {n: 2, axes: {controller.gains.k3: {log_unifrom: [100, 500]}}}\n",
+     "random.axes.controller.gains.k3.log_unifrom: unknown key; did you mean log_uniform? "
+     "(allowed: uniform, log_uniform, integers, choice)"),
+    ("grid: {controller.gains.k3: 250}\n",
+     "grid.controller.gains.k3: got 250: a list of values, or a grammar string"),
+    ("grid: {controller.gains.k3: [250, 500]}\nkeep: everything\n",
+     "keep: got 'everything' (allowed: 'all', 'preview' or 'none')"),
+    ("gird: {controller.gains.k3: [250, 500]}\n", "gird: unknown key; did you mean grid?"),
 ])
 def test_a_sweep_file_is_checked_whole_before_anything_is_written(cli, tmp_path, runs_dir, body, said):
     f = tmp_path / "s.yaml"

@@ -325,26 +325,30 @@ class ExperimentConfig(Strict):
                               f"got {self.reference.quantity!r} (allowed: {', '.join(ctl.quantities)})")
         if self.duration * self.rate > MAX_TICKS:
             raise _KeyedError(("duration",), f"{self.duration:g} s at {self.rate:g} Hz is more than "
-                              f"{MAX_TICKS:.0e} ticks (a 50-110 GB run file); split the experiment or lower the rate")
+                              f"{MAX_TICKS:.0e} ticks (a 50-110 GB run file); split the experiment or lower the rate",
+                              also=(("rate",),))
         pf = getattr(self.controller, "pressure_filter", None)
         if pf is not None and pf.enabled and not pf.cutoff < self.rate / 2:
             raise _KeyedError(("controller", "pressure_filter", "cutoff"),
-                              f"must be below half the loop rate ({self.rate / 2:g} Hz), got {pf.cutoff:g}")
+                              f"must be below half the loop rate ({self.rate / 2:g} Hz), got {pf.cutoff:g}",
+                              also=(("rate",),))
         vel = getattr(self.controller, "velocity", None)
         if vel is not None and vel.cutoff * self.T > 50:
             raise _KeyedError(("controller", "velocity", "cutoff"),
-                              f"{vel.cutoff:g} rad/s is far above the loop rate; allowed: cutoff*T <= 50")
+                              f"{vel.cutoff:g} rad/s is far above the loop rate; allowed: cutoff*T <= 50",
+                              also=(("rate",),))
         if backend_registry.traits(self.backend.type).kind == backend_registry.HARDWARE:
             # a rig has no true states and runs in wall-clock time at the sampled rate
             if vel is not None and vel.estimator == "true":
                 raise _KeyedError(("controller", "velocity", "estimator"),
                                   "true needs the plant's true velocity, which a rig does not have "
-                                  "(backend.type: daq) (allowed: lpd, observer)")
+                                  "(backend.type: daq) (allowed: lpd, observer)", also=(("backend",),))
             if getattr(self.controller, "timing", "sampled") == "continuous":
                 raise _KeyedError(("controller", "timing"), "continuous is a simulation-only idealisation; "
-                                  "a rig runs sampled at the loop rate (allowed: sampled)")
+                                  "a rig runs sampled at the loop rate (allowed: sampled)", also=(("backend",),))
         if self.n_ticks < 2:
-            raise _KeyedError(("duration",), f"gives {self.n_ticks} ticks at rate {self.rate:g} Hz; need >= 2")
+            raise _KeyedError(("duration",), f"gives {self.n_ticks} ticks at rate {self.rate:g} Hz; need >= 2",
+                              also=(("rate",),))
         try:
             P = self.plant.parameters()
         except ValueError as exc:
@@ -362,7 +366,7 @@ class ExperimentConfig(Strict):
         for key in ("frequency", "frequency_end"):
             if key in used and not getattr(ref, key) < nyquist:
                 raise _KeyedError(("reference", key), f"must be below half the loop rate ({nyquist:g} Hz), "
-                                  f"got {getattr(ref, key):g}")
+                                  f"got {getattr(ref, key):g}", also=(("rate",),))
         init = self.plant.initial
         if not isinstance(init, str):
             for key, limit, name in (("position", P.x_max, "x_max"), ("valve_position", P.xv_max, "xv_max"),
@@ -377,9 +381,11 @@ class ExperimentConfig(Strict):
             limit, name = limits[ref.quantity]
             peak = abs(ref.offset) + (abs(ref.amplitude) if "amplitude" in used else 0.0)
             if peak > limit:
+                unit = QUANTITY_UNITS[ref.quantity]
                 raise _KeyedError(("reference", "amplitude" if "amplitude" in used else "offset"),
-                                  f"the reference reaches {peak:g} {QUANTITY_UNITS[ref.quantity]}, beyond the "
-                                  f"plant's limit (allowed: |offset| + |amplitude| <= {name} = {limit:g})")
+                                  f"the reference reaches {peak:g} {unit}, beyond the plant's limit "
+                                  f"(allowed: |offset| + |amplitude| <= {name} = {limit:g} {unit})",
+                                  also=(("reference", "offset"), ("reference", "amplitude"), ("plant", "params")))
 
     # ------------------------------------------------------------ the table a table reference reads
     _table: tuple = PrivateAttr(default=())
@@ -433,12 +439,27 @@ def _timing_and_start_checks(cfg: "ExperimentConfig") -> None:
 
 
 class _KeyedError(ValueError):
-    """A cross-field check failure that knows its key path."""
+    """A cross-field check failure that knows its key path; ``also``: the other keys whose
+    values the check compares it with (a message blames the one an override set, if one did:
+    ``_blamed``)."""
 
-    def __init__(self, loc: tuple, msg: str):
+    def __init__(self, loc: tuple, msg: str, also: tuple = ()):
         super().__init__(msg)
         self.loc = loc
         self.msg = msg
+        self.also = tuple(also)
+
+
+def _blamed(loc: tuple, also: tuple, overridden: dict) -> tuple:
+    """``loc``, or the first of the keys ``also`` that a command-line override set when none set
+    ``loc`` (the value the user just gave is the one to name)."""
+    def set_by_override(k: tuple) -> bool:
+        key = tuple(map(str, k))
+        return any(path[:min(len(path), len(key))] == key[:min(len(path), len(key))] for path in overridden)
+
+    if not overridden or set_by_override(loc):
+        return loc
+    return next((k for k in also if set_by_override(k)), loc)
 
 
 # ---------------------------------------------------------------- overrides (hydrocli.config.overrides)
@@ -830,7 +851,9 @@ def validate_dict(raw: Any, source: str = "<config>", lines: dict | None = None,
         loc, msg = _format_error(err, errs)
         e = err.get("ctx", {}).get("error") if err.get("type") == "value_error" else None
         if isinstance(e, (_KeyedError, _Keyed)):
-            loc, msg = tuple(e.loc), e.msg
+            loc, msg = _blamed(tuple(e.loc), getattr(e, "also", ()), overridden), e.msg
+            if loc != tuple(e.loc):  # (the override named; the key the check is about said too)
+                msg = f"with it, {'.'.join(map(str, e.loc))}: {msg}"
         elif isinstance(e, BoolNumberError):
             loc, msg = loc + (e.field,), e.msg
         raise _error(source, lines, loc, msg, overridden) from None

@@ -392,6 +392,21 @@ def _draw(r: RandomAxis, rng: np.random.Generator, where: str):
     return r.choice[int(rng.integers(len(r.choice)))]
 
 
+def _unknown_key(loc: tuple) -> str:
+    """The message for an unknown key at ``loc`` of a sweep file: the keys allowed there, and the
+    closest one."""
+    model = {1: SweepFile}.get(len(loc))
+    if loc[:1] == ("plot",) and len(loc) == 2:
+        model = PlotSection
+    elif loc[:1] == ("random",):
+        model = {2: RandomSection, 4: RandomAxis}.get(len(loc))
+    if model is None:
+        return "unknown key"
+    allowed = list(model.model_fields)
+    close = difflib.get_close_matches(str(loc[-1]), allowed, n=1)
+    return "unknown key" + (f"; did you mean {close[0]}?" if close else "") + f" (allowed: {', '.join(allowed)})"
+
+
 def read_text(path: Path, what: str) -> str:
     """The text of a sweep file or config, read as the config loader reads one (a regular file of
     at most ``MAX_CONFIG_BYTES``, UTF-8): a FIFO or a device is refused before it is opened, so
@@ -415,10 +430,16 @@ def from_file(path: Path, extra: list[str] | None = None) -> SweepSpec:
     except ValidationError as exc:
         e = exc.errors(include_url=False)[0]
         loc = ".".join(str(p) for p in e["loc"])
-        msg = "unknown key (allowed: " + ", ".join(SweepFile.model_fields) + ")" \
-            if e["type"] == "extra_forbidden" and len(e["loc"]) == 1 else e["msg"]
+        msg = e["msg"]
         ranged = [i for i, p in enumerate(e["loc"]) if p in ("uniform", "log_uniform", "integers")]
-        if e["loc"][:1] == ("name",) and e["type"] == "string_pattern_mismatch":
+        if e["type"] == "extra_forbidden":
+            msg = _unknown_key(e["loc"])
+        elif e["type"] == "literal_error":
+            msg = f"got {e['input']!r} (allowed: {e['ctx']['expected']})"
+        elif e["loc"][:1] in (("grid",), ("zip",)) and "list[any]" in e["loc"]:
+            loc = ".".join(str(p) for p in e["loc"][:e["loc"].index("list[any]")])
+            msg = f"got {e['input']!r}: a list of values, or a grammar string (250,500 or 'range(250,1000,250)')"
+        elif e["loc"][:1] == ("name",) and e["type"] == "string_pattern_mismatch":
             msg = f"{raw.get('name')!r}: a sweep's name is a folder's: {name_rule()}"
         elif ranged:  # (a draw's range: [low, high])
             loc = ".".join(str(p) for p in e["loc"][:ranged[0] + 1])
