@@ -420,3 +420,15 @@ def test_stdout_to_a_full_device(tmp_path):
                               text=True, cwd=ROOT, timeout=120)
     assert proc.returncode == 1
     assert proc.stderr == "error: cannot write the output: No space left on device\n"
+
+
+@pytest.mark.slow
+def test_a_reader_that_closes_the_pipe_early_is_no_error():
+    """``hydroservo params | head -1``: the reader took what it wanted; exit 0, nothing on
+    stderr (a pipefail script goes on)."""
+    r, w = os.pipe()
+    proc = subprocess.Popen([sys.executable, "-m", "hydrocli", "params"], stdout=w, stderr=subprocess.PIPE,
+                            text=True, cwd=ROOT)
+    os.close(w)
+    os.close(r)  # (closed before it writes: its first write meets EPIPE, as under '| head -0')
+    assert proc.wait(timeout=120) == 0 and proc.stderr.read() == ""

@@ -625,6 +625,10 @@ def main(own_process: bool = False) -> None:
         sys.exit(EXIT_INTERRUPTED)
     except SystemExit as exc:
         code = exc.code
+        if code == 1 and type(sys.stdout).__name__ == "PacifyFlushWrapper":
+            # (typer's own answer to EPIPE, stdout wrapped and exit 1: the reader closed the pipe,
+            # '| head -1', having what it wanted; as hydrocli.cli.output.stdout_failed says: exit 0)
+            code = 0
         try:
             if sys.stdout is not None:  # (None: started with stdout closed, ``>&-``)
                 sys.stdout.flush()  # > /dev/full fails here, not at the interpreter's exit

@@ -3,6 +3,7 @@ under ``--json``), and a clean exit when stdout cannot be written (``> /dev/full
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
@@ -47,20 +48,23 @@ def error_json(message: str, code: int) -> str:
 
 
 def stdout_failed(exc: OSError) -> int:
-    """Report that stdout could not be written, once, on stderr; returns the exit code (1).
+    """Report that stdout could not be written, once, on stderr; returns the exit code (1).  A
+    reader that closed the pipe (``| head -1``: EPIPE) took what it wanted: no message, exit 0.
 
     stdout is pointed at /dev/null afterwards so the interpreter's final flush is silent."""
-    try:
-        sys.stderr.write(f"error: cannot write the output: {exc.strerror or exc}\n")
-        sys.stderr.flush()
-    except OSError:
-        pass
+    closed = getattr(exc, "errno", None) == errno.EPIPE
+    if not closed:
+        try:
+            sys.stderr.write(f"error: cannot write the output: {exc.strerror or exc}\n")
+            sys.stderr.flush()
+        except OSError:
+            pass
     try:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
     except (OSError, ValueError, AttributeError):
         pass
-    return 1
+    return 0 if closed else 1
 
 
 
