@@ -314,3 +314,17 @@ def test_the_docs_are_no_diary(path):
         hits = [m.group(0) for m in re.finditer(pat, text, re.I)]
         hits = [h for h in hits if not re.fullmatch(r"\d+", h)]
         assert not hits, f"{_rel(path)}: {pat}: {hits[:3]}"
+
+
+@pytest.mark.slow
+def test_the_readmes_one_page_config_runs_stable(tmp_path):
+    """The README's config in one page is a working experiment, not only a valid one: it runs
+    stable (without the pressure filter it gives, this loop hits the supply pressure)."""
+    from hydrocli import api
+
+    text = (ROOT / "README.md").read_text()
+    block = re.search(r"## The config in one page.*?```yaml\n(.*?)```", text, re.S).group(1)
+    f = tmp_path / "my_experiment.yaml"
+    f.write_text(block)
+    r = api.run(f, runs_dir=tmp_path / "runs")
+    assert r.attrs["verdict"] == "stable", r.attrs.get("verdict_reason")
