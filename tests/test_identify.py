@@ -181,3 +181,19 @@ def test_a_run_of_the_reduced_model_is_refused_in_one_line_and_nothing_is_writte
     assert res.exit_code == 2 and res.stderr.count("\n") == 1, res.output
     assert "is of the reduced model (eq. 2.3" in res.stderr and "plant.model=detailed" in res.stderr
     assert sorted(p.name for p in run.path.parent.iterdir()) == ["run.h5"]
+
+
+def test_a_second_identification_keeps_the_earlier_parameter_file(tmp_path):
+    """identify again with another window replaces params.yaml and keeps the earlier one as
+    params.1.yaml (and says so); the same identification again replaces nothing."""
+    root = tmp_path / "runs"
+    out = runner.execute(load_config(CONFIGS / "ch2_open_loop_sine.yaml", ["sensors.enabled=true"]), root)
+    first = cli("identify", out.run_id, "--runs-dir", root, "--out", tmp_path)
+    assert first.exit_code == 0 and "kept as" not in first.output, first.output
+    before = (tmp_path / "params.yaml").read_text()
+    again = cli("identify", out.run_id, "--runs-dir", root, "--out", tmp_path)
+    assert again.exit_code == 0 and "kept as" not in again.output and not (tmp_path / "params.1.yaml").exists()
+    other = cli("identify", out.run_id, "--runs-dir", root, "--out", tmp_path, "--window", "3:10")
+    assert other.exit_code == 0, other.output
+    assert "(the earlier one, of another identification, kept as params.1.yaml)" in other.output
+    assert (tmp_path / "params.1.yaml").read_text() == before != (tmp_path / "params.yaml").read_text()

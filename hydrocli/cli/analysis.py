@@ -150,9 +150,12 @@ def do_identify(run_ids, runs_dir: Path, window: str | None, what: str, source: 
     header = (f"# identified by hydroservo identify from run {', '.join(r.run_id for r in runs)}\n"
               "# use it in a config:  plant: {params: {file: params.yaml}}  and/or  "
               "controller: {model: {file: params.yaml}}\n")
-    pfile.write_text(header + yaml.safe_dump(doc, sort_keys=False))
+    text = header + yaml.safe_dump(doc, sort_keys=False)
+    kept = _keep_earlier(pfile, text)
+    pfile.write_text(text)
     if json_out:
         return {"run": run.run_id, "runs": [r.run_id for r in runs], "parameter_file": str(pfile),
+                "earlier_parameter_file": str(kept) if kept else None,
                 "figures": [str(p) for p in written], "notes": ident.notes, "excitation": ident.excitation,
                 "identified": ident.to_dict(),
                 "estimates": {e.name: {"value": e.value, "ci95": e.ci, "unit": e.unit, "run_value": e.true,
@@ -165,9 +168,23 @@ def do_identify(run_ids, runs_dir: Path, window: str | None, what: str, source: 
         lines.append(f"  {e.name:<10}{e.value:>14.6g}  ±{e.ci:>11.3g}  {e.unit:<14}{tv}"
                      + ("" if e.reliable else "  (not determined: left out of the file)"))
     lines += [f"note: {n}" for n in ident.notes]
-    lines.append(f"parameter file {pfile}")
+    lines.append(f"parameter file {pfile}" + (f" (the earlier one, of another identification, kept as "
+                                               f"{kept.name})" if kept else ""))
     lines += [str(p) for p in written]
     return lines
+
+
+def _keep_earlier(pfile: Path, text: str) -> Path | None:
+    """An earlier parameter file at ``pfile`` that ``text`` would replace (another window,
+    --what or runs), moved to the first free ``params.N.yaml`` beside it: never lost unasked."""
+    if not pfile.exists() or pfile.read_text() == text:
+        return None
+    n = 1
+    while (pfile.parent / f"{pfile.stem}.{n}{pfile.suffix}").exists():
+        n += 1
+    kept = pfile.parent / f"{pfile.stem}.{n}{pfile.suffix}"
+    pfile.rename(kept)
+    return kept
 
 
 # ---------------------------------------------------------------- bode
