@@ -483,6 +483,23 @@ def test_watch_follows_a_live_run_until_it_ends(tmp_path):
     assert running and len({ln.split()[2] for ln in running}) >= 2  # model time moved while watched
 
 
+def test_watch_of_a_run_that_outlasts_its_timeout_exits_124(tmp_path):
+    """``watch --timeout`` gives up while the run goes on: exit 124 (timeout(1)'s) and a line
+    that says so, not 0 as if it had completed."""
+    cfg = short(OPEN_LOOP_SINE, 2.0)
+    root = tmp_path / "runs"
+    w, ncol = _live_writer(root / "live", cfg)
+    block = np.zeros((400, ncol))
+    block[:, 0] = np.arange(400) * 1e-3
+    w.append(block)
+    result = CliRunner().invoke(app, ["watch", "live", "--runs-dir", str(root), "--interval", "0.05",
+                                      "--timeout", "0.2"])
+    assert result.exit_code == 124, result.output
+    assert result.stdout.strip().splitlines()[-1].startswith("running")
+    assert result.stderr.strip() == "still running after --timeout 0.2 s"
+    w.finish({**w.attrs, "status": "complete", "reason": "", "ticks": w.rows}, {})
+
+
 def test_a_streamed_run_finishes_while_a_reader_of_its_process_holds_its_file_open(tmp_path):
     """HDF5 refuses to open a file a second time in one process with other locking flags: the
     writer's read-back of its streamed rows at its end opens the file as readers do

@@ -666,7 +666,7 @@ def watch(run_id: Annotated[str, typer.Argument(help="Run id (or a unique prefix
     logs it) and the last value of the key signals, until the run ends.
 
     Works on a finished run too (one line).  Exit code: the run's (0 complete, 1 failed or
-    crashed, 130 interrupted).
+    crashed, 130 interrupted), or 124 (as timeout(1)) when it still runs at --timeout.
 
     Example (in a second terminal):  hydroservo watch 20261212T0815 --interval 1
     """
@@ -686,7 +686,16 @@ def watch(run_id: Annotated[str, typer.Argument(help="Run id (or a unique prefix
         snap = follow(path, typer.echo, redraw if tty else None, interval=interval, timeout=timeout)
     except storage.StoreError as exc:
         raise _fail(str(exc))
+    if snap.status == storage.RUNNING:  # (--timeout passed first: the run goes on, this command does not)
+        if tty:
+            typer.echo("")
+        typer.echo(f"still running after --timeout {timeout:g} s", err=True)
+        raise typer.Exit(EXIT_STILL_RUNNING)
     raise typer.Exit(EXIT.get(snap.status, 0))
+
+
+#: ``hydroservo watch``'s exit code when the run still runs at --timeout (timeout(1)'s)
+EXIT_STILL_RUNNING = 124
 
 # ---- sweeps
 from hydrocli.cli.sweep import app as _sweep_app  # noqa: E402
