@@ -230,3 +230,11 @@ def test_a_shipped_sweep_file_is_found_by_its_name_from_any_folder(cli, runs_dir
     assert r.exit_code in (0, 3) and "sweep ch4_rate_estimator: done; 15 points" in r.output, r.output
     r = cli("sweep", "ch4_rate_estimatr", "--runs-dir", runs_dir)
     assert r.exit_code == 2 and "did you mean ch4_rate_estimator (sweeps/ch4_rate_estimator.yaml)?" in r.output
+
+
+@pytest.mark.parametrize("args", [("list",), ("sweep", "status"), ("show", "latest")])
+def test_a_runs_folder_that_is_a_file_is_refused_by_every_command(cli, tmp_path, args):
+    f = tmp_path / "notes.txt"
+    f.write_text("not a runs folder\n")
+    r = cli(*args, "--runs-dir", f)
+    assert r.exit_code == 2 and f"--runs-dir {f}: not a directory" in r.output, r.output

@@ -85,8 +85,13 @@ def _safe(v) -> str:
 def _runs(runs_dir: Optional[Path]) -> Path:
     """The runs folder, as every command finds it (hydrocli.storage.resolve_root), absolute."""
     from hydrocli.storage import resolve_root
+    from hydrocli.storage.folders import not_a_folder
 
-    return resolve_root(runs_dir).resolve()
+    root = resolve_root(runs_dir)
+    why = not_a_folder(root, runs_dir)
+    if why:
+        raise _fail(why)
+    return root.resolve()
 
 
 def _fail(msg: str, code: int = EXIT_USAGE) -> typer.Exit:

@@ -58,6 +58,15 @@ def resolve_root(given: Path | str | None = None, cwd: Path | None = None) -> Pa
     return here / "runs"
 
 
+def not_a_folder(root: Path, given: Path | str | None = None) -> str:
+    """Why ``root`` (``resolve_root(given)``) cannot be a runs folder, or '' if it can: a path
+    that exists and is no directory (a file named by --runs-dir or $HYDROSERVO_RUNS)."""
+    if root.exists() and not root.is_dir():
+        how = "--runs-dir" if given is not None and str(given) != "" else "$HYDROSERVO_RUNS"
+        return f"{how} {root}: not a directory"
+    return ""
+
+
 def fallback_root() -> Path:
     """Where a run goes when its runs folder cannot take it (read-only, full, a file-size limit)."""
     return Path(tempfile.gettempdir()) / "hydroservo-fallback"
