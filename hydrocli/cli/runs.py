@@ -54,14 +54,15 @@ def list_runs(root: Path, limit: int, where: list[str], sort: str | None, json_o
         return
     wi = max(len("id"), *(len(e.run_id) for e in chosen))
     wn = max(len("name"), *(len(e.name) for e in chosen))
-    typer.echo(f"{'id':<{wi}}  {'name':<{wn}}  {'status':<11} {'duration':>11}  key metrics")
+    wd = max(len("duration"), *(len(_duration(e)) for e in chosen))  # (an interrupted run's: 671.744/2000s)
+    typer.echo(f"{'id':<{wi}}  {'name':<{wn}}  {'status':<11}  {'duration':>{wd}}  key metrics")
     for e in chosen:
         if e.problem:
             tail = e.problem
         else:
             tail = "  ".join(f"{k}={units.fmt(*e.metrics[k], of=k)}" for k in KEY_METRICS if k in e.metrics)
         tags = " ".join(f"[{k}={v}]" for k, v in e.tags.items())
-        typer.echo(f"{e.run_id:<{wi}}  {e.name:<{wn}}  {e.status:<11} {_duration(e):>11}  {tail}"
+        typer.echo(f"{e.run_id:<{wi}}  {e.name:<{wn}}  {e.status:<11}  {_duration(e):>{wd}}  {tail}"
                    + (f"  {tags}" if tags else ""))
 
 
