@@ -301,7 +301,10 @@ def test_import_errors_are_one_line(tmp_path):
     data = ROOT / "docs" / "example_rig_data.csv"
     for args, text in ((["--map", "position=nope", "--time", "t_s"], "no column 'nope'"),
                        (["--map", "velocity_true=x_mm", "--time", "t_s"], "sim-only truths cannot be imported"),
-                       (["--map", "position=x_mm", "--rate", "1000", "--time", "t_s"], "exactly one of")):
+                       (["--map", "position=x_mm", "--rate", "1000", "--time", "t_s"], "exactly one of"),
+                       (["--map", "position=x_mm", "--time", "t_s"],  # (mm read as m: a unit mistake)
+                        "--map position: reaches 1.274e+04 mm, 127 times x_max = 100 mm of the default plant"),
+                       (["--map", "valve_position=xv_um", "--time", "t_s"], "is column 'xv_um' in another unit?")):
         res = cli("import", data, *args, "--runs-dir", tmp_path / "r")
         assert res.exit_code == 2 and text in res.output and res.output.count("\n") == 1, res.output
     assert not (tmp_path / "r").exists() or not any((tmp_path / "r").iterdir())

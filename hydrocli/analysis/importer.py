@@ -115,6 +115,29 @@ def _isnum(c: str) -> bool:
         return False
 
 
+#: an imported channel beyond this many times its plant's physical limit is a unit mistake (mm
+#: read as m is 1000 times, bar as Pa 1e5): refused, with the scale that would be right
+IMPLAUSIBLE = 10.0
+
+
+def _plausible(data: list, P: PlantParams, maps: list[Mapping], cfg, config: Path | None) -> None:
+    """RunError for a channel that reaches ``IMPLAUSIBLE`` times its limit on this plant (the
+    stroke x_max, the supply pressure Ps, the spool stroke xv_max, the command limit)."""
+    limits = {"position": (P.x_max, "x_max", "m"), "load_pressure": (P.Ps, "Ps", "Pa"),
+              "valve_position": (P.xv_max, "xv_max", "m"), "command": (cfg.command_limit, "command_limit", "V")}
+    for (signal, y), m in zip(data, maps):
+        if signal not in limits or not y.size:
+            continue
+        limit, name, unit = limits[signal]
+        peak = float(np.max(np.abs(y)))
+        if peak > IMPLAUSIBLE * limit:
+            plant = f"the plant of {Path(config).name}" if config is not None else \
+                f"the default plant ({cfg.plant.param_set}; --config names your rig's)"
+            raise RunError(f"--map {signal}: reaches {peak:g} {unit}, {peak / limit:.0f} times {name} = {limit:g} "
+                           f"{unit} of {plant}: is column {m.column!r} in another unit? the map's SCALE converts "
+                           f"it to {unit} (e.g. --map position=x_mm*1e-3, load_pressure=PL_bar*1e5)")
+
+
 def import_run(path: Path, maps: list[Mapping], root: Path, time: str | None = None, rate: float | None = None,
                name: str | None = None, config: Path | None = None) -> Path:
     """Write the data file as a measured run under ``root``; returns the run file."""
@@ -165,8 +188,9 @@ def import_run(path: Path, maps: list[Mapping], root: Path, time: str | None = N
             raise RunError(str(exc)) from None
     else:
         cfg = ExperimentConfig(name=name, duration=n * T, rate=rate)
-    run_id, staging = storage.stage(root, name)  # hidden until whole, as every run (storage.publish)
     P = cfg.plant.parameters()
+    _plausible(data, P, maps, cfg, config)
+    run_id, staging = storage.stage(root, name)  # hidden until whole, as every run (storage.publish)
     desc = {"position": "x1 as measured (imported)", "load_pressure": "PL as measured (imported)",
             "valve_position": "xv as measured (imported)", "command": "u: command sent to the valve (imported)",
             "reference": "r (imported)"}
