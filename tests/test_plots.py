@@ -384,6 +384,19 @@ def test_overlay_legend_names_the_differing_parameter(tmp_path):
     assert plots.legend_names(runs[:1] * 2) == [runs[0].label] * 2
 
 
+def test_an_overlay_of_runs_of_other_lengths_shares_one_window_and_names_the_values(tmp_path):
+    """A 10-s run beside a 5-s run with another spring rate: both drawn over the window the
+    shorter one holds (each in its own default window they did not meet), and the legend gives
+    the spring rate each ran with, in its unit (the first run's was '-', an empty params '{}')."""
+    a = runner.execute(load_config(CONFIGS / "ch2_open_loop_sine.yaml", []), tmp_path)
+    b = runner.execute(load_config(CONFIGS / "ch2_open_loop_sine.yaml", ["plant.params.k=20000", "duration=5"]),
+                       tmp_path)
+    drawn = plots.load_runs([a.path, b.path])
+    spans = [(float(r.read("t")[0]), float(r.read("t")[-1])) for r in drawn]
+    assert spans[0] == pytest.approx(spans[1]) and spans[0][1] <= 5.0, spans
+    assert plots.legend_names(drawn) == ["duration = 10, k = 16010 N/m", "duration = 5, k = 20000 N/m"]
+
+
 def test_default_window_shows_the_last_three_periods(tmp_path):
     out = runner.execute(load_config(CONFIGS / "ch2_open_loop_sine.yaml",
                                      ["duration=3", "metrics.settle_time=0.5", "reference.frequency=4"]), tmp_path)

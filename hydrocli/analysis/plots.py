@@ -384,8 +384,13 @@ def legend_names(runs: list[Run]) -> list[str]:
     when nothing differs or for a single run."""
     if len(runs) < 2:
         return [r.label for r in runs]
-    flats = [_flat(_config(r)) for r in runs]
+    flats = [{k: v for k, v in _flat(_config(r)).items() if v != {}} for r in runs]  # (an empty params: {})
     keys = list(dict.fromkeys(k for f in flats for k in f))
+    for r, f in zip(runs, flats):  # a parameter one run overrode: the value the other one ran with
+        for k in keys:
+            name = k[len("plant.params."):] if k.startswith("plant.params.") else ""
+            if name and k not in f and name in PlantParams.names():
+                f[k] = float(getattr(r.params, name))
     differ = [k for k in keys if len({repr(f.get(k)) for f in flats}) > 1 and k not in ("name", "description")]
     given = {o.split("=", 1)[0].strip() for r in runs for o in _overrides(r)}
     named = sorted(differ, key=lambda k: not any(k == g or k.endswith("." + g) for g in given))
@@ -402,7 +407,7 @@ def legend_names(runs: list[Run]) -> list[str]:
         return out if len(set(out)) == len(out) else [f"{r.kind}: {r.label}" for r in runs]
     out = []
     for r, f in zip(runs, flats):
-        bits = [f"{short[k]} = {_value_text(f.get(k))}" for k in shown]
+        bits = [f"{short[k]} = {_value_text(f.get(k))}" + _param_unit(k) for k in shown]
         while len(bits) > 1 and len(", ".join(bits)) > LEGEND_CHARS:
             bits.pop()
         if len(bits) < len(named):
@@ -411,6 +416,13 @@ def legend_names(runs: list[Run]) -> list[str]:
     if len(set(out)) < len(out):   # the configs do not tell them apart: the runs' own labels
         out = [f"{o} ({r.short_id})" if o != r.label else o for o, r in zip(out, runs)]
     return out
+
+
+def _param_unit(key: str) -> str:
+    """' N/m' after a plant parameter's value in a legend (SI, as stored), '' for other keys."""
+    name = key[len("plant.params."):] if key.startswith("plant.params.") else ""
+    unit = PlantParams.unit(name) if name in PlantParams.names() else ""
+    return f" {unit}" if unit and unit != "1" else ""
 
 
 def default_window(run: Run) -> tuple[float, float] | None:
@@ -831,11 +843,15 @@ def check_out_dir(out_dir: Path) -> None:
 
 
 def load_runs(paths: list[Path], window: tuple[float, float] | None = None) -> list[Run]:
-    """The runs to draw, over ``window`` [s], or by default over ``default_window`` of the first
-    run (the last periods of its reference), which every run shares where it holds it."""
+    """The runs to draw, over ``window`` [s], or by default over the ``default_window`` (the last
+    periods of the reference; a run too short for one: its settled window) that ends first
+    among the runs', which every run shares where it holds it (the first run's own: a 5-s run
+    beside a 10-s one was drawn over 0-5 s, the other over 7-10 s, and the curves did not meet)."""
     runs = [load_run(Path(p), window) for p in paths]
     if window is None and runs:
-        w = default_window(runs[0])
+        # (each run's default window, or its whole settled window when it is too short for one)
+        spans = [default_window(r) or (float(r.t_all[r.lo]), float(r.t_all[r.hi - 1])) for r in runs]
+        w = default_window(runs[0]) if len(runs) == 1 else min(spans, key=lambda e: e[1])
         if w is not None:
             narrowed = []
             for p, r in zip(paths, runs):

@@ -383,7 +383,8 @@ def plot(
     runs_dir: RunsDir = None,
     window: Annotated[Optional[str], typer.Option("--window", "-w", help="Time window T0:T1 in s, e.g. 7:10 "
                                                   "[default: the last 3 periods of the reference (3 s without "
-                                                  "one) after metrics.settle_time].", show_default=False,
+                                                  "one) after metrics.settle_time; an overlay: the one that ends "
+                                                  "first among its runs'].", show_default=False,
                                                   metavar="T0:T1")] = None,
 ):
     """Render the thesis-style figures of a run (or overlay several runs).
