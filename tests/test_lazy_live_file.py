@@ -83,7 +83,7 @@ def test_a_run_killed_before_its_first_hand_over_reads_crashed(tmp_path):
         assert row["status"] == "running"
         w = CliRunner().invoke(app, ["watch", run.name, "--runs-dir", str(runs), "--timeout", "0.2",
                                      "--interval", "0.1"])
-        assert w.exit_code == 0 and "running" in w.stdout and "0 ticks" in w.stdout, w.output
+        assert w.exit_code == 124 and "running" in w.stdout and "0 ticks" in w.stdout, w.output  # (still running)
         p.send_signal(signal.SIGKILL)
     finally:
         if p.poll() is None:

@@ -96,10 +96,9 @@ def _key_hint(config: Path, overrides: list[str], msg: str) -> str:
 
 def _root_dir(runs_dir: Optional[Path]) -> Path:
     from hydrocli import storage  # (here, not at the top: --help needs none of the store)
-    from hydrocli.storage.folders import not_a_folder
 
     root = storage.resolve_root(runs_dir)
-    why = not_a_folder(root, runs_dir)
+    why = storage.not_a_folder(root, runs_dir)
     if why:  # (every command says so; a reader had listed "no runs in README.md/")
         raise _fail(why)
     return root

@@ -84,8 +84,7 @@ def _safe(v) -> str:
 
 def _runs(runs_dir: Optional[Path]) -> Path:
     """The runs folder, as every command finds it (hydrocli.storage.resolve_root), absolute."""
-    from hydrocli.storage import resolve_root
-    from hydrocli.storage.folders import not_a_folder
+    from hydrocli.storage import not_a_folder, resolve_root
 
     root = resolve_root(runs_dir)
     why = not_a_folder(root, runs_dir)

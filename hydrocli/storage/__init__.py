@@ -49,7 +49,8 @@ from pathlib import Path
 
 from hydrocli.storage import index
 from hydrocli.storage.folders import (atomic_write, closable, delete, fallback_root, find, find_dir, fsync_path,
-                                      left_open, liveness, publish, resolve_root, run_dirs, stage, writer_alive)
+                                      left_open, liveness, not_a_folder, publish, resolve_root, run_dirs, stage,
+                                      writer_alive)
 from hydrocli.storage.index import RunEntry, cached_entry, forget, read_meta, update_meta
 from hydrocli.storage.names import (CRASHED, FILENAME, INDEX, INDEX_FORMAT, LOCKNAME, META, RUNNING, START,
                                     STATUSES, StoreError, StoreUnwritable, os_reason, utc_now_iso)
@@ -221,6 +222,7 @@ def delete_run(run_dir: Path) -> None:
 
 __all__ = ["CRASHED", "FILENAME", "INDEX", "INDEX_FORMAT", "LOCKNAME", "META", "RUNNING", "START", "STATUSES",
            "RunEntry", "StoreError", "StoreUnwritable", "atomic_write", "cached_entry", "delete_run",
-           "fallback_root", "find", "find_dir", "forget", "fsync_path", "info", "left_open", "list_runs", "liveness", "os_reason",
+           "fallback_root", "find", "find_dir", "forget", "fsync_path", "info", "left_open", "list_runs", "liveness",
+           "not_a_folder", "os_reason",
            "publish", "read_meta", "record", "resolve_root", "run_dirs", "stage", "update_meta", "utc_now_iso",
            "writer_alive", *_DEFERRED]
