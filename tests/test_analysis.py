@@ -252,6 +252,11 @@ def test_identify_writes_a_parameter_file_a_config_reads(noisy_ch2, root, tmp_pa
     # (the path it read: relative paths are read from the config's folder, not the working one)
     assert f": {tmp_path / 'missing.yaml'} (a relative path is read from the config's folder; give it whole)" \
         in str(ei.value)
+    assert str(ei.value).startswith(f"{bad}:3: ")  # (its line)
+    with pytest.raises(ConfigError) as ei:  # given by an override: the override is named, not the file
+        load_config(cfg_file, [f"plant.params={{file: {tmp_path / 'gone.yaml'}}}"])
+    assert str(ei.value).startswith("override 'plant.params={file: ") and \
+        "plant.params.file: cannot read" in str(ei.value), str(ei.value)  # (a long override: shortened)
 
 
 # ---------------------------------------------------------------- import, compare, export

@@ -764,12 +764,15 @@ MAX_MESSAGE = 500
 
 
 
-def expand_parameter_files(raw: dict, base_dir: Path | None, source: str) -> None:
+def expand_parameter_files(raw: dict, base_dir: Path | None, source: str, lines: dict | None = None,
+                           overridden: dict | None = None) -> None:
     """``plant.params: {file: fit.yaml, k: 2e4}`` and ``controller.model: {file: fit.yaml}``:
     take the mapping at the same path of the parameter file (as ``hydroservo identify`` writes
     it), keys given beside ``file`` win.  The path is relative to the config; the stored
-    resolved config holds the values, not the file name."""
+    resolved config holds the values, not the file name.  A message names the override that
+    gave the file (``overridden``), else the config's line (``lines``), as ``_where`` does."""
     for cfg_path, file_path in PARAMETER_FILE_SLOTS:
+        at = _where(source, lines or {}, cfg_path + ("file",), overridden)
         node = raw
         for key in cfg_path[:-1]:
             node = node.get(key) if isinstance(node, dict) else None
@@ -779,7 +782,7 @@ def expand_parameter_files(raw: dict, base_dir: Path | None, source: str) -> Non
         where = ".".join(cfg_path) + ".file"
         name = slot["file"]
         if not isinstance(name, str) or not name:
-            raise ConfigError(f"{source}: {where}: expected a path to a parameter file (hydroservo identify writes one)")
+            raise ConfigError(f"{at}{where}: expected a path to a parameter file (hydroservo identify writes one)")
         fp = Path(name)
         if not fp.is_absolute() and base_dir is not None:
             fp = base_dir / fp
@@ -788,14 +791,14 @@ def expand_parameter_files(raw: dict, base_dir: Path | None, source: str) -> Non
         except OSError as exc:
             rel = f": {fp} (a relative path is read from the config's folder; give it whole)" \
                 if not Path(name).is_absolute() and base_dir is not None else ""
-            raise ConfigError(f"{source}: {where}: cannot read {name!r} ({exc.strerror}){rel}") from None
+            raise ConfigError(f"{at}{where}: cannot read {name!r} ({exc.strerror}){rel}") from None
         except yaml.YAMLError:
-            raise ConfigError(f"{source}: {where}: {name!r} is not valid YAML") from None
+            raise ConfigError(f"{at}{where}: {name!r} is not valid YAML") from None
         values = data
         for key in file_path:
             values = values.get(key) if isinstance(values, dict) else None
         if not isinstance(values, dict):
-            raise ConfigError(f"{source}: {where}: {name!r} has no mapping {'.'.join(file_path)} "
+            raise ConfigError(f"{at}{where}: {name!r} has no mapping {'.'.join(file_path)} "
                               "(a parameter file from hydroservo identify has one)")
         node[cfg_path[-1]] = {**values, **{k: v for k, v in slot.items() if k != "file"}}
 
@@ -836,7 +839,7 @@ def validate_dict(raw: Any, source: str = "<config>", lines: dict | None = None,
     overridden = overridden or {}
     if not isinstance(raw, dict):
         raise ConfigError(f"{source}: the config must be a YAML mapping of keys (name, duration, plant, ...)")
-    expand_parameter_files(raw, base_dir, source)
+    expand_parameter_files(raw, base_dir, source, lines, overridden)
     ref = raw.get("reference")
     if isinstance(ref, dict) and ref.get("kind") == "table" and isinstance(ref.get("file"), str) \
             and base_dir is not None:
