@@ -180,6 +180,36 @@ def dask_point(task: Task, root: str) -> dict:
     return run_point(task, root)
 
 
+class RecentWalls:
+    """The wall times of the last ``RECENT`` points finished, and their median (sorted once per
+    point added, however often it is asked for): what both executors size their bundles by."""
+
+    def __init__(self):
+        self._walls: deque[float] = deque(maxlen=RECENT)
+        self._median: float | None = None
+
+    def add(self, wall_s: float) -> None:
+        self._walls.append(float(wall_s))
+        self._median = None
+
+    def median(self) -> float | None:
+        """None before the first point."""
+        if self._median is None and self._walls:
+            self._median = sorted(self._walls)[len(self._walls) // 2]
+        return self._median
+
+
+def bundle_size(bundle_s: float, est: float | None, left: int, slots: int, most: int | None = None) -> int:
+    """Points for the next bundle: ``bundle_s`` seconds of work at ``est`` s a point (the median
+    point's: one before any has finished, or with ``bundle_s`` 0), at most ``most``, and no more
+    than leaves each of ``slots`` two bundles of the ``left`` points (one each once they are fewer
+    than the slots)."""
+    if est is None or not bundle_s or left <= slots:
+        return 1
+    n = max(1, int(bundle_s / max(est, 1e-3)))
+    return min(n if most is None else min(n, most), max(1, left // (2 * slots)))
+
+
 def dask_points(tasks: list[Task], root: str) -> list[dict]:
     """``dask_point`` over a bundle of points, as one Dask task: their rows, in order."""
     return [dask_point(t, root) for t in tasks]
@@ -488,20 +518,10 @@ class LocalPool:
                 _discard(started[1])
             t0 = time.monotonic()
             workers, on_running = self._fork(ctx, str(root), n, on_running, pending)
-        per_point: deque[float] = deque(maxlen=RECENT)
-        median = [0, None]  # (how many points it is of, the median wall time of a point)
-        done = [0]
-
-        def estimate() -> float | None:
-            """The median wall time of the last ``RECENT`` points finished (None before the first)."""
-            if median[0] != done[0]:
-                median[:] = [done[0], sorted(per_point)[len(per_point) // 2]]
-            return median[1]
+        walls = RecentWalls()
 
         def send(w: _Worker) -> None:
-            est = estimate()
-            size = 1 if est is None else max(1, int(self.bundle_s / max(est, 1e-3)))
-            size = min(size, max(1, len(pending) // (2 * len(workers))) if len(pending) > len(workers) else 1)
+            size = bundle_size(self.bundle_s, walls.median(), len(pending), len(workers))
             pending.make(size)  # (points made as they are needed: hydrocli.sweep.making)
             # (whole, or not at all, for a Ctrl-C: a bundle the worker has but its record lacks would
             # report points the parent does not know it sent)
@@ -561,8 +581,7 @@ class LocalPool:
             elif kind == "done":
                 row = msg[2]
                 if row.get("wall_s"):
-                    per_point.append(row["wall_s"])
-                    done[0] += 1
+                    walls.add(row["wall_s"])
                 w.bundle.popleft()
                 # the next point of its bundle starts now (a "start" follows if it loads kernels first)
                 w.current, w.started = (w.bundle[0].key, time.monotonic()) if w.bundle else (None, 0.0)
@@ -616,7 +635,7 @@ class LocalPool:
                             replace(w, "timeout", f"no result within --timeout {self.timeout:g} s (worker killed)")
                     if workers and all(w is None for w in workers) and pending:
                         workers[0] = _Worker(ctx, str(root), self.initializer)
-                    est = estimate() if 0 < got < 8 else None
+                    est = walls.median() if 0 < got < 8 else None
                     if est is not None and any(w is not None and w.busy for w in workers) and \
                             all(w is None or (len(w.bundle) - 1) * est >= DRAIN_S for w in workers) and \
                             self._wait_s([w for w in workers if w is not None]) >= DRAIN_S:
@@ -776,16 +795,7 @@ class DaskExecutor:
             by_key: dict[str, tuple[list[Task], object]] = {}
             count = [0]
             threads = max(1, sum(client.nthreads().values()))
-            per_point: deque[float] = deque(maxlen=RECENT)  # (the last points' wall times)
-
-            def size() -> int:
-                """Points for the next task: ``bundle_s`` of work at the median point's wall time,
-                one before any has finished, and no more than leaves every thread two tasks."""
-                if not self.bundle_s or not per_point:
-                    return 1
-                est = sorted(per_point)[len(per_point) // 2]
-                n = max(1, int(self.bundle_s / max(est, 1e-3)))
-                return max(1, min(n, DASK_BUNDLE_MAX, len(pending) // (2 * threads)))
+            walls = RecentWalls()
 
             def send(bundle: list[Task]) -> object:
                 f = client.submit(dask_points, bundle, root=str(root), pure=False,
@@ -798,7 +808,7 @@ class DaskExecutor:
                 """Up to ``n`` more tasks submitted (their points made as they are needed)."""
                 out = []
                 for _ in range(n):
-                    b = size()
+                    b = bundle_size(self.bundle_s, walls.median(), len(pending), threads, DASK_BUNDLE_MAX)
                     pending.make(b)
                     bundle = pending.take(b)
                     if not bundle:
@@ -826,7 +836,7 @@ class DaskExecutor:
                         rows = [failure(bundle[0].key, cls, _one_line(exc))]
                     for t, row in zip(bundle, rows):
                         if "wall_s" in row:
-                            per_point.append(float(row["wall_s"]))
+                            walls.add(row["wall_s"])
                         on_result(t.key, row)
                     for f in submit(1):
                         running.add(f)
