@@ -216,7 +216,8 @@ def conflict(spec: SweepSpec, root: Path, extend: bool = False) -> str | None:
     not validate."""
     sd = SweepDir(Path(root).resolve(), spec.name)
     old = sd.read_spec()
-    if old is None or (spec.inputs_key() is not None and old.get("inputs") == spec.inputs_key()):
+    inputs = spec.inputs_key()
+    if old is None or (inputs is not None and old.get("inputs") == inputs):
         return None
     try:
         _against_stored(spec, sd, old, definition_doc(spec), extend)

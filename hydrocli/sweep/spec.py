@@ -156,6 +156,7 @@ class SweepSpec:
     source: str = ""
     keep: str | None = None        # the sweep file's keep: (None: the command's, default none)
     _built: list[Point] | None = None
+    _by_index: list[Point] | None = None  # (every combination's point, once ``build`` has made them)
     _base_config: "BaseConfig | None" = None
     _combos: list[dict] | None = None
 
@@ -164,15 +165,15 @@ class SweepSpec:
         if self._built is not None:
             return self._built
         out, seen = [], set()
-        for i in range(self.size):
-            pt = self.point(i)
+        every = [self.point(i) for i in range(self.size)]
+        for pt in every:
             if pt.key in seen:
                 continue
             seen.add(pt.key)
             out.append(pt)
         if not out:
             raise ConfigError(f"{self.source}: the sweep has no points")
-        self._built = out
+        self._built, self._by_index = out, every
         return out
 
     @property
@@ -182,7 +183,10 @@ class SweepSpec:
 
     def point(self, i: int) -> Point:
         """Combination ``i`` made into a point: its overrides applied to the base config and
-        validated (ConfigError with one line), and keyed."""
+        validated (ConfigError with one line), and keyed; the one ``build`` made, once it has
+        (a dry run's definition is made from them, not validated again)."""
+        if self._by_index is not None:
+            return self._by_index[i]
         params = self._combinations()[i]
         values = self._values(params)
         cfg = self._base().load(list(self.fixed), values)
