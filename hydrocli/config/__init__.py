@@ -453,13 +453,9 @@ class _KeyedError(ValueError):
 def _blamed(loc: tuple, also: tuple, overridden: dict) -> tuple:
     """``loc``, or the first of the keys ``also`` that a command-line override set when none set
     ``loc`` (the value the user just gave is the one to name)."""
-    def set_by_override(k: tuple) -> bool:
-        key = tuple(map(str, k))
-        return any(path[:min(len(path), len(key))] == key[:min(len(path), len(key))] for path in overridden)
-
-    if not overridden or set_by_override(loc):
+    if not overridden or _override_of(loc, overridden) is not None:
         return loc
-    return next((k for k in also if set_by_override(k)), loc)
+    return next((k for k in also if _override_of(k, overridden) is not None), loc)
 
 
 # ---------------------------------------------------------------- overrides (hydrocli.config.overrides)
@@ -772,7 +768,6 @@ def expand_parameter_files(raw: dict, base_dir: Path | None, source: str, lines:
     resolved config holds the values, not the file name.  A message names the override that
     gave the file (``overridden``), else the config's line (``lines``), as ``_where`` does."""
     for cfg_path, file_path in PARAMETER_FILE_SLOTS:
-        at = _where(source, lines or {}, cfg_path + ("file",), overridden)
         node = raw
         for key in cfg_path[:-1]:
             node = node.get(key) if isinstance(node, dict) else None
@@ -780,6 +775,7 @@ def expand_parameter_files(raw: dict, base_dir: Path | None, source: str, lines:
         if not (isinstance(slot, dict) and "file" in slot):
             continue
         where = ".".join(cfg_path) + ".file"
+        at = _where(source, lines or {}, cfg_path + ("file",), overridden)
         name = slot["file"]
         if not isinstance(name, str) or not name:
             raise ConfigError(f"{at}{where}: expected a path to a parameter file (hydroservo identify writes one)")
@@ -803,12 +799,21 @@ def expand_parameter_files(raw: dict, base_dir: Path | None, source: str, lines:
         node[cfg_path[-1]] = {**values, **{k: v for k, v in slot.items() if k != "file"}}
 
 
-def _where(source: str, lines: dict, loc: tuple, overridden: dict | None = None) -> str:
+def _override_of(loc: tuple, overridden: dict | None) -> str | None:
+    """The text of the command-line override that set ``loc``, a key above it or one below it
+    (``overridden``: {key path: override text}), or None."""
     key = tuple(map(str, loc))
     for path, text in (overridden or {}).items():
         n = min(len(path), len(key))
         if path[:n] == key[:n]:
-            return f"override {short(text)}: "
+            return text
+    return None
+
+
+def _where(source: str, lines: dict, loc: tuple, overridden: dict | None = None) -> str:
+    text = _override_of(loc, overridden)
+    if text is not None:
+        return f"override {short(text)}: "
     for n in range(len(loc), 0, -1):
         if tuple(map(str, loc[:n])) in lines:
             return f"{source}:{lines[tuple(map(str, loc[:n]))]}: "
