@@ -388,8 +388,8 @@ def legend_names(runs: list[Run]) -> list[str]:
     keys = list(dict.fromkeys(k for f in flats for k in f))
     for r, f in zip(runs, flats):  # a parameter one run overrode: the value the other one ran with
         for k in keys:
-            name = k[len("plant.params."):] if k.startswith("plant.params.") else ""
-            if name and k not in f and name in PlantParams.names():
+            name = _param_name(k)
+            if name and k not in f:
                 f[k] = float(getattr(r.params, name))
     differ = [k for k in keys if len({repr(f.get(k)) for f in flats}) > 1 and k not in ("name", "description")]
     given = {o.split("=", 1)[0].strip() for r in runs for o in _overrides(r)}
@@ -418,10 +418,16 @@ def legend_names(runs: list[Run]) -> list[str]:
     return out
 
 
+def _param_name(key: str) -> str:
+    """The plant parameter a flattened config key sets (``plant.params.k``: ``k``), or ''."""
+    name = key[len("plant.params."):] if key.startswith("plant.params.") else ""
+    return name if name in PlantParams.names() else ""
+
+
 def _param_unit(key: str) -> str:
     """' N/m' after a plant parameter's value in a legend (SI, as stored), '' for other keys."""
-    name = key[len("plant.params."):] if key.startswith("plant.params.") else ""
-    unit = PlantParams.unit(name) if name in PlantParams.names() else ""
+    name = _param_name(key)
+    unit = PlantParams.unit(name) if name else ""
     return f" {unit}" if unit and unit != "1" else ""
 
 
@@ -849,9 +855,10 @@ def load_runs(paths: list[Path], window: tuple[float, float] | None = None) -> l
     beside a 10-s one was drawn over 0-5 s, the other over 7-10 s, and the curves did not meet)."""
     runs = [load_run(Path(p), window) for p in paths]
     if window is None and runs:
+        wins = [default_window(r) for r in runs]
         # (each run's default window, or its whole settled window when it is too short for one)
-        spans = [default_window(r) or (float(r.t_all[r.lo]), float(r.t_all[r.hi - 1])) for r in runs]
-        w = default_window(runs[0]) if len(runs) == 1 else min(spans, key=lambda e: e[1])
+        spans = [wn or (float(r.t_all[r.lo]), float(r.t_all[r.hi - 1])) for wn, r in zip(wins, runs)]
+        w = wins[0] if len(runs) == 1 else min(spans, key=lambda e: e[1])
         if w is not None:
             narrowed = []
             for p, r in zip(paths, runs):
