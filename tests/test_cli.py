@@ -79,6 +79,10 @@ BAD_OVERRIDES = [
     (ROOT / "configs" / "sim_ch4_k3_2000.yaml", ["k3=abc"], "k3", "unknown key 'k3'"
      " (allowed: backend, command_limit, controller, description, duration, metrics, name, plant, rate, reference,"
      " seed, sensors, substeps, substeps_auto); did you mean controller.gains.k3?"),
+    # a typo of a bare key: the one setting whose last part is closest (as sweep suggests it)
+    (ROOT / "configs" / "sim_ch4_k3_2000.yaml", ["k4x=2000"], "k4x", "unknown key 'k4x'"
+     " (allowed: backend, command_limit, controller, description, duration, metrics, name, plant, rate, reference,"
+     " seed, sensors, substeps, substeps_auto); did you mean controller.gains.k4?"),
     (OPEN_LOOP_SINE, ["k3=500"], "k3", "; did you mean controller.gains.k3? (a setting of the controller types "
      "adaptive_backstepping, backstepping: set controller.type=adaptive_backstepping)"),
     (ROOT / "configs" / "sim_ch4_k3_2000.yaml", ["controller.adaptation.gamma0=2"], "controller.adaptation",

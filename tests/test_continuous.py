@@ -121,8 +121,13 @@ def test_base_errors(tmp_path):
     with pytest.raises(ConfigError, match="cycle of base files"):
         load_config(tmp_path / "a.yaml")
     (tmp_path / "c.yaml").write_text("base: missing.yaml\nname: c\n")
-    with pytest.raises(ConfigError, match="missing.yaml: no such config file"):
+    with pytest.raises(ConfigError) as err:  # (the file that names it first: the one to fix)
         load_config(tmp_path / "c.yaml")
+    assert str(err.value) == f"{tmp_path / 'c.yaml'}: base: missing.yaml: no such config file"
+    (tmp_path / "bad.yaml").write_text("a: [1\n")
+    (tmp_path / "f.yaml").write_text("base: bad.yaml\nname: f\n")
+    with pytest.raises(ConfigError, match=r"f\.yaml: base: bad\.yaml:2: malformed YAML"):
+        load_config(tmp_path / "f.yaml")
     (tmp_path / "d.yaml").write_text("base: 3\nname: d\n")
     with pytest.raises(ConfigError, match="base: expected the path of another config file"):
         load_config(tmp_path / "d.yaml")

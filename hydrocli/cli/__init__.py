@@ -76,9 +76,10 @@ def _key_hint(config: Path, overrides: list[str], msg: str) -> str:
             return hit if hit != key else None
 
         try:
-            hit = full(load_config(config, []).resolved())
+            resolved = load_config(config, []).resolved()
         except ConfigError:
-            hit = None
+            resolved = None
+        hit = full(resolved) if resolved is not None else None
         if hit:
             return f"{msg}; did you mean {hit}?"
         hits: dict[str, list[str]] = {}
@@ -90,6 +91,9 @@ def _key_hint(config: Path, overrides: list[str], msg: str) -> str:
             (hit, types), = hits.items()
             return (f"{msg}; did you mean {hit}? (a setting of the controller type{'s' * (len(types) > 1)} "
                     f"{', '.join(types)}: set controller.type={types[0]})")
+        near = grammar.closest_setting(key, resolved) if resolved is not None and not hits else None
+        if near and "did you mean" not in msg:  # (a typo of a setting's last part: k4x, k4)
+            return f"{msg}; did you mean {near}?"
         return msg
     return msg
 

@@ -932,12 +932,22 @@ def merge_base(raw: Any, path: Path, _seen: tuple = ()) -> Any:
             bpath = Path(found).resolve()
     if bpath in _seen or bpath == path.resolve():
         raise ConfigError(f"{path}: base: {ref!r} is a cycle of base files")
-    braw, _ = read_yaml(bpath)
+    try:
+        braw, _ = read_yaml(bpath)
+    except ConfigError as exc:  # (the file that names it first: which one to fix)
+        raise ConfigError(f"{path}: base: {ref}{_after_path(str(exc), bpath)}") from None
     if not isinstance(braw, dict):
         raise ConfigError(f"{bpath}: the base config must be a YAML mapping of keys")
     braw = merge_base(braw, bpath, _seen + (path.resolve(),))
     _files_from(braw, bpath.parent)
     return _deep_merge(braw, raw)
+
+
+def _after_path(text: str, path: Path) -> str:
+    """A reader's error about ``path`` from just after the path (``: no such ...``, ``:2: ...``),
+    or ``: <text>`` when it does not begin with it."""
+    head = str(path)
+    return text[len(head):] if text.startswith(head + ":") else f": {text}"
 
 
 def _files_from(raw: dict, folder: Path) -> None:

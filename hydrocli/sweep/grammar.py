@@ -79,6 +79,18 @@ def leaf_paths(tree: dict, prefix: tuple = ()) -> list[tuple]:
     return out
 
 
+def closest_setting(key: str, resolved: dict) -> str | None:
+    """A typo of a shorthand key: the one setting of ``resolved`` whose last parts are closest to
+    ``key`` ("k4x" -> controller.gains.k4), or None."""
+    parts = key.split(".")
+    tails: dict[str, set] = {}
+    for p in leaf_paths(resolved):
+        if len(p) >= len(parts):
+            tails.setdefault(".".join(p[-len(parts):]), set()).add(".".join(p))
+    close = [c for c in difflib.get_close_matches(key, sorted(tails), n=3) if len(tails[c]) == 1]
+    return next(iter(tails[close[0]])) if close else None
+
+
 def resolve_key(key: str, resolved: dict, where: str) -> str:
     """Expand a shorthand key (``k3``) to its full path in the resolved config."""
     parts = tuple(key.split("."))
@@ -89,13 +101,8 @@ def resolve_key(key: str, resolved: dict, where: str) -> str:
         return hits[0]
     if len(hits) > 1:
         raise ConfigError(f"{where}: {key}: ambiguous; it names {', '.join(hits)} (give the full path)")
-    # (a typo of a shorthand: the setting whose last parts are closest, "k4x" -> controller.gains.k4)
-    tails = {}
-    for p in leaf_paths(resolved):
-        if len(p) >= len(parts):
-            tails.setdefault(".".join(p[-len(parts):]), set()).add(".".join(p))
-    close = [c for c in difflib.get_close_matches(key, sorted(tails), n=3) if len(tails[c]) == 1]
-    hint = f"; did you mean {next(iter(tails[close[0]]))}?" if close else ""
+    near = closest_setting(key, resolved)
+    hint = f"; did you mean {near}?" if near else ""
     raise ConfigError(f"{where}: {key}: no such setting in the config{hint} (allowed top-level keys: "
                       f"{', '.join(sorted(resolved))})")
 
