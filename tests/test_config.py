@@ -552,8 +552,11 @@ def test_another_estimator_drops_the_lpds_median_and_a_bad_one_is_named():
     v = load_config(tracking, ["controller.velocity.estimator=observer"]).controller.velocity
     assert (v.estimator, v.median) == ("observer", False)
     assert load_config(tracking, ["controller.velocity.estimator=lpd"]).controller.velocity.median is True
-    with pytest.raises(ConfigError, match="median: applies to the lpd estimator only"):
-        load_config(tracking, ["controller.velocity.estimator=observer", "controller.velocity.median=true"])
+    for order in (1, -1):  # (the override that asks for the median is named, whichever comes first)
+        with pytest.raises(ConfigError) as err:
+            load_config(tracking, ["controller.velocity.estimator=observer", "controller.velocity.median=true"][::order])
+        assert str(err.value) == ("override 'controller.velocity.median=true': controller.velocity.median: applies "
+                                  "to the lpd estimator only (estimator is 'observer'); remove it or set median: false")
     with pytest.raises(ConfigError, match=re.escape("got 'kalman' (allowed: lpd, observer or true)")):
         load_config(tracking, ["controller.velocity.estimator=kalman"])
 

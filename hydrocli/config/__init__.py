@@ -33,7 +33,7 @@ from hydrocli.model.controllers import REGISTRY
 from hydrocli.core.inputs import MAX_CONFIG_BYTES, InputError, decode, load_yaml, read_file, short
 from hydrocli.model.params import PARAM_SETS, PlantParams
 from hydrocli.model.references import KINDS, QUANTITY_UNITS, read_table
-from hydrocli.core.schema import BoolNumberError, Strict, fill_defaults, nonzero_gain
+from hydrocli.core.schema import FieldError, Strict, fill_defaults, nonzero_gain
 from hydrocli.model.sensors import DEFAULT_CHANNELS, Channel
 from hydrocli.model.plants import PLANTS
 from hydrocli.model.plants.operating_point import operating_point
@@ -862,8 +862,11 @@ def validate_dict(raw: Any, source: str = "<config>", lines: dict | None = None,
             loc, msg = _blamed(tuple(e.loc), getattr(e, "also", ()), overridden), e.msg
             if loc != tuple(e.loc):  # (the override named; the key the check is about said too)
                 msg = f"with it, {'.'.join(map(str, e.loc))}: {msg}"
-        elif isinstance(e, BoolNumberError):
-            loc, msg = loc + (e.field,), e.msg
+        elif isinstance(e, FieldError):  # (a section's check on one of its fields, BoolNumberError too)
+            key = loc + (e.field,)
+            loc, msg = _blamed(key, tuple(loc + (a,) for a in e.also), overridden), e.msg
+            if loc != key:  # (the override named; the key the check is about said too)
+                msg = f"with it, {'.'.join(map(str, key))}: {msg}"
         raise _error(source, lines, loc, msg, overridden) from None
     except RecursionError:
         raise ConfigError(f"{source}: nested too deeply to validate") from None

@@ -31,13 +31,20 @@ class Strict(BaseModel):
         return data
 
 
-class BoolNumberError(ValueError):
-    """A YAML boolean where a number belongs; carries the field name for the key path."""
+class FieldError(ValueError):
+    """A section's check that fails on one of its fields (``field``), judged against others
+    (``also``, fields of the same section): the config layer makes their key paths from the
+    section's location, and names the override that set one of them (hydrocli.config)."""
 
-    def __init__(self, field: str, msg: str):
+    def __init__(self, field: str, msg: str, also: tuple = ()):
         super().__init__(msg)
         self.field = field
         self.msg = msg
+        self.also = tuple(also)
+
+
+class BoolNumberError(FieldError):
+    """A YAML boolean where a number belongs; carries the field name for the key path."""
 
 
 class ObserverTuning(Strict):
@@ -78,8 +85,8 @@ class VelocityConfig(Strict):
             est = "true" if v.get("estimator") is True else v.get("estimator", "lpd")
             if est in ("observer", "true"):  # (another value: the estimator's own error says what is allowed)
                 if v.get("median", False) is True:
-                    raise ValueError(f"median: applies to the lpd estimator only (estimator is {est!r}); "
-                                     "remove it or set median: false")
+                    raise FieldError("median", f"applies to the lpd estimator only (estimator is {est!r}); "
+                                     "remove it or set median: false", also=("estimator",))
                 v = {**v, "median": v.get("median", False)}
         return v
 
