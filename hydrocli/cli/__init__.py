@@ -398,13 +398,14 @@ def plot(
     Picks the figures that fit the run: control input, valve position, load pressure,
     velocity, position versus time (thesis Figs. 2.6-2.23) and the friction-velocity
     relation (Figs. 2.2, 2.5); tracking runs add their own.  Prints the path of every
-    figure it writes.
+    figure it writes.  A run is named by its id ('hydroservo list' prints them), a unique
+    prefix of it, or latest.
 
     Examples:
 
       hydroservo plot latest
 
-      hydroservo plot 20261212T081530123Z_ch2_open_loop_sine
+      hydroservo plot 20261212T0815
 
       hydroservo plot RUN_A RUN_B --format pdf --out figures/
 
@@ -538,9 +539,9 @@ def show(run_id: RunArg,
 
       hydroservo show latest
 
-      hydroservo show 20261212T0815 --params
+      hydroservo show latest --params
 
-      hydroservo show 20261212T0815 --config > again.yaml
+      hydroservo show latest --config > again.yaml
     """
     from hydrocli.cli import runs as runs_cli
 
@@ -553,7 +554,7 @@ def rerun(run_id: RunArg, runs_dir: RunsDir = None, json_out: JsonOut = False):
 
     It uses the stored resolved config, reference table and seed; exit 1 if the signals are not bit-identical.
 
-    Example:  hydroservo rerun 20261212T0815
+    Example:  hydroservo rerun latest
     """
     from hydrocli.cli import runs as runs_cli
 
@@ -567,7 +568,7 @@ def rm(run_ids: Annotated[list[str], typer.Argument(help="Runs to delete (ids or
        yes: Annotated[bool, typer.Option("--yes", "-y", help="Delete without asking.")] = False):
     """Delete runs (their whole folders), after asking.
 
-    Example:  hydroservo rm 20261212T0815 20261212T0816 --yes
+    Example:  hydroservo rm latest
     """
     from hydrocli.cli import runs as runs_cli
 
@@ -584,7 +585,7 @@ def tag(run_id: RunArg,
         runs_dir: RunsDir = None):
     """Tag a run (stored in meta.json beside run.h5; the run file is never rewritten).
 
-    Example:  hydroservo tag 20261212T0815 rig=bench2 good=yes --note "after the seal change"
+    Example:  hydroservo tag latest rig=bench2 good=yes --note "after the seal change"
     """
     from hydrocli.cli import runs as runs_cli
 
@@ -598,7 +599,7 @@ def note(run_id: RunArg,
          runs_dir: RunsDir = None):
     """Add a note to a run, or print its notes (stored in meta.json beside run.h5).
 
-    Example:  hydroservo note 20261212T0815 "friction looks higher than in Fig. 2.5"
+    Example:  hydroservo note latest "friction looks higher than in Fig. 2.5"
     """
     from hydrocli.cli import runs as runs_cli
 
@@ -677,7 +678,7 @@ def watch(run_id: Annotated[str, typer.Argument(help="Run id (or a unique prefix
     Works on a finished run too (one line).  Exit code: the run's (0 complete, 1 failed or
     crashed, 130 interrupted), or 124 (as timeout(1)) when it still runs at --timeout.
 
-    Example (in a second terminal):  hydroservo watch 20261212T0815 --interval 1
+    Example (in a second terminal):  hydroservo watch latest --interval 1
     """
     from hydrocli import storage
     from hydrocli.cli.watch import EXIT, watch as follow  # (hydrocli.cli.watch: this function's name)
