@@ -378,7 +378,9 @@ def test_dask_gives_the_local_table(tmp_path):
 def test_dask_bundles_points_and_names_the_point_that_kills_its_worker(tmp_path, monkeypatch):
     """Dask tasks are bundles of points once the first have finished; a point that kills its
     worker (os._exit) inside a bundle fails the bundle, whose points then go again one per
-    task: that point alone is ``worker_died``, every other one is stable."""
+    task: that point alone is ``worker_died``, every other one is stable.  Every point keeps
+    its run file (``keep: all``): those the bundle ran before the fault are not run again,
+    neither when Dask retries the bundle nor when it is split, so each leaves one run file."""
     pytest.importorskip("distributed")
     from distributed import Client, LocalCluster
 
@@ -392,7 +394,7 @@ def test_dask_bundles_points_and_names_the_point_that_kills_its_worker(tmp_path,
     monkeypatch.setattr(executors, "DASK_PER_THREAD", 1)
     bundled = executors.dask_points  # (each row says the size of its task's bundle)
     monkeypatch.setattr(executors, "dask_points",
-                        lambda tasks, root: [dict(r, bundle=len(tasks)) for r in bundled(tasks, root)])
+                        lambda tasks, root, **kw: [dict(r, bundle=len(tasks)) for r in bundled(tasks, root, **kw)])
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(ROOT / "tests"), str(ROOT)]))
     seeds = [*range(1, 21), sweep_faults.EXIT, *range(21, 40)]
     spec = sspec.from_cli(Path(REDUCED_OPEN_LOOP), ["duration=0.2", "metrics.settle_time=0",
@@ -401,12 +403,21 @@ def test_dask_bundles_points_and_names_the_point_that_kills_its_worker(tmp_path,
                       scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}) as cluster:
         with Client(cluster) as c:
             c.register_plugin(sweep_faults.dask_plugin(), name="faults")
-        res = run_sweep(spec, tmp_path, DaskExecutor(cluster.scheduler_address))
-    sizes = [r.get("bundle") for r in SweepDir(tmp_path, "b").rows().values()]
+        res = run_sweep(spec, tmp_path, DaskExecutor(cluster.scheduler_address), keep="all")
+    sd = SweepDir(tmp_path, "b")
+    sizes = [r.get("bundle") for r in sd.rows().values()]
     assert sizes.count(1) >= 2 and max(s or 0 for s in sizes) > 1, sizes
     assert res.exit_code == 3 and res.counts == {"stable": 39, "worker_died": 1}, res.counts
     died = [r for r in res.table.rows if r["verdict"] == "worker_died"]
     assert len(died) == 1 and died[0]["seed"] == sweep_faults.EXIT, died
+    files: dict = {}  # point key -> the run files of it (by the sweep_point each file says)
+    for run in tmp_path.glob("*/run.h5"):
+        with h5py.File(run, "r") as f:
+            files.setdefault(str(f.attrs["sweep_point"]), []).append(run.parent.name)
+    assert len(files) == 39 and all(len(ids) == 1 for ids in files.values()), \
+        (len(files), {k[:8]: v for k, v in files.items() if len(v) != 1})
+    assert sorted(r["run_id"] for r in sd.rows().values() if r.get("run_id")) == sorted(i for [i] in files.values())
+    assert not (sd.path / "kept").exists()  # (the command's record of kept rows goes with it)
 
 
 def test_a_dask_scheduler_that_cannot_be_reached_is_one_line_and_exit_2(tmp_path, monkeypatch):

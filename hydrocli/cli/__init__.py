@@ -833,7 +833,11 @@ def identify(
     configs/ident_excite_chirp.yaml) are identified together, each through its own filters,
     one parameter set.
 
-    Example:  hydroservo identify RUN --window 1:10
+    Examples:
+
+      hydroservo identify latest
+
+      hydroservo identify RUN_SINE RUN_CHIRP    (the two excitation runs, stacked)
     """
     from hydrocli.cli.analysis import do_identify
 

@@ -39,13 +39,17 @@ that keeps its run file (``keep: all``, or a failed or not-stable point) writes 
 worker into the runs folder, which must then be visible to the workers (a shared file
 system on a cluster).  A task whose worker died is retried by Dask; a bundle that still
 fails is split and its points sent again one per task, so the point that kills its worker
-is the one reported as ``worker_died``.  ``timeout`` is not offered with Dask: it cannot
-stop a running task.
+is the one reported as ``worker_died``.  A point that stored its run file records its row in
+the command's folder of kept rows (``KeptRows``, on the runs folder the workers share): a
+bundle that Dask runs again, and the split of one that failed, take those rows instead of
+running the points again, so no point leaves two run files.  ``timeout`` is not offered with
+Dask: it cannot stop a running task.
 """
 
 from __future__ import annotations
 
 import importlib.util
+import json
 import multiprocessing as mp
 import os
 import re
@@ -210,9 +214,75 @@ def bundle_size(bundle_s: float, est: float | None, left: int, slots: int, most:
     return min(n if most is None else min(n, most), max(1, left // (2 * slots)))
 
 
-def dask_points(tasks: list[Task], root: str) -> list[dict]:
-    """``dask_point`` over a bundle of points, as one Dask task: their rows, in order."""
-    return [dask_point(t, root) for t in tasks]
+def dask_points(tasks: list[Task], root: str, kept: str | None = None, bundle: str = "") -> list[dict]:
+    """``dask_point`` over a bundle of points, as one Dask task: their rows, in order.
+
+    ``kept``: the command's folder of kept points' rows (``KeptRows``), or None.  The row of a
+    point that stored its run file is written there as the point ends; a bundle that runs
+    again (Dask retries a task whose worker died: the whole bundle) takes the rows found
+    there instead of running those points again, so no point leaves two run files.  A worker
+    that does not see the folder (no shared file system: then no point's run file is seen
+    either) runs every point."""
+    book = KeptRows(kept) if kept else None
+    again = book is not None and book.attempted(bundle)
+    rows = []
+    for t in tasks:
+        row = book.row(t.key) if again else None
+        if row is None:
+            row = dask_point(t, root)
+            if book is not None and row.get("kept") == "run":
+                book.keep(t.key, row)
+        rows.append(row)
+    return rows
+
+
+class KeptRows:
+    """A Dask command's record of the points that stored their run files: one small JSON file
+    per point (its row), under a folder of the sweep that the command makes and removes
+    (``folder``), and one empty file per bundle that has started (``attempted``)."""
+
+    def __init__(self, folder):
+        self.folder = Path(folder)
+
+    def make(self) -> None:
+        """The command's folder, empty (another command's, left by a kill, removed first)."""
+        import shutil
+
+        shutil.rmtree(self.folder.parent, ignore_errors=True)
+        (self.folder / "bundles").mkdir(parents=True, exist_ok=True)
+
+    def remove(self) -> None:
+        import shutil
+
+        shutil.rmtree(self.folder.parent, ignore_errors=True)
+
+    def attempted(self, bundle: str) -> bool:
+        """Whether bundle ``bundle`` has started before (this call marks it started); False when
+        the folder cannot be seen from here."""
+        try:
+            os.close(os.open(self.folder / "bundles" / bundle, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644))
+        except FileExistsError:
+            return True
+        except OSError:
+            return False
+        return False
+
+    def keep(self, key: str, row: dict) -> None:
+        """Record the row of point ``key``, whose run file is stored (whole, or not at all)."""
+        path = self.folder / f"{key}.json"
+        tmp = path.with_name(f".{key}.{os.getpid()}.tmp")
+        try:
+            tmp.write_text(json.dumps(row, allow_nan=True))
+            os.replace(tmp, path)
+        except OSError:  # (not seen from here: the point then runs again if its bundle does)
+            tmp.unlink(missing_ok=True)
+
+    def row(self, key: str) -> dict | None:
+        """The recorded row of point ``key``, or None."""
+        try:
+            return json.loads((self.folder / f"{key}.json").read_text())
+        except (OSError, ValueError):
+            return None
 
 
 def failure(key: str, cls: str, reason: str) -> dict:
@@ -790,7 +860,13 @@ class DaskExecutor:
 
         self.connect(len(pending))
         client = self._client
+        first = pending.peek()
+        # (the rows of the points that stored their run files, for a bundle run again: ``dask_points``)
+        book = KeptRows(SweepDir(Path(root), str(first.attrs.get("sweep", ""))).path / "kept" /
+                        f"{os.getpid()}-{time.time_ns()}") if first is not None and first.attrs.get("sweep") else None
         try:
+            if book is not None:
+                book.make()
             # a submitted task's Dask key -> (its tasks, its future)
             by_key: dict[str, tuple[list[Task], object]] = {}
             count = [0]
@@ -798,8 +874,9 @@ class DaskExecutor:
             walls = RecentWalls()
 
             def send(bundle: list[Task]) -> object:
-                f = client.submit(dask_points, bundle, root=str(root), pure=False,
-                                  key=f"hydroservo-points-{bundle[0].key[:16]}-{len(bundle)}-{count[0]}")
+                key = f"hydroservo-points-{bundle[0].key[:16]}-{len(bundle)}-{count[0]}"
+                f = client.submit(dask_points, bundle, root=str(root), kept=str(book.folder) if book else None,
+                                  bundle=key, pure=False, key=key)
                 count[0] += 1
                 by_key[f.key] = (bundle, f)
                 return f
@@ -821,16 +898,22 @@ class DaskExecutor:
             futs = submit(max(DASK_WINDOW, DASK_PER_THREAD * threads))
             if on_running is not None:
                 on_running()
-            running = as_completed(futs)
+            # (no other reference to a task once its rows are read: Dask would run a finished task
+            # again, to make its result anew, when the worker that holds it dies)
+            running, futs = as_completed(futs), None
             try:
                 for fut in running:
                     bundle = by_key.pop(fut.key)[0]
                     try:
                         rows = fut.result()
                     except Exception as exc:  # KilledWorker, a lost worker, a pickling error
-                        if len(bundle) > 1:  # (each point again in a task of its own: the one that fails is named)
-                            for t in bundle:
-                                running.add(send([t]))
+                        if len(bundle) > 1:  # (each point again in a task of its own: the one that fails is named;
+                            for t in bundle:  # one that stored its run file before is taken from its record)
+                                row = book.row(t.key) if book is not None else None
+                                if row is not None:
+                                    on_result(t.key, row)
+                                else:
+                                    running.add(send([t]))
                             continue
                         cls = "worker_died" if type(exc).__name__ == "KilledWorker" else "error"
                         rows = [failure(bundle[0].key, cls, _one_line(exc))]
@@ -849,3 +932,5 @@ class DaskExecutor:
                 raise
         finally:
             self.close()
+            if book is not None:
+                book.remove()
