@@ -54,6 +54,7 @@ import multiprocessing as mp
 import os
 import re
 import select
+import shutil
 import signal
 import sys
 import threading
@@ -246,14 +247,10 @@ class KeptRows:
 
     def make(self) -> None:
         """The command's folder, empty (another command's, left by a kill, removed first)."""
-        import shutil
-
         shutil.rmtree(self.folder.parent, ignore_errors=True)
         (self.folder / "bundles").mkdir(parents=True, exist_ok=True)
 
     def remove(self) -> None:
-        import shutil
-
         shutil.rmtree(self.folder.parent, ignore_errors=True)
 
     def attempted(self, bundle: str) -> bool:
