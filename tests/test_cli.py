@@ -76,13 +76,13 @@ BAD_OVERRIDES = [
      "controller.pressure_filter.cutoff", "below half the loop rate"),
     (OPEN_LOOP_SINE, ["duration=2e6"], "duration", "ticks"),
     # a bare key: the one setting it ends (as sweep expands k3=), of this config or of a controller type
-    (ROOT / "configs" / "sim_ch4_k3_2000.yaml", ["k3=abc"], "k3", "unknown key 'k3'"
+    (ROOT / "configs" / "sim_ch4_k3_2000.yaml", ["k3=abc"], "k3", "unknown key 'k3'; did you mean controller.gains.k3?"
      " (allowed: backend, command_limit, controller, description, duration, metrics, name, plant, rate, reference,"
-     " seed, sensors, substeps, substeps_auto); did you mean controller.gains.k3?"),
+     " seed, sensors, substeps, substeps_auto)"),
     # a typo of a bare key: the one setting whose last part is closest (as sweep suggests it)
-    (ROOT / "configs" / "sim_ch4_k3_2000.yaml", ["k4x=2000"], "k4x", "unknown key 'k4x'"
-     " (allowed: backend, command_limit, controller, description, duration, metrics, name, plant, rate, reference,"
-     " seed, sensors, substeps, substeps_auto); did you mean controller.gains.k4?"),
+    (ROOT / "configs" / "sim_ch4_k3_2000.yaml", ["k4x=2000"], "k4x", "unknown key 'k4x'; did you mean "
+     "controller.gains.k4? (allowed: backend, command_limit, controller, description, duration, metrics, name, plant,"
+     " rate, reference, seed, sensors, substeps, substeps_auto)"),
     (OPEN_LOOP_SINE, ["k3=500"], "k3", "; did you mean controller.gains.k3? (a setting of the controller types "
      "adaptive_backstepping, backstepping: set controller.type=adaptive_backstepping)"),
     (ROOT / "configs" / "sim_ch4_k3_2000.yaml", ["controller.adaptation.gamma0=2"], "controller.adaptation",

@@ -802,7 +802,7 @@ def identify_mechanics(runs, source: str = "measured", v_min: float | None = Non
         fk_why = "fewer than two starts each way: F_offset and the kinetic levels are not separable"
         notes.append("breakaway: fewer than two starts each way after >= 50 ms at rest; F_offset, Fk_pos and "
                      f"Fk_neg not identified (only Fk_pos - F_offset = {th[2]:.4g} N and Fk_neg + F_offset = "
-                     f"{th[3]:.4g} N); add a slow position sine (hydrocli.analysis.excitation)")
+                     f"{th[3]:.4g} N); add a slow position sine (the preset ident_excite_sine: hydroservo run ident_excite_sine)")
     # th[2] = Fk_pos - F_offset, th[3] = Fk_neg + F_offset (the regressor of Fk_neg is -[x2<0])
     fk = [Estimate("Fk_pos", th[2] + F_off, float(np.hypot(ci[2], lev_ci)), "N", P.Fk_pos, why=fk_why),
           Estimate("Fk_neg", th[3] - F_off, float(np.hypot(ci[3], lev_ci)), "N", P.Fk_neg, why=fk_why)]
@@ -941,7 +941,7 @@ def check_excitation(runs) -> dict[str, float]:
         if sat > MAX_SATURATED:
             raise IdentifyError(f"run {r.run_id}: the valve is at its stroke limit in {100 * sat:.0f} % of the "
                                 f"samples (more than {100 * MAX_SATURATED:.0f} %): the data cannot identify the "
-                                "plant; lower the excitation's amplitude (hydrocli.analysis.excitation)")
+                                "plant; lower the excitation's amplitude (the presets ident_excite_sine and ident_excite_chirp: docs/analysis.md, Excitation)")
     return out
 
 

@@ -81,7 +81,7 @@ def _key_hint(config: Path, overrides: list[str], msg: str) -> str:
             resolved = None
         hit = full(resolved) if resolved is not None else None
         if hit:
-            return f"{msg}; did you mean {hit}?"
+            return _hinted(msg, f"did you mean {hit}?")
         hits: dict[str, list[str]] = {}
         for t, c in sorted(REGISTRY.items()):
             h = full({"controller": c.Config(type=t).model_dump(mode="json")})
@@ -93,9 +93,16 @@ def _key_hint(config: Path, overrides: list[str], msg: str) -> str:
                     f"{', '.join(types)}: set controller.type={types[0]})")
         near = grammar.closest_setting(key, resolved) if resolved is not None and not hits else None
         if near and "did you mean" not in msg:  # (a typo of a setting's last part: k4x, k4)
-            return f"{msg}; did you mean {near}?"
+            return _hinted(msg, f"did you mean {near}?")
         return msg
     return msg
+
+
+def _hinted(msg: str, hint: str) -> str:
+    """``msg`` with ``; <hint>`` before its list of allowed keys (where the message of an
+    unknown key has its own suggestion), else at its end."""
+    head, sep, tail = msg.partition(" (allowed: ")
+    return f"{head}; {hint}{sep}{tail}" if sep else f"{msg}; {hint}"
 
 
 def _root_dir(runs_dir: Optional[Path]) -> Path:
@@ -405,8 +412,6 @@ def plot(
 
       hydroservo plot latest
 
-      hydroservo plot 20261212T0815
-
       hydroservo plot RUN_A RUN_B --format pdf --out figures/
 
       hydroservo plot RUN --window 7:10
@@ -562,7 +567,7 @@ def rerun(run_id: RunArg, runs_dir: RunsDir = None, json_out: JsonOut = False):
 
 
 @app.command()
-def rm(run_ids: Annotated[list[str], typer.Argument(help="Runs to delete (ids or unique prefixes).",
+def rm(run_ids: Annotated[list[str], typer.Argument(help="Runs to delete (ids or unique prefixes, or latest).",
                                                     show_default=False, metavar="RUN...")],
        runs_dir: RunsDir = None,
        yes: Annotated[bool, typer.Option("--yes", "-y", help="Delete without asking.")] = False):
@@ -666,7 +671,8 @@ def main(own_process: bool = False) -> None:
 # ---- run files while they run: live summary
 @app.command()
 def watch(run_id: Annotated[str, typer.Argument(help="Run id (or a unique prefix, or a path to its run.h5), "
-                                                     "from 'hydroservo list'.", show_default=False, metavar="RUN")],
+                                                     "from 'hydroservo list', or latest (the newest run).",
+                                                show_default=False, metavar="RUN")],
           runs_dir: RunsDir = None,
           interval: Annotated[float, typer.Option("--interval", min=0.05, help="Seconds between updates.")] = 0.5,
           timeout: Annotated[Optional[float], typer.Option("--timeout", min=0.0, help="Give up after this many "
