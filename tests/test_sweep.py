@@ -128,6 +128,26 @@ def test_a_dry_run_says_when_the_command_itself_would_be_refused(cli, runs_dir):
     assert sorted(p.name for p in (runs_dir / "sweeps" / "reduced_open_loop").iterdir()) == before
 
 
+def test_a_sweep_whose_points_all_give_the_same_signals_says_so(cli, runs_dir):
+    """Seeds of a simulation without sensors draw no noise: every point is the same run, and the
+    command says why (one checksum in the --json too); a seed sweep with sensors, or one that
+    changes the plant, says nothing; a setting that changes only the metrics changes no signal."""
+    base = ("duration=0.2", "metrics.settle_time=0", "--runs-dir", runs_dir)
+    r = cli("sweep", REDUCED_OPEN_LOOP, "seed=1,2,3", *base)
+    assert r.exit_code == 0 and r.stderr.strip() == (
+        "note: all 3 points gave the same signals, bit for bit: what this sweep varies changes no signal here; "
+        "seed draws only the sensors' noise (and a virtual rig's): with the sensors off, or without noise, every "
+        "seed is the same run"), r.stderr
+    r = cli("sweep", CH4, "seed=1,2", *base, "--name", "noisy", "--json")  # (its sensors' noise)
+    assert r.exit_code == 0 and json.loads(r.stdout)["distinct_signals"] == 2 and r.stderr == "", r.output
+    r = cli("sweep", REDUCED_OPEN_LOOP, "plant.params.m=20,30", *base, "--name", "m")
+    assert r.exit_code == 0 and r.stderr == "", r.stderr
+    r = cli("sweep", REDUCED_OPEN_LOOP, "reference.amplitude=1", "metrics.settle_time=0,0.1", "duration=0.2",
+            "--runs-dir", runs_dir, "--name", "st")
+    assert r.exit_code == 0 and "what this sweep varies changes no signal here" in r.stderr \
+        and "seed" not in r.stderr, r.stderr
+
+
 # ---------------------------------------------------------------- keys
 
 

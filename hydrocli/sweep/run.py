@@ -74,6 +74,9 @@ class SweepResult:
     to_make: int = 0             # combinations of a definition not made in full yet (hydrocli.sweep.making)
     #: run files of interrupted attempts at points this command ran to the end (left in the runs folder)
     left_runs: list = field(default_factory=list)
+    #: how many different signal checksums the points with one have (1 for many points: what the
+    #: sweep varies changes no signal; 0: no point has one)
+    signals: int = 0
 
     @property
     def failed(self) -> int:
@@ -445,6 +448,8 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         res.wall_s = time.perf_counter() - t0
         res.startup_s = getattr(executor, "startup_s", 0.0)
         res.counts = res.table.counts()
+        res.signals = len({r["signals_hash"] for r in (rows.get(p["key"]) for p in doc["points"])
+                           if r is not None and r.get("signals_hash")})
         return res
     finally:
         close = getattr(executor, "close", None)
