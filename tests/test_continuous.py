@@ -123,7 +123,8 @@ def test_base_errors(tmp_path):
     (tmp_path / "c.yaml").write_text("base: missing.yaml\nname: c\n")
     with pytest.raises(ConfigError) as err:  # (the file that names it first: the one to fix)
         load_config(tmp_path / "c.yaml")
-    assert str(err.value) == f"{tmp_path / 'c.yaml'}: base: missing.yaml: no such config file"
+    assert str(err.value) == (f"{tmp_path / 'c.yaml'}: base: missing.yaml: no such config file (looked for "
+                              f"{(tmp_path / 'missing.yaml').resolve()}, the path from that file's folder)")
     (tmp_path / "bad.yaml").write_text("a: [1\n")
     (tmp_path / "f.yaml").write_text("base: bad.yaml\nname: f\n")
     with pytest.raises(ConfigError, match=r"f\.yaml: base: bad\.yaml:2: malformed YAML"):

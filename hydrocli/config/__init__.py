@@ -935,6 +935,10 @@ def merge_base(raw: Any, path: Path, _seen: tuple = ()) -> Any:
             bpath = Path(found).resolve()
     if bpath in _seen or bpath == path.resolve():
         raise ConfigError(f"{path}: base: {ref!r} is a cycle of base files")
+    if not bpath.exists():  # (where it was looked for, from the file that names it: the one to fix)
+        preset = " or a preset of that name" if "/" not in ref and Path(ref).suffix == "" else ""
+        raise ConfigError(f"{path}: base: {ref}: no such config file{preset} (looked for {bpath}, the path "
+                          f"from that file's folder)")
     try:
         braw, _ = read_yaml(bpath)
     except ConfigError as exc:  # (the file that names it first: which one to fix)
