@@ -259,7 +259,7 @@ def _run(ex, target, overrides, name, extend, retry_failed, keep, json_out, dry_
         typer.echo(f"table {res.path / 'table.csv'}" + (f" (every stored point: these {len(res.table.rows)} and "
                                                         f"{more} more)" if more > 0 else ""))
         done = len(res.table.rows) - res.failed
-        if res.signals == 1 and done > 1:  # (a sweep that varies nothing that matters: say so, with the usual cause)
+        if res.signals == 1 and done > 1 and not res.interrupted:  # (a sweep that varies nothing that matters)
             seed = "seed" in spec.swept_keys
             typer.echo(f"note: all {done} points gave the same signals, bit for bit: what this sweep varies changes "
                        "no signal here" + ("; seed draws only the sensors' noise (and a virtual rig's): with the "
