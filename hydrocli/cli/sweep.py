@@ -247,7 +247,8 @@ def _run(ex, target, overrides, name, extend, retry_failed, keep, json_out, dry_
                                "ran": res.ran, "skipped": res.skipped, "adopted": res.adopted,
                                "failed": res.failed, "invalid": res.invalid, "to_make": res.to_make,
                                "interrupted": res.interrupted, "counts": res.counts, "left_runs": res.left_runs,
-                               "wall_s": res.wall_s, "startup_s": res.startup_s, "distinct_signals": res.signals,
+                               "wall_s": res.wall_s, "startup_s": res.startup_s,
+                               "distinct_signals": res.distinct_signals,
                                "table": str(res.path / "table.csv"), "exit_code": res.exit_code}))
     else:
         state = "interrupted" if res.interrupted else "done"
@@ -259,7 +260,7 @@ def _run(ex, target, overrides, name, extend, retry_failed, keep, json_out, dry_
         typer.echo(f"table {res.path / 'table.csv'}" + (f" (every stored point: these {len(res.table.rows)} and "
                                                         f"{more} more)" if more > 0 else ""))
         done = len(res.table.rows) - res.failed
-        if res.signals == 1 and done > 1 and not res.interrupted:  # (a sweep that varies nothing that matters)
+        if res.distinct_signals == 1 and done > 1 and not res.interrupted:  # (a sweep that varies nothing that matters)
             seed = "seed" in spec.swept_keys
             typer.echo(f"note: all {done} points gave the same signals, bit for bit: what this sweep varies changes "
                        "no signal here" + ("; seed draws only the sensors' noise (and a virtual rig's): with the "

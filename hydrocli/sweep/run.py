@@ -76,7 +76,7 @@ class SweepResult:
     left_runs: list = field(default_factory=list)
     #: how many different signal checksums the points with one have (1 for many points: what the
     #: sweep varies changes no signal; 0: no point has one)
-    signals: int = 0
+    distinct_signals: int = 0
 
     @property
     def failed(self) -> int:
@@ -448,7 +448,7 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         res.wall_s = time.perf_counter() - t0
         res.startup_s = getattr(executor, "startup_s", 0.0)
         res.counts = res.table.counts()
-        res.signals = len({r["signals_hash"] for r in (rows.get(p["key"]) for p in doc["points"])
+        res.distinct_signals = len({r["signals_hash"] for r in (rows.get(p["key"]) for p in doc["points"])
                            if r is not None and r.get("signals_hash")})
         return res
     finally:
