@@ -38,7 +38,7 @@ SHELL_TAGS = {"", "bash", "sh", "shell", "console"}
 SKIPPED = {
     "python3 -m venv .venv && . .venv/bin/activate && pip install -e . && hydroservo run configs/ch2_open_loop_sine.yaml":
         "set-up (network); tests/test_readme.py runs its hydroservo command",
-    'pip install -c constraints.txt -e ".[test]" && python -m pytest -q -m "not realtime" -n auto && python -m pytest -q -m realtime -n auto':
+    'pip install -c constraints.txt -e ".[test]" && python -m pytest -q -m "not realtime" -n auto && python -m pytest -q -m realtime':
         "the suite itself; tests/test_readme.py checks the line and that .ci/run runs it",
     'python -m pytest -q -m "not slow" -n auto': "the suite's fast tier, inside the suite",
 }

@@ -76,7 +76,7 @@ def test_the_tests_are_run_by_one_documented_line():
     assert len(blocks) == 2 and all(len(b.strip().splitlines()) == 1 for b in blocks)
     full, fast = blocks[0].strip(), blocks[1].strip()
     assert full == ('pip install -c constraints.txt -e ".[test]" && python -m pytest -q -m "not realtime" -n auto '
-                    '&& python -m pytest -q -m realtime -n auto')
+                    '&& python -m pytest -q -m realtime')
     assert fast == 'python -m pytest -q -m "not slow" -n auto'
     ci = (ROOT / ".ci" / "run").read_text().splitlines()
     assert ci[-1] == full, "the last line of .ci/run is the README's test command"
