@@ -858,13 +858,14 @@ def validate_dict(raw: Any, source: str = "<config>", lines: dict | None = None,
         err = _pick(errs)
         loc, msg = _format_error(err, errs)
         e = err.get("ctx", {}).get("error") if err.get("type") == "value_error" else None
+        keyed = None  # (the key the check is about, and the keys it was judged against)
         if isinstance(e, (_KeyedError, _Keyed)):
-            loc, msg = _blamed(tuple(e.loc), getattr(e, "also", ()), overridden), e.msg
-            if loc != tuple(e.loc):  # (the override named; the key the check is about said too)
-                msg = f"with it, {'.'.join(map(str, e.loc))}: {msg}"
+            keyed = tuple(e.loc), tuple(getattr(e, "also", ()))
         elif isinstance(e, FieldError):  # (a section's check on one of its fields, BoolNumberError too)
-            key = loc + (e.field,)
-            loc, msg = _blamed(key, tuple(loc + (a,) for a in e.also), overridden), e.msg
+            keyed = loc + (e.field,), tuple(loc + (a,) for a in e.also)
+        if keyed is not None:
+            key, also = keyed
+            loc, msg = _blamed(key, also, overridden), e.msg
             if loc != key:  # (the override named; the key the check is about said too)
                 msg = f"with it, {'.'.join(map(str, key))}: {msg}"
         raise _error(source, lines, loc, msg, overridden) from None
