@@ -417,7 +417,7 @@ def test_dask_bundles_points_and_names_the_point_that_kills_its_worker(tmp_path,
     assert len(files) == 39 and all(len(ids) == 1 for ids in files.values()), \
         (len(files), {k[:8]: v for k, v in files.items() if len(v) != 1})
     assert sorted(r["run_id"] for r in sd.rows().values() if r.get("run_id")) == sorted(i for [i] in files.values())
-    assert not (sd.path / "kept").exists()  # (the command's record of kept rows goes with it)
+    assert not sd.kept_dir.exists()  # (the command's record of kept rows goes with it)
 
 
 def test_a_dask_scheduler_that_cannot_be_reached_is_one_line_and_exit_2(tmp_path, monkeypatch):

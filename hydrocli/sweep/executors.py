@@ -859,8 +859,10 @@ class DaskExecutor:
         client = self._client
         first = pending.peek()
         # (the rows of the points that stored their run files, for a bundle run again: ``dask_points``)
-        book = KeptRows(SweepDir(Path(root), str(first.attrs.get("sweep", ""))).path / "kept" /
-                        f"{os.getpid()}-{time.time_ns()}") if first is not None and first.attrs.get("sweep") else None
+        book = None
+        if first is not None and first.attrs.get("sweep"):
+            kept = SweepDir(Path(root), str(first.attrs["sweep"])).kept_dir
+            book = KeptRows(kept / f"{os.getpid()}-{time.time_ns()}")
         try:
             if book is not None:
                 book.make()

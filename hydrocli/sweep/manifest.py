@@ -269,6 +269,12 @@ class SweepDir:
     def files_dir(self) -> Path:
         return self.path / "files"
 
+    @property
+    def kept_dir(self) -> Path:
+        """Where a Dask command records the rows of the points that stored their run files
+        (hydrocli.sweep.executors.KeptRows): one folder per command, gone when it ends."""
+        return self.path / "kept"
+
     def record_file(self, key: str, run_id: str) -> None:
         """Record the run id of a run file of point ``key`` before its folder is published (a
         worker): one line appended to this process's own file under ``files/``; a run id
