@@ -156,18 +156,20 @@ def oscillations(t: np.ndarray, series: list[np.ndarray], cfg,
     f = np.fft.rfftfreq(t.size, float(t[1] - t[0]))  # (the series' common frequency axis)
     df2 = 2.0 * (f[1] - f[0])
     sel = f > max(f_min, df2)
+    if not sel.any():  # (nothing to search: no spectrum is needed)
+        return [(0.0, 0.0, 0.0)] * len(series)
+    spectra = _spectra(residuals)
     if drive is not None:
-        sel &= ~_driven(residuals.pop(), f, df2)
-    return [_peak(res, f, sel, df2) for res in residuals]
+        sel &= ~_driven(spectra.pop()[1], f, df2)
+    return [_peak(X, P, win_sum, f, sel, df2) for X, P, win_sum in spectra]
 
 
-def _driven(res: np.ndarray, f: np.ndarray, df2: float) -> np.ndarray:
-    """The frequencies (of ``f``) a reference drives: each bin of its Hann-windowed spectrum
-    (``res``, the reference minus its trend) with at least ``DRIVEN_LEVEL`` of the largest
+def _driven(P: np.ndarray, f: np.ndarray, df2: float) -> np.ndarray:
+    """The frequencies (of ``f``) a reference drives: each bin of its Hann-windowed power
+    spectrum (``P``, of the reference minus its trend) with at least ``DRIVEN_LEVEL`` of the largest
     bin's power, and the first ``HARMONICS`` multiples of the largest bin's frequency (the
     harmonics a nonlinear plant adds, as a periodic reference's are fitted out), each widened
     to the band a peak is judged in (+/-5 % of it, at least ``df2``)."""
-    _, P, _ = _spectrum(res)
     top = float(P.max()) if P.size else 0.0
     if not top > 0.0:
         return np.zeros(f.size, dtype=bool)
@@ -179,19 +181,38 @@ def _driven(res: np.ndarray, f: np.ndarray, df2: float) -> np.ndarray:
     return np.cumsum(edges[:-1]) > 0
 
 
-def _spectrum(res: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """(transform, power, window sum) of ``res`` Hann-windowed (``_hann``)."""
-    win, win_sum = _hann(res.size)
-    X = np.fft.rfft(res * win)
-    return X, np.abs(X) ** 2, win_sum
+#: the most values (series x samples) whose spectra ``_spectra`` transforms in one call
+_BATCH_FFT = 1 << 20
 
 
-def _peak(res: np.ndarray, f: np.ndarray, sel: np.ndarray, df2: float) -> tuple[float, float, float]:
-    """(frequency, amplitude, band fraction) of the largest peak of res's Hann-windowed spectrum
-    (frequencies ``f``) within ``sel``; ``df2`` two frequency steps, the narrowest band."""
+def _spectra(residuals: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """(transform, power, window sum) of each residual Hann-windowed (``_hann``), all of one
+    length: one real FFT over the stacked series (numpy transforms each row as it would the
+    series alone, bit for bit, at about 40 % of the cost of a call per series on a 10-s run), or
+    a call per series beyond ``_BATCH_FFT`` values (a long run: no second copy of every series)."""
+    if not residuals:
+        return []
+    win, win_sum = _hann(residuals[0].size)
+    if len(residuals) > 1 and len(residuals) * residuals[0].size <= _BATCH_FFT:
+        W = np.stack(residuals)
+        W *= win
+        X = np.fft.rfft(W, axis=-1)
+        P = np.abs(X) ** 2
+        return [(X[i], P[i], win_sum) for i in range(len(residuals))]
+    out = []
+    for res in residuals:
+        X = np.fft.rfft(res * win)
+        out.append((X, np.abs(X) ** 2, win_sum))
+    return out
+
+
+def _peak(X: np.ndarray, P: np.ndarray, win_sum: float, f: np.ndarray, sel: np.ndarray,
+          df2: float) -> tuple[float, float, float]:
+    """(frequency, amplitude, band fraction) of the largest peak within ``sel`` of a residual's
+    Hann-windowed spectrum (``X``, power ``P``, window sum ``win_sum``: ``_spectra``) over the
+    frequencies ``f``; ``df2`` two frequency steps, the narrowest band."""
     if not sel.any():
         return 0.0, 0.0, 0.0
-    X, P, win_sum = _spectrum(res)
     i = int(np.argmax(np.where(sel, P, -1.0)))
     band = sel & (np.abs(f - f[i]) <= max(0.05 * f[i], df2))
     total = P[sel].sum()
