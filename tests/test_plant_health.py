@@ -92,6 +92,29 @@ def test_a_tone_in_the_true_pressure_is_judged_on_its_share_of_ps(tone, expected
         assert "load_pressure_true oscillates at 83.0 Hz" in v.reason
 
 
+@pytest.mark.parametrize("with_drive", [False, True])
+def test_the_verdicts_spectra_in_one_transform_are_those_made_one_by_one(with_drive, monkeypatch):
+    # a tone in the true pressure: the peaks found, from one FFT over the stacked series, are
+    # the per-series transforms' to the last bit (and with a drive: its spectrum taken from the batch)
+    sig, cfg = _synthetic(3.0e5)
+    mask = metrics.as_index(metrics.window(sig, cfg))
+    t = sig["t"][mask]
+    err, _ = verdict.tracking_error(sig, cfg)
+    series = [err[mask]] + [ps.values[mask] for ps in verdict.plant_signals(sig, cfg)]
+    drive = sig["reference"][mask] if with_drive else None
+    calls = []
+    real = np.fft.rfft
+    monkeypatch.setattr(np.fft, "rfft", lambda a, *args, **kw: calls.append(np.shape(a)) or real(a, *args, **kw))
+    batched = verdict.oscillations(t, series, cfg, drive)
+    assert calls == [(len(series) + with_drive, t.size)]  # (one transform of every series at once)
+    calls.clear()
+    monkeypatch.setattr(verdict, "_BATCH_FFT", 0)
+    one_by_one = verdict.oscillations(t, series, cfg, drive)
+    assert calls == [(t.size,)] * (len(series) + with_drive)
+    assert batched == one_by_one
+    assert batched[2][0] == pytest.approx(83.0, abs=0.2)  # (load_pressure_true's tone)
+
+
 def test_a_rig_run_is_judged_on_its_measured_channels():
     sig, cfg = _synthetic(0.0)
     for name in ("load_pressure_true", "position_true", "valve_position_true"):  # the rig has no truth

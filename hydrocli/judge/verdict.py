@@ -158,9 +158,11 @@ def oscillations(t: np.ndarray, series: list[np.ndarray], cfg,
     sel = f > max(f_min, df2)
     if not sel.any():  # (nothing to search: no spectrum is needed)
         return [(0.0, 0.0, 0.0)] * len(series)
-    spectra = _spectra(residuals)
+    batch = _spectra(residuals)
     if drive is not None:
-        sel &= ~_driven(spectra.pop()[1], f, df2)
+        sel &= ~_driven((batch.pop() if batch is not None else _spectrum(residuals.pop()))[1], f, df2)
+    # (unbatched, each series' spectrum is made as its peak is searched: one in memory at a time)
+    spectra = batch if batch is not None else (_spectrum(res) for res in residuals)
     return [_peak(X, P, win_sum, f, sel, df2) for X, P, win_sum in spectra]
 
 
@@ -181,35 +183,39 @@ def _driven(P: np.ndarray, f: np.ndarray, df2: float) -> np.ndarray:
     return np.cumsum(edges[:-1]) > 0
 
 
-#: the most values (series x samples) whose spectra ``_spectra`` transforms in one call
-_BATCH_FFT = 1 << 20
+#: the most values (series x samples) whose spectra ``_spectra`` transforms in one call: a
+#: 10-s point's series at 1 kHz, and a run's of up to about 30 s (their 2 MB of transforms in pages
+#: the process has; a long run's would be fresh pages, and huge ones)
+_BATCH_FFT = 1 << 17
 
 
-def _spectra(residuals: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray, float]]:
-    """(transform, power, window sum) of each residual Hann-windowed (``_hann``), all of one
-    length: one real FFT over the stacked series (numpy transforms each row as it would the
-    series alone, bit for bit, at about 40 % of the cost of a call per series on a 10-s run), or
-    a call per series beyond ``_BATCH_FFT`` values (a long run: no second copy of every series)."""
-    if not residuals:
-        return []
+def _spectrum(res: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """(transform, power, window sum) of ``res`` Hann-windowed (``_hann``)."""
+    win, win_sum = _hann(res.size)
+    X = np.fft.rfft(res * win)
+    return X, np.abs(X) ** 2, win_sum
+
+
+def _spectra(residuals: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray, float]] | None:
+    """``_spectrum`` of each residual (all of one length) from one real FFT over the stacked
+    series: numpy transforms each row as it would the series alone, bit for bit, in about half
+    the time of a call per series (131 against 270 us for four 8,000-sample series); None for
+    a single series or beyond ``_BATCH_FFT`` values (a long run: its spectra are made one at
+    a time, with no second copy of its series)."""
+    if len(residuals) < 2 or len(residuals) * residuals[0].size > _BATCH_FFT:
+        return None
     win, win_sum = _hann(residuals[0].size)
-    if len(residuals) > 1 and len(residuals) * residuals[0].size <= _BATCH_FFT:
-        W = np.stack(residuals)
-        W *= win
-        X = np.fft.rfft(W, axis=-1)
-        P = np.abs(X) ** 2
-        return [(X[i], P[i], win_sum) for i in range(len(residuals))]
-    out = []
-    for res in residuals:
-        X = np.fft.rfft(res * win)
-        out.append((X, np.abs(X) ** 2, win_sum))
-    return out
+    W = np.stack(residuals)
+    W *= win
+    X = np.fft.rfft(W, axis=-1)
+    P = np.abs(X) ** 2
+    return [(X[i], P[i], win_sum) for i in range(len(residuals))]
 
 
 def _peak(X: np.ndarray, P: np.ndarray, win_sum: float, f: np.ndarray, sel: np.ndarray,
           df2: float) -> tuple[float, float, float]:
     """(frequency, amplitude, band fraction) of the largest peak within ``sel`` of a residual's
-    Hann-windowed spectrum (``X``, power ``P``, window sum ``win_sum``: ``_spectra``) over the
+    Hann-windowed spectrum (``X``, power ``P``, window sum ``win_sum``: ``_spectrum``) over the
     frequencies ``f``; ``df2`` two frequency steps, the narrowest band."""
     if not sel.any():
         return 0.0, 0.0, 0.0
