@@ -5,7 +5,8 @@ its own): 101 raises, 102 calls os._exit, 103 SIGKILLs its own worker, 104 hangs
 kills its worker while the kernels load (the warm-up's simulate), 106 SIGTERMs its own
 worker once its run has been stored (a late SIGTERM: the pool's after the process group's),
 107 SIGTERMs its own worker just before its run starts, once per runs folder (the point then
-runs on another worker).
+runs on another worker), 108 ends its worker (os._exit) once its run is stored, once per runs
+folder (before its worker reports it).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import os
 import signal
 import time
 
-RAISE, EXIT, KILL, HANG, WARMUP, LATE_TERM, EARLY_TERM = 101, 102, 103, 104, 105, 106, 107
+RAISE, EXIT, KILL, HANG, WARMUP, LATE_TERM, EARLY_TERM, STORED_EXIT = 101, 102, 103, 104, 105, 106, 107, 108
 
 
 def install() -> None:
@@ -40,6 +41,12 @@ def install() -> None:
         out = execute(cfg, root, progress, extra_attrs=extra_attrs, **kw)
         if cfg.seed == LATE_TERM:
             os.kill(os.getpid(), signal.SIGTERM)
+        if cfg.seed == STORED_EXIT:
+            try:
+                os.close(os.open(os.path.join(root, ".stored_exit"), os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+                os._exit(8)
+            except FileExistsError:
+                pass
         return out
 
     def faulty_simulate(cfg, progress=None):

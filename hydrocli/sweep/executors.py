@@ -125,22 +125,28 @@ def _without_addresses(text: str) -> str:
     return re.sub(r"<([\w.]+) object at 0x[0-9a-f]+>", r"\1", text)
 
 
-def run_point(task: Task, root: str) -> dict:
+def run_point(task: Task, root: str, on_store: Callable[[str], None] | None = None) -> dict:
     """Run one point and return its journal row (never raises for a point's own failure).
 
     The run is held in memory and stored as a run file only as the keep policy says
     (hydrocli.sweep.policy); the row has the checksum of its signals (``signals_hash``), the
     model version, and what was kept (``kept``: run, preview or none).  A kept run's file is
     recorded in the sweep's own index of files (``SweepDir.record_file``) before its folder
-    is published, and the row carries its runs-index entry (``_index``) for the parent to record;
-    a preview goes back in the row (``_preview``, .npz bytes) for the parent to write."""
+    is published, and then given to ``on_store(run_id)``, if given; the row carries its
+    runs-index entry (``_index``) for the parent to record; a preview goes back in the row
+    (``_preview``, .npz bytes) for the parent to write."""
 
     t0, c0 = time.perf_counter(), time.process_time()
     try:
         sd = SweepDir(Path(root), str(task.attrs.get("sweep", "")))
+
+        def stored(run_id: str) -> None:
+            sd.record_file(task.key, run_id)
+            if on_store is not None:
+                on_store(run_id)
+
         out = runner.execute(task.cfg, Path(root), extra_attrs=task.attrs, config_text=task.config_text or None,
-                             keep=policy.keeps_whole(task.keep),
-                             on_store=lambda run_id: sd.record_file(task.key, run_id))
+                             keep=policy.keeps_whole(task.keep), on_store=stored)
         if out.stored and (out.stored_instead or out.storage_failed or out.attrs is None):
             row = result_row(storage.info(Path(root), out.run_id))  # not where it should be: as a reader sees it
         else:  # the attributes and metrics just written (the row a rebuild reads back from the file)
@@ -176,13 +182,26 @@ def run_point(task: Task, root: str) -> dict:
 WARM: set = set()
 
 
-def dask_point(task: Task, root: str) -> dict:
+def dask_point(task: Task, root: str, on_store: Callable[[str], None] | None = None) -> dict:
     """``run_point`` as a Dask task: the kernels of its kind of experiment loaded first, once
     per worker process (as the local pool's workers do), so no point's time includes them.
     The worker's allocator is left as Dask sets it (it hands freed memory back, for its own
     memory limits: hydrocli.core.memory is for the local pool's workers only)."""
     warm_up(task.cfg, WARM)
-    return run_point(task, root)
+    return run_point(task, root, on_store)
+
+
+def file_row(info: storage.RunInfo, model_version: str) -> dict:
+    """The journal row of a point from its run file (a resume's adopted run, a rebuild, a Dask
+    bundle run again after its worker died): its checksum made from the file's signals, which
+    its key says ``model_version`` computed."""
+    row = result_row(info)
+    try:
+        row["signals_hash"] = policy.signals_hash(storage.load_signals(Path(info.path))[0])
+    except (OSError, storage.StoreError):
+        pass
+    row["model_version"], row["kept"] = model_version, "run"
+    return row
 
 
 class RecentWalls:
@@ -218,19 +237,20 @@ def bundle_size(bundle_s: float, est: float | None, left: int, slots: int, most:
 def dask_points(tasks: list[Task], root: str, kept: str | None = None, bundle: str = "") -> list[dict]:
     """``dask_point`` over a bundle of points, as one Dask task: their rows, in order.
 
-    ``kept``: the command's folder of kept points' rows (``KeptRows``), or None.  The row of a
-    point that stored its run file is written there as the point ends; a bundle that runs
-    again (Dask retries a task whose worker died: the whole bundle) takes the rows found
-    there instead of running those points again, so no point leaves two run files.  A worker
-    that does not see the folder (no shared file system: then no point's run file is seen
-    either) runs every point."""
+    ``kept``: the command's folder of kept points' rows (``KeptRows``), or None.  A point's run
+    id is written there before its run file is published, and the row of a point that stored
+    its run file as the point ends; a bundle that runs again (Dask retries a task whose worker
+    died: the whole bundle) takes the rows found there, or makes a point's row from the run
+    file it published before its worker died, instead of running those points again, so no
+    point leaves two run files.  A worker that does not see the folder (no shared file
+    system: then no point's run file is seen either) runs every point."""
     book = KeptRows(kept) if kept else None
     again = book is not None and book.attempted(bundle)
     rows = []
     for t in tasks:
-        row = book.row(t.key) if again else None
+        row = book.row(t.key, root) if again else None
         if row is None:
-            row = dask_point(t, root)
+            row = dask_point(t, root, (lambda run_id, key=t.key: book.storing(key, run_id)) if book else None)
             if book is not None and row.get("kept") == "run":
                 book.keep(t.key, row)
         rows.append(row)
@@ -238,8 +258,9 @@ def dask_points(tasks: list[Task], root: str, kept: str | None = None, bundle: s
 
 
 class KeptRows:
-    """A Dask command's record of the points that stored their run files: one small JSON file
-    per point (its row), under a folder of the sweep that the command makes and removes
+    """A Dask command's record of the points that stored their run files: per point, its run id
+    before the run file is published (``<key>.run``) and its row once the point has ended
+    (``<key>.json``), under a folder of the sweep that the command makes and removes
     (``folder``), and one empty file per bundle that has started (``attempted``)."""
 
     def __init__(self, folder):
@@ -266,20 +287,39 @@ class KeptRows:
 
     def keep(self, key: str, row: dict) -> None:
         """Record the row of point ``key``, whose run file is stored (whole, or not at all)."""
-        path = self.folder / f"{key}.json"
-        tmp = path.with_name(f".{key}.{os.getpid()}.tmp")
+        self._write(f"{key}.json", json.dumps(row, allow_nan=True))
+
+    def storing(self, key: str, run_id: str) -> None:
+        """Record that point ``key`` is about to publish the run file ``run_id``."""
+        self._write(f"{key}.run", run_id)
+
+    def _write(self, name: str, text: str) -> None:
+        path = self.folder / name
+        tmp = path.with_name(f".{name}.{os.getpid()}.tmp")
         try:
-            tmp.write_text(json.dumps(row, allow_nan=True))
+            tmp.write_text(text)
             os.replace(tmp, path)
         except OSError:  # (not seen from here: the point then runs again if its bundle does)
             tmp.unlink(missing_ok=True)
 
-    def row(self, key: str) -> dict | None:
-        """The recorded row of point ``key``, or None."""
+    def row(self, key: str, root=None) -> dict | None:
+        """The recorded row of point ``key``; else, with the runs folder ``root``, the row of the
+        run file it published before its worker died (``file_row``: whole and finished, of this
+        point), or None (nothing recorded, or never published: the point runs again)."""
         try:
             return json.loads((self.folder / f"{key}.json").read_text())
         except (OSError, ValueError):
+            pass
+        if root is None:
             return None
+        try:
+            run_id = (self.folder / f"{key}.run").read_text()
+            info = storage.info(Path(root), run_id)
+        except (OSError, storage.StoreError):
+            return None
+        if info.attrs.get("status") not in ("complete", "failed") or str(info.attrs.get("sweep_point", "")) != key:
+            return None  # (a streamed run's file killed with its worker, or another point's)
+        return file_row(info, _keys.model_version())
 
 
 def failure(key: str, cls: str, reason: str) -> dict:
@@ -908,7 +948,7 @@ class DaskExecutor:
                     except Exception as exc:  # KilledWorker, a lost worker, a pickling error
                         if len(bundle) > 1:  # (each point again in a task of its own: the one that fails is named;
                             for t in bundle:  # one that stored its run file before is taken from its record)
-                                row = book.row(t.key) if book is not None else None
+                                row = book.row(t.key, root) if book is not None else None
                                 if row is not None:
                                     on_result(t.key, row)
                                 else:

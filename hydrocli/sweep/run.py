@@ -45,7 +45,7 @@ from hydrocli.storage import utc_now_iso
 from hydrocli.sweep import policy
 from hydrocli.sweep import table as _table
 from hydrocli.sweep import making
-from hydrocli.sweep.executors import failure
+from hydrocli.sweep.executors import failure, file_row
 from hydrocli.sweep.tasks import Task, TaskQueue
 from hydrocli.sweep import keys as _keys
 from hydrocli.sweep.keys import definition_key
@@ -283,7 +283,7 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
         if lost:
             for key, info in sd.stored_runs(lost, indexed=indexed).items():
                 if info.attrs.get("status") != "interrupted":
-                    row = _file_row(info, doc)
+                    row = file_row(info, doc.get("model_version", ""))
                     sd.append(row)
                     rows[key] = row
                     adopted[0] += 1
@@ -316,7 +316,7 @@ def run_sweep(spec: SweepSpec, root: Path, executor, *, extend: bool = False, re
             info = sd.stored_runs({key}, recorded=recorded).get(key)
             if info is None or info.attrs.get("status") == "interrupted":
                 return False
-            row = _file_row(info, doc)
+            row = file_row(info, doc.get("model_version", ""))
             sd.append(row, sync=False)
             rows[key] = row
             lines.add(stored, key, row)
@@ -518,18 +518,6 @@ def _now_ms() -> str:
     return datetime.now(timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")
 
 
-def _file_row(info, doc: dict) -> dict:
-    """The journal row of a point from its run file (adopted, or rebuilt): its checksum made
-    from the file's signals, which its key says the sweep's model version computed."""
-    row = result_row(info)
-    try:
-        row["signals_hash"] = policy.signals_hash(storage.load_signals(Path(info.path))[0])
-    except (OSError, storage.StoreError):
-        pass
-    row["model_version"], row["kept"] = doc.get("model_version", ""), "run"
-    return row
-
-
 def _json(v) -> str:
     import json
 
@@ -551,7 +539,7 @@ def rebuild(root: Path, name: str) -> _table.Table:
     try:
         rows = sd.rows()
         for key, info in sd.stored_runs(indexed=bool(doc.get("files_index"))).items():
-            row = _file_row(info, doc)
+            row = file_row(info, doc.get("model_version", ""))
             have = rows.get(key)
             if have is None or have.get("state") != DONE or (row["state"] == DONE and have.get("run_id") != row["run_id"]):
                 rows[key] = row
