@@ -199,3 +199,24 @@ def test_every_metric_a_preset_has_is_one_a_sweep_file_may_name(preset, tmp_path
     paced = SimpleNamespace(T=1e-3, backend=SimpleNamespace(timing=None))
     assert set(timing_metrics.timing({"tick_lateness": late, "tick_compute": late / 2}, np.ones(n, bool),
                                      paced)) <= metric_names.ALL_METRICS
+
+
+def test_a_list_cut_short_by_n_says_so(runs):
+    newest = invoke("list", "-n", "2", "--runs-dir", runs)
+    assert newest.exit_code == 0 and newest.output.splitlines()[-1] == "(1 older run not shown: -n 3 lists them all)", \
+        newest.output
+    assert len(newest.output.splitlines()) == 4  # (the header, two runs, the note)
+    every = invoke("list", "-n", "3", "--runs-dir", runs)
+    assert "not shown" not in every.output and len(every.output.splitlines()) == 4, every.output
+    matched = invoke("list", "--where", "name=ch2_*", "-n", "1", "--runs-dir", runs)
+    assert matched.output.splitlines()[-1] == "(1 more match: -n 2 lists them all)", matched.output
+    assert json.loads(invoke("list", "-n", "2", "--json", "--runs-dir", runs).output)["truncated"] is True
+    assert json.loads(invoke("list", "--json", "--runs-dir", runs).output)["truncated"] is False
+
+
+def test_a_word_that_matches_no_run_is_answered_with_the_words_its_field_takes(runs):
+    out = invoke("list", "--where", "name=ch2_open_loop_sin", "--runs-dir", runs).output
+    assert out.strip() == (f"no run in {runs}/ matches name=ch2_open_loop_sin (did you mean name=ch2_open_loop_sine? "
+                           "name is ch2_open_loop_sine or sim_ch6_force_tracking_1hz in these runs)"), out
+    out = invoke("list", "--where", "status=done", "--runs-dir", runs).output
+    assert out.strip().endswith("(status is complete in these runs)"), out

@@ -501,11 +501,14 @@ JsonOut = Annotated[bool, typer.Option("--json", help="Print one JSON object (er
 def list_(
     runs_dir: RunsDir = None,
     limit: Annotated[int, typer.Option("--limit", "-n", min=1, metavar="N",
-                                       help="Show at most N runs (reads only those without --where/--sort).")] = 50,
+                                       help="Show at most N runs, and say how many more there are (reads only "
+                                            "those without --where/--sort).")] = 50,
     where: Annotated[Optional[list[str]], typer.Option(
         "--where", "-w", metavar="FIELD OP VALUE",
         help="Keep runs where this holds; repeat to combine. OP: = != < <= > >= ~ (contains). FIELD: a metric, "
-             "plant.NAME, a config key, status, verdict, name, sweep, tag.KEY.", show_default=False)] = None,
+             "plant.NAME, a config key, status, verdict, name, sweep, tag.KEY. VALUE: a number without a unit is "
+             "SI (0.01 for 10 mm), or give the unit: 10mm, 25bar, 1.2kN, 5%; a word may hold * and ?.",
+        show_default=False)] = None,
     sort: Annotated[Optional[str], typer.Option("--sort", "-s", metavar="[-]FIELD",
                                                 help="Sort by FIELD (-FIELD: descending; default: newest first).",
                                                 show_default=False)] = None,

@@ -139,13 +139,23 @@ def unit_of(e: RunEntry, name: str) -> str | None:
 
 
 def no_match(entries: list[RunEntry], where: list[str]) -> str:
-    """Why a --where may have matched nothing, in one clause: "" or, for each numeric condition,
-    the range its field takes over the runs (``position_p2p ranges 0.0163 ... 0.0191 m (16.3
+    """Why a --where may have matched nothing, in one clause: "" or, for each word it asks a field
+    to equal, the words the field takes (the closest one suggested: ``verdict=stabel``); for each
+    numeric condition, the range its field takes over the runs (``position_p2p ranges 0.0163 ... 0.0191 m (16.3
     ... 19.1 mm) over 5 runs``), after "values without a unit are SI" when one was given bare for a
     field shown in another unit than it is stored in."""
     parts, bare = [], False
     for c in (parse(w) for w in where):
         want, unit = c.wanted()
+        if want is None and c.op in ("=", "=="):  # (a word: the words the field takes, the closest first)
+            words = sorted({_text(v) for e in entries if (v := value_of(e, c.field)) is not _MISSING and v is not None})
+            if words and _number(words[0]) is None:
+                close = difflib.get_close_matches(c.value, words, n=1)
+                listed = (", ".join(words[:8]) + f", ... ({len(words)} in all)" if len(words) > 8 else
+                          " or ".join([", ".join(words[:-1]), words[-1]] if len(words) > 1 else words))
+                parts.append((f"did you mean {c.field}={close[0]}? " if close else "")
+                             + f"{c.field} is {listed} in these runs")
+            continue
         if c.op == "~" or want is None:
             continue
         have = [(n, unit_of(e, c.field)) for e in entries if (n := _number(value_of(e, c.field))) is not None

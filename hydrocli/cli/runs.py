@@ -36,14 +36,22 @@ def list_runs(root: Path, limit: int, where: list[str], sort: str | None, json_o
     from hydrocli.cli import query
     from hydrocli.judge.metric_names import KEY_METRICS  # not hydrocli.judge.metrics: it imports numpy
 
-    # -n alone reads only the newest n runs; a filter or a sort needs them all (from the index)
-    entries = storage.list_runs(root, limit=None if (where or sort) else limit)
+    # -n alone reads only the newest n runs (the others are counted, not read); a filter or a
+    # sort needs them all (from the index)
+    everything = bool(where or sort)
+    entries = storage.list_runs(root, limit=None if everything else limit)
     try:
-        chosen = query.select(entries, where, sort)[:limit]
+        selected = query.select(entries, where, sort)
     except query.QueryError as exc:
         raise fail(str(exc), EXIT_USAGE, json_out)
+    chosen = selected[:limit]
+    if everything:
+        more = len(selected) - len(chosen)
+    else:  # (list_runs lists every run folder: so many are not shown)
+        more = len(storage.run_dirs(root)) - len(chosen) if len(entries) >= limit else 0
     if json_out:
-        typer.echo(output.dumps({"runs_dir": str(root), "runs": [_entry_json(e) for e in chosen]}))
+        typer.echo(output.dumps({"runs_dir": str(root), "runs": [_entry_json(e) for e in chosen],
+                                 "truncated": more > 0}))
         return
     if not chosen:
         if entries:
@@ -64,6 +72,11 @@ def list_runs(root: Path, limit: int, where: list[str], sort: str | None, json_o
         tags = " ".join(f"[{k}={v}]" for k, v in e.tags.items())
         typer.echo(f"{e.run_id:<{wi}}  {e.name:<{wn}}  {e.status:<11}  {_duration(e):>{wd}}  {tail}"
                    + (f"  {tags}" if tags else ""))
+    if more > 0:
+        ending = "s" if more > 1 else ""
+        what = f"more match{'es' if more > 1 else ''}" if where else f"more run{ending}" if everything else \
+            f"older run{ending} not shown"
+        typer.echo(f"({more} {what}: -n {len(chosen) + more} lists them all)")
 
 
 def _entry_json(e: storage.RunEntry) -> dict:
