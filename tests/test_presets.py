@@ -42,6 +42,24 @@ def test_an_unknown_name_suggests_the_closest_presets(tmp_path):
         presets.resolve(str(tmp_path / "nothing_like_any.yaml"), cwd=tmp_path)
 
 
+def test_a_sweep_given_to_run_is_named_a_sweep_and_a_path_is_not_answered_with_presets(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    res = CliRunner().invoke(app, ["run", "ch4_k3_k4_map", "--runs-dir", str(tmp_path / "runs")])
+    assert res.exit_code == 2 and res.stderr.strip() == (
+        f"error: ch4_k3_k4_map: a sweep of that name ({ROOT / 'sweeps' / 'ch4_k3_k4_map.yaml'}), not an experiment "
+        "config: run its points with hydroservo sweep ch4_k3_k4_map"), res.output
+    sweep = ROOT / "sweeps" / "ch4_k3_k4_map.yaml"
+    res = CliRunner().invoke(app, ["validate", str(sweep)])
+    assert res.exit_code == 2 and res.stderr.strip() == (
+        f"error: {sweep}: a sweep file (config: and grid:), not an experiment config: run its points with "
+        f"hydroservo sweep {sweep}"), res.output
+    res = CliRunner().invoke(app, ["run", "nope_dir/x.yaml", "--runs-dir", str(tmp_path / "runs")])
+    assert res.exit_code == 2 and res.stderr.strip() == "error: nope_dir/x.yaml: no such config file (no folder nope_dir)"
+    with pytest.raises(presets.PresetError, match="^x.yaml: no such config file$"):  # (no preset holds an 'x')
+        presets.resolve("x.yaml", cwd=tmp_path)
+    assert not (tmp_path / "runs").exists()
+
+
 def test_run_and_validate_take_a_preset_name(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     res = CliRunner().invoke(app, ["validate", "reduced_open_loop", "duration=1"])

@@ -111,8 +111,8 @@ def suggest(text: str, cwd: Path | None = None, n: int = 3, folder: str = FOLDER
     stem = _stem(text)
     known = names(cwd, folder)
     close = difflib.get_close_matches(stem, known, n=n, cutoff=0.6)
-    if not close:  # a fragment: 'ch2_open' -> every preset that contains it
-        close = [k for k in known if stem and stem.lower() in k.lower()][:n]
+    if not close and len(stem) >= 3:  # a fragment: 'ch2_open' -> every preset that contains it
+        close = [k for k in known if stem.lower() in k.lower()][:n]
     return close
 
 
@@ -129,6 +129,11 @@ def resolve(config: str | Path, cwd: Path | None = None) -> Path:
             return found.relative_to(Path(cwd or Path.cwd()).absolute())
         except ValueError:
             return found
+    if _is_name(text) and Path(text).suffix == "" and (sweep := find(text, cwd, SWEEPS)) is not None:
+        raise PresetError(f"{text}: a sweep of that name ({sweep}), not an experiment config: run its points "
+                          f"with hydroservo sweep {text}")
+    if not _is_name(text) and str(p.parent) not in ("", ".") and not p.parent.is_dir():
+        raise PresetError(f"{text}: no such config file (no folder {p.parent})")
     close = suggest(text, cwd)
     hint = (f"; did you mean {close[0]}" + (f" (or {', '.join(close[1:])})" if close[1:] else "") + "?") if close else ""
     if _is_name(text) and Path(text).suffix == "":
