@@ -404,6 +404,20 @@ def test_json_config_error_is_json_on_stdout(tmp_path):
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.parametrize("args", [
+    ("sweep", "nosuch", "k3=1,2"), ("sweep", "rig_ch4_pressure_tracking", "k33=1,2"),
+    ("sweep", "rig_ch4_pressure_tracking", "k3=1,2", "--keep", "bogus"), ("sweep", "status", "nosuch"),
+    ("sweep", "show", "nosuch"), ("sweep", "regenerate", "nosuch", "zzzz"), ("compare", "latest", "nope"),
+    ("identify", "nope"), ("bode", "nope")], ids=" ".join)
+def test_every_json_command_says_its_error_as_json_too(args, tmp_path):
+    (tmp_path / "r").mkdir()
+    res = invoke(*args, "--runs-dir", tmp_path / "r", "--json")
+    assert res.exit_code == 2, res.output
+    line = one_error(res)
+    doc = json.loads(res.stdout)
+    assert doc == {"error": {"message": line[len("error: "):], "exit_code": 2}}
+
+
 def test_json_has_no_nan():
     from hydrocli.cli.output import dumps
 

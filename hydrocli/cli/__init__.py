@@ -736,7 +736,7 @@ def _analysis(fn, *args, json_out: bool = False):
     try:
         res = fn(*args)
     except CommandError as exc:
-        raise _fail(str(exc), exc.code)
+        raise _fail(str(exc), exc.code, json_out)
     code = 0
     if isinstance(res, tuple):
         res, code = res

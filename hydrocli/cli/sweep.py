@@ -14,6 +14,7 @@ from typing import Annotated, Optional
 
 import typer
 
+from hydrocli.cli.output import error_json
 from hydrocli.core import helptext as cli_format
 from hydrocli.sweep import server
 
@@ -57,7 +58,7 @@ RunsDir = Annotated[Optional[Path], typer.Option(
          "else ./runs).")]
 
 
-def _column(name: str, columns: list[str]) -> str:
+def _column(name: str, columns: list[str], json_out: bool = False) -> str:
     """The table column ``name`` means: itself, or the one swept setting whose path ends with it
     (``k3``: controller.gains.k3, as the sweep's command line takes it); else one line, exit 2."""
     from hydrocli.sweep.table import named
@@ -66,10 +67,11 @@ def _column(name: str, columns: list[str]) -> str:
     if len(hits) == 1:
         return hits[0]
     if len(hits) > 1:
-        raise _fail(f"--columns: {name!r}: ambiguous; it names {', '.join(hits)} (give the full name)")
+        raise _fail(f"--columns: {name!r}: ambiguous; it names {', '.join(hits)} (give the full name)",
+                    json_out=json_out)
     close = difflib.get_close_matches(name, columns, n=1)
     raise _fail(f"--columns: {name!r}: no such column" + (f"; did you mean {close[0]}?" if close else "")
-                + f" (allowed: {', '.join(columns)})")
+                + f" (allowed: {', '.join(columns)})", json_out=json_out)
 
 
 def _points(n: int) -> str:
@@ -93,26 +95,32 @@ def _runs(runs_dir: Optional[Path]) -> Path:
     return root.resolve()
 
 
-def _fail(msg: str, code: int = EXIT_USAGE) -> typer.Exit:
+def _fail(msg: str, code: int = EXIT_USAGE, json_out: bool = False) -> typer.Exit:
+    """Print ``error: msg`` on stderr, and under --json the JSON error object on stdout
+    (hydrocli.cli.output.error_json); returns the typer.Exit to raise."""
     typer.echo(f"error: {msg}", err=True)
+    if json_out:
+        typer.echo(error_json(msg, code))
     return typer.Exit(code)
 
 
-def _executor(name: str, workers: int | None, scheduler: str | None, timeout: float | None):
+def _executor(name: str, workers: int | None, scheduler: str | None, timeout: float | None,
+              json_out: bool = False):
     from hydrocli.sweep.executors import DaskExecutor, LocalPool
     from hydrocli.sweep.manifest import SweepError
 
     if name not in ("local", "dask"):
-        raise _fail(f"--executor: got {name!r} (allowed: local, dask)")
+        raise _fail(f"--executor: got {name!r} (allowed: local, dask)", json_out=json_out)
     if name == "dask":
         if timeout is not None:
-            raise _fail("--timeout: the Dask executor cannot stop a running point (allowed with --executor local)")
+            raise _fail("--timeout: the Dask executor cannot stop a running point (allowed with --executor local)",
+                        json_out=json_out)
         try:
             return DaskExecutor(scheduler, workers)
         except SweepError as exc:  # (Dask not installed)
-            raise _fail(str(exc))
+            raise _fail(str(exc), json_out=json_out)
     if scheduler:
-        raise _fail("--scheduler: only with --executor dask")
+        raise _fail("--scheduler: only with --executor dask", json_out=json_out)
     return LocalPool(workers, timeout)
 
 
@@ -191,9 +199,9 @@ def run_cmd(
       hydroservo sweep sweeps/ch4_k3_k4_map.yaml --executor dask --scheduler tcp://HOST:8786
     """
     runs_dir = _runs(runs_dir)
-    ex = _executor(executor, workers, scheduler, timeout)
+    ex = _executor(executor, workers, scheduler, timeout, json_out)
     if keep is not None and keep not in ("all", "preview", "none"):
-        raise _fail(f"--keep: got {keep!r} (allowed: all, preview, none)")
+        raise _fail(f"--keep: got {keep!r} (allowed: all, preview, none)", json_out=json_out)
     if not dry_run and hasattr(ex, "start"):
         # the local pool's workers start numba (about 0.1 s of CPU each) while this process reads
         # the sweep; a sweep that stops before its points run discards them (run_sweep closes them).
@@ -220,7 +228,7 @@ def _run(ex, target, overrides, name, extend, retry_failed, keep, json_out, dry_
         if dry_run:
             spec.build()
     except ConfigError as exc:
-        raise _fail(str(exc))
+        raise _fail(str(exc), json_out=json_out)
     if dry_run:
         _dry_run(spec, runs_dir, json_out, extend)
         return
@@ -235,7 +243,7 @@ def _run(ex, target, overrides, name, extend, retry_failed, keep, json_out, dry_
             else:
                 res = run_sweep(spec, runs_dir, ex, extend=extend, retry_failed=retry_failed, keep=keep)
     except (ConfigError, SweepError, StoreError) as exc:
-        raise _fail(str(exc))
+        raise _fail(str(exc), json_out=json_out)
     except KeyboardInterrupt as exc:  # before the points went out, or a second one: typer would say nothing
         way = "SIGTERM" if getattr(exc, "way_out", "sigint") == "sigterm" else "Ctrl-C"
         typer.echo(f"interrupted ({way}): finished points are kept; run the same command to resume", err=True)
@@ -303,7 +311,7 @@ def _dry_run(spec, runs_dir: Path, json_out: bool, extend: bool = False) -> None
     try:
         refused = conflict(spec, runs_dir, extend)
     except ConfigError as exc:
-        raise _fail(str(exc))
+        raise _fail(str(exc), json_out=json_out)
     if json_out:
         typer.echo(json.dumps({"sweep": spec.name, "dry_run": True, "points": points, "refused": refused}))
     else:
@@ -315,7 +323,7 @@ def _dry_run(spec, runs_dir: Path, json_out: bool, extend: bool = False) -> None
             params = "  ".join(f"{k}={v}" for k, v in p["params"].items())
             typer.echo(f"  {p['point']}  {params}  [{p['stored']}]")
     if refused:
-        raise _fail(f"{refused} (without --dry-run this command is refused)")
+        raise _fail(f"{refused} (without --dry-run this command is refused)")  # (--json: said in "refused")
 
 
 #: how often the progress bar of a sweep in a terminal is redrawn [1/s]
@@ -371,7 +379,7 @@ def status_cmd(sweep: Annotated[Optional[str], typer.Argument(help="Sweep name o
         try:
             sd = find(runs_dir, n) if sweep else SweepDir(runs_dir, n)
         except SweepError as exc:
-            raise _fail(str(exc))
+            raise _fail(str(exc), json_out=json_out)
         doc = sd.read_spec()
         rows = sd.rows()
         t = _table.build(sd, doc, rows)
@@ -424,8 +432,8 @@ def show_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or sweep file
         sd = find(runs_dir, sweep)
         t = _rebuild(runs_dir, sd.name) if rebuild else _table.build(sd, sd.read_spec(), sd.rows())
     except SweepError as exc:
-        raise _fail(str(exc))
-    cols = [_column(c.strip(), t.columns) for c in columns.split(",")] if columns else None
+        raise _fail(str(exc), json_out=json_out)
+    cols = [_column(c.strip(), t.columns, json_out) for c in columns.split(",")] if columns else None
     if json_out:
         typer.echo(json.dumps([{c: r[c] for c in (cols or t.columns)} for r in t.rows]))
         return
@@ -464,7 +472,7 @@ def regenerate_cmd(sweep: Annotated[str, typer.Argument(help="Sweep name or swee
     try:
         r = regenerate(runs_dir, sweep, point)
     except (SweepError, ConfigError, StoreError) as exc:
-        raise _fail(str(exc))
+        raise _fail(str(exc), json_out=json_out)
     if json_out:
         typer.echo(json.dumps({"point": r.key, "run_id": r.run_id, "path": str(r.path), "recorded": r.recorded,
                                "regenerated": r.now, "equal": r.equal, "code_changed": r.code_changed,
