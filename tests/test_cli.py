@@ -350,6 +350,8 @@ def test_top_level_help_and_version(cli):
     assert result.exit_code == 0
     for c in COMMANDS:
         assert c in result.stdout
+    listed = result.stdout.split("Commands:", 1)[1]
+    assert "..." not in listed, listed  # (each command's summary whole, none cut short)
     from hydrocli import __version__
 
     assert cli("--version").stdout.strip() == f"hydroservo {__version__}"

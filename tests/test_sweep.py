@@ -110,6 +110,10 @@ def test_dry_run_lists_the_points_without_running(cli, runs_dir):
     assert lines[1] == "  every point: duration=0.3 metrics.settle_time=0"
     assert [ln.split()[-2:] for ln in lines[2:]] == [[f"reference.amplitude={v}", "[missing]"] for v in (1, 2, 3)]
     assert not runs_dir.exists()
+    r = cli("sweep", "rig_ch4_pressure_tracking", "controller.velocity.median=true,false", "--dry-run",
+            "--runs-dir", runs_dir)  # (a value as the grammar spells it, not Python's True)
+    assert [ln.split()[-2] for ln in r.stdout.splitlines()[1:]] == ["controller.velocity.median=true",
+                                                                     "controller.velocity.median=false"], r.stdout
 
 
 def test_a_dry_run_says_when_the_command_itself_would_be_refused(cli, runs_dir):

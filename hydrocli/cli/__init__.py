@@ -449,7 +449,7 @@ def plot(
 # ---- rig: `hydroservo rig serve` and `hydroservo rig check`; bodies in hydrocli.rig.cli
 from hydrocli.rig.cli import rig_app  # noqa: E402
 
-app.add_typer(rig_app, name="rig")
+app.add_typer(rig_app, name="rig", short_help="Start a virtual rig, or check a device's channels before a run.")
 
 
 # ---- runs as data: list, show, rerun, rm, tag, note; help formatting
@@ -719,7 +719,7 @@ EXIT_STILL_RUNNING = 124
 # ---- sweeps
 from hydrocli.cli.sweep import app as _sweep_app  # noqa: E402
 
-app.add_typer(_sweep_app, name="sweep")
+app.add_typer(_sweep_app, name="sweep", short_help="Run a grid of overrides or a sweep file: resumable, local or Dask.")
 
 # ---- commissioning a rig: excite, identify, map, choose, prove, record
 from hydrocli.cli.commission import commission as _commission  # noqa: E402

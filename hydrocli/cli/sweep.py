@@ -74,6 +74,11 @@ def _column(name: str, columns: list[str], json_out: bool = False) -> str:
                 + f" (allowed: {', '.join(columns)})", json_out=json_out)
 
 
+def _word(v) -> str:
+    """A setting's value as the override grammar spells it (true, false, null)."""
+    return "null" if v is None else str(v).lower() if isinstance(v, bool) else str(v)
+
+
 def _points(n: int) -> str:
     return f"{n} point{'' if n == 1 else 's'}"
 
@@ -320,7 +325,7 @@ def _dry_run(spec, runs_dir: Path, json_out: bool, extend: bool = False) -> None
         if spec.fixed:
             typer.echo(f"  every point: {' '.join(spec.fixed)}")
         for p in points:
-            params = "  ".join(f"{k}={v}" for k, v in p["params"].items())
+            params = "  ".join(f"{k}={_word(v)}" for k, v in p["params"].items())
             typer.echo(f"  {p['point']}  {params}  [{p['stored']}]")
     if refused:
         raise _fail(f"{refused} (without --dry-run this command is refused)")  # (--json: said in "refused")
