@@ -1,5 +1,5 @@
 # The k3 x k4 stability map of the rig pressure loop (thesis §4.3: k3 = 500, k4 = 1000 tracks;
-# k4 = 2000 (Fig. 4.7) and k3 = 2000 (Fig. 4.8) are reported unstable on the rig).
+# k4 = 2000 (Fig. 4.7) and k3 = 2000 (Figs. 4.18-4.19) are reported unstable on the rig).
 # 8 x 8 points of rig_ch4_pressure_tracking (sampled 1 kHz, 12-bit sensors, LPD + median,
 # 10 Hz Butterworth), 10 s each; about 2 s on two cores.
 name: ch4_k3_k4_map

@@ -266,7 +266,7 @@ def test_lyapunov_falls_back_to_v1_and_force_tracking_draws_force(sine_run, tmp_
     assert [ln.get_label() for ln in _ax(figs["lyapunov"]).get_lines()] == ["$V_1$"]
     force = _ax(figs["force"])
     assert [ln.get_label() for ln in force.get_lines()] == ["desired $r$", r"actual $F = P_L A - F_f$",
-                                                             r"estimate $k x_1 + m\hat{a}$"]
+                                                             r"estimate $k (x_1 - x_s) + m\hat{a}$"]
     assert force.get_ylabel() == "force $F$ [N]"
     assert _ax(figs["gamma_hat"]).get_lines()[0].get_label() == r"$\hat{\gamma}$"
     # a non-adaptive controller logs a constant gamma: no gamma_hat history for it

@@ -143,11 +143,11 @@ FIGURES: tuple[FigureSpec, ...] = (
     FigureSpec("position", "Piston position", "piston position $x_1$", (("position", "$x_1$"),),
                "Figs. 2.10, 2.15, 2.19, 4.17, 6.14", reference="position"),
     FigureSpec("force", "Force: desired and actual", "force $F$",
-               (("force", r"actual $F = P_L A - F_f$"), ("force_estimate", r"estimate $k x_1 + m\hat{a}$")),
+               (("force", r"actual $F = P_L A - F_f$"), ("force_estimate", r"estimate $k (x_1 - x_s) + m\hat{a}$")),
                "Figs. 6.3, 6.8, 6.12, 6.16", required=("force",), reference="force", only_for="force"),
     # (a rig's run has no true force: the controller's estimate and, with a load cell, its channel)
     FigureSpec("force", "Force: desired and measured", "force $F$",
-               (("force_estimate", r"estimate $k x_1 + m\hat{a}$"), ("load_force", r"load cell $F_{load}$")),
+               (("force_estimate", r"estimate $k (x_1 - x_s) + m\hat{a}$"), ("load_force", r"load cell $F_{load}$")),
                "Figs. 6.3, 6.8, 6.12, 6.16", required=(), reference="force", only_for="force"),
     FigureSpec("pressure_tracking", "Load pressure: desired and actual", "load pressure $P_L$",
                (("pressure_desired", r"desired $x_{3d}$"), ("load_pressure", "actual $P_L$")), "Fig. 4.3",
