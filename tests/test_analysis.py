@@ -327,6 +327,9 @@ def test_export_round_trips(noisy_ch2, root, tmp_path, fmt):
         assert path.read_text().splitlines()[1] == "t [s],position [m],load_pressure [Pa]"
         np.testing.assert_array_equal(data[:, 1], x)   # %.17g: every double reads back exactly
         assert "full float64 precision" in path.read_text().splitlines()[0]
+        every = cli("export", noisy_ch2.run_id, "--runs-dir", root, "--out", tmp_path / "all.csv")
+        header = (tmp_path / "all.csv").read_text().splitlines()[1].split(",")
+        assert every.exit_code == 0 and header[0] == "t [s]" and header[1:] == sorted(header[1:]), header
     elif fmt == "mat":
         from scipy.io import loadmat
 

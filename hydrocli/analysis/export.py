@@ -23,8 +23,8 @@ SUFFIX = {"csv": ".csv", "mat": ".mat", "netcdf": ".nc"}
 
 
 def _names(run: Run, signals: list[str] | None) -> list[str]:
-    if not signals:
-        return list(run.names)
+    if not signals:  # (t first, as the run file's table has it; the others by name)
+        return ["t"] + [n for n in run.names if n != "t"] if "t" in run.names else list(run.names)
     unknown = [s for s in signals if s not in run]
     if unknown:
         close = difflib.get_close_matches(unknown[0], list(run.names), n=1)

@@ -934,8 +934,9 @@ def export(
     """Export a run as CSV, MATLAB .mat or NetCDF.
 
     Values in SI, as stored. CSV at full float64 precision (%.17g: every value reads back
-    to the same double); .mat by scipy.io.savemat, NetCDF-3 by scipy.io.netcdf_file; only
-    the signals and the window asked for are read.
+    to the same double), t first, after one comment line of provenance (pandas:
+    read_csv(FILE, comment="#")); .mat by scipy.io.savemat, NetCDF-3 by
+    scipy.io.netcdf_file; only the signals and the window asked for are read.
 
     Example:  hydroservo export RUN --format mat --signal position --signal load_pressure
     """
