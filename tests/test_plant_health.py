@@ -115,6 +115,16 @@ def test_the_verdicts_spectra_in_one_transform_are_those_made_one_by_one(with_dr
     assert batched[2][0] == pytest.approx(83.0, abs=0.2)  # (load_pressure_true's tone)
 
 
+def test_a_channel_at_its_rail_is_a_limit_with_its_span_in_units():
+    sig, cfg = _synthetic(0.0)
+    lo, hi = cfg.sensors.channels()["valve_position"].span
+    sig["valve_position"] = np.where(sig["t"] < 2.0, hi, sig["valve_position"])  # (half the window on the rail)
+    out, v = metrics.judge(sig, cfg)
+    assert v.verdict == "hit_limit", v.reason
+    assert (f"valve_position channel at its converter's rail for 50.0 % of the ticks (span {lo:.4g} m to {hi:.4g} m; "
+            "set sensors.valve_position.offset to centre it)") in v.reason, v.reason
+
+
 def test_a_rig_run_is_judged_on_its_measured_channels():
     sig, cfg = _synthetic(0.0)
     for name in ("load_pressure_true", "position_true", "valve_position_true"):  # the rig has no truth

@@ -58,6 +58,7 @@ import numpy as np
 from hydrocli.judge import fit_kernels
 from hydrocli.judge.failure import failure
 from hydrocli.model.signals import prefer, truth_or_measured
+from hydrocli.model.sensors import UNITS as SENSOR_UNITS
 from hydrocli.judge.tracking_metrics import (HARMONICS, design, harmonic_design, harmonic_fit, load_force,
                                              streamed_design)
 from hydrocli.model.controllers.backstepping import controller_model
@@ -309,8 +310,9 @@ def _limits(signals: dict, mask: np.ndarray, cfg) -> list[str]:
             if v is not None and v[mask].size:
                 at = np.mean((v[mask] <= lo) | (v[mask] >= hi))
                 if at > 0:
+                    unit = f" {SENSOR_UNITS[name]}" if name in SENSOR_UNITS else ""
                     out.append(f"{name} channel at its converter's rail for {100 * at:.1f} % of the ticks "
-                               f"(span {lo:.4g}..{hi:.4g}; set sensors.{name}.offset to centre it)")
+                               f"(span {lo:.4g}{unit} to {hi:.4g}{unit}; set sensors.{name}.offset to centre it)")
     ad = getattr(cfg.controller, "adaptation", None)
     if ad is not None:
         # imported here: `hydroservo list` reads metric names through this module without numba
