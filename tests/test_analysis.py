@@ -315,6 +315,23 @@ def test_import_errors_are_one_line(tmp_path):
     assert not (tmp_path / "r").exists() or not any((tmp_path / "r").iterdir())
 
 
+def test_compare_says_its_window_when_the_settle_time_is_past_a_runs_end(tmp_path):
+    runs = tmp_path / "runs"
+    ids = []
+    for extra in ([], ["plant.params.k=21000"]):  # (ch2_open_loop_sine settles for 7 s: past a 1-s run's end)
+        out = runner.execute(load_config(CONFIGS / "ch2_open_loop_sine.yaml", ["duration=1", *extra]), runs)
+        ids.append(out.run_id)
+    res = cli("compare", *ids, "--runs-dir", runs)
+    assert res.exit_code == 0, res.output
+    assert f"window 0 ... 0.999 s (settle time past the run's end: the whole record)" in res.stdout, res.stdout
+    doc = json.loads(cli("compare", *ids, "--runs-dir", runs, "--json").stdout)
+    assert doc["window_note"] == "settle time past the run's end: the whole record"
+    res = cli("compare", *ids, "--runs-dir", runs, "--window", "0.995:0.999")
+    assert res.exit_code == 2 and res.stderr.strip().endswith(
+        "overlap in fewer than 8 samples of the window 0.995 ... 0.999 s; give one they share with --window T0:T1"), \
+        res.stderr
+
+
 @pytest.mark.parametrize("fmt", ["csv", "mat", "netcdf"])
 def test_export_round_trips(noisy_ch2, root, tmp_path, fmt):
     res = cli("export", noisy_ch2.run_id, "--runs-dir", root, "--format", fmt, "--out", tmp_path,

@@ -78,7 +78,10 @@ def fit_metrics(ref: Run, other: Run, signals: list[str] | None = None) -> list[
         b = on_base(ref, other, s)
         ok = np.isfinite(a) & np.isfinite(b)
         if ok.sum() < 8:
-            raise RunError(f"runs {ref.run_id} and {other.run_id} overlap in fewer than 8 samples of the window")
+            t = ref.read("t")
+            raise RunError(f"runs {ref.run_id} and {other.run_id} overlap in fewer than 8 samples of the window "
+                           f"{t[0]:g} ... {t[-1]:g} s" + (f" ({ref.window_note})" if ref.window_note else "")
+                           + "; give one they share with --window T0:T1")
         e = b[ok] - a[ok]
         span = float(np.max(a[ok]) - np.min(a[ok]))
         nrmse = float(np.sqrt(np.mean(e * e)) / span) if span > 0 else float("nan")

@@ -801,8 +801,10 @@ def compare(
     """Compare runs: metrics side by side, fit metrics, overlays with a difference panel.
 
     Fit metrics of each run against the first per shared signal (NRMSE, max error, lag by
-    cross-correlation) over a window; overlays with one colour per run and a difference panel
-    go into runs/overlays/, never into a run's own folder.
+    cross-correlation) over a window (the first line of the output says which); overlays with
+    one colour per run and a difference panel go into runs/overlays/, never into a run's own
+    folder. The overlays show the last three periods of a periodic reference within that
+    window, as plot does.
 
     Examples:
 

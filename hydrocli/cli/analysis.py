@@ -97,12 +97,14 @@ def do_compare(run_ids: list[str], runs_dir: Path, window: str | None, signals: 
     if json_out:
         return {"runs": [r.run_id for r in runs], "reference": runs[0].run_id,
                 "window_s": [float(runs[0].read("t")[0]), float(runs[0].read("t")[-1])],
+                "window_note": runs[0].window_note,
                 "metrics": {lab: dict(zip(names, vals)) for lab, vals in table.items()},
                 "fit": {lab: {f.signal: {"nrmse": f.nrmse, "max_error": f.max_error, "units": f.unit,
                                          "lag_s": f.lag} for f in fl} for lab, fl in fits.items()},
                 "figures": [str(p) for p in written]}
     t = runs[0].read("t")
-    lines.append(f"reference: {runs[0].label}; window {t[0]:g} ... {t[-1]:g} s")
+    lines.append(f"reference: {runs[0].label}; window {t[0]:g} ... {t[-1]:g} s"
+                 + (f" ({runs[0].window_note})" if runs[0].window_note else ""))
     if names:
         w = max(len(n) for n in names)
         lines.append("metrics:")
