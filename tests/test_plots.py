@@ -245,6 +245,14 @@ def test_tracking_figures_appear_with_their_signals(sine_run, tmp_path):
     (phase,) = _ax(figs["phase"]).get_lines()
     assert phase.get_drawstyle() == "steps-post"
     assert phase.get_xdata()[0] == 0.0   # histories show the whole record, not the settled window
+    assert _ax(figs["gamma_hat"]).get_xlim()[0] == 0.0
+    # ... unless a window is asked for (plot --window): then they show it too
+    t = plots.load_run(path).t_all
+    mid = float(t[t.size // 2])  # (the phase steps from 0 to 1 half-way)
+    (windowed,) = plots.load_runs([path], (mid - 0.05, mid + 0.05))
+    wfigs = _by_name(plots.build_figures([windowed]))
+    assert _ax(wfigs["gamma_hat"]).get_xlim() == pytest.approx((mid - 0.05, mid + 0.05), abs=2e-3)
+    assert _ax(wfigs["phase"]).get_lines()[0].get_xdata()[0] == pytest.approx(mid - 0.05, abs=2e-3)
     # desired x3d, actual PL and the raw reference r (x3d includes the friction feed-forward)
     assert [ln.get_label() for ln in _ax(figs["pressure_tracking"]).get_lines()] == [
         r"desired $x_{3d}$", "actual $P_L$", "reference $r$ (raw)"]

@@ -29,7 +29,8 @@ Under every desired-vs-actual figure an error panel shows desired - actual.  Whe
 run with sensors on logs a measured channel that differs from its truth (``*_true``),
 both are drawn, the measured one on top.  Time figures show the last ``DEFAULT_PERIODS``
 periods of the first run's reference (``DEFAULT_SECONDS`` without a period) after
-``metrics.settle_time``, or ``--window``; the histories gamma_hat and phase the whole record.
+``metrics.settle_time``, or ``--window``; the histories gamma_hat and phase the whole record,
+or the ``--window`` asked for.
 Values are drawn in the display units of ``hydrocli.core.units`` (bar, mm, mm/s, N or kN,
 L/min; a valve position in µm), the unit in the axis label and no offset or exponent text on the axes.  An overlay's
 legend names what differs between the runs' resolved configs (``k3 = 500`` against
@@ -220,7 +221,7 @@ def _fits(spec: FigureSpec, run: Run) -> bool:
         for s in needed:
             if s not in run:
                 return False
-            v = run.read(s, spec.whole_record)
+            v = run.read(s, _whole(spec, [run]))
             finite = v[np.isfinite(v)]
             if finite.size < 2 or finite.min() == finite.max():
                 return False
@@ -543,7 +544,7 @@ def _time_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
     names = legend_names(runs)
     traces = _traces(spec, runs)
     multi_sig = len(traces) > 1
-    whole = spec.whole_record
+    whole = _whole(spec, runs)
 
     def drawn(run: Run, sig: str) -> bool:
         return sig != "reference" or run.reference_quantity in (spec.reference, spec.raw_reference)
@@ -619,20 +620,27 @@ def _u_terms_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
     return _time_labels(fig, ax, f"{spec.ylabel} [V]")
 
 
+def _whole(spec: FigureSpec, runs: list[Run]) -> bool:
+    """Whether a figure draws the whole record: a history (``whole_record``), unless a window
+    was asked for (``plot --window``)."""
+    return spec.whole_record and not any(r.window_given for r in runs)
+
+
 def _gamma_figure(spec: FigureSpec, runs: list[Run]) -> Figure:
     """gamma_hat histories with the plant's own gamma = Cv/Ch and the projection bounds."""
 
     fig, ax, names = _one_axes(spec, runs)
+    whole = _whole(spec, runs)
     shown, k = scale(_unit(runs, spec.signals[0][0]),
-                     _magnitude([[r.params.gamma for r in runs]] + [run.read(sig, True) for run in runs
+                     _magnitude([[r.params.gamma for r in runs]] + [run.read(sig, whole) for run in runs
                                                                      for sig, _ in spec.signals if sig in run]))
     for i, run in enumerate(runs):
-        t = run.read("t", True)
+        t = run.read("t", whole)
         ls = LINE_STYLES[i % len(LINE_STYLES)]
         suffix = f", {names[i]}" if len(runs) > 1 else ""
         for j, (sig, lab) in enumerate(spec.signals):
             if sig in run:
-                _line(ax, t, run.read(sig, True) * k, color=f"C{(i if len(runs) > 1 else j) % 10}", linestyle=ls,
+                _line(ax, t, run.read(sig, whole) * k, color=f"C{(i if len(runs) > 1 else j) % 10}", linestyle=ls,
                       linewidth=1.2, label=lab + suffix)
         g = run.params.gamma * k
         ax.axhline(g, color="black", linewidth=0.9, linestyle=ls, label=r"plant $\gamma = C_v/C_h$" + suffix)
@@ -854,6 +862,8 @@ def load_runs(paths: list[Path], window: tuple[float, float] | None = None) -> l
     among the runs', which every run shares where it holds it (the first run's own: a 5-s run
     beside a 10-s one was drawn over 0-5 s, the other over 7-10 s, and the curves did not meet)."""
     runs = [load_run(Path(p), window) for p in paths]
+    for r in runs:
+        r.window_given = window is not None
     if window is None and runs:
         wins = [default_window(r) for r in runs]
         # (each run's default window, or its whole settled window when it is too short for one)

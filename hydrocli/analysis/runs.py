@@ -49,6 +49,9 @@ class Run:
     lo: int                  # window: samples lo .. hi-1
     hi: int
     window_note: str = ""
+    #: the window was asked for (``plot --window``): a figure of a history (gamma_hat, phase) shows it
+    #: too, instead of the whole record
+    window_given: bool = False
     _cache: dict = field(default_factory=dict, repr=False)
     _uses: list = field(default_factory=list, repr=False)   # signals each coming step reads (``plan``)
     _step: int = 0
