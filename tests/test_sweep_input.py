@@ -142,6 +142,16 @@ def test_a_sweep_file_is_checked_whole_before_anything_is_written(cli, tmp_path,
     assert len(r.output.strip().splitlines()) == 1 and not runs_dir.exists()
 
 
+def test_a_sweep_files_missing_config_is_named_with_its_key_and_where_it_was_looked_for(cli, tmp_path, runs_dir):
+    f = tmp_path / "s.yaml"
+    f.write_text("config: nothere.yaml\ngrid: {controller.gains.k3: [250, 500]}\n")
+    r = cli("sweep", f, "--runs-dir", runs_dir)
+    assert r.exit_code == 2 and r.stderr.strip() == (
+        f"error: {f}: config: nothere.yaml: no such config file (looked for {tmp_path / 'nothere.yaml'}; a relative "
+        "path is from the sweep file's folder)"), r.output
+    assert not runs_dir.exists()
+
+
 def test_a_sweep_of_an_edited_base_config_is_told_to_take_a_new_name(cli, tmp_path, runs_dir):
     """Editing the base config makes every point another experiment with
     the same settings: refused with the reason, with or without --extend (which would put both

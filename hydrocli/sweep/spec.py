@@ -464,6 +464,9 @@ def from_file(path: Path, extra: list[str] | None = None) -> SweepSpec:
         from the working directory: the same settings, in either spelling."""
         return from_cwd(_ov.Override("set", tuple(k.split(".")), v, ""), folder).value
 
+    if not config.exists():
+        raise ConfigError(f"{path}: config: {sf.config}: no such config file (looked for {config}; a relative "
+                          "path is from the sweep file's folder)")
     plain = _base_resolved(config, [])
 
     def set_here(text: str) -> str:
