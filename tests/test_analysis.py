@@ -8,6 +8,7 @@ parameters; every run here is a real simulation.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import h5py
@@ -166,6 +167,14 @@ def test_cli_bode_prints_the_agreement_and_draws(valve_run, root, tmp_path):
     assert (tmp_path / "bode_valve_position_over_command.png").stat().st_size > 10_000
     res = cli("bode", valve_run.run_id, "--runs-dir", root, "--output", "nope")
     assert res.exit_code == 2 and "nope" in res.output and res.output.count("\n") == 1
+    # without --fmax: the chirp's band (2-250 Hz), not the coherent noise beyond it
+    res = cli("bode", valve_run.run_id, "--runs-dir", root, "--out", tmp_path, "--json")
+    f = np.array(json.loads(res.stdout)["f_Hz"])
+    assert res.exit_code == 0 and 249.0 < f.max() <= 250.0, f.max()
+    res = cli("bode", valve_run.run_id, "--runs-dir", root, "--out", tmp_path)
+    assert "Hz (the chirp's band; --fmax to change)" in res.stdout.splitlines()[0], res.stdout
+    ratio = re.search(r"magnitude ratio ([\d.]+) \.\.\. ([\d.]+)", res.stdout)
+    assert ratio and 0.95 < float(ratio.group(1)) and float(ratio.group(2)) < 1.1, res.stdout
 
 
 # ---------------------------------------------------------------- identify

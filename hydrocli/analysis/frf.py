@@ -62,6 +62,21 @@ def excited_band(coherence: np.ndarray, f: np.ndarray, threshold: float = 0.9) -
     return (f > 0) & np.isfinite(coherence) & (coherence >= threshold)
 
 
+def excited_fmax(run) -> float | None:
+    """The highest frequency a run's chirp reference drives (the larger of its start and end
+    frequencies, from the stored resolved config) [Hz], or None (another reference, or no config):
+    above it the estimate has no excitation of its own, however coherent it looks."""
+    import yaml
+
+    try:
+        ref = (yaml.safe_load(str(run.attrs.get("config", "") or "")) or {}).get("reference") or {}
+        if ref.get("kind") != "chirp":
+            return None
+        return float(max(float(ref.get("frequency", 0.0)), float(ref.get("frequency_end", 0.0)))) or None
+    except (yaml.YAMLError, AttributeError, TypeError, ValueError):
+        return None
+
+
 def run_frf(run, input: str, output: str, fmax: float | None = None, nperseg: int | None = None,
             model: bool = True) -> FRF:
     """FRF of a loaded run (hydrocli.analysis.runs.Run) between two of its signals, over its window."""

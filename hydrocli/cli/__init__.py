@@ -862,7 +862,8 @@ def bode(
                                           show_default=False)],
     input: Annotated[str, typer.Option("--input", "-i", help="Input signal.")] = "command",
     output: Annotated[str, typer.Option("--output", "-y", help="Output signal.")] = "valve_position",
-    fmax: Annotated[Optional[float], typer.Option("--fmax", help="Highest frequency [Hz].",
+    fmax: Annotated[Optional[float], typer.Option("--fmax", help="Highest frequency [Hz] [default: a chirp "
+                                                  "reference's highest, else the Nyquist frequency].",
                                                  show_default=False)] = None,
     nperseg: Annotated[Optional[int], typer.Option("--nperseg", min=16, help="Welch segment length [samples].",
                                                    show_default=False)] = None,

@@ -196,9 +196,12 @@ def _keep_earlier(pfile: Path, text: str) -> Path | None:
 def do_bode(run_id: str, runs_dir: Path, window: str | None, input: str, output: str, fmax: float | None,
             nperseg: int | None, out: Path | None, fmt: str, json_out: bool):
     from hydrocli.analysis import plots
-    from hydrocli.analysis.frf import run_frf
+    from hydrocli.analysis.frf import excited_fmax, run_frf
 
     run = _load(runs_dir, run_id, window)
+    band = ""
+    if fmax is None and (fmax := excited_fmax(run)) is not None:
+        band = f" (the chirp's band; --fmax to change)"
     frf = run_frf(run, input, output, fmax, nperseg)
     target = _out_dir(run.path.parent / "bode", out)
     written = plots.save([(f"bode_{output}_over_{input}", plots.bode_figure(frf, run))], target, fmt)
@@ -211,7 +214,7 @@ def do_bode(run_id: str, runs_dir: Path, window: str | None, input: str, output:
             d["model_magnitude"] = np.abs(frf.model).tolist()
             d["model_phase_deg"] = np.degrees(np.unwrap(np.angle(frf.model))).tolist()
         return d
-    lines = [f"FRF {output} / {input} of {run.label}: {frf.f.size} frequencies up to {frf.f[-1]:g} Hz, "
+    lines = [f"FRF {output} / {input} of {run.label}: {frf.f.size} frequencies up to {frf.f[-1]:g} Hz{band}, "
              f"coherence >= 0.9 at {int(good.sum())}"]
     if frf.model is not None and good.any():
         ratio = np.abs(frf.H[good]) / np.abs(frf.model[good])
