@@ -220,3 +220,10 @@ def test_a_word_that_matches_no_run_is_answered_with_the_words_its_field_takes(r
                            "name is ch2_open_loop_sine or sim_ch6_force_tracking_1hz in these runs)"), out
     out = invoke("list", "--where", "status=done", "--runs-dir", runs).output
     assert out.strip().endswith("(status is complete in these runs)"), out
+
+
+def test_a_bare_number_that_keeps_every_run_is_said_to_be_si(runs):
+    out = invoke("list", "--where", "load_pressure_max>40", "--runs-dir", runs).output
+    assert out.splitlines()[-1] == ("(every run matches: load_pressure_max>40: a number without a unit is SI, "
+                                    "40 Pa; write 40bar for bar)"), out
+    assert "every run matches" not in invoke("list", "--where", "load_pressure_max>40bar", "--runs-dir", runs).output

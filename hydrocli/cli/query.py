@@ -176,6 +176,24 @@ def no_match(entries: list[RunEntry], where: list[str]) -> str:
     return ("values without a unit are SI: " if bare else "") + "; ".join(parts)
 
 
+def bare_numbers(entries: list[RunEntry], where: list[str]) -> str:
+    """A note on the conditions of ``where`` that compare a field shown in another unit than
+    its SI one with a bare number (``load_pressure_max>40``: 40 Pa, where 40 bar was likely
+    meant), or "": said when such a condition kept every run."""
+    out = []
+    for c in (parse(w) for w in where):
+        want, unit = c.wanted()
+        if want is None or unit is not None or c.op in ("=", "==", "!=", "~"):
+            continue
+        si = next((u for e in entries if (u := unit_of(e, c.field))), "")
+        if not si or si == "1":
+            continue
+        shown, k = units.shown(si, abs(want) or 1.0, of=c.field)
+        if shown != si:
+            out.append(f"{c.text}: a number without a unit is SI, {want:g} {si}; write {want:g}{shown} for {shown}")
+    return "; ".join(out)
+
+
 def fields_of(e: RunEntry) -> set[str]:
     out = set(_SPECIAL) | set(e.metrics) | {f"plant.{k}" for k in e.params} | set(e.config) | set(e.attrs)
     return out | {f"tag.{k}" for k in e.tags}
@@ -237,4 +255,4 @@ def _text(v) -> str:
     return str(v)
 
 
-__all__ = ["QueryError", "Condition", "parse", "select", "value_of", "unit_of", "no_match"]
+__all__ = ["QueryError", "Condition", "parse", "select", "value_of", "unit_of", "no_match", "bare_numbers"]

@@ -72,6 +72,8 @@ def list_runs(root: Path, limit: int, where: list[str], sort: str | None, json_o
         tags = " ".join(f"[{k}={v}]" for k, v in e.tags.items())
         typer.echo(f"{e.run_id:<{wi}}  {e.name:<{wn}}  {e.status:<11}  {_duration(e):>{wd}}  {tail}"
                    + (f"  {tags}" if tags else ""))
+    if where and len(selected) == len(entries) and (bare := query.bare_numbers(entries, where)):
+        typer.echo(f"(every run matches: {bare})")
     if more > 0:
         ending = "s" if more > 1 else ""
         what = f"more match{'es' if more > 1 else ''}" if where else f"more run{ending}" if everything else \
