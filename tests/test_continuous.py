@@ -108,7 +108,7 @@ def test_chapter_friction_sets_and_overrides_on_top():
 
 def test_base_merges_the_other_file_under_this_one(tmp_path):
     full = load_config(CONFIGS / "sim_ch4_pressure_tracking.yaml", ["controller.gains.k3=2000", "name=sim_ch4_k3_2000",
-                       "description='ch. 4 SIMULINK pressure tracking with k3 = 2000 (thesis Fig. 4.7, reported unstable)'"])
+                       "description='ch. 4 SIMULINK pressure tracking with k3 = 2000 (thesis Figs. 4.18-4.19, reported unstable)'"])
     variant = load_config(CONFIGS / "sim_ch4_k3_2000.yaml")
     assert variant == full
     # nested mappings merge key by key: k4 and rho3/rho4 come from the base
