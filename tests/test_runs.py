@@ -418,6 +418,16 @@ def test_every_json_command_says_its_error_as_json_too(args, tmp_path):
     assert doc == {"error": {"message": line[len("error: "):], "exit_code": 2}}
 
 
+def test_validate_says_its_verdict_and_its_error_as_json():
+    ok = invoke("validate", OPEN_LOOP_SINE, "duration=2", "--json")
+    doc = json.loads(ok.stdout)
+    assert ok.exit_code == 0 and doc["valid"] is True and doc["name"] == "ch2_open_loop_sine", ok.output
+    assert doc["resolved"]["duration"] == 2.0 and doc["config"] == str(OPEN_LOOP_SINE)
+    bad = invoke("validate", OPEN_LOOP_SINE, "durration=1", "--json")
+    assert bad.exit_code == 2
+    assert json.loads(bad.stdout) == {"error": {"message": one_error(bad)[len("error: "):], "exit_code": 2}}
+
+
 def test_json_has_no_nan():
     from hydrocli.cli.output import dumps
 

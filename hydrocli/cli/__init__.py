@@ -296,6 +296,8 @@ def validate(
     overrides: Annotated[Optional[list[str]], typer.Argument(help="Overrides KEY=VALUE (as for run).",
                                                              show_default=False, metavar="KEY=VALUE...")] = None,
     resolved: Annotated[bool, typer.Option("--resolved", help="Print the resolved config (all defaults).")] = False,
+    json_out: Annotated[bool, typer.Option("--json", help="Print one JSON object: the config's path, its name "
+                                           "and its resolved settings (errors too: {\"error\": ...}).")] = False,
 ):
     """Check a config in full without running it (exit 0 if valid, 2 with one line if not).
 
@@ -314,8 +316,15 @@ def validate(
             compile_notice(lambda msg: typer.echo(msg, err=True))
         build(cfg)  # also checks what only building can (e.g. controller parameters)
     except ConfigError as exc:
-        raise _fail(_key_hint(config, overrides or [], str(exc)))
-    if resolved:
+        raise _fail(_key_hint(config, overrides or [], str(exc)), json_out=json_out)
+    if json_out:
+        import yaml
+
+        from hydrocli.cli.output import dumps
+
+        typer.echo(dumps({"config": str(config), "valid": True, "name": cfg.name,
+                          "resolved": yaml.safe_load(cfg.resolved_yaml())}))
+    elif resolved:
         typer.echo(cfg.resolved_yaml(), nl=False)
     else:
         typer.echo(f"{config}: ok ({cfg.name}: {cfg.plant.model} plant, {cfg.controller.type}, "
