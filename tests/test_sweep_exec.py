@@ -423,6 +423,55 @@ def test_dask_bundles_points_and_names_the_point_that_kills_its_worker(tmp_path,
     assert not sd.kept_dir.exists()  # (the command's record of kept rows goes with it)
 
 
+def test_ctrl_c_of_a_dask_sweep_keeps_the_points_an_unfinished_bundle_has_stored(tmp_path, monkeypatch):
+    """Ctrl-C while a Dask bundle runs: the points of it that stored their run files (``--keep
+    all``) are reported as done, from the command's record of them, and only the rest are
+    interrupted (they run again on resume)."""
+    pytest.importorskip("distributed")
+    import _thread
+    import threading
+
+    from distributed import Client, LocalCluster
+
+    from hydrocli.sweep import executors
+    from hydrocli.sweep import spec as sspec
+    from hydrocli.sweep.executors import DaskExecutor
+    from hydrocli.sweep.manifest import SweepDir
+    from hydrocli.sweep.run import run_sweep
+
+    monkeypatch.setattr(executors, "DASK_WINDOW", 1)
+    monkeypatch.setattr(executors, "DASK_PER_THREAD", 1)
+    sizes = iter([1, 5, 5, 5])  # (one point alone, then a bundle of five: 2, 3, 4, the hang, 5)
+    monkeypatch.setattr(executors, "bundle_size", lambda *a, **kw: next(sizes))
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(ROOT / "tests"), str(ROOT)]))
+    seeds = [1, 2, 3, 4, sweep_faults.HANG, 5]
+    spec = sspec.from_cli(Path(REDUCED_OPEN_LOOP), ["duration=0.2", "metrics.settle_time=0",
+                                                    "seed=" + ",".join(map(str, seeds))], name="c")
+    key = {p.params["seed"]: p.key for p in spec.build()}
+    sd = SweepDir(tmp_path, "c")
+
+    def interrupt_once_4_is_stored() -> None:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            if any(sd.kept_dir.glob(f"*/{key[4]}.json")):
+                time.sleep(0.3)  # (the hang has begun)
+                _thread.interrupt_main()
+                return
+            time.sleep(0.02)
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=50,
+                      scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}) as cluster:
+        with Client(cluster) as c:
+            c.register_plugin(sweep_faults.dask_plugin(), name="faults")
+        threading.Thread(target=interrupt_once_4_is_stored, daemon=True).start()
+        res = run_sweep(spec, tmp_path, DaskExecutor(cluster.scheduler_address), keep="all")
+    assert res.interrupted
+    rows = sd.rows()
+    assert [rows[key[s]]["state"] for s in (1, 2, 3, 4)] == ["done"] * 4, {s: rows.get(key[s]) for s in seeds}
+    assert rows[key[sweep_faults.HANG]]["state"] == "interrupted" and rows[key[5]]["state"] == "interrupted"
+    assert not sd.kept_dir.exists()
+
+
 def test_a_dask_scheduler_that_cannot_be_reached_is_one_line_and_exit_2(tmp_path, monkeypatch):
     pytest.importorskip("distributed")
     from typer.testing import CliRunner

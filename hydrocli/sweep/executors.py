@@ -964,9 +964,10 @@ class DaskExecutor:
                         running.add(f)
             except KeyboardInterrupt as exc:
                 said = interrupt_text(getattr(exc, "way_out", "sigint"))
-                for bundle, _ in by_key.values():  # (submitted, not reported: run again on resume)
-                    for t in bundle:
-                        on_result(t.key, failure(t.key, "interrupted", said))
+                for bundle, _ in by_key.values():  # (submitted, not reported: run again on resume, but
+                    for t in bundle:  # a point that has stored its run file is taken from its record)
+                        row = book.row(t.key, root) if book is not None else None
+                        on_result(t.key, row if row is not None else failure(t.key, "interrupted", said))
                 client.cancel([f for _, f in by_key.values()])
                 raise
         finally:
