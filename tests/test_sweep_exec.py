@@ -451,13 +451,13 @@ def test_ctrl_c_of_a_dask_sweep_keeps_the_points_an_unfinished_bundle_has_stored
     sd = SweepDir(tmp_path, "c")
 
     def interrupt_once_4_is_stored() -> None:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            if any(sd.kept_dir.glob(f"*/{key[4]}.json")):
-                time.sleep(0.3)  # (the hang has begun)
-                _thread.interrupt_main()
-                return
+        # (the worker compiles the kernels first when the cache is cold: minutes in a fresh clone
+        # beside other tests; past the deadline it interrupts anyway, and the checks below fail)
+        deadline = time.monotonic() + 400
+        while time.monotonic() < deadline and not any(sd.kept_dir.glob(f"*/{key[4]}.json")):
             time.sleep(0.02)
+        time.sleep(0.3)  # (the hang has begun)
+        _thread.interrupt_main()
 
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=50,
                       scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}) as cluster:
