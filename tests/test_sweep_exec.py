@@ -380,9 +380,7 @@ def test_dask_bundles_points_and_names_the_point_that_kills_its_worker(tmp_path,
     worker (os._exit) inside a bundle fails the bundle, whose points then go again one per
     task: that point alone is ``worker_died``, every other one is stable.  Every point keeps
     its run file (``keep: all``): those the bundle ran before the fault are not run again,
-    neither when Dask retries the bundle nor when it is split, so each leaves one run file;
-    so does a point whose worker died once it had stored its run file, before reporting it
-    (its row made from that file when Dask runs its task again)."""
+    neither when Dask retries the bundle nor when it is split, so each leaves one run file."""
     pytest.importorskip("distributed")
     from distributed import Client, LocalCluster
 
@@ -398,7 +396,7 @@ def test_dask_bundles_points_and_names_the_point_that_kills_its_worker(tmp_path,
     monkeypatch.setattr(executors, "dask_points",
                         lambda tasks, root, **kw: [dict(r, bundle=len(tasks)) for r in bundled(tasks, root, **kw)])
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(ROOT / "tests"), str(ROOT)]))
-    seeds = [*range(1, 11), sweep_faults.STORED_EXIT, *range(11, 21), sweep_faults.EXIT, *range(21, 40)]
+    seeds = [*range(1, 21), sweep_faults.EXIT, *range(21, 40)]
     spec = sspec.from_cli(Path(REDUCED_OPEN_LOOP), ["duration=0.2", "metrics.settle_time=0",
                                                     "seed=" + ",".join(map(str, seeds))], name="b")
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=50,
@@ -409,18 +407,54 @@ def test_dask_bundles_points_and_names_the_point_that_kills_its_worker(tmp_path,
     sd = SweepDir(tmp_path, "b")
     sizes = [r.get("bundle") for r in sd.rows().values()]
     assert sizes.count(1) >= 2 and max(s or 0 for s in sizes) > 1, sizes
-    assert res.exit_code == 3 and res.counts == {"stable": 40, "worker_died": 1}, res.counts
+    assert res.exit_code == 3 and res.counts == {"stable": 39, "worker_died": 1}, res.counts
     died = [r for r in res.table.rows if r["verdict"] == "worker_died"]
     assert len(died) == 1 and died[0]["seed"] == sweep_faults.EXIT, died
     files: dict = {}  # point key -> the run files of it (by the sweep_point each file says)
     for run in tmp_path.glob("*/run.h5"):
         with h5py.File(run, "r") as f:
             files.setdefault(str(f.attrs["sweep_point"]), []).append(run.parent.name)
-    assert (tmp_path / ".stored_exit").exists()  # (the point that ended its worker once stored did)
-    assert len(files) == 40 and all(len(ids) == 1 for ids in files.values()), \
+    assert len(files) == 39 and all(len(ids) == 1 for ids in files.values()), \
         (len(files), {k[:8]: v for k, v in files.items() if len(v) != 1})
     assert sorted(r["run_id"] for r in sd.rows().values() if r.get("run_id")) == sorted(i for [i] in files.values())
     assert not sd.kept_dir.exists()  # (the command's record of kept rows goes with it)
+
+
+def test_a_dask_point_whose_worker_dies_once_its_run_is_stored_leaves_one_run_file(tmp_path, monkeypatch):
+    """A point whose worker dies just after its run file is stored, before the row is reported
+    (``sweep_faults.STORED_EXIT``, once): Dask runs its task again, which takes the point's row
+    from that run file (its run id was recorded in ``kept/`` first) instead of running and
+    storing it a second time.  (Its own sweep: a second fault killing workers in the same
+    sweep strikes innocent tasks queued beside it, Dask's allowed-failures.)"""
+    pytest.importorskip("distributed")
+    from distributed import Client, LocalCluster
+
+    from hydrocli.sweep import executors
+    from hydrocli.sweep import spec as sspec
+    from hydrocli.sweep.executors import DaskExecutor
+    from hydrocli.sweep.run import run_sweep
+    from hydrocli.sweep.manifest import SweepDir
+
+    monkeypatch.setattr(executors, "DASK_WINDOW", 1)
+    monkeypatch.setattr(executors, "DASK_PER_THREAD", 1)
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(ROOT / "tests"), str(ROOT)]))
+    seeds = [*range(1, 7), sweep_faults.STORED_EXIT, *range(7, 12)]
+    spec = sspec.from_cli(Path(REDUCED_OPEN_LOOP), ["duration=0.2", "metrics.settle_time=0",
+                                                    "seed=" + ",".join(map(str, seeds))], name="s")
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=50,
+                      scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}) as cluster:
+        with Client(cluster) as c:
+            c.register_plugin(sweep_faults.dask_plugin(), name="faults")
+        res = run_sweep(spec, tmp_path, DaskExecutor(cluster.scheduler_address), keep="all")
+    assert (tmp_path / ".stored_exit").exists()  # (the fault fired: a worker died after storing)
+    assert res.exit_code == 0 and res.counts == {"stable": 12}, res.counts
+    files: dict = {}
+    for run in tmp_path.glob("*/run.h5"):
+        with h5py.File(run, "r") as f:
+            files.setdefault(str(f.attrs["sweep_point"]), []).append(run.parent.name)
+    assert len(files) == 12 and all(len(ids) == 1 for ids in files.values()), \
+        {k[:8]: v for k, v in files.items() if len(v) != 1}
+    assert not SweepDir(tmp_path, "s").kept_dir.exists()
 
 
 def test_ctrl_c_of_a_dask_sweep_keeps_the_points_an_unfinished_bundle_has_stored(tmp_path, monkeypatch):
