@@ -497,8 +497,14 @@ def test_ctrl_c_of_a_dask_sweep_keeps_the_points_an_unfinished_bundle_has_stored
                       scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}) as cluster:
         with Client(cluster) as c:
             c.register_plugin(sweep_faults.dask_plugin(), name="faults")
-        threading.Thread(target=interrupt_once_4_is_stored, daemon=True).start()
-        res = run_sweep(spec, tmp_path, DaskExecutor(cluster.scheduler_address), keep="all")
+        # (Ctrl-C as the command takes it, whatever this process inherited: a test run started in
+        # the background of a script ignores SIGINT, and interrupt_main then does nothing)
+        before = signal.signal(signal.SIGINT, signal.default_int_handler)
+        try:
+            threading.Thread(target=interrupt_once_4_is_stored, daemon=True).start()
+            res = run_sweep(spec, tmp_path, DaskExecutor(cluster.scheduler_address), keep="all")
+        finally:
+            signal.signal(signal.SIGINT, before)
     assert res.interrupted
     rows = sd.rows()
     assert [rows[key[s]]["state"] for s in (1, 2, 3, 4)] == ["done"] * 4, {s: rows.get(key[s]) for s in seeds}

@@ -920,10 +920,19 @@ class DaskExecutor:
                 by_key[f.key] = (bundle, f)
                 return f
 
+            # the points of a failed bundle, each to go again in a task of its own, first, as the window
+            # allows: sent all at once they would queue on the workers beside the point that kills
+            # its worker, and Dask counts every death against the tasks queued there too (three, and
+            # an innocent point is refused as KilledWorker)
+            alone: deque[Task] = deque()
+
             def submit(n: int) -> list:
                 """Up to ``n`` more tasks submitted (their points made as they are needed)."""
                 out = []
                 for _ in range(n):
+                    if alone:
+                        out.append(send([alone.popleft()]))
+                        continue
                     b = bundle_size(self.bundle_s, walls.median(), len(pending), threads, DASK_BUNDLE_MAX)
                     pending.make(b)
                     bundle = pending.take(b)
@@ -952,7 +961,9 @@ class DaskExecutor:
                                 if row is not None:
                                     on_result(t.key, row)
                                 else:
-                                    running.add(send([t]))
+                                    alone.append(t)
+                            for f in submit(1):  # (the failed bundle's place in the window)
+                                running.add(f)
                             continue
                         cls = "worker_died" if type(exc).__name__ == "KilledWorker" else "error"
                         rows = [failure(bundle[0].key, cls, _one_line(exc))]
