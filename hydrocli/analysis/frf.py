@@ -66,14 +66,12 @@ def excited_fmax(run) -> float | None:
     """The highest frequency a run's chirp reference drives (the larger of its start and end
     frequencies, from the stored resolved config) [Hz], or None (another reference, or no config):
     above it the estimate has no excitation of its own, however coherent it looks."""
-    import yaml
-
+    ref = run.config().get("reference")
+    if not isinstance(ref, dict) or ref.get("kind") != "chirp":
+        return None
     try:
-        ref = (yaml.safe_load(str(run.attrs.get("config", "") or "")) or {}).get("reference") or {}
-        if ref.get("kind") != "chirp":
-            return None
         return float(max(float(ref.get("frequency", 0.0)), float(ref.get("frequency_end", 0.0)))) or None
-    except (yaml.YAMLError, AttributeError, TypeError, ValueError):
+    except (TypeError, ValueError):
         return None
 
 

@@ -56,7 +56,6 @@ matplotlib.use("Agg")
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
-import yaml  # noqa: E402
 from matplotlib.ticker import FixedLocator, ScalarFormatter  # noqa: E402
 
 from hydrocli.analysis.identify import estimate_friction, friction_kinematics, model_friction_curve  # noqa: E402
@@ -340,15 +339,6 @@ def _unit(runs: list[Run], signal: str) -> str:
     return "-"
 
 
-def _config(run: Run) -> dict:
-    """The run's stored resolved config as a dict ({} if it has none or it cannot be read)."""
-    try:
-        doc = yaml.safe_load(str(run.attrs.get("config", ""))) or {}
-    except yaml.YAMLError:
-        return {}
-    return doc if isinstance(doc, dict) else {}
-
-
 def _flat(doc, prefix: str = "") -> dict[str, object]:
     out: dict[str, object] = {}
     for k, v in doc.items():
@@ -385,7 +375,7 @@ def legend_names(runs: list[Run]) -> list[str]:
     when nothing differs or for a single run."""
     if len(runs) < 2:
         return [r.label for r in runs]
-    flats = [{k: v for k, v in _flat(_config(r)).items() if v != {}} for r in runs]  # (an empty params: {})
+    flats = [{k: v for k, v in _flat(r.config()).items() if v != {}} for r in runs]  # (an empty params: {})
     keys = list(dict.fromkeys(k for f in flats for k in f))
     for r, f in zip(runs, flats):  # a parameter one run overrode: the value the other one ran with
         for k in keys:
@@ -436,7 +426,7 @@ def default_window(run: Run) -> tuple[float, float] | None:
     """The window a time figure of ``run`` shows without ``--window``: the last
     ``DEFAULT_PERIODS`` periods of a sine or square reference (``DEFAULT_SECONDS`` for any
     other) within the settled window; None when the settled window is no longer than that."""
-    ref = _config(run).get("reference") or {}
+    ref = run.config().get("reference") or {}
     f = ref.get("frequency") if isinstance(ref, dict) else None
     periodic = isinstance(ref, dict) and ref.get("kind") in ("sine", "square")
     span = DEFAULT_PERIODS / float(f) if periodic and isinstance(f, (int, float)) and f > 0 else DEFAULT_SECONDS

@@ -85,6 +85,14 @@ class Run:
     def reference_quantity(self) -> str:
         return str(self.attrs.get("reference_quantity", ""))
 
+    def config(self) -> dict:
+        """The run's stored resolved config as a dict ({} if it has none or it cannot be read)."""
+        try:
+            doc = yaml.safe_load(str(self.attrs.get("config", "") or "")) or {}
+        except yaml.YAMLError:
+            return {}
+        return doc if isinstance(doc, dict) else {}
+
     @property
     def verdict(self) -> str:
         v = str(self.attrs.get("verdict", ""))

@@ -201,7 +201,7 @@ def do_bode(run_id: str, runs_dir: Path, window: str | None, input: str, output:
     run = _load(runs_dir, run_id, window)
     band = ""
     if fmax is None and (fmax := excited_fmax(run)) is not None:
-        band = f" (the chirp's band; --fmax to change)"
+        band = " (the chirp's band; --fmax to change)"
     frf = run_frf(run, input, output, fmax, nperseg)
     target = _out_dir(run.path.parent / "bode", out)
     written = plots.save([(f"bode_{output}_over_{input}", plots.bode_figure(frf, run))], target, fmt)
