@@ -49,7 +49,7 @@ from hydrocli.sweep.executors import failure, file_row
 from hydrocli.sweep.tasks import Task, TaskQueue
 from hydrocli.sweep import keys as _keys
 from hydrocli.sweep.keys import definition_key
-from hydrocli.sweep.manifest import DONE, INTERRUPTED, NO_RESULT, SweepDir, SweepError, result_row
+from hydrocli.sweep.manifest import DONE, INTERRUPTED, NO_RESULT, SweepDir, SweepError
 from hydrocli.sweep.spec import SweepSpec
 from hydrocli.config import load_config
 from hydrocli.core import presets as _presets
