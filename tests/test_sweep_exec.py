@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import os
@@ -375,6 +376,40 @@ def test_dask_gives_the_local_table(tmp_path):
     assert dask.exit_code == 0 and dask.counts() == {"stable": 4}
 
 
+def _dask_fault_sweep(monkeypatch, seeds: list[int], name: str):
+    """A sweep of 0.2-s reduced_open_loop points, one per seed (``sweep_faults`` seeds misbehave),
+    for a Dask cluster whose workers can import the faults: one task at a time per worker thread."""
+    from hydrocli.sweep import executors
+    from hydrocli.sweep import spec as sspec
+
+    monkeypatch.setattr(executors, "DASK_WINDOW", 1)
+    monkeypatch.setattr(executors, "DASK_PER_THREAD", 1)
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(ROOT / "tests"), str(ROOT)]))
+    return sspec.from_cli(Path(REDUCED_OPEN_LOOP), ["duration=0.2", "metrics.settle_time=0",
+                                                    "seed=" + ",".join(map(str, seeds))], name=name)
+
+
+@contextlib.contextmanager
+def _faulty_cluster(n_workers: int):
+    """A LocalCluster of single-threaded worker processes with the faults installed in each."""
+    from distributed import Client, LocalCluster
+
+    with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                      silence_logs=50, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}) as cluster:
+        with Client(cluster) as c:
+            c.register_plugin(sweep_faults.dask_plugin(), name="faults")
+        yield cluster
+
+
+def _run_files_by_point(root: Path) -> dict[str, list[str]]:
+    """Point key -> the run files of it in ``root``, by the ``sweep_point`` each file says."""
+    files: dict = {}
+    for run in root.glob("*/run.h5"):
+        with h5py.File(run, "r") as f:
+            files.setdefault(str(f.attrs["sweep_point"]), []).append(run.parent.name)
+    return files
+
+
 def test_dask_bundles_points_and_names_the_point_that_kills_its_worker(tmp_path, monkeypatch):
     """Dask tasks are bundles of points once the first have finished; a point that kills its
     worker (os._exit) inside a bundle fails the bundle, whose points then go again one per
@@ -382,27 +417,17 @@ def test_dask_bundles_points_and_names_the_point_that_kills_its_worker(tmp_path,
     its run file (``keep: all``): those the bundle ran before the fault are not run again,
     neither when Dask retries the bundle nor when it is split, so each leaves one run file."""
     pytest.importorskip("distributed")
-    from distributed import Client, LocalCluster
-
     from hydrocli.sweep import executors
-    from hydrocli.sweep import spec as sspec
     from hydrocli.sweep.executors import DaskExecutor
     from hydrocli.sweep.run import run_sweep
     from hydrocli.sweep.manifest import SweepDir
 
-    monkeypatch.setattr(executors, "DASK_WINDOW", 1)  # (two single points first, then bundles)
-    monkeypatch.setattr(executors, "DASK_PER_THREAD", 1)
+    # (two single points first, then bundles)
+    spec = _dask_fault_sweep(monkeypatch, [*range(1, 21), sweep_faults.EXIT, *range(21, 40)], "b")
     bundled = executors.dask_points  # (each row says the size of its task's bundle)
     monkeypatch.setattr(executors, "dask_points",
                         lambda tasks, root, **kw: [dict(r, bundle=len(tasks)) for r in bundled(tasks, root, **kw)])
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(ROOT / "tests"), str(ROOT)]))
-    seeds = [*range(1, 21), sweep_faults.EXIT, *range(21, 40)]
-    spec = sspec.from_cli(Path(REDUCED_OPEN_LOOP), ["duration=0.2", "metrics.settle_time=0",
-                                                    "seed=" + ",".join(map(str, seeds))], name="b")
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=50,
-                      scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}) as cluster:
-        with Client(cluster) as c:
-            c.register_plugin(sweep_faults.dask_plugin(), name="faults")
+    with _faulty_cluster(2) as cluster:
         res = run_sweep(spec, tmp_path, DaskExecutor(cluster.scheduler_address), keep="all")
     sd = SweepDir(tmp_path, "b")
     sizes = [r.get("bundle") for r in sd.rows().values()]
@@ -410,10 +435,7 @@ def test_dask_bundles_points_and_names_the_point_that_kills_its_worker(tmp_path,
     assert res.exit_code == 3 and res.counts == {"stable": 39, "worker_died": 1}, res.counts
     died = [r for r in res.table.rows if r["verdict"] == "worker_died"]
     assert len(died) == 1 and died[0]["seed"] == sweep_faults.EXIT, died
-    files: dict = {}  # point key -> the run files of it (by the sweep_point each file says)
-    for run in tmp_path.glob("*/run.h5"):
-        with h5py.File(run, "r") as f:
-            files.setdefault(str(f.attrs["sweep_point"]), []).append(run.parent.name)
+    files = _run_files_by_point(tmp_path)
     assert len(files) == 39 and all(len(ids) == 1 for ids in files.values()), \
         (len(files), {k[:8]: v for k, v in files.items() if len(v) != 1})
     assert sorted(r["run_id"] for r in sd.rows().values() if r.get("run_id")) == sorted(i for [i] in files.values())
@@ -427,31 +449,16 @@ def test_a_dask_point_whose_worker_dies_once_its_run_is_stored_leaves_one_run_fi
     storing it a second time.  (Its own sweep: a second fault killing workers in the same
     sweep strikes innocent tasks queued beside it, Dask's allowed-failures.)"""
     pytest.importorskip("distributed")
-    from distributed import Client, LocalCluster
-
-    from hydrocli.sweep import executors
-    from hydrocli.sweep import spec as sspec
     from hydrocli.sweep.executors import DaskExecutor
     from hydrocli.sweep.run import run_sweep
     from hydrocli.sweep.manifest import SweepDir
 
-    monkeypatch.setattr(executors, "DASK_WINDOW", 1)
-    monkeypatch.setattr(executors, "DASK_PER_THREAD", 1)
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(ROOT / "tests"), str(ROOT)]))
-    seeds = [*range(1, 7), sweep_faults.STORED_EXIT, *range(7, 12)]
-    spec = sspec.from_cli(Path(REDUCED_OPEN_LOOP), ["duration=0.2", "metrics.settle_time=0",
-                                                    "seed=" + ",".join(map(str, seeds))], name="s")
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=50,
-                      scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}) as cluster:
-        with Client(cluster) as c:
-            c.register_plugin(sweep_faults.dask_plugin(), name="faults")
+    spec = _dask_fault_sweep(monkeypatch, [*range(1, 7), sweep_faults.STORED_EXIT, *range(7, 12)], "s")
+    with _faulty_cluster(2) as cluster:
         res = run_sweep(spec, tmp_path, DaskExecutor(cluster.scheduler_address), keep="all")
     assert (tmp_path / ".stored_exit").exists()  # (the fault fired: a worker died after storing)
     assert res.exit_code == 0 and res.counts == {"stable": 12}, res.counts
-    files: dict = {}
-    for run in tmp_path.glob("*/run.h5"):
-        with h5py.File(run, "r") as f:
-            files.setdefault(str(f.attrs["sweep_point"]), []).append(run.parent.name)
+    files = _run_files_by_point(tmp_path)
     assert len(files) == 12 and all(len(ids) == 1 for ids in files.values()), \
         {k[:8]: v for k, v in files.items() if len(v) != 1}
     assert not SweepDir(tmp_path, "s").kept_dir.exists()
@@ -465,22 +472,15 @@ def test_ctrl_c_of_a_dask_sweep_keeps_the_points_an_unfinished_bundle_has_stored
     import _thread
     import threading
 
-    from distributed import Client, LocalCluster
-
     from hydrocli.sweep import executors
-    from hydrocli.sweep import spec as sspec
     from hydrocli.sweep.executors import DaskExecutor
     from hydrocli.sweep.manifest import SweepDir
     from hydrocli.sweep.run import run_sweep
 
-    monkeypatch.setattr(executors, "DASK_WINDOW", 1)
-    monkeypatch.setattr(executors, "DASK_PER_THREAD", 1)
+    seeds = [1, 2, 3, 4, sweep_faults.HANG, 5]
+    spec = _dask_fault_sweep(monkeypatch, seeds, "c")
     sizes = iter([1, 5, 5, 5])  # (one point alone, then a bundle of five: 2, 3, 4, the hang, 5)
     monkeypatch.setattr(executors, "bundle_size", lambda *a, **kw: next(sizes))
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(ROOT / "tests"), str(ROOT)]))
-    seeds = [1, 2, 3, 4, sweep_faults.HANG, 5]
-    spec = sspec.from_cli(Path(REDUCED_OPEN_LOOP), ["duration=0.2", "metrics.settle_time=0",
-                                                    "seed=" + ",".join(map(str, seeds))], name="c")
     key = {p.params["seed"]: p.key for p in spec.build()}
     sd = SweepDir(tmp_path, "c")
 
@@ -493,10 +493,7 @@ def test_ctrl_c_of_a_dask_sweep_keeps_the_points_an_unfinished_bundle_has_stored
         time.sleep(0.3)  # (the hang has begun)
         _thread.interrupt_main()
 
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=50,
-                      scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}) as cluster:
-        with Client(cluster) as c:
-            c.register_plugin(sweep_faults.dask_plugin(), name="faults")
+    with _faulty_cluster(1) as cluster:
         # (Ctrl-C as the command takes it, whatever this process inherited: a test run started in
         # the background of a script ignores SIGINT, and interrupt_main then does nothing)
         before = signal.signal(signal.SIGINT, signal.default_int_handler)
