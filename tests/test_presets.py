@@ -51,7 +51,7 @@ def test_a_sweep_given_to_run_is_named_a_sweep_and_a_path_is_not_answered_with_p
     sweep = ROOT / "sweeps" / "ch4_k3_k4_map.yaml"
     res = CliRunner().invoke(app, ["validate", str(sweep)])
     assert res.exit_code == 2 and res.stderr.strip() == (
-        f"error: {sweep}: a sweep file (config: and grid:), not an experiment config: run its points with "
+        f"error: {sweep}: a sweep file (config: at its top), not an experiment config: run its points with "
         f"hydroservo sweep {sweep}"), res.output
     res = CliRunner().invoke(app, ["run", "nope_dir/x.yaml", "--runs-dir", str(tmp_path / "runs")])
     assert res.exit_code == 2 and res.stderr.strip() == "error: nope_dir/x.yaml: no such config file (no folder nope_dir)"

@@ -979,8 +979,8 @@ def load_config(path: str | Path, overrides: list[str] | None = None) -> Experim
     raw, lines = read_yaml(path)
     if raw is None:
         raise ConfigError(f"{path}: the file is empty; a config needs at least 'name'")
-    if isinstance(raw, dict) and "config" in raw and {"grid", "zip"} & raw.keys():
-        raise ConfigError(f"{path}: a sweep file (config: and grid:), not an experiment config: run its points "
+    if isinstance(raw, dict) and "config" in raw:  # (as hydrocli.sweep.spec tells a sweep file: no config has it)
+        raise ConfigError(f"{path}: a sweep file (config: at its top), not an experiment config: run its points "
                           f"with hydroservo sweep {path}")
     raw = merge_base(raw, path)
     overridden: dict[tuple, str] = {}
